@@ -1,0 +1,147 @@
+//! Pure signal-processing and control algorithms for Hybrot, the real-time closed loop
+//! between a crab pyloric CPG recording (neurons LP, PY, PD) and a robot / current
+//! injector.
+//!
+//! Everything here is data in, data out: time is passed in as sample indices or `u64`
+//! nanoseconds, nothing does I/O, spawns threads or talks to other processes, and the
+//! per-sample paths do not allocate (buffers are sized in constructors). Invalid
+//! parameters are reported as [`AlgoError`] by constructors instead of panicking.
+//!
+//! Modules, in pipeline order:
+//! - [`normalise`]: Welford statistics and the per-channel z-score normaliser.
+//! - [`window`]: 200-sample windows with hop 100, centred on their maximum.
+//! - [`threshold`]: the lab's two-electrode threshold classifier (the "ground truth").
+//! - [`fsm`]: the sequence rectifier that turns labels into burst onsets.
+//! - [`intervals`]: per-cycle period and the LP-PD / PY-PD invariants, linear fits.
+//! - [`safety`]: the current-injection planner (amplitude, pulse, duty, watchdog limits).
+//! - [`synthetic`]: a deterministic synthetic two-channel pyloric recording with truth.
+//! - [`square`]: a drift-free square wave for pass-through latency tests.
+//! - [`stats`]: nearest-rank percentile summaries.
+
+pub mod fsm;
+pub mod intervals;
+pub mod normalise;
+pub mod safety;
+pub mod square;
+pub mod stats;
+pub mod synthetic;
+pub mod threshold;
+pub mod window;
+
+#[cfg(test)]
+mod real_data_tests;
+
+pub use fsm::{FsmParams, Onset, SequenceFsm};
+pub use intervals::{linear_fit, Cycle, CycleTracker, LinearFit};
+pub use normalise::{Normaliser, Welford};
+pub use safety::{ChangeReason, OutputChange, OutputPlanner, Request, SafetyLimits};
+pub use square::SquareWave;
+pub use stats::{summarize, Summary};
+pub use synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
+pub use threshold::{ThresholdClassifier, ThresholdParams};
+pub use window::{centre_on_max, WindowInfo, Windower};
+
+/// Errors for invalid parameters handed to constructors and validators.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AlgoError {
+    /// A parameter is out of its allowed range.
+    #[error("invalid parameter `{name}`: {reason}")]
+    InvalidParameter {
+        /// The parameter's name as it appears in the API.
+        name: &'static str,
+        /// What is wrong with it, including the offending value.
+        reason: String,
+    },
+}
+
+impl AlgoError {
+    pub(crate) fn invalid(name: &'static str, reason: impl Into<String>) -> Self {
+        AlgoError::InvalidParameter {
+            name,
+            reason: reason.into(),
+        }
+    }
+}
+
+/// A neuron label as produced by classifiers. The discriminants are the wire values.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Label {
+    /// No neuron (background activity).
+    Noise = 0,
+    /// Lateral pyloric neuron.
+    Lp = 1,
+    /// Pyloric neuron.
+    Py = 2,
+    /// Pyloric dilator neuron.
+    Pd = 3,
+}
+
+impl Label {
+    /// The neuron that fires after this one in the triphasic rhythm (LP → PY → PD → LP).
+    /// Noise has no place in the sequence and maps to itself.
+    pub fn next_in_sequence(self) -> Label {
+        match self {
+            Label::Lp => Label::Py,
+            Label::Py => Label::Pd,
+            Label::Pd => Label::Lp,
+            Label::Noise => Label::Noise,
+        }
+    }
+
+    /// The label for a wire value, `None` for values other than 0..=3.
+    pub fn from_u8(value: u8) -> Option<Label> {
+        match value {
+            0 => Some(Label::Noise),
+            1 => Some(Label::Lp),
+            2 => Some(Label::Py),
+            3 => Some(Label::Pd),
+            _ => None,
+        }
+    }
+
+    /// The wire value.
+    pub fn as_u8(self) -> u8 {
+        self as u8
+    }
+}
+
+/// Shared helpers for tests that read `../shared/data`.
+#[cfg(test)]
+pub(crate) mod test_data {
+    use std::path::PathBuf;
+
+    /// Finds `<shared>/data/<rel>` next to the workspace (`/work/main/../shared`) or
+    /// next to the crate (`algo/../../shared`), whichever exists.
+    pub fn shared_data(rel: &str) -> Option<PathBuf> {
+        let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        let candidates = [
+            manifest.join("../../shared/data").join(rel),
+            manifest.join("../shared/data").join(rel),
+        ];
+        candidates.into_iter().find(|p| p.exists())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn label_sequence_cycles_through_the_three_neurons() {
+        assert_eq!(Label::Lp.next_in_sequence(), Label::Py);
+        assert_eq!(Label::Py.next_in_sequence(), Label::Pd);
+        assert_eq!(Label::Pd.next_in_sequence(), Label::Lp);
+        assert_eq!(Label::Noise.next_in_sequence(), Label::Noise);
+    }
+
+    #[test]
+    fn label_wire_values_round_trip() {
+        for v in 0u8..=3 {
+            let l = Label::from_u8(v);
+            assert_eq!(l.map(Label::as_u8), Some(v));
+        }
+        assert_eq!(Label::from_u8(4), None);
+        assert_eq!(Label::Pd.as_u8(), 3);
+    }
+}

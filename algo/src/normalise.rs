@@ -1,0 +1,238 @@
+//! Per-channel z-scoring with statistics from a calibration period (thesis: 5 s).
+
+use crate::AlgoError;
+
+/// Welford's running mean and variance; numerically stable for long calibrations.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Welford {
+    n: u64,
+    mean: f64,
+    m2: f64,
+}
+
+impl Welford {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn push(&mut self, x: f64) {
+        self.n += 1;
+        let delta = x - self.mean;
+        self.mean += delta / self.n as f64;
+        self.m2 += delta * (x - self.mean);
+    }
+
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+
+    /// Mean of the values pushed so far (0 when none).
+    pub fn mean(&self) -> f64 {
+        self.mean
+    }
+
+    /// Population variance M2/n; 0 with fewer than two values.
+    pub fn variance(&self) -> f64 {
+        if self.n < 2 {
+            0.0
+        } else {
+            self.m2 / self.n as f64
+        }
+    }
+
+    pub fn std_dev(&self) -> f64 {
+        self.variance().sqrt()
+    }
+}
+
+/// Maximum number of channels a [`Normaliser`] accepts.
+pub const MAX_CHANNELS: usize = 16;
+
+/// Z-scores multi-channel samples once a calibration period has been observed.
+#[derive(Debug, Clone)]
+pub struct Normaliser {
+    calibration_samples: u64,
+    stats: Vec<Welford>,
+    // Frozen at the end of calibration so scaling cannot drift afterwards.
+    mean: Vec<f64>,
+    inv_std: Vec<f64>,
+    std: Vec<f64>,
+    calibrated: bool,
+    rejected: u64,
+}
+
+impl Normaliser {
+    /// `channels` in 1..=16, `calibration_samples` >= 1.
+    pub fn new(channels: usize, calibration_samples: u64) -> Result<Self, AlgoError> {
+        if channels == 0 || channels > MAX_CHANNELS {
+            return Err(AlgoError::invalid(
+                "channels",
+                format!("{channels} is outside 1..={MAX_CHANNELS}"),
+            ));
+        }
+        if calibration_samples == 0 {
+            return Err(AlgoError::invalid(
+                "calibration_samples",
+                "must be at least 1",
+            ));
+        }
+        Ok(Self {
+            calibration_samples,
+            stats: vec![Welford::new(); channels],
+            mean: vec![0.0; channels],
+            inv_std: vec![1.0; channels],
+            std: vec![1.0; channels],
+            calibrated: false,
+            rejected: 0,
+        })
+    }
+
+    pub fn channels(&self) -> usize {
+        self.stats.len()
+    }
+
+    /// Feeds one multi-channel sample (`x.len() == channels`). During calibration the
+    /// per-channel statistics are updated and `false` is returned: as in the thesis,
+    /// calibration samples (including the one that completes calibration) are not
+    /// emitted. Afterwards `out[c] = (x[c] - mean[c]) / std[c]` (std 0 replaced by 1)
+    /// and `true` is returned.
+    ///
+    /// A sample whose `x` length differs from `channels`, or whose `out` is shorter,
+    /// is ignored (returns `false`) and counted in [`Normaliser::rejected`].
+    pub fn push(&mut self, x: &[f32], out: &mut [f32]) -> bool {
+        let ch = self.stats.len();
+        if x.len() != ch || (self.calibrated && out.len() < ch) {
+            self.rejected += 1;
+            return false;
+        }
+        if !self.calibrated {
+            for (s, &v) in self.stats.iter_mut().zip(x) {
+                s.push(f64::from(v));
+            }
+            if self.stats[0].count() >= self.calibration_samples {
+                self.finish_calibration();
+            }
+            return false;
+        }
+        for c in 0..ch {
+            out[c] = ((f64::from(x[c]) - self.mean[c]) * self.inv_std[c]) as f32;
+        }
+        true
+    }
+
+    fn finish_calibration(&mut self) {
+        for (c, s) in self.stats.iter().enumerate() {
+            let sd = s.std_dev();
+            // A flat (or non-finite) channel would otherwise divide by zero.
+            let sd = if sd > 0.0 && sd.is_finite() { sd } else { 1.0 };
+            self.mean[c] = s.mean();
+            self.std[c] = sd;
+            self.inv_std[c] = 1.0 / sd;
+        }
+        self.calibrated = true;
+    }
+
+    pub fn is_calibrated(&self) -> bool {
+        self.calibrated
+    }
+
+    /// The channel's mean: running during calibration, frozen afterwards. NaN for a
+    /// channel index out of range.
+    pub fn mean(&self, channel: usize) -> f64 {
+        match self.stats.get(channel) {
+            None => f64::NAN,
+            Some(s) if !self.calibrated => s.mean(),
+            Some(_) => self.mean[channel],
+        }
+    }
+
+    /// The standard deviation used for scaling once calibrated (0 replaced by 1); the
+    /// running value during calibration. NaN for a channel index out of range.
+    pub fn std_dev(&self, channel: usize) -> f64 {
+        match self.stats.get(channel) {
+            None => f64::NAN,
+            Some(s) if !self.calibrated => s.std_dev(),
+            Some(_) => self.std[channel],
+        }
+    }
+
+    /// Samples ignored because of a channel-count mismatch.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn welford_matches_two_pass_population_variance() {
+        let xs = [2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0];
+        let mut w = Welford::new();
+        for &x in &xs {
+            w.push(x);
+        }
+        assert_eq!(w.count(), 8);
+        assert!((w.mean() - 5.0).abs() < 1e-12);
+        assert!((w.variance() - 4.0).abs() < 1e-12);
+        assert!((w.std_dev() - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn welford_variance_is_zero_below_two_samples() {
+        let mut w = Welford::new();
+        assert_eq!(w.variance(), 0.0);
+        w.push(3.0);
+        assert_eq!(w.variance(), 0.0);
+        assert_eq!(w.mean(), 3.0);
+    }
+
+    #[test]
+    fn welford_is_stable_with_a_large_offset() {
+        let mut w = Welford::new();
+        for i in 0..1000 {
+            w.push(1e9 + f64::from(i % 2));
+        }
+        assert!((w.variance() - 0.25).abs() < 1e-6);
+    }
+
+    #[test]
+    fn rejects_bad_parameters() {
+        assert!(Normaliser::new(0, 10).is_err());
+        assert!(Normaliser::new(17, 10).is_err());
+        assert!(Normaliser::new(2, 0).is_err());
+        assert!(Normaliser::new(16, 1).is_ok());
+    }
+
+    #[test]
+    fn calibration_samples_are_not_emitted_then_z_scores() {
+        let mut n = Normaliser::new(2, 4).unwrap();
+        let mut out = [0.0f32; 2];
+        // ch0: 1,3,1,3 -> mean 2, std 1; ch1 constant -> std replaced by 1.
+        for v in [1.0, 3.0, 1.0, 3.0] {
+            assert!(!n.push(&[v, 7.0], &mut out));
+        }
+        assert!(n.is_calibrated());
+        assert_eq!(n.mean(0), 2.0);
+        assert_eq!(n.std_dev(0), 1.0);
+        assert_eq!(n.std_dev(1), 1.0);
+        assert!(n.push(&[5.0, 8.0], &mut out));
+        assert_eq!(out, [3.0, 1.0]);
+    }
+
+    #[test]
+    fn mismatched_lengths_are_ignored_and_counted() {
+        let mut n = Normaliser::new(2, 1).unwrap();
+        let mut out = [0.0f32; 2];
+        assert!(!n.push(&[1.0], &mut out));
+        assert!(!n.is_calibrated());
+        assert_eq!(n.rejected(), 1);
+        assert!(!n.push(&[1.0, 2.0], &mut out));
+        assert!(n.is_calibrated());
+        let mut short = [0.0f32; 1];
+        assert!(!n.push(&[1.0, 2.0], &mut short));
+        assert_eq!(n.rejected(), 2);
+        assert!(n.mean(5).is_nan());
+    }
+}

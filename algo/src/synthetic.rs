@@ -1,0 +1,633 @@
+//! A deterministic synthetic two-channel pyloric recording with exact ground truth, for
+//! testing the pipeline without a preparation.
+//!
+//! Model, per cycle (a cycle starts at the first spike of an LP burst):
+//! - Period `T` = mean + a slow AR(1) deviation (CV `period_cv`, time constant
+//!   `period_correlation_cycles`) + `current_gain_s_per_na · (−mean current injected over
+//!   the previous cycle)`, clamped to [0.4, 3] s: hyperpolarising current into PD
+//!   lengthens the next cycle.
+//! - PD onset at `a·T + b` after LP onset, PY onset `c·T + d` before PD onset (each with
+//!   ±3 ms jitter), so LP-PD and PY-PD are linear in `T` (the dynamical invariants).
+//! - Bursts: LP `0.12 + 0.05 T` s, PY `0.2 T` s, PD `0.12 + 0.06 T` s, each capped so
+//!   that LP ends well before PY starts, PY ends before PD starts and PD ends before the
+//!   next LP. Spikes at 35 / 45 / 30 Hz (LP / PY / PD) with ±20 % interval jitter.
+//! - Extracellular channel: per-neuron biphasic spikes (~1.5 ms; LP largest, then PD,
+//!   then PY) plus Gaussian noise `noise_v`.
+//! - PD intracellular channel (volts at about ×10 gain): rest −0.6 V, a depolarised
+//!   slow-wave plateau with raised-cosine edges rising over 25 ms up to the first PD
+//!   spike and falling over 50 ms after the burst, 1 V spikes (~2 ms) on top during
+//!   the burst, and noise `noise_v / 2`. The injected current only acts on the period,
+//!   not on the membrane trace.
+//!
+//! Truth: a [`TruthRecord::Spike`] is reported in the call that produces the spike's
+//! peak sample (`sample` is that peak); a [`TruthRecord::Burst`] is reported at its
+//! last spike's peak, with `onset_sample` / `offset_sample` the first / last spike
+//! peaks.
+
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+
+use crate::{AlgoError, Label};
+
+/// Shortest and longest period the model produces, in seconds.
+pub const MIN_PERIOD_S: f64 = 0.4;
+pub const MAX_PERIOD_S: f64 = 3.0;
+/// Bound of the uniform jitter on PD and PY onsets.
+const ONSET_JITTER_S: f64 = 0.003;
+const INTRA_REST_V: f64 = -0.6;
+/// Plateau height: low enough that, once z-scored, the slow wave alone stays below the
+/// thesis's 2 z PD threshold and only the first spike on top of it crosses.
+const SLOW_WAVE_V: f64 = 0.2;
+const SLOW_WAVE_RISE_S: f64 = 0.025;
+const SLOW_WAVE_FALL_S: f64 = 0.05;
+const INTRA_SPIKE_V: f64 = 1.0;
+const INTRA_SPIKE_SIGMA_S: f64 = 0.000_35;
+/// Delay of the first LP onset after sample 0.
+const FIRST_ONSET_S: f64 = 0.05;
+
+/// Parameters of [`PyloricGenerator`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SyntheticParams {
+    pub sample_rate_hz: f64,
+    pub seed: u64,
+    pub mean_period_s: f64,
+    /// Coefficient of variation of the period.
+    pub period_cv: f64,
+    /// AR(1) time constant of the period process, in cycles (0: independent cycles).
+    pub period_correlation_cycles: f64,
+    /// `a` in LP-PD = a·T + b.
+    pub lp_pd_slope: f64,
+    pub lp_pd_offset_s: f64,
+    /// `c` in PY-PD = c·T + d.
+    pub py_pd_slope: f64,
+    pub py_pd_offset_s: f64,
+    /// Extracellular noise σ (volts); the intracellular noise is half of it.
+    pub noise_v: f32,
+    pub lp_spike_v: f32,
+    pub py_spike_v: f32,
+    pub pd_spike_v: f32,
+    /// Period lengthening per nA of hyperpolarising mean current (s/nA).
+    pub current_gain_s_per_na: f64,
+}
+
+impl Default for SyntheticParams {
+    fn default() -> Self {
+        Self {
+            sample_rate_hz: 10_000.0,
+            seed: 1,
+            mean_period_s: 1.0,
+            period_cv: 0.03,
+            period_correlation_cycles: 5.0,
+            lp_pd_slope: 0.55,
+            lp_pd_offset_s: 0.05,
+            py_pd_slope: 0.25,
+            py_pd_offset_s: 0.02,
+            noise_v: 0.02,
+            lp_spike_v: 1.0,
+            py_spike_v: 0.08,
+            pd_spike_v: 0.15,
+            current_gain_s_per_na: 0.05,
+        }
+    }
+}
+
+impl SyntheticParams {
+    /// Checks ranges and that LP < PY < PD < next LP, with room for each burst, for
+    /// every period in [0.4, 3] s (the onsets are linear in T, so the ends suffice).
+    pub fn validate(&self) -> Result<(), AlgoError> {
+        let finite_in = |name: &'static str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && v >= lo && v <= hi {
+                Ok(())
+            } else {
+                Err(AlgoError::invalid(name, format!("{v} is outside [{lo}, {hi}]")))
+            }
+        };
+        finite_in("sample_rate_hz", self.sample_rate_hz, 1_000.0, 1_000_000.0)?;
+        finite_in("mean_period_s", self.mean_period_s, MIN_PERIOD_S, MAX_PERIOD_S)?;
+        finite_in("period_cv", self.period_cv, 0.0, 0.5)?;
+        finite_in("period_correlation_cycles", self.period_correlation_cycles, 0.0, 1e6)?;
+        finite_in("lp_pd_slope", self.lp_pd_slope, 0.0, 1.0)?;
+        finite_in("lp_pd_offset_s", self.lp_pd_offset_s, -1.0, 1.0)?;
+        finite_in("py_pd_slope", self.py_pd_slope, 0.0, 1.0)?;
+        finite_in("py_pd_offset_s", self.py_pd_offset_s, -1.0, 1.0)?;
+        finite_in("noise_v", f64::from(self.noise_v), 0.0, 1e3)?;
+        finite_in("lp_spike_v", f64::from(self.lp_spike_v), 0.0, 1e3)?;
+        finite_in("py_spike_v", f64::from(self.py_spike_v), 0.0, 1e3)?;
+        finite_in("pd_spike_v", f64::from(self.pd_spike_v), 0.0, 1e3)?;
+        finite_in("current_gain_s_per_na", self.current_gain_s_per_na, -1e3, 1e3)?;
+        for t in [MIN_PERIOD_S, MAX_PERIOD_S] {
+            let lp_pd = self.lp_pd_slope * t + self.lp_pd_offset_s;
+            let py_pd = self.py_pd_slope * t + self.py_pd_offset_s;
+            if py_pd < 0.03 {
+                return Err(AlgoError::invalid(
+                    "py_pd_slope/py_pd_offset_s",
+                    format!("PY-PD {py_pd:.3} s at T = {t} s leaves no room for PY (< 30 ms)"),
+                ));
+            }
+            if lp_pd - py_pd < 0.05 {
+                return Err(AlgoError::invalid(
+                    "lp_pd_slope/lp_pd_offset_s",
+                    format!("LP-PY {:.3} s at T = {t} s leaves no room for LP (< 50 ms)", lp_pd - py_pd),
+                ));
+            }
+            if t - lp_pd < 0.05 {
+                return Err(AlgoError::invalid(
+                    "lp_pd_slope/lp_pd_offset_s",
+                    format!("PD-LP {:.3} s at T = {t} s leaves no room for PD (< 50 ms)", t - lp_pd),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Ground truth emitted by [`PyloricGenerator::next_sample`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TruthRecord {
+    /// A spike; `sample` is its peak.
+    Spike { neuron: Label, sample: u64 },
+    /// A burst, reported at its end; onset / offset are the first / last spike peaks.
+    Burst {
+        neuron: Label,
+        onset_sample: u64,
+        offset_sample: u64,
+    },
+}
+
+/// Extracellular spike: a Gaussian peak at t = 0 followed by a wider, delayed trough.
+#[derive(Debug, Clone, Copy)]
+struct Shape {
+    amp: f64,
+    sigma: f64,
+    trough_ratio: f64,
+    trough_delay: f64,
+    trough_sigma: f64,
+    /// Support in samples before / after the peak.
+    pre: i64,
+    post: i64,
+}
+
+impl Shape {
+    fn new(rate: f64, amp: f32, sigma: f64, ratio: f64, delay: f64, tsigma: f64) -> Self {
+        Self {
+            amp: f64::from(amp),
+            sigma,
+            trough_ratio: ratio,
+            trough_delay: delay,
+            trough_sigma: tsigma,
+            pre: (4.0 * sigma * rate).ceil() as i64,
+            post: ((delay + 4.0 * tsigma) * rate).ceil() as i64,
+        }
+    }
+
+    fn at(&self, t: f64) -> f64 {
+        let g = |x: f64, s: f64| (-0.5 * (x / s) * (x / s)).exp();
+        self.amp * (g(t, self.sigma) - self.trough_ratio * g(t - self.trough_delay, self.trough_sigma))
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Neuron {
+    label: Label,
+    rate_hz: f64,
+    shape: Shape,
+    last_peak: Option<u64>,
+    next_peak: Option<u64>,
+    burst_onset: u64,
+    burst_end: u64,
+}
+
+/// Samples of the PD slow wave's corners: rise start, plateau start/end, fall end.
+#[derive(Debug, Clone, Copy, Default)]
+struct SlowWave {
+    start: u64,
+    top: u64,
+    plateau_end: u64,
+    end: u64,
+}
+
+impl SlowWave {
+    fn at(&self, i: u64) -> f64 {
+        let edge = |num: u64, den: u64| {
+            let x = num as f64 / den.max(1) as f64;
+            0.5 - 0.5 * (std::f64::consts::PI * x).cos()
+        };
+        if i < self.start || i >= self.end {
+            0.0
+        } else if i < self.top {
+            SLOW_WAVE_V * edge(i - self.start, self.top - self.start)
+        } else if i <= self.plateau_end {
+            SLOW_WAVE_V
+        } else {
+            SLOW_WAVE_V * edge(self.end - i, self.end - self.plateau_end)
+        }
+    }
+}
+
+const LP: usize = 0;
+const PY: usize = 1;
+const PD: usize = 2;
+
+#[derive(Debug, Clone)]
+pub struct PyloricGenerator {
+    p: SyntheticParams,
+    rate: f64,
+    rng: SmallRng,
+    spare_gauss: Option<f64>,
+    i: u64,
+    ar: f64,
+    rho: f64,
+    innovation_sd: f64,
+    first_cycle: bool,
+    next_cycle_start: u64,
+    period_s: f64,
+    injected_sum: f64,
+    injected_n: u64,
+    neurons: [Neuron; 3],
+    intra_spike_support: i64,
+    slow_waves: [SlowWave; 2],
+}
+
+impl PyloricGenerator {
+    pub fn new(params: SyntheticParams) -> Result<Self, AlgoError> {
+        params.validate()?;
+        let rate = params.sample_rate_hz;
+        let tau = params.period_correlation_cycles;
+        let rho = if tau > 0.0 { (-1.0 / tau).exp() } else { 0.0 };
+        let sd = params.period_cv * params.mean_period_s;
+        let first = (FIRST_ONSET_S * rate).round() as u64;
+        let neuron = |label, rate_hz, shape| Neuron {
+            label,
+            rate_hz,
+            shape,
+            last_peak: None,
+            next_peak: None,
+            burst_onset: 0,
+            burst_end: 0,
+        };
+        let mut neurons = [
+            neuron(Label::Lp, 35.0, Shape::new(rate, params.lp_spike_v, 0.000_25, 0.45, 0.000_7, 0.000_4)),
+            neuron(Label::Py, 45.0, Shape::new(rate, params.py_spike_v, 0.000_2, 0.6, 0.000_5, 0.000_3)),
+            neuron(Label::Pd, 30.0, Shape::new(rate, params.pd_spike_v, 0.000_3, 0.3, 0.000_9, 0.000_6)),
+        ];
+        neurons[LP].next_peak = Some(first);
+        neurons[LP].burst_onset = first;
+        neurons[LP].burst_end = u64::MAX;
+        let mut g = Self {
+            p: params,
+            rate,
+            rng: SmallRng::seed_from_u64(params.seed),
+            spare_gauss: None,
+            i: 0,
+            ar: 0.0,
+            rho,
+            innovation_sd: sd * (1.0 - rho * rho).sqrt(),
+            first_cycle: true,
+            next_cycle_start: first,
+            period_s: params.mean_period_s,
+            injected_sum: 0.0,
+            injected_n: 0,
+            neurons,
+            intra_spike_support: (4.0 * INTRA_SPIKE_SIGMA_S * rate).ceil() as i64,
+            slow_waves: [SlowWave::default(); 2],
+        };
+        // Start the period process in its stationary distribution.
+        g.ar = sd * g.gauss();
+        Ok(g)
+    }
+
+    fn gauss(&mut self) -> f64 {
+        if let Some(z) = self.spare_gauss.take() {
+            return z;
+        }
+        // Box–Muller; 1 − U keeps the logarithm's argument in (0, 1].
+        let u1 = 1.0 - self.rng.random::<f64>();
+        let u2 = self.rng.random::<f64>();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+        self.spare_gauss = Some(r * s);
+        r * c
+    }
+
+    fn samples(&self, seconds: f64) -> u64 {
+        (seconds.max(0.0) * self.rate).round() as u64
+    }
+
+    fn plan_cycle(&mut self, s0: u64) {
+        let p = self.p;
+        let mean_current = if self.injected_n > 0 {
+            self.injected_sum / self.injected_n as f64
+        } else {
+            0.0
+        };
+        self.injected_sum = 0.0;
+        self.injected_n = 0;
+        if !self.first_cycle {
+            self.ar = self.rho * self.ar + self.innovation_sd * self.gauss();
+        }
+        self.first_cycle = false;
+        let t = (p.mean_period_s + self.ar - p.current_gain_s_per_na * mean_current)
+            .clamp(MIN_PERIOD_S, MAX_PERIOD_S);
+        self.period_s = t;
+        let jitter_pd = self.rng.random_range(-ONSET_JITTER_S..=ONSET_JITTER_S);
+        let jitter_py = self.rng.random_range(-ONSET_JITTER_S..=ONSET_JITTER_S);
+        let lp_pd = p.lp_pd_slope * t + p.lp_pd_offset_s;
+        let py_pd = p.py_pd_slope * t + p.py_pd_offset_s;
+        let pd_on_s = lp_pd + jitter_pd;
+        let py_on_s = pd_on_s - (py_pd + jitter_py);
+        let lp_dur = (0.12 + 0.05 * t).min(0.7 * py_on_s);
+        let py_dur = (0.2 * t).min(0.85 * py_pd);
+        let pd_dur = (0.12 + 0.06 * t).min(0.7 * (t - lp_pd));
+
+        let pd_on = s0 + self.samples(pd_on_s);
+        let py_on = s0 + self.samples(py_on_s);
+        self.next_cycle_start = s0 + self.samples(t).max(1);
+        let lp_end = s0 + self.samples(lp_dur);
+        let py_end = py_on + self.samples(py_dur);
+        let pd_end = pd_on + self.samples(pd_dur);
+        let lp = &mut self.neurons[LP];
+        lp.burst_onset = s0;
+        lp.burst_end = lp_end;
+        for (n, on, end) in [(PY, py_on, py_end), (PD, pd_on, pd_end)] {
+            let nr = &mut self.neurons[n];
+            nr.next_peak = Some(on);
+            nr.burst_onset = on;
+            nr.burst_end = end;
+        }
+        self.slow_waves[0] = self.slow_waves[1];
+        self.slow_waves[1] = SlowWave {
+            start: pd_on.saturating_sub(self.samples(SLOW_WAVE_RISE_S)),
+            top: pd_on,
+            plateau_end: pd_end,
+            end: pd_end + self.samples(SLOW_WAVE_FALL_S),
+        };
+    }
+
+    /// Produces the next sample (index = [`Self::sample_index`]) given the current (nA)
+    /// injected into PD at this tick: `out[0]` extracellular volts, `out[1]` PD
+    /// intracellular volts. Calls `truth` for each record completed at this sample (see
+    /// the module docs). Non-finite currents count as 0.
+    pub fn next_sample(&mut self, injected_na: f32, out: &mut [f32; 2], truth: &mut dyn FnMut(TruthRecord)) {
+        let i = self.i;
+        if i == self.next_cycle_start {
+            self.plan_cycle(i);
+        }
+        if injected_na.is_finite() {
+            self.injected_sum += f64::from(injected_na);
+        }
+        self.injected_n += 1;
+
+        let noise = f64::from(self.p.noise_v);
+        let mut ext = noise * self.gauss();
+        let mut intra = INTRA_REST_V + 0.5 * noise * self.gauss();
+        intra += self.slow_waves[0].at(i) + self.slow_waves[1].at(i);
+        for (k, n) in self.neurons.iter().enumerate() {
+            for peak in [n.last_peak, n.next_peak].into_iter().flatten() {
+                let off = i as i64 - peak as i64;
+                if off >= -n.shape.pre && off <= n.shape.post {
+                    ext += n.shape.at(off as f64 / self.rate);
+                }
+                if k == PD && off.abs() <= self.intra_spike_support {
+                    let x = off as f64 / self.rate / INTRA_SPIKE_SIGMA_S;
+                    intra += INTRA_SPIKE_V * (-0.5 * x * x).exp();
+                }
+            }
+        }
+
+        for k in 0..3 {
+            if self.neurons[k].next_peak != Some(i) {
+                continue;
+            }
+            let jitter = self.rng.random_range(0.8..=1.2);
+            let n = &mut self.neurons[k];
+            truth(TruthRecord::Spike { neuron: n.label, sample: i });
+            n.last_peak = Some(i);
+            let interval = ((jitter / n.rate_hz) * self.rate).round().max(1.0) as u64;
+            let candidate = i + interval;
+            if candidate <= n.burst_end {
+                n.next_peak = Some(candidate);
+                continue;
+            }
+            truth(TruthRecord::Burst {
+                neuron: n.label,
+                onset_sample: n.burst_onset,
+                offset_sample: i,
+            });
+            if k == LP {
+                // The next cycle's first LP spike is already fixed; its end is planned
+                // when that cycle starts.
+                n.next_peak = Some(self.next_cycle_start);
+                n.burst_onset = self.next_cycle_start;
+                n.burst_end = u64::MAX;
+            } else {
+                n.next_peak = None;
+            }
+        }
+
+        out[0] = ext as f32;
+        out[1] = intra as f32;
+        self.i += 1;
+    }
+
+    /// Index of the next sample to be produced (= samples produced so far).
+    pub fn sample_index(&self) -> u64 {
+        self.i
+    }
+
+    /// Period of the cycle in progress, in seconds.
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+
+    pub fn params(&self) -> SyntheticParams {
+        self.p
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::intervals::linear_fit;
+    use crate::normalise::Normaliser;
+
+    pub(crate) fn generate(
+        params: SyntheticParams,
+        n: u64,
+        current: impl Fn(u64) -> f32,
+    ) -> (Vec<[f32; 2]>, Vec<TruthRecord>) {
+        let mut g = PyloricGenerator::new(params).unwrap();
+        let mut samples = Vec::with_capacity(n as usize);
+        let mut truth = Vec::new();
+        let mut out = [0.0f32; 2];
+        for i in 0..n {
+            assert_eq!(g.sample_index(), i);
+            g.next_sample(current(i), &mut out, &mut |r| truth.push(r));
+            samples.push(out);
+        }
+        (samples, truth)
+    }
+
+    pub(crate) fn bursts(truth: &[TruthRecord]) -> Vec<(Label, u64, u64)> {
+        truth
+            .iter()
+            .filter_map(|r| match *r {
+                TruthRecord::Burst {
+                    neuron,
+                    onset_sample,
+                    offset_sample,
+                } => Some((neuron, onset_sample, offset_sample)),
+                TruthRecord::Spike { .. } => None,
+            })
+            .collect()
+    }
+
+    fn z_score(samples: &[[f32; 2]], calibration: u64) -> Vec<Option<[f32; 2]>> {
+        let mut n = Normaliser::new(2, calibration).unwrap();
+        let mut z = [0.0f32; 2];
+        samples.iter().map(|s| n.push(s, &mut z).then_some(z)).collect()
+    }
+
+    #[test]
+    fn validate_rejects_bad_parameters() {
+        assert!(SyntheticParams::default().validate().is_ok());
+        let d = SyntheticParams::default();
+        let bad = [
+            SyntheticParams { sample_rate_hz: 0.0, ..d },
+            SyntheticParams { mean_period_s: 5.0, ..d },
+            SyntheticParams { period_cv: f64::NAN, ..d },
+            SyntheticParams { noise_v: -1.0, ..d },
+            // PD onset after the shortest period ends.
+            SyntheticParams { lp_pd_slope: 0.95, ..d },
+            // PY onset before LP onset.
+            SyntheticParams { py_pd_slope: 0.6, ..d },
+        ];
+        for b in bad {
+            assert!(PyloricGenerator::new(b).is_err(), "{b:?}");
+        }
+    }
+
+    #[test]
+    fn deterministic_per_seed() {
+        let p = SyntheticParams::default();
+        let (a, ta) = generate(p, 20_000, |_| 0.0);
+        let (b, tb) = generate(p, 20_000, |_| 0.0);
+        assert_eq!(a, b);
+        assert_eq!(ta, tb);
+        let (c, _) = generate(SyntheticParams { seed: 2, ..p }, 20_000, |_| 0.0);
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn bursts_follow_the_triphasic_order_and_invariants() {
+        let p = SyntheticParams::default();
+        let (_, truth) = generate(p, 600_000, |_| 0.0);
+        let b = bursts(&truth);
+        assert!(b.len() >= 3 * 55, "{} bursts", b.len());
+        let order = [Label::Lp, Label::Py, Label::Pd];
+        for (k, w) in b.windows(2).enumerate() {
+            assert_eq!(w[0].0, order[k % 3]);
+            // Each burst is over before the next one starts.
+            assert!(w[0].2 < w[1].1, "{:?} overlaps {:?}", w[0], w[1]);
+            if w[0].0 == Label::Lp {
+                assert!(w[1].1 - w[0].2 >= 300, "LP ends only {} samples before PY", w[1].1 - w[0].2);
+            }
+        }
+        // Spikes are inside their bursts and each burst starts with a spike.
+        for r in &truth {
+            if let TruthRecord::Spike { neuron, sample } = *r {
+                assert!(b.iter().any(|&(l, on, off)| l == neuron && on <= sample && sample <= off));
+            }
+        }
+        let (mut period, mut lp_pd, mut py_pd) = (vec![], vec![], vec![]);
+        for c in b.chunks(3).collect::<Vec<_>>().windows(2) {
+            let (cur, next) = (c[0], c[1]);
+            if cur.len() < 3 || next.is_empty() {
+                continue;
+            }
+            period.push((next[0].1 - cur[0].1) as f64 / 1e4);
+            lp_pd.push((cur[2].1 - cur[0].1) as f64 / 1e4);
+            py_pd.push((cur[2].1 - cur[1].1) as f64 / 1e4);
+        }
+        let mean = period.iter().sum::<f64>() / period.len() as f64;
+        assert!((mean - 1.0).abs() < 0.05, "mean period {mean}");
+        let f = linear_fit(&period, &lp_pd).unwrap();
+        assert!((f.slope - 0.55).abs() < 0.08, "{f:?}");
+        assert!(f.r_squared > 0.8, "{f:?}");
+        let f = linear_fit(&period, &py_pd).unwrap();
+        assert!((f.slope - 0.25).abs() < 0.08, "{f:?}");
+    }
+
+    #[test]
+    fn extracellular_spike_sizes_after_z_scoring() {
+        let (s, truth) = generate(SyntheticParams::default(), 100_000, |_| 0.0);
+        let z = z_score(&s, 50_000);
+        let (mut lp_min, mut py_max, mut pd_max) = (f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY);
+        let mut counts = [0usize; 4];
+        for r in &truth {
+            if let TruthRecord::Spike { neuron, sample } = *r {
+                let Some(v) = z[sample as usize] else { continue };
+                let v = v[0];
+                counts[neuron as usize] += 1;
+                match neuron {
+                    Label::Lp => lp_min = lp_min.min(v),
+                    Label::Py => py_max = py_max.max(v),
+                    Label::Pd => pd_max = pd_max.max(v),
+                    Label::Noise => {}
+                }
+            }
+        }
+        println!("LP min {lp_min:.2} z, PY max {py_max:.2} z, PD max {pd_max:.2} z, counts {counts:?}");
+        assert!(counts[1] > 20 && counts[2] > 20 && counts[3] > 20);
+        assert!(lp_min > 5.0, "LP spike peak {lp_min} z");
+        assert!(py_max < 4.0, "PY spike peak {py_max} z");
+        assert!(pd_max < 4.0, "PD spike peak {pd_max} z");
+        // The spike peaks are the waveform maxima at this resolution.
+        let lp_peak = truth.iter().find_map(|r| match *r {
+            TruthRecord::Spike { neuron: Label::Lp, sample } if sample > 60_000 => Some(sample as usize),
+            _ => None,
+        });
+        let k = lp_peak.unwrap();
+        assert!(s[k][0] > s[k - 1][0] && s[k][0] > s[k + 1][0]);
+    }
+
+    #[test]
+    fn intracellular_crosses_two_z_only_at_pd_bursts() {
+        let (s, truth) = generate(SyntheticParams::default(), 100_000, |_| 0.0);
+        let z = z_score(&s, 50_000);
+        let b: Vec<(u64, u64)> = bursts(&truth)
+            .into_iter()
+            .filter(|&(l, on, _)| l == Label::Pd && on > 50_100)
+            .map(|(_, on, off)| (on, off))
+            .collect();
+        assert!(b.len() >= 4);
+        let intra = |i: u64| z[i as usize].map_or(f32::NAN, |v| v[1]);
+        for w in b.windows(2) {
+            let (on, off) = w[0];
+            let next_on = w[1].0;
+            // The first crossing is within 1 ms before the first spike's peak.
+            let first = (on - 30..=on).find(|&i| intra(i) > 2.0);
+            let first = first.unwrap_or_else(|| panic!("no 2 z crossing at PD onset {on}"));
+            assert!(on - first <= 10, "crossing {} samples early", on - first);
+            // From the end of the last spike until the next burst's first spike rises.
+            let max_between = (off + 15..next_on - 10).map(intra).fold(f32::NEG_INFINITY, f32::max);
+            assert!(max_between < 2.0, "intracellular {max_between} z between bursts {off}..{next_on}");
+        }
+    }
+
+    #[test]
+    fn hyperpolarising_current_lengthens_the_period() {
+        let p = SyntheticParams::default();
+        let mean_period = |current: f32| {
+            let (_, truth) = generate(p, 300_000, |_| current);
+            let lp: Vec<u64> = bursts(&truth)
+                .into_iter()
+                .filter(|b| b.0 == Label::Lp)
+                .map(|b| b.1)
+                .collect();
+            (lp[lp.len() - 1] - lp[1]) as f64 / (lp.len() - 2) as f64 / 1e4
+        };
+        let (free, held) = (mean_period(0.0), mean_period(-2.0));
+        println!("mean period {free:.3} s free, {held:.3} s at -2 nA");
+        assert!(held > free + 0.05, "{held} vs {free}");
+    }
+}

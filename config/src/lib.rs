@@ -1,0 +1,296 @@
+//! Hybrot configuration: one TOML file describes every stage of the pipeline
+//! (acquire → window → classify → fsm → control → inject, plus record).
+//!
+//! Loading is done in two steps, in the style of ripgrep's config handling:
+//!
+//! 1. [`raw`]: serde structs that mirror the file exactly. Every field is
+//!    optional (absent = default), unknown keys are rejected, and every value
+//!    that still needs checking keeps its byte span in the text.
+//! 2. `resolve`: turns the raw tree into the typed [`Settings`] that the
+//!    daemons use, checking ranges and cross-field rules. Because each value
+//!    kept its span, every error can name `file:line:column`, the dotted key,
+//!    what was expected and what was found.
+//!
+//! Every daemon loads the same file, so one file fully determines a run; the
+//! verbatim text is kept in [`Settings::text`] so the recorder can store it
+//! next to the data it describes.
+//!
+//! `config/sim.toml` (closed-loop simulation) is the commented reference for
+//! every key; `config/loopback.toml` is the square-wave delay test.
+
+use std::path::Path;
+
+pub mod raw;
+mod resolve;
+mod span;
+
+/// A configuration problem, located in the file it came from.
+///
+/// `line` and `column` are 1-based (column counts characters). An I/O error
+/// while reading the file has no position: line 0, column 0.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{file}:{line}:{column}: {message}")]
+pub struct ConfigError {
+    pub file: String,
+    pub line: usize,
+    pub column: usize,
+    pub message: String,
+}
+
+/// Read and resolve a configuration file.
+pub fn load(path: &Path) -> Result<Settings, ConfigError> {
+    let file = path.display().to_string();
+    match std::fs::read_to_string(path) {
+        Ok(text) => parse(&text, &file),
+        Err(e) => Err(ConfigError {
+            file,
+            line: 0,
+            column: 0,
+            message: format!("cannot read configuration file: {e}"),
+        }),
+    }
+}
+
+/// Parse and resolve configuration text; `file` is only used in errors and
+/// stored in [`Settings::file`].
+pub fn parse(text: &str, file: &str) -> Result<Settings, ConfigError> {
+    let raw: raw::Config = toml::from_str(text).map_err(|e| span::from_toml(&e, text, file))?;
+    resolve::resolve(&raw, text, file)
+}
+
+/// The fully checked configuration of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settings {
+    /// Where the configuration came from (a path, or `<defaults>`).
+    pub file: String,
+    /// The verbatim text, recorded into the MCAP so a recording documents
+    /// exactly how it was made.
+    pub text: String,
+    pub pipeline: Pipeline,
+    pub acquire: Acquire,
+    pub window: WindowStage,
+    pub classify: Classify,
+    pub fsm: Fsm,
+    pub control: Control,
+    pub inject: Inject,
+    pub record: Record,
+}
+
+impl Default for Settings {
+    /// Every key at its default: the same as parsing an empty file.
+    fn default() -> Self {
+        match parse("", "<defaults>") {
+            Ok(settings) => settings,
+            // The defaults are covered by tests; failing here is a bug in
+            // this crate, not in anybody's file.
+            Err(e) => unreachable!("the built-in defaults are invalid: {e}"),
+        }
+    }
+}
+
+/// Settings shared by every stage.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pipeline {
+    /// Samples per second per channel.
+    pub sample_rate_hz: f64,
+    /// Names of the acquired channels, in card order (1 to 4).
+    pub channels: Vec<String>,
+    /// How often each stage publishes its health message.
+    pub health_period_ms: u64,
+}
+
+impl Pipeline {
+    /// Nanoseconds between two samples, rounded to the nearest nanosecond.
+    pub fn sample_period_ns(&self) -> u64 {
+        // `as` saturates, so even an absurdly slow rate cannot wrap around.
+        (1e9 / self.sample_rate_hz).round() as u64
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Acquire {
+    pub card: Card,
+    /// Largest block of samples the card reader hands over at once.
+    pub block_max_samples: usize,
+    /// Capacity, in samples, of the ring between the card reader and the
+    /// publisher.
+    pub ring_capacity: usize,
+    pub publisher_wait: PublisherWait,
+    /// How long the publisher busy-waits before it parks or polls again
+    /// (`spin_us` in the file).
+    pub spin_ns: u64,
+    pub realtime: Realtime,
+    /// CPU to pin the publisher thread to.
+    pub publisher_cpu: Option<usize>,
+}
+
+/// How the acquire publisher waits for new samples from the card reader.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PublisherWait {
+    Park,
+    Spin,
+}
+
+/// Real-time settings of the card reader thread. Each one is best effort: a
+/// daemon without the privilege warns and runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Realtime {
+    /// SCHED_FIFO priority 1..=99; `None` (0 or absent in the file) = normal
+    /// scheduling.
+    pub fifo_priority: Option<u8>,
+    pub cpu: Option<usize>,
+    /// mlockall() so that page faults cannot stall the loop.
+    pub lock_memory: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Card {
+    Synthetic(SyntheticCard),
+    Square(SquareCard),
+}
+
+/// Simulated pyloric CPG (LP, PY, PD) whose period responds to current
+/// injected into PD.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SyntheticCard {
+    pub seed: u64,
+    pub mean_period_s: f64,
+    pub period_cv: f64,
+    pub period_correlation_cycles: f64,
+    pub lp_pd_slope: f64,
+    pub lp_pd_offset_s: f64,
+    pub py_pd_slope: f64,
+    pub py_pd_offset_s: f64,
+    pub noise_v: f32,
+    pub lp_spike_v: f32,
+    pub py_spike_v: f32,
+    pub pd_spike_v: f32,
+    pub current_gain_s_per_na: f64,
+    /// Analog output that reaches PD.
+    pub injection_channel: usize,
+    pub publish_truth: bool,
+}
+
+/// Square-wave generator on input 0, with one analog output wired back to
+/// another input: the loopback delay test.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SquareCard {
+    pub frequency_hz: f64,
+    pub duty: f64,
+    pub low_v: f32,
+    pub high_v: f32,
+    pub output_channel: usize,
+    pub wired_input: usize,
+}
+
+/// How a stage waits for input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wait {
+    /// Sleep until woken by an iceoryx2 WaitSet event.
+    Event,
+    /// Busy-poll (lowest latency, burns a CPU).
+    Spin,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct WindowStage {
+    /// Normaliser calibration length (`calibration_s` in the file).
+    pub calibration_samples: u64,
+    pub window_samples: usize,
+    pub hop_samples: usize,
+    /// Channel that is cut into windows.
+    pub window_channel: usize,
+    pub wait: Wait,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Classify {
+    pub method: Method,
+    pub wait: Wait,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Method {
+    Threshold(ThresholdMethod),
+}
+
+/// The lab's two-electrode threshold classifier.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ThresholdMethod {
+    pub threshold_lp: f32,
+    pub lp_resistance_samples: u32,
+    pub threshold_pd: f32,
+    pub extracellular_channel: usize,
+    pub intracellular_channel: usize,
+}
+
+/// Sequence FSM (rectifier).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fsm {
+    pub num_checks_normal: u32,
+    pub num_checks_jump: u32,
+    pub wait: Wait,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Control {
+    pub policy: Policy,
+    pub heartbeat_ms: u64,
+    pub wait: Wait,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum NeuronName {
+    Lp,
+    Py,
+    Pd,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Policy {
+    /// Never inject (open loop).
+    None,
+    /// One pulse after each burst onset of a neuron.
+    BurstTriggered(BurstTriggered),
+    /// Copy an input channel to the output (loopback delay test).
+    Passthrough(Passthrough),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BurstTriggered {
+    pub neuron: NeuronName,
+    pub current_na: f32,
+    pub duration_ms: f64,
+    pub delay_ms: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Passthrough {
+    pub input_channel: usize,
+}
+
+/// The injector and its safety limits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Inject {
+    pub output_channel: usize,
+    /// Volts written = nA / this.
+    pub amplifier_na_per_volt: f32,
+    pub max_current_na: f32,
+    pub max_pulse_ms: f64,
+    pub max_duty: f64,
+    pub watchdog_ms: f64,
+    pub wait: Wait,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Record {
+    /// A recorder killed with -9 loses at most this much data.
+    pub chunk_duration_ms: u64,
+    pub compression: Compression,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compression {
+    Zstd,
+    None,
+}

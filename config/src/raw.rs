@@ -1,0 +1,270 @@
+//! The configuration file exactly as written.
+//!
+//! Every field is optional so that an empty file is a valid configuration,
+//! and every section rejects unknown keys so that a typo is an error rather
+//! than a silently ignored setting. Values are wrapped in [`Spanned`] so that
+//! the resolver can point at them; numbers use [`Num`] and [`Int`] so that a
+//! type error says "expected a number" instead of naming a Rust type.
+
+use std::fmt;
+
+use std::marker::PhantomData;
+
+use serde::de::value::MapAccessDeserializer;
+use serde::de::{self, Deserializer, MapAccess, Visitor};
+use serde::Deserialize;
+use serde_spanned::Spanned;
+
+/// An optional value that remembers where it was written.
+pub type Field<T> = Option<Spanned<T>>;
+
+/// A TOML integer or float.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Num(pub f64);
+
+impl<'de> Deserialize<'de> for Num {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = Num;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a number")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Num, E> {
+                Ok(Num(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Num, E> {
+                Ok(Num(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Num, E> {
+                Ok(Num(v as f64))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// A TOML integer. Held as i128 so that both signed values and the full u64
+/// range reach the resolver, which then gives one uniform range message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Int(pub i128);
+
+impl<'de> Deserialize<'de> for Int {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = Int;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("an integer")
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Int, E> {
+                Ok(Int(i128::from(v)))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Int, E> {
+                Ok(Int(i128::from(v)))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// Accepts only a TOML table. serde's derived structs also accept a
+/// sequence (fields by position), which would turn `[[acquire]]` into the
+/// baffling "invalid type: map, expected a string"; this says "expected a
+/// table" instead.
+struct Table<T>(T);
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Table<T> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V<T>(PhantomData<T>);
+        impl<'de, T: Deserialize<'de>> Visitor<'de> for V<T> {
+            type Value = Table<T>;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a table")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Table<T>, A::Error> {
+                T::deserialize(MapAccessDeserializer::new(map)).map(Table)
+            }
+        }
+        d.deserialize_map(V(PhantomData))
+    }
+}
+
+fn table<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<T, D::Error> {
+    Table::deserialize(d).map(|t| t.0)
+}
+
+fn spanned_table<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+    d: D,
+) -> Result<Field<T>, D::Error> {
+    let t = Spanned::<Table<T>>::deserialize(d)?;
+    Ok(Some(Spanned::new(t.span(), t.into_inner().0)))
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    #[serde(deserialize_with = "table")]
+    pub pipeline: Pipeline,
+    #[serde(deserialize_with = "table")]
+    pub acquire: Acquire,
+    #[serde(deserialize_with = "table")]
+    pub window: Window,
+    #[serde(deserialize_with = "table")]
+    pub classify: Classify,
+    #[serde(deserialize_with = "table")]
+    pub fsm: Fsm,
+    #[serde(deserialize_with = "table")]
+    pub control: Control,
+    #[serde(deserialize_with = "table")]
+    pub inject: Inject,
+    #[serde(deserialize_with = "table")]
+    pub record: Record,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Pipeline {
+    pub sample_rate_hz: Field<Num>,
+    pub channels: Field<Vec<Spanned<String>>>,
+    pub health_period_ms: Field<Int>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Acquire {
+    pub card: Field<String>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub synthetic: Field<Synthetic>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub square: Field<Square>,
+    pub block_max_samples: Field<Int>,
+    pub ring_capacity: Field<Int>,
+    pub publisher_wait: Field<String>,
+    pub spin_us: Field<Num>,
+    #[serde(deserialize_with = "table")]
+    pub realtime: Realtime,
+    pub publisher_cpu: Field<Int>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Realtime {
+    pub fifo_priority: Field<Int>,
+    pub cpu: Field<Int>,
+    pub lock_memory: Option<bool>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Synthetic {
+    pub seed: Field<Int>,
+    pub mean_period_s: Field<Num>,
+    pub period_cv: Field<Num>,
+    pub period_correlation_cycles: Field<Num>,
+    pub lp_pd_slope: Field<Num>,
+    pub lp_pd_offset_s: Field<Num>,
+    pub py_pd_slope: Field<Num>,
+    pub py_pd_offset_s: Field<Num>,
+    pub noise_v: Field<Num>,
+    pub lp_spike_v: Field<Num>,
+    pub py_spike_v: Field<Num>,
+    pub pd_spike_v: Field<Num>,
+    pub current_gain_s_per_na: Field<Num>,
+    pub injection_channel: Field<Int>,
+    pub publish_truth: Option<bool>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Square {
+    pub frequency_hz: Field<Num>,
+    pub duty: Field<Num>,
+    pub low_v: Field<Num>,
+    pub high_v: Field<Num>,
+    pub output_channel: Field<Int>,
+    pub wired_input: Field<Int>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Window {
+    pub calibration_s: Field<Num>,
+    pub window_samples: Field<Int>,
+    pub hop_samples: Field<Int>,
+    pub window_channel: Field<Int>,
+    pub wait: Field<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Classify {
+    pub method: Field<String>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub threshold: Field<Threshold>,
+    pub wait: Field<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Threshold {
+    pub threshold_lp: Field<Num>,
+    pub lp_resistance_samples: Field<Int>,
+    pub threshold_pd: Field<Num>,
+    pub extracellular_channel: Field<Int>,
+    pub intracellular_channel: Field<Int>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Fsm {
+    pub num_checks_normal: Field<Int>,
+    pub num_checks_jump: Field<Int>,
+    pub wait: Field<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Control {
+    pub policy: Field<String>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub burst_triggered: Field<BurstTriggered>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub passthrough: Field<Passthrough>,
+    pub heartbeat_ms: Field<Int>,
+    pub wait: Field<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BurstTriggered {
+    pub neuron: Field<String>,
+    pub current_na: Field<Num>,
+    pub duration_ms: Field<Num>,
+    pub delay_ms: Field<Num>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Passthrough {
+    pub input_channel: Field<Int>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Inject {
+    pub output_channel: Field<Int>,
+    pub amplifier_na_per_volt: Field<Num>,
+    pub max_current_na: Field<Num>,
+    pub max_pulse_ms: Field<Num>,
+    pub max_duty: Field<Num>,
+    pub watchdog_ms: Field<Num>,
+    pub wait: Field<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Record {
+    pub chunk_duration_ms: Field<Int>,
+    pub compression: Field<String>,
+}

@@ -1,0 +1,941 @@
+//! Raw tree → [`Settings`]: defaults, range checks and cross-field checks.
+//!
+//! Sections are resolved in pipeline order, so the first error reported is
+//! usually the first one in the file. A cross-field error points at the later
+//! of the fields involved (the one the reader most likely just changed); a
+//! field left at its default has no position and is never pointed at.
+
+use std::fmt::Display;
+use std::ops::{Range, RangeInclusive};
+
+use serde_spanned::Spanned;
+
+use crate::raw::{self, Field, Int, Num};
+use crate::span::error_at;
+use crate::{
+    Acquire, BurstTriggered, Card, Classify, Compression, ConfigError, Control, Fsm, Inject,
+    Method, NeuronName, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Settings,
+    SquareCard, SyntheticCard, ThresholdMethod, Wait, WindowStage,
+};
+
+type Res<T> = Result<T, ConfigError>;
+
+const WAITS: &[(&str, Wait)] = &[("event", Wait::Event), ("spin", Wait::Spin)];
+const U32_MAX: i128 = u32::MAX as i128;
+/// Above this a CPU index cannot be put in a `cpu_set_t`.
+const MAX_CPU: i128 = 1023;
+
+pub(crate) fn resolve(raw: &raw::Config, text: &str, file: &str) -> Res<Settings> {
+    let cx = Cx { text, file };
+    let pipeline = cx.pipeline(&raw.pipeline)?;
+    let acquire = cx.acquire(&raw.acquire, &raw.pipeline, &pipeline)?;
+    let window = cx.window(&raw.window, &raw.pipeline, &pipeline)?;
+    let classify = cx.classify(&raw.classify, &raw.pipeline, &pipeline)?;
+    let fsm = cx.fsm(&raw.fsm)?;
+    let control = cx.control(&raw.control, &raw.pipeline, &pipeline)?;
+    let inject = cx.inject(&raw.inject, &raw.control, &control)?;
+    let record = cx.record(&raw.record)?;
+    Ok(Settings {
+        file: file.to_owned(),
+        text: text.to_owned(),
+        pipeline,
+        acquire,
+        window,
+        classify,
+        fsm,
+        control,
+        inject,
+        record,
+    })
+}
+
+fn span_of<T>(f: &Field<T>) -> Option<Range<usize>> {
+    f.as_ref().map(Spanned::span)
+}
+
+/// The latest of the given positions; `None` when every field involved was
+/// left at its default.
+fn later(spans: &[Option<Range<usize>>]) -> Option<Range<usize>> {
+    spans.iter().flatten().max_by_key(|s| s.start).cloned()
+}
+
+/// Shortest decimal form, so messages show `0.5` and `10000` rather than
+/// `0.5000000` or `10000.0`.
+fn show(x: f64) -> String {
+    format!("{x}")
+}
+
+struct Cx<'a> {
+    text: &'a str,
+    file: &'a str,
+}
+
+impl Cx<'_> {
+    fn err(&self, span: Option<Range<usize>>, key: &str, message: impl Display) -> ConfigError {
+        error_at(
+            self.text,
+            self.file,
+            &span.unwrap_or(0..0),
+            format!("{key}: {message}"),
+        )
+    }
+
+    /// The value exactly as written, for "found ..." (keeps quotes on
+    /// strings and the user's number formatting).
+    fn found(&self, span: &Range<usize>) -> &str {
+        self.text.get(span.clone()).unwrap_or("?")
+    }
+
+    fn expected<T>(&self, v: &Spanned<T>, key: &str, expected: &str) -> ConfigError {
+        let span = v.span();
+        let found = self.found(&span).to_owned();
+        self.err(
+            Some(span),
+            key,
+            format!("expected {expected}, found {found}"),
+        )
+    }
+
+    fn num(
+        &self,
+        f: &Field<Num>,
+        key: &str,
+        default: f64,
+        expected: &str,
+        ok: impl Fn(f64) -> bool,
+    ) -> Res<f64> {
+        match f {
+            None => Ok(default),
+            Some(v) if v.get_ref().0.is_finite() && ok(v.get_ref().0) => Ok(v.get_ref().0),
+            Some(v) => Err(self.expected(v, key, expected)),
+        }
+    }
+
+    /// A number stored as f32: it must also fit (toml floats are f64, and
+    /// `as f32` would silently turn 1e300 into infinity).
+    fn num32(
+        &self,
+        f: &Field<Num>,
+        key: &str,
+        default: f32,
+        expected: &str,
+        ok: impl Fn(f64) -> bool,
+    ) -> Res<f32> {
+        let fits = |x: f64| x.abs() <= f64::from(f32::MAX) && ok(x);
+        self.num(f, key, f64::from(default), expected, fits)
+            .map(|x| x as f32)
+    }
+
+    fn int(
+        &self,
+        f: &Field<Int>,
+        key: &str,
+        default: i128,
+        range: RangeInclusive<i128>,
+        expected: &str,
+    ) -> Res<i128> {
+        match f {
+            None => Ok(default),
+            Some(v) if range.contains(&v.get_ref().0) => Ok(v.get_ref().0),
+            Some(v) => Err(self.expected(v, key, expected)),
+        }
+    }
+
+    fn uint(&self, f: &Field<Int>, key: &str, default: u32) -> Res<u32> {
+        let v = self.int(
+            f,
+            key,
+            i128::from(default),
+            0..=U32_MAX,
+            "a non-negative integer",
+        )?;
+        Ok(v as u32)
+    }
+
+    fn choice<T: Copy>(
+        &self,
+        f: &Field<String>,
+        key: &str,
+        default: T,
+        options: &[(&str, T)],
+    ) -> Res<T> {
+        let Some(v) = f else { return Ok(default) };
+        if let Some((_, t)) = options.iter().find(|(name, _)| name == v.get_ref()) {
+            return Ok(*t);
+        }
+        let names: Vec<String> = options.iter().map(|(n, _)| format!("\"{n}\"")).collect();
+        Err(self.expected(v, key, &format!("one of {}", names.join(", "))))
+    }
+
+    fn wait(&self, f: &Field<String>, key: &str) -> Res<Wait> {
+        self.choice(f, key, Wait::Event, WAITS)
+    }
+
+    /// An index into `pipeline.channels`.
+    fn channel(
+        &self,
+        f: &Field<Int>,
+        key: &str,
+        default: usize,
+        raw_channels: &Field<Vec<Spanned<String>>>,
+        count: usize,
+    ) -> Res<usize> {
+        let v = self.int(
+            f,
+            key,
+            default as i128,
+            0..=U32_MAX,
+            "a channel index (a non-negative integer)",
+        )? as usize;
+        if v >= count {
+            return Err(self.err(
+                later(&[span_of(f), span_of(raw_channels)]),
+                key,
+                format!(
+                    "expected a channel index below {count} (pipeline.channels has {count} \
+                     entries), found {v}"
+                ),
+            ));
+        }
+        Ok(v)
+    }
+
+    /// An analog output index; the card decides how many exist.
+    fn output(&self, f: &Field<Int>, key: &str) -> Res<usize> {
+        let v = self.int(
+            f,
+            key,
+            0,
+            0..=U32_MAX,
+            "an output index (a non-negative integer)",
+        )?;
+        Ok(v as usize)
+    }
+
+    /// A cpu index, `None` when absent.
+    fn cpu(&self, f: &Field<Int>, key: &str) -> Res<Option<usize>> {
+        if f.is_none() {
+            return Ok(None);
+        }
+        let v = self.int(f, key, 0, 0..=MAX_CPU, "a CPU index in 0..=1023")?;
+        Ok(Some(v as usize))
+    }
+
+    /// A section configuring something that is not selected: an error, since
+    /// the user clearly expected it to take effect.
+    fn unused_section<T>(
+        &self,
+        section: &Field<T>,
+        key: &str,
+        selector: &str,
+        wanted: &str,
+        selected: &str,
+    ) -> Res<()> {
+        match section {
+            None => Ok(()),
+            Some(s) => Err(self.err(
+                Some(s.span()),
+                key,
+                format!(
+                    "this section only applies when {selector} = \"{wanted}\", but {selector} \
+                     is \"{selected}\"; expected no [{key}] section (remove it or set \
+                     {selector} = \"{wanted}\")"
+                ),
+            )),
+        }
+    }
+
+    fn pipeline(&self, p: &raw::Pipeline) -> Res<Pipeline> {
+        let sample_rate_hz = self.num(
+            &p.sample_rate_hz,
+            "pipeline.sample_rate_hz",
+            10_000.0,
+            "a number in (0, 100000]",
+            |x| x > 0.0 && x <= 100_000.0,
+        )?;
+        let channels = match &p.channels {
+            None => vec!["extracellular".to_owned(), "intracellular".to_owned()],
+            Some(list) => {
+                let key = "pipeline.channels";
+                let items = list.get_ref();
+                if items.is_empty() || items.len() > 4 {
+                    return Err(self.err(
+                        Some(list.span()),
+                        key,
+                        format!(
+                            "expected a list of 1 to 4 channel names, found {} names",
+                            items.len()
+                        ),
+                    ));
+                }
+                let mut names: Vec<String> = Vec::with_capacity(items.len());
+                for item in items {
+                    let name = item.get_ref();
+                    if name.trim().is_empty() {
+                        return Err(self.expected(item, key, "a non-empty channel name"));
+                    }
+                    if names.contains(name) {
+                        return Err(self.expected(item, key, "unique channel names"));
+                    }
+                    names.push(name.clone());
+                }
+                names
+            }
+        };
+        let health_period_ms = self.int(
+            &p.health_period_ms,
+            "pipeline.health_period_ms",
+            1000,
+            100..=10_000,
+            "an integer in 100..=10000 (milliseconds)",
+        )? as u64;
+        Ok(Pipeline {
+            sample_rate_hz,
+            channels,
+            health_period_ms,
+        })
+    }
+
+    fn acquire(&self, a: &raw::Acquire, rp: &raw::Pipeline, p: &Pipeline) -> Res<Acquire> {
+        #[derive(Clone, Copy)]
+        enum Kind {
+            Synthetic,
+            Square,
+        }
+        let kind = self.choice(
+            &a.card,
+            "acquire.card",
+            Kind::Synthetic,
+            &[("synthetic", Kind::Synthetic), ("square", Kind::Square)],
+        )?;
+        let card = match kind {
+            Kind::Synthetic => {
+                self.unused_section(
+                    &a.square,
+                    "acquire.square",
+                    "acquire.card",
+                    "square",
+                    "synthetic",
+                )?;
+                let default = raw::Synthetic::default();
+                let s = a.synthetic.as_ref().map_or(&default, |s| s.get_ref());
+                Card::Synthetic(self.synthetic(s)?)
+            }
+            Kind::Square => {
+                self.unused_section(
+                    &a.synthetic,
+                    "acquire.synthetic",
+                    "acquire.card",
+                    "synthetic",
+                    "square",
+                )?;
+                let default = raw::Square::default();
+                let s = a.square.as_ref().map_or(&default, |s| s.get_ref());
+                Card::Square(self.square(s, rp, p)?)
+            }
+        };
+        let block_max_samples = self.int(
+            &a.block_max_samples,
+            "acquire.block_max_samples",
+            64,
+            1..=64,
+            "an integer in 1..=64",
+        )? as usize;
+        let ring_capacity = self.int(
+            &a.ring_capacity,
+            "acquire.ring_capacity",
+            65_536,
+            1024..=U32_MAX,
+            "an integer in 1024..=4294967295 (samples)",
+        )? as usize;
+        let publisher_wait = self.choice(
+            &a.publisher_wait,
+            "acquire.publisher_wait",
+            PublisherWait::Park,
+            &[("park", PublisherWait::Park), ("spin", PublisherWait::Spin)],
+        )?;
+        let spin_us = self.num(
+            &a.spin_us,
+            "acquire.spin_us",
+            20.0,
+            "a number >= 0 (microseconds)",
+            |x| x >= 0.0,
+        )?;
+        let spin_ns = (spin_us * 1000.0).round() as u64;
+        let period_ns = p.sample_period_ns();
+        if spin_ns >= period_ns {
+            return Err(self.err(
+                later(&[span_of(&a.spin_us), span_of(&rp.sample_rate_hz)]),
+                "acquire.spin_us",
+                format!(
+                    "expected a spin time shorter than the sample period ({} µs at \
+                     pipeline.sample_rate_hz = {}), found {}",
+                    show(period_ns as f64 / 1000.0),
+                    show(p.sample_rate_hz),
+                    show(spin_us)
+                ),
+            ));
+        }
+        let fifo_priority = self.int(
+            &a.realtime.fifo_priority,
+            "acquire.realtime.fifo_priority",
+            0,
+            0..=99,
+            "an integer in 0..=99 (0 = no real-time priority)",
+        )?;
+        let realtime = Realtime {
+            fifo_priority: (fifo_priority > 0).then_some(fifo_priority as u8),
+            cpu: self.cpu(&a.realtime.cpu, "acquire.realtime.cpu")?,
+            lock_memory: a.realtime.lock_memory.unwrap_or(false),
+        };
+        let publisher_cpu = self.cpu(&a.publisher_cpu, "acquire.publisher_cpu")?;
+        Ok(Acquire {
+            card,
+            block_max_samples,
+            ring_capacity,
+            publisher_wait,
+            spin_ns,
+            realtime,
+            publisher_cpu,
+        })
+    }
+
+    fn synthetic(&self, s: &raw::Synthetic) -> Res<SyntheticCard> {
+        let any = |_: f64| true;
+        let non_negative = |x: f64| x >= 0.0;
+        let k = |name: &str| format!("acquire.synthetic.{name}");
+        let card = SyntheticCard {
+            seed: self.int(
+                &s.seed,
+                &k("seed"),
+                1,
+                0..=i128::from(u64::MAX),
+                "an integer in 0..=18446744073709551615",
+            )? as u64,
+            mean_period_s: self.num(
+                &s.mean_period_s,
+                &k("mean_period_s"),
+                1.0,
+                "a number in [0.4, 3] (seconds)",
+                |x| (0.4..=3.0).contains(&x),
+            )?,
+            period_cv: self.num(
+                &s.period_cv,
+                &k("period_cv"),
+                0.03,
+                "a number in [0, 0.3]",
+                |x| (0.0..=0.3).contains(&x),
+            )?,
+            period_correlation_cycles: self.num(
+                &s.period_correlation_cycles,
+                &k("period_correlation_cycles"),
+                5.0,
+                "a number >= 1 (cycles)",
+                |x| x >= 1.0,
+            )?,
+            lp_pd_slope: self.num(&s.lp_pd_slope, &k("lp_pd_slope"), 0.55, "a number", any)?,
+            lp_pd_offset_s: self.num(
+                &s.lp_pd_offset_s,
+                &k("lp_pd_offset_s"),
+                0.05,
+                "a number (seconds)",
+                any,
+            )?,
+            py_pd_slope: self.num(&s.py_pd_slope, &k("py_pd_slope"), 0.25, "a number", any)?,
+            py_pd_offset_s: self.num(
+                &s.py_pd_offset_s,
+                &k("py_pd_offset_s"),
+                0.02,
+                "a number (seconds)",
+                any,
+            )?,
+            noise_v: self.num32(
+                &s.noise_v,
+                &k("noise_v"),
+                0.02,
+                "a number >= 0 (volts)",
+                non_negative,
+            )?,
+            lp_spike_v: self.num32(
+                &s.lp_spike_v,
+                &k("lp_spike_v"),
+                1.0,
+                "a number >= 0 (volts)",
+                non_negative,
+            )?,
+            py_spike_v: self.num32(
+                &s.py_spike_v,
+                &k("py_spike_v"),
+                0.08,
+                "a number >= 0 (volts)",
+                non_negative,
+            )?,
+            pd_spike_v: self.num32(
+                &s.pd_spike_v,
+                &k("pd_spike_v"),
+                0.15,
+                "a number >= 0 (volts)",
+                non_negative,
+            )?,
+            current_gain_s_per_na: self.num(
+                &s.current_gain_s_per_na,
+                &k("current_gain_s_per_na"),
+                0.05,
+                "a number (seconds per nA)",
+                any,
+            )?,
+            injection_channel: self.output(&s.injection_channel, &k("injection_channel"))?,
+            publish_truth: s.publish_truth.unwrap_or(true),
+        };
+        // The rhythm must keep the order LP → PY → PD at the mean period,
+        // otherwise the generator would place PD before PY (or past the next
+        // LP) and the "ground truth" it publishes would be meaningless.
+        let t = card.mean_period_s;
+        let lp_pd = card.lp_pd_slope * t + card.lp_pd_offset_s;
+        let py_pd = card.py_pd_slope * t + card.py_pd_offset_s;
+        if !(0.0 < py_pd && py_pd < lp_pd && lp_pd < t) {
+            let fields = [
+                (span_of(&s.mean_period_s), "mean_period_s"),
+                (span_of(&s.lp_pd_slope), "lp_pd_slope"),
+                (span_of(&s.lp_pd_offset_s), "lp_pd_offset_s"),
+                (span_of(&s.py_pd_slope), "py_pd_slope"),
+                (span_of(&s.py_pd_offset_s), "py_pd_offset_s"),
+            ];
+            let (span, name) = fields
+                .iter()
+                .filter_map(|(s, n)| s.clone().map(|s| (s, *n)))
+                .max_by_key(|(s, _)| s.start)
+                .map_or((None, "lp_pd_slope"), |(s, n)| (Some(s), n));
+            return Err(self.err(
+                span,
+                &k(name),
+                format!(
+                    "expected intervals with 0 < PY-PD < LP-PD < period at mean_period_s = {}, \
+                     found PY-PD = py_pd_slope * period + py_pd_offset_s = {} s and LP-PD = \
+                     lp_pd_slope * period + lp_pd_offset_s = {} s",
+                    show(t),
+                    show(py_pd),
+                    show(lp_pd)
+                ),
+            ));
+        }
+        Ok(card)
+    }
+
+    fn square(&self, s: &raw::Square, rp: &raw::Pipeline, p: &Pipeline) -> Res<SquareCard> {
+        let nyquist = p.sample_rate_hz / 2.0;
+        let frequency_hz = self.num(
+            &s.frequency_hz,
+            "acquire.square.frequency_hz",
+            100.0,
+            "a number > 0 (Hz)",
+            |x| x > 0.0,
+        )?;
+        if frequency_hz > nyquist {
+            return Err(self.err(
+                later(&[span_of(&s.frequency_hz), span_of(&rp.sample_rate_hz)]),
+                "acquire.square.frequency_hz",
+                format!(
+                    "expected a frequency in (0, {}] Hz (half of pipeline.sample_rate_hz), \
+                     found {}",
+                    show(nyquist),
+                    show(frequency_hz)
+                ),
+            ));
+        }
+        let duty = self.num(
+            &s.duty,
+            "acquire.square.duty",
+            0.5,
+            "a number in (0, 1)",
+            |x| x > 0.0 && x < 1.0,
+        )?;
+        let any = |_: f64| true;
+        let low_v = self.num32(
+            &s.low_v,
+            "acquire.square.low_v",
+            0.0,
+            "a number (volts)",
+            any,
+        )?;
+        let high_v = self.num32(
+            &s.high_v,
+            "acquire.square.high_v",
+            1.0,
+            "a number (volts)",
+            any,
+        )?;
+        if high_v == low_v {
+            return Err(self.err(
+                later(&[span_of(&s.low_v), span_of(&s.high_v)]),
+                "acquire.square.high_v",
+                format!(
+                    "expected a level different from acquire.square.low_v, found both = {}",
+                    show(f64::from(high_v))
+                ),
+            ));
+        }
+        let output_channel = self.output(&s.output_channel, "acquire.square.output_channel")?;
+        let key = "acquire.square.wired_input";
+        if let Some(v) = &s.wired_input {
+            if v.get_ref().0 == 0 {
+                return Err(self.expected(
+                    v,
+                    key,
+                    "an input other than 0 (input 0 carries the square wave)",
+                ));
+            }
+        }
+        let wired_input = self.channel(&s.wired_input, key, 1, &rp.channels, p.channels.len())?;
+        Ok(SquareCard {
+            frequency_hz,
+            duty,
+            low_v,
+            high_v,
+            output_channel,
+            wired_input,
+        })
+    }
+
+    fn window(&self, w: &raw::Window, rp: &raw::Pipeline, p: &Pipeline) -> Res<WindowStage> {
+        let calibration_s = self.num(
+            &w.calibration_s,
+            "window.calibration_s",
+            5.0,
+            "a number >= 0 (seconds)",
+            |x| x >= 0.0,
+        )?;
+        let samples = (calibration_s * p.sample_rate_hz).round();
+        // 2^53: beyond that the sample count is no longer exact (and it is
+        // millennia of calibration anyway).
+        if !(1.0..=9_007_199_254_740_992.0).contains(&samples) {
+            return Err(self.err(
+                later(&[span_of(&w.calibration_s), span_of(&rp.sample_rate_hz)]),
+                "window.calibration_s",
+                format!(
+                    "expected a duration of at least one sample (1 / pipeline.sample_rate_hz = \
+                     {} s), found {}",
+                    show(1.0 / p.sample_rate_hz),
+                    show(calibration_s)
+                ),
+            ));
+        }
+        let window_samples = self.int(
+            &w.window_samples,
+            "window.window_samples",
+            200,
+            2..=512,
+            "an integer in 2..=512",
+        )? as usize;
+        let hop_samples = self.int(
+            &w.hop_samples,
+            "window.hop_samples",
+            100,
+            1..=U32_MAX,
+            "an integer >= 1",
+        )? as usize;
+        if hop_samples > window_samples {
+            return Err(self.err(
+                later(&[span_of(&w.window_samples), span_of(&w.hop_samples)]),
+                "window.hop_samples",
+                format!(
+                    "expected at most window.window_samples = {window_samples} (a longer hop \
+                     would skip samples), found {hop_samples}"
+                ),
+            ));
+        }
+        let window_channel = self.channel(
+            &w.window_channel,
+            "window.window_channel",
+            0,
+            &rp.channels,
+            p.channels.len(),
+        )?;
+        Ok(WindowStage {
+            calibration_samples: samples as u64,
+            window_samples,
+            hop_samples,
+            window_channel,
+            wait: self.wait(&w.wait, "window.wait")?,
+        })
+    }
+
+    fn classify(&self, c: &raw::Classify, rp: &raw::Pipeline, p: &Pipeline) -> Res<Classify> {
+        if let Some(m) = &c.method {
+            match m.get_ref().as_str() {
+                "threshold" => {}
+                "kmeans" | "mlp" => {
+                    return Err(self.err(
+                        Some(m.span()),
+                        "classify.method",
+                        format!(
+                            "method \"{}\" is not available yet; expected \"threshold\"",
+                            m.get_ref()
+                        ),
+                    ))
+                }
+                _ => {
+                    return Err(self.expected(
+                        m,
+                        "classify.method",
+                        "\"threshold\" (\"kmeans\" and \"mlp\" are reserved, not available yet)",
+                    ))
+                }
+            }
+        }
+        let default = raw::Threshold::default();
+        let t = c.threshold.as_ref().map_or(&default, |t| t.get_ref());
+        let threshold_lp = self.num32(
+            &t.threshold_lp,
+            "classify.threshold.threshold_lp",
+            5.0,
+            "a number > 0 (z-units)",
+            |x| x > 0.0,
+        )?;
+        let lp_resistance_samples = self.int(
+            &t.lp_resistance_samples,
+            "classify.threshold.lp_resistance_samples",
+            400,
+            1..=U32_MAX,
+            "an integer >= 1 (samples)",
+        )? as u32;
+        let threshold_pd = self.num32(
+            &t.threshold_pd,
+            "classify.threshold.threshold_pd",
+            2.0,
+            "a number (z-units)",
+            |_| true,
+        )?;
+        let n = p.channels.len();
+        let extracellular_channel = self.channel(
+            &t.extracellular_channel,
+            "classify.threshold.extracellular_channel",
+            0,
+            &rp.channels,
+            n,
+        )?;
+        let intracellular_channel = self.channel(
+            &t.intracellular_channel,
+            "classify.threshold.intracellular_channel",
+            1,
+            &rp.channels,
+            n,
+        )?;
+        if extracellular_channel == intracellular_channel {
+            return Err(self.err(
+                later(&[
+                    span_of(&t.extracellular_channel),
+                    span_of(&t.intracellular_channel),
+                ]),
+                "classify.threshold.intracellular_channel",
+                format!(
+                    "expected a channel different from classify.threshold.extracellular_channel, \
+                     found both = {intracellular_channel}"
+                ),
+            ));
+        }
+        let method = ThresholdMethod {
+            threshold_lp,
+            lp_resistance_samples,
+            threshold_pd,
+            extracellular_channel,
+            intracellular_channel,
+        };
+        Ok(Classify {
+            method: Method::Threshold(method),
+            wait: self.wait(&c.wait, "classify.wait")?,
+        })
+    }
+
+    fn fsm(&self, f: &raw::Fsm) -> Res<Fsm> {
+        Ok(Fsm {
+            num_checks_normal: self.uint(&f.num_checks_normal, "fsm.num_checks_normal", 1)?,
+            num_checks_jump: self.uint(&f.num_checks_jump, "fsm.num_checks_jump", 2)?,
+            wait: self.wait(&f.wait, "fsm.wait")?,
+        })
+    }
+
+    fn control(&self, c: &raw::Control, rp: &raw::Pipeline, p: &Pipeline) -> Res<Control> {
+        #[derive(Clone, Copy)]
+        enum Kind {
+            None,
+            Burst,
+            Pass,
+        }
+        let kind = self.choice(
+            &c.policy,
+            "control.policy",
+            Kind::None,
+            &[
+                ("none", Kind::None),
+                ("burst-triggered", Kind::Burst),
+                ("passthrough", Kind::Pass),
+            ],
+        )?;
+        let selected = match kind {
+            Kind::None => "none",
+            Kind::Burst => "burst-triggered",
+            Kind::Pass => "passthrough",
+        };
+        if !matches!(kind, Kind::Burst) {
+            self.unused_section(
+                &c.burst_triggered,
+                "control.burst_triggered",
+                "control.policy",
+                "burst-triggered",
+                selected,
+            )?;
+        }
+        if !matches!(kind, Kind::Pass) {
+            self.unused_section(
+                &c.passthrough,
+                "control.passthrough",
+                "control.policy",
+                "passthrough",
+                selected,
+            )?;
+        }
+        let policy = match kind {
+            Kind::None => Policy::None,
+            Kind::Burst => {
+                let default = raw::BurstTriggered::default();
+                let b = c.burst_triggered.as_ref().map_or(&default, |b| b.get_ref());
+                Policy::BurstTriggered(BurstTriggered {
+                    neuron: self.choice(
+                        &b.neuron,
+                        "control.burst_triggered.neuron",
+                        NeuronName::Pd,
+                        &[
+                            ("LP", NeuronName::Lp),
+                            ("PY", NeuronName::Py),
+                            ("PD", NeuronName::Pd),
+                        ],
+                    )?,
+                    current_na: self.num32(
+                        &b.current_na,
+                        "control.burst_triggered.current_na",
+                        -2.0,
+                        "a finite number (nA)",
+                        |_| true,
+                    )?,
+                    duration_ms: self.num(
+                        &b.duration_ms,
+                        "control.burst_triggered.duration_ms",
+                        100.0,
+                        "a number > 0 (milliseconds)",
+                        |x| x > 0.0,
+                    )?,
+                    delay_ms: self.num(
+                        &b.delay_ms,
+                        "control.burst_triggered.delay_ms",
+                        0.0,
+                        "a number >= 0 (milliseconds)",
+                        |x| x >= 0.0,
+                    )?,
+                })
+            }
+            Kind::Pass => {
+                let default = raw::Passthrough::default();
+                let t = c.passthrough.as_ref().map_or(&default, |t| t.get_ref());
+                Policy::Passthrough(Passthrough {
+                    input_channel: self.channel(
+                        &t.input_channel,
+                        "control.passthrough.input_channel",
+                        0,
+                        &rp.channels,
+                        p.channels.len(),
+                    )?,
+                })
+            }
+        };
+        Ok(Control {
+            policy,
+            heartbeat_ms: self.int(
+                &c.heartbeat_ms,
+                "control.heartbeat_ms",
+                100,
+                10..=10_000,
+                "an integer in 10..=10000 (milliseconds)",
+            )? as u64,
+            wait: self.wait(&c.wait, "control.wait")?,
+        })
+    }
+
+    fn inject(&self, i: &raw::Inject, rc: &raw::Control, c: &Control) -> Res<Inject> {
+        let positive = |x: f64| x > 0.0;
+        let inject = Inject {
+            output_channel: self.output(&i.output_channel, "inject.output_channel")?,
+            amplifier_na_per_volt: self.num32(
+                &i.amplifier_na_per_volt,
+                "inject.amplifier_na_per_volt",
+                10.0,
+                "a number > 0 (nA per volt)",
+                positive,
+            )?,
+            max_current_na: self.num32(
+                &i.max_current_na,
+                "inject.max_current_na",
+                5.0,
+                "a number > 0 (nA)",
+                positive,
+            )?,
+            max_pulse_ms: self.num(
+                &i.max_pulse_ms,
+                "inject.max_pulse_ms",
+                500.0,
+                "a number > 0 (milliseconds)",
+                positive,
+            )?,
+            max_duty: self.num(
+                &i.max_duty,
+                "inject.max_duty",
+                0.5,
+                "a number in (0, 1]",
+                |x| x > 0.0 && x <= 1.0,
+            )?,
+            watchdog_ms: self.num(
+                &i.watchdog_ms,
+                "inject.watchdog_ms",
+                500.0,
+                "a number > 0 (milliseconds)",
+                positive,
+            )?,
+            wait: self.wait(&i.wait, "inject.wait")?,
+        };
+        // Control sends a heartbeat at least every heartbeat_ms; a watchdog
+        // that is not longer would cut off a healthy controller. Passthrough
+        // streams every sample, so it needs no heartbeat margin.
+        let passthrough = matches!(c.policy, Policy::Passthrough(_));
+        if !passthrough && inject.watchdog_ms <= c.heartbeat_ms as f64 {
+            return Err(self.err(
+                later(&[span_of(&i.watchdog_ms), span_of(&rc.heartbeat_ms)]),
+                "inject.watchdog_ms",
+                format!(
+                    "expected more than control.heartbeat_ms = {} (the watchdog would trip \
+                     between heartbeats), found {}",
+                    c.heartbeat_ms,
+                    show(inject.watchdog_ms)
+                ),
+            ));
+        }
+        Ok(inject)
+    }
+
+    fn record(&self, r: &raw::Record) -> Res<Record> {
+        Ok(Record {
+            chunk_duration_ms: self.int(
+                &r.chunk_duration_ms,
+                "record.chunk_duration_ms",
+                500,
+                10..=1000,
+                "an integer in 10..=1000 (milliseconds)",
+            )? as u64,
+            compression: self.choice(
+                &r.compression,
+                "record.compression",
+                Compression::Zstd,
+                &[("zstd", Compression::Zstd), ("none", Compression::None)],
+            )?,
+        })
+    }
+}

@@ -1,0 +1,1320 @@
+//! Shipped files, defaults, and one test per validation rule: each error must
+//! sit at the exact line and column of the offending value and name the key
+//! and what was expected.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use hybrot_config::*;
+
+const SIM: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/sim.toml"));
+const LOOPBACK: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/loopback.toml"));
+
+fn err(text: &str) -> ConfigError {
+    match parse(text, "t.toml") {
+        Ok(s) => panic!("expected an error for\n{text}\ngot {s:#?}"),
+        Err(e) => e,
+    }
+}
+
+/// The error is at `line:column` and its message contains every needle.
+#[track_caller]
+fn check(text: &str, line: usize, column: usize, needles: &[&str]) {
+    let e = err(text);
+    assert_eq!(
+        (e.line, e.column),
+        (line, column),
+        "wrong position for\n{text}\n{e}"
+    );
+    assert_eq!(e.file, "t.toml");
+    for needle in needles {
+        assert!(e.message.contains(needle), "`{needle}` not in: {e}");
+    }
+    // Display is file:line:column: message.
+    assert_eq!(
+        e.to_string(),
+        format!("t.toml:{line}:{column}: {}", e.message)
+    );
+}
+
+fn ok(text: &str) -> Settings {
+    match parse(text, "t.toml") {
+        Ok(s) => s,
+        Err(e) => panic!("unexpected error: {e}\n{text}"),
+    }
+}
+
+// ---------------------------------------------------------------- shipped
+
+#[test]
+fn sim_toml_parses_with_thesis_parameters() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/sim.toml");
+    let s = load(std::path::Path::new(path)).unwrap();
+    assert_eq!(s.file, path);
+    assert_eq!(s.text, SIM);
+    assert_eq!(s.pipeline.sample_rate_hz, 10_000.0);
+    assert_eq!(s.pipeline.sample_period_ns(), 100_000);
+    assert_eq!(s.pipeline.channels, ["extracellular", "intracellular"]);
+    assert!(matches!(s.acquire.card, Card::Synthetic(_)));
+    assert_eq!(s.acquire.publisher_wait, PublisherWait::Park);
+    assert_eq!(s.acquire.spin_ns, 20_000);
+    assert_eq!(
+        s.acquire.realtime,
+        Realtime {
+            fifo_priority: Some(80),
+            cpu: None,
+            lock_memory: true
+        }
+    );
+    assert_eq!(s.window.calibration_samples, 50_000);
+    assert_eq!((s.window.window_samples, s.window.hop_samples), (200, 100));
+    let Method::Threshold(t) = &s.classify.method;
+    assert_eq!(
+        (t.threshold_lp, t.lp_resistance_samples, t.threshold_pd),
+        (5.0, 400, 2.0)
+    );
+    assert_eq!((s.fsm.num_checks_normal, s.fsm.num_checks_jump), (1, 2));
+    assert_eq!(
+        s.control.policy,
+        Policy::BurstTriggered(BurstTriggered {
+            neuron: NeuronName::Pd,
+            current_na: -2.0,
+            duration_ms: 100.0,
+            delay_ms: 0.0
+        })
+    );
+    assert_eq!(s.inject.max_current_na, 5.0);
+    assert_eq!(s.inject.max_pulse_ms, 500.0);
+    assert_eq!(s.inject.max_duty, 0.5);
+    assert_eq!(s.inject.watchdog_ms, 500.0);
+    for w in [
+        s.window.wait,
+        s.classify.wait,
+        s.fsm.wait,
+        s.control.wait,
+        s.inject.wait,
+    ] {
+        assert_eq!(w, Wait::Event);
+    }
+}
+
+#[test]
+fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
+    // sim.toml doubles as the reference; apart from the closed-loop choices
+    // it must agree with the built-in defaults, or one of them is wrong.
+    let mut s = parse(SIM, "sim.toml").unwrap();
+    let d = Settings::default();
+    assert_eq!(s.acquire.realtime.fifo_priority, Some(80));
+    assert!(s.acquire.realtime.lock_memory);
+    assert!(matches!(s.control.policy, Policy::BurstTriggered(_)));
+    s.acquire.realtime = d.acquire.realtime;
+    s.control.policy = d.control.policy.clone();
+    s.file = d.file.clone();
+    s.text = d.text.clone();
+    assert_eq!(s, d);
+}
+
+#[test]
+fn loopback_toml_parses() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/loopback.toml");
+    let s = load(std::path::Path::new(path)).unwrap();
+    assert_eq!(s.text, LOOPBACK);
+    assert_eq!(s.pipeline.channels, ["square", "loopback"]);
+    assert_eq!(
+        s.acquire.card,
+        Card::Square(SquareCard {
+            frequency_hz: 100.0,
+            duty: 0.5,
+            low_v: 0.0,
+            high_v: 1.0,
+            output_channel: 0,
+            wired_input: 1
+        })
+    );
+    assert_eq!(s.acquire.publisher_wait, PublisherWait::Spin);
+    assert_eq!(
+        s.control.policy,
+        Policy::Passthrough(Passthrough { input_channel: 0 })
+    );
+    assert_eq!(s.inject.wait, Wait::Spin);
+    assert_eq!(s.inject.output_channel, 0);
+    assert_eq!(s.inject.amplifier_na_per_volt, 1.0);
+    assert_eq!(s.inject.max_current_na, 10.0);
+    assert_eq!(s.inject.max_duty, 1.0);
+    assert_eq!(s.inject.watchdog_ms, 50.0);
+    // Nothing the square produces may be clamped by the injector.
+    let Card::Square(sq) = s.acquire.card else {
+        unreachable!()
+    };
+    assert!(sq.high_v.abs() * s.inject.amplifier_na_per_volt <= s.inject.max_current_na);
+}
+
+// ---------------------------------------------------------------- defaults
+
+#[test]
+fn empty_file_gives_the_documented_defaults() {
+    let s = Settings::default();
+    assert_eq!(s.file, "<defaults>");
+    assert_eq!(s.text, "");
+    assert_eq!(
+        s.pipeline,
+        Pipeline {
+            sample_rate_hz: 10_000.0,
+            channels: vec!["extracellular".into(), "intracellular".into()],
+            health_period_ms: 1000
+        }
+    );
+    assert_eq!(
+        s.acquire,
+        Acquire {
+            card: Card::Synthetic(SyntheticCard {
+                seed: 1,
+                mean_period_s: 1.0,
+                period_cv: 0.03,
+                period_correlation_cycles: 5.0,
+                lp_pd_slope: 0.55,
+                lp_pd_offset_s: 0.05,
+                py_pd_slope: 0.25,
+                py_pd_offset_s: 0.02,
+                noise_v: 0.02,
+                lp_spike_v: 1.0,
+                py_spike_v: 0.08,
+                pd_spike_v: 0.15,
+                current_gain_s_per_na: 0.05,
+                injection_channel: 0,
+                publish_truth: true,
+            }),
+            block_max_samples: 64,
+            ring_capacity: 65_536,
+            publisher_wait: PublisherWait::Park,
+            spin_ns: 20_000,
+            realtime: Realtime {
+                fifo_priority: None,
+                cpu: None,
+                lock_memory: false
+            },
+            publisher_cpu: None,
+        }
+    );
+    assert_eq!(
+        s.window,
+        WindowStage {
+            calibration_samples: 50_000,
+            window_samples: 200,
+            hop_samples: 100,
+            window_channel: 0,
+            wait: Wait::Event
+        }
+    );
+    assert_eq!(
+        s.classify,
+        Classify {
+            method: Method::Threshold(ThresholdMethod {
+                threshold_lp: 5.0,
+                lp_resistance_samples: 400,
+                threshold_pd: 2.0,
+                extracellular_channel: 0,
+                intracellular_channel: 1
+            }),
+            wait: Wait::Event
+        }
+    );
+    assert_eq!(
+        s.fsm,
+        Fsm {
+            num_checks_normal: 1,
+            num_checks_jump: 2,
+            wait: Wait::Event
+        }
+    );
+    assert_eq!(
+        s.control,
+        Control {
+            policy: Policy::None,
+            heartbeat_ms: 100,
+            wait: Wait::Event
+        }
+    );
+    assert_eq!(
+        s.inject,
+        Inject {
+            output_channel: 0,
+            amplifier_na_per_volt: 10.0,
+            max_current_na: 5.0,
+            max_pulse_ms: 500.0,
+            max_duty: 0.5,
+            watchdog_ms: 500.0,
+            wait: Wait::Event
+        }
+    );
+    assert_eq!(
+        s.record,
+        Record {
+            chunk_duration_ms: 500,
+            compression: Compression::Zstd
+        }
+    );
+    assert_eq!(parse("", "x").unwrap().pipeline, s.pipeline);
+}
+
+#[test]
+fn section_defaults_apply_when_only_the_selector_is_given() {
+    let s = ok("[control]\npolicy = \"burst-triggered\"\n");
+    assert_eq!(
+        s.control.policy,
+        Policy::BurstTriggered(BurstTriggered {
+            neuron: NeuronName::Pd,
+            current_na: -2.0,
+            duration_ms: 100.0,
+            delay_ms: 0.0
+        })
+    );
+    let s = ok("[acquire]\ncard = \"square\"\n");
+    assert_eq!(
+        s.acquire.card,
+        Card::Square(SquareCard {
+            frequency_hz: 100.0,
+            duty: 0.5,
+            low_v: 0.0,
+            high_v: 1.0,
+            output_channel: 0,
+            wired_input: 1
+        })
+    );
+    let s = ok("[control]\npolicy = \"passthrough\"\n");
+    assert_eq!(
+        s.control.policy,
+        Policy::Passthrough(Passthrough { input_channel: 0 })
+    );
+}
+
+#[test]
+fn conversions() {
+    let s = ok("[pipeline]\nsample_rate_hz = 20000\n[window]\ncalibration_s = 0.25\n");
+    assert_eq!(s.pipeline.sample_period_ns(), 50_000);
+    assert_eq!(s.window.calibration_samples, 5000);
+    let s = ok("[acquire]\nspin_us = 2.5\n[acquire.realtime]\nfifo_priority = 0\ncpu = 3\n");
+    assert_eq!(s.acquire.spin_ns, 2500);
+    assert_eq!(s.acquire.realtime.fifo_priority, None);
+    assert_eq!(s.acquire.realtime.cpu, Some(3));
+    let s = ok("[acquire]\npublisher_cpu = 5\n[acquire.realtime]\nfifo_priority = 99\n");
+    assert_eq!(s.acquire.publisher_cpu, Some(5));
+    assert_eq!(s.acquire.realtime.fifo_priority, Some(99));
+    // Integers are accepted where a number is expected.
+    let s = ok("[inject]\nmax_duty = 1\n");
+    assert_eq!(s.inject.max_duty, 1.0);
+    // Inline tables and dotted keys are the same as sections.
+    let s =
+        ok("control = { policy = \"burst-triggered\", burst_triggered = { neuron = \"LP\" } }\n");
+    assert!(matches!(
+        s.control.policy,
+        Policy::BurstTriggered(BurstTriggered {
+            neuron: NeuronName::Lp,
+            ..
+        })
+    ));
+    let s = ok("fsm.num_checks_normal = 0\nfsm.num_checks_jump = 0\nfsm.wait = \"spin\"\n");
+    assert_eq!(
+        s.fsm,
+        Fsm {
+            num_checks_normal: 0,
+            num_checks_jump: 0,
+            wait: Wait::Spin
+        }
+    );
+    let s = ok("[record]\ncompression = \"none\"\nchunk_duration_ms = 10\n");
+    assert_eq!(s.record.compression, Compression::None);
+}
+
+#[test]
+fn io_error_has_no_position() {
+    let e = load(std::path::Path::new("/nonexistent/hybrot.toml")).unwrap_err();
+    assert_eq!((e.line, e.column), (0, 0));
+    assert_eq!(e.file, "/nonexistent/hybrot.toml");
+    assert!(e.to_string().starts_with("/nonexistent/hybrot.toml:0:0: "));
+}
+
+// ---------------------------------------------------------------- syntax, keys, types
+
+#[test]
+fn unknown_key_at_top_level() {
+    check(
+        "[pipeline]\n\nwindw = 3\n",
+        3,
+        1,
+        &[
+            "unknown key `windw` in [pipeline]",
+            "expected",
+            "sample_rate_hz",
+        ],
+    );
+    check(
+        "# c\nwindw = 1\n",
+        2,
+        1,
+        &[
+            "unknown key `windw` at top level",
+            "expected one of",
+            "`acquire`",
+        ],
+    );
+    check(
+        "[windw]\n",
+        1,
+        2,
+        &["unknown key `windw` at top level", "`window`"],
+    );
+}
+
+#[test]
+fn unknown_key_in_a_section() {
+    check(
+        "[acquire]\ncard = \"synthetic\"\nwindw = 3\n",
+        3,
+        1,
+        &[
+            "unknown key `windw` in [acquire]",
+            "expected one of",
+            "`block_max_samples`",
+        ],
+    );
+    check(
+        "[acquire.synthetic]\nseed = 1\n  mean_period = 1.0\n",
+        3,
+        3,
+        &[
+            "unknown key `mean_period` in [acquire.synthetic]",
+            "`mean_period_s`",
+        ],
+    );
+    check(
+        "[control]\nburst_triggered = { neuron = \"PD\", curent_na = 1 }\n",
+        2,
+        36,
+        &[
+            "unknown key `curent_na` in [control.burst_triggered]",
+            "`current_na`",
+        ],
+    );
+    // A reserved method's section is not a known key yet either.
+    check(
+        "[classify.kmeans]\nk = 4\n",
+        1,
+        11,
+        &["unknown key `kmeans` in [classify]", "`threshold`"],
+    );
+}
+
+#[test]
+fn wrong_types() {
+    check(
+        "[inject]\nmax_duty = \"half\"\n",
+        2,
+        12,
+        &[
+            "inject.max_duty",
+            "invalid type: string \"half\"",
+            "expected a number",
+        ],
+    );
+    check(
+        "[acquire]\nblock_max_samples = 3.5\n",
+        2,
+        21,
+        &["acquire.block_max_samples", "expected an integer"],
+    );
+    check(
+        "[window]\nwait = 1\n",
+        2,
+        8,
+        &["window.wait", "expected a string"],
+    );
+    check(
+        "[acquire.realtime]\nlock_memory = \"yes\"\n",
+        2,
+        15,
+        &["acquire.realtime.lock_memory", "expected a boolean"],
+    );
+    check(
+        "[pipeline]\nchannels = [\"a\", 2]\n",
+        2,
+        18,
+        &["pipeline.channels[1]", "expected a string"],
+    );
+    check(
+        "pipeline = 3\n",
+        1,
+        12,
+        &["pipeline: invalid type: integer `3`, expected a table"],
+    );
+    check(
+        "[[acquire]]\ncard = \"square\"\n",
+        1,
+        1,
+        &["acquire: invalid type: sequence, expected a table"],
+    );
+    check(
+        "[acquire]\nsquare = \"yes\"\n",
+        2,
+        10,
+        &["acquire.square: invalid type: string \"yes\", expected a table"],
+    );
+    check(
+        "[[control.passthrough]]\n",
+        1,
+        1,
+        &["control.passthrough", "expected a table"],
+    );
+}
+
+#[test]
+fn syntax_errors() {
+    let e = err("[pipeline]\nsample_rate_hz = \n");
+    assert_eq!((e.line, e.column), (2, 18), "{e}");
+    assert!(e.message.contains("expected"), "{e}");
+    let e = err("[inject]\nmax_duty = 0.5\nmax_duty = 0.6\n");
+    assert_eq!((e.line, e.column), (3, 1), "{e}");
+    assert!(e.message.contains("duplicate key"), "{e}");
+}
+
+// ---------------------------------------------------------------- pipeline
+
+#[test]
+fn pipeline_rules() {
+    check(
+        "[pipeline]\nsample_rate_hz = 0\n",
+        2,
+        18,
+        &[
+            "pipeline.sample_rate_hz",
+            "expected a number in (0, 100000]",
+            "found 0",
+        ],
+    );
+    check(
+        "[pipeline]\nsample_rate_hz = 200_000\n",
+        2,
+        18,
+        &["pipeline.sample_rate_hz", "(0, 100000]", "found 200_000"],
+    );
+    check(
+        "[pipeline]\nsample_rate_hz = nan\n",
+        2,
+        18,
+        &["pipeline.sample_rate_hz", "(0, 100000]"],
+    );
+    check(
+        "[pipeline]\nchannels = []\n",
+        2,
+        12,
+        &["pipeline.channels", "1 to 4 channel names", "found 0"],
+    );
+    check(
+        "[pipeline]\nchannels = [\"a\", \"b\", \"c\", \"d\", \"e\"]\n",
+        2,
+        12,
+        &["pipeline.channels", "1 to 4", "found 5"],
+    );
+    check(
+        "[pipeline]\nchannels = [\"a\", \"\"]\n",
+        2,
+        18,
+        &[
+            "pipeline.channels",
+            "a non-empty channel name",
+            "found \"\"",
+        ],
+    );
+    check(
+        "[pipeline]\nchannels = [\"a\", \"b\", \"a\"]\n",
+        2,
+        23,
+        &["pipeline.channels", "unique channel names", "found \"a\""],
+    );
+    check(
+        "[pipeline]\nhealth_period_ms = 99\n",
+        2,
+        20,
+        &["pipeline.health_period_ms", "100..=10000", "found 99"],
+    );
+    check(
+        "[pipeline]\nhealth_period_ms = 10001\n",
+        2,
+        20,
+        &["pipeline.health_period_ms", "100..=10000"],
+    );
+}
+
+// ---------------------------------------------------------------- acquire
+
+#[test]
+fn acquire_rules() {
+    check(
+        "[acquire]\ncard = \"comedi\"\n",
+        2,
+        8,
+        &[
+            "acquire.card",
+            "one of \"synthetic\", \"square\"",
+            "found \"comedi\"",
+        ],
+    );
+    check(
+        "[acquire]\nblock_max_samples = 0\n",
+        2,
+        21,
+        &["acquire.block_max_samples", "1..=64", "found 0"],
+    );
+    check(
+        "[acquire]\nblock_max_samples = 65\n",
+        2,
+        21,
+        &["acquire.block_max_samples", "1..=64"],
+    );
+    check(
+        "[acquire]\nring_capacity = 1023\n",
+        2,
+        17,
+        &["acquire.ring_capacity", "1024..", "found 1023"],
+    );
+    check(
+        "[acquire]\npublisher_wait = \"sleep\"\n",
+        2,
+        18,
+        &["acquire.publisher_wait", "one of \"park\", \"spin\""],
+    );
+    check(
+        "[acquire]\nspin_us = -1\n",
+        2,
+        11,
+        &["acquire.spin_us", "a number >= 0", "found -1"],
+    );
+    check(
+        "[acquire]\nspin_us = 100\n",
+        2,
+        11,
+        &[
+            "acquire.spin_us",
+            "shorter than the sample period (100 µs",
+            "found 100",
+        ],
+    );
+    check(
+        "[acquire.realtime]\nfifo_priority = 100\n",
+        2,
+        17,
+        &["acquire.realtime.fifo_priority", "0..=99", "found 100"],
+    );
+    check(
+        "[acquire.realtime]\ncpu = -1\n",
+        2,
+        7,
+        &["acquire.realtime.cpu", "a CPU index in 0..=1023"],
+    );
+    check(
+        "[acquire]\npublisher_cpu = 4096\n",
+        2,
+        17,
+        &["acquire.publisher_cpu", "a CPU index"],
+    );
+}
+
+#[test]
+fn spin_time_versus_sample_rate_points_at_the_later_key() {
+    // The default spin time (20 µs) is too long at 100 kHz (10 µs period).
+    check(
+        "[pipeline]\nsample_rate_hz = 100000\n",
+        2,
+        18,
+        &[
+            "acquire.spin_us",
+            "shorter than the sample period (10 µs",
+            "found 20",
+        ],
+    );
+    // Both given: the later one (here spin_us) is pointed at.
+    check(
+        "[pipeline]\nsample_rate_hz = 100000\n[acquire]\nspin_us = 15\n",
+        4,
+        11,
+        &["acquire.spin_us", "10 µs"],
+    );
+    // Order in the file decides, not order of sections in the pipeline.
+    check(
+        "[acquire]\nspin_us = 15\n[pipeline]\nsample_rate_hz = 100000\n",
+        4,
+        18,
+        &["acquire.spin_us", "10 µs"],
+    );
+}
+
+#[test]
+fn card_section_for_the_other_card_is_an_error() {
+    check(
+        "[acquire]\ncard = \"square\"\n\n[acquire.synthetic]\nseed = 2\n",
+        4,
+        1,
+        &[
+            "acquire.synthetic",
+            "only applies when acquire.card = \"synthetic\"",
+            "is \"square\"",
+        ],
+    );
+    check(
+        "[acquire.square]\nduty = 0.5\n",
+        1,
+        1,
+        &[
+            "acquire.square",
+            "acquire.card = \"square\"",
+            "is \"synthetic\"",
+        ],
+    );
+}
+
+#[test]
+fn synthetic_card_rules() {
+    let s = "[acquire.synthetic]\n";
+    check(
+        &format!("{s}seed = -1\n"),
+        2,
+        8,
+        &["acquire.synthetic.seed", "0..=18446744073709551615"],
+    );
+    assert_eq!(
+        ok(&format!("{s}seed = 9223372036854775807\n")).acquire.card,
+        Card::Synthetic(SyntheticCard {
+            seed: i64::MAX as u64,
+            ..match Settings::default().acquire.card {
+                Card::Synthetic(c) => c,
+                Card::Square(_) => unreachable!(),
+            }
+        })
+    );
+    check(
+        &format!("{s}mean_period_s = 0.3\n"),
+        2,
+        17,
+        &["acquire.synthetic.mean_period_s", "[0.4, 3]", "found 0.3"],
+    );
+    check(
+        &format!("{s}mean_period_s = 3.5\n"),
+        2,
+        17,
+        &["acquire.synthetic.mean_period_s", "[0.4, 3]"],
+    );
+    check(
+        &format!("{s}period_cv = 0.31\n"),
+        2,
+        13,
+        &["acquire.synthetic.period_cv", "[0, 0.3]", "found 0.31"],
+    );
+    check(
+        &format!("{s}period_cv = -0.1\n"),
+        2,
+        13,
+        &["acquire.synthetic.period_cv", "[0, 0.3]"],
+    );
+    check(
+        &format!("{s}period_correlation_cycles = 0.5\n"),
+        2,
+        29,
+        &["acquire.synthetic.period_correlation_cycles", ">= 1"],
+    );
+    check(
+        &format!("{s}lp_pd_slope = inf\n"),
+        2,
+        15,
+        &[
+            "acquire.synthetic.lp_pd_slope",
+            "expected a number",
+            "found inf",
+        ],
+    );
+    check(
+        &format!("{s}noise_v = -0.01\n"),
+        2,
+        11,
+        &["acquire.synthetic.noise_v", ">= 0"],
+    );
+    // Does not fit an f32.
+    check(
+        &format!("{s}lp_spike_v = 1e300\n"),
+        2,
+        14,
+        &["acquire.synthetic.lp_spike_v", "found 1e300"],
+    );
+    check(
+        &format!("{s}py_spike_v = -1\n"),
+        2,
+        14,
+        &["acquire.synthetic.py_spike_v", ">= 0"],
+    );
+    check(
+        &format!("{s}pd_spike_v = -1\n"),
+        2,
+        14,
+        &["acquire.synthetic.pd_spike_v", ">= 0"],
+    );
+    check(
+        &format!("{s}current_gain_s_per_na = nan\n"),
+        2,
+        25,
+        &["acquire.synthetic.current_gain_s_per_na", "a number"],
+    );
+    check(
+        &format!("{s}injection_channel = -1\n"),
+        2,
+        21,
+        &["acquire.synthetic.injection_channel", "an output index"],
+    );
+}
+
+#[test]
+fn synthetic_intervals_must_keep_the_burst_order() {
+    // LP-PD = 0.9 * 1 + 0.2 > period: points at the later key.
+    check(
+        "[acquire.synthetic]\nlp_pd_slope = 0.9\nlp_pd_offset_s = 0.2\n",
+        3,
+        18,
+        &[
+            "acquire.synthetic.lp_pd_offset_s",
+            "0 < PY-PD < LP-PD < period",
+            "LP-PD = lp_pd_slope * period + lp_pd_offset_s = 1.1",
+        ],
+    );
+    // PY-PD above LP-PD.
+    check(
+        "[acquire.synthetic]\npy_pd_slope = 0.7\n",
+        2,
+        15,
+        &["acquire.synthetic.py_pd_slope", "0 < PY-PD < LP-PD"],
+    );
+    // A mean period that breaks the defaults' intervals (0.55 * 0.4 + 0.05
+    // is fine, so use the upper end with a large offset).
+    check(
+        "[acquire.synthetic]\npy_pd_offset_s = -0.1\nmean_period_s = 0.4\n",
+        3,
+        17,
+        &["acquire.synthetic.mean_period_s", "at mean_period_s = 0.4"],
+    );
+}
+
+#[test]
+fn square_card_rules() {
+    let s = "[acquire]\ncard = \"square\"\n[acquire.square]\n";
+    check(
+        &format!("{s}frequency_hz = 0\n"),
+        4,
+        16,
+        &["acquire.square.frequency_hz", "> 0"],
+    );
+    check(
+        &format!("{s}frequency_hz = 5001\n"),
+        4,
+        16,
+        &["acquire.square.frequency_hz", "(0, 5000] Hz", "found 5001"],
+    );
+    // The Nyquist check also follows a later sample rate.
+    check(
+        &format!("{s}frequency_hz = 600\n[pipeline]\nsample_rate_hz = 1000\n"),
+        6,
+        18,
+        &["acquire.square.frequency_hz", "(0, 500] Hz"],
+    );
+    ok(&format!("{s}frequency_hz = 5000\n"));
+    check(
+        &format!("{s}duty = 1\n"),
+        4,
+        8,
+        &["acquire.square.duty", "(0, 1)", "found 1"],
+    );
+    check(
+        &format!("{s}duty = 0\n"),
+        4,
+        8,
+        &["acquire.square.duty", "(0, 1)"],
+    );
+    check(
+        &format!("{s}high_v = 0.0\n"),
+        4,
+        10,
+        &[
+            "acquire.square.high_v",
+            "different from acquire.square.low_v",
+        ],
+    );
+    check(
+        &format!("{s}low_v = 1.0\n"),
+        4,
+        9,
+        &[
+            "acquire.square.high_v",
+            "different from acquire.square.low_v",
+        ],
+    );
+    check(
+        &format!("{s}low_v = nan\n"),
+        4,
+        9,
+        &["acquire.square.low_v", "a number"],
+    );
+    check(
+        &format!("{s}output_channel = -2\n"),
+        4,
+        18,
+        &["acquire.square.output_channel", "an output index"],
+    );
+    check(
+        &format!("{s}wired_input = 0\n"),
+        4,
+        15,
+        &["acquire.square.wired_input", "other than 0", "square wave"],
+    );
+    check(
+        &format!("{s}wired_input = 2\n"),
+        4,
+        15,
+        &["acquire.square.wired_input", "below 2", "found 2"],
+    );
+    // Too few channels for the default wired input: points at channels.
+    check(
+        &format!("[pipeline]\nchannels = [\"square\"]\n{s}"),
+        2,
+        12,
+        &["acquire.square.wired_input", "below 1"],
+    );
+}
+
+// ---------------------------------------------------------------- window
+
+#[test]
+fn window_rules() {
+    check(
+        "[window]\ncalibration_s = -1\n",
+        2,
+        17,
+        &["window.calibration_s", ">= 0"],
+    );
+    check(
+        "[window]\ncalibration_s = 0\n",
+        2,
+        17,
+        &["window.calibration_s", "at least one sample", "found 0"],
+    );
+    check(
+        "[window]\ncalibration_s = 0.00004\n",
+        2,
+        17,
+        &[
+            "window.calibration_s",
+            "at least one sample (1 / pipeline.sample_rate_hz = 0.0001 s)",
+        ],
+    );
+    assert_eq!(
+        ok("[window]\ncalibration_s = 0.00005\n")
+            .window
+            .calibration_samples,
+        1
+    );
+    check(
+        "[window]\nwindow_samples = 1\n",
+        2,
+        18,
+        &["window.window_samples", "2..=512", "found 1"],
+    );
+    check(
+        "[window]\nwindow_samples = 513\n",
+        2,
+        18,
+        &["window.window_samples", "2..=512"],
+    );
+    check(
+        "[window]\nhop_samples = 0\n",
+        2,
+        15,
+        &["window.hop_samples", ">= 1", "found 0"],
+    );
+    check(
+        "[window]\nwait = \"poll\"\n",
+        2,
+        8,
+        &[
+            "window.wait",
+            "one of \"event\", \"spin\"",
+            "found \"poll\"",
+        ],
+    );
+    check(
+        "[window]\nwindow_channel = 2\n",
+        2,
+        18,
+        &[
+            "window.window_channel",
+            "below 2",
+            "pipeline.channels has 2 entries",
+        ],
+    );
+}
+
+#[test]
+fn hop_longer_than_window_points_at_the_later_key() {
+    check(
+        "[window]\nwindow_samples = 100\nhop_samples = 101\n",
+        3,
+        15,
+        &[
+            "window.hop_samples",
+            "at most window.window_samples = 100",
+            "found 101",
+        ],
+    );
+    check(
+        "[window]\nhop_samples = 101\nwindow_samples = 100\n",
+        3,
+        18,
+        &["window.hop_samples", "at most window.window_samples = 100"],
+    );
+    // Against the default hop (100).
+    check(
+        "[window]\nwindow_samples = 50\n",
+        2,
+        18,
+        &["window.hop_samples", "at most window.window_samples = 50"],
+    );
+    ok("[window]\nwindow_samples = 100\nhop_samples = 100\n");
+}
+
+#[test]
+fn channel_index_versus_channel_list_points_at_the_later_key() {
+    check(
+        "[window]\nwindow_channel = 1\n[pipeline]\nchannels = [\"only\"]\n",
+        4,
+        12,
+        &["window.window_channel", "below 1"],
+    );
+}
+
+// ---------------------------------------------------------------- classify
+
+#[test]
+fn classify_rules() {
+    check(
+        "[classify]\nmethod = \"kmeans\"\n",
+        2,
+        10,
+        &[
+            "classify.method",
+            "\"kmeans\" is not available yet",
+            "expected \"threshold\"",
+        ],
+    );
+    check(
+        "[classify]\nmethod = \"mlp\"\n",
+        2,
+        10,
+        &["classify.method", "not available yet"],
+    );
+    check(
+        "[classify]\nmethod = \"svm\"\n",
+        2,
+        10,
+        &["classify.method", "expected \"threshold\"", "found \"svm\""],
+    );
+    check(
+        "[classify]\nwait = \"x\"\n",
+        2,
+        8,
+        &["classify.wait", "\"event\", \"spin\""],
+    );
+    let t = "[classify.threshold]\n";
+    check(
+        &format!("{t}threshold_lp = 0\n"),
+        2,
+        16,
+        &["classify.threshold.threshold_lp", "> 0", "found 0"],
+    );
+    check(
+        &format!("{t}lp_resistance_samples = 0\n"),
+        2,
+        25,
+        &["classify.threshold.lp_resistance_samples", ">= 1"],
+    );
+    check(
+        &format!("{t}threshold_pd = -inf\n"),
+        2,
+        16,
+        &["classify.threshold.threshold_pd", "a number"],
+    );
+    check(
+        &format!("{t}extracellular_channel = 2\n"),
+        2,
+        25,
+        &["classify.threshold.extracellular_channel", "below 2"],
+    );
+    check(
+        &format!("{t}intracellular_channel = 5\n"),
+        2,
+        25,
+        &["classify.threshold.intracellular_channel", "below 2"],
+    );
+    check(
+        &format!("{t}intracellular_channel = 0\n"),
+        2,
+        25,
+        &[
+            "classify.threshold.intracellular_channel",
+            "different from",
+            "extracellular_channel",
+        ],
+    );
+    check(
+        &format!("{t}intracellular_channel = 0\nextracellular_channel = 0\n"),
+        3,
+        25,
+        &["classify.threshold.intracellular_channel", "different from"],
+    );
+}
+
+// ---------------------------------------------------------------- fsm
+
+#[test]
+fn fsm_rules() {
+    check(
+        "[fsm]\nnum_checks_normal = -1\n",
+        2,
+        21,
+        &["fsm.num_checks_normal", "a non-negative integer"],
+    );
+    check(
+        "[fsm]\nnum_checks_jump = 4294967296\n",
+        2,
+        19,
+        &["fsm.num_checks_jump", "a non-negative integer"],
+    );
+    check("[fsm]\nwait = \"no\"\n", 2, 8, &["fsm.wait", "\"event\""]);
+}
+
+// ---------------------------------------------------------------- control
+
+#[test]
+fn control_rules() {
+    check(
+        "[control]\npolicy = \"pid\"\n",
+        2,
+        10,
+        &[
+            "control.policy",
+            "\"none\", \"burst-triggered\", \"passthrough\"",
+            "found \"pid\"",
+        ],
+    );
+    check(
+        "[control]\nheartbeat_ms = 9\n",
+        2,
+        16,
+        &["control.heartbeat_ms", "10..=10000", "found 9"],
+    );
+    check(
+        "[control]\nwait = \"x\"\n",
+        2,
+        8,
+        &["control.wait", "\"spin\""],
+    );
+    let b = "[control]\npolicy = \"burst-triggered\"\n[control.burst_triggered]\n";
+    check(
+        &format!("{b}neuron = \"pd\"\n"),
+        4,
+        10,
+        &[
+            "control.burst_triggered.neuron",
+            "\"LP\", \"PY\", \"PD\"",
+            "found \"pd\"",
+        ],
+    );
+    check(
+        &format!("{b}current_na = nan\n"),
+        4,
+        14,
+        &["control.burst_triggered.current_na", "a finite number"],
+    );
+    check(
+        &format!("{b}duration_ms = 0\n"),
+        4,
+        15,
+        &["control.burst_triggered.duration_ms", "> 0"],
+    );
+    check(
+        &format!("{b}delay_ms = -1\n"),
+        4,
+        12,
+        &["control.burst_triggered.delay_ms", ">= 0"],
+    );
+    check(
+        "[control]\npolicy = \"passthrough\"\npassthrough = { input_channel = 2 }\n",
+        3,
+        33,
+        &["control.passthrough.input_channel", "below 2"],
+    );
+}
+
+#[test]
+fn policy_section_for_another_policy_is_an_error() {
+    check(
+        "[control]\npolicy = \"passthrough\"\n[control.burst_triggered]\n",
+        3,
+        1,
+        &[
+            "control.burst_triggered",
+            "only applies when control.policy = \"burst-triggered\"",
+            "is \"passthrough\"",
+        ],
+    );
+    check(
+        "[control.passthrough]\ninput_channel = 0\n",
+        1,
+        1,
+        &["control.passthrough", "is \"none\""],
+    );
+}
+
+// ---------------------------------------------------------------- inject
+
+#[test]
+fn inject_rules() {
+    check(
+        "[inject]\noutput_channel = -1\n",
+        2,
+        18,
+        &["inject.output_channel", "an output index"],
+    );
+    check(
+        "[inject]\namplifier_na_per_volt = 0\n",
+        2,
+        25,
+        &["inject.amplifier_na_per_volt", "> 0"],
+    );
+    check(
+        "[inject]\nmax_current_na = -5\n",
+        2,
+        18,
+        &["inject.max_current_na", "> 0", "found -5"],
+    );
+    check(
+        "[inject]\nmax_pulse_ms = 0\n",
+        2,
+        16,
+        &["inject.max_pulse_ms", "> 0"],
+    );
+    check(
+        "[inject]\nmax_duty = 1.5\n",
+        2,
+        12,
+        &["inject.max_duty", "expected a number in (0, 1], found 1.5"],
+    );
+    check(
+        "[inject]\nmax_duty = 0\n",
+        2,
+        12,
+        &["inject.max_duty", "(0, 1]"],
+    );
+    check(
+        "[inject]\nwatchdog_ms = 0\n",
+        2,
+        15,
+        &["inject.watchdog_ms", "> 0"],
+    );
+    check(
+        "[inject]\nwait = \"busy\"\n",
+        2,
+        8,
+        &["inject.wait", "\"event\", \"spin\""],
+    );
+}
+
+#[test]
+fn watchdog_must_exceed_heartbeat_unless_passthrough() {
+    check(
+        "[inject]\nwatchdog_ms = 100\n",
+        2,
+        15,
+        &[
+            "inject.watchdog_ms",
+            "more than control.heartbeat_ms = 100",
+            "found 100",
+        ],
+    );
+    // The later key is pointed at: here the heartbeat.
+    check(
+        "[inject]\nwatchdog_ms = 400\n[control]\nheartbeat_ms = 400\n",
+        4,
+        16,
+        &["inject.watchdog_ms", "more than control.heartbeat_ms = 400"],
+    );
+    check(
+        "[control]\npolicy = \"burst-triggered\"\nheartbeat_ms = 1000\n",
+        3,
+        16,
+        &["inject.watchdog_ms", "heartbeat_ms = 1000"],
+    );
+    // Passthrough streams samples and needs no heartbeat margin.
+    ok("[control]\npolicy = \"passthrough\"\n[inject]\nwatchdog_ms = 50\n");
+}
+
+// ---------------------------------------------------------------- record
+
+#[test]
+fn record_rules() {
+    check(
+        "[record]\nchunk_duration_ms = 9\n",
+        2,
+        21,
+        &["record.chunk_duration_ms", "10..=1000", "found 9"],
+    );
+    check(
+        "[record]\nchunk_duration_ms = 1001\n",
+        2,
+        21,
+        &["record.chunk_duration_ms", "10..=1000"],
+    );
+    check(
+        "[record]\ncompression = \"lz4\"\n",
+        2,
+        15,
+        &[
+            "record.compression",
+            "one of \"zstd\", \"none\"",
+            "found \"lz4\"",
+        ],
+    );
+}
+
+// ---------------------------------------------------------------- positions
+
+#[test]
+fn columns_count_characters_and_crlf_works() {
+    // "µ" is two bytes but one column.
+    check(
+        "# µµ\r\n[inject]\r\n  max_duty = 2 # µ\r\n",
+        3,
+        14,
+        &["inject.max_duty"],
+    );
+    check(
+        "[inject] # µµµ\nmax_duty = 2\n",
+        2,
+        12,
+        &["inject.max_duty"],
+    );
+}
+
+#[test]
+fn error_in_sim_toml_names_the_line_of_the_shipped_file() {
+    let text = SIM.replace("max_duty = 0.5", "max_duty = 1.5");
+    let e = parse(&text, "config/sim.toml").unwrap_err();
+    let line = SIM.lines().position(|l| l.starts_with("max_duty")).unwrap() + 1;
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "config/sim.toml:{line}:12: inject.max_duty: expected a number in (0, 1], found 1.5"
+        )
+    );
+}

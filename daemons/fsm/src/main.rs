@@ -1,0 +1,71 @@
+//! `hybrot-fsm`: the thesis's sequence rectifier. Turns the classifier's
+//! labels into one event per accepted burst onset, in LP → PY → PD order
+//! unless enough evidence says otherwise.
+
+use hybrot_algo::fsm::{FsmParams, SequenceFsm};
+use hybrot_algo::Label;
+use hybrot_config::Settings;
+use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Stage};
+use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageRuntime};
+
+fn main() -> anyhow::Result<()> {
+    let settings = hybrot_runtime::stage_settings()?;
+    run(&settings)
+}
+
+fn run(settings: &Settings) -> anyhow::Result<()> {
+    let mut rt = StageRuntime::start(Stage::Fsm, settings)?;
+    let mut fsm = SequenceFsm::new(FsmParams {
+        num_checks_normal: settings.fsm.num_checks_normal,
+        num_checks_jump: settings.fsm.num_checks_jump,
+    });
+    let input = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
+    let mut events_out = rt.output::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
+    let mut seq: u64 = 0;
+    let mut expected: Option<u64> = None;
+
+    run_loop(settings.fsm.wait.into(), &[input.listener()], |_| {
+        while let Some(block) = input.receive()? {
+            let recv_ns = monotonic_ns();
+            rt.counters.messages_in += 1;
+            for i in 0..block.len() {
+                let sample = block.samples[i];
+                if let Some(e) = expected {
+                    rt.counters.drops += sample.saturating_sub(e);
+                }
+                expected = Some(sample + 1);
+                let Some(label) = Label::from_u8(block.labels[i]) else {
+                    continue;
+                };
+                let Some(onset) = fsm.push(label, sample, block.t_acq_ns[i]) else {
+                    continue;
+                };
+                let mut trace = block.trace;
+                trace.origin_sample = onset.decided_sample;
+                trace.t_acq_ns = onset.decided_t_ns;
+                let t_pub_ns = monotonic_ns();
+                trace.push_stamp(Stage::Fsm, recv_ns, t_pub_ns);
+                let event = BurstEvent {
+                    trace,
+                    seq,
+                    neuron: onset.neuron.as_u8(),
+                    _reserved: [0; 7],
+                    onset_sample: onset.onset_sample,
+                    decided_sample: onset.decided_sample,
+                    t_acq_onset_ns: onset.onset_t_ns,
+                    t_acq_ns: onset.decided_t_ns,
+                    t_pub_ns,
+                };
+                events_out.send(&event)?;
+                seq += 1;
+                rt.counters.messages_out += 1;
+            }
+            if let Some(e) = expected {
+                rt.counters.last_sample = e.saturating_sub(1);
+            }
+        }
+        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+    })?;
+    rt.publish_health(monotonic_ns())?;
+    Ok(())
+}

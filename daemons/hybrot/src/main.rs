@@ -1,0 +1,257 @@
+//! `hybrot`: the user's command line.
+//!
+//! - `hybrot up`: runs the whole closed loop (every stage its own process),
+//!   shows a live status line, stops cleanly, prints the latency summary;
+//! - `hybrot latency FILE.mcap`: the latency report of a recording;
+//! - `hybrot loopback`: the square-wave pass-through delay test.
+
+mod supervisor;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use hybrot_config::{Card, Policy};
+use hybrot_ipc_schema::Stage;
+use hybrot_recording::{latency_report, loopback_report, read_recording};
+use supervisor::{supervise, Pipeline};
+
+#[derive(Debug, Parser)]
+#[command(name = "hybrot", version, about = "Closed-loop neural circuit / robot pipeline")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Start every stage as its own process and run the closed loop.
+    Up {
+        /// Pipeline configuration [default: config/sim.toml].
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Stop after this many seconds (default: run until Ctrl-C).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Where to write the MCAP recording [default: hybrot-<time>.mcap].
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Reaction-time budget for the summary, ms.
+        #[arg(long, default_value_t = 250.0)]
+        budget_ms: f64,
+    },
+    /// Latency report of a recording.
+    Latency {
+        file: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Reaction-time budget, ms: exit status 1 when its p99 exceeds it.
+        #[arg(long, default_value_t = 250.0)]
+        budget_ms: f64,
+    },
+    /// Square-wave loopback: pass-through delay of acquire → inject.
+    Loopback {
+        /// Loopback configuration [default: config/loopback.toml].
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Cmd::Up {
+            config,
+            duration,
+            record,
+            budget_ms,
+        } => up(config, duration, record, budget_ms),
+        Cmd::Latency {
+            file,
+            json,
+            budget_ms,
+        } => latency(&file, json, budget_ms),
+        Cmd::Loopback {
+            config,
+            duration,
+            record,
+            json,
+        } => loopback(config, duration, record, json),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("hybrot: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The configuration to use: the one given, else `config/<name>` in the
+/// working directory, else the one shipped beside the build.
+fn resolve_config(given: Option<PathBuf>, name: &str) -> anyhow::Result<PathBuf> {
+    if let Some(p) = given {
+        return Ok(p);
+    }
+    let local = Path::new("config").join(name);
+    if local.exists() {
+        return Ok(local);
+    }
+    let exe = std::env::current_exe()?;
+    // target/<profile>/hybrot -> <workspace>/config/<name>
+    if let Some(ws) = exe.parent().and_then(Path::parent).and_then(Path::parent) {
+        let shipped = ws.join("config").join(name);
+        if shipped.exists() {
+            return Ok(shipped);
+        }
+    }
+    anyhow::bail!("config/{name} not found; pass --config FILE")
+}
+
+fn default_recording() -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    PathBuf::from(format!("hybrot-{secs}.mcap"))
+}
+
+fn count(p: &Pipeline, stage: Stage, f: impl Fn(&hybrot_ipc_schema::StageHealth) -> u64) -> u64 {
+    p.health_of(stage).map_or(0, f)
+}
+
+fn status_line(p: &Pipeline, elapsed: f64) -> String {
+    let samples = p
+        .health_of(Stage::Acquire)
+        .map_or(0, |h| if h.messages_in > 0 { h.last_sample + 1 } else { 0 });
+    let drops: u64 = Stage::ALL.iter().map(|s| count(p, *s, |h| h.drops)).sum();
+    format!(
+        "[{elapsed:6.1} s] samples {samples} | events {} | writes {} | recorded {} | drops {drops} | missed deadlines {} | ring overflows {}",
+        count(p, Stage::Fsm, |h| h.messages_out),
+        count(p, Stage::Inject, |h| h.messages_out),
+        count(p, Stage::Record, |h| h.messages_out),
+        count(p, Stage::Acquire, |h| h.missed_deadlines),
+        count(p, Stage::Acquire, |h| h.ring_overflows),
+    )
+}
+
+/// Starts `stages` (sinks first), supervises, stops; returns failures.
+fn run_pipeline(
+    stages: &[Stage],
+    config: &Path,
+    record: &Path,
+    duration: Option<Duration>,
+) -> anyhow::Result<Vec<String>> {
+    hybrot_runtime::signals::install()?;
+    let config = std::fs::canonicalize(config)
+        .with_context(|| format!("config file {}", config.display()))?;
+    let mut pipeline = Pipeline::start(stages, &config, record)?;
+    eprintln!(
+        "hybrot: {} stages up (ipc prefix {}), recording to {}",
+        stages.len(),
+        pipeline.prefix(),
+        record.display()
+    );
+    let problem = supervise(&mut pipeline, duration, status_line)?;
+    let mut failures = pipeline.stop();
+    if let Some(p) = problem {
+        failures.insert(0, p);
+    }
+    Ok(failures)
+}
+
+fn up(
+    config: Option<PathBuf>,
+    duration: Option<f64>,
+    record: Option<PathBuf>,
+    budget_ms: f64,
+) -> anyhow::Result<ExitCode> {
+    let config = resolve_config(config, "sim.toml")?;
+    let settings = hybrot_config::load(&config)?;
+    let record = record.unwrap_or_else(default_recording);
+    let mut stages = vec![Stage::Record, Stage::Inject];
+    if !matches!(settings.control.policy, Policy::Passthrough(_)) {
+        stages.extend([Stage::Control, Stage::Fsm, Stage::Classify, Stage::Window]);
+    }
+    stages.push(Stage::Acquire);
+    let duration = duration.map(Duration::from_secs_f64);
+    let failures = run_pipeline(&stages, &config, &record, duration)?;
+    let rec = read_recording(&record)
+        .with_context(|| format!("reading back {}", record.display()))?;
+    let report = latency_report(&rec, budget_ms);
+    println!("{}", hybrot_recording::render_text(&report));
+    println!("recording: {}", record.display());
+    report_failures(&failures)
+}
+
+fn report_failures(failures: &[String]) -> anyhow::Result<ExitCode> {
+    if failures.is_empty() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        for f in failures {
+            eprintln!("hybrot: {f}");
+        }
+        Ok(ExitCode::FAILURE)
+    }
+}
+
+fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
+    let rec = read_recording(file).with_context(|| format!("reading {}", file.display()))?;
+    if let Some(d) = &rec.damage {
+        eprintln!("hybrot: warning: {}: {d} (read up to the damage)", file.display());
+    }
+    let report = latency_report(&rec, budget_ms);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", hybrot_recording::render_text(&report));
+    }
+    Ok(if report.within_budget {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn loopback(
+    config: Option<PathBuf>,
+    duration: f64,
+    record: Option<PathBuf>,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    let config = resolve_config(config, "loopback.toml")?;
+    let settings = hybrot_config::load(&config)?;
+    let needs = "the loopback test needs card = \"square\" and policy = \"passthrough\"";
+    let Card::Square(square) = &settings.acquire.card else {
+        anyhow::bail!("{}: {needs}", config.display());
+    };
+    if !matches!(settings.control.policy, Policy::Passthrough(_)) {
+        anyhow::bail!("{}: {needs}", config.display());
+    }
+    let record = record.unwrap_or_else(|| std::env::temp_dir().join(format!("hybrot-loopback-{}.mcap", std::process::id())));
+    let stages = [Stage::Record, Stage::Inject, Stage::Acquire];
+    let failures = run_pipeline(&stages, &config, &record, Some(Duration::from_secs_f64(duration)))?;
+    let rec = read_recording(&record)
+        .with_context(|| format!("reading back {}", record.display()))?;
+    let channels = &settings.pipeline.channels;
+    let (Some(input), Some(echo)) = (channels.first(), channels.get(square.wired_input)) else {
+        anyhow::bail!("{}: the square card's channels are not named", config.display());
+    };
+    let report = loopback_report(&rec, input, echo);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", hybrot_recording::render_loopback_text(&report));
+        println!("recording: {}", record.display());
+    }
+    report_failures(&failures)
+}

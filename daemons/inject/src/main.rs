@@ -1,0 +1,216 @@
+//! `hybrot-inject`: the only writer of the card's analog output.
+//!
+//! Whatever it is told, it enforces the configured safety limits (max
+//! |current|, max pulse length, max duty over 1 s), converts nA to volts with
+//! the amplifier gain, writes, stamps the write and publishes it. It fails
+//! safe: the output goes to 0 when commands stop for longer than the
+//! watchdog, on shutdown and on any error.
+//!
+//! With the `passthrough` control policy (the loopback test) it follows an
+//! input channel straight from the acquisition stage, one hop.
+
+use hybrot_algo::safety::{ChangeReason, OutputChange, OutputPlanner, Request, SafetyLimits};
+use hybrot_config::{Policy, Settings};
+use hybrot_ipc_schema::{
+    service, CommandKind, InjectionCommand, OutputWrite, SampleBlock, Stage, TraceHeader,
+    WriteReason, NO_SAMPLE,
+};
+use hybrot_runtime::card::{self, AnalogOutput};
+use hybrot_runtime::{monotonic_ns, run_loop, Next, Output, Rate, StageRuntime};
+
+fn main() -> anyhow::Result<()> {
+    let settings = hybrot_runtime::stage_settings()?;
+    run(&settings)
+}
+
+/// Writes the output and publishes what was written.
+struct Writer {
+    output: Box<dyn AnalogOutput>,
+    channel: usize,
+    na_per_volt: f32,
+    published: Output<OutputWrite>,
+    seq: u64,
+}
+
+impl Writer {
+    /// Writes one change; `trace` is the causal chain of the request
+    /// (with `recv_ns` the time this stage received it).
+    fn apply(
+        &mut self,
+        change: OutputChange,
+        mut trace: TraceHeader,
+        recv_ns: u64,
+        t_acq_onset_ns: u64,
+        passthrough: bool,
+    ) -> anyhow::Result<()> {
+        let volts = change.current_na / self.na_per_volt;
+        self.output.write(self.channel, volts)?;
+        let t_write_ns = monotonic_ns();
+        trace.push_stamp(Stage::Inject, recv_ns, t_write_ns);
+        let reason = match change.reason {
+            ChangeReason::Command if passthrough => WriteReason::Passthrough,
+            ChangeReason::Command => WriteReason::Command,
+            ChangeReason::PulseEnd => WriteReason::PulseEnd,
+            ChangeReason::Watchdog => WriteReason::Watchdog,
+            ChangeReason::Shutdown => WriteReason::Shutdown,
+            ChangeReason::Error => WriteReason::Error,
+            ChangeReason::DutyLimit => WriteReason::DutyLimit,
+        };
+        let caused = change.reason == ChangeReason::Command && !passthrough;
+        self.published.send(&OutputWrite {
+            trace,
+            seq: self.seq,
+            current_na: change.current_na,
+            volts,
+            t_write_ns,
+            cause_onset_sample: if caused { change.cause } else { NO_SAMPLE },
+            t_acq_onset_ns: if caused { t_acq_onset_ns } else { 0 },
+            channel: self.channel as u32,
+            clamped: change.clamped as u8,
+            reason: reason as u8,
+            _reserved: [0; 2],
+        })?;
+        self.seq += 1;
+        Ok(())
+    }
+}
+
+fn run(settings: &Settings) -> anyhow::Result<()> {
+    let mut rt = StageRuntime::start(Stage::Inject, settings)?;
+    let inj = &settings.inject;
+    let limits = SafetyLimits {
+        max_current_na: inj.max_current_na,
+        max_pulse_ns: (inj.max_pulse_ms * 1e6) as u64,
+        max_duty: inj.max_duty,
+        duty_window_ns: 1_000_000_000,
+        watchdog_ns: (inj.watchdog_ms * 1e6) as u64,
+    };
+    let mut planner = OutputPlanner::new(limits)?;
+    let prefix = rt.ipc().prefix().to_string();
+    let mut writer = Writer {
+        output: card::open_output(settings, &prefix)?,
+        channel: inj.output_channel,
+        na_per_volt: inj.amplifier_na_per_volt,
+        published: rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?,
+        seq: 0,
+    };
+    // Start from a known state, whatever a previous run left on the card.
+    writer.output.write(inj.output_channel, 0.0)?;
+
+    let result = match &settings.control.policy {
+        Policy::Passthrough(p) => run_passthrough(&mut rt, settings, p.input_channel, &mut planner, &mut writer),
+        _ => run_commands(&mut rt, settings, &mut planner, &mut writer),
+    };
+    let reason = if result.is_ok() {
+        ChangeReason::Shutdown
+    } else {
+        ChangeReason::Error
+    };
+    let now = monotonic_ns();
+    match planner.force_zero(reason) {
+        Some(change) => writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?,
+        // Already 0 by the plan, but write anyway: the card must end at 0 V.
+        None => writer.output.write(inj.output_channel, 0.0)?,
+    }
+    rt.publish_health(monotonic_ns())?;
+    result
+}
+
+fn run_commands(
+    rt: &mut StageRuntime,
+    settings: &Settings,
+    planner: &mut OutputPlanner,
+    writer: &mut Writer,
+) -> anyhow::Result<()> {
+    let input = rt.input::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    let mut last_seq: Option<u64> = None;
+    run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
+        while let Some(cmd) = input.receive()? {
+            let recv_ns = monotonic_ns();
+            rt.counters.messages_in += 1;
+            if let Some(s) = last_seq {
+                rt.counters.drops += cmd.seq.saturating_sub(s + 1);
+            }
+            last_seq = Some(cmd.seq);
+            let request = match CommandKind::from_u8(cmd.kind) {
+                Some(CommandKind::Heartbeat) => Request::Heartbeat,
+                Some(CommandKind::Pulse) => Request::Pulse {
+                    current_na: cmd.current_na,
+                    duration_ns: cmd.duration_ns,
+                },
+                Some(CommandKind::Level) => Request::Level {
+                    current_na: cmd.current_na,
+                },
+                None => {
+                    tracing::warn!("unknown command kind {}; ignored", cmd.kind);
+                    continue;
+                }
+            };
+            if let Some(change) = planner.request(recv_ns, request, cmd.cause_onset_sample) {
+                writer.apply(change, cmd.trace, recv_ns, cmd.t_acq_onset_ns, false)?;
+                rt.counters.messages_out += 1;
+            }
+            if cmd.cause_onset_sample != NO_SAMPLE {
+                rt.counters.last_sample = cmd.cause_onset_sample;
+            }
+        }
+        let now = monotonic_ns();
+        if let Some(change) = planner.tick(now) {
+            if change.reason == ChangeReason::Watchdog {
+                tracing::warn!("no command for {} ms: output forced to 0", settings.inject.watchdog_ms);
+            }
+            writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
+            rt.counters.messages_out += 1;
+        }
+        let health = rt.health_tick(now)?;
+        let wake = planner.next_deadline().map_or(health, |d| d.min(health));
+        Ok(Next::WaitUntil(Some(wake)))
+    })?;
+    Ok(())
+}
+
+fn run_passthrough(
+    rt: &mut StageRuntime,
+    settings: &Settings,
+    channel: usize,
+    planner: &mut OutputPlanner,
+    writer: &mut Writer,
+) -> anyhow::Result<()> {
+    let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let na_per_volt = settings.inject.amplifier_na_per_volt;
+    let mut expected: Option<u64> = None;
+    run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
+        while let Some(block) = input.receive()? {
+            let recv_ns = monotonic_ns();
+            rt.counters.messages_in += 1;
+            if let Some(e) = expected {
+                rt.counters.drops += block.first_sample.saturating_sub(e);
+            }
+            expected = Some(block.first_sample + block.len() as u64);
+            for i in 0..block.len() {
+                let sample = block.first_sample + i as u64;
+                let request = Request::Level {
+                    current_na: block.values[channel][i] * na_per_volt,
+                };
+                if let Some(change) = planner.request(recv_ns, request, sample) {
+                    // The write's cause is the sample whose value it copies.
+                    let mut trace = block.trace;
+                    trace.origin_sample = sample;
+                    trace.t_acq_ns = block.t_acq_ns[i];
+                    writer.apply(change, trace, recv_ns, 0, true)?;
+                    rt.counters.messages_out += 1;
+                }
+            }
+            rt.counters.last_sample = block.last_sample();
+        }
+        let now = monotonic_ns();
+        if let Some(change) = planner.tick(now) {
+            writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
+            rt.counters.messages_out += 1;
+        }
+        let health = rt.health_tick(now)?;
+        let wake = planner.next_deadline().map_or(health, |d| d.min(health));
+        Ok(Next::WaitUntil(Some(wake)))
+    })?;
+    Ok(())
+}

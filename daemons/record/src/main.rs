@@ -1,0 +1,342 @@
+//! `hybrot-record`: subscribes to every service and writes one MCAP file per
+//! run, off the hot path (it polls every few ms instead of being woken per
+//! message). Chunks are closed and flushed every `chunk_duration_ms`, so a
+//! recorder killed with -9 loses at most that much.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Parser;
+use hybrot_config::{Card, Compression, Settings};
+use hybrot_ipc_schema::{
+    service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, LabelBlock, Neuron,
+    OutputWrite, SampleBlock, Stage, StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason,
+    NO_SAMPLE,
+};
+use hybrot_recording::{
+    BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, LabelRunRecord, OutputRecord,
+    Record, RecordingWriter, RunInfoRecord, SamplesRecord, StampRecord, TraceRecord,
+    TruthBurstRecord, TruthSpikeRecord, WriterOptions,
+};
+use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
+
+/// Samples merged into one `/acq/samples` record (10 ms at 10 kHz).
+const SAMPLES_PER_RECORD: usize = 100;
+/// How often the recorder drains its subscribers.
+const POLL: Duration = Duration::from_millis(5);
+
+#[derive(Debug, Parser)]
+struct Args {
+    #[command(flatten)]
+    stage: StageArgs,
+    /// The MCAP file to write.
+    #[arg(long)]
+    output: PathBuf,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let settings = hybrot_config::load(&args.stage.config)?;
+    run(&settings, &args.output)
+}
+
+fn neuron_name(v: u8) -> String {
+    Neuron::from_u8(v).map_or("unknown", |n| n.label()).to_string()
+}
+
+fn trace_record(t: &TraceHeader) -> TraceRecord {
+    TraceRecord {
+        origin_sample: t.origin_sample,
+        t_acq_ns: t.t_acq_ns,
+        stamps: t
+            .stamps()
+            .iter()
+            .map(|s| StampRecord {
+                stage: Stage::from_u8(s.stage).map_or("unknown", |st| st.name()).to_string(),
+                recv_ns: s.recv_ns,
+                pub_ns: s.pub_ns,
+            })
+            .collect(),
+    }
+}
+
+fn optional(sample: u64) -> Option<u64> {
+    (sample != NO_SAMPLE).then_some(sample)
+}
+
+/// Accumulates consecutive sample blocks into records of about 10 ms.
+struct SampleMerger {
+    names: Vec<String>,
+    pending: Option<SamplesRecord>,
+}
+
+impl SampleMerger {
+    fn push(&mut self, block: &SampleBlock, out: &mut Vec<SamplesRecord>) {
+        let n = block.len();
+        if n == 0 {
+            return;
+        }
+        if let Some(p) = &self.pending {
+            let contiguous = p.first_sample + p.count as u64 == block.first_sample;
+            if !contiguous || p.count as usize + n > SAMPLES_PER_RECORD {
+                out.extend(self.pending.take());
+            }
+        }
+        let names = &self.names;
+        let p = self.pending.get_or_insert_with(|| SamplesRecord {
+            first_sample: block.first_sample,
+            count: 0,
+            t_first_ns: block.t_acq_ns[0],
+            t_acq_ns: 0,
+            channels: names
+                .iter()
+                .map(|name| (name.clone(), Vec::with_capacity(SAMPLES_PER_RECORD)))
+                .collect::<BTreeMap<_, _>>(),
+        });
+        for (c, name) in names.iter().enumerate().take(block.channels()) {
+            if let Some(v) = p.channels.get_mut(name) {
+                v.extend_from_slice(block.channel(c));
+            }
+        }
+        p.count += n as u32;
+        p.t_acq_ns = block.t_acq_ns[n - 1];
+    }
+
+    fn flush(&mut self, out: &mut Vec<SamplesRecord>) {
+        out.extend(self.pending.take());
+    }
+}
+
+/// Turns per-sample labels into runs of one label.
+#[derive(Default)]
+struct LabelRuns {
+    current: Option<LabelRunRecord>,
+}
+
+impl LabelRuns {
+    fn push(&mut self, block: &LabelBlock, out: &mut Vec<LabelRunRecord>) {
+        for i in 0..block.len() {
+            let name = neuron_name(block.labels[i]);
+            let sample = block.samples[i];
+            match &mut self.current {
+                Some(run) if run.neuron == name && run.last_sample + 1 == sample => {
+                    run.last_sample = sample;
+                }
+                _ => {
+                    out.extend(self.current.take());
+                    self.current = Some(LabelRunRecord {
+                        neuron: name,
+                        first_sample: sample,
+                        last_sample: sample,
+                    });
+                }
+            }
+        }
+    }
+
+    fn flush(&mut self, out: &mut Vec<LabelRunRecord>) {
+        out.extend(self.current.take());
+    }
+}
+
+fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
+    let mut rt = StageRuntime::start(Stage::Record, settings)?;
+    let options = WriterOptions {
+        compression: match settings.record.compression {
+            Compression::Zstd => hybrot_recording::Compression::Zstd,
+            Compression::None => hybrot_recording::Compression::None,
+        },
+        ..WriterOptions::default()
+    };
+    let mut writer = RecordingWriter::create(path, options)
+        .with_context(|| format!("creating {}", path.display()))?;
+    let started_ns = monotonic_ns();
+    writer.write(
+        &Record::RunInfo(RunInfoRecord {
+            hybrot_version: env!("CARGO_PKG_VERSION").to_string(),
+            config_file: settings.file.clone(),
+            config_toml: settings.text.clone(),
+            sample_rate_hz: settings.pipeline.sample_rate_hz,
+            channels: settings.pipeline.channels.clone(),
+            card: match &settings.acquire.card {
+                Card::Synthetic(_) => "synthetic".to_string(),
+                Card::Square(_) => "square".to_string(),
+            },
+            started_ns,
+        }),
+        started_ns,
+        started_ns,
+    )?;
+    writer.flush_chunk()?;
+
+    let samples = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let truth = rt.input::<TruthEvent>(service::TRUTH, Rate::Stream)?;
+    let labels = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
+    let events = rt.input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
+    let intervals = rt.input::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?;
+    let commands = rt.input::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    let outputs = rt.input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
+    let health: Vec<Input<StageHealth>> = Stage::ALL
+        .iter()
+        .map(|s| rt.input::<StageHealth>(&service::health(s.name()), Rate::Sparse))
+        .collect::<Result<_, _>>()?;
+
+    let mut merger = SampleMerger {
+        names: settings.pipeline.channels.clone(),
+        pending: None,
+    };
+    let mut runs = LabelRuns::default();
+    let mut sample_records = Vec::new();
+    let mut label_records = Vec::new();
+    let chunk_ns = settings.record.chunk_duration_ms * 1_000_000;
+    let mut next_flush = monotonic_ns() + chunk_ns;
+
+    let mut drain = |rt: &mut StageRuntime,
+                     writer: &mut RecordingWriter,
+                     final_drain: bool|
+     -> anyhow::Result<()> {
+        let now = monotonic_ns();
+        while let Some(()) = samples.receive_with(|b| merger.push(b, &mut sample_records))? {
+            rt.counters.messages_in += 1;
+        }
+        while let Some(()) = labels.receive_with(|b| runs.push(b, &mut label_records))? {
+            rt.counters.messages_in += 1;
+        }
+        if final_drain {
+            merger.flush(&mut sample_records);
+            runs.flush(&mut label_records);
+        }
+        for r in sample_records.drain(..) {
+            rt.counters.last_sample = r.first_sample + r.count as u64 - 1;
+            let t = r.t_acq_ns;
+            writer.write(&Record::Samples(r), now, t)?;
+        }
+        for r in label_records.drain(..) {
+            writer.write(&Record::Labels(r), now, now)?;
+        }
+        while let Some(t) = truth.receive()? {
+            rt.counters.messages_in += 1;
+            let record = if t.kind == TruthKind::Spike as u8 {
+                Record::TruthSpike(TruthSpikeRecord {
+                    neuron: neuron_name(t.neuron),
+                    sample: t.sample,
+                })
+            } else {
+                Record::TruthBurst(TruthBurstRecord {
+                    neuron: neuron_name(t.neuron),
+                    onset_sample: t.sample,
+                    offset_sample: t.offset_sample,
+                })
+            };
+            writer.write(&record, now, now)?;
+        }
+        while let Some(e) = events.receive()? {
+            rt.counters.messages_in += 1;
+            let record = Record::Event(BurstEventRecord {
+                seq: e.seq,
+                neuron: neuron_name(e.neuron),
+                onset_sample: e.onset_sample,
+                decided_sample: e.decided_sample,
+                t_acq_onset_ns: e.t_acq_onset_ns,
+                t_acq_ns: e.t_acq_ns,
+                t_pub_ns: e.t_pub_ns,
+                trace: trace_record(&e.trace),
+            });
+            writer.write(&record, now, e.t_pub_ns)?;
+        }
+        while let Some(c) = intervals.receive()? {
+            rt.counters.messages_in += 1;
+            let pub_ns = c.trace.stamps().last().map_or(now, |s| s.pub_ns);
+            let record = Record::Intervals(IntervalsRecord {
+                cycle_onset_sample: c.cycle_onset_sample,
+                py_onset_sample: c.py_onset_sample,
+                pd_onset_sample: c.pd_onset_sample,
+                next_lp_onset_sample: c.next_lp_onset_sample,
+                period_s: c.period_s,
+                lp_pd_s: c.lp_pd_s,
+                py_pd_s: c.py_pd_s,
+                trace: trace_record(&c.trace),
+            });
+            writer.write(&record, now, pub_ns)?;
+        }
+        while let Some(c) = commands.receive()? {
+            rt.counters.messages_in += 1;
+            let kind = match CommandKind::from_u8(c.kind) {
+                Some(CommandKind::Heartbeat) => "heartbeat",
+                Some(CommandKind::Pulse) => "pulse",
+                Some(CommandKind::Level) => "level",
+                None => "unknown",
+            };
+            let cause = optional(c.cause_onset_sample);
+            let record = Record::Command(CommandRecord {
+                seq: c.seq,
+                kind: kind.to_string(),
+                current_na: c.current_na,
+                duration_ns: c.duration_ns,
+                cause_onset_sample: cause,
+                t_acq_onset_ns: cause.map(|_| c.t_acq_onset_ns),
+                trace: trace_record(&c.trace),
+            });
+            writer.write(&record, now, now)?;
+        }
+        while let Some(o) = outputs.receive()? {
+            rt.counters.messages_in += 1;
+            let cause = optional(o.cause_onset_sample);
+            let record = Record::Output(OutputRecord {
+                seq: o.seq,
+                current_na: o.current_na,
+                volts: o.volts,
+                channel: o.channel,
+                t_write_ns: o.t_write_ns,
+                cause_onset_sample: cause,
+                t_acq_onset_ns: cause.map(|_| o.t_acq_onset_ns),
+                clamped: o.clamped != 0,
+                reason: WriteReason::from_u8(o.reason)
+                    .map_or("unknown", |r| r.name())
+                    .to_string(),
+                trace: trace_record(&o.trace),
+            });
+            writer.write(&record, now, o.t_write_ns)?;
+        }
+        for input in &health {
+            while let Some(h) = input.receive()? {
+                rt.counters.messages_in += 1;
+                let record = Record::Health(HealthRecord {
+                    stage: Stage::from_u8(h.stage).map_or("unknown", |s| s.name()).to_string(),
+                    pid: h.pid,
+                    t_ns: h.t_ns,
+                    uptime_ns: h.uptime_ns,
+                    messages_in: h.messages_in,
+                    messages_out: h.messages_out,
+                    drops: h.drops,
+                    missed_deadlines: h.missed_deadlines,
+                    ring_overflows: h.ring_overflows,
+                    restarts: h.restarts,
+                    last_sample: h.last_sample,
+                });
+                writer.write(&record, now, h.t_ns)?;
+            }
+        }
+        rt.counters.messages_out = writer.messages_written();
+        Ok(())
+    };
+
+    let result = run_loop(Waiting::Poll(POLL), &[], |now| {
+        drain(&mut rt, &mut writer, false)?;
+        if now >= next_flush {
+            writer.flush_chunk()?;
+            next_flush = now + chunk_ns;
+        }
+        Ok(Next::WaitUntil(Some(rt.health_tick(now)?.min(next_flush))))
+    });
+    // Whatever ended the loop, keep what arrived and close the file properly.
+    let drained = drain(&mut rt, &mut writer, true);
+    rt.publish_health(monotonic_ns())?;
+    let written = writer.messages_written();
+    writer.finish().context("finishing the recording")?;
+    tracing::info!("recorded {written} messages to {}", path.display());
+    result?;
+    drained
+}

@@ -1,0 +1,98 @@
+//! `hybrot-window`: z-scores every channel (Welford over the calibration
+//! period, nothing emitted meanwhile), publishes the normalised sample blocks
+//! and the analysis windows (200 samples, hop 100, centred on their maximum).
+
+use hybrot_algo::normalise::Normaliser;
+use hybrot_algo::window::Windower;
+use hybrot_config::Settings;
+use hybrot_ipc_schema::{service, SampleBlock, Stage, Window, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
+use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageRuntime};
+
+fn main() -> anyhow::Result<()> {
+    let settings = hybrot_runtime::stage_settings()?;
+    run(&settings)
+}
+
+fn run(settings: &Settings) -> anyhow::Result<()> {
+    let mut rt = StageRuntime::start(Stage::Window, settings)?;
+    let ws = &settings.window;
+    let channels = settings.pipeline.channels.len().min(MAX_CHANNELS);
+    let window_len = ws.window_samples.min(MAX_WINDOW_SAMPLES);
+    let mut normaliser = Normaliser::new(channels, ws.calibration_samples)?;
+    let mut windower = Windower::new(window_len, ws.hop_samples)?;
+    let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let mut samples_out = rt.output::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
+    let mut windows_out = rt.output::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
+
+    let mut out = SampleBlock::default();
+    let mut window = Window {
+        channel: ws.window_channel as u32,
+        len: window_len as u32,
+        ..Window::default()
+    };
+    let mut x = [0.0f32; MAX_CHANNELS];
+    let mut z = [0.0f32; MAX_CHANNELS];
+    let mut expected: Option<u64> = None;
+    let mut calibrated_logged = false;
+
+    run_loop(ws.wait.into(), &[input.listener()], |_| {
+        while let Some(block) = input.receive()? {
+            let recv_ns = monotonic_ns();
+            rt.counters.messages_in += 1;
+            if let Some(e) = expected {
+                rt.counters.drops += block.first_sample.saturating_sub(e);
+            }
+            expected = Some(block.first_sample + block.len() as u64);
+            out.len = 0;
+            out.channel_count = channels as u32;
+            for i in 0..block.len() {
+                for c in 0..channels {
+                    x[c] = block.values[c][i];
+                }
+                if !normaliser.push(&x[..channels], &mut z[..channels]) {
+                    continue;
+                }
+                let index = block.first_sample + i as u64;
+                let k = out.len as usize;
+                if k == 0 {
+                    out.first_sample = index;
+                }
+                for c in 0..channels {
+                    out.values[c][k] = z[c];
+                }
+                out.t_acq_ns[k] = block.t_acq_ns[i];
+                out.len += 1;
+                if let Some(info) =
+                    windower.push(index, z[ws.window_channel], &mut window.values[..window_len])
+                {
+                    window.first_sample = info.first_sample;
+                    window.peak_sample = info.peak_sample;
+                    window.shift = info.shift;
+                    window.trace = block.trace;
+                    window.trace.origin_sample = index;
+                    window.trace.t_acq_ns = block.t_acq_ns[i];
+                    window.trace.push_stamp(Stage::Window, recv_ns, monotonic_ns());
+                    windows_out.send(&window)?;
+                    rt.counters.messages_out += 1;
+                }
+            }
+            if out.len > 0 {
+                if !calibrated_logged {
+                    calibrated_logged = true;
+                    let stats: Vec<String> = (0..channels)
+                        .map(|c| format!("{:.4}±{:.4}", normaliser.mean(c), normaliser.std_dev(c)))
+                        .collect();
+                    tracing::info!("calibrated at sample {}: {}", out.first_sample, stats.join(", "));
+                }
+                out.trace = block.trace;
+                out.trace.push_stamp(Stage::Window, recv_ns, monotonic_ns());
+                samples_out.send(&out)?;
+                rt.counters.messages_out += 1;
+            }
+            rt.counters.last_sample = block.last_sample();
+        }
+        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+    })?;
+    rt.publish_health(monotonic_ns())?;
+    Ok(())
+}

@@ -1,0 +1,563 @@
+//! Zero-copy payloads exchanged between Hybrot stages over iceoryx2.
+//!
+//! Every payload is `#[repr(C)]`, holds no heap data, derives iceoryx2's
+//! `ZeroCopySend` and carries an explicit `#[type_name]` so that processes
+//! built from different crates agree on the type. Every payload starts with a
+//! [`TraceHeader`]: the sample that caused it, that sample's acquisition time,
+//! and one [`StageStamp`] per stage it crossed, so the latency of every hop can
+//! be read from the last message of a causal chain.
+//!
+//! Service names live in [`service`]; the settings each service is declared
+//! with live in the runtime crate, the one place that opens services.
+
+use iceoryx2::prelude::*;
+
+/// Most analog input channels one block carries.
+pub const MAX_CHANNELS: usize = 4;
+/// Most samples one block carries (6.4 ms at 10 kHz).
+pub const MAX_BLOCK_SAMPLES: usize = 64;
+/// Most stage stamps one trace header carries.
+pub const MAX_STAMPS: usize = 8;
+/// Longest analysis window a [`Window`] carries.
+pub const MAX_WINDOW_SAMPLES: usize = 512;
+/// Marker for "no sample" in `u64` sample-index fields.
+pub const NO_SAMPLE: u64 = u64::MAX;
+
+/// Service names, one per topic. Each pub-sub service has an event service of
+/// the same name whose notifications wake subscribers that wait.
+pub mod service {
+    pub const ACQ_SAMPLES: &str = "hybrot/acq/samples";
+    pub const TRUTH: &str = "hybrot/truth";
+    pub const WINDOW_SAMPLES: &str = "hybrot/window/samples";
+    pub const WINDOW_WINDOWS: &str = "hybrot/window/windows";
+    pub const CLASSIFY_LABELS: &str = "hybrot/classify/labels";
+    pub const FSM_EVENTS: &str = "hybrot/fsm/events";
+    pub const CONTROL_INTERVALS: &str = "hybrot/control/intervals";
+    pub const CONTROL_COMMANDS: &str = "hybrot/control/commands";
+    pub const INJECT_OUTPUT: &str = "hybrot/inject/output";
+
+    /// The health service of one stage: `hybrot/stages/<name>/health`.
+    pub fn health(stage: &str) -> String {
+        format!("hybrot/stages/{stage}/health")
+    }
+}
+
+/// The stages of the pipeline, as they appear in stamps and health reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[repr(u8)]
+pub enum Stage {
+    Acquire = 1,
+    Window = 2,
+    Classify = 3,
+    Fsm = 4,
+    Control = 5,
+    Inject = 6,
+    Record = 7,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 7] = [
+        Stage::Acquire,
+        Stage::Window,
+        Stage::Classify,
+        Stage::Fsm,
+        Stage::Control,
+        Stage::Inject,
+        Stage::Record,
+    ];
+
+    /// The stage's short name, as in binary names (`hybrot-<name>`) and topics.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Acquire => "acquire",
+            Stage::Window => "window",
+            Stage::Classify => "classify",
+            Stage::Fsm => "fsm",
+            Stage::Control => "control",
+            Stage::Inject => "inject",
+            Stage::Record => "record",
+        }
+    }
+
+    pub fn from_u8(v: u8) -> Option<Stage> {
+        Stage::ALL.into_iter().find(|s| *s as u8 == v)
+    }
+
+    pub fn from_name(name: &str) -> Option<Stage> {
+        Stage::ALL.into_iter().find(|s| s.name() == name)
+    }
+}
+
+/// A classifier's verdict on a sample or a window. The numbering is the
+/// thesis's MLP class order (noise, LP, PY, PD).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Neuron {
+    Noise = 0,
+    Lp = 1,
+    Py = 2,
+    Pd = 3,
+}
+
+impl Neuron {
+    pub fn from_u8(v: u8) -> Option<Neuron> {
+        match v {
+            0 => Some(Neuron::Noise),
+            1 => Some(Neuron::Lp),
+            2 => Some(Neuron::Py),
+            3 => Some(Neuron::Pd),
+            _ => None,
+        }
+    }
+
+    /// "LP", "PY", "PD" or "noise", as written to recordings.
+    pub fn label(self) -> &'static str {
+        match self {
+            Neuron::Noise => "noise",
+            Neuron::Lp => "LP",
+            Neuron::Py => "PY",
+            Neuron::Pd => "PD",
+        }
+    }
+}
+
+/// When one stage received the message that caused its output and when it
+/// published that output (CLOCK_MONOTONIC, ns). Acquisition stamps its
+/// publication only (`recv_ns` is the ring pop).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("hybrot::StageStamp")]
+#[repr(C)]
+pub struct StageStamp {
+    pub stage: u8,
+    pub _reserved: [u8; 7],
+    pub recv_ns: u64,
+    pub pub_ns: u64,
+}
+
+/// The causal trace every payload starts with.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("hybrot::TraceHeader")]
+#[repr(C)]
+pub struct TraceHeader {
+    /// Index, counted from acquisition start, of the newest sample that caused this message.
+    pub origin_sample: u64,
+    /// CLOCK_MONOTONIC time at which `origin_sample` was acquired.
+    pub t_acq_ns: u64,
+    pub stamp_count: u32,
+    pub _reserved: u32,
+    pub stamps: [StageStamp; MAX_STAMPS],
+}
+
+impl TraceHeader {
+    pub fn new(origin_sample: u64, t_acq_ns: u64) -> Self {
+        Self {
+            origin_sample,
+            t_acq_ns,
+            ..Self::default()
+        }
+    }
+
+    /// Appends one stage's stamp; a full header keeps its first stamps, since
+    /// the chain's head is what hop latencies are read from.
+    pub fn push_stamp(&mut self, stage: Stage, recv_ns: u64, pub_ns: u64) {
+        let i = self.stamp_count as usize;
+        if i < MAX_STAMPS {
+            self.stamps[i] = StageStamp {
+                stage: stage as u8,
+                _reserved: [0; 7],
+                recv_ns,
+                pub_ns,
+            };
+            self.stamp_count += 1;
+        }
+    }
+
+    /// The stamps in use, oldest first.
+    pub fn stamps(&self) -> &[StageStamp] {
+        let n = (self.stamp_count as usize).min(MAX_STAMPS);
+        &self.stamps[..n]
+    }
+
+    /// The stamp a given stage left, if any.
+    pub fn stamp_of(&self, stage: Stage) -> Option<&StageStamp> {
+        self.stamps().iter().find(|s| s.stage == stage as u8)
+    }
+}
+
+/// A block of consecutive samples of every channel, raw (acquisition) or
+/// normalised (window stage).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("hybrot::SampleBlock")]
+#[repr(C)]
+pub struct SampleBlock {
+    pub trace: TraceHeader,
+    /// Index of `values[_][0]`, counted from acquisition start.
+    pub first_sample: u64,
+    pub len: u32,
+    pub channel_count: u32,
+    /// Acquisition time of each sample (CLOCK_MONOTONIC, ns).
+    pub t_acq_ns: [u64; MAX_BLOCK_SAMPLES],
+    /// Channel-major samples: `values[channel][i]` (volts raw, z-units normalised).
+    pub values: [[f32; MAX_BLOCK_SAMPLES]; MAX_CHANNELS],
+}
+
+impl Default for SampleBlock {
+    fn default() -> Self {
+        Self {
+            trace: TraceHeader::default(),
+            first_sample: 0,
+            len: 0,
+            channel_count: 0,
+            t_acq_ns: [0; MAX_BLOCK_SAMPLES],
+            values: [[0.0; MAX_BLOCK_SAMPLES]; MAX_CHANNELS],
+        }
+    }
+}
+
+impl SampleBlock {
+    pub fn len(&self) -> usize {
+        (self.len as usize).min(MAX_BLOCK_SAMPLES)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn channels(&self) -> usize {
+        (self.channel_count as usize).min(MAX_CHANNELS)
+    }
+
+    /// The samples of one channel.
+    pub fn channel(&self, c: usize) -> &[f32] {
+        &self.values[c][..self.len()]
+    }
+
+    /// Index of the block's newest sample.
+    pub fn last_sample(&self) -> u64 {
+        self.first_sample + (self.len() as u64).saturating_sub(1)
+    }
+}
+
+/// One analysis window of one channel, centred on its maximum.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("hybrot::Window")]
+#[repr(C)]
+pub struct Window {
+    pub trace: TraceHeader,
+    /// Index of the first sample of the window before centring.
+    pub first_sample: u64,
+    /// Index of the sample that holds the maximum (now at `len / 2`).
+    pub peak_sample: u64,
+    pub channel: u32,
+    pub len: u32,
+    /// How far the window was shifted to centre it (positive: moved left).
+    pub shift: i32,
+    pub _reserved: u32,
+    pub values: [f32; MAX_WINDOW_SAMPLES],
+}
+
+impl Default for Window {
+    fn default() -> Self {
+        Self {
+            trace: TraceHeader::default(),
+            first_sample: 0,
+            peak_sample: 0,
+            channel: 0,
+            len: 0,
+            shift: 0,
+            _reserved: 0,
+            values: [0.0; MAX_WINDOW_SAMPLES],
+        }
+    }
+}
+
+/// Labels given by a classifier, each for one sample (threshold method) or
+/// one window (later methods), in order.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("hybrot::LabelBlock")]
+#[repr(C)]
+pub struct LabelBlock {
+    pub trace: TraceHeader,
+    pub len: u32,
+    pub _reserved: u32,
+    /// [`Neuron`] as `u8`.
+    pub labels: [u8; MAX_BLOCK_SAMPLES],
+    /// The sample each label speaks for.
+    pub samples: [u64; MAX_BLOCK_SAMPLES],
+    /// Acquisition time of that sample.
+    pub t_acq_ns: [u64; MAX_BLOCK_SAMPLES],
+}
+
+impl Default for LabelBlock {
+    fn default() -> Self {
+        Self {
+            trace: TraceHeader::default(),
+            len: 0,
+            _reserved: 0,
+            labels: [0; MAX_BLOCK_SAMPLES],
+            samples: [0; MAX_BLOCK_SAMPLES],
+            t_acq_ns: [0; MAX_BLOCK_SAMPLES],
+        }
+    }
+}
+
+impl LabelBlock {
+    pub fn len(&self) -> usize {
+        (self.len as usize).min(MAX_BLOCK_SAMPLES)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// One burst onset accepted by the sequence FSM.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hybrot::BurstEvent")]
+#[repr(C)]
+pub struct BurstEvent {
+    pub trace: TraceHeader,
+    pub seq: u64,
+    /// [`Neuron`] as `u8`.
+    pub neuron: u8,
+    pub _reserved: [u8; 7],
+    /// First sample of the run of detections that was accepted.
+    pub onset_sample: u64,
+    /// Newest sample whose arrival produced the decision.
+    pub decided_sample: u64,
+    /// Acquisition time of `onset_sample`.
+    pub t_acq_onset_ns: u64,
+    /// Acquisition time of `decided_sample`.
+    pub t_acq_ns: u64,
+    pub t_pub_ns: u64,
+}
+
+/// The intervals of one complete LP → PY → PD cycle.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hybrot::CycleIntervals")]
+#[repr(C)]
+pub struct CycleIntervals {
+    pub trace: TraceHeader,
+    /// LP onset that opened the cycle.
+    pub cycle_onset_sample: u64,
+    pub py_onset_sample: u64,
+    pub pd_onset_sample: u64,
+    /// LP onset that closed the cycle (and opens the next).
+    pub next_lp_onset_sample: u64,
+    pub period_s: f64,
+    pub lp_pd_s: f64,
+    pub py_pd_s: f64,
+}
+
+/// What a command asks of the output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum CommandKind {
+    /// Keep-alive: nothing new, but the controller is alive (feeds the watchdog).
+    Heartbeat = 0,
+    /// Inject `current_na` for `duration_ns`, then return to 0.
+    Pulse = 1,
+    /// Set the output to `current_na` until the next command (passthrough).
+    Level = 2,
+}
+
+impl CommandKind {
+    pub fn from_u8(v: u8) -> Option<CommandKind> {
+        match v {
+            0 => Some(CommandKind::Heartbeat),
+            1 => Some(CommandKind::Pulse),
+            2 => Some(CommandKind::Level),
+            _ => None,
+        }
+    }
+}
+
+/// A request to the injection stage.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hybrot::InjectionCommand")]
+#[repr(C)]
+pub struct InjectionCommand {
+    pub trace: TraceHeader,
+    pub seq: u64,
+    /// [`CommandKind`] as `u8`.
+    pub kind: u8,
+    pub _reserved: [u8; 3],
+    pub current_na: f32,
+    pub duration_ns: u64,
+    /// Onset of the burst that caused the command, or [`NO_SAMPLE`].
+    pub cause_onset_sample: u64,
+    /// Acquisition time of `cause_onset_sample` (0 when none).
+    pub t_acq_onset_ns: u64,
+}
+
+/// One write to the analog output that changed it.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hybrot::OutputWrite")]
+#[repr(C)]
+pub struct OutputWrite {
+    pub trace: TraceHeader,
+    pub seq: u64,
+    /// The current requested after the safety limits.
+    pub current_na: f32,
+    /// The voltage written to the card.
+    pub volts: f32,
+    pub t_write_ns: u64,
+    /// Onset of the burst that caused the write, or [`NO_SAMPLE`].
+    pub cause_onset_sample: u64,
+    /// Acquisition time of `cause_onset_sample` (0 when none).
+    pub t_acq_onset_ns: u64,
+    pub channel: u32,
+    /// 1 when a safety limit changed what was asked.
+    pub clamped: u8,
+    /// Why the output changed: see [`WriteReason`].
+    pub reason: u8,
+    pub _reserved: [u8; 2],
+}
+
+/// Why the injection stage wrote the output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum WriteReason {
+    Command = 0,
+    PulseEnd = 1,
+    Watchdog = 2,
+    Shutdown = 3,
+    Error = 4,
+    Passthrough = 5,
+    DutyLimit = 6,
+}
+
+impl WriteReason {
+    pub fn from_u8(v: u8) -> Option<WriteReason> {
+        use WriteReason::*;
+        [
+            Command,
+            PulseEnd,
+            Watchdog,
+            Shutdown,
+            Error,
+            Passthrough,
+            DutyLimit,
+        ]
+        .into_iter()
+        .find(|r| *r as u8 == v)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            WriteReason::Command => "command",
+            WriteReason::PulseEnd => "pulse-end",
+            WriteReason::Watchdog => "watchdog",
+            WriteReason::Shutdown => "shutdown",
+            WriteReason::Error => "error",
+            WriteReason::Passthrough => "passthrough",
+            WriteReason::DutyLimit => "duty-limit",
+        }
+    }
+}
+
+/// What a ground-truth record says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum TruthKind {
+    Spike = 0,
+    Burst = 1,
+}
+
+/// Ground truth published by a synthetic card: a spike (`sample`) or a whole
+/// burst (`sample` = onset, `offset_sample` = offset), sent once it is over.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("hybrot::TruthEvent")]
+#[repr(C)]
+pub struct TruthEvent {
+    /// [`TruthKind`] as `u8`.
+    pub kind: u8,
+    /// [`Neuron`] as `u8`.
+    pub neuron: u8,
+    pub _reserved: [u8; 6],
+    pub sample: u64,
+    pub offset_sample: u64,
+}
+
+/// A stage's counters, published about once a second.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("hybrot::StageHealth")]
+#[repr(C)]
+pub struct StageHealth {
+    /// [`Stage`] as `u8`.
+    pub stage: u8,
+    pub _reserved: [u8; 3],
+    pub pid: u32,
+    pub t_ns: u64,
+    pub uptime_ns: u64,
+    pub messages_in: u64,
+    pub messages_out: u64,
+    /// Messages lost: overwritten in a full buffer, or refused.
+    pub drops: u64,
+    pub missed_deadlines: u64,
+    pub ring_overflows: u64,
+    /// How many times this stage was started again during the run.
+    pub restarts: u64,
+    /// The newest sample this stage has handled.
+    pub last_sample: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trace_header_keeps_stamps_in_order_and_stops_when_full() {
+        let mut t = TraceHeader::new(42, 1000);
+        t.push_stamp(Stage::Acquire, 1, 2);
+        t.push_stamp(Stage::Window, 3, 4);
+        assert_eq!(t.stamps().len(), 2);
+        assert_eq!(t.stamp_of(Stage::Window).map(|s| s.pub_ns), Some(4));
+        assert!(t.stamp_of(Stage::Fsm).is_none());
+        for _ in 0..20 {
+            t.push_stamp(Stage::Fsm, 5, 6);
+        }
+        assert_eq!(t.stamps().len(), MAX_STAMPS);
+        assert_eq!(t.stamps()[0].stage, Stage::Acquire as u8);
+    }
+
+    #[test]
+    fn type_names_are_explicit() {
+        // Processes built from different crates must agree on these names.
+        unsafe {
+            assert_eq!(<SampleBlock as ZeroCopySend>::type_name(), "hybrot::SampleBlock");
+            assert_eq!(<BurstEvent as ZeroCopySend>::type_name(), "hybrot::BurstEvent");
+            assert_eq!(<OutputWrite as ZeroCopySend>::type_name(), "hybrot::OutputWrite");
+        }
+    }
+
+    #[test]
+    fn enums_round_trip_through_u8() {
+        for s in Stage::ALL {
+            assert_eq!(Stage::from_u8(s as u8), Some(s));
+            assert_eq!(Stage::from_name(s.name()), Some(s));
+        }
+        for v in 0..4u8 {
+            assert_eq!(Neuron::from_u8(v).map(|n| n as u8), Some(v));
+        }
+        assert_eq!(Neuron::from_u8(4), None);
+        for v in 0..7u8 {
+            assert_eq!(WriteReason::from_u8(v).map(|r| r as u8), Some(v));
+        }
+    }
+
+    #[test]
+    fn sample_block_accessors_clamp_len() {
+        let mut b = SampleBlock {
+            first_sample: 10,
+            len: 3,
+            channel_count: 2,
+            ..SampleBlock::default()
+        };
+        b.values[1][2] = 7.0;
+        assert_eq!(b.channel(1), &[0.0, 0.0, 7.0]);
+        assert_eq!(b.last_sample(), 12);
+        b.len = 1000;
+        assert_eq!(b.len(), MAX_BLOCK_SAMPLES);
+    }
+}

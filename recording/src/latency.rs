@@ -1,0 +1,749 @@
+//! Latency analysis: pure functions over a [`Recording`].
+//!
+//! Definitions (mirrored by `scripts/check_recording.py`, which must agree):
+//! * hops, in µs, from trace stamps. For the first stamp `s0`:
+//!   "sample→<s0> publish" = s0.pub_ns − trace.t_acq_ns; for consecutive stamps
+//!   a, b: "a→b" = b.recv_ns − a.pub_ns and "b processing" = b.pub_ns −
+//!   b.recv_ns; for outputs also "<last> write" = t_write_ns − last.recv_ns.
+//!   Hops that involve only acquire…fsm come from `/fsm/events`; hops that
+//!   involve control or inject come from `/inject/output` records with reason
+//!   "command" (every other hop of an output would count an event twice).
+//! * event processing (µs) = t_pub_ns − t_acq_ns of each event.
+//! * reaction (ms) = (t_write_ns − t_acq_onset_ns)/1e6 of each output with
+//!   reason "command" and a cause (both `cause_onset_sample` and
+//!   `t_acq_onset_ns` present).
+//! * Differences of u64 nanoseconds are taken exactly (i128), then converted
+//!   to f64 and divided by 1e3 (µs) or 1e6 (ms).
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use crate::reader::Recording;
+use crate::records::{BurstEventRecord, TraceRecord, TruthBurstRecord};
+use crate::stats::Distribution;
+
+/// Pipeline order of the stages, for ordering hops.
+pub const STAGES: [&str; 6] = ["acquire", "window", "classify", "fsm", "control", "inject"];
+
+/// Used when the recording has no `/run/info`: Hybrot's nominal rate.
+pub const DEFAULT_SAMPLE_RATE_HZ: f64 = 10_000.0;
+
+/// How many gaps [`SampleStats::gaps`] lists (all are counted).
+pub const MAX_GAPS_LISTED: usize = 1000;
+
+/// Minimum distance (s) between an event onset and a truth burst onset for a match.
+pub const MATCH_WINDOW_S: f64 = 0.3;
+
+/// Sample counts of one channel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelStats {
+    /// Values recorded for this channel (sum of block lengths).
+    pub samples: u64,
+    /// Lowest sample index with a value.
+    pub first_sample: Option<u64>,
+    /// Highest sample index with a value.
+    pub last_sample: Option<u64>,
+}
+
+/// A discontinuity between consecutive `/acq/samples` blocks (file order):
+/// the block started at `got` instead of `expected` = previous first_sample +
+/// previous count.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Gap {
+    pub expected: u64,
+    pub got: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct SampleStats {
+    pub blocks: usize,
+    pub channels: BTreeMap<String, ChannelStats>,
+    /// The first [`MAX_GAPS_LISTED`] gaps.
+    pub gaps: Vec<Gap>,
+    /// All gaps.
+    pub gap_count: usize,
+    /// Samples skipped by forward gaps (sum of got − expected where got > expected).
+    pub missing_samples: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HopStats {
+    pub name: String,
+    /// Always "us".
+    pub unit: String,
+    pub dist: Distribution,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LatencyReport {
+    pub sample_rate_hz: f64,
+    pub samples: SampleStats,
+    /// In pipeline order.
+    pub hops: Vec<HopStats>,
+    pub event_processing_us: Option<Distribution>,
+    /// Per neuron: decided_sample − matched truth onset_sample.
+    pub detection_delay_samples: BTreeMap<String, Distribution>,
+    pub truth_bursts_missed: BTreeMap<String, usize>,
+    pub events_unmatched: BTreeMap<String, usize>,
+    pub reaction_ms: Option<Distribution>,
+    pub budget_ms: f64,
+    /// reaction p99 <= budget (true when there are no reactions).
+    pub within_budget: bool,
+    pub events_by_neuron: BTreeMap<String, usize>,
+    /// LP→PY→PD→LP sequences among events ordered by onset_sample.
+    pub complete_cycles: usize,
+    /// Number of `/inject/output` records.
+    pub outputs: usize,
+    pub damage: Option<String>,
+}
+
+/// The recording's sample rate (from `/run/info`, else the nominal 10 kHz).
+pub fn sample_rate_hz(rec: &Recording) -> f64 {
+    rec.run_info
+        .as_ref()
+        .map(|r| r.sample_rate_hz)
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .unwrap_or(DEFAULT_SAMPLE_RATE_HZ)
+}
+
+/// `a − b` nanoseconds, exact, as f64.
+pub(crate) fn diff_ns(a: u64, b: u64) -> f64 {
+    (i128::from(a) - i128::from(b)) as f64
+}
+
+pub fn sample_stats(rec: &Recording) -> SampleStats {
+    let mut stats = SampleStats {
+        blocks: rec.samples.len(),
+        ..Default::default()
+    };
+    let mut expected: Option<u64> = None;
+    for block in &rec.samples {
+        if let Some(expected) = expected {
+            if block.first_sample != expected {
+                stats.gap_count += 1;
+                if stats.gaps.len() < MAX_GAPS_LISTED {
+                    stats.gaps.push(Gap {
+                        expected,
+                        got: block.first_sample,
+                    });
+                }
+                stats.missing_samples += block.first_sample.saturating_sub(expected);
+            }
+        }
+        expected = Some(block.first_sample.saturating_add(u64::from(block.count)));
+        for (name, values) in &block.channels {
+            let entry = stats
+                .channels
+                .entry(name.clone())
+                .or_insert(ChannelStats {
+                    samples: 0,
+                    first_sample: None,
+                    last_sample: None,
+                });
+            entry.samples += values.len() as u64;
+            if !values.is_empty() {
+                let last = block.first_sample.saturating_add(values.len() as u64 - 1);
+                entry.first_sample = Some(
+                    entry
+                        .first_sample
+                        .map_or(block.first_sample, |f| f.min(block.first_sample)),
+                );
+                entry.last_sample = Some(entry.last_sample.map_or(last, |l| l.max(last)));
+            }
+        }
+    }
+    stats
+}
+
+/// A hop value with what it takes to order and filter it.
+struct Hop {
+    /// (stage rank, sub-order) along the chain.
+    order: (usize, u8),
+    name: String,
+    /// Stages the hop touches.
+    stages: Vec<String>,
+    us: f64,
+}
+
+fn stage_rank(stage: &str) -> usize {
+    STAGES
+        .iter()
+        .position(|s| *s == stage)
+        .unwrap_or(STAGES.len())
+}
+
+fn trace_hops(trace: &TraceRecord, t_write_ns: Option<u64>) -> Vec<Hop> {
+    let mut hops = Vec::new();
+    let Some(first) = trace.stamps.first() else {
+        return hops;
+    };
+    hops.push(Hop {
+        order: (stage_rank(&first.stage), 1),
+        name: format!("sample→{} publish", first.stage),
+        stages: vec![first.stage.clone()],
+        us: diff_ns(first.pub_ns, trace.t_acq_ns) / 1e3,
+    });
+    for pair in trace.stamps.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        hops.push(Hop {
+            order: (stage_rank(&b.stage), 0),
+            name: format!("{}→{}", a.stage, b.stage),
+            stages: vec![a.stage.clone(), b.stage.clone()],
+            us: diff_ns(b.recv_ns, a.pub_ns) / 1e3,
+        });
+        hops.push(Hop {
+            order: (stage_rank(&b.stage), 1),
+            name: format!("{} processing", b.stage),
+            stages: vec![b.stage.clone()],
+            us: diff_ns(b.pub_ns, b.recv_ns) / 1e3,
+        });
+    }
+    if let (Some(t_write), Some(last)) = (t_write_ns, trace.stamps.last()) {
+        hops.push(Hop {
+            order: (stage_rank(&last.stage), 2),
+            name: format!("{} write", last.stage),
+            stages: vec![last.stage.clone()],
+            us: diff_ns(t_write, last.recv_ns) / 1e3,
+        });
+    }
+    hops
+}
+
+fn involves_output_side(hop: &Hop) -> bool {
+    hop.stages.iter().any(|s| s == "control" || s == "inject")
+}
+
+fn hop_stats(rec: &Recording) -> Vec<HopStats> {
+    let mut by_name: BTreeMap<((usize, u8), String), Vec<f64>> = BTreeMap::new();
+    let mut add = |hop: Hop| {
+        by_name
+            .entry((hop.order, hop.name))
+            .or_default()
+            .push(hop.us)
+    };
+    for event in &rec.events {
+        for hop in trace_hops(&event.trace, None) {
+            if !involves_output_side(&hop) {
+                add(hop);
+            }
+        }
+    }
+    for output in rec.outputs.iter().filter(|o| o.reason == "command") {
+        for hop in trace_hops(&output.trace, Some(output.t_write_ns)) {
+            if involves_output_side(&hop) {
+                add(hop);
+            }
+        }
+    }
+    by_name
+        .into_iter()
+        .filter_map(|((_, name), values)| {
+            Distribution::from_values(values).map(|dist| HopStats {
+                name,
+                unit: "us".into(),
+                dist,
+            })
+        })
+        .collect()
+}
+
+/// Counts LP→PY→PD→LP windows in the onset-ordered event sequence; the
+/// closing LP opens the next cycle, so back-to-back cycles both count.
+fn complete_cycles(events: &[BurstEventRecord]) -> usize {
+    let mut ordered: Vec<&BurstEventRecord> = events.iter().collect();
+    ordered.sort_by_key(|e| e.onset_sample); // stable: ties keep file order
+    ordered
+        .windows(4)
+        .filter(|w| {
+            w[0].neuron == "LP" && w[1].neuron == "PY" && w[2].neuron == "PD" && w[3].neuron == "LP"
+        })
+        .count()
+}
+
+struct Matching {
+    delays: BTreeMap<String, Vec<f64>>,
+    truth_missed: BTreeMap<String, usize>,
+    events_unmatched: BTreeMap<String, usize>,
+}
+
+/// Matches events to truth bursts of the same neuron. Events are taken in file
+/// order; each takes the still-unmatched truth burst whose onset is nearest to
+/// its onset_sample (earlier burst on ties), if the distance is at most
+/// max(0.3 s, that burst's duration).
+fn match_truth(events: &[BurstEventRecord], truth: &[TruthBurstRecord], rate: f64) -> Matching {
+    let window = (MATCH_WINDOW_S * rate).round() as u64;
+    let mut by_neuron: HashMap<&str, Vec<(usize, &TruthBurstRecord)>> = HashMap::new();
+    for (i, t) in truth.iter().enumerate() {
+        by_neuron.entry(&t.neuron).or_default().push((i, t));
+    }
+    let mut used = vec![false; truth.len()];
+    let mut m = Matching {
+        delays: BTreeMap::new(),
+        truth_missed: BTreeMap::new(),
+        events_unmatched: BTreeMap::new(),
+    };
+    for event in events {
+        let best = by_neuron
+            .get(event.neuron.as_str())
+            .into_iter()
+            .flatten()
+            .filter(|(i, _)| !used[*i])
+            .filter_map(|(i, t)| {
+                let distance = t.onset_sample.abs_diff(event.onset_sample);
+                let allowed = window.max(t.offset_sample.saturating_sub(t.onset_sample));
+                (distance <= allowed).then_some((distance, t.onset_sample, *i))
+            })
+            .min();
+        match best {
+            Some((_, onset, i)) => {
+                used[i] = true;
+                m.delays
+                    .entry(event.neuron.clone())
+                    .or_default()
+                    .push(diff_ns(event.decided_sample, onset));
+            }
+            None => *m.events_unmatched.entry(event.neuron.clone()).or_insert(0) += 1,
+        }
+    }
+    if !truth.is_empty() {
+        for (i, t) in truth.iter().enumerate() {
+            let missed = m.truth_missed.entry(t.neuron.clone()).or_insert(0);
+            if !used[i] {
+                *missed += 1;
+            }
+        }
+    }
+    m
+}
+
+/// Computes the latency report of a recording against a reaction budget (ms).
+pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
+    let rate = sample_rate_hz(rec);
+    let event_processing_us = Distribution::from_values(
+        rec.events
+            .iter()
+            .map(|e| diff_ns(e.t_pub_ns, e.t_acq_ns) / 1e3)
+            .collect(),
+    );
+    let reaction_ms = Distribution::from_values(
+        rec.outputs
+            .iter()
+            .filter(|o| o.reason == "command" && o.cause_onset_sample.is_some())
+            .filter_map(|o| o.t_acq_onset_ns.map(|t| diff_ns(o.t_write_ns, t) / 1e6))
+            .collect(),
+    );
+    let within_budget = reaction_ms.as_ref().is_none_or(|d| d.p99 <= budget_ms);
+    let mut events_by_neuron = BTreeMap::new();
+    for e in &rec.events {
+        *events_by_neuron.entry(e.neuron.clone()).or_insert(0) += 1;
+    }
+    // Without ground truth there is nothing to match, so report no misses
+    // rather than every event as unmatched.
+    let matching = if rec.truth_bursts.is_empty() {
+        Matching {
+            delays: BTreeMap::new(),
+            truth_missed: BTreeMap::new(),
+            events_unmatched: BTreeMap::new(),
+        }
+    } else {
+        match_truth(&rec.events, &rec.truth_bursts, rate)
+    };
+    LatencyReport {
+        sample_rate_hz: rate,
+        samples: sample_stats(rec),
+        hops: hop_stats(rec),
+        event_processing_us,
+        detection_delay_samples: matching
+            .delays
+            .into_iter()
+            .filter_map(|(n, v)| Distribution::from_values(v).map(|d| (n, d)))
+            .collect(),
+        truth_bursts_missed: matching.truth_missed,
+        events_unmatched: matching.events_unmatched,
+        reaction_ms,
+        budget_ms,
+        within_budget,
+        events_by_neuron,
+        complete_cycles: complete_cycles(&rec.events),
+        outputs: rec.outputs.len(),
+        damage: rec.damage.clone(),
+    }
+}
+
+pub(crate) fn dist_line(out: &mut String, name: &str, dist: Option<&Distribution>, unit: &str) {
+    match dist {
+        Some(d) => {
+            let _ = writeln!(
+                out,
+                "{name:<28} {:>8} {:>11.3} {:>11.3} {:>11.3} {:>11.3}  {unit}",
+                d.count, d.p50, d.p90, d.p99, d.max
+            );
+        }
+        None => {
+            let _ = writeln!(out, "{name:<28} {:>8} {:>11}  {unit}", 0, "-");
+        }
+    }
+}
+
+pub(crate) fn dist_header(out: &mut String) {
+    let _ = writeln!(
+        out,
+        "{:<28} {:>8} {:>11} {:>11} {:>11} {:>11}  unit",
+        "", "count", "p50", "p90", "p99", "max"
+    );
+}
+
+/// A compact human-readable table of the report.
+pub fn render_text(report: &LatencyReport) -> String {
+    let mut out = String::new();
+    if let Some(damage) = &report.damage {
+        let _ = writeln!(out, "WARNING: damaged recording: {damage}");
+    }
+    let s = &report.samples;
+    let _ = writeln!(
+        out,
+        "samples @ {} Hz: {} blocks, {} gaps ({} samples missing)",
+        report.sample_rate_hz, s.blocks, s.gap_count, s.missing_samples
+    );
+    for (name, c) in &s.channels {
+        let range = match (c.first_sample, c.last_sample) {
+            (Some(f), Some(l)) => format!("{f}..={l}"),
+            _ => "-".into(),
+        };
+        let _ = writeln!(out, "  {name:<26} {:>10} samples  {range}", c.samples);
+    }
+    for gap in s.gaps.iter().take(5) {
+        let _ = writeln!(out, "  gap: expected {} got {}", gap.expected, gap.got);
+    }
+    let events: Vec<String> = report
+        .events_by_neuron
+        .iter()
+        .map(|(n, c)| format!("{n} {c}"))
+        .collect();
+    let _ = writeln!(
+        out,
+        "events: {} ({} complete cycles); outputs: {}",
+        if events.is_empty() {
+            "none".into()
+        } else {
+            events.join(", ")
+        },
+        report.complete_cycles,
+        report.outputs
+    );
+    dist_header(&mut out);
+    for hop in &report.hops {
+        dist_line(&mut out, &hop.name, Some(&hop.dist), &hop.unit);
+    }
+    dist_line(
+        &mut out,
+        "event processing",
+        report.event_processing_us.as_ref(),
+        "us",
+    );
+    for (neuron, d) in &report.detection_delay_samples {
+        dist_line(
+            &mut out,
+            &format!("detection delay {neuron}"),
+            Some(d),
+            "samples",
+        );
+    }
+    for (neuron, missed) in &report.truth_bursts_missed {
+        let unmatched = report.events_unmatched.get(neuron).copied().unwrap_or(0);
+        let _ = writeln!(
+            out,
+            "truth {neuron}: {missed} bursts missed, {unmatched} events unmatched"
+        );
+    }
+    dist_line(&mut out, "reaction", report.reaction_ms.as_ref(), "ms");
+    match &report.reaction_ms {
+        Some(d) => {
+            let _ = writeln!(
+                out,
+                "reaction p99 {:.3} ms {} budget {} ms",
+                d.p99,
+                if report.within_budget {
+                    "within"
+                } else {
+                    "EXCEEDS"
+                },
+                report.budget_ms
+            );
+        }
+        None => {
+            let _ = writeln!(
+                out,
+                "no reactions recorded (budget {} ms trivially met)",
+                report.budget_ms
+            );
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::records::*;
+
+    fn stamp(stage: &str, recv_ns: u64, pub_ns: u64) -> StampRecord {
+        StampRecord {
+            stage: stage.into(),
+            recv_ns,
+            pub_ns,
+        }
+    }
+
+    /// acquire publishes 1 µs after acquisition, each transfer takes 2 µs,
+    /// each stage processes for 3 µs.
+    fn chain(stages: &[&str], t_acq: u64) -> TraceRecord {
+        let mut stamps = Vec::new();
+        let mut t = t_acq + 1_000;
+        stamps.push(stamp(stages[0], t_acq, t));
+        for s in &stages[1..] {
+            let recv = t + 2_000;
+            t = recv + 3_000;
+            stamps.push(stamp(s, recv, t));
+        }
+        TraceRecord {
+            origin_sample: 0,
+            t_acq_ns: t_acq,
+            stamps,
+        }
+    }
+
+    fn event(seq: u64, neuron: &str, onset: u64, decided: u64) -> BurstEventRecord {
+        let t_acq = decided * 100_000;
+        let trace = chain(&["acquire", "window", "classify", "fsm"], t_acq);
+        BurstEventRecord {
+            seq,
+            neuron: neuron.into(),
+            onset_sample: onset,
+            decided_sample: decided,
+            t_acq_onset_ns: onset * 100_000,
+            t_acq_ns: t_acq,
+            t_pub_ns: trace.stamps.last().map_or(0, |s| s.pub_ns),
+            trace,
+        }
+    }
+
+    fn output(reason: &str, onset: Option<u64>, t_acq_onset: u64, write_after_us: u64) -> OutputRecord {
+        let trace = chain(
+            &["acquire", "window", "classify", "fsm", "control", "inject"],
+            t_acq_onset,
+        );
+        let inject_recv = trace.stamps.last().map_or(0, |s| s.recv_ns);
+        OutputRecord {
+            seq: 0,
+            current_na: 1.0,
+            volts: 0.1,
+            channel: 0,
+            t_write_ns: inject_recv + write_after_us * 1_000,
+            cause_onset_sample: onset,
+            t_acq_onset_ns: onset.map(|_| t_acq_onset),
+            clamped: false,
+            reason: reason.into(),
+            trace,
+        }
+    }
+
+    #[test]
+    fn hops_follow_the_chain_without_double_counting() {
+        let rec = Recording {
+            events: vec![event(0, "LP", 10, 20), event(1, "PY", 30, 40)],
+            outputs: vec![
+                output("command", Some(10), 1_000_000, 4),
+                output("watchdog", None, 0, 4),
+            ],
+            ..Default::default()
+        };
+        let report = latency_report(&rec, 5.0);
+        let names: Vec<&str> = report.hops.iter().map(|h| h.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "sample→acquire publish",
+                "acquire→window",
+                "window processing",
+                "window→classify",
+                "classify processing",
+                "classify→fsm",
+                "fsm processing",
+                "fsm→control",
+                "control processing",
+                "control→inject",
+                "inject processing",
+                "inject write",
+            ]
+        );
+        for hop in &report.hops {
+            let expected_count = if hop.name.contains("control") || hop.name.contains("inject") {
+                1 // the command output only; the watchdog output is ignored
+            } else {
+                2 // the two events; the output's upstream stamps are not recounted
+            };
+            assert_eq!(hop.dist.count, expected_count, "{}", hop.name);
+            assert_eq!(hop.unit, "us");
+            let expected = match hop.name.as_str() {
+                "sample→acquire publish" => 1.0,
+                "inject write" => 4.0,
+                n if n.contains('→') => 2.0,
+                _ => 3.0,
+            };
+            assert_eq!(hop.dist.p50, expected, "{}", hop.name);
+        }
+        // Event processing = 1 + 3 * (2 + 3) µs.
+        let ep = report.event_processing_us.expect("events");
+        assert_eq!((ep.count, ep.p50), (2, 16.0));
+        // Reaction: t_write - t_acq_onset = 1 + 5 * 5 - 3 + 4 µs... computed:
+        let out = &rec.outputs[0];
+        let reaction = report.reaction_ms.expect("reaction");
+        assert_eq!(reaction.count, 1);
+        assert_eq!(reaction.p50, (out.t_write_ns - 1_000_000) as f64 / 1e6);
+        assert!(report.within_budget);
+        assert_eq!(report.outputs, 2);
+    }
+
+    #[test]
+    fn budget_verdict_uses_p99() {
+        let mut rec = Recording::default();
+        for i in 0..100 {
+            // 99 fast reactions and one slow one: p99 is the 99th smallest.
+            let after = if i == 99 { 10_000 } else { 100 };
+            rec.outputs.push(output("command", Some(i), 1_000_000, after));
+        }
+        let report = latency_report(&rec, 1.0);
+        assert!(report.within_budget);
+        rec.outputs[0] = output("command", Some(0), 1_000_000, 10_000);
+        let report = latency_report(&rec, 1.0);
+        assert!(!report.within_budget);
+        assert!(render_text(&report).contains("EXCEEDS budget 1 ms"));
+        let empty = latency_report(&Recording::default(), 1.0);
+        assert!(empty.within_budget);
+        assert!(empty.reaction_ms.is_none());
+    }
+
+    #[test]
+    fn gaps_and_channel_counts() {
+        let block = |first: u64, n: u32| SamplesRecord {
+            first_sample: first,
+            count: n,
+            t_first_ns: 0,
+            t_acq_ns: 0,
+            channels: BTreeMap::from([("ex".to_string(), vec![0.0; n as usize])]),
+        };
+        let rec = Recording {
+            samples: vec![block(0, 10), block(10, 10), block(25, 5), block(20, 5)],
+            ..Default::default()
+        };
+        let s = sample_stats(&rec);
+        assert_eq!(s.blocks, 4);
+        assert_eq!(
+            s.gaps,
+            [
+                Gap {
+                    expected: 20,
+                    got: 25
+                },
+                Gap {
+                    expected: 30,
+                    got: 20
+                }
+            ]
+        );
+        assert_eq!((s.gap_count, s.missing_samples), (2, 5));
+        let c = &s.channels["ex"];
+        assert_eq!((c.samples, c.first_sample, c.last_sample), (30, Some(0), Some(29)));
+    }
+
+    #[test]
+    fn cycles_and_truth_matching() {
+        let events = vec![
+            event(0, "LP", 100, 150),
+            event(1, "PY", 2000, 2050),
+            event(2, "PD", 5000, 5060),
+            event(3, "LP", 12000, 12040),
+            event(4, "PY", 14000, 14050),
+            event(5, "PD", 17000, 17070),
+            event(6, "LP", 24000, 24030),
+            event(7, "PD", 90000, 90010), // no truth near it
+        ];
+        let truth = |n: &str, on: u64| TruthBurstRecord {
+            neuron: n.into(),
+            onset_sample: on,
+            offset_sample: on + 500,
+        };
+        let rec = Recording {
+            events,
+            truth_bursts: vec![
+                truth("LP", 90),
+                truth("LP", 11990),
+                truth("LP", 24010),
+                truth("PY", 1990),
+                truth("PY", 40000), // never detected
+                truth("PD", 4990),
+                truth("PD", 16990),
+            ],
+            ..Default::default()
+        };
+        let report = latency_report(&rec, 10.0);
+        assert_eq!(report.complete_cycles, 2);
+        assert_eq!(report.events_by_neuron["LP"], 3);
+        let lp = &report.detection_delay_samples["LP"];
+        assert_eq!((lp.count, lp.min, lp.max), (3, 20.0, 60.0));
+        assert_eq!(report.truth_bursts_missed["PY"], 1);
+        assert_eq!(report.truth_bursts_missed["LP"], 0);
+        assert_eq!(report.events_unmatched.get("PD"), Some(&1));
+        assert_eq!(report.events_unmatched.get("LP"), None);
+    }
+
+    #[test]
+    fn each_truth_burst_matches_once() {
+        let rec = Recording {
+            events: vec![event(0, "LP", 100, 150), event(1, "LP", 110, 160)],
+            truth_bursts: vec![TruthBurstRecord {
+                neuron: "LP".into(),
+                onset_sample: 100,
+                offset_sample: 200,
+            }],
+            ..Default::default()
+        };
+        let report = latency_report(&rec, 10.0);
+        assert_eq!(report.detection_delay_samples["LP"].count, 1);
+        assert_eq!(report.events_unmatched["LP"], 1);
+    }
+
+    #[test]
+    fn report_json_has_the_documented_fields() {
+        let rec = Recording {
+            events: vec![event(0, "LP", 100, 150)],
+            ..Default::default()
+        };
+        let report = latency_report(&rec, 10.0);
+        let json = serde_json::to_value(&report).expect("json");
+        for key in [
+            "sample_rate_hz",
+            "samples",
+            "hops",
+            "event_processing_us",
+            "detection_delay_samples",
+            "truth_bursts_missed",
+            "events_unmatched",
+            "reaction_ms",
+            "budget_ms",
+            "within_budget",
+            "events_by_neuron",
+            "complete_cycles",
+            "outputs",
+            "damage",
+        ] {
+            assert!(json.get(key).is_some(), "{key}");
+        }
+        let back: LatencyReport = serde_json::from_value(json).expect("round trip");
+        assert_eq!(back, report);
+        assert_eq!(report.sample_rate_hz, DEFAULT_SAMPLE_RATE_HZ);
+    }
+}

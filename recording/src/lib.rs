@@ -1,0 +1,32 @@
+//! hybrot-recording: the on-disk format of Hybrot runs and its analysis.
+//!
+//! Every message that crosses the pipeline is recorded to one MCAP file, one
+//! topic per record type (see [`records`]), JSON-encoded with a JSON Schema per
+//! topic so that Foxglove and the Python `mcap` reader can decode it without
+//! this crate. The crate is deliberately independent of the IPC layer: the
+//! recorder daemon converts IPC payloads into the plain structs here.
+//!
+//! * [`RecordingWriter`]: buffered, chunked writer; [`RecordingWriter::flush_chunk`]
+//!   bounds what a killed recorder loses.
+//! * [`read_recording`] / [`read_recording_strict`]: tolerant and strict readers;
+//!   [`count_messages`] works on any MCAP file.
+//! * [`latency_report`] and [`loopback_report`]: pure analyses whose
+//!   definitions `scripts/check_recording.py` reproduces independently.
+//!
+//! The format is described in `docs/recording.md`.
+
+mod error;
+pub mod latency;
+pub mod loopback;
+mod reader;
+pub mod records;
+pub mod stats;
+mod writer;
+
+pub use error::RecordingError;
+pub use latency::{latency_report, render_text, HopStats, LatencyReport, SampleStats};
+pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
+pub use reader::{count_messages, read_recording, read_recording_strict, Recording};
+pub use records::*;
+pub use stats::Distribution;
+pub use writer::{Compression, RecordingWriter, WriterOptions};

@@ -1,0 +1,384 @@
+//! Tolerant and strict MCAP readers.
+//!
+//! The file is scanned record by record from the start (never through the
+//! summary), because a recorder killed with -9 leaves no summary or footer.
+//! Chunks are taken whole: a chunk's messages are used only once the entire
+//! chunk record is in the file and decompresses with a matching CRC, so a cut
+//! anywhere yields exactly the messages of the chunks that were complete.
+//!
+//! What counts as damage (strict readers fail, tolerant ones describe it in
+//! `damage` and keep everything read before it):
+//! * the file ends before the footer and closing magic (truncation);
+//! * a record or chunk is malformed, or a chunk/data/summary CRC mismatches;
+//! * the Statistics record disagrees with the number of messages found.
+//!
+//! A file without a summary section is *not* damaged as long as it has its
+//! DataEnd, Footer and closing magic (the footer then says `summary_start =
+//! 0`): the summary is optional in the MCAP spec. Nor is a message whose
+//! channel was never defined: it is counted under the topic
+//! `(undefined channel N)` and otherwise ignored.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{ErrorKind, Read, Seek, SeekFrom};
+use std::path::Path;
+
+use mcap::records::{MessageHeader, Record as McapRecord};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::MAGIC;
+
+use crate::error::RecordingError;
+use crate::records::*;
+
+/// Everything decoded from one recording.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Recording {
+    pub run_info: Option<RunInfoRecord>,
+    pub samples: Vec<SamplesRecord>,
+    pub labels: Vec<LabelRunRecord>,
+    pub events: Vec<BurstEventRecord>,
+    pub intervals: Vec<IntervalsRecord>,
+    pub commands: Vec<CommandRecord>,
+    pub outputs: Vec<OutputRecord>,
+    pub truth_spikes: Vec<TruthSpikeRecord>,
+    pub truth_bursts: Vec<TruthBurstRecord>,
+    /// Keyed by the record's `stage` field.
+    pub health: BTreeMap<String, Vec<HealthRecord>>,
+    /// Message count of every topic found, known or not.
+    pub topics: BTreeMap<String, u64>,
+    /// `Some(description)` when the file is damaged (e.g. the recorder was
+    /// killed and the file ends early); everything before the damage is kept.
+    pub damage: Option<String>,
+}
+
+impl Recording {
+    fn add(&mut self, record: Record) {
+        match record {
+            // Written once; should a file hold more, the first describes the run.
+            Record::RunInfo(r) => {
+                if self.run_info.is_none() {
+                    self.run_info = Some(r);
+                }
+            }
+            Record::Samples(r) => self.samples.push(r),
+            Record::Labels(r) => self.labels.push(r),
+            Record::Event(r) => self.events.push(r),
+            Record::Intervals(r) => self.intervals.push(r),
+            Record::Command(r) => self.commands.push(r),
+            Record::Output(r) => self.outputs.push(r),
+            Record::TruthSpike(r) => self.truth_spikes.push(r),
+            Record::TruthBurst(r) => self.truth_bursts.push(r),
+            Record::Health(r) => self.health.entry(r.stage.clone()).or_default().push(r),
+        }
+    }
+}
+
+/// Reads a recording, tolerating damage: returns every message of every
+/// complete chunk before the damage and describes the damage in
+/// [`Recording::damage`]. Fails only when the file is not MCAP (bad magic),
+/// not even its header record is readable, a known topic's message does not
+/// decode, or the file cannot be read.
+pub fn read_recording(path: &Path) -> Result<Recording, RecordingError> {
+    read(path, false)
+}
+
+/// Like [`read_recording`] but any damage is an error.
+pub fn read_recording_strict(path: &Path) -> Result<Recording, RecordingError> {
+    read(path, true)
+}
+
+fn read(path: &Path, strict: bool) -> Result<Recording, RecordingError> {
+    let mut rec = Recording::default();
+    let summary = scan(path, strict, |channel, index, data| {
+        let Some(kind) = RecordKind::from_topic(&channel.topic) else {
+            return Ok(());
+        };
+        if channel.encoding != "json" {
+            return Err(RecordingError::Encoding {
+                topic: channel.topic.clone(),
+                encoding: channel.encoding.clone(),
+            });
+        }
+        let record = Record::from_json(kind, data).map_err(|source| RecordingError::Decode {
+            topic: channel.topic.clone(),
+            index,
+            source,
+        })?;
+        rec.add(record);
+        Ok(())
+    })?;
+    rec.topics = summary.topics;
+    rec.damage = summary.damage;
+    Ok(rec)
+}
+
+/// Counts the messages of ANY MCAP file (any encoding, any profile).
+///
+/// Returns (total messages, messages per topic, damage). With `strict`,
+/// damage is an error; otherwise the counts cover what was read before it.
+pub fn count_messages(
+    path: &Path,
+    strict: bool,
+) -> Result<(u64, BTreeMap<String, u64>, Option<String>), RecordingError> {
+    let summary = scan(path, strict, |_, _, _| Ok(()))?;
+    Ok((summary.messages, summary.topics, summary.damage))
+}
+
+/// A channel as the scanner knows it.
+#[derive(Debug)]
+pub(crate) struct ChannelInfo {
+    pub topic: String,
+    pub encoding: String,
+}
+
+pub(crate) struct ScanSummary {
+    pub messages: u64,
+    pub topics: BTreeMap<String, u64>,
+    pub damage: Option<String>,
+}
+
+struct Scanner<'f> {
+    channels: HashMap<u16, ChannelInfo>,
+    messages: u64,
+    topics: BTreeMap<String, u64>,
+    chunks: u64,
+    seen_header: bool,
+    seen_data_end: bool,
+    statistics_messages: Option<u64>,
+    on_message: &'f mut dyn FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+}
+
+/// Why a scan stopped early.
+enum Stop {
+    /// The file is damaged here; the description says how.
+    Damage(String),
+    /// Not a damage: an error to return as is (decode error, I/O error).
+    Fatal(RecordingError),
+}
+
+impl Scanner<'_> {
+    fn message(&mut self, header: &MessageHeader, data: &[u8]) -> Result<(), Stop> {
+        // The spec wants a Channel record before its messages, but a message
+        // without one is still intact data (the mcap crate's own fixture
+        // zstd_chunk_with_padding.mcap has such messages). Count it under a
+        // placeholder topic that no Hybrot decoder claims.
+        let channel = self
+            .channels
+            .entry(header.channel_id)
+            .or_insert_with(|| ChannelInfo {
+                topic: format!("(undefined channel {})", header.channel_id),
+                encoding: String::new(),
+            });
+        // get_mut first: cloning the topic for every message would cost an
+        // allocation per message on big recordings.
+        let index = match self.topics.get_mut(&channel.topic) {
+            Some(count) => {
+                *count += 1;
+                *count - 1
+            }
+            None => {
+                self.topics.insert(channel.topic.clone(), 1);
+                0
+            }
+        };
+        self.messages += 1;
+        (self.on_message)(channel, index, data).map_err(Stop::Fatal)
+    }
+
+    fn channel(&mut self, channel: mcap::records::Channel) {
+        self.channels.insert(
+            channel.id,
+            ChannelInfo {
+                topic: channel.topic,
+                encoding: channel.message_encoding,
+            },
+        );
+    }
+
+    fn record(&mut self, opcode: u8, data: &[u8]) -> Result<(), Stop> {
+        let parsed = mcap::parse_record(opcode, data)
+            .map_err(|e| Stop::Damage(format!("malformed record (opcode {opcode:#04x}): {e}")))?;
+        match parsed {
+            McapRecord::Header(_) => self.seen_header = true,
+            McapRecord::Channel(channel) => self.channel(channel),
+            McapRecord::Message { header, data } => self.message(&header, &data)?,
+            McapRecord::Chunk { header, data } => {
+                // Decode the whole chunk before using any of it, so that a
+                // chunk that fails half-way contributes nothing.
+                let records = mcap::read::ChunkReader::new(header, &data)
+                    .and_then(|reader| reader.collect::<Result<Vec<_>, _>>())
+                    .map_err(|e| {
+                        Stop::Damage(format!("chunk {} is unreadable: {e}", self.chunks + 1))
+                    })?;
+                for record in records {
+                    match record {
+                        McapRecord::Channel(channel) => self.channel(channel),
+                        McapRecord::Message { header, data } => self.message(&header, &data)?,
+                        // Schemas are not needed to decode (the topic says
+                        // what a message is); other records inside chunks
+                        // are not allowed by the spec and carry nothing we use.
+                        _ => {}
+                    }
+                }
+                self.chunks += 1;
+            }
+            McapRecord::DataEnd(_) => self.seen_data_end = true,
+            McapRecord::Statistics(stats) => self.statistics_messages = Some(stats.message_count),
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn describe(&self, what: &str) -> String {
+        let part = if self.seen_data_end {
+            "in the summary section (all data-section messages were read)".to_string()
+        } else {
+            format!(
+                "after {} complete chunks and {} messages; the recorder probably stopped \
+                 without finishing the file (e.g. killed)",
+                self.chunks, self.messages
+            )
+        };
+        format!("{what} {part}")
+    }
+}
+
+/// Walks every record of the file in order, calling `on_message` with the
+/// channel, the message's 0-based index within its topic, and its bytes.
+pub(crate) fn scan(
+    path: &Path,
+    strict: bool,
+    mut on_message: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+) -> Result<ScanSummary, RecordingError> {
+    let io_err = |source| RecordingError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut file = File::open(path).map_err(io_err)?;
+    let file_len = file.metadata().map_err(io_err)?.len();
+
+    // Check the magic ourselves: "not MCAP" is an error in every mode.
+    let mut magic = [0u8; 8];
+    let got = read_full(&mut file, &mut magic).map_err(io_err)?;
+    if got < MAGIC.len() || magic[..] != *MAGIC {
+        return Err(RecordingError::NotMcap {
+            path: path.to_path_buf(),
+            reason: if got < MAGIC.len() {
+                format!("only {got} bytes, shorter than the magic")
+            } else {
+                "bad magic bytes".into()
+            },
+        });
+    }
+
+    let options = LinearReaderOptions::default()
+        // Whole chunk records, so we decide when a chunk counts (see above).
+        .with_emit_chunks(true)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true)
+        // No record can be longer than the file; this stops a garbage length
+        // (e.g. the placeholder of a never-closed chunk) from allocating.
+        .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
+    let mut reader = LinearReader::new_with_options(options);
+    // Start over so the reader sees (and CRCs) the magic itself.
+    file.seek(SeekFrom::Start(0)).map_err(io_err)?;
+
+    let mut scanner = Scanner {
+        channels: HashMap::new(),
+        messages: 0,
+        topics: BTreeMap::new(),
+        chunks: 0,
+        seen_header: false,
+        seen_data_end: false,
+        statistics_messages: None,
+        on_message: &mut on_message,
+    };
+
+    let stop: Option<Stop> = loop {
+        let event = match reader.next_event() {
+            None => break None,
+            Some(Err(e)) => {
+                let what = match e {
+                    mcap::McapError::UnexpectedEof => "file ends in the middle of a record".into(),
+                    mcap::McapError::RecordTooLarge { opcode, len } => format!(
+                        "record (opcode {opcode:#04x}) claims {len} bytes, more than the file holds \
+                         (a chunk that was never closed?)"
+                    ),
+                    other => other.to_string(),
+                };
+                break Some(Stop::Damage(scanner.describe(&what)));
+            }
+            Some(Ok(event)) => event,
+        };
+        match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let buf = reader.insert(need);
+                match read_some(&mut file, buf) {
+                    Ok(n) => reader.notify_read(n),
+                    Err(e) => return Err(io_err(e)),
+                }
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                if let Err(stop) = scanner.record(opcode, data) {
+                    break Some(stop);
+                }
+            }
+        }
+    };
+
+    let mut damage = match stop {
+        None => None,
+        Some(Stop::Fatal(e)) => return Err(e),
+        Some(Stop::Damage(d)) => Some(d),
+    };
+    if damage.is_none() {
+        if let Some(expected) = scanner.statistics_messages {
+            if expected != scanner.messages {
+                damage = Some(format!(
+                    "the Statistics record says {expected} messages but {} were found",
+                    scanner.messages
+                ));
+            }
+        }
+    }
+    if !scanner.seen_header {
+        return Err(RecordingError::Unreadable {
+            path: path.to_path_buf(),
+            description: damage.unwrap_or_else(|| "no header record".into()),
+        });
+    }
+    if strict {
+        if let Some(description) = damage {
+            return Err(RecordingError::Damaged {
+                path: path.to_path_buf(),
+                description,
+            });
+        }
+    }
+    Ok(ScanSummary {
+        messages: scanner.messages,
+        topics: scanner.topics,
+        damage,
+    })
+}
+
+fn read_some(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
+    loop {
+        match file.read(buf) {
+            Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+            other => return other,
+        }
+    }
+}
+
+fn read_full(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut filled = 0;
+    while filled < buf.len() {
+        let n = read_some(file, &mut buf[filled..])?;
+        if n == 0 {
+            break;
+        }
+        filled += n;
+    }
+    Ok(filled)
+}

@@ -1,0 +1,764 @@
+//! Plain serde record structs, one MCAP topic each, and their JSON Schemas.
+//!
+//! These structs are the on-disk contract: the recorder daemon converts IPC
+//! payloads into them, and the readers (this crate, `scripts/check_recording.py`,
+//! Foxglove) decode them from JSON. Renaming a field breaks old recordings.
+
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+/// serde_json writes non-finite floats as `null`; these helpers read such a
+/// `null` back as NaN so that one bad value does not make a whole recording
+/// undecodable.
+mod null_float {
+    use std::collections::BTreeMap;
+
+    use serde::{Deserialize, Deserializer};
+
+    pub fn f64<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+
+    pub fn f32<'de, D: Deserializer<'de>>(d: D) -> Result<f32, D::Error> {
+        Ok(Option::<f32>::deserialize(d)?.unwrap_or(f32::NAN))
+    }
+
+    pub fn channels<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<BTreeMap<String, Vec<f32>>, D::Error> {
+        let raw = BTreeMap::<String, Vec<Option<f32>>>::deserialize(d)?;
+        Ok(raw
+            .into_iter()
+            .map(|(name, values)| {
+                let values = values.into_iter().map(|v| v.unwrap_or(f32::NAN)).collect();
+                (name, values)
+            })
+            .collect())
+    }
+}
+
+/// One stage's receive/publish stamp in a message's trace.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StampRecord {
+    /// "acquire", "window", "classify", "fsm", "control", "inject".
+    pub stage: String,
+    /// CLOCK_MONOTONIC ns when the stage received the input.
+    pub recv_ns: u64,
+    /// CLOCK_MONOTONIC ns when the stage published its output.
+    pub pub_ns: u64,
+}
+
+/// The causal trace carried along the pipeline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TraceRecord {
+    /// Sample index that started this causal chain.
+    pub origin_sample: u64,
+    /// Acquisition time (CLOCK_MONOTONIC ns) of `origin_sample`.
+    pub t_acq_ns: u64,
+    /// Stamps in pipeline order.
+    pub stamps: Vec<StampRecord>,
+}
+
+/// `/run/info`, written once at start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfoRecord {
+    pub hybrot_version: String,
+    pub config_file: String,
+    pub config_toml: String,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub sample_rate_hz: f64,
+    pub channels: Vec<String>,
+    pub card: String,
+    pub started_ns: u64,
+}
+
+/// `/acq/samples`: one block of acquired samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SamplesRecord {
+    pub first_sample: u64,
+    pub count: u32,
+    /// Acquisition time of the first sample (ns).
+    pub t_first_ns: u64,
+    /// Acquisition time of the block's last sample (ns).
+    pub t_acq_ns: u64,
+    /// Channel name ("extracellular", "intracellular", ...) to values (volts).
+    #[serde(deserialize_with = "null_float::channels")]
+    pub channels: BTreeMap<String, Vec<f32>>,
+}
+
+/// `/classify/labels`: a run of equal classifier labels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelRunRecord {
+    /// "LP" | "PY" | "PD" | "noise".
+    pub neuron: String,
+    pub first_sample: u64,
+    pub last_sample: u64,
+}
+
+/// `/fsm/events`: a burst onset decided by the state machine.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BurstEventRecord {
+    pub seq: u64,
+    /// "LP" | "PY" | "PD".
+    pub neuron: String,
+    pub onset_sample: u64,
+    pub decided_sample: u64,
+    pub t_acq_onset_ns: u64,
+    /// Acquisition time of `decided_sample`.
+    pub t_acq_ns: u64,
+    pub t_pub_ns: u64,
+    pub trace: TraceRecord,
+}
+
+/// `/control/intervals`: the intervals of one completed cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IntervalsRecord {
+    pub cycle_onset_sample: u64,
+    pub py_onset_sample: u64,
+    pub pd_onset_sample: u64,
+    pub next_lp_onset_sample: u64,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub period_s: f64,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub lp_pd_s: f64,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub py_pd_s: f64,
+    pub trace: TraceRecord,
+}
+
+/// `/control/commands`: what the controller asked the injector to do.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CommandRecord {
+    pub seq: u64,
+    /// "heartbeat" | "pulse" | "level".
+    pub kind: String,
+    #[serde(deserialize_with = "null_float::f32")]
+    pub current_na: f32,
+    pub duration_ns: u64,
+    pub cause_onset_sample: Option<u64>,
+    pub t_acq_onset_ns: Option<u64>,
+    pub trace: TraceRecord,
+}
+
+/// `/inject/output`: one value written to the output card.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OutputRecord {
+    pub seq: u64,
+    #[serde(deserialize_with = "null_float::f32")]
+    pub current_na: f32,
+    #[serde(deserialize_with = "null_float::f32")]
+    pub volts: f32,
+    pub channel: u32,
+    pub t_write_ns: u64,
+    /// `None` (JSON null) when the write has no causing burst.
+    pub cause_onset_sample: Option<u64>,
+    pub t_acq_onset_ns: Option<u64>,
+    pub clamped: bool,
+    /// "command" | "pulse-end" | "watchdog" | "shutdown" | "error" | "passthrough" | "duty-limit".
+    pub reason: String,
+    /// In passthrough mode `origin_sample` is the input sample whose value was
+    /// written and `t_acq_ns` its acquisition time.
+    pub trace: TraceRecord,
+}
+
+/// `/truth/spikes`: a ground-truth spike (simulated or annotated input).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TruthSpikeRecord {
+    pub neuron: String,
+    pub sample: u64,
+}
+
+/// `/truth/bursts`: a ground-truth burst.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TruthBurstRecord {
+    pub neuron: String,
+    pub onset_sample: u64,
+    pub offset_sample: u64,
+}
+
+/// `/stages/<stage>/health`: periodic counters of one stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HealthRecord {
+    pub stage: String,
+    pub pid: u32,
+    pub t_ns: u64,
+    pub uptime_ns: u64,
+    pub messages_in: u64,
+    pub messages_out: u64,
+    pub drops: u64,
+    pub missed_deadlines: u64,
+    pub ring_overflows: u64,
+    pub restarts: u64,
+    pub last_sample: u64,
+}
+
+/// Any record the recorder can write, tagged by its topic.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Record {
+    RunInfo(RunInfoRecord),
+    Samples(SamplesRecord),
+    Labels(LabelRunRecord),
+    Event(BurstEventRecord),
+    Intervals(IntervalsRecord),
+    Command(CommandRecord),
+    Output(OutputRecord),
+    TruthSpike(TruthSpikeRecord),
+    TruthBurst(TruthBurstRecord),
+    Health(HealthRecord),
+}
+
+pub const TOPIC_RUN_INFO: &str = "/run/info";
+pub const TOPIC_SAMPLES: &str = "/acq/samples";
+pub const TOPIC_LABELS: &str = "/classify/labels";
+pub const TOPIC_EVENTS: &str = "/fsm/events";
+pub const TOPIC_INTERVALS: &str = "/control/intervals";
+pub const TOPIC_COMMANDS: &str = "/control/commands";
+pub const TOPIC_OUTPUT: &str = "/inject/output";
+pub const TOPIC_TRUTH_SPIKES: &str = "/truth/spikes";
+pub const TOPIC_TRUTH_BURSTS: &str = "/truth/bursts";
+
+/// The health topic of a stage: `/stages/<stage>/health`.
+pub fn health_topic(stage: &str) -> String {
+    format!("/stages/{stage}/health")
+}
+
+/// The stage name if `topic` is a health topic.
+pub fn health_topic_stage(topic: &str) -> Option<&str> {
+    topic
+        .strip_prefix("/stages/")?
+        .strip_suffix("/health")
+        .filter(|s| !s.is_empty() && !s.contains('/'))
+}
+
+/// Which kind of record a topic carries (used for schema lookup and decoding).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RecordKind {
+    RunInfo,
+    Samples,
+    Labels,
+    Event,
+    Intervals,
+    Command,
+    Output,
+    TruthSpike,
+    TruthBurst,
+    Health,
+}
+
+impl RecordKind {
+    /// The kind carried by `topic`, or `None` for topics this crate does not know.
+    pub fn from_topic(topic: &str) -> Option<Self> {
+        Some(match topic {
+            TOPIC_RUN_INFO => Self::RunInfo,
+            TOPIC_SAMPLES => Self::Samples,
+            TOPIC_LABELS => Self::Labels,
+            TOPIC_EVENTS => Self::Event,
+            TOPIC_INTERVALS => Self::Intervals,
+            TOPIC_COMMANDS => Self::Command,
+            TOPIC_OUTPUT => Self::Output,
+            TOPIC_TRUTH_SPIKES => Self::TruthSpike,
+            TOPIC_TRUTH_BURSTS => Self::TruthBurst,
+            t if health_topic_stage(t).is_some() => Self::Health,
+            _ => return None,
+        })
+    }
+
+    /// MCAP schema name: the struct name prefixed with `hybrot.`.
+    pub fn schema_name(self) -> &'static str {
+        match self {
+            Self::RunInfo => "hybrot.RunInfoRecord",
+            Self::Samples => "hybrot.SamplesRecord",
+            Self::Labels => "hybrot.LabelRunRecord",
+            Self::Event => "hybrot.BurstEventRecord",
+            Self::Intervals => "hybrot.IntervalsRecord",
+            Self::Command => "hybrot.CommandRecord",
+            Self::Output => "hybrot.OutputRecord",
+            Self::TruthSpike => "hybrot.TruthSpikeRecord",
+            Self::TruthBurst => "hybrot.TruthBurstRecord",
+            Self::Health => "hybrot.HealthRecord",
+        }
+    }
+
+    /// The JSON Schema (draft 2020-12) describing every field of the record.
+    pub fn json_schema(self) -> Value {
+        let (title, description, props): (&str, &str, Vec<(&str, Value)>) = match self {
+            Self::RunInfo => (
+                "RunInfoRecord",
+                "Run description, written once at start",
+                vec![
+                    ("hybrot_version", string("Hybrot version")),
+                    ("config_file", string("path of the configuration file")),
+                    ("config_toml", string("full configuration text")),
+                    ("sample_rate_hz", number("acquisition rate, Hz")),
+                    (
+                        "channels",
+                        json!({"type": "array", "items": {"type": "string"},
+                               "description": "acquired channel names"}),
+                    ),
+                    ("card", string("acquisition card")),
+                    ("started_ns", uint("CLOCK_MONOTONIC ns at start")),
+                ],
+            ),
+            Self::Samples => (
+                "SamplesRecord",
+                "A block of acquired samples",
+                vec![
+                    ("first_sample", uint("index of the block's first sample")),
+                    ("count", uint("samples per channel in the block")),
+                    ("t_first_ns", uint("acquisition time of the first sample, ns")),
+                    ("t_acq_ns", uint("acquisition time of the last sample, ns")),
+                    (
+                        "channels",
+                        json!({"type": "object",
+                               "description": "channel name to sample values (volts)",
+                               "additionalProperties":
+                                   {"type": "array", "items": {"type": ["number", "null"]}}}),
+                    ),
+                ],
+            ),
+            Self::Labels => (
+                "LabelRunRecord",
+                "A run of equal classifier labels",
+                vec![
+                    (
+                        "neuron",
+                        json!({"type": "string", "enum": ["LP", "PY", "PD", "noise"]}),
+                    ),
+                    ("first_sample", uint("first sample of the run")),
+                    ("last_sample", uint("last sample of the run (inclusive)")),
+                ],
+            ),
+            Self::Event => (
+                "BurstEventRecord",
+                "A burst onset decided by the state machine",
+                vec![
+                    ("seq", uint("event sequence number")),
+                    ("neuron", json!({"type": "string", "enum": ["LP", "PY", "PD"]})),
+                    ("onset_sample", uint("sample of the burst onset")),
+                    ("decided_sample", uint("sample at which the onset was decided")),
+                    ("t_acq_onset_ns", uint("acquisition time of onset_sample, ns")),
+                    ("t_acq_ns", uint("acquisition time of decided_sample, ns")),
+                    ("t_pub_ns", uint("publish time of the event, ns")),
+                    ("trace", trace_schema()),
+                ],
+            ),
+            Self::Intervals => (
+                "IntervalsRecord",
+                "Intervals of one completed LP-PY-PD-LP cycle",
+                vec![
+                    ("cycle_onset_sample", uint("LP onset opening the cycle")),
+                    ("py_onset_sample", uint("PY onset")),
+                    ("pd_onset_sample", uint("PD onset")),
+                    ("next_lp_onset_sample", uint("LP onset closing the cycle")),
+                    ("period_s", number("LP onset to next LP onset, s")),
+                    ("lp_pd_s", number("LP onset to PD onset, s")),
+                    ("py_pd_s", number("PY onset to PD onset, s")),
+                    ("trace", trace_schema()),
+                ],
+            ),
+            Self::Command => (
+                "CommandRecord",
+                "A command from the controller to the injector",
+                vec![
+                    ("seq", uint("command sequence number")),
+                    (
+                        "kind",
+                        json!({"type": "string", "enum": ["heartbeat", "pulse", "level"]}),
+                    ),
+                    ("current_na", number("requested current, nA")),
+                    ("duration_ns", uint("pulse duration, ns")),
+                    ("cause_onset_sample", opt_uint("onset sample of the causing burst")),
+                    ("t_acq_onset_ns", opt_uint("acquisition time of that onset, ns")),
+                    ("trace", trace_schema()),
+                ],
+            ),
+            Self::Output => (
+                "OutputRecord",
+                "A value written to the output card",
+                vec![
+                    ("seq", uint("write sequence number")),
+                    ("current_na", number("current, nA")),
+                    ("volts", number("volts written to the card")),
+                    ("channel", uint("output channel")),
+                    ("t_write_ns", uint("time of the write, ns")),
+                    ("cause_onset_sample", opt_uint("onset sample of the causing burst")),
+                    ("t_acq_onset_ns", opt_uint("acquisition time of that onset, ns")),
+                    (
+                        "clamped",
+                        json!({"type": "boolean", "description": "value was clamped to limits"}),
+                    ),
+                    (
+                        "reason",
+                        json!({"type": "string", "enum": ["command", "pulse-end", "watchdog",
+                               "shutdown", "error", "passthrough", "duty-limit"]}),
+                    ),
+                    ("trace", trace_schema()),
+                ],
+            ),
+            Self::TruthSpike => (
+                "TruthSpikeRecord",
+                "A ground-truth spike",
+                vec![
+                    ("neuron", string("neuron name")),
+                    ("sample", uint("sample of the spike")),
+                ],
+            ),
+            Self::TruthBurst => (
+                "TruthBurstRecord",
+                "A ground-truth burst",
+                vec![
+                    ("neuron", string("neuron name")),
+                    ("onset_sample", uint("first sample of the burst")),
+                    ("offset_sample", uint("last sample of the burst")),
+                ],
+            ),
+            Self::Health => (
+                "HealthRecord",
+                "Periodic counters of one stage",
+                vec![
+                    ("stage", string("stage name")),
+                    ("pid", uint("process id")),
+                    ("t_ns", uint("time of the report, ns")),
+                    ("uptime_ns", uint("time since the stage started, ns")),
+                    ("messages_in", uint("messages received")),
+                    ("messages_out", uint("messages published")),
+                    ("drops", uint("messages dropped")),
+                    ("missed_deadlines", uint("deadlines missed")),
+                    ("ring_overflows", uint("ring buffer overflows")),
+                    ("restarts", uint("restarts of the stage")),
+                    ("last_sample", uint("last sample index processed")),
+                ],
+            ),
+        };
+        object_schema(title, description, props)
+    }
+}
+
+fn uint(description: &str) -> Value {
+    json!({"type": "integer", "minimum": 0, "description": description})
+}
+
+fn opt_uint(description: &str) -> Value {
+    json!({"type": ["integer", "null"], "minimum": 0, "description": description})
+}
+
+/// Floats may be `null` because serde_json writes NaN and infinities that way.
+fn number(description: &str) -> Value {
+    json!({"type": ["number", "null"], "description": description})
+}
+
+fn string(description: &str) -> Value {
+    json!({"type": "string", "description": description})
+}
+
+fn object_schema(title: &str, description: &str, props: Vec<(&str, Value)>) -> Value {
+    let required: Vec<&str> = props.iter().map(|(name, _)| *name).collect();
+    let properties: serde_json::Map<String, Value> = props
+        .into_iter()
+        .map(|(name, schema)| (name.to_string(), schema))
+        .collect();
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+        "required": required,
+    })
+}
+
+fn trace_schema() -> Value {
+    let stamp = object_schema(
+        "StampRecord",
+        "one stage's receive/publish stamp",
+        vec![
+            ("stage", string("stage name")),
+            ("recv_ns", uint("time the stage received its input, ns")),
+            ("pub_ns", uint("time the stage published, ns")),
+        ],
+    );
+    let mut trace = object_schema(
+        "TraceRecord",
+        "causal trace along the pipeline",
+        vec![
+            ("origin_sample", uint("sample that started the chain")),
+            ("t_acq_ns", uint("acquisition time of origin_sample, ns")),
+            (
+                "stamps",
+                json!({"type": "array", "items": stamp, "description": "stamps in pipeline order"}),
+            ),
+        ],
+    );
+    // Nested objects do not repeat the dialect marker.
+    if let Some(map) = trace.as_object_mut() {
+        map.remove("$schema");
+        if let Some(items) = map
+            .get_mut("properties")
+            .and_then(|p| p.get_mut("stamps"))
+            .and_then(|s| s.get_mut("items"))
+            .and_then(Value::as_object_mut)
+        {
+            items.remove("$schema");
+        }
+    }
+    trace
+}
+
+impl Record {
+    /// The MCAP topic this record is written to.
+    pub fn topic(&self) -> String {
+        self.topic_cow().into_owned()
+    }
+
+    /// Like [`Record::topic`] but without allocating for the fixed topics,
+    /// because the writer looks the topic up on every message.
+    pub(crate) fn topic_cow(&self) -> Cow<'static, str> {
+        Cow::Borrowed(match self {
+            Record::RunInfo(_) => TOPIC_RUN_INFO,
+            Record::Samples(_) => TOPIC_SAMPLES,
+            Record::Labels(_) => TOPIC_LABELS,
+            Record::Event(_) => TOPIC_EVENTS,
+            Record::Intervals(_) => TOPIC_INTERVALS,
+            Record::Command(_) => TOPIC_COMMANDS,
+            Record::Output(_) => TOPIC_OUTPUT,
+            Record::TruthSpike(_) => TOPIC_TRUTH_SPIKES,
+            Record::TruthBurst(_) => TOPIC_TRUTH_BURSTS,
+            Record::Health(h) => return Cow::Owned(health_topic(&h.stage)),
+        })
+    }
+
+    pub fn kind(&self) -> RecordKind {
+        match self {
+            Record::RunInfo(_) => RecordKind::RunInfo,
+            Record::Samples(_) => RecordKind::Samples,
+            Record::Labels(_) => RecordKind::Labels,
+            Record::Event(_) => RecordKind::Event,
+            Record::Intervals(_) => RecordKind::Intervals,
+            Record::Command(_) => RecordKind::Command,
+            Record::Output(_) => RecordKind::Output,
+            Record::TruthSpike(_) => RecordKind::TruthSpike,
+            Record::TruthBurst(_) => RecordKind::TruthBurst,
+            Record::Health(_) => RecordKind::Health,
+        }
+    }
+
+    /// Serialises the inner struct (untagged: the topic says what it is).
+    pub(crate) fn write_json(&self, out: &mut Vec<u8>) -> Result<(), serde_json::Error> {
+        match self {
+            Record::RunInfo(r) => serde_json::to_writer(out, r),
+            Record::Samples(r) => serde_json::to_writer(out, r),
+            Record::Labels(r) => serde_json::to_writer(out, r),
+            Record::Event(r) => serde_json::to_writer(out, r),
+            Record::Intervals(r) => serde_json::to_writer(out, r),
+            Record::Command(r) => serde_json::to_writer(out, r),
+            Record::Output(r) => serde_json::to_writer(out, r),
+            Record::TruthSpike(r) => serde_json::to_writer(out, r),
+            Record::TruthBurst(r) => serde_json::to_writer(out, r),
+            Record::Health(r) => serde_json::to_writer(out, r),
+        }
+    }
+
+    /// Decodes a message of a known kind.
+    pub(crate) fn from_json(kind: RecordKind, data: &[u8]) -> Result<Self, serde_json::Error> {
+        Ok(match kind {
+            RecordKind::RunInfo => Record::RunInfo(serde_json::from_slice(data)?),
+            RecordKind::Samples => Record::Samples(serde_json::from_slice(data)?),
+            RecordKind::Labels => Record::Labels(serde_json::from_slice(data)?),
+            RecordKind::Event => Record::Event(serde_json::from_slice(data)?),
+            RecordKind::Intervals => Record::Intervals(serde_json::from_slice(data)?),
+            RecordKind::Command => Record::Command(serde_json::from_slice(data)?),
+            RecordKind::Output => Record::Output(serde_json::from_slice(data)?),
+            RecordKind::TruthSpike => Record::TruthSpike(serde_json::from_slice(data)?),
+            RecordKind::TruthBurst => Record::TruthBurst(serde_json::from_slice(data)?),
+            RecordKind::Health => Record::Health(serde_json::from_slice(data)?),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn trace() -> TraceRecord {
+        TraceRecord {
+            origin_sample: 7,
+            t_acq_ns: 100,
+            stamps: vec![StampRecord {
+                stage: "acquire".into(),
+                recv_ns: 110,
+                pub_ns: 120,
+            }],
+        }
+    }
+
+    fn all_kinds_samples() -> Vec<Record> {
+        vec![
+            Record::RunInfo(RunInfoRecord {
+                hybrot_version: "0.1.0".into(),
+                config_file: "a.toml".into(),
+                config_toml: "x = 1".into(),
+                sample_rate_hz: 10_000.0,
+                channels: vec!["extracellular".into()],
+                card: "sim".into(),
+                started_ns: 5,
+            }),
+            Record::Samples(SamplesRecord {
+                first_sample: 0,
+                count: 2,
+                t_first_ns: 1,
+                t_acq_ns: 2,
+                channels: BTreeMap::from([("extracellular".to_string(), vec![0.5, -0.25])]),
+            }),
+            Record::Labels(LabelRunRecord {
+                neuron: "noise".into(),
+                first_sample: 0,
+                last_sample: 9,
+            }),
+            Record::Event(BurstEventRecord {
+                seq: 1,
+                neuron: "LP".into(),
+                onset_sample: 10,
+                decided_sample: 20,
+                t_acq_onset_ns: 1,
+                t_acq_ns: 2,
+                t_pub_ns: 3,
+                trace: trace(),
+            }),
+            Record::Intervals(IntervalsRecord {
+                cycle_onset_sample: 1,
+                py_onset_sample: 2,
+                pd_onset_sample: 3,
+                next_lp_onset_sample: 4,
+                period_s: 1.25,
+                lp_pd_s: 0.5,
+                py_pd_s: 0.25,
+                trace: trace(),
+            }),
+            Record::Command(CommandRecord {
+                seq: 2,
+                kind: "pulse".into(),
+                current_na: 1.5,
+                duration_ns: 10,
+                cause_onset_sample: Some(10),
+                t_acq_onset_ns: None,
+                trace: trace(),
+            }),
+            Record::Output(OutputRecord {
+                seq: 3,
+                current_na: 1.5,
+                volts: 0.15,
+                channel: 0,
+                t_write_ns: 99,
+                cause_onset_sample: None,
+                t_acq_onset_ns: None,
+                clamped: false,
+                reason: "watchdog".into(),
+                trace: trace(),
+            }),
+            Record::TruthSpike(TruthSpikeRecord {
+                neuron: "PD".into(),
+                sample: 4,
+            }),
+            Record::TruthBurst(TruthBurstRecord {
+                neuron: "PD".into(),
+                onset_sample: 4,
+                offset_sample: 40,
+            }),
+            Record::Health(HealthRecord {
+                stage: "fsm".into(),
+                pid: 1,
+                t_ns: 2,
+                uptime_ns: 3,
+                messages_in: 4,
+                messages_out: 5,
+                drops: 6,
+                missed_deadlines: 7,
+                ring_overflows: 8,
+                restarts: 9,
+                last_sample: 10,
+            }),
+        ]
+    }
+
+    #[test]
+    fn json_round_trip_and_topic_kind_agree() {
+        for record in all_kinds_samples() {
+            let mut buf = Vec::new();
+            record.write_json(&mut buf).expect("serialise");
+            let kind = RecordKind::from_topic(&record.topic()).expect("known topic");
+            assert_eq!(kind, record.kind());
+            assert_eq!(Record::from_json(kind, &buf).expect("decode"), record);
+        }
+    }
+
+    #[test]
+    fn schemas_list_every_serialised_field_as_required() {
+        for record in all_kinds_samples() {
+            let mut buf = Vec::new();
+            record.write_json(&mut buf).expect("serialise");
+            let value: Value = serde_json::from_slice(&buf).expect("json");
+            let schema = record.kind().json_schema();
+            let props = schema["properties"].as_object().expect("properties");
+            let fields = value.as_object().expect("object");
+            assert_eq!(
+                props.keys().collect::<Vec<_>>(),
+                fields.keys().collect::<Vec<_>>(),
+                "{}",
+                record.kind().schema_name()
+            );
+            let required = schema["required"].as_array().expect("required");
+            assert_eq!(required.len(), fields.len());
+            for (name, prop) in props {
+                assert!(prop.get("type").is_some(), "{name} has no type");
+            }
+        }
+    }
+
+    #[test]
+    fn option_none_is_written_as_null() {
+        let rec = all_kinds_samples().remove(6);
+        let mut buf = Vec::new();
+        rec.write_json(&mut buf).expect("serialise");
+        let value: Value = serde_json::from_slice(&buf).expect("json");
+        assert!(value["cause_onset_sample"].is_null());
+    }
+
+    #[test]
+    fn nan_survives_as_null() {
+        let mut rec = IntervalsRecord {
+            cycle_onset_sample: 1,
+            py_onset_sample: 2,
+            pd_onset_sample: 3,
+            next_lp_onset_sample: 4,
+            period_s: f64::NAN,
+            lp_pd_s: 0.5,
+            py_pd_s: 0.25,
+            trace: trace(),
+        };
+        let mut buf = Vec::new();
+        Record::Intervals(rec.clone())
+            .write_json(&mut buf)
+            .expect("serialise");
+        let Record::Intervals(back) =
+            Record::from_json(RecordKind::Intervals, &buf).expect("decode")
+        else {
+            panic!("wrong kind");
+        };
+        assert!(back.period_s.is_nan());
+        rec.period_s = back.period_s;
+        assert_ne!(back, rec, "NaN never compares equal");
+        assert_eq!(back.lp_pd_s, 0.5);
+    }
+
+    #[test]
+    fn health_topics() {
+        assert_eq!(health_topic("inject"), "/stages/inject/health");
+        assert_eq!(health_topic_stage("/stages/inject/health"), Some("inject"));
+        assert_eq!(health_topic_stage("/stages//health"), None);
+        assert_eq!(health_topic_stage("/stages/a/b/health"), None);
+        assert_eq!(RecordKind::from_topic("/other"), None);
+    }
+}

@@ -1,0 +1,204 @@
+//! MCAP writer for Hybrot records.
+//!
+//! Chunks are buffered in memory and written whole (mcap's "no seeking"
+//! mode). The alternative, streaming a chunk into the file and patching its
+//! header at the end, leaves a chunk with placeholder lengths on disk when the
+//! recorder is killed; buffering means the file only ever holds complete
+//! chunks plus, at worst, one partially written tail that readers recognise
+//! as truncation.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{WriteOptions, Writer};
+
+use crate::error::RecordingError;
+use crate::records::Record;
+
+/// Chunk compression.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compression {
+    Zstd,
+    None,
+}
+
+/// Writer settings.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WriterOptions {
+    pub compression: Compression,
+    /// A chunk is closed when its uncompressed size passes this; the time
+    /// bound comes from the caller's [`RecordingWriter::flush_chunk`].
+    pub chunk_size_bytes: u64,
+}
+
+impl Default for WriterOptions {
+    fn default() -> Self {
+        Self {
+            compression: Compression::Zstd,
+            chunk_size_bytes: 8 * 1024 * 1024,
+        }
+    }
+}
+
+struct ChannelState {
+    id: u16,
+    sequence: u32,
+}
+
+/// Writes Hybrot records to one MCAP file.
+pub struct RecordingWriter {
+    path: PathBuf,
+    writer: Writer<BufWriter<File>>,
+    /// topic -> channel, registered on first use so that recordings only list
+    /// topics that actually carry data.
+    channels: HashMap<String, ChannelState>,
+    buf: Vec<u8>,
+    messages: u64,
+}
+
+impl std::fmt::Debug for RecordingWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RecordingWriter")
+            .field("path", &self.path)
+            .field("topics", &self.channels.len())
+            .field("messages", &self.messages)
+            .finish_non_exhaustive()
+    }
+}
+
+impl RecordingWriter {
+    /// Creates (truncates) `path` and writes the MCAP header and a `hybrot`
+    /// metadata record.
+    pub fn create(path: &Path, options: WriterOptions) -> Result<Self, RecordingError> {
+        let file = File::create(path).map_err(|source| RecordingError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let compression = match options.compression {
+            Compression::Zstd => Some(mcap::Compression::Zstd),
+            Compression::None => None,
+        };
+        let write_options = WriteOptions::new()
+            .profile("")
+            .library(format!(
+                "hybrot-recording/{} ({})",
+                env!("CARGO_PKG_VERSION"),
+                mcap::LIBRARY_IDENTIFIER
+            ))
+            .compression(compression)
+            .chunk_size(Some(options.chunk_size_bytes))
+            .disable_seeking(true)
+            // zstd would otherwise start one worker thread per physical core,
+            // which would compete with the pinned real-time stages.
+            .compression_threads(0);
+        let mut writer = Writer::with_options(BufWriter::new(file), write_options)?;
+        writer.write_metadata(&Metadata {
+            name: "hybrot".into(),
+            metadata: BTreeMap::from([
+                (
+                    "hybrot_recording_version".to_string(),
+                    env!("CARGO_PKG_VERSION").to_string(),
+                ),
+                ("mcap_library".to_string(), mcap::LIBRARY_IDENTIFIER.into()),
+                ("message_encoding".to_string(), "json".into()),
+                ("time_base".to_string(), "CLOCK_MONOTONIC ns".into()),
+            ]),
+        })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer,
+            channels: HashMap::new(),
+            buf: Vec::with_capacity(4096),
+            messages: 0,
+        })
+    }
+
+    /// Appends one record.
+    ///
+    /// `log_time_ns`: when the recorder received it (CLOCK_MONOTONIC ns;
+    /// non-decreasing is expected but not required). `publish_time_ns`: the
+    /// record's own publish time (or the log time).
+    pub fn write(
+        &mut self,
+        record: &Record,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+    ) -> Result<(), RecordingError> {
+        let topic = record.topic_cow();
+        self.buf.clear();
+        record
+            .write_json(&mut self.buf)
+            .map_err(|source| RecordingError::Serialize {
+                topic: topic.to_string(),
+                source,
+            })?;
+        let channel = match self.channels.get_mut(topic.as_ref()) {
+            Some(channel) => channel,
+            None => {
+                let kind = record.kind();
+                let schema = serde_json::to_vec(&kind.json_schema()).map_err(|source| {
+                    RecordingError::Serialize {
+                        topic: topic.to_string(),
+                        source,
+                    }
+                })?;
+                // add_schema deduplicates by content, so all health topics
+                // share one schema record.
+                let schema_id = self
+                    .writer
+                    .add_schema(kind.schema_name(), "jsonschema", &schema)?;
+                let id = self
+                    .writer
+                    .add_channel(schema_id, &topic, "json", &BTreeMap::new())?;
+                self.channels
+                    .entry(topic.to_string())
+                    .or_insert(ChannelState { id, sequence: 0 })
+            }
+        };
+        let header = MessageHeader {
+            channel_id: channel.id,
+            sequence: channel.sequence,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
+        // The sequence field is u32 in MCAP; wrapping is what the spec allows.
+        channel.sequence = channel.sequence.wrapping_add(1);
+        self.writer.write_to_known_channel(&header, &self.buf)?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Closes the current chunk and flushes it to the file, so a recorder
+    /// killed with -9 loses at most what came after the last call. No fsync:
+    /// that protects against power loss, not process death, and costs too
+    /// much at the recorder's flush rate.
+    pub fn flush_chunk(&mut self) -> Result<(), RecordingError> {
+        self.writer.flush()?;
+        Ok(())
+    }
+
+    /// Writes the summary section and footer, flushes and syncs the file.
+    pub fn finish(mut self) -> Result<(), RecordingError> {
+        self.writer.finish()?;
+        let path = self.path.clone();
+        let io = |source| RecordingError::Io {
+            path: path.clone(),
+            source,
+        };
+        let file = self
+            .writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| io(e.into_error()))?;
+        file.sync_all().map_err(io)?;
+        Ok(())
+    }
+
+    /// Messages written so far (all topics).
+    pub fn messages_written(&self) -> u64 {
+        self.messages
+    }
+}

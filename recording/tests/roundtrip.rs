@@ -1,0 +1,439 @@
+//! Writer → reader round trips, damage handling and crash (truncation) safety.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use hybrot_recording::*;
+
+fn trace(origin: u64, stages: &[&str]) -> TraceRecord {
+    let t0 = origin * 100_000;
+    TraceRecord {
+        origin_sample: origin,
+        t_acq_ns: t0,
+        stamps: stages
+            .iter()
+            .enumerate()
+            .map(|(i, s)| StampRecord {
+                stage: s.to_string(),
+                recv_ns: t0 + 10_000 * i as u64,
+                pub_ns: t0 + 10_000 * i as u64 + 5_000,
+            })
+            .collect(),
+    }
+}
+
+/// One batch of records of every kind; batch `i` covers samples 100i..100i+99.
+fn batch(i: u64) -> Vec<Record> {
+    let first = i * 100;
+    let neuron = ["LP", "PY", "PD"][(i % 3) as usize];
+    let mut records = vec![
+        Record::Samples(SamplesRecord {
+            first_sample: first,
+            count: 100,
+            t_first_ns: first * 100_000,
+            t_acq_ns: (first + 99) * 100_000,
+            channels: BTreeMap::from([
+                (
+                    "extracellular".to_string(),
+                    (0..100).map(|k| ((first + k) as f32 * 0.01).sin()).collect(),
+                ),
+                ("intracellular".to_string(), vec![i as f32 * 0.5; 100]),
+            ]),
+        }),
+        Record::Labels(LabelRunRecord {
+            neuron: neuron.into(),
+            first_sample: first,
+            last_sample: first + 99,
+        }),
+        Record::Event(BurstEventRecord {
+            seq: i,
+            neuron: neuron.into(),
+            onset_sample: first + 10,
+            decided_sample: first + 30,
+            t_acq_onset_ns: (first + 10) * 100_000,
+            t_acq_ns: (first + 30) * 100_000,
+            t_pub_ns: (first + 30) * 100_000 + 45_000,
+            trace: trace(first + 30, &["acquire", "window", "classify", "fsm"]),
+        }),
+        Record::Command(CommandRecord {
+            seq: i,
+            kind: "pulse".into(),
+            current_na: 2.5,
+            duration_ns: 1_000_000,
+            cause_onset_sample: Some(first + 10),
+            t_acq_onset_ns: Some((first + 10) * 100_000),
+            trace: trace(first + 30, &["acquire", "window", "classify", "fsm", "control"]),
+        }),
+        Record::Output(OutputRecord {
+            seq: i,
+            current_na: 2.5,
+            volts: 0.25,
+            channel: 1,
+            t_write_ns: (first + 31) * 100_000,
+            cause_onset_sample: if i % 2 == 0 { Some(first + 10) } else { None },
+            t_acq_onset_ns: if i % 2 == 0 {
+                Some((first + 10) * 100_000)
+            } else {
+                None
+            },
+            clamped: i % 5 == 0,
+            reason: if i % 2 == 0 { "command" } else { "pulse-end" }.into(),
+            trace: trace(
+                first + 30,
+                &["acquire", "window", "classify", "fsm", "control", "inject"],
+            ),
+        }),
+        Record::TruthSpike(TruthSpikeRecord {
+            neuron: neuron.into(),
+            sample: first + 12,
+        }),
+        Record::TruthBurst(TruthBurstRecord {
+            neuron: neuron.into(),
+            onset_sample: first + 9,
+            offset_sample: first + 60,
+        }),
+    ];
+    for stage in ["acquire", "fsm", "record"] {
+        records.push(Record::Health(HealthRecord {
+            stage: stage.into(),
+            pid: 1000,
+            t_ns: first * 100_000,
+            uptime_ns: first * 100_000,
+            messages_in: i,
+            messages_out: i,
+            drops: 0,
+            missed_deadlines: 0,
+            ring_overflows: 0,
+            restarts: 0,
+            last_sample: first + 99,
+        }));
+    }
+    if i % 3 == 2 {
+        records.push(Record::Intervals(IntervalsRecord {
+            cycle_onset_sample: first - 190,
+            py_onset_sample: first - 90,
+            pd_onset_sample: first + 10,
+            next_lp_onset_sample: first + 110,
+            period_s: 0.03,
+            lp_pd_s: 0.02,
+            py_pd_s: 0.01,
+            trace: trace(first + 110, &["acquire", "window", "classify", "fsm", "control"]),
+        }));
+    }
+    records
+}
+
+fn run_info() -> Record {
+    Record::RunInfo(RunInfoRecord {
+        hybrot_version: "0.1.0".into(),
+        config_file: "hybrot.toml".into(),
+        config_toml: "[acquire]\nrate = 10000\n".into(),
+        sample_rate_hz: 10_000.0,
+        channels: vec!["extracellular".into(), "intracellular".into()],
+        card: "simulated".into(),
+        started_ns: 1,
+    })
+}
+
+/// What a reader should return for these records (per topic, in order).
+fn expected(records: &[Record], damage: Option<String>) -> Recording {
+    let mut rec = Recording {
+        damage,
+        ..Default::default()
+    };
+    for r in records {
+        *rec.topics.entry(r.topic()).or_insert(0) += 1;
+        match r.clone() {
+            Record::RunInfo(x) => rec.run_info = Some(x),
+            Record::Samples(x) => rec.samples.push(x),
+            Record::Labels(x) => rec.labels.push(x),
+            Record::Event(x) => rec.events.push(x),
+            Record::Intervals(x) => rec.intervals.push(x),
+            Record::Command(x) => rec.commands.push(x),
+            Record::Output(x) => rec.outputs.push(x),
+            Record::TruthSpike(x) => rec.truth_spikes.push(x),
+            Record::TruthBurst(x) => rec.truth_bursts.push(x),
+            Record::Health(x) => rec.health.entry(x.stage.clone()).or_default().push(x),
+        }
+    }
+    rec
+}
+
+/// Writes run info plus `batches` batches, one flushed chunk per batch.
+/// Returns every record written, batch by batch (run info in batch 0).
+fn write_batches(path: &Path, compression: Compression, batches: u64) -> Vec<Vec<Record>> {
+    let mut w = RecordingWriter::create(
+        path,
+        WriterOptions {
+            compression,
+            ..Default::default()
+        },
+    )
+    .expect("create");
+    let mut all = Vec::new();
+    for i in 0..batches {
+        let mut records = batch(i);
+        if i == 0 {
+            records.insert(0, run_info());
+        }
+        for (n, r) in records.iter().enumerate() {
+            let t = i * 10_000_000 + n as u64;
+            w.write(r, t, t).expect("write");
+        }
+        w.flush_chunk().expect("flush");
+        all.push(records);
+    }
+    let total: usize = all.iter().map(Vec::len).sum();
+    assert_eq!(w.messages_written(), total as u64);
+    w.finish().expect("finish");
+    all
+}
+
+#[test]
+fn round_trip_both_compressions() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for compression in [Compression::Zstd, Compression::None] {
+        let path = dir.path().join(format!("{compression:?}.mcap"));
+        let batches = write_batches(&path, compression, 6);
+        let all: Vec<Record> = batches.concat();
+        let strict = read_recording_strict(&path).expect("strict read");
+        assert_eq!(strict, expected(&all, None));
+        assert_eq!(read_recording(&path).expect("tolerant"), strict);
+        let (n, topics, damage) = count_messages(&path, true).expect("count");
+        assert_eq!((n, damage), (all.len() as u64, None));
+        assert_eq!(topics, strict.topics);
+        assert!(topics.contains_key("/stages/fsm/health"));
+        assert_eq!(strict.health.len(), 3);
+    }
+}
+
+#[test]
+fn empty_recording_is_valid() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("empty.mcap");
+    RecordingWriter::create(&path, WriterOptions::default())
+        .expect("create")
+        .finish()
+        .expect("finish");
+    let rec = read_recording_strict(&path).expect("read");
+    assert_eq!(rec, Recording::default());
+}
+
+/// Offsets just past each top-level record, from the MCAP framing (opcode u8,
+/// length u64 LE): independent of the reader under test.
+fn record_ends(bytes: &[u8]) -> Vec<(u8, usize)> {
+    let mut ends = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= bytes.len() {
+        let opcode = bytes[pos];
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().expect("8 bytes"));
+        pos += 9 + len as usize;
+        ends.push((opcode, pos));
+        if opcode == 0x02 {
+            break; // footer; the closing magic follows
+        }
+    }
+    ends
+}
+
+fn check_truncations(compression: Compression) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("full.mcap");
+    let batches = write_batches(&path, compression, 12);
+    let bytes = std::fs::read(&path).expect("read back");
+    let ends = record_ends(&bytes);
+    let header_end = ends[0].1;
+    let chunk_ends: Vec<usize> = ends
+        .iter()
+        .filter(|(op, _)| *op == 0x06)
+        .map(|(_, e)| *e)
+        .collect();
+    assert_eq!(chunk_ends.len(), batches.len(), "one chunk per flushed batch");
+
+    let mut cuts: Vec<usize> = (0..bytes.len()).step_by(97).collect();
+    for e in &chunk_ends {
+        cuts.extend([e - 1, *e, e + 1]);
+    }
+    cuts.push(bytes.len() - 1);
+    println!("{} bytes, {} cuts", bytes.len(), cuts.len());
+    let cut_path = dir.path().join("cut.mcap");
+    for cut in cuts {
+        std::fs::write(&cut_path, &bytes[..cut]).expect("write cut");
+        let result = read_recording(&cut_path);
+        if cut < header_end {
+            assert!(result.is_err(), "cut {cut} inside magic/header must fail");
+            continue;
+        }
+        let rec = result.unwrap_or_else(|e| panic!("cut {cut}: {e}"));
+        let complete = chunk_ends.iter().filter(|e| **e <= cut).count();
+        let want: Vec<Record> = batches[..complete].concat();
+        let damage = rec.damage.clone();
+        assert!(damage.is_some(), "cut {cut} must report damage");
+        if cut == chunk_ends[1] + 1 {
+            println!("damage at cut {cut}: {}", damage.as_deref().unwrap_or(""));
+        }
+        assert_eq!(rec, expected(&want, damage), "cut {cut}");
+        assert!(read_recording_strict(&cut_path).is_err(), "strict at {cut}");
+    }
+}
+
+#[test]
+fn truncation_keeps_exactly_the_complete_chunks_zstd() {
+    check_truncations(Compression::Zstd);
+}
+
+#[test]
+fn truncation_keeps_exactly_the_complete_chunks_uncompressed() {
+    check_truncations(Compression::None);
+}
+
+/// A copy of the file taken while the writer is still open is what a
+/// recorder killed with -9 leaves behind.
+#[test]
+fn snapshot_of_a_live_writer_reads_up_to_the_last_flush() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("live.mcap");
+    let snap = dir.path().join("snap.mcap");
+    let mut w = RecordingWriter::create(&path, WriterOptions::default()).expect("create");
+    let mut flushed = Vec::new();
+    for i in 0..4 {
+        for r in batch(i) {
+            w.write(&r, i, i).expect("write");
+            if i < 3 {
+                flushed.push(r);
+            }
+        }
+        if i < 3 {
+            w.flush_chunk().expect("flush");
+        }
+        std::fs::copy(&path, &snap).expect("snapshot");
+        let rec = read_recording(&snap).expect("tolerant read of a live file");
+        assert!(rec.damage.is_some());
+        let flushed_events = flushed
+            .iter()
+            .filter(|r| matches!(r, Record::Event(_)))
+            .count();
+        assert_eq!(rec.events.len(), flushed_events);
+    }
+    // The fourth batch was never flushed: the snapshot has the first three.
+    let rec = read_recording(&snap).expect("read");
+    assert_eq!(rec, expected(&flushed, rec.damage.clone()));
+    w.finish().expect("finish");
+    assert_eq!(read_recording_strict(&path).expect("strict").events.len(), 4);
+}
+
+#[test]
+fn chunk_size_bound_closes_chunks_without_flush() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("small.mcap");
+    let mut w = RecordingWriter::create(
+        &path,
+        WriterOptions {
+            compression: Compression::Zstd,
+            chunk_size_bytes: 4096,
+        },
+    )
+    .expect("create");
+    let all: Vec<Record> = (0..20).flat_map(batch).collect();
+    for r in &all {
+        w.write(r, 0, 0).expect("write");
+    }
+    w.finish().expect("finish");
+    let bytes = std::fs::read(&path).expect("read");
+    let chunks = record_ends(&bytes).iter().filter(|(op, _)| *op == 0x06).count();
+    assert!(chunks > 5, "only {chunks} chunks");
+    assert_eq!(read_recording_strict(&path).expect("read"), expected(&all, None));
+}
+
+/// Writes a raw MCAP with arbitrary topics/payloads through the mcap crate.
+fn write_raw(path: &Path, messages: &[(&str, &str, &[u8])]) {
+    let file = std::io::BufWriter::new(std::fs::File::create(path).expect("create"));
+    let mut w = mcap::Writer::new(file).expect("writer");
+    for (i, (topic, encoding, data)) in messages.iter().enumerate() {
+        let ch = w
+            .add_channel(0, topic, encoding, &BTreeMap::new())
+            .expect("channel");
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i as u32,
+                log_time: i as u64,
+                publish_time: i as u64,
+            },
+            data,
+        )
+        .expect("write");
+    }
+    w.finish().expect("finish");
+}
+
+#[test]
+fn unknown_topics_are_counted_and_ignored() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("mixed.mcap");
+    let event = br#"{"seq":1,"neuron":"LP","onset_sample":1,"decided_sample":2,"t_acq_onset_ns":3,"t_acq_ns":4,"t_pub_ns":5,"trace":{"origin_sample":2,"t_acq_ns":4,"stamps":[]}}"#;
+    write_raw(
+        &path,
+        &[
+            ("/camera", "cdr", b"\x00\x01"),
+            ("/fsm/events", "json", event),
+            ("/camera", "cdr", b"\x00\x02"),
+        ],
+    );
+    let rec = read_recording_strict(&path).expect("read");
+    assert_eq!(rec.topics["/camera"], 2);
+    assert_eq!(rec.topics["/fsm/events"], 1);
+    assert_eq!(rec.events.len(), 1);
+    assert_eq!(rec.events[0].neuron, "LP");
+}
+
+#[test]
+fn decode_errors_name_topic_and_index() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("bad.mcap");
+    let good = br#"{"neuron":"LP","sample":5}"#;
+    write_raw(
+        &path,
+        &[
+            ("/truth/spikes", "json", good),
+            ("/truth/spikes", "json", good),
+            ("/truth/spikes", "json", br#"{"neuron":"LP"}"#),
+        ],
+    );
+    match read_recording(&path) {
+        Err(RecordingError::Decode { topic, index, .. }) => {
+            assert_eq!((topic.as_str(), index), ("/truth/spikes", 2));
+        }
+        other => panic!("expected a decode error, got {other:?}"),
+    }
+    write_raw(&path, &[("/truth/spikes", "cdr", good)]);
+    assert!(matches!(
+        read_recording(&path),
+        Err(RecordingError::Encoding { .. })
+    ));
+}
+
+#[test]
+fn corrupted_chunk_is_damage_not_garbage() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("flip.mcap");
+    let batches = write_batches(&path, Compression::None, 4);
+    let mut bytes = std::fs::read(&path).expect("read");
+    let ends = record_ends(&bytes);
+    let chunk_ends: Vec<usize> = ends
+        .iter()
+        .filter(|(op, _)| *op == 0x06)
+        .map(|(_, e)| *e)
+        .collect();
+    // Flip a byte inside the payload of the third chunk.
+    bytes[chunk_ends[2] - 20] ^= 0x55;
+    std::fs::write(&path, &bytes).expect("write");
+    let rec = read_recording(&path).expect("tolerant");
+    let damage = rec.damage.clone().expect("damage");
+    assert!(damage.contains("chunk 3"), "{damage}");
+    assert_eq!(rec, expected(&batches[..2].concat(), Some(damage)));
+    assert!(matches!(
+        read_recording_strict(&path),
+        Err(RecordingError::Damaged { .. })
+    ));
+}

@@ -1,0 +1,50 @@
+//! The runtime every Hybrot stage process is built on.
+//!
+//! It owns the iceoryx2 plumbing ([`ipc`]: one node per process, services
+//! declared identically everywhere, notifying publishers and waitable
+//! subscribers), the stage skeleton ([`stage`]: start-up, health reports,
+//! the wait-then-step loop, SIGINT/SIGTERM), real-time thread setup
+//! ([`realtime`]), monotonic time ([`clock`]) and the DAQ card backends
+//! ([`card`]). Algorithms live in `hybrot-algo`; a stage's `main` glues the
+//! two together in a few dozen lines.
+
+pub mod card;
+pub mod clock;
+pub mod ipc;
+pub mod realtime;
+pub mod signals;
+pub mod stage;
+
+use std::path::PathBuf;
+
+pub use clock::monotonic_ns;
+pub use ipc::{Input, Ipc, Output, Rate};
+pub use stage::{run_loop, Counters, Next, StageRuntime, Waiting};
+
+/// Errors of the runtime.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    #[error("iceoryx2: {0}")]
+    Ipc(String),
+    #[error("invalid IPC prefix {0:?}: use 1-32 characters from [A-Za-z0-9_.-]")]
+    Prefix(String),
+    #[error("installing signal handlers: {0}")]
+    Signals(std::io::Error),
+    #[error(transparent)]
+    Card(#[from] card::CardError),
+}
+
+/// The command line every stage binary accepts.
+#[derive(Debug, Clone, clap::Parser)]
+pub struct StageArgs {
+    /// Pipeline configuration (TOML), the same file for every stage.
+    #[arg(long, default_value = "config/sim.toml")]
+    pub config: PathBuf,
+}
+
+/// Parses the stage command line and loads the configuration it names.
+pub fn stage_settings() -> anyhow::Result<hybrot_config::Settings> {
+    use clap::Parser;
+    let args = StageArgs::parse();
+    Ok(hybrot_config::load(&args.config)?)
+}

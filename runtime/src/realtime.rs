@@ -1,0 +1,85 @@
+//! Real-time setup for a thread: SCHED_FIFO, CPU pinning, locked memory.
+//!
+//! Each request that the OS refuses (no privilege, no such CPU) is logged once
+//! as a warning and the thread runs on without it: a lab laptop without root
+//! still gets a working, if less deterministic, pipeline.
+
+use hybrot_config::Realtime;
+
+/// What was actually granted, for the logs and the health report.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Granted {
+    pub fifo_priority: Option<u8>,
+    pub cpu: Option<usize>,
+    pub memory_locked: bool,
+}
+
+/// Applies `settings` to the calling thread (and, for mlockall, the process).
+pub fn apply_to_current_thread(settings: &Realtime, what: &str) -> Granted {
+    let mut granted = Granted::default();
+    if let Some(cpu) = settings.cpu {
+        granted.cpu = pin_current_thread(cpu, what);
+    }
+    if settings.lock_memory {
+        granted.memory_locked = lock_memory(what);
+    }
+    if let Some(priority) = settings.fifo_priority {
+        granted.fifo_priority = set_fifo(priority, what);
+    }
+    granted
+}
+
+/// Pins the calling thread to one CPU.
+pub fn pin_current_thread(cpu: usize, what: &str) -> Option<usize> {
+    let cores = core_affinity::get_core_ids().unwrap_or_default();
+    match cores.into_iter().find(|c| c.id == cpu) {
+        Some(core) if core_affinity::set_for_current(core) => Some(cpu),
+        Some(_) => {
+            tracing::warn!("{what}: could not pin to CPU {cpu}; running unpinned");
+            None
+        }
+        None => {
+            tracing::warn!("{what}: CPU {cpu} does not exist here; running unpinned");
+            None
+        }
+    }
+}
+
+fn lock_memory(what: &str) -> bool {
+    // SAFETY: mlockall takes flags only; failure is reported through the return value.
+    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if rc == 0 {
+        true
+    } else {
+        let err = std::io::Error::last_os_error();
+        tracing::warn!("{what}: mlockall refused ({err}); pages may fault in on the hot path");
+        false
+    }
+}
+
+fn set_fifo(priority: u8, what: &str) -> Option<u8> {
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    };
+    let value = match ThreadPriorityValue::try_from(priority) {
+        Ok(v) => v,
+        Err(e) => {
+            tracing::warn!("{what}: priority {priority} not accepted ({e}); running at normal priority");
+            return None;
+        }
+    };
+    let result = thread_priority::set_thread_priority_and_policy(
+        thread_priority::thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    );
+    match result {
+        Ok(()) => Some(priority),
+        Err(e) => {
+            tracing::warn!(
+                "{what}: SCHED_FIFO {priority} refused ({e:?}); running at normal priority"
+            );
+            None
+        }
+    }
+}

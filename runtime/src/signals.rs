@@ -1,0 +1,34 @@
+//! SIGINT / SIGTERM handling shared by every stage.
+//!
+//! Stages own their signal handling (iceoryx2's is disabled on our nodes and
+//! wait sets) so that a spinning loop can check a plain atomic flag.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
+
+static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+
+/// Installs the handlers once; later calls are no-ops.
+pub fn install() -> Result<(), std::io::Error> {
+    if FLAG.get().is_some() {
+        return Ok(());
+    }
+    let flag = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&flag))?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&flag))?;
+    let _ = FLAG.set(flag);
+    Ok(())
+}
+
+/// True once SIGINT or SIGTERM has arrived.
+#[inline]
+pub fn termination_requested() -> bool {
+    FLAG.get().is_some_and(|f| f.load(Ordering::Relaxed))
+}
+
+/// Requests termination from inside the process (tests, fatal errors).
+pub fn request_termination() {
+    if let Some(f) = FLAG.get() {
+        f.store(true, Ordering::Relaxed);
+    }
+}

@@ -1,0 +1,247 @@
+//! What every stage process shares: start-up (logging, signals, node), the
+//! health report, and the wait-then-step loop.
+
+use std::time::Duration;
+
+use hybrot_ipc_schema::{service, Stage, StageHealth};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::*;
+
+use crate::clock::{monotonic_ns, sleep_until, tighten_timer_slack};
+use crate::ipc::{prefix_from_env, Input, Ipc, Output, Rate};
+use crate::{signals, RuntimeError};
+
+/// The environment variable a supervisor sets to tell a stage how often it
+/// has been started again during this run.
+pub const RESTARTS_ENV: &str = "HYBROT_RESTARTS";
+
+/// Longest a loop sleeps without looking at the termination flag.
+const MAX_IDLE_NS: u64 = 100_000_000;
+
+/// How a stage waits for its inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Waiting {
+    /// Block in an iceoryx2 WaitSet until a publisher notifies (tens of µs to wake, no CPU while idle).
+    Event,
+    /// Poll the inputs in a busy loop (sub-µs hops, one core burnt).
+    Spin,
+    /// Poll the inputs at a fixed period (off-hot-path stages such as the recorder).
+    Poll(Duration),
+}
+
+impl From<hybrot_config::Wait> for Waiting {
+    fn from(w: hybrot_config::Wait) -> Self {
+        match w {
+            hybrot_config::Wait::Event => Waiting::Event,
+            hybrot_config::Wait::Spin => Waiting::Spin,
+        }
+    }
+}
+
+/// What a loop step asks for next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Next {
+    /// Wait for input, but wake no later than this time (CLOCK_MONOTONIC ns), if given.
+    WaitUntil(Option<u64>),
+    /// Leave the loop.
+    Stop,
+}
+
+/// The counters a stage reports in its health messages.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub messages_in: u64,
+    pub messages_out: u64,
+    pub drops: u64,
+    pub missed_deadlines: u64,
+    pub ring_overflows: u64,
+    pub last_sample: u64,
+}
+
+/// A running stage: its node, its health publisher and counters.
+pub struct StageRuntime {
+    stage: Stage,
+    ipc: Ipc,
+    health: Output<StageHealth>,
+    pub counters: Counters,
+    started_ns: u64,
+    health_period_ns: u64,
+    next_health_ns: u64,
+    restarts: u64,
+}
+
+impl std::fmt::Debug for StageRuntime {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StageRuntime")
+            .field("stage", &self.stage)
+            .field("counters", &self.counters)
+            .finish()
+    }
+}
+
+/// Starts tracing output on stderr (`HYBROT_LOG` sets the filter, default `info`).
+pub fn init_logging(stage_name: &str) {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_env("HYBROT_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+    tracing::debug!("{stage_name} starting");
+}
+
+impl StageRuntime {
+    /// Starts a stage: logging, signal handlers, node (which also cleans up
+    /// after dead nodes), health publisher; publishes a first health report
+    /// at once so a supervisor knows the stage is up.
+    pub fn start(stage: Stage, settings: &hybrot_config::Settings) -> Result<Self, RuntimeError> {
+        init_logging(stage.name());
+        signals::install().map_err(RuntimeError::Signals)?;
+        tighten_timer_slack();
+        let prefix = prefix_from_env();
+        let ipc = Ipc::open(&format!("hybrot-{}", stage.name()), &prefix)?;
+        let health = ipc.output::<StageHealth>(&service::health(stage.name()), Rate::Sparse)?;
+        let restarts = std::env::var(RESTARTS_ENV)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
+        let now = monotonic_ns();
+        let mut rt = Self {
+            stage,
+            ipc,
+            health,
+            counters: Counters::default(),
+            started_ns: now,
+            health_period_ns: settings.pipeline.health_period_ms * 1_000_000,
+            next_health_ns: now,
+            restarts,
+        };
+        rt.publish_health(now)?;
+        tracing::info!(
+            "{} up (pid {}, ipc prefix {prefix:?})",
+            stage.name(),
+            std::process::id()
+        );
+        Ok(rt)
+    }
+
+    pub fn stage(&self) -> Stage {
+        self.stage
+    }
+
+    pub fn ipc(&self) -> &Ipc {
+        &self.ipc
+    }
+
+    pub fn output<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
+        &self,
+        name: &str,
+        rate: Rate,
+    ) -> Result<Output<T>, RuntimeError> {
+        self.ipc.output(name, rate)
+    }
+
+    pub fn input<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
+        &self,
+        name: &str,
+        rate: Rate,
+    ) -> Result<Input<T>, RuntimeError> {
+        self.ipc.input(name, rate)
+    }
+
+    /// Publishes a health report now.
+    pub fn publish_health(&mut self, now: u64) -> Result<(), RuntimeError> {
+        let c = self.counters;
+        let report = StageHealth {
+            stage: self.stage as u8,
+            _reserved: [0; 3],
+            pid: std::process::id(),
+            t_ns: now,
+            uptime_ns: now.saturating_sub(self.started_ns),
+            messages_in: c.messages_in,
+            messages_out: c.messages_out,
+            drops: c.drops,
+            missed_deadlines: c.missed_deadlines,
+            ring_overflows: c.ring_overflows,
+            restarts: self.restarts,
+            last_sample: c.last_sample,
+        };
+        self.health.send(&report)?;
+        self.next_health_ns = now + self.health_period_ns;
+        Ok(())
+    }
+
+    /// Publishes a health report if one is due; returns when the next one is.
+    pub fn health_tick(&mut self, now: u64) -> Result<u64, RuntimeError> {
+        if now >= self.next_health_ns {
+            self.publish_health(now)?;
+        }
+        Ok(self.next_health_ns)
+    }
+}
+
+/// Runs `step` until it returns [`Next::Stop`] or SIGINT/SIGTERM arrives.
+/// `step` receives the current time, drains its inputs and says how long the
+/// loop may wait; between steps the loop waits on `listeners` as `waiting` says.
+pub fn run_loop(
+    waiting: Waiting,
+    listeners: &[&Listener<ipc::Service>],
+    mut step: impl FnMut(u64) -> anyhow::Result<Next>,
+) -> anyhow::Result<()> {
+    let waitset = match waiting {
+        Waiting::Event if !listeners.is_empty() => Some(
+            WaitSetBuilder::new()
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<ipc::Service>()
+                .map_err(|e| RuntimeError::Ipc(format!("creating wait set: {e:?}")))?,
+        ),
+        _ => None,
+    };
+    let mut guards = Vec::with_capacity(listeners.len());
+    if let Some(ws) = &waitset {
+        for l in listeners {
+            guards.push(
+                ws.attach_notification(*l)
+                    .map_err(|e| RuntimeError::Ipc(format!("attaching listener: {e:?}")))?,
+            );
+        }
+    }
+    loop {
+        if signals::termination_requested() {
+            return Ok(());
+        }
+        let now = monotonic_ns();
+        let wake_at = match step(now)? {
+            Next::Stop => return Ok(()),
+            Next::WaitUntil(at) => at.unwrap_or(u64::MAX).min(now + MAX_IDLE_NS),
+        };
+        match waiting {
+            Waiting::Spin => std::hint::spin_loop(),
+            Waiting::Event => {
+                let now = monotonic_ns();
+                if wake_at <= now {
+                    continue;
+                }
+                match &waitset {
+                    Some(ws) => {
+                        let timeout = Duration::from_nanos(wake_at - now);
+                        // Interrupted or timed out: either way the next step polls.
+                        let _ = ws.wait_and_process_once_with_timeout(
+                            |_| CallbackProgression::Continue,
+                            timeout,
+                        );
+                        for l in listeners {
+                            let _ = l.try_wait(|_| {});
+                        }
+                    }
+                    None => sleep_until(wake_at),
+                }
+            }
+            Waiting::Poll(period) => {
+                let at = (now + period.as_nanos() as u64).min(wake_at);
+                sleep_until(at);
+            }
+        }
+    }
+}

@@ -1,0 +1,109 @@
+//! Helpers for the integration tests: locate the built stage binaries, give
+//! every test its own iceoryx2 prefix, and run processes with a time limit.
+//!
+//! The tests run the real binaries, so build them first:
+//! `cargo build --release --workspace && cargo test --release --workspace`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The directory holding the workspace binaries of the profile these tests were built with.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap_or_default();
+    // target/<profile>/deps/<test-binary>
+    exe.parent()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_default()
+}
+
+/// Path of one binary; fails the test with the build command when missing.
+pub fn bin(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: run `cargo build --workspace` (same profile as the tests) first",
+        path.display()
+    );
+    path
+}
+
+/// The workspace root.
+pub fn workspace() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default()
+}
+
+/// A config file shipped in `config/`.
+pub fn shipped_config(name: &str) -> PathBuf {
+    workspace().join("config").join(name)
+}
+
+/// A prefix no other test (or run) uses, so tests can run in parallel.
+pub fn unique_prefix(tag: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    let mut p = format!("it{}{}_{}_", std::process::id() % 100_000, nanos % 10_000, tag);
+    p.truncate(32);
+    p
+}
+
+/// A command for a workspace binary under the given iceoryx2 prefix.
+pub fn command(name: &str, prefix: &str) -> Command {
+    let mut cmd = Command::new(bin(name));
+    cmd.env(hybrot_runtime::ipc::PREFIX_ENV, prefix)
+        .env("HYBROT_LOG", "warn")
+        .stdin(Stdio::null());
+    cmd
+}
+
+/// Runs a command to completion, killing it past `limit`.
+pub fn run_with_limit(mut cmd: Command, limit: Duration) -> Output {
+    cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
+    let child = cmd.spawn().unwrap_or_else(|e| panic!("spawning {cmd:?}: {e}"));
+    wait_with_limit(child, limit)
+}
+
+/// Waits for a child, killing it past `limit`.
+pub fn wait_with_limit(mut child: Child, limit: Duration) -> Output {
+    let deadline = Instant::now() + limit;
+    loop {
+        match child.try_wait() {
+            Ok(Some(_)) => break,
+            Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+            _ => {
+                let _ = child.kill();
+                break;
+            }
+        }
+    }
+    child
+        .wait_with_output()
+        .unwrap_or_else(|e| panic!("collecting output: {e}"))
+}
+
+/// Sends a signal to a child.
+pub fn signal(child: &Child, sig: i32) {
+    // SAFETY: sends a signal to our own child process.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, sig);
+    }
+}
+
+/// Polls `f` until it returns Some or `limit` passes.
+pub fn eventually<T>(limit: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() > deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}

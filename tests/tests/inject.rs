@@ -1,0 +1,133 @@
+//! The injection stage as a separate process, driven by a test-side
+//! controller over iceoryx2: safety limits, watchdog, fail-safe shutdown.
+
+use std::time::Duration;
+
+use hybrot_integration_tests::{command, eventually, signal, unique_prefix, wait_with_limit};
+use hybrot_ipc_schema::{
+    service, CommandKind, InjectionCommand, OutputWrite, StageHealth, TraceHeader, WriteReason,
+    NO_SAMPLE,
+};
+use hybrot_runtime::card::OutputRegister;
+use hybrot_runtime::{Input, Ipc, Output, Rate};
+
+const CONFIG: &str = r#"
+[control]
+policy = "burst-triggered"
+heartbeat_ms = 50
+
+[inject]
+amplifier_na_per_volt = 10.0
+max_current_na = 5.0
+max_pulse_ms = 400
+max_duty = 0.5
+watchdog_ms = 300
+"#;
+
+fn pulse(seq: u64, current_na: f32, duration_ms: u64, cause: u64) -> InjectionCommand {
+    InjectionCommand {
+        trace: TraceHeader::new(cause, 1),
+        seq,
+        kind: CommandKind::Pulse as u8,
+        _reserved: [0; 3],
+        current_na,
+        duration_ns: duration_ms * 1_000_000,
+        cause_onset_sample: cause,
+        t_acq_onset_ns: 1,
+    }
+}
+
+fn heartbeat(seq: u64) -> InjectionCommand {
+    InjectionCommand {
+        kind: CommandKind::Heartbeat as u8,
+        cause_onset_sample: NO_SAMPLE,
+        ..pulse(seq, 0.0, 0, NO_SAMPLE)
+    }
+}
+
+fn next_write(outputs: &Input<OutputWrite>, limit: Duration) -> Option<OutputWrite> {
+    eventually(limit, || outputs.receive().ok().flatten())
+}
+
+#[test]
+fn inject_clamps_truncates_and_fails_safe() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("inject.toml");
+    std::fs::write(&config, CONFIG).expect("write config");
+    let prefix = unique_prefix("inj");
+    let ipc = Ipc::open("it-controller", &prefix).expect("node");
+    let health: Input<StageHealth> = ipc
+        .input(&service::health("inject"), Rate::Sparse)
+        .expect("health");
+    let outputs: Input<OutputWrite> = ipc
+        .input(service::INJECT_OUTPUT, Rate::Sparse)
+        .expect("outputs");
+    let mut commands: Output<InjectionCommand> = ipc
+        .output(service::CONTROL_COMMANDS, Rate::Sparse)
+        .expect("commands");
+    let register = OutputRegister::open(&prefix).expect("register");
+
+    let mut cmd = command("hybrot-inject", &prefix);
+    cmd.arg("--config").arg(&config);
+    let child = cmd.spawn().expect("start inject");
+    assert!(
+        eventually(Duration::from_secs(10), || health.receive().ok().flatten()).is_some(),
+        "inject never reported health"
+    );
+
+    // 50 nA for 2 s asked: 5 nA (clamped) for at most 400 ms delivered.
+    let mut seq = 0;
+    commands.send(&pulse(seq, -50.0, 2000, 1234)).expect("send");
+    seq += 1;
+    let on = next_write(&outputs, Duration::from_secs(2)).expect("a write for the pulse");
+    assert_eq!(on.current_na, -5.0);
+    assert_eq!(on.clamped, 1);
+    assert_eq!(on.cause_onset_sample, 1234);
+    assert_eq!(on.reason, WriteReason::Command as u8);
+    assert!((register.volts(0) - -0.5).abs() < 1e-6, "card holds {} V", register.volts(0));
+    let mut off = None;
+    for _ in 0..40 {
+        commands.send(&heartbeat(seq)).expect("heartbeat");
+        seq += 1;
+        if let Ok(Some(w)) = outputs.receive() {
+            off = Some(w);
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let off = off.expect("the pulse ended");
+    assert_eq!(off.reason, WriteReason::PulseEnd as u8);
+    assert_eq!(off.current_na, 0.0);
+    let held_ms = (off.t_write_ns - on.t_write_ns) as f64 / 1e6;
+    assert!(
+        (390.0..1500.0).contains(&held_ms),
+        "pulse held {held_ms} ms (limit 400 ms, asked 2000 ms)"
+    );
+    assert_eq!(register.volts(0), 0.0);
+
+    // Wait out the duty window, then a pulse with no heartbeats after it: the watchdog ends it.
+    std::thread::sleep(Duration::from_millis(1100));
+    commands.send(&pulse(seq, 2.0, 390, 99)).expect("send");
+    seq += 1;
+    let on = next_write(&outputs, Duration::from_secs(2)).expect("second pulse");
+    assert_eq!(on.current_na, 2.0);
+    assert_eq!(on.clamped, 0);
+    let off = next_write(&outputs, Duration::from_secs(2)).expect("second pulse ends");
+    // Watchdog 300 ms < pulse 390 ms: the silence, not the pulse's end, zeroes it.
+    assert_eq!(off.reason, WriteReason::Watchdog as u8);
+    let held_ms = (off.t_write_ns - on.t_write_ns) as f64 / 1e6;
+    assert!(held_ms < 390.0, "watchdog let the pulse run {held_ms} ms");
+
+    // Shutdown in the middle of a pulse leaves the card at 0 V.
+    std::thread::sleep(Duration::from_millis(1100));
+    commands.send(&pulse(seq, 1.0, 300, 7)).expect("send");
+    let on = next_write(&outputs, Duration::from_secs(2)).expect("third pulse");
+    assert_eq!(on.current_na, 1.0);
+    signal(&child, libc::SIGTERM);
+    let out = wait_with_limit(child, Duration::from_secs(10));
+    assert!(out.status.success(), "inject exit: {:?}", out.status);
+    let last = next_write(&outputs, Duration::from_secs(2)).expect("shutdown write");
+    assert_eq!(last.reason, WriteReason::Shutdown as u8);
+    assert_eq!(register.volts(0), 0.0);
+    OutputRegister::remove(&prefix);
+}

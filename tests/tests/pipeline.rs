@@ -1,0 +1,231 @@
+//! The real binaries, as separate processes, each test under its own
+//! iceoryx2 prefix: the closed loop, the loopback test, the recorder's crash
+//! safety and the CLI's handling of bad configuration.
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use hybrot_integration_tests::{
+    command, run_with_limit, shipped_config, signal, unique_prefix, wait_with_limit,
+};
+use hybrot_recording::{latency_report, loopback_report, read_recording, read_recording_strict};
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("run.mcap");
+    let prefix = unique_prefix("up");
+    let duration_s = 12.0;
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg(duration_s.to_string())
+        .arg("--record")
+        .arg(&file);
+    let out = run_with_limit(cmd, Duration::from_secs(90));
+    assert!(out.status.success(), "hybrot up failed: {}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("recording:"), "no recording path printed: {stdout}");
+
+    let rec = read_recording_strict(&file).expect("a cleanly stopped run reads strictly");
+    assert!(rec.damage.is_none());
+
+    // Samples: every channel, contiguous from 0, about duration × rate.
+    assert!(!rec.samples.is_empty());
+    let mut next = 0u64;
+    let mut per_channel: BTreeMap<String, usize> = BTreeMap::new();
+    for s in &rec.samples {
+        assert_eq!(s.first_sample, next, "gap in /acq/samples first_sample");
+        next += s.count as u64;
+        for (name, v) in &s.channels {
+            assert_eq!(v.len(), s.count as usize, "channel {name} length");
+            *per_channel.entry(name.clone()).or_default() += v.len();
+        }
+        assert!(s.t_acq_ns >= s.t_first_ns);
+    }
+    let expected = duration_s * 10_000.0;
+    for name in ["extracellular", "intracellular"] {
+        let n = per_channel.get(name).copied().unwrap_or(0) as f64;
+        // Start-up and shutdown take a little of the run: allow 10 % here,
+        // the 0.5 % acceptance figure is measured with the release build.
+        assert!(
+            (n - expected).abs() / expected < 0.10,
+            "{name}: {n} samples, expected about {expected}"
+        );
+    }
+
+    // Events: complete LP → PY → PD cycles after the 5 s calibration.
+    let names: Vec<&str> = rec.events.iter().map(|e| e.neuron.as_str()).collect();
+    let cycles = names
+        .windows(4)
+        .filter(|w| w == &["LP", "PY", "PD", "LP"])
+        .count();
+    assert!(cycles >= 4, "only {cycles} complete cycles in {names:?}");
+    for e in &rec.events {
+        assert!(e.onset_sample <= e.decided_sample);
+        assert!(e.t_pub_ns >= e.t_acq_ns, "event published before its sample was acquired");
+        assert!(e.trace.stamps.len() >= 4, "event trace lacks stage stamps");
+    }
+    assert!(!rec.intervals.is_empty(), "no /control/intervals");
+    for c in &rec.intervals {
+        assert!(c.period_s > 0.4 && c.period_s < 3.0, "period {}", c.period_s);
+        assert!(c.lp_pd_s > 0.0 && c.lp_pd_s < c.period_s);
+        assert!(c.py_pd_s > 0.0 && c.py_pd_s < c.lp_pd_s);
+    }
+
+    // Injection: pulses at PD onsets, each caused by an event, within limits.
+    let pulses: Vec<_> = rec.outputs.iter().filter(|o| o.reason == "command").collect();
+    assert!(pulses.len() >= 3, "only {} injection writes", pulses.len());
+    let pd_onsets: Vec<u64> = rec
+        .events
+        .iter()
+        .filter(|e| e.neuron == "PD")
+        .map(|e| e.onset_sample)
+        .collect();
+    for p in &pulses {
+        let cause = p.cause_onset_sample.expect("a command write names its cause");
+        assert!(pd_onsets.contains(&cause), "write caused by unknown onset {cause}");
+        assert!(p.current_na.abs() <= 5.0 + 1e-6);
+        assert!(p.t_write_ns > p.t_acq_onset_ns.unwrap_or(0));
+    }
+    assert!(
+        rec.outputs.iter().any(|o| o.reason == "pulse-end"),
+        "pulses never ended"
+    );
+
+    // Truth and health.
+    assert!(!rec.truth_spikes.is_empty() && !rec.truth_bursts.is_empty());
+    for stage in ["acquire", "window", "classify", "fsm", "control", "inject", "record"] {
+        let n = rec.health.get(stage).map_or(0, Vec::len);
+        assert!(n >= 3, "stage {stage}: {n} health messages");
+    }
+    for topic in [
+        "/acq/samples",
+        "/fsm/events",
+        "/control/intervals",
+        "/inject/output",
+        "/truth/spikes",
+        "/truth/bursts",
+        "/stages/acquire/health",
+    ] {
+        assert!(rec.topics.get(topic).copied().unwrap_or(0) > 0, "topic {topic} missing");
+    }
+
+    // The report reads what the run recorded.
+    let report = latency_report(&rec, 250.0);
+    assert!(report.event_processing_us.is_some());
+    assert!(report.reaction_ms.is_some());
+    assert_eq!(report.samples.gaps, 0);
+}
+
+#[test]
+fn loopback_writes_every_edge_back_and_sees_it_one_sample_later() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("loop.mcap");
+    let prefix = unique_prefix("loop");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("loopback")
+        .arg("--config")
+        .arg(shipped_config("loopback.toml"))
+        .arg("--duration")
+        .arg("3")
+        .arg("--record")
+        .arg(&file)
+        .arg("--json");
+    let out = run_with_limit(cmd, Duration::from_secs(60));
+    assert!(out.status.success(), "hybrot loopback failed: {}", stderr(&out));
+    let json: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("loopback --json prints JSON");
+    let edges = json["edges"].as_u64().unwrap_or(0);
+    // 100 Hz square: 200 edges per second.
+    assert!(edges >= 400, "only {edges} edges");
+
+    let rec = read_recording(&file).expect("read loopback recording");
+    let report = loopback_report(&rec, "square", "loopback");
+    assert_eq!(report.edges as u64, edges, "CLI and library disagree");
+    let echo = report.echo_delay_samples.expect("echo delays");
+    // A synchronous card cannot show a write before the next tick.
+    assert!(echo.min >= 1.0, "echo before the next tick: {echo:?}");
+    assert!(echo.p50 <= 2.0, "echo median {} samples", echo.p50);
+    let through = report.passthrough_us.expect("pass-through delays");
+    assert!(through.min >= 0.0);
+    assert!(
+        report.edges_missed * 20 <= report.edges,
+        "{} of {} edges missed",
+        report.edges_missed,
+        report.edges
+    );
+}
+
+#[test]
+fn a_recorder_killed_with_sigkill_leaves_a_readable_recording() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("killed.mcap");
+    let prefix = unique_prefix("kill");
+    let config = shipped_config("sim.toml");
+    let mut record = command("hybrot-record", &prefix);
+    record.arg("--config").arg(&config).arg("--output").arg(&file);
+    let record = record.spawn().expect("start recorder");
+    std::thread::sleep(Duration::from_millis(500));
+    let mut acquire = command("hybrot-acquire", &prefix);
+    acquire.arg("--config").arg(&config);
+    let acquire = acquire.spawn().expect("start acquire");
+
+    std::thread::sleep(Duration::from_millis(3500));
+    signal(&record, libc::SIGKILL);
+    let _ = wait_with_limit(record, Duration::from_secs(5));
+    signal(&acquire, libc::SIGTERM);
+    let out = wait_with_limit(acquire, Duration::from_secs(10));
+    assert!(out.status.success(), "acquire did not stop cleanly on SIGTERM");
+
+    assert!(read_recording_strict(&file).is_err(), "a killed recording has no summary");
+    let rec = read_recording(&file).expect("tolerant reader reads a killed recording");
+    assert!(rec.damage.is_some(), "damage must be reported");
+    let samples: u64 = rec.samples.iter().map(|s| s.count as u64).sum();
+    // 3.5 s recorded, chunks flushed every 0.5 s: at least 2.5 s must survive.
+    assert!(samples >= 25_000, "only {samples} samples survived the kill");
+    let mut next = 0;
+    for s in &rec.samples {
+        assert_eq!(s.first_sample, next, "gap in the surviving samples");
+        next += s.count as u64;
+    }
+    // The CLI reads it too, with a warning.
+    let mut cli = command("hybrot", &prefix);
+    cli.arg("latency").arg(&file).arg("--json");
+    let out = run_with_limit(cli, Duration::from_secs(30));
+    assert!(stderr(&out).contains("warning"), "no damage warning: {}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    assert!(json["damage"].is_string());
+}
+
+#[test]
+fn a_bad_config_is_refused_with_file_line_and_column() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bad = dir.path().join("bad.toml");
+    let text = std::fs::read_to_string(shipped_config("sim.toml")).expect("sim.toml");
+    // A misspelt key on a known line.
+    let text = text.replacen("[inject]", "[inject]\nmax_curent_na = 3.0", 1);
+    std::fs::write(&bad, &text).expect("write bad config");
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("max_curent_na"))
+        .expect("inserted line")
+        + 1;
+    let prefix = unique_prefix("bad");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up").arg("--config").arg(&bad).arg("--duration").arg("1");
+    let out = run_with_limit(cmd, Duration::from_secs(30));
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains(&format!("bad.toml:{line}:")),
+        "error does not point at line {line}: {err}"
+    );
+    assert!(err.contains("max_curent_na"), "error does not name the key: {err}");
+}
