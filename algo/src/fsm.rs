@@ -129,6 +129,7 @@ impl SequenceFsm {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use Label::*;
@@ -149,7 +150,13 @@ mod tests {
         assert_eq!(on.len(), 1);
         assert_eq!(
             on[0],
-            Onset { neuron: Lp, onset_sample: 1, decided_sample: 2, onset_t_ns: 100, decided_t_ns: 200 }
+            Onset {
+                neuron: Lp,
+                onset_sample: 1,
+                decided_sample: 2,
+                onset_t_ns: 100,
+                decided_t_ns: 200
+            }
         );
         assert_eq!(f.base(), Lp);
     }
@@ -160,7 +167,10 @@ mod tests {
         // From PD the out-of-order neuron is PY.
         let on = run(&mut f, &[Py, Py, Py]);
         assert_eq!(on.len(), 1);
-        assert_eq!((on[0].neuron, on[0].onset_sample, on[0].decided_sample), (Py, 0, 2));
+        assert_eq!(
+            (on[0].neuron, on[0].onset_sample, on[0].decided_sample),
+            (Py, 0, 2)
+        );
         let mut f = SequenceFsm::new(FsmParams::default());
         assert!(run(&mut f, &[Py, Py, Noise, Py, Py]).is_empty());
         assert_eq!(f.base(), Pd);
@@ -173,7 +183,10 @@ mod tests {
         // The first PY only breaks the wait, so three PYs are one short of a jump.
         assert!(run(&mut f, &[Lp, Py, Py, Py]).is_empty());
         assert_eq!(f.base(), Pd);
-        assert_eq!(f.push(Py, 4, 0).map(|o| (o.neuron, o.onset_sample)), Some((Py, 2)));
+        assert_eq!(
+            f.push(Py, 4, 0).map(|o| (o.neuron, o.onset_sample)),
+            Some((Py, 2))
+        );
         let mut f = SequenceFsm::new(FsmParams::default());
         assert_eq!(f.push(Lp, 0, 0), None);
         assert_eq!(f.waiting_for(), Some(Lp));
@@ -189,7 +202,10 @@ mod tests {
 
     #[test]
     fn zero_checks_move_at_once_and_base_repeats_are_ignored() {
-        let mut f = SequenceFsm::new(FsmParams { num_checks_normal: 0, num_checks_jump: 0 });
+        let mut f = SequenceFsm::new(FsmParams {
+            num_checks_normal: 0,
+            num_checks_jump: 0,
+        });
         let on = run(&mut f, &[Lp, Lp, Noise, Py, Lp, Pd]);
         let seq: Vec<(Label, u64)> = on.iter().map(|o| (o.neuron, o.onset_sample)).collect();
         assert_eq!(seq, vec![(Lp, 0), (Py, 3), (Lp, 4), (Pd, 5)]);

@@ -144,6 +144,7 @@ pub fn linear_fit(x: &[f64], y: &[f64]) -> Option<LinearFit> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::test_data::shared_data;
@@ -162,7 +163,10 @@ mod tests {
         assert_eq!(t.push(Py, 14), None);
         assert_eq!(t.push(Pd, 16), None);
         let c = t.push(Lp, 20).unwrap();
-        assert_eq!((c.lp_onset, c.py_onset, c.pd_onset, c.next_lp_onset), (10, 14, 16, 20));
+        assert_eq!(
+            (c.lp_onset, c.py_onset, c.pd_onset, c.next_lp_onset),
+            (10, 14, 16, 20)
+        );
         assert!((c.period_s - 1.0).abs() < 1e-12);
         assert!((c.lp_pd_s - 0.6).abs() < 1e-12);
         assert!((c.py_pd_s - 0.2).abs() < 1e-12);
@@ -223,7 +227,11 @@ mod tests {
             .lines()
             .skip(1)
             .filter(|l| !l.trim().is_empty())
-            .map(|l| l.split(',').map(|v| v.trim().parse::<f64>().unwrap()).collect())
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.trim().parse::<f64>().unwrap())
+                    .collect()
+            })
             .collect();
         let mut t = CycleTracker::new(rate).unwrap();
         let mut cycles = Vec::new();
@@ -250,7 +258,8 @@ mod tests {
         let lp_pd: Vec<f64> = cycles.iter().map(|c| c.lp_pd_s).collect();
         let py_pd: Vec<f64> = cycles.iter().map(|c| c.py_pd_s).collect();
         let mean = period.iter().sum::<f64>() / period.len() as f64;
-        let sd = (period.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / period.len() as f64).sqrt();
+        let sd =
+            (period.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / period.len() as f64).sqrt();
         let f1 = linear_fit(&period, &lp_pd).unwrap();
         let f2 = linear_fit(&period, &py_pd).unwrap();
         println!(
@@ -261,7 +270,15 @@ mod tests {
         );
         assert!((mean - 1.33).abs() < 0.01, "mean period {mean}");
         assert!((sd - 0.08).abs() < 0.02, "period sd {sd}");
-        assert!((f1.r_squared - 0.971).abs() < 0.01, "LP-PD R² {}", f1.r_squared);
-        assert!((f2.r_squared - 0.933).abs() < 0.01, "PY-PD R² {}", f2.r_squared);
+        assert!(
+            (f1.r_squared - 0.971).abs() < 0.01,
+            "LP-PD R² {}",
+            f1.r_squared
+        );
+        assert!(
+            (f2.r_squared - 0.933).abs() < 0.01,
+            "PY-PD R² {}",
+            f2.r_squared
+        );
     }
 }

@@ -29,6 +29,10 @@ pub mod threshold;
 pub mod window;
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod pipeline_tests;
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod real_data_tests;
 
 pub use fsm::{FsmParams, Onset, SequenceFsm};
@@ -124,6 +128,7 @@ pub(crate) mod test_data {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 

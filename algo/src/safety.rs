@@ -213,7 +213,12 @@ impl OutputPlanner {
     }
 
     /// Works out (value, clamped, mode, end) for a pulse (`Some(duration)`) or a level.
-    fn plan(&self, now: u64, current_na: f32, duration: Option<u64>) -> (f32, bool, Mode, Option<u64>) {
+    fn plan(
+        &self,
+        now: u64,
+        current_na: f32,
+        duration: Option<u64>,
+    ) -> (f32, bool, Mode, Option<u64>) {
         const REFUSED: (f32, bool, Mode, Option<u64>) = (0.0, true, Mode::Off, None);
         if !current_na.is_finite() {
             return REFUSED;
@@ -233,7 +238,12 @@ impl OutputPlanner {
                     return REFUSED;
                 }
                 clamped |= allowed < want;
-                (value, clamped, Mode::Pulse, Some(now.saturating_add(allowed)))
+                (
+                    value,
+                    clamped,
+                    Mode::Pulse,
+                    Some(now.saturating_add(allowed)),
+                )
             }
             None => {
                 if self.budget_ns >= self.limits.duty_window_ns {
@@ -243,7 +253,12 @@ impl OutputPlanner {
                 if allowed == 0 {
                     return REFUSED;
                 }
-                (value, clamped, Mode::Level, Some(now.saturating_add(allowed)))
+                (
+                    value,
+                    clamped,
+                    Mode::Level,
+                    Some(now.saturating_add(allowed)),
+                )
             }
         }
     }
@@ -380,7 +395,9 @@ impl OutputPlanner {
             self.history.pop_front();
         }
         if self.history.len() >= self.capacity {
-            if let (Some((s0, _)), Some(second)) = (self.history.pop_front(), self.history.front_mut()) {
+            if let (Some((s0, _)), Some(second)) =
+                (self.history.pop_front(), self.history.front_mut())
+            {
                 second.0 = s0;
             }
         }
@@ -423,6 +440,7 @@ impl OutputPlanner {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 
@@ -449,14 +467,38 @@ mod tests {
     fn validate_rejects_bad_limits() {
         assert!(limits().validate().is_ok());
         let bad = [
-            SafetyLimits { max_current_na: 0.0, ..limits() },
-            SafetyLimits { max_current_na: f32::INFINITY, ..limits() },
-            SafetyLimits { max_pulse_ns: 0, ..limits() },
-            SafetyLimits { max_duty: 0.0, ..limits() },
-            SafetyLimits { max_duty: 1.5, ..limits() },
-            SafetyLimits { max_duty: f64::NAN, ..limits() },
-            SafetyLimits { duty_window_ns: 0, ..limits() },
-            SafetyLimits { watchdog_ns: 0, ..limits() },
+            SafetyLimits {
+                max_current_na: 0.0,
+                ..limits()
+            },
+            SafetyLimits {
+                max_current_na: f32::INFINITY,
+                ..limits()
+            },
+            SafetyLimits {
+                max_pulse_ns: 0,
+                ..limits()
+            },
+            SafetyLimits {
+                max_duty: 0.0,
+                ..limits()
+            },
+            SafetyLimits {
+                max_duty: 1.5,
+                ..limits()
+            },
+            SafetyLimits {
+                max_duty: f64::NAN,
+                ..limits()
+            },
+            SafetyLimits {
+                duty_window_ns: 0,
+                ..limits()
+            },
+            SafetyLimits {
+                watchdog_ns: 0,
+                ..limits()
+            },
         ];
         for b in bad {
             assert!(OutputPlanner::new(b).is_err(), "{b:?}");
@@ -467,11 +509,17 @@ mod tests {
     fn pulse_runs_and_ends() {
         let mut p = OutputPlanner::new(limits()).unwrap();
         let c = p.request(10 * MS, pulse(-2.0, 50), 7).unwrap();
-        assert_eq!((c.current_na, c.clamped, c.reason, c.cause), (-2.0, false, ChangeReason::Command, 7));
+        assert_eq!(
+            (c.current_na, c.clamped, c.reason, c.cause),
+            (-2.0, false, ChangeReason::Command, 7)
+        );
         assert_eq!(p.next_deadline(), Some(60 * MS));
         assert_eq!(p.tick(59 * MS), None);
         let c = p.tick(60 * MS).unwrap();
-        assert_eq!((c.current_na, c.reason, c.cause), (0.0, ChangeReason::PulseEnd, 7));
+        assert_eq!(
+            (c.current_na, c.reason, c.cause),
+            (0.0, ChangeReason::PulseEnd, 7)
+        );
         assert_eq!(p.next_deadline(), None);
         assert_eq!(p.clamp_count(), 0);
     }
@@ -494,39 +542,66 @@ mod tests {
         assert_eq!(p.request(0, pulse(f32::NAN, 10), 1), None);
         assert_eq!(p.clamp_count(), 1);
         p.request(MS, Request::Level { current_na: 1.0 }, 2);
-        let c = p.request(2 * MS, Request::Level { current_na: f32::INFINITY }, 3).unwrap();
+        let c = p
+            .request(
+                2 * MS,
+                Request::Level {
+                    current_na: f32::INFINITY,
+                },
+                3,
+            )
+            .unwrap();
         assert_eq!((c.current_na, c.clamped), (0.0, true));
     }
 
     #[test]
     fn watchdog_zeroes_a_silent_level() {
-        let mut p = OutputPlanner::new(SafetyLimits { max_duty: 1.0, ..limits() }).unwrap();
+        let mut p = OutputPlanner::new(SafetyLimits {
+            max_duty: 1.0,
+            ..limits()
+        })
+        .unwrap();
         p.request(0, Request::Level { current_na: 1.0 }, 1);
         assert_eq!(p.next_deadline(), Some(300 * MS));
         assert_eq!(p.request(200 * MS, Request::Heartbeat, 2), None);
         assert_eq!(p.next_deadline(), Some(500 * MS));
         let c = p.tick(500 * MS).unwrap();
-        assert_eq!((c.current_na, c.reason, c.cause), (0.0, ChangeReason::Watchdog, 1));
+        assert_eq!(
+            (c.current_na, c.reason, c.cause),
+            (0.0, ChangeReason::Watchdog, 1)
+        );
     }
 
     #[test]
     fn level_is_cut_by_duty_limit() {
-        let mut p = OutputPlanner::new(SafetyLimits { watchdog_ns: 10_000 * MS, ..limits() }).unwrap();
+        let mut p = OutputPlanner::new(SafetyLimits {
+            watchdog_ns: 10_000 * MS,
+            ..limits()
+        })
+        .unwrap();
         p.request(0, Request::Level { current_na: 1.0 }, 1);
         assert_eq!(p.next_deadline(), Some(500 * MS));
         let c = p.tick(500 * MS).unwrap();
         assert_eq!((c.reason, c.clamped), (ChangeReason::DutyLimit, true));
         // Allowance is exhausted right now: refused.
-        assert_eq!(p.request(500 * MS, Request::Level { current_na: 1.0 }, 2), None);
+        assert_eq!(
+            p.request(500 * MS, Request::Level { current_na: 1.0 }, 2),
+            None
+        );
         assert_eq!(p.current_na(), 0.0);
         // As the old on-time slides out, new on-time is allowed again.
-        assert!(p.request(1000 * MS, Request::Level { current_na: 1.0 }, 3).is_some());
+        assert!(p
+            .request(1000 * MS, Request::Level { current_na: 1.0 }, 3)
+            .is_some());
         assert_eq!(p.next_deadline(), Some(1500 * MS));
     }
 
     #[test]
     fn pulses_are_shortened_then_refused_by_duty() {
-        let lim = SafetyLimits { max_duty: 0.15, ..limits() };
+        let lim = SafetyLimits {
+            max_duty: 0.15,
+            ..limits()
+        };
         let mut p = OutputPlanner::new(lim).unwrap();
         p.request(0, pulse(1.0, 100), 1);
         p.tick(100 * MS);
@@ -545,7 +620,10 @@ mod tests {
         assert_eq!(p.force_zero(ChangeReason::Shutdown), None);
         p.request(0, pulse(3.0, 50), 4);
         let c = p.force_zero(ChangeReason::Error).unwrap();
-        assert_eq!((c.current_na, c.reason, c.cause), (0.0, ChangeReason::Error, 4));
+        assert_eq!(
+            (c.current_na, c.reason, c.cause),
+            (0.0, ChangeReason::Error, 4)
+        );
         assert_eq!(p.next_deadline(), None);
         // The untimed stop is counted as on until the next timed call.
         p.tick(20 * MS);
@@ -563,7 +641,10 @@ mod tests {
 
     #[test]
     fn full_history_is_merged_conservatively() {
-        let lim = SafetyLimits { max_duty: 0.5, ..limits() };
+        let lim = SafetyLimits {
+            max_duty: 0.5,
+            ..limits()
+        };
         let mut p = OutputPlanner::with_history_capacity(lim, 2).unwrap();
         for k in 0..4u64 {
             p.request(k * 100 * MS, pulse(1.0, 10), k);
@@ -576,6 +657,7 @@ mod tests {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod proptests {
     use super::*;
     use proptest::prelude::*;
@@ -606,15 +688,22 @@ mod proptests {
     }
 
     fn limits() -> impl Strategy<Value = SafetyLimits> {
-        (0.5f32..10.0, 1u64..200, 0.05f64..1.0, 50u64..1000, 20u64..500).prop_map(
-            |(max_current_na, pulse, max_duty, window, watchdog)| SafetyLimits {
-                max_current_na,
-                max_pulse_ns: pulse,
-                max_duty,
-                duty_window_ns: window,
-                watchdog_ns: watchdog,
-            },
+        (
+            0.5f32..10.0,
+            1u64..200,
+            0.05f64..1.0,
+            50u64..1000,
+            20u64..500,
         )
+            .prop_map(
+                |(max_current_na, pulse, max_duty, window, watchdog)| SafetyLimits {
+                    max_current_na,
+                    max_pulse_ns: pulse,
+                    max_duty,
+                    duty_window_ns: window,
+                    watchdog_ns: watchdog,
+                },
+            )
     }
 
     proptest! {

@@ -33,8 +33,13 @@ impl SquareWave {
             ));
         }
         let rate_uhz = (sample_rate_hz * SCALE).round() as u128;
-        let freq_ok = frequency_hz.is_finite() && frequency_hz > 0.0 && frequency_hz <= sample_rate_hz;
-        let freq_uhz = if freq_ok { (frequency_hz * SCALE).round() as u128 } else { 0 };
+        let freq_ok =
+            frequency_hz.is_finite() && frequency_hz > 0.0 && frequency_hz <= sample_rate_hz;
+        let freq_uhz = if freq_ok {
+            (frequency_hz * SCALE).round() as u128
+        } else {
+            0
+        };
         if freq_uhz == 0 {
             return Err(AlgoError::invalid(
                 "frequency_hz",
@@ -42,7 +47,10 @@ impl SquareWave {
             ));
         }
         if !(0.0..=1.0).contains(&duty) {
-            return Err(AlgoError::invalid("duty", format!("{duty} is outside [0, 1]")));
+            return Err(AlgoError::invalid(
+                "duty",
+                format!("{duty} is outside [0, 1]"),
+            ));
         }
         if !(low_v.is_finite() && high_v.is_finite()) {
             return Err(AlgoError::invalid("low_v/high_v", "levels must be finite"));
@@ -74,6 +82,7 @@ impl SquareWave {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 

@@ -43,6 +43,7 @@ pub fn summarize(values: &mut [f64]) -> Option<Summary> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 
@@ -50,7 +51,10 @@ mod tests {
     fn nearest_rank_small() {
         let s = summarize(&mut [4.0, 1.0, 3.0, 2.0]).unwrap();
         assert_eq!(s.count, 4);
-        assert_eq!((s.min, s.p50, s.p90, s.p99, s.max), (1.0, 2.0, 4.0, 4.0, 4.0));
+        assert_eq!(
+            (s.min, s.p50, s.p90, s.p99, s.max),
+            (1.0, 2.0, 4.0, 4.0, 4.0)
+        );
         assert_eq!(s.mean, 2.5);
     }
 

@@ -99,13 +99,26 @@ impl SyntheticParams {
             if v.is_finite() && v >= lo && v <= hi {
                 Ok(())
             } else {
-                Err(AlgoError::invalid(name, format!("{v} is outside [{lo}, {hi}]")))
+                Err(AlgoError::invalid(
+                    name,
+                    format!("{v} is outside [{lo}, {hi}]"),
+                ))
             }
         };
         finite_in("sample_rate_hz", self.sample_rate_hz, 1_000.0, 1_000_000.0)?;
-        finite_in("mean_period_s", self.mean_period_s, MIN_PERIOD_S, MAX_PERIOD_S)?;
+        finite_in(
+            "mean_period_s",
+            self.mean_period_s,
+            MIN_PERIOD_S,
+            MAX_PERIOD_S,
+        )?;
         finite_in("period_cv", self.period_cv, 0.0, 0.5)?;
-        finite_in("period_correlation_cycles", self.period_correlation_cycles, 0.0, 1e6)?;
+        finite_in(
+            "period_correlation_cycles",
+            self.period_correlation_cycles,
+            0.0,
+            1e6,
+        )?;
         finite_in("lp_pd_slope", self.lp_pd_slope, 0.0, 1.0)?;
         finite_in("lp_pd_offset_s", self.lp_pd_offset_s, -1.0, 1.0)?;
         finite_in("py_pd_slope", self.py_pd_slope, 0.0, 1.0)?;
@@ -114,7 +127,12 @@ impl SyntheticParams {
         finite_in("lp_spike_v", f64::from(self.lp_spike_v), 0.0, 1e3)?;
         finite_in("py_spike_v", f64::from(self.py_spike_v), 0.0, 1e3)?;
         finite_in("pd_spike_v", f64::from(self.pd_spike_v), 0.0, 1e3)?;
-        finite_in("current_gain_s_per_na", self.current_gain_s_per_na, -1e3, 1e3)?;
+        finite_in(
+            "current_gain_s_per_na",
+            self.current_gain_s_per_na,
+            -1e3,
+            1e3,
+        )?;
         for t in [MIN_PERIOD_S, MAX_PERIOD_S] {
             let lp_pd = self.lp_pd_slope * t + self.lp_pd_offset_s;
             let py_pd = self.py_pd_slope * t + self.py_pd_offset_s;
@@ -127,13 +145,19 @@ impl SyntheticParams {
             if lp_pd - py_pd < 0.05 {
                 return Err(AlgoError::invalid(
                     "lp_pd_slope/lp_pd_offset_s",
-                    format!("LP-PY {:.3} s at T = {t} s leaves no room for LP (< 50 ms)", lp_pd - py_pd),
+                    format!(
+                        "LP-PY {:.3} s at T = {t} s leaves no room for LP (< 50 ms)",
+                        lp_pd - py_pd
+                    ),
                 ));
             }
             if t - lp_pd < 0.05 {
                 return Err(AlgoError::invalid(
                     "lp_pd_slope/lp_pd_offset_s",
-                    format!("PD-LP {:.3} s at T = {t} s leaves no room for PD (< 50 ms)", t - lp_pd),
+                    format!(
+                        "PD-LP {:.3} s at T = {t} s leaves no room for PD (< 50 ms)",
+                        t - lp_pd
+                    ),
                 ));
             }
         }
@@ -182,7 +206,8 @@ impl Shape {
 
     fn at(&self, t: f64) -> f64 {
         let g = |x: f64, s: f64| (-0.5 * (x / s) * (x / s)).exp();
-        self.amp * (g(t, self.sigma) - self.trough_ratio * g(t - self.trough_delay, self.trough_sigma))
+        self.amp
+            * (g(t, self.sigma) - self.trough_ratio * g(t - self.trough_delay, self.trough_sigma))
     }
 }
 
@@ -266,9 +291,21 @@ impl PyloricGenerator {
             burst_end: 0,
         };
         let mut neurons = [
-            neuron(Label::Lp, 35.0, Shape::new(rate, params.lp_spike_v, 0.000_25, 0.45, 0.000_7, 0.000_4)),
-            neuron(Label::Py, 45.0, Shape::new(rate, params.py_spike_v, 0.000_2, 0.6, 0.000_5, 0.000_3)),
-            neuron(Label::Pd, 30.0, Shape::new(rate, params.pd_spike_v, 0.000_3, 0.3, 0.000_9, 0.000_6)),
+            neuron(
+                Label::Lp,
+                35.0,
+                Shape::new(rate, params.lp_spike_v, 0.000_25, 0.45, 0.000_7, 0.000_4),
+            ),
+            neuron(
+                Label::Py,
+                45.0,
+                Shape::new(rate, params.py_spike_v, 0.000_2, 0.6, 0.000_5, 0.000_3),
+            ),
+            neuron(
+                Label::Pd,
+                30.0,
+                Shape::new(rate, params.pd_spike_v, 0.000_3, 0.3, 0.000_9, 0.000_6),
+            ),
         ];
         neurons[LP].next_peak = Some(first);
         neurons[LP].burst_onset = first;
@@ -367,7 +404,12 @@ impl PyloricGenerator {
     /// injected into PD at this tick: `out[0]` extracellular volts, `out[1]` PD
     /// intracellular volts. Calls `truth` for each record completed at this sample (see
     /// the module docs). Non-finite currents count as 0.
-    pub fn next_sample(&mut self, injected_na: f32, out: &mut [f32; 2], truth: &mut dyn FnMut(TruthRecord)) {
+    pub fn next_sample(
+        &mut self,
+        injected_na: f32,
+        out: &mut [f32; 2],
+        truth: &mut dyn FnMut(TruthRecord),
+    ) {
         let i = self.i;
         if i == self.next_cycle_start {
             self.plan_cycle(i);
@@ -400,7 +442,10 @@ impl PyloricGenerator {
             }
             let jitter = self.rng.random_range(0.8..=1.2);
             let n = &mut self.neurons[k];
-            truth(TruthRecord::Spike { neuron: n.label, sample: i });
+            truth(TruthRecord::Spike {
+                neuron: n.label,
+                sample: i,
+            });
             n.last_peak = Some(i);
             let interval = ((jitter / n.rate_hz) * self.rate).round().max(1.0) as u64;
             let candidate = i + interval;
@@ -445,6 +490,7 @@ impl PyloricGenerator {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 pub(crate) mod tests {
     use super::*;
     use crate::intervals::linear_fit;
@@ -484,7 +530,10 @@ pub(crate) mod tests {
     fn z_score(samples: &[[f32; 2]], calibration: u64) -> Vec<Option<[f32; 2]>> {
         let mut n = Normaliser::new(2, calibration).unwrap();
         let mut z = [0.0f32; 2];
-        samples.iter().map(|s| n.push(s, &mut z).then_some(z)).collect()
+        samples
+            .iter()
+            .map(|s| n.push(s, &mut z).then_some(z))
+            .collect()
     }
 
     #[test]
@@ -492,14 +541,29 @@ pub(crate) mod tests {
         assert!(SyntheticParams::default().validate().is_ok());
         let d = SyntheticParams::default();
         let bad = [
-            SyntheticParams { sample_rate_hz: 0.0, ..d },
-            SyntheticParams { mean_period_s: 5.0, ..d },
-            SyntheticParams { period_cv: f64::NAN, ..d },
+            SyntheticParams {
+                sample_rate_hz: 0.0,
+                ..d
+            },
+            SyntheticParams {
+                mean_period_s: 5.0,
+                ..d
+            },
+            SyntheticParams {
+                period_cv: f64::NAN,
+                ..d
+            },
             SyntheticParams { noise_v: -1.0, ..d },
             // PD onset after the shortest period ends.
-            SyntheticParams { lp_pd_slope: 0.95, ..d },
+            SyntheticParams {
+                lp_pd_slope: 0.95,
+                ..d
+            },
             // PY onset before LP onset.
-            SyntheticParams { py_pd_slope: 0.6, ..d },
+            SyntheticParams {
+                py_pd_slope: 0.6,
+                ..d
+            },
         ];
         for b in bad {
             assert!(PyloricGenerator::new(b).is_err(), "{b:?}");
@@ -529,13 +593,19 @@ pub(crate) mod tests {
             // Each burst is over before the next one starts.
             assert!(w[0].2 < w[1].1, "{:?} overlaps {:?}", w[0], w[1]);
             if w[0].0 == Label::Lp {
-                assert!(w[1].1 - w[0].2 >= 300, "LP ends only {} samples before PY", w[1].1 - w[0].2);
+                assert!(
+                    w[1].1 - w[0].2 >= 300,
+                    "LP ends only {} samples before PY",
+                    w[1].1 - w[0].2
+                );
             }
         }
         // Spikes are inside their bursts and each burst starts with a spike.
         for r in &truth {
             if let TruthRecord::Spike { neuron, sample } = *r {
-                assert!(b.iter().any(|&(l, on, off)| l == neuron && on <= sample && sample <= off));
+                assert!(b
+                    .iter()
+                    .any(|&(l, on, off)| l == neuron && on <= sample && sample <= off));
             }
         }
         let (mut period, mut lp_pd, mut py_pd) = (vec![], vec![], vec![]);
@@ -561,11 +631,14 @@ pub(crate) mod tests {
     fn extracellular_spike_sizes_after_z_scoring() {
         let (s, truth) = generate(SyntheticParams::default(), 100_000, |_| 0.0);
         let z = z_score(&s, 50_000);
-        let (mut lp_min, mut py_max, mut pd_max) = (f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY);
+        let (mut lp_min, mut py_max, mut pd_max) =
+            (f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY);
         let mut counts = [0usize; 4];
         for r in &truth {
             if let TruthRecord::Spike { neuron, sample } = *r {
-                let Some(v) = z[sample as usize] else { continue };
+                let Some(v) = z[sample as usize] else {
+                    continue;
+                };
                 let v = v[0];
                 counts[neuron as usize] += 1;
                 match neuron {
@@ -576,14 +649,19 @@ pub(crate) mod tests {
                 }
             }
         }
-        println!("LP min {lp_min:.2} z, PY max {py_max:.2} z, PD max {pd_max:.2} z, counts {counts:?}");
+        println!(
+            "LP min {lp_min:.2} z, PY max {py_max:.2} z, PD max {pd_max:.2} z, counts {counts:?}"
+        );
         assert!(counts[1] > 20 && counts[2] > 20 && counts[3] > 20);
         assert!(lp_min > 5.0, "LP spike peak {lp_min} z");
         assert!(py_max < 4.0, "PY spike peak {py_max} z");
         assert!(pd_max < 4.0, "PD spike peak {pd_max} z");
         // The spike peaks are the waveform maxima at this resolution.
         let lp_peak = truth.iter().find_map(|r| match *r {
-            TruthRecord::Spike { neuron: Label::Lp, sample } if sample > 60_000 => Some(sample as usize),
+            TruthRecord::Spike {
+                neuron: Label::Lp,
+                sample,
+            } if sample > 60_000 => Some(sample as usize),
             _ => None,
         });
         let k = lp_peak.unwrap();
@@ -609,8 +687,14 @@ pub(crate) mod tests {
             let first = first.unwrap_or_else(|| panic!("no 2 z crossing at PD onset {on}"));
             assert!(on - first <= 10, "crossing {} samples early", on - first);
             // From the end of the last spike until the next burst's first spike rises.
-            let max_between = (off + 15..next_on - 10).map(intra).fold(f32::NEG_INFINITY, f32::max);
-            assert!(max_between < 2.0, "intracellular {max_between} z between bursts {off}..{next_on}");
+            let max_between = (off + 15..next_on - 10)
+                .map(intra)
+                .fold(f32::NEG_INFINITY, f32::max);
+            println!("PD burst {on}: crossing {} samples early, {:.2} z just before, max {max_between:.2} z between", on - first, intra(on - 1));
+            assert!(
+                max_between < 2.0,
+                "intracellular {max_between} z between bursts {off}..{next_on}"
+            );
         }
     }
 

@@ -101,6 +101,7 @@ impl ThresholdClassifier {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 
@@ -116,17 +117,31 @@ mod tests {
     #[test]
     fn defaults_are_the_thesis_values() {
         let p = ThresholdParams::default();
-        assert_eq!((p.threshold_lp, p.lp_resistance, p.threshold_pd), (5.0, 400, 2.0));
+        assert_eq!(
+            (p.threshold_lp, p.lp_resistance, p.threshold_pd),
+            (5.0, 400, 2.0)
+        );
     }
 
     #[test]
     fn rejects_invalid_params() {
-        let mut p = ThresholdParams::default();
-        p.lp_resistance = 0;
-        assert!(ThresholdClassifier::new(p).is_err());
-        p = ThresholdParams::default();
-        p.threshold_pd = f32::NAN;
-        assert!(ThresholdClassifier::new(p).is_err());
+        let d = ThresholdParams::default();
+        for bad in [
+            ThresholdParams {
+                lp_resistance: 0,
+                ..d
+            },
+            ThresholdParams {
+                threshold_pd: f32::NAN,
+                ..d
+            },
+            ThresholdParams {
+                threshold_lp: f32::INFINITY,
+                ..d
+            },
+        ] {
+            assert!(ThresholdClassifier::new(bad).is_err(), "{bad:?}");
+        }
     }
 
     #[test]

@@ -93,12 +93,14 @@ impl Windower {
         })
     }
 
-    pub fn len(&self) -> usize {
+    /// Window length in samples.
+    pub fn window_len(&self) -> usize {
         self.len
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.filled == 0
+    /// Consecutive samples currently buffered (at most the window length).
+    pub fn buffered(&self) -> usize {
+        self.filled
     }
 
     pub fn hop(&self) -> usize {
@@ -153,12 +155,15 @@ impl Windower {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 
     #[test]
     fn centre_moves_late_peak_left_and_pads_zeros() {
-        let w: Vec<f32> = (0..10).map(|i| if i == 8 { 9.0 } else { i as f32 * 0.1 + 0.1 }).collect();
+        let w: Vec<f32> = (0..10)
+            .map(|i| if i == 8 { 9.0 } else { i as f32 * 0.1 + 0.1 })
+            .collect();
         let mut out = [f32::NAN; 10];
         let (peak, shift) = centre_on_max(&w, &mut out);
         assert_eq!((peak, shift), (8, 3));
@@ -233,5 +238,6 @@ mod tests {
         let info = w.push(7, 1.0, &mut out).unwrap();
         assert_eq!(info.first_sample, 4);
         assert_eq!(w.gaps(), 1);
+        assert_eq!((w.buffered(), w.window_len(), w.hop()), (4, 4, 2));
     }
 }

@@ -201,12 +201,16 @@ pub struct WindowStage {
     /// Channel that is cut into windows.
     pub window_channel: usize,
     pub wait: Wait,
+    /// CPU to pin this stage's process to; absent = not pinned.
+    pub cpu: Option<usize>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Classify {
     pub method: Method,
     pub wait: Wait,
+    /// CPU to pin this stage's process to; absent = not pinned.
+    pub cpu: Option<usize>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -230,6 +234,8 @@ pub struct Fsm {
     pub num_checks_normal: u32,
     pub num_checks_jump: u32,
     pub wait: Wait,
+    /// CPU to pin this stage's process to; absent = not pinned.
+    pub cpu: Option<usize>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -237,6 +243,8 @@ pub struct Control {
     pub policy: Policy,
     pub heartbeat_ms: u64,
     pub wait: Wait,
+    /// CPU to pin this stage's process to; absent = not pinned.
+    pub cpu: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -280,6 +288,8 @@ pub struct Inject {
     pub max_duty: f64,
     pub watchdog_ms: f64,
     pub wait: Wait,
+    /// CPU to pin this stage's process to; absent = not pinned.
+    pub cpu: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -287,6 +297,8 @@ pub struct Record {
     /// A recorder killed with -9 loses at most this much data.
     pub chunk_duration_ms: u64,
     pub compression: Compression,
+    /// CPU to pin this stage's process to; absent = not pinned.
+    pub cpu: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

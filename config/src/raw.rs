@@ -194,6 +194,7 @@ pub struct Window {
     pub hop_samples: Field<Int>,
     pub window_channel: Field<Int>,
     pub wait: Field<String>,
+    pub cpu: Field<Int>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -203,6 +204,7 @@ pub struct Classify {
     #[serde(deserialize_with = "spanned_table")]
     pub threshold: Field<Threshold>,
     pub wait: Field<String>,
+    pub cpu: Field<Int>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -221,6 +223,7 @@ pub struct Fsm {
     pub num_checks_normal: Field<Int>,
     pub num_checks_jump: Field<Int>,
     pub wait: Field<String>,
+    pub cpu: Field<Int>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -233,6 +236,7 @@ pub struct Control {
     pub passthrough: Field<Passthrough>,
     pub heartbeat_ms: Field<Int>,
     pub wait: Field<String>,
+    pub cpu: Field<Int>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -260,6 +264,7 @@ pub struct Inject {
     pub max_duty: Field<Num>,
     pub watchdog_ms: Field<Num>,
     pub wait: Field<String>,
+    pub cpu: Field<Int>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -267,4 +272,5 @@ pub struct Inject {
 pub struct Record {
     pub chunk_duration_ms: Field<Int>,
     pub compression: Field<String>,
+    pub cpu: Field<Int>,
 }

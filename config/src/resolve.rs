@@ -657,6 +657,7 @@ impl Cx<'_> {
             hop_samples,
             window_channel,
             wait: self.wait(&w.wait, "window.wait")?,
+            cpu: self.cpu(&w.cpu, "window.cpu")?,
         })
     }
 
@@ -744,6 +745,7 @@ impl Cx<'_> {
         Ok(Classify {
             method: Method::Threshold(method),
             wait: self.wait(&c.wait, "classify.wait")?,
+            cpu: self.cpu(&c.cpu, "classify.cpu")?,
         })
     }
 
@@ -752,6 +754,7 @@ impl Cx<'_> {
             num_checks_normal: self.uint(&f.num_checks_normal, "fsm.num_checks_normal", 1)?,
             num_checks_jump: self.uint(&f.num_checks_jump, "fsm.num_checks_jump", 2)?,
             wait: self.wait(&f.wait, "fsm.wait")?,
+            cpu: self.cpu(&f.cpu, "fsm.cpu")?,
         })
     }
 
@@ -858,6 +861,7 @@ impl Cx<'_> {
                 "an integer in 10..=10000 (milliseconds)",
             )? as u64,
             wait: self.wait(&c.wait, "control.wait")?,
+            cpu: self.cpu(&c.cpu, "control.cpu")?,
         })
     }
 
@@ -901,6 +905,7 @@ impl Cx<'_> {
                 positive,
             )?,
             wait: self.wait(&i.wait, "inject.wait")?,
+            cpu: self.cpu(&i.cpu, "inject.cpu")?,
         };
         // Control sends a heartbeat at least every heartbeat_ms; a watchdog
         // that is not longer would cut off a healthy controller. Passthrough
@@ -936,6 +941,7 @@ impl Cx<'_> {
                 Compression::Zstd,
                 &[("zstd", Compression::Zstd), ("none", Compression::None)],
             )?,
+            cpu: self.cpu(&r.cpu, "record.cpu")?,
         })
     }
 }

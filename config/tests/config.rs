@@ -60,7 +60,7 @@ fn sim_toml_parses_with_thesis_parameters() {
         s.acquire.realtime,
         Realtime {
             fifo_priority: Some(80),
-            cpu: None,
+            cpu: Some(1),
             lock_memory: true
         }
     );
@@ -105,7 +105,17 @@ fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
     assert_eq!(s.acquire.realtime.fifo_priority, Some(80));
     assert!(s.acquire.realtime.lock_memory);
     assert!(matches!(s.control.policy, Policy::BurstTriggered(_)));
+    // The hot path is pinned to CPU 1, the recorder to CPU 0.
+    assert_eq!(s.acquire.realtime.cpu, Some(1));
+    assert_eq!(s.acquire.publisher_cpu, Some(1));
+    for cpu in [s.window.cpu, s.classify.cpu, s.fsm.cpu, s.control.cpu, s.inject.cpu] {
+        assert_eq!(cpu, Some(1));
+    }
+    assert_eq!(s.record.cpu, Some(0));
     s.acquire.realtime = d.acquire.realtime;
+    s.acquire.publisher_cpu = None;
+    (s.window.cpu, s.classify.cpu, s.fsm.cpu) = (None, None, None);
+    (s.control.cpu, s.inject.cpu, s.record.cpu) = (None, None, None);
     s.control.policy = d.control.policy.clone();
     s.file = d.file.clone();
     s.text = d.text.clone();
@@ -201,7 +211,8 @@ fn empty_file_gives_the_documented_defaults() {
             window_samples: 200,
             hop_samples: 100,
             window_channel: 0,
-            wait: Wait::Event
+            wait: Wait::Event,
+            cpu: None
         }
     );
     assert_eq!(
@@ -214,7 +225,8 @@ fn empty_file_gives_the_documented_defaults() {
                 extracellular_channel: 0,
                 intracellular_channel: 1
             }),
-            wait: Wait::Event
+            wait: Wait::Event,
+            cpu: None
         }
     );
     assert_eq!(
@@ -222,7 +234,8 @@ fn empty_file_gives_the_documented_defaults() {
         Fsm {
             num_checks_normal: 1,
             num_checks_jump: 2,
-            wait: Wait::Event
+            wait: Wait::Event,
+            cpu: None
         }
     );
     assert_eq!(
@@ -230,7 +243,8 @@ fn empty_file_gives_the_documented_defaults() {
         Control {
             policy: Policy::None,
             heartbeat_ms: 100,
-            wait: Wait::Event
+            wait: Wait::Event,
+            cpu: None
         }
     );
     assert_eq!(
@@ -242,14 +256,16 @@ fn empty_file_gives_the_documented_defaults() {
             max_pulse_ms: 500.0,
             max_duty: 0.5,
             watchdog_ms: 500.0,
-            wait: Wait::Event
+            wait: Wait::Event,
+            cpu: None
         }
     );
     assert_eq!(
         s.record,
         Record {
             chunk_duration_ms: 500,
-            compression: Compression::Zstd
+            compression: Compression::Zstd,
+            cpu: None
         }
     );
     assert_eq!(parse("", "x").unwrap().pipeline, s.pipeline);
@@ -317,11 +333,17 @@ fn conversions() {
         Fsm {
             num_checks_normal: 0,
             num_checks_jump: 0,
-            wait: Wait::Spin
+            wait: Wait::Spin,
+            cpu: None
         }
     );
     let s = ok("[record]\ncompression = \"none\"\nchunk_duration_ms = 10\n");
     assert_eq!(s.record.compression, Compression::None);
+    let s = ok("window.cpu = 1\nclassify.cpu = 1\nfsm.cpu = 0\ncontrol.cpu = 1\ninject.cpu = 1\nrecord.cpu = 0\n");
+    assert_eq!(
+        [s.window.cpu, s.classify.cpu, s.fsm.cpu, s.control.cpu, s.inject.cpu, s.record.cpu],
+        [Some(1), Some(1), Some(0), Some(1), Some(1), Some(0)]
+    );
 }
 
 #[test]

@@ -43,6 +43,10 @@ pub enum RecordingError {
         #[source]
         source: serde_json::Error,
     },
+    /// A health record's stage name would not give a readable
+    /// `/stages/<stage>/health` topic (empty or containing '/').
+    #[error("invalid stage name {stage:?} for a health topic")]
+    InvalidStage { stage: String },
     /// A known topic was recorded with an encoding other than `json`.
     #[error("topic {topic} uses message encoding {encoding:?}, expected \"json\"")]
     Encoding { topic: String, encoding: String },

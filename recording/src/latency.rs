@@ -2,9 +2,9 @@
 //!
 //! Definitions (mirrored by `scripts/check_recording.py`, which must agree):
 //! * hops, in µs, from trace stamps. For the first stamp `s0`:
-//!   "sample→<s0> publish" = s0.pub_ns − trace.t_acq_ns; for consecutive stamps
+//!   "sample→`<s0>` publish" = s0.pub_ns − trace.t_acq_ns; for consecutive stamps
 //!   a, b: "a→b" = b.recv_ns − a.pub_ns and "b processing" = b.pub_ns −
-//!   b.recv_ns; for outputs also "<last> write" = t_write_ns − last.recv_ns.
+//!   b.recv_ns; for outputs also "`<last>` write" = t_write_ns − last.recv_ns.
 //!   Hops that involve only acquire…fsm come from `/fsm/events`; hops that
 //!   involve control or inject come from `/inject/output` records with reason
 //!   "command" (every other hop of an output would count an event twice).
@@ -134,14 +134,11 @@ pub fn sample_stats(rec: &Recording) -> SampleStats {
         }
         expected = Some(block.first_sample.saturating_add(u64::from(block.count)));
         for (name, values) in &block.channels {
-            let entry = stats
-                .channels
-                .entry(name.clone())
-                .or_insert(ChannelStats {
-                    samples: 0,
-                    first_sample: None,
-                    last_sample: None,
-                });
+            let entry = stats.channels.entry(name.clone()).or_insert(ChannelStats {
+                samples: 0,
+                first_sample: None,
+                last_sample: None,
+            });
             entry.samples += values.len() as u64;
             if !values.is_empty() {
                 let last = block.first_sample.saturating_add(values.len() as u64 - 1);
@@ -485,6 +482,7 @@ pub fn render_text(report: &LatencyReport) -> String {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::records::*;
@@ -530,7 +528,12 @@ mod tests {
         }
     }
 
-    fn output(reason: &str, onset: Option<u64>, t_acq_onset: u64, write_after_us: u64) -> OutputRecord {
+    fn output(
+        reason: &str,
+        onset: Option<u64>,
+        t_acq_onset: u64,
+        write_after_us: u64,
+    ) -> OutputRecord {
         let trace = chain(
             &["acquire", "window", "classify", "fsm", "control", "inject"],
             t_acq_onset,
@@ -613,7 +616,8 @@ mod tests {
         for i in 0..100 {
             // 99 fast reactions and one slow one: p99 is the 99th smallest.
             let after = if i == 99 { 10_000 } else { 100 };
-            rec.outputs.push(output("command", Some(i), 1_000_000, after));
+            rec.outputs
+                .push(output("command", Some(i), 1_000_000, after));
         }
         let report = latency_report(&rec, 1.0);
         assert!(report.within_budget);
@@ -656,7 +660,10 @@ mod tests {
         );
         assert_eq!((s.gap_count, s.missing_samples), (2, 5));
         let c = &s.channels["ex"];
-        assert_eq!((c.samples, c.first_sample, c.last_sample), (30, Some(0), Some(29)));
+        assert_eq!(
+            (c.samples, c.first_sample, c.last_sample),
+            (30, Some(0), Some(29))
+        );
     }
 
     #[test]

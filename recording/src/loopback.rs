@@ -109,7 +109,8 @@ pub fn loopback_report(rec: &Recording, input_channel: &str, echo_channel: &str)
     let mut passthrough = Vec::new();
     let mut echo_delays = Vec::new();
     for (k, rising) in crossings(&input, mid) {
-        if k < first.saturating_add(EDGE_MARGIN_SAMPLES) || k > last.saturating_sub(EDGE_MARGIN_SAMPLES)
+        if k < first.saturating_add(EDGE_MARGIN_SAMPLES)
+            || k > last.saturating_sub(EDGE_MARGIN_SAMPLES)
         {
             continue;
         }
@@ -150,10 +151,15 @@ pub fn render_loopback_text(report: &LoopbackReport) -> String {
         report.sample_period_us
     );
     dist_header(&mut out);
-    dist_line(&mut out, "passthrough", report.passthrough_us.as_ref(), "us");
     dist_line(
         &mut out,
         "passthrough",
+        report.passthrough_us.as_ref(),
+        "us",
+    );
+    dist_line(
+        &mut out,
+        "passthrough (periods)",
         report.passthrough_periods.as_ref(),
         "samples",
     );
@@ -167,6 +173,7 @@ pub fn render_loopback_text(report: &LoopbackReport) -> String {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use std::collections::BTreeMap;
 
@@ -177,7 +184,13 @@ mod tests {
     /// later on "echo", with passthrough writes `write_us` after acquisition
     /// for every sample except `skip_write`.
     fn loop_recording(n: u64, delay: u64, write_us: u64, skip_write: u64) -> Recording {
-        let level = |k: i64| if k >= 0 && (k / 50) % 2 == 1 { 1.0f32 } else { -1.0 };
+        let level = |k: i64| {
+            if k >= 0 && (k / 50) % 2 == 1 {
+                1.0f32
+            } else {
+                -1.0
+            }
+        };
         let mut rec = Recording::default();
         for start in (0..n).step_by(10) {
             let input: Vec<f32> = (start..start + 10).map(|k| level(k as i64)).collect();

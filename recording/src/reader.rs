@@ -116,13 +116,17 @@ fn read(path: &Path, strict: bool) -> Result<Recording, RecordingError> {
 ///
 /// Returns (total messages, messages per topic, damage). With `strict`,
 /// damage is an error; otherwise the counts cover what was read before it.
-pub fn count_messages(
-    path: &Path,
-    strict: bool,
-) -> Result<(u64, BTreeMap<String, u64>, Option<String>), RecordingError> {
+pub fn count_messages(path: &Path, strict: bool) -> Result<MessageCounts, RecordingError> {
     let summary = scan(path, strict, |_, _, _| Ok(()))?;
     Ok((summary.messages, summary.topics, summary.damage))
 }
+
+/// What [`count_messages`] returns: total messages, per-topic counts, damage.
+pub type MessageCounts = (u64, BTreeMap<String, u64>, Option<String>);
+
+/// Called for each message with its channel, 0-based index within its topic,
+/// and payload.
+type OnMessage<'f> = dyn FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError> + 'f;
 
 /// A channel as the scanner knows it.
 #[derive(Debug)]
@@ -145,7 +149,7 @@ struct Scanner<'f> {
     seen_header: bool,
     seen_data_end: bool,
     statistics_messages: Option<u64>,
-    on_message: &'f mut dyn FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
+    on_message: &'f mut OnMessage<'f>,
 }
 
 /// Why a scan stopped early.

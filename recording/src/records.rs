@@ -308,7 +308,10 @@ impl RecordKind {
                 vec![
                     ("first_sample", uint("index of the block's first sample")),
                     ("count", uint("samples per channel in the block")),
-                    ("t_first_ns", uint("acquisition time of the first sample, ns")),
+                    (
+                        "t_first_ns",
+                        uint("acquisition time of the first sample, ns"),
+                    ),
                     ("t_acq_ns", uint("acquisition time of the last sample, ns")),
                     (
                         "channels",
@@ -336,10 +339,19 @@ impl RecordKind {
                 "A burst onset decided by the state machine",
                 vec![
                     ("seq", uint("event sequence number")),
-                    ("neuron", json!({"type": "string", "enum": ["LP", "PY", "PD"]})),
+                    (
+                        "neuron",
+                        json!({"type": "string", "enum": ["LP", "PY", "PD"]}),
+                    ),
                     ("onset_sample", uint("sample of the burst onset")),
-                    ("decided_sample", uint("sample at which the onset was decided")),
-                    ("t_acq_onset_ns", uint("acquisition time of onset_sample, ns")),
+                    (
+                        "decided_sample",
+                        uint("sample at which the onset was decided"),
+                    ),
+                    (
+                        "t_acq_onset_ns",
+                        uint("acquisition time of onset_sample, ns"),
+                    ),
                     ("t_acq_ns", uint("acquisition time of decided_sample, ns")),
                     ("t_pub_ns", uint("publish time of the event, ns")),
                     ("trace", trace_schema()),
@@ -370,8 +382,14 @@ impl RecordKind {
                     ),
                     ("current_na", number("requested current, nA")),
                     ("duration_ns", uint("pulse duration, ns")),
-                    ("cause_onset_sample", opt_uint("onset sample of the causing burst")),
-                    ("t_acq_onset_ns", opt_uint("acquisition time of that onset, ns")),
+                    (
+                        "cause_onset_sample",
+                        opt_uint("onset sample of the causing burst"),
+                    ),
+                    (
+                        "t_acq_onset_ns",
+                        opt_uint("acquisition time of that onset, ns"),
+                    ),
                     ("trace", trace_schema()),
                 ],
             ),
@@ -384,8 +402,14 @@ impl RecordKind {
                     ("volts", number("volts written to the card")),
                     ("channel", uint("output channel")),
                     ("t_write_ns", uint("time of the write, ns")),
-                    ("cause_onset_sample", opt_uint("onset sample of the causing burst")),
-                    ("t_acq_onset_ns", opt_uint("acquisition time of that onset, ns")),
+                    (
+                        "cause_onset_sample",
+                        opt_uint("onset sample of the causing burst"),
+                    ),
+                    (
+                        "t_acq_onset_ns",
+                        opt_uint("acquisition time of that onset, ns"),
+                    ),
                     (
                         "clamped",
                         json!({"type": "boolean", "description": "value was clamped to limits"}),
@@ -579,6 +603,7 @@ impl Record {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 

@@ -54,6 +54,7 @@ impl Distribution {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
@@ -67,10 +68,13 @@ mod tests {
     #[test]
     fn nearest_rank_examples() {
         // 1..=10: p50 is the 5th, p90 the 9th, p99 the 10th smallest.
-        let d = Distribution::from_values((1..=10).rev().map(f64::from).collect())
-            .expect("non-empty");
+        let d =
+            Distribution::from_values((1..=10).rev().map(f64::from).collect()).expect("non-empty");
         assert_eq!(d.count, 10);
-        assert_eq!((d.min, d.p50, d.p90, d.p99, d.max), (1.0, 5.0, 9.0, 10.0, 10.0));
+        assert_eq!(
+            (d.min, d.p50, d.p90, d.p99, d.max),
+            (1.0, 5.0, 9.0, 10.0, 10.0)
+        );
         assert_eq!(d.mean, 5.5);
         // 1..=100: ranks land exactly on 50, 90, 99.
         let d = Distribution::from_values((1..=100).map(f64::from).collect()).expect("non-empty");

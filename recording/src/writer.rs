@@ -16,7 +16,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 
 use crate::error::RecordingError;
-use crate::records::Record;
+use crate::records::{health_topic_stage, Record};
 
 /// Chunk compression.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -138,6 +138,15 @@ impl RecordingWriter {
         let channel = match self.channels.get_mut(topic.as_ref()) {
             Some(channel) => channel,
             None => {
+                if let Record::Health(h) = record {
+                    // Otherwise the reader would not recognise the topic and
+                    // would silently drop these records.
+                    if health_topic_stage(&topic).is_none() {
+                        return Err(RecordingError::InvalidStage {
+                            stage: h.stage.clone(),
+                        });
+                    }
+                }
                 let kind = record.kind();
                 let schema = serde_json::to_vec(&kind.json_schema()).map_err(|source| {
                     RecordingError::Serialize {
@@ -147,9 +156,9 @@ impl RecordingWriter {
                 })?;
                 // add_schema deduplicates by content, so all health topics
                 // share one schema record.
-                let schema_id = self
-                    .writer
-                    .add_schema(kind.schema_name(), "jsonschema", &schema)?;
+                let schema_id =
+                    self.writer
+                        .add_schema(kind.schema_name(), "jsonschema", &schema)?;
                 let id = self
                     .writer
                     .add_channel(schema_id, &topic, "json", &BTreeMap::new())?;

@@ -2,6 +2,8 @@
 //! shared/data/README.md: crates-io mcap 0.26.0 fixtures, MIT, Foxglove;
 //! rosbag2 test bags, Apache-2.0, ros2/rosbag2 commit 25304dd3).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::PathBuf;
 
 use hybrot_recording::{count_messages, read_recording, read_recording_strict, RecordingError};
@@ -64,8 +66,8 @@ fn rosbag2_fixtures_read() {
     files.sort();
     assert!(!files.is_empty());
     for path in files {
-        let (n, topics, damage) = count_messages(&path, true)
-            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let (n, topics, damage) =
+            count_messages(&path, true).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         println!("{}: {n} messages, topics {topics:?}", path.display());
         assert_eq!(damage, None);
         assert_eq!(topics.values().sum::<u64>(), n);

@@ -1,5 +1,7 @@
 //! Writer → reader round trips, damage handling and crash (truncation) safety.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -35,7 +37,9 @@ fn batch(i: u64) -> Vec<Record> {
             channels: BTreeMap::from([
                 (
                     "extracellular".to_string(),
-                    (0..100).map(|k| ((first + k) as f32 * 0.01).sin()).collect(),
+                    (0..100)
+                        .map(|k| ((first + k) as f32 * 0.01).sin())
+                        .collect(),
                 ),
                 ("intracellular".to_string(), vec![i as f32 * 0.5; 100]),
             ]),
@@ -62,7 +66,10 @@ fn batch(i: u64) -> Vec<Record> {
             duration_ns: 1_000_000,
             cause_onset_sample: Some(first + 10),
             t_acq_onset_ns: Some((first + 10) * 100_000),
-            trace: trace(first + 30, &["acquire", "window", "classify", "fsm", "control"]),
+            trace: trace(
+                first + 30,
+                &["acquire", "window", "classify", "fsm", "control"],
+            ),
         }),
         Record::Output(OutputRecord {
             seq: i,
@@ -70,14 +77,23 @@ fn batch(i: u64) -> Vec<Record> {
             volts: 0.25,
             channel: 1,
             t_write_ns: (first + 31) * 100_000,
-            cause_onset_sample: if i % 2 == 0 { Some(first + 10) } else { None },
-            t_acq_onset_ns: if i % 2 == 0 {
+            cause_onset_sample: if i.is_multiple_of(2) {
+                Some(first + 10)
+            } else {
+                None
+            },
+            t_acq_onset_ns: if i.is_multiple_of(2) {
                 Some((first + 10) * 100_000)
             } else {
                 None
             },
-            clamped: i % 5 == 0,
-            reason: if i % 2 == 0 { "command" } else { "pulse-end" }.into(),
+            clamped: i.is_multiple_of(5),
+            reason: if i.is_multiple_of(2) {
+                "command"
+            } else {
+                "pulse-end"
+            }
+            .into(),
             trace: trace(
                 first + 30,
                 &["acquire", "window", "classify", "fsm", "control", "inject"],
@@ -117,7 +133,10 @@ fn batch(i: u64) -> Vec<Record> {
             period_s: 0.03,
             lp_pd_s: 0.02,
             py_pd_s: 0.01,
-            trace: trace(first + 110, &["acquire", "window", "classify", "fsm", "control"]),
+            trace: trace(
+                first + 110,
+                &["acquire", "window", "classify", "fsm", "control"],
+            ),
         }));
     }
     records
@@ -248,7 +267,11 @@ fn check_truncations(compression: Compression) {
         .filter(|(op, _)| *op == 0x06)
         .map(|(_, e)| *e)
         .collect();
-    assert_eq!(chunk_ends.len(), batches.len(), "one chunk per flushed batch");
+    assert_eq!(
+        chunk_ends.len(),
+        batches.len(),
+        "one chunk per flushed batch"
+    );
 
     let mut cuts: Vec<usize> = (0..bytes.len()).step_by(97).collect();
     for e in &chunk_ends {
@@ -319,7 +342,10 @@ fn snapshot_of_a_live_writer_reads_up_to_the_last_flush() {
     let rec = read_recording(&snap).expect("read");
     assert_eq!(rec, expected(&flushed, rec.damage.clone()));
     w.finish().expect("finish");
-    assert_eq!(read_recording_strict(&path).expect("strict").events.len(), 4);
+    assert_eq!(
+        read_recording_strict(&path).expect("strict").events.len(),
+        4
+    );
 }
 
 #[test]
@@ -340,9 +366,15 @@ fn chunk_size_bound_closes_chunks_without_flush() {
     }
     w.finish().expect("finish");
     let bytes = std::fs::read(&path).expect("read");
-    let chunks = record_ends(&bytes).iter().filter(|(op, _)| *op == 0x06).count();
+    let chunks = record_ends(&bytes)
+        .iter()
+        .filter(|(op, _)| *op == 0x06)
+        .count();
     assert!(chunks > 5, "only {chunks} chunks");
-    assert_eq!(read_recording_strict(&path).expect("read"), expected(&all, None));
+    assert_eq!(
+        read_recording_strict(&path).expect("read"),
+        expected(&all, None)
+    );
 }
 
 /// Writes a raw MCAP with arbitrary topics/payloads through the mcap crate.
@@ -436,4 +468,20 @@ fn corrupted_chunk_is_damage_not_garbage() {
         read_recording_strict(&path),
         Err(RecordingError::Damaged { .. })
     ));
+}
+
+#[test]
+fn health_stage_names_must_make_a_readable_topic() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut w = RecordingWriter::create(&dir.path().join("h.mcap"), WriterOptions::default())
+        .expect("create");
+    let Some(Record::Health(mut h)) = batch(0).pop() else {
+        panic!("batch ends with a health record");
+    };
+    h.stage = "a/b".into();
+    assert!(matches!(
+        w.write(&Record::Health(h), 0, 0),
+        Err(RecordingError::InvalidStage { .. })
+    ));
+    assert_eq!(w.messages_written(), 0);
 }

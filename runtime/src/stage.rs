@@ -99,6 +99,10 @@ impl StageRuntime {
         init_logging(stage.name());
         signals::install().map_err(RuntimeError::Signals)?;
         tighten_timer_slack();
+        if let Some(cpu) = stage_cpu(stage, settings) {
+            // Pinned before any thread is spawned, so they all inherit it.
+            crate::realtime::pin_current_thread(cpu, stage.name());
+        }
         let prefix = prefix_from_env();
         let ipc = Ipc::open(&format!("hybrot-{}", stage.name()), &prefix)?;
         let health = ipc.output::<StageHealth>(&service::health(stage.name()), Rate::Sparse)?;
@@ -178,6 +182,22 @@ impl StageRuntime {
             self.publish_health(now)?;
         }
         Ok(self.next_health_ns)
+    }
+}
+
+/// The CPU a stage's process is pinned to, if the configuration says so.
+/// Keeping the hot path (acquire → window → classify → fsm) on one core turns
+/// every hop's wake-up into a same-core switch, which on a VM avoids an
+/// inter-processor interrupt per message.
+pub fn stage_cpu(stage: Stage, settings: &hybrot_config::Settings) -> Option<usize> {
+    match stage {
+        Stage::Acquire => settings.acquire.publisher_cpu,
+        Stage::Window => settings.window.cpu,
+        Stage::Classify => settings.classify.cpu,
+        Stage::Fsm => settings.fsm.cpu,
+        Stage::Control => settings.control.cpu,
+        Stage::Inject => settings.inject.cpu,
+        Stage::Record => settings.record.cpu,
     }
 }
 

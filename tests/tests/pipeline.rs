@@ -121,7 +121,7 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
     let report = latency_report(&rec, 250.0);
     assert!(report.event_processing_us.is_some());
     assert!(report.reaction_ms.is_some());
-    assert_eq!(report.samples.gaps, 0);
+    assert_eq!(report.samples.gap_count, 0);
 }
 
 #[test]

@@ -59,9 +59,6 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let truth_enabled = matches!(&settings.acquire.card, CardSettings::Synthetic(s) if s.publish_truth);
     let park = settings.acquire.publisher_wait == PublisherWait::Park;
     let publisher_thread = std::thread::current();
-    if let Some(cpu) = settings.acquire.publisher_cpu {
-        realtime::pin_current_thread(cpu, "acquire publisher");
-    }
 
     let sampler = {
         let stats = Arc::clone(&stats);

@@ -1,0 +1,71 @@
+//! Runs scripts/check_recording.py (the independent Python reader) on the
+//! demo recording and on a truncated copy, and requires it to agree with the
+//! Rust reports. Skipped when python3 or its `mcap` package is missing.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use hybrot_recording::{latency_report, loopback_report, read_recording};
+
+#[allow(dead_code)]
+#[path = "../examples/write_demo.rs"]
+mod demo;
+
+fn python_with_mcap() -> bool {
+    Command::new("python3")
+        .args(["-c", "import mcap.reader"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false)
+}
+
+fn check(script: &Path, mcap: &Path, report: &Path) {
+    let out = Command::new("python3")
+        .arg(script)
+        .arg(mcap)
+        .arg("--compare")
+        .arg(report)
+        .output()
+        .expect("run python3");
+    assert!(
+        out.status.success(),
+        "checker disagrees on {}:\n{}",
+        mcap.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn python_checker_agrees_with_rust_reports() {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/check_recording.py");
+    if !script.is_file() || !python_with_mcap() {
+        println!("SKIPPED: python3 with the mcap package (or the script) not found");
+        return;
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let full = dir.path().join("demo.mcap");
+    demo::write(&full).expect("write demo");
+    let bytes = std::fs::read(&full).expect("read");
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).expect("write cut");
+    for path in [&full, &cut] {
+        let rec = read_recording(path).expect("read");
+        assert!(!rec.events.is_empty() || path == &cut);
+        let latency = dir.path().join("latency.json");
+        let loopback = dir.path().join("loopback.json");
+        std::fs::write(
+            &latency,
+            serde_json::to_vec(&latency_report(&rec, 10.0)).expect("json"),
+        )
+        .expect("write");
+        std::fs::write(
+            &loopback,
+            serde_json::to_vec(&loopback_report(&rec, "loop_in", "loop_echo")).expect("json"),
+        )
+        .expect("write");
+        check(&script, path, &latency);
+        check(&script, path, &loopback);
+    }
+}

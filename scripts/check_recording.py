@@ -1,0 +1,375 @@
+#!/usr/bin/env python3
+"""Independent checker for Hybrot MCAP recordings.
+
+Reads a recording with the `mcap` PyPI package only (pip install mcap), NOT
+through the Rust code, recomputes the key statistics with the definitions of
+docs/recording.md, and prints them as JSON. With --compare REPORT.json it loads
+a `hybrot latency --json` (LatencyReport) or loopback JSON report and exits
+with status 1, listing the differences, if any count differs or any statistic
+differs by more than 1e-6 relative.
+
+Percentiles are nearest-rank on exact values: the q-th percentile of n values
+is the ceil(q*n/100)-th smallest (1-based), computed with integers.
+
+Usage:
+  check_recording.py REC.mcap [--loopback IN_CHANNEL ECHO_CHANNEL] [--compare REPORT.json]
+"""
+
+import argparse
+import array
+import bisect
+import json
+import math
+import sys
+
+from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
+
+STAGES = ["acquire", "window", "classify", "fsm", "control", "inject"]
+DEFAULT_SAMPLE_RATE_HZ = 10_000.0
+MAX_GAPS_LISTED = 1000
+EDGE_MARGIN_SAMPLES = 20
+REL_TOL = 1e-6
+
+
+def distribution(values):
+    values = [v for v in values if not math.isnan(v)]
+    if not values:
+        return None
+    total = 0.0
+    for v in values:  # plain left-to-right sum, as the Rust code does
+        total += v
+    n = len(values)
+    s = sorted(values)
+
+    def at(q):
+        rank = max(1, (q * n + 99) // 100)
+        return s[min(rank, n) - 1]
+
+    return {
+        "count": n,
+        "mean": total / n,
+        "min": s[0],
+        "p50": at(50),
+        "p90": at(90),
+        "p99": at(99),
+        "max": s[-1],
+    }
+
+
+def f32_values(values):
+    """JSON numbers as the Rust reader sees them: f32 (null = NaN), widened."""
+    return array.array("f", [math.nan if v is None else v for v in values]).tolist()
+
+
+def read(path):
+    """Messages grouped by topic, in file order, plus a damage note.
+
+    Intact files go through make_reader (summary-indexed, file order). Its
+    seeking reader needs the footer, so for a damaged file (recorder killed)
+    fall back to a linear scan that keeps every message before the damage.
+    """
+    try:
+        by_topic = {}
+        with open(path, "rb") as f:
+            for _schema, channel, message in make_reader(f).iter_messages(
+                log_time_order=False
+            ):
+                by_topic.setdefault(channel.topic, []).append(message.data)
+        return by_topic, None
+    except Exception as e:  # noqa: BLE001 - any failure means "read linearly"
+        first_error = f"{type(e).__name__}: {e}"
+    by_topic, channels, damage = {}, {}, None
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    topic = channels.get(record.channel_id,
+                                         f"(undefined channel {record.channel_id})")
+                    by_topic.setdefault(topic, []).append(record.data)
+        except Exception as e:  # noqa: BLE001 - damage: keep what was read
+            damage = f"{type(e).__name__}: {e}"
+    if damage is None:
+        damage = f"indexed read failed ({first_error}); linear read succeeded"
+    return by_topic, damage
+
+
+def decode(by_topic, topic):
+    return [json.loads(d) for d in by_topic.get(topic, [])]
+
+
+def sample_stats(samples):
+    stats = {"blocks": len(samples), "channels": {}, "gaps": [], "gap_count": 0,
+             "missing_samples": 0}
+    expected = None
+    for b in samples:
+        first = b["first_sample"]
+        if expected is not None and first != expected:
+            stats["gap_count"] += 1
+            if len(stats["gaps"]) < MAX_GAPS_LISTED:
+                stats["gaps"].append({"expected": expected, "got": first})
+            stats["missing_samples"] += max(0, first - expected)
+        expected = first + b["count"]
+        for name, values in b["channels"].items():
+            c = stats["channels"].setdefault(
+                name, {"samples": 0, "first_sample": None, "last_sample": None})
+            c["samples"] += len(values)
+            if values:
+                last = first + len(values) - 1
+                c["first_sample"] = first if c["first_sample"] is None else min(c["first_sample"], first)
+                c["last_sample"] = last if c["last_sample"] is None else max(c["last_sample"], last)
+    return stats
+
+
+def stage_rank(stage):
+    return STAGES.index(stage) if stage in STAGES else len(STAGES)
+
+
+def trace_hops(trace, t_write_ns=None):
+    """(order, name, stages, value_us) for one trace."""
+    stamps = trace["stamps"]
+    if not stamps:
+        return []
+    first = stamps[0]
+    hops = [((stage_rank(first["stage"]), 1), f"sample→{first['stage']} publish",
+             [first["stage"]], (first["pub_ns"] - trace["t_acq_ns"]) / 1e3)]
+    for a, b in zip(stamps, stamps[1:]):
+        r = stage_rank(b["stage"])
+        hops.append(((r, 0), f"{a['stage']}→{b['stage']}", [a["stage"], b["stage"]],
+                     (b["recv_ns"] - a["pub_ns"]) / 1e3))
+        hops.append(((r, 1), f"{b['stage']} processing", [b["stage"]],
+                     (b["pub_ns"] - b["recv_ns"]) / 1e3))
+    if t_write_ns is not None:
+        last = stamps[-1]
+        hops.append(((stage_rank(last["stage"]), 2), f"{last['stage']} write", [last["stage"]],
+                     (t_write_ns - last["recv_ns"]) / 1e3))
+    return hops
+
+
+def output_side(stages):
+    return any(s in ("control", "inject") for s in stages)
+
+
+def hop_stats(events, outputs):
+    acc = {}
+    for e in events:
+        for order, name, stages, us in trace_hops(e["trace"]):
+            if not output_side(stages):
+                acc.setdefault((order, name), []).append(us)
+    for o in outputs:
+        if o["reason"] != "command":
+            continue
+        for order, name, stages, us in trace_hops(o["trace"], o["t_write_ns"]):
+            if output_side(stages):
+                acc.setdefault((order, name), []).append(us)
+    return [{"name": name, "unit": "us", "dist": distribution(v)}
+            for (_, name), v in sorted(acc.items())]
+
+
+def complete_cycles(events):
+    ordered = sorted(events, key=lambda e: e["onset_sample"])
+    names = [e["neuron"] for e in ordered]
+    return sum(1 for i in range(len(names) - 3) if names[i:i + 4] == ["LP", "PY", "PD", "LP"])
+
+
+def series(samples, name):
+    out = []
+    for b in samples:
+        values = b["channels"].get(name)
+        if values is not None:
+            first = b["first_sample"]
+            out.extend((first + i, v) for i, v in enumerate(f32_values(values)))
+    return out
+
+
+def crossings(s, mid):
+    out = []
+    for (k0, v0), (k1, v1) in zip(s, s[1:]):
+        if k1 == k0 + 1 and (v0 > mid) != (v1 > mid):
+            out.append((k1, v1 > mid))
+    return out
+
+
+def loopback(samples, outputs, sample_rate, input_channel, echo_channel):
+    period_us = 1e6 / sample_rate
+    report = {"input_channel": input_channel, "echo_channel": echo_channel, "edges": 0,
+              "edges_missed": 0, "passthrough_us": None, "passthrough_periods": None,
+              "echo_delay_samples": None, "sample_period_us": period_us}
+    inp = series(samples, input_channel)
+    echo = series(samples, echo_channel)
+    finite = [v for _, v in inp if not math.isnan(v)]
+    if not finite:
+        return report
+    mid = (min(finite) + max(finite)) / 2.0
+    first = min(k for k, _ in inp)
+    last = max(k for k, _ in inp)
+    writes = {}
+    for o in outputs:
+        if o["reason"] == "passthrough":
+            writes.setdefault(o["trace"]["origin_sample"], o)
+    ec = sorted(crossings(echo, mid), key=lambda c: c[0])
+    ec_js = [j for j, _ in ec]
+    passthrough, delays = [], []
+    for k, rising in crossings(inp, mid):
+        if k < first + EDGE_MARGIN_SAMPLES or k > last - EDGE_MARGIN_SAMPLES:
+            continue
+        report["edges"] += 1
+        w = writes.get(k)
+        if w is not None:
+            passthrough.append((w["t_write_ns"] - w["trace"]["t_acq_ns"]) / 1e3)
+        echo_at = None
+        for j, r in ec[bisect.bisect_left(ec_js, k):]:
+            if j > k + EDGE_MARGIN_SAMPLES:
+                break
+            if r == rising:
+                echo_at = j
+                break
+        if echo_at is not None:
+            delays.append(float(echo_at - k))
+        if w is None or echo_at is None:
+            report["edges_missed"] += 1
+    report["passthrough_us"] = distribution(passthrough)
+    report["passthrough_periods"] = distribution([us / period_us for us in passthrough])
+    report["echo_delay_samples"] = distribution(delays)
+    return report
+
+
+def analyse(path, loop_channels):
+    by_topic, damage = read(path)
+    run_info = decode(by_topic, "/run/info")
+    rate = DEFAULT_SAMPLE_RATE_HZ
+    if run_info and isinstance(run_info[0].get("sample_rate_hz"), (int, float)) \
+            and run_info[0]["sample_rate_hz"] > 0:
+        rate = float(run_info[0]["sample_rate_hz"])
+    samples = decode(by_topic, "/acq/samples")
+    events = decode(by_topic, "/fsm/events")
+    outputs = decode(by_topic, "/inject/output")
+    by_neuron = {}
+    for e in events:
+        by_neuron[e["neuron"]] = by_neuron.get(e["neuron"], 0) + 1
+    result = {
+        "file": path,
+        "damage": damage,
+        "topics": {t: len(m) for t, m in sorted(by_topic.items())},
+        "sample_rate_hz": rate,
+        "samples": sample_stats(samples),
+        "hops": hop_stats(events, outputs),
+        "event_processing_us": distribution(
+            [(e["t_pub_ns"] - e["t_acq_ns"]) / 1e3 for e in events]),
+        "reaction_ms": distribution(
+            [(o["t_write_ns"] - o["t_acq_onset_ns"]) / 1e6 for o in outputs
+             if o["reason"] == "command" and o["cause_onset_sample"] is not None
+             and o["t_acq_onset_ns"] is not None]),
+        "events_by_neuron": dict(sorted(by_neuron.items())),
+        "complete_cycles": complete_cycles(events),
+        "outputs": len(outputs),
+    }
+    if loop_channels:
+        result["loopback"] = loopback(samples, outputs, rate, *loop_channels)
+    return result
+
+
+def close(a, b):
+    if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, (int, float)) \
+            or not isinstance(b, (int, float)):
+        return a == b
+    if isinstance(a, int) and isinstance(b, int):
+        return a == b
+    if math.isnan(a) or math.isnan(b):
+        return math.isnan(a) and math.isnan(b)
+    return abs(a - b) <= REL_TOL * max(abs(a), abs(b)) or a == b
+
+
+def compare_dist(diffs, name, ours, theirs):
+    if ours is None or theirs is None:
+        if ours is not theirs and not (ours is None and theirs is None):
+            diffs.append(f"{name}: checker {ours} vs report {theirs}")
+        return
+    for key in ("count", "mean", "min", "p50", "p90", "p99", "max"):
+        if not close(ours.get(key), theirs.get(key)):
+            diffs.append(f"{name}.{key}: checker {ours.get(key)} vs report {theirs.get(key)}")
+
+
+def compare_value(diffs, name, ours, theirs):
+    if not close(ours, theirs):
+        diffs.append(f"{name}: checker {ours} vs report {theirs}")
+
+
+def compare_latency(ours, rep):
+    diffs = []
+    s, rs = ours["samples"], rep.get("samples", {})
+    for key in ("blocks", "gap_count", "missing_samples", "gaps"):
+        compare_value(diffs, f"samples.{key}", s[key], rs.get(key))
+    rch = rs.get("channels", {})
+    for name in sorted(set(s["channels"]) | set(rch)):
+        compare_value(diffs, f"samples.channels.{name}", s["channels"].get(name), rch.get(name))
+    compare_value(diffs, "sample_rate_hz", ours["sample_rate_hz"], rep.get("sample_rate_hz"))
+    compare_dist(diffs, "event_processing_us", ours["event_processing_us"],
+                 rep.get("event_processing_us"))
+    compare_dist(diffs, "reaction_ms", ours["reaction_ms"], rep.get("reaction_ms"))
+    compare_value(diffs, "events_by_neuron", ours["events_by_neuron"], rep.get("events_by_neuron"))
+    compare_value(diffs, "complete_cycles", ours["complete_cycles"], rep.get("complete_cycles"))
+    compare_value(diffs, "outputs", ours["outputs"], rep.get("outputs"))
+    our_hops = [h["name"] for h in ours["hops"]]
+    rep_hops = [h.get("name") for h in rep.get("hops", [])]
+    compare_value(diffs, "hop names (in order)", our_hops, rep_hops)
+    rep_by_name = {h.get("name"): h for h in rep.get("hops", [])}
+    for h in ours["hops"]:
+        if h["name"] in rep_by_name:
+            compare_dist(diffs, f"hop {h['name']}", h["dist"], rep_by_name[h["name"]].get("dist"))
+    budget = rep.get("budget_ms")
+    if isinstance(budget, (int, float)):
+        within = ours["reaction_ms"] is None or ours["reaction_ms"]["p99"] <= budget
+        compare_value(diffs, "within_budget", within, rep.get("within_budget"))
+    return diffs
+
+
+def compare_loopback(ours, rep):
+    diffs = []
+    for key in ("edges", "edges_missed", "sample_period_us"):
+        compare_value(diffs, key, ours[key], rep.get(key))
+    for key in ("passthrough_us", "passthrough_periods", "echo_delay_samples"):
+        compare_dist(diffs, key, ours[key], rep.get(key))
+    return diffs
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("recording")
+    ap.add_argument("--loopback", nargs=2, metavar=("IN_CHANNEL", "ECHO_CHANNEL"))
+    ap.add_argument("--compare", metavar="REPORT.json")
+    args = ap.parse_args()
+
+    report = None
+    loop_channels = args.loopback
+    if args.compare:
+        with open(args.compare) as f:
+            report = json.load(f)
+        if "edges" in report and not loop_channels:
+            loop_channels = (report["input_channel"], report["echo_channel"])
+
+    ours = analyse(args.recording, loop_channels)
+    print(json.dumps(ours, indent=2, ensure_ascii=False))
+    if report is None:
+        return 0
+    if "edges" in report:
+        diffs = compare_loopback(ours["loopback"], report)
+    elif "hops" in report:
+        diffs = compare_latency(ours, report)
+    else:
+        print("--compare: not a latency or loopback report", file=sys.stderr)
+        return 2
+    if diffs:
+        print(f"MISMATCH: {len(diffs)} differences", file=sys.stderr)
+        for d in diffs:
+            print(f"  {d}", file=sys.stderr)
+        return 1
+    print("OK: checker agrees with the report", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
