@@ -269,7 +269,16 @@ struct Matching {
 /// order; each takes the still-unmatched truth burst whose onset is nearest to
 /// its onset_sample (earlier burst on ties), if the distance is at most
 /// max(0.3 s, that burst's duration).
-fn match_truth(events: &[BurstEventRecord], truth: &[TruthBurstRecord], rate: f64) -> Matching {
+///
+/// A truth burst counts as missed only if its onset lies in the span the
+/// classifier saw (`analysed`, first to last labelled sample): bursts during
+/// the normaliser's calibration were never offered to it.
+fn match_truth(
+    events: &[BurstEventRecord],
+    truth: &[TruthBurstRecord],
+    rate: f64,
+    analysed: Option<(u64, u64)>,
+) -> Matching {
     let window = (MATCH_WINDOW_S * rate).round() as u64;
     let mut by_neuron: HashMap<&str, Vec<(usize, &TruthBurstRecord)>> = HashMap::new();
     for (i, t) in truth.iter().enumerate() {
@@ -307,7 +316,8 @@ fn match_truth(events: &[BurstEventRecord], truth: &[TruthBurstRecord], rate: f6
     if !truth.is_empty() {
         for (i, t) in truth.iter().enumerate() {
             let missed = m.truth_missed.entry(t.neuron.clone()).or_insert(0);
-            if !used[i] {
+            let offered = analysed.is_none_or(|(a, b)| (a..=b).contains(&t.onset_sample));
+            if !used[i] && offered {
                 *missed += 1;
             }
         }
@@ -345,7 +355,11 @@ pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
             events_unmatched: BTreeMap::new(),
         }
     } else {
-        match_truth(&rec.events, &rec.truth_bursts, rate)
+        let analysed = match (rec.labels.first(), rec.labels.last()) {
+            (Some(a), Some(b)) => Some((a.first_sample, b.last_sample)),
+            _ => None,
+        };
+        match_truth(&rec.events, &rec.truth_bursts, rate, analysed)
     };
     LatencyReport {
         sample_rate_hz: rate,

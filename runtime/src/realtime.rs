@@ -29,19 +29,21 @@ pub fn apply_to_current_thread(settings: &Realtime, what: &str) -> Granted {
     granted
 }
 
-/// Pins the calling thread to one CPU.
+/// Pins the calling thread to one CPU. The CPU is checked against the CPUs
+/// online, not against the thread's current mask: a thread spawned by a
+/// pinned thread inherits a one-CPU mask and must still be able to move.
 pub fn pin_current_thread(cpu: usize, what: &str) -> Option<usize> {
-    let cores = core_affinity::get_core_ids().unwrap_or_default();
-    match cores.into_iter().find(|c| c.id == cpu) {
-        Some(core) if core_affinity::set_for_current(core) => Some(cpu),
-        Some(_) => {
-            tracing::warn!("{what}: could not pin to CPU {cpu}; running unpinned");
-            None
-        }
-        None => {
-            tracing::warn!("{what}: CPU {cpu} does not exist here; running unpinned");
-            None
-        }
+    // SAFETY: sysconf only reads a system constant.
+    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if online > 0 && cpu >= online as usize {
+        tracing::warn!("{what}: CPU {cpu} does not exist here ({online} online); running unpinned");
+        return None;
+    }
+    if core_affinity::set_for_current(core_affinity::CoreId { id: cpu }) {
+        Some(cpu)
+    } else {
+        tracing::warn!("{what}: could not pin to CPU {cpu}; running unpinned");
+        None
     }
 }
 

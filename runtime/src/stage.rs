@@ -93,8 +93,10 @@ pub fn init_logging(stage_name: &str) {
 
 impl StageRuntime {
     /// Starts a stage: logging, signal handlers, node (which also cleans up
-    /// after dead nodes), health publisher; publishes a first health report
-    /// at once so a supervisor knows the stage is up.
+    /// after dead nodes), health publisher. The first health report goes out
+    /// at the first [`StageRuntime::health_tick`], i.e. once the stage has
+    /// created its ports and entered its loop: a supervisor that waits for it
+    /// knows the stage is connected.
     pub fn start(stage: Stage, settings: &hybrot_config::Settings) -> Result<Self, RuntimeError> {
         init_logging(stage.name());
         signals::install().map_err(RuntimeError::Signals)?;
@@ -111,7 +113,7 @@ impl StageRuntime {
             .and_then(|v| v.parse().ok())
             .unwrap_or(0);
         let now = monotonic_ns();
-        let mut rt = Self {
+        let rt = Self {
             stage,
             ipc,
             health,
@@ -121,7 +123,6 @@ impl StageRuntime {
             next_health_ns: now,
             restarts,
         };
-        rt.publish_health(now)?;
         tracing::info!(
             "{} up (pid {}, ipc prefix {prefix:?})",
             stage.name(),

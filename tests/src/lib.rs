@@ -107,3 +107,30 @@ pub fn eventually<T>(limit: Duration, mut f: impl FnMut() -> Option<T>) -> Optio
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// Kills and reaps a child when dropped, so a failing test leaves no process behind.
+pub struct ChildGuard(pub Option<Child>);
+
+impl ChildGuard {
+    pub fn new(child: Child) -> Self {
+        Self(Some(child))
+    }
+
+    pub fn child(&self) -> &Child {
+        self.0.as_ref().expect("child taken")
+    }
+
+    /// Hands the child back (to wait for it) without killing it.
+    pub fn take(mut self) -> Child {
+        self.0.take().expect("child taken")
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}

@@ -3,7 +3,9 @@
 
 use std::time::Duration;
 
-use hybrot_integration_tests::{command, eventually, signal, unique_prefix, wait_with_limit};
+use hybrot_integration_tests::{
+    command, eventually, signal, unique_prefix, wait_with_limit, ChildGuard,
+};
 use hybrot_ipc_schema::{
     service, CommandKind, InjectionCommand, OutputWrite, StageHealth, TraceHeader, WriteReason,
     NO_SAMPLE,
@@ -69,7 +71,7 @@ fn inject_clamps_truncates_and_fails_safe() {
 
     let mut cmd = command("hybrot-inject", &prefix);
     cmd.arg("--config").arg(&config);
-    let child = cmd.spawn().expect("start inject");
+    let child = ChildGuard::new(cmd.spawn().expect("start inject"));
     assert!(
         eventually(Duration::from_secs(10), || health.receive().ok().flatten()).is_some(),
         "inject never reported health"
@@ -123,8 +125,8 @@ fn inject_clamps_truncates_and_fails_safe() {
     commands.send(&pulse(seq, 1.0, 300, 7)).expect("send");
     let on = next_write(&outputs, Duration::from_secs(2)).expect("third pulse");
     assert_eq!(on.current_na, 1.0);
-    signal(&child, libc::SIGTERM);
-    let out = wait_with_limit(child, Duration::from_secs(10));
+    signal(child.child(), libc::SIGTERM);
+    let out = wait_with_limit(child.take(), Duration::from_secs(10));
     assert!(out.status.success(), "inject exit: {:?}", out.status);
     let last = next_write(&outputs, Duration::from_secs(2)).expect("shutdown write");
     assert_eq!(last.reason, WriteReason::Shutdown as u8);

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use hybrot_integration_tests::{
-    command, run_with_limit, shipped_config, signal, unique_prefix, wait_with_limit,
+    command, run_with_limit, shipped_config, signal, unique_prefix, wait_with_limit, ChildGuard,
 };
 use hybrot_recording::{latency_report, loopback_report, read_recording, read_recording_strict};
 
@@ -171,17 +171,17 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_recording() {
     let config = shipped_config("sim.toml");
     let mut record = command("hybrot-record", &prefix);
     record.arg("--config").arg(&config).arg("--output").arg(&file);
-    let record = record.spawn().expect("start recorder");
+    let record = ChildGuard::new(record.spawn().expect("start recorder"));
     std::thread::sleep(Duration::from_millis(500));
     let mut acquire = command("hybrot-acquire", &prefix);
     acquire.arg("--config").arg(&config);
-    let acquire = acquire.spawn().expect("start acquire");
+    let acquire = ChildGuard::new(acquire.spawn().expect("start acquire"));
 
     std::thread::sleep(Duration::from_millis(3500));
-    signal(&record, libc::SIGKILL);
-    let _ = wait_with_limit(record, Duration::from_secs(5));
-    signal(&acquire, libc::SIGTERM);
-    let out = wait_with_limit(acquire, Duration::from_secs(10));
+    signal(record.child(), libc::SIGKILL);
+    let _ = wait_with_limit(record.take(), Duration::from_secs(5));
+    signal(acquire.child(), libc::SIGTERM);
+    let out = wait_with_limit(acquire.take(), Duration::from_secs(10));
     assert!(out.status.success(), "acquire did not stop cleanly on SIGTERM");
 
     assert!(read_recording_strict(&file).is_err(), "a killed recording has no summary");
