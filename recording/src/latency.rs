@@ -97,6 +97,67 @@ pub struct LatencyReport {
     /// Number of `/inject/output` records.
     pub outputs: usize,
     pub damage: Option<String>,
+    /// How much the machine stalled threads during the run (put beside any tail).
+    pub stall_baseline: Option<StallSummary>,
+    /// Samples the acquisition stage took more than a period late (its last health report).
+    pub missed_deadlines: Option<u64>,
+}
+
+/// The `/run/stalls` records of a run, summed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StallSummary {
+    /// Time the probe covered, s.
+    pub seconds: f64,
+    pub probe_period_us: f64,
+    pub wakeups: u64,
+    /// Probe wake-ups more than 1 ms late.
+    pub stalls_over_1ms: u64,
+    /// Their total lateness, ms, and as a fraction of the covered time.
+    pub stalled_ms: f64,
+    pub stalled_fraction: f64,
+    pub max_stall_ms: f64,
+}
+
+/// Sums the recorder's stall probe over the run; None when it recorded none.
+pub fn stall_summary(rec: &Recording) -> Option<StallSummary> {
+    if rec.stalls.is_empty() {
+        return None;
+    }
+    let span: u64 = rec.stalls.iter().map(|s| s.span_ns).sum();
+    let late: u64 = rec.stalls.iter().map(|s| s.late_total_ns).sum();
+    Some(StallSummary {
+        seconds: span as f64 / 1e9,
+        probe_period_us: rec.stalls[0].period_ns as f64 / 1e3,
+        wakeups: rec.stalls.iter().map(|s| s.wakeups).sum(),
+        stalls_over_1ms: rec.stalls.iter().map(|s| s.late_over_1ms).sum(),
+        stalled_ms: late as f64 / 1e6,
+        stalled_fraction: if span > 0 { late as f64 / span as f64 } else { 0.0 },
+        max_stall_ms: rec.stalls.iter().map(|s| s.max_late_ns).max().unwrap_or(0) as f64 / 1e6,
+    })
+}
+
+/// One line for a text report.
+pub fn render_stalls(out: &mut String, stalls: Option<&StallSummary>, missed: Option<u64>) {
+    if let Some(s) = stalls {
+        let _ = writeln!(
+            out,
+            "stall baseline (probe sleeping {:.0} us, {:.1} s): {} wake-ups > 1 ms late, {:.1} ms stalled ({:.2} %), max {:.1} ms",
+            s.probe_period_us,
+            s.seconds,
+            s.stalls_over_1ms,
+            s.stalled_ms,
+            100.0 * s.stalled_fraction,
+            s.max_stall_ms
+        );
+    }
+    if let Some(m) = missed {
+        let _ = writeln!(out, "acquisition: {m} samples taken more than one period late");
+    }
+}
+
+/// The acquisition stage's missed deadlines, from its last health report.
+pub fn missed_deadlines(rec: &Recording) -> Option<u64> {
+    rec.health.get("acquire").and_then(|h| h.last()).map(|h| h.missed_deadlines)
 }
 
 /// The recording's sample rate (from `/run/info`, else the nominal 10 kHz).
@@ -380,6 +441,8 @@ pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
         complete_cycles: complete_cycles(&rec.events),
         outputs: rec.outputs.len(),
         damage: rec.damage.clone(),
+        stall_baseline: stall_summary(rec),
+        missed_deadlines: missed_deadlines(rec),
     }
 }
 
@@ -388,8 +451,8 @@ pub(crate) fn dist_line(out: &mut String, name: &str, dist: Option<&Distribution
         Some(d) => {
             let _ = writeln!(
                 out,
-                "{name:<28} {:>8} {:>11.3} {:>11.3} {:>11.3} {:>11.3}  {unit}",
-                d.count, d.p50, d.p90, d.p99, d.max
+                "{name:<28} {:>8} {:>11.3} {:>11.3} {:>11.3} {:>11.3} {:>11.3}  {unit}",
+                d.count, d.mean, d.p50, d.p90, d.p99, d.max
             );
         }
         None => {
@@ -401,8 +464,8 @@ pub(crate) fn dist_line(out: &mut String, name: &str, dist: Option<&Distribution
 pub(crate) fn dist_header(out: &mut String) {
     let _ = writeln!(
         out,
-        "{:<28} {:>8} {:>11} {:>11} {:>11} {:>11}  unit",
-        "", "count", "p50", "p90", "p99", "max"
+        "{:<28} {:>8} {:>11} {:>11} {:>11} {:>11} {:>11}  unit",
+        "", "count", "mean", "p50", "p90", "p99", "max"
     );
 }
 
@@ -492,6 +555,11 @@ pub fn render_text(report: &LatencyReport) -> String {
             );
         }
     }
+    render_stalls(
+        &mut out,
+        report.stall_baseline.as_ref(),
+        report.missed_deadlines,
+    );
     out
 }
 

@@ -41,6 +41,9 @@ pub struct LoopbackReport {
     pub passthrough_periods: Option<Distribution>,
     pub echo_delay_samples: Option<Distribution>,
     pub sample_period_us: f64,
+    /// How much the machine stalled threads during the run (put beside any tail).
+    pub stall_baseline: Option<crate::latency::StallSummary>,
+    pub missed_deadlines: Option<u64>,
 }
 
 /// (sample index, value) of one channel, in file order.
@@ -91,6 +94,8 @@ pub fn loopback_report(rec: &Recording, input_channel: &str, echo_channel: &str)
         passthrough_periods: None,
         echo_delay_samples: None,
         sample_period_us,
+        stall_baseline: crate::latency::stall_summary(rec),
+        missed_deadlines: crate::latency::missed_deadlines(rec),
     };
     let Some(mid) = midpoint(&input) else {
         return report;
@@ -168,6 +173,11 @@ pub fn render_loopback_text(report: &LoopbackReport) -> String {
         "echo delay",
         report.echo_delay_samples.as_ref(),
         "samples",
+    );
+    crate::latency::render_stalls(
+        &mut out,
+        report.stall_baseline.as_ref(),
+        report.missed_deadlines,
     );
     out
 }

@@ -44,6 +44,8 @@ pub struct Recording {
     pub truth_bursts: Vec<TruthBurstRecord>,
     /// Keyed by the record's `stage` field.
     pub health: BTreeMap<String, Vec<HealthRecord>>,
+    /// The recorder's stall baseline, one record a second.
+    pub stalls: Vec<StallRecord>,
     /// Message count of every topic found, known or not.
     pub topics: BTreeMap<String, u64>,
     /// `Some(description)` when the file is damaged (e.g. the recorder was
@@ -69,6 +71,7 @@ impl Recording {
             Record::TruthSpike(r) => self.truth_spikes.push(r),
             Record::TruthBurst(r) => self.truth_bursts.push(r),
             Record::Health(r) => self.health.entry(r.stage.clone()).or_default().push(r),
+            Record::Stall(r) => self.stalls.push(r),
         }
     }
 }

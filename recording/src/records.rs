@@ -195,6 +195,23 @@ pub struct HealthRecord {
     pub last_sample: u64,
 }
 
+/// `/run/stalls`: the stall baseline of the recording machine, once a second.
+/// A probe thread in the recorder sleeps `period_ns` at a time and counts how
+/// late it wakes; a VM that stalls threads shows up here, beside the tails.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StallRecord {
+    pub t_ns: u64,
+    pub period_ns: u64,
+    pub wakeups: u64,
+    /// Wake-ups more than 1 ms late.
+    pub late_over_1ms: u64,
+    /// Total lateness of those wake-ups, ns.
+    pub late_total_ns: u64,
+    pub max_late_ns: u64,
+    /// Time the probe covered, ns.
+    pub span_ns: u64,
+}
+
 /// Any record the recorder can write, tagged by its topic.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Record {
@@ -208,6 +225,7 @@ pub enum Record {
     TruthSpike(TruthSpikeRecord),
     TruthBurst(TruthBurstRecord),
     Health(HealthRecord),
+    Stall(StallRecord),
 }
 
 pub const TOPIC_RUN_INFO: &str = "/run/info";
@@ -219,6 +237,7 @@ pub const TOPIC_COMMANDS: &str = "/control/commands";
 pub const TOPIC_OUTPUT: &str = "/inject/output";
 pub const TOPIC_TRUTH_SPIKES: &str = "/truth/spikes";
 pub const TOPIC_TRUTH_BURSTS: &str = "/truth/bursts";
+pub const TOPIC_STALLS: &str = "/run/stalls";
 
 /// The health topic of a stage: `/stages/<stage>/health`.
 pub fn health_topic(stage: &str) -> String {
@@ -246,6 +265,7 @@ pub enum RecordKind {
     TruthSpike,
     TruthBurst,
     Health,
+    Stall,
 }
 
 impl RecordKind {
@@ -261,6 +281,7 @@ impl RecordKind {
             TOPIC_OUTPUT => Self::Output,
             TOPIC_TRUTH_SPIKES => Self::TruthSpike,
             TOPIC_TRUTH_BURSTS => Self::TruthBurst,
+            TOPIC_STALLS => Self::Stall,
             t if health_topic_stage(t).is_some() => Self::Health,
             _ => return None,
         })
@@ -279,6 +300,7 @@ impl RecordKind {
             Self::TruthSpike => "hybrot.TruthSpikeRecord",
             Self::TruthBurst => "hybrot.TruthBurstRecord",
             Self::Health => "hybrot.HealthRecord",
+            Self::Stall => "hybrot.StallRecord",
         }
     }
 
@@ -456,6 +478,19 @@ impl RecordKind {
                     ("last_sample", uint("last sample index processed")),
                 ],
             ),
+            Self::Stall => (
+                "StallRecord",
+                "Stall baseline: how late a sleeping probe thread woke, over the last second",
+                vec![
+                    ("t_ns", uint("time of the report, ns")),
+                    ("period_ns", uint("probe sleep period, ns")),
+                    ("wakeups", uint("probe wake-ups")),
+                    ("late_over_1ms", uint("wake-ups more than 1 ms late")),
+                    ("late_total_ns", uint("total lateness of those, ns")),
+                    ("max_late_ns", uint("largest lateness, ns")),
+                    ("span_ns", uint("time covered, ns")),
+                ],
+            ),
         };
         object_schema(title, description, props)
     }
@@ -551,6 +586,7 @@ impl Record {
             Record::TruthSpike(_) => TOPIC_TRUTH_SPIKES,
             Record::TruthBurst(_) => TOPIC_TRUTH_BURSTS,
             Record::Health(h) => return Cow::Owned(health_topic(&h.stage)),
+            Record::Stall(_) => TOPIC_STALLS,
         })
     }
 
@@ -566,6 +602,7 @@ impl Record {
             Record::TruthSpike(_) => RecordKind::TruthSpike,
             Record::TruthBurst(_) => RecordKind::TruthBurst,
             Record::Health(_) => RecordKind::Health,
+            Record::Stall(_) => RecordKind::Stall,
         }
     }
 
@@ -582,6 +619,7 @@ impl Record {
             Record::TruthSpike(r) => serde_json::to_writer(out, r),
             Record::TruthBurst(r) => serde_json::to_writer(out, r),
             Record::Health(r) => serde_json::to_writer(out, r),
+            Record::Stall(r) => serde_json::to_writer(out, r),
         }
     }
 
@@ -598,6 +636,7 @@ impl Record {
             RecordKind::TruthSpike => Record::TruthSpike(serde_json::from_slice(data)?),
             RecordKind::TruthBurst => Record::TruthBurst(serde_json::from_slice(data)?),
             RecordKind::Health => Record::Health(serde_json::from_slice(data)?),
+            RecordKind::Stall => Record::Stall(serde_json::from_slice(data)?),
         })
     }
 }

@@ -124,6 +124,17 @@ fn batch(i: u64) -> Vec<Record> {
             last_sample: first + 99,
         }));
     }
+    if i % 4 == 1 {
+        records.push(Record::Stall(StallRecord {
+            t_ns: first,
+            period_ns: 1_000_000,
+            wakeups: 990,
+            late_over_1ms: i,
+            late_total_ns: i * 3_000_000,
+            max_late_ns: 3_000_000,
+            span_ns: 1_000_000_000,
+        }));
+    }
     if i % 3 == 2 {
         records.push(Record::Intervals(IntervalsRecord {
             cycle_onset_sample: first - 190,
@@ -173,6 +184,7 @@ fn expected(records: &[Record], damage: Option<String>) -> Recording {
             Record::TruthSpike(x) => rec.truth_spikes.push(x),
             Record::TruthBurst(x) => rec.truth_bursts.push(x),
             Record::Health(x) => rec.health.entry(x.stage.clone()).or_default().push(x),
+            Record::Stall(x) => rec.stalls.push(x),
         }
     }
     rec

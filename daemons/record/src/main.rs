@@ -18,9 +18,62 @@ use hybrot_ipc_schema::{
 use hybrot_recording::{
     BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, LabelRunRecord, OutputRecord,
     Record, RecordingWriter, RunInfoRecord, SamplesRecord, StampRecord, TraceRecord,
-    TruthBurstRecord, TruthSpikeRecord, WriterOptions,
+    StallRecord, TruthBurstRecord, TruthSpikeRecord, WriterOptions,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
+
+/// Period of the stall probe: it sleeps this long and measures how late it wakes.
+const PROBE_PERIOD_NS: u64 = 1_000_000;
+
+/// Starts the stall probe: a thread that sleeps `PROBE_PERIOD_NS` at a time
+/// and, once a second, reports how late it woke. On this project's CI VM
+/// threads stall for tens of ms now and then; the recording carries that
+/// baseline so every tail figure can be read beside it.
+fn start_stall_probe() -> std::sync::mpsc::Receiver<StallRecord> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new()
+        .name("hybrot-stall-probe".into())
+        .spawn(move || {
+            hybrot_runtime::clock::tighten_timer_slack();
+            loop {
+                let start = monotonic_ns();
+                let mut next = start;
+                let mut r = StallRecord {
+                    t_ns: 0,
+                    period_ns: PROBE_PERIOD_NS,
+                    wakeups: 0,
+                    late_over_1ms: 0,
+                    late_total_ns: 0,
+                    max_late_ns: 0,
+                    span_ns: 0,
+                };
+                while next < start + 1_000_000_000 {
+                    next += PROBE_PERIOD_NS;
+                    hybrot_runtime::clock::sleep_until(next);
+                    let now = monotonic_ns();
+                    let late = now.saturating_sub(next);
+                    r.wakeups += 1;
+                    r.max_late_ns = r.max_late_ns.max(late);
+                    if late > 1_000_000 {
+                        r.late_over_1ms += 1;
+                        r.late_total_ns += late;
+                    }
+                    // After a stall, start counting again from now rather than
+                    // replaying the missed periods.
+                    next = next.max(now);
+                }
+                r.t_ns = monotonic_ns();
+                r.span_ns = r.t_ns - start;
+                if tx.send(r).is_err() {
+                    return;
+                }
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::warn!("no stall probe ({e}); the recording will lack /run/stalls");
+    }
+    rx
+}
 
 /// Samples merged into one `/acq/samples` record (10 ms at 10 kHz).
 const SAMPLES_PER_RECORD: usize = 100;
@@ -190,6 +243,7 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
     let mut runs = LabelRuns::default();
     let mut sample_records = Vec::new();
     let mut label_records = Vec::new();
+    let stalls = start_stall_probe();
     let chunk_ns = settings.record.chunk_duration_ms * 1_000_000;
     let mut next_flush = monotonic_ns() + chunk_ns;
 
@@ -318,6 +372,10 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
                 });
                 writer.write(&record, now, h.t_ns)?;
             }
+        }
+        while let Ok(r) = stalls.try_recv() {
+            let t = r.t_ns;
+            writer.write(&Record::Stall(r), now, t)?;
         }
         rt.counters.messages_out = writer.messages_written();
         Ok(())
