@@ -16,14 +16,15 @@
 //! - [`safety`]: the current-injection planner (amplitude, pulse, duty, watchdog limits).
 //! - [`synthetic`]: a deterministic synthetic two-channel pyloric recording with truth.
 //! - [`square`]: a drift-free square wave for pass-through latency tests.
-//! - [`stats`]: nearest-rank percentile summaries.
+//!
+//! Percentile statistics live in `hybrot-recording` (`stats`), beside the reports
+//! that use them.
 
 pub mod fsm;
 pub mod intervals;
 pub mod normalise;
 pub mod safety;
 pub mod square;
-pub mod stats;
 pub mod synthetic;
 pub mod threshold;
 pub mod window;
@@ -40,7 +41,6 @@ pub use intervals::{linear_fit, Cycle, CycleTracker, LinearFit};
 pub use normalise::{Normaliser, Welford};
 pub use safety::{ChangeReason, OutputChange, OutputPlanner, Request, SafetyLimits};
 pub use square::SquareWave;
-pub use stats::{summarize, Summary};
 pub use synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
 pub use threshold::{ThresholdClassifier, ThresholdParams};
 pub use window::{centre_on_max, WindowInfo, Windower};
