@@ -108,7 +108,13 @@ fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
     // The hot path is pinned to CPU 1, the recorder to CPU 0.
     assert_eq!(s.acquire.realtime.cpu, Some(1));
     assert_eq!(s.acquire.publisher_cpu, Some(1));
-    for cpu in [s.window.cpu, s.classify.cpu, s.fsm.cpu, s.control.cpu, s.inject.cpu] {
+    for cpu in [
+        s.window.cpu,
+        s.classify.cpu,
+        s.fsm.cpu,
+        s.control.cpu,
+        s.inject.cpu,
+    ] {
         assert_eq!(cpu, Some(1));
     }
     assert_eq!(s.record.cpu, Some(0));
@@ -341,7 +347,14 @@ fn conversions() {
     assert_eq!(s.record.compression, Compression::None);
     let s = ok("window.cpu = 1\nclassify.cpu = 1\nfsm.cpu = 0\ncontrol.cpu = 1\ninject.cpu = 1\nrecord.cpu = 0\n");
     assert_eq!(
-        [s.window.cpu, s.classify.cpu, s.fsm.cpu, s.control.cpu, s.inject.cpu, s.record.cpu],
+        [
+            s.window.cpu,
+            s.classify.cpu,
+            s.fsm.cpu,
+            s.control.cpu,
+            s.inject.cpu,
+            s.record.cpu
+        ],
         [Some(1), Some(1), Some(0), Some(1), Some(1), Some(0)]
     );
 }

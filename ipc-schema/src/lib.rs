@@ -503,6 +503,7 @@ pub struct StageHealth {
 }
 
 #[cfg(test)]
+#[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -525,9 +526,18 @@ mod tests {
     fn type_names_are_explicit() {
         // Processes built from different crates must agree on these names.
         unsafe {
-            assert_eq!(<SampleBlock as ZeroCopySend>::type_name(), "hybrot::SampleBlock");
-            assert_eq!(<BurstEvent as ZeroCopySend>::type_name(), "hybrot::BurstEvent");
-            assert_eq!(<OutputWrite as ZeroCopySend>::type_name(), "hybrot::OutputWrite");
+            assert_eq!(
+                <SampleBlock as ZeroCopySend>::type_name(),
+                "hybrot::SampleBlock"
+            );
+            assert_eq!(
+                <BurstEvent as ZeroCopySend>::type_name(),
+                "hybrot::BurstEvent"
+            );
+            assert_eq!(
+                <OutputWrite as ZeroCopySend>::type_name(),
+                "hybrot::OutputWrite"
+            );
         }
     }
 

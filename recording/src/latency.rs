@@ -131,7 +131,11 @@ pub fn stall_summary(rec: &Recording) -> Option<StallSummary> {
         wakeups: rec.stalls.iter().map(|s| s.wakeups).sum(),
         stalls_over_1ms: rec.stalls.iter().map(|s| s.late_over_1ms).sum(),
         stalled_ms: late as f64 / 1e6,
-        stalled_fraction: if span > 0 { late as f64 / span as f64 } else { 0.0 },
+        stalled_fraction: if span > 0 {
+            late as f64 / span as f64
+        } else {
+            0.0
+        },
         max_stall_ms: rec.stalls.iter().map(|s| s.max_late_ns).max().unwrap_or(0) as f64 / 1e6,
     })
 }
@@ -151,13 +155,19 @@ pub fn render_stalls(out: &mut String, stalls: Option<&StallSummary>, missed: Op
         );
     }
     if let Some(m) = missed {
-        let _ = writeln!(out, "acquisition: {m} samples taken more than one period late");
+        let _ = writeln!(
+            out,
+            "acquisition: {m} samples taken more than one period late"
+        );
     }
 }
 
 /// The acquisition stage's missed deadlines, from its last health report.
 pub fn missed_deadlines(rec: &Recording) -> Option<u64> {
-    rec.health.get("acquire").and_then(|h| h.last()).map(|h| h.missed_deadlines)
+    rec.health
+        .get("acquire")
+        .and_then(|h| h.last())
+        .map(|h| h.missed_deadlines)
 }
 
 /// The recording's sample rate (from `/run/info`, else the nominal 10 kHz).

@@ -76,7 +76,9 @@ pub struct OutputRegister {
 
 impl std::fmt::Debug for OutputRegister {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("OutputRegister").field("path", &self.path).finish()
+        f.debug_struct("OutputRegister")
+            .field("path", &self.path)
+            .finish()
     }
 }
 
@@ -274,8 +276,8 @@ pub fn open_card(settings: &Settings, prefix: &str) -> Result<Box<dyn Card>, Car
                 pd_spike_v: s.pd_spike_v,
                 current_gain_s_per_na: s.current_gain_s_per_na,
             };
-            let generator = PyloricGenerator::new(params)
-                .map_err(|e| CardError::Parameters(e.to_string()))?;
+            let generator =
+                PyloricGenerator::new(params).map_err(|e| CardError::Parameters(e.to_string()))?;
             Ok(Box::new(SyntheticCard {
                 generator,
                 outputs,
@@ -312,6 +314,7 @@ pub fn open_output(_settings: &Settings, prefix: &str) -> Result<Box<dyn AnalogO
 }
 
 #[cfg(test)]
+#[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -58,6 +58,7 @@ pub fn tighten_timer_slack() {
 }
 
 #[cfg(test)]
+#[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -113,8 +113,10 @@ impl Ipc {
         &self,
         name: &str,
         rate: Rate,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, RuntimeError>
-    {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        RuntimeError,
+    > {
         self.node
             .service_builder(&Self::service_name(name)?)
             .publish_subscribe::<T>()
@@ -132,7 +134,8 @@ impl Ipc {
     fn event(
         &self,
         name: &str,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError> {
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError>
+    {
         self.node
             .service_builder(&Self::service_name(name)?)
             .event()
@@ -245,7 +248,10 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Input<T> {
                 Ok(Some(*sample.payload()))
             }
             Ok(None) => Ok(None),
-            Err(e) => Err(RuntimeError::Ipc(format!("receive on {}: {e:?}", self.name))),
+            Err(e) => Err(RuntimeError::Ipc(format!(
+                "receive on {}: {e:?}",
+                self.name
+            ))),
         }
     }
 
@@ -257,7 +263,10 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Input<T> {
                 Ok(Some(f(sample.payload())))
             }
             Ok(None) => Ok(None),
-            Err(e) => Err(RuntimeError::Ipc(format!("receive on {}: {e:?}", self.name))),
+            Err(e) => Err(RuntimeError::Ipc(format!(
+                "receive on {}: {e:?}",
+                self.name
+            ))),
         }
     }
 

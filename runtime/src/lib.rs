@@ -19,7 +19,7 @@ use std::path::PathBuf;
 
 pub use clock::monotonic_ns;
 pub use ipc::{Input, Ipc, Output, Rate};
-pub use stage::{run_loop, Counters, Next, StageRuntime, Waiting};
+pub use stage::{run_loop, Counters, GapCounter, Next, StageRuntime, Waiting};
 
 /// Errors of the runtime.
 #[derive(Debug, thiserror::Error)]

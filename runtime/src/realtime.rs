@@ -66,7 +66,9 @@ fn set_fifo(priority: u8, what: &str) -> Option<u8> {
     let value = match ThreadPriorityValue::try_from(priority) {
         Ok(v) => v,
         Err(e) => {
-            tracing::warn!("{what}: priority {priority} not accepted ({e}); running at normal priority");
+            tracing::warn!(
+                "{what}: priority {priority} not accepted ({e}); running at normal priority"
+            );
             return None;
         }
     };

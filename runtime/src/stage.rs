@@ -58,6 +58,28 @@ pub struct Counters {
     pub last_sample: u64,
 }
 
+/// Counts the samples a stream skipped: each block should start where the
+/// previous one ended; anything in between was lost upstream.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct GapCounter {
+    expected: Option<u64>,
+}
+
+impl GapCounter {
+    /// Notes a block of `len` samples starting at `first`; returns how many
+    /// samples were skipped before it.
+    pub fn observe(&mut self, first: u64, len: u64) -> u64 {
+        let skipped = self.expected.map_or(0, |e| first.saturating_sub(e));
+        self.expected = Some(first + len);
+        skipped
+    }
+
+    /// The sample the next block should start with.
+    pub fn expected(&self) -> Option<u64> {
+        self.expected
+    }
+}
+
 /// A running stage: its node, its health publisher and counters.
 pub struct StageRuntime {
     stage: Stage,
@@ -264,5 +286,21 @@ pub fn run_loop(
                 sleep_until(at);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gap_counter_counts_skipped_samples_only() {
+        let mut g = GapCounter::default();
+        assert_eq!(g.observe(0, 10), 0);
+        assert_eq!(g.observe(10, 5), 0);
+        assert_eq!(g.observe(20, 1), 5);
+        // A repeated or older block is not a gap.
+        assert_eq!(g.observe(3, 1), 0);
+        assert_eq!(g.expected(), Some(4));
     }
 }

@@ -4,6 +4,8 @@
 //! The tests run the real binaries, so build them first:
 //! `cargo build --release --workspace && cargo test --release --workspace`.
 
+#![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -47,7 +49,12 @@ pub fn unique_prefix(tag: &str) -> String {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.subsec_nanos());
-    let mut p = format!("it{}{}_{}_", std::process::id() % 100_000, nanos % 10_000, tag);
+    let mut p = format!(
+        "it{}{}_{}_",
+        std::process::id() % 100_000,
+        nanos % 10_000,
+        tag
+    );
     p.truncate(32);
     p
 }
@@ -64,7 +71,9 @@ pub fn command(name: &str, prefix: &str) -> Command {
 /// Runs a command to completion, killing it past `limit`.
 pub fn run_with_limit(mut cmd: Command, limit: Duration) -> Output {
     cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
-    let child = cmd.spawn().unwrap_or_else(|e| panic!("spawning {cmd:?}: {e}"));
+    let child = cmd
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawning {cmd:?}: {e}"));
     wait_with_limit(child, limit)
 }
 

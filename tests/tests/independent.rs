@@ -2,6 +2,8 @@
 //! Python `mcap` reader in scripts/check_recording.py recomputes the figures
 //! with its own code and compares.
 
+#![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
+
 use std::process::Command;
 use std::time::Duration;
 
@@ -60,7 +62,11 @@ fn latency_report_agrees_with_the_python_mcap_reader() {
         .arg("--record")
         .arg(&file);
     let out = run_with_limit(up, Duration::from_secs(90));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     let mut latency = command("hybrot", &prefix);
     latency.arg("latency").arg(&file).arg("--json");
@@ -88,6 +94,10 @@ fn loopback_report_agrees_with_the_python_mcap_reader() {
         .arg(&file)
         .arg("--json");
     let out = run_with_limit(lb, Duration::from_secs(60));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     compare(&file, &out.stdout);
 }

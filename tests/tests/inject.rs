@@ -1,6 +1,8 @@
 //! The injection stage as a separate process, driven by a test-side
 //! controller over iceoryx2: safety limits, watchdog, fail-safe shutdown.
 
+#![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
+
 use std::time::Duration;
 
 use hybrot_integration_tests::{
@@ -86,7 +88,11 @@ fn inject_clamps_truncates_and_fails_safe() {
     assert_eq!(on.clamped, 1);
     assert_eq!(on.cause_onset_sample, 1234);
     assert_eq!(on.reason, WriteReason::Command as u8);
-    assert!((register.volts(0) - -0.5).abs() < 1e-6, "card holds {} V", register.volts(0));
+    assert!(
+        (register.volts(0) - -0.5).abs() < 1e-6,
+        "card holds {} V",
+        register.volts(0)
+    );
     let mut off = None;
     for _ in 0..40 {
         commands.send(&heartbeat(seq)).expect("heartbeat");

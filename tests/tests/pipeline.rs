@@ -2,6 +2,8 @@
 //! iceoryx2 prefix: the closed loop, the loopback test, the recorder's crash
 //! safety and the CLI's handling of bad configuration.
 
+#![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
+
 use std::collections::BTreeMap;
 use std::time::Duration;
 
@@ -31,7 +33,10 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
     let out = run_with_limit(cmd, Duration::from_secs(90));
     assert!(out.status.success(), "hybrot up failed: {}", stderr(&out));
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("recording:"), "no recording path printed: {stdout}");
+    assert!(
+        stdout.contains("recording:"),
+        "no recording path printed: {stdout}"
+    );
 
     let rec = read_recording_strict(&file).expect("a cleanly stopped run reads strictly");
     assert!(rec.damage.is_none());
@@ -69,18 +74,29 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
     assert!(cycles >= 4, "only {cycles} complete cycles in {names:?}");
     for e in &rec.events {
         assert!(e.onset_sample <= e.decided_sample);
-        assert!(e.t_pub_ns >= e.t_acq_ns, "event published before its sample was acquired");
+        assert!(
+            e.t_pub_ns >= e.t_acq_ns,
+            "event published before its sample was acquired"
+        );
         assert!(e.trace.stamps.len() >= 4, "event trace lacks stage stamps");
     }
     assert!(!rec.intervals.is_empty(), "no /control/intervals");
     for c in &rec.intervals {
-        assert!(c.period_s > 0.4 && c.period_s < 3.0, "period {}", c.period_s);
+        assert!(
+            c.period_s > 0.4 && c.period_s < 3.0,
+            "period {}",
+            c.period_s
+        );
         assert!(c.lp_pd_s > 0.0 && c.lp_pd_s < c.period_s);
         assert!(c.py_pd_s > 0.0 && c.py_pd_s < c.lp_pd_s);
     }
 
     // Injection: pulses at PD onsets, each caused by an event, within limits.
-    let pulses: Vec<_> = rec.outputs.iter().filter(|o| o.reason == "command").collect();
+    let pulses: Vec<_> = rec
+        .outputs
+        .iter()
+        .filter(|o| o.reason == "command")
+        .collect();
     assert!(pulses.len() >= 3, "only {} injection writes", pulses.len());
     let pd_onsets: Vec<u64> = rec
         .events
@@ -89,8 +105,13 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
         .map(|e| e.onset_sample)
         .collect();
     for p in &pulses {
-        let cause = p.cause_onset_sample.expect("a command write names its cause");
-        assert!(pd_onsets.contains(&cause), "write caused by unknown onset {cause}");
+        let cause = p
+            .cause_onset_sample
+            .expect("a command write names its cause");
+        assert!(
+            pd_onsets.contains(&cause),
+            "write caused by unknown onset {cause}"
+        );
         assert!(p.current_na.abs() <= 5.0 + 1e-6);
         assert!(p.t_write_ns > p.t_acq_onset_ns.unwrap_or(0));
     }
@@ -101,7 +122,9 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
 
     // Truth and health.
     assert!(!rec.truth_spikes.is_empty() && !rec.truth_bursts.is_empty());
-    for stage in ["acquire", "window", "classify", "fsm", "control", "inject", "record"] {
+    for stage in [
+        "acquire", "window", "classify", "fsm", "control", "inject", "record",
+    ] {
         let n = rec.health.get(stage).map_or(0, Vec::len);
         assert!(n >= 3, "stage {stage}: {n} health messages");
     }
@@ -114,7 +137,10 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
         "/truth/bursts",
         "/stages/acquire/health",
     ] {
-        assert!(rec.topics.get(topic).copied().unwrap_or(0) > 0, "topic {topic} missing");
+        assert!(
+            rec.topics.get(topic).copied().unwrap_or(0) > 0,
+            "topic {topic} missing"
+        );
     }
 
     // The report reads what the run recorded.
@@ -139,7 +165,11 @@ fn loopback_writes_every_edge_back_and_sees_it_one_sample_later() {
         .arg(&file)
         .arg("--json");
     let out = run_with_limit(cmd, Duration::from_secs(60));
-    assert!(out.status.success(), "hybrot loopback failed: {}", stderr(&out));
+    assert!(
+        out.status.success(),
+        "hybrot loopback failed: {}",
+        stderr(&out)
+    );
     let json: serde_json::Value =
         serde_json::from_slice(&out.stdout).expect("loopback --json prints JSON");
     let edges = json["edges"].as_u64().unwrap_or(0);
@@ -174,7 +204,11 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_recording() {
     let prefix = unique_prefix("kill");
     let config = shipped_config("sim.toml");
     let mut record = command("hybrot-record", &prefix);
-    record.arg("--config").arg(&config).arg("--output").arg(&file);
+    record
+        .arg("--config")
+        .arg(&config)
+        .arg("--output")
+        .arg(&file);
     let record = ChildGuard::new(record.spawn().expect("start recorder"));
     std::thread::sleep(Duration::from_millis(500));
     let mut acquire = command("hybrot-acquire", &prefix);
@@ -186,14 +220,23 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_recording() {
     let _ = wait_with_limit(record.take(), Duration::from_secs(5));
     signal(acquire.child(), libc::SIGTERM);
     let out = wait_with_limit(acquire.take(), Duration::from_secs(10));
-    assert!(out.status.success(), "acquire did not stop cleanly on SIGTERM");
+    assert!(
+        out.status.success(),
+        "acquire did not stop cleanly on SIGTERM"
+    );
 
-    assert!(read_recording_strict(&file).is_err(), "a killed recording has no summary");
+    assert!(
+        read_recording_strict(&file).is_err(),
+        "a killed recording has no summary"
+    );
     let rec = read_recording(&file).expect("tolerant reader reads a killed recording");
     assert!(rec.damage.is_some(), "damage must be reported");
     let samples: u64 = rec.samples.iter().map(|s| s.count as u64).sum();
     // 3.5 s recorded, chunks flushed every 0.5 s: at least 2.5 s must survive.
-    assert!(samples >= 25_000, "only {samples} samples survived the kill");
+    assert!(
+        samples >= 25_000,
+        "only {samples} samples survived the kill"
+    );
     let mut next = 0;
     for s in &rec.samples {
         assert_eq!(s.first_sample, next, "gap in the surviving samples");
@@ -203,7 +246,11 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_recording() {
     let mut cli = command("hybrot", &prefix);
     cli.arg("latency").arg(&file).arg("--json");
     let out = run_with_limit(cli, Duration::from_secs(30));
-    assert!(stderr(&out).contains("warning"), "no damage warning: {}", stderr(&out));
+    assert!(
+        stderr(&out).contains("warning"),
+        "no damage warning: {}",
+        stderr(&out)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
     assert!(json["damage"].is_string());
 }
@@ -223,7 +270,11 @@ fn a_bad_config_is_refused_with_file_line_and_column() {
         + 1;
     let prefix = unique_prefix("bad");
     let mut cmd = command("hybrot", &prefix);
-    cmd.arg("up").arg("--config").arg(&bad).arg("--duration").arg("1");
+    cmd.arg("up")
+        .arg("--config")
+        .arg(&bad)
+        .arg("--duration")
+        .arg("1");
     let out = run_with_limit(cmd, Duration::from_secs(30));
     assert!(!out.status.success());
     let err = stderr(&out);
@@ -231,5 +282,8 @@ fn a_bad_config_is_refused_with_file_line_and_column() {
         err.contains(&format!("bad.toml:{line}:")),
         "error does not point at line {line}: {err}"
     );
-    assert!(err.contains("max_curent_na"), "error does not name the key: {err}");
+    assert!(
+        err.contains("max_curent_na"),
+        "error does not name the key: {err}"
+    );
 }

@@ -48,7 +48,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Acquire, settings)?;
     let prefix = rt.ipc().prefix().to_string();
     let channels = settings.pipeline.channels.len().min(MAX_CHANNELS);
-    let block_max = settings.acquire.block_max_samples.clamp(1, MAX_BLOCK_SAMPLES);
+    let block_max = settings
+        .acquire
+        .block_max_samples
+        .clamp(1, MAX_BLOCK_SAMPLES);
     let mut card = card::open_card(settings, &prefix).context("opening the card")?;
     let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
     let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Stream)?;
@@ -56,7 +59,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let (mut ring_tx, mut ring_rx) = rtrb::RingBuffer::<Tick>::new(settings.acquire.ring_capacity);
     let (mut truth_tx, mut truth_rx) = rtrb::RingBuffer::<TruthRecord>::new(16_384);
     let stats = Arc::new(SamplerStats::default());
-    let truth_enabled = matches!(&settings.acquire.card, CardSettings::Synthetic(s) if s.publish_truth);
+    let truth_enabled =
+        matches!(&settings.acquire.card, CardSettings::Synthetic(s) if s.publish_truth);
     let park = settings.acquire.publisher_wait == PublisherWait::Park;
     let publisher_thread = std::thread::current();
 
@@ -168,7 +172,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         }
         let last = block.len() - 1;
         block.trace = TraceHeader::new(block.first_sample + last as u64, block.t_acq_ns[last]);
-        block.trace.push_stamp(Stage::Acquire, recv_ns, monotonic_ns());
+        block
+            .trace
+            .push_stamp(Stage::Acquire, recv_ns, monotonic_ns());
         samples_out.send(&block)?;
         rt.counters.messages_in += block.len as u64;
         rt.counters.messages_out += 1;

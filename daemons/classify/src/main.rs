@@ -7,7 +7,7 @@
 use hybrot_algo::threshold::{ThresholdClassifier, ThresholdParams};
 use hybrot_config::{Method, Settings};
 use hybrot_ipc_schema::{service, LabelBlock, SampleBlock, Stage};
-use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -26,16 +26,13 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
     let mut out = LabelBlock::default();
-    let mut expected: Option<u64> = None;
+    let mut gaps = GapCounter::default();
 
     run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
-            if let Some(e) = expected {
-                rt.counters.drops += block.first_sample.saturating_sub(e);
-            }
-            expected = Some(block.first_sample + block.len() as u64);
+            rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
             let n = block.len();
             for i in 0..n {
                 let label = classifier.classify(block.values[extra][i], block.values[intra][i]);
@@ -45,7 +42,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             }
             out.len = n as u32;
             out.trace = block.trace;
-            out.trace.push_stamp(Stage::Classify, recv_ns, monotonic_ns());
+            out.trace
+                .push_stamp(Stage::Classify, recv_ns, monotonic_ns());
             labels_out.send(&out)?;
             rt.counters.messages_out += 1;
             rt.counters.last_sample = block.last_sample();

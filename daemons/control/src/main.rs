@@ -38,8 +38,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Control, settings)?;
     let mut tracker = CycleTracker::new(settings.pipeline.sample_rate_hz)?;
     let input = rt.input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
-    let mut intervals_out = rt.output::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?;
-    let mut commands_out = rt.output::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    let mut intervals_out =
+        rt.output::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?;
+    let mut commands_out =
+        rt.output::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
     let heartbeat_ns = settings.control.heartbeat_ms * 1_000_000;
     let mut next_heartbeat = monotonic_ns();
     let mut seq: u64 = 0;
@@ -86,7 +88,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                         delayed.push_back((due, recv_ns, command));
                     } else {
                         rt.counters.drops += 1;
-                        tracing::warn!("more than {} pulses pending; dropping one", delayed.capacity());
+                        tracing::warn!(
+                            "more than {} pulses pending; dropping one",
+                            delayed.capacity()
+                        );
                     }
                 }
             }
@@ -99,7 +104,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             delayed.pop_front();
             command.seq = seq;
             seq += 1;
-            command.trace.push_stamp(Stage::Control, recv_ns, monotonic_ns());
+            command
+                .trace
+                .push_stamp(Stage::Control, recv_ns, monotonic_ns());
             commands_out.send(&command)?;
             rt.counters.messages_out += 1;
             next_heartbeat = now + heartbeat_ns;

@@ -6,7 +6,7 @@ use hybrot_algo::fsm::{FsmParams, SequenceFsm};
 use hybrot_algo::Label;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Stage};
-use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -22,7 +22,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let input = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
     let mut events_out = rt.output::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let mut seq: u64 = 0;
-    let mut expected: Option<u64> = None;
+    let mut gaps = GapCounter::default();
 
     run_loop(settings.fsm.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
@@ -30,10 +30,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             rt.counters.messages_in += 1;
             for i in 0..block.len() {
                 let sample = block.samples[i];
-                if let Some(e) = expected {
-                    rt.counters.drops += sample.saturating_sub(e);
-                }
-                expected = Some(sample + 1);
+                rt.counters.drops += gaps.observe(sample, 1);
                 let Some(label) = Label::from_u8(block.labels[i]) else {
                     continue;
                 };
@@ -60,7 +57,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 seq += 1;
                 rt.counters.messages_out += 1;
             }
-            if let Some(e) = expected {
+            if let Some(e) = gaps.expected() {
                 rt.counters.last_sample = e.saturating_sub(1);
             }
         }

@@ -19,7 +19,11 @@ use hybrot_recording::{latency_report, loopback_report, read_recording};
 use supervisor::{supervise, Pipeline};
 
 #[derive(Debug, Parser)]
-#[command(name = "hybrot", version, about = "Closed-loop neural circuit / robot pipeline")]
+#[command(
+    name = "hybrot",
+    version,
+    about = "Closed-loop neural circuit / robot pipeline"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -130,9 +134,13 @@ fn count(p: &Pipeline, stage: Stage, f: impl Fn(&hybrot_ipc_schema::StageHealth)
 }
 
 fn status_line(p: &Pipeline, elapsed: f64) -> String {
-    let samples = p
-        .health_of(Stage::Acquire)
-        .map_or(0, |h| if h.messages_in > 0 { h.last_sample + 1 } else { 0 });
+    let samples = p.health_of(Stage::Acquire).map_or(0, |h| {
+        if h.messages_in > 0 {
+            h.last_sample + 1
+        } else {
+            0
+        }
+    });
     let drops: u64 = Stage::ALL.iter().map(|s| count(p, *s, |h| h.drops)).sum();
     format!(
         "[{elapsed:6.1} s] samples {samples} | events {} | writes {} | recorded {} | drops {drops} | missed deadlines {} | ring overflows {}",
@@ -185,8 +193,8 @@ fn up(
     stages.push(Stage::Acquire);
     let duration = duration.map(Duration::from_secs_f64);
     let failures = run_pipeline(&stages, &config, &record, duration)?;
-    let rec = read_recording(&record)
-        .with_context(|| format!("reading back {}", record.display()))?;
+    let rec =
+        read_recording(&record).with_context(|| format!("reading back {}", record.display()))?;
     let report = latency_report(&rec, budget_ms);
     println!("{}", hybrot_recording::render_text(&report));
     println!("recording: {}", record.display());
@@ -207,7 +215,10 @@ fn report_failures(failures: &[String]) -> anyhow::Result<ExitCode> {
 fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
     let rec = read_recording(file).with_context(|| format!("reading {}", file.display()))?;
     if let Some(d) = &rec.damage {
-        eprintln!("hybrot: warning: {}: {d} (read up to the damage)", file.display());
+        eprintln!(
+            "hybrot: warning: {}: {d} (read up to the damage)",
+            file.display()
+        );
     }
     let report = latency_report(&rec, budget_ms);
     if json {
@@ -237,14 +248,24 @@ fn loopback(
     if !matches!(settings.control.policy, Policy::Passthrough(_)) {
         anyhow::bail!("{}: {needs}", config.display());
     }
-    let record = record.unwrap_or_else(|| std::env::temp_dir().join(format!("hybrot-loopback-{}.mcap", std::process::id())));
+    let record = record.unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("hybrot-loopback-{}.mcap", std::process::id()))
+    });
     let stages = [Stage::Record, Stage::Inject, Stage::Acquire];
-    let failures = run_pipeline(&stages, &config, &record, Some(Duration::from_secs_f64(duration)))?;
-    let rec = read_recording(&record)
-        .with_context(|| format!("reading back {}", record.display()))?;
+    let failures = run_pipeline(
+        &stages,
+        &config,
+        &record,
+        Some(Duration::from_secs_f64(duration)),
+    )?;
+    let rec =
+        read_recording(&record).with_context(|| format!("reading back {}", record.display()))?;
     let channels = &settings.pipeline.channels;
     let (Some(input), Some(echo)) = (channels.first(), channels.get(square.wired_input)) else {
-        anyhow::bail!("{}: the square card's channels are not named", config.display());
+        anyhow::bail!(
+            "{}: the square card's channels are not named",
+            config.display()
+        );
     };
     let report = loopback_report(&rec, input, echo);
     if json {

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use hybrot_ipc_schema::{service, Stage, StageHealth};
-use hybrot_runtime::ipc::{PREFIX_ENV, Ipc};
+use hybrot_runtime::ipc::{Ipc, PREFIX_ENV};
 use hybrot_runtime::{signals, Input, Rate};
 
 /// How long a stage may take to publish its first health report.
@@ -20,7 +20,9 @@ const STOP_TIMEOUT: Duration = Duration::from_secs(5);
 /// workspace binary in the same target directory).
 pub fn stage_binary(stage: Stage) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the hybrot executable")?;
-    let dir = exe.parent().context("the hybrot executable has no directory")?;
+    let dir = exe
+        .parent()
+        .context("the hybrot executable has no directory")?;
     let path = dir.join(format!("hybrot-{}", stage.name()));
     if !path.exists() {
         bail!(
@@ -59,7 +61,10 @@ impl Pipeline {
         let ipc = Ipc::open("hybrot-cli", &prefix)?;
         let mut health = Vec::new();
         for s in stages {
-            health.push((*s, ipc.input::<StageHealth>(&service::health(s.name()), Rate::Sparse)?));
+            health.push((
+                *s,
+                ipc.input::<StageHealth>(&service::health(s.name()), Rate::Sparse)?,
+            ));
         }
         let mut pipeline = Self {
             prefix,
@@ -112,7 +117,11 @@ impl Pipeline {
                 bail!("hybrot-{} exited during start-up ({status})", stage.name());
             }
             if Instant::now() > deadline || signals::termination_requested() {
-                bail!("hybrot-{} did not come up within {:?}", stage.name(), START_TIMEOUT);
+                bail!(
+                    "hybrot-{} did not come up within {:?}",
+                    stage.name(),
+                    START_TIMEOUT
+                );
             }
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -137,7 +146,10 @@ impl Pipeline {
     }
 
     pub fn health_of(&self, stage: Stage) -> Option<&StageHealth> {
-        self.latest.iter().find(|(s, _)| *s == stage).map(|(_, h)| h)
+        self.latest
+            .iter()
+            .find(|(s, _)| *s == stage)
+            .map(|(_, h)| h)
     }
 
     /// The first stage that has exited, if any.
@@ -234,7 +246,10 @@ pub fn supervise(
             break;
         }
         if let Some((stage, st)) = pipeline.any_exited() {
-            problem = Some(format!("hybrot-{} exited unexpectedly ({st})", stage.name()));
+            problem = Some(format!(
+                "hybrot-{} exited unexpectedly ({st})",
+                stage.name()
+            ));
             break;
         }
         pipeline.poll_health()?;

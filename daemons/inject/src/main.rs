@@ -16,7 +16,7 @@ use hybrot_ipc_schema::{
     WriteReason, NO_SAMPLE,
 };
 use hybrot_runtime::card::{self, AnalogOutput};
-use hybrot_runtime::{monotonic_ns, run_loop, Next, Output, Rate, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Output, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -98,7 +98,13 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     writer.output.write(inj.output_channel, 0.0)?;
 
     let result = match &settings.control.policy {
-        Policy::Passthrough(p) => run_passthrough(&mut rt, settings, p.input_channel, &mut planner, &mut writer),
+        Policy::Passthrough(p) => run_passthrough(
+            &mut rt,
+            settings,
+            p.input_channel,
+            &mut planner,
+            &mut writer,
+        ),
         _ => run_commands(&mut rt, settings, &mut planner, &mut writer),
     };
     let reason = if result.is_ok() {
@@ -114,6 +120,27 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     }
     rt.publish_health(monotonic_ns())?;
     result
+}
+
+/// The time-driven part of every step: pulse ends, watchdog, duty limit,
+/// health; returns when the loop must wake next.
+fn timed_step(
+    rt: &mut StageRuntime,
+    planner: &mut OutputPlanner,
+    writer: &mut Writer,
+    watchdog_ms: f64,
+) -> anyhow::Result<Next> {
+    let now = monotonic_ns();
+    if let Some(change) = planner.tick(now) {
+        if change.reason == ChangeReason::Watchdog {
+            tracing::warn!("no command for {watchdog_ms} ms: output forced to 0");
+        }
+        writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
+        rt.counters.messages_out += 1;
+    }
+    let health = rt.health_tick(now)?;
+    let wake = planner.next_deadline().map_or(health, |d| d.min(health));
+    Ok(Next::WaitUntil(Some(wake)))
 }
 
 fn run_commands(
@@ -154,17 +181,7 @@ fn run_commands(
                 rt.counters.last_sample = cmd.cause_onset_sample;
             }
         }
-        let now = monotonic_ns();
-        if let Some(change) = planner.tick(now) {
-            if change.reason == ChangeReason::Watchdog {
-                tracing::warn!("no command for {} ms: output forced to 0", settings.inject.watchdog_ms);
-            }
-            writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
-            rt.counters.messages_out += 1;
-        }
-        let health = rt.health_tick(now)?;
-        let wake = planner.next_deadline().map_or(health, |d| d.min(health));
-        Ok(Next::WaitUntil(Some(wake)))
+        timed_step(rt, planner, writer, settings.inject.watchdog_ms)
     })?;
     Ok(())
 }
@@ -178,15 +195,12 @@ fn run_passthrough(
 ) -> anyhow::Result<()> {
     let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
     let na_per_volt = settings.inject.amplifier_na_per_volt;
-    let mut expected: Option<u64> = None;
+    let mut gaps = GapCounter::default();
     run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
-            if let Some(e) = expected {
-                rt.counters.drops += block.first_sample.saturating_sub(e);
-            }
-            expected = Some(block.first_sample + block.len() as u64);
+            rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
             for i in 0..block.len() {
                 let sample = block.first_sample + i as u64;
                 let request = Request::Level {
@@ -203,14 +217,7 @@ fn run_passthrough(
             }
             rt.counters.last_sample = block.last_sample();
         }
-        let now = monotonic_ns();
-        if let Some(change) = planner.tick(now) {
-            writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
-            rt.counters.messages_out += 1;
-        }
-        let health = rt.health_tick(now)?;
-        let wake = planner.next_deadline().map_or(health, |d| d.min(health));
-        Ok(Next::WaitUntil(Some(wake)))
+        timed_step(rt, planner, writer, settings.inject.watchdog_ms)
     })?;
     Ok(())
 }

@@ -17,8 +17,8 @@ use hybrot_ipc_schema::{
 };
 use hybrot_recording::{
     BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, LabelRunRecord, OutputRecord,
-    Record, RecordingWriter, RunInfoRecord, SamplesRecord, StampRecord, TraceRecord,
-    StallRecord, TruthBurstRecord, TruthSpikeRecord, WriterOptions,
+    Record, RecordingWriter, RunInfoRecord, SamplesRecord, StallRecord, StampRecord, TraceRecord,
+    TruthBurstRecord, TruthSpikeRecord, WriterOptions,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
 
@@ -96,7 +96,9 @@ fn main() -> anyhow::Result<()> {
 }
 
 fn neuron_name(v: u8) -> String {
-    Neuron::from_u8(v).map_or("unknown", |n| n.label()).to_string()
+    Neuron::from_u8(v)
+        .map_or("unknown", |n| n.label())
+        .to_string()
 }
 
 fn trace_record(t: &TraceHeader) -> TraceRecord {
@@ -107,7 +109,9 @@ fn trace_record(t: &TraceHeader) -> TraceRecord {
             .stamps()
             .iter()
             .map(|s| StampRecord {
-                stage: Stage::from_u8(s.stage).map_or("unknown", |st| st.name()).to_string(),
+                stage: Stage::from_u8(s.stage)
+                    .map_or("unknown", |st| st.name())
+                    .to_string(),
                 recv_ns: s.recv_ns,
                 pub_ns: s.pub_ns,
             })
@@ -358,7 +362,9 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
             while let Some(h) = input.receive()? {
                 rt.counters.messages_in += 1;
                 let record = Record::Health(HealthRecord {
-                    stage: Stage::from_u8(h.stage).map_or("unknown", |s| s.name()).to_string(),
+                    stage: Stage::from_u8(h.stage)
+                        .map_or("unknown", |s| s.name())
+                        .to_string(),
                     pid: h.pid,
                     t_ns: h.t_ns,
                     uptime_ns: h.uptime_ns,

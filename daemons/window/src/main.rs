@@ -6,7 +6,7 @@ use hybrot_algo::normalise::Normaliser;
 use hybrot_algo::window::Windower;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, SampleBlock, Stage, Window, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
-use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -32,22 +32,19 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     };
     let mut x = [0.0f32; MAX_CHANNELS];
     let mut z = [0.0f32; MAX_CHANNELS];
-    let mut expected: Option<u64> = None;
+    let mut gaps = GapCounter::default();
     let mut calibrated_logged = false;
 
     run_loop(ws.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
-            if let Some(e) = expected {
-                rt.counters.drops += block.first_sample.saturating_sub(e);
-            }
-            expected = Some(block.first_sample + block.len() as u64);
+            rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
             out.len = 0;
             out.channel_count = channels as u32;
             for i in 0..block.len() {
-                for c in 0..channels {
-                    x[c] = block.values[c][i];
+                for (xc, column) in x.iter_mut().zip(&block.values).take(channels) {
+                    *xc = column[i];
                 }
                 if !normaliser.push(&x[..channels], &mut z[..channels]) {
                     continue;
@@ -57,21 +54,25 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 if k == 0 {
                     out.first_sample = index;
                 }
-                for c in 0..channels {
-                    out.values[c][k] = z[c];
+                for (column, zc) in out.values.iter_mut().zip(&z).take(channels) {
+                    column[k] = *zc;
                 }
                 out.t_acq_ns[k] = block.t_acq_ns[i];
                 out.len += 1;
-                if let Some(info) =
-                    windower.push(index, z[ws.window_channel], &mut window.values[..window_len])
-                {
+                if let Some(info) = windower.push(
+                    index,
+                    z[ws.window_channel],
+                    &mut window.values[..window_len],
+                ) {
                     window.first_sample = info.first_sample;
                     window.peak_sample = info.peak_sample;
                     window.shift = info.shift;
                     window.trace = block.trace;
                     window.trace.origin_sample = index;
                     window.trace.t_acq_ns = block.t_acq_ns[i];
-                    window.trace.push_stamp(Stage::Window, recv_ns, monotonic_ns());
+                    window
+                        .trace
+                        .push_stamp(Stage::Window, recv_ns, monotonic_ns());
                     windows_out.send(&window)?;
                     rt.counters.messages_out += 1;
                 }
@@ -82,7 +83,11 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                     let stats: Vec<String> = (0..channels)
                         .map(|c| format!("{:.4}±{:.4}", normaliser.mean(c), normaliser.std_dev(c)))
                         .collect();
-                    tracing::info!("calibrated at sample {}: {}", out.first_sample, stats.join(", "));
+                    tracing::info!(
+                        "calibrated at sample {}: {}",
+                        out.first_sample,
+                        stats.join(", ")
+                    );
                 }
                 out.trace = block.trace;
                 out.trace.push_stamp(Stage::Window, recv_ns, monotonic_ns());
