@@ -60,6 +60,47 @@ pub fn validate_prefix(prefix: &str) -> Result<(), RuntimeError> {
     }
 }
 
+/// Where iceoryx2 keeps its files besides shared memory.
+const ICEORYX2_ROOT: &str = "/tmp/iceoryx2";
+
+/// Removes every file a pipeline under `prefix` left in `/dev/shm` and
+/// `/tmp/iceoryx2` (iceoryx2 keeps a management segment per prefix after its
+/// last node is gone, and a process killed with -9 leaves its ports). Call it
+/// only once every process of that pipeline has exited. Returns the number
+/// of files removed.
+pub fn remove_prefix_resources(prefix: &str) -> usize {
+    if validate_prefix(prefix).is_err() {
+        return 0;
+    }
+    let mut removed = remove_matching(std::path::Path::new("/dev/shm"), prefix, false);
+    removed += remove_matching(std::path::Path::new(ICEORYX2_ROOT), prefix, true);
+    removed
+}
+
+fn remove_matching(dir: &std::path::Path, prefix: &str, recurse: bool) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+        if is_dir && recurse {
+            removed += remove_matching(&path, prefix, true);
+            // Node directories are named by id, not prefix: drop them once empty.
+            if dir != std::path::Path::new(ICEORYX2_ROOT) {
+                let _ = std::fs::remove_dir(&path);
+            }
+        } else if !is_dir
+            && entry.file_name().to_string_lossy().starts_with(prefix)
+            && std::fs::remove_file(&path).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
+}
+
 /// One process's connection to the pipeline.
 pub struct Ipc {
     node: Node<ipc::Service>,

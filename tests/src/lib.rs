@@ -59,6 +59,53 @@ pub fn unique_prefix(tag: &str) -> String {
     p
 }
 
+/// A test's own iceoryx2 prefix; on drop it removes whatever a process
+/// under it left in /dev/shm and /tmp/iceoryx2 (a stage killed with -9
+/// leaves its ports behind).
+#[derive(Debug)]
+pub struct TestPrefix(String);
+
+impl TestPrefix {
+    pub fn new(tag: &str) -> Self {
+        Self(unique_prefix(tag))
+    }
+}
+
+impl std::ops::Deref for TestPrefix {
+    type Target = str;
+    fn deref(&self) -> &str {
+        &self.0
+    }
+}
+
+impl Drop for TestPrefix {
+    fn drop(&mut self) {
+        hybrot_runtime::card::OutputRegister::remove(&self.0);
+        hybrot_runtime::ipc::remove_prefix_resources(&self.0);
+    }
+}
+
+/// Files under /dev/shm and /tmp/iceoryx2 whose names start with `prefix`.
+pub fn leftovers(prefix: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let path = e.path();
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(&path, prefix, out);
+            } else if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(path);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(Path::new("/dev/shm"), prefix, &mut out);
+    walk(Path::new("/tmp/iceoryx2"), prefix, &mut out);
+    out
+}
+
 /// A command for a workspace binary under the given iceoryx2 prefix.
 pub fn command(name: &str, prefix: &str) -> Command {
     let mut cmd = Command::new(bin(name));

@@ -7,7 +7,7 @@
 use std::process::Command;
 use std::time::Duration;
 
-use hybrot_integration_tests::{command, run_with_limit, shipped_config, unique_prefix, workspace};
+use hybrot_integration_tests::{command, run_with_limit, shipped_config, workspace, TestPrefix};
 
 /// True when python3 with the `mcap` package is available. In CI it must be
 /// (.ci/run installs it), elsewhere the test says it skipped.
@@ -52,7 +52,7 @@ fn latency_report_agrees_with_the_python_mcap_reader() {
     }
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("run.mcap");
-    let prefix = unique_prefix("ind");
+    let prefix = TestPrefix::new("ind");
     let mut up = command("hybrot", &prefix);
     up.arg("up")
         .arg("--config")
@@ -83,7 +83,7 @@ fn loopback_report_agrees_with_the_python_mcap_reader() {
     }
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("loop.mcap");
-    let prefix = unique_prefix("indl");
+    let prefix = TestPrefix::new("indl");
     let mut lb = command("hybrot", &prefix);
     lb.arg("loopback")
         .arg("--config")

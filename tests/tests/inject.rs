@@ -6,7 +6,7 @@
 use std::time::Duration;
 
 use hybrot_integration_tests::{
-    command, eventually, signal, unique_prefix, wait_with_limit, ChildGuard,
+    command, eventually, signal, wait_with_limit, ChildGuard, TestPrefix,
 };
 use hybrot_ipc_schema::{
     service, CommandKind, InjectionCommand, OutputWrite, StageHealth, TraceHeader, WriteReason,
@@ -58,7 +58,7 @@ fn inject_clamps_truncates_and_fails_safe() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("inject.toml");
     std::fs::write(&config, CONFIG).expect("write config");
-    let prefix = unique_prefix("inj");
+    let prefix = TestPrefix::new("inj");
     let ipc = Ipc::open("it-controller", &prefix).expect("node");
     let health: Input<StageHealth> = ipc
         .input(&service::health("inject"), Rate::Sparse)
@@ -137,5 +137,4 @@ fn inject_clamps_truncates_and_fails_safe() {
     let last = next_write(&outputs, Duration::from_secs(2)).expect("shutdown write");
     assert_eq!(last.reason, WriteReason::Shutdown as u8);
     assert_eq!(register.volts(0), 0.0);
-    OutputRegister::remove(&prefix);
 }

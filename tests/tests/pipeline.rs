@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use hybrot_integration_tests::{
-    command, run_with_limit, shipped_config, signal, unique_prefix, wait_with_limit, ChildGuard,
+    command, run_with_limit, shipped_config, signal, wait_with_limit, ChildGuard, TestPrefix,
 };
 use hybrot_recording::{latency_report, loopback_report, read_recording, read_recording_strict};
 
@@ -20,7 +20,7 @@ fn stderr(o: &std::process::Output) -> String {
 fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("run.mcap");
-    let prefix = unique_prefix("up");
+    let prefix = TestPrefix::new("up");
     let duration_s = 12.0;
     let mut cmd = command("hybrot", &prefix);
     cmd.arg("up")
@@ -154,7 +154,7 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
 fn loopback_writes_every_edge_back_and_sees_it_one_sample_later() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("loop.mcap");
-    let prefix = unique_prefix("loop");
+    let prefix = TestPrefix::new("loop");
     let mut cmd = command("hybrot", &prefix);
     cmd.arg("loopback")
         .arg("--config")
@@ -201,7 +201,7 @@ fn loopback_writes_every_edge_back_and_sees_it_one_sample_later() {
 fn a_recorder_killed_with_sigkill_leaves_a_readable_recording() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("killed.mcap");
-    let prefix = unique_prefix("kill");
+    let prefix = TestPrefix::new("kill");
     let config = shipped_config("sim.toml");
     let mut record = command("hybrot-record", &prefix);
     record
@@ -268,7 +268,7 @@ fn a_bad_config_is_refused_with_file_line_and_column() {
         .position(|l| l.starts_with("max_curent_na"))
         .expect("inserted line")
         + 1;
-    let prefix = unique_prefix("bad");
+    let prefix = TestPrefix::new("bad");
     let mut cmd = command("hybrot", &prefix);
     cmd.arg("up")
         .arg("--config")

@@ -47,7 +47,8 @@ struct Running {
 pub struct Pipeline {
     prefix: String,
     running: Vec<Running>,
-    ipc: Ipc,
+    /// Our own node; `None` once the pipeline is torn down.
+    ipc: Option<Ipc>,
     health: Vec<(Stage, Input<StageHealth>)>,
     latest: Vec<(Stage, StageHealth)>,
 }
@@ -69,7 +70,7 @@ impl Pipeline {
         let mut pipeline = Self {
             prefix,
             running: Vec::new(),
-            ipc,
+            ipc: Some(ipc),
             health,
             latest: Vec::new(),
         };
@@ -214,7 +215,6 @@ impl Pipeline {
         }
         self.running.clear();
         hybrot_runtime::card::OutputRegister::remove(&self.prefix);
-        let _ = &self.ipc;
         failures
     }
 }
@@ -224,6 +224,11 @@ impl Drop for Pipeline {
         if !self.running.is_empty() {
             self.stop();
         }
+        // Every stage has exited: drop our own ports and node, then the files
+        // iceoryx2 keeps per prefix, so a run leaves nothing behind.
+        self.health.clear();
+        self.ipc = None;
+        hybrot_runtime::ipc::remove_prefix_resources(&self.prefix);
     }
 }
 
