@@ -20,10 +20,7 @@ pub fn monotonic_ns() -> u64 {
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (TIMER_ABSTIME, so a
 /// late wake-up never accumulates drift across ticks).
 pub fn sleep_until(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
+    let ts = timespec(deadline_ns);
     loop {
         // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with TIMER_ABSTIME.
         let rc = unsafe {
@@ -37,6 +34,79 @@ pub fn sleep_until(deadline_ns: u64) {
         if rc != libc::EINTR {
             return;
         }
+    }
+}
+
+/// A periodic CLOCK_MONOTONIC timer (timerfd). Unlike a fresh
+/// `clock_nanosleep` per tick, the kernel re-arms it from the timer
+/// interrupt, so blocking on it does not program a timer first. On the CI VM
+/// that is the difference between ~8.5 µs and ~1 µs before another thread on
+/// the same core gets to run after a tick (docs/performance.md).
+#[derive(Debug)]
+pub struct PeriodicTimer {
+    fd: libc::c_int,
+}
+
+impl PeriodicTimer {
+    /// First expiry at `first_ns` (absolute), then every `period_ns`.
+    pub fn new(first_ns: u64, period_ns: u64) -> std::io::Result<Self> {
+        // SAFETY: plain syscall; the fd is owned by the returned value.
+        let fd = unsafe { libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_CLOEXEC) };
+        if fd < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let timer = Self { fd };
+        let spec = libc::itimerspec {
+            it_interval: timespec(period_ns),
+            it_value: timespec(first_ns.max(1)),
+        };
+        // SAFETY: `spec` is a valid itimerspec; the old value may be null.
+        let rc = unsafe {
+            libc::timerfd_settime(fd, libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut())
+        };
+        if rc < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(timer)
+    }
+
+    /// Blocks until the next expiry; returns how many expiries passed since
+    /// the last call (more than 1: the caller was late).
+    pub fn wait(&self) -> std::io::Result<u64> {
+        let mut count: u64 = 0;
+        loop {
+            // SAFETY: reads 8 bytes into `count`, as timerfd requires.
+            let n = unsafe {
+                libc::read(
+                    self.fd,
+                    (&mut count as *mut u64).cast(),
+                    std::mem::size_of::<u64>(),
+                )
+            };
+            if n == 8 {
+                return Ok(count);
+            }
+            let err = std::io::Error::last_os_error();
+            if err.kind() != std::io::ErrorKind::Interrupted {
+                return Err(err);
+            }
+        }
+    }
+}
+
+impl Drop for PeriodicTimer {
+    fn drop(&mut self) {
+        // SAFETY: closes the fd this value owns.
+        unsafe {
+            libc::close(self.fd);
+        }
+    }
+}
+
+fn timespec(ns: u64) -> libc::timespec {
+    libc::timespec {
+        tv_sec: (ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
     }
 }
 
@@ -71,5 +141,20 @@ mod tests {
         assert!(t1 >= deadline, "woke {} ns early", deadline - t1);
         spin_until(t1 + 10_000);
         assert!(monotonic_ns() >= t1 + 10_000);
+    }
+
+    #[test]
+    fn periodic_timer_expires_on_its_grid_and_counts_missed_expiries() {
+        let period = 1_000_000;
+        let first = monotonic_ns() + period;
+        let timer = PeriodicTimer::new(first, period).expect("timerfd");
+        assert_eq!(timer.wait().expect("wait"), 1);
+        assert!(monotonic_ns() >= first);
+        // Sleep past three more expiries: one wait reports all of them.
+        sleep_until(first + 3 * period + period / 2);
+        assert!(timer.wait().expect("wait") >= 3);
+        let before = monotonic_ns();
+        assert_eq!(timer.wait().expect("wait"), 1);
+        assert!(monotonic_ns() > before);
     }
 }

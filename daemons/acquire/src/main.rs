@@ -9,7 +9,6 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
 
 use anyhow::Context;
 use hybrot_algo::synthetic::TruthRecord;
@@ -18,7 +17,9 @@ use hybrot_ipc_schema::{
     service, SampleBlock, Stage, TraceHeader, TruthEvent, TruthKind, MAX_BLOCK_SAMPLES,
     MAX_CHANNELS,
 };
-use hybrot_runtime::clock::{monotonic_ns, sleep_until, spin_until, tighten_timer_slack};
+use hybrot_runtime::clock::{
+    monotonic_ns, sleep_until, spin_until, tighten_timer_slack, PeriodicTimer,
+};
 use hybrot_runtime::{card, realtime, signals, Rate, StageRuntime};
 
 /// One tick of every input.
@@ -67,7 +68,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let sampler = {
         let stats = Arc::clone(&stats);
         let realtime_settings = settings.acquire.realtime;
-        let period_ns = 1e9 / settings.pipeline.sample_rate_hz;
+        // An integral period keeps the deadlines and the kernel timer on one
+        // grid (at 10 kHz exactly 100 µs; other rates are off by < 1 ns a tick).
+        let period_ns = (1e9 / settings.pipeline.sample_rate_hz).round().max(1.0) as u64;
         let spin_ns = settings.acquire.spin_ns;
         std::thread::Builder::new()
             .name("hybrot-sampler".into())
@@ -76,6 +79,13 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 tracing::info!("sampler thread: {granted:?}");
                 tighten_timer_slack();
                 let start = monotonic_ns() + 1_000_000;
+                let timer = match PeriodicTimer::new(start - spin_ns, period_ns) {
+                    Ok(t) => Some(t),
+                    Err(e) => {
+                        tracing::warn!("no periodic timer ({e}); pacing with clock_nanosleep");
+                        None
+                    }
+                };
                 let mut values = [0.0f32; MAX_CHANNELS];
                 let mut index: u64 = 0;
                 let mut on_truth = |t: TruthRecord| {
@@ -84,11 +94,20 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                     }
                 };
                 while !stats.stop.load(Ordering::Relaxed) {
-                    let deadline = start + (index as f64 * period_ns) as u64;
-                    // Sleep most of the way, spin the rest: the wake-up jitter of
-                    // clock_nanosleep lands inside the spin, not on the sample.
-                    if monotonic_ns() + spin_ns < deadline {
-                        sleep_until(deadline - spin_ns);
+                    let deadline = start + index * period_ns;
+                    // Sleep most of the way, spin the rest: the wake-up jitter
+                    // lands inside the spin, not on the sample. The timer
+                    // expires spin_ns before every deadline; after a stall its
+                    // backlog is consumed until the current deadline is near.
+                    while monotonic_ns() + spin_ns < deadline {
+                        match &timer {
+                            Some(t) => {
+                                if t.wait().is_err() {
+                                    sleep_until(deadline - spin_ns);
+                                }
+                            }
+                            None => sleep_until(deadline - spin_ns),
+                        }
                     }
                     spin_until(deadline);
                     if let Err(e) = card.read(&mut values[..channels], &mut on_truth) {
@@ -97,7 +116,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                         break;
                     }
                     let t_acq_ns = monotonic_ns();
-                    if t_acq_ns > deadline + period_ns as u64 {
+                    if t_acq_ns > deadline + period_ns {
                         stats.missed_deadlines.fetch_add(1, Ordering::Relaxed);
                     }
                     let tick = Tick {
@@ -113,6 +132,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                         publisher_thread.unpark();
                     }
                 }
+                // The publisher may be parked: let it see that we are done.
+                publisher_thread.unpark();
             })
             .context("spawning the sampling thread")?
     };
@@ -138,7 +159,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             rt.health_tick(now)?;
             publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
             if park && !stopping {
-                std::thread::park_timeout(Duration::from_millis(1));
+                // No timeout: the sampler unparks at every tick and when it
+                // ends, and a timed park would arm a kernel timer each time
+                // (which delays whatever runs next on this core).
+                std::thread::park_timeout(std::time::Duration::from_millis(1));
             } else {
                 std::hint::spin_loop();
             }
