@@ -2,7 +2,8 @@
 //! sample blocks (and a synthetic card's ground truth).
 //!
 //! A sampling thread, optionally SCHED_FIFO and pinned, wakes at absolute
-//! deadlines (clock_nanosleep TIMER_ABSTIME, finished by a short spin), reads
+//! deadlines (a periodic timerfd on the absolute deadline grid, falling back
+//! to clock_nanosleep TIMER_ABSTIME, finished by a short spin), reads
 //! every input and pushes the sample into a lock-free `rtrb` ring. The main
 //! thread pops the ring and publishes blocks over iceoryx2. Missed deadlines
 //! and ring overflows are counted and reported, never silent.
