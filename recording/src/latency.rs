@@ -800,6 +800,59 @@ mod tests {
     }
 
     #[test]
+    fn truth_bursts_outside_the_classified_span_are_not_missed() {
+        // The classifier saw samples 10_000..=30_000 only (calibration before).
+        let truth = |on: u64| TruthBurstRecord {
+            neuron: "PD".into(),
+            onset_sample: on,
+            offset_sample: on + 500,
+        };
+        let label = |first: u64, last: u64| LabelRunRecord {
+            neuron: "PD".into(),
+            first_sample: first,
+            last_sample: last,
+        };
+        let rec = Recording {
+            events: vec![event(0, "PD", 12_000, 12_001)],
+            truth_bursts: vec![truth(2_000), truth(12_000), truth(20_000), truth(40_000)],
+            labels: vec![label(10_000, 15_000), label(15_001, 30_000)],
+            ..Default::default()
+        };
+        let report = latency_report(&rec, 250.0);
+        // 2_000 (calibration) and 40_000 (after the end) were never offered.
+        assert_eq!(report.truth_bursts_missed["PD"], 1);
+    }
+
+    #[test]
+    fn stall_baseline_sums_the_probe_records() {
+        let stall = |late_total_ns: u64, max_late_ns: u64| StallRecord {
+            t_ns: 0,
+            period_ns: 1_000_000,
+            wakeups: 900,
+            late_over_1ms: 2,
+            late_total_ns,
+            max_late_ns,
+            span_ns: 1_000_000_000,
+        };
+        let rec = Recording {
+            stalls: vec![
+                stall(50_000_000, 40_000_000),
+                stall(150_000_000, 90_000_000),
+            ],
+            ..Default::default()
+        };
+        let s = stall_summary(&rec).expect("summary");
+        assert_eq!((s.wakeups, s.stalls_over_1ms), (1800, 4));
+        assert!((s.seconds - 2.0).abs() < 1e-12);
+        assert!((s.stalled_ms - 200.0).abs() < 1e-9);
+        assert!((s.stalled_fraction - 0.1).abs() < 1e-12);
+        assert!((s.max_stall_ms - 90.0).abs() < 1e-9);
+        assert!(stall_summary(&Recording::default()).is_none());
+        let text = render_text(&latency_report(&rec, 250.0));
+        assert!(text.contains("stall baseline"), "{text}");
+    }
+
+    #[test]
     fn each_truth_burst_matches_once() {
         let rec = Recording {
             events: vec![event(0, "LP", 100, 150), event(1, "LP", 110, 160)],
