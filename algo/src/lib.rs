@@ -16,13 +16,24 @@
 //! - [`safety`]: the current-injection planner (amplitude, pulse, duty, watchdog limits).
 //! - [`synthetic`]: a deterministic synthetic two-channel pyloric recording with truth.
 //! - [`square`]: a drift-free square wave for pass-through latency tests.
+//! - [`features`]: the thesis's hand features of a window (energy, amplitude,
+//!   FFT-weighted mean frequency) for k-means.
+//! - [`jaccard`]: the thesis's accuracy metric (Jaccard index of detection periods).
+//! - [`invariants`]: the invariant controller (10-cycle calibration, frequency and
+//!   amplitude multiples), label rotation for the "other intervals" comparison, and
+//!   the R² of each interval against the period.
+//! - [`oscillators`]: the robot's coupled oscillators (thesis eq. 2.1, explicit Euler).
 //!
 //! Percentile statistics live in `hybrot-recording` (`stats`), beside the reports
 //! that use them.
 
+pub mod features;
 pub mod fsm;
 pub mod intervals;
+pub mod invariants;
+pub mod jaccard;
 pub mod normalise;
+pub mod oscillators;
 pub mod safety;
 pub mod square;
 pub mod synthetic;
