@@ -16,6 +16,7 @@
 //! The format is described in `docs/recording.md`.
 
 mod error;
+pub mod evaluate;
 pub mod latency;
 pub mod loopback;
 mod reader;
@@ -24,6 +25,7 @@ pub mod stats;
 mod writer;
 
 pub use error::RecordingError;
+pub use evaluate::{evaluate_against_truth, render_evaluation, EvaluationError, EvaluationReport};
 pub use latency::{latency_report, render_text, HopStats, LatencyReport, SampleStats};
 pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
 pub use reader::{count_messages, read_recording, read_recording_strict, Recording};

@@ -143,6 +143,24 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
         );
     }
 
+    // Sorting accuracy against the synthetic truth (the thesis's Jaccard metric).
+    let mut eval = command("hybrot", &prefix);
+    eval.arg("evaluate").arg(&file).arg("--json");
+    let out = run_with_limit(eval, Duration::from_secs(30));
+    assert!(
+        out.status.success(),
+        "hybrot evaluate failed: {}",
+        stderr(&out)
+    );
+    let acc: serde_json::Value = serde_json::from_slice(&out.stdout).expect("evaluate JSON");
+    for stage in ["before_fsm", "after_fsm"] {
+        let mean = acc[stage]["mean"].as_f64().unwrap_or(-1.0);
+        assert!((0.0..=1.0).contains(&mean), "{stage} mean Jaccard {mean}");
+    }
+    // PD is detected on the intracellular electrode: its periods must match the truth.
+    let pd = acc["after_fsm"]["pd"].as_f64().unwrap_or(0.0);
+    assert!(pd > 0.9, "PD Jaccard after the FSM {pd}");
+
     // The report reads what the run recorded.
     let report = latency_report(&rec, 250.0);
     assert!(report.event_processing_us.is_some());

@@ -3,7 +3,8 @@
 //! - `hybrot up`: runs the whole closed loop (every stage its own process),
 //!   shows a live status line, stops cleanly, prints the latency summary;
 //! - `hybrot latency FILE.mcap`: the latency report of a recording;
-//! - `hybrot loopback`: the square-wave pass-through delay test.
+//! - `hybrot loopback`: the square-wave pass-through delay test;
+//! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth.
 
 mod supervisor;
 
@@ -56,6 +57,18 @@ enum Cmd {
         #[arg(long, default_value_t = 250.0)]
         budget_ms: f64,
     },
+    /// Sorting accuracy of a recording: Jaccard index of detection periods
+    /// (the thesis's metric) before and after the FSM, onset delays, missed
+    /// and spurious bursts.
+    Evaluate {
+        file: PathBuf,
+        /// The reference: "truth" (the synthetic card's ground truth).
+        #[arg(long, default_value = "truth")]
+        against: String,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Square-wave loopback: pass-through delay of acquire → inject.
     Loopback {
         /// Loopback configuration [default: config/loopback.toml].
@@ -91,6 +104,11 @@ fn main() -> ExitCode {
             record,
             json,
         } => loopback(config, duration, record, json),
+        Cmd::Evaluate {
+            file,
+            against,
+            json,
+        } => evaluate(&file, &against, json),
     };
     match result {
         Ok(code) => code,
@@ -231,6 +249,30 @@ fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> 
     } else {
         ExitCode::from(1)
     })
+}
+
+fn evaluate(file: &Path, against: &str, json: bool) -> anyhow::Result<ExitCode> {
+    if against != "truth" {
+        anyhow::bail!(
+            "--against {against}: only \"truth\" is available; comparing against the threshold \
+             classifier needs a recording sorted by another classifier (k-means / MLP, not yet built)"
+        );
+    }
+    let rec = read_recording(file).with_context(|| format!("reading {}", file.display()))?;
+    if let Some(d) = &rec.damage {
+        eprintln!(
+            "hybrot: warning: {}: {d} (read up to the damage)",
+            file.display()
+        );
+    }
+    let report = hybrot_recording::evaluate_against_truth(&rec)
+        .with_context(|| format!("evaluating {}", file.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", hybrot_recording::render_evaluation(&report));
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn loopback(

@@ -1,0 +1,319 @@
+//! Sorting accuracy of a recording against its ground truth, with the
+//! thesis's metric: the Jaccard index of detection periods (a neuron's period
+//! runs from the moment the sorter switches to it until it switches to
+//! another), per neuron and averaged over LP, PY and PD, before the FSM (the
+//! classifier's labels, `/classify/labels`) and after it (the FSM's onsets,
+//! `/fsm/events`), plus onset-detection delay, missed and spurious bursts.
+//!
+//! The reference periods come from `/truth/bursts`: each true onset opens a
+//! period that lasts until the next true onset of any neuron, so they have the
+//! same switch-to-switch shape as the sorter's. Only the span the classifier
+//! saw (first to last labelled sample) is compared: the normaliser's
+//! calibration precedes it.
+
+use std::collections::BTreeMap;
+
+use hybrot_algo::jaccard::{jaccard, onsets_to_segments, JaccardReport, Segment};
+use hybrot_algo::Label;
+use serde::{Deserialize, Serialize};
+
+use crate::latency::latency_report;
+use crate::reader::Recording;
+use crate::stats::Distribution;
+
+/// Jaccard indices of one comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JaccardSummary {
+    pub lp: Option<f64>,
+    pub py: Option<f64>,
+    pub pd: Option<f64>,
+    /// Mean over the neurons present in either input.
+    pub mean: Option<f64>,
+}
+
+impl From<JaccardReport> for JaccardSummary {
+    fn from(r: JaccardReport) -> Self {
+        Self {
+            lp: r.per_neuron[0],
+            py: r.per_neuron[1],
+            pd: r.per_neuron[2],
+            mean: r.mean,
+        }
+    }
+}
+
+/// What `hybrot evaluate` reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvaluationReport {
+    /// What the sorter was compared with ("truth").
+    pub against: String,
+    /// First and last sample compared.
+    pub first_sample: u64,
+    pub last_sample: u64,
+    pub before_fsm: JaccardSummary,
+    pub after_fsm: JaccardSummary,
+    /// Per neuron: FSM decision sample − true onset, for matched bursts.
+    pub detection_delay_samples: BTreeMap<String, Distribution>,
+    /// True bursts inside the compared span that no event matched.
+    pub missed_bursts: BTreeMap<String, usize>,
+    /// Events that matched no true burst.
+    pub spurious_events: BTreeMap<String, usize>,
+}
+
+/// Why a recording cannot be evaluated.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EvaluationError {
+    #[error("the recording has no /truth/bursts (only synthetic cards publish ground truth)")]
+    NoTruth,
+    #[error("the recording has no /classify/labels: the classifier never ran")]
+    NoLabels,
+    #[error("inconsistent segments: {0}")]
+    Segments(String),
+}
+
+fn label_of(name: &str) -> Label {
+    match name {
+        "LP" => Label::Lp,
+        "PY" => Label::Py,
+        "PD" => Label::Pd,
+        _ => Label::Noise,
+    }
+}
+
+/// Cuts segments to `first..=last`, dropping what falls outside.
+fn clip(segments: Vec<Segment>, first: u64, last: u64) -> Vec<Segment> {
+    segments
+        .into_iter()
+        .filter(|s| s.last_sample >= first && s.first_sample <= last)
+        .map(|s| Segment {
+            first_sample: s.first_sample.max(first),
+            last_sample: s.last_sample.min(last),
+            ..s
+        })
+        .collect()
+}
+
+/// Sorted (neuron, onset) pairs.
+fn sorted_onsets(mut onsets: Vec<(Label, u64)>) -> Vec<(Label, u64)> {
+    onsets.sort_by_key(|&(_, s)| s);
+    onsets
+}
+
+/// Evaluates the recording's sorting against its ground truth.
+pub fn evaluate_against_truth(rec: &Recording) -> Result<EvaluationReport, EvaluationError> {
+    if rec.truth_bursts.is_empty() {
+        return Err(EvaluationError::NoTruth);
+    }
+    let (Some(first_run), Some(last_run)) = (rec.labels.first(), rec.labels.last()) else {
+        return Err(EvaluationError::NoLabels);
+    };
+    let (first, last) = (first_run.first_sample, last_run.last_sample);
+    let end = last.saturating_add(1);
+
+    let truth = clip(
+        onsets_to_segments(
+            &sorted_onsets(
+                rec.truth_bursts
+                    .iter()
+                    .map(|t| (label_of(&t.neuron), t.onset_sample))
+                    .collect(),
+            ),
+            end,
+        ),
+        first,
+        last,
+    );
+    let labels: Vec<Segment> = rec
+        .labels
+        .iter()
+        .map(|r| Segment {
+            label: label_of(&r.neuron),
+            first_sample: r.first_sample,
+            last_sample: r.last_sample,
+        })
+        .collect();
+    let after = clip(
+        onsets_to_segments(
+            &sorted_onsets(
+                rec.events
+                    .iter()
+                    .map(|e| (label_of(&e.neuron), e.onset_sample))
+                    .collect(),
+            ),
+            end,
+        ),
+        first,
+        last,
+    );
+    let seg_err = |e: hybrot_algo::AlgoError| EvaluationError::Segments(e.to_string());
+    let before_fsm = jaccard(&labels, &truth).map_err(seg_err)?.into();
+    let after_fsm = jaccard(&after, &truth).map_err(seg_err)?.into();
+    // Onset matching is the latency report's (nearest unused true burst).
+    let latency = latency_report(rec, f64::INFINITY);
+    Ok(EvaluationReport {
+        against: "truth".into(),
+        first_sample: first,
+        last_sample: last,
+        before_fsm,
+        after_fsm,
+        detection_delay_samples: latency.detection_delay_samples,
+        missed_bursts: latency.truth_bursts_missed,
+        spurious_events: latency.events_unmatched,
+    })
+}
+
+/// A compact human-readable rendering.
+pub fn render_evaluation(r: &EvaluationReport) -> String {
+    use std::fmt::Write;
+    let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{:.2} %", 100.0 * x));
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "accuracy against {} over samples {}..={} (Jaccard index of detection periods)",
+        r.against, r.first_sample, r.last_sample
+    );
+    let _ = writeln!(
+        out,
+        "{:<12} {:>9} {:>9} {:>9} {:>9}",
+        "", "LP", "PY", "PD", "mean"
+    );
+    for (name, j) in [("before FSM", &r.before_fsm), ("after FSM", &r.after_fsm)] {
+        let _ = writeln!(
+            out,
+            "{name:<12} {:>9} {:>9} {:>9} {:>9}",
+            f(j.lp),
+            f(j.py),
+            f(j.pd),
+            f(j.mean)
+        );
+    }
+    for (neuron, d) in &r.detection_delay_samples {
+        let _ = writeln!(
+            out,
+            "onset delay {neuron}: p50 {} samples (min {}, max {}, n {}); missed {}, spurious {}",
+            d.p50,
+            d.min,
+            d.max,
+            d.count,
+            r.missed_bursts.get(neuron).copied().unwrap_or(0),
+            r.spurious_events.get(neuron).copied().unwrap_or(0)
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::records::{BurstEventRecord, LabelRunRecord, TraceRecord, TruthBurstRecord};
+
+    fn truth(n: &str, on: u64) -> TruthBurstRecord {
+        TruthBurstRecord {
+            neuron: n.into(),
+            onset_sample: on,
+            offset_sample: on + 50,
+        }
+    }
+
+    fn run(n: &str, first: u64, last: u64) -> LabelRunRecord {
+        LabelRunRecord {
+            neuron: n.into(),
+            first_sample: first,
+            last_sample: last,
+        }
+    }
+
+    fn event(n: &str, onset: u64) -> BurstEventRecord {
+        BurstEventRecord {
+            seq: 0,
+            neuron: n.into(),
+            onset_sample: onset,
+            decided_sample: onset + 1,
+            t_acq_onset_ns: 0,
+            t_acq_ns: 0,
+            t_pub_ns: 0,
+            trace: TraceRecord {
+                origin_sample: onset + 1,
+                t_acq_ns: 0,
+                stamps: vec![],
+            },
+        }
+    }
+
+    #[test]
+    fn a_perfect_sorter_scores_one_and_a_late_one_less() {
+        // Truth: LP 100, PY 200, PD 300, LP 400; labels cover 100..=499.
+        let truths = vec![
+            truth("LP", 100),
+            truth("PY", 200),
+            truth("PD", 300),
+            truth("LP", 400),
+        ];
+        let perfect = Recording {
+            truth_bursts: truths.clone(),
+            labels: vec![
+                run("LP", 100, 199),
+                run("PY", 200, 299),
+                run("PD", 300, 399),
+                run("LP", 400, 499),
+            ],
+            events: vec![
+                event("LP", 100),
+                event("PY", 200),
+                event("PD", 300),
+                event("LP", 400),
+            ],
+            ..Default::default()
+        };
+        let r = evaluate_against_truth(&perfect).unwrap();
+        assert_eq!(r.before_fsm.mean, Some(1.0));
+        assert_eq!(r.after_fsm.mean, Some(1.0));
+
+        // The FSM decides PY 50 samples late: PY's period is 250..=299 against
+        // 200..=299 (50/100), LP's grows to 100..=249 and 400..=499 against
+        // 100..=199 and 400..=499 (200/250); PD is unchanged.
+        let late = Recording {
+            events: vec![
+                event("LP", 100),
+                event("PY", 250),
+                event("PD", 300),
+                event("LP", 400),
+            ],
+            ..perfect
+        };
+        let r = evaluate_against_truth(&late).unwrap();
+        assert_eq!(r.after_fsm.py, Some(0.5));
+        assert_eq!(r.after_fsm.lp, Some(0.8));
+        assert_eq!(r.after_fsm.pd, Some(1.0));
+        assert!((r.after_fsm.mean.unwrap() - (0.5 + 0.8 + 1.0) / 3.0).abs() < 1e-12);
+        assert_eq!(r.before_fsm.mean, Some(1.0));
+    }
+
+    #[test]
+    fn calibration_before_the_first_label_is_not_compared() {
+        let rec = Recording {
+            truth_bursts: vec![truth("PD", 0), truth("LP", 1000), truth("PY", 1100)],
+            labels: vec![run("LP", 1000, 1099), run("PY", 1100, 1199)],
+            events: vec![event("LP", 1000), event("PY", 1100)],
+            ..Default::default()
+        };
+        let r = evaluate_against_truth(&rec).unwrap();
+        assert_eq!((r.first_sample, r.last_sample), (1000, 1199));
+        assert_eq!(r.after_fsm.mean, Some(1.0));
+        assert_eq!(r.after_fsm.pd, None);
+    }
+
+    #[test]
+    fn recordings_without_truth_or_labels_are_refused() {
+        assert_eq!(
+            evaluate_against_truth(&Recording::default()),
+            Err(EvaluationError::NoTruth)
+        );
+        let rec = Recording {
+            truth_bursts: vec![truth("LP", 1)],
+            ..Default::default()
+        };
+        assert_eq!(evaluate_against_truth(&rec), Err(EvaluationError::NoLabels));
+    }
+}
