@@ -93,10 +93,14 @@ fn clip(segments: Vec<Segment>, first: u64, last: u64) -> Vec<Segment> {
         .collect()
 }
 
-/// Sorted (neuron, onset) pairs.
-fn sorted_onsets(mut onsets: Vec<(Label, u64)>) -> Vec<(Label, u64)> {
+/// Switch-to-switch detection periods of a list of onsets, within `first..=last`.
+fn periods(mut onsets: Vec<(Label, u64)>, first: u64, last: u64) -> Vec<Segment> {
     onsets.sort_by_key(|&(_, s)| s);
-    onsets
+    clip(
+        onsets_to_segments(&onsets, last.saturating_add(1)),
+        first,
+        last,
+    )
 }
 
 /// Evaluates the recording's sorting against its ground truth.
@@ -108,21 +112,11 @@ pub fn evaluate_against_truth(rec: &Recording) -> Result<EvaluationReport, Evalu
         return Err(EvaluationError::NoLabels);
     };
     let (first, last) = (first_run.first_sample, last_run.last_sample);
-    let end = last.saturating_add(1);
-
-    let truth = clip(
-        onsets_to_segments(
-            &sorted_onsets(
-                rec.truth_bursts
-                    .iter()
-                    .map(|t| (label_of(&t.neuron), t.onset_sample))
-                    .collect(),
-            ),
-            end,
-        ),
-        first,
-        last,
-    );
+    let truth_onsets = rec
+        .truth_bursts
+        .iter()
+        .map(|t| (label_of(&t.neuron), t.onset_sample));
+    let truth = periods(truth_onsets.collect(), first, last);
     let labels: Vec<Segment> = rec
         .labels
         .iter()
@@ -132,19 +126,11 @@ pub fn evaluate_against_truth(rec: &Recording) -> Result<EvaluationReport, Evalu
             last_sample: r.last_sample,
         })
         .collect();
-    let after = clip(
-        onsets_to_segments(
-            &sorted_onsets(
-                rec.events
-                    .iter()
-                    .map(|e| (label_of(&e.neuron), e.onset_sample))
-                    .collect(),
-            ),
-            end,
-        ),
-        first,
-        last,
-    );
+    let event_onsets = rec
+        .events
+        .iter()
+        .map(|e| (label_of(&e.neuron), e.onset_sample));
+    let after = periods(event_onsets.collect(), first, last);
     let seg_err = |e: hybrot_algo::AlgoError| EvaluationError::Segments(e.to_string());
     let before_fsm = jaccard(&labels, &truth).map_err(seg_err)?.into();
     let after_fsm = jaccard(&after, &truth).map_err(seg_err)?.into();
