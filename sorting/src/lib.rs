@@ -1,0 +1,61 @@
+//! Window spike sorters for one extracellular electrode: the thesis's k-means on hand
+//! features and its encoder + MLP, with what they need around them.
+//!
+//! - [`frontend`]: the offline twin of the window stage (z-score, 200/100 windows
+//!   centred on their maximum), so training and replay see exactly what the live
+//!   pipeline sees; plus window labels from the threshold classifier or ground truth.
+//! - [`model`]: the model file (JSON, documented in `docs/models.md`) with the window,
+//!   normaliser and feature settings and the class map inside, and the check that
+//!   refuses a model trained for a different pipeline.
+//! - [`kmeans`]: k-means (fitted by `linfa-clustering`) on standardised hand features.
+//! - [`mlp`]: a 200 → 32 autoencoder and an MLP on its code → 4 classes, trained with
+//!   `candle`.
+//! - [`mapping`]: cluster → neuron without labels (firing order, silent gaps and
+//!   amplitude), with a confidence; or by majority vote when labels exist.
+//! - [`sorter`]: allocation-free inference for every model kind, the code the
+//!   classify stage runs per window.
+//! - [`train`]: the training driver `hybrot train` calls.
+//!
+//! Training allocates freely (it is offline); inference does not allocate.
+
+pub mod frontend;
+pub mod kmeans;
+pub mod mapping;
+pub mod mlp;
+pub mod model;
+pub mod sorter;
+pub mod train;
+
+pub use frontend::{FrontEnd, FrontEndSettings, WindowSet};
+pub use model::{ModelFile, PipelineSignature};
+pub use sorter::Sorter;
+
+/// Why a model could not be trained, loaded or used.
+#[derive(Debug, thiserror::Error)]
+pub enum SortError {
+    #[error(transparent)]
+    Algo(#[from] hybrot_algo::AlgoError),
+    #[error("{0}")]
+    InvalidData(String),
+    #[error("model file {path}: {reason}")]
+    ModelFile { path: String, reason: String },
+    #[error("model {path} does not fit the running pipeline:\n  {}", .mismatches.join("\n  "))]
+    Mismatch {
+        path: String,
+        mismatches: Vec<String>,
+    },
+    #[error("k-means: {0}")]
+    Kmeans(String),
+    #[error("neural network training: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("unsupervised mapping: {0}")]
+    Mapping(String),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+impl SortError {
+    pub(crate) fn data(reason: impl Into<String>) -> Self {
+        SortError::InvalidData(reason.into())
+    }
+}

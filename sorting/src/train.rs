@@ -1,0 +1,236 @@
+//! The training driver behind `hybrot train`, and the offline sorter run that
+//! `hybrot evaluate --classifier` and the accuracy table use.
+
+use hybrot_algo::fsm::{FsmParams, Onset, SequenceFsm};
+use hybrot_algo::Label;
+
+use crate::frontend::WindowSet;
+use crate::kmeans;
+use crate::mapping::{map_by_vote, map_unsupervised, Mapping};
+use crate::mlp::{self, EpochReport, MlpOptions};
+use crate::model::{
+    class_name, ModelFile, PipelineSignature, SorterParams, TrainingInfo, FORMAT, HAND_FEATURES,
+    VERSION,
+};
+use crate::sorter::Sorter;
+use crate::SortError;
+
+/// Which sorter to train.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SorterKind {
+    Kmeans,
+    Mlp,
+}
+
+/// Training settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainOptions {
+    pub kind: SorterKind,
+    /// k-means clusters (thesis text: 4).
+    pub clusters: usize,
+    pub mlp: MlpOptions,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            kind: SorterKind::Kmeans,
+            clusters: 4,
+            mlp: MlpOptions::default(),
+        }
+    }
+}
+
+/// What the training windows are and where their labels came from.
+#[derive(Debug, Clone)]
+pub struct TrainingData<'a> {
+    pub windows: &'a WindowSet,
+    pub signature: PipelineSignature,
+    /// One label per window, or `None` to find the neurons without labels.
+    pub labels: Option<&'a [Label]>,
+    /// "threshold", "truth" or "none", written into the model.
+    pub label_source: String,
+    pub recording: String,
+}
+
+/// Progress of a training run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Progress {
+    /// A step without epochs began (its name).
+    Step(&'static str),
+    Epoch(EpochReport),
+}
+
+/// What training found, beside the model.
+#[derive(Debug, Clone)]
+pub struct TrainReport {
+    pub mapping: Mapping,
+    /// k-means clusters' mean window maximum, when k-means ran.
+    pub cluster_amplitudes: Vec<f32>,
+    pub mlp: Option<mlp::MlpFit>,
+}
+
+fn cluster_amplitudes(windows: &WindowSet, assignments: &[usize], k: usize) -> Vec<f32> {
+    let mut sum = vec![0.0f64; k];
+    let mut n = vec![0usize; k];
+    for (i, &c) in assignments.iter().enumerate() {
+        sum[c] += f64::from(windows.peak_value(i));
+        n[c] += 1;
+    }
+    sum.iter()
+        .zip(&n)
+        .map(|(s, &c)| if c == 0 { 0.0 } else { (s / c as f64) as f32 })
+        .collect()
+}
+
+/// k-means and its cluster → neuron map (by vote with labels, else unsupervised).
+fn kmeans_with_mapping(
+    data: &TrainingData<'_>,
+    k: usize,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<(kmeans::KmeansFit, Mapping, Vec<f32>), SortError> {
+    progress(Progress::Step("k-means"));
+    let fit = kmeans::fit(data.windows, k)?;
+    let amplitudes = cluster_amplitudes(data.windows, &fit.assignments, k);
+    progress(Progress::Step("cluster → neuron mapping"));
+    let mapping = match data.labels {
+        Some(labels) => map_by_vote(&fit.assignments, labels, k),
+        None => map_unsupervised(
+            &data.windows.peak_samples,
+            &fit.assignments,
+            &amplitudes,
+            data.signature.sample_rate_hz,
+        )?,
+    };
+    Ok((fit, mapping, amplitudes))
+}
+
+/// Trains a model on the windows.
+pub fn train(
+    data: &TrainingData<'_>,
+    opts: &TrainOptions,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<(ModelFile, TrainReport), SortError> {
+    if let Some(l) = data.labels {
+        if l.len() != data.windows.len() {
+            return Err(SortError::data(format!(
+                "{} labels for {} windows",
+                l.len(),
+                data.windows.len()
+            )));
+        }
+    }
+    let (sorter, classes, mapping, amplitudes, mlp_fit, class_of_window) = match opts.kind {
+        SorterKind::Kmeans => {
+            let (fit, mapping, amplitudes) = kmeans_with_mapping(data, opts.clusters, progress)?;
+            let per_window: Vec<Label> = fit.assignments.iter().map(|&c| mapping.labels[c]).collect();
+            let sorter = SorterParams::Kmeans {
+                features: HAND_FEATURES.iter().map(|s| s.to_string()).collect(),
+                feature_mean: fit.mean.to_vec(),
+                feature_scale: fit.scale.to_vec(),
+                centroids: fit.centroids.iter().map(|c| c.to_vec()).collect(),
+            };
+            let classes = mapping.labels.clone();
+            (sorter, classes, mapping, amplitudes, None, per_window)
+        }
+        SorterKind::Mlp => {
+            let (labels, mapping, amplitudes) = match data.labels {
+                Some(l) => (
+                    l.to_vec(),
+                    Mapping {
+                        labels: vec![Label::Noise, Label::Lp, Label::Py, Label::Pd],
+                        confidence: 1.0,
+                        notes: vec![format!("labels from {}", data.label_source)],
+                    },
+                    Vec::new(),
+                ),
+                None => {
+                    // No labels: k-means finds and names the neurons, the MLP learns them.
+                    let (fit, mapping, amplitudes) =
+                        kmeans_with_mapping(data, opts.clusters, progress)?;
+                    let l = fit.assignments.iter().map(|&c| mapping.labels[c]).collect();
+                    (l, mapping, amplitudes)
+                }
+            };
+            let fit = mlp::train(data.windows, &labels, &opts.mlp, &mut |e| {
+                progress(Progress::Epoch(*e))
+            })?;
+            let sorter = SorterParams::Mlp {
+                leaky_relu_slope: opts.mlp.leaky_relu_slope,
+                encoder: fit.encoder.clone(),
+                hidden: fit.hidden.clone(),
+                output: fit.output.clone(),
+            };
+            let classes = vec![Label::Noise, Label::Lp, Label::Py, Label::Pd];
+            (sorter, classes, mapping, amplitudes, Some(fit), labels)
+        }
+    };
+    let mut class_windows = vec![0usize; classes.len()];
+    for l in &class_of_window {
+        if let Some(i) = classes.iter().position(|c| c == l) {
+            class_windows[i] += 1;
+        }
+    }
+    let mut notes = mapping.notes.clone();
+    if let Some(f) = &mlp_fit {
+        notes.push(format!(
+            "autoencoder {} epochs (validation MAE {:.4} z), classifier {} epochs (validation accuracy {:.1} %)",
+            f.autoencoder_epochs,
+            f.reconstruction_mae,
+            f.classifier_epochs,
+            100.0 * f.validation_accuracy
+        ));
+    }
+    let model = ModelFile {
+        format: FORMAT.into(),
+        version: VERSION,
+        pipeline: data.signature.clone(),
+        classes: classes.iter().map(|&l| class_name(l).to_string()).collect(),
+        sorter,
+        training: TrainingInfo {
+            recording: data.recording.clone(),
+            labels: data.label_source.clone(),
+            windows: data.windows.len(),
+            class_windows,
+            mapping_confidence: mapping.confidence,
+            mapping_notes: notes,
+            hybrot_version: env!("CARGO_PKG_VERSION").into(),
+        },
+    };
+    Ok((
+        model,
+        TrainReport {
+            mapping,
+            cluster_amplitudes: amplitudes,
+            mlp: mlp_fit,
+        },
+    ))
+}
+
+/// A recording sorted offline: one label per window (at its peak sample) and the
+/// FSM's onsets, exactly as the live classify and fsm stages would produce them.
+#[derive(Debug, Clone, Default)]
+pub struct OfflineSort {
+    /// (peak sample, label) per window, in window order.
+    pub labels: Vec<(u64, Label)>,
+    pub onsets: Vec<Onset>,
+}
+
+/// Runs `sorter` and the FSM over the windows.
+pub fn sort_windows(
+    windows: &WindowSet,
+    sorter: &mut Sorter,
+    fsm: FsmParams,
+) -> Result<OfflineSort, SortError> {
+    let mut machine = SequenceFsm::new(fsm);
+    let mut out = OfflineSort::default();
+    for i in 0..windows.len() {
+        let label = sorter.classify(windows.window(i))?;
+        let sample = windows.peak_samples[i];
+        out.labels.push((sample, label));
+        if let Some(onset) = machine.push(label, sample, 0) {
+            out.onsets.push(onset);
+        }
+    }
+    Ok(out)
+}
