@@ -95,7 +95,11 @@ impl FrontEnd {
     /// Runs a recording through the front end. `channels[c][i]` is the raw value of
     /// channel `c` at `sample_index[i]`; gaps in the indices restart the window, as
     /// they do live.
-    pub fn replay(mut self, sample_index: &[u64], channels: &[Vec<f32>]) -> Result<Replayed, SortError> {
+    pub fn replay(
+        mut self,
+        sample_index: &[u64],
+        channels: &[Vec<f32>],
+    ) -> Result<Replayed, SortError> {
         let n_ch = self.settings.channels;
         if channels.len() != n_ch || channels.iter().any(|c| c.len() != sample_index.len()) {
             return Err(SortError::data(format!(
@@ -126,9 +130,9 @@ impl FrontEnd {
             for (column, &zc) in out.z.iter_mut().zip(&z) {
                 column.push(zc);
             }
-            if let Some(info) = self
-                .windower
-                .push(index, z[self.settings.window_channel], &mut window)
+            if let Some(info) =
+                self.windower
+                    .push(index, z[self.settings.window_channel], &mut window)
             {
                 out.windows.values.extend_from_slice(&window);
                 out.windows.peak_samples.push(info.peak_sample);
@@ -224,7 +228,10 @@ mod tests {
     #[test]
     fn replay_matches_the_algorithms_used_one_by_one() {
         let (idx, ch) = signal(400);
-        let r = FrontEnd::new(settings()).unwrap().replay(&idx, &ch).unwrap();
+        let r = FrontEnd::new(settings())
+            .unwrap()
+            .replay(&idx, &ch)
+            .unwrap();
         let mut norm = Normaliser::new(2, 100).unwrap();
         let mut win = Windower::new(20, 10).unwrap();
         let (mut z, mut w) = ([0.0f32; 2], [0.0f32; 20]);
@@ -253,7 +260,10 @@ mod tests {
     fn replay_rejects_ragged_input_and_bad_channel() {
         let (idx, mut ch) = signal(50);
         ch[1].pop();
-        assert!(FrontEnd::new(settings()).unwrap().replay(&idx, &ch).is_err());
+        assert!(FrontEnd::new(settings())
+            .unwrap()
+            .replay(&idx, &ch)
+            .is_err());
         let bad = FrontEndSettings {
             window_channel: 2,
             ..settings()
@@ -286,7 +296,10 @@ mod tests {
         ];
         let labels = window_labels_from_truth(&w, &spikes, 3);
         // 205: PY at 203 (d 2) and PD at 207 (d 2): the first nearest wins.
-        assert_eq!(labels, vec![Label::Lp, Label::Py, Label::Noise, Label::Noise]);
+        assert_eq!(
+            labels,
+            vec![Label::Lp, Label::Py, Label::Noise, Label::Noise]
+        );
         assert_eq!(window_labels_from_truth(&w, &[], 3), vec![Label::Noise; 4]);
     }
 

@@ -1,4 +1,5 @@
-//! k-means on the thesis's hand features (energy, amplitude, prevailing frequency).
+//! k-means on the thesis's hand features (energy, amplitude, prevailing frequency),
+//! as the thesis has them or log-compressed ([`FeatureSet`]).
 //!
 //! Fitting is `linfa-clustering`'s k-means (k-means++ initialisation, 10 runs, keeps
 //! the lowest inertia). The features are standardised first (zero mean, unit variance
@@ -13,18 +14,64 @@ use linfa_clustering::KMeans;
 use ndarray::Array2;
 
 use crate::frontend::WindowSet;
+use crate::model::{HAND_FEATURES, LOG_FEATURES};
 use crate::SortError;
 
-/// The three hand features as an array, in [`crate::model::HAND_FEATURES`] order.
-pub fn feature_vector(f: &HandFeatures) -> [f32; 3] {
-    [f.energy, f.amplitude, f.prevailing_frequency]
+/// Which transform of the hand features k-means clusters on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FeatureSet {
+    /// The thesis's three features as they are (then standardised).
+    Thesis,
+    /// ln(energy) and ln(amplitude), standardised. The logarithm keeps LP's huge
+    /// windows from taking every cluster; prevailing frequency is left out because for
+    /// a real window it only measures the share of the DC bin (see
+    /// `hybrot_algo::features`), and standardising it would give pure noise the same
+    /// weight as the informative features.
+    #[default]
+    Log,
 }
 
-/// Hand features of every window.
-pub fn window_features(windows: &WindowSet) -> Result<Vec<[f32; 3]>, SortError> {
+/// Feature vectors are padded to this many values; [`FeatureSet::dims`] are used.
+pub const MAX_FEATURES: usize = 3;
+
+impl FeatureSet {
+    /// Feature names, as the model file stores them.
+    pub fn names(self) -> &'static [&'static str] {
+        match self {
+            FeatureSet::Thesis => &HAND_FEATURES,
+            FeatureSet::Log => &LOG_FEATURES,
+        }
+    }
+
+    pub fn dims(self) -> usize {
+        self.names().len()
+    }
+
+    /// The set whose names are `names`.
+    pub fn from_names(names: &[String]) -> Option<FeatureSet> {
+        [FeatureSet::Thesis, FeatureSet::Log].into_iter().find(|f| {
+            f.names()
+                .iter()
+                .copied()
+                .eq(names.iter().map(String::as_str))
+        })
+    }
+
+    /// The features of one window, zero-padded to [`MAX_FEATURES`].
+    pub fn vector(self, f: &HandFeatures) -> [f32; MAX_FEATURES] {
+        match self {
+            FeatureSet::Thesis => [f.energy, f.amplitude, f.prevailing_frequency],
+            // Floors keep an all-zero or all-negative window finite.
+            FeatureSet::Log => [f.energy.max(1e-6).ln(), f.amplitude.max(1e-3).ln(), 0.0],
+        }
+    }
+}
+
+/// Features of every window.
+pub fn window_features(windows: &WindowSet, set: FeatureSet) -> Result<Vec<[f32; 3]>, SortError> {
     let mut fx = FeatureExtractor::new(windows.window_len)?;
     (0..windows.len())
-        .map(|i| Ok(feature_vector(&fx.extract(windows.window(i))?)))
+        .map(|i| Ok(set.vector(&fx.extract(windows.window(i))?)))
         .collect()
 }
 
@@ -33,6 +80,7 @@ pub fn window_features(windows: &WindowSet) -> Result<Vec<[f32; 3]>, SortError> 
 #[derive(Debug, Clone)]
 pub struct KmeansSorter {
     extractor: FeatureExtractor,
+    set: FeatureSet,
     mean: [f32; 3],
     scale: [f32; 3],
     centroids: Vec<[f32; 3]>,
@@ -41,6 +89,7 @@ pub struct KmeansSorter {
 impl KmeansSorter {
     pub fn new(
         window_len: usize,
+        set: FeatureSet,
         mean: [f32; 3],
         scale: [f32; 3],
         centroids: Vec<[f32; 3]>,
@@ -50,6 +99,7 @@ impl KmeansSorter {
         }
         Ok(Self {
             extractor: FeatureExtractor::new(window_len)?,
+            set,
             mean,
             scale,
             centroids,
@@ -62,14 +112,23 @@ impl KmeansSorter {
 
     /// Standardised features of raw features.
     pub fn standardise(&self, f: [f32; 3]) -> [f32; 3] {
-        [0, 1, 2].map(|i| (f[i] - self.mean[i]) / self.scale[i])
+        let d = self.set.dims();
+        [0, 1, 2].map(|i| {
+            if i < d {
+                (f[i] - self.mean[i]) / self.scale[i]
+            } else {
+                0.0
+            }
+        })
     }
 
     /// Index of the nearest centroid to standardised features `z`.
     pub fn nearest(&self, z: [f32; 3]) -> usize {
         let mut best = (0usize, f32::INFINITY);
         for (i, c) in self.centroids.iter().enumerate() {
-            let d: f32 = (0..3).map(|k| (z[k] - c[k]) * (z[k] - c[k])).sum();
+            let d: f32 = (0..self.set.dims())
+                .map(|k| (z[k] - c[k]) * (z[k] - c[k]))
+                .sum();
             if d < best.1 {
                 best = (i, d);
             }
@@ -79,7 +138,7 @@ impl KmeansSorter {
 
     /// Cluster of one window.
     pub fn cluster(&mut self, window: &[f32]) -> Result<usize, SortError> {
-        let f = feature_vector(&self.extractor.extract(window)?);
+        let f = self.set.vector(&self.extractor.extract(window)?);
         Ok(self.nearest(self.standardise(f)))
     }
 }
@@ -88,6 +147,7 @@ impl KmeansSorter {
 #[derive(Debug, Clone)]
 pub struct KmeansFit {
     pub sorter: KmeansSorter,
+    pub set: FeatureSet,
     pub mean: [f32; 3],
     pub scale: [f32; 3],
     pub centroids: Vec<[f32; 3]>,
@@ -97,19 +157,22 @@ pub struct KmeansFit {
 }
 
 /// Fits k-means with `k` clusters to the windows' hand features.
-pub fn fit(windows: &WindowSet, k: usize) -> Result<KmeansFit, SortError> {
-    let features = window_features(windows)?;
-    fit_features(windows.window_len, &features, k)
+pub fn fit(windows: &WindowSet, set: FeatureSet, k: usize) -> Result<KmeansFit, SortError> {
+    let features = window_features(windows, set)?;
+    fit_features(windows.window_len, set, &features, k)
 }
 
 /// Fits k-means to precomputed hand features (one row per window).
 pub fn fit_features(
     window_len: usize,
+    set: FeatureSet,
     features: &[[f32; 3]],
     k: usize,
 ) -> Result<KmeansFit, SortError> {
     if k < 2 {
-        return Err(SortError::Kmeans(format!("k = {k}: need at least 2 clusters")));
+        return Err(SortError::Kmeans(format!(
+            "k = {k}: need at least 2 clusters"
+        )));
     }
     if features.len() < k * 10 {
         return Err(SortError::Kmeans(format!(
@@ -119,9 +182,10 @@ pub fn fit_features(
         )));
     }
     let n = features.len() as f64;
+    let dims = set.dims();
     let mut mean = [0.0f32; 3];
     let mut scale = [1.0f32; 3];
-    for d in 0..3 {
+    for d in 0..dims {
         let m = features.iter().map(|f| f64::from(f[d])).sum::<f64>() / n;
         let var = features
             .iter()
@@ -132,7 +196,7 @@ pub fn fit_features(
         // A constant feature carries no information; scale 1 keeps it harmless.
         scale[d] = if var > 1e-12 { var.sqrt() as f32 } else { 1.0 };
     }
-    let standardised = Array2::from_shape_fn((features.len(), 3), |(i, d)| {
+    let standardised = Array2::from_shape_fn((features.len(), dims), |(i, d)| {
         f64::from((features[i][d] - mean[d]) / scale[d])
     });
     let model = KMeans::params(k)
@@ -145,15 +209,16 @@ pub fn fit_features(
         .centroids()
         .rows()
         .into_iter()
-        .map(|r| [r[0] as f32, r[1] as f32, r[2] as f32])
+        .map(|r| [0, 1, 2].map(|d| r.get(d).map_or(0.0, |&v| v as f32)))
         .collect();
-    let sorter = KmeansSorter::new(window_len, mean, scale, centroids.clone())?;
+    let sorter = KmeansSorter::new(window_len, set, mean, scale, centroids.clone())?;
     let assignments = features
         .iter()
         .map(|f| sorter.nearest(sorter.standardise(*f)))
         .collect();
     Ok(KmeansFit {
         sorter,
+        set,
         mean,
         scale,
         centroids,
@@ -185,7 +250,7 @@ mod tests {
             ]);
             truth.push(c);
         }
-        let fit = fit_features(16, &features, 3).unwrap();
+        let fit = fit_features(16, FeatureSet::Thesis, &features, 3).unwrap();
         assert_eq!(fit.centroids.len(), 3);
         // Same blob ⇔ same cluster.
         for i in 0..300 {
@@ -204,14 +269,20 @@ mod tests {
     #[test]
     fn refuses_too_few_windows_or_clusters() {
         let features = vec![[1.0f32, 2.0, 3.0]; 30];
-        assert!(fit_features(16, &features, 4).is_err());
-        assert!(fit_features(16, &features, 1).is_err());
+        assert!(fit_features(16, FeatureSet::Log, &features, 4).is_err());
+        assert!(fit_features(16, FeatureSet::Log, &features, 1).is_err());
     }
 
     #[test]
     fn live_assignment_matches_the_fit() {
-        let mut s = KmeansSorter::new(4, [0.0; 3], [1.0; 3], vec![[0.0; 3], [100.0, 10.0, 3.0]])
-            .unwrap();
+        let mut s = KmeansSorter::new(
+            4,
+            FeatureSet::Thesis,
+            [0.0; 3],
+            [1.0; 3],
+            vec![[0.0; 3], [100.0, 10.0, 3.0]],
+        )
+        .unwrap();
         assert_eq!(s.cluster(&[0.0, 0.1, 0.0, 0.0]).unwrap(), 0);
         assert_eq!(s.cluster(&[0.0, 2.0, 10.0, 0.0]).unwrap(), 1);
         assert!(s.cluster(&[0.0; 3]).is_err());

@@ -144,9 +144,8 @@ pub fn map_unsupervised(
     }
     let total: usize = transitions.iter().flatten().sum();
     // Cyclic order (s0 → s1 → s2 → s0) in neuron-slot terms, and its reverse.
-    let follows = |o: [usize; 3]| {
-        transitions[o[0]][o[1]] + transitions[o[1]][o[2]] + transitions[o[2]][o[0]]
-    };
+    let follows =
+        |o: [usize; 3]| transitions[o[0]][o[1]] + transitions[o[1]][o[2]] + transitions[o[2]][o[0]];
     let (order, forward) = [[0, 1, 2], [0, 2, 1]]
         .into_iter()
         .map(|o| (o, follows(o)))
@@ -242,7 +241,12 @@ mod tests {
     /// Windows of a triphasic rhythm: per 1 s cycle (10 kHz), bursts of `windows_each`
     /// windows 10 ms apart for the clusters in `order` starting at `starts` (ms), noise
     /// windows elsewhere.
-    fn rhythm(order: [usize; 3], starts: [u64; 3], cycles: u64, noise: usize) -> (Vec<u64>, Vec<usize>) {
+    fn rhythm(
+        order: [usize; 3],
+        starts: [u64; 3],
+        cycles: u64,
+        noise: usize,
+    ) -> (Vec<u64>, Vec<usize>) {
         let mut w: Vec<(u64, usize)> = Vec::new();
         for cycle in 0..cycles {
             let base = cycle * 10_000;
@@ -263,7 +267,10 @@ mod tests {
         let (peaks, clusters) = rhythm([2, 3, 1], [0, 330, 600], 12, 0);
         let amplitudes = [0.4, 2.0, 9.0, 1.1];
         let m = map_unsupervised(&peaks, &clusters, &amplitudes, 10_000.0).unwrap();
-        assert_eq!(m.labels, vec![Label::Noise, Label::Pd, Label::Lp, Label::Py]);
+        assert_eq!(
+            m.labels,
+            vec![Label::Noise, Label::Pd, Label::Lp, Label::Py]
+        );
         assert!(m.confidence > 0.99, "{m:?}");
     }
 
@@ -273,7 +280,10 @@ mod tests {
         let (peaks, clusters) = rhythm([2, 3, 1], [0, 330, 600], 12, 0);
         let amplitudes = [0.4, 1.1, 9.0, 2.0];
         let m = map_unsupervised(&peaks, &clusters, &amplitudes, 10_000.0).unwrap();
-        assert_eq!(m.labels, vec![Label::Noise, Label::Pd, Label::Lp, Label::Py]);
+        assert_eq!(
+            m.labels,
+            vec![Label::Noise, Label::Pd, Label::Lp, Label::Py]
+        );
     }
 
     #[test]
@@ -297,7 +307,10 @@ mod tests {
         }
         let amplitudes = [0.4, 2.0, 9.0, 1.1];
         let m = map_unsupervised(&peaks, &clusters, &amplitudes, 10_000.0).unwrap();
-        assert_eq!(m.labels, vec![Label::Noise, Label::Pd, Label::Lp, Label::Py]);
+        assert_eq!(
+            m.labels,
+            vec![Label::Noise, Label::Pd, Label::Lp, Label::Py]
+        );
         assert!(m.confidence > 0.99, "{m:?}");
     }
 

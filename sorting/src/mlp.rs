@@ -81,13 +81,20 @@ pub struct MlpFit {
     pub validation_accuracy: f64,
 }
 
-fn layer(inputs: usize, outputs: usize, rng: &mut SmallRng, dev: &Device) -> Result<(Var, Var), SortError> {
+fn layer(
+    inputs: usize,
+    outputs: usize,
+    rng: &mut SmallRng,
+    dev: &Device,
+) -> Result<(Var, Var), SortError> {
     // Uniform weights of variance 1/fan_in (unit gain), biases within ±1/√fan_in.
     let bound = (1.0 / inputs as f64).sqrt() as f32;
     let w: Vec<f32> = (0..inputs * outputs)
         .map(|_| rng.random_range(-bound..bound) * 3f32.sqrt())
         .collect();
-    let b: Vec<f32> = (0..outputs).map(|_| rng.random_range(-bound..bound)).collect();
+    let b: Vec<f32> = (0..outputs)
+        .map(|_| rng.random_range(-bound..bound))
+        .collect();
     Ok((
         Var::from_tensor(&Tensor::from_vec(w, (outputs, inputs), dev)?)?,
         Var::from_tensor(&Tensor::from_vec(b, outputs, dev)?)?,
@@ -176,16 +183,25 @@ pub fn train(
     let n = windows.len();
     let width = windows.window_len;
     if labels.len() != n {
-        return Err(SortError::data(format!("{} labels for {n} windows", labels.len())));
+        return Err(SortError::data(format!(
+            "{} labels for {n} windows",
+            labels.len()
+        )));
     }
     if n < 50 {
-        return Err(SortError::data(format!("{n} windows are too few to train on (need 50)")));
+        return Err(SortError::data(format!(
+            "{n} windows are too few to train on (need 50)"
+        )));
     }
     if opts.code == 0 || opts.hidden == 0 || opts.batch == 0 || opts.max_epochs == 0 {
-        return Err(SortError::data("code, hidden, batch and max_epochs must be positive"));
+        return Err(SortError::data(
+            "code, hidden, batch and max_epochs must be positive",
+        ));
     }
     if !(0.05..=0.5).contains(&opts.validation_share) {
-        return Err(SortError::data("validation_share must be within 0.05..=0.5"));
+        return Err(SortError::data(
+            "validation_share must be within 0.05..=0.5",
+        ));
     }
     let dev = Device::Cpu;
     let mut rng = SmallRng::seed_from_u64(opts.seed);
@@ -233,7 +249,11 @@ pub fn train(
     // Frozen codes of every window from the best encoder.
     let enc_best = Linear::new(
         Tensor::from_vec(best_encoder.weights.clone(), (opts.code, width), &dev)?,
-        Some(Tensor::from_vec(best_encoder.bias.clone(), opts.code, &dev)?),
+        Some(Tensor::from_vec(
+            best_encoder.bias.clone(),
+            opts.code,
+            &dev,
+        )?),
     );
     let all = Tensor::from_slice(data, (n, width), &dev)?;
     let codes_t = candle_nn::ops::leaky_relu(&enc_best.forward(&all)?, slope)?;
@@ -275,7 +295,12 @@ pub fn train(
         progress,
     )?;
     let (hidden, output) = best;
-    let mut sorter = MlpSorter::new(opts.leaky_relu_slope, best_encoder.clone(), hidden.clone(), output.clone())?;
+    let mut sorter = MlpSorter::new(
+        opts.leaky_relu_slope,
+        best_encoder.clone(),
+        hidden.clone(),
+        output.clone(),
+    )?;
     let correct = val_idx
         .iter()
         .filter(|&&i| sorter.class(windows.window(i)) == labels[i].as_u8() as usize)
@@ -313,7 +338,12 @@ fn dense_forward(layer: &Dense, x: &[f32], y: &mut [f32]) {
 }
 
 impl MlpSorter {
-    pub fn new(slope: f32, encoder: Dense, hidden: Dense, output: Dense) -> Result<Self, SortError> {
+    pub fn new(
+        slope: f32,
+        encoder: Dense,
+        hidden: Dense,
+        output: Dense,
+    ) -> Result<Self, SortError> {
         if hidden.inputs != encoder.outputs || output.inputs != hidden.outputs {
             return Err(SortError::data("layer shapes do not chain"));
         }
@@ -403,7 +433,11 @@ mod tests {
         let mut epochs = 0;
         let fit = train(&w, &labels, &opts, &mut |_| epochs += 1).unwrap();
         assert!(epochs >= 2);
-        assert!(fit.validation_accuracy > 0.95, "{}", fit.validation_accuracy);
+        assert!(
+            fit.validation_accuracy > 0.95,
+            "{}",
+            fit.validation_accuracy
+        );
         assert_eq!((fit.encoder.inputs, fit.encoder.outputs), (40, 32));
         // New windows from another seed.
         let (test, test_labels) = toy(200, 2);

@@ -20,6 +20,8 @@ pub const CENTRING: &str = "max-at-centre";
 pub const NORMALISER: &str = "z-score, Welford over the calibration samples";
 /// The hand features, in the order a k-means model stores them.
 pub const HAND_FEATURES: [&str; 3] = ["energy", "amplitude", "prevailing_frequency"];
+/// The log-compressed features (the default k-means feature set).
+pub const LOG_FEATURES: [&str; 2] = ["ln_energy", "ln_amplitude"];
 
 /// What the window stage did to produce the windows a model was trained on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -138,7 +140,7 @@ impl Dense {
 pub enum SorterParams {
     /// Nearest centroid in standardised hand-feature space.
     Kmeans {
-        /// Feature names, in [`HAND_FEATURES`] order.
+        /// Feature names: [`HAND_FEATURES`] or [`LOG_FEATURES`].
         features: Vec<String>,
         /// Per feature: `standardised = (value − mean) / scale`.
         feature_mean: Vec<f32>,
@@ -291,7 +293,10 @@ impl ModelFile {
         }
         let p = &self.pipeline;
         if !(p.sample_rate_hz.is_finite() && p.sample_rate_hz > 0.0) {
-            return Err(format!("pipeline.sample_rate_hz {} is not positive", p.sample_rate_hz));
+            return Err(format!(
+                "pipeline.sample_rate_hz {} is not positive",
+                p.sample_rate_hz
+            ));
         }
         if p.window_samples < 2 || p.hop_samples == 0 || p.hop_samples > p.window_samples {
             return Err(format!(
@@ -317,12 +322,12 @@ impl ModelFile {
                 feature_scale,
                 centroids,
             } => {
-                if features.iter().map(String::as_str).ne(HAND_FEATURES) {
+                let Some(set) = crate::kmeans::FeatureSet::from_names(features) else {
                     return Err(format!(
-                        "k-means features {features:?} are not {HAND_FEATURES:?}"
+                        "k-means features {features:?} are neither {HAND_FEATURES:?} nor {LOG_FEATURES:?}"
                     ));
-                }
-                let d = HAND_FEATURES.len();
+                };
+                let d = set.dims();
                 if feature_mean.len() != d || feature_scale.len() != d {
                     return Err(format!("k-means needs {d} feature means and scales"));
                 }
@@ -437,12 +442,17 @@ pub(crate) mod tests {
             (good.replace("\"version\":1", "\"version\":7"), "version 7"),
             (good.replace("\"PY\"", "\"XX\""), "class \"XX\""),
             (good.replace("\"noise\",", ""), "centroids for 3 classes"),
-            (good.replace("[9.0,9.0,0.0]", "[9.0,9.0]"), "3 finite values"),
+            (
+                good.replace("[9.0,9.0,0.0]", "[9.0,9.0]"),
+                "3 finite values",
+            ),
             (good.replace("\"labels\"", "\"lables\""), "unknown field"),
             (good[..good.len() / 2].to_string(), "line 1"),
         ];
         for (text, needle) in cases {
-            let e = ModelFile::from_json(&text, "m.json").unwrap_err().to_string();
+            let e = ModelFile::from_json(&text, "m.json")
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(needle) && e.contains("m.json"), "{needle}: {e}");
         }
     }
@@ -456,9 +466,15 @@ pub(crate) mod tests {
             calibration_samples: 20_000,
             ..signature()
         };
-        let e = m.check_pipeline(&running, "m.json").unwrap_err().to_string();
+        let e = m
+            .check_pipeline(&running, "m.json")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("window length"), "{e}");
-        assert!(e.contains("200 samples") && e.contains("256 samples"), "{e}");
+        assert!(
+            e.contains("200 samples") && e.contains("256 samples"),
+            "{e}"
+        );
         assert!(e.contains("window.calibration_s"), "{e}");
         assert!(!e.contains("hop"), "{e}");
     }

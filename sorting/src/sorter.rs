@@ -3,7 +3,7 @@
 
 use hybrot_algo::Label;
 
-use crate::kmeans::KmeansSorter;
+use crate::kmeans::{FeatureSet, KmeansSorter};
 use crate::mlp::MlpSorter;
 use crate::model::{ModelFile, SorterParams};
 use crate::SortError;
@@ -31,12 +31,15 @@ impl Sorter {
         let window_len = model.pipeline.window_samples;
         let inner = match &model.sorter {
             SorterParams::Kmeans {
+                features,
                 feature_mean,
                 feature_scale,
                 centroids,
-                ..
             } => Inner::Kmeans(KmeansSorter::new(
                 window_len,
+                FeatureSet::from_names(features).ok_or_else(|| {
+                    SortError::data(format!("unknown k-means features {features:?}"))
+                })?,
                 triple(feature_mean),
                 triple(feature_scale),
                 centroids.iter().map(|c| triple(c)).collect(),

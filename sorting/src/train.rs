@@ -5,12 +5,11 @@ use hybrot_algo::fsm::{FsmParams, Onset, SequenceFsm};
 use hybrot_algo::Label;
 
 use crate::frontend::WindowSet;
-use crate::kmeans;
+use crate::kmeans::{self, FeatureSet};
 use crate::mapping::{map_by_vote, map_unsupervised, Mapping};
 use crate::mlp::{self, EpochReport, MlpOptions};
 use crate::model::{
-    class_name, ModelFile, PipelineSignature, SorterParams, TrainingInfo, FORMAT, HAND_FEATURES,
-    VERSION,
+    class_name, ModelFile, PipelineSignature, SorterParams, TrainingInfo, FORMAT, VERSION,
 };
 use crate::sorter::Sorter;
 use crate::SortError;
@@ -28,6 +27,8 @@ pub struct TrainOptions {
     pub kind: SorterKind,
     /// k-means clusters (thesis text: 4).
     pub clusters: usize,
+    /// Features k-means clusters on (also when it labels windows for the MLP).
+    pub features: FeatureSet,
     pub mlp: MlpOptions,
 }
 
@@ -36,6 +37,7 @@ impl Default for TrainOptions {
         Self {
             kind: SorterKind::Kmeans,
             clusters: 4,
+            features: FeatureSet::default(),
             mlp: MlpOptions::default(),
         }
     }
@@ -87,10 +89,11 @@ fn cluster_amplitudes(windows: &WindowSet, assignments: &[usize], k: usize) -> V
 fn kmeans_with_mapping(
     data: &TrainingData<'_>,
     k: usize,
+    set: FeatureSet,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<(kmeans::KmeansFit, Mapping, Vec<f32>), SortError> {
     progress(Progress::Step("k-means"));
-    let fit = kmeans::fit(data.windows, k)?;
+    let fit = kmeans::fit(data.windows, set, k)?;
     let amplitudes = cluster_amplitudes(data.windows, &fit.assignments, k);
     progress(Progress::Step("cluster → neuron mapping"));
     let mapping = match data.labels {
@@ -122,13 +125,19 @@ pub fn train(
     }
     let (sorter, classes, mapping, amplitudes, mlp_fit, class_of_window) = match opts.kind {
         SorterKind::Kmeans => {
-            let (fit, mapping, amplitudes) = kmeans_with_mapping(data, opts.clusters, progress)?;
-            let per_window: Vec<Label> = fit.assignments.iter().map(|&c| mapping.labels[c]).collect();
+            let (fit, mapping, amplitudes) =
+                kmeans_with_mapping(data, opts.clusters, opts.features, progress)?;
+            let per_window: Vec<Label> =
+                fit.assignments.iter().map(|&c| mapping.labels[c]).collect();
             let sorter = SorterParams::Kmeans {
-                features: HAND_FEATURES.iter().map(|s| s.to_string()).collect(),
-                feature_mean: fit.mean.to_vec(),
-                feature_scale: fit.scale.to_vec(),
-                centroids: fit.centroids.iter().map(|c| c.to_vec()).collect(),
+                features: fit.set.names().iter().map(|s| s.to_string()).collect(),
+                feature_mean: fit.mean[..fit.set.dims()].to_vec(),
+                feature_scale: fit.scale[..fit.set.dims()].to_vec(),
+                centroids: fit
+                    .centroids
+                    .iter()
+                    .map(|c| c[..fit.set.dims()].to_vec())
+                    .collect(),
             };
             let classes = mapping.labels.clone();
             (sorter, classes, mapping, amplitudes, None, per_window)
@@ -147,7 +156,7 @@ pub fn train(
                 None => {
                     // No labels: k-means finds and names the neurons, the MLP learns them.
                     let (fit, mapping, amplitudes) =
-                        kmeans_with_mapping(data, opts.clusters, progress)?;
+                        kmeans_with_mapping(data, opts.clusters, opts.features, progress)?;
                     let l = fit.assignments.iter().map(|&c| mapping.labels[c]).collect();
                     (l, mapping, amplitudes)
                 }

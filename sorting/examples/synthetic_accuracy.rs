@@ -1,0 +1,244 @@
+//! Trains every sorter on one synthetic recording and measures it on another (other
+//! seed), offline, with the thesis's metric: the numbers behind `docs/accuracy.md`.
+//!
+//! `cargo run --release -p hybrot-sorting --example synthetic_accuracy [-- SECONDS]`
+
+use std::time::Instant;
+
+use hybrot_algo::fsm::FsmParams;
+use hybrot_algo::jaccard::{jaccard, onsets_to_segments, Segment};
+use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
+use hybrot_algo::threshold::ThresholdParams;
+use hybrot_algo::Label;
+use hybrot_sorting::frontend::{
+    threshold_sample_labels, window_labels_from_samples, window_labels_from_truth, FrontEnd,
+    FrontEndSettings, Replayed,
+};
+use hybrot_sorting::kmeans::FeatureSet;
+use hybrot_sorting::model::{PipelineSignature, CENTRING, NORMALISER};
+use hybrot_sorting::train::{sort_windows, train, SorterKind, TrainOptions, TrainingData};
+use hybrot_sorting::Sorter;
+
+struct Synthetic {
+    replayed: Replayed,
+    spikes: Vec<(Label, u64)>,
+    onsets: Vec<(Label, u64)>,
+}
+
+fn synthetic(seed: u64, seconds: f64) -> anyhow::Result<Synthetic> {
+    let mut g = PyloricGenerator::new(SyntheticParams {
+        seed,
+        ..SyntheticParams::default()
+    })?;
+    let n = (seconds * 10_000.0) as usize;
+    let (mut ext, mut intra) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut spikes, mut onsets) = (Vec::new(), Vec::new());
+    let mut out = [0.0f32; 2];
+    for _ in 0..n {
+        g.next_sample(0.0, &mut out, &mut |t| match t {
+            TruthRecord::Spike { neuron, sample } => spikes.push((neuron, sample)),
+            TruthRecord::Burst {
+                neuron,
+                onset_sample,
+                ..
+            } => onsets.push((neuron, onset_sample)),
+        });
+        ext.push(out[0]);
+        intra.push(out[1]);
+    }
+    spikes.sort_by_key(|s| s.1);
+    onsets.sort_by_key(|s| s.1);
+    let idx: Vec<u64> = (0..n as u64).collect();
+    let replayed = FrontEnd::new(settings())?.replay(&idx, &[ext, intra])?;
+    Ok(Synthetic {
+        replayed,
+        spikes,
+        onsets,
+    })
+}
+
+fn settings() -> FrontEndSettings {
+    FrontEndSettings {
+        sample_rate_hz: 10_000.0,
+        channels: 2,
+        calibration_samples: 50_000,
+        window_samples: 200,
+        hop_samples: 100,
+        window_channel: 0,
+    }
+}
+
+fn signature() -> PipelineSignature {
+    PipelineSignature {
+        sample_rate_hz: 10_000.0,
+        window_samples: 200,
+        hop_samples: 100,
+        centring: CENTRING.into(),
+        normaliser: NORMALISER.into(),
+        calibration_samples: 50_000,
+        window_channel: "extracellular".into(),
+    }
+}
+
+fn mean_jaccard(
+    switches: &[(Label, u64)],
+    truth: &[(Label, u64)],
+    first: u64,
+    last: u64,
+) -> [f64; 4] {
+    let clip = |s: Vec<Segment>| -> Vec<Segment> {
+        s.into_iter()
+            .filter(|s| s.last_sample >= first && s.first_sample <= last)
+            .map(|s| Segment {
+                first_sample: s.first_sample.max(first),
+                last_sample: s.last_sample.min(last),
+                ..s
+            })
+            .collect()
+    };
+    let a = clip(onsets_to_segments(switches, last + 1));
+    let b = clip(onsets_to_segments(truth, last + 1));
+    let r = jaccard(&a, &b).expect("segments");
+    let g = |x: Option<f64>| x.unwrap_or(f64::NAN);
+    [
+        g(r.per_neuron[0]),
+        g(r.per_neuron[1]),
+        g(r.per_neuron[2]),
+        g(r.mean),
+    ]
+}
+
+fn main() -> anyhow::Result<()> {
+    let seconds: f64 = std::env::args().nth(1).map_or(Ok(65.0), |s| s.parse())?;
+    let train_rec = synthetic(1, seconds)?;
+    let test_rec = synthetic(2, seconds)?;
+    let w = &train_rec.replayed.windows;
+    let truth_labels = window_labels_from_truth(w, &train_rec.spikes, 5);
+    let th = threshold_sample_labels(
+        &train_rec.replayed.z[0],
+        &train_rec.replayed.z[1],
+        ThresholdParams::default(),
+    )?;
+    let threshold_labels = window_labels_from_samples(w, &train_rec.replayed.samples, &th);
+    if std::env::var("DEBUG_CLASSES").is_ok() {
+        let feats = hybrot_sorting::kmeans::window_features(w, FeatureSet::Thesis)?;
+        for l in [Label::Noise, Label::Lp, Label::Py, Label::Pd] {
+            let idx: Vec<usize> = (0..w.len()).filter(|&i| truth_labels[i] == l).collect();
+            let m =
+                |d: usize| idx.iter().map(|&i| feats[i][d] as f64).sum::<f64>() / idx.len() as f64;
+            let mut peaks: Vec<f32> = idx.iter().map(|&i| w.peak_value(i)).collect();
+            peaks.sort_by(f32::total_cmp);
+            println!(
+                "{l:?}: n {} energy {:.1} amp {:.2} pf {:.2}; peak p5 {:.2} p50 {:.2} p95 {:.2}",
+                idx.len(),
+                m(0),
+                m(1),
+                m(2),
+                peaks[peaks.len() / 20],
+                peaks[peaks.len() / 2],
+                peaks[peaks.len() * 19 / 20]
+            );
+        }
+    }
+    println!(
+        "{} training windows, {} test windows",
+        w.len(),
+        test_rec.replayed.windows.len()
+    );
+    let tw = &test_rec.replayed.windows;
+    let (first, last) = (
+        test_rec.replayed.samples[0],
+        *test_rec.replayed.samples.last().unwrap_or(&0),
+    );
+    for (kind, features, source, labels) in [
+        (
+            SorterKind::Kmeans,
+            FeatureSet::Thesis,
+            "threshold",
+            Some(&threshold_labels),
+        ),
+        (
+            SorterKind::Kmeans,
+            FeatureSet::Thesis,
+            "truth",
+            Some(&truth_labels),
+        ),
+        (SorterKind::Kmeans, FeatureSet::Thesis, "none", None),
+        (
+            SorterKind::Kmeans,
+            FeatureSet::Log,
+            "threshold",
+            Some(&threshold_labels),
+        ),
+        (
+            SorterKind::Kmeans,
+            FeatureSet::Log,
+            "truth",
+            Some(&truth_labels),
+        ),
+        (SorterKind::Kmeans, FeatureSet::Log, "none", None),
+        (
+            SorterKind::Mlp,
+            FeatureSet::Log,
+            "threshold",
+            Some(&threshold_labels),
+        ),
+        (
+            SorterKind::Mlp,
+            FeatureSet::Log,
+            "truth",
+            Some(&truth_labels),
+        ),
+        (SorterKind::Mlp, FeatureSet::Log, "none", None),
+    ] {
+        let t0 = Instant::now();
+        let data = TrainingData {
+            windows: w,
+            signature: signature(),
+            labels: labels.map(|l| l.as_slice()),
+            label_source: source.into(),
+            recording: "synthetic seed 1".into(),
+        };
+        let (model, report) = train(
+            &data,
+            &TrainOptions {
+                kind,
+                features,
+                ..TrainOptions::default()
+            },
+            &mut |_| {},
+        )?;
+        let train_s = t0.elapsed().as_secs_f64();
+        let mut sorter = Sorter::from_model(&model)?;
+        let t1 = Instant::now();
+        let sorted = sort_windows(tw, &mut sorter, FsmParams::default())?;
+        let per_window_us = t1.elapsed().as_secs_f64() * 1e6 / tw.len() as f64;
+        let mut switches: Vec<(Label, u64)> = Vec::new();
+        for &(s, l) in &sorted.labels {
+            if switches.last().is_none_or(|&(pl, _)| pl != l) {
+                switches.push((l, s));
+            }
+        }
+        let before = mean_jaccard(&switches, &test_rec.onsets, first, last);
+        let onsets: Vec<(Label, u64)> = sorted
+            .onsets
+            .iter()
+            .map(|o| (o.neuron, o.onset_sample))
+            .collect();
+        let after = mean_jaccard(&onsets, &test_rec.onsets, first, last);
+        println!(
+            "{kind:?}/{features:?}/{source}: before {:.1} % after {:.1} % (LP {:.1} PY {:.1} PD {:.1}); map {:?} conf {:.2}; train {train_s:.1} s; {per_window_us:.2} µs/window (incl. FSM)",
+            100.0 * before[3],
+            100.0 * after[3],
+            100.0 * after[0],
+            100.0 * after[1],
+            100.0 * after[2],
+            model.classes,
+            report.mapping.confidence
+        );
+        for n in &report.mapping.notes {
+            println!("    {n}");
+        }
+    }
+    Ok(())
+}
