@@ -76,6 +76,70 @@ pub struct Settings {
     pub record: Record,
 }
 
+/// A `--classifier` / `--model` override that cannot apply.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct OverrideError(pub String);
+
+impl Settings {
+    /// Applies the command line's `--classifier` and `--model` over the file's
+    /// `classify.method` and `classify.model`. A model given alone keeps the file's
+    /// model method; a model method with no model takes the file's model when the
+    /// file names one of the same kind.
+    pub fn override_classifier(
+        &mut self,
+        classifier: Option<&str>,
+        model: Option<&std::path::Path>,
+    ) -> Result<(), OverrideError> {
+        let current = self.classify.method.clone();
+        let kind = match classifier {
+            None => match (&current, model) {
+                (_, None) => return Ok(()),
+                (Method::Model(m), Some(_)) => m.kind,
+                (Method::Threshold, Some(_)) => {
+                    return Err(OverrideError(
+                        "--model needs --classifier kmeans or mlp (the configuration's method is threshold)"
+                            .into(),
+                    ))
+                }
+            },
+            Some("threshold") => {
+                if model.is_some() {
+                    return Err(OverrideError(
+                        "--model goes with --classifier kmeans or mlp, not threshold".into(),
+                    ));
+                }
+                self.classify.method = Method::Threshold;
+                return Ok(());
+            }
+            Some(name) => ModelKind::from_name(name).ok_or_else(|| {
+                OverrideError(format!(
+                    "--classifier {name}: expected threshold, kmeans or mlp"
+                ))
+            })?,
+        };
+        let path = match (model, &current) {
+            (Some(p), _) => p.to_path_buf(),
+            (None, Method::Model(m)) if m.kind == kind => m.path.clone(),
+            (None, _) => {
+                return Err(OverrideError(format!(
+                    "--classifier {} needs --model FILE (the configuration names no {} model)",
+                    kind.name(),
+                    kind.name()
+                )))
+            }
+        };
+        if !path.is_file() {
+            return Err(OverrideError(format!(
+                "--model {}: no such file",
+                path.display()
+            )));
+        }
+        self.classify.method = Method::Model(ModelMethod { kind, path });
+        Ok(())
+    }
+}
+
 impl Default for Settings {
     /// Every key at its default: the same as parsing an empty file.
     fn default() -> Self {
@@ -208,6 +272,10 @@ pub struct WindowStage {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Classify {
     pub method: Method,
+    /// The threshold classifier's settings: the method itself when `method` is
+    /// threshold, and the reference for `hybrot train --labels threshold` and
+    /// `hybrot evaluate --against threshold` otherwise.
+    pub threshold: ThresholdMethod,
     pub wait: Wait,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,
@@ -215,7 +283,53 @@ pub struct Classify {
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum Method {
-    Threshold(ThresholdMethod),
+    /// The lab's two-electrode threshold classifier (settings in `Classify::threshold`).
+    Threshold,
+    /// A trained window sorter loaded from a model file.
+    Model(ModelMethod),
+}
+
+impl Method {
+    /// The name the config and the CLI use.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Threshold => "threshold",
+            Method::Model(m) => m.kind.name(),
+        }
+    }
+}
+
+/// Which trained sorter a model file holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelKind {
+    /// k-means on hand features.
+    Kmeans,
+    /// Encoder + MLP.
+    Mlp,
+}
+
+impl ModelKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Kmeans => "kmeans",
+            ModelKind::Mlp => "mlp",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "kmeans" => Some(ModelKind::Kmeans),
+            "mlp" => Some(ModelKind::Mlp),
+            _ => None,
+        }
+    }
+}
+
+/// A window sorter and its model file (resolved against the config file's folder).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelMethod {
+    pub kind: ModelKind,
+    pub path: std::path::PathBuf,
 }
 
 /// The lab's two-electrode threshold classifier.

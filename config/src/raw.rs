@@ -201,6 +201,7 @@ pub struct Window {
 #[serde(default, deny_unknown_fields)]
 pub struct Classify {
     pub method: Field<String>,
+    pub model: Field<String>,
     #[serde(deserialize_with = "spanned_table")]
     pub threshold: Field<Threshold>,
     pub wait: Field<String>,

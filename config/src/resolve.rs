@@ -15,7 +15,7 @@ use crate::span::error_at;
 use crate::{
     Acquire, BurstTriggered, Card, Classify, Compression, ConfigError, Control, Fsm, Inject,
     Method, NeuronName, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Settings,
-    SquareCard, SyntheticCard, ThresholdMethod, Wait, WindowStage,
+    SquareCard, SyntheticCard, ThresholdMethod, Wait, WindowStage, ModelKind, ModelMethod,
 };
 
 type Res<T> = Result<T, ConfigError>;
@@ -662,28 +662,50 @@ impl Cx<'_> {
     }
 
     fn classify(&self, c: &raw::Classify, rp: &raw::Pipeline, p: &Pipeline) -> Res<Classify> {
-        if let Some(m) = &c.method {
-            match m.get_ref().as_str() {
-                "threshold" => {}
-                "kmeans" | "mlp" => {
-                    return Err(self.err(
-                        Some(m.span()),
-                        "classify.method",
-                        format!(
-                            "method \"{}\" is not available yet; expected \"threshold\"",
-                            m.get_ref()
-                        ),
-                    ))
+        let method = match &c.method {
+            None => Method::Threshold,
+            Some(m) => match m.get_ref().as_str() {
+                "threshold" => Method::Threshold,
+                name => {
+                    let Some(kind) = ModelKind::from_name(name) else {
+                        return Err(self.expected(
+                            m,
+                            "classify.method",
+                            "\"threshold\", \"kmeans\" or \"mlp\"",
+                        ));
+                    };
+                    let Some(model) = &c.model else {
+                        return Err(self.err(
+                            Some(m.span()),
+                            "classify.model",
+                            format!(
+                                "method \"{name}\" needs a model file: expected classify.model = \"PATH\" \
+                                 (made by `hybrot train --classifier {name}`)"
+                            ),
+                        ));
+                    };
+                    // Relative paths are the config file's, so a config and its
+                    // models can move together.
+                    let written = std::path::Path::new(model.get_ref());
+                    let path = match std::path::Path::new(self.file).parent() {
+                        Some(dir) if written.is_relative() => dir.join(written),
+                        _ => written.to_path_buf(),
+                    };
+                    if !path.is_file() {
+                        return Err(self.err(
+                            Some(model.span()),
+                            "classify.model",
+                            format!(
+                                "expected an existing model file, found \"{}\" (looked for {})",
+                                model.get_ref(),
+                                path.display()
+                            ),
+                        ));
+                    }
+                    Method::Model(ModelMethod { kind, path })
                 }
-                _ => {
-                    return Err(self.expected(
-                        m,
-                        "classify.method",
-                        "\"threshold\" (\"kmeans\" and \"mlp\" are reserved, not available yet)",
-                    ))
-                }
-            }
-        }
+            },
+        };
         let default = raw::Threshold::default();
         let t = c.threshold.as_ref().map_or(&default, |t| t.get_ref());
         let threshold_lp = self.num32(
@@ -735,7 +757,7 @@ impl Cx<'_> {
                 ),
             ));
         }
-        let method = ThresholdMethod {
+        let threshold = ThresholdMethod {
             threshold_lp,
             lp_resistance_samples,
             threshold_pd,
@@ -743,7 +765,8 @@ impl Cx<'_> {
             intracellular_channel,
         };
         Ok(Classify {
-            method: Method::Threshold(method),
+            method,
+            threshold,
             wait: self.wait(&c.wait, "classify.wait")?,
             cpu: self.cpu(&c.cpu, "classify.cpu")?,
         })

@@ -66,7 +66,8 @@ fn sim_toml_parses_with_thesis_parameters() {
     );
     assert_eq!(s.window.calibration_samples, 50_000);
     assert_eq!((s.window.window_samples, s.window.hop_samples), (200, 100));
-    let Method::Threshold(t) = &s.classify.method;
+    assert_eq!(s.classify.method, Method::Threshold);
+    let t = &s.classify.threshold;
     assert_eq!(
         (t.threshold_lp, t.lp_resistance_samples, t.threshold_pd),
         (5.0, 400, 2.0)
@@ -224,13 +225,14 @@ fn empty_file_gives_the_documented_defaults() {
     assert_eq!(
         s.classify,
         Classify {
-            method: Method::Threshold(ThresholdMethod {
+            method: Method::Threshold,
+            threshold: ThresholdMethod {
                 threshold_lp: 5.0,
                 lp_resistance_samples: 400,
                 threshold_pd: 2.0,
                 extracellular_channel: 0,
                 intracellular_channel: 1
-            }),
+            },
             wait: Wait::Event,
             cpu: None
         }
@@ -1037,22 +1039,30 @@ fn classify_rules() {
         2,
         10,
         &[
-            "classify.method",
-            "\"kmeans\" is not available yet",
-            "expected \"threshold\"",
+            "classify.model",
+            "method \"kmeans\" needs a model file",
+            "hybrot train --classifier kmeans",
         ],
     );
     check(
-        "[classify]\nmethod = \"mlp\"\n",
-        2,
-        10,
-        &["classify.method", "not available yet"],
+        "[classify]\nmethod = \"mlp\"\nmodel = \"no/such/model.json\"\n",
+        3,
+        9,
+        &[
+            "classify.model",
+            "expected an existing model file",
+            "\"no/such/model.json\"",
+        ],
     );
     check(
         "[classify]\nmethod = \"svm\"\n",
         2,
         10,
-        &["classify.method", "expected \"threshold\"", "found \"svm\""],
+        &[
+            "classify.method",
+            "expected \"threshold\", \"kmeans\" or \"mlp\"",
+            "found \"svm\"",
+        ],
     );
     check(
         "[classify]\nwait = \"x\"\n",
@@ -1352,4 +1362,66 @@ fn error_in_sim_toml_names_the_line_of_the_shipped_file() {
             "config/sim.toml:{line}:12: inject.max_duty: expected a number in (0, 1], found 1.5"
         )
     );
+}
+
+#[test]
+fn model_paths_are_relative_to_the_config_file() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("models")).unwrap();
+    std::fs::write(dir.path().join("models/sorter.json"), "{}").unwrap();
+    let cfg = dir.path().join("lab.toml");
+    std::fs::write(
+        &cfg,
+        "[classify]\nmethod = \"mlp\"\nmodel = \"models/sorter.json\"\n",
+    )
+    .unwrap();
+    let s = load(&cfg).unwrap();
+    assert_eq!(
+        s.classify.method,
+        Method::Model(ModelMethod {
+            kind: ModelKind::Mlp,
+            path: dir.path().join("models/sorter.json"),
+        })
+    );
+    assert_eq!(s.classify.method.name(), "mlp");
+    // The threshold settings stay resolved for training and evaluation.
+    assert_eq!(s.classify.threshold.threshold_lp, 5.0);
+}
+
+#[test]
+fn classifier_overrides() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m.json");
+    std::fs::write(&model, "{}").unwrap();
+    let mut s = Settings::default();
+    // Nothing given: nothing changes.
+    s.override_classifier(None, None).unwrap();
+    assert_eq!(s.classify.method, Method::Threshold);
+    let e = s.override_classifier(Some("kmeans"), None).unwrap_err();
+    assert!(e.0.contains("needs --model"), "{e}");
+    let e = s.override_classifier(None, Some(&model)).unwrap_err();
+    assert!(e.0.contains("--classifier kmeans or mlp"), "{e}");
+    let e = s.override_classifier(Some("svm"), None).unwrap_err();
+    assert!(e.0.contains("expected threshold, kmeans or mlp"), "{e}");
+    let e = s
+        .override_classifier(Some("mlp"), Some(&dir.path().join("none.json")))
+        .unwrap_err();
+    assert!(e.0.contains("no such file"), "{e}");
+    s.override_classifier(Some("kmeans"), Some(&model)).unwrap();
+    assert_eq!(
+        s.classify.method,
+        Method::Model(ModelMethod {
+            kind: ModelKind::Kmeans,
+            path: model.clone()
+        })
+    );
+    // A model alone keeps the method; the method alone keeps a same-kind model.
+    s.override_classifier(None, Some(&model)).unwrap();
+    s.override_classifier(Some("kmeans"), None).unwrap();
+    assert_eq!(s.classify.method.name(), "kmeans");
+    assert!(s.override_classifier(Some("mlp"), None).is_err());
+    let e = s.override_classifier(Some("threshold"), Some(&model)).unwrap_err();
+    assert!(e.0.contains("not threshold"), "{e}");
+    s.override_classifier(Some("threshold"), None).unwrap();
+    assert_eq!(s.classify.method, Method::Threshold);
 }

@@ -279,7 +279,9 @@ impl Default for Window {
 pub struct LabelBlock {
     pub trace: TraceHeader,
     pub len: u32,
-    pub _reserved: u32,
+    /// [`LABELS_PER_SAMPLE`] (threshold method: consecutive samples) or
+    /// [`LABELS_PER_WINDOW`] (trained sorters: one label per window, at its peak).
+    pub granularity: u32,
     /// [`Neuron`] as `u8`.
     pub labels: [u8; MAX_BLOCK_SAMPLES],
     /// The sample each label speaks for.
@@ -288,12 +290,17 @@ pub struct LabelBlock {
     pub t_acq_ns: [u64; MAX_BLOCK_SAMPLES],
 }
 
+/// [`LabelBlock::granularity`]: one label per consecutive sample.
+pub const LABELS_PER_SAMPLE: u32 = 0;
+/// [`LabelBlock::granularity`]: one label per analysis window, at the window's peak.
+pub const LABELS_PER_WINDOW: u32 = 1;
+
 impl Default for LabelBlock {
     fn default() -> Self {
         Self {
             trace: TraceHeader::default(),
             len: 0,
-            _reserved: 0,
+            granularity: LABELS_PER_SAMPLE,
             labels: [0; MAX_BLOCK_SAMPLES],
             samples: [0; MAX_BLOCK_SAMPLES],
             t_acq_ns: [0; MAX_BLOCK_SAMPLES],

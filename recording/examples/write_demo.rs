@@ -91,6 +91,8 @@ fn build(rng: &mut Rng) -> Vec<(u64, Record)> {
             ],
             card: "synthetic".into(),
             started_ns: T0,
+            classifier: "threshold".into(),
+            model_file: String::new(),
         }),
     ));
     // Samples in blocks; block 100 is lost (a gap) to exercise gap reporting.

@@ -73,6 +73,13 @@ pub struct RunInfoRecord {
     pub channels: Vec<String>,
     pub card: String,
     pub started_ns: u64,
+    /// `threshold`, `kmeans` or `mlp` (after command-line overrides); absent in
+    /// recordings made before trained sorters existed.
+    #[serde(default)]
+    pub classifier: String,
+    /// The model file of a trained sorter, "" for the threshold method.
+    #[serde(default)]
+    pub model_file: String,
 }
 
 /// `/acq/samples`: one block of acquired samples.
@@ -322,6 +329,14 @@ impl RecordKind {
                     ),
                     ("card", string("acquisition card")),
                     ("started_ns", uint("CLOCK_MONOTONIC ns at start")),
+                    (
+                        "classifier",
+                        string("spike sorter: threshold, kmeans or mlp"),
+                    ),
+                    (
+                        "model_file",
+                        string("model file of a trained sorter, empty for threshold"),
+                    ),
                 ],
             ),
             Self::Samples => (
@@ -668,6 +683,8 @@ mod tests {
                 channels: vec!["extracellular".into()],
                 card: "sim".into(),
                 started_ns: 5,
+                classifier: "mlp".into(),
+                model_file: "m.json".into(),
             }),
             Record::Samples(SamplesRecord {
                 first_sample: 0,

@@ -162,6 +162,8 @@ fn run_info() -> Record {
         channels: vec!["extracellular".into(), "intracellular".into()],
         card: "simulated".into(),
         started_ns: 1,
+        classifier: "threshold".into(),
+        model_file: String::new(),
     })
 }
 

@@ -40,11 +40,19 @@ pub struct StageArgs {
     /// Pipeline configuration (TOML), the same file for every stage.
     #[arg(long, default_value = "config/sim.toml")]
     pub config: PathBuf,
+    /// Overrides `classify.method`: threshold, kmeans or mlp.
+    #[arg(long)]
+    pub classifier: Option<String>,
+    /// Overrides `classify.model` (the file `hybrot train` wrote).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }
 
 /// Parses the stage command line and loads the configuration it names.
 pub fn stage_settings() -> anyhow::Result<hybrot_config::Settings> {
     use clap::Parser;
     let args = StageArgs::parse();
-    Ok(hybrot_config::load(&args.config)?)
+    let mut settings = hybrot_config::load(&args.config)?;
+    settings.override_classifier(args.classifier.as_deref(), args.model.as_deref())?;
+    Ok(settings)
 }

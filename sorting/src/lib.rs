@@ -12,6 +12,7 @@
 //!   `candle`.
 //! - [`mapping`]: cluster → neuron without labels (firing order, silent gaps and
 //!   amplitude), with a confidence; or by majority vote when labels exist.
+//! - [`pipeline`]: a model against the configured pipeline (the classify stage's checks).
 //! - [`sorter`]: allocation-free inference for every model kind, the code the
 //!   classify stage runs per window.
 //! - [`train`]: the training driver `hybrot train` calls.
@@ -23,6 +24,7 @@ pub mod kmeans;
 pub mod mapping;
 pub mod mlp;
 pub mod model;
+pub mod pipeline;
 pub mod sorter;
 pub mod train;
 

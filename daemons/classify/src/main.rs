@@ -1,13 +1,22 @@
-//! `hybrot-classify`: labels the normalised samples LP / PY / PD.
+//! `hybrot-classify`: labels the normalised signal LP / PY / PD / noise.
 //!
-//! This method is the thesis's two-electrode threshold classifier,
-//! one label per sample; later methods (k-means, encoder + MLP) label windows
-//! and publish on the same service.
+//! - `threshold`: the thesis's two-electrode threshold classifier, one label per
+//!   sample, from the normalised sample blocks.
+//! - `kmeans` / `mlp`: a trained sorter from a model file (`hybrot train`), one label
+//!   per analysis window, at the window's peak sample, from one electrode. The model
+//!   is refused at start if it was trained for another window, hop, normaliser or
+//!   sample rate.
+//!
+//! Both publish on the same service; `LabelBlock::granularity` says which kind of
+//! labels a block holds.
 
 use hybrot_algo::threshold::{ThresholdClassifier, ThresholdParams};
-use hybrot_config::{Method, Settings};
-use hybrot_ipc_schema::{service, LabelBlock, SampleBlock, Stage};
+use hybrot_config::{Method, ModelMethod, Settings};
+use hybrot_ipc_schema::{
+    service, LabelBlock, SampleBlock, Stage, Window, LABELS_PER_SAMPLE, LABELS_PER_WINDOW,
+};
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
+use hybrot_sorting::pipeline::load_sorter;
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -15,8 +24,15 @@ fn main() -> anyhow::Result<()> {
 }
 
 fn run(settings: &Settings) -> anyhow::Result<()> {
+    match &settings.classify.method {
+        Method::Threshold => run_threshold(settings),
+        Method::Model(m) => run_model(settings, m),
+    }
+}
+
+fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Classify, settings)?;
-    let Method::Threshold(th) = &settings.classify.method;
+    let th = &settings.classify.threshold;
     let mut classifier = ThresholdClassifier::new(ThresholdParams {
         threshold_lp: th.threshold_lp,
         lp_resistance: th.lp_resistance_samples,
@@ -25,7 +41,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let (extra, intra) = (th.extracellular_channel, th.intracellular_channel);
     let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
-    let mut out = LabelBlock::default();
+    let mut out = LabelBlock {
+        granularity: LABELS_PER_SAMPLE,
+        ..LabelBlock::default()
+    };
     let mut gaps = GapCounter::default();
 
     run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
@@ -47,6 +66,52 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             labels_out.send(&out)?;
             rt.counters.messages_out += 1;
             rt.counters.last_sample = block.last_sample();
+        }
+        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+    })?;
+    rt.publish_health(monotonic_ns())?;
+    Ok(())
+}
+
+fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
+    // Refuse a bad model before joining the pipeline.
+    let (mut sorter, _) = load_sorter(settings, m)?;
+    let mut rt = StageRuntime::start(Stage::Classify, settings)?;
+    tracing::info!("{} sorter from {}", m.kind.name(), m.path.display());
+    let input = rt.input::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
+    let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
+    let mut out = LabelBlock {
+        granularity: LABELS_PER_WINDOW,
+        len: 1,
+        ..LabelBlock::default()
+    };
+    let hop = settings.window.hop_samples as u64;
+    let ns_per_sample = 1e9 / settings.pipeline.sample_rate_hz;
+    let mut gaps = GapCounter::default();
+
+    run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
+        while let Some(window) = input.receive()? {
+            let recv_ns = monotonic_ns();
+            rt.counters.messages_in += 1;
+            // Windows start every `hop` samples, so a window's span in the
+            // gap counter is one hop.
+            rt.counters.drops += gaps.observe(window.first_sample, hop) / hop.max(1);
+            let len = (window.len as usize).min(window.values.len());
+            let label = sorter.classify(&window.values[..len])?;
+            out.labels[0] = label.as_u8();
+            out.samples[0] = window.peak_sample;
+            // The peak's acquisition time, from the window's newest sample.
+            let behind = window.trace.origin_sample.saturating_sub(window.peak_sample);
+            out.t_acq_ns[0] = window
+                .trace
+                .t_acq_ns
+                .saturating_sub((behind as f64 * ns_per_sample) as u64);
+            out.trace = window.trace;
+            out.trace
+                .push_stamp(Stage::Classify, recv_ns, monotonic_ns());
+            labels_out.send(&out)?;
+            rt.counters.messages_out += 1;
+            rt.counters.last_sample = window.trace.origin_sample;
         }
         Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
     })?;

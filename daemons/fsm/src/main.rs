@@ -5,7 +5,7 @@
 use hybrot_algo::fsm::{FsmParams, SequenceFsm};
 use hybrot_algo::Label;
 use hybrot_config::Settings;
-use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Stage};
+use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Stage, LABELS_PER_SAMPLE};
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
@@ -30,7 +30,13 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             rt.counters.messages_in += 1;
             for i in 0..block.len() {
                 let sample = block.samples[i];
-                rt.counters.drops += gaps.observe(sample, 1);
+                // Window labels are a hop apart by design; the classify stage
+                // counts dropped windows itself.
+                if block.granularity == LABELS_PER_SAMPLE {
+                    rt.counters.drops += gaps.observe(sample, 1);
+                } else {
+                    rt.counters.last_sample = sample;
+                }
                 let Some(label) = Label::from_u8(block.labels[i]) else {
                     continue;
                 };

@@ -9,11 +9,11 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use hybrot_config::{Card, Compression, Settings};
+use hybrot_config::{Card, Compression, Method, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, LabelBlock, Neuron,
     OutputWrite, SampleBlock, Stage, StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason,
-    NO_SAMPLE,
+    LABELS_PER_WINDOW, NO_SAMPLE,
 };
 use hybrot_recording::{
     BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, LabelRunRecord, OutputRecord,
@@ -177,8 +177,14 @@ impl LabelRuns {
         for i in 0..block.len() {
             let name = neuron_name(block.labels[i]);
             let sample = block.samples[i];
+            // Per-sample labels must be contiguous to extend a run; window labels
+            // are a hop apart, so a run of them is the same label in a row.
+            let follows = |run: &LabelRunRecord| match block.granularity {
+                LABELS_PER_WINDOW => sample >= run.last_sample,
+                _ => run.last_sample + 1 == sample,
+            };
             match &mut self.current {
-                Some(run) if run.neuron == name && run.last_sample + 1 == sample => {
+                Some(run) if run.neuron == name && follows(run) => {
                     run.last_sample = sample;
                 }
                 _ => {
@@ -222,6 +228,11 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
                 Card::Square(_) => "square".to_string(),
             },
             started_ns,
+            classifier: settings.classify.method.name().to_string(),
+            model_file: match &settings.classify.method {
+                Method::Model(m) => m.path.display().to_string(),
+                Method::Threshold => String::new(),
+            },
         }),
         started_ns,
         started_ns,

@@ -1,0 +1,78 @@
+//! A model against a pipeline configuration: the signature of the configured window
+//! stage, and loading a configured model with every check the classify stage makes.
+
+use hybrot_config::{ModelMethod, Settings};
+
+use crate::model::{ModelFile, PipelineSignature, CENTRING, NORMALISER};
+use crate::sorter::Sorter;
+use crate::SortError;
+
+/// What the configured window stage does, as a model records it.
+pub fn pipeline_signature(settings: &Settings) -> PipelineSignature {
+    let w = &settings.window;
+    PipelineSignature {
+        sample_rate_hz: settings.pipeline.sample_rate_hz,
+        window_samples: w.window_samples,
+        hop_samples: w.hop_samples,
+        centring: CENTRING.into(),
+        normaliser: NORMALISER.into(),
+        calibration_samples: w.calibration_samples,
+        window_channel: settings
+            .pipeline
+            .channels
+            .get(w.window_channel)
+            .cloned()
+            .unwrap_or_default(),
+    }
+}
+
+/// Loads the configured model and refuses it if its kind or its pipeline differs.
+pub fn load_sorter(settings: &Settings, m: &ModelMethod) -> Result<(Sorter, ModelFile), SortError> {
+    let shown = m.path.display().to_string();
+    let model = ModelFile::load(&m.path)?;
+    if model.kind() != m.kind.name() {
+        return Err(SortError::Mismatch {
+            path: shown,
+            mismatches: vec![format!(
+                "sorter kind: the file holds a {} model, the classifier is {} (classify.method or --classifier)",
+                model.kind(),
+                m.kind.name()
+            )],
+        });
+    }
+    model.check_pipeline(&pipeline_signature(settings), &shown)?;
+    Ok((Sorter::from_model(&model)?, model))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::model::tests::kmeans_model;
+    use hybrot_config::ModelKind;
+
+    #[test]
+    fn the_default_pipeline_matches_the_thesis_signature_and_bad_models_are_refused() {
+        let settings = Settings::default();
+        let mut model = kmeans_model();
+        model.pipeline = pipeline_signature(&settings);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.json");
+        model.save(&path).unwrap();
+        let kmeans = ModelMethod {
+            kind: ModelKind::Kmeans,
+            path: path.clone(),
+        };
+        assert!(load_sorter(&settings, &kmeans).is_ok());
+        let mlp = ModelMethod {
+            kind: ModelKind::Mlp,
+            path: path.clone(),
+        };
+        let e = load_sorter(&settings, &mlp).unwrap_err().to_string();
+        assert!(e.contains("holds a kmeans model"), "{e}");
+        let mut other = settings.clone();
+        other.window.hop_samples = 50;
+        let e = load_sorter(&other, &kmeans).unwrap_err().to_string();
+        assert!(e.contains("window hop") && e.contains("window.hop_samples"), "{e}");
+    }
+}
