@@ -390,7 +390,7 @@ mod tests {
     fn assert_r2(name: &str, got: Option<f64>, want: f64) {
         let got = got.unwrap();
         assert!(
-            (got - want).abs() <= 0.01,
+            (got - want).abs() <= 0.005,
             "{name}: R² {got:.4}, published {want}"
         );
     }

@@ -23,6 +23,7 @@
 //!   amplitude multiples), label rotation for the "other intervals" comparison, and
 //!   the R² of each interval against the period.
 //! - [`oscillators`]: the robot's coupled oscillators (thesis eq. 2.1, explicit Euler).
+//! - [`robot`]: one invariant-driven robot (onsets → cycles → multiples → joints).
 //!
 //! Percentile statistics live in `hybrot-recording` (`stats`), beside the reports
 //! that use them.
@@ -34,6 +35,7 @@ pub mod invariants;
 pub mod jaccard;
 pub mod normalise;
 pub mod oscillators;
+pub mod robot;
 pub mod safety;
 pub mod square;
 pub mod synthetic;
