@@ -241,10 +241,63 @@ pub struct Fsm {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Control {
     pub policy: Policy,
+    /// The invariant-driven robot (oscillators and joint targets).
+    pub robot: Robot,
     pub heartbeat_ms: u64,
     pub wait: Wait,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,
+}
+
+/// The invariant controller driving the robot's coupled oscillators. Angles are
+/// radians here (the file gives degrees).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Robot {
+    /// Whether the control stage runs the robot at all.
+    pub enabled: bool,
+    /// Oscillator steps (and published joint targets) per second.
+    pub rate_hz: f64,
+    /// Cycles averaged into the controller's bases (10 in the thesis).
+    pub calibration_cycles: u32,
+    /// The thesis's "other intervals" comparison; anything but `None` runs a second,
+    /// rotated-label robot beside the real one.
+    pub label_rotation: LabelRotation,
+    /// The GA genome: hip frequency (Hz, 0..=2; knees run at twice it).
+    pub hip_frequency_hz: f64,
+    /// 0..=π/4.
+    pub hip_amplitude_rad: f64,
+    /// −π/4..=π/4, both knees.
+    pub knees_amplitude_rad: f64,
+    /// −π/2..=π/2.
+    pub phase_knee1_rad: f64,
+    /// −π/2..=π/2.
+    pub phase_knee2_rad: f64,
+}
+
+impl Robot {
+    /// Nanoseconds between two oscillator steps.
+    pub fn step_period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+}
+
+/// Which relabelling the comparison robot is fed (LP→PY→PD→LP or LP→PD→PY→LP).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum LabelRotation {
+    None,
+    Forward,
+    Backward,
+}
+
+impl LabelRotation {
+    /// The name used in the file and in recordings.
+    pub fn name(self) -> &'static str {
+        match self {
+            LabelRotation::None => "none",
+            LabelRotation::Forward => "forward",
+            LabelRotation::Backward => "backward",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

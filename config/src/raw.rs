@@ -234,6 +234,8 @@ pub struct Control {
     pub burst_triggered: Field<BurstTriggered>,
     #[serde(deserialize_with = "spanned_table")]
     pub passthrough: Field<Passthrough>,
+    #[serde(deserialize_with = "table")]
+    pub robot: Robot,
     pub heartbeat_ms: Field<Int>,
     pub wait: Field<String>,
     pub cpu: Field<Int>,
@@ -246,6 +248,22 @@ pub struct BurstTriggered {
     pub current_na: Field<Num>,
     pub duration_ms: Field<Num>,
     pub delay_ms: Field<Num>,
+}
+
+/// `[control.robot]`: the invariant-driven robot. Angles are written in degrees
+/// (`*_deg`), because the thesis states the gait that way and TOML has no π.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Robot {
+    pub enabled: Option<bool>,
+    pub rate_hz: Field<Num>,
+    pub calibration_cycles: Field<Int>,
+    pub label_rotation: Field<String>,
+    pub hip_frequency_hz: Field<Num>,
+    pub hip_amplitude_deg: Field<Num>,
+    pub knees_amplitude_deg: Field<Num>,
+    pub phase_knee1_deg: Field<Num>,
+    pub phase_knee2_deg: Field<Num>,
 }
 
 #[derive(Debug, Default, Deserialize)]

@@ -14,8 +14,8 @@ use crate::raw::{self, Field, Int, Num};
 use crate::span::error_at;
 use crate::{
     Acquire, BurstTriggered, Card, Classify, Compression, ConfigError, Control, Fsm, Inject,
-    Method, NeuronName, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Settings,
-    SquareCard, SyntheticCard, ThresholdMethod, Wait, WindowStage,
+    LabelRotation, Method, NeuronName, Passthrough, Pipeline, Policy, PublisherWait, Realtime,
+    Record, Robot, Settings, SquareCard, SyntheticCard, ThresholdMethod, Wait, WindowStage,
 };
 
 type Res<T> = Result<T, ConfigError>;
@@ -853,6 +853,7 @@ impl Cx<'_> {
         };
         Ok(Control {
             policy,
+            robot: self.robot(&c.robot)?,
             heartbeat_ms: self.int(
                 &c.heartbeat_ms,
                 "control.heartbeat_ms",
@@ -862,6 +863,68 @@ impl Cx<'_> {
             )? as u64,
             wait: self.wait(&c.wait, "control.wait")?,
             cpu: self.cpu(&c.cpu, "control.cpu")?,
+        })
+    }
+
+    fn robot(&self, r: &raw::Robot) -> Res<Robot> {
+        use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
+        let k = |name: &str| format!("control.robot.{name}");
+        // Checked in degrees, where the user wrote them; the clamp after the
+        // conversion only absorbs rounding, so ±45° stays within the genome's ±π/4.
+        let angle = |f: &Field<Num>, name: &str, default: f64, lo: f64, hi: f64| -> Res<f64> {
+            let deg = self.num(
+                f,
+                &k(name),
+                default,
+                &format!("a number in [{}, {}] (degrees)", show(lo), show(hi)),
+                |x| (lo..=hi).contains(&x),
+            )?;
+            let bound = if hi > 45.0 { FRAC_PI_2 } else { FRAC_PI_4 };
+            Ok(deg.to_radians().clamp(-bound, bound))
+        };
+        Ok(Robot {
+            enabled: r.enabled.unwrap_or(true),
+            rate_hz: self.num(
+                &r.rate_hz,
+                &k("rate_hz"),
+                100.0,
+                "a number in [1, 1000] (Hz)",
+                |x| (1.0..=1000.0).contains(&x),
+            )?,
+            calibration_cycles: self.int(
+                &r.calibration_cycles,
+                &k("calibration_cycles"),
+                10,
+                1..=10_000,
+                "an integer in 1..=10000 (cycles)",
+            )? as u32,
+            label_rotation: self.choice(
+                &r.label_rotation,
+                &k("label_rotation"),
+                LabelRotation::None,
+                &[
+                    ("none", LabelRotation::None),
+                    ("forward", LabelRotation::Forward),
+                    ("backward", LabelRotation::Backward),
+                ],
+            )?,
+            hip_frequency_hz: self.num(
+                &r.hip_frequency_hz,
+                &k("hip_frequency_hz"),
+                0.5,
+                "a number in [0, 2] (Hz)",
+                |x| (0.0..=2.0).contains(&x),
+            )?,
+            hip_amplitude_rad: angle(&r.hip_amplitude_deg, "hip_amplitude_deg", 15.0, 0.0, 45.0)?,
+            knees_amplitude_rad: angle(
+                &r.knees_amplitude_deg,
+                "knees_amplitude_deg",
+                20.0,
+                -45.0,
+                45.0,
+            )?,
+            phase_knee1_rad: angle(&r.phase_knee1_deg, "phase_knee1_deg", -90.0, -90.0, 90.0)?,
+            phase_knee2_rad: angle(&r.phase_knee2_deg, "phase_knee2_deg", -90.0, -90.0, 90.0)?,
         })
     }
 

@@ -248,6 +248,17 @@ fn empty_file_gives_the_documented_defaults() {
         s.control,
         Control {
             policy: Policy::None,
+            robot: Robot {
+                enabled: true,
+                rate_hz: 100.0,
+                calibration_cycles: 10,
+                label_rotation: LabelRotation::None,
+                hip_frequency_hz: 0.5,
+                hip_amplitude_rad: 15.0_f64.to_radians(),
+                knees_amplitude_rad: 20.0_f64.to_radians(),
+                phase_knee1_rad: -std::f64::consts::FRAC_PI_2,
+                phase_knee2_rad: -std::f64::consts::FRAC_PI_2,
+            },
             heartbeat_ms: 100,
             wait: Wait::Event,
             cpu: None
@@ -1188,6 +1199,111 @@ fn control_rules() {
         3,
         33,
         &["control.passthrough.input_channel", "below 2"],
+    );
+}
+
+#[test]
+fn control_robot_keys() {
+    let s = ok("[control.robot]\nenabled = false\nrate_hz = 250\ncalibration_cycles = 3\n\
+                label_rotation = \"backward\"\nhip_frequency_hz = 1.5\nhip_amplitude_deg = 45\n\
+                knees_amplitude_deg = -45\nphase_knee1_deg = 90\nphase_knee2_deg = 0\n");
+    let r = s.control.robot;
+    assert!(!r.enabled);
+    assert_eq!((r.rate_hz, r.step_period_ns()), (250.0, 4_000_000));
+    assert_eq!(r.calibration_cycles, 3);
+    assert_eq!(r.label_rotation, LabelRotation::Backward);
+    assert_eq!(r.label_rotation.name(), "backward");
+    assert_eq!(r.hip_frequency_hz, 1.5);
+    // ±45° and ±90° land exactly on the genome's bounds, never an ulp beyond.
+    assert_eq!(r.hip_amplitude_rad, std::f64::consts::FRAC_PI_4);
+    assert_eq!(r.knees_amplitude_rad, -std::f64::consts::FRAC_PI_4);
+    assert_eq!(r.phase_knee1_rad, std::f64::consts::FRAC_PI_2);
+    assert_eq!(r.phase_knee2_rad, 0.0);
+    let forward = ok("[control]\nrobot = { label_rotation = \"forward\" }\n");
+    assert_eq!(forward.control.robot.label_rotation, LabelRotation::Forward);
+    // The robot does not depend on the injection policy.
+    let pass = ok("[control]\npolicy = \"passthrough\"\n[control.robot]\nrate_hz = 50\n");
+    assert_eq!(pass.control.robot.rate_hz, 50.0);
+}
+
+#[test]
+fn control_robot_rules() {
+    let r = "[control.robot]\n";
+    check(
+        &format!("{r}rate_hz = 0\n"),
+        2,
+        11,
+        &["control.robot.rate_hz", "[1, 1000] (Hz)", "found 0"],
+    );
+    check(
+        &format!("{r}rate_hz = 1000.5\n"),
+        2,
+        11,
+        &["control.robot.rate_hz", "found 1000.5"],
+    );
+    check(
+        &format!("{r}calibration_cycles = 0\n"),
+        2,
+        22,
+        &["control.robot.calibration_cycles", "1..=10000", "found 0"],
+    );
+    check(
+        &format!("{r}calibration_cycles = 2.5\n"),
+        2,
+        22,
+        &["control.robot.calibration_cycles", "expected an integer"],
+    );
+    check(
+        &format!("{r}label_rotation = \"left\"\n"),
+        2,
+        18,
+        &[
+            "control.robot.label_rotation",
+            "\"none\", \"forward\", \"backward\"",
+            "found \"left\"",
+        ],
+    );
+    check(
+        &format!("{r}hip_frequency_hz = 2.1\n"),
+        2,
+        20,
+        &["control.robot.hip_frequency_hz", "[0, 2] (Hz)", "found 2.1"],
+    );
+    check(
+        &format!("{r}hip_amplitude_deg = -1\n"),
+        2,
+        21,
+        &["control.robot.hip_amplitude_deg", "[0, 45] (degrees)", "found -1"],
+    );
+    check(
+        &format!("{r}knees_amplitude_deg = 46\n"),
+        2,
+        23,
+        &["control.robot.knees_amplitude_deg", "[-45, 45] (degrees)"],
+    );
+    check(
+        &format!("{r}phase_knee1_deg = -90.5\n"),
+        2,
+        19,
+        &["control.robot.phase_knee1_deg", "[-90, 90] (degrees)"],
+    );
+    check(
+        &format!("{r}phase_knee2_deg = nan\n"),
+        2,
+        19,
+        &["control.robot.phase_knee2_deg", "found nan"],
+    );
+    check(
+        &format!("{r}enabled = 1\n"),
+        2,
+        11,
+        &["control.robot.enabled", "expected a boolean"],
+    );
+    check(
+        &format!("\n{r}hip_amplitude_rad = 0.2\n"),
+        3,
+        1,
+        &["unknown key `hip_amplitude_rad` in [control.robot]", "`hip_amplitude_deg`"],
     );
 }
 
