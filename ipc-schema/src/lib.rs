@@ -34,6 +34,8 @@ pub mod service {
     pub const FSM_EVENTS: &str = "hybrot/fsm/events";
     pub const CONTROL_INTERVALS: &str = "hybrot/control/intervals";
     pub const CONTROL_COMMANDS: &str = "hybrot/control/commands";
+    pub const CONTROL_OSCILLATORS: &str = "hybrot/control/oscillators";
+    pub const CONTROL_JOINTS: &str = "hybrot/control/joints";
     pub const INJECT_OUTPUT: &str = "hybrot/inject/output";
 
     /// The health service of one stage: `hybrot/stages/<name>/health`.
@@ -349,6 +351,95 @@ pub struct CycleIntervals {
     pub py_pd_s: f64,
 }
 
+/// Which labels a robot controller was fed: the real ones, or the thesis's
+/// "other intervals" comparison with the labels rotated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Rotation {
+    None = 0,
+    /// LP→PY, PY→PD, PD→LP.
+    Forward = 1,
+    /// LP→PD, PD→PY, PY→LP.
+    Backward = 2,
+}
+
+impl Rotation {
+    pub fn from_u8(v: u8) -> Option<Rotation> {
+        match v {
+            0 => Some(Rotation::None),
+            1 => Some(Rotation::Forward),
+            2 => Some(Rotation::Backward),
+            _ => None,
+        }
+    }
+
+    /// "none", "forward" or "backward", as in the configuration and recordings.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rotation::None => "none",
+            Rotation::Forward => "forward",
+            Rotation::Backward => "backward",
+        }
+    }
+}
+
+/// The three coupled oscillators (index 0 hip, 1 knee 1, 2 knee 2) after one
+/// control step, with the invariant controller's multiples in force.
+///
+/// The trace names the newest burst event the controller had seen (its
+/// decided sample and acquisition time) and one control stamp: `recv_ns` is
+/// the step's scheduled time, `pub_ns` the publish time.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hybrot::OscillatorStates")]
+#[repr(C)]
+pub struct OscillatorStates {
+    pub trace: TraceHeader,
+    /// Step number, shared with the [`JointTargets`] of the same step.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC time of the step.
+    pub t_ns: u64,
+    /// Euler step used (s), after the cap.
+    pub dt_s: f64,
+    /// Complete cycles the controller has seen.
+    pub cycles: u64,
+    /// [`Rotation`] as `u8`.
+    pub rotation: u8,
+    /// 1 once the controller's calibration is complete.
+    pub calibrated: u8,
+    pub _reserved: [u8; 6],
+    pub frequency_multiple: f64,
+    pub amplitude_multiples: [f64; 3],
+    /// φ (rad, unwrapped).
+    pub phase_rad: [f64; 3],
+    /// r (rad).
+    pub r: [f64; 3],
+    /// x (rad).
+    pub x: [f64; 3],
+    /// θ = x + r·sin(φ + initial phase) (rad).
+    pub theta: [f64; 3],
+}
+
+/// The four servo targets of one control step (rad, 0 = vertical).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hybrot::JointTargets")]
+#[repr(C)]
+pub struct JointTargets {
+    pub trace: TraceHeader,
+    pub seq: u64,
+    pub t_ns: u64,
+    /// [`Rotation`] as `u8`.
+    pub rotation: u8,
+    /// 1 once the controller's calibration is complete.
+    pub calibrated: u8,
+    pub _reserved: [u8; 6],
+    /// +θ_hip.
+    pub hip_left_rad: f64,
+    /// −θ_hip.
+    pub hip_right_rad: f64,
+    pub knee1_rad: f64,
+    pub knee2_rad: f64,
+}
+
 /// What a command asks of the output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
@@ -538,6 +629,14 @@ mod tests {
                 <OutputWrite as ZeroCopySend>::type_name(),
                 "hybrot::OutputWrite"
             );
+            assert_eq!(
+                <OscillatorStates as ZeroCopySend>::type_name(),
+                "hybrot::OscillatorStates"
+            );
+            assert_eq!(
+                <JointTargets as ZeroCopySend>::type_name(),
+                "hybrot::JointTargets"
+            );
         }
     }
 
@@ -554,6 +653,10 @@ mod tests {
         for v in 0..7u8 {
             assert_eq!(WriteReason::from_u8(v).map(|r| r as u8), Some(v));
         }
+        for v in 0..3u8 {
+            assert_eq!(Rotation::from_u8(v).map(|r| r as u8), Some(v));
+        }
+        assert_eq!(Rotation::from_u8(3), None);
     }
 
     #[test]

@@ -9,17 +9,31 @@
 //!
 //! A heartbeat command goes out every `heartbeat_ms` so the injection stage's
 //! watchdog can tell a live controller from a dead one.
+//!
+//! With `[control.robot] enabled`, every onset also feeds the thesis's
+//! invariant-driven robot ([`RobotDrive`]), and a second one fed rotated labels
+//! when `label_rotation` is not "none", so both can be compared on one
+//! recording. The loop steps their oscillators at `rate_hz` by waking at the next
+//! step's deadline (no spinning), each step with the real time elapsed since the
+//! previous one so the gait keeps wall-clock time despite wake-up jitter. The
+//! step is capped at `MAX_DT_S` (0.1 s): after a longer stall (a VM pause) the
+//! gait loses the excess time instead of taking an Euler step large enough to
+//! destabilise it, and the step grid restarts from now rather than replaying
+//! the missed steps.
 
 use std::collections::VecDeque;
 
 use hybrot_algo::intervals::CycleTracker;
+use hybrot_algo::invariants::LabelRotation;
+use hybrot_algo::oscillators::{Gait, MAX_DT_S};
+use hybrot_algo::robot::RobotDrive;
 use hybrot_algo::Label;
 use hybrot_config::{NeuronName, Policy, Settings};
 use hybrot_ipc_schema::{
-    service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, Stage, TraceHeader,
-    NO_SAMPLE,
+    service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, JointTargets,
+    OscillatorStates, Rotation, Stage, TraceHeader, NO_SAMPLE,
 };
-use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, Next, Output, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -31,6 +45,123 @@ fn label_of(n: NeuronName) -> Label {
         NeuronName::Lp => Label::Lp,
         NeuronName::Py => Label::Py,
         NeuronName::Pd => Label::Pd,
+    }
+}
+
+fn rotations(r: hybrot_config::LabelRotation) -> (LabelRotation, Rotation) {
+    match r {
+        hybrot_config::LabelRotation::None => (LabelRotation::None, Rotation::None),
+        hybrot_config::LabelRotation::Forward => (LabelRotation::Forward, Rotation::Forward),
+        hybrot_config::LabelRotation::Backward => (LabelRotation::Backward, Rotation::Backward),
+    }
+}
+
+/// The robots of this run: none, the real one, or the real one and the
+/// rotated-label comparison.
+fn robot_drives(settings: &Settings) -> anyhow::Result<Vec<(RobotDrive, Rotation)>> {
+    let r = &settings.control.robot;
+    if !r.enabled {
+        return Ok(Vec::new());
+    }
+    let gait = Gait {
+        hip_frequency_hz: r.hip_frequency_hz,
+        hip_amplitude_rad: r.hip_amplitude_rad,
+        knees_amplitude_rad: r.knees_amplitude_rad,
+        phase_knee1_rad: r.phase_knee1_rad,
+        phase_knee2_rad: r.phase_knee2_rad,
+    };
+    let mut choices = vec![rotations(hybrot_config::LabelRotation::None)];
+    if r.label_rotation != hybrot_config::LabelRotation::None {
+        choices.push(rotations(r.label_rotation));
+    }
+    choices
+        .into_iter()
+        .map(|(algo, wire)| {
+            let drive = RobotDrive::new(
+                gait,
+                r.calibration_cycles as usize,
+                algo,
+                settings.pipeline.sample_rate_hz,
+            )?;
+            Ok((drive, wire))
+        })
+        .collect()
+}
+
+/// The robot's publishers and step clock.
+struct RobotLoop {
+    drives: Vec<(RobotDrive, Rotation)>,
+    oscillators: Output<OscillatorStates>,
+    joints: Output<JointTargets>,
+    step_ns: u64,
+    next_step: u64,
+    last_step: Option<u64>,
+    seq: u64,
+}
+
+impl RobotLoop {
+    fn push_onset(&mut self, neuron: Label, onset_sample: u64) {
+        for (drive, _) in &mut self.drives {
+            drive.push_onset(neuron, onset_sample);
+        }
+    }
+
+    /// Steps and publishes if a step is due; returns the next deadline.
+    /// `cause` is the newest event (decided sample, its acquisition time).
+    fn tick(&mut self, rt: &mut StageRuntime, cause: (u64, u64)) -> anyhow::Result<u64> {
+        let now = monotonic_ns();
+        if now < self.next_step {
+            return Ok(self.next_step);
+        }
+        if now >= self.next_step + self.step_ns {
+            rt.counters.missed_deadlines += 1;
+        }
+        let elapsed_ns = self.last_step.map_or(self.step_ns, |t| now - t);
+        let dt_s = (elapsed_ns as f64 / 1e9).min(MAX_DT_S);
+        for (drive, rotation) in &mut self.drives {
+            let j = drive.step(dt_s);
+            let (frequency_multiple, amplitude_multiples) = drive.multiples();
+            let state = drive.state();
+            let mut trace = TraceHeader::new(cause.0, cause.1);
+            trace.push_stamp(Stage::Control, self.next_step, monotonic_ns());
+            let calibrated = u8::from(drive.is_calibrated());
+            self.oscillators.send(&OscillatorStates {
+                trace,
+                seq: self.seq,
+                t_ns: now,
+                dt_s,
+                cycles: drive.cycles(),
+                rotation: *rotation as u8,
+                calibrated,
+                _reserved: [0; 6],
+                frequency_multiple,
+                amplitude_multiples,
+                phase_rad: state.map(|s| s.phase_rad),
+                r: state.map(|s| s.r),
+                x: state.map(|s| s.x),
+                theta: state.map(|s| s.theta),
+            })?;
+            self.joints.send(&JointTargets {
+                trace,
+                seq: self.seq,
+                t_ns: now,
+                rotation: *rotation as u8,
+                calibrated,
+                _reserved: [0; 6],
+                hip_left_rad: j.hip_left,
+                hip_right_rad: j.hip_right,
+                knee1_rad: j.knee1,
+                knee2_rad: j.knee2,
+            })?;
+            rt.counters.messages_out += 2;
+        }
+        self.seq += 1;
+        self.last_step = Some(now);
+        self.next_step += self.step_ns;
+        if self.next_step <= now {
+            self.next_step = now + self.step_ns;
+        }
+        Ok(self.next_step)
     }
 }
 
@@ -47,6 +178,21 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut seq: u64 = 0;
     // Pulses waiting for their configured delay: (due time, event receive time, command).
     let mut delayed: VecDeque<(u64, u64, InjectionCommand)> = VecDeque::with_capacity(64);
+    let drives = robot_drives(settings)?;
+    let mut robot = if drives.is_empty() {
+        None
+    } else {
+        Some(RobotLoop {
+            drives,
+            oscillators: rt.output(service::CONTROL_OSCILLATORS, Rate::Stream)?,
+            joints: rt.output(service::CONTROL_JOINTS, Rate::Stream)?,
+            step_ns: settings.control.robot.step_period_ns(),
+            next_step: monotonic_ns(),
+            last_step: None,
+            seq: 0,
+        })
+    };
+    let mut cause = (0u64, 0u64);
 
     run_loop(settings.control.wait.into(), &[input.listener()], |_| {
         while let Some(event) = input.receive()? {
@@ -56,6 +202,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             let Some(neuron) = Label::from_u8(event.neuron) else {
                 continue;
             };
+            cause = (event.decided_sample, event.t_acq_ns);
+            if let Some(r) = &mut robot {
+                r.push_onset(neuron, event.onset_sample);
+            }
             if let Some(cycle) = tracker.push(neuron, event.onset_sample) {
                 let mut trace = event.trace;
                 trace.push_stamp(Stage::Control, recv_ns, monotonic_ns());
@@ -128,6 +278,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         }
         let health = rt.health_tick(now)?;
         let mut wake = health.min(next_heartbeat);
+        if let Some(r) = &mut robot {
+            wake = wake.min(r.tick(&mut rt, cause)?);
+        }
         if let Some(&(due, _, _)) = delayed.front() {
             wake = wake.min(due);
         }
