@@ -38,6 +38,9 @@ pub struct Recording {
     pub labels: Vec<LabelRunRecord>,
     pub events: Vec<BurstEventRecord>,
     pub intervals: Vec<IntervalsRecord>,
+    /// Both controllers' records (real and rotated), told apart by `rotation`.
+    pub oscillators: Vec<OscillatorsRecord>,
+    pub joints: Vec<JointsRecord>,
     pub commands: Vec<CommandRecord>,
     pub outputs: Vec<OutputRecord>,
     pub truth_spikes: Vec<TruthSpikeRecord>,
@@ -66,6 +69,8 @@ impl Recording {
             Record::Labels(r) => self.labels.push(r),
             Record::Event(r) => self.events.push(r),
             Record::Intervals(r) => self.intervals.push(r),
+            Record::Oscillators(r) => self.oscillators.push(r),
+            Record::Joints(r) => self.joints.push(r),
             Record::Command(r) => self.commands.push(r),
             Record::Output(r) => self.outputs.push(r),
             Record::TruthSpike(r) => self.truth_spikes.push(r),

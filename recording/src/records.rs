@@ -129,6 +129,65 @@ pub struct IntervalsRecord {
     pub trace: TraceRecord,
 }
 
+/// One oscillator inside an [`OscillatorsRecord`] (angles in radians).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OscillatorRecord {
+    /// φ, unwrapped.
+    #[serde(deserialize_with = "null_float::f64")]
+    pub phase_rad: f64,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub r: f64,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub x: f64,
+    /// θ = x + r·sin(φ + initial phase).
+    #[serde(deserialize_with = "null_float::f64")]
+    pub theta: f64,
+    /// The invariant controller's amplitude multiple for this oscillator.
+    #[serde(deserialize_with = "null_float::f64")]
+    pub amplitude_multiple: f64,
+}
+
+/// `/control/oscillators`: the robot's three oscillators after one control step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OscillatorsRecord {
+    /// Step number (shared with the `/control/joints` record of the same step).
+    pub seq: u64,
+    /// "none" (the real labels) | "forward" | "backward" (the rotated comparison).
+    pub rotation: String,
+    /// CLOCK_MONOTONIC ns of the step.
+    pub t_ns: u64,
+    /// Euler step used, s.
+    #[serde(deserialize_with = "null_float::f64")]
+    pub dt_s: f64,
+    /// Complete cycles the controller has seen.
+    pub cycles: u64,
+    pub calibrated: bool,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub frequency_multiple: f64,
+    pub hip: OscillatorRecord,
+    pub knee1: OscillatorRecord,
+    pub knee2: OscillatorRecord,
+    pub trace: TraceRecord,
+}
+
+/// `/control/joints`: the four servo targets of one control step (radians).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JointsRecord {
+    pub seq: u64,
+    pub rotation: String,
+    pub t_ns: u64,
+    pub calibrated: bool,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub hip_left_rad: f64,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub hip_right_rad: f64,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub knee1_rad: f64,
+    #[serde(deserialize_with = "null_float::f64")]
+    pub knee2_rad: f64,
+    pub trace: TraceRecord,
+}
+
 /// `/control/commands`: what the controller asked the injector to do.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CommandRecord {
@@ -220,6 +279,8 @@ pub enum Record {
     Labels(LabelRunRecord),
     Event(BurstEventRecord),
     Intervals(IntervalsRecord),
+    Oscillators(OscillatorsRecord),
+    Joints(JointsRecord),
     Command(CommandRecord),
     Output(OutputRecord),
     TruthSpike(TruthSpikeRecord),
@@ -233,6 +294,8 @@ pub const TOPIC_SAMPLES: &str = "/acq/samples";
 pub const TOPIC_LABELS: &str = "/classify/labels";
 pub const TOPIC_EVENTS: &str = "/fsm/events";
 pub const TOPIC_INTERVALS: &str = "/control/intervals";
+pub const TOPIC_OSCILLATORS: &str = "/control/oscillators";
+pub const TOPIC_JOINTS: &str = "/control/joints";
 pub const TOPIC_COMMANDS: &str = "/control/commands";
 pub const TOPIC_OUTPUT: &str = "/inject/output";
 pub const TOPIC_TRUTH_SPIKES: &str = "/truth/spikes";
@@ -260,6 +323,8 @@ pub enum RecordKind {
     Labels,
     Event,
     Intervals,
+    Oscillators,
+    Joints,
     Command,
     Output,
     TruthSpike,
@@ -277,6 +342,8 @@ impl RecordKind {
             TOPIC_LABELS => Self::Labels,
             TOPIC_EVENTS => Self::Event,
             TOPIC_INTERVALS => Self::Intervals,
+            TOPIC_OSCILLATORS => Self::Oscillators,
+            TOPIC_JOINTS => Self::Joints,
             TOPIC_COMMANDS => Self::Command,
             TOPIC_OUTPUT => Self::Output,
             TOPIC_TRUTH_SPIKES => Self::TruthSpike,
@@ -295,6 +362,8 @@ impl RecordKind {
             Self::Labels => "hybrot.LabelRunRecord",
             Self::Event => "hybrot.BurstEventRecord",
             Self::Intervals => "hybrot.IntervalsRecord",
+            Self::Oscillators => "hybrot.OscillatorsRecord",
+            Self::Joints => "hybrot.JointsRecord",
             Self::Command => "hybrot.CommandRecord",
             Self::Output => "hybrot.OutputRecord",
             Self::TruthSpike => "hybrot.TruthSpikeRecord",
@@ -390,6 +459,53 @@ impl RecordKind {
                     ("period_s", number("LP onset to next LP onset, s")),
                     ("lp_pd_s", number("LP onset to PD onset, s")),
                     ("py_pd_s", number("PY onset to PD onset, s")),
+                    ("trace", trace_schema()),
+                ],
+            ),
+            Self::Oscillators => {
+                let osc = |which: &str| {
+                    nested_object(
+                        "OscillatorRecord",
+                        &format!("{which} oscillator"),
+                        vec![
+                            ("phase_rad", number("phase φ, unwrapped, rad")),
+                            ("r", number("amplitude state r, rad")),
+                            ("x", number("offset state x, rad")),
+                            ("theta", number("output θ = x + r sin(φ + initial phase), rad")),
+                            ("amplitude_multiple", number("controller's amplitude multiple")),
+                        ],
+                    )
+                };
+                (
+                    "OscillatorsRecord",
+                    "The robot's coupled oscillators after one control step",
+                    vec![
+                        ("seq", uint("step number, shared with /control/joints")),
+                        ("rotation", rotation_schema()),
+                        ("t_ns", uint("time of the step, ns")),
+                        ("dt_s", number("Euler step used, s")),
+                        ("cycles", uint("complete cycles the controller has seen")),
+                        ("calibrated", boolean("controller calibration complete")),
+                        ("frequency_multiple", number("controller's frequency multiple")),
+                        ("hip", osc("hip")),
+                        ("knee1", osc("knee 1")),
+                        ("knee2", osc("knee 2")),
+                        ("trace", trace_schema()),
+                    ],
+                )
+            }
+            Self::Joints => (
+                "JointsRecord",
+                "The robot's four joint targets after one control step",
+                vec![
+                    ("seq", uint("step number, shared with /control/oscillators")),
+                    ("rotation", rotation_schema()),
+                    ("t_ns", uint("time of the step, ns")),
+                    ("calibrated", boolean("controller calibration complete")),
+                    ("hip_left_rad", number("+θ hip, rad")),
+                    ("hip_right_rad", number("−θ hip, rad")),
+                    ("knee1_rad", number("θ knee 1, rad")),
+                    ("knee2_rad", number("θ knee 2, rad")),
                     ("trace", trace_schema()),
                 ],
             ),
@@ -509,6 +625,15 @@ fn number(description: &str) -> Value {
     json!({"type": ["number", "null"], "description": description})
 }
 
+fn boolean(description: &str) -> Value {
+    json!({"type": "boolean", "description": description})
+}
+
+fn rotation_schema() -> Value {
+    json!({"type": "string", "enum": ["none", "forward", "backward"],
+           "description": "labels the controller was fed: real (none) or rotated"})
+}
+
 fn string(description: &str) -> Value {
     json!({"type": "string", "description": description})
 }
@@ -529,8 +654,18 @@ fn object_schema(title: &str, description: &str, props: Vec<(&str, Value)>) -> V
     })
 }
 
+/// An object schema embedded in another: nested objects do not repeat the
+/// dialect marker.
+fn nested_object(title: &str, description: &str, props: Vec<(&str, Value)>) -> Value {
+    let mut v = object_schema(title, description, props);
+    if let Some(map) = v.as_object_mut() {
+        map.remove("$schema");
+    }
+    v
+}
+
 fn trace_schema() -> Value {
-    let stamp = object_schema(
+    let stamp = nested_object(
         "StampRecord",
         "one stage's receive/publish stamp",
         vec![
@@ -539,7 +674,7 @@ fn trace_schema() -> Value {
             ("pub_ns", uint("time the stage published, ns")),
         ],
     );
-    let mut trace = object_schema(
+    nested_object(
         "TraceRecord",
         "causal trace along the pipeline",
         vec![
@@ -550,20 +685,7 @@ fn trace_schema() -> Value {
                 json!({"type": "array", "items": stamp, "description": "stamps in pipeline order"}),
             ),
         ],
-    );
-    // Nested objects do not repeat the dialect marker.
-    if let Some(map) = trace.as_object_mut() {
-        map.remove("$schema");
-        if let Some(items) = map
-            .get_mut("properties")
-            .and_then(|p| p.get_mut("stamps"))
-            .and_then(|s| s.get_mut("items"))
-            .and_then(Value::as_object_mut)
-        {
-            items.remove("$schema");
-        }
-    }
-    trace
+    )
 }
 
 impl Record {
@@ -581,6 +703,8 @@ impl Record {
             Record::Labels(_) => TOPIC_LABELS,
             Record::Event(_) => TOPIC_EVENTS,
             Record::Intervals(_) => TOPIC_INTERVALS,
+            Record::Oscillators(_) => TOPIC_OSCILLATORS,
+            Record::Joints(_) => TOPIC_JOINTS,
             Record::Command(_) => TOPIC_COMMANDS,
             Record::Output(_) => TOPIC_OUTPUT,
             Record::TruthSpike(_) => TOPIC_TRUTH_SPIKES,
@@ -597,6 +721,8 @@ impl Record {
             Record::Labels(_) => RecordKind::Labels,
             Record::Event(_) => RecordKind::Event,
             Record::Intervals(_) => RecordKind::Intervals,
+            Record::Oscillators(_) => RecordKind::Oscillators,
+            Record::Joints(_) => RecordKind::Joints,
             Record::Command(_) => RecordKind::Command,
             Record::Output(_) => RecordKind::Output,
             Record::TruthSpike(_) => RecordKind::TruthSpike,
@@ -614,6 +740,8 @@ impl Record {
             Record::Labels(r) => serde_json::to_writer(out, r),
             Record::Event(r) => serde_json::to_writer(out, r),
             Record::Intervals(r) => serde_json::to_writer(out, r),
+            Record::Oscillators(r) => serde_json::to_writer(out, r),
+            Record::Joints(r) => serde_json::to_writer(out, r),
             Record::Command(r) => serde_json::to_writer(out, r),
             Record::Output(r) => serde_json::to_writer(out, r),
             Record::TruthSpike(r) => serde_json::to_writer(out, r),
@@ -631,6 +759,8 @@ impl Record {
             RecordKind::Labels => Record::Labels(serde_json::from_slice(data)?),
             RecordKind::Event => Record::Event(serde_json::from_slice(data)?),
             RecordKind::Intervals => Record::Intervals(serde_json::from_slice(data)?),
+            RecordKind::Oscillators => Record::Oscillators(serde_json::from_slice(data)?),
+            RecordKind::Joints => Record::Joints(serde_json::from_slice(data)?),
             RecordKind::Command => Record::Command(serde_json::from_slice(data)?),
             RecordKind::Output => Record::Output(serde_json::from_slice(data)?),
             RecordKind::TruthSpike => Record::TruthSpike(serde_json::from_slice(data)?),
@@ -730,6 +860,48 @@ mod tests {
                 neuron: "PD".into(),
                 onset_sample: 4,
                 offset_sample: 40,
+            }),
+            Record::Oscillators(OscillatorsRecord {
+                seq: 4,
+                rotation: "forward".into(),
+                t_ns: 5,
+                dt_s: 0.01,
+                cycles: 11,
+                calibrated: true,
+                frequency_multiple: 1.25,
+                hip: OscillatorRecord {
+                    phase_rad: 1.0,
+                    r: 0.25,
+                    x: 0.0,
+                    theta: 0.5,
+                    amplitude_multiple: 0.75,
+                },
+                knee1: OscillatorRecord {
+                    phase_rad: 2.0,
+                    r: 0.5,
+                    x: 0.0,
+                    theta: -0.25,
+                    amplitude_multiple: 1.5,
+                },
+                knee2: OscillatorRecord {
+                    phase_rad: 2.0,
+                    r: 0.5,
+                    x: 0.0,
+                    theta: -0.25,
+                    amplitude_multiple: 1.5,
+                },
+                trace: trace(),
+            }),
+            Record::Joints(JointsRecord {
+                seq: 4,
+                rotation: "none".into(),
+                t_ns: 5,
+                calibrated: false,
+                hip_left_rad: 0.125,
+                hip_right_rad: -0.125,
+                knee1_rad: 0.25,
+                knee2_rad: 0.25,
+                trace: trace(),
             }),
             Record::Health(HealthRecord {
                 stage: "fsm".into(),

@@ -11,14 +11,15 @@ use anyhow::Context;
 use clap::Parser;
 use hybrot_config::{Card, Compression, Settings};
 use hybrot_ipc_schema::{
-    service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, LabelBlock, Neuron,
-    OutputWrite, SampleBlock, Stage, StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason,
-    NO_SAMPLE,
+    service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, JointTargets, LabelBlock,
+    Neuron, OscillatorStates, OutputWrite, Rotation, SampleBlock, Stage, StageHealth, TraceHeader,
+    TruthEvent, TruthKind, WriteReason, NO_SAMPLE,
 };
 use hybrot_recording::{
-    BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, LabelRunRecord, OutputRecord,
-    Record, RecordingWriter, RunInfoRecord, SamplesRecord, StallRecord, StampRecord, TraceRecord,
-    TruthBurstRecord, TruthSpikeRecord, WriterOptions,
+    BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, JointsRecord, LabelRunRecord,
+    OscillatorRecord, OscillatorsRecord, OutputRecord, Record, RecordingWriter, RunInfoRecord,
+    SamplesRecord, StallRecord, StampRecord, TraceRecord, TruthBurstRecord, TruthSpikeRecord,
+    WriterOptions,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
 
@@ -116,6 +117,49 @@ fn trace_record(t: &TraceHeader) -> TraceRecord {
                 pub_ns: s.pub_ns,
             })
             .collect(),
+    }
+}
+
+fn rotation_name(v: u8) -> String {
+    Rotation::from_u8(v)
+        .map_or("unknown", |r| r.name())
+        .to_string()
+}
+
+fn oscillators_record(o: &OscillatorStates) -> OscillatorsRecord {
+    let osc = |i: usize| OscillatorRecord {
+        phase_rad: o.phase_rad[i],
+        r: o.r[i],
+        x: o.x[i],
+        theta: o.theta[i],
+        amplitude_multiple: o.amplitude_multiples[i],
+    };
+    OscillatorsRecord {
+        seq: o.seq,
+        rotation: rotation_name(o.rotation),
+        t_ns: o.t_ns,
+        dt_s: o.dt_s,
+        cycles: o.cycles,
+        calibrated: o.calibrated != 0,
+        frequency_multiple: o.frequency_multiple,
+        hip: osc(0),
+        knee1: osc(1),
+        knee2: osc(2),
+        trace: trace_record(&o.trace),
+    }
+}
+
+fn joints_record(j: &JointTargets) -> JointsRecord {
+    JointsRecord {
+        seq: j.seq,
+        rotation: rotation_name(j.rotation),
+        t_ns: j.t_ns,
+        calibrated: j.calibrated != 0,
+        hip_left_rad: j.hip_left_rad,
+        hip_right_rad: j.hip_right_rad,
+        knee1_rad: j.knee1_rad,
+        knee2_rad: j.knee2_rad,
+        trace: trace_record(&j.trace),
     }
 }
 
@@ -234,6 +278,8 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
     let events = rt.input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let intervals = rt.input::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?;
     let commands = rt.input::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    let oscillators = rt.input::<OscillatorStates>(service::CONTROL_OSCILLATORS, Rate::Stream)?;
+    let joints = rt.input::<JointTargets>(service::CONTROL_JOINTS, Rate::Stream)?;
     let outputs = rt.input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
     let health: Vec<Input<StageHealth>> = Stage::ALL
         .iter()
@@ -318,6 +364,14 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
                 trace: trace_record(&c.trace),
             });
             writer.write(&record, now, pub_ns)?;
+        }
+        while let Some(o) = oscillators.receive()? {
+            rt.counters.messages_in += 1;
+            writer.write(&Record::Oscillators(oscillators_record(&o)), now, o.t_ns)?;
+        }
+        while let Some(j) = joints.receive()? {
+            rt.counters.messages_in += 1;
+            writer.write(&Record::Joints(joints_record(&j)), now, j.t_ns)?;
         }
         while let Some(c) = commands.receive()? {
             rt.counters.messages_in += 1;
