@@ -12,11 +12,13 @@
 //!   [`count_messages`] works on any MCAP file.
 //! * [`latency_report`] and [`loopback_report`]: pure analyses whose
 //!   definitions `scripts/check_recording.py` reproduces independently.
+//! * [`invariants_report`]: R² of the pyloric intervals against the period.
 //!
 //! The format is described in `docs/recording.md`.
 
 mod error;
 pub mod evaluate;
+pub mod invariants;
 pub mod latency;
 pub mod loopback;
 mod reader;
@@ -26,6 +28,9 @@ mod writer;
 
 pub use error::RecordingError;
 pub use evaluate::{evaluate_against_truth, render_evaluation, EvaluationError, EvaluationReport};
+pub use invariants::{
+    invariants_report, render_invariants, IntervalSource, InvariantsError, InvariantsReport,
+};
 pub use latency::{latency_report, render_text, HopStats, LatencyReport, SampleStats};
 pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
 pub use reader::{count_messages, read_recording, read_recording_strict, Recording};

@@ -4,7 +4,8 @@
 //!   shows a live status line, stops cleanly, prints the latency summary;
 //! - `hybrot latency FILE.mcap`: the latency report of a recording;
 //! - `hybrot loopback`: the square-wave pass-through delay test;
-//! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth.
+//! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth;
+//! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period.
 
 mod supervisor;
 
@@ -69,6 +70,19 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// R² against the period of the dynamical invariants (LP-on→PD-on,
+    /// PY-on→PD-on) and the weak intervals (LP-off→PD-on, LP and PD bursts),
+    /// with the cycle count and the period's mean ± sd.
+    Invariants {
+        file: PathBuf,
+        /// "truth" (/truth/bursts) or "events" (FSM onsets, offsets estimated
+        /// from the classifier's labels) [default: truth when present, else events].
+        #[arg(long)]
+        source: Option<String>,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Square-wave loopback: pass-through delay of acquire → inject.
     Loopback {
         /// Loopback configuration [default: config/loopback.toml].
@@ -109,6 +123,7 @@ fn main() -> ExitCode {
             against,
             json,
         } => evaluate(&file, &against, json),
+        Cmd::Invariants { file, source, json } => invariants(&file, source.as_deref(), json),
     };
     match result {
         Ok(code) => code,
@@ -231,13 +246,7 @@ fn report_failures(failures: &[String]) -> anyhow::Result<ExitCode> {
 }
 
 fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
-    let rec = read_recording(file).with_context(|| format!("reading {}", file.display()))?;
-    if let Some(d) = &rec.damage {
-        eprintln!(
-            "hybrot: warning: {}: {d} (read up to the damage)",
-            file.display()
-        );
-    }
+    let rec = read_with_warning(file)?;
     let report = latency_report(&rec, budget_ms);
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -249,6 +258,38 @@ fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> 
     } else {
         ExitCode::from(1)
     })
+}
+
+/// Reads a recording tolerantly, warning about damage.
+fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording::Recording> {
+    let rec = read_recording(file).with_context(|| format!("reading {}", file.display()))?;
+    if let Some(d) = &rec.damage {
+        eprintln!(
+            "hybrot: warning: {}: {d} (read up to the damage)",
+            file.display()
+        );
+    }
+    Ok(rec)
+}
+
+fn invariants(file: &Path, source: Option<&str>, json: bool) -> anyhow::Result<ExitCode> {
+    use hybrot_recording::IntervalSource;
+    let wanted = match source {
+        None => None,
+        Some(name) => Some(IntervalSource::from_name(name).with_context(|| {
+            format!("--source {name}: expected \"truth\" or \"events\"")
+        })?),
+    };
+    let rec = read_with_warning(file)?;
+    let source = wanted.unwrap_or_else(|| IntervalSource::default_for(&rec));
+    let report = hybrot_recording::invariants_report(&rec, source)
+        .with_context(|| format!("analysing {}", file.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", hybrot_recording::render_invariants(&report));
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn evaluate(file: &Path, against: &str, json: bool) -> anyhow::Result<ExitCode> {
