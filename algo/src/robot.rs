@@ -45,7 +45,9 @@ impl RobotDrive {
     /// Returns the cycle the onset closed, if any; after calibration that cycle's
     /// multiples are already applied to the oscillators.
     pub fn push_onset(&mut self, label: Label, onset_sample: u64) -> Option<Cycle> {
-        let cycle = self.tracker.push(self.rotation.apply(label), onset_sample)?;
+        let cycle = self
+            .tracker
+            .push(self.rotation.apply(label), onset_sample)?;
         self.cycles += 1;
         if let Some(m) = self.controller.push(&cycle) {
             // Usable cycles only give finite, positive multiples, which set_multiples
@@ -119,7 +121,11 @@ mod tests {
         t = feed_cycle(&mut d, t, 500);
         assert_eq!(d.cycles(), 3);
         assert!(d.is_calibrated());
-        assert_eq!(d.multiples(), (1.0, [1.0; 3]), "calibration cycles give no multiples");
+        assert_eq!(
+            d.multiples(),
+            (1.0, [1.0; 3]),
+            "calibration cycles give no multiples"
+        );
         // The 500-sample cycle closes at the next LP: its frequency is twice the base;
         // the intervals scale with the period, so the amplitudes do not change.
         feed_cycle(&mut d, t, 500);

@@ -1204,9 +1204,11 @@ fn control_rules() {
 
 #[test]
 fn control_robot_keys() {
-    let s = ok("[control.robot]\nenabled = false\nrate_hz = 250\ncalibration_cycles = 3\n\
+    let s = ok(
+        "[control.robot]\nenabled = false\nrate_hz = 250\ncalibration_cycles = 3\n\
                 label_rotation = \"backward\"\nhip_frequency_hz = 1.5\nhip_amplitude_deg = 45\n\
-                knees_amplitude_deg = -45\nphase_knee1_deg = 90\nphase_knee2_deg = 0\n");
+                knees_amplitude_deg = -45\nphase_knee1_deg = 90\nphase_knee2_deg = 0\n",
+    );
     let r = s.control.robot;
     assert!(!r.enabled);
     assert_eq!((r.rate_hz, r.step_period_ns()), (250.0, 4_000_000));
@@ -1273,7 +1275,11 @@ fn control_robot_rules() {
         &format!("{r}hip_amplitude_deg = -1\n"),
         2,
         21,
-        &["control.robot.hip_amplitude_deg", "[0, 45] (degrees)", "found -1"],
+        &[
+            "control.robot.hip_amplitude_deg",
+            "[0, 45] (degrees)",
+            "found -1",
+        ],
     );
     check(
         &format!("{r}knees_amplitude_deg = 46\n"),
@@ -1303,7 +1309,10 @@ fn control_robot_rules() {
         &format!("\n{r}hip_amplitude_rad = 0.2\n"),
         3,
         1,
-        &["unknown key `hip_amplitude_rad` in [control.robot]", "`hip_amplitude_deg`"],
+        &[
+            "unknown key `hip_amplitude_rad` in [control.robot]",
+            "`hip_amplitude_deg`",
+        ],
     );
 }
 

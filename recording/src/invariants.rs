@@ -294,17 +294,33 @@ pub fn invariants_report(
     let estimated = source == IntervalSource::Events;
     let period: Vec<f64> = cycles.iter().map(|c| c.next_lp_on - c.lp_on).collect();
     let rows: [(&str, &str, bool, Option<f64>, fn(&CycleBursts) -> f64); 5] = [
-        ("lp_on_pd_on", "LP-on → PD-on", true, r2.lp_on_pd_on, |c| {
-            c.pd_on - c.lp_on
+        (
+            "lp_on_pd_on",
+            "LP-on → PD-on",
+            true,
+            r2.lp_on_pd_on,
+            |c| c.pd_on - c.lp_on,
+        ),
+        (
+            "py_on_pd_on",
+            "PY-on → PD-on",
+            true,
+            r2.py_on_pd_on,
+            |c| c.pd_on - c.py_on,
+        ),
+        (
+            "lp_off_pd_on",
+            "LP-off → PD-on",
+            false,
+            r2.lp_off_pd_on,
+            |c| c.pd_on - c.lp_off,
+        ),
+        ("lp_burst", "LP burst", false, r2.lp_burst, |c| {
+            c.lp_off - c.lp_on
         }),
-        ("py_on_pd_on", "PY-on → PD-on", true, r2.py_on_pd_on, |c| {
-            c.pd_on - c.py_on
+        ("pd_burst", "PD burst", false, r2.pd_burst, |c| {
+            c.pd_off - c.pd_on
         }),
-        ("lp_off_pd_on", "LP-off → PD-on", false, r2.lp_off_pd_on, |c| {
-            c.pd_on - c.lp_off
-        }),
-        ("lp_burst", "LP burst", false, r2.lp_burst, |c| c.lp_off - c.lp_on),
-        ("pd_burst", "PD burst", false, r2.pd_burst, |c| c.pd_off - c.pd_on),
     ];
     let intervals = rows
         .into_iter()
@@ -467,7 +483,10 @@ mod tests {
         assert!(r.interval("lp_burst").unwrap().r2.unwrap() < 1e-9);
         assert!(r.interval("pd_burst").unwrap().r2.unwrap() < 1e-9);
         let text = render_invariants(&r);
-        assert!(text.contains("source truth") && text.contains("cycles: 6"), "{text}");
+        assert!(
+            text.contains("source truth") && text.contains("cycles: 6"),
+            "{text}"
+        );
         assert!(text.contains("LP-on → PD-on") && text.contains("invariant"));
     }
 
@@ -587,8 +606,14 @@ mod tests {
             invariants_report(&events, IntervalSource::Events),
             Err(InvariantsError::NoLabels)
         );
-        assert_eq!(IntervalSource::from_name("truth"), Some(IntervalSource::Truth));
-        assert_eq!(IntervalSource::from_name("events"), Some(IntervalSource::Events));
+        assert_eq!(
+            IntervalSource::from_name("truth"),
+            Some(IntervalSource::Truth)
+        );
+        assert_eq!(
+            IntervalSource::from_name("events"),
+            Some(IntervalSource::Events)
+        );
         assert_eq!(IntervalSource::from_name("labels"), None);
     }
 }

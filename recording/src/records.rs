@@ -471,8 +471,14 @@ impl RecordKind {
                             ("phase_rad", number("phase φ, unwrapped, rad")),
                             ("r", number("amplitude state r, rad")),
                             ("x", number("offset state x, rad")),
-                            ("theta", number("output θ = x + r sin(φ + initial phase), rad")),
-                            ("amplitude_multiple", number("controller's amplitude multiple")),
+                            (
+                                "theta",
+                                number("output θ = x + r sin(φ + initial phase), rad"),
+                            ),
+                            (
+                                "amplitude_multiple",
+                                number("controller's amplitude multiple"),
+                            ),
                         ],
                     )
                 };
@@ -486,7 +492,10 @@ impl RecordKind {
                         ("dt_s", number("Euler step used, s")),
                         ("cycles", uint("complete cycles the controller has seen")),
                         ("calibrated", boolean("controller calibration complete")),
-                        ("frequency_multiple", number("controller's frequency multiple")),
+                        (
+                            "frequency_multiple",
+                            number("controller's frequency multiple"),
+                        ),
                         ("hip", osc("hip")),
                         ("knee1", osc("knee 1")),
                         ("knee2", osc("knee 2")),

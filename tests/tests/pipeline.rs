@@ -132,6 +132,8 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
         "/acq/samples",
         "/fsm/events",
         "/control/intervals",
+        "/control/oscillators",
+        "/control/joints",
         "/inject/output",
         "/truth/spikes",
         "/truth/bursts",

@@ -276,9 +276,10 @@ fn invariants(file: &Path, source: Option<&str>, json: bool) -> anyhow::Result<E
     use hybrot_recording::IntervalSource;
     let wanted = match source {
         None => None,
-        Some(name) => Some(IntervalSource::from_name(name).with_context(|| {
-            format!("--source {name}: expected \"truth\" or \"events\"")
-        })?),
+        Some(name) => Some(
+            IntervalSource::from_name(name)
+                .with_context(|| format!("--source {name}: expected \"truth\" or \"events\""))?,
+        ),
     };
     let rec = read_with_warning(file)?;
     let source = wanted.unwrap_or_else(|| IntervalSource::default_for(&rec));
