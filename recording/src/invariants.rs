@@ -293,7 +293,14 @@ pub fn invariants_report(
     let r2 = interval_r2(&cycles);
     let estimated = source == IntervalSource::Events;
     let period: Vec<f64> = cycles.iter().map(|c| c.next_lp_on - c.lp_on).collect();
-    let rows: [(&str, &str, bool, Option<f64>, fn(&CycleBursts) -> f64); 5] = [
+    type Row = (
+        &'static str,
+        &'static str,
+        bool,
+        Option<f64>,
+        fn(&CycleBursts) -> f64,
+    );
+    let rows: [Row; 5] = [
         (
             "lp_on_pd_on",
             "LP-on → PD-on",

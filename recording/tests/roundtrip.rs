@@ -109,6 +109,43 @@ fn batch(i: u64) -> Vec<Record> {
             offset_sample: first + 60,
         }),
     ];
+    // The robot's records, one of each per batch, the second robot rotated.
+    let rotation = if i.is_multiple_of(2) {
+        "none"
+    } else {
+        "forward"
+    };
+    let osc = |k: u64| OscillatorRecord {
+        phase_rad: (i + k) as f64 * 0.5,
+        r: 0.25,
+        x: 0.0,
+        theta: 0.125,
+        amplitude_multiple: 1.0,
+    };
+    records.push(Record::Oscillators(OscillatorsRecord {
+        seq: i,
+        rotation: rotation.into(),
+        t_ns: first * 100_000,
+        dt_s: 0.01,
+        cycles: i / 3,
+        calibrated: i >= 3,
+        frequency_multiple: 1.0 + i as f64 / 8.0,
+        hip: osc(0),
+        knee1: osc(1),
+        knee2: osc(2),
+        trace: trace(first, &["control"]),
+    }));
+    records.push(Record::Joints(JointsRecord {
+        seq: i,
+        rotation: rotation.into(),
+        t_ns: first * 100_000,
+        calibrated: i >= 3,
+        hip_left_rad: 0.125,
+        hip_right_rad: -0.125,
+        knee1_rad: 0.25,
+        knee2_rad: -0.5,
+        trace: trace(first, &["control"]),
+    }));
     for stage in ["acquire", "fsm", "record"] {
         records.push(Record::Health(HealthRecord {
             stage: stage.into(),
@@ -179,6 +216,8 @@ fn expected(records: &[Record], damage: Option<String>) -> Recording {
             Record::Labels(x) => rec.labels.push(x),
             Record::Event(x) => rec.events.push(x),
             Record::Intervals(x) => rec.intervals.push(x),
+            Record::Oscillators(x) => rec.oscillators.push(x),
+            Record::Joints(x) => rec.joints.push(x),
             Record::Command(x) => rec.commands.push(x),
             Record::Output(x) => rec.outputs.push(x),
             Record::TruthSpike(x) => rec.truth_spikes.push(x),
