@@ -17,7 +17,8 @@ use hybrot_algo::jaccard::{jaccard, onsets_to_segments, JaccardReport, Segment};
 use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
-use crate::latency::latency_report;
+use crate::latency::match_truth;
+use crate::records::{BurstEventRecord, TruthBurstRecord};
 use crate::reader::Recording;
 use crate::stats::Distribution;
 
@@ -45,38 +46,53 @@ impl From<JaccardReport> for JaccardSummary {
 /// What `hybrot evaluate` reports.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvaluationReport {
-    /// What the sorter was compared with ("truth").
+    /// What the sorter was compared with ("truth" or "threshold").
     pub against: String,
+    /// Which sorting was evaluated ("recorded" labels and events, or an offline
+    /// re-sort such as "mlp model.json").
+    pub sorter: String,
     /// First and last sample compared.
     pub first_sample: u64,
     pub last_sample: u64,
     pub before_fsm: JaccardSummary,
     pub after_fsm: JaccardSummary,
-    /// Per neuron: FSM decision sample − true onset, for matched bursts.
+    /// Per neuron: FSM decision sample − reference onset, for matched bursts.
     pub detection_delay_samples: BTreeMap<String, Distribution>,
-    /// True bursts inside the compared span that no event matched.
+    /// Reference bursts inside the compared span that no event matched.
     pub missed_bursts: BTreeMap<String, usize>,
-    /// Events that matched no true burst.
+    /// Events that matched no reference burst.
     pub spurious_events: BTreeMap<String, usize>,
 }
 
 /// Why a recording cannot be evaluated.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum EvaluationError {
-    #[error("the recording has no /truth/bursts (only synthetic cards publish ground truth)")]
+    #[error("the recording has no /truth/bursts (only synthetic cards publish ground truth); try --against threshold")]
     NoTruth,
     #[error("the recording has no /classify/labels: the classifier never ran")]
     NoLabels,
+    #[error("the reference has no bursts")]
+    EmptyReference,
     #[error("inconsistent segments: {0}")]
     Segments(String),
 }
 
-fn label_of(name: &str) -> Label {
+/// The label a recorded neuron name stands for.
+pub fn label_of(name: &str) -> Label {
     match name {
         "LP" => Label::Lp,
         "PY" => Label::Py,
         "PD" => Label::Pd,
         _ => Label::Noise,
+    }
+}
+
+fn name_of(label: Label) -> &'static str {
+    match label {
+        Label::Lp => "LP",
+        Label::Py => "PY",
+        Label::Pd => "PD",
+        Label::Noise => "noise",
     }
 }
 
@@ -103,30 +119,100 @@ fn periods(mut onsets: Vec<(Label, u64)>, first: u64, last: u64) -> Vec<Segment>
     )
 }
 
-/// Evaluates the recording's sorting against its ground truth.
-pub fn evaluate_against_truth(rec: &Recording) -> Result<EvaluationReport, EvaluationError> {
-    if rec.truth_bursts.is_empty() {
-        return Err(EvaluationError::NoTruth);
-    }
+/// One sorting of a recording: where the classifier switched label (before the
+/// FSM) and the FSM's onsets (after it).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Sorting {
+    /// Who sorted ("recorded", or the offline sorter's name).
+    pub name: String,
+    /// (label, sample) at every change of the classifier's label, in order.
+    pub switches: Vec<(Label, u64)>,
+    /// The FSM's onsets as the recorder writes them (onset and decision samples).
+    pub events: Vec<BurstEventRecord>,
+    /// The span the classifier saw.
+    pub first_sample: u64,
+    pub last_sample: u64,
+}
+
+/// What a sorting is compared with: bursts with onsets (and offsets).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Reference {
+    pub name: String,
+    pub bursts: Vec<TruthBurstRecord>,
+}
+
+/// The recording's own sorting: the recorded label runs and FSM events.
+pub fn recorded_sorting(rec: &Recording) -> Result<Sorting, EvaluationError> {
     let (Some(first_run), Some(last_run)) = (rec.labels.first(), rec.labels.last()) else {
         return Err(EvaluationError::NoLabels);
     };
-    let (first, last) = (first_run.first_sample, last_run.last_sample);
-    let truth_onsets = rec
-        .truth_bursts
+    let mut switches: Vec<(Label, u64)> = Vec::new();
+    for r in &rec.labels {
+        let l = label_of(&r.neuron);
+        if switches.last().is_none_or(|&(prev, _)| prev != l) {
+            switches.push((l, r.first_sample));
+        }
+    }
+    Ok(Sorting {
+        name: "recorded".into(),
+        switches,
+        events: rec.events.clone(),
+        first_sample: first_run.first_sample,
+        last_sample: last_run.last_sample,
+    })
+}
+
+/// The synthetic card's ground truth.
+pub fn truth_reference(rec: &Recording) -> Result<Reference, EvaluationError> {
+    if rec.truth_bursts.is_empty() {
+        return Err(EvaluationError::NoTruth);
+    }
+    Ok(Reference {
+        name: "truth".into(),
+        bursts: rec.truth_bursts.clone(),
+    })
+}
+
+/// A reference from a classifier's label switches (e.g. the threshold classifier's
+/// per-sample states): each non-noise switch opens a burst that ends before the next
+/// switch; the last ends at `last_sample`.
+pub fn reference_from_switches(name: &str, switches: &[(Label, u64)], last_sample: u64) -> Reference {
+    let bursts = switches
+        .iter()
+        .enumerate()
+        .filter(|(_, (l, _))| *l != Label::Noise)
+        .map(|(i, &(l, on))| TruthBurstRecord {
+            neuron: name_of(l).into(),
+            onset_sample: on,
+            offset_sample: switches
+                .get(i + 1)
+                .map_or(last_sample, |&(_, next)| next.saturating_sub(1).max(on)),
+        })
+        .collect();
+    Reference {
+        name: name.into(),
+        bursts,
+    }
+}
+
+/// Scores a sorting against a reference with the thesis's metric, plus onset
+/// delays, missed and spurious bursts (matching as in the latency report).
+pub fn evaluate(
+    sorting: &Sorting,
+    reference: &Reference,
+    sample_rate_hz: f64,
+) -> Result<EvaluationReport, EvaluationError> {
+    if reference.bursts.is_empty() {
+        return Err(EvaluationError::EmptyReference);
+    }
+    let (first, last) = (sorting.first_sample, sorting.last_sample);
+    let truth_onsets = reference
+        .bursts
         .iter()
         .map(|t| (label_of(&t.neuron), t.onset_sample));
     let truth = periods(truth_onsets.collect(), first, last);
-    let labels: Vec<Segment> = rec
-        .labels
-        .iter()
-        .map(|r| Segment {
-            label: label_of(&r.neuron),
-            first_sample: r.first_sample,
-            last_sample: r.last_sample,
-        })
-        .collect();
-    let event_onsets = rec
+    let labels = periods(sorting.switches.clone(), first, last);
+    let event_onsets = sorting
         .events
         .iter()
         .map(|e| (label_of(&e.neuron), e.onset_sample));
@@ -134,18 +220,43 @@ pub fn evaluate_against_truth(rec: &Recording) -> Result<EvaluationReport, Evalu
     let seg_err = |e: hybrot_algo::AlgoError| EvaluationError::Segments(e.to_string());
     let before_fsm = jaccard(&labels, &truth).map_err(seg_err)?.into();
     let after_fsm = jaccard(&after, &truth).map_err(seg_err)?.into();
-    // Onset matching is the latency report's (nearest unused true burst).
-    let latency = latency_report(rec, f64::INFINITY);
+    let m = match_truth(
+        &sorting.events,
+        &reference.bursts,
+        sample_rate_hz,
+        Some((first, last)),
+    );
     Ok(EvaluationReport {
-        against: "truth".into(),
+        against: reference.name.clone(),
+        sorter: sorting.name.clone(),
         first_sample: first,
         last_sample: last,
         before_fsm,
         after_fsm,
-        detection_delay_samples: latency.detection_delay_samples,
-        missed_bursts: latency.truth_bursts_missed,
-        spurious_events: latency.events_unmatched,
+        detection_delay_samples: m
+            .delays
+            .into_iter()
+            .filter_map(|(n, v)| Distribution::from_values(v).map(|d| (n, d)))
+            .collect(),
+        missed_bursts: m.truth_missed,
+        spurious_events: m.events_unmatched,
     })
+}
+
+/// Evaluates the recording's own sorting against its ground truth.
+pub fn evaluate_against_truth(rec: &Recording) -> Result<EvaluationReport, EvaluationError> {
+    let reference = truth_reference(rec)?;
+    let sorting = recorded_sorting(rec)?;
+    evaluate(&sorting, &reference, sample_rate_of(rec))
+}
+
+/// The recording's sample rate (10 kHz when it does not say).
+pub fn sample_rate_of(rec: &Recording) -> f64 {
+    rec.run_info
+        .as_ref()
+        .map(|r| r.sample_rate_hz)
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .unwrap_or(10_000.0)
 }
 
 /// A compact human-readable rendering.
@@ -155,8 +266,8 @@ pub fn render_evaluation(r: &EvaluationReport) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "accuracy against {} over samples {}..={} (Jaccard index of detection periods)",
-        r.against, r.first_sample, r.last_sample
+        "accuracy of the {} sorting against {} over samples {}..={} (Jaccard index of detection periods)",
+        r.sorter, r.against, r.first_sample, r.last_sample
     );
     let _ = writeln!(
         out,

@@ -330,10 +330,11 @@ fn complete_cycles(events: &[BurstEventRecord]) -> usize {
         .count()
 }
 
-struct Matching {
-    delays: BTreeMap<String, Vec<f64>>,
-    truth_missed: BTreeMap<String, usize>,
-    events_unmatched: BTreeMap<String, usize>,
+pub(crate) struct Matching {
+    /// Decision sample − onset sample, per neuron.
+    pub(crate) delays: BTreeMap<String, Vec<f64>>,
+    pub(crate) truth_missed: BTreeMap<String, usize>,
+    pub(crate) events_unmatched: BTreeMap<String, usize>,
 }
 
 /// Matches events to truth bursts of the same neuron. Events are taken in file
@@ -344,7 +345,7 @@ struct Matching {
 /// A truth burst counts as missed only if its onset lies in the span the
 /// classifier saw (`analysed`, first to last labelled sample): bursts during
 /// the normaliser's calibration were never offered to it.
-fn match_truth(
+pub(crate) fn match_truth(
     events: &[BurstEventRecord],
     truth: &[TruthBurstRecord],
     rate: f64,

@@ -57,6 +57,42 @@ pub struct Recording {
 }
 
 impl Recording {
+    /// The acquired samples of the named channels as one array each, with the
+    /// sample index of every element: blocks in sample order, overlaps dropped,
+    /// gaps left as gaps (the indices jump). `Err` names a missing channel.
+    pub fn channel_arrays(&self, names: &[String]) -> Result<(Vec<u64>, Vec<Vec<f32>>), String> {
+        let mut blocks: Vec<&SamplesRecord> = self.samples.iter().collect();
+        blocks.sort_by_key(|b| b.first_sample);
+        let total: usize = blocks.iter().map(|b| b.count as usize).sum();
+        let mut index = Vec::with_capacity(total);
+        let mut channels = vec![Vec::with_capacity(total); names.len()];
+        let mut next = 0u64;
+        for b in blocks {
+            let columns: Vec<&Vec<f32>> = names
+                .iter()
+                .map(|n| {
+                    b.channels.get(n).ok_or_else(|| {
+                        let known: Vec<&String> = b.channels.keys().collect();
+                        format!("the recording has no channel \"{n}\" (it has {known:?})")
+                    })
+                })
+                .collect::<Result<_, _>>()?;
+            let n = columns.iter().map(|c| c.len()).min().unwrap_or(0).min(b.count as usize);
+            for i in 0..n {
+                let sample = b.first_sample + i as u64;
+                if sample < next {
+                    continue;
+                }
+                index.push(sample);
+                for (out, column) in channels.iter_mut().zip(&columns) {
+                    out.push(column[i]);
+                }
+                next = sample + 1;
+            }
+        }
+        Ok((index, channels))
+    }
+
     fn add(&mut self, record: Record) {
         match record {
             // Written once; should a file hold more, the first describes the run.

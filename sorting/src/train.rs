@@ -237,7 +237,10 @@ pub fn sort_windows(
         let label = sorter.classify(windows.window(i))?;
         let sample = windows.peak_samples[i];
         out.labels.push((sample, label));
-        if let Some(onset) = machine.push(label, sample, 0) {
+        if let Some(mut onset) = machine.push(label, sample, 0) {
+            // Live, the decision can only be made once the deciding window is
+            // complete, i.e. at its newest sample, not at its peak.
+            onset.decided_sample = windows.end_samples[i];
             out.onsets.push(onset);
         }
     }

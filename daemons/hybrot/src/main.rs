@@ -4,9 +4,13 @@
 //!   shows a live status line, stops cleanly, prints the latency summary;
 //! - `hybrot latency FILE.mcap`: the latency report of a recording;
 //! - `hybrot loopback`: the square-wave pass-through delay test;
-//! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth;
+//! - `hybrot train --from FILE.mcap --classifier kmeans|mlp --out MODEL`: trains a
+//!   window sorter;
+//! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth or the
+//!   threshold classifier, of the recorded sorting or of an offline re-sort;
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period.
 
+mod sorting;
 mod supervisor;
 
 use std::path::{Path, PathBuf};
@@ -31,6 +35,34 @@ struct Cli {
     command: Cmd,
 }
 
+/// The classifier override every verb that runs the pipeline takes.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ClassifierArgs {
+    /// Spike sorter: threshold, kmeans or mlp [default: classify.method].
+    #[arg(long)]
+    pub classifier: Option<String>,
+    /// Model file for kmeans / mlp (from `hybrot train`) [default: classify.model].
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+impl ClassifierArgs {
+    /// The same override for the stage processes (absolute model path, since
+    /// stages may run elsewhere).
+    fn stage_args(&self) -> anyhow::Result<Vec<std::ffi::OsString>> {
+        let mut args = Vec::new();
+        if let Some(c) = &self.classifier {
+            args.extend(["--classifier".into(), c.into()]);
+        }
+        if let Some(m) = &self.model {
+            let abs = std::fs::canonicalize(m)
+                .with_context(|| format!("--model {}", m.display()))?;
+            args.extend(["--model".into(), abs.into_os_string()]);
+        }
+        Ok(args)
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum Cmd {
     /// Start every stage as its own process and run the closed loop.
@@ -47,7 +79,11 @@ enum Cmd {
         /// Reaction-time budget for the summary, ms.
         #[arg(long, default_value_t = 250.0)]
         budget_ms: f64,
+        #[command(flatten)]
+        classifier: ClassifierArgs,
     },
+    /// Train a window sorter (k-means or encoder + MLP) on a recording.
+    Train(sorting::TrainArgs),
     /// Latency report of a recording.
     Latency {
         file: PathBuf,
@@ -61,15 +97,7 @@ enum Cmd {
     /// Sorting accuracy of a recording: Jaccard index of detection periods
     /// (the thesis's metric) before and after the FSM, onset delays, missed
     /// and spurious bursts.
-    Evaluate {
-        file: PathBuf,
-        /// The reference: "truth" (the synthetic card's ground truth).
-        #[arg(long, default_value = "truth")]
-        against: String,
-        /// Print the report as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Evaluate(sorting::EvaluateArgs),
     /// R² against the period of the dynamical invariants (LP-on→PD-on,
     /// PY-on→PD-on) and the weak intervals (LP-off→PD-on, LP and PD bursts),
     /// with the cycle count and the period's mean ± sd.
@@ -106,7 +134,9 @@ fn main() -> ExitCode {
             duration,
             record,
             budget_ms,
-        } => up(config, duration, record, budget_ms),
+            classifier,
+        } => up(config, duration, record, budget_ms, &classifier),
+        Cmd::Train(args) => sorting::train(&args),
         Cmd::Latency {
             file,
             json,
@@ -118,11 +148,7 @@ fn main() -> ExitCode {
             record,
             json,
         } => loopback(config, duration, record, json),
-        Cmd::Evaluate {
-            file,
-            against,
-            json,
-        } => evaluate(&file, &against, json),
+        Cmd::Evaluate(args) => sorting::evaluate(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source.as_deref(), json),
     };
     match result {
@@ -191,11 +217,12 @@ fn run_pipeline(
     config: &Path,
     record: &Path,
     duration: Option<Duration>,
+    extra_args: &[std::ffi::OsString],
 ) -> anyhow::Result<Vec<String>> {
     hybrot_runtime::signals::install()?;
     let config = std::fs::canonicalize(config)
         .with_context(|| format!("config file {}", config.display()))?;
-    let mut pipeline = Pipeline::start(stages, &config, record)?;
+    let mut pipeline = Pipeline::start(stages, &config, record, extra_args)?;
     eprintln!(
         "hybrot: {} stages up (ipc prefix {}), recording to {}",
         stages.len(),
@@ -215,9 +242,18 @@ fn up(
     duration: Option<f64>,
     record: Option<PathBuf>,
     budget_ms: f64,
+    classifier: &ClassifierArgs,
 ) -> anyhow::Result<ExitCode> {
     let config = resolve_config(config, "sim.toml")?;
-    let settings = hybrot_config::load(&config)?;
+    let mut settings = hybrot_config::load(&config)?;
+    // Check the override and the model here, so a bad one fails before any
+    // stage starts, with the model's own message.
+    let extra_args = classifier.stage_args()?;
+    settings.override_classifier(classifier.classifier.as_deref(), classifier.model.as_deref())?;
+    if let hybrot_config::Method::Model(m) = &settings.classify.method {
+        hybrot_sorting::pipeline::load_sorter(&settings, m)?;
+        eprintln!("hybrot: classifier {} from {}", m.kind.name(), m.path.display());
+    }
     let record = record.unwrap_or_else(default_recording);
     let mut stages = vec![Stage::Record, Stage::Inject];
     if !matches!(settings.control.policy, Policy::Passthrough(_)) {
@@ -225,7 +261,7 @@ fn up(
     }
     stages.push(Stage::Acquire);
     let duration = duration.map(Duration::from_secs_f64);
-    let failures = run_pipeline(&stages, &config, &record, duration)?;
+    let failures = run_pipeline(&stages, &config, &record, duration, &extra_args)?;
     let rec =
         read_recording(&record).with_context(|| format!("reading back {}", record.display()))?;
     let report = latency_report(&rec, budget_ms);
@@ -293,30 +329,6 @@ fn invariants(file: &Path, source: Option<&str>, json: bool) -> anyhow::Result<E
     Ok(ExitCode::SUCCESS)
 }
 
-fn evaluate(file: &Path, against: &str, json: bool) -> anyhow::Result<ExitCode> {
-    if against != "truth" {
-        anyhow::bail!(
-            "--against {against}: only \"truth\" is available; comparing against the threshold \
-             classifier needs a recording sorted by another classifier (k-means / MLP, not yet built)"
-        );
-    }
-    let rec = read_recording(file).with_context(|| format!("reading {}", file.display()))?;
-    if let Some(d) = &rec.damage {
-        eprintln!(
-            "hybrot: warning: {}: {d} (read up to the damage)",
-            file.display()
-        );
-    }
-    let report = hybrot_recording::evaluate_against_truth(&rec)
-        .with_context(|| format!("evaluating {}", file.display()))?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print!("{}", hybrot_recording::render_evaluation(&report));
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
 fn loopback(
     config: Option<PathBuf>,
     duration: f64,
@@ -341,6 +353,7 @@ fn loopback(
         &config,
         &record,
         Some(Duration::from_secs_f64(duration)),
+        &[],
     )?;
     let rec =
         read_recording(&record).with_context(|| format!("reading back {}", record.display()))?;

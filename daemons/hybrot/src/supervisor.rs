@@ -55,8 +55,14 @@ pub struct Pipeline {
 
 impl Pipeline {
     /// Starts `stages` in the order given, each once its predecessors are up,
-    /// all with `config`; the recorder (if listed) gets `record`.
-    pub fn start(stages: &[Stage], config: &Path, record: &Path) -> anyhow::Result<Self> {
+    /// all with `config` and `extra_args` (e.g. `--classifier mlp --model M`);
+    /// the recorder (if listed) gets `record`.
+    pub fn start(
+        stages: &[Stage],
+        config: &Path,
+        record: &Path,
+        extra_args: &[std::ffi::OsString],
+    ) -> anyhow::Result<Self> {
         let prefix = run_prefix();
         hybrot_runtime::ipc::validate_prefix(&prefix)?;
         let ipc = Ipc::open("hybrot-cli", &prefix)?;
@@ -75,7 +81,7 @@ impl Pipeline {
             latest: Vec::new(),
         };
         for &stage in stages {
-            if let Err(e) = pipeline.spawn(stage, config, record) {
+            if let Err(e) = pipeline.spawn(stage, config, record, extra_args) {
                 pipeline.stop();
                 return Err(e);
             }
@@ -87,10 +93,16 @@ impl Pipeline {
         &self.prefix
     }
 
-    fn spawn(&mut self, stage: Stage, config: &Path, record: &Path) -> anyhow::Result<()> {
+    fn spawn(
+        &mut self,
+        stage: Stage,
+        config: &Path,
+        record: &Path,
+        extra_args: &[std::ffi::OsString],
+    ) -> anyhow::Result<()> {
         let binary = stage_binary(stage)?;
         let mut cmd = Command::new(&binary);
-        cmd.arg("--config").arg(config);
+        cmd.arg("--config").arg(config).args(extra_args);
         if stage == Stage::Record {
             cmd.arg("--output").arg(record);
         }

@@ -1,0 +1,410 @@
+//! `hybrot train` and `hybrot evaluate`: the offline side of spike sorting. Both
+//! replay a recording's raw samples through the same normaliser and windower the
+//! live window stage runs, so a model is trained on, and scored with, exactly what
+//! the live classify stage would see.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use hybrot_algo::fsm::FsmParams;
+use hybrot_algo::threshold::ThresholdParams;
+use hybrot_algo::Label;
+use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
+use hybrot_recording::evaluate::{
+    evaluate as score, label_of, recorded_sorting, reference_from_switches, sample_rate_of,
+    truth_reference, Reference, Sorting,
+};
+use hybrot_recording::{BurstEventRecord, Recording, TraceRecord};
+use hybrot_sorting::frontend::{
+    threshold_sample_labels, window_labels_from_samples, window_labels_from_truth, FrontEnd,
+    FrontEndSettings, Replayed,
+};
+use hybrot_sorting::kmeans::FeatureSet;
+use hybrot_sorting::mlp::MlpOptions;
+use hybrot_sorting::pipeline::{load_sorter, pipeline_signature};
+use hybrot_sorting::train::{sort_windows, Progress, SorterKind, TrainOptions, TrainingData};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Ground-truth spikes label a window when within this of its peak.
+const TRUTH_TOLERANCE_S: f64 = 0.0005;
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Recording to train on (needs /acq/samples).
+    #[arg(long)]
+    from: PathBuf,
+    /// kmeans (hand features) or mlp (encoder + MLP).
+    #[arg(long)]
+    classifier: String,
+    /// Window labels: threshold (the two-electrode classifier, as in the thesis),
+    /// truth (a synthetic card's ground truth) or none (one electrode, neurons
+    /// found from firing order, silences and amplitude).
+    #[arg(long, default_value = "none")]
+    labels: String,
+    /// Where to write the model (JSON).
+    #[arg(long)]
+    out: PathBuf,
+    /// Pipeline configuration [default: the one recorded in the file].
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// k-means features: log (ln energy, ln amplitude) or thesis (energy,
+    /// amplitude, prevailing frequency).
+    #[arg(long, default_value = "log")]
+    features: String,
+    /// k-means clusters (k = 4: LP, PY, PD, noise).
+    #[arg(long, default_value_t = 4)]
+    clusters: usize,
+    /// Most epochs per network (autoencoder, then classifier).
+    #[arg(long, default_value_t = MlpOptions::default().max_epochs)]
+    epochs: usize,
+    /// Epochs without improvement before early stopping.
+    #[arg(long, default_value_t = MlpOptions::default().patience)]
+    patience: usize,
+    /// Seed of the network's initial weights and batch order.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvaluateArgs {
+    file: PathBuf,
+    /// The reference: truth (the synthetic card's ground truth) or threshold (the
+    /// two-electrode threshold classifier run over the recording).
+    #[arg(long, default_value = "truth")]
+    against: String,
+    /// Re-sort the recording offline with this classifier (threshold, kmeans or
+    /// mlp) instead of scoring the labels and events it holds.
+    #[arg(long)]
+    classifier: Option<String>,
+    /// Model for --classifier kmeans / mlp.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Pipeline configuration [default: the one recorded in the file].
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn read(file: &Path) -> anyhow::Result<Recording> {
+    let rec = hybrot_recording::read_recording(file)
+        .with_context(|| format!("reading {}", file.display()))?;
+    if let Some(d) = &rec.damage {
+        eprintln!("hybrot: warning: {}: {d} (read up to the damage)", file.display());
+    }
+    Ok(rec)
+}
+
+/// The pipeline the recording was made with, or the one given.
+fn settings_for(rec: &Recording, file: &Path, config: Option<&Path>) -> anyhow::Result<Settings> {
+    if let Some(c) = config {
+        return Ok(hybrot_config::load(c)?);
+    }
+    let info = rec
+        .run_info
+        .as_ref()
+        .with_context(|| format!("{} has no /run/info; pass --config", file.display()))?;
+    hybrot_config::parse(&info.config_toml, &info.config_file).with_context(|| {
+        format!(
+            "the configuration recorded in {} does not load here; pass --config",
+            file.display()
+        )
+    })
+}
+
+/// Normalised samples and windows of the whole recording.
+fn replay(rec: &Recording, settings: &Settings) -> anyhow::Result<Replayed> {
+    let (index, channels) = rec
+        .channel_arrays(&settings.pipeline.channels)
+        .map_err(anyhow::Error::msg)?;
+    if index.is_empty() {
+        anyhow::bail!("the recording has no /acq/samples to train or evaluate on");
+    }
+    let w = &settings.window;
+    let front = FrontEnd::new(FrontEndSettings {
+        sample_rate_hz: settings.pipeline.sample_rate_hz,
+        channels: channels.len(),
+        calibration_samples: w.calibration_samples,
+        window_samples: w.window_samples,
+        hop_samples: w.hop_samples,
+        window_channel: w.window_channel,
+    })?;
+    let replayed = front.replay(&index, &channels)?;
+    if replayed.windows.is_empty() {
+        anyhow::bail!(
+            "the recording is too short: no window after the {} s normaliser calibration",
+            w.calibration_samples as f64 / settings.pipeline.sample_rate_hz
+        );
+    }
+    Ok(replayed)
+}
+
+fn threshold_params(settings: &Settings) -> ThresholdParams {
+    let t = &settings.classify.threshold;
+    ThresholdParams {
+        threshold_lp: t.threshold_lp,
+        lp_resistance: t.lp_resistance_samples,
+        threshold_pd: t.threshold_pd,
+    }
+}
+
+/// The threshold classifier's per-sample labels over the replayed samples.
+fn threshold_labels(replayed: &Replayed, settings: &Settings) -> anyhow::Result<Vec<Label>> {
+    let t = &settings.classify.threshold;
+    let (Some(e), Some(i)) = (
+        replayed.z.get(t.extracellular_channel),
+        replayed.z.get(t.intracellular_channel),
+    ) else {
+        anyhow::bail!("the threshold classifier needs the extracellular and intracellular channels");
+    };
+    Ok(threshold_sample_labels(e, i, threshold_params(settings))?)
+}
+
+/// (label, sample) at each change of label.
+fn switches(labelled: impl IntoIterator<Item = (u64, Label)>) -> Vec<(Label, u64)> {
+    let mut out: Vec<(Label, u64)> = Vec::new();
+    for (sample, label) in labelled {
+        if out.last().is_none_or(|&(prev, _)| prev != label) {
+            out.push((label, sample));
+        }
+    }
+    out
+}
+
+fn fsm_params(settings: &Settings) -> FsmParams {
+    FsmParams {
+        num_checks_normal: settings.fsm.num_checks_normal,
+        num_checks_jump: settings.fsm.num_checks_jump,
+    }
+}
+
+fn event(seq: usize, neuron: Label, onset: u64, decided: u64) -> BurstEventRecord {
+    BurstEventRecord {
+        seq: seq as u64,
+        neuron: hybrot_sorting::model::class_name(neuron).into(),
+        onset_sample: onset,
+        decided_sample: decided,
+        t_acq_onset_ns: 0,
+        t_acq_ns: 0,
+        t_pub_ns: 0,
+        trace: TraceRecord {
+            origin_sample: decided,
+            t_acq_ns: 0,
+            stamps: vec![],
+        },
+    }
+}
+
+/// The threshold classifier and the FSM run offline over the recording.
+fn threshold_sorting(replayed: &Replayed, settings: &Settings) -> anyhow::Result<Sorting> {
+    let labels = threshold_labels(replayed, settings)?;
+    let mut fsm = hybrot_algo::SequenceFsm::new(fsm_params(settings));
+    let mut events = Vec::new();
+    for (&s, &l) in replayed.samples.iter().zip(&labels) {
+        if let Some(o) = fsm.push(l, s, 0) {
+            events.push(event(events.len(), o.neuron, o.onset_sample, o.decided_sample));
+        }
+    }
+    Ok(Sorting {
+        name: "threshold (offline)".into(),
+        switches: switches(replayed.samples.iter().copied().zip(labels)),
+        events,
+        first_sample: replayed.samples[0],
+        last_sample: *replayed.samples.last().unwrap_or(&0),
+    })
+}
+
+/// A trained sorter and the FSM run offline over the recording's windows.
+fn model_sorting(replayed: &Replayed, settings: &Settings, m: &ModelMethod) -> anyhow::Result<Sorting> {
+    let (mut sorter, _) = load_sorter(settings, m)?;
+    let sorted = sort_windows(&replayed.windows, &mut sorter, fsm_params(settings))?;
+    let events = sorted
+        .onsets
+        .iter()
+        .enumerate()
+        .map(|(i, o)| event(i, o.neuron, o.onset_sample, o.decided_sample))
+        .collect();
+    Ok(Sorting {
+        name: format!("{} {} (offline)", m.kind.name(), m.path.display()),
+        switches: switches(sorted.labels.iter().map(|&(s, l)| (s, l))),
+        events,
+        first_sample: replayed.samples[0],
+        last_sample: *replayed.samples.last().unwrap_or(&0),
+    })
+}
+
+pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
+    let rec = read(&args.file)?;
+    let rate = sample_rate_of(&rec);
+    let needs_replay = args.classifier.is_some() || args.against == "threshold";
+    let context = || format!("evaluating {}", args.file.display());
+    let (settings, replayed) = if needs_replay {
+        let mut settings = settings_for(&rec, &args.file, args.config.as_deref())?;
+        if args.classifier.is_some() {
+            settings.override_classifier(args.classifier.as_deref(), args.model.as_deref())?;
+        } else if args.model.is_some() {
+            anyhow::bail!("--model goes with --classifier");
+        }
+        let replayed = replay(&rec, &settings)?;
+        (Some(settings), Some(replayed))
+    } else {
+        (None, None)
+    };
+    let sorting = match (&args.classifier, &settings, &replayed) {
+        (Some(_), Some(s), Some(r)) => match &s.classify.method {
+            Method::Threshold => threshold_sorting(r, s)?,
+            Method::Model(m) => model_sorting(r, s, m)?,
+        },
+        _ => recorded_sorting(&rec).with_context(context)?,
+    };
+    let reference: Reference = match args.against.as_str() {
+        "truth" => truth_reference(&rec).with_context(context)?,
+        "threshold" => {
+            let (Some(s), Some(r)) = (&settings, &replayed) else {
+                anyhow::bail!("internal: threshold reference without a replay");
+            };
+            let labels = threshold_labels(r, s)?;
+            let sw = switches(r.samples.iter().copied().zip(labels));
+            reference_from_switches("threshold", &sw, *r.samples.last().unwrap_or(&0))
+        }
+        other => anyhow::bail!("--against {other}: expected \"truth\" or \"threshold\""),
+    };
+    let report = score(&sorting, &reference, rate).with_context(context)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", hybrot_recording::render_evaluation(&report));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn bar_style() -> ProgressStyle {
+    ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} epochs {msg}")
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ")
+}
+
+pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
+    let kind = match args.classifier.as_str() {
+        "kmeans" => SorterKind::Kmeans,
+        "mlp" => SorterKind::Mlp,
+        other => anyhow::bail!("--classifier {other}: expected kmeans or mlp"),
+    };
+    let features = match args.features.as_str() {
+        "log" => FeatureSet::Log,
+        "thesis" => FeatureSet::Thesis,
+        other => anyhow::bail!("--features {other}: expected log or thesis"),
+    };
+    let rec = read(&args.from)?;
+    let settings = settings_for(&rec, &args.from, args.config.as_deref())?;
+    let replayed = replay(&rec, &settings)?;
+    let windows = &replayed.windows;
+    let labels: Option<Vec<Label>> = match args.labels.as_str() {
+        "none" => None,
+        "truth" => {
+            if rec.truth_spikes.is_empty() {
+                anyhow::bail!(
+                    "--labels truth: {} has no /truth/spikes (only synthetic cards record them)",
+                    args.from.display()
+                );
+            }
+            let mut spikes: Vec<(Label, u64)> = rec
+                .truth_spikes
+                .iter()
+                .map(|s| (label_of(&s.neuron), s.sample))
+                .collect();
+            spikes.sort_by_key(|s| s.1);
+            let tol = (TRUTH_TOLERANCE_S * settings.pipeline.sample_rate_hz).round() as u64;
+            Some(window_labels_from_truth(windows, &spikes, tol))
+        }
+        "threshold" => {
+            let per_sample = threshold_labels(&replayed, &settings)?;
+            Some(window_labels_from_samples(windows, &replayed.samples, &per_sample))
+        }
+        other => anyhow::bail!("--labels {other}: expected threshold, truth or none"),
+    };
+    eprintln!(
+        "hybrot: {} windows of {} samples from {} ({:.1} s after calibration), labels: {}",
+        windows.len(),
+        windows.window_len,
+        args.from.display(),
+        replayed.samples.len() as f64 / settings.pipeline.sample_rate_hz,
+        args.labels
+    );
+    let opts = TrainOptions {
+        kind,
+        clusters: args.clusters,
+        features,
+        mlp: MlpOptions {
+            max_epochs: args.epochs,
+            patience: args.patience,
+            seed: args.seed,
+            ..MlpOptions::default()
+        },
+    };
+    let data = TrainingData {
+        windows,
+        signature: pipeline_signature(&settings),
+        labels: labels.as_deref(),
+        label_source: args.labels.clone(),
+        recording: args.from.display().to_string(),
+    };
+    let mut bar: Option<ProgressBar> = None;
+    let mut progress = |p: Progress| match p {
+        Progress::Step(name) => eprintln!("hybrot: {name}"),
+        Progress::Epoch(e) => {
+            let b = bar.get_or_insert_with(|| {
+                let b = ProgressBar::new(e.max_epochs as u64).with_style(bar_style());
+                b.set_prefix(e.phase);
+                b
+            });
+            if b.prefix() != e.phase {
+                b.finish();
+                *b = ProgressBar::new(e.max_epochs as u64).with_style(bar_style());
+                b.set_prefix(e.phase);
+            }
+            b.set_position(e.epoch as u64);
+            b.set_message(format!(
+                "loss {:.4} (validation {:.4})",
+                e.train_loss, e.validation_loss
+            ));
+        }
+    };
+    let (model, report) = hybrot_sorting::train::train(&data, &opts, &mut progress)?;
+    if let Some(b) = bar {
+        b.finish();
+    }
+    model.save(&args.out)?;
+    println!("model: {} ({} sorter)", args.out.display(), model.kind());
+    println!("classes: {}", model.classes.join(", "));
+    println!(
+        "class map confidence: {:.2} (labels: {})",
+        report.mapping.confidence, args.labels
+    );
+    for note in &model.training.mapping_notes {
+        println!("  {note}");
+    }
+    let method = ModelMethod {
+        kind: if kind == SorterKind::Kmeans {
+            ModelKind::Kmeans
+        } else {
+            ModelKind::Mlp
+        },
+        path: args.out.clone(),
+    };
+    // The training recording, re-sorted with the new model: a sanity check, not
+    // an accuracy figure (use another recording for that).
+    if !rec.truth_bursts.is_empty() {
+        let sorting = model_sorting(&replayed, &settings, &method)?;
+        if let Ok(r) = score(&sorting, &truth_reference(&rec)?, sample_rate_of(&rec)) {
+            println!(
+                "on the training recording: mean Jaccard {:.1} % before the FSM, {:.1} % after",
+                100.0 * r.before_fsm.mean.unwrap_or(0.0),
+                100.0 * r.after_fsm.mean.unwrap_or(0.0)
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
