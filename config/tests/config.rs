@@ -1545,7 +1545,9 @@ fn classifier_overrides() {
     s.override_classifier(Some("kmeans"), None).unwrap();
     assert_eq!(s.classify.method.name(), "kmeans");
     assert!(s.override_classifier(Some("mlp"), None).is_err());
-    let e = s.override_classifier(Some("threshold"), Some(&model)).unwrap_err();
+    let e = s
+        .override_classifier(Some("threshold"), Some(&model))
+        .unwrap_err();
     assert!(e.0.contains("not threshold"), "{e}");
     s.override_classifier(Some("threshold"), None).unwrap();
     assert_eq!(s.classify.method, Method::Threshold);

@@ -18,8 +18,8 @@ use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
 use crate::latency::match_truth;
-use crate::records::{BurstEventRecord, TruthBurstRecord};
 use crate::reader::Recording;
+use crate::records::{BurstEventRecord, TruthBurstRecord};
 use crate::stats::Distribution;
 
 /// Jaccard indices of one comparison.
@@ -176,7 +176,11 @@ pub fn truth_reference(rec: &Recording) -> Result<Reference, EvaluationError> {
 /// A reference from a classifier's label switches (e.g. the threshold classifier's
 /// per-sample states): each non-noise switch opens a burst that ends before the next
 /// switch; the last ends at `last_sample`.
-pub fn reference_from_switches(name: &str, switches: &[(Label, u64)], last_sample: u64) -> Reference {
+pub fn reference_from_switches(
+    name: &str,
+    switches: &[(Label, u64)],
+    last_sample: u64,
+) -> Reference {
     let bursts = switches
         .iter()
         .enumerate()

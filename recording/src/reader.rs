@@ -77,7 +77,12 @@ impl Recording {
                     })
                 })
                 .collect::<Result<_, _>>()?;
-            let n = columns.iter().map(|c| c.len()).min().unwrap_or(0).min(b.count as usize);
+            let n = columns
+                .iter()
+                .map(|c| c.len())
+                .min()
+                .unwrap_or(0)
+                .min(b.count as usize);
             for i in 0..n {
                 let sample = b.first_sample + i as u64;
                 if sample < next {

@@ -48,11 +48,17 @@ pub struct StageArgs {
     pub model: Option<PathBuf>,
 }
 
+impl StageArgs {
+    /// Loads the configuration and applies the command-line overrides.
+    pub fn settings(&self) -> anyhow::Result<hybrot_config::Settings> {
+        let mut settings = hybrot_config::load(&self.config)?;
+        settings.override_classifier(self.classifier.as_deref(), self.model.as_deref())?;
+        Ok(settings)
+    }
+}
+
 /// Parses the stage command line and loads the configuration it names.
 pub fn stage_settings() -> anyhow::Result<hybrot_config::Settings> {
     use clap::Parser;
-    let args = StageArgs::parse();
-    let mut settings = hybrot_config::load(&args.config)?;
-    settings.override_classifier(args.classifier.as_deref(), args.model.as_deref())?;
-    Ok(settings)
+    StageArgs::parse().settings()
 }

@@ -85,7 +85,7 @@ fn mean_jaccard(
     truth: &[(Label, u64)],
     first: u64,
     last: u64,
-) -> [f64; 4] {
+) -> anyhow::Result<[f64; 4]> {
     let clip = |s: Vec<Segment>| -> Vec<Segment> {
         s.into_iter()
             .filter(|s| s.last_sample >= first && s.first_sample <= last)
@@ -98,14 +98,14 @@ fn mean_jaccard(
     };
     let a = clip(onsets_to_segments(switches, last + 1));
     let b = clip(onsets_to_segments(truth, last + 1));
-    let r = jaccard(&a, &b).expect("segments");
+    let r = jaccard(&a, &b)?;
     let g = |x: Option<f64>| x.unwrap_or(f64::NAN);
-    [
+    Ok([
         g(r.per_neuron[0]),
         g(r.per_neuron[1]),
         g(r.per_neuron[2]),
         g(r.mean),
-    ]
+    ])
 }
 
 fn main() -> anyhow::Result<()> {
@@ -219,13 +219,13 @@ fn main() -> anyhow::Result<()> {
                 switches.push((l, s));
             }
         }
-        let before = mean_jaccard(&switches, &test_rec.onsets, first, last);
+        let before = mean_jaccard(&switches, &test_rec.onsets, first, last)?;
         let onsets: Vec<(Label, u64)> = sorted
             .onsets
             .iter()
             .map(|o| (o.neuron, o.onset_sample))
             .collect();
-        let after = mean_jaccard(&onsets, &test_rec.onsets, first, last);
+        let after = mean_jaccard(&onsets, &test_rec.onsets, first, last)?;
         println!(
             "{kind:?}/{features:?}/{source}: before {:.1} % after {:.1} % (LP {:.1} PY {:.1} PD {:.1}); map {:?} conf {:.2}; train {train_s:.1} s; {per_window_us:.2} µs/window (incl. FSM)",
             100.0 * before[3],

@@ -226,6 +226,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::needless_range_loop)] // `i` is also the sample index
     fn replay_matches_the_algorithms_used_one_by_one() {
         let (idx, ch) = signal(400);
         let r = FrontEnd::new(settings())

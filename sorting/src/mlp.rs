@@ -125,6 +125,9 @@ fn rows(data: &[f32], width: usize, idx: &[usize], dev: &Device) -> Result<Tenso
 
 /// Runs `epochs` of minibatch training with early stopping. `loss(batch_idx)` builds
 /// the loss of a batch; `snapshot` copies the current weights when validation improves.
+// Both phases share this loop; bundling its inputs into a struct would only move
+// the same nine names one level down.
+#[allow(clippy::too_many_arguments)]
 fn train_loop(
     phase: &'static str,
     opts: &MlpOptions,

@@ -73,6 +73,9 @@ mod tests {
         let mut other = settings.clone();
         other.window.hop_samples = 50;
         let e = load_sorter(&other, &kmeans).unwrap_err().to_string();
-        assert!(e.contains("window hop") && e.contains("window.hop_samples"), "{e}");
+        assert!(
+            e.contains("window hop") && e.contains("window.hop_samples"),
+            "{e}"
+        );
     }
 }

@@ -101,7 +101,10 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
             out.labels[0] = label.as_u8();
             out.samples[0] = window.peak_sample;
             // The peak's acquisition time, from the window's newest sample.
-            let behind = window.trace.origin_sample.saturating_sub(window.peak_sample);
+            let behind = window
+                .trace
+                .origin_sample
+                .saturating_sub(window.peak_sample);
             out.t_acq_ns[0] = window
                 .trace
                 .t_acq_ns

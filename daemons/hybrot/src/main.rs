@@ -55,8 +55,8 @@ impl ClassifierArgs {
             args.extend(["--classifier".into(), c.into()]);
         }
         if let Some(m) = &self.model {
-            let abs = std::fs::canonicalize(m)
-                .with_context(|| format!("--model {}", m.display()))?;
+            let abs =
+                std::fs::canonicalize(m).with_context(|| format!("--model {}", m.display()))?;
             args.extend(["--model".into(), abs.into_os_string()]);
         }
         Ok(args)
@@ -249,10 +249,17 @@ fn up(
     // Check the override and the model here, so a bad one fails before any
     // stage starts, with the model's own message.
     let extra_args = classifier.stage_args()?;
-    settings.override_classifier(classifier.classifier.as_deref(), classifier.model.as_deref())?;
+    settings.override_classifier(
+        classifier.classifier.as_deref(),
+        classifier.model.as_deref(),
+    )?;
     if let hybrot_config::Method::Model(m) = &settings.classify.method {
         hybrot_sorting::pipeline::load_sorter(&settings, m)?;
-        eprintln!("hybrot: classifier {} from {}", m.kind.name(), m.path.display());
+        eprintln!(
+            "hybrot: classifier {} from {}",
+            m.kind.name(),
+            m.path.display()
+        );
     }
     let record = record.unwrap_or_else(default_recording);
     let mut stages = vec![Stage::Record, Stage::Inject];

@@ -92,7 +92,10 @@ fn read(file: &Path) -> anyhow::Result<Recording> {
     let rec = hybrot_recording::read_recording(file)
         .with_context(|| format!("reading {}", file.display()))?;
     if let Some(d) = &rec.damage {
-        eprintln!("hybrot: warning: {}: {d} (read up to the damage)", file.display());
+        eprintln!(
+            "hybrot: warning: {}: {d} (read up to the damage)",
+            file.display()
+        );
     }
     Ok(rec)
 }
@@ -157,7 +160,9 @@ fn threshold_labels(replayed: &Replayed, settings: &Settings) -> anyhow::Result<
         replayed.z.get(t.extracellular_channel),
         replayed.z.get(t.intracellular_channel),
     ) else {
-        anyhow::bail!("the threshold classifier needs the extracellular and intracellular channels");
+        anyhow::bail!(
+            "the threshold classifier needs the extracellular and intracellular channels"
+        );
     };
     Ok(threshold_sample_labels(e, i, threshold_params(settings))?)
 }
@@ -204,7 +209,12 @@ fn threshold_sorting(replayed: &Replayed, settings: &Settings) -> anyhow::Result
     let mut events = Vec::new();
     for (&s, &l) in replayed.samples.iter().zip(&labels) {
         if let Some(o) = fsm.push(l, s, 0) {
-            events.push(event(events.len(), o.neuron, o.onset_sample, o.decided_sample));
+            events.push(event(
+                events.len(),
+                o.neuron,
+                o.onset_sample,
+                o.decided_sample,
+            ));
         }
     }
     Ok(Sorting {
@@ -217,7 +227,11 @@ fn threshold_sorting(replayed: &Replayed, settings: &Settings) -> anyhow::Result
 }
 
 /// A trained sorter and the FSM run offline over the recording's windows.
-fn model_sorting(replayed: &Replayed, settings: &Settings, m: &ModelMethod) -> anyhow::Result<Sorting> {
+fn model_sorting(
+    replayed: &Replayed,
+    settings: &Settings,
+    m: &ModelMethod,
+) -> anyhow::Result<Sorting> {
     let (mut sorter, _) = load_sorter(settings, m)?;
     let sorted = sort_windows(&replayed.windows, &mut sorter, fsm_params(settings))?;
     let events = sorted
@@ -321,7 +335,11 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         }
         "threshold" => {
             let per_sample = threshold_labels(&replayed, &settings)?;
-            Some(window_labels_from_samples(windows, &replayed.samples, &per_sample))
+            Some(window_labels_from_samples(
+                windows,
+                &replayed.samples,
+                &per_sample,
+            ))
         }
         other => anyhow::bail!("--labels {other}: expected threshold, truth or none"),
     };

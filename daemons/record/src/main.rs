@@ -92,7 +92,7 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    let settings = hybrot_config::load(&args.stage.config)?;
+    let settings = args.stage.settings()?;
     run(&settings, &args.output)
 }
 
