@@ -435,3 +435,38 @@ fn read_full(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
     }
     Ok(filled)
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn channel_arrays_join_blocks_in_sample_order_and_name_missing_channels() {
+        let block = |first: u64, a: Vec<f32>, b: Vec<f32>| SamplesRecord {
+            first_sample: first,
+            count: a.len() as u32,
+            t_first_ns: 0,
+            t_acq_ns: 0,
+            channels: BTreeMap::from([("a".to_string(), a), ("b".to_string(), b)]),
+        };
+        let rec = Recording {
+            samples: vec![
+                block(3, vec![3.0, 4.0], vec![-3.0, -4.0]),
+                block(0, vec![0.0, 1.0, 2.0], vec![0.0, -1.0, -2.0]),
+                // Overlaps sample 4, then a gap to 8.
+                block(4, vec![9.0], vec![9.0]),
+                block(8, vec![8.0], vec![-8.0]),
+            ],
+            ..Default::default()
+        };
+        let (idx, ch) = rec
+            .channel_arrays(&["b".to_string(), "a".to_string()])
+            .unwrap();
+        assert_eq!(idx, vec![0, 1, 2, 3, 4, 8]);
+        assert_eq!(ch[1], vec![0.0, 1.0, 2.0, 3.0, 4.0, 8.0]);
+        assert_eq!(ch[0], vec![0.0, -1.0, -2.0, -3.0, -4.0, -8.0]);
+        let e = rec.channel_arrays(&["c".to_string()]).unwrap_err();
+        assert!(e.contains("\"c\"") && e.contains("\"a\""), "{e}");
+    }
+}

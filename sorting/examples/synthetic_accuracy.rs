@@ -210,9 +210,30 @@ fn main() -> anyhow::Result<()> {
         )?;
         let train_s = t0.elapsed().as_secs_f64();
         let mut sorter = Sorter::from_model(&model)?;
-        let t1 = Instant::now();
         let sorted = sort_windows(tw, &mut sorter, FsmParams::default())?;
-        let per_window_us = t1.elapsed().as_secs_f64() * 1e6 / tw.len() as f64;
+        // Inference alone, one timed call per window, beside the cost of the
+        // timing itself (two clock reads) measured the same way.
+        let (mut took, mut baseline) = (Vec::new(), Vec::new());
+        for _ in 0..5 {
+            for i in 0..tw.len() {
+                let t = Instant::now();
+                std::hint::black_box(sorter.classify(std::hint::black_box(tw.window(i)))?);
+                took.push(t.elapsed().as_nanos() as f64 / 1e3);
+                let t = Instant::now();
+                baseline.push(std::hint::black_box(t).elapsed().as_nanos() as f64 / 1e3);
+            }
+        }
+        let pct = |v: &mut Vec<f64>, q: f64| {
+            v.sort_by(f64::total_cmp);
+            v[((v.len() as f64 - 1.0) * q).round() as usize]
+        };
+        let timing = format!(
+            "inference p50 {:.2} µs p99 {:.2} µs (clock-read baseline p50 {:.2} p99 {:.2})",
+            pct(&mut took, 0.5),
+            pct(&mut took, 0.99),
+            pct(&mut baseline, 0.5),
+            pct(&mut baseline, 0.99)
+        );
         let mut switches: Vec<(Label, u64)> = Vec::new();
         for &(s, l) in &sorted.labels {
             if switches.last().is_none_or(|&(pl, _)| pl != l) {
@@ -227,7 +248,7 @@ fn main() -> anyhow::Result<()> {
             .collect();
         let after = mean_jaccard(&onsets, &test_rec.onsets, first, last)?;
         println!(
-            "{kind:?}/{features:?}/{source}: before {:.1} % after {:.1} % (LP {:.1} PY {:.1} PD {:.1}); map {:?} conf {:.2}; train {train_s:.1} s; {per_window_us:.2} µs/window (incl. FSM)",
+            "{kind:?}/{features:?}/{source}: before {:.1} % after {:.1} % (LP {:.1} PY {:.1} PD {:.1}); map {:?} conf {:.2}; train {train_s:.1} s; {timing}",
             100.0 * before[3],
             100.0 * after[3],
             100.0 * after[0],

@@ -1,0 +1,146 @@
+//! The per-window path allocates nothing: a counting global allocator watches
+//! `Sorter::classify` for both model kinds.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use hybrot_sorting::model::{
+    Dense, ModelFile, PipelineSignature, SorterParams, TrainingInfo, CENTRING, FORMAT,
+    HAND_FEATURES, LOG_FEATURES, NORMALISER, VERSION,
+};
+use hybrot_sorting::Sorter;
+
+struct Counting;
+
+thread_local! {
+    // Const-initialised: reading it never allocates.
+    static WATCHING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if WATCHING.with(Cell::get) {
+            ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        }
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `alloc` above, i.e. from the system allocator.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if WATCHING.with(Cell::get) {
+            ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        }
+        // SAFETY: as for `alloc` and `dealloc`.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations_during(f: impl FnOnce()) -> usize {
+    ALLOCATIONS.with(|a| a.set(0));
+    WATCHING.with(|w| w.set(true));
+    f();
+    WATCHING.with(|w| w.set(false));
+    ALLOCATIONS.with(Cell::get)
+}
+
+fn model(sorter: SorterParams) -> ModelFile {
+    ModelFile {
+        format: FORMAT.into(),
+        version: VERSION,
+        pipeline: PipelineSignature {
+            sample_rate_hz: 10_000.0,
+            window_samples: 200,
+            hop_samples: 100,
+            centring: CENTRING.into(),
+            normaliser: NORMALISER.into(),
+            calibration_samples: 50_000,
+            window_channel: "extracellular".into(),
+        },
+        classes: vec!["noise".into(), "LP".into(), "PY".into(), "PD".into()],
+        sorter,
+        training: TrainingInfo {
+            recording: "-".into(),
+            labels: "none".into(),
+            windows: 0,
+            class_windows: vec![0; 4],
+            mapping_confidence: 1.0,
+            mapping_notes: vec![],
+            hybrot_version: "test".into(),
+        },
+    }
+}
+
+fn dense(inputs: usize, outputs: usize) -> Dense {
+    Dense {
+        inputs,
+        outputs,
+        weights: (0..inputs * outputs)
+            .map(|i| ((i * 7919) % 101) as f32 / 101.0 - 0.5)
+            .collect(),
+        bias: vec![0.01; outputs],
+    }
+}
+
+fn windows() -> Vec<Vec<f32>> {
+    (0..50)
+        .map(|k| {
+            (0..200)
+                .map(|i| (((i * 31 + k * 17) % 23) as f32 - 11.0) * 0.1 * (k % 5) as f32)
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn classify_allocates_nothing() {
+    let centroids = |d: usize| (0..4).map(|c| vec![c as f32; d]).collect();
+    let models = [
+        model(SorterParams::Kmeans {
+            features: LOG_FEATURES.iter().map(|s| s.to_string()).collect(),
+            feature_mean: vec![3.0, 0.5],
+            feature_scale: vec![1.0, 0.8],
+            centroids: centroids(2),
+        }),
+        model(SorterParams::Kmeans {
+            features: HAND_FEATURES.iter().map(|s| s.to_string()).collect(),
+            feature_mean: vec![20.0, 1.0, 100.0],
+            feature_scale: vec![10.0, 1.0, 0.2],
+            centroids: centroids(3),
+        }),
+        model(SorterParams::Mlp {
+            leaky_relu_slope: 0.3,
+            encoder: dense(200, 32),
+            hidden: dense(32, 32),
+            output: dense(32, 4),
+        }),
+    ];
+    let windows = windows();
+    for m in &models {
+        let mut sorter = Sorter::from_model(m).unwrap();
+        // Warm up outside the watch (nothing should be lazy, but be fair).
+        sorter.classify(&windows[0]).unwrap();
+        let mut seen = [0usize; 4];
+        let n = allocations_during(|| {
+            for w in &windows {
+                let l = sorter.classify(w).unwrap();
+                seen[l.as_u8() as usize] += 1;
+            }
+        });
+        assert_eq!(n, 0, "{} allocated {n} times in 50 windows", m.kind());
+        // The watch saw real work: every window got a label.
+        assert_eq!(seen.iter().sum::<usize>(), 50);
+    }
+    // The watch itself works.
+    assert!(allocations_during(|| drop(std::hint::black_box(vec![1u8; 64]))) >= 1);
+}
