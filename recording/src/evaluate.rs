@@ -421,7 +421,14 @@ mod tests {
     #[test]
     fn threshold_switches_make_a_reference_and_misses_and_spurious_are_counted() {
         use hybrot_algo::Label::{Lp, Noise, Pd, Py};
-        let switches = [(Pd, 0), (Lp, 100), (Py, 200), (Noise, 250), (Pd, 300), (Lp, 400)];
+        let switches = [
+            (Pd, 0),
+            (Lp, 100),
+            (Py, 200),
+            (Noise, 250),
+            (Pd, 300),
+            (Lp, 400),
+        ];
         let r = reference_from_switches("threshold", &switches, 499);
         let got: Vec<(&str, u64, u64)> = r
             .bursts
@@ -431,13 +438,24 @@ mod tests {
         // Noise opens no burst but ends PY's.
         assert_eq!(
             got,
-            [("PD", 0, 99), ("LP", 100, 199), ("PY", 200, 249), ("PD", 300, 399), ("LP", 400, 499)]
+            [
+                ("PD", 0, 99),
+                ("LP", 100, 199),
+                ("PY", 200, 249),
+                ("PD", 300, 399),
+                ("LP", 400, 499)
+            ]
         );
         // A sorting that finds LP and PD but not PY, and one PD too many.
         let sorting = Sorting {
             name: "test".into(),
             switches: vec![(Pd, 0), (Lp, 100), (Pd, 300), (Lp, 400)],
-            events: vec![event("LP", 100), event("PD", 300), event("PD", 350), event("LP", 400)],
+            events: vec![
+                event("LP", 100),
+                event("PD", 300),
+                event("PD", 350),
+                event("LP", 400),
+            ],
             first_sample: 0,
             last_sample: 499,
         };
@@ -452,7 +470,10 @@ mod tests {
         // reference's periods go onset to onset, as truth's do), and 400..=499.
         assert!((report.before_fsm.lp.unwrap() - 200.0 / 300.0).abs() < 1e-12);
         let empty = Reference::default();
-        assert_eq!(evaluate(&sorting, &empty, 1000.0), Err(EvaluationError::EmptyReference));
+        assert_eq!(
+            evaluate(&sorting, &empty, 1000.0),
+            Err(EvaluationError::EmptyReference)
+        );
     }
 
     #[test]
@@ -460,7 +481,11 @@ mod tests {
         // Window labels leave gaps between runs; the period still runs switch to switch.
         let rec = Recording {
             truth_bursts: vec![truth("LP", 100), truth("PY", 200)],
-            labels: vec![run("LP", 100, 150), run("LP", 160, 190), run("PY", 200, 290)],
+            labels: vec![
+                run("LP", 100, 150),
+                run("LP", 160, 190),
+                run("PY", 200, 290),
+            ],
             ..Default::default()
         };
         let s = recorded_sorting(&rec).unwrap();
