@@ -54,8 +54,33 @@ pub fn load(path: &Path) -> Result<Settings, ConfigError> {
 /// Parse and resolve configuration text; `file` is only used in errors and
 /// stored in [`Settings::file`].
 pub fn parse(text: &str, file: &str) -> Result<Settings, ConfigError> {
+    parse_for(text, file, resolve::Purpose::Run)
+}
+
+/// Like [`parse`], for analysing recordings offline (`hybrot train`, `hybrot
+/// evaluate`): a one-channel file need not name a runnable classifier, since the
+/// command line chooses one (`classify.threshold` is then `None`).
+pub fn parse_for_analysis(text: &str, file: &str) -> Result<Settings, ConfigError> {
+    parse_for(text, file, resolve::Purpose::Analysis)
+}
+
+/// [`load`] for offline analysis; see [`parse_for_analysis`].
+pub fn load_for_analysis(path: &Path) -> Result<Settings, ConfigError> {
+    let file = path.display().to_string();
+    match std::fs::read_to_string(path) {
+        Ok(text) => parse_for_analysis(&text, &file),
+        Err(e) => Err(ConfigError {
+            file,
+            line: 0,
+            column: 0,
+            message: format!("cannot read configuration file: {e}"),
+        }),
+    }
+}
+
+fn parse_for(text: &str, file: &str, purpose: resolve::Purpose) -> Result<Settings, ConfigError> {
     let raw: raw::Config = toml::from_str(text).map_err(|e| span::from_toml(&e, text, file))?;
-    resolve::resolve(&raw, text, file)
+    resolve::resolve(&raw, text, file, purpose)
 }
 
 /// The fully checked configuration of a run.
@@ -107,6 +132,12 @@ impl Settings {
                 if model.is_some() {
                     return Err(OverrideError(
                         "--model goes with --classifier kmeans or mlp, not threshold".into(),
+                    ));
+                }
+                if self.classify.threshold.is_none() {
+                    return Err(OverrideError(
+                        "--classifier threshold needs two electrodes (pipeline.channels has one)"
+                            .into(),
                     ));
                 }
                 self.classify.method = Method::Threshold;
@@ -274,8 +305,9 @@ pub struct Classify {
     pub method: Method,
     /// The threshold classifier's settings: the method itself when `method` is
     /// threshold, and the reference for `hybrot train --labels threshold` and
-    /// `hybrot evaluate --against threshold` otherwise.
-    pub threshold: ThresholdMethod,
+    /// `hybrot evaluate --against threshold` otherwise. `None` only for a
+    /// one-channel pipeline running a trained sorter (no second electrode).
+    pub threshold: Option<ThresholdMethod>,
     pub wait: Wait,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,

@@ -26,8 +26,26 @@ const U32_MAX: i128 = u32::MAX as i128;
 /// Above this a CPU index cannot be put in a `cpu_set_t`.
 const MAX_CPU: i128 = 1023;
 
-pub(crate) fn resolve(raw: &raw::Config, text: &str, file: &str) -> Res<Settings> {
-    let cx = Cx { text, file };
+/// What the settings are for: running the pipeline, or analysing a recording
+/// offline (training, evaluation), where a one-electrode file may leave the
+/// classifier to the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Purpose {
+    Run,
+    Analysis,
+}
+
+pub(crate) fn resolve(
+    raw: &raw::Config,
+    text: &str,
+    file: &str,
+    purpose: Purpose,
+) -> Res<Settings> {
+    let cx = Cx {
+        text,
+        file,
+        purpose,
+    };
     let pipeline = cx.pipeline(&raw.pipeline)?;
     let acquire = cx.acquire(&raw.acquire, &raw.pipeline, &pipeline)?;
     let window = cx.window(&raw.window, &raw.pipeline, &pipeline)?;
@@ -69,6 +87,7 @@ fn show(x: f64) -> String {
 struct Cx<'a> {
     text: &'a str,
     file: &'a str,
+    purpose: Purpose,
 }
 
 impl Cx<'_> {
@@ -707,6 +726,27 @@ impl Cx<'_> {
                 }
             },
         };
+        let n = p.channels.len();
+        // A one-electrode pipeline has no threshold classifier to offer: fine for a
+        // trained sorter, and for offline analysis (where the command line picks the
+        // classifier); asking for the threshold classifier later is an error there.
+        let one_electrode = n < 2 && c.threshold.is_none();
+        let threshold = if one_electrode
+            && (matches!(method, Method::Model(_)) || self.purpose == Purpose::Analysis)
+        {
+            None
+        } else {
+            Some(self.threshold(c, rp, n)?)
+        };
+        Ok(Classify {
+            method,
+            threshold,
+            wait: self.wait(&c.wait, "classify.wait")?,
+            cpu: self.cpu(&c.cpu, "classify.cpu")?,
+        })
+    }
+
+    fn threshold(&self, c: &raw::Classify, rp: &raw::Pipeline, n: usize) -> Res<ThresholdMethod> {
         let default = raw::Threshold::default();
         let t = c.threshold.as_ref().map_or(&default, |t| t.get_ref());
         let threshold_lp = self.num32(
@@ -730,7 +770,6 @@ impl Cx<'_> {
             "a number (z-units)",
             |_| true,
         )?;
-        let n = p.channels.len();
         let extracellular_channel = self.channel(
             &t.extracellular_channel,
             "classify.threshold.extracellular_channel",
@@ -758,18 +797,12 @@ impl Cx<'_> {
                 ),
             ));
         }
-        let threshold = ThresholdMethod {
+        Ok(ThresholdMethod {
             threshold_lp,
             lp_resistance_samples,
             threshold_pd,
             extracellular_channel,
             intracellular_channel,
-        };
-        Ok(Classify {
-            method,
-            threshold,
-            wait: self.wait(&c.wait, "classify.wait")?,
-            cpu: self.cpu(&c.cpu, "classify.cpu")?,
         })
     }
 

@@ -67,7 +67,7 @@ fn sim_toml_parses_with_thesis_parameters() {
     assert_eq!(s.window.calibration_samples, 50_000);
     assert_eq!((s.window.window_samples, s.window.hop_samples), (200, 100));
     assert_eq!(s.classify.method, Method::Threshold);
-    let t = &s.classify.threshold;
+    let t = s.classify.threshold.as_ref().unwrap();
     assert_eq!(
         (t.threshold_lp, t.lp_resistance_samples, t.threshold_pd),
         (5.0, 400, 2.0)
@@ -226,13 +226,13 @@ fn empty_file_gives_the_documented_defaults() {
         s.classify,
         Classify {
             method: Method::Threshold,
-            threshold: ThresholdMethod {
+            threshold: Some(ThresholdMethod {
                 threshold_lp: 5.0,
                 lp_resistance_samples: 400,
                 threshold_pd: 2.0,
                 extracellular_channel: 0,
                 intracellular_channel: 1
-            },
+            }),
             wait: Wait::Event,
             cpu: None
         }
@@ -1510,7 +1510,27 @@ fn model_paths_are_relative_to_the_config_file() {
     );
     assert_eq!(s.classify.method.name(), "mlp");
     // The threshold settings stay resolved for training and evaluation.
-    assert_eq!(s.classify.threshold.threshold_lp, 5.0);
+    assert_eq!(s.classify.threshold.as_ref().unwrap().threshold_lp, 5.0);
+
+    // One electrode and a trained sorter: no threshold classifier, and no error
+    // about the missing intracellular channel.
+    std::fs::write(
+        &cfg,
+        "[pipeline]\nchannels = [\"extracellular\"]\n[classify]\nmethod = \"kmeans\"\nmodel = \"models/sorter.json\"\n",
+    )
+    .unwrap();
+    let mut s = load(&cfg).unwrap();
+    assert_eq!(s.classify.threshold, None);
+    let e = s.override_classifier(Some("threshold"), None).unwrap_err();
+    assert!(e.0.contains("two electrodes"), "{e}");
+    // The threshold method itself still needs both channels.
+    std::fs::write(&cfg, "[pipeline]\nchannels = [\"extracellular\"]\n").unwrap();
+    let e = load(&cfg).unwrap_err();
+    assert!(
+        e.message
+            .contains("classify.threshold.intracellular_channel"),
+        "{e}"
+    );
 }
 
 #[test]

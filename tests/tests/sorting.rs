@@ -115,6 +115,43 @@ fn train_on_one_preparation_sort_another() {
     assert_eq!(model["training"]["labels"], "none");
     assert!(model["training"]["mapping_confidence"].as_f64().unwrap() > 0.5);
 
+    // A one-electrode pipeline (no intracellular channel at all) trains the same way
+    // from the same recording's extracellular channel.
+    let one = path("one.toml");
+    std::fs::write(
+        &one,
+        "[pipeline]\nchannels = [\"extracellular\"]\n[window]\ncalibration_s = 2.0\n",
+    )
+    .unwrap();
+    let km1 = path("km1.json");
+    let train_one = |labels: &str, out: &PathBuf| {
+        hybrot(
+            &prefix,
+            &[
+                "train",
+                "--from",
+                &s(&train_rec),
+                "--config",
+                &s(&one),
+                "--classifier",
+                "kmeans",
+                "--labels",
+                labels,
+                "--out",
+                &s(out),
+            ],
+        )
+    };
+    let out = train_one("none", &km1);
+    assert!(out.status.success(), "one-channel train: {}", stderr(&out));
+    let one_model: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&km1).unwrap()).unwrap();
+    assert_eq!(one_model["classes"].as_array().unwrap().len(), 4);
+    assert_eq!(one_model["pipeline"]["window_channel"], "extracellular");
+    let out = train_one("threshold", &path("never.json"));
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("two electrodes"), "{}", stderr(&out));
+
     let out = hybrot(
         &prefix,
         &[

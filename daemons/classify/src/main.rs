@@ -32,7 +32,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
 
 fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Classify, settings)?;
-    let th = &settings.classify.threshold;
+    let Some(th) = &settings.classify.threshold else {
+        anyhow::bail!("the threshold classifier needs two electrodes (pipeline.channels has one)");
+    };
     let mut classifier = ThresholdClassifier::new(ThresholdParams {
         threshold_lp: th.threshold_lp,
         lp_resistance: th.lp_resistance_samples,

@@ -103,13 +103,13 @@ fn read(file: &Path) -> anyhow::Result<Recording> {
 /// The pipeline the recording was made with, or the one given.
 fn settings_for(rec: &Recording, file: &Path, config: Option<&Path>) -> anyhow::Result<Settings> {
     if let Some(c) = config {
-        return Ok(hybrot_config::load(c)?);
+        return Ok(hybrot_config::load_for_analysis(c)?);
     }
     let info = rec
         .run_info
         .as_ref()
         .with_context(|| format!("{} has no /run/info; pass --config", file.display()))?;
-    hybrot_config::parse(&info.config_toml, &info.config_file).with_context(|| {
+    hybrot_config::parse_for_analysis(&info.config_toml, &info.config_file).with_context(|| {
         format!(
             "the configuration recorded in {} does not load here; pass --config",
             file.display()
@@ -144,18 +144,18 @@ fn replay(rec: &Recording, settings: &Settings) -> anyhow::Result<Replayed> {
     Ok(replayed)
 }
 
-fn threshold_params(settings: &Settings) -> ThresholdParams {
-    let t = &settings.classify.threshold;
-    ThresholdParams {
+/// The threshold classifier's per-sample labels over the replayed samples.
+fn threshold_labels(replayed: &Replayed, settings: &Settings) -> anyhow::Result<Vec<Label>> {
+    let Some(t) = &settings.classify.threshold else {
+        anyhow::bail!(
+            "the threshold classifier needs two electrodes, and this pipeline has one channel"
+        );
+    };
+    let params = ThresholdParams {
         threshold_lp: t.threshold_lp,
         lp_resistance: t.lp_resistance_samples,
         threshold_pd: t.threshold_pd,
-    }
-}
-
-/// The threshold classifier's per-sample labels over the replayed samples.
-fn threshold_labels(replayed: &Replayed, settings: &Settings) -> anyhow::Result<Vec<Label>> {
-    let t = &settings.classify.threshold;
+    };
     let (Some(e), Some(i)) = (
         replayed.z.get(t.extracellular_channel),
         replayed.z.get(t.intracellular_channel),
@@ -164,7 +164,7 @@ fn threshold_labels(replayed: &Replayed, settings: &Settings) -> anyhow::Result<
             "the threshold classifier needs the extracellular and intracellular channels"
         );
     };
-    Ok(threshold_sample_labels(e, i, threshold_params(settings))?)
+    Ok(threshold_sample_labels(e, i, params)?)
 }
 
 /// (label, sample) at each change of label.
