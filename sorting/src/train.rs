@@ -123,12 +123,13 @@ pub fn train(
             )));
         }
     }
+    // `class_of_window`: each training window's class index.
     let (sorter, classes, mapping, amplitudes, mlp_fit, class_of_window) = match opts.kind {
         SorterKind::Kmeans => {
             let (fit, mapping, amplitudes) =
                 kmeans_with_mapping(data, opts.clusters, opts.features, progress)?;
-            let per_window: Vec<Label> =
-                fit.assignments.iter().map(|&c| mapping.labels[c]).collect();
+            // Clusters are the classes (two clusters may share a neuron).
+            let per_window = fit.assignments.clone();
             let sorter = SorterParams::Kmeans {
                 features: fit.set.names().iter().map(|s| s.to_string()).collect(),
                 feature_mean: fit.mean[..fit.set.dims()].to_vec(),
@@ -171,13 +172,14 @@ pub fn train(
                 output: fit.output.clone(),
             };
             let classes = vec![Label::Noise, Label::Lp, Label::Py, Label::Pd];
-            (sorter, classes, mapping, amplitudes, Some(fit), labels)
+            let per_window = labels.iter().map(|l| usize::from(l.as_u8())).collect();
+            (sorter, classes, mapping, amplitudes, Some(fit), per_window)
         }
     };
     let mut class_windows = vec![0usize; classes.len()];
-    for l in &class_of_window {
-        if let Some(i) = classes.iter().position(|c| c == l) {
-            class_windows[i] += 1;
+    for &i in &class_of_window {
+        if let Some(n) = class_windows.get_mut(i) {
+            *n += 1;
         }
     }
     let mut notes = mapping.notes.clone();
@@ -245,4 +247,90 @@ pub fn sort_windows(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::frontend::{FrontEnd, FrontEndSettings};
+    use crate::model::tests::signature;
+    use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
+
+    /// 30 s of the synthetic preparation through the front end (thesis settings).
+    fn synthetic_windows(seed: u64) -> WindowSet {
+        let mut g = PyloricGenerator::new(SyntheticParams {
+            seed,
+            ..SyntheticParams::default()
+        })
+        .unwrap();
+        let n = 300_000;
+        let (mut ext, mut intra) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut out = [0.0f32; 2];
+        for _ in 0..n {
+            g.next_sample(0.0, &mut out, &mut |_| {});
+            ext.push(out[0]);
+            intra.push(out[1]);
+        }
+        let idx: Vec<u64> = (0..n as u64).collect();
+        FrontEnd::new(FrontEndSettings {
+            sample_rate_hz: 10_000.0,
+            channels: 2,
+            calibration_samples: 50_000,
+            window_samples: 200,
+            hop_samples: 100,
+            window_channel: 0,
+        })
+        .unwrap()
+        .replay(&idx, &[ext, intra])
+        .unwrap()
+        .windows
+    }
+
+    #[test]
+    fn unsupervised_kmeans_names_every_neuron_and_its_model_sorts_another_seed() {
+        let windows = synthetic_windows(1);
+        let data = TrainingData {
+            windows: &windows,
+            signature: signature(),
+            labels: None,
+            label_source: "none".into(),
+            recording: "synthetic".into(),
+        };
+        let mut steps = Vec::new();
+        let (model, report) = train(&data, &TrainOptions::default(), &mut |p| {
+            if let Progress::Step(s) = p {
+                steps.push(s);
+            }
+        })
+        .unwrap();
+        assert_eq!(steps, ["k-means", "cluster → neuron mapping"]);
+        let mut classes = model.classes.clone();
+        classes.sort();
+        assert_eq!(classes, ["LP", "PD", "PY", "noise"]);
+        assert!(report.mapping.confidence > 0.6, "{:?}", report.mapping);
+        assert_eq!(
+            model.training.class_windows.iter().sum::<usize>(),
+            windows.len()
+        );
+        assert_eq!(model.training.windows, windows.len());
+
+        // On another seed the FSM's onsets come in LP → PY → PD order, each
+        // decided at the newest sample of its confirming window.
+        let other = synthetic_windows(2);
+        let mut sorter = Sorter::from_model(&model).unwrap();
+        let sorted = sort_windows(&other, &mut sorter, FsmParams::default()).unwrap();
+        assert_eq!(sorted.labels.len(), other.len());
+        assert!(sorted.onsets.len() >= 60, "{} onsets", sorted.onsets.len());
+        let in_order = sorted
+            .onsets
+            .windows(2)
+            .filter(|w| w[1].neuron == w[0].neuron.next_in_sequence())
+            .count();
+        assert!(in_order * 10 >= (sorted.onsets.len() - 1) * 9, "{in_order}");
+        for o in &sorted.onsets {
+            assert!(other.end_samples.contains(&o.decided_sample));
+            assert!(o.decided_sample > o.onset_sample);
+        }
+    }
 }
