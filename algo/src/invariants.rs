@@ -420,6 +420,54 @@ mod tests {
         }
     }
 
+    /// The 10-cycle calibration and the per-cycle multiples on the model's exact burst
+    /// times, against the algorithms.md formulas evaluated here on the CSV columns.
+    #[test]
+    fn calibration_and_multiples_on_model_cycles() {
+        let Some(rows) = model_cycles("derived_sim_noIext_cycles.csv") else {
+            return;
+        };
+        let cycle = |b: &CycleBursts| Cycle {
+            lp_onset: 0,
+            py_onset: 0,
+            pd_onset: 0,
+            next_lp_onset: 0,
+            period_s: b.next_lp_on - b.lp_on,
+            lp_pd_s: b.pd_on - b.lp_on,
+            py_pd_s: b.pd_on - b.py_on,
+        };
+        let mut c = InvariantController::new(10).unwrap();
+        for b in &rows[..10] {
+            assert_eq!(c.push(&cycle(b)), None, "no multiples during calibration");
+        }
+        assert!(c.is_calibrated());
+        let mean = |f: &dyn Fn(&CycleBursts) -> f64| rows[..10].iter().map(f).sum::<f64>() / 10.0;
+        let freq = mean(&|b| 1.0 / (b.next_lp_on - b.lp_on));
+        let a1 = mean(&|b| (b.pd_on - b.lp_on) * PI / (b.next_lp_on - b.lp_on));
+        let a2 = mean(&|b| (b.pd_on - b.py_on) * PI / (b.pd_on - b.lp_on));
+        let bases = c.bases().unwrap();
+        println!("bases {bases:?} (period ≈ {:.3} s)", 1.0 / freq);
+        assert!((bases.frequency_hz - freq).abs() < 1e-12);
+        assert!((bases.amplitude1 - a1).abs() < 1e-12);
+        assert!((bases.amplitude2 - a2).abs() < 1e-12);
+        // The model's mean period is 1.33 s, LP-PD about 0.55 of it.
+        assert!((1.0 / freq - 1.33).abs() < 0.1, "{freq}");
+        for b in &rows[10..] {
+            let m = c.push(&cycle(b)).unwrap();
+            let p = b.next_lp_on - b.lp_on;
+            let want_f = 1.0 / (p * freq);
+            let want_a1 = (b.pd_on - b.lp_on) * PI / p / a1;
+            let want_a2 = (b.pd_on - b.py_on) * PI / (b.pd_on - b.lp_on) / a2;
+            assert!((m.frequency - want_f).abs() < 1e-12);
+            assert!((m.amplitude[0] - want_a1).abs() < 1e-12);
+            assert!((m.amplitude[1] - want_a2).abs() < 1e-12);
+            assert_eq!(m.amplitude[1], m.amplitude[2]);
+            // The invariants keep the multiples near 1 on this steady rhythm.
+            assert!((0.8..1.25).contains(&m.frequency), "{m:?}");
+        }
+        assert_eq!(c.bases(), Some(bases), "bases stay fixed after calibration");
+    }
+
     #[test]
     fn interval_r2_without_enough_cycles_is_none() {
         let c = CycleBursts {
