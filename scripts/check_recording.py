@@ -221,7 +221,8 @@ def loopback(samples, outputs, sample_rate, input_channel, echo_channel):
         if w is not None:
             passthrough.append((w["t_write_ns"] - w["trace"]["t_acq_ns"]) / 1e3)
         echo_at = None
-        for j, r in ec[bisect.bisect_left(ec_js, k):]:
+        # A write caused by sample k reaches the card at tick k + 1 at the earliest.
+        for j, r in ec[bisect.bisect_right(ec_js, k):]:
             if j > k + EDGE_MARGIN_SAMPLES:
                 break
             if r == rising:

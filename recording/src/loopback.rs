@@ -124,7 +124,11 @@ pub fn loopback_report(rec: &Recording, input_channel: &str, echo_channel: &str)
         if let Some(w) = write {
             passthrough.push(diff_ns(w.t_write_ns, w.trace.t_acq_ns) / 1e3);
         }
-        let start = echo_crossings.partition_point(|(j, _)| *j < k);
+        // The write that sample k causes reaches the card at tick k + 1 at the
+        // earliest, so a crossing at k or before is a late echo of an earlier
+        // edge (after a stall the injector can replay several edges within one
+        // tick, and the card then shows only the last one).
+        let start = echo_crossings.partition_point(|(j, _)| *j <= k);
         let echo_at = echo_crossings[start..]
             .iter()
             .take_while(|(j, _)| *j <= k + EDGE_MARGIN_SAMPLES)
@@ -254,6 +258,24 @@ mod tests {
         let e = r.echo_delay_samples.as_ref().expect("echo");
         assert_eq!((e.count, e.p50), (19, 3.0));
         assert!(render_loopback_text(&r).contains("19 edges, 0 missed"));
+    }
+
+    #[test]
+    fn a_crossing_on_the_edge_sample_is_not_its_echo() {
+        // Echo "delay" 0: the echo channel equals the input, so every crossing sits on
+        // its edge's own sample; none can be that edge's echo, and the next same-way
+        // crossing is 100 samples later, outside the margin: every edge is missed.
+        let rec = loop_recording(1000, 0, 150, u64::MAX);
+        let r = loopback_report(&rec, "in", "echo");
+        assert_eq!(r.edges, 19);
+        assert_eq!(r.edges_missed, 19);
+        assert!(r.echo_delay_samples.is_none());
+        // One sample later is the earliest possible echo.
+        let r = loopback_report(&loop_recording(1000, 1, 150, u64::MAX), "in", "echo");
+        assert_eq!(
+            r.echo_delay_samples.map(|e| (e.min, e.p50)),
+            Some((1.0, 1.0))
+        );
     }
 
     #[test]

@@ -200,8 +200,9 @@ fn loopback_writes_every_edge_back_and_sees_it_one_sample_later() {
     let report = loopback_report(&rec, "square", "loopback");
     assert_eq!(report.edges as u64, edges, "CLI and library disagree");
     let echo = report.echo_delay_samples.expect("echo delays");
-    // A synchronous card cannot show a write before the next tick.
-    assert!(echo.min >= 1.0, "echo before the next tick: {echo:?}");
+    // The analysis only accepts echoes from the next tick on (a write cannot reach
+    // the card earlier); a working pass-through echoes most edges right there.
+    assert!(echo.min >= 1.0, "{echo:?}");
     assert!(echo.p50 <= 2.0, "echo median {} samples", echo.p50);
     let through = report.passthrough_us.expect("pass-through delays");
     assert!(through.min >= 0.0);
