@@ -62,6 +62,21 @@ impl SequenceFsm {
     /// [`FsmParams`]; a label that breaks a wait drops back to the base state without
     /// starting a new wait, and repeats of the base neuron or Noise are ignored.
     pub fn push(&mut self, label: Label, sample: u64, t_ns: u64) -> Option<Onset> {
+        self.push_decided(label, sample, t_ns, sample, t_ns)
+    }
+
+    /// [`Self::push`] for a label that speaks for `sample` but only became
+    /// available at `decided_sample` (a window's label is its peak's, yet the
+    /// window is complete only at its newest sample): an onset this label
+    /// completes is decided there.
+    pub fn push_decided(
+        &mut self,
+        label: Label,
+        sample: u64,
+        t_ns: u64,
+        decided_sample: u64,
+        decided_t_ns: u64,
+    ) -> Option<Onset> {
         if let Some(w) = self.wait.as_mut() {
             if label != w.target {
                 self.wait = None;
@@ -72,7 +87,13 @@ impl SequenceFsm {
                 return None;
             }
             let w = *w;
-            return Some(self.accept(w.target, w.onset_sample, w.onset_t_ns, sample, t_ns));
+            return Some(self.accept(
+                w.target,
+                w.onset_sample,
+                w.onset_t_ns,
+                decided_sample,
+                decided_t_ns,
+            ));
         }
         if label == self.base || label == Label::Noise {
             return None;
@@ -83,7 +104,7 @@ impl SequenceFsm {
             self.params.num_checks_jump
         };
         if needed == 0 {
-            return Some(self.accept(label, sample, t_ns, sample, t_ns));
+            return Some(self.accept(label, sample, t_ns, decided_sample, decided_t_ns));
         }
         self.wait = Some(Wait {
             target: label,
@@ -219,5 +240,22 @@ mod tests {
         let seq: Vec<Label> = on.iter().map(|o| o.neuron).collect();
         assert_eq!(seq, vec![Lp, Py, Pd, Lp]);
         assert_eq!(on[3].onset_sample, 6);
+    }
+
+    #[test]
+    fn push_decided_keeps_the_onset_and_moves_the_decision() {
+        let mut f = SequenceFsm::new(FsmParams::default());
+        // LP windows peaking at 100 and 200, complete at 150 and 250.
+        assert_eq!(f.push_decided(Label::Lp, 100, 10, 150, 15), None);
+        let o = f.push_decided(Label::Lp, 200, 20, 250, 25).unwrap();
+        assert_eq!((o.onset_sample, o.onset_t_ns), (100, 10));
+        assert_eq!((o.decided_sample, o.decided_t_ns), (250, 25));
+        // With zero checks the one label decides at once, still at its completion.
+        let mut f = SequenceFsm::new(FsmParams {
+            num_checks_normal: 0,
+            num_checks_jump: 0,
+        });
+        let o = f.push_decided(Label::Lp, 300, 30, 350, 35).unwrap();
+        assert_eq!((o.onset_sample, o.decided_sample), (300, 350));
     }
 }

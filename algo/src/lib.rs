@@ -54,7 +54,7 @@ pub use intervals::{linear_fit, Cycle, CycleTracker, LinearFit};
 pub use normalise::{Normaliser, Welford};
 pub use safety::{ChangeReason, OutputChange, OutputPlanner, Request, SafetyLimits};
 pub use square::SquareWave;
-pub use synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
+pub use synthetic::{PyloricGenerator, SyntheticParams, SyntheticRecording, TruthRecord};
 pub use threshold::{ThresholdClassifier, ThresholdParams};
 pub use window::{centre_on_max, WindowInfo, Windower};
 

@@ -487,6 +487,35 @@ impl PyloricGenerator {
     pub fn params(&self) -> SyntheticParams {
         self.p
     }
+
+    /// The next `n` samples with no current injected, as channel arrays, and the
+    /// truth they produced (open loop: for offline training and evaluation).
+    pub fn record(&mut self, n: usize) -> SyntheticRecording {
+        let mut r = SyntheticRecording {
+            first_sample: self.i,
+            extracellular: Vec::with_capacity(n),
+            intracellular: Vec::with_capacity(n),
+            truth: Vec::new(),
+        };
+        let mut out = [0.0f32; 2];
+        for _ in 0..n {
+            self.next_sample(0.0, &mut out, &mut |t| r.truth.push(t));
+            r.extracellular.push(out[0]);
+            r.intracellular.push(out[1]);
+        }
+        r
+    }
+}
+
+/// A stretch of [`PyloricGenerator::record`]ed samples.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SyntheticRecording {
+    /// Index of the first sample.
+    pub first_sample: u64,
+    pub extracellular: Vec<f32>,
+    pub intracellular: Vec<f32>,
+    /// Spikes and bursts, in the order the generator reported them.
+    pub truth: Vec<TruthRecord>,
 }
 
 #[cfg(test)]
@@ -511,6 +540,18 @@ pub(crate) mod tests {
             samples.push(out);
         }
         (samples, truth)
+    }
+
+    #[test]
+    fn record_is_next_sample_in_channel_arrays() {
+        let p = SyntheticParams::default();
+        let (samples, truth) = generate(p, 5_000, |_| 0.0);
+        let r = PyloricGenerator::new(p).unwrap().record(5_000);
+        assert_eq!(r.first_sample, 0);
+        assert_eq!(r.truth, truth);
+        for (i, s) in samples.iter().enumerate() {
+            assert_eq!([r.extracellular[i], r.intracellular[i]], *s);
+        }
     }
 
     pub(crate) fn bursts(truth: &[TruthRecord]) -> Vec<(Label, u64, u64)> {

@@ -39,9 +39,13 @@ pub struct ConfigError {
 
 /// Read and resolve a configuration file.
 pub fn load(path: &Path) -> Result<Settings, ConfigError> {
+    load_for(path, resolve::Purpose::Run)
+}
+
+fn load_for(path: &Path, purpose: resolve::Purpose) -> Result<Settings, ConfigError> {
     let file = path.display().to_string();
     match std::fs::read_to_string(path) {
-        Ok(text) => parse(&text, &file),
+        Ok(text) => parse_for(&text, &file, purpose),
         Err(e) => Err(ConfigError {
             file,
             line: 0,
@@ -66,16 +70,7 @@ pub fn parse_for_analysis(text: &str, file: &str) -> Result<Settings, ConfigErro
 
 /// [`load`] for offline analysis; see [`parse_for_analysis`].
 pub fn load_for_analysis(path: &Path) -> Result<Settings, ConfigError> {
-    let file = path.display().to_string();
-    match std::fs::read_to_string(path) {
-        Ok(text) => parse_for_analysis(&text, &file),
-        Err(e) => Err(ConfigError {
-            file,
-            line: 0,
-            column: 0,
-            message: format!("cannot read configuration file: {e}"),
-        }),
-    }
+    load_for(path, resolve::Purpose::Analysis)
 }
 
 fn parse_for(text: &str, file: &str, purpose: resolve::Purpose) -> Result<Settings, ConfigError> {

@@ -141,18 +141,43 @@ pub struct Reference {
     pub bursts: Vec<TruthBurstRecord>,
 }
 
+/// (label, sample) at each change of label in a time-ordered (sample, label) stream.
+pub fn switches(labelled: impl IntoIterator<Item = (u64, Label)>) -> Vec<(Label, u64)> {
+    let mut out: Vec<(Label, u64)> = Vec::new();
+    for (sample, label) in labelled {
+        if out.last().is_none_or(|&(prev, _)| prev != label) {
+            out.push((label, sample));
+        }
+    }
+    out
+}
+
+/// The thesis's Jaccard index of the switch-to-switch detection periods of
+/// `sorter` against those of `reference` (both (label, onset) lists), over
+/// `first..=last`.
+pub fn period_jaccard(
+    sorter: Vec<(Label, u64)>,
+    reference: Vec<(Label, u64)>,
+    first: u64,
+    last: u64,
+) -> Result<JaccardSummary, EvaluationError> {
+    let a = periods(sorter, first, last);
+    let b = periods(reference, first, last);
+    jaccard(&a, &b)
+        .map(JaccardSummary::from)
+        .map_err(|e| EvaluationError::Segments(e.to_string()))
+}
+
 /// The recording's own sorting: the recorded label runs and FSM events.
 pub fn recorded_sorting(rec: &Recording) -> Result<Sorting, EvaluationError> {
     let (Some(first_run), Some(last_run)) = (rec.labels.first(), rec.labels.last()) else {
         return Err(EvaluationError::NoLabels);
     };
-    let mut switches: Vec<(Label, u64)> = Vec::new();
-    for r in &rec.labels {
-        let l = label_of(&r.neuron);
-        if switches.last().is_none_or(|&(prev, _)| prev != l) {
-            switches.push((l, r.first_sample));
-        }
-    }
+    let switches = switches(
+        rec.labels
+            .iter()
+            .map(|r| (r.first_sample, label_of(&r.neuron))),
+    );
     Ok(Sorting {
         name: "recorded".into(),
         switches,
@@ -210,20 +235,17 @@ pub fn evaluate(
         return Err(EvaluationError::EmptyReference);
     }
     let (first, last) = (sorting.first_sample, sorting.last_sample);
-    let truth_onsets = reference
+    let truth: Vec<(Label, u64)> = reference
         .bursts
         .iter()
-        .map(|t| (label_of(&t.neuron), t.onset_sample));
-    let truth = periods(truth_onsets.collect(), first, last);
-    let labels = periods(sorting.switches.clone(), first, last);
+        .map(|t| (label_of(&t.neuron), t.onset_sample))
+        .collect();
     let event_onsets = sorting
         .events
         .iter()
         .map(|e| (label_of(&e.neuron), e.onset_sample));
-    let after = periods(event_onsets.collect(), first, last);
-    let seg_err = |e: hybrot_algo::AlgoError| EvaluationError::Segments(e.to_string());
-    let before_fsm = jaccard(&labels, &truth).map_err(seg_err)?.into();
-    let after_fsm = jaccard(&after, &truth).map_err(seg_err)?.into();
+    let before_fsm = period_jaccard(sorting.switches.clone(), truth.clone(), first, last)?;
+    let after_fsm = period_jaccard(event_onsets.collect(), truth, first, last)?;
     let m = match_truth(
         &sorting.events,
         &reference.bursts,

@@ -6,16 +6,17 @@
 use std::time::Instant;
 
 use hybrot_algo::fsm::FsmParams;
-use hybrot_algo::jaccard::{jaccard, onsets_to_segments, Segment};
 use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
 use hybrot_algo::threshold::ThresholdParams;
 use hybrot_algo::Label;
+use hybrot_config::Settings;
+use hybrot_recording::evaluate::{period_jaccard, switches as label_switches};
 use hybrot_sorting::frontend::{
     threshold_sample_labels, window_labels_from_samples, window_labels_from_truth, FrontEnd,
-    FrontEndSettings, Replayed,
+    Replayed,
 };
 use hybrot_sorting::kmeans::FeatureSet;
-use hybrot_sorting::model::{PipelineSignature, CENTRING, NORMALISER};
+use hybrot_sorting::pipeline::{front_end_settings, pipeline_signature};
 use hybrot_sorting::train::{sort_windows, train, SorterKind, TrainOptions, TrainingData};
 use hybrot_sorting::Sorter;
 
@@ -26,30 +27,27 @@ struct Synthetic {
 }
 
 fn synthetic(seed: u64, seconds: f64) -> anyhow::Result<Synthetic> {
-    let mut g = PyloricGenerator::new(SyntheticParams {
+    let r = PyloricGenerator::new(SyntheticParams {
         seed,
         ..SyntheticParams::default()
-    })?;
-    let n = (seconds * 10_000.0) as usize;
-    let (mut ext, mut intra) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    })?
+    .record((seconds * 10_000.0) as usize);
     let (mut spikes, mut onsets) = (Vec::new(), Vec::new());
-    let mut out = [0.0f32; 2];
-    for _ in 0..n {
-        g.next_sample(0.0, &mut out, &mut |t| match t {
+    for t in &r.truth {
+        match *t {
             TruthRecord::Spike { neuron, sample } => spikes.push((neuron, sample)),
             TruthRecord::Burst {
                 neuron,
                 onset_sample,
                 ..
             } => onsets.push((neuron, onset_sample)),
-        });
-        ext.push(out[0]);
-        intra.push(out[1]);
+        }
     }
     spikes.sort_by_key(|s| s.1);
     onsets.sort_by_key(|s| s.1);
-    let idx: Vec<u64> = (0..n as u64).collect();
-    let replayed = FrontEnd::new(settings())?.replay(&idx, &[ext, intra])?;
+    let idx: Vec<u64> = (0..r.extracellular.len() as u64).collect();
+    let replayed = FrontEnd::new(front_end_settings(&Settings::default()))?
+        .replay(&idx, &[r.extracellular, r.intracellular])?;
     Ok(Synthetic {
         replayed,
         spikes,
@@ -57,55 +55,15 @@ fn synthetic(seed: u64, seconds: f64) -> anyhow::Result<Synthetic> {
     })
 }
 
-fn settings() -> FrontEndSettings {
-    FrontEndSettings {
-        sample_rate_hz: 10_000.0,
-        channels: 2,
-        calibration_samples: 50_000,
-        window_samples: 200,
-        hop_samples: 100,
-        window_channel: 0,
-    }
-}
-
-fn signature() -> PipelineSignature {
-    PipelineSignature {
-        sample_rate_hz: 10_000.0,
-        window_samples: 200,
-        hop_samples: 100,
-        centring: CENTRING.into(),
-        normaliser: NORMALISER.into(),
-        calibration_samples: 50_000,
-        window_channel: "extracellular".into(),
-    }
-}
-
+/// [LP, PY, PD, mean] Jaccard of `switches` against the true onsets.
 fn mean_jaccard(
     switches: &[(Label, u64)],
     truth: &[(Label, u64)],
     first: u64,
     last: u64,
 ) -> anyhow::Result<[f64; 4]> {
-    let clip = |s: Vec<Segment>| -> Vec<Segment> {
-        s.into_iter()
-            .filter(|s| s.last_sample >= first && s.first_sample <= last)
-            .map(|s| Segment {
-                first_sample: s.first_sample.max(first),
-                last_sample: s.last_sample.min(last),
-                ..s
-            })
-            .collect()
-    };
-    let a = clip(onsets_to_segments(switches, last + 1));
-    let b = clip(onsets_to_segments(truth, last + 1));
-    let r = jaccard(&a, &b)?;
-    let g = |x: Option<f64>| x.unwrap_or(f64::NAN);
-    Ok([
-        g(r.per_neuron[0]),
-        g(r.per_neuron[1]),
-        g(r.per_neuron[2]),
-        g(r.mean),
-    ])
+    let r = period_jaccard(switches.to_vec(), truth.to_vec(), first, last)?;
+    Ok([r.lp, r.py, r.pd, r.mean].map(|x| x.unwrap_or(f64::NAN)))
 }
 
 fn main() -> anyhow::Result<()> {
@@ -120,26 +78,6 @@ fn main() -> anyhow::Result<()> {
         ThresholdParams::default(),
     )?;
     let threshold_labels = window_labels_from_samples(w, &train_rec.replayed.samples, &th);
-    if std::env::var("DEBUG_CLASSES").is_ok() {
-        let feats = hybrot_sorting::kmeans::window_features(w, FeatureSet::Thesis)?;
-        for l in [Label::Noise, Label::Lp, Label::Py, Label::Pd] {
-            let idx: Vec<usize> = (0..w.len()).filter(|&i| truth_labels[i] == l).collect();
-            let m =
-                |d: usize| idx.iter().map(|&i| feats[i][d] as f64).sum::<f64>() / idx.len() as f64;
-            let mut peaks: Vec<f32> = idx.iter().map(|&i| w.peak_value(i)).collect();
-            peaks.sort_by(f32::total_cmp);
-            println!(
-                "{l:?}: n {} energy {:.1} amp {:.2} pf {:.2}; peak p5 {:.2} p50 {:.2} p95 {:.2}",
-                idx.len(),
-                m(0),
-                m(1),
-                m(2),
-                peaks[peaks.len() / 20],
-                peaks[peaks.len() / 2],
-                peaks[peaks.len() * 19 / 20]
-            );
-        }
-    }
     println!(
         "{} training windows, {} test windows",
         w.len(),
@@ -194,7 +132,7 @@ fn main() -> anyhow::Result<()> {
         let t0 = Instant::now();
         let data = TrainingData {
             windows: w,
-            signature: signature(),
+            signature: pipeline_signature(&Settings::default()),
             labels: labels.map(|l| l.as_slice()),
             label_source: source.into(),
             recording: "synthetic seed 1".into(),
@@ -234,12 +172,7 @@ fn main() -> anyhow::Result<()> {
             pct(&mut baseline, 0.5),
             pct(&mut baseline, 0.99)
         );
-        let mut switches: Vec<(Label, u64)> = Vec::new();
-        for &(s, l) in &sorted.labels {
-            if switches.last().is_none_or(|&(pl, _)| pl != l) {
-                switches.push((l, s));
-            }
-        }
+        let switches = label_switches(sorted.labels.iter().copied());
         let before = mean_jaccard(&switches, &test_rec.onsets, first, last)?;
         let onsets: Vec<(Label, u64)> = sorted
             .onsets

@@ -378,16 +378,9 @@ impl ModelFile {
 pub(crate) mod tests {
     use super::*;
 
+    /// The thesis pipeline: the default configuration's window stage.
     pub(crate) fn signature() -> PipelineSignature {
-        PipelineSignature {
-            sample_rate_hz: 10_000.0,
-            window_samples: 200,
-            hop_samples: 100,
-            centring: CENTRING.into(),
-            normaliser: NORMALISER.into(),
-            calibration_samples: 50_000,
-            window_channel: "extracellular".into(),
-        }
+        crate::pipeline::pipeline_signature(&hybrot_config::Settings::default())
     }
 
     pub(crate) fn kmeans_model() -> ModelFile {

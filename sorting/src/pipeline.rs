@@ -3,6 +3,7 @@
 
 use hybrot_config::{ModelMethod, Settings};
 
+use crate::frontend::FrontEndSettings;
 use crate::model::{ModelFile, PipelineSignature, CENTRING, NORMALISER};
 use crate::sorter::Sorter;
 use crate::SortError;
@@ -23,6 +24,20 @@ pub fn pipeline_signature(settings: &Settings) -> PipelineSignature {
             .get(w.window_channel)
             .cloned()
             .unwrap_or_default(),
+    }
+}
+
+/// The configured window stage as [`crate::FrontEnd`] settings, for replaying a
+/// recording exactly as the live stage would have cut it.
+pub fn front_end_settings(settings: &Settings) -> FrontEndSettings {
+    let w = &settings.window;
+    FrontEndSettings {
+        sample_rate_hz: settings.pipeline.sample_rate_hz,
+        channels: settings.pipeline.channels.len(),
+        calibration_samples: w.calibration_samples,
+        window_samples: w.window_samples,
+        hop_samples: w.hop_samples,
+        window_channel: w.window_channel,
     }
 }
 

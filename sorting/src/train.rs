@@ -239,10 +239,8 @@ pub fn sort_windows(
         let label = sorter.classify(windows.window(i))?;
         let sample = windows.peak_samples[i];
         out.labels.push((sample, label));
-        if let Some(mut onset) = machine.push(label, sample, 0) {
-            // Live, the decision can only be made once the deciding window is
-            // complete, i.e. at its newest sample, not at its peak.
-            onset.decided_sample = windows.end_samples[i];
+        // As live: a window's label is decided once the window is complete.
+        if let Some(onset) = machine.push_decided(label, sample, 0, windows.end_samples[i], 0) {
             out.onsets.push(onset);
         }
     }
@@ -253,38 +251,25 @@ pub fn sort_windows(
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::frontend::{FrontEnd, FrontEndSettings};
+    use crate::frontend::FrontEnd;
     use crate::model::tests::signature;
+    use crate::pipeline::front_end_settings;
     use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
 
     /// 30 s of the synthetic preparation through the front end (thesis settings).
     fn synthetic_windows(seed: u64) -> WindowSet {
-        let mut g = PyloricGenerator::new(SyntheticParams {
+        let r = PyloricGenerator::new(SyntheticParams {
             seed,
             ..SyntheticParams::default()
         })
-        .unwrap();
-        let n = 300_000;
-        let (mut ext, mut intra) = (Vec::with_capacity(n), Vec::with_capacity(n));
-        let mut out = [0.0f32; 2];
-        for _ in 0..n {
-            g.next_sample(0.0, &mut out, &mut |_| {});
-            ext.push(out[0]);
-            intra.push(out[1]);
-        }
-        let idx: Vec<u64> = (0..n as u64).collect();
-        FrontEnd::new(FrontEndSettings {
-            sample_rate_hz: 10_000.0,
-            channels: 2,
-            calibration_samples: 50_000,
-            window_samples: 200,
-            hop_samples: 100,
-            window_channel: 0,
-        })
         .unwrap()
-        .replay(&idx, &[ext, intra])
-        .unwrap()
-        .windows
+        .record(300_000);
+        let idx: Vec<u64> = (0..r.extracellular.len() as u64).collect();
+        FrontEnd::new(front_end_settings(&hybrot_config::Settings::default()))
+            .unwrap()
+            .replay(&idx, &[r.extracellular, r.intracellular])
+            .unwrap()
+            .windows
     }
 
     #[test]

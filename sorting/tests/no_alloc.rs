@@ -7,9 +7,9 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use hybrot_sorting::model::{
-    Dense, ModelFile, PipelineSignature, SorterParams, TrainingInfo, CENTRING, FORMAT,
-    HAND_FEATURES, LOG_FEATURES, NORMALISER, VERSION,
+    Dense, ModelFile, SorterParams, TrainingInfo, FORMAT, HAND_FEATURES, LOG_FEATURES, VERSION,
 };
+use hybrot_sorting::pipeline::pipeline_signature;
 use hybrot_sorting::Sorter;
 
 struct Counting;
@@ -58,15 +58,7 @@ fn model(sorter: SorterParams) -> ModelFile {
     ModelFile {
         format: FORMAT.into(),
         version: VERSION,
-        pipeline: PipelineSignature {
-            sample_rate_hz: 10_000.0,
-            window_samples: 200,
-            hop_samples: 100,
-            centring: CENTRING.into(),
-            normaliser: NORMALISER.into(),
-            calibration_samples: 50_000,
-            window_channel: "extracellular".into(),
-        },
+        pipeline: pipeline_signature(&hybrot_config::Settings::default()),
         classes: vec!["noise".into(), "LP".into(), "PY".into(), "PD".into()],
         sorter,
         training: TrainingInfo {

@@ -40,15 +40,18 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 let Some(label) = Label::from_u8(block.labels[i]) else {
                     continue;
                 };
-                let Some(mut onset) = fsm.push(label, sample, block.t_acq_ns[i]) else {
+                // A window label speaks for its peak, but the window was only
+                // complete at its newest sample, the trace's origin.
+                let (decided, decided_t) = if block.granularity == LABELS_PER_SAMPLE {
+                    (sample, block.t_acq_ns[i])
+                } else {
+                    (block.trace.origin_sample, block.trace.t_acq_ns)
+                };
+                let Some(onset) =
+                    fsm.push_decided(label, sample, block.t_acq_ns[i], decided, decided_t)
+                else {
                     continue;
                 };
-                if block.granularity != LABELS_PER_SAMPLE {
-                    // A window label speaks for its peak, but the decision could
-                    // only be made once the window was complete: its newest sample.
-                    onset.decided_sample = block.trace.origin_sample;
-                    onset.decided_t_ns = block.trace.t_acq_ns;
-                }
                 let mut trace = block.trace;
                 trace.origin_sample = onset.decided_sample;
                 trace.t_acq_ns = onset.decided_t_ns;

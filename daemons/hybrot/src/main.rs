@@ -304,7 +304,7 @@ fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> 
 }
 
 /// Reads a recording tolerantly, warning about damage.
-fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording::Recording> {
+pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording::Recording> {
     let rec = read_recording(file).with_context(|| format!("reading {}", file.display()))?;
     if let Some(d) = &rec.damage {
         eprintln!(

@@ -13,16 +13,16 @@ use hybrot_algo::Label;
 use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_recording::evaluate::{
     evaluate as score, label_of, recorded_sorting, reference_from_switches, sample_rate_of,
-    truth_reference, Reference, Sorting,
+    switches, truth_reference, Reference, Sorting,
 };
 use hybrot_recording::{BurstEventRecord, Recording, TraceRecord};
 use hybrot_sorting::frontend::{
     threshold_sample_labels, window_labels_from_samples, window_labels_from_truth, FrontEnd,
-    FrontEndSettings, Replayed,
+    Replayed,
 };
 use hybrot_sorting::kmeans::FeatureSet;
 use hybrot_sorting::mlp::MlpOptions;
-use hybrot_sorting::pipeline::{load_sorter, pipeline_signature};
+use hybrot_sorting::pipeline::{front_end_settings, load_sorter, pipeline_signature};
 use hybrot_sorting::train::{sort_windows, Progress, SorterKind, TrainOptions, TrainingData};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -88,18 +88,6 @@ pub struct EvaluateArgs {
     json: bool,
 }
 
-fn read(file: &Path) -> anyhow::Result<Recording> {
-    let rec = hybrot_recording::read_recording(file)
-        .with_context(|| format!("reading {}", file.display()))?;
-    if let Some(d) = &rec.damage {
-        eprintln!(
-            "hybrot: warning: {}: {d} (read up to the damage)",
-            file.display()
-        );
-    }
-    Ok(rec)
-}
-
 /// The pipeline the recording was made with, or the one given.
 fn settings_for(rec: &Recording, file: &Path, config: Option<&Path>) -> anyhow::Result<Settings> {
     if let Some(c) = config {
@@ -126,14 +114,7 @@ fn replay(rec: &Recording, settings: &Settings) -> anyhow::Result<Replayed> {
         anyhow::bail!("the recording has no /acq/samples to train or evaluate on");
     }
     let w = &settings.window;
-    let front = FrontEnd::new(FrontEndSettings {
-        sample_rate_hz: settings.pipeline.sample_rate_hz,
-        channels: channels.len(),
-        calibration_samples: w.calibration_samples,
-        window_samples: w.window_samples,
-        hop_samples: w.hop_samples,
-        window_channel: w.window_channel,
-    })?;
+    let front = FrontEnd::new(front_end_settings(settings))?;
     let replayed = front.replay(&index, &channels)?;
     if replayed.windows.is_empty() {
         anyhow::bail!(
@@ -165,17 +146,6 @@ fn threshold_labels(replayed: &Replayed, settings: &Settings) -> anyhow::Result<
         );
     };
     Ok(threshold_sample_labels(e, i, params)?)
-}
-
-/// (label, sample) at each change of label.
-fn switches(labelled: impl IntoIterator<Item = (u64, Label)>) -> Vec<(Label, u64)> {
-    let mut out: Vec<(Label, u64)> = Vec::new();
-    for (sample, label) in labelled {
-        if out.last().is_none_or(|&(prev, _)| prev != label) {
-            out.push((label, sample));
-        }
-    }
-    out
 }
 
 fn fsm_params(settings: &Settings) -> FsmParams {
@@ -242,7 +212,7 @@ fn model_sorting(
         .collect();
     Ok(Sorting {
         name: format!("{} {} (offline)", m.kind.name(), m.path.display()),
-        switches: switches(sorted.labels.iter().map(|&(s, l)| (s, l))),
+        switches: switches(sorted.labels.iter().copied()),
         events,
         first_sample: replayed.samples[0],
         last_sample: *replayed.samples.last().unwrap_or(&0),
@@ -250,11 +220,12 @@ fn model_sorting(
 }
 
 pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
-    let rec = read(&args.file)?;
+    let rec = crate::read_with_warning(&args.file)?;
     let rate = sample_rate_of(&rec);
     let needs_replay = args.classifier.is_some() || args.against == "threshold";
     let context = || format!("evaluating {}", args.file.display());
-    let (settings, replayed) = if needs_replay {
+    // The configuration and the replayed samples, when something is re-run offline.
+    let offline = if needs_replay {
         let mut settings = settings_for(&rec, &args.file, args.config.as_deref())?;
         if args.classifier.is_some() {
             settings.override_classifier(args.classifier.as_deref(), args.model.as_deref())?;
@@ -262,28 +233,25 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
             anyhow::bail!("--model goes with --classifier");
         }
         let replayed = replay(&rec, &settings)?;
-        (Some(settings), Some(replayed))
+        Some((settings, replayed))
     } else {
-        (None, None)
+        None
     };
-    let sorting = match (&args.classifier, &settings, &replayed) {
-        (Some(_), Some(s), Some(r)) => match &s.classify.method {
+    let sorting = match (&args.classifier, &offline) {
+        (Some(_), Some((s, r))) => match &s.classify.method {
             Method::Threshold => threshold_sorting(r, s)?,
             Method::Model(m) => model_sorting(r, s, m)?,
         },
         _ => recorded_sorting(&rec).with_context(context)?,
     };
-    let reference: Reference = match args.against.as_str() {
-        "truth" => truth_reference(&rec).with_context(context)?,
-        "threshold" => {
-            let (Some(s), Some(r)) = (&settings, &replayed) else {
-                anyhow::bail!("internal: threshold reference without a replay");
-            };
+    let reference: Reference = match (args.against.as_str(), &offline) {
+        ("truth", _) => truth_reference(&rec).with_context(context)?,
+        ("threshold", Some((s, r))) => {
             let labels = threshold_labels(r, s)?;
             let sw = switches(r.samples.iter().copied().zip(labels));
             reference_from_switches("threshold", &sw, *r.samples.last().unwrap_or(&0))
         }
-        other => anyhow::bail!("--against {other}: expected \"truth\" or \"threshold\""),
+        (other, _) => anyhow::bail!("--against {other}: expected \"truth\" or \"threshold\""),
     };
     let report = score(&sorting, &reference, rate).with_context(context)?;
     if args.json {
@@ -311,7 +279,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         "thesis" => FeatureSet::Thesis,
         other => anyhow::bail!("--features {other}: expected log or thesis"),
     };
-    let rec = read(&args.from)?;
+    let rec = crate::read_with_warning(&args.from)?;
     let settings = settings_for(&rec, &args.from, args.config.as_deref())?;
     let replayed = replay(&rec, &settings)?;
     let windows = &replayed.windows;
