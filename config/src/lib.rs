@@ -17,6 +17,8 @@
 //!
 //! `config/sim.toml` (closed-loop simulation) is the commented reference for
 //! every key; `config/loopback.toml` is the square-wave delay test.
+//! `config/lab.toml` and `config/lab-loopback.toml` are the same two runs on
+//! a Comedi board (`[acquire.card] kind = "comedi"`).
 
 use std::path::Path;
 
@@ -199,7 +201,7 @@ impl Pipeline {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Acquire {
-    pub card: Card,
+    pub card: CardSettings,
     /// Largest block of samples the card reader hands over at once.
     pub block_max_samples: usize,
     /// Capacity, in samples, of the ring between the card reader and the
@@ -234,15 +236,97 @@ pub struct Realtime {
 }
 
 #[derive(Debug, Clone, PartialEq)]
-pub enum Card {
-    Synthetic(SyntheticCard),
-    Square(SquareCard),
+pub enum CardSettings {
+    Synthetic(SyntheticSettings),
+    Square(SquareSettings),
+    Comedi(ComediSettings),
+}
+
+impl CardSettings {
+    /// The `kind` as written in the file.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            CardSettings::Synthetic(_) => "synthetic",
+            CardSettings::Square(_) => "square",
+            CardSettings::Comedi(_) => "comedi",
+        }
+    }
+}
+
+/// A Comedi DAQ board (`[acquire.card] kind = "comedi"`), opened by the
+/// acquisition stage (inputs) and the injection stage (the analog output
+/// `inject.output_channel`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ComediSettings {
+    /// Device file (`device`, default `/dev/comedi0`).
+    pub device: std::path::PathBuf,
+    /// comedilib to load (`library`, relative to the config file's folder);
+    /// `None`: `HYBROT_COMEDI_LIBRARY` if set, else `libcomedi.so.0`. The
+    /// environment variable, when set, overrides this key.
+    pub library: Option<std::path::PathBuf>,
+    pub timing: ComediTiming,
+    /// One entry per `pipeline.channels` entry, in the same order
+    /// (`[[acquire.card.inputs]]`; default: AI channel i, range 0, ground).
+    pub inputs: Vec<ComediInput>,
+    /// Range index of the analog output (`output_range`, default 0).
+    pub output_range: u32,
+    /// Reference of the analog output (`output_aref`, default ground).
+    pub output_aref: AnalogReference,
+}
+
+/// Who clocks the samples of a Comedi board.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ComediTiming {
+    /// The board's scan clock (a streaming `comedi_command`): the production mode.
+    Hardware,
+    /// One `comedi_data_read` per channel at each software deadline (the
+    /// thesis's method).
+    Software,
+}
+
+impl ComediTiming {
+    /// The name used in the file (`timing`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ComediTiming::Hardware => "hardware",
+            ComediTiming::Software => "software",
+        }
+    }
+}
+
+/// One acquired analog input of a Comedi board.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ComediInput {
+    /// Channel number on the AI subdevice.
+    pub channel: u32,
+    /// Range index (`hybrot devices` lists them).
+    pub range: u32,
+    pub aref: AnalogReference,
+}
+
+/// Analog reference of a channel (comedi's `AREF_*`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AnalogReference {
+    Ground,
+    Common,
+    Diff,
+}
+
+impl AnalogReference {
+    /// The name used in the file (`aref`, `output_aref`).
+    pub fn name(self) -> &'static str {
+        match self {
+            AnalogReference::Ground => "ground",
+            AnalogReference::Common => "common",
+            AnalogReference::Diff => "diff",
+        }
+    }
 }
 
 /// Simulated pyloric CPG (LP, PY, PD) whose period responds to current
 /// injected into PD.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SyntheticCard {
+pub struct SyntheticSettings {
     pub seed: u64,
     pub mean_period_s: f64,
     pub period_cv: f64,
@@ -264,7 +348,7 @@ pub struct SyntheticCard {
 /// Square-wave generator on input 0, with one analog output wired back to
 /// another input: the loopback delay test.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SquareCard {
+pub struct SquareSettings {
     pub frequency_hz: f64,
     pub duty: f64,
     pub low_v: f32,

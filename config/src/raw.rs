@@ -11,7 +11,7 @@ use std::fmt;
 use std::marker::PhantomData;
 
 use serde::de::value::MapAccessDeserializer;
-use serde::de::{self, Deserializer, MapAccess, Visitor};
+use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::Deserialize;
 use serde_spanned::Spanned;
 
@@ -101,6 +101,38 @@ fn spanned_table<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
     Ok(Some(Spanned::new(t.span(), t.into_inner().0)))
 }
 
+/// Accepts only a TOML array of tables (`[[a.b]]` or `b = [{...}, ...]`),
+/// each element keeping its span: "expected an array of tables" rather than
+/// serde's "expected a sequence", and "expected a table" for a bad element.
+struct Tables<T>(Vec<Spanned<T>>);
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Tables<T> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V<T>(PhantomData<T>);
+        impl<'de, T: Deserialize<'de>> Visitor<'de> for V<T> {
+            type Value = Tables<T>;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("an array of tables")
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Tables<T>, A::Error> {
+                let mut items = Vec::new();
+                while let Some(t) = seq.next_element::<Spanned<Table<T>>>()? {
+                    items.push(Spanned::new(t.span(), t.into_inner().0));
+                }
+                Ok(Tables(items))
+            }
+        }
+        d.deserialize_seq(V(PhantomData))
+    }
+}
+
+fn spanned_tables<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+    d: D,
+) -> Result<Field<Vec<Spanned<T>>>, D::Error> {
+    let t = Spanned::<Tables<T>>::deserialize(d)?;
+    Ok(Some(Spanned::new(t.span(), t.into_inner().0)))
+}
+
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
@@ -133,7 +165,7 @@ pub struct Pipeline {
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Acquire {
-    pub card: Field<String>,
+    pub card: Field<Card>,
     #[serde(deserialize_with = "spanned_table")]
     pub synthetic: Field<Synthetic>,
     #[serde(deserialize_with = "spanned_table")]
@@ -145,6 +177,70 @@ pub struct Acquire {
     #[serde(deserialize_with = "table")]
     pub realtime: Realtime,
     pub publisher_cpu: Field<Int>,
+}
+
+/// `acquire.card`: either a card name (`card = "square"`, every card setting
+/// at its default or in `[acquire.synthetic]` / `[acquire.square]`) or an
+/// `[acquire.card]` table whose `kind` names the card.
+///
+/// Not a `#[serde(untagged)]` enum: serde buffers an untagged value before
+/// trying the variants, which loses the spans of the fields inside the table
+/// (and turns every error in it into "did not match any variant"). This
+/// dispatches on the TOML value's type instead, so the table is deserialized
+/// straight from the document, spans and unknown-key errors included.
+#[derive(Debug)]
+pub enum Card {
+    /// `card = "NAME"`.
+    Name(String),
+    /// `[acquire.card]` or `card = { kind = "NAME", ... }` (boxed: it is far
+    /// larger than a name).
+    Table(Box<CardTable>),
+}
+
+impl<'de> Deserialize<'de> for Card {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = Card;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a card name or an [acquire.card] table")
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<Card, E> {
+                Ok(Card::Name(v.to_owned()))
+            }
+            fn visit_string<E: de::Error>(self, v: String) -> Result<Card, E> {
+                Ok(Card::Name(v))
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Card, A::Error> {
+                CardTable::deserialize(MapAccessDeserializer::new(map))
+                    .map(|t| Card::Table(Box::new(t)))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// `[acquire.card]`. Every key but `kind` belongs to the comedi card.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CardTable {
+    pub kind: Field<String>,
+    pub device: Field<String>,
+    pub library: Field<String>,
+    pub timing: Field<String>,
+    #[serde(deserialize_with = "spanned_tables")]
+    pub inputs: Field<Vec<Spanned<CardInput>>>,
+    pub output_range: Field<Int>,
+    pub output_aref: Field<String>,
+}
+
+/// One `[[acquire.card.inputs]]` entry.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CardInput {
+    pub channel: Field<Int>,
+    pub range: Field<Int>,
+    pub aref: Field<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]

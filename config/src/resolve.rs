@@ -7,21 +7,27 @@
 
 use std::fmt::Display;
 use std::ops::{Range, RangeInclusive};
+use std::path::{Path, PathBuf};
 
 use serde_spanned::Spanned;
 
 use crate::raw::{self, Field, Int, Num};
 use crate::span::error_at;
 use crate::{
-    Acquire, BurstTriggered, Card, Classify, Compression, ConfigError, Control, Fsm, Inject,
-    LabelRotation, Method, ModelKind, ModelMethod, NeuronName, Passthrough, Pipeline, Policy,
-    PublisherWait, Realtime, Record, Robot, Settings, SquareCard, SyntheticCard, ThresholdMethod,
-    Wait, WindowStage,
+    Acquire, AnalogReference, BurstTriggered, CardSettings, Classify, ComediInput, ComediSettings,
+    ComediTiming, Compression, ConfigError, Control, Fsm, Inject, LabelRotation, Method, ModelKind,
+    ModelMethod, NeuronName, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Robot,
+    Settings, SquareSettings, SyntheticSettings, ThresholdMethod, Wait, WindowStage,
 };
 
 type Res<T> = Result<T, ConfigError>;
 
 const WAITS: &[(&str, Wait)] = &[("event", Wait::Event), ("spin", Wait::Spin)];
+const AREFS: &[(&str, AnalogReference)] = &[
+    ("ground", AnalogReference::Ground),
+    ("common", AnalogReference::Common),
+    ("diff", AnalogReference::Diff),
+];
 const U32_MAX: i128 = u32::MAX as i128;
 /// Above this a CPU index cannot be put in a `cpu_set_t`.
 const MAX_CPU: i128 = 1023;
@@ -82,6 +88,11 @@ fn later(spans: &[Option<Range<usize>>]) -> Option<Range<usize>> {
 /// `0.5000000` or `10000.0`.
 fn show(x: f64) -> String {
     format!("{x}")
+}
+
+/// `1 entry`, `3 entries`.
+fn plural(n: usize, one: &str, many: &str) -> String {
+    format!("{n} {}", if n == 1 { one } else { many })
 }
 
 struct Cx<'a> {
@@ -241,6 +252,16 @@ impl Cx<'_> {
         Ok(Some(v as usize))
     }
 
+    /// A path as written in the file: relative paths are the config file's
+    /// folder's, so a config and the files it names can move together.
+    fn relative_to_file(&self, written: &str) -> PathBuf {
+        let written = Path::new(written);
+        match Path::new(self.file).parent() {
+            Some(dir) if written.is_relative() => dir.join(written),
+            _ => written.to_path_buf(),
+        }
+    }
+
     /// A section configuring something that is not selected: an error, since
     /// the user clearly expected it to take effect.
     fn unused_section<T>(
@@ -317,43 +338,7 @@ impl Cx<'_> {
     }
 
     fn acquire(&self, a: &raw::Acquire, rp: &raw::Pipeline, p: &Pipeline) -> Res<Acquire> {
-        #[derive(Clone, Copy)]
-        enum Kind {
-            Synthetic,
-            Square,
-        }
-        let kind = self.choice(
-            &a.card,
-            "acquire.card",
-            Kind::Synthetic,
-            &[("synthetic", Kind::Synthetic), ("square", Kind::Square)],
-        )?;
-        let card = match kind {
-            Kind::Synthetic => {
-                self.unused_section(
-                    &a.square,
-                    "acquire.square",
-                    "acquire.card",
-                    "square",
-                    "synthetic",
-                )?;
-                let default = raw::Synthetic::default();
-                let s = a.synthetic.as_ref().map_or(&default, |s| s.get_ref());
-                Card::Synthetic(self.synthetic(s)?)
-            }
-            Kind::Square => {
-                self.unused_section(
-                    &a.synthetic,
-                    "acquire.synthetic",
-                    "acquire.card",
-                    "synthetic",
-                    "square",
-                )?;
-                let default = raw::Square::default();
-                let s = a.square.as_ref().map_or(&default, |s| s.get_ref());
-                Card::Square(self.square(s, rp, p)?)
-            }
-        };
+        let card = self.card(a, rp, p)?;
         let block_max_samples = self.int(
             &a.block_max_samples,
             "acquire.block_max_samples",
@@ -420,11 +405,215 @@ impl Cx<'_> {
         })
     }
 
-    fn synthetic(&self, s: &raw::Synthetic) -> Res<SyntheticCard> {
+    /// `acquire.card`, in either form, and the card's own settings.
+    fn card(&self, a: &raw::Acquire, rp: &raw::Pipeline, p: &Pipeline) -> Res<CardSettings> {
+        const KINDS: &[(&str, Kind)] = &[
+            ("synthetic", Kind::Synthetic),
+            ("square", Kind::Square),
+            ("comedi", Kind::Comedi),
+        ];
+        #[derive(Clone, Copy, PartialEq, Eq)]
+        enum Kind {
+            Synthetic,
+            Square,
+            Comedi,
+        }
+        let name = |kind: Kind| match kind {
+            Kind::Synthetic => "synthetic",
+            Kind::Square => "square",
+            Kind::Comedi => "comedi",
+        };
+        let no_table = raw::CardTable::default();
+        // `selector` is the key the user chose the card with, for messages.
+        let (selector, kind, table) = match &a.card {
+            None => ("acquire.card", Kind::Synthetic, &no_table),
+            Some(card) => match card.get_ref() {
+                raw::Card::Name(n) => {
+                    let written = Some(Spanned::new(card.span(), n.clone()));
+                    let kind = self.choice(&written, "acquire.card", Kind::Synthetic, KINDS)?;
+                    ("acquire.card", kind, &no_table)
+                }
+                raw::Card::Table(t) => {
+                    if t.kind.is_none() {
+                        return Err(self.err(
+                            Some(card.span()),
+                            "acquire.card.kind",
+                            "expected kind = \"synthetic\", \"square\" or \"comedi\" in \
+                             [acquire.card], found no kind key",
+                        ));
+                    }
+                    let kind = self.choice(&t.kind, "acquire.card.kind", Kind::Synthetic, KINDS)?;
+                    ("acquire.card.kind", kind, &**t)
+                }
+            },
+        };
+        let selected = name(kind);
+        if kind != Kind::Synthetic {
+            self.unused_section(
+                &a.synthetic,
+                "acquire.synthetic",
+                selector,
+                "synthetic",
+                selected,
+            )?;
+        }
+        if kind != Kind::Square {
+            self.unused_section(&a.square, "acquire.square", selector, "square", selected)?;
+        }
+        if kind != Kind::Comedi {
+            self.comedi_keys_unused(table, selected)?;
+        }
+        Ok(match kind {
+            Kind::Synthetic => {
+                let default = raw::Synthetic::default();
+                let s = a.synthetic.as_ref().map_or(&default, |s| s.get_ref());
+                CardSettings::Synthetic(self.synthetic(s)?)
+            }
+            Kind::Square => {
+                let default = raw::Square::default();
+                let s = a.square.as_ref().map_or(&default, |s| s.get_ref());
+                CardSettings::Square(self.square(s, rp, p)?)
+            }
+            Kind::Comedi => CardSettings::Comedi(self.comedi(table, rp, p)?),
+        })
+    }
+
+    /// A comedi key in an `[acquire.card]` table of another kind: an error at
+    /// the first such key in the file.
+    fn comedi_keys_unused(&self, t: &raw::CardTable, selected: &str) -> Res<()> {
+        let keys = [
+            ("device", span_of(&t.device)),
+            ("library", span_of(&t.library)),
+            ("timing", span_of(&t.timing)),
+            ("inputs", span_of(&t.inputs)),
+            ("output_range", span_of(&t.output_range)),
+            ("output_aref", span_of(&t.output_aref)),
+        ];
+        let first = keys
+            .into_iter()
+            .filter_map(|(key, span)| span.map(|s| (key, s)))
+            .min_by_key(|(_, s)| s.start);
+        match first {
+            None => Ok(()),
+            Some((key, span)) => Err(self.err(
+                Some(span),
+                &format!("acquire.card.{key}"),
+                format!(
+                    "allowed only with kind = \"comedi\", but acquire.card.kind is \
+                     \"{selected}\"; expected no {key} key (remove it or set kind = \"comedi\")"
+                ),
+            )),
+        }
+    }
+
+    fn comedi(&self, t: &raw::CardTable, rp: &raw::Pipeline, p: &Pipeline) -> Res<ComediSettings> {
+        let device = match &t.device {
+            None => PathBuf::from("/dev/comedi0"),
+            Some(d) if d.get_ref().trim().is_empty() => {
+                return Err(self.expected(d, "acquire.card.device", "a non-empty device path"))
+            }
+            Some(d) => PathBuf::from(d.get_ref()),
+        };
+        let library = match &t.library {
+            None => None,
+            Some(l) if l.get_ref().trim().is_empty() => {
+                return Err(self.expected(
+                    l,
+                    "acquire.card.library",
+                    "a non-empty library path (or no library key: the default comedilib)",
+                ))
+            }
+            Some(l) => Some(self.relative_to_file(l.get_ref())),
+        };
+        let timing = self.choice(
+            &t.timing,
+            "acquire.card.timing",
+            ComediTiming::Hardware,
+            &[
+                ("hardware", ComediTiming::Hardware),
+                ("software", ComediTiming::Software),
+            ],
+        )?;
+        let output_range = self.int(
+            &t.output_range,
+            "acquire.card.output_range",
+            0,
+            0..=255,
+            "a range index in 0..=255",
+        )? as u32;
+        let output_aref = self.choice(
+            &t.output_aref,
+            "acquire.card.output_aref",
+            AnalogReference::Ground,
+            AREFS,
+        )?;
+        let n = p.channels.len();
+        let inputs = match &t.inputs {
+            None => (0..n)
+                .map(|i| ComediInput {
+                    channel: i as u32,
+                    range: 0,
+                    aref: AnalogReference::Ground,
+                })
+                .collect(),
+            Some(list) => {
+                let items = list.get_ref();
+                if items.len() != n {
+                    return Err(self.err(
+                        later(&[Some(list.span()), span_of(&rp.channels)]),
+                        "acquire.card.inputs",
+                        format!(
+                            "expected one [[acquire.card.inputs]] entry per pipeline.channels \
+                             entry ({n}), found {}",
+                            plural(items.len(), "entry", "entries")
+                        ),
+                    ));
+                }
+                let mut inputs = Vec::with_capacity(n);
+                for (i, item) in items.iter().enumerate() {
+                    let input = item.get_ref();
+                    let k = |name: &str| format!("acquire.card.inputs[{i}].{name}");
+                    inputs.push(ComediInput {
+                        channel: self.int(
+                            &input.channel,
+                            &k("channel"),
+                            i as i128,
+                            0..=65_535,
+                            "a channel number in 0..=65535",
+                        )? as u32,
+                        range: self.int(
+                            &input.range,
+                            &k("range"),
+                            0,
+                            0..=255,
+                            "a range index in 0..=255",
+                        )? as u32,
+                        aref: self.choice(
+                            &input.aref,
+                            &k("aref"),
+                            AnalogReference::Ground,
+                            AREFS,
+                        )?,
+                    });
+                }
+                inputs
+            }
+        };
+        Ok(ComediSettings {
+            device,
+            library,
+            timing,
+            inputs,
+            output_range,
+            output_aref,
+        })
+    }
+
+    fn synthetic(&self, s: &raw::Synthetic) -> Res<SyntheticSettings> {
         let any = |_: f64| true;
         let non_negative = |x: f64| x >= 0.0;
         let k = |name: &str| format!("acquire.synthetic.{name}");
-        let card = SyntheticCard {
+        let card = SyntheticSettings {
             seed: self.int(
                 &s.seed,
                 &k("seed"),
@@ -542,7 +731,7 @@ impl Cx<'_> {
         Ok(card)
     }
 
-    fn square(&self, s: &raw::Square, rp: &raw::Pipeline, p: &Pipeline) -> Res<SquareCard> {
+    fn square(&self, s: &raw::Square, rp: &raw::Pipeline, p: &Pipeline) -> Res<SquareSettings> {
         let nyquist = p.sample_rate_hz / 2.0;
         let frequency_hz = self.num(
             &s.frequency_hz,
@@ -607,7 +796,7 @@ impl Cx<'_> {
             }
         }
         let wired_input = self.channel(&s.wired_input, key, 1, &rp.channels, p.channels.len())?;
-        Ok(SquareCard {
+        Ok(SquareSettings {
             frequency_hz,
             duty,
             low_v,
@@ -704,13 +893,7 @@ impl Cx<'_> {
                             ),
                         ));
                     };
-                    // Relative paths are the config file's, so a config and its
-                    // models can move together.
-                    let written = std::path::Path::new(model.get_ref());
-                    let path = match std::path::Path::new(self.file).parent() {
-                        Some(dir) if written.is_relative() => dir.join(written),
-                        _ => written.to_path_buf(),
-                    };
+                    let path = self.relative_to_file(model.get_ref());
                     if !path.is_file() {
                         return Err(self.err(
                             Some(model.span()),

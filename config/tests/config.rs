@@ -7,6 +7,8 @@ use hybrot_config::*;
 
 const SIM: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/sim.toml"));
 const LOOPBACK: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/loopback.toml"));
+const LAB: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/lab.toml"));
+const LAB_LOOPBACK: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/lab-loopback.toml"));
 
 fn err(text: &str) -> ConfigError {
     match parse(text, "t.toml") {
@@ -35,6 +37,17 @@ fn check(text: &str, line: usize, column: usize, needles: &[&str]) {
     );
 }
 
+/// The error reads exactly `t.toml:line:column: message`.
+#[track_caller]
+fn check_exact(text: &str, line: usize, column: usize, message: &str) {
+    let e = err(text);
+    assert_eq!(
+        e.to_string(),
+        format!("t.toml:{line}:{column}: {message}"),
+        "for\n{text}"
+    );
+}
+
 fn ok(text: &str) -> Settings {
     match parse(text, "t.toml") {
         Ok(s) => s,
@@ -53,7 +66,7 @@ fn sim_toml_parses_with_thesis_parameters() {
     assert_eq!(s.pipeline.sample_rate_hz, 10_000.0);
     assert_eq!(s.pipeline.sample_period_ns(), 100_000);
     assert_eq!(s.pipeline.channels, ["extracellular", "intracellular"]);
-    assert!(matches!(s.acquire.card, Card::Synthetic(_)));
+    assert!(matches!(s.acquire.card, CardSettings::Synthetic(_)));
     assert_eq!(s.acquire.publisher_wait, PublisherWait::Park);
     assert_eq!(s.acquire.spin_ns, 20_000);
     assert_eq!(
@@ -137,7 +150,7 @@ fn loopback_toml_parses() {
     assert_eq!(s.pipeline.channels, ["square", "loopback"]);
     assert_eq!(
         s.acquire.card,
-        Card::Square(SquareCard {
+        CardSettings::Square(SquareSettings {
             frequency_hz: 100.0,
             duty: 0.5,
             low_v: 0.0,
@@ -158,10 +171,96 @@ fn loopback_toml_parses() {
     assert_eq!(s.inject.max_duty, 1.0);
     assert_eq!(s.inject.watchdog_ms, 50.0);
     // Nothing the square produces may be clamped by the injector.
-    let Card::Square(sq) = s.acquire.card else {
+    let CardSettings::Square(sq) = s.acquire.card else {
         unreachable!()
     };
     assert!(sq.high_v.abs() * s.inject.amplifier_na_per_volt <= s.inject.max_current_na);
+}
+
+/// AI channel i, range 0, ground, for each of `n` pipeline channels.
+fn default_inputs(n: u32) -> Vec<ComediInput> {
+    (0..n)
+        .map(|channel| ComediInput {
+            channel,
+            range: 0,
+            aref: AnalogReference::Ground,
+        })
+        .collect()
+}
+
+#[test]
+fn lab_toml_is_sim_toml_on_a_comedi_board() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/lab.toml");
+    let lab = load(std::path::Path::new(path)).unwrap();
+    assert_eq!(lab.text, LAB);
+    assert_eq!(
+        lab.acquire.card,
+        CardSettings::Comedi(ComediSettings {
+            device: "/dev/comedi0".into(),
+            library: None,
+            timing: ComediTiming::Hardware,
+            inputs: default_inputs(2),
+            output_range: 0,
+            output_aref: AnalogReference::Ground,
+        })
+    );
+    assert_eq!(lab.acquire.card.kind(), "comedi");
+    assert_eq!(lab.inject.output_channel, 0);
+    // Everything but the card is sim.toml's.
+    let sim = parse(SIM, "sim.toml").unwrap();
+    let mut same = lab.clone();
+    same.acquire.card = sim.acquire.card.clone();
+    (same.file, same.text) = (sim.file.clone(), sim.text.clone());
+    assert_eq!(same, sim);
+}
+
+#[test]
+fn lab_loopback_toml_is_loopback_toml_on_a_comedi_board() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/lab-loopback.toml");
+    let lab = load(std::path::Path::new(path)).unwrap();
+    assert_eq!(lab.text, LAB_LOOPBACK);
+    assert_eq!(lab.pipeline.channels, ["square", "loopback"]);
+    assert_eq!(
+        lab.acquire.card,
+        CardSettings::Comedi(ComediSettings {
+            device: "/dev/comedi0".into(),
+            library: None,
+            timing: ComediTiming::Hardware,
+            inputs: default_inputs(2),
+            output_range: 0,
+            output_aref: AnalogReference::Ground,
+        })
+    );
+    // The generator's 1 V high level must pass the injector unclamped.
+    assert!(1.0 * lab.inject.amplifier_na_per_volt <= lab.inject.max_current_na);
+    // Everything but the card is loopback.toml's.
+    let sim = parse(LOOPBACK, "loopback.toml").unwrap();
+    let mut same = lab.clone();
+    same.acquire.card = sim.acquire.card.clone();
+    (same.file, same.text) = (sim.file.clone(), sim.text.clone());
+    assert_eq!(same, sim);
+}
+
+#[test]
+fn every_shipped_config_parses() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        // Cargo.toml is the crate's manifest, not a Hybrot configuration.
+        if !name.ends_with(".toml") || name == "Cargo.toml" {
+            continue;
+        }
+        if let Err(e) = load(&path) {
+            panic!("shipped {name} does not load: {e}");
+        }
+        names.push(name);
+    }
+    names.sort();
+    for name in ["lab-loopback.toml", "lab.toml", "loopback.toml", "sim.toml"] {
+        assert!(names.iter().any(|n| n == name), "{name} not in {names:?}");
+    }
 }
 
 // ---------------------------------------------------------------- defaults
@@ -182,7 +281,7 @@ fn empty_file_gives_the_documented_defaults() {
     assert_eq!(
         s.acquire,
         Acquire {
-            card: Card::Synthetic(SyntheticCard {
+            card: CardSettings::Synthetic(SyntheticSettings {
                 seed: 1,
                 mean_period_s: 1.0,
                 period_cv: 0.03,
@@ -305,7 +404,7 @@ fn section_defaults_apply_when_only_the_selector_is_given() {
     let s = ok("[acquire]\ncard = \"square\"\n");
     assert_eq!(
         s.acquire.card,
-        Card::Square(SquareCard {
+        CardSettings::Square(SquareSettings {
             frequency_hz: 100.0,
             duty: 0.5,
             low_v: 0.0,
@@ -596,13 +695,13 @@ fn pipeline_rules() {
 #[test]
 fn acquire_rules() {
     check(
-        "[acquire]\ncard = \"comedi\"\n",
+        "[acquire]\ncard = \"ni-daq\"\n",
         2,
         8,
         &[
             "acquire.card",
-            "one of \"synthetic\", \"square\"",
-            "found \"comedi\"",
+            "one of \"synthetic\", \"square\", \"comedi\"",
+            "found \"ni-daq\"",
         ],
     );
     check(
@@ -729,11 +828,11 @@ fn synthetic_card_rules() {
     );
     assert_eq!(
         ok(&format!("{s}seed = 9223372036854775807\n")).acquire.card,
-        Card::Synthetic(SyntheticCard {
+        CardSettings::Synthetic(SyntheticSettings {
             seed: i64::MAX as u64,
             ..match Settings::default().acquire.card {
-                Card::Synthetic(c) => c,
-                Card::Square(_) => unreachable!(),
+                CardSettings::Synthetic(c) => c,
+                CardSettings::Square(_) | CardSettings::Comedi(_) => unreachable!(),
             }
         })
     );
@@ -929,6 +1028,391 @@ fn square_card_rules() {
         2,
         12,
         &["acquire.square.wired_input", "below 1"],
+    );
+}
+
+// ---------------------------------------------------------------- comedi card
+
+#[test]
+fn comedi_card_table_with_every_key() {
+    let text = "[pipeline]\nchannels = [\"a\", \"b\", \"c\"]\n\
+        [acquire.card]\nkind = \"comedi\"\ndevice = \"/dev/comedi1\"\n\
+        library = \"/opt/comedi/lib/libcomedi.so.0\"\ntiming = \"software\"\n\
+        output_range = 2\noutput_aref = \"diff\"\n\
+        [[acquire.card.inputs]]\nchannel = 7\nrange = 3\naref = \"common\"\n\
+        [[acquire.card.inputs]]\nchannel = 65535\nrange = 255\naref = \"diff\"\n\
+        [[acquire.card.inputs]]\nchannel = 0\nrange = 0\naref = \"ground\"\n";
+    let expected = CardSettings::Comedi(ComediSettings {
+        device: "/dev/comedi1".into(),
+        library: Some("/opt/comedi/lib/libcomedi.so.0".into()),
+        timing: ComediTiming::Software,
+        inputs: vec![
+            ComediInput {
+                channel: 7,
+                range: 3,
+                aref: AnalogReference::Common,
+            },
+            ComediInput {
+                channel: 65535,
+                range: 255,
+                aref: AnalogReference::Diff,
+            },
+            ComediInput {
+                channel: 0,
+                range: 0,
+                aref: AnalogReference::Ground,
+            },
+        ],
+        output_range: 2,
+        output_aref: AnalogReference::Diff,
+    });
+    assert_eq!(ok(text).acquire.card, expected);
+    // The same as an inline table.
+    let inline = "[pipeline]\nchannels = [\"a\", \"b\", \"c\"]\n[acquire]\n\
+        card = { kind = \"comedi\", device = \"/dev/comedi1\", \
+        library = \"/opt/comedi/lib/libcomedi.so.0\", timing = \"software\", \
+        output_range = 2, output_aref = \"diff\", inputs = [\
+        { channel = 7, range = 3, aref = \"common\" }, \
+        { channel = 65535, range = 255, aref = \"diff\" }, \
+        { channel = 0, range = 0, aref = \"ground\" }] }\n";
+    assert_eq!(ok(inline).acquire.card, expected);
+    assert_eq!(expected.kind(), "comedi");
+    assert_eq!(ComediTiming::Software.name(), "software");
+    assert_eq!(AnalogReference::Diff.name(), "diff");
+}
+
+#[test]
+fn comedi_card_defaults() {
+    let expected = CardSettings::Comedi(ComediSettings {
+        device: "/dev/comedi0".into(),
+        library: None,
+        timing: ComediTiming::Hardware,
+        inputs: default_inputs(2),
+        output_range: 0,
+        output_aref: AnalogReference::Ground,
+    });
+    for text in [
+        "[acquire]\ncard = \"comedi\"\n",
+        "[acquire.card]\nkind = \"comedi\"\n",
+        "acquire.card = { kind = \"comedi\" }\n",
+        "[acquire]\ncard.kind = \"comedi\"\n",
+    ] {
+        assert_eq!(ok(text).acquire.card, expected, "{text}");
+    }
+    // The default inputs follow pipeline.channels.
+    let s =
+        ok("[pipeline]\nchannels = [\"a\", \"b\", \"c\", \"d\"]\n[acquire]\ncard = \"comedi\"\n");
+    let CardSettings::Comedi(c) = s.acquire.card else {
+        unreachable!()
+    };
+    assert_eq!(c.inputs, default_inputs(4));
+    // An entry's absent keys: channel = its position, range 0, ground.
+    let s = ok("[acquire.card]\nkind = \"comedi\"\n\
+        [[acquire.card.inputs]]\nrange = 1\n[[acquire.card.inputs]]\n");
+    let CardSettings::Comedi(c) = s.acquire.card else {
+        unreachable!()
+    };
+    assert_eq!(
+        c.inputs,
+        [
+            ComediInput {
+                channel: 0,
+                range: 1,
+                aref: AnalogReference::Ground
+            },
+            ComediInput {
+                channel: 1,
+                range: 0,
+                aref: AnalogReference::Ground
+            }
+        ]
+    );
+    // The card changes nothing else.
+    let mut s = ok("[acquire]\ncard = \"comedi\"\n");
+    let d = Settings::default();
+    s.acquire.card = d.acquire.card.clone();
+    (s.file, s.text) = (d.file.clone(), d.text.clone());
+    assert_eq!(s, d);
+}
+
+#[test]
+fn comedi_library_is_relative_to_the_config_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("lab.toml");
+    let library = |s: Settings| match s.acquire.card {
+        CardSettings::Comedi(c) => c.library,
+        other => panic!("not comedi: {other:?}"),
+    };
+    // Not checked to exist: the card backend opens it at run time.
+    std::fs::write(
+        &cfg,
+        "[acquire.card]\nkind = \"comedi\"\nlibrary = \"lib/libcomedi.so.0\"\n",
+    )
+    .unwrap();
+    assert_eq!(
+        library(load(&cfg).unwrap()),
+        Some(dir.path().join("lib/libcomedi.so.0"))
+    );
+    std::fs::write(
+        &cfg,
+        "[acquire.card]\nkind = \"comedi\"\nlibrary = \"/usr/lib/libcomedi.so.0\"\n",
+    )
+    .unwrap();
+    assert_eq!(
+        library(load(&cfg).unwrap()),
+        Some("/usr/lib/libcomedi.so.0".into())
+    );
+    let text = "[acquire.card]\nkind = \"comedi\"\nlibrary = \"lib/libcomedi.so.0\"\n";
+    assert_eq!(
+        library(parse(text, "conf/lab.toml").unwrap()),
+        Some("conf/lib/libcomedi.so.0".into())
+    );
+}
+
+#[test]
+fn string_card_forms_parse_as_before() {
+    let synthetic = Settings::default().acquire.card;
+    assert!(matches!(synthetic, CardSettings::Synthetic(_)));
+    assert_eq!(synthetic.kind(), "synthetic");
+    for text in [
+        "[acquire]\ncard = \"synthetic\"\n",
+        "[acquire.card]\nkind = \"synthetic\"\n",
+        "acquire.card = { kind = \"synthetic\" }\n",
+    ] {
+        assert_eq!(ok(text).acquire.card, synthetic, "{text}");
+    }
+    // The simulated cards' parameters come from their sections in both forms.
+    let a = ok("[acquire]\ncard = \"synthetic\"\n[acquire.synthetic]\nseed = 7\n");
+    let b = ok("[acquire.card]\nkind = \"synthetic\"\n[acquire.synthetic]\nseed = 7\n");
+    assert_eq!(a.acquire, b.acquire);
+    assert!(matches!(
+        a.acquire.card,
+        CardSettings::Synthetic(SyntheticSettings { seed: 7, .. })
+    ));
+    let a = ok("[acquire]\ncard = \"square\"\n[acquire.square]\nfrequency_hz = 50\n");
+    let b = ok("[acquire.card]\nkind = \"square\"\n[acquire.square]\nfrequency_hz = 50\n");
+    assert_eq!(a.acquire, b.acquire);
+    assert_eq!(a.acquire.card.kind(), "square");
+    let table = LOOPBACK.replace("card = \"square\"\n", "card = { kind = \"square\" }\n");
+    assert_ne!(table, LOOPBACK);
+    assert_eq!(
+        parse(&table, "t.toml").unwrap().acquire,
+        parse(LOOPBACK, "t.toml").unwrap().acquire
+    );
+    // The square card's cross-checks hold in the table form too.
+    check(
+        "[pipeline]\nchannels = [\"square\"]\n[acquire.card]\nkind = \"square\"\n",
+        2,
+        12,
+        &["acquire.square.wired_input", "below 1"],
+    );
+}
+
+#[test]
+fn comedi_card_errors() {
+    let c = "[acquire.card]\nkind = \"comedi\"\n";
+    // Unknown keys.
+    check_exact(
+        &format!("{c}devise = \"/dev/comedi0\"\n"),
+        3,
+        1,
+        "unknown key `devise` in [acquire.card]; expected one of `kind`, `device`, `library`, \
+         `timing`, `inputs`, `output_range`, `output_aref`",
+    );
+    check_exact(
+        &format!("{c}[[acquire.card.inputs]]\nchannel = 0\n[[acquire.card.inputs]]\nchanel = 1\n"),
+        6,
+        1,
+        "unknown key `chanel` in [acquire.card.inputs[1]]; expected one of `channel`, `range`, \
+         `aref`",
+    );
+    // The kind.
+    check_exact(
+        "[acquire.card]\nkind = \"ni\"\n",
+        2,
+        8,
+        "acquire.card.kind: expected one of \"synthetic\", \"square\", \"comedi\", found \"ni\"",
+    );
+    check_exact(
+        "[acquire]\ncard = \"Comedi\"\n",
+        2,
+        8,
+        "acquire.card: expected one of \"synthetic\", \"square\", \"comedi\", found \"Comedi\"",
+    );
+    check_exact(
+        "[acquire.card]\ndevice = \"/dev/comedi1\"\n",
+        1,
+        1,
+        "acquire.card.kind: expected kind = \"synthetic\", \"square\" or \"comedi\" in \
+         [acquire.card], found no kind key",
+    );
+    check_exact(
+        "[acquire.card]\nkind = 1\n",
+        2,
+        8,
+        "acquire.card.kind: invalid type: integer `1`, expected a string",
+    );
+    check_exact(
+        "[acquire]\ncard = 3\n",
+        2,
+        8,
+        "acquire.card: invalid type: integer `3`, expected a card name or an [acquire.card] table",
+    );
+    check_exact(
+        "[[acquire.card]]\nkind = \"comedi\"\n",
+        1,
+        1,
+        "acquire.card: invalid type: sequence, expected a card name or an [acquire.card] table",
+    );
+    // Choices.
+    check_exact(
+        &format!("{c}timing = \"soft\"\n"),
+        3,
+        10,
+        "acquire.card.timing: expected one of \"hardware\", \"software\", found \"soft\"",
+    );
+    check_exact(
+        &format!("{c}[[acquire.card.inputs]]\n[[acquire.card.inputs]]\naref = \"differential\"\n"),
+        5,
+        8,
+        "acquire.card.inputs[1].aref: expected one of \"ground\", \"common\", \"diff\", found \
+         \"differential\"",
+    );
+    check_exact(
+        &format!("{c}output_aref = \"gnd\"\n"),
+        3,
+        15,
+        "acquire.card.output_aref: expected one of \"ground\", \"common\", \"diff\", found \"gnd\"",
+    );
+    // Strings.
+    check_exact(
+        &format!("{c}device = \"\"\n"),
+        3,
+        10,
+        "acquire.card.device: expected a non-empty device path, found \"\"",
+    );
+    check_exact(
+        &format!("{c}library = \" \"\n"),
+        3,
+        11,
+        "acquire.card.library: expected a non-empty library path (or no library key: the \
+         default comedilib), found \" \"",
+    );
+    // Numbers.
+    check_exact(
+        &format!("{c}[[acquire.card.inputs]]\nchannel = 65536\n[[acquire.card.inputs]]\n"),
+        4,
+        11,
+        "acquire.card.inputs[0].channel: expected a channel number in 0..=65535, found 65536",
+    );
+    check_exact(
+        &format!("{c}[[acquire.card.inputs]]\n[[acquire.card.inputs]]\nchannel = -1\n"),
+        5,
+        11,
+        "acquire.card.inputs[1].channel: expected a channel number in 0..=65535, found -1",
+    );
+    check_exact(
+        &format!("{c}[[acquire.card.inputs]]\nrange = 256\n[[acquire.card.inputs]]\n"),
+        4,
+        9,
+        "acquire.card.inputs[0].range: expected a range index in 0..=255, found 256",
+    );
+    check_exact(
+        &format!("{c}output_range = -1\n"),
+        3,
+        16,
+        "acquire.card.output_range: expected a range index in 0..=255, found -1",
+    );
+    // Shapes.
+    check_exact(
+        &format!("{c}inputs = 1\n"),
+        3,
+        10,
+        "acquire.card.inputs: invalid type: integer `1`, expected an array of tables",
+    );
+    check_exact(
+        &format!("{c}inputs = [0, 1]\n"),
+        3,
+        11,
+        "acquire.card.inputs[0]: invalid type: integer `0`, expected a table",
+    );
+}
+
+#[test]
+fn comedi_inputs_must_match_the_pipeline_channels() {
+    let c = "[acquire.card]\nkind = \"comedi\"\n";
+    check_exact(
+        &format!("{c}[[acquire.card.inputs]]\nchannel = 0\n"),
+        3,
+        1,
+        "acquire.card.inputs: expected one [[acquire.card.inputs]] entry per pipeline.channels \
+         entry (2), found 1 entry",
+    );
+    check_exact(
+        &format!("[pipeline]\nchannels = [\"a\"]\n{c}inputs = [{{}}, {{}}]\n"),
+        5,
+        10,
+        "acquire.card.inputs: expected one [[acquire.card.inputs]] entry per pipeline.channels \
+         entry (1), found 2 entries",
+    );
+    // pipeline.channels written later: it is pointed at.
+    check_exact(
+        &format!("{c}inputs = []\n[pipeline]\nchannels = [\"a\", \"b\"]\n"),
+        5,
+        12,
+        "acquire.card.inputs: expected one [[acquire.card.inputs]] entry per pipeline.channels \
+         entry (2), found 0 entries",
+    );
+}
+
+#[test]
+fn comedi_keys_and_sections_for_another_card_are_errors() {
+    check_exact(
+        "[acquire.card]\nkind = \"synthetic\"\ndevice = \"/dev/comedi0\"\n",
+        3,
+        10,
+        "acquire.card.device: allowed only with kind = \"comedi\", but acquire.card.kind is \
+         \"synthetic\"; expected no device key (remove it or set kind = \"comedi\")",
+    );
+    // The first such key in the file is pointed at.
+    check_exact(
+        "[acquire.card]\nkind = \"square\"\noutput_aref = \"ground\"\ntiming = \"hardware\"\n",
+        3,
+        15,
+        "acquire.card.output_aref: allowed only with kind = \"comedi\", but acquire.card.kind \
+         is \"square\"; expected no output_aref key (remove it or set kind = \"comedi\")",
+    );
+    check_exact(
+        "[acquire.card]\nkind = \"synthetic\"\n[[acquire.card.inputs]]\nchannel = 0\n",
+        3,
+        1,
+        "acquire.card.inputs: allowed only with kind = \"comedi\", but acquire.card.kind is \
+         \"synthetic\"; expected no inputs key (remove it or set kind = \"comedi\")",
+    );
+    check_exact(
+        "[acquire.card]\nkind = \"comedi\"\n\n[acquire.square]\nduty = 0.5\n",
+        4,
+        1,
+        "acquire.square: this section only applies when acquire.card.kind = \"square\", but \
+         acquire.card.kind is \"comedi\"; expected no [acquire.square] section (remove it or \
+         set acquire.card.kind = \"square\")",
+    );
+    check_exact(
+        "[acquire]\ncard = \"comedi\"\n[acquire.synthetic]\nseed = 1\n",
+        3,
+        1,
+        "acquire.synthetic: this section only applies when acquire.card = \"synthetic\", but \
+         acquire.card is \"comedi\"; expected no [acquire.synthetic] section (remove it or set \
+         acquire.card = \"synthetic\")",
+    );
+    // The simulated cards exclude each other in the table form as before.
+    check_exact(
+        "[acquire.card]\nkind = \"square\"\n[acquire.synthetic]\n",
+        3,
+        1,
+        "acquire.synthetic: this section only applies when acquire.card.kind = \"synthetic\", \
+         but acquire.card.kind is \"square\"; expected no [acquire.synthetic] section (remove \
+         it or set acquire.card.kind = \"synthetic\")",
     );
 }
 

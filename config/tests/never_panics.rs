@@ -5,6 +5,8 @@
 use proptest::prelude::*;
 
 const SIM: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/sim.toml"));
+/// The comedi card's `[acquire.card]` table and `[[acquire.card.inputs]]`.
+const LAB: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/lab.toml"));
 
 #[track_caller]
 fn check_result(text: &str) {
@@ -58,6 +60,14 @@ fn mutation() -> impl Strategy<Value = Mutation> {
         Just("\"passthrough\"".to_owned()),
         Just("\n[acquire.square]\n".to_owned()),
         Just("\n[control.passthrough]\n".to_owned()),
+        Just("\"comedi\"".to_owned()),
+        Just("\"synthetic\"".to_owned()),
+        Just("\"diff\"".to_owned()),
+        Just("65536".to_owned()),
+        Just("\n[acquire.card]\nkind = \"comedi\"\n".to_owned()),
+        Just("\n[[acquire.card.inputs]]\n".to_owned()),
+        Just("\n[[acquire.card]]\n".to_owned()),
+        Just("\ndevice = \"\"\n".to_owned()),
     ];
     prop_oneof![
         (any::<usize>(), 0usize..8).prop_map(|(at, len)| Mutation::Delete { at, len }),
@@ -131,6 +141,15 @@ proptest! {
     #[test]
     fn mutated_sim_toml_never_panics(ms in prop::collection::vec(mutation(), 1..6)) {
         let mut text = SIM.to_owned();
+        for m in &ms {
+            text = apply(&text, m);
+        }
+        check_result(&text);
+    }
+
+    #[test]
+    fn mutated_lab_toml_never_panics(ms in prop::collection::vec(mutation(), 1..6)) {
+        let mut text = LAB.to_owned();
         for m in &ms {
             text = apply(&text, m);
         }

@@ -37,6 +37,8 @@ pub mod service {
     pub const CONTROL_OSCILLATORS: &str = "hybrot/control/oscillators";
     pub const CONTROL_JOINTS: &str = "hybrot/control/joints";
     pub const INJECT_OUTPUT: &str = "hybrot/inject/output";
+    /// What card the acquisition stage opened, sent once it is open.
+    pub const ACQ_CARD: &str = "hybrot/acq/card";
 
     /// The health service of one stage: `hybrot/stages/<name>/health`.
     pub fn health(stage: &str) -> String {
@@ -592,17 +594,119 @@ pub struct StageHealth {
     pub messages_out: u64,
     /// Messages lost: overwritten in a full buffer, or refused.
     pub drops: u64,
+    /// Software timing: sampling deadlines missed by more than a period.
+    /// Hardware timing: scans read more than a period after they were sampled.
     pub missed_deadlines: u64,
     pub ring_overflows: u64,
+    /// Hardware timing: buffer overruns of the card (each one stops acquisition).
+    pub card_overruns: u64,
+    /// Hardware timing: the card's scan clock against CLOCK_MONOTONIC, parts per
+    /// billion (positive: scans further apart than nominal); 0 otherwise.
+    pub clock_drift_ppb: i64,
     /// How many times this stage was started again during the run.
     pub restarts: u64,
     /// The newest sample this stage has handled.
     pub last_sample: u64,
 }
 
+/// Longest card description a [`CardInfo`] carries.
+pub const MAX_CARD_TEXT: usize = 120;
+
+/// The card the acquisition stage opened: backend and board
+/// (`comedi ni_pcimio pci-6251`), and how its samples are timed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("hybrot::CardInfo")]
+#[repr(C)]
+pub struct CardInfo {
+    /// UTF-8, `text_len` bytes used.
+    pub text: [u8; MAX_CARD_TEXT],
+    pub text_len: u32,
+    /// [`CardTiming`] as `u8`.
+    pub timing: u8,
+    pub _reserved: [u8; 3],
+    /// Sample (scan) period in use, ns.
+    pub period_ns: u64,
+}
+
+impl Default for CardInfo {
+    fn default() -> Self {
+        Self {
+            text: [0; MAX_CARD_TEXT],
+            text_len: 0,
+            timing: CardTiming::Software as u8,
+            _reserved: [0; 3],
+            period_ns: 0,
+        }
+    }
+}
+
+impl CardInfo {
+    /// `description` is cut (at a character boundary) to [`MAX_CARD_TEXT`] bytes.
+    pub fn new(description: &str, timing: CardTiming, period_ns: u64) -> Self {
+        let mut end = description.len().min(MAX_CARD_TEXT);
+        while !description.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut info = Self {
+            timing: timing as u8,
+            period_ns,
+            text_len: end as u32,
+            ..Self::default()
+        };
+        info.text[..end].copy_from_slice(&description.as_bytes()[..end]);
+        info
+    }
+
+    pub fn description(&self) -> String {
+        let n = (self.text_len as usize).min(MAX_CARD_TEXT);
+        String::from_utf8_lossy(&self.text[..n]).into_owned()
+    }
+}
+
+/// Who clocks the samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum CardTiming {
+    /// The sampling thread's deadlines (simulated cards, Comedi software timing).
+    Software = 0,
+    /// The card's scan clock (Comedi streaming command).
+    Hardware = 1,
+}
+
+impl CardTiming {
+    pub fn from_u8(v: u8) -> Option<Self> {
+        match v {
+            0 => Some(Self::Software),
+            1 => Some(Self::Hardware),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Software => "software",
+            Self::Hardware => "hardware",
+        }
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {
+    #[test]
+    fn card_info_keeps_its_text_and_cuts_it_at_a_character_boundary() {
+        let info = super::CardInfo::new(
+            "comedi ni_pcimio pci-6251",
+            super::CardTiming::Hardware,
+            100_000,
+        );
+        assert_eq!(info.description(), "comedi ni_pcimio pci-6251");
+        let long = "é".repeat(super::MAX_CARD_TEXT);
+        let cut = super::CardInfo::new(&long, super::CardTiming::Software, 1);
+        assert!(cut.description().len() <= super::MAX_CARD_TEXT);
+        assert!(cut.description().chars().all(|c| c == 'é'));
+    }
+
     use super::*;
 
     #[test]

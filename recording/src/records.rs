@@ -71,7 +71,12 @@ pub struct RunInfoRecord {
     #[serde(deserialize_with = "null_float::f64")]
     pub sample_rate_hz: f64,
     pub channels: Vec<String>,
+    /// Backend and board, e.g. `comedi ni_pcimio pci-6251`, `synthetic`.
     pub card: String,
+    /// `hardware` (the card's scan clock) or `software` (the sampler's deadlines);
+    /// absent in recordings made before Comedi boards were supported.
+    #[serde(default)]
+    pub card_timing: String,
     pub started_ns: u64,
     /// `threshold`, `kmeans` or `mlp` (after command-line overrides); absent in
     /// recordings made before trained sorters existed.
@@ -257,6 +262,12 @@ pub struct HealthRecord {
     pub drops: u64,
     pub missed_deadlines: u64,
     pub ring_overflows: u64,
+    /// Card buffer overruns (hardware timing); absent in older recordings.
+    #[serde(default)]
+    pub card_overruns: u64,
+    /// Scan clock against CLOCK_MONOTONIC, ppm (hardware timing; 0 otherwise).
+    #[serde(default, deserialize_with = "null_float::f64")]
+    pub clock_drift_ppm: f64,
     pub restarts: u64,
     pub last_sample: u64,
 }
@@ -396,7 +407,11 @@ impl RecordKind {
                         json!({"type": "array", "items": {"type": "string"},
                                "description": "acquired channel names"}),
                     ),
-                    ("card", string("acquisition card")),
+                    ("card", string("acquisition card: backend and board")),
+                    (
+                        "card_timing",
+                        string("who clocks the samples: hardware or software"),
+                    ),
                     ("started_ns", uint("CLOCK_MONOTONIC ns at start")),
                     (
                         "classifier",
@@ -614,6 +629,14 @@ impl RecordKind {
                     ("drops", uint("messages dropped")),
                     ("missed_deadlines", uint("deadlines missed")),
                     ("ring_overflows", uint("ring buffer overflows")),
+                    (
+                        "card_overruns",
+                        uint("card buffer overruns (hardware timing)"),
+                    ),
+                    (
+                        "clock_drift_ppm",
+                        number("card scan clock against CLOCK_MONOTONIC, ppm"),
+                    ),
                     ("restarts", uint("restarts of the stage")),
                     ("last_sample", uint("last sample index processed")),
                 ],

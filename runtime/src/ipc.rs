@@ -297,6 +297,13 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Input<T> {
     }
 
     /// Runs `f` on the next message in place (no copy), if one is waiting.
+    /// Whether a sample is waiting (without taking it).
+    pub fn has_samples(&self) -> Result<bool, RuntimeError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| RuntimeError::Ipc(format!("has_samples on {}: {e:?}", self.name)))
+    }
+
     pub fn receive_with<R>(&self, f: impl FnOnce(&T) -> R) -> Result<Option<R>, RuntimeError> {
         match self.subscriber.receive() {
             Ok(Some(sample)) => {

@@ -4,11 +4,10 @@
 //! declared identically everywhere, notifying publishers and waitable
 //! subscribers), the stage skeleton ([`stage`]: start-up, health reports,
 //! the wait-then-step loop, SIGINT/SIGTERM), real-time thread setup
-//! ([`realtime`]), monotonic time ([`clock`]) and the DAQ card backends
-//! ([`card`]). Algorithms live in `hybrot-algo`; a stage's `main` glues the
-//! two together in a few dozen lines.
+//! ([`realtime`]) and monotonic time ([`clock`]). Algorithms live in
+//! `hybrot-algo`, the card backends in `hybrot-cards`; a stage's `main` glues
+//! them together in a few dozen lines.
 
-pub mod card;
 pub mod clock;
 pub mod ipc;
 pub mod realtime;
@@ -30,8 +29,6 @@ pub enum RuntimeError {
     Prefix(String),
     #[error("installing signal handlers: {0}")]
     Signals(std::io::Error),
-    #[error(transparent)]
-    Card(#[from] card::CardError),
 }
 
 /// The command line every stage binary accepts.

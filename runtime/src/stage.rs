@@ -55,6 +55,8 @@ pub struct Counters {
     pub drops: u64,
     pub missed_deadlines: u64,
     pub ring_overflows: u64,
+    pub card_overruns: u64,
+    pub clock_drift_ppb: i64,
     pub last_sample: u64,
 }
 
@@ -191,6 +193,8 @@ impl StageRuntime {
             drops: c.drops,
             missed_deadlines: c.missed_deadlines,
             ring_overflows: c.ring_overflows,
+            card_overruns: c.card_overruns,
+            clock_drift_ppb: c.clock_drift_ppb,
             restarts: self.restarts,
             last_sample: c.last_sample,
         };

@@ -80,7 +80,7 @@ impl std::ops::Deref for TestPrefix {
 
 impl Drop for TestPrefix {
     fn drop(&mut self) {
-        hybrot_runtime::card::OutputRegister::remove(&self.0);
+        hybrot_cards::cleanup(&self.0);
         hybrot_runtime::ipc::remove_prefix_resources(&self.0);
     }
 }

@@ -5,6 +5,7 @@
 
 use std::time::Duration;
 
+use hybrot_cards::simulated::OutputRegister;
 use hybrot_integration_tests::{
     command, eventually, signal, wait_with_limit, ChildGuard, TestPrefix,
 };
@@ -12,7 +13,6 @@ use hybrot_ipc_schema::{
     service, CommandKind, InjectionCommand, OutputWrite, StageHealth, TraceHeader, WriteReason,
     NO_SAMPLE,
 };
-use hybrot_runtime::card::OutputRegister;
 use hybrot_runtime::{Input, Ipc, Output, Rate};
 
 const CONFIG: &str = r#"

@@ -1,27 +1,39 @@
 //! `hybrot-acquire`: samples the card at the configured rate and publishes
 //! sample blocks (and a synthetic card's ground truth).
 //!
-//! A sampling thread, optionally SCHED_FIFO and pinned, wakes at absolute
-//! deadlines (a periodic timerfd on the absolute deadline grid, falling back
-//! to clock_nanosleep TIMER_ABSTIME, finished by a short spin), reads
-//! every input and pushes the sample into a lock-free `rtrb` ring. The main
-//! thread pops the ring and publishes blocks over iceoryx2. Missed deadlines
-//! and ring overflows are counted and reported, never silent.
+//! A sampling thread, optionally SCHED_FIFO and pinned, fills a lock-free `rtrb`
+//! ring; the main thread pops the ring and publishes blocks over iceoryx2.
+//!
+//! - Software timing (simulated cards, a Comedi board with `timing = "software"`):
+//!   the thread wakes at absolute deadlines (a periodic timerfd on the deadline grid,
+//!   falling back to clock_nanosleep TIMER_ABSTIME, finished by a short spin) and
+//!   reads every input once. A sample's time is when it was read.
+//! - Hardware timing (a Comedi board's streaming command): the board's scan clock
+//!   takes the samples; the thread blocks on the device file and stamps each scan
+//!   with the time its scan clock gives (`hybrot_cards::ScanClock`), not the time it
+//!   was read, so a stalled reader catches up without mis-timing anything. A buffer
+//!   overrun stops acquisition with an error: samples are never renumbered.
+//!
+//! Missed deadlines (late scans), ring overflows and card overruns are counted and
+//! reported on the health topic, never silent.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use anyhow::Context;
 use hybrot_algo::synthetic::TruthRecord;
-use hybrot_config::{Card as CardSettings, PublisherWait, Settings};
+use hybrot_cards::{
+    CardError, ComediError, ScanBlock, ScanClock, Source, StreamedSource, TickedSource,
+};
+use hybrot_config::{CardSettings, PublisherWait, Settings};
 use hybrot_ipc_schema::{
-    service, SampleBlock, Stage, TraceHeader, TruthEvent, TruthKind, MAX_BLOCK_SAMPLES,
-    MAX_CHANNELS,
+    service, CardInfo, CardTiming, SampleBlock, Stage, TraceHeader, TruthEvent, TruthKind,
+    MAX_BLOCK_SAMPLES, MAX_CHANNELS,
 };
 use hybrot_runtime::clock::{
     monotonic_ns, sleep_until, spin_until, tighten_timer_slack, PeriodicTimer,
 };
-use hybrot_runtime::{card, realtime, signals, Rate, StageRuntime};
+use hybrot_runtime::{realtime, signals, Rate, StageRuntime};
 
 /// One tick of every input.
 #[derive(Debug, Clone, Copy)]
@@ -38,12 +50,163 @@ struct SamplerStats {
     missed_deadlines: AtomicU64,
     ring_overflows: AtomicU64,
     truth_overflows: AtomicU64,
+    card_overruns: AtomicU64,
+    clock_drift_ppb: AtomicI64,
     failed: AtomicBool,
 }
+
+/// Longest a hardware-timed read waits before the thread looks at its stop flag.
+const READ_TIMEOUT_MS: i32 = 100;
+/// A hardware-timed stream that delivers nothing for this long has stopped.
+const SILENT_STREAM_NS: u64 = 2_000_000_000;
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
     run(&settings)
+}
+
+/// What the sampling thread needs besides the card.
+struct SamplerContext {
+    stats: Arc<SamplerStats>,
+    ring: rtrb::Producer<Tick>,
+    channels: usize,
+    period_ns: u64,
+    spin_ns: u64,
+    park: bool,
+    publisher: std::thread::Thread,
+}
+
+impl SamplerContext {
+    fn push(&mut self, tick: Tick) {
+        if self.ring.push(tick).is_err() {
+            self.stats.ring_overflows.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn wake_publisher(&self) {
+        if self.park {
+            self.publisher.unpark();
+        }
+    }
+
+    fn fail(&self, e: &CardError) {
+        tracing::error!("card read failed: {e}");
+        if matches!(
+            e,
+            CardError::Comedi(ComediError::Overrun { .. } | ComediError::StreamEnded { .. })
+        ) {
+            self.stats.card_overruns.fetch_add(1, Ordering::Relaxed);
+        }
+        self.stats.failed.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Software timing: one read of every input per deadline.
+fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
+    let (period_ns, spin_ns) = (cx.period_ns, cx.spin_ns);
+    let start = monotonic_ns() + 1_000_000;
+    let timer = match PeriodicTimer::new(start - spin_ns, period_ns) {
+        Ok(t) => Some(t),
+        Err(e) => {
+            tracing::warn!("no periodic timer ({e}); pacing with clock_nanosleep");
+            None
+        }
+    };
+    let mut values = [0.0f32; MAX_CHANNELS];
+    let mut index: u64 = 0;
+    while !cx.stats.stop.load(Ordering::Relaxed) {
+        let deadline = start + index * period_ns;
+        // Sleep most of the way, spin the rest: the wake-up jitter lands inside the
+        // spin, not on the sample. The timer expires spin_ns before every deadline;
+        // after a stall its backlog is consumed until the current deadline is near.
+        while monotonic_ns() + spin_ns < deadline {
+            match &timer {
+                Some(t) => {
+                    if t.wait().is_err() {
+                        sleep_until(deadline - spin_ns);
+                    }
+                }
+                None => sleep_until(deadline - spin_ns),
+            }
+        }
+        spin_until(deadline);
+        if let Err(e) = card.read_tick(&mut values[..cx.channels]) {
+            cx.fail(&e);
+            break;
+        }
+        let t_acq_ns = monotonic_ns();
+        if t_acq_ns > deadline + period_ns {
+            cx.stats.missed_deadlines.fetch_add(1, Ordering::Relaxed);
+        }
+        cx.push(Tick {
+            index,
+            t_acq_ns,
+            values,
+        });
+        index += 1;
+        cx.wake_publisher();
+    }
+}
+
+/// Hardware timing: the card's scan clock takes the samples; each scan keeps its
+/// hardware index and the time its scan clock gives.
+fn sample_from_stream(card: &mut dyn StreamedSource, cx: &mut SamplerContext) {
+    if let Err(e) = card.start() {
+        cx.fail(&e);
+        return;
+    }
+    let period_ns = card.scan_period_ns();
+    // Re-measure the scan clock's rate every second of scans.
+    let mut clock = ScanClock::new(period_ns, (1_000_000_000 / period_ns.max(1)).max(1));
+    let mut block = ScanBlock::default();
+    let mut last_data_ns = monotonic_ns();
+    while !cx.stats.stop.load(Ordering::Relaxed) {
+        block.clear();
+        let n = match card.read_scans(&mut block, READ_TIMEOUT_MS) {
+            Ok(n) => n,
+            Err(e) => {
+                cx.fail(&e);
+                break;
+            }
+        };
+        let arrival_ns = monotonic_ns();
+        let Some(newest) = block.last_index() else {
+            if arrival_ns.saturating_sub(last_data_ns) > SILENT_STREAM_NS {
+                tracing::error!("the card delivered no scan for 2 s; acquisition stops");
+                cx.stats.failed.store(true, Ordering::Relaxed);
+                break;
+            }
+            continue;
+        };
+        last_data_ns = arrival_ns;
+        clock.observe(newest, n, arrival_ns);
+        for (i, row) in block.values[..block.len].iter().enumerate() {
+            let index = block.first_index + i as u64;
+            let mut values = [0.0f32; MAX_CHANNELS];
+            values[..cx.channels].copy_from_slice(&row[..cx.channels]);
+            cx.push(Tick {
+                index,
+                t_acq_ns: clock.stamp(index),
+                values,
+            });
+        }
+        cx.stats
+            .missed_deadlines
+            .store(clock.late_scans(), Ordering::Relaxed);
+        cx.stats.clock_drift_ppb.store(
+            (clock.drift_ppm() * 1000.0).round() as i64,
+            Ordering::Relaxed,
+        );
+        cx.wake_publisher();
+    }
+    card.stop();
+    tracing::info!(
+        "scan clock: drift {:.2} ppm, {} re-anchorings, {} late scans, longest delay {:.1} ms",
+        clock.drift_ppm(),
+        clock.reanchors(),
+        clock.late_scans(),
+        clock.max_delay_ns() as f64 / 1e6
+    );
 }
 
 fn run(settings: &Settings) -> anyhow::Result<()> {
@@ -54,87 +217,61 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         .acquire
         .block_max_samples
         .clamp(1, MAX_BLOCK_SAMPLES);
-    let mut card = card::open_card(settings, &prefix).context("opening the card")?;
-    let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
-    let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Stream)?;
-
-    let (mut ring_tx, mut ring_rx) = rtrb::RingBuffer::<Tick>::new(settings.acquire.ring_capacity);
     let (mut truth_tx, mut truth_rx) = rtrb::RingBuffer::<TruthRecord>::new(16_384);
     let stats = Arc::new(SamplerStats::default());
+    let truth_sink = {
+        let stats = Arc::clone(&stats);
+        Box::new(move |t: TruthRecord| {
+            if truth_tx.push(t).is_err() {
+                stats.truth_overflows.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+    };
+    let opened =
+        hybrot_cards::open_source(settings, &prefix, truth_sink).context("opening the card")?;
+    let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Stream)?;
+    let mut card_out = rt.output::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
+    let (timing, period_ns) = match &opened.source {
+        Source::Ticked(_) => (CardTiming::Software, settings.pipeline.sample_period_ns()),
+        Source::Streamed(s) => (CardTiming::Hardware, s.scan_period_ns()),
+    };
+    let description = opened.description.to_string();
+    tracing::info!("card: {description}, {} timing", timing.name());
+    card_out.send(&CardInfo::new(&description, timing, period_ns))?;
+
+    let (ring_tx, mut ring_rx) = rtrb::RingBuffer::<Tick>::new(settings.acquire.ring_capacity);
     let truth_enabled =
         matches!(&settings.acquire.card, CardSettings::Synthetic(s) if s.publish_truth);
     let park = settings.acquire.publisher_wait == PublisherWait::Park;
     let publisher_thread = std::thread::current();
 
     let sampler = {
-        let stats = Arc::clone(&stats);
+        let mut cx = SamplerContext {
+            stats: Arc::clone(&stats),
+            ring: ring_tx,
+            channels,
+            // An integral period keeps the deadlines and the kernel timer on one
+            // grid (at 10 kHz exactly 100 µs; other rates are off by < 1 ns a tick).
+            period_ns: settings.pipeline.sample_period_ns().max(1),
+            spin_ns: settings.acquire.spin_ns,
+            park,
+            publisher: publisher_thread.clone(),
+        };
         let realtime_settings = settings.acquire.realtime;
-        // An integral period keeps the deadlines and the kernel timer on one
-        // grid (at 10 kHz exactly 100 µs; other rates are off by < 1 ns a tick).
-        let period_ns = (1e9 / settings.pipeline.sample_rate_hz).round().max(1.0) as u64;
-        let spin_ns = settings.acquire.spin_ns;
+        let mut source = opened.source;
         std::thread::Builder::new()
             .name("hybrot-sampler".into())
             .spawn(move || {
                 let granted = realtime::apply_to_current_thread(&realtime_settings, "sampler");
                 tracing::info!("sampler thread: {granted:?}");
                 tighten_timer_slack();
-                let start = monotonic_ns() + 1_000_000;
-                let timer = match PeriodicTimer::new(start - spin_ns, period_ns) {
-                    Ok(t) => Some(t),
-                    Err(e) => {
-                        tracing::warn!("no periodic timer ({e}); pacing with clock_nanosleep");
-                        None
-                    }
-                };
-                let mut values = [0.0f32; MAX_CHANNELS];
-                let mut index: u64 = 0;
-                let mut on_truth = |t: TruthRecord| {
-                    if truth_tx.push(t).is_err() {
-                        stats.truth_overflows.fetch_add(1, Ordering::Relaxed);
-                    }
-                };
-                while !stats.stop.load(Ordering::Relaxed) {
-                    let deadline = start + index * period_ns;
-                    // Sleep most of the way, spin the rest: the wake-up jitter
-                    // lands inside the spin, not on the sample. The timer
-                    // expires spin_ns before every deadline; after a stall its
-                    // backlog is consumed until the current deadline is near.
-                    while monotonic_ns() + spin_ns < deadline {
-                        match &timer {
-                            Some(t) => {
-                                if t.wait().is_err() {
-                                    sleep_until(deadline - spin_ns);
-                                }
-                            }
-                            None => sleep_until(deadline - spin_ns),
-                        }
-                    }
-                    spin_until(deadline);
-                    if let Err(e) = card.read(&mut values[..channels], &mut on_truth) {
-                        tracing::error!("card read failed: {e}");
-                        stats.failed.store(true, Ordering::Relaxed);
-                        break;
-                    }
-                    let t_acq_ns = monotonic_ns();
-                    if t_acq_ns > deadline + period_ns {
-                        stats.missed_deadlines.fetch_add(1, Ordering::Relaxed);
-                    }
-                    let tick = Tick {
-                        index,
-                        t_acq_ns,
-                        values,
-                    };
-                    if ring_tx.push(tick).is_err() {
-                        stats.ring_overflows.fetch_add(1, Ordering::Relaxed);
-                    }
-                    index += 1;
-                    if park {
-                        publisher_thread.unpark();
-                    }
+                match &mut source {
+                    Source::Ticked(card) => sample_on_deadlines(card.as_mut(), &mut cx),
+                    Source::Streamed(card) => sample_from_stream(card.as_mut(), &mut cx),
                 }
                 // The publisher may be parked: let it see that we are done.
-                publisher_thread.unpark();
+                cx.publisher.unpark();
             })
             .context("spawning the sampling thread")?
     };
@@ -228,6 +365,8 @@ fn sync_counters(rt: &mut StageRuntime, stats: &SamplerStats) {
     rt.counters.missed_deadlines = stats.missed_deadlines.load(Ordering::Relaxed);
     rt.counters.ring_overflows = stats.ring_overflows.load(Ordering::Relaxed)
         + stats.truth_overflows.load(Ordering::Relaxed);
+    rt.counters.card_overruns = stats.card_overruns.load(Ordering::Relaxed);
+    rt.counters.clock_drift_ppb = stats.clock_drift_ppb.load(Ordering::Relaxed);
 }
 
 fn publish_truth(

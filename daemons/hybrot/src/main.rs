@@ -19,7 +19,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use hybrot_config::{Card, Policy};
+use hybrot_config::{CardSettings, Policy};
 use hybrot_ipc_schema::Stage;
 use hybrot_recording::{latency_report, loopback_report, read_recording};
 use supervisor::{supervise, Pipeline};
@@ -344,13 +344,18 @@ fn loopback(
 ) -> anyhow::Result<ExitCode> {
     let config = resolve_config(config, "loopback.toml")?;
     let settings = hybrot_config::load(&config)?;
-    let needs = "the loopback test needs card = \"square\" and policy = \"passthrough\"";
-    let Card::Square(square) = &settings.acquire.card else {
-        anyhow::bail!("{}: {needs}", config.display());
+    let Policy::Passthrough(passthrough) = &settings.control.policy else {
+        anyhow::bail!(
+            "{}: the loopback test needs control.policy = \"passthrough\"",
+            config.display()
+        );
     };
-    if !matches!(settings.control.policy, Policy::Passthrough(_)) {
-        anyhow::bail!("{}: {needs}", config.display());
-    }
+    let echo_channel = loopback_echo_channel(
+        &settings.acquire.card,
+        passthrough.input_channel,
+        settings.pipeline.channels.len(),
+    )
+    .with_context(|| format!("{}", config.display()))?;
     let record = record.unwrap_or_else(|| {
         std::env::temp_dir().join(format!("hybrot-loopback-{}.mcap", std::process::id()))
     });
@@ -365,11 +370,11 @@ fn loopback(
     let rec =
         read_recording(&record).with_context(|| format!("reading back {}", record.display()))?;
     let channels = &settings.pipeline.channels;
-    let (Some(input), Some(echo)) = (channels.first(), channels.get(square.wired_input)) else {
-        anyhow::bail!(
-            "{}: the square card's channels are not named",
-            config.display()
-        );
+    let (Some(input), Some(echo)) = (
+        channels.get(passthrough.input_channel),
+        channels.get(echo_channel),
+    ) else {
+        anyhow::bail!("{}: the loopback channels are not named", config.display());
     };
     let report = loopback_report(&rec, input, echo);
     if json {
@@ -379,4 +384,29 @@ fn loopback(
         println!("recording: {}", record.display());
     }
     report_failures(&failures)
+}
+
+/// The input the loopback echo comes back on: the square card's `wired_input`; on a
+/// real board (the cable from the output back to an input), the one channel that is
+/// not the square wave.
+fn loopback_echo_channel(
+    card: &CardSettings,
+    input_channel: usize,
+    channels: usize,
+) -> anyhow::Result<usize> {
+    match card {
+        CardSettings::Square(square) => Ok(square.wired_input),
+        CardSettings::Synthetic(_) => {
+            anyhow::bail!("the loopback test needs a square card or a board (acquire.card)")
+        }
+        CardSettings::Comedi(_) => {
+            if channels != 2 {
+                anyhow::bail!(
+                    "the loopback test on a board needs two pipeline.channels: the square wave \
+                     and the input the output is wired back to"
+                );
+            }
+            Ok(1 - input_channel.min(1))
+        }
+    }
 }

@@ -226,7 +226,7 @@ impl Pipeline {
             }
         }
         self.running.clear();
-        hybrot_runtime::card::OutputRegister::remove(&self.prefix);
+        hybrot_cards::cleanup(&self.prefix);
         failures
     }
 }

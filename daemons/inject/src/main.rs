@@ -10,12 +10,12 @@
 //! input channel straight from the acquisition stage, one hop.
 
 use hybrot_algo::safety::{ChangeReason, OutputChange, OutputPlanner, Request, SafetyLimits};
+use hybrot_cards::AnalogOutput;
 use hybrot_config::{Policy, Settings};
 use hybrot_ipc_schema::{
     service, CommandKind, InjectionCommand, OutputWrite, SampleBlock, Stage, TraceHeader,
     WriteReason, NO_SAMPLE,
 };
-use hybrot_runtime::card::{self, AnalogOutput};
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Output, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
@@ -88,7 +88,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut planner = OutputPlanner::new(limits)?;
     let prefix = rt.ipc().prefix().to_string();
     let mut writer = Writer {
-        output: card::open_output(settings, &prefix)?,
+        output: hybrot_cards::open_output(settings, &prefix)?,
         channel: inj.output_channel,
         na_per_volt: inj.amplifier_na_per_volt,
         published: rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?,

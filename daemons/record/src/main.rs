@@ -9,11 +9,11 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use hybrot_config::{Card, Compression, Method, Settings};
+use hybrot_config::{Compression, Method, Settings};
 use hybrot_ipc_schema::{
-    service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, JointTargets, LabelBlock,
-    Neuron, OscillatorStates, OutputWrite, Rotation, SampleBlock, Stage, StageHealth, TraceHeader,
-    TruthEvent, TruthKind, WriteReason, LABELS_PER_WINDOW, NO_SAMPLE,
+    service, BurstEvent, CardInfo, CardTiming, CommandKind, CycleIntervals, InjectionCommand,
+    JointTargets, LabelBlock, Neuron, OscillatorStates, OutputWrite, Rotation, SampleBlock, Stage,
+    StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason, LABELS_PER_WINDOW, NO_SAMPLE,
 };
 use hybrot_recording::{
     BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, JointsRecord, LabelRunRecord,
@@ -260,28 +260,26 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
     let mut writer = RecordingWriter::create(path, options)
         .with_context(|| format!("creating {}", path.display()))?;
     let started_ns = monotonic_ns();
-    writer.write(
-        &Record::RunInfo(RunInfoRecord {
-            hybrot_version: env!("CARGO_PKG_VERSION").to_string(),
-            config_file: settings.file.clone(),
-            config_toml: settings.text.clone(),
-            sample_rate_hz: settings.pipeline.sample_rate_hz,
-            channels: settings.pipeline.channels.clone(),
-            card: match &settings.acquire.card {
-                Card::Synthetic(_) => "synthetic".to_string(),
-                Card::Square(_) => "square".to_string(),
-            },
-            started_ns,
-            classifier: settings.classify.method.name().to_string(),
-            model_file: match &settings.classify.method {
-                Method::Model(m) => m.path.display().to_string(),
-                Method::Threshold => String::new(),
-            },
-        }),
+    // `/run/info` names the board, which only the acquisition stage knows once it
+    // has opened it: the record waits for its `/acq/card` message (sent before the
+    // first sample), or for the first samples, or the end of the run, whichever
+    // comes first, and is then written with the time the recorder started.
+    let mut run_info = Some(RunInfoRecord {
+        hybrot_version: env!("CARGO_PKG_VERSION").to_string(),
+        config_file: settings.file.clone(),
+        config_toml: settings.text.clone(),
+        sample_rate_hz: settings.pipeline.sample_rate_hz,
+        channels: settings.pipeline.channels.clone(),
+        card: settings.acquire.card.kind().to_string(),
+        card_timing: String::new(),
         started_ns,
-        started_ns,
-    )?;
-    writer.flush_chunk()?;
+        classifier: settings.classify.method.name().to_string(),
+        model_file: match &settings.classify.method {
+            Method::Model(m) => m.path.display().to_string(),
+            Method::Threshold => String::new(),
+        },
+    });
+    let card = rt.input::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
 
     let samples = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
     let truth = rt.input::<TruthEvent>(service::TRUTH, Rate::Stream)?;
@@ -313,6 +311,20 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
                      final_drain: bool|
      -> anyhow::Result<()> {
         let now = monotonic_ns();
+        while let Some(c) = card.receive()? {
+            rt.counters.messages_in += 1;
+            if let Some(info) = run_info.as_mut() {
+                info.card = c.description();
+                info.card_timing = CardTiming::from_u8(c.timing)
+                    .map_or("unknown", CardTiming::name)
+                    .to_string();
+            }
+        }
+        if run_info.is_some() && (final_drain || samples.has_samples()?) {
+            if let Some(info) = run_info.take() {
+                writer.write(&Record::RunInfo(info), started_ns, started_ns)?;
+            }
+        }
         while let Some(()) = samples.receive_with(|b| merger.push(b, &mut sample_records))? {
             rt.counters.messages_in += 1;
         }
@@ -438,6 +450,8 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
                     drops: h.drops,
                     missed_deadlines: h.missed_deadlines,
                     ring_overflows: h.ring_overflows,
+                    card_overruns: h.card_overruns,
+                    clock_drift_ppm: h.clock_drift_ppb as f64 / 1000.0,
                     restarts: h.restarts,
                     last_sample: h.last_sample,
                 });

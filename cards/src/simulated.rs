@@ -1,61 +1,23 @@
-//! DAQ cards: the [`Card`] the acquisition stage samples and the
-//! [`AnalogOutput`] the injection stage writes.
+//! Simulated cards: the synthetic pyloric preparation and the square-wave loopback
+//! card, both software-timed ([`TickedSource`]).
 //!
-//! A real Comedi card is opened by both processes (acquisition reads, the
-//! injection stage writes). The simulated cards mimic that: their analog
-//! outputs live in a small shared-memory register file that `hybrot-inject`
-//! writes and the card in `hybrot-acquire` reads at every tick, so a value
-//! written becomes visible on a wired input at the next sample.
+//! A real board is opened by both processes (acquisition reads, the injection stage
+//! writes). The simulated cards mimic that: their analog outputs live in a small
+//! shared-memory register file that `hybrot-inject` writes and the card in
+//! `hybrot-acquire` reads at every tick, so a value written becomes visible on a wired
+//! input at the next sample.
 
 use std::fs::OpenOptions;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
 use hybrot_algo::square::SquareWave;
-use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
-use hybrot_config::{Card as CardSettings, Settings};
+use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
+use hybrot_config::{CardSettings, Settings};
 
-/// Errors of card backends.
-#[derive(Debug, thiserror::Error)]
-pub enum CardError {
-    #[error("analog output register {path}: {source}")]
-    Register {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("analog output register {0} is not a Hybrot register (bad magic)")]
-    BadRegister(String),
-    #[error("channel {channel} out of range (card has {count})")]
-    Channel { channel: usize, count: usize },
-    #[error("card parameters: {0}")]
-    Parameters(String),
-}
-
-/// What a card offers.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CardInfo {
-    pub kind: &'static str,
-    pub inputs: usize,
-    pub outputs: usize,
-}
-
-/// A sampled card: one call per tick, all inputs at once.
-pub trait Card: Send {
-    fn info(&self) -> CardInfo;
-    /// Reads one tick of every analog input into `inputs`; ground truth, when
-    /// the card has any, goes to `truth`.
-    fn read(
-        &mut self,
-        inputs: &mut [f32],
-        truth: &mut dyn FnMut(TruthRecord),
-    ) -> Result<(), CardError>;
-}
-
-/// A card's analog outputs as the injection stage sees them.
-pub trait AnalogOutput: Send {
-    fn write(&mut self, channel: usize, volts: f32) -> Result<(), CardError>;
-    fn channels(&self) -> usize;
-}
+use crate::{
+    AnalogOutput, CardDescription, CardError, OpenedSource, Source, TickedSource, TruthSink,
+};
 
 const REGISTER_MAGIC: u64 = 0x4859_4252_4f54_414f; // "HYBROTAO"
 /// Analog outputs a simulated card has.
@@ -144,13 +106,6 @@ impl OutputRegister {
         Ok(())
     }
 
-    /// Sets every output to 0 V (acquisition start: a fresh run begins silent).
-    pub fn zero_all(&self) {
-        for slot in &self.file().volts_bits {
-            slot.store(0f32.to_bits(), Ordering::Release);
-        }
-    }
-
     pub fn writes(&self) -> u64 {
         self.file().writes.load(Ordering::Acquire)
     }
@@ -178,32 +133,15 @@ pub struct SyntheticCard {
     outputs: OutputRegister,
     injection_channel: usize,
     amplifier_na_per_volt: f32,
-    inputs: usize,
+    truth: TruthSink,
 }
 
-impl SyntheticCard {
-    pub fn read_pair(&mut self, out: &mut [f32; 2], truth: &mut dyn FnMut(TruthRecord)) {
+impl TickedSource for SyntheticCard {
+    fn read_tick(&mut self, inputs: &mut [f32]) -> Result<(), CardError> {
         let injected_na = self.outputs.volts(self.injection_channel) * self.amplifier_na_per_volt;
-        self.generator.next_sample(injected_na, out, truth);
-    }
-}
-
-impl Card for SyntheticCard {
-    fn info(&self) -> CardInfo {
-        CardInfo {
-            kind: "synthetic",
-            inputs: self.inputs,
-            outputs: SIMULATED_OUTPUTS,
-        }
-    }
-
-    fn read(
-        &mut self,
-        inputs: &mut [f32],
-        truth: &mut dyn FnMut(TruthRecord),
-    ) -> Result<(), CardError> {
         let mut pair = [0.0f32; 2];
-        self.read_pair(&mut pair, truth);
+        self.generator
+            .next_sample(injected_na, &mut pair, &mut *self.truth);
         for (i, v) in inputs.iter_mut().enumerate() {
             *v = pair.get(i).copied().unwrap_or(0.0);
         }
@@ -219,23 +157,10 @@ pub struct SquareCard {
     output_channel: usize,
     wired_input: usize,
     tick: u64,
-    inputs: usize,
 }
 
-impl Card for SquareCard {
-    fn info(&self) -> CardInfo {
-        CardInfo {
-            kind: "square",
-            inputs: self.inputs,
-            outputs: SIMULATED_OUTPUTS,
-        }
-    }
-
-    fn read(
-        &mut self,
-        inputs: &mut [f32],
-        _truth: &mut dyn FnMut(TruthRecord),
-    ) -> Result<(), CardError> {
+impl TickedSource for SquareCard {
+    fn read_tick(&mut self, inputs: &mut [f32]) -> Result<(), CardError> {
         let square = self.wave.value(self.tick);
         let echo = self.outputs.volts(self.output_channel);
         for (i, v) in inputs.iter_mut().enumerate() {
@@ -252,13 +177,20 @@ impl Card for SquareCard {
     }
 }
 
-/// Opens the card the settings describe, for the acquisition stage. The
-/// output register is zeroed: a run starts with no current.
-pub fn open_card(settings: &Settings, prefix: &str) -> Result<Box<dyn Card>, CardError> {
+/// Opens a simulated card for the acquisition stage. The output register is
+/// opened (created zeroed if absent) but not written: only the injection stage
+/// writes outputs, and it sets 0 V when it starts.
+pub(crate) fn open_source(
+    settings: &Settings,
+    prefix: &str,
+    truth: TruthSink,
+) -> Result<OpenedSource, CardError> {
     let outputs = OutputRegister::open(prefix)?;
-    outputs.zero_all();
-    let inputs = settings.pipeline.channels.len();
-    match &settings.acquire.card {
+    let description = CardDescription {
+        backend: settings.acquire.card.kind(),
+        board: String::new(),
+    };
+    let source: Box<dyn TickedSource> = match &settings.acquire.card {
         CardSettings::Synthetic(s) => {
             let params = SyntheticParams {
                 sample_rate_hz: settings.pipeline.sample_rate_hz,
@@ -278,13 +210,13 @@ pub fn open_card(settings: &Settings, prefix: &str) -> Result<Box<dyn Card>, Car
             };
             let generator =
                 PyloricGenerator::new(params).map_err(|e| CardError::Parameters(e.to_string()))?;
-            Ok(Box::new(SyntheticCard {
+            Box::new(SyntheticCard {
                 generator,
                 outputs,
                 injection_channel: s.injection_channel,
                 amplifier_na_per_volt: settings.inject.amplifier_na_per_volt,
-                inputs,
-            }))
+                truth,
+            })
         }
         CardSettings::Square(s) => {
             let wave = SquareWave::new(
@@ -295,28 +227,31 @@ pub fn open_card(settings: &Settings, prefix: &str) -> Result<Box<dyn Card>, Car
                 s.high_v,
             )
             .map_err(|e| CardError::Parameters(e.to_string()))?;
-            Ok(Box::new(SquareCard {
+            Box::new(SquareCard {
                 wave,
                 outputs,
                 output_channel: s.output_channel,
                 wired_input: s.wired_input,
                 tick: 0,
-                inputs,
-            }))
+            })
         }
-    }
-}
-
-/// Opens the analog output the settings describe, for the injection stage.
-pub fn open_output(_settings: &Settings, prefix: &str) -> Result<Box<dyn AnalogOutput>, CardError> {
-    // Both simulated cards expose the shared register; a Comedi backend will branch here.
-    Ok(Box::new(OutputRegister::open(prefix)?))
+        CardSettings::Comedi(_) => {
+            return Err(CardError::Parameters(
+                "a Comedi board is not a simulated card".into(),
+            ))
+        }
+    };
+    Ok(OpenedSource {
+        description,
+        source: Source::Ticked(source),
+    })
 }
 
 #[cfg(test)]
 #[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use hybrot_algo::synthetic::TruthRecord;
 
     fn unique_prefix(tag: &str) -> String {
         format!("t{}_{tag}_", std::process::id())
@@ -332,8 +267,6 @@ mod tests {
         assert_eq!(reader.volts(0), 0.0);
         assert_eq!(reader.writes(), 1);
         assert!(writer.write(SIMULATED_OUTPUTS, 1.0).is_err());
-        reader.zero_all();
-        assert_eq!(writer.volts(1), 0.0);
         OutputRegister::remove(&prefix);
     }
 
@@ -342,7 +275,7 @@ mod tests {
         let prefix = unique_prefix("sq");
         let mut settings = Settings::default();
         settings.pipeline.channels = vec!["square".into(), "loopback".into()];
-        settings.acquire.card = CardSettings::Square(hybrot_config::SquareCard {
+        settings.acquire.card = CardSettings::Square(hybrot_config::SquareSettings {
             frequency_hz: 100.0,
             duty: 0.5,
             low_v: 0.0,
@@ -350,15 +283,60 @@ mod tests {
             output_channel: 0,
             wired_input: 1,
         });
-        let mut card = open_card(&settings, &prefix).expect("card");
+        let opened = open_source(&settings, &prefix, Box::new(|_| {})).expect("card");
+        assert_eq!(opened.description.to_string(), "square");
+        let Source::Ticked(mut card) = opened.source else {
+            panic!("a simulated card is software-timed");
+        };
         let mut out = OutputRegister::open(&prefix).expect("register");
         let mut v = [0.0f32; 2];
-        let mut no_truth = |_: TruthRecord| {};
-        card.read(&mut v, &mut no_truth).expect("read");
+        card.read_tick(&mut v).expect("read");
         assert_eq!(v, [1.0, 0.0]);
         out.write(0, 0.7).expect("write");
-        card.read(&mut v, &mut no_truth).expect("read");
+        card.read_tick(&mut v).expect("read");
         assert_eq!(v[1], 0.7);
+        OutputRegister::remove(&prefix);
+    }
+
+    #[test]
+    fn opening_the_inputs_leaves_the_outputs_alone() {
+        let prefix = unique_prefix("keep");
+        let mut out = OutputRegister::open(&prefix).expect("register");
+        out.write(0, 0.5).expect("write");
+        let settings = Settings::default();
+        let _card = open_source(&settings, &prefix, Box::new(|_| {})).expect("card");
+        assert_eq!(out.volts(0), 0.5, "acquisition must not write the outputs");
+        OutputRegister::remove(&prefix);
+    }
+
+    #[test]
+    fn the_synthetic_card_hands_its_truth_to_the_sink() {
+        let prefix = unique_prefix("truth");
+        let settings = Settings::default();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let opened = open_source(
+            &settings,
+            &prefix,
+            Box::new(move |t| {
+                let _ = tx.send(t);
+            }),
+        )
+        .expect("card");
+        let Source::Ticked(mut card) = opened.source else {
+            panic!("a simulated card is software-timed");
+        };
+        let mut v = [0.0f32; 2];
+        // Two seconds of a ~1 s rhythm: bursts and spikes must have been reported.
+        for _ in 0..20_000 {
+            card.read_tick(&mut v).expect("read");
+        }
+        let records: Vec<TruthRecord> = rx.try_iter().collect();
+        assert!(records
+            .iter()
+            .any(|r| matches!(r, TruthRecord::Burst { .. })));
+        assert!(records
+            .iter()
+            .any(|r| matches!(r, TruthRecord::Spike { .. })));
         OutputRegister::remove(&prefix);
     }
 }

@@ -1,0 +1,160 @@
+//! DAQ card backends: what `hybrot-acquire` samples and what `hybrot-inject` writes.
+//!
+//! A card is opened twice, by two processes, as a Comedi board is: the acquisition
+//! stage opens its inputs ([`open_source`]) and the injection stage its analog output
+//! ([`open_output`]). Acquisition never writes an output.
+//!
+//! Inputs come in two shapes:
+//! - [`Source::Ticked`]: the caller decides when a sample is taken and asks for one
+//!   value per input at each of its deadlines (software timing: the simulated cards and
+//!   a Comedi board read with `comedi_data_read`, the thesis's method);
+//! - [`Source::Streamed`]: the card's own scan clock takes the samples and the caller
+//!   reads them in blocks, each scan with its hardware index ([`ScanBlock`]); the time of
+//!   a scan comes from the scan clock ([`ScanClock`]), never from when it was read
+//!   (hardware timing: a streaming `comedi_command`).
+//!
+//! The backends: [`simulated`] (the synthetic pyloric preparation and the square-wave
+//! loopback card, whose analog outputs are a shared-memory register) and [`comedi`]
+//! (comedilib, loaded at run time through `comedi-sys`). Ground truth of the synthetic
+//! card goes to a [`TruthSink`] given when it is opened; the card traits know nothing
+//! of it.
+
+pub mod clock;
+pub mod comedi;
+pub mod scan;
+pub mod simulated;
+
+use std::fmt;
+
+use hybrot_algo::synthetic::TruthRecord;
+use hybrot_config::{CardSettings, Settings};
+
+pub use clock::ScanClock;
+pub use comedi::ComediError;
+pub use scan::ScanBlock;
+
+/// Errors of card backends.
+#[derive(Debug, thiserror::Error)]
+pub enum CardError {
+    #[error("analog output register {path}: {source}")]
+    Register {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("analog output register {0} is not a Hybrot register (bad magic)")]
+    BadRegister(String),
+    #[error("channel {channel} out of range (card has {count})")]
+    Channel { channel: usize, count: usize },
+    #[error("card parameters: {0}")]
+    Parameters(String),
+    #[error(transparent)]
+    Comedi(#[from] ComediError),
+}
+
+/// Which backend a card is and which board it drives, as recorded in `/run/info.card`
+/// (e.g. `comedi ni_pcimio pci-6251`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CardDescription {
+    /// `synthetic`, `square` or `comedi`.
+    pub backend: &'static str,
+    /// Driver and board name for a Comedi board; empty for a simulated card.
+    pub board: String,
+}
+
+impl fmt::Display for CardDescription {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.board.is_empty() {
+            f.write_str(self.backend)
+        } else {
+            write!(f, "{} {}", self.backend, self.board)
+        }
+    }
+}
+
+/// Inputs sampled at the caller's deadlines: one value per input per call.
+pub trait TickedSource: Send {
+    /// Reads every input once, now, into `inputs` (volts).
+    fn read_tick(&mut self, inputs: &mut [f32]) -> Result<(), CardError>;
+}
+
+/// Inputs sampled by the card's scan clock and read in blocks.
+pub trait StreamedSource: Send {
+    /// Starts the scan clock. Call it from the thread that will read (a driver's
+    /// helper threads inherit that thread's scheduling and CPU).
+    fn start(&mut self) -> Result<(), CardError>;
+    /// Waits up to `timeout_ms` for scans and appends those available (at most what
+    /// `block` has room for). Returns how many were added: 0 when none came in time.
+    /// A buffer overrun or an ended stream is an error: samples are never renumbered.
+    fn read_scans(&mut self, block: &mut ScanBlock, timeout_ms: i32) -> Result<usize, CardError>;
+    /// The scan period the card accepted (ns).
+    fn scan_period_ns(&self) -> u64;
+    /// Stops the scan clock (also done on drop).
+    fn stop(&mut self);
+}
+
+/// The inputs of an opened card.
+pub enum Source {
+    Ticked(Box<dyn TickedSource>),
+    Streamed(Box<dyn StreamedSource>),
+}
+
+impl fmt::Debug for Source {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Source::Ticked(_) => "Source::Ticked",
+            Source::Streamed(_) => "Source::Streamed",
+        })
+    }
+}
+
+/// A card opened for acquisition.
+#[derive(Debug)]
+pub struct OpenedSource {
+    pub description: CardDescription,
+    pub source: Source,
+}
+
+/// A card's analog outputs as the injection stage sees them.
+pub trait AnalogOutput: Send {
+    /// Sets `channel` to `volts` (clipped by the card to its range).
+    fn write(&mut self, channel: usize, volts: f32) -> Result<(), CardError>;
+    fn channels(&self) -> usize;
+}
+
+/// Where a synthetic card's ground truth goes (called from the sampling thread,
+/// so it must not block).
+pub type TruthSink = Box<dyn FnMut(TruthRecord) + Send>;
+
+/// Opens the inputs the settings describe, for the acquisition stage. `prefix` is
+/// the pipeline's IPC prefix (simulated cards keep their outputs under it); `truth`
+/// receives a synthetic card's ground truth.
+pub fn open_source(
+    settings: &Settings,
+    prefix: &str,
+    truth: TruthSink,
+) -> Result<OpenedSource, CardError> {
+    match &settings.acquire.card {
+        CardSettings::Synthetic(_) | CardSettings::Square(_) => {
+            simulated::open_source(settings, prefix, truth)
+        }
+        CardSettings::Comedi(c) => comedi::open_source(c, settings),
+    }
+}
+
+/// Opens the analog output the settings describe, for the injection stage.
+pub fn open_output(settings: &Settings, prefix: &str) -> Result<Box<dyn AnalogOutput>, CardError> {
+    match &settings.acquire.card {
+        CardSettings::Synthetic(_) | CardSettings::Square(_) => {
+            Ok(Box::new(simulated::OutputRegister::open(prefix)?))
+        }
+        CardSettings::Comedi(c) => Ok(Box::new(comedi::ComediOutput::open(
+            c,
+            settings.inject.output_channel,
+        )?)),
+    }
+}
+
+/// Removes what a run of simulated cards left behind (their output register).
+pub fn cleanup(prefix: &str) {
+    simulated::OutputRegister::remove(prefix);
+}
