@@ -193,6 +193,34 @@ def crossings(s, mid):
     return out
 
 
+def sample_clock(samples, sample_rate):
+    """Coverage and grid offsets of the samples (recording/src/sample_clock.rs)."""
+    blocks = [b for b in samples if b["count"] > 0]
+    if not blocks:
+        return None
+    first = min(b["first_sample"] for b in samples)
+    last = max(b["first_sample"] + b["count"] - 1 for b in blocks)
+    seen, duplicates = set(), 0
+    period_ns = 1e9 / sample_rate
+    ends = []
+    for b in blocks:
+        lo, n = b["first_sample"], b["count"]
+        for i in range(lo, lo + n):
+            if i in seen:
+                duplicates += 1
+            else:
+                seen.add(i)
+        ends.append((lo, b["t_first_ns"]))
+        ends.append((lo + n - 1, b["t_acq_ns"]))
+    raw = [float(t) - float(i - first) * period_ns for i, t in ends]
+    floor = min(raw)
+    offsets = [(r - floor) / 1e3 for r in raw]
+    return {"samples": len(seen), "first_sample": first, "last_sample": last,
+            "duplicates": duplicates, "missing": (last - first + 1) - len(seen),
+            "offset_us": distribution(offsets),
+            "late": sum(1 for o in offsets if o * 1e3 > period_ns)}
+
+
 def loopback(samples, outputs, sample_rate, input_channel, echo_channel):
     period_us = 1e6 / sample_rate
     report = {"input_channel": input_channel, "echo_channel": echo_channel, "edges": 0,
@@ -235,6 +263,7 @@ def loopback(samples, outputs, sample_rate, input_channel, echo_channel):
     report["passthrough_us"] = distribution(passthrough)
     report["passthrough_periods"] = distribution([us / period_us for us in passthrough])
     report["echo_delay_samples"] = distribution(delays)
+    report["sample_clock"] = sample_clock(samples, sample_rate)
     return report
 
 
@@ -334,6 +363,14 @@ def compare_loopback(ours, rep):
         compare_value(diffs, key, ours[key], rep.get(key))
     for key in ("passthrough_us", "passthrough_periods", "echo_delay_samples"):
         compare_dist(diffs, key, ours[key], rep.get(key))
+    ours_clock, rep_clock = ours["sample_clock"], rep.get("sample_clock")
+    if ours_clock is None or rep_clock is None:
+        compare_value(diffs, "sample_clock", ours_clock, rep_clock)
+    else:
+        for key in ("samples", "first_sample", "last_sample", "duplicates", "missing", "late"):
+            compare_value(diffs, f"sample_clock.{key}", ours_clock[key], rep_clock.get(key))
+        compare_dist(diffs, "sample_clock.offset_us", ours_clock["offset_us"],
+                     rep_clock.get("offset_us"))
     return diffs
 
 

@@ -154,7 +154,10 @@ pub fn open_output(settings: &Settings, prefix: &str) -> Result<Box<dyn AnalogOu
     }
 }
 
-/// Removes what a run of simulated cards left behind (their output register).
+/// Removes what a run left behind under `prefix`: the simulated cards' output
+/// register, and the state file of the stand-in Comedi board (`comedi-double`, which
+/// keys its shared state by the IPC prefix) when the run used it.
 pub fn cleanup(prefix: &str) {
     simulated::OutputRegister::remove(prefix);
+    let _ = std::fs::remove_file(format!("/dev/shm/hybrot_comedi_double_{prefix}"));
 }

@@ -23,7 +23,7 @@ use comedi_sys::{
 use crate::board::{ai_raw, Source, SUBDEVICES, SUBD_AI};
 use crate::settings::{InputMode, Settings};
 use crate::shm::SharedState;
-use crate::time::{monotonic_ns, sleep_until_ns};
+use crate::time::{monotonic_ns, sleep_until_ns, PeriodicTimer};
 
 /// Shortest scan period (ns): 100 kHz scans.
 pub const MIN_SCAN_NS: u32 = 10_000;
@@ -38,7 +38,7 @@ pub const MAX_CHANLIST: u32 = 256;
 /// Writes of at most this many bytes into a pipe are atomic.
 const PIPE_BUF: usize = libc::PIPE_BUF;
 /// The writer sleeps until this long before a scan is due, then spins.
-const SPIN_NS: u64 = 15_000;
+const SPIN_NS: u64 = 40_000;
 /// Longest single sleep, so that a cancel is noticed quickly.
 const MAX_SLEEP_NS: u64 = 5_000_000;
 
@@ -279,6 +279,10 @@ impl Writer {
         };
         let mut buf = Vec::with_capacity(PIPE_BUF);
         let mut k: u64 = 0;
+        // Expires SPIN_NS before every scan is due; the rest is spun, so scans
+        // leave on time (as a board's DMA would deliver them) rather than a VM
+        // timer's wake-up later.
+        let timer = PeriodicTimer::new(self.start_ns.saturating_sub(SPIN_NS), self.period_ns);
         loop {
             if let Some(l) = limit {
                 if k >= l {
@@ -290,7 +294,7 @@ impl Writer {
                 }
             }
             let due = self.start_ns + k * self.period_ns;
-            if !self.wait_until(due) {
+            if !self.wait_until(due, timer.as_ref()) {
                 return;
             }
             let now = monotonic_ns();
@@ -325,7 +329,7 @@ impl Writer {
     }
 
     /// Sleeps until `due` (the last [`SPIN_NS`] spinning); false if stopped meanwhile.
-    fn wait_until(&self, due: u64) -> bool {
+    fn wait_until(&self, due: u64, timer: Option<&PeriodicTimer>) -> bool {
         loop {
             if self.stop.load(Ordering::Acquire) {
                 return false;
@@ -335,7 +339,11 @@ impl Writer {
                 return true;
             }
             if due - now > SPIN_NS {
-                sleep_until_ns((due - SPIN_NS).min(now + MAX_SLEEP_NS));
+                // After a stall the timer's backlog is consumed until the scan is near.
+                match timer {
+                    Some(t) if t.wait() => {}
+                    _ => sleep_until_ns((due - SPIN_NS).min(now + MAX_SLEEP_NS)),
+                }
             } else {
                 std::hint::spin_loop();
             }

@@ -404,6 +404,7 @@ mod tests {
             sample_rate_hz: RATE,
             channels: vec![],
             card: "synthetic".into(),
+            card_timing: "software".to_string(),
             started_ns: 0,
             classifier: "threshold".into(),
             model_file: String::new(),

@@ -101,6 +101,9 @@ pub struct LatencyReport {
     pub stall_baseline: Option<StallSummary>,
     /// Samples the acquisition stage took more than a period late (its last health report).
     pub missed_deadlines: Option<u64>,
+    /// Coverage and timing of the samples (absent in reports made before it existed).
+    #[serde(default)]
+    pub sample_clock: Option<crate::sample_clock::SampleClockStats>,
 }
 
 /// The `/run/stalls` records of a run, summed.
@@ -454,6 +457,7 @@ pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
         damage: rec.damage.clone(),
         stall_baseline: stall_summary(rec),
         missed_deadlines: missed_deadlines(rec),
+        sample_clock: crate::sample_clock::sample_clock_stats(rec),
     }
 }
 
@@ -566,6 +570,7 @@ pub fn render_text(report: &LatencyReport) -> String {
             );
         }
     }
+    crate::sample_clock::render_sample_clock(&mut out, report.sample_clock.as_ref());
     render_stalls(
         &mut out,
         report.stall_baseline.as_ref(),

@@ -12,6 +12,7 @@
 //!   [`count_messages`] works on any MCAP file.
 //! * [`latency_report`] and [`loopback_report`]: pure analyses whose
 //!   definitions `scripts/check_recording.py` reproduces independently.
+//! * [`sample_clock_stats`]: were the samples all there, once, on their clock's grid.
 //! * [`invariants_report`]: R² of the pyloric intervals against the period.
 //!
 //! The format is described in `docs/recording.md`.
@@ -23,6 +24,7 @@ pub mod latency;
 pub mod loopback;
 mod reader;
 pub mod records;
+pub mod sample_clock;
 pub mod stats;
 mod writer;
 
@@ -35,5 +37,6 @@ pub use latency::{latency_report, render_text, HopStats, LatencyReport, SampleSt
 pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
 pub use reader::{count_messages, read_recording, read_recording_strict, Recording};
 pub use records::*;
+pub use sample_clock::{sample_clock_stats, SampleClockStats};
 pub use stats::Distribution;
 pub use writer::{Compression, RecordingWriter, WriterOptions};

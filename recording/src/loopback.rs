@@ -44,6 +44,9 @@ pub struct LoopbackReport {
     /// How much the machine stalled threads during the run (put beside any tail).
     pub stall_baseline: Option<crate::latency::StallSummary>,
     pub missed_deadlines: Option<u64>,
+    /// Coverage and timing of the samples (absent in reports made before it existed).
+    #[serde(default)]
+    pub sample_clock: Option<crate::sample_clock::SampleClockStats>,
 }
 
 /// (sample index, value) of one channel, in file order.
@@ -96,6 +99,7 @@ pub fn loopback_report(rec: &Recording, input_channel: &str, echo_channel: &str)
         sample_period_us,
         stall_baseline: crate::latency::stall_summary(rec),
         missed_deadlines: crate::latency::missed_deadlines(rec),
+        sample_clock: crate::sample_clock::sample_clock_stats(rec),
     };
     let Some(mid) = midpoint(&input) else {
         return report;
@@ -178,6 +182,7 @@ pub fn render_loopback_text(report: &LoopbackReport) -> String {
         report.echo_delay_samples.as_ref(),
         "samples",
     );
+    crate::sample_clock::render_sample_clock(&mut out, report.sample_clock.as_ref());
     crate::latency::render_stalls(
         &mut out,
         report.stall_baseline.as_ref(),

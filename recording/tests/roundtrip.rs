@@ -157,6 +157,8 @@ fn batch(i: u64) -> Vec<Record> {
             drops: 0,
             missed_deadlines: 0,
             ring_overflows: 0,
+            card_overruns: 0,
+            clock_drift_ppm: 0.0,
             restarts: 0,
             last_sample: first + 99,
         }));
@@ -198,6 +200,7 @@ fn run_info() -> Record {
         sample_rate_hz: 10_000.0,
         channels: vec!["extracellular".into(), "intracellular".into()],
         card: "simulated".into(),
+        card_timing: "software".to_string(),
         started_ns: 1,
         classifier: "threshold".into(),
         model_file: String::new(),

@@ -91,12 +91,17 @@ pub fn library_path(configured: Option<&Path>) -> PathBuf {
 impl Library {
     /// Loads comedilib (see [`library_path`]) and resolves every function Hybrot uses.
     pub fn load(configured: Option<&Path>) -> Result<Arc<Self>, ComediError> {
-        let path = library_path(configured);
+        Self::load_from(&library_path(configured))
+    }
+
+    /// Loads exactly the library at `path` (a file name alone is looked up by the
+    /// dynamic loader).
+    pub fn load_from(path: &Path) -> Result<Arc<Self>, ComediError> {
         // SAFETY: loading runs the library's initialisers; comedilib's only set up
         // its global state. Every symbol is checked against the bindings' types by
         // name only, so the library must be comedilib or implement its C ABI (the
         // stand-in does, from the same bindings).
-        let lib = unsafe { sys::Comedilib::new(&path) }.map_err(|e| ComediError::Library {
+        let lib = unsafe { sys::Comedilib::new(path) }.map_err(|e| ComediError::Library {
             path: path.display().to_string(),
             reason: e.to_string(),
         })?;

@@ -8,8 +8,10 @@
 //!   window sorter;
 //! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth or the
 //!   threshold classifier, of the recorded sorting or of an offline re-sort;
-//! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period.
+//! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
+//! - `hybrot devices`: the Comedi boards present, their subdevices and ranges.
 
+mod devices;
 mod sorting;
 mod supervisor;
 
@@ -111,6 +113,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Comedi boards: subdevices (type, channels, ranges, maxdata, streaming
+    /// support); exit status 1 when there is none or comedilib is missing.
+    Devices(devices::DevicesArgs),
     /// Square-wave loopback: pass-through delay of acquire → inject.
     Loopback {
         /// Loopback configuration [default: config/loopback.toml].
@@ -149,6 +154,7 @@ fn main() -> ExitCode {
             json,
         } => loopback(config, duration, record, json),
         Cmd::Evaluate(args) => sorting::evaluate(&args),
+        Cmd::Devices(args) => devices::devices(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source.as_deref(), json),
     };
     match result {
