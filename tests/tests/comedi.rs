@@ -351,3 +351,43 @@ fn the_real_comedilib_reports_a_missing_board_as_a_typed_error() {
         stderr(&out)
     );
 }
+
+/// `hybrot up` / `loopback` check the board before any stage starts: a range the
+/// board lacks, or a rate its scan clock cannot make exactly, is one message.
+#[test]
+fn a_board_that_cannot_run_the_settings_is_refused_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(shipped_config("lab-loopback.toml")).unwrap();
+    let cases = [
+        (
+            text.replacen("\nrange = 0", "\nrange = 7", 1),
+            "acquire.card.inputs[0]: range 7 does not exist on channel 0 (it has 4",
+        ),
+        (
+            // 3 kHz: a 333,333 ns period, which the stand-in's 50 ns timebase cannot make.
+            text.replace("sample_rate_hz = 10000", "sample_rate_hz = 3000"),
+            "ns, not the 333333 ns of pipeline.sample_rate_hz",
+        ),
+    ];
+    for (i, (config_text, expected)) in cases.iter().enumerate() {
+        assert_ne!(config_text, &text, "case {i}: lab-loopback.toml changed");
+        let config = dir.path().join(format!("bad{i}.toml"));
+        std::fs::write(&config, config_text).unwrap();
+        let prefix = TestPrefix::new("cpre");
+        let mut cmd = command("hybrot", &prefix);
+        cmd.env("HYBROT_COMEDI_LIBRARY", double())
+            .arg("loopback")
+            .arg("--config")
+            .arg(&config)
+            .arg("--duration")
+            .arg("5");
+        let out = run_with_limit(cmd, Duration::from_secs(30));
+        assert!(!out.status.success(), "case {i}");
+        let err = stderr(&out);
+        assert!(err.contains(expected), "case {i}: {err}");
+        assert!(
+            !err.contains("stages up"),
+            "case {i}: a stage started: {err}"
+        );
+    }
+}

@@ -119,6 +119,34 @@ pub(crate) fn open_source(
     })
 }
 
+/// Checks, before any stage starts, that the board the settings describe can run
+/// them: comedilib loads, the device opens, every input channel, range and reference
+/// exists, the streaming command (hardware timing) is accepted at the exact rate,
+/// and the output channel and range exist. Nothing is started or written.
+pub fn preflight(
+    settings: &ComediSettings,
+    pipeline: &Settings,
+) -> Result<CardDescription, ComediError> {
+    let (device, subdevice, inputs) = open_inputs(settings, pipeline.pipeline.channels.len())?;
+    let description = describe(&device)?;
+    if settings.timing == ComediTiming::Hardware {
+        // Validates the command (and the rate) without running it.
+        drop(ComediStream::new(
+            device,
+            subdevice,
+            inputs,
+            pipeline.pipeline.sample_period_ns(),
+        )?);
+    } else {
+        drop(device);
+    }
+    drop(ComediOutput::open(
+        settings,
+        pipeline.inject.output_channel,
+    )?);
+    Ok(description)
+}
+
 /// Software timing: the caller's deadline loop asks for one value per input.
 pub struct ComediTicked {
     device: Device,

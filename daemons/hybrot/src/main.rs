@@ -267,6 +267,7 @@ fn up(
             m.path.display()
         );
     }
+    preflight_card(&settings, &config)?;
     let record = record.unwrap_or_else(default_recording);
     let mut stages = vec![Stage::Record, Stage::Inject];
     if !matches!(settings.control.policy, Policy::Passthrough(_)) {
@@ -362,6 +363,7 @@ fn loopback(
         settings.pipeline.channels.len(),
     )
     .with_context(|| format!("{}", config.display()))?;
+    preflight_card(&settings, &config)?;
     let record = record.unwrap_or_else(|| {
         std::env::temp_dir().join(format!("hybrot-loopback-{}.mcap", std::process::id()))
     });
@@ -415,4 +417,19 @@ fn loopback_echo_channel(
             Ok(1 - input_channel.min(1))
         }
     }
+}
+
+/// A Comedi board is checked before any stage starts, so a missing library, device,
+/// channel, range or rate is one clear message rather than a stage dying at start-up.
+fn preflight_card(settings: &hybrot_config::Settings, config: &Path) -> anyhow::Result<()> {
+    if let CardSettings::Comedi(c) = &settings.acquire.card {
+        // The run's prefix, fixed now: a board's library may key shared state by it
+        // (the stand-in board does), and the run's clean-up removes what is under it.
+        // Still single-threaded here, so changing the environment is sound.
+        std::env::set_var(hybrot_runtime::ipc::PREFIX_ENV, supervisor::run_prefix());
+        let board = hybrot_cards::comedi::preflight(c, settings)
+            .with_context(|| format!("{}: acquire.card", config.display()))?;
+        eprintln!("hybrot: card {board}");
+    }
+    Ok(())
 }

@@ -9,6 +9,7 @@
 //! With the `passthrough` control policy (the loopback test) it follows an
 //! input channel straight from the acquisition stage, one hop.
 
+use anyhow::Context;
 use hybrot_algo::safety::{ChangeReason, OutputChange, OutputPlanner, Request, SafetyLimits};
 use hybrot_cards::AnalogOutput;
 use hybrot_config::{Policy, Settings};
@@ -88,7 +89,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut planner = OutputPlanner::new(limits)?;
     let prefix = rt.ipc().prefix().to_string();
     let mut writer = Writer {
-        output: hybrot_cards::open_output(settings, &prefix)?,
+        output: hybrot_cards::open_output(settings, &prefix)
+            .context("opening the analog output")?,
         channel: inj.output_channel,
         na_per_volt: inj.amplifier_na_per_volt,
         published: rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?,
