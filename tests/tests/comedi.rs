@@ -269,6 +269,21 @@ fn a_missing_device_is_a_typed_error_naming_the_call_and_the_device() {
         err.contains("comedi_open on /dev/comedi0: No such file or directory"),
         "{err}"
     );
+
+    // A board whose range table cannot be read: the failing call, by name.
+    let mut cmd = command("hybrot", &prefix);
+    cmd.env("HYBROT_COMEDI_LIBRARY", double())
+        .env("HYBROT_COMEDI_DOUBLE_FAULT", "bad-range")
+        .arg("loopback")
+        .arg("--config")
+        .arg(shipped_config("lab-loopback.toml"));
+    let out = run_with_limit(cmd, Duration::from_secs(20));
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("acquire.card: comedi_get_n_ranges on /dev/comedi0: Invalid argument"),
+        "{err}"
+    );
 }
 
 #[test]
