@@ -19,7 +19,7 @@ done
 for timing in hardware software; do
     echo "== loopback, $timing timing, 10 s"
     $hybrot loopback --config "$out/lab-loopback-$timing.toml" --duration 10 \
-        --record "$out/loop-$timing.mcap" --json > "$out/loop-$timing.json"
+        --record "$out/loop-$timing.mcap" --force --json > "$out/loop-$timing.json"
     python3 scripts/check_recording.py "$out/loop-$timing.mcap" --compare "$out/loop-$timing.json" > /dev/null
     python3 - "$out/loop-$timing.json" <<'PY'
 import json, sys
@@ -35,7 +35,7 @@ done
 for timing in hardware software; do
     echo "== closed loop, $timing timing, 30 s (pyloric stand-in)"
     HYBROT_COMEDI_DOUBLE_INPUTS=pyloric $hybrot up --config "$out/lab-$timing.toml" \
-        --duration 30 --record "$out/lab-$timing.mcap" > "$out/lab-$timing.txt"
+        --duration 30 --record "$out/lab-$timing.mcap" --force > "$out/lab-$timing.txt"
     $hybrot latency "$out/lab-$timing.mcap" --json > "$out/lab-$timing.json" || true
     python3 scripts/check_recording.py "$out/lab-$timing.mcap" --compare "$out/lab-$timing.json" > /dev/null
     $hybrot latency "$out/lab-$timing.mcap" | grep -E "samples|cycles|reaction|event processing|stall|acquisition|outputs" || true

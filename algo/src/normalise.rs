@@ -59,6 +59,11 @@ pub struct Normaliser {
     std: Vec<f64>,
     calibrated: bool,
     rejected: u64,
+    /// Samples fed during calibration (the calibration length counts these, not
+    /// the finite values a channel happened to get).
+    calibration_seen: u64,
+    /// Non-finite values (NaN, ±inf) left out of the calibration statistics.
+    non_finite: u64,
 }
 
 impl Normaliser {
@@ -84,6 +89,8 @@ impl Normaliser {
             std: vec![1.0; channels],
             calibrated: false,
             rejected: 0,
+            calibration_seen: 0,
+            non_finite: 0,
         })
     }
 
@@ -97,6 +104,11 @@ impl Normaliser {
     /// emitted. Afterwards `out[c] = (x[c] - mean[c]) / std[c]` (std 0 replaced by 1)
     /// and `true` is returned.
     ///
+    /// A non-finite value (a NaN from a railed or faulty input) is left out of the
+    /// calibration statistics, so one bad sample cannot poison the mean and the
+    /// scale for the rest of the run; it is counted in [`Normaliser::non_finite`].
+    /// After calibration it is passed through (z-scored, so still non-finite).
+    ///
     /// A sample whose `x` length differs from `channels`, or whose `out` is shorter,
     /// is ignored (returns `false`) and counted in [`Normaliser::rejected`].
     pub fn push(&mut self, x: &[f32], out: &mut [f32]) -> bool {
@@ -107,9 +119,14 @@ impl Normaliser {
         }
         if !self.calibrated {
             for (s, &v) in self.stats.iter_mut().zip(x) {
-                s.push(f64::from(v));
+                if v.is_finite() {
+                    s.push(f64::from(v));
+                } else {
+                    self.non_finite += 1;
+                }
             }
-            if self.stats[0].count() >= self.calibration_samples {
+            self.calibration_seen += 1;
+            if self.calibration_seen >= self.calibration_samples {
                 self.finish_calibration();
             }
             return false;
@@ -159,6 +176,11 @@ impl Normaliser {
     /// Samples ignored because of a channel-count mismatch.
     pub fn rejected(&self) -> u64 {
         self.rejected
+    }
+
+    /// Non-finite values left out of the calibration.
+    pub fn non_finite(&self) -> u64 {
+        self.non_finite
     }
 }
 
@@ -220,6 +242,42 @@ mod tests {
         assert_eq!(n.std_dev(1), 1.0);
         assert!(n.push(&[5.0, 8.0], &mut out));
         assert_eq!(out, [3.0, 1.0]);
+    }
+
+    #[test]
+    fn a_nan_during_calibration_does_not_poison_the_statistics() {
+        let mut n = Normaliser::new(2, 5).unwrap();
+        let mut out = [0.0f32; 2];
+        for x in [
+            [1.0, 7.0],
+            [f32::NAN, 7.0],
+            [3.0, f32::INFINITY],
+            [1.0, 7.0],
+            [3.0, 7.0],
+        ] {
+            assert!(!n.push(&x, &mut out));
+        }
+        // The calibration still ends after 5 samples, with the 4 finite values of
+        // channel 0 (1, 3, 1, 3) and the 4 of channel 1.
+        assert!(n.is_calibrated());
+        assert_eq!(n.non_finite(), 2);
+        assert_eq!((n.mean(0), n.std_dev(0)), (2.0, 1.0));
+        assert_eq!((n.mean(1), n.std_dev(1)), (7.0, 1.0));
+        assert!(n.push(&[5.0, 8.0], &mut out));
+        assert_eq!(out, [3.0, 1.0]);
+    }
+
+    #[test]
+    fn a_channel_with_no_finite_value_gets_mean_0_and_scale_1() {
+        let mut n = Normaliser::new(1, 3).unwrap();
+        let mut out = [0.0f32; 1];
+        for _ in 0..3 {
+            n.push(&[f32::NAN], &mut out);
+        }
+        assert!(n.is_calibrated());
+        assert_eq!((n.mean(0), n.std_dev(0)), (0.0, 1.0));
+        assert!(n.push(&[2.0], &mut out));
+        assert_eq!(out, [2.0]);
     }
 
     #[test]

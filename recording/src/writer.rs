@@ -77,6 +77,25 @@ impl RecordingWriter {
             path: path.to_path_buf(),
             source,
         })?;
+        Self::from_file(path, file, options)
+    }
+
+    /// Like [`RecordingWriter::create`], but refuses (an `AlreadyExists` I/O error)
+    /// when `path` exists: a recording is never overwritten by accident. The check
+    /// and the creation are one system call, so no race can slip a file in between.
+    pub fn create_new(path: &Path, options: WriterOptions) -> Result<Self, RecordingError> {
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|source| RecordingError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        Self::from_file(path, file, options)
+    }
+
+    fn from_file(path: &Path, file: File, options: WriterOptions) -> Result<Self, RecordingError> {
         let compression = match options.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
             Compression::None => None,

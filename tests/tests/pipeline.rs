@@ -308,3 +308,74 @@ fn a_bad_config_is_refused_with_file_line_and_column() {
         "error does not name the key: {err}"
     );
 }
+
+#[test]
+fn numeric_options_that_are_not_finite_positive_numbers_are_refused() {
+    let prefix = TestPrefix::new("badnum");
+    for (verb, option, value) in [
+        ("up", "--duration", "nan"),
+        ("up", "--duration", "inf"),
+        ("up", "--duration", "-3"),
+        ("up", "--budget-ms", "0"),
+        ("loopback", "--duration", "NaN"),
+        ("loopback", "--duration", "1e400"),
+    ] {
+        let mut cmd = command("hybrot", &prefix);
+        // `--option=-3`: a separate "-3" would be taken for a flag.
+        cmd.args([verb.to_string(), format!("{option}={value}")]);
+        let out = run_with_limit(cmd, Duration::from_secs(20));
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{verb} {option} {value}: {err}");
+        assert!(
+            err.contains("expected a finite number > 0") && !err.contains("panicked"),
+            "{verb} {option} {value}: {err}"
+        );
+    }
+}
+
+#[test]
+fn an_existing_recording_is_never_overwritten_unless_forced() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("precious.mcap");
+    std::fs::write(&file, b"yesterday's experiment").unwrap();
+    let prefix = TestPrefix::new("nofw");
+
+    // The CLI refuses before any stage starts.
+    let mut up = command("hybrot", &prefix);
+    up.args(["up", "--duration", "5", "--record"]).arg(&file);
+    let out = run_with_limit(up, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("refusing to overwrite"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(!stderr(&out).contains("stages up"), "{}", stderr(&out));
+
+    // So does the recorder itself.
+    let mut record = command("hybrot-record", &prefix);
+    record
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--output")
+        .arg(&file);
+    let out = run_with_limit(record, Duration::from_secs(30));
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("refusing to overwrite"),
+        "{}",
+        stderr(&out)
+    );
+    assert_eq!(std::fs::read(&file).unwrap(), b"yesterday's experiment");
+
+    // --force replaces it with a recording.
+    let mut forced = command("hybrot", &prefix);
+    forced
+        .args(["up", "--duration", "2", "--force", "--record"])
+        .arg(&file)
+        .arg("--config")
+        .arg(shipped_config("sim.toml"));
+    let out = run_with_limit(forced, Duration::from_secs(60));
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(read_recording(&file).is_ok());
+}

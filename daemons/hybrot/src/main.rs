@@ -73,13 +73,16 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Stop after this many seconds (default: run until Ctrl-C).
-        #[arg(long)]
+        #[arg(long, value_parser = positive_finite)]
         duration: Option<f64>,
         /// Where to write the MCAP recording [default: hybrot-<time>.mcap].
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Overwrite the recording if the file exists (refused otherwise).
+        #[arg(long)]
+        force: bool,
         /// Reaction-time budget for the summary, ms.
-        #[arg(long, default_value_t = 250.0)]
+        #[arg(long, default_value_t = 250.0, value_parser = positive_finite)]
         budget_ms: f64,
         #[command(flatten)]
         classifier: ClassifierArgs,
@@ -93,7 +96,7 @@ enum Cmd {
         #[arg(long)]
         json: bool,
         /// Reaction-time budget, ms: exit status 1 when its p99 exceeds it.
-        #[arg(long, default_value_t = 250.0)]
+        #[arg(long, default_value_t = 250.0, value_parser = positive_finite)]
         budget_ms: f64,
     },
     /// Sorting accuracy of a recording: Jaccard index of detection periods
@@ -121,10 +124,14 @@ enum Cmd {
         /// Loopback configuration [default: config/loopback.toml].
         #[arg(long)]
         config: Option<PathBuf>,
-        #[arg(long, default_value_t = 10.0)]
+        /// Seconds to run.
+        #[arg(long, default_value_t = 10.0, value_parser = positive_finite)]
         duration: f64,
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Overwrite the recording if the file exists (refused otherwise).
+        #[arg(long)]
+        force: bool,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -138,9 +145,10 @@ fn main() -> ExitCode {
             config,
             duration,
             record,
+            force,
             budget_ms,
             classifier,
-        } => up(config, duration, record, budget_ms, &classifier),
+        } => up(config, duration, record, force, budget_ms, &classifier),
         Cmd::Train(args) => sorting::train(&args),
         Cmd::Latency {
             file,
@@ -151,8 +159,9 @@ fn main() -> ExitCode {
             config,
             duration,
             record,
+            force,
             json,
-        } => loopback(config, duration, record, json),
+        } => loopback(config, duration, record, force, json),
         Cmd::Evaluate(args) => sorting::evaluate(&args),
         Cmd::Devices(args) => devices::devices(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source.as_deref(), json),
@@ -163,6 +172,22 @@ fn main() -> ExitCode {
             eprintln!("hybrot: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// A number of seconds or milliseconds: finite and > 0 (`nan`, `inf` and negative
+/// values would otherwise reach `Duration::from_secs_f64`, which panics on them).
+fn positive_finite(text: &str) -> Result<f64, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("expected a number, found {text:?}"))?;
+    if v.is_finite() && v > 0.0 && v <= 1e9 {
+        Ok(v)
+    } else {
+        Err(format!(
+            "expected a finite number > 0 (and at most 1e9), found {text}"
+        ))
     }
 }
 
@@ -247,6 +272,7 @@ fn up(
     config: Option<PathBuf>,
     duration: Option<f64>,
     record: Option<PathBuf>,
+    force: bool,
     budget_ms: f64,
     classifier: &ClassifierArgs,
 ) -> anyhow::Result<ExitCode> {
@@ -269,6 +295,7 @@ fn up(
     }
     preflight_card(&settings, &config)?;
     let record = record.unwrap_or_else(default_recording);
+    claim_recording(&record, force)?;
     let mut stages = vec![Stage::Record, Stage::Inject];
     if !matches!(settings.control.policy, Policy::Passthrough(_)) {
         stages.extend([Stage::Control, Stage::Fsm, Stage::Classify, Stage::Window]);
@@ -347,6 +374,7 @@ fn loopback(
     config: Option<PathBuf>,
     duration: f64,
     record: Option<PathBuf>,
+    force: bool,
     json: bool,
 ) -> anyhow::Result<ExitCode> {
     let config = resolve_config(config, "loopback.toml")?;
@@ -364,9 +392,12 @@ fn loopback(
     )
     .with_context(|| format!("{}", config.display()))?;
     preflight_card(&settings, &config)?;
+    // The default is this run's own scratch file: a stale one may be replaced.
+    let force = force || record.is_none();
     let record = record.unwrap_or_else(|| {
         std::env::temp_dir().join(format!("hybrot-loopback-{}.mcap", std::process::id()))
     });
+    claim_recording(&record, force)?;
     let stages = [Stage::Record, Stage::Inject, Stage::Acquire];
     let failures = run_pipeline(
         &stages,
@@ -430,6 +461,22 @@ fn preflight_card(settings: &hybrot_config::Settings, config: &Path) -> anyhow::
         let board = hybrot_cards::comedi::preflight(c, settings)
             .with_context(|| format!("{}: acquire.card", config.display()))?;
         eprintln!("hybrot: card {board}");
+    }
+    Ok(())
+}
+
+/// The recorder never overwrites a file (it creates it exclusively): an existing
+/// recording is refused here, before any stage starts, unless `force` removes it.
+fn claim_recording(path: &Path, force: bool) -> anyhow::Result<()> {
+    if path.exists() {
+        if !force {
+            anyhow::bail!(
+                "{} exists: refusing to overwrite a recording (pass --force, or choose \
+                 another --record)",
+                path.display()
+            );
+        }
+        std::fs::remove_file(path).with_context(|| format!("removing {}", path.display()))?;
     }
     Ok(())
 }

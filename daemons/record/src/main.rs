@@ -88,12 +88,15 @@ struct Args {
     /// The MCAP file to write.
     #[arg(long)]
     output: PathBuf,
+    /// Overwrite `--output` if it exists (without it, an existing file is refused).
+    #[arg(long)]
+    force: bool,
 }
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let settings = args.stage.settings()?;
-    run(&settings, &args.output)
+    run(&settings, &args.output, args.force)
 }
 
 fn neuron_name(v: u8) -> String {
@@ -248,7 +251,7 @@ impl LabelRuns {
     }
 }
 
-fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
+fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Record, settings)?;
     let options = WriterOptions {
         compression: match settings.record.compression {
@@ -257,8 +260,21 @@ fn run(settings: &Settings, path: &std::path::Path) -> anyhow::Result<()> {
         },
         ..WriterOptions::default()
     };
-    let mut writer = RecordingWriter::create(path, options)
-        .with_context(|| format!("creating {}", path.display()))?;
+    let created = if force {
+        RecordingWriter::create(path, options)
+    } else {
+        RecordingWriter::create_new(path, options)
+    };
+    let mut writer = created.with_context(|| {
+        if path.exists() && !force {
+            format!(
+                "{} exists: refusing to overwrite a recording (pass --force)",
+                path.display()
+            )
+        } else {
+            format!("creating {}", path.display())
+        }
+    })?;
     let started_ns = monotonic_ns();
     // `/run/info` names the board, which only the acquisition stage knows once it
     // has opened it: the record waits for its `/acq/card` message (sent before the
