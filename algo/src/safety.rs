@@ -17,6 +17,15 @@ use std::collections::VecDeque;
 
 use crate::AlgoError;
 
+/// Hard ceilings no configuration may exceed, whatever the file says: they bound
+/// what a mistyped limit can do to a living preparation. Config validation refuses
+/// values above them, and [`SafetyLimits::validate`] (so the planner) refuses them too.
+pub const CEILING_CURRENT_NA: f32 = 20.0;
+/// Longest pulse: 10 s.
+pub const CEILING_PULSE_NS: u64 = 10_000_000_000;
+/// Longest watchdog: 5 s without a command before the output returns to 0.
+pub const CEILING_WATCHDOG_NS: u64 = 5_000_000_000;
+
 /// Hard limits on the injected current.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SafetyLimits {
@@ -44,14 +53,26 @@ impl Default for SafetyLimits {
 
 impl SafetyLimits {
     pub fn validate(&self) -> Result<(), AlgoError> {
-        if !(self.max_current_na.is_finite() && self.max_current_na > 0.0) {
+        if !(self.max_current_na.is_finite()
+            && self.max_current_na > 0.0
+            && self.max_current_na <= CEILING_CURRENT_NA)
+        {
             return Err(AlgoError::invalid(
                 "max_current_na",
-                format!("{} must be finite and > 0", self.max_current_na),
+                format!(
+                    "{} is outside (0, {CEILING_CURRENT_NA}] nA",
+                    self.max_current_na
+                ),
             ));
         }
-        if self.max_pulse_ns == 0 {
-            return Err(AlgoError::invalid("max_pulse_ns", "must be > 0"));
+        if self.max_pulse_ns == 0 || self.max_pulse_ns > CEILING_PULSE_NS {
+            return Err(AlgoError::invalid(
+                "max_pulse_ns",
+                format!(
+                    "{} is outside (0, {CEILING_PULSE_NS}] ns",
+                    self.max_pulse_ns
+                ),
+            ));
         }
         if !(self.max_duty > 0.0 && self.max_duty <= 1.0) {
             return Err(AlgoError::invalid(
@@ -62,8 +83,14 @@ impl SafetyLimits {
         if self.duty_window_ns == 0 {
             return Err(AlgoError::invalid("duty_window_ns", "must be > 0"));
         }
-        if self.watchdog_ns == 0 {
-            return Err(AlgoError::invalid("watchdog_ns", "must be > 0"));
+        if self.watchdog_ns == 0 || self.watchdog_ns > CEILING_WATCHDOG_NS {
+            return Err(AlgoError::invalid(
+                "watchdog_ns",
+                format!(
+                    "{} is outside (0, {CEILING_WATCHDOG_NS}] ns",
+                    self.watchdog_ns
+                ),
+            ));
         }
         Ok(())
     }
@@ -499,10 +526,31 @@ mod tests {
                 watchdog_ns: 0,
                 ..limits()
             },
+            // Just above each hard ceiling.
+            SafetyLimits {
+                max_current_na: CEILING_CURRENT_NA * 1.001,
+                ..limits()
+            },
+            SafetyLimits {
+                max_pulse_ns: CEILING_PULSE_NS + 1,
+                ..limits()
+            },
+            SafetyLimits {
+                watchdog_ns: CEILING_WATCHDOG_NS + 1,
+                ..limits()
+            },
         ];
         for b in bad {
             assert!(OutputPlanner::new(b).is_err(), "{b:?}");
         }
+        // The ceilings themselves are allowed.
+        let at_ceilings = SafetyLimits {
+            max_current_na: CEILING_CURRENT_NA,
+            max_pulse_ns: CEILING_PULSE_NS,
+            watchdog_ns: CEILING_WATCHDOG_NS,
+            ..limits()
+        };
+        assert!(OutputPlanner::new(at_ceilings).is_ok());
     }
 
     #[test]
@@ -575,7 +623,7 @@ mod tests {
     #[test]
     fn level_is_cut_by_duty_limit() {
         let mut p = OutputPlanner::new(SafetyLimits {
-            watchdog_ns: 10_000 * MS,
+            watchdog_ns: 5_000 * MS,
             ..limits()
         })
         .unwrap();

@@ -9,6 +9,7 @@ use std::fmt::Display;
 use std::ops::{Range, RangeInclusive};
 use std::path::{Path, PathBuf};
 
+use hybrot_algo::safety;
 use serde_spanned::Spanned;
 
 use crate::raw::{self, Field, Int, Num};
@@ -1183,15 +1184,22 @@ impl Cx<'_> {
                 &i.max_current_na,
                 "inject.max_current_na",
                 5.0,
-                "a number > 0 (nA)",
-                positive,
+                &format!(
+                    "a number in (0, {}] (nA; {} nA is Hybrot's hard ceiling)",
+                    safety::CEILING_CURRENT_NA,
+                    safety::CEILING_CURRENT_NA
+                ),
+                |x| x > 0.0 && x <= f64::from(safety::CEILING_CURRENT_NA),
             )?,
             max_pulse_ms: self.num(
                 &i.max_pulse_ms,
                 "inject.max_pulse_ms",
                 500.0,
-                "a number > 0 (milliseconds)",
-                positive,
+                &format!(
+                    "a number in (0, {}] (milliseconds; Hybrot's hard ceiling)",
+                    safety::CEILING_PULSE_NS / 1_000_000
+                ),
+                |x| x > 0.0 && x * 1e6 <= safety::CEILING_PULSE_NS as f64,
             )?,
             max_duty: self.num(
                 &i.max_duty,
@@ -1204,8 +1212,11 @@ impl Cx<'_> {
                 &i.watchdog_ms,
                 "inject.watchdog_ms",
                 500.0,
-                "a number > 0 (milliseconds)",
-                positive,
+                &format!(
+                    "a number in (0, {}] (milliseconds; Hybrot's hard ceiling)",
+                    safety::CEILING_WATCHDOG_NS / 1_000_000
+                ),
+                |x| x > 0.0 && x * 1e6 <= safety::CEILING_WATCHDOG_NS as f64,
             )?,
             wait: self.wait(&i.wait, "inject.wait")?,
             cpu: self.cpu(&i.cpu, "inject.cpu")?,

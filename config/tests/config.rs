@@ -1850,13 +1850,42 @@ fn inject_rules() {
         "[inject]\nmax_current_na = -5\n",
         2,
         18,
-        &["inject.max_current_na", "> 0", "found -5"],
+        &["inject.max_current_na", "(0, 20]", "found -5"],
     );
+    // Hard ceilings: above them no file is accepted.
+    check(
+        "[inject]\nmax_current_na = 20.5\n",
+        2,
+        18,
+        &[
+            "inject.max_current_na",
+            "expected a number in (0, 20] (nA; 20 nA is Hybrot's hard ceiling), found 20.5",
+        ],
+    );
+    ok("[inject]\nmax_current_na = 20\n");
     check(
         "[inject]\nmax_pulse_ms = 0\n",
         2,
         16,
-        &["inject.max_pulse_ms", "> 0"],
+        &["inject.max_pulse_ms", "(0, 10000]"],
+    );
+    check(
+        "[inject]\nmax_pulse_ms = 10001\n",
+        2,
+        16,
+        &[
+            "inject.max_pulse_ms",
+            "(0, 10000] (milliseconds; Hybrot's hard ceiling), found 10001",
+        ],
+    );
+    check(
+        "[inject]\nwatchdog_ms = 5000.5\n",
+        2,
+        15,
+        &[
+            "inject.watchdog_ms",
+            "(0, 5000] (milliseconds; Hybrot's hard ceiling), found 5000.5",
+        ],
     );
     check(
         "[inject]\nmax_duty = 1.5\n",
@@ -1874,7 +1903,7 @@ fn inject_rules() {
         "[inject]\nwatchdog_ms = 0\n",
         2,
         15,
-        &["inject.watchdog_ms", "> 0"],
+        &["inject.watchdog_ms", "(0, 5000]"],
     );
     check(
         "[inject]\nwait = \"busy\"\n",

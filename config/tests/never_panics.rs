@@ -171,3 +171,27 @@ fn end_of_file_errors_stay_on_the_last_line() {
         check_result(text);
     }
 }
+
+proptest! {
+    /// Whatever numbers a file gives the injection limits, a configuration that
+    /// parses never exceeds Hybrot's hard ceilings.
+    #[test]
+    fn parsed_injection_limits_never_exceed_the_hard_ceilings(
+        current in -1e3f64..1e3,
+        pulse_ms in -1e5f64..1e6,
+        watchdog_ms in -1e4f64..1e5,
+        duty in -1.0f64..3.0,
+    ) {
+        let text = format!(
+            "[inject]\nmax_current_na = {current:?}\nmax_pulse_ms = {pulse_ms:?}\n\
+             watchdog_ms = {watchdog_ms:?}\nmax_duty = {duty:?}\n[control]\nheartbeat_ms = 10\n"
+        );
+        if let Ok(s) = hybrot_config::parse(&text, "limits.toml") {
+            use hybrot_algo::safety::{CEILING_CURRENT_NA, CEILING_PULSE_NS, CEILING_WATCHDOG_NS};
+            prop_assert!(s.inject.max_current_na > 0.0 && s.inject.max_current_na <= CEILING_CURRENT_NA);
+            prop_assert!(s.inject.max_pulse_ms > 0.0 && s.inject.max_pulse_ms * 1e6 <= CEILING_PULSE_NS as f64);
+            prop_assert!(s.inject.watchdog_ms > 0.0 && s.inject.watchdog_ms * 1e6 <= CEILING_WATCHDOG_NS as f64);
+            prop_assert!(s.inject.max_duty > 0.0 && s.inject.max_duty <= 1.0);
+        }
+    }
+}
