@@ -1,4 +1,7 @@
-//! SIGINT / SIGTERM handling shared by every stage.
+//! SIGINT / SIGTERM / SIGHUP handling shared by every stage and the supervisor.
+//!
+//! SIGHUP (the terminal that started `hybrot up` closed) asks for the same orderly
+//! stop as SIGINT: a hang-up must not leave stages stimulating the preparation.
 //!
 //! Stages own their signal handling (iceoryx2's is disabled on our nodes and
 //! wait sets) so that a spinning loop can check a plain atomic flag.
@@ -16,11 +19,12 @@ pub fn install() -> Result<(), std::io::Error> {
     let flag = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&flag))?;
     signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&flag))?;
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&flag))?;
     let _ = FLAG.set(flag);
     Ok(())
 }
 
-/// True once SIGINT or SIGTERM has arrived.
+/// True once SIGINT, SIGTERM or SIGHUP has arrived.
 #[inline]
 pub fn termination_requested() -> bool {
     FLAG.get().is_some_and(|f| f.load(Ordering::Relaxed))

@@ -190,3 +190,33 @@ impl Drop for ChildGuard {
         }
     }
 }
+
+/// Processes (other than this one) whose environment sets the IPC prefix `prefix`:
+/// the stages of a pipeline started under it.
+pub fn processes_under_prefix(prefix: &str) -> Vec<u32> {
+    let needle = format!("{}={prefix}", hybrot_runtime::ipc::PREFIX_ENV);
+    let me = std::process::id();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    entries
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|&pid| pid != me)
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/environ"))
+                .is_ok_and(|env| env.split(|b| *b == 0).any(|var| var == needle.as_bytes()))
+        })
+        .filter(|pid| {
+            // A zombie has exited already (its parent has not reaped it yet).
+            std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+                !stat
+                    .rsplit(')')
+                    .next()
+                    .unwrap_or("")
+                    .trim_start()
+                    .starts_with('Z')
+            })
+        })
+        .collect()
+}

@@ -379,3 +379,78 @@ fn an_existing_recording_is_never_overwritten_unless_forced() {
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(read_recording(&file).is_ok());
 }
+
+/// The supervisor killed with -9 while current is on: every stage gets SIGTERM
+/// from the kernel (PR_SET_PDEATHSIG) and stops in order, so the output returns to
+/// 0 V and the recording is closed properly.
+#[test]
+fn a_killed_supervisor_takes_its_stages_down_and_zeroes_the_output() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("orphans.mcap");
+    let prefix = TestPrefix::new("pdeath");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg("60")
+        .arg("--record")
+        .arg(&file)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
+    let register = hybrot_cards::simulated::OutputRegister::open(&prefix).expect("register");
+    // Wait for a pulse (hyperpolarising current into PD, after the 5 s calibration).
+    let on = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
+        (register.volts(0) != 0.0).then_some(())
+    });
+    assert!(on.is_some(), "no pulse was ever written");
+    // The supervisor and its seven stages.
+    let stages = hybrot_integration_tests::processes_under_prefix(&prefix);
+    assert!(stages.len() >= 8, "processes: {stages:?}");
+    signal(supervisor.child(), libc::SIGKILL);
+    let _ = supervisor.take().wait();
+    let gone = hybrot_integration_tests::eventually(Duration::from_secs(20), || {
+        hybrot_integration_tests::processes_under_prefix(&prefix)
+            .is_empty()
+            .then_some(())
+    });
+    assert!(
+        gone.is_some(),
+        "orphaned stages still running: {:?}",
+        hybrot_integration_tests::processes_under_prefix(&prefix)
+    );
+    assert_eq!(register.volts(0), 0.0, "the output was left on");
+    let rec = read_recording_strict(&file).expect("the recorder closed its file");
+    assert!(!rec.samples.is_empty());
+}
+
+/// SIGHUP (the terminal closed) stops `hybrot up` in order, like Ctrl-C.
+#[test]
+fn a_hang_up_stops_the_pipeline_in_order() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("hup.mcap");
+    let prefix = TestPrefix::new("hup");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg("60")
+        .arg("--record")
+        .arg(&file)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
+    // Running in full once inject has written a pulse (after the 5 s calibration).
+    let register = hybrot_cards::simulated::OutputRegister::open(&prefix).expect("register");
+    let up = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
+        (register.volts(0) != 0.0).then_some(())
+    });
+    assert!(up.is_some(), "the pipeline never injected");
+    signal(supervisor.child(), libc::SIGHUP);
+    let out = wait_with_limit(supervisor.take(), Duration::from_secs(30));
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(hybrot_integration_tests::processes_under_prefix(&prefix).is_empty());
+    assert!(read_recording_strict(&file).is_ok());
+}

@@ -116,6 +116,30 @@ impl Pipeline {
         // Own process group: Ctrl-C reaches the supervisor only, which then
         // stops the stages in order.
         std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        // If the supervisor dies (SIGKILL, a crash), each stage gets SIGTERM and
+        // stops in order (inject writes 0 V): orphans must not go on stimulating.
+        let supervisor = std::process::id() as libc::pid_t;
+        // SAFETY: the closure runs in the child between fork and exec and only makes
+        // async-signal-safe calls (prctl, getppid, kill on itself).
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
+                if libc::prctl(
+                    libc::PR_SET_PDEATHSIG,
+                    libc::SIGTERM as libc::c_ulong,
+                    0,
+                    0,
+                    0,
+                ) != 0
+                {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The supervisor may have died before prctl took effect.
+                if libc::getppid() != supervisor {
+                    libc::kill(libc::getpid(), libc::SIGTERM);
+                }
+                Ok(())
+            });
+        }
         let child = cmd
             .spawn()
             .with_context(|| format!("starting {}", binary.display()))?;
