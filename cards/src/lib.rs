@@ -121,6 +121,39 @@ pub trait AnalogOutput: Send {
     fn channels(&self) -> usize;
 }
 
+/// An analog output channel that returns to 0 V when dropped: on every way out of
+/// the injection stage that runs destructors, a panic's unwinding included, the
+/// current stops before the process ends. (A process killed outright runs no
+/// destructor; that case needs a guard outside it.)
+pub struct ZeroOnDrop {
+    output: Box<dyn AnalogOutput>,
+    channel: usize,
+}
+
+impl ZeroOnDrop {
+    pub fn new(output: Box<dyn AnalogOutput>, channel: usize) -> Self {
+        Self { output, channel }
+    }
+}
+
+impl AnalogOutput for ZeroOnDrop {
+    fn write(&mut self, channel: usize, volts: f32) -> Result<(), CardError> {
+        self.output.write(channel, volts)
+    }
+
+    fn channels(&self) -> usize {
+        self.output.channels()
+    }
+}
+
+impl Drop for ZeroOnDrop {
+    fn drop(&mut self) {
+        if let Err(e) = self.output.write(self.channel, 0.0) {
+            tracing::error!("could not set output {} to 0 V: {e}", self.channel);
+        }
+    }
+}
+
 /// Where a synthetic card's ground truth goes (called from the sampling thread,
 /// so it must not block).
 pub type TruthSink = Box<dyn FnMut(TruthRecord) + Send>;
@@ -160,4 +193,27 @@ pub fn open_output(settings: &Settings, prefix: &str) -> Result<Box<dyn AnalogOu
 pub fn cleanup(prefix: &str) {
     simulated::OutputRegister::remove(prefix);
     let _ = std::fs::remove_file(format!("/dev/shm/hybrot_comedi_double_{prefix}"));
+}
+
+#[cfg(test)]
+#[allow(clippy::expect_used, clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panic_while_current_is_on_leaves_the_output_at_zero() {
+        let prefix = format!("t{}_zod_", std::process::id());
+        let watcher = simulated::OutputRegister::open(&prefix).expect("register");
+        let output = Box::new(simulated::OutputRegister::open(&prefix).expect("register"));
+        let mut guarded = ZeroOnDrop::new(output, 1);
+        guarded.write(1, -0.3).expect("write");
+        assert_eq!(watcher.volts(1), -0.3);
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+            let _owned = guarded;
+            panic!("a bug in the injection stage");
+        }));
+        assert!(result.is_err());
+        assert_eq!(watcher.volts(1), 0.0, "unwinding must zero the output");
+        simulated::OutputRegister::remove(&prefix);
+    }
 }

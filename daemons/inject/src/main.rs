@@ -89,8 +89,12 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut planner = OutputPlanner::new(limits)?;
     let prefix = rt.ipc().prefix().to_string();
     let mut writer = Writer {
-        output: hybrot_cards::open_output(settings, &prefix)
-            .context("opening the analog output")?,
+        // Zeroed on drop: a panic anywhere below unwinds through here and stops
+        // the current before the process ends.
+        output: Box::new(hybrot_cards::ZeroOnDrop::new(
+            hybrot_cards::open_output(settings, &prefix).context("opening the analog output")?,
+            inj.output_channel,
+        )),
         channel: inj.output_channel,
         na_per_volt: inj.amplifier_na_per_volt,
         published: rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?,
