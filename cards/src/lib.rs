@@ -154,6 +154,38 @@ impl Drop for ZeroOnDrop {
     }
 }
 
+/// Guards an output against the death of the process that drives it: waits until
+/// the driver is seen alive, then until it dies, then sets `channel` to 0 V and
+/// reports the time it did (`on_zeroed`), and starts over (the driver may be
+/// restarted). Returns when `keep_going` says so (checked while waiting for a
+/// driver to appear). The waiting is the caller's: `alive` answers now, `wait_for_death`
+/// blocks until the driver is gone (for the stages: `flock` on the driver's stage
+/// lock, which the kernel releases the moment the process ends).
+pub fn guard_output(
+    output: &mut dyn AnalogOutput,
+    channel: usize,
+    mut alive: impl FnMut() -> bool,
+    mut wait_for_death: impl FnMut(),
+    mut keep_going: impl FnMut() -> bool,
+    mut now_ns: impl FnMut() -> u64,
+    mut on_zeroed: impl FnMut(Result<u64, CardError>),
+) {
+    const LOOK_EVERY: std::time::Duration = std::time::Duration::from_millis(10);
+    loop {
+        while !alive() {
+            if !keep_going() {
+                return;
+            }
+            std::thread::sleep(LOOK_EVERY);
+        }
+        wait_for_death();
+        on_zeroed(output.write(channel, 0.0).map(|()| now_ns()));
+        if !keep_going() {
+            return;
+        }
+    }
+}
+
 /// Where a synthetic card's ground truth goes (called from the sampling thread,
 /// so it must not block).
 pub type TruthSink = Box<dyn FnMut(TruthRecord) + Send>;
@@ -199,6 +231,58 @@ pub fn cleanup(prefix: &str) {
 #[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_guard_zeroes_the_output_each_time_its_driver_dies() {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        let prefix = format!("t{}_guard_", std::process::id());
+        let watcher = simulated::OutputRegister::open(&prefix).expect("register");
+        let mut output = simulated::OutputRegister::open(&prefix).expect("register");
+        let mut driver = simulated::OutputRegister::open(&prefix).expect("register");
+        // The driver comes up, sets current, dies; is restarted, sets it again, dies.
+        let lives = AtomicU32::new(0);
+        let mut zeroed = Vec::new();
+        guard_output(
+            &mut output,
+            0,
+            || true,
+            || {
+                let life = lives.fetch_add(1, Ordering::SeqCst);
+                driver.write(0, 0.5 + life as f32).expect("driver writes");
+                assert_ne!(watcher.volts(0), 0.0);
+            },
+            || lives.load(Ordering::SeqCst) < 2,
+            || 1234,
+            |r| {
+                zeroed.push(r.expect("zeroed"));
+                assert_eq!(watcher.volts(0), 0.0, "zeroed after each death");
+            },
+        );
+        assert_eq!(zeroed, vec![1234, 1234]);
+        assert_eq!(watcher.volts(0), 0.0);
+        simulated::OutputRegister::remove(&prefix);
+    }
+
+    #[test]
+    fn the_guard_does_nothing_until_it_has_seen_its_driver_alive() {
+        let prefix = format!("t{}_guard0_", std::process::id());
+        let mut output = simulated::OutputRegister::open(&prefix).expect("register");
+        let mut looks = 0;
+        guard_output(
+            &mut output,
+            0,
+            || false,
+            || panic!("no driver ever ran: nothing to wait for"),
+            || {
+                looks += 1;
+                looks < 3
+            },
+            || 0,
+            |_| panic!("must not write"),
+        );
+        assert_eq!(output.writes(), 0);
+        simulated::OutputRegister::remove(&prefix);
+    }
 
     #[test]
     fn a_panic_while_current_is_on_leaves_the_output_at_zero() {

@@ -525,6 +525,8 @@ pub enum WriteReason {
     Error = 4,
     Passthrough = 5,
     DutyLimit = 6,
+    /// Written by the acquisition stage's guard after the injection stage died.
+    Guard = 7,
 }
 
 impl WriteReason {
@@ -538,6 +540,7 @@ impl WriteReason {
             Error,
             Passthrough,
             DutyLimit,
+            Guard,
         ]
         .into_iter()
         .find(|r| *r as u8 == v)
@@ -552,6 +555,7 @@ impl WriteReason {
             WriteReason::Error => "error",
             WriteReason::Passthrough => "passthrough",
             WriteReason::DutyLimit => "duty-limit",
+            WriteReason::Guard => "guard",
         }
     }
 }

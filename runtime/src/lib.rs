@@ -10,6 +10,7 @@
 
 pub mod clock;
 pub mod ipc;
+pub mod liveness;
 pub mod realtime;
 pub mod signals;
 pub mod stage;
@@ -29,6 +30,8 @@ pub enum RuntimeError {
     Prefix(String),
     #[error("installing signal handlers: {0}")]
     Signals(std::io::Error),
+    #[error(transparent)]
+    Liveness(#[from] liveness::LivenessError),
 }
 
 /// The command line every stage binary accepts.

@@ -92,6 +92,9 @@ pub struct StageRuntime {
     health_period_ns: u64,
     next_health_ns: u64,
     restarts: u64,
+    /// Held for the stage's life: one copy per stage and prefix, and others can
+    /// see when this one dies (`liveness`).
+    _lock: crate::liveness::StageLock,
 }
 
 impl std::fmt::Debug for StageRuntime {
@@ -130,7 +133,9 @@ impl StageRuntime {
             crate::realtime::pin_current_thread(cpu, stage.name());
         }
         let prefix = prefix_from_env();
+        // Opening the node validates the prefix, which then names the lock file.
         let ipc = Ipc::open(&format!("hybrot-{}", stage.name()), &prefix)?;
+        let lock = crate::liveness::StageLock::acquire(&prefix, stage)?;
         let health = ipc.output::<StageHealth>(&service::health(stage.name()), Rate::Sparse)?;
         let restarts = std::env::var(RESTARTS_ENV)
             .ok()
@@ -146,6 +151,7 @@ impl StageRuntime {
             health_period_ns: settings.pipeline.health_period_ms * 1_000_000,
             next_health_ns: now,
             restarts,
+            _lock: lock,
         };
         tracing::info!(
             "{} up (pid {}, ipc prefix {prefix:?})",

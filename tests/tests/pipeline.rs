@@ -454,3 +454,82 @@ fn a_hang_up_stops_the_pipeline_in_order() {
     assert!(hybrot_integration_tests::processes_under_prefix(&prefix).is_empty());
     assert!(read_recording_strict(&file).is_ok());
 }
+
+/// hybrot-inject killed with -9 while a pulse is on: the acquisition stage's guard,
+/// blocked on inject's stage lock, sets the output to 0 V at once and records it on
+/// `/inject/output` with reason "guard".
+#[test]
+fn a_killed_injection_stage_leaves_the_output_at_zero_through_the_guard() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("guard.mcap");
+    let prefix = TestPrefix::new("guard");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg("60")
+        .arg("--record")
+        .arg(&file)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
+    let register = hybrot_cards::simulated::OutputRegister::open(&prefix).expect("register");
+    let on = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
+        (register.volts(0) != 0.0).then_some(())
+    });
+    assert!(on.is_some(), "no pulse was ever written");
+    let lock = hybrot_runtime::liveness::lock_path(&prefix, hybrot_ipc_schema::Stage::Inject);
+    let inject_pid: i32 = std::fs::read_to_string(&lock)
+        .expect("inject's lock")
+        .trim()
+        .parse()
+        .expect("a pid");
+    let t_kill = hybrot_runtime::monotonic_ns();
+    // SAFETY: kills the injection stage this test's pipeline started.
+    unsafe { libc::kill(inject_pid, libc::SIGKILL) };
+    // The supervisor notices the death and stops the run.
+    let out = wait_with_limit(supervisor.take(), Duration::from_secs(60));
+    assert!(!out.status.success(), "a dead stage fails the run");
+    assert_eq!(register.volts(0), 0.0, "the output was left on");
+    let rec = read_recording(&file).expect("recording");
+    let guard: Vec<_> = rec.outputs.iter().filter(|o| o.reason == "guard").collect();
+    assert_eq!(guard.len(), 1, "{:?}", rec.outputs.last());
+    assert_eq!(guard[0].volts, 0.0);
+    assert!(guard[0].t_write_ns >= t_kill);
+    eprintln!(
+        "output at 0 V {:.2} ms after the kill",
+        (guard[0].t_write_ns - t_kill) as f64 / 1e6
+    );
+}
+
+/// A second copy of a stage under the same prefix refuses to start, naming the first.
+#[test]
+fn a_second_copy_of_a_stage_refuses_to_start() {
+    let prefix = TestPrefix::new("twice");
+    let mut first = command("hybrot-fsm", &prefix);
+    first
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    let first = ChildGuard::new(first.spawn().expect("first fsm"));
+    let lock = hybrot_runtime::liveness::lock_path(&prefix, hybrot_ipc_schema::Stage::Fsm);
+    let up = hybrot_integration_tests::eventually(Duration::from_secs(20), || {
+        hybrot_runtime::liveness::is_alive(&prefix, hybrot_ipc_schema::Stage::Fsm)
+            .unwrap_or(false)
+            .then_some(())
+    });
+    assert!(up.is_some(), "the first copy never took {}", lock.display());
+    let mut second = command("hybrot-fsm", &prefix);
+    second.arg("--config").arg(shipped_config("sim.toml"));
+    let out = run_with_limit(second, Duration::from_secs(20));
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("another hybrot-fsm is already running")
+            && err.contains(&format!("pid {}", first.child().id())),
+        "{err}"
+    );
+    drop(first);
+}

@@ -27,13 +27,13 @@ use hybrot_cards::{
 };
 use hybrot_config::{CardSettings, PublisherWait, Settings};
 use hybrot_ipc_schema::{
-    service, CardInfo, CardTiming, SampleBlock, Stage, TraceHeader, TruthEvent, TruthKind,
-    MAX_BLOCK_SAMPLES, MAX_CHANNELS,
+    service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TraceHeader, TruthEvent,
+    TruthKind, WriteReason, MAX_BLOCK_SAMPLES, MAX_CHANNELS, NO_SAMPLE,
 };
 use hybrot_runtime::clock::{
     monotonic_ns, sleep_until, spin_until, tighten_timer_slack, PeriodicTimer,
 };
-use hybrot_runtime::{realtime, signals, Rate, StageRuntime};
+use hybrot_runtime::{liveness, realtime, signals, Rate, StageRuntime};
 
 /// One tick of every input.
 #[derive(Debug, Clone, Copy)]
@@ -236,6 +236,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         Source::Ticked(_) => (CardTiming::Software, settings.pipeline.sample_period_ns()),
         Source::Streamed(s) => (CardTiming::Hardware, s.scan_period_ns()),
     };
+    let guard_events = spawn_output_guard(settings, &prefix)?;
+    let mut guard_out = rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
     let description = opened.description.to_string();
     tracing::info!("card: {description}, {} timing", timing.name());
     card_out.send(&CardInfo::new(&description, timing, period_ns))?;
@@ -293,6 +295,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 break;
             }
             let now = monotonic_ns();
+            publish_guard_writes(&guard_events, &mut guard_out, settings)?;
             sync_counters(&mut rt, &stats);
             rt.health_tick(now)?;
             publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
@@ -346,6 +349,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         tracing::error!("the sampling thread panicked");
     }
     publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
+    publish_guard_writes(&guard_events, &mut guard_out, settings)?;
     sync_counters(&mut rt, &stats);
     rt.publish_health(monotonic_ns())?;
     let failed = stats.failed.load(Ordering::Relaxed);
@@ -357,6 +361,70 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     );
     if failed {
         anyhow::bail!("the card failed; acquisition stopped");
+    }
+    Ok(())
+}
+
+/// The output guard: a thread that waits, on the injection stage's lock, for that
+/// stage to die, and then sets the output to 0 V from here (a dead process cannot,
+/// and a DAC holds its last value). Its writes come back as times, which the main
+/// thread publishes on `/inject/output` with reason "guard". In normal operation it
+/// never writes: the supervisor stops acquisition before injection.
+fn spawn_output_guard(
+    settings: &Settings,
+    prefix: &str,
+) -> anyhow::Result<crossbeam_channel::Receiver<u64>> {
+    let mut output = hybrot_cards::open_output(settings, prefix)
+        .context("opening the analog output for the guard")?;
+    let channel = settings.inject.output_channel;
+    let (tx, rx) = crossbeam_channel::bounded::<u64>(64);
+    let prefix = prefix.to_string();
+    std::thread::Builder::new()
+        .name("hybrot-guard".into())
+        .spawn(move || {
+            hybrot_cards::guard_output(
+                output.as_mut(),
+                channel,
+                || liveness::is_alive(&prefix, Stage::Inject).unwrap_or(false),
+                || {
+                    if let Err(e) = liveness::wait_for_death(&prefix, Stage::Inject) {
+                        tracing::error!("output guard: {e}");
+                    }
+                },
+                || !signals::termination_requested(),
+                monotonic_ns,
+                |zeroed| match zeroed {
+                    Ok(t) => {
+                        tracing::warn!("hybrot-inject died: the guard set the output to 0 V");
+                        let _ = tx.try_send(t);
+                    }
+                    Err(e) => tracing::error!("hybrot-inject died and the guard failed: {e}"),
+                },
+            )
+        })
+        .context("spawning the output guard")?;
+    Ok(rx)
+}
+
+fn publish_guard_writes(
+    events: &crossbeam_channel::Receiver<u64>,
+    out: &mut hybrot_runtime::Output<OutputWrite>,
+    settings: &Settings,
+) -> anyhow::Result<()> {
+    while let Ok(t_write_ns) = events.try_recv() {
+        out.send(&OutputWrite {
+            trace: TraceHeader::new(NO_SAMPLE, 0),
+            seq: 0,
+            current_na: 0.0,
+            volts: 0.0,
+            t_write_ns,
+            cause_onset_sample: NO_SAMPLE,
+            t_acq_onset_ns: 0,
+            channel: settings.inject.output_channel as u32,
+            clamped: 0,
+            reason: WriteReason::Guard as u8,
+            _reserved: [0; 2],
+        })?;
     }
     Ok(())
 }
