@@ -126,6 +126,42 @@ pub enum ChangeReason {
     Error,
     /// A level ran out of duty allowance.
     DutyLimit,
+    /// The acquisition stopped delivering samples: current must not stay on a
+    /// preparation nobody observes.
+    DataStopped,
+}
+
+/// How fresh the acquired data is, for the injection stage: the newest sample's
+/// acquisition time against a limit. Stale data (acquisition stopped, hung or died)
+/// means the output goes to 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DataFreshness {
+    limit_ns: u64,
+    newest_ns: Option<u64>,
+}
+
+impl DataFreshness {
+    pub fn new(limit_ns: u64) -> Self {
+        Self {
+            limit_ns,
+            newest_ns: None,
+        }
+    }
+
+    /// Notes a sample acquired at `t_acq_ns`.
+    pub fn note(&mut self, t_acq_ns: u64) {
+        self.newest_ns = Some(self.newest_ns.map_or(t_acq_ns, |n| n.max(t_acq_ns)));
+    }
+
+    /// When the data goes stale unless more arrives; `None` before the first sample
+    /// (no data yet is not stale data: the pipeline may be starting).
+    pub fn deadline(&self) -> Option<u64> {
+        self.newest_ns.map(|t| t.saturating_add(self.limit_ns))
+    }
+
+    pub fn stale(&self, now_ns: u64) -> bool {
+        self.deadline().is_some_and(|d| now_ns > d)
+    }
 }
 
 /// A value to write to the output.
@@ -488,6 +524,20 @@ mod tests {
             current_na,
             duration_ns: ms * MS,
         }
+    }
+
+    #[test]
+    fn data_goes_stale_only_after_it_has_flowed_and_then_stopped() {
+        let mut f = DataFreshness::new(300 * MS);
+        assert!(!f.stale(10_000 * MS), "no data yet is not stale");
+        assert_eq!(f.deadline(), None);
+        f.note(1_000 * MS);
+        f.note(900 * MS); // out of order: the newest counts
+        assert_eq!(f.deadline(), Some(1_300 * MS));
+        assert!(!f.stale(1_300 * MS));
+        assert!(f.stale(1_300 * MS + 1));
+        f.note(1_200 * MS);
+        assert!(!f.stale(1_400 * MS));
     }
 
     #[test]

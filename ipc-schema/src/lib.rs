@@ -527,6 +527,8 @@ pub enum WriteReason {
     DutyLimit = 6,
     /// Written by the acquisition stage's guard after the injection stage died.
     Guard = 7,
+    /// The acquisition stopped delivering samples for longer than the watchdog.
+    DataStopped = 8,
 }
 
 impl WriteReason {
@@ -541,6 +543,7 @@ impl WriteReason {
             Passthrough,
             DutyLimit,
             Guard,
+            DataStopped,
         ]
         .into_iter()
         .find(|r| *r as u8 == v)
@@ -556,6 +559,7 @@ impl WriteReason {
             WriteReason::Passthrough => "passthrough",
             WriteReason::DutyLimit => "duty-limit",
             WriteReason::Guard => "guard",
+            WriteReason::DataStopped => "data-stopped",
         }
     }
 }

@@ -138,3 +138,73 @@ fn inject_clamps_truncates_and_fails_safe() {
     assert_eq!(last.reason, WriteReason::Shutdown as u8);
     assert_eq!(register.volts(0), 0.0);
 }
+
+/// The acquisition stops while current is on: inject sees the newest sample age
+/// past its watchdog and zeroes the output, although control's heartbeats go on.
+#[test]
+fn inject_zeroes_the_output_when_the_acquisition_stops() {
+    use hybrot_ipc_schema::SampleBlock;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("inject.toml");
+    std::fs::write(&config, CONFIG).expect("write config");
+    let prefix = TestPrefix::new("injdata");
+    let ipc = Ipc::open("it-acquire-and-control", &prefix).expect("node");
+    let health: Input<StageHealth> = ipc
+        .input(&service::health("inject"), Rate::Sparse)
+        .expect("health");
+    let outputs: Input<OutputWrite> = ipc
+        .input(service::INJECT_OUTPUT, Rate::Sparse)
+        .expect("outputs");
+    let mut commands: Output<InjectionCommand> = ipc
+        .output(service::CONTROL_COMMANDS, Rate::Sparse)
+        .expect("commands");
+    let mut samples: Output<SampleBlock> = ipc
+        .output(service::ACQ_SAMPLES, Rate::Stream)
+        .expect("samples");
+    let register = OutputRegister::open(&prefix).expect("register");
+    let mut cmd = command("hybrot-inject", &prefix);
+    cmd.arg("--config").arg(&config);
+    let child = ChildGuard::new(cmd.spawn().expect("start inject"));
+    assert!(
+        eventually(Duration::from_secs(10), || health.receive().ok().flatten()).is_some(),
+        "inject never reported health"
+    );
+    let mut block = SampleBlock {
+        channel_count: 1,
+        len: 1,
+        ..SampleBlock::default()
+    };
+    let mut send_sample = |i: u64| {
+        block.first_sample = i;
+        block.t_acq_ns[0] = hybrot_runtime::monotonic_ns();
+        block.trace = TraceHeader::new(i, block.t_acq_ns[0]);
+        samples.send(&block).expect("sample");
+    };
+    for i in 0..5 {
+        send_sample(i);
+    }
+    // A level (held until changed, fed by heartbeats): only the data can stop it.
+    let level = InjectionCommand {
+        kind: CommandKind::Level as u8,
+        ..pulse(0, 1.0, 0, 4)
+    };
+    commands.send(&level).expect("level");
+    let on = next_write(&outputs, Duration::from_secs(2)).expect("the level was written");
+    assert_eq!(on.current_na, 1.0);
+    assert_ne!(register.volts(0), 0.0);
+    // Samples stop now; heartbeats keep coming.
+    let mut off = None;
+    for seq in 1..200 {
+        commands.send(&heartbeat(seq)).expect("heartbeat");
+        if let Ok(Some(w)) = outputs.receive() {
+            off = Some(w);
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let off = off.expect("the output went to 0");
+    assert_eq!(off.reason, WriteReason::DataStopped as u8, "{off:?}");
+    assert_eq!(off.current_na, 0.0);
+    assert_eq!(register.volts(0), 0.0);
+    drop(child);
+}

@@ -1,16 +1,20 @@
-//! `hybrot-inject`: the only writer of the card's analog output.
+//! `hybrot-inject`: the writer of the card's analog output (the only one in
+//! normal operation; after its death the acquisition stage's guard sets 0 V).
 //!
 //! Whatever it is told, it enforces the configured safety limits (max
 //! |current|, max pulse length, max duty over 1 s), converts nA to volts with
 //! the amplifier gain, writes, stamps the write and publishes it. It fails
 //! safe: the output goes to 0 when commands stop for longer than the
-//! watchdog, on shutdown and on any error.
+//! watchdog, when the acquired data stops for as long, on shutdown, on any
+//! error, and while a panic unwinds.
 //!
 //! With the `passthrough` control policy (the loopback test) it follows an
 //! input channel straight from the acquisition stage, one hop.
 
 use anyhow::Context;
-use hybrot_algo::safety::{ChangeReason, OutputChange, OutputPlanner, Request, SafetyLimits};
+use hybrot_algo::safety::{
+    ChangeReason, DataFreshness, OutputChange, OutputPlanner, Request, SafetyLimits,
+};
 use hybrot_cards::AnalogOutput;
 use hybrot_config::{Policy, Settings};
 use hybrot_ipc_schema::{
@@ -56,6 +60,7 @@ impl Writer {
             ChangeReason::Shutdown => WriteReason::Shutdown,
             ChangeReason::Error => WriteReason::Error,
             ChangeReason::DutyLimit => WriteReason::DutyLimit,
+            ChangeReason::DataStopped => WriteReason::DataStopped,
         };
         let caused = change.reason == ChangeReason::Command && !passthrough;
         self.published.send(&OutputWrite {
@@ -156,8 +161,15 @@ fn run_commands(
     writer: &mut Writer,
 ) -> anyhow::Result<()> {
     let input = rt.input::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    // Read for their times only, and not waited on: the loop wakes by the data's
+    // own deadline (below), not per block.
+    let samples = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let mut freshness = DataFreshness::new((settings.inject.watchdog_ms * 1e6) as u64);
     let mut last_seq: Option<u64> = None;
     run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
+        while let Some(t) = samples.receive_with(|b| b.trace.t_acq_ns)? {
+            freshness.note(t);
+        }
         while let Some(cmd) = input.receive()? {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
@@ -187,7 +199,24 @@ fn run_commands(
                 rt.counters.last_sample = cmd.cause_onset_sample;
             }
         }
-        timed_step(rt, planner, writer, settings.inject.watchdog_ms)
+        let now = monotonic_ns();
+        if freshness.stale(now) {
+            if let Some(change) = planner.force_zero_at(now, ChangeReason::DataStopped) {
+                tracing::warn!(
+                    "no sample for {} ms: the acquisition stopped; output forced to 0",
+                    settings.inject.watchdog_ms
+                );
+                writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
+                rt.counters.messages_out += 1;
+            }
+        }
+        let next = timed_step(rt, planner, writer, settings.inject.watchdog_ms)?;
+        Ok(match (next, freshness.deadline()) {
+            (Next::WaitUntil(Some(wake)), Some(stale_at)) if !freshness.stale(now) => {
+                Next::WaitUntil(Some(wake.min(stale_at + 1)))
+            }
+            (next, _) => next,
+        })
     })?;
     Ok(())
 }
