@@ -131,6 +131,66 @@ pub enum ChangeReason {
     DataStopped,
 }
 
+/// The on-time of an [`OutputPlanner`], as a restarted injection stage reloads it.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct DutyRecord {
+    /// Closed on-intervals `[start, end)`, ns.
+    pub closed: Vec<(u64, u64)>,
+    /// Start of the on-interval still open when the record was taken.
+    pub open_since: Option<u64>,
+}
+
+impl DutyRecord {
+    /// The file form: one `on START END` line per closed interval and `open START`
+    /// for an open one (ns, CLOCK_MONOTONIC).
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write as _;
+        let mut out = String::from("# hybrot injection duty record (ns)\n");
+        for (s, e) in &self.closed {
+            let _ = writeln!(out, "on {s} {e}");
+        }
+        if let Some(s) = self.open_since {
+            let _ = writeln!(out, "open {s}");
+        }
+        out
+    }
+
+    /// Parses [`DutyRecord::to_text`]'s form; `None` for anything else (the caller
+    /// must then assume the worst).
+    pub fn from_text(text: &str) -> Option<Self> {
+        let mut record = Self::default();
+        for line in text.lines().map(str::trim) {
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let mut words = line.split_ascii_whitespace();
+            match (words.next(), words.next(), words.next(), words.next()) {
+                (Some("on"), Some(s), Some(e), None) => {
+                    let (s, e) = (s.parse().ok()?, e.parse().ok()?);
+                    if e < s {
+                        return None;
+                    }
+                    record.closed.push((s, e));
+                }
+                (Some("open"), Some(s), None, None) if record.open_since.is_none() => {
+                    record.open_since = Some(s.parse().ok()?);
+                }
+                _ => return None,
+            }
+        }
+        Some(record)
+    }
+
+    /// The record to assume when none can be read: on for the whole window before
+    /// `now_ns`, so no current flows until a window has passed.
+    pub fn worst_case(now_ns: u64, window_ns: u64) -> Self {
+        Self {
+            closed: vec![(now_ns.saturating_sub(window_ns), now_ns)],
+            open_since: None,
+        }
+    }
+}
+
 /// How fresh the acquired data is, for the injection stage: the newest sample's
 /// acquisition time against a limit. Stale data (acquisition stopped, hung or died)
 /// means the output goes to 0.
@@ -377,6 +437,37 @@ impl OutputPlanner {
         self.clamp_count
     }
 
+    /// What a restarted injection stage must inherit so that a restart cannot reset
+    /// the duty limit: the closed on-intervals that can still fall in a future
+    /// window, and the start of the open one, if the output is on.
+    pub fn duty_record(&self) -> DutyRecord {
+        DutyRecord {
+            closed: self.history.iter().copied().collect(),
+            open_since: self.open_start,
+        }
+    }
+
+    /// Takes over the on-time an earlier process recorded (the output itself
+    /// starts at 0). An interval that was still open when that process ended is
+    /// counted as on until `now_ns`: when exactly the output went to 0 after a
+    /// death is not known here, so the dead time is charged, which can only
+    /// overstate the on-time.
+    pub fn restore(&mut self, record: &DutyRecord, now_ns: u64) {
+        let now = now_ns.max(self.now_ns);
+        let mut intervals: Vec<(u64, u64)> = record
+            .closed
+            .iter()
+            .copied()
+            .chain(record.open_since.map(|s| (s, now)))
+            .map(|(s, e)| (s.min(now), e.min(now)))
+            .collect();
+        intervals.sort_unstable();
+        for (s, e) in intervals {
+            self.record(s, e);
+        }
+        self.now_ns = now;
+    }
+
     /// Recorded on-time in `[now − window, now]` (for monitoring).
     pub fn on_time_in_window_ns(&self, now_ns: u64) -> u64 {
         let now = now_ns.max(self.now_ns);
@@ -523,6 +614,57 @@ mod tests {
         Request::Pulse {
             current_na,
             duration_ns: ms * MS,
+        }
+    }
+
+    #[test]
+    fn a_restarted_planner_inherits_the_on_time() {
+        let lim = SafetyLimits {
+            watchdog_ns: 5_000 * MS,
+            ..limits()
+        };
+        // 400 ms of a level, then the process dies with it on (at 400 ms).
+        let mut p = OutputPlanner::new(lim).unwrap();
+        p.request(0, Request::Level { current_na: 1.0 }, 1);
+        let record = DutyRecord::from_text(&p.duty_record().to_text()).unwrap();
+        assert_eq!(record.open_since, Some(0));
+        // Restarted at 450 ms: 450 ms charged (the dead 50 ms included), so of the
+        // 500 ms budget per second only 50 ms are left.
+        let mut q = OutputPlanner::new(lim).unwrap();
+        q.restore(&record, 450 * MS);
+        assert_eq!(q.on_time_in_window_ns(450 * MS), 450 * MS);
+        q.request(450 * MS, Request::Level { current_na: 1.0 }, 2);
+        assert_eq!(q.next_deadline(), Some(500 * MS));
+        // Without the record, a fresh planner would allow the whole budget again.
+        let mut fresh = OutputPlanner::new(lim).unwrap();
+        fresh.request(450 * MS, Request::Level { current_na: 1.0 }, 2);
+        assert_eq!(fresh.next_deadline(), Some(950 * MS));
+    }
+
+    #[test]
+    fn a_duty_record_that_cannot_be_read_is_refused() {
+        for bad in [
+            "on 5",
+            "on 9 3",
+            "open x",
+            "open 1\nopen 2",
+            "off 1 2",
+            "on 1 2 3",
+        ] {
+            assert_eq!(DutyRecord::from_text(bad), None, "{bad:?}");
+        }
+        let r = DutyRecord::from_text("# c\n\non 1 2\nopen 7\n").unwrap();
+        assert_eq!((r.closed, r.open_since), (vec![(1, 2)], Some(7)));
+        let w = DutyRecord::worst_case(1_000, 300);
+        assert_eq!(w.closed, vec![(700, 1_000)]);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn duty_record_text_never_panics_and_round_trips(text in ".{0,200}", s in 0u64..u64::MAX / 2, len in 0u64..1_000_000) {
+            let _ = DutyRecord::from_text(&text);
+            let r = DutyRecord { closed: vec![(s, s + len)], open_since: Some(s) };
+            proptest::prop_assert_eq!(DutyRecord::from_text(&r.to_text()), Some(r));
         }
     }
 
@@ -767,6 +909,9 @@ mod proptests {
         Level(f32),
         Tick,
         ForceZero,
+        /// The injection stage dies (the output goes to 0 at once, by the guard)
+        /// and a new one starts from the persisted duty record, in text form.
+        Restart,
     }
 
     fn op() -> impl Strategy<Value = Op> {
@@ -782,6 +927,7 @@ mod proptests {
             2 => current.prop_map(Op::Level),
             2 => Just(Op::Tick),
             1 => Just(Op::ForceZero),
+            1 => Just(Op::Restart),
         ]
     }
 
@@ -864,6 +1010,13 @@ mod proptests {
                     Op::Level(c) => { p.request(t, Request::Level { current_na: c }, 0); }
                     Op::Tick => { p.tick(t); }
                     Op::ForceZero => { p.force_zero_at(t, ChangeReason::Shutdown); }
+                    Op::Restart => {
+                        let text = p.duty_record().to_text();
+                        let record = DutyRecord::from_text(&text).unwrap();
+                        p = OutputPlanner::with_history_capacity(lim, cap).unwrap();
+                        p.restore(&record, t);
+                        last_request = None;
+                    }
                 }
                 if matches!(op, Op::Heartbeat | Op::Pulse(..) | Op::Level(..)) {
                     last_request = Some(t);

@@ -208,3 +208,93 @@ fn inject_zeroes_the_output_when_the_acquisition_stops() {
     assert_eq!(register.volts(0), 0.0);
     drop(child);
 }
+
+/// A restart must not reset the duty limit: inject killed with -9 while a level is
+/// on, a new inject started at once, the same level asked again: the new process
+/// charges the old one's on-time (and the dead time) and cuts the level sooner than
+/// a fresh budget would.
+#[test]
+fn a_restarted_inject_inherits_the_duty_history() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("inject.toml");
+    std::fs::write(&config, CONFIG).expect("write config");
+    let prefix = TestPrefix::new("injduty");
+    let ipc = Ipc::open("it-controller", &prefix).expect("node");
+    let health: Input<StageHealth> = ipc
+        .input(&service::health("inject"), Rate::Sparse)
+        .expect("health");
+    let outputs: Input<OutputWrite> = ipc
+        .input(service::INJECT_OUTPUT, Rate::Sparse)
+        .expect("outputs");
+    let mut commands: Output<InjectionCommand> = ipc
+        .output(service::CONTROL_COMMANDS, Rate::Sparse)
+        .expect("commands");
+    let level = |seq| InjectionCommand {
+        kind: CommandKind::Level as u8,
+        ..pulse(seq, 1.0, 0, 4)
+    };
+    let start = || {
+        let mut cmd = command("hybrot-inject", &prefix);
+        cmd.arg("--config")
+            .arg(&config)
+            .env("HYBROT_LOG", "info")
+            .stderr(std::process::Stdio::piped());
+        let child = ChildGuard::new(cmd.spawn().expect("start inject"));
+        assert!(
+            eventually(Duration::from_secs(10), || health.receive().ok().flatten()).is_some(),
+            "inject never reported health"
+        );
+        child
+    };
+    let first = start();
+    commands.send(&level(0)).expect("level");
+    let on1 = next_write(&outputs, Duration::from_secs(2)).expect("level on");
+    assert_eq!(on1.current_na, 1.0);
+    // Keep it fed for a while, then kill the process with the level on.
+    for seq in 1..=10 {
+        commands.send(&heartbeat(seq)).expect("heartbeat");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    signal(first.child(), libc::SIGKILL);
+    let _ = first.take().wait();
+
+    let second = start();
+    commands.send(&level(11)).expect("level again");
+    let mut writes = Vec::new();
+    for seq in 12..200 {
+        commands.send(&heartbeat(seq)).expect("heartbeat");
+        while let Ok(Some(w)) = outputs.receive() {
+            writes.push(w);
+        }
+        if writes
+            .iter()
+            .any(|w| w.current_na == 0.0 && w.reason != WriteReason::Shutdown as u8)
+        {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The new process starts with its own 0 V, then the level, then the cut.
+    let on2 = writes
+        .iter()
+        .find(|w| w.current_na == 1.0)
+        .unwrap_or_else(|| panic!("the second level was never written: {writes:?}"));
+    let off2 = writes
+        .iter()
+        .find(|w| w.current_na == 0.0 && w.t_write_ns > on2.t_write_ns)
+        .unwrap_or_else(|| panic!("the second level was never cut: {writes:?}"));
+    assert_eq!(off2.reason, WriteReason::DutyLimit as u8, "{off2:?}");
+    let held_ms = (off2.t_write_ns - on2.t_write_ns) as f64 / 1e6;
+    // A fresh 1 s window allows 500 ms; the inherited ≥ 200 ms leave less.
+    assert!(
+        held_ms < 500.0,
+        "the restart reset the duty limit: held {held_ms} ms"
+    );
+    signal(second.child(), libc::SIGTERM);
+    let out = wait_with_limit(second.take(), Duration::from_secs(10));
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        log.contains("took over the duty record") && log.contains("died with the output on"),
+        "{log}"
+    );
+}

@@ -13,7 +13,7 @@
 
 use anyhow::Context;
 use hybrot_algo::safety::{
-    ChangeReason, DataFreshness, OutputChange, OutputPlanner, Request, SafetyLimits,
+    ChangeReason, DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request, SafetyLimits,
 };
 use hybrot_cards::AnalogOutput;
 use hybrot_config::{Policy, Settings};
@@ -93,6 +93,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     };
     let mut planner = OutputPlanner::new(limits)?;
     let prefix = rt.ipc().prefix().to_string();
+    // A restart must not reset the duty limit: take over the on-time the previous
+    // process of this pipeline recorded.
+    let mut duty = DutyFile::new(&prefix, limits.max_duty < 1.0);
+    duty.restore_into(&mut planner, monotonic_ns(), limits.duty_window_ns);
     let mut writer = Writer {
         // Zeroed on drop: a panic anywhere below unwinds through here and stops
         // the current before the process ends.
@@ -115,8 +119,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             p.input_channel,
             &mut planner,
             &mut writer,
+            &mut duty,
         ),
-        _ => run_commands(&mut rt, settings, &mut planner, &mut writer),
+        _ => run_commands(&mut rt, settings, &mut planner, &mut writer, &mut duty),
     };
     let reason = if result.is_ok() {
         ChangeReason::Shutdown
@@ -129,6 +134,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         // Already 0 by the plan, but write anyway: the card must end at 0 V.
         None => writer.output.write(inj.output_channel, 0.0)?,
     }
+    duty.save_if_changed(&planner, writer.seq);
     rt.publish_health(monotonic_ns())?;
     result
 }
@@ -159,6 +165,7 @@ fn run_commands(
     settings: &Settings,
     planner: &mut OutputPlanner,
     writer: &mut Writer,
+    duty: &mut DutyFile,
 ) -> anyhow::Result<()> {
     let input = rt.input::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
     // Read for their times only, and not waited on: the loop wakes by the data's
@@ -211,6 +218,7 @@ fn run_commands(
             }
         }
         let next = timed_step(rt, planner, writer, settings.inject.watchdog_ms)?;
+        duty.save_if_changed(planner, writer.seq);
         Ok(match (next, freshness.deadline()) {
             (Next::WaitUntil(Some(wake)), Some(stale_at)) if !freshness.stale(now) => {
                 Next::WaitUntil(Some(wake.min(stale_at + 1)))
@@ -227,6 +235,7 @@ fn run_passthrough(
     channel: usize,
     planner: &mut OutputPlanner,
     writer: &mut Writer,
+    duty: &mut DutyFile,
 ) -> anyhow::Result<()> {
     let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
     let na_per_volt = settings.inject.amplifier_na_per_volt;
@@ -252,7 +261,73 @@ fn run_passthrough(
             }
             rt.counters.last_sample = block.last_sample();
         }
-        timed_step(rt, planner, writer, settings.inject.watchdog_ms)
+        let next = timed_step(rt, planner, writer, settings.inject.watchdog_ms)?;
+        duty.save_if_changed(planner, writer.seq);
+        Ok(next)
     })?;
     Ok(())
+}
+
+/// The duty record of this pipeline's injection stage, in `/dev/shm`: saved after
+/// every change of the output, reloaded by the next process (a restart).
+struct DutyFile {
+    path: std::path::PathBuf,
+    /// With `max_duty` 1 there is no duty limit to protect: nothing is saved.
+    enabled: bool,
+    saved_seq: Option<u64>,
+}
+
+impl DutyFile {
+    fn new(prefix: &str, enabled: bool) -> Self {
+        Self {
+            path: std::path::PathBuf::from(format!("/dev/shm/{prefix}hybrot_inject_duty")),
+            enabled,
+            saved_seq: None,
+        }
+    }
+
+    fn restore_into(&self, planner: &mut OutputPlanner, now_ns: u64, window_ns: u64) {
+        if !self.enabled {
+            return;
+        }
+        let record = match std::fs::read_to_string(&self.path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return,
+            Ok(text) => DutyRecord::from_text(&text),
+            Err(_) => None,
+        };
+        let record = record.unwrap_or_else(|| {
+            tracing::warn!(
+                "{}: unreadable duty record; assuming the output was on for the last window",
+                self.path.display()
+            );
+            DutyRecord::worst_case(now_ns, window_ns)
+        });
+        if !record.closed.is_empty() || record.open_since.is_some() {
+            tracing::info!(
+                "took over the duty record of a previous injection stage ({} intervals{})",
+                record.closed.len(),
+                if record.open_since.is_some() {
+                    ", it died with the output on"
+                } else {
+                    ""
+                }
+            );
+        }
+        planner.restore(&record, now_ns);
+    }
+
+    /// Saves the record when the output changed since the last save (the write
+    /// itself is already done: this never delays current reaching the cell).
+    fn save_if_changed(&mut self, planner: &OutputPlanner, writes: u64) {
+        if !self.enabled || self.saved_seq == Some(writes) {
+            return;
+        }
+        let tmp = self.path.with_extension("tmp");
+        let text = planner.duty_record().to_text();
+        let saved = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, &self.path));
+        match saved {
+            Ok(()) => self.saved_seq = Some(writes),
+            Err(e) => tracing::warn!("saving the duty record {}: {e}", self.path.display()),
+        }
+    }
 }
