@@ -145,16 +145,43 @@ mod tests {
 
     #[test]
     fn periodic_timer_expires_on_its_grid_and_counts_missed_expiries() {
+        // Counts are checked against the clock, not against exact numbers: this VM
+        // can stall the test thread across several expiries at any point.
         let period = 1_000_000;
         let first = monotonic_ns() + period;
         let timer = PeriodicTimer::new(first, period).expect("timerfd");
-        assert_eq!(timer.wait().expect("wait"), 1);
-        assert!(monotonic_ns() >= first);
+        let expired_by = |t: u64| {
+            if t < first {
+                0
+            } else {
+                (t - first) / period + 1
+            }
+        };
+        let mut counted = timer.wait().expect("wait");
+        let after = monotonic_ns();
+        assert!(after >= first);
+        assert!((1..=expired_by(after)).contains(&counted), "{counted}");
         // Sleep past three more expiries: one wait reports all of them.
         sleep_until(first + 3 * period + period / 2);
-        assert!(timer.wait().expect("wait") >= 3);
         let before = monotonic_ns();
-        assert_eq!(timer.wait().expect("wait"), 1);
-        assert!(monotonic_ns() > before);
+        counted += timer.wait().expect("wait");
+        let after = monotonic_ns();
+        assert!(
+            counted >= expired_by(before),
+            "{counted} < {}",
+            expired_by(before)
+        );
+        assert!(
+            counted <= expired_by(after),
+            "{counted} > {}",
+            expired_by(after)
+        );
+        // A wait returns at least one expiry; across waits each is counted once.
+        let previous = counted;
+        let before = monotonic_ns();
+        counted += timer.wait().expect("wait");
+        let after = monotonic_ns();
+        assert!(counted > previous);
+        assert!(counted >= expired_by(before) && counted <= expired_by(after));
     }
 }

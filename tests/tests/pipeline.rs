@@ -230,13 +230,33 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_recording() {
         .arg(&config)
         .arg("--output")
         .arg(&file);
+    // Conditions, not sleeps (this VM stalls): the recorder's first health report
+    // says its subscriptions exist; its later reports say how far it got.
+    let ipc = hybrot_runtime::Ipc::open("it-watcher", &prefix).expect("node");
+    let record_health: hybrot_runtime::Input<hybrot_ipc_schema::StageHealth> = ipc
+        .input(
+            &hybrot_ipc_schema::service::health("record"),
+            hybrot_runtime::Rate::Sparse,
+        )
+        .expect("record health");
     let record = ChildGuard::new(record.spawn().expect("start recorder"));
-    std::thread::sleep(Duration::from_millis(500));
+    let up = hybrot_integration_tests::eventually(Duration::from_secs(20), || {
+        record_health.receive().ok().flatten()
+    });
+    assert!(up.is_some(), "the recorder never reported health");
     let mut acquire = command("hybrot-acquire", &prefix);
     acquire.arg("--config").arg(&config);
     let acquire = ChildGuard::new(acquire.spawn().expect("start acquire"));
-
-    std::thread::sleep(Duration::from_millis(3500));
+    // Kill once the recorder has handled 3 s of samples (chunks are closed every
+    // 0.5 s, so at least 2.5 s of them are on disk).
+    let far = hybrot_integration_tests::eventually(Duration::from_secs(60), || {
+        record_health
+            .receive()
+            .ok()
+            .flatten()
+            .filter(|h| h.last_sample >= 30_000 && h.last_sample != u64::MAX)
+    });
+    assert!(far.is_some(), "the recorder never got 3 s of samples");
     signal(record.child(), libc::SIGKILL);
     let _ = wait_with_limit(record.take(), Duration::from_secs(5));
     signal(acquire.child(), libc::SIGTERM);
@@ -253,7 +273,7 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_recording() {
     let rec = read_recording(&file).expect("tolerant reader reads a killed recording");
     assert!(rec.damage.is_some(), "damage must be reported");
     let samples: u64 = rec.samples.iter().map(|s| s.count as u64).sum();
-    // 3.5 s recorded, chunks flushed every 0.5 s: at least 2.5 s must survive.
+    // 3 s handled, chunks flushed every 0.5 s: at least 2.5 s must survive.
     assert!(
         samples >= 25_000,
         "only {samples} samples survived the kill"
