@@ -38,6 +38,7 @@ pub mod oscillators;
 pub mod robot;
 pub mod safety;
 pub mod square;
+pub mod stimulation;
 pub mod synthetic;
 pub mod threshold;
 pub mod window;

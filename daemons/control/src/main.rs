@@ -21,12 +21,11 @@
 //! destabilise it, and the step grid restarts from now rather than replaying
 //! the missed steps.
 
-use std::collections::VecDeque;
-
 use hybrot_algo::intervals::CycleTracker;
 use hybrot_algo::invariants::LabelRotation;
 use hybrot_algo::oscillators::{Gait, MAX_DT_S};
 use hybrot_algo::robot::RobotDrive;
+use hybrot_algo::stimulation::{BurstTrigger, CommandScheduler, Due, StepClock};
 use hybrot_algo::Label;
 use hybrot_config::{NeuronName, Policy, Settings};
 use hybrot_ipc_schema::{
@@ -93,9 +92,7 @@ struct RobotLoop {
     drives: Vec<(RobotDrive, Rotation)>,
     oscillators: Output<OscillatorStates>,
     joints: Output<JointTargets>,
-    step_ns: u64,
-    next_step: u64,
-    last_step: Option<u64>,
+    clock: StepClock,
     seq: u64,
 }
 
@@ -110,20 +107,19 @@ impl RobotLoop {
     /// `cause` is the newest event (decided sample, its acquisition time).
     fn tick(&mut self, rt: &mut StageRuntime, cause: (u64, u64)) -> anyhow::Result<u64> {
         let now = monotonic_ns();
-        if now < self.next_step {
-            return Ok(self.next_step);
-        }
-        if now >= self.next_step + self.step_ns {
+        let Some(step) = self.clock.due(now) else {
+            return Ok(self.clock.next_deadline());
+        };
+        if step.late {
             rt.counters.missed_deadlines += 1;
         }
-        let elapsed_ns = self.last_step.map_or(self.step_ns, |t| now - t);
-        let dt_s = (elapsed_ns as f64 / 1e9).min(MAX_DT_S);
+        let dt_s = step.dt_s;
         for (drive, rotation) in &mut self.drives {
             let j = drive.step(dt_s);
             let (frequency_multiple, amplitude_multiples) = drive.multiples();
             let state = drive.state();
             let mut trace = TraceHeader::new(cause.0, cause.1);
-            trace.push_stamp(Stage::Control, self.next_step, monotonic_ns());
+            trace.push_stamp(Stage::Control, step.scheduled_ns, monotonic_ns());
             let calibrated = u8::from(drive.is_calibrated());
             self.oscillators.send(&OscillatorStates {
                 trace,
@@ -156,12 +152,7 @@ impl RobotLoop {
             rt.counters.messages_out += 2;
         }
         self.seq += 1;
-        self.last_step = Some(now);
-        self.next_step += self.step_ns;
-        if self.next_step <= now {
-            self.next_step = now + self.step_ns;
-        }
-        Ok(self.next_step)
+        Ok(self.clock.next_deadline())
     }
 }
 
@@ -173,11 +164,22 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         rt.output::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?;
     let mut commands_out =
         rt.output::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
-    let heartbeat_ns = settings.control.heartbeat_ms * 1_000_000;
-    let mut next_heartbeat = monotonic_ns();
-    let mut seq: u64 = 0;
-    // Pulses waiting for their configured delay: (due time, event receive time, command).
-    let mut delayed: VecDeque<(u64, u64, InjectionCommand)> = VecDeque::with_capacity(64);
+    let trigger = match &settings.control.policy {
+        Policy::BurstTriggered(bt) => Some(BurstTrigger {
+            neuron: label_of(bt.neuron),
+            current_na: bt.current_na,
+            duration_ns: (bt.duration_ms * 1e6) as u64,
+            delay_ns: (bt.delay_ms * 1e6) as u64,
+        }),
+        _ => None,
+    };
+    // A pulse's context: the event that caused it and when it was received.
+    let mut scheduler = CommandScheduler::<(BurstEvent, u64)>::new(
+        trigger,
+        settings.control.heartbeat_ms * 1_000_000,
+        64,
+        monotonic_ns(),
+    )?;
     let drives = robot_drives(settings)?;
     let mut robot = if drives.is_empty() {
         None
@@ -186,9 +188,11 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             drives,
             oscillators: rt.output(service::CONTROL_OSCILLATORS, Rate::Stream)?,
             joints: rt.output(service::CONTROL_JOINTS, Rate::Stream)?,
-            step_ns: settings.control.robot.step_period_ns(),
-            next_step: monotonic_ns(),
-            last_step: None,
+            clock: StepClock::new(
+                settings.control.robot.step_period_ns(),
+                MAX_DT_S,
+                monotonic_ns(),
+            )?,
             seq: 0,
         })
     };
@@ -221,68 +225,59 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 })?;
                 rt.counters.messages_out += 1;
             }
-            if let Policy::BurstTriggered(bt) = &settings.control.policy {
-                if neuron == label_of(bt.neuron) {
-                    let command = InjectionCommand {
-                        trace: event.trace,
-                        seq: 0,
-                        kind: CommandKind::Pulse as u8,
-                        _reserved: [0; 3],
-                        current_na: bt.current_na,
-                        duration_ns: (bt.duration_ms * 1e6) as u64,
-                        cause_onset_sample: event.onset_sample,
-                        t_acq_onset_ns: event.t_acq_onset_ns,
-                    };
-                    let due = recv_ns + (bt.delay_ms * 1e6) as u64;
-                    if delayed.len() < delayed.capacity() {
-                        delayed.push_back((due, recv_ns, command));
-                    } else {
-                        rt.counters.drops += 1;
-                        tracing::warn!(
-                            "more than {} pulses pending; dropping one",
-                            delayed.capacity()
-                        );
-                    }
-                }
+            if !scheduler.on_onset(neuron, recv_ns, (event, recv_ns))
+                && trigger.is_some_and(|t| t.neuron == neuron)
+            {
+                rt.counters.drops += 1;
+                tracing::warn!("too many pulses pending their delay; one dropped");
             }
         }
         let now = monotonic_ns();
-        while let Some(&(due, recv_ns, mut command)) = delayed.front() {
-            if due > now {
-                break;
-            }
-            delayed.pop_front();
-            command.seq = seq;
-            seq += 1;
-            command
-                .trace
-                .push_stamp(Stage::Control, recv_ns, monotonic_ns());
-            commands_out.send(&command)?;
-            rt.counters.messages_out += 1;
-            next_heartbeat = now + heartbeat_ns;
-        }
-        if now >= next_heartbeat {
-            let command = InjectionCommand {
-                trace: TraceHeader::new(rt.counters.last_sample, 0),
-                seq,
-                kind: CommandKind::Heartbeat as u8,
-                _reserved: [0; 3],
-                current_na: 0.0,
-                duration_ns: 0,
-                cause_onset_sample: NO_SAMPLE,
-                t_acq_onset_ns: 0,
+        let mut sent = Ok(());
+        scheduler.due(now, |due| {
+            let command = match due {
+                Due::Pulse {
+                    seq,
+                    current_na,
+                    duration_ns,
+                    context: (event, recv_ns),
+                } => {
+                    let mut trace = event.trace;
+                    trace.push_stamp(Stage::Control, recv_ns, monotonic_ns());
+                    InjectionCommand {
+                        trace,
+                        seq,
+                        kind: CommandKind::Pulse as u8,
+                        _reserved: [0; 3],
+                        current_na,
+                        duration_ns,
+                        cause_onset_sample: event.onset_sample,
+                        t_acq_onset_ns: event.t_acq_onset_ns,
+                    }
+                }
+                Due::Heartbeat { seq } => InjectionCommand {
+                    trace: TraceHeader::new(rt.counters.last_sample, 0),
+                    seq,
+                    kind: CommandKind::Heartbeat as u8,
+                    _reserved: [0; 3],
+                    current_na: 0.0,
+                    duration_ns: 0,
+                    cause_onset_sample: NO_SAMPLE,
+                    t_acq_onset_ns: 0,
+                },
             };
-            seq += 1;
-            commands_out.send(&command)?;
-            next_heartbeat = now + heartbeat_ns;
-        }
+            if command.kind == CommandKind::Pulse as u8 {
+                rt.counters.messages_out += 1;
+            }
+            if sent.is_ok() {
+                sent = commands_out.send(&command);
+            }
+        });
+        sent?;
         let health = rt.health_tick(now)?;
-        let mut wake = health.min(next_heartbeat);
+        let mut wake = health.min(scheduler.next_deadline());
         if let Some(r) = &mut robot {
             wake = wake.min(r.tick(&mut rt, cause)?);
-        }
-        if let Some(&(due, _, _)) = delayed.front() {
-            wake = wake.min(due);
         }
         Ok(Next::WaitUntil(Some(wake)))
     })?;
