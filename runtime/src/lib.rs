@@ -34,15 +34,37 @@ pub enum RuntimeError {
     Liveness(#[from] liveness::LivenessError),
 }
 
+/// A spike sorter chosen on a command line (`--classifier`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClassifierChoice {
+    /// The thesis's two-electrode threshold classifier.
+    Threshold,
+    /// k-means on window features (needs `--model`).
+    Kmeans,
+    /// Encoder + MLP (needs `--model`).
+    Mlp,
+}
+
+impl ClassifierChoice {
+    /// The name `classify.method` uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Threshold => "threshold",
+            Self::Kmeans => "kmeans",
+            Self::Mlp => "mlp",
+        }
+    }
+}
+
 /// The command line every stage binary accepts.
 #[derive(Debug, Clone, clap::Parser)]
 pub struct StageArgs {
     /// Pipeline configuration (TOML), the same file for every stage.
     #[arg(long, default_value = "config/sim.toml")]
     pub config: PathBuf,
-    /// Overrides `classify.method`: threshold, kmeans or mlp.
-    #[arg(long)]
-    pub classifier: Option<String>,
+    /// Overrides `classify.method`.
+    #[arg(long, value_enum)]
+    pub classifier: Option<ClassifierChoice>,
     /// Overrides `classify.model` (the file `hybrot train` wrote).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -52,7 +74,10 @@ impl StageArgs {
     /// Loads the configuration and applies the command-line overrides.
     pub fn settings(&self) -> anyhow::Result<hybrot_config::Settings> {
         let mut settings = hybrot_config::load(&self.config)?;
-        settings.override_classifier(self.classifier.as_deref(), self.model.as_deref())?;
+        settings.override_classifier(
+            self.classifier.map(ClassifierChoice::name),
+            self.model.as_deref(),
+        )?;
         Ok(settings)
     }
 }

@@ -24,6 +24,7 @@ use clap::{Parser, Subcommand};
 use hybrot_config::{CardSettings, Policy};
 use hybrot_ipc_schema::Stage;
 use hybrot_recording::{latency_report, loopback_report, read_recording};
+use hybrot_runtime::ClassifierChoice;
 use supervisor::{supervise, Pipeline};
 
 #[derive(Debug, Parser)]
@@ -40,9 +41,9 @@ struct Cli {
 /// The classifier override every verb that runs the pipeline takes.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ClassifierArgs {
-    /// Spike sorter: threshold, kmeans or mlp [default: classify.method].
-    #[arg(long)]
-    pub classifier: Option<String>,
+    /// Spike sorter [default: classify.method].
+    #[arg(long, value_enum)]
+    pub classifier: Option<ClassifierChoice>,
     /// Model file for kmeans / mlp (from `hybrot train`) [default: classify.model].
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -53,8 +54,8 @@ impl ClassifierArgs {
     /// stages may run elsewhere).
     fn stage_args(&self) -> anyhow::Result<Vec<std::ffi::OsString>> {
         let mut args = Vec::new();
-        if let Some(c) = &self.classifier {
-            args.extend(["--classifier".into(), c.into()]);
+        if let Some(c) = self.classifier {
+            args.extend(["--classifier".into(), c.name().into()]);
         }
         if let Some(m) = &self.model {
             let abs =
@@ -108,10 +109,10 @@ enum Cmd {
     /// with the cycle count and the period's mean ± sd.
     Invariants {
         file: PathBuf,
-        /// "truth" (/truth/bursts) or "events" (FSM onsets, offsets estimated
+        /// truth (/truth/bursts) or events (FSM onsets, offsets estimated
         /// from the classifier's labels) [default: truth when present, else events].
-        #[arg(long)]
-        source: Option<String>,
+        #[arg(long, value_enum)]
+        source: Option<IntervalSourceChoice>,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -164,7 +165,7 @@ fn main() -> ExitCode {
         } => loopback(config, duration, record, force, json),
         Cmd::Evaluate(args) => sorting::evaluate(&args),
         Cmd::Devices(args) => devices::devices(&args),
-        Cmd::Invariants { file, source, json } => invariants(&file, source.as_deref(), json),
+        Cmd::Invariants { file, source, json } => invariants(&file, source, json),
     };
     match result {
         Ok(code) => code,
@@ -282,7 +283,7 @@ fn up(
     // stage starts, with the model's own message.
     let extra_args = classifier.stage_args()?;
     settings.override_classifier(
-        classifier.classifier.as_deref(),
+        classifier.classifier.map(ClassifierChoice::name),
         classifier.model.as_deref(),
     )?;
     if let hybrot_config::Method::Model(m) = &settings.classify.method {
@@ -349,15 +350,23 @@ pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording:
     Ok(rec)
 }
 
-fn invariants(file: &Path, source: Option<&str>, json: bool) -> anyhow::Result<ExitCode> {
+/// Where `hybrot invariants` takes the intervals from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum IntervalSourceChoice {
+    Truth,
+    Events,
+}
+
+fn invariants(
+    file: &Path,
+    source: Option<IntervalSourceChoice>,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
     use hybrot_recording::IntervalSource;
-    let wanted = match source {
-        None => None,
-        Some(name) => Some(
-            IntervalSource::from_name(name)
-                .with_context(|| format!("--source {name}: expected \"truth\" or \"events\""))?,
-        ),
-    };
+    let wanted = source.map(|s| match s {
+        IntervalSourceChoice::Truth => IntervalSource::Truth,
+        IntervalSourceChoice::Events => IntervalSource::Events,
+    });
     let rec = read_with_warning(file)?;
     let source = wanted.unwrap_or_else(|| IntervalSource::default_for(&rec));
     let report = hybrot_recording::invariants_report(&rec, source)

@@ -3,6 +3,7 @@
 //! live window stage runs, so a model is trained on, and scored with, exactly what
 //! the live classify stage would see.
 
+use hybrot_runtime::ClassifierChoice;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -29,19 +30,58 @@ use indicatif::{ProgressBar, ProgressStyle};
 /// Ground-truth spikes label a window when within this of its peak.
 const TRUTH_TOLERANCE_S: f64 = 0.0005;
 
+/// A sorter `hybrot train` can fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrainedSorter {
+    Kmeans,
+    Mlp,
+}
+
+/// Where training labels come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LabelSource {
+    Threshold,
+    Truth,
+    None,
+}
+
+impl LabelSource {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Threshold => "threshold",
+            Self::Truth => "truth",
+            Self::None => "none",
+        }
+    }
+}
+
+/// k-means feature set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FeatureChoice {
+    Log,
+    Thesis,
+}
+
+/// What `hybrot evaluate` scores against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Against {
+    Truth,
+    Threshold,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
     /// Recording to train on (needs /acq/samples).
     #[arg(long)]
     from: PathBuf,
     /// kmeans (hand features) or mlp (encoder + MLP).
-    #[arg(long)]
-    classifier: String,
+    #[arg(long, value_enum)]
+    classifier: TrainedSorter,
     /// Window labels: threshold (the two-electrode classifier, as in the thesis),
     /// truth (a synthetic card's ground truth) or none (one electrode, neurons
     /// found from firing order, silences and amplitude).
-    #[arg(long, default_value = "none")]
-    labels: String,
+    #[arg(long, value_enum, default_value = "none")]
+    labels: LabelSource,
     /// Where to write the model (JSON).
     #[arg(long)]
     out: PathBuf,
@@ -50,8 +90,8 @@ pub struct TrainArgs {
     config: Option<PathBuf>,
     /// k-means features: log (ln energy, ln amplitude) or thesis (energy,
     /// amplitude, prevailing frequency).
-    #[arg(long, default_value = "log")]
-    features: String,
+    #[arg(long, value_enum, default_value = "log")]
+    features: FeatureChoice,
     /// k-means clusters (k = 4: LP, PY, PD, noise).
     #[arg(long, default_value_t = 4)]
     clusters: usize,
@@ -71,12 +111,12 @@ pub struct EvaluateArgs {
     file: PathBuf,
     /// The reference: truth (the synthetic card's ground truth) or threshold (the
     /// two-electrode threshold classifier run over the recording).
-    #[arg(long, default_value = "truth")]
-    against: String,
-    /// Re-sort the recording offline with this classifier (threshold, kmeans or
-    /// mlp) instead of scoring the labels and events it holds.
-    #[arg(long)]
-    classifier: Option<String>,
+    #[arg(long, value_enum, default_value = "truth")]
+    against: Against,
+    /// Re-sort the recording offline with this classifier instead of scoring the
+    /// labels and events it holds.
+    #[arg(long, value_enum)]
+    classifier: Option<ClassifierChoice>,
     /// Model for --classifier kmeans / mlp.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -222,13 +262,16 @@ fn model_sorting(
 pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
     let rec = crate::read_with_warning(&args.file)?;
     let rate = sample_rate_of(&rec);
-    let needs_replay = args.classifier.is_some() || args.against == "threshold";
+    let needs_replay = args.classifier.is_some() || args.against == Against::Threshold;
     let context = || format!("evaluating {}", args.file.display());
     // The configuration and the replayed samples, when something is re-run offline.
     let offline = if needs_replay {
         let mut settings = settings_for(&rec, &args.file, args.config.as_deref())?;
         if args.classifier.is_some() {
-            settings.override_classifier(args.classifier.as_deref(), args.model.as_deref())?;
+            settings.override_classifier(
+                args.classifier.map(ClassifierChoice::name),
+                args.model.as_deref(),
+            )?;
         } else if args.model.is_some() {
             anyhow::bail!("--model goes with --classifier");
         }
@@ -244,14 +287,15 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
         },
         _ => recorded_sorting(&rec).with_context(context)?,
     };
-    let reference: Reference = match (args.against.as_str(), &offline) {
-        ("truth", _) => truth_reference(&rec).with_context(context)?,
-        ("threshold", Some((s, r))) => {
+    let reference: Reference = match (args.against, &offline) {
+        (Against::Truth, _) => truth_reference(&rec).with_context(context)?,
+        (Against::Threshold, Some((s, r))) => {
             let labels = threshold_labels(r, s)?;
             let sw = switches(r.samples.iter().copied().zip(labels));
             reference_from_switches("threshold", &sw, *r.samples.last().unwrap_or(&0))
         }
-        (other, _) => anyhow::bail!("--against {other}: expected \"truth\" or \"threshold\""),
+        // needs_replay is true for --against threshold, so the replay exists.
+        (Against::Threshold, None) => anyhow::bail!("--against threshold: nothing replayed"),
     };
     let report = score(&sorting, &reference, rate).with_context(context)?;
     if args.json {
@@ -269,23 +313,21 @@ fn bar_style() -> ProgressStyle {
 }
 
 pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
-    let kind = match args.classifier.as_str() {
-        "kmeans" => SorterKind::Kmeans,
-        "mlp" => SorterKind::Mlp,
-        other => anyhow::bail!("--classifier {other}: expected kmeans or mlp"),
+    let kind = match args.classifier {
+        TrainedSorter::Kmeans => SorterKind::Kmeans,
+        TrainedSorter::Mlp => SorterKind::Mlp,
     };
-    let features = match args.features.as_str() {
-        "log" => FeatureSet::Log,
-        "thesis" => FeatureSet::Thesis,
-        other => anyhow::bail!("--features {other}: expected log or thesis"),
+    let features = match args.features {
+        FeatureChoice::Log => FeatureSet::Log,
+        FeatureChoice::Thesis => FeatureSet::Thesis,
     };
     let rec = crate::read_with_warning(&args.from)?;
     let settings = settings_for(&rec, &args.from, args.config.as_deref())?;
     let replayed = replay(&rec, &settings)?;
     let windows = &replayed.windows;
-    let labels: Option<Vec<Label>> = match args.labels.as_str() {
-        "none" => None,
-        "truth" => {
+    let labels: Option<Vec<Label>> = match args.labels {
+        LabelSource::None => None,
+        LabelSource::Truth => {
             if rec.truth_spikes.is_empty() {
                 anyhow::bail!(
                     "--labels truth: {} has no /truth/spikes (only synthetic cards record them)",
@@ -301,7 +343,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             let tol = (TRUTH_TOLERANCE_S * settings.pipeline.sample_rate_hz).round() as u64;
             Some(window_labels_from_truth(windows, &spikes, tol))
         }
-        "threshold" => {
+        LabelSource::Threshold => {
             let per_sample = threshold_labels(&replayed, &settings)?;
             Some(window_labels_from_samples(
                 windows,
@@ -309,7 +351,6 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
                 &per_sample,
             ))
         }
-        other => anyhow::bail!("--labels {other}: expected threshold, truth or none"),
     };
     eprintln!(
         "hybrot: {} windows of {} samples from {} ({:.1} s after calibration), labels: {}",
@@ -317,7 +358,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         windows.window_len,
         args.from.display(),
         replayed.samples.len() as f64 / settings.pipeline.sample_rate_hz,
-        args.labels
+        args.labels.name()
     );
     let opts = TrainOptions {
         kind,
@@ -334,7 +375,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         windows,
         signature: pipeline_signature(&settings),
         labels: labels.as_deref(),
-        label_source: args.labels.clone(),
+        label_source: args.labels.name().to_string(),
         recording: args.from.display().to_string(),
     };
     let mut bar: Option<ProgressBar> = None;
@@ -367,7 +408,8 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     println!("classes: {}", model.classes.join(", "));
     println!(
         "class map confidence: {:.2} (labels: {})",
-        report.mapping.confidence, args.labels
+        report.mapping.confidence,
+        args.labels.name()
     );
     for note in &model.training.mapping_notes {
         println!("  {note}");
