@@ -1,7 +1,6 @@
 //! Starts the stage processes of one pipeline, watches their health, and
 //! stops them in data-flow order so the recorder sees everything.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -277,7 +276,20 @@ pub fn supervise(
 ) -> anyhow::Result<Option<String>> {
     let started = Instant::now();
     let mut next_status = started;
-    let tty = unsafe { libc::isatty(2) } == 1;
+    // On a terminal the status line is redrawn in place (indicatif); otherwise
+    // (a log file, a test) one plain line per second.
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let line = tty.then(|| {
+        let bar = indicatif::ProgressBar::with_draw_target(
+            None,
+            indicatif::ProgressDrawTarget::stderr_with_hz(4),
+        );
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+        );
+        bar
+    });
     let mut problem = None;
     loop {
         if signals::termination_requested() {
@@ -295,20 +307,18 @@ pub fn supervise(
         }
         pipeline.poll_health()?;
         if Instant::now() >= next_status {
-            let line = status(pipeline, started.elapsed().as_secs_f64());
-            let mut err = std::io::stderr();
-            if tty {
-                let _ = write!(err, "\r\x1b[2K{line}");
-            } else {
-                let _ = writeln!(err, "{line}");
+            let text = status(pipeline, started.elapsed().as_secs_f64());
+            match &line {
+                Some(bar) => bar.set_message(text),
+                None => eprintln!("{text}"),
             }
-            let _ = err.flush();
             next_status += Duration::from_secs(1);
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    if tty {
-        eprintln!();
+    if let Some(bar) = line {
+        // Leave the last status on screen.
+        bar.abandon();
     }
     Ok(problem)
 }
