@@ -553,3 +553,58 @@ fn a_second_copy_of_a_stage_refuses_to_start() {
     );
     drop(first);
 }
+
+/// `hybrot status` beside a running `hybrot up`: every stage alive, with its pid,
+/// counters and message rate; dead once the run is over.
+#[test]
+fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("status.mcap");
+    let prefix = TestPrefix::new("stat");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg("60")
+        .arg("--record")
+        .arg(&file)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
+    let all_up = hybrot_integration_tests::eventually(Duration::from_secs(30), || {
+        hybrot_ipc_schema::Stage::ALL
+            .iter()
+            .all(|s| hybrot_runtime::liveness::is_alive(&prefix, *s).unwrap_or(false))
+            .then_some(())
+    });
+    assert!(all_up.is_some(), "the pipeline did not come up");
+    let mut status = command("hybrot", &prefix);
+    status.args(["status", "--json", "--prefix"]).arg(&*prefix);
+    let out = run_with_limit(status, Duration::from_secs(30));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let stages = json["stages"].as_array().expect("stages");
+    assert_eq!(stages.len(), 7);
+    for s in stages {
+        assert_eq!(s["alive"], true, "{s}");
+        assert!(s["pid"].as_u64().is_some(), "{s}");
+        assert!(s["resident_mib"].as_f64().is_some_and(|m| m > 0.0), "{s}");
+    }
+    let acquire = stages
+        .iter()
+        .find(|s| s["stage"] == "acquire")
+        .expect("acquire");
+    let rate = acquire["health"]["messages_in_per_s"]
+        .as_f64()
+        .unwrap_or(0.0);
+    // 10 kHz, measured over about a second of health reports.
+    assert!(rate > 1000.0, "acquire: {acquire}");
+
+    signal(supervisor.child(), libc::SIGINT);
+    let _ = wait_with_limit(supervisor.take(), Duration::from_secs(30));
+    let mut after = command("hybrot", &prefix);
+    after.args(["status", "--json", "--prefix"]).arg(&*prefix);
+    let out = run_with_limit(after, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(1), "nothing runs any more");
+}

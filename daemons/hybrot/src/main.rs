@@ -9,10 +9,12 @@
 //! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth or the
 //!   threshold classifier, of the recorded sorting or of an offline re-sort;
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
-//! - `hybrot devices`: the Comedi boards present, their subdevices and ranges.
+//! - `hybrot devices`: the Comedi boards present, their subdevices and ranges;
+//! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters.
 
 mod devices;
 mod sorting;
+mod status;
 mod supervisor;
 
 use std::path::{Path, PathBuf};
@@ -117,6 +119,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Every stage of a running pipeline: alive or dead, counters, message rate,
+    /// CPU and memory (beside `hybrot up` or a pipeline started otherwise).
+    Status(status::StatusArgs),
     /// Comedi boards: subdevices (type, channels, ranges, maxdata, streaming
     /// support); exit status 1 when there is none or comedilib is missing.
     Devices(devices::DevicesArgs),
@@ -165,6 +170,7 @@ fn main() -> ExitCode {
         } => loopback(config, duration, record, force, json),
         Cmd::Evaluate(args) => sorting::evaluate(&args),
         Cmd::Devices(args) => devices::devices(&args),
+        Cmd::Status(args) => status::status(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source, json),
     };
     match result {
