@@ -53,23 +53,72 @@ fn next_write(outputs: &Input<OutputWrite>, limit: Duration) -> Option<OutputWri
     eventually(limit, || outputs.receive().ok().flatten())
 }
 
+/// A test-side controller for one inject process at a time: its node, inject's
+/// health and outputs, the command publisher and the card's output register.
+struct Harness {
+    health: Input<StageHealth>,
+    outputs: Input<OutputWrite>,
+    commands: Output<InjectionCommand>,
+    register: OutputRegister,
+    ipc: Ipc,
+    /// Last, so it is dropped last: it removes the prefix's files once the ports
+    /// and the node above are gone.
+    prefix: TestPrefix,
+}
+
+impl Harness {
+    fn new(tag: &str) -> Self {
+        let prefix = TestPrefix::new(tag);
+        let ipc = Ipc::open("it-controller", &prefix).expect("node");
+        let health = ipc
+            .input(&service::health("inject"), Rate::Sparse)
+            .expect("health");
+        let outputs = ipc
+            .input(service::INJECT_OUTPUT, Rate::Sparse)
+            .expect("outputs");
+        let commands = ipc
+            .output(service::CONTROL_COMMANDS, Rate::Sparse)
+            .expect("commands");
+        let register = OutputRegister::open(&prefix).expect("register");
+        Self {
+            prefix,
+            ipc,
+            health,
+            outputs,
+            commands,
+            register,
+        }
+    }
+
+    /// Starts inject with `config` (its log captured when `capture`) and waits
+    /// for its first health report.
+    fn start(&self, config: &std::path::Path, capture: bool) -> ChildGuard {
+        let mut cmd = command("hybrot-inject", &self.prefix);
+        cmd.arg("--config").arg(config);
+        if capture {
+            cmd.env("HYBROT_LOG", "info")
+                .stderr(std::process::Stdio::piped());
+        }
+        let child = ChildGuard::new(cmd.spawn().expect("start inject"));
+        assert!(
+            eventually(Duration::from_secs(10), || self
+                .health
+                .receive()
+                .ok()
+                .flatten())
+            .is_some(),
+            "inject never reported health"
+        );
+        child
+    }
+}
+
 #[test]
 fn inject_clamps_truncates_and_fails_safe() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("inject.toml");
     std::fs::write(&config, CONFIG).expect("write config");
-    let prefix = TestPrefix::new("inj");
-    let ipc = Ipc::open("it-controller", &prefix).expect("node");
-    let health: Input<StageHealth> = ipc
-        .input(&service::health("inject"), Rate::Sparse)
-        .expect("health");
-    let outputs: Input<OutputWrite> = ipc
-        .input(service::INJECT_OUTPUT, Rate::Sparse)
-        .expect("outputs");
-    let mut commands: Output<InjectionCommand> = ipc
-        .output(service::CONTROL_COMMANDS, Rate::Sparse)
-        .expect("commands");
-    let register = OutputRegister::open(&prefix).expect("register");
+    let mut h = Harness::new("inj");
 
     // Part 1 runs with a 3 s watchdog, so a stalled test thread (this VM stalls
     // for up to 200 ms) cannot turn the pulse's end into a watchdog cut-off; the
@@ -80,33 +129,25 @@ fn inject_clamps_truncates_and_fails_safe() {
         CONFIG.replace("watchdog_ms = 300", "watchdog_ms = 3000"),
     )
     .expect("write config");
-    let start = |config: &std::path::Path| {
-        let mut cmd = command("hybrot-inject", &prefix);
-        cmd.arg("--config").arg(config);
-        let child = ChildGuard::new(cmd.spawn().expect("start inject"));
-        assert!(
-            eventually(Duration::from_secs(10), || health.receive().ok().flatten()).is_some(),
-            "inject never reported health"
-        );
-        child
-    };
-    let child = start(&long_watchdog);
+    let child = h.start(&long_watchdog, false);
 
     // 50 nA for 2 s asked: 5 nA (clamped) for at most 400 ms delivered.
     let mut seq = 0;
-    commands.send(&pulse(seq, -50.0, 2000, 1234)).expect("send");
+    h.commands
+        .send(&pulse(seq, -50.0, 2000, 1234))
+        .expect("send");
     seq += 1;
-    let on = next_write(&outputs, Duration::from_secs(2)).expect("a write for the pulse");
+    let on = next_write(&h.outputs, Duration::from_secs(2)).expect("a write for the pulse");
     assert_eq!(on.current_na, -5.0);
     assert_eq!(on.clamped, 1);
     assert_eq!(on.cause_onset_sample, 1234);
     assert_eq!(on.reason, WriteReason::Command as u8);
     assert!(
-        (register.volts(0) - -0.5).abs() < 1e-6,
+        (h.register.volts(0) - -0.5).abs() < 1e-6,
         "card holds {} V",
-        register.volts(0)
+        h.register.volts(0)
     );
-    let off = next_write(&outputs, Duration::from_secs(5)).expect("the pulse ended");
+    let off = next_write(&h.outputs, Duration::from_secs(5)).expect("the pulse ended");
     assert_eq!(off.reason, WriteReason::PulseEnd as u8);
     assert_eq!(off.current_na, 0.0);
     let held_ms = (off.t_write_ns - on.t_write_ns) as f64 / 1e6;
@@ -114,21 +155,21 @@ fn inject_clamps_truncates_and_fails_safe() {
         held_ms >= 390.0,
         "pulse held {held_ms} ms (limit 400 ms, asked 2000 ms)"
     );
-    assert_eq!(register.volts(0), 0.0);
+    assert_eq!(h.register.volts(0), 0.0);
     signal(child.child(), libc::SIGTERM);
     let out = wait_with_limit(child.take(), Duration::from_secs(10));
     assert!(out.status.success(), "inject exit: {:?}", out.status);
-    while let Ok(Some(_)) = outputs.receive() {} // its shutdown write
-    let child = start(&config);
+    while let Ok(Some(_)) = h.outputs.receive() {} // its shutdown write
+    let child = h.start(&config, false);
 
     // Wait out the duty window, then a pulse with no heartbeats after it: the watchdog ends it.
     std::thread::sleep(Duration::from_millis(1100));
-    commands.send(&pulse(seq, 2.0, 390, 99)).expect("send");
+    h.commands.send(&pulse(seq, 2.0, 390, 99)).expect("send");
     seq += 1;
-    let on = next_write(&outputs, Duration::from_secs(2)).expect("second pulse");
+    let on = next_write(&h.outputs, Duration::from_secs(2)).expect("second pulse");
     assert_eq!(on.current_na, 2.0);
     assert_eq!(on.clamped, 0);
-    let off = next_write(&outputs, Duration::from_secs(2)).expect("second pulse ends");
+    let off = next_write(&h.outputs, Duration::from_secs(2)).expect("second pulse ends");
     // Watchdog 300 ms < pulse 390 ms: the silence, not the pulse's end, zeroes it.
     assert_eq!(off.reason, WriteReason::Watchdog as u8);
     let held_ms = (off.t_write_ns - on.t_write_ns) as f64 / 1e6;
@@ -136,15 +177,15 @@ fn inject_clamps_truncates_and_fails_safe() {
 
     // Shutdown in the middle of a pulse leaves the card at 0 V.
     std::thread::sleep(Duration::from_millis(1100));
-    commands.send(&pulse(seq, 1.0, 300, 7)).expect("send");
-    let on = next_write(&outputs, Duration::from_secs(2)).expect("third pulse");
+    h.commands.send(&pulse(seq, 1.0, 300, 7)).expect("send");
+    let on = next_write(&h.outputs, Duration::from_secs(2)).expect("third pulse");
     assert_eq!(on.current_na, 1.0);
     signal(child.child(), libc::SIGTERM);
     let out = wait_with_limit(child.take(), Duration::from_secs(10));
     assert!(out.status.success(), "inject exit: {:?}", out.status);
-    let last = next_write(&outputs, Duration::from_secs(2)).expect("shutdown write");
+    let last = next_write(&h.outputs, Duration::from_secs(2)).expect("shutdown write");
     assert_eq!(last.reason, WriteReason::Shutdown as u8);
-    assert_eq!(register.volts(0), 0.0);
+    assert_eq!(h.register.volts(0), 0.0);
 }
 
 /// The acquisition stops while current is on: inject sees the newest sample age
@@ -155,28 +196,12 @@ fn inject_zeroes_the_output_when_the_acquisition_stops() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("inject.toml");
     std::fs::write(&config, CONFIG).expect("write config");
-    let prefix = TestPrefix::new("injdata");
-    let ipc = Ipc::open("it-acquire-and-control", &prefix).expect("node");
-    let health: Input<StageHealth> = ipc
-        .input(&service::health("inject"), Rate::Sparse)
-        .expect("health");
-    let outputs: Input<OutputWrite> = ipc
-        .input(service::INJECT_OUTPUT, Rate::Sparse)
-        .expect("outputs");
-    let mut commands: Output<InjectionCommand> = ipc
-        .output(service::CONTROL_COMMANDS, Rate::Sparse)
-        .expect("commands");
-    let mut samples: Output<SampleBlock> = ipc
+    let mut h = Harness::new("injdata");
+    let mut samples: Output<SampleBlock> = h
+        .ipc
         .output(service::ACQ_SAMPLES, Rate::Stream)
         .expect("samples");
-    let register = OutputRegister::open(&prefix).expect("register");
-    let mut cmd = command("hybrot-inject", &prefix);
-    cmd.arg("--config").arg(&config);
-    let child = ChildGuard::new(cmd.spawn().expect("start inject"));
-    assert!(
-        eventually(Duration::from_secs(10), || health.receive().ok().flatten()).is_some(),
-        "inject never reported health"
-    );
+    let child = h.start(&config, false);
     let mut block = SampleBlock {
         channel_count: 1,
         len: 1,
@@ -196,15 +221,15 @@ fn inject_zeroes_the_output_when_the_acquisition_stops() {
         kind: CommandKind::Level as u8,
         ..pulse(0, 1.0, 0, 4)
     };
-    commands.send(&level).expect("level");
-    let on = next_write(&outputs, Duration::from_secs(2)).expect("the level was written");
+    h.commands.send(&level).expect("level");
+    let on = next_write(&h.outputs, Duration::from_secs(2)).expect("the level was written");
     assert_eq!(on.current_na, 1.0);
-    assert_ne!(register.volts(0), 0.0);
+    assert_ne!(h.register.volts(0), 0.0);
     // Samples stop now; heartbeats keep coming.
     let mut off = None;
     for seq in 1..200 {
-        commands.send(&heartbeat(seq)).expect("heartbeat");
-        if let Ok(Some(w)) = outputs.receive() {
+        h.commands.send(&heartbeat(seq)).expect("heartbeat");
+        if let Ok(Some(w)) = h.outputs.receive() {
             off = Some(w);
             break;
         }
@@ -213,7 +238,7 @@ fn inject_zeroes_the_output_when_the_acquisition_stops() {
     let off = off.expect("the output went to 0");
     assert_eq!(off.reason, WriteReason::DataStopped as u8, "{off:?}");
     assert_eq!(off.current_na, 0.0);
-    assert_eq!(register.volts(0), 0.0);
+    assert_eq!(h.register.volts(0), 0.0);
     drop(child);
 }
 
@@ -226,52 +251,29 @@ fn a_restarted_inject_inherits_the_duty_history() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("inject.toml");
     std::fs::write(&config, CONFIG).expect("write config");
-    let prefix = TestPrefix::new("injduty");
-    let ipc = Ipc::open("it-controller", &prefix).expect("node");
-    let health: Input<StageHealth> = ipc
-        .input(&service::health("inject"), Rate::Sparse)
-        .expect("health");
-    let outputs: Input<OutputWrite> = ipc
-        .input(service::INJECT_OUTPUT, Rate::Sparse)
-        .expect("outputs");
-    let mut commands: Output<InjectionCommand> = ipc
-        .output(service::CONTROL_COMMANDS, Rate::Sparse)
-        .expect("commands");
+    let mut h = Harness::new("injduty");
     let level = |seq| InjectionCommand {
         kind: CommandKind::Level as u8,
         ..pulse(seq, 1.0, 0, 4)
     };
-    let start = || {
-        let mut cmd = command("hybrot-inject", &prefix);
-        cmd.arg("--config")
-            .arg(&config)
-            .env("HYBROT_LOG", "info")
-            .stderr(std::process::Stdio::piped());
-        let child = ChildGuard::new(cmd.spawn().expect("start inject"));
-        assert!(
-            eventually(Duration::from_secs(10), || health.receive().ok().flatten()).is_some(),
-            "inject never reported health"
-        );
-        child
-    };
-    let first = start();
-    commands.send(&level(0)).expect("level");
-    let on1 = next_write(&outputs, Duration::from_secs(2)).expect("level on");
+    let first = h.start(&config, true);
+    h.commands.send(&level(0)).expect("level");
+    let on1 = next_write(&h.outputs, Duration::from_secs(2)).expect("level on");
     assert_eq!(on1.current_na, 1.0);
     // Keep it fed for a while, then kill the process with the level on.
     for seq in 1..=10 {
-        commands.send(&heartbeat(seq)).expect("heartbeat");
+        h.commands.send(&heartbeat(seq)).expect("heartbeat");
         std::thread::sleep(Duration::from_millis(20));
     }
     signal(first.child(), libc::SIGKILL);
     let _ = first.take().wait();
 
-    let second = start();
-    commands.send(&level(11)).expect("level again");
+    let second = h.start(&config, true);
+    h.commands.send(&level(11)).expect("level again");
     let mut writes = Vec::new();
     for seq in 12..200 {
-        commands.send(&heartbeat(seq)).expect("heartbeat");
-        while let Ok(Some(w)) = outputs.receive() {
+        h.commands.send(&heartbeat(seq)).expect("heartbeat");
+        while let Ok(Some(w)) = h.outputs.receive() {
             writes.push(w);
         }
         if writes

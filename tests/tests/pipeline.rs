@@ -408,23 +408,7 @@ fn a_killed_supervisor_takes_its_stages_down_and_zeroes_the_output() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("orphans.mcap");
     let prefix = TestPrefix::new("pdeath");
-    let mut cmd = command("hybrot", &prefix);
-    cmd.arg("up")
-        .arg("--config")
-        .arg(shipped_config("sim.toml"))
-        .arg("--duration")
-        .arg("60")
-        .arg("--record")
-        .arg(&file)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null());
-    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
-    let register = hybrot_cards::simulated::OutputRegister::open(&prefix).expect("register");
-    // Wait for a pulse (hyperpolarising current into PD, after the 5 s calibration).
-    let on = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
-        (register.volts(0) != 0.0).then_some(())
-    });
-    assert!(on.is_some(), "no pulse was ever written");
+    let (supervisor, register) = up_until_current_flows(&prefix, &file);
     // The supervisor and its seven stages.
     let stages = hybrot_integration_tests::processes_under_prefix(&prefix);
     assert!(stages.len() >= 8, "processes: {stages:?}");
@@ -451,23 +435,7 @@ fn a_hang_up_stops_the_pipeline_in_order() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("hup.mcap");
     let prefix = TestPrefix::new("hup");
-    let mut cmd = command("hybrot", &prefix);
-    cmd.arg("up")
-        .arg("--config")
-        .arg(shipped_config("sim.toml"))
-        .arg("--duration")
-        .arg("60")
-        .arg("--record")
-        .arg(&file)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped());
-    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
-    // Running in full once inject has written a pulse (after the 5 s calibration).
-    let register = hybrot_cards::simulated::OutputRegister::open(&prefix).expect("register");
-    let up = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
-        (register.volts(0) != 0.0).then_some(())
-    });
-    assert!(up.is_some(), "the pipeline never injected");
+    let (supervisor, _register) = up_until_current_flows(&prefix, &file);
     signal(supervisor.child(), libc::SIGHUP);
     let out = wait_with_limit(supervisor.take(), Duration::from_secs(30));
     assert!(out.status.success(), "{}", stderr(&out));
@@ -483,22 +451,7 @@ fn a_killed_injection_stage_leaves_the_output_at_zero_through_the_guard() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("guard.mcap");
     let prefix = TestPrefix::new("guard");
-    let mut cmd = command("hybrot", &prefix);
-    cmd.arg("up")
-        .arg("--config")
-        .arg(shipped_config("sim.toml"))
-        .arg("--duration")
-        .arg("60")
-        .arg("--record")
-        .arg(&file)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped());
-    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
-    let register = hybrot_cards::simulated::OutputRegister::open(&prefix).expect("register");
-    let on = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
-        (register.volts(0) != 0.0).then_some(())
-    });
-    assert!(on.is_some(), "no pulse was ever written");
+    let (supervisor, register) = up_until_current_flows(&prefix, &file);
     let lock = hybrot_runtime::liveness::lock_path(&prefix, hybrot_ipc_schema::Stage::Inject);
     let inject_pid: i32 = std::fs::read_to_string(&lock)
         .expect("inject's lock")
@@ -607,4 +560,30 @@ fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
     after.args(["status", "--json", "--prefix"]).arg(&*prefix);
     let out = run_with_limit(after, Duration::from_secs(30));
     assert_eq!(out.status.code(), Some(1), "nothing runs any more");
+}
+
+/// `hybrot up` on sim.toml for up to a minute, recording to `file`, returned once
+/// inject has written a pulse (after the 5 s calibration): the whole pipeline runs
+/// and current is on.
+fn up_until_current_flows(
+    prefix: &TestPrefix,
+    file: &std::path::Path,
+) -> (ChildGuard, hybrot_cards::simulated::OutputRegister) {
+    let mut cmd = command("hybrot", prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg("60")
+        .arg("--record")
+        .arg(file)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
+    let register = hybrot_cards::simulated::OutputRegister::open(prefix).expect("register");
+    let on = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
+        (register.volts(0) != 0.0).then_some(())
+    });
+    assert!(on.is_some(), "no pulse was ever written");
+    (supervisor, register)
 }
