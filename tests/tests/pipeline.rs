@@ -514,17 +514,7 @@ fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("status.mcap");
     let prefix = TestPrefix::new("stat");
-    let mut cmd = command("hybrot", &prefix);
-    cmd.arg("up")
-        .arg("--config")
-        .arg(shipped_config("sim.toml"))
-        .arg("--duration")
-        .arg("60")
-        .arg("--record")
-        .arg(&file)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null());
-    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
+    let supervisor = spawn_up(&prefix, &file);
     let all_up = hybrot_integration_tests::eventually(Duration::from_secs(30), || {
         hybrot_ipc_schema::Stage::ALL
             .iter()
@@ -569,6 +559,18 @@ fn up_until_current_flows(
     prefix: &TestPrefix,
     file: &std::path::Path,
 ) -> (ChildGuard, hybrot_cards::simulated::OutputRegister) {
+    let supervisor = spawn_up(prefix, file);
+    let register = hybrot_cards::simulated::OutputRegister::open(prefix).expect("register");
+    let on = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
+        (register.volts(0) != 0.0).then_some(())
+    });
+    assert!(on.is_some(), "no pulse was ever written");
+    (supervisor, register)
+}
+
+/// `hybrot up` on sim.toml for up to a minute, recording to `file` (stderr kept for
+/// the test to read).
+fn spawn_up(prefix: &TestPrefix, file: &std::path::Path) -> ChildGuard {
     let mut cmd = command("hybrot", prefix);
     cmd.arg("up")
         .arg("--config")
@@ -579,11 +581,5 @@ fn up_until_current_flows(
         .arg(file)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped());
-    let supervisor = ChildGuard::new(cmd.spawn().expect("spawn hybrot up"));
-    let register = hybrot_cards::simulated::OutputRegister::open(prefix).expect("register");
-    let on = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
-        (register.volts(0) != 0.0).then_some(())
-    });
-    assert!(on.is_some(), "no pulse was ever written");
-    (supervisor, register)
+    ChildGuard::new(cmd.spawn().expect("spawn hybrot up"))
 }

@@ -182,12 +182,12 @@ fn sample_from_stream(card: &mut dyn StreamedSource, cx: &mut SamplerContext) {
         clock.observe(newest, n, arrival_ns);
         for (i, row) in block.values[..block.len].iter().enumerate() {
             let index = block.first_index + i as u64;
-            let mut values = [0.0f32; MAX_CHANNELS];
-            values[..cx.channels].copy_from_slice(&row[..cx.channels]);
+            // A scan row has the tick's layout: channels past `cx.channels` are
+            // never read.
             cx.push(Tick {
                 index,
                 t_acq_ns: clock.stamp(index),
-                values,
+                values: *row,
             });
         }
         cx.stats
