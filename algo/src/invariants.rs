@@ -158,6 +158,49 @@ impl InvariantController {
     pub fn calibration(&self) -> &InvariantCalibration {
         &self.calibration
     }
+
+    /// The calibration's progress as one line of text (complete or not), for a
+    /// restarted controller to take over.
+    pub fn state_text(&self) -> String {
+        let c = &self.calibration;
+        format!(
+            "calibration {} {} {} {} {}",
+            c.target, c.count, c.sum_frequency, c.sum_a1, c.sum_a2
+        )
+    }
+
+    /// Takes over [`InvariantController::state_text`]. False (nothing changed)
+    /// when it does not parse, is for another number of calibration cycles, or
+    /// holds impossible sums.
+    pub fn restore_state(&mut self, text: &str) -> bool {
+        let f: Vec<&str> = text.split_whitespace().collect();
+        let ["calibration", target, count, sf, sa1, sa2] = f.as_slice() else {
+            return false;
+        };
+        let (Ok(target), Ok(count)) = (target.parse::<usize>(), count.parse::<usize>()) else {
+            return false;
+        };
+        let sums: Vec<f64> = [sf, sa1, sa2]
+            .iter()
+            .filter_map(|v| v.parse::<f64>().ok())
+            .filter(|v| v.is_finite() && *v >= 0.0)
+            .collect();
+        let [sum_frequency, sum_a1, sum_a2] = sums.as_slice() else {
+            return false;
+        };
+        if target != self.calibration.target || count > target {
+            return false;
+        }
+        if count > 0 && !(*sum_frequency > 0.0 && *sum_a1 > 0.0 && *sum_a2 > 0.0) {
+            return false;
+        }
+        self.calibration.count = count;
+        self.calibration.sum_frequency = *sum_frequency;
+        self.calibration.sum_a1 = *sum_a1;
+        self.calibration.sum_a2 = *sum_a2;
+        self.bases = self.calibration.bases();
+        true
+    }
 }
 
 /// The thesis's "other intervals" comparison: events are fed with their neuron labels

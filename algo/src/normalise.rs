@@ -173,6 +173,61 @@ impl Normaliser {
         }
     }
 
+    /// The frozen calibration as text (one `channel mean std` line per channel),
+    /// for a restarted stage to take over; `None` while still calibrating.
+    pub fn calibration_text(&self) -> Option<String> {
+        if !self.calibrated {
+            return None;
+        }
+        let mut text = format!("normaliser {} channels\n", self.stats.len());
+        for c in 0..self.stats.len() {
+            // Display of f64 is the shortest text that parses back to the same value.
+            text.push_str(&format!("{c} {} {}\n", self.mean[c], self.std[c]));
+        }
+        Some(text)
+    }
+
+    /// Takes over a calibration saved by [`Normaliser::calibration_text`]: the
+    /// normaliser is calibrated at once, with exactly those statistics. Returns
+    /// false (and changes nothing) when the text does not parse or is for another
+    /// channel count, or a statistic is not finite or its std not > 0.
+    pub fn restore_calibration(&mut self, text: &str) -> bool {
+        let ch = self.stats.len();
+        let mut lines = text.lines();
+        if lines.next() != Some(format!("normaliser {ch} channels").as_str()) {
+            return false;
+        }
+        let mut mean = vec![0.0; ch];
+        let mut std = vec![1.0; ch];
+        for (c, (m, sd)) in mean.iter_mut().zip(std.iter_mut()).enumerate() {
+            let Some(line) = lines.next() else {
+                return false;
+            };
+            let f: Vec<&str> = line.split_whitespace().collect();
+            let parsed = match f.as_slice() {
+                [i, a, b] if i.parse::<usize>().ok() == Some(c) => {
+                    a.parse::<f64>().ok().zip(b.parse::<f64>().ok())
+                }
+                _ => None,
+            };
+            match parsed {
+                Some((a, b)) if a.is_finite() && b.is_finite() && b > 0.0 => {
+                    *m = a;
+                    *sd = b;
+                }
+                _ => return false,
+            }
+        }
+        if lines.any(|l| !l.trim().is_empty()) {
+            return false;
+        }
+        self.inv_std = std.iter().map(|s| 1.0 / s).collect();
+        self.mean = mean;
+        self.std = std;
+        self.calibrated = true;
+        true
+    }
+
     /// Samples ignored because of a channel-count mismatch.
     pub fn rejected(&self) -> u64 {
         self.rejected
@@ -188,6 +243,48 @@ impl Normaliser {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_restored_calibration_scales_exactly_as_the_original() {
+        let mut a = Normaliser::new(2, 100).unwrap();
+        let mut z = [0.0f32; 2];
+        for i in 0..100 {
+            let x = [(i as f32 * 0.37).sin() * 3.0 + 1.0, (i % 7) as f32 * 0.01];
+            a.push(&x, &mut z);
+        }
+        let text = a.calibration_text().unwrap();
+        let mut b = Normaliser::new(2, 100).unwrap();
+        assert!(b.calibration_text().is_none());
+        assert!(b.restore_calibration(&text));
+        assert!(b.is_calibrated());
+        let (mut za, mut zb) = ([0.0f32; 2], [0.0f32; 2]);
+        for x in [[0.5f32, 0.02], [-4.0, 0.06], [9.0, -1.0]] {
+            assert!(a.push(&x, &mut za));
+            assert!(b.push(&x, &mut zb));
+            assert_eq!(za, zb);
+        }
+    }
+
+    #[test]
+    fn a_calibration_that_does_not_fit_is_refused() {
+        let mut n = Normaliser::new(2, 10).unwrap();
+        for bad in [
+            "",
+            "normaliser 1 channels\n0 0 1\n",
+            "normaliser 2 channels\n0 0 1\n",
+            "normaliser 2 channels\n0 0 1\n1 0 0\n",
+            "normaliser 2 channels\n0 0 1\n1 NaN 1\n",
+            "normaliser 2 channels\n0 0 1\n2 0 1\n",
+            "normaliser 2 channels\n0 0 1\n1 0 1\nextra\n",
+        ] {
+            assert!(!n.restore_calibration(bad), "{bad:?}");
+            assert!(!n.is_calibrated());
+        }
+        assert!(n.restore_calibration("normaliser 2 channels\n0 0.5 2\n1 -1 1e-3\n"));
+        let mut z = [0.0f32; 2];
+        assert!(n.push(&[4.5, -1.0], &mut z));
+        assert_eq!(z, [2.0, 0.0]);
+    }
 
     #[test]
     fn welford_matches_two_pass_population_variance() {

@@ -90,6 +90,58 @@ impl RobotDrive {
     pub fn joints(&self) -> Joints {
         self.oscillators.joints()
     }
+
+    /// What a restarted controller takes over, as text: the invariant
+    /// calibration, the cycle count and the multiples in force. The oscillators'
+    /// phases are not kept: they restart from the gait's initial state.
+    pub fn state_text(&self) -> String {
+        let (f, a) = self.oscillators.multiples();
+        format!(
+            "{}\ncycles {}\nmultiples {} {} {} {}\n",
+            self.controller.state_text(),
+            self.cycles,
+            f,
+            a[0],
+            a[1],
+            a[2]
+        )
+    }
+
+    /// Takes over [`RobotDrive::state_text`]; false (nothing changed) when it
+    /// does not parse or does not fit this drive's calibration length.
+    pub fn restore_state(&mut self, text: &str) -> bool {
+        let mut lines = text.lines();
+        let (Some(calibration), Some(cycles), Some(multiples)) =
+            (lines.next(), lines.next(), lines.next())
+        else {
+            return false;
+        };
+        let cycles = match cycles.split_whitespace().collect::<Vec<_>>().as_slice() {
+            ["cycles", n] => n.parse::<u64>().ok(),
+            _ => None,
+        };
+        let m: Vec<f64> = match multiples.split_whitespace().collect::<Vec<_>>().as_slice() {
+            ["multiples", rest @ ..] if rest.len() == 4 => {
+                rest.iter().filter_map(|v| v.parse().ok()).collect()
+            }
+            _ => Vec::new(),
+        };
+        let (Some(cycles), [f, a0, a1, a2]) = (cycles, m.as_slice()) else {
+            return false;
+        };
+        let mut controller = self.controller.clone();
+        if !controller.restore_state(calibration) {
+            return false;
+        }
+        let mut oscillators = self.oscillators.clone();
+        if oscillators.set_multiples(*f, [*a0, *a1, *a2]).is_err() {
+            return false;
+        }
+        self.controller = controller;
+        self.oscillators = oscillators;
+        self.cycles = cycles;
+        true
+    }
 }
 
 #[cfg(test)]
@@ -183,5 +235,57 @@ mod tests {
             ..seed
         };
         assert!(RobotDrive::new(bad, 10, LabelRotation::None, RATE).is_err());
+    }
+
+    #[test]
+    fn a_restored_drive_continues_as_the_original_would() {
+        let new = || RobotDrive::new(Gait::kinematic_seed(), 3, LabelRotation::None, RATE).unwrap();
+        for cycles_before in [0u64, 2, 3, 6] {
+            let mut original = new();
+            let mut t = 1000;
+            for k in 0..cycles_before {
+                t = feed_cycle(&mut original, t, 900 + 40 * k);
+            }
+            let mut restored = new();
+            assert!(restored.restore_state(&original.state_text()));
+            assert_eq!(restored.is_calibrated(), original.is_calibrated());
+            assert_eq!(restored.cycles(), original.cycles());
+            assert_eq!(restored.multiples(), original.multiples());
+            // The same onsets afterwards give the same multiples, once the
+            // restored tracker has seen its first LP onset (the cycle open at the
+            // restart is not kept: at most one cycle is lost).
+            for k in 0..5 {
+                let start = t;
+                t = feed_cycle(&mut original, t, 1100 - 30 * k);
+                feed_cycle(&mut restored, start, 1100 - 30 * k);
+                if k >= 1 && cycles_before > 3 {
+                    assert_eq!(
+                        restored.multiples(),
+                        original.multiples(),
+                        "{cycles_before} {k}"
+                    );
+                }
+            }
+            // A calibration in progress goes on where it was (one cycle late).
+            assert!(restored.is_calibrated());
+        }
+    }
+
+    #[test]
+    fn a_state_for_another_calibration_or_garbage_is_refused() {
+        let mut d = RobotDrive::new(Gait::kinematic_seed(), 3, LabelRotation::None, RATE).unwrap();
+        let other = RobotDrive::new(Gait::kinematic_seed(), 10, LabelRotation::None, RATE).unwrap();
+        assert!(!d.restore_state(&other.state_text()));
+        for bad in [
+            "",
+            "calibration 3 1 1 1 1\ncycles x\nmultiples 1 1 1 1\n",
+            "calibration 3 4 1 1 1\ncycles 1\nmultiples 1 1 1 1\n",
+            "calibration 3 1 1 1 1\ncycles 1\nmultiples 1 -1 1 1\n",
+            "calibration 3 1 0 1 1\ncycles 1\nmultiples 1 1 1 1\n",
+        ] {
+            assert!(!d.restore_state(bad), "{bad:?}");
+        }
+        assert_eq!(d.cycles(), 0);
+        assert!(!d.is_calibrated());
     }
 }

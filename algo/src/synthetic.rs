@@ -178,6 +178,28 @@ pub enum TruthRecord {
     },
 }
 
+impl TruthRecord {
+    /// The same record with every sample index moved by `offset` (a card that
+    /// counts from 0 while the run's numbering starts later).
+    pub fn shifted(self, offset: u64) -> Self {
+        match self {
+            Self::Spike { neuron, sample } => Self::Spike {
+                neuron,
+                sample: sample + offset,
+            },
+            Self::Burst {
+                neuron,
+                onset_sample,
+                offset_sample,
+            } => Self::Burst {
+                neuron,
+                onset_sample: onset_sample + offset,
+                offset_sample: offset_sample + offset,
+            },
+        }
+    }
+}
+
 /// Extracellular spike: a Gaussian peak at t = 0 followed by a wider, delayed trough.
 #[derive(Debug, Clone, Copy)]
 struct Shape {

@@ -12,6 +12,7 @@
 //!   [`count_messages`] works on any MCAP file.
 //! * [`latency_report`] and [`loopback_report`]: pure analyses whose
 //!   definitions `scripts/check_recording.py` reproduces independently.
+//! * [`read_run`]: the segments of a run whose recorder was restarted, as one recording.
 //! * [`sample_clock_stats`]: were the samples all there, once, on their clock's grid.
 //! * [`invariants_report`]: R² of the pyloric intervals against the period.
 //!
@@ -25,6 +26,7 @@ pub mod loopback;
 mod reader;
 pub mod records;
 pub mod sample_clock;
+pub mod segments;
 pub mod stats;
 mod writer;
 
@@ -38,5 +40,6 @@ pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
 pub use reader::{count_messages, read_recording, read_recording_strict, Recording};
 pub use records::*;
 pub use sample_clock::{sample_clock_stats, SampleClockStats};
+pub use segments::{read_run, segments_of};
 pub use stats::Distribution;
 pub use writer::{Compression, RecordingWriter, WriterOptions};

@@ -21,20 +21,33 @@ pub const PREFIX_ENV: &str = "HYBROT_IPC_PREFIX";
 /// Prefix used when [`PREFIX_ENV`] is not set.
 pub const DEFAULT_PREFIX: &str = "hybrot_";
 
-/// How deep a service's buffers are: high-rate sample streams need room for a
-/// recorder that stalls for a few hundred ms, events need little.
+/// How deep a service's buffers and history are: high-rate sample streams need
+/// room for a recorder that stalls for a few hundred ms, events need little.
+///
+/// Every service keeps a history as deep as its buffers: a subscriber that joins
+/// late (a restarted stage) is handed what was published while it was down, so
+/// a recorder restarted within the history loses nothing and a restarted window
+/// stage resumes without a gap. Consumers that act on the world (control's
+/// events, inject's commands and samples) subscribe with [`Ipc::input_from_now`]
+/// instead: a stale command must never reach a neuron.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rate {
-    /// Sample, label and window streams (thousands of messages per second).
+    /// The acquired samples: the one stream the recording must hold whole.
+    Samples,
+    /// Label, window and normalised-sample streams (thousands of messages per second).
     Stream,
     /// Events, commands, outputs, health (a few per second).
     Sparse,
 }
 
 impl Rate {
-    fn buffer(self) -> usize {
+    /// Buffer and history depth, in messages.
+    pub fn buffer(self) -> usize {
         match self {
-            // 4096 blocks of at least one sample: >= 0.4 s at 10 kHz.
+            // 8192 blocks of at least one sample: >= 0.8 s at 10 kHz, the longest a
+            // restarted recorder may take to subscribe again without a gap.
+            Rate::Samples => 8192,
+            // >= 0.4 s at 10 kHz.
             Rate::Stream => 4096,
             Rate::Sparse => 256,
         }
@@ -164,7 +177,7 @@ impl Ipc {
             .max_publishers(4)
             .max_subscribers(8)
             .max_nodes(16)
-            .history_size(0)
+            .history_size(rate.buffer())
             .subscriber_max_buffer_size(rate.buffer())
             .subscriber_max_borrowed_samples(2)
             .enable_safe_overflow(true)
@@ -212,16 +225,38 @@ impl Ipc {
         })
     }
 
-    /// A subscriber on `name` with a listener that a stage loop can wait on.
+    /// A subscriber on `name` with a listener that a stage loop can wait on. It
+    /// first receives the service's history (what was published before it joined,
+    /// up to [`Rate::buffer`] messages), then everything new.
     pub fn input<T: ZeroCopySend + Debug + Copy + 'static>(
         &self,
         name: &str,
         rate: Rate,
     ) -> Result<Input<T>, RuntimeError> {
+        self.subscribe(name, rate, rate.buffer())
+    }
+
+    /// Like [`Ipc::input`] but without the history: only what is published
+    /// after it joined.
+    pub fn input_from_now<T: ZeroCopySend + Debug + Copy + 'static>(
+        &self,
+        name: &str,
+        rate: Rate,
+    ) -> Result<Input<T>, RuntimeError> {
+        self.subscribe(name, rate, 0)
+    }
+
+    fn subscribe<T: ZeroCopySend + Debug + Copy + 'static>(
+        &self,
+        name: &str,
+        rate: Rate,
+        history: usize,
+    ) -> Result<Input<T>, RuntimeError> {
         let subscriber = self
             .pubsub::<T>(name, rate)?
             .subscriber_builder()
             .buffer_size(rate.buffer())
+            .history_request(history)
             .create()
             .map_err(|e| RuntimeError::Ipc(format!("subscriber on {name}: {e:?}")))?;
         let listener = self

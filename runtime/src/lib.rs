@@ -11,7 +11,9 @@
 pub mod clock;
 pub mod ipc;
 pub mod liveness;
+pub mod persist;
 pub mod realtime;
+pub mod restart;
 pub mod signals;
 pub mod stage;
 
@@ -19,7 +21,7 @@ use std::path::PathBuf;
 
 pub use clock::monotonic_ns;
 pub use ipc::{Input, Ipc, Output, Rate};
-pub use stage::{run_loop, Counters, GapCounter, Next, StageRuntime, Waiting};
+pub use stage::{run_loop, Counters, GapCounter, Next, RepeatFilter, StageRuntime, Waiting};
 
 /// Errors of the runtime.
 #[derive(Debug, thiserror::Error)]

@@ -82,6 +82,27 @@ impl GapCounter {
     }
 }
 
+/// Drops the messages a consumer has already seen: after an upstream stage
+/// restarts, it processes the history it was handed again and republishes
+/// messages for samples that went downstream before it died. Each message is
+/// named by the newest sample it speaks for (its trace origin), which grows
+/// along a stream; a message not newer than the last one taken is a repeat.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RepeatFilter {
+    newest: Option<u64>,
+}
+
+impl RepeatFilter {
+    /// Whether a message for `origin_sample` is new; takes it if so.
+    pub fn take(&mut self, origin_sample: u64) -> bool {
+        if self.newest.is_some_and(|n| origin_sample <= n) {
+            return false;
+        }
+        self.newest = Some(origin_sample);
+        true
+    }
+}
+
 /// A running stage: its node, its health publisher and counters.
 pub struct StageRuntime {
     stage: Stage,
@@ -183,6 +204,20 @@ impl StageRuntime {
         rate: Rate,
     ) -> Result<Input<T>, RuntimeError> {
         self.ipc.input(name, rate)
+    }
+
+    /// Like [`StageRuntime::input`] but without the service's history.
+    pub fn input_from_now<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
+        &self,
+        name: &str,
+        rate: Rate,
+    ) -> Result<Input<T>, RuntimeError> {
+        self.ipc.input_from_now(name, rate)
+    }
+
+    /// How often this stage was started again during this run (0 the first time).
+    pub fn restarts(&self) -> u64 {
+        self.restarts
     }
 
     /// Publishes a health report now.
@@ -302,6 +337,21 @@ pub fn run_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn repeat_filter_takes_each_origin_once_in_order() {
+        let mut f = RepeatFilter::default();
+        assert!(f.take(5));
+        assert!(f.take(9));
+        // A restarted upstream stage replays 3..=9: all repeats.
+        assert!(!f.take(3));
+        assert!(!f.take(9));
+        assert!(f.take(10));
+        // The first message may be sample 0.
+        let mut g = RepeatFilter::default();
+        assert!(g.take(0));
+        assert!(!g.take(0));
+    }
 
     #[test]
     fn gap_counter_counts_skipped_samples_only() {

@@ -199,7 +199,7 @@ fn inject_zeroes_the_output_when_the_acquisition_stops() {
     let mut h = Harness::new("injdata");
     let mut samples: Output<SampleBlock> = h
         .ipc
-        .output(service::ACQ_SAMPLES, Rate::Stream)
+        .output(service::ACQ_SAMPLES, Rate::Samples)
         .expect("samples");
     let child = h.start(&config, false);
     let mut block = SampleBlock {

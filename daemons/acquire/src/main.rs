@@ -14,6 +14,11 @@
 //!   was read, so a stalled reader catches up without mis-timing anything. A buffer
 //!   overrun stops acquisition with an error: samples are never renumbered.
 //!
+//! Sample indices follow the run's sample clock ([`SampleGrid`], taken over by a
+//! restarted acquisition), so they never repeat and a restart leaves a gap of
+//! its true length. Opening the card never writes the output: after a restart
+//! the injection stage, not acquisition, owns what the neuron receives.
+//!
 //! Missed deadlines (late scans), ring overflows and card overruns are counted and
 //! reported on the health topic, never silent.
 
@@ -33,6 +38,7 @@ use hybrot_ipc_schema::{
 use hybrot_runtime::clock::{
     monotonic_ns, sleep_until, spin_until, tighten_timer_slack, PeriodicTimer,
 };
+use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{liveness, realtime, signals, Rate, StageRuntime};
 
 /// One tick of every input.
@@ -65,6 +71,73 @@ fn main() -> anyhow::Result<()> {
     run(&settings)
 }
 
+/// The pipeline's sample clock: sample `i` is due at `origin_ns + i * period_ns`.
+/// Saved by the first acquisition process of a run and taken over by a restarted
+/// one, so indices go on growing with the time elapsed: none is reused, and the
+/// samples missed while acquisition was down show as a gap of their true length.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct SampleGrid {
+    origin_ns: u64,
+    period_ns: u64,
+}
+
+impl SampleGrid {
+    fn to_text(self) -> String {
+        format!(
+            "origin_ns {} period_ns {}\n",
+            self.origin_ns, self.period_ns
+        )
+    }
+
+    fn parse(text: &str) -> Option<Self> {
+        let f: Vec<&str> = text.split_whitespace().collect();
+        let ["origin_ns", o, "period_ns", p] = f.as_slice() else {
+            return None;
+        };
+        let grid = Self {
+            origin_ns: o.parse().ok()?,
+            period_ns: p.parse().ok()?,
+        };
+        (grid.period_ns > 0).then_some(grid)
+    }
+
+    /// The first index whose time is at or after `now_ns`.
+    fn first_index_from(self, now_ns: u64) -> u64 {
+        now_ns
+            .saturating_sub(self.origin_ns)
+            .div_ceil(self.period_ns)
+    }
+
+    fn time_of(self, index: u64) -> u64 {
+        self.origin_ns + index * self.period_ns
+    }
+}
+
+/// This run's grid: the saved one when this is a restart (and the period has
+/// not changed), otherwise a new one starting shortly after now, saved.
+fn sample_grid(state: &StateFile, period_ns: u64, now_ns: u64) -> SampleGrid {
+    match state.take_over(SampleGrid::parse) {
+        Some(g) if g.period_ns == period_ns && g.origin_ns <= now_ns + 1_000_000_000 => {
+            tracing::info!(
+                "took over the sample clock of the previous acquisition: indices continue from {}",
+                g.first_index_from(now_ns)
+            );
+            g
+        }
+        other => {
+            if other.is_some() {
+                tracing::warn!("the saved sample clock has another period; starting a new one");
+            }
+            let g = SampleGrid {
+                origin_ns: now_ns + 1_000_000,
+                period_ns,
+            };
+            state.save_or_warn(&g.to_text());
+            g
+        }
+    }
+}
+
 /// What the sampling thread needs besides the card.
 struct SamplerContext {
     stats: Arc<SamplerStats>,
@@ -74,6 +147,10 @@ struct SamplerContext {
     spin_ns: u64,
     park: bool,
     publisher: std::thread::Thread,
+    grid: SampleGrid,
+    /// The index of the first sample this process takes (0 on a run's first
+    /// start); the truth sink adds it to the card's own sample counts.
+    first_index: Arc<AtomicU64>,
 }
 
 impl SamplerContext {
@@ -104,7 +181,10 @@ impl SamplerContext {
 /// Software timing: one read of every input per deadline.
 fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
     let (period_ns, spin_ns) = (cx.period_ns, cx.spin_ns);
-    let start = monotonic_ns() + 1_000_000;
+    // The first deadline at least 1 ms ahead, on the run's grid.
+    let first = cx.grid.first_index_from(monotonic_ns() + 1_000_000);
+    cx.first_index.store(first, Ordering::Relaxed);
+    let start = cx.grid.time_of(first);
     let timer = match PeriodicTimer::new(start - spin_ns, period_ns) {
         Ok(t) => Some(t),
         Err(e) => {
@@ -113,9 +193,10 @@ fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
         }
     };
     let mut values = [0.0f32; MAX_CHANNELS];
-    let mut index: u64 = 0;
+    let mut taken: u64 = 0;
     while !cx.stats.stop.load(Ordering::Relaxed) {
-        let deadline = start + index * period_ns;
+        let deadline = start + taken * period_ns;
+        let index = first + taken;
         // Sleep most of the way, spin the rest: the wake-up jitter lands inside the
         // spin, not on the sample. The timer expires spin_ns before every deadline;
         // after a stall its backlog is consumed until the current deadline is near.
@@ -143,7 +224,7 @@ fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
             t_acq_ns,
             values,
         });
-        index += 1;
+        taken += 1;
         cx.wake_publisher();
     }
 }
@@ -151,6 +232,10 @@ fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
 /// Hardware timing: the card's scan clock takes the samples; each scan keeps its
 /// hardware index and the time its scan clock gives.
 fn sample_from_stream(card: &mut dyn StreamedSource, cx: &mut SamplerContext) {
+    // The board counts scans from 0 at its start: they take the run's index of
+    // that moment, so a restarted acquisition continues the numbering.
+    let base = cx.grid.first_index_from(monotonic_ns());
+    cx.first_index.store(base, Ordering::Relaxed);
     if let Err(e) = card.start() {
         cx.fail(&e);
         return;
@@ -181,12 +266,12 @@ fn sample_from_stream(card: &mut dyn StreamedSource, cx: &mut SamplerContext) {
         last_data_ns = arrival_ns;
         clock.observe(newest, n, arrival_ns);
         for (i, row) in block.values[..block.len].iter().enumerate() {
-            let index = block.first_index + i as u64;
+            let scan = block.first_index + i as u64;
             // A scan row has the tick's layout: channels past `cx.channels` are
             // never read.
             cx.push(Tick {
-                index,
-                t_acq_ns: clock.stamp(index),
+                index: base + scan,
+                t_acq_ns: clock.stamp(scan),
                 values: *row,
             });
         }
@@ -219,17 +304,20 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         .clamp(1, MAX_BLOCK_SAMPLES);
     let (mut truth_tx, mut truth_rx) = rtrb::RingBuffer::<TruthRecord>::new(16_384);
     let stats = Arc::new(SamplerStats::default());
+    let first_index = Arc::new(AtomicU64::new(0));
     let truth_sink = {
         let stats = Arc::clone(&stats);
+        let first_index = Arc::clone(&first_index);
         Box::new(move |t: TruthRecord| {
-            if truth_tx.push(t).is_err() {
+            let base = first_index.load(Ordering::Relaxed);
+            if truth_tx.push(t.shifted(base)).is_err() {
                 stats.truth_overflows.fetch_add(1, Ordering::Relaxed);
             }
         })
     };
     let opened =
         hybrot_cards::open_source(settings, &prefix, truth_sink).context("opening the card")?;
-    let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Stream)?;
     let mut card_out = rt.output::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
     let (timing, period_ns) = match &opened.source {
@@ -242,6 +330,11 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     tracing::info!("card: {description}, {} timing", timing.name());
     card_out.send(&CardInfo::new(&description, timing, period_ns))?;
 
+    let grid = sample_grid(
+        &StateFile::new(&prefix, Stage::Acquire, "sample_clock"),
+        settings.pipeline.sample_period_ns().max(1),
+        monotonic_ns(),
+    );
     let (ring_tx, mut ring_rx) = rtrb::RingBuffer::<Tick>::new(settings.acquire.ring_capacity);
     let truth_enabled =
         matches!(&settings.acquire.card, CardSettings::Synthetic(s) if s.publish_truth);
@@ -259,6 +352,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             spin_ns: settings.acquire.spin_ns,
             park,
             publisher: publisher_thread.clone(),
+            grid,
+            first_index: Arc::clone(&first_index),
         };
         let realtime_settings = settings.acquire.realtime;
         let mut source = opened.source;
@@ -282,7 +377,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         channel_count: channels as u32,
         ..SampleBlock::default()
     };
-    let mut next_index: u64 = 0;
+    let mut next_index: Option<u64> = None;
     let mut stopping = false;
     loop {
         if !stopping && (signals::termination_requested() || stats.failed.load(Ordering::Relaxed)) {
@@ -321,10 +416,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 break;
             }
             let _ = ring_rx.pop();
-            if tick.index != next_index {
-                rt.counters.drops += tick.index.saturating_sub(next_index);
+            if let Some(expected) = next_index {
+                rt.counters.drops += tick.index.saturating_sub(expected);
             }
-            next_index = tick.index + 1;
+            next_index = Some(tick.index + 1);
             let i = block.len as usize;
             if i == 0 {
                 block.first_sample = tick.index;
@@ -354,8 +449,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     rt.publish_health(monotonic_ns())?;
     let failed = stats.failed.load(Ordering::Relaxed);
     tracing::info!(
-        "acquire stopped after {} samples ({} missed deadlines, {} ring overflows)",
-        next_index,
+        "acquire stopped at sample {} ({} missed deadlines, {} ring overflows)",
+        next_index.unwrap_or(0),
         rt.counters.missed_deadlines,
         rt.counters.ring_overflows
     );
@@ -427,6 +522,34 @@ fn publish_guard_writes(
         })?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_grid_continues_the_numbering_with_the_time_elapsed() {
+        let g = SampleGrid {
+            origin_ns: 1_000_000,
+            period_ns: 100_000,
+        };
+        assert_eq!(SampleGrid::parse(&g.to_text()), Some(g));
+        assert_eq!(g.first_index_from(0), 0);
+        assert_eq!(g.first_index_from(1_000_000), 0);
+        assert_eq!(g.first_index_from(1_000_001), 1);
+        // 2.5 s later: index 25 000, on the grid.
+        assert_eq!(g.first_index_from(2_501_000_000), 25_000);
+        assert_eq!(g.time_of(25_000), 2_501_000_000);
+        for bad in [
+            "",
+            "origin_ns 1 period_ns 0",
+            "origin_ns x period_ns 1",
+            "period_ns 1 origin_ns 1",
+        ] {
+            assert_eq!(SampleGrid::parse(bad), None, "{bad:?}");
+        }
+    }
 }
 
 fn sync_counters(rt: &mut StageRuntime, stats: &SamplerStats) {

@@ -15,7 +15,7 @@ use hybrot_config::{Method, ModelMethod, Settings};
 use hybrot_ipc_schema::{
     service, LabelBlock, SampleBlock, Stage, Window, LABELS_PER_SAMPLE, LABELS_PER_WINDOW,
 };
-use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageRuntime};
 use hybrot_sorting::pipeline::load_sorter;
 
 fn main() -> anyhow::Result<()> {
@@ -48,11 +48,16 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
         ..LabelBlock::default()
     };
     let mut gaps = GapCounter::default();
+    let mut repeats = RepeatFilter::default();
 
     run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
+            // A restarted window stage processes its history again.
+            if !repeats.take(block.trace.origin_sample) {
+                continue;
+            }
             rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
             let n = block.len();
             for i in 0..n {
@@ -90,11 +95,15 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
     let hop = settings.window.hop_samples as u64;
     let ns_per_sample = 1e9 / settings.pipeline.sample_rate_hz;
     let mut gaps = GapCounter::default();
+    let mut repeats = RepeatFilter::default();
 
     run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
         while let Some(window) = input.receive()? {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
+            if !repeats.take(window.trace.origin_sample) {
+                continue;
+            }
             // Windows start every `hop` samples, so a window's span in the
             // gap counter is one hop.
             rt.counters.drops += gaps.observe(window.first_sample, hop) / hop.max(1);

@@ -10,6 +10,10 @@
 //! A heartbeat command goes out every `heartbeat_ms` so the injection stage's
 //! watchdog can tell a live controller from a dead one.
 //!
+//! A restarted control stage takes over the robots' invariant calibration
+//! (saved after every cycle) and subscribes to events from now on: an event
+//! published while it was down is not acted on late.
+//!
 //! With `[control.robot] enabled`, every onset also feeds the thesis's
 //! invariant-driven robot ([`RobotDrive`]), and a second one fed rotated labels
 //! when `label_rotation` is not "none", so both can be compared on one
@@ -32,6 +36,7 @@ use hybrot_ipc_schema::{
     service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, JointTargets,
     OscillatorStates, Rotation, Stage, TraceHeader, NO_SAMPLE,
 };
+use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{monotonic_ns, run_loop, Next, Output, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
@@ -97,10 +102,39 @@ struct RobotLoop {
 }
 
 impl RobotLoop {
-    fn push_onset(&mut self, neuron: Label, onset_sample: u64) {
+    /// Feeds an onset to every drive; true when one closed a cycle (its state
+    /// then changed and is worth saving).
+    fn push_onset(&mut self, neuron: Label, onset_sample: u64) -> bool {
+        let mut closed = false;
         for (drive, _) in &mut self.drives {
-            drive.push_onset(neuron, onset_sample);
+            closed |= drive.push_onset(neuron, onset_sample).is_some();
         }
+        closed
+    }
+
+    /// Every drive's state, one `[rotation]` section each.
+    fn state_text(&self) -> String {
+        self.drives
+            .iter()
+            .map(|(d, r)| format!("[{}]\n{}", r.name(), d.state_text()))
+            .collect()
+    }
+
+    /// Takes over what [`RobotLoop::state_text`] saved; true when every drive
+    /// found its section and took it.
+    fn restore_state(&mut self, text: &str) -> bool {
+        let mut all = true;
+        for (drive, rotation) in &mut self.drives {
+            let header = format!("[{}]", rotation.name());
+            let section = text
+                .split_inclusive('\n')
+                .skip_while(|l| l.trim_end() != header)
+                .skip(1)
+                .take_while(|l| !l.starts_with('['))
+                .collect::<String>();
+            all &= drive.restore_state(&section);
+        }
+        all
     }
 
     /// Steps and publishes if a step is due; returns the next deadline.
@@ -159,7 +193,7 @@ impl RobotLoop {
 fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Control, settings)?;
     let mut tracker = CycleTracker::new(settings.pipeline.sample_rate_hz)?;
-    let input = rt.input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
+    let input = rt.input_from_now::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let mut intervals_out =
         rt.output::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?;
     let mut commands_out =
@@ -196,6 +230,19 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             seq: 0,
         })
     };
+    // The robots' calibration survives a restart of this stage.
+    let state = StateFile::new(rt.ipc().prefix(), Stage::Control, "robot");
+    if let Some(r) = &mut robot {
+        if state
+            .take_over(|text| r.restore_state(text).then_some(()))
+            .is_some()
+        {
+            tracing::info!(
+                "took over the robot calibration of the previous control stage ({} cycles)",
+                r.drives.first().map_or(0, |(d, _)| d.cycles())
+            );
+        }
+    }
     let mut cause = (0u64, 0u64);
 
     run_loop(settings.control.wait.into(), &[input.listener()], |_| {
@@ -208,7 +255,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             };
             cause = (event.decided_sample, event.t_acq_ns);
             if let Some(r) = &mut robot {
-                r.push_onset(neuron, event.onset_sample);
+                if r.push_onset(neuron, event.onset_sample) {
+                    state.save_or_warn(&r.state_text());
+                }
             }
             if let Some(cycle) = tracker.push(neuron, event.onset_sample) {
                 let mut trace = event.trace;

@@ -1,12 +1,18 @@
 //! `hybrot-fsm`: the thesis's sequence rectifier. Turns the classifier's
 //! labels into one event per accepted burst onset, in LP → PY → PD order
 //! unless enough evidence says otherwise.
+//!
+//! After a restart the FSM resynchronises on the labels' history (what the
+//! classifier published while it was down) and takes over its last event
+//! from its state file: it goes on with the next `seq` and does not publish
+//! again an onset it had already published.
 
 use hybrot_algo::fsm::{FsmParams, SequenceFsm};
 use hybrot_algo::Label;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Stage, LABELS_PER_SAMPLE};
-use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
+use hybrot_runtime::persist::StateFile;
+use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -21,13 +27,27 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     });
     let input = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
     let mut events_out = rt.output::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
-    let mut seq: u64 = 0;
+    let state = StateFile::new(rt.ipc().prefix(), Stage::Fsm, "last_event");
+    let last = state.take_over(LastEvent::parse);
+    if let Some(l) = last {
+        tracing::info!(
+            "took over: last event {} (onset at sample {}); resynchronising on the labels' history",
+            l.seq,
+            l.onset_sample
+        );
+    }
+    let mut seq: u64 = last.map_or(0, |l| l.seq + 1);
+    let published_up_to = last.map(|l| l.onset_sample);
     let mut gaps = GapCounter::default();
+    let mut repeats = RepeatFilter::default();
 
     run_loop(settings.fsm.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
+            if !repeats.take(block.trace.origin_sample) {
+                continue;
+            }
             for i in 0..block.len() {
                 let sample = block.samples[i];
                 // Window labels are a hop apart by design; the classify stage
@@ -52,6 +72,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 else {
                     continue;
                 };
+                if published_up_to.is_some_and(|p| onset.onset_sample <= p) {
+                    continue;
+                }
                 let mut trace = block.trace;
                 trace.origin_sample = onset.decided_sample;
                 trace.t_acq_ns = onset.decided_t_ns;
@@ -69,6 +92,13 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                     t_pub_ns,
                 };
                 events_out.send(&event)?;
+                state.save_or_warn(
+                    &LastEvent {
+                        seq,
+                        onset_sample: onset.onset_sample,
+                    }
+                    .to_text(),
+                );
                 seq += 1;
                 rt.counters.messages_out += 1;
             }
@@ -80,4 +110,53 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     })?;
     rt.publish_health(monotonic_ns())?;
     Ok(())
+}
+
+/// The last event a FSM process published, saved after each one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct LastEvent {
+    seq: u64,
+    onset_sample: u64,
+}
+
+impl LastEvent {
+    fn to_text(self) -> String {
+        format!("seq {} onset_sample {}\n", self.seq, self.onset_sample)
+    }
+
+    fn parse(text: &str) -> Option<Self> {
+        let mut w = text.split_whitespace();
+        let (Some("seq"), Some(seq), Some("onset_sample"), Some(onset), None) =
+            (w.next(), w.next(), w.next(), w.next(), w.next())
+        else {
+            return None;
+        };
+        Some(Self {
+            seq: seq.parse().ok()?,
+            onset_sample: onset.parse().ok()?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn last_event_round_trips_and_rejects_anything_else() {
+        let e = LastEvent {
+            seq: 41,
+            onset_sample: 123_456_789,
+        };
+        assert_eq!(LastEvent::parse(&e.to_text()), Some(e));
+        for bad in [
+            "",
+            "seq 1",
+            "seq x onset_sample 2",
+            "seq 1 onset_sample 2 extra",
+            "onset_sample 2 seq 1",
+        ] {
+            assert_eq!(LastEvent::parse(bad), None, "{bad:?}");
+        }
+    }
 }

@@ -25,7 +25,8 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hybrot_config::{CardSettings, Policy};
 use hybrot_ipc_schema::Stage;
-use hybrot_recording::{latency_report, loopback_report, read_recording};
+use hybrot_recording::{latency_report, loopback_report, read_run};
+use hybrot_runtime::restart::RestartPolicy;
 use hybrot_runtime::ClassifierChoice;
 use supervisor::{supervise, Pipeline};
 
@@ -87,6 +88,9 @@ enum Cmd {
         /// Reaction-time budget for the summary, ms.
         #[arg(long, default_value_t = 250.0, value_parser = positive_finite)]
         budget_ms: f64,
+        /// Stop the run when a stage dies instead of starting it again.
+        #[arg(long)]
+        no_restart: bool,
         #[command(flatten)]
         classifier: ClassifierArgs,
     },
@@ -153,8 +157,20 @@ fn main() -> ExitCode {
             record,
             force,
             budget_ms,
+            no_restart,
             classifier,
-        } => up(config, duration, record, force, budget_ms, &classifier),
+        } => up(
+            config,
+            duration,
+            record,
+            force,
+            budget_ms,
+            RestartPolicy {
+                enabled: !no_restart,
+                ..RestartPolicy::default()
+            },
+            &classifier,
+        ),
         Cmd::Train(args) => sorting::train(&args),
         Cmd::Latency {
             file,
@@ -240,12 +256,13 @@ fn status_line(p: &Pipeline, elapsed: f64) -> String {
     });
     let drops: u64 = Stage::ALL.iter().map(|s| count(p, *s, |h| h.drops)).sum();
     format!(
-        "[{elapsed:6.1} s] samples {samples} | events {} | writes {} | recorded {} | drops {drops} | missed deadlines {} | ring overflows {}",
+        "[{elapsed:6.1} s] samples {samples} | events {} | writes {} | recorded {} | drops {drops} | missed deadlines {} | ring overflows {} | restarts {}",
         count(p, Stage::Fsm, |h| h.messages_out),
         count(p, Stage::Inject, |h| h.messages_out),
         count(p, Stage::Record, |h| h.messages_out),
         count(p, Stage::Acquire, |h| h.missed_deadlines),
         count(p, Stage::Acquire, |h| h.ring_overflows),
+        p.restarts(),
     )
 }
 
@@ -256,11 +273,12 @@ fn run_pipeline(
     record: &Path,
     duration: Option<Duration>,
     extra_args: &[std::ffi::OsString],
+    policy: RestartPolicy,
 ) -> anyhow::Result<Vec<String>> {
     hybrot_runtime::signals::install()?;
     let config = std::fs::canonicalize(config)
         .with_context(|| format!("config file {}", config.display()))?;
-    let mut pipeline = Pipeline::start(stages, &config, record, extra_args)?;
+    let mut pipeline = Pipeline::start(stages, &config, record, extra_args, policy)?;
     eprintln!(
         "hybrot: {} stages up (ipc prefix {}), recording to {}",
         stages.len(),
@@ -281,6 +299,7 @@ fn up(
     record: Option<PathBuf>,
     force: bool,
     budget_ms: f64,
+    policy: RestartPolicy,
     classifier: &ClassifierArgs,
 ) -> anyhow::Result<ExitCode> {
     let config = resolve_config(config, "sim.toml")?;
@@ -309,9 +328,8 @@ fn up(
     }
     stages.push(Stage::Acquire);
     let duration = duration.map(Duration::from_secs_f64);
-    let failures = run_pipeline(&stages, &config, &record, duration, &extra_args)?;
-    let rec =
-        read_recording(&record).with_context(|| format!("reading back {}", record.display()))?;
+    let failures = run_pipeline(&stages, &config, &record, duration, &extra_args, policy)?;
+    let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
     let report = latency_report(&rec, budget_ms);
     println!("{}", hybrot_recording::render_text(&report));
     println!("recording: {}", record.display());
@@ -344,9 +362,18 @@ fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> 
     })
 }
 
-/// Reads a recording tolerantly, warning about damage.
+/// Reads a recording tolerantly, warning about damage; a run whose recorder was
+/// restarted is read with all its segments (`run.mcap`, `run.1.mcap`, ...).
 pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording::Recording> {
-    let rec = read_recording(file).with_context(|| format!("reading {}", file.display()))?;
+    let segments = hybrot_recording::segments_of(file);
+    if segments.len() > 1 {
+        eprintln!(
+            "hybrot: {} is a run of {} segments (its recorder was restarted); reading them together",
+            file.display(),
+            segments.len()
+        );
+    }
+    let rec = read_run(file).with_context(|| format!("reading {}", file.display()))?;
     if let Some(d) = &rec.damage {
         eprintln!(
             "hybrot: warning: {}: {d} (read up to the damage)",
@@ -420,9 +447,13 @@ fn loopback(
         &record,
         Some(Duration::from_secs_f64(duration)),
         &[],
+        // A restart would cut the square wave the delay is measured on.
+        RestartPolicy {
+            enabled: false,
+            ..RestartPolicy::default()
+        },
     )?;
-    let rec =
-        read_recording(&record).with_context(|| format!("reading back {}", record.display()))?;
+    let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
     let channels = &settings.pipeline.channels;
     let (Some(input), Some(echo)) = (
         channels.get(passthrough.input_channel),
@@ -482,16 +513,21 @@ fn preflight_card(settings: &hybrot_config::Settings, config: &Path) -> anyhow::
 
 /// The recorder never overwrites a file (it creates it exclusively): an existing
 /// recording is refused here, before any stage starts, unless `force` removes it.
+/// Makes sure the recorder can write `path` and its segments: refuses an
+/// existing run (any of its segments) unless `force`, which removes them.
 fn claim_recording(path: &Path, force: bool) -> anyhow::Result<()> {
-    if path.exists() {
+    let existing = hybrot_recording::segments::existing_segments(path);
+    if let Some(first) = existing.first() {
         if !force {
             anyhow::bail!(
                 "{} exists: refusing to overwrite a recording (pass --force, or choose \
                  another --record)",
-                path.display()
+                first.display()
             );
         }
-        std::fs::remove_file(path).with_context(|| format!("removing {}", path.display()))?;
+        for p in &existing {
+            std::fs::remove_file(p).with_context(|| format!("removing {}", p.display()))?;
+        }
     }
     Ok(())
 }

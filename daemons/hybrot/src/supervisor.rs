@@ -1,5 +1,6 @@
-//! Starts the stage processes of one pipeline, watches their health, and
-//! stops them in data-flow order so the recorder sees everything.
+//! Starts the stage processes of one pipeline, watches their health, starts a
+//! stage that died (or hung) again, and stops them in data-flow order so the
+//! recorder sees everything.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -8,7 +9,9 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use hybrot_ipc_schema::{service, Stage, StageHealth};
 use hybrot_runtime::ipc::{Ipc, PREFIX_ENV};
-use hybrot_runtime::{signals, Input, Rate};
+use hybrot_runtime::restart::{Decision, RestartPolicy, RestartTracker};
+use hybrot_runtime::stage::RESTARTS_ENV;
+use hybrot_runtime::{liveness, monotonic_ns, persist, signals, Input, Rate};
 
 /// How long a stage may take to publish its first health report.
 const START_TIMEOUT: Duration = Duration::from_secs(15);
@@ -39,13 +42,30 @@ pub fn run_prefix() -> String {
 
 struct Running {
     stage: Stage,
-    child: Child,
+    /// `None` while the stage is dead and waits for its restart.
+    child: Option<Child>,
+    tracker: RestartTracker,
+    /// When a dead stage is to be started again (monotonic ns).
+    restart_at: Option<u64>,
+    /// The newest health report of the current process (its pid matches).
+    last_health_ns: Option<u64>,
+    /// The current process was killed as hung (once is enough).
+    killed: bool,
+}
+
+/// What the pipeline's processes are started with (kept for restarts).
+struct Launch {
+    config: PathBuf,
+    record: PathBuf,
+    extra_args: Vec<std::ffi::OsString>,
 }
 
 /// One running pipeline.
 pub struct Pipeline {
     prefix: String,
     running: Vec<Running>,
+    launch: Launch,
+    policy: RestartPolicy,
     /// Our own node; `None` once the pipeline is torn down.
     ipc: Option<Ipc>,
     health: Vec<(Stage, Input<StageHealth>)>,
@@ -55,15 +75,32 @@ pub struct Pipeline {
 impl Pipeline {
     /// Starts `stages` in the order given, each once its predecessors are up,
     /// all with `config` and `extra_args` (e.g. `--classifier mlp --model M`);
-    /// the recorder (if listed) gets `record`.
+    /// the recorder (if listed) gets `record`. A stage that dies later is
+    /// started again as `policy` says ([`supervise`]).
     pub fn start(
         stages: &[Stage],
         config: &Path,
         record: &Path,
         extra_args: &[std::ffi::OsString],
+        policy: RestartPolicy,
     ) -> anyhow::Result<Self> {
         let prefix = run_prefix();
         hybrot_runtime::ipc::validate_prefix(&prefix)?;
+        if let Some(stage) = Stage::ALL
+            .into_iter()
+            .find(|s| liveness::is_alive(&prefix, *s).unwrap_or(false))
+        {
+            bail!(
+                "hybrot-{} is already running under IPC prefix {prefix:?}: stop that \
+                 pipeline first (or set another HYBROT_IPC_PREFIX)",
+                stage.name()
+            );
+        }
+        // A new run: nothing a previous run on this prefix saved may be taken over.
+        let cleared = persist::clear_run_state(&prefix);
+        if cleared > 0 {
+            eprintln!("hybrot: removed {cleared} state files of an earlier run on {prefix:?}");
+        }
         let ipc = Ipc::open("hybrot-cli", &prefix)?;
         let mut health = Vec::new();
         for s in stages {
@@ -75,12 +112,18 @@ impl Pipeline {
         let mut pipeline = Self {
             prefix,
             running: Vec::new(),
+            launch: Launch {
+                config: config.to_path_buf(),
+                record: record.to_path_buf(),
+                extra_args: extra_args.to_vec(),
+            },
+            policy,
             ipc: Some(ipc),
             health,
             latest: Vec::new(),
         };
         for &stage in stages {
-            if let Err(e) = pipeline.spawn(stage, config, record, extra_args) {
+            if let Err(e) = pipeline.start_first(stage) {
                 pipeline.stop();
                 return Err(e);
             }
@@ -92,20 +135,26 @@ impl Pipeline {
         &self.prefix
     }
 
-    fn spawn(
-        &mut self,
-        stage: Stage,
-        config: &Path,
-        record: &Path,
-        extra_args: &[std::ffi::OsString],
-    ) -> anyhow::Result<()> {
+    /// Restarts of every stage so far.
+    pub fn restarts(&self) -> u64 {
+        self.running.iter().map(|r| r.tracker.restarts()).sum()
+    }
+
+    fn spawn_process(&self, stage: Stage, restarts: u64) -> anyhow::Result<Child> {
         let binary = stage_binary(stage)?;
         let mut cmd = Command::new(&binary);
-        cmd.arg("--config").arg(config).args(extra_args);
+        cmd.arg("--config")
+            .arg(&self.launch.config)
+            .args(&self.launch.extra_args);
         if stage == Stage::Record {
-            cmd.arg("--output").arg(record);
+            cmd.arg("--output").arg(&self.launch.record);
+            if restarts > 0 {
+                // The file of the previous recorder stays; this one writes the next segment.
+                cmd.arg("--continue");
+            }
         }
         cmd.env(PREFIX_ENV, &self.prefix)
+            .env(RESTARTS_ENV, restarts.to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
@@ -139,14 +188,29 @@ impl Pipeline {
                 Ok(())
             });
         }
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("starting {}", binary.display()))?;
-        self.running.push(Running { stage, child });
+        cmd.spawn()
+            .with_context(|| format!("starting {}", binary.display()))
+    }
+
+    /// The first start of a stage: waits until it reports health (its ports are open).
+    fn start_first(&mut self, stage: Stage) -> anyhow::Result<()> {
+        let child = self.spawn_process(stage, 0)?;
+        self.running.push(Running {
+            stage,
+            child: Some(child),
+            tracker: RestartTracker::new(self.policy, monotonic_ns()),
+            restart_at: None,
+            last_health_ns: None,
+            killed: false,
+        });
         let deadline = Instant::now() + START_TIMEOUT;
         loop {
             self.poll_health()?;
-            if self.latest.iter().any(|(s, _)| *s == stage) {
+            if self
+                .running
+                .last()
+                .is_some_and(|r| r.last_health_ns.is_some())
+            {
                 return Ok(());
             }
             if let Some(status) = self.exited(stage) {
@@ -165,13 +229,18 @@ impl Pipeline {
 
     fn exited(&mut self, stage: Stage) -> Option<std::process::ExitStatus> {
         let r = self.running.iter_mut().find(|r| r.stage == stage)?;
-        r.child.try_wait().ok().flatten()
+        r.child.as_mut()?.try_wait().ok().flatten()
     }
 
     /// Reads the health reports that arrived; keeps the newest per stage.
     pub fn poll_health(&mut self) -> anyhow::Result<()> {
         for (stage, input) in &self.health {
             while let Some(h) = input.receive()? {
+                if let Some(r) = self.running.iter_mut().find(|r| r.stage == *stage) {
+                    if r.child.as_ref().is_some_and(|c| c.id() == h.pid) {
+                        r.last_health_ns = Some(r.last_health_ns.unwrap_or(0).max(h.t_ns));
+                    }
+                }
                 match self.latest.iter_mut().find(|(s, _)| s == stage) {
                     Some(slot) => slot.1 = h,
                     None => self.latest.push((*stage, h)),
@@ -188,14 +257,81 @@ impl Pipeline {
             .map(|(_, h)| h)
     }
 
-    /// The first stage that has exited, if any.
-    pub fn any_exited(&mut self) -> Option<(Stage, std::process::ExitStatus)> {
-        for r in &mut self.running {
-            if let Ok(Some(status)) = r.child.try_wait() {
-                return Some((r.stage, status));
+    /// One round of supervision: reaps dead stages, kills hung ones, starts
+    /// those whose restart is due. `Err(reason)` when the run must stop.
+    pub fn watch(&mut self) -> Result<(), String> {
+        let now = monotonic_ns();
+        for i in 0..self.running.len() {
+            let (stage, hung) = {
+                let r = &self.running[i];
+                let hung =
+                    r.child.is_some() && !r.killed && r.tracker.is_hung(r.last_health_ns, now);
+                (r.stage, hung)
+            };
+            if hung {
+                let r = &mut self.running[i];
+                if let Some(c) = r.child.as_mut() {
+                    let since = match r.last_health_ns {
+                        Some(t) => format!("for {} ms", now.saturating_sub(t) / 1_000_000),
+                        None => "since its start".to_string(),
+                    };
+                    eprintln!(
+                        "hybrot: hybrot-{} sent no health report {since}: killing it as hung",
+                        stage.name()
+                    );
+                    let _ = c.kill();
+                    r.killed = true;
+                }
+            }
+            let r = &mut self.running[i];
+            let status = match r.child.as_mut().map(|c| c.try_wait()) {
+                Some(Ok(Some(status))) => status,
+                _ => continue,
+            };
+            r.child = None;
+            r.last_health_ns = None;
+            r.killed = false;
+            match r.tracker.on_death(now) {
+                Decision::RestartAt(at) => {
+                    eprintln!(
+                        "hybrot: hybrot-{} exited ({status}); restarting it{}",
+                        stage.name(),
+                        if at > now {
+                            format!(" in {} ms", (at - now) / 1_000_000)
+                        } else {
+                            String::new()
+                        }
+                    );
+                    r.restart_at = Some(at);
+                }
+                Decision::GiveUp(why) => {
+                    return Err(format!(
+                        "hybrot-{} exited unexpectedly ({status}); not restarted: {why}",
+                        stage.name()
+                    ));
+                }
             }
         }
-        None
+        for i in 0..self.running.len() {
+            let (stage, due) = {
+                let r = &self.running[i];
+                (r.stage, r.restart_at.is_some_and(|at| at <= now))
+            };
+            if !due {
+                continue;
+            }
+            let restarts = self.running[i].tracker.restarts() + 1;
+            match self.spawn_process(stage, restarts) {
+                Ok(child) => {
+                    let r = &mut self.running[i];
+                    r.child = Some(child);
+                    r.restart_at = None;
+                    r.tracker.on_restart(monotonic_ns());
+                }
+                Err(e) => return Err(format!("restarting hybrot-{}: {e:#}", stage.name())),
+            }
+        }
+        Ok(())
     }
 
     /// Stops the stages in the order they were started after acquisition:
@@ -215,7 +351,10 @@ impl Pipeline {
         let mut failures = Vec::new();
         for (n, i) in order.into_iter().enumerate() {
             let r = &mut self.running[i];
-            if let Ok(Some(status)) = r.child.try_wait() {
+            let Some(child) = r.child.as_mut() else {
+                continue;
+            };
+            if let Ok(Some(status)) = child.try_wait() {
                 if !status.success() {
                     failures.push(format!("hybrot-{} {status}", r.stage.name()));
                 }
@@ -223,18 +362,18 @@ impl Pipeline {
             }
             // SAFETY: kill() only sends a signal to our own child's pid.
             unsafe {
-                libc::kill(r.child.id() as libc::pid_t, libc::SIGTERM);
+                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
             }
             let deadline = Instant::now() + STOP_TIMEOUT;
             let status = loop {
-                match r.child.try_wait() {
+                match child.try_wait() {
                     Ok(Some(status)) => break Some(status),
                     Ok(None) if Instant::now() < deadline => {
                         std::thread::sleep(Duration::from_millis(2))
                     }
                     _ => {
-                        let _ = r.child.kill();
-                        break r.child.wait().ok();
+                        let _ = child.kill();
+                        break child.wait().ok();
                     }
                 }
             };
@@ -267,7 +406,8 @@ impl Drop for Pipeline {
     }
 }
 
-/// Runs a started pipeline until `duration` passes, Ctrl-C, or a stage dies,
+/// Runs a started pipeline until `duration` passes, Ctrl-C, or a stage dies
+/// and is not restarted (restarts off, or too many),
 /// printing a one-line status on stderr every second.
 pub fn supervise(
     pipeline: &mut Pipeline,
@@ -298,23 +438,21 @@ pub fn supervise(
         if duration.is_some_and(|d| started.elapsed() >= d) {
             break;
         }
-        if let Some((stage, st)) = pipeline.any_exited() {
-            problem = Some(format!(
-                "hybrot-{} exited unexpectedly ({st})",
-                stage.name()
-            ));
+        pipeline.poll_health()?;
+        if let Err(why) = pipeline.watch() {
+            problem = Some(why);
             break;
         }
-        pipeline.poll_health()?;
         if Instant::now() >= next_status {
             let text = status(pipeline, started.elapsed().as_secs_f64());
             match &line {
                 Some(bar) => bar.set_message(text),
                 None => eprintln!("{text}"),
             }
-            next_status += Duration::from_secs(1);
+            // After a stall, one line now rather than one per second missed.
+            next_status = (next_status + Duration::from_secs(1)).max(Instant::now());
         }
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(5));
     }
     if let Some(bar) = line {
         // Leave the last status on screen.

@@ -167,10 +167,10 @@ fn run_commands(
     writer: &mut Writer,
     duty: &mut DutyFile,
 ) -> anyhow::Result<()> {
-    let input = rt.input::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    let input = rt.input_from_now::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
     // Read for their times only, and not waited on: the loop wakes by the data's
     // own deadline (below), not per block.
-    let samples = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let samples = rt.input_from_now::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let mut freshness = DataFreshness::new((settings.inject.watchdog_ms * 1e6) as u64);
     let mut last_seq: Option<u64> = None;
     run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
@@ -237,7 +237,7 @@ fn run_passthrough(
     writer: &mut Writer,
     duty: &mut DutyFile,
 ) -> anyhow::Result<()> {
-    let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let input = rt.input_from_now::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let na_per_volt = settings.inject.amplifier_na_per_volt;
     let mut gaps = GapCounter::default();
     run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
@@ -280,7 +280,9 @@ struct DutyFile {
 impl DutyFile {
     fn new(prefix: &str, enabled: bool) -> Self {
         Self {
-            path: std::path::PathBuf::from(format!("/dev/shm/{prefix}hybrot_inject_duty")),
+            path: hybrot_runtime::persist::StateFile::new(prefix, Stage::Inject, "duty")
+                .path()
+                .to_path_buf(),
             enabled,
             saved_seq: None,
         }

@@ -1,5 +1,7 @@
 //! `hybrot-record`: subscribes to every service and writes one MCAP file per
-//! run, off the hot path (it polls every few ms instead of being woken per
+//! run (one segment per recorder process: a restarted recorder is started with
+//! `--continue` and writes `run.1.mcap`, ..., beginning with the services'
+//! history, so the segments together hold what was published), off the hot path (it polls every few ms instead of being woken per
 //! message). Chunks are closed and flushed every `chunk_duration_ms`, so a
 //! recorder killed with -9 loses at most that much.
 
@@ -21,7 +23,9 @@ use hybrot_recording::{
     SamplesRecord, StallRecord, StampRecord, TraceRecord, TruthBurstRecord, TruthSpikeRecord,
     WriterOptions,
 };
-use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
+use hybrot_runtime::{
+    monotonic_ns, run_loop, Input, Next, Rate, RepeatFilter, StageArgs, StageRuntime, Waiting,
+};
 
 /// Period of the stall probe: it sleeps this long and measures how late it wakes.
 const PROBE_PERIOD_NS: u64 = 1_000_000;
@@ -89,14 +93,24 @@ struct Args {
     #[arg(long)]
     output: PathBuf,
     /// Overwrite `--output` if it exists (without it, an existing file is refused).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "continue_run")]
     force: bool,
+    /// `--output` names a run that may have begun: write its next segment
+    /// (`run.1.mcap`, `run.2.mcap`, ...) if `run.mcap` exists. A restarted
+    /// recorder is started with it.
+    #[arg(long = "continue")]
+    continue_run: bool,
 }
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let settings = args.stage.settings()?;
-    run(&settings, &args.output, args.force)
+    let output = if args.continue_run {
+        hybrot_recording::segments::next_segment(&args.output)
+    } else {
+        args.output.clone()
+    };
+    run(&settings, &output, args.force)
 }
 
 fn neuron_name(v: u8) -> String {
@@ -217,10 +231,15 @@ impl SampleMerger {
 #[derive(Default)]
 struct LabelRuns {
     current: Option<LabelRunRecord>,
+    /// A restarted classifier labels its history again: those blocks are repeats.
+    repeats: RepeatFilter,
 }
 
 impl LabelRuns {
     fn push(&mut self, block: &LabelBlock, out: &mut Vec<LabelRunRecord>) {
+        if !self.repeats.take(block.trace.origin_sample) {
+            return;
+        }
         for i in 0..block.len() {
             let name = neuron_name(block.labels[i]);
             let sample = block.samples[i];
@@ -297,7 +316,7 @@ fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Resu
     });
     let card = rt.input::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
 
-    let samples = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let samples = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let truth = rt.input::<TruthEvent>(service::TRUTH, Rate::Stream)?;
     let labels = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
     let events = rt.input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;

@@ -1,11 +1,16 @@
 //! `hybrot-window`: z-scores every channel (Welford over the calibration
 //! period, nothing emitted meanwhile), publishes the normalised sample blocks
 //! and the analysis windows (200 samples, hop 100, centred on their maximum).
+//!
+//! The calibration is saved once complete; a restarted window stage takes it
+//! over (no second calibration) and resumes on the samples' history, so a
+//! restart shorter than the history loses no sample downstream.
 
 use hybrot_algo::normalise::Normaliser;
 use hybrot_algo::window::Windower;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, SampleBlock, Stage, Window, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
+use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
@@ -19,8 +24,16 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let channels = settings.pipeline.channels.len().min(MAX_CHANNELS);
     let window_len = ws.window_samples.min(MAX_WINDOW_SAMPLES);
     let mut normaliser = Normaliser::new(channels, ws.calibration_samples)?;
+    let calibration = StateFile::new(rt.ipc().prefix(), Stage::Window, "calibration");
+    let took_over = calibration
+        .take_over(|text| normaliser.restore_calibration(text).then_some(()))
+        .is_some();
+    if took_over {
+        tracing::info!("took over the calibration of the previous window stage");
+    }
+    let mut calibration_saved = took_over;
     let mut windower = Windower::new(window_len, ws.hop_samples)?;
-    let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Stream)?;
+    let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let mut samples_out = rt.output::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut windows_out = rt.output::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
 
@@ -78,6 +91,12 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 }
             }
             if out.len > 0 {
+                if !calibration_saved {
+                    calibration_saved = true;
+                    if let Some(text) = normaliser.calibration_text() {
+                        calibration.save_or_warn(&text);
+                    }
+                }
                 if !calibrated_logged {
                     calibrated_logged = true;
                     let stats: Vec<String> = (0..channels)

@@ -1,0 +1,327 @@
+//! The segments of one run: a recorder that is restarted mid-run writes the
+//! next file (`run.mcap`, `run.1.mcap`, `run.2.mcap`, ...) and is handed, by the
+//! IPC services' history, what was published while it was down. Consecutive
+//! segments therefore overlap; [`read_run`] reads them all and merges them into
+//! one [`Recording`] with every message once.
+//!
+//! What "once" means per record type: sample blocks and label runs are cut so
+//! that no sample index is covered twice (where two segments hold the same
+//! sample they hold the same message, so which copy is kept does not matter);
+//! every other record is dropped when an identical record (same JSON) is
+//! already in. The recorder's own stall records are kept from every segment.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::error::RecordingError;
+use crate::reader::{read_recording, Recording};
+use crate::records::{LabelRunRecord, SamplesRecord};
+
+/// The path of segment `n` of the run whose first file is `base`
+/// (`run.mcap` → `run.1.mcap`; a name without an extension gets `.1`).
+pub fn segment_path(base: &Path, n: usize) -> PathBuf {
+    if n == 0 {
+        return base.to_path_buf();
+    }
+    let stem = base
+        .file_stem()
+        .map_or_else(Default::default, |s| s.to_os_string());
+    let mut name = stem;
+    name.push(format!(".{n}"));
+    if let Some(ext) = base.extension() {
+        name.push(".");
+        name.push(ext);
+    }
+    base.with_file_name(name)
+}
+
+/// The segments of the run `base` that exist, in order (stops at the first
+/// missing one: a recorder always writes the first free segment).
+pub fn segments_of(base: &Path) -> Vec<PathBuf> {
+    (0..)
+        .map(|n| segment_path(base, n))
+        .take_while(|p| p.exists())
+        .collect()
+}
+
+/// Segments of `base` that exist anywhere in the numbering (for refusing to
+/// overwrite a run, or removing one with `--force`).
+pub fn existing_segments(base: &Path) -> Vec<PathBuf> {
+    // A gap in the numbering is possible only if someone removed a file;
+    // look a little past it.
+    let mut found = Vec::new();
+    let mut missing = 0;
+    for n in 0.. {
+        let p = segment_path(base, n);
+        if p.exists() {
+            found.push(p);
+            missing = 0;
+        } else {
+            missing += 1;
+            if missing > 8 {
+                break;
+            }
+        }
+    }
+    found
+}
+
+/// The first segment of `base` not yet written.
+pub fn next_segment(base: &Path) -> PathBuf {
+    (0..)
+        .map(|n| segment_path(base, n))
+        .find(|p| !p.exists())
+        .unwrap_or_else(|| base.to_path_buf())
+}
+
+/// Reads every segment of the run `base` (tolerantly: a segment whose recorder
+/// was killed ends early) and merges them. Damage is reported per segment; a
+/// segment that is not followed by another and is damaged is still damage.
+pub fn read_run(base: &Path) -> Result<Recording, RecordingError> {
+    let paths = segments_of(base);
+    if paths.len() <= 1 {
+        return read_recording(base);
+    }
+    let mut parts = Vec::with_capacity(paths.len());
+    for p in &paths {
+        let mut rec = read_recording(p)?;
+        if let Some(d) = rec.damage.take() {
+            let name = p
+                .file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().into());
+            rec.damage = Some(format!("{name}: {d}"));
+        }
+        parts.push(rec);
+    }
+    Ok(merge_segments(parts))
+}
+
+/// Merges the recordings of consecutive segments (in order) into one.
+pub fn merge_segments(parts: Vec<Recording>) -> Recording {
+    let mut out = Recording::default();
+    let mut damage = Vec::new();
+    let mut seen = Seen::default();
+    let mut samples = Vec::new();
+    let mut labels = Vec::new();
+    for part in parts {
+        if out.run_info.is_none() {
+            out.run_info = part.run_info;
+        }
+        samples.extend(part.samples);
+        labels.extend(part.labels);
+        seen.extend("events", &mut out.events, part.events);
+        seen.extend("intervals", &mut out.intervals, part.intervals);
+        seen.extend("oscillators", &mut out.oscillators, part.oscillators);
+        seen.extend("joints", &mut out.joints, part.joints);
+        seen.extend("commands", &mut out.commands, part.commands);
+        seen.extend("outputs", &mut out.outputs, part.outputs);
+        seen.extend("truth_spikes", &mut out.truth_spikes, part.truth_spikes);
+        seen.extend("truth_bursts", &mut out.truth_bursts, part.truth_bursts);
+        for (stage, records) in part.health {
+            let into = out.health.entry(stage.clone()).or_default();
+            seen.extend(&format!("health/{stage}"), into, records);
+        }
+        out.stalls.extend(part.stalls);
+        for (topic, n) in part.topics {
+            *out.topics.entry(topic).or_default() += n;
+        }
+        damage.extend(part.damage);
+    }
+    out.samples = merge_sample_blocks(samples);
+    out.labels = merge_label_runs(labels);
+    out.damage = (!damage.is_empty()).then(|| damage.join("; "));
+    out
+}
+
+/// Identical records already taken, per record type.
+#[derive(Default)]
+struct Seen {
+    keys: HashSet<(String, String)>,
+}
+
+impl Seen {
+    fn extend<T: Serialize>(&mut self, kind: &str, into: &mut Vec<T>, from: Vec<T>) {
+        for r in from {
+            // A record that does not serialise cannot be compared: keep it.
+            let key = serde_json::to_string(&r).unwrap_or_default();
+            if key.is_empty() || self.keys.insert((kind.to_string(), key)) {
+                into.push(r);
+            }
+        }
+    }
+}
+
+/// Sample blocks in sample order with every sample once: a block that starts
+/// inside what an earlier-starting block covers loses its covered head (its first sample's
+/// time interpolated between the block's end times).
+pub fn merge_sample_blocks(mut blocks: Vec<SamplesRecord>) -> Vec<SamplesRecord> {
+    blocks.sort_by_key(|b| b.first_sample);
+    let mut out: Vec<SamplesRecord> = Vec::with_capacity(blocks.len());
+    let mut next = 0u64;
+    for mut b in blocks {
+        let end = b.first_sample + u64::from(b.count);
+        if b.count == 0 || end <= next {
+            continue;
+        }
+        if b.first_sample < next {
+            let cut = (next - b.first_sample) as usize;
+            let n = b.count as usize;
+            if n > 1 {
+                let span = b.t_acq_ns.saturating_sub(b.t_first_ns) as f64;
+                b.t_first_ns += (span * cut as f64 / (n - 1) as f64) as u64;
+            }
+            for v in b.channels.values_mut() {
+                v.drain(..cut.min(v.len()));
+            }
+            b.first_sample = next;
+            b.count -= cut as u32;
+        }
+        next = end;
+        out.push(b);
+    }
+    out
+}
+
+/// Label runs in sample order with every sample labelled once.
+pub fn merge_label_runs(mut runs: Vec<LabelRunRecord>) -> Vec<LabelRunRecord> {
+    runs.sort_by_key(|r| r.first_sample);
+    let mut out: Vec<LabelRunRecord> = Vec::with_capacity(runs.len());
+    let mut covered: Option<u64> = None;
+    for mut r in runs {
+        if let Some(c) = covered {
+            if r.last_sample <= c {
+                continue;
+            }
+            if r.first_sample <= c {
+                r.first_sample = c + 1;
+            }
+        }
+        covered = Some(r.last_sample);
+        out.push(r);
+    }
+    out
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::records::{BurstEventRecord, TraceRecord};
+    use std::collections::BTreeMap;
+
+    fn block(first: u64, count: u32) -> SamplesRecord {
+        let values: Vec<f32> = (first..first + u64::from(count))
+            .map(|i| i as f32)
+            .collect();
+        SamplesRecord {
+            first_sample: first,
+            count,
+            t_first_ns: first * 100,
+            t_acq_ns: (first + u64::from(count) - 1) * 100,
+            channels: BTreeMap::from([("x".to_string(), values)]),
+        }
+    }
+
+    fn event(seq: u64, onset: u64) -> BurstEventRecord {
+        BurstEventRecord {
+            seq,
+            neuron: "PD".into(),
+            onset_sample: onset,
+            decided_sample: onset + 5,
+            t_acq_onset_ns: onset * 100,
+            t_acq_ns: onset * 100 + 500,
+            t_pub_ns: onset * 100 + 600,
+            trace: TraceRecord {
+                origin_sample: onset + 5,
+                t_acq_ns: onset * 100 + 500,
+                stamps: Vec::new(),
+            },
+        }
+    }
+
+    #[test]
+    fn segment_names_follow_the_first_file() {
+        let base = Path::new("/data/run.mcap");
+        assert_eq!(segment_path(base, 0), base);
+        assert_eq!(segment_path(base, 1), Path::new("/data/run.1.mcap"));
+        assert_eq!(segment_path(base, 12), Path::new("/data/run.12.mcap"));
+        assert_eq!(segment_path(Path::new("rec"), 2), Path::new("rec.2"));
+    }
+
+    #[test]
+    fn overlapping_segments_give_every_sample_once_with_its_value() {
+        // Segment 0 holds 0..250 in blocks of 100 (the last one cut at 250 by
+        // the kill); segment 1 starts with history from 180.
+        let seg0 = vec![block(0, 100), block(100, 100), block(200, 50)];
+        let seg1 = vec![block(180, 100), block(280, 100)];
+        let merged = merge_sample_blocks(seg0.into_iter().chain(seg1).collect());
+        let mut next = 0;
+        for b in &merged {
+            assert_eq!(b.first_sample, next);
+            let v = &b.channels["x"];
+            assert_eq!(v.len(), b.count as usize);
+            for (i, x) in v.iter().enumerate() {
+                assert_eq!(*x, (b.first_sample + i as u64) as f32);
+            }
+            next = b.first_sample + u64::from(b.count);
+        }
+        assert_eq!(next, 380);
+        // The history block from 180 lost its covered head; its first time is
+        // its new first sample's.
+        let trimmed = merged.iter().find(|b| b.first_sample == 200).unwrap();
+        assert_eq!(trimmed.t_first_ns, 200 * 100);
+        assert_eq!(trimmed.count, 80);
+    }
+
+    #[test]
+    fn a_real_gap_stays_a_gap() {
+        let merged = merge_sample_blocks(vec![block(0, 100), block(150, 10)]);
+        assert_eq!(merged.len(), 2);
+        assert_eq!(merged[1].first_sample, 150);
+    }
+
+    #[test]
+    fn label_runs_cover_each_sample_once() {
+        let run = |n: &str, a, b| LabelRunRecord {
+            neuron: n.into(),
+            first_sample: a,
+            last_sample: b,
+        };
+        let merged = merge_label_runs(vec![
+            run("LP", 0, 99),
+            run("PD", 100, 180),
+            run("PD", 150, 180), // the restarted recorder's copy
+            run("PD", 150, 260),
+            run("PY", 261, 300),
+        ]);
+        assert_eq!(
+            merged,
+            vec![
+                run("LP", 0, 99),
+                run("PD", 100, 180),
+                run("PD", 181, 260),
+                run("PY", 261, 300)
+            ]
+        );
+    }
+
+    #[test]
+    fn repeated_records_are_dropped_and_distinct_ones_kept() {
+        let a = Recording {
+            events: vec![event(0, 100), event(1, 900)],
+            ..Recording::default()
+        };
+        let b = Recording {
+            // History: the recorder got event 1 again, then a new one.
+            events: vec![event(1, 900), event(2, 1700)],
+            damage: Some("x".into()),
+            ..Recording::default()
+        };
+        let m = merge_segments(vec![a, b]);
+        let seqs: Vec<u64> = m.events.iter().map(|e| e.seq).collect();
+        assert_eq!(seqs, vec![0, 1, 2]);
+        assert_eq!(m.damage.as_deref(), Some("x"));
+    }
+}

@@ -1,0 +1,161 @@
+//! What a stage keeps across its own restarts within one run.
+//!
+//! A stage that dies and is started again (by `hybrot up` or systemd) takes over
+//! the state its previous process saved, so that a restart costs no new
+//! calibration: the normaliser's statistics, the FSM's last event, the invariant
+//! controller's bases, acquisition's clock origin, inject's duty history. Each
+//! piece is a small text file in `/dev/shm` named by the pipeline's IPC prefix
+//! (`/dev/shm/<prefix>hybrot_<stage>_<what>.state`), written whole to a temporary
+//! file and renamed over the old one, so a process killed mid-write leaves the
+//! previous version, never half of one. Formats and their parsers belong to the
+//! algorithms that own the state; this module only stores text.
+//!
+//! Whoever starts a new run clears the files ([`clear_run_state`]): `hybrot up`
+//! at start, `hybrot reset-state` under systemd. A stage never decides on its own
+//! that a file is stale.
+
+use std::path::{Path, PathBuf};
+
+use hybrot_ipc_schema::Stage;
+
+/// Where state lives (tmpfs: survives a process, not a reboot).
+const STATE_DIR: &str = "/dev/shm";
+const SUFFIX: &str = ".state";
+
+/// One stage's state file.
+#[derive(Debug, Clone)]
+pub struct StateFile {
+    path: PathBuf,
+}
+
+impl StateFile {
+    /// The file `what` of `stage` under `prefix`.
+    pub fn new(prefix: &str, stage: Stage, what: &str) -> Self {
+        Self::in_dir(Path::new(STATE_DIR), prefix, stage, what)
+    }
+
+    fn in_dir(dir: &Path, prefix: &str, stage: Stage, what: &str) -> Self {
+        Self {
+            path: dir.join(format!("{prefix}hybrot_{}_{what}{SUFFIX}", stage.name())),
+        }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The saved text; `Ok(None)` when nothing was saved in this run.
+    pub fn load(&self) -> std::io::Result<Option<String>> {
+        match std::fs::read_to_string(&self.path) {
+            Ok(text) => Ok(Some(text)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Replaces the saved text atomically (write a temporary file, rename it).
+    pub fn save(&self, text: &str) -> std::io::Result<()> {
+        let tmp = self.path.with_extension("tmp");
+        std::fs::write(&tmp, text)?;
+        std::fs::rename(&tmp, &self.path)
+    }
+
+    /// Loads and parses, logging (not failing) when the file is unreadable or
+    /// does not parse: the stage then starts from scratch, as on a first start.
+    pub fn take_over<T>(&self, parse: impl FnOnce(&str) -> Option<T>) -> Option<T> {
+        match self.load() {
+            Ok(None) => None,
+            Ok(Some(text)) => {
+                let parsed = parse(&text);
+                if parsed.is_none() {
+                    tracing::warn!(
+                        "{}: state does not parse; starting from scratch",
+                        self.path.display()
+                    );
+                }
+                parsed
+            }
+            Err(e) => {
+                tracing::warn!("{}: {e}; starting from scratch", self.path.display());
+                None
+            }
+        }
+    }
+
+    /// Saves, logging a failure: losing state costs a recalibration after a
+    /// restart, never the running stage.
+    pub fn save_or_warn(&self, text: &str) {
+        if let Err(e) = self.save(text) {
+            tracing::warn!("saving {}: {e}", self.path.display());
+        }
+    }
+}
+
+/// Removes every stage's state under `prefix` (the start of a new run). Returns
+/// how many files were removed.
+pub fn clear_run_state(prefix: &str) -> usize {
+    clear_in(Path::new(STATE_DIR), prefix)
+}
+
+fn clear_in(dir: &Path, prefix: &str) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let start = format!("{prefix}hybrot_");
+    entries
+        .flatten()
+        .filter(|e| {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            name.starts_with(&start) && name.ends_with(SUFFIX)
+        })
+        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+        .count()
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn temp_dir(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("hybrot-persist-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn saves_replaces_and_takes_over() {
+        let d = temp_dir("a");
+        let f = StateFile::in_dir(&d, "p1_", Stage::Window, "calibration");
+        assert_eq!(f.load().unwrap(), None);
+        f.save("one").unwrap();
+        f.save("two").unwrap();
+        assert_eq!(f.load().unwrap().as_deref(), Some("two"));
+        assert_eq!(f.take_over(|t| t.parse::<u32>().ok()), None);
+        f.save("7").unwrap();
+        assert_eq!(f.take_over(|t| t.parse::<u32>().ok()), Some(7));
+        // No temporary file is left behind.
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1);
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn clearing_removes_only_this_prefixes_state() {
+        let d = temp_dir("b");
+        StateFile::in_dir(&d, "p1_", Stage::Window, "calibration")
+            .save("x")
+            .unwrap();
+        StateFile::in_dir(&d, "p1_", Stage::Fsm, "last_event")
+            .save("x")
+            .unwrap();
+        let other = StateFile::in_dir(&d, "p2_", Stage::Fsm, "last_event");
+        other.save("x").unwrap();
+        std::fs::write(d.join("p1_hybrot_fsm.lock"), "").unwrap();
+        assert_eq!(clear_in(&d, "p1_"), 2);
+        assert_eq!(other.load().unwrap().as_deref(), Some("x"));
+        assert!(d.join("p1_hybrot_fsm.lock").exists());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+}
