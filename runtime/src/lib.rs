@@ -11,6 +11,7 @@
 pub mod clock;
 pub mod ipc;
 pub mod liveness;
+pub mod notify;
 pub mod realtime;
 pub mod signals;
 pub mod stage;

@@ -92,6 +92,8 @@ pub struct StageRuntime {
     health_period_ns: u64,
     next_health_ns: u64,
     restarts: u64,
+    /// systemd's READY / watchdog notifications (inert without `NOTIFY_SOCKET`).
+    notifier: crate::notify::Notifier,
     /// Held for the stage's life: one copy per stage and prefix, and others can
     /// see when this one dies (`liveness`).
     _lock: crate::liveness::StageLock,
@@ -151,6 +153,7 @@ impl StageRuntime {
             health_period_ns: settings.pipeline.health_period_ms * 1_000_000,
             next_health_ns: now,
             restarts,
+            notifier: crate::notify::Notifier::from_env(now),
             _lock: lock,
         };
         tracing::info!(
@@ -206,15 +209,28 @@ impl StageRuntime {
         };
         self.health.send(&report)?;
         self.next_health_ns = now + self.health_period_ns;
+        // The first report goes out from the loop, once every port exists: the
+        // moment `hybrot up` takes as "started", and the one systemd gets too.
+        let (stage, restarts) = (self.stage, self.restarts);
+        self.notifier.ready(|| {
+            format!(
+                "{} running (pid {}, {restarts} restarts)",
+                stage.name(),
+                std::process::id()
+            )
+        });
         Ok(())
     }
 
-    /// Publishes a health report if one is due; returns when the next one is.
+    /// Publishes a health report if one is due and pings systemd's watchdog if
+    /// that is due; returns when the next of the two is. Every stage calls it
+    /// from its loop, so a hung loop stops the pings.
     pub fn health_tick(&mut self, now: u64) -> Result<u64, RuntimeError> {
         if now >= self.next_health_ns {
             self.publish_health(now)?;
         }
-        Ok(self.next_health_ns)
+        let next_ping = self.notifier.tick(now);
+        Ok(self.next_health_ns.min(next_ping))
     }
 }
 
@@ -237,7 +253,18 @@ pub fn stage_cpu(stage: Stage, settings: &hybrot_config::Settings) -> Option<usi
 /// Runs `step` until it returns [`Next::Stop`] or SIGINT/SIGTERM arrives.
 /// `step` receives the current time, drains its inputs and says how long the
 /// loop may wait; between steps the loop waits on `listeners` as `waiting` says.
+/// Leaving it, by any way, tells systemd the stage is stopping.
 pub fn run_loop(
+    waiting: Waiting,
+    listeners: &[&Listener<ipc::Service>],
+    step: impl FnMut(u64) -> anyhow::Result<Next>,
+) -> anyhow::Result<()> {
+    let result = loop_until_stopped(waiting, listeners, step);
+    crate::notify::stopping();
+    result
+}
+
+fn loop_until_stopped(
     waiting: Waiting,
     listeners: &[&Listener<ipc::Service>],
     mut step: impl FnMut(u64) -> anyhow::Result<Next>,

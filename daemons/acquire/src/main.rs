@@ -288,6 +288,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         if !stopping && (signals::termination_requested() || stats.failed.load(Ordering::Relaxed)) {
             stats.stop.store(true, Ordering::Relaxed);
             stopping = true;
+            hybrot_runtime::notify::stopping();
         }
         let available = ring_rx.slots();
         if available == 0 {
