@@ -219,6 +219,46 @@ pub fn open_output(settings: &Settings, prefix: &str) -> Result<Box<dyn AnalogOu
     }
 }
 
+/// What [`zero_outputs`] found and did.
+#[derive(Debug)]
+pub enum ZeroOutcome {
+    /// A simulated card whose output register exists: every channel set to 0 V.
+    Register { path: String, channels: usize },
+    /// A simulated card with no register under the prefix: nothing drives a current.
+    NoRegister { path: String },
+    /// A Comedi board's AO subdevice.
+    Comedi(comedi::ZeroedOutputs),
+}
+
+/// Sets the analog outputs of the configured card to 0 V, after the injection
+/// stage has stopped (it writes the output while it runs; this does not
+/// coordinate with it). A simulated card's output is its register under
+/// `prefix` (the synthetic preparation reads its injected current from there);
+/// it is zeroed if it exists and never created.
+pub fn zero_outputs(settings: &Settings, prefix: &str) -> Result<ZeroOutcome, CardError> {
+    match &settings.acquire.card {
+        CardSettings::Synthetic(_) | CardSettings::Square(_) => {
+            let path = simulated::register_path(prefix);
+            let shown = path.display().to_string();
+            if !path.exists() {
+                return Ok(ZeroOutcome::NoRegister { path: shown });
+            }
+            let register = simulated::OutputRegister::open(prefix)?;
+            for channel in 0..simulated::SIMULATED_OUTPUTS {
+                register.set_volts(channel, 0.0)?;
+            }
+            Ok(ZeroOutcome::Register {
+                path: shown,
+                channels: simulated::SIMULATED_OUTPUTS,
+            })
+        }
+        CardSettings::Comedi(c) => Ok(ZeroOutcome::Comedi(comedi::zero_every_output(
+            c,
+            settings.inject.output_channel,
+        )?)),
+    }
+}
+
 /// Removes what a run left behind under `prefix`: the simulated cards' output
 /// register, and the state file of the stand-in Comedi board (`comedi-double`, which
 /// keys its shared state by the IPC prefix) when the run used it.

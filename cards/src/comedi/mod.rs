@@ -472,6 +472,50 @@ impl ComediOutput {
     }
 }
 
+/// Sets every channel of the board's AO subdevice to 0 V, the injection channel
+/// (`output_channel`) first, each in `settings.output_range` (range 0 where a channel
+/// lacks it). For after the injection stage has stopped (`hybrot zero-output`): a
+/// channel that fails does not stop the others, the failures come back with the
+/// channels that were zeroed.
+pub fn zero_every_output(
+    settings: &ComediSettings,
+    output_channel: usize,
+) -> Result<ZeroedOutputs, CardError> {
+    let mut main = ComediOutput::open(settings, output_channel)?;
+    main.write(output_channel, 0.0)?;
+    let mut report = ZeroedOutputs {
+        zeroed: vec![output_channel],
+        failed: Vec::new(),
+    };
+    for channel in (0..main.channels).filter(|&c| c != output_channel) {
+        match main.zero_other(channel as u32) {
+            Ok(()) => report.zeroed.push(channel),
+            Err(e) => report.failed.push((channel, e.into())),
+        }
+    }
+    Ok(report)
+}
+
+/// What [`zero_every_output`] did.
+#[derive(Debug)]
+pub struct ZeroedOutputs {
+    /// Channels now at 0 V, the injection channel first.
+    pub zeroed: Vec<usize>,
+    /// Channels that could not be written, and why.
+    pub failed: Vec<(usize, CardError)>,
+}
+
+impl ComediOutput {
+    fn zero_other(&self, channel: u32) -> Result<(), ComediError> {
+        let ranges = self.device.range_count(self.subdevice, channel)?;
+        let range = if self.range < ranges { self.range } else { 0 };
+        let converter = self.device.converter(self.subdevice, channel, range)?;
+        let raw = self.device.from_physical(&converter, 0.0);
+        self.device
+            .data_write(self.subdevice, channel, range, self.aref, raw)
+    }
+}
+
 impl AnalogOutput for ComediOutput {
     fn write(&mut self, channel: usize, volts: f32) -> Result<(), CardError> {
         if channel != self.channel as usize {

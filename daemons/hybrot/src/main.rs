@@ -10,12 +10,15 @@
 //!   threshold classifier, of the recorded sorting or of an offline re-sort;
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
 //! - `hybrot devices`: the Comedi boards present, their subdevices and ranges;
-//! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters.
+//! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters;
+//! - `hybrot zero-output`: the card's analog outputs to 0 V once inject has stopped
+//!   (systemd's `ExecStopPost=`).
 
 mod devices;
 mod sorting;
 mod status;
 mod supervisor;
+mod zero;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -125,6 +128,10 @@ enum Cmd {
     /// Comedi boards: subdevices (type, channels, ranges, maxdata, streaming
     /// support); exit status 1 when there is none or comedilib is missing.
     Devices(devices::DevicesArgs),
+    /// Set the configured card's analog outputs to 0 V (0 nA), for a service
+    /// manager to run after hybrot-inject has stopped (systemd ExecStopPost=);
+    /// refused while an injection stage runs under the prefix.
+    ZeroOutput(zero::ZeroOutputArgs),
     /// Square-wave loopback: pass-through delay of acquire → inject.
     Loopback {
         /// Loopback configuration [default: config/loopback.toml].
@@ -171,6 +178,7 @@ fn main() -> ExitCode {
         Cmd::Evaluate(args) => sorting::evaluate(&args),
         Cmd::Devices(args) => devices::devices(&args),
         Cmd::Status(args) => status::status(&args),
+        Cmd::ZeroOutput(args) => zero::zero_output(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source, json),
     };
     match result {
