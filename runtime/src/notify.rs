@@ -85,7 +85,10 @@ impl Notifier {
             .flatten()
             .map(|interval| WatchdogClock::new(interval, now_ns));
         if let Some(w) = &watchdog {
-            tracing::debug!("systemd watchdog: a ping every {} ms", w.period_ns() / 1_000_000);
+            tracing::debug!(
+                "systemd watchdog: a ping every {} ms",
+                w.period_ns() / 1_000_000
+            );
         }
         Self {
             enabled,

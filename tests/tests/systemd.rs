@@ -65,11 +65,8 @@ fn a_stage_tells_its_notify_socket_ready_then_pings_the_watchdog_then_stopping()
     let child = ChildGuard::new(cmd.spawn().expect("start hybrot-fsm"));
 
     let mut messages = Vec::new();
-    let pings = |m: &[(Instant, String)]| {
-        m.iter()
-            .filter(|(_, s)| has_line(s, "WATCHDOG=1"))
-            .count()
-    };
+    let pings =
+        |m: &[(Instant, String)]| m.iter().filter(|(_, s)| has_line(s, "WATCHDOG=1")).count();
     let got = collect_until(&sock, &mut messages, Duration::from_secs(30), |m| {
         pings(m) >= 6
     });
@@ -118,7 +115,10 @@ fn a_stage_tells_its_notify_socket_ready_then_pings_the_watchdog_then_stopping()
         out.status,
         text(&out.stderr)
     );
-    assert!(got, "no STOPPING=1 when the stage left its loop: {messages:?}");
+    assert!(
+        got,
+        "no STOPPING=1 when the stage left its loop: {messages:?}"
+    );
     assert!(
         !text(&out.stderr).contains("notifying systemd failed"),
         "{}",
@@ -148,7 +148,10 @@ fn zero_output_on_a_simulated_card_zeroes_its_register_and_never_fights_a_runnin
         "{}",
         text(&out.stdout)
     );
-    assert!(!register_path(&prefix).exists(), "zero-output created the register");
+    assert!(
+        !register_path(&prefix).exists(),
+        "zero-output created the register"
+    );
 
     // While inject runs, it owns the output: refused, and the output left alone.
     let mut cmd = command("hybrot-inject", &prefix);
@@ -169,13 +172,20 @@ fn zero_output_on_a_simulated_card_zeroes_its_register_and_never_fights_a_runnin
     );
     let writes_before = register.writes();
     let out = zero_output(&prefix, &config, None);
-    assert!(!out.status.success(), "zero-output ran beside a live inject");
+    assert!(
+        !out.status.success(),
+        "zero-output ran beside a live inject"
+    );
     assert!(
         text(&out.stderr).contains("hybrot-inject is running"),
         "{}",
         text(&out.stderr)
     );
-    assert_eq!(register.writes(), writes_before, "the refused run wrote the output");
+    assert_eq!(
+        register.writes(),
+        writes_before,
+        "the refused run wrote the output"
+    );
 
     // Inject killed outright (no destructor runs), current left on: zeroed.
     signal(inject.child(), libc::SIGKILL);

@@ -105,7 +105,12 @@ impl Pipeline {
         if stage == Stage::Record {
             cmd.arg("--output").arg(record);
         }
+        // `hybrot up` run as a service is the one process its manager watches: a
+        // stage must not answer for it (READY from a stage is not the pipeline's).
         cmd.env(PREFIX_ENV, &self.prefix)
+            .env_remove("NOTIFY_SOCKET")
+            .env_remove("WATCHDOG_USEC")
+            .env_remove("WATCHDOG_PID")
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
