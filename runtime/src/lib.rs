@@ -12,6 +12,7 @@ pub mod clock;
 pub mod ipc;
 pub mod liveness;
 pub mod persist;
+pub mod notify;
 pub mod realtime;
 pub mod restart;
 pub mod signals;
