@@ -11,8 +11,8 @@
 pub mod clock;
 pub mod ipc;
 pub mod liveness;
-pub mod persist;
 pub mod notify;
+pub mod persist;
 pub mod realtime;
 pub mod restart;
 pub mod signals;

@@ -451,7 +451,7 @@ fn a_killed_injection_stage_leaves_the_output_at_zero_through_the_guard() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("guard.mcap");
     let prefix = TestPrefix::new("guard");
-    let (supervisor, register) = up_until_current_flows(&prefix, &file);
+    let (supervisor, register) = up_until_current_flows_with(&prefix, &file, &["--no-restart"]);
     let lock = hybrot_runtime::liveness::lock_path(&prefix, hybrot_ipc_schema::Stage::Inject);
     let inject_pid: i32 = std::fs::read_to_string(&lock)
         .expect("inject's lock")
@@ -461,9 +461,14 @@ fn a_killed_injection_stage_leaves_the_output_at_zero_through_the_guard() {
     let t_kill = hybrot_runtime::monotonic_ns();
     // SAFETY: kills the injection stage this test's pipeline started.
     unsafe { libc::kill(inject_pid, libc::SIGKILL) };
-    // The supervisor notices the death and stops the run.
+    // With restarts off, the supervisor notices the death and stops the run.
     let out = wait_with_limit(supervisor.take(), Duration::from_secs(60));
     assert!(!out.status.success(), "a dead stage fails the run");
+    assert!(
+        stderr(&out).contains("not restarted: restarts are off"),
+        "{}",
+        stderr(&out)
+    );
     assert_eq!(register.volts(0), 0.0, "the output was left on");
     let rec = read_recording(&file).expect("recording");
     let guard: Vec<_> = rec.outputs.iter().filter(|o| o.reason == "guard").collect();
@@ -559,7 +564,15 @@ fn up_until_current_flows(
     prefix: &TestPrefix,
     file: &std::path::Path,
 ) -> (ChildGuard, hybrot_cards::simulated::OutputRegister) {
-    let supervisor = spawn_up(prefix, file);
+    up_until_current_flows_with(prefix, file, &[])
+}
+
+fn up_until_current_flows_with(
+    prefix: &TestPrefix,
+    file: &std::path::Path,
+    extra: &[&str],
+) -> (ChildGuard, hybrot_cards::simulated::OutputRegister) {
+    let supervisor = spawn_up_with(prefix, file, extra);
     let register = hybrot_cards::simulated::OutputRegister::open(prefix).expect("register");
     let on = hybrot_integration_tests::eventually(Duration::from_secs(40), || {
         (register.volts(0) != 0.0).then_some(())
@@ -571,8 +584,13 @@ fn up_until_current_flows(
 /// `hybrot up` on sim.toml for up to a minute, recording to `file` (stderr kept for
 /// the test to read).
 fn spawn_up(prefix: &TestPrefix, file: &std::path::Path) -> ChildGuard {
+    spawn_up_with(prefix, file, &[])
+}
+
+fn spawn_up_with(prefix: &TestPrefix, file: &std::path::Path, extra: &[&str]) -> ChildGuard {
     let mut cmd = command("hybrot", prefix);
     cmd.arg("up")
+        .args(extra)
         .arg("--config")
         .arg(shipped_config("sim.toml"))
         .arg("--duration")

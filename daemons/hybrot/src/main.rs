@@ -11,6 +11,7 @@
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
 //! - `hybrot devices`: the Comedi boards present, their subdevices and ranges;
 //! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters;
+//! - `hybrot reset-state`: clears the stages' saved state before a new run (systemd);
 //! - `hybrot zero-output`: the card's analog outputs to 0 V once inject has stopped
 //!   (systemd's `ExecStopPost=`).
 
@@ -136,6 +137,9 @@ enum Cmd {
     /// manager to run after hybrot-inject has stopped (systemd ExecStopPost=);
     /// refused while an injection stage runs under the prefix.
     ZeroOutput(zero::ZeroOutputArgs),
+    /// Start of a new run under a service manager: remove the state the stages of
+    /// the previous run saved for their restarts (refused while a stage runs).
+    ResetState(zero::ResetStateArgs),
     /// Square-wave loopback: pass-through delay of acquire → inject.
     Loopback {
         /// Loopback configuration [default: config/loopback.toml].
@@ -195,6 +199,7 @@ fn main() -> ExitCode {
         Cmd::Devices(args) => devices::devices(&args),
         Cmd::Status(args) => status::status(&args),
         Cmd::ZeroOutput(args) => zero::zero_output(&args),
+        Cmd::ResetState(args) => zero::reset_state(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source, json),
     };
     match result {
@@ -336,6 +341,12 @@ fn up(
     }
     stages.push(Stage::Acquire);
     let duration = duration.map(Duration::from_secs_f64);
+    // A stage is hung when it misses several health reports in a row.
+    let policy = RestartPolicy {
+        hung_after_ns: (5 * settings.pipeline.health_period_ms * 1_000_000)
+            .max(policy.hung_after_ns),
+        ..policy
+    };
     let failures = run_pipeline(&stages, &config, &record, duration, &extra_args, policy)?;
     let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
     let report = latency_report(&rec, budget_ms);

@@ -79,3 +79,34 @@ pub fn zero_output(args: &ZeroOutputArgs) -> anyhow::Result<ExitCode> {
         }
     }
 }
+
+#[derive(Debug, clap::Args)]
+pub struct ResetStateArgs {
+    /// IPC prefix of the pipeline whose state to clear [default:
+    /// HYBROT_IPC_PREFIX, else the default prefix].
+    #[arg(long)]
+    prefix: Option<String>,
+}
+
+/// `hybrot reset-state`: the start of a new run under a service manager. Removes
+/// what the stages of the previous run on this prefix saved for their restarts
+/// (calibration, last event, sample clock, duty history), so that no stage of
+/// the new run takes it over. Refused while any stage of the prefix runs.
+pub fn reset_state(args: &ResetStateArgs) -> anyhow::Result<ExitCode> {
+    let prefix = args.prefix.clone().unwrap_or_else(prefix_from_env);
+    hybrot_runtime::ipc::validate_prefix(&prefix)?;
+    for stage in Stage::ALL {
+        if liveness::is_alive(&prefix, stage)
+            .with_context(|| format!("looking for a running hybrot-{}", stage.name()))?
+        {
+            anyhow::bail!(
+                "hybrot-{} is running under prefix {prefix:?}: its run is not over; \
+                 stop the pipeline first",
+                stage.name()
+            );
+        }
+    }
+    let removed = hybrot_runtime::persist::clear_run_state(&prefix);
+    println!("prefix {prefix:?}: removed {removed} state files of the previous run");
+    Ok(ExitCode::SUCCESS)
+}
