@@ -113,29 +113,42 @@ impl SampleGrid {
     }
 }
 
-/// This run's grid: the saved one when this is a restart (and the period has
-/// not changed), otherwise a new one starting shortly after now, saved.
-fn sample_grid(state: &StateFile, period_ns: u64, now_ns: u64) -> SampleGrid {
+/// The saved grid when this is a restart (and the period has not changed);
+/// `None` on a run's first start, whose sampler then anchors a new grid at its
+/// first sample ([`anchor_grid`]).
+fn saved_grid(state: &StateFile, period_ns: u64) -> Option<SampleGrid> {
     match state.take_over(SampleGrid::parse) {
-        Some(g) if g.period_ns == period_ns && g.origin_ns <= now_ns + 1_000_000_000 => {
+        Some(g) if g.period_ns == period_ns => {
             tracing::info!(
                 "took over the sample clock of the previous acquisition: indices continue from {}",
-                g.first_index_from(now_ns)
+                g.first_index_from(monotonic_ns())
             );
-            g
+            Some(g)
         }
-        other => {
-            if other.is_some() {
-                tracing::warn!("the saved sample clock has another period; starting a new one");
-            }
-            let g = SampleGrid {
-                origin_ns: now_ns + 1_000_000,
-                period_ns,
-            };
-            state.save_or_warn(&g.to_text());
-            g
+        Some(_) => {
+            tracing::warn!("the saved sample clock has another period; starting a new one");
+            None
         }
+        None => None,
     }
+}
+
+/// The grid and the first index of this process: the saved grid's index of
+/// `first_ns`, or a new grid whose index 0 is at `first_ns` (saved for a restart).
+fn anchor_grid(cx: &SamplerContext, first_ns: u64) -> (SampleGrid, u64) {
+    let (grid, first) = match cx.grid {
+        Some(g) => (g, g.first_index_from(first_ns)),
+        None => {
+            let g = SampleGrid {
+                origin_ns: first_ns,
+                period_ns: cx.period_ns,
+            };
+            cx.grid_state.save_or_warn(&g.to_text());
+            (g, 0)
+        }
+    };
+    cx.first_index.store(first, Ordering::Relaxed);
+    (grid, first)
 }
 
 /// What the sampling thread needs besides the card.
@@ -147,7 +160,9 @@ struct SamplerContext {
     spin_ns: u64,
     park: bool,
     publisher: std::thread::Thread,
-    grid: SampleGrid,
+    /// The run's grid when this process is a restart.
+    grid: Option<SampleGrid>,
+    grid_state: StateFile,
     /// The index of the first sample this process takes (0 on a run's first
     /// start); the truth sink adds it to the card's own sample counts.
     first_index: Arc<AtomicU64>,
@@ -182,9 +197,8 @@ impl SamplerContext {
 fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
     let (period_ns, spin_ns) = (cx.period_ns, cx.spin_ns);
     // The first deadline at least 1 ms ahead, on the run's grid.
-    let first = cx.grid.first_index_from(monotonic_ns() + 1_000_000);
-    cx.first_index.store(first, Ordering::Relaxed);
-    let start = cx.grid.time_of(first);
+    let (grid, first) = anchor_grid(cx, monotonic_ns() + 1_000_000);
+    let start = grid.time_of(first);
     let timer = match PeriodicTimer::new(start - spin_ns, period_ns) {
         Ok(t) => Some(t),
         Err(e) => {
@@ -234,8 +248,7 @@ fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
 fn sample_from_stream(card: &mut dyn StreamedSource, cx: &mut SamplerContext) {
     // The board counts scans from 0 at its start: they take the run's index of
     // that moment, so a restarted acquisition continues the numbering.
-    let base = cx.grid.first_index_from(monotonic_ns());
-    cx.first_index.store(base, Ordering::Relaxed);
+    let (_, base) = anchor_grid(cx, monotonic_ns());
     if let Err(e) = card.start() {
         cx.fail(&e);
         return;
@@ -330,11 +343,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     tracing::info!("card: {description}, {} timing", timing.name());
     card_out.send(&CardInfo::new(&description, timing, period_ns))?;
 
-    let grid = sample_grid(
-        &StateFile::new(&prefix, Stage::Acquire, "sample_clock"),
-        settings.pipeline.sample_period_ns().max(1),
-        monotonic_ns(),
-    );
+    let grid_state = StateFile::new(&prefix, Stage::Acquire, "sample_clock");
+    let grid = saved_grid(&grid_state, settings.pipeline.sample_period_ns().max(1));
     let (ring_tx, mut ring_rx) = rtrb::RingBuffer::<Tick>::new(settings.acquire.ring_capacity);
     let truth_enabled =
         matches!(&settings.acquire.card, CardSettings::Synthetic(s) if s.publish_truth);
@@ -353,6 +363,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             park,
             publisher: publisher_thread.clone(),
             grid,
+            grid_state,
             first_index: Arc::clone(&first_index),
         };
         let realtime_settings = settings.acquire.realtime;

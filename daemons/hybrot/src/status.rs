@@ -1,13 +1,14 @@
 //! `hybrot status`: every stage of a running pipeline — alive or dead (its stage
-//! lock), its counters (its health topic), its CPU use and resident memory (/proc)
-//! — beside `hybrot up` or a pipeline started any other way.
+//! lock), its counters and restarts (its health topic), its CPU use and resident
+//! memory (/proc) — and the loop's latency medians (the newest FSM events and
+//! outputs), beside `hybrot up` or a pipeline started any other way (systemd).
 
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use hybrot_ipc_schema::{service, Stage, StageHealth};
+use hybrot_ipc_schema::{service, BurstEvent, OutputWrite, Stage, StageHealth, WriteReason};
 use hybrot_runtime::{liveness, Input, Ipc, Rate};
 
 #[derive(Debug, clap::Args)]
@@ -50,6 +51,103 @@ pub struct HealthView {
     pub card_overruns: u64,
     pub restarts: u64,
     pub last_sample: u64,
+}
+
+/// The loop's latency as `hybrot latency` defines it, over the recent messages.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LatencyView {
+    /// Median of t_pub − t_acq of FSM events (sample to event), µs.
+    pub event_processing_us_p50: Option<f64>,
+    pub events: usize,
+    /// Median of t_write − t_acq_onset of outputs caused by an onset, ms.
+    pub reaction_ms_p50: Option<f64>,
+    pub reactions: usize,
+}
+
+/// How many of the newest values the medians are taken over.
+const LATENCY_WINDOW: usize = 256;
+
+fn median(values: &std::collections::VecDeque<f64>) -> Option<f64> {
+    let mut v: Vec<f64> = values.iter().copied().collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(v[n / 2]),
+        _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
+    }
+}
+
+/// Listens to one pipeline: health (from now on, so rates are per process) and
+/// events and outputs (with the services' history, so the medians start from the
+/// newest few hundred at once).
+struct Watcher {
+    _ipc: Ipc,
+    health: Vec<(Stage, Input<StageHealth>)>,
+    events: Input<BurstEvent>,
+    outputs: Input<OutputWrite>,
+    event_us: std::collections::VecDeque<f64>,
+    reaction_ms: std::collections::VecDeque<f64>,
+}
+
+impl Watcher {
+    fn open(prefix: &str) -> anyhow::Result<Self> {
+        let ipc = Ipc::open("hybrot-status", prefix)?;
+        let health = Stage::ALL
+            .iter()
+            .map(|s| {
+                Ok((
+                    *s,
+                    ipc.input_from_now::<StageHealth>(&service::health(s.name()), Rate::Sparse)?,
+                ))
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let events = ipc.input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
+        let outputs = ipc.input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
+        Ok(Self {
+            _ipc: ipc,
+            health,
+            events,
+            outputs,
+            event_us: Default::default(),
+            reaction_ms: Default::default(),
+        })
+    }
+
+    fn take_latencies(&mut self) -> anyhow::Result<()> {
+        fn push(q: &mut std::collections::VecDeque<f64>, v: f64) {
+            if q.len() == LATENCY_WINDOW {
+                q.pop_front();
+            }
+            q.push_back(v);
+        }
+        while let Some(e) = self.events.receive()? {
+            push(
+                &mut self.event_us,
+                e.t_pub_ns.saturating_sub(e.t_acq_ns) as f64 / 1e3,
+            );
+        }
+        while let Some(o) = self.outputs.receive()? {
+            if o.reason == WriteReason::Command as u8
+                && o.cause_onset_sample != hybrot_ipc_schema::NO_SAMPLE
+            {
+                push(
+                    &mut self.reaction_ms,
+                    o.t_write_ns.saturating_sub(o.t_acq_onset_ns) as f64 / 1e6,
+                );
+            }
+        }
+        Ok(())
+    }
+
+    fn latency(&self) -> LatencyView {
+        LatencyView {
+            event_processing_us_p50: median(&self.event_us),
+            events: self.event_us.len(),
+            reaction_ms_p50: median(&self.reaction_ms),
+            reactions: self.reaction_ms.len(),
+        }
+    }
 }
 
 /// Prefixes with at least one stage lock in /dev/shm.
@@ -112,17 +210,11 @@ fn ticks_per_second() -> f64 {
 }
 
 /// Listens for `interval` and reports every stage of the pipeline under `prefix`.
-pub fn snapshot(prefix: &str, interval: Duration) -> anyhow::Result<Vec<StageStatus>> {
-    let ipc = Ipc::open("hybrot-status", prefix)?;
-    let inputs: Vec<(Stage, Input<StageHealth>)> = Stage::ALL
-        .iter()
-        .map(|s| {
-            Ok((
-                *s,
-                ipc.input::<StageHealth>(&service::health(s.name()), Rate::Sparse)?,
-            ))
-        })
-        .collect::<anyhow::Result<_>>()?;
+fn snapshot(
+    watcher: &mut Watcher,
+    prefix: &str,
+    interval: Duration,
+) -> anyhow::Result<Vec<StageStatus>> {
     let pids: BTreeMap<Stage, Option<u32>> = Stage::ALL
         .iter()
         .map(|s| (*s, pid_of(prefix, *s)))
@@ -135,7 +227,8 @@ pub fn snapshot(prefix: &str, interval: Duration) -> anyhow::Result<Vec<StageSta
     let mut first: BTreeMap<Stage, StageHealth> = BTreeMap::new();
     let mut last: BTreeMap<Stage, StageHealth> = BTreeMap::new();
     while started.elapsed() < interval {
-        for (stage, input) in &inputs {
+        watcher.take_latencies()?;
+        for (stage, input) in &watcher.health {
             while let Some(h) = input.receive()? {
                 first.entry(*stage).or_insert(h);
                 last.insert(*stage, h);
@@ -189,7 +282,7 @@ pub fn snapshot(prefix: &str, interval: Duration) -> anyhow::Result<Vec<StageSta
         .collect())
 }
 
-fn render(prefix: &str, stages: &[StageStatus]) -> String {
+fn render(prefix: &str, stages: &[StageStatus], latency: &LatencyView) -> String {
     use std::fmt::Write as _;
     let mut out = format!(
         "pipeline {prefix}\n{:<9} {:>5} {:>8} {:>9} {:>10} {:>7} {:>7} {:>9} {:>6} {:>8}\n",
@@ -223,6 +316,15 @@ fn render(prefix: &str, stages: &[StageStatus]) -> String {
             s.resident_mib.map_or_else(dash, |m| format!("{m:.1}")),
         );
     }
+    let p50 = |v: Option<f64>, unit: &str, n: usize| {
+        v.map_or_else(|| "-".to_string(), |v| format!("{v:.3} {unit} (last {n})"))
+    };
+    let _ = writeln!(
+        out,
+        "latency p50: event processing {}, reaction {}",
+        p50(latency.event_processing_us_p50, "us", latency.events),
+        p50(latency.reaction_ms_p50, "ms", latency.reactions)
+    );
     out
 }
 
@@ -265,20 +367,23 @@ pub fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
         );
         bar
     });
+    let mut watcher = Watcher::open(&prefix)?;
     loop {
-        let stages = snapshot(&prefix, interval)?;
+        let stages = snapshot(&mut watcher, &prefix, interval)?;
+        let latency = watcher.latency();
         if args.json {
             println!(
                 "{}",
                 serde_json::to_string_pretty(&serde_json::json!({
                     "prefix": prefix,
                     "stages": stages,
+                    "latency": latency,
                 }))?
             );
         } else if let Some(bar) = &live {
-            bar.set_message(render(&prefix, &stages).trim_end().to_string());
+            bar.set_message(render(&prefix, &stages, &latency).trim_end().to_string());
         } else {
-            print!("{}", render(&prefix, &stages));
+            print!("{}", render(&prefix, &stages, &latency));
         }
         if !args.watch || hybrot_runtime::signals::termination_requested() {
             if let Some(bar) = &live {
