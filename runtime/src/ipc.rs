@@ -43,7 +43,136 @@ impl Rate {
 
 /// The prefix of this process's iceoryx2 resources.
 pub fn prefix_from_env() -> String {
-    std::env::var(PREFIX_ENV).unwrap_or_else(|_| DEFAULT_PREFIX.to_string())
+    std::env::var(PREFIX_ENV).unwrap_or_else(|_| default_prefix(effective_uid()))
+}
+
+/// The prefix a stage started by hand uses. `/dev/shm` is shared by every user
+/// and iceoryx2 names its segments there by prefix alone, so two users' stages
+/// must not share one: root keeps the historical `hybrot_`, others get their uid.
+pub fn default_prefix(uid: u32) -> String {
+    if uid == 0 {
+        DEFAULT_PREFIX.to_string()
+    } else {
+        format!("hybrot{uid}_")
+    }
+}
+
+/// A prefix no other run can be using: `hy<pid>_` for root (as before),
+/// `hy<uid>-<pid>_` for others, so a file a dead run of another user left under
+/// a recycled pid cannot be mistaken for ours.
+pub fn unique_prefix(pid: u32) -> String {
+    match effective_uid() {
+        0 => format!("hy{pid}_"),
+        uid => format!("hy{uid}-{pid}_"),
+    }
+}
+
+/// The environment variable that moves iceoryx2's root directory (its node and
+/// service descriptions; shared memory stays in `/dev/shm`).
+pub const ROOT_ENV: &str = "HYBROT_IPC_ROOT";
+/// iceoryx2's own default root, kept for root.
+pub const ROOT_USER_ROOT: &str = "/tmp/iceoryx2";
+
+/// The iceoryx2 root of user `uid` when [`ROOT_ENV`] is not set. iceoryx2 creates
+/// its root with mode 0750, so one shared `/tmp/iceoryx2` works only for whoever
+/// created it first; each user gets their own. (Not `$XDG_RUNTIME_DIR`: `runuser`,
+/// `sudo` and cron do not set it, and `hybrot status` in another shell must
+/// arrive at the same directory as the pipeline it looks for.)
+pub fn default_root(uid: u32) -> std::path::PathBuf {
+    if uid == 0 {
+        std::path::PathBuf::from(ROOT_USER_ROOT)
+    } else {
+        std::path::PathBuf::from(format!("{ROOT_USER_ROOT}-{uid}"))
+    }
+}
+
+/// The iceoryx2 root of this process: [`ROOT_ENV`] if set, else [`default_root`].
+pub fn root_from_env() -> std::path::PathBuf {
+    match std::env::var_os(ROOT_ENV) {
+        Some(v) if !v.is_empty() => std::path::PathBuf::from(v),
+        _ => default_root(effective_uid()),
+    }
+}
+
+fn effective_uid() -> u32 {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() }
+}
+
+/// A user's name for messages, or `uid N` when the user database has none.
+pub fn user_name(uid: u32) -> String {
+    let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
+    let mut buf = vec![0 as libc::c_char; 4096];
+    let mut result: *mut libc::passwd = std::ptr::null_mut();
+    // SAFETY: every pointer refers to live storage of the stated size; the name
+    // is copied out before `buf` goes away.
+    let rc = unsafe { libc::getpwuid_r(uid, &mut pwd, buf.as_mut_ptr(), buf.len(), &mut result) };
+    if rc == 0 && !result.is_null() && !pwd.pw_name.is_null() {
+        // SAFETY: getpwuid_r succeeded, so pw_name is a NUL-terminated string in `buf`.
+        let name = unsafe { std::ffi::CStr::from_ptr(pwd.pw_name) };
+        return format!("{} (uid {uid})", name.to_string_lossy());
+    }
+    format!("uid {uid}")
+}
+
+/// Whether this process may create entries in `dir` (write and search).
+fn writable(dir: &std::path::Path) -> bool {
+    use std::os::unix::ffi::OsStrExt;
+    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else {
+        return false;
+    };
+    // SAFETY: `c` is a valid NUL-terminated path. AT_EACCESS: judged as the
+    // effective uid, the one that will create the files.
+    unsafe { libc::faccessat(libc::AT_FDCWD, c.as_ptr(), libc::W_OK | libc::X_OK, libc::AT_EACCESS) == 0 }
+}
+
+fn not_writable(dir: &std::path::Path, root: &std::path::Path) -> RuntimeError {
+    use std::os::unix::fs::MetadataExt;
+    let (owner, mode) = match std::fs::metadata(dir) {
+        Ok(m) => (user_name(m.uid()), format!("{:04o}", m.mode() & 0o7777)),
+        Err(_) => ("unknown".to_string(), "unknown".to_string()),
+    };
+    RuntimeError::IpcRoot {
+        dir: dir.display().to_string(),
+        owner,
+        mode,
+        me: user_name(effective_uid()),
+        root: root.display().to_string(),
+        default: default_root(effective_uid()).display().to_string(),
+    }
+}
+
+/// Checks, before iceoryx2 touches it, that `root` (and the `nodes` and
+/// `services` directories iceoryx2 keeps in it) can be written by this
+/// process, or created: iceoryx2 itself only says `InternalError`.
+pub fn check_root(root: &std::path::Path) -> Result<(), RuntimeError> {
+    if !root.is_absolute() {
+        return Err(RuntimeError::IpcRootPath(root.display().to_string()));
+    }
+    if root.exists() {
+        if !root.is_dir() {
+            return Err(RuntimeError::IpcRootPath(root.display().to_string()));
+        }
+        for dir in [root.to_path_buf(), root.join("nodes"), root.join("services")] {
+            if dir.exists() && !writable(&dir) {
+                return Err(not_writable(&dir, root));
+            }
+        }
+        return Ok(());
+    }
+    // It will be created: the nearest existing ancestor must let us.
+    let mut ancestor = root;
+    while let Some(parent) = ancestor.parent() {
+        ancestor = parent;
+        if ancestor.exists() {
+            return if ancestor.is_dir() && writable(ancestor) {
+                Ok(())
+            } else {
+                Err(not_writable(ancestor, root))
+            };
+        }
+    }
+    Ok(())
 }
 
 /// Checks a prefix before it becomes part of file names.
@@ -60,24 +189,32 @@ pub fn validate_prefix(prefix: &str) -> Result<(), RuntimeError> {
     }
 }
 
-/// Where iceoryx2 keeps its files besides shared memory.
-const ICEORYX2_ROOT: &str = "/tmp/iceoryx2";
-
-/// Removes every file a pipeline under `prefix` left in `/dev/shm` and
-/// `/tmp/iceoryx2` (iceoryx2 keeps a management segment per prefix after its
-/// last node is gone, and a process killed with -9 leaves its ports). Call it
-/// only once every process of that pipeline has exited. Returns the number
-/// of files removed.
+/// Removes every file a pipeline under `prefix` left in `/dev/shm` and in this
+/// process's iceoryx2 root ([`root_from_env`]; iceoryx2 keeps a management
+/// segment per prefix after its last node is gone, a process killed with -9
+/// leaves its ports, and a node that failed to start leaves its first segment).
+/// Call it only once every process of that pipeline has exited. Returns the
+/// number of files removed.
 pub fn remove_prefix_resources(prefix: &str) -> usize {
+    remove_prefix_resources_in(prefix, &root_from_env())
+}
+
+/// [`remove_prefix_resources`] for the iceoryx2 root `root`.
+pub fn remove_prefix_resources_in(prefix: &str, root: &std::path::Path) -> usize {
     if validate_prefix(prefix).is_err() {
         return 0;
     }
-    let mut removed = remove_matching(std::path::Path::new("/dev/shm"), prefix, false);
-    removed += remove_matching(std::path::Path::new(ICEORYX2_ROOT), prefix, true);
+    let mut removed = remove_matching(std::path::Path::new("/dev/shm"), prefix, false, root);
+    removed += remove_matching(root, prefix, true, root);
     removed
 }
 
-fn remove_matching(dir: &std::path::Path, prefix: &str, recurse: bool) -> usize {
+fn remove_matching(
+    dir: &std::path::Path,
+    prefix: &str,
+    recurse: bool,
+    root: &std::path::Path,
+) -> usize {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return 0;
     };
@@ -86,9 +223,9 @@ fn remove_matching(dir: &std::path::Path, prefix: &str, recurse: bool) -> usize 
         let path = entry.path();
         let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
         if is_dir && recurse {
-            removed += remove_matching(&path, prefix, true);
+            removed += remove_matching(&path, prefix, true, root);
             // Node directories are named by id, not prefix: drop them once empty.
-            if dir != std::path::Path::new(ICEORYX2_ROOT) {
+            if dir != root {
                 let _ = std::fs::remove_dir(&path);
             }
         } else if !is_dir
@@ -114,15 +251,27 @@ impl Debug for Ipc {
 }
 
 impl Ipc {
-    /// Creates the node `name` under `prefix`. Creating a node also removes
-    /// the resources of dead nodes (a stage killed with -9), so a restarted
-    /// stage finds its services clean.
+    /// Creates the node `name` under `prefix`, in the iceoryx2 root
+    /// [`root_from_env`]. Creating a node also removes the resources of dead
+    /// nodes (a stage killed with -9), so a restarted stage finds its services clean.
     pub fn open(name: &str, prefix: &str) -> Result<Self, RuntimeError> {
+        Self::open_in(name, prefix, &root_from_env())
+    }
+
+    /// [`Ipc::open`] in the iceoryx2 root `root`.
+    pub fn open_in(name: &str, prefix: &str, root: &std::path::Path) -> Result<Self, RuntimeError> {
         validate_prefix(prefix)?;
+        check_root(root)?;
         iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Warn);
         let mut config = Config::default();
         config.global.prefix = FileName::new(prefix.as_bytes())
             .map_err(|e| RuntimeError::Ipc(format!("prefix {prefix:?}: {e:?}")))?;
+        {
+            use std::os::unix::ffi::OsStrExt;
+            let path = Path::new(root.as_os_str().as_bytes())
+                .map_err(|_| RuntimeError::IpcRootPath(root.display().to_string()))?;
+            config.global.set_root_path(&path);
+        }
         let node_name = NodeName::new(name)
             .map_err(|e| RuntimeError::Ipc(format!("node name {name:?}: {e:?}")))?;
         let node = NodeBuilder::new()
@@ -328,5 +477,72 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Input<T> {
 
     pub fn name(&self) -> &str {
         &self.name
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::expect_used, clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use std::path::Path as StdPath;
+
+    #[test]
+    fn root_keeps_iceoryx2_s_directory_and_everyone_else_gets_their_own() {
+        assert_eq!(default_root(0), StdPath::new("/tmp/iceoryx2"));
+        assert_eq!(default_root(1001), StdPath::new("/tmp/iceoryx2-1001"));
+        assert_eq!(default_prefix(0), "hybrot_");
+        assert_eq!(default_prefix(1001), "hybrot1001_");
+        for p in [default_prefix(4_294_967_294), unique_prefix(4_194_304)] {
+            validate_prefix(&p).expect("the defaults are valid prefixes");
+        }
+    }
+
+    #[test]
+    fn a_root_that_is_a_file_or_relative_is_refused_before_iceoryx2_sees_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("plain");
+        std::fs::write(&file, b"").unwrap();
+        let text = check_root(&file).expect_err("a file").to_string();
+        assert!(text.contains("not an absolute path to a directory"), "{text}");
+        assert!(check_root(StdPath::new("relative/root")).is_err());
+        // Absent but creatable, and present and ours: fine.
+        check_root(&dir.path().join("new/deeper")).expect("creatable");
+        check_root(dir.path()).expect("ours");
+    }
+
+    #[test]
+    fn the_not_writable_error_names_the_directory_its_owner_mode_and_the_ways_out() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o750)).unwrap();
+        let text = not_writable(dir.path(), StdPath::new("/tmp/iceoryx2")).to_string();
+        let me = user_name(effective_uid());
+        assert!(text.contains(&dir.path().display().to_string()), "{text}");
+        assert!(text.contains(&format!("owned by {me}")), "{text}");
+        assert!(text.contains("mode 0750"), "{text}");
+        assert!(text.contains("set HYBROT_IPC_ROOT"), "{text}");
+        assert!(text.contains("remove /tmp/iceoryx2"), "{text}");
+        assert_eq!(user_name(0), "root (uid 0)");
+        assert_eq!(user_name(3_999_999_999), "uid 3999999999");
+    }
+
+    #[test]
+    fn a_node_opens_under_a_root_of_its_own_and_cleaning_up_removes_its_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("iox");
+        let prefix = format!("tr{}_", std::process::id());
+        {
+            let ipc = Ipc::open_in("hybrot-test", &prefix, &root).expect("node");
+            let _out = ipc.output::<u64>("test/root", Rate::Sparse).expect("service");
+            assert!(root.join("nodes").is_dir(), "iceoryx2 used the root we gave");
+        }
+        remove_prefix_resources_in(&prefix, &root);
+        let left: Vec<_> = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .map(|e| e.path())
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
     }
 }

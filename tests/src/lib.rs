@@ -60,7 +60,7 @@ pub fn unique_prefix(tag: &str) -> String {
 }
 
 /// A test's own iceoryx2 prefix; on drop it removes whatever a process
-/// under it left in /dev/shm and /tmp/iceoryx2 (a stage killed with -9
+/// under it left in /dev/shm and the iceoryx2 root (a stage killed with -9
 /// leaves its ports behind).
 #[derive(Debug)]
 pub struct TestPrefix(String);
@@ -85,7 +85,7 @@ impl Drop for TestPrefix {
     }
 }
 
-/// Files under /dev/shm and /tmp/iceoryx2 whose names start with `prefix`.
+/// Files under /dev/shm and the iceoryx2 root whose names start with `prefix`.
 pub fn leftovers(prefix: &str) -> Vec<PathBuf> {
     fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
         let Ok(entries) = std::fs::read_dir(dir) else {
@@ -102,7 +102,7 @@ pub fn leftovers(prefix: &str) -> Vec<PathBuf> {
     }
     let mut out = Vec::new();
     walk(Path::new("/dev/shm"), prefix, &mut out);
-    walk(Path::new("/tmp/iceoryx2"), prefix, &mut out);
+    walk(&hybrot_runtime::ipc::root_from_env(), prefix, &mut out);
     out
 }
 

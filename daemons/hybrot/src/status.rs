@@ -52,11 +52,17 @@ pub struct HealthView {
     pub last_sample: u64,
 }
 
-/// Prefixes with at least one stage lock in /dev/shm.
+/// Prefixes with at least one live stage lock in /dev/shm that this user's
+/// stages created (another user's pipeline lives in another iceoryx2 root,
+/// where we could not read its health anyway).
 fn running_prefixes() -> Vec<String> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
     let mut found: Vec<String> = std::fs::read_dir("/dev/shm")
         .map(|d| {
             d.flatten()
+                .filter(|e| e.metadata().is_ok_and(|m| m.uid() == me))
                 .filter_map(|e| {
                     let name = e.file_name().to_string_lossy().into_owned();
                     let stem = name.strip_suffix(".lock")?;

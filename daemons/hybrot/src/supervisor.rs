@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use hybrot_ipc_schema::{service, Stage, StageHealth};
-use hybrot_runtime::ipc::{Ipc, PREFIX_ENV};
+use hybrot_runtime::ipc::{Ipc, PREFIX_ENV, ROOT_ENV};
 use hybrot_runtime::{signals, Input, Rate};
 
 /// How long a stage may take to publish its first health report.
@@ -34,7 +34,8 @@ pub fn stage_binary(stage: Stage) -> anyhow::Result<PathBuf> {
 
 /// A unique IPC prefix for this run, unless the caller set one.
 pub fn run_prefix() -> String {
-    std::env::var(PREFIX_ENV).unwrap_or_else(|_| format!("hy{}_", std::process::id()))
+    std::env::var(PREFIX_ENV)
+        .unwrap_or_else(|_| hybrot_runtime::ipc::unique_prefix(std::process::id()))
 }
 
 struct Running {
@@ -64,7 +65,10 @@ impl Pipeline {
     ) -> anyhow::Result<Self> {
         let prefix = run_prefix();
         hybrot_runtime::ipc::validate_prefix(&prefix)?;
-        let ipc = Ipc::open("hybrot-cli", &prefix)?;
+        // A node that fails to start can leave its first segment in /dev/shm.
+        let ipc = Ipc::open("hybrot-cli", &prefix).inspect_err(|_| {
+            hybrot_runtime::ipc::remove_prefix_resources(&prefix);
+        })?;
         let mut health = Vec::new();
         for s in stages {
             health.push((
@@ -106,6 +110,7 @@ impl Pipeline {
             cmd.arg("--output").arg(record);
         }
         cmd.env(PREFIX_ENV, &self.prefix)
+            .env(ROOT_ENV, hybrot_runtime::ipc::root_from_env())
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
