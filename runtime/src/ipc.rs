@@ -101,6 +101,7 @@ fn effective_uid() -> u32 {
 
 /// A user's name for messages, or `uid N` when the user database has none.
 pub fn user_name(uid: u32) -> String {
+    // SAFETY: passwd is plain data (integers and pointers); all-zero is a valid value.
     let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
     let mut buf = vec![0 as libc::c_char; 4096];
     let mut result: *mut libc::passwd = std::ptr::null_mut();
@@ -115,6 +116,22 @@ pub fn user_name(uid: u32) -> String {
     format!("uid {uid}")
 }
 
+/// The iceoryx2 root (or a directory it needs) that this process cannot write.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "iceoryx2 root {root}: {dir} is not writable by {me}: it is owned by {owner}, mode {mode}; \
+     set HYBROT_IPC_ROOT to a directory of your own (your default is {default}), \
+     or have its owner remove {root}"
+)]
+pub struct RootNotWritable {
+    pub dir: String,
+    pub owner: String,
+    pub mode: String,
+    pub me: String,
+    pub root: String,
+    pub default: String,
+}
+
 /// Whether this process may create entries in `dir` (write and search).
 fn writable(dir: &std::path::Path) -> bool {
     use std::os::unix::ffi::OsStrExt;
@@ -123,7 +140,14 @@ fn writable(dir: &std::path::Path) -> bool {
     };
     // SAFETY: `c` is a valid NUL-terminated path. AT_EACCESS: judged as the
     // effective uid, the one that will create the files.
-    unsafe { libc::faccessat(libc::AT_FDCWD, c.as_ptr(), libc::W_OK | libc::X_OK, libc::AT_EACCESS) == 0 }
+    unsafe {
+        libc::faccessat(
+            libc::AT_FDCWD,
+            c.as_ptr(),
+            libc::W_OK | libc::X_OK,
+            libc::AT_EACCESS,
+        ) == 0
+    }
 }
 
 fn not_writable(dir: &std::path::Path, root: &std::path::Path) -> RuntimeError {
@@ -132,14 +156,14 @@ fn not_writable(dir: &std::path::Path, root: &std::path::Path) -> RuntimeError {
         Ok(m) => (user_name(m.uid()), format!("{:04o}", m.mode() & 0o7777)),
         Err(_) => ("unknown".to_string(), "unknown".to_string()),
     };
-    RuntimeError::IpcRoot {
+    RuntimeError::IpcRoot(Box::new(RootNotWritable {
         dir: dir.display().to_string(),
         owner,
         mode,
         me: user_name(effective_uid()),
         root: root.display().to_string(),
         default: default_root(effective_uid()).display().to_string(),
-    }
+    }))
 }
 
 /// Checks, before iceoryx2 touches it, that `root` (and the `nodes` and
@@ -153,7 +177,11 @@ pub fn check_root(root: &std::path::Path) -> Result<(), RuntimeError> {
         if !root.is_dir() {
             return Err(RuntimeError::IpcRootPath(root.display().to_string()));
         }
-        for dir in [root.to_path_buf(), root.join("nodes"), root.join("services")] {
+        for dir in [
+            root.to_path_buf(),
+            root.join("nodes"),
+            root.join("services"),
+        ] {
             if dir.exists() && !writable(&dir) {
                 return Err(not_writable(&dir, root));
             }
@@ -503,7 +531,10 @@ mod tests {
         let file = dir.path().join("plain");
         std::fs::write(&file, b"").unwrap();
         let text = check_root(&file).expect_err("a file").to_string();
-        assert!(text.contains("not an absolute path to a directory"), "{text}");
+        assert!(
+            text.contains("not an absolute path to a directory"),
+            "{text}"
+        );
         assert!(check_root(StdPath::new("relative/root")).is_err());
         // Absent but creatable, and present and ours: fine.
         check_root(&dir.path().join("new/deeper")).expect("creatable");
@@ -533,8 +564,13 @@ mod tests {
         let prefix = format!("tr{}_", std::process::id());
         {
             let ipc = Ipc::open_in("hybrot-test", &prefix, &root).expect("node");
-            let _out = ipc.output::<u64>("test/root", Rate::Sparse).expect("service");
-            assert!(root.join("nodes").is_dir(), "iceoryx2 used the root we gave");
+            let _out = ipc
+                .output::<u64>("test/root", Rate::Sparse)
+                .expect("service");
+            assert!(
+                root.join("nodes").is_dir(),
+                "iceoryx2 used the root we gave"
+            );
         }
         remove_prefix_resources_in(&prefix, &root);
         let left: Vec<_> = std::fs::read_dir("/dev/shm")

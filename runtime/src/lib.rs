@@ -26,19 +26,8 @@ pub use stage::{run_loop, Counters, GapCounter, Next, StageRuntime, Waiting};
 pub enum RuntimeError {
     #[error("iceoryx2: {0}")]
     Ipc(String),
-    #[error(
-        "iceoryx2 root {root}: {dir} is not writable by {me}: it is owned by {owner}, mode {mode}; \
-         set HYBROT_IPC_ROOT to a directory of your own (your default is {default}), \
-         or have its owner remove {root}"
-    )]
-    IpcRoot {
-        dir: String,
-        owner: String,
-        mode: String,
-        me: String,
-        root: String,
-        default: String,
-    },
+    #[error(transparent)]
+    IpcRoot(Box<ipc::RootNotWritable>),
     #[error("iceoryx2 root {0:?}: not an absolute path to a directory (HYBROT_IPC_ROOT)")]
     IpcRootPath(String),
     #[error("invalid IPC prefix {0:?}: use 1-32 characters from [A-Za-z0-9_.-]")]

@@ -3,7 +3,7 @@
 //! named in the error with its owner and mode, and nothing is left in /dev/shm.
 //!
 //! Switching to another uid needs root; as anyone else these tests print
-//! SKIPPED and return. CI runs as root, so there they run.
+//! SKIPPED and return, except under CI (`CI` set), where skipping fails.
 
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
@@ -22,6 +22,10 @@ fn running_as_root(test: &str) -> bool {
     if unsafe { libc::geteuid() } == 0 {
         return true;
     }
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "{test} needs root, and CI must run it (CI is set)"
+    );
     eprintln!("SKIPPED {test}: needs root to run a pipeline as uid {OTHER_UID}");
     false
 }
@@ -153,13 +157,20 @@ fn another_user_runs_the_closed_loop_in_a_root_of_their_own_and_status_finds_it(
 
     let out = wait_with_limit(up.take(), Duration::from_secs(40));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "hybrot up as uid {OTHER_UID}: {stderr}");
+    assert!(
+        out.status.success(),
+        "hybrot up as uid {OTHER_UID}: {stderr}"
+    );
     // Unprivileged: the real-time requests are refused with a warning, not an error.
     assert!(stderr.contains("SCHED_FIFO 80 refused"), "{stderr}");
     let meta = std::fs::metadata(&record).expect("the recording was written");
     assert!(meta.len() > 0);
     let own_root = hybrot_runtime::ipc::default_root(OTHER_UID);
-    assert!(own_root.join("nodes").is_dir(), "{} used", own_root.display());
+    assert!(
+        own_root.join("nodes").is_dir(),
+        "{} used",
+        own_root.display()
+    );
     assert!(
         shm_files(&prefix).is_empty(),
         "left behind: {:?}",
