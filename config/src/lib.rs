@@ -211,6 +211,9 @@ pub struct Acquire {
     /// How long the publisher busy-waits before it parks or polls again
     /// (`spin_us` in the file).
     pub spin_ns: u64,
+    /// Software timing: ticks the card reader takes before it wakes the
+    /// publisher, i.e. samples per published block (1 = every tick).
+    pub publish_every: usize,
     pub realtime: Realtime,
     /// CPU to pin the publisher thread to.
     pub publisher_cpu: Option<usize>,

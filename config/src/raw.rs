@@ -174,6 +174,7 @@ pub struct Acquire {
     pub ring_capacity: Field<Int>,
     pub publisher_wait: Field<String>,
     pub spin_us: Field<Num>,
+    pub publish_every: Field<Int>,
     #[serde(deserialize_with = "table")]
     pub realtime: Realtime,
     pub publisher_cpu: Field<Int>,

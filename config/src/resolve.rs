@@ -382,6 +382,23 @@ impl Cx<'_> {
                 ),
             ));
         }
+        let publish_every = self.int(
+            &a.publish_every,
+            "acquire.publish_every",
+            1,
+            1..=64,
+            "an integer in 1..=64 (samples per published block)",
+        )? as usize;
+        if publish_every > block_max_samples {
+            return Err(self.err(
+                later(&[span_of(&a.publish_every), span_of(&a.block_max_samples)]),
+                "acquire.publish_every",
+                format!(
+                    "expected at most acquire.block_max_samples ({block_max_samples}), \
+                     found {publish_every}"
+                ),
+            ));
+        }
         let fifo_priority = self.int(
             &a.realtime.fifo_priority,
             "acquire.realtime.fifo_priority",
@@ -401,6 +418,7 @@ impl Cx<'_> {
             ring_capacity,
             publisher_wait,
             spin_ns,
+            publish_every,
             realtime,
             publisher_cpu,
         })

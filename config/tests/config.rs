@@ -69,6 +69,7 @@ fn sim_toml_parses_with_thesis_parameters() {
     assert!(matches!(s.acquire.card, CardSettings::Synthetic(_)));
     assert_eq!(s.acquire.publisher_wait, PublisherWait::Park);
     assert_eq!(s.acquire.spin_ns, 20_000);
+    assert_eq!(s.acquire.publish_every, 2);
     assert_eq!(
         s.acquire.realtime,
         Realtime {
@@ -132,6 +133,9 @@ fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
         assert_eq!(cpu, Some(1));
     }
     assert_eq!(s.record.cpu, Some(0));
+    // Two samples per block halve the pipeline's wake-ups (docs/performance.md).
+    assert_eq!(s.acquire.publish_every, 2);
+    s.acquire.publish_every = d.acquire.publish_every;
     s.acquire.realtime = d.acquire.realtime;
     s.acquire.publisher_cpu = None;
     (s.window.cpu, s.classify.cpu, s.fsm.cpu) = (None, None, None);
@@ -302,6 +306,7 @@ fn empty_file_gives_the_documented_defaults() {
             ring_capacity: 65_536,
             publisher_wait: PublisherWait::Park,
             spin_ns: 20_000,
+            publish_every: 1,
             realtime: Realtime {
                 fifo_priority: None,
                 cpu: None,
@@ -761,6 +766,28 @@ fn acquire_rules() {
         2,
         17,
         &["acquire.publisher_cpu", "a CPU index"],
+    );
+}
+
+#[test]
+fn publish_every_is_bounded_by_the_block_size() {
+    let s = ok("[acquire]\npublish_every = 4\n");
+    assert_eq!(s.acquire.publish_every, 4);
+    check(
+        "[acquire]\npublish_every = 0\n",
+        2,
+        17,
+        &["acquire.publish_every", "1..=64", "found 0"],
+    );
+    check(
+        "[acquire]\nblock_max_samples = 2\npublish_every = 3\n",
+        3,
+        17,
+        &[
+            "acquire.publish_every",
+            "at most acquire.block_max_samples (2)",
+            "found 3",
+        ],
     );
 }
 

@@ -72,6 +72,8 @@ struct SamplerContext {
     channels: usize,
     period_ns: u64,
     spin_ns: u64,
+    /// Ticks per publisher wake-up (software timing).
+    publish_every: u64,
     park: bool,
     publisher: std::thread::Thread,
 }
@@ -144,7 +146,12 @@ fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
             values,
         });
         index += 1;
-        cx.wake_publisher();
+        // Each wake-up of the publisher costs a context switch here and one
+        // per stage downstream (the whole chain runs per block): waking every
+        // n-th tick divides that by n, for at most n - 1 periods of delay.
+        if index.is_multiple_of(cx.publish_every) {
+            cx.wake_publisher();
+        }
     }
 }
 
@@ -257,6 +264,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             // grid (at 10 kHz exactly 100 µs; other rates are off by < 1 ns a tick).
             period_ns: settings.pipeline.sample_period_ns().max(1),
             spin_ns: settings.acquire.spin_ns,
+            publish_every: settings.acquire.publish_every.max(1) as u64,
             park,
             publisher: publisher_thread.clone(),
         };
