@@ -29,6 +29,10 @@ pub use stage::{run_loop, Counters, GapCounter, Next, RepeatFilter, StageRuntime
 pub enum RuntimeError {
     #[error("iceoryx2: {0}")]
     Ipc(String),
+    #[error(transparent)]
+    IpcRoot(Box<ipc::RootNotWritable>),
+    #[error("iceoryx2 root {0:?}: not an absolute path to a directory (HYBROT_IPC_ROOT)")]
+    IpcRootPath(String),
     #[error("invalid IPC prefix {0:?}: use 1-32 characters from [A-Za-z0-9_.-]")]
     Prefix(String),
     #[error("installing signal handlers: {0}")]

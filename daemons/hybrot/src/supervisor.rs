@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use hybrot_ipc_schema::{service, Stage, StageHealth};
-use hybrot_runtime::ipc::{Ipc, PREFIX_ENV};
+use hybrot_runtime::ipc::{Ipc, PREFIX_ENV, ROOT_ENV};
 use hybrot_runtime::restart::{Decision, RestartPolicy, RestartTracker};
 use hybrot_runtime::stage::RESTARTS_ENV;
 use hybrot_runtime::{liveness, monotonic_ns, persist, signals, Input, Rate};
@@ -37,7 +37,8 @@ pub fn stage_binary(stage: Stage) -> anyhow::Result<PathBuf> {
 
 /// A unique IPC prefix for this run, unless the caller set one.
 pub fn run_prefix() -> String {
-    std::env::var(PREFIX_ENV).unwrap_or_else(|_| format!("hy{}_", std::process::id()))
+    std::env::var(PREFIX_ENV)
+        .unwrap_or_else(|_| hybrot_runtime::ipc::unique_prefix(std::process::id()))
 }
 
 struct Running {
@@ -101,7 +102,10 @@ impl Pipeline {
         if cleared > 0 {
             eprintln!("hybrot: removed {cleared} state files of an earlier run on {prefix:?}");
         }
-        let ipc = Ipc::open("hybrot-cli", &prefix)?;
+        // A node that fails to start can leave its first segment in /dev/shm.
+        let ipc = Ipc::open("hybrot-cli", &prefix).inspect_err(|_| {
+            hybrot_runtime::ipc::remove_prefix_resources(&prefix);
+        })?;
         let mut health = Vec::new();
         for s in stages {
             health.push((
@@ -160,6 +164,7 @@ impl Pipeline {
             .env_remove("NOTIFY_SOCKET")
             .env_remove("WATCHDOG_USEC")
             .env_remove("WATCHDOG_PID")
+            .env(ROOT_ENV, hybrot_runtime::ipc::root_from_env())
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
