@@ -519,14 +519,8 @@ fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("status.mcap");
     let prefix = TestPrefix::new("stat");
-    let supervisor = spawn_up(&prefix, &file);
-    let all_up = hybrot_integration_tests::eventually(Duration::from_secs(30), || {
-        hybrot_ipc_schema::Stage::ALL
-            .iter()
-            .all(|s| hybrot_runtime::liveness::is_alive(&prefix, *s).unwrap_or(false))
-            .then_some(())
-    });
-    assert!(all_up.is_some(), "the pipeline did not come up");
+    // Once current flows, events and reactions exist for the latency medians.
+    let (supervisor, _register) = up_until_current_flows(&prefix, &file);
     let mut status = command("hybrot", &prefix);
     status.args(["status", "--json", "--prefix"]).arg(&*prefix);
     let out = run_with_limit(status, Duration::from_secs(30));
@@ -548,6 +542,21 @@ fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
         .unwrap_or(0.0);
     // 10 kHz, measured over about a second of health reports.
     assert!(rate > 1000.0, "acquire: {acquire}");
+    let latency = &json["latency"];
+    assert!(
+        latency["events"].as_u64().is_some_and(|n| n > 0),
+        "{latency}"
+    );
+    assert!(
+        latency["reactions"].as_u64().is_some_and(|n| n > 0),
+        "{latency}"
+    );
+    // Sample to event and onset to current: positive, and far inside the budget
+    // on this machine (a number that is not a latency would fail either bound).
+    let event_us = latency["event_processing_us_p50"].as_f64().expect("p50");
+    assert!(event_us > 0.0 && event_us < 100_000.0, "{latency}");
+    let reaction_ms = latency["reaction_ms_p50"].as_f64().expect("p50");
+    assert!(reaction_ms > 0.0 && reaction_ms < 250.0, "{latency}");
 
     signal(supervisor.child(), libc::SIGINT);
     let _ = wait_with_limit(supervisor.take(), Duration::from_secs(30));

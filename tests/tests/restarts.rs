@@ -205,3 +205,45 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
         );
     }
 }
+
+/// A stage that stops responding (SIGSTOP: alive, its lock held, no health
+/// report) is killed as hung once its health is five periods old, and started
+/// again.
+#[test]
+fn a_hung_stage_is_killed_and_restarted() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("hung.mcap");
+    let prefix = TestPrefix::new("hung");
+    let log = std::fs::File::create(dir.path().join("up.log")).expect("log");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .args(["--duration", "120", "--record"])
+        .arg(&file)
+        .stdout(std::process::Stdio::null())
+        .stderr(log);
+    let supervisor = ChildGuard::new(cmd.spawn().expect("hybrot up"));
+    let up = eventually(Duration::from_secs(60), || {
+        Stage::ALL
+            .iter()
+            .all(|s| liveness::is_alive(&prefix, *s).unwrap_or(false))
+            .then_some(())
+    });
+    assert!(up.is_some(), "the pipeline did not come up");
+    let old = holder(&prefix, Stage::Fsm).expect("fsm runs");
+    // SAFETY: stops a stage of this test's own pipeline.
+    unsafe { libc::kill(old, libc::SIGSTOP) };
+    let new = eventually(Duration::from_secs(60), || {
+        holder(&prefix, Stage::Fsm).filter(|&p| p != old)
+    });
+    assert!(new.is_some(), "the stopped fsm was not replaced");
+    signal(supervisor.child(), libc::SIGINT);
+    let out = wait_with_limit(supervisor.take(), Duration::from_secs(60));
+    let log = std::fs::read_to_string(dir.path().join("up.log")).unwrap_or_default();
+    assert!(out.status.success(), "{log}");
+    assert!(
+        log.contains("hybrot-fsm sent no health report for") && log.contains("killing it as hung"),
+        "{log}"
+    );
+}
