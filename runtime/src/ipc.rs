@@ -24,32 +24,48 @@ pub const DEFAULT_PREFIX: &str = "hybrot_";
 /// How deep a service's buffers and history are: high-rate sample streams need
 /// room for a recorder that stalls for a few hundred ms, events need little.
 ///
-/// Every service keeps a history as deep as its buffers: a subscriber that joins
-/// late (a restarted stage) is handed what was published while it was down, so
-/// a recorder restarted within the history loses nothing and a restarted window
-/// stage resumes without a gap. Consumers that act on the world (control's
+/// The services the recorder records keep a history as deep as their buffers: a
+/// subscriber that joins late (a restarted stage) is handed what was published
+/// while it was down, so a recorder restarted within the history loses nothing,
+/// and a restarted window or fsm stage resumes on what it missed. The window
+/// stage's outputs, which only classify reads, keep none: a history on a
+/// high-rate stream costs its publisher and readers CPU (each new message lands
+/// in a cold slot; docs/performance.md), and a restarted classifier only loses
+/// the labels of its own downtime. Consumers that act on the world (control's
 /// events, inject's commands and samples) subscribe with [`Ipc::input_from_now`]
 /// instead: a stale command must never reach a neuron.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rate {
     /// The acquired samples: the one stream the recording must hold whole.
     Samples,
-    /// Label, window and normalised-sample streams (thousands of messages per second).
+    /// Recorded high-rate streams: labels, ground truth, oscillators, joints.
+    Recorded,
+    /// Unrecorded high-rate streams: normalised samples, windows (no history).
     Stream,
     /// Events, commands, outputs, health (a few per second).
     Sparse,
 }
 
 impl Rate {
-    /// Buffer and history depth, in messages.
+    /// Buffer depth, in messages.
     pub fn buffer(self) -> usize {
         match self {
-            // 8192 blocks of at least one sample: >= 0.8 s at 10 kHz, the longest a
-            // restarted recorder may take to subscribe again without a gap.
-            Rate::Samples => 8192,
+            // 4096 blocks: 0.8 s at 10 kHz with sim.toml's publish_every = 2 (0.4 s
+            // at 1), the longest a restarted recorder may take to subscribe again
+            // without a gap. Twice as deep cost the hot path 6 % of a core (a
+            // larger segment cycled through: docs/performance.md).
+            Rate::Samples => 4096,
             // >= 0.4 s at 10 kHz.
-            Rate::Stream => 4096,
+            Rate::Recorded | Rate::Stream => 4096,
             Rate::Sparse => 256,
+        }
+    }
+
+    /// History depth, in messages (what a late subscriber is handed).
+    pub fn history(self) -> usize {
+        match self {
+            Rate::Stream => 0,
+            r => r.buffer(),
         }
     }
 }
@@ -354,7 +370,7 @@ impl Ipc {
             .max_publishers(4)
             .max_subscribers(8)
             .max_nodes(16)
-            .history_size(rate.buffer())
+            .history_size(rate.history())
             .subscriber_max_buffer_size(rate.buffer())
             .subscriber_max_borrowed_samples(2)
             .enable_safe_overflow(true)
@@ -410,7 +426,7 @@ impl Ipc {
         name: &str,
         rate: Rate,
     ) -> Result<Input<T>, RuntimeError> {
-        self.subscribe(name, rate, rate.buffer())
+        self.subscribe(name, rate, rate.history())
     }
 
     /// Like [`Ipc::input`] but without the history: only what is published

@@ -592,10 +592,6 @@ fn up_until_current_flows_with(
 
 /// `hybrot up` on sim.toml for up to a minute, recording to `file` (stderr kept for
 /// the test to read).
-fn spawn_up(prefix: &TestPrefix, file: &std::path::Path) -> ChildGuard {
-    spawn_up_with(prefix, file, &[])
-}
-
 fn spawn_up_with(prefix: &TestPrefix, file: &std::path::Path, extra: &[&str]) -> ChildGuard {
     let mut cmd = command("hybrot", prefix);
     cmd.arg("up")

@@ -27,6 +27,20 @@ fn holder(prefix: &str, stage: Stage) -> Option<i32> {
         .ok()
 }
 
+/// `hybrot up` on sim.toml for up to two minutes, its stderr in `log`.
+fn spawn_up(prefix: &TestPrefix, file: &std::path::Path, log: &std::path::Path) -> ChildGuard {
+    let log = std::fs::File::create(log).expect("log");
+    let mut cmd = command("hybrot", prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .args(["--duration", "120", "--record"])
+        .arg(file)
+        .stdout(std::process::Stdio::null())
+        .stderr(log);
+    ChildGuard::new(cmd.spawn().expect("hybrot up"))
+}
+
 /// Reads the health reports that arrived: notes the first from process `pid`
 /// (it is up: ports open, in its loop), returns the first that shows it
 /// processing input.
@@ -52,16 +66,7 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("run.mcap");
     let prefix = TestPrefix::new("rst");
-    let log = std::fs::File::create(dir.path().join("up.log")).expect("log");
-    let mut cmd = command("hybrot", &prefix);
-    cmd.arg("up")
-        .arg("--config")
-        .arg(shipped_config("sim.toml"))
-        .args(["--duration", "120", "--record"])
-        .arg(&file)
-        .stdout(std::process::Stdio::null())
-        .stderr(log);
-    let supervisor = ChildGuard::new(cmd.spawn().expect("hybrot up"));
+    let supervisor = spawn_up(&prefix, &file, &dir.path().join("up.log"));
     let register = hybrot_cards::simulated::OutputRegister::open(&prefix).expect("register");
     let on = eventually(Duration::from_secs(60), || {
         (register.volts(0) != 0.0).then_some(())
@@ -69,17 +74,11 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
     assert!(on.is_some(), "no pulse was ever written");
 
     let ipc = Ipc::open("restart-test", &prefix).expect("node");
-    let order = [
-        Stage::Window,
-        Stage::Classify,
-        Stage::Fsm,
-        Stage::Control,
-        Stage::Inject,
-        Stage::Record,
-        Stage::Acquire,
-    ];
+    // Acquisition last: the loop must close again after it.
+    let mut order: Vec<Stage> = Stage::ALL.into_iter().filter(|s| *s != Stage::Acquire).collect();
+    order.push(Stage::Acquire);
     let mut kills = Vec::new();
-    for stage in order {
+    for &stage in &order {
         let health = ipc
             .input_from_now::<StageHealth>(&service::health(stage.name()), Rate::Sparse)
             .expect("health");
@@ -117,7 +116,7 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
     let out = wait_with_limit(supervisor.take(), Duration::from_secs(60));
     let log = std::fs::read_to_string(dir.path().join("up.log")).unwrap_or_default();
     assert!(out.status.success(), "{log}");
-    for stage in order {
+    for &stage in &order {
         assert!(
             log.contains(&format!(
                 "hybrot-{} exited (signal: 9 (SIGKILL)); restarting it",
@@ -177,7 +176,7 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
         "no event after the restarts"
     );
     // Every stage's health says it was restarted once.
-    for stage in order {
+    for &stage in &order {
         let max = rec.health[stage.name()]
             .iter()
             .map(|h| h.restarts)
@@ -214,16 +213,7 @@ fn a_hung_stage_is_killed_and_restarted() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("hung.mcap");
     let prefix = TestPrefix::new("hung");
-    let log = std::fs::File::create(dir.path().join("up.log")).expect("log");
-    let mut cmd = command("hybrot", &prefix);
-    cmd.arg("up")
-        .arg("--config")
-        .arg(shipped_config("sim.toml"))
-        .args(["--duration", "120", "--record"])
-        .arg(&file)
-        .stdout(std::process::Stdio::null())
-        .stderr(log);
-    let supervisor = ChildGuard::new(cmd.spawn().expect("hybrot up"));
+    let supervisor = spawn_up(&prefix, &file, &dir.path().join("up.log"));
     let up = eventually(Duration::from_secs(60), || {
         Stage::ALL
             .iter()

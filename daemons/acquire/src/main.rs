@@ -338,7 +338,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let opened =
         hybrot_cards::open_source(settings, &prefix, truth_sink).context("opening the card")?;
     let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
-    let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Stream)?;
+    let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Recorded)?;
     let mut card_out = rt.output::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
     let (timing, period_ns) = match &opened.source {
         Source::Ticked(_) => (CardTiming::Software, settings.pipeline.sample_period_ns()),

@@ -42,7 +42,7 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
     })?;
     let (extra, intra) = (th.extracellular_channel, th.intracellular_channel);
     let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
-    let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
+    let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
     let mut out = LabelBlock {
         granularity: LABELS_PER_SAMPLE,
         ..LabelBlock::default()
@@ -86,7 +86,7 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Classify, settings)?;
     tracing::info!("{} sorter from {}", m.kind.name(), m.path.display());
     let input = rt.input::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
-    let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
+    let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
     let mut out = LabelBlock {
         granularity: LABELS_PER_WINDOW,
         len: 1,

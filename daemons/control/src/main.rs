@@ -220,8 +220,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     } else {
         Some(RobotLoop {
             drives,
-            oscillators: rt.output(service::CONTROL_OSCILLATORS, Rate::Stream)?,
-            joints: rt.output(service::CONTROL_JOINTS, Rate::Stream)?,
+            oscillators: rt.output(service::CONTROL_OSCILLATORS, Rate::Recorded)?,
+            joints: rt.output(service::CONTROL_JOINTS, Rate::Recorded)?,
             clock: StepClock::new(
                 settings.control.robot.step_period_ns(),
                 MAX_DT_S,

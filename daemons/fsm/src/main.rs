@@ -25,7 +25,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         num_checks_normal: settings.fsm.num_checks_normal,
         num_checks_jump: settings.fsm.num_checks_jump,
     });
-    let input = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
+    let input = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
     let mut events_out = rt.output::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let state = StateFile::new(rt.ipc().prefix(), Stage::Fsm, "last_event");
     let last = state.take_over(LastEvent::parse);

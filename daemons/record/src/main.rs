@@ -317,13 +317,13 @@ fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Resu
     let card = rt.input::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
 
     let samples = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
-    let truth = rt.input::<TruthEvent>(service::TRUTH, Rate::Stream)?;
-    let labels = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Stream)?;
+    let truth = rt.input::<TruthEvent>(service::TRUTH, Rate::Recorded)?;
+    let labels = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
     let events = rt.input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let intervals = rt.input::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?;
     let commands = rt.input::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
-    let oscillators = rt.input::<OscillatorStates>(service::CONTROL_OSCILLATORS, Rate::Stream)?;
-    let joints = rt.input::<JointTargets>(service::CONTROL_JOINTS, Rate::Stream)?;
+    let oscillators = rt.input::<OscillatorStates>(service::CONTROL_OSCILLATORS, Rate::Recorded)?;
+    let joints = rt.input::<JointTargets>(service::CONTROL_JOINTS, Rate::Recorded)?;
     let outputs = rt.input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
     let health: Vec<Input<StageHealth>> = Stage::ALL
         .iter()
