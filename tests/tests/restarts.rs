@@ -75,7 +75,10 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
 
     let ipc = Ipc::open("restart-test", &prefix).expect("node");
     // Acquisition last: the loop must close again after it.
-    let mut order: Vec<Stage> = Stage::ALL.into_iter().filter(|s| *s != Stage::Acquire).collect();
+    let mut order: Vec<Stage> = Stage::ALL
+        .into_iter()
+        .filter(|s| *s != Stage::Acquire)
+        .collect();
     order.push(Stage::Acquire);
     let mut kills = Vec::new();
     for &stage in &order {

@@ -544,34 +544,6 @@ fn publish_guard_writes(
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_grid_continues_the_numbering_with_the_time_elapsed() {
-        let g = SampleGrid {
-            origin_ns: 1_000_000,
-            period_ns: 100_000,
-        };
-        assert_eq!(SampleGrid::parse(&g.to_text()), Some(g));
-        assert_eq!(g.first_index_from(0), 0);
-        assert_eq!(g.first_index_from(1_000_000), 0);
-        assert_eq!(g.first_index_from(1_000_001), 1);
-        // 2.5 s later: index 25 000, on the grid.
-        assert_eq!(g.first_index_from(2_501_000_000), 25_000);
-        assert_eq!(g.time_of(25_000), 2_501_000_000);
-        for bad in [
-            "",
-            "origin_ns 1 period_ns 0",
-            "origin_ns x period_ns 1",
-            "period_ns 1 origin_ns 1",
-        ] {
-            assert_eq!(SampleGrid::parse(bad), None, "{bad:?}");
-        }
-    }
-}
-
 fn sync_counters(rt: &mut StageRuntime, stats: &SamplerStats) {
     rt.counters.missed_deadlines = stats.missed_deadlines.load(Ordering::Relaxed);
     rt.counters.ring_overflows = stats.ring_overflows.load(Ordering::Relaxed)
@@ -614,4 +586,32 @@ fn publish_truth(
         rt.counters.messages_out += 1;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_grid_continues_the_numbering_with_the_time_elapsed() {
+        let g = SampleGrid {
+            origin_ns: 1_000_000,
+            period_ns: 100_000,
+        };
+        assert_eq!(SampleGrid::parse(&g.to_text()), Some(g));
+        assert_eq!(g.first_index_from(0), 0);
+        assert_eq!(g.first_index_from(1_000_000), 0);
+        assert_eq!(g.first_index_from(1_000_001), 1);
+        // 2.5 s later: index 25 000, on the grid.
+        assert_eq!(g.first_index_from(2_501_000_000), 25_000);
+        assert_eq!(g.time_of(25_000), 2_501_000_000);
+        for bad in [
+            "",
+            "origin_ns 1 period_ns 0",
+            "origin_ns x period_ns 1",
+            "period_ns 1 origin_ns 1",
+        ] {
+            assert_eq!(SampleGrid::parse(bad), None, "{bad:?}");
+        }
+    }
 }

@@ -5,7 +5,6 @@
 //! message). Chunks are closed and flushed every `chunk_duration_ms`, so a
 //! recorder killed with -9 loses at most that much.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -14,18 +13,18 @@ use clap::Parser;
 use hybrot_config::{Compression, Method, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CardInfo, CardTiming, CommandKind, CycleIntervals, InjectionCommand,
-    JointTargets, LabelBlock, Neuron, OscillatorStates, OutputWrite, Rotation, SampleBlock, Stage,
-    StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason, LABELS_PER_WINDOW, NO_SAMPLE,
+    JointTargets, LabelBlock, OscillatorStates, OutputWrite, Rotation, SampleBlock, Stage,
+    StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason, NO_SAMPLE,
 };
 use hybrot_recording::{
-    BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, JointsRecord, LabelRunRecord,
-    OscillatorRecord, OscillatorsRecord, OutputRecord, Record, RecordingWriter, RunInfoRecord,
-    SamplesRecord, StallRecord, StampRecord, TraceRecord, TruthBurstRecord, TruthSpikeRecord,
-    WriterOptions,
+    BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, JointsRecord, OscillatorRecord,
+    OscillatorsRecord, OutputRecord, Record, RecordingWriter, RunInfoRecord, StallRecord,
+    StampRecord, TraceRecord, TruthBurstRecord, TruthSpikeRecord, WriterOptions,
 };
-use hybrot_runtime::{
-    monotonic_ns, run_loop, Input, Next, Rate, RepeatFilter, StageArgs, StageRuntime, Waiting,
-};
+use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
+
+mod blocks;
+use blocks::{neuron_name, LabelRuns, SampleMerger};
 
 /// Period of the stall probe: it sleeps this long and measures how late it wakes.
 const PROBE_PERIOD_NS: u64 = 1_000_000;
@@ -80,8 +79,6 @@ fn start_stall_probe() -> std::sync::mpsc::Receiver<StallRecord> {
     rx
 }
 
-/// Samples merged into one `/acq/samples` record (10 ms at 10 kHz).
-const SAMPLES_PER_RECORD: usize = 100;
 /// How often the recorder drains its subscribers.
 const POLL: Duration = Duration::from_millis(5);
 
@@ -111,12 +108,6 @@ fn main() -> anyhow::Result<()> {
         args.output.clone()
     };
     run(&settings, &output, args.force)
-}
-
-fn neuron_name(v: u8) -> String {
-    Neuron::from_u8(v)
-        .map_or("unknown", |n| n.label())
-        .to_string()
 }
 
 fn trace_record(t: &TraceHeader) -> TraceRecord {
@@ -184,92 +175,6 @@ fn optional(sample: u64) -> Option<u64> {
     (sample != NO_SAMPLE).then_some(sample)
 }
 
-/// Accumulates consecutive sample blocks into records of about 10 ms.
-struct SampleMerger {
-    names: Vec<String>,
-    pending: Option<SamplesRecord>,
-}
-
-impl SampleMerger {
-    fn push(&mut self, block: &SampleBlock, out: &mut Vec<SamplesRecord>) {
-        let n = block.len();
-        if n == 0 {
-            return;
-        }
-        if let Some(p) = &self.pending {
-            let contiguous = p.first_sample + p.count as u64 == block.first_sample;
-            if !contiguous || p.count as usize + n > SAMPLES_PER_RECORD {
-                out.extend(self.pending.take());
-            }
-        }
-        let names = &self.names;
-        let p = self.pending.get_or_insert_with(|| SamplesRecord {
-            first_sample: block.first_sample,
-            count: 0,
-            t_first_ns: block.t_acq_ns[0],
-            t_acq_ns: 0,
-            channels: names
-                .iter()
-                .map(|name| (name.clone(), Vec::with_capacity(SAMPLES_PER_RECORD)))
-                .collect::<BTreeMap<_, _>>(),
-        });
-        for (c, name) in names.iter().enumerate().take(block.channels()) {
-            if let Some(v) = p.channels.get_mut(name) {
-                v.extend_from_slice(block.channel(c));
-            }
-        }
-        p.count += n as u32;
-        p.t_acq_ns = block.t_acq_ns[n - 1];
-    }
-
-    fn flush(&mut self, out: &mut Vec<SamplesRecord>) {
-        out.extend(self.pending.take());
-    }
-}
-
-/// Turns per-sample labels into runs of one label.
-#[derive(Default)]
-struct LabelRuns {
-    current: Option<LabelRunRecord>,
-    /// A restarted classifier labels its history again: those blocks are repeats.
-    repeats: RepeatFilter,
-}
-
-impl LabelRuns {
-    fn push(&mut self, block: &LabelBlock, out: &mut Vec<LabelRunRecord>) {
-        if !self.repeats.take(block.trace.origin_sample) {
-            return;
-        }
-        for i in 0..block.len() {
-            let name = neuron_name(block.labels[i]);
-            let sample = block.samples[i];
-            // Per-sample labels must be contiguous to extend a run; window labels
-            // are a hop apart, so a run of them is the same label in a row.
-            let follows = |run: &LabelRunRecord| match block.granularity {
-                LABELS_PER_WINDOW => sample >= run.last_sample,
-                _ => run.last_sample + 1 == sample,
-            };
-            match &mut self.current {
-                Some(run) if run.neuron == name && follows(run) => {
-                    run.last_sample = sample;
-                }
-                _ => {
-                    out.extend(self.current.take());
-                    self.current = Some(LabelRunRecord {
-                        neuron: name,
-                        first_sample: sample,
-                        last_sample: sample,
-                    });
-                }
-            }
-        }
-    }
-
-    fn flush(&mut self, out: &mut Vec<LabelRunRecord>) {
-        out.extend(self.current.take());
-    }
-}
-
 fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Record, settings)?;
     let options = WriterOptions {
@@ -330,10 +235,7 @@ fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Resu
         .map(|s| rt.input::<StageHealth>(&service::health(s.name()), Rate::Sparse))
         .collect::<Result<_, _>>()?;
 
-    let mut merger = SampleMerger {
-        names: settings.pipeline.channels.clone(),
-        pending: None,
-    };
+    let mut merger = SampleMerger::new(settings.pipeline.channels.clone());
     let mut runs = LabelRuns::default();
     let mut sample_records = Vec::new();
     let mut label_records = Vec::new();
