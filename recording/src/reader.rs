@@ -54,6 +54,9 @@ pub struct Recording {
     /// `Some(description)` when the file is damaged (e.g. the recorder was
     /// killed and the file ends early); everything before the damage is kept.
     pub damage: Option<String>,
+    /// Messages on a known topic that did not decode as its record type,
+    /// per topic: the tolerant reader skips them (the strict one fails).
+    pub undecodable: BTreeMap<String, u64>,
 }
 
 impl Recording {
@@ -124,9 +127,10 @@ impl Recording {
 
 /// Reads a recording, tolerating damage: returns every message of every
 /// complete chunk before the damage and describes the damage in
-/// [`Recording::damage`]. Fails only when the file is not MCAP (bad magic),
-/// not even its header record is readable, a known topic's message does not
-/// decode, or the file cannot be read.
+/// [`Recording::damage`]; a message on a known topic that does not decode is
+/// skipped and counted in [`Recording::undecodable`]. Fails only when the file
+/// is not MCAP (bad magic), not even its header record is readable, a known
+/// topic is not JSON-encoded, or the file cannot be read.
 pub fn read_recording(path: &Path) -> Result<Recording, RecordingError> {
     read(path, false)
 }
@@ -148,12 +152,17 @@ fn read(path: &Path, strict: bool) -> Result<Recording, RecordingError> {
                 encoding: channel.encoding.clone(),
             });
         }
-        let record = Record::from_json(kind, data).map_err(|source| RecordingError::Decode {
-            topic: channel.topic.clone(),
-            index,
-            source,
-        })?;
-        rec.add(record);
+        match Record::from_json(kind, data) {
+            Ok(record) => rec.add(record),
+            Err(source) if strict => {
+                return Err(RecordingError::Decode {
+                    topic: channel.topic.clone(),
+                    index,
+                    source,
+                })
+            }
+            Err(_) => *rec.undecodable.entry(channel.topic.clone()).or_default() += 1,
+        }
         Ok(())
     })?;
     rec.topics = summary.topics;
@@ -258,11 +267,12 @@ impl Scanner<'_> {
             McapRecord::Chunk { header, data } => {
                 // Decode the whole chunk before using any of it, so that a
                 // chunk that fails half-way contributes nothing.
-                let records = mcap::read::ChunkReader::new(header, &data)
-                    .and_then(|reader| reader.collect::<Result<Vec<_>, _>>())
-                    .map_err(|e| {
-                        Stop::Damage(format!("chunk {} is unreadable: {e}", self.chunks + 1))
-                    })?;
+                let decoded = decode_chunk(&header, &data).map_err(|e| {
+                    Stop::Damage(format!("chunk {} is unreadable: {e}", self.chunks + 1))
+                })?;
+                let records = chunk_records(&decoded).map_err(|e| {
+                    Stop::Damage(format!("chunk {} is unreadable: {e}", self.chunks + 1))
+                })?;
                 for record in records {
                     match record {
                         McapRecord::Channel(channel) => self.channel(channel),
@@ -413,6 +423,76 @@ pub(crate) fn scan(
         topics: scanner.topics,
         damage,
     })
+}
+
+/// The most a chunk may claim to hold uncompressed: far above anything the
+/// recorder writes (8 MiB chunks), far below what a corrupted size field can say
+/// (an allocation of that size aborts the process instead of failing).
+const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
+
+/// A chunk's records, decompressed and checked against its CRC, with every size
+/// field checked against what is there before anything is allocated for it.
+fn decode_chunk(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<u8>, String> {
+    if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED {
+        return Err(format!(
+            "it claims {} bytes uncompressed (at most {MAX_CHUNK_UNCOMPRESSED} accepted)",
+            header.uncompressed_size
+        ));
+    }
+    let size = header.uncompressed_size as usize;
+    let out = match header.compression.as_str() {
+        "" => {
+            if data.len() != size {
+                return Err(format!(
+                    "it holds {} bytes but claims {size} uncompressed",
+                    data.len()
+                ));
+            }
+            data.to_vec()
+        }
+        "zstd" => {
+            let out = zstd::bulk::decompress(data, size).map_err(|e| format!("zstd: {e}"))?;
+            if out.len() != size {
+                return Err(format!(
+                    "it decompresses to {} bytes, not the {size} it claims",
+                    out.len()
+                ));
+            }
+            out
+        }
+        other => return Err(format!("unsupported compression {other:?}")),
+    };
+    // A CRC of 0 means "not computed" in MCAP.
+    if header.uncompressed_crc != 0 && crc32fast::hash(&out) != header.uncompressed_crc {
+        return Err("its CRC does not match".into());
+    }
+    Ok(out)
+}
+
+/// The records of a decoded chunk: opcode (1 byte), length (u64 LE), body; a
+/// length past the end of the chunk is damage, not an allocation.
+fn chunk_records(mut buf: &[u8]) -> Result<Vec<McapRecord<'_>>, String> {
+    let mut records = Vec::new();
+    while !buf.is_empty() {
+        let (Some(&opcode), Some(len)) = (buf.first(), buf.get(1..9)) else {
+            return Err("a record header is cut short".into());
+        };
+        let mut le = [0u8; 8];
+        le.copy_from_slice(len);
+        let len = u64::from_le_bytes(le);
+        let rest = &buf[9..];
+        let Some(body) = usize::try_from(len).ok().and_then(|n| rest.get(..n)) else {
+            return Err(format!(
+                "a record (opcode {opcode:#04x}) claims {len} bytes, {} remain",
+                rest.len()
+            ));
+        };
+        let record = mcap::parse_record(opcode, body)
+            .map_err(|e| format!("malformed record (opcode {opcode:#04x}): {e}"))?;
+        records.push(record);
+        buf = &rest[body.len()..];
+    }
+    Ok(records)
 }
 
 fn read_some(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {

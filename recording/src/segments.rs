@@ -127,6 +127,9 @@ pub fn merge_segments(parts: Vec<Recording>) -> Recording {
         for (topic, n) in part.topics {
             *out.topics.entry(topic).or_default() += n;
         }
+        for (topic, n) in part.undecodable {
+            *out.undecodable.entry(topic).or_default() += n;
+        }
         damage.extend(part.damage);
     }
     out.samples = merge_sample_blocks(samples);

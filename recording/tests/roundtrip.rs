@@ -488,12 +488,17 @@ fn decode_errors_name_topic_and_index() {
             ("/truth/spikes", "json", br#"{"neuron":"LP"}"#),
         ],
     );
-    match read_recording(&path) {
+    // Strict: the first undecodable message is an error naming topic and index.
+    match read_recording_strict(&path) {
         Err(RecordingError::Decode { topic, index, .. }) => {
             assert_eq!((topic.as_str(), index), ("/truth/spikes", 2));
         }
         other => panic!("expected a decode error, got {other:?}"),
     }
+    // Tolerant: it is skipped and counted; the good ones are kept.
+    let rec = read_recording(&path).expect("tolerant");
+    assert_eq!(rec.truth_spikes.len(), 2);
+    assert_eq!(rec.undecodable.get("/truth/spikes"), Some(&1));
     write_raw(&path, &[("/truth/spikes", "cdr", good)]);
     assert!(matches!(
         read_recording(&path),
@@ -540,4 +545,116 @@ fn health_stage_names_must_make_a_readable_topic() {
         Err(RecordingError::InvalidStage { .. })
     ));
     assert_eq!(w.messages_written(), 0);
+}
+
+/// Byte mutations of a real recording (flips, cuts, insertions, overwritten
+/// length fields): every reader returns a recording or an error, never panics
+/// and never aborts on an allocation a corrupted size field asked for.
+mod mutations {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn original(compression: Compression) -> Vec<u8> {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("m.mcap");
+        write_batches(&path, compression, 4);
+        std::fs::read(&path).expect("read")
+    }
+
+    #[derive(Debug, Clone)]
+    enum Mutation {
+        Flip {
+            at: usize,
+            bits: u8,
+        },
+        /// Eight bytes at `at` become a huge little-endian number (a length field).
+        Huge {
+            at: usize,
+            value: u64,
+        },
+        Cut {
+            at: usize,
+        },
+        Insert {
+            at: usize,
+            bytes: Vec<u8>,
+        },
+    }
+
+    fn mutation() -> impl Strategy<Value = Mutation> {
+        prop_oneof![
+            (any::<usize>(), 1u8..=255).prop_map(|(at, bits)| Mutation::Flip { at, bits }),
+            (any::<usize>(), any::<u64>()).prop_map(|(at, value)| Mutation::Huge { at, value }),
+            any::<usize>().prop_map(|at| Mutation::Cut { at }),
+            (
+                any::<usize>(),
+                proptest::collection::vec(any::<u8>(), 1..16)
+            )
+                .prop_map(|(at, bytes)| Mutation::Insert { at, bytes }),
+        ]
+    }
+
+    fn apply(mut bytes: Vec<u8>, m: &Mutation) -> Vec<u8> {
+        let n = bytes.len().max(1);
+        match m {
+            Mutation::Flip { at, bits } => bytes[at % n] ^= bits,
+            Mutation::Huge { at, value } => {
+                let at = at % n.saturating_sub(8).max(1);
+                let end = (at + 8).min(bytes.len());
+                bytes[at..end].copy_from_slice(&value.to_le_bytes()[..end - at]);
+            }
+            Mutation::Cut { at } => bytes.truncate(at % n),
+            Mutation::Insert { at, bytes: b } => {
+                let at = at % n;
+                bytes.splice(at..at, b.iter().copied());
+            }
+        }
+        bytes
+    }
+
+    fn read_all_ways(bytes: &[u8]) {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("mutated.mcap");
+        std::fs::write(&path, bytes).expect("write");
+        let _ = read_recording(&path);
+        let _ = read_recording_strict(&path);
+        let _ = count_messages(&path, false);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 300, .. ProptestConfig::default() })]
+
+        #[test]
+        fn no_mutation_of_a_zstd_recording_panics(ms in proptest::collection::vec(mutation(), 1..4)) {
+            let bytes = ms.iter().fold(original(Compression::Zstd), apply);
+            read_all_ways(&bytes);
+        }
+
+        #[test]
+        fn no_mutation_of_an_uncompressed_recording_panics(ms in proptest::collection::vec(mutation(), 1..4)) {
+            let bytes = ms.iter().fold(original(Compression::None), apply);
+            read_all_ways(&bytes);
+        }
+    }
+
+    /// The chunk-size fields of every chunk set to a huge value, one at a time:
+    /// the reader reports damage rather than allocating.
+    #[test]
+    fn a_huge_chunk_size_field_is_damage_not_an_allocation() {
+        let bytes = original(Compression::Zstd);
+        let mut tried = 0;
+        // Chunk records start with opcode 0x06; their header's first fields
+        // (message times, uncompressed size) follow the 9-byte record header.
+        for at in (0..bytes.len().saturating_sub(40)).filter(|&i| bytes[i] == 0x06) {
+            for field in [9 + 16, 9 + 16 + 8 + 4 + 4 + 4] {
+                let mut b = bytes.clone();
+                if at + field + 8 <= b.len() {
+                    b[at + field..at + field + 8].copy_from_slice(&u64::MAX.to_le_bytes());
+                    read_all_ways(&b);
+                    tried += 1;
+                }
+            }
+        }
+        assert!(tried > 4, "found {tried} chunk candidates");
+    }
 }

@@ -606,3 +606,31 @@ fn spawn_up_with(prefix: &TestPrefix, file: &std::path::Path, extra: &[&str]) ->
         .stderr(std::process::Stdio::piped());
     ChildGuard::new(cmd.spawn().expect("spawn hybrot up"))
 }
+
+/// A valid MCAP that is not a Hybrot recording (a ROS 2 bag) is named as such,
+/// not reported as a run with nothing in it.
+#[test]
+fn a_ros_bag_is_refused_as_not_a_hybrot_recording() {
+    let bag = hybrot_integration_tests::workspace().join("../shared/data/mcap/rosbag2/talker.mcap");
+    if !bag.exists() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "{} is missing: CI must have ../shared/data",
+            bag.display()
+        );
+        println!("SKIPPED: {} not found", bag.display());
+        return;
+    }
+    for verb in ["latency", "invariants"] {
+        let prefix = TestPrefix::new("bag");
+        let mut cmd = command("hybrot", &prefix);
+        cmd.arg(verb).arg(&bag);
+        let out = run_with_limit(cmd, Duration::from_secs(30));
+        assert!(!out.status.success(), "{verb}: {}", stderr(&out));
+        assert!(
+            stderr(&out).contains("not a Hybrot recording"),
+            "{verb}: {}",
+            stderr(&out)
+        );
+    }
+}

@@ -393,6 +393,25 @@ pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording:
         );
     }
     let rec = read_run(file).with_context(|| format!("reading {}", file.display()))?;
+    if rec.run_info.is_none()
+        && !rec
+            .topics
+            .keys()
+            .any(|t| t.starts_with('/') && rec_knows(t))
+    {
+        anyhow::bail!(
+            "{} is an MCAP file but not a Hybrot recording (no /run/info and none of its \
+             topics: {:?})",
+            file.display(),
+            rec.topics.keys().collect::<Vec<_>>()
+        );
+    }
+    for (topic, n) in &rec.undecodable {
+        eprintln!(
+            "hybrot: warning: {}: {n} messages on {topic} did not decode and were skipped",
+            file.display()
+        );
+    }
     if let Some(d) = &rec.damage {
         eprintln!(
             "hybrot: warning: {}: {d} (read up to the damage)",
@@ -400,6 +419,11 @@ pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording:
         );
     }
     Ok(rec)
+}
+
+/// Whether a topic is one of a Hybrot recording's.
+fn rec_knows(topic: &str) -> bool {
+    hybrot_recording::records::RecordKind::from_topic(topic).is_some()
 }
 
 /// Where `hybrot invariants` takes the intervals from.
