@@ -626,11 +626,29 @@ fn a_ros_bag_is_refused_as_not_a_hybrot_recording() {
         let mut cmd = command("hybrot", &prefix);
         cmd.arg(verb).arg(&bag);
         let out = run_with_limit(cmd, Duration::from_secs(30));
-        assert!(!out.status.success(), "{verb}: {}", stderr(&out));
+        assert_eq!(out.status.code(), Some(2), "{verb}: {}", stderr(&out));
         assert!(
             stderr(&out).contains("not a Hybrot recording"),
             "{verb}: {}",
             stderr(&out)
         );
     }
+}
+
+/// A file that is not MCAP at all: a clear error naming it, exit status 2.
+#[test]
+fn a_file_that_is_not_mcap_is_bad_input() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("notes.mcap");
+    std::fs::write(&file, b"time,extracellular\n0,0.1\n").expect("write");
+    let prefix = TestPrefix::new("nomcap");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("latency").arg(&file);
+    let out = run_with_limit(cmd, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("is not an MCAP file") && stderr(&out).contains("notes.mcap"),
+        "{}",
+        stderr(&out)
+    );
 }

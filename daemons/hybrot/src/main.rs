@@ -206,8 +206,36 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("hybrot: {e:#}");
-            ExitCode::FAILURE
+            exit_code_of(&e)
         }
+    }
+}
+
+/// A file given on the command line that cannot be used as what it was given for.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct BadInput(String);
+
+/// 2 for bad input (a file that is not a readable recording, as clap uses 2 for a
+/// bad command line), 1 for every other failure.
+fn exit_code_of(e: &anyhow::Error) -> ExitCode {
+    let bad_input = e.chain().any(|c| {
+        c.is::<BadInput>()
+            || matches!(
+                c.downcast_ref::<hybrot_recording::RecordingError>(),
+                Some(
+                    hybrot_recording::RecordingError::NotMcap { .. }
+                        | hybrot_recording::RecordingError::Unreadable { .. }
+                        | hybrot_recording::RecordingError::Damaged { .. }
+                        | hybrot_recording::RecordingError::Decode { .. }
+                        | hybrot_recording::RecordingError::Encoding { .. }
+                )
+            )
+    });
+    if bad_input {
+        ExitCode::from(2)
+    } else {
+        ExitCode::FAILURE
     }
 }
 
@@ -399,12 +427,13 @@ pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording:
             .keys()
             .any(|t| t.starts_with('/') && rec_knows(t))
     {
-        anyhow::bail!(
+        return Err(BadInput(format!(
             "{} is an MCAP file but not a Hybrot recording (no /run/info and none of its \
              topics: {:?})",
             file.display(),
             rec.topics.keys().collect::<Vec<_>>()
-        );
+        ))
+        .into());
     }
     for (topic, n) in &rec.undecodable {
         eprintln!(
