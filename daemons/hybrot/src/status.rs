@@ -67,15 +67,10 @@ pub struct LatencyView {
 /// How many of the newest values the medians are taken over.
 const LATENCY_WINDOW: usize = 256;
 
+/// The nearest-rank median, as `hybrot latency` computes its p50.
 fn median(values: &std::collections::VecDeque<f64>) -> Option<f64> {
-    let mut v: Vec<f64> = values.iter().copied().collect();
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    match n {
-        0 => None,
-        _ if n % 2 == 1 => Some(v[n / 2]),
-        _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
-    }
+    hybrot_recording::stats::Distribution::from_values(values.iter().copied().collect())
+        .map(|d| d.p50)
 }
 
 /// Listens to one pipeline: health (from now on, so rates are per process) and

@@ -271,7 +271,7 @@ fn run_passthrough(
 /// The duty record of this pipeline's injection stage, in `/dev/shm`: saved after
 /// every change of the output, reloaded by the next process (a restart).
 struct DutyFile {
-    path: std::path::PathBuf,
+    file: hybrot_runtime::persist::StateFile,
     /// With `max_duty` 1 there is no duty limit to protect: nothing is saved.
     enabled: bool,
     saved_seq: Option<u64>,
@@ -280,9 +280,7 @@ struct DutyFile {
 impl DutyFile {
     fn new(prefix: &str, enabled: bool) -> Self {
         Self {
-            path: hybrot_runtime::persist::StateFile::new(prefix, Stage::Inject, "duty")
-                .path()
-                .to_path_buf(),
+            file: hybrot_runtime::persist::StateFile::new(prefix, Stage::Inject, "duty"),
             enabled,
             saved_seq: None,
         }
@@ -292,15 +290,15 @@ impl DutyFile {
         if !self.enabled {
             return;
         }
-        let record = match std::fs::read_to_string(&self.path) {
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return,
-            Ok(text) => DutyRecord::from_text(&text),
+        let record = match self.file.load() {
+            Ok(None) => return,
+            Ok(Some(text)) => DutyRecord::from_text(&text),
             Err(_) => None,
         };
         let record = record.unwrap_or_else(|| {
             tracing::warn!(
                 "{}: unreadable duty record; assuming the output was on for the last window",
-                self.path.display()
+                self.file.path().display()
             );
             DutyRecord::worst_case(now_ns, window_ns)
         });
@@ -324,12 +322,9 @@ impl DutyFile {
         if !self.enabled || self.saved_seq == Some(writes) {
             return;
         }
-        let tmp = self.path.with_extension("tmp");
-        let text = planner.duty_record().to_text();
-        let saved = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, &self.path));
-        match saved {
+        match self.file.save(&planner.duty_record().to_text()) {
             Ok(()) => self.saved_seq = Some(writes),
-            Err(e) => tracing::warn!("saving the duty record {}: {e}", self.path.display()),
+            Err(e) => tracing::warn!("saving the duty record {}: {e}", self.file.path().display()),
         }
     }
 }
