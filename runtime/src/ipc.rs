@@ -491,6 +491,16 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Output<T> {
         Ok(())
     }
 
+    /// Connects subscribers that joined since the last send and hands them the
+    /// history. iceoryx2 does this only inside a send, so a publisher that sends
+    /// rarely (card info, the guard's writes) must call this from its loop, or a
+    /// restarted recorder never receives what it published.
+    pub fn update_connections(&self) {
+        let _ = iceoryx2::port::update_connections::UpdateConnections::update_connections(
+            &self.publisher,
+        );
+    }
+
     pub fn sent(&self) -> u64 {
         self.sent
     }

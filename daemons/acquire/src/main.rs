@@ -398,6 +398,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     };
     let mut next_index: Option<u64> = None;
     let mut stopping = false;
+    let mut next_connect_ns = 0u64;
     loop {
         if !stopping && (signals::termination_requested() || stats.failed.load(Ordering::Relaxed)) {
             stats.stop.store(true, Ordering::Relaxed);
@@ -411,6 +412,11 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             }
             let now = monotonic_ns();
             publish_guard_writes(&guard_events, &mut guard_out, settings)?;
+            if now >= next_connect_ns {
+                guard_out.update_connections();
+                card_out.update_connections();
+                next_connect_ns = now + 10_000_000;
+            }
             sync_counters(&mut rt, &stats);
             rt.health_tick(now)?;
             publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
