@@ -194,7 +194,7 @@ def crossings(s, mid):
 
 
 def sample_clock(samples, sample_rate):
-    """Coverage and grid offsets of the samples (recording/src/sample_clock.rs)."""
+    """Coverage and grid offsets of the samples (analysis/src/sample_clock.rs)."""
     blocks = [b for b in samples if b["count"] > 0]
     if not blocks:
         return None

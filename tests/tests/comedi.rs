@@ -11,7 +11,8 @@ use std::process::Output;
 use std::time::Duration;
 
 use hybrot_integration_tests::*;
-use hybrot_recording::{latency_report, loopback_report, read_recording};
+use hybrot_analysis::{latency_report, loopback_report};
+use hybrot_recording::read_recording;
 
 fn double() -> PathBuf {
     let path = bin_dir().join("libcomedi_double.so");
@@ -213,7 +214,7 @@ fn a_buffer_overrun_stops_acquisition_loudly_and_keeps_the_samples_before_it() {
     assert!(!out.status.success(), "an overrun must fail the run: {err}");
     assert!(err.contains("overran after 5000 scans"), "{err}");
     let rec = read_recording(&file).expect("recording");
-    let clock = hybrot_recording::sample_clock_stats(&rec).expect("samples");
+    let clock = hybrot_analysis::sample_clock_stats(&rec).expect("samples");
     assert_eq!((clock.first_sample, clock.last_sample), (0, 4999));
     assert_eq!((clock.missing, clock.duplicates), (0, 0));
     let overruns: Vec<u64> = rec

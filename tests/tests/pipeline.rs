@@ -10,7 +10,8 @@ use std::time::Duration;
 use hybrot_integration_tests::{
     command, run_with_limit, shipped_config, signal, wait_with_limit, ChildGuard, TestPrefix,
 };
-use hybrot_recording::{latency_report, loopback_report, read_recording, read_recording_strict};
+use hybrot_analysis::{latency_report, loopback_report};
+use hybrot_recording::{read_recording, read_recording_strict};
 
 fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()

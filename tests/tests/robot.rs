@@ -56,19 +56,19 @@ fn check_robot(rotation: &str, osc: &[&OscillatorsRecord], joints: &[&JointsReco
         .windows(2)
         .map(|w| (w[1].t_ns - w[0].t_ns) as f64 / 1e6)
         .collect();
-    let gaps = hybrot_recording::Distribution::from_values(gaps_ms).unwrap();
+    let gaps = hybrot_analysis::Distribution::from_values(gaps_ms).unwrap();
     // The control stamp's recv_ns is the step's scheduled time: an absolute grid at
     // the control rate, whatever the wake-up jitter and VM stalls do to t_ns.
     let sched: Vec<f64> = joints
         .windows(2)
         .map(|w| (w[1].trace.stamps[0].recv_ns - w[0].trace.stamps[0].recv_ns) as f64 / 1e6)
         .collect();
-    let sched = hybrot_recording::Distribution::from_values(sched).unwrap();
+    let sched = hybrot_analysis::Distribution::from_values(sched).unwrap();
     let late: Vec<f64> = joints
         .iter()
         .map(|j| (j.t_ns - j.trace.stamps[0].recv_ns) as f64 / 1e6)
         .collect();
-    let late = hybrot_recording::Distribution::from_values(late).unwrap();
+    let late = hybrot_analysis::Distribution::from_values(late).unwrap();
     assert!(
         (sched.p50 - 1e3 / RATE_HZ).abs() < 1e-3,
         "{rotation}: scheduled step interval p50 {} ms",

@@ -29,7 +29,8 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hybrot_config::{CardSettings, Policy};
 use hybrot_ipc_schema::Stage;
-use hybrot_recording::{latency_report, loopback_report, read_run};
+use hybrot_analysis::{latency_report, loopback_report};
+use hybrot_recording::read_run;
 use hybrot_runtime::restart::RestartPolicy;
 use hybrot_runtime::ClassifierChoice;
 use supervisor::{supervise, Pipeline};
@@ -378,7 +379,7 @@ fn up(
     let failures = run_pipeline(&stages, &config, &record, duration, &extra_args, policy)?;
     let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
     let report = latency_report(&rec, budget_ms);
-    println!("{}", hybrot_recording::render_text(&report));
+    println!("{}", hybrot_analysis::render_text(&report));
     println!("recording: {}", record.display());
     report_failures(&failures)
 }
@@ -400,7 +401,7 @@ fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> 
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!("{}", hybrot_recording::render_text(&report));
+        println!("{}", hybrot_analysis::render_text(&report));
     }
     Ok(if report.within_budget {
         ExitCode::SUCCESS
@@ -467,19 +468,19 @@ fn invariants(
     source: Option<IntervalSourceChoice>,
     json: bool,
 ) -> anyhow::Result<ExitCode> {
-    use hybrot_recording::IntervalSource;
+    use hybrot_analysis::IntervalSource;
     let wanted = source.map(|s| match s {
         IntervalSourceChoice::Truth => IntervalSource::Truth,
         IntervalSourceChoice::Events => IntervalSource::Events,
     });
     let rec = read_with_warning(file)?;
     let source = wanted.unwrap_or_else(|| IntervalSource::default_for(&rec));
-    let report = hybrot_recording::invariants_report(&rec, source)
+    let report = hybrot_analysis::invariants_report(&rec, source)
         .with_context(|| format!("analysing {}", file.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print!("{}", hybrot_recording::render_invariants(&report));
+        print!("{}", hybrot_analysis::render_invariants(&report));
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -537,7 +538,7 @@ fn loopback(
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!("{}", hybrot_recording::render_loopback_text(&report));
+        println!("{}", hybrot_analysis::render_loopback_text(&report));
         println!("recording: {}", record.display());
     }
     report_failures(&failures)

@@ -12,7 +12,7 @@ use hybrot_algo::fsm::FsmParams;
 use hybrot_algo::threshold::ThresholdParams;
 use hybrot_algo::Label;
 use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
-use hybrot_recording::evaluate::{
+use hybrot_analysis::evaluate::{
     evaluate as score, label_of, recorded_sorting, reference_from_switches, sample_rate_of,
     switches, truth_reference, Reference, Sorting,
 };
@@ -301,7 +301,7 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print!("{}", hybrot_recording::render_evaluation(&report));
+        print!("{}", hybrot_analysis::render_evaluation(&report));
     }
     Ok(ExitCode::SUCCESS)
 }

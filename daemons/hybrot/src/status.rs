@@ -69,7 +69,7 @@ const LATENCY_WINDOW: usize = 256;
 
 /// The nearest-rank median, as `hybrot latency` computes its p50.
 fn median(values: &std::collections::VecDeque<f64>) -> Option<f64> {
-    hybrot_recording::stats::Distribution::from_values(values.iter().copied().collect())
+    hybrot_analysis::stats::Distribution::from_values(values.iter().copied().collect())
         .map(|d| d.p50)
 }
 

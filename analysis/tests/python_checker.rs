@@ -7,7 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use hybrot_recording::{latency_report, loopback_report, read_recording};
+use hybrot_analysis::{latency_report, loopback_report};
+use hybrot_recording::read_recording;
 
 #[allow(dead_code)]
 #[path = "../examples/write_demo.rs"]

@@ -18,8 +18,8 @@ use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
 use crate::latency::match_truth;
-use crate::reader::Recording;
-use crate::records::{BurstEventRecord, TruthBurstRecord};
+use hybrot_recording::Recording;
+use hybrot_recording::records::{BurstEventRecord, TruthBurstRecord};
 use crate::stats::Distribution;
 
 /// Jaccard indices of one comparison.
@@ -329,7 +329,7 @@ pub fn render_evaluation(r: &EvaluationReport) -> String {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::records::{BurstEventRecord, LabelRunRecord, TraceRecord, TruthBurstRecord};
+    use hybrot_recording::records::{BurstEventRecord, LabelRunRecord, TraceRecord, TruthBurstRecord};
 
     fn truth(n: &str, on: u64) -> TruthBurstRecord {
         TruthBurstRecord {

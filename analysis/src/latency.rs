@@ -20,8 +20,8 @@ use std::fmt::Write as _;
 
 use serde::{Deserialize, Serialize};
 
-use crate::reader::Recording;
-use crate::records::{BurstEventRecord, TraceRecord, TruthBurstRecord};
+use hybrot_recording::Recording;
+use hybrot_recording::records::{BurstEventRecord, TraceRecord, TruthBurstRecord};
 use crate::stats::Distribution;
 
 /// Pipeline order of the stages, for ordering hops.
@@ -583,7 +583,7 @@ pub fn render_text(report: &LatencyReport) -> String {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::records::*;
+    use hybrot_recording::records::*;
 
     fn stamp(stage: &str, recv_ns: u64, pub_ns: u64) -> StampRecord {
         StampRecord {

@@ -20,7 +20,7 @@ use hybrot_algo::invariants::{interval_r2, CycleBursts};
 use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
-use crate::reader::Recording;
+use hybrot_recording::Recording;
 
 /// Where the bursts come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -390,7 +390,7 @@ pub fn render_invariants(r: &InvariantsReport) -> String {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::records::{
+    use hybrot_recording::records::{
         BurstEventRecord, LabelRunRecord, RunInfoRecord, TraceRecord, TruthBurstRecord,
     };
 

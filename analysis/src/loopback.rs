@@ -23,8 +23,8 @@ use std::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 
 use crate::latency::{diff_ns, dist_header, dist_line, sample_rate_hz};
-use crate::reader::Recording;
-use crate::records::OutputRecord;
+use hybrot_recording::Recording;
+use hybrot_recording::records::OutputRecord;
 use crate::stats::Distribution;
 
 /// Edges this close to either end are ignored, and echoes are searched this far.
@@ -197,7 +197,7 @@ mod tests {
     use std::collections::BTreeMap;
 
     use super::*;
-    use crate::records::*;
+    use hybrot_recording::records::*;
 
     /// A square wave of period 100 samples on "in", echoed `delay` samples
     /// later on "echo", with passthrough writes `write_us` after acquisition

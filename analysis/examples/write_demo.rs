@@ -15,6 +15,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use hybrot_analysis::{latency_report, loopback_report, render_loopback_text, render_text};
 use hybrot_recording::*;
 
 /// xorshift64*: deterministic jitter without a dependency.

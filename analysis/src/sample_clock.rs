@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::latency::sample_rate_hz;
-use crate::reader::Recording;
+use hybrot_recording::Recording;
 use crate::stats::Distribution;
 
 /// Coverage and timing of the recorded samples.
@@ -106,7 +106,7 @@ pub fn render_sample_clock(out: &mut String, s: Option<&SampleClockStats>) {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::records::SamplesRecord;
+    use hybrot_recording::records::SamplesRecord;
     use std::collections::BTreeMap;
 
     fn block(first: u64, count: u32, t_first: u64, t_last: u64) -> SamplesRecord {

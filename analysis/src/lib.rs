@@ -1,0 +1,28 @@
+//! hybrot-analysis: what a recorded run says, computed from a [`Recording`].
+//!
+//! The file format lives in `hybrot-recording`; this crate holds the analyses
+//! the CLI reports (all pure functions of a recording, no I/O):
+//!
+//! * [`latency_report`] and [`loopback_report`]: definitions that
+//!   `scripts/check_recording.py` reproduces independently.
+//! * [`sample_clock_stats`]: were the samples all there, once, on their clock's grid.
+//! * [`invariants_report`]: R² of the pyloric intervals against the period.
+//! * [`evaluate_against_truth`]: detections scored against the ground truth.
+//!
+//! [`Recording`]: hybrot_recording::Recording
+
+pub mod evaluate;
+pub mod invariants;
+pub mod latency;
+pub mod loopback;
+pub mod sample_clock;
+pub mod stats;
+
+pub use evaluate::{evaluate_against_truth, render_evaluation, EvaluationError, EvaluationReport};
+pub use invariants::{
+    invariants_report, render_invariants, IntervalSource, InvariantsError, InvariantsReport,
+};
+pub use latency::{latency_report, render_text, HopStats, LatencyReport, SampleStats};
+pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
+pub use sample_clock::{sample_clock_stats, SampleClockStats};
+pub use stats::Distribution;
