@@ -41,6 +41,7 @@ pub mod square;
 pub mod stimulation;
 pub mod synthetic;
 pub mod threshold;
+pub mod timeline;
 pub mod window;
 
 #[cfg(test)]
@@ -122,6 +123,31 @@ impl Label {
     pub fn as_u8(self) -> u8 {
         self as u8
     }
+
+    /// The name recordings, models and configuration files use: "LP", "PY",
+    /// "PD" or "noise". The one place a label becomes text.
+    pub fn name(self) -> &'static str {
+        match self {
+            Label::Noise => "noise",
+            Label::Lp => "LP",
+            Label::Py => "PY",
+            Label::Pd => "PD",
+        }
+    }
+
+    /// The label [`Label::name`] gives, or `None` (case-sensitive: files are
+    /// written by [`Label::name`]). The one place text becomes a label.
+    pub fn from_name(name: &str) -> Option<Label> {
+        [Label::Noise, Label::Lp, Label::Py, Label::Pd]
+            .into_iter()
+            .find(|l| l.name() == name)
+    }
+}
+
+impl std::fmt::Display for Label {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// Shared helpers for tests that read `../shared/data`.
@@ -162,5 +188,16 @@ mod tests {
         }
         assert_eq!(Label::from_u8(4), None);
         assert_eq!(Label::Pd.as_u8(), 3);
+    }
+
+    #[test]
+    fn label_names_round_trip_and_nothing_else_parses() {
+        for l in [Label::Noise, Label::Lp, Label::Py, Label::Pd] {
+            assert_eq!(Label::from_name(l.name()), Some(l));
+            assert_eq!(l.to_string(), l.name());
+        }
+        for bad in ["", "lp", "Noise", "PD ", "AB"] {
+            assert_eq!(Label::from_name(bad), None, "{bad:?}");
+        }
     }
 }

@@ -95,6 +95,7 @@ fn build(rng: &mut Rng) -> Vec<(u64, Record)> {
             started_ns: T0,
             classifier: "threshold".into(),
             model_file: String::new(),
+            ..RunInfoRecord::default()
         }),
     ));
     // Samples in blocks; block 100 is lost (a gap) to exercise gap reporting.

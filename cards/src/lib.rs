@@ -21,6 +21,7 @@
 
 pub mod clock;
 pub mod comedi;
+pub mod replay;
 pub mod scan;
 pub mod simulated;
 
@@ -217,6 +218,13 @@ pub fn open_output(settings: &Settings, prefix: &str) -> Result<Box<dyn AnalogOu
             settings.inject.output_channel,
         )?)),
     }
+}
+
+/// The output of a replay (`hybrot replay`): the simulated card's register under
+/// `prefix`, whatever card the configuration names. A replay is open loop, so
+/// what inject decides is recorded but must never reach a real card.
+pub fn open_replay_output(prefix: &str) -> Result<Box<dyn AnalogOutput>, CardError> {
+    Ok(Box::new(simulated::OutputRegister::open(prefix)?))
 }
 
 /// What [`zero_outputs`] found and did.

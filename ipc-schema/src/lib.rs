@@ -12,6 +12,16 @@
 
 use iceoryx2::prelude::*;
 
+/// A payload for which every byte pattern is a valid value: only integers,
+/// floats and arrays of them, no `bool`, enum or padding-sensitive field. The
+/// runtime lets a publisher write such a payload in place, in the slot it was
+/// loaned, whatever the slot held before.
+///
+/// # Safety
+/// Implement only for `#[repr(C)]` types made of integers, floats and arrays
+/// of those (and of other `PlainData` types).
+pub unsafe trait PlainData: Copy {}
+
 /// Most analog input channels one block carries.
 pub const MAX_CHANNELS: usize = 4;
 /// Most samples one block carries (6.4 ms at 10 kHz).
@@ -39,6 +49,10 @@ pub mod service {
     pub const INJECT_OUTPUT: &str = "hybrot/inject/output";
     /// What card the acquisition stage opened, sent once it is open.
     pub const ACQ_CARD: &str = "hybrot/acq/card";
+    /// Replay only: the sample up to which the FSM has published every event.
+    pub const FSM_PROGRESS: &str = "hybrot/fsm/progress";
+    /// Replay only: the sample time up to which control has sent every command.
+    pub const CONTROL_PROGRESS: &str = "hybrot/control/progress";
 
     /// The health service of one stage: `hybrot/stages/<name>/health`.
     pub fn health(stage: &str) -> String {
@@ -343,6 +357,19 @@ pub struct BurstEvent {
     pub t_pub_ns: u64,
 }
 
+/// Replay only: how far a stage's output is complete. A stage that runs on
+/// sample time (control, inject) may advance its clock to `t_ns` once it has
+/// this from its upstream stage: everything for earlier samples was sent before.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("hybrot::Progress")]
+#[repr(C)]
+pub struct Progress {
+    /// Every message for samples up to and including this one was sent.
+    pub sample: u64,
+    /// The same instant on the sample clock (ns from the replay's origin).
+    pub t_ns: u64,
+}
+
 /// The intervals of one complete LP → PY → PD cycle.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[type_name("hybrot::CycleIntervals")]
@@ -488,6 +515,9 @@ pub struct InjectionCommand {
     pub cause_onset_sample: u64,
     /// Acquisition time of `cause_onset_sample` (0 when none).
     pub t_acq_onset_ns: u64,
+    /// When control issued it, on control's clock: monotonic ns live, sample
+    /// time in a replay (where inject acts on it at this time, not on arrival).
+    pub t_issue_ns: u64,
 }
 
 /// One write to the analog output that changed it.
@@ -697,6 +727,14 @@ impl CardTiming {
         }
     }
 }
+
+// SAFETY: each is #[repr(C)] of integers, floats and arrays of them (and of
+// TraceHeader / StageStamp, themselves plain).
+unsafe impl PlainData for StageStamp {}
+unsafe impl PlainData for TraceHeader {}
+unsafe impl PlainData for SampleBlock {}
+unsafe impl PlainData for Window {}
+unsafe impl PlainData for LabelBlock {}
 
 #[cfg(test)]
 #[allow(clippy::expect_used, clippy::unwrap_used)]

@@ -63,7 +63,7 @@ pub struct TraceRecord {
 }
 
 /// `/run/info`, written once at start.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct RunInfoRecord {
     pub hybrot_version: String,
     pub config_file: String,
@@ -85,6 +85,16 @@ pub struct RunInfoRecord {
     /// The model file of a trained sorter, "" for the threshold method.
     #[serde(default)]
     pub model_file: String,
+    /// The recording this run replayed (`hybrot replay`), "" for a live run.
+    #[serde(default)]
+    pub replay_of: String,
+    /// The replay's pace, a factor of real time or "max" ("" for a live run).
+    #[serde(default)]
+    pub replay_speed: String,
+    /// True when the injected current could not act on the input: a replay
+    /// feeds recorded samples, which no injection changes.
+    #[serde(default)]
+    pub open_loop: bool,
 }
 
 /// `/acq/samples`: one block of acquired samples.
@@ -420,6 +430,19 @@ impl RecordKind {
                     (
                         "model_file",
                         string("model file of a trained sorter, empty for threshold"),
+                    ),
+                    (
+                        "replay_of",
+                        string("the recording this run replayed, empty for a live run"),
+                    ),
+                    (
+                        "replay_speed",
+                        string("replay pace: factor of real time or max, empty live"),
+                    ),
+                    (
+                        "open_loop",
+                        json!({"type": "boolean",
+                               "description": "the injection could not act on the input (a replay)"}),
                     ),
                 ],
             ),
@@ -848,6 +871,9 @@ mod tests {
                 started_ns: 5,
                 classifier: "mlp".into(),
                 model_file: "m.json".into(),
+                replay_of: "live.mcap".into(),
+                replay_speed: "max".into(),
+                open_loop: true,
             }),
             Record::Samples(SamplesRecord {
                 first_sample: 0,

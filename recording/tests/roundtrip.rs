@@ -204,6 +204,7 @@ fn run_info() -> Record {
         started_ns: 1,
         classifier: "threshold".into(),
         model_file: String::new(),
+        ..RunInfoRecord::default()
     })
 }
 

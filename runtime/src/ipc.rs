@@ -42,8 +42,11 @@ pub enum Rate {
     Recorded,
     /// Unrecorded high-rate streams: normalised samples, windows (no history).
     Stream,
-    /// Events, commands, outputs, health (a few per second).
+    /// Events, commands, outputs (a few per second).
     Sparse,
+    /// Health reports: like [`Rate::Sparse`], but never back-pressured (a slow
+    /// reader of health reports must not stall a stage, even in a replay).
+    Health,
 }
 
 impl Rate {
@@ -57,7 +60,7 @@ impl Rate {
             Rate::Samples => 4096,
             // >= 0.4 s at 10 kHz.
             Rate::Recorded | Rate::Stream => 4096,
-            Rate::Sparse => 256,
+            Rate::Sparse | Rate::Health => 256,
         }
     }
 
@@ -295,10 +298,44 @@ fn remove_matching(
     removed
 }
 
+/// What a publisher does when a subscriber's buffer is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Live: the oldest message is overwritten (a stalled recorder must never
+    /// stall acquisition); the loss shows as a gap in the sample indices.
+    Overwrite,
+    /// Replay: the publisher waits until the subscriber has room, so nothing
+    /// is lost and the pipeline runs at the pace of its slowest stage.
+    Block,
+}
+
+impl Delivery {
+    /// [`Delivery::Block`] in a replay ([`crate::replay::replay_clock`]), else
+    /// [`Delivery::Overwrite`]. Every process of a pipeline gets the same
+    /// environment, so all declare their services alike.
+    pub fn from_env() -> Self {
+        if crate::replay::replay_clock().is_some() {
+            Delivery::Block
+        } else {
+            Delivery::Overwrite
+        }
+    }
+
+    /// The delivery of a service of this rate ([`Rate::Health`] always overwrites).
+    fn of(self, rate: Rate) -> Self {
+        if rate == Rate::Health {
+            Delivery::Overwrite
+        } else {
+            self
+        }
+    }
+}
+
 /// One process's connection to the pipeline.
 pub struct Ipc {
     node: Node<ipc::Service>,
     prefix: String,
+    delivery: Delivery,
 }
 
 impl Debug for Ipc {
@@ -341,7 +378,13 @@ impl Ipc {
         Ok(Self {
             node,
             prefix: prefix.to_string(),
+            delivery: Delivery::from_env(),
         })
+    }
+
+    /// How this process's publishers treat a full subscriber.
+    pub fn delivery(&self) -> Delivery {
+        self.delivery
     }
 
     pub fn prefix(&self) -> &str {
@@ -373,7 +416,7 @@ impl Ipc {
             .history_size(rate.history())
             .subscriber_max_buffer_size(rate.buffer())
             .subscriber_max_borrowed_samples(2)
-            .enable_safe_overflow(true)
+            .enable_safe_overflow(self.delivery.of(rate) == Delivery::Overwrite)
             .open_or_create()
             .map_err(|e| RuntimeError::Ipc(format!("opening service {name}: {e:?}")))
     }
@@ -399,10 +442,15 @@ impl Ipc {
         name: &str,
         rate: Rate,
     ) -> Result<Output<T>, RuntimeError> {
+        let backpressure = match self.delivery.of(rate) {
+            Delivery::Overwrite => BackpressureStrategy::DiscardData,
+            Delivery::Block => BackpressureStrategy::RetryUntilDelivered,
+        };
         let publisher = self
             .pubsub::<T>(name, rate)?
             .publisher_builder()
             .max_loaned_samples(2)
+            .backpressure_strategy(backpressure)
             .create()
             .map_err(|e| RuntimeError::Ipc(format!("publisher on {name}: {e:?}")))?;
         let notifier = self
@@ -475,13 +523,22 @@ pub struct Output<T: ZeroCopySend + Debug + 'static> {
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Output<T> {
-    /// Copies `value` into a shared-memory sample, delivers it and wakes waiting subscribers.
+    /// Copies `value` into a shared-memory sample, delivers it and wakes waiting
+    /// subscribers (for small messages; large ones are written in place with
+    /// [`Output::publish_in_place`]).
     pub fn send(&mut self, value: &T) -> Result<(), RuntimeError> {
         let sample = self
             .publisher
             .loan_uninit()
             .map_err(|e| RuntimeError::Ipc(format!("loan on {}: {e:?}", self.name)))?;
         let sample = sample.write_payload(*value);
+        self.deliver(sample)
+    }
+
+    fn deliver(
+        &mut self,
+        sample: iceoryx2::sample_mut::SampleMut<ipc::Service, T, ()>,
+    ) -> Result<(), RuntimeError> {
         sample
             .send()
             .map_err(|e| RuntimeError::Ipc(format!("send on {}: {e:?}", self.name)))?;
@@ -490,7 +547,36 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Output<T> {
         let _ = self.notifier.notify();
         Ok(())
     }
+}
 
+impl<T: ZeroCopySend + hybrot_ipc_schema::PlainData + Debug + Copy + 'static> Output<T> {
+    /// Loans a shared-memory sample, lets `fill` write the message straight into
+    /// it (no copy), and delivers it. `fill` sees whatever the slot held before
+    /// (zeros, or an older message of this service) and must set every field a
+    /// reader looks at; `false` from it cancels the send.
+    pub fn publish_in_place(
+        &mut self,
+        fill: impl FnOnce(&mut T) -> bool,
+    ) -> Result<bool, RuntimeError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RuntimeError::Ipc(format!("loan on {}: {e:?}", self.name)))?;
+        // SAFETY: the slot lies in a shared-memory segment that the OS zeroed when
+        // it was created and that since then only ever held whole `T` values, so
+        // every byte is initialised; `T: PlainData` says any bytes are a valid `T`.
+        let payload = unsafe { sample.payload_mut().assume_init_mut() };
+        if !fill(payload) {
+            return Ok(false);
+        }
+        // SAFETY: as above: the payload is an initialised `T`.
+        let sample = unsafe { sample.assume_init() };
+        self.deliver(sample)?;
+        Ok(true)
+    }
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Output<T> {
     /// Connects subscribers that joined since the last send and hands them the
     /// history. iceoryx2 does this only inside a send, so a publisher that sends
     /// rarely (card info, the guard's writes) must call this from its loop, or a
@@ -534,7 +620,6 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Input<T> {
         }
     }
 
-    /// Runs `f` on the next message in place (no copy), if one is waiting.
     /// Whether a sample is waiting (without taking it).
     pub fn has_samples(&self) -> Result<bool, RuntimeError> {
         self.subscriber
@@ -542,6 +627,8 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Input<T> {
             .map_err(|e| RuntimeError::Ipc(format!("has_samples on {}: {e:?}", self.name)))
     }
 
+    /// Runs `f` on the next message where it lies in shared memory (no copy),
+    /// if one is waiting.
     pub fn receive_with<R>(&self, f: impl FnOnce(&T) -> R) -> Result<Option<R>, RuntimeError> {
         match self.subscriber.receive() {
             Ok(Some(sample)) => {

@@ -14,6 +14,7 @@ pub mod liveness;
 pub mod notify;
 pub mod persist;
 pub mod realtime;
+pub mod replay;
 pub mod restart;
 pub mod signals;
 pub mod stage;
@@ -22,6 +23,7 @@ use std::path::PathBuf;
 
 pub use clock::monotonic_ns;
 pub use ipc::{Input, Ipc, Output, Rate};
+pub use replay::{replay_clock, SampleClock};
 pub use stage::{run_loop, Counters, GapCounter, Next, RepeatFilter, StageRuntime, Waiting};
 
 /// Errors of the runtime.

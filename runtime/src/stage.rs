@@ -159,7 +159,7 @@ impl StageRuntime {
         // Opening the node validates the prefix, which then names the lock file.
         let ipc = Ipc::open(&format!("hybrot-{}", stage.name()), &prefix)?;
         let lock = crate::liveness::StageLock::acquire(&prefix, stage)?;
-        let health = ipc.output::<StageHealth>(&service::health(stage.name()), Rate::Sparse)?;
+        let health = ipc.output::<StageHealth>(&service::health(stage.name()), Rate::Health)?;
         let restarts = std::env::var(RESTARTS_ENV)
             .ok()
             .and_then(|v| v.parse().ok())
@@ -323,12 +323,15 @@ fn loop_until_stopped(
         }
     }
     loop {
-        if signals::termination_requested() {
-            return Ok(());
-        }
+        // A stop request still gets one more step: the stage handles what is
+        // already in its queues before it leaves. The supervisor stops stages
+        // source first, so each one's last step sees everything its upstream
+        // sent (a replay ends with nothing lost in flight).
+        let stopping = signals::termination_requested();
         let now = monotonic_ns();
         let wake_at = match step(now)? {
             Next::Stop => return Ok(()),
+            Next::WaitUntil(_) if stopping => return Ok(()),
             Next::WaitUntil(at) => at.unwrap_or(u64::MAX).min(now + MAX_IDLE_NS),
         };
         match waiting {

@@ -38,6 +38,7 @@ fn pulse(seq: u64, current_na: f32, duration_ms: u64, cause: u64) -> InjectionCo
         duration_ns: duration_ms * 1_000_000,
         cause_onset_sample: cause,
         t_acq_onset_ns: 1,
+        t_issue_ns: 0,
     }
 }
 
@@ -71,7 +72,7 @@ impl Harness {
         let prefix = TestPrefix::new(tag);
         let ipc = Ipc::open("it-controller", &prefix).expect("node");
         let health = ipc
-            .input(&service::health("inject"), Rate::Sparse)
+            .input(&service::health("inject"), Rate::Health)
             .expect("health");
         let outputs = ipc
             .input(service::INJECT_OUTPUT, Rate::Sparse)

@@ -83,7 +83,7 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
     let mut kills = Vec::new();
     for &stage in &order {
         let health = ipc
-            .input_from_now::<StageHealth>(&service::health(stage.name()), Rate::Sparse)
+            .input_from_now::<StageHealth>(&service::health(stage.name()), Rate::Health)
             .expect("health");
         let old = holder(&prefix, stage).expect("the stage runs");
         let t_kill = monotonic_ns();

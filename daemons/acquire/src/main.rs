@@ -21,6 +21,12 @@
 //!
 //! Missed deadlines (late scans), ring overflows and card overruns are counted and
 //! reported on the health topic, never silent.
+//!
+//! With `--replay FILE` (started so by `hybrot replay`) a recording takes the
+//! card's place ([`replay`]): its samples go out with their recorded indices,
+//! paced by `--speed`, and nothing is lost (delivery blocks in a replay).
+
+mod replay;
 
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -66,9 +72,26 @@ const READ_TIMEOUT_MS: i32 = 100;
 /// A hardware-timed stream that delivers nothing for this long has stopped.
 const SILENT_STREAM_NS: u64 = 2_000_000_000;
 
+/// The stage's command line: every stage's, plus the replay source.
+#[derive(Debug, clap::Parser)]
+struct AcquireArgs {
+    #[command(flatten)]
+    stage: hybrot_runtime::StageArgs,
+    /// Feed this recording instead of the card (`hybrot replay` passes it).
+    #[arg(long)]
+    replay: Option<std::path::PathBuf>,
+    /// Replay pace: a factor of real time (1 = as recorded) or `max`.
+    #[arg(long, default_value = "1")]
+    speed: hybrot_runtime::replay::ReplaySpeed,
+}
+
 fn main() -> anyhow::Result<()> {
-    let settings = hybrot_runtime::stage_settings()?;
-    run(&settings)
+    let args = <AcquireArgs as clap::Parser>::parse();
+    let settings = args.stage.settings()?;
+    match &args.replay {
+        Some(file) => replay::run(&settings, file, args.speed),
+        None => run(&settings),
+    }
 }
 
 /// The pipeline's sample clock: sample `i` is due at `origin_ns + i * period_ns`.
@@ -344,7 +367,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         Source::Ticked(_) => (CardTiming::Software, settings.pipeline.sample_period_ns()),
         Source::Streamed(s) => (CardTiming::Hardware, s.scan_period_ns()),
     };
-    let guard_events = spawn_output_guard(settings, &prefix)?;
+    let guard_events = spawn_output_guard(settings, &prefix, false)?;
     let mut guard_out = rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
     let description = opened.description.to_string();
     tracing::info!("card: {description}, {} timing", timing.name());
@@ -392,10 +415,6 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             .context("spawning the sampling thread")?
     };
 
-    let mut block = SampleBlock {
-        channel_count: channels as u32,
-        ..SampleBlock::default()
-    };
     let mut next_index: Option<u64> = None;
     let mut stopping = false;
     let mut next_connect_ns = 0u64;
@@ -431,40 +450,51 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             continue;
         }
         let recv_ns = monotonic_ns();
-        block.len = 0;
         let take = available.min(block_max);
-        for _ in 0..take {
-            let Some(tick) = ring_rx.peek().ok().copied() else {
-                break;
+        let drops = &mut rt.counters.drops;
+        let mut published = (0u64, 0u64);
+        // Written where the subscribers read it: no block is built and copied.
+        samples_out.publish_in_place(|block| {
+            block.len = 0;
+            block.channel_count = channels as u32;
+            for _ in 0..take {
+                let Some(tick) = ring_rx.peek().ok().copied() else {
+                    break;
+                };
+                // A block holds consecutive samples only; a gap (ring overflow) starts a new one.
+                if block.len > 0 && tick.index != block.first_sample + block.len as u64 {
+                    break;
+                }
+                let _ = ring_rx.pop();
+                if let Some(expected) = next_index {
+                    *drops += tick.index.saturating_sub(expected);
+                }
+                next_index = Some(tick.index + 1);
+                let i = block.len as usize;
+                if i == 0 {
+                    block.first_sample = tick.index;
+                }
+                block.t_acq_ns[i] = tick.t_acq_ns;
+                for c in 0..channels {
+                    block.values[c][i] = tick.values[c];
+                }
+                block.len += 1;
+            }
+            let Some(last) = block.len().checked_sub(1) else {
+                return false;
             };
-            // A block holds consecutive samples only; a gap (ring overflow) starts a new one.
-            if block.len > 0 && tick.index != block.first_sample + block.len as u64 {
-                break;
-            }
-            let _ = ring_rx.pop();
-            if let Some(expected) = next_index {
-                rt.counters.drops += tick.index.saturating_sub(expected);
-            }
-            next_index = Some(tick.index + 1);
-            let i = block.len as usize;
-            if i == 0 {
-                block.first_sample = tick.index;
-            }
-            block.t_acq_ns[i] = tick.t_acq_ns;
-            for c in 0..channels {
-                block.values[c][i] = tick.values[c];
-            }
-            block.len += 1;
+            block.trace = TraceHeader::new(block.first_sample + last as u64, block.t_acq_ns[last]);
+            block
+                .trace
+                .push_stamp(Stage::Acquire, recv_ns, monotonic_ns());
+            published = (block.len as u64, block.last_sample());
+            true
+        })?;
+        if published.0 > 0 {
+            rt.counters.messages_in += published.0;
+            rt.counters.messages_out += 1;
+            rt.counters.last_sample = published.1;
         }
-        let last = block.len() - 1;
-        block.trace = TraceHeader::new(block.first_sample + last as u64, block.t_acq_ns[last]);
-        block
-            .trace
-            .push_stamp(Stage::Acquire, recv_ns, monotonic_ns());
-        samples_out.send(&block)?;
-        rt.counters.messages_in += block.len as u64;
-        rt.counters.messages_out += 1;
-        rt.counters.last_sample = block.last_sample();
     }
     if sampler.join().is_err() {
         tracing::error!("the sampling thread panicked");
@@ -494,9 +524,14 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
 fn spawn_output_guard(
     settings: &Settings,
     prefix: &str,
+    replaying: bool,
 ) -> anyhow::Result<crossbeam_channel::Receiver<u64>> {
-    let mut output = hybrot_cards::open_output(settings, prefix)
-        .context("opening the analog output for the guard")?;
+    let mut output = if replaying {
+        hybrot_cards::open_replay_output(prefix)
+    } else {
+        hybrot_cards::open_output(settings, prefix)
+    }
+    .context("opening the analog output for the guard")?;
     let channel = settings.inject.output_channel;
     let (tx, rx) = crossbeam_channel::bounded::<u64>(64);
     let prefix = prefix.to_string();
@@ -568,7 +603,16 @@ fn publish_truth(
         if !enabled {
             continue;
         }
-        let event = match t {
+        out.send(&truth_event(t))?;
+        rt.counters.messages_out += 1;
+    }
+    Ok(())
+}
+
+/// The wire form of a ground-truth record.
+fn truth_event(t: TruthRecord) -> TruthEvent {
+    {
+        match t {
             TruthRecord::Spike { neuron, sample } => TruthEvent {
                 kind: TruthKind::Spike as u8,
                 neuron: neuron.as_u8(),
@@ -587,11 +631,8 @@ fn publish_truth(
                 sample: onset_sample,
                 offset_sample,
             },
-        };
-        out.send(&event)?;
-        rt.counters.messages_out += 1;
+        }
     }
-    Ok(())
 }
 
 #[cfg(test)]

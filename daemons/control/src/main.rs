@@ -24,20 +24,27 @@
 //! gait loses the excess time instead of taking an Euler step large enough to
 //! destabilise it, and the step grid restarts from now rather than replaying
 //! the missed steps.
+//!
+//! In a replay (`hybrot replay`) the stage runs on the sample clock instead:
+//! an event acts at the time of its deciding sample, heartbeats, pulse delays
+//! and robot steps at their own sample times, and the clock advances only as
+//! far as the FSM's progress says every event has arrived
+//! ([`hybrot_algo::timeline::catch_up`]). Its own progress goes to inject.
 
 use hybrot_algo::intervals::CycleTracker;
 use hybrot_algo::invariants::LabelRotation;
 use hybrot_algo::oscillators::{Gait, MAX_DT_S};
 use hybrot_algo::robot::RobotDrive;
 use hybrot_algo::stimulation::{BurstTrigger, CommandScheduler, Due, StepClock};
+use hybrot_algo::timeline::catch_up;
 use hybrot_algo::Label;
 use hybrot_config::{NeuronName, Policy, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, JointTargets,
-    OscillatorStates, Rotation, Stage, TraceHeader, NO_SAMPLE,
+    OscillatorStates, Progress, Rotation, Stage, TraceHeader, NO_SAMPLE,
 };
 use hybrot_runtime::persist::StateFile;
-use hybrot_runtime::{monotonic_ns, run_loop, Next, Output, Rate, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, Next, Output, Rate, SampleClock, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -139,8 +146,7 @@ impl RobotLoop {
 
     /// Steps and publishes if a step is due; returns the next deadline.
     /// `cause` is the newest event (decided sample, its acquisition time).
-    fn tick(&mut self, rt: &mut StageRuntime, cause: (u64, u64)) -> anyhow::Result<u64> {
-        let now = monotonic_ns();
+    fn tick(&mut self, rt: &mut StageRuntime, now: u64, cause: (u64, u64)) -> anyhow::Result<u64> {
         let Some(step) = self.clock.due(now) else {
             return Ok(self.clock.next_deadline());
         };
@@ -190,14 +196,150 @@ impl RobotLoop {
     }
 }
 
+/// Everything the stage decides with, apart from the runtime: the interval
+/// tracker, the command scheduler and the robots. Its methods take the time
+/// from the caller (monotonic live, sample time in a replay).
+struct Control {
+    tracker: CycleTracker,
+    trigger: Option<BurstTrigger>,
+    /// A pulse's context: the event that caused it and when it was received.
+    scheduler: CommandScheduler<(BurstEvent, u64)>,
+    robot: Option<RobotLoop>,
+    state: StateFile,
+    intervals_out: Output<CycleIntervals>,
+    commands_out: Output<InjectionCommand>,
+    /// The newest event (decided sample, its acquisition time).
+    cause: (u64, u64),
+}
+
+impl Control {
+    /// One accepted onset, acted on at `now`.
+    fn on_event(
+        &mut self,
+        rt: &mut StageRuntime,
+        event: &BurstEvent,
+        now: u64,
+    ) -> anyhow::Result<()> {
+        rt.counters.messages_in += 1;
+        rt.counters.last_sample = event.decided_sample;
+        let Some(neuron) = Label::from_u8(event.neuron) else {
+            return Ok(());
+        };
+        self.cause = (event.decided_sample, event.t_acq_ns);
+        if let Some(r) = &mut self.robot {
+            if r.push_onset(neuron, event.onset_sample) {
+                self.state.save_or_warn(&r.state_text());
+            }
+        }
+        if let Some(cycle) = self.tracker.push(neuron, event.onset_sample) {
+            let mut trace = event.trace;
+            trace.push_stamp(Stage::Control, now, monotonic_ns());
+            self.intervals_out.send(&CycleIntervals {
+                trace,
+                cycle_onset_sample: cycle.lp_onset,
+                py_onset_sample: cycle.py_onset,
+                pd_onset_sample: cycle.pd_onset,
+                next_lp_onset_sample: cycle.next_lp_onset,
+                period_s: cycle.period_s,
+                lp_pd_s: cycle.lp_pd_s,
+                py_pd_s: cycle.py_pd_s,
+            })?;
+            rt.counters.messages_out += 1;
+        }
+        if !self.scheduler.on_onset(neuron, now, (*event, now))
+            && self.trigger.is_some_and(|t| t.neuron == neuron)
+        {
+            rt.counters.drops += 1;
+            tracing::warn!("too many pulses pending their delay; one dropped");
+        }
+        Ok(())
+    }
+
+    /// The commands due at `now`, then a robot step if one is due; returns the
+    /// next deadline.
+    fn run_due(&mut self, rt: &mut StageRuntime, now: u64) -> anyhow::Result<u64> {
+        let mut sent = Ok(());
+        let last_sample = rt.counters.last_sample;
+        let (commands_out, pulses) = (&mut self.commands_out, &mut rt.counters.messages_out);
+        self.scheduler.due(now, |due| {
+            let command = command_of(due, last_sample, now);
+            if command.kind == CommandKind::Pulse as u8 {
+                *pulses += 1;
+            }
+            if sent.is_ok() {
+                sent = commands_out.send(&command);
+            }
+        });
+        sent?;
+        let mut next = self.scheduler.next_deadline();
+        if let Some(r) = &mut self.robot {
+            next = next.min(r.tick(rt, now, self.cause)?);
+        }
+        Ok(next)
+    }
+
+    fn next_deadline(&self) -> u64 {
+        let next = self.scheduler.next_deadline();
+        self.robot
+            .as_ref()
+            .map_or(next, |r| next.min(r.clock.next_deadline()))
+    }
+
+    /// Replay: runs every deadline up to `t` at its own time.
+    fn catch_up(&mut self, rt: &mut StageRuntime, t: u64) -> anyhow::Result<()> {
+        catch_up(
+            self,
+            t,
+            |c| Some(c.next_deadline()),
+            |c, due| c.run_due(rt, due).map(|_| ()),
+        )?;
+        Ok(())
+    }
+}
+
+/// The injection command for a due pulse or heartbeat issued at `now`.
+fn command_of(due: Due<(BurstEvent, u64)>, last_sample: u64, now: u64) -> InjectionCommand {
+    match due {
+        Due::Pulse {
+            seq,
+            current_na,
+            duration_ns,
+            context: (event, recv_ns),
+        } => {
+            let mut trace = event.trace;
+            trace.push_stamp(Stage::Control, recv_ns, monotonic_ns());
+            InjectionCommand {
+                trace,
+                seq,
+                kind: CommandKind::Pulse as u8,
+                _reserved: [0; 3],
+                current_na,
+                duration_ns,
+                cause_onset_sample: event.onset_sample,
+                t_acq_onset_ns: event.t_acq_onset_ns,
+                t_issue_ns: now,
+            }
+        }
+        Due::Heartbeat { seq } => InjectionCommand {
+            trace: TraceHeader::new(last_sample, 0),
+            seq,
+            kind: CommandKind::Heartbeat as u8,
+            _reserved: [0; 3],
+            current_na: 0.0,
+            duration_ns: 0,
+            cause_onset_sample: NO_SAMPLE,
+            t_acq_onset_ns: 0,
+            t_issue_ns: now,
+        },
+    }
+}
+
 fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Control, settings)?;
-    let mut tracker = CycleTracker::new(settings.pipeline.sample_rate_hz)?;
+    let replay = hybrot_runtime::replay_clock();
+    // Live the clock is monotonic; a replay's starts at its first sample.
+    let start_ns = if replay.is_some() { 0 } else { monotonic_ns() };
     let input = rt.input_from_now::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
-    let mut intervals_out =
-        rt.output::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?;
-    let mut commands_out =
-        rt.output::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
     let trigger = match &settings.control.policy {
         Policy::BurstTriggered(bt) => Some(BurstTrigger {
             neuron: label_of(bt.neuron),
@@ -207,33 +349,37 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         }),
         _ => None,
     };
-    // A pulse's context: the event that caused it and when it was received.
-    let mut scheduler = CommandScheduler::<(BurstEvent, u64)>::new(
-        trigger,
-        settings.control.heartbeat_ms * 1_000_000,
-        64,
-        monotonic_ns(),
-    )?;
     let drives = robot_drives(settings)?;
-    let mut robot = if drives.is_empty() {
+    let robot = if drives.is_empty() {
         None
     } else {
         Some(RobotLoop {
             drives,
             oscillators: rt.output(service::CONTROL_OSCILLATORS, Rate::Recorded)?,
             joints: rt.output(service::CONTROL_JOINTS, Rate::Recorded)?,
-            clock: StepClock::new(
-                settings.control.robot.step_period_ns(),
-                MAX_DT_S,
-                monotonic_ns(),
-            )?,
+            clock: StepClock::new(settings.control.robot.step_period_ns(), MAX_DT_S, start_ns)?,
             seq: 0,
         })
     };
+    let mut control = Control {
+        tracker: CycleTracker::new(settings.pipeline.sample_rate_hz)?,
+        trigger,
+        scheduler: CommandScheduler::new(
+            trigger,
+            settings.control.heartbeat_ms * 1_000_000,
+            64,
+            start_ns,
+        )?,
+        robot,
+        state: StateFile::new(rt.ipc().prefix(), Stage::Control, "robot"),
+        intervals_out: rt.output::<CycleIntervals>(service::CONTROL_INTERVALS, Rate::Sparse)?,
+        commands_out: rt.output::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?,
+        cause: (0, 0),
+    };
     // The robots' calibration survives a restart of this stage.
-    let state = StateFile::new(rt.ipc().prefix(), Stage::Control, "robot");
-    if let Some(r) = &mut robot {
-        if state
+    if let Some(r) = &mut control.robot {
+        if control
+            .state
             .take_over(|text| r.restore_state(text).then_some(()))
             .is_some()
         {
@@ -243,93 +389,72 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             );
         }
     }
-    let mut cause = (0u64, 0u64);
-
-    run_loop(settings.control.wait.into(), &[input.listener()], |_| {
-        while let Some(event) = input.receive()? {
-            let recv_ns = monotonic_ns();
-            rt.counters.messages_in += 1;
-            rt.counters.last_sample = event.decided_sample;
-            let Some(neuron) = Label::from_u8(event.neuron) else {
-                continue;
-            };
-            cause = (event.decided_sample, event.t_acq_ns);
-            if let Some(r) = &mut robot {
-                if r.push_onset(neuron, event.onset_sample) {
-                    state.save_or_warn(&r.state_text());
-                }
-            }
-            if let Some(cycle) = tracker.push(neuron, event.onset_sample) {
-                let mut trace = event.trace;
-                trace.push_stamp(Stage::Control, recv_ns, monotonic_ns());
-                intervals_out.send(&CycleIntervals {
-                    trace,
-                    cycle_onset_sample: cycle.lp_onset,
-                    py_onset_sample: cycle.py_onset,
-                    pd_onset_sample: cycle.pd_onset,
-                    next_lp_onset_sample: cycle.next_lp_onset,
-                    period_s: cycle.period_s,
-                    lp_pd_s: cycle.lp_pd_s,
-                    py_pd_s: cycle.py_pd_s,
-                })?;
-                rt.counters.messages_out += 1;
-            }
-            if !scheduler.on_onset(neuron, recv_ns, (event, recv_ns))
-                && trigger.is_some_and(|t| t.neuron == neuron)
-            {
-                rt.counters.drops += 1;
-                tracing::warn!("too many pulses pending their delay; one dropped");
-            }
-        }
-        let now = monotonic_ns();
-        let mut sent = Ok(());
-        scheduler.due(now, |due| {
-            let command = match due {
-                Due::Pulse {
-                    seq,
-                    current_na,
-                    duration_ns,
-                    context: (event, recv_ns),
-                } => {
-                    let mut trace = event.trace;
-                    trace.push_stamp(Stage::Control, recv_ns, monotonic_ns());
-                    InjectionCommand {
-                        trace,
-                        seq,
-                        kind: CommandKind::Pulse as u8,
-                        _reserved: [0; 3],
-                        current_na,
-                        duration_ns,
-                        cause_onset_sample: event.onset_sample,
-                        t_acq_onset_ns: event.t_acq_onset_ns,
-                    }
-                }
-                Due::Heartbeat { seq } => InjectionCommand {
-                    trace: TraceHeader::new(rt.counters.last_sample, 0),
-                    seq,
-                    kind: CommandKind::Heartbeat as u8,
-                    _reserved: [0; 3],
-                    current_na: 0.0,
-                    duration_ns: 0,
-                    cause_onset_sample: NO_SAMPLE,
-                    t_acq_onset_ns: 0,
-                },
-            };
-            if command.kind == CommandKind::Pulse as u8 {
-                rt.counters.messages_out += 1;
-            }
-            if sent.is_ok() {
-                sent = commands_out.send(&command);
-            }
-        });
-        sent?;
-        let health = rt.health_tick(now)?;
-        let mut wake = health.min(scheduler.next_deadline());
-        if let Some(r) = &mut robot {
-            wake = wake.min(r.tick(&mut rt, cause)?);
-        }
-        Ok(Next::WaitUntil(Some(wake)))
-    })?;
+    match replay {
+        None => run_live(&mut rt, settings, &input, &mut control)?,
+        Some(clock) => run_replay(&mut rt, settings, &input, &mut control, clock)?,
+    }
     rt.publish_health(monotonic_ns())?;
     Ok(())
+}
+
+fn run_live(
+    rt: &mut StageRuntime,
+    settings: &Settings,
+    input: &hybrot_runtime::Input<BurstEvent>,
+    control: &mut Control,
+) -> anyhow::Result<()> {
+    run_loop(settings.control.wait.into(), &[input.listener()], |_| {
+        while let Some(event) = input.receive()? {
+            control.on_event(rt, &event, monotonic_ns())?;
+        }
+        let now = monotonic_ns();
+        let next = control.run_due(rt, now)?;
+        let health = rt.health_tick(now)?;
+        Ok(Next::WaitUntil(Some(health.min(next))))
+    })
+}
+
+/// Replay: events act at their deciding sample's time, and the clock moves
+/// only as far as the FSM's progress (every event up to it has arrived: the
+/// FSM publishes its events before its progress).
+fn run_replay(
+    rt: &mut StageRuntime,
+    settings: &Settings,
+    input: &hybrot_runtime::Input<BurstEvent>,
+    control: &mut Control,
+    clock: SampleClock,
+) -> anyhow::Result<()> {
+    let fsm_progress = rt.input::<Progress>(service::FSM_PROGRESS, Rate::Sparse)?;
+    let mut progress_out = rt.output::<Progress>(service::CONTROL_PROGRESS, Rate::Sparse)?;
+    let mut reached: u64 = 0;
+    let mut sent: Option<u64> = None;
+    run_loop(
+        settings.control.wait.into(),
+        &[input.listener(), fsm_progress.listener()],
+        |_| {
+            // Progress first: the events it vouches for are already queued.
+            let mut upstream = None;
+            while let Some(p) = fsm_progress.receive()? {
+                upstream = Some(p.sample);
+            }
+            while let Some(event) = input.receive()? {
+                let t = clock.time_of(event.decided_sample);
+                reached = reached.max(t);
+                control.catch_up(rt, reached)?;
+                control.on_event(rt, &event, reached)?;
+            }
+            if let Some(sample) = upstream {
+                reached = reached.max(clock.time_of(sample));
+                control.catch_up(rt, reached)?;
+            }
+            if sent != Some(reached) {
+                progress_out.send(&Progress {
+                    sample: clock.sample_at(reached),
+                    t_ns: reached,
+                })?;
+                sent = Some(reached);
+            }
+            Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+        },
+    )
 }

@@ -6,11 +6,14 @@
 //! classifier published while it was down) and takes over its last event
 //! from its state file: it goes on with the next `seq` and does not publish
 //! again an onset it had already published.
+//!
+//! In a replay it also publishes its progress (`/fsm/progress`): the newest
+//! sample for which every event is out, which control's sample clock follows.
 
 use hybrot_algo::fsm::{FsmParams, SequenceFsm};
 use hybrot_algo::Label;
 use hybrot_config::Settings;
-use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Stage, LABELS_PER_SAMPLE};
+use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Progress, Stage, LABELS_PER_SAMPLE};
 use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageRuntime};
 
@@ -40,6 +43,13 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let published_up_to = last.map(|l| l.onset_sample);
     let mut gaps = GapCounter::default();
     let mut repeats = RepeatFilter::default();
+    let replay = hybrot_runtime::replay_clock();
+    let mut progress_out = match replay {
+        Some(_) => Some(rt.output::<Progress>(service::FSM_PROGRESS, Rate::Sparse)?),
+        None => None,
+    };
+    let mut progress: Option<u64> = None;
+    let mut progress_sent: Option<u64> = None;
 
     run_loop(settings.fsm.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
@@ -48,6 +58,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             if !repeats.take(block.trace.origin_sample) {
                 continue;
             }
+            // Labels and their decisions never speak for a sample newer than the
+            // block's origin, and origins grow.
+            progress = Some(block.trace.origin_sample);
             for i in 0..block.len() {
                 let sample = block.samples[i];
                 // Window labels are a hop apart by design; the classify stage
@@ -104,6 +117,15 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             }
             if let Some(e) = gaps.expected() {
                 rt.counters.last_sample = e.saturating_sub(1);
+            }
+        }
+        if let (Some(out), Some(clock), Some(p)) = (&mut progress_out, replay, progress) {
+            if progress_sent != Some(p) {
+                out.send(&Progress {
+                    sample: p,
+                    t_ns: clock.time_of(p),
+                })?;
+                progress_sent = Some(p);
             }
         }
         Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))

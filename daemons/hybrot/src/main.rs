@@ -2,6 +2,8 @@
 //!
 //! - `hybrot up`: runs the whole closed loop (every stage its own process),
 //!   shows a live status line, stops cleanly, prints the latency summary;
+//! - `hybrot replay FILE.mcap`: a recording through the stage processes (open
+//!   loop, deterministic, `--speed 1|N|max`), into a new recording;
 //! - `hybrot latency FILE.mcap`: the latency report of a recording;
 //! - `hybrot loopback`: the square-wave pass-through delay test;
 //! - `hybrot train --from FILE.mcap --classifier kmeans|mlp --out MODEL`: trains a
@@ -16,6 +18,7 @@
 //!   (systemd's `ExecStopPost=`).
 
 mod devices;
+mod replay;
 mod sorting;
 mod status;
 mod supervisor;
@@ -27,9 +30,9 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use hybrot_analysis::{latency_report, loopback_report};
 use hybrot_config::{CardSettings, Policy};
 use hybrot_ipc_schema::Stage;
-use hybrot_analysis::{latency_report, loopback_report};
 use hybrot_recording::read_run;
 use hybrot_runtime::restart::RestartPolicy;
 use hybrot_runtime::ClassifierChoice;
@@ -99,6 +102,10 @@ enum Cmd {
         #[command(flatten)]
         classifier: ClassifierArgs,
     },
+    /// Feed a recording through the stage processes in place of the card (open
+    /// loop; the same input gives the same events, intervals and outputs at
+    /// every speed) and record what they do.
+    Replay(replay::ReplayArgs),
     /// Train a window sorter (k-means or encoder + MLP) on a recording.
     Train(sorting::TrainArgs),
     /// Latency report of a recording.
@@ -184,6 +191,7 @@ fn main() -> ExitCode {
             &classifier,
         ),
         Cmd::Train(args) => sorting::train(&args),
+        Cmd::Replay(args) => replay::replay(&args),
         Cmd::Latency {
             file,
             json,
@@ -215,7 +223,7 @@ fn main() -> ExitCode {
 /// A file given on the command line that cannot be used as what it was given for.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
-struct BadInput(String);
+pub(crate) struct BadInput(pub(crate) String);
 
 /// 2 for bad input (a file that is not a readable recording, as clap uses 2 for a
 /// bad command line), 1 for every other failure.
@@ -316,11 +324,12 @@ fn run_pipeline(
     duration: Option<Duration>,
     extra_args: &[std::ffi::OsString],
     policy: RestartPolicy,
+    replay: Option<supervisor::ReplayLaunch>,
 ) -> anyhow::Result<Vec<String>> {
     hybrot_runtime::signals::install()?;
     let config = std::fs::canonicalize(config)
         .with_context(|| format!("config file {}", config.display()))?;
-    let mut pipeline = Pipeline::start(stages, &config, record, extra_args, policy)?;
+    let mut pipeline = Pipeline::start(stages, &config, record, extra_args, policy, replay)?;
     eprintln!(
         "hybrot: {} stages up (ipc prefix {}), recording to {}",
         stages.len(),
@@ -376,7 +385,15 @@ fn up(
             .max(policy.hung_after_ns),
         ..policy
     };
-    let failures = run_pipeline(&stages, &config, &record, duration, &extra_args, policy)?;
+    let failures = run_pipeline(
+        &stages,
+        &config,
+        &record,
+        duration,
+        &extra_args,
+        policy,
+        None,
+    )?;
     let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
     let report = latency_report(&rec, budget_ms);
     println!("{}", hybrot_analysis::render_text(&report));
@@ -525,6 +542,7 @@ fn loopback(
             enabled: false,
             ..RestartPolicy::default()
         },
+        None,
     )?;
     let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
     let channels = &settings.pipeline.channels;

@@ -93,7 +93,7 @@ impl Watcher {
             .map(|s| {
                 Ok((
                     *s,
-                    ipc.input_from_now::<StageHealth>(&service::health(s.name()), Rate::Sparse)?,
+                    ipc.input_from_now::<StageHealth>(&service::health(s.name()), Rate::Health)?,
                 ))
             })
             .collect::<anyhow::Result<_>>()?;

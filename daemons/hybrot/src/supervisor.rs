@@ -59,6 +59,18 @@ struct Launch {
     config: PathBuf,
     record: PathBuf,
     extra_args: Vec<std::ffi::OsString>,
+    replay: Option<ReplayLaunch>,
+}
+
+/// What makes a pipeline a replay (`hybrot replay`).
+#[derive(Debug, Clone)]
+pub struct ReplayLaunch {
+    /// The recording acquisition feeds instead of the card.
+    pub file: PathBuf,
+    /// `--speed` as given (a factor or `max`).
+    pub speed: String,
+    /// Every stage's sample clock.
+    pub clock: hybrot_runtime::SampleClock,
 }
 
 /// One running pipeline.
@@ -71,6 +83,8 @@ pub struct Pipeline {
     ipc: Option<Ipc>,
     health: Vec<(Stage, Input<StageHealth>)>,
     latest: Vec<(Stage, StageHealth)>,
+    /// A replay's source has sent its last sample and exited.
+    source_done: bool,
 }
 
 impl Pipeline {
@@ -84,6 +98,7 @@ impl Pipeline {
         record: &Path,
         extra_args: &[std::ffi::OsString],
         policy: RestartPolicy,
+        replay: Option<ReplayLaunch>,
     ) -> anyhow::Result<Self> {
         let prefix = run_prefix();
         hybrot_runtime::ipc::validate_prefix(&prefix)?;
@@ -110,7 +125,7 @@ impl Pipeline {
         for s in stages {
             health.push((
                 *s,
-                ipc.input::<StageHealth>(&service::health(s.name()), Rate::Sparse)?,
+                ipc.input::<StageHealth>(&service::health(s.name()), Rate::Health)?,
             ));
         }
         let mut pipeline = Self {
@@ -120,11 +135,13 @@ impl Pipeline {
                 config: config.to_path_buf(),
                 record: record.to_path_buf(),
                 extra_args: extra_args.to_vec(),
+                replay,
             },
             policy,
             ipc: Some(ipc),
             health,
             latest: Vec::new(),
+            source_done: false,
         };
         for &stage in stages {
             if let Err(e) = pipeline.start_first(stage) {
@@ -137,6 +154,11 @@ impl Pipeline {
 
     pub fn prefix(&self) -> &str {
         &self.prefix
+    }
+
+    /// Whether a replay's source has sent everything and exited.
+    pub fn source_done(&self) -> bool {
+        self.source_done
     }
 
     /// Restarts of every stage so far.
@@ -156,6 +178,27 @@ impl Pipeline {
                 // The file of the previous recorder stays; this one writes the next segment.
                 cmd.arg("--continue");
             }
+        }
+        if let Some(r) = &self.launch.replay {
+            // Every stage: blocking delivery and the sample clock.
+            cmd.env(hybrot_runtime::replay::REPLAY_ENV, r.clock.to_env());
+            match stage {
+                Stage::Acquire => {
+                    cmd.arg("--replay")
+                        .arg(&r.file)
+                        .arg("--speed")
+                        .arg(&r.speed);
+                }
+                Stage::Record => {
+                    cmd.arg("--replay-of")
+                        .arg(&r.file)
+                        .arg("--replay-speed")
+                        .arg(&r.speed);
+                }
+                _ => {}
+            }
+        } else {
+            cmd.env_remove(hybrot_runtime::replay::REPLAY_ENV);
         }
         // `hybrot up` run as a service is the one process its manager watches: a
         // stage must not answer for it (READY from a stage is not the pipeline's).
@@ -301,6 +344,11 @@ impl Pipeline {
             r.child = None;
             r.last_health_ns = None;
             r.killed = false;
+            if stage == Stage::Acquire && status.success() && self.launch.replay.is_some() {
+                // The replay's source ran out of samples: the run is over.
+                self.source_done = true;
+                continue;
+            }
             match r.tracker.on_death(now) {
                 Decision::RestartAt(at) => {
                     eprintln!(
@@ -451,6 +499,9 @@ pub fn supervise(
         pipeline.poll_health()?;
         if let Err(why) = pipeline.watch() {
             problem = Some(why);
+            break;
+        }
+        if pipeline.source_done() {
             break;
         }
         if Instant::now() >= next_status {

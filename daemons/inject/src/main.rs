@@ -10,18 +10,27 @@
 //!
 //! With the `passthrough` control policy (the loopback test) it follows an
 //! input channel straight from the acquisition stage, one hop.
+//!
+//! In a replay it runs on the sample clock: a command acts at the time control
+//! issued it (`t_issue_ns`), pulse ends, the duty window and the watchdog at
+//! their own sample times, and the clock advances only as far as control's
+//! progress says every command has arrived. It writes the simulated card's
+//! output register, never a real card (a replay is open loop).
 
 use anyhow::Context;
 use hybrot_algo::safety::{
     ChangeReason, DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request, SafetyLimits,
 };
+use hybrot_algo::timeline::catch_up;
 use hybrot_cards::AnalogOutput;
 use hybrot_config::{Policy, Settings};
 use hybrot_ipc_schema::{
-    service, CommandKind, InjectionCommand, OutputWrite, SampleBlock, Stage, TraceHeader,
+    service, CommandKind, InjectionCommand, OutputWrite, Progress, SampleBlock, Stage, TraceHeader,
     WriteReason, NO_SAMPLE,
 };
-use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Output, Rate, StageRuntime};
+use hybrot_runtime::{
+    monotonic_ns, run_loop, GapCounter, Input, Next, Output, Rate, SampleClock, StageRuntime,
+};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -93,6 +102,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     };
     let mut planner = OutputPlanner::new(limits)?;
     let prefix = rt.ipc().prefix().to_string();
+    let replay = hybrot_runtime::replay_clock();
     // A restart must not reset the duty limit: take over the on-time the previous
     // process of this pipeline recorded.
     let mut duty = DutyFile::new(&prefix, limits.max_duty < 1.0);
@@ -101,7 +111,12 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         // Zeroed on drop: a panic anywhere below unwinds through here and stops
         // the current before the process ends.
         output: Box::new(hybrot_cards::ZeroOnDrop::new(
-            hybrot_cards::open_output(settings, &prefix).context("opening the analog output")?,
+            match replay {
+                // Open loop: a replay must never drive a real card.
+                Some(_) => hybrot_cards::open_replay_output(&prefix),
+                None => hybrot_cards::open_output(settings, &prefix),
+            }
+            .context("opening the analog output")?,
             inj.output_channel,
         )),
         channel: inj.output_channel,
@@ -120,8 +135,19 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             &mut planner,
             &mut writer,
             &mut duty,
+            replay,
         ),
-        _ => run_commands(&mut rt, settings, &mut planner, &mut writer, &mut duty),
+        _ => match replay {
+            None => run_commands(&mut rt, settings, &mut planner, &mut writer, &mut duty),
+            Some(clock) => run_commands_replay(
+                &mut rt,
+                settings,
+                &mut planner,
+                &mut writer,
+                &mut duty,
+                clock,
+            ),
+        },
     };
     let reason = if result.is_ok() {
         ChangeReason::Shutdown
@@ -178,33 +204,7 @@ fn run_commands(
             freshness.note(t);
         }
         while let Some(cmd) = input.receive()? {
-            let recv_ns = monotonic_ns();
-            rt.counters.messages_in += 1;
-            if let Some(s) = last_seq {
-                rt.counters.drops += cmd.seq.saturating_sub(s + 1);
-            }
-            last_seq = Some(cmd.seq);
-            let request = match CommandKind::from_u8(cmd.kind) {
-                Some(CommandKind::Heartbeat) => Request::Heartbeat,
-                Some(CommandKind::Pulse) => Request::Pulse {
-                    current_na: cmd.current_na,
-                    duration_ns: cmd.duration_ns,
-                },
-                Some(CommandKind::Level) => Request::Level {
-                    current_na: cmd.current_na,
-                },
-                None => {
-                    tracing::warn!("unknown command kind {}; ignored", cmd.kind);
-                    continue;
-                }
-            };
-            if let Some(change) = planner.request(recv_ns, request, cmd.cause_onset_sample) {
-                writer.apply(change, cmd.trace, recv_ns, cmd.t_acq_onset_ns, false)?;
-                rt.counters.messages_out += 1;
-            }
-            if cmd.cause_onset_sample != NO_SAMPLE {
-                rt.counters.last_sample = cmd.cause_onset_sample;
-            }
+            apply_command(rt, planner, writer, &mut last_seq, &cmd, monotonic_ns())?;
         }
         let now = monotonic_ns();
         if freshness.stale(now) {
@@ -229,6 +229,102 @@ fn run_commands(
     Ok(())
 }
 
+/// One command, acted on at `now`.
+fn apply_command(
+    rt: &mut StageRuntime,
+    planner: &mut OutputPlanner,
+    writer: &mut Writer,
+    last_seq: &mut Option<u64>,
+    cmd: &InjectionCommand,
+    now: u64,
+) -> anyhow::Result<()> {
+    rt.counters.messages_in += 1;
+    if let Some(s) = *last_seq {
+        rt.counters.drops += cmd.seq.saturating_sub(s + 1);
+    }
+    *last_seq = Some(cmd.seq);
+    let request = match CommandKind::from_u8(cmd.kind) {
+        Some(CommandKind::Heartbeat) => Request::Heartbeat,
+        Some(CommandKind::Pulse) => Request::Pulse {
+            current_na: cmd.current_na,
+            duration_ns: cmd.duration_ns,
+        },
+        Some(CommandKind::Level) => Request::Level {
+            current_na: cmd.current_na,
+        },
+        None => {
+            tracing::warn!("unknown command kind {}; ignored", cmd.kind);
+            return Ok(());
+        }
+    };
+    if let Some(change) = planner.request(now, request, cmd.cause_onset_sample) {
+        writer.apply(change, cmd.trace, now, cmd.t_acq_onset_ns, false)?;
+        rt.counters.messages_out += 1;
+    }
+    if cmd.cause_onset_sample != NO_SAMPLE {
+        rt.counters.last_sample = cmd.cause_onset_sample;
+    }
+    Ok(())
+}
+
+/// Replay: every pulse end, duty limit and watchdog expiry up to `t`, each at
+/// its own sample time.
+fn catch_up_planner(
+    rt: &mut StageRuntime,
+    planner: &mut OutputPlanner,
+    writer: &mut Writer,
+    t: u64,
+) -> anyhow::Result<()> {
+    catch_up(planner, t, OutputPlanner::next_deadline, |p, due| {
+        if let Some(change) = p.tick(due) {
+            writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), due, 0, false)?;
+            rt.counters.messages_out += 1;
+        }
+        anyhow::Ok(())
+    })?;
+    Ok(())
+}
+
+/// Commands on the sample clock: each acts at its `t_issue_ns`; the clock
+/// moves only as far as control's progress (control sends its commands before
+/// its progress). The data-stopped check has no meaning on sample time.
+fn run_commands_replay(
+    rt: &mut StageRuntime,
+    settings: &Settings,
+    planner: &mut OutputPlanner,
+    writer: &mut Writer,
+    duty: &mut DutyFile,
+    _clock: SampleClock,
+) -> anyhow::Result<()> {
+    let input = rt.input_from_now::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    let progress: Input<Progress> =
+        rt.input_from_now::<Progress>(service::CONTROL_PROGRESS, Rate::Sparse)?;
+    let mut last_seq: Option<u64> = None;
+    let mut reached: u64 = 0;
+    run_loop(
+        settings.inject.wait.into(),
+        &[input.listener(), progress.listener()],
+        |_| {
+            let mut upstream = None;
+            while let Some(p) = progress.receive()? {
+                upstream = Some(p.t_ns);
+            }
+            while let Some(cmd) = input.receive()? {
+                reached = reached.max(cmd.t_issue_ns);
+                catch_up_planner(rt, planner, writer, reached)?;
+                apply_command(rt, planner, writer, &mut last_seq, &cmd, reached)?;
+            }
+            if let Some(t) = upstream {
+                reached = reached.max(t);
+                catch_up_planner(rt, planner, writer, reached)?;
+            }
+            duty.save_if_changed(planner, writer.seq);
+            Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+        },
+    )?;
+    Ok(())
+}
+
 fn run_passthrough(
     rt: &mut StageRuntime,
     settings: &Settings,
@@ -236,13 +332,22 @@ fn run_passthrough(
     planner: &mut OutputPlanner,
     writer: &mut Writer,
     duty: &mut DutyFile,
+    replay: Option<SampleClock>,
 ) -> anyhow::Result<()> {
     let input = rt.input_from_now::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let na_per_volt = settings.inject.amplifier_na_per_volt;
     let mut gaps = GapCounter::default();
     run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
-            let recv_ns = monotonic_ns();
+            // Live the write happens now; a replay's at the block's sample time.
+            let recv_ns = match replay {
+                Some(clock) => {
+                    let t = clock.time_of(block.last_sample());
+                    catch_up_planner(rt, planner, writer, t)?;
+                    t
+                }
+                None => monotonic_ns(),
+            };
             rt.counters.messages_in += 1;
             rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
             for i in 0..block.len() {
@@ -261,7 +366,10 @@ fn run_passthrough(
             }
             rt.counters.last_sample = block.last_sample();
         }
-        let next = timed_step(rt, planner, writer, settings.inject.watchdog_ms)?;
+        let next = match replay {
+            Some(_) => Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)),
+            None => timed_step(rt, planner, writer, settings.inject.watchdog_ms)?,
+        };
         duty.save_if_changed(planner, writer.seq);
         Ok(next)
     })?;

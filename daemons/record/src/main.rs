@@ -97,6 +97,13 @@ struct Args {
     /// recorder is started with it.
     #[arg(long = "continue")]
     continue_run: bool,
+    /// This run replays that recording (`hybrot replay`): noted in `/run/info`,
+    /// with `open_loop` set.
+    #[arg(long)]
+    replay_of: Option<PathBuf>,
+    /// The replay's pace, for `/run/info`.
+    #[arg(long, requires = "replay_of")]
+    replay_speed: Option<String>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -107,7 +114,7 @@ fn main() -> anyhow::Result<()> {
     } else {
         args.output.clone()
     };
-    run(&settings, &output, args.force)
+    run(&settings, &output, &args)
 }
 
 fn trace_record(t: &TraceHeader) -> TraceRecord {
@@ -175,7 +182,8 @@ fn optional(sample: u64) -> Option<u64> {
     (sample != NO_SAMPLE).then_some(sample)
 }
 
-fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Result<()> {
+fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Result<()> {
+    let force = args.force;
     let mut rt = StageRuntime::start(Stage::Record, settings)?;
     let options = WriterOptions {
         compression: match settings.record.compression {
@@ -218,6 +226,12 @@ fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Resu
             Method::Model(m) => m.path.display().to_string(),
             Method::Threshold => String::new(),
         },
+        replay_of: args
+            .replay_of
+            .as_ref()
+            .map_or_else(String::new, |p| p.display().to_string()),
+        replay_speed: args.replay_speed.clone().unwrap_or_default(),
+        open_loop: args.replay_of.is_some(),
     });
     let card = rt.input::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
 
@@ -232,7 +246,7 @@ fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Resu
     let outputs = rt.input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
     let health: Vec<Input<StageHealth>> = Stage::ALL
         .iter()
-        .map(|s| rt.input::<StageHealth>(&service::health(s.name()), Rate::Sparse))
+        .map(|s| rt.input::<StageHealth>(&service::health(s.name()), Rate::Health))
         .collect::<Result<_, _>>()?;
 
     let mut merger = SampleMerger::new(settings.pipeline.channels.clone());

@@ -1,0 +1,121 @@
+//! The replay source: a recording in place of the card.
+//!
+//! The samples go out in blocks of consecutive recorded indices, each block
+//! stamped with the time it was emitted (so the output recording's
+//! `/acq/samples` span measures the replay's throughput), paced by the speed:
+//! as recorded, N× faster, or `max` (as fast as the pipeline takes them; a
+//! replay's delivery blocks, so a slow stage slows the source, never loses).
+//! The recording's ground truth goes out once its samples have. When the last
+//! block is out the stage exits, and `hybrot replay` stops the others in
+//! order, each first handling what is queued.
+
+use std::path::Path;
+
+use anyhow::Context;
+use hybrot_cards::replay::ReplaySource;
+use hybrot_config::Settings;
+use hybrot_ipc_schema::{
+    service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TraceHeader, TruthEvent,
+    MAX_BLOCK_SAMPLES, MAX_CHANNELS,
+};
+use hybrot_runtime::clock::sleep_until;
+use hybrot_runtime::replay::ReplaySpeed;
+use hybrot_runtime::{monotonic_ns, signals, Rate, StageRuntime};
+
+pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Result<()> {
+    let mut rt = StageRuntime::start(Stage::Acquire, settings)?;
+    let clock = hybrot_runtime::replay_clock().context(
+        "a replay source runs only under `hybrot replay` (HYBROT_REPLAY is not set), \
+         whose stages run on the sample clock",
+    )?;
+    let prefix = rt.ipc().prefix().to_string();
+    let channels = settings.pipeline.channels.len().min(MAX_CHANNELS);
+    let block_max = settings
+        .acquire
+        .block_max_samples
+        .clamp(1, MAX_BLOCK_SAMPLES);
+    let mut source = {
+        let rec = hybrot_recording::read_run(file)
+            .with_context(|| format!("reading {}", file.display()))?;
+        if let Some(damage) = &rec.damage {
+            tracing::warn!("{}: {damage}; replaying what is readable", file.display());
+        }
+        ReplaySource::from_recording(
+            &rec,
+            &settings.pipeline.channels[..channels],
+            settings.pipeline.sample_rate_hz,
+        )
+        .with_context(|| format!("replaying {}", file.display()))?
+    };
+    let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
+    let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Recorded)?;
+    let mut card_out = rt.output::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
+    let guard_events = super::spawn_output_guard(settings, &prefix, true)?;
+    let mut guard_out = rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
+    let description = format!("replay {}", file.display());
+    card_out.send(&CardInfo::new(
+        &description,
+        CardTiming::Software,
+        clock.period_ns,
+    ))?;
+    tracing::info!(
+        "replaying {} samples of {} at speed {speed}",
+        source.len(),
+        file.display()
+    );
+
+    let start_ns = monotonic_ns();
+    let mut next_connect_ns = 0u64;
+    while let Some(span) = source.next_block(block_max) {
+        if signals::termination_requested() {
+            tracing::warn!(
+                "replay stopped at sample {} of {}",
+                source.position(),
+                source.len()
+            );
+            break;
+        }
+        let last_sample = span.first_sample + span.len as u64 - 1;
+        if let Some(due) = speed.due_ns(start_ns, clock.time_of(last_sample)) {
+            sleep_until(due);
+        }
+        let emitted_ns = monotonic_ns();
+        let src = &source;
+        samples_out.publish_in_place(|block| {
+            block.first_sample = span.first_sample;
+            block.len = span.len as u32;
+            block.channel_count = channels as u32;
+            block.t_acq_ns[..span.len].fill(emitted_ns);
+            for (c, column) in block.values.iter_mut().enumerate().take(channels) {
+                column[..span.len].copy_from_slice(&src.channel(c)[span.start..][..span.len]);
+            }
+            block.trace = TraceHeader::new(last_sample, emitted_ns);
+            block
+                .trace
+                .push_stamp(Stage::Acquire, emitted_ns, monotonic_ns());
+            true
+        })?;
+        rt.counters.messages_in += span.len as u64;
+        rt.counters.messages_out += 1;
+        rt.counters.last_sample = last_sample;
+        for t in source.truth_until(last_sample) {
+            truth_out.send(&super::truth_event(t))?;
+            rt.counters.messages_out += 1;
+        }
+        let now = monotonic_ns();
+        if now >= next_connect_ns {
+            guard_out.update_connections();
+            card_out.update_connections();
+            next_connect_ns = now + 10_000_000;
+        }
+        super::publish_guard_writes(&guard_events, &mut guard_out, settings)?;
+        rt.health_tick(now)?;
+    }
+    rt.publish_health(monotonic_ns())?;
+    tracing::info!(
+        "replay done: {} samples in {:.3} s",
+        source.position(),
+        (monotonic_ns() - start_ns) as f64 / 1e9
+    );
+    Ok(())
+}
