@@ -463,6 +463,7 @@ impl Ipc {
             publisher,
             notifier,
             sent: 0,
+            blocking: self.delivery.of(rate) == Delivery::Block,
         })
     }
 
@@ -520,6 +521,8 @@ pub struct Output<T: ZeroCopySend + Debug + 'static> {
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
     sent: u64,
+    /// Sends wait for room ([`Delivery::Block`]).
+    blocking: bool,
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Output<T> {
@@ -539,9 +542,12 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Output<T> {
         &mut self,
         sample: iceoryx2::sample_mut::SampleMut<ipc::Service, T, ()>,
     ) -> Result<(), RuntimeError> {
-        sample
-            .send()
-            .map_err(|e| RuntimeError::Ipc(format!("send on {}: {e:?}", self.name)))?;
+        // A stop request must not interrupt a send that waits for room: it is
+        // held back until the message is out, then handled as usual.
+        let deferred = self.blocking.then(crate::signals::Deferred::new);
+        let sent = sample.send();
+        drop(deferred);
+        sent.map_err(|e| RuntimeError::Ipc(format!("send on {}: {e:?}", self.name)))?;
         self.sent += 1;
         // A failed wake-up is not a lost message: waiting subscribers also time out and poll.
         let _ = self.notifier.notify();

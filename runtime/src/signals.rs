@@ -36,3 +36,43 @@ pub fn request_termination() {
         f.store(true, Ordering::Relaxed);
     }
 }
+
+/// Holds SIGINT, SIGTERM and SIGHUP back from this thread while it lives; one
+/// that arrives meanwhile is delivered (and sets the flag) when it is dropped.
+/// A publisher that waits for room (a replay's back-pressure) waits in a sleep
+/// that a signal interrupts, and iceoryx2 then fails the send half done.
+pub struct Deferred {
+    old: libc::sigset_t,
+}
+
+impl Deferred {
+    pub fn new() -> Self {
+        // SAFETY: the sets are plain data initialised by sigemptyset before use;
+        // pthread_sigmask only changes this thread's mask.
+        unsafe {
+            let mut set: libc::sigset_t = std::mem::zeroed();
+            let mut old: libc::sigset_t = std::mem::zeroed();
+            libc::sigemptyset(&mut set);
+            libc::sigaddset(&mut set, libc::SIGINT);
+            libc::sigaddset(&mut set, libc::SIGTERM);
+            libc::sigaddset(&mut set, libc::SIGHUP);
+            libc::pthread_sigmask(libc::SIG_BLOCK, &set, &mut old);
+            Self { old }
+        }
+    }
+}
+
+impl Default for Deferred {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Drop for Deferred {
+    fn drop(&mut self) {
+        // SAFETY: restores the mask saved in `new` for this same thread.
+        unsafe {
+            libc::pthread_sigmask(libc::SIG_SETMASK, &self.old, std::ptr::null_mut());
+        }
+    }
+}

@@ -213,12 +213,14 @@ struct Control {
 }
 
 impl Control {
-    /// One accepted onset, acted on at `now`.
+    /// One accepted onset, acted on at `now` (the stage's clock), received at
+    /// `recv_ns` (monotonic, for the trace).
     fn on_event(
         &mut self,
         rt: &mut StageRuntime,
         event: &BurstEvent,
         now: u64,
+        recv_ns: u64,
     ) -> anyhow::Result<()> {
         rt.counters.messages_in += 1;
         rt.counters.last_sample = event.decided_sample;
@@ -233,7 +235,7 @@ impl Control {
         }
         if let Some(cycle) = self.tracker.push(neuron, event.onset_sample) {
             let mut trace = event.trace;
-            trace.push_stamp(Stage::Control, now, monotonic_ns());
+            trace.push_stamp(Stage::Control, recv_ns, monotonic_ns());
             self.intervals_out.send(&CycleIntervals {
                 trace,
                 cycle_onset_sample: cycle.lp_onset,
@@ -246,7 +248,7 @@ impl Control {
             })?;
             rt.counters.messages_out += 1;
         }
-        if !self.scheduler.on_onset(neuron, now, (*event, now))
+        if !self.scheduler.on_onset(neuron, now, (*event, recv_ns))
             && self.trigger.is_some_and(|t| t.neuron == neuron)
         {
             rt.counters.drops += 1;
@@ -405,7 +407,8 @@ fn run_live(
 ) -> anyhow::Result<()> {
     run_loop(settings.control.wait.into(), &[input.listener()], |_| {
         while let Some(event) = input.receive()? {
-            control.on_event(rt, &event, monotonic_ns())?;
+            let now = monotonic_ns();
+            control.on_event(rt, &event, now, now)?;
         }
         let now = monotonic_ns();
         let next = control.run_due(rt, now)?;
@@ -441,7 +444,7 @@ fn run_replay(
                 let t = clock.time_of(event.decided_sample);
                 reached = reached.max(t);
                 control.catch_up(rt, reached)?;
-                control.on_event(rt, &event, reached)?;
+                control.on_event(rt, &event, reached, monotonic_ns())?;
             }
             if let Some(sample) = upstream {
                 reached = reached.max(clock.time_of(sample));

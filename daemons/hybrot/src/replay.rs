@@ -105,9 +105,12 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         },
     };
     // A replay is not an experiment: a stage that dies ends it (its output
-    // would have a hole), and a hung one is still reported.
+    // would have a hole). A stage held up by back-pressure sends no health
+    // report while it waits (at `max` the slowest stage sets everyone's
+    // pace), so only a long silence counts as hung.
     let policy = RestartPolicy {
         enabled: false,
+        hung_after_ns: 30_000_000_000,
         ..RestartPolicy::default()
     };
     let started = std::time::Instant::now();

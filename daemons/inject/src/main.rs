@@ -204,7 +204,8 @@ fn run_commands(
             freshness.note(t);
         }
         while let Some(cmd) = input.receive()? {
-            apply_command(rt, planner, writer, &mut last_seq, &cmd, monotonic_ns())?;
+            let now = monotonic_ns();
+            apply_command(rt, planner, writer, &mut last_seq, &cmd, (now, now))?;
         }
         let now = monotonic_ns();
         if freshness.stale(now) {
@@ -229,14 +230,15 @@ fn run_commands(
     Ok(())
 }
 
-/// One command, acted on at `now`.
+/// One command, acted on at `now` (the stage's clock), received at `recv_ns`
+/// (monotonic, for the trace).
 fn apply_command(
     rt: &mut StageRuntime,
     planner: &mut OutputPlanner,
     writer: &mut Writer,
     last_seq: &mut Option<u64>,
     cmd: &InjectionCommand,
-    now: u64,
+    (now, recv_ns): (u64, u64),
 ) -> anyhow::Result<()> {
     rt.counters.messages_in += 1;
     if let Some(s) = *last_seq {
@@ -258,7 +260,7 @@ fn apply_command(
         }
     };
     if let Some(change) = planner.request(now, request, cmd.cause_onset_sample) {
-        writer.apply(change, cmd.trace, now, cmd.t_acq_onset_ns, false)?;
+        writer.apply(change, cmd.trace, recv_ns, cmd.t_acq_onset_ns, false)?;
         rt.counters.messages_out += 1;
     }
     if cmd.cause_onset_sample != NO_SAMPLE {
@@ -277,7 +279,13 @@ fn catch_up_planner(
 ) -> anyhow::Result<()> {
     catch_up(planner, t, OutputPlanner::next_deadline, |p, due| {
         if let Some(change) = p.tick(due) {
-            writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), due, 0, false)?;
+            writer.apply(
+                change,
+                TraceHeader::new(NO_SAMPLE, 0),
+                monotonic_ns(),
+                0,
+                false,
+            )?;
             rt.counters.messages_out += 1;
         }
         anyhow::Ok(())
@@ -312,7 +320,8 @@ fn run_commands_replay(
             while let Some(cmd) = input.receive()? {
                 reached = reached.max(cmd.t_issue_ns);
                 catch_up_planner(rt, planner, writer, reached)?;
-                apply_command(rt, planner, writer, &mut last_seq, &cmd, reached)?;
+                let recv_ns = monotonic_ns();
+                apply_command(rt, planner, writer, &mut last_seq, &cmd, (reached, recv_ns))?;
             }
             if let Some(t) = upstream {
                 reached = reached.max(t);
@@ -340,13 +349,14 @@ fn run_passthrough(
     run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
         while let Some(block) = input.receive()? {
             // Live the write happens now; a replay's at the block's sample time.
-            let recv_ns = match replay {
+            let recv_ns = monotonic_ns();
+            let now = match replay {
                 Some(clock) => {
                     let t = clock.time_of(block.last_sample());
                     catch_up_planner(rt, planner, writer, t)?;
                     t
                 }
-                None => monotonic_ns(),
+                None => recv_ns,
             };
             rt.counters.messages_in += 1;
             rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
@@ -355,7 +365,7 @@ fn run_passthrough(
                 let request = Request::Level {
                     current_na: block.values[channel][i] * na_per_volt,
                 };
-                if let Some(change) = planner.request(recv_ns, request, sample) {
+                if let Some(change) = planner.request(now, request, sample) {
                     // The write's cause is the sample whose value it copies.
                     let mut trace = block.trace;
                     trace.origin_sample = sample;
