@@ -256,11 +256,12 @@ fn period_summary(period: &[f64]) -> Option<PeriodSummary> {
     })
 }
 
-/// The report over a recording from `source`.
-pub fn invariants_report(
+/// The cycles (seconds) a report over `source` uses, with the count left out for
+/// lack of an offset, the sample rate and how the offsets were obtained.
+fn source_cycles(
     rec: &Recording,
     source: IntervalSource,
-) -> Result<InvariantsReport, InvariantsError> {
+) -> Result<(Vec<CycleBursts>, usize, f64, &'static str), InvariantsError> {
     let rate = rec
         .run_info
         .as_ref()
@@ -289,56 +290,96 @@ pub fn invariants_report(
             )
         }
     };
-    let (cycles, cycles_without_offsets) = cycles(bursts, rate);
+    let (cycles, dropped) = cycles(bursts, rate);
+    Ok((cycles, dropped, rate, offsets))
+}
+
+/// The intervals a report shows, in its order: key, human name, invariant, value.
+type IntervalRow = (&'static str, &'static str, bool, fn(&CycleBursts) -> f64);
+
+const INTERVAL_ROWS: [IntervalRow; 5] = [
+    ("lp_on_pd_on", "LP-on → PD-on", true, |c| c.pd_on - c.lp_on),
+    ("py_on_pd_on", "PY-on → PD-on", true, |c| c.pd_on - c.py_on),
+    ("lp_off_pd_on", "LP-off → PD-on", false, |c| c.pd_on - c.lp_off),
+    ("lp_burst", "LP burst", false, |c| c.lp_off - c.lp_on),
+    ("pd_burst", "PD burst", false, |c| c.pd_off - c.pd_on),
+];
+
+/// One interval against the period, cycle by cycle (the points behind an
+/// [`IntervalFit`]'s R²).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IntervalPoints {
+    /// As [`IntervalFit::key`].
+    pub key: String,
+    pub name: String,
+    pub invariant: bool,
+    pub estimated: bool,
+    /// (period, interval) of each cycle, s; cycles [`interval_r2`] leaves out
+    /// (a non-finite time or a non-positive period) are left out here too.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// The per-cycle points of each interval of [`invariants_report`] over the same
+/// cycles, in the same order as its `intervals`.
+pub fn interval_points(
+    rec: &Recording,
+    source: IntervalSource,
+) -> Result<Vec<IntervalPoints>, InvariantsError> {
+    let (cycles, _, _, _) = source_cycles(rec, source)?;
+    let estimated = source == IntervalSource::Events;
+    let usable: Vec<&CycleBursts> = cycles
+        .iter()
+        .filter(|c| {
+            let all = [
+                c.lp_on,
+                c.lp_off,
+                c.py_on,
+                c.py_off,
+                c.pd_on,
+                c.pd_off,
+                c.next_lp_on,
+            ];
+            all.iter().all(|v| v.is_finite()) && c.next_lp_on - c.lp_on > 0.0
+        })
+        .collect();
+    Ok(INTERVAL_ROWS
+        .iter()
+        .map(|&(key, name, invariant, f)| IntervalPoints {
+            key: key.to_string(),
+            name: name.to_string(),
+            invariant,
+            estimated: estimated && !invariant,
+            points: usable.iter().map(|c| (c.next_lp_on - c.lp_on, f(c))).collect(),
+        })
+        .collect())
+}
+
+/// The report over a recording from `source`.
+pub fn invariants_report(
+    rec: &Recording,
+    source: IntervalSource,
+) -> Result<InvariantsReport, InvariantsError> {
+    let (cycles, cycles_without_offsets, rate, offsets) = source_cycles(rec, source)?;
     let r2 = interval_r2(&cycles);
     let estimated = source == IntervalSource::Events;
     let period: Vec<f64> = cycles.iter().map(|c| c.next_lp_on - c.lp_on).collect();
-    type Row = (
-        &'static str,
-        &'static str,
-        bool,
-        Option<f64>,
-        fn(&CycleBursts) -> f64,
-    );
-    let rows: [Row; 5] = [
-        (
-            "lp_on_pd_on",
-            "LP-on → PD-on",
-            true,
-            r2.lp_on_pd_on,
-            |c| c.pd_on - c.lp_on,
-        ),
-        (
-            "py_on_pd_on",
-            "PY-on → PD-on",
-            true,
-            r2.py_on_pd_on,
-            |c| c.pd_on - c.py_on,
-        ),
-        (
-            "lp_off_pd_on",
-            "LP-off → PD-on",
-            false,
-            r2.lp_off_pd_on,
-            |c| c.pd_on - c.lp_off,
-        ),
-        ("lp_burst", "LP burst", false, r2.lp_burst, |c| {
-            c.lp_off - c.lp_on
-        }),
-        ("pd_burst", "PD burst", false, r2.pd_burst, |c| {
-            c.pd_off - c.pd_on
-        }),
-    ];
-    let intervals = rows
-        .into_iter()
-        .map(|(key, name, invariant, r2, f)| {
+    let r2_of = |key: &str| match key {
+        "lp_on_pd_on" => r2.lp_on_pd_on,
+        "py_on_pd_on" => r2.py_on_pd_on,
+        "lp_off_pd_on" => r2.lp_off_pd_on,
+        "lp_burst" => r2.lp_burst,
+        _ => r2.pd_burst,
+    };
+    let intervals = INTERVAL_ROWS
+        .iter()
+        .map(|&(key, name, invariant, f)| {
             let values: Vec<f64> = cycles.iter().map(f).collect();
             IntervalFit {
                 key: key.to_string(),
                 name: name.to_string(),
                 invariant,
                 estimated: estimated && !invariant,
-                r2,
+                r2: r2_of(key),
                 mean_s: mean(&values),
             }
         })

@@ -286,7 +286,10 @@ fn involves_output_side(hop: &Hop) -> bool {
     hop.stages.iter().any(|s| s == "control" || s == "inject")
 }
 
-fn hop_stats(rec: &Recording) -> Vec<HopStats> {
+/// Every hop's values (µs) in pipeline order, by the definitions at the top of
+/// this module: what [`LatencyReport::hops`] summarises (and the report's
+/// histograms draw).
+pub fn hop_values(rec: &Recording) -> Vec<(String, Vec<f64>)> {
     let mut by_name: BTreeMap<((usize, u8), String), Vec<f64>> = BTreeMap::new();
     let mut add = |hop: Hop| {
         by_name
@@ -310,7 +313,24 @@ fn hop_stats(rec: &Recording) -> Vec<HopStats> {
     }
     by_name
         .into_iter()
-        .filter_map(|((_, name), values)| {
+        .map(|((_, name), values)| (name, values))
+        .collect()
+}
+
+/// The reaction times (ms) [`LatencyReport::reaction_ms`] summarises: each
+/// output with reason "command" and a cause, write time − onset acquisition time.
+pub fn reaction_values_ms(rec: &Recording) -> Vec<f64> {
+    rec.outputs
+        .iter()
+        .filter(|o| o.reason == "command" && o.cause_onset_sample.is_some())
+        .filter_map(|o| o.t_acq_onset_ns.map(|t| diff_ns(o.t_write_ns, t) / 1e6))
+        .collect()
+}
+
+fn hop_stats(rec: &Recording) -> Vec<HopStats> {
+    hop_values(rec)
+        .into_iter()
+        .filter_map(|(name, values)| {
             Distribution::from_values(values).map(|dist| HopStats {
                 name,
                 unit: "us".into(),
@@ -409,13 +429,7 @@ pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
             .map(|e| diff_ns(e.t_pub_ns, e.t_acq_ns) / 1e3)
             .collect(),
     );
-    let reaction_ms = Distribution::from_values(
-        rec.outputs
-            .iter()
-            .filter(|o| o.reason == "command" && o.cause_onset_sample.is_some())
-            .filter_map(|o| o.t_acq_onset_ns.map(|t| diff_ns(o.t_write_ns, t) / 1e6))
-            .collect(),
-    );
+    let reaction_ms = Distribution::from_values(reaction_values_ms(rec));
     let within_budget = reaction_ms.as_ref().is_none_or(|d| d.p99 <= budget_ms);
     let mut events_by_neuron = BTreeMap::new();
     for e in &rec.events {

@@ -16,13 +16,18 @@ pub mod invariants;
 pub mod latency;
 pub mod loopback;
 pub mod sample_clock;
+pub mod report;
 pub mod stats;
 
 pub use evaluate::{evaluate_against_truth, render_evaluation, EvaluationError, EvaluationReport};
 pub use invariants::{
-    invariants_report, render_invariants, IntervalSource, InvariantsError, InvariantsReport,
+    interval_points, invariants_report, render_invariants, IntervalPoints, IntervalSource,
+    InvariantsError, InvariantsReport,
 };
-pub use latency::{latency_report, render_text, HopStats, LatencyReport, SampleStats};
+pub use latency::{
+    hop_values, latency_report, reaction_values_ms, render_text, HopStats, LatencyReport,
+    SampleStats,
+};
 pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
 pub use sample_clock::{sample_clock_stats, SampleClockStats};
 pub use stats::Distribution;

@@ -1,0 +1,502 @@
+//! The figures' data (series, bins, fits), computed from a recording by pure
+//! functions and drawn by [`super::draw`].
+
+use hybrot_algo::intervals::{linear_fit, LinearFit};
+use hybrot_recording::Recording;
+
+use crate::invariants::IntervalPoints;
+use crate::latency::sample_rate_hz;
+
+/// The neurons in their pyloric order, as recordings name them.
+pub const NEURONS: [&str; 3] = ["LP", "PY", "PD"];
+
+/// Keeps the spikes of a long trace in few points: the samples are split into
+/// `buckets` runs of (nearly) equal length and each run gives its minimum and its
+/// maximum, in the order they occur, so a one-sample spike survives any ratio.
+/// Non-finite values are skipped. Fewer samples than `2 × buckets` come back
+/// whole.
+pub fn decimate_min_max(x: &[f64], y: &[f32], buckets: usize) -> Vec<(f64, f64)> {
+    let n = x.len().min(y.len());
+    let finite = |i: usize| y[i].is_finite().then(|| (x[i], f64::from(y[i])));
+    if buckets == 0 || n <= 2 * buckets {
+        return (0..n).filter_map(finite).collect();
+    }
+    let mut out = Vec::with_capacity(2 * buckets);
+    for b in 0..buckets {
+        let (lo, hi) = (b * n / buckets, (b + 1) * n / buckets);
+        let (mut min, mut max): (Option<usize>, Option<usize>) = (None, None);
+        for i in lo..hi {
+            if !y[i].is_finite() {
+                continue;
+            }
+            if min.is_none_or(|m| y[i] < y[m]) {
+                min = Some(i);
+            }
+            if max.is_none_or(|m| y[i] > y[m]) {
+                max = Some(i);
+            }
+        }
+        match (min, max) {
+            (Some(a), Some(b)) if a == b => out.extend(finite(a)),
+            (Some(a), Some(b)) => {
+                let (first, second) = if a < b { (a, b) } else { (b, a) };
+                out.extend(finite(first));
+                out.extend(finite(second));
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+/// Counts of values in consecutive bins `[edges[i], edges[i+1])` (the last bin
+/// also takes its upper edge); values outside the edges are counted apart.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Histogram {
+    pub edges: Vec<f64>,
+    pub counts: Vec<u64>,
+    /// Values below the first edge (on a log axis: also every value ≤ 0).
+    pub below: u64,
+    /// Values above the last edge.
+    pub above: u64,
+    /// Non-finite values, not counted anywhere else.
+    pub non_finite: u64,
+}
+
+impl Histogram {
+    /// `bins` equal bins over `[lo, hi]`; `None` unless `lo < hi` and `bins > 0`.
+    pub fn linear(values: &[f64], lo: f64, hi: f64, bins: usize) -> Option<Self> {
+        if !(lo < hi) || bins == 0 || !lo.is_finite() || !hi.is_finite() {
+            return None;
+        }
+        let edges = (0..=bins)
+            .map(|i| lo + (hi - lo) * i as f64 / bins as f64)
+            .collect();
+        Some(Self::with_edges(values, edges))
+    }
+
+    /// Bins equal on a log10 axis, `per_decade` of them in each decade, from the
+    /// decade at or below the smallest positive value to the one at or above the
+    /// largest; `None` without a positive finite value.
+    pub fn log10(values: &[f64], per_decade: usize) -> Option<Self> {
+        let positive = values.iter().filter(|v| v.is_finite() && **v > 0.0);
+        let min = positive.clone().copied().fold(f64::INFINITY, f64::min);
+        let max = positive.copied().fold(f64::NEG_INFINITY, f64::max);
+        if !min.is_finite() || per_decade == 0 {
+            return None;
+        }
+        let lo = min.log10().floor() as i32;
+        let hi = (max.log10().ceil() as i32).max(lo + 1);
+        let steps = (hi - lo) as usize * per_decade;
+        let edges = (0..=steps)
+            .map(|i| 10f64.powf(f64::from(lo) + i as f64 / per_decade as f64))
+            .collect();
+        Some(Self::with_edges(values, edges))
+    }
+
+    /// Counts `values` into the bins between `edges` (ascending, at least two).
+    pub fn with_edges(values: &[f64], edges: Vec<f64>) -> Self {
+        let bins = edges.len().saturating_sub(1);
+        let mut h = Histogram {
+            counts: vec![0; bins],
+            edges,
+            below: 0,
+            above: 0,
+            non_finite: 0,
+        };
+        let (Some(&first), Some(&last)) = (h.edges.first(), h.edges.last()) else {
+            return h;
+        };
+        for &v in values {
+            if !v.is_finite() {
+                h.non_finite += 1;
+            } else if v < first || bins == 0 {
+                h.below += 1;
+            } else if v > last {
+                h.above += 1;
+            } else {
+                // The first edge above v, less one; v == last goes in the last bin.
+                let i = h.edges.partition_point(|e| *e <= v).saturating_sub(1);
+                h.counts[i.min(bins - 1)] += 1;
+            }
+        }
+        h
+    }
+
+    pub fn total(&self) -> u64 {
+        self.counts.iter().sum::<u64>() + self.below + self.above
+    }
+
+    pub fn max_count(&self) -> u64 {
+        self.counts.iter().copied().max().unwrap_or(0)
+    }
+}
+
+/// A span of samples in one neuron's colour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    pub neuron: String,
+    /// Seconds from the recording's first sample.
+    pub from_s: f64,
+    pub to_s: f64,
+}
+
+/// One channel's trace in the span, decimated, split into pieces coloured by the
+/// classifier's label (`None`: noise or unlabelled).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelTrace {
+    pub name: String,
+    pub pieces: Vec<(Option<String>, Vec<(f64, f64)>)>,
+    /// (min, max) of the values drawn.
+    pub range: (f64, f64),
+}
+
+/// What the trace figure (thesis figures 3.3 and 3.5) shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TraceData {
+    pub from_s: f64,
+    pub to_s: f64,
+    pub channels: Vec<ChannelTrace>,
+    /// The FSM's burst onsets in the span: (neuron, onset s).
+    pub onsets: Vec<(String, f64)>,
+    /// `/truth/bursts` in the span (clipped to it).
+    pub truth: Vec<Band>,
+    /// Whether the recording has any `/truth/bursts` / `/classify/labels`.
+    pub has_truth: bool,
+    pub has_labels: bool,
+}
+
+/// The span the classifier saw starts at its first label (the normaliser's
+/// calibration precedes it), else at the first event, else at the first sample.
+pub fn default_from_s(rec: &Recording) -> f64 {
+    let rate = sample_rate_hz(rec);
+    let first_sample = rec.samples.iter().map(|b| b.first_sample).min().unwrap_or(0);
+    let start = rec
+        .labels
+        .iter()
+        .map(|l| l.first_sample)
+        .min()
+        .or_else(|| rec.events.iter().map(|e| e.onset_sample).min())
+        .unwrap_or(first_sample);
+    start.max(first_sample) as f64 / rate
+}
+
+/// The classifier's label (not noise) of each sample of a sorted list of runs.
+fn label_at<'a>(runs: &'a [(u64, u64, &'a str)], sample: u64) -> Option<&'a str> {
+    let k = runs.partition_point(|r| r.0 <= sample);
+    let &(first, last, neuron) = runs.get(k.checked_sub(1)?)?;
+    (first <= sample && sample <= last && NEURONS.contains(&neuron)).then_some(neuron)
+}
+
+/// The trace figure's data over `[from_s, from_s + span_s)` (seconds of sample
+/// time: sample index / rate), `width` points wide (min/max decimated).
+pub fn trace_data(rec: &Recording, from_s: f64, span_s: f64, width: usize) -> Option<TraceData> {
+    let rate = sample_rate_hz(rec);
+    let names: Vec<String> = match &rec.run_info {
+        Some(info) if !info.channels.is_empty() => info.channels.clone(),
+        _ => rec
+            .samples
+            .first()
+            .map(|b| b.channels.keys().cloned().collect())
+            .unwrap_or_default(),
+    };
+    let names: Vec<String> = names
+        .into_iter()
+        .filter(|n| rec.samples.iter().any(|b| b.channels.contains_key(n)))
+        .collect();
+    if names.is_empty() {
+        return None;
+    }
+    let (index, values) = rec.channel_arrays(&names).ok()?;
+    let lo = (from_s.max(0.0) * rate).floor() as u64;
+    let hi = ((from_s.max(0.0) + span_s) * rate).ceil() as u64;
+    let a = index.partition_point(|&s| s < lo);
+    let b = index.partition_point(|&s| s < hi);
+    if a >= b {
+        return None;
+    }
+    let mut runs: Vec<(u64, u64, &str)> = rec
+        .labels
+        .iter()
+        .map(|l| (l.first_sample, l.last_sample, l.neuron.as_str()))
+        .collect();
+    runs.sort_unstable();
+    let x: Vec<f64> = index[a..b].iter().map(|&s| s as f64 / rate).collect();
+    let channels = names
+        .iter()
+        .zip(&values)
+        .map(|(name, v)| {
+            let points = decimate_min_max(&x, &v[a..b], width);
+            let range = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |r, p| {
+                (r.0.min(p.1), r.1.max(p.1))
+            });
+            ChannelTrace {
+                name: name.clone(),
+                pieces: colour_pieces(&points, |t| label_at(&runs, (t * rate).round() as u64)),
+                range,
+            }
+        })
+        .collect();
+    let (from, to) = (lo as f64 / rate, hi as f64 / rate);
+    let mut onsets: Vec<(String, f64)> = rec
+        .events
+        .iter()
+        .filter(|e| (lo..hi).contains(&e.onset_sample))
+        .map(|e| (e.neuron.clone(), e.onset_sample as f64 / rate))
+        .collect();
+    onsets.sort_by(|p, q| p.1.total_cmp(&q.1));
+    let truth = rec
+        .truth_bursts
+        .iter()
+        .filter(|t| t.offset_sample >= lo && t.onset_sample < hi)
+        .map(|t| Band {
+            neuron: t.neuron.clone(),
+            from_s: (t.onset_sample.max(lo)) as f64 / rate,
+            to_s: (t.offset_sample.min(hi)) as f64 / rate,
+        })
+        .collect();
+    Some(TraceData {
+        from_s: from,
+        to_s: to,
+        channels,
+        onsets,
+        truth,
+        has_truth: !rec.truth_bursts.is_empty(),
+        has_labels: !rec.labels.is_empty(),
+    })
+}
+
+/// Splits a polyline into pieces of equal colour; consecutive pieces share their
+/// joining point so the line stays unbroken.
+pub fn colour_pieces<'a>(
+    points: &[(f64, f64)],
+    colour_of: impl Fn(f64) -> Option<&'a str>,
+) -> Vec<(Option<String>, Vec<(f64, f64)>)> {
+    let mut pieces: Vec<(Option<String>, Vec<(f64, f64)>)> = Vec::new();
+    for &p in points {
+        let c = colour_of(p.0).map(str::to_string);
+        match pieces.last_mut() {
+            Some((last, pts)) if *last == c => pts.push(p),
+            Some((_, pts)) => {
+                let join = pts.last().copied();
+                pieces.push((c, join.into_iter().chain([p]).collect()));
+            }
+            None => pieces.push((c, vec![p])),
+        }
+    }
+    pieces
+}
+
+/// One latency panel: a hop's values (µs) in log-spaced bins.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HopHistogram {
+    pub name: String,
+    pub histogram: Histogram,
+    pub p50: f64,
+    pub p99: f64,
+    pub count: usize,
+}
+
+/// A hop histogram from the values [`crate::hop_values`] gives (10 bins a decade).
+pub fn hop_histogram(name: &str, values: &[f64]) -> Option<HopHistogram> {
+    let dist = crate::Distribution::from_values(values.to_vec())?;
+    Some(HopHistogram {
+        name: name.to_string(),
+        histogram: Histogram::log10(values, 10)?,
+        p50: dist.p50,
+        p99: dist.p99,
+        count: dist.count,
+    })
+}
+
+/// The reaction-time panel (figure 3.11): log-spaced bins (ms) wide enough to
+/// show the budget beside the values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReactionHistogram {
+    pub histogram: Histogram,
+    pub budget_ms: f64,
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+    pub count: usize,
+    pub over_budget: usize,
+}
+
+pub fn reaction_histogram(values_ms: &[f64], budget_ms: f64) -> Option<ReactionHistogram> {
+    let dist = crate::Distribution::from_values(values_ms.to_vec())?;
+    let mut with_budget = values_ms.to_vec();
+    with_budget.push(budget_ms * 1.5);
+    let edges = Histogram::log10(&with_budget, 10)?.edges;
+    Some(ReactionHistogram {
+        histogram: Histogram::with_edges(values_ms, edges),
+        budget_ms,
+        p50: dist.p50,
+        p99: dist.p99,
+        max: dist.max,
+        count: dist.count,
+        over_budget: values_ms.iter().filter(|v| **v > budget_ms).count(),
+    })
+}
+
+/// One interval-against-period panel (figures 3.8, 3.9).
+#[derive(Debug, Clone, PartialEq)]
+pub struct IntervalScatter {
+    pub name: String,
+    pub invariant: bool,
+    pub estimated: bool,
+    /// (period, interval), s.
+    pub points: Vec<(f64, f64)>,
+    /// Least-squares line of interval on period; `None` with fewer than 2
+    /// cycles or a constant period.
+    pub fit: Option<LinearFit>,
+}
+
+pub fn interval_scatter(p: &IntervalPoints) -> IntervalScatter {
+    let (x, y): (Vec<f64>, Vec<f64>) = p.points.iter().copied().unzip();
+    IntervalScatter {
+        name: p.name.clone(),
+        invariant: p.invariant,
+        estimated: p.estimated,
+        points: p.points.clone(),
+        fit: linear_fit(&x, &y),
+    }
+}
+
+/// Joint angles (degrees) over time of one controller (rotation).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointSeries {
+    pub rotation: String,
+    /// (name, (s, degrees)).
+    pub series: Vec<(String, Vec<(f64, f64)>)>,
+    /// Time the controller was calibrated (first calibrated step), s.
+    pub calibrated_at_s: Option<f64>,
+}
+
+/// The time origin of the run, ns: the acquisition time of sample 0 (from the
+/// first sample block), else `/run/info`'s start.
+pub fn time_origin_ns(rec: &Recording) -> Option<u64> {
+    let rate = sample_rate_hz(rec);
+    rec.samples
+        .iter()
+        .min_by_key(|b| b.first_sample)
+        .map(|b| {
+            let back = (b.first_sample as f64 * 1e9 / rate) as u64;
+            b.t_first_ns.saturating_sub(back)
+        })
+        .or_else(|| rec.run_info.as_ref().map(|r| r.started_ns))
+}
+
+fn seconds_since(origin: u64, t_ns: u64) -> f64 {
+    crate::latency::diff_ns(t_ns, origin) / 1e9
+}
+
+/// `/control/joints` per rotation ("none" first), in degrees against run time.
+pub fn joint_series(rec: &Recording) -> Vec<JointSeries> {
+    let origin = time_origin_ns(rec).unwrap_or(0);
+    let mut rotations: Vec<&str> = rec.joints.iter().map(|j| j.rotation.as_str()).collect();
+    rotations.sort_by_key(|r| (*r != "none", *r));
+    rotations.dedup();
+    rotations
+        .into_iter()
+        .map(|rot| {
+            let mut steps: Vec<_> = rec.joints.iter().filter(|j| j.rotation == rot).collect();
+            steps.sort_by_key(|j| j.t_ns);
+            let series = |name: &str, f: fn(&hybrot_recording::JointsRecord) -> f64| {
+                (
+                    name.to_string(),
+                    steps
+                        .iter()
+                        .map(|j| (seconds_since(origin, j.t_ns), f(j).to_degrees()))
+                        .filter(|p| p.1.is_finite())
+                        .collect(),
+                )
+            };
+            JointSeries {
+                rotation: rot.to_string(),
+                series: vec![
+                    series("hip left", |j| j.hip_left_rad),
+                    series("hip right", |j| j.hip_right_rad),
+                    series("knee 1", |j| j.knee1_rad),
+                    series("knee 2", |j| j.knee2_rad),
+                ],
+                calibrated_at_s: steps
+                    .iter()
+                    .find(|j| j.calibrated)
+                    .map(|j| seconds_since(origin, j.t_ns)),
+            }
+        })
+        .collect()
+}
+
+/// `/control/oscillators` per rotation: each oscillator's θ (degrees) over time.
+pub fn oscillator_series(rec: &Recording) -> Vec<JointSeries> {
+    let origin = time_origin_ns(rec).unwrap_or(0);
+    let mut rotations: Vec<&str> = rec
+        .oscillators
+        .iter()
+        .map(|o| o.rotation.as_str())
+        .collect();
+    rotations.sort_by_key(|r| (*r != "none", *r));
+    rotations.dedup();
+    rotations
+        .into_iter()
+        .map(|rot| {
+            let mut steps: Vec<_> = rec
+                .oscillators
+                .iter()
+                .filter(|o| o.rotation == rot)
+                .collect();
+            steps.sort_by_key(|o| o.t_ns);
+            let series =
+                |name: &str, f: fn(&hybrot_recording::OscillatorsRecord) -> f64| {
+                    (
+                        name.to_string(),
+                        steps
+                            .iter()
+                            .map(|o| (seconds_since(origin, o.t_ns), f(o).to_degrees()))
+                            .filter(|p| p.1.is_finite())
+                            .collect(),
+                    )
+                };
+            JointSeries {
+                rotation: rot.to_string(),
+                series: vec![
+                    series("hip θ", |o| o.hip.theta),
+                    series("knee 1 θ", |o| o.knee1.theta),
+                    series("knee 2 θ", |o| o.knee2.theta),
+                ],
+                calibrated_at_s: steps
+                    .iter()
+                    .find(|o| o.calibrated)
+                    .map(|o| seconds_since(origin, o.t_ns)),
+            }
+        })
+        .collect()
+}
+
+/// Smallest and largest finite value of the second coordinate, padded by 5 %
+/// (a constant series gets ±1).
+pub fn y_range<'a>(points: impl IntoIterator<Item = &'a (f64, f64)>) -> (f64, f64) {
+    padded(points.into_iter().map(|p| p.1))
+}
+
+/// As [`y_range`] for the first coordinate.
+pub fn x_range<'a>(points: impl IntoIterator<Item = &'a (f64, f64)>) -> (f64, f64) {
+    padded(points.into_iter().map(|p| p.0))
+}
+
+fn padded(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |r, v| {
+            (r.0.min(v), r.1.max(v))
+        });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo <= f64::EPSILON * hi.abs().max(1.0) {
+        return (lo - 1.0, hi + 1.0);
+    }
+    let pad = (hi - lo) * 0.05;
+    (lo - pad, hi + pad)
+}

@@ -1,0 +1,548 @@
+//! Drawing the figures' data with `plotters`, into a PNG (bytes) and an SVG
+//! (text) in memory: no file is touched here.
+
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::data::*;
+
+/// DejaVu Sans (Bitstream Vera licence, `font/LICENSE-DejaVu.txt`), embedded so that
+/// no font library or system font is needed.
+static FONT: &[u8] = include_bytes!("font/DejaVuSans.ttf");
+const FAMILY: &str = "sans-serif";
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The embedded font is known to parse (a test draws text with it).
+        let _ = plotters::style::register_font(FAMILY, FontStyle::Normal, FONT);
+    });
+}
+
+/// A figure drawn twice: PNG and SVG.
+#[derive(Debug, Clone)]
+pub struct Rendered {
+    pub png: Vec<u8>,
+    pub svg: String,
+}
+
+type DrawResult = Result<(), String>;
+
+/// Something that can draw itself on any plotters backend.
+pub trait Draw {
+    fn size(&self) -> (u32, u32);
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult;
+}
+
+fn err<E: std::fmt::Display>(e: E) -> String {
+    e.to_string()
+}
+
+/// Draws `figure` to a PNG and an SVG.
+pub fn render(figure: &impl Draw) -> Result<Rendered, String> {
+    register_font();
+    let (w, h) = figure.size();
+    let mut rgb = vec![0u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        figure.draw(&root)?;
+        root.present().map_err(err)?;
+    }
+    let mut png = Vec::new();
+    {
+        let mut encoder = png::Encoder::new(&mut png, w, h);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder.write_header().map_err(err)?;
+        writer.write_image_data(&rgb).map_err(err)?;
+    }
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        figure.draw(&root)?;
+        root.present().map_err(err)?;
+    }
+    Ok(Rendered { png, svg })
+}
+
+/// The thesis's colours: LP blue, PY red, PD green (figure 3.3).
+pub fn neuron_colour(neuron: &str) -> RGBColor {
+    match neuron {
+        "LP" => RGBColor(31, 90, 200),
+        "PY" => RGBColor(214, 39, 40),
+        "PD" => RGBColor(30, 150, 40),
+        _ => RGBColor(110, 110, 110),
+    }
+}
+
+const TRACE_GREY: RGBColor = RGBColor(120, 120, 120);
+const SERIES: [RGBColor; 4] = [
+    RGBColor(31, 90, 200),
+    RGBColor(230, 120, 0),
+    RGBColor(30, 150, 40),
+    RGBColor(160, 40, 160),
+];
+
+fn font(size: u32) -> TextStyle<'static> {
+    (FAMILY, size).into_font().color(&BLACK)
+}
+
+fn title_area<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    subtitle: &str,
+) -> Result<DrawingArea<DB, Shift>, String> {
+    let (top, rest) = root.split_vertically(if subtitle.is_empty() { 34 } else { 54 });
+    top.draw_text(title, &font(20), (12, 6)).map_err(err)?;
+    if !subtitle.is_empty() {
+        top.draw_text(subtitle, &font(13).color(&RGBColor(60, 60, 60)), (12, 32))
+            .map_err(err)?;
+    }
+    Ok(rest)
+}
+
+/// Figures 3.3 / 3.5: each channel, coloured by the classifier's label, with the
+/// FSM's onsets and the ground-truth bursts.
+pub struct TraceFigure<'a> {
+    pub data: &'a TraceData,
+    pub title: String,
+}
+
+impl Draw for TraceFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1400, 80 + 260 * self.data.channels.len().max(1) as u32)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult {
+        let d = self.data;
+        let mut parts = Vec::new();
+        if d.has_labels {
+            parts.push("trace colour: the classifier's label (grey: noise)");
+        }
+        parts.push("vertical lines: FSM burst onsets");
+        if d.has_truth {
+            parts.push("light bands: ground-truth bursts");
+        }
+        let area = title_area(root, &self.title, &parts.join("; "))?;
+        let panels = area.split_evenly((d.channels.len().max(1), 1));
+        for (i, (panel, ch)) in panels.iter().zip(&d.channels).enumerate() {
+            let (y0, y1) = padded_range(ch.range);
+            let mut chart = ChartBuilder::on(panel)
+                .margin_left(10)
+                .margin_right(20)
+                .margin_top(18)
+                .x_label_area_size(36)
+                .y_label_area_size(70)
+                .caption(&ch.name, font(15))
+                .build_cartesian_2d(d.from_s..d.to_s, y0..y1)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .light_line_style(RGBColor(235, 235, 235))
+                .x_desc("time (s of samples)")
+                .y_desc("V")
+                .label_style(font(12))
+                .axis_desc_style(font(13))
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(d.truth.iter().map(|b| {
+                    Rectangle::new(
+                        [(b.from_s, y0), (b.to_s, y1)],
+                        neuron_colour(&b.neuron).mix(0.13).filled(),
+                    )
+                }))
+                .map_err(err)?;
+            for (neuron, points) in &ch.pieces {
+                let colour = neuron
+                    .as_deref()
+                    .map_or(TRACE_GREY, neuron_colour);
+                chart
+                    .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(1)))
+                    .map_err(err)?;
+            }
+            for (neuron, t) in &d.onsets {
+                let c = neuron_colour(neuron);
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(*t, y0), (*t, y1)],
+                        c.stroke_width(2),
+                    )))
+                    .map_err(err)?;
+                if i == 0 {
+                    chart
+                        .draw_series(std::iter::once(Text::new(
+                            neuron.clone(),
+                            (*t, y1),
+                            font(12).color(&c),
+                        )))
+                        .map_err(err)?;
+                }
+            }
+            if i == 0 {
+                for n in NEURONS {
+                    let c = neuron_colour(n);
+                    chart
+                        .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
+                        .map_err(err)?
+                        .label(n)
+                        .legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+                        });
+                }
+                chart
+                    .configure_series_labels()
+                    .position(SeriesLabelPosition::UpperRight)
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .label_font(font(13))
+                    .draw()
+                    .map_err(err)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn padded_range((lo, hi): (f64, f64)) -> (f64, f64) {
+    if !lo.is_finite() || !hi.is_finite() {
+        return (-1.0, 1.0);
+    }
+    if hi - lo <= f64::EPSILON * hi.abs().max(1.0) {
+        return (lo - 1.0, hi + 1.0);
+    }
+    let pad = (hi - lo) * 0.08;
+    (lo - pad, hi + pad)
+}
+
+fn fmt_value(v: f64) -> String {
+    let a = v.abs();
+    if a >= 100.0 {
+        format!("{v:.0}")
+    } else if a >= 10.0 {
+        format!("{v:.1}")
+    } else if a >= 0.1 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+/// Draws one log-binned histogram with vertical marker lines.
+#[allow(clippy::too_many_arguments)]
+fn log_histogram<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    caption: &str,
+    h: &Histogram,
+    unit: &str,
+    colour: RGBColor,
+    markers: &[(String, f64, RGBColor)],
+    caption_size: u32,
+) -> DrawResult {
+    let (Some(&lo), Some(&hi)) = (h.edges.first(), h.edges.last()) else {
+        return Ok(());
+    };
+    let top = (h.max_count().max(1) as f64) * 1.15;
+    let mut chart = ChartBuilder::on(area)
+        .margin(10)
+        .x_label_area_size(34)
+        .y_label_area_size(44)
+        .caption(caption, font(caption_size))
+        .build_cartesian_2d((lo..hi).log_scale(), 0.0..top)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .light_line_style(RGBColor(235, 235, 235))
+        .x_desc(unit)
+        .y_desc("count")
+        .x_label_formatter(&|v| fmt_value(*v))
+        .y_label_formatter(&|v| format!("{v:.0}"))
+        .label_style(font(11))
+        .axis_desc_style(font(12))
+        .draw()
+        .map_err(err)?;
+    chart
+        .draw_series(h.counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(i, c)| {
+            Rectangle::new(
+                [(h.edges[i], 0.0), (h.edges[i + 1], *c as f64)],
+                colour.mix(0.75).filled(),
+            )
+        }))
+        .map_err(err)?;
+    for (label, x, c) in markers {
+        let x = x.clamp(lo, hi);
+        let c = *c;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x, 0.0), (x, top)],
+                c.stroke_width(2),
+            )))
+            .map_err(err)?
+            .label(label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+    }
+    if !markers.is_empty() {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(150, 150, 150))
+            .label_font(font(11))
+            .draw()
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+const P50: RGBColor = RGBColor(0, 0, 0);
+const P99: RGBColor = RGBColor(230, 120, 0);
+const BUDGET: RGBColor = RGBColor(200, 0, 0);
+
+/// Latency per hop: one log-binned histogram each.
+pub struct HopsFigure<'a> {
+    pub hops: &'a [HopHistogram],
+    pub title: String,
+}
+
+const HOP_COLUMNS: usize = 4;
+
+impl Draw for HopsFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        let rows = self.hops.len().div_ceil(HOP_COLUMNS).max(1) as u32;
+        (1400, 60 + 250 * rows)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult {
+        let area = title_area(
+            root,
+            &self.title,
+            "log-spaced bins, 10 a decade; black: p50, orange: p99 (nearest rank, as hybrot latency)",
+        )?;
+        let rows = self.hops.len().div_ceil(HOP_COLUMNS).max(1);
+        let panels = area.split_evenly((rows, HOP_COLUMNS));
+        for (panel, hop) in panels.iter().zip(self.hops) {
+            let outside = hop.histogram.below + hop.histogram.above;
+            let caption = if outside > 0 {
+                format!("{} (n={}, {outside} ≤ 0)", hop.name, hop.count)
+            } else {
+                format!("{} (n={})", hop.name, hop.count)
+            };
+            log_histogram(
+                panel,
+                &caption,
+                &hop.histogram,
+                "µs",
+                RGBColor(70, 110, 180),
+                &[
+                    (format!("p50 {} µs", fmt_value(hop.p50)), hop.p50, P50),
+                    (format!("p99 {} µs", fmt_value(hop.p99)), hop.p99, P99),
+                ],
+                13,
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Figure 3.11: the reaction time against the budget.
+pub struct ReactionFigure<'a> {
+    pub data: &'a ReactionHistogram,
+    pub title: String,
+}
+
+impl Draw for ReactionFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1000, 520)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult {
+        let r = self.data;
+        let subtitle = format!(
+            "burst onset acquired → output written; n = {}, p50 {} ms, p99 {} ms, max {} ms; {} over the {} ms budget",
+            r.count,
+            fmt_value(r.p50),
+            fmt_value(r.p99),
+            fmt_value(r.max),
+            r.over_budget,
+            fmt_value(r.budget_ms)
+        );
+        let area = title_area(root, &self.title, &subtitle)?;
+        log_histogram(
+            &area,
+            "",
+            &r.histogram,
+            "reaction time (ms)",
+            RGBColor(70, 110, 180),
+            &[
+                (format!("p50 {} ms", fmt_value(r.p50)), r.p50, P50),
+                (format!("p99 {} ms", fmt_value(r.p99)), r.p99, P99),
+                (format!("budget {} ms", fmt_value(r.budget_ms)), r.budget_ms, BUDGET),
+            ],
+            13,
+        )
+    }
+}
+
+/// Figures 3.8 / 3.9: intervals against the period with their fitted lines.
+pub struct ScatterFigure<'a> {
+    pub panels: Vec<(&'a IntervalScatter, Option<f64>)>,
+    pub title: String,
+    pub subtitle: String,
+}
+
+impl Draw for ScatterFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (460 * self.panels.len().max(1) as u32, 500)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult {
+        let area = title_area(root, &self.title, &self.subtitle)?;
+        let cells = area.split_evenly((1, self.panels.len().max(1)));
+        for (cell, (s, r2)) in cells.iter().zip(&self.panels) {
+            let r2_text = r2.map_or("R² -".to_string(), |r| format!("R² = {r:.3}"));
+            let caption = format!(
+                "{}{}: {r2_text}",
+                s.name,
+                if s.estimated { " (est.)" } else { "" }
+            );
+            let (x0, x1) = x_range(&s.points);
+            let (y0, y1) = y_range(&s.points);
+            let (y0, y1) = (y0.min(0.0), y1.max(0.0));
+            let mut chart = ChartBuilder::on(cell)
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(56)
+                .caption(caption, font(15))
+                .build_cartesian_2d(x0..x1, y0..y1)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .light_line_style(RGBColor(235, 235, 235))
+                .x_desc("period (s)")
+                .y_desc("interval (s)")
+                .x_label_formatter(&|v| format!("{v:.2}"))
+                .y_label_formatter(&|v| format!("{v:.2}"))
+                .label_style(font(11))
+                .axis_desc_style(font(12))
+                .draw()
+                .map_err(err)?;
+            let colour = if s.invariant {
+                RGBColor(31, 90, 200)
+            } else {
+                RGBColor(90, 90, 90)
+            };
+            chart
+                .draw_series(
+                    s.points
+                        .iter()
+                        .map(|&p| Circle::new(p, 3, colour.mix(0.7).filled())),
+                )
+                .map_err(err)?
+                .label(format!("{} cycles", s.points.len()))
+                .legend(move |(x, y)| Circle::new((x + 8, y), 3, colour.filled()));
+            if let Some(f) = &s.fit {
+                let line = [x0, x1].map(|x| (x, f.intercept + f.slope * x));
+                chart
+                    .draw_series(LineSeries::new(line, BUDGET.stroke_width(2)))
+                    .map_err(err)?
+                    .label(format!(
+                        "y = {:.3}·x {} {:.3}",
+                        f.slope,
+                        if f.intercept < 0.0 { '−' } else { '+' },
+                        f.intercept.abs()
+                    ))
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BUDGET.stroke_width(2)));
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .background_style(WHITE.mix(0.85))
+                .border_style(RGBColor(150, 150, 150))
+                .label_font(font(12))
+                .draw()
+                .map_err(err)?;
+        }
+        Ok(())
+    }
+}
+
+/// Joint angles (or oscillators) over time, one panel per controller.
+pub struct SeriesFigure<'a> {
+    pub panels: &'a [JointSeries],
+    pub title: String,
+    pub subtitle: String,
+    pub y_desc: String,
+}
+
+impl Draw for SeriesFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1400, 60 + 300 * self.panels.len().max(1) as u32)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult {
+        let area = title_area(root, &self.title, &self.subtitle)?;
+        let cells = area.split_evenly((self.panels.len().max(1), 1));
+        for (cell, p) in cells.iter().zip(self.panels) {
+            let all = p.series.iter().flat_map(|s| s.1.iter());
+            let (x0, x1) = x_range(all.clone());
+            let (y0, y1) = y_range(all);
+            let caption = match p.rotation.as_str() {
+                "none" => "controller on the real labels (rotation none)".to_string(),
+                r => format!("comparison controller, labels rotated {r}"),
+            };
+            let mut chart = ChartBuilder::on(cell)
+                .margin_left(10)
+                .margin_right(20)
+                .margin_top(10)
+                .x_label_area_size(36)
+                .y_label_area_size(60)
+                .caption(caption, font(15))
+                .build_cartesian_2d(x0..x1, y0..y1)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .light_line_style(RGBColor(235, 235, 235))
+                .x_desc("time since sample 0 (s)")
+                .y_desc(self.y_desc.as_str())
+                .label_style(font(12))
+                .axis_desc_style(font(13))
+                .draw()
+                .map_err(err)?;
+            if let Some(t) = p.calibrated_at_s {
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(t, y0), (t, y1)],
+                        BLACK.mix(0.5).stroke_width(1),
+                    )))
+                    .map_err(err)?
+                    .label("calibrated")
+                    .legend(|(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5).stroke_width(1))
+                    });
+            }
+            for (k, (name, points)) in p.series.iter().enumerate() {
+                let c = SERIES[k % SERIES.len()];
+                chart
+                    .draw_series(LineSeries::new(points.iter().copied(), c.stroke_width(2)))
+                    .map_err(err)?
+                    .label(name.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(RGBColor(150, 150, 150))
+                .label_font(font(12))
+                .draw()
+                .map_err(err)?;
+        }
+        Ok(())
+    }
+}

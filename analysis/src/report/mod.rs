@@ -1,0 +1,520 @@
+//! `hybrot report`: a recording as pictures (PNG and SVG, drawn with `plotters`)
+//! and an `index.html` that shows them beside the run's summary.
+//!
+//! Three layers, so that what is drawn can be tested apart from the drawing:
+//! * [`data`]: the figures' data (decimated traces, histogram bins, fitted lines),
+//!   pure functions of a [`Recording`];
+//! * [`draw`]: those data drawn into a PNG and an SVG in memory;
+//! * [`build_report`] puts it together (and the HTML), [`write_report`] is the only
+//!   function that writes files.
+//!
+//! The figures: the raw trace with the classifier's labels, the FSM's onsets and
+//! the ground truth (thesis figures 3.3, 3.5); latency per hop, from
+//! [`crate::hop_values`] (what `hybrot latency` summarises); the reaction time
+//! against the budget (figure 3.11); intervals against the period with fitted lines
+//! (figures 3.8, 3.9, from [`crate::interval_points`] and [`crate::invariants_report`]);
+//! the robot's joint angles and oscillators. A figure whose topics the recording
+//! lacks is skipped, and the index says why.
+
+pub mod data;
+pub mod draw;
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use hybrot_recording::Recording;
+
+use crate::invariants::{interval_points, invariants_report, render_invariants, IntervalSource};
+use crate::latency::{hop_values, latency_report, reaction_values_ms, render_text, sample_rate_hz};
+use data::*;
+use draw::*;
+
+/// What to draw.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportOptions {
+    /// Start of the trace figure, s of sample time; `None`: where the classifier
+    /// starts (after the normaliser's calibration), [`default_from_s`].
+    pub from_s: Option<f64>,
+    /// Length of the trace figure, s.
+    pub span_s: f64,
+    /// Reaction-time budget, ms.
+    pub budget_ms: f64,
+    /// Where the intervals come from; `None`: truth when present, else events.
+    pub source: Option<IntervalSource>,
+    /// The recording's name, for titles.
+    pub name: String,
+}
+
+impl Default for ReportOptions {
+    fn default() -> Self {
+        Self {
+            from_s: None,
+            span_s: 10.0,
+            budget_ms: 250.0,
+            source: None,
+            name: "recording".into(),
+        }
+    }
+}
+
+/// One figure, drawn.
+#[derive(Debug, Clone)]
+pub struct Figure {
+    /// File name without extension: `<stem>.png`, `<stem>.svg`.
+    pub stem: String,
+    pub title: String,
+    /// What it shows, for the index.
+    pub caption: String,
+    pub rendered: Rendered,
+}
+
+/// A report ready to be written.
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub figures: Vec<Figure>,
+    /// (figure, why it was not drawn).
+    pub skipped: Vec<(String, String)>,
+    pub html: String,
+}
+
+/// Why a report could not be made or written.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("drawing {figure}: {message}")]
+    Draw { figure: String, message: String },
+    #[error("{0} holds a report already: pass --force to overwrite it")]
+    Exists(PathBuf),
+    #[error("writing {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+fn figure(
+    stem: &str,
+    title: String,
+    caption: String,
+    drawing: &impl Draw,
+) -> Result<Figure, ReportError> {
+    let rendered = render(drawing).map_err(|message| ReportError::Draw {
+        figure: stem.to_string(),
+        message,
+    })?;
+    Ok(Figure {
+        stem: stem.to_string(),
+        title,
+        caption,
+        rendered,
+    })
+}
+
+/// Draws every figure the recording has the data for and builds the index.
+pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, ReportError> {
+    let mut figures = Vec::new();
+    let mut skipped = Vec::new();
+    let name = &opts.name;
+
+    // 1. The trace.
+    let from_s = opts.from_s.unwrap_or_else(|| default_from_s(rec));
+    match trace_data(rec, from_s, opts.span_s, 1300) {
+        Some(d) => {
+            let title = format!(
+                "{name}: raw trace {:.1}–{:.1} s with detections",
+                d.from_s, d.to_s
+            );
+            let mut caption = format!(
+                "Each recorded channel from {:.1} s to {:.1} s (sample time), min/max decimated \
+                 so every spike stays visible. ",
+                d.from_s, d.to_s
+            );
+            caption += if d.has_labels {
+                "The trace is coloured by the classifier's label (/classify/labels; LP blue, \
+                 PY red, PD green, grey noise); "
+            } else {
+                "The recording has no /classify/labels, so the trace is not coloured; "
+            };
+            caption += &format!(
+                "vertical lines are the FSM's burst onsets (/fsm/events, {} in the span); ",
+                d.onsets.len()
+            );
+            caption += if d.has_truth {
+                "light bands are the ground-truth bursts (/truth/bursts). As thesis figures 3.3 and 3.5."
+            } else {
+                "the recording has no /truth/bursts, so no ground truth is shown. As thesis figures 3.3 and 3.5."
+            };
+            figures.push(figure(
+                "trace",
+                title.clone(),
+                caption,
+                &TraceFigure { data: &d, title },
+            )?);
+        }
+        None => skipped.push((
+            "raw trace".to_string(),
+            if rec.samples.is_empty() {
+                "the recording has no /acq/samples".to_string()
+            } else {
+                format!(
+                    "no samples from {from_s:.1} s for {:.1} s (--from / --span)",
+                    opts.span_s
+                )
+            },
+        )),
+    }
+
+    // 2. Latency per hop and the reaction time.
+    let hops: Vec<HopHistogram> = hop_values(rec)
+        .iter()
+        .filter_map(|(n, v)| hop_histogram(n, v))
+        .collect();
+    if hops.is_empty() {
+        skipped.push((
+            "latency per hop".into(),
+            "no traced messages: the recording has no /fsm/events and no /inject/output \
+             commands"
+                .into(),
+        ));
+    } else {
+        let title = format!("{name}: latency per hop");
+        let caption = format!(
+            "The {} hops `hybrot latency` reports (from the stamps of /fsm/events and of the \
+             /inject/output commands), each a histogram on a log axis (µs) with its p50 and p99.",
+            hops.len()
+        );
+        figures.push(figure(
+            "latency",
+            title.clone(),
+            caption,
+            &HopsFigure { hops: &hops, title },
+        )?);
+    }
+    match reaction_histogram(&reaction_values_ms(rec), opts.budget_ms) {
+        Some(r) => {
+            let title = format!("{name}: reaction time against the {} ms budget", opts.budget_ms);
+            let caption = format!(
+                "Burst onset acquired → current written (/inject/output commands), log axis, with \
+                 the {} ms budget; as thesis figure 3.11. {} of {} over budget.",
+                opts.budget_ms, r.over_budget, r.count
+            );
+            figures.push(figure(
+                "reaction",
+                title.clone(),
+                caption,
+                &ReactionFigure { data: &r, title },
+            )?);
+        }
+        None => skipped.push((
+            "reaction time".into(),
+            "no /inject/output command with a cause (no burst led to a write)".into(),
+        )),
+    }
+
+    // 3. Intervals against the period.
+    let source = opts
+        .source
+        .unwrap_or_else(|| IntervalSource::default_for(rec));
+    let invariants = invariants_report(rec, source);
+    let mut invariants_text = match &invariants {
+        Ok(r) => render_invariants(r),
+        Err(e) => format!("{e}\n"),
+    };
+    match (&invariants, interval_points(rec, source)) {
+        (Ok(report), Ok(points)) if report.cycles >= 2 => {
+            let scatters: Vec<(IntervalScatter, Option<f64>)> = points
+                .iter()
+                .map(|p| {
+                    let r2 = report.interval(&p.key).and_then(|f| f.r2);
+                    (interval_scatter(p), r2)
+                })
+                .collect();
+            let sub = format!(
+                "source {} ({} cycles); the line is the least-squares fit of interval on period",
+                report.source, report.cycles
+            );
+            for (stem, invariant, title, fig) in [
+                ("invariants", true, "dynamical invariants against the period", "3.8"),
+                ("intervals", false, "other intervals against the period", "3.9"),
+            ] {
+                let panels: Vec<(&IntervalScatter, Option<f64>)> = scatters
+                    .iter()
+                    .filter(|(s, _)| s.invariant == invariant)
+                    .map(|(s, r)| (s, *r))
+                    .collect();
+                let names: Vec<&str> = panels.iter().map(|(s, _)| s.name.as_str()).collect();
+                let title = format!("{name}: {title}");
+                let caption = format!(
+                    "{} against the period, cycle by cycle, with the fitted line and R² (as \
+                     `hybrot invariants`, source {}); as thesis figure {fig}.{}",
+                    names.join(", "),
+                    report.source,
+                    if invariant || source == IntervalSource::Truth {
+                        ""
+                    } else {
+                        " Intervals marked (est.) use burst offsets estimated from the labels."
+                    }
+                );
+                figures.push(figure(
+                    stem,
+                    title.clone(),
+                    caption,
+                    &ScatterFigure {
+                        panels,
+                        title,
+                        subtitle: sub.clone(),
+                    },
+                )?);
+            }
+        }
+        (Ok(report), _) => {
+            let why = format!("only {} complete cycles (2 needed for a fit)", report.cycles);
+            skipped.push(("dynamical invariants".into(), why.clone()));
+            skipped.push(("other intervals".into(), why));
+        }
+        (Err(e), _) => {
+            skipped.push(("dynamical invariants".into(), e.to_string()));
+            skipped.push(("other intervals".into(), e.to_string()));
+            invariants_text = format!("{e}\n");
+        }
+    }
+
+    // 4. The robot.
+    let joints = joint_series(rec);
+    if joints.is_empty() {
+        skipped.push((
+            "joint angles".into(),
+            "the recording has no /control/joints (robot disabled?)".into(),
+        ));
+    } else {
+        let title = format!("{name}: the robot's joint angles");
+        let rotations: Vec<&str> = joints.iter().map(|j| j.rotation.as_str()).collect();
+        let caption = format!(
+            "The four servo targets of /control/joints (degrees) over time, one panel per \
+             controller (rotation {}); the grey line is where the controller's invariant \
+             calibration ended.",
+            rotations.join(", ")
+        );
+        figures.push(figure(
+            "joints",
+            title.clone(),
+            caption,
+            &SeriesFigure {
+                panels: &joints,
+                title,
+                subtitle: "servo targets, degrees".into(),
+                y_desc: "angle (°)".into(),
+            },
+        )?);
+    }
+    let oscillators = oscillator_series(rec);
+    if oscillators.is_empty() {
+        skipped.push((
+            "oscillators".into(),
+            "the recording has no /control/oscillators".into(),
+        ));
+    } else {
+        let title = format!("{name}: the robot's oscillators");
+        let caption = "θ = x + r·sin(φ + phase) of each oscillator (/control/oscillators, \
+                       degrees) over time, one panel per controller."
+            .to_string();
+        figures.push(figure(
+            "oscillators",
+            title.clone(),
+            caption,
+            &SeriesFigure {
+                panels: &oscillators,
+                title,
+                subtitle: "oscillator outputs θ, degrees".into(),
+                y_desc: "θ (°)".into(),
+            },
+        )?);
+    }
+
+    let latency_text = render_text(&latency_report(rec, opts.budget_ms));
+    let html = index_html(rec, opts, &figures, &skipped, &latency_text, &invariants_text);
+    Ok(Report {
+        figures,
+        skipped,
+        html,
+    })
+}
+
+/// Escapes text for HTML.
+pub fn escape(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            _ => out.push(c),
+        }
+    }
+    out
+}
+
+/// The run's summary rows: (what, value).
+pub fn summary_rows(rec: &Recording) -> Vec<(String, String)> {
+    let mut rows = Vec::new();
+    let rate = sample_rate_hz(rec);
+    match &rec.run_info {
+        Some(i) => {
+            rows.push(("hybrot version".into(), i.hybrot_version.clone()));
+            rows.push(("config file".into(), i.config_file.clone()));
+            rows.push((
+                "card".into(),
+                format!(
+                    "{}{}",
+                    i.card,
+                    if i.card_timing.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" ({} timing)", i.card_timing)
+                    }
+                ),
+            ));
+            rows.push(("sample rate".into(), format!("{} Hz", i.sample_rate_hz)));
+            rows.push(("channels".into(), i.channels.join(", ")));
+            let classifier = if i.classifier.is_empty() {
+                "-".to_string()
+            } else if i.model_file.is_empty() {
+                i.classifier.clone()
+            } else {
+                format!("{} ({})", i.classifier, i.model_file)
+            };
+            rows.push(("classifier".into(), classifier));
+        }
+        None => rows.push(("run info".into(), "none (/run/info missing)".into())),
+    }
+    let samples = rec.samples.iter().map(|b| u64::from(b.count)).sum::<u64>();
+    if let (Some(first), Some(last)) = (
+        rec.samples.iter().map(|b| b.first_sample).min(),
+        rec.samples
+            .iter()
+            .map(|b| b.first_sample + u64::from(b.count))
+            .max(),
+    ) {
+        rows.push((
+            "samples".into(),
+            format!(
+                "{samples} in {} blocks, samples {first}..{last} = {:.2} s of sample time",
+                rec.samples.len(),
+                (last - first) as f64 / rate
+            ),
+        ));
+    }
+    if let (Some(a), Some(b)) = (
+        rec.samples.iter().map(|b| b.t_first_ns).min(),
+        rec.samples.iter().map(|b| b.t_acq_ns).max(),
+    ) {
+        rows.push((
+            "acquisition wall time".into(),
+            format!("{:.2} s", crate::latency::diff_ns(b, a) / 1e9),
+        ));
+    }
+    if let Some(d) = &rec.damage {
+        rows.push(("damage".into(), d.clone()));
+    }
+    for (topic, n) in &rec.undecodable {
+        rows.push(("undecodable".into(), format!("{n} messages on {topic}")));
+    }
+    rows
+}
+
+fn index_html(
+    rec: &Recording,
+    opts: &ReportOptions,
+    figures: &[Figure],
+    skipped: &[(String, String)],
+    latency_text: &str,
+    invariants_text: &str,
+) -> String {
+    let mut h = String::new();
+    let title = format!("Hybrot report: {}", opts.name);
+    let _ = write!(
+        h,
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n\
+         <title>{}</title>\n<style>\n\
+         body {{ font-family: sans-serif; max-width: 1450px; margin: 1em auto; padding: 0 1em; }}\n\
+         table {{ border-collapse: collapse; }} td, th {{ padding: 2px 10px; text-align: left; \
+         border-bottom: 1px solid #ddd; }}\n\
+         img {{ max-width: 100%; border: 1px solid #ccc; }} pre {{ background: #f6f6f6; \
+         padding: 8px; overflow-x: auto; }}\n\
+         .skipped {{ color: #a00; }}\n</style>\n</head>\n<body>\n<h1>{}</h1>\n",
+        escape(&title),
+        escape(&title)
+    );
+    h += "<h2>Run</h2>\n<table>\n";
+    for (k, v) in summary_rows(rec) {
+        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", escape(&k), escape(&v));
+    }
+    h += "</table>\n<h3>Messages per topic</h3>\n<table>\n";
+    for (topic, n) in &rec.topics {
+        let _ = writeln!(h, "<tr><td><code>{}</code></td><td>{n}</td></tr>", escape(topic));
+    }
+    h += "</table>\n<h2>Figures</h2>\n";
+    if !figures.is_empty() {
+        h += "<ul>\n";
+        for f in figures {
+            let _ = writeln!(
+                h,
+                "<li><a href=\"#{0}\">{1}</a></li>",
+                escape(&f.stem),
+                escape(&f.title)
+            );
+        }
+        h += "</ul>\n";
+    }
+    if !skipped.is_empty() {
+        h += "<p>Not drawn:</p>\n<ul class=\"skipped\">\n";
+        for (what, why) in skipped {
+            let _ = writeln!(h, "<li>{}: {}</li>", escape(what), escape(why));
+        }
+        h += "</ul>\n";
+    }
+    for f in figures {
+        let _ = write!(
+            h,
+            "<h3 id=\"{0}\">{1}</h3>\n<p>{2}</p>\n<p><a href=\"{0}.svg\"><img src=\"{0}.png\" \
+             alt=\"{1}\"></a><br><a href=\"{0}.png\">PNG</a> · <a href=\"{0}.svg\">SVG</a></p>\n",
+            escape(&f.stem),
+            escape(&f.title),
+            escape(&f.caption)
+        );
+    }
+    let _ = write!(
+        h,
+        "<h2>Latency (hybrot latency)</h2>\n<pre>{}</pre>\n\
+         <h2>Intervals against the period (hybrot invariants)</h2>\n<pre>{}</pre>\n</body>\n</html>\n",
+        escape(latency_text),
+        escape(invariants_text)
+    );
+    h
+}
+
+/// Writes the report's files into `dir` (created if missing): `<stem>.png` and
+/// `<stem>.svg` per figure and `index.html`. A directory that holds an
+/// `index.html` already is refused unless `overwrite`. Returns the files written.
+pub fn write_report(report: &Report, dir: &Path, overwrite: bool) -> Result<Vec<PathBuf>, ReportError> {
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| ReportError::Io { path, source }
+    };
+    let index = dir.join("index.html");
+    if index.exists() && !overwrite {
+        return Err(ReportError::Exists(dir.to_path_buf()));
+    }
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let mut written = Vec::new();
+    for f in &report.figures {
+        let png = dir.join(format!("{}.png", f.stem));
+        std::fs::write(&png, &f.rendered.png).map_err(io(&png))?;
+        let svg = dir.join(format!("{}.svg", f.stem));
+        std::fs::write(&svg, &f.rendered.svg).map_err(io(&svg))?;
+        written.extend([png, svg]);
+    }
+    std::fs::write(&index, &report.html).map_err(io(&index))?;
+    written.push(index);
+    Ok(written)
+}
