@@ -15,9 +15,10 @@ pub const NEURONS: [&str; 3] = ["LP", "PY", "PD"];
 /// maximum, in the order they occur, so a one-sample spike survives any ratio.
 /// Non-finite values are skipped. Fewer samples than `2 × buckets` come back
 /// whole.
-pub fn decimate_min_max(x: &[f64], y: &[f32], buckets: usize) -> Vec<(f64, f64)> {
+pub fn decimate_min_max<T: Copy + Into<f64>>(x: &[f64], y: &[T], buckets: usize) -> Vec<(f64, f64)> {
     let n = x.len().min(y.len());
-    let finite = |i: usize| y[i].is_finite().then(|| (x[i], f64::from(y[i])));
+    let y: Vec<f64> = y[..n].iter().map(|v| (*v).into()).collect();
+    let finite = |i: usize| y[i].is_finite().then(|| (x[i], y[i]));
     if buckets == 0 || n <= 2 * buckets {
         return (0..n).filter_map(finite).collect();
     }
@@ -390,6 +391,18 @@ fn seconds_since(origin: u64, t_ns: u64) -> f64 {
     crate::latency::diff_ns(t_ns, origin) / 1e9
 }
 
+/// Points for a line `width` pixels wide: min/max decimated when longer.
+fn thin(points: Vec<(f64, f64)>, width: usize) -> Vec<(f64, f64)> {
+    if points.len() <= 2 * width {
+        return points;
+    }
+    let (x, y): (Vec<f64>, Vec<f64>) = points.into_iter().unzip();
+    decimate_min_max(&x, &y, width)
+}
+
+/// Line width of the time-series figures, in points (min/max pairs).
+const SERIES_WIDTH: usize = 1300;
+
 /// `/control/joints` per rotation ("none" first), in degrees against run time.
 pub fn joint_series(rec: &Recording) -> Vec<JointSeries> {
     let origin = time_origin_ns(rec).unwrap_or(0);
@@ -408,17 +421,17 @@ pub fn joint_series(rec: &Recording) -> Vec<JointSeries> {
                         .iter()
                         .map(|j| (seconds_since(origin, j.t_ns), f(j).to_degrees()))
                         .filter(|p| p.1.is_finite())
-                        .collect(),
+                        .collect::<Vec<_>>(),
                 )
             };
             JointSeries {
                 rotation: rot.to_string(),
-                series: vec![
+                series: thin_all(vec![
                     series("hip left", |j| j.hip_left_rad),
                     series("hip right", |j| j.hip_right_rad),
                     series("knee 1", |j| j.knee1_rad),
                     series("knee 2", |j| j.knee2_rad),
-                ],
+                ]),
                 calibrated_at_s: steps
                     .iter()
                     .find(|j| j.calibrated)
@@ -455,22 +468,29 @@ pub fn oscillator_series(rec: &Recording) -> Vec<JointSeries> {
                             .iter()
                             .map(|o| (seconds_since(origin, o.t_ns), f(o).to_degrees()))
                             .filter(|p| p.1.is_finite())
-                            .collect(),
+                            .collect::<Vec<_>>(),
                     )
                 };
             JointSeries {
                 rotation: rot.to_string(),
-                series: vec![
+                series: thin_all(vec![
                     series("hip θ", |o| o.hip.theta),
                     series("knee 1 θ", |o| o.knee1.theta),
                     series("knee 2 θ", |o| o.knee2.theta),
-                ],
+                ]),
                 calibrated_at_s: steps
                     .iter()
                     .find(|o| o.calibrated)
                     .map(|o| seconds_since(origin, o.t_ns)),
             }
         })
+        .collect()
+}
+
+fn thin_all(series: Vec<(String, Vec<(f64, f64)>)>) -> Vec<(String, Vec<(f64, f64)>)> {
+    series
+        .into_iter()
+        .map(|(n, p)| (n, thin(p, SERIES_WIDTH)))
         .collect()
 }
 

@@ -56,6 +56,8 @@ pub fn render(figure: &impl Draw) -> Result<Rendered, String> {
         let mut encoder = png::Encoder::new(&mut png, w, h);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
+        encoder.set_compression(png::Compression::Best);
+        encoder.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
         let mut writer = encoder.write_header().map_err(err)?;
         writer.write_image_data(&rgb).map_err(err)?;
     }
@@ -128,6 +130,16 @@ impl Draw for TraceFigure<'_> {
             parts.push("light bands: ground-truth bursts");
         }
         let area = title_area(root, &self.title, &parts.join("; "))?;
+        // The colour key, top right of the header.
+        let (w, _) = root.dim_in_pixel();
+        for (k, n) in NEURONS.iter().enumerate() {
+            let x = w as i32 - 230 + 70 * k as i32;
+            let c = neuron_colour(n);
+            root.draw(&Rectangle::new([(x, 14), (x + 22, 26)], c.filled()))
+                .map_err(err)?;
+            root.draw_text(n, &font(15).color(&c), (x + 27, 11))
+                .map_err(err)?;
+        }
         let panels = area.split_evenly((d.channels.len().max(1), 1));
         for (i, (panel, ch)) in panels.iter().zip(&d.channels).enumerate() {
             let (y0, y1) = padded_range(ch.range);
@@ -145,6 +157,8 @@ impl Draw for TraceFigure<'_> {
                 .light_line_style(RGBColor(235, 235, 235))
                 .x_desc("time (s of samples)")
                 .y_desc("V")
+                .x_label_formatter(&|v| fmt_tick(*v))
+                .y_label_formatter(&|v| fmt_tick(*v))
                 .label_style(font(12))
                 .axis_desc_style(font(13))
                 .draw()
@@ -175,33 +189,12 @@ impl Draw for TraceFigure<'_> {
                     .map_err(err)?;
                 if i == 0 {
                     chart
-                        .draw_series(std::iter::once(Text::new(
-                            neuron.clone(),
-                            (*t, y1),
-                            font(12).color(&c),
-                        )))
+                        .draw_series(std::iter::once(
+                            EmptyElement::at((*t, y1))
+                                + Text::new(neuron.clone(), (3, 1), font(12).color(&c)),
+                        ))
                         .map_err(err)?;
                 }
-            }
-            if i == 0 {
-                for n in NEURONS {
-                    let c = neuron_colour(n);
-                    chart
-                        .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
-                        .map_err(err)?
-                        .label(n)
-                        .legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
-                        });
-                }
-                chart
-                    .configure_series_labels()
-                    .position(SeriesLabelPosition::UpperRight)
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .label_font(font(13))
-                    .draw()
-                    .map_err(err)?;
             }
         }
         Ok(())
@@ -217,6 +210,26 @@ fn padded_range((lo, hi): (f64, f64)) -> (f64, f64) {
     }
     let pad = (hi - lo) * 0.08;
     (lo - pad, hi + pad)
+}
+
+/// An axis tick: as few digits as it needs ("0.1", "10", "1000"), never "-0".
+pub fn fmt_tick(v: f64) -> String {
+    let a = v.abs();
+    let prec = if a >= 100.0 {
+        0
+    } else if a >= 1.0 {
+        2
+    } else {
+        4
+    };
+    let mut t = format!("{v:.prec$}");
+    if t.contains('.') {
+        t = t.trim_end_matches('0').trim_end_matches('.').to_string();
+    }
+    if t == "-0" {
+        t = "0".into();
+    }
+    t
 }
 
 fn fmt_value(v: f64) -> String {
@@ -242,6 +255,7 @@ fn log_histogram<DB: DrawingBackend>(
     colour: RGBColor,
     markers: &[(String, f64, RGBColor)],
     caption_size: u32,
+    legend: bool,
 ) -> DrawResult {
     let (Some(&lo), Some(&hi)) = (h.edges.first(), h.edges.last()) else {
         return Ok(());
@@ -259,8 +273,8 @@ fn log_histogram<DB: DrawingBackend>(
         .light_line_style(RGBColor(235, 235, 235))
         .x_desc(unit)
         .y_desc("count")
-        .x_label_formatter(&|v| fmt_value(*v))
-        .y_label_formatter(&|v| format!("{v:.0}"))
+        .x_label_formatter(&|v| fmt_tick(*v))
+        .y_label_formatter(&|v| fmt_tick(*v))
         .label_style(font(11))
         .axis_desc_style(font(12))
         .draw()
@@ -285,7 +299,7 @@ fn log_histogram<DB: DrawingBackend>(
             .label(label.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
     }
-    if !markers.is_empty() {
+    if legend && !markers.is_empty() {
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperRight)
@@ -326,11 +340,18 @@ impl Draw for HopsFigure<'_> {
         let panels = area.split_evenly((rows, HOP_COLUMNS));
         for (panel, hop) in panels.iter().zip(self.hops) {
             let outside = hop.histogram.below + hop.histogram.above;
-            let caption = if outside > 0 {
-                format!("{} (n={}, {outside} ≤ 0)", hop.name, hop.count)
-            } else {
-                format!("{} (n={})", hop.name, hop.count)
-            };
+            let caption = format!(
+                "{}: n={}{}, p50 {}, p99 {} µs",
+                hop.name,
+                hop.count,
+                if outside > 0 {
+                    format!(" ({outside} ≤ 0)")
+                } else {
+                    String::new()
+                },
+                fmt_value(hop.p50),
+                fmt_value(hop.p99)
+            );
             log_histogram(
                 panel,
                 &caption,
@@ -342,6 +363,7 @@ impl Draw for HopsFigure<'_> {
                     (format!("p99 {} µs", fmt_value(hop.p99)), hop.p99, P99),
                 ],
                 13,
+                false,
             )?;
         }
         Ok(())
@@ -383,6 +405,7 @@ impl Draw for ReactionFigure<'_> {
                 (format!("budget {} ms", fmt_value(r.budget_ms)), r.budget_ms, BUDGET),
             ],
             13,
+            true,
         )
     }
 }
@@ -404,19 +427,41 @@ impl Draw for ScatterFigure<'_> {
         let cells = area.split_evenly((1, self.panels.len().max(1)));
         for (cell, (s, r2)) in cells.iter().zip(&self.panels) {
             let r2_text = r2.map_or("R² -".to_string(), |r| format!("R² = {r:.3}"));
-            let caption = format!(
+            let title = format!(
                 "{}{}: {r2_text}",
                 s.name,
                 if s.estimated { " (est.)" } else { "" }
             );
+            let fit = s.fit.as_ref().map_or("no fit".to_string(), |f| {
+                format!(
+                    "fit y = {:.3}·x {} {:.3} s; {} cycles",
+                    f.slope,
+                    if f.intercept < 0.0 { '−' } else { '+' },
+                    f.intercept.abs(),
+                    s.points.len()
+                )
+            });
+            let (head, body) = cell.split_vertically(48);
+            let (hw, _) = head.dim_in_pixel();
+            let centre = |text: &str, size: u32| {
+                let est = (text.chars().count() as f64 * f64::from(size) * 0.55) as i32;
+                ((hw as i32 - est) / 2).max(4)
+            };
+            head.draw_text(&title, &font(16), (centre(&title, 16), 6))
+                .map_err(err)?;
+            head.draw_text(
+                &fit,
+                &font(12).color(&RGBColor(60, 60, 60)),
+                (centre(&fit, 12), 28),
+            )
+            .map_err(err)?;
             let (x0, x1) = x_range(&s.points);
             let (y0, y1) = y_range(&s.points);
-            let (y0, y1) = (y0.min(0.0), y1.max(0.0));
-            let mut chart = ChartBuilder::on(cell)
+            let mut chart = ChartBuilder::on(&body)
                 .margin(12)
+                .margin_top(4)
                 .x_label_area_size(40)
-                .y_label_area_size(56)
-                .caption(caption, font(15))
+                .y_label_area_size(60)
                 .build_cartesian_2d(x0..x1, y0..y1)
                 .map_err(err)?;
             chart
@@ -424,8 +469,8 @@ impl Draw for ScatterFigure<'_> {
                 .light_line_style(RGBColor(235, 235, 235))
                 .x_desc("period (s)")
                 .y_desc("interval (s)")
-                .x_label_formatter(&|v| format!("{v:.2}"))
-                .y_label_formatter(&|v| format!("{v:.2}"))
+                .x_label_formatter(&|v| fmt_tick(*v))
+                .y_label_formatter(&|v| fmt_tick(*v))
                 .label_style(font(11))
                 .axis_desc_style(font(12))
                 .draw()
@@ -435,35 +480,18 @@ impl Draw for ScatterFigure<'_> {
             } else {
                 RGBColor(90, 90, 90)
             };
-            chart
-                .draw_series(
-                    s.points
-                        .iter()
-                        .map(|&p| Circle::new(p, 3, colour.mix(0.7).filled())),
-                )
-                .map_err(err)?
-                .label(format!("{} cycles", s.points.len()))
-                .legend(move |(x, y)| Circle::new((x + 8, y), 3, colour.filled()));
             if let Some(f) = &s.fit {
                 let line = [x0, x1].map(|x| (x, f.intercept + f.slope * x));
                 chart
                     .draw_series(LineSeries::new(line, BUDGET.stroke_width(2)))
-                    .map_err(err)?
-                    .label(format!(
-                        "y = {:.3}·x {} {:.3}",
-                        f.slope,
-                        if f.intercept < 0.0 { '−' } else { '+' },
-                        f.intercept.abs()
-                    ))
-                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BUDGET.stroke_width(2)));
+                    .map_err(err)?;
             }
             chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(RGBColor(150, 150, 150))
-                .label_font(font(12))
-                .draw()
+                .draw_series(
+                    s.points
+                        .iter()
+                        .map(|&p| Circle::new(p, 4, colour.mix(0.75).filled())),
+                )
                 .map_err(err)?;
         }
         Ok(())
@@ -489,10 +517,16 @@ impl Draw for SeriesFigure<'_> {
         for (cell, p) in cells.iter().zip(self.panels) {
             let all = p.series.iter().flat_map(|s| s.1.iter());
             let (x0, x1) = x_range(all.clone());
+            // Room on the right for the key.
+            let x1 = x1 + (x1 - x0) * 0.1;
             let (y0, y1) = y_range(all);
-            let caption = match p.rotation.as_str() {
+            let mut caption = match p.rotation.as_str() {
                 "none" => "controller on the real labels (rotation none)".to_string(),
                 r => format!("comparison controller, labels rotated {r}"),
+            };
+            caption += &match p.calibrated_at_s {
+                Some(t) => format!("; calibrated from {t:.1} s"),
+                None => "; not calibrated in this recording".to_string(),
             };
             let mut chart = ChartBuilder::on(cell)
                 .margin_left(10)
@@ -508,31 +542,52 @@ impl Draw for SeriesFigure<'_> {
                 .light_line_style(RGBColor(235, 235, 235))
                 .x_desc("time since sample 0 (s)")
                 .y_desc(self.y_desc.as_str())
+                .x_label_formatter(&|v| fmt_tick(*v))
+                .y_label_formatter(&|v| fmt_tick(*v))
                 .label_style(font(12))
                 .axis_desc_style(font(13))
                 .draw()
                 .map_err(err)?;
             if let Some(t) = p.calibrated_at_s {
                 chart
-                    .draw_series(std::iter::once(PathElement::new(
-                        vec![(t, y0), (t, y1)],
-                        BLACK.mix(0.5).stroke_width(1),
-                    )))
+                    .draw_series(DashedLineSeries::new(
+                        [(t, y0), (t, y1)],
+                        6,
+                        5,
+                        BLACK.stroke_width(2),
+                    ))
                     .map_err(err)?
                     .label("calibrated")
                     .legend(|(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5).stroke_width(1))
+                        PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2))
                     });
             }
             for (k, (name, points)) in p.series.iter().enumerate() {
                 let c = SERIES[k % SERIES.len()];
-                chart
-                    .draw_series(LineSeries::new(points.iter().copied(), c.stroke_width(2)))
-                    .map_err(err)?
-                    .label(name.clone())
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
-                    });
+                // A series equal to an earlier one (knees with equal phases) is
+                // dashed over it, so both stay visible.
+                let same = p.series[..k].iter().find(|(_, q)| q == points);
+                let label = match same {
+                    Some((first, _)) => format!("{name} (= {first})"),
+                    None => name.clone(),
+                };
+                let anno = if same.is_some() {
+                    chart
+                        .draw_series(DashedLineSeries::new(
+                            points.iter().copied(),
+                            8,
+                            8,
+                            c.stroke_width(2),
+                        ))
+                        .map_err(err)?
+                } else {
+                    chart
+                        .draw_series(LineSeries::new(points.iter().copied(), c.stroke_width(2)))
+                        .map_err(err)?
+                };
+                anno.label(label).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+                });
             }
             chart
                 .configure_series_labels()

@@ -290,7 +290,7 @@ pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, Rep
         let rotations: Vec<&str> = joints.iter().map(|j| j.rotation.as_str()).collect();
         let caption = format!(
             "The four servo targets of /control/joints (degrees) over time, one panel per \
-             controller (rotation {}); the grey line is where the controller's invariant \
+             controller (rotation {}); the dashed black line is where the controller's invariant \
              calibration ended.",
             rotations.join(", ")
         );

@@ -9,6 +9,7 @@
 //! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth or the
 //!   threshold classifier, of the recorded sorting or of an offline re-sort;
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
+//! - `hybrot report FILE.mcap --out DIR`: the recording's figures (PNG, SVG) and an index.html;
 //! - `hybrot devices`: the Comedi boards present, their subdevices and ranges;
 //! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters;
 //! - `hybrot reset-state`: clears the stages' saved state before a new run (systemd);
@@ -16,6 +17,7 @@
 //!   (systemd's `ExecStopPost=`).
 
 mod devices;
+mod report;
 mod sorting;
 mod status;
 mod supervisor;
@@ -128,6 +130,10 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Figures of a recording (PNG and SVG: trace with detections, latency per
+    /// hop, reaction time, intervals against the period, joint angles) and an
+    /// index.html with the run's summary.
+    Report(report::ReportArgs),
     /// Every stage of a running pipeline: alive or dead, counters, message rate,
     /// CPU and memory (beside `hybrot up` or a pipeline started otherwise).
     Status(status::StatusArgs),
@@ -202,6 +208,7 @@ fn main() -> ExitCode {
         Cmd::ZeroOutput(args) => zero::zero_output(&args),
         Cmd::ResetState(args) => zero::reset_state(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source, json),
+        Cmd::Report(args) => report::report(&args),
     };
     match result {
         Ok(code) => code,
