@@ -520,3 +520,121 @@ fn padded(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let pad = (hi - lo) * 0.05;
     (lo - pad, hi + pad)
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decimation_keeps_the_extremes_of_every_bucket() {
+        let n = 100_000;
+        let x: Vec<f64> = (0..n).map(|i| i as f64 / 10_000.0).collect();
+        let mut y = vec![0.0f32; n];
+        y[12_345] = 5.0; // a one-sample spike
+        y[777] = -3.0; // and a one-sample dip
+        y[50_000] = f32::NAN;
+        let d = decimate_min_max(&x, &y, 100);
+        assert!(d.len() <= 200, "{} points", d.len());
+        assert!(d.contains(&(x[12_345], 5.0)), "the spike survives");
+        assert!(d.contains(&(x[777], -3.0)), "the dip survives");
+        assert!(d.iter().all(|p| p.1.is_finite()));
+        assert!(d.windows(2).all(|w| w[0].0 < w[1].0), "in time order");
+        // Short input comes back whole (less the NaN).
+        let short = decimate_min_max(&x[..10], &[1.0f32, 2.0, f32::NAN, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0], 100);
+        assert_eq!(short.len(), 9);
+        assert!(decimate_min_max::<f32>(&[], &[], 10).is_empty());
+    }
+
+    #[test]
+    fn linear_bins_count_what_they_should() {
+        let values = [0.0, 0.5, 1.0, 1.5, 2.0, 2.0, -1.0, 3.0, f64::NAN];
+        let h = Histogram::linear(&values, 0.0, 2.0, 4).unwrap();
+        assert_eq!(h.edges, vec![0.0, 0.5, 1.0, 1.5, 2.0]);
+        // [0,0.5) [0.5,1) [1,1.5) [1.5,2]: the last bin takes its upper edge.
+        assert_eq!(h.counts, vec![1, 1, 1, 3]);
+        assert_eq!((h.below, h.above, h.non_finite), (1, 1, 1));
+        assert_eq!(h.total(), 8);
+        assert_eq!(h.max_count(), 3);
+        assert!(Histogram::linear(&values, 1.0, 1.0, 4).is_none());
+        assert!(Histogram::linear(&values, 0.0, 1.0, 0).is_none());
+    }
+
+    #[test]
+    fn log_bins_span_whole_decades() {
+        let h = Histogram::log10(&[0.5, 5.0, 50.0, 0.0, -1.0], 1).unwrap();
+        assert_eq!(h.edges.len(), 4);
+        assert!((h.edges[0] - 0.1).abs() < 1e-12 && (h.edges[3] - 100.0).abs() < 1e-9);
+        assert_eq!(h.counts, vec![1, 1, 1]);
+        assert_eq!(h.below, 2, "zero and negative values are below a log axis");
+        let h = Histogram::log10(&[1.0, 2.0, 3.0, 10.0], 10).unwrap();
+        assert_eq!(h.counts.iter().sum::<u64>(), 4);
+        assert_eq!(h.counts.len(), 10, "1..10 is one decade, the upper edge included");
+        assert!(Histogram::log10(&[0.0, -2.0], 10).is_none());
+    }
+
+    #[test]
+    fn hop_and_reaction_histograms_count_every_value() {
+        let values: Vec<f64> = (1..=1000).map(|i| f64::from(i) * 0.37).collect();
+        let h = hop_histogram("a→b", &values).unwrap();
+        assert_eq!(h.histogram.total(), 1000);
+        assert_eq!(h.count, 1000);
+        let d = crate::Distribution::from_values(values.clone()).unwrap();
+        assert_eq!((h.p50, h.p99), (d.p50, d.p99), "the same percentiles as hybrot latency");
+        let r = reaction_histogram(&[1.0, 2.0, 300.0], 250.0).unwrap();
+        assert_eq!(r.over_budget, 1);
+        assert_eq!(r.histogram.counts.iter().sum::<u64>(), 3);
+        assert!(*r.histogram.edges.last().unwrap() >= 250.0, "the budget is on the axis");
+        assert!(reaction_histogram(&[], 250.0).is_none());
+    }
+
+    #[test]
+    fn the_fit_matches_a_known_line() {
+        let points: Vec<(f64, f64)> = (0..20)
+            .map(|i| {
+                let p = 0.8 + 0.02 * f64::from(i);
+                (p, 0.5 * p + 0.1)
+            })
+            .collect();
+        let ip = IntervalPoints {
+            key: "lp_on_pd_on".into(),
+            name: "LP-on → PD-on".into(),
+            invariant: true,
+            estimated: false,
+            points,
+        };
+        let s = interval_scatter(&ip);
+        let f = s.fit.unwrap();
+        assert!((f.slope - 0.5).abs() < 1e-12 && (f.intercept - 0.1).abs() < 1e-12);
+        assert!((f.r_squared - 1.0).abs() < 1e-12);
+        let noisy = IntervalPoints {
+            points: vec![(1.0, 1.0), (2.0, 3.0), (3.0, 2.0), (4.0, 4.0)],
+            ..ip.clone()
+        };
+        let f = interval_scatter(&noisy).fit.unwrap();
+        assert!((f.slope - 0.8).abs() < 1e-12 && (f.r_squared - 0.64).abs() < 1e-12);
+        let one = IntervalPoints {
+            points: vec![(1.0, 1.0)],
+            ..ip
+        };
+        assert!(interval_scatter(&one).fit.is_none());
+    }
+
+    #[test]
+    fn colour_pieces_join_without_gaps() {
+        let pts: Vec<(f64, f64)> = (0..6).map(|i| (f64::from(i), 0.0)).collect();
+        let pieces = colour_pieces(&pts, |x| if (2.0..4.0).contains(&x) { Some("LP") } else { None });
+        let colours: Vec<Option<&str>> = pieces.iter().map(|p| p.0.as_deref()).collect();
+        assert_eq!(colours, vec![None, Some("LP"), None]);
+        assert_eq!(pieces[1].1, vec![(1.0, 0.0), (2.0, 0.0), (3.0, 0.0)]);
+        assert_eq!(pieces[2].1.first(), Some(&(3.0, 0.0)), "shares the joining point");
+    }
+
+    #[test]
+    fn ranges_pad_and_survive_constants() {
+        assert_eq!(y_range(&[(0.0, 2.0), (1.0, 2.0)]), (1.0, 3.0));
+        let (lo, hi) = x_range(&[(0.0, 0.0), (10.0, 0.0)]);
+        assert!((lo + 0.5).abs() < 1e-12 && (hi - 10.5).abs() < 1e-12);
+        assert_eq!(y_range(&[]), (0.0, 1.0));
+    }
+}

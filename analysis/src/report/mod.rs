@@ -398,8 +398,9 @@ pub fn summary_rows(rec: &Recording) -> Vec<(String, String)> {
         rows.push((
             "samples".into(),
             format!(
-                "{samples} in {} blocks, samples {first}..{last} = {:.2} s of sample time",
+                "{samples} in {} blocks, samples {first}..={} = {:.2} s of sample time",
                 rec.samples.len(),
+                last.saturating_sub(1),
                 (last - first) as f64 / rate
             ),
         ));
@@ -517,4 +518,207 @@ pub fn write_report(report: &Report, dir: &Path, overwrite: bool) -> Result<Vec<
     std::fs::write(&index, &report.html).map_err(io(&index))?;
     written.push(index);
     Ok(written)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use hybrot_recording::*;
+
+    use super::*;
+
+    const RATE: u64 = 1000;
+
+    fn trace(sample: u64) -> TraceRecord {
+        let t = sample * 1_000_000;
+        TraceRecord {
+            origin_sample: sample,
+            t_acq_ns: t,
+            stamps: vec![
+                StampRecord { stage: "acquire".into(), recv_ns: t, pub_ns: t + 50_000 },
+                StampRecord { stage: "window".into(), recv_ns: t + 60_000, pub_ns: t + 61_000 },
+            ],
+        }
+    }
+
+    /// 20 s at 1 kHz: one channel, LP/PY/PD bursts with a period that varies
+    /// (intervals linear in it), labels, events and truth; with the robot's topics
+    /// when `robot`.
+    fn recording(robot: bool) -> Recording {
+        let mut rec = Recording {
+            run_info: Some(RunInfoRecord {
+                hybrot_version: "test".into(),
+                config_file: "t.toml".into(),
+                config_toml: String::new(),
+                sample_rate_hz: RATE as f64,
+                channels: vec!["extracellular".into()],
+                card: "synthetic".into(),
+                card_timing: "software".into(),
+                started_ns: 0,
+                classifier: "threshold".into(),
+                model_file: String::new(),
+            }),
+            ..Default::default()
+        };
+        let n = 20 * RATE;
+        for first in (0..n).step_by(100) {
+            let mut channels = BTreeMap::new();
+            channels.insert(
+                "extracellular".to_string(),
+                (first..first + 100).map(|k| ((k as f32) * 0.3).sin() * 0.1).collect(),
+            );
+            rec.samples.push(SamplesRecord {
+                first_sample: first,
+                count: 100,
+                t_first_ns: first * 1_000_000,
+                t_acq_ns: (first + 99) * 1_000_000,
+                channels,
+            });
+        }
+        let mut t = 0u64;
+        let mut seq = 0;
+        for c in 0..18u64 {
+            let period = 900 + (c * 37) % 200; // samples
+            for (neuron, on, off) in [
+                ("LP", 0, period / 5),
+                ("PY", period * 3 / 10, period / 2),
+                ("PD", period * 6 / 10, period * 8 / 10),
+            ] {
+                rec.truth_bursts.push(TruthBurstRecord {
+                    neuron: neuron.into(),
+                    onset_sample: t + on,
+                    offset_sample: t + off,
+                });
+                rec.labels.push(LabelRunRecord {
+                    neuron: neuron.into(),
+                    first_sample: t + on,
+                    last_sample: t + off,
+                });
+                seq += 1;
+                rec.events.push(BurstEventRecord {
+                    seq,
+                    neuron: neuron.into(),
+                    onset_sample: t + on,
+                    decided_sample: t + on + 2,
+                    t_acq_onset_ns: (t + on) * 1_000_000,
+                    t_acq_ns: (t + on + 2) * 1_000_000,
+                    t_pub_ns: (t + on + 2) * 1_000_000 + 70_000,
+                    trace: trace(t + on + 2),
+                });
+            }
+            t += period;
+        }
+        if robot {
+            for k in 0..2000u64 {
+                let a = (k as f64 * 0.05).sin();
+                rec.joints.push(JointsRecord {
+                    seq: k,
+                    rotation: "none".into(),
+                    t_ns: k * 10_000_000,
+                    calibrated: k > 1000,
+                    hip_left_rad: a,
+                    hip_right_rad: -a,
+                    knee1_rad: a * 0.5,
+                    knee2_rad: a * 0.5,
+                    trace: trace(k * 10),
+                });
+            }
+        }
+        for (topic, count) in [
+            (TOPIC_SAMPLES, rec.samples.len()),
+            (TOPIC_EVENTS, rec.events.len()),
+            (TOPIC_JOINTS, rec.joints.len()),
+        ] {
+            if count > 0 {
+                rec.topics.insert(topic.to_string(), count as u64);
+            }
+        }
+        rec
+    }
+
+    #[test]
+    fn the_fitted_r2_is_the_invariants_report_s() {
+        let rec = recording(false);
+        for source in [IntervalSource::Truth, IntervalSource::Events] {
+            let report = invariants_report(&rec, source).unwrap();
+            assert!(report.cycles >= 10, "{} cycles", report.cycles);
+            for p in interval_points(&rec, source).unwrap() {
+                assert_eq!(p.points.len(), report.cycles);
+                let fit = interval_scatter(&p).fit.map(|f| f.r_squared);
+                let reported = report.interval(&p.key).unwrap().r2;
+                match (fit, reported) {
+                    (Some(a), Some(b)) => assert!((a - b).abs() < 1e-12, "{}: {a} vs {b}", p.key),
+                    (a, b) => assert_eq!(a, b, "{}", p.key),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn hop_values_are_what_the_latency_report_summarises() {
+        let rec = recording(false);
+        let report = latency_report(&rec, 250.0);
+        let values = hop_values(&rec);
+        assert_eq!(values.len(), report.hops.len());
+        for ((name, v), hop) in values.iter().zip(&report.hops) {
+            assert_eq!(name, &hop.name);
+            assert_eq!(crate::Distribution::from_values(v.clone()).as_ref(), Some(&hop.dist));
+        }
+    }
+
+    #[test]
+    fn a_report_draws_what_the_recording_has_and_says_what_it_lacks() {
+        let rec = recording(true);
+        let report = build_report(&rec, &ReportOptions::default()).unwrap();
+        let stems: Vec<&str> = report.figures.iter().map(|f| f.stem.as_str()).collect();
+        assert_eq!(stems, ["trace", "latency", "invariants", "intervals", "joints"]);
+        for f in &report.figures {
+            assert!(f.rendered.png.starts_with(b"\x89PNG\r\n\x1a\n"), "{}", f.stem);
+            assert!(f.rendered.png.len() > 5_000, "{}: {} bytes", f.stem, f.rendered.png.len());
+            assert!(f.rendered.svg.starts_with("<svg"), "{}", f.stem);
+            assert!(report.html.contains(&format!("src=\"{}.png\"", f.stem)));
+        }
+        let skipped: Vec<&str> = report.skipped.iter().map(|s| s.0.as_str()).collect();
+        assert_eq!(skipped, ["reaction time", "oscillators"]);
+        assert!(report.html.contains("/control/oscillators"));
+        assert!(report.html.contains("Not drawn"));
+        // Without the robot: the joints are skipped too.
+        let report = build_report(&recording(false), &ReportOptions::default()).unwrap();
+        assert!(report.skipped.iter().any(|s| s.0 == "joint angles"));
+    }
+
+    #[test]
+    fn the_trace_starts_after_calibration_and_keeps_its_events() {
+        let mut rec = recording(false);
+        rec.labels.retain(|l| l.first_sample >= 2000);
+        assert!((data::default_from_s(&rec) - rec.labels[0].first_sample as f64 / 1000.0).abs() < 1e-12);
+        let d = trace_data(&rec, 2.0, 5.0, 200).unwrap();
+        assert_eq!((d.from_s, d.to_s), (2.0, 7.0));
+        let expected = rec
+            .events
+            .iter()
+            .filter(|e| (2000..7000).contains(&e.onset_sample))
+            .count();
+        assert_eq!(d.onsets.len(), expected);
+        assert!(d.channels[0].pieces.iter().any(|p| p.0.as_deref() == Some("PD")));
+        assert!(trace_data(&rec, 100.0, 5.0, 200).is_none(), "past the end");
+    }
+
+    #[test]
+    fn writing_refuses_an_existing_report_unless_forced() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("r");
+        let report = build_report(&recording(false), &ReportOptions::default()).unwrap();
+        let written = write_report(&report, &out, false).unwrap();
+        assert_eq!(written.len(), 2 * report.figures.len() + 1);
+        assert!(matches!(write_report(&report, &out, false), Err(ReportError::Exists(_))));
+        write_report(&report, &out, true).unwrap();
+    }
+
+    #[test]
+    fn html_is_escaped() {
+        assert_eq!(escape("<a & \"b\">"), "&lt;a &amp; &quot;b&quot;&gt;");
+    }
 }
