@@ -298,9 +298,15 @@ fn source_cycles(
 type IntervalRow = (&'static str, &'static str, bool, fn(&CycleBursts) -> f64);
 
 const INTERVAL_ROWS: [IntervalRow; 5] = [
-    ("lp_on_pd_on", "LP-on → PD-on", true, |c| c.pd_on - c.lp_on),
-    ("py_on_pd_on", "PY-on → PD-on", true, |c| c.pd_on - c.py_on),
-    ("lp_off_pd_on", "LP-off → PD-on", false, |c| c.pd_on - c.lp_off),
+    ("lp_on_pd_on", "LP-on → PD-on", true, |c| {
+        c.pd_on - c.lp_on
+    }),
+    ("py_on_pd_on", "PY-on → PD-on", true, |c| {
+        c.pd_on - c.py_on
+    }),
+    ("lp_off_pd_on", "LP-off → PD-on", false, |c| {
+        c.pd_on - c.lp_off
+    }),
     ("lp_burst", "LP burst", false, |c| c.lp_off - c.lp_on),
     ("pd_burst", "PD burst", false, |c| c.pd_off - c.pd_on),
 ];
@@ -349,7 +355,10 @@ pub fn interval_points(
             name: name.to_string(),
             invariant,
             estimated: estimated && !invariant,
-            points: usable.iter().map(|c| (c.next_lp_on - c.lp_on, f(c))).collect(),
+            points: usable
+                .iter()
+                .map(|c| (c.next_lp_on - c.lp_on, f(c)))
+                .collect(),
         })
         .collect())
 }

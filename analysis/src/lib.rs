@@ -15,8 +15,8 @@ pub mod evaluate;
 pub mod invariants;
 pub mod latency;
 pub mod loopback;
-pub mod sample_clock;
 pub mod report;
+pub mod sample_clock;
 pub mod stats;
 
 pub use evaluate::{evaluate_against_truth, render_evaluation, EvaluationError, EvaluationReport};

@@ -108,7 +108,10 @@ fn write_recording(path: &Path) {
                 }),
             ));
             if neuron == "PD" {
-                let tr = trace(on + 20, &["acquire", "window", "classify", "fsm", "control", "inject"]);
+                let tr = trace(
+                    on + 20,
+                    &["acquire", "window", "classify", "fsm", "control", "inject"],
+                );
                 let write = tr.stamps.last().unwrap().pub_ns + 1_000;
                 records.push((
                     write,
@@ -175,28 +178,55 @@ fn report_writes_valid_figures_and_an_index() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     let index = std::fs::read_to_string(out.join("index.html")).unwrap();
-    for stem in ["trace", "latency", "reaction", "invariants", "intervals", "joints"] {
+    for stem in [
+        "trace",
+        "latency",
+        "reaction",
+        "invariants",
+        "intervals",
+        "joints",
+    ] {
         let png = std::fs::read(out.join(format!("{stem}.png"))).unwrap();
         assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "{stem}.png is a PNG");
         assert!(png.len() > 10_000, "{stem}.png: only {} bytes", png.len());
         let svg = std::fs::read_to_string(out.join(format!("{stem}.svg"))).unwrap();
         let start = svg.trim_start();
         let start = start.strip_prefix("<?xml").map_or(start, |_| {
-            start.split_once("?>").map_or("", |(_, rest)| rest.trim_start())
+            start
+                .split_once("?>")
+                .map_or("", |(_, rest)| rest.trim_start())
         });
-        assert!(start.starts_with("<svg"), "{stem}.svg starts with an <svg> tag");
-        assert!(svg.contains("xmlns=\"http://www.w3.org/2000/svg\""), "{stem}.svg");
+        assert!(
+            start.starts_with("<svg"),
+            "{stem}.svg starts with an <svg> tag"
+        );
+        assert!(
+            svg.contains("xmlns=\"http://www.w3.org/2000/svg\""),
+            "{stem}.svg"
+        );
         assert!(svg.trim_end().ends_with("</svg>"), "{stem}.svg is complete");
-        assert!(index.contains(&format!("src=\"{stem}.png\"")), "index shows {stem}");
-        assert!(index.contains(&format!("href=\"{stem}.svg\"")), "index links {stem}.svg");
+        assert!(
+            index.contains(&format!("src=\"{stem}.png\"")),
+            "index shows {stem}"
+        );
+        assert!(
+            index.contains(&format!("href=\"{stem}.svg\"")),
+            "index links {stem}.svg"
+        );
     }
     // The recording has no oscillators: skipped, and the index says so.
     assert!(!out.join("oscillators.png").exists());
-    assert!(index.contains("Not drawn") && index.contains("/control/oscillators"), "{index}");
+    assert!(
+        index.contains("Not drawn") && index.contains("/control/oscillators"),
+        "{index}"
+    );
     assert!(stderr.contains("oscillators"), "{stderr}");
     // The summary texts of hybrot latency and hybrot invariants.
     assert!(index.contains("reaction p99"), "latency summary");
-    assert!(index.contains("interval R² against the period"), "invariants summary");
+    assert!(
+        index.contains("interval R² against the period"),
+        "invariants summary"
+    );
     // A second run is refused without --force, accepted with it.
     let again = |force: bool| {
         let mut c = hybrot();
@@ -207,7 +237,12 @@ fn report_writes_valid_figures_and_an_index() {
         c.output().unwrap()
     };
     let o = again(false);
-    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
     assert!(again(true).status.success());
 }
@@ -225,6 +260,11 @@ fn report_of_a_non_recording_exits_2() {
         .arg(&out)
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(!out.join("index.html").exists());
 }

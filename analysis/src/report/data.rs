@@ -15,7 +15,11 @@ pub const NEURONS: [&str; 3] = ["LP", "PY", "PD"];
 /// maximum, in the order they occur, so a one-sample spike survives any ratio.
 /// Non-finite values are skipped. Fewer samples than `2 × buckets` come back
 /// whole.
-pub fn decimate_min_max<T: Copy + Into<f64>>(x: &[f64], y: &[T], buckets: usize) -> Vec<(f64, f64)> {
+pub fn decimate_min_max<T: Copy + Into<f64>>(
+    x: &[f64],
+    y: &[T],
+    buckets: usize,
+) -> Vec<(f64, f64)> {
     let n = x.len().min(y.len());
     let y: Vec<f64> = y[..n].iter().map(|v| (*v).into()).collect();
     let finite = |i: usize| y[i].is_finite().then(|| (x[i], y[i]));
@@ -67,7 +71,11 @@ pub struct Histogram {
 impl Histogram {
     /// `bins` equal bins over `[lo, hi]`; `None` unless `lo < hi` and `bins > 0`.
     pub fn linear(values: &[f64], lo: f64, hi: f64, bins: usize) -> Option<Self> {
-        if !(lo < hi) || bins == 0 || !lo.is_finite() || !hi.is_finite() {
+        if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less)
+            || bins == 0
+            || !lo.is_finite()
+            || !hi.is_finite()
+        {
             return None;
         }
         let edges = (0..=bins)
@@ -133,6 +141,9 @@ impl Histogram {
     }
 }
 
+/// A polyline in one colour: the neuron (`None`: noise or unlabelled) and its points.
+pub type Piece = (Option<String>, Vec<(f64, f64)>);
+
 /// A span of samples in one neuron's colour.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Band {
@@ -147,7 +158,7 @@ pub struct Band {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChannelTrace {
     pub name: String,
-    pub pieces: Vec<(Option<String>, Vec<(f64, f64)>)>,
+    pub pieces: Vec<Piece>,
     /// (min, max) of the values drawn.
     pub range: (f64, f64),
 }
@@ -171,7 +182,12 @@ pub struct TraceData {
 /// calibration precedes it), else at the first event, else at the first sample.
 pub fn default_from_s(rec: &Recording) -> f64 {
     let rate = sample_rate_hz(rec);
-    let first_sample = rec.samples.iter().map(|b| b.first_sample).min().unwrap_or(0);
+    let first_sample = rec
+        .samples
+        .iter()
+        .map(|b| b.first_sample)
+        .min()
+        .unwrap_or(0);
     let start = rec
         .labels
         .iter()
@@ -228,9 +244,11 @@ pub fn trace_data(rec: &Recording, from_s: f64, span_s: f64, width: usize) -> Op
         .zip(&values)
         .map(|(name, v)| {
             let points = decimate_min_max(&x, &v[a..b], width);
-            let range = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |r, p| {
-                (r.0.min(p.1), r.1.max(p.1))
-            });
+            let range = points
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |r, p| {
+                    (r.0.min(p.1), r.1.max(p.1))
+                });
             ChannelTrace {
                 name: name.clone(),
                 pieces: colour_pieces(&points, |t| label_at(&runs, (t * rate).round() as u64)),
@@ -272,8 +290,8 @@ pub fn trace_data(rec: &Recording, from_s: f64, span_s: f64, width: usize) -> Op
 pub fn colour_pieces<'a>(
     points: &[(f64, f64)],
     colour_of: impl Fn(f64) -> Option<&'a str>,
-) -> Vec<(Option<String>, Vec<(f64, f64)>)> {
-    let mut pieces: Vec<(Option<String>, Vec<(f64, f64)>)> = Vec::new();
+) -> Vec<Piece> {
+    let mut pieces: Vec<Piece> = Vec::new();
     for &p in points {
         let c = colour_of(p.0).map(str::to_string);
         match pieces.last_mut() {
@@ -460,17 +478,16 @@ pub fn oscillator_series(rec: &Recording) -> Vec<JointSeries> {
                 .filter(|o| o.rotation == rot)
                 .collect();
             steps.sort_by_key(|o| o.t_ns);
-            let series =
-                |name: &str, f: fn(&hybrot_recording::OscillatorsRecord) -> f64| {
-                    (
-                        name.to_string(),
-                        steps
-                            .iter()
-                            .map(|o| (seconds_since(origin, o.t_ns), f(o).to_degrees()))
-                            .filter(|p| p.1.is_finite())
-                            .collect::<Vec<_>>(),
-                    )
-                };
+            let series = |name: &str, f: fn(&hybrot_recording::OscillatorsRecord) -> f64| {
+                (
+                    name.to_string(),
+                    steps
+                        .iter()
+                        .map(|o| (seconds_since(origin, o.t_ns), f(o).to_degrees()))
+                        .filter(|p| p.1.is_finite())
+                        .collect::<Vec<_>>(),
+                )
+            };
             JointSeries {
                 rotation: rot.to_string(),
                 series: thin_all(vec![
@@ -541,7 +558,11 @@ mod tests {
         assert!(d.iter().all(|p| p.1.is_finite()));
         assert!(d.windows(2).all(|w| w[0].0 < w[1].0), "in time order");
         // Short input comes back whole (less the NaN).
-        let short = decimate_min_max(&x[..10], &[1.0f32, 2.0, f32::NAN, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0], 100);
+        let short = decimate_min_max(
+            &x[..10],
+            &[1.0f32, 2.0, f32::NAN, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0],
+            100,
+        );
         assert_eq!(short.len(), 9);
         assert!(decimate_min_max::<f32>(&[], &[], 10).is_empty());
     }
@@ -569,7 +590,11 @@ mod tests {
         assert_eq!(h.below, 2, "zero and negative values are below a log axis");
         let h = Histogram::log10(&[1.0, 2.0, 3.0, 10.0], 10).unwrap();
         assert_eq!(h.counts.iter().sum::<u64>(), 4);
-        assert_eq!(h.counts.len(), 10, "1..10 is one decade, the upper edge included");
+        assert_eq!(
+            h.counts.len(),
+            10,
+            "1..10 is one decade, the upper edge included"
+        );
         assert!(Histogram::log10(&[0.0, -2.0], 10).is_none());
     }
 
@@ -580,11 +605,18 @@ mod tests {
         assert_eq!(h.histogram.total(), 1000);
         assert_eq!(h.count, 1000);
         let d = crate::Distribution::from_values(values.clone()).unwrap();
-        assert_eq!((h.p50, h.p99), (d.p50, d.p99), "the same percentiles as hybrot latency");
+        assert_eq!(
+            (h.p50, h.p99),
+            (d.p50, d.p99),
+            "the same percentiles as hybrot latency"
+        );
         let r = reaction_histogram(&[1.0, 2.0, 300.0], 250.0).unwrap();
         assert_eq!(r.over_budget, 1);
         assert_eq!(r.histogram.counts.iter().sum::<u64>(), 3);
-        assert!(*r.histogram.edges.last().unwrap() >= 250.0, "the budget is on the axis");
+        assert!(
+            *r.histogram.edges.last().unwrap() >= 250.0,
+            "the budget is on the axis"
+        );
         assert!(reaction_histogram(&[], 250.0).is_none());
     }
 
@@ -623,11 +655,21 @@ mod tests {
     #[test]
     fn colour_pieces_join_without_gaps() {
         let pts: Vec<(f64, f64)> = (0..6).map(|i| (f64::from(i), 0.0)).collect();
-        let pieces = colour_pieces(&pts, |x| if (2.0..4.0).contains(&x) { Some("LP") } else { None });
+        let pieces = colour_pieces(&pts, |x| {
+            if (2.0..4.0).contains(&x) {
+                Some("LP")
+            } else {
+                None
+            }
+        });
         let colours: Vec<Option<&str>> = pieces.iter().map(|p| p.0.as_deref()).collect();
         assert_eq!(colours, vec![None, Some("LP"), None]);
         assert_eq!(pieces[1].1, vec![(1.0, 0.0), (2.0, 0.0), (3.0, 0.0)]);
-        assert_eq!(pieces[2].1.first(), Some(&(3.0, 0.0)), "shares the joining point");
+        assert_eq!(
+            pieces[2].1.first(),
+            Some(&(3.0, 0.0)),
+            "shares the joining point"
+        );
     }
 
     #[test]

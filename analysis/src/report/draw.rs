@@ -172,11 +172,12 @@ impl Draw for TraceFigure<'_> {
                 }))
                 .map_err(err)?;
             for (neuron, points) in &ch.pieces {
-                let colour = neuron
-                    .as_deref()
-                    .map_or(TRACE_GREY, neuron_colour);
+                let colour = neuron.as_deref().map_or(TRACE_GREY, neuron_colour);
                 chart
-                    .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(1)))
+                    .draw_series(LineSeries::new(
+                        points.iter().copied(),
+                        colour.stroke_width(1),
+                    ))
                     .map_err(err)?;
             }
             for (neuron, t) in &d.onsets {
@@ -280,12 +281,18 @@ fn log_histogram<DB: DrawingBackend>(
         .draw()
         .map_err(err)?;
     chart
-        .draw_series(h.counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(i, c)| {
-            Rectangle::new(
-                [(h.edges[i], 0.0), (h.edges[i + 1], *c as f64)],
-                colour.mix(0.75).filled(),
-            )
-        }))
+        .draw_series(
+            h.counts
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| **c > 0)
+                .map(|(i, c)| {
+                    Rectangle::new(
+                        [(h.edges[i], 0.0), (h.edges[i + 1], *c as f64)],
+                        colour.mix(0.75).filled(),
+                    )
+                }),
+        )
         .map_err(err)?;
     for (label, x, c) in markers {
         let x = x.clamp(lo, hi);
@@ -402,7 +409,11 @@ impl Draw for ReactionFigure<'_> {
             &[
                 (format!("p50 {} ms", fmt_value(r.p50)), r.p50, P50),
                 (format!("p99 {} ms", fmt_value(r.p99)), r.p99, P99),
-                (format!("budget {} ms", fmt_value(r.budget_ms)), r.budget_ms, BUDGET),
+                (
+                    format!("budget {} ms", fmt_value(r.budget_ms)),
+                    r.budget_ms,
+                    BUDGET,
+                ),
             ],
             13,
             true,

@@ -191,7 +191,10 @@ pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, Rep
     }
     match reaction_histogram(&reaction_values_ms(rec), opts.budget_ms) {
         Some(r) => {
-            let title = format!("{name}: reaction time against the {} ms budget", opts.budget_ms);
+            let title = format!(
+                "{name}: reaction time against the {} ms budget",
+                opts.budget_ms
+            );
             let caption = format!(
                 "Burst onset acquired → current written (/inject/output commands), log axis, with \
                  the {} ms budget; as thesis figure 3.11. {} of {} over budget.",
@@ -233,8 +236,18 @@ pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, Rep
                 report.source, report.cycles
             );
             for (stem, invariant, title, fig) in [
-                ("invariants", true, "dynamical invariants against the period", "3.8"),
-                ("intervals", false, "other intervals against the period", "3.9"),
+                (
+                    "invariants",
+                    true,
+                    "dynamical invariants against the period",
+                    "3.8",
+                ),
+                (
+                    "intervals",
+                    false,
+                    "other intervals against the period",
+                    "3.9",
+                ),
             ] {
                 let panels: Vec<(&IntervalScatter, Option<f64>)> = scatters
                     .iter()
@@ -267,7 +280,10 @@ pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, Rep
             }
         }
         (Ok(report), _) => {
-            let why = format!("only {} complete cycles (2 needed for a fit)", report.cycles);
+            let why = format!(
+                "only {} complete cycles (2 needed for a fit)",
+                report.cycles
+            );
             skipped.push(("dynamical invariants".into(), why.clone()));
             skipped.push(("other intervals".into(), why));
         }
@@ -331,7 +347,14 @@ pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, Rep
     }
 
     let latency_text = render_text(&latency_report(rec, opts.budget_ms));
-    let html = index_html(rec, opts, &figures, &skipped, &latency_text, &invariants_text);
+    let html = index_html(
+        rec,
+        opts,
+        &figures,
+        &skipped,
+        &latency_text,
+        &invariants_text,
+    );
     Ok(Report {
         figures,
         skipped,
@@ -452,7 +475,11 @@ fn index_html(
     }
     h += "</table>\n<h3>Messages per topic</h3>\n<table>\n";
     for (topic, n) in &rec.topics {
-        let _ = writeln!(h, "<tr><td><code>{}</code></td><td>{n}</td></tr>", escape(topic));
+        let _ = writeln!(
+            h,
+            "<tr><td><code>{}</code></td><td>{n}</td></tr>",
+            escape(topic)
+        );
     }
     h += "</table>\n<h2>Figures</h2>\n";
     if !figures.is_empty() {
@@ -497,7 +524,11 @@ fn index_html(
 /// Writes the report's files into `dir` (created if missing): `<stem>.png` and
 /// `<stem>.svg` per figure and `index.html`. A directory that holds an
 /// `index.html` already is refused unless `overwrite`. Returns the files written.
-pub fn write_report(report: &Report, dir: &Path, overwrite: bool) -> Result<Vec<PathBuf>, ReportError> {
+pub fn write_report(
+    report: &Report,
+    dir: &Path,
+    overwrite: bool,
+) -> Result<Vec<PathBuf>, ReportError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| ReportError::Io { path, source }
@@ -537,8 +568,16 @@ mod tests {
             origin_sample: sample,
             t_acq_ns: t,
             stamps: vec![
-                StampRecord { stage: "acquire".into(), recv_ns: t, pub_ns: t + 50_000 },
-                StampRecord { stage: "window".into(), recv_ns: t + 60_000, pub_ns: t + 61_000 },
+                StampRecord {
+                    stage: "acquire".into(),
+                    recv_ns: t,
+                    pub_ns: t + 50_000,
+                },
+                StampRecord {
+                    stage: "window".into(),
+                    recv_ns: t + 60_000,
+                    pub_ns: t + 61_000,
+                },
             ],
         }
     }
@@ -567,7 +606,9 @@ mod tests {
             let mut channels = BTreeMap::new();
             channels.insert(
                 "extracellular".to_string(),
-                (first..first + 100).map(|k| ((k as f32) * 0.3).sin() * 0.1).collect(),
+                (first..first + 100)
+                    .map(|k| ((k as f32) * 0.3).sin() * 0.1)
+                    .collect(),
             );
             rec.samples.push(SamplesRecord {
                 first_sample: first,
@@ -664,7 +705,10 @@ mod tests {
         assert_eq!(values.len(), report.hops.len());
         for ((name, v), hop) in values.iter().zip(&report.hops) {
             assert_eq!(name, &hop.name);
-            assert_eq!(crate::Distribution::from_values(v.clone()).as_ref(), Some(&hop.dist));
+            assert_eq!(
+                crate::Distribution::from_values(v.clone()).as_ref(),
+                Some(&hop.dist)
+            );
         }
     }
 
@@ -673,10 +717,22 @@ mod tests {
         let rec = recording(true);
         let report = build_report(&rec, &ReportOptions::default()).unwrap();
         let stems: Vec<&str> = report.figures.iter().map(|f| f.stem.as_str()).collect();
-        assert_eq!(stems, ["trace", "latency", "invariants", "intervals", "joints"]);
+        assert_eq!(
+            stems,
+            ["trace", "latency", "invariants", "intervals", "joints"]
+        );
         for f in &report.figures {
-            assert!(f.rendered.png.starts_with(b"\x89PNG\r\n\x1a\n"), "{}", f.stem);
-            assert!(f.rendered.png.len() > 5_000, "{}: {} bytes", f.stem, f.rendered.png.len());
+            assert!(
+                f.rendered.png.starts_with(b"\x89PNG\r\n\x1a\n"),
+                "{}",
+                f.stem
+            );
+            assert!(
+                f.rendered.png.len() > 5_000,
+                "{}: {} bytes",
+                f.stem,
+                f.rendered.png.len()
+            );
             assert!(f.rendered.svg.starts_with("<svg"), "{}", f.stem);
             assert!(report.html.contains(&format!("src=\"{}.png\"", f.stem)));
         }
@@ -693,7 +749,9 @@ mod tests {
     fn the_trace_starts_after_calibration_and_keeps_its_events() {
         let mut rec = recording(false);
         rec.labels.retain(|l| l.first_sample >= 2000);
-        assert!((data::default_from_s(&rec) - rec.labels[0].first_sample as f64 / 1000.0).abs() < 1e-12);
+        assert!(
+            (data::default_from_s(&rec) - rec.labels[0].first_sample as f64 / 1000.0).abs() < 1e-12
+        );
         let d = trace_data(&rec, 2.0, 5.0, 200).unwrap();
         assert_eq!((d.from_s, d.to_s), (2.0, 7.0));
         let expected = rec
@@ -702,7 +760,10 @@ mod tests {
             .filter(|e| (2000..7000).contains(&e.onset_sample))
             .count();
         assert_eq!(d.onsets.len(), expected);
-        assert!(d.channels[0].pieces.iter().any(|p| p.0.as_deref() == Some("PD")));
+        assert!(d.channels[0]
+            .pieces
+            .iter()
+            .any(|p| p.0.as_deref() == Some("PD")));
         assert!(trace_data(&rec, 100.0, 5.0, 200).is_none(), "past the end");
     }
 
@@ -713,7 +774,10 @@ mod tests {
         let report = build_report(&recording(false), &ReportOptions::default()).unwrap();
         let written = write_report(&report, &out, false).unwrap();
         assert_eq!(written.len(), 2 * report.figures.len() + 1);
-        assert!(matches!(write_report(&report, &out, false), Err(ReportError::Exists(_))));
+        assert!(matches!(
+            write_report(&report, &out, false),
+            Err(ReportError::Exists(_))
+        ));
         write_report(&report, &out, true).unwrap();
     }
 

@@ -45,10 +45,10 @@ fn non_negative_finite(text: &str) -> Result<f64, String> {
 
 pub fn report(args: &ReportArgs) -> anyhow::Result<ExitCode> {
     let rec = read_with_warning(&args.file)?;
-    let name = args
-        .file
-        .file_name()
-        .map_or_else(|| args.file.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let name = args.file.file_name().map_or_else(
+        || args.file.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
     let opts = ReportOptions {
         from_s: args.from,
         span_s: args.span,
