@@ -68,14 +68,21 @@ pub fn sample_clock_stats(rec: &Recording) -> Option<SampleClockStats> {
     let floor = raw.iter().copied().fold(f64::INFINITY, f64::min);
     let offsets: Vec<f64> = raw.iter().map(|r| (r - floor) / 1e3).collect();
     let late = offsets.iter().filter(|o| **o * 1e3 > period_ns).count() as u64;
+    // A replay's block times are when it emitted them, not a sample clock:
+    // only the coverage means something there.
+    let replay = rec.run_info.as_ref().is_some_and(|i| !i.replay_of.is_empty());
     Some(SampleClockStats {
         samples: distinct,
         first_sample: first,
         last_sample: last,
         duplicates,
         missing: (span as u64) - distinct,
-        offset_us: Distribution::from_values(offsets),
-        late,
+        offset_us: if replay {
+            None
+        } else {
+            Distribution::from_values(offsets)
+        },
+        late: if replay { 0 } else { late },
     })
 }
 
@@ -98,7 +105,7 @@ pub fn render_sample_clock(out: &mut String, s: Option<&SampleClockStats>) {
                 d.p50, d.p99, d.max, s.late
             );
         }
-        None => out.push('\n'),
+        None => out.push_str("no sample-clock times (a replay stamps when it emitted each block)\n"),
     }
 }
 
