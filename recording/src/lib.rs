@@ -11,10 +11,12 @@
 //! * [`read_recording`] / [`read_recording_strict`]: tolerant and strict readers;
 //!   [`count_messages`] works on any MCAP file.
 //! * [`read_run`]: the segments of a run whose recorder was restarted, as one recording.
+//! * [`import`]: ABF, CSV/TSV and `.dat` files from elsewhere, as Hybrot records.
 //!
 //! The format is described in `docs/recording.md`.
 
 mod error;
+pub mod import;
 mod reader;
 pub mod records;
 pub mod segments;

@@ -225,6 +225,20 @@ impl RecordingWriter {
         Ok(())
     }
 
+    /// Writes an MCAP Metadata record `name` (e.g. `import`: the source file of an
+    /// imported recording and its header fields). Name `hybrot` is the writer's own.
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<(), RecordingError> {
+        self.writer.write_metadata(&Metadata {
+            name: name.to_string(),
+            metadata,
+        })?;
+        Ok(())
+    }
+
     /// Messages written so far (all topics).
     pub fn messages_written(&self) -> u64 {
         self.messages

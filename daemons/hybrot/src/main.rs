@@ -9,6 +9,7 @@
 //! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth or the
 //!   threshold classifier, of the recorded sorting or of an offline re-sort;
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
+//! - `hybrot import FILE --out REC.mcap`: an ABF, CSV/TSV or `.dat` file as a recording;
 //! - `hybrot devices`: the Comedi boards present, their subdevices and ranges;
 //! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters;
 //! - `hybrot reset-state`: clears the stages' saved state before a new run (systemd);
@@ -16,6 +17,7 @@
 //!   (systemd's `ExecStopPost=`).
 
 mod devices;
+mod import;
 mod sorting;
 mod status;
 mod supervisor;
@@ -128,6 +130,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Import an Axon ABF (1.x, 2.x), CSV/TSV or the lab's `.dat` file as a
+    /// Hybrot recording (train, evaluate and invariants take it).
+    Import(import::ImportArgs),
     /// Every stage of a running pipeline: alive or dead, counters, message rate,
     /// CPU and memory (beside `hybrot up` or a pipeline started otherwise).
     Status(status::StatusArgs),
@@ -202,6 +207,7 @@ fn main() -> ExitCode {
         Cmd::ZeroOutput(args) => zero::zero_output(&args),
         Cmd::ResetState(args) => zero::reset_state(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source, json),
+        Cmd::Import(args) => import::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,160 @@
+//! `hybrot import`: an ABF, CSV/TSV or `.dat` file from elsewhere as a Hybrot
+//! recording (`/run/info`, `/acq/samples`, optionally `/truth/bursts`, and an MCAP
+//! Metadata record `import` with the source's header). The parsing is
+//! `hybrot_recording::import`; this verb reads the files and writes the MCAP.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use hybrot_recording::import::{
+    import, parse_channel_map, parse_truth_csv, ImportOptions, SourceFormat, DEFAULT_BLOCK,
+};
+use hybrot_recording::{Record, RecordingWriter, WriterOptions};
+
+use crate::BadInput;
+
+/// The source file's format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FormatArg {
+    /// Axon Binary Format 1.x / 2.x (pCLAMP, AxoScope).
+    Abf,
+    /// Comma, tab, semicolon or whitespace separated text, header or not.
+    Csv,
+    /// The lab's whitespace-separated numbers, no header.
+    Dat,
+}
+
+impl From<FormatArg> for SourceFormat {
+    fn from(f: FormatArg) -> Self {
+        match f {
+            FormatArg::Abf => SourceFormat::Abf,
+            FormatArg::Csv => SourceFormat::Csv,
+            FormatArg::Dat => SourceFormat::Dat,
+        }
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ImportArgs {
+    /// The file to import (.abf, .csv, .tsv, .txt, .dat).
+    pub file: PathBuf,
+    /// The recording to write (.mcap).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Source format [default: from the file's magic bytes and name].
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+    /// Channels to keep, renamed: NAME=INDEX,... (INDEX: 0-based column of a text
+    /// file, time column included, or ABF channel), e.g.
+    /// `extracellular=0,intracellular=1` for the pipeline's configured names
+    /// [default: every channel, names from the file].
+    #[arg(long)]
+    pub channels: Option<String>,
+    /// Sample rate, Hz: required for text files without a time column; overrides a
+    /// time column or the ABF header.
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Ground-truth bursts, a CSV of `neuron,on_s,off_s` (seconds from the first
+    /// sample), written as /truth/bursts.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Overwrite --out if it exists (refused otherwise).
+    #[arg(long)]
+    pub force: bool,
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| p.display().to_string())
+}
+
+pub fn run(args: &ImportArgs) -> anyhow::Result<ExitCode> {
+    let channels = args
+        .channels
+        .as_deref()
+        .map(parse_channel_map)
+        .transpose()
+        .map_err(|e| BadInput(format!("--channels: {e}")))?;
+    let bytes =
+        std::fs::read(&args.file).with_context(|| format!("reading {}", args.file.display()))?;
+    let source = file_name(&args.file);
+    let options = ImportOptions {
+        format: args.format.map(SourceFormat::from),
+        channels,
+        rate_hz: args.rate,
+    };
+    // Everything is parsed before --out is touched: bad input leaves no file.
+    let imported = import(&bytes, &source, &options).map_err(|e| BadInput(e.to_string()))?;
+    let truth = match &args.truth {
+        Some(t) => {
+            let text = std::fs::read(t).with_context(|| format!("reading {}", t.display()))?;
+            parse_truth_csv(&text, &file_name(t), imported.sample_rate_hz)
+                .map_err(|e| BadInput(e.to_string()))?
+        }
+        None => Vec::new(),
+    };
+    if std::fs::canonicalize(&args.out).ok() == std::fs::canonicalize(&args.file).ok()
+        && args.out.exists()
+    {
+        return Err(BadInput(format!(
+            "--out {} is the file being imported",
+            args.out.display()
+        ))
+        .into());
+    }
+    crate::claim_recording(&args.out, args.force)?;
+    let mut writer = RecordingWriter::create_new(&args.out, WriterOptions::default())
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let mut metadata = imported.import_metadata(&source);
+    metadata.insert("source_path".into(), args.file.display().to_string());
+    if let Some(t) = &args.truth {
+        metadata.insert("truth_file".into(), file_name(t));
+    }
+    writer.write_metadata("import", metadata)?;
+    writer.write(&Record::RunInfo(imported.run_info(&source)), 0, 0)?;
+    let mut blocks = 0u64;
+    let mut samples = 0u64;
+    for block in imported.sample_blocks(DEFAULT_BLOCK) {
+        let t = block.t_acq_ns;
+        blocks += 1;
+        samples += u64::from(block.count);
+        writer.write(&Record::Samples(block), t, t)?;
+    }
+    for burst in &truth {
+        let t = imported.sample_time_ns(burst.onset_sample);
+        writer.write(&Record::TruthBurst(burst.clone()), t, t)?;
+    }
+    writer.finish()?;
+    let names: Vec<String> = imported
+        .channels
+        .iter()
+        .map(|c| {
+            if c.unit.is_empty() {
+                c.name.clone()
+            } else {
+                format!("{} ({})", c.name, c.unit)
+            }
+        })
+        .collect();
+    println!(
+        "hybrot: imported {} ({}): {} channels [{}], {} Hz, {} samples per channel in {} \
+         blocks, {} sweep(s){} -> {}",
+        source,
+        imported.format.name(),
+        imported.channels.len(),
+        names.join(", "),
+        imported.sample_rate_hz,
+        samples,
+        blocks,
+        imported.sweeps.len(),
+        if truth.is_empty() {
+            String::new()
+        } else {
+            format!(", {} truth bursts", truth.len())
+        },
+        args.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,490 @@
+//! `hybrot import` and the importers (`hybrot_recording::import`): pyABF agreement on
+//! the shared ABF files, byte mutations of every importer (never a panic), and the real
+//! `hybrot` binary end to end (the MCAP read back, exit codes).
+//!
+//! The reference files are in `../shared/data` beside the checkout (see its README):
+//! a test that needs one says `SKIPPED` when it is absent, and fails instead under
+//! `CI=1`. So do the pyABF check without python3 + pyabf, and the CLI tests without
+//! a built `hybrot` (`cargo build --release -p hybrot` first).
+
+#![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use hybrot_recording::import::{abf::parse_abf, import, ImportError, ImportOptions, SourceFormat};
+use hybrot_recording::read_recording_strict;
+
+const ABF_FILES: [&str; 3] = [
+    "16d22006_kim_gapfree.abf",
+    "18425108_abf1.abf",
+    "05210017_vc_abf1.abf",
+];
+const GNB_CSV: &str = "gnb-interplay/example_var_exp1.csv";
+
+fn in_ci() -> bool {
+    std::env::var_os("CI").is_some()
+}
+
+/// Skips (prints why) or, under CI, fails.
+fn skip(why: &str) {
+    assert!(!in_ci(), "CI is set, so this may not skip: {why}");
+    println!("SKIPPED: {why}");
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn shared(rel: &str) -> Option<PathBuf> {
+    let p = repo().join("../shared/data").join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        skip(&format!("{} not found (../shared/data beside the checkout)", p.display()));
+        None
+    }
+}
+
+fn hybrot_bin() -> Option<PathBuf> {
+    // target/<profile>/deps/<this test> → target/<profile>/hybrot
+    let exe = std::env::current_exe().unwrap_or_default();
+    let bin = exe
+        .parent()
+        .and_then(Path::parent)
+        .map(|d| d.join("hybrot"))
+        .unwrap_or_default();
+    if bin.exists() {
+        Some(bin)
+    } else {
+        skip(&format!(
+            "{} not built (cargo build --release -p hybrot)",
+            bin.display()
+        ));
+        None
+    }
+}
+
+fn close(a: f32, b: f64, scale: f64) -> bool {
+    (f64::from(a) - b).abs() <= 2e-6 * b.abs() + 1e-6 * scale
+}
+
+#[test]
+fn pyabf_agrees_on_the_shared_abf_files() {
+    let has_pyabf = Command::new("python3")
+        .args(["-c", "import pyabf"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !has_pyabf {
+        skip("python3 with pyabf not found (pip install pyabf)");
+        return;
+    }
+    for name in ABF_FILES {
+        let Some(path) = shared(&format!("abf/{name}")) else {
+            return;
+        };
+        let out = Command::new("python3")
+            .arg(repo().join("scripts/check_abf.py"))
+            .arg(&path)
+            .output()
+            .expect("python3");
+        assert!(
+            out.status.success(),
+            "check_abf.py {name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let py: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+        let ours = parse_abf(&std::fs::read(&path).unwrap(), name).expect(name);
+        let names: Vec<String> = ours.channels.iter().map(|c| c.name.clone()).collect();
+        let units: Vec<String> = ours.channels.iter().map(|c| c.unit.clone()).collect();
+        assert_eq!(py["channel_count"], ours.channels.len(), "{name}");
+        assert_eq!(py["names"], serde_json::json!(names), "{name}");
+        assert_eq!(py["units"], serde_json::json!(units), "{name}");
+        assert_eq!(py["abf_version"], ours.metadata["abf_version"].as_str(), "{name}");
+        assert_eq!(py["protocol"], ours.metadata["abf_protocol"].as_str(), "{name}");
+        assert_eq!(
+            py["creation_date"],
+            ours.metadata["abf_creation_date"].as_str(),
+            "{name}"
+        );
+        // pyABF truncates the rate to an integer.
+        let rate = py["sample_rate_hz"].as_f64().unwrap();
+        assert!((ours.sample_rate_hz - rate).abs() < 1.0, "{name}: {} vs {rate}", ours.sample_rate_hz);
+        assert_eq!(py["sweep_count"], ours.sweeps.len(), "{name}");
+        let sweep_len = py["sweep_length"].as_u64().unwrap() as usize;
+        let sweeps = py["sweeps"].as_array().unwrap();
+        let mut compared = 0usize;
+        for (k, sweep) in sweeps.iter().enumerate() {
+            assert_eq!(ours.sweeps[k].len, sweep_len, "{name} sweep {k}");
+            for (c, values) in sweep.as_array().unwrap().iter().enumerate() {
+                let values: Vec<f64> = values
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect();
+                assert_eq!(values.len(), sweep_len, "{name} sweep {k} channel {c}");
+                let scale = values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let ours_sweep = &ours.data[c][k * sweep_len..(k + 1) * sweep_len];
+                for (i, (&a, &b)) in ours_sweep.iter().zip(&values).enumerate() {
+                    assert!(
+                        close(a, b, scale),
+                        "{name} sweep {k} channel {c} sample {i}: ours {a}, pyABF {b}"
+                    );
+                }
+                compared += values.len();
+            }
+        }
+        println!(
+            "{name}: ABF {}, {} channels {names:?} {units:?}, {} Hz, {} sweeps of {sweep_len}: \
+             {compared} values agree with pyABF {}",
+            ours.metadata["abf_version"],
+            ours.channels.len(),
+            ours.sample_rate_hz,
+            ours.sweeps.len(),
+            py["pyabf_version"]
+        );
+    }
+}
+
+#[test]
+fn episodic_abf_sweeps_are_marked() {
+    let Some(path) = shared("abf/05210017_vc_abf1.abf") else {
+        return;
+    };
+    let imp = parse_abf(&std::fs::read(path).unwrap(), "e.abf").unwrap();
+    assert_eq!(imp.sweeps.len(), 6);
+    assert_eq!(imp.metadata["abf_mode"], "episodic");
+    let blocks: Vec<_> = imp.sample_blocks(1000).collect();
+    // Every sweep starts its own block.
+    for s in &imp.sweeps {
+        assert!(blocks.iter().any(|b| b.first_sample == s.first_sample));
+    }
+    let meta = imp.import_metadata("e.abf");
+    assert_eq!(meta["sweep_count"], "6");
+    assert!(meta["sweeps"].starts_with("[[0,60000],[60000,60000]"), "{}", meta["sweeps"]);
+}
+
+#[test]
+fn the_real_csv_imports() {
+    let Some(path) = shared(GNB_CSV) else { return };
+    let imp = import(
+        &std::fs::read(path).unwrap(),
+        "example_var_exp1.csv",
+        &ImportOptions {
+            rate_hz: Some(10_000.0),
+            ..ImportOptions::default()
+        },
+    )
+    .unwrap();
+    let names: Vec<&str> = imp.channels.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(names, vec!["Extracellular", "Intracellular_PD1"]);
+    assert_eq!(imp.samples_per_channel(), 51_000);
+}
+
+mod mutations {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[derive(Debug, Clone)]
+    enum Mutation {
+        Flip { at: usize, bits: u8 },
+        /// Four bytes become a huge number (a length or count field).
+        Huge { at: usize, value: u32 },
+        Cut { at: usize },
+        Insert { at: usize, bytes: Vec<u8> },
+    }
+
+    fn mutation() -> impl Strategy<Value = Mutation> {
+        prop_oneof![
+            (any::<usize>(), 1u8..=255).prop_map(|(at, bits)| Mutation::Flip { at, bits }),
+            (any::<usize>(), any::<u32>()).prop_map(|(at, value)| Mutation::Huge { at, value }),
+            any::<usize>().prop_map(|at| Mutation::Cut { at }),
+            (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16))
+                .prop_map(|(at, bytes)| Mutation::Insert { at, bytes }),
+        ]
+    }
+
+    /// `focus`: positions fall in the first `focus` bytes (an ABF header) half the time.
+    fn apply(mut bytes: Vec<u8>, m: &Mutation, focus: usize) -> Vec<u8> {
+        let n = bytes.len().max(1);
+        let pos = |at: usize| {
+            if focus > 0 && at % 2 == 0 {
+                (at / 2) % focus.min(n)
+            } else {
+                at % n
+            }
+        };
+        match m {
+            Mutation::Flip { at, bits } => {
+                if !bytes.is_empty() {
+                    let p = pos(*at);
+                    bytes[p] ^= bits;
+                }
+            }
+            Mutation::Huge { at, value } => {
+                let p = pos(*at).min(bytes.len().saturating_sub(4));
+                let end = (p + 4).min(bytes.len());
+                bytes[p..end].copy_from_slice(&value.to_le_bytes()[..end - p]);
+            }
+            Mutation::Cut { at } => bytes.truncate(pos(*at)),
+            Mutation::Insert { at, bytes: b } => {
+                let p = pos(*at).min(bytes.len());
+                bytes.splice(p..p, b.iter().copied());
+            }
+        }
+        bytes
+    }
+
+    fn csv_original() -> Vec<u8> {
+        // The real file's first 2000 rows when present, else a synthetic one.
+        if let Some(p) = repo().join("../shared/data").join(GNB_CSV).canonicalize().ok() {
+            let text = std::fs::read_to_string(p).unwrap();
+            return text.lines().take(2000).collect::<Vec<_>>().join("\n").into_bytes();
+        }
+        let mut s = String::from("time (s);Vm (mV);I [pA]\n");
+        for i in 0..500 {
+            s.push_str(&format!("{};{};{}\n", i as f64 * 1e-4, (i as f64).sin(), -i));
+        }
+        s.into_bytes()
+    }
+
+    fn check(result: Result<hybrot_recording::import::Imported, ImportError>) {
+        match result {
+            Ok(imp) => {
+                // A result is a consistent recording.
+                let n = imp.samples_per_channel();
+                assert!(imp.data.iter().all(|d| d.len() == n));
+                assert_eq!(imp.sweeps.iter().map(|s| s.len).sum::<usize>() <= n, true);
+                let _ = imp.sample_blocks(1000).count();
+                assert!(imp.sample_rate_hz.is_finite() && imp.sample_rate_hz > 0.0);
+            }
+            Err(e) => assert!(!e.to_string().is_empty()),
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+        #[test]
+        fn csv_and_dat_never_panic(ms in proptest::collection::vec(mutation(), 1..5)) {
+            let mut bytes = csv_original();
+            for m in &ms {
+                bytes = apply(bytes, m, 0);
+            }
+            for format in [SourceFormat::Csv, SourceFormat::Dat] {
+                check(import(&bytes, "m.csv", &ImportOptions {
+                    format: Some(format),
+                    rate_hz: Some(10_000.0),
+                    ..ImportOptions::default()
+                }));
+                check(import(&bytes, "m.csv", &ImportOptions {
+                    format: Some(format),
+                    ..ImportOptions::default()
+                }));
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        #[test]
+        fn abf_never_panics(
+            file in 0usize..3,
+            ms in proptest::collection::vec(mutation(), 1..5),
+        ) {
+            let path = repo().join("../shared/data/abf").join(ABF_FILES[file]);
+            let Ok(original) = std::fs::read(&path) else {
+                skip(&format!("{} not found", path.display()));
+                return Ok(());
+            };
+            let mut bytes = original;
+            for m in &ms {
+                bytes = apply(bytes, m, 8192);
+            }
+            check(import(&bytes, "m.abf", &ImportOptions {
+                format: Some(SourceFormat::Abf),
+                ..ImportOptions::default()
+            }));
+        }
+    }
+}
+
+// ---- the real binary ----
+
+fn run(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    let bin = hybrot_bin().expect("checked by the caller");
+    Command::new(bin).args(args).output().expect("run hybrot")
+}
+
+fn os(s: &str) -> &std::ffi::OsStr {
+    std::ffi::OsStr::new(s)
+}
+
+/// The `import` Metadata record of an MCAP file.
+fn import_metadata(path: &Path) -> BTreeMap<String, String> {
+    let bytes = std::fs::read(path).unwrap();
+    for record in mcap::read::LinearReader::new(&bytes).unwrap() {
+        if let mcap::records::Record::Metadata(m) = record.unwrap() {
+            if m.name == "import" {
+                return m.metadata;
+            }
+        }
+    }
+    panic!("no import metadata in {}", path.display());
+}
+
+#[test]
+fn cli_imports_the_real_csv_with_a_channel_map_and_truth() {
+    let (Some(_), Some(csv)) = (hybrot_bin(), shared(GNB_CSV)) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("gnb.mcap");
+    let truth = dir.path().join("truth.csv");
+    std::fs::write(&truth, "neuron,on_s,off_s\nPD,0.164,0.40\nPD,1.009,1.3\n").unwrap();
+    let o = run(&[
+        os("import"),
+        csv.as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+        os("--rate"),
+        os("10000"),
+        os("--channels"),
+        os("extracellular=0,intracellular=1"),
+        os("--truth"),
+        truth.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = read_recording_strict(&out).unwrap();
+    let info = rec.run_info.as_ref().unwrap();
+    assert_eq!(info.sample_rate_hz, 10_000.0);
+    assert_eq!(info.channels, vec!["extracellular", "intracellular"]);
+    assert_eq!(info.card_timing, "imported");
+    assert_eq!(rec.samples.len(), 51);
+    assert!(rec.samples.iter().all(|b| b.count == 1000));
+    let (index, channels) = rec
+        .channel_arrays(&["extracellular".into(), "intracellular".into()])
+        .unwrap();
+    assert_eq!(index.len(), 51_000);
+    assert_eq!(index[50_999], 50_999);
+    assert_eq!(rec.samples[1].t_first_ns, 100_000_000);
+    // The values are the file's.
+    let text = std::fs::read_to_string(&csv).unwrap();
+    for (i, line) in text.lines().skip(1).enumerate().step_by(997) {
+        let mut it = line.split(',').map(|v| v.trim().parse::<f32>().unwrap());
+        assert_eq!(channels[0][i], it.next().unwrap(), "row {i}");
+        assert_eq!(channels[1][i], it.next().unwrap(), "row {i}");
+    }
+    assert_eq!(rec.truth_bursts.len(), 2);
+    assert_eq!(rec.truth_bursts[0].onset_sample, 1640);
+    let meta = import_metadata(&out);
+    assert_eq!(meta["source_file"], "example_var_exp1.csv");
+    assert_eq!(meta["channel.extracellular.source_name"], "Extracellular");
+    assert_eq!(meta["text_delimiter"], "comma");
+    assert_eq!(meta["truth_file"], "truth.csv");
+
+    // Refuses to overwrite without --force.
+    let again = [
+        os("import"),
+        csv.as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+        os("--rate"),
+        os("10000"),
+    ];
+    let o = run(&again);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    let mut forced = again.to_vec();
+    forced.push(os("--force"));
+    let o = run(&forced);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Default names come from the header.
+    let rec = read_recording_strict(&out).unwrap();
+    assert_eq!(
+        rec.run_info.unwrap().channels,
+        vec!["Extracellular", "Intracellular_PD1"]
+    );
+}
+
+#[test]
+fn cli_imports_abf_files() {
+    let Some(_) = hybrot_bin() else { return };
+    for (name, sweeps, per_sweep) in [
+        ("16d22006_kim_gapfree.abf", 1usize, 483_000usize),
+        ("05210017_vc_abf1.abf", 6, 60_000),
+    ] {
+        let Some(abf) = shared(&format!("abf/{name}")) else {
+            return;
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("abf.mcap");
+        let o = run(&[os("import"), abf.as_os_str(), os("--out"), out.as_os_str()]);
+        assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        let rec = read_recording_strict(&out).unwrap();
+        let info = rec.run_info.clone().unwrap();
+        let total: u64 = rec.samples.iter().map(|b| u64::from(b.count)).sum();
+        assert_eq!(total as usize, sweeps * per_sweep, "{name}");
+        let (_, channels) = rec.channel_arrays(&info.channels).unwrap();
+        let ours = parse_abf(&std::fs::read(&abf).unwrap(), name).unwrap();
+        assert_eq!(channels, ours.data, "{name}");
+        let meta = import_metadata(&out);
+        assert_eq!(meta["sweep_count"], sweeps.to_string(), "{name}");
+        assert_eq!(meta["source_format"], "abf");
+        assert!(meta.contains_key("abf_version"));
+    }
+}
+
+#[test]
+fn cli_bad_input_exits_with_2() {
+    let Some(_) = hybrot_bin() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "a,b\n1,2\n3,oops\n").unwrap();
+    let out = dir.path().join("bad.mcap");
+    let o = run(&[
+        os("import"),
+        bad.as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+        os("--rate"),
+        os("1000"),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("line 3, column 2"), "{stderr}");
+    assert!(!out.exists(), "no output is left behind");
+    // No rate for a file without a time column; a bad channel map; a non-ABF ABF.
+    for args in [
+        vec![os("import"), bad.as_os_str(), os("--out"), out.as_os_str()],
+        vec![
+            os("import"),
+            bad.as_os_str(),
+            os("--out"),
+            out.as_os_str(),
+            os("--rate"),
+            os("1000"),
+            os("--format"),
+            os("abf"),
+        ],
+    ] {
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    std::fs::write(&bad, "a,b\n1,2\n").unwrap();
+    let o = run(&[
+        os("import"),
+        bad.as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+        os("--rate"),
+        os("1000"),
+        os("--channels"),
+        os("x=5"),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+}
