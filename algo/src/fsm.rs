@@ -49,11 +49,19 @@ pub struct SequenceFsm {
 }
 
 impl SequenceFsm {
-    /// Base state PD, so LP is the expected next neuron.
+    /// Starts with no neuron accepted yet (base [`Label::Noise`]): the first neuron
+    /// seen is taken as the expected one (`num_checks_normal`), whichever it is, so
+    /// a recording that starts with a PD burst reports it. (Base PD, as the FSM once
+    /// started, swallowed such a burst; [`SequenceFsm::with_base`] still does that.)
     pub fn new(params: FsmParams) -> Self {
+        Self::with_base(params, Label::Noise)
+    }
+
+    /// Starts as if `base` had just been accepted (`Label::Pd`: LP expected next).
+    pub fn with_base(params: FsmParams, base: Label) -> Self {
         Self {
             params,
-            base: Label::Pd,
+            base,
             wait: None,
         }
     }
@@ -98,7 +106,7 @@ impl SequenceFsm {
         if label == self.base || label == Label::Noise {
             return None;
         }
-        let needed = if label == self.base.next_in_sequence() {
+        let needed = if self.base == Label::Noise || label == self.base.next_in_sequence() {
             self.params.num_checks_normal
         } else {
             self.params.num_checks_jump
@@ -165,7 +173,7 @@ mod tests {
 
     #[test]
     fn expected_neuron_needs_one_repeat_by_default() {
-        let mut f = SequenceFsm::new(FsmParams::default());
+        let mut f = SequenceFsm::with_base(FsmParams::default(), Pd);
         assert_eq!(f.base(), Pd);
         let on = run(&mut f, &[Noise, Lp, Lp, Lp]);
         assert_eq!(on.len(), 1);
@@ -184,7 +192,7 @@ mod tests {
 
     #[test]
     fn jump_needs_two_repeats() {
-        let mut f = SequenceFsm::new(FsmParams::default());
+        let mut f = SequenceFsm::with_base(FsmParams::default(), Pd);
         // From PD the out-of-order neuron is PY.
         let on = run(&mut f, &[Py, Py, Py]);
         assert_eq!(on.len(), 1);
@@ -192,14 +200,14 @@ mod tests {
             (on[0].neuron, on[0].onset_sample, on[0].decided_sample),
             (Py, 0, 2)
         );
-        let mut f = SequenceFsm::new(FsmParams::default());
+        let mut f = SequenceFsm::with_base(FsmParams::default(), Pd);
         assert!(run(&mut f, &[Py, Py, Noise, Py, Py]).is_empty());
         assert_eq!(f.base(), Pd);
     }
 
     #[test]
     fn interruption_drops_back_without_new_wait() {
-        let mut f = SequenceFsm::new(FsmParams::default());
+        let mut f = SequenceFsm::with_base(FsmParams::default(), Pd);
         // Waiting on LP, a PY breaks it and does not itself start a wait.
         // The first PY only breaks the wait, so three PYs are one short of a jump.
         assert!(run(&mut f, &[Lp, Py, Py, Py]).is_empty());
@@ -208,7 +216,7 @@ mod tests {
             f.push(Py, 4, 0).map(|o| (o.neuron, o.onset_sample)),
             Some((Py, 2))
         );
-        let mut f = SequenceFsm::new(FsmParams::default());
+        let mut f = SequenceFsm::with_base(FsmParams::default(), Pd);
         assert_eq!(f.push(Lp, 0, 0), None);
         assert_eq!(f.waiting_for(), Some(Lp));
         assert_eq!(f.push(Py, 1, 0), None);
@@ -219,6 +227,20 @@ mod tests {
         assert_eq!(f.push(Pd, 3, 0), None);
         assert_eq!(f.waiting_for(), None);
         assert_eq!(f.base(), Pd);
+    }
+
+    #[test]
+    fn the_first_neuron_after_the_start_is_expected() {
+        // A PD burst at the start is an onset (one repeat, like the expected neuron).
+        let mut f = SequenceFsm::new(FsmParams::default());
+        assert_eq!(f.base(), Noise);
+        let on = run(&mut f, &[Noise, Pd, Pd, Lp, Lp]);
+        let seq: Vec<(Label, u64)> = on.iter().map(|o| (o.neuron, o.onset_sample)).collect();
+        assert_eq!(seq, vec![(Pd, 1), (Lp, 3)]);
+        // So is a PY: nothing is out of order before the first neuron.
+        let mut f = SequenceFsm::new(FsmParams::default());
+        let on = run(&mut f, &[Py, Py]);
+        assert_eq!((on[0].neuron, on[0].decided_sample), (Py, 1));
     }
 
     #[test]

@@ -30,15 +30,35 @@ fn load() -> Option<Vec<[f32; 2]>> {
     Some(rows)
 }
 
-/// Findings with the thesis defaults (5 z / 400 samples / 2 z, FSM 1 / 2), z-scored
-/// over the whole file: the PD intracellular crosses 2 z at 0.164, 1.009, 2.909, 3.772
-/// and 4.646 s (the 5 bursts). The first is not an onset (the classifier starts in PD).
-/// The FSM accepts 5 PD onsets: the four later bursts plus a spurious second one at
-/// 1.060 s, because an extracellular event above 5 z 10 ms into the 1.009 s PD burst
-/// puts the classifier into LP, and 40 ms later it passes through PY straight back to
-/// PD (the intracellular is still above 2 z); the FSM takes that as an LP → PD jump.
-/// 14 of 15 consecutive onsets are in LP → PY → PD order. So the count check passes,
-/// but only with one true burst missed (the first) and one counted twice.
+/// The PD bursts as the intracellular shows them: runs of samples above `threshold`
+/// (z) joined across gaps shorter than `gap` samples, as (first, last) sample.
+fn bursts_above(z: &[f32], threshold: f32, gap: usize) -> Vec<(usize, usize)> {
+    let mut out: Vec<(usize, usize)> = Vec::new();
+    for (i, &v) in z.iter().enumerate() {
+        if v > threshold {
+            match out.last_mut() {
+                Some(last) if i - last.1 <= gap => last.1 = i,
+                _ => out.push((i, i)),
+            }
+        }
+    }
+    out
+}
+
+/// With the thesis defaults (5 z / 400 samples / 2 z, FSM 1 / 2), z-scored over the
+/// whole file, the PD intracellular shows 5 bursts (runs above 2 z joined across gaps
+/// under 40 ms), starting at 0.164, 1.009, 2.909, 3.772 and 4.646 s.
+///
+/// The pipeline used to report 5 PD onsets that were not these 5 bursts: the first
+/// was lost because the classifier and the FSM started in PD (so a PD burst at the
+/// start was no transition), and the 1.009 s burst was counted twice, because PD's
+/// own unit on the nerve passes 5 z 10 ms into that burst (between two intracellular
+/// spikes) and the classifier went PD → LP, then 40 ms later through PY straight back
+/// to PD, which the FSM took as an LP → PD jump; likewise an extracellular spike
+/// above 5 z at 3.058 s, 4 ms after the third burst's last intracellular spike,
+/// opened LP 130 ms before the LP burst (3.188 s). Now both start unknown, and
+/// PD hands over to LP only once the intracellular has been quiet for the LP
+/// resistance (40 ms), so every true burst is found once, in order.
 #[test]
 fn thesis_defaults_on_real_recording() {
     let Some(rows) = load() else { return };
@@ -57,12 +77,15 @@ fn thesis_defaults_on_real_recording() {
             ((f64::from(r[1]) - norm.mean(1)) / norm.std_dev(1)) as f32,
         ]
     };
-    let mut classifier = ThresholdClassifier::new(ThresholdParams::default()).unwrap();
+    let params = ThresholdParams::default();
+    let mut classifier = ThresholdClassifier::new(params).unwrap();
     let mut fsm = SequenceFsm::new(FsmParams::default());
     let mut onsets = Vec::new();
     let mut max_z = [f32::NEG_INFINITY; 2];
+    let mut intracellular = Vec::with_capacity(rows.len());
     for (i, r) in rows.iter().enumerate() {
         let z = scale(r);
+        intracellular.push(z[1]);
         max_z = [max_z[0].max(z[0]), max_z[1].max(z[1])];
         let label = classifier.classify(z[0], z[1]);
         if let Some(o) = fsm.push(label, i as u64, i as u64 * 100_000) {
@@ -74,16 +97,38 @@ fn thesis_defaults_on_real_recording() {
         .map(|o| (o.neuron, o.onset_sample as f64 / 1e4))
         .collect();
     println!("max z {max_z:?}; onsets (neuron, s): {summary:?}");
-    let pd = onsets.iter().filter(|o| o.neuron == Label::Pd).count();
-    assert!((4..=6).contains(&pd), "{pd} PD onsets");
+    let gap = params.lp_resistance as usize;
+    let pd_bursts = bursts_above(&intracellular, params.threshold_pd, gap);
+    let starts: Vec<usize> = pd_bursts.iter().map(|b| b.0).collect();
+    assert_eq!(starts, vec![1640, 10092, 29092, 37716, 46459], "{pd_bursts:?}");
+    // Every PD burst has exactly one PD onset, at its first sample, and no PD onset
+    // is outside a burst.
+    let pd: Vec<u64> = onsets
+        .iter()
+        .filter(|o| o.neuron == Label::Pd)
+        .map(|o| o.onset_sample)
+        .collect();
+    assert_eq!(
+        pd,
+        starts.iter().map(|&s| s as u64).collect::<Vec<_>>(),
+        "PD onsets against the intracellular bursts {pd_bursts:?}"
+    );
+    // No LP onset inside a PD burst or within the 40 ms after it.
+    for o in onsets.iter().filter(|o| o.neuron == Label::Lp) {
+        let s = o.onset_sample as usize;
+        assert!(
+            !pd_bursts.iter().any(|b| s >= b.0 && s <= b.1 + gap),
+            "LP onset at {s} inside a PD burst {pd_bursts:?}"
+        );
+    }
+    let lp = onsets.iter().filter(|o| o.neuron == Label::Lp).count();
+    assert_eq!(lp, 5, "LP onsets");
     let in_order = onsets
         .windows(2)
         .filter(|w| w[1].neuron == w[0].neuron.next_in_sequence())
         .count();
     let pairs = onsets.len().saturating_sub(1);
     println!("{in_order}/{pairs} consecutive onsets in LP→PY→PD order");
-    assert!(
-        pairs >= 9 && in_order * 10 >= pairs * 8,
-        "{in_order}/{pairs} in order"
-    );
+    assert_eq!(onsets.len(), 15);
+    assert_eq!(in_order, pairs, "{in_order}/{pairs} in order");
 }

@@ -45,26 +45,43 @@ pub struct ThresholdClassifier {
     params: ThresholdParams,
     state: Label,
     below: u32,
+    /// Consecutive samples with the intracellular at or below `threshold_pd`.
+    pd_quiet: u32,
 }
 
 impl ThresholdClassifier {
-    /// Starts in PD so that the first LP spike opens a cycle.
+    /// Starts in the unknown state ([`Label::Noise`]): the first LP spike or PD
+    /// burst decides where in the cycle the recording is. (Starting in PD, as the
+    /// classifier once did, swallowed a PD burst at the start: the real recording's
+    /// first burst, `real_data_tests.rs`.)
     pub fn new(params: ThresholdParams) -> Result<Self, AlgoError> {
         params.validate()?;
         Ok(Self {
             params,
-            state: Label::Pd,
+            state: Label::Noise,
             below: 0,
+            pd_quiet: params.lp_resistance,
         })
     }
 
     /// One z-scored sample of each electrode; returns the state after this sample.
     /// LP → PY once extracellular has stayed below `threshold_lp` for `lp_resistance`
     /// consecutive samples; PY → PD when intracellular > `threshold_pd`; PD → LP when
-    /// extracellular > `threshold_lp`. NaN inputs never cross a threshold but do break
-    /// a run of below-threshold samples.
+    /// extracellular > `threshold_lp` once the PD burst is over, i.e. the
+    /// intracellular has stayed at or below `threshold_pd` for `lp_resistance`
+    /// samples (the LP rule's burst gap applied to PD: PD's own units on the nerve
+    /// can pass `threshold_lp` inside its burst, and LP, inhibited by PD, does not
+    /// fire then). From the unknown start: PD when intracellular >
+    /// `threshold_pd`, else LP as from PD. NaN inputs never cross a threshold but do
+    /// break a run of below-threshold samples.
     pub fn classify(&mut self, extracellular: f32, intracellular: f32) -> Label {
         let p = &self.params;
+        if intracellular <= p.threshold_pd {
+            self.pd_quiet = self.pd_quiet.saturating_add(1);
+        } else {
+            self.pd_quiet = 0;
+        }
+        let pd_over = self.pd_quiet >= p.lp_resistance;
         match self.state {
             Label::Lp => {
                 if extracellular < p.threshold_lp {
@@ -81,8 +98,9 @@ impl ThresholdClassifier {
                     self.state = Label::Pd;
                 }
             }
+            Label::Noise if intracellular > p.threshold_pd => self.state = Label::Pd,
             Label::Pd | Label::Noise => {
-                if extracellular > p.threshold_lp {
+                if extracellular > p.threshold_lp && pd_over {
                     self.state = Label::Lp;
                     self.below = 0;
                 }
@@ -147,9 +165,8 @@ mod tests {
     #[test]
     fn runs_the_cycle() {
         let mut c = small();
-        assert_eq!(c.state(), Label::Pd);
-        // Intracellular alone does not leave PD.
-        assert_eq!(c.classify(0.0, 9.0), Label::Pd);
+        assert_eq!(c.state(), Label::Noise);
+        // From the unknown start an LP spike enters LP.
         assert_eq!(c.classify(6.0, 0.0), Label::Lp);
         assert_eq!(c.classify(1.0, 0.0), Label::Lp);
         assert_eq!(c.classify(1.0, 0.0), Label::Lp);
@@ -162,7 +179,40 @@ mod tests {
         assert_eq!(c.classify(9.0, 1.0), Label::Py);
         assert_eq!(c.classify(0.0, 2.0), Label::Py);
         assert_eq!(c.classify(0.0, 2.5), Label::Pd);
+        // The PD burst is over after 3 quiet intracellular samples.
         assert_eq!(c.classify(5.0, 0.0), Label::Pd);
+        assert_eq!(c.classify(0.0, 0.0), Label::Pd);
         assert_eq!(c.classify(5.1, 0.0), Label::Lp);
+    }
+
+    #[test]
+    fn a_pd_burst_at_the_start_is_pd() {
+        let mut c = small();
+        assert_eq!(c.classify(0.0, 1.0), Label::Noise);
+        assert_eq!(c.classify(0.0, 9.0), Label::Pd);
+        // An intracellular burst alone does not leave PD.
+        assert_eq!(c.classify(0.0, 9.0), Label::Pd);
+    }
+
+    #[test]
+    fn extracellular_spikes_inside_the_pd_burst_are_not_lp() {
+        let mut c = small();
+        assert_eq!(c.classify(0.0, 9.0), Label::Pd);
+        // PD's own unit on the nerve, between its intracellular spikes.
+        assert_eq!(c.classify(9.0, 0.0), Label::Pd);
+        assert_eq!(c.classify(9.0, 0.0), Label::Pd);
+        assert_eq!(c.classify(0.0, 9.0), Label::Pd);
+        assert_eq!(c.classify(9.0, 0.0), Label::Pd);
+        assert_eq!(c.classify(0.0, 0.0), Label::Pd);
+        // Three quiet intracellular samples: the burst is over, LP may start.
+        assert_eq!(c.classify(0.0, 0.0), Label::Pd);
+        assert_eq!(c.classify(9.0, 0.0), Label::Lp);
+        // NaN breaks the quiet run.
+        let mut c = small();
+        assert_eq!(c.classify(0.0, 9.0), Label::Pd);
+        for _ in 0..3 {
+            c.classify(0.0, f32::NAN);
+        }
+        assert_eq!(c.classify(9.0, 0.0), Label::Pd);
     }
 }

@@ -240,7 +240,7 @@ mod mutations {
 
     fn csv_original() -> Vec<u8> {
         // The real file's first 2000 rows when present, else a synthetic one.
-        if let Some(p) = repo().join("../shared/data").join(GNB_CSV).canonicalize().ok() {
+        if let Ok(p) = repo().join("../shared/data").join(GNB_CSV).canonicalize() {
             let text = std::fs::read_to_string(p).unwrap();
             return text.lines().take(2000).collect::<Vec<_>>().join("\n").into_bytes();
         }
@@ -257,7 +257,7 @@ mod mutations {
                 // A result is a consistent recording.
                 let n = imp.samples_per_channel();
                 assert!(imp.data.iter().all(|d| d.len() == n));
-                assert_eq!(imp.sweeps.iter().map(|s| s.len).sum::<usize>() <= n, true);
+                assert!(imp.sweeps.iter().map(|s| s.len).sum::<usize>() <= n);
                 let _ = imp.sample_blocks(1000).count();
                 assert!(imp.sample_rate_hz.is_finite() && imp.sample_rate_hz > 0.0);
             }

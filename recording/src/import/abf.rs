@@ -158,26 +158,29 @@ fn unsupported(b: &Bytes<'_>, reason: String) -> ImportError {
     }
 }
 
-fn scale_of(
-    b: &Bytes<'_>,
-    at: u64,
+/// A channel's scaling fields as the header gives them.
+struct RawScale {
     inst_scale: f32,
     signal_gain: f32,
     prog_gain: f32,
+    /// The telegraph's additional gain, when the telegraph is enabled.
     telegraph: Option<f32>,
     range: f32,
     resolution: i32,
     inst_offset: f32,
     signal_offset: f32,
-) -> Result<Scale, ImportError> {
+}
+
+/// pyABF's scaling; a zero or non-finite factor is an error at `at`.
+fn scale_of(b: &Bytes<'_>, at: u64, r: RawScale) -> Result<Scale, ImportError> {
     let mut gain = 1.0f64;
     for (v, what) in [
-        (inst_scale, "instrument scale factor"),
-        (signal_gain, "signal gain"),
-        (prog_gain, "programmable gain"),
+        (r.inst_scale, "instrument scale factor"),
+        (r.signal_gain, "signal gain"),
+        (r.prog_gain, "programmable gain"),
     ]
     .into_iter()
-    .chain(telegraph.map(|t| (t, "telegraph gain")))
+    .chain(r.telegraph.map(|t| (t, "telegraph gain")))
     {
         let v = f64::from(v);
         if !(v.is_finite() && v != 0.0) {
@@ -185,15 +188,18 @@ fn scale_of(
         }
         gain /= v;
     }
-    if resolution <= 0 || !range.is_finite() {
+    if r.resolution <= 0 || !r.range.is_finite() {
         return Err(b.err(
             at,
-            format!("ADC range {range} / resolution {resolution}: the values cannot be scaled"),
+            format!(
+                "ADC range {} / resolution {}: the values cannot be scaled",
+                r.range, r.resolution
+            ),
         ));
     }
-    gain *= f64::from(range);
-    gain /= f64::from(resolution);
-    let offset = f64::from(inst_offset) - f64::from(signal_offset);
+    gain *= f64::from(r.range);
+    gain /= f64::from(r.resolution);
+    let offset = f64::from(r.inst_offset) - f64::from(r.signal_offset);
     if !offset.is_finite() {
         return Err(b.err(at, "channel offset is not finite"));
     }
@@ -211,7 +217,9 @@ fn date_time(date: u64, ms: u64) -> String {
 fn protocol_name(path: &str) -> String {
     if path.to_ascii_lowercase().ends_with(".pro") {
         let name = path.rsplit(['\\', '/']).next().unwrap_or(path);
-        name[..name.len() - 4].to_string()
+        name.get(..name.len().saturating_sub(4))
+            .unwrap_or(name)
+            .to_string()
     } else {
         "None".into()
     }
@@ -281,14 +289,16 @@ fn header_v1(b: &Bytes<'_>) -> Result<Header, ImportError> {
         let scale = scale_of(
             b,
             922 + 4 * p,
-            b.f32(922 + 4 * p, "instrument scale factor")?,
-            b.f32(1050 + 4 * p, "signal gain")?,
-            b.f32(730 + 4 * p, "programmable gain")?,
-            telegraph,
-            adc_range,
-            adc_resolution,
-            b.f32(986 + 4 * p, "instrument offset")?,
-            b.f32(1114 + 4 * p, "signal offset")?,
+            RawScale {
+                inst_scale: b.f32(922 + 4 * p, "instrument scale factor")?,
+                signal_gain: b.f32(1050 + 4 * p, "signal gain")?,
+                prog_gain: b.f32(730 + 4 * p, "programmable gain")?,
+                telegraph,
+                range: adc_range,
+                resolution: adc_resolution,
+                inst_offset: b.f32(986 + 4 * p, "instrument offset")?,
+                signal_offset: b.f32(1114 + 4 * p, "signal offset")?,
+            },
         )?;
         metadata.insert(format!("abf_channel.{i}.adc"), physical.to_string());
         metadata.insert(format!("abf_channel.{i}.gain"), scale.gain.to_string());
@@ -416,14 +426,16 @@ fn header_v2(b: &Bytes<'_>) -> Result<Header, ImportError> {
         let scale = scale_of(
             b,
             e,
-            b.f32(e + 40, "instrument scale factor")?,
-            b.f32(e + 48, "signal gain")?,
-            b.f32(e + 28, "programmable gain")?,
-            telegraph,
-            adc_range,
-            adc_resolution,
-            b.f32(e + 44, "instrument offset")?,
-            b.f32(e + 52, "signal offset")?,
+            RawScale {
+                inst_scale: b.f32(e + 40, "instrument scale factor")?,
+                signal_gain: b.f32(e + 48, "signal gain")?,
+                prog_gain: b.f32(e + 28, "programmable gain")?,
+                telegraph,
+                range: adc_range,
+                resolution: adc_resolution,
+                inst_offset: b.f32(e + 44, "instrument offset")?,
+                signal_offset: b.f32(e + 52, "signal offset")?,
+            },
         )?;
         names.push(or_question(string(i64::from(b.i32(e + 74, "channel name index")?))));
         units.push(or_question(string(i64::from(b.i32(e + 78, "units index")?))));

@@ -351,6 +351,10 @@ impl Imported {
         let mut m = self.metadata.clone();
         m.insert("source_file".into(), source_file.to_string());
         m.insert("source_format".into(), self.format.name().into());
+        m.insert(
+            "time_base".into(),
+            "ns from the source's first sample (sample index / rate)".into(),
+        );
         m.insert("sample_rate_hz".into(), self.sample_rate_hz.to_string());
         m.insert(
             "channels".into(),
