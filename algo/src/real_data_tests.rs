@@ -100,7 +100,11 @@ fn thesis_defaults_on_real_recording() {
     let gap = params.lp_resistance as usize;
     let pd_bursts = bursts_above(&intracellular, params.threshold_pd, gap);
     let starts: Vec<usize> = pd_bursts.iter().map(|b| b.0).collect();
-    assert_eq!(starts, vec![1640, 10092, 29092, 37716, 46459], "{pd_bursts:?}");
+    assert_eq!(
+        starts,
+        vec![1640, 10092, 29092, 37716, 46459],
+        "{pd_bursts:?}"
+    );
     // Every PD burst has exactly one PD onset, at its first sample, and no PD onset
     // is outside a burst.
     let pd: Vec<u64> = onsets

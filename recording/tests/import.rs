@@ -42,7 +42,10 @@ fn shared(rel: &str) -> Option<PathBuf> {
     if p.exists() {
         Some(p)
     } else {
-        skip(&format!("{} not found (../shared/data beside the checkout)", p.display()));
+        skip(&format!(
+            "{} not found (../shared/data beside the checkout)",
+            p.display()
+        ));
         None
     }
 }
@@ -102,8 +105,16 @@ fn pyabf_agrees_on_the_shared_abf_files() {
         assert_eq!(py["channel_count"], ours.channels.len(), "{name}");
         assert_eq!(py["names"], serde_json::json!(names), "{name}");
         assert_eq!(py["units"], serde_json::json!(units), "{name}");
-        assert_eq!(py["abf_version"], ours.metadata["abf_version"].as_str(), "{name}");
-        assert_eq!(py["protocol"], ours.metadata["abf_protocol"].as_str(), "{name}");
+        assert_eq!(
+            py["abf_version"],
+            ours.metadata["abf_version"].as_str(),
+            "{name}"
+        );
+        assert_eq!(
+            py["protocol"],
+            ours.metadata["abf_protocol"].as_str(),
+            "{name}"
+        );
         assert_eq!(
             py["creation_date"],
             ours.metadata["abf_creation_date"].as_str(),
@@ -111,7 +122,11 @@ fn pyabf_agrees_on_the_shared_abf_files() {
         );
         // pyABF truncates the rate to an integer.
         let rate = py["sample_rate_hz"].as_f64().unwrap();
-        assert!((ours.sample_rate_hz - rate).abs() < 1.0, "{name}: {} vs {rate}", ours.sample_rate_hz);
+        assert!(
+            (ours.sample_rate_hz - rate).abs() < 1.0,
+            "{name}: {} vs {rate}",
+            ours.sample_rate_hz
+        );
         assert_eq!(py["sweep_count"], ours.sweeps.len(), "{name}");
         let sweep_len = py["sweep_length"].as_u64().unwrap() as usize;
         let sweeps = py["sweeps"].as_array().unwrap();
@@ -164,7 +179,11 @@ fn episodic_abf_sweeps_are_marked() {
     }
     let meta = imp.import_metadata("e.abf");
     assert_eq!(meta["sweep_count"], "6");
-    assert!(meta["sweeps"].starts_with("[[0,60000],[60000,60000]"), "{}", meta["sweeps"]);
+    assert!(
+        meta["sweeps"].starts_with("[[0,60000],[60000,60000]"),
+        "{}",
+        meta["sweeps"]
+    );
 }
 
 #[test]
@@ -190,11 +209,22 @@ mod mutations {
 
     #[derive(Debug, Clone)]
     enum Mutation {
-        Flip { at: usize, bits: u8 },
+        Flip {
+            at: usize,
+            bits: u8,
+        },
         /// Four bytes become a huge number (a length or count field).
-        Huge { at: usize, value: u32 },
-        Cut { at: usize },
-        Insert { at: usize, bytes: Vec<u8> },
+        Huge {
+            at: usize,
+            value: u32,
+        },
+        Cut {
+            at: usize,
+        },
+        Insert {
+            at: usize,
+            bytes: Vec<u8>,
+        },
     }
 
     fn mutation() -> impl Strategy<Value = Mutation> {
@@ -202,7 +232,10 @@ mod mutations {
             (any::<usize>(), 1u8..=255).prop_map(|(at, bits)| Mutation::Flip { at, bits }),
             (any::<usize>(), any::<u32>()).prop_map(|(at, value)| Mutation::Huge { at, value }),
             any::<usize>().prop_map(|at| Mutation::Cut { at }),
-            (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16))
+            (
+                any::<usize>(),
+                proptest::collection::vec(any::<u8>(), 1..16)
+            )
                 .prop_map(|(at, bytes)| Mutation::Insert { at, bytes }),
         ]
     }
@@ -211,7 +244,7 @@ mod mutations {
     fn apply(mut bytes: Vec<u8>, m: &Mutation, focus: usize) -> Vec<u8> {
         let n = bytes.len().max(1);
         let pos = |at: usize| {
-            if focus > 0 && at % 2 == 0 {
+            if focus > 0 && at.is_multiple_of(2) {
                 (at / 2) % focus.min(n)
             } else {
                 at % n
@@ -242,11 +275,21 @@ mod mutations {
         // The real file's first 2000 rows when present, else a synthetic one.
         if let Ok(p) = repo().join("../shared/data").join(GNB_CSV).canonicalize() {
             let text = std::fs::read_to_string(p).unwrap();
-            return text.lines().take(2000).collect::<Vec<_>>().join("\n").into_bytes();
+            return text
+                .lines()
+                .take(2000)
+                .collect::<Vec<_>>()
+                .join("\n")
+                .into_bytes();
         }
         let mut s = String::from("time (s);Vm (mV);I [pA]\n");
         for i in 0..500 {
-            s.push_str(&format!("{};{};{}\n", i as f64 * 1e-4, (i as f64).sin(), -i));
+            s.push_str(&format!(
+                "{};{};{}\n",
+                i as f64 * 1e-4,
+                (i as f64).sin(),
+                -i
+            ));
         }
         s.into_bytes()
     }
@@ -397,7 +440,12 @@ fn cli_imports_the_real_csv_with_a_channel_map_and_truth() {
         os("10000"),
     ];
     let o = run(&again);
-    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
     let mut forced = again.to_vec();
     forced.push(os("--force"));
@@ -424,7 +472,11 @@ fn cli_imports_abf_files() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("abf.mcap");
         let o = run(&[os("import"), abf.as_os_str(), os("--out"), out.as_os_str()]);
-        assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let rec = read_recording_strict(&out).unwrap();
         let info = rec.run_info.clone().unwrap();
         let total: u64 = rec.samples.iter().map(|b| u64::from(b.count)).sum();
@@ -473,7 +525,12 @@ fn cli_bad_input_exits_with_2() {
         ],
     ] {
         let o = run(&args);
-        assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(
+            o.status.code(),
+            Some(2),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
     std::fs::write(&bad, "a,b\n1,2\n").unwrap();
     let o = run(&[
@@ -486,5 +543,10 @@ fn cli_bad_input_exits_with_2() {
         os("--channels"),
         os("x=5"),
     ]);
-    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -144,7 +144,10 @@ pub fn parse_abf(data: &[u8], file: &str) -> Result<Imported, ImportError> {
         _ => {
             return Err(b.err(
                 0,
-                format!("not an ABF file (signature {:?})", String::from_utf8_lossy(&magic)),
+                format!(
+                    "not an ABF file (signature {:?})",
+                    String::from_utf8_lossy(&magic)
+                ),
             ))
         }
     };
@@ -275,10 +278,17 @@ fn header_v1(b: &Bytes<'_>) -> Result<Header, ImportError> {
         let seq_at = 410 + 2 * i as u64;
         let physical = b.i16(seq_at, "ADC sampling sequence")?;
         if !(0..MAX_CHANNELS as i16).contains(&physical) {
-            return Err(b.err(seq_at, format!("ADC sampling sequence names channel {physical}")));
+            return Err(b.err(
+                seq_at,
+                format!("ADC sampling sequence names channel {physical}"),
+            ));
         }
         let p = physical as u64;
-        names.push(or_question(b.ascii(442 + 10 * p, 10, "ADC channel name")?));
+        names.push(or_question(b.ascii(
+            442 + 10 * p,
+            10,
+            "ADC channel name",
+        )?));
         units.push(or_question(b.ascii(602 + 8 * p, 8, "ADC units")?));
         let telegraph_on = b.i16(4512 + 2 * p, "telegraph enable")? == 1;
         let telegraph = if telegraph_on {
@@ -358,13 +368,17 @@ fn section(b: &Bytes<'_>, at: u64, name: &str) -> Result<(u64, u64, u64), Import
     let block = u64::from(b.u32(at, name)?);
     let size = u64::from(b.u32(at + 4, name)?);
     let count = b.i64(at + 8, name)?;
-    let count = u64::try_from(count).map_err(|_| b.err(at + 8, format!("{name}: {count} entries")))?;
+    let count =
+        u64::try_from(count).map_err(|_| b.err(at + 8, format!("{name}: {count} entries")))?;
     let start = block
         .checked_mul(BLOCK)
         .ok_or_else(|| b.err(at, format!("{name}: block {block} overflows")))?;
-    let total = size
-        .checked_mul(count)
-        .ok_or_else(|| b.err(at + 4, format!("{name}: {count} entries of {size} bytes overflow")))?;
+    let total = size.checked_mul(count).ok_or_else(|| {
+        b.err(
+            at + 4,
+            format!("{name}: {count} entries of {size} bytes overflow"),
+        )
+    })?;
     b.slice(start, total, name)?;
     Ok((start, size, count))
 }
@@ -407,7 +421,10 @@ fn header_v2(b: &Bytes<'_>) -> Result<Header, ImportError> {
         return Err(b.err(92, format!("{adc_count} ADC channels (expected 1 to 16)")));
     }
     if adc_size < 82 {
-        return Err(b.err(96, format!("ADC entries of {adc_size} bytes (expected ≥ 82)")));
+        return Err(b.err(
+            96,
+            format!("ADC entries of {adc_size} bytes (expected ≥ 82)"),
+        ));
     }
     let n = adc_count as usize;
     let mut names = Vec::with_capacity(n);
@@ -437,8 +454,12 @@ fn header_v2(b: &Bytes<'_>) -> Result<Header, ImportError> {
                 signal_offset: b.f32(e + 52, "signal offset")?,
             },
         )?;
-        names.push(or_question(string(i64::from(b.i32(e + 74, "channel name index")?))));
-        units.push(or_question(string(i64::from(b.i32(e + 78, "units index")?))));
+        names.push(or_question(string(i64::from(
+            b.i32(e + 74, "channel name index")?,
+        ))));
+        units.push(or_question(string(i64::from(
+            b.i32(e + 78, "units index")?,
+        ))));
         metadata.insert(format!("abf_channel.{i}.adc"), adc_num.to_string());
         metadata.insert(format!("abf_channel.{i}.gain"), scale.gain.to_string());
         metadata.insert(format!("abf_channel.{i}.offset"), scale.offset.to_string());
@@ -457,14 +478,13 @@ fn header_v2(b: &Bytes<'_>) -> Result<Header, ImportError> {
     if point_size != expected {
         return Err(b.err(
             240,
-            format!("data points of {point_size} bytes, but data format {data_format} means {expected}"),
+            format!(
+                "data points of {point_size} bytes, but data format {data_format} means {expected}"
+            ),
         ));
     }
     let protocol_path = string(i64::from(protocol_index));
-    metadata.insert(
-        "abf_creator".into(),
-        string(i64::from(creator_index)),
-    );
+    metadata.insert("abf_creator".into(), string(i64::from(creator_index)));
     metadata.insert("abf_comment".into(), string(i64::from(comment_index)));
     metadata.insert("abf_protocol".into(), protocol_name(&protocol_path));
     metadata.insert("abf_protocol_path".into(), protocol_path);
@@ -507,16 +527,16 @@ fn indexed_strings(b: &Bytes<'_>) -> Result<Vec<String>, ImportError> {
         return Ok(Vec::new());
     }
     let raw = b.slice(start, size, "strings section")?;
-    let from = raw
-        .windows(2)
-        .rposition(|w| w == [0, 0])
-        .unwrap_or(0);
+    let from = raw.windows(2).rposition(|w| w == [0, 0]).unwrap_or(0);
     let tail = &raw[from..];
     Ok(tail
         .split(|&c| c == 0)
         .skip(1)
         .map(|s| {
-            let s: Vec<u8> = s.iter().map(|&c| if c == 0xb5 { b'u' } else { c }).collect();
+            let s: Vec<u8> = s
+                .iter()
+                .map(|&c| if c == 0xb5 { b'u' } else { c })
+                .collect();
             String::from_utf8_lossy(&s).trim().to_string()
         })
         .collect())
@@ -542,10 +562,13 @@ fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
         .checked_mul(point_size)
         .ok_or_else(|| b.err(0, format!("{} data points overflow", h.points)))?;
     let raw = b.slice(h.data_start, bytes_len, "data section")?;
-    if h.points % n as u64 != 0 {
+    if !h.points.is_multiple_of(n as u64) {
         return Err(b.err(
             h.data_start,
-            format!("{} data points are not a multiple of {n} channels", h.points),
+            format!(
+                "{} data points are not a multiple of {n} channels",
+                h.points
+            ),
         ));
     }
     let per_channel = (h.points / n as u64) as usize;
@@ -600,7 +623,15 @@ fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
     );
     metadata.insert("abf_sweep_count".into(), sweep_count.to_string());
     metadata.insert("abf_sweep_length".into(), sweep_len.to_string());
-    metadata.insert("abf_data_format".into(), if h.data_format == 1 { "float32" } else { "int16" }.into());
+    metadata.insert(
+        "abf_data_format".into(),
+        if h.data_format == 1 {
+            "float32"
+        } else {
+            "int16"
+        }
+        .into(),
+    );
     metadata.insert("abf_sample_rate_hz".into(), h.rate_hz.to_string());
     for (i, (name, unit)) in h.names.iter().zip(&h.units).enumerate() {
         metadata.insert(format!("abf_channel.{i}.name"), name.clone());

@@ -274,10 +274,8 @@ impl Imported {
             };
             data.push(self.data[pos].clone());
             let mut channel = self.channels[pos].clone();
-            self.metadata.insert(
-                format!("channel.{name}.source_name"),
-                channel.name.clone(),
-            );
+            self.metadata
+                .insert(format!("channel.{name}.source_name"), channel.name.clone());
             channel.name = name.clone();
             channels.push(channel);
         }
@@ -517,7 +515,15 @@ mod tests {
         let firsts: Vec<(u64, u32)> = blocks.iter().map(|b| (b.first_sample, b.count)).collect();
         assert_eq!(
             firsts,
-            vec![(0, 4), (4, 4), (8, 2), (100, 4), (104, 4), (108, 4), (112, 3)]
+            vec![
+                (0, 4),
+                (4, 4),
+                (8, 2),
+                (100, 4),
+                (104, 4),
+                (108, 4),
+                (112, 3)
+            ]
         );
         assert_eq!(blocks[3].channels["a"], vec![10.0, 11.0, 12.0, 13.0]);
         assert_eq!(blocks[3].t_first_ns, 100_000_000);
@@ -554,8 +560,8 @@ mod tests {
 
     #[test]
     fn truth_csv() {
-        let t = parse_truth_csv(b"neuron,on_s,off_s\nPD,0.5,0.7\nlp,0.1,0.2\n", "t.csv", 1e4)
-            .unwrap();
+        let t =
+            parse_truth_csv(b"neuron,on_s,off_s\nPD,0.5,0.7\nlp,0.1,0.2\n", "t.csv", 1e4).unwrap();
         assert_eq!(t.len(), 2);
         assert_eq!(
             (t[0].neuron.as_str(), t[0].onset_sample, t[0].offset_sample),
@@ -563,7 +569,14 @@ mod tests {
         );
         let e = parse_truth_csv(b"PD,0.5,0.7\nXX,1,2\n", "t.csv", 1e4).unwrap_err();
         assert!(
-            matches!(e, ImportError::Text { line: 2, column: 1, .. }),
+            matches!(
+                e,
+                ImportError::Text {
+                    line: 2,
+                    column: 1,
+                    ..
+                }
+            ),
             "{e}"
         );
         let e = parse_truth_csv(b"PD,0.5,0.4\n", "t.csv", 1e4).unwrap_err();

@@ -180,7 +180,8 @@ fn uniform_step(time: &[f64]) -> Result<f64, usize> {
     }
     for (i, &t) in time.iter().enumerate() {
         let expected = time[0] + i as f64 * dt;
-        if !((t - expected).abs() <= 0.25 * dt) {
+        let off = (t - expected).abs();
+        if off.is_nan() || off > 0.25 * dt {
             return Err(i + 1);
         }
     }
@@ -228,7 +229,10 @@ pub fn parse_text(
         lines.next();
         first_fields.iter().map(|f| split_unit(f)).unzip()
     } else {
-        ((0..width).map(|i| format!("ch{i}")).collect(), vec![String::new(); width])
+        (
+            (0..width).map(|i| format!("ch{i}")).collect(),
+            vec![String::new(); width],
+        )
     };
     for (i, n) in names.iter_mut().enumerate() {
         if n.is_empty() {
@@ -342,8 +346,7 @@ impl TextTable {
                 return Err(ImportError::Option {
                     file: file.to_string(),
                     option: "--rate".into(),
-                    reason: "the file has no time column: give the sample rate (--rate HZ)"
-                        .into(),
+                    reason: "the file has no time column: give the sample rate (--rate HZ)".into(),
                 })
             }
         };
@@ -461,7 +464,14 @@ mod tests {
         assert!(e.to_string().starts_with("f.csv: line 3, column 2"), "{e}");
         let e = parse("1,2\n\n3\n").unwrap_err();
         assert!(
-            matches!(e, ImportError::Text { line: 3, column: 2, .. }),
+            matches!(
+                e,
+                ImportError::Text {
+                    line: 3,
+                    column: 2,
+                    ..
+                }
+            ),
             "{e}"
         );
         let e = parse("1,2\n3,\n").unwrap_err();
@@ -470,13 +480,26 @@ mod tests {
             "{e}"
         );
         let e = parse_text(b"1,2\n\xff\n", "f.csv", &TextOptions::default()).unwrap_err();
-        assert!(matches!(e, ImportError::Text { line: 2, column: 1, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                ImportError::Text {
+                    line: 2,
+                    column: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]
     fn empty_file_and_header_only() {
         for text in ["", "\n\n", "# only a comment\n"] {
-            assert!(matches!(parse(text), Err(ImportError::Invalid { .. })), "{text:?}");
+            assert!(
+                matches!(parse(text), Err(ImportError::Invalid { .. })),
+                "{text:?}"
+            );
         }
         assert!(matches!(parse("a,b\n"), Err(ImportError::Invalid { .. })));
     }
@@ -495,15 +518,29 @@ mod tests {
         let rate = t.time_rate_hz.unwrap();
         assert!((rate - 10_000.0).abs() < 1e-6, "{rate}");
         // No header: a uniformly rising first column is time.
-        let imp = import(b"0.0 5\n0.001 6\n0.002 7\n", "x.csv", &ImportOptions::default())
-            .unwrap();
+        let imp = import(
+            b"0.0 5\n0.001 6\n0.002 7\n",
+            "x.csv",
+            &ImportOptions::default(),
+        )
+        .unwrap();
         assert!((imp.sample_rate_hz - 1000.0).abs() < 1e-6);
         assert_eq!(imp.channels.len(), 1);
         assert_eq!(imp.channels[0].name, "ch1");
         assert_eq!(imp.channels[0].source_index, 1);
         // A named time column that is not uniform is an error.
         let e = parse("t,v\n0,1\n1,2\n5,3\n").unwrap_err();
-        assert!(matches!(e, ImportError::Text { line: 3, column: 1, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                ImportError::Text {
+                    line: 3,
+                    column: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]
@@ -520,7 +557,13 @@ mod tests {
         )
         .unwrap();
         assert_eq!(imp.sample_rate_hz, 10_000.0);
-        assert_eq!(imp.sweeps, vec![Sweep { first_sample: 0, len: 1 }]);
+        assert_eq!(
+            imp.sweeps,
+            vec![Sweep {
+                first_sample: 0,
+                len: 1
+            }]
+        );
     }
 
     #[test]
@@ -533,7 +576,17 @@ mod tests {
         let imp = import(b"-50.1 -60\n-49 -61\n", "x.dat", &opts).unwrap();
         assert_eq!(imp.channels.len(), 2);
         let e = import(b"pd lp\n1 2\n", "x.dat", &opts).unwrap_err();
-        assert!(matches!(e, ImportError::Text { line: 1, column: 1, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                ImportError::Text {
+                    line: 1,
+                    column: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]
