@@ -332,6 +332,22 @@ mod mutations {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+        #[test]
+        fn truth_csv_never_panics(ms in proptest::collection::vec(mutation(), 1..5)) {
+            let mut bytes = b"neuron,on_s,off_s\nPD,0.164,0.27\nLP,0.42,0.51\npy,0.55,0.9\n".to_vec();
+            for m in &ms {
+                bytes = apply(bytes, m, 0);
+            }
+            match hybrot_recording::import::parse_truth_csv(&bytes, "t.csv", 10_000.0) {
+                Ok(bursts) => prop_assert!(bursts.iter().all(|b| b.offset_sample >= b.onset_sample)),
+                Err(e) => prop_assert!(!e.to_string().is_empty()),
+            }
+        }
+    }
+
+    proptest! {
         #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
         #[test]
@@ -429,6 +445,28 @@ fn cli_imports_the_real_csv_with_a_channel_map_and_truth() {
     assert_eq!(meta["channel.extracellular.source_name"], "Extracellular");
     assert_eq!(meta["text_delimiter"], "comma");
     assert_eq!(meta["truth_file"], "truth.csv");
+
+    // A first-class recording: the offline threshold pipeline scores it (the lab
+    // configuration with a 1 s calibration, the file being 5.1 s) against the truth.
+    let lab = std::fs::read_to_string(repo().join("config/lab.toml")).unwrap();
+    assert!(lab.contains("\ncalibration_s = 5.0\n"));
+    let config = dir.path().join("lab-1s.toml");
+    std::fs::write(
+        &config,
+        lab.replace("\ncalibration_s = 5.0\n", "\ncalibration_s = 1.0\n"),
+    )
+    .unwrap();
+    let o = run(&[
+        os("evaluate"),
+        out.as_os_str(),
+        os("--classifier"),
+        os("threshold"),
+        os("--config"),
+        config.as_os_str(),
+        os("--json"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!o.stdout.is_empty());
 
     // Refuses to overwrite without --force.
     let again = [
