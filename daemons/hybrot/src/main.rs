@@ -12,6 +12,7 @@
 //!   threshold classifier, of the recorded sorting or of an offline re-sort;
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
 //! - `hybrot report FILE.mcap --out DIR`: the recording's figures (PNG, SVG) and an index.html;
+//! - `hybrot import FILE --out REC.mcap`: an ABF, CSV/TSV or `.dat` file as a recording;
 //! - `hybrot devices`: the Comedi boards present, their subdevices and ranges;
 //! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters;
 //! - `hybrot reset-state`: clears the stages' saved state before a new run (systemd);
@@ -19,6 +20,7 @@
 //!   (systemd's `ExecStopPost=`).
 
 mod devices;
+mod import;
 mod replay;
 mod report;
 mod sorting;
@@ -141,6 +143,9 @@ enum Cmd {
     /// hop, reaction time, intervals against the period, joint angles) and an
     /// index.html with the run's summary.
     Report(report::ReportArgs),
+    /// Import an Axon ABF (1.x, 2.x), CSV/TSV or the lab's `.dat` file as a
+    /// Hybrot recording (train, evaluate and invariants take it).
+    Import(import::ImportArgs),
     /// Every stage of a running pipeline: alive or dead, counters, message rate,
     /// CPU and memory (beside `hybrot up` or a pipeline started otherwise).
     Status(status::StatusArgs),
@@ -217,6 +222,7 @@ fn main() -> ExitCode {
         Cmd::ResetState(args) => zero::reset_state(&args),
         Cmd::Invariants { file, source, json } => invariants(&file, source, json),
         Cmd::Report(args) => report::report(&args),
+        Cmd::Import(args) => import::run(&args),
     };
     match result {
         Ok(code) => code,
