@@ -339,6 +339,7 @@ impl Imported {
             started_ns: 0,
             classifier: String::new(),
             model_file: String::new(),
+            ..RunInfoRecord::default()
         }
     }
 
