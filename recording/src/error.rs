@@ -34,7 +34,10 @@ pub enum RecordingError {
         #[source]
         source: serde_json::Error,
     },
-    /// A message on a topic this crate knows did not decode as its record type.
+    /// A record could not be CDR-encoded (a channel name with a NUL byte).
+    #[error("encoding a message for topic {topic}: {reason}")]
+    Encode { topic: String, reason: String },
+    /// A JSON message on a topic this crate knows did not decode as its record type.
     #[error("decoding message {index} of topic {topic}: {source}")]
     Decode {
         topic: String,
@@ -43,11 +46,20 @@ pub enum RecordingError {
         #[source]
         source: serde_json::Error,
     },
+    /// A CDR message (`/acq/samples`) did not decode.
+    #[error("decoding message {index} of topic {topic}: {reason}")]
+    DecodeCdr {
+        topic: String,
+        /// 0-based index of the message within its topic, in file order.
+        index: u64,
+        reason: String,
+    },
     /// A health record's stage name would not give a readable
     /// `/stages/<stage>/health` topic (empty or containing '/').
     #[error("invalid stage name {stage:?} for a health topic")]
     InvalidStage { stage: String },
-    /// A known topic was recorded with an encoding other than `json`.
-    #[error("topic {topic} uses message encoding {encoding:?}, expected \"json\"")]
+    /// A known topic was recorded with an encoding this crate does not read
+    /// (`json` everywhere; `json` or `cdr` for `/acq/samples`).
+    #[error("topic {topic} uses message encoding {encoding:?}, which Hybrot does not read there")]
     Encoding { topic: String, encoding: String },
 }

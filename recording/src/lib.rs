@@ -14,14 +14,18 @@
 //!
 //! The format is described in `docs/recording.md`.
 
+pub mod cdr;
 mod error;
 mod reader;
 pub mod records;
 pub mod segments;
 mod writer;
 
+pub use cdr::SamplesBlock;
 pub use error::RecordingError;
-pub use reader::{count_messages, read_recording, read_recording_strict, Recording};
+pub use reader::{
+    count_messages, read_recording, read_recording_strict, Recording, RecordingStream, SampleStream,
+};
 pub use records::*;
 pub use segments::{read_run, segments_of};
-pub use writer::{Compression, RecordingWriter, WriterOptions};
+pub use writer::{Compression, RecordingWriter, SampleEncoding, WriterOptions};

@@ -21,12 +21,14 @@
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{ErrorKind, Read, Seek, SeekFrom};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use mcap::records::{MessageHeader, Record as McapRecord};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::MAGIC;
 
+use crate::cdr::{decode_samples, decode_samples_block, SamplesBlock};
 use crate::error::RecordingError;
 use crate::records::*;
 
@@ -130,43 +132,28 @@ impl Recording {
 /// [`Recording::damage`]; a message on a known topic that does not decode is
 /// skipped and counted in [`Recording::undecodable`]. Fails only when the file
 /// is not MCAP (bad magic), not even its header record is readable, a known
-/// topic is not JSON-encoded, or the file cannot be read.
+/// topic has an encoding Hybrot does not read, or the file cannot be read.
+///
+/// Built on [`RecordingStream`]: the file is read chunk by chunk; what stays in
+/// memory is the decoded records.
 pub fn read_recording(path: &Path) -> Result<Recording, RecordingError> {
-    read(path, false)
+    read(RecordingStream::open(path)?)
 }
 
 /// Like [`read_recording`] but any damage is an error.
 pub fn read_recording_strict(path: &Path) -> Result<Recording, RecordingError> {
-    read(path, true)
+    read(RecordingStream::open_strict(path)?)
 }
 
-fn read(path: &Path, strict: bool) -> Result<Recording, RecordingError> {
+fn read(mut stream: RecordingStream) -> Result<Recording, RecordingError> {
     let mut rec = Recording::default();
-    let summary = scan(path, strict, |channel, index, data| {
-        let Some(kind) = RecordKind::from_topic(&channel.topic) else {
-            return Ok(());
-        };
-        if channel.encoding != "json" {
-            return Err(RecordingError::Encoding {
-                topic: channel.topic.clone(),
-                encoding: channel.encoding.clone(),
-            });
-        }
-        match Record::from_json(kind, data) {
-            Ok(record) => rec.add(record),
-            Err(source) if strict => {
-                return Err(RecordingError::Decode {
-                    topic: channel.topic.clone(),
-                    index,
-                    source,
-                })
-            }
-            Err(_) => *rec.undecodable.entry(channel.topic.clone()).or_default() += 1,
-        }
-        Ok(())
-    })?;
-    rec.topics = summary.topics;
-    rec.damage = summary.damage;
+    for record in stream.by_ref() {
+        rec.add(record?);
+    }
+    let core = stream.core;
+    rec.topics = core.state.topics;
+    rec.damage = core.damage;
+    rec.undecodable = core.state.undecodable;
     Ok(rec)
 }
 
@@ -175,39 +162,153 @@ fn read(path: &Path, strict: bool) -> Result<Recording, RecordingError> {
 /// Returns (total messages, messages per topic, damage). With `strict`,
 /// damage is an error; otherwise the counts cover what was read before it.
 pub fn count_messages(path: &Path, strict: bool) -> Result<MessageCounts, RecordingError> {
-    let summary = scan(path, strict, |_, _, _| Ok(()))?;
-    Ok((summary.messages, summary.topics, summary.damage))
+    let mut core = Core::open(path, strict, Select::Nothing)?;
+    while core.advance()?.is_some() {}
+    Ok((core.state.messages, core.state.topics, core.damage))
 }
 
 /// What [`count_messages`] returns: total messages, per-topic counts, damage.
 pub type MessageCounts = (u64, BTreeMap<String, u64>, Option<String>);
 
-/// Called for each message with its channel, 0-based index within its topic,
-/// and payload.
-type OnMessage<'f> = dyn FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError> + 'f;
+/// The records of a recording, one at a time, in file order, read from the file
+/// chunk by chunk: memory holds one chunk (8 MiB at most as Hybrot writes them,
+/// 1 GiB at most accepted), never the file.
+///
+/// It yields what [`read_recording`] (from [`RecordingStream::open`]) or
+/// [`read_recording_strict`] (from [`RecordingStream::open_strict`]) would
+/// collect, with the same rules: a tolerant stream ends at the first damage
+/// (then [`RecordingStream::damage`] says what), skips undecodable messages
+/// (counted in [`RecordingStream::undecodable`]); a strict one yields the error
+/// and ends. The counters are complete once the iterator has returned `None`.
+pub struct RecordingStream {
+    core: Core,
+}
+
+impl RecordingStream {
+    /// A tolerant stream of every record of `path`. Fails at once when the file
+    /// cannot be opened or does not start with the MCAP magic.
+    pub fn open(path: &Path) -> Result<Self, RecordingError> {
+        Ok(Self {
+            core: Core::open(path, false, Select::All)?,
+        })
+    }
+
+    /// A strict stream: damage or an undecodable message is an `Err` item.
+    pub fn open_strict(path: &Path) -> Result<Self, RecordingError> {
+        Ok(Self {
+            core: Core::open(path, true, Select::All)?,
+        })
+    }
+
+    /// What was found damaged (tolerant streams), once the stream has ended.
+    pub fn damage(&self) -> Option<&str> {
+        self.core.damage.as_deref()
+    }
+
+    /// Messages per topic read so far (known topics or not).
+    pub fn topics(&self) -> &BTreeMap<String, u64> {
+        &self.core.state.topics
+    }
+
+    /// Undecodable messages skipped so far, per topic (tolerant streams).
+    pub fn undecodable(&self) -> &BTreeMap<String, u64> {
+        &self.core.state.undecodable
+    }
+}
+
+impl Iterator for RecordingStream {
+    type Item = Result<Record, RecordingError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        match self.core.advance() {
+            Ok(Some(Decoded::Record(r))) => Some(Ok(r)),
+            // Only a samples stream makes blocks.
+            Ok(Some(Decoded::Block(b))) => Some(Ok(Record::Samples(b.to_record()))),
+            Ok(None) => None,
+            Err(e) => Some(Err(e)),
+        }
+    }
+}
+
+/// Only the `/acq/samples` blocks of a recording, as compact [`SamplesBlock`]s,
+/// in file order, read chunk by chunk like [`RecordingStream`]. Messages of
+/// other topics are counted but not decoded (so their damage inside an intact
+/// chunk goes unnoticed); CDR samples are copied straight into one `f32` array
+/// per block, and consecutive blocks share their channel names.
+///
+/// Blocks come in file order: a recording of a restarted pipeline can repeat or
+/// skip sample indices (see `docs/recording.md`), which the caller sees in
+/// `first_sample`.
+pub struct SampleStream {
+    core: Core,
+}
+
+impl SampleStream {
+    /// A tolerant stream of the samples of `path` (ends at the first damage).
+    pub fn open(path: &Path) -> Result<Self, RecordingError> {
+        Ok(Self {
+            core: Core::open(path, false, Select::Samples)?,
+        })
+    }
+
+    /// A strict stream: damage or an undecodable samples message is an `Err` item.
+    pub fn open_strict(path: &Path) -> Result<Self, RecordingError> {
+        Ok(Self {
+            core: Core::open(path, true, Select::Samples)?,
+        })
+    }
+
+    /// What was found damaged (tolerant streams), once the stream has ended.
+    pub fn damage(&self) -> Option<&str> {
+        self.core.damage.as_deref()
+    }
+
+    /// Messages per topic read so far (known topics or not).
+    pub fn topics(&self) -> &BTreeMap<String, u64> {
+        &self.core.state.topics
+    }
+
+    /// Undecodable samples messages skipped so far (tolerant streams).
+    pub fn undecodable(&self) -> &BTreeMap<String, u64> {
+        &self.core.state.undecodable
+    }
+}
+
+impl Iterator for SampleStream {
+    type Item = Result<SamplesBlock, RecordingError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        match self.core.advance() {
+            Ok(Some(Decoded::Block(b))) => Some(Ok(b)),
+            // Only a records stream makes records.
+            Ok(Some(Decoded::Record(_))) => None,
+            Ok(None) => None,
+            Err(e) => Some(Err(e)),
+        }
+    }
+}
+
+/// Which messages a scan decodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Select {
+    /// Every known topic, as [`Record`]s.
+    All,
+    /// `/acq/samples` only, as [`SamplesBlock`]s.
+    Samples,
+    /// Nothing (counting).
+    Nothing,
+}
+
+enum Decoded {
+    Record(Record),
+    Block(SamplesBlock),
+}
 
 /// A channel as the scanner knows it.
 #[derive(Debug)]
-pub(crate) struct ChannelInfo {
-    pub topic: String,
-    pub encoding: String,
-}
-
-pub(crate) struct ScanSummary {
-    pub messages: u64,
-    pub topics: BTreeMap<String, u64>,
-    pub damage: Option<String>,
-}
-
-struct Scanner<'f> {
-    channels: HashMap<u16, ChannelInfo>,
-    messages: u64,
-    topics: BTreeMap<String, u64>,
-    chunks: u64,
-    seen_header: bool,
-    seen_data_end: bool,
-    statistics_messages: Option<u64>,
-    on_message: &'f mut OnMessage<'f>,
+struct ChannelInfo {
+    topic: String,
+    encoding: String,
 }
 
 /// Why a scan stopped early.
@@ -218,8 +319,31 @@ enum Stop {
     Fatal(RecordingError),
 }
 
-impl Scanner<'_> {
-    fn message(&mut self, header: &MessageHeader, data: &[u8]) -> Result<(), Stop> {
+/// The scan's bookkeeping, apart from the bytes being read (so a message can be
+/// decoded while it is borrowed from the chunk or the reader's buffer).
+struct State {
+    strict: bool,
+    select: Select,
+    channels: HashMap<u16, ChannelInfo>,
+    messages: u64,
+    topics: BTreeMap<String, u64>,
+    undecodable: BTreeMap<String, u64>,
+    /// The names of the last samples block, shared with the next when equal.
+    names: Option<Arc<[String]>>,
+}
+
+impl State {
+    fn channel(&mut self, channel: mcap::records::Channel) {
+        self.channels.insert(
+            channel.id,
+            ChannelInfo {
+                topic: channel.topic,
+                encoding: channel.message_encoding,
+            },
+        );
+    }
+
+    fn message(&mut self, header: &MessageHeader, data: &[u8]) -> Result<Option<Decoded>, Stop> {
         // The spec wants a Channel record before its messages, but a message
         // without one is still intact data (the mcap crate's own fixture
         // zstd_chunk_with_padding.mcap has such messages). Count it under a
@@ -244,185 +368,304 @@ impl Scanner<'_> {
             }
         };
         self.messages += 1;
-        (self.on_message)(channel, index, data).map_err(Stop::Fatal)
-    }
-
-    fn channel(&mut self, channel: mcap::records::Channel) {
-        self.channels.insert(
-            channel.id,
-            ChannelInfo {
-                topic: channel.topic,
-                encoding: channel.message_encoding,
-            },
-        );
-    }
-
-    fn record(&mut self, opcode: u8, data: &[u8]) -> Result<(), Stop> {
-        let parsed = mcap::parse_record(opcode, data)
-            .map_err(|e| Stop::Damage(format!("malformed record (opcode {opcode:#04x}): {e}")))?;
-        match parsed {
-            McapRecord::Header(_) => self.seen_header = true,
-            McapRecord::Channel(channel) => self.channel(channel),
-            McapRecord::Message { header, data } => self.message(&header, &data)?,
-            McapRecord::Chunk { header, data } => {
-                // Decode the whole chunk before using any of it, so that a
-                // chunk that fails half-way contributes nothing.
-                let decoded = decode_chunk(&header, &data).map_err(|e| {
-                    Stop::Damage(format!("chunk {} is unreadable: {e}", self.chunks + 1))
-                })?;
-                let records = chunk_records(&decoded).map_err(|e| {
-                    Stop::Damage(format!("chunk {} is unreadable: {e}", self.chunks + 1))
-                })?;
-                for record in records {
-                    match record {
-                        McapRecord::Channel(channel) => self.channel(channel),
-                        McapRecord::Message { header, data } => self.message(&header, &data)?,
-                        // Schemas are not needed to decode (the topic says
-                        // what a message is); other records inside chunks
-                        // are not allowed by the spec and carry nothing we use.
-                        _ => {}
-                    }
-                }
-                self.chunks += 1;
-            }
-            McapRecord::DataEnd(_) => self.seen_data_end = true,
-            McapRecord::Statistics(stats) => self.statistics_messages = Some(stats.message_count),
-            _ => {}
+        if self.select == Select::Nothing {
+            return Ok(None);
         }
-        Ok(())
-    }
-
-    fn describe(&self, what: &str) -> String {
-        let part = if self.seen_data_end {
-            "in the summary section (all data-section messages were read)".to_string()
-        } else {
-            format!(
-                "after {} complete chunks and {} messages; the recorder probably stopped \
-                 without finishing the file (e.g. killed)",
-                self.chunks, self.messages
-            )
+        let Some(kind) = RecordKind::from_topic(&channel.topic) else {
+            return Ok(None);
         };
-        format!("{what} {part}")
+        if self.select == Select::Samples && kind != RecordKind::Samples {
+            return Ok(None);
+        }
+        let topic = || channel.topic.clone();
+        let decoded = match (channel.encoding.as_str(), kind) {
+            ("cdr", RecordKind::Samples) => {
+                let r = if self.select == Select::Samples {
+                    decode_samples_block(data, self.names.as_ref()).map(Decoded::Block)
+                } else {
+                    decode_samples(data).map(|r| Decoded::Record(Record::Samples(r)))
+                };
+                r.map_err(|reason| RecordingError::DecodeCdr {
+                    topic: topic(),
+                    index,
+                    reason,
+                })
+            }
+            ("json", _) => Record::from_json(kind, data)
+                .map(|r| match r {
+                    Record::Samples(s) if self.select == Select::Samples => {
+                        Decoded::Block(SamplesBlock::from_record(s, self.names.as_ref()))
+                    }
+                    r => Decoded::Record(r),
+                })
+                .map_err(|source| RecordingError::Decode {
+                    topic: topic(),
+                    index,
+                    source,
+                }),
+            (encoding, _) => {
+                return Err(Stop::Fatal(RecordingError::Encoding {
+                    topic: topic(),
+                    encoding: encoding.to_string(),
+                }))
+            }
+        };
+        match decoded {
+            Ok(d) => {
+                if let Decoded::Block(b) = &d {
+                    self.names = Some(Arc::clone(&b.names));
+                }
+                Ok(Some(d))
+            }
+            Err(e) if self.strict => Err(Stop::Fatal(e)),
+            Err(_) => {
+                *self.undecodable.entry(channel.topic.clone()).or_default() += 1;
+                Ok(None)
+            }
+        }
     }
 }
 
-/// Walks every record of the file in order, calling `on_message` with the
-/// channel, the message's 0-based index within its topic, and its bytes.
-pub(crate) fn scan(
-    path: &Path,
-    strict: bool,
-    mut on_message: impl FnMut(&ChannelInfo, u64, &[u8]) -> Result<(), RecordingError>,
-) -> Result<ScanSummary, RecordingError> {
-    let io_err = |source| RecordingError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut file = File::open(path).map_err(io_err)?;
-    let file_len = file.metadata().map_err(io_err)?.len();
+/// The scanner: walks every record of the file in order, from the start (never
+/// through the summary), reading the file as it goes.
+struct Core {
+    path: PathBuf,
+    file: File,
+    reader: LinearReader,
+    state: State,
+    chunks: u64,
+    seen_header: bool,
+    seen_data_end: bool,
+    statistics_messages: Option<u64>,
+    /// The decompressed chunk whose records are being handed out, and the
+    /// (opcode, start, end) of each of its records, checked before the first
+    /// is used.
+    chunk: Vec<u8>,
+    spans: Vec<(u8, usize, usize)>,
+    next_span: usize,
+    damage: Option<String>,
+    finished: bool,
+}
 
-    // Check the magic ourselves: "not MCAP" is an error in every mode.
-    let mut magic = [0u8; 8];
-    let got = read_full(&mut file, &mut magic).map_err(io_err)?;
-    if got < MAGIC.len() || magic[..] != *MAGIC {
-        return Err(RecordingError::NotMcap {
+impl Core {
+    fn open(path: &Path, strict: bool, select: Select) -> Result<Self, RecordingError> {
+        let io_err = |source| RecordingError::Io {
             path: path.to_path_buf(),
-            reason: if got < MAGIC.len() {
-                format!("only {got} bytes, shorter than the magic")
-            } else {
-                "bad magic bytes".into()
-            },
-        });
-    }
-
-    let options = LinearReaderOptions::default()
-        // Whole chunk records, so we decide when a chunk counts (see above).
-        .with_emit_chunks(true)
-        .with_validate_data_section_crc(true)
-        .with_validate_summary_section_crc(true)
-        // No record can be longer than the file; this stops a garbage length
-        // (e.g. the placeholder of a never-closed chunk) from allocating.
-        .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
-    let mut reader = LinearReader::new_with_options(options);
-    // Start over so the reader sees (and CRCs) the magic itself.
-    file.seek(SeekFrom::Start(0)).map_err(io_err)?;
-
-    let mut scanner = Scanner {
-        channels: HashMap::new(),
-        messages: 0,
-        topics: BTreeMap::new(),
-        chunks: 0,
-        seen_header: false,
-        seen_data_end: false,
-        statistics_messages: None,
-        on_message: &mut on_message,
-    };
-
-    let stop: Option<Stop> = loop {
-        let event = match reader.next_event() {
-            None => break None,
-            Some(Err(e)) => {
-                let what = match e {
-                    mcap::McapError::UnexpectedEof => "file ends in the middle of a record".into(),
-                    mcap::McapError::RecordTooLarge { opcode, len } => format!(
-                        "record (opcode {opcode:#04x}) claims {len} bytes, more than the file holds \
-                         (a chunk that was never closed?)"
-                    ),
-                    other => other.to_string(),
-                };
-                break Some(Stop::Damage(scanner.describe(&what)));
-            }
-            Some(Ok(event)) => event,
+            source,
         };
-        match event {
-            LinearReadEvent::ReadRequest(need) => {
-                let buf = reader.insert(need);
-                match read_some(&mut file, buf) {
-                    Ok(n) => reader.notify_read(n),
-                    Err(e) => return Err(io_err(e)),
-                }
-            }
-            LinearReadEvent::Record { opcode, data } => {
-                if let Err(stop) = scanner.record(opcode, data) {
-                    break Some(stop);
-                }
-            }
-        }
-    };
+        let mut file = File::open(path).map_err(io_err)?;
+        let file_len = file.metadata().map_err(io_err)?.len();
 
-    let mut damage = match stop {
-        None => None,
-        Some(Stop::Fatal(e)) => return Err(e),
-        Some(Stop::Damage(d)) => Some(d),
-    };
-    if damage.is_none() {
-        if let Some(expected) = scanner.statistics_messages {
-            if expected != scanner.messages {
-                damage = Some(format!(
-                    "the Statistics record says {expected} messages but {} were found",
-                    scanner.messages
-                ));
-            }
-        }
-    }
-    if !scanner.seen_header {
-        return Err(RecordingError::Unreadable {
-            path: path.to_path_buf(),
-            description: damage.unwrap_or_else(|| "no header record".into()),
-        });
-    }
-    if strict {
-        if let Some(description) = damage {
-            return Err(RecordingError::Damaged {
+        // Check the magic ourselves: "not MCAP" is an error in every mode.
+        let mut magic = [0u8; 8];
+        let got = read_full(&mut file, &mut magic).map_err(io_err)?;
+        if got < MAGIC.len() || magic[..] != *MAGIC {
+            return Err(RecordingError::NotMcap {
                 path: path.to_path_buf(),
-                description,
+                reason: if got < MAGIC.len() {
+                    format!("only {got} bytes, shorter than the magic")
+                } else {
+                    "bad magic bytes".into()
+                },
             });
         }
+
+        let options = LinearReaderOptions::default()
+            // Whole chunk records, so we decide when a chunk counts (see above).
+            .with_emit_chunks(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            // No record can be longer than the file; this stops a garbage length
+            // (e.g. the placeholder of a never-closed chunk) from allocating.
+            .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
+        // Start over so the reader sees (and CRCs) the magic itself.
+        file.seek(SeekFrom::Start(0)).map_err(io_err)?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            file,
+            reader: LinearReader::new_with_options(options),
+            state: State {
+                strict,
+                select,
+                channels: HashMap::new(),
+                messages: 0,
+                topics: BTreeMap::new(),
+                undecodable: BTreeMap::new(),
+                names: None,
+            },
+            chunks: 0,
+            seen_header: false,
+            seen_data_end: false,
+            statistics_messages: None,
+            chunk: Vec::new(),
+            spans: Vec::new(),
+            next_span: 0,
+            damage: None,
+            finished: false,
+        })
     }
-    Ok(ScanSummary {
-        messages: scanner.messages,
-        topics: scanner.topics,
-        damage,
-    })
+
+    /// The next decoded message, `None` at the end (or after an error).
+    fn advance(&mut self) -> Result<Option<Decoded>, RecordingError> {
+        if self.finished {
+            return Ok(None);
+        }
+        match self.step() {
+            Ok(Some(d)) => Ok(Some(d)),
+            Ok(None) => {
+                self.finished = true;
+                self.finish().map(|()| None)
+            }
+            Err(Stop::Damage(d)) => {
+                self.damage = Some(d);
+                self.finished = true;
+                self.finish().map(|()| None)
+            }
+            Err(Stop::Fatal(e)) => {
+                self.finished = true;
+                Err(e)
+            }
+        }
+    }
+
+    /// Reads on until a message decodes; `Ok(None)` at the end of the file.
+    fn step(&mut self) -> Result<Option<Decoded>, Stop> {
+        loop {
+            // First the rest of the current chunk.
+            while let Some(&(opcode, start, end)) = self.spans.get(self.next_span) {
+                self.next_span += 1;
+                let record = mcap::parse_record(opcode, &self.chunk[start..end]).map_err(|e| {
+                    Stop::Damage(format!("chunk {} is unreadable: {e}", self.chunks))
+                })?;
+                match record {
+                    McapRecord::Channel(channel) => self.state.channel(channel),
+                    McapRecord::Message { header, data } => {
+                        if let Some(d) = self.state.message(&header, &data)? {
+                            return Ok(Some(d));
+                        }
+                    }
+                    // Schemas are not needed to decode (the topic says what a
+                    // message is); other records inside chunks are not allowed
+                    // by the spec and carry nothing we use.
+                    _ => {}
+                }
+            }
+            let event = match self.reader.next_event() {
+                None => return Ok(None),
+                Some(Err(e)) => {
+                    let what = match e {
+                        mcap::McapError::UnexpectedEof => {
+                            "file ends in the middle of a record".into()
+                        }
+                        mcap::McapError::RecordTooLarge { opcode, len } => format!(
+                            "record (opcode {opcode:#04x}) claims {len} bytes, more than the file \
+                             holds (a chunk that was never closed?)"
+                        ),
+                        other => other.to_string(),
+                    };
+                    return Err(Stop::Damage(describe(
+                        self.seen_data_end,
+                        self.chunks,
+                        self.state.messages,
+                        &what,
+                    )));
+                }
+                Some(Ok(event)) => event,
+            };
+            match event {
+                LinearReadEvent::ReadRequest(need) => {
+                    let buf = self.reader.insert(need);
+                    match read_some(&mut self.file, buf) {
+                        Ok(n) => self.reader.notify_read(n),
+                        Err(source) => {
+                            return Err(Stop::Fatal(RecordingError::Io {
+                                path: self.path.clone(),
+                                source,
+                            }))
+                        }
+                    }
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    let parsed = mcap::parse_record(opcode, data).map_err(|e| {
+                        Stop::Damage(format!("malformed record (opcode {opcode:#04x}): {e}"))
+                    })?;
+                    match parsed {
+                        McapRecord::Header(_) => self.seen_header = true,
+                        McapRecord::Channel(channel) => self.state.channel(channel),
+                        McapRecord::Message { header, data } => {
+                            if let Some(d) = self.state.message(&header, &data)? {
+                                return Ok(Some(d));
+                            }
+                        }
+                        McapRecord::Chunk { header, data } => {
+                            // Decode and check the whole chunk before using any
+                            // of it, so that a chunk that fails half-way
+                            // contributes nothing.
+                            let n = self.chunks + 1;
+                            let unreadable =
+                                |e: String| Stop::Damage(format!("chunk {n} is unreadable: {e}"));
+                            self.chunk = decode_chunk(&header, &data).map_err(unreadable)?;
+                            self.spans = chunk_records(&self.chunk).map_err(unreadable)?;
+                            self.next_span = 0;
+                            self.chunks += 1;
+                        }
+                        McapRecord::DataEnd(_) => self.seen_data_end = true,
+                        McapRecord::Statistics(stats) => {
+                            self.statistics_messages = Some(stats.message_count)
+                        }
+                        _ => {}
+                    }
+                }
+            }
+        }
+    }
+
+    /// The end-of-file checks (statistics, header, strictness).
+    fn finish(&mut self) -> Result<(), RecordingError> {
+        // The last chunk is spent; free it.
+        self.chunk = Vec::new();
+        self.spans = Vec::new();
+        if self.damage.is_none() {
+            if let Some(expected) = self.statistics_messages {
+                if expected != self.state.messages {
+                    self.damage = Some(format!(
+                        "the Statistics record says {expected} messages but {} were found",
+                        self.state.messages
+                    ));
+                }
+            }
+        }
+        if !self.seen_header {
+            return Err(RecordingError::Unreadable {
+                path: self.path.clone(),
+                description: self
+                    .damage
+                    .clone()
+                    .unwrap_or_else(|| "no header record".into()),
+            });
+        }
+        if self.state.strict {
+            if let Some(description) = &self.damage {
+                return Err(RecordingError::Damaged {
+                    path: self.path.clone(),
+                    description: description.clone(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+fn describe(seen_data_end: bool, chunks: u64, messages: u64, what: &str) -> String {
+    let part = if seen_data_end {
+        "in the summary section (all data-section messages were read)".to_string()
+    } else {
+        format!(
+            "after {chunks} complete chunks and {messages} messages; the recorder probably \
+             stopped without finishing the file (e.g. killed)"
+        )
+    };
+    format!("{what} {part}")
 }
 
 /// The most a chunk may claim to hold uncompressed: far above anything the
@@ -470,29 +713,36 @@ fn decode_chunk(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<
 }
 
 /// The records of a decoded chunk: opcode (1 byte), length (u64 LE), body; a
-/// length past the end of the chunk is damage, not an allocation.
-fn chunk_records(mut buf: &[u8]) -> Result<Vec<McapRecord<'_>>, String> {
-    let mut records = Vec::new();
-    while !buf.is_empty() {
-        let (Some(&opcode), Some(len)) = (buf.first(), buf.get(1..9)) else {
+/// length past the end of the chunk is damage, not an allocation. Every record
+/// is parsed once here, so that a malformed one fails the whole chunk; the
+/// result is each record's (opcode, start, end) in `buf`.
+fn chunk_records(buf: &[u8]) -> Result<Vec<(u8, usize, usize)>, String> {
+    let mut spans = Vec::new();
+    let mut pos = 0;
+    while pos < buf.len() {
+        let (Some(&opcode), Some(len)) = (buf.get(pos), buf.get(pos + 1..pos + 9)) else {
             return Err("a record header is cut short".into());
         };
         let mut le = [0u8; 8];
         le.copy_from_slice(len);
         let len = u64::from_le_bytes(le);
-        let rest = &buf[9..];
-        let Some(body) = usize::try_from(len).ok().and_then(|n| rest.get(..n)) else {
+        let start = pos + 9;
+        let rest = buf.len() - start;
+        let Some(end) = usize::try_from(len)
+            .ok()
+            .filter(|&n| n <= rest)
+            .map(|n| start + n)
+        else {
             return Err(format!(
-                "a record (opcode {opcode:#04x}) claims {len} bytes, {} remain",
-                rest.len()
+                "a record (opcode {opcode:#04x}) claims {len} bytes, {rest} remain"
             ));
         };
-        let record = mcap::parse_record(opcode, body)
+        mcap::parse_record(opcode, &buf[start..end])
             .map_err(|e| format!("malformed record (opcode {opcode:#04x}): {e}"))?;
-        records.push(record);
-        buf = &rest[body.len()..];
+        spans.push((opcode, start, end));
+        pos = end;
     }
-    Ok(records)
+    Ok(spans)
 }
 
 fn read_some(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 
+use crate::cdr::{encode_samples, SAMPLES_MSG_DEFINITION, SAMPLES_SCHEMA_NAME};
 use crate::error::RecordingError;
 use crate::records::{health_topic_stage, Record};
 
@@ -25,6 +26,26 @@ pub enum Compression {
     None,
 }
 
+/// How `/acq/samples` messages are encoded (every other topic is JSON).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SampleEncoding {
+    /// ROS 2 message (`ros2msg` schema) in little-endian CDR: 4 bytes a value.
+    #[default]
+    Cdr,
+    /// JSON with a JSON Schema, like the other topics (the format before CDR).
+    Json,
+}
+
+impl SampleEncoding {
+    /// The MCAP message encoding of the samples channel.
+    pub fn message_encoding(self) -> &'static str {
+        match self {
+            Self::Cdr => "cdr",
+            Self::Json => "json",
+        }
+    }
+}
+
 /// Writer settings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WriterOptions {
@@ -32,6 +53,8 @@ pub struct WriterOptions {
     /// A chunk is closed when its uncompressed size passes this; the time
     /// bound comes from the caller's [`RecordingWriter::flush_chunk`].
     pub chunk_size_bytes: u64,
+    /// The encoding of `/acq/samples`.
+    pub sample_encoding: SampleEncoding,
 }
 
 impl Default for WriterOptions {
@@ -39,6 +62,7 @@ impl Default for WriterOptions {
         Self {
             compression: Compression::Zstd,
             chunk_size_bytes: 8 * 1024 * 1024,
+            sample_encoding: SampleEncoding::default(),
         }
     }
 }
@@ -57,6 +81,7 @@ pub struct RecordingWriter {
     channels: HashMap<String, ChannelState>,
     buf: Vec<u8>,
     messages: u64,
+    sample_encoding: SampleEncoding,
 }
 
 impl std::fmt::Debug for RecordingWriter {
@@ -123,6 +148,10 @@ impl RecordingWriter {
                 ),
                 ("mcap_library".to_string(), mcap::LIBRARY_IDENTIFIER.into()),
                 ("message_encoding".to_string(), "json".into()),
+                (
+                    "sample_encoding".to_string(),
+                    options.sample_encoding.message_encoding().into(),
+                ),
                 ("time_base".to_string(), "CLOCK_MONOTONIC ns".into()),
             ]),
         })?;
@@ -132,6 +161,7 @@ impl RecordingWriter {
             channels: HashMap::new(),
             buf: Vec::with_capacity(4096),
             messages: 0,
+            sample_encoding: options.sample_encoding,
         })
     }
 
@@ -148,12 +178,24 @@ impl RecordingWriter {
     ) -> Result<(), RecordingError> {
         let topic = record.topic_cow();
         self.buf.clear();
-        record
-            .write_json(&mut self.buf)
-            .map_err(|source| RecordingError::Serialize {
-                topic: topic.to_string(),
-                source,
-            })?;
+        let cdr = match record {
+            Record::Samples(r) if self.sample_encoding == SampleEncoding::Cdr => {
+                encode_samples(r, &mut self.buf).map_err(|reason| RecordingError::Encode {
+                    topic: topic.to_string(),
+                    reason,
+                })?;
+                true
+            }
+            _ => {
+                record
+                    .write_json(&mut self.buf)
+                    .map_err(|source| RecordingError::Serialize {
+                        topic: topic.to_string(),
+                        source,
+                    })?;
+                false
+            }
+        };
         let channel = match self.channels.get_mut(topic.as_ref()) {
             Some(channel) => channel,
             None => {
@@ -167,20 +209,30 @@ impl RecordingWriter {
                     }
                 }
                 let kind = record.kind();
-                let schema = serde_json::to_vec(&kind.json_schema()).map_err(|source| {
-                    RecordingError::Serialize {
-                        topic: topic.to_string(),
-                        source,
-                    }
-                })?;
-                // add_schema deduplicates by content, so all health topics
-                // share one schema record.
-                let schema_id =
-                    self.writer
+                let (schema_id, encoding) = if cdr {
+                    let id = self.writer.add_schema(
+                        SAMPLES_SCHEMA_NAME,
+                        "ros2msg",
+                        SAMPLES_MSG_DEFINITION.as_bytes(),
+                    )?;
+                    (id, "cdr")
+                } else {
+                    let schema = serde_json::to_vec(&kind.json_schema()).map_err(|source| {
+                        RecordingError::Serialize {
+                            topic: topic.to_string(),
+                            source,
+                        }
+                    })?;
+                    // add_schema deduplicates by content, so all health topics
+                    // share one schema record.
+                    let id = self
+                        .writer
                         .add_schema(kind.schema_name(), "jsonschema", &schema)?;
+                    (id, "json")
+                };
                 let id = self
                     .writer
-                    .add_channel(schema_id, &topic, "json", &BTreeMap::new())?;
+                    .add_channel(schema_id, &topic, encoding, &BTreeMap::new())?;
                 self.channels
                     .entry(topic.to_string())
                     .or_insert(ChannelState { id, sequence: 0 })

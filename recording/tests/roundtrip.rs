@@ -237,14 +237,18 @@ fn expected(records: &[Record], damage: Option<String>) -> Recording {
 /// Writes run info plus `batches` batches, one flushed chunk per batch.
 /// Returns every record written, batch by batch (run info in batch 0).
 fn write_batches(path: &Path, compression: Compression, batches: u64) -> Vec<Vec<Record>> {
-    let mut w = RecordingWriter::create(
+    write_batches_with(
         path,
         WriterOptions {
             compression,
             ..Default::default()
         },
+        batches,
     )
-    .expect("create");
+}
+
+fn write_batches_with(path: &Path, options: WriterOptions, batches: u64) -> Vec<Vec<Record>> {
+    let mut w = RecordingWriter::create(path, options).expect("create");
     let mut all = Vec::new();
     for i in 0..batches {
         let mut records = batch(i);
@@ -265,11 +269,23 @@ fn write_batches(path: &Path, compression: Compression, batches: u64) -> Vec<Vec
 }
 
 #[test]
-fn round_trip_both_compressions() {
+fn round_trip_both_compressions_and_sample_encodings() {
     let dir = tempfile::tempdir().expect("tempdir");
-    for compression in [Compression::Zstd, Compression::None] {
-        let path = dir.path().join(format!("{compression:?}.mcap"));
-        let batches = write_batches(&path, compression, 6);
+    for (compression, sample_encoding) in [
+        (Compression::Zstd, SampleEncoding::Cdr),
+        (Compression::None, SampleEncoding::Cdr),
+        (Compression::Zstd, SampleEncoding::Json),
+        (Compression::None, SampleEncoding::Json),
+    ] {
+        let path = dir
+            .path()
+            .join(format!("{compression:?}-{sample_encoding:?}.mcap"));
+        let options = WriterOptions {
+            compression,
+            sample_encoding,
+            ..Default::default()
+        };
+        let batches = write_batches_with(&path, options, 6);
         let all: Vec<Record> = batches.concat();
         let strict = read_recording_strict(&path).expect("strict read");
         assert_eq!(strict, expected(&all, None));
@@ -279,7 +295,73 @@ fn round_trip_both_compressions() {
         assert_eq!(topics, strict.topics);
         assert!(topics.contains_key("/stages/fsm/health"));
         assert_eq!(strict.health.len(), 3);
+
+        // The streams yield the same, one at a time.
+        let mut stream = RecordingStream::open_strict(&path).expect("stream");
+        let streamed: Vec<Record> = stream.by_ref().map(|r| r.expect("record")).collect();
+        assert_eq!(streamed.len(), all.len());
+        assert_eq!(stream.topics(), &strict.topics);
+        assert_eq!(stream.damage(), None);
+        let mut samples = SampleStream::open_strict(&path).expect("samples");
+        let blocks: Vec<SamplesBlock> = samples.by_ref().map(|b| b.expect("block")).collect();
+        assert_eq!(blocks.len(), strict.samples.len());
+        for (b, r) in blocks.iter().zip(&strict.samples) {
+            assert_eq!(&b.to_record(), r);
+            assert_eq!(
+                b.channel_by_name("intracellular"),
+                Some(&r.channels["intracellular"][..])
+            );
+        }
+        // Consecutive blocks share one allocation of the names.
+        assert!(std::sync::Arc::ptr_eq(&blocks[0].names, &blocks[5].names));
+        assert_eq!(samples.topics(), &strict.topics);
+        let encoding = match sample_encoding {
+            SampleEncoding::Cdr => "cdr",
+            SampleEncoding::Json => "json",
+        };
+        assert_eq!(channel_encoding(&path, TOPIC_SAMPLES), encoding);
+        assert_eq!(channel_encoding(&path, TOPIC_EVENTS), "json");
     }
+}
+
+/// The message encoding of `topic`'s channel, read with the mcap crate.
+fn channel_encoding(path: &Path, topic: &str) -> String {
+    let bytes = std::fs::read(path).expect("read");
+    let summary = mcap::Summary::read(&bytes)
+        .expect("summary")
+        .expect("has one");
+    let channel = summary
+        .channels
+        .values()
+        .find(|c| c.topic == topic)
+        .expect("channel");
+    if topic == TOPIC_SAMPLES && channel.message_encoding == "cdr" {
+        let schema = channel.schema.as_ref().expect("schema");
+        assert_eq!(schema.encoding, "ros2msg");
+        assert_eq!(schema.name, hybrot_recording::cdr::SAMPLES_SCHEMA_NAME);
+    }
+    channel.message_encoding.clone()
+}
+
+#[test]
+fn a_damaged_stream_ends_with_the_damage() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("cut.mcap");
+    write_batches(&path, Compression::Zstd, 4);
+    let bytes = std::fs::read(&path).expect("read");
+    std::fs::write(&path, &bytes[..bytes.len() * 2 / 3]).expect("write");
+    let tolerant = read_recording(&path).expect("tolerant");
+    assert!(tolerant.damage.is_some());
+    let mut stream = SampleStream::open(&path).expect("open");
+    let n = stream.by_ref().map(|b| b.expect("block")).count();
+    assert_eq!(n, tolerant.samples.len());
+    assert_eq!(stream.damage(), tolerant.damage.as_deref());
+    let strict: Vec<_> = SampleStream::open_strict(&path).expect("open").collect();
+    assert!(matches!(
+        strict.last(),
+        Some(Err(RecordingError::Damaged { .. }))
+    ));
+    assert_eq!(strict.len(), n + 1);
 }
 
 #[test]
@@ -413,6 +495,7 @@ fn chunk_size_bound_closes_chunks_without_flush() {
         WriterOptions {
             compression: Compression::Zstd,
             chunk_size_bytes: 4096,
+            ..Default::default()
         },
     )
     .expect("create");
@@ -619,10 +702,37 @@ mod mutations {
         let _ = read_recording(&path);
         let _ = read_recording_strict(&path);
         let _ = count_messages(&path, false);
+        if let Ok(s) = SampleStream::open(&path) {
+            for _ in s {}
+        }
+    }
+
+    /// One CDR samples message, as the writer makes it.
+    fn cdr_message() -> Vec<u8> {
+        let Record::Samples(r) = batch(3).remove(0) else {
+            panic!("the batch starts with samples");
+        };
+        let mut out = Vec::new();
+        hybrot_recording::cdr::encode_samples(&r, &mut out).expect("encode");
+        out
     }
 
     proptest! {
         #![proptest_config(ProptestConfig { cases: 300, .. ProptestConfig::default() })]
+
+        /// The CDR decoder on its own: mutated messages decode or fail, and
+        /// never panic or allocate what a length field claims.
+        #[test]
+        fn no_mutation_of_a_cdr_message_panics(ms in proptest::collection::vec(mutation(), 1..4)) {
+            let bytes = ms.iter().fold(cdr_message(), apply);
+            let a = hybrot_recording::cdr::decode_samples(&bytes);
+            let b = hybrot_recording::cdr::decode_samples_block(&bytes, None);
+            prop_assert_eq!(a.is_ok(), b.is_ok());
+            if let (Ok(a), Ok(b)) = (a, b) {
+                prop_assert!(a.channels.values().map(Vec::len).sum::<usize>() * 4 <= bytes.len());
+                prop_assert_eq!(b.to_record().channels.len(), a.channels.len());
+            }
+        }
 
         #[test]
         fn no_mutation_of_a_zstd_recording_panics(ms in proptest::collection::vec(mutation(), 1..4)) {

@@ -229,6 +229,7 @@ fn exit_code_of(e: &anyhow::Error) -> ExitCode {
                         | hybrot_recording::RecordingError::Unreadable { .. }
                         | hybrot_recording::RecordingError::Damaged { .. }
                         | hybrot_recording::RecordingError::Decode { .. }
+                        | hybrot_recording::RecordingError::DecodeCdr { .. }
                         | hybrot_recording::RecordingError::Encoding { .. }
                 )
             )
