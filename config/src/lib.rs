@@ -578,8 +578,16 @@ pub struct Record {
     /// A recorder killed with -9 loses at most this much data.
     pub chunk_duration_ms: u64,
     pub compression: Compression,
+    /// How `/acq/samples` is encoded: ROS 2 CDR (compact) or JSON.
+    pub sample_encoding: SampleEncoding,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SampleEncoding {
+    Cdr,
+    Json,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

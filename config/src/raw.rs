@@ -388,5 +388,6 @@ pub struct Inject {
 pub struct Record {
     pub chunk_duration_ms: Field<Int>,
     pub compression: Field<String>,
+    pub sample_encoding: Field<String>,
     pub cpu: Field<Int>,
 }

@@ -18,7 +18,7 @@ use crate::{
     Acquire, AnalogReference, BurstTriggered, CardSettings, Classify, ComediInput, ComediSettings,
     ComediTiming, Compression, ConfigError, Control, Fsm, Inject, LabelRotation, Method, ModelKind,
     ModelMethod, NeuronName, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Robot,
-    Settings, SquareSettings, SyntheticSettings, ThresholdMethod, Wait, WindowStage,
+    SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdMethod, Wait, WindowStage,
 };
 
 type Res<T> = Result<T, ConfigError>;
@@ -1272,6 +1272,12 @@ impl Cx<'_> {
                 "record.compression",
                 Compression::Zstd,
                 &[("zstd", Compression::Zstd), ("none", Compression::None)],
+            )?,
+            sample_encoding: self.choice(
+                &r.sample_encoding,
+                "record.sample_encoding",
+                SampleEncoding::Cdr,
+                &[("cdr", SampleEncoding::Cdr), ("json", SampleEncoding::Json)],
             )?,
             cpu: self.cpu(&r.cpu, "record.cpu")?,
         })

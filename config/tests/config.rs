@@ -388,6 +388,7 @@ fn empty_file_gives_the_documented_defaults() {
         Record {
             chunk_duration_ms: 500,
             compression: Compression::Zstd,
+            sample_encoding: SampleEncoding::Cdr,
             cpu: None
         }
     );
@@ -462,6 +463,8 @@ fn conversions() {
     );
     let s = ok("[record]\ncompression = \"none\"\nchunk_duration_ms = 10\n");
     assert_eq!(s.record.compression, Compression::None);
+    let s = ok("[record]\nsample_encoding = \"json\"\n");
+    assert_eq!(s.record.sample_encoding, SampleEncoding::Json);
     let s = ok("window.cpu = 1\nclassify.cpu = 1\nfsm.cpu = 0\ncontrol.cpu = 1\ninject.cpu = 1\nrecord.cpu = 0\n");
     assert_eq!(
         [
@@ -1993,6 +1996,16 @@ fn record_rules() {
             "record.compression",
             "one of \"zstd\", \"none\"",
             "found \"lz4\"",
+        ],
+    );
+    check(
+        "[record]\nsample_encoding = \"protobuf\"\n",
+        2,
+        19,
+        &[
+            "record.sample_encoding",
+            "one of \"cdr\", \"json\"",
+            "found \"protobuf\"",
         ],
     );
 }

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use hybrot_config::{Compression, Method, Settings};
+use hybrot_config::{Compression, Method, SampleEncoding, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CardInfo, CardTiming, CommandKind, CycleIntervals, InjectionCommand,
     JointTargets, LabelBlock, OscillatorStates, OutputWrite, Rotation, SampleBlock, Stage,
@@ -181,6 +181,10 @@ fn run(settings: &Settings, path: &std::path::Path, force: bool) -> anyhow::Resu
         compression: match settings.record.compression {
             Compression::Zstd => hybrot_recording::Compression::Zstd,
             Compression::None => hybrot_recording::Compression::None,
+        },
+        sample_encoding: match settings.record.sample_encoding {
+            SampleEncoding::Cdr => hybrot_recording::SampleEncoding::Cdr,
+            SampleEncoding::Json => hybrot_recording::SampleEncoding::Json,
         },
         ..WriterOptions::default()
     };
