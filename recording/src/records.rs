@@ -7,8 +7,10 @@
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 
+use schemars::generate::{Contract, SchemaSettings};
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
+use serde_json::Value;
 
 /// serde_json writes non-finite floats as `null`; these helpers read such a
 /// `null` back as NaN so that one bad value does not make a whole recording
@@ -41,7 +43,7 @@ mod null_float {
 }
 
 /// One stage's receive/publish stamp in a message's trace.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StampRecord {
     /// "acquire", "window", "classify", "fsm", "control", "inject".
     pub stage: String,
@@ -52,7 +54,7 @@ pub struct StampRecord {
 }
 
 /// The causal trace carried along the pipeline.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TraceRecord {
     /// Sample index that started this causal chain.
     pub origin_sample: u64,
@@ -63,12 +65,13 @@ pub struct TraceRecord {
 }
 
 /// `/run/info`, written once at start.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RunInfoRecord {
     pub hybrot_version: String,
     pub config_file: String,
     pub config_toml: String,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub sample_rate_hz: f64,
     pub channels: Vec<String>,
     /// Backend and board, e.g. `comedi ni_pcimio pci-6251`, `synthetic`.
@@ -88,7 +91,7 @@ pub struct RunInfoRecord {
 }
 
 /// `/acq/samples`: one block of acquired samples.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SamplesRecord {
     pub first_sample: u64,
     pub count: u32,
@@ -98,11 +101,12 @@ pub struct SamplesRecord {
     pub t_acq_ns: u64,
     /// Channel name ("extracellular", "intracellular", ...) to values (volts).
     #[serde(deserialize_with = "null_float::channels")]
+    #[schemars(with = "BTreeMap<String, Vec<Option<f32>>>")]
     pub channels: BTreeMap<String, Vec<f32>>,
 }
 
 /// `/classify/labels`: a run of equal classifier labels.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct LabelRunRecord {
     /// "LP" | "PY" | "PD" | "noise".
     pub neuron: String,
@@ -111,7 +115,7 @@ pub struct LabelRunRecord {
 }
 
 /// `/fsm/events`: a burst onset decided by the state machine.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct BurstEventRecord {
     pub seq: u64,
     /// "LP" | "PY" | "PD".
@@ -126,41 +130,49 @@ pub struct BurstEventRecord {
 }
 
 /// `/control/intervals`: the intervals of one completed cycle.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct IntervalsRecord {
     pub cycle_onset_sample: u64,
     pub py_onset_sample: u64,
     pub pd_onset_sample: u64,
     pub next_lp_onset_sample: u64,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub period_s: f64,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub lp_pd_s: f64,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub py_pd_s: f64,
     pub trace: TraceRecord,
 }
 
 /// One oscillator inside an [`OscillatorsRecord`] (angles in radians).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct OscillatorRecord {
     /// φ, unwrapped.
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub phase_rad: f64,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub r: f64,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub x: f64,
     /// θ = x + r·sin(φ + initial phase).
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub theta: f64,
     /// The invariant controller's amplitude multiple for this oscillator.
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub amplitude_multiple: f64,
 }
 
 /// `/control/oscillators`: the robot's three oscillators after one control step.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct OscillatorsRecord {
     /// Step number (shared with the `/control/joints` record of the same step).
     pub seq: u64,
@@ -170,11 +182,13 @@ pub struct OscillatorsRecord {
     pub t_ns: u64,
     /// Euler step used, s.
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub dt_s: f64,
     /// Complete cycles the controller has seen.
     pub cycles: u64,
     pub calibrated: bool,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub frequency_multiple: f64,
     pub hip: OscillatorRecord,
     pub knee1: OscillatorRecord,
@@ -183,30 +197,35 @@ pub struct OscillatorsRecord {
 }
 
 /// `/control/joints`: the four servo targets of one control step (radians).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct JointsRecord {
     pub seq: u64,
     pub rotation: String,
     pub t_ns: u64,
     pub calibrated: bool,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub hip_left_rad: f64,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub hip_right_rad: f64,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub knee1_rad: f64,
     #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub knee2_rad: f64,
     pub trace: TraceRecord,
 }
 
 /// `/control/commands`: what the controller asked the injector to do.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CommandRecord {
     pub seq: u64,
     /// "heartbeat" | "pulse" | "level".
     pub kind: String,
     #[serde(deserialize_with = "null_float::f32")]
+    #[schemars(with = "Option<f32>")]
     pub current_na: f32,
     pub duration_ns: u64,
     pub cause_onset_sample: Option<u64>,
@@ -215,12 +234,14 @@ pub struct CommandRecord {
 }
 
 /// `/inject/output`: one value written to the output card.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct OutputRecord {
     pub seq: u64,
     #[serde(deserialize_with = "null_float::f32")]
+    #[schemars(with = "Option<f32>")]
     pub current_na: f32,
     #[serde(deserialize_with = "null_float::f32")]
+    #[schemars(with = "Option<f32>")]
     pub volts: f32,
     pub channel: u32,
     pub t_write_ns: u64,
@@ -236,14 +257,14 @@ pub struct OutputRecord {
 }
 
 /// `/truth/spikes`: a ground-truth spike (simulated or annotated input).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TruthSpikeRecord {
     pub neuron: String,
     pub sample: u64,
 }
 
 /// `/truth/bursts`: a ground-truth burst.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TruthBurstRecord {
     pub neuron: String,
     pub onset_sample: u64,
@@ -251,7 +272,7 @@ pub struct TruthBurstRecord {
 }
 
 /// `/stages/<stage>/health`: periodic counters of one stage.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct HealthRecord {
     pub stage: String,
     pub pid: u32,
@@ -267,6 +288,7 @@ pub struct HealthRecord {
     pub card_overruns: u64,
     /// Scan clock against CLOCK_MONOTONIC, ppm (hardware timing; 0 otherwise).
     #[serde(default, deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
     pub clock_drift_ppm: f64,
     pub restarts: u64,
     pub last_sample: u64,
@@ -275,7 +297,7 @@ pub struct HealthRecord {
 /// `/run/stalls`: the stall baseline of the recording machine, once a second.
 /// A probe thread in the recorder sleeps `period_ns` at a time and counts how
 /// late it wakes; a VM that stalls threads shows up here, beside the tails.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StallRecord {
     pub t_ns: u64,
     pub period_ns: u64,
@@ -391,348 +413,42 @@ impl RecordKind {
         }
     }
 
-    /// The JSON Schema (draft 2020-12) describing every field of the record.
+    /// The JSON Schema (draft 2020-12) of the record, derived from its type
+    /// (`schemars`), so that it cannot drift from what is written: every field
+    /// is required (the writer always writes it), floats are `["number","null"]`
+    /// (NaN and infinities are written as `null`), nested types are inlined.
     pub fn json_schema(self) -> Value {
-        let (title, description, props): (&str, &str, Vec<(&str, Value)>) = match self {
-            Self::RunInfo => (
-                "RunInfoRecord",
-                "Run description, written once at start",
-                vec![
-                    ("hybrot_version", string("Hybrot version")),
-                    ("config_file", string("path of the configuration file")),
-                    ("config_toml", string("full configuration text")),
-                    ("sample_rate_hz", number("acquisition rate, Hz")),
-                    (
-                        "channels",
-                        json!({"type": "array", "items": {"type": "string"},
-                               "description": "acquired channel names"}),
-                    ),
-                    ("card", string("acquisition card: backend and board")),
-                    (
-                        "card_timing",
-                        string("who clocks the samples: hardware or software"),
-                    ),
-                    ("started_ns", uint("CLOCK_MONOTONIC ns at start")),
-                    (
-                        "classifier",
-                        string("spike sorter: threshold, kmeans or mlp"),
-                    ),
-                    (
-                        "model_file",
-                        string("model file of a trained sorter, empty for threshold"),
-                    ),
-                ],
-            ),
-            Self::Samples => (
-                "SamplesRecord",
-                "A block of acquired samples",
-                vec![
-                    ("first_sample", uint("index of the block's first sample")),
-                    ("count", uint("samples per channel in the block")),
-                    (
-                        "t_first_ns",
-                        uint("acquisition time of the first sample, ns"),
-                    ),
-                    ("t_acq_ns", uint("acquisition time of the last sample, ns")),
-                    (
-                        "channels",
-                        json!({"type": "object",
-                               "description": "channel name to sample values (volts)",
-                               "additionalProperties":
-                                   {"type": "array", "items": {"type": ["number", "null"]}}}),
-                    ),
-                ],
-            ),
-            Self::Labels => (
-                "LabelRunRecord",
-                "A run of equal classifier labels",
-                vec![
-                    (
-                        "neuron",
-                        json!({"type": "string", "enum": ["LP", "PY", "PD", "noise"]}),
-                    ),
-                    ("first_sample", uint("first sample of the run")),
-                    ("last_sample", uint("last sample of the run (inclusive)")),
-                ],
-            ),
-            Self::Event => (
-                "BurstEventRecord",
-                "A burst onset decided by the state machine",
-                vec![
-                    ("seq", uint("event sequence number")),
-                    (
-                        "neuron",
-                        json!({"type": "string", "enum": ["LP", "PY", "PD"]}),
-                    ),
-                    ("onset_sample", uint("sample of the burst onset")),
-                    (
-                        "decided_sample",
-                        uint("sample at which the onset was decided"),
-                    ),
-                    (
-                        "t_acq_onset_ns",
-                        uint("acquisition time of onset_sample, ns"),
-                    ),
-                    ("t_acq_ns", uint("acquisition time of decided_sample, ns")),
-                    ("t_pub_ns", uint("publish time of the event, ns")),
-                    ("trace", trace_schema()),
-                ],
-            ),
-            Self::Intervals => (
-                "IntervalsRecord",
-                "Intervals of one completed LP-PY-PD-LP cycle",
-                vec![
-                    ("cycle_onset_sample", uint("LP onset opening the cycle")),
-                    ("py_onset_sample", uint("PY onset")),
-                    ("pd_onset_sample", uint("PD onset")),
-                    ("next_lp_onset_sample", uint("LP onset closing the cycle")),
-                    ("period_s", number("LP onset to next LP onset, s")),
-                    ("lp_pd_s", number("LP onset to PD onset, s")),
-                    ("py_pd_s", number("PY onset to PD onset, s")),
-                    ("trace", trace_schema()),
-                ],
-            ),
-            Self::Oscillators => {
-                let osc = |which: &str| {
-                    nested_object(
-                        "OscillatorRecord",
-                        &format!("{which} oscillator"),
-                        vec![
-                            ("phase_rad", number("phase φ, unwrapped, rad")),
-                            ("r", number("amplitude state r, rad")),
-                            ("x", number("offset state x, rad")),
-                            (
-                                "theta",
-                                number("output θ = x + r sin(φ + initial phase), rad"),
-                            ),
-                            (
-                                "amplitude_multiple",
-                                number("controller's amplitude multiple"),
-                            ),
-                        ],
-                    )
-                };
-                (
-                    "OscillatorsRecord",
-                    "The robot's coupled oscillators after one control step",
-                    vec![
-                        ("seq", uint("step number, shared with /control/joints")),
-                        ("rotation", rotation_schema()),
-                        ("t_ns", uint("time of the step, ns")),
-                        ("dt_s", number("Euler step used, s")),
-                        ("cycles", uint("complete cycles the controller has seen")),
-                        ("calibrated", boolean("controller calibration complete")),
-                        (
-                            "frequency_multiple",
-                            number("controller's frequency multiple"),
-                        ),
-                        ("hip", osc("hip")),
-                        ("knee1", osc("knee 1")),
-                        ("knee2", osc("knee 2")),
-                        ("trace", trace_schema()),
-                    ],
-                )
-            }
-            Self::Joints => (
-                "JointsRecord",
-                "The robot's four joint targets after one control step",
-                vec![
-                    ("seq", uint("step number, shared with /control/oscillators")),
-                    ("rotation", rotation_schema()),
-                    ("t_ns", uint("time of the step, ns")),
-                    ("calibrated", boolean("controller calibration complete")),
-                    ("hip_left_rad", number("+θ hip, rad")),
-                    ("hip_right_rad", number("−θ hip, rad")),
-                    ("knee1_rad", number("θ knee 1, rad")),
-                    ("knee2_rad", number("θ knee 2, rad")),
-                    ("trace", trace_schema()),
-                ],
-            ),
-            Self::Command => (
-                "CommandRecord",
-                "A command from the controller to the injector",
-                vec![
-                    ("seq", uint("command sequence number")),
-                    (
-                        "kind",
-                        json!({"type": "string", "enum": ["heartbeat", "pulse", "level"]}),
-                    ),
-                    ("current_na", number("requested current, nA")),
-                    ("duration_ns", uint("pulse duration, ns")),
-                    (
-                        "cause_onset_sample",
-                        opt_uint("onset sample of the causing burst"),
-                    ),
-                    (
-                        "t_acq_onset_ns",
-                        opt_uint("acquisition time of that onset, ns"),
-                    ),
-                    ("trace", trace_schema()),
-                ],
-            ),
-            Self::Output => (
-                "OutputRecord",
-                "A value written to the output card",
-                vec![
-                    ("seq", uint("write sequence number")),
-                    ("current_na", number("current, nA")),
-                    ("volts", number("volts written to the card")),
-                    ("channel", uint("output channel")),
-                    ("t_write_ns", uint("time of the write, ns")),
-                    (
-                        "cause_onset_sample",
-                        opt_uint("onset sample of the causing burst"),
-                    ),
-                    (
-                        "t_acq_onset_ns",
-                        opt_uint("acquisition time of that onset, ns"),
-                    ),
-                    (
-                        "clamped",
-                        json!({"type": "boolean", "description": "value was clamped to limits"}),
-                    ),
-                    (
-                        "reason",
-                        json!({"type": "string", "enum": ["command", "pulse-end", "watchdog",
-                               "shutdown", "error", "passthrough", "duty-limit"]}),
-                    ),
-                    ("trace", trace_schema()),
-                ],
-            ),
-            Self::TruthSpike => (
-                "TruthSpikeRecord",
-                "A ground-truth spike",
-                vec![
-                    ("neuron", string("neuron name")),
-                    ("sample", uint("sample of the spike")),
-                ],
-            ),
-            Self::TruthBurst => (
-                "TruthBurstRecord",
-                "A ground-truth burst",
-                vec![
-                    ("neuron", string("neuron name")),
-                    ("onset_sample", uint("first sample of the burst")),
-                    ("offset_sample", uint("last sample of the burst")),
-                ],
-            ),
-            Self::Health => (
-                "HealthRecord",
-                "Periodic counters of one stage",
-                vec![
-                    ("stage", string("stage name")),
-                    ("pid", uint("process id")),
-                    ("t_ns", uint("time of the report, ns")),
-                    ("uptime_ns", uint("time since the stage started, ns")),
-                    ("messages_in", uint("messages received")),
-                    ("messages_out", uint("messages published")),
-                    ("drops", uint("messages dropped")),
-                    ("missed_deadlines", uint("deadlines missed")),
-                    ("ring_overflows", uint("ring buffer overflows")),
-                    (
-                        "card_overruns",
-                        uint("card buffer overruns (hardware timing)"),
-                    ),
-                    (
-                        "clock_drift_ppm",
-                        number("card scan clock against CLOCK_MONOTONIC, ppm"),
-                    ),
-                    ("restarts", uint("restarts of the stage")),
-                    ("last_sample", uint("last sample index processed")),
-                ],
-            ),
-            Self::Stall => (
-                "StallRecord",
-                "Stall baseline: how late a sleeping probe thread woke, over the last second",
-                vec![
-                    ("t_ns", uint("time of the report, ns")),
-                    ("period_ns", uint("probe sleep period, ns")),
-                    ("wakeups", uint("probe wake-ups")),
-                    ("late_over_1ms", uint("wake-ups more than 1 ms late")),
-                    ("late_total_ns", uint("total lateness of those, ns")),
-                    ("max_late_ns", uint("largest lateness, ns")),
-                    ("span_ns", uint("time covered, ns")),
-                ],
-            ),
-        };
-        object_schema(title, description, props)
+        match self {
+            Self::RunInfo => derived::<RunInfoRecord>(),
+            Self::Samples => derived::<SamplesRecord>(),
+            Self::Labels => derived::<LabelRunRecord>(),
+            Self::Event => derived::<BurstEventRecord>(),
+            Self::Intervals => derived::<IntervalsRecord>(),
+            Self::Oscillators => derived::<OscillatorsRecord>(),
+            Self::Joints => derived::<JointsRecord>(),
+            Self::Command => derived::<CommandRecord>(),
+            Self::Output => derived::<OutputRecord>(),
+            Self::TruthSpike => derived::<TruthSpikeRecord>(),
+            Self::TruthBurst => derived::<TruthBurstRecord>(),
+            Self::Health => derived::<HealthRecord>(),
+            Self::Stall => derived::<StallRecord>(),
+        }
     }
 }
 
-fn uint(description: &str) -> Value {
-    json!({"type": "integer", "minimum": 0, "description": description})
-}
-
-fn opt_uint(description: &str) -> Value {
-    json!({"type": ["integer", "null"], "minimum": 0, "description": description})
-}
-
-/// Floats may be `null` because serde_json writes NaN and infinities that way.
-fn number(description: &str) -> Value {
-    json!({"type": ["number", "null"], "description": description})
-}
-
-fn boolean(description: &str) -> Value {
-    json!({"type": "boolean", "description": description})
-}
-
-fn rotation_schema() -> Value {
-    json!({"type": "string", "enum": ["none", "forward", "backward"],
-           "description": "labels the controller was fed: real (none) or rotated"})
-}
-
-fn string(description: &str) -> Value {
-    json!({"type": "string", "description": description})
-}
-
-fn object_schema(title: &str, description: &str, props: Vec<(&str, Value)>) -> Value {
-    let required: Vec<&str> = props.iter().map(|(name, _)| *name).collect();
-    let properties: serde_json::Map<String, Value> = props
-        .into_iter()
-        .map(|(name, schema)| (name.to_string(), schema))
-        .collect();
-    json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "description": description,
-        "type": "object",
-        "properties": properties,
-        "required": required,
-    })
-}
-
-/// An object schema embedded in another: nested objects do not repeat the
-/// dialect marker.
-fn nested_object(title: &str, description: &str, props: Vec<(&str, Value)>) -> Value {
-    let mut v = object_schema(title, description, props);
-    if let Some(map) = v.as_object_mut() {
-        map.remove("$schema");
-    }
-    v
-}
-
-fn trace_schema() -> Value {
-    let stamp = nested_object(
-        "StampRecord",
-        "one stage's receive/publish stamp",
-        vec![
-            ("stage", string("stage name")),
-            ("recv_ns", uint("time the stage received its input, ns")),
-            ("pub_ns", uint("time the stage published, ns")),
-        ],
-    );
-    nested_object(
-        "TraceRecord",
-        "causal trace along the pipeline",
-        vec![
-            ("origin_sample", uint("sample that started the chain")),
-            ("t_acq_ns", uint("acquisition time of origin_sample, ns")),
-            (
-                "stamps",
-                json!({"type": "array", "items": stamp, "description": "stamps in pipeline order"}),
-            ),
-        ],
-    )
+/// The schema of `T` as the writer's output has it: the serialisation contract
+/// (a `#[serde(default)]` field is still always written, so required), draft
+/// 2020-12, with nested types inlined rather than in `$defs` (simpler for
+/// readers that follow no `$ref`).
+fn derived<T: JsonSchema>() -> Value {
+    SchemaSettings::draft2020_12()
+        .with(|s| {
+            s.inline_subschemas = true;
+            s.contract = Contract::Serialize;
+        })
+        .into_generator()
+        .into_root_schema_for::<T>()
+        .to_value()
 }
 
 impl Record {
@@ -953,6 +669,15 @@ mod tests {
                 knee2_rad: 0.25,
                 trace: trace(),
             }),
+            Record::Stall(StallRecord {
+                t_ns: 1,
+                period_ns: 1_000_000,
+                wakeups: 999,
+                late_over_1ms: 1,
+                late_total_ns: 2_000_000,
+                max_late_ns: 2_000_000,
+                span_ns: 1_000_000_000,
+            }),
             Record::Health(HealthRecord {
                 stage: "fsm".into(),
                 pid: 1,
@@ -982,27 +707,143 @@ mod tests {
         }
     }
 
+    /// Checks `value` against the parts of JSON Schema the derived schemas use
+    /// (type, properties, required, items, additionalProperties, minimum), and
+    /// that an object has exactly the schema's properties, all of them required.
+    fn conforms(schema: &Value, value: &Value, at: &str) -> Result<(), String> {
+        if let Some(t) = schema.get("type") {
+            let types: Vec<&str> = match t {
+                Value::String(t) => vec![t.as_str()],
+                Value::Array(ts) => ts.iter().filter_map(Value::as_str).collect(),
+                other => return Err(format!("{at}: odd type {other}")),
+            };
+            let ok = types.iter().any(|t| match *t {
+                "null" => value.is_null(),
+                "boolean" => value.is_boolean(),
+                "string" => value.is_string(),
+                "integer" => value.is_u64() || value.is_i64(),
+                "number" => value.is_number(),
+                "array" => value.is_array(),
+                "object" => value.is_object(),
+                _ => false,
+            });
+            if !ok {
+                return Err(format!("{at}: {value} is not of type {types:?}"));
+            }
+        } else {
+            return Err(format!("{at}: the schema gives no type"));
+        }
+        if let (Some(min), Some(v)) = (schema.get("minimum").and_then(Value::as_f64), value.as_f64()) {
+            if v < min {
+                return Err(format!("{at}: {v} < minimum {min}"));
+            }
+        }
+        match value {
+            Value::Object(fields) => {
+                if let Some(props) = schema.get("properties").and_then(Value::as_object) {
+                    let mut want: Vec<&String> = props.keys().collect();
+                    let mut got: Vec<&String> = fields.keys().collect();
+                    want.sort();
+                    got.sort();
+                    if want != got {
+                        return Err(format!("{at}: properties {want:?}, fields {got:?}"));
+                    }
+                    let mut required: Vec<&str> = schema
+                        .get("required")
+                        .and_then(Value::as_array)
+                        .map(|r| r.iter().filter_map(Value::as_str).collect())
+                        .unwrap_or_default();
+                    required.sort();
+                    let got: Vec<&str> = got.iter().map(|s| s.as_str()).collect();
+                    if required != got {
+                        return Err(format!("{at}: required {required:?}, fields {got:?}"));
+                    }
+                    for (name, v) in fields {
+                        conforms(&props[name], v, &format!("{at}.{name}"))?;
+                    }
+                } else if let Some(extra) = schema.get("additionalProperties") {
+                    for (name, v) in fields {
+                        conforms(extra, v, &format!("{at}.{name}"))?;
+                    }
+                } else {
+                    return Err(format!("{at}: an object schema without properties"));
+                }
+            }
+            Value::Array(items) => {
+                let Some(item) = schema.get("items") else {
+                    return Err(format!("{at}: an array schema without items"));
+                };
+                for (i, v) in items.iter().enumerate() {
+                    conforms(item, v, &format!("{at}[{i}]"))?;
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
     #[test]
-    fn schemas_list_every_serialised_field_as_required() {
+    fn every_record_conforms_to_its_derived_schema() {
+        let mut kinds = std::collections::HashSet::new();
         for record in all_kinds_samples() {
             let mut buf = Vec::new();
             record.write_json(&mut buf).expect("serialise");
             let value: Value = serde_json::from_slice(&buf).expect("json");
             let schema = record.kind().json_schema();
-            let props = schema["properties"].as_object().expect("properties");
-            let fields = value.as_object().expect("object");
-            assert_eq!(
-                props.keys().collect::<Vec<_>>(),
-                fields.keys().collect::<Vec<_>>(),
-                "{}",
-                record.kind().schema_name()
-            );
-            let required = schema["required"].as_array().expect("required");
-            assert_eq!(required.len(), fields.len());
-            for (name, prop) in props {
-                assert!(prop.get("type").is_some(), "{name} has no type");
-            }
+            let name = record.kind().schema_name();
+            assert_eq!(schema["$schema"], "https://json-schema.org/draft/2020-12/schema");
+            assert_eq!(Some(schema["title"].as_str().unwrap_or("")), name.strip_prefix("hybrot."));
+            assert!(schema.get("$defs").is_none(), "{name}: nested types are inlined");
+            conforms(&schema, &value, name).unwrap_or_else(|e| panic!("{e}\n{schema:#}"));
+            kinds.insert(record.kind());
         }
+        assert_eq!(kinds.len(), 13, "one example of every kind");
+    }
+
+    #[test]
+    fn schemas_say_null_for_floats_and_options_and_reject_wrong_types() {
+        let schema = RecordKind::Intervals.json_schema();
+        let nan = Record::Intervals(IntervalsRecord {
+            cycle_onset_sample: 1,
+            py_onset_sample: 2,
+            pd_onset_sample: 3,
+            next_lp_onset_sample: 4,
+            period_s: f64::NAN,
+            lp_pd_s: f64::INFINITY,
+            py_pd_s: 0.25,
+            trace: trace(),
+        });
+        let mut buf = Vec::new();
+        nan.write_json(&mut buf).expect("serialise");
+        let mut value: Value = serde_json::from_slice(&buf).expect("json");
+        assert!(value["period_s"].is_null());
+        conforms(&schema, &value, "intervals").expect("NaN as null conforms");
+        // The validator does fail: a string for an integer, a missing and an
+        // extra field, a negative sample.
+        let mut wrong = value.clone();
+        wrong["trace"]["stamps"][0]["recv_ns"] = Value::from("110");
+        assert!(conforms(&schema, &wrong, "x").unwrap_err().contains("recv_ns"));
+        let mut wrong = value.clone();
+        wrong.as_object_mut().expect("object").remove("py_pd_s");
+        assert!(conforms(&schema, &wrong, "x").is_err());
+        let mut wrong = value.clone();
+        wrong["extra"] = Value::from(1);
+        assert!(conforms(&schema, &wrong, "x").is_err());
+        value["pd_onset_sample"] = Value::from(-1);
+        assert!(conforms(&schema, &value, "x").is_err());
+        // Options are nullable integers; samples map names to nullable floats.
+        let out = RecordKind::Output.json_schema();
+        assert_eq!(out["properties"]["cause_onset_sample"]["type"], serde_json::json!(["integer", "null"]));
+        let samples = RecordKind::Samples.json_schema();
+        assert_eq!(
+            samples["properties"]["channels"]["additionalProperties"]["items"]["type"],
+            serde_json::json!(["number", "null"])
+        );
+        // Doc comments become descriptions.
+        let health = RecordKind::Health.json_schema();
+        assert!(health["properties"]["card_overruns"]["description"]
+            .as_str()
+            .is_some_and(|d| d.contains("overruns")));
     }
 
     #[test]
