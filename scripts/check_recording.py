@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Independent checker for Hybrot MCAP recordings.
 
-Reads a recording with the `mcap` PyPI package only (pip install mcap), NOT
+Reads a recording with the `mcap` PyPI packages only (pip install mcap
+mcap-ros2-support; the second decodes the CDR-encoded /acq/samples), NOT
 through the Rust code, recomputes the key statistics with the definitions of
 docs/recording.md, and prints them as JSON. With --compare REPORT.json it loads
 a `hybrot latency --json` (LatencyReport) or loopback JSON report and exits
@@ -23,7 +24,7 @@ import math
 import sys
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Message
+from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
 STAGES = ["acquire", "window", "classify", "fsm", "control", "inject"]
@@ -63,33 +64,69 @@ def f32_values(values):
     return array.array("f", [math.nan if v is None else v for v in values]).tolist()
 
 
+def samples_dict(msg):
+    """A CDR /acq/samples message (hybrot/msg/SamplesRecord) as the JSON record."""
+    return {
+        "first_sample": msg.first_sample,
+        "count": msg.count,
+        "t_first_ns": msg.t_first_ns,
+        "t_acq_ns": msg.t_acq_ns,
+        "channels": {c.name: list(c.values) for c in msg.channels},
+    }
+
+
+def decoder_for(schema, channel):
+    """A function from message bytes to the record (a dict), by the channel's
+    message encoding: json, or cdr with a ros2msg schema (mcap-ros2-support)."""
+    if channel.message_encoding == "json":
+        return json.loads
+    if channel.message_encoding == "cdr" and schema is not None:
+        from mcap_ros2.decoder import DecoderFactory  # only needed for CDR files
+
+        decode = DecoderFactory().decoder_for("cdr", schema)
+        if decode is None:
+            raise ValueError(f"no CDR decoder for schema {schema.name}")
+        if channel.topic == "/acq/samples":
+            return lambda data: samples_dict(decode(data))
+        return decode
+    raise ValueError(f"{channel.topic}: unsupported message encoding {channel.message_encoding!r}")
+
+
 def read(path):
-    """Messages grouped by topic, in file order, plus a damage note.
+    """Messages grouped by topic, in file order, as (decoder, bytes) pairs,
+    plus a damage note.
 
     Intact files go through make_reader (summary-indexed, file order). Its
     seeking reader needs the footer, so for a damaged file (recorder killed)
     fall back to a linear scan that keeps every message before the damage.
     """
     try:
-        by_topic = {}
+        by_topic, decoders = {}, {}
         with open(path, "rb") as f:
-            for _schema, channel, message in make_reader(f).iter_messages(
+            for schema, channel, message in make_reader(f).iter_messages(
                 log_time_order=False
             ):
-                by_topic.setdefault(channel.topic, []).append(message.data)
+                if channel.id not in decoders:
+                    decoders[channel.id] = decoder_for(schema, channel)
+                by_topic.setdefault(channel.topic, []).append(
+                    (decoders[channel.id], message.data))
         return by_topic, None
     except Exception as e:  # noqa: BLE001 - any failure means "read linearly"
         first_error = f"{type(e).__name__}: {e}"
-    by_topic, channels, damage = {}, {}, None
+    by_topic, channels, schemas, damage = {}, {}, {}, None
     with open(path, "rb") as f:
         try:
             for record in StreamReader(f, skip_magic=False).records:
-                if isinstance(record, Channel):
-                    channels[record.id] = record.topic
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = (record.topic,
+                                           decoder_for(schemas.get(record.schema_id), record))
                 elif isinstance(record, Message):
-                    topic = channels.get(record.channel_id,
-                                         f"(undefined channel {record.channel_id})")
-                    by_topic.setdefault(topic, []).append(record.data)
+                    topic, decoder = channels.get(
+                        record.channel_id,
+                        (f"(undefined channel {record.channel_id})", json.loads))
+                    by_topic.setdefault(topic, []).append((decoder, record.data))
         except Exception as e:  # noqa: BLE001 - damage: keep what was read
             damage = f"{type(e).__name__}: {e}"
     if damage is None:
@@ -98,7 +135,7 @@ def read(path):
 
 
 def decode(by_topic, topic):
-    return [json.loads(d) for d in by_topic.get(topic, [])]
+    return [decoder(d) for decoder, d in by_topic.get(topic, [])]
 
 
 def sample_stats(samples):

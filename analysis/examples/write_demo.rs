@@ -328,9 +328,17 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
 }
 
 pub fn write(path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
+    write_with(path, WriterOptions::default())
+}
+
+/// [`write`] with the given writer options (e.g. JSON samples).
+pub fn write_with(
+    path: &std::path::Path,
+    options: WriterOptions,
+) -> Result<(), Box<dyn std::error::Error>> {
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     let records = build(&mut rng);
-    let mut writer = RecordingWriter::create(path, WriterOptions::default())?;
+    let mut writer = RecordingWriter::create(path, options)?;
     let mut next_flush = T0;
     for (t, record) in &records {
         if *t >= next_flush {

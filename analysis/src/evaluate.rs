@@ -18,9 +18,9 @@ use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
 use crate::latency::match_truth;
-use hybrot_recording::Recording;
-use hybrot_recording::records::{BurstEventRecord, TruthBurstRecord};
 use crate::stats::Distribution;
+use hybrot_recording::records::{BurstEventRecord, TruthBurstRecord};
+use hybrot_recording::Recording;
 
 /// Jaccard indices of one comparison.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -329,7 +329,9 @@ pub fn render_evaluation(r: &EvaluationReport) -> String {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use hybrot_recording::records::{BurstEventRecord, LabelRunRecord, TraceRecord, TruthBurstRecord};
+    use hybrot_recording::records::{
+        BurstEventRecord, LabelRunRecord, TraceRecord, TruthBurstRecord,
+    };
 
     fn truth(n: &str, on: u64) -> TruthBurstRecord {
         TruthBurstRecord {

@@ -20,9 +20,9 @@ use std::fmt::Write as _;
 
 use serde::{Deserialize, Serialize};
 
-use hybrot_recording::Recording;
-use hybrot_recording::records::{BurstEventRecord, TraceRecord, TruthBurstRecord};
 use crate::stats::Distribution;
+use hybrot_recording::records::{BurstEventRecord, TraceRecord, TruthBurstRecord};
+use hybrot_recording::Recording;
 
 /// Pipeline order of the stages, for ordering hops.
 pub const STAGES: [&str; 6] = ["acquire", "window", "classify", "fsm", "control", "inject"];

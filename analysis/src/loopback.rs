@@ -23,9 +23,9 @@ use std::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 
 use crate::latency::{diff_ns, dist_header, dist_line, sample_rate_hz};
-use hybrot_recording::Recording;
-use hybrot_recording::records::OutputRecord;
 use crate::stats::Distribution;
+use hybrot_recording::records::OutputRecord;
+use hybrot_recording::Recording;
 
 /// Edges this close to either end are ignored, and echoes are searched this far.
 pub const EDGE_MARGIN_SAMPLES: u64 = 20;

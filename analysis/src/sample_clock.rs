@@ -14,8 +14,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::latency::sample_rate_hz;
-use hybrot_recording::Recording;
 use crate::stats::Distribution;
+use hybrot_recording::Recording;
 
 /// Coverage and timing of the recorded samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

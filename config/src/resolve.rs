@@ -18,7 +18,8 @@ use crate::{
     Acquire, AnalogReference, BurstTriggered, CardSettings, Classify, ComediInput, ComediSettings,
     ComediTiming, Compression, ConfigError, Control, Fsm, Inject, LabelRotation, Method, ModelKind,
     ModelMethod, NeuronName, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Robot,
-    SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdMethod, Wait, WindowStage,
+    SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdMethod, Wait,
+    WindowStage,
 };
 
 type Res<T> = Result<T, ConfigError>;

@@ -733,7 +733,10 @@ mod tests {
         } else {
             return Err(format!("{at}: the schema gives no type"));
         }
-        if let (Some(min), Some(v)) = (schema.get("minimum").and_then(Value::as_f64), value.as_f64()) {
+        if let (Some(min), Some(v)) = (
+            schema.get("minimum").and_then(Value::as_f64),
+            value.as_f64(),
+        ) {
             if v < min {
                 return Err(format!("{at}: {v} < minimum {min}"));
             }
@@ -791,9 +794,18 @@ mod tests {
             let value: Value = serde_json::from_slice(&buf).expect("json");
             let schema = record.kind().json_schema();
             let name = record.kind().schema_name();
-            assert_eq!(schema["$schema"], "https://json-schema.org/draft/2020-12/schema");
-            assert_eq!(Some(schema["title"].as_str().unwrap_or("")), name.strip_prefix("hybrot."));
-            assert!(schema.get("$defs").is_none(), "{name}: nested types are inlined");
+            assert_eq!(
+                schema["$schema"],
+                "https://json-schema.org/draft/2020-12/schema"
+            );
+            assert_eq!(
+                Some(schema["title"].as_str().unwrap_or("")),
+                name.strip_prefix("hybrot.")
+            );
+            assert!(
+                schema.get("$defs").is_none(),
+                "{name}: nested types are inlined"
+            );
             conforms(&schema, &value, name).unwrap_or_else(|e| panic!("{e}\n{schema:#}"));
             kinds.insert(record.kind());
         }
@@ -822,7 +834,9 @@ mod tests {
         // extra field, a negative sample.
         let mut wrong = value.clone();
         wrong["trace"]["stamps"][0]["recv_ns"] = Value::from("110");
-        assert!(conforms(&schema, &wrong, "x").unwrap_err().contains("recv_ns"));
+        assert!(conforms(&schema, &wrong, "x")
+            .unwrap_err()
+            .contains("recv_ns"));
         let mut wrong = value.clone();
         wrong.as_object_mut().expect("object").remove("py_pd_s");
         assert!(conforms(&schema, &wrong, "x").is_err());
@@ -833,7 +847,10 @@ mod tests {
         assert!(conforms(&schema, &value, "x").is_err());
         // Options are nullable integers; samples map names to nullable floats.
         let out = RecordKind::Output.json_schema();
-        assert_eq!(out["properties"]["cause_onset_sample"]["type"], serde_json::json!(["integer", "null"]));
+        assert_eq!(
+            out["properties"]["cause_onset_sample"]["type"],
+            serde_json::json!(["integer", "null"])
+        );
         let samples = RecordKind::Samples.json_schema();
         assert_eq!(
             samples["properties"]["channels"]["additionalProperties"]["items"]["type"],

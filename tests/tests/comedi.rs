@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::time::Duration;
 
-use hybrot_integration_tests::*;
 use hybrot_analysis::{latency_report, loopback_report};
+use hybrot_integration_tests::*;
 use hybrot_recording::read_recording;
 
 fn double() -> PathBuf {

@@ -7,10 +7,10 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
+use hybrot_analysis::{latency_report, loopback_report};
 use hybrot_integration_tests::{
     command, run_with_limit, shipped_config, signal, wait_with_limit, ChildGuard, TestPrefix,
 };
-use hybrot_analysis::{latency_report, loopback_report};
 use hybrot_recording::{read_recording, read_recording_strict};
 
 fn stderr(o: &std::process::Output) -> String {

@@ -27,9 +27,9 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use hybrot_analysis::{latency_report, loopback_report};
 use hybrot_config::{CardSettings, Policy};
 use hybrot_ipc_schema::Stage;
-use hybrot_analysis::{latency_report, loopback_report};
 use hybrot_recording::read_run;
 use hybrot_runtime::restart::RestartPolicy;
 use hybrot_runtime::ClassifierChoice;

@@ -11,11 +11,11 @@ use anyhow::Context;
 use hybrot_algo::fsm::FsmParams;
 use hybrot_algo::threshold::ThresholdParams;
 use hybrot_algo::Label;
-use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_analysis::evaluate::{
     evaluate as score, label_of, recorded_sorting, reference_from_switches, sample_rate_of,
     switches, truth_reference, Reference, Sorting,
 };
+use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_recording::{BurstEventRecord, Recording, TraceRecord};
 use hybrot_sorting::frontend::{
     threshold_sample_labels, window_labels_from_samples, window_labels_from_truth, FrontEnd,
