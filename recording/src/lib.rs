@@ -2,8 +2,9 @@
 //!
 //! Every message that crosses the pipeline is recorded to one MCAP file, one
 //! topic per record type (see [`records`]), JSON-encoded with a JSON Schema per
-//! topic so that Foxglove and the Python `mcap` reader can decode it without
-//! this crate. The crate is deliberately independent of the IPC layer: the
+//! topic (derived from the types) so that Foxglove and the Python `mcap` reader
+//! can decode it without this crate; `/acq/samples` is by default a ROS 2
+//! message in CDR instead (see [`cdr`]), JSON with [`SampleEncoding::Json`]. The crate is deliberately independent of the IPC layer: the
 //! recorder daemon converts IPC payloads into the plain structs here.
 //!
 //! * [`RecordingWriter`]: buffered, chunked writer; [`RecordingWriter::flush_chunk`]
@@ -11,6 +12,9 @@
 //! * [`read_recording`] / [`read_recording_strict`]: tolerant and strict readers;
 //!   [`count_messages`] works on any MCAP file.
 //! * [`read_run`]: the segments of a run whose recorder was restarted, as one recording.
+//! * [`RecordingStream`] / [`SampleStream`]: the same records (or only the sample
+//!   blocks, as compact [`SamplesBlock`]s) one at a time, read chunk by chunk in
+//!   bounded memory; the readers above are built on them.
 //!
 //! The format is described in `docs/recording.md`.
 

@@ -115,13 +115,13 @@ fn run_loopback(timing: &str, seconds: u32) {
             .unwrap();
         assert!(check.status.success(), "checker: {}", stderr(&check));
     } else {
-        eprintln!("SKIPPED the Python cross-check: python3 -c 'import mcap' fails");
+        eprintln!("SKIPPED the Python cross-check: python3 -c 'import mcap.reader, mcap_ros2.decoder' fails");
     }
 }
 
 fn python_mcap_available() -> bool {
     std::process::Command::new("python3")
-        .args(["-c", "import mcap.reader"])
+        .args(["-c", "import mcap.reader, mcap_ros2.decoder"])
         .output()
         .is_ok_and(|o| o.status.success())
 }

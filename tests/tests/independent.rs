@@ -9,11 +9,11 @@ use std::time::Duration;
 
 use hybrot_integration_tests::{command, run_with_limit, shipped_config, workspace, TestPrefix};
 
-/// True when python3 with the `mcap` package is available. In CI it must be
+/// True when python3 with the `mcap` and `mcap-ros2-support` packages is available. In CI it must be
 /// (.ci/run installs it), elsewhere the test says it skipped.
 fn python_mcap_available() -> bool {
     let ok = Command::new("python3")
-        .args(["-c", "import mcap.reader"])
+        .args(["-c", "import mcap.reader, mcap_ros2.decoder"])
         .output()
         .is_ok_and(|o| o.status.success());
     if !ok {
