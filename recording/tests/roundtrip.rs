@@ -353,8 +353,13 @@ fn a_damaged_stream_ends_with_the_damage() {
     let tolerant = read_recording(&path).expect("tolerant");
     assert!(tolerant.damage.is_some());
     let mut stream = SampleStream::open(&path).expect("open");
-    let n = stream.by_ref().map(|b| b.expect("block")).count();
+    let blocks: Vec<SamplesBlock> = stream.by_ref().map(|b| b.expect("block")).collect();
+    let n = blocks.len();
     assert_eq!(n, tolerant.samples.len());
+    assert_eq!(
+        blocks.last().map(SamplesBlock::to_record).as_ref(),
+        tolerant.samples.last()
+    );
     assert_eq!(stream.damage(), tolerant.damage.as_deref());
     let strict: Vec<_> = SampleStream::open_strict(&path).expect("open").collect();
     assert!(matches!(
@@ -583,6 +588,44 @@ fn decode_errors_name_topic_and_index() {
     assert_eq!(rec.truth_spikes.len(), 2);
     assert_eq!(rec.undecodable.get("/truth/spikes"), Some(&1));
     write_raw(&path, &[("/truth/spikes", "cdr", good)]);
+    assert!(matches!(
+        read_recording(&path),
+        Err(RecordingError::Encoding { .. })
+    ));
+}
+
+#[test]
+fn cdr_samples_errors_name_topic_and_index() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("bad-cdr.mcap");
+    let Record::Samples(r) = batch(0).remove(0) else {
+        panic!("the batch starts with samples");
+    };
+    let mut good = Vec::new();
+    hybrot_recording::cdr::encode_samples(&r, &mut good).expect("encode");
+    let cut = &good[..good.len() - 1];
+    write_raw(
+        &path,
+        &[
+            (TOPIC_SAMPLES, "cdr", &good),
+            (TOPIC_SAMPLES, "cdr", cut),
+            (TOPIC_SAMPLES, "cdr", &good),
+        ],
+    );
+    match read_recording_strict(&path) {
+        Err(RecordingError::DecodeCdr { topic, index, .. }) => {
+            assert_eq!((topic.as_str(), index), (TOPIC_SAMPLES, 1));
+        }
+        other => panic!("expected a CDR decode error, got {other:?}"),
+    }
+    let rec = read_recording(&path).expect("tolerant");
+    assert_eq!(rec.samples, vec![r.clone(), r]);
+    assert_eq!(rec.undecodable.get(TOPIC_SAMPLES), Some(&1));
+    let mut stream = SampleStream::open(&path).expect("open");
+    assert_eq!(stream.by_ref().count(), 2);
+    assert_eq!(stream.undecodable().get(TOPIC_SAMPLES), Some(&1));
+    // CDR is read on the samples topic only; other encodings nowhere.
+    write_raw(&path, &[(TOPIC_SAMPLES, "protobuf", &good)]);
     assert!(matches!(
         read_recording(&path),
         Err(RecordingError::Encoding { .. })
