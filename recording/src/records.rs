@@ -67,12 +67,17 @@ pub struct TraceRecord {
 /// `/run/info`, written once at start.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RunInfoRecord {
+    /// Hybrot version.
     pub hybrot_version: String,
+    /// Path of the configuration file.
     pub config_file: String,
+    /// The full configuration text.
     pub config_toml: String,
+    /// Acquisition rate, Hz.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub sample_rate_hz: f64,
+    /// Acquired channel names, in card order.
     pub channels: Vec<String>,
     /// Backend and board, e.g. `comedi ni_pcimio pci-6251`, `synthetic`.
     pub card: String,
@@ -80,6 +85,7 @@ pub struct RunInfoRecord {
     /// absent in recordings made before Comedi boards were supported.
     #[serde(default)]
     pub card_timing: String,
+    /// CLOCK_MONOTONIC ns when the recorder started.
     pub started_ns: u64,
     /// `threshold`, `kmeans` or `mlp` (after command-line overrides); absent in
     /// recordings made before trained sorters existed.
@@ -93,7 +99,9 @@ pub struct RunInfoRecord {
 /// `/acq/samples`: one block of acquired samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SamplesRecord {
+    /// Index of the block's first sample.
     pub first_sample: u64,
+    /// Samples per channel in the block.
     pub count: u32,
     /// Acquisition time of the first sample (ns).
     pub t_first_ns: u64,
@@ -110,41 +118,57 @@ pub struct SamplesRecord {
 pub struct LabelRunRecord {
     /// "LP" | "PY" | "PD" | "noise".
     pub neuron: String,
+    /// First sample of the run.
     pub first_sample: u64,
+    /// Last sample of the run (inclusive).
     pub last_sample: u64,
 }
 
 /// `/fsm/events`: a burst onset decided by the state machine.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct BurstEventRecord {
+    /// Event sequence number.
     pub seq: u64,
     /// "LP" | "PY" | "PD".
     pub neuron: String,
+    /// Sample of the burst onset.
     pub onset_sample: u64,
+    /// Sample at which the onset was decided.
     pub decided_sample: u64,
+    /// Acquisition time of `onset_sample`, ns.
     pub t_acq_onset_ns: u64,
     /// Acquisition time of `decided_sample`.
     pub t_acq_ns: u64,
+    /// Publish time of the event, ns.
     pub t_pub_ns: u64,
+    /// Causal trace along the pipeline.
     pub trace: TraceRecord,
 }
 
 /// `/control/intervals`: the intervals of one completed cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct IntervalsRecord {
+    /// LP onset opening the cycle.
     pub cycle_onset_sample: u64,
+    /// PY onset.
     pub py_onset_sample: u64,
+    /// PD onset.
     pub pd_onset_sample: u64,
+    /// LP onset closing the cycle.
     pub next_lp_onset_sample: u64,
+    /// LP onset to the next LP onset, s.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub period_s: f64,
+    /// LP onset to PD onset, s.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub lp_pd_s: f64,
+    /// PY onset to PD onset, s.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub py_pd_s: f64,
+    /// Causal trace along the pipeline.
     pub trace: TraceRecord,
 }
 
@@ -155,9 +179,11 @@ pub struct OscillatorRecord {
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub phase_rad: f64,
+    /// Amplitude state r, rad.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub r: f64,
+    /// Offset state x, rad.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub x: f64,
@@ -186,70 +212,99 @@ pub struct OscillatorsRecord {
     pub dt_s: f64,
     /// Complete cycles the controller has seen.
     pub cycles: u64,
+    /// The controller's bases are set (before that every multiple is 1).
     pub calibrated: bool,
+    /// The invariant controller's frequency multiple.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub frequency_multiple: f64,
+    /// Hip oscillator.
     pub hip: OscillatorRecord,
+    /// Knee 1 oscillator.
     pub knee1: OscillatorRecord,
+    /// Knee 2 oscillator.
     pub knee2: OscillatorRecord,
+    /// Origin = the newest burst event's decided sample; one `control` stamp.
     pub trace: TraceRecord,
 }
 
 /// `/control/joints`: the four servo targets of one control step (radians).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct JointsRecord {
+    /// Step number (shared with `/control/oscillators`).
     pub seq: u64,
+    /// "none" | "forward" | "backward".
     pub rotation: String,
+    /// CLOCK_MONOTONIC ns of the step.
     pub t_ns: u64,
+    /// The controller's bases are set.
     pub calibrated: bool,
+    /// +θ hip, rad.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub hip_left_rad: f64,
+    /// −θ hip, rad.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub hip_right_rad: f64,
+    /// θ knee 1, rad.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub knee1_rad: f64,
+    /// θ knee 2, rad.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub knee2_rad: f64,
+    /// As in `/control/oscillators`.
     pub trace: TraceRecord,
 }
 
 /// `/control/commands`: what the controller asked the injector to do.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CommandRecord {
+    /// Command sequence number.
     pub seq: u64,
     /// "heartbeat" | "pulse" | "level".
     pub kind: String,
+    /// Requested current, nA.
     #[serde(deserialize_with = "null_float::f32")]
     #[schemars(with = "Option<f32>")]
     pub current_na: f32,
+    /// Pulse duration, ns.
     pub duration_ns: u64,
+    /// Onset sample of the causing burst, null if none.
     pub cause_onset_sample: Option<u64>,
+    /// Acquisition time of that onset, ns; null if none.
     pub t_acq_onset_ns: Option<u64>,
+    /// Causal trace along the pipeline.
     pub trace: TraceRecord,
 }
 
 /// `/inject/output`: one value written to the output card.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct OutputRecord {
+    /// Write sequence number.
     pub seq: u64,
+    /// Current, nA.
     #[serde(deserialize_with = "null_float::f32")]
     #[schemars(with = "Option<f32>")]
     pub current_na: f32,
+    /// Volts written to the card.
     #[serde(deserialize_with = "null_float::f32")]
     #[schemars(with = "Option<f32>")]
     pub volts: f32,
+    /// Output channel.
     pub channel: u32,
+    /// CLOCK_MONOTONIC ns of the write.
     pub t_write_ns: u64,
     /// `None` (JSON null) when the write has no causing burst.
     pub cause_onset_sample: Option<u64>,
+    /// Acquisition time of the causing onset, ns; null if none.
     pub t_acq_onset_ns: Option<u64>,
+    /// The value was clamped to the limits.
     pub clamped: bool,
-    /// "command" | "pulse-end" | "watchdog" | "shutdown" | "error" | "passthrough" | "duty-limit".
+    /// "command" | "pulse-end" | "watchdog" | "shutdown" | "error" | "passthrough" |
+    /// "duty-limit" | "guard" | "data-stopped" (see docs/recording.md).
     pub reason: String,
     /// In passthrough mode `origin_sample` is the input sample whose value was
     /// written and `t_acq_ns` its acquisition time.
@@ -259,29 +314,43 @@ pub struct OutputRecord {
 /// `/truth/spikes`: a ground-truth spike (simulated or annotated input).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TruthSpikeRecord {
+    /// Neuron name.
     pub neuron: String,
+    /// Sample of the spike.
     pub sample: u64,
 }
 
 /// `/truth/bursts`: a ground-truth burst.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TruthBurstRecord {
+    /// Neuron name.
     pub neuron: String,
+    /// First sample of the burst.
     pub onset_sample: u64,
+    /// Last sample of the burst.
     pub offset_sample: u64,
 }
 
 /// `/stages/<stage>/health`: periodic counters of one stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct HealthRecord {
+    /// Stage name.
     pub stage: String,
+    /// Process id.
     pub pid: u32,
+    /// CLOCK_MONOTONIC ns of the report.
     pub t_ns: u64,
+    /// Time since the stage started, ns.
     pub uptime_ns: u64,
+    /// Messages received.
     pub messages_in: u64,
+    /// Messages published.
     pub messages_out: u64,
+    /// Messages dropped.
     pub drops: u64,
+    /// Deadlines missed by more than a period (hardware timing: scans read more than a period late).
     pub missed_deadlines: u64,
+    /// Ring buffer overflows.
     pub ring_overflows: u64,
     /// Card buffer overruns (hardware timing); absent in older recordings.
     #[serde(default)]
@@ -290,7 +359,9 @@ pub struct HealthRecord {
     #[serde(default, deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub clock_drift_ppm: f64,
+    /// Restarts of the stage.
     pub restarts: u64,
+    /// Last sample index processed.
     pub last_sample: u64,
 }
 
@@ -299,13 +370,17 @@ pub struct HealthRecord {
 /// late it wakes; a VM that stalls threads shows up here, beside the tails.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StallRecord {
+    /// CLOCK_MONOTONIC ns of the report.
     pub t_ns: u64,
+    /// Probe sleep period, ns.
     pub period_ns: u64,
+    /// Probe wake-ups.
     pub wakeups: u64,
     /// Wake-ups more than 1 ms late.
     pub late_over_1ms: u64,
     /// Total lateness of those wake-ups, ns.
     pub late_total_ns: u64,
+    /// Largest lateness, ns.
     pub max_late_ns: u64,
     /// Time the probe covered, ns.
     pub span_ns: u64,
@@ -807,6 +882,12 @@ mod tests {
                 "{name}: nested types are inlined"
             );
             conforms(&schema, &value, name).unwrap_or_else(|e| panic!("{e}\n{schema:#}"));
+            for (field, prop) in schema["properties"].as_object().expect("properties") {
+                assert!(
+                    prop.get("description").is_some(),
+                    "{name}.{field} has no doc comment"
+                );
+            }
             kinds.insert(record.kind());
         }
         assert_eq!(kinds.len(), 13, "one example of every kind");
