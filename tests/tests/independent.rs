@@ -19,9 +19,9 @@ fn python_mcap_available() -> bool {
     if !ok {
         assert!(
             std::env::var_os("CI").is_none(),
-            "CI must provide python3 with the mcap package (pip install mcap)"
+            "CI must provide python3 with the mcap packages (pip install mcap mcap-ros2-support)"
         );
-        println!("SKIPPED: python3 with the mcap package not found (pip install mcap)");
+        println!("SKIPPED: python3 with the mcap packages not found (pip install mcap mcap-ros2-support)");
     }
     ok
 }
