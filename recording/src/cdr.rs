@@ -292,6 +292,32 @@ impl SamplesBlock {
         self.channel(i)
     }
 
+    /// Drops the first `n` samples of every channel (all of them when `n` is at
+    /// least `count`); `t_first_ns` moves to the new first sample, interpolated
+    /// between the block's first and last times.
+    pub fn skip_front(&mut self, n: usize) {
+        let count = self.count as usize;
+        let n = n.min(count);
+        if n == 0 {
+            return;
+        }
+        if count > 1 {
+            let span = self.t_acq_ns.saturating_sub(self.t_first_ns) as f64;
+            self.t_first_ns += (span * n as f64 / (count - 1) as f64) as u64;
+        }
+        let mut values = Vec::with_capacity(self.values.len());
+        let mut ends = Vec::with_capacity(self.ends.len());
+        for i in 0..self.ends.len() {
+            let column = self.channel(i).unwrap_or(&[]);
+            values.extend_from_slice(&column[n.min(column.len())..]);
+            ends.push(values.len());
+        }
+        self.values = values;
+        self.ends = ends;
+        self.first_sample += n as u64;
+        self.count -= n as u32;
+    }
+
     /// Converts a decoded record (the JSON encoding's path).
     pub fn from_record(r: SamplesRecord, previous: Option<&Arc<[String]>>) -> Self {
         let names = match previous {

@@ -31,5 +31,5 @@ pub use reader::{
     count_messages, read_recording, read_recording_strict, Recording, RecordingStream, SampleStream,
 };
 pub use records::*;
-pub use segments::{read_run, segments_of};
+pub use segments::{read_run, segments_of, RunSampleStream};
 pub use writer::{Compression, RecordingWriter, SampleEncoding, WriterOptions};

@@ -15,8 +15,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::cdr::SamplesBlock;
 use crate::error::RecordingError;
-use crate::reader::{read_recording, Recording};
+use crate::reader::{read_recording, Recording, SampleStream};
 use crate::records::{LabelRunRecord, SamplesRecord};
 
 /// The path of segment `n` of the run whose first file is `base`
@@ -187,6 +188,96 @@ pub fn merge_sample_blocks(mut blocks: Vec<SamplesRecord>) -> Vec<SamplesRecord>
     out
 }
 
+/// The samples of every segment of a run, streamed: segment after segment (the
+/// same files as [`read_run`]), each read with a tolerant [`SampleStream`], and
+/// every sample index given once, as [`merge_sample_blocks`] does: a block
+/// wholly covered by what came before is dropped, one that overlaps it loses its
+/// covered head (the overlap is the next segment's history). A segment's damage
+/// ends that segment, not the run; [`RunSampleStream::damage`] lists each
+/// damaged segment with its file name. Blocks are taken in file order (the
+/// recorder writes them in sample order), not sorted, so where segments
+/// overlap the blocks may be cut elsewhere than [`read_run`] cuts them; the
+/// samples and their values are the same.
+pub struct RunSampleStream {
+    paths: Vec<PathBuf>,
+    next_path: usize,
+    current: Option<(String, SampleStream)>,
+    next_sample: u64,
+    damage: Vec<String>,
+}
+
+impl RunSampleStream {
+    /// The samples of the run whose first segment is `base`.
+    pub fn open(base: &Path) -> Result<Self, RecordingError> {
+        let mut paths = segments_of(base);
+        if paths.is_empty() {
+            // Let the open below name the missing file.
+            paths.push(base.to_path_buf());
+        }
+        Ok(Self {
+            paths,
+            next_path: 0,
+            current: None,
+            next_sample: 0,
+            damage: Vec::new(),
+        })
+    }
+
+    /// The damaged segments so far, `name: description`, joined by "; " (as
+    /// [`read_run`] reports them), `None` if none.
+    pub fn damage(&self) -> Option<String> {
+        (!self.damage.is_empty()).then(|| self.damage.join("; "))
+    }
+}
+
+impl Iterator for RunSampleStream {
+    type Item = Result<SamplesBlock, RecordingError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            let Some((name, stream)) = &mut self.current else {
+                let path = self.paths.get(self.next_path)?;
+                self.next_path += 1;
+                let name = path
+                    .file_name()
+                    .map_or_else(String::new, |n| n.to_string_lossy().into());
+                match SampleStream::open(path) {
+                    Ok(s) => self.current = Some((name, s)),
+                    Err(e) => {
+                        self.next_path = self.paths.len();
+                        return Some(Err(e));
+                    }
+                }
+                continue;
+            };
+            match stream.next() {
+                Some(Ok(mut b)) => {
+                    let end = b.first_sample + u64::from(b.count);
+                    if b.count == 0 || end <= self.next_sample {
+                        continue;
+                    }
+                    if b.first_sample < self.next_sample {
+                        b.skip_front((self.next_sample - b.first_sample) as usize);
+                    }
+                    self.next_sample = end;
+                    return Some(Ok(b));
+                }
+                Some(Err(e)) => {
+                    self.next_path = self.paths.len();
+                    self.current = None;
+                    return Some(Err(e));
+                }
+                None => {
+                    if let Some(d) = stream.damage() {
+                        self.damage.push(format!("{name}: {d}"));
+                    }
+                    self.current = None;
+                }
+            }
+        }
+    }
+}
+
 /// Label runs in sample order with every sample labelled once.
 pub fn merge_label_runs(mut runs: Vec<LabelRunRecord>) -> Vec<LabelRunRecord> {
     runs.sort_by_key(|r| r.first_sample);
@@ -276,6 +367,47 @@ mod tests {
         let trimmed = merged.iter().find(|b| b.first_sample == 200).unwrap();
         assert_eq!(trimmed.t_first_ns, 200 * 100);
         assert_eq!(trimmed.count, 80);
+    }
+
+    #[test]
+    fn the_run_stream_gives_what_read_run_gives() {
+        use crate::{Record, RecordingWriter, WriterOptions};
+        let dir = tempfile::tempdir().unwrap();
+        let base = dir.path().join("run.mcap");
+        let seg0 = vec![block(0, 100), block(100, 100), block(200, 50)];
+        let seg1 = vec![block(180, 100), block(100, 10), block(280, 100)];
+        for (n, seg) in [seg0, seg1].into_iter().enumerate() {
+            let mut w =
+                RecordingWriter::create(&segment_path(&base, n), WriterOptions::default()).unwrap();
+            for b in seg {
+                w.write(&Record::Samples(b), 0, 0).unwrap();
+            }
+            w.finish().unwrap();
+        }
+        let mut stream = RunSampleStream::open(&base).unwrap();
+        let streamed: Vec<SamplesRecord> =
+            stream.by_ref().map(|b| b.unwrap().to_record()).collect();
+        let merged = read_run(&base).unwrap().samples;
+        // Every sample once, with its value, as read_run has it (the block
+        // boundaries may differ: read_run sorts, the stream keeps file order).
+        let flat = |v: &[SamplesRecord]| -> Vec<(u64, f32)> {
+            v.iter()
+                .flat_map(|b| {
+                    let first = b.first_sample;
+                    b.channels["x"]
+                        .iter()
+                        .enumerate()
+                        .map(move |(i, x)| (first + i as u64, *x))
+                })
+                .collect()
+        };
+        assert_eq!(flat(&streamed), flat(&merged));
+        assert_eq!(flat(&streamed).len(), 380);
+        // The cut block's first time is its new first sample's.
+        let cut = streamed.iter().find(|b| b.first_sample == 250).unwrap();
+        assert_eq!((cut.count, cut.t_first_ns), (30, 250 * 100));
+        assert_eq!(stream.damage(), None);
+        assert_eq!(streamed.last().map(|b| b.first_sample), Some(280));
     }
 
     #[test]
