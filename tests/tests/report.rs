@@ -46,6 +46,7 @@ fn write_recording(path: &Path) {
             started_ns: 0,
             classifier: "threshold".into(),
             model_file: String::new(),
+            ..RunInfoRecord::default()
         }),
     )];
     let n = 8 * RATE;

@@ -598,6 +598,7 @@ mod tests {
                 started_ns: 0,
                 classifier: "threshold".into(),
                 model_file: String::new(),
+                ..RunInfoRecord::default()
             }),
             ..Default::default()
         };
