@@ -29,6 +29,7 @@
 //! that use them.
 
 pub mod features;
+pub mod frontend;
 pub mod fsm;
 pub mod intervals;
 pub mod invariants;

@@ -70,7 +70,10 @@ pub fn sample_clock_stats(rec: &Recording) -> Option<SampleClockStats> {
     let late = offsets.iter().filter(|o| **o * 1e3 > period_ns).count() as u64;
     // A replay's block times are when it emitted them, not a sample clock:
     // only the coverage means something there.
-    let replay = rec.run_info.as_ref().is_some_and(|i| !i.replay_of.is_empty());
+    let replay = rec
+        .run_info
+        .as_ref()
+        .is_some_and(|i| !i.replay_of.is_empty());
     Some(SampleClockStats {
         samples: distinct,
         first_sample: first,
@@ -105,7 +108,9 @@ pub fn render_sample_clock(out: &mut String, s: Option<&SampleClockStats>) {
                 d.p50, d.p99, d.max, s.late
             );
         }
-        None => out.push_str("no sample-clock times (a replay stamps when it emitted each block)\n"),
+        None => {
+            out.push_str("no sample-clock times (a replay stamps when it emitted each block)\n")
+        }
     }
 }
 

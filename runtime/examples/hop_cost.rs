@@ -28,9 +28,7 @@ fn fill(block: &mut SampleBlock, i: u64) {
 }
 
 fn main() -> anyhow::Result<()> {
-    let n: u64 = std::env::args()
-        .nth(1)
-        .map_or(Ok(200_000), |a| a.parse())?;
+    let n: u64 = std::env::args().nth(1).map_or(Ok(200_000), |a| a.parse())?;
     let prefix = format!("hopcost{}_", std::process::id());
     let ipc = Ipc::open("hop-cost", &prefix)?;
     let mut out = ipc.output::<SampleBlock>("bench/blocks", Rate::Samples)?;

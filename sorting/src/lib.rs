@@ -24,6 +24,7 @@ pub mod kmeans;
 pub mod mapping;
 pub mod mlp;
 pub mod model;
+pub mod offline;
 pub mod pipeline;
 pub mod sorter;
 pub mod train;

@@ -160,7 +160,10 @@ fn replays_are_deterministic_at_every_speed_and_repeat_a_lossless_live_run() {
         assert_eq!(sample_count(r), n);
         let mut next = live.samples[0].first_sample;
         for b in &r.samples {
-            assert_eq!(b.first_sample, next, "a sample lost or repeated in the replay");
+            assert_eq!(
+                b.first_sample, next,
+                "a sample lost or repeated in the replay"
+            );
             next += u64::from(b.count);
         }
         let info = r.run_info.as_ref().expect("/run/info");
@@ -179,6 +182,30 @@ fn replays_are_deterministic_at_every_speed_and_repeat_a_lossless_live_run() {
     assert_eq!(clocked(&fast), clocked(&again));
     assert_eq!(clocked(&fast), clocked(&paced));
     assert!(!clocked(&fast).joints.is_empty(), "the robot stepped");
+
+    // Offline evaluation runs the stages' code: `hybrot evaluate --classifier`'s
+    // re-sort of the recording decides what the replay's stages decided.
+    let info = live.run_info.as_ref().expect("/run/info");
+    let settings = hybrot_config::parse_for_analysis(&info.config_toml, &info.config_file)
+        .expect("the recorded configuration");
+    let offline = hybrot_sorting::offline::sort_recording(&live, &settings).expect("offline sort");
+    let offline_events: Vec<(String, u64, u64)> = offline
+        .onsets
+        .iter()
+        .map(|o| {
+            (
+                o.neuron.name().to_string(),
+                o.onset_sample,
+                o.decided_sample,
+            )
+        })
+        .collect();
+    let replay_events: Vec<(String, u64, u64)> = fast
+        .events
+        .iter()
+        .map(|e| (e.neuron.clone(), e.onset_sample, e.decided_sample))
+        .collect();
+    assert_eq!(offline_events, replay_events);
 
     // A live run that lost nothing is repeated exactly (its heartbeats and robot
     // steps ran on the wall clock, so only the decisions compare).
@@ -220,7 +247,9 @@ fn replay_refuses_what_it_cannot_feed_with_exit_code_2() {
     // A recording without the configuration's channels.
     let other = dir.path().join("other.mcap");
     {
-        use hybrot_recording::{Record, RecordingWriter, RunInfoRecord, SamplesRecord, WriterOptions};
+        use hybrot_recording::{
+            Record, RecordingWriter, RunInfoRecord, SamplesRecord, WriterOptions,
+        };
         let mut w = RecordingWriter::create(&other, WriterOptions::default()).unwrap();
         w.write(
             &Record::RunInfo(RunInfoRecord {

@@ -8,8 +8,6 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use hybrot_algo::fsm::FsmParams;
-use hybrot_algo::threshold::ThresholdParams;
 use hybrot_algo::Label;
 use hybrot_analysis::evaluate::{
     evaluate as score, label_of, recorded_sorting, reference_from_switches, sample_rate_of,
@@ -17,14 +15,12 @@ use hybrot_analysis::evaluate::{
 };
 use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_recording::{BurstEventRecord, Recording, TraceRecord};
-use hybrot_sorting::frontend::{
-    threshold_sample_labels, window_labels_from_samples, window_labels_from_truth, FrontEnd,
-    Replayed,
-};
+use hybrot_sorting::frontend::{window_labels_from_samples, window_labels_from_truth, Replayed};
 use hybrot_sorting::kmeans::FeatureSet;
 use hybrot_sorting::mlp::MlpOptions;
-use hybrot_sorting::pipeline::{front_end_settings, load_sorter, pipeline_signature};
-use hybrot_sorting::train::{sort_windows, Progress, SorterKind, TrainOptions, TrainingData};
+use hybrot_sorting::offline;
+use hybrot_sorting::pipeline::pipeline_signature;
+use hybrot_sorting::train::{OfflineSort, Progress, SorterKind, TrainOptions, TrainingData};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Ground-truth spikes label a window when within this of its peak.
@@ -145,56 +141,6 @@ fn settings_for(rec: &Recording, file: &Path, config: Option<&Path>) -> anyhow::
     })
 }
 
-/// Normalised samples and windows of the whole recording.
-fn replay(rec: &Recording, settings: &Settings) -> anyhow::Result<Replayed> {
-    let (index, channels) = rec
-        .channel_arrays(&settings.pipeline.channels)
-        .map_err(anyhow::Error::msg)?;
-    if index.is_empty() {
-        anyhow::bail!("the recording has no /acq/samples to train or evaluate on");
-    }
-    let w = &settings.window;
-    let front = FrontEnd::new(front_end_settings(settings))?;
-    let replayed = front.replay(&index, &channels)?;
-    if replayed.windows.is_empty() {
-        anyhow::bail!(
-            "the recording is too short: no window after the {} s normaliser calibration",
-            w.calibration_samples as f64 / settings.pipeline.sample_rate_hz
-        );
-    }
-    Ok(replayed)
-}
-
-/// The threshold classifier's per-sample labels over the replayed samples.
-fn threshold_labels(replayed: &Replayed, settings: &Settings) -> anyhow::Result<Vec<Label>> {
-    let Some(t) = &settings.classify.threshold else {
-        anyhow::bail!(
-            "the threshold classifier needs two electrodes, and this pipeline has one channel"
-        );
-    };
-    let params = ThresholdParams {
-        threshold_lp: t.threshold_lp,
-        lp_resistance: t.lp_resistance_samples,
-        threshold_pd: t.threshold_pd,
-    };
-    let (Some(e), Some(i)) = (
-        replayed.z.get(t.extracellular_channel),
-        replayed.z.get(t.intracellular_channel),
-    ) else {
-        anyhow::bail!(
-            "the threshold classifier needs the extracellular and intracellular channels"
-        );
-    };
-    Ok(threshold_sample_labels(e, i, params)?)
-}
-
-fn fsm_params(settings: &Settings) -> FsmParams {
-    FsmParams {
-        num_checks_normal: settings.fsm.num_checks_normal,
-        num_checks_jump: settings.fsm.num_checks_jump,
-    }
-}
-
 fn event(seq: usize, neuron: Label, onset: u64, decided: u64) -> BurstEventRecord {
     BurstEventRecord {
         seq: seq as u64,
@@ -212,51 +158,20 @@ fn event(seq: usize, neuron: Label, onset: u64, decided: u64) -> BurstEventRecor
     }
 }
 
-/// The threshold classifier and the FSM run offline over the recording.
-fn threshold_sorting(replayed: &Replayed, settings: &Settings) -> anyhow::Result<Sorting> {
-    let labels = threshold_labels(replayed, settings)?;
-    let mut fsm = hybrot_algo::SequenceFsm::new(fsm_params(settings));
-    let mut events = Vec::new();
-    for (&s, &l) in replayed.samples.iter().zip(&labels) {
-        if let Some(o) = fsm.push(l, s, 0) {
-            events.push(event(
-                events.len(),
-                o.neuron,
-                o.onset_sample,
-                o.decided_sample,
-            ));
-        }
+/// An offline sort as the evaluation's events.
+fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) -> Sorting {
+    Sorting {
+        name,
+        switches: switches(sort.labels.iter().copied()),
+        events: sort
+            .onsets
+            .iter()
+            .enumerate()
+            .map(|(i, o)| event(i, o.neuron, o.onset_sample, o.decided_sample))
+            .collect(),
+        first_sample: replayed.samples[0],
+        last_sample: *replayed.samples.last().unwrap_or(&0),
     }
-    Ok(Sorting {
-        name: "threshold (offline)".into(),
-        switches: switches(replayed.samples.iter().copied().zip(labels)),
-        events,
-        first_sample: replayed.samples[0],
-        last_sample: *replayed.samples.last().unwrap_or(&0),
-    })
-}
-
-/// A trained sorter and the FSM run offline over the recording's windows.
-fn model_sorting(
-    replayed: &Replayed,
-    settings: &Settings,
-    m: &ModelMethod,
-) -> anyhow::Result<Sorting> {
-    let (mut sorter, _) = load_sorter(settings, m)?;
-    let sorted = sort_windows(&replayed.windows, &mut sorter, fsm_params(settings))?;
-    let events = sorted
-        .onsets
-        .iter()
-        .enumerate()
-        .map(|(i, o)| event(i, o.neuron, o.onset_sample, o.decided_sample))
-        .collect();
-    Ok(Sorting {
-        name: format!("{} {} (offline)", m.kind.name(), m.path.display()),
-        switches: switches(sorted.labels.iter().copied()),
-        events,
-        first_sample: replayed.samples[0],
-        last_sample: *replayed.samples.last().unwrap_or(&0),
-    })
 }
 
 pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
@@ -275,22 +190,30 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
         } else if args.model.is_some() {
             anyhow::bail!("--model goes with --classifier");
         }
-        let replayed = replay(&rec, &settings)?;
+        let replayed = offline::front_end_of(&rec, &settings)?;
         Some((settings, replayed))
     } else {
         None
     };
     let sorting = match (&args.classifier, &offline) {
         (Some(_), Some((s, r))) => match &s.classify.method {
-            Method::Threshold => threshold_sorting(r, s)?,
-            Method::Model(m) => model_sorting(r, s, m)?,
+            Method::Threshold => sorting_of(
+                "threshold (offline)".into(),
+                &offline::sort_threshold(r, s)?,
+                r,
+            ),
+            Method::Model(m) => sorting_of(
+                format!("{} {} (offline)", m.kind.name(), m.path.display()),
+                &offline::sort_model(r, s, m)?,
+                r,
+            ),
         },
         _ => recorded_sorting(&rec).with_context(context)?,
     };
     let reference: Reference = match (args.against, &offline) {
         (Against::Truth, _) => truth_reference(&rec).with_context(context)?,
         (Against::Threshold, Some((s, r))) => {
-            let labels = threshold_labels(r, s)?;
+            let labels = offline::threshold_labels(r, s)?;
             let sw = switches(r.samples.iter().copied().zip(labels));
             reference_from_switches("threshold", &sw, *r.samples.last().unwrap_or(&0))
         }
@@ -323,7 +246,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     };
     let rec = crate::read_with_warning(&args.from)?;
     let settings = settings_for(&rec, &args.from, args.config.as_deref())?;
-    let replayed = replay(&rec, &settings)?;
+    let replayed = offline::front_end_of(&rec, &settings)?;
     let windows = &replayed.windows;
     let labels: Option<Vec<Label>> = match args.labels {
         LabelSource::None => None,
@@ -344,7 +267,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             Some(window_labels_from_truth(windows, &spikes, tol))
         }
         LabelSource::Threshold => {
-            let per_sample = threshold_labels(&replayed, &settings)?;
+            let per_sample = offline::threshold_labels(&replayed, &settings)?;
             Some(window_labels_from_samples(
                 windows,
                 &replayed.samples,
@@ -425,7 +348,15 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     // The training recording, re-sorted with the new model: a sanity check, not
     // an accuracy figure (use another recording for that).
     if !rec.truth_bursts.is_empty() {
-        let sorting = model_sorting(&replayed, &settings, &method)?;
+        let sorting = sorting_of(
+            format!(
+                "{} {} (training recording)",
+                method.kind.name(),
+                method.path.display()
+            ),
+            &offline::sort_model(&replayed, &settings, &method)?,
+            &replayed,
+        );
         if let Ok(r) = score(&sorting, &truth_reference(&rec)?, sample_rate_of(&rec)) {
             println!(
                 "on the training recording: mean Jaccard {:.1} % before the FSM, {:.1} % after",

@@ -1,13 +1,15 @@
 //! `hybrot-window`: z-scores every channel (Welford over the calibration
 //! period, nothing emitted meanwhile), publishes the normalised sample blocks
 //! and the analysis windows (200 samples, hop 100, centred on their maximum).
+//! The algorithm is [`FrontEnd`], the same one `hybrot train` and
+//! `hybrot evaluate` run over recordings; this stage feeds it sample by sample
+//! and writes its output straight into the loaned blocks and windows.
 //!
 //! The calibration is saved once complete; a restarted window stage takes it
 //! over (no second calibration) and resumes on the samples' history, so a
 //! restart shorter than the history loses no sample downstream.
 
-use hybrot_algo::normalise::Normaliser;
-use hybrot_algo::window::Windower;
+use hybrot_algo::frontend::FrontEnd;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, SampleBlock, Stage, Window, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
 use hybrot_runtime::persist::StateFile;
@@ -23,21 +25,21 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let ws = &settings.window;
     let channels = settings.pipeline.channels.len().min(MAX_CHANNELS);
     let window_len = ws.window_samples.min(MAX_WINDOW_SAMPLES);
-    let mut normaliser = Normaliser::new(channels, ws.calibration_samples)?;
+    // The settings `hybrot train` and `hybrot evaluate` derive too (the
+    // configuration caps windows at MAX_WINDOW_SAMPLES).
+    let mut front = FrontEnd::new(hybrot_sorting::pipeline::front_end_settings(settings))?;
     let calibration = StateFile::new(rt.ipc().prefix(), Stage::Window, "calibration");
     let took_over = calibration
-        .take_over(|text| normaliser.restore_calibration(text).then_some(()))
+        .take_over(|text| front.restore_calibration(text).then_some(()))
         .is_some();
     if took_over {
         tracing::info!("took over the calibration of the previous window stage");
     }
     let mut calibration_saved = took_over;
-    let mut windower = Windower::new(window_len, ws.hop_samples)?;
     let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let mut samples_out = rt.output::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut windows_out = rt.output::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
 
-    let mut out = SampleBlock::default();
     let mut window = Window {
         channel: ws.window_channel as u32,
         len: window_len as u32,
@@ -49,71 +51,94 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut calibrated_logged = false;
 
     run_loop(ws.wait.into(), &[input.listener()], |_| {
-        while let Some(block) = input.receive()? {
-            let recv_ns = monotonic_ns();
-            rt.counters.messages_in += 1;
-            rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
-            out.len = 0;
-            out.channel_count = channels as u32;
-            for i in 0..block.len() {
-                for (xc, column) in x.iter_mut().zip(&block.values).take(channels) {
-                    *xc = column[i];
-                }
-                if !normaliser.push(&x[..channels], &mut z[..channels]) {
-                    continue;
-                }
-                let index = block.first_sample + i as u64;
-                let k = out.len as usize;
-                if k == 0 {
-                    out.first_sample = index;
-                }
-                for (column, zc) in out.values.iter_mut().zip(&z).take(channels) {
-                    column[k] = *zc;
-                }
-                out.t_acq_ns[k] = block.t_acq_ns[i];
-                out.len += 1;
-                if let Some(info) = windower.push(
-                    index,
-                    z[ws.window_channel],
-                    &mut window.values[..window_len],
-                ) {
-                    window.first_sample = info.first_sample;
-                    window.peak_sample = info.peak_sample;
-                    window.shift = info.shift;
-                    window.trace = block.trace;
-                    window.trace.origin_sample = index;
-                    window.trace.t_acq_ns = block.t_acq_ns[i];
-                    window
-                        .trace
-                        .push_stamp(Stage::Window, recv_ns, monotonic_ns());
-                    windows_out.send(&window)?;
-                    rt.counters.messages_out += 1;
-                }
-            }
-            if out.len > 0 {
-                if !calibration_saved {
-                    calibration_saved = true;
-                    if let Some(text) = normaliser.calibration_text() {
-                        calibration.save_or_warn(&text);
+        loop {
+            // The block is read where it lies and the normalised one written
+            // straight into its loaned slot; only the windows, a hop apart, are
+            // cut into a buffer of their own (the windower's) and sent from it.
+            let step = input.receive_with(|block| -> anyhow::Result<()> {
+                let recv_ns = monotonic_ns();
+                rt.counters.messages_in += 1;
+                rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
+                let mut sent = Ok(());
+                let mut emitted = 0usize;
+                samples_out.publish_in_place(|out| {
+                    out.len = 0;
+                    out.channel_count = channels as u32;
+                    for i in 0..block.len() {
+                        for (xc, column) in x.iter_mut().zip(&block.values).take(channels) {
+                            *xc = column[i];
+                        }
+                        let index = block.first_sample + i as u64;
+                        let Some(completed) = front.push_sample(
+                            index,
+                            &x[..channels],
+                            &mut z[..channels],
+                            &mut window.values[..window_len],
+                        ) else {
+                            continue;
+                        };
+                        let k = out.len as usize;
+                        if k == 0 {
+                            out.first_sample = index;
+                        }
+                        for (column, zc) in out.values.iter_mut().zip(&z).take(channels) {
+                            column[k] = *zc;
+                        }
+                        out.t_acq_ns[k] = block.t_acq_ns[i];
+                        out.len += 1;
+                        if let Some(info) = completed {
+                            window.first_sample = info.first_sample;
+                            window.peak_sample = info.peak_sample;
+                            window.shift = info.shift;
+                            window.trace = block.trace;
+                            window.trace.origin_sample = index;
+                            window.trace.t_acq_ns = block.t_acq_ns[i];
+                            window
+                                .trace
+                                .push_stamp(Stage::Window, recv_ns, monotonic_ns());
+                            if sent.is_ok() {
+                                sent = windows_out.send(&window);
+                            }
+                            emitted += 1;
+                        }
                     }
-                }
-                if !calibrated_logged {
+                    if out.len == 0 {
+                        return false;
+                    }
+                    out.trace = block.trace;
+                    out.trace.push_stamp(Stage::Window, recv_ns, monotonic_ns());
+                    emitted += 1;
+                    true
+                })?;
+                sent?;
+                rt.counters.messages_out += emitted as u64;
+                if front.calibration_text().is_some() && !calibrated_logged {
                     calibrated_logged = true;
+                    if !calibration_saved {
+                        calibration_saved = true;
+                        if let Some(text) = front.calibration_text() {
+                            calibration.save_or_warn(&text);
+                        }
+                    }
                     let stats: Vec<String> = (0..channels)
-                        .map(|c| format!("{:.4}±{:.4}", normaliser.mean(c), normaliser.std_dev(c)))
+                        .map(|c| {
+                            let (mean, sd) = front.channel_stats(c);
+                            format!("{mean:.4}±{sd:.4}")
+                        })
                         .collect();
                     tracing::info!(
-                        "calibrated at sample {}: {}",
-                        out.first_sample,
+                        "calibrated by sample {}: {}",
+                        block.last_sample(),
                         stats.join(", ")
                     );
                 }
-                out.trace = block.trace;
-                out.trace.push_stamp(Stage::Window, recv_ns, monotonic_ns());
-                samples_out.send(&out)?;
-                rt.counters.messages_out += 1;
+                rt.counters.last_sample = block.last_sample();
+                Ok(())
+            })?;
+            match step {
+                Some(result) => result?,
+                None => break,
             }
-            rt.counters.last_sample = block.last_sample();
         }
         Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
     })?;

@@ -1,0 +1,103 @@
+//! A recording re-sorted offline with the stages' own code: the window stage's
+//! [`FrontEnd`], the classify stage's classifier (the threshold classifier per
+//! sample, or a trained sorter per window) and the FSM stage's [`SequenceFsm`]
+//! with its decision rule (a sample's label decides at that sample, a window's
+//! label at the window's newest sample). `hybrot evaluate --classifier` and
+//! `hybrot train` use it, so what they score is what the stages do; a test
+//! checks it against a replay through the stage processes.
+
+use hybrot_algo::fsm::{FsmParams, SequenceFsm};
+use hybrot_algo::threshold::ThresholdParams;
+use hybrot_algo::Label;
+use hybrot_config::{Method, ModelMethod, Settings};
+use hybrot_recording::Recording;
+
+use crate::frontend::{threshold_sample_labels, FrontEnd, Replayed};
+use crate::pipeline::{front_end_settings, load_sorter};
+use crate::train::{sort_windows, OfflineSort};
+use crate::SortError;
+
+/// The FSM parameters of the configured FSM stage.
+pub fn fsm_params(settings: &Settings) -> FsmParams {
+    FsmParams {
+        num_checks_normal: settings.fsm.num_checks_normal,
+        num_checks_jump: settings.fsm.num_checks_jump,
+    }
+}
+
+/// The recording's raw samples through the window stage's front end.
+pub fn front_end_of(rec: &Recording, settings: &Settings) -> Result<Replayed, SortError> {
+    let (index, channels) = rec
+        .channel_arrays(&settings.pipeline.channels)
+        .map_err(SortError::data)?;
+    if index.is_empty() {
+        return Err(SortError::data(
+            "the recording has no /acq/samples to train or evaluate on",
+        ));
+    }
+    let replayed = FrontEnd::new(front_end_settings(settings))?.replay(&index, &channels)?;
+    if replayed.windows.is_empty() {
+        return Err(SortError::data(format!(
+            "the recording is too short: no window after the {} s normaliser calibration",
+            settings.window.calibration_samples as f64 / settings.pipeline.sample_rate_hz
+        )));
+    }
+    Ok(replayed)
+}
+
+/// The threshold classifier's label of every replayed sample.
+pub fn threshold_labels(replayed: &Replayed, settings: &Settings) -> Result<Vec<Label>, SortError> {
+    let Some(t) = &settings.classify.threshold else {
+        return Err(SortError::data(
+            "the threshold classifier needs two electrodes, and this pipeline has one channel",
+        ));
+    };
+    let params = ThresholdParams {
+        threshold_lp: t.threshold_lp,
+        lp_resistance: t.lp_resistance_samples,
+        threshold_pd: t.threshold_pd,
+    };
+    let (Some(e), Some(i)) = (
+        replayed.z.get(t.extracellular_channel),
+        replayed.z.get(t.intracellular_channel),
+    ) else {
+        return Err(SortError::data(
+            "the threshold classifier needs the extracellular and intracellular channels",
+        ));
+    };
+    threshold_sample_labels(e, i, params)
+}
+
+/// The threshold classifier and the FSM over the replayed samples: one label
+/// per sample, each deciding at its own sample.
+pub fn sort_threshold(replayed: &Replayed, settings: &Settings) -> Result<OfflineSort, SortError> {
+    let labels = threshold_labels(replayed, settings)?;
+    let mut fsm = SequenceFsm::new(fsm_params(settings));
+    let mut out = OfflineSort::default();
+    for (&sample, &label) in replayed.samples.iter().zip(&labels) {
+        out.labels.push((sample, label));
+        if let Some(onset) = fsm.push(label, sample, 0) {
+            out.onsets.push(onset);
+        }
+    }
+    Ok(out)
+}
+
+/// A trained sorter and the FSM over the replayed windows.
+pub fn sort_model(
+    replayed: &Replayed,
+    settings: &Settings,
+    m: &ModelMethod,
+) -> Result<OfflineSort, SortError> {
+    let (mut sorter, _) = load_sorter(settings, m)?;
+    sort_windows(&replayed.windows, &mut sorter, fsm_params(settings))
+}
+
+/// The recording sorted as the configured pipeline sorts it.
+pub fn sort_recording(rec: &Recording, settings: &Settings) -> Result<OfflineSort, SortError> {
+    let replayed = front_end_of(rec, settings)?;
+    match &settings.classify.method {
+        Method::Threshold => sort_threshold(&replayed, settings),
+        Method::Model(m) => sort_model(&replayed, settings, m),
+    }
+}
