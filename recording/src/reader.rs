@@ -200,6 +200,14 @@ impl RecordingStream {
         })
     }
 
+    /// A tolerant stream of every record but the samples, which it counts
+    /// without decoding (the small topics of a long recording, quickly).
+    pub fn open_without_samples(path: &Path) -> Result<Self, RecordingError> {
+        Ok(Self {
+            core: Core::open(path, false, Select::AllButSamples)?,
+        })
+    }
+
     /// What was found damaged (tolerant streams), once the stream has ended.
     pub fn damage(&self) -> Option<&str> {
         self.core.damage.as_deref()
@@ -295,6 +303,8 @@ enum Select {
     All,
     /// `/acq/samples` only, as [`SamplesBlock`]s.
     Samples,
+    /// Every known topic but `/acq/samples` (not decoded: a replay's first look).
+    AllButSamples,
     /// Nothing (counting).
     Nothing,
 }
@@ -375,6 +385,9 @@ impl State {
             return Ok(None);
         };
         if self.select == Select::Samples && kind != RecordKind::Samples {
+            return Ok(None);
+        }
+        if self.select == Select::AllButSamples && kind == RecordKind::Samples {
             return Ok(None);
         }
         let topic = || channel.topic.clone();

@@ -34,19 +34,12 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
         .acquire
         .block_max_samples
         .clamp(1, MAX_BLOCK_SAMPLES);
-    let mut source = {
-        let rec = hybrot_recording::read_run(file)
-            .with_context(|| format!("reading {}", file.display()))?;
-        if let Some(damage) = &rec.damage {
-            tracing::warn!("{}: {damage}; replaying what is readable", file.display());
-        }
-        ReplaySource::from_recording(
-            &rec,
-            &settings.pipeline.channels[..channels],
-            settings.pipeline.sample_rate_hz,
-        )
-        .with_context(|| format!("replaying {}", file.display()))?
-    };
+    let mut source = ReplaySource::open(
+        file,
+        &settings.pipeline.channels[..channels],
+        settings.pipeline.sample_rate_hz,
+    )
+    .with_context(|| format!("replaying {}", file.display()))?;
     let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Recorded)?;
     let mut card_out = rt.output::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
@@ -58,24 +51,16 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
         CardTiming::Software,
         clock.period_ns,
     ))?;
-    tracing::info!(
-        "replaying {} samples of {} at speed {speed}",
-        source.len(),
-        file.display()
-    );
+    tracing::info!("replaying {} at speed {speed}", file.display());
 
     let start_ns = monotonic_ns();
     let mut next_connect_ns = 0u64;
-    while let Some(span) = source.next_block(block_max) {
+    while let Some(span) = source.next_block(block_max)? {
         if signals::termination_requested() {
-            tracing::warn!(
-                "replay stopped at sample {} of {}",
-                source.position(),
-                source.len()
-            );
+            tracing::warn!("replay stopped after {} samples", source.emitted());
             break;
         }
-        let last_sample = span.first_sample + span.len as u64 - 1;
+        let last_sample = span.last_sample();
         if let Some(due) = speed.due_ns(start_ns, clock.time_of(last_sample)) {
             sleep_until(due);
         }
@@ -87,7 +72,7 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
             block.channel_count = channels as u32;
             block.t_acq_ns[..span.len].fill(emitted_ns);
             for (c, column) in block.values.iter_mut().enumerate().take(channels) {
-                column[..span.len].copy_from_slice(&src.channel(c)[span.start..][..span.len]);
+                column[..span.len].copy_from_slice(src.values(c));
             }
             block.trace = TraceHeader::new(last_sample, emitted_ns);
             block
@@ -114,7 +99,7 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
     rt.publish_health(monotonic_ns())?;
     tracing::info!(
         "replay done: {} samples in {:.3} s",
-        source.position(),
+        source.emitted(),
         (monotonic_ns() - start_ns) as f64 / 1e9
     );
     Ok(())

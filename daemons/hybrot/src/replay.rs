@@ -69,22 +69,34 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
     // Checked here, before any stage starts: the file is a recording this
     // configuration can be fed (acquisition checks the same again).
     let origin = {
-        let rec = crate::read_with_warning(&file)?;
-        let channels = &settings.pipeline.channels;
-        let source = hybrot_cards::replay::ReplaySource::from_recording(
-            &rec,
-            channels,
+        // The first look streams the small topics and the first sample block
+        // only; acquisition streams the samples again as it feeds them.
+        let source = hybrot_cards::replay::ReplaySource::open(
+            &file,
+            &settings.pipeline.channels,
             settings.pipeline.sample_rate_hz,
         )
         .map_err(|e| BadInput(format!("{}: {e}", file.display())))?;
+        for segment in hybrot_recording::segments_of(&file) {
+            if let Ok((_, topics, Some(damage))) = hybrot_recording::count_messages(&segment, false)
+            {
+                let samples = topics
+                    .get(hybrot_recording::TOPIC_SAMPLES)
+                    .copied()
+                    .unwrap_or(0);
+                eprintln!(
+                    "hybrot: {} is damaged ({damage}); replaying what is readable: {samples} \
+                     sample blocks before the damage, nothing after it",
+                    segment.display()
+                );
+            }
+        }
         eprintln!(
-            "hybrot: replaying {} samples ({:.1} s) of {} at speed {}",
-            source.len(),
-            source.len() as f64 / settings.pipeline.sample_rate_hz,
+            "hybrot: replaying {} at speed {}",
             file.display(),
             args.speed
         );
-        source.first_sample()
+        source.next_sample().unwrap_or(0)
     };
     let record = args.record.clone().unwrap_or_else(|| default_output(&file));
     if std::fs::canonicalize(&record).is_ok_and(|r| r == file) {
