@@ -205,18 +205,61 @@ impl InvariantController {
 
 /// The thesis's "other intervals" comparison: events are fed with their neuron labels
 /// rotated, so a [`crate::CycleTracker`] measures intervals that are not invariants.
+///
+/// The one rotation type: the configuration's `label_rotation`, the wire value of
+/// `rotation` fields (the discriminants) and the recordings' text ("none", "forward",
+/// "backward") all convert here.
+#[repr(u8)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum LabelRotation {
     /// Labels unchanged (the real invariants).
     #[default]
-    None,
+    None = 0,
     /// LP→PY, PY→PD, PD→LP.
-    Forward,
+    Forward = 1,
     /// LP→PD, PD→PY, PY→LP.
-    Backward,
+    Backward = 2,
+}
+
+impl std::fmt::Display for LabelRotation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 impl LabelRotation {
+    /// Every rotation, in wire order.
+    pub const ALL: [LabelRotation; 3] = [
+        LabelRotation::None,
+        LabelRotation::Forward,
+        LabelRotation::Backward,
+    ];
+
+    /// The wire value.
+    pub fn as_u8(self) -> u8 {
+        self as u8
+    }
+
+    /// The rotation for a wire value, `None` for values other than 0..=2.
+    pub fn from_u8(value: u8) -> Option<LabelRotation> {
+        Self::ALL.into_iter().find(|r| r.as_u8() == value)
+    }
+
+    /// "none", "forward" or "backward": the name in configuration files and
+    /// recordings.
+    pub fn name(self) -> &'static str {
+        match self {
+            LabelRotation::None => "none",
+            LabelRotation::Forward => "forward",
+            LabelRotation::Backward => "backward",
+        }
+    }
+
+    /// The rotation [`LabelRotation::name`] gives, or `None` (case-sensitive).
+    pub fn from_name(name: &str) -> Option<LabelRotation> {
+        Self::ALL.into_iter().find(|r| r.name() == name)
+    }
+
     /// The label the event is fed as. Noise stays Noise.
     pub fn apply(self, label: Label) -> Label {
         match (self, label) {
@@ -301,6 +344,25 @@ pub fn interval_r2(cycles: &[CycleBursts]) -> IntervalR2 {
 mod tests {
     use super::*;
     use crate::intervals::CycleTracker;
+
+    #[test]
+    fn rotation_wire_values_and_names_round_trip_and_nothing_else_parses() {
+        for r in LabelRotation::ALL {
+            assert_eq!(LabelRotation::from_u8(r.as_u8()), Some(r));
+            assert_eq!(LabelRotation::from_name(r.name()), Some(r));
+            assert_eq!(r.to_string(), r.name());
+        }
+        let names: Vec<_> = LabelRotation::ALL.iter().map(|r| r.name()).collect();
+        assert_eq!(names, ["none", "forward", "backward"]);
+        let wire: Vec<_> = LabelRotation::ALL.iter().map(|r| r.as_u8()).collect();
+        assert_eq!(wire, [0, 1, 2]);
+        for v in 3u8..=255 {
+            assert_eq!(LabelRotation::from_u8(v), None);
+        }
+        for bad in ["", "None", "FORWARD", "back", "forward "] {
+            assert_eq!(LabelRotation::from_name(bad), None, "{bad:?}");
+        }
+    }
 
     fn cycle(period: f64, lp_pd: f64, py_pd: f64) -> Cycle {
         Cycle {

@@ -54,7 +54,8 @@ mod real_data_tests;
 pub use fsm::{FsmParams, Onset, SequenceFsm};
 pub use intervals::{linear_fit, Cycle, CycleTracker, LinearFit};
 pub use normalise::{Normaliser, Welford};
-pub use safety::{ChangeReason, OutputChange, OutputPlanner, Request, SafetyLimits};
+pub use invariants::LabelRotation;
+pub use safety::{OutputChange, OutputPlanner, Request, SafetyLimits, WriteReason};
 pub use square::SquareWave;
 pub use synthetic::{PyloricGenerator, SyntheticParams, SyntheticRecording, TruthRecord};
 pub use threshold::{ThresholdClassifier, ThresholdParams};
@@ -97,6 +98,12 @@ pub enum Label {
 }
 
 impl Label {
+    /// Every label, in wire order.
+    pub const ALL: [Label; 4] = [Label::Noise, Label::Lp, Label::Py, Label::Pd];
+
+    /// The three neurons (every label but Noise), in the rhythm's order.
+    pub const NEURONS: [Label; 3] = [Label::Lp, Label::Py, Label::Pd];
+
     /// The neuron that fires after this one in the triphasic rhythm (LP → PY → PD → LP).
     /// Noise has no place in the sequence and maps to itself.
     pub fn next_in_sequence(self) -> Label {
@@ -110,13 +117,7 @@ impl Label {
 
     /// The label for a wire value, `None` for values other than 0..=3.
     pub fn from_u8(value: u8) -> Option<Label> {
-        match value {
-            0 => Some(Label::Noise),
-            1 => Some(Label::Lp),
-            2 => Some(Label::Py),
-            3 => Some(Label::Pd),
-            _ => None,
-        }
+        Label::ALL.into_iter().find(|l| l.as_u8() == value)
     }
 
     /// The wire value.
@@ -138,9 +139,13 @@ impl Label {
     /// The label [`Label::name`] gives, or `None` (case-sensitive: files are
     /// written by [`Label::name`]). The one place text becomes a label.
     pub fn from_name(name: &str) -> Option<Label> {
-        [Label::Noise, Label::Lp, Label::Py, Label::Pd]
-            .into_iter()
-            .find(|l| l.name() == name)
+        Label::ALL.into_iter().find(|l| l.name() == name)
+    }
+
+    /// The neuron [`Label::name`] gives, or `None` for "noise" and anything else
+    /// (configuration fields that name a neuron).
+    pub fn neuron_from_name(name: &str) -> Option<Label> {
+        Label::from_name(name).filter(|l| *l != Label::Noise)
     }
 }
 
@@ -186,18 +191,27 @@ mod tests {
             let l = Label::from_u8(v);
             assert_eq!(l.map(Label::as_u8), Some(v));
         }
-        assert_eq!(Label::from_u8(4), None);
+        for v in 4u8..=255 {
+            assert_eq!(Label::from_u8(v), None);
+        }
         assert_eq!(Label::Pd.as_u8(), 3);
     }
 
     #[test]
     fn label_names_round_trip_and_nothing_else_parses() {
-        for l in [Label::Noise, Label::Lp, Label::Py, Label::Pd] {
+        let names: Vec<_> = Label::ALL.iter().map(|l| l.name()).collect();
+        assert_eq!(names, ["noise", "LP", "PY", "PD"]);
+        for l in Label::ALL {
             assert_eq!(Label::from_name(l.name()), Some(l));
             assert_eq!(l.to_string(), l.name());
         }
-        for bad in ["", "lp", "Noise", "PD ", "AB"] {
+        for bad in ["", "lp", "Noise", "PD ", "AB", "1"] {
             assert_eq!(Label::from_name(bad), None, "{bad:?}");
+            assert_eq!(Label::neuron_from_name(bad), None, "{bad:?}");
         }
+        for n in Label::NEURONS {
+            assert_eq!(Label::neuron_from_name(n.name()), Some(n));
+        }
+        assert_eq!(Label::neuron_from_name("noise"), None);
     }
 }

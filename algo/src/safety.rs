@@ -112,23 +112,91 @@ pub enum Request {
     Level { current_na: f32 },
 }
 
+/// Why the output changed: the one reason type, from the planner to the wire
+/// (`OutputWrite::reason`, the discriminants) to the recordings' text
+/// ([`WriteReason::name`]).
+///
+/// One enum rather than a planner subset mapped into a wire reason: the planner
+/// produces every variant but [`WriteReason::Passthrough`] and
+/// [`WriteReason::Guard`], which the injection stage (a passthrough policy's
+/// command) and the acquisition stage's guard set themselves; everything that reads
+/// a reason (status, recorder, analysis) treats all nine alike, and a second enum
+/// would need a mapping with a passthrough special case beside it.
+#[repr(u8)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum ChangeReason {
+pub enum WriteReason {
     /// A request set the value.
-    Command,
+    Command = 0,
     /// A pulse reached its (possibly shortened) end.
-    PulseEnd,
+    PulseEnd = 1,
     /// No request for longer than the watchdog period.
-    Watchdog,
+    Watchdog = 2,
     /// Orderly stop.
-    Shutdown,
+    Shutdown = 3,
     /// Stop because something failed.
-    Error,
+    Error = 4,
+    /// A passthrough policy's command (the input copied to the output); set by the
+    /// injection stage, never by the planner.
+    Passthrough = 5,
     /// A level ran out of duty allowance.
-    DutyLimit,
+    DutyLimit = 6,
+    /// Written by the acquisition stage's guard after the injection stage died;
+    /// never by the planner.
+    Guard = 7,
     /// The acquisition stopped delivering samples: current must not stay on a
     /// preparation nobody observes.
-    DataStopped,
+    DataStopped = 8,
+}
+
+impl WriteReason {
+    /// Every reason, in wire order.
+    pub const ALL: [WriteReason; 9] = [
+        WriteReason::Command,
+        WriteReason::PulseEnd,
+        WriteReason::Watchdog,
+        WriteReason::Shutdown,
+        WriteReason::Error,
+        WriteReason::Passthrough,
+        WriteReason::DutyLimit,
+        WriteReason::Guard,
+        WriteReason::DataStopped,
+    ];
+
+    /// The wire value.
+    pub fn as_u8(self) -> u8 {
+        self as u8
+    }
+
+    /// The reason for a wire value, `None` for values other than 0..=8.
+    pub fn from_u8(value: u8) -> Option<WriteReason> {
+        Self::ALL.into_iter().find(|r| r.as_u8() == value)
+    }
+
+    /// The name recordings use ("command", "pulse-end", …; see docs/recording.md).
+    pub fn name(self) -> &'static str {
+        match self {
+            WriteReason::Command => "command",
+            WriteReason::PulseEnd => "pulse-end",
+            WriteReason::Watchdog => "watchdog",
+            WriteReason::Shutdown => "shutdown",
+            WriteReason::Error => "error",
+            WriteReason::Passthrough => "passthrough",
+            WriteReason::DutyLimit => "duty-limit",
+            WriteReason::Guard => "guard",
+            WriteReason::DataStopped => "data-stopped",
+        }
+    }
+
+    /// The reason [`WriteReason::name`] gives, or `None` (case-sensitive).
+    pub fn from_name(name: &str) -> Option<WriteReason> {
+        Self::ALL.into_iter().find(|r| r.name() == name)
+    }
+}
+
+impl std::fmt::Display for WriteReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// The on-time of an [`OutputPlanner`], as a restarted injection stage reloads it.
@@ -230,7 +298,7 @@ pub struct OutputChange {
     pub current_na: f32,
     /// A limit changed what was asked.
     pub clamped: bool,
-    pub reason: ChangeReason,
+    pub reason: WriteReason,
     /// The cause id of the request this value stems from (for timer-driven changes, the
     /// request that set the value being ended).
     pub cause: u64,
@@ -327,7 +395,7 @@ impl OutputPlanner {
             Some(OutputChange {
                 current_na: self.output,
                 clamped,
-                reason: ChangeReason::Command,
+                reason: WriteReason::Command,
                 cause,
             })
         } else {
@@ -405,7 +473,7 @@ impl OutputPlanner {
     /// Output to 0 with `reason` (normally Shutdown or Error); `None` if already 0.
     /// Without a time the on-interval is closed at the next timed call, so prefer
     /// [`Self::force_zero_at`] when the time is known.
-    pub fn force_zero(&mut self, reason: ChangeReason) -> Option<OutputChange> {
+    pub fn force_zero(&mut self, reason: WriteReason) -> Option<OutputChange> {
         if self.output == 0.0 {
             return None;
         }
@@ -421,7 +489,7 @@ impl OutputPlanner {
     }
 
     /// [`Self::force_zero`] at a known time.
-    pub fn force_zero_at(&mut self, now_ns: u64, reason: ChangeReason) -> Option<OutputChange> {
+    pub fn force_zero_at(&mut self, now_ns: u64, reason: WriteReason) -> Option<OutputChange> {
         let now = self.advance(now_ns);
         let change = self.force_zero(reason);
         self.close_pending(now);
@@ -505,15 +573,15 @@ impl OutputPlanner {
         let reason = match self.end_ns {
             Some(end) if end <= now && end <= wd => {
                 if self.mode == Mode::Level {
-                    ChangeReason::DutyLimit
+                    WriteReason::DutyLimit
                 } else {
-                    ChangeReason::PulseEnd
+                    WriteReason::PulseEnd
                 }
             }
-            _ if wd <= now => ChangeReason::Watchdog,
+            _ if wd <= now => WriteReason::Watchdog,
             _ => return None,
         };
-        let clamped = reason == ChangeReason::DutyLimit;
+        let clamped = reason == WriteReason::DutyLimit;
         if clamped {
             self.clamp_count += 1;
         }
@@ -599,6 +667,37 @@ mod tests {
     use super::*;
 
     const MS: u64 = 1_000_000;
+
+    #[test]
+    fn write_reason_wire_values_and_names_round_trip_and_nothing_else_parses() {
+        for (i, r) in WriteReason::ALL.into_iter().enumerate() {
+            assert_eq!(usize::from(r.as_u8()), i);
+            assert_eq!(WriteReason::from_u8(r.as_u8()), Some(r));
+            assert_eq!(WriteReason::from_name(r.name()), Some(r));
+            assert_eq!(r.to_string(), r.name());
+        }
+        let names: Vec<_> = WriteReason::ALL.iter().map(|r| r.name()).collect();
+        assert_eq!(
+            names,
+            [
+                "command",
+                "pulse-end",
+                "watchdog",
+                "shutdown",
+                "error",
+                "passthrough",
+                "duty-limit",
+                "guard",
+                "data-stopped"
+            ]
+        );
+        for v in 9u8..=255 {
+            assert_eq!(WriteReason::from_u8(v), None);
+        }
+        for bad in ["", "Command", "pulse_end", "pulseend", "guard ", "unknown"] {
+            assert_eq!(WriteReason::from_name(bad), None, "{bad:?}");
+        }
+    }
 
     fn limits() -> SafetyLimits {
         SafetyLimits {
@@ -751,14 +850,14 @@ mod tests {
         let c = p.request(10 * MS, pulse(-2.0, 50), 7).unwrap();
         assert_eq!(
             (c.current_na, c.clamped, c.reason, c.cause),
-            (-2.0, false, ChangeReason::Command, 7)
+            (-2.0, false, WriteReason::Command, 7)
         );
         assert_eq!(p.next_deadline(), Some(60 * MS));
         assert_eq!(p.tick(59 * MS), None);
         let c = p.tick(60 * MS).unwrap();
         assert_eq!(
             (c.current_na, c.reason, c.cause),
-            (0.0, ChangeReason::PulseEnd, 7)
+            (0.0, WriteReason::PulseEnd, 7)
         );
         assert_eq!(p.next_deadline(), None);
         assert_eq!(p.clamp_count(), 0);
@@ -808,7 +907,7 @@ mod tests {
         let c = p.tick(500 * MS).unwrap();
         assert_eq!(
             (c.current_na, c.reason, c.cause),
-            (0.0, ChangeReason::Watchdog, 1)
+            (0.0, WriteReason::Watchdog, 1)
         );
     }
 
@@ -822,7 +921,7 @@ mod tests {
         p.request(0, Request::Level { current_na: 1.0 }, 1);
         assert_eq!(p.next_deadline(), Some(500 * MS));
         let c = p.tick(500 * MS).unwrap();
-        assert_eq!((c.reason, c.clamped), (ChangeReason::DutyLimit, true));
+        assert_eq!((c.reason, c.clamped), (WriteReason::DutyLimit, true));
         // Allowance is exhausted right now: refused.
         assert_eq!(
             p.request(500 * MS, Request::Level { current_na: 1.0 }, 2),
@@ -857,12 +956,12 @@ mod tests {
     #[test]
     fn force_zero_and_shutdown() {
         let mut p = OutputPlanner::new(limits()).unwrap();
-        assert_eq!(p.force_zero(ChangeReason::Shutdown), None);
+        assert_eq!(p.force_zero(WriteReason::Shutdown), None);
         p.request(0, pulse(3.0, 50), 4);
-        let c = p.force_zero(ChangeReason::Error).unwrap();
+        let c = p.force_zero(WriteReason::Error).unwrap();
         assert_eq!(
             (c.current_na, c.reason, c.cause),
-            (0.0, ChangeReason::Error, 4)
+            (0.0, WriteReason::Error, 4)
         );
         assert_eq!(p.next_deadline(), None);
         // The untimed stop is counted as on until the next timed call.
@@ -875,7 +974,7 @@ mod tests {
         let mut p = OutputPlanner::new(limits()).unwrap();
         p.request(0, pulse(1.0, 10), 1);
         let c = p.request(400 * MS, Request::Heartbeat, 2).unwrap();
-        assert_eq!(c.reason, ChangeReason::PulseEnd);
+        assert_eq!(c.reason, WriteReason::PulseEnd);
         assert_eq!(p.current_na(), 0.0);
     }
 
@@ -1009,7 +1108,7 @@ mod proptests {
                     }
                     Op::Level(c) => { p.request(t, Request::Level { current_na: c }, 0); }
                     Op::Tick => { p.tick(t); }
-                    Op::ForceZero => { p.force_zero_at(t, ChangeReason::Shutdown); }
+                    Op::ForceZero => { p.force_zero_at(t, WriteReason::Shutdown); }
                     Op::Restart => {
                         let text = p.duty_record().to_text();
                         let record = DutyRecord::from_text(&text).unwrap();

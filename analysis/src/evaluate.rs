@@ -77,23 +77,10 @@ pub enum EvaluationError {
     Segments(String),
 }
 
-/// The label a recorded neuron name stands for.
+/// The label a recorded neuron name stands for; a name that is no label
+/// ([`Label::from_name`]) counts as noise.
 pub fn label_of(name: &str) -> Label {
-    match name {
-        "LP" => Label::Lp,
-        "PY" => Label::Py,
-        "PD" => Label::Pd,
-        _ => Label::Noise,
-    }
-}
-
-fn name_of(label: Label) -> &'static str {
-    match label {
-        Label::Lp => "LP",
-        Label::Py => "PY",
-        Label::Pd => "PD",
-        Label::Noise => "noise",
-    }
+    Label::from_name(name).unwrap_or(Label::Noise)
 }
 
 /// Cuts segments to `first..=last`, dropping what falls outside.
@@ -211,7 +198,7 @@ pub fn reference_from_switches(
         .enumerate()
         .filter(|(_, (l, _))| *l != Label::Noise)
         .map(|(i, &(l, on))| TruthBurstRecord {
-            neuron: name_of(l).into(),
+            neuron: l.name().into(),
             onset_sample: on,
             offset_sample: switches
                 .get(i + 1)

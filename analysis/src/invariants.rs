@@ -131,21 +131,12 @@ struct Burst {
     offset: Option<u64>,
 }
 
-fn neuron(name: &str) -> Option<Label> {
-    match name {
-        "LP" => Some(Label::Lp),
-        "PY" => Some(Label::Py),
-        "PD" => Some(Label::Pd),
-        _ => None,
-    }
-}
-
 fn truth_bursts(rec: &Recording) -> Vec<Burst> {
     rec.truth_bursts
         .iter()
         .filter_map(|b| {
             Some(Burst {
-                label: neuron(&b.neuron)?,
+                label: Label::neuron_from_name(&b.neuron)?,
                 onset: b.onset_sample,
                 offset: Some(b.offset_sample),
             })
@@ -159,13 +150,13 @@ fn event_bursts(rec: &Recording) -> Vec<Burst> {
     let mut onsets: Vec<(Label, u64)> = rec
         .events
         .iter()
-        .filter_map(|e| Some((neuron(&e.neuron)?, e.onset_sample)))
+        .filter_map(|e| Some((Label::neuron_from_name(&e.neuron)?, e.onset_sample)))
         .collect();
     onsets.sort_by_key(|&(_, s)| s);
     // Per neuron, label runs sorted by first sample (runs of one neuron never overlap).
     let mut runs: HashMap<Label, Vec<(u64, u64)>> = HashMap::new();
     for r in &rec.labels {
-        if let Some(l) = neuron(&r.neuron) {
+        if let Some(l) = Label::neuron_from_name(&r.neuron) {
             runs.entry(l)
                 .or_default()
                 .push((r.first_sample, r.last_sample));

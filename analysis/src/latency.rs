@@ -21,6 +21,7 @@ use std::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 
 use crate::stats::Distribution;
+use hybrot_algo::{Label, WriteReason};
 use hybrot_recording::records::{BurstEventRecord, TraceRecord, TruthBurstRecord};
 use hybrot_recording::Recording;
 
@@ -304,7 +305,7 @@ pub fn hop_values(rec: &Recording) -> Vec<(String, Vec<f64>)> {
             }
         }
     }
-    for output in rec.outputs.iter().filter(|o| o.reason == "command") {
+    for output in rec.outputs.iter().filter(|o| o.reason == WriteReason::Command.name()) {
         for hop in trace_hops(&output.trace, Some(output.t_write_ns)) {
             if involves_output_side(&hop) {
                 add(hop);
@@ -322,7 +323,7 @@ pub fn hop_values(rec: &Recording) -> Vec<(String, Vec<f64>)> {
 pub fn reaction_values_ms(rec: &Recording) -> Vec<f64> {
     rec.outputs
         .iter()
-        .filter(|o| o.reason == "command" && o.cause_onset_sample.is_some())
+        .filter(|o| o.reason == WriteReason::Command.name() && o.cause_onset_sample.is_some())
         .filter_map(|o| o.t_acq_onset_ns.map(|t| diff_ns(o.t_write_ns, t) / 1e6))
         .collect()
 }
@@ -348,7 +349,8 @@ fn complete_cycles(events: &[BurstEventRecord]) -> usize {
     ordered
         .windows(4)
         .filter(|w| {
-            w[0].neuron == "LP" && w[1].neuron == "PY" && w[2].neuron == "PD" && w[3].neuron == "LP"
+            let cycle = [Label::Lp, Label::Py, Label::Pd, Label::Lp];
+            w.iter().zip(cycle).all(|(e, l)| e.neuron == l.name())
         })
         .count()
 }

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::latency::{diff_ns, dist_header, dist_line, sample_rate_hz};
 use crate::stats::Distribution;
+use hybrot_algo::WriteReason;
 use hybrot_recording::records::OutputRecord;
 use hybrot_recording::Recording;
 
@@ -108,7 +109,7 @@ pub fn loopback_report(rec: &Recording, input_channel: &str, echo_channel: &str)
     let last = input.iter().map(|(k, _)| *k).max().unwrap_or(0);
 
     let mut writes: HashMap<u64, &OutputRecord> = HashMap::new();
-    for o in rec.outputs.iter().filter(|o| o.reason == "passthrough") {
+    for o in rec.outputs.iter().filter(|o| o.reason == WriteReason::Passthrough.name()) {
         writes.entry(o.trace.origin_sample).or_insert(o);
     }
     // Echo crossings sorted by sample, for a range search per edge.

@@ -22,6 +22,11 @@
 
 use std::path::Path;
 
+/// The value types of the settings, defined once in the crates that own them; the
+/// file's text resolves to them through their `name` methods.
+pub use hybrot_algo::{Label, LabelRotation};
+pub use hybrot_recording::{Compression, SampleEncoding};
+
 pub mod raw;
 mod resolve;
 mod span;
@@ -509,32 +514,6 @@ impl Robot {
     }
 }
 
-/// Which relabelling the comparison robot is fed (LP→PY→PD→LP or LP→PD→PY→LP).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum LabelRotation {
-    None,
-    Forward,
-    Backward,
-}
-
-impl LabelRotation {
-    /// The name used in the file and in recordings.
-    pub fn name(self) -> &'static str {
-        match self {
-            LabelRotation::None => "none",
-            LabelRotation::Forward => "forward",
-            LabelRotation::Backward => "backward",
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum NeuronName {
-    Lp,
-    Py,
-    Pd,
-}
-
 #[derive(Debug, Clone, PartialEq)]
 pub enum Policy {
     /// Never inject (open loop).
@@ -547,7 +526,8 @@ pub enum Policy {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BurstTriggered {
-    pub neuron: NeuronName,
+    /// LP, PY or PD (never [`Label::Noise`]).
+    pub neuron: Label,
     pub current_na: f32,
     pub duration_ms: f64,
     pub delay_ms: f64,
@@ -584,14 +564,3 @@ pub struct Record {
     pub cpu: Option<usize>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SampleEncoding {
-    Cdr,
-    Json,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Compression {
-    Zstd,
-    None,
-}

@@ -16,8 +16,8 @@ use crate::raw::{self, Field, Int, Num};
 use crate::span::error_at;
 use crate::{
     Acquire, AnalogReference, BurstTriggered, CardSettings, Classify, ComediInput, ComediSettings,
-    ComediTiming, Compression, ConfigError, Control, Fsm, Inject, LabelRotation, Method, ModelKind,
-    ModelMethod, NeuronName, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Robot,
+    ComediTiming, Compression, ConfigError, Control, Fsm, Inject, Label, LabelRotation, Method,
+    ModelKind, ModelMethod, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Robot,
     SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdMethod, Wait,
     WindowStage,
 };
@@ -198,6 +198,20 @@ impl Cx<'_> {
         }
         let names: Vec<String> = options.iter().map(|(n, _)| format!("\"{n}\"")).collect();
         Err(self.expected(v, key, &format!("one of {}", names.join(", "))))
+    }
+
+    /// [`Self::choice`] among `values`, each spelt as its type's `name` method
+    /// spells it (the one text form of labels, rotations, compressions, …).
+    fn named<T: Copy>(
+        &self,
+        f: &Field<String>,
+        key: &str,
+        default: T,
+        values: &[T],
+        name: fn(T) -> &'static str,
+    ) -> Res<T> {
+        let options: Vec<(&str, T)> = values.iter().map(|v| (name(*v), *v)).collect();
+        self.choice(f, key, default, &options)
     }
 
     fn wait(&self, f: &Field<String>, key: &str) -> Res<Wait> {
@@ -1064,15 +1078,12 @@ impl Cx<'_> {
                 let default = raw::BurstTriggered::default();
                 let b = c.burst_triggered.as_ref().map_or(&default, |b| b.get_ref());
                 Policy::BurstTriggered(BurstTriggered {
-                    neuron: self.choice(
+                    neuron: self.named(
                         &b.neuron,
                         "control.burst_triggered.neuron",
-                        NeuronName::Pd,
-                        &[
-                            ("LP", NeuronName::Lp),
-                            ("PY", NeuronName::Py),
-                            ("PD", NeuronName::Pd),
-                        ],
+                        Label::Pd,
+                        &Label::NEURONS,
+                        Label::name,
                     )?,
                     current_na: self.num32(
                         &b.current_na,
@@ -1158,15 +1169,12 @@ impl Cx<'_> {
                 1..=10_000,
                 "an integer in 1..=10000 (cycles)",
             )? as u32,
-            label_rotation: self.choice(
+            label_rotation: self.named(
                 &r.label_rotation,
                 &k("label_rotation"),
                 LabelRotation::None,
-                &[
-                    ("none", LabelRotation::None),
-                    ("forward", LabelRotation::Forward),
-                    ("backward", LabelRotation::Backward),
-                ],
+                &LabelRotation::ALL,
+                LabelRotation::name,
             )?,
             hip_frequency_hz: self.num(
                 &r.hip_frequency_hz,
@@ -1268,17 +1276,19 @@ impl Cx<'_> {
                 10..=1000,
                 "an integer in 10..=1000 (milliseconds)",
             )? as u64,
-            compression: self.choice(
+            compression: self.named(
                 &r.compression,
                 "record.compression",
                 Compression::Zstd,
-                &[("zstd", Compression::Zstd), ("none", Compression::None)],
+                &Compression::ALL,
+                Compression::name,
             )?,
-            sample_encoding: self.choice(
+            sample_encoding: self.named(
                 &r.sample_encoding,
                 "record.sample_encoding",
                 SampleEncoding::Cdr,
-                &[("cdr", SampleEncoding::Cdr), ("json", SampleEncoding::Json)],
+                &SampleEncoding::ALL,
+                SampleEncoding::name,
             )?,
             cpu: self.cpu(&r.cpu, "record.cpu")?,
         })

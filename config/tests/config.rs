@@ -90,7 +90,7 @@ fn sim_toml_parses_with_thesis_parameters() {
     assert_eq!(
         s.control.policy,
         Policy::BurstTriggered(BurstTriggered {
-            neuron: NeuronName::Pd,
+            neuron: Label::Pd,
             current_na: -2.0,
             duration_ms: 100.0,
             delay_ms: 0.0
@@ -401,7 +401,7 @@ fn section_defaults_apply_when_only_the_selector_is_given() {
     assert_eq!(
         s.control.policy,
         Policy::BurstTriggered(BurstTriggered {
-            neuron: NeuronName::Pd,
+            neuron: Label::Pd,
             current_na: -2.0,
             duration_ms: 100.0,
             delay_ms: 0.0
@@ -447,7 +447,7 @@ fn conversions() {
     assert!(matches!(
         s.control.policy,
         Policy::BurstTriggered(BurstTriggered {
-            neuron: NeuronName::Lp,
+            neuron: Label::Lp,
             ..
         })
     ));

@@ -12,6 +12,10 @@
 
 use iceoryx2::prelude::*;
 
+/// The types whose wire values (`as_u8` / `from_u8`) the payloads' `u8` fields
+/// carry, defined once in `hybrot-algo` and re-exported here for the stages.
+pub use hybrot_algo::{Label, LabelRotation, WriteReason};
+
 /// A payload for which every byte pattern is a valid value: only integers,
 /// floats and arrays of them, no `bool`, enum or padding-sensitive field. The
 /// runtime lets a publisher write such a payload in place, in the slot it was
@@ -103,39 +107,6 @@ impl Stage {
 
     pub fn from_name(name: &str) -> Option<Stage> {
         Stage::ALL.into_iter().find(|s| s.name() == name)
-    }
-}
-
-/// A classifier's verdict on a sample or a window. The numbering is the
-/// thesis's MLP class order (noise, LP, PY, PD).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum Neuron {
-    Noise = 0,
-    Lp = 1,
-    Py = 2,
-    Pd = 3,
-}
-
-impl Neuron {
-    pub fn from_u8(v: u8) -> Option<Neuron> {
-        match v {
-            0 => Some(Neuron::Noise),
-            1 => Some(Neuron::Lp),
-            2 => Some(Neuron::Py),
-            3 => Some(Neuron::Pd),
-            _ => None,
-        }
-    }
-
-    /// "LP", "PY", "PD" or "noise", as written to recordings.
-    pub fn label(self) -> &'static str {
-        match self {
-            Neuron::Noise => "noise",
-            Neuron::Lp => "LP",
-            Neuron::Py => "PY",
-            Neuron::Pd => "PD",
-        }
     }
 }
 
@@ -300,7 +271,7 @@ pub struct LabelBlock {
     /// [`LABELS_PER_SAMPLE`] (threshold method: consecutive samples) or
     /// [`LABELS_PER_WINDOW`] (trained sorters: one label per window, at its peak).
     pub granularity: u32,
-    /// [`Neuron`] as `u8`.
+    /// [`Label`] as `u8` ([`Label::as_u8`]).
     pub labels: [u8; MAX_BLOCK_SAMPLES],
     /// The sample each label speaks for.
     pub samples: [u64; MAX_BLOCK_SAMPLES],
@@ -343,7 +314,7 @@ impl LabelBlock {
 pub struct BurstEvent {
     pub trace: TraceHeader,
     pub seq: u64,
-    /// [`Neuron`] as `u8`.
+    /// [`Label`] as `u8` ([`Label::as_u8`]).
     pub neuron: u8,
     pub _reserved: [u8; 7],
     /// First sample of the run of detections that was accepted.
@@ -387,38 +358,6 @@ pub struct CycleIntervals {
     pub py_pd_s: f64,
 }
 
-/// Which labels a robot controller was fed: the real ones, or the thesis's
-/// "other intervals" comparison with the labels rotated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum Rotation {
-    None = 0,
-    /// LP→PY, PY→PD, PD→LP.
-    Forward = 1,
-    /// LP→PD, PD→PY, PY→LP.
-    Backward = 2,
-}
-
-impl Rotation {
-    pub fn from_u8(v: u8) -> Option<Rotation> {
-        match v {
-            0 => Some(Rotation::None),
-            1 => Some(Rotation::Forward),
-            2 => Some(Rotation::Backward),
-            _ => None,
-        }
-    }
-
-    /// "none", "forward" or "backward", as in the configuration and recordings.
-    pub fn name(self) -> &'static str {
-        match self {
-            Rotation::None => "none",
-            Rotation::Forward => "forward",
-            Rotation::Backward => "backward",
-        }
-    }
-}
-
 /// The three coupled oscillators (index 0 hip, 1 knee 1, 2 knee 2) after one
 /// control step, with the invariant controller's multiples in force.
 ///
@@ -438,7 +377,7 @@ pub struct OscillatorStates {
     pub dt_s: f64,
     /// Complete cycles the controller has seen.
     pub cycles: u64,
-    /// [`Rotation`] as `u8`.
+    /// [`LabelRotation`] as `u8` ([`LabelRotation::as_u8`]).
     pub rotation: u8,
     /// 1 once the controller's calibration is complete.
     pub calibrated: u8,
@@ -463,7 +402,7 @@ pub struct JointTargets {
     pub trace: TraceHeader,
     pub seq: u64,
     pub t_ns: u64,
-    /// [`Rotation`] as `u8`.
+    /// [`LabelRotation`] as `u8` ([`LabelRotation::as_u8`]).
     pub rotation: u8,
     /// 1 once the controller's calibration is complete.
     pub calibrated: u8,
@@ -539,59 +478,9 @@ pub struct OutputWrite {
     pub channel: u32,
     /// 1 when a safety limit changed what was asked.
     pub clamped: u8,
-    /// Why the output changed: see [`WriteReason`].
+    /// Why the output changed: [`WriteReason`] as `u8` ([`WriteReason::as_u8`]).
     pub reason: u8,
     pub _reserved: [u8; 2],
-}
-
-/// Why the injection stage wrote the output.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum WriteReason {
-    Command = 0,
-    PulseEnd = 1,
-    Watchdog = 2,
-    Shutdown = 3,
-    Error = 4,
-    Passthrough = 5,
-    DutyLimit = 6,
-    /// Written by the acquisition stage's guard after the injection stage died.
-    Guard = 7,
-    /// The acquisition stopped delivering samples for longer than the watchdog.
-    DataStopped = 8,
-}
-
-impl WriteReason {
-    pub fn from_u8(v: u8) -> Option<WriteReason> {
-        use WriteReason::*;
-        [
-            Command,
-            PulseEnd,
-            Watchdog,
-            Shutdown,
-            Error,
-            Passthrough,
-            DutyLimit,
-            Guard,
-            DataStopped,
-        ]
-        .into_iter()
-        .find(|r| *r as u8 == v)
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            WriteReason::Command => "command",
-            WriteReason::PulseEnd => "pulse-end",
-            WriteReason::Watchdog => "watchdog",
-            WriteReason::Shutdown => "shutdown",
-            WriteReason::Error => "error",
-            WriteReason::Passthrough => "passthrough",
-            WriteReason::DutyLimit => "duty-limit",
-            WriteReason::Guard => "guard",
-            WriteReason::DataStopped => "data-stopped",
-        }
-    }
 }
 
 /// What a ground-truth record says.
@@ -610,7 +499,7 @@ pub enum TruthKind {
 pub struct TruthEvent {
     /// [`TruthKind`] as `u8`.
     pub kind: u8,
-    /// [`Neuron`] as `u8`.
+    /// [`Label`] as `u8` ([`Label::as_u8`]).
     pub neuron: u8,
     pub _reserved: [u8; 6],
     pub sample: u64,
@@ -803,17 +692,6 @@ mod tests {
             assert_eq!(Stage::from_u8(s as u8), Some(s));
             assert_eq!(Stage::from_name(s.name()), Some(s));
         }
-        for v in 0..4u8 {
-            assert_eq!(Neuron::from_u8(v).map(|n| n as u8), Some(v));
-        }
-        assert_eq!(Neuron::from_u8(4), None);
-        for v in 0..7u8 {
-            assert_eq!(WriteReason::from_u8(v).map(|r| r as u8), Some(v));
-        }
-        for v in 0..3u8 {
-            assert_eq!(Rotation::from_u8(v).map(|r| r as u8), Some(v));
-        }
-        assert_eq!(Rotation::from_u8(3), None);
     }
 
     #[test]

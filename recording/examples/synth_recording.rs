@@ -49,10 +49,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let out = Path::new(args.first().ok_or("OUT.mcap MINUTES [cdr|json]")?);
     let minutes: u64 = args.get(1).ok_or("MINUTES")?.parse()?;
-    let sample_encoding = match args.get(2).map(String::as_str) {
-        None | Some("cdr") => SampleEncoding::Cdr,
-        Some("json") => SampleEncoding::Json,
-        Some(other) => return Err(format!("unknown encoding {other}").into()),
+    let sample_encoding = match args.get(2) {
+        None => SampleEncoding::Cdr,
+        Some(name) => SampleEncoding::from_name(name)
+            .ok_or_else(|| format!("unknown encoding {name}"))?,
     };
     let mut w = RecordingWriter::create(
         out,

@@ -19,11 +19,30 @@ use crate::cdr::{encode_samples, SAMPLES_MSG_DEFINITION, SAMPLES_SCHEMA_NAME};
 use crate::error::RecordingError;
 use crate::records::{health_topic_stage, Record};
 
-/// Chunk compression.
+/// Chunk compression: the one type, which the configuration's
+/// `record.compression` resolves to by [`Compression::name`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Compression {
     Zstd,
     None,
+}
+
+impl Compression {
+    /// Every compression.
+    pub const ALL: [Compression; 2] = [Compression::Zstd, Compression::None];
+
+    /// "zstd" or "none", as in configuration files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Zstd => "zstd",
+            Self::None => "none",
+        }
+    }
+
+    /// The compression [`Compression::name`] gives, or `None` (case-sensitive).
+    pub fn from_name(name: &str) -> Option<Compression> {
+        Self::ALL.into_iter().find(|c| c.name() == name)
+    }
 }
 
 /// How `/acq/samples` messages are encoded (every other topic is JSON).
@@ -37,12 +56,21 @@ pub enum SampleEncoding {
 }
 
 impl SampleEncoding {
-    /// The MCAP message encoding of the samples channel.
-    pub fn message_encoding(self) -> &'static str {
+    /// Every encoding.
+    pub const ALL: [SampleEncoding; 2] = [SampleEncoding::Cdr, SampleEncoding::Json];
+
+    /// "cdr" or "json": the MCAP message encoding of the samples channel, and the
+    /// name in configuration files (`record.sample_encoding`).
+    pub fn name(self) -> &'static str {
         match self {
             Self::Cdr => "cdr",
             Self::Json => "json",
         }
+    }
+
+    /// The encoding [`SampleEncoding::name`] gives, or `None` (case-sensitive).
+    pub fn from_name(name: &str) -> Option<SampleEncoding> {
+        Self::ALL.into_iter().find(|e| e.name() == name)
     }
 }
 
@@ -150,7 +178,7 @@ impl RecordingWriter {
                 ("message_encoding".to_string(), "json".into()),
                 (
                     "sample_encoding".to_string(),
-                    options.sample_encoding.message_encoding().into(),
+                    options.sample_encoding.name().into(),
                 ),
                 ("time_base".to_string(), "CLOCK_MONOTONIC ns".into()),
             ]),
@@ -215,7 +243,7 @@ impl RecordingWriter {
                         "ros2msg",
                         SAMPLES_MSG_DEFINITION.as_bytes(),
                     )?;
-                    (id, "cdr")
+                    (id, SampleEncoding::Cdr.name())
                 } else {
                     let schema = serde_json::to_vec(&kind.json_schema()).map_err(|source| {
                         RecordingError::Serialize {
@@ -228,7 +256,7 @@ impl RecordingWriter {
                     let id = self
                         .writer
                         .add_schema(kind.schema_name(), "jsonschema", &schema)?;
-                    (id, "json")
+                    (id, SampleEncoding::Json.name())
                 };
                 let id = self
                     .writer
@@ -294,5 +322,34 @@ impl RecordingWriter {
     /// Messages written so far (all topics).
     pub fn messages_written(&self) -> u64 {
         self.messages
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn compression_names_round_trip_and_nothing_else_parses() {
+        let names: Vec<_> = Compression::ALL.iter().map(|c| c.name()).collect();
+        assert_eq!(names, ["zstd", "none"]);
+        for c in Compression::ALL {
+            assert_eq!(Compression::from_name(c.name()), Some(c));
+        }
+        for bad in ["", "Zstd", "gzip", "lz4", "none "] {
+            assert_eq!(Compression::from_name(bad), None, "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn sample_encoding_names_round_trip_and_nothing_else_parses() {
+        let names: Vec<_> = SampleEncoding::ALL.iter().map(|e| e.name()).collect();
+        assert_eq!(names, ["cdr", "json"]);
+        for e in SampleEncoding::ALL {
+            assert_eq!(SampleEncoding::from_name(e.name()), Some(e));
+        }
+        for bad in ["", "CDR", "ros2msg", "protobuf", "json "] {
+            assert_eq!(SampleEncoding::from_name(bad), None, "{bad:?}");
+        }
     }
 }

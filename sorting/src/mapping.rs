@@ -167,11 +167,6 @@ pub fn map_unsupervised(
     labels[neurons[lp]] = Label::Lp;
     labels[neurons[py]] = Label::Py;
     labels[neurons[pd]] = Label::Pd;
-    let name = |s: usize| match s {
-        _ if s == lp => "LP",
-        _ if s == py => "PY",
-        _ => "PD",
-    };
     let mut notes = vec![
         format!(
             "{} bursts; {forward} of {total} burst-to-burst transitions follow LP → PY → PD ({:.1} %)",
@@ -192,7 +187,7 @@ pub fn map_unsupervised(
     if quietest_before != lp {
         notes.push(format!(
             "the cues disagree: the longest silence precedes {}, the largest units are taken as LP",
-            name(quietest_before)
+            labels[neurons[quietest_before]]
         ));
     }
     Ok(Mapping {

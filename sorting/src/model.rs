@@ -188,27 +188,6 @@ pub struct ModelFile {
     pub training: TrainingInfo,
 }
 
-/// The class name written for a label.
-pub fn class_name(label: Label) -> &'static str {
-    match label {
-        Label::Noise => "noise",
-        Label::Lp => "LP",
-        Label::Py => "PY",
-        Label::Pd => "PD",
-    }
-}
-
-/// The label of a class name.
-pub fn class_label(name: &str) -> Option<Label> {
-    match name {
-        "noise" => Some(Label::Noise),
-        "LP" => Some(Label::Lp),
-        "PY" => Some(Label::Py),
-        "PD" => Some(Label::Pd),
-        _ => None,
-    }
-}
-
 impl ModelFile {
     /// Reads and validates a model file.
     pub fn load(path: &Path) -> Result<Self, SortError> {
@@ -253,7 +232,7 @@ impl ModelFile {
     pub fn class_labels(&self) -> Vec<Label> {
         self.classes
             .iter()
-            .map(|c| class_label(c).unwrap_or(Label::Noise))
+            .map(|c| Label::from_name(c).unwrap_or(Label::Noise))
             .collect()
     }
 
@@ -308,7 +287,7 @@ impl ModelFile {
             return Err("classes is empty".into());
         }
         for c in &self.classes {
-            if class_label(c).is_none() {
+            if Label::from_name(c).is_none() {
                 return Err(format!(
                     "class \"{c}\" is not one of \"noise\", \"LP\", \"PY\", \"PD\""
                 ));

@@ -9,7 +9,7 @@ use crate::kmeans::{self, FeatureSet};
 use crate::mapping::{map_by_vote, map_unsupervised, Mapping};
 use crate::mlp::{self, EpochReport, MlpOptions};
 use crate::model::{
-    class_name, ModelFile, PipelineSignature, SorterParams, TrainingInfo, FORMAT, VERSION,
+    ModelFile, PipelineSignature, SorterParams, TrainingInfo, FORMAT, VERSION,
 };
 use crate::sorter::Sorter;
 use crate::SortError;
@@ -196,7 +196,7 @@ pub fn train(
         format: FORMAT.into(),
         version: VERSION,
         pipeline: data.signature.clone(),
-        classes: classes.iter().map(|&l| class_name(l).to_string()).collect(),
+        classes: classes.iter().map(|l| l.name().to_string()).collect(),
         sorter,
         training: TrainingInfo {
             recording: data.recording.clone(),

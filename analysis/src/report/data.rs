@@ -2,13 +2,11 @@
 //! functions and drawn by [`super::draw`].
 
 use hybrot_algo::intervals::{linear_fit, LinearFit};
+use hybrot_algo::{Label, LabelRotation};
 use hybrot_recording::Recording;
 
 use crate::invariants::IntervalPoints;
 use crate::latency::sample_rate_hz;
-
-/// The neurons in their pyloric order, as recordings name them.
-pub const NEURONS: [&str; 3] = ["LP", "PY", "PD"];
 
 /// Keeps the spikes of a long trace in few points: the samples are split into
 /// `buckets` runs of (nearly) equal length and each run gives its minimum and its
@@ -202,7 +200,8 @@ pub fn default_from_s(rec: &Recording) -> f64 {
 fn label_at<'a>(runs: &'a [(u64, u64, &'a str)], sample: u64) -> Option<&'a str> {
     let k = runs.partition_point(|r| r.0 <= sample);
     let &(first, last, neuron) = runs.get(k.checked_sub(1)?)?;
-    (first <= sample && sample <= last && NEURONS.contains(&neuron)).then_some(neuron)
+    (first <= sample && sample <= last && Label::neuron_from_name(neuron).is_some())
+        .then_some(neuron)
 }
 
 /// The trace figure's data over `[from_s, from_s + span_s)` (seconds of sample
@@ -425,7 +424,7 @@ const SERIES_WIDTH: usize = 1300;
 pub fn joint_series(rec: &Recording) -> Vec<JointSeries> {
     let origin = time_origin_ns(rec).unwrap_or(0);
     let mut rotations: Vec<&str> = rec.joints.iter().map(|j| j.rotation.as_str()).collect();
-    rotations.sort_by_key(|r| (*r != "none", *r));
+    rotations.sort_by_key(|r| (*r != LabelRotation::None.name(), *r));
     rotations.dedup();
     rotations
         .into_iter()
@@ -467,7 +466,7 @@ pub fn oscillator_series(rec: &Recording) -> Vec<JointSeries> {
         .iter()
         .map(|o| o.rotation.as_str())
         .collect();
-    rotations.sort_by_key(|r| (*r != "none", *r));
+    rotations.sort_by_key(|r| (*r != LabelRotation::None.name(), *r));
     rotations.dedup();
     rotations
         .into_iter()

@@ -3,6 +3,7 @@
 
 use std::sync::Once;
 
+use hybrot_algo::{Label, LabelRotation};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -73,11 +74,11 @@ pub fn render(figure: &impl Draw) -> Result<Rendered, String> {
 
 /// The thesis's colours: LP blue, PY red, PD green (figure 3.3).
 pub fn neuron_colour(neuron: &str) -> RGBColor {
-    match neuron {
-        "LP" => RGBColor(31, 90, 200),
-        "PY" => RGBColor(214, 39, 40),
-        "PD" => RGBColor(30, 150, 40),
-        _ => RGBColor(110, 110, 110),
+    match Label::from_name(neuron) {
+        Some(Label::Lp) => RGBColor(31, 90, 200),
+        Some(Label::Py) => RGBColor(214, 39, 40),
+        Some(Label::Pd) => RGBColor(30, 150, 40),
+        Some(Label::Noise) | None => RGBColor(110, 110, 110),
     }
 }
 
@@ -132,7 +133,7 @@ impl Draw for TraceFigure<'_> {
         let area = title_area(root, &self.title, &parts.join("; "))?;
         // The colour key, top right of the header.
         let (w, _) = root.dim_in_pixel();
-        for (k, n) in NEURONS.iter().enumerate() {
+        for (k, n) in Label::NEURONS.map(Label::name).iter().enumerate() {
             let x = w as i32 - 230 + 70 * k as i32;
             let c = neuron_colour(n);
             root.draw(&Rectangle::new([(x, 14), (x + 22, 26)], c.filled()))
@@ -531,9 +532,11 @@ impl Draw for SeriesFigure<'_> {
             // Room on the right for the key.
             let x1 = x1 + (x1 - x0) * 0.1;
             let (y0, y1) = y_range(all);
-            let mut caption = match p.rotation.as_str() {
-                "none" => "controller on the real labels (rotation none)".to_string(),
-                r => format!("comparison controller, labels rotated {r}"),
+            let mut caption = match LabelRotation::from_name(&p.rotation) {
+                Some(LabelRotation::None) => {
+                    "controller on the real labels (rotation none)".to_string()
+                }
+                _ => format!("comparison controller, labels rotated {}", p.rotation),
             };
             caption += &match p.calibrated_at_s {
                 Some(t) => format!("; calibrated from {t:.1} s"),

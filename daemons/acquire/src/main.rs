@@ -578,7 +578,7 @@ fn publish_guard_writes(
             t_acq_onset_ns: 0,
             channel: settings.inject.output_channel as u32,
             clamped: 0,
-            reason: WriteReason::Guard as u8,
+            reason: WriteReason::Guard.as_u8(),
             _reserved: [0; 2],
         })?;
     }

@@ -38,10 +38,10 @@ use hybrot_algo::robot::RobotDrive;
 use hybrot_algo::stimulation::{BurstTrigger, CommandScheduler, Due, StepClock};
 use hybrot_algo::timeline::catch_up;
 use hybrot_algo::Label;
-use hybrot_config::{NeuronName, Policy, Settings};
+use hybrot_config::{Policy, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, JointTargets,
-    OscillatorStates, Progress, Rotation, Stage, TraceHeader, NO_SAMPLE,
+    OscillatorStates, Progress, Stage, TraceHeader, NO_SAMPLE,
 };
 use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{monotonic_ns, run_loop, Next, Output, Rate, SampleClock, StageRuntime};
@@ -51,25 +51,9 @@ fn main() -> anyhow::Result<()> {
     run(&settings)
 }
 
-fn label_of(n: NeuronName) -> Label {
-    match n {
-        NeuronName::Lp => Label::Lp,
-        NeuronName::Py => Label::Py,
-        NeuronName::Pd => Label::Pd,
-    }
-}
-
-fn rotations(r: hybrot_config::LabelRotation) -> (LabelRotation, Rotation) {
-    match r {
-        hybrot_config::LabelRotation::None => (LabelRotation::None, Rotation::None),
-        hybrot_config::LabelRotation::Forward => (LabelRotation::Forward, Rotation::Forward),
-        hybrot_config::LabelRotation::Backward => (LabelRotation::Backward, Rotation::Backward),
-    }
-}
-
 /// The robots of this run: none, the real one, or the real one and the
 /// rotated-label comparison.
-fn robot_drives(settings: &Settings) -> anyhow::Result<Vec<(RobotDrive, Rotation)>> {
+fn robot_drives(settings: &Settings) -> anyhow::Result<Vec<RobotDrive>> {
     let r = &settings.control.robot;
     if !r.enabled {
         return Ok(Vec::new());
@@ -81,27 +65,26 @@ fn robot_drives(settings: &Settings) -> anyhow::Result<Vec<(RobotDrive, Rotation
         phase_knee1_rad: r.phase_knee1_rad,
         phase_knee2_rad: r.phase_knee2_rad,
     };
-    let mut choices = vec![rotations(hybrot_config::LabelRotation::None)];
-    if r.label_rotation != hybrot_config::LabelRotation::None {
-        choices.push(rotations(r.label_rotation));
+    let mut rotations = vec![LabelRotation::None];
+    if r.label_rotation != LabelRotation::None {
+        rotations.push(r.label_rotation);
     }
-    choices
+    rotations
         .into_iter()
-        .map(|(algo, wire)| {
-            let drive = RobotDrive::new(
+        .map(|rotation| {
+            Ok(RobotDrive::new(
                 gait,
                 r.calibration_cycles as usize,
-                algo,
+                rotation,
                 settings.pipeline.sample_rate_hz,
-            )?;
-            Ok((drive, wire))
+            )?)
         })
         .collect()
 }
 
 /// The robot's publishers and step clock.
 struct RobotLoop {
-    drives: Vec<(RobotDrive, Rotation)>,
+    drives: Vec<RobotDrive>,
     oscillators: Output<OscillatorStates>,
     joints: Output<JointTargets>,
     clock: StepClock,
@@ -113,7 +96,7 @@ impl RobotLoop {
     /// then changed and is worth saving).
     fn push_onset(&mut self, neuron: Label, onset_sample: u64) -> bool {
         let mut closed = false;
-        for (drive, _) in &mut self.drives {
+        for drive in &mut self.drives {
             closed |= drive.push_onset(neuron, onset_sample).is_some();
         }
         closed
@@ -123,7 +106,7 @@ impl RobotLoop {
     fn state_text(&self) -> String {
         self.drives
             .iter()
-            .map(|(d, r)| format!("[{}]\n{}", r.name(), d.state_text()))
+            .map(|d| format!("[{}]\n{}", d.rotation(), d.state_text()))
             .collect()
     }
 
@@ -131,8 +114,8 @@ impl RobotLoop {
     /// found its section and took it.
     fn restore_state(&mut self, text: &str) -> bool {
         let mut all = true;
-        for (drive, rotation) in &mut self.drives {
-            let header = format!("[{}]", rotation.name());
+        for drive in &mut self.drives {
+            let header = format!("[{}]", drive.rotation());
             let section = text
                 .split_inclusive('\n')
                 .skip_while(|l| l.trim_end() != header)
@@ -154,7 +137,8 @@ impl RobotLoop {
             rt.counters.missed_deadlines += 1;
         }
         let dt_s = step.dt_s;
-        for (drive, rotation) in &mut self.drives {
+        for drive in &mut self.drives {
+            let rotation = drive.rotation().as_u8();
             let j = drive.step(dt_s);
             let (frequency_multiple, amplitude_multiples) = drive.multiples();
             let state = drive.state();
@@ -167,7 +151,7 @@ impl RobotLoop {
                 t_ns: now,
                 dt_s,
                 cycles: drive.cycles(),
-                rotation: *rotation as u8,
+                rotation,
                 calibrated,
                 _reserved: [0; 6],
                 frequency_multiple,
@@ -181,7 +165,7 @@ impl RobotLoop {
                 trace,
                 seq: self.seq,
                 t_ns: now,
-                rotation: *rotation as u8,
+                rotation,
                 calibrated,
                 _reserved: [0; 6],
                 hip_left_rad: j.hip_left,
@@ -344,7 +328,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let input = rt.input_from_now::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let trigger = match &settings.control.policy {
         Policy::BurstTriggered(bt) => Some(BurstTrigger {
-            neuron: label_of(bt.neuron),
+            neuron: bt.neuron,
             current_na: bt.current_na,
             duration_ns: (bt.duration_ms * 1e6) as u64,
             delay_ns: (bt.delay_ms * 1e6) as u64,
@@ -387,7 +371,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         {
             tracing::info!(
                 "took over the robot calibration of the previous control stage ({} cycles)",
-                r.drives.first().map_or(0, |(d, _)| d.cycles())
+                r.drives.first().map_or(0, |d| d.cycles())
             );
         }
     }

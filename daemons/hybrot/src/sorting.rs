@@ -198,7 +198,7 @@ fn fsm_params(settings: &Settings) -> FsmParams {
 fn event(seq: usize, neuron: Label, onset: u64, decided: u64) -> BurstEventRecord {
     BurstEventRecord {
         seq: seq as u64,
-        neuron: hybrot_sorting::model::class_name(neuron).into(),
+        neuron: neuron.name().into(),
         onset_sample: onset,
         decided_sample: decided,
         t_acq_onset_ns: 0,

@@ -19,7 +19,7 @@
 
 use anyhow::Context;
 use hybrot_algo::safety::{
-    ChangeReason, DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request, SafetyLimits,
+    DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request, SafetyLimits,
 };
 use hybrot_algo::timeline::catch_up;
 use hybrot_cards::AnalogOutput;
@@ -61,17 +61,12 @@ impl Writer {
         self.output.write(self.channel, volts)?;
         let t_write_ns = monotonic_ns();
         trace.push_stamp(Stage::Inject, recv_ns, t_write_ns);
+        // The planner's Command is a passthrough policy's copy of the input.
         let reason = match change.reason {
-            ChangeReason::Command if passthrough => WriteReason::Passthrough,
-            ChangeReason::Command => WriteReason::Command,
-            ChangeReason::PulseEnd => WriteReason::PulseEnd,
-            ChangeReason::Watchdog => WriteReason::Watchdog,
-            ChangeReason::Shutdown => WriteReason::Shutdown,
-            ChangeReason::Error => WriteReason::Error,
-            ChangeReason::DutyLimit => WriteReason::DutyLimit,
-            ChangeReason::DataStopped => WriteReason::DataStopped,
+            WriteReason::Command if passthrough => WriteReason::Passthrough,
+            r => r,
         };
-        let caused = change.reason == ChangeReason::Command && !passthrough;
+        let caused = reason == WriteReason::Command;
         self.published.send(&OutputWrite {
             trace,
             seq: self.seq,
@@ -82,7 +77,7 @@ impl Writer {
             t_acq_onset_ns: if caused { t_acq_onset_ns } else { 0 },
             channel: self.channel as u32,
             clamped: change.clamped as u8,
-            reason: reason as u8,
+            reason: reason.as_u8(),
             _reserved: [0; 2],
         })?;
         self.seq += 1;
@@ -150,9 +145,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         },
     };
     let reason = if result.is_ok() {
-        ChangeReason::Shutdown
+        WriteReason::Shutdown
     } else {
-        ChangeReason::Error
+        WriteReason::Error
     };
     let now = monotonic_ns();
     match planner.force_zero(reason) {
@@ -175,7 +170,7 @@ fn timed_step(
 ) -> anyhow::Result<Next> {
     let now = monotonic_ns();
     if let Some(change) = planner.tick(now) {
-        if change.reason == ChangeReason::Watchdog {
+        if change.reason == WriteReason::Watchdog {
             tracing::warn!("no command for {watchdog_ms} ms: output forced to 0");
         }
         writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
@@ -209,7 +204,7 @@ fn run_commands(
         }
         let now = monotonic_ns();
         if freshness.stale(now) {
-            if let Some(change) = planner.force_zero_at(now, ChangeReason::DataStopped) {
+            if let Some(change) = planner.force_zero_at(now, WriteReason::DataStopped) {
                 tracing::warn!(
                     "no sample for {} ms: the acquisition stopped; output forced to 0",
                     settings.inject.watchdog_ms

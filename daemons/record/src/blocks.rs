@@ -4,18 +4,16 @@
 
 use std::collections::BTreeMap;
 
-use hybrot_ipc_schema::{LabelBlock, Neuron, SampleBlock, LABELS_PER_WINDOW};
+use hybrot_ipc_schema::{Label, LabelBlock, SampleBlock, LABELS_PER_WINDOW};
 use hybrot_recording::{LabelRunRecord, SamplesRecord};
 use hybrot_runtime::RepeatFilter;
 
 /// Samples merged into one `/acq/samples` record (10 ms at 10 kHz).
 pub const SAMPLES_PER_RECORD: usize = 100;
 
-/// The name a neuron code is recorded under.
+/// The name a neuron code is recorded under ("unknown" for no label).
 pub fn neuron_name(v: u8) -> String {
-    Neuron::from_u8(v)
-        .map_or("unknown", |n| n.label())
-        .to_string()
+    Label::from_u8(v).map_or("unknown", Label::name).to_string()
 }
 
 /// Accumulates consecutive sample blocks into records of about 10 ms.
@@ -138,7 +136,7 @@ mod tests {
         b
     }
 
-    fn labels(granularity: u32, at: &[(u64, Neuron)]) -> LabelBlock {
+    fn labels(granularity: u32, at: &[(u64, Label)]) -> LabelBlock {
         let mut b = LabelBlock {
             granularity,
             len: at.len() as u32,
@@ -146,7 +144,7 @@ mod tests {
         };
         for (i, (s, n)) in at.iter().enumerate() {
             b.samples[i] = *s;
-            b.labels[i] = *n as u8;
+            b.labels[i] = n.as_u8();
         }
         let newest = at.iter().map(|(s, _)| *s).max().unwrap_or(0);
         b.trace = TraceHeader::new(newest, 0);
@@ -185,21 +183,21 @@ mod tests {
         r.push(
             &labels(
                 LABELS_PER_SAMPLE,
-                &[(0, Neuron::Noise), (1, Neuron::Lp), (2, Neuron::Lp)],
+                &[(0, Label::Noise), (1, Label::Lp), (2, Label::Lp)],
             ),
             &mut out,
         );
         // A restarted classifier repeats samples 1..=2: dropped.
         r.push(
-            &labels(LABELS_PER_SAMPLE, &[(1, Neuron::Lp), (2, Neuron::Lp)]),
+            &labels(LABELS_PER_SAMPLE, &[(1, Label::Lp), (2, Label::Lp)]),
             &mut out,
         );
         r.push(
-            &labels(LABELS_PER_SAMPLE, &[(3, Neuron::Lp), (4, Neuron::Pd)]),
+            &labels(LABELS_PER_SAMPLE, &[(3, Label::Lp), (4, Label::Pd)]),
             &mut out,
         );
         // A gap ends a run even with the same label.
-        r.push(&labels(LABELS_PER_SAMPLE, &[(9, Neuron::Pd)]), &mut out);
+        r.push(&labels(LABELS_PER_SAMPLE, &[(9, Label::Pd)]), &mut out);
         r.flush(&mut out);
         let runs: Vec<(&str, u64, u64)> = out
             .iter()
@@ -215,7 +213,7 @@ mod tests {
     fn window_labels_a_hop_apart_extend_a_run() {
         let mut r = LabelRuns::default();
         let mut out = Vec::new();
-        for (s, n) in [(100, Neuron::Py), (200, Neuron::Py), (300, Neuron::Pd)] {
+        for (s, n) in [(100, Label::Py), (200, Label::Py), (300, Label::Pd)] {
             r.push(&labels(LABELS_PER_WINDOW, &[(s, n)]), &mut out);
         }
         r.flush(&mut out);

@@ -10,10 +10,10 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use hybrot_config::{Compression, Method, SampleEncoding, Settings};
+use hybrot_config::{Method, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CardInfo, CardTiming, CommandKind, CycleIntervals, InjectionCommand,
-    JointTargets, LabelBlock, OscillatorStates, OutputWrite, Rotation, SampleBlock, Stage,
+    JointTargets, LabelBlock, LabelRotation, OscillatorStates, OutputWrite, SampleBlock, Stage,
     StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason, NO_SAMPLE,
 };
 use hybrot_recording::{
@@ -136,8 +136,8 @@ fn trace_record(t: &TraceHeader) -> TraceRecord {
 }
 
 fn rotation_name(v: u8) -> String {
-    Rotation::from_u8(v)
-        .map_or("unknown", |r| r.name())
+    LabelRotation::from_u8(v)
+        .map_or("unknown", LabelRotation::name)
         .to_string()
 }
 
@@ -186,14 +186,8 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
     let force = args.force;
     let mut rt = StageRuntime::start(Stage::Record, settings)?;
     let options = WriterOptions {
-        compression: match settings.record.compression {
-            Compression::Zstd => hybrot_recording::Compression::Zstd,
-            Compression::None => hybrot_recording::Compression::None,
-        },
-        sample_encoding: match settings.record.sample_encoding {
-            SampleEncoding::Cdr => hybrot_recording::SampleEncoding::Cdr,
-            SampleEncoding::Json => hybrot_recording::SampleEncoding::Json,
-        },
+        compression: settings.record.compression,
+        sample_encoding: settings.record.sample_encoding,
         ..WriterOptions::default()
     };
     let created = if force {
@@ -384,7 +378,7 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
                 t_acq_onset_ns: cause.map(|_| o.t_acq_onset_ns),
                 clamped: o.clamped != 0,
                 reason: WriteReason::from_u8(o.reason)
-                    .map_or("unknown", |r| r.name())
+                    .map_or("unknown", WriteReason::name)
                     .to_string(),
                 trace: trace_record(&o.trace),
             });

@@ -17,6 +17,8 @@ pub mod text;
 
 use std::collections::BTreeMap;
 
+use hybrot_algo::Label;
+
 use crate::records::{RunInfoRecord, SamplesRecord, TruthBurstRecord};
 
 /// Samples per `/acq/samples` block written by [`Imported::sample_blocks`] by default.
@@ -434,13 +436,13 @@ pub fn parse_truth_csv(
             continue;
         }
         first_data = false;
-        let neuron = fields[0].trim_matches('"').to_ascii_uppercase();
-        if !matches!(neuron.as_str(), "LP" | "PY" | "PD") {
+        let name = fields[0].trim_matches('"').to_ascii_uppercase();
+        let Some(neuron) = Label::neuron_from_name(&name) else {
             return Err(err(
                 1,
                 format!("neuron must be LP, PY or PD, found {:?}", fields[0]),
             ));
-        }
+        };
         let time = |column: usize| -> Result<f64, ImportError> {
             let v: f64 = fields[column - 1].parse().map_err(|_| {
                 err(
@@ -458,7 +460,7 @@ pub fn parse_truth_csv(
             return Err(err(3, format!("offset {off} s is before the onset {on} s")));
         }
         out.push(TruthBurstRecord {
-            neuron,
+            neuron: neuron.name().to_string(),
             onset_sample: (on * rate_hz).round() as u64,
             offset_sample: (off * rate_hz).round() as u64,
         });
