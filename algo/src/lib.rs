@@ -53,8 +53,8 @@ mod real_data_tests;
 
 pub use fsm::{FsmParams, Onset, SequenceFsm};
 pub use intervals::{linear_fit, Cycle, CycleTracker, LinearFit};
-pub use normalise::{Normaliser, Welford};
 pub use invariants::LabelRotation;
+pub use normalise::{Normaliser, Welford};
 pub use safety::{OutputChange, OutputPlanner, Request, SafetyLimits, WriteReason};
 pub use square::SquareWave;
 pub use synthetic::{PyloricGenerator, SyntheticParams, SyntheticRecording, TruthRecord};

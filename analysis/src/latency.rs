@@ -305,7 +305,11 @@ pub fn hop_values(rec: &Recording) -> Vec<(String, Vec<f64>)> {
             }
         }
     }
-    for output in rec.outputs.iter().filter(|o| o.reason == WriteReason::Command.name()) {
+    for output in rec
+        .outputs
+        .iter()
+        .filter(|o| o.reason == WriteReason::Command.name())
+    {
         for hop in trace_hops(&output.trace, Some(output.t_write_ns)) {
             if involves_output_side(&hop) {
                 add(hop);

@@ -109,7 +109,11 @@ pub fn loopback_report(rec: &Recording, input_channel: &str, echo_channel: &str)
     let last = input.iter().map(|(k, _)| *k).max().unwrap_or(0);
 
     let mut writes: HashMap<u64, &OutputRecord> = HashMap::new();
-    for o in rec.outputs.iter().filter(|o| o.reason == WriteReason::Passthrough.name()) {
+    for o in rec
+        .outputs
+        .iter()
+        .filter(|o| o.reason == WriteReason::Passthrough.name())
+    {
         writes.entry(o.trace.origin_sample).or_insert(o);
     }
     // Echo crossings sorted by sample, for a range search per edge.

@@ -563,4 +563,3 @@ pub struct Record {
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,
 }
-

@@ -51,8 +51,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let minutes: u64 = args.get(1).ok_or("MINUTES")?.parse()?;
     let sample_encoding = match args.get(2) {
         None => SampleEncoding::Cdr,
-        Some(name) => SampleEncoding::from_name(name)
-            .ok_or_else(|| format!("unknown encoding {name}"))?,
+        Some(name) => {
+            SampleEncoding::from_name(name).ok_or_else(|| format!("unknown encoding {name}"))?
+        }
     };
     let mut w = RecordingWriter::create(
         out,

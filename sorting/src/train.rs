@@ -8,9 +8,7 @@ use crate::frontend::WindowSet;
 use crate::kmeans::{self, FeatureSet};
 use crate::mapping::{map_by_vote, map_unsupervised, Mapping};
 use crate::mlp::{self, EpochReport, MlpOptions};
-use crate::model::{
-    ModelFile, PipelineSignature, SorterParams, TrainingInfo, FORMAT, VERSION,
-};
+use crate::model::{ModelFile, PipelineSignature, SorterParams, TrainingInfo, FORMAT, VERSION};
 use crate::sorter::Sorter;
 use crate::SortError;
 
