@@ -329,27 +329,38 @@ impl RecordingWriter {
 mod tests {
     use super::*;
 
-    #[test]
-    fn compression_names_round_trip_and_nothing_else_parses() {
-        let names: Vec<_> = Compression::ALL.iter().map(|c| c.name()).collect();
-        assert_eq!(names, ["zstd", "none"]);
-        for c in Compression::ALL {
-            assert_eq!(Compression::from_name(c.name()), Some(c));
+    /// `all`'s names are `names`, each parses back, and none of `bad` parses.
+    fn names_round_trip<T: Copy + PartialEq + std::fmt::Debug>(
+        all: &[T],
+        name: fn(T) -> &'static str,
+        from_name: fn(&str) -> Option<T>,
+        names: &[&str],
+        bad: &[&str],
+    ) {
+        assert_eq!(all.iter().map(|v| name(*v)).collect::<Vec<_>>(), names);
+        for v in all {
+            assert_eq!(from_name(name(*v)), Some(*v));
         }
-        for bad in ["", "Zstd", "gzip", "lz4", "none "] {
-            assert_eq!(Compression::from_name(bad), None, "{bad:?}");
+        for b in bad {
+            assert_eq!(from_name(b), None, "{b:?}");
         }
     }
 
     #[test]
-    fn sample_encoding_names_round_trip_and_nothing_else_parses() {
-        let names: Vec<_> = SampleEncoding::ALL.iter().map(|e| e.name()).collect();
-        assert_eq!(names, ["cdr", "json"]);
-        for e in SampleEncoding::ALL {
-            assert_eq!(SampleEncoding::from_name(e.name()), Some(e));
-        }
-        for bad in ["", "CDR", "ros2msg", "protobuf", "json "] {
-            assert_eq!(SampleEncoding::from_name(bad), None, "{bad:?}");
-        }
+    fn compression_and_encoding_names_round_trip_and_nothing_else_parses() {
+        names_round_trip(
+            &Compression::ALL,
+            Compression::name,
+            Compression::from_name,
+            &["zstd", "none"],
+            &["", "Zstd", "gzip", "lz4", "none "],
+        );
+        names_round_trip(
+            &SampleEncoding::ALL,
+            SampleEncoding::name,
+            SampleEncoding::from_name,
+            &["cdr", "json"],
+            &["", "CDR", "ros2msg", "protobuf", "json "],
+        );
     }
 }
