@@ -1700,6 +1700,17 @@ fn control_rules() {
             "found \"pd\"",
         ],
     );
+    // A label that is no neuron is not a choice either.
+    check(
+        &format!("{b}neuron = \"noise\"\n"),
+        4,
+        10,
+        &[
+            "control.burst_triggered.neuron",
+            "one of \"LP\", \"PY\", \"PD\"",
+            "found \"noise\"",
+        ],
+    );
     check(
         &format!("{b}current_na = nan\n"),
         4,
