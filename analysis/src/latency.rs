@@ -599,6 +599,111 @@ pub fn render_text(report: &LatencyReport) -> String {
     out
 }
 
+/// Two runs side by side (e.g. a live run and its replay, on identical input):
+/// the median and p99 of every hop and of the reaction, events per neuron,
+/// missed bursts and the stall baseline of each. Rows follow `a`'s order, then
+/// what only `b` has; a dash where a run lacks a row.
+pub fn render_comparison(
+    a: &LatencyReport,
+    b: &LatencyReport,
+    name_a: &str,
+    name_b: &str,
+) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "A: {name_a}\nB: {name_b}");
+    let _ = writeln!(
+        out,
+        "{:<28} {:>7} {:>7} {:>12} {:>12} {:>12} {:>12}",
+        "", "n A", "n B", "p50 A", "p50 B", "p99 A", "p99 B"
+    );
+    let cell = |d: Option<&Distribution>, f: fn(&Distribution) -> f64| {
+        d.map_or_else(|| "-".to_string(), |d| format!("{:.3}", f(d)))
+    };
+    let count =
+        |d: Option<&Distribution>| d.map_or_else(|| "-".to_string(), |d| d.count.to_string());
+    let mut row = |label: &str, unit: &str, x: Option<&Distribution>, y: Option<&Distribution>| {
+        let _ = writeln!(
+            out,
+            "{:<28} {:>7} {:>7} {:>12} {:>12} {:>12} {:>12}  {unit}",
+            label,
+            count(x),
+            count(y),
+            cell(x, |d| d.p50),
+            cell(y, |d| d.p50),
+            cell(x, |d| d.p99),
+            cell(y, |d| d.p99),
+        );
+    };
+    let mut names: Vec<&str> = a.hops.iter().map(|h| h.name.as_str()).collect();
+    for h in &b.hops {
+        if !names.contains(&h.name.as_str()) {
+            names.push(&h.name);
+        }
+    }
+    let hop = |r: &'_ LatencyReport, n: &str| -> Option<Distribution> {
+        r.hops.iter().find(|h| h.name == n).map(|h| h.dist.clone())
+    };
+    for n in names {
+        row(n, "us", hop(a, n).as_ref(), hop(b, n).as_ref());
+    }
+    row(
+        "event processing",
+        "us",
+        a.event_processing_us.as_ref(),
+        b.event_processing_us.as_ref(),
+    );
+    row(
+        "reaction",
+        "ms",
+        a.reaction_ms.as_ref(),
+        b.reaction_ms.as_ref(),
+    );
+    let mut neurons: Vec<&String> = a.events_by_neuron.keys().collect();
+    for k in b.events_by_neuron.keys() {
+        if !neurons.contains(&k) {
+            neurons.push(k);
+        }
+    }
+    let num = |m: &BTreeMap<String, usize>, k: &str| {
+        m.get(k)
+            .map_or_else(|| "-".into(), |v: &usize| v.to_string())
+    };
+    for k in neurons {
+        let _ = writeln!(
+            out,
+            "events {k:<21} {:>7} {:>7}   truth bursts missed {:>5} {:>5}",
+            num(&a.events_by_neuron, k),
+            num(&b.events_by_neuron, k),
+            num(&a.truth_bursts_missed, k),
+            num(&b.truth_bursts_missed, k),
+        );
+    }
+    let _ = writeln!(
+        out,
+        "{:<28} {:>7} {:>7}",
+        "complete cycles", a.complete_cycles, b.complete_cycles
+    );
+    let _ = writeln!(out, "{:<28} {:>7} {:>7}", "outputs", a.outputs, b.outputs);
+    for (name, r) in [("A", a), ("B", b)] {
+        match &r.stall_baseline {
+            Some(st) => {
+                let _ = writeln!(
+                    out,
+                    "stall baseline {name}: {} wake-ups > 1 ms late, {:.1} ms stalled ({:.2} %) over {:.1} s",
+                    st.stalls_over_1ms,
+                    st.stalled_ms,
+                    100.0 * st.stalled_fraction,
+                    st.seconds
+                );
+            }
+            None => {
+                let _ = writeln!(out, "stall baseline {name}: none recorded");
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
@@ -923,5 +1028,45 @@ mod tests {
         let back: LatencyReport = serde_json::from_value(json).expect("round trip");
         assert_eq!(back, report);
         assert_eq!(report.sample_rate_hz, DEFAULT_SAMPLE_RATE_HZ);
+    }
+
+    #[test]
+    fn two_runs_side_by_side_have_one_row_per_hop_of_either() {
+        let dist = |v: Vec<f64>| Distribution::from_values(v).unwrap();
+        let base = |hops: Vec<(&str, Vec<f64>)>| LatencyReport {
+            hops: hops
+                .into_iter()
+                .map(|(n, v)| HopStats {
+                    name: n.into(),
+                    unit: "us".into(),
+                    dist: dist(v),
+                })
+                .collect(),
+            ..latency_report(&Recording::default(), 250.0)
+        };
+        let a = base(vec![
+            ("acquire→window", vec![1.0, 2.0, 3.0]),
+            ("only A", vec![5.0]),
+        ]);
+        let b = base(vec![
+            ("acquire→window", vec![10.0, 20.0]),
+            ("only B", vec![7.0]),
+        ]);
+        let text = render_comparison(&a, &b, "live.mcap", "replay.mcap");
+        assert!(text.starts_with("A: live.mcap\nB: replay.mcap\n"), "{text}");
+        let line = |name: &str| {
+            text.lines()
+                .find(|l| l.starts_with(name))
+                .unwrap_or_else(|| panic!("no row {name}: {text}"))
+                .split_whitespace()
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        assert_eq!(
+            line("acquire→window"),
+            "acquire→window 3 2 2.000 10.000 3.000 20.000 us"
+        );
+        assert_eq!(line("only A"), "only A 1 - 5.000 - 5.000 - us");
+        assert_eq!(line("only B"), "only B - 1 - 7.000 - 7.000 us");
     }
 }

@@ -25,8 +25,8 @@ pub use invariants::{
     InvariantsError, InvariantsReport,
 };
 pub use latency::{
-    hop_values, latency_report, reaction_values_ms, render_text, HopStats, LatencyReport,
-    SampleStats,
+    hop_values, latency_report, reaction_values_ms, render_comparison, render_text, HopStats,
+    LatencyReport, SampleStats,
 };
 pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
 pub use sample_clock::{sample_clock_stats, SampleClockStats};

@@ -51,12 +51,13 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
     let mut repeats = RepeatFilter::default();
 
     run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
-        while let Some(block) = input.receive()? {
+        // Blocks are read where they lie in shared memory.
+        while let Some(step) = input.receive_with(|block| -> anyhow::Result<()> {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
             // A restarted window stage processes its history again.
             if !repeats.take(block.trace.origin_sample) {
-                continue;
+                return Ok(());
             }
             rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
             let n = block.len();
@@ -73,6 +74,9 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
             labels_out.send(&out)?;
             rt.counters.messages_out += 1;
             rt.counters.last_sample = block.last_sample();
+            Ok(())
+        })? {
+            step?;
         }
         Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
     })?;
@@ -98,11 +102,11 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
     let mut repeats = RepeatFilter::default();
 
     run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
-        while let Some(window) = input.receive()? {
+        while let Some(step) = input.receive_with(|window| -> anyhow::Result<()> {
             let recv_ns = monotonic_ns();
             rt.counters.messages_in += 1;
             if !repeats.take(window.trace.origin_sample) {
-                continue;
+                return Ok(());
             }
             // Windows start every `hop` samples, so a window's span in the
             // gap counter is one hop.
@@ -126,6 +130,9 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
             labels_out.send(&out)?;
             rt.counters.messages_out += 1;
             rt.counters.last_sample = window.trace.origin_sample;
+            Ok(())
+        })? {
+            step?;
         }
         Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
     })?;

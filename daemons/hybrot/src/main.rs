@@ -4,7 +4,7 @@
 //!   shows a live status line, stops cleanly, prints the latency summary;
 //! - `hybrot replay FILE.mcap`: a recording through the stage processes (open
 //!   loop, deterministic, `--speed 1|N|max`), into a new recording;
-//! - `hybrot latency FILE.mcap`: the latency report of a recording;
+//! - `hybrot latency FILE.mcap [B.mcap]`: the latency report of a recording (two side by side);
 //! - `hybrot loopback`: the square-wave pass-through delay test;
 //! - `hybrot train --from FILE.mcap --classifier kmeans|mlp --out MODEL`: trains a
 //!   window sorter;
@@ -113,8 +113,11 @@ enum Cmd {
     /// Train a window sorter (k-means or encoder + MLP) on a recording.
     Train(sorting::TrainArgs),
     /// Latency report of a recording.
+    /// Latency report of a recording; of two, side by side (a live run and its
+    /// replay, say).
     Latency {
-        file: PathBuf,
+        #[arg(num_args = 1..=2, required = true)]
+        files: Vec<PathBuf>,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -204,10 +207,10 @@ fn main() -> ExitCode {
         Cmd::Train(args) => sorting::train(&args),
         Cmd::Replay(args) => replay::replay(&args),
         Cmd::Latency {
-            file,
+            files,
             json,
             budget_ms,
-        } => latency(&file, json, budget_ms),
+        } => latency(&files, json, budget_ms),
         Cmd::Loopback {
             config,
             duration,
@@ -426,15 +429,31 @@ fn report_failures(failures: &[String]) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn latency(file: &Path, json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
-    let rec = read_with_warning(file)?;
-    let report = latency_report(&rec, budget_ms);
-    if json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!("{}", hybrot_analysis::render_text(&report));
+fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
+    let reports = files
+        .iter()
+        .map(|f| Ok(latency_report(&read_with_warning(f)?, budget_ms)))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let within = reports.iter().all(|r| r.within_budget);
+    match (reports.as_slice(), json) {
+        ([report], true) => println!("{}", serde_json::to_string_pretty(report)?),
+        ([report], false) => println!("{}", hybrot_analysis::render_text(report)),
+        ([a, b], true) => println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({ "a": a, "b": b }))?
+        ),
+        ([a, b], false) => print!(
+            "{}",
+            hybrot_analysis::render_comparison(
+                a,
+                b,
+                &files[0].display().to_string(),
+                &files[1].display().to_string()
+            )
+        ),
+        _ => anyhow::bail!("give one or two recordings"),
     }
-    Ok(if report.within_budget {
+    Ok(if within {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(1)
