@@ -79,8 +79,10 @@ fn median(values: &std::collections::VecDeque<f64>) -> Option<f64> {
 struct Watcher {
     _ipc: Ipc,
     health: Vec<(Stage, Input<StageHealth>)>,
-    events: Input<BurstEvent>,
-    outputs: Input<OutputWrite>,
+    /// `None` when the services were declared otherwise (a replay's blocking
+    /// delivery): the latencies are then not shown.
+    events: Option<Input<BurstEvent>>,
+    outputs: Option<Input<OutputWrite>>,
     event_us: std::collections::VecDeque<f64>,
     reaction_ms: std::collections::VecDeque<f64>,
 }
@@ -97,8 +99,12 @@ impl Watcher {
                 ))
             })
             .collect::<anyhow::Result<_>>()?;
-        let events = ipc.input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
-        let outputs = ipc.input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
+        let events = ipc
+            .input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)
+            .ok();
+        let outputs = ipc
+            .input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)
+            .ok();
         Ok(Self {
             _ipc: ipc,
             health,
@@ -116,13 +122,19 @@ impl Watcher {
             }
             q.push_back(v);
         }
-        while let Some(e) = self.events.receive()? {
+        while let Some(e) = match &self.events {
+            Some(input) => input.receive()?,
+            None => None,
+        } {
             push(
                 &mut self.event_us,
                 e.t_pub_ns.saturating_sub(e.t_acq_ns) as f64 / 1e3,
             );
         }
-        while let Some(o) = self.outputs.receive()? {
+        while let Some(o) = match &self.outputs {
+            Some(input) => input.receive()?,
+            None => None,
+        } {
             if o.reason == WriteReason::Command as u8
                 && o.cause_onset_sample != hybrot_ipc_schema::NO_SAMPLE
             {
