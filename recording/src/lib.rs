@@ -30,8 +30,9 @@ mod writer;
 pub use cdr::SamplesBlock;
 pub use error::RecordingError;
 pub use reader::{
-    count_messages, read_recording, read_recording_strict, Recording, RecordingStream, SampleStream,
+    count_messages, read_recording, read_recording_strict, read_recording_without_samples,
+    Recording, RecordingStream, SampleStream,
 };
 pub use records::*;
-pub use segments::{read_run, segments_of, RunSampleStream};
+pub use segments::{read_run, read_run_without_samples, segments_of, RunSampleStream};
 pub use writer::{Compression, RecordingWriter, SampleEncoding, WriterOptions};

@@ -140,6 +140,14 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordingError> {
     read(RecordingStream::open(path)?)
 }
 
+/// Like [`read_recording`] but without the samples (`samples` stays empty; the
+/// `/acq/samples` messages are counted in `topics`, not decoded): every other
+/// topic of an hour-long run in a few MB, for analyses that need no samples
+/// (accuracy against the truth, the intervals).
+pub fn read_recording_without_samples(path: &Path) -> Result<Recording, RecordingError> {
+    read(RecordingStream::open_without_samples(path)?)
+}
+
 /// Like [`read_recording`] but any damage is an error.
 pub fn read_recording_strict(path: &Path) -> Result<Recording, RecordingError> {
     read(RecordingStream::open_strict(path)?)

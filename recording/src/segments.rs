@@ -81,13 +81,25 @@ pub fn next_segment(base: &Path) -> PathBuf {
 /// was killed ends early) and merges them. Damage is reported per segment; a
 /// segment that is not followed by another and is damaged is still damage.
 pub fn read_run(base: &Path) -> Result<Recording, RecordingError> {
+    read_run_with(base, read_recording)
+}
+
+/// [`read_run`] without the samples ([`crate::read_recording_without_samples`]).
+pub fn read_run_without_samples(base: &Path) -> Result<Recording, RecordingError> {
+    read_run_with(base, crate::read_recording_without_samples)
+}
+
+fn read_run_with(
+    base: &Path,
+    read_one: fn(&Path) -> Result<Recording, RecordingError>,
+) -> Result<Recording, RecordingError> {
     let paths = segments_of(base);
     if paths.len() <= 1 {
-        return read_recording(base);
+        return read_one(base);
     }
     let mut parts = Vec::with_capacity(paths.len());
     for p in &paths {
-        let mut rec = read_recording(p)?;
+        let mut rec = read_one(p)?;
         if let Some(d) = rec.damage.take() {
             let name = p
                 .file_name()

@@ -297,6 +297,19 @@ fn round_trip_both_compressions_and_sample_encodings() {
         assert!(topics.contains_key("/stages/fsm/health"));
         assert_eq!(strict.health.len(), 3);
 
+        // Without the samples: everything else, the samples only counted.
+        let light = hybrot_recording::read_recording_without_samples(&path).expect("light");
+        assert!(!strict.samples.is_empty());
+        assert!(light.samples.is_empty());
+        assert_eq!(
+            Recording {
+                samples: strict.samples.clone(),
+                ..light.clone()
+            },
+            strict
+        );
+        assert_eq!(light.topics, strict.topics);
+
         // The streams yield the same, one at a time.
         let mut stream = RecordingStream::open_strict(&path).expect("stream");
         let streamed: Vec<Record> = stream.by_ref().map(|r| r.expect("record")).collect();

@@ -463,6 +463,19 @@ fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<Exit
 /// Reads a recording tolerantly, warning about damage; a run whose recorder was
 /// restarted is read with all its segments (`run.mcap`, `run.1.mcap`, ...).
 pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording::Recording> {
+    read_checked(file, read_run)
+}
+
+/// [`read_with_warning`] without the samples, for analyses that need none: an
+/// hour-long run then costs a few MB, not the decoded samples' hundreds.
+pub(crate) fn read_without_samples(file: &Path) -> anyhow::Result<hybrot_recording::Recording> {
+    read_checked(file, hybrot_recording::read_run_without_samples)
+}
+
+fn read_checked(
+    file: &Path,
+    read: fn(&Path) -> Result<hybrot_recording::Recording, hybrot_recording::RecordingError>,
+) -> anyhow::Result<hybrot_recording::Recording> {
     let segments = hybrot_recording::segments_of(file);
     if segments.len() > 1 {
         eprintln!(
@@ -471,7 +484,7 @@ pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording:
             segments.len()
         );
     }
-    let rec = read_run(file).with_context(|| format!("reading {}", file.display()))?;
+    let rec = read(file).with_context(|| format!("reading {}", file.display()))?;
     if rec.run_info.is_none()
         && !rec
             .topics
@@ -523,7 +536,8 @@ fn invariants(
         IntervalSourceChoice::Truth => IntervalSource::Truth,
         IntervalSourceChoice::Events => IntervalSource::Events,
     });
-    let rec = read_with_warning(file)?;
+    // The intervals come from events and truth: the samples are not read.
+    let rec = read_without_samples(file)?;
     let source = wanted.unwrap_or_else(|| IntervalSource::default_for(&rec));
     let report = hybrot_analysis::invariants_report(&rec, source)
         .with_context(|| format!("analysing {}", file.display()))?;

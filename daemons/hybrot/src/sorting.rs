@@ -175,9 +175,15 @@ fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) -> Sorting 
 }
 
 pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
-    let rec = crate::read_with_warning(&args.file)?;
-    let rate = sample_rate_of(&rec);
     let needs_replay = args.classifier.is_some() || args.against == Against::Threshold;
+    // Scoring the recorded sorting against the truth needs no samples (an hour
+    // of them decoded is hundreds of MB): they are read only to re-sort.
+    let rec = if needs_replay {
+        crate::read_with_warning(&args.file)?
+    } else {
+        crate::read_without_samples(&args.file)?
+    };
+    let rate = sample_rate_of(&rec);
     let context = || format!("evaluating {}", args.file.display());
     // The configuration and the replayed samples, when something is re-run offline.
     let offline = if needs_replay {
