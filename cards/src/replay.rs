@@ -29,6 +29,8 @@ pub struct ReplaySource {
     /// once it has ended, as a live synthetic card reports it).
     truth: Vec<(u64, TruthRecord)>,
     truth_pos: usize,
+    /// Each damaged segment: what is wrong and how many sample blocks precede it.
+    damage: Vec<String>,
 }
 
 impl std::fmt::Debug for ReplaySource {
@@ -89,14 +91,28 @@ impl ReplaySource {
     pub fn open(path: &Path, channels: &[String], sample_rate_hz: f64) -> Result<Self, CardError> {
         let mut rate = None;
         let mut truth = Vec::new();
+        let mut damage = Vec::new();
         for segment in hybrot_recording::segments_of(path) {
-            let stream = RecordingStream::open_without_samples(&segment).map_err(replay_error)?;
-            for record in stream {
+            let mut stream =
+                RecordingStream::open_without_samples(&segment).map_err(replay_error)?;
+            for record in stream.by_ref() {
                 let record = record.map_err(replay_error)?;
                 if let Record::RunInfo(info) = &record {
                     rate.get_or_insert(info.sample_rate_hz);
                 }
                 truth.extend(truth_of(&record));
+            }
+            if let Some(d) = stream.damage() {
+                let blocks = stream
+                    .topics()
+                    .get(hybrot_recording::TOPIC_SAMPLES)
+                    .copied()
+                    .unwrap_or(0);
+                damage.push(format!(
+                    "{} is damaged ({d}); replaying what is readable: {blocks} sample blocks \
+                     before the damage, nothing after it",
+                    segment.display()
+                ));
             }
         }
         if let Some(r) = rate {
@@ -107,7 +123,14 @@ impl ReplaySource {
             }
         }
         let blocks = RunSampleStream::open(path).map_err(replay_error)?;
-        Self::from_blocks(Box::new(blocks), channels, truth)
+        let mut source = Self::from_blocks(Box::new(blocks), channels, truth)?;
+        source.damage = damage;
+        Ok(source)
+    }
+
+    /// One line per damaged segment of the recording (empty when none is).
+    pub fn damage(&self) -> &[String] {
+        &self.damage
     }
 
     /// A source over `blocks` (in sample order) with `truth` (any order).
@@ -127,6 +150,7 @@ impl ReplaySource {
             emitted: 0,
             truth,
             truth_pos: 0,
+            damage: Vec::new(),
         };
         if !source.advance()? {
             return Err(CardError::Parameters(

@@ -40,6 +40,9 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
         settings.pipeline.sample_rate_hz,
     )
     .with_context(|| format!("replaying {}", file.display()))?;
+    for d in source.damage() {
+        tracing::warn!("{d}");
+    }
     let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Recorded)?;
     let mut card_out = rt.output::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;

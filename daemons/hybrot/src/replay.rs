@@ -77,19 +77,8 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
             settings.pipeline.sample_rate_hz,
         )
         .map_err(|e| BadInput(format!("{}: {e}", file.display())))?;
-        for segment in hybrot_recording::segments_of(&file) {
-            if let Ok((_, topics, Some(damage))) = hybrot_recording::count_messages(&segment, false)
-            {
-                let samples = topics
-                    .get(hybrot_recording::TOPIC_SAMPLES)
-                    .copied()
-                    .unwrap_or(0);
-                eprintln!(
-                    "hybrot: {} is damaged ({damage}); replaying what is readable: {samples} \
-                     sample blocks before the damage, nothing after it",
-                    segment.display()
-                );
-            }
+        for d in source.damage() {
+            eprintln!("hybrot: {d}");
         }
         eprintln!(
             "hybrot: replaying {} at speed {}",

@@ -112,13 +112,16 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 })?;
                 sent?;
                 rt.counters.messages_out += emitted as u64;
-                if front.calibration_text().is_some() && !calibrated_logged {
+                // Once, when the calibration completes: save it (unless taken
+                // over) and log it.
+                if let Some(text) = (!calibrated_logged)
+                    .then(|| front.calibration_text())
+                    .flatten()
+                {
                     calibrated_logged = true;
                     if !calibration_saved {
                         calibration_saved = true;
-                        if let Some(text) = front.calibration_text() {
-                            calibration.save_or_warn(&text);
-                        }
+                        calibration.save_or_warn(&text);
                     }
                     let stats: Vec<String> = (0..channels)
                         .map(|c| {
