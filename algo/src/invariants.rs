@@ -286,7 +286,7 @@ pub struct CycleBursts {
 }
 
 impl CycleBursts {
-    fn period(&self) -> f64 {
+    pub fn period(&self) -> f64 {
         self.next_lp_on - self.lp_on
     }
 
@@ -302,6 +302,56 @@ impl CycleBursts {
         ];
         all.iter().all(|v| v.is_finite()) && self.period() > 0.0
     }
+}
+
+/// One burst (samples); the offset may be unknown.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BurstSpan {
+    pub label: Label,
+    pub onset: u64,
+    pub offset: Option<u64>,
+}
+
+/// Cycles (seconds) from bursts, by the control stage's rule ([`CycleTracker`]: LP,
+/// then the latest PY, then the latest PD, closed by the next LP); also the number of
+/// complete cycles left out for lack of an offset. Allocates (analysis, not a
+/// per-step path).
+///
+/// [`CycleTracker`]: crate::intervals::CycleTracker
+pub fn cycles_of_bursts(mut bursts: Vec<BurstSpan>, rate: f64) -> (Vec<CycleBursts>, usize) {
+    bursts.sort_by_key(|b| b.onset);
+    let offsets: std::collections::HashMap<(Label, u64), Option<u64>> = bursts
+        .iter()
+        .map(|b| ((b.label, b.onset), b.offset))
+        .collect();
+    let Ok(mut tracker) = crate::intervals::CycleTracker::new(rate) else {
+        return (Vec::new(), 0);
+    };
+    let s = |n: u64| n as f64 / rate;
+    let (mut out, mut dropped) = (Vec::new(), 0);
+    for b in &bursts {
+        let Some(c) = tracker.push(b.label, b.onset) else {
+            continue;
+        };
+        let off = |l, on| offsets.get(&(l, on)).copied().flatten();
+        match (
+            off(Label::Lp, c.lp_onset),
+            off(Label::Py, c.py_onset),
+            off(Label::Pd, c.pd_onset),
+        ) {
+            (Some(lp_off), Some(py_off), Some(pd_off)) => out.push(CycleBursts {
+                lp_on: s(c.lp_onset),
+                lp_off: s(lp_off),
+                py_on: s(c.py_onset),
+                py_off: s(py_off),
+                pd_on: s(c.pd_onset),
+                pd_off: s(pd_off),
+                next_lp_on: s(c.next_lp_onset),
+            }),
+            _ => dropped += 1,
+        }
+    }
+    (out, dropped)
 }
 
 /// R² of each interval against the period; `None` where [`linear_fit`] has no fit

@@ -36,6 +36,7 @@ pub mod invariants;
 pub mod jaccard;
 pub mod normalise;
 pub mod oscillators;
+pub mod pyloric_model;
 pub mod robot;
 pub mod safety;
 pub mod square;
@@ -169,7 +170,13 @@ pub(crate) mod test_data {
             manifest.join("../../shared/data").join(rel),
             manifest.join("../shared/data").join(rel),
         ];
-        candidates.into_iter().find(|p| p.exists())
+        let found = candidates.into_iter().find(|p| p.exists());
+        // CI has the data: a test that would skip there is a failure.
+        assert!(
+            found.is_some() || std::env::var_os("CI").is_none(),
+            "../shared/data/{rel} is absent under CI"
+        );
+        found
     }
 }
 

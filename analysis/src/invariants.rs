@@ -15,8 +15,7 @@
 
 use std::collections::HashMap;
 
-use hybrot_algo::intervals::CycleTracker;
-use hybrot_algo::invariants::{interval_r2, CycleBursts};
+use hybrot_algo::invariants::{cycles_of_bursts, interval_r2, BurstSpan, CycleBursts};
 use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
@@ -123,19 +122,11 @@ pub enum InvariantsError {
     NoLabels,
 }
 
-/// One burst as the analysis sees it (samples).
-#[derive(Debug, Clone, Copy)]
-struct Burst {
-    label: Label,
-    onset: u64,
-    offset: Option<u64>,
-}
-
-fn truth_bursts(rec: &Recording) -> Vec<Burst> {
+fn truth_bursts(rec: &Recording) -> Vec<BurstSpan> {
     rec.truth_bursts
         .iter()
         .filter_map(|b| {
-            Some(Burst {
+            Some(BurstSpan {
                 label: Label::neuron_from_name(&b.neuron)?,
                 onset: b.onset_sample,
                 offset: Some(b.offset_sample),
@@ -146,7 +137,7 @@ fn truth_bursts(rec: &Recording) -> Vec<Burst> {
 
 /// The FSM's onsets, each with the last sample labelled its neuron before the next
 /// other-neuron onset.
-fn event_bursts(rec: &Recording) -> Vec<Burst> {
+fn event_bursts(rec: &Recording) -> Vec<BurstSpan> {
     let mut onsets: Vec<(Label, u64)> = rec
         .events
         .iter()
@@ -180,51 +171,13 @@ fn event_bursts(rec: &Recording) -> Vec<Burst> {
                 let (_, last) = *v.get(k.checked_sub(1)?)?;
                 (last >= onset).then(|| last.min(end.saturating_sub(1)))
             });
-            Burst {
+            BurstSpan {
                 label,
                 onset,
                 offset,
             }
         })
         .collect()
-}
-
-/// Cycles (seconds) from bursts, by the control stage's rule; also the number of
-/// complete cycles left out for lack of an offset.
-fn cycles(mut bursts: Vec<Burst>, rate: f64) -> (Vec<CycleBursts>, usize) {
-    bursts.sort_by_key(|b| b.onset);
-    let offsets: HashMap<(Label, u64), Option<u64>> = bursts
-        .iter()
-        .map(|b| ((b.label, b.onset), b.offset))
-        .collect();
-    let Ok(mut tracker) = CycleTracker::new(rate) else {
-        return (Vec::new(), 0);
-    };
-    let s = |n: u64| n as f64 / rate;
-    let (mut out, mut dropped) = (Vec::new(), 0);
-    for b in &bursts {
-        let Some(c) = tracker.push(b.label, b.onset) else {
-            continue;
-        };
-        let off = |l, on| offsets.get(&(l, on)).copied().flatten();
-        match (
-            off(Label::Lp, c.lp_onset),
-            off(Label::Py, c.py_onset),
-            off(Label::Pd, c.pd_onset),
-        ) {
-            (Some(lp_off), Some(py_off), Some(pd_off)) => out.push(CycleBursts {
-                lp_on: s(c.lp_onset),
-                lp_off: s(lp_off),
-                py_on: s(c.py_onset),
-                py_off: s(py_off),
-                pd_on: s(c.pd_onset),
-                pd_off: s(pd_off),
-                next_lp_on: s(c.next_lp_onset),
-            }),
-            _ => dropped += 1,
-        }
-    }
-    (out, dropped)
 }
 
 fn mean(v: &[f64]) -> Option<f64> {
@@ -281,7 +234,7 @@ fn source_cycles(
             )
         }
     };
-    let (cycles, dropped) = cycles(bursts, rate);
+    let (cycles, dropped) = cycles_of_bursts(bursts, rate);
     Ok((cycles, dropped, rate, offsets))
 }
 
