@@ -354,6 +354,32 @@ pub fn cycles_of_bursts(mut bursts: Vec<BurstSpan>, rate: f64) -> (Vec<CycleBurs
     (out, dropped)
 }
 
+/// How many cycles run in the pyloric order: of the spans from one LP onset to the
+/// next, those whose bursts in between are exactly one PY then one PD. Returns
+/// (in order, spans). Onsets need not be sorted.
+pub fn cycles_in_order(onsets: &[(Label, u64)]) -> (usize, usize) {
+    let mut sorted: Vec<(Label, u64)> = onsets
+        .iter()
+        .copied()
+        .filter(|(l, _)| *l != Label::Noise)
+        .collect();
+    sorted.sort_by_key(|&(_, s)| s);
+    let lp: Vec<usize> = sorted
+        .iter()
+        .enumerate()
+        .filter(|(_, (l, _))| *l == Label::Lp)
+        .map(|(i, _)| i)
+        .collect();
+    let in_order = lp
+        .windows(2)
+        .filter(|w| {
+            let between: Vec<Label> = sorted[w[0] + 1..w[1]].iter().map(|&(l, _)| l).collect();
+            between == [Label::Py, Label::Pd]
+        })
+        .count();
+    (in_order, lp.len().saturating_sub(1))
+}
+
 /// R² of each interval against the period; `None` where [`linear_fit`] has no fit
 /// (fewer than 2 usable cycles or a constant period).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -424,6 +450,34 @@ mod tests {
             lp_pd_s: lp_pd,
             py_pd_s: py_pd,
         }
+    }
+
+    #[test]
+    fn cycles_out_of_order_are_counted_as_such() {
+        let (l, y, d) = (Label::Lp, Label::Py, Label::Pd);
+        // LP PY PD | LP PD PY | LP PY PY PD | LP PY PD | LP
+        let onsets = [
+            (l, 0),
+            (y, 10),
+            (d, 20),
+            (l, 100),
+            (d, 110),
+            (y, 120),
+            (l, 200),
+            (y, 210),
+            (y, 215),
+            (d, 220),
+            (l, 300),
+            (y, 310),
+            (d, 320),
+            (l, 400),
+        ];
+        assert_eq!(cycles_in_order(&onsets), (2, 4));
+        let mut shuffled = onsets;
+        shuffled.reverse();
+        assert_eq!(cycles_in_order(&shuffled), (2, 4));
+        assert_eq!(cycles_in_order(&[(l, 0)]), (0, 0));
+        assert_eq!(cycles_in_order(&[]), (0, 0));
     }
 
     #[test]

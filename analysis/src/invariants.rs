@@ -15,7 +15,9 @@
 
 use std::collections::HashMap;
 
-use hybrot_algo::invariants::{cycles_of_bursts, interval_r2, BurstSpan, CycleBursts};
+use hybrot_algo::invariants::{
+    cycles_in_order, cycles_of_bursts, interval_r2, BurstSpan, CycleBursts,
+};
 use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
@@ -94,6 +96,12 @@ pub struct InvariantsReport {
     pub cycles: usize,
     /// Complete cycles left out because a burst offset could not be estimated.
     pub cycles_without_offsets: usize,
+    /// LP-to-LP spans whose bursts in between are exactly PY then PD.
+    #[serde(default)]
+    pub cycles_in_order: usize,
+    /// Every LP-to-LP span (the order fraction's denominator).
+    #[serde(default)]
+    pub spans_for_order: usize,
     pub period: Option<PeriodSummary>,
     pub intervals: Vec<IntervalFit>,
     /// How the offsets were obtained.
@@ -200,12 +208,20 @@ fn period_summary(period: &[f64]) -> Option<PeriodSummary> {
     })
 }
 
+/// What [`source_cycles`] finds.
+struct SourceCycles {
+    cycles: Vec<CycleBursts>,
+    /// Complete cycles left out for lack of an offset.
+    dropped: usize,
+    rate: f64,
+    offsets: &'static str,
+    /// LP-to-LP spans in LP → PY → PD order, and all spans ([`cycles_in_order`]).
+    order: (usize, usize),
+}
+
 /// The cycles (seconds) a report over `source` uses, with the count left out for
 /// lack of an offset, the sample rate and how the offsets were obtained.
-fn source_cycles(
-    rec: &Recording,
-    source: IntervalSource,
-) -> Result<(Vec<CycleBursts>, usize, f64, &'static str), InvariantsError> {
+fn source_cycles(rec: &Recording, source: IntervalSource) -> Result<SourceCycles, InvariantsError> {
     let rate = rec
         .run_info
         .as_ref()
@@ -234,8 +250,16 @@ fn source_cycles(
             )
         }
     };
+    let onsets: Vec<(Label, u64)> = bursts.iter().map(|b| (b.label, b.onset)).collect();
+    let order = cycles_in_order(&onsets);
     let (cycles, dropped) = cycles_of_bursts(bursts, rate);
-    Ok((cycles, dropped, rate, offsets))
+    Ok(SourceCycles {
+        cycles,
+        dropped,
+        rate,
+        offsets,
+        order,
+    })
 }
 
 /// The intervals a report shows, in its order: key, human name, invariant, value.
@@ -275,7 +299,7 @@ pub fn interval_points(
     rec: &Recording,
     source: IntervalSource,
 ) -> Result<Vec<IntervalPoints>, InvariantsError> {
-    let (cycles, _, _, _) = source_cycles(rec, source)?;
+    let cycles = source_cycles(rec, source)?.cycles;
     let estimated = source == IntervalSource::Events;
     let usable: Vec<&CycleBursts> = cycles
         .iter()
@@ -312,7 +336,13 @@ pub fn invariants_report(
     rec: &Recording,
     source: IntervalSource,
 ) -> Result<InvariantsReport, InvariantsError> {
-    let (cycles, cycles_without_offsets, rate, offsets) = source_cycles(rec, source)?;
+    let SourceCycles {
+        cycles,
+        dropped: cycles_without_offsets,
+        rate,
+        offsets,
+        order,
+    } = source_cycles(rec, source)?;
     let r2 = interval_r2(&cycles);
     let estimated = source == IntervalSource::Events;
     let period: Vec<f64> = cycles.iter().map(|c| c.next_lp_on - c.lp_on).collect();
@@ -342,6 +372,8 @@ pub fn invariants_report(
         sample_rate_hz: rate,
         cycles: cycles.len(),
         cycles_without_offsets,
+        cycles_in_order: order.0,
+        spans_for_order: order.1,
         period: period_summary(&period),
         intervals,
         offsets: offsets.to_string(),
@@ -360,6 +392,14 @@ pub fn render_invariants(r: &InvariantsReport) -> String {
         );
     }
     out += "\n";
+    if r.spans_for_order > 0 {
+        out += &format!(
+            "order LP → PY → PD: {} of {} LP-to-LP spans ({:.1} %)\n",
+            r.cycles_in_order,
+            r.spans_for_order,
+            100.0 * r.cycles_in_order as f64 / r.spans_for_order as f64
+        );
+    }
     if let Some(p) = &r.period {
         out += &format!(
             "period: {:.4} ± {:.4} s (min {:.4}, max {:.4})\n",
@@ -467,6 +507,8 @@ mod tests {
         let r = invariants_report(&rec, IntervalSource::Truth).unwrap();
         assert_eq!(r.cycles, PERIODS.len());
         assert_eq!(r.cycles_without_offsets, 0);
+        assert_eq!((r.cycles_in_order, r.spans_for_order), (6, 6));
+        assert!(render_invariants(&r).contains("order LP → PY → PD: 6 of 6"));
         let p = r.period.as_ref().unwrap();
         assert!((p.mean_s - 1.0).abs() < 1e-12, "{p:?}");
         assert!((p.min_s - 0.8).abs() < 1e-12 && (p.max_s - 1.2).abs() < 1e-12);
@@ -493,6 +535,23 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("LP-on → PD-on") && text.contains("invariant"));
+    }
+
+    #[test]
+    fn a_cycle_out_of_order_is_reported() {
+        let mut truth = model(&PERIODS);
+        // Swap PY and PD of the third cycle: LP, PD, PY.
+        let (py, pd) = (truth[7].onset_sample, truth[8].onset_sample);
+        truth[7].onset_sample = pd + 10;
+        truth[7].offset_sample = pd + 50;
+        assert!(truth[7].onset_sample > pd && py < pd);
+        let rec = Recording {
+            run_info: run_info(),
+            truth_bursts: truth,
+            ..Recording::default()
+        };
+        let r = invariants_report(&rec, IntervalSource::Truth).unwrap();
+        assert_eq!((r.cycles_in_order, r.spans_for_order), (5, 6));
     }
 
     #[test]

@@ -17,3 +17,7 @@ pub mod preparation;
 pub use network::Network;
 pub use parameters::CircuitParameters;
 pub use preparation::{PreparationParams, VirtualPreparation};
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod validation_tests;

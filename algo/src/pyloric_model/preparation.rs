@@ -5,8 +5,8 @@
 //! spikes whose shape and size are the neuron's own), with extra PY neurons as
 //! jittered copies of the model's PY; the intracellular channel is the PD membrane
 //! potential through an amplifier gain. Truth: a spike is a local maximum of V above
-//! −10 mV and bursts are separated by more than 150 ms without a spike (the
-//! reference's summary statistics, `pyloric/summary_statistics.py`).
+//! −10 mV, bursts are separated by more than 150 ms without a spike and last more
+//! than 40 ms (the reference's summary statistics, `pyloric/summary_statistics.py`).
 
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
@@ -20,6 +20,9 @@ use crate::{AlgoError, Label};
 pub const SPIKE_THRESHOLD_MV: f64 = -10.0;
 /// Longest interval between two spikes of one burst (ms).
 pub const BURST_GAP_MS: f64 = 150.0;
+/// A burst must last longer than this, first to last spike (ms); a shorter group of
+/// spikes is spikes, not a burst (the reference's `bl_thresh`).
+pub const MIN_BURST_MS: f64 = 40.0;
 /// Longest delay of a PY copy (ms).
 pub const PY_COPY_MAX_DELAY_MS: f64 = 12.0;
 /// Most PY neurons on the nerve (the crab has about eight).
@@ -200,6 +203,15 @@ impl OrnsteinUhlenbeck {
     }
 }
 
+/// Two independent standard normal values (Box–Muller).
+fn gauss_pair(rng: &mut SmallRng) -> (f64, f64) {
+    let u1 = 1.0 - rng.random::<f64>();
+    let u2 = rng.random::<f64>();
+    let r = (-2.0 * u1.ln()).sqrt();
+    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+    (r * c, r * s)
+}
+
 /// The pyloric network sampled as a preparation. Per-sample work allocates nothing.
 #[derive(Debug, Clone)]
 pub struct VirtualPreparation {
@@ -207,13 +219,18 @@ pub struct VirtualPreparation {
     network: Network,
     substeps: usize,
     sample: u64,
+    /// The network's noise current.
     rng: SmallRng,
     spare_gauss: Option<f64>,
+    /// The nerve's noise and the PY copies: a stream of its own, so signal settings
+    /// never change the network's trajectory.
+    signal_rng: SmallRng,
     noise: [OrnsteinUhlenbeck; NEURONS],
     target: usize,
     previous_sample_mv: [f64; NEURONS],
     detectors: [SpikeDetector; NEURONS],
     burst_gap_samples: u64,
+    min_burst_samples: u64,
     sample_period_ms: f64,
     /// dV/dt of PY per sample (V/s), for the copies' delays.
     py_history: Vec<f64>,
@@ -230,7 +247,8 @@ impl VirtualPreparation {
         let substeps = (sample_period_ms / params.max_dt_ms).ceil().max(1.0) as usize;
         let dt = sample_period_ms / substeps as f64;
         let network = Network::new(&params.circuit, dt)?;
-        let mut rng = SmallRng::seed_from_u64(params.seed);
+        let rng = SmallRng::seed_from_u64(params.seed);
+        let mut signal_rng = SmallRng::seed_from_u64(params.seed ^ 0x5349_474e_414c_5321);
         let history = ((PY_COPY_MAX_DELAY_MS / sample_period_ms).ceil() as usize + 2).max(4);
         let copies = params.py_copies;
         let py_delay_base = (0..copies)
@@ -238,7 +256,7 @@ impl VirtualPreparation {
                 if k == 0 {
                     0.0
                 } else {
-                    rng.random_range(1.0..PY_COPY_MAX_DELAY_MS - 3.0)
+                    signal_rng.random_range(1.0..PY_COPY_MAX_DELAY_MS - 3.0)
                 }
             })
             .collect();
@@ -247,7 +265,7 @@ impl VirtualPreparation {
                 if k == 0 {
                     1.0
                 } else {
-                    rng.random_range(0.5..0.9)
+                    signal_rng.random_range(0.5..0.9)
                 }
             })
             .collect();
@@ -255,17 +273,20 @@ impl VirtualPreparation {
         let noise = OrnsteinUhlenbeck::new(params.noise_na, params.noise_tau_ms, sample_period_ms);
         let target = model_neuron(params.injection_target).unwrap_or(AB_PD);
         let burst_gap_samples = (BURST_GAP_MS / sample_period_ms).round() as u64;
+        let min_burst_samples = (MIN_BURST_MS / sample_period_ms).round() as u64;
         let mut prep = Self {
             network,
             substeps,
             sample: 0,
             rng,
             spare_gauss: None,
+            signal_rng,
             noise: [noise; NEURONS],
             target,
             previous_sample_mv: [0.0; NEURONS],
             detectors: [SpikeDetector::new(0.0); NEURONS],
             burst_gap_samples,
+            min_burst_samples,
             sample_period_ms,
             py_history: vec![0.0; history],
             py_head: 0,
@@ -308,12 +329,13 @@ impl VirtualPreparation {
         if let Some(z) = self.spare_gauss.take() {
             return z;
         }
-        let u1 = 1.0 - self.rng.random::<f64>();
-        let u2 = self.rng.random::<f64>();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-        self.spare_gauss = Some(r * s);
-        r * c
+        let (a, b) = gauss_pair(&mut self.rng);
+        self.spare_gauss = Some(b);
+        a
+    }
+
+    fn signal_gauss(&mut self) -> f64 {
+        gauss_pair(&mut self.signal_rng).0
     }
 
     /// One sample period of the model; returns for each neuron whether it peaked.
@@ -364,7 +386,7 @@ impl VirtualPreparation {
         self.py_head = (self.py_head + 1) % len;
         self.py_history[self.py_head] = rate[PY];
         for k in 1..self.py_copy_gain.len() {
-            let g = self.gauss();
+            let g = self.signal_gauss();
             let delay_ms = (self.py_delay_base[k] + self.py_delay_jitter[k].step(g))
                 .clamp(0.0, PY_COPY_MAX_DELAY_MS);
             let back = delay_ms / self.sample_period_ms;
@@ -374,7 +396,7 @@ impl VirtualPreparation {
             let delayed = at(whole) * (1.0 - frac) + at(whole + 1) * frac;
             nerve += py_gain * self.py_copy_gain[k] * delayed;
         }
-        nerve += self.p.nerve_noise_v * self.gauss();
+        nerve += self.p.nerve_noise_v * self.signal_gauss();
         out[0] = nerve as f32;
         out[1] = (self.network.v_mv(AB_PD) * 1e-3 * self.p.intracellular_gain) as f32;
 
@@ -382,11 +404,13 @@ impl VirtualPreparation {
             let d = &mut self.detectors[n];
             if let Some(onset) = d.burst_onset {
                 if i.saturating_sub(d.last_spike) > self.burst_gap_samples {
-                    truth(TruthRecord::Burst {
-                        neuron: LABELS[n],
-                        onset_sample: onset,
-                        offset_sample: d.last_spike,
-                    });
+                    if d.last_spike - onset > self.min_burst_samples {
+                        truth(TruthRecord::Burst {
+                            neuron: LABELS[n],
+                            onset_sample: onset,
+                            offset_sample: d.last_spike,
+                        });
+                    }
                     d.burst_onset = None;
                 }
             }
