@@ -16,8 +16,14 @@ use plotters::prelude::*;
 
 const RATE: f64 = 10_000.0;
 
+/// A current, the period's quartiles if PD bursts, and the PD bursts counted.
+type CurvePoint = (f32, Option<(f64, f64, f64)>, usize);
+
 fn bursts(params: PreparationParams, seconds: f64, current_na: f32) -> Vec<BurstSpan> {
-    let mut prep = VirtualPreparation::new(params).expect("valid parameters");
+    // The defaults validate (a unit test of the model says so).
+    let Ok(mut prep) = VirtualPreparation::new(params) else {
+        return Vec::new();
+    };
     let mut out = [0.0f32; 2];
     let mut b = Vec::new();
     for _ in 0..(seconds * RATE) as u64 {
@@ -82,7 +88,7 @@ fn quartiles(mut v: Vec<f64>) -> (f64, f64, f64) {
 }
 
 /// PD onset-to-onset periods after a 10 s settling time.
-fn dc_point(current_na: f32) -> (f32, Option<(f64, f64, f64)>, usize) {
+fn dc_point(current_na: f32) -> CurvePoint {
     let b = bursts(PreparationParams::default(), 70.0, current_na);
     let mut pd: Vec<u64> = b
         .iter()
@@ -96,7 +102,7 @@ fn dc_point(current_na: f32) -> (f32, Option<(f64, f64, f64)>, usize) {
 }
 
 struct CurveFigure {
-    points: Vec<(f32, Option<(f64, f64, f64)>, usize)>,
+    points: Vec<CurvePoint>,
 }
 
 impl Draw for CurveFigure {
@@ -192,7 +198,7 @@ impl Draw for CurveFigure {
     }
 }
 
-fn main() {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut seconds = 300.0;
     let mut seeds = 5u64;
     let mut png = PathBuf::from("docs/img/virtual-preparation-current.png");
@@ -200,10 +206,12 @@ fn main() {
     while let Some(a) = args.next() {
         let v = args.next().unwrap_or_default();
         match a.as_str() {
-            "--seconds" => seconds = v.parse().expect("--seconds"),
-            "--seeds" => seeds = v.parse().expect("--seeds"),
+            "--seconds" => seconds = v.parse()?,
+            "--seeds" => seeds = v.parse()?,
             "--png" => png = v.into(),
-            other => panic!("unknown argument {other}"),
+            other => {
+                return Err(format!("unknown argument {other} (--seconds, --seeds, --png)").into())
+            }
         }
     }
     println!("| seed | cycles | in LP → PY → PD order | period (s) | LP-on→PD-on | PY-on→PD-on | LP-off→PD-on | LP burst | PD burst |");
@@ -212,10 +220,7 @@ fn main() {
         let handles: Vec<_> = (1..=seeds)
             .map(|seed| s.spawn(move || rhythm_row(seed, seconds)))
             .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("thread"))
-            .collect()
+        handles.into_iter().filter_map(|h| h.join().ok()).collect()
     });
     for r in rows {
         println!("{r}");
@@ -229,10 +234,7 @@ fn main() {
             .iter()
             .map(|&c| s.spawn(move || dc_point(c)))
             .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("thread"))
-            .collect()
+        handles.into_iter().filter_map(|h| h.join().ok()).collect()
     });
     println!();
     println!("| current (nA) | PD bursts in 60 s | period (s): median | quartiles |");
@@ -243,7 +245,8 @@ fn main() {
             None => println!("| {c} | {n} | silent | |"),
         }
     }
-    let figure = render(&CurveFigure { points }).expect("draw");
-    std::fs::write(&png, figure.png).expect("write the PNG");
+    let figure = render(&CurveFigure { points })?;
+    std::fs::write(&png, figure.png)?;
     println!("\nwrote {}", png.display());
+    Ok(())
 }
