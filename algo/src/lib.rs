@@ -15,6 +15,9 @@
 //! - [`intervals`]: per-cycle period and the LP-PD / PY-PD invariants, linear fits.
 //! - [`safety`]: the current-injection planner (amplitude, pulse, duty, watchdog limits).
 //! - [`synthetic`]: a deterministic synthetic two-channel pyloric recording with truth.
+//! - [`pyloric_model`]: a conductance-based pyloric network (Prinz et al. 2004) sampled
+//!   as a virtual preparation with truth; with [`synthetic`] one of the two
+//!   [`Preparation`]s a simulated card samples.
 //! - [`square`]: a drift-free square wave for pass-through latency tests.
 //! - [`features`]: the thesis's hand features of a window (energy, amplitude,
 //!   FFT-weighted mean frequency) for k-means.
@@ -62,6 +65,55 @@ pub use square::SquareWave;
 pub use synthetic::{PyloricGenerator, SyntheticParams, SyntheticRecording, TruthRecord};
 pub use threshold::{ThresholdClassifier, ThresholdParams};
 pub use window::{centre_on_max, WindowInfo, Windower};
+
+/// A simulated two-channel preparation a card samples tick by tick: the synthetic
+/// generator ([`PyloricGenerator`]) or the conductance-based network
+/// ([`pyloric_model::VirtualPreparation`]). One card type and the offline simulator
+/// serve both through it.
+pub trait Preparation: Send {
+    /// Produces the next sample given the current (nA) injected at this tick:
+    /// `out[0]` the extracellular nerve (V), `out[1]` the PD intracellular (V).
+    /// Calls `truth` for each ground-truth record completed at this sample.
+    /// Allocates nothing.
+    fn next_sample(
+        &mut self,
+        injected_na: f32,
+        out: &mut [f32; 2],
+        truth: &mut dyn FnMut(TruthRecord),
+    );
+    /// Index of the next sample (= samples produced so far).
+    fn sample_index(&self) -> u64;
+}
+
+impl Preparation for PyloricGenerator {
+    fn next_sample(
+        &mut self,
+        injected_na: f32,
+        out: &mut [f32; 2],
+        truth: &mut dyn FnMut(TruthRecord),
+    ) {
+        PyloricGenerator::next_sample(self, injected_na, out, truth);
+    }
+
+    fn sample_index(&self) -> u64 {
+        PyloricGenerator::sample_index(self)
+    }
+}
+
+impl Preparation for pyloric_model::VirtualPreparation {
+    fn next_sample(
+        &mut self,
+        injected_na: f32,
+        out: &mut [f32; 2],
+        truth: &mut dyn FnMut(TruthRecord),
+    ) {
+        pyloric_model::VirtualPreparation::next_sample(self, injected_na, out, truth);
+    }
+
+    fn sample_index(&self) -> u64 {
+        pyloric_model::VirtualPreparation::sample_index(self)
+    }
+}
 
 /// Errors for invalid parameters handed to constructors and validators.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

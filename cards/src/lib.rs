@@ -13,16 +13,19 @@
 //!   a scan comes from the scan clock ([`ScanClock`]), never from when it was read
 //!   (hardware timing: a streaming `comedi_command`).
 //!
-//! The backends: [`simulated`] (the synthetic pyloric preparation and the square-wave
-//! loopback card, whose analog outputs are a shared-memory register) and [`comedi`]
-//! (comedilib, loaded at run time through `comedi-sys`). Ground truth of the synthetic
-//! card goes to a [`TruthSink`] given when it is opened; the card traits know nothing
-//! of it.
+//! The backends: [`simulated`] (the two simulated preparations, the synthetic
+//! generator and the conductance-based pyloric network, and the square-wave loopback
+//! card, whose analog outputs are a shared-memory register) and [`comedi`]
+//! (comedilib, loaded at run time through `comedi-sys`). Ground truth of a simulated
+//! preparation goes to a [`TruthSink`] given when it is opened; the card traits know
+//! nothing of it. [`simulate`] runs a simulated preparation offline into a recording
+//! (`hybrot simulate`).
 
 pub mod clock;
 pub mod comedi;
 pub mod replay;
 pub mod scan;
+pub mod simulate;
 pub mod simulated;
 
 use std::fmt;
@@ -48,6 +51,8 @@ pub enum CardError {
     Channel { channel: usize, count: usize },
     #[error("card parameters: {0}")]
     Parameters(String),
+    #[error("card \"{0}\" is not a simulated preparation (expected acquire.card = \"synthetic\" or \"pyloric-model\")")]
+    NotAPreparation(&'static str),
     #[error(transparent)]
     Comedi(#[from] ComediError),
 }
@@ -56,7 +61,7 @@ pub enum CardError {
 /// (e.g. `comedi ni_pcimio pci-6251`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CardDescription {
-    /// `synthetic`, `square` or `comedi`.
+    /// `synthetic`, `pyloric-model`, `square` or `comedi`.
     pub backend: &'static str,
     /// Driver and board name for a Comedi board; empty for a simulated card.
     pub board: String,
@@ -187,20 +192,20 @@ pub fn guard_output(
     }
 }
 
-/// Where a synthetic card's ground truth goes (called from the sampling thread,
+/// Where a simulated preparation's ground truth goes (called from the sampling thread,
 /// so it must not block).
 pub type TruthSink = Box<dyn FnMut(TruthRecord) + Send>;
 
 /// Opens the inputs the settings describe, for the acquisition stage. `prefix` is
 /// the pipeline's IPC prefix (simulated cards keep their outputs under it); `truth`
-/// receives a synthetic card's ground truth.
+/// receives a simulated preparation's ground truth.
 pub fn open_source(
     settings: &Settings,
     prefix: &str,
     truth: TruthSink,
 ) -> Result<OpenedSource, CardError> {
     match &settings.acquire.card {
-        CardSettings::Synthetic(_) | CardSettings::Square(_) => {
+        CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) | CardSettings::Square(_) => {
             simulated::open_source(settings, prefix, truth)
         }
         CardSettings::Comedi(c) => comedi::open_source(c, settings),
@@ -210,7 +215,7 @@ pub fn open_source(
 /// Opens the analog output the settings describe, for the injection stage.
 pub fn open_output(settings: &Settings, prefix: &str) -> Result<Box<dyn AnalogOutput>, CardError> {
     match &settings.acquire.card {
-        CardSettings::Synthetic(_) | CardSettings::Square(_) => {
+        CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) | CardSettings::Square(_) => {
             Ok(Box::new(simulated::OutputRegister::open(prefix)?))
         }
         CardSettings::Comedi(c) => Ok(Box::new(comedi::ComediOutput::open(
@@ -241,11 +246,11 @@ pub enum ZeroOutcome {
 /// Sets the analog outputs of the configured card to 0 V, after the injection
 /// stage has stopped (it writes the output while it runs; this does not
 /// coordinate with it). A simulated card's output is its register under
-/// `prefix` (the synthetic preparation reads its injected current from there);
+/// `prefix` (a simulated preparation reads its injected current from there);
 /// it is zeroed if it exists and never created.
 pub fn zero_outputs(settings: &Settings, prefix: &str) -> Result<ZeroOutcome, CardError> {
     match &settings.acquire.card {
-        CardSettings::Synthetic(_) | CardSettings::Square(_) => {
+        CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) | CardSettings::Square(_) => {
             let path = simulated::register_path(prefix);
             let shown = path.display().to_string();
             if !path.exists() {

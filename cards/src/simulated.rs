@@ -1,5 +1,6 @@
-//! Simulated cards: the synthetic pyloric preparation and the square-wave loopback
-//! card, both software-timed ([`TickedSource`]).
+//! Simulated cards: the two simulated preparations (the synthetic pyloric generator
+//! and the conductance-based pyloric network, card `"pyloric-model"`) and the
+//! square-wave loopback card, all software-timed ([`TickedSource`]).
 //!
 //! A real board is opened by both processes (acquisition reads, the injection stage
 //! writes). The simulated cards mimic that: their analog outputs live in a small
@@ -11,9 +12,11 @@ use std::fs::OpenOptions;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
+use hybrot_algo::pyloric_model::VirtualPreparation;
 use hybrot_algo::square::SquareWave;
 use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
-use hybrot_config::{CardSettings, Settings};
+use hybrot_algo::Preparation;
+use hybrot_config::{CardSettings, Settings, SyntheticSettings};
 
 use crate::{
     AnalogOutput, CardDescription, CardError, OpenedSource, Source, TickedSource, TruthSink,
@@ -126,26 +129,90 @@ impl AnalogOutput for OutputRegister {
     }
 }
 
-/// The synthetic pyloric preparation: two channels with ground truth; the
-/// current on its injection output (through the amplifier) shifts the rhythm.
-pub struct SyntheticCard {
-    generator: PyloricGenerator,
+/// A simulated preparation (synthetic or the pyloric model) as a card: two
+/// channels with ground truth; the current on its injection output (volts through
+/// the amplifier's nA per volt) reaches the preparation at the next tick.
+pub struct PreparationCard {
+    preparation: Box<dyn Preparation>,
     outputs: OutputRegister,
     injection_channel: usize,
     amplifier_na_per_volt: f32,
     truth: TruthSink,
 }
 
-impl TickedSource for SyntheticCard {
+impl TickedSource for PreparationCard {
     fn read_tick(&mut self, inputs: &mut [f32]) -> Result<(), CardError> {
         let injected_na = self.outputs.volts(self.injection_channel) * self.amplifier_na_per_volt;
         let mut pair = [0.0f32; 2];
-        self.generator
+        self.preparation
             .next_sample(injected_na, &mut pair, &mut *self.truth);
         for (i, v) in inputs.iter_mut().enumerate() {
             *v = pair.get(i).copied().unwrap_or(0.0);
         }
         Ok(())
+    }
+}
+
+/// A simulated preparation built from the settings, and the analog output whose
+/// current it receives.
+pub struct OpenedPreparation {
+    pub preparation: Box<dyn Preparation>,
+    /// The card's analog output that reaches the preparation (`injection_channel`).
+    pub injection_channel: usize,
+}
+
+impl std::fmt::Debug for OpenedPreparation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OpenedPreparation")
+            .field("sample_index", &self.preparation.sample_index())
+            .field("injection_channel", &self.injection_channel)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The synthetic generator's parameters at the pipeline's sample rate.
+fn synthetic_params(sample_rate_hz: f64, s: &SyntheticSettings) -> SyntheticParams {
+    SyntheticParams {
+        sample_rate_hz,
+        seed: s.seed,
+        mean_period_s: s.mean_period_s,
+        period_cv: s.period_cv,
+        period_correlation_cycles: s.period_correlation_cycles,
+        lp_pd_slope: s.lp_pd_slope,
+        lp_pd_offset_s: s.lp_pd_offset_s,
+        py_pd_slope: s.py_pd_slope,
+        py_pd_offset_s: s.py_pd_offset_s,
+        noise_v: s.noise_v,
+        lp_spike_v: s.lp_spike_v,
+        py_spike_v: s.py_spike_v,
+        pd_spike_v: s.pd_spike_v,
+        current_gain_s_per_na: s.current_gain_s_per_na,
+    }
+}
+
+/// The simulated preparation the settings' card is (`synthetic` or
+/// `pyloric-model`), at sample 0: what the card samples, and what `hybrot
+/// simulate` runs offline. [`CardError::NotAPreparation`] for any other card.
+/// The pyloric model runs its warm-up here (`warm_up_s` of model time).
+pub fn open_preparation(settings: &Settings) -> Result<OpenedPreparation, CardError> {
+    let rate = settings.pipeline.sample_rate_hz;
+    let parameters = |e: hybrot_algo::AlgoError| CardError::Parameters(e.to_string());
+    match &settings.acquire.card {
+        CardSettings::Synthetic(s) => Ok(OpenedPreparation {
+            preparation: Box::new(
+                PyloricGenerator::new(synthetic_params(rate, s)).map_err(parameters)?,
+            ),
+            injection_channel: s.injection_channel,
+        }),
+        CardSettings::PyloricModel(m) => Ok(OpenedPreparation {
+            preparation: Box::new(
+                VirtualPreparation::new(m.preparation_params(rate)).map_err(parameters)?,
+            ),
+            injection_channel: m.injection_channel,
+        }),
+        card @ (CardSettings::Square(_) | CardSettings::Comedi(_)) => {
+            Err(CardError::NotAPreparation(card.kind()))
+        }
     }
 }
 
@@ -191,29 +258,12 @@ pub(crate) fn open_source(
         board: String::new(),
     };
     let source: Box<dyn TickedSource> = match &settings.acquire.card {
-        CardSettings::Synthetic(s) => {
-            let params = SyntheticParams {
-                sample_rate_hz: settings.pipeline.sample_rate_hz,
-                seed: s.seed,
-                mean_period_s: s.mean_period_s,
-                period_cv: s.period_cv,
-                period_correlation_cycles: s.period_correlation_cycles,
-                lp_pd_slope: s.lp_pd_slope,
-                lp_pd_offset_s: s.lp_pd_offset_s,
-                py_pd_slope: s.py_pd_slope,
-                py_pd_offset_s: s.py_pd_offset_s,
-                noise_v: s.noise_v,
-                lp_spike_v: s.lp_spike_v,
-                py_spike_v: s.py_spike_v,
-                pd_spike_v: s.pd_spike_v,
-                current_gain_s_per_na: s.current_gain_s_per_na,
-            };
-            let generator =
-                PyloricGenerator::new(params).map_err(|e| CardError::Parameters(e.to_string()))?;
-            Box::new(SyntheticCard {
-                generator,
+        CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) => {
+            let opened = open_preparation(settings)?;
+            Box::new(PreparationCard {
+                preparation: opened.preparation,
                 outputs,
-                injection_channel: s.injection_channel,
+                injection_channel: opened.injection_channel,
                 amplifier_na_per_volt: settings.inject.amplifier_na_per_volt,
                 truth,
             })

@@ -16,7 +16,9 @@
 //! next to the data it describes.
 //!
 //! `config/sim.toml` (closed-loop simulation) is the commented reference for
-//! every key; `config/loopback.toml` is the square-wave delay test.
+//! every key; `config/model.toml` is the same run on the conductance-based
+//! pyloric network (`card = "pyloric-model"`, the reference for
+//! `[acquire.model]`); `config/loopback.toml` is the square-wave delay test.
 //! `config/lab.toml` and `config/lab-loopback.toml` are the same two runs on
 //! a Comedi board (`[acquire.card] kind = "comedi"`).
 
@@ -24,6 +26,7 @@ use std::path::Path;
 
 /// The value types of the settings, defined once in the crates that own them; the
 /// file's text resolves to them through their `name` methods.
+pub use hybrot_algo::pyloric_model::{CircuitParameters, PreparationParams};
 pub use hybrot_algo::{Label, LabelRotation};
 pub use hybrot_recording::{Compression, SampleEncoding};
 
@@ -246,6 +249,8 @@ pub struct Realtime {
 #[derive(Debug, Clone, PartialEq)]
 pub enum CardSettings {
     Synthetic(SyntheticSettings),
+    /// The conductance-based pyloric network (`"pyloric-model"`).
+    PyloricModel(PyloricModelSettings),
     Square(SquareSettings),
     Comedi(ComediSettings),
 }
@@ -255,8 +260,38 @@ impl CardSettings {
     pub fn kind(&self) -> &'static str {
         match self {
             CardSettings::Synthetic(_) => "synthetic",
+            CardSettings::PyloricModel(_) => "pyloric-model",
             CardSettings::Square(_) => "square",
             CardSettings::Comedi(_) => "comedi",
+        }
+    }
+
+    /// Whether the card is a simulated preparation with ground truth that it
+    /// publishes (`publish_truth`).
+    pub fn publishes_truth(&self) -> bool {
+        match self {
+            CardSettings::Synthetic(s) => s.publish_truth,
+            CardSettings::PyloricModel(m) => m.publish_truth,
+            CardSettings::Square(_) | CardSettings::Comedi(_) => false,
+        }
+    }
+
+    /// The random seed of a simulated preparation; `None` for a card without one.
+    pub fn seed(&self) -> Option<u64> {
+        match self {
+            CardSettings::Synthetic(s) => Some(s.seed),
+            CardSettings::PyloricModel(m) => Some(m.seed),
+            CardSettings::Square(_) | CardSettings::Comedi(_) => None,
+        }
+    }
+
+    /// The random seed of a simulated preparation, to override it (`hybrot
+    /// simulate --seed`); `None` for a card without one.
+    pub fn seed_mut(&mut self) -> Option<&mut u64> {
+        match self {
+            CardSettings::Synthetic(s) => Some(&mut s.seed),
+            CardSettings::PyloricModel(m) => Some(&mut m.seed),
+            CardSettings::Square(_) | CardSettings::Comedi(_) => None,
         }
     }
 }
@@ -351,6 +386,75 @@ pub struct SyntheticSettings {
     /// Analog output that reaches PD.
     pub injection_channel: usize,
     pub publish_truth: bool,
+}
+
+/// The conductance-based pyloric network (Prinz et al. 2004) as a virtual
+/// preparation: `[acquire.model]`, card `"pyloric-model"`. The fields are
+/// [`PreparationParams`]' (which documents them) but the sample rate, which is
+/// the pipeline's; [`PyloricModelSettings::preparation_params`] is the one
+/// conversion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PyloricModelSettings {
+    pub seed: u64,
+    /// The 31 conductances, from `parameter_file`/`row`, the
+    /// `[acquire.model.conductances]` table or the embedded default.
+    pub circuit: CircuitParameters,
+    /// Where `circuit` came from.
+    pub circuit_source: CircuitSource,
+    pub noise_na: f64,
+    pub noise_tau_ms: f64,
+    /// Analog output whose current reaches `injection_target`.
+    pub injection_channel: usize,
+    /// LP, PY or PD (never [`Label::Noise`]).
+    pub injection_target: Label,
+    pub warm_up_s: f64,
+    /// Nerve volts per V/s of dV/dt: LP, PY, PD.
+    pub nerve_gain: [f64; 3],
+    pub py_copies: usize,
+    pub py_copy_jitter_ms: f64,
+    pub nerve_noise_v: f64,
+    pub intracellular_gain: f64,
+    pub max_dt_ms: f64,
+    pub publish_truth: bool,
+}
+
+impl PyloricModelSettings {
+    /// The model's parameters at the pipeline's sample rate: the one conversion
+    /// from these settings (resolution checks the result with
+    /// [`PreparationParams::validate`], so it is valid for any settings a file
+    /// resolved to).
+    pub fn preparation_params(&self, sample_rate_hz: f64) -> PreparationParams {
+        PreparationParams {
+            sample_rate_hz,
+            circuit: self.circuit,
+            max_dt_ms: self.max_dt_ms,
+            seed: self.seed,
+            noise_na: self.noise_na,
+            noise_tau_ms: self.noise_tau_ms,
+            injection_target: self.injection_target,
+            warm_up_s: self.warm_up_s,
+            nerve_gain: self.nerve_gain,
+            py_copies: self.py_copies,
+            py_copy_jitter_ms: self.py_copy_jitter_ms,
+            nerve_noise_v: self.nerve_noise_v,
+            intracellular_gain: self.intracellular_gain,
+        }
+    }
+}
+
+/// Where a model card's circuit came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CircuitSource {
+    /// Row 0 of the published file, embedded ([`CircuitParameters::default`]).
+    Default,
+    /// Data row `row` (0-based, after the header) of `path` (resolved against
+    /// the config file's folder).
+    File {
+        path: std::path::PathBuf,
+        row: usize,
+    },
+    /// The `[acquire.model.conductances]` table.
+    Table,
 }
 
 /// Square-wave generator on input 0, with one analog output wired back to

@@ -170,6 +170,8 @@ pub struct Acquire {
     pub synthetic: Field<Synthetic>,
     #[serde(deserialize_with = "spanned_table")]
     pub square: Field<Square>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub model: Field<Model>,
     pub block_max_samples: Field<Int>,
     pub ring_capacity: Field<Int>,
     pub publisher_wait: Field<String>,
@@ -181,7 +183,8 @@ pub struct Acquire {
 }
 
 /// `acquire.card`: either a card name (`card = "square"`, every card setting
-/// at its default or in `[acquire.synthetic]` / `[acquire.square]`) or an
+/// at its default or in `[acquire.synthetic]` / `[acquire.square]` /
+/// `[acquire.model]`) or an
 /// `[acquire.card]` table whose `kind` names the card.
 ///
 /// Not a `#[serde(untagged)]` enum: serde buffers an untagged value before
@@ -270,6 +273,43 @@ pub struct Synthetic {
     pub current_gain_s_per_na: Field<Num>,
     pub injection_channel: Field<Int>,
     pub publish_truth: Option<bool>,
+}
+
+/// `[acquire.model]`: the conductance-based pyloric network (card
+/// `"pyloric-model"`).
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Model {
+    pub seed: Field<Int>,
+    pub parameter_file: Field<String>,
+    pub row: Field<Int>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub conductances: Field<Conductances>,
+    pub noise_na: Field<Num>,
+    pub noise_tau_ms: Field<Num>,
+    pub injection_channel: Field<Int>,
+    pub injection_target: Field<String>,
+    pub warm_up_s: Field<Num>,
+    pub lp_nerve_gain: Field<Num>,
+    pub py_nerve_gain: Field<Num>,
+    pub pd_nerve_gain: Field<Num>,
+    pub py_copies: Field<Int>,
+    pub py_copy_jitter_ms: Field<Num>,
+    pub nerve_noise_v: Field<Num>,
+    pub intracellular_gain: Field<Num>,
+    pub max_dt_ms: Field<Num>,
+    pub publish_truth: Option<bool>,
+}
+
+/// `[acquire.model.conductances]`: one circuit written out. Each list element
+/// keeps its span, so an error points at the offending number.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Conductances {
+    pub ab_pd: Field<Vec<Spanned<Num>>>,
+    pub lp: Field<Vec<Spanned<Num>>>,
+    pub py: Field<Vec<Spanned<Num>>>,
+    pub synapses_ln_ms: Field<Vec<Spanned<Num>>>,
 }
 
 #[derive(Debug, Default, Deserialize)]

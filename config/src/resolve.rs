@@ -15,12 +15,16 @@ use serde_spanned::Spanned;
 use crate::raw::{self, Field, Int, Num};
 use crate::span::error_at;
 use crate::{
-    Acquire, AnalogReference, BurstTriggered, CardSettings, Classify, ComediInput, ComediSettings,
-    ComediTiming, Compression, ConfigError, Control, Fsm, Inject, Label, LabelRotation, Method,
-    ModelKind, ModelMethod, Passthrough, Pipeline, Policy, PublisherWait, Realtime, Record, Robot,
+    Acquire, AnalogReference, BurstTriggered, CardSettings, CircuitParameters, CircuitSource,
+    Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
+    Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
+    PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Robot,
     SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdMethod, Wait,
     WindowStage,
 };
+use hybrot_algo::pyloric_model::network::MAX_DT_MS;
+use hybrot_algo::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
+use hybrot_algo::pyloric_model::preparation::PY_COPIES_MAX;
 
 type Res<T> = Result<T, ConfigError>;
 
@@ -443,17 +447,20 @@ impl Cx<'_> {
     fn card(&self, a: &raw::Acquire, rp: &raw::Pipeline, p: &Pipeline) -> Res<CardSettings> {
         const KINDS: &[(&str, Kind)] = &[
             ("synthetic", Kind::Synthetic),
+            ("pyloric-model", Kind::Model),
             ("square", Kind::Square),
             ("comedi", Kind::Comedi),
         ];
         #[derive(Clone, Copy, PartialEq, Eq)]
         enum Kind {
             Synthetic,
+            Model,
             Square,
             Comedi,
         }
         let name = |kind: Kind| match kind {
             Kind::Synthetic => "synthetic",
+            Kind::Model => "pyloric-model",
             Kind::Square => "square",
             Kind::Comedi => "comedi",
         };
@@ -472,8 +479,8 @@ impl Cx<'_> {
                         return Err(self.err(
                             Some(card.span()),
                             "acquire.card.kind",
-                            "expected kind = \"synthetic\", \"square\" or \"comedi\" in \
-                             [acquire.card], found no kind key",
+                            "expected kind = \"synthetic\", \"pyloric-model\", \"square\" or \
+                             \"comedi\" in [acquire.card], found no kind key",
                         ));
                     }
                     let kind = self.choice(&t.kind, "acquire.card.kind", Kind::Synthetic, KINDS)?;
@@ -491,6 +498,15 @@ impl Cx<'_> {
                 selected,
             )?;
         }
+        if kind != Kind::Model {
+            self.unused_section(
+                &a.model,
+                "acquire.model",
+                selector,
+                "pyloric-model",
+                selected,
+            )?;
+        }
         if kind != Kind::Square {
             self.unused_section(&a.square, "acquire.square", selector, "square", selected)?;
         }
@@ -502,6 +518,13 @@ impl Cx<'_> {
                 let default = raw::Synthetic::default();
                 let s = a.synthetic.as_ref().map_or(&default, |s| s.get_ref());
                 CardSettings::Synthetic(self.synthetic(s)?)
+            }
+            Kind::Model => {
+                let default = raw::Model::default();
+                let m = a.model.as_ref().map_or(&default, |m| m.get_ref());
+                let section = later(&[span_of(&a.model), span_of(&a.card)]);
+                let card = span_of(&a.card);
+                CardSettings::PyloricModel(self.model(m, section, card, rp, p)?)
             }
             Kind::Square => {
                 let default = raw::Square::default();
@@ -763,6 +786,336 @@ impl Cx<'_> {
             ));
         }
         Ok(card)
+    }
+
+    /// `[acquire.model]`. Every range is [`PreparationParams::validate`]'s, checked
+    /// here key by key so that an error points at the key; the settings are then
+    /// converted and validated whole, so nothing the model refuses resolves.
+    fn model(
+        &self,
+        m: &raw::Model,
+        section: Option<Range<usize>>,
+        card: Option<Range<usize>>,
+        rp: &raw::Pipeline,
+        p: &Pipeline,
+    ) -> Res<PyloricModelSettings> {
+        let d = PreparationParams::default();
+        let k = |name: &str| format!("acquire.model.{name}");
+        if !(1000.0..=100_000.0).contains(&p.sample_rate_hz) {
+            return Err(self.err(
+                later(&[span_of(&rp.sample_rate_hz), card]),
+                "pipeline.sample_rate_hz",
+                format!(
+                    "expected a sample rate in [1000, 100000] Hz for the pyloric-model card \
+                     (its spikes last about a millisecond), found {}",
+                    show(p.sample_rate_hz)
+                ),
+            ));
+        }
+        let within = |f: &Field<Num>, name: &str, default: f64, hi: f64, unit: &str| {
+            self.num(
+                f,
+                &k(name),
+                default,
+                &format!("a number in [0, {}] ({unit})", show(hi)),
+                |x| (0.0..=hi).contains(&x),
+            )
+        };
+        let (circuit, circuit_source) = self.circuit(m)?;
+        let settings = PyloricModelSettings {
+            seed: self.int(
+                &m.seed,
+                &k("seed"),
+                i128::from(d.seed),
+                0..=i128::from(u64::MAX),
+                "an integer in 0..=18446744073709551615",
+            )? as u64,
+            circuit,
+            circuit_source,
+            noise_na: within(&m.noise_na, "noise_na", d.noise_na, 10.0, "nA")?,
+            noise_tau_ms: self.num(
+                &m.noise_tau_ms,
+                &k("noise_tau_ms"),
+                d.noise_tau_ms,
+                "a number in [0.1, 10000] (milliseconds)",
+                |x| (0.1..=10_000.0).contains(&x),
+            )?,
+            injection_channel: self.output(&m.injection_channel, &k("injection_channel"))?,
+            injection_target: self.named(
+                &m.injection_target,
+                &k("injection_target"),
+                d.injection_target,
+                &Label::NEURONS,
+                Label::name,
+            )?,
+            warm_up_s: within(&m.warm_up_s, "warm_up_s", d.warm_up_s, 600.0, "seconds")?,
+            nerve_gain: [
+                within(
+                    &m.lp_nerve_gain,
+                    "lp_nerve_gain",
+                    d.nerve_gain[0],
+                    1.0,
+                    "nerve volts per V/s of dV/dt",
+                )?,
+                within(
+                    &m.py_nerve_gain,
+                    "py_nerve_gain",
+                    d.nerve_gain[1],
+                    1.0,
+                    "nerve volts per V/s of dV/dt",
+                )?,
+                within(
+                    &m.pd_nerve_gain,
+                    "pd_nerve_gain",
+                    d.nerve_gain[2],
+                    1.0,
+                    "nerve volts per V/s of dV/dt",
+                )?,
+            ],
+            py_copies: self.int(
+                &m.py_copies,
+                &k("py_copies"),
+                d.py_copies as i128,
+                1..=PY_COPIES_MAX as i128,
+                &format!("an integer in 1..={PY_COPIES_MAX} (PY neurons on the nerve)"),
+            )? as usize,
+            py_copy_jitter_ms: within(
+                &m.py_copy_jitter_ms,
+                "py_copy_jitter_ms",
+                d.py_copy_jitter_ms,
+                5.0,
+                "milliseconds",
+            )?,
+            nerve_noise_v: within(
+                &m.nerve_noise_v,
+                "nerve_noise_v",
+                d.nerve_noise_v,
+                10.0,
+                "volts",
+            )?,
+            intracellular_gain: within(
+                &m.intracellular_gain,
+                "intracellular_gain",
+                d.intracellular_gain,
+                1000.0,
+                "volts per volt",
+            )?,
+            max_dt_ms: self.num(
+                &m.max_dt_ms,
+                &k("max_dt_ms"),
+                d.max_dt_ms,
+                &format!(
+                    "a number in (0, {}] (milliseconds; the model's step limit)",
+                    show(MAX_DT_MS)
+                ),
+                |x| x > 0.0 && x <= MAX_DT_MS,
+            )?,
+            publish_truth: m.publish_truth.unwrap_or(true),
+        };
+        if let Err(e) = settings.preparation_params(p.sample_rate_hz).validate() {
+            return Err(self.err(
+                section,
+                "acquire.model",
+                format!("expected parameters the model accepts, found: {e}"),
+            ));
+        }
+        Ok(settings)
+    }
+
+    /// The model's circuit: from `parameter_file` (and `row`), from the
+    /// `[acquire.model.conductances]` table, or the embedded default.
+    fn circuit(&self, m: &raw::Model) -> Res<(CircuitParameters, CircuitSource)> {
+        if let (Some(f), Some(t)) = (&m.parameter_file, &m.conductances) {
+            let (key, span) = if t.span().start > f.span().start {
+                ("acquire.model.conductances", t.span())
+            } else {
+                ("acquire.model.parameter_file", f.span())
+            };
+            return Err(self.err(
+                Some(span),
+                key,
+                "expected either parameter_file (with row) or an [acquire.model.conductances] \
+                 table, found both",
+            ));
+        }
+        if let (Some(r), None) = (&m.row, &m.parameter_file) {
+            return Err(self.err(
+                Some(r.span()),
+                "acquire.model.row",
+                "expected a parameter_file to take the row from, found a row and no \
+                 parameter_file",
+            ));
+        }
+        if let Some(f) = &m.parameter_file {
+            return self.circuit_from_file(f, &m.row);
+        }
+        if let Some(t) = &m.conductances {
+            return self.circuit_from_table(t);
+        }
+        Ok((CircuitParameters::default(), CircuitSource::Default))
+    }
+
+    /// A data row of a file in the published CSV format: a header line of 31
+    /// column names, then one parameter set per line.
+    fn circuit_from_file(
+        &self,
+        f: &Spanned<String>,
+        row: &Field<Int>,
+    ) -> Res<(CircuitParameters, CircuitSource)> {
+        let key = "acquire.model.parameter_file";
+        let written = f.get_ref();
+        if written.trim().is_empty() {
+            return Err(self.expected(f, key, "a non-empty path"));
+        }
+        let path = self.relative_to_file(written);
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            self.err(
+                Some(f.span()),
+                key,
+                format!(
+                    "expected a readable parameter file, found \"{written}\" ({}: {e})",
+                    path.display()
+                ),
+            )
+        })?;
+        let mut lines = text.lines();
+        let header = lines.next().unwrap_or("");
+        let fields: Vec<&str> = header.split(',').collect();
+        if fields.len() != 31 || fields[0].trim().parse::<f64>().is_ok() {
+            let shown: String = header.chars().take(60).collect();
+            return Err(self.err(
+                Some(f.span()),
+                key,
+                format!(
+                    "expected the published CSV format (a header line of 31 column names, \
+                     then one parameter set of 31 numbers per line), found {} line 1: `{shown}`",
+                    path.display()
+                ),
+            ));
+        }
+        let mut rows: Vec<&str> = lines.collect();
+        while rows.last().is_some_and(|l| l.trim().is_empty()) {
+            rows.pop();
+        }
+        let r = self.int(
+            row,
+            "acquire.model.row",
+            0,
+            0..=U32_MAX,
+            "a row index (a non-negative integer)",
+        )? as usize;
+        // An error about the row points at `row`, or at the file when no row is written.
+        let (row_key, row_span) = match row {
+            Some(v) => ("acquire.model.row", Some(v.span())),
+            None => (key, Some(f.span())),
+        };
+        let Some(line) = rows.get(r) else {
+            return Err(self.err(
+                row_span,
+                row_key,
+                format!(
+                    "expected a row below {} ({} has {}), found row {r}",
+                    rows.len(),
+                    path.display(),
+                    plural(rows.len(), "parameter set", "parameter sets")
+                ),
+            ));
+        };
+        let circuit = CircuitParameters::from_csv_line(line).map_err(|e| {
+            self.err(
+                row_span,
+                row_key,
+                format!(
+                    "expected a valid parameter set, found {} line {} (row {r}): {e}",
+                    path.display(),
+                    r + 2
+                ),
+            )
+        })?;
+        Ok((circuit, CircuitSource::File { path, row: r }))
+    }
+
+    /// `[acquire.model.conductances]`: a list left out is the embedded default's.
+    fn circuit_from_table(
+        &self,
+        t: &Spanned<raw::Conductances>,
+    ) -> Res<(CircuitParameters, CircuitSource)> {
+        let default = CircuitParameters::default();
+        let c = t.get_ref();
+        let mut values = Vec::with_capacity(31);
+        let neurons = [("ab_pd", &c.ab_pd), ("lp", &c.lp), ("py", &c.py)];
+        for (n, (name, field)) in neurons.into_iter().enumerate() {
+            let key = format!("acquire.model.conductances.{name}");
+            let Some(list) = field else {
+                values.extend(default.conductances[n]);
+                continue;
+            };
+            let items = list.get_ref();
+            if items.len() != CURRENTS.len() {
+                return Err(self.err(
+                    Some(list.span()),
+                    &key,
+                    format!(
+                        "expected 8 maximal conductances of {} (mS/cm²: {}), found {}",
+                        NEURON_NAMES[n],
+                        CURRENTS.join(", "),
+                        plural(items.len(), "number", "numbers")
+                    ),
+                ));
+            }
+            for (i, item) in items.iter().enumerate() {
+                let g = item.get_ref().0;
+                if !(g.is_finite() && (0.0..=2000.0).contains(&g)) {
+                    return Err(self.expected(
+                        item,
+                        &format!("{key}[{i}]"),
+                        &format!("a conductance in [0, 2000] (mS/cm², {})", CURRENTS[i]),
+                    ));
+                }
+                values.push(g);
+            }
+        }
+        let key = "acquire.model.conductances.synapses_ln_ms";
+        match &c.synapses_ln_ms {
+            None => values.extend(default.synapses_ln_ms),
+            Some(list) => {
+                let items = list.get_ref();
+                if items.len() != SYNAPSES.len() {
+                    return Err(self.err(
+                        Some(list.span()),
+                        key,
+                        format!(
+                            "expected 7 synaptic conductances as natural logs of mS ({}), \
+                             found {}",
+                            SYNAPSES.join(", "),
+                            plural(items.len(), "number", "numbers")
+                        ),
+                    ));
+                }
+                for (i, item) in items.iter().enumerate() {
+                    let s = item.get_ref().0;
+                    if !(s.is_finite() && s <= 0.0) {
+                        return Err(self.expected(
+                            item,
+                            &format!("{key}[{i}]"),
+                            &format!(
+                                "the natural log of a conductance in mS, at most 0 ({})",
+                                SYNAPSES[i]
+                            ),
+                        ));
+                    }
+                    values.push(s);
+                }
+            }
+        }
+        let circuit = CircuitParameters::from_columns(&values).map_err(|e| {
+            self.err(
+                Some(t.span()),
+                "acquire.model.conductances",
+                format!("expected a valid circuit, found: {e}"),
+            )
+        })?;
+        Ok((circuit, CircuitSource::Table))
     }
 
     fn square(&self, s: &raw::Square, rp: &raw::Pipeline, p: &Pipeline) -> Res<SquareSettings> {

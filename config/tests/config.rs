@@ -262,7 +262,13 @@ fn every_shipped_config_parses() {
         names.push(name);
     }
     names.sort();
-    for name in ["lab-loopback.toml", "lab.toml", "loopback.toml", "sim.toml"] {
+    for name in [
+        "lab-loopback.toml",
+        "lab.toml",
+        "loopback.toml",
+        "model.toml",
+        "sim.toml",
+    ] {
         assert!(names.iter().any(|n| n == name), "{name} not in {names:?}");
     }
 }
@@ -708,7 +714,7 @@ fn acquire_rules() {
         8,
         &[
             "acquire.card",
-            "one of \"synthetic\", \"square\", \"comedi\"",
+            "one of \"synthetic\", \"pyloric-model\", \"square\", \"comedi\"",
             "found \"ni-daq\"",
         ],
     );
@@ -862,7 +868,9 @@ fn synthetic_card_rules() {
             seed: i64::MAX as u64,
             ..match Settings::default().acquire.card {
                 CardSettings::Synthetic(c) => c,
-                CardSettings::Square(_) | CardSettings::Comedi(_) => unreachable!(),
+                CardSettings::PyloricModel(_)
+                | CardSettings::Square(_)
+                | CardSettings::Comedi(_) => unreachable!(),
             }
         })
     );
@@ -1261,20 +1269,20 @@ fn comedi_card_errors() {
         "[acquire.card]\nkind = \"ni\"\n",
         2,
         8,
-        "acquire.card.kind: expected one of \"synthetic\", \"square\", \"comedi\", found \"ni\"",
+        "acquire.card.kind: expected one of \"synthetic\", \"pyloric-model\", \"square\", \"comedi\", found \"ni\"",
     );
     check_exact(
         "[acquire]\ncard = \"Comedi\"\n",
         2,
         8,
-        "acquire.card: expected one of \"synthetic\", \"square\", \"comedi\", found \"Comedi\"",
+        "acquire.card: expected one of \"synthetic\", \"pyloric-model\", \"square\", \"comedi\", found \"Comedi\"",
     );
     check_exact(
         "[acquire.card]\ndevice = \"/dev/comedi1\"\n",
         1,
         1,
-        "acquire.card.kind: expected kind = \"synthetic\", \"square\" or \"comedi\" in \
-         [acquire.card], found no kind key",
+        "acquire.card.kind: expected kind = \"synthetic\", \"pyloric-model\", \"square\" or \
+         \"comedi\" in [acquire.card], found no kind key",
     );
     check_exact(
         "[acquire.card]\nkind = 1\n",

@@ -7,6 +7,8 @@ use proptest::prelude::*;
 const SIM: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/sim.toml"));
 /// The comedi card's `[acquire.card]` table and `[[acquire.card.inputs]]`.
 const LAB: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/lab.toml"));
+/// The pyloric-model card's `[acquire.model]`.
+const MODEL: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/model.toml"));
 
 #[track_caller]
 fn check_result(text: &str) {
@@ -62,6 +64,11 @@ fn mutation() -> impl Strategy<Value = Mutation> {
         Just("\n[control.passthrough]\n".to_owned()),
         Just("\"comedi\"".to_owned()),
         Just("\"synthetic\"".to_owned()),
+        Just("\"pyloric-model\"".to_owned()),
+        Just("\n[acquire.model]\n".to_owned()),
+        Just("\n[acquire.model.conductances]\nlp = [1, 2]\n".to_owned()),
+        Just("\nparameter_file = \"nope.csv\"\n".to_owned()),
+        Just("\nrow = 3\n".to_owned()),
         Just("\"diff\"".to_owned()),
         Just("65536".to_owned()),
         Just("\n[acquire.card]\nkind = \"comedi\"\n".to_owned()),
@@ -141,6 +148,15 @@ proptest! {
     #[test]
     fn mutated_sim_toml_never_panics(ms in prop::collection::vec(mutation(), 1..6)) {
         let mut text = SIM.to_owned();
+        for m in &ms {
+            text = apply(&text, m);
+        }
+        check_result(&text);
+    }
+
+    #[test]
+    fn mutated_model_toml_never_panics(ms in prop::collection::vec(mutation(), 1..6)) {
+        let mut text = MODEL.to_owned();
         for m in &ms {
             text = apply(&text, m);
         }

@@ -36,7 +36,7 @@ use hybrot_algo::synthetic::TruthRecord;
 use hybrot_cards::{
     CardError, ComediError, ScanBlock, ScanClock, Source, StreamedSource, TickedSource,
 };
-use hybrot_config::{CardSettings, PublisherWait, Settings};
+use hybrot_config::{PublisherWait, Settings};
 use hybrot_ipc_schema::{
     service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TraceHeader, TruthEvent,
     TruthKind, WriteReason, MAX_BLOCK_SAMPLES, MAX_CHANNELS, NO_SAMPLE,
@@ -376,8 +376,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let grid_state = StateFile::new(&prefix, Stage::Acquire, "sample_clock");
     let grid = saved_grid(&grid_state, settings.pipeline.sample_period_ns().max(1));
     let (ring_tx, mut ring_rx) = rtrb::RingBuffer::<Tick>::new(settings.acquire.ring_capacity);
-    let truth_enabled =
-        matches!(&settings.acquire.card, CardSettings::Synthetic(s) if s.publish_truth);
+    let truth_enabled = settings.acquire.card.publishes_truth();
     let park = settings.acquire.publisher_wait == PublisherWait::Park;
     let publisher_thread = std::thread::current();
 

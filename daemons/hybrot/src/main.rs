@@ -13,6 +13,9 @@
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
 //! - `hybrot report FILE.mcap --out DIR`: the recording's figures (PNG, SVG) and an index.html;
 //! - `hybrot import FILE --out REC.mcap`: an ABF, CSV/TSV or `.dat` file as a recording;
+//! - `hybrot simulate --duration SECS --out REC.mcap`: the configured simulated
+//!   preparation (the pyloric model by default) offline, as fast as it goes, with an
+//!   optional DC or pulsed current;
 //! - `hybrot devices`: the Comedi boards present, their subdevices and ranges;
 //! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters;
 //! - `hybrot reset-state`: clears the stages' saved state before a new run (systemd);
@@ -23,6 +26,7 @@ mod devices;
 mod import;
 mod replay;
 mod report;
+mod simulate;
 mod sorting;
 mod status;
 mod supervisor;
@@ -149,6 +153,10 @@ enum Cmd {
     /// Import an Axon ABF (1.x, 2.x), CSV/TSV or the lab's `.dat` file as a
     /// Hybrot recording (train, evaluate and invariants take it).
     Import(import::ImportArgs),
+    /// Run the configured simulated preparation (pyloric-model or synthetic)
+    /// offline, as fast as it goes, into a recording with its ground truth and the
+    /// current injected (none, DC or pulses).
+    Simulate(simulate::SimulateArgs),
     /// Every stage of a running pipeline: alive or dead, counters, message rate,
     /// CPU and memory (beside `hybrot up` or a pipeline started otherwise).
     Status(status::StatusArgs),
@@ -226,6 +234,7 @@ fn main() -> ExitCode {
         Cmd::Invariants { file, source, json } => invariants(&file, source, json),
         Cmd::Report(args) => report::report(&args),
         Cmd::Import(args) => import::run(&args),
+        Cmd::Simulate(args) => simulate::simulate(&args),
     };
     match result {
         Ok(code) => code,
@@ -619,7 +628,7 @@ fn loopback_echo_channel(
 ) -> anyhow::Result<usize> {
     match card {
         CardSettings::Square(square) => Ok(square.wired_input),
-        CardSettings::Synthetic(_) => {
+        CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) => {
             anyhow::bail!("the loopback test needs a square card or a board (acquire.card)")
         }
         CardSettings::Comedi(_) => {
