@@ -277,7 +277,7 @@ pub fn simulate(
 ) -> Result<SimulateSummary, SimulateError> {
     let rate = settings.pipeline.sample_rate_hz;
     let total = (options.duration_s * rate).round();
-    if !(options.duration_s.is_finite() && total >= 1.0 && total < 9.0e15) {
+    if !(options.duration_s.is_finite() && (1.0..9.0e15).contains(&total)) {
         return Err(SimulateError::Invalid(format!(
             "duration {} s: expected at least one sample (1 / {rate} s) and a finite number",
             options.duration_s

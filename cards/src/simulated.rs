@@ -389,4 +389,121 @@ mod tests {
             .any(|r| matches!(r, TruthRecord::Spike { .. })));
         OutputRegister::remove(&prefix);
     }
+
+    /// A model card under its own prefix, with the truth it reports.
+    fn model_card(
+        tag: &str,
+    ) -> (
+        String,
+        Box<dyn TickedSource>,
+        OutputRegister,
+        std::sync::mpsc::Receiver<TruthRecord>,
+    ) {
+        let prefix = unique_prefix(tag);
+        let settings = hybrot_config::parse(
+            "[acquire]\ncard = \"pyloric-model\"\n[acquire.model]\nwarm_up_s = 2.0\n",
+            "model.toml",
+        )
+        .expect("settings");
+        let (tx, rx) = std::sync::mpsc::channel();
+        let opened = open_source(
+            &settings,
+            &prefix,
+            Box::new(move |t| {
+                let _ = tx.send(t);
+            }),
+        )
+        .expect("card");
+        assert_eq!(opened.description.to_string(), "pyloric-model");
+        let Source::Ticked(card) = opened.source else {
+            panic!("a simulated card is software-timed");
+        };
+        let register = OutputRegister::open(&prefix).expect("register");
+        (prefix, card, register, rx)
+    }
+
+    fn ticks(card: &mut dyn TickedSource, seconds: f64) {
+        let mut v = [0.0f32; 2];
+        for _ in 0..(seconds * 10_000.0) as usize {
+            card.read_tick(&mut v).expect("read");
+        }
+    }
+
+    fn pd_spikes_from(records: &[TruthRecord], from: u64) -> usize {
+        records
+            .iter()
+            .filter(|r| {
+                matches!(r, TruthRecord::Spike { neuron: hybrot_algo::Label::Pd, sample } if *sample >= from)
+            })
+            .count()
+    }
+
+    /// Mean interval (s) between PD burst onsets at or after sample `from`.
+    fn pd_period_from(records: &[TruthRecord], from: u64) -> f64 {
+        let onsets: Vec<u64> = records
+            .iter()
+            .filter_map(|r| match r {
+                TruthRecord::Burst {
+                    neuron: hybrot_algo::Label::Pd,
+                    onset_sample,
+                    ..
+                } if *onset_sample >= from => Some(*onset_sample),
+                _ => None,
+            })
+            .collect();
+        assert!(onsets.len() >= 3, "too few PD bursts: {onsets:?}");
+        (onsets[onsets.len() - 1] - onsets[0]) as f64 / (onsets.len() - 1) as f64 / 10_000.0
+    }
+
+    #[test]
+    fn the_model_card_reports_truth_of_all_three_neurons_in_their_order() {
+        let (prefix, mut card, _register, rx) = model_card("mtruth");
+        ticks(&mut *card, 6.0);
+        let records: Vec<TruthRecord> = rx.try_iter().collect();
+        let mut onsets: Vec<(u64, hybrot_algo::Label)> = records
+            .iter()
+            .filter_map(|r| match r {
+                TruthRecord::Burst {
+                    neuron,
+                    onset_sample,
+                    ..
+                } => Some((*onset_sample, *neuron)),
+                TruthRecord::Spike { .. } => None,
+            })
+            .collect();
+        onsets.sort_unstable();
+        assert!(onsets.len() >= 9, "{onsets:?}");
+        // Every burst is followed by the next neuron of LP -> PY -> PD -> LP.
+        for pair in onsets.windows(2) {
+            assert_eq!(pair[1].1, pair[0].1.next_in_sequence(), "{onsets:?}");
+        }
+        assert!(pd_spikes_from(&records, 0) > 10);
+        OutputRegister::remove(&prefix);
+    }
+
+    #[test]
+    fn a_current_written_to_the_register_reaches_the_model() {
+        // Baseline: ~1.33 s. -0.02 nA (-2 mV at 10 nA/V) into PD silences it;
+        // +0.1 nA shortens the period to about 1.15 s.
+        let (prefix, mut card, mut register, rx) = model_card("mcur");
+        ticks(&mut *card, 8.0);
+        let baseline: Vec<TruthRecord> = rx.try_iter().collect();
+        let period = pd_period_from(&baseline, 0);
+        assert!((1.25..1.42).contains(&period), "baseline period {period} s");
+        register.write(0, -0.002).expect("write");
+        ticks(&mut *card, 6.0);
+        let held: Vec<TruthRecord> = rx.try_iter().collect();
+        // Two seconds for the burst under way to end; none after it.
+        assert_eq!(pd_spikes_from(&held, 100_000), 0, "PD kept spiking");
+        assert!(pd_spikes_from(&held, 0) < 40);
+        register.write(0, 0.01).expect("write");
+        ticks(&mut *card, 12.0);
+        let depolarised: Vec<TruthRecord> = rx.try_iter().collect();
+        let faster = pd_period_from(&depolarised, 180_000);
+        assert!(
+            faster < period - 0.1,
+            "+0.1 nA: period {faster} s, baseline {period} s"
+        );
+        OutputRegister::remove(&prefix);
+    }
 }

@@ -249,8 +249,9 @@ pub struct Realtime {
 #[derive(Debug, Clone, PartialEq)]
 pub enum CardSettings {
     Synthetic(SyntheticSettings),
-    /// The conductance-based pyloric network (`"pyloric-model"`).
-    PyloricModel(PyloricModelSettings),
+    /// The conductance-based pyloric network (`"pyloric-model"`; boxed: its
+    /// circuit alone is 31 numbers, four times any other card's settings).
+    PyloricModel(Box<PyloricModelSettings>),
     Square(SquareSettings),
     Comedi(ComediSettings),
 }

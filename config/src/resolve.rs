@@ -524,7 +524,7 @@ impl Cx<'_> {
                 let m = a.model.as_ref().map_or(&default, |m| m.get_ref());
                 let section = later(&[span_of(&a.model), span_of(&a.card)]);
                 let card = span_of(&a.card);
-                CardSettings::PyloricModel(self.model(m, section, card, rp, p)?)
+                CardSettings::PyloricModel(Box::new(self.model(m, section, card, rp, p)?))
             }
             Kind::Square => {
                 let default = raw::Square::default();
