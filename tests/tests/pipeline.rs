@@ -172,6 +172,49 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
 }
 
 #[test]
+fn up_runs_the_closed_loop_on_the_pyloric_model() {
+    // config/model.toml: the conductance-based network as the card, its truth
+    // published, PD onsets detected and answered with -0.01 nA pulses.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("model.mcap");
+    let prefix = TestPrefix::new("model");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("model.toml"))
+        .arg("--duration")
+        .arg("14")
+        .arg("--record")
+        .arg(&file);
+    let out = run_with_limit(cmd, Duration::from_secs(90));
+    assert!(out.status.success(), "hybrot up failed: {}", stderr(&out));
+    let rec = read_recording_strict(&file).expect("a cleanly stopped run reads strictly");
+    assert_eq!(
+        rec.run_info.as_ref().expect("run info").card,
+        "pyloric-model"
+    );
+    for neuron in ["LP", "PY", "PD"] {
+        assert!(
+            rec.truth_bursts.iter().any(|b| b.neuron == neuron),
+            "no {neuron} truth burst"
+        );
+    }
+    // 9 s after the 5 s calibration: a ~1.33 s rhythm gives 6 or 7 PD onsets.
+    let pd_events = rec.events.iter().filter(|e| e.neuron == "PD").count();
+    assert!(pd_events >= 4, "{pd_events} PD onsets detected");
+    let pulses: Vec<_> = rec
+        .outputs
+        .iter()
+        .filter(|o| o.reason == "command")
+        .collect();
+    assert!(pulses.len() >= 3, "{} pulses", pulses.len());
+    for p in pulses {
+        assert!((p.current_na + 0.01).abs() < 1e-6, "{} nA", p.current_na);
+        assert!(!p.clamped);
+    }
+}
+
+#[test]
 fn loopback_writes_every_edge_back_and_sees_it_one_sample_later() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("loop.mcap");
