@@ -461,8 +461,15 @@ pub fn simulate(
 #[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use hybrot_config::CardSettings;
     use hybrot_recording::read_recording_strict;
+
+    /// The recorded changes of the current: (first sample, nA, reason).
+    fn writes(rec: &hybrot_recording::Recording) -> Vec<(u64, f32, &str)> {
+        rec.outputs
+            .iter()
+            .map(|o| (o.trace.origin_sample, o.current_na, o.reason.as_str()))
+            .collect()
+    }
 
     fn pulses(text: &str) -> PulseTrain {
         text.parse().expect("a pulse train")
@@ -573,11 +580,7 @@ mod tests {
         assert_eq!(columns.len(), 2);
         assert!(rec.samples.iter().all(|b| b.count as usize <= BLOCK));
         // Pulses at 0.5, 0.9, 1.3, 1.7 s, 100 ms each.
-        let writes: Vec<(u64, f32, &str)> = rec
-            .outputs
-            .iter()
-            .map(|o| (o.trace.origin_sample, o.current_na, o.reason.as_str()))
-            .collect();
+        let writes = writes(&rec);
         let mut expected = Vec::new();
         for start in [5_000, 9_000, 13_000, 17_000] {
             expected.push((start, -1.0, "command"));
@@ -619,11 +622,7 @@ mod tests {
         );
         assert_eq!(ra.samples, rb.samples);
         assert_eq!(ra.truth_spikes, rb.truth_spikes);
-        let writes: Vec<(u64, f32, &str)> = ra
-            .outputs
-            .iter()
-            .map(|o| (o.trace.origin_sample, o.current_na, o.reason.as_str()))
-            .collect();
+        let writes = writes(&ra);
         assert_eq!(writes, [(0, -0.5, "command"), (5_000, 0.0, "shutdown")]);
     }
 
@@ -650,15 +649,7 @@ mod tests {
     fn what_cannot_be_simulated_is_refused_before_the_file_is_created() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("never.mcap");
-        let mut square = Settings::default();
-        square.acquire.card = CardSettings::Square(hybrot_config::SquareSettings {
-            frequency_hz: 100.0,
-            duty: 0.5,
-            low_v: 0.0,
-            high_v: 1.0,
-            output_channel: 0,
-            wired_input: 1,
-        });
+        let square = hybrot_config::parse("[acquire]\ncard = \"square\"\n", "square.toml").unwrap();
         let options = SimulateOptions {
             duration_s: 1.0,
             injection: Injection::None,

@@ -359,27 +359,36 @@ mod tests {
         OutputRegister::remove(&prefix);
     }
 
-    #[test]
-    fn the_synthetic_card_hands_its_truth_to_the_sink() {
-        let prefix = unique_prefix("truth");
-        let settings = Settings::default();
+    /// The settings' card opened under `prefix`, its truth sent to the receiver.
+    fn open_with_truth(
+        settings: &Settings,
+        prefix: &str,
+    ) -> (
+        CardDescription,
+        Box<dyn TickedSource>,
+        std::sync::mpsc::Receiver<TruthRecord>,
+    ) {
         let (tx, rx) = std::sync::mpsc::channel();
         let opened = open_source(
-            &settings,
-            &prefix,
+            settings,
+            prefix,
             Box::new(move |t| {
                 let _ = tx.send(t);
             }),
         )
         .expect("card");
-        let Source::Ticked(mut card) = opened.source else {
+        let Source::Ticked(card) = opened.source else {
             panic!("a simulated card is software-timed");
         };
-        let mut v = [0.0f32; 2];
+        (opened.description, card, rx)
+    }
+
+    #[test]
+    fn the_synthetic_card_hands_its_truth_to_the_sink() {
+        let prefix = unique_prefix("truth");
+        let (_, mut card, rx) = open_with_truth(&Settings::default(), &prefix);
         // Two seconds of a ~1 s rhythm: bursts and spikes must have been reported.
-        for _ in 0..20_000 {
-            card.read_tick(&mut v).expect("read");
-        }
+        ticks(&mut *card, 2.0);
         let records: Vec<TruthRecord> = rx.try_iter().collect();
         assert!(records
             .iter()
@@ -390,7 +399,8 @@ mod tests {
         OutputRegister::remove(&prefix);
     }
 
-    /// A model card under its own prefix, with the truth it reports.
+    /// A model card under its own prefix, its output register, and the truth it
+    /// reports.
     fn model_card(
         tag: &str,
     ) -> (
@@ -405,19 +415,8 @@ mod tests {
             "model.toml",
         )
         .expect("settings");
-        let (tx, rx) = std::sync::mpsc::channel();
-        let opened = open_source(
-            &settings,
-            &prefix,
-            Box::new(move |t| {
-                let _ = tx.send(t);
-            }),
-        )
-        .expect("card");
-        assert_eq!(opened.description.to_string(), "pyloric-model");
-        let Source::Ticked(card) = opened.source else {
-            panic!("a simulated card is software-timed");
-        };
+        let (description, card, rx) = open_with_truth(&settings, &prefix);
+        assert_eq!(description.to_string(), "pyloric-model");
         let register = OutputRegister::open(&prefix).expect("register");
         (prefix, card, register, rx)
     }

@@ -10,50 +10,8 @@ const LOOPBACK: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/loopba
 const LAB: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/lab.toml"));
 const LAB_LOOPBACK: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/lab-loopback.toml"));
 
-fn err(text: &str) -> ConfigError {
-    match parse(text, "t.toml") {
-        Ok(s) => panic!("expected an error for\n{text}\ngot {s:#?}"),
-        Err(e) => e,
-    }
-}
-
-/// The error is at `line:column` and its message contains every needle.
-#[track_caller]
-fn check(text: &str, line: usize, column: usize, needles: &[&str]) {
-    let e = err(text);
-    assert_eq!(
-        (e.line, e.column),
-        (line, column),
-        "wrong position for\n{text}\n{e}"
-    );
-    assert_eq!(e.file, "t.toml");
-    for needle in needles {
-        assert!(e.message.contains(needle), "`{needle}` not in: {e}");
-    }
-    // Display is file:line:column: message.
-    assert_eq!(
-        e.to_string(),
-        format!("t.toml:{line}:{column}: {}", e.message)
-    );
-}
-
-/// The error reads exactly `t.toml:line:column: message`.
-#[track_caller]
-fn check_exact(text: &str, line: usize, column: usize, message: &str) {
-    let e = err(text);
-    assert_eq!(
-        e.to_string(),
-        format!("t.toml:{line}:{column}: {message}"),
-        "for\n{text}"
-    );
-}
-
-fn ok(text: &str) -> Settings {
-    match parse(text, "t.toml") {
-        Ok(s) => s,
-        Err(e) => panic!("unexpected error: {e}\n{text}"),
-    }
-}
+mod common;
+use common::{check, check_exact, err, ok};
 
 // ---------------------------------------------------------------- shipped
 

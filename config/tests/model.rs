@@ -8,35 +8,13 @@
 use hybrot_config::*;
 use proptest::prelude::*;
 
+mod common;
+use common::check;
+
 const SIM: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/sim.toml"));
 const MODEL: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/model.toml"));
 /// The card selected, its section open: keys written after it are on line 4.
 const M: &str = "[acquire]\ncard = \"pyloric-model\"\n[acquire.model]\n";
-
-fn err(text: &str) -> ConfigError {
-    match parse(text, "t.toml") {
-        Ok(s) => panic!("expected an error for\n{text}\ngot {s:#?}"),
-        Err(e) => e,
-    }
-}
-
-/// The error is at `line:column` and its message contains every needle.
-#[track_caller]
-fn check(text: &str, line: usize, column: usize, needles: &[&str]) {
-    let e = err(text);
-    assert_eq!(
-        (e.line, e.column),
-        (line, column),
-        "wrong position for\n{text}\n{e}"
-    );
-    for needle in needles {
-        assert!(e.message.contains(needle), "`{needle}` not in: {e}");
-    }
-    assert_eq!(
-        e.to_string(),
-        format!("t.toml:{line}:{column}: {}", e.message)
-    );
-}
 
 fn model(s: &Settings) -> &PyloricModelSettings {
     match &s.acquire.card {
@@ -151,102 +129,48 @@ fn every_key_reaches_the_settings() {
 
 #[test]
 fn model_card_rules() {
-    let k = "acquire.model.";
-    for (line, column, needles) in [
-        (
-            "seed = -1",
-            8,
-            vec!["seed", "0..=18446744073709551615", "found -1"],
-        ),
-        (
-            "noise_na = 11",
-            12,
-            vec!["noise_na", "[0, 10] (nA)", "found 11"],
-        ),
-        ("noise_na = -0.1", 12, vec!["noise_na", "[0, 10]"]),
-        ("noise_na = nan", 12, vec!["noise_na", "found nan"]),
-        (
-            "noise_tau_ms = 0.05",
-            16,
-            vec!["noise_tau_ms", "[0.1, 10000]"],
-        ),
-        (
-            "noise_tau_ms = 10001",
-            16,
-            vec!["noise_tau_ms", "found 10001"],
-        ),
-        (
-            "injection_channel = -1",
-            21,
-            vec!["injection_channel", "an output index"],
-        ),
+    // Each value sits after `KEY = `: the error is there, names acquire.model.KEY
+    // and says what was expected.
+    let rules: [(&str, &[&str]); 24] = [
+        ("seed = -1", &["0..=18446744073709551615", "found -1"]),
+        ("noise_na = 11", &["[0, 10] (nA)", "found 11"]),
+        ("noise_na = -0.1", &["[0, 10]"]),
+        ("noise_na = nan", &["found nan"]),
+        ("noise_tau_ms = 0.05", &["[0.1, 10000]"]),
+        ("noise_tau_ms = 10001", &["found 10001"]),
+        ("injection_channel = -1", &["an output index"]),
         (
             "injection_target = \"AB\"",
-            20,
-            vec![
-                "injection_target",
-                "one of \"LP\", \"PY\", \"PD\"",
-                "found \"AB\"",
-            ],
+            &["one of \"LP\", \"PY\", \"PD\"", "found \"AB\""],
         ),
-        (
-            "injection_target = \"noise\"",
-            20,
-            vec!["injection_target", "one of"],
-        ),
-        (
-            "injection_target = \"pd\"",
-            20,
-            vec!["injection_target", "found \"pd\""],
-        ),
-        (
-            "warm_up_s = 601",
-            13,
-            vec!["warm_up_s", "[0, 600] (seconds)"],
-        ),
-        ("warm_up_s = -1", 13, vec!["warm_up_s", "[0, 600]"]),
-        (
-            "lp_nerve_gain = 1.5",
-            17,
-            vec!["lp_nerve_gain", "[0, 1]", "found 1.5"],
-        ),
-        ("py_nerve_gain = -0.1", 17, vec!["py_nerve_gain", "[0, 1]"]),
-        (
-            "pd_nerve_gain = inf",
-            17,
-            vec!["pd_nerve_gain", "found inf"],
-        ),
-        ("py_copies = 0", 13, vec!["py_copies", "1..=8"]),
-        ("py_copies = 9", 13, vec!["py_copies", "1..=8", "found 9"]),
-        ("py_copies = 2.5", 13, vec!["py_copies", "integer"]),
-        (
-            "py_copy_jitter_ms = 6",
-            21,
-            vec!["py_copy_jitter_ms", "[0, 5]"],
-        ),
-        (
-            "nerve_noise_v = 11",
-            17,
-            vec!["nerve_noise_v", "[0, 10] (volts)"],
-        ),
-        (
-            "intracellular_gain = 1001",
-            22,
-            vec!["intracellular_gain", "[0, 1000]"],
-        ),
-        (
-            "max_dt_ms = 0",
-            13,
-            vec!["max_dt_ms", "(0, 0.025]", "found 0"],
-        ),
-        ("max_dt_ms = 0.03", 13, vec!["max_dt_ms", "(0, 0.025]"]),
-        ("publish_truth = 1", 17, vec!["publish_truth"]),
-    ] {
-        let text = format!("{M}{line}\n");
-        let mut needles: Vec<String> = needles.iter().map(|n| n.to_string()).collect();
-        needles[0] = format!("{k}{}", needles[0]);
-        let needles: Vec<&str> = needles.iter().map(String::as_str).collect();
-        check(&text, 4, column, &needles);
+        ("injection_target = \"noise\"", &["one of"]),
+        ("injection_target = \"pd\"", &["found \"pd\""]),
+        ("warm_up_s = 601", &["[0, 600] (seconds)"]),
+        ("warm_up_s = -1", &["[0, 600]"]),
+        ("lp_nerve_gain = 1.5", &["[0, 1]", "found 1.5"]),
+        ("py_nerve_gain = -0.1", &["[0, 1]"]),
+        ("pd_nerve_gain = inf", &["found inf"]),
+        ("py_copies = 0", &["1..=8"]),
+        ("py_copies = 9", &["1..=8", "found 9"]),
+        ("py_copies = 2.5", &["integer"]),
+        ("py_copy_jitter_ms = 6", &["[0, 5]"]),
+        ("nerve_noise_v = 11", &["[0, 10] (volts)"]),
+        ("intracellular_gain = 1001", &["[0, 1000]"]),
+        ("max_dt_ms = 0", &["(0, 0.025]", "found 0"]),
+        ("max_dt_ms = 0.03", &["(0, 0.025]"]),
+        ("publish_truth = 1", &[]),
+    ];
+    for (line, needles) in rules {
+        let (key, _) = line.split_once(" = ").unwrap();
+        let key = format!("acquire.model.{key}");
+        let mut all = vec![key.as_str()];
+        all.extend_from_slice(needles);
+        check(
+            &format!("{M}{line}\n"),
+            4,
+            key.len() - "acquire.model.".len() + 4,
+            &all,
+        );
     }
     check(
         &format!("{M}noise = 0.1\n"),

@@ -59,6 +59,14 @@ fn onsets(rec: &Recording) -> Vec<(u64, String)> {
     v
 }
 
+/// The recorded changes of the current: (first sample, nA, reason).
+fn writes(rec: &Recording) -> Vec<(u64, f32, &str)> {
+    rec.outputs
+        .iter()
+        .map(|o| (o.trace.origin_sample, o.current_na, o.reason.as_str()))
+        .collect()
+}
+
 fn next(neuron: &str) -> &'static str {
     match neuron {
         "LP" => "PY",
@@ -147,11 +155,7 @@ fn a_held_hyperpolarising_current_silences_pd_and_is_recorded() {
         .filter(|s| s.neuron == "PD" && s.sample >= 20_000)
         .count();
     assert_eq!(late_pd, 0, "PD spikes after 2 s of -0.02 nA");
-    let writes: Vec<(u64, f32, &str)> = rec
-        .outputs
-        .iter()
-        .map(|o| (o.trace.origin_sample, o.current_na, o.reason.as_str()))
-        .collect();
+    let writes = writes(&rec);
     assert_eq!(writes, [(0, -0.02, "command"), (100_000, 0.0, "shutdown")]);
     // 10 nA/V (inject.amplifier_na_per_volt).
     assert!(
@@ -177,11 +181,7 @@ fn pulses_are_recorded_where_they_start_and_end() {
         "3",
         &["--inject-pulses", "-0.01,100,1000,0.5"],
     );
-    let writes: Vec<(u64, f32, &str)> = rec
-        .outputs
-        .iter()
-        .map(|o| (o.trace.origin_sample, o.current_na, o.reason.as_str()))
-        .collect();
+    let writes = writes(&rec);
     assert_eq!(
         writes,
         [
@@ -246,7 +246,11 @@ fn bad_arguments_exit_2_and_write_nothing() {
     let out_s = out.to_str().unwrap();
     let loopback = shipped_config("loopback.toml");
     let lab = shipped_config("lab.toml");
-    for (args, needle) in [
+    // A valid command line plus `extra`.
+    let with = |extra: &[&'static str]| [&["--duration", "1", "--out", out_s][..], extra].concat();
+    let loopback = ["--config", loopback.to_str().unwrap()];
+    let lab = ["--config", lab.to_str().unwrap()];
+    let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["--duration", "1"], "--out"),
         (vec!["--out", out_s], "--duration"),
         (
@@ -257,87 +261,35 @@ fn bad_arguments_exit_2_and_write_nothing() {
             vec!["--duration", "nan", "--out", out_s],
             "expected a finite number > 0",
         ),
+        (with(&["--inject-dc", "x"]), "finite current"),
+        (with(&["--inject-dc", "inf"]), "finite current"),
         (
-            vec!["--duration", "1", "--out", out_s, "--inject-dc", "x"],
-            "finite current",
-        ),
-        (
-            vec!["--duration", "1", "--out", out_s, "--inject-dc", "inf"],
-            "finite current",
-        ),
-        (
-            vec![
-                "--duration",
-                "1",
-                "--out",
-                out_s,
-                "--inject-pulses",
-                "-0.01,100",
-            ],
+            with(&["--inject-pulses", "-0.01,100"]),
             "AMP_NA,DURATION_MS,EVERY_MS[,START_S]",
         ),
         (
-            vec![
-                "--duration",
-                "1",
-                "--out",
-                out_s,
-                "--inject-pulses",
-                "1,100,50",
-            ],
+            with(&["--inject-pulses", "1,100,50"]),
             "more than DURATION_MS",
         ),
         (
-            vec![
-                "--duration",
-                "1",
-                "--out",
-                out_s,
-                "--inject-pulses",
-                "1,0.01,1",
-            ],
+            with(&["--inject-pulses", "1,0.01,1"]),
             "at least one sample on",
         ),
         (
-            vec![
-                "--duration",
-                "1",
-                "--out",
-                out_s,
-                "--inject-dc",
-                "-0.01",
-                "--inject-pulses",
-                "-0.01,100,1000",
-            ],
+            with(&["--inject-dc", "-0.01", "--inject-pulses", "-0.01,100,1000"]),
             "cannot be used with",
         ),
+        (with(&["--seed", "x"]), "--seed"),
         (
-            vec!["--duration", "1", "--out", out_s, "--seed", "x"],
-            "--seed",
-        ),
-        (
-            vec![
-                "--duration",
-                "1",
-                "--out",
-                out_s,
-                "--config",
-                loopback.to_str().unwrap(),
-            ],
+            [with(&[]), loopback.to_vec()].concat(),
             "\"square\" is not a simulated preparation",
         ),
         (
-            vec![
-                "--duration",
-                "1",
-                "--out",
-                out_s,
-                "--config",
-                lab.to_str().unwrap(),
-            ],
+            [with(&[]), lab.to_vec()].concat(),
             "\"comedi\" is not a simulated preparation",
         ),
-    ] {
+    ];
+    for (args, needle) in cases {
         let o = simulate(&args);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
         assert!(
