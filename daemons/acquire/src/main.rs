@@ -1,5 +1,5 @@
 //! `hybrot-acquire`: samples the card at the configured rate and publishes
-//! sample blocks (and a synthetic card's ground truth).
+//! sample blocks (and a simulated preparation's ground truth).
 //!
 //! A sampling thread, optionally SCHED_FIFO and pinned, fills a lock-free `rtrb`
 //! ring; the main thread pops the ring and publishes blocks over iceoryx2.
