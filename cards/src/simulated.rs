@@ -1,5 +1,6 @@
-//! Simulated cards: the synthetic pyloric preparation and the square-wave loopback
-//! card, both software-timed ([`TickedSource`]).
+//! Simulated cards: the two simulated preparations (the synthetic pyloric generator
+//! and the conductance-based pyloric network, card `"pyloric-model"`) and the
+//! square-wave loopback card, all software-timed ([`TickedSource`]).
 //!
 //! A real board is opened by both processes (acquisition reads, the injection stage
 //! writes). The simulated cards mimic that: their analog outputs live in a small
@@ -11,9 +12,11 @@ use std::fs::OpenOptions;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
+use hybrot_algo::pyloric_model::VirtualPreparation;
 use hybrot_algo::square::SquareWave;
 use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
-use hybrot_config::{CardSettings, Settings};
+use hybrot_algo::Preparation;
+use hybrot_config::{CardSettings, Settings, SyntheticSettings};
 
 use crate::{
     AnalogOutput, CardDescription, CardError, OpenedSource, Source, TickedSource, TruthSink,
@@ -126,26 +129,90 @@ impl AnalogOutput for OutputRegister {
     }
 }
 
-/// The synthetic pyloric preparation: two channels with ground truth; the
-/// current on its injection output (through the amplifier) shifts the rhythm.
-pub struct SyntheticCard {
-    generator: PyloricGenerator,
+/// A simulated preparation (synthetic or the pyloric model) as a card: two
+/// channels with ground truth; the current on its injection output (volts through
+/// the amplifier's nA per volt) reaches the preparation at the next tick.
+pub struct PreparationCard {
+    preparation: Box<dyn Preparation>,
     outputs: OutputRegister,
     injection_channel: usize,
     amplifier_na_per_volt: f32,
     truth: TruthSink,
 }
 
-impl TickedSource for SyntheticCard {
+impl TickedSource for PreparationCard {
     fn read_tick(&mut self, inputs: &mut [f32]) -> Result<(), CardError> {
         let injected_na = self.outputs.volts(self.injection_channel) * self.amplifier_na_per_volt;
         let mut pair = [0.0f32; 2];
-        self.generator
+        self.preparation
             .next_sample(injected_na, &mut pair, &mut *self.truth);
         for (i, v) in inputs.iter_mut().enumerate() {
             *v = pair.get(i).copied().unwrap_or(0.0);
         }
         Ok(())
+    }
+}
+
+/// A simulated preparation built from the settings, and the analog output whose
+/// current it receives.
+pub struct OpenedPreparation {
+    pub preparation: Box<dyn Preparation>,
+    /// The card's analog output that reaches the preparation (`injection_channel`).
+    pub injection_channel: usize,
+}
+
+impl std::fmt::Debug for OpenedPreparation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OpenedPreparation")
+            .field("sample_index", &self.preparation.sample_index())
+            .field("injection_channel", &self.injection_channel)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The synthetic generator's parameters at the pipeline's sample rate.
+fn synthetic_params(sample_rate_hz: f64, s: &SyntheticSettings) -> SyntheticParams {
+    SyntheticParams {
+        sample_rate_hz,
+        seed: s.seed,
+        mean_period_s: s.mean_period_s,
+        period_cv: s.period_cv,
+        period_correlation_cycles: s.period_correlation_cycles,
+        lp_pd_slope: s.lp_pd_slope,
+        lp_pd_offset_s: s.lp_pd_offset_s,
+        py_pd_slope: s.py_pd_slope,
+        py_pd_offset_s: s.py_pd_offset_s,
+        noise_v: s.noise_v,
+        lp_spike_v: s.lp_spike_v,
+        py_spike_v: s.py_spike_v,
+        pd_spike_v: s.pd_spike_v,
+        current_gain_s_per_na: s.current_gain_s_per_na,
+    }
+}
+
+/// The simulated preparation the settings' card is (`synthetic` or
+/// `pyloric-model`), at sample 0: what the card samples, and what `hybrot
+/// simulate` runs offline. [`CardError::NotAPreparation`] for any other card.
+/// The pyloric model runs its warm-up here (`warm_up_s` of model time).
+pub fn open_preparation(settings: &Settings) -> Result<OpenedPreparation, CardError> {
+    let rate = settings.pipeline.sample_rate_hz;
+    let parameters = |e: hybrot_algo::AlgoError| CardError::Parameters(e.to_string());
+    match &settings.acquire.card {
+        CardSettings::Synthetic(s) => Ok(OpenedPreparation {
+            preparation: Box::new(
+                PyloricGenerator::new(synthetic_params(rate, s)).map_err(parameters)?,
+            ),
+            injection_channel: s.injection_channel,
+        }),
+        CardSettings::PyloricModel(m) => Ok(OpenedPreparation {
+            preparation: Box::new(
+                VirtualPreparation::new(m.preparation_params(rate)).map_err(parameters)?,
+            ),
+            injection_channel: m.injection_channel,
+        }),
+        card @ (CardSettings::Square(_) | CardSettings::Comedi(_)) => {
+            Err(CardError::NotAPreparation(card.kind()))
+        }
     }
 }
 
@@ -191,29 +258,12 @@ pub(crate) fn open_source(
         board: String::new(),
     };
     let source: Box<dyn TickedSource> = match &settings.acquire.card {
-        CardSettings::Synthetic(s) => {
-            let params = SyntheticParams {
-                sample_rate_hz: settings.pipeline.sample_rate_hz,
-                seed: s.seed,
-                mean_period_s: s.mean_period_s,
-                period_cv: s.period_cv,
-                period_correlation_cycles: s.period_correlation_cycles,
-                lp_pd_slope: s.lp_pd_slope,
-                lp_pd_offset_s: s.lp_pd_offset_s,
-                py_pd_slope: s.py_pd_slope,
-                py_pd_offset_s: s.py_pd_offset_s,
-                noise_v: s.noise_v,
-                lp_spike_v: s.lp_spike_v,
-                py_spike_v: s.py_spike_v,
-                pd_spike_v: s.pd_spike_v,
-                current_gain_s_per_na: s.current_gain_s_per_na,
-            };
-            let generator =
-                PyloricGenerator::new(params).map_err(|e| CardError::Parameters(e.to_string()))?;
-            Box::new(SyntheticCard {
-                generator,
+        CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) => {
+            let opened = open_preparation(settings)?;
+            Box::new(PreparationCard {
+                preparation: opened.preparation,
                 outputs,
-                injection_channel: s.injection_channel,
+                injection_channel: opened.injection_channel,
                 amplifier_na_per_volt: settings.inject.amplifier_na_per_volt,
                 truth,
             })
@@ -309,27 +359,36 @@ mod tests {
         OutputRegister::remove(&prefix);
     }
 
-    #[test]
-    fn the_synthetic_card_hands_its_truth_to_the_sink() {
-        let prefix = unique_prefix("truth");
-        let settings = Settings::default();
+    /// The settings' card opened under `prefix`, its truth sent to the receiver.
+    fn open_with_truth(
+        settings: &Settings,
+        prefix: &str,
+    ) -> (
+        CardDescription,
+        Box<dyn TickedSource>,
+        std::sync::mpsc::Receiver<TruthRecord>,
+    ) {
         let (tx, rx) = std::sync::mpsc::channel();
         let opened = open_source(
-            &settings,
-            &prefix,
+            settings,
+            prefix,
             Box::new(move |t| {
                 let _ = tx.send(t);
             }),
         )
         .expect("card");
-        let Source::Ticked(mut card) = opened.source else {
+        let Source::Ticked(card) = opened.source else {
             panic!("a simulated card is software-timed");
         };
-        let mut v = [0.0f32; 2];
+        (opened.description, card, rx)
+    }
+
+    #[test]
+    fn the_synthetic_card_hands_its_truth_to_the_sink() {
+        let prefix = unique_prefix("truth");
+        let (_, mut card, rx) = open_with_truth(&Settings::default(), &prefix);
         // Two seconds of a ~1 s rhythm: bursts and spikes must have been reported.
-        for _ in 0..20_000 {
-            card.read_tick(&mut v).expect("read");
-        }
+        ticks(&mut *card, 2.0);
         let records: Vec<TruthRecord> = rx.try_iter().collect();
         assert!(records
             .iter()
@@ -337,6 +396,113 @@ mod tests {
         assert!(records
             .iter()
             .any(|r| matches!(r, TruthRecord::Spike { .. })));
+        OutputRegister::remove(&prefix);
+    }
+
+    /// A model card under its own prefix, its output register, and the truth it
+    /// reports.
+    fn model_card(
+        tag: &str,
+    ) -> (
+        String,
+        Box<dyn TickedSource>,
+        OutputRegister,
+        std::sync::mpsc::Receiver<TruthRecord>,
+    ) {
+        let prefix = unique_prefix(tag);
+        let settings = hybrot_config::parse(
+            "[acquire]\ncard = \"pyloric-model\"\n[acquire.model]\nwarm_up_s = 2.0\n",
+            "model.toml",
+        )
+        .expect("settings");
+        let (description, card, rx) = open_with_truth(&settings, &prefix);
+        assert_eq!(description.to_string(), "pyloric-model");
+        let register = OutputRegister::open(&prefix).expect("register");
+        (prefix, card, register, rx)
+    }
+
+    fn ticks(card: &mut dyn TickedSource, seconds: f64) {
+        let mut v = [0.0f32; 2];
+        for _ in 0..(seconds * 10_000.0) as usize {
+            card.read_tick(&mut v).expect("read");
+        }
+    }
+
+    fn pd_spikes_from(records: &[TruthRecord], from: u64) -> usize {
+        records
+            .iter()
+            .filter(|r| {
+                matches!(r, TruthRecord::Spike { neuron: hybrot_algo::Label::Pd, sample } if *sample >= from)
+            })
+            .count()
+    }
+
+    /// Mean interval (s) between PD burst onsets at or after sample `from`.
+    fn pd_period_from(records: &[TruthRecord], from: u64) -> f64 {
+        let onsets: Vec<u64> = records
+            .iter()
+            .filter_map(|r| match r {
+                TruthRecord::Burst {
+                    neuron: hybrot_algo::Label::Pd,
+                    onset_sample,
+                    ..
+                } if *onset_sample >= from => Some(*onset_sample),
+                _ => None,
+            })
+            .collect();
+        assert!(onsets.len() >= 3, "too few PD bursts: {onsets:?}");
+        (onsets[onsets.len() - 1] - onsets[0]) as f64 / (onsets.len() - 1) as f64 / 10_000.0
+    }
+
+    #[test]
+    fn the_model_card_reports_truth_of_all_three_neurons_in_their_order() {
+        let (prefix, mut card, _register, rx) = model_card("mtruth");
+        ticks(&mut *card, 6.0);
+        let records: Vec<TruthRecord> = rx.try_iter().collect();
+        let mut onsets: Vec<(u64, hybrot_algo::Label)> = records
+            .iter()
+            .filter_map(|r| match r {
+                TruthRecord::Burst {
+                    neuron,
+                    onset_sample,
+                    ..
+                } => Some((*onset_sample, *neuron)),
+                TruthRecord::Spike { .. } => None,
+            })
+            .collect();
+        onsets.sort_unstable();
+        assert!(onsets.len() >= 9, "{onsets:?}");
+        // Every burst is followed by the next neuron of LP -> PY -> PD -> LP.
+        for pair in onsets.windows(2) {
+            assert_eq!(pair[1].1, pair[0].1.next_in_sequence(), "{onsets:?}");
+        }
+        assert!(pd_spikes_from(&records, 0) > 10);
+        OutputRegister::remove(&prefix);
+    }
+
+    #[test]
+    fn a_current_written_to_the_register_reaches_the_model() {
+        // Baseline: ~1.33 s. -0.02 nA (-2 mV at 10 nA/V) into PD silences it;
+        // +0.1 nA shortens the period to about 1.15 s.
+        let (prefix, mut card, mut register, rx) = model_card("mcur");
+        ticks(&mut *card, 8.0);
+        let baseline: Vec<TruthRecord> = rx.try_iter().collect();
+        let period = pd_period_from(&baseline, 0);
+        assert!((1.25..1.42).contains(&period), "baseline period {period} s");
+        register.write(0, -0.002).expect("write");
+        ticks(&mut *card, 6.0);
+        let held: Vec<TruthRecord> = rx.try_iter().collect();
+        // Two seconds for the burst under way to end; none after it.
+        assert_eq!(pd_spikes_from(&held, 100_000), 0, "PD kept spiking");
+        assert!(pd_spikes_from(&held, 0) < 40);
+        register.write(0, 0.01).expect("write");
+        ticks(&mut *card, 12.0);
+        let depolarised: Vec<TruthRecord> = rx.try_iter().collect();
+        let faster = pd_period_from(&depolarised, 180_000);
+        assert!(
+            faster < period - 0.1,
+            "+0.1 nA: period {faster} s, baseline {period} s"
+        );
         OutputRegister::remove(&prefix);
     }
 }

@@ -10,50 +10,8 @@ const LOOPBACK: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/loopba
 const LAB: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/lab.toml"));
 const LAB_LOOPBACK: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/lab-loopback.toml"));
 
-fn err(text: &str) -> ConfigError {
-    match parse(text, "t.toml") {
-        Ok(s) => panic!("expected an error for\n{text}\ngot {s:#?}"),
-        Err(e) => e,
-    }
-}
-
-/// The error is at `line:column` and its message contains every needle.
-#[track_caller]
-fn check(text: &str, line: usize, column: usize, needles: &[&str]) {
-    let e = err(text);
-    assert_eq!(
-        (e.line, e.column),
-        (line, column),
-        "wrong position for\n{text}\n{e}"
-    );
-    assert_eq!(e.file, "t.toml");
-    for needle in needles {
-        assert!(e.message.contains(needle), "`{needle}` not in: {e}");
-    }
-    // Display is file:line:column: message.
-    assert_eq!(
-        e.to_string(),
-        format!("t.toml:{line}:{column}: {}", e.message)
-    );
-}
-
-/// The error reads exactly `t.toml:line:column: message`.
-#[track_caller]
-fn check_exact(text: &str, line: usize, column: usize, message: &str) {
-    let e = err(text);
-    assert_eq!(
-        e.to_string(),
-        format!("t.toml:{line}:{column}: {message}"),
-        "for\n{text}"
-    );
-}
-
-fn ok(text: &str) -> Settings {
-    match parse(text, "t.toml") {
-        Ok(s) => s,
-        Err(e) => panic!("unexpected error: {e}\n{text}"),
-    }
-}
+mod common;
+use common::{check, check_exact, err, ok};
 
 // ---------------------------------------------------------------- shipped
 
@@ -262,7 +220,13 @@ fn every_shipped_config_parses() {
         names.push(name);
     }
     names.sort();
-    for name in ["lab-loopback.toml", "lab.toml", "loopback.toml", "sim.toml"] {
+    for name in [
+        "lab-loopback.toml",
+        "lab.toml",
+        "loopback.toml",
+        "model.toml",
+        "sim.toml",
+    ] {
         assert!(names.iter().any(|n| n == name), "{name} not in {names:?}");
     }
 }
@@ -708,7 +672,7 @@ fn acquire_rules() {
         8,
         &[
             "acquire.card",
-            "one of \"synthetic\", \"square\", \"comedi\"",
+            "one of \"synthetic\", \"pyloric-model\", \"square\", \"comedi\"",
             "found \"ni-daq\"",
         ],
     );
@@ -862,7 +826,9 @@ fn synthetic_card_rules() {
             seed: i64::MAX as u64,
             ..match Settings::default().acquire.card {
                 CardSettings::Synthetic(c) => c,
-                CardSettings::Square(_) | CardSettings::Comedi(_) => unreachable!(),
+                CardSettings::PyloricModel(_)
+                | CardSettings::Square(_)
+                | CardSettings::Comedi(_) => unreachable!(),
             }
         })
     );
@@ -1261,20 +1227,20 @@ fn comedi_card_errors() {
         "[acquire.card]\nkind = \"ni\"\n",
         2,
         8,
-        "acquire.card.kind: expected one of \"synthetic\", \"square\", \"comedi\", found \"ni\"",
+        "acquire.card.kind: expected one of \"synthetic\", \"pyloric-model\", \"square\", \"comedi\", found \"ni\"",
     );
     check_exact(
         "[acquire]\ncard = \"Comedi\"\n",
         2,
         8,
-        "acquire.card: expected one of \"synthetic\", \"square\", \"comedi\", found \"Comedi\"",
+        "acquire.card: expected one of \"synthetic\", \"pyloric-model\", \"square\", \"comedi\", found \"Comedi\"",
     );
     check_exact(
         "[acquire.card]\ndevice = \"/dev/comedi1\"\n",
         1,
         1,
-        "acquire.card.kind: expected kind = \"synthetic\", \"square\" or \"comedi\" in \
-         [acquire.card], found no kind key",
+        "acquire.card.kind: expected kind = \"synthetic\", \"pyloric-model\", \"square\" or \
+         \"comedi\" in [acquire.card], found no kind key",
     );
     check_exact(
         "[acquire.card]\nkind = 1\n",
