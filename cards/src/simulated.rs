@@ -490,15 +490,14 @@ mod tests {
         let period = pd_period_from(&baseline, 0);
         assert!((1.25..1.42).contains(&period), "baseline period {period} s");
         register.write(0, -0.002).expect("write");
-        ticks(&mut *card, 6.0);
+        ticks(&mut *card, 14.0);
         let held: Vec<TruthRecord> = rx.try_iter().collect();
-        // Two seconds for the burst under way to end; none after it.
-        assert_eq!(pd_spikes_from(&held, 100_000), 0, "PD kept spiking");
-        assert!(pd_spikes_from(&held, 0) < 40);
+        // The slow currents give way within a few cycles; none after 8 s.
+        assert_eq!(pd_spikes_from(&held, 160_000), 0, "PD kept spiking");
         register.write(0, 0.01).expect("write");
         ticks(&mut *card, 12.0);
         let depolarised: Vec<TruthRecord> = rx.try_iter().collect();
-        let faster = pd_period_from(&depolarised, 180_000);
+        let faster = pd_period_from(&depolarised, 260_000);
         assert!(
             faster < period - 0.1,
             "+0.1 nA: period {faster} s, baseline {period} s"

@@ -147,30 +147,37 @@ fn the_seed_decides_the_samples() {
 
 #[test]
 fn a_held_hyperpolarising_current_silences_pd_and_is_recorded() {
+    // -0.02 nA from the first sample: the pacemaker's slow currents take a few
+    // cycles to give way (about 5 s), then PD stays silent; without the current
+    // it bursts every ~1.33 s.
     let dir = tempfile::tempdir().unwrap();
-    let rec = model_run(&dir.path().join("dc.mcap"), "10", &["--inject-dc", "-0.02"]);
-    let late_pd = rec
-        .truth_spikes
-        .iter()
-        .filter(|s| s.neuron == "PD" && s.sample >= 20_000)
-        .count();
-    assert_eq!(late_pd, 0, "PD spikes after 2 s of -0.02 nA");
+    let pd_spikes_after_10_s = |rec: &Recording| {
+        rec.truth_spikes
+            .iter()
+            .filter(|s| s.neuron == "PD" && s.sample >= 100_000)
+            .count()
+    };
+    let rec = model_run(&dir.path().join("dc.mcap"), "20", &["--inject-dc", "-0.02"]);
+    assert_eq!(
+        pd_spikes_after_10_s(&rec),
+        0,
+        "PD spikes after 10 s of -0.02 nA"
+    );
+    assert!(
+        rec.truth_spikes.iter().any(|s| s.neuron == "LP"),
+        "LP fell silent too"
+    );
     let writes = writes(&rec);
-    assert_eq!(writes, [(0, -0.02, "command"), (100_000, 0.0, "shutdown")]);
+    assert_eq!(writes, [(0, -0.02, "command"), (200_000, 0.0, "shutdown")]);
     // 10 nA/V (inject.amplifier_na_per_volt).
     assert!(
         (rec.outputs[0].volts + 0.002).abs() < 1e-7,
         "{}",
         rec.outputs[0].volts
     );
-    // Without the current PD fires in the same span.
-    let free = model_run(&dir.path().join("free.mcap"), "10", &[]);
-    let free_pd = free
-        .truth_spikes
-        .iter()
-        .filter(|s| s.neuron == "PD" && s.sample >= 20_000)
-        .count();
-    assert!(free_pd > 30, "{free_pd} PD spikes without current");
+    let free = model_run(&dir.path().join("free.mcap"), "20", &[]);
+    let free_pd = pd_spikes_after_10_s(&free);
+    assert!(free_pd > 50, "{free_pd} PD spikes without current");
 }
 
 #[test]
