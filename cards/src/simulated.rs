@@ -482,8 +482,9 @@ mod tests {
 
     #[test]
     fn a_current_written_to_the_register_reaches_the_model() {
-        // Baseline: ~1.33 s. -0.02 nA (-2 mV at 10 nA/V) into PD silences it;
-        // +0.1 nA shortens the period to about 1.15 s.
+        // Baseline: ~1.33 s. -0.02 nA (-2 mV at 10 nA/V) into PD silences it
+        // (about -0.016 nA is the edge, docs/virtual-preparation.md); +0.1 nA
+        // shortens the period to about 1.16 s.
         let (prefix, mut card, mut register, rx) = model_card("mcur");
         ticks(&mut *card, 8.0);
         let baseline: Vec<TruthRecord> = rx.try_iter().collect();

@@ -25,6 +25,8 @@ pub const BURST_GAP_MS: f64 = 150.0;
 pub const MIN_BURST_MS: f64 = 40.0;
 /// Longest delay of a PY copy (ms).
 pub const PY_COPY_MAX_DELAY_MS: f64 = 12.0;
+/// Model PY spikes remembered for the copies: more than fit in the longest delay.
+const PY_SPIKE_RING: usize = 32;
 /// Most PY neurons on the nerve (the crab has about eight).
 pub const PY_COPIES_MAX: usize = 8;
 
@@ -67,7 +69,7 @@ impl Default for PreparationParams {
             noise_tau_ms: 200.0,
             injection_target: Label::Pd,
             warm_up_s: 5.0,
-            nerve_gain: [0.004, 0.002, 0.0015],
+            nerve_gain: [0.004, 0.001, 0.001],
             py_copies: 2,
             py_copy_jitter_ms: 0.5,
             nerve_noise_v: 0.01,
@@ -237,6 +239,14 @@ pub struct VirtualPreparation {
     py_head: usize,
     py_delay_base: Vec<f64>,
     py_delay_jitter: Vec<OrnsteinUhlenbeck>,
+    /// Each copy's delay at this sample (samples).
+    py_copy_back: Vec<f64>,
+    /// The model PY's latest spikes (a ring) and how many there have been, so each
+    /// copy reports its own spike when the delayed signal reaches it.
+    py_spikes: [u64; PY_SPIKE_RING],
+    py_spike_count: u64,
+    /// Model PY spikes each copy has reported.
+    py_copy_reported: Vec<u64>,
     py_copy_gain: Vec<f64>,
 }
 
@@ -292,6 +302,10 @@ impl VirtualPreparation {
             py_head: 0,
             py_delay_base,
             py_delay_jitter: vec![jitter; copies],
+            py_copy_back: vec![0.0; copies],
+            py_spikes: [0; PY_SPIKE_RING],
+            py_spike_count: 0,
+            py_copy_reported: vec![0; copies],
             py_copy_gain,
             p: params,
         };
@@ -390,6 +404,7 @@ impl VirtualPreparation {
             let delay_ms = (self.py_delay_base[k] + self.py_delay_jitter[k].step(g))
                 .clamp(0.0, PY_COPY_MAX_DELAY_MS);
             let back = delay_ms / self.sample_period_ms;
+            self.py_copy_back[k] = back;
             let whole = back as usize;
             let frac = back - whole as f64;
             let at = |d: usize| self.py_history[(self.py_head + len - d % len) % len];
@@ -414,6 +429,10 @@ impl VirtualPreparation {
                     d.burst_onset = None;
                 }
             }
+            if peaked[n] && n == PY {
+                self.py_spikes[(self.py_spike_count % PY_SPIKE_RING as u64) as usize] = i;
+                self.py_spike_count += 1;
+            }
             if peaked[n] {
                 truth(TruthRecord::Spike {
                     neuron: LABELS[n],
@@ -425,6 +444,28 @@ impl VirtualPreparation {
                 d.last_spike = i;
             }
         }
+        self.report_copy_spikes(i, truth);
         self.sample += 1;
+    }
+
+    /// A PY copy's spike is the model PY's spike `back` samples later: reported at the
+    /// first sample its delayed signal has reached it.
+    fn report_copy_spikes(&mut self, i: u64, truth: &mut dyn FnMut(TruthRecord)) {
+        let ring = PY_SPIKE_RING as u64;
+        for k in 1..self.py_copy_reported.len() {
+            let reported = &mut self.py_copy_reported[k];
+            *reported = (*reported).max(self.py_spike_count.saturating_sub(ring));
+            while *reported < self.py_spike_count {
+                let spike = self.py_spikes[(*reported % ring) as usize];
+                if spike as f64 + self.py_copy_back[k] > i as f64 {
+                    break;
+                }
+                truth(TruthRecord::Spike {
+                    neuron: Label::Py,
+                    sample: i,
+                });
+                *reported += 1;
+            }
+        }
     }
 }
