@@ -15,7 +15,7 @@ mkdir -p "$out"
 sed 's/^seed = 1$/seed = 2/' config/sim.toml > "$out/seed2.toml"
 grep -q '^seed = 2$' "$out/seed2.toml"
 
-$h up --duration "$secs" --record "$out/train.mcap" > "$out/up_train.txt" 2>&1
+$h up --config config/sim.toml --duration "$secs" --record "$out/train.mcap" > "$out/up_train.txt" 2>&1
 $h up --config "$out/seed2.toml" --duration "$secs" --record "$out/test.mcap" > "$out/up_test.txt" 2>&1
 
 train() { # name classifier labels [extra...]

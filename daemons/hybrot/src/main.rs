@@ -89,7 +89,8 @@ impl ClassifierArgs {
 enum Cmd {
     /// Start every stage as its own process and run the closed loop.
     Up {
-        /// Pipeline configuration [default: config/sim.toml].
+        /// Pipeline configuration [default: config/model.toml, the virtual
+        /// preparation; config/sim.toml runs the faster phenomenological card].
         #[arg(long)]
         config: Option<PathBuf>,
         /// Stop after this many seconds (default: run until Ctrl-C).
@@ -379,7 +380,7 @@ fn up(
     policy: RestartPolicy,
     classifier: &ClassifierArgs,
 ) -> anyhow::Result<ExitCode> {
-    let config = resolve_config(config, "sim.toml")?;
+    let config = resolve_config(config, "model.toml")?;
     let mut settings = hybrot_config::load(&config)?;
     // Check the override and the model here, so a bad one fails before any
     // stage starts, with the model's own message.
