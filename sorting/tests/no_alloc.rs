@@ -1,5 +1,7 @@
-//! The per-window path allocates nothing: a counting global allocator watches
-//! `Sorter::classify` for both model kinds.
+//! The per-window and per-sample paths allocate nothing: a counting global
+//! allocator watches `Sorter::classify` for both model kinds, and the virtual
+//! preparation's `VirtualPreparation::next_sample` (hybrot-algo) that a card calls
+//! at every tick.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -11,6 +13,9 @@ use hybrot_sorting::model::{
 };
 use hybrot_sorting::pipeline::pipeline_signature;
 use hybrot_sorting::Sorter;
+
+use hybrot_algo::pyloric_model::{PreparationParams, VirtualPreparation};
+use hybrot_algo::TruthRecord;
 
 struct Counting;
 
@@ -135,4 +140,36 @@ fn classify_allocates_nothing() {
     }
     // The watch itself works.
     assert!(allocations_during(|| drop(std::hint::black_box(vec![1u8; 64]))) >= 1);
+}
+
+#[test]
+fn the_virtual_preparation_allocates_nothing_per_sample() {
+    let params = PreparationParams {
+        py_copies: 4,
+        ..PreparationParams::default()
+    };
+    let mut prep = VirtualPreparation::new(params).expect("defaults validate");
+    let mut out = [0.0f32; 2];
+    let (mut spikes, mut bursts) = (0usize, 0usize);
+    let mut count = |t: TruthRecord| match t {
+        TruthRecord::Spike { .. } => spikes += 1,
+        TruthRecord::Burst { .. } => bursts += 1,
+    };
+    // 5 s: about four cycles (network steps, noise, the nerve with PY copies, truth
+    // spikes and bursts), with a current step in and out.
+    let allocations = allocations_during(|| {
+        for i in 0..50_000u64 {
+            let current = if (20_000..25_000).contains(&i) {
+                -0.01
+            } else {
+                0.0
+            };
+            prep.next_sample(current, &mut out, &mut count);
+        }
+    });
+    assert_eq!(allocations, 0);
+    assert!(
+        spikes > 100 && bursts >= 9,
+        "{spikes} spikes, {bursts} bursts"
+    );
 }
