@@ -209,6 +209,62 @@ impl std::fmt::Display for Label {
     }
 }
 
+/// What one input channel records, for the spike sorter: which neurons its spikes
+/// can belong to. The one place a role becomes text and back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ElectrodeRole {
+    /// A nerve with all three neurons' units (the lateral ventricular nerve).
+    Lvn,
+    /// A nerve with PD's units only (the pyloric dilator nerve).
+    Pdn,
+    /// A nerve with PY's units only.
+    Pyn,
+    /// PD's membrane potential (an intracellular electrode): its spikes are PD's.
+    PdIntracellular,
+    /// Not used for sorting.
+    Unused,
+}
+
+impl ElectrodeRole {
+    pub const ALL: [ElectrodeRole; 5] = [
+        ElectrodeRole::Lvn,
+        ElectrodeRole::Pdn,
+        ElectrodeRole::Pyn,
+        ElectrodeRole::PdIntracellular,
+        ElectrodeRole::Unused,
+    ];
+
+    /// "lvn", "pdn", "pyn", "pd-intracellular" or "unused".
+    pub fn name(self) -> &'static str {
+        match self {
+            ElectrodeRole::Lvn => "lvn",
+            ElectrodeRole::Pdn => "pdn",
+            ElectrodeRole::Pyn => "pyn",
+            ElectrodeRole::PdIntracellular => "pd-intracellular",
+            ElectrodeRole::Unused => "unused",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.name() == name)
+    }
+
+    /// The one neuron every spike of this electrode belongs to, if it sees one.
+    pub fn sole_neuron(self) -> Option<Label> {
+        match self {
+            ElectrodeRole::Pdn | ElectrodeRole::PdIntracellular => Some(Label::Pd),
+            ElectrodeRole::Pyn => Some(Label::Py),
+            ElectrodeRole::Lvn | ElectrodeRole::Unused => None,
+        }
+    }
+}
+
+impl std::fmt::Display for ElectrodeRole {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Shared helpers for tests that read `../shared/data`.
 #[cfg(test)]
 pub(crate) mod test_data {

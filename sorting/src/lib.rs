@@ -27,6 +27,7 @@ pub mod model;
 pub mod offline;
 pub mod pipeline;
 pub mod sorter;
+pub mod spikes;
 pub mod train;
 
 pub use frontend::{FrontEnd, FrontEndSettings, WindowSet};

@@ -1,0 +1,651 @@
+//! Units → neurons, from what the pyloric rhythm guarantees rather than from
+//! amplitudes alone.
+//!
+//! 1. **A reference cycle.** An electrode that sees one neuron (pdn, pyn, PD
+//!    intracellular) gives that neuron's bursts directly: its spikes, grouped by
+//!    inter-spike interval, are the reference. With the lvn alone, the unit whose
+//!    bursts recur most regularly is the reference.
+//! 2. **Per unit:** the phase of each spike in the reference cycle, how strongly the
+//!    unit is locked to it (vector strength), spikes per cycle and, with a reference
+//!    electrode, the share of its spikes inside the reference neuron's bursts. A
+//!    unit that is not locked, or fires less than once in three cycles, is noise.
+//! 3. **Groups.** With a reference electrode, units firing inside its bursts are its
+//!    neuron; the others split at the widest gap of their mean phases into the next
+//!    two neurons of LP → PY → PD, in that order. With the lvn alone, the locked
+//!    units split at the three widest circular gaps into three groups in firing
+//!    order, and the rotation (which group is LP) comes from two cues: LP's units
+//!    are the largest on the lvn, and the longest silence of the cycle precedes LP.
+//! 4. **Confidence per neuron:** the share of cycles in LP → PY → PD order (bursts
+//!    of the mapped units) × the share of cycles the neuron bursts in × the cue
+//!    agreement (1, or ½ when the two cues name different groups; 1 when an
+//!    electrode fixed the rotation). A neuron no unit was given has confidence 0.
+
+use hybrot_algo::invariants::cycles_in_order;
+use hybrot_algo::{ElectrodeRole, Label};
+
+/// One unit's spikes, as the mapping sees them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UnitTrain {
+    /// Peak samples, increasing.
+    pub times: Vec<u64>,
+    /// Median |peak| in noise σ.
+    pub amplitude: f32,
+}
+
+/// What was measured on one unit, for the user.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UnitEvidence {
+    pub electrode: usize,
+    pub unit: usize,
+    pub spikes: usize,
+    pub amplitude_sd: f32,
+    pub spikes_per_cycle: f64,
+    /// Vector strength of the spikes' phases in the reference cycle, 0 to 1.
+    pub locking: f64,
+    /// Circular mean phase after the reference onset, 0 to 1.
+    pub phase: f64,
+    /// Share of spikes inside the reference electrode's bursts (with one).
+    pub in_reference_bursts: Option<f64>,
+    pub neuron: String,
+}
+
+/// The result of [`assign_units`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Assignment {
+    /// Neuron per electrode per unit (electrodes as given).
+    pub labels: Vec<Vec<Label>>,
+    /// LP, PY, PD.
+    pub confidence: [f64; 3],
+    pub order_fraction: f64,
+    pub cycles: usize,
+    pub period_s: f64,
+    pub units: Vec<UnitEvidence>,
+    pub notes: Vec<String>,
+}
+
+impl Assignment {
+    /// The lowest neuron confidence.
+    pub fn min_confidence(&self) -> f64 {
+        self.confidence.iter().copied().fold(1.0, f64::min)
+    }
+}
+
+/// A burst of one spike train: first and last spike, spike count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Burst {
+    pub onset: u64,
+    pub offset: u64,
+    pub spikes: usize,
+}
+
+/// Bursts: runs of spikes no more than `max_isi` apart with at least `min_spikes`.
+pub fn isi_bursts(times: &[u64], max_isi: u64, min_spikes: usize) -> Vec<Burst> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    for i in 1..=times.len() {
+        let ends = i == times.len() || times[i].saturating_sub(times[i - 1]) > max_isi;
+        if ends {
+            if i - start >= min_spikes.max(1) {
+                out.push(Burst {
+                    onset: times[start],
+                    offset: times[i - 1],
+                    spikes: i - start,
+                });
+            }
+            start = i;
+        }
+    }
+    out
+}
+
+/// The longest intra-burst interval of a spike train: Otsu's split of its log
+/// inter-spike intervals of 10 ms or more (shorter ones are merged units or
+/// doublets, not the neuron's rhythm), kept within 40–400 ms.
+pub fn burst_max_isi(times: &[u64], rate: f64) -> u64 {
+    let (lo, hi) = (0.04, 0.4);
+    let isi: Vec<f64> = times
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as f64 / rate)
+        .filter(|&d| d >= 0.01)
+        .map(f64::ln)
+        .collect();
+    let split = otsu(&isi).map_or(0.08, f64::exp).clamp(lo, hi);
+    (split * rate) as u64
+}
+
+/// Otsu's threshold of a sample (the split that maximises between-class variance).
+pub fn otsu(values: &[f64]) -> Option<f64> {
+    if values.len() < 4 {
+        return None;
+    }
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len() as f64;
+    let total: f64 = v.iter().sum();
+    let (mut best, mut best_t) = (f64::NEG_INFINITY, None);
+    let mut left = 0.0;
+    for i in 1..v.len() {
+        left += v[i - 1];
+        if v[i] == v[i - 1] {
+            continue;
+        }
+        let (w0, w1) = (i as f64 / n, 1.0 - i as f64 / n);
+        let m0 = left / i as f64;
+        let m1 = (total - left) / (n - i as f64);
+        let between = w0 * w1 * (m0 - m1) * (m0 - m1);
+        if between > best {
+            best = between;
+            best_t = Some(0.5 * (v[i - 1] + v[i]));
+        }
+    }
+    best_t
+}
+
+fn merged(trains: &[&UnitTrain]) -> Vec<u64> {
+    let mut t: Vec<u64> = trains.iter().flat_map(|u| u.times.iter().copied()).collect();
+    t.sort_unstable();
+    t
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Reference onsets → cycles whose length is within 0.6–1.6 × the median (a
+/// dropped or split burst does not make a cycle).
+fn cycles_from(onsets: &[u64]) -> Vec<(u64, u64)> {
+    let lens: Vec<f64> = onsets.windows(2).map(|w| (w[1] - w[0]) as f64).collect();
+    let m = median(lens);
+    onsets
+        .windows(2)
+        .filter(|w| {
+            let l = (w[1] - w[0]) as f64;
+            l >= 0.6 * m && l <= 1.6 * m
+        })
+        .map(|w| (w[0], w[1]))
+        .collect()
+}
+
+struct Locking {
+    per_cycle: f64,
+    strength: f64,
+    phase: f64,
+    /// 10th and 90th percentile of the phases (the unit's burst in the cycle).
+    start: f64,
+    end: f64,
+}
+
+fn locking(times: &[u64], cycles: &[(u64, u64)]) -> Locking {
+    let mut phases = Vec::new();
+    let mut c = 0;
+    for &t in times {
+        while c < cycles.len() && cycles[c].1 <= t {
+            c += 1;
+        }
+        if c == cycles.len() {
+            break;
+        }
+        let (a, b) = cycles[c];
+        if t >= a {
+            phases.push((t - a) as f64 / (b - a) as f64);
+        }
+    }
+    let n = phases.len().max(1) as f64;
+    let tau = std::f64::consts::TAU;
+    let (s, co) = phases
+        .iter()
+        .fold((0.0, 0.0), |(s, c), p| (s + (tau * p).sin(), c + (tau * p).cos()));
+    let strength = (s * s + co * co).sqrt() / n;
+    let phase = (s.atan2(co) / tau).rem_euclid(1.0);
+    // Percentiles of the phases unwrapped around the mean.
+    let mut un: Vec<f64> = phases
+        .iter()
+        .map(|p| phase + ((p - phase + 0.5).rem_euclid(1.0) - 0.5))
+        .collect();
+    un.sort_by(f64::total_cmp);
+    let pct = |q: f64| un.get(((un.len() as f64 - 1.0) * q) as usize).copied().unwrap_or(phase);
+    Locking {
+        per_cycle: phases.len() as f64 / cycles.len().max(1) as f64,
+        strength,
+        phase,
+        start: pct(0.1),
+        end: pct(0.9),
+    }
+}
+
+/// Locked units need this vector strength and this many spikes per cycle.
+const MIN_LOCKING: f64 = 0.5;
+const MIN_SPIKES_PER_CYCLE: f64 = 0.3;
+/// Phase gaps narrower than this do not separate neurons.
+const MIN_PHASE_GAP: f64 = 0.04;
+
+/// Maps every unit of every electrode to a neuron (see the module docs).
+/// `electrodes[e]` is (role, units of that electrode); `rate` in Hz.
+pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -> Assignment {
+    let mut labels: Vec<Vec<Label>> = electrodes
+        .iter()
+        .map(|(_, u)| vec![Label::Noise; u.len()])
+        .collect();
+    let mut notes = Vec::new();
+    // 1. The reference.
+    let reference_electrode = electrodes
+        .iter()
+        .position(|(r, u)| r.sole_neuron().is_some() && !u.is_empty());
+    let (ref_neuron, ref_bursts) = if let Some(e) = reference_electrode {
+        let (role, units) = &electrodes[e];
+        let all: Vec<&UnitTrain> = units.iter().collect();
+        let t = merged(&all);
+        let bursts = isi_bursts(&t, burst_max_isi(&t, rate), 2);
+        let neuron = role.sole_neuron().unwrap_or(Label::Pd);
+        for l in labels[e].iter_mut() {
+            *l = neuron;
+        }
+        notes.push(format!(
+            "reference: electrode {e} ({role}) sees {neuron} only: {} spikes in {} bursts",
+            t.len(),
+            bursts.len()
+        ));
+        (Some(neuron), bursts)
+    } else {
+        // The lvn unit with the most regular bursts.
+        let mut best: Option<(f64, usize, usize, Vec<Burst>)> = None;
+        for (e, (role, units)) in electrodes.iter().enumerate() {
+            if *role != ElectrodeRole::Lvn {
+                continue;
+            }
+            for (k, u) in units.iter().enumerate() {
+                let b = isi_bursts(&u.times, burst_max_isi(&u.times, rate), 3);
+                if b.len() < 6 {
+                    continue;
+                }
+                let iv: Vec<f64> = b.windows(2).map(|w| (w[1].onset - w[0].onset) as f64).collect();
+                let m = iv.iter().sum::<f64>() / iv.len() as f64;
+                let sd = (iv.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / iv.len() as f64).sqrt();
+                // Poisson-like crossings have a CV near 1, a pyloric neuron 0.05–0.2.
+                let score = b.len() as f64 * (1.0 - 2.0 * sd / m.max(1.0)).max(0.0);
+                if best.as_ref().is_none_or(|x| score > x.0) {
+                    best = Some((score, e, k, b));
+                }
+            }
+        }
+        match best {
+            Some((_, e, k, b)) => {
+                notes.push(format!(
+                    "reference: electrode {e} unit {k}, the most regular bursts on the lvn ({} bursts)",
+                    b.len()
+                ));
+                (None, b)
+            }
+            None => (None, Vec::new()),
+        }
+    };
+    let onsets: Vec<u64> = ref_bursts.iter().map(|b| b.onset).collect();
+    let cycles = cycles_from(&onsets);
+    let period_s = median(cycles.iter().map(|c| (c.1 - c.0) as f64 / rate).collect());
+    if cycles.len() < 4 {
+        notes.push(format!(
+            "only {} reference cycles: no rhythm to map units by",
+            cycles.len()
+        ));
+        return Assignment {
+            labels,
+            confidence: [0.0; 3],
+            order_fraction: 0.0,
+            cycles: cycles.len(),
+            period_s,
+            units: Vec::new(),
+            notes,
+        };
+    }
+    notes.push(format!(
+        "{} reference cycles, median period {:.3} s",
+        cycles.len(),
+        period_s
+    ));
+    // 2. Per unit.
+    let pad_before = (0.003 * rate) as u64;
+    let pad_after = (0.005 * rate) as u64;
+    let in_bursts = |times: &[u64]| -> f64 {
+        let mut b = 0;
+        let mut inside = 0;
+        for &t in times {
+            while b < ref_bursts.len() && ref_bursts[b].offset + pad_after < t {
+                b += 1;
+            }
+            if b < ref_bursts.len() && t + pad_before >= ref_bursts[b].onset {
+                inside += 1;
+            }
+        }
+        inside as f64 / times.len().max(1) as f64
+    };
+    struct Cand {
+        e: usize,
+        k: usize,
+        lock: Locking,
+        amplitude: f32,
+    }
+    let mut evidence = Vec::new();
+    let mut candidates: Vec<Cand> = Vec::new();
+    for (e, (role, units)) in electrodes.iter().enumerate() {
+        for (k, u) in units.iter().enumerate() {
+            let lock = locking(&u.times, &cycles);
+            let inside = ref_neuron.map(|_| in_bursts(&u.times));
+            evidence.push(UnitEvidence {
+                electrode: e,
+                unit: k,
+                spikes: u.times.len(),
+                amplitude_sd: u.amplitude,
+                spikes_per_cycle: lock.per_cycle,
+                locking: lock.strength,
+                phase: lock.phase,
+                in_reference_bursts: inside,
+                neuron: String::new(),
+            });
+            if *role != ElectrodeRole::Lvn {
+                continue;
+            }
+            if lock.strength < MIN_LOCKING || lock.per_cycle < MIN_SPIKES_PER_CYCLE {
+                continue;
+            }
+            if let (Some(n), Some(f)) = (ref_neuron, inside) {
+                if f >= 0.5 {
+                    labels[e][k] = n;
+                    continue;
+                }
+            }
+            candidates.push(Cand {
+                e,
+                k,
+                lock,
+                amplitude: u.amplitude,
+            });
+        }
+    }
+    // 3. Groups.
+    let mut agreement = 1.0;
+    match ref_neuron {
+        Some(rn) => {
+            let first = rn.next_in_sequence();
+            let second = first.next_in_sequence();
+            candidates.sort_by(|a, b| a.lock.phase.total_cmp(&b.lock.phase));
+            let gaps: Vec<f64> = candidates
+                .windows(2)
+                .map(|w| w[1].lock.phase - w[0].lock.phase)
+                .collect();
+            let widest = gaps
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .filter(|(_, g)| **g >= MIN_PHASE_GAP);
+            match widest {
+                Some((i, _)) => {
+                    for (j, c) in candidates.iter().enumerate() {
+                        labels[c.e][c.k] = if j <= i { first } else { second };
+                    }
+                }
+                None if !candidates.is_empty() => {
+                    // One group: which of the two it is, from where it fires between
+                    // the reference burst's end and the next onset.
+                    let ref_end = median(
+                        cycles
+                            .iter()
+                            .filter_map(|c| {
+                                ref_bursts
+                                    .iter()
+                                    .find(|b| b.onset == c.0)
+                                    .map(|b| (b.offset - c.0) as f64 / (c.1 - c.0) as f64)
+                            })
+                            .collect(),
+                    );
+                    let mid = 0.5 * (ref_end + 1.0);
+                    let p = median(candidates.iter().map(|c| c.lock.phase).collect());
+                    let n = if p < mid { first } else { second };
+                    for c in &candidates {
+                        labels[c.e][c.k] = n;
+                    }
+                    notes.push(format!(
+                        "the locked lvn units form one group (phase {p:.2}): taken as {n}; the other neuron has no unit"
+                    ));
+                }
+                None => notes.push("no locked unit on the lvn besides the reference".into()),
+            }
+        }
+        None => {
+            // Circular groups of mean phases.
+            candidates.sort_by(|a, b| a.lock.phase.total_cmp(&b.lock.phase));
+            let n = candidates.len();
+            if n >= 3 {
+                let mut gaps: Vec<(f64, usize)> = (0..n)
+                    .map(|i| {
+                        let next = (i + 1) % n;
+                        let g = (candidates[next].lock.phase - candidates[i].lock.phase).rem_euclid(1.0);
+                        (if n == 1 { 1.0 } else { g }, i)
+                    })
+                    .collect();
+                gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
+                let mut cuts: Vec<usize> = gaps
+                    .iter()
+                    .take(3)
+                    .filter(|g| g.0 >= MIN_PHASE_GAP)
+                    .map(|g| g.1)
+                    .collect();
+                cuts.sort_unstable();
+                if cuts.len() == 3 {
+                    // Groups: units (cuts[i], cuts[i+1]] cyclically; in firing order.
+                    let mut group = vec![0usize; n];
+                    for g in 0..3 {
+                        let mut j = (cuts[g] + 1) % n;
+                        loop {
+                            group[j] = g;
+                            if j == cuts[(g + 1) % 3] {
+                                break;
+                            }
+                            j = (j + 1) % n;
+                        }
+                    }
+                    let loudest = (0..n)
+                        .max_by(|&a, &b| candidates[a].amplitude.total_cmp(&candidates[b].amplitude))
+                        .map_or(0, |i| group[i]);
+                    let span = |g: usize, f: &dyn Fn(&Locking) -> f64| -> Vec<f64> {
+                        (0..n).filter(|&i| group[i] == g).map(|i| f(&candidates[i].lock)).collect()
+                    };
+                    let starts: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.start))).collect();
+                    let ends: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.end))).collect();
+                    let silence: Vec<f64> = (0..3)
+                        .map(|g| (starts[g] - ends[(g + 2) % 3]).rem_euclid(1.0))
+                        .collect();
+                    let quietest = (0..3)
+                        .max_by(|&a, &b| silence[a].total_cmp(&silence[b]))
+                        .unwrap_or(loudest);
+                    if quietest != loudest {
+                        agreement = 0.5;
+                        notes.push(format!(
+                            "the cues disagree: the largest units are in group {loudest}, the longest silence ({:.0} % of the cycle) precedes group {quietest}; the largest units are taken as LP",
+                            100.0 * silence[quietest]
+                        ));
+                    }
+                    let neuron_of = |g: usize| match (g + 3 - loudest) % 3 {
+                        0 => Label::Lp,
+                        1 => Label::Py,
+                        _ => Label::Pd,
+                    };
+                    for (i, c) in candidates.iter().enumerate() {
+                        labels[c.e][c.k] = neuron_of(group[i]);
+                    }
+                } else {
+                    notes.push(format!(
+                        "the {n} locked lvn units do not form three phase groups: no mapping"
+                    ));
+                }
+            } else {
+                notes.push(format!(
+                    "{n} locked lvn units: three neurons cannot be told apart"
+                ));
+            }
+        }
+    }
+    // 4. Confidence.
+    let mut neuron_onsets: Vec<(Label, u64)> = Vec::new();
+    let mut bursts_of = [0usize; 3];
+    for (slot, neuron) in Label::NEURONS.into_iter().enumerate() {
+        let mut trains: Vec<&UnitTrain> = Vec::new();
+        for (e, (_, units)) in electrodes.iter().enumerate() {
+            for (k, u) in units.iter().enumerate() {
+                if labels[e][k] == neuron {
+                    trains.push(u);
+                }
+            }
+        }
+        let t = merged(&trains);
+        let b = isi_bursts(&t, burst_max_isi(&t, rate), 2);
+        bursts_of[slot] = b.len();
+        neuron_onsets.extend(b.iter().map(|b| (neuron, b.onset)));
+    }
+    let (in_order, spans) = cycles_in_order(&neuron_onsets);
+    let order_fraction = in_order as f64 / spans.max(1) as f64;
+    // Cycles the recording spans (the reference's, including dropped ones).
+    let span_cycles = match (onsets.first(), onsets.last()) {
+        (Some(a), Some(b)) if period_s > 0.0 => ((b - a) as f64 / rate / period_s).max(1.0),
+        _ => 1.0,
+    };
+    let mut confidence = [0.0; 3];
+    for slot in 0..3 {
+        let presence = (bursts_of[slot] as f64 / span_cycles).min(1.0);
+        let cue = if ref_neuron.is_some() { 1.0 } else { agreement };
+        confidence[slot] = order_fraction * presence * cue;
+    }
+    notes.push(format!(
+        "{in_order} of {spans} LP-to-LP cycles of the mapped units in LP → PY → PD order ({:.1} %)",
+        100.0 * order_fraction
+    ));
+    for ev in evidence.iter_mut() {
+        ev.neuron = labels[ev.electrode][ev.unit].name().to_string();
+    }
+    Assignment {
+        labels,
+        confidence,
+        order_fraction,
+        cycles: cycles.len(),
+        period_s,
+        units: evidence,
+        notes,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    const RATE: f64 = 10_000.0;
+
+    /// Spikes every `isi` ms from `start` for `dur` ms, every cycle of `period` ms.
+    fn train(cycles: u64, period: u64, start: u64, dur: u64, isi: u64, amp: f32) -> UnitTrain {
+        let mut times = Vec::new();
+        for c in 0..cycles {
+            let mut t = start;
+            while t < start + dur {
+                times.push((c * period + t) * 10);
+                t += isi;
+            }
+        }
+        UnitTrain { times, amplitude: amp }
+    }
+
+    fn noise_train(n: usize, seed: u64) -> UnitTrain {
+        let mut x = seed;
+        let mut times: Vec<u64> = (0..n)
+            .map(|_| {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (x >> 33) % 300_000
+            })
+            .collect();
+        times.sort_unstable();
+        UnitTrain { times, amplitude: 4.2 }
+    }
+
+    /// 30 cycles of 1 s: PD 0–300 ms, LP 400–600, PY 650–950 (two PY units).
+    fn lvn_units(pd_amp: f32) -> Vec<UnitTrain> {
+        vec![
+            train(30, 1000, 400, 200, 25, 9.0),  // LP
+            train(30, 1000, 652, 300, 22, 3.0),  // PY a
+            noise_train(400, 7),                 // noise crossings
+            train(30, 1000, 2, 300, 30, pd_amp), // PD on the lvn
+            train(30, 1000, 660, 280, 27, 2.5),  // PY b
+        ]
+    }
+
+    #[test]
+    fn a_pd_electrode_fixes_the_neurons() {
+        let pdn = vec![train(30, 1000, 0, 300, 30, 6.0)];
+        let a = assign_units(
+            &[(ElectrodeRole::Lvn, lvn_units(2.0)), (ElectrodeRole::Pdn, pdn)],
+            RATE,
+        );
+        assert_eq!(
+            a.labels[0],
+            vec![Label::Lp, Label::Py, Label::Noise, Label::Pd, Label::Py]
+        );
+        assert_eq!(a.labels[1], vec![Label::Pd]);
+        assert!(a.min_confidence() > 0.9, "{a:?}");
+        assert!((a.period_s - 1.0).abs() < 0.01);
+    }
+
+    #[test]
+    fn the_lvn_alone_uses_order_amplitude_and_silence() {
+        let a = assign_units(&[(ElectrodeRole::Lvn, lvn_units(2.0))], RATE);
+        assert_eq!(
+            a.labels[0],
+            vec![Label::Lp, Label::Py, Label::Noise, Label::Pd, Label::Py],
+            "{:?}",
+            a.notes
+        );
+        assert!(a.min_confidence() > 0.9, "{a:?}");
+    }
+
+    #[test]
+    fn disagreeing_cues_are_low_confidence() {
+        // The PD units are now the largest: the amplitude cue names PD's group LP,
+        // while the longest silence still precedes the true LP.
+        let a = assign_units(&[(ElectrodeRole::Lvn, lvn_units(12.0))], RATE);
+        assert!(a.min_confidence() <= 0.5, "{a:?}");
+        assert!(a.notes.iter().any(|n| n.contains("disagree")), "{:?}", a.notes);
+        // With the PD electrode the same units are mapped right, confidently.
+        let pdn = vec![train(30, 1000, 0, 300, 30, 6.0)];
+        let b = assign_units(
+            &[(ElectrodeRole::Lvn, lvn_units(12.0)), (ElectrodeRole::Pdn, pdn)],
+            RATE,
+        );
+        assert_eq!(b.labels[0][3], Label::Pd);
+        assert_eq!(b.labels[0][0], Label::Lp);
+        assert!(b.min_confidence() > 0.9);
+    }
+
+    #[test]
+    fn a_missing_neuron_has_zero_confidence() {
+        // No PY at all.
+        let lvn = vec![train(30, 1000, 400, 200, 25, 9.0), noise_train(300, 3)];
+        let pdn = vec![train(30, 1000, 0, 300, 30, 6.0)];
+        let a = assign_units(&[(ElectrodeRole::Lvn, lvn), (ElectrodeRole::Pdn, pdn)], RATE);
+        assert_eq!(a.labels[0], vec![Label::Lp, Label::Noise]);
+        assert_eq!(a.confidence[1], 0.0);
+        assert!(a.min_confidence() == 0.0);
+    }
+
+    #[test]
+    fn bursts_split_at_long_intervals() {
+        let t = [0, 100, 200, 5000, 5100, 9000];
+        let b = isi_bursts(&t, 500, 2);
+        assert_eq!(b.len(), 2);
+        assert_eq!((b[0].onset, b[0].offset, b[0].spikes), (0, 200, 3));
+        let times = train(20, 1000, 0, 200, 25, 1.0).times;
+        let m = burst_max_isi(&times, RATE);
+        assert!(m > 250 && m < 4000, "{m}");
+        assert!(otsu(&[1.0, 1.1, 0.9, 5.0, 5.1, 4.9]).unwrap() > 1.1);
+    }
+}

@@ -1,0 +1,469 @@
+//! The spike-level sorter: every spike of every electrode, detected, cut, projected
+//! and assigned to a unit, and every unit to a neuron by the rhythm.
+//!
+//! - [`detect`]: high-pass, a threshold at k × the noise's MAD σ (tracked slowly),
+//!   snippets aligned on the peak; one detector per electrode.
+//! - [`units`]: principal components of the snippets and a Gaussian mixture whose
+//!   number of units BIC chooses; live, the most probable unit of a spike.
+//! - [`assign`]: units → neurons by burst structure and LP → PY → PD order, with a
+//!   confidence per neuron.
+//!
+//! Electrodes have roles ([`ElectrodeRole`]): an lvn's spikes are clustered into
+//! units; every spike of an electrode that sees one neuron (pdn, pyn, PD
+//! intracellular) is that neuron's, and its bursts are the reference the lvn's
+//! units are mapped by.
+//!
+//! [`SpikeSorter`] is the live classifier: one sample of every channel in, the
+//! spikes whose snippets just completed out (`post_samples` after the peak), with
+//! no allocation. Training ([`train_spikes`]) runs the same detectors over a whole
+//! recording.
+
+pub mod assign;
+pub mod detect;
+pub mod units;
+
+use hybrot_algo::{ElectrodeRole, Label};
+use serde::{Deserialize, Serialize};
+
+use crate::SortError;
+use assign::{assign_units, Assignment, UnitTrain};
+use detect::{detect_all, ChannelDetector, DetectSettings, DetectedSpikes, MAX_SNIPPET};
+use units::{fit_units, Candidate, Projection, UnitModel, MAX_COMPONENTS};
+
+/// One electrode of a spike model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ElectrodeParams {
+    /// Index into the pipeline's channels.
+    pub channel: usize,
+    /// That channel's name when the model was trained.
+    pub channel_name: String,
+    /// [`ElectrodeRole::name`].
+    pub role: String,
+    /// Detection threshold of this electrode, in noise σ.
+    pub threshold_sd: f32,
+    /// Noise σ of the filtered signal at the end of training (live detection
+    /// starts from it, then tracks its own).
+    pub noise_sd: f32,
+    /// Features and units (lvn electrodes only).
+    pub projection: Option<Projection>,
+    pub units: Option<UnitModel>,
+}
+
+impl ElectrodeParams {
+    /// Units this electrode contributes to the model's classes.
+    pub fn unit_count(&self) -> usize {
+        self.units.as_ref().map_or(1, |u| u.units.len())
+    }
+}
+
+/// The spike sorter's part of a model file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpikeSorterParams {
+    pub detect: DetectSettings,
+    pub electrodes: Vec<ElectrodeParams>,
+}
+
+impl SpikeSorterParams {
+    /// Total units (the model's classes, electrode after electrode).
+    pub fn unit_count(&self) -> usize {
+        self.electrodes.iter().map(ElectrodeParams::unit_count).sum()
+    }
+
+    pub fn validate(&self, n_classes: usize) -> Result<(), String> {
+        self.detect.validate().map_err(|e| e.to_string())?;
+        if self.electrodes.is_empty() {
+            return Err("the spike sorter has no electrode".into());
+        }
+        let len = self.detect.snippet_len();
+        for (i, e) in self.electrodes.iter().enumerate() {
+            let Some(role) = ElectrodeRole::from_name(&e.role) else {
+                return Err(format!("electrode {i}: unknown role \"{}\"", e.role));
+            };
+            if !(e.threshold_sd.is_finite() && (1.0..=50.0).contains(&e.threshold_sd)) {
+                return Err(format!("electrode {i}: threshold {} σ is not in [1, 50]", e.threshold_sd));
+            }
+            if !(e.noise_sd.is_finite() && e.noise_sd > 0.0) {
+                return Err(format!("electrode {i}: noise_sd {} is not > 0", e.noise_sd));
+            }
+            match (role, &e.projection, &e.units) {
+                (ElectrodeRole::Lvn, Some(p), Some(u)) => {
+                    p.validate(len).map_err(|m| format!("electrode {i}: {m}"))?;
+                    u.validate(p.dims()).map_err(|m| format!("electrode {i}: {m}"))?;
+                }
+                (ElectrodeRole::Lvn, _, _) => {
+                    return Err(format!("electrode {i} (lvn) needs a projection and units"))
+                }
+                (ElectrodeRole::Unused, _, _) => {
+                    return Err(format!("electrode {i} is \"unused\""))
+                }
+                (_, None, None) => {}
+                _ => {
+                    return Err(format!(
+                        "electrode {i} ({role}) sees one neuron and has no units"
+                    ))
+                }
+            }
+        }
+        if self.unit_count() != n_classes {
+            return Err(format!(
+                "{} units for {n_classes} classes",
+                self.unit_count()
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A spike the live sorter classified.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SortedSpike {
+    pub peak_sample: u64,
+    /// The sample at which the spike's snippet completed (its label's decision).
+    pub decided_sample: u64,
+    /// Index into the model's electrodes.
+    pub electrode: usize,
+    /// Index into the model's classes.
+    pub class: usize,
+    pub label: Label,
+}
+
+#[derive(Debug, Clone)]
+struct LiveElectrode {
+    channel: usize,
+    detector: ChannelDetector,
+    projection: Option<Projection>,
+    units: Option<UnitModel>,
+    first_class: usize,
+}
+
+/// The live spike classifier (see the module docs).
+#[derive(Debug, Clone)]
+pub struct SpikeSorter {
+    electrodes: Vec<LiveElectrode>,
+    classes: Vec<Label>,
+    snippet: [f32; MAX_SNIPPET],
+    features: [f32; MAX_COMPONENTS],
+    channels: usize,
+}
+
+impl SpikeSorter {
+    /// `classes`: the neuron of each unit, electrode after electrode.
+    pub fn new(params: &SpikeSorterParams, classes: Vec<Label>) -> Result<Self, SortError> {
+        params
+            .validate(classes.len())
+            .map_err(|m| SortError::data(format!("spike model: {m}")))?;
+        let mut first_class = 0;
+        let mut electrodes = Vec::new();
+        for e in &params.electrodes {
+            electrodes.push(LiveElectrode {
+                channel: e.channel,
+                detector: ChannelDetector::new(
+                    DetectSettings {
+                        threshold_sd: e.threshold_sd,
+                        ..params.detect
+                    },
+                    Some(e.noise_sd),
+                )?,
+                projection: e.projection.clone(),
+                units: e.units.clone(),
+                first_class,
+            });
+            first_class += e.unit_count();
+        }
+        let channels = params.electrodes.iter().map(|e| e.channel + 1).max().unwrap_or(0);
+        Ok(Self {
+            electrodes,
+            classes,
+            snippet: [0.0; MAX_SNIPPET],
+            features: [0.0; MAX_COMPONENTS],
+            channels,
+        })
+    }
+
+    /// Channels a sample must have (the highest electrode channel + 1).
+    pub fn channels_needed(&self) -> usize {
+        self.channels
+    }
+
+    /// Samples from a peak to its decision.
+    pub fn decision_delay_samples(&self) -> usize {
+        self.electrodes
+            .first()
+            .map_or(0, |e| e.detector.settings().post_samples)
+    }
+
+    /// The current noise σ of each electrode.
+    pub fn noise_sd(&self) -> impl Iterator<Item = Option<f32>> + '_ {
+        self.electrodes.iter().map(|e| e.detector.sigma())
+    }
+
+    /// One normalised sample of every channel (`values[channel]`); `emit` gets
+    /// each spike whose snippet completed at this sample. Allocates nothing.
+    pub fn push(&mut self, sample: u64, values: &[f32], mut emit: impl FnMut(SortedSpike)) {
+        for (ei, e) in self.electrodes.iter_mut().enumerate() {
+            let Some(&x) = values.get(e.channel) else {
+                continue;
+            };
+            let Some(d) = e.detector.push(sample, x) else {
+                continue;
+            };
+            let class = match (&e.projection, &e.units) {
+                (Some(p), Some(u)) => {
+                    let len = e.detector.settings().snippet_len();
+                    e.detector.snippet(&d, &mut self.snippet[..len]);
+                    let dims = p.dims();
+                    p.project(&self.snippet[..len], &mut self.features[..dims]);
+                    e.first_class + u.classify(&self.features[..dims]).0
+                }
+                _ => e.first_class,
+            };
+            emit(SortedSpike {
+                peak_sample: d.peak_sample,
+                decided_sample: sample,
+                electrode: ei,
+                class,
+                label: self.classes.get(class).copied().unwrap_or(Label::Noise),
+            });
+        }
+    }
+}
+
+/// Spike-sorter training settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpikeTrainOptions {
+    pub detect: DetectSettings,
+    /// Threshold (σ) on electrodes that see one neuron: their spikes are large
+    /// (an intracellular PD spike, a pdn unit), and a noise crossing there would
+    /// split a burst.
+    pub single_neuron_threshold_sd: f32,
+    /// Principal components per lvn snippet.
+    pub components: usize,
+    /// Most units per lvn.
+    pub max_units: usize,
+    /// Most spikes the mixture is fitted on (evenly spaced).
+    pub max_points: usize,
+}
+
+impl SpikeTrainOptions {
+    pub fn for_rate(rate: f64) -> Self {
+        Self {
+            detect: DetectSettings::for_rate(rate),
+            single_neuron_threshold_sd: 5.0,
+            components: 3,
+            max_units: 8,
+            max_points: 6000,
+        }
+    }
+}
+
+/// One electrode's training spikes and their units.
+#[derive(Debug, Clone)]
+pub struct ElectrodeSpikes {
+    pub channel: usize,
+    pub role: ElectrodeRole,
+    pub spikes: DetectedSpikes,
+    /// Unit of each spike (0 on an electrode without units).
+    pub unit_of: Vec<usize>,
+    /// BIC of each mixture tried (lvn only).
+    pub candidates: Vec<Candidate>,
+}
+
+/// What training produced.
+#[derive(Debug, Clone)]
+pub struct SpikeTraining {
+    pub params: SpikeSorterParams,
+    /// Neuron of each unit (the model's classes).
+    pub classes: Vec<Label>,
+    pub assignment: Assignment,
+    pub electrodes: Vec<ElectrodeSpikes>,
+}
+
+impl SpikeTraining {
+    /// (electrode, unit within it) of each class.
+    pub fn class_units(&self) -> Vec<(usize, usize)> {
+        self.params
+            .electrodes
+            .iter()
+            .enumerate()
+            .flat_map(|(e, p)| (0..p.unit_count()).map(move |u| (e, u)))
+            .collect()
+    }
+}
+
+/// Trains the spike sorter on normalised channels `z[channel][i]` at `samples[i]`.
+/// `roles[channel]` says what each channel records.
+pub fn train_spikes(
+    z: &[Vec<f32>],
+    samples: &[u64],
+    roles: &[ElectrodeRole],
+    channel_names: &[String],
+    opts: &SpikeTrainOptions,
+) -> Result<SpikeTraining, SortError> {
+    if roles.len() != z.len() {
+        return Err(SortError::data(format!(
+            "{} electrode roles for {} channels",
+            roles.len(),
+            z.len()
+        )));
+    }
+    if !roles.contains(&ElectrodeRole::Lvn) && roles.iter().all(|r| r.sole_neuron().is_none()) {
+        return Err(SortError::data("no channel has a sorting role (lvn, pdn, pyn, pd-intracellular)"));
+    }
+    let rate = opts.detect.sample_rate_hz;
+    let mut params = Vec::new();
+    let mut electrodes = Vec::new();
+    let mut trains = Vec::new();
+    for (channel, &role) in roles.iter().enumerate() {
+        if role == ElectrodeRole::Unused {
+            continue;
+        }
+        let threshold_sd = if role.sole_neuron().is_some() {
+            opts.single_neuron_threshold_sd
+        } else {
+            opts.detect.threshold_sd
+        };
+        let detect = DetectSettings {
+            threshold_sd,
+            ..opts.detect
+        };
+        let spikes = detect_all(samples, &z[channel], detect)?;
+        let sigma = spikes.final_sigma.ok_or_else(|| {
+            SortError::data(format!(
+                "channel {channel}: too short for a noise estimate ({} samples)",
+                samples.len()
+            ))
+        })?;
+        let (projection, units, unit_of, candidates) = if role == ElectrodeRole::Lvn {
+            let p = Projection::fit(&spikes.snippets, spikes.snippet_len, opts.components)?;
+            let mut f = vec![0.0f32; p.dims()];
+            let features: Vec<Vec<f32>> = (0..spikes.len())
+                .map(|i| {
+                    p.project(spikes.snippet(i), &mut f);
+                    f.clone()
+                })
+                .collect();
+            let (u, cands) = fit_units(&features, opts.max_units, opts.max_points)?;
+            let unit_of: Vec<usize> = features.iter().map(|x| u.classify(x).0).collect();
+            (Some(p), Some(u), unit_of, cands)
+        } else {
+            (None, None, vec![0; spikes.len()], Vec::new())
+        };
+        let n_units = units.as_ref().map_or(1, |u: &UnitModel| u.units.len());
+        let unit_trains: Vec<UnitTrain> = (0..n_units)
+            .map(|k| {
+                let idx: Vec<usize> = (0..spikes.len()).filter(|&i| unit_of[i] == k).collect();
+                let mut amps: Vec<f32> = idx.iter().map(|&i| spikes.peak_values[i].abs() / sigma).collect();
+                amps.sort_by(f32::total_cmp);
+                UnitTrain {
+                    times: idx.iter().map(|&i| spikes.peaks[i]).collect(),
+                    amplitude: amps.get(amps.len() / 2).copied().unwrap_or(0.0),
+                }
+            })
+            .collect();
+        trains.push((role, unit_trains));
+        params.push(ElectrodeParams {
+            channel,
+            channel_name: channel_names.get(channel).cloned().unwrap_or_default(),
+            role: role.name().to_string(),
+            threshold_sd,
+            noise_sd: sigma,
+            projection,
+            units,
+        });
+        electrodes.push(ElectrodeSpikes {
+            channel,
+            role,
+            spikes,
+            unit_of,
+            candidates,
+        });
+    }
+    let assignment = assign_units(&trains, rate);
+    let classes: Vec<Label> = assignment.labels.iter().flatten().copied().collect();
+    Ok(SpikeTraining {
+        params: SpikeSorterParams {
+            detect: opts.detect,
+            electrodes: params,
+        },
+        classes,
+        assignment,
+        electrodes,
+    })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
+
+    fn synthetic(seed: u64, seconds: usize) -> (Vec<Vec<f32>>, Vec<u64>, Vec<(Label, u64)>) {
+        let r = PyloricGenerator::new(SyntheticParams {
+            seed,
+            ..SyntheticParams::default()
+        })
+        .unwrap()
+        .record(seconds * 10_000);
+        let idx: Vec<u64> = (0..r.extracellular.len() as u64).collect();
+        let z = |v: &[f32]| {
+            let m = v.iter().sum::<f32>() / v.len() as f32;
+            let sd = (v.iter().map(|x| (x - m) * (x - m)).sum::<f32>() / v.len() as f32).sqrt();
+            v.iter().map(|x| (x - m) / sd).collect::<Vec<f32>>()
+        };
+        let truth = r
+            .truth
+            .iter()
+            .filter_map(|t| match *t {
+                hybrot_algo::synthetic::TruthRecord::Spike { neuron, sample } => Some((neuron, sample)),
+                _ => None,
+            })
+            .collect();
+        (vec![z(&r.extracellular), z(&r.intracellular)], idx, truth)
+    }
+
+    fn accuracy(sorted: &[SortedSpike], truth: &[(Label, u64)]) -> f64 {
+        // Share of true spikes with a spike of their neuron within 1 ms.
+        let mut hit = 0;
+        for &(l, s) in truth {
+            if sorted
+                .iter()
+                .any(|x| x.label == l && x.peak_sample.abs_diff(s) <= 10)
+            {
+                hit += 1;
+            }
+        }
+        hit as f64 / truth.len().max(1) as f64
+    }
+
+    #[test]
+    fn trains_on_one_seed_and_sorts_another_live() {
+        let (z, idx, _) = synthetic(1, 40);
+        let names = vec!["extracellular".to_string(), "intracellular".to_string()];
+        let roles = [ElectrodeRole::Lvn, ElectrodeRole::PdIntracellular];
+        let t = train_spikes(&z, &idx, &roles, &names, &SpikeTrainOptions::for_rate(10_000.0)).unwrap();
+        assert!(t.assignment.min_confidence() > 0.8, "{:?}", t.assignment);
+        for n in Label::NEURONS {
+            assert!(t.classes.contains(&n), "{:?}", t.classes);
+        }
+        let (z2, idx2, truth) = synthetic(2, 30);
+        let mut live = SpikeSorter::new(&t.params, t.classes.clone()).unwrap();
+        let mut out = Vec::new();
+        let mut values = [0.0f32; 2];
+        for i in 0..idx2.len() {
+            values[0] = z2[0][i];
+            values[1] = z2[1][i];
+            live.push(idx2[i], &values, |s| out.push(s));
+        }
+        for s in &out {
+            assert_eq!(s.decided_sample, s.peak_sample + live.decision_delay_samples() as u64);
+        }
+        for n in Label::NEURONS {
+            let t: Vec<(Label, u64)> = truth.iter().copied().filter(|x| x.0 == n).collect();
+            eprintln!("{n}: {} true, recall {:.3}, sorted {}", t.len(), accuracy(&out, &t), out.iter().filter(|s| s.label == n).count());
+        }
+        let acc = accuracy(&out, &truth);
+        assert!(acc > 0.8, "{acc}");
+    }
+}
