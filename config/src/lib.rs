@@ -150,7 +150,7 @@ impl Settings {
             }
             Some(name) => ModelKind::from_name(name).ok_or_else(|| {
                 OverrideError(format!(
-                    "--classifier {name}: expected threshold, kmeans or mlp"
+                    "--classifier {name}: expected threshold, kmeans, mlp or spikes"
                 ))
             })?,
         };
@@ -500,6 +500,9 @@ pub struct Classify {
     /// `hybrot evaluate --against threshold` otherwise. `None` only for a
     /// one-channel pipeline running a trained sorter (no second electrode).
     pub threshold: Option<ThresholdMethod>,
+    /// What each channel records, for the spike sorter (`[classify.spikes] roles`),
+    /// one per `pipeline.channels`.
+    pub electrode_roles: Vec<hybrot_algo::ElectrodeRole>,
     pub wait: Wait,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,
@@ -530,6 +533,8 @@ pub enum ModelKind {
     Kmeans,
     /// Encoder + MLP.
     Mlp,
+    /// The spike-level sorter (detection, principal components, Gaussian mixture).
+    Spikes,
 }
 
 impl ModelKind {
@@ -537,6 +542,7 @@ impl ModelKind {
         match self {
             ModelKind::Kmeans => "kmeans",
             ModelKind::Mlp => "mlp",
+            ModelKind::Spikes => "spikes",
         }
     }
 
@@ -544,6 +550,7 @@ impl ModelKind {
         match name {
             "kmeans" => Some(ModelKind::Kmeans),
             "mlp" => Some(ModelKind::Mlp),
+            "spikes" => Some(ModelKind::Spikes),
             _ => None,
         }
     }

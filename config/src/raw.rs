@@ -341,8 +341,16 @@ pub struct Classify {
     pub model: Field<String>,
     #[serde(deserialize_with = "spanned_table")]
     pub threshold: Field<Threshold>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub spikes: Field<Spikes>,
     pub wait: Field<String>,
     pub cpu: Field<Int>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Spikes {
+    pub roles: Field<Vec<Spanned<String>>>,
 }
 
 #[derive(Debug, Default, Deserialize)]

@@ -10,6 +10,7 @@ use std::ops::{Range, RangeInclusive};
 use std::path::{Path, PathBuf};
 
 use hybrot_algo::safety;
+use hybrot_algo::ElectrodeRole;
 use serde_spanned::Spanned;
 
 use crate::raw::{self, Field, Int, Num};
@@ -1267,7 +1268,7 @@ impl Cx<'_> {
                         return Err(self.expected(
                             m,
                             "classify.method",
-                            "\"threshold\", \"kmeans\" or \"mlp\"",
+                            "\"threshold\", \"kmeans\", \"mlp\" or \"spikes\"",
                         ));
                     };
                     let Some(model) = &c.model else {
@@ -1308,12 +1309,68 @@ impl Cx<'_> {
         } else {
             Some(self.threshold(c, rp, n)?)
         };
+        let electrode_roles = self.electrode_roles(c, threshold.as_ref(), n)?;
         Ok(Classify {
             method,
             threshold,
+            electrode_roles,
             wait: self.wait(&c.wait, "classify.wait")?,
             cpu: self.cpu(&c.cpu, "classify.cpu")?,
         })
+    }
+
+    /// `[classify.spikes] roles`, one per channel; by default the threshold
+    /// classifier's extracellular channel is an lvn and its intracellular channel
+    /// PD's membrane (the thesis's setup), other channels unused.
+    fn electrode_roles(
+        &self,
+        c: &raw::Classify,
+        threshold: Option<&ThresholdMethod>,
+        n: usize,
+    ) -> Res<Vec<ElectrodeRole>> {
+        let key = "classify.spikes.roles";
+        let expectation = "\"lvn\", \"pdn\", \"pyn\", \"pd-intracellular\" or \"unused\"";
+        let Some(list) = c.spikes.as_ref().and_then(|s| s.get_ref().roles.as_ref()) else {
+            let mut roles = vec![ElectrodeRole::Unused; n];
+            match threshold {
+                Some(t) => {
+                    roles[t.extracellular_channel] = ElectrodeRole::Lvn;
+                    roles[t.intracellular_channel] = ElectrodeRole::PdIntracellular;
+                }
+                None => {
+                    if let Some(r) = roles.first_mut() {
+                        *r = ElectrodeRole::Lvn;
+                    }
+                }
+            }
+            return Ok(roles);
+        };
+        let items = list.get_ref();
+        if items.len() != n {
+            return Err(self.err(
+                Some(list.span()),
+                key,
+                format!(
+                    "expected one role per pipeline.channels entry ({n}), found {}",
+                    items.len()
+                ),
+            ));
+        }
+        let mut roles = Vec::with_capacity(n);
+        for item in items {
+            let Some(r) = ElectrodeRole::from_name(item.get_ref()) else {
+                return Err(self.expected(item, key, expectation));
+            };
+            roles.push(r);
+        }
+        if !roles.contains(&ElectrodeRole::Lvn) {
+            return Err(self.err(
+                Some(list.span()),
+                key,
+                "expected at least one \"lvn\" channel (the nerve whose units are sorted)",
+            ));
+        }
+        Ok(roles)
     }
 
     fn threshold(&self, c: &raw::Classify, rp: &raw::Pipeline, n: usize) -> Res<ThresholdMethod> {

@@ -269,7 +269,8 @@ pub struct LabelBlock {
     pub trace: TraceHeader,
     pub len: u32,
     /// [`LABELS_PER_SAMPLE`] (threshold method: consecutive samples) or
-    /// [`LABELS_PER_WINDOW`] (trained sorters: one label per window, at its peak).
+    /// [`LABELS_PER_WINDOW`] (trained sorters: one label per window or per spike,
+    /// at its peak).
     pub granularity: u32,
     /// [`Label`] as `u8` ([`Label::as_u8`]).
     pub labels: [u8; MAX_BLOCK_SAMPLES],
@@ -281,7 +282,8 @@ pub struct LabelBlock {
 
 /// [`LabelBlock::granularity`]: one label per consecutive sample.
 pub const LABELS_PER_SAMPLE: u32 = 0;
-/// [`LabelBlock::granularity`]: one label per analysis window, at the window's peak.
+/// [`LabelBlock::granularity`]: one label per analysis window (at the window's peak)
+/// or per detected spike (at the spike's peak), decided at the trace's origin.
 pub const LABELS_PER_WINDOW: u32 = 1;
 
 impl Default for LabelBlock {

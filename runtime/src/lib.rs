@@ -52,6 +52,8 @@ pub enum ClassifierChoice {
     Kmeans,
     /// Encoder + MLP (needs `--model`).
     Mlp,
+    /// The spike-level sorter (needs `--model`).
+    Spikes,
 }
 
 impl ClassifierChoice {
@@ -61,6 +63,7 @@ impl ClassifierChoice {
             Self::Threshold => "threshold",
             Self::Kmeans => "kmeans",
             Self::Mlp => "mlp",
+            Self::Spikes => "spikes",
         }
     }
 }

@@ -155,6 +155,24 @@ pub enum SorterParams {
         hidden: Dense,
         output: Dense,
     },
+    /// The spike-level sorter ([`crate::spikes`]): one class per unit.
+    Spikes {
+        detect: crate::spikes::detect::DetectSettings,
+        electrodes: Vec<crate::spikes::ElectrodeParams>,
+    },
+}
+
+impl SorterParams {
+    /// The spike sorter's parameters, if this is one.
+    pub fn spike_params(&self) -> Option<crate::spikes::SpikeSorterParams> {
+        match self {
+            SorterParams::Spikes { detect, electrodes } => Some(crate::spikes::SpikeSorterParams {
+                detect: *detect,
+                electrodes: electrodes.clone(),
+            }),
+            _ => None,
+        }
+    }
 }
 
 /// How the class map was obtained, for the user and for `docs/accuracy.md`.
@@ -172,6 +190,12 @@ pub struct TrainingInfo {
     pub mapping_confidence: f64,
     /// What the mapping saw, in words.
     pub mapping_notes: Vec<String>,
+    /// Confidence per neuron (LP, PY, PD), where the sorter gives one.
+    #[serde(default)]
+    pub neuron_confidence: Vec<f64>,
+    /// Classes a person set with `hybrot train --map` ("3=PY").
+    #[serde(default)]
+    pub mapping_overrides: Vec<String>,
     pub hybrot_version: String,
 }
 
@@ -241,12 +265,22 @@ impl ModelFile {
         match self.sorter {
             SorterParams::Kmeans { .. } => "kmeans",
             SorterParams::Mlp { .. } => "mlp",
+            SorterParams::Spikes { .. } => "spikes",
         }
     }
 
     /// Refuses a model whose window or normaliser settings differ from the pipeline's.
     pub fn check_pipeline(&self, running: &PipelineSignature, path: &str) -> Result<(), SortError> {
-        let mismatches = self.pipeline.mismatches(running);
+        let mut mismatches = self.pipeline.mismatches(running);
+        if matches!(self.sorter, SorterParams::Spikes { .. }) {
+            // The spike sorter reads the normalised samples, not the windows.
+            mismatches.retain(|m| {
+                !(m.starts_with("window length")
+                    || m.starts_with("window hop")
+                    || m.starts_with("centring")
+                    || m.starts_with("windowed channel"))
+            });
+        }
         if mismatches.is_empty() {
             Ok(())
         } else {
@@ -347,6 +381,17 @@ impl ModelFile {
                     ));
                 }
             }
+            SorterParams::Spikes { .. } => {
+                if let Some(sp) = self.sorter.spike_params() {
+                    sp.validate(n_classes)?;
+                    if (sp.detect.sample_rate_hz - p.sample_rate_hz).abs() > 1e-9 {
+                        return Err(format!(
+                            "spike detection at {} Hz in a {} Hz pipeline",
+                            sp.detect.sample_rate_hz, p.sample_rate_hz
+                        ));
+                    }
+                }
+            }
         }
         Ok(())
     }
@@ -386,6 +431,8 @@ pub(crate) mod tests {
                 class_windows: vec![1, 2, 3, 4],
                 mapping_confidence: 0.9,
                 mapping_notes: vec![],
+                neuron_confidence: vec![],
+                mapping_overrides: vec![],
                 hybrot_version: "test".into(),
             },
         }

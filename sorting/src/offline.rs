@@ -1,6 +1,6 @@
 //! A recording re-sorted offline with the stages' own code: the window stage's
 //! [`FrontEnd`], the classify stage's classifier (the threshold classifier per
-//! sample, or a trained sorter per window) and the FSM stage's [`SequenceFsm`]
+//! sample, a trained sorter per window, or the spike sorter per spike) and the FSM stage's [`SequenceFsm`]
 //! with its decision rule (a sample's label decides at that sample, a window's
 //! label at the window's newest sample). `hybrot evaluate --classifier` and
 //! `hybrot train` use it, so what they score is what the stages do; a test
@@ -9,12 +9,12 @@
 use hybrot_algo::fsm::{FsmParams, SequenceFsm};
 use hybrot_algo::threshold::ThresholdParams;
 use hybrot_algo::Label;
-use hybrot_config::{Method, ModelMethod, Settings};
+use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_recording::Recording;
 
 use crate::frontend::{threshold_sample_labels, FrontEnd, Replayed};
-use crate::pipeline::{front_end_settings, load_sorter};
-use crate::train::{sort_windows, OfflineSort};
+use crate::pipeline::{front_end_settings, load_sorter, load_spike_sorter};
+use crate::train::{sort_spike_samples, sort_windows, OfflineSort};
 use crate::SortError;
 
 /// The FSM parameters of the configured FSM stage.
@@ -89,6 +89,15 @@ pub fn sort_model(
     settings: &Settings,
     m: &ModelMethod,
 ) -> Result<OfflineSort, SortError> {
+    if m.kind == ModelKind::Spikes {
+        let (mut sorter, _) = load_spike_sorter(settings, m)?;
+        return Ok(sort_spike_samples(
+            &replayed.z,
+            &replayed.samples,
+            &mut sorter,
+            fsm_params(settings),
+        ));
+    }
     let (mut sorter, _) = load_sorter(settings, m)?;
     sort_windows(&replayed.windows, &mut sorter, fsm_params(settings))
 }

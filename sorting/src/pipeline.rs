@@ -6,6 +6,7 @@ use hybrot_config::{ModelMethod, Settings};
 use crate::frontend::FrontEndSettings;
 use crate::model::{ModelFile, PipelineSignature, CENTRING, NORMALISER};
 use crate::sorter::Sorter;
+use crate::spikes::SpikeSorter;
 use crate::SortError;
 
 /// What the configured window stage does, as a model records it.
@@ -57,6 +58,60 @@ pub fn load_sorter(settings: &Settings, m: &ModelMethod) -> Result<(Sorter, Mode
     }
     model.check_pipeline(&pipeline_signature(settings), &shown)?;
     Ok((Sorter::from_model(&model)?, model))
+}
+
+/// Loads the configured spike model, refusing it if its pipeline, its channels or
+/// their roles differ from the configured ones.
+pub fn load_spike_sorter(
+    settings: &Settings,
+    m: &ModelMethod,
+) -> Result<(SpikeSorter, ModelFile), SortError> {
+    let shown = m.path.display().to_string();
+    let model = ModelFile::load(&m.path)?;
+    let Some(params) = model.sorter.spike_params() else {
+        return Err(SortError::Mismatch {
+            path: shown,
+            mismatches: vec![format!(
+                "sorter kind: the file holds a {} model, the classifier is spikes (classify.method or --classifier)",
+                model.kind()
+            )],
+        });
+    };
+    model.check_pipeline(&pipeline_signature(settings), &shown)?;
+    let mut mismatches = Vec::new();
+    let roles = &settings.classify.electrode_roles;
+    for e in &params.electrodes {
+        let name = settings.pipeline.channels.get(e.channel);
+        if name != Some(&e.channel_name) {
+            mismatches.push(format!(
+                "channel {}: the model was trained on \"{}\", the pipeline has {} (pipeline.channels)",
+                e.channel,
+                e.channel_name,
+                name.map_or("no such channel".to_string(), |n| format!("\"{n}\""))
+            ));
+        }
+        let role = roles.get(e.channel).map_or("none", |r| r.name());
+        if role != e.role {
+            mismatches.push(format!(
+                "channel {}: the model treats it as {}, the pipeline as {role} (classify.spikes.roles)",
+                e.channel, e.role
+            ));
+        }
+    }
+    for (c, r) in roles.iter().enumerate() {
+        if *r != hybrot_algo::ElectrodeRole::Unused && !params.electrodes.iter().any(|e| e.channel == c) {
+            mismatches.push(format!(
+                "channel {c} is {r} in the pipeline but the model does not use it (classify.spikes.roles)"
+            ));
+        }
+    }
+    if !mismatches.is_empty() {
+        return Err(SortError::Mismatch {
+            path: shown,
+            mismatches,
+        });
+    }
+    Ok((SpikeSorter::new(&params, model.class_labels())?, model))
 }
 
 #[cfg(test)]

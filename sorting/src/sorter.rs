@@ -55,6 +55,11 @@ impl Sorter {
                 hidden.clone(),
                 output.clone(),
             )?),
+            SorterParams::Spikes { .. } => {
+                return Err(SortError::data(
+                    "a spike model classifies spikes, not windows (use spikes::SpikeSorter)",
+                ))
+            }
         };
         Ok(Self {
             inner,

@@ -203,6 +203,8 @@ pub fn train(
             class_windows,
             mapping_confidence: mapping.confidence,
             mapping_notes: notes,
+            neuron_confidence: vec![],
+            mapping_overrides: vec![],
             hybrot_version: env!("CARGO_PKG_VERSION").into(),
         },
     };
@@ -243,6 +245,80 @@ pub fn sort_windows(
         }
     }
     Ok(out)
+}
+
+/// Trains the spike sorter on replayed samples and wraps it in a model file.
+pub fn train_spike_model(
+    z: &[Vec<f32>],
+    samples: &[u64],
+    roles: &[hybrot_algo::ElectrodeRole],
+    channel_names: &[String],
+    signature: PipelineSignature,
+    recording: &str,
+) -> Result<(ModelFile, crate::spikes::SpikeTraining), SortError> {
+    let opts = crate::spikes::SpikeTrainOptions::for_rate(signature.sample_rate_hz);
+    let t = crate::spikes::train_spikes(z, samples, roles, channel_names, &opts)?;
+    let a = &t.assignment;
+    let mut class_windows = vec![0usize; t.classes.len()];
+    let mut first = 0;
+    for e in &t.electrodes {
+        for &u in &e.unit_of {
+            if let Some(n) = class_windows.get_mut(first + u) {
+                *n += 1;
+            }
+        }
+        first += t.params.electrodes.iter().find(|p| p.channel == e.channel).map_or(1, |p| p.unit_count());
+    }
+    let model = ModelFile {
+        format: FORMAT.into(),
+        version: VERSION,
+        pipeline: signature,
+        classes: t.classes.iter().map(|l| l.name().to_string()).collect(),
+        sorter: SorterParams::Spikes {
+            detect: t.params.detect,
+            electrodes: t.params.electrodes.clone(),
+        },
+        training: TrainingInfo {
+            recording: recording.to_string(),
+            labels: "none".into(),
+            windows: class_windows.iter().sum(),
+            class_windows,
+            mapping_confidence: a.min_confidence(),
+            mapping_notes: a.notes.clone(),
+            neuron_confidence: a.confidence.to_vec(),
+            mapping_overrides: vec![],
+            hybrot_version: env!("CARGO_PKG_VERSION").into(),
+        },
+    };
+    Ok((model, t))
+}
+
+/// Runs the live spike sorter and the FSM over normalised samples: each spike's
+/// label speaks for its peak and is decided when its snippet completes, as live.
+pub fn sort_spike_samples(
+    z: &[Vec<f32>],
+    samples: &[u64],
+    sorter: &mut crate::spikes::SpikeSorter,
+    fsm: FsmParams,
+) -> OfflineSort {
+    let mut machine = SequenceFsm::new(fsm);
+    let mut out = OfflineSort::default();
+    let mut values = [0.0f32; 8];
+    let n = z.len().min(values.len());
+    for (i, &sample) in samples.iter().enumerate() {
+        for c in 0..n {
+            values[c] = z[c][i];
+        }
+        sorter.push(sample, &values[..n], |s| {
+            out.labels.push((s.peak_sample, s.label));
+            if let Some(onset) =
+                machine.push_decided(s.label, s.peak_sample, 0, s.decided_sample, 0)
+            {
+                out.onsets.push(onset);
+            }
+        });
+    }
+    out
 }
 
 #[cfg(test)]

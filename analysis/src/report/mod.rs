@@ -18,6 +18,7 @@
 
 pub mod data;
 pub mod draw;
+pub mod units;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -7,16 +7,21 @@
 //!   is refused at start if it was trained for another window, hop, normaliser or
 //!   sample rate.
 //!
-//! Both publish on the same service; `LabelBlock::granularity` says which kind of
+//! - `spikes`: the spike-level sorter from a model file (`hybrot train --classifier
+//!   spikes`), one label per detected spike, at its peak, from every electrode the
+//!   model uses (`classify.spikes.roles`).
+//!
+//! All publish on the same service; `LabelBlock::granularity` says which kind of
 //! labels a block holds.
 
 use hybrot_algo::threshold::{ThresholdClassifier, ThresholdParams};
-use hybrot_config::{Method, ModelMethod, Settings};
+use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_ipc_schema::{
     service, LabelBlock, SampleBlock, Stage, Window, LABELS_PER_SAMPLE, LABELS_PER_WINDOW,
+    MAX_CHANNELS,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageRuntime};
-use hybrot_sorting::pipeline::load_sorter;
+use hybrot_sorting::pipeline::{load_sorter, load_spike_sorter};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -26,8 +31,75 @@ fn main() -> anyhow::Result<()> {
 fn run(settings: &Settings) -> anyhow::Result<()> {
     match &settings.classify.method {
         Method::Threshold => run_threshold(settings),
+        Method::Model(m) if m.kind == ModelKind::Spikes => run_spikes(settings, m),
         Method::Model(m) => run_model(settings, m),
     }
+}
+
+/// The spike sorter: every normalised sample block through the detectors; one
+/// label per detected spike, at its peak, decided with the block (its newest
+/// sample is the trace's origin). Every block is answered, spikes or not, so the
+/// FSM's progress follows the samples.
+fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
+    let (mut sorter, _) = load_spike_sorter(settings, m)?;
+    let mut rt = StageRuntime::start(Stage::Classify, settings)?;
+    tracing::info!("spike sorter from {}", m.path.display());
+    let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
+    let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
+    let mut out = LabelBlock {
+        granularity: LABELS_PER_WINDOW,
+        ..LabelBlock::default()
+    };
+    let channels = sorter.channels_needed();
+    let mut gaps = GapCounter::default();
+    let mut repeats = RepeatFilter::default();
+    let mut values = [0.0f32; MAX_CHANNELS];
+
+    run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
+        while let Some(step) = input.receive_with(|block| -> anyhow::Result<()> {
+            let recv_ns = monotonic_ns();
+            rt.counters.messages_in += 1;
+            if !repeats.take(block.trace.origin_sample) {
+                return Ok(());
+            }
+            rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
+            let n = block.len();
+            let mut len = 0usize;
+            for i in 0..n {
+                for (c, v) in values.iter_mut().enumerate().take(channels) {
+                    *v = block.values[c][i];
+                }
+                let sample = block.first_sample + i as u64;
+                let first = block.first_sample;
+                sorter.push(sample, &values[..channels], |s| {
+                    if len < out.labels.len() {
+                        out.labels[len] = s.label.as_u8();
+                        out.samples[len] = s.peak_sample;
+                        // The peak's acquisition time, when it is in this block.
+                        out.t_acq_ns[len] = s
+                            .peak_sample
+                            .checked_sub(first)
+                            .and_then(|k| block.t_acq_ns.get(k as usize).copied())
+                            .unwrap_or(block.t_acq_ns[i]);
+                        len += 1;
+                    }
+                });
+            }
+            out.len = len as u32;
+            out.trace = block.trace;
+            out.trace
+                .push_stamp(Stage::Classify, recv_ns, monotonic_ns());
+            labels_out.send(&out)?;
+            rt.counters.messages_out += 1;
+            rt.counters.last_sample = block.last_sample();
+            Ok(())
+        })? {
+            step?;
+        }
+        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+    })?;
+    rt.publish_health(monotonic_ns())?;
+    Ok(())
 }
 
 fn run_threshold(settings: &Settings) -> anyhow::Result<()> {

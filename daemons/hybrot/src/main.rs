@@ -28,6 +28,7 @@ mod replay;
 mod report;
 mod simulate;
 mod sorting;
+mod train_checks;
 mod status;
 mod supervisor;
 mod zero;

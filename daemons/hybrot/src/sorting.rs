@@ -31,6 +31,8 @@ const TRUTH_TOLERANCE_S: f64 = 0.0005;
 pub enum TrainedSorter {
     Kmeans,
     Mlp,
+    /// The spike-level sorter (detection, PCA, Gaussian mixture; no labels).
+    Spikes,
 }
 
 /// Where training labels come from.
@@ -69,21 +71,21 @@ pub enum Against {
 pub struct TrainArgs {
     /// Recording to train on (needs /acq/samples).
     #[arg(long)]
-    from: PathBuf,
+    pub(crate) from: PathBuf,
     /// kmeans (hand features) or mlp (encoder + MLP).
     #[arg(long, value_enum)]
-    classifier: TrainedSorter,
+    pub(crate) classifier: TrainedSorter,
     /// Window labels: threshold (the two-electrode classifier, as in the thesis),
     /// truth (a synthetic card's ground truth) or none (one electrode, neurons
     /// found from firing order, silences and amplitude).
     #[arg(long, value_enum, default_value = "none")]
-    labels: LabelSource,
+    pub(crate) labels: LabelSource,
     /// Where to write the model (JSON).
     #[arg(long)]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Pipeline configuration [default: the one recorded in the file].
     #[arg(long)]
-    config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// k-means features: log (ln energy, ln amplitude) or thesis (energy,
     /// amplitude, prevailing frequency).
     #[arg(long, value_enum, default_value = "log")]
@@ -99,7 +101,22 @@ pub struct TrainArgs {
     patience: usize,
     /// Seed of the network's initial weights and batch order.
     #[arg(long, default_value_t = 1)]
-    seed: u64,
+    pub(crate) seed: u64,
+    /// Lowest class-map confidence accepted without --accept-low-confidence
+    /// (per neuron for the spike sorter).
+    #[arg(long, default_value_t = crate::train_checks::DEFAULT_MIN_CONFIDENCE)]
+    pub(crate) min_confidence: f64,
+    /// Write the model even when the class map's confidence is below
+    /// --min-confidence (the command then exits 0).
+    #[arg(long)]
+    pub(crate) accept_low_confidence: bool,
+    /// Set classes by hand: "3=PY,5=noise" (class index = unit for the spike
+    /// sorter, cluster for k-means; `hybrot train` prints them).
+    #[arg(long, value_name = "CLASS=NEURON,...")]
+    pub(crate) map: Option<String>,
+    /// Picture of the units (spike sorter) [default: the model's path with .png].
+    #[arg(long)]
+    pub(crate) picture: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -125,7 +142,7 @@ pub struct EvaluateArgs {
 }
 
 /// The pipeline the recording was made with, or the one given.
-fn settings_for(rec: &Recording, file: &Path, config: Option<&Path>) -> anyhow::Result<Settings> {
+pub(crate) fn settings_for(rec: &Recording, file: &Path, config: Option<&Path>) -> anyhow::Result<Settings> {
     if let Some(c) = config {
         return Ok(hybrot_config::load_for_analysis(c)?);
     }
@@ -159,7 +176,7 @@ fn event(seq: usize, neuron: Label, onset: u64, decided: u64) -> BurstEventRecor
 }
 
 /// An offline sort as the evaluation's events.
-fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) -> Sorting {
+pub(crate) fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) -> Sorting {
     Sorting {
         name,
         switches: switches(sort.labels.iter().copied()),
@@ -245,6 +262,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let kind = match args.classifier {
         TrainedSorter::Kmeans => SorterKind::Kmeans,
         TrainedSorter::Mlp => SorterKind::Mlp,
+        TrainedSorter::Spikes => return crate::train_checks::train_spikes(args),
     };
     let features = match args.features {
         FeatureChoice::Log => FeatureSet::Log,
@@ -328,13 +346,25 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             ));
         }
     };
-    let (model, report) = hybrot_sorting::train::train(&data, &opts, &mut progress)?;
+    let (mut model, report) = hybrot_sorting::train::train(&data, &opts, &mut progress)?;
     if let Some(b) = bar {
         b.finish();
     }
-    model.save(&args.out)?;
-    println!("model: {} ({} sorter)", args.out.display(), model.kind());
-    println!("classes: {}", model.classes.join(", "));
+    if kind == SorterKind::Mlp && args.map.is_some() {
+        anyhow::bail!("--map sets k-means clusters or spike units; the MLP's classes are fixed");
+    }
+    crate::train_checks::apply_map(&mut model, args.map.as_deref())?;
+    println!(
+        "classes ({} sorter): {}",
+        model.kind(),
+        model
+            .classes
+            .iter()
+            .enumerate()
+            .map(|(i, c)| format!("{i}={c}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     println!(
         "class map confidence: {:.2} (labels: {})",
         report.mapping.confidence,
@@ -343,6 +373,11 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     for note in &model.training.mapping_notes {
         println!("  {note}");
     }
+    if let Some(code) = crate::train_checks::refuse_low_confidence(&model, args) {
+        return Ok(code);
+    }
+    model.save(&args.out)?;
+    println!("model: {} ({} sorter)", args.out.display(), model.kind());
     let method = ModelMethod {
         kind: if kind == SorterKind::Kmeans {
             ModelKind::Kmeans

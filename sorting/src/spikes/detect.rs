@@ -25,7 +25,8 @@ pub struct DetectSettings {
     /// Samples after a crossing in which the largest excursion is the peak.
     pub search_samples: usize,
     /// No new crossing this long after a peak (refractory, and the spike's own
-    /// second phase).
+    /// second phase); for 5 ms after a peak a new crossing must also exceed a
+    /// quarter of that peak (the high-pass filter's tail of a large spike).
     pub dead_samples: usize,
     /// Samples per noise estimate (every 4th sample's |x| is kept).
     pub noise_window_samples: usize,
@@ -154,11 +155,21 @@ impl HighPass {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum State {
-    Idle,
+    /// Waiting for a crossing; the last spike's peak and |peak|.
+    Idle { peak: u64, peak_abs: f32 },
     /// A crossing at `since`; the largest |x| so far is at `peak`.
     Pending { since: u64, peak: u64, peak_abs: f32 },
-    Dead { until: u64 },
+    Dead { until: u64, peak: u64, peak_abs: f32 },
 }
+
+const IDLE: State = State::Idle {
+    peak: 0,
+    peak_abs: 0.0,
+};
+/// For this many ms after a spike's peak a new crossing must also exceed
+/// [`TAIL_SHARE`] of that peak.
+const RECOVERY_MS: u64 = 5;
+const TAIL_SHARE: f32 = 0.25;
 
 /// A detected spike: its peak, and its snippet (ready in [`ChannelDetector::snippet`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -199,7 +210,7 @@ impl ChannelDetector {
             ring: [0.0; RING],
             pushed: 0,
             first_sample: 0,
-            state: State::Idle,
+            state: IDLE,
             sigma: initial_sigma.filter(|s| s.is_finite() && *s > 0.0),
             noise: vec![0.0; n],
             scratch: vec![0.0; n],
@@ -257,7 +268,7 @@ impl ChannelDetector {
         } else if sample != self.first_sample + self.pushed {
             // A gap: the ring no longer holds contiguous samples.
             self.first_sample = sample - self.pushed;
-            self.state = State::Idle;
+            self.state = IDLE;
         }
         let y = self.filter.push(x);
         self.ring[(self.pushed as usize) % RING] = y;
@@ -266,9 +277,15 @@ impl ChannelDetector {
         let now = sample;
         let s = &self.settings;
         match self.state {
-            State::Dead { until } if now < until => None,
-            State::Dead { .. } | State::Idle => {
-                let threshold = self.sigma? * s.threshold_sd;
+            State::Dead { until, .. } if now < until => None,
+            State::Dead { peak, peak_abs, .. } | State::Idle { peak, peak_abs } => {
+                let mut threshold = self.sigma? * s.threshold_sd;
+                // The high-pass leaves a large spike a tail of several percent of its
+                // peak for a few ms: that tail is not a second spike.
+                if now < peak + RECOVERY_MS * s.sample_rate_hz as u64 / 1000 {
+                    threshold = threshold.max(TAIL_SHARE * peak_abs);
+                }
+                self.state = State::Idle { peak, peak_abs };
                 // The snippet needs `pre` samples before the peak.
                 if y.abs() > threshold && self.pushed > s.pre_samples as u64 + 2 {
                     self.state = State::Pending {
@@ -276,8 +293,6 @@ impl ChannelDetector {
                         peak: now,
                         peak_abs: y.abs(),
                     };
-                } else {
-                    self.state = State::Idle;
                 }
                 None
             }
@@ -294,6 +309,8 @@ impl ChannelDetector {
                 if now >= peak + s.post_samples as u64 && now >= since + s.search_samples as u64 {
                     self.state = State::Dead {
                         until: peak + s.dead_samples as u64 + 1,
+                        peak,
+                        peak_abs,
                     };
                     return Some(Detection {
                         peak_sample: peak,
