@@ -564,6 +564,51 @@ pub(crate) mod tests {
         (samples, truth)
     }
 
+    /// FNV-1a over the samples' bits and the truth records.
+    fn checksum(samples: &[[f32; 2]], truth: &[TruthRecord]) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |x: u64| {
+            for b in x.to_le_bytes() {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        for s in samples {
+            eat(u64::from(s[0].to_bits()));
+            eat(u64::from(s[1].to_bits()));
+        }
+        for r in truth {
+            match *r {
+                TruthRecord::Spike { neuron, sample } => {
+                    eat(neuron as u64);
+                    eat(sample);
+                }
+                TruthRecord::Burst {
+                    neuron,
+                    onset_sample,
+                    offset_sample,
+                } => {
+                    eat(100 + neuron as u64);
+                    eat(onset_sample);
+                    eat(offset_sample);
+                }
+            }
+        }
+        h
+    }
+
+    /// The default card's output, sample for sample, as it was before the test-bed
+    /// options (py_units, drift, mains, dropped bursts, LP/PY overlap) were added:
+    /// each option is off by default and must not touch the default stream.
+    #[test]
+    fn default_output_is_unchanged() {
+        let (s, t) = generate(SyntheticParams::default(), 300_000, |_| 0.0);
+        let (s2, t2) = generate(SyntheticParams { seed: 7, ..SyntheticParams::default() }, 100_000, |i| if i > 50_000 { -1.0 } else { 0.0 });
+        // Computed from the generator at commit a54fbf9, before the options existed.
+        assert_eq!(checksum(&s, &t), 0x1dfd_1250_c85a_c648);
+        assert_eq!(checksum(&s2, &t2), 0x4175_d0b4_47bc_eb98);
+    }
+
     #[test]
     fn record_is_next_sample_in_channel_arrays() {
         let p = SyntheticParams::default();
