@@ -19,6 +19,28 @@
 //!   the burst, and noise `noise_v / 2`. The injected current only acts on the period,
 //!   not on the membrane trace.
 //!
+//! Test-bed options, each off by default (the default card's output does not depend on
+//! them, sample for sample; their randomness comes from a second generator seeded from
+//! `seed`, so the first one's stream is untouched):
+//! - `py_units` PY neurons (1..=6): the first has the PY shape above at `py_spike_v`,
+//!   each further one its own shape (amplitude `py_spike_v` × U(0.7, 1.3), peak and
+//!   trough widths, trough ratio and firing rate varied), its own spike times and its
+//!   burst onset and end each jittered by up to ±4 ms per cycle around the first's.
+//!   Every unit's spikes are truth PY spikes; the truth PY burst runs from the first
+//!   PY spike of any unit to the last one.
+//! - `lp_py_overlap_s`: LP's burst lasts until that long after PY's onset (capped at
+//!   half of PY-PD), so the end of LP overlaps the start of PY.
+//! - `amplitude_drift` / `noise_drift`: every extracellular unit's amplitude, and the
+//!   noise σ on both channels, is multiplied by `1 + d(t)`, `d` the sum of two
+//!   sinusoids with that amplitude, random phases and periods in [20, 60] s (so `d`
+//!   has standard deviation `amplitude_drift` / `noise_drift`); each unit and the
+//!   noise drift independently.
+//! - `mains_v` / `mains_hz`: `mains_v · (sin φ + sin 3φ / 3)`, φ = 2π·`mains_hz`·t + a
+//!   random phase, added to both channels.
+//! - `burst_drop_probability`: each cycle, LP, PY (all units together) and PD each
+//!   skip their burst with this probability: no spikes, no truth burst, and for PD no
+//!   intracellular slow wave either. The period process runs on regardless.
+//!
 //! Truth: a [`TruthRecord::Spike`] is reported in the call that produces the spike's
 //! peak sample (`sample` is that peak); a [`TruthRecord::Burst`] is reported at its
 //! last spike's peak, with `onset_sample` / `offset_sample` the first / last spike
@@ -44,6 +66,14 @@ const INTRA_SPIKE_V: f64 = 1.0;
 const INTRA_SPIKE_SIGMA_S: f64 = 0.000_35;
 /// Delay of the first LP onset after sample 0.
 const FIRST_ONSET_S: f64 = 0.05;
+/// Most PY units [`SyntheticParams::py_units`] allows.
+pub const MAX_PY_UNITS: u32 = 6;
+/// Bound of the uniform per-cycle jitter of further PY units' burst onsets and ends.
+const PY_UNIT_JITTER_S: f64 = 0.004;
+/// Range of the drift sinusoids' periods.
+const DRIFT_PERIOD_S: (f64, f64) = (20.0, 60.0);
+/// Seed offset of the test-bed options' generator.
+const TESTBED_SEED: u64 = 0x7e57_bed5_5eed_0001;
 
 /// Parameters of [`PyloricGenerator`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -68,6 +98,20 @@ pub struct SyntheticParams {
     pub pd_spike_v: f32,
     /// Period lengthening per nA of hyperpolarising mean current (s/nA).
     pub current_gain_s_per_na: f64,
+    /// Number of PY units, 1..=6 (see the module docs).
+    pub py_units: u32,
+    /// How long LP's burst runs past PY's onset (s, 0: not at all).
+    pub lp_py_overlap_s: f64,
+    /// Relative standard deviation of the slow drift of each unit's amplitude.
+    pub amplitude_drift: f64,
+    /// Relative standard deviation of the slow drift of the noise σ.
+    pub noise_drift: f64,
+    /// Amplitude of the mains interference on both channels (V, 0: none).
+    pub mains_v: f32,
+    /// Mains frequency (Hz); a third harmonic at a third of `mains_v` rides on it.
+    pub mains_hz: f64,
+    /// Probability that a neuron skips its burst in a cycle.
+    pub burst_drop_probability: f64,
 }
 
 impl Default for SyntheticParams {
@@ -87,6 +131,13 @@ impl Default for SyntheticParams {
             py_spike_v: 0.08,
             pd_spike_v: 0.15,
             current_gain_s_per_na: 0.05,
+            py_units: 1,
+            lp_py_overlap_s: 0.0,
+            amplitude_drift: 0.0,
+            noise_drift: 0.0,
+            mains_v: 0.0,
+            mains_hz: 50.0,
+            burst_drop_probability: 0.0,
         }
     }
 }
@@ -132,6 +183,33 @@ impl SyntheticParams {
             self.current_gain_s_per_na,
             -1e3,
             1e3,
+        )?;
+        if !(1..=MAX_PY_UNITS).contains(&self.py_units) {
+            return Err(AlgoError::invalid(
+                "py_units",
+                format!("{} is outside 1..={MAX_PY_UNITS}", self.py_units),
+            ));
+        }
+        finite_in("lp_py_overlap_s", self.lp_py_overlap_s, 0.0, 0.05)?;
+        finite_in("amplitude_drift", self.amplitude_drift, 0.0, 0.4)?;
+        finite_in("noise_drift", self.noise_drift, 0.0, 0.4)?;
+        finite_in("mains_v", f64::from(self.mains_v), 0.0, 1e3)?;
+        finite_in("mains_hz", self.mains_hz, 10.0, 100.0)?;
+        if 3.0 * self.mains_hz >= 0.5 * self.sample_rate_hz {
+            return Err(AlgoError::invalid(
+                "mains_hz",
+                format!(
+                    "its third harmonic {} Hz is not below the Nyquist frequency {} Hz",
+                    3.0 * self.mains_hz,
+                    0.5 * self.sample_rate_hz
+                ),
+            ));
+        }
+        finite_in(
+            "burst_drop_probability",
+            self.burst_drop_probability,
+            0.0,
+            0.5,
         )?;
         for t in [MIN_PERIOD_S, MAX_PERIOD_S] {
             let lp_pd = self.lp_pd_slope * t + self.lp_pd_offset_s;
@@ -233,9 +311,55 @@ impl Shape {
     }
 }
 
+/// Multiplier `1 + d(t)` of a slow drift, `d` a sum of two sinusoids (see the module
+/// docs); exactly 1 when the drift is off.
+#[derive(Debug, Clone, Copy, Default)]
+struct Drift {
+    amp: f64,
+    /// Radians per sample.
+    w: [f64; 2],
+    phase: [f64; 2],
+}
+
+impl Drift {
+    fn new(rng: &mut SmallRng, amp: f64, rate: f64) -> Self {
+        let mut d = Self {
+            amp,
+            ..Self::default()
+        };
+        for k in 0..2 {
+            let period = rng.random_range(DRIFT_PERIOD_S.0..=DRIFT_PERIOD_S.1);
+            d.w[k] = std::f64::consts::TAU / (period * rate);
+            d.phase[k] = rng.random_range(0.0..std::f64::consts::TAU);
+        }
+        d
+    }
+
+    fn factor(&self, i: u64) -> f64 {
+        if self.amp == 0.0 {
+            return 1.0;
+        }
+        let x = i as f64;
+        1.0 + self.amp
+            * ((self.w[0] * x + self.phase[0]).sin() + (self.w[1] * x + self.phase[1]).sin())
+    }
+}
+
+/// The bursts of one neuron class (LP, PY or PD) in the cycle in progress: how many
+/// of its units are still to finish, and the span of their spikes so far.
+#[derive(Debug, Clone, Copy)]
+struct Group {
+    active: u32,
+    onset: u64,
+    offset: u64,
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Neuron {
     label: Label,
+    /// LP, PY or PD: its [`Group`].
+    class: usize,
+    drift: Drift,
     rate_hz: f64,
     shape: Shape,
     last_peak: Option<u64>,
@@ -290,9 +414,17 @@ pub struct PyloricGenerator {
     period_s: f64,
     injected_sum: f64,
     injected_n: u64,
-    neurons: [Neuron; 3],
+    /// LP, PY, PD, then the further PY units.
+    neurons: Vec<Neuron>,
+    groups: [Group; 3],
     intra_spike_support: i64,
     slow_waves: [SlowWave; 2],
+    /// The test-bed options' randomness (never drawn from with every option off).
+    rng2: SmallRng,
+    noise_drift: Drift,
+    /// Mains radians per sample, and phase.
+    mains_w: f64,
+    mains_phase: f64,
 }
 
 impl PyloricGenerator {
@@ -303,8 +435,11 @@ impl PyloricGenerator {
         let rho = if tau > 0.0 { (-1.0 / tau).exp() } else { 0.0 };
         let sd = params.period_cv * params.mean_period_s;
         let first = (FIRST_ONSET_S * rate).round() as u64;
-        let neuron = |label, rate_hz, shape| Neuron {
+        let mut rng2 = SmallRng::seed_from_u64(params.seed ^ TESTBED_SEED);
+        let mut neuron = |label, class, rate_hz, shape| Neuron {
             label,
+            class,
+            drift: Drift::new(&mut rng2, params.amplitude_drift, rate),
             rate_hz,
             shape,
             last_peak: None,
@@ -312,23 +447,53 @@ impl PyloricGenerator {
             burst_onset: 0,
             burst_end: 0,
         };
-        let mut neurons = [
+        let mut neurons = vec![
             neuron(
                 Label::Lp,
+                LP,
                 35.0,
                 Shape::new(rate, params.lp_spike_v, 0.000_25, 0.45, 0.000_7, 0.000_4),
             ),
             neuron(
                 Label::Py,
+                PY,
                 45.0,
                 Shape::new(rate, params.py_spike_v, 0.000_2, 0.6, 0.000_5, 0.000_3),
             ),
             neuron(
                 Label::Pd,
+                PD,
                 30.0,
                 Shape::new(rate, params.pd_spike_v, 0.000_3, 0.3, 0.000_9, 0.000_6),
             ),
         ];
+        for _ in 1..params.py_units {
+            let mut u = |lo: f64, hi: f64| rng2.random_range(lo..=hi);
+            let amp = params.py_spike_v * u(0.7, 1.3) as f32;
+            let shape = Shape::new(
+                rate,
+                amp,
+                0.000_2 * u(0.8, 1.25),
+                u(0.4, 0.8),
+                0.000_5 * u(0.8, 1.3),
+                0.000_3 * u(0.8, 1.3),
+            );
+            let rate_hz = 45.0 * u(0.85, 1.15);
+            let drift = Drift::new(&mut rng2, params.amplitude_drift, rate);
+            neurons.push(Neuron {
+                label: Label::Py,
+                class: PY,
+                drift,
+                rate_hz,
+                shape,
+                last_peak: None,
+                next_peak: None,
+                burst_onset: 0,
+                burst_end: 0,
+            });
+        }
+        let noise_drift = Drift::new(&mut rng2, params.noise_drift, rate);
+        let mains_phase = rng2.random_range(0.0..std::f64::consts::TAU);
         neurons[LP].next_peak = Some(first);
         neurons[LP].burst_onset = first;
         neurons[LP].burst_end = u64::MAX;
@@ -347,8 +512,17 @@ impl PyloricGenerator {
             injected_sum: 0.0,
             injected_n: 0,
             neurons,
+            groups: [Group {
+                active: 0,
+                onset: u64::MAX,
+                offset: 0,
+            }; 3],
             intra_spike_support: (4.0 * INTRA_SPIKE_SIGMA_S * rate).ceil() as i64,
             slow_waves: [SlowWave::default(); 2],
+            rng2,
+            noise_drift,
+            mains_w: std::f64::consts::TAU * params.mains_hz / rate,
+            mains_phase,
         };
         // Start the period process in its stationary distribution.
         g.ar = sd * g.gauss();
@@ -394,7 +568,10 @@ impl PyloricGenerator {
         let py_pd = p.py_pd_slope * t + p.py_pd_offset_s;
         let pd_on_s = lp_pd + jitter_pd;
         let py_on_s = pd_on_s - (py_pd + jitter_py);
-        let lp_dur = (0.12 + 0.05 * t).min(0.7 * py_on_s);
+        let mut lp_dur = (0.12 + 0.05 * t).min(0.7 * py_on_s);
+        if p.lp_py_overlap_s > 0.0 {
+            lp_dur = lp_dur.max(py_on_s + p.lp_py_overlap_s.min(0.5 * py_pd));
+        }
         let py_dur = (0.2 * t).min(0.85 * py_pd);
         let pd_dur = (0.12 + 0.06 * t).min(0.7 * (t - lp_pd));
 
@@ -404,21 +581,54 @@ impl PyloricGenerator {
         let lp_end = s0 + self.samples(lp_dur);
         let py_end = py_on + self.samples(py_dur);
         let pd_end = pd_on + self.samples(pd_dur);
+        let mut dropped = [false; 3];
+        if p.burst_drop_probability > 0.0 {
+            for d in &mut dropped {
+                *d = self.rng2.random::<f64>() < p.burst_drop_probability;
+            }
+        }
         let lp = &mut self.neurons[LP];
         lp.burst_onset = s0;
         lp.burst_end = lp_end;
+        // The first LP spike of this cycle was scheduled at s0 when the previous
+        // burst ended (or by `new`); a dropped burst cancels it.
+        lp.next_peak = (!dropped[LP]).then_some(s0);
         for (n, on, end) in [(PY, py_on, py_end), (PD, pd_on, pd_end)] {
             let nr = &mut self.neurons[n];
-            nr.next_peak = Some(on);
+            nr.next_peak = (!dropped[n]).then_some(on);
             nr.burst_onset = on;
             nr.burst_end = end;
         }
+        for n in 3..self.neurons.len() {
+            let mut jitter = || {
+                let s = self.rng2.random_range(-PY_UNIT_JITTER_S..=PY_UNIT_JITTER_S);
+                (s * self.rate).round() as i64
+            };
+            let on = py_on.saturating_add_signed(jitter());
+            let end = py_end.saturating_add_signed(jitter()).max(on);
+            let nr = &mut self.neurons[n];
+            nr.next_peak = (!dropped[PY]).then_some(on);
+            nr.burst_onset = on;
+            nr.burst_end = end;
+        }
+        for (c, g) in self.groups.iter_mut().enumerate() {
+            let units = if c == PY { self.p.py_units } else { 1 };
+            *g = Group {
+                active: if dropped[c] { 0 } else { units },
+                onset: u64::MAX,
+                offset: 0,
+            };
+        }
         self.slow_waves[0] = self.slow_waves[1];
-        self.slow_waves[1] = SlowWave {
-            start: pd_on.saturating_sub(self.samples(SLOW_WAVE_RISE_S)),
-            top: pd_on,
-            plateau_end: pd_end,
-            end: pd_end + self.samples(SLOW_WAVE_FALL_S),
+        self.slow_waves[1] = if dropped[PD] {
+            SlowWave::default()
+        } else {
+            SlowWave {
+                start: pd_on.saturating_sub(self.samples(SLOW_WAVE_RISE_S)),
+                top: pd_on,
+                plateau_end: pd_end,
+                end: pd_end + self.samples(SLOW_WAVE_FALL_S),
+            }
         };
     }
 
@@ -441,15 +651,21 @@ impl PyloricGenerator {
         }
         self.injected_n += 1;
 
-        let noise = f64::from(self.p.noise_v);
+        let noise = f64::from(self.p.noise_v) * self.noise_drift.factor(i);
         let mut ext = noise * self.gauss();
         let mut intra = INTRA_REST_V + 0.5 * noise * self.gauss();
         intra += self.slow_waves[0].at(i) + self.slow_waves[1].at(i);
+        if self.p.mains_v > 0.0 {
+            let phi = self.mains_w * i as f64 + self.mains_phase;
+            let m = f64::from(self.p.mains_v) * (phi.sin() + (3.0 * phi).sin() / 3.0);
+            ext += m;
+            intra += m;
+        }
         for (k, n) in self.neurons.iter().enumerate() {
             for peak in [n.last_peak, n.next_peak].into_iter().flatten() {
                 let off = i as i64 - peak as i64;
                 if off >= -n.shape.pre && off <= n.shape.post {
-                    ext += n.shape.at(off as f64 / self.rate);
+                    ext += n.drift.factor(i) * n.shape.at(off as f64 / self.rate);
                 }
                 if k == PD && off.abs() <= self.intra_spike_support {
                     let x = off as f64 / self.rate / INTRA_SPIKE_SIGMA_S;
@@ -458,11 +674,17 @@ impl PyloricGenerator {
             }
         }
 
-        for k in 0..3 {
+        for k in 0..self.neurons.len() {
             if self.neurons[k].next_peak != Some(i) {
                 continue;
             }
-            let jitter = self.rng.random_range(0.8..=1.2);
+            // The further PY units draw from the test-bed generator, so that the
+            // first three neurons' stream is the default card's.
+            let jitter = if k < 3 {
+                self.rng.random_range(0.8..=1.2)
+            } else {
+                self.rng2.random_range(0.8..=1.2)
+            };
             let n = &mut self.neurons[k];
             truth(TruthRecord::Spike {
                 neuron: n.label,
@@ -475,11 +697,17 @@ impl PyloricGenerator {
                 n.next_peak = Some(candidate);
                 continue;
             }
-            truth(TruthRecord::Burst {
-                neuron: n.label,
-                onset_sample: n.burst_onset,
-                offset_sample: i,
-            });
+            let g = &mut self.groups[n.class];
+            g.active = g.active.saturating_sub(1);
+            g.onset = g.onset.min(n.burst_onset);
+            g.offset = g.offset.max(i);
+            if g.active == 0 {
+                truth(TruthRecord::Burst {
+                    neuron: n.label,
+                    onset_sample: g.onset,
+                    offset_sample: g.offset,
+                });
+            }
             if k == LP {
                 // The next cycle's first LP spike is already fixed; its end is planned
                 // when that cycle starts.
@@ -603,7 +831,14 @@ pub(crate) mod tests {
     #[test]
     fn default_output_is_unchanged() {
         let (s, t) = generate(SyntheticParams::default(), 300_000, |_| 0.0);
-        let (s2, t2) = generate(SyntheticParams { seed: 7, ..SyntheticParams::default() }, 100_000, |i| if i > 50_000 { -1.0 } else { 0.0 });
+        let (s2, t2) = generate(
+            SyntheticParams {
+                seed: 7,
+                ..SyntheticParams::default()
+            },
+            100_000,
+            |i| if i > 50_000 { -1.0 } else { 0.0 },
+        );
         // Computed from the generator at commit a54fbf9, before the options existed.
         assert_eq!(checksum(&s, &t), 0x1dfd_1250_c85a_c648);
         assert_eq!(checksum(&s2, &t2), 0x4175_d0b4_47bc_eb98);
@@ -804,6 +1039,375 @@ pub(crate) mod tests {
                 "intracellular {max_between} z between bursts {off}..{next_on}"
             );
         }
+    }
+
+    /// The three test beds' options (config/testbeds/*.toml) at `period` s.
+    fn testbed(period: f64) -> SyntheticParams {
+        SyntheticParams {
+            mean_period_s: period,
+            pd_spike_v: 0.08,
+            py_units: 3,
+            lp_py_overlap_s: 0.02,
+            amplitude_drift: 0.2,
+            noise_drift: 0.2,
+            mains_v: 0.02,
+            burst_drop_probability: 0.05,
+            ..SyntheticParams::default()
+        }
+    }
+
+    fn onsets(truth: &[TruthRecord], label: Label) -> Vec<u64> {
+        bursts(truth)
+            .into_iter()
+            .filter(|b| b.0 == label)
+            .map(|b| b.1)
+            .collect()
+    }
+
+    #[test]
+    fn validate_rejects_bad_testbed_options() {
+        let d = SyntheticParams::default();
+        let bad = [
+            SyntheticParams { py_units: 0, ..d },
+            SyntheticParams { py_units: 7, ..d },
+            SyntheticParams {
+                lp_py_overlap_s: 0.06,
+                ..d
+            },
+            SyntheticParams {
+                amplitude_drift: 0.41,
+                ..d
+            },
+            SyntheticParams {
+                noise_drift: f64::NAN,
+                ..d
+            },
+            SyntheticParams { mains_v: -0.1, ..d },
+            SyntheticParams {
+                mains_hz: 120.0,
+                ..d
+            },
+            // The 150 Hz harmonic would alias at 250 Hz.
+            SyntheticParams {
+                sample_rate_hz: 500.0,
+                ..d
+            },
+            SyntheticParams {
+                burst_drop_probability: 0.6,
+                ..d
+            },
+        ];
+        for b in bad {
+            assert!(PyloricGenerator::new(b).is_err(), "{b:?}");
+        }
+        for period in [0.5, 1.0, 2.0] {
+            assert!(testbed(period).validate().is_ok());
+        }
+    }
+
+    #[test]
+    fn fast_and_slow_periods_give_triphasic_rhythms() {
+        for period in [0.5, 2.0] {
+            let p = SyntheticParams {
+                mean_period_s: period,
+                ..SyntheticParams::default()
+            };
+            let (_, truth) = generate(p, (60.0 * 1e4) as u64, |_| 0.0);
+            let b = bursts(&truth);
+            let order = [Label::Lp, Label::Py, Label::Pd];
+            for (k, w) in b.windows(2).enumerate() {
+                assert_eq!(w[0].0, order[k % 3], "T = {period}");
+                assert!(
+                    w[0].2 < w[1].1,
+                    "T = {period}: {:?} overlaps {:?}",
+                    w[0],
+                    w[1]
+                );
+            }
+            let lp = onsets(&truth, Label::Lp);
+            let mean = (lp[lp.len() - 1] - lp[0]) as f64 / (lp.len() - 1) as f64 / 1e4;
+            // Bursts scale with the period: PY's lasts 0.2 T.
+            let py: Vec<f64> = b
+                .iter()
+                .filter(|x| x.0 == Label::Py)
+                .map(|x| (x.2 - x.1) as f64 / 1e4)
+                .collect();
+            let py_mean = py.iter().sum::<f64>() / py.len() as f64;
+            println!("T = {period}: mean period {mean:.3} s, PY burst {py_mean:.3} s");
+            assert!((mean - period).abs() < 0.05 * period, "mean period {mean}");
+            assert!(
+                (py_mean - 0.2 * period).abs() < 0.06 * period,
+                "PY burst {py_mean} s at T = {period}"
+            );
+        }
+    }
+
+    #[test]
+    fn testbed_options_are_deterministic_and_leave_the_first_stream_alone() {
+        let p = testbed(1.0);
+        let (a, ta) = generate(p, 50_000, |_| 0.0);
+        let (b, tb) = generate(p, 50_000, |_| 0.0);
+        assert_eq!(a, b);
+        assert_eq!(ta, tb);
+        let (c, _) = generate(SyntheticParams { seed: 2, ..p }, 50_000, |_| 0.0);
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn several_py_units_burst_together_as_one_truth_burst() {
+        let one = SyntheticParams::default();
+        let three = SyntheticParams { py_units: 3, ..one };
+        let count = |truth: &[TruthRecord]| {
+            truth
+                .iter()
+                .filter(|r| {
+                    matches!(
+                        r,
+                        TruthRecord::Spike {
+                            neuron: Label::Py,
+                            ..
+                        }
+                    )
+                })
+                .count()
+        };
+        let (_, t1) = generate(one, 300_000, |_| 0.0);
+        let (_, t3) = generate(three, 300_000, |_| 0.0);
+        let ratio = count(&t3) as f64 / count(&t1) as f64;
+        println!(
+            "PY spikes: {} with one unit, {} with three",
+            count(&t1),
+            count(&t3)
+        );
+        assert!((2.6..3.4).contains(&ratio), "ratio {ratio}");
+        // Still one PY burst per cycle, in the LP → PY → PD order.
+        assert_eq!(onsets(&t3, Label::Py).len(), onsets(&t1, Label::Py).len());
+        let b = bursts(&t3);
+        let last = b[b.len() - 1].2;
+        for r in &t3 {
+            if let TruthRecord::Spike { neuron, sample } = *r {
+                // (Spikes after the last reported burst belong to one still open.)
+                assert!(
+                    sample > last
+                        || b.iter()
+                            .any(|&(l, on, off)| l == neuron && on <= sample && sample <= off),
+                    "{neuron:?} spike at {sample} outside the truth bursts"
+                );
+            }
+        }
+        // Some PY spikes fall within 1 ms of another PY spike (overlaps).
+        let mut py: Vec<u64> = t3
+            .iter()
+            .filter_map(|r| match *r {
+                TruthRecord::Spike {
+                    neuron: Label::Py,
+                    sample,
+                } => Some(sample),
+                _ => None,
+            })
+            .collect();
+        py.sort_unstable();
+        let close = py.windows(2).filter(|w| w[1] - w[0] <= 10).count();
+        println!("{close} of {} PY spikes within 1 ms of the next", py.len());
+        assert!(close > py.len() / 20, "{close} close pairs");
+        // The extracellular peaks of the PY spikes vary more than one unit's do.
+        let spread = |s: &[[f32; 2]], t: &[TruthRecord]| {
+            let v: Vec<f64> = t
+                .iter()
+                .filter_map(|r| match *r {
+                    TruthRecord::Spike {
+                        neuron: Label::Py,
+                        sample,
+                    } => Some(f64::from(s[sample as usize][0])),
+                    _ => None,
+                })
+                .collect();
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt()
+        };
+        let low_noise = |p: SyntheticParams| {
+            generate(
+                SyntheticParams {
+                    noise_v: 0.002,
+                    ..p
+                },
+                300_000,
+                |_| 0.0,
+            )
+        };
+        let ((s1, t1), (s3, t3)) = (low_noise(one), low_noise(three));
+        let (sd1, sd3) = (spread(&s1, &t1), spread(&s3, &t3));
+        println!("PY peak sd {sd1:.4} V with one unit, {sd3:.4} V with three");
+        assert!(sd3 > 1.3 * sd1, "{sd3} vs {sd1}");
+    }
+
+    #[test]
+    fn lp_overlaps_py_by_the_configured_time() {
+        let p = SyntheticParams {
+            lp_py_overlap_s: 0.02,
+            ..SyntheticParams::default()
+        };
+        let (_, truth) = generate(p, 300_000, |_| 0.0);
+        let b = bursts(&truth);
+        let mut overlaps = vec![];
+        for w in b.windows(2) {
+            if w[0].0 == Label::Lp && w[1].0 == Label::Py {
+                // The truth LP burst ends at its last spike, up to one interval
+                // (≤ 1.2 / 35 Hz) before the planned end.
+                overlaps.push(w[0].2 as f64 / 1e4 - w[1].1 as f64 / 1e4);
+            }
+        }
+        let lo = overlaps.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = overlaps.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        println!(
+            "LP end - PY onset in [{lo:.4}, {hi:.4}] s over {} cycles",
+            overlaps.len()
+        );
+        assert!(overlaps.len() > 25);
+        assert!(
+            hi <= 0.0201 && lo > 0.02 - 1.2 / 35.0 - 1e-4,
+            "[{lo}, {hi}]"
+        );
+        assert!(overlaps.iter().filter(|&&o| o > 0.0).count() > overlaps.len() / 3);
+    }
+
+    #[test]
+    fn dropped_bursts_leave_no_spikes_and_no_pd_slow_wave() {
+        let p = SyntheticParams {
+            burst_drop_probability: 0.2,
+            ..SyntheticParams::default()
+        };
+        let n = 1_200_000;
+        let (s, truth) = generate(p, n, |_| 0.0);
+        let (_, full) = generate(SyntheticParams::default(), n, |_| 0.0);
+        let cycles = onsets(&full, Label::Lp).len() as f64;
+        for label in [Label::Lp, Label::Py, Label::Pd] {
+            let kept = onsets(&truth, label).len() as f64;
+            let dropped = 1.0 - kept / cycles;
+            println!("{label:?}: {kept} of ~{cycles} bursts, {dropped:.3} dropped");
+            assert!(
+                (0.12..0.28).contains(&dropped),
+                "{label:?} dropped {dropped}"
+            );
+        }
+        // Every spike is inside a truth burst of its neuron.
+        let b = bursts(&truth);
+        for r in &truth {
+            if let TruthRecord::Spike { neuron, sample } = *r {
+                assert!(b
+                    .iter()
+                    .any(|&(l, on, off)| l == neuron && on <= sample && sample <= off));
+            }
+        }
+        // Between consecutive kept PD bursts more than 1.5 periods apart, the
+        // intracellular trace stays near rest (no slow wave, no spikes).
+        let pd: Vec<(u64, u64)> = b
+            .iter()
+            .filter(|x| x.0 == Label::Pd)
+            .map(|x| (x.1, x.2))
+            .collect();
+        let mut gaps = 0;
+        for w in pd.windows(2) {
+            if w[1].0 - w[0].1 > 15_000 {
+                gaps += 1;
+                let quiet = (w[0].1 + 1_000..w[0].1 + 10_000)
+                    .map(|i| s[i as usize][1])
+                    .fold(f32::NEG_INFINITY, f32::max);
+                assert!(
+                    quiet < INTRA_REST_V as f32 + 0.1,
+                    "intracellular {quiet} V in a dropped PD burst"
+                );
+            }
+        }
+        assert!(gaps > 10, "{gaps} dropped PD bursts seen");
+    }
+
+    /// Amplitude of the `hz` component of `x` (least-squares sinusoid).
+    fn tone(x: &[f64], hz: f64, rate: f64) -> f64 {
+        let (mut c, mut s) = (0.0, 0.0);
+        for (i, v) in x.iter().enumerate() {
+            let ph = std::f64::consts::TAU * hz * i as f64 / rate;
+            c += v * ph.cos();
+            s += v * ph.sin();
+        }
+        2.0 * (c * c + s * s).sqrt() / x.len() as f64
+    }
+
+    #[test]
+    fn mains_adds_50_and_150_hz_to_both_channels() {
+        let quiet = SyntheticParams::default();
+        let mains = SyntheticParams {
+            mains_v: 0.03,
+            ..quiet
+        };
+        let (q, _) = generate(quiet, 100_000, |_| 0.0);
+        let (m, _) = generate(mains, 100_000, |_| 0.0);
+        for ch in 0..2 {
+            let x: Vec<f64> = m.iter().map(|v| f64::from(v[ch])).collect();
+            let y: Vec<f64> = q.iter().map(|v| f64::from(v[ch])).collect();
+            let (a50, a150, q50) = (
+                tone(&x, 50.0, 1e4),
+                tone(&x, 150.0, 1e4),
+                tone(&y, 50.0, 1e4),
+            );
+            println!(
+                "channel {ch}: 50 Hz {a50:.4} V, 150 Hz {a150:.4} V, without mains {q50:.4} V"
+            );
+            assert!((a50 - 0.03).abs() < 0.003, "{a50}");
+            assert!((a150 - 0.01).abs() < 0.003, "{a150}");
+            assert!(q50 < 0.003, "{q50}");
+        }
+    }
+
+    #[test]
+    fn amplitude_and_noise_drift_by_the_configured_relative_sd() {
+        let rel_sd = |v: &[f64]| {
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt() / m
+        };
+        let lp_peaks = |p: SyntheticParams| {
+            let (s, t) = generate(p, 3_000_000, |_| 0.0);
+            let v: Vec<f64> = t
+                .iter()
+                .filter_map(|r| match *r {
+                    TruthRecord::Spike {
+                        neuron: Label::Lp,
+                        sample,
+                    } => Some(f64::from(s[sample as usize][0])),
+                    _ => None,
+                })
+                .collect();
+            rel_sd(&v)
+        };
+        let still = lp_peaks(SyntheticParams::default());
+        let drifting = lp_peaks(SyntheticParams {
+            amplitude_drift: 0.2,
+            ..SyntheticParams::default()
+        });
+        println!("LP peak relative sd over 300 s: {still:.3} still, {drifting:.3} drifting");
+        assert!(still < 0.05, "{still}");
+        assert!((0.1..0.3).contains(&drifting), "{drifting}");
+
+        // Noise only (no spikes): the σ of 1 s blocks drifts.
+        let silent = SyntheticParams {
+            lp_spike_v: 0.0,
+            py_spike_v: 0.0,
+            pd_spike_v: 0.0,
+            noise_drift: 0.2,
+            ..SyntheticParams::default()
+        };
+        let (s, _) = generate(silent, 3_000_000, |_| 0.0);
+        let sds: Vec<f64> = s
+            .chunks(10_000)
+            .map(|c| {
+                let v: Vec<f64> = c.iter().map(|x| f64::from(x[0])).collect();
+                let m = v.iter().sum::<f64>() / v.len() as f64;
+                (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt()
+            })
+            .collect();
+        let r = rel_sd(&sds);
+        println!("noise σ per second: relative sd {r:.3}");
+        assert!((0.1..0.3).contains(&r), "{r}");
     }
 
     #[test]
