@@ -187,6 +187,13 @@ fn synthetic_params(sample_rate_hz: f64, s: &SyntheticSettings) -> SyntheticPara
         py_spike_v: s.py_spike_v,
         pd_spike_v: s.pd_spike_v,
         current_gain_s_per_na: s.current_gain_s_per_na,
+        py_units: s.py_units,
+        lp_py_overlap_s: s.lp_py_overlap_s,
+        amplitude_drift: s.amplitude_drift,
+        noise_drift: s.noise_drift,
+        mains_v: s.mains_v,
+        mains_hz: s.mains_hz,
+        burst_drop_probability: s.burst_drop_probability,
     }
 }
 

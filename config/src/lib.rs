@@ -384,6 +384,15 @@ pub struct SyntheticSettings {
     pub py_spike_v: f32,
     pub pd_spike_v: f32,
     pub current_gain_s_per_na: f64,
+    /// The test-bed options, each off by default: see [`SyntheticParams`]' fields of
+    /// the same names (hybrot_algo::synthetic's module docs describe them).
+    pub py_units: u32,
+    pub lp_py_overlap_s: f64,
+    pub amplitude_drift: f64,
+    pub noise_drift: f64,
+    pub mains_v: f32,
+    pub mains_hz: f64,
+    pub burst_drop_probability: f64,
     /// Analog output that reaches PD.
     pub injection_channel: usize,
     pub publish_truth: bool,

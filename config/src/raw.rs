@@ -271,6 +271,13 @@ pub struct Synthetic {
     pub py_spike_v: Field<Num>,
     pub pd_spike_v: Field<Num>,
     pub current_gain_s_per_na: Field<Num>,
+    pub py_units: Field<Int>,
+    pub lp_py_overlap_s: Field<Num>,
+    pub amplitude_drift: Field<Num>,
+    pub noise_drift: Field<Num>,
+    pub mains_v: Field<Num>,
+    pub mains_hz: Field<Num>,
+    pub burst_drop_probability: Field<Num>,
     pub injection_channel: Field<Int>,
     pub publish_truth: Option<bool>,
 }

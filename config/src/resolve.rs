@@ -10,6 +10,7 @@ use std::ops::{Range, RangeInclusive};
 use std::path::{Path, PathBuf};
 
 use hybrot_algo::safety;
+use hybrot_algo::synthetic::MAX_PY_UNITS;
 use serde_spanned::Spanned;
 
 use crate::raw::{self, Field, Int, Num};
@@ -749,6 +750,55 @@ impl Cx<'_> {
                 0.05,
                 "a number (seconds per nA)",
                 any,
+            )?,
+            py_units: self.int(
+                &s.py_units,
+                &k("py_units"),
+                1,
+                1..=i128::from(MAX_PY_UNITS),
+                &format!("an integer in 1..={MAX_PY_UNITS} (PY units)"),
+            )? as u32,
+            lp_py_overlap_s: self.num(
+                &s.lp_py_overlap_s,
+                &k("lp_py_overlap_s"),
+                0.0,
+                "a number in [0, 0.05] (seconds)",
+                |x| (0.0..=0.05).contains(&x),
+            )?,
+            amplitude_drift: self.num(
+                &s.amplitude_drift,
+                &k("amplitude_drift"),
+                0.0,
+                "a number in [0, 0.4] (relative standard deviation)",
+                |x| (0.0..=0.4).contains(&x),
+            )?,
+            noise_drift: self.num(
+                &s.noise_drift,
+                &k("noise_drift"),
+                0.0,
+                "a number in [0, 0.4] (relative standard deviation)",
+                |x| (0.0..=0.4).contains(&x),
+            )?,
+            mains_v: self.num32(
+                &s.mains_v,
+                &k("mains_v"),
+                0.0,
+                "a number >= 0 (volts)",
+                non_negative,
+            )?,
+            mains_hz: self.num(
+                &s.mains_hz,
+                &k("mains_hz"),
+                50.0,
+                "a number in [10, 100] (Hz)",
+                |x| (10.0..=100.0).contains(&x),
+            )?,
+            burst_drop_probability: self.num(
+                &s.burst_drop_probability,
+                &k("burst_drop_probability"),
+                0.0,
+                "a number in [0, 0.5] (probability per neuron and cycle)",
+                |x| (0.0..=0.5).contains(&x),
             )?,
             injection_channel: self.output(&s.injection_channel, &k("injection_channel"))?,
             publish_truth: s.publish_truth.unwrap_or(true),

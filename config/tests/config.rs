@@ -205,19 +205,25 @@ fn lab_loopback_toml_is_loopback_toml_on_a_comedi_board() {
 
 #[test]
 fn every_shipped_config_parses() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut names = Vec::new();
-    for entry in std::fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
-        let name = path.file_name().unwrap().to_string_lossy().into_owned();
-        // Cargo.toml is the crate's manifest, not a Hybrot configuration.
-        if !name.ends_with(".toml") || name == "Cargo.toml" {
-            continue;
+    for (dir, prefix) in [
+        (root.to_path_buf(), ""),
+        (root.join("testbeds"), "testbeds/"),
+    ] {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            // Cargo.toml is the crate's manifest, not a Hybrot configuration.
+            if !name.ends_with(".toml") || name == "Cargo.toml" {
+                continue;
+            }
+            let name = format!("{prefix}{name}");
+            if let Err(e) = load(&path) {
+                panic!("shipped {name} does not load: {e}");
+            }
+            names.push(name);
         }
-        if let Err(e) = load(&path) {
-            panic!("shipped {name} does not load: {e}");
-        }
-        names.push(name);
     }
     names.sort();
     for name in [
@@ -226,8 +232,49 @@ fn every_shipped_config_parses() {
         "loopback.toml",
         "model.toml",
         "sim.toml",
+        "testbeds/fast.toml",
+        "testbeds/mixed.toml",
+        "testbeds/slow.toml",
     ] {
         assert!(names.iter().any(|n| n == name), "{name} not in {names:?}");
+    }
+}
+
+#[test]
+fn testbeds_differ_from_sim_toml_only_in_the_synthetic_card() {
+    let sim = parse(SIM, "sim.toml").unwrap();
+    let CardSettings::Synthetic(default_card) = sim.acquire.card.clone() else {
+        panic!("sim.toml's card is not synthetic");
+    };
+    for (name, period) in [("fast", 0.5), ("slow", 2.0), ("mixed", 1.0)] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("testbeds")
+            .join(format!("{name}.toml"));
+        let mut s = load(&path).unwrap();
+        let CardSettings::Synthetic(card) = s.acquire.card.clone() else {
+            panic!("{name}.toml's card is not synthetic");
+        };
+        assert_eq!(
+            card,
+            SyntheticSettings {
+                mean_period_s: period,
+                pd_spike_v: card.py_spike_v,
+                py_units: 3,
+                lp_py_overlap_s: 0.02,
+                amplitude_drift: 0.2,
+                noise_drift: 0.2,
+                mains_v: 0.02,
+                mains_hz: 50.0,
+                burst_drop_probability: 0.05,
+                ..default_card.clone()
+            },
+            "{name}.toml"
+        );
+        // Mains comparable to the noise.
+        assert!(card.mains_v >= 0.5 * card.noise_v && card.mains_v <= 2.0 * card.noise_v);
+        s.acquire.card = sim.acquire.card.clone();
+        (s.file, s.text) = (sim.file.clone(), sim.text.clone());
+        assert_eq!(s, sim, "{name}.toml differs from sim.toml outside the card");
     }
 }
 
@@ -263,6 +310,13 @@ fn empty_file_gives_the_documented_defaults() {
                 py_spike_v: 0.08,
                 pd_spike_v: 0.15,
                 current_gain_s_per_na: 0.05,
+                py_units: 1,
+                lp_py_overlap_s: 0.0,
+                amplitude_drift: 0.0,
+                noise_drift: 0.0,
+                mains_v: 0.0,
+                mains_hz: 50.0,
+                burst_drop_probability: 0.0,
                 injection_channel: 0,
                 publish_truth: true,
             }),
@@ -908,6 +962,82 @@ fn synthetic_card_rules() {
         2,
         21,
         &["acquire.synthetic.injection_channel", "an output index"],
+    );
+    check(
+        &format!("{s}py_units = 0\n"),
+        2,
+        12,
+        &["acquire.synthetic.py_units", "1..=6", "found 0"],
+    );
+    check(
+        &format!("{s}py_units = 7\n"),
+        2,
+        12,
+        &["acquire.synthetic.py_units", "1..=6", "found 7"],
+    );
+    check(
+        &format!("{s}lp_py_overlap_s = 0.06\n"),
+        2,
+        19,
+        &[
+            "acquire.synthetic.lp_py_overlap_s",
+            "[0, 0.05]",
+            "found 0.06",
+        ],
+    );
+    check(
+        &format!("{s}amplitude_drift = -0.1\n"),
+        2,
+        19,
+        &["acquire.synthetic.amplitude_drift", "[0, 0.4]"],
+    );
+    check(
+        &format!("{s}noise_drift = 0.5\n"),
+        2,
+        15,
+        &["acquire.synthetic.noise_drift", "[0, 0.4]", "found 0.5"],
+    );
+    check(
+        &format!("{s}mains_v = -0.01\n"),
+        2,
+        11,
+        &["acquire.synthetic.mains_v", ">= 0"],
+    );
+    check(
+        &format!("{s}mains_hz = 150\n"),
+        2,
+        12,
+        &["acquire.synthetic.mains_hz", "[10, 100]", "found 150"],
+    );
+    check(
+        &format!("{s}burst_drop_probability = 0.6\n"),
+        2,
+        26,
+        &[
+            "acquire.synthetic.burst_drop_probability",
+            "[0, 0.5]",
+            "found 0.6",
+        ],
+    );
+    let on = ok(&format!(
+        "{s}py_units = 6\nlp_py_overlap_s = 0.05\namplitude_drift = 0.4\nnoise_drift = 0.4\n\
+         mains_v = 0.1\nmains_hz = 60\nburst_drop_probability = 0.5\n"
+    ));
+    let CardSettings::Synthetic(c) = on.acquire.card else {
+        panic!("not synthetic");
+    };
+    assert_eq!(
+        (
+            c.py_units,
+            c.lp_py_overlap_s,
+            c.amplitude_drift,
+            c.noise_drift
+        ),
+        (6, 0.05, 0.4, 0.4)
+    );
+    assert_eq!(
+        (c.mains_v, c.mains_hz, c.burst_drop_probability),
+        (0.1, 60.0, 0.5)
     );
 }
 
