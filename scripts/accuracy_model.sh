@@ -20,15 +20,8 @@ cfg=config/model.toml
 mkdir -p "$out"
 : > "$out/times.txt"
 
-timed() { # name command... : runs it, appends "name wall_s rc" to times.txt
-  local name=$1; shift
-  local t0 t1 rc
-  t0=$(date +%s.%N)
-  "$@"; rc=$?
-  t1=$(date +%s.%N)
-  printf '%s %.1f %d\n' "$name" "$(echo "$t1 - $t0" | bc)" "$rc" >> "$out/times.txt"
-  return $rc
-}
+# shellcheck source=scripts/lib_accuracy.sh
+. scripts/lib_accuracy.sh  # timed
 
 for seed in 1 2; do
   f=$([ "$seed" = 1 ] && echo train || echo test)
