@@ -3,24 +3,124 @@
 //! runs from the moment the sorter switches to it until it switches to
 //! another), per neuron and averaged over LP, PY and PD, before the FSM (the
 //! classifier's labels, `/classify/labels`) and after it (the FSM's onsets,
-//! `/fsm/events`), plus onset-detection delay, missed and spurious bursts.
+//! `/fsm/events`); beside it, the FSM's events matched one-to-one to the true
+//! bursts ([`match_onsets`]): missed bursts, spurious events, onset error and
+//! decision delay per neuron.
 //!
 //! The reference periods come from `/truth/bursts`: each true onset opens a
 //! period that lasts until the next true onset of any neuron, so they have the
 //! same switch-to-switch shape as the sorter's. Only the span the classifier
 //! saw (first to last labelled sample) is compared: the normaliser's
 //! calibration precedes it.
+//!
+//! Without a reference (one electrode, no truth), [`internal_report`] says what
+//! the events themselves show: the pyloric order, the periods, the burst
+//! durations, and the units' silhouette ([`crate::cluster`]).
 
 use std::collections::BTreeMap;
 
+use hybrot_algo::invariants::cycles_in_order;
 use hybrot_algo::jaccard::{jaccard, onsets_to_segments, JaccardReport, Segment};
 use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
-use crate::latency::match_truth;
-use crate::stats::Distribution;
+use crate::cluster::ClusterQuality;
+use crate::stats::{nearest_rank, Distribution};
 use hybrot_recording::records::{BurstEventRecord, TruthBurstRecord};
 use hybrot_recording::Recording;
+
+/// Default matching window: an event may start up to this long before a true onset…
+pub const MATCH_BEFORE_MS: f64 = 50.0;
+/// …and up to this long after it.
+pub const MATCH_AFTER_MS: f64 = 100.0;
+
+/// Where an FSM event's onset must lie, around a true onset, to match that burst:
+/// `[true onset − before_ms, true onset + after_ms]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MatchWindow {
+    pub before_ms: f64,
+    pub after_ms: f64,
+}
+
+impl Default for MatchWindow {
+    fn default() -> Self {
+        Self {
+            before_ms: MATCH_BEFORE_MS,
+            after_ms: MATCH_AFTER_MS,
+        }
+    }
+}
+
+impl MatchWindow {
+    /// (before, after) in samples at `rate` (rounded).
+    pub fn samples(&self, rate: f64) -> Result<(u64, u64), EvaluationError> {
+        let ok = |ms: f64| ms.is_finite() && ms >= 0.0;
+        if !ok(self.before_ms) || !ok(self.after_ms) || !(rate.is_finite() && rate > 0.0) {
+            return Err(EvaluationError::BadWindow(self.before_ms, self.after_ms));
+        }
+        let n = |ms: f64| (ms * rate / 1000.0).round() as u64;
+        Ok((n(self.before_ms), n(self.after_ms)))
+    }
+}
+
+/// How the events were matched, as the report states it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MatchingRule {
+    pub before_ms: f64,
+    pub after_ms: f64,
+    pub before_samples: u64,
+    pub after_samples: u64,
+    /// The rule in words.
+    pub rule: String,
+}
+
+/// The rule [`match_onsets`] applies, in words.
+pub const MATCHING_RULE: &str = "one-to-one per neuron: each true burst matches at most one event of its \
+neuron and each event at most one burst, when the event's onset lies in [true onset - before, \
+true onset + after]; the matching has the most pairs, and of those the least total |onset error|";
+
+/// Median and interquartile range (nearest rank: the 25th, 50th and 75th
+/// percentiles are values of the set).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    pub count: usize,
+    pub median: f64,
+    pub p25: f64,
+    pub p75: f64,
+}
+
+impl Spread {
+    /// `None` for no (non-NaN) values.
+    pub fn of(mut values: Vec<f64>) -> Option<Self> {
+        values.retain(|v| !v.is_nan());
+        if values.is_empty() {
+            return None;
+        }
+        values.sort_by(f64::total_cmp);
+        let at = |q| values[nearest_rank(q, values.len()) - 1];
+        Some(Self {
+            count: values.len(),
+            median: at(50),
+            p25: at(25),
+            p75: at(75),
+        })
+    }
+}
+
+/// One neuron's FSM events against its true bursts (onsets inside the compared
+/// span). `true_bursts = matched + missed_bursts`, `events = matched + spurious_events`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NeuronScore {
+    pub true_bursts: usize,
+    pub events: usize,
+    pub matched: usize,
+    pub missed_bursts: usize,
+    pub spurious_events: usize,
+    /// Event onset_sample − true onset of the matched pairs, ms.
+    pub onset_error_ms: Option<Spread>,
+    /// Event decided_sample − true onset of the matched pairs, ms.
+    pub decision_delay_ms: Option<Spread>,
+}
 
 /// Jaccard indices of one comparison.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -54,20 +154,25 @@ pub struct EvaluationReport {
     /// First and last sample compared.
     pub first_sample: u64,
     pub last_sample: u64,
+    pub sample_rate_hz: f64,
     pub before_fsm: JaccardSummary,
     pub after_fsm: JaccardSummary,
+    /// How FSM events were matched to reference bursts.
+    pub matching: MatchingRule,
+    /// Per neuron (LP, PY, PD): the matched counts, onset error and decision delay.
+    pub neurons: BTreeMap<String, NeuronScore>,
     /// Per neuron: FSM decision sample − reference onset, for matched bursts.
     pub detection_delay_samples: BTreeMap<String, Distribution>,
-    /// Reference bursts inside the compared span that no event matched.
+    /// Per neuron: reference bursts inside the compared span that no event matched.
     pub missed_bursts: BTreeMap<String, usize>,
-    /// Events that matched no reference burst.
+    /// Per neuron: events inside the compared span that matched no reference burst.
     pub spurious_events: BTreeMap<String, usize>,
 }
 
 /// Why a recording cannot be evaluated.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EvaluationError {
-    #[error("the recording has no /truth/bursts (only synthetic cards publish ground truth); try --against threshold")]
+    #[error("the recording has no /truth/bursts (only synthetic cards publish ground truth); try --against threshold, or --internal")]
     NoTruth,
     #[error("the recording has no /classify/labels: the classifier never ran")]
     NoLabels,
@@ -75,6 +180,8 @@ pub enum EvaluationError {
     EmptyReference,
     #[error("inconsistent segments: {0}")]
     Segments(String),
+    #[error("matching window {0} ms before, {1} ms after: both must be finite and >= 0")]
+    BadWindow(f64, f64),
 }
 
 /// The label a recorded neuron name stands for; a name that is no label
@@ -211,16 +318,171 @@ pub fn reference_from_switches(
     }
 }
 
-/// Scores a sorting against a reference with the thesis's metric, plus onset
-/// delays, missed and spurious bursts (matching as in the latency report).
+#[derive(Clone, Copy)]
+enum Step {
+    /// The burst of this row is left unmatched.
+    Up,
+    /// The event of this column is left unmatched.
+    Left,
+    /// The burst and the event are a pair.
+    Pair,
+}
+
+/// (pairs, total |error|): more pairs is better, then less error.
+type Score = (usize, std::cmp::Reverse<u64>);
+
+/// One row of [`match_onsets`]'s table: burst `r`'s best scores over the first
+/// `j` events, for `j` in `start..=end` (below `start` its events cannot match;
+/// above `end` nothing changes).
+struct Row {
+    start: usize,
+    end: usize,
+    score: Vec<Score>,
+    step: Vec<Step>,
+}
+
+impl Row {
+    fn at(&self, j: usize) -> Score {
+        self.score[j.min(self.end) - self.start]
+    }
+}
+
+/// One-to-one matching of event onsets to true onsets (one neuron): a pair needs
+/// `true − before <= event <= true + after`; each true onset and each event is in at
+/// most one pair. Of all such matchings it returns one with the most pairs, and of
+/// those one with the least total |event − true|. Returns (truth index, event index)
+/// pairs, in time order; inputs need not be sorted.
+///
+/// Why this is optimal: every window has the same length, so windows are ordered
+/// alike by start and by end. If a matching crosses (events e1 < e2 paired with
+/// true onsets t1 > t2), swapping the partners keeps both pairs in their windows
+/// (t2 − before <= e1 <= e2 <= t2 + after, and likewise for t1) and does not increase
+/// |e1 − t2| + |e2 − t1| (|x − y| is a Monge cost), so some optimal matching has no
+/// crossing. The dynamic programme below finds the best non-crossing matching exactly
+/// (the longest-common-subsequence recurrence over the sorted onsets, restricted to the
+/// events inside each burst's window): O(pairs inside windows + bursts + events). A
+/// unit test checks it against exhaustive search.
+pub fn match_onsets(truth: &[u64], events: &[u64], before: u64, after: u64) -> Vec<(usize, usize)> {
+    let mut t_order: Vec<usize> = (0..truth.len()).collect();
+    t_order.sort_by_key(|&i| (truth[i], i));
+    let mut e_order: Vec<usize> = (0..events.len()).collect();
+    e_order.sort_by_key(|&i| (events[i], i));
+    let ev: Vec<u64> = e_order.iter().map(|&i| events[i]).collect();
+    let zero: Score = (0, std::cmp::Reverse(0));
+    // Row 0: no burst yet. Events are numbered 1..=m; j = 0 is "none".
+    let mut rows = vec![Row {
+        start: 0,
+        end: 0,
+        score: vec![zero],
+        step: vec![Step::Up],
+    }];
+    for &ti in &t_order {
+        let on = truth[ti];
+        // Events lo..=hi (1-based) lie in the window; lo and hi never decrease
+        // from one burst to the next, nor does start = lo − 1.
+        let lo = ev.partition_point(|&x| x < on.saturating_sub(before)) + 1;
+        let hi = ev.partition_point(|&x| x <= on.saturating_add(after));
+        let start = lo - 1;
+        let prev = &rows[rows.len() - 1];
+        let mut row = Row {
+            start,
+            end: hi.max(start),
+            score: vec![prev.at(start)],
+            step: vec![Step::Up],
+        };
+        for j in lo..=hi {
+            let up = prev.at(j);
+            let left = row.score[j - 1 - start];
+            let (pairs, std::cmp::Reverse(cost)) = prev.at(j - 1);
+            let pair = (pairs + 1, std::cmp::Reverse(cost + on.abs_diff(ev[j - 1])));
+            let (best, step) = if pair > up && pair > left {
+                (pair, Step::Pair)
+            } else if left > up {
+                (left, Step::Left)
+            } else {
+                (up, Step::Up)
+            };
+            row.score.push(best);
+            row.step.push(step);
+        }
+        rows.push(row);
+    }
+    let mut pairs = Vec::new();
+    let (mut r, mut j) = (rows.len() - 1, ev.len());
+    while r > 0 {
+        let row = &rows[r];
+        j = j.min(row.end);
+        match row.step[j - row.start] {
+            Step::Up => r -= 1,
+            Step::Left => j -= 1,
+            Step::Pair => {
+                pairs.push((t_order[r - 1], e_order[j - 1]));
+                r -= 1;
+                j -= 1;
+            }
+        }
+    }
+    pairs.reverse();
+    pairs
+}
+
+/// One neuron's events against its true bursts; also the matched decision delays
+/// in samples.
+fn score_neuron(
+    bursts: &[&TruthBurstRecord],
+    events: &[&BurstEventRecord],
+    window: (u64, u64),
+    rate: f64,
+) -> (NeuronScore, Vec<f64>) {
+    let truth: Vec<u64> = bursts.iter().map(|b| b.onset_sample).collect();
+    let onsets: Vec<u64> = events.iter().map(|e| e.onset_sample).collect();
+    let pairs = match_onsets(&truth, &onsets, window.0, window.1);
+    let ms = |samples: f64| samples * 1000.0 / rate;
+    let signed = |a: u64, b: u64| (i128::from(a) - i128::from(b)) as f64;
+    let delays: Vec<f64> = pairs
+        .iter()
+        .map(|&(t, e)| signed(events[e].decided_sample, truth[t]))
+        .collect();
+    let score = NeuronScore {
+        true_bursts: bursts.len(),
+        events: events.len(),
+        matched: pairs.len(),
+        missed_bursts: bursts.len() - pairs.len(),
+        spurious_events: events.len() - pairs.len(),
+        onset_error_ms: Spread::of(
+            pairs
+                .iter()
+                .map(|&(t, e)| ms(signed(onsets[e], truth[t])))
+                .collect(),
+        ),
+        decision_delay_ms: Spread::of(delays.iter().map(|&d| ms(d)).collect()),
+    };
+    (score, delays)
+}
+
+/// Scores a sorting against a reference with the thesis's metric, plus the
+/// events matched one-to-one to the reference's bursts in the default
+/// [`MatchWindow`].
 pub fn evaluate(
     sorting: &Sorting,
     reference: &Reference,
     sample_rate_hz: f64,
 ) -> Result<EvaluationReport, EvaluationError> {
+    evaluate_with(sorting, reference, sample_rate_hz, MatchWindow::default())
+}
+
+/// [`evaluate`] with the given matching window. Bursts and events count when their
+/// onset lies in the compared span (the classifier's first to last sample).
+pub fn evaluate_with(
+    sorting: &Sorting,
+    reference: &Reference,
+    sample_rate_hz: f64,
+    window: MatchWindow,
+) -> Result<EvaluationReport, EvaluationError> {
     if reference.bursts.is_empty() {
         return Err(EvaluationError::EmptyReference);
     }
+    let samples = window.samples(sample_rate_hz)?;
     let (first, last) = (sorting.first_sample, sorting.last_sample);
     let truth: Vec<(Label, u64)> = reference
         .bursts
@@ -233,26 +495,51 @@ pub fn evaluate(
         .map(|e| (label_of(&e.neuron), e.onset_sample));
     let before_fsm = period_jaccard(sorting.switches.clone(), truth.clone(), first, last)?;
     let after_fsm = period_jaccard(event_onsets.collect(), truth, first, last)?;
-    let m = match_truth(
-        &sorting.events,
-        &reference.bursts,
-        sample_rate_hz,
-        Some((first, last)),
-    );
+    let inside = |s: u64| (first..=last).contains(&s);
+    let mut neurons = BTreeMap::new();
+    let mut detection_delay_samples = BTreeMap::new();
+    for label in Label::NEURONS {
+        let bursts: Vec<&TruthBurstRecord> = reference
+            .bursts
+            .iter()
+            .filter(|b| label_of(&b.neuron) == label && inside(b.onset_sample))
+            .collect();
+        let events: Vec<&BurstEventRecord> = sorting
+            .events
+            .iter()
+            .filter(|e| label_of(&e.neuron) == label && inside(e.onset_sample))
+            .collect();
+        let (score, delays) = score_neuron(&bursts, &events, samples, sample_rate_hz);
+        if let Some(d) = Distribution::from_values(delays) {
+            detection_delay_samples.insert(label.name().to_string(), d);
+        }
+        neurons.insert(label.name().to_string(), score);
+    }
+    let count = |f: fn(&NeuronScore) -> usize| {
+        neurons
+            .iter()
+            .map(|(n, s)| (n.clone(), f(s)))
+            .collect::<BTreeMap<_, _>>()
+    };
     Ok(EvaluationReport {
         against: reference.name.clone(),
         sorter: sorting.name.clone(),
         first_sample: first,
         last_sample: last,
+        sample_rate_hz,
         before_fsm,
         after_fsm,
-        detection_delay_samples: m
-            .delays
-            .into_iter()
-            .filter_map(|(n, v)| Distribution::from_values(v).map(|d| (n, d)))
-            .collect(),
-        missed_bursts: m.truth_missed,
-        spurious_events: m.events_unmatched,
+        matching: MatchingRule {
+            before_ms: window.before_ms,
+            after_ms: window.after_ms,
+            before_samples: samples.0,
+            after_samples: samples.1,
+            rule: MATCHING_RULE.into(),
+        },
+        missed_bursts: count(|s| s.missed_bursts),
+        spurious_events: count(|s| s.spurious_events),
+        neurons,
+        detection_delay_samples,
     })
 }
 
@@ -272,6 +559,12 @@ pub fn sample_rate_of(rec: &Recording) -> f64 {
         .unwrap_or(10_000.0)
 }
 
+fn fmt_spread(s: Option<&Spread>) -> String {
+    s.map_or("-".to_string(), |s| {
+        format!("{:.1} [{:.1}, {:.1}]", s.median, s.p25, s.p75)
+    })
+}
+
 /// A compact human-readable rendering.
 pub fn render_evaluation(r: &EvaluationReport) -> String {
     use std::fmt::Write;
@@ -279,9 +572,14 @@ pub fn render_evaluation(r: &EvaluationReport) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "accuracy of the {} sorting against {} over samples {}..={} (Jaccard index of detection periods)",
-        r.sorter, r.against, r.first_sample, r.last_sample
+        "accuracy of the {} sorting against {} over samples {}..={} ({:.1} s)",
+        r.sorter,
+        r.against,
+        r.first_sample,
+        r.last_sample,
+        (r.last_sample.saturating_sub(r.first_sample) + 1) as f64 / r.sample_rate_hz
     );
+    let _ = writeln!(out, "Jaccard index of detection periods:");
     let _ = writeln!(
         out,
         "{:<12} {:>9} {:>9} {:>9} {:>9}",
@@ -297,17 +595,215 @@ pub fn render_evaluation(r: &EvaluationReport) -> String {
             f(j.mean)
         );
     }
-    for (neuron, d) in &r.detection_delay_samples {
+    let m = &r.matching;
+    let _ = writeln!(
+        out,
+        "FSM events against {}'s bursts, matched one-to-one per neuron: an event matches a burst when its \
+onset lies in [true onset - {} ms, true onset + {} ms] ({} / {} samples); most pairs, then least total |onset error|",
+        r.against, m.before_ms, m.after_ms, m.before_samples, m.after_samples
+    );
+    let _ = writeln!(
+        out,
+        "{:<6} {:>7} {:>7} {:>8} {:>7} {:>9}  {:<28} {}",
+        "neuron",
+        "bursts",
+        "events",
+        "matched",
+        "missed",
+        "spurious",
+        "onset error ms: p50 [IQR]",
+        "decision delay ms: p50 [IQR]"
+    );
+    for (neuron, n) in &r.neurons {
         let _ = writeln!(
             out,
-            "onset delay {neuron}: p50 {} samples (min {}, max {}, n {}); missed {}, spurious {}",
-            d.p50,
-            d.min,
-            d.max,
-            d.count,
-            r.missed_bursts.get(neuron).copied().unwrap_or(0),
-            r.spurious_events.get(neuron).copied().unwrap_or(0)
+            "{neuron:<6} {:>7} {:>7} {:>8} {:>7} {:>9}  {:<28} {}",
+            n.true_bursts,
+            n.events,
+            n.matched,
+            n.missed_bursts,
+            n.spurious_events,
+            fmt_spread(n.onset_error_ms.as_ref()),
+            fmt_spread(n.decision_delay_ms.as_ref())
         );
+    }
+    out
+}
+
+/// Period of one neuron: successive onsets of its events.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PeriodStats {
+    /// Intervals between successive onsets.
+    pub count: usize,
+    pub median_s: f64,
+    /// Standard deviation (n − 1) / mean; `None` below two intervals.
+    pub cv: Option<f64>,
+}
+
+/// One neuron's events, without a reference.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InternalNeuron {
+    pub events: usize,
+    pub period: Option<PeriodStats>,
+    /// From each onset to the next event of another neuron, ms.
+    pub burst_duration_ms: Option<Spread>,
+}
+
+/// What the FSM's events (and the sorter's clusters) say without a reference:
+/// `hybrot evaluate --internal`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InternalReport {
+    /// Always "internal" (tells this report from an [`EvaluationReport`]).
+    pub kind: String,
+    pub sorter: String,
+    pub first_sample: u64,
+    pub last_sample: u64,
+    pub sample_rate_hz: f64,
+    /// Of the spans from one LP onset to the next, those holding exactly one PY
+    /// then one PD onset ([`cycles_in_order`]).
+    pub cycles: usize,
+    pub cycles_in_order: usize,
+    pub in_order_fraction: Option<f64>,
+    /// LP, PY and PD.
+    pub neurons: BTreeMap<String, InternalNeuron>,
+    /// The units' silhouette, where the sorter has a feature space.
+    pub cluster_quality: Option<ClusterQuality>,
+    /// Why there is no cluster quality, when there is none.
+    pub cluster_quality_note: Option<String>,
+}
+
+/// The internal report of a sorting's events (those with onsets in its span).
+/// `cluster` comes from the caller (the sorter's features: see
+/// [`crate::cluster::unit_silhouette`]); `note` says why it is absent.
+pub fn internal_report(
+    sorting: &Sorting,
+    sample_rate_hz: f64,
+    cluster: Option<ClusterQuality>,
+    note: Option<String>,
+) -> InternalReport {
+    let (first, last) = (sorting.first_sample, sorting.last_sample);
+    let mut onsets: Vec<(Label, u64)> = sorting
+        .events
+        .iter()
+        .map(|e| (label_of(&e.neuron), e.onset_sample))
+        .filter(|&(l, s)| l != Label::Noise && (first..=last).contains(&s))
+        .collect();
+    onsets.sort_by_key(|&(l, s)| (s, l.as_u8()));
+    let (in_order, cycles) = cycles_in_order(&onsets);
+    let mut neurons = BTreeMap::new();
+    for label in Label::NEURONS {
+        let mine: Vec<usize> = (0..onsets.len())
+            .filter(|&i| onsets[i].0 == label)
+            .collect();
+        let periods: Vec<f64> = mine
+            .windows(2)
+            .map(|w| (onsets[w[1]].1 - onsets[w[0]].1) as f64 / sample_rate_hz)
+            .collect();
+        let durations: Vec<f64> = mine
+            .iter()
+            .filter_map(|&i| {
+                onsets[i + 1..]
+                    .iter()
+                    .find(|(l, _)| *l != label)
+                    .map(|&(_, next)| (next - onsets[i].1) as f64 * 1000.0 / sample_rate_hz)
+            })
+            .collect();
+        neurons.insert(
+            label.name().to_string(),
+            InternalNeuron {
+                events: mine.len(),
+                period: period_stats(&periods),
+                burst_duration_ms: Spread::of(durations),
+            },
+        );
+    }
+    InternalReport {
+        kind: "internal".into(),
+        sorter: sorting.name.clone(),
+        first_sample: first,
+        last_sample: last,
+        sample_rate_hz,
+        cycles,
+        cycles_in_order: in_order,
+        in_order_fraction: (cycles > 0).then(|| in_order as f64 / cycles as f64),
+        neurons,
+        cluster_quality: cluster,
+        cluster_quality_note: note,
+    }
+}
+
+fn period_stats(periods: &[f64]) -> Option<PeriodStats> {
+    let median = Spread::of(periods.to_vec())?.median;
+    let n = periods.len();
+    let cv = (n >= 2).then(|| {
+        let mean = periods.iter().sum::<f64>() / n as f64;
+        let var = periods.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        var.sqrt() / mean
+    });
+    Some(PeriodStats {
+        count: n,
+        median_s: median,
+        cv: cv.filter(|c| c.is_finite()),
+    })
+}
+
+/// A compact human-readable rendering of the internal report.
+pub fn render_internal(r: &InternalReport) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "internal report (no reference) of the {} sorting over samples {}..={} ({:.1} s)",
+        r.sorter,
+        r.first_sample,
+        r.last_sample,
+        (r.last_sample.saturating_sub(r.first_sample) + 1) as f64 / r.sample_rate_hz
+    );
+    let _ = writeln!(
+        out,
+        "cycles in LP -> PY -> PD order: {} of {}{}",
+        r.cycles_in_order,
+        r.cycles,
+        r.in_order_fraction
+            .map_or(String::new(), |f| format!(" ({:.1} %)", 100.0 * f))
+    );
+    let _ = writeln!(
+        out,
+        "{:<6} {:>7} {:>9} {:>10} {:>7}  burst duration ms (onset to the next other neuron): p50 [IQR]",
+        "neuron", "events", "periods", "period s", "CV"
+    );
+    for (neuron, n) in &r.neurons {
+        let (count, median, cv) = n.period.as_ref().map_or(
+            ("0".to_string(), "-".to_string(), "-".to_string()),
+            |p| {
+                (
+                    p.count.to_string(),
+                    format!("{:.3}", p.median_s),
+                    p.cv.map_or("-".into(), |c| format!("{c:.3}")),
+                )
+            },
+        );
+        let _ = writeln!(
+            out,
+            "{neuron:<6} {:>7} {count:>9} {median:>10} {cv:>7}  {}",
+            n.events,
+            fmt_spread(n.burst_duration_ms.as_ref())
+        );
+    }
+    match (&r.cluster_quality, &r.cluster_quality_note) {
+        (Some(q), _) => {
+            let _ = writeln!(
+                out,
+                "cluster quality: silhouette {:.3} of {} units over {} points ({} labelled with a neuron) in {}",
+                q.silhouette, q.units, q.points_used, q.points, q.feature_space
+            );
+        }
+        (None, Some(note)) => {
+            let _ = writeln!(out, "cluster quality: - ({note})");
+        }
+        (None, None) => {
+            let _ = writeln!(out, "cluster quality: -");
+        }
     }
     out
 }
@@ -503,5 +999,253 @@ mod tests {
         assert_eq!(s.switches, vec![(Label::Lp, 100), (Label::Py, 200)]);
         let r = evaluate(&s, &truth_reference(&rec).unwrap(), 1000.0).unwrap();
         assert_eq!(r.before_fsm.mean, Some(1.0));
+    }
+
+    fn decided(n: &str, onset: u64, decided_sample: u64) -> BurstEventRecord {
+        BurstEventRecord {
+            decided_sample,
+            ..event(n, onset)
+        }
+    }
+
+    /// The best (pairs, total |error|) over every one-to-one matching, by search.
+    fn brute_force(truth: &[u64], events: &[u64], before: u64, after: u64) -> (usize, u64) {
+        fn go(
+            t: usize,
+            truth: &[u64],
+            events: &[u64],
+            used: &mut Vec<bool>,
+            w: (u64, u64),
+        ) -> (usize, std::cmp::Reverse<u64>) {
+            if t == truth.len() {
+                return (0, std::cmp::Reverse(0));
+            }
+            let mut best = go(t + 1, truth, events, used, w);
+            for e in 0..events.len() {
+                let fits = events[e] + w.0 >= truth[t] && events[e] <= truth[t] + w.1;
+                if !used[e] && fits {
+                    used[e] = true;
+                    let (p, std::cmp::Reverse(c)) = go(t + 1, truth, events, used, w);
+                    used[e] = false;
+                    best = best.max((p + 1, std::cmp::Reverse(c + truth[t].abs_diff(events[e]))));
+                }
+            }
+            best
+        }
+        let (p, std::cmp::Reverse(c)) =
+            go(0, truth, events, &mut vec![false; events.len()], (before, after));
+        (p, c)
+    }
+
+    #[test]
+    fn matching_is_one_to_one_inside_the_window_and_as_good_as_exhaustive_search() {
+        let mut state = 11u64;
+        let mut next = |m: u64| {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (state >> 33) % m
+        };
+        for case in 0..3000 {
+            let truth: Vec<u64> = (0..next(6)).map(|_| next(60)).collect();
+            let events: Vec<u64> = (0..next(7)).map(|_| next(60)).collect();
+            let (before, after) = (next(12), next(20));
+            let pairs = match_onsets(&truth, &events, before, after);
+            let mut t_seen = vec![false; truth.len()];
+            let mut e_seen = vec![false; events.len()];
+            let mut cost = 0;
+            for &(t, e) in &pairs {
+                assert!(!t_seen[t] && !e_seen[e], "case {case}: not one-to-one {pairs:?}");
+                t_seen[t] = true;
+                e_seen[e] = true;
+                assert!(events[e] + before >= truth[t] && events[e] <= truth[t] + after);
+                cost += truth[t].abs_diff(events[e]);
+            }
+            assert_eq!(
+                (pairs.len(), cost),
+                brute_force(&truth, &events, before, after),
+                "case {case}: truth {truth:?} events {events:?} window -{before} +{after}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_window_is_asymmetric_and_the_nearest_of_several_candidates_wins() {
+        // Window [t - 5, t + 10]: 94 is too early, 111 too late for t = 100.
+        assert!(match_onsets(&[100], &[94, 111], 5, 10).is_empty());
+        assert_eq!(match_onsets(&[100], &[95], 5, 10), [(0, 0)]);
+        assert_eq!(match_onsets(&[100], &[110], 5, 10), [(0, 0)]);
+        // An early event and a closer late one: the closer one is the pair.
+        assert_eq!(match_onsets(&[100], &[96, 102], 5, 10), [(0, 1)]);
+        // Nearest-first would give 108 to 110 and leave 100 unmatched; the matching
+        // keeps both.
+        assert_eq!(
+            match_onsets(&[100, 110], &[108, 118], 5, 10),
+            [(0, 0), (1, 1)]
+        );
+        // Unsorted input, indices into it.
+        assert_eq!(
+            match_onsets(&[300, 100], &[301, 500, 99], 5, 10),
+            [(1, 2), (0, 0)]
+        );
+    }
+
+    #[test]
+    fn events_surrounding_the_true_ones_count_as_spurious_and_bursts_without_one_as_missed() {
+        // 10 kHz; true PD bursts every second (300 ms long) from 1 s on. Bursts 0..=6
+        // have their detection 5 ms after onset, flanked by spurious events at -30 ms
+        // and +60 ms (inside the window) and at -200 ms and +250 ms (outside it).
+        // Bursts 7..=9 have only the flanks at -200 ms and +250 ms: a matcher that
+        // takes anything within 300 ms (the old one did) reports them found, 200 ms
+        // early.
+        let ms = |v: u64| v * 10;
+        let onsets: Vec<u64> = (0..10).map(|k| ms(1000 + 1000 * k)).collect();
+        let mut events = Vec::new();
+        for (k, &on) in onsets.iter().enumerate() {
+            events.push(decided("PD", on - ms(200), on - ms(190)));
+            if k < 7 {
+                events.push(decided("PD", on - ms(30), on - ms(20)));
+                events.push(decided("PD", on + ms(5), on + ms(15)));
+                events.push(decided("PD", on + ms(60), on + ms(70)));
+            }
+            events.push(decided("PD", on + ms(250), on + ms(260)));
+        }
+        let bursts: Vec<TruthBurstRecord> = onsets
+            .iter()
+            .map(|&on| TruthBurstRecord {
+                neuron: "PD".into(),
+                onset_sample: on,
+                offset_sample: on + ms(300),
+            })
+            .collect();
+        let sorting = Sorting {
+            name: "test".into(),
+            switches: onsets.iter().map(|&on| (Label::Pd, on)).collect(),
+            events,
+            first_sample: 0,
+            last_sample: ms(12_000),
+        };
+        let reference = Reference {
+            name: "truth".into(),
+            bursts,
+        };
+        let r = evaluate(&sorting, &reference, 10_000.0).unwrap();
+        let pd = &r.neurons["PD"];
+        assert_eq!(
+            (pd.true_bursts, pd.events, pd.matched),
+            (10, 7 * 5 + 3 * 2, 7)
+        );
+        assert_eq!(pd.missed_bursts, 3);
+        assert_eq!(pd.spurious_events, 7 * 4 + 3 * 2);
+        assert_eq!(r.missed_bursts["PD"], 3);
+        assert_eq!(r.spurious_events["PD"], 34);
+        // Every pair is the +5 ms detection, decided 10 ms later.
+        let err = pd.onset_error_ms.as_ref().unwrap();
+        assert_eq!((err.count, err.p25, err.median, err.p75), (7, 5.0, 5.0, 5.0));
+        assert_eq!(pd.decision_delay_ms.as_ref().unwrap().median, 15.0);
+        assert_eq!(r.detection_delay_samples["PD"].p50, 150.0);
+        // LP and PY: nothing true, nothing found, but reported.
+        assert_eq!(r.neurons["LP"].true_bursts + r.neurons["LP"].events, 0);
+        assert_eq!(r.missed_bursts["PY"], 0);
+        let text = render_evaluation(&r);
+        assert!(
+            text.contains("[true onset - 50 ms, true onset + 100 ms] (500 / 1000 samples)"),
+            "{text}"
+        );
+        let row: Vec<&str> = text
+            .lines()
+            .find(|l| l.starts_with("PD "))
+            .unwrap()
+            .split_whitespace()
+            .collect();
+        assert_eq!(row[..6], ["PD", "10", "41", "7", "3", "34"], "{text}");
+
+        // A window wide enough for the -200 ms flank finds bursts 7..=9 (200 ms early)
+        // and, for 0..=6, still prefers the +5 ms detection.
+        let wide = MatchWindow {
+            before_ms: 250.0,
+            after_ms: 100.0,
+        };
+        let r = evaluate_with(&sorting, &reference, 10_000.0, wide).unwrap();
+        let pd = &r.neurons["PD"];
+        assert_eq!((pd.matched, pd.missed_bursts, pd.spurious_events), (10, 0, 31));
+        let err = pd.onset_error_ms.as_ref().unwrap();
+        assert_eq!((err.p25, err.median, err.p75), (-200.0, 5.0, 5.0));
+        assert_eq!(r.matching.before_samples, 2500);
+        let bad = MatchWindow {
+            before_ms: -1.0,
+            after_ms: 100.0,
+        };
+        assert_eq!(
+            evaluate_with(&sorting, &reference, 10_000.0, bad),
+            Err(EvaluationError::BadWindow(-1.0, 100.0))
+        );
+    }
+
+    #[test]
+    fn bursts_and_events_outside_the_compared_span_are_not_counted() {
+        let sorting = Sorting {
+            name: "test".into(),
+            switches: vec![(Label::Lp, 1000)],
+            events: vec![event("LP", 500), event("LP", 1000), event("LP", 3000)],
+            first_sample: 1000,
+            last_sample: 2000,
+        };
+        let reference = Reference {
+            name: "truth".into(),
+            bursts: vec![truth("LP", 500), truth("LP", 1000), truth("LP", 1900)],
+        };
+        let r = evaluate(&sorting, &reference, 1000.0).unwrap();
+        let lp = &r.neurons["LP"];
+        assert_eq!(
+            (lp.true_bursts, lp.events, lp.matched, lp.missed_bursts, lp.spurious_events),
+            (2, 1, 1, 1, 0)
+        );
+    }
+
+    #[test]
+    fn the_internal_report_reads_order_periods_and_durations_from_the_events() {
+        // 10 kHz. Cycles of 1 s: LP at 0, PY at +300 ms, PD at +600 ms; the fourth
+        // cycle has PD before PY, and the periods of LP alternate 0.9 s and 1.1 s.
+        let mut events = Vec::new();
+        let mut lp_on = 10_000u64;
+        for k in 0..6u64 {
+            let (py, pd) = if k == 3 { (6000, 3000) } else { (3000, 6000) };
+            events.push(event("LP", lp_on));
+            events.push(event("PY", lp_on + py));
+            events.push(event("PD", lp_on + pd));
+            lp_on += if k % 2 == 0 { 9000 } else { 11_000 };
+        }
+        events.push(event("LP", lp_on));
+        let sorting = Sorting {
+            name: "test".into(),
+            switches: vec![],
+            events,
+            first_sample: 0,
+            last_sample: lp_on + 10_000,
+        };
+        let r = internal_report(&sorting, 10_000.0, None, Some("no features".into()));
+        assert_eq!((r.cycles, r.cycles_in_order), (6, 5));
+        assert!((r.in_order_fraction.unwrap() - 5.0 / 6.0).abs() < 1e-12);
+        let lp = &r.neurons["LP"];
+        assert_eq!(lp.events, 7);
+        let p = lp.period.as_ref().unwrap();
+        // Periods 0.9, 1.1, 0.9, 1.1, 0.9, 1.1: median (nearest rank) 0.9, CV =
+        // sd / mean with sd = sqrt(6 * 0.01 / 5).
+        assert_eq!(p.count, 6);
+        assert!((p.median_s - 0.9).abs() < 1e-12);
+        assert!((p.cv.unwrap() - (0.06f64 / 5.0).sqrt()).abs() < 1e-12);
+        // LP's bursts run 300 ms to PY (PD in the swapped cycle); the last LP has
+        // no next event of another neuron.
+        let d = lp.burst_duration_ms.as_ref().unwrap();
+        assert_eq!((d.count, d.median, d.p25, d.p75), (6, 300.0, 300.0, 300.0));
+        // PD runs to the next LP: 300 ms after a 0.9 s period, 500 ms after 1.1 s,
+        // and 300 ms (to PY) in the swapped cycle.
+        let pd = r.neurons["PD"].burst_duration_ms.as_ref().unwrap();
+        assert_eq!((pd.count, pd.median), (6, 300.0));
+        assert_eq!(pd.p75, 500.0);
+        let text = render_internal(&r);
+        assert!(text.contains("cycles in LP -> PY -> PD order: 5 of 6 (83.3 %)"), "{text}");
+        assert!(text.contains("cluster quality: - (no features)"), "{text}");
     }
 }

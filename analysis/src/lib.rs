@@ -11,6 +11,7 @@
 //!
 //! [`Recording`]: hybrot_recording::Recording
 
+pub mod cluster;
 pub mod evaluate;
 pub mod invariants;
 pub mod latency;
