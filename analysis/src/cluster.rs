@@ -211,10 +211,7 @@ mod tests {
     fn vectors_work_as_well_as_arrays_and_degenerate_inputs_have_none() {
         let (points, labels) = blobs(&[[0.0, 0.0], [5.0, 5.0]], 20, 1.0);
         let as_vecs: Vec<Vec<f32>> = points.iter().map(|p| p.to_vec()).collect();
-        assert_eq!(
-            silhouette(&points, &labels),
-            silhouette(&as_vecs, &labels)
-        );
+        assert_eq!(silhouette(&points, &labels), silhouette(&as_vecs, &labels));
         assert_eq!(silhouette(&points, &labels[1..]), None);
         assert_eq!(silhouette(&points, &vec![3; points.len()]), None);
         assert_eq!(silhouette::<[f32; 2]>(&[], &[]), None);

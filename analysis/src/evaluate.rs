@@ -75,7 +75,8 @@ pub struct MatchingRule {
 }
 
 /// The rule [`match_onsets`] applies, in words.
-pub const MATCHING_RULE: &str = "one-to-one per neuron: each true burst matches at most one event of its \
+pub const MATCHING_RULE: &str =
+    "one-to-one per neuron: each true burst matches at most one event of its \
 neuron and each event at most one burst, when the event's onset lies in [true onset - before, \
 true onset + after]; the matching has the most pairs, and of those the least total |onset error|";
 
@@ -559,6 +560,18 @@ pub fn sample_rate_of(rec: &Recording) -> f64 {
         .unwrap_or(10_000.0)
 }
 
+/// LP, PY, PD (those present), then any other name.
+fn in_pyloric_order<T>(map: &BTreeMap<String, T>) -> Vec<(&str, &T)> {
+    let mut v: Vec<(&str, &T)> = map.iter().map(|(k, t)| (k.as_str(), t)).collect();
+    v.sort_by_key(|(k, _)| {
+        Label::NEURONS
+            .iter()
+            .position(|l| l.name() == *k)
+            .unwrap_or(Label::NEURONS.len())
+    });
+    v
+}
+
 fn fmt_spread(s: Option<&Spread>) -> String {
     s.map_or("-".to_string(), |s| {
         format!("{:.1} [{:.1}, {:.1}]", s.median, s.p25, s.p75)
@@ -614,7 +627,7 @@ onset lies in [true onset - {} ms, true onset + {} ms] ({} / {} samples); most p
         "onset error ms: p50 [IQR]",
         "decision delay ms: p50 [IQR]"
     );
-    for (neuron, n) in &r.neurons {
+    for (neuron, n) in in_pyloric_order(&r.neurons) {
         let _ = writeln!(
             out,
             "{neuron:<6} {:>7} {:>7} {:>8} {:>7} {:>9}  {:<28} {}",
@@ -772,17 +785,17 @@ pub fn render_internal(r: &InternalReport) -> String {
         "{:<6} {:>7} {:>9} {:>10} {:>7}  burst duration ms (onset to the next other neuron): p50 [IQR]",
         "neuron", "events", "periods", "period s", "CV"
     );
-    for (neuron, n) in &r.neurons {
-        let (count, median, cv) = n.period.as_ref().map_or(
-            ("0".to_string(), "-".to_string(), "-".to_string()),
-            |p| {
-                (
-                    p.count.to_string(),
-                    format!("{:.3}", p.median_s),
-                    p.cv.map_or("-".into(), |c| format!("{c:.3}")),
-                )
-            },
-        );
+    for (neuron, n) in in_pyloric_order(&r.neurons) {
+        let (count, median, cv) =
+            n.period
+                .as_ref()
+                .map_or(("0".to_string(), "-".to_string(), "-".to_string()), |p| {
+                    (
+                        p.count.to_string(),
+                        format!("{:.3}", p.median_s),
+                        p.cv.map_or("-".into(), |c| format!("{c:.3}")),
+                    )
+                });
         let _ = writeln!(
             out,
             "{neuron:<6} {:>7} {count:>9} {median:>10} {cv:>7}  {}",
@@ -1032,8 +1045,13 @@ mod tests {
             }
             best
         }
-        let (p, std::cmp::Reverse(c)) =
-            go(0, truth, events, &mut vec![false; events.len()], (before, after));
+        let (p, std::cmp::Reverse(c)) = go(
+            0,
+            truth,
+            events,
+            &mut vec![false; events.len()],
+            (before, after),
+        );
         (p, c)
     }
 
@@ -1055,7 +1073,10 @@ mod tests {
             let mut e_seen = vec![false; events.len()];
             let mut cost = 0;
             for &(t, e) in &pairs {
-                assert!(!t_seen[t] && !e_seen[e], "case {case}: not one-to-one {pairs:?}");
+                assert!(
+                    !t_seen[t] && !e_seen[e],
+                    "case {case}: not one-to-one {pairs:?}"
+                );
                 t_seen[t] = true;
                 e_seen[e] = true;
                 assert!(events[e] + before >= truth[t] && events[e] <= truth[t] + after);
@@ -1141,7 +1162,10 @@ mod tests {
         assert_eq!(r.spurious_events["PD"], 34);
         // Every pair is the +5 ms detection, decided 10 ms later.
         let err = pd.onset_error_ms.as_ref().unwrap();
-        assert_eq!((err.count, err.p25, err.median, err.p75), (7, 5.0, 5.0, 5.0));
+        assert_eq!(
+            (err.count, err.p25, err.median, err.p75),
+            (7, 5.0, 5.0, 5.0)
+        );
         assert_eq!(pd.decision_delay_ms.as_ref().unwrap().median, 15.0);
         assert_eq!(r.detection_delay_samples["PD"].p50, 150.0);
         // LP and PY: nothing true, nothing found, but reported.
@@ -1159,6 +1183,12 @@ mod tests {
             .split_whitespace()
             .collect();
         assert_eq!(row[..6], ["PD", "10", "41", "7", "3", "34"], "{text}");
+        let rows: Vec<&str> = text
+            .lines()
+            .filter(|l| ["LP ", "PY ", "PD "].iter().any(|n| l.starts_with(n)))
+            .map(|l| &l[..2])
+            .collect();
+        assert_eq!(rows, ["LP", "PY", "PD"], "{text}");
 
         // A window wide enough for the -200 ms flank finds bursts 7..=9 (200 ms early)
         // and, for 0..=6, still prefers the +5 ms detection.
@@ -1168,7 +1198,10 @@ mod tests {
         };
         let r = evaluate_with(&sorting, &reference, 10_000.0, wide).unwrap();
         let pd = &r.neurons["PD"];
-        assert_eq!((pd.matched, pd.missed_bursts, pd.spurious_events), (10, 0, 31));
+        assert_eq!(
+            (pd.matched, pd.missed_bursts, pd.spurious_events),
+            (10, 0, 31)
+        );
         let err = pd.onset_error_ms.as_ref().unwrap();
         assert_eq!((err.p25, err.median, err.p75), (-200.0, 5.0, 5.0));
         assert_eq!(r.matching.before_samples, 2500);
@@ -1198,7 +1231,13 @@ mod tests {
         let r = evaluate(&sorting, &reference, 1000.0).unwrap();
         let lp = &r.neurons["LP"];
         assert_eq!(
-            (lp.true_bursts, lp.events, lp.matched, lp.missed_bursts, lp.spurious_events),
+            (
+                lp.true_bursts,
+                lp.events,
+                lp.matched,
+                lp.missed_bursts,
+                lp.spurious_events
+            ),
             (2, 1, 1, 1, 0)
         );
     }
@@ -1245,7 +1284,10 @@ mod tests {
         assert_eq!((pd.count, pd.median), (6, 300.0));
         assert_eq!(pd.p75, 500.0);
         let text = render_internal(&r);
-        assert!(text.contains("cycles in LP -> PY -> PD order: 5 of 6 (83.3 %)"), "{text}");
+        assert!(
+            text.contains("cycles in LP -> PY -> PD order: 5 of 6 (83.3 %)"),
+            "{text}"
+        );
         assert!(text.contains("cluster quality: - (no features)"), "{text}");
     }
 }

@@ -9,7 +9,8 @@
 //! - `hybrot train --from FILE.mcap --classifier kmeans|mlp --out MODEL`: trains a
 //!   window sorter;
 //! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth or the
-//!   threshold classifier, of the recorded sorting or of an offline re-sort;
+//!   threshold classifier, of the recorded sorting or of an offline re-sort
+//!   (without a reference, the internal report);
 //! - `hybrot invariants FILE.mcap`: R² of the pyloric intervals against the period;
 //! - `hybrot report FILE.mcap --out DIR`: the recording's figures (PNG, SVG) and an index.html;
 //! - `hybrot import FILE --out REC.mcap`: an ABF, CSV/TSV or `.dat` file as a recording;
@@ -23,6 +24,7 @@
 //!   (systemd's `ExecStopPost=`).
 
 mod devices;
+mod evaluate;
 mod import;
 mod replay;
 mod report;
@@ -131,9 +133,11 @@ enum Cmd {
         budget_ms: f64,
     },
     /// Sorting accuracy of a recording: Jaccard index of detection periods
-    /// (the thesis's metric) before and after the FSM, onset delays, missed
-    /// and spurious bursts.
-    Evaluate(sorting::EvaluateArgs),
+    /// (the thesis's metric) before and after the FSM, and the FSM's events
+    /// matched one-to-one to the reference's bursts in a stated window (missed
+    /// bursts, spurious events, onset error, decision delay); without a
+    /// reference (--internal), order, periods, burst durations and silhouette.
+    Evaluate(evaluate::EvaluateArgs),
     /// R² against the period of the dynamical invariants (LP-on→PD-on,
     /// PY-on→PD-on) and the weak intervals (LP-off→PD-on, LP and PD bursts),
     /// with the cycle count and the period's mean ± sd.
@@ -227,7 +231,7 @@ fn main() -> ExitCode {
             force,
             json,
         } => loopback(config, duration, record, force, json),
-        Cmd::Evaluate(args) => sorting::evaluate(&args),
+        Cmd::Evaluate(args) => evaluate::evaluate(&args),
         Cmd::Devices(args) => devices::devices(&args),
         Cmd::Status(args) => status::status(&args),
         Cmd::ZeroOutput(args) => zero::zero_output(&args),

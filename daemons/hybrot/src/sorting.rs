@@ -3,17 +3,15 @@
 //! live window stage runs, so a model is trained on, and scored with, exactly what
 //! the live classify stage would see.
 
-use hybrot_runtime::ClassifierChoice;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
 use hybrot_algo::Label;
 use hybrot_analysis::evaluate::{
-    evaluate as score, label_of, recorded_sorting, reference_from_switches, sample_rate_of,
-    switches, truth_reference, Reference, Sorting,
+    evaluate as score, label_of, sample_rate_of, switches, truth_reference, Sorting,
 };
-use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
+use hybrot_config::{ModelKind, ModelMethod, Settings};
 use hybrot_recording::{BurstEventRecord, Recording, TraceRecord};
 use hybrot_sorting::frontend::{window_labels_from_samples, window_labels_from_truth, Replayed};
 use hybrot_sorting::kmeans::FeatureSet;
@@ -58,13 +56,6 @@ pub enum FeatureChoice {
     Thesis,
 }
 
-/// What `hybrot evaluate` scores against.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Against {
-    Truth,
-    Threshold,
-}
-
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
     /// Recording to train on (needs /acq/samples).
@@ -102,30 +93,12 @@ pub struct TrainArgs {
     seed: u64,
 }
 
-#[derive(Debug, clap::Args)]
-pub struct EvaluateArgs {
-    file: PathBuf,
-    /// The reference: truth (the synthetic card's ground truth) or threshold (the
-    /// two-electrode threshold classifier run over the recording).
-    #[arg(long, value_enum, default_value = "truth")]
-    against: Against,
-    /// Re-sort the recording offline with this classifier instead of scoring the
-    /// labels and events it holds.
-    #[arg(long, value_enum)]
-    classifier: Option<ClassifierChoice>,
-    /// Model for --classifier kmeans / mlp.
-    #[arg(long)]
-    model: Option<PathBuf>,
-    /// Pipeline configuration [default: the one recorded in the file].
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Print the report as JSON.
-    #[arg(long)]
-    json: bool,
-}
-
 /// The pipeline the recording was made with, or the one given.
-fn settings_for(rec: &Recording, file: &Path, config: Option<&Path>) -> anyhow::Result<Settings> {
+pub(crate) fn settings_for(
+    rec: &Recording,
+    file: &Path,
+    config: Option<&Path>,
+) -> anyhow::Result<Settings> {
     if let Some(c) = config {
         return Ok(hybrot_config::load_for_analysis(c)?);
     }
@@ -159,7 +132,7 @@ fn event(seq: usize, neuron: Label, onset: u64, decided: u64) -> BurstEventRecor
 }
 
 /// An offline sort as the evaluation's events.
-fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) -> Sorting {
+pub(crate) fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) -> Sorting {
     Sorting {
         name,
         switches: switches(sort.labels.iter().copied()),
@@ -172,67 +145,6 @@ fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) -> Sorting 
         first_sample: replayed.samples[0],
         last_sample: *replayed.samples.last().unwrap_or(&0),
     }
-}
-
-pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
-    let needs_replay = args.classifier.is_some() || args.against == Against::Threshold;
-    // Scoring the recorded sorting against the truth needs no samples (an hour
-    // of them decoded is hundreds of MB): they are read only to re-sort.
-    let rec = if needs_replay {
-        crate::read_with_warning(&args.file)?
-    } else {
-        crate::read_without_samples(&args.file)?
-    };
-    let rate = sample_rate_of(&rec);
-    let context = || format!("evaluating {}", args.file.display());
-    // The configuration and the replayed samples, when something is re-run offline.
-    let offline = if needs_replay {
-        let mut settings = settings_for(&rec, &args.file, args.config.as_deref())?;
-        if args.classifier.is_some() {
-            settings.override_classifier(
-                args.classifier.map(ClassifierChoice::name),
-                args.model.as_deref(),
-            )?;
-        } else if args.model.is_some() {
-            anyhow::bail!("--model goes with --classifier");
-        }
-        let replayed = offline::front_end_of(&rec, &settings)?;
-        Some((settings, replayed))
-    } else {
-        None
-    };
-    let sorting = match (&args.classifier, &offline) {
-        (Some(_), Some((s, r))) => match &s.classify.method {
-            Method::Threshold => sorting_of(
-                "threshold (offline)".into(),
-                &offline::sort_threshold(r, s)?,
-                r,
-            ),
-            Method::Model(m) => sorting_of(
-                format!("{} {} (offline)", m.kind.name(), m.path.display()),
-                &offline::sort_model(r, s, m)?,
-                r,
-            ),
-        },
-        _ => recorded_sorting(&rec).with_context(context)?,
-    };
-    let reference: Reference = match (args.against, &offline) {
-        (Against::Truth, _) => truth_reference(&rec).with_context(context)?,
-        (Against::Threshold, Some((s, r))) => {
-            let labels = offline::threshold_labels(r, s)?;
-            let sw = switches(r.samples.iter().copied().zip(labels));
-            reference_from_switches("threshold", &sw, *r.samples.last().unwrap_or(&0))
-        }
-        // needs_replay is true for --against threshold, so the replay exists.
-        (Against::Threshold, None) => anyhow::bail!("--against threshold: nothing replayed"),
-    };
-    let report = score(&sorting, &reference, rate).with_context(context)?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print!("{}", hybrot_analysis::render_evaluation(&report));
-    }
-    Ok(ExitCode::SUCCESS)
 }
 
 fn bar_style() -> ProgressStyle {
