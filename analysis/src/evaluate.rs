@@ -55,7 +55,7 @@ impl MatchWindow {
     /// (before, after) in samples at `rate` (rounded).
     pub fn samples(&self, rate: f64) -> Result<(u64, u64), EvaluationError> {
         let ok = |ms: f64| ms.is_finite() && ms >= 0.0;
-        if !ok(self.before_ms) || !ok(self.after_ms) || !(rate.is_finite() && rate > 0.0) {
+        if !(ok(self.before_ms) && ok(self.after_ms) && rate.is_finite() && rate > 0.0) {
             return Err(EvaluationError::BadWindow(self.before_ms, self.after_ms));
         }
         let n = |ms: f64| (ms * rate / 1000.0).round() as u64;
@@ -77,8 +77,8 @@ pub struct MatchingRule {
 /// The rule [`match_onsets`] applies, in words.
 pub const MATCHING_RULE: &str =
     "one-to-one per neuron: each true burst matches at most one event of its \
-neuron and each event at most one burst, when the event's onset lies in [true onset - before, \
-true onset + after]; the matching has the most pairs, and of those the least total |onset error|";
+neuron and each event at most one burst, when the event's onset lies in [burst onset - before, \
+burst onset + after]; the matching has the most pairs, and of those the least total |onset error|";
 
 /// Median and interquartile range (nearest rank: the 25th, 50th and 75th
 /// percentiles are values of the set).
@@ -612,20 +612,13 @@ pub fn render_evaluation(r: &EvaluationReport) -> String {
     let _ = writeln!(
         out,
         "FSM events against {}'s bursts, matched one-to-one per neuron: an event matches a burst when its \
-onset lies in [true onset - {} ms, true onset + {} ms] ({} / {} samples); most pairs, then least total |onset error|",
+onset lies in [burst onset - {} ms, burst onset + {} ms] ({} / {} samples); most pairs, then least total |onset error|",
         r.against, m.before_ms, m.after_ms, m.before_samples, m.after_samples
     );
     let _ = writeln!(
         out,
-        "{:<6} {:>7} {:>7} {:>8} {:>7} {:>9}  {:<28} {}",
-        "neuron",
-        "bursts",
-        "events",
-        "matched",
-        "missed",
-        "spurious",
-        "onset error ms: p50 [IQR]",
-        "decision delay ms: p50 [IQR]"
+        "{:<6} {:>7} {:>7} {:>8} {:>7} {:>9}  {:<28} decision delay ms: p50 [IQR]",
+        "neuron", "bursts", "events", "matched", "missed", "spurious", "onset error ms: p50 [IQR]",
     );
     for (neuron, n) in in_pyloric_order(&r.neurons) {
         let _ = writeln!(
@@ -1173,7 +1166,7 @@ mod tests {
         assert_eq!(r.missed_bursts["PY"], 0);
         let text = render_evaluation(&r);
         assert!(
-            text.contains("[true onset - 50 ms, true onset + 100 ms] (500 / 1000 samples)"),
+            text.contains("[burst onset - 50 ms, burst onset + 100 ms] (500 / 1000 samples)"),
             "{text}"
         );
         let row: Vec<&str> = text

@@ -7,7 +7,10 @@
 //!   `scripts/check_recording.py` reproduces independently.
 //! * [`sample_clock_stats`]: were the samples all there, once, on their clock's grid.
 //! * [`invariants_report`]: R² of the pyloric intervals against the period.
-//! * [`evaluate_against_truth`]: detections scored against the ground truth.
+//! * [`evaluate_against_truth`]: detections scored against the ground truth (events
+//!   matched one-to-one to true bursts, [`evaluate::match_onsets`]); without a
+//!   reference, [`evaluate::internal_report`].
+//! * [`cluster::silhouette`]: cluster quality of a sorting in any feature space.
 //!
 //! [`Recording`]: hybrot_recording::Recording
 

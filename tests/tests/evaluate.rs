@@ -118,7 +118,7 @@ fn evaluate_states_its_window_counts_every_event_and_writes_them() {
     );
     assert!(
         out.contains(
-            "an event matches a burst when its onset lies in [true onset - 50 ms, true onset + 100 ms] (500 / 1000 samples)"
+            "an event matches a burst when its onset lies in [burst onset - 50 ms, burst onset + 100 ms] (500 / 1000 samples)"
         ),
         "{out}"
     );
