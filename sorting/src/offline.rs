@@ -110,3 +110,28 @@ pub fn sort_recording(rec: &Recording, settings: &Settings) -> Result<OfflineSor
         Method::Model(m) => sort_model(&replayed, settings, m),
     }
 }
+
+/// The configured spike model's lvn spikes over the replayed samples: each
+/// spike's features and label (for cluster quality).
+pub fn spike_features(
+    replayed: &Replayed,
+    settings: &Settings,
+    m: &ModelMethod,
+) -> Result<(Vec<Vec<f32>>, Vec<Label>), SortError> {
+    let (mut sorter, _) = load_spike_sorter(settings, m)?;
+    let (mut features, mut labels) = (Vec::new(), Vec::new());
+    let mut values = [0.0f32; 8];
+    let n = replayed.z.len().min(values.len());
+    for (i, &sample) in replayed.samples.iter().enumerate() {
+        for c in 0..n {
+            values[c] = replayed.z[c][i];
+        }
+        sorter.push(sample, &values[..n], |s| {
+            if s.dims > 0 {
+                features.push(s.features[..s.dims].to_vec());
+                labels.push(s.label);
+            }
+        });
+    }
+    Ok((features, labels))
+}

@@ -127,6 +127,10 @@ pub struct SortedSpike {
     /// Index into the model's classes.
     pub class: usize,
     pub label: Label,
+    /// The spike's principal-component features (the first `dims`; none on an
+    /// electrode without units).
+    pub features: [f32; MAX_COMPONENTS],
+    pub dims: usize,
 }
 
 #[derive(Debug, Clone)]
@@ -209,15 +213,15 @@ impl SpikeSorter {
             let Some(d) = e.detector.push(sample, x) else {
                 continue;
             };
-            let class = match (&e.projection, &e.units) {
+            let (class, dims) = match (&e.projection, &e.units) {
                 (Some(p), Some(u)) => {
                     let len = e.detector.settings().snippet_len();
                     e.detector.snippet(&d, &mut self.snippet[..len]);
                     let dims = p.dims();
                     p.project(&self.snippet[..len], &mut self.features[..dims]);
-                    e.first_class + u.classify(&self.features[..dims]).0
+                    (e.first_class + u.classify(&self.features[..dims]).0, dims)
                 }
-                _ => e.first_class,
+                _ => (e.first_class, 0),
             };
             emit(SortedSpike {
                 peak_sample: d.peak_sample,
@@ -225,6 +229,8 @@ impl SpikeSorter {
                 electrode: ei,
                 class,
                 label: self.classes.get(class).copied().unwrap_or(Label::Noise),
+                features: self.features,
+                dims,
             });
         }
     }
