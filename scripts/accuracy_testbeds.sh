@@ -37,8 +37,7 @@ sorters=(
   "threshold||--classifier threshold"
   "kmeans|--classifier kmeans --labels none|--classifier kmeans --model @MODEL@"
   "mlp|--classifier mlp --labels none|--classifier mlp --model @MODEL@"
-  # >>> The spike-level sorter goes here once `--classifier spikes` exists:
-  # "spikes|--classifier spikes --labels none|--classifier spikes --model @MODEL@"
+  "spikes|--classifier spikes --labels none|--classifier spikes --model @MODEL@"
 )
 
 for card in "${cards[@]}"; do

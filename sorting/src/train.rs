@@ -294,7 +294,8 @@ pub fn train_spike_model(
 }
 
 /// Runs the live spike sorter and the FSM over normalised samples: each spike's
-/// label speaks for its peak and is decided when its snippet completes, as live.
+/// label speaks for its peak and is decided when its snippet completes, as live;
+/// noise spikes give no label.
 pub fn sort_spike_samples(
     z: &[Vec<f32>],
     samples: &[u64],
@@ -310,6 +311,11 @@ pub fn sort_spike_samples(
             values[c] = z[c][i];
         }
         sorter.push(sample, &values[..n], |s| {
+            // As live: a noise spike is no label (it would break the FSM's wait
+            // for a neuron's second spike).
+            if s.label == Label::Noise {
+                return;
+            }
             out.labels.push((s.peak_sample, s.label));
             if let Some(onset) =
                 machine.push_decided(s.label, s.peak_sample, 0, s.decided_sample, 0)

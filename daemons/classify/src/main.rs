@@ -17,7 +17,7 @@
 use hybrot_algo::threshold::{ThresholdClassifier, ThresholdParams};
 use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_ipc_schema::{
-    service, LabelBlock, SampleBlock, Stage, Window, LABELS_PER_SAMPLE, LABELS_PER_WINDOW,
+    service, Label, LabelBlock, SampleBlock, Stage, Window, LABELS_PER_SAMPLE, LABELS_PER_WINDOW,
     MAX_CHANNELS,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageRuntime};
@@ -37,7 +37,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
 }
 
 /// The spike sorter: every normalised sample block through the detectors; one
-/// label per detected spike, at its peak, decided with the block (its newest
+/// label per spike of a neuron (noise spikes give none), at its peak, decided with the block (its newest
 /// sample is the trace's origin). Every block is answered, spikes or not, so the
 /// FSM's progress follows the samples.
 fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
@@ -72,7 +72,9 @@ fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
                 let sample = block.first_sample + i as u64;
                 let first = block.first_sample;
                 sorter.push(sample, &values[..channels], |s| {
-                    if len < out.labels.len() {
+                    // A noise spike is no evidence about a neuron; as a label it
+                    // would break the FSM's wait for a neuron's second spike.
+                    if s.label != Label::Noise && len < out.labels.len() {
                         out.labels[len] = s.label.as_u8();
                         out.samples[len] = s.peak_sample;
                         // The peak's acquisition time, when it is in this block.

@@ -9,8 +9,11 @@
 //!    unit is locked to it (vector strength), spikes per cycle and, with a reference
 //!    electrode, the share of its spikes inside the reference neuron's bursts. A
 //!    unit that is not locked, or fires less than once in three cycles, is noise.
-//! 3. **Groups.** With a reference electrode, units firing inside its bursts are its
-//!    neuron; the others split at the widest gap of their mean phases into the next
+//!    Inside the reference's bursts (a reference spike less than a hold before) an
+//!    lvn spike is the reference neuron's or noise: the live sorter masks it for
+//!    every other neuron, and the statistics of other units leave it out.
+//! 3. **Groups.** With a reference electrode, units firing mostly inside its bursts
+//!    are its neuron; the others split at the widest gap of their mean phases into the next
 //!    two neurons of LP → PY → PD, in that order. With the lvn alone, the locked
 //!    units split at the three widest circular gaps into three groups in firing
 //!    order, and the rotation (which group is LP) comes from two cues: LP's units
@@ -55,6 +58,10 @@ pub struct UnitEvidence {
 pub struct Assignment {
     /// Neuron per electrode per unit (electrodes as given).
     pub labels: Vec<Vec<Label>>,
+    /// With a reference electrode: an lvn spike less than this after a reference
+    /// spike is not another neuron's (1.5 × the reference's median intra-burst
+    /// interval, 10–100 ms).
+    pub reference_hold_samples: Option<u64>,
     /// LP, PY, PD.
     pub confidence: [f64; 3],
     pub order_fraction: f64,
@@ -223,6 +230,9 @@ const MIN_LOCKING: f64 = 0.5;
 const MIN_SPIKES_PER_CYCLE: f64 = 0.3;
 /// Phase gaps narrower than this do not separate neurons.
 const MIN_PHASE_GAP: f64 = 0.04;
+/// Bounds of the reference hold (s).
+const MIN_HOLD_S: f64 = 0.01;
+const MAX_HOLD_S: f64 = 0.1;
 
 /// Maps every unit of every electrode to a neuron (see the module docs).
 /// `electrodes[e]` is (role, units of that electrode); `rate` in Hz.
@@ -236,11 +246,23 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
     let reference_electrode = electrodes
         .iter()
         .position(|(r, u)| r.sole_neuron().is_some() && !u.is_empty());
+    let mut ref_spikes: Vec<u64> = Vec::new();
+    let mut hold = None;
     let (ref_neuron, ref_bursts) = if let Some(e) = reference_electrode {
         let (role, units) = &electrodes[e];
         let all: Vec<&UnitTrain> = units.iter().collect();
         let t = merged(&all);
-        let bursts = isi_bursts(&t, burst_max_isi(&t, rate), 2);
+        let max_isi = burst_max_isi(&t, rate);
+        let bursts = isi_bursts(&t, max_isi, 2);
+        let intra: Vec<f64> = t
+            .windows(2)
+            .map(|w| (w[1] - w[0]) as f64)
+            .filter(|&d| d <= max_isi as f64)
+            .collect();
+        hold = Some(
+            (1.5 * median(intra)).clamp(MIN_HOLD_S * rate, MAX_HOLD_S * rate) as u64,
+        );
+        ref_spikes = t.clone();
         let neuron = role.sole_neuron().unwrap_or(Label::Pd);
         for l in labels[e].iter_mut() {
             *l = neuron;
@@ -294,6 +316,7 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
         ));
         return Assignment {
             labels,
+            reference_hold_samples: hold,
             confidence: [0.0; 3],
             order_fraction: 0.0,
             cycles: cycles.len(),
@@ -307,21 +330,17 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
         cycles.len(),
         period_s
     ));
-    // 2. Per unit.
-    let pad_before = (0.003 * rate) as u64;
-    let pad_after = (0.005 * rate) as u64;
+    // 2. Per unit. Inside the reference neuron's bursts (a reference spike less
+    // than `hold` before) lvn spikes are the reference neuron's or noise: the live
+    // sorter masks them for every other neuron, and so do the statistics here.
+    let masked = |t: u64| -> bool {
+        let Some(h) = hold else { return false };
+        let i = ref_spikes.partition_point(|&r| r < t);
+        i > 0 && ref_spikes[i - 1] + h >= t
+    };
+    let unmasked = |times: &[u64]| -> Vec<u64> { times.iter().copied().filter(|&t| !masked(t)).collect() };
     let in_bursts = |times: &[u64]| -> f64 {
-        let mut b = 0;
-        let mut inside = 0;
-        for &t in times {
-            while b < ref_bursts.len() && ref_bursts[b].offset + pad_after < t {
-                b += 1;
-            }
-            if b < ref_bursts.len() && t + pad_before >= ref_bursts[b].onset {
-                inside += 1;
-            }
-        }
-        inside as f64 / times.len().max(1) as f64
+        times.iter().filter(|&&t| masked(t)).count() as f64 / times.len().max(1) as f64
     };
     struct Cand {
         e: usize,
@@ -333,8 +352,12 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
     let mut candidates: Vec<Cand> = Vec::new();
     for (e, (role, units)) in electrodes.iter().enumerate() {
         for (k, u) in units.iter().enumerate() {
-            let lock = locking(&u.times, &cycles);
             let inside = ref_neuron.map(|_| in_bursts(&u.times));
+            let lock = if *role == ElectrodeRole::Lvn && inside.is_some_and(|f| f < 0.5) {
+                locking(&unmasked(&u.times), &cycles)
+            } else {
+                locking(&u.times, &cycles)
+            };
             evidence.push(UnitEvidence {
                 electrode: e,
                 unit: k,
@@ -501,7 +524,10 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
                 }
             }
         }
-        let t = merged(&trains);
+        let mut t = merged(&trains);
+        if Some(neuron) != ref_neuron {
+            t = unmasked(&t);
+        }
         let b = isi_bursts(&t, burst_max_isi(&t, rate), 2);
         bursts_of[slot] = b.len();
         neuron_onsets.extend(b.iter().map(|b| (neuron, b.onset)));
@@ -528,6 +554,7 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
     }
     Assignment {
         labels,
+        reference_hold_samples: hold,
         confidence,
         order_fraction,
         cycles: cycles.len(),

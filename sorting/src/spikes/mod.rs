@@ -48,6 +48,10 @@ pub struct ElectrodeParams {
     /// Features and units (lvn electrodes only).
     pub projection: Option<Projection>,
     pub units: Option<UnitModel>,
+    /// On the reference electrode (one neuron): for this many samples after each
+    /// of its spikes, lvn spikes labelled as another neuron are noise.
+    #[serde(default)]
+    pub hold_samples: Option<u64>,
 }
 
 impl ElectrodeParams {
@@ -140,6 +144,9 @@ struct LiveElectrode {
     projection: Option<Projection>,
     units: Option<UnitModel>,
     first_class: usize,
+    /// The neuron an electrode that sees one neuron stands for, and its hold.
+    reference: Option<(Label, u64)>,
+    last_peak: Option<u64>,
 }
 
 /// The live spike classifier (see the module docs).
@@ -173,6 +180,10 @@ impl SpikeSorter {
                 projection: e.projection.clone(),
                 units: e.units.clone(),
                 first_class,
+                reference: ElectrodeRole::from_name(&e.role)
+                    .and_then(ElectrodeRole::sole_neuron)
+                    .zip(e.hold_samples),
+                last_peak: None,
             });
             first_class += e.unit_count();
         }
@@ -203,16 +214,31 @@ impl SpikeSorter {
         self.electrodes.iter().map(|e| e.detector.sigma())
     }
 
+    /// Whether an lvn spike at `peak` labelled `label` falls in a burst of another
+    /// neuron's reference electrode (a reference spike less than its hold before).
+    fn in_reference_burst(&self, label: Label, peak: u64) -> bool {
+        self.electrodes.iter().any(|r| match (r.reference, r.last_peak) {
+            (Some((neuron, hold)), Some(last)) => {
+                neuron != label && label != Label::Noise && last < peak && last + hold >= peak
+            }
+            _ => false,
+        })
+    }
+
     /// One normalised sample of every channel (`values[channel]`); `emit` gets
     /// each spike whose snippet completed at this sample. Allocates nothing.
     pub fn push(&mut self, sample: u64, values: &[f32], mut emit: impl FnMut(SortedSpike)) {
-        for (ei, e) in self.electrodes.iter_mut().enumerate() {
+        for ei in 0..self.electrodes.len() {
+            let e = &mut self.electrodes[ei];
             let Some(&x) = values.get(e.channel) else {
                 continue;
             };
             let Some(d) = e.detector.push(sample, x) else {
                 continue;
             };
+            if e.reference.is_some() {
+                e.last_peak = Some(d.peak_sample);
+            }
             let (class, dims) = match (&e.projection, &e.units) {
                 (Some(p), Some(u)) => {
                     let len = e.detector.settings().snippet_len();
@@ -223,12 +249,16 @@ impl SpikeSorter {
                 }
                 _ => (e.first_class, 0),
             };
+            let mut label = self.classes.get(class).copied().unwrap_or(Label::Noise);
+            if dims > 0 && self.in_reference_burst(label, d.peak_sample) {
+                label = Label::Noise;
+            }
             emit(SortedSpike {
                 peak_sample: d.peak_sample,
                 decided_sample: sample,
                 electrode: ei,
                 class,
-                label: self.classes.get(class).copied().unwrap_or(Label::Noise),
+                label,
                 features: self.features,
                 dims,
             });
@@ -370,6 +400,7 @@ pub fn train_spikes(
             .collect();
         trains.push((role, unit_trains));
         params.push(ElectrodeParams {
+            hold_samples: None,
             channel,
             channel_name: channel_names.get(channel).cloned().unwrap_or_default(),
             role: role.name().to_string(),
@@ -387,6 +418,13 @@ pub fn train_spikes(
         });
     }
     let assignment = assign_units(&trains, rate);
+    // The reference electrode is the first that sees one neuron (as in assign_units).
+    if let Some(p) = params
+        .iter_mut()
+        .find(|p| ElectrodeRole::from_name(&p.role).and_then(ElectrodeRole::sole_neuron).is_some())
+    {
+        p.hold_samples = assignment.reference_hold_samples;
+    }
     let classes: Vec<Label> = assignment.labels.iter().flatten().copied().collect();
     Ok(SpikeTraining {
         params: SpikeSorterParams {
