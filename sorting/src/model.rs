@@ -159,6 +159,8 @@ pub enum SorterParams {
     Spikes {
         detect: crate::spikes::detect::DetectSettings,
         electrodes: Vec<crate::spikes::ElectrodeParams>,
+        #[serde(default)]
+        phase_windows: Vec<crate::spikes::assign::PhaseWindow>,
     },
 }
 
@@ -166,9 +168,14 @@ impl SorterParams {
     /// The spike sorter's parameters, if this is one.
     pub fn spike_params(&self) -> Option<crate::spikes::SpikeSorterParams> {
         match self {
-            SorterParams::Spikes { detect, electrodes } => Some(crate::spikes::SpikeSorterParams {
+            SorterParams::Spikes {
+                detect,
+                electrodes,
+                phase_windows,
+            } => Some(crate::spikes::SpikeSorterParams {
                 detect: *detect,
                 electrodes: electrodes.clone(),
+                phase_windows: phase_windows.clone(),
             }),
             _ => None,
         }

@@ -277,6 +277,7 @@ pub fn train_spike_model(
         sorter: SorterParams::Spikes {
             detect: t.params.detect,
             electrodes: t.params.electrodes.clone(),
+            phase_windows: t.params.phase_windows.clone(),
         },
         training: TrainingInfo {
             recording: recording.to_string(),

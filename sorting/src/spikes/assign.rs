@@ -18,6 +18,10 @@
 //!    units split at the three widest circular gaps into three groups in firing
 //!    order, and the rotation (which group is LP) comes from two cues: LP's units
 //!    are the largest on the lvn, and the longest silence of the cycle precedes LP.
+//!    With a reference, each other neuron's phase window in the reference cycle
+//!    (2nd–98th percentile of the phases of its spikes in bursts of 3 or more,
+//!    ± 0.08) is kept: live, an lvn
+//!    spike outside its neuron's window is noise.
 //! 4. **Confidence per neuron:** the share of cycles in LP → PY → PD order (bursts
 //!    of the mapped units) × the share of cycles the neuron bursts in × the cue
 //!    agreement (1, or ½ when the two cues name different groups; 1 when an
@@ -62,6 +66,11 @@ pub struct Assignment {
     /// spike is not another neuron's (1.5 × the reference's median intra-burst
     /// interval, 10–100 ms).
     pub reference_hold_samples: Option<u64>,
+    /// With a reference electrode: its burst max ISI and median period (the live
+    /// [`CycleClock`]'s settings), and each other neuron's phase window.
+    pub reference_max_isi_samples: Option<u64>,
+    pub reference_period_samples: Option<f64>,
+    pub phase_windows: Vec<PhaseWindow>,
     /// LP, PY, PD.
     pub confidence: [f64; 3],
     pub order_fraction: f64,
@@ -85,6 +94,103 @@ pub struct Burst {
     pub offset: u64,
     pub spikes: usize,
 }
+
+/// The reference neuron's cycle, followed causally: a reference spike more than
+/// `max_isi` after the previous one starts a burst; the period is tracked from
+/// successive burst onsets (a cycle outside 0.6–1.6 × the current period, as
+/// around a dropped burst, leaves it alone). Live and training use the same clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleClock {
+    max_isi: u64,
+    period: f64,
+    last_peak: Option<u64>,
+    last_onset: Option<u64>,
+}
+
+impl CycleClock {
+    pub fn new(max_isi: u64, period_samples: f64) -> Self {
+        Self {
+            max_isi,
+            period: period_samples.max(1.0),
+            last_peak: None,
+            last_onset: None,
+        }
+    }
+
+    /// A reference spike's peak.
+    pub fn push_reference(&mut self, peak: u64) {
+        let onset = self.last_peak.is_none_or(|p| peak.saturating_sub(p) > self.max_isi);
+        if onset {
+            if let Some(o) = self.last_onset {
+                let len = peak.saturating_sub(o) as f64;
+                if len >= 0.6 * self.period && len <= 1.6 * self.period {
+                    self.period = 0.7 * self.period + 0.3 * len;
+                }
+            }
+            self.last_onset = Some(peak);
+        }
+        self.last_peak = Some(peak);
+    }
+
+    /// Phase of `t` in [0, 1) after the last reference onset, once there is one.
+    pub fn phase(&self, t: u64) -> Option<f64> {
+        let o = self.last_onset?;
+        (t >= o).then(|| ((t - o) as f64 / self.period).fract())
+    }
+
+    pub fn period_samples(&self) -> f64 {
+        self.period
+    }
+}
+
+/// Where in the reference cycle a neuron fires: phases within [lo, hi] of
+/// `centre` (circular; lo < 0 < hi). An lvn spike mapped to the neuron outside
+/// it is noise.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhaseWindow {
+    pub neuron: String,
+    pub centre: f64,
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl PhaseWindow {
+    pub fn contains(&self, phase: f64) -> bool {
+        let d = (phase - self.centre + 0.5).rem_euclid(1.0) - 0.5;
+        d >= self.lo && d <= self.hi
+    }
+
+    /// The window of a set of phases: their circular mean, the 2nd to 98th
+    /// percentile around it, widened by `margin`. `None` when it would cover
+    /// the whole cycle.
+    pub fn of(neuron: Label, phases: &[f64], margin: f64) -> Option<Self> {
+        if phases.len() < 10 {
+            return None;
+        }
+        let tau = std::f64::consts::TAU;
+        let (s, c) = phases
+            .iter()
+            .fold((0.0, 0.0), |(s, c), p| (s + (tau * p).sin(), c + (tau * p).cos()));
+        let centre = (s.atan2(c) / tau).rem_euclid(1.0);
+        let mut d: Vec<f64> = phases
+            .iter()
+            .map(|p| (p - centre + 0.5).rem_euclid(1.0) - 0.5)
+            .collect();
+        d.sort_by(f64::total_cmp);
+        let q = |x: f64| d[((d.len() - 1) as f64 * x) as usize];
+        let (lo, hi) = (q(0.02) - margin, q(0.98) + margin);
+        (hi - lo < 0.95).then(|| Self {
+            neuron: neuron.name().to_string(),
+            centre,
+            lo,
+            hi,
+        })
+    }
+}
+
+/// Margin of a phase window beyond the training spikes' 2nd–98th percentile.
+pub const PHASE_MARGIN: f64 = 0.08;
 
 /// Bursts: runs of spikes no more than `max_isi` apart with at least `min_spikes`.
 pub fn isi_bursts(times: &[u64], max_isi: u64, min_spikes: usize) -> Vec<Burst> {
@@ -226,7 +332,11 @@ fn locking(times: &[u64], cycles: &[(u64, u64)]) -> Locking {
 }
 
 /// Locked units need this vector strength and this many spikes per cycle.
-const MIN_LOCKING: f64 = 0.5;
+const MIN_LOCKING: f64 = 0.6;
+/// A unit this far above the noise (median peak, σ) is no noise crossing: it only
+/// needs this weaker locking (a neuron's overlapping or drifting spikes).
+const LARGE_UNIT_SD: f32 = 10.0;
+const MIN_LOCKING_LARGE: f64 = 0.3;
 const MIN_SPIKES_PER_CYCLE: f64 = 0.3;
 /// Phase gaps narrower than this do not separate neurons.
 const MIN_PHASE_GAP: f64 = 0.04;
@@ -248,11 +358,13 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
         .position(|(r, u)| r.sole_neuron().is_some() && !u.is_empty());
     let mut ref_spikes: Vec<u64> = Vec::new();
     let mut hold = None;
+    let mut ref_max_isi = None;
     let (ref_neuron, ref_bursts) = if let Some(e) = reference_electrode {
         let (role, units) = &electrodes[e];
         let all: Vec<&UnitTrain> = units.iter().collect();
         let t = merged(&all);
         let max_isi = burst_max_isi(&t, rate);
+        ref_max_isi = Some(max_isi);
         let bursts = isi_bursts(&t, max_isi, 2);
         let intra: Vec<f64> = t
             .windows(2)
@@ -317,6 +429,9 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
         return Assignment {
             labels,
             reference_hold_samples: hold,
+            reference_max_isi_samples: ref_max_isi,
+            reference_period_samples: None,
+            phase_windows: Vec::new(),
             confidence: [0.0; 3],
             order_fraction: 0.0,
             cycles: cycles.len(),
@@ -372,7 +487,12 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
             if *role != ElectrodeRole::Lvn {
                 continue;
             }
-            if lock.strength < MIN_LOCKING || lock.per_cycle < MIN_SPIKES_PER_CYCLE {
+            let min_locking = if u.amplitude >= LARGE_UNIT_SD {
+                MIN_LOCKING_LARGE
+            } else {
+                MIN_LOCKING
+            };
+            if lock.strength < min_locking || lock.per_cycle < MIN_SPIKES_PER_CYCLE {
                 continue;
             }
             if let (Some(n), Some(f)) = (ref_neuron, inside) {
@@ -512,10 +632,28 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
             }
         }
     }
-    // 4. Confidence.
-    let mut neuron_onsets: Vec<(Label, u64)> = Vec::new();
-    let mut bursts_of = [0usize; 3];
-    for (slot, neuron) in Label::NEURONS.into_iter().enumerate() {
+    // 3b. Phase windows (with a reference): where each other neuron's spikes fall
+    // in the cycle, by the clock the live sorter runs.
+    let mut phase_windows = Vec::new();
+    let clock_phases = |times: &[u64]| -> Vec<Option<f64>> {
+        let (Some(mi), true) = (ref_max_isi, period_s > 0.0) else {
+            return vec![None; times.len()];
+        };
+        let mut clock = CycleClock::new(mi, period_s * rate);
+        let mut r = 0;
+        times
+            .iter()
+            .map(|&t| {
+                // Reference spikes before t are known when t is classified.
+                while r < ref_spikes.len() && ref_spikes[r] < t {
+                    clock.push_reference(ref_spikes[r]);
+                    r += 1;
+                }
+                clock.phase(t)
+            })
+            .collect()
+    };
+    let train_of = |neuron: Label| -> Vec<u64> {
         let mut trains: Vec<&UnitTrain> = Vec::new();
         for (e, (_, units)) in electrodes.iter().enumerate() {
             for (k, u) in units.iter().enumerate() {
@@ -524,9 +662,51 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
                 }
             }
         }
-        let mut t = merged(&trains);
-        if Some(neuron) != ref_neuron {
-            t = unmasked(&t);
+        let t = merged(&trains);
+        if Some(neuron) == ref_neuron {
+            t
+        } else {
+            unmasked(&t)
+        }
+    };
+    if let Some(rn) = ref_neuron {
+        for neuron in Label::NEURONS.into_iter().filter(|&n| n != rn) {
+            // The window of its bursts (3 spikes or more), not of stray crossings.
+            let all = train_of(neuron);
+            let t: Vec<u64> = isi_bursts(&all, burst_max_isi(&all, rate), 3)
+                .iter()
+                .flat_map(|b| {
+                    let (a, z) = (
+                        all.partition_point(|&x| x < b.onset),
+                        all.partition_point(|&x| x <= b.offset),
+                    );
+                    all[a..z].to_vec()
+                })
+                .collect();
+            let phases: Vec<f64> = clock_phases(&t).into_iter().flatten().collect();
+            if let Some(w) = PhaseWindow::of(neuron, &phases, PHASE_MARGIN) {
+                notes.push(format!(
+                    "{neuron} fires at phase {:.2} to {:.2} of the {rn} cycle: its lvn spikes outside that are noise",
+                    (w.centre + w.lo).rem_euclid(1.0),
+                    (w.centre + w.hi).rem_euclid(1.0)
+                ));
+                phase_windows.push(w);
+            }
+        }
+    }
+    // 4. Confidence.
+    let mut neuron_onsets: Vec<(Label, u64)> = Vec::new();
+    let mut bursts_of = [0usize; 3];
+    for (slot, neuron) in Label::NEURONS.into_iter().enumerate() {
+        let mut t = train_of(neuron);
+        if let Some(w) = phase_windows.iter().find(|w| w.neuron == neuron.name()) {
+            let phases = clock_phases(&t);
+            t = t
+                .iter()
+                .zip(phases)
+                .filter(|(_, p)| p.is_none_or(|p| w.contains(p)))
+                .map(|(&x, _)| x)
+                .collect();
         }
         let b = isi_bursts(&t, burst_max_isi(&t, rate), 2);
         bursts_of[slot] = b.len();
@@ -555,6 +735,9 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
     Assignment {
         labels,
         reference_hold_samples: hold,
+        reference_max_isi_samples: ref_max_isi,
+        reference_period_samples: (period_s > 0.0).then_some(period_s * rate),
+        phase_windows,
         confidence,
         order_fraction,
         cycles: cycles.len(),

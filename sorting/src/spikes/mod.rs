@@ -26,7 +26,7 @@ use hybrot_algo::{ElectrodeRole, Label};
 use serde::{Deserialize, Serialize};
 
 use crate::SortError;
-use assign::{assign_units, Assignment, UnitTrain};
+use assign::{assign_units, Assignment, CycleClock, PhaseWindow, UnitTrain};
 use detect::{detect_all, ChannelDetector, DetectSettings, DetectedSpikes, MAX_SNIPPET};
 use units::{fit_units, Candidate, Projection, UnitModel, MAX_COMPONENTS};
 
@@ -52,6 +52,12 @@ pub struct ElectrodeParams {
     /// of its spikes, lvn spikes labelled as another neuron are noise.
     #[serde(default)]
     pub hold_samples: Option<u64>,
+    /// On the reference electrode: the cycle clock's burst max ISI and its
+    /// starting period (samples).
+    #[serde(default)]
+    pub burst_max_isi_samples: Option<u64>,
+    #[serde(default)]
+    pub period_samples: Option<f64>,
 }
 
 impl ElectrodeParams {
@@ -67,6 +73,9 @@ impl ElectrodeParams {
 pub struct SpikeSorterParams {
     pub detect: DetectSettings,
     pub electrodes: Vec<ElectrodeParams>,
+    /// Where each neuron fires in the reference cycle (with a reference electrode).
+    #[serde(default)]
+    pub phase_windows: Vec<PhaseWindow>,
 }
 
 impl SpikeSorterParams {
@@ -147,12 +156,15 @@ struct LiveElectrode {
     /// The neuron an electrode that sees one neuron stands for, and its hold.
     reference: Option<(Label, u64)>,
     last_peak: Option<u64>,
+    clock: Option<CycleClock>,
 }
 
 /// The live spike classifier (see the module docs).
 #[derive(Debug, Clone)]
 pub struct SpikeSorter {
     electrodes: Vec<LiveElectrode>,
+    /// Phase window per label (indexed by `Label::as_u8`).
+    windows: [Option<PhaseWindow>; 4],
     classes: Vec<Label>,
     snippet: [f32; MAX_SNIPPET],
     features: [f32; MAX_COMPONENTS],
@@ -184,12 +196,23 @@ impl SpikeSorter {
                     .and_then(ElectrodeRole::sole_neuron)
                     .zip(e.hold_samples),
                 last_peak: None,
+                clock: e
+                    .burst_max_isi_samples
+                    .zip(e.period_samples)
+                    .map(|(i, p)| CycleClock::new(i, p)),
             });
             first_class += e.unit_count();
         }
         let channels = params.electrodes.iter().map(|e| e.channel + 1).max().unwrap_or(0);
+        let mut windows: [Option<PhaseWindow>; 4] = Default::default();
+        for w in &params.phase_windows {
+            if let Some(l) = Label::from_name(&w.neuron) {
+                windows[l.as_u8() as usize] = Some(w.clone());
+            }
+        }
         Ok(Self {
             electrodes,
+            windows,
             classes,
             snippet: [0.0; MAX_SNIPPET],
             features: [0.0; MAX_COMPONENTS],
@@ -225,6 +248,20 @@ impl SpikeSorter {
         })
     }
 
+    /// Whether `label`'s phase window (if it has one) leaves out a spike at `peak`.
+    fn outside_phase_window(&self, label: Label, peak: u64) -> bool {
+        let Some(w) = &self.windows[label.as_u8() as usize] else {
+            return false;
+        };
+        // The reference clock; the spike's phase is known once a reference onset is.
+        let phase = self
+            .electrodes
+            .iter()
+            .find_map(|e| e.clock.as_ref())
+            .and_then(|c| c.phase(peak));
+        phase.is_some_and(|p| !w.contains(p))
+    }
+
     /// One normalised sample of every channel (`values[channel]`); `emit` gets
     /// each spike whose snippet completed at this sample. Allocates nothing.
     pub fn push(&mut self, sample: u64, values: &[f32], mut emit: impl FnMut(SortedSpike)) {
@@ -238,6 +275,9 @@ impl SpikeSorter {
             };
             if e.reference.is_some() {
                 e.last_peak = Some(d.peak_sample);
+                if let Some(c) = e.clock.as_mut() {
+                    c.push_reference(d.peak_sample);
+                }
             }
             let (class, dims) = match (&e.projection, &e.units) {
                 (Some(p), Some(u)) => {
@@ -250,7 +290,10 @@ impl SpikeSorter {
                 _ => (e.first_class, 0),
             };
             let mut label = self.classes.get(class).copied().unwrap_or(Label::Noise);
-            if dims > 0 && self.in_reference_burst(label, d.peak_sample) {
+            if dims > 0
+                && (self.in_reference_burst(label, d.peak_sample)
+                    || self.outside_phase_window(label, d.peak_sample))
+            {
                 label = Label::Noise;
             }
             emit(SortedSpike {
@@ -401,6 +444,8 @@ pub fn train_spikes(
         trains.push((role, unit_trains));
         params.push(ElectrodeParams {
             hold_samples: None,
+            burst_max_isi_samples: None,
+            period_samples: None,
             channel,
             channel_name: channel_names.get(channel).cloned().unwrap_or_default(),
             role: role.name().to_string(),
@@ -424,12 +469,15 @@ pub fn train_spikes(
         .find(|p| ElectrodeRole::from_name(&p.role).and_then(ElectrodeRole::sole_neuron).is_some())
     {
         p.hold_samples = assignment.reference_hold_samples;
+        p.burst_max_isi_samples = assignment.reference_max_isi_samples;
+        p.period_samples = assignment.reference_period_samples;
     }
     let classes: Vec<Label> = assignment.labels.iter().flatten().copied().collect();
     Ok(SpikeTraining {
         params: SpikeSorterParams {
             detect: opts.detect,
             electrodes: params,
+            phase_windows: assignment.phase_windows.clone(),
         },
         classes,
         assignment,
