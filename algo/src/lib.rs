@@ -11,6 +11,7 @@
 //! - [`normalise`]: Welford statistics and the per-channel z-score normaliser.
 //! - [`window`]: 200-sample windows with hop 100, centred on their maximum.
 //! - [`threshold`]: the lab's two-electrode threshold classifier (the "ground truth").
+//! - [`threshold_calibration`]: its thresholds set per preparation from a calibration span.
 //! - [`fsm`]: the sequence rectifier that turns labels into burst onsets.
 //! - [`intervals`]: per-cycle period and the LP-PD / PY-PD invariants, linear fits.
 //! - [`safety`]: the current-injection planner (amplitude, pulse, duty, watchdog limits).
@@ -46,6 +47,7 @@ pub mod square;
 pub mod stimulation;
 pub mod synthetic;
 pub mod threshold;
+pub mod threshold_calibration;
 pub mod timeline;
 pub mod window;
 

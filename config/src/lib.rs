@@ -559,11 +559,24 @@ pub struct ModelMethod {
 /// The lab's two-electrode threshold classifier.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ThresholdMethod {
-    pub threshold_lp: f32,
+    /// Extracellular LP level (z), or calibrated per preparation (the default).
+    pub threshold_lp: ThresholdLevel,
     pub lp_resistance_samples: u32,
-    pub threshold_pd: f32,
+    /// Intracellular PD level (z), or calibrated per preparation (the default).
+    pub threshold_pd: ThresholdLevel,
+    /// Samples of the calibration span (`calibration_s` × the sample rate), after
+    /// the normaliser's calibration; used only when a level is `Auto`.
+    pub calibration_samples: usize,
     pub extracellular_channel: usize,
     pub intracellular_channel: usize,
+}
+
+/// A threshold of the threshold classifier: `"auto"` (calibrated from the
+/// calibration span, `hybrot_algo::threshold_calibration`) or set by hand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ThresholdLevel {
+    Auto,
+    Fixed(f32),
 }
 
 /// Sequence FSM (rectifier).

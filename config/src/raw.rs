@@ -44,6 +44,39 @@ impl<'de> Deserialize<'de> for Num {
     }
 }
 
+/// A TOML number or a string (the resolver accepts only `"auto"`; any other
+/// string is kept so that its error can point at it).
+#[derive(Debug, Clone, PartialEq)]
+pub enum NumOrAuto {
+    Num(f64),
+    Str(String),
+}
+
+impl<'de> Deserialize<'de> for NumOrAuto {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = NumOrAuto;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a number or \"auto\"")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<NumOrAuto, E> {
+                Ok(NumOrAuto::Num(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<NumOrAuto, E> {
+                Ok(NumOrAuto::Num(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<NumOrAuto, E> {
+                Ok(NumOrAuto::Num(v as f64))
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<NumOrAuto, E> {
+                Ok(NumOrAuto::Str(v.to_owned()))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 /// A TOML integer. Held as i128 so that both signed values and the full u64
 /// range reach the resolver, which then gives one uniform range message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -348,9 +381,10 @@ pub struct Classify {
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Threshold {
-    pub threshold_lp: Field<Num>,
+    pub threshold_lp: Field<NumOrAuto>,
     pub lp_resistance_samples: Field<Int>,
-    pub threshold_pd: Field<Num>,
+    pub threshold_pd: Field<NumOrAuto>,
+    pub calibration_s: Field<Num>,
     pub extracellular_channel: Field<Int>,
     pub intracellular_channel: Field<Int>,
 }

@@ -19,7 +19,7 @@ use crate::{
     Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
     Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
     PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Robot,
-    SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdMethod, Wait,
+    SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdLevel, ThresholdMethod, Wait,
     WindowStage,
 };
 use hybrot_algo::pyloric_model::network::MAX_DT_MS;
@@ -161,6 +161,29 @@ impl Cx<'_> {
         let fits = |x: f64| x.abs() <= f64::from(f32::MAX) && ok(x);
         self.num(f, key, f64::from(default), expected, fits)
             .map(|x| x as f32)
+    }
+
+    /// A threshold: `"auto"` (also when absent) or a number that fits an f32 and
+    /// passes `ok`.
+    fn level(
+        &self,
+        f: &Field<raw::NumOrAuto>,
+        key: &str,
+        expected: &str,
+        ok: impl Fn(f64) -> bool,
+    ) -> Res<ThresholdLevel> {
+        let Some(v) = f else {
+            return Ok(ThresholdLevel::Auto);
+        };
+        match v.get_ref() {
+            raw::NumOrAuto::Str(s) if s == "auto" => Ok(ThresholdLevel::Auto),
+            raw::NumOrAuto::Num(x)
+                if x.is_finite() && x.abs() <= f64::from(f32::MAX) && ok(*x) =>
+            {
+                Ok(ThresholdLevel::Fixed(*x as f32))
+            }
+            _ => Err(self.expected(v, key, expected)),
+        }
     }
 
     fn int(
@@ -1306,7 +1329,7 @@ impl Cx<'_> {
         {
             None
         } else {
-            Some(self.threshold(c, rp, n)?)
+            Some(self.threshold(c, rp, n, p.sample_rate_hz)?)
         };
         Ok(Classify {
             method,
@@ -1316,14 +1339,19 @@ impl Cx<'_> {
         })
     }
 
-    fn threshold(&self, c: &raw::Classify, rp: &raw::Pipeline, n: usize) -> Res<ThresholdMethod> {
+    fn threshold(
+        &self,
+        c: &raw::Classify,
+        rp: &raw::Pipeline,
+        n: usize,
+        rate_hz: f64,
+    ) -> Res<ThresholdMethod> {
         let default = raw::Threshold::default();
         let t = c.threshold.as_ref().map_or(&default, |t| t.get_ref());
-        let threshold_lp = self.num32(
+        let threshold_lp = self.level(
             &t.threshold_lp,
             "classify.threshold.threshold_lp",
-            5.0,
-            "a number > 0 (z-units)",
+            "\"auto\" or a number > 0 (z-units)",
             |x| x > 0.0,
         )?;
         let lp_resistance_samples = self.int(
@@ -1333,13 +1361,21 @@ impl Cx<'_> {
             1..=U32_MAX,
             "an integer >= 1 (samples)",
         )? as u32;
-        let threshold_pd = self.num32(
+        let threshold_pd = self.level(
             &t.threshold_pd,
             "classify.threshold.threshold_pd",
-            2.0,
-            "a number (z-units)",
+            "\"auto\" or a number (z-units)",
             |_| true,
         )?;
+        let calibration_s = self.num(
+            &t.calibration_s,
+            "classify.threshold.calibration_s",
+            10.0,
+            "a number of seconds in 1..=600",
+            |x| (1.0..=600.0).contains(&x),
+        )?;
+        // 1..=600 s at any valid sample rate is a usize.
+        let calibration_samples = (calibration_s * rate_hz).round().max(2.0) as usize;
         let extracellular_channel = self.channel(
             &t.extracellular_channel,
             "classify.threshold.extracellular_channel",
@@ -1371,6 +1407,7 @@ impl Cx<'_> {
             threshold_lp,
             lp_resistance_samples,
             threshold_pd,
+            calibration_samples,
             extracellular_channel,
             intracellular_channel,
         })

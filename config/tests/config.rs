@@ -40,9 +40,10 @@ fn sim_toml_parses_with_thesis_parameters() {
     assert_eq!((s.window.window_samples, s.window.hop_samples), (200, 100));
     assert_eq!(s.classify.method, Method::Threshold);
     let t = s.classify.threshold.as_ref().unwrap();
+    // Set by hand in sim.toml (the defaults are "auto").
     assert_eq!(
         (t.threshold_lp, t.lp_resistance_samples, t.threshold_pd),
-        (5.0, 400, 2.0)
+        (ThresholdLevel::Fixed(5.0), 400, ThresholdLevel::Fixed(2.0))
     );
     assert_eq!((s.fsm.num_checks_normal, s.fsm.num_checks_jump), (1, 2));
     assert_eq!(
@@ -99,6 +100,16 @@ fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
     (s.window.cpu, s.classify.cpu, s.fsm.cpu) = (None, None, None);
     (s.control.cpu, s.inject.cpu, s.record.cpu) = (None, None, None);
     s.control.policy = d.control.policy.clone();
+    // The synthetic card's thresholds are set by hand (the defaults are "auto").
+    let (t, dt) = (
+        s.classify.threshold.as_mut().unwrap(),
+        d.classify.threshold.as_ref().unwrap(),
+    );
+    assert_eq!(
+        (t.threshold_lp, t.threshold_pd),
+        (ThresholdLevel::Fixed(5.0), ThresholdLevel::Fixed(2.0))
+    );
+    (t.threshold_lp, t.threshold_pd) = (dt.threshold_lp, dt.threshold_pd);
     s.file = d.file.clone();
     s.text = d.text.clone();
     assert_eq!(s, d);
@@ -168,10 +179,16 @@ fn lab_toml_is_sim_toml_on_a_comedi_board() {
     );
     assert_eq!(lab.acquire.card.kind(), "comedi");
     assert_eq!(lab.inject.output_channel, 0);
-    // Everything but the card is sim.toml's.
+    // Everything but the card and the calibrated thresholds is sim.toml's.
     let sim = parse(SIM, "sim.toml").unwrap();
     let mut same = lab.clone();
     same.acquire.card = sim.acquire.card.clone();
+    let t = same.classify.threshold.as_mut().unwrap();
+    assert_eq!(
+        (t.threshold_lp, t.threshold_pd),
+        (ThresholdLevel::Auto, ThresholdLevel::Auto)
+    );
+    same.classify.threshold = sim.classify.threshold.clone();
     (same.file, same.text) = (sim.file.clone(), sim.text.clone());
     assert_eq!(same, sim);
 }
@@ -295,9 +312,10 @@ fn empty_file_gives_the_documented_defaults() {
         Classify {
             method: Method::Threshold,
             threshold: Some(ThresholdMethod {
-                threshold_lp: 5.0,
+                threshold_lp: ThresholdLevel::Auto,
                 lp_resistance_samples: 400,
-                threshold_pd: 2.0,
+                threshold_pd: ThresholdLevel::Auto,
+                calibration_samples: 100_000,
                 extracellular_channel: 0,
                 intracellular_channel: 1
             }),
@@ -1581,6 +1599,24 @@ fn classify_rules() {
         &["classify.threshold.threshold_pd", "a number"],
     );
     check(
+        &format!("{t}threshold_lp = \"automatic\"\n"),
+        2,
+        16,
+        &["classify.threshold.threshold_lp", "\"auto\" or a number > 0", "found \"automatic\""],
+    );
+    check(
+        &format!("{t}threshold_pd = true\n"),
+        2,
+        16,
+        &["classify.threshold.threshold_pd", "a number or \"auto\""],
+    );
+    check(
+        &format!("{t}calibration_s = 0.5\n"),
+        2,
+        17,
+        &["classify.threshold.calibration_s", "1..=600", "found 0.5"],
+    );
+    check(
         &format!("{t}extracellular_channel = 2\n"),
         2,
         25,
@@ -2040,7 +2076,10 @@ fn model_paths_are_relative_to_the_config_file() {
     );
     assert_eq!(s.classify.method.name(), "mlp");
     // The threshold settings stay resolved for training and evaluation.
-    assert_eq!(s.classify.threshold.as_ref().unwrap().threshold_lp, 5.0);
+    assert_eq!(
+        s.classify.threshold.as_ref().unwrap().threshold_lp,
+        ThresholdLevel::Auto
+    );
 
     // One electrode and a trained sorter: no threshold classifier, and no error
     // about the missing intracellular channel.
@@ -2101,4 +2140,31 @@ fn classifier_overrides() {
     assert!(e.0.contains("not threshold"), "{e}");
     s.override_classifier(Some("threshold"), None).unwrap();
     assert_eq!(s.classify.method, Method::Threshold);
+}
+
+#[test]
+fn threshold_levels_are_auto_by_default_and_numbers_by_hand() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("t.toml");
+    std::fs::write(
+        &cfg,
+        "[classify.threshold]\nthreshold_lp = 4\nthreshold_pd = \"auto\"\ncalibration_s = 2.5\n",
+    )
+    .unwrap();
+    let s = load(&cfg).unwrap();
+    let t = s.classify.threshold.unwrap();
+    assert_eq!(t.threshold_lp, ThresholdLevel::Fixed(4.0));
+    assert_eq!(t.threshold_pd, ThresholdLevel::Auto);
+    assert_eq!(t.calibration_samples, 25_000);
+    // lab.toml and model.toml calibrate; model.toml over 5 s.
+    for (name, samples) in [("lab.toml", 100_000), ("model.toml", 50_000)] {
+        let path = format!("{}/../config/{name}", env!("CARGO_MANIFEST_DIR"));
+        let s = load_for_analysis(std::path::Path::new(&path)).unwrap();
+        let t = s.classify.threshold.unwrap();
+        assert_eq!(
+            (t.threshold_lp, t.threshold_pd, t.calibration_samples),
+            (ThresholdLevel::Auto, ThresholdLevel::Auto, samples),
+            "{name}"
+        );
+    }
 }

@@ -51,12 +51,19 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
         })
     );
     assert_eq!(s.inject.max_current_na, 0.1);
+    // The thresholds are calibrated, over 5 s (PY passes the thesis's 5 z here).
+    let t = s.classify.threshold.as_ref().unwrap();
+    assert_eq!(
+        (t.threshold_lp, t.threshold_pd, t.calibration_samples),
+        (ThresholdLevel::Auto, ThresholdLevel::Auto, 50_000)
+    );
     // Everything else is sim.toml's.
     let sim = parse(SIM, "sim.toml").unwrap();
     let mut same = s.clone();
     same.acquire.card = sim.acquire.card.clone();
     same.control.policy = sim.control.policy.clone();
     same.inject.max_current_na = sim.inject.max_current_na;
+    same.classify.threshold = sim.classify.threshold.clone();
     (same.file, same.text) = (sim.file.clone(), sim.text.clone());
     assert_eq!(same, sim);
 }

@@ -7,12 +7,14 @@
 //! checks it against a replay through the stage processes.
 
 use hybrot_algo::fsm::{FsmParams, SequenceFsm};
-use hybrot_algo::threshold::ThresholdParams;
+use hybrot_algo::threshold_calibration::{
+    CalibratedThreshold, Calibration, CalibrationSettings, Level,
+};
 use hybrot_algo::Label;
-use hybrot_config::{Method, ModelMethod, Settings};
+use hybrot_config::{Method, ModelMethod, Settings, ThresholdLevel, ThresholdMethod};
 use hybrot_recording::Recording;
 
-use crate::frontend::{threshold_sample_labels, FrontEnd, Replayed};
+use crate::frontend::{FrontEnd, Replayed};
 use crate::pipeline::{front_end_settings, load_sorter};
 use crate::train::{sort_windows, OfflineSort};
 use crate::SortError;
@@ -47,15 +49,36 @@ pub fn front_end_of(rec: &Recording, settings: &Settings) -> Result<Replayed, So
 
 /// The threshold classifier's label of every replayed sample.
 pub fn threshold_labels(replayed: &Replayed, settings: &Settings) -> Result<Vec<Label>, SortError> {
+    threshold_labels_calibrated(replayed, settings).map(|(labels, _)| labels)
+}
+
+/// The classify stage's calibration settings for the threshold classifier.
+pub fn calibration_settings(t: &ThresholdMethod, settings: &Settings) -> CalibrationSettings {
+    let level = |l: ThresholdLevel| match l {
+        ThresholdLevel::Auto => Level::Auto,
+        ThresholdLevel::Fixed(x) => Level::Fixed(x),
+    };
+    CalibrationSettings {
+        threshold_lp: level(t.threshold_lp),
+        threshold_pd: level(t.threshold_pd),
+        lp_resistance: t.lp_resistance_samples,
+        span_samples: t.calibration_samples,
+        sample_rate_hz: settings.pipeline.sample_rate_hz,
+    }
+}
+
+/// The threshold classifier's label of every replayed sample, as the classify stage
+/// labels them (the same [`CalibratedThreshold`]: noise over the calibration span when
+/// a threshold is `"auto"`), and the calibration (`None` when the recording ends
+/// inside the span).
+pub fn threshold_labels_calibrated(
+    replayed: &Replayed,
+    settings: &Settings,
+) -> Result<(Vec<Label>, Option<Calibration>), SortError> {
     let Some(t) = &settings.classify.threshold else {
         return Err(SortError::data(
             "the threshold classifier needs two electrodes, and this pipeline has one channel",
         ));
-    };
-    let params = ThresholdParams {
-        threshold_lp: t.threshold_lp,
-        lp_resistance: t.lp_resistance_samples,
-        threshold_pd: t.threshold_pd,
     };
     let (Some(e), Some(i)) = (
         replayed.z.get(t.extracellular_channel),
@@ -65,7 +88,9 @@ pub fn threshold_labels(replayed: &Replayed, settings: &Settings) -> Result<Vec<
             "the threshold classifier needs the extracellular and intracellular channels",
         ));
     };
-    threshold_sample_labels(e, i, params)
+    let mut c = CalibratedThreshold::new(calibration_settings(t, settings))?;
+    let labels = e.iter().zip(i).map(|(&e, &i)| c.classify(e, i)).collect();
+    Ok((labels, c.calibration().copied()))
 }
 
 /// The threshold classifier and the FSM over the replayed samples: one label

@@ -10,12 +10,13 @@
 //! Both publish on the same service; `LabelBlock::granularity` says which kind of
 //! labels a block holds.
 
-use hybrot_algo::threshold::{ThresholdClassifier, ThresholdParams};
+use hybrot_algo::threshold_calibration::{CalibratedThreshold, LevelReport};
 use hybrot_config::{Method, ModelMethod, Settings};
 use hybrot_ipc_schema::{
     service, LabelBlock, SampleBlock, Stage, Window, LABELS_PER_SAMPLE, LABELS_PER_WINDOW,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageRuntime};
+use hybrot_sorting::offline::calibration_settings;
 use hybrot_sorting::pipeline::load_sorter;
 
 fn main() -> anyhow::Result<()> {
@@ -35,11 +36,14 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
     let Some(th) = &settings.classify.threshold else {
         anyhow::bail!("the threshold classifier needs two electrodes (pipeline.channels has one)");
     };
-    let mut classifier = ThresholdClassifier::new(ThresholdParams {
-        threshold_lp: th.threshold_lp,
-        lp_resistance: th.lp_resistance_samples,
-        threshold_pd: th.threshold_pd,
-    })?;
+    // The offline re-sort builds the same classifier from the same settings.
+    let mut classifier = CalibratedThreshold::new(calibration_settings(th, settings))?;
+    if classifier.calibration().is_none() {
+        tracing::info!(
+            "threshold classifier: calibrating over the first {} samples (labelled noise meanwhile)",
+            th.calibration_samples
+        );
+    }
     let (extra, intra) = (th.extracellular_channel, th.intracellular_channel);
     let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
@@ -66,6 +70,16 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
                 out.labels[i] = label.as_u8();
                 out.samples[i] = block.first_sample + i as u64;
                 out.t_acq_ns[i] = block.t_acq_ns[i];
+            }
+            if let Some(c) = classifier.take_new_calibration() {
+                tracing::info!("threshold classifier: {c}");
+                for (name, report) in [("threshold_lp", &c.lp), ("threshold_pd", &c.pd)] {
+                    if let LevelReport::Fallback(why) = report {
+                        tracing::warn!(
+                            "{name} = \"auto\": no clear split ({why}); the thesis default is used"
+                        );
+                    }
+                }
             }
             out.len = n as u32;
             out.trace = block.trace;

@@ -1,0 +1,591 @@
+//! The threshold classifier's thresholds calibrated per preparation.
+//!
+//! A fixed `threshold_lp` of 5 z is a parameter of one preparation, not of the method:
+//! on the real recording LP's small units peak near 4 z, on the virtual preparation PY
+//! passes 5 z. [`ThresholdCalibrator`] is fed the first `span_samples` normalised
+//! samples (the calibration span, after the window stage's normaliser is calibrated)
+//! and sets each threshold that is [`Level::Auto`]:
+//!
+//! - `threshold_lp`, from the extracellular: a robust noise level σ = median(|z|) /
+//!   0.6745 (median absolute deviation of the z-scored, mean-free signal), spike peaks
+//!   = the maximum of each excursion above 4σ (an excursion ends 1 ms after its last
+//!   sample above 4σ), and Otsu's split of the log peak amplitudes, applied again to
+//!   the upper class while both sides keep at least [`MIN_CLASS_PEAKS`] peaks (the
+//!   largest unit class against the rest, at each level). A split counts only if the
+//!   log-amplitude histogram ([`LOG_BIN`] bins, 3-bin moving average) has a valley
+//!   between the two classes' modes no higher than [`MAX_VALLEY`] of the lower mode;
+//!   of those, the deepest valley wins. The threshold is the geometric mean of the
+//!   two peak amplitudes either side of the split. (Otsu's effectiveness alone does
+//!   not do here: the rest is several units and noise, broad in log amplitude, which
+//!   keeps η low for a clear largest class, while nested splits of one unimodal
+//!   class reach η 0.8 by chance.)
+//! - `threshold_pd`, from the intracellular PD: Otsu's split of the sample values
+//!   (burst, i.e. plateau and spikes, against the trough), if its separation is at
+//!   least [`MIN_SEPARATION`] and each side holds at least [`MIN_CLASS_FRACTION`] of
+//!   the samples. The threshold is the midpoint of the two values either side.
+//!
+//! The separation is Otsu's effectiveness η = between-class variance / total
+//! variance (0..1): 2/π ≈ 0.64 for one Gaussian, 0.75 for a uniform distribution,
+//! towards 1 for two narrow, distant classes. A distribution that cannot be split
+//! (too few peaks, or no split reaching [`MIN_SEPARATION`]) keeps the thesis default
+//! for that threshold ([`ThresholdParams::default`]) and says why
+//! ([`LevelReport::Fallback`]).
+//!
+//! [`CalibratedThreshold`] wraps the calibrator and the classifier: it labels every
+//! sample of the calibration span [`Label::Noise`] and classifies from the next
+//! sample on. The live classify stage and the offline re-sort both run it.
+//!
+//! Nothing here allocates after construction: the span's samples, a scratch copy and
+//! the peak list live in buffers sized by the constructor.
+
+use crate::threshold::{ThresholdClassifier, ThresholdParams};
+use crate::{AlgoError, Label};
+
+/// Peaks are excursions above this many robust noise σ.
+pub const PEAK_SIGMAS: f32 = 4.0;
+/// An excursion ends this long (seconds) after its last sample above the peak level.
+pub const DEAD_TIME_S: f64 = 1e-3;
+/// Otsu's effectiveness the intracellular split must reach to count as two classes.
+pub const MIN_SEPARATION: f64 = 0.8;
+/// Peaks each side of an extracellular split must hold at least.
+pub const MIN_CLASS_PEAKS: usize = 8;
+/// Bin width of the log-amplitude histogram (natural log: 10 % amplitude steps).
+pub const LOG_BIN: f32 = 0.1;
+/// The most the smoothed histogram may hold at the valley of an extracellular split,
+/// as a share of the lower of its two modes.
+pub const MAX_VALLEY: f64 = 0.5;
+/// Histogram bins at most (log-amplitude range 25.6, far beyond any recording).
+const MAX_BINS: usize = 256;
+/// Share of the span's samples each side of the intracellular split must hold.
+pub const MIN_CLASS_FRACTION: f64 = 0.02;
+/// Median absolute deviation of a Gaussian, in σ.
+const MAD_PER_SIGMA: f32 = 0.6745;
+
+/// One threshold: set by hand, or calibrated from the span.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Level {
+    Auto,
+    Fixed(f32),
+}
+
+/// What [`ThresholdCalibrator`] needs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationSettings {
+    pub threshold_lp: Level,
+    pub threshold_pd: Level,
+    /// The classifier's LP resistance (samples), passed through.
+    pub lp_resistance: u32,
+    /// Samples in the calibration span (unused when both levels are fixed).
+    pub span_samples: usize,
+    /// For the peak detector's dead time.
+    pub sample_rate_hz: f64,
+}
+
+/// A split that was accepted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Split {
+    /// The threshold set (z).
+    pub threshold: f32,
+    /// Values split (spike peaks for LP, samples for PD) and how many lie above.
+    pub values: usize,
+    pub above: usize,
+    /// Otsu's effectiveness η of the split (0..1).
+    pub separation: f64,
+    /// Extracellular only (NaN for PD): the smoothed log-amplitude histogram at the
+    /// valley between the two classes' modes, as a share of the lower mode (0..1,
+    /// 0 = an empty gap).
+    pub valley: f64,
+    /// Mean of each side (z; for LP the geometric mean of the peak amplitudes).
+    pub lower_mean: f32,
+    pub upper_mean: f32,
+}
+
+/// Why a distribution was not split.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum NotSeparable {
+    #[error("{found} spike peaks above {level:.2} z ({PEAK_SIGMAS} robust σ), at least {needed} needed")]
+    TooFewPeaks {
+        found: usize,
+        needed: usize,
+        level: f32,
+    },
+    #[error("{found} finite samples in the calibration span, at least {needed} needed")]
+    TooFewSamples { found: usize, needed: usize },
+    #[error(
+        "no clear split of {values} values: best separation {best:.3}, at least {MIN_SEPARATION} needed"
+    )]
+    NoSplit { values: usize, best: f64 },
+    #[error(
+        "no clear split of {values} spike peaks: shallowest valley {best:.3} of the lower mode, at most {MAX_VALLEY} needed"
+    )]
+    NoValley { values: usize, best: f64 },
+}
+
+/// How one threshold was set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LevelReport {
+    HandSet,
+    Calibrated(Split),
+    /// The thesis default, for this reason.
+    Fallback(NotSeparable),
+}
+
+/// The calibrated parameters and how each threshold came about.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Calibration {
+    pub params: ThresholdParams,
+    pub lp: LevelReport,
+    pub pd: LevelReport,
+    /// Samples the calibration used (0 when both levels are hand-set).
+    pub span_samples: usize,
+    /// The extracellular's robust noise σ (z); NaN when `threshold_lp` is hand-set.
+    pub lp_noise_sigma: f32,
+}
+
+/// Collects the calibration span and computes [`Calibration`] once it is full.
+#[derive(Debug, Clone)]
+pub struct ThresholdCalibrator {
+    settings: CalibrationSettings,
+    extracellular: Vec<f32>,
+    intracellular: Vec<f32>,
+    scratch: Vec<f32>,
+    peaks: Vec<f32>,
+    hist: Vec<f32>,
+    dead_samples: usize,
+    result: Option<Calibration>,
+}
+
+impl ThresholdCalibrator {
+    /// Sizes every buffer; hand-set levels are checked here, and with both hand-set
+    /// the calibrator is done at once (no span).
+    pub fn new(settings: CalibrationSettings) -> Result<Self, AlgoError> {
+        let fixed = |l: Level| match l {
+            Level::Fixed(x) => Some(x),
+            Level::Auto => None,
+        };
+        let defaults = ThresholdParams::default();
+        let hand = ThresholdParams {
+            threshold_lp: fixed(settings.threshold_lp).unwrap_or(defaults.threshold_lp),
+            lp_resistance: settings.lp_resistance,
+            threshold_pd: fixed(settings.threshold_pd).unwrap_or(defaults.threshold_pd),
+        };
+        hand.validate()?;
+        let all_fixed = settings.threshold_lp != Level::Auto && settings.threshold_pd != Level::Auto;
+        if all_fixed {
+            return Ok(Self {
+                settings,
+                extracellular: Vec::new(),
+                intracellular: Vec::new(),
+                scratch: Vec::new(),
+                peaks: Vec::new(),
+                hist: Vec::new(),
+                dead_samples: 1,
+                result: Some(Calibration {
+                    params: hand,
+                    lp: LevelReport::HandSet,
+                    pd: LevelReport::HandSet,
+                    span_samples: 0,
+                    lp_noise_sigma: f32::NAN,
+                }),
+            });
+        }
+        if settings.span_samples < 2 {
+            return Err(AlgoError::invalid(
+                "span_samples",
+                format!("must be at least 2, found {}", settings.span_samples),
+            ));
+        }
+        if !(settings.sample_rate_hz.is_finite() && settings.sample_rate_hz > 0.0) {
+            return Err(AlgoError::invalid(
+                "sample_rate_hz",
+                format!("must be finite and > 0, found {}", settings.sample_rate_hz),
+            ));
+        }
+        let n = settings.span_samples;
+        Ok(Self {
+            settings,
+            extracellular: Vec::with_capacity(n),
+            intracellular: Vec::with_capacity(n),
+            scratch: Vec::with_capacity(n),
+            peaks: Vec::with_capacity(n),
+            hist: vec![0.0; 2 * MAX_BINS],
+            dead_samples: ((settings.sample_rate_hz * DEAD_TIME_S).round() as usize).max(1),
+            result: None,
+        })
+    }
+
+    /// The calibration, once done.
+    pub fn calibration(&self) -> Option<&Calibration> {
+        self.result.as_ref()
+    }
+
+    /// One normalised sample of each electrode. Returns the calibration at the sample
+    /// that completes the span (once); later samples are ignored.
+    pub fn push(&mut self, extracellular: f32, intracellular: f32) -> Option<Calibration> {
+        if self.result.is_some() {
+            return None;
+        }
+        self.extracellular.push(extracellular);
+        self.intracellular.push(intracellular);
+        if self.extracellular.len() < self.settings.span_samples {
+            return None;
+        }
+        let c = self.compute();
+        self.result = Some(c);
+        Some(c)
+    }
+
+    fn compute(&mut self) -> Calibration {
+        let d = ThresholdParams::default();
+        let mut sigma = f32::NAN;
+        let (threshold_lp, lp) = match self.settings.threshold_lp {
+            Level::Fixed(x) => (x, LevelReport::HandSet),
+            Level::Auto => {
+                let (s, r) = lp_split(
+                    &self.extracellular,
+                    &mut self.scratch,
+                    &mut self.peaks,
+                    &mut self.hist,
+                    self.dead_samples,
+                );
+                sigma = s;
+                match r {
+                    Ok(split) => (split.threshold, LevelReport::Calibrated(split)),
+                    Err(why) => (d.threshold_lp, LevelReport::Fallback(why)),
+                }
+            }
+        };
+        let (threshold_pd, pd) = match self.settings.threshold_pd {
+            Level::Fixed(x) => (x, LevelReport::HandSet),
+            Level::Auto => match pd_split(&self.intracellular, &mut self.scratch) {
+                Ok(split) => (split.threshold, LevelReport::Calibrated(split)),
+                Err(why) => (d.threshold_pd, LevelReport::Fallback(why)),
+            },
+        };
+        Calibration {
+            params: ThresholdParams {
+                threshold_lp,
+                lp_resistance: self.settings.lp_resistance,
+                threshold_pd,
+            },
+            lp,
+            pd,
+            span_samples: self.settings.span_samples,
+            lp_noise_sigma: sigma,
+        }
+    }
+}
+
+/// Robust noise σ of `x` (median |x| / 0.6745), using `scratch`.
+pub fn robust_sigma(x: &[f32], scratch: &mut Vec<f32>) -> Option<f32> {
+    scratch.clear();
+    scratch.extend(x.iter().filter(|v| v.is_finite()).map(|v| v.abs()));
+    if scratch.is_empty() {
+        return None;
+    }
+    let mid = scratch.len() / 2;
+    let (_, m, _) = scratch.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(*m / MAD_PER_SIGMA)
+}
+
+/// The maximum of each excursion of `x` above `level`; an excursion ends once
+/// `dead` samples have passed since its last sample above `level`.
+pub fn spike_peaks(x: &[f32], level: f32, dead: usize, peaks: &mut Vec<f32>) {
+    peaks.clear();
+    let mut current: Option<(f32, usize)> = None;
+    for (i, &v) in x.iter().enumerate() {
+        if v > level {
+            current = Some(match current {
+                Some((m, _)) => (m.max(v), i),
+                None => (v, i),
+            });
+        } else if let Some((m, last)) = current {
+            if i - last >= dead {
+                peaks.push(m);
+                current = None;
+            }
+        }
+    }
+    if let Some((m, _)) = current {
+        peaks.push(m);
+    }
+}
+
+/// Otsu's split of sorted `v`: (k, η) where classes are `v[..k]` and `v[k..]`, each
+/// at least `min_class` long; `None` when no such split exists or `v` is constant.
+pub fn otsu_sorted(v: &[f32], min_class: usize) -> Option<(usize, f64)> {
+    let n = v.len();
+    let min_class = min_class.max(1);
+    if n < 2 * min_class {
+        return None;
+    }
+    let total: f64 = v.iter().map(|&x| f64::from(x)).sum();
+    let mean = total / n as f64;
+    let var_t: f64 = v
+        .iter()
+        .map(|&x| (f64::from(x) - mean).powi(2))
+        .sum::<f64>()
+        / n as f64;
+    if var_t <= 0.0 || !var_t.is_finite() {
+        return None;
+    }
+    let mut best: Option<(usize, f64)> = None;
+    let mut sum0 = 0.0;
+    for k in 1..n {
+        sum0 += f64::from(v[k - 1]);
+        if k < min_class || n - k < min_class || v[k] == v[k - 1] {
+            continue;
+        }
+        let w0 = k as f64 / n as f64;
+        let m0 = sum0 / k as f64;
+        let m1 = (total - sum0) / (n - k) as f64;
+        let var_b = w0 * (1.0 - w0) * (m0 - m1).powi(2);
+        if best.is_none_or(|(_, b)| var_b > b) {
+            best = Some((k, var_b));
+        }
+    }
+    best.map(|(k, b)| (k, (b / var_t).min(1.0)))
+}
+
+fn mean(v: &[f32]) -> f32 {
+    (v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len().max(1) as f64) as f32
+}
+
+/// The valley between the modes either side of `t` (log amplitude) in the smoothed
+/// histogram of sorted `v`, as a share of the lower mode; `hist` holds at least
+/// 2 × [`MAX_BINS`] values.
+fn valley_depth(v: &[f32], t: f32, hist: &mut [f32]) -> f64 {
+    let (lo, hi) = (v[0], v[v.len() - 1]);
+    let bins = (((hi - lo) / LOG_BIN) as usize + 1).min(MAX_BINS);
+    let (h, s) = hist.split_at_mut(MAX_BINS);
+    let (h, s) = (&mut h[..bins], &mut s[..bins]);
+    h.fill(0.0);
+    let bin = |x: f32| (((x - lo) / LOG_BIN) as usize).min(bins - 1);
+    for &x in v {
+        h[bin(x)] += 1.0;
+    }
+    for b in 0..bins {
+        let a = if b > 0 { h[b - 1] } else { 0.0 };
+        let c = if b + 1 < bins { h[b + 1] } else { 0.0 };
+        s[b] = (a + h[b] + c) / 3.0;
+    }
+    let bt = bin(t);
+    let argmax = |r: std::ops::Range<usize>| {
+        r.fold(None, |best: Option<usize>, b| match best {
+            Some(m) if s[m] >= s[b] => Some(m),
+            _ => Some(b),
+        })
+    };
+    // Modes strictly either side of the threshold's bin where possible.
+    let (Some(ml), Some(mh)) = (argmax(0..bt.max(1)), argmax((bt + 1).min(bins - 1)..bins)) else {
+        return 1.0;
+    };
+    if mh <= ml {
+        return 1.0;
+    }
+    let valley = s[ml..=mh].iter().copied().fold(f32::INFINITY, f32::min);
+    let lower_mode = s[ml].min(s[mh]);
+    if lower_mode <= 0.0 {
+        return 1.0;
+    }
+    f64::from(valley / lower_mode)
+}
+
+/// The extracellular threshold: robust σ and the split (see the module docs).
+fn lp_split(
+    x: &[f32],
+    scratch: &mut Vec<f32>,
+    peaks: &mut Vec<f32>,
+    hist: &mut [f32],
+    dead: usize,
+) -> (f32, Result<Split, NotSeparable>) {
+    let needed = 2 * MIN_CLASS_PEAKS;
+    let Some(sigma) = robust_sigma(x, scratch).filter(|s| *s > 0.0) else {
+        return (
+            f32::NAN,
+            Err(NotSeparable::TooFewPeaks {
+                found: 0,
+                needed,
+                level: f32::NAN,
+            }),
+        );
+    };
+    let level = PEAK_SIGMAS * sigma;
+    spike_peaks(x, level, dead, peaks);
+    if peaks.len() < needed {
+        return (
+            sigma,
+            Err(NotSeparable::TooFewPeaks {
+                found: peaks.len(),
+                needed,
+                level,
+            }),
+        );
+    }
+    // Log amplitudes (peaks are > level > 0), sorted.
+    for p in peaks.iter_mut() {
+        *p = p.ln();
+    }
+    peaks.sort_unstable_by(f32::total_cmp);
+    let v = &peaks[..];
+    // Nested splits into the upper class; the deepest valley wins.
+    let mut start = 0;
+    let mut best: Option<(usize, f64, f64)> = None;
+    let mut shallowest = 1.0f64;
+    while let Some((k, eta)) = otsu_sorted(&v[start..], MIN_CLASS_PEAKS) {
+        let k = start + k;
+        let t = 0.5 * (v[k - 1] + v[k]);
+        let depth = valley_depth(v, t, hist);
+        shallowest = shallowest.min(depth);
+        if depth <= MAX_VALLEY && best.is_none_or(|(_, _, d)| depth < d) {
+            best = Some((k, eta, depth));
+        }
+        start = k;
+    }
+    let Some((k, eta, depth)) = best else {
+        return (
+            sigma,
+            Err(NotSeparable::NoValley {
+                values: v.len(),
+                best: shallowest,
+            }),
+        );
+    };
+    let threshold = (0.5 * (v[k - 1] + v[k])).exp();
+    (
+        sigma,
+        Ok(Split {
+            threshold,
+            values: v.len(),
+            above: v.len() - k,
+            separation: eta,
+            valley: depth,
+            lower_mean: mean(&v[..k]).exp(),
+            upper_mean: mean(&v[k..]).exp(),
+        }),
+    )
+}
+
+/// The intracellular threshold: Otsu's split of the sample values.
+fn pd_split(x: &[f32], scratch: &mut Vec<f32>) -> Result<Split, NotSeparable> {
+    scratch.clear();
+    scratch.extend(x.iter().copied().filter(|v| v.is_finite()));
+    let min_class = ((scratch.len() as f64 * MIN_CLASS_FRACTION).ceil() as usize).max(1);
+    if scratch.len() < 2 * min_class.max(MIN_CLASS_PEAKS) {
+        return Err(NotSeparable::TooFewSamples {
+            found: scratch.len(),
+            needed: 2 * min_class.max(MIN_CLASS_PEAKS),
+        });
+    }
+    scratch.sort_unstable_by(f32::total_cmp);
+    let v = &scratch[..];
+    match otsu_sorted(v, min_class) {
+        Some((k, eta)) if eta >= MIN_SEPARATION => Ok(Split {
+            threshold: 0.5 * (v[k - 1] + v[k]),
+            values: v.len(),
+            above: v.len() - k,
+            separation: eta,
+            valley: f64::NAN,
+            lower_mean: mean(&v[..k]),
+            upper_mean: mean(&v[k..]),
+        }),
+        other => Err(NotSeparable::NoSplit {
+            values: v.len(),
+            best: other.map_or(0.0, |(_, e)| e),
+        }),
+    }
+}
+
+/// The threshold classifier behind its calibration: [`Label::Noise`] for every sample
+/// of the calibration span, then the classifier with the calibrated parameters
+/// (starting in its unknown state at the first sample after the span).
+#[derive(Debug, Clone)]
+pub struct CalibratedThreshold {
+    calibrator: ThresholdCalibrator,
+    classifier: Option<ThresholdClassifier>,
+    fresh: Option<Calibration>,
+}
+
+impl CalibratedThreshold {
+    pub fn new(settings: CalibrationSettings) -> Result<Self, AlgoError> {
+        let calibrator = ThresholdCalibrator::new(settings)?;
+        let (classifier, fresh) = match calibrator.calibration() {
+            Some(c) => (Some(ThresholdClassifier::new(c.params)?), Some(*c)),
+            None => (None, None),
+        };
+        Ok(Self {
+            calibrator,
+            classifier,
+            fresh,
+        })
+    }
+
+    /// One normalised sample of each electrode; its label.
+    pub fn classify(&mut self, extracellular: f32, intracellular: f32) -> Label {
+        if let Some(c) = &mut self.classifier {
+            return c.classify(extracellular, intracellular);
+        }
+        if let Some(cal) = self.calibrator.push(extracellular, intracellular) {
+            // The calibrated values passed the same checks as hand-set ones: the
+            // thresholds are finite (a split lies between two finite values).
+            self.classifier = ThresholdClassifier::new(cal.params).ok();
+            if self.classifier.is_none() {
+                let fallback = ThresholdParams {
+                    lp_resistance: cal.params.lp_resistance,
+                    ..ThresholdParams::default()
+                };
+                self.classifier = ThresholdClassifier::new(fallback).ok();
+            }
+            self.fresh = Some(cal);
+        }
+        Label::Noise
+    }
+
+    /// The calibration, once done.
+    pub fn calibration(&self) -> Option<&Calibration> {
+        self.calibrator.calibration()
+    }
+
+    /// The calibration the first time it is asked for after it is done (for a log
+    /// line), then `None`.
+    pub fn take_new_calibration(&mut self) -> Option<Calibration> {
+        self.fresh.take()
+    }
+}
+
+impl std::fmt::Display for LevelReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LevelReport::HandSet => f.write_str("set by hand"),
+            LevelReport::Calibrated(s) => write!(
+                f,
+                "calibrated: {} of {} values above, separation {:.3}{}, class means {:.2} / {:.2} z",
+                s.above,
+                s.values,
+                s.separation,
+                if s.valley.is_finite() {
+                    format!(", valley {:.3}", s.valley)
+                } else {
+                    String::new()
+                },
+                s.lower_mean,
+                s.upper_mean
+            ),
+            LevelReport::Fallback(why) => write!(f, "thesis default ({why})"),
+        }
+    }
+}
+
+impl std::fmt::Display for Calibration {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "threshold_lp = {:.3} z ({}); threshold_pd = {:.3} z ({}); span {} samples",
+            self.params.threshold_lp, self.lp, self.params.threshold_pd, self.pd, self.span_samples
+        )?;
+        if self.lp_noise_sigma.is_finite() {
+            write!(f, ", extracellular noise σ {:.3} z", self.lp_noise_sigma)?;
+        }
+        Ok(())
+    }
+}
