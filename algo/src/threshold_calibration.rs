@@ -589,3 +589,293 @@ impl std::fmt::Display for Calibration {
         Ok(())
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::fsm::{FsmParams, SequenceFsm};
+    use crate::jaccard::{jaccard, onsets_to_segments};
+    use crate::normalise::Normaliser;
+    use crate::synthetic::tests::{bursts, generate};
+    use crate::synthetic::SyntheticParams;
+    use rand::{Rng, SeedableRng};
+
+    const RATE: f64 = 10_000.0;
+
+    fn settings(lp: Level, pd: Level, span: usize) -> CalibrationSettings {
+        CalibrationSettings {
+            threshold_lp: lp,
+            threshold_pd: pd,
+            lp_resistance: 400,
+            span_samples: span,
+            sample_rate_hz: RATE,
+        }
+    }
+
+    /// Gaussian noise of σ `noise` (z) with spikes of the given classes: (amplitude,
+    /// relative jitter, spikes), each a 5-sample triangle, 20 ms apart at least.
+    fn spiky(seed: u64, n: usize, noise: f32, classes: &[(f32, f32, usize)]) -> Vec<f32> {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+        let mut x: Vec<f32> = (0..n)
+            .map(|_| {
+                // Box-Muller.
+                let (u, v): (f32, f32) = (rng.random::<f32>().max(1e-9), rng.random());
+                noise * (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
+            })
+            .collect();
+        let total: usize = classes.iter().map(|c| c.2).sum();
+        let step = n / (total + 1);
+        assert!(step >= 200, "too many spikes for {n} samples");
+        let mut at = step;
+        for &(amp, jitter, count) in classes {
+            for _ in 0..count {
+                let a = amp * (1.0 + jitter * (2.0 * rng.random::<f32>() - 1.0));
+                for (d, w) in [(-2i64, 0.3f32), (-1, 0.7), (0, 1.0), (1, 0.7), (2, 0.3)] {
+                    let i = (at as i64 + d) as usize;
+                    x[i] = x[i].max(a * w);
+                }
+                at += step;
+            }
+        }
+        x
+    }
+
+    fn calibrate_lp(x: &[f32]) -> Calibration {
+        let mut c =
+            ThresholdCalibrator::new(settings(Level::Auto, Level::Fixed(2.0), x.len())).unwrap();
+        let mut out = None;
+        for &v in x {
+            if let Some(r) = c.push(v, 0.0) {
+                out = Some(r);
+            }
+        }
+        out.expect("the span completes at its last sample")
+    }
+
+    #[test]
+    fn lp_at_4z_and_py_at_1_5z_split_between_them() {
+        // Units interleaved as on the nerve: the split must not depend on order.
+        for seed in 0..5 {
+            let x = spiky(seed, 100_000, 0.25, &[(1.5, 0.1, 150), (4.0, 0.1, 80)]);
+            let c = calibrate_lp(&x);
+            let LevelReport::Calibrated(s) = c.lp else {
+                panic!("seed {seed}: {}", c.lp);
+            };
+            let t = c.params.threshold_lp;
+            assert!(t > 1.5 * 1.1 && t < 4.0 * 0.9, "seed {seed}: {t} z");
+            assert_eq!(s.above, 80, "seed {seed}: {}", c.lp);
+            assert!((c.lp_noise_sigma - 0.25).abs() < 0.03, "{}", c.lp_noise_sigma);
+            // The intracellular level was set by hand.
+            assert_eq!(c.pd, LevelReport::HandSet);
+            assert_eq!(c.params.threshold_pd, 2.0);
+        }
+    }
+
+    #[test]
+    fn the_largest_of_three_classes_is_split_off() {
+        let x = spiky(3, 150_000, 0.25, &[(1.5, 0.1, 150), (3.0, 0.1, 150), (8.0, 0.1, 60)]);
+        let c = calibrate_lp(&x);
+        let t = c.params.threshold_lp;
+        assert!(t > 3.3 && t < 7.2, "{t} z: {}", c.lp);
+    }
+
+    #[test]
+    fn one_unit_class_is_not_split() {
+        for seed in 0..20 {
+            let x = spiky(seed, 100_000, 0.25, &[(3.0, 0.15, 200)]);
+            let c = calibrate_lp(&x);
+            assert!(
+                matches!(c.lp, LevelReport::Fallback(NotSeparable::NoValley { .. })),
+                "seed {seed}: {}",
+                c.lp
+            );
+            assert_eq!(c.params.threshold_lp, ThresholdParams::default().threshold_lp);
+        }
+    }
+
+    #[test]
+    fn noise_alone_has_too_few_peaks() {
+        let x = spiky(1, 50_000, 0.25, &[]);
+        let c = calibrate_lp(&x);
+        assert!(
+            matches!(c.lp, LevelReport::Fallback(NotSeparable::TooFewPeaks { .. })),
+            "{}",
+            c.lp
+        );
+        // A flat signal has no noise level at all.
+        let c = calibrate_lp(&[0.0; 1000]);
+        assert!(matches!(c.lp, LevelReport::Fallback(_)), "{}", c.lp);
+        assert_eq!(c.params.threshold_lp, 5.0);
+    }
+
+    #[test]
+    fn spike_peaks_are_one_per_excursion() {
+        let mut peaks = Vec::new();
+        // Two crossings 3 samples apart are one spike with a dead time of 5 ...
+        let x = [0.0, 2.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0];
+        spike_peaks(&x, 1.0, 5, &mut peaks);
+        assert_eq!(peaks, vec![3.0, 4.0]);
+        // ... and two with a dead time of 2.
+        spike_peaks(&x, 1.0, 2, &mut peaks);
+        assert_eq!(peaks, vec![2.0, 3.0, 4.0]);
+        spike_peaks(&[f32::NAN, 0.5], 1.0, 2, &mut peaks);
+        assert!(peaks.is_empty());
+    }
+
+    #[test]
+    fn otsu_splits_two_clusters_at_their_gap() {
+        let v = [1.0, 1.1, 1.2, 1.3, 5.0, 5.1, 5.2];
+        let (k, eta) = otsu_sorted(&v, 1).unwrap();
+        assert_eq!(k, 4);
+        assert!(eta > 0.95, "{eta}");
+        assert_eq!(otsu_sorted(&[2.0; 10], 1), None);
+        assert_eq!(otsu_sorted(&v, 4), None);
+    }
+
+    #[test]
+    fn pd_square_slow_wave_is_split_and_a_gaussian_is_not() {
+        // 20 % of the time at 3 z, else at -0.75 z, with noise.
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(5);
+        let n = 50_000;
+        let wave: Vec<f32> = (0..n)
+            .map(|i| {
+                let up = (i % 10_000) < 2_000;
+                (if up { 3.0 } else { -0.75 }) + 0.2 * (rng.random::<f32>() - 0.5)
+            })
+            .collect();
+        let mut c =
+            ThresholdCalibrator::new(settings(Level::Fixed(5.0), Level::Auto, n)).unwrap();
+        let r = wave.iter().find_map(|&v| c.push(0.0, v)).unwrap();
+        let LevelReport::Calibrated(s) = r.pd else {
+            panic!("{}", r.pd);
+        };
+        assert!(r.params.threshold_pd > -0.6 && r.params.threshold_pd < 2.8, "{}", r.pd);
+        assert_eq!(s.above, n / 5);
+        let noise: Vec<f32> = (0..n)
+            .map(|_| {
+                let (u, v): (f32, f32) = (rng.random::<f32>().max(1e-9), rng.random());
+                (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
+            })
+            .collect();
+        let mut c =
+            ThresholdCalibrator::new(settings(Level::Fixed(5.0), Level::Auto, n)).unwrap();
+        let r = noise.iter().find_map(|&v| c.push(0.0, v)).unwrap();
+        assert!(
+            matches!(r.pd, LevelReport::Fallback(NotSeparable::NoSplit { .. })),
+            "{}",
+            r.pd
+        );
+        assert_eq!(r.params.threshold_pd, 2.0);
+    }
+
+    #[test]
+    fn hand_set_levels_need_no_span_and_classify_at_once() {
+        let mut c =
+            CalibratedThreshold::new(settings(Level::Fixed(5.0), Level::Fixed(2.0), 0)).unwrap();
+        let cal = c.take_new_calibration().unwrap();
+        assert_eq!(cal.params, ThresholdParams::default());
+        assert_eq!((cal.lp, cal.pd), (LevelReport::HandSet, LevelReport::HandSet));
+        assert!(c.take_new_calibration().is_none());
+        assert_eq!(c.classify(6.0, 0.0), Label::Lp);
+        // Invalid hand-set values are refused as ThresholdParams refuses them.
+        assert!(CalibratedThreshold::new(settings(
+            Level::Fixed(f32::NAN),
+            Level::Fixed(2.0),
+            0
+        ))
+        .is_err());
+        assert!(CalibratedThreshold::new(settings(Level::Auto, Level::Fixed(2.0), 1)).is_err());
+    }
+
+    #[test]
+    fn labels_noise_over_the_span_then_classifies() {
+        let x = spiky(2, 20_000, 0.25, &[(1.5, 0.1, 40), (4.0, 0.1, 30)]);
+        let mut c = CalibratedThreshold::new(settings(Level::Auto, Level::Fixed(2.0), x.len()))
+            .unwrap();
+        assert!(c.calibration().is_none());
+        for &v in &x {
+            assert_eq!(c.classify(v, 0.0), Label::Noise);
+        }
+        let cal = c.take_new_calibration().expect("calibrated at the span's end");
+        assert!(c.take_new_calibration().is_none());
+        // A 3 z spike is LP now (the thesis's 5 z would not see it), a 1.5 z one is not.
+        let mut d = c.clone();
+        assert_eq!(d.classify(1.5, 0.0), Label::Noise);
+        assert_eq!(c.classify(3.0, 0.0), Label::Lp, "{cal}");
+    }
+
+    /// The synthetic card (default parameters) z-scored over 5 s, with the
+    /// extracellular z divided by `shrink`.
+    fn shrunk(n: u64, shrink: f32) -> (Vec<[f32; 2]>, Vec<(Label, u64)>) {
+        let (samples, truth) = generate(SyntheticParams::default(), n, |_| 0.0);
+        let mut norm = Normaliser::new(2, 50_000).unwrap();
+        let mut z = [0.0f32; 2];
+        let mut out = vec![[f32::NAN; 2]; samples.len()];
+        for (i, s) in samples.iter().enumerate() {
+            if norm.push(s, &mut z) {
+                out[i] = [z[0] / shrink, z[1]];
+            }
+        }
+        let truth = bursts(&truth).iter().map(|b| (b.0, b.1)).collect();
+        (out, truth)
+    }
+
+    /// Mean Jaccard after the FSM against the truth, scored from `from` on.
+    fn pipeline_jaccard(
+        z: &[[f32; 2]],
+        truth: &[(Label, u64)],
+        lp: Level,
+        from: u64,
+    ) -> (f64, Option<Calibration>) {
+        let mut c = CalibratedThreshold::new(settings(lp, Level::Fixed(2.0), 100_000)).unwrap();
+        let mut fsm = SequenceFsm::new(FsmParams::default());
+        let mut onsets = Vec::new();
+        for (i, s) in z.iter().enumerate() {
+            if s[0].is_nan() {
+                continue; // the normaliser's calibration
+            }
+            if let Some(o) = fsm.push(c.classify(s[0], s[1]), i as u64, 0) {
+                onsets.push((o.neuron, o.onset_sample));
+            }
+        }
+        let n = z.len() as u64;
+        let clip = |v: &[(Label, u64)]| -> Vec<_> {
+            onsets_to_segments(v, n)
+                .into_iter()
+                .filter(|s| s.first_sample >= from)
+                .collect()
+        };
+        let j = jaccard(&clip(&onsets), &clip(truth)).unwrap().mean.unwrap();
+        (j, c.calibration().copied())
+    }
+
+    #[test]
+    fn auto_beats_the_thesis_5z_where_lp_peaks_near_4z() {
+        // The synthetic card's LP spikes peak near 15 z; divided by 3.75 (a nerve whose
+        // background is 3.75 times larger) they peak near 4 z, like the real
+        // recording's smaller LP units, and the thesis's 5 z sees none of them.
+        let n = 400_000;
+        let (z, truth) = shrunk(n, 3.75);
+        let ext: Vec<f32> = z.iter().map(|s| s[0]).filter(|v| !v.is_nan()).collect();
+        let (mut sc, mut peaks) = (Vec::new(), Vec::new());
+        let sigma = robust_sigma(&ext[..100_000], &mut sc).unwrap();
+        spike_peaks(&ext[..100_000], PEAK_SIGMAS * sigma, 10, &mut peaks);
+        let top = peaks.iter().copied().fold(0.0f32, f32::max);
+        assert!(top > 3.5 && top < 5.0, "LP peaks up to {top} z");
+        // Scored after the calibration span (5 s + 10 s), where both classify.
+        let from = 150_000;
+        let (fixed, _) = pipeline_jaccard(&z, &truth, Level::Fixed(5.0), from);
+        let (auto, cal) = pipeline_jaccard(&z, &truth, Level::Auto, from);
+        let cal = cal.unwrap();
+        println!("{cal}\nmean Jaccard after the FSM: fixed 5 z {fixed:.4}, auto {auto:.4}");
+        assert!(matches!(cal.lp, LevelReport::Calibrated(_)), "{}", cal.lp);
+        assert!(cal.params.threshold_lp < top, "{cal}");
+        assert!(auto > fixed + 0.1, "auto {auto} against fixed {fixed}");
+        // Unshrunk, auto scores as 5 z does (both split LP from the rest).
+        let (z, truth) = shrunk(n, 1.0);
+        let (fixed, _) = pipeline_jaccard(&z, &truth, Level::Fixed(5.0), from);
+        let (auto, _) = pipeline_jaccard(&z, &truth, Level::Auto, from);
+        assert!((auto - fixed).abs() < 0.01, "auto {auto} against fixed {fixed}");
+    }
+}
