@@ -173,3 +173,41 @@ fn the_virtual_preparation_allocates_nothing_per_sample() {
         "{spikes} spikes, {bursts} bursts"
     );
 }
+
+#[test]
+fn the_calibrated_threshold_classifier_allocates_nothing_per_sample() {
+    use hybrot_algo::threshold_calibration::{CalibratedThreshold, CalibrationSettings, Level};
+    use hybrot_algo::Label;
+    let mut c = CalibratedThreshold::new(CalibrationSettings {
+        threshold_lp: Level::Auto,
+        threshold_pd: Level::Auto,
+        lp_resistance: 400,
+        span_samples: 20_000,
+        sample_rate_hz: 10_000.0,
+    })
+    .expect("valid settings");
+    // 3 s: the 2 s calibration span (filled, then split, at its last sample) and
+    // 1 s of classification. Spikes of two sizes on the nerve, a square slow wave
+    // on the intracellular.
+    let mut labels = [0usize; 4];
+    let allocations = allocations_during(|| {
+        for i in 0..30_000u32 {
+            let noise = ((i.wrapping_mul(2_654_435_761) >> 16) % 1000) as f32 / 1000.0 - 0.5;
+            let e = match i % 200 {
+                0 if i % 400 == 0 => 4.0,
+                0 => 1.5,
+                _ => 0.2 * noise,
+            };
+            let intra = if i % 5_000 < 1_000 { 3.0 } else { -0.7 } + 0.1 * noise;
+            labels[usize::from(c.classify(e, intra).as_u8())] += 1;
+        }
+    });
+    assert_eq!(allocations, 0);
+    let cal = c.calibration().expect("calibrated after 2 s");
+    assert!(
+        cal.params.threshold_lp > 1.5 && cal.params.threshold_lp < 4.0,
+        "{cal}"
+    );
+    assert!(labels[usize::from(Label::Noise.as_u8())] >= 20_000, "{labels:?}");
+    assert!(labels[usize::from(Label::Lp.as_u8())] > 0, "{labels:?}");
+}
