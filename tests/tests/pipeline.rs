@@ -183,7 +183,7 @@ fn up_runs_the_closed_loop_on_the_pyloric_model() {
         .arg("--config")
         .arg(shipped_config("model.toml"))
         .arg("--duration")
-        .arg("14")
+        .arg("19")
         .arg("--record")
         .arg(&file);
     let out = run_with_limit(cmd, Duration::from_secs(90));
@@ -199,7 +199,9 @@ fn up_runs_the_closed_loop_on_the_pyloric_model() {
             "no {neuron} truth burst"
         );
     }
-    // 9 s after the 5 s calibration: a ~1.33 s rhythm gives 6 or 7 PD onsets.
+    // 9 s after the 5 s normaliser calibration and the 5 s threshold calibration
+    // (model.toml calibrates its thresholds, labelling noise meanwhile): a ~1.33 s
+    // rhythm gives 6 or 7 PD onsets.
     let pd_events = rec.events.iter().filter(|e| e.neuron == "PD").count();
     assert!(pd_events >= 4, "{pd_events} PD onsets detected");
     let pulses: Vec<_> = rec
