@@ -199,6 +199,31 @@ fn up_runs_the_closed_loop_on_the_pyloric_model() {
             "no {neuron} truth burst"
         );
     }
+    // The live classify stage calibrated its thresholds as the offline re-sort does,
+    // and labelled every sample as it does (noise over the calibration span).
+    let settings =
+        hybrot_config::load_for_analysis(&shipped_config("model.toml")).expect("model.toml");
+    let replayed = hybrot_sorting::offline::front_end_of(&rec, &settings).expect("front end");
+    let (offline, cal) =
+        hybrot_sorting::offline::threshold_labels_calibrated(&replayed, &settings)
+            .expect("offline labels");
+    let cal = cal.expect("14 s after the normaliser: the 5 s span is complete");
+    assert!(
+        cal.params.threshold_lp > 5.0,
+        "PY passes 5 z on the model; calibrated {cal}"
+    );
+    let first = replayed.samples[0];
+    let mut compared = 0;
+    for run in &rec.labels {
+        for sample in run.first_sample.max(first)..=run.last_sample {
+            let Ok(i) = replayed.samples.binary_search(&sample) else {
+                continue;
+            };
+            assert_eq!(offline[i].name(), run.neuron, "sample {sample}");
+            compared += 1;
+        }
+    }
+    assert!(compared > 100_000, "{compared} samples compared");
     // 9 s after the 5 s normaliser calibration and the 5 s threshold calibration
     // (model.toml calibrates its thresholds, labelling noise meanwhile): a ~1.33 s
     // rhythm gives 6 or 7 PD onsets.

@@ -76,7 +76,7 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
                 for (name, report) in [("threshold_lp", &c.lp), ("threshold_pd", &c.pd)] {
                     if let LevelReport::Fallback(why) = report {
                         tracing::warn!(
-                            "{name} = \"auto\": no clear split ({why}); the thesis default is used"
+                            "{name} = \"auto\": {why}; the thesis default is used"
                         );
                     }
                 }
