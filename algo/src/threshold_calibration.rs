@@ -103,7 +103,9 @@ pub struct Split {
 /// Why a distribution was not split.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum NotSeparable {
-    #[error("{found} spike peaks above {level:.2} z ({PEAK_SIGMAS} robust σ), at least {needed} needed")]
+    #[error(
+        "{found} spike peaks above {level:.2} z ({PEAK_SIGMAS} robust σ), at least {needed} needed"
+    )]
     TooFewPeaks {
         found: usize,
         needed: usize,
@@ -170,7 +172,8 @@ impl ThresholdCalibrator {
             threshold_pd: fixed(settings.threshold_pd).unwrap_or(defaults.threshold_pd),
         };
         hand.validate()?;
-        let all_fixed = settings.threshold_lp != Level::Auto && settings.threshold_pd != Level::Auto;
+        let all_fixed =
+            settings.threshold_lp != Level::Auto && settings.threshold_pd != Level::Auto;
         if all_fixed {
             return Ok(Self {
                 settings,
@@ -665,7 +668,11 @@ mod tests {
             let t = c.params.threshold_lp;
             assert!(t > 1.5 * 1.1 && t < 4.0 * 0.9, "seed {seed}: {t} z");
             assert_eq!(s.above, 80, "seed {seed}: {}", c.lp);
-            assert!((c.lp_noise_sigma - 0.25).abs() < 0.03, "{}", c.lp_noise_sigma);
+            assert!(
+                (c.lp_noise_sigma - 0.25).abs() < 0.03,
+                "{}",
+                c.lp_noise_sigma
+            );
             // The intracellular level was set by hand.
             assert_eq!(c.pd, LevelReport::HandSet);
             assert_eq!(c.params.threshold_pd, 2.0);
@@ -674,7 +681,12 @@ mod tests {
 
     #[test]
     fn the_largest_of_three_classes_is_split_off() {
-        let x = spiky(3, 150_000, 0.25, &[(1.5, 0.1, 150), (3.0, 0.1, 150), (8.0, 0.1, 60)]);
+        let x = spiky(
+            3,
+            150_000,
+            0.25,
+            &[(1.5, 0.1, 150), (3.0, 0.1, 150), (8.0, 0.1, 60)],
+        );
         let c = calibrate_lp(&x);
         let t = c.params.threshold_lp;
         assert!(t > 3.3 && t < 7.2, "{t} z: {}", c.lp);
@@ -690,7 +702,10 @@ mod tests {
                 "seed {seed}: {}",
                 c.lp
             );
-            assert_eq!(c.params.threshold_lp, ThresholdParams::default().threshold_lp);
+            assert_eq!(
+                c.params.threshold_lp,
+                ThresholdParams::default().threshold_lp
+            );
         }
     }
 
@@ -699,7 +714,10 @@ mod tests {
         let x = spiky(1, 50_000, 0.25, &[]);
         let c = calibrate_lp(&x);
         assert!(
-            matches!(c.lp, LevelReport::Fallback(NotSeparable::TooFewPeaks { .. })),
+            matches!(
+                c.lp,
+                LevelReport::Fallback(NotSeparable::TooFewPeaks { .. })
+            ),
             "{}",
             c.lp
         );
@@ -744,13 +762,16 @@ mod tests {
                 (if up { 3.0 } else { -0.75 }) + 0.2 * (rng.random::<f32>() - 0.5)
             })
             .collect();
-        let mut c =
-            ThresholdCalibrator::new(settings(Level::Fixed(5.0), Level::Auto, n)).unwrap();
+        let mut c = ThresholdCalibrator::new(settings(Level::Fixed(5.0), Level::Auto, n)).unwrap();
         let r = wave.iter().find_map(|&v| c.push(0.0, v)).unwrap();
         let LevelReport::Calibrated(s) = r.pd else {
             panic!("{}", r.pd);
         };
-        assert!(r.params.threshold_pd > -0.6 && r.params.threshold_pd < 2.8, "{}", r.pd);
+        assert!(
+            r.params.threshold_pd > -0.6 && r.params.threshold_pd < 2.8,
+            "{}",
+            r.pd
+        );
         assert_eq!(s.above, n / 5);
         let noise: Vec<f32> = (0..n)
             .map(|_| {
@@ -758,8 +779,7 @@ mod tests {
                 (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
             })
             .collect();
-        let mut c =
-            ThresholdCalibrator::new(settings(Level::Fixed(5.0), Level::Auto, n)).unwrap();
+        let mut c = ThresholdCalibrator::new(settings(Level::Fixed(5.0), Level::Auto, n)).unwrap();
         let r = noise.iter().find_map(|&v| c.push(0.0, v)).unwrap();
         assert!(
             matches!(r.pd, LevelReport::Fallback(NotSeparable::NoSplit { .. })),
@@ -775,29 +795,32 @@ mod tests {
             CalibratedThreshold::new(settings(Level::Fixed(5.0), Level::Fixed(2.0), 0)).unwrap();
         let cal = c.take_new_calibration().unwrap();
         assert_eq!(cal.params, ThresholdParams::default());
-        assert_eq!((cal.lp, cal.pd), (LevelReport::HandSet, LevelReport::HandSet));
+        assert_eq!(
+            (cal.lp, cal.pd),
+            (LevelReport::HandSet, LevelReport::HandSet)
+        );
         assert!(c.take_new_calibration().is_none());
         assert_eq!(c.classify(6.0, 0.0), Label::Lp);
         // Invalid hand-set values are refused as ThresholdParams refuses them.
-        assert!(CalibratedThreshold::new(settings(
-            Level::Fixed(f32::NAN),
-            Level::Fixed(2.0),
-            0
-        ))
-        .is_err());
+        assert!(
+            CalibratedThreshold::new(settings(Level::Fixed(f32::NAN), Level::Fixed(2.0), 0))
+                .is_err()
+        );
         assert!(CalibratedThreshold::new(settings(Level::Auto, Level::Fixed(2.0), 1)).is_err());
     }
 
     #[test]
     fn labels_noise_over_the_span_then_classifies() {
         let x = spiky(2, 20_000, 0.25, &[(1.5, 0.1, 40), (4.0, 0.1, 30)]);
-        let mut c = CalibratedThreshold::new(settings(Level::Auto, Level::Fixed(2.0), x.len()))
-            .unwrap();
+        let mut c =
+            CalibratedThreshold::new(settings(Level::Auto, Level::Fixed(2.0), x.len())).unwrap();
         assert!(c.calibration().is_none());
         for &v in &x {
             assert_eq!(c.classify(v, 0.0), Label::Noise);
         }
-        let cal = c.take_new_calibration().expect("calibrated at the span's end");
+        let cal = c
+            .take_new_calibration()
+            .expect("calibrated at the span's end");
         assert!(c.take_new_calibration().is_none());
         // A 3 z spike is LP now (the thesis's 5 z would not see it), a 1.5 z one is not.
         let mut d = c.clone();
@@ -876,6 +899,9 @@ mod tests {
         let (z, truth) = shrunk(n, 1.0);
         let (fixed, _) = pipeline_jaccard(&z, &truth, Level::Fixed(5.0), from);
         let (auto, _) = pipeline_jaccard(&z, &truth, Level::Auto, from);
-        assert!((auto - fixed).abs() < 0.01, "auto {auto} against fixed {fixed}");
+        assert!(
+            (auto - fixed).abs() < 0.01,
+            "auto {auto} against fixed {fixed}"
+        );
     }
 }

@@ -19,8 +19,8 @@ use crate::{
     Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
     Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
     PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Robot,
-    SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdLevel, ThresholdMethod, Wait,
-    WindowStage,
+    SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdLevel, ThresholdMethod,
+    Wait, WindowStage,
 };
 use hybrot_algo::pyloric_model::network::MAX_DT_MS;
 use hybrot_algo::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
@@ -177,9 +177,7 @@ impl Cx<'_> {
         };
         match v.get_ref() {
             raw::NumOrAuto::Str(s) if s == "auto" => Ok(ThresholdLevel::Auto),
-            raw::NumOrAuto::Num(x)
-                if x.is_finite() && x.abs() <= f64::from(f32::MAX) && ok(*x) =>
-            {
+            raw::NumOrAuto::Num(x) if x.is_finite() && x.abs() <= f64::from(f32::MAX) && ok(*x) => {
                 Ok(ThresholdLevel::Fixed(*x as f32))
             }
             _ => Err(self.expected(v, key, expected)),

@@ -1602,7 +1602,11 @@ fn classify_rules() {
         &format!("{t}threshold_lp = \"automatic\"\n"),
         2,
         16,
-        &["classify.threshold.threshold_lp", "\"auto\" or a number > 0", "found \"automatic\""],
+        &[
+            "classify.threshold.threshold_lp",
+            "\"auto\" or a number > 0",
+            "found \"automatic\"",
+        ],
     );
     check(
         &format!("{t}threshold_pd = true\n"),

@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use hybrot_analysis::evaluate::{period_jaccard, truth_reference, label_of};
+use hybrot_analysis::evaluate::{label_of, period_jaccard, truth_reference};
 use hybrot_config::{Settings, ThresholdLevel};
 use hybrot_sorting::offline::{front_end_of, sort_threshold, threshold_labels_calibrated};
 
@@ -48,9 +48,15 @@ fn main() -> anyhow::Result<()> {
         "{file}: samples {first}..={last}; calibration span {span} samples (ends at {})",
         first + span
     );
-    println!("thresholds | LP PY PD mean (scored span) | LP PY PD mean (after the calibration span)");
+    println!(
+        "thresholds | LP PY PD mean (scored span) | LP PY PD mean (after the calibration span)"
+    );
     for (name, lp, pd) in [
-        ("5 / 2 by hand", ThresholdLevel::Fixed(5.0), ThresholdLevel::Fixed(2.0)),
+        (
+            "5 / 2 by hand",
+            ThresholdLevel::Fixed(5.0),
+            ThresholdLevel::Fixed(2.0),
+        ),
         ("auto / 2", ThresholdLevel::Auto, ThresholdLevel::Fixed(2.0)),
         ("5 / auto", ThresholdLevel::Fixed(5.0), ThresholdLevel::Auto),
         ("auto / auto", ThresholdLevel::Auto, ThresholdLevel::Auto),
@@ -58,14 +64,24 @@ fn main() -> anyhow::Result<()> {
         let s = with(lp, pd)?;
         let (_, cal) = threshold_labels_calibrated(&replayed, &s)?;
         let sort = sort_threshold(&replayed, &s)?;
-        let onsets: Vec<_> = sort.onsets.iter().map(|o| (o.neuron, o.onset_sample)).collect();
+        let onsets: Vec<_> = sort
+            .onsets
+            .iter()
+            .map(|o| (o.neuron, o.onset_sample))
+            .collect();
         let all = period_jaccard(onsets.clone(), truth.clone(), first, last)?;
         let after = period_jaccard(onsets, truth.clone(), first + span, last)?;
         let pct = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.2}", 100.0 * v));
         println!(
             "{name:14} | {} {} {} {} | {} {} {} {}",
-            pct(all.lp), pct(all.py), pct(all.pd), pct(all.mean),
-            pct(after.lp), pct(after.py), pct(after.pd), pct(after.mean)
+            pct(all.lp),
+            pct(all.py),
+            pct(all.pd),
+            pct(all.mean),
+            pct(after.lp),
+            pct(after.py),
+            pct(after.pd),
+            pct(after.mean)
         );
         if let Some(c) = cal {
             println!("    {c}");

@@ -208,6 +208,9 @@ fn the_calibrated_threshold_classifier_allocates_nothing_per_sample() {
         cal.params.threshold_lp > 1.5 && cal.params.threshold_lp < 4.0,
         "{cal}"
     );
-    assert!(labels[usize::from(Label::Noise.as_u8())] >= 20_000, "{labels:?}");
+    assert!(
+        labels[usize::from(Label::Noise.as_u8())] >= 20_000,
+        "{labels:?}"
+    );
     assert!(labels[usize::from(Label::Lp.as_u8())] > 0, "{labels:?}");
 }

@@ -75,9 +75,7 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
                 tracing::info!("threshold classifier: {c}");
                 for (name, report) in [("threshold_lp", &c.lp), ("threshold_pd", &c.pd)] {
                     if let LevelReport::Fallback(why) = report {
-                        tracing::warn!(
-                            "{name} = \"auto\": {why}; the thesis default is used"
-                        );
+                        tracing::warn!("{name} = \"auto\": {why}; the thesis default is used");
                     }
                 }
             }
