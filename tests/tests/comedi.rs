@@ -141,11 +141,16 @@ fn run_closed_loop(timing: &str) {
     let file = dir.path().join("run.mcap");
     let text = std::fs::read_to_string(shipped_config("lab.toml")).unwrap();
     let config = dir.path().join("lab.toml");
-    std::fs::write(
-        &config,
-        text.replace("timing = \"hardware\"", &format!("timing = \"{timing}\"")),
-    )
-    .unwrap();
+    // The thresholds by hand (the thesis's 5 / 2 z): lab.toml calibrates them over
+    // 10 s, which would leave this 12 s run no cycle to check the board path with.
+    for key in ["threshold_lp = \"auto\"", "threshold_pd = \"auto\""] {
+        assert!(text.contains(key), "lab.toml lacks `{key}`");
+    }
+    let text = text
+        .replace("timing = \"hardware\"", &format!("timing = \"{timing}\""))
+        .replace("threshold_lp = \"auto\"", "threshold_lp = 5.0")
+        .replace("threshold_pd = \"auto\"", "threshold_pd = 2.0");
+    std::fs::write(&config, text).unwrap();
     let prefix = TestPrefix::new(&format!("cu{}", &timing[..2]));
     let duration_s = 12;
     let mut cmd = command("hybrot", &prefix);
