@@ -371,6 +371,26 @@ impl SpikeTraining {
     }
 }
 
+/// The threshold (σ) between a clearly larger class of peaks and the rest:
+/// Otsu's split of the log peak amplitudes, kept when the upper class's median
+/// is at least 3 × the lower's.
+fn spike_class_threshold(spikes: &DetectedSpikes) -> Option<f32> {
+    let sigma = spikes.final_sigma?;
+    let logs: Vec<f64> = spikes
+        .peak_values
+        .iter()
+        .map(|v| f64::from(v.abs() / sigma).max(1e-6).ln())
+        .collect();
+    let split = assign::otsu(&logs)?;
+    let med = |mut v: Vec<f64>| -> Option<f64> {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied()
+    };
+    let lower = med(logs.iter().copied().filter(|&x| x < split).collect())?;
+    let upper = med(logs.iter().copied().filter(|&x| x >= split).collect())?;
+    (upper - lower >= 3f64.ln()).then(|| split.exp() as f32)
+}
+
 /// Trains the spike sorter on normalised channels `z[channel][i]` at `samples[i]`.
 /// `roles[channel]` says what each channel records.
 pub fn train_spikes(
@@ -407,7 +427,19 @@ pub fn train_spikes(
             threshold_sd,
             ..opts.detect
         };
-        let spikes = detect_all(samples, &z[channel], detect)?;
+        let mut spikes = detect_all(samples, &z[channel], detect)?;
+        let mut threshold_sd = threshold_sd;
+        if role.sole_neuron().is_some() {
+            // An electrode with one neuron and little noise (an intracellular
+            // membrane) crosses k σ on every wiggle of the slow wave: its spikes
+            // are the upper class of the peak amplitudes, when there is one.
+            if let Some(t) = spike_class_threshold(&spikes) {
+                if t > threshold_sd {
+                    threshold_sd = t.min(50.0);
+                    spikes = detect_all(samples, &z[channel], DetectSettings { threshold_sd, ..detect })?;
+                }
+            }
+        }
         let sigma = spikes.final_sigma.ok_or_else(|| {
             SortError::data(format!(
                 "channel {channel}: too short for a noise estimate ({} samples)",
