@@ -269,7 +269,7 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Reference onsets → cycles whose length is within 0.6–1.6 × the median (a
+/// Reference onsets → cycles whose length is within 0.4–1.8 × the median (a
 /// dropped or split burst does not make a cycle).
 fn cycles_from(onsets: &[u64]) -> Vec<(u64, u64)> {
     let lens: Vec<f64> = onsets.windows(2).map(|w| (w[1] - w[0]) as f64).collect();
@@ -278,7 +278,7 @@ fn cycles_from(onsets: &[u64]) -> Vec<(u64, u64)> {
         .windows(2)
         .filter(|w| {
             let l = (w[1] - w[0]) as f64;
-            l >= 0.6 * m && l <= 1.6 * m
+            l >= 0.4 * m && l <= 1.8 * m
         })
         .map(|w| (w[0], w[1]))
         .collect()
@@ -331,6 +331,8 @@ fn locking(times: &[u64], cycles: &[(u64, u64)]) -> Locking {
     }
 }
 
+/// Fewest reference cycles a mapping is tried on (a short real excerpt has few).
+const MIN_CYCLES: usize = 2;
 /// Locked units need this vector strength and this many spikes per cycle.
 const MIN_LOCKING: f64 = 0.6;
 /// A unit this far above the noise (median peak, σ) is no noise crossing: it only
@@ -421,7 +423,7 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
     let onsets: Vec<u64> = ref_bursts.iter().map(|b| b.onset).collect();
     let cycles = cycles_from(&onsets);
     let period_s = median(cycles.iter().map(|c| (c.1 - c.0) as f64 / rate).collect());
-    if cycles.len() < 4 {
+    if cycles.len() < MIN_CYCLES {
         notes.push(format!(
             "only {} reference cycles: no rhythm to map units by",
             cycles.len()
