@@ -60,6 +60,16 @@ pub fn load_sorter(settings: &Settings, m: &ModelMethod) -> Result<(Sorter, Mode
     Ok((Sorter::from_model(&model)?, model))
 }
 
+/// Loads the configured model of any kind with every check its stage makes, and
+/// drops it: what `hybrot up` and `hybrot replay` run before starting stages.
+pub fn check_model(settings: &Settings, m: &ModelMethod) -> Result<(), SortError> {
+    if m.kind == hybrot_config::ModelKind::Spikes {
+        load_spike_sorter(settings, m).map(|_| ())
+    } else {
+        load_sorter(settings, m).map(|_| ())
+    }
+}
+
 /// Loads the configured spike model, refusing it if its pipeline, its channels or
 /// their roles differ from the configured ones.
 pub fn load_spike_sorter(

@@ -73,6 +73,8 @@ fn model(sorter: SorterParams) -> ModelFile {
             class_windows: vec![0; 4],
             mapping_confidence: 1.0,
             mapping_notes: vec![],
+            neuron_confidence: vec![],
+            mapping_overrides: vec![],
             hybrot_version: "test".into(),
         },
     }
@@ -213,4 +215,51 @@ fn the_calibrated_threshold_classifier_allocates_nothing_per_sample() {
         "{labels:?}"
     );
     assert!(labels[usize::from(Label::Lp.as_u8())] > 0, "{labels:?}");
+}
+
+/// The spike sorter's per-sample path: detection, the noise estimate's
+/// median (every second), projection, the mixture, the masks and the clock.
+#[test]
+fn spike_sorter_push_allocates_nothing() {
+    use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
+    use hybrot_algo::ElectrodeRole;
+    use hybrot_sorting::spikes::{train_spikes, SpikeSorter, SpikeTrainOptions};
+    let record = |seed| {
+        PyloricGenerator::new(SyntheticParams {
+            seed,
+            ..SyntheticParams::default()
+        })
+        .unwrap()
+        .record(300_000)
+    };
+    let r = record(1);
+    let idx: Vec<u64> = (0..r.extracellular.len() as u64).collect();
+    let z = vec![r.extracellular.clone(), r.intracellular.clone()];
+    let names = vec!["extracellular".to_string(), "intracellular".to_string()];
+    let t = train_spikes(
+        &z,
+        &idx,
+        &[ElectrodeRole::Lvn, ElectrodeRole::PdIntracellular],
+        &names,
+        &SpikeTrainOptions::for_rate(10_000.0),
+    )
+    .unwrap();
+    let mut live = SpikeSorter::new(&t.params, t.classes.clone()).unwrap();
+    let r2 = record(2);
+    let mut spikes = 0usize;
+    let mut neurons = 0usize;
+    let n = allocations_during(|| {
+        let mut v = [0.0f32; 2];
+        for i in 0..r2.extracellular.len() {
+            v[0] = r2.extracellular[i];
+            v[1] = r2.intracellular[i];
+            live.push(i as u64, &v, |s| {
+                spikes += 1;
+                neurons += usize::from(s.label != hybrot_algo::Label::Noise);
+            });
+        }
+    });
+    assert_eq!(n, 0, "{n} allocations in 30 s of samples");
+    // The watched path did classify spikes into neurons.
+    assert!(spikes > 500 && neurons > 300, "{spikes} spikes, {neurons} of neurons");
 }

@@ -395,7 +395,7 @@ fn up(
         classifier.model.as_deref(),
     )?;
     if let hybrot_config::Method::Model(m) = &settings.classify.method {
-        hybrot_sorting::pipeline::load_sorter(&settings, m)?;
+        hybrot_sorting::pipeline::check_model(&settings, m)?;
         eprintln!(
             "hybrot: classifier {} from {}",
             m.kind.name(),

@@ -62,7 +62,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         args.classifier.model.as_deref(),
     )?;
     if let hybrot_config::Method::Model(m) = &settings.classify.method {
-        hybrot_sorting::pipeline::load_sorter(&settings, m)?;
+        hybrot_sorting::pipeline::check_model(&settings, m)?;
     }
     let file = std::fs::canonicalize(&args.file)
         .map_err(|e| BadInput(format!("{}: {e}", args.file.display())))?;
