@@ -32,8 +32,10 @@ done
 
 train() { # name classifier labels [extra...]
   local name=$1; shift
+  # Low-confidence maps are written anyway so that the table can score them; the
+  # confidence column says which `hybrot train` would have refused.
   timed "train_$name" $h train --from "$out/train.mcap" --classifier "$1" --labels "$2" \
-    --out "$out/$name.json" "${@:3}" > "$out/train_$name.txt" 2>&1
+    --out "$out/$name.json" --accept-low-confidence "${@:3}" > "$out/train_$name.txt" 2>&1
 }
 train kmeans-thesis-threshold kmeans threshold --features thesis
 train kmeans-thesis-none kmeans none --features thesis
@@ -42,6 +44,7 @@ train kmeans-log-truth kmeans truth
 train mlp-threshold mlp threshold
 train mlp-truth mlp truth
 train mlp-none mlp none
+train spikes-none spikes none
 
 evaluate() { # name, then evaluate arguments: writes eval_NAME_{truth,threshold}.json
   local name=$1; shift
@@ -57,6 +60,7 @@ done
 for m in mlp-threshold mlp-truth mlp-none; do
   [ -s "$out/$m.json" ] && evaluate "$m" --classifier mlp --model "$out/$m.json"
 done
+[ -s "$out/spikes-none.json" ] && evaluate spikes-none --classifier spikes --model "$out/spikes-none.json"
 
 python3 - "$out" <<'PY' | tee "$out/table.md"
 import json, os, re, sys
@@ -70,6 +74,7 @@ rows = [  # name, sorter, labels
     ("mlp-threshold", "encoder + MLP", "threshold"),
     ("mlp-truth", "encoder + MLP", "truth"),
     ("mlp-none", "encoder + MLP", "none"),
+    ("spikes-none", "spike sorter (lvn + PD intracellular)", "none"),
 ]
 f = lambda x: "—" if x is None else f"{100 * x:.1f}"
 
@@ -93,10 +98,11 @@ def confidence(name):
     if name == "threshold":
         return "—"
     try:
-        m = re.search(r"class map confidence: ([0-9.]+)", open(os.path.join(out, f"train_{name}.txt")).read())
+        m = re.search(r"confidence per neuron: (.*)", open(os.path.join(out, f"train_{name}.txt")).read())
     except OSError:
         return "—"
-    return m.group(1) if m else "—"
+    # The lowest per-neuron confidence (0 for a neuron no class stands for).
+    return f"{min(float(x) for x in re.findall(r'[0-9]+[.][0-9]+', m.group(1))):.2f}" if m else "—"
 
 print("Mean Jaccard over LP, PY, PD, in % (trained on seed 1, scored on seed 2):\n")
 print("| sorter | labels | vs threshold, before FSM | after FSM | vs truth, before FSM | after FSM | class map confidence |")

@@ -20,7 +20,7 @@ $h up --config "$out/seed2.toml" --duration "$secs" --record "$out/test.mcap" > 
 
 train() { # name classifier labels [extra...]
   local name=$1; shift
-  $h train --from "$out/train.mcap" --classifier "$1" --labels "$2" --out "$out/$name.json" "${@:3}" \
+  $h train --from "$out/train.mcap" --classifier "$1" --labels "$2" --out "$out/$name.json" --accept-low-confidence "${@:3}" \
     > "$out/train_$name.txt" 2>&1
 }
 train kmeans-thesis-threshold kmeans threshold --features thesis

@@ -90,11 +90,15 @@ def confidence(card, name):
         text = open(os.path.join(out, card, f"train_{name}.txt")).read()
     except OSError:
         return "—"
-    m = re.search(r"class map confidence: ([0-9.]+)", text)
-    return m.group(1) if m else "—"
+    # The lowest per-neuron confidence `hybrot train` printed (0 for a neuron
+    # no class stands for).
+    m = re.search(r"confidence per neuron: (.*)", text)
+    if not m:
+        return "—"
+    return f"{min(float(x) for x in re.findall(r'[0-9]+[.][0-9]+', m.group(1))):.2f}"
 
 print("Jaccard index against the ground truth, in % (trained on seed 1 without labels, scored on seed 2):\n")
-print("| test bed | sorter | mean, after FSM | LP | PY | PD | mean, before FSM | class map confidence |")
+print("| test bed | sorter | mean, after FSM | LP | PY | PD | mean, before FSM | lowest neuron confidence |")
 print("|---|---|---|---|---|---|---|---|")
 for card in cards:
     for name in names:
