@@ -128,7 +128,7 @@ impl Settings {
                 (Method::Model(m), Some(_)) => m.kind,
                 (Method::Threshold, Some(_)) => {
                     return Err(OverrideError(
-                        "--model needs --classifier kmeans or mlp (the configuration's method is threshold)"
+                        "--model needs --classifier kmeans, mlp or spikes (the configuration's method is threshold)"
                             .into(),
                     ))
                 }
@@ -136,7 +136,7 @@ impl Settings {
             Some("threshold") => {
                 if model.is_some() {
                     return Err(OverrideError(
-                        "--model goes with --classifier kmeans or mlp, not threshold".into(),
+                        "--model goes with --classifier kmeans, mlp or spikes, not threshold".into(),
                     ));
                 }
                 if self.classify.threshold.is_none() {

@@ -3,6 +3,7 @@
 //! and what was expected.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use hybrot_algo::ElectrodeRole;
 use hybrot_config::*;
 
 const SIM: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/sim.toml"));
@@ -373,6 +374,7 @@ fn empty_file_gives_the_documented_defaults() {
                 extracellular_channel: 0,
                 intracellular_channel: 1
             }),
+            electrode_roles: vec![ElectrodeRole::Lvn, ElectrodeRole::PdIntracellular],
             wait: Wait::Event,
             cpu: None
         }
@@ -1699,7 +1701,7 @@ fn classify_rules() {
         10,
         &[
             "classify.method",
-            "expected \"threshold\", \"kmeans\" or \"mlp\"",
+            "expected \"threshold\", \"kmeans\", \"mlp\" or \"spikes\"",
             "found \"svm\"",
         ],
     );
@@ -2248,9 +2250,9 @@ fn classifier_overrides() {
     let e = s.override_classifier(Some("kmeans"), None).unwrap_err();
     assert!(e.0.contains("needs --model"), "{e}");
     let e = s.override_classifier(None, Some(&model)).unwrap_err();
-    assert!(e.0.contains("--classifier kmeans or mlp"), "{e}");
+    assert!(e.0.contains("--classifier kmeans, mlp or spikes"), "{e}");
     let e = s.override_classifier(Some("svm"), None).unwrap_err();
-    assert!(e.0.contains("expected threshold, kmeans or mlp"), "{e}");
+    assert!(e.0.contains("expected threshold, kmeans, mlp or spikes"), "{e}");
     let e = s
         .override_classifier(Some("mlp"), Some(&dir.path().join("none.json")))
         .unwrap_err();
@@ -2300,5 +2302,29 @@ fn threshold_levels_are_auto_by_default_and_numbers_by_hand() {
             (ThresholdLevel::Auto, ThresholdLevel::Auto, samples),
             "{name}"
         );
+    }
+}
+
+#[test]
+fn electrode_roles_are_one_per_channel_and_named() {
+    let ok = hybrot_config::parse(
+        "[pipeline]\nchannels = [\"lvn\", \"pdn\"]\n[classify.spikes]\nroles = [\"lvn\", \"pdn\"]\n",
+        "r.toml",
+    )
+    .unwrap();
+    assert_eq!(ok.classify.electrode_roles, vec![ElectrodeRole::Lvn, ElectrodeRole::Pdn]);
+    for (text, needle) in [
+        ("roles = [\"lvn\"]", "one role per pipeline.channels entry (2), found 1"),
+        ("roles = [\"lvn\", \"pdx\"]", "\"pd-intracellular\""),
+        ("roles = [\"pdn\", \"unused\"]", "at least one \"lvn\""),
+        ("rols = [\"lvn\", \"pdn\"]", "unknown key `rols`"),
+    ] {
+        let e = hybrot_config::parse(
+            &format!("[pipeline]\nchannels = [\"a\", \"b\"]\n[classify.spikes]\n{text}\n"),
+            "r.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(needle) && e.contains("r.toml:4:"), "{text}: {e}");
     }
 }
