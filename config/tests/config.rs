@@ -2252,7 +2252,10 @@ fn classifier_overrides() {
     let e = s.override_classifier(None, Some(&model)).unwrap_err();
     assert!(e.0.contains("--classifier kmeans, mlp or spikes"), "{e}");
     let e = s.override_classifier(Some("svm"), None).unwrap_err();
-    assert!(e.0.contains("expected threshold, kmeans, mlp or spikes"), "{e}");
+    assert!(
+        e.0.contains("expected threshold, kmeans, mlp or spikes"),
+        "{e}"
+    );
     let e = s
         .override_classifier(Some("mlp"), Some(&dir.path().join("none.json")))
         .unwrap_err();
@@ -2312,9 +2315,15 @@ fn electrode_roles_are_one_per_channel_and_named() {
         "r.toml",
     )
     .unwrap();
-    assert_eq!(ok.classify.electrode_roles, vec![ElectrodeRole::Lvn, ElectrodeRole::Pdn]);
+    assert_eq!(
+        ok.classify.electrode_roles,
+        vec![ElectrodeRole::Lvn, ElectrodeRole::Pdn]
+    );
     for (text, needle) in [
-        ("roles = [\"lvn\"]", "one role per pipeline.channels entry (2), found 1"),
+        (
+            "roles = [\"lvn\"]",
+            "one role per pipeline.channels entry (2), found 1",
+        ),
         ("roles = [\"lvn\", \"pdx\"]", "\"pd-intracellular\""),
         ("roles = [\"pdn\", \"unused\"]", "at least one \"lvn\""),
         ("rols = [\"lvn\", \"pdn\"]", "unknown key `rols`"),

@@ -148,8 +148,8 @@ pub fn spike_features(
     let mut values = [0.0f32; 8];
     let n = replayed.z.len().min(values.len());
     for (i, &sample) in replayed.samples.iter().enumerate() {
-        for c in 0..n {
-            values[c] = replayed.z[c][i];
+        for (v, z) in values.iter_mut().zip(&replayed.z) {
+            *v = z[i];
         }
         sorter.push(sample, &values[..n], |s| {
             if s.dims > 0 {

@@ -109,7 +109,9 @@ pub fn load_spike_sorter(
         }
     }
     for (c, r) in roles.iter().enumerate() {
-        if *r != hybrot_algo::ElectrodeRole::Unused && !params.electrodes.iter().any(|e| e.channel == c) {
+        if *r != hybrot_algo::ElectrodeRole::Unused
+            && !params.electrodes.iter().any(|e| e.channel == c)
+        {
             mismatches.push(format!(
                 "channel {c} is {r} in the pipeline but the model does not use it (classify.spikes.roles)"
             ));

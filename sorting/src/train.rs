@@ -267,7 +267,12 @@ pub fn train_spike_model(
                 *n += 1;
             }
         }
-        first += t.params.electrodes.iter().find(|p| p.channel == e.channel).map_or(1, |p| p.unit_count());
+        first += t
+            .params
+            .electrodes
+            .iter()
+            .find(|p| p.channel == e.channel)
+            .map_or(1, |p| p.unit_count());
     }
     let model = ModelFile {
         format: FORMAT.into(),
@@ -308,8 +313,8 @@ pub fn sort_spike_samples(
     let mut values = [0.0f32; 8];
     let n = z.len().min(values.len());
     for (i, &sample) in samples.iter().enumerate() {
-        for c in 0..n {
-            values[c] = z[c][i];
+        for (v, zc) in values.iter_mut().zip(z) {
+            *v = zc[i];
         }
         sorter.push(sample, &values[..n], |s| {
             // As live: a noise spike is no label (it would break the FSM's wait

@@ -261,5 +261,8 @@ fn spike_sorter_push_allocates_nothing() {
     });
     assert_eq!(n, 0, "{n} allocations in 30 s of samples");
     // The watched path did classify spikes into neurons.
-    assert!(spikes > 500 && neurons > 300, "{spikes} spikes, {neurons} of neurons");
+    assert!(
+        spikes > 500 && neurons > 300,
+        "{spikes} spikes, {neurons} of neurons"
+    );
 }

@@ -40,7 +40,10 @@ const COLUMNS: usize = 5;
 impl Draw for UnitsFigure {
     fn size(&self) -> (u32, u32) {
         let rows = self.units.len().div_ceil(COLUMNS).max(1) as u32;
-        (1400, 80 + 220 * rows + 60 + 26 * self.units.len().max(1) as u32 + 60)
+        (
+            1400,
+            80 + 220 * rows + 60 + 26 * self.units.len().max(1) as u32 + 60,
+        )
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
@@ -94,7 +97,10 @@ impl Draw for UnitsFigure {
             }
             chart
                 .draw_series(LineSeries::new(
-                    u.mean.iter().enumerate().map(|(i, &v)| (t(i), f64::from(v))),
+                    u.mean
+                        .iter()
+                        .enumerate()
+                        .map(|(i, &v)| (t(i), f64::from(v))),
                     colour.stroke_width(2),
                 ))
                 .map_err(err)?;
@@ -131,17 +137,12 @@ impl Draw for UnitsFigure {
         for (k, u) in self.units.iter().enumerate() {
             let colour = neuron_colour(&u.neuron);
             chart
-                .draw_series(
-                    self.raster
-                        .iter()
-                        .filter(|(i, _)| *i == k)
-                        .map(|&(_, s)| {
-                            PathElement::new(
-                                vec![(s, k as f64 - 0.38), (s, k as f64 + 0.38)],
-                                colour.stroke_width(1),
-                            )
-                        }),
-                )
+                .draw_series(self.raster.iter().filter(|(i, _)| *i == k).map(|&(_, s)| {
+                    PathElement::new(
+                        vec![(s, k as f64 - 0.38), (s, k as f64 + 0.38)],
+                        colour.stroke_width(1),
+                    )
+                }))
                 .map_err(err)?;
         }
         Ok(())

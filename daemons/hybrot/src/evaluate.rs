@@ -209,7 +209,8 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
         _ => (
             recorded_sorting(&rec).with_context(context)?,
             None,
-            "re-sort with --classifier kmeans|mlp|spikes --model M for the units' silhouette".into(),
+            "re-sort with --classifier kmeans|mlp|spikes --model M for the units' silhouette"
+                .into(),
         ),
     };
     if let Some(path) = &args.events {

@@ -30,9 +30,9 @@ mod replay;
 mod report;
 mod simulate;
 mod sorting;
-mod train_checks;
 mod status;
 mod supervisor;
+mod train_checks;
 mod zero;
 
 use std::path::{Path, PathBuf};

@@ -38,11 +38,13 @@ pub fn parse_map(text: &str, classes: usize) -> anyhow::Result<Vec<(usize, Label
             .parse()
             .with_context(|| format!("--map {item:?}: {class:?} is not a class number"))?;
         if class >= classes {
-            anyhow::bail!("--map {item:?}: the model has classes 0 to {}", classes.saturating_sub(1));
+            anyhow::bail!(
+                "--map {item:?}: the model has classes 0 to {}",
+                classes.saturating_sub(1)
+            );
         }
-        let neuron = Label::from_name(neuron.trim()).with_context(|| {
-            format!("--map {item:?}: expected LP, PY, PD or noise after '='")
-        })?;
+        let neuron = Label::from_name(neuron.trim())
+            .with_context(|| format!("--map {item:?}: expected LP, PY, PD or noise after '='"))?;
         if out.iter().any(|&(c, _)| c == class) {
             anyhow::bail!("--map names class {class} twice");
         }
@@ -108,7 +110,10 @@ pub fn refuse_low_confidence(model: &ModelFile, args: &TrainArgs) -> Option<Exit
         );
         return None;
     }
-    let low: Vec<&(Label, f64)> = per.iter().filter(|(_, c)| *c < args.min_confidence).collect();
+    let low: Vec<&(Label, f64)> = per
+        .iter()
+        .filter(|(_, c)| *c < args.min_confidence)
+        .collect();
     if low.is_empty() {
         return None;
     }
@@ -174,10 +179,22 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     println!("units (class: channel, role, spikes, median peak, spikes per cycle, locking, mean phase, in reference bursts → neuron):");
     for (class, &(e, u)) in classes.iter().enumerate() {
         let p = &t.params.electrodes[e];
-        let ev = t.assignment.units.iter().find(|x| x.electrode == e && x.unit == u);
-        let (spikes, amp, per, lock, phase, inside) = ev.map_or((0, 0.0, 0.0, 0.0, 0.0, None), |v| {
-            (v.spikes, v.amplitude_sd, v.spikes_per_cycle, v.locking, v.phase, v.in_reference_bursts)
-        });
+        let ev = t
+            .assignment
+            .units
+            .iter()
+            .find(|x| x.electrode == e && x.unit == u);
+        let (spikes, amp, per, lock, phase, inside) =
+            ev.map_or((0, 0.0, 0.0, 0.0, 0.0, None), |v| {
+                (
+                    v.spikes,
+                    v.amplitude_sd,
+                    v.spikes_per_cycle,
+                    v.locking,
+                    v.phase,
+                    v.in_reference_bursts,
+                )
+            });
         println!(
             "  {class:>2}: ch {} {:<16} {spikes:>6} spikes {amp:>6.1} σ {per:>6.2}/cycle  locking {lock:.2}  phase {phase:.2}  {}→ {}",
             p.channel,
@@ -255,11 +272,21 @@ fn write_picture(
         .copied()
         .unwrap_or(0) as f64
         / rate;
-    let (from_s, to_s) = (first, first + 10.0);
+    let last = t
+        .electrodes
+        .iter()
+        .filter_map(|e| e.spikes.peaks.last())
+        .max()
+        .copied()
+        .unwrap_or(0) as f64
+        / rate;
+    let (from_s, to_s) = (first, (first + 10.0).min(last.max(first + 0.1)));
     for (class, &(e, u)) in classes.iter().enumerate() {
         let es = &t.electrodes[e];
         let sd = t.params.electrodes[e].noise_sd.max(f32::MIN_POSITIVE);
-        let idx: Vec<usize> = (0..es.spikes.len()).filter(|&i| es.unit_of[i] == u).collect();
+        let idx: Vec<usize> = (0..es.spikes.len())
+            .filter(|&i| es.unit_of[i] == u)
+            .collect();
         let step = idx.len().div_ceil(EXAMPLES).max(1);
         let examples: Vec<Vec<f32>> = idx
             .iter()

@@ -119,7 +119,9 @@ impl CycleClock {
 
     /// A reference spike's peak.
     pub fn push_reference(&mut self, peak: u64) {
-        let onset = self.last_peak.is_none_or(|p| peak.saturating_sub(p) > self.max_isi);
+        let onset = self
+            .last_peak
+            .is_none_or(|p| peak.saturating_sub(p) > self.max_isi);
         if onset {
             if let Some(o) = self.last_onset {
                 let len = peak.saturating_sub(o) as f64;
@@ -169,9 +171,9 @@ impl PhaseWindow {
             return None;
         }
         let tau = std::f64::consts::TAU;
-        let (s, c) = phases
-            .iter()
-            .fold((0.0, 0.0), |(s, c), p| (s + (tau * p).sin(), c + (tau * p).cos()));
+        let (s, c) = phases.iter().fold((0.0, 0.0), |(s, c), p| {
+            (s + (tau * p).sin(), c + (tau * p).cos())
+        });
         let centre = (s.atan2(c) / tau).rem_euclid(1.0);
         let mut d: Vec<f64> = phases
             .iter()
@@ -256,7 +258,10 @@ pub fn otsu(values: &[f64]) -> Option<f64> {
 }
 
 fn merged(trains: &[&UnitTrain]) -> Vec<u64> {
-    let mut t: Vec<u64> = trains.iter().flat_map(|u| u.times.iter().copied()).collect();
+    let mut t: Vec<u64> = trains
+        .iter()
+        .flat_map(|u| u.times.iter().copied())
+        .collect();
     t.sort_unstable();
     t
 }
@@ -310,9 +315,9 @@ fn locking(times: &[u64], cycles: &[(u64, u64)]) -> Locking {
     }
     let n = phases.len().max(1) as f64;
     let tau = std::f64::consts::TAU;
-    let (s, co) = phases
-        .iter()
-        .fold((0.0, 0.0), |(s, c), p| (s + (tau * p).sin(), c + (tau * p).cos()));
+    let (s, co) = phases.iter().fold((0.0, 0.0), |(s, c), p| {
+        (s + (tau * p).sin(), c + (tau * p).cos())
+    });
     let strength = (s * s + co * co).sqrt() / n;
     let phase = (s.atan2(co) / tau).rem_euclid(1.0);
     // Percentiles of the phases unwrapped around the mean.
@@ -321,7 +326,11 @@ fn locking(times: &[u64], cycles: &[(u64, u64)]) -> Locking {
         .map(|p| phase + ((p - phase + 0.5).rem_euclid(1.0) - 0.5))
         .collect();
     un.sort_by(f64::total_cmp);
-    let pct = |q: f64| un.get(((un.len() as f64 - 1.0) * q) as usize).copied().unwrap_or(phase);
+    let pct = |q: f64| {
+        un.get(((un.len() as f64 - 1.0) * q) as usize)
+            .copied()
+            .unwrap_or(phase)
+    };
     Locking {
         per_cycle: phases.len() as f64 / cycles.len().max(1) as f64,
         strength,
@@ -373,9 +382,7 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
             .map(|w| (w[1] - w[0]) as f64)
             .filter(|&d| d <= max_isi as f64)
             .collect();
-        hold = Some(
-            (1.5 * median(intra)).clamp(MIN_HOLD_S * rate, MAX_HOLD_S * rate) as u64,
-        );
+        hold = Some((1.5 * median(intra)).clamp(MIN_HOLD_S * rate, MAX_HOLD_S * rate) as u64);
         ref_spikes = t.clone();
         let neuron = role.sole_neuron().unwrap_or(Label::Pd);
         for l in labels[e].iter_mut() {
@@ -399,9 +406,13 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
                 if b.len() < 6 {
                     continue;
                 }
-                let iv: Vec<f64> = b.windows(2).map(|w| (w[1].onset - w[0].onset) as f64).collect();
+                let iv: Vec<f64> = b
+                    .windows(2)
+                    .map(|w| (w[1].onset - w[0].onset) as f64)
+                    .collect();
                 let m = iv.iter().sum::<f64>() / iv.len() as f64;
-                let sd = (iv.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / iv.len() as f64).sqrt();
+                let sd =
+                    (iv.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / iv.len() as f64).sqrt();
                 // Poisson-like crossings have a CV near 1, a pyloric neuron 0.05–0.2.
                 let score = b.len() as f64 * (1.0 - 2.0 * sd / m.max(1.0)).max(0.0);
                 if best.as_ref().is_none_or(|x| score > x.0) {
@@ -455,7 +466,8 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
         let i = ref_spikes.partition_point(|&r| r < t);
         i > 0 && ref_spikes[i - 1] + h >= t
     };
-    let unmasked = |times: &[u64]| -> Vec<u64> { times.iter().copied().filter(|&t| !masked(t)).collect() };
+    let unmasked =
+        |times: &[u64]| -> Vec<u64> { times.iter().copied().filter(|&t| !masked(t)).collect() };
     let in_bursts = |times: &[u64]| -> f64 {
         times.iter().filter(|&&t| masked(t)).count() as f64 / times.len().max(1) as f64
     };
@@ -568,7 +580,8 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
                 let mut gaps: Vec<(f64, usize)> = (0..n)
                     .map(|i| {
                         let next = (i + 1) % n;
-                        let g = (candidates[next].lock.phase - candidates[i].lock.phase).rem_euclid(1.0);
+                        let g = (candidates[next].lock.phase - candidates[i].lock.phase)
+                            .rem_euclid(1.0);
                         (if n == 1 { 1.0 } else { g }, i)
                     })
                     .collect();
@@ -594,10 +607,15 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
                         }
                     }
                     let loudest = (0..n)
-                        .max_by(|&a, &b| candidates[a].amplitude.total_cmp(&candidates[b].amplitude))
+                        .max_by(|&a, &b| {
+                            candidates[a].amplitude.total_cmp(&candidates[b].amplitude)
+                        })
                         .map_or(0, |i| group[i]);
                     let span = |g: usize, f: &dyn Fn(&Locking) -> f64| -> Vec<f64> {
-                        (0..n).filter(|&i| group[i] == g).map(|i| f(&candidates[i].lock)).collect()
+                        (0..n)
+                            .filter(|&i| group[i] == g)
+                            .map(|i| f(&candidates[i].lock))
+                            .collect()
                     };
                     let starts: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.start))).collect();
                     let ends: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.end))).collect();
@@ -766,19 +784,27 @@ mod tests {
                 t += isi;
             }
         }
-        UnitTrain { times, amplitude: amp }
+        UnitTrain {
+            times,
+            amplitude: amp,
+        }
     }
 
     fn noise_train(n: usize, seed: u64) -> UnitTrain {
         let mut x = seed;
         let mut times: Vec<u64> = (0..n)
             .map(|_| {
-                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 (x >> 33) % 300_000
             })
             .collect();
         times.sort_unstable();
-        UnitTrain { times, amplitude: 4.2 }
+        UnitTrain {
+            times,
+            amplitude: 4.2,
+        }
     }
 
     /// 30 cycles of 1 s: PD 0–300 ms, LP 400–600, PY 650–950 (two PY units).
@@ -796,7 +822,10 @@ mod tests {
     fn a_pd_electrode_fixes_the_neurons() {
         let pdn = vec![train(30, 1000, 0, 300, 30, 6.0)];
         let a = assign_units(
-            &[(ElectrodeRole::Lvn, lvn_units(2.0)), (ElectrodeRole::Pdn, pdn)],
+            &[
+                (ElectrodeRole::Lvn, lvn_units(2.0)),
+                (ElectrodeRole::Pdn, pdn),
+            ],
             RATE,
         );
         assert_eq!(
@@ -826,11 +855,18 @@ mod tests {
         // while the longest silence still precedes the true LP.
         let a = assign_units(&[(ElectrodeRole::Lvn, lvn_units(12.0))], RATE);
         assert!(a.min_confidence() <= 0.5, "{a:?}");
-        assert!(a.notes.iter().any(|n| n.contains("disagree")), "{:?}", a.notes);
+        assert!(
+            a.notes.iter().any(|n| n.contains("disagree")),
+            "{:?}",
+            a.notes
+        );
         // With the PD electrode the same units are mapped right, confidently.
         let pdn = vec![train(30, 1000, 0, 300, 30, 6.0)];
         let b = assign_units(
-            &[(ElectrodeRole::Lvn, lvn_units(12.0)), (ElectrodeRole::Pdn, pdn)],
+            &[
+                (ElectrodeRole::Lvn, lvn_units(12.0)),
+                (ElectrodeRole::Pdn, pdn),
+            ],
             RATE,
         );
         assert_eq!(b.labels[0][3], Label::Pd);
@@ -843,7 +879,10 @@ mod tests {
         // No PY at all.
         let lvn = vec![train(30, 1000, 400, 200, 25, 9.0), noise_train(300, 3)];
         let pdn = vec![train(30, 1000, 0, 300, 30, 6.0)];
-        let a = assign_units(&[(ElectrodeRole::Lvn, lvn), (ElectrodeRole::Pdn, pdn)], RATE);
+        let a = assign_units(
+            &[(ElectrodeRole::Lvn, lvn), (ElectrodeRole::Pdn, pdn)],
+            RATE,
+        );
         assert_eq!(a.labels[0], vec![Label::Lp, Label::Noise]);
         assert_eq!(a.confidence[1], 0.0);
         assert!(a.min_confidence() == 0.0);

@@ -72,7 +72,10 @@ impl DetectSettings {
             ));
         }
         if !(self.threshold_sd.is_finite() && (1.0..=50.0).contains(&self.threshold_sd)) {
-            return bad(format!("threshold {} σ is not in [1, 50]", self.threshold_sd));
+            return bad(format!(
+                "threshold {} σ is not in [1, 50]",
+                self.threshold_sd
+            ));
         }
         if self.snippet_len() > MAX_SNIPPET || self.post_samples < self.search_samples {
             return bad(format!(
@@ -158,8 +161,16 @@ enum State {
     /// Waiting for a crossing; the last spike's peak and |peak|.
     Idle { peak: u64, peak_abs: f32 },
     /// A crossing at `since`; the largest |x| so far is at `peak`.
-    Pending { since: u64, peak: u64, peak_abs: f32 },
-    Dead { until: u64, peak: u64, peak_abs: f32 },
+    Pending {
+        since: u64,
+        peak: u64,
+        peak_abs: f32,
+    },
+    Dead {
+        until: u64,
+        peak: u64,
+        peak_abs: f32,
+    },
 }
 
 const IDLE: State = State::Idle {
@@ -234,7 +245,7 @@ impl ChannelDetector {
     }
 
     fn update_noise(&mut self, y: f32) {
-        if self.pushed % NOISE_DECIMATION as u64 != 0 {
+        if !self.pushed.is_multiple_of(NOISE_DECIMATION as u64) {
             return;
         }
         self.noise[self.noise_len] = y.abs();
@@ -369,13 +380,29 @@ impl DetectedSpikes {
     }
 }
 
-/// Runs a [`ChannelDetector`] over a whole channel.
+/// Runs a [`ChannelDetector`] over a whole channel, starting from the σ of its
+/// first noise window.
 pub fn detect_all(
     samples: &[u64],
     values: &[f32],
     settings: DetectSettings,
 ) -> Result<DetectedSpikes, SortError> {
-    let mut det = ChannelDetector::new(settings, None)?;
+    // The first noise window's σ to start from, as a model gives the live sorter
+    // one: otherwise the first second would go undetected.
+    let mut filter = HighPass::new(settings.highpass_hz, settings.sample_rate_hz);
+    let mut first: Vec<f32> = values
+        .iter()
+        .take(settings.noise_window_samples)
+        .map(|&x| filter.push(if x.is_finite() { x } else { 0.0 }).abs())
+        .collect();
+    let initial = if first.len() >= 40 {
+        let mid = first.len() / 2;
+        let (_, m, _) = first.select_nth_unstable_by(mid, f32::total_cmp);
+        Some(*m * MAD_TO_SD)
+    } else {
+        None
+    };
+    let mut det = ChannelDetector::new(settings, initial)?;
     let len = settings.snippet_len();
     let mut out = DetectedSpikes {
         snippet_len: len,
@@ -418,7 +445,8 @@ mod tests {
         // A biphasic spike about 1 ms long at 10 kHz.
         for k in 0..12 {
             let t = k as f32 - 3.0;
-            x[at + k] += amp * (-t * t / 2.0).exp() - 0.5 * amp * (-(t - 4.0) * (t - 4.0) / 4.0).exp();
+            x[at + k] +=
+                amp * (-t * t / 2.0).exp() - 0.5 * amp * (-(t - 4.0) * (t - 4.0) / 4.0).exp();
         }
     }
 
@@ -474,7 +502,10 @@ mod tests {
         let late = at[38];
         assert!(late > 2.5 * before, "{before} → {late}");
         // Two seconds after the change the estimate has moved less than half-way.
-        assert!(soon < before + 0.5 * (late - before), "{before} {soon} {late}");
+        assert!(
+            soon < before + 0.5 * (late - before),
+            "{before} {soon} {late}"
+        );
     }
 
     #[test]

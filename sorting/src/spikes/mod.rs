@@ -81,7 +81,10 @@ pub struct SpikeSorterParams {
 impl SpikeSorterParams {
     /// Total units (the model's classes, electrode after electrode).
     pub fn unit_count(&self) -> usize {
-        self.electrodes.iter().map(ElectrodeParams::unit_count).sum()
+        self.electrodes
+            .iter()
+            .map(ElectrodeParams::unit_count)
+            .sum()
     }
 
     pub fn validate(&self, n_classes: usize) -> Result<(), String> {
@@ -95,7 +98,10 @@ impl SpikeSorterParams {
                 return Err(format!("electrode {i}: unknown role \"{}\"", e.role));
             };
             if !(e.threshold_sd.is_finite() && (1.0..=50.0).contains(&e.threshold_sd)) {
-                return Err(format!("electrode {i}: threshold {} σ is not in [1, 50]", e.threshold_sd));
+                return Err(format!(
+                    "electrode {i}: threshold {} σ is not in [1, 50]",
+                    e.threshold_sd
+                ));
             }
             if !(e.noise_sd.is_finite() && e.noise_sd > 0.0) {
                 return Err(format!("electrode {i}: noise_sd {} is not > 0", e.noise_sd));
@@ -103,7 +109,8 @@ impl SpikeSorterParams {
             match (role, &e.projection, &e.units) {
                 (ElectrodeRole::Lvn, Some(p), Some(u)) => {
                     p.validate(len).map_err(|m| format!("electrode {i}: {m}"))?;
-                    u.validate(p.dims()).map_err(|m| format!("electrode {i}: {m}"))?;
+                    u.validate(p.dims())
+                        .map_err(|m| format!("electrode {i}: {m}"))?;
                 }
                 (ElectrodeRole::Lvn, _, _) => {
                     return Err(format!("electrode {i} (lvn) needs a projection and units"))
@@ -203,7 +210,12 @@ impl SpikeSorter {
             });
             first_class += e.unit_count();
         }
-        let channels = params.electrodes.iter().map(|e| e.channel + 1).max().unwrap_or(0);
+        let channels = params
+            .electrodes
+            .iter()
+            .map(|e| e.channel + 1)
+            .max()
+            .unwrap_or(0);
         let mut windows: [Option<PhaseWindow>; 4] = Default::default();
         for w in &params.phase_windows {
             if let Some(l) = Label::from_name(&w.neuron) {
@@ -240,12 +252,14 @@ impl SpikeSorter {
     /// Whether an lvn spike at `peak` labelled `label` falls in a burst of another
     /// neuron's reference electrode (a reference spike less than its hold before).
     fn in_reference_burst(&self, label: Label, peak: u64) -> bool {
-        self.electrodes.iter().any(|r| match (r.reference, r.last_peak) {
-            (Some((neuron, hold)), Some(last)) => {
-                neuron != label && label != Label::Noise && last < peak && last + hold >= peak
-            }
-            _ => false,
-        })
+        self.electrodes
+            .iter()
+            .any(|r| match (r.reference, r.last_peak) {
+                (Some((neuron, hold)), Some(last)) => {
+                    neuron != label && label != Label::Noise && last < peak && last + hold >= peak
+                }
+                _ => false,
+            })
     }
 
     /// Whether `label`'s phase window (if it has one) leaves out a spike at `peak`.
@@ -408,7 +422,9 @@ pub fn train_spikes(
         )));
     }
     if !roles.contains(&ElectrodeRole::Lvn) && roles.iter().all(|r| r.sole_neuron().is_none()) {
-        return Err(SortError::data("no channel has a sorting role (lvn, pdn, pyn, pd-intracellular)"));
+        return Err(SortError::data(
+            "no channel has a sorting role (lvn, pdn, pyn, pd-intracellular)",
+        ));
     }
     let rate = opts.detect.sample_rate_hz;
     let mut params = Vec::new();
@@ -436,7 +452,14 @@ pub fn train_spikes(
             if let Some(t) = spike_class_threshold(&spikes) {
                 if t > threshold_sd {
                     threshold_sd = t.min(50.0);
-                    spikes = detect_all(samples, &z[channel], DetectSettings { threshold_sd, ..detect })?;
+                    spikes = detect_all(
+                        samples,
+                        &z[channel],
+                        DetectSettings {
+                            threshold_sd,
+                            ..detect
+                        },
+                    )?;
                 }
             }
         }
@@ -465,7 +488,10 @@ pub fn train_spikes(
         let unit_trains: Vec<UnitTrain> = (0..n_units)
             .map(|k| {
                 let idx: Vec<usize> = (0..spikes.len()).filter(|&i| unit_of[i] == k).collect();
-                let mut amps: Vec<f32> = idx.iter().map(|&i| spikes.peak_values[i].abs() / sigma).collect();
+                let mut amps: Vec<f32> = idx
+                    .iter()
+                    .map(|&i| spikes.peak_values[i].abs() / sigma)
+                    .collect();
                 amps.sort_by(f32::total_cmp);
                 UnitTrain {
                     times: idx.iter().map(|&i| spikes.peaks[i]).collect(),
@@ -496,10 +522,11 @@ pub fn train_spikes(
     }
     let assignment = assign_units(&trains, rate);
     // The reference electrode is the first that sees one neuron (as in assign_units).
-    if let Some(p) = params
-        .iter_mut()
-        .find(|p| ElectrodeRole::from_name(&p.role).and_then(ElectrodeRole::sole_neuron).is_some())
-    {
+    if let Some(p) = params.iter_mut().find(|p| {
+        ElectrodeRole::from_name(&p.role)
+            .and_then(ElectrodeRole::sole_neuron)
+            .is_some()
+    }) {
         p.hold_samples = assignment.reference_hold_samples;
         p.burst_max_isi_samples = assignment.reference_max_isi_samples;
         p.period_samples = assignment.reference_period_samples;
@@ -523,7 +550,9 @@ mod tests {
     use super::*;
     use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
 
-    fn synthetic(seed: u64, seconds: usize) -> (Vec<Vec<f32>>, Vec<u64>, Vec<(Label, u64)>) {
+    type Channels = (Vec<Vec<f32>>, Vec<u64>, Vec<(Label, u64)>);
+
+    fn synthetic(seed: u64, seconds: usize) -> Channels {
         let r = PyloricGenerator::new(SyntheticParams {
             seed,
             ..SyntheticParams::default()
@@ -540,7 +569,9 @@ mod tests {
             .truth
             .iter()
             .filter_map(|t| match *t {
-                hybrot_algo::synthetic::TruthRecord::Spike { neuron, sample } => Some((neuron, sample)),
+                hybrot_algo::synthetic::TruthRecord::Spike { neuron, sample } => {
+                    Some((neuron, sample))
+                }
                 _ => None,
             })
             .collect();
@@ -566,7 +597,14 @@ mod tests {
         let (z, idx, _) = synthetic(1, 40);
         let names = vec!["extracellular".to_string(), "intracellular".to_string()];
         let roles = [ElectrodeRole::Lvn, ElectrodeRole::PdIntracellular];
-        let t = train_spikes(&z, &idx, &roles, &names, &SpikeTrainOptions::for_rate(10_000.0)).unwrap();
+        let t = train_spikes(
+            &z,
+            &idx,
+            &roles,
+            &names,
+            &SpikeTrainOptions::for_rate(10_000.0),
+        )
+        .unwrap();
         assert!(t.assignment.min_confidence() > 0.8, "{:?}", t.assignment);
         for n in Label::NEURONS {
             assert!(t.classes.contains(&n), "{:?}", t.classes);
@@ -581,11 +619,19 @@ mod tests {
             live.push(idx2[i], &values, |s| out.push(s));
         }
         for s in &out {
-            assert_eq!(s.decided_sample, s.peak_sample + live.decision_delay_samples() as u64);
+            assert_eq!(
+                s.decided_sample,
+                s.peak_sample + live.decision_delay_samples() as u64
+            );
         }
         for n in Label::NEURONS {
             let t: Vec<(Label, u64)> = truth.iter().copied().filter(|x| x.0 == n).collect();
-            eprintln!("{n}: {} true, recall {:.3}, sorted {}", t.len(), accuracy(&out, &t), out.iter().filter(|s| s.label == n).count());
+            eprintln!(
+                "{n}: {} true, recall {:.3}, sorted {}",
+                t.len(),
+                accuracy(&out, &t),
+                out.iter().filter(|s| s.label == n).count()
+            );
         }
         let acc = accuracy(&out, &truth);
         assert!(acc > 0.8, "{acc}");

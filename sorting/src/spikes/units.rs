@@ -34,7 +34,7 @@ impl Projection {
 
     /// PCA of `n` snippets of `len` samples (flat), keeping `dims` components.
     pub fn fit(snippets: &[f32], len: usize, dims: usize) -> Result<Self, SortError> {
-        if len == 0 || snippets.len() % len != 0 {
+        if len == 0 || !snippets.len().is_multiple_of(len) {
             return Err(SortError::data("snippets of unequal length"));
         }
         let n = snippets.len() / len;
@@ -147,7 +147,7 @@ fn cholesky_log_det(m: &[f64], d: usize) -> Option<f64> {
                 s -= l[i * d + k] * l[j * d + k];
             }
             if i == j {
-                if !(s > 0.0) {
+                if s.is_nan() || s <= 0.0 {
                     return None;
                 }
                 l[i * d + i] = s.sqrt();
@@ -194,10 +194,11 @@ impl UnitModel {
         let u = &self.units[k];
         let d = u.mean.len();
         let mut q = 0.0;
-        for i in 0..d {
-            let di = f64::from(x[i]) - u.mean[i];
-            for j in 0..d {
-                q += di * u.precision[i * d + j] * (f64::from(x[j]) - u.mean[j]);
+        for (i, (&xi, &mi)) in x.iter().zip(&u.mean).enumerate().take(d) {
+            let di = f64::from(xi) - mi;
+            let row = &u.precision[i * d..(i + 1) * d];
+            for ((&xj, &mj), &p) in x.iter().zip(&u.mean).zip(row) {
+                q += di * p * (f64::from(xj) - mj);
             }
         }
         u.log_constant - 0.5 * q
@@ -235,7 +236,9 @@ impl UnitModel {
         }
         for (k, u) in self.units.iter().enumerate() {
             if u.mean.len() != dims || u.precision.len() != dims * dims {
-                return Err(format!("unit {k} needs {dims} means and {dims}² precisions"));
+                return Err(format!(
+                    "unit {k} needs {dims} means and {dims}² precisions"
+                ));
             }
             if !u
                 .mean
@@ -323,7 +326,10 @@ mod tests {
             let g = |rng: &mut rand::rngs::SmallRng| {
                 (0..12).map(|_| rng.random::<f32>()).sum::<f32>() - 6.0
             };
-            x.push(vec![centres[c][0] + sd * g(&mut rng), centres[c][1] + sd * g(&mut rng)]);
+            x.push(vec![
+                centres[c][0] + sd * g(&mut rng),
+                centres[c][1] + sd * g(&mut rng),
+            ]);
             y.push(c);
         }
         (x, y)
@@ -347,7 +353,11 @@ mod tests {
         }
         assert!(wrong < 10, "{wrong} misassigned");
         let (one, _) = fit_units(&blobs(&[[0.0, 0.0]], 1000, 1.0, 2).0, 6, 4000).unwrap();
-        assert!(one.units.len() <= 2, "{} units for one blob", one.units.len());
+        assert!(
+            one.units.len() <= 2,
+            "{} units for one blob",
+            one.units.len()
+        );
     }
 
     #[test]
