@@ -8,7 +8,9 @@
 //! 2. **Per unit:** the phase of each spike in the reference cycle, how strongly the
 //!    unit is locked to it (vector strength), spikes per cycle and, with a reference
 //!    electrode, the share of its spikes inside the reference neuron's bursts. A
-//!    unit that is not locked, or fires less than once in three cycles, is noise.
+//!    unit that is not locked (0.6), or fires less than once in three cycles, is
+//!    noise; a unit far above the noise (median peak ≥ 10 σ) needs only 0.3 and one
+//!    spike in twenty cycles.
 //!    Inside the reference's bursts (a reference spike less than a hold before) an
 //!    lvn spike is the reference neuron's or noise: the live sorter masks it for
 //!    every other neuron, and the statistics of other units leave it out.
@@ -348,6 +350,9 @@ const MIN_LOCKING: f64 = 0.6;
 /// needs this weaker locking (a neuron's overlapping or drifting spikes).
 const LARGE_UNIT_SD: f32 = 10.0;
 const MIN_LOCKING_LARGE: f64 = 0.3;
+/// ... and may be rare in training: amplitude drift moves a neuron's spikes
+/// between its units, so a unit rare in one recording is common in another.
+const MIN_SPIKES_PER_CYCLE_LARGE: f64 = 0.05;
 const MIN_SPIKES_PER_CYCLE: f64 = 0.3;
 /// Phase gaps narrower than this do not separate neurons.
 const MIN_PHASE_GAP: f64 = 0.04;
@@ -501,12 +506,12 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
             if *role != ElectrodeRole::Lvn {
                 continue;
             }
-            let min_locking = if u.amplitude >= LARGE_UNIT_SD {
-                MIN_LOCKING_LARGE
+            let (min_locking, min_rate) = if u.amplitude >= LARGE_UNIT_SD {
+                (MIN_LOCKING_LARGE, MIN_SPIKES_PER_CYCLE_LARGE)
             } else {
-                MIN_LOCKING
+                (MIN_LOCKING, MIN_SPIKES_PER_CYCLE)
             };
-            if lock.strength < min_locking || lock.per_cycle < MIN_SPIKES_PER_CYCLE {
+            if lock.strength < min_locking || lock.per_cycle < min_rate {
                 continue;
             }
             if let (Some(n), Some(f)) = (ref_neuron, inside) {
