@@ -93,7 +93,8 @@ fn bursts(peaks: &[u64], clusters: &[usize], is_noise: &[bool], gap: u64) -> Vec
     out
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The upper median (0 for none).
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return 0.0;
     }

@@ -30,6 +30,9 @@
 //!    electrode fixed the rotation). A neuron no unit was given has confidence 0.
 
 use hybrot_algo::invariants::cycles_in_order;
+use hybrot_algo::threshold_calibration::otsu_sorted;
+
+use crate::mapping::median;
 use hybrot_algo::{ElectrodeRole, Label};
 
 /// One unit's spikes, as the mapping sees them.
@@ -231,32 +234,17 @@ pub fn burst_max_isi(times: &[u64], rate: f64) -> u64 {
     (split * rate) as u64
 }
 
-/// Otsu's threshold of a sample (the split that maximises between-class variance).
+/// Otsu's threshold of a sample: the midpoint of the split
+/// [`hybrot_algo::threshold_calibration::otsu_sorted`] finds (one split routine for
+/// the threshold classifier's calibration and the spike sorter).
 pub fn otsu(values: &[f64]) -> Option<f64> {
-    if values.len() < 4 {
+    let mut v: Vec<f32> = values.iter().filter(|x| x.is_finite()).map(|&x| x as f32).collect();
+    if v.len() < 4 {
         return None;
     }
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-    v.sort_by(f64::total_cmp);
-    let n = v.len() as f64;
-    let total: f64 = v.iter().sum();
-    let (mut best, mut best_t) = (f64::NEG_INFINITY, None);
-    let mut left = 0.0;
-    for i in 1..v.len() {
-        left += v[i - 1];
-        if v[i] == v[i - 1] {
-            continue;
-        }
-        let (w0, w1) = (i as f64 / n, 1.0 - i as f64 / n);
-        let m0 = left / i as f64;
-        let m1 = (total - left) / (n - i as f64);
-        let between = w0 * w1 * (m0 - m1) * (m0 - m1);
-        if between > best {
-            best = between;
-            best_t = Some(0.5 * (v[i - 1] + v[i]));
-        }
-    }
-    best_t
+    v.sort_by(f32::total_cmp);
+    let (k, _) = otsu_sorted(&v, 1)?;
+    Some(0.5 * (f64::from(v[k - 1]) + f64::from(v[k])))
 }
 
 fn merged(trains: &[&UnitTrain]) -> Vec<u64> {
@@ -268,13 +256,6 @@ fn merged(trains: &[&UnitTrain]) -> Vec<u64> {
     t
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 /// Reference onsets → cycles whose length is within 0.4–1.8 × the median (a
 /// dropped or split burst does not make a cycle).
