@@ -37,24 +37,24 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     }
 }
 
-/// The spike sorter: every normalised sample block through the detectors; one
-/// label per spike of a neuron (noise spikes give none), at its peak, decided with the block (its newest
-/// sample is the trace's origin). Every block is answered, spikes or not, so the
-/// FSM's progress follows the samples.
-fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
-    let (mut sorter, _) = load_spike_sorter(settings, m)?;
-    let mut rt = StageRuntime::start(Stage::Classify, settings)?;
-    tracing::info!("spike sorter from {}", m.path.display());
+/// The loop both sample-block classifiers run: every normalised block (read where
+/// it lies in shared memory), a restarted window stage's repeats dropped, gaps
+/// counted; `label` fills the labels of one block and returns how many, and the
+/// block is answered with its trace and this stage's stamp.
+fn run_on_sample_blocks(
+    settings: &Settings,
+    mut rt: StageRuntime,
+    granularity: u32,
+    mut label: impl FnMut(&SampleBlock, &mut LabelBlock) -> usize,
+) -> anyhow::Result<()> {
     let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
     let mut out = LabelBlock {
-        granularity: LABELS_PER_WINDOW,
+        granularity,
         ..LabelBlock::default()
     };
-    let channels = sorter.channels_needed();
     let mut gaps = GapCounter::default();
     let mut repeats = RepeatFilter::default();
-    let mut values = [0.0f32; MAX_CHANNELS];
 
     run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
         while let Some(step) = input.receive_with(|block| -> anyhow::Result<()> {
@@ -64,31 +64,7 @@ fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
                 return Ok(());
             }
             rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
-            let n = block.len();
-            let mut len = 0usize;
-            for i in 0..n {
-                for (c, v) in values.iter_mut().enumerate().take(channels) {
-                    *v = block.values[c][i];
-                }
-                let sample = block.first_sample + i as u64;
-                let first = block.first_sample;
-                sorter.push(sample, &values[..channels], |s| {
-                    // A noise spike is no evidence about a neuron; as a label it
-                    // would break the FSM's wait for a neuron's second spike.
-                    if s.label != Label::Noise && len < out.labels.len() {
-                        out.labels[len] = s.label.as_u8();
-                        out.samples[len] = s.peak_sample;
-                        // The peak's acquisition time, when it is in this block.
-                        out.t_acq_ns[len] = s
-                            .peak_sample
-                            .checked_sub(first)
-                            .and_then(|k| block.t_acq_ns.get(k as usize).copied())
-                            .unwrap_or(block.t_acq_ns[i]);
-                        len += 1;
-                    }
-                });
-            }
-            out.len = len as u32;
+            out.len = label(block, &mut out) as u32;
             out.trace = block.trace;
             out.trace
                 .push_stamp(Stage::Classify, recv_ns, monotonic_ns());
@@ -105,8 +81,45 @@ fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The spike sorter: every normalised sample block through the detectors; one
+/// label per spike of a neuron (noise spikes give none), at its peak, decided
+/// with the block (its newest sample is the trace's origin). Every block is
+/// answered, spikes or not, so the FSM's progress follows the samples.
+fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
+    let (mut sorter, _) = load_spike_sorter(settings, m)?;
+    let rt = StageRuntime::start(Stage::Classify, settings)?;
+    tracing::info!("spike sorter from {}", m.path.display());
+    let channels = sorter.channels_needed();
+    let mut values = [0.0f32; MAX_CHANNELS];
+    run_on_sample_blocks(settings, rt, LABELS_PER_WINDOW, |block, out| {
+        let first = block.first_sample;
+        let mut len = 0usize;
+        for i in 0..block.len() {
+            for (c, v) in values.iter_mut().enumerate().take(channels) {
+                *v = block.values[c][i];
+            }
+            sorter.push(first + i as u64, &values[..channels], |s| {
+                // A noise spike is no evidence about a neuron; as a label it
+                // would break the FSM's wait for a neuron's second spike.
+                if s.label != Label::Noise && len < out.labels.len() {
+                    out.labels[len] = s.label.as_u8();
+                    out.samples[len] = s.peak_sample;
+                    // The peak's acquisition time, when it is in this block.
+                    out.t_acq_ns[len] = s
+                        .peak_sample
+                        .checked_sub(first)
+                        .and_then(|k| block.t_acq_ns.get(k as usize).copied())
+                        .unwrap_or(block.t_acq_ns[i]);
+                    len += 1;
+                }
+            });
+        }
+        len
+    })
+}
+
 fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
-    let mut rt = StageRuntime::start(Stage::Classify, settings)?;
+    let rt = StageRuntime::start(Stage::Classify, settings)?;
     let Some(th) = &settings.classify.threshold else {
         anyhow::bail!("the threshold classifier needs two electrodes (pipeline.channels has one)");
     };
@@ -119,55 +132,24 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
         );
     }
     let (extra, intra) = (th.extracellular_channel, th.intracellular_channel);
-    let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
-    let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
-    let mut out = LabelBlock {
-        granularity: LABELS_PER_SAMPLE,
-        ..LabelBlock::default()
-    };
-    let mut gaps = GapCounter::default();
-    let mut repeats = RepeatFilter::default();
-
-    run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
-        // Blocks are read where they lie in shared memory.
-        while let Some(step) = input.receive_with(|block| -> anyhow::Result<()> {
-            let recv_ns = monotonic_ns();
-            rt.counters.messages_in += 1;
-            // A restarted window stage processes its history again.
-            if !repeats.take(block.trace.origin_sample) {
-                return Ok(());
-            }
-            rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
-            let n = block.len();
-            for i in 0..n {
-                let label = classifier.classify(block.values[extra][i], block.values[intra][i]);
-                out.labels[i] = label.as_u8();
-                out.samples[i] = block.first_sample + i as u64;
-                out.t_acq_ns[i] = block.t_acq_ns[i];
-            }
-            if let Some(c) = classifier.take_new_calibration() {
-                tracing::info!("threshold classifier: {c}");
-                for (name, report) in [("threshold_lp", &c.lp), ("threshold_pd", &c.pd)] {
-                    if let LevelReport::Fallback(why) = report {
-                        tracing::warn!("{name} = \"auto\": {why}; the thesis default is used");
-                    }
+    run_on_sample_blocks(settings, rt, LABELS_PER_SAMPLE, |block, out| {
+        let n = block.len();
+        for i in 0..n {
+            let label = classifier.classify(block.values[extra][i], block.values[intra][i]);
+            out.labels[i] = label.as_u8();
+            out.samples[i] = block.first_sample + i as u64;
+            out.t_acq_ns[i] = block.t_acq_ns[i];
+        }
+        if let Some(c) = classifier.take_new_calibration() {
+            tracing::info!("threshold classifier: {c}");
+            for (name, report) in [("threshold_lp", &c.lp), ("threshold_pd", &c.pd)] {
+                if let LevelReport::Fallback(why) = report {
+                    tracing::warn!("{name} = \"auto\": {why}; the thesis default is used");
                 }
             }
-            out.len = n as u32;
-            out.trace = block.trace;
-            out.trace
-                .push_stamp(Stage::Classify, recv_ns, monotonic_ns());
-            labels_out.send(&out)?;
-            rt.counters.messages_out += 1;
-            rt.counters.last_sample = block.last_sample();
-            Ok(())
-        })? {
-            step?;
         }
-        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
-    })?;
-    rt.publish_health(monotonic_ns())?;
-    Ok(())
+        n
+    })
 }
 
 fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {

@@ -170,6 +170,36 @@ fn bar_style() -> ProgressStyle {
         .progress_chars("=> ")
 }
 
+/// The training recording re-sorted with the new model, when it has truth: a
+/// sanity check, not an accuracy figure (use another recording for that).
+pub(crate) fn report_on_training_recording(
+    rec: &Recording,
+    replayed: &Replayed,
+    settings: &Settings,
+    method: &ModelMethod,
+) -> anyhow::Result<()> {
+    if rec.truth_bursts.is_empty() {
+        return Ok(());
+    }
+    let sorting = sorting_of(
+        format!(
+            "{} {} (training recording)",
+            method.kind.name(),
+            method.path.display()
+        ),
+        &offline::sort_model(replayed, settings, method)?,
+        replayed,
+    );
+    if let Ok(r) = score(&sorting, &truth_reference(rec)?, sample_rate_of(rec)) {
+        println!(
+            "on the training recording: mean Jaccard {:.1} % before the FSM, {:.1} % after",
+            100.0 * r.before_fsm.mean.unwrap_or(0.0),
+            100.0 * r.after_fsm.mean.unwrap_or(0.0)
+        );
+    }
+    Ok(())
+}
+
 pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let kind = match args.classifier {
         TrainedSorter::Kmeans => SorterKind::Kmeans,
@@ -298,25 +328,6 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         },
         path: args.out.clone(),
     };
-    // The training recording, re-sorted with the new model: a sanity check, not
-    // an accuracy figure (use another recording for that).
-    if !rec.truth_bursts.is_empty() {
-        let sorting = sorting_of(
-            format!(
-                "{} {} (training recording)",
-                method.kind.name(),
-                method.path.display()
-            ),
-            &offline::sort_model(&replayed, &settings, &method)?,
-            &replayed,
-        );
-        if let Ok(r) = score(&sorting, &truth_reference(&rec)?, sample_rate_of(&rec)) {
-            println!(
-                "on the training recording: mean Jaccard {:.1} % before the FSM, {:.1} % after",
-                100.0 * r.before_fsm.mean.unwrap_or(0.0),
-                100.0 * r.after_fsm.mean.unwrap_or(0.0)
-            );
-        }
-    }
+    report_on_training_recording(&rec, &replayed, &settings, &method)?;
     Ok(ExitCode::SUCCESS)
 }

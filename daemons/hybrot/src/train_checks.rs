@@ -7,7 +7,6 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use hybrot_algo::Label;
-use hybrot_analysis::evaluate::{evaluate as score, sample_rate_of, truth_reference};
 use hybrot_analysis::report::draw::render;
 use hybrot_analysis::report::units::{UnitWaveforms, UnitsFigure};
 use hybrot_config::{ModelKind, ModelMethod};
@@ -16,7 +15,7 @@ use hybrot_sorting::pipeline::pipeline_signature;
 use hybrot_sorting::train::train_spike_model;
 use hybrot_sorting::ModelFile;
 
-use crate::sorting::{settings_for, sorting_of, LabelSource, TrainArgs};
+use crate::sorting::{report_on_training_recording, settings_for, LabelSource, TrainArgs};
 
 /// Below this class-map confidence `hybrot train` refuses to write the model
 /// unless told `--accept-low-confidence`. Correct maps on the test beds score
@@ -231,24 +230,11 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     }
     model.save(&args.out)?;
     println!("model: {} (spikes sorter)", args.out.display());
-    if !rec.truth_bursts.is_empty() {
-        let method = ModelMethod {
-            kind: ModelKind::Spikes,
-            path: args.out.clone(),
-        };
-        let sorting = sorting_of(
-            format!("spikes {} (training recording)", args.out.display()),
-            &offline::sort_model(&replayed, &settings, &method)?,
-            &replayed,
-        );
-        if let Ok(r) = score(&sorting, &truth_reference(&rec)?, sample_rate_of(&rec)) {
-            println!(
-                "on the training recording: mean Jaccard {:.1} % before the FSM, {:.1} % after",
-                100.0 * r.before_fsm.mean.unwrap_or(0.0),
-                100.0 * r.after_fsm.mean.unwrap_or(0.0)
-            );
-        }
-    }
+    let method = ModelMethod {
+        kind: ModelKind::Spikes,
+        path: args.out.clone(),
+    };
+    report_on_training_recording(&rec, &replayed, &settings, &method)?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -238,7 +238,11 @@ pub fn burst_max_isi(times: &[u64], rate: f64) -> u64 {
 /// [`hybrot_algo::threshold_calibration::otsu_sorted`] finds (one split routine for
 /// the threshold classifier's calibration and the spike sorter).
 pub fn otsu(values: &[f64]) -> Option<f64> {
-    let mut v: Vec<f32> = values.iter().filter(|x| x.is_finite()).map(|&x| x as f32).collect();
+    let mut v: Vec<f32> = values
+        .iter()
+        .filter(|x| x.is_finite())
+        .map(|&x| x as f32)
+        .collect();
     if v.len() < 4 {
         return None;
     }
@@ -255,7 +259,6 @@ fn merged(trains: &[&UnitTrain]) -> Vec<u64> {
     t.sort_unstable();
     t
 }
-
 
 /// Reference onsets → cycles whose length is within 0.4–1.8 × the median (a
 /// dropped or split burst does not make a cycle).
