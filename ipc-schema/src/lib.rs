@@ -50,6 +50,8 @@ pub mod service {
     pub const CONTROL_COMMANDS: &str = "hybrot/control/commands";
     pub const CONTROL_OSCILLATORS: &str = "hybrot/control/oscillators";
     pub const CONTROL_JOINTS: &str = "hybrot/control/joints";
+    /// Each robot's state (simulated or real), one message per robot and step.
+    pub const ROBOT_STATE: &str = "hybrot/robot/state";
     pub const INJECT_OUTPUT: &str = "hybrot/inject/output";
     /// What card the acquisition stage opened, sent once it is open.
     pub const ACQ_CARD: &str = "hybrot/acq/card";
@@ -417,6 +419,43 @@ pub struct JointTargets {
     pub knee2_rad: f64,
 }
 
+/// One robot's state after a step of the robot stage (simulated NeuroBip or the
+/// real one over UDP), published at >= 50 Hz per robot.
+///
+/// `trace` is the trace of the joint message the robot was following (with the
+/// robot stage's stamp appended), so the latency from a neural event to the
+/// robot's motion can be read from it; `joint_seq` is that message's `seq`
+/// (`NO_SAMPLE` before the first one).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hybrot::RobotState")]
+#[repr(C)]
+pub struct RobotState {
+    pub trace: TraceHeader,
+    pub seq: u64,
+    /// CLOCK_MONOTONIC time of the step (live) or the sample clock (replay).
+    pub t_ns: u64,
+    /// `seq` of the applied [`JointTargets`], or [`NO_SAMPLE`].
+    pub joint_seq: u64,
+    /// [`LabelRotation`] as `u8`, as on the joints topic.
+    pub rotation: u8,
+    /// 1 from the step the robot fell until it is respawned.
+    pub fallen: u8,
+    /// 0 simulated, 1 the real robot over UDP.
+    pub source: u8,
+    pub _reserved: [u8; 5],
+    /// Falls so far.
+    pub falls: u64,
+    /// Hip body angle to the vertical (rad, signed).
+    pub gyro_rad: f64,
+    /// Servo angles [hip left, hip right, knee left, knee right] (rad).
+    pub servo_rad: [f64; 4],
+    /// Hip position (m; x forward, y up).
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Walked since the last respawn (m).
+    pub distance_m: f64,
+}
+
 /// What a command asks of the output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
@@ -623,6 +662,7 @@ impl CardTiming {
 // TraceHeader / StageStamp, themselves plain).
 unsafe impl PlainData for StageStamp {}
 unsafe impl PlainData for TraceHeader {}
+unsafe impl PlainData for RobotState {}
 unsafe impl PlainData for SampleBlock {}
 unsafe impl PlainData for Window {}
 unsafe impl PlainData for LabelBlock {}
