@@ -12,6 +12,8 @@
 
 use thiserror::Error;
 
+pub mod experiment;
+
 /// Length of one physics step (s). Fixed: the trajectory depends only on the seed
 /// and the targets, never on the caller's clock.
 pub const PHYSICS_STEP_S: f64 = 1.0 / 240.0;

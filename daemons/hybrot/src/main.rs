@@ -25,6 +25,7 @@
 
 mod devices;
 mod evaluate;
+mod experiment;
 mod import;
 mod replay;
 mod report;
@@ -139,6 +140,11 @@ enum Cmd {
     /// bursts, spurious events, onset error, decision delay); without a
     /// reference (--internal), order, periods, burst durations and silhouette.
     Evaluate(evaluate::EvaluateArgs),
+    /// The thesis's robot experiments on a recording, faster than real time.
+    Experiment {
+        #[command(subcommand)]
+        experiment: experiment::ExperimentCmd,
+    },
     /// R² against the period of the dynamical invariants (LP-on→PD-on,
     /// PY-on→PD-on) and the weak intervals (LP-off→PD-on, LP and PD bursts),
     /// with the cycle count and the period's mean ± sd.
@@ -233,6 +239,7 @@ fn main() -> ExitCode {
             json,
         } => loopback(config, duration, record, force, json),
         Cmd::Evaluate(args) => evaluate::evaluate(&args),
+        Cmd::Experiment { experiment } => experiment::experiment(&experiment),
         Cmd::Devices(args) => devices::devices(&args),
         Cmd::Status(args) => status::status(&args),
         Cmd::ZeroOutput(args) => zero::zero_output(&args),
