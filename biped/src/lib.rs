@@ -12,6 +12,13 @@
 
 use thiserror::Error;
 
+pub mod ga;
+pub mod model;
+mod physics;
+pub mod walk;
+
+pub use physics::{SERVO_GAIN_PER_S, SOLVER_ITERATIONS};
+
 /// Length of one physics step (s). Fixed: the trajectory depends only on the seed
 /// and the targets, never on the caller's clock.
 pub const PHYSICS_STEP_S: f64 = 1.0 / 240.0;
@@ -100,48 +107,94 @@ pub struct Fall {
 
 /// The world: ground and robots.
 pub struct World {
-    _private: (),
+    inner: physics::Physics,
 }
 
 impl std::fmt::Debug for World {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("World").finish_non_exhaustive()
+        f.debug_struct("World")
+            .field("robots", &self.robots())
+            .field("time_s", &self.time_s())
+            .finish_non_exhaustive()
     }
 }
+
+/// Most robots one world holds (one collision group each, plus the ground's).
+pub const MAX_ROBOTS: usize = 8;
 
 impl World {
     /// A world with `settings.robots` robots standing upright at rest.
     /// `seed` fixes every random choice (none may depend on anything else).
+    /// The physics makes no random choice today: every robot starts in the same
+    /// upright pose, so the trajectory depends on the targets alone and `seed` is
+    /// kept for the contract.
     pub fn new(settings: WorldSettings, seed: u64) -> Result<Self, BipedError> {
-        let _ = (settings, seed);
-        unimplemented!("hybrot-biped: World::new")
+        let _ = seed;
+        if !(1..=MAX_ROBOTS).contains(&settings.robots) {
+            return Err(BipedError::Invalid {
+                name: "robots",
+                reason: format!("{} must be in 1..={MAX_ROBOTS}", settings.robots),
+            });
+        }
+        if let Some(p) = settings.pid_rescue {
+            let ok = [p.critical_rad, p.kp, p.ki, p.kd]
+                .iter()
+                .all(|v| v.is_finite())
+                && p.critical_rad >= 0.0;
+            if !ok {
+                return Err(BipedError::Invalid {
+                    name: "pid_rescue",
+                    reason: format!("{p:?}: gains must be finite, critical angle finite and >= 0"),
+                });
+            }
+        }
+        Ok(Self {
+            inner: physics::Physics::new(settings),
+        })
     }
 
     pub fn robots(&self) -> usize {
-        unimplemented!()
+        self.inner.robots()
     }
 
     /// The servo targets (rad, servo order) robot `robot` follows from the next
     /// step on; an out-of-range robot or a non-finite target is ignored.
+    /// Targets beyond the joint limits (±π/2) are clamped to them.
     pub fn set_targets(&mut self, robot: usize, targets: [f64; 4]) {
-        let _ = (robot, targets);
-        unimplemented!()
+        self.inner.set_targets(robot, targets);
     }
 
     /// One physics step of [`PHYSICS_STEP_S`]: servos, physics, fall detection,
     /// respawn as the settings say. `on_fall` is called once per fall.
+    ///
+    /// A robot that fell is reported `fallen` after the step it fell in; the respawn
+    /// it is due (at once for [`Respawn::Each`], once every robot has fallen for
+    /// [`Respawn::Both`]) happens at the start of the next step, so every fall is
+    /// visible in [`World::state`] for at least one step.
     pub fn step(&mut self, on_fall: impl FnMut(Fall)) {
-        let _ = on_fall;
-        unimplemented!()
+        self.inner.step(on_fall);
     }
 
+    /// Robot `robot`'s state; an out-of-range robot gives the default state.
     pub fn state(&self, robot: usize) -> BipedState {
-        let _ = robot;
-        unimplemented!()
+        self.inner.state(robot)
     }
 
     /// Simulated time since the world was made (s).
     pub fn time_s(&self) -> f64 {
-        unimplemented!()
+        self.inner.time_s()
+    }
+
+    /// The servo targets robot `robot` follows now (after clamping, and after the
+    /// PID rescue replaced the hips' when it acts); zeros for an out-of-range robot.
+    pub fn targets(&self, robot: usize) -> [f64; 4] {
+        self.inner.targets(robot)
+    }
+
+    /// Tilts robot `robot` rigidly about its soles' front edge by `angle_rad`
+    /// (positive = counter-clockwise = leaning backwards, towards −x), at rest. For
+    /// tests and experiments that need a robot pushed off balance.
+    pub fn tilt(&mut self, robot: usize, angle_rad: f64) {
+        self.inner.tilt(robot, angle_rad);
     }
 }
