@@ -198,3 +198,284 @@ impl World {
         self.inner.tilt(robot, angle_rad);
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use hybrot_algo::oscillators::{CoupledOscillators, Gait};
+
+    fn world(robots: usize, respawn: Respawn, pid_rescue: Option<PidRescue>) -> World {
+        World::new(
+            WorldSettings {
+                robots,
+                respawn,
+                pid_rescue,
+            },
+            7,
+        )
+        .unwrap()
+    }
+
+    fn steps(s: f64) -> usize {
+        (s / PHYSICS_STEP_S).round() as usize
+    }
+
+    #[test]
+    fn settings_are_checked() {
+        for robots in [0, MAX_ROBOTS + 1] {
+            let s = WorldSettings {
+                robots,
+                respawn: Respawn::Each,
+                pid_rescue: None,
+            };
+            assert!(World::new(s, 0).is_err());
+        }
+        let s = WorldSettings {
+            robots: 1,
+            respawn: Respawn::Each,
+            pid_rescue: Some(PidRescue {
+                kp: f64::NAN,
+                ..PidRescue::thesis()
+            }),
+        };
+        assert!(World::new(s, 0).is_err());
+        assert_eq!(world(MAX_ROBOTS, Respawn::Both, None).robots(), MAX_ROBOTS);
+    }
+
+    #[test]
+    fn stands_ten_seconds_with_zero_targets() {
+        let mut w = world(1, Respawn::Each, None);
+        let start = w.state(0);
+        assert!(
+            (start.y_m - 0.1376).abs() < 0.001,
+            "hip height {}",
+            start.y_m
+        );
+        let mut falls = 0;
+        for _ in 0..steps(10.0) {
+            w.step(|_| falls += 1);
+            let s = w.state(0);
+            assert!(s.gyro_rad.abs() < 0.01, "gyro {}", s.gyro_rad);
+        }
+        let s = w.state(0);
+        assert_eq!((falls, s.falls, s.fallen), (0, 0, false));
+        assert!(s.distance_m.abs() < 0.002, "crept {} m", s.distance_m);
+        assert!((w.time_s() - 10.0).abs() < 1e-9);
+        assert!((s.since_respawn_s - 10.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn servo_reaches_its_target_no_faster_than_its_speed() {
+        let target = 0.3;
+        let mut w = world(1, Respawn::Each, None);
+        for _ in 0..steps(0.5) {
+            w.step(|_| {});
+        }
+        w.set_targets(0, [0.0, 0.0, target, target]);
+        let mut previous = w.state(0).servo_rad[2];
+        let mut max_speed: f64 = 0.0;
+        let mut reached = None;
+        for k in 1..=steps(1.0) {
+            w.step(|_| {});
+            let a = w.state(0).servo_rad[2];
+            max_speed = max_speed.max((a - previous).abs() / PHYSICS_STEP_S);
+            previous = a;
+            if reached.is_none() && (a - target).abs() < 0.02 {
+                reached = Some(k as f64 * PHYSICS_STEP_S);
+            }
+        }
+        let reached = reached.expect("knee never reached its target");
+        assert!(
+            max_speed <= model::SERVO_SPEED_RAD_S * 1.05,
+            "knee turned at {max_speed} rad/s"
+        );
+        assert!(
+            reached >= (target - 0.02) / model::SERVO_SPEED_RAD_S,
+            "{reached} s"
+        );
+        assert!(reached < 0.3, "took {reached} s");
+        let a = w.state(0).servo_rad[2];
+        assert!((a - target).abs() < 0.02, "knee holds {a}");
+    }
+
+    #[test]
+    fn targets_are_clamped_and_bad_ones_ignored() {
+        let mut w = world(1, Respawn::Each, None);
+        w.set_targets(0, [3.0, -3.0, 0.1, 0.2]);
+        w.step(|_| {});
+        let lim = model::JOINT_LIMIT_RAD;
+        assert_eq!(w.targets(0), [lim, -lim, 0.1, 0.2]);
+        w.set_targets(0, [0.0, f64::NAN, 0.0, 0.0]);
+        w.set_targets(5, [0.0; 4]);
+        w.step(|_| {});
+        assert_eq!(w.targets(0), [lim, -lim, 0.1, 0.2]);
+        assert_eq!(w.state(5), BipedState::default());
+    }
+
+    /// Steps until robot `robot` falls (at most `seconds`); the fall and the step count.
+    fn until_fall(w: &mut World, robot: usize, seconds: f64) -> (Fall, usize) {
+        for k in 1..=steps(seconds) {
+            let mut fall = None;
+            w.step(|f| {
+                assert!(fall.is_none(), "two falls in one step");
+                fall = Some(f);
+            });
+            if let Some(f) = fall {
+                assert_eq!(f.robot, robot);
+                return (f, k);
+            }
+        }
+        panic!("robot {robot} did not fall in {seconds} s");
+    }
+
+    #[test]
+    fn tipped_robot_falls_and_each_respawns_it_upright() {
+        let mut w = world(1, Respawn::Each, None);
+        w.tilt(0, 0.5);
+        let g = w.state(0).gyro_rad;
+        assert!((g - 0.5).abs() < 1e-6, "tilted to {g}");
+        let (fall, k) = until_fall(&mut w, 0, 3.0);
+        let s = w.state(0);
+        assert!(s.fallen && s.falls == 1);
+        assert!(s.gyro_rad.abs() >= FALL_ANGLE_RAD);
+        assert!((fall.duration_s - k as f64 * PHYSICS_STEP_S).abs() < 1e-9);
+        assert_eq!(fall.t_s, w.time_s());
+        // Leaning back, it fell towards −x.
+        assert!(fall.distance_m < 0.0, "{fall:?}");
+        w.step(|_| panic!("fell again at once"));
+        let s = w.state(0);
+        assert!(!s.fallen && s.falls == 1);
+        assert!(s.gyro_rad.abs() < 0.01, "respawned at {}", s.gyro_rad);
+        assert!(s.distance_m.abs() < 1e-3, "distance {}", s.distance_m);
+        assert!((s.since_respawn_s - PHYSICS_STEP_S).abs() < 1e-12);
+        // And it stands again.
+        for _ in 0..steps(2.0) {
+            w.step(|_| panic!("fell after the respawn"));
+        }
+    }
+
+    #[test]
+    fn forward_tilt_falls_forward() {
+        let mut w = world(1, Respawn::Each, None);
+        w.tilt(0, -0.6);
+        let (fall, _) = until_fall(&mut w, 0, 3.0);
+        assert!(fall.distance_m > 0.0, "{fall:?}");
+        assert!(w.state(0).gyro_rad <= -FALL_ANGLE_RAD);
+    }
+
+    #[test]
+    fn both_waits_until_every_robot_has_fallen() {
+        let mut w = world(2, Respawn::Both, None);
+        w.tilt(0, 0.5);
+        until_fall(&mut w, 0, 3.0);
+        for _ in 0..steps(2.0) {
+            w.step(|f| panic!("unexpected {f:?}"));
+            assert!(w.state(0).fallen && !w.state(1).fallen);
+        }
+        assert_eq!((w.state(0).falls, w.state(1).falls), (1, 0));
+        w.tilt(1, -0.6);
+        until_fall(&mut w, 1, 3.0);
+        assert!(w.state(0).fallen && w.state(1).fallen);
+        w.step(|f| panic!("unexpected {f:?}"));
+        for r in 0..2 {
+            let s = w.state(r);
+            assert!(!s.fallen && s.falls == 1 && s.gyro_rad.abs() < 0.01, "{s:?}");
+            assert!(s.distance_m.abs() < 1e-3);
+        }
+    }
+
+    #[test]
+    fn robots_do_not_collide() {
+        // Robot 1 falls backwards through the space robot 0 stands in; robot 0 must
+        // behave as if it were alone.
+        let mut two = world(2, Respawn::Both, None);
+        let mut one = world(1, Respawn::Both, None);
+        two.tilt(1, 0.5);
+        let mut fell = false;
+        for _ in 0..steps(3.0) {
+            two.step(|f| {
+                assert_eq!(f.robot, 1);
+                fell = true;
+            });
+            one.step(|_| panic!("the lone robot fell"));
+            let (a, b) = (two.state(0), one.state(0));
+            assert!((a.x_m - b.x_m).abs() < 1e-6 && (a.gyro_rad - b.gyro_rad).abs() < 1e-6);
+        }
+        assert!(fell && !two.state(0).fallen);
+    }
+
+    #[test]
+    fn same_seed_and_targets_give_identical_states() {
+        let run = || {
+            let mut w = world(2, Respawn::Each, None);
+            let mut osc = CoupledOscillators::new(Gait::kinematic_seed()).unwrap();
+            let mut out = Vec::new();
+            for k in 0..3000 {
+                if k % 2 == 0 {
+                    let j = osc.step(2.0 * PHYSICS_STEP_S);
+                    w.set_targets(0, walk::targets(&j));
+                    w.set_targets(1, [j.hip_right, j.hip_left, -j.knee1, j.knee2]);
+                }
+                w.step(|_| {});
+                out.push((w.state(0), w.state(1)));
+            }
+            out
+        };
+        let (a, b) = (run(), run());
+        assert!(a == b, "trajectories differ");
+        // Bit for bit, not only within f64 ==.
+        let bits = |v: &[(BipedState, BipedState)]| {
+            v.iter()
+                .flat_map(|(s, t)| [s.x_m.to_bits(), s.gyro_rad.to_bits(), t.x_m.to_bits()])
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&a), bits(&b));
+        // The robots did move.
+        assert!(a.last().unwrap().0.servo_rad != a[0].0.servo_rad);
+    }
+
+    #[test]
+    fn pid_rescue_acts_beyond_its_critical_angle_only() {
+        let rescue = PidRescue {
+            critical_rad: 0.2,
+            ..PidRescue::thesis()
+        };
+        let mut with = world(1, Respawn::Each, Some(rescue));
+        let mut without = world(1, Respawn::Each, None);
+        // Upright: the rescue leaves the targets alone.
+        with.set_targets(0, [0.1, -0.1, 0.0, 0.0]);
+        with.step(|_| {});
+        assert_eq!(with.targets(0), [0.1, -0.1, 0.0, 0.0]);
+        with.set_targets(0, [0.0; 4]);
+        for w in [&mut with, &mut without] {
+            w.tilt(0, 0.5);
+        }
+        with.step(|_| {});
+        let t = with.targets(0);
+        assert!(t[0] > 0.5 && t[1] > 0.5, "rescue targets {t:?}");
+        assert_eq!(&t[2..], &[0.0, 0.0]);
+        // Tilted back 0.5 rad the robot falls on its own; the rescue (beyond 0.2 rad)
+        // drives both hips and changes what happens.
+        let (f_without, _) = until_fall(&mut without, 0, 3.0);
+        let mut rescued_fall = None;
+        for _ in 0..steps(3.0) {
+            with.step(|f| rescued_fall = Some(f));
+        }
+        assert!(rescued_fall != Some(f_without));
+        // With the thesis's critical angle (= the fall angle) the rescue never gets
+        // a step to act: the trajectory is the one without it, bit for bit.
+        let mut thesis = world(1, Respawn::Each, Some(PidRescue::thesis()));
+        let mut plain = world(1, Respawn::Each, None);
+        thesis.tilt(0, 0.5);
+        plain.tilt(0, 0.5);
+        let (mut a, mut b) = (0, 0);
+        for _ in 0..steps(3.0) {
+            thesis.step(|_| a += 1);
+            plain.step(|_| b += 1);
+            assert_eq!(thesis.state(0), plain.state(0));
+            assert_eq!(thesis.targets(0), [0.0; 4]);
+        }
+        assert_eq!((a, b), (1, 1));
+    }
+}

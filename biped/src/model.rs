@@ -169,8 +169,9 @@ mod tests {
         // About 15 cm standing: 150.8 mm with these anchors.
         let h = standing_height_m();
         assert!((h - 0.1508).abs() < 0.0005, "standing height {h} m");
-        // The feet carry the batteries: the robot's centre of mass is low.
-        assert!(parts_mass_kg(&FOOT) > parts_mass_kg(&HIPS));
+        // The feet carry the batteries: almost half the mass is in them.
+        let feet = 2.0 * parts_mass_kg(&FOOT);
+        assert!(feet > 0.45 * m && feet < 0.5 * m, "feet {feet} kg of {m}");
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! hip_right, knee1, knee2], exactly what the control stage publishes on
 //! `/control/joints`.
 
-use hybrot_algo::oscillators::{CoupledOscillators, Gait, Joints};
+use hybrot_algo::oscillators::{CoupledOscillators, Gait, Joints, Network, KNEE1, KNEE2};
 
 use crate::{BipedError, Respawn, World, WorldSettings, PHYSICS_STEP_S};
 
@@ -51,6 +51,37 @@ pub fn trace(
     seconds: f64,
     control_hz: f64,
     seed: u64,
+    each_step: impl FnMut(f64, &World),
+) -> Result<WalkOutcome, BipedError> {
+    let oscillators = CoupledOscillators::new(*gait).map_err(|e| BipedError::Invalid {
+        name: "gait",
+        reason: e.to_string(),
+    })?;
+    trace_oscillators(oscillators, seconds, control_hz, seed, each_step)
+}
+
+/// The authors' knees (robot.md, "Controller"): amplitude a_knee/2 about an offset
+/// −a_knee/2, so a knee swings between 0 and −a_knee, where
+/// [`Network::from_gait`] swings it ±a_knee about 0. For comparisons only: the
+/// control stage runs [`Network::from_gait`].
+pub fn authors_network(gait: &Gait) -> Result<Network, BipedError> {
+    let mut net = Network::from_gait(gait).map_err(|e| BipedError::Invalid {
+        name: "gait",
+        reason: e.to_string(),
+    })?;
+    for k in [KNEE1, KNEE2] {
+        net.oscillators[k].amplitude_rad = gait.knees_amplitude_rad / 2.0;
+        net.oscillators[k].offset_rad = -gait.knees_amplitude_rad / 2.0;
+    }
+    Ok(net)
+}
+
+/// As [`trace`] for any oscillators (their multiples as set).
+pub fn trace_oscillators(
+    mut oscillators: CoupledOscillators,
+    seconds: f64,
+    control_hz: f64,
+    seed: u64,
     mut each_step: impl FnMut(f64, &World),
 ) -> Result<WalkOutcome, BipedError> {
     if !(seconds.is_finite() && seconds > 0.0) {
@@ -65,10 +96,6 @@ pub fn trace(
             reason: format!("{control_hz} must be in 1..=1000"),
         });
     }
-    let mut oscillators = CoupledOscillators::new(*gait).map_err(|e| BipedError::Invalid {
-        name: "gait",
-        reason: e.to_string(),
-    })?;
     let mut world = World::new(
         WorldSettings {
             robots: 1,
@@ -105,4 +132,72 @@ pub fn trace(
         fell: false,
         time_s: world.time_s(),
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_inputs_are_rejected() {
+        let g = Gait::kinematic_seed();
+        for (s, hz) in [(0.0, 100.0), (f64::NAN, 100.0), (1.0, 0.5), (1.0, 2000.0)] {
+            assert!(distance_before_fall(&g, s, hz, 0).is_err(), "{s} {hz}");
+        }
+        let bad = Gait {
+            hip_frequency_hz: 3.0,
+            ..g
+        };
+        assert!(distance_before_fall(&bad, 1.0, 100.0, 0).is_err());
+    }
+
+    #[test]
+    fn a_still_gait_stands_and_goes_nowhere() {
+        let still = Gait {
+            hip_frequency_hz: 0.0,
+            hip_amplitude_rad: 0.0,
+            knees_amplitude_rad: 0.0,
+            phase_knee1_rad: 0.0,
+            phase_knee2_rad: 0.0,
+        };
+        let o = distance_before_fall(&still, 10.0, CONTROL_HZ, 0).unwrap();
+        assert!(!o.fell && (o.time_s - 10.0).abs() < 1e-9);
+        assert!(o.distance_m.abs() < 0.002, "{o:?}");
+    }
+
+    #[test]
+    fn a_walk_is_reproducible_and_moves() {
+        let g = Gait::kinematic_seed();
+        let a = distance_before_fall(&g, 10.0, CONTROL_HZ, 3).unwrap();
+        let b = distance_before_fall(&g, 10.0, CONTROL_HZ, 3).unwrap();
+        assert_eq!(a, b);
+        assert!(a.distance_m.abs() > 0.01, "{a:?}");
+        // The trace sees every physics step, and its last state is the outcome's.
+        let (mut n, mut last) = (0, 0.0);
+        let c = trace(&g, 10.0, CONTROL_HZ, 3, |_, w| {
+            n += 1;
+            last = w.state(0).distance_m;
+        })
+        .unwrap();
+        assert_eq!(c, a);
+        assert_eq!(n, (10.0 / PHYSICS_STEP_S).round() as usize);
+        assert_eq!(last, a.distance_m);
+    }
+
+    #[test]
+    fn authors_knees_swing_between_zero_and_minus_a() {
+        let g = Gait::kinematic_seed();
+        let mut osc = CoupledOscillators::from_network(authors_network(&g).unwrap()).unwrap();
+        let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+        for k in 0..6000 {
+            let j = osc.step(0.01);
+            if k > 3000 {
+                lo = lo.min(j.knee1);
+                hi = hi.max(j.knee1);
+            }
+        }
+        let a = g.knees_amplitude_rad;
+        assert!((lo + a).abs() < 0.01 && hi.abs() < 0.01, "{lo} {hi}");
+    }
 }
