@@ -104,6 +104,8 @@ pub struct Settings {
     pub control: Control,
     pub inject: Inject,
     pub record: Record,
+    /// The robot stage (`[robot]`).
+    pub robot: RobotSettings,
 }
 
 /// A `--classifier` / `--model` override that cannot apply.
@@ -696,4 +698,80 @@ pub struct Record {
     pub sample_encoding: SampleEncoding,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,
+}
+
+/// The robot stage (`hybrot-robot`): what robot `/robot/state` describes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotSettings {
+    pub kind: RobotKind,
+    /// When fallen simulated robots are put back on their feet.
+    pub respawn: Respawn,
+    /// The thesis's PID rescue (critical angle 45°) in the simulation; off by default.
+    pub pid_rescue: bool,
+    /// `/robot/state` messages per second per robot (50..=1000).
+    pub publish_hz: f64,
+    /// The simulated world's seed.
+    pub seed: u64,
+    /// CPU to pin this stage's process to; absent = not pinned.
+    pub cpu: Option<usize>,
+}
+
+impl RobotSettings {
+    /// Nanoseconds between two `/robot/state` publications of one robot.
+    pub fn publish_period_ns(&self) -> u64 {
+        (1e9 / self.publish_hz).round() as u64
+    }
+}
+
+/// `robot.kind`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RobotKind {
+    /// No robot stage runs.
+    None,
+    /// The simulated NeuroBip (hybrot-biped), driven by `/control/joints`.
+    Sim,
+    /// The real robot over UDP.
+    Udp(RobotUdp),
+}
+
+impl RobotKind {
+    pub fn name(&self) -> &'static str {
+        match self {
+            RobotKind::None => "none",
+            RobotKind::Sim => "sim",
+            RobotKind::Udp(_) => "udp",
+        }
+    }
+}
+
+/// `[robot.udp]`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RobotUdp {
+    /// The robot's host name or IP address, as written.
+    pub host: String,
+    /// The robot's UDP port, where the 9-byte event messages go.
+    pub port: u16,
+    /// The local UDP port the robot's state datagrams arrive at (bound on all
+    /// interfaces).
+    pub listen_port: u16,
+}
+
+/// `robot.respawn`: the thesis's two experiments.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Respawn {
+    /// Each robot as soon as it falls.
+    Each,
+    /// Every robot once all have fallen.
+    Both,
+}
+
+impl Respawn {
+    pub const ALL: [Respawn; 2] = [Respawn::Each, Respawn::Both];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Respawn::Each => "each",
+            Respawn::Both => "both",
+        }
+    }
 }

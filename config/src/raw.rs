@@ -185,6 +185,8 @@ pub struct Config {
     pub inject: Inject,
     #[serde(deserialize_with = "table")]
     pub record: Record,
+    #[serde(deserialize_with = "table")]
+    pub robot: RobotStage,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -479,4 +481,28 @@ pub struct Record {
     pub compression: Field<String>,
     pub sample_encoding: Field<String>,
     pub cpu: Field<Int>,
+}
+
+/// `[robot]`: the robot stage (`hybrot-robot`): the simulated NeuroBip or the
+/// UDP link to the real one.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotStage {
+    pub kind: Field<String>,
+    pub respawn: Field<String>,
+    pub pid_rescue: Field<bool>,
+    pub publish_hz: Field<Num>,
+    pub seed: Field<Int>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub udp: Field<RobotUdp>,
+    pub cpu: Field<Int>,
+}
+
+/// `[robot.udp]`: where the real robot is and where its datagrams arrive.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotUdp {
+    pub address: Field<String>,
+    pub port: Field<Int>,
+    pub listen_port: Field<Int>,
 }

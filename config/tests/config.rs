@@ -93,6 +93,10 @@ fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
         assert_eq!(cpu, Some(1));
     }
     assert_eq!(s.record.cpu, Some(0));
+    // The simulated robot is on, beside the recorder.
+    assert_eq!(s.robot.kind, RobotKind::Sim);
+    assert_eq!(s.robot.cpu, Some(0));
+    (s.robot.kind, s.robot.cpu) = (d.robot.kind.clone(), None);
     // Two samples per block halve the pipeline's wake-ups (docs/performance.md).
     assert_eq!(s.acquire.publish_every, 2);
     s.acquire.publish_every = d.acquire.publish_every;
@@ -190,6 +194,9 @@ fn lab_toml_is_sim_toml_on_a_comedi_board() {
         (ThresholdLevel::Auto, ThresholdLevel::Auto)
     );
     same.classify.threshold = sim.classify.threshold.clone();
+    // No robot is connected in the lab by default.
+    assert_eq!(lab.robot.kind, RobotKind::None);
+    same.robot = sim.robot.clone();
     (same.file, same.text) = (sim.file.clone(), sim.text.clone());
     assert_eq!(same, sim);
 }
@@ -291,6 +298,9 @@ fn testbeds_differ_from_sim_toml_only_in_the_synthetic_card() {
         // Mains comparable to the noise.
         assert!(card.mains_v >= 0.5 * card.noise_v && card.mains_v <= 2.0 * card.noise_v);
         s.acquire.card = sim.acquire.card.clone();
+        // The test beds measure sorting: no robot stage.
+        assert_eq!(s.robot.kind, RobotKind::None, "{name}.toml");
+        s.robot = sim.robot.clone();
         (s.file, s.text) = (sim.file.clone(), sim.text.clone());
         assert_eq!(s, sim, "{name}.toml differs from sim.toml outside the card");
     }
@@ -427,6 +437,17 @@ fn empty_file_gives_the_documented_defaults() {
             chunk_duration_ms: 500,
             compression: Compression::Zstd,
             sample_encoding: SampleEncoding::Cdr,
+            cpu: None
+        }
+    );
+    assert_eq!(
+        s.robot,
+        RobotSettings {
+            kind: RobotKind::None,
+            respawn: Respawn::Each,
+            pid_rescue: false,
+            publish_hz: 60.0,
+            seed: 1,
             cpu: None
         }
     );
@@ -2156,6 +2177,198 @@ fn record_rules() {
             "one of \"cdr\", \"json\"",
             "found \"protobuf\"",
         ],
+    );
+}
+
+#[test]
+fn robot_keys() {
+    let s = ok("[robot]\nkind = \"sim\"\nrespawn = \"both\"\npid_rescue = true\nseed = 7\n\
+                publish_hz = 50\ncpu = 0\n");
+    assert_eq!(
+        s.robot,
+        RobotSettings {
+            kind: RobotKind::Sim,
+            respawn: Respawn::Both,
+            pid_rescue: true,
+            publish_hz: 50.0,
+            seed: 7,
+            cpu: Some(0)
+        }
+    );
+    assert_eq!(s.robot.publish_period_ns(), 20_000_000);
+    let u = ok("[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"192.168.4.1:4210\"\n\
+                listen_port = 4211\n");
+    assert_eq!(
+        u.robot.kind,
+        RobotKind::Udp(RobotUdp {
+            host: "192.168.4.1".into(),
+            port: 4210,
+            listen_port: 4211
+        })
+    );
+    assert_eq!(u.robot.kind.name(), "udp");
+    let host = ok("[robot]\nkind = \"udp\"\nudp = { address = \"neurobip.local\", port = 9, \
+                   listen_port = 10 }\n");
+    assert_eq!(
+        host.robot.kind,
+        RobotKind::Udp(RobotUdp {
+            host: "neurobip.local".into(),
+            port: 9,
+            listen_port: 10
+        })
+    );
+    let named = ok("[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"bip.local:77\"\nlisten_port = 6\n");
+    assert!(matches!(named.robot.kind, RobotKind::Udp(RobotUdp { ref host, port: 77, .. }) if host == "bip.local"));
+    let v6 = ok("[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"[::1]:5\"\nlisten_port = 6\n");
+    assert!(matches!(v6.robot.kind, RobotKind::Udp(RobotUdp { ref host, port: 5, .. }) if host == "::1"));
+}
+
+#[test]
+fn robot_rules() {
+    check(
+        "[robot]\nkind = \"wheels\"\n",
+        2,
+        8,
+        &[
+            "robot.kind",
+            "one of \"none\", \"sim\", \"udp\"",
+            "found \"wheels\"",
+        ],
+    );
+    check(
+        "[robot]\nkind = \"sim\"\nrespawn = \"never\"\n",
+        3,
+        11,
+        &["robot.respawn", "one of \"each\", \"both\""],
+    );
+    check(
+        "[robot]\nkind = \"sim\"\npublish_hz = 49\n",
+        3,
+        14,
+        &["robot.publish_hz", "[50, 1000] (Hz)", "found 49"],
+    );
+    check(
+        "[robot]\nkind = \"sim\"\npublish_hz = 1001\n",
+        3,
+        14,
+        &["robot.publish_hz", "found 1001"],
+    );
+    check(
+        "[robot]\nkind = \"sim\"\npid_rescue = 1\n",
+        3,
+        14,
+        &["robot.pid_rescue", "boolean"],
+    );
+    check(
+        "[robot]\nkind = \"sim\"\nseed = -1\n",
+        3,
+        8,
+        &["robot.seed", "non-negative integer"],
+    );
+    check(
+        "[robot]\ncpu = 1024\n",
+        2,
+        7,
+        &["robot.cpu", "0..=1023"],
+    );
+    check(
+        "[robot]\nkinds = \"sim\"\n",
+        2,
+        1,
+        &["unknown key `kinds` in [robot]"],
+    );
+    // Simulation keys for another kind, a [robot.udp] for another kind.
+    check(
+        "[robot]\nkind = \"udp\"\nrespawn = \"both\"\n",
+        3,
+        11,
+        &["robot.respawn", "only when robot.kind = \"sim\"", "is \"udp\""],
+    );
+    check(
+        "[robot]\npid_rescue = true\n",
+        2,
+        14,
+        &["robot.pid_rescue", "is \"none\""],
+    );
+    check(
+        "[robot]\nkind = \"sim\"\n[robot.udp]\nlisten_port = 4\n",
+        3,
+        1,
+        &["robot.udp", "only applies when robot.kind = \"udp\""],
+    );
+    // The simulation walks on the control stage's joints.
+    check(
+        "[control.robot]\nenabled = false\n[robot]\nkind = \"sim\"\n",
+        4,
+        8,
+        &["robot.kind", "control.robot.enabled"],
+    );
+    check(
+        "[control]\npolicy = \"passthrough\"\n[robot]\nkind = \"udp\"\n",
+        4,
+        8,
+        &["robot.kind", "passthrough"],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[control]\npolicy = \"passthrough\"\n",
+        4,
+        10,
+        &["robot.kind", "passthrough"],
+    );
+    // The UDP link's addresses.
+    check(
+        "[robot]\nkind = \"udp\"\n",
+        2,
+        8,
+        &["robot.udp", "needs a [robot.udp] section"],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\nlisten_port = 4\n",
+        3,
+        1,
+        &["robot.udp.address", "missing"],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"10.0.0.2\"\nlisten_port = 4\n",
+        4,
+        11,
+        &["robot.udp.address", "names no port"],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"10.0.0.2:9\"\nport = 9\nlisten_port = 4\n",
+        5,
+        8,
+        &["robot.udp.port", "already names port 9"],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"10.0.0.2:0\"\nlisten_port = 4\n",
+        4,
+        11,
+        &["robot.udp.address", "a port in 1..=65535"],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"a b\"\nport = 1\nlisten_port = 4\n",
+        4,
+        11,
+        &["robot.udp.address", "found \"a b\""],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"h\"\nport = 70000\nlisten_port = 4\n",
+        5,
+        8,
+        &["robot.udp.port", "1..=65535", "found 70000"],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"h:1\"\n",
+        3,
+        1,
+        &["robot.udp.listen_port", "missing"],
+    );
+    check(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"h:1\"\nlisten_port = 0\n",
+        5,
+        15,
+        &["robot.udp.listen_port", "1..=65535"],
     );
 }
 

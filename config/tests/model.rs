@@ -64,6 +64,9 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
     same.control.policy = sim.control.policy.clone();
     same.inject.max_current_na = sim.inject.max_current_na;
     same.classify.threshold = sim.classify.threshold.clone();
+    // The conductance model runs without the simulated robot (its CPU goes to the model).
+    assert_eq!(s.robot.kind, RobotKind::None);
+    same.robot = sim.robot.clone();
     (same.file, same.text) = (sim.file.clone(), sim.text.clone());
     assert_eq!(same, sim);
 }

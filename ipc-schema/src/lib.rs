@@ -77,10 +77,12 @@ pub enum Stage {
     Control = 5,
     Inject = 6,
     Record = 7,
+    /// The robot: the simulated NeuroBip or the link to the real one.
+    Robot = 8,
 }
 
 impl Stage {
-    pub const ALL: [Stage; 7] = [
+    pub const ALL: [Stage; 8] = [
         Stage::Acquire,
         Stage::Window,
         Stage::Classify,
@@ -88,6 +90,7 @@ impl Stage {
         Stage::Control,
         Stage::Inject,
         Stage::Record,
+        Stage::Robot,
     ];
 
     /// The stage's short name, as in binary names (`hybrot-<name>`) and topics.
@@ -100,6 +103,7 @@ impl Stage {
             Stage::Control => "control",
             Stage::Inject => "inject",
             Stage::Record => "record",
+            Stage::Robot => "robot",
         }
     }
 

@@ -282,6 +282,7 @@ pub fn stage_cpu(stage: Stage, settings: &hybrot_config::Settings) -> Option<usi
         Stage::Control => settings.control.cpu,
         Stage::Inject => settings.inject.cpu,
         Stage::Record => settings.record.cpu,
+        Stage::Robot => settings.robot.cpu,
     }
 }
 
