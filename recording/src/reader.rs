@@ -43,6 +43,9 @@ pub struct Recording {
     /// Both controllers' records (real and rotated), told apart by `rotation`.
     pub oscillators: Vec<OscillatorsRecord>,
     pub joints: Vec<JointsRecord>,
+    /// `/robot/state`: every robot's state (simulated or real), told apart by
+    /// `rotation` (see [`Recording::robot_states`]).
+    pub robot_states: Vec<RobotStateRecord>,
     pub commands: Vec<CommandRecord>,
     pub outputs: Vec<OutputRecord>,
     pub truth_spikes: Vec<TruthSpikeRecord>,
@@ -103,6 +106,22 @@ impl Recording {
         Ok((index, channels))
     }
 
+    /// The `/robot/state` records of each robot, keyed by rotation ("none" = the
+    /// real labels' robot first, then "forward" / "backward"), in time order.
+    pub fn robot_states(&self) -> Vec<(String, Vec<&RobotStateRecord>)> {
+        let mut by: BTreeMap<(u8, &str), Vec<&RobotStateRecord>> = BTreeMap::new();
+        for r in &self.robot_states {
+            let order = u8::from(r.rotation != "none");
+            by.entry((order, r.rotation.as_str())).or_default().push(r);
+        }
+        by.into_iter()
+            .map(|((_, rotation), mut v)| {
+                v.sort_by_key(|r| (r.t_ns, r.seq));
+                (rotation.to_owned(), v)
+            })
+            .collect()
+    }
+
     fn add(&mut self, record: Record) {
         match record {
             // Written once; should a file hold more, the first describes the run.
@@ -117,6 +136,7 @@ impl Recording {
             Record::Intervals(r) => self.intervals.push(r),
             Record::Oscillators(r) => self.oscillators.push(r),
             Record::Joints(r) => self.joints.push(r),
+            Record::RobotState(r) => self.robot_states.push(r),
             Record::Command(r) => self.commands.push(r),
             Record::Output(r) => self.outputs.push(r),
             Record::TruthSpike(r) => self.truth_spikes.push(r),

@@ -269,6 +269,63 @@ pub struct JointsRecord {
     pub trace: TraceRecord,
 }
 
+/// `/robot/state`: one robot's state after a step of the robot stage (the
+/// simulated NeuroBip, or the real robot over UDP), one record per robot and
+/// publication (>= 50 Hz each).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RobotStateRecord {
+    /// Publication number (shared by the robots of one publication in the simulation).
+    pub seq: u64,
+    /// "none" (the real labels) | "forward" | "backward" (the rotated comparison),
+    /// as on `/control/joints`.
+    pub rotation: String,
+    /// "sim" (hybrot-biped) | "udp" (the real robot).
+    pub source: String,
+    /// CLOCK_MONOTONIC ns of the step.
+    pub t_ns: u64,
+    /// `seq` of the `/control/joints` message the robot was following; null
+    /// before the first one and for the real robot.
+    pub joint_seq: Option<u64>,
+    /// From the step the robot fell until it is respawned (|hip angle| >= 45°).
+    pub fallen: bool,
+    /// Falls so far.
+    pub falls: u64,
+    /// Hip body angle to the vertical (the gyro), rad, signed.
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub gyro_rad: f64,
+    /// Servo angles, rad: hip left.
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub servo_hip_left_rad: f64,
+    /// Hip right.
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub servo_hip_right_rad: f64,
+    /// Knee left (knee 1).
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub servo_knee_left_rad: f64,
+    /// Knee right (knee 2).
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub servo_knee_right_rad: f64,
+    /// Hip position, m (x forward, y up); null for the real robot, which does not report it.
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub x_m: f64,
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub y_m: f64,
+    /// Walked since the last respawn, m; null for the real robot.
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub distance_m: f64,
+    /// The applied joint message's trace with a `robot` stamp appended (the real
+    /// robot: the newest event's).
+    pub trace: TraceRecord,
+}
+
 /// `/control/commands`: what the controller asked the injector to do.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CommandRecord {
@@ -406,6 +463,7 @@ pub enum Record {
     Intervals(IntervalsRecord),
     Oscillators(OscillatorsRecord),
     Joints(JointsRecord),
+    RobotState(RobotStateRecord),
     Command(CommandRecord),
     Output(OutputRecord),
     TruthSpike(TruthSpikeRecord),
@@ -421,6 +479,7 @@ pub const TOPIC_EVENTS: &str = "/fsm/events";
 pub const TOPIC_INTERVALS: &str = "/control/intervals";
 pub const TOPIC_OSCILLATORS: &str = "/control/oscillators";
 pub const TOPIC_JOINTS: &str = "/control/joints";
+pub const TOPIC_ROBOT_STATE: &str = "/robot/state";
 pub const TOPIC_COMMANDS: &str = "/control/commands";
 pub const TOPIC_OUTPUT: &str = "/inject/output";
 pub const TOPIC_TRUTH_SPIKES: &str = "/truth/spikes";
@@ -450,6 +509,7 @@ pub enum RecordKind {
     Intervals,
     Oscillators,
     Joints,
+    RobotState,
     Command,
     Output,
     TruthSpike,
@@ -469,6 +529,7 @@ impl RecordKind {
             TOPIC_INTERVALS => Self::Intervals,
             TOPIC_OSCILLATORS => Self::Oscillators,
             TOPIC_JOINTS => Self::Joints,
+            TOPIC_ROBOT_STATE => Self::RobotState,
             TOPIC_COMMANDS => Self::Command,
             TOPIC_OUTPUT => Self::Output,
             TOPIC_TRUTH_SPIKES => Self::TruthSpike,
@@ -489,6 +550,7 @@ impl RecordKind {
             Self::Intervals => "hybrot.IntervalsRecord",
             Self::Oscillators => "hybrot.OscillatorsRecord",
             Self::Joints => "hybrot.JointsRecord",
+            Self::RobotState => "hybrot.RobotStateRecord",
             Self::Command => "hybrot.CommandRecord",
             Self::Output => "hybrot.OutputRecord",
             Self::TruthSpike => "hybrot.TruthSpikeRecord",
@@ -511,6 +573,7 @@ impl RecordKind {
             Self::Intervals => derived::<IntervalsRecord>(),
             Self::Oscillators => derived::<OscillatorsRecord>(),
             Self::Joints => derived::<JointsRecord>(),
+            Self::RobotState => derived::<RobotStateRecord>(),
             Self::Command => derived::<CommandRecord>(),
             Self::Output => derived::<OutputRecord>(),
             Self::TruthSpike => derived::<TruthSpikeRecord>(),
@@ -553,6 +616,7 @@ impl Record {
             Record::Intervals(_) => TOPIC_INTERVALS,
             Record::Oscillators(_) => TOPIC_OSCILLATORS,
             Record::Joints(_) => TOPIC_JOINTS,
+            Record::RobotState(_) => TOPIC_ROBOT_STATE,
             Record::Command(_) => TOPIC_COMMANDS,
             Record::Output(_) => TOPIC_OUTPUT,
             Record::TruthSpike(_) => TOPIC_TRUTH_SPIKES,
@@ -571,6 +635,7 @@ impl Record {
             Record::Intervals(_) => RecordKind::Intervals,
             Record::Oscillators(_) => RecordKind::Oscillators,
             Record::Joints(_) => RecordKind::Joints,
+            Record::RobotState(_) => RecordKind::RobotState,
             Record::Command(_) => RecordKind::Command,
             Record::Output(_) => RecordKind::Output,
             Record::TruthSpike(_) => RecordKind::TruthSpike,
@@ -590,6 +655,7 @@ impl Record {
             Record::Intervals(r) => serde_json::to_writer(out, r),
             Record::Oscillators(r) => serde_json::to_writer(out, r),
             Record::Joints(r) => serde_json::to_writer(out, r),
+            Record::RobotState(r) => serde_json::to_writer(out, r),
             Record::Command(r) => serde_json::to_writer(out, r),
             Record::Output(r) => serde_json::to_writer(out, r),
             Record::TruthSpike(r) => serde_json::to_writer(out, r),
@@ -609,6 +675,7 @@ impl Record {
             RecordKind::Intervals => Record::Intervals(serde_json::from_slice(data)?),
             RecordKind::Oscillators => Record::Oscillators(serde_json::from_slice(data)?),
             RecordKind::Joints => Record::Joints(serde_json::from_slice(data)?),
+            RecordKind::RobotState => Record::RobotState(serde_json::from_slice(data)?),
             RecordKind::Command => Record::Command(serde_json::from_slice(data)?),
             RecordKind::Output => Record::Output(serde_json::from_slice(data)?),
             RecordKind::TruthSpike => Record::TruthSpike(serde_json::from_slice(data)?),
@@ -757,6 +824,24 @@ mod tests {
                 knee2_rad: 0.25,
                 trace: trace(),
             }),
+            Record::RobotState(RobotStateRecord {
+                seq: 5,
+                rotation: "forward".into(),
+                source: "sim".into(),
+                t_ns: 6,
+                joint_seq: Some(4),
+                fallen: true,
+                falls: 2,
+                gyro_rad: -0.875,
+                servo_hip_left_rad: 0.125,
+                servo_hip_right_rad: -0.125,
+                servo_knee_left_rad: 0.25,
+                servo_knee_right_rad: 0.5,
+                x_m: 0.75,
+                y_m: 0.0625,
+                distance_m: 0.5,
+                trace: trace(),
+            }),
             Record::Stall(StallRecord {
                 t_ns: 1,
                 period_ns: 1_000_000,
@@ -903,7 +988,7 @@ mod tests {
             }
             kinds.insert(record.kind());
         }
-        assert_eq!(kinds.len(), 13, "one example of every kind");
+        assert_eq!(kinds.len(), 14, "one example of every kind");
     }
 
     #[test]

@@ -128,6 +128,7 @@ pub fn merge_segments(parts: Vec<Recording>) -> Recording {
         seen.extend("intervals", &mut out.intervals, part.intervals);
         seen.extend("oscillators", &mut out.oscillators, part.oscillators);
         seen.extend("joints", &mut out.joints, part.joints);
+        seen.extend("robot_states", &mut out.robot_states, part.robot_states);
         seen.extend("commands", &mut out.commands, part.commands);
         seen.extend("outputs", &mut out.outputs, part.outputs);
         seen.extend("truth_spikes", &mut out.truth_spikes, part.truth_spikes);

@@ -197,3 +197,48 @@ mod tests {
         assert!(PublishClock::new(0, 0).is_err());
     }
 }
+
+/// The fall criterion for the real robot, which reports only its angles:
+/// fallen while |gyro| ≥ `fall_angle_rad` (π/4, as in the simulation), a fall
+/// counted each time it goes from upright to fallen.
+#[derive(Debug, Clone, Copy)]
+pub struct FallCounter {
+    fall_angle_rad: f64,
+    fallen: bool,
+    falls: u64,
+}
+
+impl FallCounter {
+    pub fn new(fall_angle_rad: f64) -> Self {
+        Self {
+            fall_angle_rad,
+            fallen: false,
+            falls: 0,
+        }
+    }
+
+    /// Takes one gyro reading; returns (fallen now, falls so far).
+    pub fn observe(&mut self, gyro_rad: f64) -> (bool, u64) {
+        let fallen = gyro_rad.abs() >= self.fall_angle_rad;
+        if fallen && !self.fallen {
+            self.falls += 1;
+        }
+        self.fallen = fallen;
+        (fallen, self.falls)
+    }
+}
+
+#[cfg(test)]
+mod fall_tests {
+    use super::FallCounter;
+
+    #[test]
+    fn a_fall_is_counted_once_until_the_robot_is_upright_again() {
+        let mut f = FallCounter::new(std::f64::consts::FRAC_PI_4);
+        assert_eq!(f.observe(0.1), (false, 0));
+        assert_eq!(f.observe(-0.8), (true, 1));
+        assert_eq!(f.observe(-1.2), (true, 1));
+        assert_eq!(f.observe(0.0), (false, 1));
+        assert_eq!(f.observe(std::f64::consts::FRAC_PI_4), (true, 2));
+    }
+}

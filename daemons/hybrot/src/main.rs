@@ -405,7 +405,13 @@ fn up(
     preflight_card(&settings, &config)?;
     let record = record.unwrap_or_else(default_recording);
     claim_recording(&record, force)?;
-    let mut stages = vec![Stage::Record, Stage::Inject];
+    let mut stages = vec![Stage::Record];
+    // The robot follows control's joints (or the FSM's events): a sink, started
+    // before them; `[robot]` refuses a robot with passthrough, which runs neither.
+    if settings.robot.kind != hybrot_config::RobotKind::None {
+        stages.push(Stage::Robot);
+    }
+    stages.push(Stage::Inject);
     if !matches!(settings.control.policy, Policy::Passthrough(_)) {
         stages.extend([Stage::Control, Stage::Fsm, Stage::Classify, Stage::Window]);
     }

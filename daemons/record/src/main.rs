@@ -13,12 +13,14 @@ use clap::Parser;
 use hybrot_config::{Method, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CardInfo, CardTiming, CommandKind, CycleIntervals, InjectionCommand,
-    JointTargets, LabelBlock, LabelRotation, OscillatorStates, OutputWrite, SampleBlock, Stage,
+    JointTargets, LabelBlock, LabelRotation, OscillatorStates, OutputWrite, RobotState, SampleBlock,
+    Stage,
     StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason, NO_SAMPLE,
 };
 use hybrot_recording::{
     BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, JointsRecord, OscillatorRecord,
-    OscillatorsRecord, OutputRecord, Record, RecordingWriter, RunInfoRecord, StallRecord,
+    OscillatorsRecord, OutputRecord, Record, RecordingWriter, RobotStateRecord, RunInfoRecord,
+    StallRecord,
     StampRecord, TraceRecord, TruthBurstRecord, TruthSpikeRecord, WriterOptions,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
@@ -178,6 +180,32 @@ fn joints_record(j: &JointTargets) -> JointsRecord {
     }
 }
 
+fn robot_state_record(r: &RobotState) -> RobotStateRecord {
+    RobotStateRecord {
+        seq: r.seq,
+        rotation: rotation_name(r.rotation),
+        source: match r.source {
+            0 => "sim",
+            1 => "udp",
+            _ => "unknown",
+        }
+        .to_string(),
+        t_ns: r.t_ns,
+        joint_seq: optional(r.joint_seq),
+        fallen: r.fallen != 0,
+        falls: r.falls,
+        gyro_rad: r.gyro_rad,
+        servo_hip_left_rad: r.servo_rad[0],
+        servo_hip_right_rad: r.servo_rad[1],
+        servo_knee_left_rad: r.servo_rad[2],
+        servo_knee_right_rad: r.servo_rad[3],
+        x_m: r.x_m,
+        y_m: r.y_m,
+        distance_m: r.distance_m,
+        trace: trace_record(&r.trace),
+    }
+}
+
 fn optional(sample: u64) -> Option<u64> {
     (sample != NO_SAMPLE).then_some(sample)
 }
@@ -241,6 +269,7 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
     let commands = rt.input::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
     let oscillators = rt.input::<OscillatorStates>(service::CONTROL_OSCILLATORS, Rate::Recorded)?;
     let joints = rt.input::<JointTargets>(service::CONTROL_JOINTS, Rate::Recorded)?;
+    let robot_states = rt.input::<RobotState>(service::ROBOT_STATE, Rate::Recorded)?;
     let outputs = rt.input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
     let health: Vec<Input<StageHealth>> = Stage::ALL
         .iter()
@@ -344,6 +373,10 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
         while let Some(j) = joints.receive()? {
             rt.counters.messages_in += 1;
             writer.write(&Record::Joints(joints_record(&j)), now, j.t_ns)?;
+        }
+        while let Some(r) = robot_states.receive()? {
+            rt.counters.messages_in += 1;
+            writer.write(&Record::RobotState(robot_state_record(&r)), now, r.t_ns)?;
         }
         while let Some(c) = commands.receive()? {
             rt.counters.messages_in += 1;
