@@ -503,6 +503,58 @@ pub fn oscillator_series(rec: &Recording) -> Vec<JointSeries> {
         .collect()
 }
 
+/// `/robot/state` as figure data: each robot's distance walked since its last
+/// respawn (m) and its hip angle to the vertical (degrees) against run time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotSeries {
+    /// (robot, (s, m)); the real robot reports no distance (no points).
+    pub distance: Vec<(String, Vec<(f64, f64)>)>,
+    /// (robot, (s, degrees)).
+    pub hip_angle: Vec<(String, Vec<(f64, f64)>)>,
+    /// (robot, falls by the end of the recording).
+    pub falls: Vec<(String, u64)>,
+}
+
+/// The robots of `/robot/state` ("none", the real labels' robot, first); `None`
+/// when the recording has no robot state.
+pub fn robot_series(rec: &Recording) -> Option<RobotSeries> {
+    let robots = rec.robot_states();
+    if robots.is_empty() {
+        return None;
+    }
+    let origin = time_origin_ns(rec).unwrap_or(0);
+    let name = |rotation: &str, source: &str| match (rotation, source) {
+        (_, "udp") => "the real robot".to_string(),
+        ("none", _) => "real labels".to_string(),
+        (r, _) => format!("labels rotated {r}"),
+    };
+    let mut out = RobotSeries {
+        distance: Vec::new(),
+        hip_angle: Vec::new(),
+        falls: Vec::new(),
+    };
+    for (rotation, states) in &robots {
+        let source = states.first().map_or("sim", |s| s.source.as_str());
+        let n = name(rotation, source);
+        let points = |f: &dyn Fn(&hybrot_recording::RobotStateRecord) -> f64| {
+            thin(
+                states
+                    .iter()
+                    .map(|s| (seconds_since(origin, s.t_ns), f(s)))
+                    .filter(|p| p.1.is_finite())
+                    .collect(),
+                SERIES_WIDTH,
+            )
+        };
+        out.distance.push((n.clone(), points(&|s| s.distance_m)));
+        out.hip_angle
+            .push((n.clone(), points(&|s| s.gyro_rad.to_degrees())));
+        out.falls
+            .push((n, states.last().map_or(0, |s| s.falls)));
+    }
+    Some(out)
+}
+
 fn thin_all(series: Vec<(String, Vec<(f64, f64)>)>) -> Vec<(String, Vec<(f64, f64)>)> {
     series
         .into_iter()

@@ -615,3 +615,112 @@ impl Draw for SeriesFigure<'_> {
         Ok(())
     }
 }
+
+/// `/robot/state`: distance walked and hip angle over time, one line per robot.
+pub struct RobotFigure<'a> {
+    pub data: &'a RobotSeries,
+    pub title: String,
+    pub subtitle: String,
+}
+
+impl Draw for RobotFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1400, 660)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult {
+        let area = title_area(root, &self.title, &self.subtitle)?;
+        let cells = area.split_evenly((2, 1));
+        let fall_deg = 45.0;
+        let all_t = self
+            .data
+            .hip_angle
+            .iter()
+            .chain(&self.data.distance)
+            .flat_map(|s| s.1.iter());
+        let (x0, x1) = x_range(all_t);
+        let x1 = x1 + (x1 - x0) * 0.12;
+        let panels: [(&str, &str, &Vec<(String, Vec<(f64, f64)>)>, bool); 2] = [
+            (
+                "distance walked since the last respawn",
+                "distance (m)",
+                &self.data.distance,
+                false,
+            ),
+            (
+                "hip body angle to the vertical (dashed: the fall angle, ±45°)",
+                "hip angle (°)",
+                &self.data.hip_angle,
+                true,
+            ),
+        ];
+        for (cell, (caption, y_desc, series, is_angle)) in cells.iter().zip(panels) {
+            let (mut y0, mut y1) = y_range(series.iter().flat_map(|s| s.1.iter()));
+            if is_angle {
+                (y0, y1) = (y0.min(-fall_deg - 5.0), y1.max(fall_deg + 5.0));
+            }
+            let mut chart = ChartBuilder::on(cell)
+                .margin_left(10)
+                .margin_right(20)
+                .margin_top(10)
+                .x_label_area_size(36)
+                .y_label_area_size(60)
+                .caption(caption, font(15))
+                .build_cartesian_2d(x0..x1, y0..y1)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .light_line_style(RGBColor(235, 235, 235))
+                .x_desc("time since sample 0 (s)")
+                .y_desc(y_desc)
+                .x_label_formatter(&|v| fmt_tick(*v))
+                .y_label_formatter(&|v| fmt_tick(*v))
+                .label_style(font(12))
+                .axis_desc_style(font(13))
+                .draw()
+                .map_err(err)?;
+            if is_angle {
+                for y in [-fall_deg, fall_deg] {
+                    chart
+                        .draw_series(DashedLineSeries::new(
+                            [(x0, y), (x1, y)],
+                            6,
+                            5,
+                            BLACK.stroke_width(1),
+                        ))
+                        .map_err(err)?;
+                }
+            }
+            for (k, (name, points)) in series.iter().enumerate() {
+                let c = SERIES[k % SERIES.len()];
+                let falls = self
+                    .data
+                    .falls
+                    .iter()
+                    .find(|(n, _)| n == name)
+                    .map_or(0, |f| f.1);
+                let label = if points.is_empty() {
+                    format!("{name} (not reported)")
+                } else {
+                    format!("{name}, {falls} falls")
+                };
+                chart
+                    .draw_series(LineSeries::new(points.iter().copied(), c.stroke_width(2)))
+                    .map_err(err)?
+                    .label(label)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(RGBColor(150, 150, 150))
+                .label_font(font(12))
+                .draw()
+                .map_err(err)?;
+        }
+        Ok(())
+    }
+}

@@ -13,7 +13,8 @@
 //! [`crate::hop_values`] (what `hybrot latency` summarises); the reaction time
 //! against the budget (figure 3.11); intervals against the period with fitted lines
 //! (figures 3.8, 3.9, from [`crate::interval_points`] and [`crate::invariants_report`]);
-//! the robot's joint angles and oscillators. A figure whose topics the recording
+//! the robot's joint angles and oscillators; the robot's walk (`/robot/state`: distance
+//! and hip angle per robot). A figure whose topics the recording
 //! lacks is skipped, and the index says why.
 
 pub mod data;
@@ -347,6 +348,33 @@ pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, Rep
         )?);
     }
 
+    match robot_series(rec) {
+        None => skipped.push((
+            "robot".into(),
+            "the recording has no /robot/state (robot.kind = \"none\"?)".into(),
+        )),
+        Some(robots) => {
+            let title = format!("{name}: the robot's walk");
+            let names: Vec<&str> = robots.hip_angle.iter().map(|s| s.0.as_str()).collect();
+            let caption = format!(
+                "/robot/state over time, one line per robot ({}): the distance walked since \
+                 the last respawn (m) and the hip body's angle to the vertical (degrees; a \
+                 robot has fallen at ±45°).",
+                names.join(", ")
+            );
+            figures.push(figure(
+                "robot",
+                title.clone(),
+                caption,
+                &RobotFigure {
+                    data: &robots,
+                    title,
+                    subtitle: "distance and hip angle".into(),
+                },
+            )?);
+        }
+    }
+
     let latency_text = render_text(&latency_report(rec, opts.budget_ms));
     let html = index_html(
         rec,
@@ -668,6 +696,29 @@ mod tests {
                     trace: trace(k * 10),
                 });
             }
+            for k in 0..1200u64 {
+                for (rotation, speed) in [("none", 0.01), ("forward", 0.004)] {
+                    let d = (k % 600) as f64 * speed;
+                    rec.robot_states.push(RobotStateRecord {
+                        seq: k,
+                        rotation: rotation.into(),
+                        source: "sim".into(),
+                        t_ns: k * 16_666_667,
+                        joint_seq: Some(k),
+                        fallen: k % 600 == 599,
+                        falls: k / 600,
+                        gyro_rad: (k as f64 * 0.03).sin() * 0.5,
+                        servo_hip_left_rad: 0.0,
+                        servo_hip_right_rad: 0.0,
+                        servo_knee_left_rad: 0.0,
+                        servo_knee_right_rad: 0.0,
+                        x_m: d,
+                        y_m: 0.1,
+                        distance_m: d,
+                        trace: trace(k * 10),
+                    });
+                }
+            }
         }
         for (topic, count) in [
             (TOPIC_SAMPLES, rec.samples.len()),
@@ -721,7 +772,7 @@ mod tests {
         let stems: Vec<&str> = report.figures.iter().map(|f| f.stem.as_str()).collect();
         assert_eq!(
             stems,
-            ["trace", "latency", "invariants", "intervals", "joints"]
+            ["trace", "latency", "invariants", "intervals", "joints", "robot"]
         );
         for f in &report.figures {
             assert!(
@@ -742,9 +793,26 @@ mod tests {
         assert_eq!(skipped, ["reaction time", "oscillators"]);
         assert!(report.html.contains("/control/oscillators"));
         assert!(report.html.contains("Not drawn"));
-        // Without the robot: the joints are skipped too.
+        // Without the robot: the joints and the walk are skipped too.
         let report = build_report(&recording(false), &ReportOptions::default()).unwrap();
         assert!(report.skipped.iter().any(|s| s.0 == "joint angles"));
+        assert!(report.skipped.iter().any(|s| s.0 == "robot"));
+    }
+
+    #[test]
+    fn the_walk_has_one_line_per_robot_real_labels_first() {
+        let rec = recording(true);
+        let r = robot_series(&rec).unwrap();
+        let names: Vec<&str> = r.distance.iter().map(|s| s.0.as_str()).collect();
+        assert_eq!(names, ["real labels", "labels rotated forward"]);
+        assert_eq!(r.falls, [("real labels".into(), 1), ("labels rotated forward".into(), 1)]);
+        // Distance in metres, angle in degrees, on the run's clock.
+        let (t, d) = r.distance[0].1[599];
+        assert!((t - 599.0 * 0.016_666_667).abs() < 1e-6, "{t}");
+        assert!((d - 5.99).abs() < 1e-9, "{d}");
+        let peak = r.hip_angle[0].1.iter().map(|p| p.1).fold(0.0, f64::max);
+        assert!((peak - 0.5f64.to_degrees()).abs() < 0.1, "{peak}");
+        assert!(robot_series(&recording(false)).is_none());
     }
 
     #[test]
