@@ -212,6 +212,52 @@ pub fn run_falls(
     })
 }
 
+/// One robot state as a live run records it (`/robot/state`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObservedState {
+    pub t_s: f64,
+    pub distance_m: f64,
+    pub fallen: bool,
+    /// The robot's fall counter.
+    pub falls: u64,
+}
+
+/// The walks of a live run, from one robot's states in time order: a walk ends
+/// where the fall counter rises (its distance is the last one seen before, since a
+/// robot respawned at once may already read 0), and the next one starts at the
+/// first state after that which is not fallen. States are sampled, so a walk's
+/// distance and time are those of the last state before the fall.
+pub fn walks_from_states(states: impl IntoIterator<Item = ObservedState>) -> Vec<Walk> {
+    let mut walks = Vec::new();
+    let mut start: Option<f64> = None;
+    let mut last: Option<ObservedState> = None;
+    for s in states {
+        if let Some(prev) = last {
+            if s.falls > prev.falls {
+                if let Some(t0) = start.take() {
+                    walks.push(Walk {
+                        distance_m: prev.distance_m,
+                        duration_s: prev.t_s - t0,
+                        fell: true,
+                    });
+                }
+            }
+        }
+        if start.is_none() && !s.fallen {
+            start = Some(s.t_s);
+        }
+        last = Some(s);
+    }
+    if let (Some(t0), Some(s)) = (start, last) {
+        walks.push(Walk {
+            distance_m: s.distance_m,
+            duration_s: s.t_s - t0,
+            fell: false,
+        });
+    }
+    walks
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
@@ -291,6 +337,55 @@ mod tests {
         let mut s = settings(Respawn::Both, 1.0);
         s.control_hz = 0.0;
         assert!(run_falls(&[], &s, |_| {}).is_err());
+    }
+
+    fn observed(t_s: f64, distance_m: f64, fallen: bool, falls: u64) -> ObservedState {
+        ObservedState {
+            t_s,
+            distance_m,
+            fallen,
+            falls,
+        }
+    }
+
+    #[test]
+    fn walks_of_a_live_run() {
+        // Respawn each: the fall and the respawn fall between two samples.
+        let each = [
+            observed(0.0, 0.0, false, 0),
+            observed(1.0, 0.1, false, 0),
+            observed(2.0, 0.2, false, 0),
+            observed(3.0, 0.0, false, 1),
+            observed(4.0, 0.05, false, 1),
+        ];
+        let w = walks_from_states(each);
+        assert_eq!(w.len(), 2);
+        assert_eq!(
+            (w[0].distance_m, w[0].duration_s, w[0].fell),
+            (0.2, 2.0, true)
+        );
+        assert_eq!(
+            (w[1].distance_m, w[1].duration_s, w[1].fell),
+            (0.05, 1.0, false)
+        );
+        // Respawn both: the robot lies fallen until the other falls too.
+        let both = [
+            observed(0.0, 0.0, false, 0),
+            observed(1.0, 0.3, false, 0),
+            observed(2.0, 0.31, true, 1),
+            observed(3.0, 0.31, true, 1),
+            observed(4.0, 0.0, false, 1),
+            observed(5.0, 0.1, false, 1),
+            observed(6.0, 0.12, true, 2),
+        ];
+        let w = walks_from_states(both);
+        assert_eq!(w.len(), 2, "{w:?}");
+        assert_eq!((w[0].distance_m, w[0].duration_s), (0.3, 1.0));
+        assert_eq!(
+            (w[1].distance_m, w[1].duration_s, w[1].fell),
+            (0.1, 1.0, true)
+        );
+        assert!(walks_from_states([]).is_empty());
     }
 
     #[test]

@@ -10,7 +10,9 @@ use hybrot_algo::invariants::LabelRotation;
 use hybrot_algo::oscillators::Gait;
 use hybrot_algo::Label;
 use hybrot_analysis::evaluate::sample_rate_of;
-use hybrot_biped::experiment::{run_falls, FallsReport, FallsSettings, RobotTally, TimedOnset};
+use hybrot_biped::experiment::{
+    run_falls, walks_from_states, FallsReport, FallsSettings, ObservedState, RobotTally, TimedOnset,
+};
 use hybrot_biped::Respawn;
 use hybrot_config::{Method, Settings};
 use hybrot_sorting::offline;
@@ -189,15 +191,96 @@ fn falls(args: &FallsArgs) -> anyhow::Result<ExitCode> {
     let report = run_falls(&onsets, &falls_settings, |t| bar.set_position(t as u64))?;
     bar.finish_and_clear();
     let wall_s = started.elapsed().as_secs_f64();
+    let live = live_run(&rec);
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&json_of(&report, respawn, wall_s))?
-        );
+        let mut json = json_of(&report, respawn, wall_s);
+        if let Some(l) = &live {
+            json["live_run"] = serde_json::json!({
+                "duration_s": l.duration_s,
+                "robots": l.robots.iter().map(tally_json(l.duration_s)).collect::<Vec<_>>(),
+            });
+        }
+        println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print!("{}", render(&report, respawn, source, wall_s));
+        if let Some(l) = &live {
+            print!("{}", render_live(l));
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What the robots of a live run did, from the recording's `/robot/state`.
+struct LiveRun {
+    duration_s: f64,
+    robots: Vec<RobotTally>,
+}
+
+fn live_run(rec: &hybrot_recording::Recording) -> Option<LiveRun> {
+    let mut duration_s: f64 = 0.0;
+    let robots: Vec<RobotTally> = rec
+        .robot_states()
+        .into_iter()
+        .filter_map(|(rotation, states)| {
+            let rotation = LabelRotation::ALL
+                .into_iter()
+                .find(|r| r.name() == rotation)?;
+            let t0 = states.first()?.t_ns;
+            let observed = states.iter().map(|s| ObservedState {
+                t_s: s.t_ns.saturating_sub(t0) as f64 * 1e-9,
+                distance_m: s.distance_m,
+                fallen: s.fallen,
+                falls: s.falls,
+            });
+            let walks = walks_from_states(observed);
+            duration_s = duration_s.max(states.last()?.t_ns.saturating_sub(t0) as f64 * 1e-9);
+            Some(RobotTally {
+                rotation,
+                walks,
+                cycles: 0,
+            })
+        })
+        .collect();
+    (!robots.is_empty()).then_some(LiveRun { duration_s, robots })
+}
+
+fn show(v: Option<f64>, scale: f64) -> String {
+    v.map_or("-".to_string(), |v| format!("{:.2}", v * scale))
+}
+
+fn render_live(l: &LiveRun) -> String {
+    let mut out = format!(
+        "\nthe live run's own robots (/robot/state, {:.1} min, respawn as the run's [robot] setting had it):\n\n\
+         | robot | falls | falls / 30 min | mean distance before falling (cm) | mean time before falling (s) |\n|---|---|---|---|---|\n",
+        l.duration_s / 60.0
+    );
+    for t in &l.robots {
+        out.push_str(&format!(
+            "| {} | {} | {:.1} | {} | {} |\n",
+            robot_name(t),
+            t.falls(),
+            per_30_min(t, l.duration_s),
+            show(t.mean_distance_before_falling_m(), 100.0),
+            show(t.mean_time_before_falling_s(), 1.0),
+        ));
+    }
+    out
+}
+
+fn tally_json(duration_s: f64) -> impl Fn(&RobotTally) -> serde_json::Value {
+    move |t| {
+        serde_json::json!({
+            "rotation": t.rotation.name(),
+            "cycles": t.cycles,
+            "falls": t.falls(),
+            "falls_per_30_min": per_30_min(t, duration_s),
+            "mean_distance_before_falling_m": t.mean_distance_before_falling_m(),
+            "mean_time_before_falling_s": t.mean_time_before_falling_s(),
+            "walks": t.walks.iter().map(|w| serde_json::json!({
+                "distance_m": w.distance_m, "duration_s": w.duration_s, "fell": w.fell,
+            })).collect::<Vec<_>>(),
+        })
+    }
 }
 
 fn robot_name(t: &RobotTally) -> String {
@@ -224,8 +307,6 @@ fn render(report: &FallsReport, respawn: Respawn, source: &str, wall_s: f64) -> 
             Respawn::Both => "both (thesis table 3.3)",
         }
     );
-    let show =
-        |v: Option<f64>, scale: f64| v.map_or("-".to_string(), |v| format!("{:.2}", v * scale));
     out.push_str(
         "| robot | cycles | falls | falls / 30 min | mean distance before falling (cm) | mean time before falling (s) | thesis |\n|---|---|---|---|---|---|---|\n",
     );
@@ -252,19 +333,7 @@ fn json_of(report: &FallsReport, respawn: Respawn, wall_s: f64) -> serde_json::V
     let robots: Vec<serde_json::Value> = report
         .robots
         .iter()
-        .map(|t| {
-            serde_json::json!({
-                "rotation": t.rotation.name(),
-                "cycles": t.cycles,
-                "falls": t.falls(),
-                "falls_per_30_min": per_30_min(t, report.duration_s),
-                "mean_distance_before_falling_m": t.mean_distance_before_falling_m(),
-                "mean_time_before_falling_s": t.mean_time_before_falling_s(),
-                "walks": t.walks.iter().map(|w| serde_json::json!({
-                    "distance_m": w.distance_m, "duration_s": w.duration_s, "fell": w.fell,
-                })).collect::<Vec<_>>(),
-            })
-        })
+        .map(tally_json(report.duration_s))
         .collect();
     serde_json::json!({
         "duration_s": report.duration_s,
