@@ -138,10 +138,12 @@ impl Network {
     /// NeuroBip's network for a gait (see the module docs for the phase reading).
     pub fn from_gait(gait: &Gait) -> Result<Self, AlgoError> {
         gait.validate()?;
+        // robot.md (the authors' controller): each knee swings a_knee/2 about
+        // −a_knee/2, i.e. between 0 (straight) and −a_knee, never both ways.
         let knee = |phase| OscillatorParams {
             frequency_hz: gait.hip_frequency_hz * KNEE_FREQUENCY_RATIO,
-            amplitude_rad: gait.knees_amplitude_rad,
-            offset_rad: 0.0,
+            amplitude_rad: gait.knees_amplitude_rad / 2.0,
+            offset_rad: -gait.knees_amplitude_rad / 2.0,
             initial_phase_rad: phase,
         };
         Ok(Self {
@@ -437,6 +439,16 @@ mod tests {
         }
         let net = Network::from_gait(&seed).unwrap();
         assert_eq!(net.oscillators[KNEE1].frequency_hz, 1.0);
+        // robot.md: knees swing a_knee/2 about −a_knee/2.
+        assert_eq!(
+            net.oscillators[KNEE2].amplitude_rad,
+            seed.knees_amplitude_rad / 2.0
+        );
+        assert_eq!(
+            net.oscillators[KNEE2].offset_rad,
+            -seed.knees_amplitude_rad / 2.0
+        );
+        assert_eq!(net.oscillators[HIP].offset_rad, 0.0);
         assert_eq!(net.weights[KNEE2][HIP], 0.5);
         let mut bad_net = net;
         bad_net.weights[0][1] = f64::INFINITY;
@@ -584,19 +596,35 @@ mod tests {
             let mut osc = CoupledOscillators::new(Gait::kinematic_seed()).unwrap();
             osc.set_multiples(1.5, [1.2, 0.8, 0.8]).unwrap();
             let seed = Gait::kinematic_seed();
+            let net = Network::from_gait(&seed).unwrap();
+            // R × multiple about X: hip ±15° × 1.2 about 0, knees ±10° × 0.8 about −10°.
             let bound = [
                 seed.hip_amplitude_rad * 1.2,
-                seed.knees_amplitude_rad * 0.8,
-                seed.knees_amplitude_rad * 0.8,
+                seed.knees_amplitude_rad / 2.0 * 0.8,
+                seed.knees_amplitude_rad / 2.0 * 0.8,
             ];
             for _ in 0..(120.0 / dt) as usize {
                 osc.step(dt);
-                for (s, b) in osc.state().iter().zip(bound) {
-                    assert!(s.theta.is_finite() && s.theta.abs() <= b * (1.0 + 1e-9));
+                for ((s, b), p) in osc.state().iter().zip(bound).zip(net.oscillators) {
+                    // The offset ramps from 0 to X, so θ stays between 0 ± R and X ± R.
+                    let lo = p.offset_rad.min(0.0) - b;
+                    let hi = p.offset_rad.max(0.0) + b;
+                    assert!(s.theta.is_finite());
+                    assert!(
+                        s.theta >= lo - 1e-9 && s.theta <= hi + 1e-9,
+                        "{} not in {lo}..{hi}",
+                        s.theta
+                    );
                 }
             }
-            for (s, b) in osc.state().iter().zip(bound) {
+            for ((s, b), p) in osc.state().iter().zip(bound).zip(net.oscillators) {
                 assert!((s.r - b).abs() < 1e-9, "dt {dt}: r {} vs {b}", s.r);
+                assert!(
+                    (s.x - p.offset_rad).abs() < 1e-9,
+                    "dt {dt}: x {} vs {}",
+                    s.x,
+                    p.offset_rad
+                );
             }
         }
     }
