@@ -208,9 +208,64 @@ impl Physics {
         }
     }
 
-    fn respawn(&mut self, robot: usize) {
+    /// The standing pose with the joints at `angles` (servo order): the hips
+    /// upright where they start, each femur and foot turned by its joints, the whole
+    /// robot lowered or raised until its lowest corner touches the ground (y = 0).
+    fn pose_with_joints(&self, robot: usize, angles: [f64; 4]) -> [[f64; 3]; 5] {
         let start = self.robots[robot].start;
-        self.place(robot, start);
+        let rot = |a: f64, p: [f64; 2]| {
+            let (s, c) = a.sin_cos();
+            [c * p[0] - s * p[1], s * p[0] + c * p[1]]
+        };
+        let hip_hips = model::mm(HIP_ANCHOR_HIPS_MM);
+        let hip_femur = model::mm(HIP_ANCHOR_FEMUR_MM);
+        let knee_femur = model::mm(KNEE_ANCHOR_FEMUR_MM);
+        let knee_foot = model::mm(KNEE_ANCHOR_FOOT_MM);
+        // child origin = parent origin + R(parent) · parent anchor − R(child) · child anchor
+        let child = |parent: [f64; 3], pa: [f64; 2], angle: f64, ca: [f64; 2]| {
+            let a = parent[2] + angle;
+            let p = rot(parent[2], pa);
+            let c = rot(a, ca);
+            [parent[0] + p[0] - c[0], parent[1] + p[1] - c[1], a]
+        };
+        let hips = start[HIPS_BODY];
+        let femur_l = child(hips, hip_hips, angles[0], hip_femur);
+        let femur_r = child(hips, hip_hips, angles[1], hip_femur);
+        let foot_l = child(femur_l, knee_femur, angles[2], knee_foot);
+        let foot_r = child(femur_r, knee_femur, angles[3], knee_foot);
+        let mut poses = [hips, femur_l, femur_r, foot_l, foot_r];
+        let parts: [&[Part]; 5] = [&HIPS, &FEMUR, &FEMUR, &FOOT, &FOOT];
+        let lowest = poses
+            .iter()
+            .zip(parts)
+            .flat_map(|(pose, parts)| {
+                parts.iter().flat_map(move |p| {
+                    [
+                        [p.min_mm[0], p.min_mm[1]],
+                        [p.max_mm[0], p.min_mm[1]],
+                        [p.min_mm[0], p.max_mm[1]],
+                        [p.max_mm[0], p.max_mm[1]],
+                    ]
+                    .map(|corner| pose[1] + rot(pose[2], model::mm(corner))[1])
+                })
+            })
+            .fold(f64::INFINITY, f64::min);
+        if lowest.is_finite() {
+            for pose in &mut poses {
+                pose[1] -= lowest;
+            }
+        }
+        poses
+    }
+
+    /// Puts a fallen robot back on its feet at its start, at rest, upright, with its
+    /// joints already at the servos' targets, as a person would set the real robot
+    /// down with its servos holding their positions: a robot stood up straight while
+    /// its targets are mid-stride would have its servos jerk to them at full speed
+    /// and knock it over again at once.
+    fn respawn(&mut self, robot: usize) {
+        let pose = self.pose_with_joints(robot, self.robots[robot].targets);
+        self.place(robot, pose);
         let x = self.hip_position(robot)[0];
         let steps = self.steps;
         let r = &mut self.robots[robot];
@@ -404,5 +459,62 @@ fn build_robot(world: &mut PhysicsWorld, index: usize) -> Robot {
         respawned_at_step: 0,
         pid_integral: 0.0,
         pid_previous: None,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::Respawn;
+
+    fn physics() -> Physics {
+        Physics::new(WorldSettings {
+            robots: 1,
+            respawn: Respawn::Each,
+            pid_rescue: None,
+        })
+    }
+
+    #[test]
+    fn zero_joints_give_the_standing_pose() {
+        let p = physics();
+        let posed = p.pose_with_joints(0, [0.0; 4]);
+        for (a, b) in posed
+            .iter()
+            .flatten()
+            .zip(p.robots[0].start.iter().flatten())
+        {
+            assert!((a - b).abs() < 1e-12, "{posed:?}");
+        }
+    }
+
+    #[test]
+    fn a_respawned_robot_stands_with_its_joints_at_the_targets() {
+        let mut p = physics();
+        let targets = [0.3, -0.3, -0.4, -0.1];
+        p.set_targets(0, targets);
+        p.tilt(0, 1.0);
+        let mut falls = 0;
+        p.step(|_| falls += 1);
+        assert_eq!(falls, 1, "tilted past 45°, it falls");
+        // The next step respawns it: upright, joints at the targets, on the ground.
+        p.step(|_| falls += 1);
+        let angles = p.servo_angles(0);
+        for (a, t) in angles.iter().zip(targets) {
+            assert!(
+                (a - t).abs() < 0.02,
+                "joints {angles:?} vs targets {targets:?}"
+            );
+        }
+        assert!(p.gyro(0).abs() < 0.02, "gyro {}", p.gyro(0));
+        let s = p.state(0);
+        assert!(!s.fallen && s.distance_m.abs() < 0.005, "{s:?}");
+        // Its joints are where the servos want them, so it does not jerk: it stays
+        // up for a second holding the pose.
+        for _ in 0..240 {
+            p.step(|_| falls += 1);
+        }
+        assert_eq!(falls, 1, "gyro {}", p.gyro(0));
     }
 }
