@@ -25,6 +25,7 @@
 
 mod devices;
 mod evaluate;
+mod evolve;
 mod import;
 mod replay;
 mod report;
@@ -163,6 +164,10 @@ enum Cmd {
     /// offline, as fast as it goes, into a recording with its ground truth and the
     /// current injected (none, DC or pulses).
     Simulate(simulate::SimulateArgs),
+    /// The thesis's genetic algorithm: evolve the gait genome on the simulated
+    /// biped (fitness = distance walked before falling), on every core, into a
+    /// `[control.robot]` table.
+    Evolve(evolve::EvolveArgs),
     /// Every stage of a running pipeline: alive or dead, counters, message rate,
     /// CPU and memory (beside `hybrot up` or a pipeline started otherwise).
     Status(status::StatusArgs),
@@ -241,6 +246,7 @@ fn main() -> ExitCode {
         Cmd::Report(args) => report::report(&args),
         Cmd::Import(args) => import::run(&args),
         Cmd::Simulate(args) => simulate::simulate(&args),
+        Cmd::Evolve(args) => evolve::evolve(&args),
     };
     match result {
         Ok(code) => code,

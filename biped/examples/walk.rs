@@ -1,0 +1,80 @@
+//! How far gaits walk open loop on the simulated biped: the kinematic seed, the
+//! authors' best genes and any genomes given, each with the oscillators the control
+//! stage runs (`Network::from_gait`) and with the authors' knees (robot.md).
+//!
+//! cargo run --release -p hybrot-biped --example walk -- [SECONDS] [GENOME.toml ...]
+//!
+//! A GENOME.toml is `hybrot evolve`'s output (degrees; only the five genome keys
+//! are read).
+
+use std::time::Instant;
+
+use hybrot_algo::oscillators::{CoupledOscillators, Gait};
+use hybrot_biped::walk::{self, WalkOutcome, CONTROL_HZ};
+
+fn genome_file(path: &str) -> Result<Gait, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
+    let value = |key: &str| -> Result<f64, String> {
+        text.lines()
+            .find_map(|l| l.strip_prefix(key)?.trim().strip_prefix('=')?.trim().parse().ok())
+            .ok_or(format!("{path}: no {key}"))
+    };
+    Ok(Gait {
+        hip_frequency_hz: value("hip_frequency_hz")?,
+        hip_amplitude_rad: value("hip_amplitude_deg")?.to_radians(),
+        knees_amplitude_rad: value("knees_amplitude_deg")?.to_radians(),
+        phase_knee1_rad: value("phase_knee1_deg")?.to_radians(),
+        phase_knee2_rad: value("phase_knee2_deg")?.to_radians(),
+    })
+}
+
+fn show(o: &WalkOutcome) -> String {
+    if o.fell {
+        format!("{:+.4} m, fell at {:.2} s", o.distance_m, o.time_s)
+    } else {
+        format!("{:+.4} m, standing after {:.0} s", o.distance_m, o.time_s)
+    }
+}
+
+fn main() -> Result<(), String> {
+    let mut args = std::env::args().skip(1).peekable();
+    let seconds = match args.peek().and_then(|a| a.parse::<f64>().ok()) {
+        Some(s) => {
+            args.next();
+            s
+        }
+        None => 60.0,
+    };
+    let mut gaits = vec![
+        ("kinematic seed".to_string(), Gait::kinematic_seed()),
+        (
+            "authors' best genes".to_string(),
+            Gait {
+                hip_frequency_hz: 0.5,
+                hip_amplitude_rad: 0.3130,
+                knees_amplitude_rad: -0.4282,
+                phase_knee1_rad: -0.2699,
+                phase_knee2_rad: -0.2115,
+            },
+        ),
+    ];
+    for path in args {
+        gaits.push((path.clone(), genome_file(&path)?));
+    }
+    println!("{seconds} s open loop, oscillators at {CONTROL_HZ} Hz");
+    for (name, gait) in &gaits {
+        let t = Instant::now();
+        let ours = walk::distance_before_fall(gait, seconds, CONTROL_HZ, 0).map_err(|e| e.to_string())?;
+        let wall = t.elapsed().as_secs_f64();
+        let net = walk::authors_network(gait).map_err(|e| e.to_string())?;
+        let osc = CoupledOscillators::from_network(net).map_err(|e| e.to_string())?;
+        let authors = walk::trace_oscillators(osc, seconds, CONTROL_HZ, 0, |_, _| {})
+            .map_err(|e| e.to_string())?;
+        println!(
+            "{name}: control stage's knees {} ({wall:.3} s wall); authors' knees {}",
+            show(&ours),
+            show(&authors)
+        );
+    }
+    Ok(())
+}
