@@ -2,7 +2,10 @@
 //! authors' best genes and any genomes given, each with the oscillators the control
 //! stage runs (`Network::from_gait`) and with the authors' knees (robot.md).
 //!
-//! cargo run --release -p hybrot-biped --example walk -- [SECONDS] [GENOME.toml ...]
+//! cargo run --release -p hybrot-biped --example walk -- [SECONDS] [--trace OUT.csv] [GENOME.toml ...]
+//!
+//! --trace writes the last gait's walk (control stage's oscillators) every 10th
+//! physics step: t_s, x_m, y_m, gyro_rad, the four servo angles and targets.
 //!
 //! A GENOME.toml is `hybrot evolve`'s output (degrees; only the five genome keys
 //! are read).
@@ -16,7 +19,14 @@ fn genome_file(path: &str) -> Result<Gait, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
     let value = |key: &str| -> Result<f64, String> {
         text.lines()
-            .find_map(|l| l.strip_prefix(key)?.trim().strip_prefix('=')?.trim().parse().ok())
+            .find_map(|l| {
+                l.strip_prefix(key)?
+                    .trim()
+                    .strip_prefix('=')?
+                    .trim()
+                    .parse()
+                    .ok()
+            })
             .ok_or(format!("{path}: no {key}"))
     };
     Ok(Gait {
@@ -45,6 +55,11 @@ fn main() -> Result<(), String> {
         }
         None => 60.0,
     };
+    let mut trace_to = None;
+    if args.peek().map(String::as_str) == Some("--trace") {
+        args.next();
+        trace_to = args.next();
+    }
     let mut gaits = vec![
         ("kinematic seed".to_string(), Gait::kinematic_seed()),
         (
@@ -64,7 +79,8 @@ fn main() -> Result<(), String> {
     println!("{seconds} s open loop, oscillators at {CONTROL_HZ} Hz");
     for (name, gait) in &gaits {
         let t = Instant::now();
-        let ours = walk::distance_before_fall(gait, seconds, CONTROL_HZ, 0).map_err(|e| e.to_string())?;
+        let ours =
+            walk::distance_before_fall(gait, seconds, CONTROL_HZ, 0).map_err(|e| e.to_string())?;
         let wall = t.elapsed().as_secs_f64();
         let net = walk::authors_network(gait).map_err(|e| e.to_string())?;
         let osc = CoupledOscillators::from_network(net).map_err(|e| e.to_string())?;
@@ -75,6 +91,36 @@ fn main() -> Result<(), String> {
             show(&ours),
             show(&authors)
         );
+    }
+    if let (Some(path), Some((name, gait))) = (trace_to, gaits.last()) {
+        let mut csv = String::from(
+            "t_s,x_m,y_m,gyro_rad,hip_l,hip_r,knee_l,knee_r,t_hip_l,t_hip_r,t_knee_l,t_knee_r\n",
+        );
+        let mut k = 0u64;
+        walk::trace(gait, seconds, CONTROL_HZ, 0, |t, w| {
+            k += 1;
+            if k.is_multiple_of(10) {
+                let s = w.state(0);
+                let g = w.targets(0);
+                csv.push_str(&format!(
+                    "{t:.4},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
+                    s.x_m,
+                    s.y_m,
+                    s.gyro_rad,
+                    s.servo_rad[0],
+                    s.servo_rad[1],
+                    s.servo_rad[2],
+                    s.servo_rad[3],
+                    g[0],
+                    g[1],
+                    g[2],
+                    g[3]
+                ));
+            }
+        })
+        .map_err(|e| e.to_string())?;
+        std::fs::write(&path, csv).map_err(|e| format!("{path}: {e}"))?;
+        println!("trace of {name}: {path}");
     }
     Ok(())
 }

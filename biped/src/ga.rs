@@ -314,10 +314,11 @@ where
         // Best first; ties keep the earlier individual first.
         let mut order: Vec<usize> = (0..pop.len()).collect();
         order.sort_by(|&a, &b| fit[b].total_cmp(&fit[a]).then(a.cmp(&b)));
-        let parents: Vec<Genome> = rank_select(&fit, settings.parents.min(settings.population), &mut rng)
-            .into_iter()
-            .map(|i| pop[i])
-            .collect();
+        let parents: Vec<Genome> =
+            rank_select(&fit, settings.parents.min(settings.population), &mut rng)
+                .into_iter()
+                .map(|i| pop[i])
+                .collect();
         let mut next: Vec<Genome> = order[..settings.elitism].iter().map(|&i| pop[i]).collect();
         let mut next_fit: Vec<f64> = order[..settings.elitism].iter().map(|&i| fit[i]).collect();
         let mut children = Vec::with_capacity(settings.population - settings.elitism);
@@ -403,7 +404,12 @@ mod tests {
     }
 
     fn toy(target: Genome) -> impl Fn(&Genome) -> f64 + Sync {
-        move |g| -g.iter().zip(&target).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
+        move |g| {
+            -g.iter()
+                .zip(&target)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>()
+        }
     }
 
     #[test]
@@ -433,8 +439,17 @@ mod tests {
             assert!(w[1].best_fitness >= w[0].best_fitness);
         }
         let start = out.generations[0].best_fitness;
-        assert!(out.best_fitness > start / 20.0, "{start} → {}", out.best_fitness);
-        assert!(out.best_fitness > -0.05, "best {:?} {}", out.best, out.best_fitness);
+        assert!(
+            out.best_fitness > start / 20.0,
+            "{start} → {}",
+            out.best_fitness
+        );
+        assert!(
+            out.best_fitness > -0.05,
+            "best {:?} {}",
+            out.best,
+            out.best_fitness
+        );
         assert!(in_bounds(&out.best));
         assert_eq!(toy(target)(&out.best), out.best_fitness);
     }
@@ -495,7 +510,10 @@ mod tests {
                 ..ok.clone()
             },
         ] {
-            assert!(evolve(&bad, &[], |_| 0.0, || {}, |_| {}).is_err(), "{bad:?}");
+            assert!(
+                evolve(&bad, &[], |_| 0.0, || {}, |_| {}).is_err(),
+                "{bad:?}"
+            );
         }
         let outside = [[3.0, 0.0, 0.0, 0.0, 0.0]];
         assert!(evolve(&ok, &outside, |_| 0.0, || {}, |_| {}).is_err());

@@ -380,7 +380,10 @@ mod tests {
         w.step(|f| panic!("unexpected {f:?}"));
         for r in 0..2 {
             let s = w.state(r);
-            assert!(!s.fallen && s.falls == 1 && s.gyro_rad.abs() < 0.01, "{s:?}");
+            assert!(
+                !s.fallen && s.falls == 1 && s.gyro_rad.abs() < 0.01,
+                "{s:?}"
+            );
             assert!(s.distance_m.abs() < 1e-3);
         }
     }

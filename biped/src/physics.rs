@@ -16,8 +16,7 @@ use rapier2d::prelude::*;
 
 use crate::model::{
     self, Part, FEMUR, FOOT, FRICTION, GRAVITY, HIPS, HIP_ANCHOR_FEMUR_MM, HIP_ANCHOR_HIPS_MM,
-    JOINT_LIMIT_RAD, KNEE_ANCHOR_FEMUR_MM, KNEE_ANCHOR_FOOT_MM, SERVO_SPEED_RAD_S,
-    SERVO_TORQUE_NM,
+    JOINT_LIMIT_RAD, KNEE_ANCHOR_FEMUR_MM, KNEE_ANCHOR_FOOT_MM, SERVO_SPEED_RAD_S, SERVO_TORQUE_NM,
 };
 use crate::{BipedState, Fall, Respawn, WorldSettings, FALL_ANGLE_RAD, PHYSICS_STEP_S};
 
@@ -151,7 +150,11 @@ impl Physics {
         match self.world.bodies.get(h) {
             Some(b) => {
                 let t = b.translation();
-                (f64::from(t.x), f64::from(t.y), f64::from(b.rotation().angle()))
+                (
+                    f64::from(t.x),
+                    f64::from(t.y),
+                    f64::from(b.rotation().angle()),
+                )
             }
             None => (0.0, 0.0, 0.0),
         }
@@ -273,9 +276,7 @@ impl Physics {
                     // to the hips is what brings a tilted hips body back over feet
                     // that stay put, so the rescue adds the PID output to both hips.
                     r.pid_integral += gyro * PHYSICS_STEP_S;
-                    let derivative = r
-                        .pid_previous
-                        .map_or(0.0, |p| (gyro - p) / PHYSICS_STEP_S);
+                    let derivative = r.pid_previous.map_or(0.0, |p| (gyro - p) / PHYSICS_STEP_S);
                     let u = pid.kp * gyro + pid.ki * r.pid_integral + pid.kd * derivative;
                     r.pid_previous = Some(gyro);
                     if u.is_finite() {

@@ -110,9 +110,7 @@ fn a_tiny_run_writes_a_genome_the_config_takes() {
     };
     assert_eq!(robot.hip_frequency_hz, value("hip_frequency_hz"));
     assert!((robot.hip_amplitude_rad - value("hip_amplitude_deg").to_radians()).abs() < 1e-12);
-    assert!(
-        (robot.knees_amplitude_rad - value("knees_amplitude_deg").to_radians()).abs() < 1e-12
-    );
+    assert!((robot.knees_amplitude_rad - value("knees_amplitude_deg").to_radians()).abs() < 1e-12);
     assert!((robot.phase_knee2_rad - value("phase_knee2_deg").to_radians()).abs() < 1e-12);
 
     // The seed is in generation 0 and the best is kept, so the best walks at least

@@ -177,8 +177,7 @@ pub fn evolve(args: &EvolveArgs) -> anyhow::Result<ExitCode> {
         values[3],
         values[4],
     );
-    std::fs::write(&args.out, text)
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;
     eprintln!(
         "hybrot: {} evaluations in {wall:.1} s (about {:.3} s of one thread each)",
         settings.evaluations() + 2,
