@@ -12,7 +12,7 @@ use hybrot_recording::{read_recording_strict, JointsRecord, OscillatorsRecord};
 
 /// sim.toml with a 0.6 s period whose CV (15 %) spreads the periods enough for a
 /// meaningful R² over a dozen cycles, a 1 s normaliser calibration, and the
-/// forward-rotated comparison robot.
+/// forward-rotated comparison robot, walking the kinematic seed.
 fn short_period_config(dir: &std::path::Path) -> std::path::PathBuf {
     let mut text = std::fs::read_to_string(shipped_config("sim.toml")).expect("sim.toml");
     for (from, to) in [
@@ -24,6 +24,27 @@ fn short_period_config(dir: &std::path::Path) -> std::path::PathBuf {
         assert!(text.contains(from), "sim.toml lacks `{from}`");
         text = text.replacen(from, to, 1);
     }
+    // The amplitude checks below are for the thesis's kinematic seed, whatever
+    // genome sim.toml ships.
+    let genome = [
+        "hip_frequency_hz",
+        "hip_amplitude_deg",
+        "knees_amplitude_deg",
+        "phase_knee1_deg",
+        "phase_knee2_deg",
+    ];
+    let mut pinned = String::new();
+    for line in text.lines().filter(|l| !genome.iter().any(|k| l.starts_with(k))) {
+        pinned.push_str(line);
+        pinned.push('\n');
+        if line.trim() == "[control.robot]" {
+            pinned.push_str(
+                "hip_frequency_hz = 0.5\nhip_amplitude_deg = 15.0\nknees_amplitude_deg = 20.0\n\
+                 phase_knee1_deg = -90.0\nphase_knee2_deg = -90.0\n",
+            );
+        }
+    }
+    let text = pinned;
     let path = dir.join("robot.toml");
     std::fs::write(&path, text).expect("write config");
     path
