@@ -34,7 +34,10 @@ fn short_period_config(dir: &std::path::Path) -> std::path::PathBuf {
         "phase_knee2_deg",
     ];
     let mut pinned = String::new();
-    for line in text.lines().filter(|l| !genome.iter().any(|k| l.starts_with(k))) {
+    for line in text
+        .lines()
+        .filter(|l| !genome.iter().any(|k| l.starts_with(k)))
+    {
         pinned.push_str(line);
         pinned.push('\n');
         if line.trim() == "[control.robot]" {
