@@ -314,6 +314,7 @@ pub struct RobotStateRecord {
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub x_m: f64,
+    /// Hip height, m; null for the real robot.
     #[serde(deserialize_with = "null_float::f64")]
     #[schemars(with = "Option<f64>")]
     pub y_m: f64,

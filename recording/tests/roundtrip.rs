@@ -146,6 +146,24 @@ fn batch(i: u64) -> Vec<Record> {
         knee2_rad: -0.5,
         trace: trace(first, &["control"]),
     }));
+    records.push(Record::RobotState(RobotStateRecord {
+        seq: i,
+        rotation: rotation.into(),
+        source: "sim".into(),
+        t_ns: first * 100_000 + 1,
+        joint_seq: (i > 0).then_some(i - 1),
+        fallen: i % 2 == 1,
+        falls: i / 2,
+        gyro_rad: -0.375,
+        servo_hip_left_rad: 0.125,
+        servo_hip_right_rad: -0.125,
+        servo_knee_left_rad: 0.25,
+        servo_knee_right_rad: -0.5,
+        x_m: 0.0625 * i as f64,
+        y_m: 0.09375,
+        distance_m: 0.03125 * i as f64,
+        trace: trace(first, &["control", "robot"]),
+    }));
     for stage in ["acquire", "fsm", "record"] {
         records.push(Record::Health(HealthRecord {
             stage: stage.into(),
@@ -224,6 +242,7 @@ fn expected(records: &[Record], damage: Option<String>) -> Recording {
             Record::Intervals(x) => rec.intervals.push(x),
             Record::Oscillators(x) => rec.oscillators.push(x),
             Record::Joints(x) => rec.joints.push(x),
+            Record::RobotState(x) => rec.robot_states.push(x),
             Record::Command(x) => rec.commands.push(x),
             Record::Output(x) => rec.outputs.push(x),
             Record::TruthSpike(x) => rec.truth_spikes.push(x),
