@@ -28,6 +28,7 @@
 //!   the R² of each interval against the period.
 //! - [`oscillators`]: the robot's coupled oscillators (thesis eq. 2.1, explicit Euler).
 //! - [`robot`]: one invariant-driven robot (onsets → cycles → multiples → joints).
+//! - [`rescue`]: `robot-rescue`'s trigger (a pulse when the robot tilts past a threshold).
 //!
 //! Percentile statistics live in `hybrot-recording` (`stats`), beside the reports
 //! that use them.
@@ -41,6 +42,7 @@ pub mod jaccard;
 pub mod normalise;
 pub mod oscillators;
 pub mod pyloric_model;
+pub mod rescue;
 pub mod robot;
 pub mod safety;
 pub mod square;

@@ -36,14 +36,24 @@ pub enum Due<T> {
     },
 }
 
+/// A pulse waiting for its time.
+#[derive(Debug, Clone, Copy)]
+struct Pending<T> {
+    due_ns: u64,
+    current_na: f32,
+    duration_ns: u64,
+    context: T,
+}
+
 /// Pulses waiting for their delay, and the heartbeat, in one sequence-numbered
-/// stream of commands.
+/// stream of commands. Besides the burst trigger's pulses, a caller can queue a
+/// pulse of its own for now ([`CommandScheduler::pulse_now`]: `robot-rescue`).
 #[derive(Debug, Clone)]
 pub struct CommandScheduler<T> {
     trigger: Option<BurstTrigger>,
     heartbeat_ns: u64,
     next_heartbeat: u64,
-    pending: VecDeque<(u64, T)>,
+    pending: VecDeque<Pending<T>>,
     capacity: usize,
     seq: u64,
     dropped: u64,
@@ -94,31 +104,61 @@ impl<T: Copy> CommandScheduler<T> {
         if neuron != t.neuron {
             return false;
         }
+        self.push(Pending {
+            due_ns: now_ns.saturating_add(t.delay_ns),
+            current_na: t.current_na,
+            duration_ns: t.duration_ns,
+            context,
+        })
+    }
+
+    /// A pulse of `current_na` for `duration_ns`, due at `now_ns` (emitted by the
+    /// next [`CommandScheduler::due`] at or after it, after the pulses queued
+    /// before it). Returns false when refused: no room (counted in
+    /// [`CommandScheduler::dropped`]), a non-finite current or a zero duration.
+    pub fn pulse_now(
+        &mut self,
+        current_na: f32,
+        duration_ns: u64,
+        now_ns: u64,
+        context: T,
+    ) -> bool {
+        if !current_na.is_finite() || duration_ns == 0 {
+            return false;
+        }
+        // The queue is emitted in order: behind a delayed pulse it waits for that
+        // one (only when a caller mixes the two; `robot-rescue` has no trigger).
+        let due_ns = self.pending.back().map_or(now_ns, |p| p.due_ns.max(now_ns));
+        self.push(Pending {
+            due_ns,
+            current_na,
+            duration_ns,
+            context,
+        })
+    }
+
+    fn push(&mut self, pending: Pending<T>) -> bool {
         if self.pending.len() >= self.capacity {
             self.dropped += 1;
             return false;
         }
-        self.pending
-            .push_back((now_ns.saturating_add(t.delay_ns), context));
+        self.pending.push_back(pending);
         true
     }
 
     /// Hands every command due at `now_ns` to `emit`, pulses first (each also
     /// counts as a heartbeat), then a heartbeat if one is due.
     pub fn due(&mut self, now_ns: u64, mut emit: impl FnMut(Due<T>)) {
-        while let Some(&(due, context)) = self.pending.front() {
-            if due > now_ns {
+        while let Some(&p) = self.pending.front() {
+            if p.due_ns > now_ns {
                 break;
             }
             self.pending.pop_front();
-            let Some(t) = self.trigger else {
-                break;
-            };
             emit(Due::Pulse {
                 seq: self.seq,
-                current_na: t.current_na,
-                duration_ns: t.duration_ns,
-                context,
+                current_na: p.current_na,
+                duration_ns: p.duration_ns,
+                context: p.context,
             });
             self.seq += 1;
             self.next_heartbeat = now_ns.saturating_add(self.heartbeat_ns);
@@ -134,12 +174,10 @@ impl<T: Copy> CommandScheduler<T> {
     pub fn next_deadline(&self) -> u64 {
         self.pending
             .front()
-            .map_or(self.next_heartbeat, |&(due, _)| {
-                due.min(self.next_heartbeat)
-            })
+            .map_or(self.next_heartbeat, |p| p.due_ns.min(self.next_heartbeat))
     }
 
-    /// Onsets that found no room for their pulse.
+    /// Pulses that found no room in the queue.
     pub fn dropped(&self) -> u64 {
         self.dropped
     }
@@ -305,6 +343,39 @@ mod tests {
             .collect();
         assert_eq!(pulses, vec!['a', 'b']);
         assert!(collect(&mut s, 500 * MS).is_empty());
+    }
+
+    #[test]
+    fn a_pulse_now_goes_out_at_once_with_its_own_parameters_and_feeds_the_watchdog() {
+        let mut s = CommandScheduler::<u8>::new(None, 100 * MS, 2, 0).unwrap();
+        assert_eq!(collect(&mut s, 0), vec![Due::Heartbeat { seq: 0 }]);
+        assert!(s.pulse_now(-3.0, 200 * MS, 30 * MS, 9));
+        assert_eq!(s.next_deadline(), 30 * MS);
+        assert_eq!(
+            collect(&mut s, 30 * MS),
+            vec![Due::Pulse {
+                seq: 1,
+                current_na: -3.0,
+                duration_ns: 200 * MS,
+                context: 9
+            }]
+        );
+        assert_eq!(s.next_deadline(), 130 * MS);
+        // Refused: nonsense parameters (not a drop), then a full queue (a drop).
+        assert!(!s.pulse_now(f32::NAN, 1, 40 * MS, 0));
+        assert!(!s.pulse_now(-1.0, 0, 40 * MS, 0));
+        assert_eq!(s.dropped(), 0);
+        assert!(s.pulse_now(-1.0, MS, 40 * MS, 1) && s.pulse_now(-1.0, MS, 40 * MS, 2));
+        assert!(!s.pulse_now(-1.0, MS, 40 * MS, 3));
+        assert_eq!(s.dropped(), 1);
+        let contexts: Vec<u8> = collect(&mut s, 40 * MS)
+            .into_iter()
+            .filter_map(|d| match d {
+                Due::Pulse { context, .. } => Some(context),
+                Due::Heartbeat { .. } => None,
+            })
+            .collect();
+        assert_eq!(contexts, vec![1, 2]);
     }
 
     #[test]
