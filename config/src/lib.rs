@@ -656,6 +656,24 @@ pub enum Policy {
     BurstTriggered(BurstTriggered),
     /// Copy an input channel to the output (loopback delay test).
     Passthrough(Passthrough),
+    /// A hyperpolarising pulse into PD when the robot's hip angle passes a
+    /// threshold (needs the robot: `control.robot.enabled`).
+    RobotRescue(RobotRescue),
+}
+
+/// `robot-rescue`: see `hybrot_algo::rescue`. The file gives the threshold in
+/// degrees; it is radians here.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotRescue {
+    /// |hip angle to the vertical| that triggers a pulse, in (0, π/4) (π/4 = 45°
+    /// is the fall).
+    pub threshold_rad: f64,
+    /// < 0 (hyperpolarising); clamped by `inject.max_current_na`.
+    pub current_na: f32,
+    /// > 0; cut by `inject.max_pulse_ms`.
+    pub duration_ms: f64,
+    /// Shortest time between two pulses' starts, >= `duration_ms`.
+    pub refractory_ms: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

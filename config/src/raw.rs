@@ -421,6 +421,8 @@ pub struct Control {
     pub burst_triggered: Field<BurstTriggered>,
     #[serde(deserialize_with = "spanned_table")]
     pub passthrough: Field<Passthrough>,
+    #[serde(deserialize_with = "spanned_table")]
+    pub robot_rescue: Field<RobotRescue>,
     #[serde(deserialize_with = "table")]
     pub robot: Robot,
     pub heartbeat_ms: Field<Int>,
@@ -435,6 +437,16 @@ pub struct BurstTriggered {
     pub current_na: Field<Num>,
     pub duration_ms: Field<Num>,
     pub delay_ms: Field<Num>,
+}
+
+/// `[control.robot_rescue]`: a hyperpolarising pulse when the robot tilts.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotRescue {
+    pub threshold_deg: Field<Num>,
+    pub current_na: Field<Num>,
+    pub duration_ms: Field<Num>,
+    pub refractory_ms: Field<Num>,
 }
 
 /// `[control.robot]`: the invariant-driven robot. Angles are written in degrees

@@ -20,7 +20,7 @@ use crate::{
     Acquire, AnalogReference, BurstTriggered, CardSettings, CircuitParameters, CircuitSource,
     Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
     Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
-    PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Robot,
+    PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Robot, RobotRescue,
     SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdLevel, ThresholdMethod,
     Wait, WindowStage,
 };
@@ -1533,6 +1533,7 @@ impl Cx<'_> {
             None,
             Burst,
             Pass,
+            Rescue,
         }
         let kind = self.choice(
             &c.policy,
@@ -1542,12 +1543,14 @@ impl Cx<'_> {
                 ("none", Kind::None),
                 ("burst-triggered", Kind::Burst),
                 ("passthrough", Kind::Pass),
+                ("robot-rescue", Kind::Rescue),
             ],
         )?;
         let selected = match kind {
             Kind::None => "none",
             Kind::Burst => "burst-triggered",
             Kind::Pass => "passthrough",
+            Kind::Rescue => "robot-rescue",
         };
         if !matches!(kind, Kind::Burst) {
             self.unused_section(
@@ -1567,8 +1570,29 @@ impl Cx<'_> {
                 selected,
             )?;
         }
+        if !matches!(kind, Kind::Rescue) {
+            self.unused_section(
+                &c.robot_rescue,
+                "control.robot_rescue",
+                "control.policy",
+                "robot-rescue",
+                selected,
+            )?;
+        }
+        let robot = self.robot(&c.robot)?;
         let policy = match kind {
             Kind::None => Policy::None,
+            Kind::Rescue => {
+                if !robot.enabled {
+                    return Err(self.err(
+                        span_of(&c.policy),
+                        "control.robot.enabled",
+                        "control.policy = \"robot-rescue\" acts on the robot's hip angle, so \
+                         it needs the robot: expected control.robot.enabled = true, found false",
+                    ));
+                }
+                Policy::RobotRescue(self.robot_rescue(c)?)
+            }
             Kind::Burst => {
                 let default = raw::BurstTriggered::default();
                 let b = c.burst_triggered.as_ref().map_or(&default, |b| b.get_ref());
@@ -1619,7 +1643,7 @@ impl Cx<'_> {
         };
         Ok(Control {
             policy,
-            robot: self.robot(&c.robot)?,
+            robot,
             heartbeat_ms: self.int(
                 &c.heartbeat_ms,
                 "control.heartbeat_ms",
@@ -1629,6 +1653,57 @@ impl Cx<'_> {
             )? as u64,
             wait: self.wait(&c.wait, "control.wait")?,
             cpu: self.cpu(&c.cpu, "control.cpu")?,
+        })
+    }
+
+    fn robot_rescue(&self, c: &raw::Control) -> Res<RobotRescue> {
+        let default = raw::RobotRescue::default();
+        let r = c.robot_rescue.as_ref().map_or(&default, |r| r.get_ref());
+        let k = |name: &str| format!("control.robot_rescue.{name}");
+        let threshold_deg = self.num(
+            &r.threshold_deg,
+            &k("threshold_deg"),
+            20.0,
+            "a number in (0, 45) (degrees; 45 is the fall)",
+            |x| x > 0.0 && x < 45.0,
+        )?;
+        let duration_ms = self.num(
+            &r.duration_ms,
+            &k("duration_ms"),
+            200.0,
+            "a finite number > 0 (milliseconds)",
+            |x| x > 0.0 && x.is_finite(),
+        )?;
+        let refractory_ms = self.num(
+            &r.refractory_ms,
+            &k("refractory_ms"),
+            1000.0,
+            "a finite number > 0 (milliseconds)",
+            |x| x > 0.0 && x.is_finite(),
+        )?;
+        if refractory_ms < duration_ms {
+            return Err(self.err(
+                later(&[span_of(&r.duration_ms), span_of(&r.refractory_ms)]),
+                &k("refractory_ms"),
+                format!(
+                    "expected at least control.robot_rescue.duration_ms = {} (a pulse must \
+                     end before the next may start), found {}",
+                    show(duration_ms),
+                    show(refractory_ms)
+                ),
+            ));
+        }
+        Ok(RobotRescue {
+            threshold_rad: threshold_deg.to_radians(),
+            current_na: self.num32(
+                &r.current_na,
+                &k("current_na"),
+                -2.0,
+                "a number < 0 (nA; hyperpolarising)",
+                |x| x < 0.0,
+            )?,
+            duration_ms,
+            refractory_ms,
         })
     }
 

@@ -2009,6 +2009,154 @@ fn policy_section_for_another_policy_is_an_error() {
     );
 }
 
+#[test]
+fn robot_rescue_defaults_and_keys() {
+    let deg = std::f64::consts::PI / 180.0;
+    let s = ok("[control]\npolicy = \"robot-rescue\"\n");
+    assert_eq!(
+        s.control.policy,
+        Policy::RobotRescue(RobotRescue {
+            threshold_rad: 20.0 * deg,
+            current_na: -2.0,
+            duration_ms: 200.0,
+            refractory_ms: 1000.0,
+        })
+    );
+    let s = ok(
+        "[control]\npolicy = \"robot-rescue\"\n[control.robot_rescue]\n\
+                threshold_deg = 30\ncurrent_na = -8\nduration_ms = 50\nrefractory_ms = 50\n",
+    );
+    let Policy::RobotRescue(r) = s.control.policy else {
+        panic!("{:?}", s.control.policy)
+    };
+    assert!((r.threshold_rad - 30.0 * deg).abs() < 1e-15);
+    // Above inject.max_current_na is allowed here: inject clamps it.
+    assert_eq!(
+        (r.current_na, r.duration_ms, r.refractory_ms),
+        (-8.0, 50.0, 50.0)
+    );
+}
+
+#[test]
+fn robot_rescue_rules() {
+    let p = "[control]\npolicy = \"robot-rescue\"\n[control.robot_rescue]\n";
+    for (line, column, needles) in [
+        (
+            "threshold_deg = 0",
+            17,
+            &["control.robot_rescue.threshold_deg", "(0, 45)", "found 0"],
+        ),
+        (
+            "threshold_deg = 45",
+            17,
+            &[
+                "control.robot_rescue.threshold_deg",
+                "45 is the fall",
+                "found 45",
+            ],
+        ),
+        (
+            "current_na = 0",
+            14,
+            &["control.robot_rescue.current_na", "< 0", "found 0"],
+        ),
+        (
+            "current_na = 2",
+            14,
+            &[
+                "control.robot_rescue.current_na",
+                "hyperpolarising",
+                "found 2",
+            ],
+        ),
+        (
+            "current_na = nan",
+            14,
+            &["control.robot_rescue.current_na", "< 0", "found nan"],
+        ),
+        (
+            "duration_ms = 0",
+            15,
+            &["control.robot_rescue.duration_ms", "> 0", "found 0"],
+        ),
+        (
+            "duration_ms = inf",
+            15,
+            &["control.robot_rescue.duration_ms", "finite", "found inf"],
+        ),
+        (
+            "refractory_ms = -1",
+            17,
+            &["control.robot_rescue.refractory_ms", "> 0", "found -1"],
+        ),
+    ] {
+        check(&format!("{p}{line}\n"), 4, column, needles);
+    }
+    // Refractory shorter than the pulse: at the later of the two keys, or the one
+    // given when the other is the default (duration 200 ms).
+    check(
+        &format!("{p}refractory_ms = 100\n"),
+        4,
+        17,
+        &[
+            "control.robot_rescue.refractory_ms",
+            "at least control.robot_rescue.duration_ms = 200",
+            "found 100",
+        ],
+    );
+    check(
+        &format!("{p}refractory_ms = 500\nduration_ms = 600\n"),
+        5,
+        15,
+        &[
+            "control.robot_rescue.refractory_ms",
+            "duration_ms = 600",
+            "found 500",
+        ],
+    );
+    check(
+        &format!("{p}trheshold_deg = 10\n"),
+        4,
+        1,
+        &["unknown key `trheshold_deg` in [control.robot_rescue]"],
+    );
+    // The section only applies with the policy.
+    check(
+        "[control]\npolicy = \"burst-triggered\"\n[control.robot_rescue]\nthreshold_deg = 10\n",
+        3,
+        1,
+        &[
+            "control.robot_rescue",
+            "only applies when control.policy = \"robot-rescue\"",
+            "is \"burst-triggered\"",
+        ],
+    );
+    check(
+        "[control.robot_rescue]\n",
+        1,
+        1,
+        &["control.robot_rescue", "is \"none\""],
+    );
+    // It acts on the robot's angle: no robot, no policy.
+    check(
+        "[control]\npolicy = \"robot-rescue\"\n[control.robot]\nenabled = false\n",
+        2,
+        10,
+        &[
+            "control.robot.enabled",
+            "needs the robot",
+            "expected control.robot.enabled = true, found false",
+        ],
+    );
+    // Its pulses feed inject's watchdog like any command; heartbeats as always.
+    check(
+        "[control]\npolicy = \"robot-rescue\"\nheartbeat_ms = 600\n",
+        3,
+        16,
+        &["inject.watchdog_ms", "heartbeat_ms = 600"],
+    );
+}
+
 // ---------------------------------------------------------------- inject
 
 #[test]
