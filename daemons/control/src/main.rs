@@ -5,7 +5,13 @@
 //! - `burst-triggered`: a pulse of I nA for D ms at each onset of one neuron
 //!   (activity-dependent stimulation), optionally D' ms after the detection;
 //! - `passthrough`: the loopback test; the injection stage follows the input
-//!   itself, so this stage only reports intervals.
+//!   itself, so this stage only reports intervals;
+//! - `robot-rescue`: a hyperpolarising pulse when the robot tilts towards a
+//!   fall. The stage subscribes `hybrot/robot/state` and feeds the real-label
+//!   robot's states (rotation "none"; the rotated comparison robot never
+//!   triggers) to [`RescueTrigger`]; its pulses go out at once as `Pulse`
+//!   commands with no causing onset (`cause_onset_sample` = `NO_SAMPLE`) and the
+//!   robot state's trace, so inject's safety limits apply to them as to any.
 //!
 //! A heartbeat command goes out every `heartbeat_ms` so the injection stage's
 //! watchdog can tell a live controller from a dead one.
@@ -25,7 +31,9 @@
 //! destabilise it, and the step grid restarts from now rather than replaying
 //! the missed steps.
 //!
-//! In a replay (`hybrot replay`) the stage runs on the sample clock instead:
+//! In a replay (`hybrot replay`) the stage runs on the sample clock instead
+//! (there `robot-rescue` sends heartbeats only: a replay is open loop and has no
+//! live robot whose fall a pulse could prevent):
 //! an event acts at the time of its deciding sample, heartbeats, pulse delays
 //! and robot steps at their own sample times, and the clock advances only as
 //! far as the FSM's progress says every event has arrived
@@ -34,6 +42,7 @@
 use hybrot_algo::intervals::CycleTracker;
 use hybrot_algo::invariants::LabelRotation;
 use hybrot_algo::oscillators::{Gait, MAX_DT_S};
+use hybrot_algo::rescue::{RescueParams, RescueTrigger};
 use hybrot_algo::robot::RobotDrive;
 use hybrot_algo::stimulation::{BurstTrigger, CommandScheduler, Due, StepClock};
 use hybrot_algo::timeline::catch_up;
@@ -41,10 +50,12 @@ use hybrot_algo::Label;
 use hybrot_config::{Policy, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CommandKind, CycleIntervals, InjectionCommand, JointTargets,
-    OscillatorStates, Progress, Stage, TraceHeader, NO_SAMPLE,
+    OscillatorStates, Progress, RobotState, Stage, TraceHeader, NO_SAMPLE,
 };
 use hybrot_runtime::persist::StateFile;
-use hybrot_runtime::{monotonic_ns, run_loop, Next, Output, Rate, SampleClock, StageRuntime};
+use hybrot_runtime::{
+    monotonic_ns, run_loop, Input, Next, Output, Rate, SampleClock, StageRuntime,
+};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -180,14 +191,66 @@ impl RobotLoop {
     }
 }
 
+/// What caused a pulse, for its command: an onset (the event, when it was
+/// received) or a robot state (its trace, when it was received).
+#[derive(Debug, Clone, Copy)]
+enum Cause {
+    Onset(BurstEvent, u64),
+    Robot(TraceHeader, u64),
+}
+
+/// `robot-rescue`: the robot's states in, pulses into the scheduler.
+struct Rescue {
+    trigger: RescueTrigger,
+    states: Input<RobotState>,
+}
+
+impl Rescue {
+    /// Every state received so far, acted on at `now`: the real-label robot's
+    /// feed the trigger, whose pulses are queued for now.
+    fn poll(
+        trigger: &mut RescueTrigger,
+        states: &Input<RobotState>,
+        rt: &mut StageRuntime,
+        scheduler: &mut CommandScheduler<Cause>,
+        now: u64,
+    ) -> anyhow::Result<()> {
+        while let Some(state) = states.receive()? {
+            rt.counters.messages_in += 1;
+            if state.rotation != LabelRotation::None.as_u8() {
+                continue;
+            }
+            let Some(pulse) = trigger.update(state.gyro_rad, state.fallen != 0, now) else {
+                continue;
+            };
+            tracing::info!(
+                "robot tilted to {:.1}° (robot step {}): rescue pulse of {} nA for {} ms",
+                state.gyro_rad.to_degrees(),
+                state.seq,
+                pulse.current_na,
+                pulse.duration_ns / 1_000_000
+            );
+            if !scheduler.pulse_now(
+                pulse.current_na,
+                pulse.duration_ns,
+                now,
+                Cause::Robot(state.trace, now),
+            ) {
+                rt.counters.drops += 1;
+                tracing::warn!("too many pulses pending; a rescue pulse dropped");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Everything the stage decides with, apart from the runtime: the interval
 /// tracker, the command scheduler and the robots. Its methods take the time
 /// from the caller (monotonic live, sample time in a replay).
 struct Control {
     tracker: CycleTracker,
     trigger: Option<BurstTrigger>,
-    /// A pulse's context: the event that caused it and when it was received.
-    scheduler: CommandScheduler<(BurstEvent, u64)>,
+    scheduler: CommandScheduler<Cause>,
     robot: Option<RobotLoop>,
     state: StateFile,
     intervals_out: Output<CycleIntervals>,
@@ -232,7 +295,9 @@ impl Control {
             })?;
             rt.counters.messages_out += 1;
         }
-        if !self.scheduler.on_onset(neuron, now, (*event, recv_ns))
+        if !self
+            .scheduler
+            .on_onset(neuron, now, Cause::Onset(*event, recv_ns))
             && self.trigger.is_some_and(|t| t.neuron == neuron)
         {
             rt.counters.drops += 1;
@@ -284,15 +349,23 @@ impl Control {
 }
 
 /// The injection command for a due pulse or heartbeat issued at `now`.
-fn command_of(due: Due<(BurstEvent, u64)>, last_sample: u64, now: u64) -> InjectionCommand {
+fn command_of(due: Due<Cause>, last_sample: u64, now: u64) -> InjectionCommand {
     match due {
         Due::Pulse {
             seq,
             current_na,
             duration_ns,
-            context: (event, recv_ns),
+            context,
         } => {
-            let mut trace = event.trace;
+            let (mut trace, recv_ns, cause_onset_sample, t_acq_onset_ns) = match context {
+                Cause::Onset(event, recv_ns) => (
+                    event.trace,
+                    recv_ns,
+                    event.onset_sample,
+                    event.t_acq_onset_ns,
+                ),
+                Cause::Robot(trace, recv_ns) => (trace, recv_ns, NO_SAMPLE, 0),
+            };
             trace.push_stamp(Stage::Control, recv_ns, monotonic_ns());
             InjectionCommand {
                 trace,
@@ -301,8 +374,8 @@ fn command_of(due: Due<(BurstEvent, u64)>, last_sample: u64, now: u64) -> Inject
                 _reserved: [0; 3],
                 current_na,
                 duration_ns,
-                cause_onset_sample: event.onset_sample,
-                t_acq_onset_ns: event.t_acq_onset_ns,
+                cause_onset_sample,
+                t_acq_onset_ns,
                 t_issue_ns: now,
             }
         }
@@ -375,8 +448,25 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             );
         }
     }
+    let mut rescue = match (&settings.control.policy, &replay) {
+        (Policy::RobotRescue(r), None) => Some(Rescue {
+            trigger: RescueTrigger::new(RescueParams {
+                threshold_rad: r.threshold_rad,
+                current_na: r.current_na,
+                duration_ns: (r.duration_ms * 1e6) as u64,
+                refractory_ns: (r.refractory_ms * 1e6) as u64,
+            })?,
+            // A state published while this stage was down is not acted on late.
+            states: rt.input_from_now::<RobotState>(service::ROBOT_STATE, Rate::Recorded)?,
+        }),
+        (Policy::RobotRescue(_), Some(_)) => {
+            tracing::warn!("robot-rescue in a replay: open loop, no live robot; heartbeats only");
+            None
+        }
+        _ => None,
+    };
     match replay {
-        None => run_live(&mut rt, settings, &input, &mut control)?,
+        None => run_live(&mut rt, settings, &input, &mut control, rescue.as_mut())?,
         Some(clock) => run_replay(&mut rt, settings, &input, &mut control, clock)?,
     }
     rt.publish_health(monotonic_ns())?;
@@ -386,13 +476,23 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
 fn run_live(
     rt: &mut StageRuntime,
     settings: &Settings,
-    input: &hybrot_runtime::Input<BurstEvent>,
+    input: &Input<BurstEvent>,
     control: &mut Control,
+    rescue: Option<&mut Rescue>,
 ) -> anyhow::Result<()> {
-    run_loop(settings.control.wait.into(), &[input.listener()], |_| {
+    let (mut trigger, states) = match rescue {
+        Some(r) => (Some(&mut r.trigger), Some(&r.states)),
+        None => (None, None),
+    };
+    let mut listeners = vec![input.listener()];
+    listeners.extend(states.map(Input::listener));
+    run_loop(settings.control.wait.into(), &listeners, |_| {
         while let Some(event) = input.receive()? {
             let now = monotonic_ns();
             control.on_event(rt, &event, now, now)?;
+        }
+        if let (Some(trigger), Some(states)) = (trigger.as_deref_mut(), states) {
+            Rescue::poll(trigger, states, rt, &mut control.scheduler, monotonic_ns())?;
         }
         let now = monotonic_ns();
         let next = control.run_due(rt, now)?;
@@ -407,7 +507,7 @@ fn run_live(
 fn run_replay(
     rt: &mut StageRuntime,
     settings: &Settings,
-    input: &hybrot_runtime::Input<BurstEvent>,
+    input: &Input<BurstEvent>,
     control: &mut Control,
     clock: SampleClock,
 ) -> anyhow::Result<()> {
