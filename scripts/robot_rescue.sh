@@ -59,9 +59,9 @@ python3 - "$out" "$secs" <<'PY'
 import json, sys
 from mcap.reader import make_reader
 out, secs = sys.argv[1], float(sys.argv[2])
-print(f"{secs:.0f} s per run; falls counted as fallen 0 -> 1 transitions on /robot/state")
-print("| policy | robot (rotation) | states | falls | falls per minute | longest walk (m) | rescue pulses |")
-print("|---|---|---|---|---|---|---|")
+print(f"{secs:.0f} s per run; falls = increments of /robot/state's `falls` counter")
+print("| policy | robot (rotation) | states | falls | falls per minute | longest walk (m) | largest tilt (deg) | rescue pulses |")
+print("|---|---|---|---|---|---|---|---|")
 for policy in ["none", "robot-rescue"]:
     path = f"{out}/{policy}.mcap"
     robots, pulses = {}, 0
@@ -74,16 +74,23 @@ for policy in ["none", "robot-rescue"]:
                 if m.get("reason") == "command" and m.get("current_na"):
                     pulses += 1
                 continue
-            r = robots.setdefault(str(m.get("rotation")), {"n": 0, "falls": 0, "was": False, "walk": 0.0})
+            r = robots.setdefault(
+                str(m.get("rotation")), {"n": 0, "falls": 0, "last": None, "walk": 0.0, "tilt": 0.0}
+            )
             r["n"] += 1
-            fallen = bool(m.get("fallen"))
-            if fallen and not r["was"]:
-                r["falls"] += 1
-            r["was"] = fallen
+            falls = int(m.get("falls") or 0)
+            # A restarted robot stage counts from 0 again.
+            if r["last"] is not None and falls > r["last"]:
+                r["falls"] += falls - r["last"]
+            elif r["last"] is None:
+                r["falls"] += falls
+            r["last"] = falls
             r["walk"] = max(r["walk"], float(m.get("distance_m") or 0.0))
+            if not m.get("fallen"):
+                r["tilt"] = max(r["tilt"], abs(float(m.get("gyro_rad") or 0.0)) * 57.29577951308232)
     for rotation, r in sorted(robots.items()):
         print(
             f"| {policy} | {rotation} | {r['n']} | {r['falls']} | {r['falls'] * 60 / secs:.2f} "
-            f"| {r['walk']:.2f} | {pulses} |"
+            f"| {r['walk']:.2f} | {r['tilt']:.1f} | {pulses} |"
         )
 PY

@@ -66,11 +66,11 @@ fn rescue_config(dir: &std::path::Path) -> std::path::PathBuf {
         text.contains(&format!("\nmax_current_na = {MAX_CURRENT_NA:.1}\n")),
         "sim.toml's current limit is not {MAX_CURRENT_NA} nA"
     );
-    // A simulated robot would publish real-label states beside ours.
+    // A simulated robot would publish real-label states beside ours: no [robot]
+    // section, no robot stage (its sim-only keys are errors without one).
     if let Some(i) = text.find("\n[robot]\n") {
         let section_end = text[i + 1..].find("\n[").map_or(text.len(), |j| i + 1 + j);
-        let section = text[i..section_end].replace("kind = \"sim\"", "kind = \"none\"");
-        text = format!("{}{}{}", &text[..i], section, &text[section_end..]);
+        text = format!("{}{}", &text[..i + 1], &text[section_end..]);
     }
     let path = dir.join("rescue.toml");
     std::fs::write(&path, text).expect("write config");
@@ -174,7 +174,8 @@ fn a_tilting_robot_gets_one_clamped_hyperpolarising_pulse_per_tilt() {
     for (h, name) in healths.iter().zip(["control", "inject", "record"]) {
         assert!(
             eventually(Duration::from_secs(60), || h.receive().ok().flatten()).is_some(),
-            "hybrot-{name} never reported health"
+            "hybrot-{name} never reported health: {}",
+            std::fs::read_to_string(dir.path().join("up.log")).unwrap_or_default()
         );
     }
 
