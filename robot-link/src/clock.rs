@@ -129,6 +129,7 @@ impl PublishClock {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 
@@ -229,6 +230,7 @@ impl FallCounter {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod fall_tests {
     use super::FallCounter;
 

@@ -140,6 +140,7 @@ pub fn decode_state(bytes: &[u8]) -> Result<RobotDatagram, LinkError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
