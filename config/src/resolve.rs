@@ -21,8 +21,8 @@ use crate::{
     Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
     Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
     PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Respawn, Robot,
-    RobotKind, RobotSettings, RobotUdp, SampleEncoding, Settings, SquareSettings, SyntheticSettings, ThresholdLevel, ThresholdMethod,
-    Wait, WindowStage,
+    RobotKind, RobotSettings, RobotUdp, SampleEncoding, Settings, SquareSettings,
+    SyntheticSettings, ThresholdLevel, ThresholdMethod, Wait, WindowStage,
 };
 use hybrot_algo::pyloric_model::network::MAX_DT_MS;
 use hybrot_algo::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
@@ -1901,7 +1901,9 @@ impl Cx<'_> {
             if f.is_none() {
                 return Ok(None);
             }
-            Ok(Some(self.int(f, key, 0, 1..=65_535, "a UDP port in 1..=65535")? as u16))
+            Ok(Some(
+                self.int(f, key, 0, 1..=65_535, "a UDP port in 1..=65535")? as u16,
+            ))
         };
         let Some(address) = &t.address else {
             return Err(self.err(
@@ -1916,8 +1918,7 @@ impl Cx<'_> {
         // IP address or host name takes robot.udp.port.
         let host_name = |h: &str| {
             !h.is_empty()
-                && h
-                    .chars()
+                && h.chars()
                     .all(|ch| ch.is_ascii_alphanumeric() || matches!(ch, '.' | '-'))
         };
         let with_port = match written.parse::<std::net::SocketAddr>() {

@@ -2182,8 +2182,10 @@ fn record_rules() {
 
 #[test]
 fn robot_keys() {
-    let s = ok("[robot]\nkind = \"sim\"\nrespawn = \"both\"\npid_rescue = true\nseed = 7\n\
-                publish_hz = 50\ncpu = 0\n");
+    let s = ok(
+        "[robot]\nkind = \"sim\"\nrespawn = \"both\"\npid_rescue = true\nseed = 7\n\
+                publish_hz = 50\ncpu = 0\n",
+    );
     assert_eq!(
         s.robot,
         RobotSettings {
@@ -2196,8 +2198,10 @@ fn robot_keys() {
         }
     );
     assert_eq!(s.robot.publish_period_ns(), 20_000_000);
-    let u = ok("[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"192.168.4.1:4210\"\n\
-                listen_port = 4211\n");
+    let u = ok(
+        "[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"192.168.4.1:4210\"\n\
+                listen_port = 4211\n",
+    );
     assert_eq!(
         u.robot.kind,
         RobotKind::Udp(RobotUdp {
@@ -2207,8 +2211,10 @@ fn robot_keys() {
         })
     );
     assert_eq!(u.robot.kind.name(), "udp");
-    let host = ok("[robot]\nkind = \"udp\"\nudp = { address = \"neurobip.local\", port = 9, \
-                   listen_port = 10 }\n");
+    let host = ok(
+        "[robot]\nkind = \"udp\"\nudp = { address = \"neurobip.local\", port = 9, \
+                   listen_port = 10 }\n",
+    );
     assert_eq!(
         host.robot.kind,
         RobotKind::Udp(RobotUdp {
@@ -2217,10 +2223,15 @@ fn robot_keys() {
             listen_port: 10
         })
     );
-    let named = ok("[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"bip.local:77\"\nlisten_port = 6\n");
-    assert!(matches!(named.robot.kind, RobotKind::Udp(RobotUdp { ref host, port: 77, .. }) if host == "bip.local"));
+    let named =
+        ok("[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"bip.local:77\"\nlisten_port = 6\n");
+    assert!(
+        matches!(named.robot.kind, RobotKind::Udp(RobotUdp { ref host, port: 77, .. }) if host == "bip.local")
+    );
     let v6 = ok("[robot]\nkind = \"udp\"\n[robot.udp]\naddress = \"[::1]:5\"\nlisten_port = 6\n");
-    assert!(matches!(v6.robot.kind, RobotKind::Udp(RobotUdp { ref host, port: 5, .. }) if host == "::1"));
+    assert!(
+        matches!(v6.robot.kind, RobotKind::Udp(RobotUdp { ref host, port: 5, .. }) if host == "::1")
+    );
 }
 
 #[test]
@@ -2265,12 +2276,7 @@ fn robot_rules() {
         8,
         &["robot.seed", "non-negative integer"],
     );
-    check(
-        "[robot]\ncpu = 1024\n",
-        2,
-        7,
-        &["robot.cpu", "0..=1023"],
-    );
+    check("[robot]\ncpu = 1024\n", 2, 7, &["robot.cpu", "0..=1023"]);
     check(
         "[robot]\nkinds = \"sim\"\n",
         2,
@@ -2282,7 +2288,11 @@ fn robot_rules() {
         "[robot]\nkind = \"udp\"\nrespawn = \"both\"\n",
         3,
         11,
-        &["robot.respawn", "only when robot.kind = \"sim\"", "is \"udp\""],
+        &[
+            "robot.respawn",
+            "only when robot.kind = \"sim\"",
+            "is \"udp\"",
+        ],
     );
     check(
         "[robot]\npid_rescue = true\n",

@@ -175,7 +175,13 @@ mod tests {
     fn a_stall_drops_the_excess_steps() {
         let mut c = PhysicsClock::new(0.004, 10, 0).unwrap();
         // 1 s stalled: 250 steps due, 10 run, 240 dropped.
-        assert_eq!(c.due(1_000_000_000), StepsDue { run: 10, dropped: 240 });
+        assert_eq!(
+            c.due(1_000_000_000),
+            StepsDue {
+                run: 10,
+                dropped: 240
+            }
+        );
         // And the grid goes on from there.
         assert_eq!(c.due(1_004_000_000), StepsDue { run: 1, dropped: 0 });
         assert!(PhysicsClock::new(0.0, 1, 0).is_err());

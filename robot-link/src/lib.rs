@@ -15,6 +15,6 @@ pub use clock::{
     robot_index, robots_for, ClockError, FallCounter, PhysicsClock, PublishClock, StepsDue,
 };
 pub use codec::{
-    decode_event, decode_state, detection_time_s, encode_event, encode_state, neuron_byte, LinkError, RobotDatagram,
-    EVENT_LEN, SERVOS, STATE_LEN,
+    decode_event, decode_state, detection_time_s, encode_event, encode_state, neuron_byte,
+    LinkError, RobotDatagram, EVENT_LEN, SERVOS, STATE_LEN,
 };

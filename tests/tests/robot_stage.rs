@@ -24,7 +24,9 @@ use hybrot_robot_link::{codec, RobotDatagram};
 /// other `(from, to)` edits.
 fn config(dir: &std::path::Path, robot: &str, edits: &[(&str, &str)]) -> std::path::PathBuf {
     let text = std::fs::read_to_string(shipped_config("sim.toml")).expect("sim.toml");
-    let at = text.find("\n[robot]\n").expect("sim.toml has a [robot] section");
+    let at = text
+        .find("\n[robot]\n")
+        .expect("sim.toml has a [robot] section");
     let mut text = format!("{}\n{robot}", &text[..at + 1]);
     for (from, to) in [
         ("mean_period_s = 1.0", "mean_period_s = 0.6"),
@@ -41,7 +43,12 @@ fn config(dir: &std::path::Path, robot: &str, edits: &[(&str, &str)]) -> std::pa
     path
 }
 
-fn up(prefix: &TestPrefix, config: &std::path::Path, record: &std::path::Path, secs: u32) -> std::process::Output {
+fn up(
+    prefix: &TestPrefix,
+    config: &std::path::Path,
+    record: &std::path::Path,
+    secs: u32,
+) -> std::process::Output {
     let mut cmd = command("hybrot", prefix);
     cmd.arg("up")
         .arg("--config")
@@ -135,7 +142,11 @@ fn the_udp_link_talks_to_a_fake_robot_and_drops_bad_datagrams() {
     let rec: Recording = read_recording_strict(&file).expect("recording");
 
     // One 9-byte message per FSM event, the neuron and the deciding sample's time.
-    assert!(rec.events.len() >= 10, "only {} FSM events", rec.events.len());
+    assert!(
+        rec.events.len() >= 10,
+        "only {} FSM events",
+        rec.events.len()
+    );
     assert_eq!(events.len(), rec.events.len(), "messages vs FSM events");
     let rate = rec.run_info.as_ref().expect("run info").sample_rate_hz;
     let mut last = f64::NEG_INFINITY;
@@ -201,8 +212,14 @@ fn the_simulated_robots_publish_at_50_hz_and_walk() {
     for (rotation, states) in &robots {
         let span_s = (states[states.len() - 1].t_ns - states[0].t_ns) as f64 / 1e9;
         let rate = (states.len() - 1) as f64 / span_s;
-        let max_x = states.iter().map(|s| s.x_m).fold(f64::NEG_INFINITY, f64::max);
-        let max_d = states.iter().map(|s| s.distance_m).fold(f64::NEG_INFINITY, f64::max);
+        let max_x = states
+            .iter()
+            .map(|s| s.x_m)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let max_d = states
+            .iter()
+            .map(|s| s.distance_m)
+            .fold(f64::NEG_INFINITY, f64::max);
         let falls = states.last().map_or(0, |s| s.falls);
         eprintln!(
             "robot {rotation}: {} states over {span_s:.1} s = {rate:.1} Hz; max x {max_x:.3} m, \

@@ -549,8 +549,7 @@ pub fn robot_series(rec: &Recording) -> Option<RobotSeries> {
         out.distance.push((n.clone(), points(&|s| s.distance_m)));
         out.hip_angle
             .push((n.clone(), points(&|s| s.gyro_rad.to_degrees())));
-        out.falls
-            .push((n, states.last().map_or(0, |s| s.falls)));
+        out.falls.push((n, states.last().map_or(0, |s| s.falls)));
     }
     Some(out)
 }

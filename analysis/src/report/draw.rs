@@ -640,17 +640,19 @@ impl Draw for RobotFigure<'_> {
             .flat_map(|s| s.1.iter());
         let (x0, x1) = x_range(all_t);
         let x1 = x1 + (x1 - x0) * 0.12;
-        let panels: [(&str, &str, &Vec<(String, Vec<(f64, f64)>)>, bool); 2] = [
+        // (caption, y axis, lines, whether it is the angle panel)
+        type Panel<'b> = (&'b str, &'b str, &'b [(String, Vec<(f64, f64)>)], bool);
+        let panels: [Panel; 2] = [
             (
                 "distance walked since the last respawn",
                 "distance (m)",
-                &self.data.distance,
+                &self.data.distance[..],
                 false,
             ),
             (
                 "hip body angle to the vertical (dashed: the fall angle, ±45°)",
                 "hip angle (°)",
-                &self.data.hip_angle,
+                &self.data.hip_angle[..],
                 true,
             ),
         ];

@@ -772,7 +772,14 @@ mod tests {
         let stems: Vec<&str> = report.figures.iter().map(|f| f.stem.as_str()).collect();
         assert_eq!(
             stems,
-            ["trace", "latency", "invariants", "intervals", "joints", "robot"]
+            [
+                "trace",
+                "latency",
+                "invariants",
+                "intervals",
+                "joints",
+                "robot"
+            ]
         );
         for f in &report.figures {
             assert!(
@@ -805,7 +812,13 @@ mod tests {
         let r = robot_series(&rec).unwrap();
         let names: Vec<&str> = r.distance.iter().map(|s| s.0.as_str()).collect();
         assert_eq!(names, ["real labels", "labels rotated forward"]);
-        assert_eq!(r.falls, [("real labels".into(), 1), ("labels rotated forward".into(), 1)]);
+        assert_eq!(
+            r.falls,
+            [
+                ("real labels".into(), 1),
+                ("labels rotated forward".into(), 1)
+            ]
+        );
         // Distance in metres, angle in degrees, on the run's clock.
         let (t, d) = r.distance[0].1[599];
         assert!((t - 599.0 * 0.016_666_667).abs() < 1e-6, "{t}");

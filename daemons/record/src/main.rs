@@ -13,15 +13,13 @@ use clap::Parser;
 use hybrot_config::{Method, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CardInfo, CardTiming, CommandKind, CycleIntervals, InjectionCommand,
-    JointTargets, LabelBlock, LabelRotation, OscillatorStates, OutputWrite, RobotState, SampleBlock,
-    Stage,
-    StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason, NO_SAMPLE,
+    JointTargets, LabelBlock, LabelRotation, OscillatorStates, OutputWrite, RobotState,
+    SampleBlock, Stage, StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason, NO_SAMPLE,
 };
 use hybrot_recording::{
     BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, JointsRecord, OscillatorRecord,
     OscillatorsRecord, OutputRecord, Record, RecordingWriter, RobotStateRecord, RunInfoRecord,
-    StallRecord,
-    StampRecord, TraceRecord, TruthBurstRecord, TruthSpikeRecord, WriterOptions,
+    StallRecord, StampRecord, TraceRecord, TruthBurstRecord, TruthSpikeRecord, WriterOptions,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
 

@@ -32,9 +32,7 @@ use hybrot_config::{RobotKind, RobotUdp, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, JointTargets, LabelRotation, RobotState, Stage, TraceHeader, NO_SAMPLE,
 };
-use hybrot_robot_link::{
-    codec, robot_index, robots_for, FallCounter, PhysicsClock, PublishClock,
-};
+use hybrot_robot_link::{codec, robot_index, robots_for, FallCounter, PhysicsClock, PublishClock};
 use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageRuntime, Waiting};
 
 /// Longest stall the physics catches up on; beyond it the excess time is dropped.
@@ -49,7 +47,10 @@ fn main() -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Robot, &settings)?;
     match &settings.robot.kind {
         RobotKind::None => {
-            anyhow::bail!("robot.kind is \"none\" in {}: no robot to run", settings.file)
+            anyhow::bail!(
+                "robot.kind is \"none\" in {}: no robot to run",
+                settings.file
+            )
         }
         RobotKind::Sim => run_sim(&mut rt, &settings)?,
         RobotKind::Udp(udp) => run_udp(&mut rt, &settings, udp)?,
@@ -187,8 +188,12 @@ fn robot_address(udp: &RobotUdp) -> anyhow::Result<SocketAddr> {
 
 fn run_udp(rt: &mut StageRuntime, settings: &Settings, udp: &RobotUdp) -> anyhow::Result<()> {
     let robot = robot_address(udp)?;
-    let socket = UdpSocket::bind(("0.0.0.0", udp.listen_port))
-        .with_context(|| format!("binding UDP port {} (robot.udp.listen_port)", udp.listen_port))?;
+    let socket = UdpSocket::bind(("0.0.0.0", udp.listen_port)).with_context(|| {
+        format!(
+            "binding UDP port {} (robot.udp.listen_port)",
+            udp.listen_port
+        )
+    })?;
     socket
         .set_nonblocking(true)
         .context("making the robot's socket non-blocking")?;
@@ -272,7 +277,8 @@ fn run_udp(rt: &mut StageRuntime, settings: &Settings, udp: &RobotUdp) -> anyhow
         }
         let now = monotonic_ns();
         let health = rt.health_tick(now)?;
-        Ok(Next::WaitUntil(Some(health.min(now + UDP_POLL_MS * 1_000_000))))
+        Ok(Next::WaitUntil(Some(
+            health.min(now + UDP_POLL_MS * 1_000_000),
+        )))
     })
 }
-
