@@ -129,6 +129,7 @@ impl PublishClock {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 
@@ -174,7 +175,13 @@ mod tests {
     fn a_stall_drops_the_excess_steps() {
         let mut c = PhysicsClock::new(0.004, 10, 0).unwrap();
         // 1 s stalled: 250 steps due, 10 run, 240 dropped.
-        assert_eq!(c.due(1_000_000_000), StepsDue { run: 10, dropped: 240 });
+        assert_eq!(
+            c.due(1_000_000_000),
+            StepsDue {
+                run: 10,
+                dropped: 240
+            }
+        );
         // And the grid goes on from there.
         assert_eq!(c.due(1_004_000_000), StepsDue { run: 1, dropped: 0 });
         assert!(PhysicsClock::new(0.0, 1, 0).is_err());
@@ -229,6 +236,7 @@ impl FallCounter {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod fall_tests {
     use super::FallCounter;
 
