@@ -1,6 +1,6 @@
 //! How far gaits walk open loop on the simulated biped: the kinematic seed, the
-//! authors' best genes and any genomes given, each with the oscillators the control
-//! stage runs (`Network::from_gait`) and with the authors' knees (robot.md).
+//! authors' best genes and any genomes given, with the oscillators the control
+//! stage runs (`Network::from_gait`, the authors' knees of robot.md).
 //!
 //! cargo run --release -p hybrot-biped --example walk -- [SECONDS] [--trace OUT.csv] [GENOME.toml ...]
 //!
@@ -12,7 +12,7 @@
 
 use std::time::Instant;
 
-use hybrot_algo::oscillators::{CoupledOscillators, Gait};
+use hybrot_algo::oscillators::Gait;
 use hybrot_biped::walk::{self, WalkOutcome, CONTROL_HZ};
 
 fn genome_file(path: &str) -> Result<Gait, String> {
@@ -82,15 +82,7 @@ fn main() -> Result<(), String> {
         let ours =
             walk::distance_before_fall(gait, seconds, CONTROL_HZ, 0).map_err(|e| e.to_string())?;
         let wall = t.elapsed().as_secs_f64();
-        let net = walk::authors_network(gait).map_err(|e| e.to_string())?;
-        let osc = CoupledOscillators::from_network(net).map_err(|e| e.to_string())?;
-        let authors = walk::trace_oscillators(osc, seconds, CONTROL_HZ, 0, |_, _| {})
-            .map_err(|e| e.to_string())?;
-        println!(
-            "{name}: control stage's knees {} ({wall:.3} s wall); authors' knees {}",
-            show(&ours),
-            show(&authors)
-        );
+        println!("{name}: {} ({wall:.3} s wall)", show(&ours));
     }
     if let (Some(path), Some((name, gait))) = (trace_to, gaits.last()) {
         let mut csv = String::from(

@@ -8,7 +8,7 @@
 //! hip_right, knee1, knee2], exactly what the control stage publishes on
 //! `/control/joints`.
 
-use hybrot_algo::oscillators::{CoupledOscillators, Gait, Joints, Network, KNEE1, KNEE2};
+use hybrot_algo::oscillators::{CoupledOscillators, Gait, Joints};
 
 use crate::{BipedError, Respawn, World, WorldSettings, PHYSICS_STEP_S};
 
@@ -58,22 +58,6 @@ pub fn trace(
         reason: e.to_string(),
     })?;
     trace_oscillators(oscillators, seconds, control_hz, seed, each_step)
-}
-
-/// The authors' knees (robot.md, "Controller"): amplitude a_knee/2 about an offset
-/// −a_knee/2, so a knee swings between 0 and −a_knee, where
-/// [`Network::from_gait`] swings it ±a_knee about 0. For comparisons only: the
-/// control stage runs [`Network::from_gait`].
-pub fn authors_network(gait: &Gait) -> Result<Network, BipedError> {
-    let mut net = Network::from_gait(gait).map_err(|e| BipedError::Invalid {
-        name: "gait",
-        reason: e.to_string(),
-    })?;
-    for k in [KNEE1, KNEE2] {
-        net.oscillators[k].amplitude_rad = gait.knees_amplitude_rad / 2.0;
-        net.oscillators[k].offset_rad = -gait.knees_amplitude_rad / 2.0;
-    }
-    Ok(net)
 }
 
 /// As [`trace`] for any oscillators (their multiples as set).
@@ -186,9 +170,9 @@ mod tests {
     }
 
     #[test]
-    fn authors_knees_swing_between_zero_and_minus_a() {
+    fn the_knees_swing_between_zero_and_minus_a_as_the_authors_did() {
         let g = Gait::kinematic_seed();
-        let mut osc = CoupledOscillators::from_network(authors_network(&g).unwrap()).unwrap();
+        let mut osc = CoupledOscillators::new(g).unwrap();
         let (mut lo, mut hi) = (f64::MAX, f64::MIN);
         for k in 0..6000 {
             let j = osc.step(0.01);

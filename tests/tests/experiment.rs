@@ -102,7 +102,10 @@ fn falls_experiment_on_a_simulated_recording() {
     assert!((duration - 90.0).abs() < 0.01, "{duration}");
     // Every onset decided within the run acts (the last physics step is just
     // short of 90 s, so an onset decided in its final instant may not).
-    let within = decided.iter().filter(|&&d| (d as f64) < 90.0 * 10_000.0 - 50.0).count();
+    let within = decided
+        .iter()
+        .filter(|&&d| (d as f64) < 90.0 * 10_000.0 - 50.0)
+        .count();
     let used = each["onsets_used"].as_u64().unwrap() as usize;
     assert!(
         used == within || used == within + 1,
@@ -113,7 +116,10 @@ fn falls_experiment_on_a_simulated_recording() {
     assert_eq!(robots[1]["rotation"], "forward");
     for r in robots {
         let walks = r["walks"].as_array().unwrap();
-        let total: f64 = walks.iter().map(|w| w["duration_s"].as_f64().unwrap()).sum();
+        let total: f64 = walks
+            .iter()
+            .map(|w| w["duration_s"].as_f64().unwrap())
+            .sum();
         assert!(
             (total - duration).abs() < 0.1,
             "respawn each: the walks fill the run ({total} s of {duration} s)"
