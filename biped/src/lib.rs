@@ -5,10 +5,12 @@
 //! Pure library code: targets in, fixed physics steps, state out; no clock, no I/O.
 //! The same seed and the same targets give the same trajectory.
 //!
-//! API CONTRACT (agreed before the implementation; helpers code against it):
-//! - [`World::new`], [`World::set_targets`], [`World::step`], [`World::state`].
-//! - Servo order everywhere: [hip left, hip right, knee left, knee right]
-//!   (= `JointTargets` hip_left, hip_right, knee1, knee2).
+//! - [`World`]: `new`, `set_targets`, `step`, `state`; servo order everywhere is
+//!   [hip left, hip right, knee left, knee right] (= `JointTargets` hip_left,
+//!   hip_right, knee1, knee2).
+//! - [`walk`]: a gait's open-loop walk; [`ga`]: the thesis's genetic algorithm;
+//!   [`experiment`]: the thesis's two-robot falls experiment; [`model`]: the
+//!   morphology in SI units.
 
 use thiserror::Error;
 
