@@ -597,7 +597,9 @@ fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
     assert!(out.status.success(), "{}", stderr(&out));
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     let stages = json["stages"].as_array().expect("stages");
-    assert_eq!(stages.len(), 7);
+    // The seven pipeline stages and the robot (config/sim.toml runs the simulated one).
+    assert_eq!(stages.len(), 8);
+    assert!(stages.iter().any(|s| s["stage"] == "robot"), "{stages:?}");
     for s in stages {
         assert_eq!(s["alive"], true, "{s}");
         assert!(s["pid"].as_u64().is_some(), "{s}");
