@@ -161,6 +161,8 @@ pub enum SorterParams {
         electrodes: Vec<crate::spikes::ElectrodeParams>,
         #[serde(default)]
         phase_windows: Vec<crate::spikes::assign::PhaseWindow>,
+        #[serde(default)]
+        phase_tables: Vec<crate::spikes::UnitPhaseTable>,
     },
 }
 
@@ -172,10 +174,12 @@ impl SorterParams {
                 detect,
                 electrodes,
                 phase_windows,
+                phase_tables,
             } => Some(crate::spikes::SpikeSorterParams {
                 detect: *detect,
                 electrodes: electrodes.clone(),
                 phase_windows: phase_windows.clone(),
+                phase_tables: phase_tables.clone(),
             }),
             _ => None,
         }

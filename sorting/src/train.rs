@@ -256,8 +256,22 @@ pub fn train_spike_model(
     signature: PipelineSignature,
     recording: &str,
 ) -> Result<(ModelFile, crate::spikes::SpikeTraining), SortError> {
+    train_spike_model_with(z, samples, roles, channel_names, signature, recording, &[])
+}
+
+/// [`train_spike_model`] with a person's corrections (class, neuron), applied
+/// before the rhythm maps the other units ([`crate::spikes::train_spikes_with`]).
+pub fn train_spike_model_with(
+    z: &[Vec<f32>],
+    samples: &[u64],
+    roles: &[hybrot_algo::ElectrodeRole],
+    channel_names: &[String],
+    signature: PipelineSignature,
+    recording: &str,
+    fixed: &[(usize, hybrot_algo::Label)],
+) -> Result<(ModelFile, crate::spikes::SpikeTraining), SortError> {
     let opts = crate::spikes::SpikeTrainOptions::for_rate(signature.sample_rate_hz);
-    let t = crate::spikes::train_spikes(z, samples, roles, channel_names, &opts)?;
+    let t = crate::spikes::train_spikes_with(z, samples, roles, channel_names, &opts, fixed)?;
     let a = &t.assignment;
     let mut class_windows = vec![0usize; t.classes.len()];
     let mut first = 0;
@@ -283,6 +297,7 @@ pub fn train_spike_model(
             detect: t.params.detect,
             electrodes: t.params.electrodes.clone(),
             phase_windows: t.params.phase_windows.clone(),
+            phase_tables: t.params.phase_tables.clone(),
         },
         training: TrainingInfo {
             recording: recording.to_string(),

@@ -12,7 +12,7 @@ use hybrot_analysis::report::units::{UnitWaveforms, UnitsFigure};
 use hybrot_config::{ModelKind, ModelMethod};
 use hybrot_sorting::offline;
 use hybrot_sorting::pipeline::pipeline_signature;
-use hybrot_sorting::train::train_spike_model;
+use hybrot_sorting::train::train_spike_model_with;
 use hybrot_sorting::ModelFile;
 
 use crate::sorting::{report_on_training_recording, settings_for, LabelSource, TrainArgs};
@@ -164,15 +164,34 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             .collect::<Vec<_>>()
             .join(", ")
     );
-    let (mut model, t) = train_spike_model(
+    // A person's map goes into the training, so the rhythm maps the other units
+    // and learns every unit's phase table with the corrected neurons.
+    let fixed = match args.map.as_deref() {
+        Some(text) => parse_map(text, usize::MAX)?,
+        None => Vec::new(),
+    };
+    let (mut model, t) = train_spike_model_with(
         &replayed.z,
         &replayed.samples,
         roles,
         &settings.pipeline.channels,
         pipeline_signature(&settings),
         &args.from.display().to_string(),
-    )?;
-    apply_map(&mut model, args.map.as_deref())?;
+        &fixed,
+    )
+    .map_err(|e| {
+        if fixed.is_empty() {
+            anyhow::anyhow!(e)
+        } else {
+            anyhow::anyhow!("--map: {e}")
+        }
+    })?;
+    for (class, neuron) in &fixed {
+        model.training.mapping_overrides.push(format!(
+            "{class}={} (set before the rhythm mapped the other units)",
+            neuron.name()
+        ));
+    }
     // The evidence, unit by unit.
     let classes = t.class_units();
     println!("units (class: channel, role, spikes, median peak, spikes per cycle, locking, mean phase, in reference bursts → neuron):");

@@ -35,6 +35,8 @@ use hybrot_algo::threshold_calibration::otsu_sorted;
 use crate::mapping::median;
 use hybrot_algo::{ElectrodeRole, Label};
 
+use super::rhythm::{burst_per_cycle, enrichment, in_burst, union_max_isi, Cycle, PhaseTable};
+
 /// One unit's spikes, as the mapping sees them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UnitTrain {
@@ -76,6 +78,9 @@ pub struct Assignment {
     pub reference_max_isi_samples: Option<u64>,
     pub reference_period_samples: Option<f64>,
     pub phase_windows: Vec<PhaseWindow>,
+    /// With a reference electrode: per electrode per unit, its neuron per phase
+    /// bin of the reference cycle (`None`: the unit's label holds at every phase).
+    pub tables: Vec<Vec<Option<PhaseTable>>>,
     /// LP, PY, PD.
     pub confidence: [f64; 3],
     pub order_fraction: f64,
@@ -347,6 +352,17 @@ const MAX_HOLD_S: f64 = 0.1;
 /// Maps every unit of every electrode to a neuron (see the module docs).
 /// `electrodes[e]` is (role, units of that electrode); `rate` in Hz.
 pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -> Assignment {
+    assign_units_with(electrodes, rate, &[])
+}
+
+/// [`assign_units`] with a person's corrections: `fixed` (electrode, unit,
+/// neuron) sets those units' neurons before the rhythm is read, so the per-cycle
+/// bursts, the other units' neurons and every phase table follow the correction.
+pub fn assign_units_with(
+    electrodes: &[(ElectrodeRole, Vec<UnitTrain>)],
+    rate: f64,
+    fixed: &[(usize, usize, Label)],
+) -> Assignment {
     let mut labels: Vec<Vec<Label>> = electrodes
         .iter()
         .map(|(_, u)| vec![Label::Noise; u.len()])
@@ -434,6 +450,7 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
             reference_max_isi_samples: ref_max_isi,
             reference_period_samples: None,
             phase_windows: Vec::new(),
+            tables: electrodes.iter().map(|(_, u)| vec![None; u.len()]).collect(),
             confidence: [0.0; 3],
             order_fraction: 0.0,
             cycles: cycles.len(),
@@ -641,6 +658,121 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
             }
         }
     }
+    // A person's corrections, before the rhythm decides the rest.
+    for &(e, k, n) in fixed {
+        if let Some(l) = labels.get_mut(e).and_then(|u| u.get_mut(k)) {
+            *l = n;
+            notes.push(format!("electrode {e} unit {k} set to {n} by hand"));
+        }
+    }
+    let is_fixed = |e: usize, k: usize| fixed.iter().any(|&(fe, fk, _)| fe == e && fk == k);
+    // 3a. The second neuron after the reference (PY after PD) from the rhythm:
+    // per cycle, the burst of the union of its candidate units between the first
+    // neuron's burst and the next reference onset; a unit joins when its free
+    // spikes fall inside those bursts far above chance (rhythm.rs).
+    let mut tables: Vec<Vec<Option<PhaseTable>>> = electrodes
+        .iter()
+        .map(|(_, u)| vec![None; u.len()])
+        .collect();
+    let spans: Vec<Cycle> = cycles
+        .iter()
+        .map(|&(a, b)| Cycle {
+            onset: a,
+            reference_offset: ref_bursts
+                .iter()
+                .find(|x| x.onset == a)
+                .map_or(a, |x| x.offset),
+            next_onset: b,
+        })
+        .collect();
+    let lvn_units: Vec<(usize, usize)> = electrodes
+        .iter()
+        .enumerate()
+        .filter(|(_, (r, _))| *r == ElectrodeRole::Lvn)
+        .flat_map(|(e, (_, u))| (0..u.len()).map(move |k| (e, k)))
+        .collect();
+    let free_union = |set: &[(usize, usize)]| -> Vec<u64> {
+        let trains: Vec<&UnitTrain> = set.iter().map(|&(e, k)| &electrodes[e].1[k]).collect();
+        unmasked(&merged(&trains))
+    };
+    let mut rhythm_bursts: Option<(Label, Vec<Option<Burst>>, Label, Vec<Option<Burst>>)> = None;
+    if let Some(rn) = ref_neuron {
+        let first = rn.next_in_sequence();
+        let second = first.next_in_sequence();
+        let of = |labels: &Vec<Vec<Label>>, n: Label| -> Vec<(usize, usize)> {
+            lvn_units
+                .iter()
+                .copied()
+                .filter(|&(e, k)| labels[e][k] == n)
+                .collect()
+        };
+        let first_t = free_union(&of(&labels, first));
+        let first_b = burst_per_cycle(
+            &first_t,
+            &spans,
+            |_, c| (c.reference_offset, c.next_onset),
+            burst_max_isi(&first_t, rate),
+            2,
+        );
+        // The first neuron's burst and the second's overlap on real nerves: the
+        // second may start from the middle of the first's burst.
+        let window = |i: usize, c: &Cycle| {
+            let from = first_b[i].map_or(c.reference_offset, |b| b.onset + (b.offset - b.onset) / 2);
+            (from, c.next_onset)
+        };
+        let seeds = of(&labels, second);
+        let free_per_cycle = |e: usize, k: usize| {
+            unmasked(&electrodes[e].1[k].times).len() as f64 / spans.len().max(1) as f64
+        };
+        let pool: Vec<(usize, usize)> = lvn_units
+            .iter()
+            .copied()
+            .filter(|&(e, k)| {
+                labels[e][k] == Label::Noise
+                    && !is_fixed(e, k)
+                    && free_per_cycle(e, k) >= MIN_SPIKES_PER_CYCLE
+            })
+            .collect();
+        let mut members = seeds.clone();
+        for pass in 0..2 {
+            let base: Vec<(usize, usize)> = if pass == 0 {
+                seeds.iter().chain(&pool).copied().collect()
+            } else {
+                members.clone()
+            };
+            let t = free_union(&base);
+            if t.is_empty() {
+                break;
+            }
+            let b = burst_per_cycle(&t, &spans, window, union_max_isi(&t, rate), 3);
+            members = seeds.clone();
+            for &(e, k) in &pool {
+                let en = enrichment(&electrodes[e].1[k].times, |t| !masked(t), &spans, &b);
+                if en.joins() {
+                    members.push((e, k));
+                }
+            }
+        }
+        for &(e, k) in &members {
+            if labels[e][k] == Label::Noise {
+                labels[e][k] = second;
+                notes.push(format!(
+                    "electrode {e} unit {k}: its spikes fall inside {second}'s bursts (found on the union of its candidate units): {second}"
+                ));
+            }
+        }
+        let second_t = free_union(&members);
+        let second_b = burst_per_cycle(&second_t, &spans, window, union_max_isi(&second_t, rate), 3);
+        notes.push(format!(
+            "{first}: a burst in {} of {} cycles; {second}: {} units, a burst in {} of {} cycles",
+            first_b.iter().flatten().count(),
+            spans.len(),
+            members.len(),
+            second_b.iter().flatten().count(),
+            spans.len()
+        ));
+        rhythm_bursts = Some((first, first_b, second, second_b));
+    }
     // 3b. Phase windows (with a reference): where each other neuron's spikes fall
     // in the cycle, by the clock the live sorter runs.
     let mut phase_windows = Vec::new();
@@ -703,22 +835,95 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
             }
         }
     }
-    // 4. Confidence.
+    // 3c. Each lvn unit's neuron per phase bin, from its training spikes'
+    // per-cycle labels: inside the reference's bursts the reference neuron's (or
+    // noise), inside the first neuron's burst of the cycle the first's, inside
+    // the second's the second's, else noise. A unit of the reference neuron may
+    // so carry the second neuron's spikes between the reference's bursts.
+    if let (Some(rn), Some((first, first_b, second, second_b))) = (ref_neuron, &rhythm_bursts) {
+        for &(e, k) in &lvn_units {
+            let own = labels[e][k];
+            if own == Label::Noise {
+                continue;
+            }
+            let times = &electrodes[e].1[k].times;
+            let spikes: Vec<(f64, Label)> = times
+                .iter()
+                .zip(clock_phases(times))
+                .filter_map(|(&t, p)| {
+                    let l = if masked(t) {
+                        if own == rn {
+                            rn
+                        } else {
+                            Label::Noise
+                        }
+                    } else if own == *first && in_burst(t, &spans, first_b) {
+                        *first
+                    } else if (own == *second || own == rn) && in_burst(t, &spans, second_b) {
+                        *second
+                    } else {
+                        Label::Noise
+                    };
+                    Some((p?, l))
+                })
+                .collect();
+            tables[e][k] = PhaseTable::learn(spikes);
+        }
+    }
+    // 4. Confidence, from the spikes' labels as the live sorter gives them.
+    let mut neuron_times: [Vec<u64>; 3] = Default::default();
+    for (e, (role, units)) in electrodes.iter().enumerate() {
+        for (k, u) in units.iter().enumerate() {
+            if *role != ElectrodeRole::Lvn {
+                if let Some(slot) = labels[e][k].as_u8().checked_sub(1) {
+                    neuron_times[slot as usize].extend(&u.times);
+                }
+                continue;
+            }
+            let phases = clock_phases(&u.times);
+            for (&t, p) in u.times.iter().zip(phases) {
+                let own = labels[e][k];
+                let l = match (&tables[e][k], p) {
+                    (Some(tb), Some(p)) => tb.label(p),
+                    _ => {
+                        let outside = phase_windows
+                            .iter()
+                            .find(|w| w.neuron == own.name())
+                            .zip(p)
+                            .is_some_and(|(w, p)| !w.contains(p));
+                        if outside {
+                            Label::Noise
+                        } else {
+                            own
+                        }
+                    }
+                };
+                let l = if masked(t) && Some(l) != ref_neuron {
+                    Label::Noise
+                } else {
+                    l
+                };
+                if let Some(slot) = l.as_u8().checked_sub(1) {
+                    neuron_times[slot as usize].push(t);
+                }
+            }
+        }
+    }
     let mut neuron_onsets: Vec<(Label, u64)> = Vec::new();
     let mut bursts_of = [0usize; 3];
+    let mut onset_locking = [1.0f64; 3];
     for (slot, neuron) in Label::NEURONS.into_iter().enumerate() {
-        let mut t = train_of(neuron);
-        if let Some(w) = phase_windows.iter().find(|w| w.neuron == neuron.name()) {
-            let phases = clock_phases(&t);
-            t = t
-                .iter()
-                .zip(phases)
-                .filter(|(_, p)| p.is_none_or(|p| w.contains(p)))
-                .map(|(&x, _)| x)
-                .collect();
-        }
-        let b = isi_bursts(&t, burst_max_isi(&t, rate), 2);
+        let t = &mut neuron_times[slot];
+        t.sort_unstable();
+        t.dedup();
+        let b = isi_bursts(t, burst_max_isi(t, rate), 2);
         bursts_of[slot] = b.len();
+        // A neuron's onsets keep their phase in the reference cycle from cycle
+        // to cycle; a wrong unit's bursts start anywhere.
+        if Some(neuron) != ref_neuron && !b.is_empty() {
+            let o: Vec<u64> = b.iter().map(|b| b.onset).collect();
+            onset_locking[slot] = locking(&o, &cycles).strength;
+        }
         neuron_onsets.extend(b.iter().map(|b| (neuron, b.onset)));
     }
     let (in_order, spans) = cycles_in_order(&neuron_onsets);
@@ -730,9 +935,12 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
     };
     let mut confidence = [0.0; 3];
     for slot in 0..3 {
-        let presence = (bursts_of[slot] as f64 / span_cycles).min(1.0);
+        // Fewer bursts than cycles is a neuron missed; more is one split or
+        // made of noise.
+        let per_cycle = bursts_of[slot] as f64 / span_cycles;
+        let presence = per_cycle.min(1.0 / per_cycle.max(f64::MIN_POSITIVE)).min(1.0);
         let cue = if ref_neuron.is_some() { 1.0 } else { agreement };
-        confidence[slot] = order_fraction * presence * cue;
+        confidence[slot] = order_fraction * presence * cue * onset_locking[slot];
     }
     notes.push(format!(
         "{in_order} of {spans} LP-to-LP cycles of the mapped units in LP → PY → PD order ({:.1} %)",
@@ -747,6 +955,7 @@ pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -
         reference_max_isi_samples: ref_max_isi,
         reference_period_samples: (period_s > 0.0).then_some(period_s * rate),
         phase_windows,
+        tables,
         confidence,
         order_fraction,
         cycles: cycles.len(),
@@ -875,6 +1084,157 @@ mod tests {
         assert_eq!(a.labels[0], vec![Label::Lp, Label::Noise]);
         assert_eq!(a.confidence[1], 0.0);
         assert!(a.min_confidence() == 0.0);
+    }
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn unit(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// What the real lvn + pdn recording of issue 20 shows: a variable period,
+    /// PD's axons on the lvn, LP's large unit, PY as three small units each
+    /// firing 5–12 spikes over about a third of the cycle plus stray spikes
+    /// (weakly locked), one cluster mixing PD's lvn spikes with a PY unit, a
+    /// sparse locked unit (about one spike a cycle) and noise crossings.
+    /// Returns (lvn units, pdn spikes, true PY spike times).
+    fn real_like_nerve(seed: u64) -> (Vec<UnitTrain>, Vec<UnitTrain>, Vec<u64>) {
+        let mut r = Lcg(seed);
+        let mut t0 = 0.0f64;
+        let ms = |x: f64| (x * 10.0) as u64;
+        let (mut lp, mut py, mut pd_lvn, mut pdn) = (vec![], vec![vec![]; 3], vec![], vec![]);
+        let (mut sparse, mut noise) = (vec![], vec![]);
+        let mut py_truth = vec![];
+        for _ in 0..40 {
+            let period = 1000.0 * (0.85 + 0.3 * r.unit());
+            // PD 0–0.3, LP 0.35–0.6, PY 0.58–0.95 of the cycle.
+            let mut t = 0.0;
+            while t < 0.3 * period {
+                pdn.push(ms(t0 + t));
+                if r.unit() < 0.6 {
+                    pd_lvn.push(ms(t0 + t + 2.0));
+                }
+                t += 18.0 + 6.0 * r.unit();
+            }
+            let mut t = 0.35 * period + 20.0 * r.unit();
+            while t < 0.6 * period {
+                lp.push(ms(t0 + t));
+                t += 20.0 + 8.0 * r.unit();
+            }
+            for u in py.iter_mut() {
+                let start = (0.58 + 0.06 * r.unit()) * period;
+                let end = (0.9 + 0.05 * r.unit()) * period;
+                let n = 5 + (r.unit() * 8.0) as usize;
+                for _ in 0..n {
+                    let t = ms(t0 + start + (end - start) * r.unit());
+                    u.push(t);
+                    py_truth.push(t);
+                }
+                // Stray spikes anywhere after PD's burst.
+                for _ in 0..3 {
+                    u.push(ms(t0 + (0.3 + 0.7 * r.unit()) * period));
+                }
+            }
+            if r.unit() < 0.9 {
+                sparse.push(ms(t0 + (0.75 + 0.05 * r.unit()) * period));
+            }
+            for _ in 0..6 {
+                noise.push(ms(t0 + period * r.unit()));
+            }
+            t0 += period;
+        }
+        // The mixed cluster: PY unit 0 with PD's lvn axon spikes.
+        let mut mixed = py[0].clone();
+        mixed.extend(&pd_lvn);
+        let sorted = |mut v: Vec<u64>| {
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        let unit = |v: Vec<u64>, amplitude: f32| UnitTrain {
+            times: sorted(v),
+            amplitude,
+        };
+        (
+            vec![
+                unit(lp, 14.0),
+                unit(mixed, 4.5),
+                unit(py[1].clone(), 4.0),
+                unit(py[2].clone(), 3.6),
+                unit(sparse, 5.0),
+                unit(noise, 3.6),
+            ],
+            vec![unit(pdn, 8.0)],
+            sorted(py_truth),
+        )
+    }
+
+    #[test]
+    fn py_is_found_from_weakly_locked_small_units_and_a_mixed_cluster_is_split_by_phase() {
+        let (lvn, pdn, py_truth) = real_like_nerve(3);
+        let a = assign_units(
+            &[(ElectrodeRole::Lvn, lvn.clone()), (ElectrodeRole::Pdn, pdn)],
+            RATE,
+        );
+        for n in &a.notes {
+            eprintln!("{n}");
+        }
+        for u in &a.units {
+            eprintln!("{u:?}");
+        }
+        assert_eq!(a.labels[0][0], Label::Lp, "{:?}", a.labels);
+        // The small units are PY's; the mixed cluster is PD's or PY's, and noise is noise.
+        assert_eq!(a.labels[0][2], Label::Py, "{:?}", a.labels);
+        assert_eq!(a.labels[0][3], Label::Py, "{:?}", a.labels);
+        assert!(
+            matches!(a.labels[0][1], Label::Py | Label::Pd),
+            "{:?}",
+            a.labels
+        );
+        assert_eq!(a.labels[0][5], Label::Noise, "{:?}", a.labels);
+        // The mixed cluster's table: PY where PY fires, never PY inside PD's burst.
+        let t = a.tables[0][1].expect("the mixed cluster has a phase table");
+        assert_eq!(t.label(0.8), Label::Py, "{t:?}");
+        assert_ne!(t.label(0.1), Label::Py, "{t:?}");
+        // Most true PY spikes get PY by their unit's table.
+        let py_units = [1usize, 2, 3];
+        let table_py = py_units
+            .iter()
+            .filter_map(|&k| a.tables[0][k])
+            .count();
+        assert_eq!(table_py, 3);
+        assert!(a.confidence[1] > 0.7, "{:?}", a.confidence);
+        assert!(a.min_confidence() > 0.7, "{:?}", a.confidence);
+        assert!(!py_truth.is_empty());
+    }
+
+    #[test]
+    fn noise_units_alone_do_not_make_a_py() {
+        // LP and PD, and small units that fire anywhere: no PY, and PY's confidence says so.
+        let (lvn, pdn, _) = real_like_nerve(5);
+        let lvn = vec![lvn[0].clone(), noise_train(300, 11), noise_train(250, 12)];
+        let a = assign_units(&[(ElectrodeRole::Lvn, lvn), (ElectrodeRole::Pdn, pdn)], RATE);
+        assert_eq!(a.labels[0][1], Label::Noise, "{:?}", a.notes);
+        assert_eq!(a.labels[0][2], Label::Noise, "{:?}", a.notes);
+        assert!(a.confidence[1] < 0.3, "{:?}", a.confidence);
+    }
+
+    #[test]
+    fn a_fixed_unit_keeps_its_neuron_and_shapes_the_rest() {
+        let (lvn, pdn, _) = real_like_nerve(3);
+        let a = assign_units_with(
+            &[(ElectrodeRole::Lvn, lvn), (ElectrodeRole::Pdn, pdn)],
+            RATE,
+            &[(0, 4, Label::Noise), (0, 2, Label::Py)],
+        );
+        assert_eq!(a.labels[0][4], Label::Noise);
+        assert_eq!(a.labels[0][2], Label::Py);
+        assert!(a.notes.iter().any(|n| n.contains("by hand")));
     }
 
     #[test]

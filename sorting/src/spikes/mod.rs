@@ -20,14 +20,16 @@
 
 pub mod assign;
 pub mod detect;
+pub mod rhythm;
 pub mod units;
 
 use hybrot_algo::{ElectrodeRole, Label};
 use serde::{Deserialize, Serialize};
 
 use crate::SortError;
-use assign::{assign_units, Assignment, CycleClock, PhaseWindow, UnitTrain};
+use assign::{assign_units_with, Assignment, CycleClock, PhaseWindow, UnitTrain};
 use detect::{detect_all, ChannelDetector, DetectSettings, DetectedSpikes, MAX_SNIPPET};
+use rhythm::PhaseTable;
 use units::{fit_units, Candidate, Projection, UnitModel, MAX_COMPONENTS};
 
 /// One electrode of a spike model.
@@ -76,6 +78,22 @@ pub struct SpikeSorterParams {
     /// Where each neuron fires in the reference cycle (with a reference electrode).
     #[serde(default)]
     pub phase_windows: Vec<PhaseWindow>,
+    /// Units whose neuron depends on the phase of the reference cycle; a unit
+    /// listed here is decided by its table, spike by spike, not by its class's
+    /// neuron and phase window.
+    #[serde(default)]
+    pub phase_tables: Vec<UnitPhaseTable>,
+}
+
+/// One unit's neuron per phase bin of the reference cycle
+/// ([`rhythm::PHASE_BINS`] bins from the reference onset).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UnitPhaseTable {
+    /// Index into the model's classes.
+    pub class: usize,
+    /// LP, PY, PD or noise, bin after bin.
+    pub neurons: Vec<String>,
 }
 
 impl SpikeSorterParams {
@@ -132,6 +150,18 @@ impl SpikeSorterParams {
                 self.unit_count()
             ));
         }
+        for t in &self.phase_tables {
+            if t.class >= n_classes {
+                return Err(format!("phase table of class {}: no such class", t.class));
+            }
+            if PhaseTable::from_names(&t.neurons).is_none() {
+                return Err(format!(
+                    "phase table of class {}: expected {} of LP, PY, PD, noise",
+                    t.class,
+                    rhythm::PHASE_BINS
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -172,6 +202,8 @@ pub struct SpikeSorter {
     electrodes: Vec<LiveElectrode>,
     /// Phase window per label (indexed by `Label::as_u8`).
     windows: [Option<PhaseWindow>; 4],
+    /// Per class: its phase table, if it has one.
+    tables: Vec<Option<PhaseTable>>,
     classes: Vec<Label>,
     snippet: [f32; MAX_SNIPPET],
     features: [f32; MAX_COMPONENTS],
@@ -222,9 +254,16 @@ impl SpikeSorter {
                 windows[l.as_u8() as usize] = Some(w.clone());
             }
         }
+        let mut tables = vec![None; classes.len()];
+        for t in &params.phase_tables {
+            if let Some(slot) = tables.get_mut(t.class) {
+                *slot = PhaseTable::from_names(&t.neurons);
+            }
+        }
         Ok(Self {
             electrodes,
             windows,
+            tables,
             classes,
             snippet: [0.0; MAX_SNIPPET],
             features: [0.0; MAX_COMPONENTS],
@@ -262,18 +301,32 @@ impl SpikeSorter {
             })
     }
 
-    /// Whether `label`'s phase window (if it has one) leaves out a spike at `peak`.
-    fn outside_phase_window(&self, label: Label, peak: u64) -> bool {
-        let Some(w) = &self.windows[label.as_u8() as usize] else {
-            return false;
-        };
-        // The reference clock; the spike's phase is known once a reference onset is.
-        let phase = self
-            .electrodes
+    /// The phase of `peak` in the reference cycle, once a reference onset is known.
+    fn reference_phase(&self, peak: u64) -> Option<f64> {
+        self.electrodes
             .iter()
             .find_map(|e| e.clock.as_ref())
-            .and_then(|c| c.phase(peak));
-        phase.is_some_and(|p| !w.contains(p))
+            .and_then(|c| c.phase(peak))
+    }
+
+    /// An lvn spike's neuron: its unit's phase table where it has one (the
+    /// neuron may change with the phase), else its class's neuron inside that
+    /// neuron's phase window; inside another neuron's reference burst, noise.
+    fn decide(&self, class: usize, peak: u64) -> Label {
+        let own = self.classes.get(class).copied().unwrap_or(Label::Noise);
+        let phase = self.reference_phase(peak);
+        let label = match (self.tables.get(class).copied().flatten(), phase) {
+            (Some(t), Some(p)) => t.label(p),
+            _ => match (&self.windows[own.as_u8() as usize], phase) {
+                (Some(w), Some(p)) if !w.contains(p) => Label::Noise,
+                _ => own,
+            },
+        };
+        if self.in_reference_burst(label, peak) {
+            Label::Noise
+        } else {
+            label
+        }
     }
 
     /// One normalised sample of every channel (`values[channel]`); `emit` gets
@@ -303,13 +356,11 @@ impl SpikeSorter {
                 }
                 _ => (e.first_class, 0),
             };
-            let mut label = self.classes.get(class).copied().unwrap_or(Label::Noise);
-            if dims > 0
-                && (self.in_reference_burst(label, d.peak_sample)
-                    || self.outside_phase_window(label, d.peak_sample))
-            {
-                label = Label::Noise;
-            }
+            let label = if dims > 0 {
+                self.decide(class, d.peak_sample)
+            } else {
+                self.classes.get(class).copied().unwrap_or(Label::Noise)
+            };
             emit(SortedSpike {
                 peak_sample: d.peak_sample,
                 decided_sample: sample,
@@ -413,6 +464,21 @@ pub fn train_spikes(
     roles: &[ElectrodeRole],
     channel_names: &[String],
     opts: &SpikeTrainOptions,
+) -> Result<SpikeTraining, SortError> {
+    train_spikes_with(z, samples, roles, channel_names, opts, &[])
+}
+
+/// [`train_spikes`] with a person's corrections: `fixed` (class, neuron) sets
+/// those units' neurons before the rhythm maps the rest, so the per-cycle
+/// bursts and every unit's phase table follow the correction (a `--map`
+/// applied spike by spike, not only to the class).
+pub fn train_spikes_with(
+    z: &[Vec<f32>],
+    samples: &[u64],
+    roles: &[ElectrodeRole],
+    channel_names: &[String],
+    opts: &SpikeTrainOptions,
+    fixed: &[(usize, Label)],
 ) -> Result<SpikeTraining, SortError> {
     if roles.len() != z.len() {
         return Err(SortError::data(format!(
@@ -520,7 +586,28 @@ pub fn train_spikes(
             candidates,
         });
     }
-    let assignment = assign_units(&trains, rate);
+    // Classes are the units electrode after electrode.
+    let mut fixed_units = Vec::new();
+    for &(class, neuron) in fixed {
+        let mut first = 0;
+        let mut found = None;
+        for (e, (_, units)) in trains.iter().enumerate() {
+            let n = units.len().max(1);
+            if class < first + n {
+                found = Some((e, class - first));
+                break;
+            }
+            first += n;
+        }
+        let (e, k) = found.ok_or_else(|| {
+            SortError::data(format!(
+                "class {class} set by hand: the model has classes 0 to {}",
+                first.saturating_sub(1)
+            ))
+        })?;
+        fixed_units.push((e, k, neuron));
+    }
+    let assignment = assign_units_with(&trains, rate, &fixed_units);
     // The reference electrode is the first that sees one neuron (as in assign_units).
     if let Some(p) = params.iter_mut().find(|p| {
         ElectrodeRole::from_name(&p.role)
@@ -532,11 +619,25 @@ pub fn train_spikes(
         p.period_samples = assignment.reference_period_samples;
     }
     let classes: Vec<Label> = assignment.labels.iter().flatten().copied().collect();
+    let mut phase_tables = Vec::new();
+    let mut class = 0;
+    for e in &assignment.tables {
+        for t in e {
+            if let Some(t) = t {
+                phase_tables.push(UnitPhaseTable {
+                    class,
+                    neurons: t.names(),
+                });
+            }
+            class += 1;
+        }
+    }
     Ok(SpikeTraining {
         params: SpikeSorterParams {
             detect: opts.detect,
             electrodes: params,
             phase_windows: assignment.phase_windows.clone(),
+            phase_tables,
         },
         classes,
         assignment,

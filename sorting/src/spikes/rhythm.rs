@@ -1,0 +1,278 @@
+//! Per-cycle burst analysis of the lvn's units, and the per-spike decision it
+//! trains: a unit's neuron may change with the phase of the reference cycle.
+//!
+//! Real nerves break a one-neuron-per-cluster map in two ways. PY is several
+//! small units, each weakly locked, whose union bursts over about a third of the
+//! cycle between LP's offset and PD's onset: found per cycle by burst detection
+//! on the union of the candidate units (a minimum spike count and a maximum ISI,
+//! as lab burst detection does), and a unit joins PY when its spikes fall inside
+//! those bursts far more often than chance. And a cluster can hold two neurons
+//! (PD's lvn axons with a PY unit of the same shape): each spike's label then
+//! comes from its unit *and* its phase, through a table of [`PHASE_BINS`] bins
+//! per unit learned from the spikes' per-cycle labels ([`PhaseTable`]).
+
+use hybrot_algo::Label;
+
+use super::assign::{burst_max_isi, isi_bursts, Burst};
+
+/// Bins of the reference cycle in a unit's phase table.
+pub const PHASE_BINS: usize = 20;
+
+/// Fewest training spikes in a bin for it to name a neuron.
+const MIN_BIN_SPIKES: usize = 3;
+
+/// A reference cycle: its burst's onset and offset, and the next onset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Cycle {
+    pub onset: u64,
+    pub reference_offset: u64,
+    pub next_onset: u64,
+}
+
+impl Cycle {
+    /// Samples of the cycle outside the reference burst.
+    pub fn free_len(&self) -> u64 {
+        self.next_onset
+            .saturating_sub(self.reference_offset.max(self.onset))
+    }
+}
+
+/// The bin of a phase in [0, 1).
+pub fn bin_of(phase: f64) -> usize {
+    ((phase.rem_euclid(1.0) * PHASE_BINS as f64) as usize).min(PHASE_BINS - 1)
+}
+
+/// Per cycle, the burst of `times` (sorted) with the most spikes inside
+/// `window(cycle)` (a half-open sample range), if it has `min_spikes` or more.
+pub fn burst_per_cycle(
+    times: &[u64],
+    cycles: &[Cycle],
+    window: impl Fn(usize, &Cycle) -> (u64, u64),
+    max_isi: u64,
+    min_spikes: usize,
+) -> Vec<Option<Burst>> {
+    cycles
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let (a, b) = window(i, c);
+            let lo = times.partition_point(|&t| t < a);
+            let hi = times.partition_point(|&t| t < b);
+            isi_bursts(&times[lo..hi], max_isi, min_spikes)
+                .into_iter()
+                .max_by_key(|b| (b.spikes, std::cmp::Reverse(b.onset)))
+        })
+        .collect()
+}
+
+/// The max ISI of a union of units inside the windows: Otsu's split of its log
+/// intervals (as for one neuron), so several small units firing together make
+/// one burst.
+pub fn union_max_isi(times: &[u64], rate: f64) -> u64 {
+    burst_max_isi(times, rate)
+}
+
+/// How much a unit's free spikes prefer a neuron's bursts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Enrichment {
+    /// Share of the unit's free spikes (in cycles) inside the bursts.
+    pub inside: f64,
+    /// Share of the cycles' free time the bursts cover (what noise would give).
+    pub chance: f64,
+    /// Spikes inside the bursts per cycle.
+    pub inside_per_cycle: f64,
+}
+
+impl Enrichment {
+    /// A unit that joins the neuron: mostly inside its bursts, well above chance,
+    /// and often enough.
+    pub fn joins(&self) -> bool {
+        self.inside >= 0.6 && self.inside >= 1.4 * self.chance && self.inside_per_cycle >= 0.3
+    }
+}
+
+/// [`Enrichment`] of `times` (sorted; only those `free` counts) in `bursts`.
+pub fn enrichment(
+    times: &[u64],
+    free: impl Fn(u64) -> bool,
+    cycles: &[Cycle],
+    bursts: &[Option<Burst>],
+) -> Enrichment {
+    let (mut inside, mut total) = (0usize, 0usize);
+    let (mut covered, mut free_time) = (0u64, 0u64);
+    for (c, b) in cycles.iter().zip(bursts) {
+        free_time += c.free_len();
+        if let Some(b) = b {
+            covered += b.offset.saturating_sub(b.onset).max(1);
+        }
+        let lo = times.partition_point(|&t| t < c.onset);
+        let hi = times.partition_point(|&t| t < c.next_onset);
+        for &t in &times[lo..hi] {
+            if !free(t) {
+                continue;
+            }
+            total += 1;
+            if b.is_some_and(|b| t >= b.onset && t <= b.offset) {
+                inside += 1;
+            }
+        }
+    }
+    Enrichment {
+        inside: inside as f64 / total.max(1) as f64,
+        chance: (covered as f64 / free_time.max(1) as f64).min(1.0),
+        inside_per_cycle: inside as f64 / cycles.len().max(1) as f64,
+    }
+}
+
+/// The burst of `bursts` (one per cycle) holding `t`, by cycle.
+pub fn in_burst(t: u64, cycles: &[Cycle], bursts: &[Option<Burst>]) -> bool {
+    let i = cycles.partition_point(|c| c.next_onset <= t);
+    cycles.get(i).is_some_and(|c| t >= c.onset)
+        && bursts
+            .get(i)
+            .copied()
+            .flatten()
+            .is_some_and(|b| t >= b.onset && t <= b.offset)
+}
+
+/// A unit's neuron per phase bin of the reference cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PhaseTable(pub [Label; PHASE_BINS]);
+
+impl PhaseTable {
+    /// The majority label of the training spikes of each bin (noise where fewer
+    /// than [`MIN_BIN_SPIKES`] fall or no label has half of them). `None` when
+    /// every bin is noise.
+    pub fn learn(spikes: impl IntoIterator<Item = (f64, Label)>) -> Option<Self> {
+        let mut counts = [[0usize; 4]; PHASE_BINS];
+        for (phase, label) in spikes {
+            counts[bin_of(phase)][label.as_u8() as usize] += 1;
+        }
+        let mut bins = [Label::Noise; PHASE_BINS];
+        for (bin, c) in bins.iter_mut().zip(counts) {
+            let total: usize = c.iter().sum();
+            if total < MIN_BIN_SPIKES {
+                continue;
+            }
+            if let Some((l, &n)) = c.iter().enumerate().max_by_key(|(_, &n)| n) {
+                if 2 * n >= total {
+                    *bin = Label::from_u8(l as u8).unwrap_or(Label::Noise);
+                }
+            }
+        }
+        bins.iter().any(|&l| l != Label::Noise).then_some(Self(bins))
+    }
+
+    pub fn label(&self, phase: f64) -> Label {
+        self.0[bin_of(phase)]
+    }
+
+    /// The bins as neuron names (the model file's form).
+    pub fn names(&self) -> Vec<String> {
+        self.0.iter().map(|l| l.name().to_string()).collect()
+    }
+
+    /// From the model file's names; `None` on a wrong length or name.
+    pub fn from_names(names: &[String]) -> Option<Self> {
+        if names.len() != PHASE_BINS {
+            return None;
+        }
+        let mut bins = [Label::Noise; PHASE_BINS];
+        for (b, n) in bins.iter_mut().zip(names) {
+            *b = Label::from_name(n)?;
+        }
+        Some(Self(bins))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    fn cycles(n: u64, period: u64, ref_len: u64) -> Vec<Cycle> {
+        (0..n)
+            .map(|i| Cycle {
+                onset: i * period,
+                reference_offset: i * period + ref_len,
+                next_onset: (i + 1) * period,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_largest_burst_of_each_cycle_inside_its_window() {
+        let c = cycles(2, 10_000, 3000);
+        // Cycle 0: a 2-spike group then a 4-spike burst; cycle 1: spikes outside the window.
+        let t = [4000, 4100, 6000, 6100, 6200, 6300, 12_000, 12_100, 12_200];
+        let b = burst_per_cycle(&t, &c, |_, c| (c.reference_offset + 2000, c.next_onset), 500, 3);
+        assert_eq!(b[0].map(|b| (b.onset, b.offset, b.spikes)), Some((6000, 6300, 4)));
+        assert_eq!(b[1], None);
+    }
+
+    #[test]
+    fn enrichment_tells_a_bursting_unit_from_noise() {
+        let c = cycles(20, 10_000, 3000);
+        let bursts: Vec<Option<Burst>> = c
+            .iter()
+            .map(|c| {
+                Some(Burst {
+                    onset: c.onset + 6000,
+                    offset: c.onset + 9000,
+                    spikes: 10,
+                })
+            })
+            .collect();
+        // A unit firing 8 spikes in each burst and 1 outside.
+        let mut unit: Vec<u64> = c
+            .iter()
+            .flat_map(|c| (0..8).map(move |k| c.onset + 6100 + 350 * k).chain([c.onset + 4000]))
+            .collect();
+        unit.sort_unstable();
+        let e = enrichment(&unit, |_| true, &c, &bursts);
+        assert!(e.joins(), "{e:?}");
+        // Evenly spread crossings: inside at the chance level (3000 of 7000 free samples).
+        let noise: Vec<u64> = (0..2000).map(|k| k * 100 + 37).collect();
+        let free = |t: u64| t % 10_000 >= 3000;
+        let e = enrichment(&noise, free, &c, &bursts);
+        assert!((e.chance - 3000.0 / 7000.0).abs() < 0.01, "{e:?}");
+        assert!((e.inside - e.chance).abs() < 0.05, "{e:?}");
+        assert!(!e.joins());
+    }
+
+    #[test]
+    fn a_table_takes_each_bins_majority_and_round_trips() {
+        let mut spikes = Vec::new();
+        for k in 0..50 {
+            spikes.push((0.05 + 0.001 * f64::from(k), Label::Pd));
+            spikes.push((0.72, Label::Py));
+        }
+        spikes.push((0.72, Label::Noise));
+        spikes.push((0.5, Label::Lp)); // one spike: too few for its bin
+        let t = PhaseTable::learn(spikes).unwrap();
+        assert_eq!(t.label(0.06), Label::Pd);
+        assert_eq!(t.label(0.73), Label::Py);
+        assert_eq!(t.label(0.5), Label::Noise);
+        assert_eq!(PhaseTable::from_names(&t.names()), Some(t));
+        assert_eq!(PhaseTable::from_names(&t.names()[1..]), None);
+        assert_eq!(PhaseTable::learn([(0.3, Label::Noise); 10]), None);
+    }
+
+    #[test]
+    fn in_burst_finds_the_cycle() {
+        let c = cycles(3, 10_000, 3000);
+        let b = vec![
+            None,
+            Some(Burst {
+                onset: 16_000,
+                offset: 18_000,
+                spikes: 5,
+            }),
+            None,
+        ];
+        assert!(in_burst(17_000, &c, &b));
+        assert!(!in_burst(7_000, &c, &b));
+        assert!(!in_burst(19_000, &c, &b));
+        assert!(!in_burst(40_000, &c, &b));
+    }
+}
