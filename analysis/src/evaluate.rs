@@ -9,9 +9,12 @@
 //!
 //! The reference periods come from `/truth/bursts`: each true onset opens a
 //! period that lasts until the next true onset of any neuron, so they have the
-//! same switch-to-switch shape as the sorter's. Only the span the classifier
-//! saw (first to last labelled sample) is compared: the normaliser's
-//! calibration precedes it.
+//! same switch-to-switch shape as the sorter's. Only the scored span is
+//! compared ([`scored_span`]): the span the classifier saw (first to last
+//! labelled sample), from the end of every calibration or training span
+//! ([`ExcludedSpan`]: the normaliser's, the threshold classifier's, a live
+//! training span), because in those the sorter labels noise or is still being
+//! fitted and its misses say nothing about how it sorts.
 //!
 //! Without a reference (one electrode, no truth), [`internal_report`] says what
 //! the events themselves show: the pyloric order, the periods, the burst
@@ -168,6 +171,173 @@ pub struct EvaluationReport {
     pub missed_bursts: BTreeMap<String, usize>,
     /// Per neuron: events inside the compared span that matched no reference burst.
     pub spurious_events: BTreeMap<String, usize>,
+    /// What was scored (`first_sample..=last_sample` above) and why it starts
+    /// there: the calibration and training spans left out. Absent in reports
+    /// written before it existed.
+    #[serde(default)]
+    pub scored_span: ScoredSpan,
+}
+
+/// A span of samples that is not scored: a calibration or training span, in
+/// which the sorter (or the reference) labels noise or is still being fitted.
+/// Half-open: `start_sample..end_sample`.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ExcludedSpan {
+    /// What the span is, as the report prints it ("the normaliser's calibration").
+    pub name: String,
+    pub start_sample: u64,
+    /// The first sample after the span.
+    pub end_sample: u64,
+}
+
+impl ExcludedSpan {
+    pub fn new(name: impl Into<String>, start_sample: u64, end_sample: u64) -> Self {
+        Self {
+            name: name.into(),
+            start_sample,
+            end_sample,
+        }
+    }
+}
+
+/// The samples a report scores, and why they start where they do.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ScoredSpan {
+    /// First and last sample scored (inclusive).
+    pub first_sample: u64,
+    pub last_sample: u64,
+    /// The calibration and training spans left out (non-empty ones, by start).
+    pub excluded: Vec<ExcludedSpan>,
+    /// Why the span starts where it does, in words.
+    pub reason: String,
+    /// What the recording did not say and was assumed instead (old recordings).
+    #[serde(default)]
+    pub notes: Vec<String>,
+}
+
+/// The calibration lengths of the pipeline that sorted (from its configuration),
+/// in samples.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CalibrationLengths {
+    /// `window.calibration_s`: the normaliser emits nothing before it ends.
+    pub normaliser_samples: u64,
+    /// `classify.threshold.calibration_s` when the threshold classifier sorts with a
+    /// threshold `"auto"` (it labels noise over the span); `None` otherwise.
+    pub threshold_samples: Option<u64>,
+}
+
+/// Name of the normaliser's calibration span.
+pub const NORMALISER_SPAN: &str = "the normaliser's calibration";
+/// Name of the threshold classifier's calibration span.
+pub const THRESHOLD_SPAN: &str = "the threshold calibration";
+
+/// The calibration spans of a run whose first acquired sample is `run_start` and
+/// whose classifier received its first (normalised) sample at `classifier_start`:
+/// the normaliser's first `normaliser_samples` samples, then the threshold
+/// classifier's span, which starts at the classifier's first sample (it counts
+/// the samples it is given; a gap inside the span would end it later than this
+/// says). Spans of zero length are left out.
+pub fn calibration_spans(
+    run_start: u64,
+    classifier_start: u64,
+    lengths: CalibrationLengths,
+) -> Vec<ExcludedSpan> {
+    let mut spans = vec![ExcludedSpan::new(
+        NORMALISER_SPAN,
+        run_start,
+        run_start.saturating_add(lengths.normaliser_samples),
+    )];
+    if let Some(n) = lengths.threshold_samples {
+        spans.push(ExcludedSpan::new(
+            THRESHOLD_SPAN,
+            classifier_start,
+            classifier_start.saturating_add(n),
+        ));
+    }
+    spans.retain(|s| s.end_sample > s.start_sample);
+    spans
+}
+
+/// Seconds of a sample index, for the report's words.
+fn secs(sample: u64, rate: f64) -> f64 {
+    sample as f64 / rate
+}
+
+/// The scored span of a sorting that labelled `first..=last`, given the spans not
+/// to score: it starts after the end of every one of them (they may overlap, touch
+/// or leave gaps; the latest end counts, so a gap between two spans is not scored
+/// either) and never before `first`. Empty or inverted spans are ignored. `Err`
+/// when nothing is left (the recording ends inside a span).
+pub fn scored_span(
+    first: u64,
+    last: u64,
+    excluded: &[ExcludedSpan],
+    sample_rate_hz: f64,
+) -> Result<ScoredSpan, EvaluationError> {
+    let mut spans: Vec<ExcludedSpan> = excluded
+        .iter()
+        .filter(|s| s.end_sample > s.start_sample)
+        .cloned()
+        .collect();
+    spans.sort_by_key(|s| (s.start_sample, s.end_sample));
+    let start = spans.iter().map(|s| s.end_sample).fold(first, u64::max);
+    let rate = if sample_rate_hz.is_finite() && sample_rate_hz > 0.0 {
+        sample_rate_hz
+    } else {
+        10_000.0
+    };
+    let words = |s: &ExcludedSpan| {
+        format!(
+            "{} ({:.1}–{:.1} s)",
+            s.name,
+            secs(s.start_sample, rate),
+            secs(s.end_sample, rate)
+        )
+    };
+    let listed: Vec<String> = spans.iter().map(words).collect();
+    if start > last {
+        return Err(EvaluationError::NothingScored {
+            first,
+            last,
+            spans: listed.join(", "),
+        });
+    }
+    let reason = match listed.as_slice() {
+        [] => "the classifier's first to last labelled sample (no calibration or training span)"
+            .to_string(),
+        [one] => format!("after {one}"),
+        [init @ .., tail] => format!("after {} and {tail}", init.join(", ")),
+    };
+    Ok(ScoredSpan {
+        first_sample: start,
+        last_sample: last,
+        excluded: spans,
+        reason,
+        notes: Vec::new(),
+    })
+}
+
+impl ScoredSpan {
+    /// "scored samples A..=B (x–y s): after ..." and the notes, one line each.
+    pub fn render(&self, sample_rate_hz: f64) -> String {
+        let rate = if sample_rate_hz.is_finite() && sample_rate_hz > 0.0 {
+            sample_rate_hz
+        } else {
+            10_000.0
+        };
+        let mut out = format!(
+            "scored samples {}..={} ({:.1}–{:.1} s): {}\n",
+            self.first_sample,
+            self.last_sample,
+            secs(self.first_sample, rate),
+            secs(self.last_sample.saturating_add(1), rate),
+            self.reason
+        );
+        for n in &self.notes {
+            out.push_str(&format!("note: {n}\n"));
+        }
+        out
+    }
 }
 
 /// Why a recording cannot be evaluated.
@@ -183,6 +353,14 @@ pub enum EvaluationError {
     Segments(String),
     #[error("matching window {0} ms before, {1} ms after: both must be finite and >= 0")]
     BadWindow(f64, f64),
+    #[error(
+        "nothing to score: the classifier labelled samples {first}..={last}, all inside {spans}"
+    )]
+    NothingScored {
+        first: u64,
+        last: u64,
+        spans: String,
+    },
 }
 
 /// The label a recorded neuron name stands for; a name that is no label
@@ -227,6 +405,11 @@ pub struct Sorting {
     /// The span the classifier saw.
     pub first_sample: u64,
     pub last_sample: u64,
+    /// The sorter's calibration and training spans ([`calibration_spans`], a live
+    /// training span): not scored.
+    pub excluded: Vec<ExcludedSpan>,
+    /// What the recording did not say about those spans (printed with them).
+    pub notes: Vec<String>,
 }
 
 /// What a sorting is compared with: bursts with onsets (and offsets).
@@ -234,6 +417,9 @@ pub struct Sorting {
 pub struct Reference {
     pub name: String,
     pub bursts: Vec<TruthBurstRecord>,
+    /// Spans in which the reference itself is not valid (a threshold reference's
+    /// calibration, labelled noise): not scored either.
+    pub excluded: Vec<ExcludedSpan>,
 }
 
 /// (label, sample) at each change of label in a time-ordered (sample, label) stream.
@@ -279,6 +465,8 @@ pub fn recorded_sorting(rec: &Recording) -> Result<Sorting, EvaluationError> {
         events: rec.events.clone(),
         first_sample: first_run.first_sample,
         last_sample: last_run.last_sample,
+        excluded: Vec::new(),
+        notes: Vec::new(),
     })
 }
 
@@ -290,6 +478,7 @@ pub fn truth_reference(rec: &Recording) -> Result<Reference, EvaluationError> {
     Ok(Reference {
         name: "truth".into(),
         bursts: rec.truth_bursts.clone(),
+        excluded: Vec::new(),
     })
 }
 
@@ -316,6 +505,7 @@ pub fn reference_from_switches(
     Reference {
         name: name.into(),
         bursts,
+        excluded: Vec::new(),
     }
 }
 
@@ -473,7 +663,8 @@ pub fn evaluate(
 }
 
 /// [`evaluate`] with the given matching window. Bursts and events count when their
-/// onset lies in the compared span (the classifier's first to last sample).
+/// onset lies in the scored span ([`scored_span`]: the classifier's first to last
+/// sample, from the end of the sorting's and the reference's excluded spans).
 pub fn evaluate_with(
     sorting: &Sorting,
     reference: &Reference,
@@ -484,7 +675,20 @@ pub fn evaluate_with(
         return Err(EvaluationError::EmptyReference);
     }
     let samples = window.samples(sample_rate_hz)?;
-    let (first, last) = (sorting.first_sample, sorting.last_sample);
+    let excluded: Vec<ExcludedSpan> = sorting
+        .excluded
+        .iter()
+        .chain(&reference.excluded)
+        .cloned()
+        .collect();
+    let mut span = scored_span(
+        sorting.first_sample,
+        sorting.last_sample,
+        &excluded,
+        sample_rate_hz,
+    )?;
+    span.notes = sorting.notes.clone();
+    let (first, last) = (span.first_sample, span.last_sample);
     let truth: Vec<(Label, u64)> = reference
         .bursts
         .iter()
@@ -541,6 +745,7 @@ pub fn evaluate_with(
         spurious_events: count(|s| s.spurious_events),
         neurons,
         detection_delay_samples,
+        scored_span: span,
     })
 }
 
@@ -592,6 +797,7 @@ pub fn render_evaluation(r: &EvaluationReport) -> String {
         r.last_sample,
         (r.last_sample.saturating_sub(r.first_sample) + 1) as f64 / r.sample_rate_hz
     );
+    out.push_str(&r.scored_span.render(r.sample_rate_hz));
     let _ = writeln!(out, "Jaccard index of detection periods:");
     let _ = writeln!(
         out,
@@ -971,6 +1177,7 @@ mod tests {
             ],
             first_sample: 0,
             last_sample: 499,
+            ..Default::default()
         };
         let report = evaluate(&sorting, &r, 1000.0).unwrap();
         assert_eq!(report.against, "threshold");
@@ -1138,10 +1345,12 @@ mod tests {
             events,
             first_sample: 0,
             last_sample: ms(12_000),
+            ..Default::default()
         };
         let reference = Reference {
             name: "truth".into(),
             bursts,
+            ..Default::default()
         };
         let r = evaluate(&sorting, &reference, 10_000.0).unwrap();
         let pd = &r.neurons["PD"];
@@ -1216,10 +1425,12 @@ mod tests {
             events: vec![event("LP", 500), event("LP", 1000), event("LP", 3000)],
             first_sample: 1000,
             last_sample: 2000,
+            ..Default::default()
         };
         let reference = Reference {
             name: "truth".into(),
             bursts: vec![truth("LP", 500), truth("LP", 1000), truth("LP", 1900)],
+            ..Default::default()
         };
         let r = evaluate(&sorting, &reference, 1000.0).unwrap();
         let lp = &r.neurons["LP"];
@@ -1255,6 +1466,7 @@ mod tests {
             events,
             first_sample: 0,
             last_sample: lp_on + 10_000,
+            ..Default::default()
         };
         let r = internal_report(&sorting, 10_000.0, None, Some("no features".into()));
         assert_eq!((r.cycles, r.cycles_in_order), (6, 5));
@@ -1282,5 +1494,160 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("cluster quality: - (no features)"), "{text}");
+    }
+
+    fn span(name: &str, start: u64, end: u64) -> ExcludedSpan {
+        ExcludedSpan::new(name, start, end)
+    }
+
+    #[test]
+    fn the_scored_span_starts_after_every_excluded_span() {
+        let rate = 10_000.0;
+        // No spans: the classifier's own span.
+        let s = scored_span(50_000, 299_644, &[], rate).unwrap();
+        assert_eq!((s.first_sample, s.last_sample), (50_000, 299_644));
+        assert!(s.excluded.is_empty());
+        assert!(
+            s.reason.contains("no calibration or training span"),
+            "{}",
+            s.reason
+        );
+        // The README's job: normaliser 0–5 s, threshold 5–10 s, given out of order.
+        let spans = [
+            span(THRESHOLD_SPAN, 50_000, 100_000),
+            span(NORMALISER_SPAN, 0, 50_000),
+        ];
+        let s = scored_span(50_000, 299_644, &spans, rate).unwrap();
+        assert_eq!((s.first_sample, s.last_sample), (100_000, 299_644));
+        assert_eq!(s.excluded[0].name, NORMALISER_SPAN);
+        assert_eq!(
+            s.render(rate),
+            "scored samples 100000..=299644 (10.0–30.0 s): after the normaliser's \
+calibration (0.0–5.0 s) and the threshold calibration (5.0–10.0 s)\n"
+        );
+        // Overlapping spans: the latest end wins, whatever the order.
+        let s = scored_span(
+            0,
+            1000,
+            &[span("a", 0, 300), span("b", 100, 200), span("c", 250, 400)],
+            rate,
+        )
+        .unwrap();
+        assert_eq!(s.first_sample, 400);
+        assert!(s.reason.starts_with("after a ("), "{}", s.reason);
+        assert!(s.reason.contains(", b (") && s.reason.contains(" and c ("));
+        // A span ending before the classifier's first sample changes nothing but is
+        // listed; empty and inverted spans are dropped.
+        let s = scored_span(
+            500,
+            1000,
+            &[
+                span("early", 0, 100),
+                span("empty", 600, 600),
+                span("inv", 900, 700),
+            ],
+            rate,
+        )
+        .unwrap();
+        assert_eq!(s.first_sample, 500);
+        assert_eq!(s.excluded, [span("early", 0, 100)]);
+        // A gap between spans is not scored: the start is the last end.
+        let s = scored_span(0, 1000, &[span("a", 0, 100), span("b", 300, 400)], rate).unwrap();
+        assert_eq!(s.first_sample, 400);
+        // A span to the very last sample, or past it: nothing to score.
+        assert!(matches!(
+            scored_span(0, 1000, &[span("train", 0, 1001)], rate),
+            Err(EvaluationError::NothingScored {
+                first: 0,
+                last: 1000,
+                ..
+            })
+        ));
+        assert_eq!(
+            scored_span(0, 1000, &[span("train", 0, 1000)], rate)
+                .unwrap()
+                .first_sample,
+            1000
+        );
+    }
+
+    #[test]
+    fn calibration_spans_follow_the_configuration() {
+        let lengths = CalibrationLengths {
+            normaliser_samples: 50_000,
+            threshold_samples: Some(50_000),
+        };
+        assert_eq!(
+            calibration_spans(0, 50_000, lengths),
+            [
+                span(NORMALISER_SPAN, 0, 50_000),
+                span(THRESHOLD_SPAN, 50_000, 100_000)
+            ]
+        );
+        // The threshold span starts where the classifier started (a replay of a
+        // later segment, a classifier that joined late), not at a fixed sample.
+        assert_eq!(
+            calibration_spans(1_000, 60_000, lengths)[1],
+            span(THRESHOLD_SPAN, 60_000, 110_000)
+        );
+        // Thresholds set by hand: the normaliser's span only; none at all with 0.
+        let hand = CalibrationLengths {
+            threshold_samples: None,
+            ..lengths
+        };
+        assert_eq!(calibration_spans(0, 50_000, hand).len(), 1);
+        assert!(calibration_spans(0, 0, CalibrationLengths::default()).is_empty());
+    }
+
+    #[test]
+    fn bursts_inside_a_calibration_span_are_neither_missed_nor_scored() {
+        // 1 kHz. The sorter labels noise over 0..=999 (its calibration) and then
+        // finds every burst; truth has a burst every 100 samples from 0.
+        let truths: Vec<TruthBurstRecord> = (0..30)
+            .map(|k| truth(["LP", "PY", "PD"][k % 3], 100 * k as u64))
+            .collect();
+        let mut switches = vec![(Label::Noise, 0)];
+        let mut events = Vec::new();
+        for t in truths.iter().filter(|t| t.onset_sample >= 1000) {
+            switches.push((label_of(&t.neuron), t.onset_sample));
+            events.push(event(&t.neuron, t.onset_sample));
+        }
+        let mut sorting = Sorting {
+            name: "test".into(),
+            switches,
+            events,
+            first_sample: 0,
+            last_sample: 2999,
+            ..Default::default()
+        };
+        let reference = Reference {
+            name: "truth".into(),
+            bursts: truths,
+            ..Default::default()
+        };
+        // Without the span, the ten calibration bursts are missed.
+        let r = evaluate(&sorting, &reference, 1000.0).unwrap();
+        let missed: usize = r.missed_bursts.values().sum();
+        assert_eq!(missed, 10);
+        sorting.excluded = vec![span(THRESHOLD_SPAN, 0, 1000)];
+        let r = evaluate(&sorting, &reference, 1000.0).unwrap();
+        assert_eq!(r.missed_bursts.values().sum::<usize>(), 0);
+        assert_eq!(r.neurons["LP"].matched, 6);
+        assert_eq!((r.first_sample, r.last_sample), (1000, 2999));
+        assert_eq!(r.scored_span.first_sample, 1000);
+        assert_eq!(r.after_fsm.mean, Some(1.0));
+        // A reference's own calibration is left out the same way.
+        sorting.excluded.clear();
+        let mut threshold = reference.clone();
+        threshold.excluded = vec![span("the reference's threshold calibration", 0, 1000)];
+        let r = evaluate(&sorting, &threshold, 1000.0).unwrap();
+        assert_eq!(r.scored_span.first_sample, 1000);
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["scored_span"]["first_sample"], 1000);
+        assert_eq!(
+            json["scored_span"]["excluded"][0]["name"],
+            "the reference's threshold calibration"
+        );
+        assert_eq!(json["scored_span"]["excluded"][0]["end_sample"], 1000);
     }
 }

@@ -1,9 +1,9 @@
 //! The threshold classifier with hand-set thresholds (the thesis's 5 z / 2 z) and
 //! with `"auto"` (calibrated per preparation) on one recording, scored against the
-//! recording's truth (`/truth/bursts`) after the FSM: over the span `hybrot evaluate`
-//! scores (after the normaliser's calibration, the threshold calibration span
-//! included, where auto labels noise) and over the samples after the calibration
-//! span alone. The figures behind docs/accuracy.md's "Threshold calibration".
+//! recording's truth (`/truth/bursts`) after the FSM: over the span after the
+//! normaliser's calibration (the threshold calibration span included, where auto
+//! labels noise; what `hybrot evaluate` scored until it left calibration spans out)
+//! and over the samples after the calibration span alone (what it scores now). The figures behind docs/accuracy.md's "Threshold calibration".
 //!
 //! `cargo run --release -p hybrot-sorting --example threshold_calibration -- REC.mcap CONFIG.toml`
 

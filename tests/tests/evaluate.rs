@@ -3,7 +3,11 @@
 //! (matched + missed = bursts, matched + spurious = events), `--events` writes exactly
 //! the events the offline sort decided, the window options change the matching, and
 //! without a reference (`--internal`, or an imported file without truth) it gives the
-//! internal report, with the units' silhouette for a window sorter.
+//! internal report, with the units' silhouette for a window sorter. On
+//! config/model.toml (thresholds "auto"), both an offline re-sort and a live run's
+//! recorded sorting are scored from the end of the normaliser's and the threshold
+//! classifier's calibrations, which the report names: the bursts inside them are
+//! not counted as missed.
 
 #![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
 
@@ -11,7 +15,9 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use hybrot_integration_tests::{bin, run_with_limit, shipped_config, workspace};
+use hybrot_integration_tests::{
+    bin, command, run_with_limit, shipped_config, workspace, TestPrefix,
+};
 use hybrot_recording::{read_recording_strict, Recording};
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -314,4 +320,141 @@ fn without_a_reference_evaluate_reports_order_periods_and_the_units_silhouette()
         "{}",
         text(&o.stderr)
     );
+}
+
+/// The per-neuron counts of a JSON report: (true bursts, matched, missed).
+fn counts(r: &serde_json::Value, neuron: &str) -> (u64, u64, u64) {
+    let n = &r["neurons"][neuron];
+    let get = |k: &str| n[k].as_u64().unwrap_or_else(|| panic!("{k}: {r:#}"));
+    (get("true_bursts"), get("matched"), get("missed_bursts"))
+}
+
+/// What model.toml's spans are: the normaliser's 5 s from the first sample, then
+/// the threshold classifier's 5 s from the normaliser's end.
+const MODEL_SPANS: &str =
+    "after the normaliser's calibration (0.0–5.0 s) and the threshold calibration (5.0–10.0 s)";
+
+#[test]
+fn an_offline_threshold_re_sort_is_scored_after_its_calibrations() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec_path = dir.path().join("model.mcap");
+    let config = shipped_config("model.toml");
+    ok(
+        &hybrot(&[
+            "simulate",
+            "--config",
+            s(&config),
+            "--duration",
+            "20",
+            "--out",
+            s(&rec_path),
+        ]),
+        "hybrot simulate",
+    );
+    let resort = ["evaluate", s(&rec_path), "--classifier", "threshold"];
+    let out = ok(&hybrot(&resort), "hybrot evaluate");
+    assert!(
+        out.contains(&format!(
+            "scored samples 100000..=199999 (10.0–20.0 s): {MODEL_SPANS}"
+        )),
+        "{out}"
+    );
+    let o = hybrot(&[&resort[..], &["--json"]].concat());
+    let r: serde_json::Value = serde_json::from_str(&ok(&o, "--json")).expect("JSON");
+    assert_eq!(r["first_sample"], 100_000, "{r:#}");
+    let span = &r["scored_span"];
+    assert_eq!(span["first_sample"], 100_000);
+    assert_eq!(span["last_sample"], 199_999);
+    let names: Vec<&str> = span["excluded"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        ["the normaliser's calibration", "the threshold calibration"]
+    );
+    assert_eq!(span["excluded"][1]["start_sample"], 50_000);
+    assert_eq!(span["excluded"][1]["end_sample"], 100_000);
+    // The ~1.33 s rhythm has 3 or 4 PD bursts in the threshold calibration, which
+    // labels noise: scored from its start they were all missed. PD is read off the
+    // intracellular electrode, so none is missed after it.
+    let (bursts, matched, missed) = counts(&r, "PD");
+    assert!(bursts >= 6, "{r:#}");
+    assert_eq!((matched, missed), (bursts, 0), "{r:#}");
+
+    // Against the threshold classifier: the reference's own calibration is left out
+    // too (it labels noise over it).
+    let o = hybrot(&[
+        "evaluate",
+        s(&rec_path),
+        "--classifier",
+        "threshold",
+        "--against",
+        "threshold",
+        "--json",
+    ]);
+    let r: serde_json::Value = serde_json::from_str(&ok(&o, "--against threshold")).unwrap();
+    assert_eq!(r["scored_span"]["first_sample"], 100_000, "{r:#}");
+    assert!(r["scored_span"]["excluded"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|e| e["name"] == "the reference's threshold calibration"));
+}
+
+#[test]
+fn a_live_runs_recorded_sorting_is_scored_after_the_calibrations_it_recorded() {
+    // The README's main job, shorter: config/model.toml in the closed loop, recorded;
+    // the spans come from the configuration the recording holds.
+    let dir = tempfile::tempdir().unwrap();
+    let rec_path = dir.path().join("run.mcap");
+    let prefix = TestPrefix::new("evalspan");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.current_dir(workspace())
+        .args(["up", "--config"])
+        .arg(shipped_config("model.toml"))
+        .args(["--duration", "17", "--record"])
+        .arg(&rec_path);
+    let up = run_with_limit(cmd, Duration::from_secs(90));
+    ok(&up, "hybrot up");
+    let rec = hybrot_recording::read_run(&rec_path).expect("the run reads back");
+    let first_label = rec.labels.first().expect("labels").first_sample;
+    assert!(
+        (50_000..51_000).contains(&first_label),
+        "the classifier starts after the normaliser: {first_label}"
+    );
+
+    let out = ok(&hybrot(&["evaluate", s(&rec_path)]), "hybrot evaluate");
+    let scored = first_label + 50_000;
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("scored samples "))
+        .unwrap_or_else(|| panic!("no scored span: {out}"));
+    assert!(
+        line.starts_with(&format!("scored samples {scored}..=")),
+        "{line}"
+    );
+    assert!(line.ends_with(MODEL_SPANS), "{line}");
+
+    let o = hybrot(&["evaluate", s(&rec_path), "--json"]);
+    let r: serde_json::Value = serde_json::from_str(&ok(&o, "--json")).expect("JSON");
+    assert_eq!(r["scored_span"]["first_sample"], scored, "{r:#}");
+    assert_eq!(r["first_sample"], scored, "{r:#}");
+    // Only bursts after the span count: the 3 or 4 PD bursts of the threshold
+    // calibration (labelled noise) were missed when scoring began at the
+    // classifier's first label.
+    let in_span = rec
+        .truth_bursts
+        .iter()
+        .filter(|b| {
+            b.neuron == "PD"
+                && (scored..=r["last_sample"].as_u64().unwrap()).contains(&b.onset_sample)
+        })
+        .count() as u64;
+    let (bursts, matched, missed) = counts(&r, "PD");
+    assert_eq!(bursts, in_span, "{r:#}");
+    assert!(bursts >= 4, "{r:#}");
+    assert!(missed <= 1 && matched + missed == bursts, "{r:#}");
 }

@@ -12,12 +12,12 @@ use anyhow::Context;
 use hybrot_algo::Label;
 use hybrot_analysis::cluster::{unit_silhouette, ClusterQuality};
 use hybrot_analysis::evaluate::{
-    evaluate_with, internal_report, recorded_sorting, reference_from_switches, render_internal,
-    sample_rate_of, switches, truth_reference, MatchWindow, Reference, Sorting, MATCH_AFTER_MS,
-    MATCH_BEFORE_MS,
+    calibration_spans, evaluate_with, internal_report, recorded_sorting, reference_from_switches,
+    render_internal, sample_rate_of, switches, truth_reference, CalibrationLengths, ExcludedSpan,
+    MatchWindow, Reference, Sorting, MATCH_AFTER_MS, MATCH_BEFORE_MS,
 };
-use hybrot_config::{Method, ModelKind, Settings};
-use hybrot_recording::BurstEventRecord;
+use hybrot_config::{Method, ModelKind, Settings, ThresholdLevel};
+use hybrot_recording::{BurstEventRecord, Recording};
 use hybrot_runtime::ClassifierChoice;
 use hybrot_sorting::frontend::Replayed;
 use hybrot_sorting::kmeans::{window_features, FeatureSet};
@@ -165,6 +165,80 @@ fn resort(settings: &Settings, replayed: &Replayed) -> anyhow::Result<Sorted> {
     })
 }
 
+/// The threshold classifier's calibration span under `settings` (samples), when a
+/// threshold is `"auto"`: it labels noise over that span.
+fn threshold_calibration(settings: &Settings) -> Option<u64> {
+    let t = settings.classify.threshold.as_ref()?;
+    let auto = matches!(t.threshold_lp, ThresholdLevel::Auto)
+        || matches!(t.threshold_pd, ThresholdLevel::Auto);
+    auto.then_some(t.calibration_samples as u64)
+}
+
+/// The calibration lengths of a pipeline whose sorter is the threshold classifier
+/// or not.
+fn lengths(settings: &Settings, threshold_sorts: bool) -> CalibrationLengths {
+    CalibrationLengths {
+        normaliser_samples: settings.window.calibration_samples,
+        threshold_samples: threshold_sorts
+            .then(|| threshold_calibration(settings))
+            .flatten(),
+    }
+}
+
+/// A live-training span's (`hybrot up --train-for`) record, once recordings carry
+/// one, becomes one more span here: the sorter is still being fitted in it.
+fn training_spans(_rec: &Recording) -> Vec<ExcludedSpan> {
+    Vec::new()
+}
+
+/// The recording's first acquired sample: from the samples when they were read,
+/// else 0 for a live run (the card's sample clock starts at 0); a replay keeps
+/// the replayed file's indices, which only its samples tell.
+fn run_start(rec: &Recording) -> Option<u64> {
+    let decoded = rec.samples.iter().map(|b| b.first_sample).min();
+    let live = rec
+        .run_info
+        .as_ref()
+        .is_some_and(|i| i.replay_of.is_empty());
+    decoded.or(live.then_some(0))
+}
+
+/// The recorded sorting's calibration and training spans, from the configuration
+/// the recording holds (the classify stage's calibration starts at the first
+/// sample it labelled); notes for what the recording does not say.
+fn recorded_spans(rec: &Recording, file: &Path, sorting: &mut Sorting) {
+    let settings = match crate::sorting::settings_for(rec, file, None) {
+        Ok(s) => s,
+        Err(e) => {
+            sorting.notes.push(format!(
+                "{e:#}: the calibration spans are unknown, so scoring starts at the \
+classifier's first label and a threshold calibration after it counts as missed bursts"
+            ));
+            sorting.excluded = training_spans(rec);
+            return;
+        }
+    };
+    // The classifier after `hybrot up --classifier` (the recorded text is the file's).
+    let recorded = rec.run_info.as_ref().map_or("", |i| i.classifier.as_str());
+    let threshold_sorts = if recorded.is_empty() {
+        settings.classify.method == Method::Threshold
+    } else {
+        recorded == "threshold"
+    };
+    let lengths = lengths(&settings, threshold_sorts);
+    let classifier_start = sorting.first_sample;
+    let start = run_start(rec).unwrap_or_else(|| {
+        sorting.notes.push(
+            "a replay's first sample is not read without its samples: the normaliser's \
+calibration is placed just before the classifier's first label"
+                .into(),
+        );
+        classifier_start.saturating_sub(lengths.normaliser_samples)
+    });
+    sorting.excluded = calibration_spans(start, classifier_start, lengths);
+    sorting.excluded.extend(training_spans(rec));
+}
+
 pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
     let needs_replay = args.classifier.is_some() || args.against == Some(Against::Threshold);
     // Scoring the recorded sorting needs no samples (an hour of them decoded is
@@ -204,7 +278,7 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
         }
         None
     };
-    let (sorting, quality, why_none) = match (&args.classifier, &offline) {
+    let (mut sorting, quality, why_none) = match (&args.classifier, &offline) {
         (Some(_), Some((s, r))) => resort(s, r)?,
         _ => (
             recorded_sorting(&rec).with_context(context)?,
@@ -213,6 +287,19 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
                 .into(),
         ),
     };
+    // Scoring starts after the sorter's calibration and training spans: an offline
+    // re-sort's are its own pipeline's (its normaliser from the recording's first
+    // sample, its threshold classifier from the normaliser's end), the recorded
+    // sorting's those of the run that recorded it.
+    match (&args.classifier, &offline) {
+        (Some(_), Some((s, r))) => {
+            let threshold_sorts = s.classify.method == Method::Threshold;
+            let first = r.samples.first().copied().unwrap_or(sorting.first_sample);
+            let start = run_start(&rec).unwrap_or(0);
+            sorting.excluded = calibration_spans(start, first, lengths(s, threshold_sorts));
+        }
+        _ => recorded_spans(&rec, &args.file, &mut sorting),
+    }
     if let Some(path) = &args.events {
         write_events(path, &sorting.events)?;
     }
@@ -231,7 +318,17 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
         (Against::Threshold, Some((s, r))) => {
             let labels = offline::threshold_labels(r, s)?;
             let sw = switches(r.samples.iter().copied().zip(labels));
-            reference_from_switches("threshold", &sw, *r.samples.last().unwrap_or(&0))
+            let mut reference =
+                reference_from_switches("threshold", &sw, *r.samples.last().unwrap_or(&0));
+            // The reference labels noise over its own calibration span.
+            if let (Some(n), Some(&first)) = (threshold_calibration(s), r.samples.first()) {
+                reference.excluded = vec![ExcludedSpan::new(
+                    "the reference's threshold calibration",
+                    first,
+                    first.saturating_add(n),
+                )];
+            }
+            reference
         }
         // needs_replay is true for --against threshold, so the replay exists.
         (Against::Threshold, None) => anyhow::bail!("--against threshold: nothing replayed"),

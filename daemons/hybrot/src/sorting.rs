@@ -161,6 +161,8 @@ pub(crate) fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) 
             .collect(),
         first_sample: replayed.samples[0],
         last_sample: *replayed.samples.last().unwrap_or(&0),
+        excluded: Vec::new(),
+        notes: Vec::new(),
     }
 }
 
