@@ -70,19 +70,20 @@ pub use synthetic::{PyloricGenerator, SyntheticParams, SyntheticRecording, Truth
 pub use threshold::{ThresholdClassifier, ThresholdParams};
 pub use window::{centre_on_max, WindowInfo, Windower};
 
-/// A simulated two-channel preparation a card samples tick by tick: the synthetic
+/// A simulated preparation a card samples tick by tick: the synthetic
 /// generator ([`PyloricGenerator`]) or the conductance-based network
 /// ([`pyloric_model::VirtualPreparation`]). One card type and the offline simulator
 /// serve both through it.
 pub trait Preparation: Send {
-    /// Produces the next sample given the current (nA) injected at this tick:
-    /// `out[0]` the extracellular nerve (V), `out[1]` the PD intracellular (V).
-    /// Calls `truth` for each ground-truth record completed at this sample.
-    /// Allocates nothing.
+    /// Produces the next sample given the current (nA) injected at this tick, one
+    /// value per card channel in `out` (V): the synthetic generator's `out[0]` is the
+    /// extracellular nerve, `out[1]` the PD intracellular, further channels 0; the
+    /// virtual preparation's are its `channel_signals`. Calls `truth` for each
+    /// ground-truth record completed at this sample. Allocates nothing.
     fn next_sample(
         &mut self,
         injected_na: f32,
-        out: &mut [f32; 2],
+        out: &mut [f32],
         truth: &mut dyn FnMut(TruthRecord),
     );
     /// Index of the next sample (= samples produced so far).
@@ -93,10 +94,14 @@ impl Preparation for PyloricGenerator {
     fn next_sample(
         &mut self,
         injected_na: f32,
-        out: &mut [f32; 2],
+        out: &mut [f32],
         truth: &mut dyn FnMut(TruthRecord),
     ) {
-        PyloricGenerator::next_sample(self, injected_na, out, truth);
+        let mut pair = [0.0f32; 2];
+        PyloricGenerator::next_sample(self, injected_na, &mut pair, truth);
+        for (c, o) in out.iter_mut().enumerate() {
+            *o = pair.get(c).copied().unwrap_or(0.0);
+        }
     }
 
     fn sample_index(&self) -> u64 {
@@ -108,7 +113,7 @@ impl Preparation for pyloric_model::VirtualPreparation {
     fn next_sample(
         &mut self,
         injected_na: f32,
-        out: &mut [f32; 2],
+        out: &mut [f32],
         truth: &mut dyn FnMut(TruthRecord),
     ) {
         pyloric_model::VirtualPreparation::next_sample(self, injected_na, out, truth);

@@ -314,7 +314,7 @@ impl Shape {
 /// Multiplier `1 + d(t)` of a slow drift, `d` a sum of two sinusoids (see the module
 /// docs); exactly 1 when the drift is off.
 #[derive(Debug, Clone, Copy, Default)]
-struct Drift {
+pub(crate) struct Drift {
     amp: f64,
     /// Radians per sample.
     w: [f64; 2],
@@ -322,7 +322,7 @@ struct Drift {
 }
 
 impl Drift {
-    fn new(rng: &mut SmallRng, amp: f64, rate: f64) -> Self {
+    pub(crate) fn new(rng: &mut SmallRng, amp: f64, rate: f64) -> Self {
         let mut d = Self {
             amp,
             ..Self::default()
@@ -335,7 +335,7 @@ impl Drift {
         d
     }
 
-    fn factor(&self, i: u64) -> f64 {
+    pub(crate) fn factor(&self, i: u64) -> f64 {
         if self.amp == 0.0 {
             return 1.0;
         }

@@ -356,7 +356,8 @@ pub fn simulate(
         card: card.to_string(),
     };
     let mut current = 0.0f32;
-    let mut pair = [0.0f32; 2];
+    // One value per channel, filled by the preparation each sample.
+    let mut frame = vec![0.0f32; channels.len()];
     let mut first = 0u64;
     let mut flushed = 0u64;
     for i in 0..total {
@@ -370,9 +371,9 @@ pub fn simulate(
             writes.push((i, wanted, reason));
             current = wanted;
         }
-        preparation.next_sample(current, &mut pair, &mut |t| truth.push(t));
-        for (c, column) in columns.iter_mut().enumerate() {
-            column.push(pair.get(c).copied().unwrap_or(0.0));
+        preparation.next_sample(current, &mut frame, &mut |t| truth.push(t));
+        for (column, &v) in columns.iter_mut().zip(&frame) {
+            column.push(v);
         }
         let last = i + 1 == total;
         if columns.first().map_or(0, Vec::len) < BLOCK && !last {

@@ -143,12 +143,8 @@ pub struct PreparationCard {
 impl TickedSource for PreparationCard {
     fn read_tick(&mut self, inputs: &mut [f32]) -> Result<(), CardError> {
         let injected_na = self.outputs.volts(self.injection_channel) * self.amplifier_na_per_volt;
-        let mut pair = [0.0f32; 2];
         self.preparation
-            .next_sample(injected_na, &mut pair, &mut *self.truth);
-        for (i, v) in inputs.iter_mut().enumerate() {
-            *v = pair.get(i).copied().unwrap_or(0.0);
-        }
+            .next_sample(injected_na, inputs, &mut *self.truth);
         Ok(())
     }
 }

@@ -16,7 +16,7 @@ pub mod preparation;
 
 pub use network::Network;
 pub use parameters::CircuitParameters;
-pub use preparation::{PreparationParams, VirtualPreparation};
+pub use preparation::{ChannelSignal, PreparationParams, VirtualPreparation};
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]

@@ -269,3 +269,65 @@ fn non_finite_current_counts_as_none() {
     );
     assert_eq!(a.samples, b.samples);
 }
+
+/// FNV-1a over the samples' bits and the truth records.
+fn checksum(r: &Run) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |x: u64| {
+        for b in x.to_le_bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for s in &r.samples {
+        eat(u64::from(s[0].to_bits()));
+        eat(u64::from(s[1].to_bits()));
+    }
+    for t in &r.truth {
+        match *t {
+            TruthRecord::Spike { neuron, sample } => {
+                eat(neuron as u64);
+                eat(sample);
+            }
+            TruthRecord::Burst {
+                neuron,
+                onset_sample,
+                offset_sample,
+            } => {
+                eat(100 + neuron as u64);
+                eat(onset_sample);
+                eat(offset_sample);
+            }
+        }
+    }
+    h
+}
+
+/// The published two-channel preparation, sample for sample and record for record,
+/// as it was before the realistic bed's options existed (every one off by default):
+/// the checksum was taken on the code before them (commit cb0f66d).
+#[test]
+fn the_default_preparation_is_unchanged_sample_for_sample() {
+    let params = PreparationParams {
+        warm_up_s: 1.0,
+        py_copies: 3,
+        ..PreparationParams::default()
+    };
+    let r = run(
+        params,
+        3.0,
+        |i| if i % 7000 < 700 { -0.005 } else { 0.0 },
+        true,
+    );
+    let spikes = r
+        .truth
+        .iter()
+        .filter(|t| matches!(t, TruthRecord::Spike { .. }))
+        .count();
+    let sum = checksum(&r);
+    eprintln!("checksum {sum:#018x}, {spikes} truth spikes");
+    assert!(spikes > 50, "{spikes}");
+    assert_eq!(sum, PINNED_CHECKSUM, "{sum:#018x}");
+}
+
+const PINNED_CHECKSUM: u64 = 0x93bc_0a79_52d9_62c4;
