@@ -26,7 +26,7 @@ use std::path::Path;
 
 /// The value types of the settings, defined once in the crates that own them; the
 /// file's text resolves to them through their `name` methods.
-pub use hybrot_algo::pyloric_model::{CircuitParameters, PreparationParams};
+pub use hybrot_algo::pyloric_model::{ChannelSignal, CircuitParameters, PreparationParams};
 pub use hybrot_algo::{Label, LabelRotation};
 pub use hybrot_recording::{Compression, SampleEncoding};
 
@@ -427,6 +427,20 @@ pub struct PyloricModelSettings {
     pub nerve_noise_v: f64,
     pub intracellular_gain: f64,
     pub max_dt_ms: f64,
+    /// What each card channel carries (one per pipeline channel when the key is
+    /// given; the nerve and PD's membrane otherwise).
+    pub channel_signals: Vec<ChannelSignal>,
+    pub py_cells: usize,
+    pub py_conductance_spread: f64,
+    /// Conduction delays to the lvn: LP, PY, PD (ms).
+    pub lvn_delay_ms: [f64; 3],
+    pub pdn_delay_ms: f64,
+    pub pdn_gain: f64,
+    pub pdn_noise_v: f64,
+    pub amplitude_drift: f64,
+    pub noise_drift: f64,
+    pub mains_v: f64,
+    pub mains_hz: f64,
     pub publish_truth: bool,
 }
 
@@ -450,6 +464,17 @@ impl PyloricModelSettings {
             py_copy_jitter_ms: self.py_copy_jitter_ms,
             nerve_noise_v: self.nerve_noise_v,
             intracellular_gain: self.intracellular_gain,
+            channel_signals: self.channel_signals.clone(),
+            py_cells: self.py_cells,
+            py_conductance_spread: self.py_conductance_spread,
+            lvn_delay_ms: self.lvn_delay_ms,
+            pdn_delay_ms: self.pdn_delay_ms,
+            pdn_gain: self.pdn_gain,
+            pdn_noise_v: self.pdn_noise_v,
+            amplitude_drift: self.amplitude_drift,
+            noise_drift: self.noise_drift,
+            mains_v: self.mains_v,
+            mains_hz: self.mains_hz,
         }
     }
 }

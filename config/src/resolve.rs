@@ -26,7 +26,10 @@ use crate::{
 };
 use hybrot_algo::pyloric_model::network::MAX_DT_MS;
 use hybrot_algo::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
-use hybrot_algo::pyloric_model::preparation::PY_COPIES_MAX;
+use hybrot_algo::pyloric_model::preparation::{
+    default_channel_signals, ChannelSignal, MAX_CONDUCTION_DELAY_MS, MAX_PY_CONDUCTANCE_SPREAD,
+    PY_CELLS_MAX, PY_COPIES_MAX,
+};
 
 type Res<T> = Result<T, ConfigError>;
 
@@ -984,6 +987,85 @@ impl Cx<'_> {
                 ),
                 |x| x > 0.0 && x <= MAX_DT_MS,
             )?,
+            channel_signals: self.channel_signals(m, p)?,
+            py_cells: self.int(
+                &m.py_cells,
+                &k("py_cells"),
+                d.py_cells as i128,
+                1..=PY_CELLS_MAX as i128,
+                &format!("an integer in 1..={PY_CELLS_MAX} (PY model cells)"),
+            )? as usize,
+            py_conductance_spread: within(
+                &m.py_conductance_spread,
+                "py_conductance_spread",
+                d.py_conductance_spread,
+                MAX_PY_CONDUCTANCE_SPREAD,
+                "relative spread of each further PY cell's conductances",
+            )?,
+            lvn_delay_ms: [
+                within(
+                    &m.lp_lvn_delay_ms,
+                    "lp_lvn_delay_ms",
+                    d.lvn_delay_ms[0],
+                    MAX_CONDUCTION_DELAY_MS,
+                    "milliseconds",
+                )?,
+                within(
+                    &m.py_lvn_delay_ms,
+                    "py_lvn_delay_ms",
+                    d.lvn_delay_ms[1],
+                    MAX_CONDUCTION_DELAY_MS,
+                    "milliseconds",
+                )?,
+                within(
+                    &m.pd_lvn_delay_ms,
+                    "pd_lvn_delay_ms",
+                    d.lvn_delay_ms[2],
+                    MAX_CONDUCTION_DELAY_MS,
+                    "milliseconds",
+                )?,
+            ],
+            pdn_delay_ms: within(
+                &m.pd_pdn_delay_ms,
+                "pd_pdn_delay_ms",
+                d.pdn_delay_ms,
+                MAX_CONDUCTION_DELAY_MS,
+                "milliseconds",
+            )?,
+            pdn_gain: within(
+                &m.pdn_gain,
+                "pdn_gain",
+                d.pdn_gain,
+                1.0,
+                "pdn volts per V/s of PD's dV/dt",
+            )?,
+            pdn_noise_v: within(&m.pdn_noise_v, "pdn_noise_v", d.pdn_noise_v, 10.0, "volts")?,
+            amplitude_drift: within(
+                &m.amplitude_drift,
+                "amplitude_drift",
+                d.amplitude_drift,
+                0.4,
+                "relative standard deviation",
+            )?,
+            noise_drift: within(
+                &m.noise_drift,
+                "noise_drift",
+                d.noise_drift,
+                0.4,
+                "relative standard deviation",
+            )?,
+            mains_v: within(&m.mains_v, "mains_v", d.mains_v, 1000.0, "volts")?,
+            mains_hz: self.num(
+                &m.mains_hz,
+                &k("mains_hz"),
+                d.mains_hz,
+                &format!(
+                    "a number in [10, 100] (Hz) whose third harmonic is below half the \
+                     sample rate ({} Hz)",
+                    show(p.sample_rate_hz / 2.0)
+                ),
+                |x| (10.0..=100.0).contains(&x) && 3.0 * x < 0.5 * p.sample_rate_hz,
+            )?,
             publish_truth: m.publish_truth.unwrap_or(true),
         };
         if let Err(e) = settings.preparation_params(p.sample_rate_hz).validate() {
@@ -994,6 +1076,42 @@ impl Cx<'_> {
             ));
         }
         Ok(settings)
+    }
+
+    /// `[acquire.model] channel_signals`: what each card channel carries, one per
+    /// pipeline channel; absent, the nerve and PD's membrane on the first two.
+    fn channel_signals(&self, m: &raw::Model, p: &Pipeline) -> Res<Vec<ChannelSignal>> {
+        let key = "acquire.model.channel_signals";
+        let Some(list) = m.channel_signals.as_ref() else {
+            return Ok(default_channel_signals());
+        };
+        let n = p.channels.len();
+        let items = list.get_ref();
+        if items.len() != n {
+            return Err(self.err(
+                Some(list.span()),
+                key,
+                format!(
+                    "expected one signal per pipeline.channels entry ({n}), found {}",
+                    items.len()
+                ),
+            ));
+        }
+        let mut signals = Vec::with_capacity(n);
+        for item in items {
+            let Some(s) = ChannelSignal::ALL
+                .into_iter()
+                .find(|s| s.name() == item.get_ref().as_str())
+            else {
+                return Err(self.expected(
+                    item,
+                    key,
+                    "\"lvn\", \"pdn\", \"pd-intracellular\" or \"unused\"",
+                ));
+            };
+            signals.push(s);
+        }
+        Ok(signals)
     }
 
     /// The model's circuit: from `parameter_file` (and `row`), from the

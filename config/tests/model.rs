@@ -71,6 +71,65 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
     assert_eq!(same, sim);
 }
 
+/// The realistic test bed is model.toml with three channels (lvn, pdn, PD
+/// intracellular) and the realistic options on; nothing else differs. (It is a
+/// model bed, so testbeds_differ_from_sim_toml_only_in_the_synthetic_card in
+/// config.rs, which compares the synthetic beds with sim.toml, leaves it out.)
+#[test]
+fn the_realistic_testbed_is_model_toml_with_the_realistic_options() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/testbeds/realistic.toml");
+    let s = load(std::path::Path::new(path)).unwrap();
+    assert_eq!(s.pipeline.channels, ["lvn", "pdn", "intracellular"]);
+    let m = model(&s).clone();
+    assert_eq!(
+        m.channel_signals,
+        [
+            ChannelSignal::Lvn,
+            ChannelSignal::Pdn,
+            ChannelSignal::PdIntracellular
+        ]
+    );
+    assert_eq!(
+        s.classify.electrode_roles,
+        [
+            hybrot_algo::ElectrodeRole::Lvn,
+            hybrot_algo::ElectrodeRole::Pdn,
+            hybrot_algo::ElectrodeRole::Unused
+        ]
+    );
+    let t = s.classify.threshold.clone().unwrap();
+    assert_eq!((t.extracellular_channel, t.intracellular_channel), (0, 2));
+    let d = PreparationParams::default();
+    assert_eq!(
+        m.preparation_params(10_000.0),
+        PreparationParams {
+            channel_signals: m.channel_signals.clone(),
+            py_copies: 1,
+            py_cells: 5,
+            py_conductance_spread: 0.25,
+            nerve_gain: [d.nerve_gain[0], d.nerve_gain[1], 0.0015],
+            lvn_delay_ms: [2.0, 3.0, 2.5],
+            pdn_delay_ms: 1.5,
+            pdn_gain: 0.002,
+            pdn_noise_v: 0.01,
+            amplitude_drift: 0.2,
+            noise_drift: 0.2,
+            mains_v: 0.01,
+            mains_hz: 50.0,
+            ..d
+        }
+    );
+    // Everything else is model.toml's.
+    let base = parse(MODEL, "model.toml").unwrap();
+    let mut same = s.clone();
+    same.pipeline.channels = base.pipeline.channels.clone();
+    same.acquire.card = base.acquire.card.clone();
+    same.classify.electrode_roles = base.classify.electrode_roles.clone();
+    same.classify.threshold = base.classify.threshold.clone();
+    (same.file, same.text) = (base.file.clone(), base.text.clone());
+    assert_eq!(same, base);
+}
+
 #[test]
 fn the_selector_alone_gives_the_model_defaults_in_either_form() {
     for text in [
@@ -108,7 +167,11 @@ fn every_key_reaches_the_settings() {
          injection_channel = 3\ninjection_target = \"LP\"\nwarm_up_s = 0\n\
          lp_nerve_gain = 1\npy_nerve_gain = 0\npd_nerve_gain = 0.5\npy_copies = 8\n\
          py_copy_jitter_ms = 5\nnerve_noise_v = 0\nintracellular_gain = 1000\n\
-         max_dt_ms = 0.01\npublish_truth = false\n"
+         max_dt_ms = 0.01\npublish_truth = false\n\
+         channel_signals = [\"pdn\", \"lvn\"]\npy_cells = 8\npy_conductance_spread = 0.5\n\
+         lp_lvn_delay_ms = 1\npy_lvn_delay_ms = 2\npd_lvn_delay_ms = 20\npd_pdn_delay_ms = 0.5\n\
+         pdn_gain = 0.25\npdn_noise_v = 10\namplitude_drift = 0.4\nnoise_drift = 0.1\n\
+         mains_v = 0.02\nmains_hz = 60\n"
     ));
     assert_eq!(
         m,
@@ -127,9 +190,28 @@ fn every_key_reaches_the_settings() {
             nerve_noise_v: 0.0,
             intracellular_gain: 1000.0,
             max_dt_ms: 0.01,
+            channel_signals: vec![ChannelSignal::Pdn, ChannelSignal::Lvn],
+            py_cells: 8,
+            py_conductance_spread: 0.5,
+            lvn_delay_ms: [1.0, 2.0, 20.0],
+            pdn_delay_ms: 0.5,
+            pdn_gain: 0.25,
+            pdn_noise_v: 10.0,
+            amplitude_drift: 0.4,
+            noise_drift: 0.1,
+            mains_v: 0.02,
+            mains_hz: 60.0,
             publish_truth: false,
         }
     );
+    // Absent, the published preparation's two channels and every realistic-bed
+    // option off.
+    let d = ok_model(M);
+    assert_eq!(
+        d.channel_signals,
+        vec![ChannelSignal::Lvn, ChannelSignal::PdIntracellular]
+    );
+    assert_eq!(d.preparation_params(10_000.0), PreparationParams::default());
     assert!(m.preparation_params(10_000.0).validate().is_ok());
     assert_eq!(
         ok_model(&format!("{M}injection_target = \"PY\"\n")).injection_target,
@@ -141,7 +223,7 @@ fn every_key_reaches_the_settings() {
 fn model_card_rules() {
     // Each value sits after `KEY = `: the error is there, names acquire.model.KEY
     // and says what was expected.
-    let rules: [(&str, &[&str]); 24] = [
+    let rules: [(&str, &[&str]); 38] = [
         ("seed = -1", &["0..=18446744073709551615", "found -1"]),
         ("noise_na = 11", &["[0, 10] (nA)", "found 11"]),
         ("noise_na = -0.1", &["[0, 10]"]),
@@ -169,6 +251,20 @@ fn model_card_rules() {
         ("max_dt_ms = 0", &["(0, 0.025]", "found 0"]),
         ("max_dt_ms = 0.03", &["(0, 0.025]"]),
         ("publish_truth = 1", &[]),
+        ("py_cells = 0", &["1..=8 (PY model cells)", "found 0"]),
+        ("py_cells = 9", &["1..=8", "found 9"]),
+        ("py_conductance_spread = 0.6", &["[0, 0.5]", "found 0.6"]),
+        ("lp_lvn_delay_ms = -1", &["[0, 20] (milliseconds)"]),
+        ("py_lvn_delay_ms = 21", &["[0, 20]", "found 21"]),
+        ("pd_lvn_delay_ms = nan", &["found nan"]),
+        ("pd_pdn_delay_ms = 25", &["[0, 20]"]),
+        ("pdn_gain = 2", &["[0, 1]", "found 2"]),
+        ("pdn_noise_v = -0.01", &["[0, 10] (volts)"]),
+        ("amplitude_drift = 0.5", &["[0, 0.4] (relative standard deviation)"]),
+        ("noise_drift = -0.1", &["[0, 0.4]"]),
+        ("mains_v = 1001", &["[0, 1000] (volts)"]),
+        ("mains_hz = 5", &["[10, 100] (Hz)", "found 5"]),
+        ("channel_signals = [\"lvn\"]", &["one signal per pipeline.channels entry (2), found 1"]),
     ];
     for (line, needles) in rules {
         let (key, _) = line.split_once(" = ").unwrap();
@@ -182,6 +278,30 @@ fn model_card_rules() {
             &all,
         );
     }
+    // A signal the model has not: pointed at the name.
+    check(
+        &format!("{M}channel_signals = [\"lvn\", \"pyn\"]\n"),
+        4,
+        27,
+        &[
+            "acquire.model.channel_signals",
+            "\"lvn\", \"pdn\", \"pd-intracellular\" or \"unused\"",
+            "found \"pyn\"",
+        ],
+    );
+    // One per pipeline channel: three channels take three signals.
+    let three = ok_model(&format!(
+        "[pipeline]\nchannels = [\"lvn\", \"pdn\", \"intracellular\"]\n{M}\
+         channel_signals = [\"lvn\", \"pdn\", \"pd-intracellular\"]\n"
+    ));
+    assert_eq!(
+        three.channel_signals,
+        vec![
+            ChannelSignal::Lvn,
+            ChannelSignal::Pdn,
+            ChannelSignal::PdIntracellular
+        ]
+    );
     check(
         &format!("{M}noise = 0.1\n"),
         4,
@@ -637,7 +757,7 @@ fn the_kind_lists_name_the_model() {
 /// One numeric key of `[acquire.model]` and how it lands in `PreparationParams`.
 type Setter = fn(&mut PreparationParams, f64);
 
-const NUMERIC: [(&str, Setter); 11] = [
+const NUMERIC: [(&str, Setter); 23] = [
     ("noise_na", |p, x| p.noise_na = x),
     ("noise_tau_ms", |p, x| p.noise_tau_ms = x),
     ("warm_up_s", |p, x| p.warm_up_s = x),
@@ -649,6 +769,18 @@ const NUMERIC: [(&str, Setter); 11] = [
     ("intracellular_gain", |p, x| p.intracellular_gain = x),
     ("max_dt_ms", |p, x| p.max_dt_ms = x),
     ("py_copies", |p, x| p.py_copies = x as usize),
+    ("py_cells", |p, x| p.py_cells = x as usize),
+    ("py_conductance_spread", |p, x| p.py_conductance_spread = x),
+    ("lp_lvn_delay_ms", |p, x| p.lvn_delay_ms[0] = x),
+    ("py_lvn_delay_ms", |p, x| p.lvn_delay_ms[1] = x),
+    ("pd_lvn_delay_ms", |p, x| p.lvn_delay_ms[2] = x),
+    ("pd_pdn_delay_ms", |p, x| p.pdn_delay_ms = x),
+    ("pdn_gain", |p, x| p.pdn_gain = x),
+    ("pdn_noise_v", |p, x| p.pdn_noise_v = x),
+    ("amplitude_drift", |p, x| p.amplitude_drift = x),
+    ("noise_drift", |p, x| p.noise_drift = x),
+    ("mains_v", |p, x| p.mains_v = x),
+    ("mains_hz", |p, x| p.mains_hz = x),
 ];
 
 fn value() -> impl Strategy<Value = f64> {
@@ -677,15 +809,16 @@ proptest! {
         rate in prop_oneof![Just(10_000.0f64), 1.0f64..120_000.0],
     ) {
         let (name, set) = NUMERIC[key];
-        // py_copies is an integer key: give it integers.
-        let x = if name == "py_copies" { x.round().clamp(-20.0, 20.0) } else { x };
-        let written = if name == "py_copies" { format!("{}", x as i64) } else { format!("{x:?}") };
+        // py_copies and py_cells are integer keys: give them integers.
+        let integer = name == "py_copies" || name == "py_cells";
+        let x = if integer { x.round().clamp(-20.0, 20.0) } else { x };
+        let written = if integer { format!("{}", x as i64) } else { format!("{x:?}") };
         let text = format!(
             "[pipeline]\nsample_rate_hz = {rate:?}\n[acquire]\ncard = \"pyloric-model\"\nspin_us = 0\n\
              [acquire.model]\n{name} = {written}\n"
         );
         let mut expected = PreparationParams { sample_rate_hz: rate, ..PreparationParams::default() };
-        let in_usize = name != "py_copies" || x >= 0.0;
+        let in_usize = !integer || x >= 0.0;
         set(&mut expected, x);
         let accepted = in_usize && expected.validate().is_ok();
         match parse(&text, "p.toml") {

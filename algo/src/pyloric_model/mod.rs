@@ -21,3 +21,7 @@ pub use preparation::{ChannelSignal, PreparationParams, VirtualPreparation};
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod validation_tests;
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod realistic_tests;
