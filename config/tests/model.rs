@@ -260,11 +260,17 @@ fn model_card_rules() {
         ("pd_pdn_delay_ms = 25", &["[0, 20]"]),
         ("pdn_gain = 2", &["[0, 1]", "found 2"]),
         ("pdn_noise_v = -0.01", &["[0, 10] (volts)"]),
-        ("amplitude_drift = 0.5", &["[0, 0.4] (relative standard deviation)"]),
+        (
+            "amplitude_drift = 0.5",
+            &["[0, 0.4] (relative standard deviation)"],
+        ),
         ("noise_drift = -0.1", &["[0, 0.4]"]),
         ("mains_v = 1001", &["[0, 1000] (volts)"]),
         ("mains_hz = 5", &["[10, 100] (Hz)", "found 5"]),
-        ("channel_signals = [\"lvn\"]", &["one signal per pipeline.channels entry (2), found 1"]),
+        (
+            "channel_signals = [\"lvn\"]",
+            &["one signal per pipeline.channels entry (2), found 1"],
+        ),
     ];
     for (line, needles) in rules {
         let (key, _) = line.split_once(" = ").unwrap();

@@ -146,34 +146,53 @@ fn classify_allocates_nothing() {
 
 #[test]
 fn the_virtual_preparation_allocates_nothing_per_sample() {
-    let params = PreparationParams {
+    use hybrot_algo::pyloric_model::ChannelSignal;
+    let copies = PreparationParams {
         py_copies: 4,
         ..PreparationParams::default()
     };
-    let mut prep = VirtualPreparation::new(params).expect("defaults validate");
-    let mut out = [0.0f32; 2];
-    let (mut spikes, mut bursts) = (0usize, 0usize);
-    let mut count = |t: TruthRecord| match t {
-        TruthRecord::Spike { .. } => spikes += 1,
-        TruthRecord::Burst { .. } => bursts += 1,
+    // config/testbeds/realistic.toml's bed: independent PY cells, three channels,
+    // delay lines, drift and mains.
+    let realistic = PreparationParams {
+        channel_signals: vec![
+            ChannelSignal::Lvn,
+            ChannelSignal::Pdn,
+            ChannelSignal::PdIntracellular,
+        ],
+        py_cells: 5,
+        lvn_delay_ms: [2.0, 3.0, 2.5],
+        pdn_delay_ms: 1.5,
+        amplitude_drift: 0.2,
+        noise_drift: 0.2,
+        mains_v: 0.01,
+        ..PreparationParams::default()
     };
-    // 5 s: about four cycles (network steps, noise, the nerve with PY copies, truth
-    // spikes and bursts), with a current step in and out.
-    let allocations = allocations_during(|| {
-        for i in 0..50_000u64 {
-            let current = if (20_000..25_000).contains(&i) {
-                -0.01
-            } else {
-                0.0
-            };
-            prep.next_sample(current, &mut out, &mut count);
-        }
-    });
-    assert_eq!(allocations, 0);
-    assert!(
-        spikes > 100 && bursts >= 9,
-        "{spikes} spikes, {bursts} bursts"
-    );
+    for params in [copies, realistic] {
+        let mut prep = VirtualPreparation::new(params).expect("defaults validate");
+        let mut out = [0.0f32; 3];
+        let (mut spikes, mut bursts) = (0usize, 0usize);
+        let mut count = |t: TruthRecord| match t {
+            TruthRecord::Spike { .. } => spikes += 1,
+            TruthRecord::Burst { .. } => bursts += 1,
+        };
+        // 5 s: about four cycles (network steps, noise, the nerve with PY copies or
+        // cells, truth spikes and bursts), with a current step in and out.
+        let allocations = allocations_during(|| {
+            for i in 0..50_000u64 {
+                let current = if (20_000..25_000).contains(&i) {
+                    -0.01
+                } else {
+                    0.0
+                };
+                prep.next_sample(current, &mut out, &mut count);
+            }
+        });
+        assert_eq!(allocations, 0);
+        assert!(
+            spikes > 100 && bursts >= 9,
+            "{spikes} spikes, {bursts} bursts"
+        );
+    }
 }
 
 #[test]
