@@ -62,13 +62,13 @@ fn run(params: PreparationParams, seconds: f64) -> Run {
     for i in 0..n {
         prep.next_sample(0.0, &mut out, &mut |t| r.truth.push(t));
         r.samples.push(out);
-        for k in 0..cells {
+        for (k, previous) in last.iter_mut().enumerate().take(cells) {
             let x = v(&prep, k);
-            let [a, b] = last[k];
+            let [a, b] = *previous;
             if b > a && b > x && b > SPIKE_THRESHOLD_MV && i > 0 {
                 r.py_cell_spikes[k].push(i - 1);
             }
-            last[k] = [b, x];
+            *previous = [b, x];
         }
     }
     r
@@ -151,9 +151,59 @@ fn the_realistic_bed_stays_triphasic_with_long_py_bursts_of_several_cells() {
             .iter()
             .map(|c| c.iter().sum::<usize>() as f64 / c.len() as f64)
             .collect();
+        // Locking to the rhythm: vector strength of each neuron's spikes at their
+        // phase in the PD-onset-to-onset cycle.
+        let vector_strength = |label: Label| {
+            let (mut c, mut si, mut n) = (0.0f64, 0.0f64, 0.0f64);
+            for t in spikes(&r.truth, label) {
+                let k = pd.partition_point(|&(a, _)| a <= t);
+                if k == 0 || k == pd.len() {
+                    continue;
+                }
+                let (a, b) = (pd[k - 1].0, pd[k].0);
+                let phase = std::f64::consts::TAU * (t - a) as f64 / (b - a) as f64;
+                c += phase.cos();
+                si += phase.sin();
+                n += 1.0;
+            }
+            (c * c + si * si).sqrt() / n
+        };
+        let (n_pd, n_py) = (
+            spikes(&r.truth, Label::Pd).len() as f64,
+            spikes(&r.truth, Label::Py).len() as f64,
+        );
+        // Median lvn peak (V) within ±1 ms of each truth spike (the truth is at the lvn).
+        let lvn_peak = |label: Label| {
+            let mut peaks: Vec<f32> = spikes(&r.truth, label)
+                .into_iter()
+                .filter(|&t| t >= 10 && (t as usize) + 10 < r.samples.len())
+                .map(|t| {
+                    r.samples[t as usize - 10..t as usize + 10]
+                        .iter()
+                        .map(|x| x[0])
+                        .fold(f32::MIN, f32::max)
+                })
+                .collect();
+            peaks.sort_by(f32::total_cmp);
+            peaks[peaks.len() / 2]
+        };
         eprintln!(
-            "seed {seed}: order {in_order}/{spans}; period {period:.3} s; duty LP {:.2} PY {:.2} PD {:.2}; PY spikes per cell per burst {mean_per_cell:.1?}",
-            duty(&lp), duty(&py), duty(&pd)
+            "seed {seed}: median lvn peak LP {:.2} PY {:.2} PD {:.2} V",
+            lvn_peak(Label::Lp),
+            lvn_peak(Label::Py),
+            lvn_peak(Label::Pd)
+        );
+        eprintln!(
+            "seed {seed}: order {in_order}/{spans}; period {period:.3} s; duty LP {:.2} PY {:.2} PD {:.2}; \
+             PY spikes per cell per burst {mean_per_cell:.1?}; PD share of small-unit (PY+PD) lvn spikes {:.2}; \
+             vector strength LP {:.2} PY {:.2} PD {:.2}",
+            duty(&lp),
+            duty(&py),
+            duty(&pd),
+            n_pd / (n_pd + n_py),
+            vector_strength(Label::Lp),
+            vector_strength(Label::Py),
+            vector_strength(Label::Pd)
         );
         assert!(
             spans >= 18 && in_order == spans,
