@@ -16,8 +16,12 @@ pub mod preparation;
 
 pub use network::Network;
 pub use parameters::CircuitParameters;
-pub use preparation::{PreparationParams, VirtualPreparation};
+pub use preparation::{ChannelSignal, PreparationParams, VirtualPreparation};
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod validation_tests;
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod realistic_tests;
