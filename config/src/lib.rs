@@ -178,6 +178,17 @@ impl Settings {
     }
 }
 
+impl Settings {
+    /// `hybrot up --train-for`: the spike sorter, trained on the live run and
+    /// written to `model_out` (which need not exist yet, unlike `--model`).
+    pub fn override_live_training(&mut self, model_out: &std::path::Path) {
+        self.classify.method = Method::Model(ModelMethod {
+            kind: ModelKind::Spikes,
+            path: model_out.to_path_buf(),
+        });
+    }
+}
+
 impl Default for Settings {
     /// Every key at its default: the same as parsing an empty file.
     fn default() -> Self {

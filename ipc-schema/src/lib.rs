@@ -53,6 +53,9 @@ pub mod service {
     /// Each robot's state (simulated or real), one message per robot and step.
     pub const ROBOT_STATE: &str = "hybrot/robot/state";
     pub const INJECT_OUTPUT: &str = "hybrot/inject/output";
+    /// The classify stage's live training (`hybrot up --train-for`): one message
+    /// at each change of phase (collecting, training, switched, refused).
+    pub const CLASSIFY_TRAINING: &str = "hybrot/classify/training";
     /// What card the acquisition stage opened, sent once it is open.
     pub const ACQ_CARD: &str = "hybrot/acq/card";
     /// Replay only: the sample up to which the FSM has published every event.
@@ -670,6 +673,79 @@ unsafe impl PlainData for RobotState {}
 unsafe impl PlainData for SampleBlock {}
 unsafe impl PlainData for Window {}
 unsafe impl PlainData for LabelBlock {}
+
+/// Longest reason a [`TrainingStatusMsg`] carries.
+pub const MAX_REASON_TEXT: usize = 200;
+
+/// The classify stage's live training at a change of phase (the sorting
+/// library's `TrainingStatus` in fixed size). Samples are [`NO_SAMPLE`] and
+/// times 0 while unknown.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hybrot::TrainingStatusMsg")]
+#[repr(C)]
+pub struct TrainingStatusMsg {
+    /// 0 collecting, 1 training, 2 switched, 3 refused.
+    pub phase: u8,
+    pub _reserved: [u8; 3],
+    pub reason_len: u32,
+    pub train_first_sample: u64,
+    pub train_last_sample: u64,
+    pub training_started_ns: u64,
+    pub trained_ns: u64,
+    pub switched_ns: u64,
+    pub switched_sample: u64,
+    /// LP, PY, PD.
+    pub confidence: [f64; 3],
+    pub min_confidence: f64,
+    /// UTF-8, `reason_len` bytes used: why the model was refused.
+    pub reason: [u8; MAX_REASON_TEXT],
+}
+
+impl Default for TrainingStatusMsg {
+    fn default() -> Self {
+        Self {
+            phase: 0,
+            _reserved: [0; 3],
+            reason_len: 0,
+            train_first_sample: NO_SAMPLE,
+            train_last_sample: NO_SAMPLE,
+            training_started_ns: 0,
+            trained_ns: 0,
+            switched_ns: 0,
+            switched_sample: NO_SAMPLE,
+            confidence: [0.0; 3],
+            min_confidence: 0.0,
+            reason: [0; MAX_REASON_TEXT],
+        }
+    }
+}
+
+impl TrainingStatusMsg {
+    pub const PHASES: [&'static str; 4] = ["collecting", "training", "switched", "refused"];
+
+    /// `reason` is cut (at a character boundary) to [`MAX_REASON_TEXT`] bytes.
+    pub fn set_reason(&mut self, reason: &str) {
+        let mut end = reason.len().min(MAX_REASON_TEXT);
+        while !reason.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.reason = [0; MAX_REASON_TEXT];
+        self.reason[..end].copy_from_slice(&reason.as_bytes()[..end]);
+        self.reason_len = end as u32;
+    }
+
+    pub fn reason(&self) -> String {
+        let n = (self.reason_len as usize).min(MAX_REASON_TEXT);
+        String::from_utf8_lossy(&self.reason[..n]).into_owned()
+    }
+
+    pub fn phase_name(&self) -> &'static str {
+        Self::PHASES
+            .get(self.phase as usize)
+            .copied()
+            .unwrap_or("unknown")
+    }
+}
 
 #[cfg(test)]
 #[allow(clippy::expect_used, clippy::unwrap_used)]

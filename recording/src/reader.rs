@@ -48,6 +48,8 @@ pub struct Recording {
     pub robot_states: Vec<RobotStateRecord>,
     pub commands: Vec<CommandRecord>,
     pub outputs: Vec<OutputRecord>,
+    /// `/classify/training`: the live training's changes of phase.
+    pub training: Vec<TrainingRecord>,
     pub truth_spikes: Vec<TruthSpikeRecord>,
     pub truth_bursts: Vec<TruthBurstRecord>,
     /// Keyed by the record's `stage` field.
@@ -139,6 +141,7 @@ impl Recording {
             Record::RobotState(r) => self.robot_states.push(r),
             Record::Command(r) => self.commands.push(r),
             Record::Output(r) => self.outputs.push(r),
+            Record::Training(r) => self.training.push(r),
             Record::TruthSpike(r) => self.truth_spikes.push(r),
             Record::TruthBurst(r) => self.truth_bursts.push(r),
             Record::Health(r) => self.health.entry(r.stage.clone()).or_default().push(r),

@@ -379,6 +379,38 @@ pub struct OutputRecord {
     pub trace: TraceRecord,
 }
 
+/// `/classify/training`: the classify stage's live training (`hybrot up
+/// --train-for`) at each change of phase: `collecting` (the first training
+/// sample), `training` (the samples are in, the model is being trained),
+/// `switched` (the trained sorter labels from `switched_sample` on) or
+/// `refused` (low confidence or a failed training: no labels for the rest of
+/// the run, so no current is injected).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TrainingRecord {
+    /// "collecting" | "training" | "switched" | "refused".
+    pub phase: String,
+    /// First sample of the training data.
+    pub train_first_sample: u64,
+    /// Last sample of the training data; null while collecting.
+    pub train_last_sample: Option<u64>,
+    /// CLOCK_MONOTONIC ns when the training data was complete; null before.
+    pub training_started_ns: Option<u64>,
+    /// CLOCK_MONOTONIC ns when the model was trained; null before.
+    pub trained_ns: Option<u64>,
+    /// CLOCK_MONOTONIC ns when the classify stage started using it; null unless switched.
+    pub switched_ns: Option<u64>,
+    /// First sample the trained sorter labelled; null unless switched.
+    pub switched_sample: Option<u64>,
+    /// Confidence of LP, PY and PD (0 for a neuron no class stands for; all 0 before training).
+    pub confidence: Vec<f64>,
+    /// The minimum every neuron's confidence must reach.
+    #[serde(deserialize_with = "null_float::f64")]
+    #[schemars(with = "Option<f64>")]
+    pub min_confidence: f64,
+    /// Why the model was refused (empty otherwise).
+    pub reason: String,
+}
+
 /// `/truth/spikes`: a ground-truth spike (simulated or annotated input).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TruthSpikeRecord {
@@ -467,6 +499,7 @@ pub enum Record {
     RobotState(RobotStateRecord),
     Command(CommandRecord),
     Output(OutputRecord),
+    Training(TrainingRecord),
     TruthSpike(TruthSpikeRecord),
     TruthBurst(TruthBurstRecord),
     Health(HealthRecord),
@@ -483,6 +516,7 @@ pub const TOPIC_JOINTS: &str = "/control/joints";
 pub const TOPIC_ROBOT_STATE: &str = "/robot/state";
 pub const TOPIC_COMMANDS: &str = "/control/commands";
 pub const TOPIC_OUTPUT: &str = "/inject/output";
+pub const TOPIC_TRAINING: &str = "/classify/training";
 pub const TOPIC_TRUTH_SPIKES: &str = "/truth/spikes";
 pub const TOPIC_TRUTH_BURSTS: &str = "/truth/bursts";
 pub const TOPIC_STALLS: &str = "/run/stalls";
@@ -513,6 +547,7 @@ pub enum RecordKind {
     RobotState,
     Command,
     Output,
+    Training,
     TruthSpike,
     TruthBurst,
     Health,
@@ -533,6 +568,7 @@ impl RecordKind {
             TOPIC_ROBOT_STATE => Self::RobotState,
             TOPIC_COMMANDS => Self::Command,
             TOPIC_OUTPUT => Self::Output,
+            TOPIC_TRAINING => Self::Training,
             TOPIC_TRUTH_SPIKES => Self::TruthSpike,
             TOPIC_TRUTH_BURSTS => Self::TruthBurst,
             TOPIC_STALLS => Self::Stall,
@@ -554,6 +590,7 @@ impl RecordKind {
             Self::RobotState => "hybrot.RobotStateRecord",
             Self::Command => "hybrot.CommandRecord",
             Self::Output => "hybrot.OutputRecord",
+            Self::Training => "hybrot.TrainingRecord",
             Self::TruthSpike => "hybrot.TruthSpikeRecord",
             Self::TruthBurst => "hybrot.TruthBurstRecord",
             Self::Health => "hybrot.HealthRecord",
@@ -577,6 +614,7 @@ impl RecordKind {
             Self::RobotState => derived::<RobotStateRecord>(),
             Self::Command => derived::<CommandRecord>(),
             Self::Output => derived::<OutputRecord>(),
+            Self::Training => derived::<TrainingRecord>(),
             Self::TruthSpike => derived::<TruthSpikeRecord>(),
             Self::TruthBurst => derived::<TruthBurstRecord>(),
             Self::Health => derived::<HealthRecord>(),
@@ -620,6 +658,7 @@ impl Record {
             Record::RobotState(_) => TOPIC_ROBOT_STATE,
             Record::Command(_) => TOPIC_COMMANDS,
             Record::Output(_) => TOPIC_OUTPUT,
+            Record::Training(_) => TOPIC_TRAINING,
             Record::TruthSpike(_) => TOPIC_TRUTH_SPIKES,
             Record::TruthBurst(_) => TOPIC_TRUTH_BURSTS,
             Record::Health(h) => return Cow::Owned(health_topic(&h.stage)),
@@ -639,6 +678,7 @@ impl Record {
             Record::RobotState(_) => RecordKind::RobotState,
             Record::Command(_) => RecordKind::Command,
             Record::Output(_) => RecordKind::Output,
+            Record::Training(_) => RecordKind::Training,
             Record::TruthSpike(_) => RecordKind::TruthSpike,
             Record::TruthBurst(_) => RecordKind::TruthBurst,
             Record::Health(_) => RecordKind::Health,
@@ -659,6 +699,7 @@ impl Record {
             Record::RobotState(r) => serde_json::to_writer(out, r),
             Record::Command(r) => serde_json::to_writer(out, r),
             Record::Output(r) => serde_json::to_writer(out, r),
+            Record::Training(r) => serde_json::to_writer(out, r),
             Record::TruthSpike(r) => serde_json::to_writer(out, r),
             Record::TruthBurst(r) => serde_json::to_writer(out, r),
             Record::Health(r) => serde_json::to_writer(out, r),
@@ -679,6 +720,7 @@ impl Record {
             RecordKind::RobotState => Record::RobotState(serde_json::from_slice(data)?),
             RecordKind::Command => Record::Command(serde_json::from_slice(data)?),
             RecordKind::Output => Record::Output(serde_json::from_slice(data)?),
+            RecordKind::Training => Record::Training(serde_json::from_slice(data)?),
             RecordKind::TruthSpike => Record::TruthSpike(serde_json::from_slice(data)?),
             RecordKind::TruthBurst => Record::TruthBurst(serde_json::from_slice(data)?),
             RecordKind::Health => Record::Health(serde_json::from_slice(data)?),

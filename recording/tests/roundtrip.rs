@@ -245,6 +245,7 @@ fn expected(records: &[Record], damage: Option<String>) -> Recording {
             Record::RobotState(x) => rec.robot_states.push(x),
             Record::Command(x) => rec.commands.push(x),
             Record::Output(x) => rec.outputs.push(x),
+            Record::Training(x) => rec.training.push(x),
             Record::TruthSpike(x) => rec.truth_spikes.push(x),
             Record::TruthBurst(x) => rec.truth_bursts.push(x),
             Record::Health(x) => rec.health.entry(x.stage.clone()).or_default().push(x),

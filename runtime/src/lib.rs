@@ -77,15 +77,32 @@ pub struct StageArgs {
     /// Overrides `classify.method`.
     #[arg(long, value_enum)]
     pub classifier: Option<ClassifierChoice>,
-    /// Overrides `classify.model` (the file `hybrot train` wrote).
+    /// Overrides `classify.model` (the file `hybrot train` wrote); with
+    /// `--train-for`, where the live training writes its model.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Classify only: train the spike sorter on the first SECS of normalised
+    /// samples, then switch to it (`hybrot up --train-for`).
+    #[arg(long, value_name = "SECS")]
+    pub train_for: Option<f64>,
+    /// Classify only: with `--train-for`, the lowest neuron confidence switched to.
+    #[arg(long)]
+    pub min_confidence: Option<f64>,
 }
 
 impl StageArgs {
     /// Loads the configuration and applies the command-line overrides.
     pub fn settings(&self) -> anyhow::Result<hybrot_config::Settings> {
         let mut settings = hybrot_config::load(&self.config)?;
+        if self.train_for.is_some() {
+            // The model does not exist until the live training writes it.
+            let (Some(ClassifierChoice::Spikes), Some(out)) = (self.classifier, &self.model)
+            else {
+                anyhow::bail!("--train-for needs --classifier spikes and --model OUT.json");
+            };
+            settings.override_live_training(out);
+            return Ok(settings);
+        }
         settings.override_classifier(
             self.classifier.map(ClassifierChoice::name),
             self.model.as_deref(),

@@ -47,6 +47,43 @@ pub fn pin_current_thread(cpu: usize, what: &str) -> Option<usize> {
     }
 }
 
+/// Moves the calling thread off the hot path: allowed on every online CPU (a
+/// thread spawned by a pinned stage inherits its one-CPU mask) and niced to
+/// `nice`, so seconds of background work (the classify stage's live training)
+/// take the CPU the pinned stages leave. Failures are logged, not fatal: the
+/// work still gets done, only less politely.
+pub fn background_current_thread(nice: i32, what: &str) {
+    // SAFETY: sysconf only reads a system constant.
+    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it for
+    // CPUs below CPU_SETSIZE; sched_setaffinity(0) targets the calling thread.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for cpu in 0..online.min(libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(cpu, &mut set);
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc != 0 {
+        tracing::warn!(
+            "{what}: could not unpin ({}); it shares the stage's CPU",
+            std::io::Error::last_os_error()
+        );
+    }
+    // SAFETY: gettid takes no arguments; setpriority on a thread id changes only
+    // that thread's nice value on Linux.
+    let rc = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, nice)
+    };
+    if rc != 0 {
+        tracing::warn!(
+            "{what}: could not lower its priority ({})",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 fn lock_memory(what: &str) -> bool {
     // SAFETY: mlockall takes flags only; failure is reported through the return value.
     let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };

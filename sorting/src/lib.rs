@@ -16,17 +16,22 @@
 //! - [`sorter`]: allocation-free inference for every model kind, the code the
 //!   classify stage runs per window.
 //! - [`train`]: the training driver `hybrot train` calls.
+//! - [`spike_report`]: what a spike training prints and draws (`hybrot train`, live).
+//! - [`live_training`]: the spike sorter trained on the first seconds of a live run,
+//!   then switched to (`hybrot up --train-for`).
 //!
 //! Training allocates freely (it is offline); inference does not allocate.
 
 pub mod frontend;
 pub mod kmeans;
+pub mod live_training;
 pub mod mapping;
 pub mod mlp;
 pub mod model;
 pub mod offline;
 pub mod pipeline;
 pub mod sorter;
+pub mod spike_report;
 pub mod spikes;
 pub mod train;
 

@@ -11,6 +11,13 @@
 //!   spikes`), one label per detected spike, at its peak, from every electrode the
 //!   model uses (`classify.spikes.roles`).
 //!
+//! - `spikes` trained live (`--train-for SECS`, from `hybrot up --train-for`): no
+//!   labels while the first SECS of normalised samples are collected and the
+//!   sorter is trained on a worker thread, then the trained sorter's labels, or,
+//!   when its confidence is too low, no labels for the rest of the run (the
+//!   decisions are `hybrot_sorting::live_training`'s; the phases go out on
+//!   `hybrot/classify/training`).
+//!
 //! All publish on the same service; `LabelBlock::granularity` says which kind of
 //! labels a block holds.
 
@@ -20,12 +27,23 @@ use hybrot_ipc_schema::{
     service, Label, LabelBlock, SampleBlock, Stage, Window, LABELS_PER_SAMPLE, LABELS_PER_WINDOW,
     MAX_CHANNELS,
 };
-use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageRuntime};
+use hybrot_runtime::{
+    monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageArgs, StageRuntime,
+};
 use hybrot_sorting::offline::calibration_settings;
 use hybrot_sorting::pipeline::{load_sorter, load_spike_sorter};
+use hybrot_sorting::spike_report::DEFAULT_MIN_CONFIDENCE;
+use hybrot_sorting::spikes::SortedSpike;
+
+mod live;
 
 fn main() -> anyhow::Result<()> {
-    let settings = hybrot_runtime::stage_settings()?;
+    let args = <StageArgs as clap::Parser>::parse();
+    let settings = args.settings()?;
+    if let Some(secs) = args.train_for {
+        let min = args.min_confidence.unwrap_or(DEFAULT_MIN_CONFIDENCE);
+        return live::run(&settings, secs, min);
+    }
     run(&settings)
 }
 
@@ -45,7 +63,7 @@ fn run_on_sample_blocks(
     settings: &Settings,
     mut rt: StageRuntime,
     granularity: u32,
-    mut label: impl FnMut(&SampleBlock, &mut LabelBlock) -> usize,
+    mut label: impl FnMut(&SampleBlock, &mut LabelBlock) -> anyhow::Result<usize>,
 ) -> anyhow::Result<()> {
     let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
@@ -64,7 +82,7 @@ fn run_on_sample_blocks(
                 return Ok(());
             }
             rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
-            out.len = label(block, &mut out) as u32;
+            out.len = label(block, &mut out)? as u32;
             out.trace = block.trace;
             out.trace
                 .push_stamp(Stage::Classify, recv_ns, monotonic_ns());
@@ -99,23 +117,30 @@ fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
                 *v = block.values[c][i];
             }
             sorter.push(first + i as u64, &values[..channels], |s| {
-                // A noise spike is no evidence about a neuron; as a label it
-                // would break the FSM's wait for a neuron's second spike.
-                if s.label != Label::Noise && len < out.labels.len() {
-                    out.labels[len] = s.label.as_u8();
-                    out.samples[len] = s.peak_sample;
-                    // The peak's acquisition time, when it is in this block.
-                    out.t_acq_ns[len] = s
-                        .peak_sample
-                        .checked_sub(first)
-                        .and_then(|k| block.t_acq_ns.get(k as usize).copied())
-                        .unwrap_or(block.t_acq_ns[i]);
-                    len += 1;
-                }
+                put_spike(&s, block, i, out, &mut len);
             });
         }
-        len
+        Ok(len)
     })
+}
+
+/// One sorted spike into the label block (the `len`-th label) when it is a
+/// neuron's: a noise spike is no evidence about a neuron, and as a label it
+/// would break the FSM's wait for a neuron's second spike. `i`: the sample of
+/// the block at which it was decided.
+fn put_spike(s: &SortedSpike, block: &SampleBlock, i: usize, out: &mut LabelBlock, len: &mut usize) {
+    if s.label == Label::Noise || *len >= out.labels.len() {
+        return;
+    }
+    out.labels[*len] = s.label.as_u8();
+    out.samples[*len] = s.peak_sample;
+    // The peak's acquisition time, when it is in this block.
+    out.t_acq_ns[*len] = s
+        .peak_sample
+        .checked_sub(block.first_sample)
+        .and_then(|k| block.t_acq_ns.get(k as usize).copied())
+        .unwrap_or(block.t_acq_ns[i]);
+    *len += 1;
 }
 
 fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
@@ -148,7 +173,7 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
                 }
             }
         }
-        n
+        Ok(n)
     })
 }
 

@@ -28,6 +28,7 @@ mod evaluate;
 mod evolve;
 mod experiment;
 mod import;
+mod live_training;
 mod replay;
 mod report;
 mod simulate;
@@ -115,6 +116,8 @@ enum Cmd {
         no_restart: bool,
         #[command(flatten)]
         classifier: ClassifierArgs,
+        #[command(flatten)]
+        live: live_training::LiveTrainingArgs,
     },
     /// Feed a recording through the stage processes in place of the card (open
     /// loop; the same input gives the same events, intervals and outputs at
@@ -217,7 +220,15 @@ fn main() -> ExitCode {
             budget_ms,
             no_restart,
             classifier,
-        } => up(
+            live,
+        } => {
+            if let Err(msg) = live_training::check_flags(&live, &classifier) {
+                use clap::CommandFactory as _;
+                Cli::command()
+                    .error(clap::error::ErrorKind::ArgumentConflict, msg)
+                    .exit();
+            }
+            up(
             config,
             duration,
             record,
@@ -228,7 +239,9 @@ fn main() -> ExitCode {
                 ..RestartPolicy::default()
             },
             &classifier,
-        ),
+            &live,
+        )
+        }
         Cmd::Train(args) => sorting::train(&args),
         Cmd::Replay(args) => replay::replay(&args),
         Cmd::Latency {
@@ -397,17 +410,25 @@ fn up(
     budget_ms: f64,
     policy: RestartPolicy,
     classifier: &ClassifierArgs,
+    live: &live_training::LiveTrainingArgs,
 ) -> anyhow::Result<ExitCode> {
     let config = resolve_config(config, "model.toml")?;
     let mut settings = hybrot_config::load(&config)?;
+    let record = record.unwrap_or_else(default_recording);
     // Check the override and the model here, so a bad one fails before any
     // stage starts, with the model's own message.
-    let extra_args = classifier.stage_args()?;
-    settings.override_classifier(
-        classifier.classifier.map(ClassifierChoice::name),
-        classifier.model.as_deref(),
-    )?;
-    if let hybrot_config::Method::Model(m) = &settings.classify.method {
+    let extra_args = if let Some(secs) = live.train_for {
+        // The model is written by the run, so there is none to check yet.
+        let model = live_training::model_path(classifier, &record);
+        live_training::prepare(live, secs, &model, force, &mut settings)?.1
+    } else {
+        settings.override_classifier(
+            classifier.classifier.map(ClassifierChoice::name),
+            classifier.model.as_deref(),
+        )?;
+        classifier.stage_args()?
+    };
+    if let (hybrot_config::Method::Model(m), None) = (&settings.classify.method, live.train_for) {
         hybrot_sorting::pipeline::check_model(&settings, m)?;
         eprintln!(
             "hybrot: classifier {} from {}",
@@ -416,7 +437,6 @@ fn up(
         );
     }
     preflight_card(&settings, &config)?;
-    let record = record.unwrap_or_else(default_recording);
     claim_recording(&record, force)?;
     let mut stages = vec![Stage::Record];
     // The robot follows control's joints (or the FSM's events): a sink, started
@@ -449,6 +469,10 @@ fn up(
     let report = latency_report(&rec, budget_ms);
     println!("{}", hybrot_analysis::render_text(&report));
     println!("recording: {}", record.display());
+    let refused = live.train_for.is_some() && live_training::summarise(&rec);
+    if failures.is_empty() && refused {
+        return Ok(ExitCode::from(live_training::REFUSED_EXIT));
+    }
     report_failures(&failures)
 }
 

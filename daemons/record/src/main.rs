@@ -14,12 +14,14 @@ use hybrot_config::{Method, Settings};
 use hybrot_ipc_schema::{
     service, BurstEvent, CardInfo, CardTiming, CommandKind, CycleIntervals, InjectionCommand,
     JointTargets, LabelBlock, LabelRotation, OscillatorStates, OutputWrite, RobotState,
-    SampleBlock, Stage, StageHealth, TraceHeader, TruthEvent, TruthKind, WriteReason, NO_SAMPLE,
+    SampleBlock, Stage, StageHealth, TraceHeader, TrainingStatusMsg, TruthEvent, TruthKind,
+    WriteReason, NO_SAMPLE,
 };
 use hybrot_recording::{
     BurstEventRecord, CommandRecord, HealthRecord, IntervalsRecord, JointsRecord, OscillatorRecord,
     OscillatorsRecord, OutputRecord, Record, RecordingWriter, RobotStateRecord, RunInfoRecord,
-    StallRecord, StampRecord, TraceRecord, TruthBurstRecord, TruthSpikeRecord, WriterOptions,
+    StallRecord, StampRecord, TraceRecord, TrainingRecord, TruthBurstRecord, TruthSpikeRecord,
+    WriterOptions,
 };
 use hybrot_runtime::{monotonic_ns, run_loop, Input, Next, Rate, StageArgs, StageRuntime, Waiting};
 
@@ -269,6 +271,7 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
     let joints = rt.input::<JointTargets>(service::CONTROL_JOINTS, Rate::Recorded)?;
     let robot_states = rt.input::<RobotState>(service::ROBOT_STATE, Rate::Recorded)?;
     let outputs = rt.input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
+    let training = rt.input::<TrainingStatusMsg>(service::CLASSIFY_TRAINING, Rate::Sparse)?;
     let health: Vec<Input<StageHealth>> = Stage::ALL
         .iter()
         .map(|s| rt.input::<StageHealth>(&service::health(s.name()), Rate::Health))
@@ -414,6 +417,24 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
                 trace: trace_record(&o.trace),
             });
             writer.write(&record, now, o.t_write_ns)?;
+        }
+        while let Some(t) = training.receive()? {
+            rt.counters.messages_in += 1;
+            let known = |v: u64| (v != NO_SAMPLE).then_some(v);
+            let stamp = |ns: u64| (ns != 0).then_some(ns);
+            let record = Record::Training(TrainingRecord {
+                phase: t.phase_name().to_string(),
+                train_first_sample: t.train_first_sample,
+                train_last_sample: known(t.train_last_sample),
+                training_started_ns: stamp(t.training_started_ns),
+                trained_ns: stamp(t.trained_ns),
+                switched_ns: stamp(t.switched_ns),
+                switched_sample: known(t.switched_sample),
+                confidence: t.confidence.to_vec(),
+                min_confidence: t.min_confidence,
+                reason: t.reason(),
+            });
+            writer.write(&record, now, now)?;
         }
         for input in &health {
             while let Some(h) = input.receive()? {
