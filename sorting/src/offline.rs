@@ -10,14 +10,14 @@ use hybrot_algo::fsm::{FsmParams, SequenceFsm};
 use hybrot_algo::threshold_calibration::{
     CalibratedThreshold, Calibration, CalibrationSettings, Level,
 };
-use hybrot_algo::Label;
+use hybrot_algo::{ElectrodeRole, Label};
 use hybrot_config::{Method, ModelKind, ModelMethod, Settings, ThresholdLevel, ThresholdMethod};
 use hybrot_recording::Recording;
 
 use crate::frontend::{FrontEnd, Replayed};
 use crate::pipeline::{front_end_settings, load_sorter, load_spike_sorter};
 use crate::train::{sort_spike_samples, sort_windows, OfflineSort};
-use crate::SortError;
+use crate::{ModelFile, SortError};
 
 /// The FSM parameters of the configured FSM stage.
 pub fn fsm_params(settings: &Settings) -> FsmParams {
@@ -115,6 +115,7 @@ pub fn sort_model(
     m: &ModelMethod,
 ) -> Result<OfflineSort, SortError> {
     if m.kind == ModelKind::Spikes {
+        let settings = &with_model_roles(settings, m)?;
         let (mut sorter, _) = load_spike_sorter(settings, m)?;
         return Ok(sort_spike_samples(
             &replayed.z,
@@ -125,6 +126,27 @@ pub fn sort_model(
     }
     let (mut sorter, _) = load_sorter(settings, m)?;
     sort_windows(&replayed.windows, &mut sorter, fsm_params(settings))
+}
+
+/// Offline, a spike model sorts with the electrode roles it was trained with
+/// (`hybrot train --roles`), whatever the recording's configuration says: the
+/// roles only steer the spike sorter, and its channel names and pipeline are
+/// still checked. A live stage keeps refusing a model whose roles differ.
+pub fn with_model_roles(settings: &Settings, m: &ModelMethod) -> Result<Settings, SortError> {
+    let model = ModelFile::load(&m.path)?;
+    let mut out = settings.clone();
+    if let Some(params) = model.sorter.spike_params() {
+        let mut roles = vec![ElectrodeRole::Unused; settings.pipeline.channels.len()];
+        for e in &params.electrodes {
+            if let (Some(slot), Some(role)) =
+                (roles.get_mut(e.channel), ElectrodeRole::from_name(&e.role))
+            {
+                *slot = role;
+            }
+        }
+        out.classify.electrode_roles = roles;
+    }
+    Ok(out)
 }
 
 /// The recording sorted as the configured pipeline sorts it.
@@ -143,6 +165,7 @@ pub fn spike_features(
     settings: &Settings,
     m: &ModelMethod,
 ) -> Result<(Vec<Vec<f32>>, Vec<Label>), SortError> {
+    let settings = &with_model_roles(settings, m)?;
     let (mut sorter, _) = load_spike_sorter(settings, m)?;
     let (mut features, mut labels) = (Vec::new(), Vec::new());
     let mut values = [0.0f32; 8];

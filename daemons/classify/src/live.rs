@@ -31,7 +31,7 @@ pub fn run(settings: &Settings, secs: f64, min_confidence: f64) -> anyhow::Resul
     let Method::Model(m) = &settings.classify.method else {
         anyhow::bail!("--train-for trains the spike sorter: use --classifier spikes");
     };
-    let mut rt = StageRuntime::start(Stage::Classify, settings)?;
+    let rt = StageRuntime::start(Stage::Classify, settings)?;
     let state = StateFile::new(rt.ipc().prefix(), Stage::Classify, "live_training");
     let rate = settings.pipeline.sample_rate_hz;
     let live = LiveTrainingSettings {

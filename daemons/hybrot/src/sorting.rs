@@ -108,6 +108,11 @@ pub struct TrainArgs {
     /// Picture of the units (spike sorter) [default: the model's path with .png].
     #[arg(long)]
     pub(crate) picture: Option<PathBuf>,
+    /// The spike sorter's electrode roles, one per recorded channel:
+    /// "lvn,pdn,unused" (lvn, pdn, pyn, pd-intracellular or unused)
+    /// [default: the configuration's [classify.spikes] roles].
+    #[arg(long, value_name = "ROLE,...")]
+    pub(crate) roles: Option<String>,
 }
 
 /// The pipeline the recording was made with, or the one given.

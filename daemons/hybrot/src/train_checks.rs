@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
-use hybrot_algo::Label;
+use hybrot_algo::{ElectrodeRole, Label};
 use hybrot_config::{ModelKind, ModelMethod};
 use hybrot_sorting::offline;
 use hybrot_sorting::pipeline::pipeline_signature;
@@ -108,6 +108,32 @@ pub fn refuse_low_confidence(model: &ModelFile, args: &TrainArgs) -> Option<Exit
     }
 }
 
+/// `--roles lvn,pdn,unused`: one electrode role per recorded channel.
+pub fn parse_roles(text: &str, channels: usize) -> anyhow::Result<Vec<ElectrodeRole>> {
+    let roles = text
+        .split(',')
+        .map(|name| {
+            let name = name.trim();
+            ElectrodeRole::from_name(name).with_context(|| {
+                format!(
+                    "--roles: {name:?} is not a role (expected one of {})",
+                    ElectrodeRole::ALL.map(ElectrodeRole::name).join(", ")
+                )
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    if roles.len() != channels {
+        anyhow::bail!(
+            "--roles: {} roles given, the recording has {channels} channels (one role each)",
+            roles.len()
+        );
+    }
+    if !roles.contains(&ElectrodeRole::Lvn) {
+        anyhow::bail!("--roles: no channel is the lvn (the spike sorter sorts an lvn)");
+    }
+    Ok(roles)
+}
+
 /// `hybrot train --classifier spikes`.
 pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     if args.labels != LabelSource::None {
@@ -117,7 +143,10 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let settings = settings_for(&rec, &args.from, args.config.as_deref())?;
     let replayed = offline::front_end_of(&rec, &settings)?;
     let rate = settings.pipeline.sample_rate_hz;
-    let roles = &settings.classify.electrode_roles;
+    let roles = match args.roles.as_deref() {
+        Some(text) => &parse_roles(text, settings.pipeline.channels.len())?,
+        None => &settings.classify.electrode_roles,
+    };
     eprintln!(
         "hybrot: spike sorter on {:.1} s of {} after calibration; channels: {}",
         replayed.samples.len() as f64 / rate,
@@ -186,6 +215,21 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn roles_parse_one_per_channel_and_need_an_lvn() {
+        assert_eq!(
+            parse_roles("lvn, unused,pd-intracellular", 3).unwrap(),
+            vec![
+                ElectrodeRole::Lvn,
+                ElectrodeRole::Unused,
+                ElectrodeRole::PdIntracellular
+            ]
+        );
+        for bad in ["", "lvn,pdn", "lvn,pdn,xyz", "pdn,unused,unused", "lvn,,pdn"] {
+            assert!(parse_roles(bad, 3).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn map_parses_and_refuses_what_it_cannot_apply() {

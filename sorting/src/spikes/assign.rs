@@ -847,27 +847,38 @@ pub fn assign_units_with(
                 continue;
             }
             let times = &electrodes[e].1[k].times;
+            let window = phase_windows.iter().find(|w| w.neuron == own.name());
             let spikes: Vec<(f64, Label)> = times
                 .iter()
                 .zip(clock_phases(times))
                 .filter_map(|(&t, p)| {
+                    let p = p?;
                     let l = if masked(t) {
                         if own == rn {
                             rn
                         } else {
                             Label::Noise
                         }
-                    } else if own == *first && in_burst(t, &spans, first_b) {
+                    } else if own == *first
+                        && (in_burst(t, &spans, first_b) || window.is_some_and(|w| w.contains(p)))
+                    {
+                        // The first neuron's burst detection may split a burst:
+                        // inside its phase window a spike of its unit stays its.
                         *first
                     } else if (own == *second || own == rn) && in_burst(t, &spans, second_b) {
                         *second
                     } else {
                         Label::Noise
                     };
-                    Some((p?, l))
+                    Some((p, l))
                 })
                 .collect();
-            tables[e][k] = PhaseTable::learn(spikes);
+            // Where training spikes were too few, the unit's neuron inside its
+            // phase window (the rule without a table).
+            tables[e][k] = PhaseTable::learn(spikes, |p| match window {
+                Some(w) if !w.contains(p) => Label::Noise,
+                _ => own,
+            });
         }
     }
     // 4. Confidence, from the spikes' labels as the live sorter gives them.
@@ -1177,6 +1188,10 @@ mod tests {
     #[test]
     fn py_is_found_from_weakly_locked_small_units_and_a_mixed_cluster_is_split_by_phase() {
         let (lvn, pdn, py_truth) = real_like_nerve(3);
+        let pd_onsets: Vec<u64> = isi_bursts(&pdn[0].times, 1000, 2)
+            .iter()
+            .map(|b| b.onset)
+            .collect();
         let a = assign_units(
             &[(ElectrodeRole::Lvn, lvn.clone()), (ElectrodeRole::Pdn, pdn)],
             RATE,
@@ -1208,9 +1223,41 @@ mod tests {
             .filter_map(|&k| a.tables[0][k])
             .count();
         assert_eq!(table_py, 3);
-        assert!(a.confidence[1] > 0.7, "{:?}", a.confidence);
-        assert!(a.min_confidence() > 0.7, "{:?}", a.confidence);
-        assert!(!py_truth.is_empty());
+        // Spike by spike, by the unit's table at the spike's phase (the reference
+        // cycle from the pdn's bursts): most true PY spikes are PY, and no spike
+        // the tables call PY is in PD's burst.
+        let phase = |t: u64| -> Option<f64> {
+            let i = pd_onsets.partition_point(|&o| o <= t);
+            (i > 0 && i < pd_onsets.len()).then(|| {
+                (t - pd_onsets[i - 1]) as f64 / (pd_onsets[i] - pd_onsets[i - 1]) as f64
+            })
+        };
+        let mut found = 0;
+        let mut scored = 0;
+        for &t in &py_truth {
+            let Some(p) = phase(t) else { continue };
+            scored += 1;
+            let hit = py_units.iter().any(|&k| {
+                lvn[k].times.binary_search(&t).is_ok()
+                    && a.tables[0][k].is_some_and(|tb| tb.label(p) == Label::Py)
+            });
+            found += usize::from(hit);
+        }
+        assert!(
+            found as f64 > 0.9 * scored as f64,
+            "{found} of {scored} PY spikes"
+        );
+        for &k in &py_units {
+            let tb = a.tables[0][k].unwrap();
+            for &t in &lvn[k].times {
+                if let Some(p) = phase(t) {
+                    assert!(!(p < 0.25 && tb.label(p) == Label::Py), "unit {k} at {p}");
+                }
+            }
+        }
+        // Confident about every neuron, unlike the units that fire anywhere
+        // (noise_units_alone_do_not_make_a_py: < 0.3).
+        assert!(a.min_confidence() > 0.6, "{:?}", a.confidence);
     }
 
     #[test]

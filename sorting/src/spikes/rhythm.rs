@@ -140,18 +140,24 @@ pub fn in_burst(t: u64, cycles: &[Cycle], bursts: &[Option<Burst>]) -> bool {
 pub struct PhaseTable(pub [Label; PHASE_BINS]);
 
 impl PhaseTable {
-    /// The majority label of the training spikes of each bin (noise where fewer
-    /// than [`MIN_BIN_SPIKES`] fall or no label has half of them). `None` when
-    /// every bin is noise.
-    pub fn learn(spikes: impl IntoIterator<Item = (f64, Label)>) -> Option<Self> {
+    /// The majority label of the training spikes of each bin (noise where no
+    /// label has half of them). A bin where fewer than [`MIN_BIN_SPIKES`] fell
+    /// takes `sparse(its centre phase)`: too few spikes say nothing, and a
+    /// bin no training spike reached must not silence a neuron whose cycle
+    /// shifts a little in another recording. `None` when every bin is noise.
+    pub fn learn(
+        spikes: impl IntoIterator<Item = (f64, Label)>,
+        sparse: impl Fn(f64) -> Label,
+    ) -> Option<Self> {
         let mut counts = [[0usize; 4]; PHASE_BINS];
         for (phase, label) in spikes {
             counts[bin_of(phase)][label.as_u8() as usize] += 1;
         }
         let mut bins = [Label::Noise; PHASE_BINS];
-        for (bin, c) in bins.iter_mut().zip(counts) {
+        for (b, (bin, c)) in bins.iter_mut().zip(counts).enumerate() {
             let total: usize = c.iter().sum();
             if total < MIN_BIN_SPIKES {
+                *bin = sparse((b as f64 + 0.5) / PHASE_BINS as f64);
                 continue;
             }
             if let Some((l, &n)) = c.iter().enumerate().max_by_key(|(_, &n)| n) {
@@ -249,13 +255,18 @@ mod tests {
         }
         spikes.push((0.72, Label::Noise));
         spikes.push((0.5, Label::Lp)); // one spike: too few for its bin
-        let t = PhaseTable::learn(spikes).unwrap();
+        let t = PhaseTable::learn(spikes.clone(), |_| Label::Noise).unwrap();
         assert_eq!(t.label(0.06), Label::Pd);
         assert_eq!(t.label(0.73), Label::Py);
         assert_eq!(t.label(0.5), Label::Noise);
+        // Sparse bins take the fallback, bins with evidence keep their majority.
+        let f = PhaseTable::learn(spikes, |p| if p > 0.4 { Label::Py } else { Label::Lp }).unwrap();
+        assert_eq!(f.label(0.5), Label::Py);
+        assert_eq!(f.label(0.2), Label::Lp);
+        assert_eq!(f.label(0.06), Label::Pd);
         assert_eq!(PhaseTable::from_names(&t.names()), Some(t));
         assert_eq!(PhaseTable::from_names(&t.names()[1..]), None);
-        assert_eq!(PhaseTable::learn([(0.3, Label::Noise); 10]), None);
+        assert_eq!(PhaseTable::learn([(0.3, Label::Noise); 10], |_| Label::Noise), None);
     }
 
     #[test]
