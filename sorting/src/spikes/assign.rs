@@ -81,8 +81,14 @@ pub struct Assignment {
     /// With a reference electrode: per electrode per unit, its neuron per phase
     /// bin of the reference cycle (`None`: the unit's label holds at every phase).
     pub tables: Vec<Vec<Option<PhaseTable>>>,
-    /// LP, PY, PD.
+    /// LP, PY, PD: from the units' spikes as the live rules label them
+    /// (training replaces it by the trained sorter's [`super::rhythm::LoopCheck`]).
     pub confidence: [f64; 3],
+    /// Onsets of the reference cycles (the reference electrode's bursts, or
+    /// the most regular lvn unit's).
+    pub reference_onsets: Vec<u64>,
+    /// 1, or 0.5 when the lvn alone's cues (size, silence) disagree on LP.
+    pub agreement: f64,
     pub order_fraction: f64,
     pub cycles: usize,
     pub period_s: f64,
@@ -452,6 +458,8 @@ pub fn assign_units_with(
             phase_windows: Vec::new(),
             tables: electrodes.iter().map(|(_, u)| vec![None; u.len()]).collect(),
             confidence: [0.0; 3],
+            reference_onsets: onsets,
+            agreement: 1.0,
             order_fraction: 0.0,
             cycles: cycles.len(),
             period_s,
@@ -860,10 +868,14 @@ pub fn assign_units_with(
                             Label::Noise
                         }
                     } else if own == *first
-                        && (in_burst(t, &spans, first_b) || window.is_some_and(|w| w.contains(p)))
+                        && (in_burst(t, &spans, first_b)
+                            || (!in_burst(t, &spans, second_b)
+                                && window.is_some_and(|w| w.contains(p))))
                     {
                         // The first neuron's burst detection may split a burst:
-                        // inside its phase window a spike of its unit stays its.
+                        // inside its phase window a spike of its unit stays its,
+                        // but not inside the second's burst, where it would break
+                        // the second's run in the FSM.
                         *first
                     } else if (own == *second || own == rn) && in_burst(t, &spans, second_b) {
                         *second
@@ -873,12 +885,7 @@ pub fn assign_units_with(
                     Some((p, l))
                 })
                 .collect();
-            // Where training spikes were too few, the unit's neuron inside its
-            // phase window (the rule without a table).
-            tables[e][k] = PhaseTable::learn(spikes, |p| match window {
-                Some(w) if !w.contains(p) => Label::Noise,
-                _ => own,
-            });
+            tables[e][k] = PhaseTable::learn(spikes);
         }
     }
     // 4. Confidence, from the spikes' labels as the live sorter gives them.
@@ -968,6 +975,8 @@ pub fn assign_units_with(
         phase_windows,
         tables,
         confidence,
+        reference_onsets: onsets,
+        agreement: if ref_neuron.is_some() { 1.0 } else { agreement },
         order_fraction,
         cycles: cycles.len(),
         period_s,

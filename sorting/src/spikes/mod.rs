@@ -388,7 +388,13 @@ pub struct SpikeTrainOptions {
     pub max_units: usize,
     /// Most spikes the mixture is fitted on (evenly spaced).
     pub max_points: usize,
+    /// The FSM the confidence check runs the trained sorter through (the
+    /// shipped configurations' 1 and 2 repeats).
+    pub fsm: hybrot_algo::fsm::FsmParams,
 }
+
+/// Fewest reference onsets for a confidence (fewer: 0, "no rhythm").
+const MIN_LOOP_CYCLES: usize = 5;
 
 impl SpikeTrainOptions {
     pub fn for_rate(rate: f64) -> Self {
@@ -398,6 +404,7 @@ impl SpikeTrainOptions {
             components: 3,
             max_units: 8,
             max_points: 6000,
+            fsm: hybrot_algo::fsm::FsmParams::default(),
         }
     }
 }
@@ -632,13 +639,45 @@ pub fn train_spikes_with(
             class += 1;
         }
     }
+    let params = SpikeSorterParams {
+        detect: opts.detect,
+        electrodes: params,
+        phase_windows: assignment.phase_windows.clone(),
+        phase_tables,
+    };
+    let mut assignment = assignment;
+    // The confidence is what the loop would see: the trained sorter and the FSM
+    // over the training recording, scored against the reference cycles.
+    if assignment.reference_onsets.len() > MIN_LOOP_CYCLES {
+        let mut sorter = SpikeSorter::new(&params, classes.clone())?;
+        let sorted = crate::train::sort_spike_samples(z, samples, &mut sorter, opts.fsm);
+        let onsets: Vec<(Label, u64)> = sorted.onsets.iter().map(|o| (o.neuron, o.onset_sample)).collect();
+        let check = rhythm::loop_check(&onsets, &assignment.reference_onsets);
+        let c = check.confidence();
+        let (in_order, spans) = hybrot_algo::invariants::cycles_in_order(&onsets);
+        assignment.order_fraction = in_order as f64 / spans.max(1) as f64;
+        assignment.notes.push(format!(
+            "the trained sorter and the FSM over the training recording, per neuron LP / PY / PD: one event in {:.0} / {:.0} / {:.0} % of {} reference cycles, locking {:.2} / {:.2} / {:.2}; {in_order} of {spans} LP-to-LP cycles in LP → PY → PD order",
+            100.0 * check.one_event[0],
+            100.0 * check.one_event[1],
+            100.0 * check.one_event[2],
+            check.cycles,
+            check.locking[0],
+            check.locking[1],
+            check.locking[2],
+        ));
+        if assignment.agreement < 1.0 {
+            assignment.notes.push(format!(
+                "confidence × {:.1}: the lvn's cues disagree on which group is LP",
+                assignment.agreement
+            ));
+        }
+        assignment.confidence = c.map(|x| x * assignment.agreement);
+    } else {
+        assignment.confidence = [0.0; 3];
+    }
     Ok(SpikeTraining {
-        params: SpikeSorterParams {
-            detect: opts.detect,
-            electrodes: params,
-            phase_windows: assignment.phase_windows.clone(),
-            phase_tables,
-        },
+        params,
         classes,
         assignment,
         electrodes,

@@ -21,6 +21,9 @@ pub const PHASE_BINS: usize = 20;
 /// Fewest training spikes in a bin for it to name a neuron.
 const MIN_BIN_SPIKES: usize = 3;
 
+/// Farthest bin a sparse bin borrows its neuron from, each side.
+const MAX_GAP_BINS: usize = 2;
+
 /// A reference cycle: its burst's onset and offset, and the next onset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Cycle {
@@ -142,31 +145,44 @@ pub struct PhaseTable(pub [Label; PHASE_BINS]);
 impl PhaseTable {
     /// The majority label of the training spikes of each bin (noise where no
     /// label has half of them). A bin where fewer than [`MIN_BIN_SPIKES`] fell
-    /// takes `sparse(its centre phase)`: too few spikes say nothing, and a
-    /// bin no training spike reached must not silence a neuron whose cycle
-    /// shifts a little in another recording. `None` when every bin is noise.
-    pub fn learn(
-        spikes: impl IntoIterator<Item = (f64, Label)>,
-        sparse: impl Fn(f64) -> Label,
-    ) -> Option<Self> {
+    /// says nothing by itself: it takes its neighbours' neuron when the nearest
+    /// bins with evidence on both sides, at most [`MAX_GAP_BINS`] away, agree (a gap inside a neuron's stretch
+    /// of the cycle must not silence it in another recording), else noise (a
+    /// stretch no training spike reached is not widened). `None` when every
+    /// bin is noise.
+    pub fn learn(spikes: impl IntoIterator<Item = (f64, Label)>) -> Option<Self> {
         let mut counts = [[0usize; 4]; PHASE_BINS];
         for (phase, label) in spikes {
             counts[bin_of(phase)][label.as_u8() as usize] += 1;
         }
-        let mut bins = [Label::Noise; PHASE_BINS];
-        for (b, (bin, c)) in bins.iter_mut().zip(counts).enumerate() {
+        let mut bins = [None; PHASE_BINS];
+        for (bin, c) in bins.iter_mut().zip(counts) {
             let total: usize = c.iter().sum();
             if total < MIN_BIN_SPIKES {
-                *bin = sparse((b as f64 + 0.5) / PHASE_BINS as f64);
                 continue;
             }
+            let mut label = Label::Noise;
             if let Some((l, &n)) = c.iter().enumerate().max_by_key(|(_, &n)| n) {
                 if 2 * n >= total {
-                    *bin = Label::from_u8(l as u8).unwrap_or(Label::Noise);
+                    label = Label::from_u8(l as u8).unwrap_or(Label::Noise);
                 }
             }
+            *bin = Some(label);
         }
-        bins.iter().any(|&l| l != Label::Noise).then_some(Self(bins))
+        let nearest = |from: usize, step: usize| -> Option<Label> {
+            (1..=MAX_GAP_BINS).find_map(|d| bins[(from + d * step) % PHASE_BINS])
+        };
+        let mut out = [Label::Noise; PHASE_BINS];
+        for (b, o) in out.iter_mut().enumerate() {
+            *o = match bins[b] {
+                Some(l) => l,
+                None => match (nearest(b, PHASE_BINS - 1), nearest(b, 1)) {
+                    (Some(l), Some(r)) if l == r => l,
+                    _ => Label::Noise,
+                },
+            };
+        }
+        out.iter().any(|&l| l != Label::Noise).then_some(Self(out))
     }
 
     pub fn label(&self, phase: f64) -> Label {
@@ -188,6 +204,82 @@ impl PhaseTable {
             *b = Label::from_name(n)?;
         }
         Some(Self(bins))
+    }
+}
+
+/// What the closed loop would see of each neuron, from the trained sorter's
+/// FSM events over the training recording (the same code as live): per
+/// reference cycle, whether the neuron had exactly one event, and how locked
+/// those events are to the cycle. A mapping that is wrong shows up here as
+/// missed or doubled events or events at any phase, whatever the units' own
+/// statistics said.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopCheck {
+    /// Reference cycles scored.
+    pub cycles: usize,
+    /// LP, PY, PD: share of cycles with exactly one event of the neuron.
+    pub one_event: [f64; 3],
+    /// LP, PY, PD: vector strength of the events' phases in their cycles.
+    pub locking: [f64; 3],
+}
+
+impl LoopCheck {
+    /// Per neuron, `one_event × locking`.
+    pub fn confidence(&self) -> [f64; 3] {
+        std::array::from_fn(|i| self.one_event[i] * self.locking[i])
+    }
+}
+
+/// Scores FSM onsets (neuron, sample; any order) against reference burst
+/// onsets (sorted). Each cycle runs from a tenth of a period before one onset
+/// to a tenth before the next, so the reference neuron's own event, decided a
+/// few ms either side of its burst's onset, counts in its cycle.
+pub fn loop_check(onsets: &[(Label, u64)], reference_onsets: &[u64]) -> LoopCheck {
+    let mut counts = [0usize; 3];
+    let mut sums = [(0.0f64, 0.0f64, 0usize); 3];
+    let cycles: Vec<(u64, u64)> = reference_onsets
+        .windows(2)
+        .filter(|w| w[1] > w[0])
+        .map(|w| {
+            let lead = (w[1] - w[0]) / 10;
+            (w[0].saturating_sub(lead), w[1].saturating_sub(lead))
+        })
+        .collect();
+    let mut per_cycle = vec![[0usize; 3]; cycles.len()];
+    for &(neuron, t) in onsets {
+        let Some(slot) = neuron.as_u8().checked_sub(1).map(usize::from) else {
+            continue;
+        };
+        let i = cycles.partition_point(|c| c.1 <= t);
+        let Some(&(a, b)) = cycles.get(i) else {
+            continue;
+        };
+        if t < a {
+            continue;
+        }
+        per_cycle[i][slot] += 1;
+        let phase = (t - a) as f64 / (b - a) as f64;
+        let angle = std::f64::consts::TAU * phase;
+        sums[slot].0 += angle.cos();
+        sums[slot].1 += angle.sin();
+        sums[slot].2 += 1;
+    }
+    for c in &per_cycle {
+        for (n, &k) in counts.iter_mut().zip(c) {
+            *n += usize::from(k == 1);
+        }
+    }
+    let n = cycles.len().max(1) as f64;
+    LoopCheck {
+        cycles: cycles.len(),
+        one_event: counts.map(|k| k as f64 / n),
+        locking: sums.map(|(c, s, k)| {
+            if k == 0 {
+                0.0
+            } else {
+                (c * c + s * s).sqrt() / k as f64
+            }
+        }),
     }
 }
 
@@ -255,18 +347,25 @@ mod tests {
         }
         spikes.push((0.72, Label::Noise));
         spikes.push((0.5, Label::Lp)); // one spike: too few for its bin
-        let t = PhaseTable::learn(spikes.clone(), |_| Label::Noise).unwrap();
+        let t = PhaseTable::learn(spikes.clone()).unwrap();
         assert_eq!(t.label(0.06), Label::Pd);
         assert_eq!(t.label(0.73), Label::Py);
+        // Between PD's and PY's bins the neighbours disagree: noise.
         assert_eq!(t.label(0.5), Label::Noise);
-        // Sparse bins take the fallback, bins with evidence keep their majority.
-        let f = PhaseTable::learn(spikes, |p| if p > 0.4 { Label::Py } else { Label::Lp }).unwrap();
-        assert_eq!(f.label(0.5), Label::Py);
-        assert_eq!(f.label(0.2), Label::Lp);
-        assert_eq!(f.label(0.06), Label::Pd);
+        // A gap inside one neuron's stretch takes that neuron.
+        let mut gappy: Vec<(f64, Label)> = Vec::new();
+        for k in 0..10 {
+            gappy.push((0.61 + 0.001 * f64::from(k), Label::Py));
+            gappy.push((0.81 + 0.001 * f64::from(k), Label::Py));
+        }
+        let g = PhaseTable::learn(gappy).unwrap();
+        assert_eq!(g.label(0.72), Label::Py);
+        // A long stretch without evidence stays noise.
+        assert_eq!(g.label(0.3), Label::Noise);
+        assert_eq!(g.label(0.92), Label::Noise);
         assert_eq!(PhaseTable::from_names(&t.names()), Some(t));
         assert_eq!(PhaseTable::from_names(&t.names()[1..]), None);
-        assert_eq!(PhaseTable::learn([(0.3, Label::Noise); 10], |_| Label::Noise), None);
+        assert_eq!(PhaseTable::learn([(0.3, Label::Noise); 10]), None);
     }
 
     #[test]
@@ -285,5 +384,39 @@ mod tests {
         assert!(!in_burst(7_000, &c, &b));
         assert!(!in_burst(19_000, &c, &b));
         assert!(!in_burst(40_000, &c, &b));
+    }
+
+    #[test]
+    fn the_loop_check_rewards_one_locked_event_per_cycle() {
+        let reference: Vec<u64> = (0..21).map(|i| i * 10_000).collect();
+        let mut onsets = Vec::new();
+        for i in 0..20u64 {
+            let o = i * 10_000;
+            // PD a little before its reference onset, LP at 0.4, PY at 0.7.
+            onsets.push((Label::Pd, (o + 10_000 - 20).min(200_000)));
+            onsets.push((Label::Lp, o + 4000));
+            onsets.push((Label::Py, o + 7000));
+            // PY doubled in every other cycle; LP missing in a quarter.
+            if i % 2 == 0 {
+                onsets.push((Label::Py, o + 8500));
+            }
+        }
+        onsets.retain(|&(l, t)| !(l == Label::Lp && (t / 10_000) % 4 == 0));
+        let c = loop_check(&onsets, &reference);
+        assert_eq!(c.cycles, 20);
+        assert!((c.one_event[0] - 0.75).abs() < 1e-9, "{c:?}");
+        assert!((c.one_event[1] - 0.5).abs() < 1e-9, "{c:?}");
+        // PD's events just before each onset count in the cycle they start
+        // (the first cycle has none before it).
+        assert!(c.one_event[2] > 0.94, "{c:?}");
+        assert!(c.locking[0] > 0.99 && c.locking[2] > 0.99, "{c:?}");
+        // Events at any phase are not locked.
+        let scattered: Vec<(Label, u64)> =
+            (0..20u64).map(|i| (Label::Lp, i * 10_000 + (i * 3733) % 10_000)).collect();
+        let s = loop_check(&scattered, &reference);
+        assert!(s.locking[0] < 0.5, "{s:?}");
+        assert!(s.confidence()[0] < 0.5, "{s:?}");
+        assert_eq!(loop_check(&[], &reference).confidence(), [0.0; 3]);
+        assert_eq!(loop_check(&onsets, &[5]).cycles, 0);
     }
 }
