@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Scores the sorters on the harder synthetic test beds (config/testbeds/*.toml;
+# Scores the sorters on the harder test beds (config/testbeds/*.toml: the
+# synthetic fast, slow and mixed cards and the realistic virtual preparation;
 # docs/accuracy.md, "Harder synthetic test beds"): for each card records a
 # training (seed 1) and a test recording (seed 2) offline with `hybrot
 # simulate`, trains every trainable sorter on the first without labels,
@@ -17,7 +18,7 @@ cd "$(dirname "$0")/.."
 out=${1:-/tmp/hybrot-accuracy-testbeds}
 secs=${2:-120}
 h=target/release/hybrot
-cards=(fast slow mixed)
+cards=(${CARDS:-fast slow mixed realistic})
 mkdir -p "$out"
 : > "$out/times.txt"
 # shellcheck source=scripts/lib_accuracy.sh
@@ -32,12 +33,18 @@ fi
 
 # The sorters, one per line: name | `hybrot train` arguments (empty: nothing to
 # train) | `hybrot evaluate` arguments, where @MODEL@ stands for the trained
-# model's path. Adding a sorter is adding a line.
+# model's path | the cards it runs on (a regular expression). Adding a sorter is
+# adding a line. The spike sorter runs with each card's electrodes: the default
+# roles (fast, slow, mixed: lvn + PD intracellular; realistic: lvn + pdn), the
+# realistic card's lvn + PD intracellular, and the lvn alone.
 sorters=(
-  "threshold||--classifier threshold"
-  "kmeans|--classifier kmeans --labels none|--classifier kmeans --model @MODEL@"
-  "mlp|--classifier mlp --labels none|--classifier mlp --model @MODEL@"
-  "spikes|--classifier spikes --labels none|--classifier spikes --model @MODEL@"
+  "threshold||--classifier threshold|.*"
+  "kmeans|--classifier kmeans --labels none|--classifier kmeans --model @MODEL@|.*"
+  "mlp|--classifier mlp --labels none|--classifier mlp --model @MODEL@|.*"
+  "spikes|--classifier spikes --labels none|--classifier spikes --model @MODEL@|.*"
+  "spikes-intra|--classifier spikes --labels none --roles lvn,unused,pd-intracellular|--classifier spikes --model @MODEL@|realistic"
+  "spikes-lvn|--classifier spikes --labels none --roles lvn,unused|--classifier spikes --model @MODEL@|fast|slow|mixed"
+  "spikes-lvn|--classifier spikes --labels none --roles lvn,unused,unused|--classifier spikes --model @MODEL@|realistic"
 )
 
 for card in "${cards[@]}"; do
@@ -51,7 +58,8 @@ for card in "${cards[@]}"; do
       echo "$card: simulate seed $seed failed:"; cat "$d/simulate_$f.txt"; exit 1; }
   done
   for s in "${sorters[@]}"; do
-    IFS='|' read -r name train_args eval_args <<< "$s"
+    IFS='|' read -r name train_args eval_args on <<< "$s"
+    [[ $card =~ ^($on)$ ]] || continue
     rm -f "$d/$name.json" "$d/eval_$name.json"
     if [ -n "$train_args" ]; then
       # shellcheck disable=SC2086 # the argument lists are meant to split
@@ -64,7 +72,7 @@ for card in "${cards[@]}"; do
   done
 done
 
-names=$(for s in "${sorters[@]}"; do echo "${s%%|*}"; done)
+names=$(for s in "${sorters[@]}"; do echo "${s%%|*}"; done | awk '!seen[$0]++')
 python3 - "$out" "${cards[*]}" "$names" <<'PY' | tee "$out/table.md"
 import json, os, re, sys
 out, cards, names = sys.argv[1], sys.argv[2].split(), sys.argv[3].split()
@@ -103,6 +111,8 @@ print("|---|---|---|---|---|---|---|---|")
 for card in cards:
     for name in names:
         t = load(card, name)
+        if t is None and not os.path.exists(os.path.join(out, card, f"eval_{name}.txt")):
+            continue  # not run on this card
         if t is None:
             d = os.path.join(out, card)
             why = err(os.path.join(d, f"train_{name}.txt")) \

@@ -633,8 +633,18 @@ pub fn assign_units_with(
                     };
                     let starts: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.start))).collect();
                     let ends: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.end))).collect();
+                    // A group that starts before the previous one ends (PY's
+                    // long burst running into PD's) has no silence before it,
+                    // not nearly a whole cycle.
                     let silence: Vec<f64> = (0..3)
-                        .map(|g| (starts[g] - ends[(g + 2) % 3]).rem_euclid(1.0))
+                        .map(|g| {
+                            let gap = (starts[g] - ends[(g + 2) % 3]).rem_euclid(1.0);
+                            if gap > 0.5 {
+                                0.0
+                            } else {
+                                gap
+                            }
+                        })
                         .collect();
                     let quietest = (0..3)
                         .max_by(|&a, &b| silence[a].total_cmp(&silence[b]))

@@ -672,7 +672,10 @@ pub fn train_spikes_with(
                 assignment.agreement
             ));
         }
-        assignment.confidence = c.map(|x| x * assignment.agreement);
+        // A neuron's events can be one per cycle and locked while the map is
+        // wrong (a group taken for PD that is PY, the real PD lost): the
+        // pyloric order of all three, cycle by cycle, is the joint check.
+        assignment.confidence = c.map(|x| x * assignment.order_fraction * assignment.agreement);
     } else {
         assignment.confidence = [0.0; 3];
     }
