@@ -31,7 +31,8 @@
 #   confidence-calibration.png
 #   times.txt                every step's wall time: name, seconds, exit status
 #   binary.txt               the hybrot binary's sha256 (first 16), build time
-#                            and the checkout's HEAD
+#                            and the checkout's HEAD (every step runs a copy of
+#                            the binary taken at the start)
 #   recordings/CFG/seedN.mcap  one recording per configuration and seed, shared
 #                            by the beds that use that configuration
 #   BED/seedS/               train.txt (its output), model.json, eval.json,
@@ -49,13 +50,17 @@ mkdir -p "$out"
 . scripts/lib_accuracy.sh  # timed
 
 [ -x "$h" ] || { echo "no $h: cargo build --release -p hybrot first"; exit 1; }
-# Which sorter this is: the binary can be rebuilt under a run (checked again
-# at the end).
-binary_id() { printf '%s  %s  %s\n' "$(sha256sum < "$h" | cut -c1-16)" \
-  "$(date -u -r "$h" +%Y-%m-%dT%H:%M:%SZ)" "$(git rev-parse --short HEAD 2>/dev/null)"; }
+# Which sorter this is (binary_id [PATH], default $h).
+binary_id() { local b=${1:-$h}; printf '%s  %s  %s\n' "$(sha256sum < "$b" | cut -c1-16)" \
+  "$(date -u -r "$b" +%Y-%m-%dT%H:%M:%SZ)" "$(git rev-parse --short HEAD 2>/dev/null)"; }
 binary_id > "$out/binary.txt"
 read -r bsha btime bhead < "$out/binary.txt"
 echo "hybrot: $h (sha256 $bsha…, built $btime, checkout at $bhead)"
+# Every step runs a copy taken now, so that a rebuild during the run cannot
+# mix two sorters in one table (removed at the end).
+orig=$h
+cp "$h" "$out/.hybrot" || { echo "cannot copy $h into $out"; exit 1; }
+h=$out/.hybrot
 if ! $h train --help 2>/dev/null | grep -q -- '--roles'; then
   echo "warning: this hybrot train has no --roles; the beds that need it will fail (rows say so)"
 fi
@@ -319,8 +324,18 @@ PY
 
 floor=$(cat "$out/floor.txt" 2>/dev/null || echo none)
 ex=target/release/examples/confidence_calibration
-if timed build_example nice -n 10 cargo build --release -p hybrot-analysis --example confidence_calibration \
-    > "$out/build_example.txt" 2>&1; then
+# Built only when missing or older than its source: cargo would wait for the
+# build directory's lock while anything else builds.
+src=analysis/examples/confidence_calibration.rs
+if [ -x "$ex" ] && [ "$ex" -nt "$src" ] && [ "$ex" -nt analysis/src/report/draw.rs ]; then
+  echo "$ex is newer than its source: not rebuilt" > "$out/build_example.txt"
+  built=0
+else
+  timed build_example nice -n 10 cargo build --release -p hybrot-analysis --example confidence_calibration \
+    > "$out/build_example.txt" 2>&1
+  built=$?
+fi
+if [ "$built" = 0 ]; then
   timed draw "$ex" --csv "$out/calibration.csv" --floor "$floor" --png "$out/confidence-calibration.png" \
     --subtitle "$(echo "$names" | wc -w) beds × $seeds seeds, ${secs} s recordings; trained on seed s, scored on s+1" \
     || echo "drawing failed"
@@ -328,9 +343,9 @@ else
   echo "building the example failed: see $out/build_example.txt"
 fi
 
-if [ "$(binary_id)" != "$(head -n 1 "$out/binary.txt")" ]; then
-  echo "WARNING: $h changed during the run (was $(head -n 1 "$out/binary.txt"), now $(binary_id)): the rows mix two sorters; run again"
-  echo "changed during the run: $(binary_id)" >> "$out/binary.txt"
+rm -f "$out/.hybrot"
+if [ "$(binary_id "$orig" | cut -c1-16)" != "$bsha" ]; then
+  echo "note: $orig was rebuilt during the run (now $(binary_id "$orig")); this run used the binary of its start throughout"
 fi
 echo
 echo "wall times (s; name, seconds, exit status):"
