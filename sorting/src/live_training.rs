@@ -575,7 +575,9 @@ mod tests {
         let reported = Arc::new(Mutex::new(Vec::new()));
         let r = reported.clone();
         let hook: TrainedHook = Box::new(move |t| {
-            r.lock().unwrap().push((t.verdict.clone(), t.model.classes.len()));
+            r.lock()
+                .unwrap()
+                .push((t.verdict.clone(), t.model.classes.len()));
             Ok(())
         });
         let first = 50_000;
@@ -597,7 +599,11 @@ mod tests {
         assert!(done.confidence.iter().all(|&c| c >= 0.7), "{done:?}");
         assert_eq!(reported.lock().unwrap()[0].0, Verdict::Accept);
         // Nothing labelled before the switch; after it, the neurons' spikes.
-        assert!(labels.iter().all(|&(p, _)| p >= switched), "{:?}", labels[0]);
+        assert!(
+            labels.iter().all(|&(p, _)| p >= switched),
+            "{:?}",
+            labels[0]
+        );
         let after: Vec<(Label, u64)> = truth
             .iter()
             .map(|&(l, s)| (l, s + first))

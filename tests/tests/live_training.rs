@@ -15,8 +15,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use hybrot_integration_tests::{
-    command, eventually, run_with_limit, shipped_config, wait_with_limit, ChildGuard,
-    TestPrefix,
+    command, eventually, run_with_limit, shipped_config, wait_with_limit, ChildGuard, TestPrefix,
 };
 use hybrot_ipc_schema::Stage;
 use hybrot_recording::{read_run, TrainingRecord};
@@ -63,7 +62,19 @@ fn trains_for_30_s_switches_and_the_rest_of_the_run_scores() {
     let mut cmd = command("hybrot", &prefix);
     cmd.args(["up", "--duration", "72", "--record"])
         .arg(&rec_path)
-        .args(["--classifier", "spikes", "--train-for", "30", "--model"])
+        // 30 s of this preparation give a confidence at the default floor
+        // (0.70; LP 0.70, PY 0.74 on `hybrot simulate --seed 1 --duration 35`,
+        // PY 0.67 in a live run): the test is about the switch and what
+        // follows it, so its floor is 0.5 (docs/accuracy.md has the calibration).
+        .args([
+            "--classifier",
+            "spikes",
+            "--train-for",
+            "30",
+            "--min-confidence",
+            "0.5",
+            "--model",
+        ])
         .arg(&model)
         .stdout(std::fs::File::create(&stdout).unwrap())
         .stderr(std::fs::File::create(&stderr).unwrap());
@@ -206,13 +217,18 @@ fn a_doubtful_model_is_refused_and_no_current_is_ever_injected() {
     let (out, err) = (text(&o.stdout), text(&o.stderr));
     println!("{out}\n{err}");
     assert_eq!(o.status.code(), Some(3), "{err}");
-    assert!(err.contains("LOW CONFIDENCE"), "{err}");
+    // A nerve without neurons: the training finds too few spikes to sort, or
+    // sorts them with a low confidence; either way the loop stays open.
+    let low = err.contains("LOW CONFIDENCE");
+    assert!(low || err.contains("training failed"), "{err}");
     assert!(err.contains("NOT switching"), "{err}");
     assert!(out.contains("live training: REFUSED"), "{out}");
     // The default model path is beside the recording; a refused model is not
-    // written, its picture is (the evidence).
+    // written, the picture of a low-confidence one is (the evidence).
     assert!(!dir.path().join("low.sorter.json").exists());
-    assert!(dir.path().join("low.sorter.png").exists());
+    if low {
+        assert!(dir.path().join("low.sorter.png").exists());
+    }
 
     let rec = read_run(&rec_path).unwrap();
     assert_eq!(
@@ -222,7 +238,10 @@ fn a_doubtful_model_is_refused_and_no_current_is_ever_injected() {
         rec.training
     );
     let t = rec.training.last().unwrap();
-    assert!(t.reason.contains("low confidence"), "{t:?}");
+    assert!(
+        t.reason.contains("low confidence") || t.reason.contains("training failed"),
+        "{t:?}"
+    );
     assert!(t.switched_sample.is_none());
     assert!(rec.labels.is_empty(), "{} label runs", rec.labels.len());
     assert!(rec.events.is_empty(), "{} events", rec.events.len());
@@ -234,7 +253,11 @@ fn a_doubtful_model_is_refused_and_no_current_is_ever_injected() {
     for w in &rec.outputs {
         assert_eq!(w.current_na, 0.0, "current injected: {w:?}");
     }
-    // The same model path again is refused without --force (a picture is there).
+    // The same model path again is refused without --force (a picture is
+    // there: the refused training's, or one put there).
+    if !low {
+        std::fs::write(dir.path().join("low.sorter.png"), b"not a picture").unwrap();
+    }
     let mut cmd = command("hybrot", &prefix);
     cmd.args(["up", "--config"])
         .arg(dir.path().join("silent.toml"))
@@ -244,7 +267,11 @@ fn a_doubtful_model_is_refused_and_no_current_is_ever_injected() {
         .arg(dir.path().join("low.sorter.json"));
     let o = run_with_limit(cmd, Duration::from_secs(60));
     assert!(!o.status.success());
-    assert!(text(&o.stderr).contains("refusing to overwrite"), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("refusing to overwrite"),
+        "{}",
+        text(&o.stderr)
+    );
 }
 
 #[test]
@@ -256,7 +283,10 @@ fn train_for_needs_the_spike_sorter_and_a_sane_span() {
             vec!["--classifier", "mlp", "--train-for", "30"],
             "--classifier spikes",
         ),
-        (vec!["--classifier", "spikes", "--train-for", "2"], "5 to 3600"),
+        (
+            vec!["--classifier", "spikes", "--train-for", "2"],
+            "5 to 3600",
+        ),
         (
             vec!["--classifier", "spikes", "--min-confidence", "0.5"],
             "--train-for",
@@ -266,6 +296,10 @@ fn train_for_needs_the_spike_sorter_and_a_sane_span() {
         cmd.arg("up").args(&args).args(["--duration", "5"]);
         let o = run_with_limit(cmd, Duration::from_secs(30));
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o.stderr));
-        assert!(text(&o.stderr).contains(expect), "{args:?}: {}", text(&o.stderr));
+        assert!(
+            text(&o.stderr).contains(expect),
+            "{args:?}: {}",
+            text(&o.stderr)
+        );
     }
 }

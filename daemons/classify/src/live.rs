@@ -9,7 +9,9 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use hybrot_config::{Method, Settings};
-use hybrot_ipc_schema::{service, LabelBlock, Stage, TrainingStatusMsg, LABELS_PER_WINDOW, NO_SAMPLE};
+use hybrot_ipc_schema::{
+    service, LabelBlock, Stage, TrainingStatusMsg, LABELS_PER_WINDOW, NO_SAMPLE,
+};
 use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{monotonic_ns, Rate, StageRuntime};
 use hybrot_sorting::live_training::{
@@ -42,7 +44,8 @@ pub fn run(settings: &Settings, secs: f64, min_confidence: f64) -> anyhow::Resul
         signature: pipeline_signature(settings),
         recording: format!("the first {secs} s of a live run (hybrot up --train-for)"),
     };
-    let mut status_out = rt.output::<TrainingStatusMsg>(service::CLASSIFY_TRAINING, Rate::Sparse)?;
+    let mut status_out =
+        rt.output::<TrainingStatusMsg>(service::CLASSIFY_TRAINING, Rate::Sparse)?;
     let mut taken_over: Option<TrainingStatus> = None;
     let resumed = state
         .take_over(TrainingStatus::from_state_text)
@@ -92,29 +95,38 @@ pub fn run(settings: &Settings, secs: f64, min_confidence: f64) -> anyhow::Resul
         publish(&mut status_out, &s)?;
         state.save_or_warn(&s.to_state_text());
     }
-    let channels = settings.pipeline.channels.len().min(hybrot_ipc_schema::MAX_CHANNELS);
+    let channels = settings
+        .pipeline
+        .channels
+        .len()
+        .min(hybrot_ipc_schema::MAX_CHANNELS);
     let mut values = [0.0f32; hybrot_ipc_schema::MAX_CHANNELS];
-    run_on_sample_blocks(settings, rt, LABELS_PER_WINDOW, |block, out: &mut LabelBlock| {
-        // Before the block's samples: a switch takes effect at its first one.
-        if let Some(status) = trainer.poll(block.first_sample, monotonic_ns()) {
-            changed(&mut status_out, &state, status)?;
-        }
-        let first = block.first_sample;
-        let mut len = 0usize;
-        for i in 0..block.len() {
-            for (c, v) in values.iter_mut().enumerate().take(channels) {
-                *v = block.values[c][i];
+    run_on_sample_blocks(
+        settings,
+        rt,
+        LABELS_PER_WINDOW,
+        |block, out: &mut LabelBlock| {
+            // Before the block's samples: a switch takes effect at its first one.
+            if let Some(status) = trainer.poll(block.first_sample, monotonic_ns()) {
+                changed(&mut status_out, &state, status)?;
             }
-            trainer.push(first + i as u64, &values[..channels], |s| {
-                put_spike(&s, block, i, out, &mut len);
-            });
-        }
-        // The collection's first sample is known once its block is pushed.
-        if let Some(status) = trainer.poll(block.last_sample() + 1, monotonic_ns()) {
-            changed(&mut status_out, &state, status)?;
-        }
-        Ok(len)
-    })
+            let first = block.first_sample;
+            let mut len = 0usize;
+            for i in 0..block.len() {
+                for (c, v) in values.iter_mut().enumerate().take(channels) {
+                    *v = block.values[c][i];
+                }
+                trainer.push(first + i as u64, &values[..channels], |s| {
+                    put_spike(&s, block, i, out, &mut len);
+                });
+            }
+            // The collection's first sample is known once its block is pushed.
+            if let Some(status) = trainer.poll(block.last_sample() + 1, monotonic_ns()) {
+                changed(&mut status_out, &state, status)?;
+            }
+            Ok(len)
+        },
+    )
 }
 
 /// A change of phase: into the recording, onto stderr, and, once decided, into
@@ -198,9 +210,8 @@ fn announce(s: &TrainingStatus) {
 /// model is accepted (a refused one is not written, as `hybrot train` does not).
 fn report_hook(model_path: PathBuf, rate: f64, secs: f64, min: f64) -> TrainedHook {
     Box::new(move |t| {
-        let mut text = format!(
-            "hybrot-classify: spike sorter trained on the first {secs} s of the run\n"
-        );
+        let mut text =
+            format!("hybrot-classify: spike sorter trained on the first {secs} s of the run\n");
         for line in units_report(t.training, t.model) {
             text.push_str(&line);
             text.push('\n');
@@ -222,7 +233,10 @@ fn report_hook(model_path: PathBuf, rate: f64, secs: f64, min: f64) -> TrainedHo
                 .model
                 .save(&model_path)
                 .map(|()| {
-                    text.push_str(&format!("model: {} (spikes sorter)\n", model_path.display()))
+                    text.push_str(&format!(
+                        "model: {} (spikes sorter)\n",
+                        model_path.display()
+                    ))
                 })
                 .map_err(|e| format!("writing the model {}: {e}", model_path.display())),
             Verdict::Refuse(low) => {

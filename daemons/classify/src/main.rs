@@ -128,7 +128,13 @@ fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
 /// neuron's: a noise spike is no evidence about a neuron, and as a label it
 /// would break the FSM's wait for a neuron's second spike. `i`: the sample of
 /// the block at which it was decided.
-fn put_spike(s: &SortedSpike, block: &SampleBlock, i: usize, out: &mut LabelBlock, len: &mut usize) {
+fn put_spike(
+    s: &SortedSpike,
+    block: &SampleBlock,
+    i: usize,
+    out: &mut LabelBlock,
+    len: &mut usize,
+) {
     if s.label == Label::Noise || *len >= out.labels.len() {
         return;
     }

@@ -185,10 +185,34 @@ fn lengths(settings: &Settings, threshold_sorts: bool) -> CalibrationLengths {
     }
 }
 
-/// A live-training span's (`hybrot up --train-for`) record, once recordings carry
-/// one, becomes one more span here: the sorter is still being fitted in it.
-fn training_spans(_rec: &Recording) -> Vec<ExcludedSpan> {
-    Vec::new()
+/// The live training's span (`hybrot up --train-for`, its `/classify/training`
+/// records): from its first training sample to the first sample the trained
+/// sorter labelled, or, before a switch, to the end of its training data. No
+/// label comes before the switch, so without this span those seconds would
+/// count as missed bursts.
+fn training_spans(rec: &Recording) -> Vec<ExcludedSpan> {
+    let Some(first) = rec.training.iter().map(|t| t.train_first_sample).min() else {
+        return Vec::new();
+    };
+    let end = rec
+        .training
+        .iter()
+        .find_map(|t| t.switched_sample)
+        .or_else(|| {
+            rec.training
+                .iter()
+                .filter_map(|t| t.train_last_sample)
+                .max()
+                .map(|l| l + 1)
+        });
+    end.map(|end| {
+        vec![ExcludedSpan::new(
+            "the live training (--train-for)",
+            first,
+            end,
+        )]
+    })
+    .unwrap_or_default()
 }
 
 /// The recording's first acquired sample: from the samples when they were read,

@@ -205,7 +205,9 @@ mod tests {
             min_confidence: None,
         };
         let mut c = ClassifierArgs::default();
-        assert!(check_flags(&live, &c).unwrap_err().contains("--classifier spikes"));
+        assert!(check_flags(&live, &c)
+            .unwrap_err()
+            .contains("--classifier spikes"));
         c.classifier = Some(ClassifierChoice::Mlp);
         assert!(check_flags(&live, &c).is_err());
         c.classifier = Some(ClassifierChoice::Spikes);

@@ -229,18 +229,18 @@ fn main() -> ExitCode {
                     .exit();
             }
             up(
-            config,
-            duration,
-            record,
-            force,
-            budget_ms,
-            RestartPolicy {
-                enabled: !no_restart,
-                ..RestartPolicy::default()
-            },
-            &classifier,
-            &live,
-        )
+                config,
+                duration,
+                record,
+                force,
+                budget_ms,
+                RestartPolicy {
+                    enabled: !no_restart,
+                    ..RestartPolicy::default()
+                },
+                &classifier,
+                &live,
+            )
         }
         Cmd::Train(args) => sorting::train(&args),
         Cmd::Replay(args) => replay::replay(&args),

@@ -226,7 +226,13 @@ mod tests {
                 ElectrodeRole::PdIntracellular
             ]
         );
-        for bad in ["", "lvn,pdn", "lvn,pdn,xyz", "pdn,unused,unused", "lvn,,pdn"] {
+        for bad in [
+            "",
+            "lvn,pdn",
+            "lvn,pdn,xyz",
+            "pdn,unused,unused",
+            "lvn,,pdn",
+        ] {
             assert!(parse_roles(bad, 3).is_err(), "{bad}");
         }
     }

@@ -456,7 +456,10 @@ pub fn assign_units_with(
             reference_max_isi_samples: ref_max_isi,
             reference_period_samples: None,
             phase_windows: Vec::new(),
-            tables: electrodes.iter().map(|(_, u)| vec![None; u.len()]).collect(),
+            tables: electrodes
+                .iter()
+                .map(|(_, u)| vec![None; u.len()])
+                .collect(),
             confidence: [0.0; 3],
             reference_onsets: onsets,
             agreement: 1.0,
@@ -735,7 +738,8 @@ pub fn assign_units_with(
         // The first neuron's burst and the second's overlap on real nerves: the
         // second may start from the middle of the first's burst.
         let window = |i: usize, c: &Cycle| {
-            let from = first_b[i].map_or(c.reference_offset, |b| b.onset + (b.offset - b.onset) / 2);
+            let from =
+                first_b[i].map_or(c.reference_offset, |b| b.onset + (b.offset - b.onset) / 2);
             (from, c.next_onset)
         };
         let seeds = of(&labels, second);
@@ -780,7 +784,8 @@ pub fn assign_units_with(
             }
         }
         let second_t = free_union(&members);
-        let second_b = burst_per_cycle(&second_t, &spans, window, union_max_isi(&second_t, rate), 3);
+        let second_b =
+            burst_per_cycle(&second_t, &spans, window, union_max_isi(&second_t, rate), 3);
         notes.push(format!(
             "{first}: a burst in {} of {} cycles; {second}: {} units, a burst in {} of {} cycles",
             first_b.iter().flatten().count(),
@@ -966,7 +971,9 @@ pub fn assign_units_with(
         // Fewer bursts than cycles is a neuron missed; more is one split or
         // made of noise.
         let per_cycle = bursts_of[slot] as f64 / span_cycles;
-        let presence = per_cycle.min(1.0 / per_cycle.max(f64::MIN_POSITIVE)).min(1.0);
+        let presence = per_cycle
+            .min(1.0 / per_cycle.max(f64::MIN_POSITIVE))
+            .min(1.0);
         let cue = if ref_neuron.is_some() { 1.0 } else { agreement };
         confidence[slot] = order_fraction * presence * cue * onset_locking[slot];
     }
@@ -1237,19 +1244,15 @@ mod tests {
         assert_ne!(t.label(0.1), Label::Py, "{t:?}");
         // Most true PY spikes get PY by their unit's table.
         let py_units = [1usize, 2, 3];
-        let table_py = py_units
-            .iter()
-            .filter_map(|&k| a.tables[0][k])
-            .count();
+        let table_py = py_units.iter().filter_map(|&k| a.tables[0][k]).count();
         assert_eq!(table_py, 3);
         // Spike by spike, by the unit's table at the spike's phase (the reference
         // cycle from the pdn's bursts): most true PY spikes are PY, and no spike
         // the tables call PY is in PD's burst.
         let phase = |t: u64| -> Option<f64> {
             let i = pd_onsets.partition_point(|&o| o <= t);
-            (i > 0 && i < pd_onsets.len()).then(|| {
-                (t - pd_onsets[i - 1]) as f64 / (pd_onsets[i] - pd_onsets[i - 1]) as f64
-            })
+            (i > 0 && i < pd_onsets.len())
+                .then(|| (t - pd_onsets[i - 1]) as f64 / (pd_onsets[i] - pd_onsets[i - 1]) as f64)
         };
         let mut found = 0;
         let mut scored = 0;
@@ -1284,7 +1287,10 @@ mod tests {
         // LP and PD, and small units that fire anywhere: no PY, and PY's confidence says so.
         let (lvn, pdn, _) = real_like_nerve(5);
         let lvn = vec![lvn[0].clone(), noise_train(300, 11), noise_train(250, 12)];
-        let a = assign_units(&[(ElectrodeRole::Lvn, lvn), (ElectrodeRole::Pdn, pdn)], RATE);
+        let a = assign_units(
+            &[(ElectrodeRole::Lvn, lvn), (ElectrodeRole::Pdn, pdn)],
+            RATE,
+        );
         assert_eq!(a.labels[0][1], Label::Noise, "{:?}", a.notes);
         assert_eq!(a.labels[0][2], Label::Noise, "{:?}", a.notes);
         assert!(a.confidence[1] < 0.3, "{:?}", a.confidence);

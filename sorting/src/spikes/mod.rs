@@ -651,7 +651,11 @@ pub fn train_spikes_with(
     if assignment.reference_onsets.len() > MIN_LOOP_CYCLES {
         let mut sorter = SpikeSorter::new(&params, classes.clone())?;
         let sorted = crate::train::sort_spike_samples(z, samples, &mut sorter, opts.fsm);
-        let onsets: Vec<(Label, u64)> = sorted.onsets.iter().map(|o| (o.neuron, o.onset_sample)).collect();
+        let onsets: Vec<(Label, u64)> = sorted
+            .onsets
+            .iter()
+            .map(|o| (o.neuron, o.onset_sample))
+            .collect();
         let check = rhythm::loop_check(&onsets, &assignment.reference_onsets);
         let c = check.confidence();
         let (in_order, spans) = hybrot_algo::invariants::cycles_in_order(&onsets);

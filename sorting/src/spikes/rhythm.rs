@@ -21,6 +21,9 @@ pub const PHASE_BINS: usize = 20;
 /// Fewest training spikes in a bin for it to name a neuron.
 const MIN_BIN_SPIKES: usize = 3;
 
+/// Reference cycles at the start of a recording the loop check leaves out.
+const WARM_UP_CYCLES: usize = 2;
+
 /// Farthest bin a sparse bin borrows its neuron from, each side.
 const MAX_GAP_BINS: usize = 2;
 
@@ -237,7 +240,26 @@ impl LoopCheck {
 pub fn loop_check(onsets: &[(Label, u64)], reference_onsets: &[u64]) -> LoopCheck {
     let mut counts = [0usize; 3];
     let mut sums = [(0.0f64, 0.0f64, 0usize); 3];
-    let cycles: Vec<(u64, u64)> = reference_onsets
+    // A reference burst split by a long interval would start a cycle in the
+    // middle of one: an onset less than half the median period after the last
+    // kept one is dropped.
+    let mut gaps: Vec<u64> = reference_onsets
+        .windows(2)
+        .map(|w| w[1].saturating_sub(w[0]))
+        .collect();
+    gaps.sort_unstable();
+    let half = gaps.get(gaps.len() / 2).map_or(0, |g| g / 2);
+    let mut kept: Vec<u64> = Vec::with_capacity(reference_onsets.len());
+    for &o in reference_onsets {
+        if kept.last().is_none_or(|&k| o >= k + half) {
+            kept.push(o);
+        }
+    }
+    // The first cycles are the live sorter's warm-up (no phase before the
+    // second reference burst, the FSM's first run): not what the loop sees.
+    let cycles: Vec<(u64, u64)> = kept
+        .get(WARM_UP_CYCLES.min(kept.len())..)
+        .unwrap_or_default()
         .windows(2)
         .filter(|w| w[1] > w[0])
         .map(|w| {
@@ -303,8 +325,17 @@ mod tests {
         let c = cycles(2, 10_000, 3000);
         // Cycle 0: a 2-spike group then a 4-spike burst; cycle 1: spikes outside the window.
         let t = [4000, 4100, 6000, 6100, 6200, 6300, 12_000, 12_100, 12_200];
-        let b = burst_per_cycle(&t, &c, |_, c| (c.reference_offset + 2000, c.next_onset), 500, 3);
-        assert_eq!(b[0].map(|b| (b.onset, b.offset, b.spikes)), Some((6000, 6300, 4)));
+        let b = burst_per_cycle(
+            &t,
+            &c,
+            |_, c| (c.reference_offset + 2000, c.next_onset),
+            500,
+            3,
+        );
+        assert_eq!(
+            b[0].map(|b| (b.onset, b.offset, b.spikes)),
+            Some((6000, 6300, 4))
+        );
         assert_eq!(b[1], None);
     }
 
@@ -324,7 +355,11 @@ mod tests {
         // A unit firing 8 spikes in each burst and 1 outside.
         let mut unit: Vec<u64> = c
             .iter()
-            .flat_map(|c| (0..8).map(move |k| c.onset + 6100 + 350 * k).chain([c.onset + 4000]))
+            .flat_map(|c| {
+                (0..8)
+                    .map(move |k| c.onset + 6100 + 350 * k)
+                    .chain([c.onset + 4000])
+            })
             .collect();
         unit.sort_unstable();
         let e = enrichment(&unit, |_| true, &c, &bursts);
@@ -403,20 +438,26 @@ mod tests {
         }
         onsets.retain(|&(l, t)| !(l == Label::Lp && (t / 10_000) % 4 == 0));
         let c = loop_check(&onsets, &reference);
-        assert_eq!(c.cycles, 20);
-        assert!((c.one_event[0] - 0.75).abs() < 1e-9, "{c:?}");
+        // The first two cycles are the warm-up.
+        assert_eq!(c.cycles, 18);
+        assert!((c.one_event[0] - 14.0 / 18.0).abs() < 1e-9, "{c:?}");
         assert!((c.one_event[1] - 0.5).abs() < 1e-9, "{c:?}");
-        // PD's events just before each onset count in the cycle they start
-        // (the first cycle has none before it).
-        assert!(c.one_event[2] > 0.94, "{c:?}");
+        // PD's events just before each onset count in the cycle they start.
+        assert!((c.one_event[2] - 1.0).abs() < 1e-9, "{c:?}");
         assert!(c.locking[0] > 0.99 && c.locking[2] > 0.99, "{c:?}");
         // Events at any phase are not locked.
-        let scattered: Vec<(Label, u64)> =
-            (0..20u64).map(|i| (Label::Lp, i * 10_000 + (i * 3733) % 10_000)).collect();
+        let scattered: Vec<(Label, u64)> = (0..20u64)
+            .map(|i| (Label::Lp, i * 10_000 + (i * 3733) % 10_000))
+            .collect();
         let s = loop_check(&scattered, &reference);
         assert!(s.locking[0] < 0.5, "{s:?}");
         assert!(s.confidence()[0] < 0.5, "{s:?}");
         assert_eq!(loop_check(&[], &reference).confidence(), [0.0; 3]);
+        // A reference burst split in two does not split its cycle.
+        let mut split = reference.clone();
+        split.push(50_000 + 600);
+        split.sort_unstable();
+        assert_eq!(loop_check(&onsets, &split), c);
         assert_eq!(loop_check(&onsets, &[5]).cycles, 0);
     }
 }
