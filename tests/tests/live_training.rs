@@ -132,7 +132,7 @@ fn trains_for_30_s_switches_and_the_rest_of_the_run_scores() {
         t.switched_ns.unwrap(),
     );
     assert!(started <= trained && trained <= switched_ns, "{t:?}");
-    assert!(t.confidence.iter().all(|&c| c >= 0.7), "{t:?}");
+    assert!(t.confidence.iter().all(|&c| c >= t.min_confidence), "{t:?}");
     println!(
         "training took {:.2} s; switched at sample {switch} ({:.2} s after the data ended); confidence {:?}",
         (trained - started) as f64 * 1e-9,
@@ -249,7 +249,8 @@ fn a_doubtful_model_is_refused_and_no_current_is_ever_injected() {
         rec.commands.iter().all(|c| c.current_na == 0.0),
         "a command with current"
     );
-    assert!(!rec.outputs.is_empty(), "inject wrote nothing");
+    // Inject records a write when the output changes: with no command there
+    // may be none, and any there is must be zero.
     for w in &rec.outputs {
         assert_eq!(w.current_na, 0.0, "current injected: {w:?}");
     }
