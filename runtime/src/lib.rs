@@ -96,8 +96,7 @@ impl StageArgs {
         let mut settings = hybrot_config::load(&self.config)?;
         if self.train_for.is_some() {
             // The model does not exist until the live training writes it.
-            let (Some(ClassifierChoice::Spikes), Some(out)) = (self.classifier, &self.model)
-            else {
+            let (Some(ClassifierChoice::Spikes), Some(out)) = (self.classifier, &self.model) else {
                 anyhow::bail!("--train-for needs --classifier spikes and --model OUT.json");
             };
             settings.override_live_training(out);

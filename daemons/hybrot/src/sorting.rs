@@ -67,8 +67,9 @@ pub struct TrainArgs {
     #[arg(long, value_enum)]
     pub(crate) classifier: TrainedSorter,
     /// Window labels: threshold (the two-electrode classifier, as in the thesis),
-    /// truth (a synthetic card's ground truth) or none (one electrode, neurons
-    /// found from firing order, silences and amplitude).
+    /// truth (a synthetic card's ground truth; for the spike sorter each lvn unit
+    /// is mapped to the neuron most of its spikes are) or none (one electrode,
+    /// neurons found from firing order, silences and amplitude).
     #[arg(long, value_enum, default_value = "none")]
     pub(crate) labels: LabelSource,
     /// Where to write the model (JSON).

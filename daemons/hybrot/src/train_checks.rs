@@ -12,6 +12,7 @@ use hybrot_sorting::pipeline::pipeline_signature;
 use hybrot_sorting::spike_report::{
     confidence_by_neuron, format_confidences, low_confidence, units_picture, units_report,
 };
+use hybrot_sorting::spikes::classes_from_truth;
 use hybrot_sorting::train::train_spike_model_with;
 use hybrot_sorting::ModelFile;
 
@@ -108,6 +109,9 @@ pub fn refuse_low_confidence(model: &ModelFile, args: &TrainArgs) -> Option<Exit
     }
 }
 
+/// A detected spike is a true one within 1 ms at 10 kHz.
+const TRUTH_TOLERANCE_SAMPLES: u64 = 10;
+
 /// `--roles lvn,pdn,unused`: one electrode role per recorded channel.
 pub fn parse_roles(text: &str, channels: usize) -> anyhow::Result<Vec<ElectrodeRole>> {
     let roles = text
@@ -136,8 +140,10 @@ pub fn parse_roles(text: &str, channels: usize) -> anyhow::Result<Vec<ElectrodeR
 
 /// `hybrot train --classifier spikes`.
 pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
-    if args.labels != LabelSource::None {
-        anyhow::bail!("the spike sorter finds the neurons without labels: use --labels none");
+    if args.labels == LabelSource::Threshold {
+        anyhow::bail!(
+            "the spike sorter finds the neurons without labels: use --labels none (or truth, on a recording with a ground truth)"
+        );
     }
     let rec = crate::read_with_warning(&args.from)?;
     let settings = settings_for(&rec, &args.from, args.config.as_deref())?;
@@ -162,10 +168,43 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     );
     // A person's map goes into the training, so the rhythm maps the other units
     // and learns every unit's phase table with the corrected neurons.
-    let fixed = match args.map.as_deref() {
+    let mut fixed = match args.map.as_deref() {
         Some(text) => parse_map(text, usize::MAX)?,
         None => Vec::new(),
     };
+    // `--labels truth`: every lvn unit set to the neuron most of its spikes are
+    // in the ground truth, as a person's complete map would (what a per-unit map
+    // can reach at best); a `--map` entry still wins.
+    let mut from_truth = Vec::new();
+    if args.labels == LabelSource::Truth {
+        let mut truth: Vec<(u64, Label)> = rec
+            .truth_spikes
+            .iter()
+            .filter_map(|t| Label::from_name(&t.neuron).map(|l| (t.sample, l)))
+            .collect();
+        if truth.is_empty() {
+            anyhow::bail!(
+                "--labels truth: {} has no ground-truth spikes (/truth/spikes)",
+                args.from.display()
+            );
+        }
+        truth.sort_unstable();
+        let (_, first) = train_spike_model_with(
+            &replayed.z,
+            &replayed.samples,
+            roles,
+            &settings.pipeline.channels,
+            pipeline_signature(&settings),
+            &args.from.display().to_string(),
+            &[],
+        )?;
+        for (class, neuron) in classes_from_truth(&first, &truth, TRUTH_TOLERANCE_SAMPLES) {
+            if !fixed.iter().any(|&(c, _)| c == class) {
+                fixed.push((class, neuron));
+                from_truth.push(class);
+            }
+        }
+    }
     let (mut model, t) = train_spike_model_with(
         &replayed.z,
         &replayed.samples,
@@ -183,10 +222,26 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         }
     })?;
     for (class, neuron) in &fixed {
-        model.training.mapping_overrides.push(format!(
-            "{class}={} (set before the rhythm mapped the other units)",
-            neuron.name()
-        ));
+        let how = if from_truth.contains(class) {
+            "from the ground truth"
+        } else {
+            "set before the rhythm mapped the other units"
+        };
+        model
+            .training
+            .mapping_overrides
+            .push(format!("{class}={} ({how})", neuron.name()));
+    }
+    if args.labels == LabelSource::Truth {
+        model.training.labels = "truth".into();
+        println!(
+            "map from the ground truth: {}",
+            fixed
+                .iter()
+                .map(|(c, n)| format!("{c}={}", n.name()))
+                .collect::<Vec<_>>()
+                .join(",")
+        );
     }
     for line in units_report(&t, &model) {
         println!("{line}");

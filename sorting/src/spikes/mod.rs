@@ -443,6 +443,51 @@ impl SpikeTraining {
     }
 }
 
+/// Each lvn class's neuron by the ground truth (`hybrot train --labels
+/// truth`): the neuron most of its spikes are, a true spike within `tolerance`
+/// samples of the detected peak; noise when fewer than half of its spikes are
+/// any neuron's. `truth` is sorted by sample. Only for scoring what a perfect
+/// per-unit map reaches: the result goes in as a person's map would.
+pub fn classes_from_truth(
+    t: &SpikeTraining,
+    truth: &[(u64, Label)],
+    tolerance: u64,
+) -> Vec<(usize, Label)> {
+    let mut out = Vec::new();
+    for (class, (e, u)) in t.class_units().into_iter().enumerate() {
+        let Some(el) = t.electrodes.get(e) else {
+            continue;
+        };
+        if el.role != ElectrodeRole::Lvn {
+            continue;
+        }
+        let mut counts = [0usize; 4];
+        for (i, &peak) in el.spikes.peaks.iter().enumerate() {
+            if el.unit_of.get(i) != Some(&u) {
+                continue;
+            }
+            let lo = truth.partition_point(|&(s, _)| s + tolerance < peak);
+            let nearest = truth[lo..]
+                .iter()
+                .take_while(|&&(s, _)| s <= peak + tolerance)
+                .min_by_key(|&&(s, _)| s.abs_diff(peak));
+            counts[nearest.map_or(0, |&(_, l)| l.as_u8() as usize)] += 1;
+        }
+        let total: usize = counts.iter().sum();
+        let (best, n) = (1..4)
+            .map(|l| (l, counts[l]))
+            .max_by_key(|&(_, n)| n)
+            .unwrap_or((0, 0));
+        let neuron = if 2 * (total - counts[0]) >= total && n > 0 {
+            Label::from_u8(best as u8).unwrap_or(Label::Noise)
+        } else {
+            Label::Noise
+        };
+        out.push((class, neuron));
+    }
+    out
+}
+
 /// The threshold (σ) between a clearly larger class of peaks and the rest:
 /// Otsu's split of the log peak amplitudes, kept when the upper class's median
 /// is at least 3 × the lower's.
