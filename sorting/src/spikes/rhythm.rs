@@ -248,8 +248,7 @@ pub fn loop_check(onsets: &[(Label, u64)], reference_onsets: &[u64]) -> LoopChec
         .map(|w| w[1].saturating_sub(w[0]))
         .collect();
     gaps.sort_unstable();
-    let gaps_median = gaps.get(gaps.len() / 2).copied().unwrap_or(0);
-    let half = gaps_median / 2;
+    let half = gaps.get(gaps.len() / 2).map_or(0, |g| g / 2);
     let mut kept: Vec<u64> = Vec::with_capacity(reference_onsets.len());
     for &o in reference_onsets {
         if kept.last().is_none_or(|&k| o >= k + half) {
@@ -262,14 +261,7 @@ pub fn loop_check(onsets: &[(Label, u64)], reference_onsets: &[u64]) -> LoopChec
         .get(WARM_UP_CYCLES.min(kept.len())..)
         .unwrap_or_default()
         .windows(2)
-        // A reference burst the detection missed makes a cycle of two periods,
-        // in which every neuron rightly has two events: such cycles (outside
-        // 0.6–1.6 × the median) are not scored.
-        .filter(|w| {
-            w[1] > w[0]
-                && (w[1] - w[0]) * 5 >= gaps_median * 3
-                && (w[1] - w[0]) * 5 <= gaps_median * 8
-        })
+        .filter(|w| w[1] > w[0])
         .map(|w| {
             let lead = (w[1] - w[0]) / 10;
             (w[0].saturating_sub(lead), w[1].saturating_sub(lead))
@@ -461,12 +453,6 @@ mod tests {
         assert!(s.locking[0] < 0.5, "{s:?}");
         assert!(s.confidence()[0] < 0.5, "{s:?}");
         assert_eq!(loop_check(&[], &reference).confidence(), [0.0; 3]);
-        // A missed reference burst: its double cycle is not scored.
-        let mut missed = reference.clone();
-        missed.retain(|&o| o != 100_000);
-        let m = loop_check(&onsets, &missed);
-        assert_eq!(m.cycles, 16, "{m:?}");
-        assert!((m.one_event[2] - 1.0).abs() < 1e-9, "{m:?}");
         // A reference burst split in two does not split its cycle.
         let mut split = reference.clone();
         split.push(50_000 + 600);
