@@ -883,14 +883,14 @@ pub fn assign_units_with(
                             Label::Noise
                         }
                     } else if own == *first
-                        && (in_burst(t, &spans, first_b)
-                            || (!in_burst(t, &spans, second_b)
-                                && window.is_some_and(|w| w.contains(p))))
+                        && !in_burst(t, &spans, second_b)
+                        && (in_burst(t, &spans, first_b) || window.is_some_and(|w| w.contains(p)))
                     {
                         // The first neuron's burst detection may split a burst:
-                        // inside its phase window a spike of its unit stays its,
-                        // but not inside the second's burst, where it would break
-                        // the second's run in the FSM.
+                        // inside its phase window a spike of its unit stays its.
+                        // Once the second's burst has begun it is noise: LP's
+                        // last spikes among PY's first would make the FSM go
+                        // LP, PY, LP, PY in one cycle.
                         *first
                     } else if (own == *second || own == rn) && in_burst(t, &spans, second_b) {
                         *second
