@@ -447,13 +447,16 @@ fn cli_imports_the_real_csv_with_a_channel_map_and_truth() {
     assert_eq!(meta["truth_file"], "truth.csv");
 
     // A first-class recording: the offline threshold pipeline scores it (the lab
-    // configuration with a 1 s calibration, the file being 5.1 s) against the truth.
+    // configuration with 1 s calibrations of the normaliser and the thresholds,
+    // the file being 5.1 s; evaluate scores after both) against the truth.
     let lab = std::fs::read_to_string(repo().join("config/lab.toml")).unwrap();
     assert!(lab.contains("\ncalibration_s = 5.0\n"));
+    assert!(lab.contains("\ncalibration_s = 10.0\n"));
     let config = dir.path().join("lab-1s.toml");
     std::fs::write(
         &config,
-        lab.replace("\ncalibration_s = 5.0\n", "\ncalibration_s = 1.0\n"),
+        lab.replace("\ncalibration_s = 5.0\n", "\ncalibration_s = 1.0\n")
+            .replace("\ncalibration_s = 10.0\n", "\ncalibration_s = 1.0\n"),
     )
     .unwrap();
     let o = run(&[
