@@ -168,6 +168,18 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     );
     // A person's map goes into the training, so the rhythm maps the other units
     // and learns every unit's phase table with the corrected neurons.
+    let recording = args.from.display().to_string();
+    let train = |fixed: &[(usize, Label)]| {
+        train_spike_model_with(
+            &replayed.z,
+            &replayed.samples,
+            roles,
+            &settings.pipeline.channels,
+            pipeline_signature(&settings),
+            &recording,
+            fixed,
+        )
+    };
     let mut fixed = match args.map.as_deref() {
         Some(text) => parse_map(text, usize::MAX)?,
         None => Vec::new(),
@@ -189,15 +201,7 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             );
         }
         truth.sort_unstable();
-        let (_, first) = train_spike_model_with(
-            &replayed.z,
-            &replayed.samples,
-            roles,
-            &settings.pipeline.channels,
-            pipeline_signature(&settings),
-            &args.from.display().to_string(),
-            &[],
-        )?;
+        let (_, first) = train(&[])?;
         for (class, neuron) in classes_from_truth(&first, &truth, TRUTH_TOLERANCE_SAMPLES) {
             if !fixed.iter().any(|&(c, _)| c == class) {
                 fixed.push((class, neuron));
@@ -205,16 +209,7 @@ pub fn train_spikes(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    let (mut model, t) = train_spike_model_with(
-        &replayed.z,
-        &replayed.samples,
-        roles,
-        &settings.pipeline.channels,
-        pipeline_signature(&settings),
-        &args.from.display().to_string(),
-        &fixed,
-    )
-    .map_err(|e| {
+    let (mut model, t) = train(&fixed).map_err(|e| {
         if fixed.is_empty() {
             anyhow::anyhow!(e)
         } else {
