@@ -283,7 +283,7 @@ impl Calibration {
         // to the detail panel.
         const PILE: i32 = 6;
         let ((dx0, dx1), (dy0, dy1)) = DETAIL;
-        let mut piles: Vec<((f64, f64), (i32, i32), usize)> = Vec::new();
+        let mut piles: Vec<Pile> = Vec::new();
         for p in &self.points {
             let Some(px) = p.confidence else { continue };
             let at = (px, p.jaccard.unwrap_or(0.0));
@@ -301,7 +301,7 @@ impl Calibration {
             }
         }
         piles.retain(|p| p.2 > 1);
-        piles.sort_by(|a, b| b.2.cmp(&a.2));
+        piles.sort_by_key(|p| std::cmp::Reverse(p.2));
         let (xr, yr) = chart.plotting_area().get_pixel_range();
         let mut taken: Vec<(i32, i32, i32, i32)> = Vec::new();
         let mut labels = Vec::new();
@@ -424,6 +424,9 @@ impl Draw for Calibration {
         Ok(())
     }
 }
+
+/// Points on one spot: one point's (confidence, Jaccard), its pixel, how many.
+type Pile = ((f64, f64), (i32, i32), usize);
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut csv = None;

@@ -402,6 +402,8 @@ fn run_pipeline(
     Ok(failures)
 }
 
+// The `up` subcommand's flags, as clap parsed them.
+#[allow(clippy::too_many_arguments)]
 fn up(
     config: Option<PathBuf>,
     duration: Option<f64>,

@@ -355,6 +355,10 @@ const MIN_PHASE_GAP: f64 = 0.04;
 const MIN_HOLD_S: f64 = 0.01;
 const MAX_HOLD_S: f64 = 0.1;
 
+/// The first and second neuron after the reference, each with its burst per
+/// reference cycle.
+type RhythmBursts = (Label, Vec<Option<Burst>>, Label, Vec<Option<Burst>>);
+
 /// Maps every unit of every electrode to a neuron (see the module docs).
 /// `electrodes[e]` is (role, units of that electrode); `rate` in Hz.
 pub fn assign_units(electrodes: &[(ElectrodeRole, Vec<UnitTrain>)], rate: f64) -> Assignment {
@@ -716,7 +720,7 @@ pub fn assign_units_with(
         let trains: Vec<&UnitTrain> = set.iter().map(|&(e, k)| &electrodes[e].1[k]).collect();
         unmasked(&merged(&trains))
     };
-    let mut rhythm_bursts: Option<(Label, Vec<Option<Burst>>, Label, Vec<Option<Burst>>)> = None;
+    let mut rhythm_bursts: Option<RhythmBursts> = None;
     if let Some(rn) = ref_neuron {
         let first = rn.next_in_sequence();
         let second = first.next_in_sequence();
