@@ -785,6 +785,43 @@ mod tests {
     }
 
     #[test]
+    fn the_truth_maps_each_unit_to_the_neuron_most_of_its_spikes_are() {
+        let (z, idx, truth) = synthetic(1, 30);
+        let names = vec!["extracellular".to_string(), "intracellular".to_string()];
+        let roles = [ElectrodeRole::Lvn, ElectrodeRole::PdIntracellular];
+        let opts = SpikeTrainOptions::for_rate(10_000.0);
+        let t = train_spikes(&z, &idx, &roles, &names, &opts).unwrap();
+        let mut sorted: Vec<(u64, Label)> = truth.iter().map(|&(l, s)| (s, l)).collect();
+        sorted.sort_unstable();
+        let map = classes_from_truth(&t, &sorted, 10);
+        // Every lvn class and only those (the intracellular is PD's by its role).
+        let lvn_classes = t.params.electrodes[0].unit_count();
+        assert_eq!(map.len(), lvn_classes, "{map:?}");
+        assert!(map.iter().all(|&(c, _)| c < lvn_classes));
+        // LP's units (the largest, unambiguous on this card) are LP by the truth
+        // too; small units may differ (a PD axon the rhythm left as noise).
+        for &(c, n) in &map {
+            if t.classes[c] == Label::Lp {
+                assert_eq!(n, Label::Lp, "class {c}: {map:?} against {:?}", t.classes);
+            }
+        }
+        assert!(map.iter().any(|&(_, n)| n == Label::Lp));
+        assert!(map.iter().any(|&(_, n)| n == Label::Py));
+        // A truth with every spike shifted by 5 ms matches nothing: all noise.
+        let far: Vec<(u64, Label)> = sorted.iter().map(|&(s, l)| (s + 50, l)).collect();
+        assert!(classes_from_truth(&t, &far, 10)
+            .iter()
+            .all(|&(_, n)| n == Label::Noise));
+        // Fed back as a complete map (`--labels truth`), every lvn class keeps
+        // the truth's neuron; the intracellular stays PD's.
+        let again = train_spikes_with(&z, &idx, &roles, &names, &opts, &map).unwrap();
+        for &(c, n) in &map {
+            assert_eq!(again.classes[c], n, "{:?}", again.classes);
+        }
+        assert_eq!(again.classes.last(), Some(&Label::Pd));
+    }
+
+    #[test]
     fn trains_on_one_seed_and_sorts_another_live() {
         let (z, idx, _) = synthetic(1, 40);
         let names = vec!["extracellular".to_string(), "intracellular".to_string()];
