@@ -3,8 +3,11 @@
 
 use crate::Label;
 
-/// Repeat counts demanded before a transition (thesis wrapper defaults 1 and 2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Repeat counts demanded before a transition (thesis wrapper defaults 1 and 2);
+/// also the keys of the configuration's `[fsm]` section (with the stage's `wait`
+/// and `cpu`), deserialized straight into this struct.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct FsmParams {
     /// Extra repeats needed to move to the expected next neuron (0 = move at once).
     pub num_checks_normal: u32,

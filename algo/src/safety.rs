@@ -39,14 +39,15 @@ pub struct SafetyLimits {
 }
 
 impl Default for SafetyLimits {
-    /// Conservative defaults: 10 nA, 1 s pulses, 50 % duty over 10 s, 1 s watchdog.
+    /// Conservative defaults, and the `[inject]` keys' defaults: 5 nA, 500 ms
+    /// pulses, 50 % duty over any second, 500 ms watchdog.
     fn default() -> Self {
         Self {
-            max_current_na: 10.0,
-            max_pulse_ns: 1_000_000_000,
+            max_current_na: 5.0,
+            max_pulse_ns: 500_000_000,
             max_duty: 0.5,
-            duty_window_ns: 10_000_000_000,
-            watchdog_ns: 1_000_000_000,
+            duty_window_ns: 1_000_000_000,
+            watchdog_ns: 500_000_000,
         }
     }
 }
@@ -60,7 +61,7 @@ impl SafetyLimits {
             return Err(AlgoError::invalid(
                 "max_current_na",
                 format!(
-                    "{} is outside (0, {CEILING_CURRENT_NA}] nA",
+                    "{} nA is outside (0, {CEILING_CURRENT_NA}] nA (Hybrot's hard ceiling)",
                     self.max_current_na
                 ),
             ));
@@ -69,8 +70,9 @@ impl SafetyLimits {
             return Err(AlgoError::invalid(
                 "max_pulse_ns",
                 format!(
-                    "{} is outside (0, {CEILING_PULSE_NS}] ns",
-                    self.max_pulse_ns
+                    "{} ms is outside (0, {}] ms (Hybrot's hard ceiling)",
+                    self.max_pulse_ns as f64 / 1e6,
+                    CEILING_PULSE_NS / 1_000_000
                 ),
             ));
         }
@@ -87,8 +89,9 @@ impl SafetyLimits {
             return Err(AlgoError::invalid(
                 "watchdog_ns",
                 format!(
-                    "{} is outside (0, {CEILING_WATCHDOG_NS}] ns",
-                    self.watchdog_ns
+                    "{} ms is outside (0, {}] ms (Hybrot's hard ceiling)",
+                    self.watchdog_ns as f64 / 1e6,
+                    CEILING_WATCHDOG_NS / 1_000_000
                 ),
             ));
         }

@@ -75,9 +75,15 @@ const DRIFT_PERIOD_S: (f64, f64) = (20.0, 60.0);
 /// Seed offset of the test-bed options' generator.
 const TESTBED_SEED: u64 = 0x7e57_bed5_5eed_0001;
 
-/// Parameters of [`PyloricGenerator`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Parameters of [`PyloricGenerator`], and the keys of the configuration's
+/// `[acquire.synthetic]` section: the file is deserialized into this struct (a
+/// key left out takes [`Default`]'s value) and checked by [`Self::validate`], so
+/// each key has its meaning, default and range here only.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SyntheticParams {
+    /// The pipeline's rate (`pipeline.sample_rate_hz`), not a key of the section.
+    #[serde(skip)]
     pub sample_rate_hz: f64,
     pub seed: u64,
     pub mean_period_s: f64,
@@ -156,6 +162,17 @@ impl SyntheticParams {
                 ))
             }
         };
+        // An f32 shown as f32 (`-0.01`, not its f64 widening).
+        let finite_in32 = |name: &'static str, v: f32, lo: f32, hi: f32| {
+            if v.is_finite() && v >= lo && v <= hi {
+                Ok(())
+            } else {
+                Err(AlgoError::invalid(
+                    name,
+                    format!("{v} is outside [{lo}, {hi}]"),
+                ))
+            }
+        };
         finite_in("sample_rate_hz", self.sample_rate_hz, 1_000.0, 1_000_000.0)?;
         finite_in(
             "mean_period_s",
@@ -174,10 +191,10 @@ impl SyntheticParams {
         finite_in("lp_pd_offset_s", self.lp_pd_offset_s, -1.0, 1.0)?;
         finite_in("py_pd_slope", self.py_pd_slope, 0.0, 1.0)?;
         finite_in("py_pd_offset_s", self.py_pd_offset_s, -1.0, 1.0)?;
-        finite_in("noise_v", f64::from(self.noise_v), 0.0, 1e3)?;
-        finite_in("lp_spike_v", f64::from(self.lp_spike_v), 0.0, 1e3)?;
-        finite_in("py_spike_v", f64::from(self.py_spike_v), 0.0, 1e3)?;
-        finite_in("pd_spike_v", f64::from(self.pd_spike_v), 0.0, 1e3)?;
+        finite_in32("noise_v", self.noise_v, 0.0, 1e3)?;
+        finite_in32("lp_spike_v", self.lp_spike_v, 0.0, 1e3)?;
+        finite_in32("py_spike_v", self.py_spike_v, 0.0, 1e3)?;
+        finite_in32("pd_spike_v", self.pd_spike_v, 0.0, 1e3)?;
         finite_in(
             "current_gain_s_per_na",
             self.current_gain_s_per_na,
@@ -193,7 +210,7 @@ impl SyntheticParams {
         finite_in("lp_py_overlap_s", self.lp_py_overlap_s, 0.0, 0.05)?;
         finite_in("amplitude_drift", self.amplitude_drift, 0.0, 0.4)?;
         finite_in("noise_drift", self.noise_drift, 0.0, 0.4)?;
-        finite_in("mains_v", f64::from(self.mains_v), 0.0, 1e3)?;
+        finite_in32("mains_v", self.mains_v, 0.0, 1e3)?;
         finite_in("mains_hz", self.mains_hz, 10.0, 100.0)?;
         if 3.0 * self.mains_hz >= 0.5 * self.sample_rate_hz {
             return Err(AlgoError::invalid(
@@ -222,7 +239,7 @@ impl SyntheticParams {
             }
             if lp_pd - py_pd < 0.05 {
                 return Err(AlgoError::invalid(
-                    "lp_pd_slope/lp_pd_offset_s",
+                    "lp_pd_slope/lp_pd_offset_s/py_pd_slope/py_pd_offset_s",
                     format!(
                         "LP-PY {:.3} s at T = {t} s leaves no room for LP (< 50 ms)",
                         lp_pd - py_pd

@@ -14,9 +14,9 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
 use hybrot_algo::pyloric_model::VirtualPreparation;
 use hybrot_algo::square::SquareWave;
-use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
+use hybrot_algo::synthetic::PyloricGenerator;
 use hybrot_algo::Preparation;
-use hybrot_config::{CardSettings, Settings, SyntheticSettings};
+use hybrot_config::{CardSettings, Settings};
 
 use crate::{
     AnalogOutput, CardDescription, CardError, OpenedSource, Source, TickedSource, TruthSink,
@@ -166,33 +166,6 @@ impl std::fmt::Debug for OpenedPreparation {
     }
 }
 
-/// The synthetic generator's parameters at the pipeline's sample rate.
-fn synthetic_params(sample_rate_hz: f64, s: &SyntheticSettings) -> SyntheticParams {
-    SyntheticParams {
-        sample_rate_hz,
-        seed: s.seed,
-        mean_period_s: s.mean_period_s,
-        period_cv: s.period_cv,
-        period_correlation_cycles: s.period_correlation_cycles,
-        lp_pd_slope: s.lp_pd_slope,
-        lp_pd_offset_s: s.lp_pd_offset_s,
-        py_pd_slope: s.py_pd_slope,
-        py_pd_offset_s: s.py_pd_offset_s,
-        noise_v: s.noise_v,
-        lp_spike_v: s.lp_spike_v,
-        py_spike_v: s.py_spike_v,
-        pd_spike_v: s.pd_spike_v,
-        current_gain_s_per_na: s.current_gain_s_per_na,
-        py_units: s.py_units,
-        lp_py_overlap_s: s.lp_py_overlap_s,
-        amplitude_drift: s.amplitude_drift,
-        noise_drift: s.noise_drift,
-        mains_v: s.mains_v,
-        mains_hz: s.mains_hz,
-        burst_drop_probability: s.burst_drop_probability,
-    }
-}
-
 /// The simulated preparation the settings' card is (`synthetic` or
 /// `pyloric-model`), at sample 0: what the card samples, and what `hybrot
 /// simulate` runs offline. [`CardError::NotAPreparation`] for any other card.
@@ -203,7 +176,7 @@ pub fn open_preparation(settings: &Settings) -> Result<OpenedPreparation, CardEr
     match &settings.acquire.card {
         CardSettings::Synthetic(s) => Ok(OpenedPreparation {
             preparation: Box::new(
-                PyloricGenerator::new(synthetic_params(rate, s)).map_err(parameters)?,
+                PyloricGenerator::new(s.generator).map_err(parameters)?,
             ),
             injection_channel: s.injection_channel,
         }),

@@ -27,9 +27,13 @@ use std::path::Path;
 /// The value types of the settings, defined once in the crates that own them; the
 /// file's text resolves to them through their `name` methods.
 pub use hybrot_algo::pyloric_model::{ChannelSignal, CircuitParameters, PreparationParams};
+pub use hybrot_algo::fsm::FsmParams;
+pub use hybrot_algo::safety::SafetyLimits;
+pub use hybrot_algo::synthetic::SyntheticParams;
 pub use hybrot_algo::{Label, LabelRotation};
 pub use hybrot_recording::{Compression, SampleEncoding};
 
+mod library;
 pub mod raw;
 mod resolve;
 mod span;
@@ -293,7 +297,7 @@ impl CardSettings {
     /// The random seed of a simulated preparation; `None` for a card without one.
     pub fn seed(&self) -> Option<u64> {
         match self {
-            CardSettings::Synthetic(s) => Some(s.seed),
+            CardSettings::Synthetic(s) => Some(s.generator.seed),
             CardSettings::PyloricModel(m) => Some(m.seed),
             CardSettings::Square(_) | CardSettings::Comedi(_) => None,
         }
@@ -303,7 +307,7 @@ impl CardSettings {
     /// simulate --seed`); `None` for a card without one.
     pub fn seed_mut(&mut self) -> Option<&mut u64> {
         match self {
-            CardSettings::Synthetic(s) => Some(&mut s.seed),
+            CardSettings::Synthetic(s) => Some(&mut s.generator.seed),
             CardSettings::PyloricModel(m) => Some(&mut m.seed),
             CardSettings::Square(_) | CardSettings::Comedi(_) => None,
         }
@@ -381,31 +385,13 @@ impl AnalogReference {
 }
 
 /// Simulated pyloric CPG (LP, PY, PD) whose period responds to current
-/// injected into PD.
+/// injected into PD: `[acquire.synthetic]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SyntheticSettings {
-    pub seed: u64,
-    pub mean_period_s: f64,
-    pub period_cv: f64,
-    pub period_correlation_cycles: f64,
-    pub lp_pd_slope: f64,
-    pub lp_pd_offset_s: f64,
-    pub py_pd_slope: f64,
-    pub py_pd_offset_s: f64,
-    pub noise_v: f32,
-    pub lp_spike_v: f32,
-    pub py_spike_v: f32,
-    pub pd_spike_v: f32,
-    pub current_gain_s_per_na: f64,
-    /// The test-bed options, each off by default: see [`SyntheticParams`]' fields of
-    /// the same names (hybrot_algo::synthetic's module docs describe them).
-    pub py_units: u32,
-    pub lp_py_overlap_s: f64,
-    pub amplitude_drift: f64,
-    pub noise_drift: f64,
-    pub mains_v: f32,
-    pub mains_hz: f64,
-    pub burst_drop_probability: f64,
+    /// The generator's parameters (every key of the section but the two below),
+    /// at the pipeline's sample rate and valid: resolution runs
+    /// [`SyntheticParams::validate`].
+    pub generator: SyntheticParams,
     /// Analog output that reaches PD.
     pub injection_channel: usize,
     pub publish_truth: bool,
@@ -636,8 +622,8 @@ pub enum ThresholdLevel {
 /// Sequence FSM (rectifier).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Fsm {
-    pub num_checks_normal: u32,
-    pub num_checks_jump: u32,
+    /// The rectifier's parameters (`[fsm]`'s other keys).
+    pub params: FsmParams,
     pub wait: Wait,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,
@@ -734,10 +720,9 @@ pub struct Inject {
     pub output_channel: usize,
     /// Volts written = nA / this.
     pub amplifier_na_per_volt: f32,
-    pub max_current_na: f32,
-    pub max_pulse_ms: f64,
-    pub max_duty: f64,
-    pub watchdog_ms: f64,
+    /// `max_current_na`, `max_pulse_ms`, `max_duty` and `watchdog_ms`, valid
+    /// (resolution runs [`SafetyLimits::validate`]).
+    pub limits: SafetyLimits,
     pub wait: Wait,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,

@@ -178,7 +178,7 @@ pub struct Config {
     #[serde(deserialize_with = "table")]
     pub classify: Classify,
     #[serde(deserialize_with = "table")]
-    pub fsm: Fsm,
+    pub fsm: LibrarySection,
     #[serde(deserialize_with = "table")]
     pub control: Control,
     #[serde(deserialize_with = "table")]
@@ -202,7 +202,7 @@ pub struct Pipeline {
 pub struct Acquire {
     pub card: Field<Card>,
     #[serde(deserialize_with = "spanned_table")]
-    pub synthetic: Field<Synthetic>,
+    pub synthetic: Field<LibrarySection>,
     #[serde(deserialize_with = "spanned_table")]
     pub square: Field<Square>,
     #[serde(deserialize_with = "spanned_table")]
@@ -290,31 +290,30 @@ pub struct Realtime {
     pub lock_memory: Option<bool>,
 }
 
+/// A section whose keys a library's parameter type defines (`[acquire.synthetic]`
+/// is `hybrot_algo::synthetic::SyntheticParams` plus the card's wiring): the raw
+/// tree only notes that it is a table and where; the resolver deserializes its
+/// text into the library's type (see `library`), so its keys are not listed here.
+#[derive(Debug, Default)]
+pub struct LibrarySection;
+
+impl<'de> Deserialize<'de> for LibrarySection {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        de::IgnoredAny::deserialize(d).map(|_| LibrarySection)
+    }
+}
+
+/// The synthetic card's own keys in `[acquire.synthetic]` (the rest are the
+/// generator's, `SyntheticParams`).
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct Synthetic {
-    pub seed: Field<Int>,
-    pub mean_period_s: Field<Num>,
-    pub period_cv: Field<Num>,
-    pub period_correlation_cycles: Field<Num>,
-    pub lp_pd_slope: Field<Num>,
-    pub lp_pd_offset_s: Field<Num>,
-    pub py_pd_slope: Field<Num>,
-    pub py_pd_offset_s: Field<Num>,
-    pub noise_v: Field<Num>,
-    pub lp_spike_v: Field<Num>,
-    pub py_spike_v: Field<Num>,
-    pub pd_spike_v: Field<Num>,
-    pub current_gain_s_per_na: Field<Num>,
-    pub py_units: Field<Int>,
-    pub lp_py_overlap_s: Field<Num>,
-    pub amplitude_drift: Field<Num>,
-    pub noise_drift: Field<Num>,
-    pub mains_v: Field<Num>,
-    pub mains_hz: Field<Num>,
-    pub burst_drop_probability: Field<Num>,
+pub struct SyntheticCard {
     pub injection_channel: Field<Int>,
     pub publish_truth: Option<bool>,
+}
+
+impl SyntheticCard {
+    pub const KEYS: &'static [&'static str] = &["injection_channel", "publish_truth"];
 }
 
 /// `[acquire.model]`: the conductance-based pyloric network (card
@@ -421,11 +420,14 @@ pub struct Threshold {
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct Fsm {
-    pub num_checks_normal: Field<Int>,
-    pub num_checks_jump: Field<Int>,
+pub struct FsmStage {
     pub wait: Field<String>,
     pub cpu: Field<Int>,
+}
+
+impl FsmStage {
+    /// The stage's own keys in `[fsm]`; the rest are `hybrot_algo::fsm::FsmParams`'.
+    pub const KEYS: &'static [&'static str] = &["wait", "cpu"];
 }
 
 #[derive(Debug, Default, Deserialize)]

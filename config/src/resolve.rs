@@ -9,11 +9,10 @@ use std::fmt::Display;
 use std::ops::{Range, RangeInclusive};
 use std::path::{Path, PathBuf};
 
-use hybrot_algo::safety;
-use hybrot_algo::synthetic::MAX_PY_UNITS;
 use hybrot_algo::ElectrodeRole;
 use serde_spanned::Spanned;
 
+use crate::library::Section;
 use crate::raw::{self, Field, Int, Num};
 use crate::span::error_at;
 use crate::{
@@ -22,7 +21,7 @@ use crate::{
     Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
     PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Respawn, Robot,
     RobotKind, RobotRescue, RobotSettings, RobotUdp, SampleEncoding, Settings, SquareSettings,
-    SyntheticSettings, ThresholdLevel, ThresholdMethod, Wait, WindowStage,
+    SafetyLimits, SyntheticParams, SyntheticSettings, ThresholdLevel, ThresholdMethod, Wait, WindowStage,
 };
 use hybrot_algo::pyloric_model::network::MAX_DT_MS;
 use hybrot_algo::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
@@ -67,7 +66,7 @@ pub(crate) fn resolve(
     let acquire = cx.acquire(&raw.acquire, &raw.pipeline, &pipeline)?;
     let window = cx.window(&raw.window, &raw.pipeline, &pipeline)?;
     let classify = cx.classify(&raw.classify, &raw.pipeline, &pipeline)?;
-    let fsm = cx.fsm(&raw.fsm)?;
+    let fsm = cx.fsm()?;
     let control = cx.control(&raw.control, &raw.pipeline, &pipeline)?;
     let inject = cx.inject(&raw.inject, &raw.control, &control)?;
     let record = cx.record(&raw.record)?;
@@ -122,6 +121,43 @@ impl Cx<'_> {
             &span.unwrap_or(0..0),
             format!("{key}: {message}"),
         )
+    }
+
+    /// A toml type error or unknown key, located and named.
+    fn toml(&self, e: &toml::de::Error) -> ConfigError {
+        crate::span::from_toml(e, self.text, self.file)
+    }
+
+    /// A library's refusal of the parameters a [`Section`] resolved to, at the
+    /// key it names: the section's own key when written, else one of `elsewhere`
+    /// (parameter name, dotted key, span: a value the section takes from another
+    /// section), else `fallback` (where the section or its card is chosen).
+    fn refused(
+        &self,
+        section: &Section<'_>,
+        e: hybrot_algo::AlgoError,
+        owner: &str,
+        fallback: Option<Range<usize>>,
+        elsewhere: &[(&str, &str, Option<Range<usize>>)],
+    ) -> ConfigError {
+        let hybrot_algo::AlgoError::InvalidParameter { name, reason } = e;
+        let message = format!("refused by {owner}: {reason}");
+        if let Some((key, span)) = section.refused_key(name) {
+            let message = format!("{message}; found {}", self.found(&span));
+            return self.err(Some(span), &format!("{}.{key}", section.name), message);
+        }
+        if let Some((_, key, span)) = elsewhere
+            .iter()
+            .find(|(n, _, _)| name.split('/').any(|p| p == *n))
+        {
+            let message = match span {
+                Some(s) => format!("{message}; found {}", self.found(s)),
+                None => message,
+            };
+            return self.err(span.clone().or(fallback), key, message);
+        }
+        let first = name.split('/').next().unwrap_or(name);
+        self.err(fallback, &format!("{}.{first}", section.name), message)
     }
 
     /// The value exactly as written, for "found ..." (keeps quotes on
@@ -204,17 +240,6 @@ impl Cx<'_> {
             Some(v) if range.contains(&v.get_ref().0) => Ok(v.get_ref().0),
             Some(v) => Err(self.expected(v, key, expected)),
         }
-    }
-
-    fn uint(&self, f: &Field<Int>, key: &str, default: u32) -> Res<u32> {
-        let v = self.int(
-            f,
-            key,
-            i128::from(default),
-            0..=U32_MAX,
-            "a non-negative integer",
-        )?;
-        Ok(v as u32)
     }
 
     fn choice<T: Copy>(
@@ -543,9 +568,7 @@ impl Cx<'_> {
         }
         Ok(match kind {
             Kind::Synthetic => {
-                let default = raw::Synthetic::default();
-                let s = a.synthetic.as_ref().map_or(&default, |s| s.get_ref());
-                CardSettings::Synthetic(self.synthetic(s)?)
+                CardSettings::Synthetic(self.synthetic(span_of(&a.card), rp, p)?)
             }
             Kind::Model => {
                 let default = raw::Model::default();
@@ -694,175 +717,36 @@ impl Cx<'_> {
         })
     }
 
-    fn synthetic(&self, s: &raw::Synthetic) -> Res<SyntheticSettings> {
-        let any = |_: f64| true;
-        let non_negative = |x: f64| x >= 0.0;
-        let k = |name: &str| format!("acquire.synthetic.{name}");
-        let card = SyntheticSettings {
-            seed: self.int(
-                &s.seed,
-                &k("seed"),
-                1,
-                0..=i128::from(u64::MAX),
-                "an integer in 0..=18446744073709551615",
-            )? as u64,
-            mean_period_s: self.num(
-                &s.mean_period_s,
-                &k("mean_period_s"),
-                1.0,
-                "a number in [0.4, 3] (seconds)",
-                |x| (0.4..=3.0).contains(&x),
-            )?,
-            period_cv: self.num(
-                &s.period_cv,
-                &k("period_cv"),
-                0.03,
-                "a number in [0, 0.3]",
-                |x| (0.0..=0.3).contains(&x),
-            )?,
-            period_correlation_cycles: self.num(
-                &s.period_correlation_cycles,
-                &k("period_correlation_cycles"),
-                5.0,
-                "a number >= 1 (cycles)",
-                |x| x >= 1.0,
-            )?,
-            lp_pd_slope: self.num(&s.lp_pd_slope, &k("lp_pd_slope"), 0.55, "a number", any)?,
-            lp_pd_offset_s: self.num(
-                &s.lp_pd_offset_s,
-                &k("lp_pd_offset_s"),
-                0.05,
-                "a number (seconds)",
-                any,
-            )?,
-            py_pd_slope: self.num(&s.py_pd_slope, &k("py_pd_slope"), 0.25, "a number", any)?,
-            py_pd_offset_s: self.num(
-                &s.py_pd_offset_s,
-                &k("py_pd_offset_s"),
-                0.02,
-                "a number (seconds)",
-                any,
-            )?,
-            noise_v: self.num32(
-                &s.noise_v,
-                &k("noise_v"),
-                0.02,
-                "a number >= 0 (volts)",
-                non_negative,
-            )?,
-            lp_spike_v: self.num32(
-                &s.lp_spike_v,
-                &k("lp_spike_v"),
-                1.0,
-                "a number >= 0 (volts)",
-                non_negative,
-            )?,
-            py_spike_v: self.num32(
-                &s.py_spike_v,
-                &k("py_spike_v"),
-                0.08,
-                "a number >= 0 (volts)",
-                non_negative,
-            )?,
-            pd_spike_v: self.num32(
-                &s.pd_spike_v,
-                &k("pd_spike_v"),
-                0.15,
-                "a number >= 0 (volts)",
-                non_negative,
-            )?,
-            current_gain_s_per_na: self.num(
-                &s.current_gain_s_per_na,
-                &k("current_gain_s_per_na"),
-                0.05,
-                "a number (seconds per nA)",
-                any,
-            )?,
-            py_units: self.int(
-                &s.py_units,
-                &k("py_units"),
-                1,
-                1..=i128::from(MAX_PY_UNITS),
-                &format!("an integer in 1..={MAX_PY_UNITS} (PY units)"),
-            )? as u32,
-            lp_py_overlap_s: self.num(
-                &s.lp_py_overlap_s,
-                &k("lp_py_overlap_s"),
-                0.0,
-                "a number in [0, 0.05] (seconds)",
-                |x| (0.0..=0.05).contains(&x),
-            )?,
-            amplitude_drift: self.num(
-                &s.amplitude_drift,
-                &k("amplitude_drift"),
-                0.0,
-                "a number in [0, 0.4] (relative standard deviation)",
-                |x| (0.0..=0.4).contains(&x),
-            )?,
-            noise_drift: self.num(
-                &s.noise_drift,
-                &k("noise_drift"),
-                0.0,
-                "a number in [0, 0.4] (relative standard deviation)",
-                |x| (0.0..=0.4).contains(&x),
-            )?,
-            mains_v: self.num32(
-                &s.mains_v,
-                &k("mains_v"),
-                0.0,
-                "a number >= 0 (volts)",
-                non_negative,
-            )?,
-            mains_hz: self.num(
-                &s.mains_hz,
-                &k("mains_hz"),
-                50.0,
-                "a number in [10, 100] (Hz)",
-                |x| (10.0..=100.0).contains(&x),
-            )?,
-            burst_drop_probability: self.num(
-                &s.burst_drop_probability,
-                &k("burst_drop_probability"),
-                0.0,
-                "a number in [0, 0.5] (probability per neuron and cycle)",
-                |x| (0.0..=0.5).contains(&x),
-            )?,
-            injection_channel: self.output(&s.injection_channel, &k("injection_channel"))?,
-            publish_truth: s.publish_truth.unwrap_or(true),
-        };
-        // The rhythm must keep the order LP → PY → PD at the mean period,
-        // otherwise the generator would place PD before PY (or past the next
-        // LP) and the "ground truth" it publishes would be meaningless.
-        let t = card.mean_period_s;
-        let lp_pd = card.lp_pd_slope * t + card.lp_pd_offset_s;
-        let py_pd = card.py_pd_slope * t + card.py_pd_offset_s;
-        if !(0.0 < py_pd && py_pd < lp_pd && lp_pd < t) {
-            let fields = [
-                (span_of(&s.mean_period_s), "mean_period_s"),
-                (span_of(&s.lp_pd_slope), "lp_pd_slope"),
-                (span_of(&s.lp_pd_offset_s), "lp_pd_offset_s"),
-                (span_of(&s.py_pd_slope), "py_pd_slope"),
-                (span_of(&s.py_pd_offset_s), "py_pd_offset_s"),
-            ];
-            let (span, name) = fields
-                .iter()
-                .filter_map(|(s, n)| s.clone().map(|s| (s, *n)))
-                .max_by_key(|(s, _)| s.start)
-                .map_or((None, "lp_pd_slope"), |(s, n)| (Some(s), n));
-            return Err(self.err(
-                span,
-                &k(name),
-                format!(
-                    "expected intervals with 0 < PY-PD < LP-PD < period at mean_period_s = {}, \
-                     found PY-PD = py_pd_slope * period + py_pd_offset_s = {} s and LP-PD = \
-                     lp_pd_slope * period + lp_pd_offset_s = {} s",
-                    show(t),
-                    show(py_pd),
-                    show(lp_pd)
-                ),
-            ));
-        }
-        Ok(card)
+    /// `[acquire.synthetic]`: the card's wiring here, every other key
+    /// [`SyntheticParams`]' (its defaults and its `validate`).
+    fn synthetic(
+        &self,
+        fallback: Option<Range<usize>>,
+        rp: &raw::Pipeline,
+        p: &Pipeline,
+    ) -> Res<SyntheticSettings> {
+        let mut section = Section::find(self.text, &["acquire", "synthetic"]);
+        let card: raw::SyntheticCard = section
+            .split_off(raw::SyntheticCard::KEYS)
+            .parse()
+            .map_err(|e| self.toml(&e))?;
+        let mut generator: SyntheticParams = section.parse().map_err(|e| self.toml(&e))?;
+        generator.sample_rate_hz = p.sample_rate_hz;
+        generator.validate().map_err(|e| {
+            self.refused(
+                &section,
+                e,
+                "the synthetic preparation",
+                later(&[section.span.clone(), fallback]),
+                &[("sample_rate_hz", "pipeline.sample_rate_hz", span_of(&rp.sample_rate_hz))],
+            )
+        })?;
+        Ok(SyntheticSettings {
+            generator,
+            injection_channel: self
+                .output(&card.injection_channel, "acquire.synthetic.injection_channel")?,
+            publish_truth: card.publish_truth.unwrap_or(true),
+        })
     }
 
     /// `[acquire.model]`. Every range is [`PreparationParams::validate`]'s, checked
@@ -1638,12 +1522,17 @@ impl Cx<'_> {
         })
     }
 
-    fn fsm(&self, f: &raw::Fsm) -> Res<Fsm> {
+    /// `[fsm]`: the stage's `wait` and `cpu` here, the rest [`FsmParams`]'.
+    fn fsm(&self) -> Res<Fsm> {
+        let mut section = Section::find(self.text, &["fsm"]);
+        let stage: raw::FsmStage = section
+            .split_off(raw::FsmStage::KEYS)
+            .parse()
+            .map_err(|e| self.toml(&e))?;
         Ok(Fsm {
-            num_checks_normal: self.uint(&f.num_checks_normal, "fsm.num_checks_normal", 1)?,
-            num_checks_jump: self.uint(&f.num_checks_jump, "fsm.num_checks_jump", 2)?,
-            wait: self.wait(&f.wait, "fsm.wait")?,
-            cpu: self.cpu(&f.cpu, "fsm.cpu")?,
+            params: section.parse().map_err(|e| self.toml(&e))?,
+            wait: self.wait(&stage.wait, "fsm.wait")?,
+            cpu: self.cpu(&stage.cpu, "fsm.cpu")?,
         })
     }
 
@@ -1897,44 +1786,7 @@ impl Cx<'_> {
                 "a number > 0 (nA per volt)",
                 positive,
             )?,
-            max_current_na: self.num32(
-                &i.max_current_na,
-                "inject.max_current_na",
-                5.0,
-                &format!(
-                    "a number in (0, {}] (nA; {} nA is Hybrot's hard ceiling)",
-                    safety::CEILING_CURRENT_NA,
-                    safety::CEILING_CURRENT_NA
-                ),
-                |x| x > 0.0 && x <= f64::from(safety::CEILING_CURRENT_NA),
-            )?,
-            max_pulse_ms: self.num(
-                &i.max_pulse_ms,
-                "inject.max_pulse_ms",
-                500.0,
-                &format!(
-                    "a number in (0, {}] (milliseconds; Hybrot's hard ceiling)",
-                    safety::CEILING_PULSE_NS / 1_000_000
-                ),
-                |x| x > 0.0 && x * 1e6 <= safety::CEILING_PULSE_NS as f64,
-            )?,
-            max_duty: self.num(
-                &i.max_duty,
-                "inject.max_duty",
-                0.5,
-                "a number in (0, 1]",
-                |x| x > 0.0 && x <= 1.0,
-            )?,
-            watchdog_ms: self.num(
-                &i.watchdog_ms,
-                "inject.watchdog_ms",
-                500.0,
-                &format!(
-                    "a number in (0, {}] (milliseconds; Hybrot's hard ceiling)",
-                    safety::CEILING_WATCHDOG_NS / 1_000_000
-                ),
-                |x| x > 0.0 && x * 1e6 <= safety::CEILING_WATCHDOG_NS as f64,
-            )?,
+            limits: self.safety_limits(i)?,
             wait: self.wait(&i.wait, "inject.wait")?,
             cpu: self.cpu(&i.cpu, "inject.cpu")?,
         };
@@ -1942,7 +1794,7 @@ impl Cx<'_> {
         // that is not longer would cut off a healthy controller. Passthrough
         // streams every sample, so it needs no heartbeat margin.
         let passthrough = matches!(c.policy, Policy::Passthrough(_));
-        if !passthrough && inject.watchdog_ms <= c.heartbeat_ms as f64 {
+        if !passthrough && inject.limits.watchdog_ns <= c.heartbeat_ms.saturating_mul(1_000_000) {
             return Err(self.err(
                 later(&[span_of(&i.watchdog_ms), span_of(&rc.heartbeat_ms)]),
                 "inject.watchdog_ms",
@@ -1950,11 +1802,55 @@ impl Cx<'_> {
                     "expected more than control.heartbeat_ms = {} (the watchdog would trip \
                      between heartbeats), found {}",
                     c.heartbeat_ms,
-                    show(inject.watchdog_ms)
+                    show(inject.limits.watchdog_ns as f64 / 1e6)
                 ),
             ));
         }
         Ok(inject)
+    }
+
+    /// `inject`'s limits as [`SafetyLimits`], whose `Default` and `validate` (the
+    /// hard ceilings) are the only ones: the file gives milliseconds, the
+    /// limits hold nanoseconds; the duty window is the limits' own.
+    fn safety_limits(&self, i: &raw::Inject) -> Res<SafetyLimits> {
+        let d = SafetyLimits::default();
+        let any = |_: f64| true;
+        let ns = |ms: f64| (ms * 1e6).round().max(0.0) as u64;
+        let limits = SafetyLimits {
+            max_current_na: self.num32(
+                &i.max_current_na,
+                "inject.max_current_na",
+                d.max_current_na,
+                "a number (nA)",
+                any,
+            )?,
+            max_pulse_ns: ns(self.num(
+                &i.max_pulse_ms,
+                "inject.max_pulse_ms",
+                d.max_pulse_ns as f64 / 1e6,
+                "a number (milliseconds)",
+                any,
+            )?),
+            max_duty: self.num(&i.max_duty, "inject.max_duty", d.max_duty, "a number", any)?,
+            watchdog_ns: ns(self.num(
+                &i.watchdog_ms,
+                "inject.watchdog_ms",
+                d.watchdog_ns as f64 / 1e6,
+                "a number (milliseconds)",
+                any,
+            )?),
+            ..d
+        };
+        limits.validate().map_err(|e| {
+            let keys = [
+                ("max_current_na", "inject.max_current_na", span_of(&i.max_current_na)),
+                ("max_pulse_ns", "inject.max_pulse_ms", span_of(&i.max_pulse_ms)),
+                ("max_duty", "inject.max_duty", span_of(&i.max_duty)),
+                ("watchdog_ns", "inject.watchdog_ms", span_of(&i.watchdog_ms)),
+            ];
+            self.refused(&Section::absent_named("inject"), e, "the safety limits", None, &keys)
+        })?;
+        Ok(limits)
     }
 
     fn record(&self, r: &raw::Record) -> Res<Record> {

@@ -54,7 +54,7 @@ pub(crate) fn error_at(
 /// `inject.max_duty: invalid type: ...`.
 pub(crate) fn from_toml(err: &toml::de::Error, text: &str, file: &str) -> ConfigError {
     let span = err.span().unwrap_or(0..0);
-    let message = err.message().trim_end().to_owned();
+    let message = plain_types(err.message().trim_end());
     let path = DeTable::parse(text)
         .ok()
         .and_then(|root| find_path(root.get_ref(), &span));
@@ -73,6 +73,31 @@ pub(crate) fn from_toml(err: &toml::de::Error, text: &str, file: &str) -> Config
         (None, _) => message,
     };
     error_at(text, file, &span, message)
+}
+
+/// serde names Rust types in what it expected (a library's parameter struct is
+/// deserialized directly); a reader of the file wants TOML's words.
+fn plain_types(message: &str) -> String {
+    const WORDS: [(&str, &str); 7] = [
+        ("expected f64", "expected a number"),
+        ("expected f32", "expected a number"),
+        ("expected u64", "expected a non-negative integer"),
+        ("expected u32", "expected a non-negative integer"),
+        ("expected usize", "expected a non-negative integer"),
+        ("expected i64", "expected an integer"),
+        ("expected u8", "expected an integer in 0..=255"),
+    ];
+    let mut out = message.to_owned();
+    for (from, to) in WORDS {
+        if let Some(at) = out.find(from) {
+            let end = at + from.len();
+            // Whole word only: `expected u32` but not `expected u32x`.
+            if !out[end..].starts_with(|c: char| c.is_alphanumeric()) {
+                out.replace_range(at..end, to);
+            }
+        }
+    }
+    out
 }
 
 /// `["pipeline", "channels", "[1]"]` → `pipeline.channels[1]`.
@@ -134,6 +159,19 @@ fn find_in_value(value: &Spanned<DeValue<'_>>, span: &Range<usize>) -> Option<Ve
 #[cfg(test)]
 mod tests {
     use super::line_column;
+
+    #[test]
+    fn rust_type_names_become_toml_words() {
+        assert_eq!(
+            super::plain_types("invalid type: string \"x\", expected f64"),
+            "invalid type: string \"x\", expected a number"
+        );
+        assert_eq!(
+            super::plain_types("invalid value: integer `-1`, expected u32"),
+            "invalid value: integer `-1`, expected a non-negative integer"
+        );
+        assert_eq!(super::plain_types("expected u32x"), "expected u32x");
+    }
 
     #[test]
     fn positions_are_one_based() {

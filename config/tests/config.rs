@@ -46,7 +46,8 @@ fn sim_toml_parses_with_thesis_parameters() {
         (t.threshold_lp, t.lp_resistance_samples, t.threshold_pd),
         (ThresholdLevel::Fixed(5.0), 400, ThresholdLevel::Fixed(2.0))
     );
-    assert_eq!((s.fsm.num_checks_normal, s.fsm.num_checks_jump), (1, 2));
+    assert_eq!(s.fsm.params, FsmParams::default());
+    assert_eq!((s.fsm.params.num_checks_normal, s.fsm.params.num_checks_jump), (1, 2));
     assert_eq!(
         s.control.policy,
         Policy::BurstTriggered(BurstTriggered {
@@ -56,10 +57,10 @@ fn sim_toml_parses_with_thesis_parameters() {
             delay_ms: 0.0
         })
     );
-    assert_eq!(s.inject.max_current_na, 5.0);
-    assert_eq!(s.inject.max_pulse_ms, 500.0);
-    assert_eq!(s.inject.max_duty, 0.5);
-    assert_eq!(s.inject.watchdog_ms, 500.0);
+    assert_eq!(s.inject.limits.max_current_na, 5.0);
+    assert_eq!(s.inject.limits.max_pulse_ns, 500_000_000);
+    assert_eq!(s.inject.limits.max_duty, 0.5);
+    assert_eq!(s.inject.limits.watchdog_ns, 500_000_000);
     for w in [
         s.window.wait,
         s.classify.wait,
@@ -145,14 +146,14 @@ fn loopback_toml_parses() {
     assert_eq!(s.inject.wait, Wait::Spin);
     assert_eq!(s.inject.output_channel, 0);
     assert_eq!(s.inject.amplifier_na_per_volt, 1.0);
-    assert_eq!(s.inject.max_current_na, 10.0);
-    assert_eq!(s.inject.max_duty, 1.0);
-    assert_eq!(s.inject.watchdog_ms, 50.0);
+    assert_eq!(s.inject.limits.max_current_na, 10.0);
+    assert_eq!(s.inject.limits.max_duty, 1.0);
+    assert_eq!(s.inject.limits.watchdog_ns, 50_000_000);
     // Nothing the square produces may be clamped by the injector.
     let CardSettings::Square(sq) = s.acquire.card else {
         unreachable!()
     };
-    assert!(sq.high_v.abs() * s.inject.amplifier_na_per_volt <= s.inject.max_current_na);
+    assert!(sq.high_v.abs() * s.inject.amplifier_na_per_volt <= s.inject.limits.max_current_na);
 }
 
 /// AI channel i, range 0, ground, for each of `n` pipeline channels.
@@ -219,7 +220,7 @@ fn lab_loopback_toml_is_loopback_toml_on_a_comedi_board() {
         })
     );
     // The generator's 1 V high level must pass the injector unclamped.
-    assert!(1.0 * lab.inject.amplifier_na_per_volt <= lab.inject.max_current_na);
+    assert!(1.0 * lab.inject.amplifier_na_per_volt <= lab.inject.limits.max_current_na);
     // Everything but the card is loopback.toml's.
     let sim = parse(LOOPBACK, "loopback.toml").unwrap();
     let mut same = lab.clone();
@@ -279,24 +280,28 @@ fn testbeds_differ_from_sim_toml_only_in_the_synthetic_card() {
         let CardSettings::Synthetic(card) = s.acquire.card.clone() else {
             panic!("{name}.toml's card is not synthetic");
         };
+        let g = card.generator;
         assert_eq!(
             card,
             SyntheticSettings {
-                mean_period_s: period,
-                pd_spike_v: card.py_spike_v,
-                py_units: 3,
-                lp_py_overlap_s: 0.02,
-                amplitude_drift: 0.2,
-                noise_drift: 0.2,
-                mains_v: 0.02,
-                mains_hz: 50.0,
-                burst_drop_probability: 0.05,
+                generator: SyntheticParams {
+                    mean_period_s: period,
+                    pd_spike_v: g.py_spike_v,
+                    py_units: 3,
+                    lp_py_overlap_s: 0.02,
+                    amplitude_drift: 0.2,
+                    noise_drift: 0.2,
+                    mains_v: 0.02,
+                    mains_hz: 50.0,
+                    burst_drop_probability: 0.05,
+                    ..default_card.generator
+                },
                 ..default_card.clone()
             },
             "{name}.toml"
         );
         // Mains comparable to the noise.
-        assert!(card.mains_v >= 0.5 * card.noise_v && card.mains_v <= 2.0 * card.noise_v);
+        assert!(g.mains_v >= 0.5 * g.noise_v && g.mains_v <= 2.0 * g.noise_v);
         s.acquire.card = sim.acquire.card.clone();
         // The test beds measure sorting: no robot stage.
         assert_eq!(s.robot.kind, RobotKind::None, "{name}.toml");
@@ -325,26 +330,29 @@ fn empty_file_gives_the_documented_defaults() {
         s.acquire,
         Acquire {
             card: CardSettings::Synthetic(SyntheticSettings {
-                seed: 1,
-                mean_period_s: 1.0,
-                period_cv: 0.03,
-                period_correlation_cycles: 5.0,
-                lp_pd_slope: 0.55,
-                lp_pd_offset_s: 0.05,
-                py_pd_slope: 0.25,
-                py_pd_offset_s: 0.02,
-                noise_v: 0.02,
-                lp_spike_v: 1.0,
-                py_spike_v: 0.08,
-                pd_spike_v: 0.15,
-                current_gain_s_per_na: 0.05,
-                py_units: 1,
-                lp_py_overlap_s: 0.0,
-                amplitude_drift: 0.0,
-                noise_drift: 0.0,
-                mains_v: 0.0,
-                mains_hz: 50.0,
-                burst_drop_probability: 0.0,
+                generator: SyntheticParams {
+                    sample_rate_hz: 10_000.0,
+                    seed: 1,
+                    mean_period_s: 1.0,
+                    period_cv: 0.03,
+                    period_correlation_cycles: 5.0,
+                    lp_pd_slope: 0.55,
+                    lp_pd_offset_s: 0.05,
+                    py_pd_slope: 0.25,
+                    py_pd_offset_s: 0.02,
+                    noise_v: 0.02,
+                    lp_spike_v: 1.0,
+                    py_spike_v: 0.08,
+                    pd_spike_v: 0.15,
+                    current_gain_s_per_na: 0.05,
+                    py_units: 1,
+                    lp_py_overlap_s: 0.0,
+                    amplitude_drift: 0.0,
+                    noise_drift: 0.0,
+                    mains_v: 0.0,
+                    mains_hz: 50.0,
+                    burst_drop_probability: 0.0,
+                },
                 injection_channel: 0,
                 publish_truth: true,
             }),
@@ -392,8 +400,10 @@ fn empty_file_gives_the_documented_defaults() {
     assert_eq!(
         s.fsm,
         Fsm {
-            num_checks_normal: 1,
-            num_checks_jump: 2,
+            params: FsmParams {
+                num_checks_normal: 1,
+                num_checks_jump: 2,
+            },
             wait: Wait::Event,
             cpu: None
         }
@@ -423,10 +433,13 @@ fn empty_file_gives_the_documented_defaults() {
         Inject {
             output_channel: 0,
             amplifier_na_per_volt: 10.0,
-            max_current_na: 5.0,
-            max_pulse_ms: 500.0,
-            max_duty: 0.5,
-            watchdog_ms: 500.0,
+            limits: SafetyLimits {
+                max_current_na: 5.0,
+                max_pulse_ns: 500_000_000,
+                max_duty: 0.5,
+                duty_window_ns: 1_000_000_000,
+                watchdog_ns: 500_000_000,
+            },
             wait: Wait::Event,
             cpu: None
         }
@@ -499,7 +512,7 @@ fn conversions() {
     assert_eq!(s.acquire.realtime.fifo_priority, Some(99));
     // Integers are accepted where a number is expected.
     let s = ok("[inject]\nmax_duty = 1\n");
-    assert_eq!(s.inject.max_duty, 1.0);
+    assert_eq!(s.inject.limits.max_duty, 1.0);
     // Inline tables and dotted keys are the same as sections.
     let s =
         ok("control = { policy = \"burst-triggered\", burst_triggered = { neuron = \"LP\" } }\n");
@@ -514,8 +527,10 @@ fn conversions() {
     assert_eq!(
         s.fsm,
         Fsm {
-            num_checks_normal: 0,
-            num_checks_jump: 0,
+            params: FsmParams {
+                num_checks_normal: 0,
+                num_checks_jump: 0,
+            },
             wait: Wait::Spin,
             cpu: None
         }
@@ -908,95 +923,64 @@ fn card_section_for_the_other_card_is_an_error() {
 
 #[test]
 fn synthetic_card_rules() {
+    // Every key but the card's wiring is `SyntheticParams`': its ranges are
+    // `SyntheticParams::validate`'s, reported at the value with the library's words.
     let s = "[acquire.synthetic]\n";
+    let refused = "refused by the synthetic preparation";
     check(
         &format!("{s}seed = -1\n"),
         2,
         8,
-        &["acquire.synthetic.seed", "0..=18446744073709551615"],
+        &["acquire.synthetic.seed", "expected a non-negative integer"],
     );
     assert_eq!(
         ok(&format!("{s}seed = 9223372036854775807\n")).acquire.card,
         CardSettings::Synthetic(SyntheticSettings {
-            seed: i64::MAX as u64,
-            ..match Settings::default().acquire.card {
-                CardSettings::Synthetic(c) => c,
-                CardSettings::PyloricModel(_)
-                | CardSettings::Square(_)
-                | CardSettings::Comedi(_) => unreachable!(),
-            }
+            generator: SyntheticParams {
+                seed: i64::MAX as u64,
+                ..default_synthetic().generator
+            },
+            ..default_synthetic()
         })
     );
+    for (key, value, needle) in [
+        ("mean_period_s", "0.3", "0.3 is outside [0.4, 3]"),
+        ("mean_period_s", "3.5", "3.5 is outside [0.4, 3]"),
+        ("period_cv", "0.51", "0.51 is outside [0, 0.5]"),
+        ("period_cv", "-0.1", "-0.1 is outside [0, 0.5]"),
+        ("period_correlation_cycles", "-1", "-1 is outside [0, 1000000]"),
+        ("lp_pd_slope", "inf", "inf is outside [0, 1]"),
+        ("noise_v", "-0.01", "-0.01 is outside [0, 1000]"),
+        // Does not fit an f32.
+        ("lp_spike_v", "1e300", "inf is outside [0, 1000]"),
+        ("py_spike_v", "-1", "-1 is outside [0, 1000]"),
+        ("pd_spike_v", "-1", "-1 is outside [0, 1000]"),
+        ("current_gain_s_per_na", "nan", "NaN is outside [-1000, 1000]"),
+        ("py_units", "0", "0 is outside 1..=6"),
+        ("py_units", "7", "7 is outside 1..=6"),
+        ("lp_py_overlap_s", "0.06", "0.06 is outside [0, 0.05]"),
+        ("amplitude_drift", "-0.1", "-0.1 is outside [0, 0.4]"),
+        ("noise_drift", "0.5", "0.5 is outside [0, 0.4]"),
+        ("mains_v", "-0.01", "-0.01 is outside [0, 1000]"),
+        ("mains_hz", "150", "150 is outside [10, 100]"),
+        (
+            "burst_drop_probability",
+            "0.6",
+            "0.6 is outside [0, 0.5]",
+        ),
+    ] {
+        check(
+            &format!("{s}{key} = {value}\n"),
+            2,
+            key.len() + 4,
+            &[&format!("acquire.synthetic.{key}"), refused, needle],
+        );
+    }
     check(
-        &format!("{s}mean_period_s = 0.3\n"),
-        2,
-        17,
-        &["acquire.synthetic.mean_period_s", "[0.4, 3]", "found 0.3"],
-    );
-    check(
-        &format!("{s}mean_period_s = 3.5\n"),
-        2,
-        17,
-        &["acquire.synthetic.mean_period_s", "[0.4, 3]"],
-    );
-    check(
-        &format!("{s}period_cv = 0.31\n"),
+        &format!("{s}period_cv = \"x\"\n"),
         2,
         13,
-        &["acquire.synthetic.period_cv", "[0, 0.3]", "found 0.31"],
-    );
-    check(
-        &format!("{s}period_cv = -0.1\n"),
-        2,
-        13,
-        &["acquire.synthetic.period_cv", "[0, 0.3]"],
-    );
-    check(
-        &format!("{s}period_correlation_cycles = 0.5\n"),
-        2,
-        29,
-        &["acquire.synthetic.period_correlation_cycles", ">= 1"],
-    );
-    check(
-        &format!("{s}lp_pd_slope = inf\n"),
-        2,
-        15,
-        &[
-            "acquire.synthetic.lp_pd_slope",
-            "expected a number",
-            "found inf",
-        ],
-    );
-    check(
-        &format!("{s}noise_v = -0.01\n"),
-        2,
-        11,
-        &["acquire.synthetic.noise_v", ">= 0"],
-    );
-    // Does not fit an f32.
-    check(
-        &format!("{s}lp_spike_v = 1e300\n"),
-        2,
-        14,
-        &["acquire.synthetic.lp_spike_v", "found 1e300"],
-    );
-    check(
-        &format!("{s}py_spike_v = -1\n"),
-        2,
-        14,
-        &["acquire.synthetic.py_spike_v", ">= 0"],
-    );
-    check(
-        &format!("{s}pd_spike_v = -1\n"),
-        2,
-        14,
-        &["acquire.synthetic.pd_spike_v", ">= 0"],
-    );
-    check(
-        &format!("{s}current_gain_s_per_na = nan\n"),
-        2,
-        25,
-        &["acquire.synthetic.current_gain_s_per_na", "a number"],
+        &["acquire.synthetic.period_cv", "expected a number"],
     );
     check(
         &format!("{s}injection_channel = -1\n"),
@@ -1004,111 +988,79 @@ fn synthetic_card_rules() {
         21,
         &["acquire.synthetic.injection_channel", "an output index"],
     );
-    check(
-        &format!("{s}py_units = 0\n"),
-        2,
-        12,
-        &["acquire.synthetic.py_units", "1..=6", "found 0"],
-    );
-    check(
-        &format!("{s}py_units = 7\n"),
-        2,
-        12,
-        &["acquire.synthetic.py_units", "1..=6", "found 7"],
-    );
-    check(
-        &format!("{s}lp_py_overlap_s = 0.06\n"),
-        2,
-        19,
-        &[
-            "acquire.synthetic.lp_py_overlap_s",
-            "[0, 0.05]",
-            "found 0.06",
-        ],
-    );
-    check(
-        &format!("{s}amplitude_drift = -0.1\n"),
-        2,
-        19,
-        &["acquire.synthetic.amplitude_drift", "[0, 0.4]"],
-    );
-    check(
-        &format!("{s}noise_drift = 0.5\n"),
-        2,
-        15,
-        &["acquire.synthetic.noise_drift", "[0, 0.4]", "found 0.5"],
-    );
-    check(
-        &format!("{s}mains_v = -0.01\n"),
-        2,
-        11,
-        &["acquire.synthetic.mains_v", ">= 0"],
-    );
-    check(
-        &format!("{s}mains_hz = 150\n"),
-        2,
-        12,
-        &["acquire.synthetic.mains_hz", "[10, 100]", "found 150"],
-    );
-    check(
-        &format!("{s}burst_drop_probability = 0.6\n"),
-        2,
-        26,
-        &[
-            "acquire.synthetic.burst_drop_probability",
-            "[0, 0.5]",
-            "found 0.6",
-        ],
+    // What the config refused before the library's ranges were the only ones,
+    // and the library allows: independent cycles, a period CV up to 0.5.
+    let CardSettings::Synthetic(c) =
+        ok(&format!("{s}period_correlation_cycles = 0\nperiod_cv = 0.5\n")).acquire.card
+    else {
+        panic!("not synthetic");
+    };
+    assert_eq!(
+        (c.generator.period_correlation_cycles, c.generator.period_cv),
+        (0.0, 0.5)
     );
     let on = ok(&format!(
         "{s}py_units = 6\nlp_py_overlap_s = 0.05\namplitude_drift = 0.4\nnoise_drift = 0.4\n\
-         mains_v = 0.1\nmains_hz = 60\nburst_drop_probability = 0.5\n"
+         mains_v = 0.1\nmains_hz = 60\nburst_drop_probability = 0.5\ninjection_channel = 1\n\
+         publish_truth = false\n"
     ));
     let CardSettings::Synthetic(c) = on.acquire.card else {
         panic!("not synthetic");
     };
+    let g = c.generator;
     assert_eq!(
-        (
-            c.py_units,
-            c.lp_py_overlap_s,
-            c.amplitude_drift,
-            c.noise_drift
-        ),
+        (g.py_units, g.lp_py_overlap_s, g.amplitude_drift, g.noise_drift),
         (6, 0.05, 0.4, 0.4)
     );
     assert_eq!(
-        (c.mains_v, c.mains_hz, c.burst_drop_probability),
+        (g.mains_v, g.mains_hz, g.burst_drop_probability),
         (0.1, 60.0, 0.5)
     );
+    assert_eq!((c.injection_channel, c.publish_truth), (1, false));
+    assert_eq!(g.sample_rate_hz, on.pipeline.sample_rate_hz);
+}
+
+fn default_synthetic() -> SyntheticSettings {
+    match Settings::default().acquire.card {
+        CardSettings::Synthetic(c) => c,
+        CardSettings::PyloricModel(_) | CardSettings::Square(_) | CardSettings::Comedi(_) => {
+            unreachable!("the default card is synthetic")
+        }
+    }
 }
 
 #[test]
 fn synthetic_intervals_must_keep_the_burst_order() {
-    // LP-PD = 0.9 * 1 + 0.2 > period: points at the later key.
+    // LP-PD = 0.9 T + 0.2 leaves no room for PD: points at the later key.
     check(
         "[acquire.synthetic]\nlp_pd_slope = 0.9\nlp_pd_offset_s = 0.2\n",
         3,
         18,
         &[
             "acquire.synthetic.lp_pd_offset_s",
-            "0 < PY-PD < LP-PD < period",
-            "LP-PD = lp_pd_slope * period + lp_pd_offset_s = 1.1",
+            "leaves no room for PD",
         ],
     );
-    // PY-PD above LP-PD.
+    // The issue's case: it resolved, then failed when the card opened.
+    check(
+        "[acquire.synthetic]\nlp_pd_slope = 0.9\nlp_pd_offset_s = 0\n",
+        3,
+        18,
+        &["acquire.synthetic.lp_pd_offset_s", "PD-LP 0.040 s at T = 0.4 s"],
+    );
+    // PY-PD above LP-PD: at the one key written.
     check(
         "[acquire.synthetic]\npy_pd_slope = 0.7\n",
         2,
         15,
-        &["acquire.synthetic.py_pd_slope", "0 < PY-PD < LP-PD"],
+        &["acquire.synthetic.py_pd_slope", "leaves no room for LP"],
     );
-    // A mean period that breaks the defaults' intervals (0.55 * 0.4 + 0.05
-    // is fine, so use the upper end with a large offset).
+    // PY-PD below 30 ms at the shortest period.
     check(
-        "[acquire.synthetic]\npy_pd_offset_s = -0.1\nmean_period_s = 0.4\n",
+        "[acquire.synthetic]\nmean_period_s = 0.4\npy_pd_offset_s = -0.1\n",
         3,
-        17,
-        &["acquire.synthetic.mean_period_s", "at mean_period_s = 0.4"],
+        18,
+        &["acquire.synthetic.py_pd_offset_s", "leaves no room for PY"],
     );
 }
 
@@ -1354,7 +1306,10 @@ fn string_card_forms_parse_as_before() {
     assert_eq!(a.acquire, b.acquire);
     assert!(matches!(
         a.acquire.card,
-        CardSettings::Synthetic(SyntheticSettings { seed: 7, .. })
+        CardSettings::Synthetic(SyntheticSettings {
+            generator: SyntheticParams { seed: 7, .. },
+            ..
+        })
     ));
     let a = ok("[acquire]\ncard = \"square\"\n[acquire.square]\nfrequency_hz = 50\n");
     let b = ok("[acquire.card]\nkind = \"square\"\n[acquire.square]\nfrequency_hz = 50\n");
@@ -2207,7 +2162,7 @@ fn inject_rules() {
         18,
         &[
             "inject.max_current_na",
-            "expected a number in (0, 20] (nA; 20 nA is Hybrot's hard ceiling), found 20.5",
+            "20.5 nA is outside (0, 20] nA (Hybrot's hard ceiling); found 20.5",
         ],
     );
     ok("[inject]\nmax_current_na = 20\n");
@@ -2223,7 +2178,7 @@ fn inject_rules() {
         16,
         &[
             "inject.max_pulse_ms",
-            "(0, 10000] (milliseconds; Hybrot's hard ceiling), found 10001",
+            "10001 ms is outside (0, 10000] ms (Hybrot's hard ceiling); found 10001",
         ],
     );
     check(
@@ -2232,14 +2187,14 @@ fn inject_rules() {
         15,
         &[
             "inject.watchdog_ms",
-            "(0, 5000] (milliseconds; Hybrot's hard ceiling), found 5000.5",
+            "5000.5 ms is outside (0, 5000] ms (Hybrot's hard ceiling); found 5000.5",
         ],
     );
     check(
         "[inject]\nmax_duty = 1.5\n",
         2,
         12,
-        &["inject.max_duty", "expected a number in (0, 1], found 1.5"],
+        &["inject.max_duty", "1.5 is outside (0, 1]", "found 1.5"],
     );
     check(
         "[inject]\nmax_duty = 0\n",
@@ -2557,7 +2512,7 @@ fn error_in_sim_toml_names_the_line_of_the_shipped_file() {
     assert_eq!(
         e.to_string(),
         format!(
-            "config/sim.toml:{line}:12: inject.max_duty: expected a number in (0, 1], found 1.5"
+            "config/sim.toml:{line}:12: inject.max_duty: refused by the safety limits: 1.5 is outside (0, 1]; found 1.5"
         )
     );
 }

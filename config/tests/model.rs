@@ -50,7 +50,7 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
             delay_ms: 0.0
         })
     );
-    assert_eq!(s.inject.max_current_na, 0.1);
+    assert_eq!(s.inject.limits.max_current_na, 0.1);
     // The thresholds are calibrated, over 5 s (PY passes the thesis's 5 z here).
     let t = s.classify.threshold.as_ref().unwrap();
     assert_eq!(
@@ -62,7 +62,7 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
     let mut same = s.clone();
     same.acquire.card = sim.acquire.card.clone();
     same.control.policy = sim.control.policy.clone();
-    same.inject.max_current_na = sim.inject.max_current_na;
+    same.inject.limits.max_current_na = sim.inject.limits.max_current_na;
     same.classify.threshold = sim.classify.threshold.clone();
     // The conductance model runs without the simulated robot (its CPU goes to the model).
     assert_eq!(s.robot.kind, RobotKind::None);
@@ -335,8 +335,22 @@ fn the_model_needs_a_sample_rate_of_at_least_1_khz() {
         18,
         &["pipeline.sample_rate_hz", "found 999.5"],
     );
-    // The synthetic card has no such limit.
-    assert!(parse("[pipeline]\nsample_rate_hz = 500\n", "t.toml").is_ok());
+    // The synthetic card has its own (its generator's), checked at load time
+    // too: it used to resolve and then fail when the card opened.
+    let e = parse("[pipeline]\nsample_rate_hz = 500\n", "t.toml").unwrap_err();
+    assert_eq!((e.line, e.column), (2, 18), "{e}");
+    assert!(
+        e.message.starts_with(
+            "pipeline.sample_rate_hz: refused by the synthetic preparation: 500 is outside"
+        ),
+        "{e}"
+    );
+    // The square card has none.
+    assert!(parse(
+        "[pipeline]\nsample_rate_hz = 500\n[acquire]\ncard = \"square\"\n",
+        "t.toml"
+    )
+    .is_ok());
     assert!(parse(
         "[pipeline]\nsample_rate_hz = 1000\n[acquire]\ncard = \"pyloric-model\"\n",
         "t.toml"

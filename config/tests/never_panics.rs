@@ -204,10 +204,10 @@ proptest! {
         );
         if let Ok(s) = hybrot_config::parse(&text, "limits.toml") {
             use hybrot_algo::safety::{CEILING_CURRENT_NA, CEILING_PULSE_NS, CEILING_WATCHDOG_NS};
-            prop_assert!(s.inject.max_current_na > 0.0 && s.inject.max_current_na <= CEILING_CURRENT_NA);
-            prop_assert!(s.inject.max_pulse_ms > 0.0 && s.inject.max_pulse_ms * 1e6 <= CEILING_PULSE_NS as f64);
-            prop_assert!(s.inject.watchdog_ms > 0.0 && s.inject.watchdog_ms * 1e6 <= CEILING_WATCHDOG_NS as f64);
-            prop_assert!(s.inject.max_duty > 0.0 && s.inject.max_duty <= 1.0);
+            prop_assert!(s.inject.limits.max_current_na > 0.0 && s.inject.limits.max_current_na <= CEILING_CURRENT_NA);
+            prop_assert!(s.inject.limits.max_pulse_ns > 0 && s.inject.limits.max_pulse_ns <= CEILING_PULSE_NS);
+            prop_assert!(s.inject.limits.watchdog_ns > 0 && s.inject.limits.watchdog_ns <= CEILING_WATCHDOG_NS);
+            prop_assert!(s.inject.limits.max_duty > 0.0 && s.inject.limits.max_duty <= 1.0);
         }
     }
 }

@@ -6,7 +6,7 @@
 //! `hybrot train` use it, so what they score is what the stages do; a test
 //! checks it against a replay through the stage processes.
 
-use hybrot_algo::fsm::{FsmParams, SequenceFsm};
+use hybrot_algo::fsm::SequenceFsm;
 use hybrot_algo::threshold_calibration::{
     CalibratedThreshold, Calibration, CalibrationSettings, Level,
 };
@@ -18,14 +18,6 @@ use crate::frontend::{FrontEnd, Replayed};
 use crate::pipeline::{front_end_settings, load_sorter, load_spike_sorter};
 use crate::train::{sort_spike_samples, sort_windows, OfflineSort};
 use crate::{ModelFile, SortError};
-
-/// The FSM parameters of the configured FSM stage.
-pub fn fsm_params(settings: &Settings) -> FsmParams {
-    FsmParams {
-        num_checks_normal: settings.fsm.num_checks_normal,
-        num_checks_jump: settings.fsm.num_checks_jump,
-    }
-}
 
 /// The recording's raw samples through the window stage's front end.
 pub fn front_end_of(rec: &Recording, settings: &Settings) -> Result<Replayed, SortError> {
@@ -97,7 +89,7 @@ pub fn threshold_labels_calibrated(
 /// per sample, each deciding at its own sample.
 pub fn sort_threshold(replayed: &Replayed, settings: &Settings) -> Result<OfflineSort, SortError> {
     let labels = threshold_labels(replayed, settings)?;
-    let mut fsm = SequenceFsm::new(fsm_params(settings));
+    let mut fsm = SequenceFsm::new(settings.fsm.params);
     let mut out = OfflineSort::default();
     for (&sample, &label) in replayed.samples.iter().zip(&labels) {
         out.labels.push((sample, label));
@@ -121,11 +113,11 @@ pub fn sort_model(
             &replayed.z,
             &replayed.samples,
             &mut sorter,
-            fsm_params(settings),
+            settings.fsm.params,
         ));
     }
     let (mut sorter, _) = load_sorter(settings, m)?;
-    sort_windows(&replayed.windows, &mut sorter, fsm_params(settings))
+    sort_windows(&replayed.windows, &mut sorter, settings.fsm.params)
 }
 
 /// Offline, a spike model sorts with the electrode roles it was trained with

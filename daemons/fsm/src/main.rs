@@ -10,7 +10,7 @@
 //! In a replay it also publishes its progress (`/fsm/progress`): the newest
 //! sample for which every event is out, which control's sample clock follows.
 
-use hybrot_algo::fsm::{FsmParams, SequenceFsm};
+use hybrot_algo::fsm::SequenceFsm;
 use hybrot_algo::Label;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Progress, Stage, LABELS_PER_SAMPLE};
@@ -24,10 +24,7 @@ fn main() -> anyhow::Result<()> {
 
 fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Fsm, settings)?;
-    let mut fsm = SequenceFsm::new(FsmParams {
-        num_checks_normal: settings.fsm.num_checks_normal,
-        num_checks_jump: settings.fsm.num_checks_jump,
-    });
+    let mut fsm = SequenceFsm::new(settings.fsm.params);
     let input = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
     let mut events_out = rt.output::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let state = StateFile::new(rt.ipc().prefix(), Stage::Fsm, "last_event");

@@ -19,7 +19,7 @@
 
 use anyhow::Context;
 use hybrot_algo::safety::{
-    DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request, SafetyLimits,
+    DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request,
 };
 use hybrot_algo::timeline::catch_up;
 use hybrot_cards::AnalogOutput;
@@ -88,13 +88,7 @@ impl Writer {
 fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Inject, settings)?;
     let inj = &settings.inject;
-    let limits = SafetyLimits {
-        max_current_na: inj.max_current_na,
-        max_pulse_ns: (inj.max_pulse_ms * 1e6) as u64,
-        max_duty: inj.max_duty,
-        duty_window_ns: 1_000_000_000,
-        watchdog_ns: (inj.watchdog_ms * 1e6) as u64,
-    };
+    let limits = inj.limits;
     let mut planner = OutputPlanner::new(limits)?;
     let prefix = rt.ipc().prefix().to_string();
     let replay = hybrot_runtime::replay_clock();
@@ -192,7 +186,7 @@ fn run_commands(
     // Read for their times only, and not waited on: the loop wakes by the data's
     // own deadline (below), not per block.
     let samples = rt.input_from_now::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
-    let mut freshness = DataFreshness::new((settings.inject.watchdog_ms * 1e6) as u64);
+    let mut freshness = DataFreshness::new(settings.inject.limits.watchdog_ns);
     let mut last_seq: Option<u64> = None;
     run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
         while let Some(t) = samples.receive_with(|b| b.trace.t_acq_ns)? {
@@ -207,13 +201,13 @@ fn run_commands(
             if let Some(change) = planner.force_zero_at(now, WriteReason::DataStopped) {
                 tracing::warn!(
                     "no sample for {} ms: the acquisition stopped; output forced to 0",
-                    settings.inject.watchdog_ms
+                    settings.inject.limits.watchdog_ns as f64 / 1e6
                 );
                 writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
                 rt.counters.messages_out += 1;
             }
         }
-        let next = timed_step(rt, planner, writer, settings.inject.watchdog_ms)?;
+        let next = timed_step(rt, planner, writer, settings.inject.limits.watchdog_ns as f64 / 1e6)?;
         duty.save_if_changed(planner, writer.seq);
         Ok(match (next, freshness.deadline()) {
             (Next::WaitUntil(Some(wake)), Some(stale_at)) if !freshness.stale(now) => {
@@ -373,7 +367,7 @@ fn run_passthrough(
         }
         let next = match replay {
             Some(_) => Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)),
-            None => timed_step(rt, planner, writer, settings.inject.watchdog_ms)?,
+            None => timed_step(rt, planner, writer, settings.inject.limits.watchdog_ns as f64 / 1e6)?,
         };
         duty.save_if_changed(planner, writer.seq);
         Ok(next)
