@@ -175,9 +175,7 @@ pub fn open_preparation(settings: &Settings) -> Result<OpenedPreparation, CardEr
     let parameters = |e: hybrot_algo::AlgoError| CardError::Parameters(e.to_string());
     match &settings.acquire.card {
         CardSettings::Synthetic(s) => Ok(OpenedPreparation {
-            preparation: Box::new(
-                PyloricGenerator::new(s.generator).map_err(parameters)?,
-            ),
+            preparation: Box::new(PyloricGenerator::new(s.generator).map_err(parameters)?),
             injection_channel: s.injection_channel,
         }),
         CardSettings::PyloricModel(m) => Ok(OpenedPreparation {

@@ -77,7 +77,10 @@ fn drawn() -> impl Strategy<Value = Drawn> {
     (
         // Around the generator's 1 kHz floor (a faster rate meets the config's own
         // rules on spin times and windows, which are not the generator's).
-        proptest::option::weighted(0.2, prop_oneof![Just(500.0), Just(999.0), Just(1000.0), Just(20_000.0)]),
+        proptest::option::weighted(
+            0.2,
+            prop_oneof![Just(500.0), Just(999.0), Just(1000.0), Just(20_000.0)],
+        ),
         synthetic,
         proptest::option::weighted(0.3, -1i64..9),
         (

@@ -24,10 +24,10 @@
 
 use std::path::Path;
 
+pub use hybrot_algo::fsm::FsmParams;
 /// The value types of the settings, defined once in the crates that own them; the
 /// file's text resolves to them through their `name` methods.
 pub use hybrot_algo::pyloric_model::{ChannelSignal, CircuitParameters, PreparationParams};
-pub use hybrot_algo::fsm::FsmParams;
 pub use hybrot_algo::safety::SafetyLimits;
 pub use hybrot_algo::synthetic::SyntheticParams;
 pub use hybrot_algo::{Label, LabelRotation};

@@ -20,8 +20,9 @@ use crate::{
     Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
     Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
     PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Respawn, Robot,
-    RobotKind, RobotRescue, RobotSettings, RobotUdp, SampleEncoding, Settings, SquareSettings,
-    SafetyLimits, SyntheticParams, SyntheticSettings, ThresholdLevel, ThresholdMethod, Wait, WindowStage,
+    RobotKind, RobotRescue, RobotSettings, RobotUdp, SafetyLimits, SampleEncoding, Settings,
+    SquareSettings, SyntheticParams, SyntheticSettings, ThresholdLevel, ThresholdMethod, Wait,
+    WindowStage,
 };
 use hybrot_algo::pyloric_model::network::MAX_DT_MS;
 use hybrot_algo::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
@@ -567,9 +568,7 @@ impl Cx<'_> {
             self.comedi_keys_unused(table, selected)?;
         }
         Ok(match kind {
-            Kind::Synthetic => {
-                CardSettings::Synthetic(self.synthetic(span_of(&a.card), rp, p)?)
-            }
+            Kind::Synthetic => CardSettings::Synthetic(self.synthetic(span_of(&a.card), rp, p)?),
             Kind::Model => {
                 let default = raw::Model::default();
                 let m = a.model.as_ref().map_or(&default, |m| m.get_ref());
@@ -738,13 +737,19 @@ impl Cx<'_> {
                 e,
                 "the synthetic preparation",
                 later(&[section.span.clone(), fallback]),
-                &[("sample_rate_hz", "pipeline.sample_rate_hz", span_of(&rp.sample_rate_hz))],
+                &[(
+                    "sample_rate_hz",
+                    "pipeline.sample_rate_hz",
+                    span_of(&rp.sample_rate_hz),
+                )],
             )
         })?;
         Ok(SyntheticSettings {
             generator,
-            injection_channel: self
-                .output(&card.injection_channel, "acquire.synthetic.injection_channel")?,
+            injection_channel: self.output(
+                &card.injection_channel,
+                "acquire.synthetic.injection_channel",
+            )?,
             publish_truth: card.publish_truth.unwrap_or(true),
         })
     }
@@ -1843,12 +1848,26 @@ impl Cx<'_> {
         };
         limits.validate().map_err(|e| {
             let keys = [
-                ("max_current_na", "inject.max_current_na", span_of(&i.max_current_na)),
-                ("max_pulse_ns", "inject.max_pulse_ms", span_of(&i.max_pulse_ms)),
+                (
+                    "max_current_na",
+                    "inject.max_current_na",
+                    span_of(&i.max_current_na),
+                ),
+                (
+                    "max_pulse_ns",
+                    "inject.max_pulse_ms",
+                    span_of(&i.max_pulse_ms),
+                ),
                 ("max_duty", "inject.max_duty", span_of(&i.max_duty)),
                 ("watchdog_ns", "inject.watchdog_ms", span_of(&i.watchdog_ms)),
             ];
-            self.refused(&Section::absent_named("inject"), e, "the safety limits", None, &keys)
+            self.refused(
+                &Section::absent_named("inject"),
+                e,
+                "the safety limits",
+                None,
+                &keys,
+            )
         })?;
         Ok(limits)
     }

@@ -47,7 +47,10 @@ fn sim_toml_parses_with_thesis_parameters() {
         (ThresholdLevel::Fixed(5.0), 400, ThresholdLevel::Fixed(2.0))
     );
     assert_eq!(s.fsm.params, FsmParams::default());
-    assert_eq!((s.fsm.params.num_checks_normal, s.fsm.params.num_checks_jump), (1, 2));
+    assert_eq!(
+        (s.fsm.params.num_checks_normal, s.fsm.params.num_checks_jump),
+        (1, 2)
+    );
     assert_eq!(
         s.control.policy,
         Policy::BurstTriggered(BurstTriggered {
@@ -948,14 +951,22 @@ fn synthetic_card_rules() {
         ("mean_period_s", "3.5", "3.5 is outside [0.4, 3]"),
         ("period_cv", "0.51", "0.51 is outside [0, 0.5]"),
         ("period_cv", "-0.1", "-0.1 is outside [0, 0.5]"),
-        ("period_correlation_cycles", "-1", "-1 is outside [0, 1000000]"),
+        (
+            "period_correlation_cycles",
+            "-1",
+            "-1 is outside [0, 1000000]",
+        ),
         ("lp_pd_slope", "inf", "inf is outside [0, 1]"),
         ("noise_v", "-0.01", "-0.01 is outside [0, 1000]"),
         // Does not fit an f32.
         ("lp_spike_v", "1e300", "inf is outside [0, 1000]"),
         ("py_spike_v", "-1", "-1 is outside [0, 1000]"),
         ("pd_spike_v", "-1", "-1 is outside [0, 1000]"),
-        ("current_gain_s_per_na", "nan", "NaN is outside [-1000, 1000]"),
+        (
+            "current_gain_s_per_na",
+            "nan",
+            "NaN is outside [-1000, 1000]",
+        ),
         ("py_units", "0", "0 is outside 1..=6"),
         ("py_units", "7", "7 is outside 1..=6"),
         ("lp_py_overlap_s", "0.06", "0.06 is outside [0, 0.05]"),
@@ -963,11 +974,7 @@ fn synthetic_card_rules() {
         ("noise_drift", "0.5", "0.5 is outside [0, 0.4]"),
         ("mains_v", "-0.01", "-0.01 is outside [0, 1000]"),
         ("mains_hz", "150", "150 is outside [10, 100]"),
-        (
-            "burst_drop_probability",
-            "0.6",
-            "0.6 is outside [0, 0.5]",
-        ),
+        ("burst_drop_probability", "0.6", "0.6 is outside [0, 0.5]"),
     ] {
         check(
             &format!("{s}{key} = {value}\n"),
@@ -990,8 +997,11 @@ fn synthetic_card_rules() {
     );
     // What the config refused before the library's ranges were the only ones,
     // and the library allows: independent cycles, a period CV up to 0.5.
-    let CardSettings::Synthetic(c) =
-        ok(&format!("{s}period_correlation_cycles = 0\nperiod_cv = 0.5\n")).acquire.card
+    let CardSettings::Synthetic(c) = ok(&format!(
+        "{s}period_correlation_cycles = 0\nperiod_cv = 0.5\n"
+    ))
+    .acquire
+    .card
     else {
         panic!("not synthetic");
     };
@@ -1009,7 +1019,12 @@ fn synthetic_card_rules() {
     };
     let g = c.generator;
     assert_eq!(
-        (g.py_units, g.lp_py_overlap_s, g.amplitude_drift, g.noise_drift),
+        (
+            g.py_units,
+            g.lp_py_overlap_s,
+            g.amplitude_drift,
+            g.noise_drift
+        ),
         (6, 0.05, 0.4, 0.4)
     );
     assert_eq!(
@@ -1036,17 +1051,17 @@ fn synthetic_intervals_must_keep_the_burst_order() {
         "[acquire.synthetic]\nlp_pd_slope = 0.9\nlp_pd_offset_s = 0.2\n",
         3,
         18,
-        &[
-            "acquire.synthetic.lp_pd_offset_s",
-            "leaves no room for PD",
-        ],
+        &["acquire.synthetic.lp_pd_offset_s", "leaves no room for PD"],
     );
     // The case: it resolved, then failed when the card opened.
     check(
         "[acquire.synthetic]\nlp_pd_slope = 0.9\nlp_pd_offset_s = 0\n",
         3,
         18,
-        &["acquire.synthetic.lp_pd_offset_s", "PD-LP 0.040 s at T = 0.4 s"],
+        &[
+            "acquire.synthetic.lp_pd_offset_s",
+            "PD-LP 0.040 s at T = 0.4 s",
+        ],
     );
     // PY-PD above LP-PD: at the one key written.
     check(

@@ -18,9 +18,7 @@
 //! output register, never a real card (a replay is open loop).
 
 use anyhow::Context;
-use hybrot_algo::safety::{
-    DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request,
-};
+use hybrot_algo::safety::{DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request};
 use hybrot_algo::timeline::catch_up;
 use hybrot_cards::AnalogOutput;
 use hybrot_config::{Policy, Settings};
@@ -207,7 +205,12 @@ fn run_commands(
                 rt.counters.messages_out += 1;
             }
         }
-        let next = timed_step(rt, planner, writer, settings.inject.limits.watchdog_ns as f64 / 1e6)?;
+        let next = timed_step(
+            rt,
+            planner,
+            writer,
+            settings.inject.limits.watchdog_ns as f64 / 1e6,
+        )?;
         duty.save_if_changed(planner, writer.seq);
         Ok(match (next, freshness.deadline()) {
             (Next::WaitUntil(Some(wake)), Some(stale_at)) if !freshness.stale(now) => {
@@ -367,7 +370,12 @@ fn run_passthrough(
         }
         let next = match replay {
             Some(_) => Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)),
-            None => timed_step(rt, planner, writer, settings.inject.limits.watchdog_ns as f64 / 1e6)?,
+            None => timed_step(
+                rt,
+                planner,
+                writer,
+                settings.inject.limits.watchdog_ns as f64 / 1e6,
+            )?,
         };
         duty.save_if_changed(planner, writer.seq);
         Ok(next)
