@@ -439,9 +439,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             rt.health_tick(now)?;
             publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
             if park && !stopping {
-                // No timeout: the sampler unparks at every tick and when it
-                // ends, and a timed park would arm a kernel timer each time
-                // (which delays whatever runs next on this core).
+                // The sampler unparks this thread at every tick and when it
+                // ends; the 1 ms timeout is a backstop only (a timed park arms
+                // a kernel timer each time, a cost paid at most once a tick).
                 std::thread::park_timeout(std::time::Duration::from_millis(1));
             } else {
                 std::hint::spin_loop();

@@ -123,9 +123,9 @@ enum Cmd {
     /// loop; the same input gives the same events, intervals and outputs at
     /// every speed) and record what they do.
     Replay(replay::ReplayArgs),
-    /// Train a window sorter (k-means or encoder + MLP) on a recording.
+    /// Train a sorter on a recording: k-means or encoder + MLP on windows, or
+    /// the spike sorter (detection, principal components, Gaussian mixture).
     Train(sorting::TrainArgs),
-    /// Latency report of a recording.
     /// Latency report of a recording; of two, side by side (a live run and its
     /// replay, say).
     Latency {
