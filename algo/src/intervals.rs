@@ -215,11 +215,9 @@ mod tests {
     /// The Prinz-type model cycles from mackelab/pyloric: the reference figures of the
     /// data README must come out of CycleTracker + linear_fit.
     #[test]
+    #[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
     fn model_cycles_reproduce_published_invariants() {
-        let Some(path) = shared_data("gnb-burst-reset/derived_sim_noIext_cycles.csv") else {
-            println!("SKIPPED: ../shared/data not found");
-            return;
-        };
+        let path = shared_data("gnb-burst-reset/derived_sim_noIext_cycles.csv");
         let text = std::fs::read_to_string(&path).unwrap();
         let rate = 10_000.0;
         let to_samples = |s: f64| (s * rate).round() as u64;

@@ -555,12 +555,9 @@ mod tests {
         assert_eq!(LabelRotation::Forward.apply(Noise), Noise);
     }
 
-    /// Valid rows of a `derived_sim_*_cycles.csv` file, or `None` (test skipped).
-    fn model_cycles(name: &str) -> Option<Vec<CycleBursts>> {
-        let Some(path) = crate::test_data::shared_data(&format!("gnb-burst-reset/{name}")) else {
-            println!("SKIPPED: ../shared/data/gnb-burst-reset/{name} not found");
-            return None;
-        };
+    /// Valid rows of a `derived_sim_*_cycles.csv` file.
+    fn model_cycles(name: &str) -> Vec<CycleBursts> {
+        let path = crate::test_data::shared_data(&format!("gnb-burst-reset/{name}"));
         let text = std::fs::read_to_string(path).unwrap();
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -593,7 +590,7 @@ mod tests {
                 next_lp_on: g(7),
             });
         }
-        Some(out)
+        out
     }
 
     fn assert_r2(name: &str, got: Option<f64>, want: f64) {
@@ -605,6 +602,7 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
     fn interval_r2_matches_published_model_figures() {
         for (file, want) in [
             (
@@ -616,9 +614,7 @@ mod tests {
                 [0.960, 0.940, 0.838, 0.016, 0.173],
             ),
         ] {
-            let Some(cycles) = model_cycles(file) else {
-                return;
-            };
+            let cycles = model_cycles(file);
             let r = interval_r2(&cycles);
             println!("{file}: {r:?}");
             assert_r2("LP-on→PD-on", r.lp_on_pd_on, want[0]);
@@ -632,10 +628,9 @@ mod tests {
     /// The 10-cycle calibration and the per-cycle multiples on the model's exact burst
     /// times, against the algorithms.md formulas evaluated here on the CSV columns.
     #[test]
+    #[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
     fn calibration_and_multiples_on_model_cycles() {
-        let Some(rows) = model_cycles("derived_sim_noIext_cycles.csv") else {
-            return;
-        };
+        let rows = model_cycles("derived_sim_noIext_cycles.csv");
         let cycle = |b: &CycleBursts| Cycle {
             lp_onset: 0,
             py_onset: 0,
@@ -730,10 +725,9 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
     fn rotated_labels_lose_the_invariants() {
-        let Some(cycles) = model_cycles("derived_sim_noIext_cycles.csv") else {
-            return;
-        };
+        let cycles = model_cycles("derived_sim_noIext_cycles.csv");
         let (r1, r2, n) = tracked_r2(&cycles, LabelRotation::None);
         println!("unrotated: {n} cycles, R² {r1:.3} {r2:.3}");
         assert!((r1 - 0.971).abs() < 0.01 && (r2 - 0.933).abs() < 0.01);

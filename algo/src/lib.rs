@@ -279,21 +279,21 @@ impl std::fmt::Display for ElectrodeRole {
 pub(crate) mod test_data {
     use std::path::PathBuf;
 
-    /// Finds `<shared>/data/<rel>` next to the workspace (`/work/main/../shared`) or
-    /// next to the crate (`algo/../../shared`), whichever exists.
-    pub fn shared_data(rel: &str) -> Option<PathBuf> {
+    /// `<shared>/data/<rel>` next to the workspace (`/work/main/../shared`) or
+    /// next to the crate (`algo/../../shared`), whichever exists. The tests that
+    /// call this are `#[ignore = "needs ../shared/data ..."]` (counted, not run by
+    /// a plain `cargo test`); run with `--include-ignored` (as CI does), a missing
+    /// file fails them.
+    pub fn shared_data(rel: &str) -> PathBuf {
         let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
         let candidates = [
             manifest.join("../../shared/data").join(rel),
             manifest.join("../shared/data").join(rel),
         ];
-        let found = candidates.into_iter().find(|p| p.exists());
-        // CI has the data: a test that would skip there is a failure.
-        assert!(
-            found.is_some() || std::env::var_os("CI").is_none(),
-            "../shared/data/{rel} is absent under CI"
-        );
-        found
+        match candidates.into_iter().find(|p| p.exists()) {
+            Some(path) => path,
+            None => panic!("needs ../shared/data/{rel} beside the checkout (see its README)"),
+        }
     }
 }
 

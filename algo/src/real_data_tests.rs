@@ -8,12 +8,8 @@ use crate::test_data::shared_data;
 use crate::threshold::{ThresholdClassifier, ThresholdParams};
 use crate::Label;
 
-fn load() -> Option<Vec<[f32; 2]>> {
-    let rel = "gnb-interplay/example_var_exp1.csv";
-    let Some(path) = shared_data(rel) else {
-        println!("SKIPPED: ../shared/data/{rel} not found");
-        return None;
-    };
+fn load() -> Vec<[f32; 2]> {
+    let path = shared_data("gnb-interplay/example_var_exp1.csv");
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
     assert_eq!(
@@ -27,7 +23,7 @@ fn load() -> Option<Vec<[f32; 2]>> {
             [it.next().unwrap(), it.next().unwrap()]
         })
         .collect();
-    Some(rows)
+    rows
 }
 
 /// The PD bursts as the intracellular shows them: runs of samples above `threshold`
@@ -60,8 +56,9 @@ fn bursts_above(z: &[f32], threshold: f32, gap: usize) -> Vec<(usize, usize)> {
 /// PD hands over to LP only once the intracellular has been quiet for the LP
 /// resistance (40 ms), so every true burst is found once, in order.
 #[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
 fn thesis_defaults_on_real_recording() {
-    let Some(rows) = load() else { return };
+    let rows = load();
     assert_eq!(rows.len(), 51_000);
     // The file is shorter than the thesis's 5 s calibration plus data, so the
     // statistics come from a first pass over the whole file.

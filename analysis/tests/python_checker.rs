@@ -40,12 +40,14 @@ fn check(script: &Path, mcap: &Path, report: &Path) {
 }
 
 #[test]
+#[ignore = "needs python3 with the mcap packages (pip install mcap mcap-ros2-support): cargo test -- --include-ignored"]
 fn python_checker_agrees_with_rust_reports() {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/check_recording.py");
-    if !script.is_file() || !python_with_mcap() {
-        println!("SKIPPED: python3 with the mcap package (or the script) not found");
-        return;
-    }
+    assert!(script.is_file(), "{} is missing", script.display());
+    assert!(
+        python_with_mcap(),
+        "needs python3 with the mcap packages (pip install mcap mcap-ros2-support)"
+    );
     let dir = tempfile::tempdir().expect("tempdir");
     for sample_encoding in [SampleEncoding::Cdr, SampleEncoding::Json] {
         let full = dir.path().join(format!("demo-{sample_encoding:?}.mcap"));

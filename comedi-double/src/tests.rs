@@ -730,7 +730,7 @@ fn read_fd_keeps_its_file_description_across_commands() {
 /// Not a check: prints how late scans arrive (read time − t_k of the newest scan in
 /// each read). `cargo test --release -p comedi-double -- --ignored --nocapture`.
 #[test]
-#[ignore]
+#[ignore = "a report, not a check: prints how late scans arrive (with --nocapture)"]
 fn delivery_latency_report() {
     let key = Key::new("latency");
     let it = open(key.settings());

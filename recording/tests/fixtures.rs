@@ -8,23 +8,24 @@ use std::path::PathBuf;
 
 use hybrot_recording::{count_messages, read_recording, read_recording_strict, RecordingError};
 
-fn data_dir(sub: &str) -> Option<PathBuf> {
+/// `../shared/data/mcap/<sub>`; the tests that read it are `#[ignore]`d for it
+/// (run with `--include-ignored`, a missing folder fails them).
+fn data_dir(sub: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/data/mcap")
         .join(sub);
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        println!("SKIPPED: {} not found", dir.display());
-        None
-    }
+    assert!(
+        dir.is_dir(),
+        "needs {} (../shared/data beside the checkout)",
+        dir.display()
+    );
+    dir
 }
 
 #[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
 fn crates_io_fixtures() {
-    let Some(dir) = data_dir("crates-io-mcap-0.26.0") else {
-        return;
-    };
+    let dir = data_dir("crates-io-mcap-0.26.0");
     for name in ["compressed.mcap", "uncompressed.mcap"] {
         let path = dir.join(name);
         let (n, topics, damage) = count_messages(&path, true).expect(name);
@@ -54,10 +55,9 @@ fn crates_io_fixtures() {
 }
 
 #[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
 fn rosbag2_fixtures_read() {
-    let Some(dir) = data_dir("rosbag2") else {
-        return;
-    };
+    let dir = data_dir("rosbag2");
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .expect("list rosbag2")
         .filter_map(|e| e.ok().map(|e| e.path()))

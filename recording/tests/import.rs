@@ -3,9 +3,10 @@
 //! `hybrot` binary end to end (the MCAP read back, exit codes).
 //!
 //! The reference files are in `../shared/data` beside the checkout (see its README):
-//! a test that needs one says `SKIPPED` when it is absent, and fails instead under
-//! `CI=1`. So do the pyABF check without python3 + pyabf, and the CLI tests without
-//! a built `hybrot` (`cargo build --release -p hybrot` first).
+//! a test that needs one (or python3 with pyabf) is `#[ignore = "needs ..."]`, so a
+//! plain `cargo test` counts it as ignored; `--include-ignored` (CI, the README's
+//! test command) runs it, and a missing prerequisite fails it. The CLI tests need a
+//! built `hybrot` (`cargo build --release -p hybrot` first).
 
 #![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
 
@@ -23,34 +24,27 @@ const ABF_FILES: [&str; 3] = [
 ];
 const GNB_CSV: &str = "gnb-interplay/example_var_exp1.csv";
 
-fn in_ci() -> bool {
-    std::env::var_os("CI").is_some()
-}
-
-/// Skips (prints why) or, under CI, fails.
-fn skip(why: &str) {
-    assert!(!in_ci(), "CI is set, so this may not skip: {why}");
-    println!("SKIPPED: {why}");
+/// Fails the test: a prerequisite it is `#[ignore]`d for is missing.
+fn needs(what: &str) -> ! {
+    panic!("needs {what}")
 }
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-fn shared(rel: &str) -> Option<PathBuf> {
+fn shared(rel: &str) -> PathBuf {
     let p = repo().join("../shared/data").join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        skip(&format!(
-            "{} not found (../shared/data beside the checkout)",
+    if !p.exists() {
+        needs(&format!(
+            "{} (../shared/data beside the checkout)",
             p.display()
         ));
-        None
     }
+    p
 }
 
-fn hybrot_bin() -> Option<PathBuf> {
+fn hybrot_bin() -> PathBuf {
     // target/<profile>/deps/<this test> → target/<profile>/hybrot
     let exe = std::env::current_exe().unwrap_or_default();
     let bin = exe
@@ -58,15 +52,13 @@ fn hybrot_bin() -> Option<PathBuf> {
         .and_then(Path::parent)
         .map(|d| d.join("hybrot"))
         .unwrap_or_default();
-    if bin.exists() {
-        Some(bin)
-    } else {
-        skip(&format!(
-            "{} not built (cargo build --release -p hybrot)",
+    if !bin.exists() {
+        needs(&format!(
+            "{} built (cargo build --release -p hybrot)",
             bin.display()
         ));
-        None
     }
+    bin
 }
 
 fn close(a: f32, b: f64, scale: f64) -> bool {
@@ -74,6 +66,7 @@ fn close(a: f32, b: f64, scale: f64) -> bool {
 }
 
 #[test]
+#[ignore = "needs ../shared/data and python3 with pyabf: cargo test -- --include-ignored"]
 fn pyabf_agrees_on_the_shared_abf_files() {
     let has_pyabf = Command::new("python3")
         .args(["-c", "import pyabf"])
@@ -81,13 +74,10 @@ fn pyabf_agrees_on_the_shared_abf_files() {
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !has_pyabf {
-        skip("python3 with pyabf not found (pip install pyabf)");
-        return;
+        needs("python3 with pyabf (pip install pyabf)");
     }
     for name in ABF_FILES {
-        let Some(path) = shared(&format!("abf/{name}")) else {
-            return;
-        };
+        let path = shared(&format!("abf/{name}"));
         let out = Command::new("python3")
             .arg(repo().join("scripts/check_abf.py"))
             .arg(&path)
@@ -165,10 +155,9 @@ fn pyabf_agrees_on_the_shared_abf_files() {
 }
 
 #[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
 fn episodic_abf_sweeps_are_marked() {
-    let Some(path) = shared("abf/05210017_vc_abf1.abf") else {
-        return;
-    };
+    let path = shared("abf/05210017_vc_abf1.abf");
     let imp = parse_abf(&std::fs::read(path).unwrap(), "e.abf").unwrap();
     assert_eq!(imp.sweeps.len(), 6);
     assert_eq!(imp.metadata["abf_mode"], "episodic");
@@ -187,8 +176,9 @@ fn episodic_abf_sweeps_are_marked() {
 }
 
 #[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
 fn the_real_csv_imports() {
-    let Some(path) = shared(GNB_CSV) else { return };
+    let path = shared(GNB_CSV);
     let imp = import(
         &std::fs::read(path).unwrap(),
         "example_var_exp1.csv",
@@ -351,14 +341,14 @@ mod mutations {
         #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
         #[test]
+        #[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
         fn abf_never_panics(
             file in 0usize..3,
             ms in proptest::collection::vec(mutation(), 1..5),
         ) {
             let path = repo().join("../shared/data/abf").join(ABF_FILES[file]);
             let Ok(original) = std::fs::read(&path) else {
-                skip(&format!("{} not found", path.display()));
-                return Ok(());
+                needs(&format!("{} (../shared/data beside the checkout)", path.display()));
             };
             let mut bytes = original;
             for m in &ms {
@@ -375,7 +365,7 @@ mod mutations {
 // ---- the real binary ----
 
 fn run(args: &[&std::ffi::OsStr]) -> std::process::Output {
-    let bin = hybrot_bin().expect("checked by the caller");
+    let bin = hybrot_bin();
     Command::new(bin).args(args).output().expect("run hybrot")
 }
 
@@ -397,10 +387,9 @@ fn import_metadata(path: &Path) -> BTreeMap<String, String> {
 }
 
 #[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
 fn cli_imports_the_real_csv_with_a_channel_map_and_truth() {
-    let (Some(_), Some(csv)) = (hybrot_bin(), shared(GNB_CSV)) else {
-        return;
-    };
+    let csv = shared(GNB_CSV);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("gnb.mcap");
     let truth = dir.path().join("truth.csv");
@@ -501,15 +490,13 @@ fn cli_imports_the_real_csv_with_a_channel_map_and_truth() {
 }
 
 #[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
 fn cli_imports_abf_files() {
-    let Some(_) = hybrot_bin() else { return };
     for (name, sweeps, per_sweep) in [
         ("16d22006_kim_gapfree.abf", 1usize, 483_000usize),
         ("05210017_vc_abf1.abf", 6, 60_000),
     ] {
-        let Some(abf) = shared(&format!("abf/{name}")) else {
-            return;
-        };
+        let abf = shared(&format!("abf/{name}"));
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("abf.mcap");
         let o = run(&[os("import"), abf.as_os_str(), os("--out"), out.as_os_str()]);
@@ -534,7 +521,6 @@ fn cli_imports_abf_files() {
 
 #[test]
 fn cli_bad_input_exits_with_2() {
-    let Some(_) = hybrot_bin() else { return };
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.csv");
     std::fs::write(&bad, "a,b\n1,2\n3,oops\n").unwrap();

@@ -115,6 +115,47 @@ pub fn command(name: &str, prefix: &str) -> Command {
     cmd
 }
 
+/// What a process wrote, as text (invalid UTF-8 replaced).
+pub fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// A finished process's stderr, as text.
+pub fn stderr(o: &Output) -> String {
+    text(&o.stderr)
+}
+
+/// A finished process's stdout, after failing the test (with both streams)
+/// unless it succeeded; `what` names the step.
+#[track_caller]
+pub fn ok(o: &Output, what: &str) -> String {
+    assert!(
+        o.status.success(),
+        "{what}: {}\n{}",
+        text(&o.stderr),
+        text(&o.stdout)
+    );
+    text(&o.stdout)
+}
+
+/// `hybrot ARGS` run in the workspace root (no iceoryx2 prefix: for verbs that
+/// start no stage), its log at warn, killed past `limit`.
+pub fn hybrot_offline(args: &[&str], limit: Duration) -> Output {
+    let mut cmd = Command::new(bin("hybrot"));
+    cmd.args(args)
+        .current_dir(workspace())
+        .env("HYBROT_LOG", "warn")
+        .stdin(Stdio::null());
+    run_with_limit(cmd, limit)
+}
+
+/// `hybrot ARGS` under the iceoryx2 `prefix`, killed past `limit`.
+pub fn hybrot_under(prefix: &str, args: &[&str], limit: Duration) -> Output {
+    let mut cmd = command("hybrot", prefix);
+    cmd.args(args);
+    run_with_limit(cmd, limit)
+}
+
 /// Runs a command to completion, killing it past `limit`.
 pub fn run_with_limit(mut cmd: Command, limit: Duration) -> Output {
     cmd.stdout(Stdio::piped()).stderr(Stdio::piped());

@@ -7,7 +7,6 @@
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
-use std::process::Output;
 use std::time::Duration;
 
 use hybrot_analysis::{latency_report, loopback_report};
@@ -22,10 +21,6 @@ fn double() -> PathBuf {
         path.display()
     );
     path
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// `config/lab-loopback.toml` with the timing mode replaced.
@@ -44,7 +39,9 @@ fn loopback_config(dir: &Path, timing: &str) -> PathBuf {
     path
 }
 
-fn run_loopback(timing: &str, seconds: u32) {
+/// A loopback on the stand-in board; with `python_check`, the independent reader
+/// (scripts/check_recording.py) must agree with the report, sample clock included.
+fn run_loopback(timing: &str, seconds: u32, python_check: bool) {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("loop.mcap");
     let prefix = TestPrefix::new(&format!("cl{}", &timing[..2]));
@@ -102,21 +99,23 @@ fn run_loopback(timing: &str, seconds: u32) {
         assert!(offsets.p99 < 100.0, "{offsets:?}");
         assert!(clock.late * 100 <= offsets.count as u64, "{clock:?}");
     }
-    // The independent reader agrees, sample clock included.
+    if !python_check {
+        return;
+    }
     let report_file = dir.path().join("report.json");
     std::fs::write(&report_file, &out.stdout).unwrap();
-    if python_mcap_available() {
-        let check = std::process::Command::new("python3")
-            .arg(workspace().join("scripts/check_recording.py"))
-            .arg(&file)
-            .arg("--compare")
-            .arg(&report_file)
-            .output()
-            .unwrap();
-        assert!(check.status.success(), "checker: {}", stderr(&check));
-    } else {
-        eprintln!("SKIPPED the Python cross-check: python3 -c 'import mcap.reader, mcap_ros2.decoder' fails");
-    }
+    assert!(
+        python_mcap_available(),
+        "needs python3 with the mcap packages (pip install mcap mcap-ros2-support)"
+    );
+    let check = std::process::Command::new("python3")
+        .arg(workspace().join("scripts/check_recording.py"))
+        .arg(&file)
+        .arg("--compare")
+        .arg(&report_file)
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "checker: {}", stderr(&check));
 }
 
 fn python_mcap_available() -> bool {
@@ -128,12 +127,19 @@ fn python_mcap_available() -> bool {
 
 #[test]
 fn loopback_on_the_stand_in_board_with_hardware_timing_keeps_every_sample_on_its_clock() {
-    run_loopback("hardware", 4);
+    run_loopback("hardware", 4, false);
 }
 
 #[test]
 fn loopback_on_the_stand_in_board_with_software_timing() {
-    run_loopback("software", 3);
+    run_loopback("software", 3, false);
+}
+
+#[test]
+#[ignore = "needs python3 with the mcap packages (pip install mcap mcap-ros2-support): cargo test -- --include-ignored"]
+fn the_independent_reader_agrees_on_both_timings() {
+    run_loopback("hardware", 3, true);
+    run_loopback("software", 3, true);
 }
 
 fn run_closed_loop(timing: &str) {
@@ -320,6 +326,7 @@ fn a_missing_library_names_the_debian_package() {
 /// Against Debian's comedilib: no board and no kernel module on this machine, so
 /// opening `/dev/comedi0` must fail cleanly with comedilib's own message.
 #[test]
+#[ignore = "needs comedilib (apt install libcomedi0) and no real board: cargo test -- --include-ignored"]
 fn the_real_comedilib_reports_a_missing_board_as_a_typed_error() {
     let installed = [
         "/usr/lib/libcomedi.so.0",
@@ -327,18 +334,14 @@ fn the_real_comedilib_reports_a_missing_board_as_a_typed_error() {
     ]
     .iter()
     .any(|p| Path::new(p).exists());
-    if !installed {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must install libcomedi0 (.ci/run does)"
-        );
-        eprintln!("SKIPPED: libcomedi.so.0 is not installed (apt install libcomedi0)");
-        return;
-    }
-    if Path::new("/dev/comedi0").exists() {
-        eprintln!("SKIPPED: this machine has a real /dev/comedi0");
-        return;
-    }
+    assert!(
+        installed,
+        "needs libcomedi.so.0 (apt install libcomedi0; .ci/run does)"
+    );
+    assert!(
+        !Path::new("/dev/comedi0").exists(),
+        "needs a machine without a real /dev/comedi0 (this test opens it and expects failure)"
+    );
     let prefix = TestPrefix::new("creal");
     let mut cmd = command("hybrot", &prefix);
     cmd.env_remove("HYBROT_COMEDI_LIBRARY")

@@ -12,37 +12,18 @@
 #![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
 
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::Output;
 use std::time::Duration;
 
 use hybrot_integration_tests::{
-    bin, command, run_with_limit, shipped_config, workspace, TestPrefix,
+    command, hybrot_offline, ok, run_with_limit, shipped_config, text, workspace, TestPrefix,
 };
 use hybrot_recording::{read_recording_strict, Recording};
 
 const LIMIT: Duration = Duration::from_secs(120);
 
 fn hybrot(args: &[&str]) -> Output {
-    let mut cmd = Command::new(bin("hybrot"));
-    cmd.args(args)
-        .current_dir(workspace())
-        .env("HYBROT_LOG", "warn")
-        .stdin(Stdio::null());
-    run_with_limit(cmd, LIMIT)
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
-
-fn ok(o: &Output, what: &str) -> String {
-    assert!(
-        o.status.success(),
-        "{what}: {}\n{}",
-        text(&o.stderr),
-        text(&o.stdout)
-    );
-    text(&o.stdout)
+    hybrot_offline(args, LIMIT)
 }
 
 fn s(p: &Path) -> &str {

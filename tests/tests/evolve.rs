@@ -9,7 +9,7 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use hybrot_integration_tests::{bin, run_with_limit, shipped_config, workspace};
+use hybrot_integration_tests::{bin, run_with_limit, shipped_config, text, workspace};
 
 const LIMIT: Duration = Duration::from_secs(300);
 const GENOME_KEYS: [&str; 5] = [
@@ -39,10 +39,6 @@ fn evolve(out: &Path, extra: &[&str]) -> Output {
         .current_dir(workspace())
         .stdin(Stdio::null());
     run_with_limit(cmd, LIMIT)
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
 }
 
 /// `label: X m` in the summary line.

@@ -9,21 +9,17 @@ use std::time::Duration;
 
 use hybrot_integration_tests::{command, run_with_limit, shipped_config, workspace, TestPrefix};
 
-/// True when python3 with the `mcap` and `mcap-ros2-support` packages is available. In CI it must be
-/// (.ci/run installs it), elsewhere the test says it skipped.
-fn python_mcap_available() -> bool {
+/// Fails the test unless python3 with the `mcap` and `mcap-ros2-support` packages
+/// is available (the tests are `#[ignore]`d for it; .ci/run installs it).
+fn require_python_mcap() {
     let ok = Command::new("python3")
         .args(["-c", "import mcap.reader, mcap_ros2.decoder"])
         .output()
         .is_ok_and(|o| o.status.success());
-    if !ok {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must provide python3 with the mcap packages (pip install mcap mcap-ros2-support)"
-        );
-        println!("SKIPPED: python3 with the mcap packages not found (pip install mcap mcap-ros2-support)");
-    }
-    ok
+    assert!(
+        ok,
+        "needs python3 with the mcap packages (pip install mcap mcap-ros2-support)"
+    );
 }
 
 fn compare(file: &std::path::Path, report_json: &[u8]) {
@@ -46,10 +42,9 @@ fn compare(file: &std::path::Path, report_json: &[u8]) {
 }
 
 #[test]
+#[ignore = "needs python3 with the mcap packages (pip install mcap mcap-ros2-support): cargo test -- --include-ignored"]
 fn latency_report_agrees_with_the_python_mcap_reader() {
-    if !python_mcap_available() {
-        return;
-    }
+    require_python_mcap();
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("run.mcap");
     let prefix = TestPrefix::new("ind");
@@ -77,10 +72,9 @@ fn latency_report_agrees_with_the_python_mcap_reader() {
 }
 
 #[test]
+#[ignore = "needs python3 with the mcap packages (pip install mcap mcap-ros2-support): cargo test -- --include-ignored"]
 fn loopback_report_agrees_with_the_python_mcap_reader() {
-    if !python_mcap_available() {
-        return;
-    }
+    require_python_mcap();
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("loop.mcap");
     let prefix = TestPrefix::new("indl");

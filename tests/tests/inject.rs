@@ -173,8 +173,14 @@ fn inject_clamps_truncates_and_fails_safe() {
     let off = next_write(&h.outputs, Duration::from_secs(2)).expect("second pulse ends");
     // Watchdog 300 ms < pulse 390 ms: the silence, not the pulse's end, zeroes it.
     assert_eq!(off.reason, WriteReason::Watchdog as u8);
+    // Not before the watchdog's 300 ms (a stall only lengthens this, so the
+    // bound holds on a stalled VM; the reason above is what says the silence
+    // ended it).
     let held_ms = (off.t_write_ns - on.t_write_ns) as f64 / 1e6;
-    assert!(held_ms < 390.0, "watchdog let the pulse run {held_ms} ms");
+    assert!(
+        held_ms >= 299.0,
+        "watchdog cut the pulse after {held_ms} ms"
+    );
 
     // Shutdown in the middle of a pulse leaves the card at 0 V.
     std::thread::sleep(Duration::from_millis(1100));

@@ -15,15 +15,12 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use hybrot_integration_tests::{
-    command, eventually, run_with_limit, shipped_config, wait_with_limit, ChildGuard, TestPrefix,
+    command, eventually, run_with_limit, shipped_config, text, wait_with_limit, ChildGuard,
+    TestPrefix,
 };
 use hybrot_ipc_schema::Stage;
 use hybrot_recording::{read_run, TrainingRecord};
 use hybrot_runtime::liveness;
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 fn classify_pid(prefix: &str) -> Option<i32> {
     if !liveness::is_alive(prefix, Stage::Classify).unwrap_or(false) {

@@ -7,12 +7,8 @@
 use std::path::Path;
 use std::time::Duration;
 
-use hybrot_integration_tests::{command, run_with_limit, shipped_config, TestPrefix};
+use hybrot_integration_tests::{command, run_with_limit, shipped_config, stderr, TestPrefix};
 use hybrot_recording::{read_recording_strict, Recording};
-
-fn stderr(o: &std::process::Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 /// What a run decided, without the times: events, intervals, outputs.
 #[derive(Debug, PartialEq)]

@@ -7,7 +7,7 @@
 
 use std::time::Duration;
 
-use hybrot_integration_tests::{command, run_with_limit, shipped_config, TestPrefix};
+use hybrot_integration_tests::{command, run_with_limit, shipped_config, stderr, TestPrefix};
 use hybrot_recording::{read_recording_strict, JointsRecord, OscillatorsRecord};
 
 /// sim.toml with a 0.6 s period whose CV (15 %) spreads the periods enough for a
@@ -51,10 +51,6 @@ fn short_period_config(dir: &std::path::Path) -> std::path::PathBuf {
     let path = dir.join("robot.toml");
     std::fs::write(&path, text).expect("write config");
     path
-}
-
-fn stderr(o: &std::process::Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 const RATE_HZ: f64 = 100.0;

@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hybrot_integration_tests::{command, run_with_limit, shipped_config, TestPrefix};
+use hybrot_integration_tests::{command, run_with_limit, shipped_config, stderr, TestPrefix};
 use hybrot_recording::{read_recording_strict, Recording};
 use hybrot_robot_link::{codec, RobotDatagram};
 
@@ -56,10 +56,6 @@ fn up(
         .args(["--duration", &secs.to_string(), "--record"])
         .arg(record);
     run_with_limit(cmd, Duration::from_secs(u64::from(secs) + 60))
-}
-
-fn stderr(o: &std::process::Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// The k-th valid state the fake robot sends (distinct, exactly representable values).

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use hybrot_integration_tests::{bin, run_with_limit, shipped_config, workspace};
+use hybrot_integration_tests::{bin, run_with_limit, shipped_config, stderr, workspace};
 use hybrot_recording::{read_recording_strict, Recording};
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -20,10 +20,6 @@ fn simulate(args: &[&str]) -> Output {
         .current_dir(workspace())
         .stdin(Stdio::null());
     run_with_limit(cmd, LIMIT)
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// Simulates `seconds` of config/model.toml into `out` with `extra` arguments.

@@ -10,7 +10,9 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use hybrot_integration_tests::{command, run_with_limit, shipped_config, TestPrefix};
+use hybrot_integration_tests::{
+    command, hybrot_under, run_with_limit, shipped_config, stderr, TestPrefix,
+};
 use hybrot_recording::read_recording_strict;
 
 /// sim.toml with a 0.6 s period (more cycles per second of test), a 2 s normaliser
@@ -37,10 +39,6 @@ fn config(dir: &Path, seed: u64, window: usize) -> PathBuf {
     path
 }
 
-fn stderr(o: &std::process::Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
 fn up(
     prefix: &str,
     config: &Path,
@@ -61,9 +59,7 @@ fn up(
 }
 
 fn hybrot(prefix: &str, args: &[&str]) -> std::process::Output {
-    let mut cmd = command("hybrot", prefix);
-    cmd.args(args);
-    run_with_limit(cmd, Duration::from_secs(240))
+    hybrot_under(prefix, args, Duration::from_secs(240))
 }
 
 fn mean(report: &serde_json::Value, which: &str) -> f64 {

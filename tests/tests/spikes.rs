@@ -10,7 +10,9 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use hybrot_integration_tests::{command, run_with_limit, shipped_config, TestPrefix};
+use hybrot_integration_tests::{
+    command, hybrot_under, run_with_limit, shipped_config, text, TestPrefix,
+};
 use hybrot_recording::read_recording_strict;
 
 /// sim.toml with a 0.6 s period, a 2 s normaliser calibration, the given seed and
@@ -34,13 +36,7 @@ fn config(dir: &Path, name: &str, seed: u64, more: &[(&str, &str)]) -> PathBuf {
 }
 
 fn hybrot(prefix: &str, args: &[&str], limit_s: u64) -> std::process::Output {
-    let mut cmd = command("hybrot", prefix);
-    cmd.args(args);
-    run_with_limit(cmd, Duration::from_secs(limit_s))
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
+    hybrot_under(prefix, args, Duration::from_secs(limit_s))
 }
 
 fn s(p: &Path) -> String {
@@ -248,18 +244,15 @@ fn a_nerve_without_neurons_is_refused_loudly_and_map_overrides() {
 /// (the reference: PD from the intracellular channel, LP from the nerve's largest
 /// units, `scripts/gnb_reference_bursts.py`).
 #[test]
+#[ignore = "needs ../shared/data (beside the checkout) and python3 with numpy: cargo test -- --include-ignored"]
 fn the_real_excerpt_is_flagged_low_confidence_and_finds_lp_and_pd() {
     let root = hybrot_integration_tests::workspace();
     let csv = root.join("../shared/data/gnb-interplay/example_var_exp1.csv");
-    if !csv.exists() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "{} is missing: CI must have ../shared/data",
-            csv.display()
-        );
-        println!("SKIPPED: {} not found", csv.display());
-        return;
-    }
+    assert!(
+        csv.exists(),
+        "needs {} (../shared/data beside the checkout)",
+        csv.display()
+    );
     let dir = tempfile::tempdir().unwrap();
     let prefix = TestPrefix::new("spikes_gnb");
     let p = |n: &str| dir.path().join(n);

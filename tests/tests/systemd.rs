@@ -15,10 +15,6 @@ use hybrot_integration_tests::*;
 use hybrot_ipc_schema::Stage;
 use hybrot_runtime::liveness;
 
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
-
 /// Every datagram that arrives on `sock` until `done` says the messages so far are
 /// enough, or `limit` passes.
 fn collect_until(
@@ -242,18 +238,15 @@ fn zero_output_on_the_stand_in_comedi_board_writes_0_v_to_every_ao_channel() {
 }
 
 #[test]
+#[ignore = "needs systemd-analyze (apt-get install systemd): cargo test -- --include-ignored"]
 fn the_units_pass_systemd_analyze_verify_as_installed() {
     let analyze = std::process::Command::new("systemd-analyze")
         .arg("--version")
         .output();
-    if analyze.is_err() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "systemd-analyze is missing (.ci/run installs the systemd package)"
-        );
-        eprintln!("SKIPPED: systemd-analyze not found (apt-get install systemd)");
-        return;
-    }
+    assert!(
+        analyze.is_ok(),
+        "needs systemd-analyze (apt-get install systemd; .ci/run does)"
+    );
     let target_dir = bin_dir().parent().map(PathBuf::from).unwrap();
     let mut cmd = std::process::Command::new(workspace().join("scripts/verify-systemd.sh"));
     cmd.env("CARGO_TARGET_DIR", target_dir);

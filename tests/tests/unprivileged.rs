@@ -2,8 +2,8 @@
 //! iceoryx2 root is per user by default, a root directory we cannot write is
 //! named in the error with its owner and mode, and nothing is left in /dev/shm.
 //!
-//! Switching to another uid needs root; as anyone else these tests print
-//! SKIPPED and return, except under CI (`CI` set), where skipping fails.
+//! Switching to another uid needs root: the tests are `#[ignore = "needs root"]`
+//! (run with `--include-ignored`, as CI does; as anyone else they then fail).
 
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
@@ -17,17 +17,13 @@ use hybrot_integration_tests::*;
 /// `nobody`: present on every Debian system, owns nothing we need.
 const OTHER_UID: u32 = 65534;
 
-fn running_as_root(test: &str) -> bool {
+fn require_root(test: &str) {
     // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } == 0 {
-        return true;
-    }
+    let root = unsafe { libc::geteuid() } == 0;
     assert!(
-        std::env::var_os("CI").is_none(),
-        "{test} needs root, and CI must run it (CI is set)"
+        root,
+        "{test} needs root (it runs a pipeline as uid {OTHER_UID})"
     );
-    eprintln!("SKIPPED {test}: needs root to run a pipeline as uid {OTHER_UID}");
-    false
 }
 
 /// `binary args` as uid/gid [`OTHER_UID`], environment kept (the prefix).
@@ -62,10 +58,9 @@ fn shm_files(prefix: &str) -> Vec<PathBuf> {
 }
 
 #[test]
+#[ignore = "needs root: cargo test -- --include-ignored"]
 fn another_user_is_told_which_root_directory_is_not_theirs_and_nothing_is_left_behind() {
-    if !running_as_root("another_user_is_told_which_root_directory_is_not_theirs") {
-        return;
-    }
+    require_root("another_user_is_told_which_root_directory_is_not_theirs");
     let prefix = TestPrefix::new("unpriv_refused");
     // What root's first run leaves: iceoryx2's root, root's own, mode 0750.
     let parent = tempfile::tempdir().unwrap();
@@ -104,10 +99,9 @@ fn another_user_is_told_which_root_directory_is_not_theirs_and_nothing_is_left_b
 }
 
 #[test]
+#[ignore = "needs root: cargo test -- --include-ignored"]
 fn another_user_runs_the_closed_loop_in_a_root_of_their_own_and_status_finds_it() {
-    if !running_as_root("another_user_runs_the_closed_loop_in_a_root_of_their_own") {
-        return;
-    }
+    require_root("another_user_runs_the_closed_loop_in_a_root_of_their_own");
     let prefix = TestPrefix::new("unpriv_run");
     // The situation: root has used iceoryx2 first. Any node of root's
     // creates root's default root (mode 0750) if no run before did.

@@ -202,13 +202,11 @@ mod tests {
     use super::*;
 
     #[test]
+    #[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
     fn the_default_is_row_zero_of_the_published_file() {
-        let Some(path) = crate::test_data::shared_data(
+        let path = crate::test_data::shared_data(
             "gnb-burst-reset/derived_close_to_xo_circuit_parameters_078.csv",
-        ) else {
-            eprintln!("SKIP: ../shared/data is absent (the embedded default is not checked)");
-            return;
-        };
+        );
         let text = std::fs::read_to_string(path).expect("read");
         let mut lines = text.lines();
         let header = lines.next().expect("header");
