@@ -7,6 +7,83 @@ use crate::AlgoError;
 /// exactly from `i·frequency mod rate` and never accumulates rounding drift.
 const SCALE: f64 = 1e6;
 
+/// The loopback test's wave, and the keys of the configuration's
+/// `[acquire.square]` (beside the card's wiring, `output_channel` and
+/// `wired_input`): deserialized straight into this struct, checked by
+/// [`Self::validate`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SquareParams {
+    pub frequency_hz: f64,
+    /// Fraction of each period at `high_v`.
+    pub duty: f64,
+    pub low_v: f32,
+    pub high_v: f32,
+}
+
+impl Default for SquareParams {
+    /// 100 Hz, 50 % duty, 0 → 1 V.
+    fn default() -> Self {
+        Self {
+            frequency_hz: 100.0,
+            duty: 0.5,
+            low_v: 0.0,
+            high_v: 1.0,
+        }
+    }
+}
+
+impl SquareParams {
+    /// A wave the loopback can time at `sample_rate_hz`: a frequency in (0,
+    /// rate / 2] (two samples a period at least), a duty in (0, 1) and two
+    /// distinct finite levels (both edges occur).
+    pub fn validate(&self, sample_rate_hz: f64) -> Result<(), AlgoError> {
+        let nyquist = sample_rate_hz / 2.0;
+        if !(self.frequency_hz.is_finite()
+            && self.frequency_hz > 0.0
+            && self.frequency_hz <= nyquist)
+        {
+            return Err(AlgoError::invalid(
+                "frequency_hz",
+                format!(
+                    "{} is outside (0, {nyquist}] Hz (half the sample rate)",
+                    self.frequency_hz
+                ),
+            ));
+        }
+        if !(self.duty > 0.0 && self.duty < 1.0) {
+            return Err(AlgoError::invalid(
+                "duty",
+                format!("{} is outside (0, 1)", self.duty),
+            ));
+        }
+        for (name, v) in [("low_v", self.low_v), ("high_v", self.high_v)] {
+            if !v.is_finite() {
+                return Err(AlgoError::invalid(name, format!("{v} is not finite")));
+            }
+        }
+        if self.low_v == self.high_v {
+            return Err(AlgoError::invalid(
+                "high_v/low_v",
+                format!("both levels are {} V: the wave has no edge", self.high_v),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The wave at `sample_rate_hz`.
+    pub fn wave(&self, sample_rate_hz: f64) -> Result<SquareWave, AlgoError> {
+        self.validate(sample_rate_hz)?;
+        SquareWave::new(
+            sample_rate_hz,
+            self.frequency_hz,
+            self.duty,
+            self.low_v,
+            self.high_v,
+        )
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SquareWave {
     rate_uhz: u128,

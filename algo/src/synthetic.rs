@@ -152,8 +152,15 @@ impl SyntheticParams {
     /// Checks ranges and that LP < PY < PD < next LP, with room for each burst, for
     /// every period in [0.4, 3] s (the onsets are linear in T, so the ends suffice).
     pub fn validate(&self) -> Result<(), AlgoError> {
-        let finite_in = |name: &'static str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && v >= lo && v <= hi {
+        // Generic so that an f32 shows as f32 (`-0.01`, not its f64 widening).
+        fn finite_in<T: Into<f64> + Copy + std::fmt::Display>(
+            name: &'static str,
+            v: T,
+            lo: f64,
+            hi: f64,
+        ) -> Result<(), AlgoError> {
+            let x: f64 = v.into();
+            if x.is_finite() && x >= lo && x <= hi {
                 Ok(())
             } else {
                 Err(AlgoError::invalid(
@@ -161,18 +168,7 @@ impl SyntheticParams {
                     format!("{v} is outside [{lo}, {hi}]"),
                 ))
             }
-        };
-        // An f32 shown as f32 (`-0.01`, not its f64 widening).
-        let finite_in32 = |name: &'static str, v: f32, lo: f32, hi: f32| {
-            if v.is_finite() && v >= lo && v <= hi {
-                Ok(())
-            } else {
-                Err(AlgoError::invalid(
-                    name,
-                    format!("{v} is outside [{lo}, {hi}]"),
-                ))
-            }
-        };
+        }
         finite_in("sample_rate_hz", self.sample_rate_hz, 1_000.0, 1_000_000.0)?;
         finite_in(
             "mean_period_s",
@@ -191,10 +187,10 @@ impl SyntheticParams {
         finite_in("lp_pd_offset_s", self.lp_pd_offset_s, -1.0, 1.0)?;
         finite_in("py_pd_slope", self.py_pd_slope, 0.0, 1.0)?;
         finite_in("py_pd_offset_s", self.py_pd_offset_s, -1.0, 1.0)?;
-        finite_in32("noise_v", self.noise_v, 0.0, 1e3)?;
-        finite_in32("lp_spike_v", self.lp_spike_v, 0.0, 1e3)?;
-        finite_in32("py_spike_v", self.py_spike_v, 0.0, 1e3)?;
-        finite_in32("pd_spike_v", self.pd_spike_v, 0.0, 1e3)?;
+        finite_in("noise_v", self.noise_v, 0.0, 1e3)?;
+        finite_in("lp_spike_v", self.lp_spike_v, 0.0, 1e3)?;
+        finite_in("py_spike_v", self.py_spike_v, 0.0, 1e3)?;
+        finite_in("pd_spike_v", self.pd_spike_v, 0.0, 1e3)?;
         finite_in(
             "current_gain_s_per_na",
             self.current_gain_s_per_na,
@@ -210,7 +206,7 @@ impl SyntheticParams {
         finite_in("lp_py_overlap_s", self.lp_py_overlap_s, 0.0, 0.05)?;
         finite_in("amplitude_drift", self.amplitude_drift, 0.0, 0.4)?;
         finite_in("noise_drift", self.noise_drift, 0.0, 0.4)?;
-        finite_in32("mains_v", self.mains_v, 0.0, 1e3)?;
+        finite_in("mains_v", self.mains_v, 0.0, 1e3)?;
         finite_in("mains_hz", self.mains_hz, 10.0, 100.0)?;
         if 3.0 * self.mains_hz >= 0.5 * self.sample_rate_hz {
             return Err(AlgoError::invalid(

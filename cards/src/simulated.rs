@@ -243,14 +243,10 @@ pub(crate) fn open_source(
             })
         }
         CardSettings::Square(s) => {
-            let wave = SquareWave::new(
-                settings.pipeline.sample_rate_hz,
-                s.frequency_hz,
-                s.duty,
-                s.low_v,
-                s.high_v,
-            )
-            .map_err(|e| CardError::Parameters(e.to_string()))?;
+            let wave = s
+                .wave
+                .wave(settings.pipeline.sample_rate_hz)
+                .map_err(|e| CardError::Parameters(e.to_string()))?;
             Box::new(SquareCard {
                 wave,
                 outputs,
@@ -300,10 +296,7 @@ mod tests {
         let mut settings = Settings::default();
         settings.pipeline.channels = vec!["square".into(), "loopback".into()];
         settings.acquire.card = CardSettings::Square(hybrot_config::SquareSettings {
-            frequency_hz: 100.0,
-            duty: 0.5,
-            low_v: 0.0,
-            high_v: 1.0,
+            wave: hybrot_config::SquareParams::default(),
             output_channel: 0,
             wired_input: 1,
         });

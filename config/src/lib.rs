@@ -29,6 +29,7 @@ pub use hybrot_algo::fsm::FsmParams;
 /// file's text resolves to them through their `name` methods.
 pub use hybrot_algo::pyloric_model::{ChannelSignal, CircuitParameters, PreparationParams};
 pub use hybrot_algo::safety::SafetyLimits;
+pub use hybrot_algo::square::SquareParams;
 pub use hybrot_algo::synthetic::SyntheticParams;
 pub use hybrot_algo::{Label, LabelRotation};
 pub use hybrot_recording::{Compression, SampleEncoding};
@@ -495,10 +496,9 @@ pub enum CircuitSource {
 /// another input: the loopback delay test.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SquareSettings {
-    pub frequency_hz: f64,
-    pub duty: f64,
-    pub low_v: f32,
-    pub high_v: f32,
+    /// The wave (every key of the section but the two below), valid at the
+    /// pipeline's rate: resolution runs [`SquareParams::validate`].
+    pub wave: SquareParams,
     pub output_channel: usize,
     pub wired_input: usize,
 }

@@ -204,7 +204,7 @@ pub struct Acquire {
     #[serde(deserialize_with = "spanned_table")]
     pub synthetic: Field<LibrarySection>,
     #[serde(deserialize_with = "spanned_table")]
-    pub square: Field<Square>,
+    pub square: Field<LibrarySection>,
     #[serde(deserialize_with = "spanned_table")]
     pub model: Field<Model>,
     pub block_max_samples: Field<Int>,
@@ -368,13 +368,15 @@ pub struct Conductances {
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct Square {
-    pub frequency_hz: Field<Num>,
-    pub duty: Field<Num>,
-    pub low_v: Field<Num>,
-    pub high_v: Field<Num>,
+pub struct SquareCard {
     pub output_channel: Field<Int>,
     pub wired_input: Field<Int>,
+}
+
+impl SquareCard {
+    /// The square card's own keys in `[acquire.square]`; the rest are
+    /// `hybrot_algo::square::SquareParams`'.
+    pub const KEYS: &'static [&'static str] = &["output_channel", "wired_input"];
 }
 
 #[derive(Debug, Default, Deserialize)]

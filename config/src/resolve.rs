@@ -21,8 +21,8 @@ use crate::{
     Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
     PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Respawn, Robot,
     RobotKind, RobotRescue, RobotSettings, RobotUdp, SafetyLimits, SampleEncoding, Settings,
-    SquareSettings, SyntheticParams, SyntheticSettings, ThresholdLevel, ThresholdMethod, Wait,
-    WindowStage,
+    SquareParams, SquareSettings, SyntheticParams, SyntheticSettings, ThresholdLevel,
+    ThresholdMethod, Wait, WindowStage,
 };
 use hybrot_algo::pyloric_model::network::MAX_DT_MS;
 use hybrot_algo::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
@@ -145,7 +145,19 @@ impl Cx<'_> {
         let message = format!("refused by {owner}: {reason}");
         if let Some((key, span)) = section.refused_key(name) {
             let message = format!("{message}; found {}", self.found(&span));
-            return self.err(Some(span), &format!("{}.{key}", section.name), message);
+            // A value the section's key is checked against (the sample rate a
+            // frequency must fit): the later of the two is pointed at.
+            let other = elsewhere
+                .iter()
+                .filter(|(n, _, _)| name.split('/').any(|p| p == *n))
+                .filter_map(|(_, _, s)| s.clone());
+            let at = later(
+                &[Some(span)]
+                    .into_iter()
+                    .chain(other.map(Some))
+                    .collect::<Vec<_>>(),
+            );
+            return self.err(at, &format!("{}.{key}", section.name), message);
         }
         if let Some((_, key, span)) = elsewhere
             .iter()
@@ -576,11 +588,7 @@ impl Cx<'_> {
                 let card = span_of(&a.card);
                 CardSettings::PyloricModel(Box::new(self.model(m, section, card, rp, p)?))
             }
-            Kind::Square => {
-                let default = raw::Square::default();
-                let s = a.square.as_ref().map_or(&default, |s| s.get_ref());
-                CardSettings::Square(self.square(s, rp, p)?)
-            }
+            Kind::Square => CardSettings::Square(self.square(rp, p)?),
             Kind::Comedi => CardSettings::Comedi(self.comedi(table, rp, p)?),
         })
     }
@@ -1199,59 +1207,27 @@ impl Cx<'_> {
         Ok((circuit, CircuitSource::Table))
     }
 
-    fn square(&self, s: &raw::Square, rp: &raw::Pipeline, p: &Pipeline) -> Res<SquareSettings> {
-        let nyquist = p.sample_rate_hz / 2.0;
-        let frequency_hz = self.num(
-            &s.frequency_hz,
-            "acquire.square.frequency_hz",
-            100.0,
-            "a number > 0 (Hz)",
-            |x| x > 0.0,
-        )?;
-        if frequency_hz > nyquist {
-            return Err(self.err(
-                later(&[span_of(&s.frequency_hz), span_of(&rp.sample_rate_hz)]),
-                "acquire.square.frequency_hz",
-                format!(
-                    "expected a frequency in (0, {}] Hz (half of pipeline.sample_rate_hz), \
-                     found {}",
-                    show(nyquist),
-                    show(frequency_hz)
-                ),
-            ));
-        }
-        let duty = self.num(
-            &s.duty,
-            "acquire.square.duty",
-            0.5,
-            "a number in (0, 1)",
-            |x| x > 0.0 && x < 1.0,
-        )?;
-        let any = |_: f64| true;
-        let low_v = self.num32(
-            &s.low_v,
-            "acquire.square.low_v",
-            0.0,
-            "a number (volts)",
-            any,
-        )?;
-        let high_v = self.num32(
-            &s.high_v,
-            "acquire.square.high_v",
-            1.0,
-            "a number (volts)",
-            any,
-        )?;
-        if high_v == low_v {
-            return Err(self.err(
-                later(&[span_of(&s.low_v), span_of(&s.high_v)]),
-                "acquire.square.high_v",
-                format!(
-                    "expected a level different from acquire.square.low_v, found both = {}",
-                    show(f64::from(high_v))
-                ),
-            ));
-        }
+    /// `[acquire.square]`: the card's wiring here, the wave [`SquareParams`]'.
+    fn square(&self, rp: &raw::Pipeline, p: &Pipeline) -> Res<SquareSettings> {
+        let mut section = Section::find(self.text, &["acquire", "square"]);
+        let s: raw::SquareCard = section
+            .split_off(raw::SquareCard::KEYS)
+            .parse()
+            .map_err(|e| self.toml(&e))?;
+        let wave: SquareParams = section.parse().map_err(|e| self.toml(&e))?;
+        wave.validate(p.sample_rate_hz).map_err(|e| {
+            self.refused(
+                &section,
+                e,
+                "the square wave",
+                section.span.clone(),
+                &[(
+                    "frequency_hz",
+                    "pipeline.sample_rate_hz",
+                    span_of(&rp.sample_rate_hz),
+                )],
+            )
+        })?;
         let output_channel = self.output(&s.output_channel, "acquire.square.output_channel")?;
         let key = "acquire.square.wired_input";
         if let Some(v) = &s.wired_input {
@@ -1265,10 +1241,7 @@ impl Cx<'_> {
         }
         let wired_input = self.channel(&s.wired_input, key, 1, &rp.channels, p.channels.len())?;
         Ok(SquareSettings {
-            frequency_hz,
-            duty,
-            low_v,
-            high_v,
+            wave,
             output_channel,
             wired_input,
         })

@@ -133,10 +133,12 @@ fn loopback_toml_parses() {
     assert_eq!(
         s.acquire.card,
         CardSettings::Square(SquareSettings {
-            frequency_hz: 100.0,
-            duty: 0.5,
-            low_v: 0.0,
-            high_v: 1.0,
+            wave: SquareParams {
+                frequency_hz: 100.0,
+                duty: 0.5,
+                low_v: 0.0,
+                high_v: 1.0,
+            },
             output_channel: 0,
             wired_input: 1
         })
@@ -156,7 +158,9 @@ fn loopback_toml_parses() {
     let CardSettings::Square(sq) = s.acquire.card else {
         unreachable!()
     };
-    assert!(sq.high_v.abs() * s.inject.amplifier_na_per_volt <= s.inject.limits.max_current_na);
+    assert!(
+        sq.wave.high_v.abs() * s.inject.amplifier_na_per_volt <= s.inject.limits.max_current_na
+    );
 }
 
 /// AI channel i, range 0, ground, for each of `n` pipeline channels.
@@ -486,10 +490,12 @@ fn section_defaults_apply_when_only_the_selector_is_given() {
     assert_eq!(
         s.acquire.card,
         CardSettings::Square(SquareSettings {
-            frequency_hz: 100.0,
-            duty: 0.5,
-            low_v: 0.0,
-            high_v: 1.0,
+            wave: SquareParams {
+                frequency_hz: 100.0,
+                duty: 0.5,
+                low_v: 0.0,
+                high_v: 1.0,
+            },
             output_channel: 0,
             wired_input: 1
         })
@@ -1086,7 +1092,7 @@ fn square_card_rules() {
         &format!("{s}frequency_hz = 0\n"),
         4,
         16,
-        &["acquire.square.frequency_hz", "> 0"],
+        &["acquire.square.frequency_hz", "0 is outside (0, 5000] Hz"],
     );
     check(
         &format!("{s}frequency_hz = 5001\n"),
@@ -1118,25 +1124,20 @@ fn square_card_rules() {
         &format!("{s}high_v = 0.0\n"),
         4,
         10,
-        &[
-            "acquire.square.high_v",
-            "different from acquire.square.low_v",
-        ],
+        &["acquire.square.high_v", "both levels are 0 V"],
     );
+    // The key written is pointed at.
     check(
         &format!("{s}low_v = 1.0\n"),
         4,
         9,
-        &[
-            "acquire.square.high_v",
-            "different from acquire.square.low_v",
-        ],
+        &["acquire.square.low_v", "both levels are 1 V"],
     );
     check(
         &format!("{s}low_v = nan\n"),
         4,
         9,
-        &["acquire.square.low_v", "a number"],
+        &["acquire.square.low_v", "NaN is not finite"],
     );
     check(
         &format!("{s}output_channel = -2\n"),
