@@ -4,7 +4,7 @@
 //! burst, PD burst), with the cycle count and the period's mean ± sd.
 //!
 //! Cycles are built from burst onsets with the control stage's own rule
-//! ([`CycleTracker`]: LP, then the latest PY, then the latest PD, closed by the next
+//! ([`CycleTracker`](hybrot_algo::intervals::CycleTracker): LP, then the latest PY, then the latest PD, closed by the next
 //! LP), from one of two sources:
 //! - `truth`: `/truth/bursts`, onsets and offsets both known;
 //! - `events`: the FSM's onsets (`/fsm/events`), with each burst's offset

@@ -6,8 +6,8 @@
 //!   loop, deterministic, `--speed 1|N|max`), into a new recording;
 //! - `hybrot latency FILE.mcap [B.mcap]`: the latency report of a recording (two side by side);
 //! - `hybrot loopback`: the square-wave pass-through delay test;
-//! - `hybrot train --from FILE.mcap --classifier kmeans|mlp --out MODEL`: trains a
-//!   window sorter;
+//! - `hybrot train --from FILE.mcap --classifier kmeans|mlp|spikes --out MODEL`:
+//!   trains a sorter;
 //! - `hybrot evaluate FILE.mcap`: sorting accuracy against ground truth or the
 //!   threshold classifier, of the recorded sorting or of an offline re-sort
 //!   (without a reference, the internal report);
@@ -22,6 +22,11 @@
 //! - `hybrot reset-state`: clears the stages' saved state before a new run (systemd);
 //! - `hybrot zero-output`: the card's analog outputs to 0 V once inject has stopped
 //!   (systemd's `ExecStopPost=`).
+
+// The doc comments on the argument structs are clap's `--help` text, printed
+// verbatim: `<FILE>` and `[,START_S]` are what a user reads there, not rustdoc
+// markup to escape.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
 mod devices;
 mod evaluate;

@@ -147,9 +147,9 @@ pub struct PhaseTable(pub [Label; PHASE_BINS]);
 
 impl PhaseTable {
     /// The majority label of the training spikes of each bin (noise where no
-    /// label has half of them). A bin where fewer than [`MIN_BIN_SPIKES`] fell
+    /// label has half of them). A bin where fewer than `MIN_BIN_SPIKES` fell
     /// says nothing by itself: it takes its neighbours' neuron when the nearest
-    /// bins with evidence on both sides, at most [`MAX_GAP_BINS`] away, agree (a gap inside a neuron's stretch
+    /// bins with evidence on both sides, at most `MAX_GAP_BINS` away, agree (a gap inside a neuron's stretch
     /// of the cycle must not silence it in another recording), else noise (a
     /// stretch no training spike reached is not widened). `None` when every
     /// bin is noise.
