@@ -20,17 +20,68 @@ use crate::AlgoError;
 /// Re-arm level as a fraction of the threshold.
 pub const REARM_FRACTION: f64 = 0.8;
 
-/// The trigger's parameters, as configured.
+/// The trigger's parameters: also `[control.robot_rescue]`'s (the file gives
+/// degrees and milliseconds; the config converts and runs [`Self::validate`], so
+/// its defaults and ranges are these).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RescueParams {
-    /// |hip angle| past which a pulse is sent (rad, > 0).
+    /// |hip angle| past which a pulse is sent (rad, in (0, π/4): π/4 is the fall).
     pub threshold_rad: f64,
-    /// Pulse current (nA, finite; negative hyperpolarises).
+    /// Pulse current (nA, finite, < 0: hyperpolarising, which delays PD's burst).
     pub current_na: f32,
     /// Pulse length (ns, > 0).
     pub duration_ns: u64,
     /// Shortest time between two pulses' starts (ns, >= `duration_ns`).
     pub refractory_ns: u64,
+}
+
+impl Default for RescueParams {
+    /// 20°, −2 nA for 200 ms, at most one pulse a second.
+    fn default() -> Self {
+        Self {
+            threshold_rad: 20f64.to_radians(),
+            current_na: -2.0,
+            duration_ns: 200_000_000,
+            refractory_ns: 1_000_000_000,
+        }
+    }
+}
+
+impl RescueParams {
+    pub fn validate(&self) -> Result<(), AlgoError> {
+        let p = self;
+        let fall = std::f64::consts::FRAC_PI_4;
+        if !(p.threshold_rad > 0.0 && p.threshold_rad < fall) {
+            return Err(AlgoError::invalid(
+                "threshold_rad",
+                format!(
+                    "{}° is outside (0°, 45°) (45° is the fall)",
+                    p.threshold_rad.to_degrees()
+                ),
+            ));
+        }
+        if !(p.current_na.is_finite() && p.current_na < 0.0) {
+            return Err(AlgoError::invalid(
+                "current_na",
+                format!("{} nA is not < 0 (hyperpolarising)", p.current_na),
+            ));
+        }
+        if p.duration_ns == 0 {
+            return Err(AlgoError::invalid("duration_ns", "0 ms: must be > 0"));
+        }
+        if p.refractory_ns < p.duration_ns {
+            return Err(AlgoError::invalid(
+                "refractory_ns/duration_ns",
+                format!(
+                    "{} ms is shorter than the pulse's duration ({} ms): a pulse must end \
+                     before the next may start",
+                    p.refractory_ns as f64 / 1e6,
+                    p.duration_ns as f64 / 1e6
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// A pulse the trigger asks for.
@@ -53,31 +104,8 @@ pub struct RescueTrigger {
 
 impl RescueTrigger {
     pub fn new(params: RescueParams) -> Result<Self, AlgoError> {
+        params.validate()?;
         let p = params;
-        if !(p.threshold_rad > 0.0 && p.threshold_rad.is_finite()) {
-            return Err(AlgoError::invalid(
-                "threshold_rad",
-                format!("must be a finite number > 0, got {}", p.threshold_rad),
-            ));
-        }
-        if !p.current_na.is_finite() {
-            return Err(AlgoError::invalid(
-                "current_na",
-                format!("must be finite, got {}", p.current_na),
-            ));
-        }
-        if p.duration_ns == 0 {
-            return Err(AlgoError::invalid("duration_ns", "must be > 0"));
-        }
-        if p.refractory_ns < p.duration_ns {
-            return Err(AlgoError::invalid(
-                "refractory_ns",
-                format!(
-                    "must be at least the pulse's duration ({} ns), got {}",
-                    p.duration_ns, p.refractory_ns
-                ),
-            ));
-        }
         Ok(Self {
             params,
             rearm_rad: REARM_FRACTION * p.threshold_rad,
@@ -146,13 +174,13 @@ mod tests {
     const DEG: f64 = std::f64::consts::PI / 180.0;
 
     fn trigger() -> RescueTrigger {
-        RescueTrigger::new(RescueParams {
-            threshold_rad: 20.0 * DEG,
-            current_na: -2.0,
-            duration_ns: 200 * MS,
-            refractory_ns: 1000 * MS,
-        })
-        .unwrap()
+        let p = RescueParams::default();
+        assert_eq!(
+            (p.current_na, p.duration_ns, p.refractory_ns),
+            (-2.0, 200 * MS, 1000 * MS)
+        );
+        assert!((p.threshold_rad - 20.0 * DEG).abs() < 1e-12);
+        RescueTrigger::new(p).unwrap()
     }
 
     /// Feeds `(angle_deg, fallen)` states 10 ms apart from `t0`; returns the
@@ -294,6 +322,14 @@ mod tests {
             },
             RescueParams {
                 current_na: f32::INFINITY,
+                ..ok
+            },
+            RescueParams {
+                current_na: 1.0,
+                ..ok
+            },
+            RescueParams {
+                threshold_rad: 45.0 * DEG,
                 ..ok
             },
             RescueParams {

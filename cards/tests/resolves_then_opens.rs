@@ -1,5 +1,5 @@
 //! Issue 21, "a config key is defined once": a file's `[acquire.synthetic]`,
-//! `[fsm]` and `[inject]` limits resolve to the libraries' own parameter types,
+//! `[fsm]`, `[control.robot_rescue]` and `[inject]` limits resolve to the libraries' own parameter types,
 //! whose `Default` and `validate` are the only defaults and ranges. So a value
 //! that resolves also opens (the card, the FSM, the safety planner), and a value
 //! the library refuses is refused when the file loads, at a file:line:column
@@ -8,10 +8,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use hybrot_algo::fsm::SequenceFsm;
+use hybrot_algo::rescue::{RescueParams, RescueTrigger};
 use hybrot_algo::safety::{OutputPlanner, SafetyLimits};
 use hybrot_algo::synthetic::SyntheticParams;
 use hybrot_cards::simulated::open_preparation;
-use hybrot_config::parse;
+use hybrot_config::{parse, Policy};
 use proptest::prelude::*;
 
 /// A float key's value: mostly around its plausible range, sometimes absurd.
@@ -37,6 +38,8 @@ struct Drawn {
     py_units: Option<i64>,
     fsm: (Option<i64>, Option<i64>),
     inject: Vec<(&'static str, f64)>,
+    /// `None`: the default policy; else robot-rescue with these keys.
+    rescue: Option<Vec<(&'static str, f64)>>,
 }
 
 fn keyed(
@@ -74,6 +77,15 @@ fn drawn() -> impl Strategy<Value = Drawn> {
         // of its own.
         ("watchdog_ms", float_value(150.0, 5_000.0).boxed()),
     ]);
+    let rescue = proptest::option::weighted(
+        0.4,
+        keyed(vec![
+            ("threshold_deg", float_value(0.0, 45.0).boxed()),
+            ("current_na", float_value(-10.0, 0.0).boxed()),
+            ("duration_ms", float_value(0.0, 1000.0).boxed()),
+            ("refractory_ms", float_value(0.0, 2000.0).boxed()),
+        ]),
+    );
     (
         // Around the generator's 1 kHz floor (a faster rate meets the config's own
         // rules on spin times and windows, which are not the generator's).
@@ -88,14 +100,18 @@ fn drawn() -> impl Strategy<Value = Drawn> {
             proptest::option::weighted(0.3, -2i64..6),
         ),
         inject,
+        rescue,
     )
-        .prop_map(|(sample_rate_hz, synthetic, py_units, fsm, inject)| Drawn {
-            sample_rate_hz,
-            synthetic,
-            py_units,
-            fsm,
-            inject,
-        })
+        .prop_map(
+            |(sample_rate_hz, synthetic, py_units, fsm, inject, rescue)| Drawn {
+                sample_rate_hz,
+                synthetic,
+                py_units,
+                fsm,
+                inject,
+                rescue,
+            },
+        )
 }
 
 impl Drawn {
@@ -122,7 +138,29 @@ impl Drawn {
         for (k, v) in &self.inject {
             t += &format!("{k} = {}\n", toml_float(*v));
         }
+        if let Some(keys) = &self.rescue {
+            t += "[control]\npolicy = \"robot-rescue\"\n[control.robot_rescue]\n";
+            for (k, v) in keys {
+                t += &format!("{k} = {}\n", toml_float(*v));
+            }
+        }
         t
+    }
+
+    fn rescue_params(&self) -> Option<RescueParams> {
+        let keys = self.rescue.as_ref()?;
+        let mut r = RescueParams::default();
+        let ns = |ms: f64| (ms * 1e6).round().max(0.0) as u64;
+        for &(k, v) in keys {
+            match k {
+                "threshold_deg" => r.threshold_rad = v.to_radians(),
+                "current_na" => r.current_na = v as f32,
+                "duration_ms" => r.duration_ns = ns(v),
+                "refractory_ms" => r.refractory_ns = ns(v),
+                other => unreachable!("{other}"),
+            }
+        }
+        Some(r)
     }
 
     /// The generator's parameters built by hand from the drawn values; `None`
@@ -198,6 +236,9 @@ impl Drawn {
         if self.sample_rate_hz.is_some() {
             keys.push("pipeline.sample_rate_hz".into());
         }
+        for (k, _) in self.rescue.iter().flatten() {
+            keys.push(format!("control.robot_rescue.{k}"));
+        }
         keys
     }
 }
@@ -212,7 +253,8 @@ proptest! {
             .generator()
             .is_some_and(|g| g.validate().is_ok())
             && d.limits().validate().is_ok()
-            && d.fsm_holds();
+            && d.fsm_holds()
+            && d.rescue_params().is_none_or(|r| r.validate().is_ok());
         match parse(&text, "t.toml") {
             Ok(s) => {
                 prop_assert!(library_accepts, "resolved, yet a library refuses:\n{text}");
@@ -221,6 +263,15 @@ proptest! {
                 prop_assert!(OutputPlanner::new(s.inject.limits).is_ok(), "{text}");
                 prop_assert_eq!(s.inject.limits, d.limits());
                 let _ = SequenceFsm::new(s.fsm.params);
+                match (d.rescue_params(), s.control.policy) {
+                    (Some(want), Policy::RobotRescue(got)) => {
+                        prop_assert_eq!(got, want);
+                        prop_assert!(RescueTrigger::new(got).is_ok(), "{text}");
+                    }
+                    (None, Policy::RobotRescue(_)) => prop_assert!(false, "{text}"),
+                    (Some(_), other) => prop_assert!(false, "{other:?}\n{text}"),
+                    (None, _) => {}
+                }
             }
             Err(e) => {
                 prop_assert!(e.line >= 1 && e.column >= 1, "no position: {e}\n{text}");

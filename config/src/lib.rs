@@ -28,6 +28,7 @@ pub use hybrot_algo::fsm::FsmParams;
 /// The value types of the settings, defined once in the crates that own them; the
 /// file's text resolves to them through their `name` methods.
 pub use hybrot_algo::pyloric_model::{ChannelSignal, CircuitParameters, PreparationParams};
+pub use hybrot_algo::rescue::RescueParams;
 pub use hybrot_algo::safety::SafetyLimits;
 pub use hybrot_algo::square::SquareParams;
 pub use hybrot_algo::synthetic::SyntheticParams;
@@ -681,23 +682,10 @@ pub enum Policy {
     /// Copy an input channel to the output (loopback delay test).
     Passthrough(Passthrough),
     /// A hyperpolarising pulse into PD when the robot's hip angle passes a
-    /// threshold (needs the robot: `control.robot.enabled`).
-    RobotRescue(RobotRescue),
-}
-
-/// `robot-rescue`: see `hybrot_algo::rescue`. The file gives the threshold in
-/// degrees; it is radians here.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobotRescue {
-    /// |hip angle to the vertical| that triggers a pulse, in (0, π/4) (π/4 = 45°
-    /// is the fall).
-    pub threshold_rad: f64,
-    /// < 0 (hyperpolarising); clamped by `inject.max_current_na`.
-    pub current_na: f32,
-    /// > 0; cut by `inject.max_pulse_ms`.
-    pub duration_ms: f64,
-    /// Shortest time between two pulses' starts, >= `duration_ms`.
-    pub refractory_ms: f64,
+    /// threshold (needs the robot: `control.robot.enabled`); the pulse is
+    /// clamped by `inject.max_current_na` and cut by `inject.max_pulse_ms` like
+    /// any other.
+    RobotRescue(RescueParams),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

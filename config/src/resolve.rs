@@ -19,8 +19,8 @@ use crate::{
     Acquire, AnalogReference, BurstTriggered, CardSettings, CircuitParameters, CircuitSource,
     Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
     Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
-    PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, Respawn, Robot,
-    RobotKind, RobotRescue, RobotSettings, RobotUdp, SafetyLimits, SampleEncoding, Settings,
+    PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, RescueParams,
+    Respawn, Robot, RobotKind, RobotSettings, RobotUdp, SafetyLimits, SampleEncoding, Settings,
     SquareParams, SquareSettings, SyntheticParams, SyntheticSettings, ThresholdLevel,
     ThresholdMethod, Wait, WindowStage,
 };
@@ -108,6 +108,24 @@ fn plural(n: usize, one: &str, many: &str) -> String {
     format!("{n} {}", if n == 1 { one } else { many })
 }
 
+/// A parameter of a library's struct that the file writes outside the section
+/// the struct is deserialized from (see [`Cx::refused`]).
+struct Elsewhere<'k> {
+    param: &'k str,
+    key: &'k str,
+    written: Option<Range<usize>>,
+}
+
+impl<'k> Elsewhere<'k> {
+    fn at(param: &'k str, key: &'k str, written: Option<Range<usize>>) -> Self {
+        Self {
+            param,
+            key,
+            written,
+        }
+    }
+}
+
 struct Cx<'a> {
     text: &'a str,
     file: &'a str,
@@ -130,44 +148,45 @@ impl Cx<'_> {
     }
 
     /// A library's refusal of the parameters a [`Section`] resolved to, at the
-    /// key it names: the section's own key when written, else one of `elsewhere`
-    /// (parameter name, dotted key, span: a value the section takes from another
-    /// section), else `fallback` (where the section or its card is chosen).
+    /// key it names: the section's own key when written, else one of `elsewhere`,
+    /// else `fallback` (where the section or its card is chosen). Each entry of
+    /// `elsewhere` is a parameter the file writes under another key (another
+    /// section's, another unit's). Of the keys a refusal names
+    /// (`"refractory_ns/duration_ns"`), the one written last is pointed at: the
+    /// one the reader most likely just changed.
     fn refused(
         &self,
         section: &Section<'_>,
         e: hybrot_algo::AlgoError,
         owner: &str,
         fallback: Option<Range<usize>>,
-        elsewhere: &[(&str, &str, Option<Range<usize>>)],
+        elsewhere: &[Elsewhere<'_>],
     ) -> ConfigError {
         let hybrot_algo::AlgoError::InvalidParameter { name, reason } = e;
         let message = format!("refused by {owner}: {reason}");
+        let named = |n: &str| name.split('/').any(|p| p == n);
         if let Some((key, span)) = section.refused_key(name) {
             let message = format!("{message}; found {}", self.found(&span));
             // A value the section's key is checked against (the sample rate a
-            // frequency must fit): the later of the two is pointed at.
-            let other = elsewhere
+            // frequency must fit) may be the later one.
+            let against = elsewhere
                 .iter()
-                .filter(|(n, _, _)| name.split('/').any(|p| p == *n))
-                .filter_map(|(_, _, s)| s.clone());
-            let at = later(
-                &[Some(span)]
-                    .into_iter()
-                    .chain(other.map(Some))
-                    .collect::<Vec<_>>(),
-            );
+                .filter(|w| named(w.param))
+                .map(|w| w.written.clone());
+            let at = later(&[Some(span)].into_iter().chain(against).collect::<Vec<_>>());
             return self.err(at, &format!("{}.{key}", section.name), message);
         }
-        if let Some((_, key, span)) = elsewhere
-            .iter()
-            .find(|(n, _, _)| name.split('/').any(|p| p == *n))
-        {
-            let message = match span {
-                Some(s) => format!("{message}; found {}", self.found(s)),
-                None => message,
-            };
-            return self.err(span.clone().or(fallback), key, message);
+        let matching = elsewhere.iter().filter(|w| named(w.param));
+        let written = matching
+            .clone()
+            .filter_map(|w| w.written.clone().map(|s| (w, s)))
+            .max_by_key(|(_, s)| s.start);
+        if let Some((w, span)) = written {
+            let message = format!("{message}; found {}", self.found(&span));
+            return self.err(Some(span), w.key, message);
+        }
+        if let Some(w) = matching.clone().next() {
+            return self.err(fallback, w.key, message);
         }
         let first = name.split('/').next().unwrap_or(name);
         self.err(fallback, &format!("{}.{first}", section.name), message)
@@ -745,7 +764,7 @@ impl Cx<'_> {
                 e,
                 "the synthetic preparation",
                 later(&[section.span.clone(), fallback]),
-                &[(
+                &[Elsewhere::at(
                     "sample_rate_hz",
                     "pipeline.sample_rate_hz",
                     span_of(&rp.sample_rate_hz),
@@ -1221,7 +1240,7 @@ impl Cx<'_> {
                 e,
                 "the square wave",
                 section.span.clone(),
-                &[(
+                &[Elsewhere::at(
                     "frequency_hz",
                     "pipeline.sample_rate_hz",
                     span_of(&rp.sample_rate_hz),
@@ -1643,55 +1662,79 @@ impl Cx<'_> {
         })
     }
 
-    fn robot_rescue(&self, c: &raw::Control) -> Res<RobotRescue> {
+    /// `[control.robot_rescue]` as [`RescueParams`] (its `Default`, its
+    /// `validate`): the file gives degrees and milliseconds.
+    fn robot_rescue(&self, c: &raw::Control) -> Res<RescueParams> {
         let default = raw::RobotRescue::default();
         let r = c.robot_rescue.as_ref().map_or(&default, |r| r.get_ref());
         let k = |name: &str| format!("control.robot_rescue.{name}");
-        let threshold_deg = self.num(
-            &r.threshold_deg,
-            &k("threshold_deg"),
-            20.0,
-            "a number in (0, 45) (degrees; 45 is the fall)",
-            |x| x > 0.0 && x < 45.0,
-        )?;
-        let duration_ms = self.num(
-            &r.duration_ms,
-            &k("duration_ms"),
-            200.0,
-            "a finite number > 0 (milliseconds)",
-            |x| x > 0.0 && x.is_finite(),
-        )?;
-        let refractory_ms = self.num(
-            &r.refractory_ms,
-            &k("refractory_ms"),
-            1000.0,
-            "a finite number > 0 (milliseconds)",
-            |x| x > 0.0 && x.is_finite(),
-        )?;
-        if refractory_ms < duration_ms {
-            return Err(self.err(
-                later(&[span_of(&r.duration_ms), span_of(&r.refractory_ms)]),
-                &k("refractory_ms"),
-                format!(
-                    "expected at least control.robot_rescue.duration_ms = {} (a pulse must \
-                     end before the next may start), found {}",
-                    show(duration_ms),
-                    show(refractory_ms)
-                ),
-            ));
-        }
-        Ok(RobotRescue {
-            threshold_rad: threshold_deg.to_radians(),
+        let d = RescueParams::default();
+        let any = |_: f64| true;
+        let ns = |ms: f64| (ms * 1e6).round().max(0.0) as u64;
+        let params = RescueParams {
+            threshold_rad: self
+                .num(
+                    &r.threshold_deg,
+                    &k("threshold_deg"),
+                    d.threshold_rad.to_degrees(),
+                    "a number (degrees)",
+                    any,
+                )?
+                .to_radians(),
             current_na: self.num32(
                 &r.current_na,
                 &k("current_na"),
-                -2.0,
-                "a number < 0 (nA; hyperpolarising)",
-                |x| x < 0.0,
+                d.current_na,
+                "a number (nA)",
+                any,
             )?,
-            duration_ms,
-            refractory_ms,
-        })
+            duration_ns: ns(self.num(
+                &r.duration_ms,
+                &k("duration_ms"),
+                d.duration_ns as f64 / 1e6,
+                "a number (milliseconds)",
+                any,
+            )?),
+            refractory_ns: ns(self.num(
+                &r.refractory_ms,
+                &k("refractory_ms"),
+                d.refractory_ns as f64 / 1e6,
+                "a number (milliseconds)",
+                any,
+            )?),
+        };
+        params.validate().map_err(|e| {
+            let keys = [
+                Elsewhere::at(
+                    "threshold_rad",
+                    "control.robot_rescue.threshold_deg",
+                    span_of(&r.threshold_deg),
+                ),
+                Elsewhere::at(
+                    "current_na",
+                    "control.robot_rescue.current_na",
+                    span_of(&r.current_na),
+                ),
+                Elsewhere::at(
+                    "duration_ns",
+                    "control.robot_rescue.duration_ms",
+                    span_of(&r.duration_ms),
+                ),
+                Elsewhere::at(
+                    "refractory_ns",
+                    "control.robot_rescue.refractory_ms",
+                    span_of(&r.refractory_ms),
+                ),
+            ];
+            self.refused(
+                &Section::absent_named("control.robot_rescue"),
+                e,
+                "the rescue trigger",
+                None,
+                &keys,
+            )
+        })?;
+        Ok(params)
     }
 
     fn robot(&self, r: &raw::Robot) -> Res<Robot> {
@@ -1821,18 +1864,18 @@ impl Cx<'_> {
         };
         limits.validate().map_err(|e| {
             let keys = [
-                (
+                Elsewhere::at(
                     "max_current_na",
                     "inject.max_current_na",
                     span_of(&i.max_current_na),
                 ),
-                (
+                Elsewhere::at(
                     "max_pulse_ns",
                     "inject.max_pulse_ms",
                     span_of(&i.max_pulse_ms),
                 ),
-                ("max_duty", "inject.max_duty", span_of(&i.max_duty)),
-                ("watchdog_ns", "inject.watchdog_ms", span_of(&i.watchdog_ms)),
+                Elsewhere::at("max_duty", "inject.max_duty", span_of(&i.max_duty)),
+                Elsewhere::at("watchdog_ns", "inject.watchdog_ms", span_of(&i.watchdog_ms)),
             ];
             self.refused(
                 &Section::absent_named("inject"),

@@ -2007,12 +2007,15 @@ fn robot_rescue_defaults_and_keys() {
     let s = ok("[control]\npolicy = \"robot-rescue\"\n");
     assert_eq!(
         s.control.policy,
-        Policy::RobotRescue(RobotRescue {
-            threshold_rad: 20.0 * deg,
-            current_na: -2.0,
-            duration_ms: 200.0,
-            refractory_ms: 1000.0,
-        })
+        Policy::RobotRescue(RescueParams::default())
+    );
+    let Policy::RobotRescue(d) = s.control.policy else {
+        unreachable!()
+    };
+    assert!((d.threshold_rad - 20.0 * deg).abs() < 1e-15);
+    assert_eq!(
+        (d.current_na, d.duration_ns, d.refractory_ns),
+        (-2.0, 200_000_000, 1_000_000_000)
     );
     let s = ok(
         "[control]\npolicy = \"robot-rescue\"\n[control.robot_rescue]\n\
@@ -2024,8 +2027,8 @@ fn robot_rescue_defaults_and_keys() {
     assert!((r.threshold_rad - 30.0 * deg).abs() < 1e-15);
     // Above inject.max_current_na is allowed here: inject clamps it.
     assert_eq!(
-        (r.current_na, r.duration_ms, r.refractory_ms),
-        (-8.0, 50.0, 50.0)
+        (r.current_na, r.duration_ns, r.refractory_ns),
+        (-8.0, 50_000_000, 50_000_000)
     );
 }
 
@@ -2036,14 +2039,14 @@ fn robot_rescue_rules() {
         (
             "threshold_deg = 0",
             17,
-            &["control.robot_rescue.threshold_deg", "(0, 45)", "found 0"],
+            &["control.robot_rescue.threshold_deg", "(0°, 45°)", "found 0"],
         ),
         (
             "threshold_deg = 45",
             17,
             &[
                 "control.robot_rescue.threshold_deg",
-                "45 is the fall",
+                "45° is the fall",
                 "found 45",
             ],
         ),
@@ -2064,7 +2067,7 @@ fn robot_rescue_rules() {
         (
             "current_na = nan",
             14,
-            &["control.robot_rescue.current_na", "< 0", "found nan"],
+            &["control.robot_rescue.current_na", "a number", "found nan"],
         ),
         (
             "duration_ms = 0",
@@ -2074,12 +2077,16 @@ fn robot_rescue_rules() {
         (
             "duration_ms = inf",
             15,
-            &["control.robot_rescue.duration_ms", "finite", "found inf"],
+            &["control.robot_rescue.duration_ms", "a number", "found inf"],
         ),
         (
             "refractory_ms = -1",
             17,
-            &["control.robot_rescue.refractory_ms", "> 0", "found -1"],
+            &[
+                "control.robot_rescue.refractory_ms",
+                "shorter than the pulse's duration (200 ms)",
+                "found -1",
+            ],
         ),
     ] {
         check(&format!("{p}{line}\n"), 4, column, needles);
@@ -2092,7 +2099,7 @@ fn robot_rescue_rules() {
         17,
         &[
             "control.robot_rescue.refractory_ms",
-            "at least control.robot_rescue.duration_ms = 200",
+            "100 ms is shorter than the pulse's duration (200 ms)",
             "found 100",
         ],
     );
@@ -2101,9 +2108,9 @@ fn robot_rescue_rules() {
         5,
         15,
         &[
-            "control.robot_rescue.refractory_ms",
-            "duration_ms = 600",
-            "found 500",
+            "control.robot_rescue.duration_ms",
+            "500 ms is shorter than the pulse's duration (600 ms)",
+            "found 600",
         ],
     );
     check(

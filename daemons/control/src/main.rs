@@ -42,7 +42,7 @@
 use hybrot_algo::intervals::CycleTracker;
 use hybrot_algo::invariants::LabelRotation;
 use hybrot_algo::oscillators::{Gait, MAX_DT_S};
-use hybrot_algo::rescue::{RescueParams, RescueTrigger};
+use hybrot_algo::rescue::RescueTrigger;
 use hybrot_algo::robot::RobotDrive;
 use hybrot_algo::stimulation::{BurstTrigger, CommandScheduler, Due, StepClock};
 use hybrot_algo::timeline::catch_up;
@@ -450,12 +450,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     }
     let mut rescue = match (&settings.control.policy, &replay) {
         (Policy::RobotRescue(r), None) => Some(Rescue {
-            trigger: RescueTrigger::new(RescueParams {
-                threshold_rad: r.threshold_rad,
-                current_na: r.current_na,
-                duration_ns: (r.duration_ms * 1e6) as u64,
-                refractory_ns: (r.refractory_ms * 1e6) as u64,
-            })?,
+            trigger: RescueTrigger::new(*r)?,
             // A state published while this stage was down is not acted on late.
             states: rt.input_from_now::<RobotState>(service::ROBOT_STATE, Rate::Recorded)?,
         }),
