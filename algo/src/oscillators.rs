@@ -76,7 +76,9 @@ impl Gait {
         }
     }
 
-    /// Checks the GA's gene-space bounds (inclusive) and finiteness.
+    /// Checks the GA's gene-space bounds (inclusive) and finiteness; also the
+    /// `[control.robot]` genome keys' ranges (the file gives degrees, and so do
+    /// these messages).
     pub fn validate(&self) -> Result<(), AlgoError> {
         let check = |name: &'static str, v: f64, lo: f64, hi: f64| {
             if v.is_finite() && (lo..=hi).contains(&v) {
@@ -84,11 +86,23 @@ impl Gait {
             } else {
                 Err(AlgoError::invalid(
                     name,
-                    format!("{v} must be in {lo}..={hi}"),
+                    format!(
+                        "{}° is outside [{}°, {}°]",
+                        // Back from radians: rounded so that -1° reads -1.
+                        (v.to_degrees() * 1e9).round() / 1e9,
+                        lo.to_degrees().round(),
+                        hi.to_degrees().round()
+                    ),
                 ))
             }
         };
-        check("hip_frequency_hz", self.hip_frequency_hz, 0.0, 2.0)?;
+        let hz = self.hip_frequency_hz;
+        if !(hz.is_finite() && (0.0..=2.0).contains(&hz)) {
+            return Err(AlgoError::invalid(
+                "hip_frequency_hz",
+                format!("{hz} Hz is outside [0, 2] Hz"),
+            ));
+        }
         check("hip_amplitude_rad", self.hip_amplitude_rad, 0.0, FRAC_PI_4)?;
         check(
             "knees_amplitude_rad",

@@ -25,6 +25,7 @@
 use std::path::Path;
 
 pub use hybrot_algo::fsm::FsmParams;
+pub use hybrot_algo::oscillators::Gait;
 /// The value types of the settings, defined once in the crates that own them; the
 /// file's text resolves to them through their `name` methods.
 pub use hybrot_algo::pyloric_model::{ChannelSignal, CircuitParameters, PreparationParams};
@@ -654,16 +655,9 @@ pub struct Robot {
     /// The thesis's "other intervals" comparison; anything but `None` runs a second,
     /// rotated-label robot beside the real one.
     pub label_rotation: LabelRotation,
-    /// The GA genome: hip frequency (Hz, 0..=2; knees run at twice it).
-    pub hip_frequency_hz: f64,
-    /// 0..=π/4.
-    pub hip_amplitude_rad: f64,
-    /// −π/4..=π/4, both knees.
-    pub knees_amplitude_rad: f64,
-    /// −π/2..=π/2.
-    pub phase_knee1_rad: f64,
-    /// −π/2..=π/2.
-    pub phase_knee2_rad: f64,
+    /// The GA genome (the file's `hip_frequency_hz` and `*_deg` keys, in
+    /// radians here; valid: resolution runs [`Gait::validate`]).
+    pub gait: Gait,
 }
 
 impl Robot {

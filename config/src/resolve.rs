@@ -18,8 +18,8 @@ use crate::span::error_at;
 use crate::{
     Acquire, AnalogReference, BurstTriggered, CardSettings, CircuitParameters, CircuitSource,
     Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
-    Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline, Policy,
-    PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, RescueParams,
+    Gait, Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline,
+    Policy, PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, RescueParams,
     Respawn, Robot, RobotKind, RobotSettings, RobotUdp, SafetyLimits, SampleEncoding, Settings,
     SquareParams, SquareSettings, SyntheticParams, SyntheticSettings, ThresholdLevel,
     ThresholdMethod, Wait, WindowStage,
@@ -1738,22 +1738,9 @@ impl Cx<'_> {
     }
 
     fn robot(&self, r: &raw::Robot) -> Res<Robot> {
-        use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
         let k = |name: &str| format!("control.robot.{name}");
-        // Checked in degrees, where the user wrote them; the clamp after the
-        // conversion only absorbs rounding, so ±45° stays within the genome's ±π/4.
-        let angle = |f: &Field<Num>, name: &str, default: f64, lo: f64, hi: f64| -> Res<f64> {
-            let deg = self.num(
-                f,
-                &k(name),
-                default,
-                &format!("a number in [{}, {}] (degrees)", show(lo), show(hi)),
-                |x| (lo..=hi).contains(&x),
-            )?;
-            let bound = if hi > 45.0 { FRAC_PI_2 } else { FRAC_PI_4 };
-            Ok(deg.to_radians().clamp(-bound, bound))
-        };
         Ok(Robot {
+            gait: self.gait(r)?,
             enabled: r.enabled.unwrap_or(true),
             rate_hz: self.num(
                 &r.rate_hz,
@@ -1776,24 +1763,84 @@ impl Cx<'_> {
                 &LabelRotation::ALL,
                 LabelRotation::name,
             )?,
+        })
+    }
+
+    /// The genome keys as [`Gait`] (its kinematic seed the defaults, its
+    /// `validate` the ranges); the file gives degrees.
+    fn gait(&self, r: &raw::Robot) -> Res<Gait> {
+        let k = |name: &str| format!("control.robot.{name}");
+        let seed = Gait::kinematic_seed();
+        let any = |_: f64| true;
+        let deg = |f: &Field<Num>, name: &str, default_rad: f64| -> Res<f64> {
+            Ok(self
+                .num(
+                    f,
+                    &k(name),
+                    default_rad.to_degrees(),
+                    "a number (degrees)",
+                    any,
+                )?
+                .to_radians())
+        };
+        let gait = Gait {
             hip_frequency_hz: self.num(
                 &r.hip_frequency_hz,
                 &k("hip_frequency_hz"),
-                0.5,
-                "a number in [0, 2] (Hz)",
-                |x| (0.0..=2.0).contains(&x),
+                seed.hip_frequency_hz,
+                "a number (Hz)",
+                any,
             )?,
-            hip_amplitude_rad: angle(&r.hip_amplitude_deg, "hip_amplitude_deg", 15.0, 0.0, 45.0)?,
-            knees_amplitude_rad: angle(
+            hip_amplitude_rad: deg(
+                &r.hip_amplitude_deg,
+                "hip_amplitude_deg",
+                seed.hip_amplitude_rad,
+            )?,
+            knees_amplitude_rad: deg(
                 &r.knees_amplitude_deg,
                 "knees_amplitude_deg",
-                20.0,
-                -45.0,
-                45.0,
+                seed.knees_amplitude_rad,
             )?,
-            phase_knee1_rad: angle(&r.phase_knee1_deg, "phase_knee1_deg", -90.0, -90.0, 90.0)?,
-            phase_knee2_rad: angle(&r.phase_knee2_deg, "phase_knee2_deg", -90.0, -90.0, 90.0)?,
-        })
+            phase_knee1_rad: deg(&r.phase_knee1_deg, "phase_knee1_deg", seed.phase_knee1_rad)?,
+            phase_knee2_rad: deg(&r.phase_knee2_deg, "phase_knee2_deg", seed.phase_knee2_rad)?,
+        };
+        gait.validate().map_err(|e| {
+            let keys = [
+                Elsewhere::at(
+                    "hip_frequency_hz",
+                    "control.robot.hip_frequency_hz",
+                    span_of(&r.hip_frequency_hz),
+                ),
+                Elsewhere::at(
+                    "hip_amplitude_rad",
+                    "control.robot.hip_amplitude_deg",
+                    span_of(&r.hip_amplitude_deg),
+                ),
+                Elsewhere::at(
+                    "knees_amplitude_rad",
+                    "control.robot.knees_amplitude_deg",
+                    span_of(&r.knees_amplitude_deg),
+                ),
+                Elsewhere::at(
+                    "phase_knee1_rad",
+                    "control.robot.phase_knee1_deg",
+                    span_of(&r.phase_knee1_deg),
+                ),
+                Elsewhere::at(
+                    "phase_knee2_rad",
+                    "control.robot.phase_knee2_deg",
+                    span_of(&r.phase_knee2_deg),
+                ),
+            ];
+            self.refused(
+                &Section::absent_named("control.robot"),
+                e,
+                "the gait genome",
+                None,
+                &keys,
+            )
+        })?;
+        Ok(gait)
     }
 
     fn inject(&self, i: &raw::Inject, rc: &raw::Control, c: &Control) -> Res<Inject> {

@@ -424,11 +424,13 @@ fn empty_file_gives_the_documented_defaults() {
                 rate_hz: 100.0,
                 calibration_cycles: 10,
                 label_rotation: LabelRotation::None,
-                hip_frequency_hz: 0.5,
-                hip_amplitude_rad: 15.0_f64.to_radians(),
-                knees_amplitude_rad: 20.0_f64.to_radians(),
-                phase_knee1_rad: -std::f64::consts::FRAC_PI_2,
-                phase_knee2_rad: -std::f64::consts::FRAC_PI_2,
+                gait: Gait {
+                    hip_frequency_hz: 0.5,
+                    hip_amplitude_rad: 15.0_f64.to_radians(),
+                    knees_amplitude_rad: 20.0_f64.to_radians(),
+                    phase_knee1_rad: -std::f64::consts::FRAC_PI_2,
+                    phase_knee2_rad: -std::f64::consts::FRAC_PI_2,
+                },
             },
             heartbeat_ms: 100,
             wait: Wait::Event,
@@ -1880,12 +1882,12 @@ fn control_robot_keys() {
     assert_eq!(r.calibration_cycles, 3);
     assert_eq!(r.label_rotation, LabelRotation::Backward);
     assert_eq!(r.label_rotation.name(), "backward");
-    assert_eq!(r.hip_frequency_hz, 1.5);
+    assert_eq!(r.gait.hip_frequency_hz, 1.5);
     // ±45° and ±90° land exactly on the genome's bounds, never an ulp beyond.
-    assert_eq!(r.hip_amplitude_rad, std::f64::consts::FRAC_PI_4);
-    assert_eq!(r.knees_amplitude_rad, -std::f64::consts::FRAC_PI_4);
-    assert_eq!(r.phase_knee1_rad, std::f64::consts::FRAC_PI_2);
-    assert_eq!(r.phase_knee2_rad, 0.0);
+    assert_eq!(r.gait.hip_amplitude_rad, std::f64::consts::FRAC_PI_4);
+    assert_eq!(r.gait.knees_amplitude_rad, -std::f64::consts::FRAC_PI_4);
+    assert_eq!(r.gait.phase_knee1_rad, std::f64::consts::FRAC_PI_2);
+    assert_eq!(r.gait.phase_knee2_rad, 0.0);
     let forward = ok("[control]\nrobot = { label_rotation = \"forward\" }\n");
     assert_eq!(forward.control.robot.label_rotation, LabelRotation::Forward);
     // The robot does not depend on the injection policy.
@@ -1934,7 +1936,11 @@ fn control_robot_rules() {
         &format!("{r}hip_frequency_hz = 2.1\n"),
         2,
         20,
-        &["control.robot.hip_frequency_hz", "[0, 2] (Hz)", "found 2.1"],
+        &[
+            "control.robot.hip_frequency_hz",
+            "2.1 Hz is outside [0, 2] Hz",
+            "found 2.1",
+        ],
     );
     check(
         &format!("{r}hip_amplitude_deg = -1\n"),
@@ -1942,7 +1948,7 @@ fn control_robot_rules() {
         21,
         &[
             "control.robot.hip_amplitude_deg",
-            "[0, 45] (degrees)",
+            "-1° is outside [0°, 45°]",
             "found -1",
         ],
     );
@@ -1950,13 +1956,19 @@ fn control_robot_rules() {
         &format!("{r}knees_amplitude_deg = 46\n"),
         2,
         23,
-        &["control.robot.knees_amplitude_deg", "[-45, 45] (degrees)"],
+        &[
+            "control.robot.knees_amplitude_deg",
+            "46° is outside [-45°, 45°]",
+        ],
     );
     check(
         &format!("{r}phase_knee1_deg = -90.5\n"),
         2,
         19,
-        &["control.robot.phase_knee1_deg", "[-90, 90] (degrees)"],
+        &[
+            "control.robot.phase_knee1_deg",
+            "-90.5° is outside [-90°, 90°]",
+        ],
     );
     check(
         &format!("{r}phase_knee2_deg = nan\n"),

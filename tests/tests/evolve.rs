@@ -104,10 +104,12 @@ fn a_tiny_run_writes_a_genome_the_config_takes() {
             .unwrap_or_else(|| panic!("{key} missing"));
         line.split('=').nth(1).unwrap().trim().parse().unwrap()
     };
-    assert_eq!(robot.hip_frequency_hz, value("hip_frequency_hz"));
-    assert!((robot.hip_amplitude_rad - value("hip_amplitude_deg").to_radians()).abs() < 1e-12);
-    assert!((robot.knees_amplitude_rad - value("knees_amplitude_deg").to_radians()).abs() < 1e-12);
-    assert!((robot.phase_knee2_rad - value("phase_knee2_deg").to_radians()).abs() < 1e-12);
+    assert_eq!(robot.gait.hip_frequency_hz, value("hip_frequency_hz"));
+    assert!((robot.gait.hip_amplitude_rad - value("hip_amplitude_deg").to_radians()).abs() < 1e-12);
+    assert!(
+        (robot.gait.knees_amplitude_rad - value("knees_amplitude_deg").to_radians()).abs() < 1e-12
+    );
+    assert!((robot.gait.phase_knee2_rad - value("phase_knee2_deg").to_radians()).abs() < 1e-12);
 
     // The seed is in generation 0 and the best is kept, so the best walks at least
     // as far as the seed.

@@ -41,7 +41,7 @@
 
 use hybrot_algo::intervals::CycleTracker;
 use hybrot_algo::invariants::LabelRotation;
-use hybrot_algo::oscillators::{Gait, MAX_DT_S};
+use hybrot_algo::oscillators::MAX_DT_S;
 use hybrot_algo::rescue::RescueTrigger;
 use hybrot_algo::robot::RobotDrive;
 use hybrot_algo::stimulation::{BurstTrigger, CommandScheduler, Due, StepClock};
@@ -69,13 +69,7 @@ fn robot_drives(settings: &Settings) -> anyhow::Result<Vec<RobotDrive>> {
     if !r.enabled {
         return Ok(Vec::new());
     }
-    let gait = Gait {
-        hip_frequency_hz: r.hip_frequency_hz,
-        hip_amplitude_rad: r.hip_amplitude_rad,
-        knees_amplitude_rad: r.knees_amplitude_rad,
-        phase_knee1_rad: r.phase_knee1_rad,
-        phase_knee2_rad: r.phase_knee2_rad,
-    };
+    let gait = r.gait;
     let mut rotations = vec![LabelRotation::None];
     if r.label_rotation != LabelRotation::None {
         rotations.push(r.label_rotation);

@@ -7,7 +7,6 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use hybrot_algo::invariants::LabelRotation;
-use hybrot_algo::oscillators::Gait;
 use hybrot_algo::Label;
 use hybrot_analysis::evaluate::sample_rate_of;
 use hybrot_biped::experiment::{
@@ -163,13 +162,7 @@ fn falls(args: &FallsArgs) -> anyhow::Result<ExitCode> {
         RespawnChoice::Both => Respawn::Both,
     };
     let falls_settings = FallsSettings {
-        gait: Gait {
-            hip_frequency_hz: r.hip_frequency_hz,
-            hip_amplitude_rad: r.hip_amplitude_rad,
-            knees_amplitude_rad: r.knees_amplitude_rad,
-            phase_knee1_rad: r.phase_knee1_rad,
-            phase_knee2_rad: r.phase_knee2_rad,
-        },
+        gait: r.gait,
         calibration_cycles: r.calibration_cycles as usize,
         sample_rate_hz: rate,
         control_hz: r.rate_hz,
