@@ -12,13 +12,54 @@ use std::collections::VecDeque;
 use crate::{AlgoError, Label};
 
 /// `burst-triggered`: a pulse of `current_na` for `duration_ns` at each onset of
-/// `neuron`, `delay_ns` after the onset was received.
+/// `neuron`, `delay_ns` after the onset was received. Also
+/// `[control.burst_triggered]`'s keys (the file gives milliseconds; the config
+/// converts and runs [`Self::validate`], so its defaults and ranges are these).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BurstTrigger {
+    /// LP, PY or PD (never [`Label::Noise`]).
     pub neuron: Label,
+    /// Finite; clamped by the injection stage's limits like any pulse.
     pub current_na: f32,
+    /// > 0.
     pub duration_ns: u64,
     pub delay_ns: u64,
+}
+
+impl Default for BurstTrigger {
+    /// −2 nA for 100 ms into PD at each PD onset, at once.
+    fn default() -> Self {
+        Self {
+            neuron: Label::Pd,
+            current_na: -2.0,
+            duration_ns: 100_000_000,
+            delay_ns: 0,
+        }
+    }
+}
+
+impl BurstTrigger {
+    pub fn validate(&self) -> Result<(), AlgoError> {
+        if self.neuron == Label::Noise {
+            return Err(AlgoError::invalid(
+                "neuron",
+                "noise has no burst onsets: expected LP, PY or PD",
+            ));
+        }
+        if !self.current_na.is_finite() {
+            return Err(AlgoError::invalid(
+                "current_na",
+                format!("{} nA is not finite", self.current_na),
+            ));
+        }
+        if self.duration_ns == 0 {
+            return Err(AlgoError::invalid(
+                "duration_ns",
+                "0 ms (under half a nanosecond): must be > 0",
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// A command the scheduler says is due now.
@@ -76,12 +117,7 @@ impl<T: Copy> CommandScheduler<T> {
             return Err(AlgoError::invalid("capacity", "must be at least 1"));
         }
         if let Some(t) = trigger {
-            if !t.current_na.is_finite() || t.duration_ns == 0 {
-                return Err(AlgoError::invalid(
-                    "trigger",
-                    "the current must be finite and the duration > 0",
-                ));
-            }
+            t.validate()?;
         }
         Ok(Self {
             trigger,

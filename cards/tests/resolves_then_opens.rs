@@ -1,5 +1,6 @@
 //! Issue 21, "a config key is defined once": a file's `[acquire.synthetic]`,
-//! `[fsm]`, `[control.robot_rescue]` and `[inject]` limits resolve to the libraries' own parameter types,
+//! `[fsm]`, `[control.robot_rescue]`, `[control.burst_triggered]` and `[inject]`
+//! limits resolve to the libraries' own parameter types,
 //! whose `Default` and `validate` are the only defaults and ranges. So a value
 //! that resolves also opens (the card, the FSM, the safety planner), and a value
 //! the library refuses is refused when the file loads, at a file:line:column
@@ -10,6 +11,7 @@
 use hybrot_algo::fsm::SequenceFsm;
 use hybrot_algo::rescue::{RescueParams, RescueTrigger};
 use hybrot_algo::safety::{OutputPlanner, SafetyLimits};
+use hybrot_algo::stimulation::{BurstTrigger, CommandScheduler};
 use hybrot_algo::synthetic::SyntheticParams;
 use hybrot_cards::simulated::open_preparation;
 use hybrot_config::{parse, Policy};
@@ -40,6 +42,8 @@ struct Drawn {
     inject: Vec<(&'static str, f64)>,
     /// `None`: the default policy; else robot-rescue with these keys.
     rescue: Option<Vec<(&'static str, f64)>>,
+    /// Without `rescue`: `None`, the default policy; else burst-triggered.
+    burst: Option<Vec<(&'static str, f64)>>,
 }
 
 fn keyed(
@@ -86,6 +90,14 @@ fn drawn() -> impl Strategy<Value = Drawn> {
             ("refractory_ms", float_value(0.0, 2000.0).boxed()),
         ]),
     );
+    let burst = proptest::option::weighted(
+        0.5,
+        keyed(vec![
+            ("current_na", float_value(-10.0, 10.0).boxed()),
+            ("duration_ms", float_value(0.0, 2e-6).boxed()),
+            ("delay_ms", float_value(0.0, 100.0).boxed()),
+        ]),
+    );
     (
         // Around the generator's 1 kHz floor (a faster rate meets the config's own
         // rules on spin times and windows, which are not the generator's).
@@ -101,15 +113,17 @@ fn drawn() -> impl Strategy<Value = Drawn> {
         ),
         inject,
         rescue,
+        burst,
     )
         .prop_map(
-            |(sample_rate_hz, synthetic, py_units, fsm, inject, rescue)| Drawn {
+            |(sample_rate_hz, synthetic, py_units, fsm, inject, rescue, burst)| Drawn {
                 sample_rate_hz,
                 synthetic,
                 py_units,
                 fsm,
                 inject,
                 rescue,
+                burst,
             },
         )
 }
@@ -143,8 +157,35 @@ impl Drawn {
             for (k, v) in keys {
                 t += &format!("{k} = {}\n", toml_float(*v));
             }
+        } else if let Some(keys) = &self.burst {
+            t += "[control]\npolicy = \"burst-triggered\"\n[control.burst_triggered]\n";
+            for (k, v) in keys {
+                t += &format!("{k} = {}\n", toml_float(*v));
+            }
         }
         t
+    }
+
+    /// The burst trigger built by hand; `None` for another policy, `Some(None)`
+    /// for a value the trigger cannot hold (a negative duration).
+    fn burst_trigger(&self) -> Option<Option<BurstTrigger>> {
+        if self.rescue.is_some() {
+            return None;
+        }
+        let keys = self.burst.as_ref()?;
+        let mut b = BurstTrigger::default();
+        for &(k, v) in keys {
+            if v < 0.0 && k != "current_na" {
+                return Some(None);
+            }
+            match k {
+                "current_na" => b.current_na = v as f32,
+                "duration_ms" => b.duration_ns = (v * 1e6).round() as u64,
+                "delay_ms" => b.delay_ns = (v * 1e6).round() as u64,
+                other => unreachable!("{other}"),
+            }
+        }
+        Some(Some(b))
     }
 
     fn rescue_params(&self) -> Option<RescueParams> {
@@ -239,6 +280,11 @@ impl Drawn {
         for (k, _) in self.rescue.iter().flatten() {
             keys.push(format!("control.robot_rescue.{k}"));
         }
+        if self.rescue.is_none() {
+            for (k, _) in self.burst.iter().flatten() {
+                keys.push(format!("control.burst_triggered.{k}"));
+            }
+        }
         keys
     }
 }
@@ -254,7 +300,8 @@ proptest! {
             .is_some_and(|g| g.validate().is_ok())
             && d.limits().validate().is_ok()
             && d.fsm_holds()
-            && d.rescue_params().is_none_or(|r| r.validate().is_ok());
+            && d.rescue_params().is_none_or(|r| r.validate().is_ok())
+            && d.burst_trigger().is_none_or(|b| b.is_some_and(|b| b.validate().is_ok()));
         match parse(&text, "t.toml") {
             Ok(s) => {
                 prop_assert!(library_accepts, "resolved, yet a library refuses:\n{text}");
@@ -263,13 +310,23 @@ proptest! {
                 prop_assert!(OutputPlanner::new(s.inject.limits).is_ok(), "{text}");
                 prop_assert_eq!(s.inject.limits, d.limits());
                 let _ = SequenceFsm::new(s.fsm.params);
-                match (d.rescue_params(), s.control.policy) {
+                match (d.rescue_params(), s.control.policy.clone()) {
                     (Some(want), Policy::RobotRescue(got)) => {
                         prop_assert_eq!(got, want);
                         prop_assert!(RescueTrigger::new(got).is_ok(), "{text}");
                     }
                     (None, Policy::RobotRescue(_)) => prop_assert!(false, "{text}"),
                     (Some(_), other) => prop_assert!(false, "{other:?}\n{text}"),
+                    (None, _) => {}
+                }
+                match (d.burst_trigger(), s.control.policy) {
+                    (Some(Some(want)), Policy::BurstTriggered(got)) => {
+                        prop_assert_eq!(got, want);
+                        let started = CommandScheduler::<()>::new(Some(got), 100_000_000, 16, 0);
+                        prop_assert!(started.is_ok(), "{:?}\n{text}", started.err());
+                    }
+                    (Some(_), other) => prop_assert!(false, "{other:?}\n{text}"),
+                    (None, Policy::BurstTriggered(_)) => prop_assert!(false, "{text}"),
                     (None, _) => {}
                 }
             }

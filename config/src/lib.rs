@@ -32,6 +32,7 @@ pub use hybrot_algo::pyloric_model::{ChannelSignal, CircuitParameters, Preparati
 pub use hybrot_algo::rescue::RescueParams;
 pub use hybrot_algo::safety::SafetyLimits;
 pub use hybrot_algo::square::SquareParams;
+pub use hybrot_algo::stimulation::BurstTrigger;
 pub use hybrot_algo::synthetic::SyntheticParams;
 pub use hybrot_algo::{Label, LabelRotation};
 pub use hybrot_recording::{Compression, SampleEncoding};
@@ -672,7 +673,7 @@ pub enum Policy {
     /// Never inject (open loop).
     None,
     /// One pulse after each burst onset of a neuron.
-    BurstTriggered(BurstTriggered),
+    BurstTriggered(BurstTrigger),
     /// Copy an input channel to the output (loopback delay test).
     Passthrough(Passthrough),
     /// A hyperpolarising pulse into PD when the robot's hip angle passes a
@@ -680,15 +681,6 @@ pub enum Policy {
     /// clamped by `inject.max_current_na` and cut by `inject.max_pulse_ms` like
     /// any other.
     RobotRescue(RescueParams),
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BurstTriggered {
-    /// LP, PY or PD (never [`Label::Noise`]).
-    pub neuron: Label,
-    pub current_na: f32,
-    pub duration_ms: f64,
-    pub delay_ms: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -16,7 +16,7 @@ use crate::library::Section;
 use crate::raw::{self, Field, Int, Num};
 use crate::span::error_at;
 use crate::{
-    Acquire, AnalogReference, BurstTriggered, CardSettings, CircuitParameters, CircuitSource,
+    Acquire, AnalogReference, BurstTrigger, CardSettings, CircuitParameters, CircuitSource,
     Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
     Gait, Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline,
     Policy, PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, RescueParams,
@@ -1599,40 +1599,7 @@ impl Cx<'_> {
                 }
                 Policy::RobotRescue(self.robot_rescue(c)?)
             }
-            Kind::Burst => {
-                let default = raw::BurstTriggered::default();
-                let b = c.burst_triggered.as_ref().map_or(&default, |b| b.get_ref());
-                Policy::BurstTriggered(BurstTriggered {
-                    neuron: self.named(
-                        &b.neuron,
-                        "control.burst_triggered.neuron",
-                        Label::Pd,
-                        &Label::NEURONS,
-                        Label::name,
-                    )?,
-                    current_na: self.num32(
-                        &b.current_na,
-                        "control.burst_triggered.current_na",
-                        -2.0,
-                        "a finite number (nA)",
-                        |_| true,
-                    )?,
-                    duration_ms: self.num(
-                        &b.duration_ms,
-                        "control.burst_triggered.duration_ms",
-                        100.0,
-                        "a number > 0 (milliseconds)",
-                        |x| x > 0.0,
-                    )?,
-                    delay_ms: self.num(
-                        &b.delay_ms,
-                        "control.burst_triggered.delay_ms",
-                        0.0,
-                        "a number >= 0 (milliseconds)",
-                        |x| x >= 0.0,
-                    )?,
-                })
-            }
+            Kind::Burst => Policy::BurstTriggered(self.burst_triggered(c)?),
             Kind::Pass => {
                 let default = raw::Passthrough::default();
                 let t = c.passthrough.as_ref().map_or(&default, |t| t.get_ref());
@@ -1660,6 +1627,71 @@ impl Cx<'_> {
             wait: self.wait(&c.wait, "control.wait")?,
             cpu: self.cpu(&c.cpu, "control.cpu")?,
         })
+    }
+
+    /// `[control.burst_triggered]` as [`BurstTrigger`] (its `Default`, its
+    /// `validate`): the file gives milliseconds.
+    fn burst_triggered(&self, c: &raw::Control) -> Res<BurstTrigger> {
+        let default = raw::BurstTriggered::default();
+        let b = c.burst_triggered.as_ref().map_or(&default, |b| b.get_ref());
+        let k = |name: &str| format!("control.burst_triggered.{name}");
+        let d = BurstTrigger::default();
+        let any = |_: f64| true;
+        let ms = |f: &Field<Num>, name: &str, default_ns: u64| -> Res<u64> {
+            let ms = self.num(
+                f,
+                &k(name),
+                default_ns as f64 / 1e6,
+                "a number >= 0 (milliseconds)",
+                |x| x >= 0.0,
+            )?;
+            Ok((ms * 1e6).round() as u64)
+        };
+        let trigger = BurstTrigger {
+            neuron: self.named(
+                &b.neuron,
+                &k("neuron"),
+                d.neuron,
+                &Label::NEURONS,
+                Label::name,
+            )?,
+            current_na: self.num32(
+                &b.current_na,
+                &k("current_na"),
+                d.current_na,
+                "a finite number (nA)",
+                any,
+            )?,
+            duration_ns: ms(&b.duration_ms, "duration_ms", d.duration_ns)?,
+            delay_ns: ms(&b.delay_ms, "delay_ms", d.delay_ns)?,
+        };
+        trigger.validate().map_err(|e| {
+            let keys = [
+                Elsewhere::at(
+                    "neuron",
+                    "control.burst_triggered.neuron",
+                    span_of(&b.neuron),
+                ),
+                Elsewhere::at(
+                    "current_na",
+                    "control.burst_triggered.current_na",
+                    span_of(&b.current_na),
+                ),
+                Elsewhere::at(
+                    "duration_ns",
+                    "control.burst_triggered.duration_ms",
+                    span_of(&b.duration_ms),
+                ),
+            ];
+            self.refused(
+                &Section::absent_named("control.burst_triggered"),
+                e,
+                "the burst trigger",
+                None,
+                &keys,
+            )
+        })?;
+        Ok(trigger)
     }
 
     /// `[control.robot_rescue]` as [`RescueParams`] (its `Default`, its

@@ -53,11 +53,11 @@ fn sim_toml_parses_with_thesis_parameters() {
     );
     assert_eq!(
         s.control.policy,
-        Policy::BurstTriggered(BurstTriggered {
+        Policy::BurstTriggered(BurstTrigger {
             neuron: Label::Pd,
             current_na: -2.0,
-            duration_ms: 100.0,
-            delay_ms: 0.0
+            duration_ns: 100_000_000,
+            delay_ns: 0
         })
     );
     assert_eq!(s.inject.limits.max_current_na, 5.0);
@@ -481,11 +481,11 @@ fn section_defaults_apply_when_only_the_selector_is_given() {
     let s = ok("[control]\npolicy = \"burst-triggered\"\n");
     assert_eq!(
         s.control.policy,
-        Policy::BurstTriggered(BurstTriggered {
+        Policy::BurstTriggered(BurstTrigger {
             neuron: Label::Pd,
             current_na: -2.0,
-            duration_ms: 100.0,
-            delay_ms: 0.0
+            duration_ns: 100_000_000,
+            delay_ns: 0
         })
     );
     let s = ok("[acquire]\ncard = \"square\"\n");
@@ -529,7 +529,7 @@ fn conversions() {
         ok("control = { policy = \"burst-triggered\", burst_triggered = { neuron = \"LP\" } }\n");
     assert!(matches!(
         s.control.policy,
-        Policy::BurstTriggered(BurstTriggered {
+        Policy::BurstTriggered(BurstTrigger {
             neuron: Label::Lp,
             ..
         })

@@ -43,11 +43,11 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
     assert!(m.publish_truth);
     assert_eq!(
         s.control.policy,
-        Policy::BurstTriggered(BurstTriggered {
+        Policy::BurstTriggered(BurstTrigger {
             neuron: Label::Pd,
             current_na: -0.01,
-            duration_ms: 100.0,
-            delay_ms: 0.0
+            duration_ns: 100_000_000,
+            delay_ns: 0
         })
     );
     assert_eq!(s.inject.limits.max_current_na, 0.1);

@@ -394,12 +394,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let start_ns = if replay.is_some() { 0 } else { monotonic_ns() };
     let input = rt.input_from_now::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let trigger = match &settings.control.policy {
-        Policy::BurstTriggered(bt) => Some(BurstTrigger {
-            neuron: bt.neuron,
-            current_na: bt.current_na,
-            duration_ns: (bt.duration_ms * 1e6) as u64,
-            delay_ns: (bt.delay_ms * 1e6) as u64,
-        }),
+        Policy::BurstTriggered(bt) => Some(*bt),
         _ => None,
     };
     let drives = robot_drives(settings)?;
