@@ -1,7 +1,9 @@
 //! `hybrot`: the user's command line.
 //!
 //! - `hybrot up`: runs the whole closed loop (every stage its own process),
-//!   shows a live status line, stops cleanly, prints the latency summary;
+//!   shows a live status line, stops cleanly, prints the latency summary
+//!   (`--train-for SECS`: trains the spike sorter on the run's first seconds,
+//!   then switches to it);
 //! - `hybrot replay FILE.mcap`: a recording through the stage processes (open
 //!   loop, deterministic, `--speed 1|N|max`), into a new recording;
 //! - `hybrot latency FILE.mcap [B.mcap]`: the latency report of a recording (two side by side);
@@ -17,6 +19,10 @@
 //! - `hybrot simulate --duration SECS --out REC.mcap`: the configured simulated
 //!   preparation (the pyloric model by default) offline, as fast as it goes, with an
 //!   optional DC or pulsed current;
+//! - `hybrot evolve --out genome.toml`: the thesis's genetic algorithm on the
+//!   simulated biped, into a `[control.robot]` table;
+//! - `hybrot experiment falls FILE.mcap`: the thesis's falls experiment on a
+//!   recording (two robots, real and rotated labels), faster than real time;
 //! - `hybrot devices`: the Comedi boards present, their subdevices and ranges;
 //! - `hybrot status`: the stages of a running pipeline, alive or dead, with their counters;
 //! - `hybrot reset-state`: clears the stages' saved state before a new run (systemd);
