@@ -26,6 +26,16 @@ pub struct TimedOnset {
     pub decided_sample: u64,
 }
 
+impl From<&hybrot_algo::fsm::Onset> for TimedOnset {
+    fn from(o: &hybrot_algo::fsm::Onset) -> Self {
+        Self {
+            neuron: o.neuron,
+            onset_sample: o.onset_sample,
+            decided_sample: o.decided_sample,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FallsSettings {
     pub gait: Gait,
@@ -212,6 +222,25 @@ pub fn run_falls(
     })
 }
 
+/// Where the experiment runs: from the first sample of `samples` (the
+/// recording's [first, end) sample span) or, without samples, of the onsets'
+/// decisions; for `wanted_s`, or as much of it as the span holds. Returns
+/// (start sample, duration s, span s); `None` with neither samples nor onsets.
+pub fn experiment_span(
+    samples: Option<(u64, u64)>,
+    onsets: &[TimedOnset],
+    sample_rate_hz: f64,
+    wanted_s: f64,
+) -> Option<(u64, f64, f64)> {
+    let (first, last) = samples.or_else(|| {
+        let lo = onsets.iter().map(|o| o.decided_sample).min()?;
+        let hi = onsets.iter().map(|o| o.decided_sample).max()?;
+        Some((lo, hi))
+    })?;
+    let span_s = last.saturating_sub(first) as f64 / sample_rate_hz;
+    Some((first, wanted_s.min(span_s), span_s))
+}
+
 /// One robot state as a live run records it (`/robot/state`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObservedState {
@@ -262,6 +291,25 @@ pub fn walks_from_states(states: impl IntoIterator<Item = ObservedState>) -> Vec
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_span_is_the_samples_or_else_the_onsets_clipped_to_what_is_there() {
+        let onset = |decided_sample| TimedOnset {
+            neuron: Label::Pd,
+            onset_sample: decided_sample,
+            decided_sample,
+        };
+        let onsets = [onset(2_000), onset(12_000)];
+        assert_eq!(
+            experiment_span(Some((0, 100_000)), &onsets, 10_000.0, 5.0),
+            Some((0, 5.0, 10.0))
+        );
+        assert_eq!(
+            experiment_span(None, &onsets, 10_000.0, 60.0),
+            Some((2_000, 1.0, 1.0))
+        );
+        assert_eq!(experiment_span(None, &[], 10_000.0, 60.0), None);
+    }
 
     const RATE: f64 = 10_000.0;
 

@@ -9,12 +9,14 @@
 //!   [hip left, hip right, knee left, knee right] (= `JointTargets` hip_left,
 //!   hip_right, knee1, knee2).
 //! - [`walk`]: a gait's open-loop walk; [`ga`]: the thesis's genetic algorithm;
-//!   [`experiment`]: the thesis's two-robot falls experiment; [`model`]: the
+//!   [`experiment`]: the thesis's two-robot falls experiment, [`falls_table`]:
+//!   its tables (ours beside the thesis's, as text and data); [`model`]: the
 //!   morphology in SI units.
 
 use thiserror::Error;
 
 pub mod experiment;
+pub mod falls_table;
 pub mod ga;
 pub mod model;
 mod physics;
@@ -37,6 +39,7 @@ pub enum BipedError {
 
 /// When fallen robots are put back on their feet (the thesis's two experiments).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Respawn {
     /// Each robot as soon as it falls (experiment 2).
     #[default]

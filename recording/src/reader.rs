@@ -67,6 +67,15 @@ pub struct Recording {
 }
 
 impl Recording {
+    /// The [first, end) sample span of `/acq/samples` (`None` without samples,
+    /// or when they were not read).
+    pub fn sample_span(&self) -> Option<(u64, u64)> {
+        self.samples
+            .iter()
+            .map(|b| (b.first_sample, b.first_sample + b.count as u64))
+            .reduce(|(a, b), (x, y)| (a.min(x), b.max(y)))
+    }
+
     /// The acquired samples of the named channels as one array each, with the
     /// sample index of every element: blocks in sample order, overlaps dropped,
     /// gaps left as gaps (the indices jump). `Err` names a missing channel.

@@ -19,6 +19,7 @@ use crate::SortError;
 
 /// Which transform of the hand features k-means clusters on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum FeatureSet {
     /// The thesis's three features as they are (then standardised).
     Thesis,

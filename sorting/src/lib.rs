@@ -15,13 +15,20 @@
 //! - [`pipeline`]: a model against the configured pipeline (the classify stage's checks).
 //! - [`sorter`]: allocation-free inference for every model kind, the code the
 //!   classify stage runs per window.
-//! - [`train`]: the training driver `hybrot train` calls.
+//! - [`train`]: the training drivers (window sorters, the spike sorter) and the
+//!   offline sort.
+//! - [`training`]: `hybrot train` as a library call (request in; model, evidence,
+//!   picture and the decision whether it may be written out).
+//! - [`class_map`]: a person's `--map` and `--roles`, parsed and applied.
+//! - [`scoring`]: `hybrot evaluate` as a library call (which sorting, against
+//!   which reference, from where).
 //! - [`spike_report`]: what a spike training prints and draws (`hybrot train`, live).
 //! - [`live_training`]: the spike sorter trained on the first seconds of a live run,
 //!   then switched to (`hybrot up --train-for`).
 //!
 //! Training allocates freely (it is offline); inference does not allocate.
 
+pub mod class_map;
 pub mod frontend;
 pub mod kmeans;
 pub mod live_training;
@@ -30,10 +37,12 @@ pub mod mlp;
 pub mod model;
 pub mod offline;
 pub mod pipeline;
+pub mod scoring;
 pub mod sorter;
 pub mod spike_report;
 pub mod spikes;
 pub mod train;
+pub mod training;
 
 pub use frontend::{FrontEnd, FrontEndSettings, WindowSet};
 pub use model::{ModelFile, PipelineSignature};
@@ -61,6 +70,16 @@ pub enum SortError {
     Mapping(String),
     #[error(transparent)]
     Io(#[from] std::io::Error),
+    /// A request the recording or the model cannot satisfy (a user's flag).
+    #[error("{0}")]
+    Request(String),
+    #[error("{context}: {cause}")]
+    Config {
+        context: String,
+        cause: hybrot_config::ConfigError,
+    },
+    #[error(transparent)]
+    Evaluation(#[from] hybrot_analysis::EvaluationError),
 }
 
 impl SortError {

@@ -6,7 +6,7 @@
 //! `hybrot train` use it, so what they score is what the stages do; a test
 //! checks it against a replay through the stage processes.
 
-use hybrot_algo::fsm::SequenceFsm;
+use hybrot_algo::fsm::{Onset, SequenceFsm};
 use hybrot_algo::threshold_calibration::{
     CalibratedThreshold, Calibration, CalibrationSettings, Level,
 };
@@ -174,4 +174,34 @@ pub fn spike_features(
         });
     }
     Ok((features, labels))
+}
+
+/// The recording's burst onsets: the recorded `/fsm/events`, or (with
+/// `resort`, or when it holds none) its samples sorted offline as the
+/// configured pipeline sorts them; with where they came from.
+pub fn burst_onsets(
+    rec: &Recording,
+    settings: &Settings,
+    resort: bool,
+) -> Result<(Vec<Onset>, &'static str), SortError> {
+    if !resort && !rec.events.is_empty() {
+        let onsets = rec
+            .events
+            .iter()
+            .filter_map(|e| {
+                Some(Onset {
+                    neuron: Label::NEURONS.into_iter().find(|l| l.name() == e.neuron)?,
+                    onset_sample: e.onset_sample,
+                    decided_sample: e.decided_sample,
+                    onset_t_ns: e.t_acq_onset_ns,
+                    decided_t_ns: e.t_acq_ns,
+                })
+            })
+            .collect();
+        return Ok((onsets, "recorded /fsm/events"));
+    }
+    Ok((
+        sort_recording(rec, settings)?.onsets,
+        "offline sort of /acq/samples",
+    ))
 }

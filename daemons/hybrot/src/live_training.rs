@@ -133,7 +133,7 @@ pub fn prepare(
     settings.override_live_training(&model);
     let min = live
         .min_confidence
-        .unwrap_or(crate::train_checks::DEFAULT_MIN_CONFIDENCE);
+        .unwrap_or(hybrot_sorting::spike_report::DEFAULT_MIN_CONFIDENCE);
     let args = vec![
         "--classifier".into(),
         "spikes".into(),

@@ -43,10 +43,9 @@ mod live_training;
 mod replay;
 mod report;
 mod simulate;
-mod sorting;
 mod status;
 mod supervisor;
-mod train_checks;
+mod train;
 mod zero;
 
 use std::path::{Path, PathBuf};
@@ -136,7 +135,7 @@ enum Cmd {
     Replay(replay::ReplayArgs),
     /// Train a sorter on a recording: k-means or encoder + MLP on windows, or
     /// the spike sorter (detection, principal components, Gaussian mixture).
-    Train(sorting::TrainArgs),
+    Train(train::TrainArgs),
     /// Latency report of a recording; of two, side by side (a live run and its
     /// replay, say).
     Latency {
@@ -253,7 +252,7 @@ fn main() -> ExitCode {
                 &live,
             )
         }
-        Cmd::Train(args) => sorting::train(&args),
+        Cmd::Train(args) => train::train(&args),
         Cmd::Replay(args) => replay::replay(&args),
         Cmd::Latency {
             files,
