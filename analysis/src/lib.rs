@@ -11,6 +11,8 @@
 //!   matched one-to-one to true bursts, [`evaluate::match_onsets`]); without a
 //!   reference, [`evaluate::internal_report`].
 //! * [`cluster::silhouette`]: cluster quality of a sorting in any feature space.
+//! * [`status`]: what `hybrot status` shows of a running pipeline, from its raw
+//!   readings.
 //!
 //! [`Recording`]: hybrot_recording::Recording
 
@@ -22,6 +24,7 @@ pub mod loopback;
 pub mod report;
 pub mod sample_clock;
 pub mod stats;
+pub mod status;
 
 pub use evaluate::{evaluate_against_truth, render_evaluation, EvaluationError, EvaluationReport};
 pub use invariants::{

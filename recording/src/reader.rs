@@ -67,6 +67,16 @@ pub struct Recording {
 }
 
 impl Recording {
+    /// Whether this is a Hybrot recording: it has `/run/info`, or a topic
+    /// Hybrot writes.
+    pub fn is_hybrot(&self) -> bool {
+        self.run_info.is_some()
+            || self
+                .topics
+                .keys()
+                .any(|t| t.starts_with('/') && crate::records::RecordKind::from_topic(t).is_some())
+    }
+
     /// The [first, end) sample span of `/acq/samples` (`None` without samples,
     /// or when they were not read).
     pub fn sample_span(&self) -> Option<(u64, u64)> {

@@ -68,6 +68,35 @@ pub fn existing_segments(base: &Path) -> Vec<PathBuf> {
     }
     found
 }
+/// Why a recording's path cannot be claimed for a new run.
+#[derive(Debug, thiserror::Error)]
+pub enum ClaimError {
+    #[error("{} exists: refusing to overwrite a recording (pass --force, or choose another --record)", .0.display())]
+    Exists(PathBuf),
+    #[error("removing {}: {source}", .path.display())]
+    Remove {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Makes sure a new run can record to `base` and its segments. The recorder
+/// never overwrites a file (it creates each exclusively), so an existing run
+/// (any of its segments) is refused before any stage starts, unless `force`
+/// removes it.
+pub fn claim(base: &Path, force: bool) -> Result<(), ClaimError> {
+    let existing = existing_segments(base);
+    match existing.first() {
+        None => Ok(()),
+        Some(first) if !force => Err(ClaimError::Exists(first.clone())),
+        Some(_) => existing.iter().try_for_each(|p| {
+            std::fs::remove_file(p).map_err(|source| ClaimError::Remove {
+                path: p.clone(),
+                source,
+            })
+        }),
+    }
+}
 
 /// The first segment of `base` not yet written.
 pub fn next_segment(base: &Path) -> PathBuf {
@@ -315,6 +344,19 @@ pub fn merge_label_runs(mut runs: Vec<LabelRunRecord>) -> Vec<LabelRunRecord> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_on_disk_is_claimed_only_by_force_and_then_every_segment_goes() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = dir.path().join("run.mcap");
+        claim(&base, false).unwrap();
+        std::fs::write(&base, b"x").unwrap();
+        std::fs::write(segment_path(&base, 1), b"x").unwrap();
+        assert!(matches!(claim(&base, false), Err(ClaimError::Exists(_))));
+        assert!(base.exists());
+        claim(&base, true).unwrap();
+        assert!(existing_segments(&base).is_empty());
+    }
     use crate::records::{BurstEventRecord, TraceRecord};
     use std::collections::BTreeMap;
 

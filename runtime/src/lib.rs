@@ -4,7 +4,8 @@
 //! declared identically everywhere, notifying publishers and waitable
 //! subscribers), the stage skeleton ([`stage`]: start-up, health reports,
 //! the wait-then-step loop, SIGINT/SIGTERM), real-time thread setup
-//! ([`realtime`]) and monotonic time ([`clock`]). Algorithms live in
+//! ([`realtime`]), monotonic time ([`clock`]), restarts ([`restart`]) and what
+//! a run starts ([`plan`]). Algorithms live in
 //! `hybrot-algo`, the card backends in `hybrot-cards`; a stage's `main` glues
 //! them together in a few dozen lines.
 
@@ -13,6 +14,7 @@ pub mod ipc;
 pub mod liveness;
 pub mod notify;
 pub mod persist;
+pub mod plan;
 pub mod realtime;
 pub mod replay;
 pub mod restart;

@@ -34,33 +34,35 @@
 // markup to escape.
 #![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
+mod analyse;
 mod devices;
 mod evaluate;
 mod evolve;
 mod experiment;
 mod import;
 mod live_training;
+mod read;
 mod replay;
 mod report;
 mod simulate;
 mod status;
 mod supervisor;
 mod train;
+mod up;
 mod zero;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use hybrot_analysis::{latency_report, loopback_report};
-use hybrot_config::{CardSettings, Policy};
-use hybrot_ipc_schema::Stage;
-use hybrot_recording::read_run;
 use hybrot_runtime::restart::RestartPolicy;
 use hybrot_runtime::ClassifierChoice;
-use supervisor::{supervise, Pipeline};
+
+use analyse::{invariants, latency, loopback, IntervalSourceChoice};
+pub(crate) use read::{read_with_warning, read_without_samples, BadInput};
+use up::up;
+pub(crate) use up::{claim_recording, report_failures, run_pipeline};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -287,11 +289,6 @@ fn main() -> ExitCode {
     }
 }
 
-/// A file given on the command line that cannot be used as what it was given for.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub(crate) struct BadInput(pub(crate) String);
-
 /// 2 for bad input (a file that is not a readable recording, as clap uses 2 for a
 /// bad command line), 1 for every other failure.
 fn exit_code_of(e: &anyhow::Error) -> ExitCode {
@@ -351,391 +348,4 @@ fn resolve_config(given: Option<PathBuf>, name: &str) -> anyhow::Result<PathBuf>
         }
     }
     anyhow::bail!("config/{name} not found; pass --config FILE")
-}
-
-fn default_recording() -> PathBuf {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    PathBuf::from(format!("hybrot-{secs}.mcap"))
-}
-
-fn count(p: &Pipeline, stage: Stage, f: impl Fn(&hybrot_ipc_schema::StageHealth) -> u64) -> u64 {
-    p.health_of(stage).map_or(0, f)
-}
-
-fn status_line(p: &Pipeline, elapsed: f64) -> String {
-    let samples = p.health_of(Stage::Acquire).map_or(0, |h| {
-        if h.messages_in > 0 {
-            h.last_sample + 1
-        } else {
-            0
-        }
-    });
-    let drops: u64 = Stage::ALL.iter().map(|s| count(p, *s, |h| h.drops)).sum();
-    format!(
-        "[{elapsed:6.1} s] samples {samples} | events {} | writes {} | recorded {} | drops {drops} | missed deadlines {} | ring overflows {} | restarts {}",
-        count(p, Stage::Fsm, |h| h.messages_out),
-        count(p, Stage::Inject, |h| h.messages_out),
-        count(p, Stage::Record, |h| h.messages_out),
-        count(p, Stage::Acquire, |h| h.missed_deadlines),
-        count(p, Stage::Acquire, |h| h.ring_overflows),
-        p.restarts(),
-    )
-}
-
-/// Starts `stages` (sinks first), supervises, stops; returns failures.
-fn run_pipeline(
-    stages: &[Stage],
-    config: &Path,
-    record: &Path,
-    duration: Option<Duration>,
-    extra_args: &[std::ffi::OsString],
-    policy: RestartPolicy,
-    replay: Option<supervisor::ReplayLaunch>,
-) -> anyhow::Result<Vec<String>> {
-    hybrot_runtime::signals::install()?;
-    let config = std::fs::canonicalize(config)
-        .with_context(|| format!("config file {}", config.display()))?;
-    let mut pipeline = Pipeline::start(stages, &config, record, extra_args, policy, replay)?;
-    eprintln!(
-        "hybrot: {} stages up (ipc prefix {}), recording to {}",
-        stages.len(),
-        pipeline.prefix(),
-        record.display()
-    );
-    let problem = supervise(&mut pipeline, duration, status_line)?;
-    let mut failures = pipeline.stop();
-    if let Some(p) = problem {
-        failures.insert(0, p);
-    }
-    Ok(failures)
-}
-
-// The `up` subcommand's flags, as clap parsed them.
-#[allow(clippy::too_many_arguments)]
-fn up(
-    config: Option<PathBuf>,
-    duration: Option<f64>,
-    record: Option<PathBuf>,
-    force: bool,
-    budget_ms: f64,
-    policy: RestartPolicy,
-    classifier: &ClassifierArgs,
-    live: &live_training::LiveTrainingArgs,
-) -> anyhow::Result<ExitCode> {
-    let config = resolve_config(config, "model.toml")?;
-    let mut settings = hybrot_config::load(&config)?;
-    let record = record.unwrap_or_else(default_recording);
-    // Check the override and the model here, so a bad one fails before any
-    // stage starts, with the model's own message.
-    let extra_args = if let Some(secs) = live.train_for {
-        // The model is written by the run, so there is none to check yet.
-        let model = live_training::model_path(classifier, &record);
-        live_training::prepare(live, secs, &model, force, &mut settings)?.1
-    } else {
-        settings.override_classifier(
-            classifier.classifier.map(ClassifierChoice::name),
-            classifier.model.as_deref(),
-        )?;
-        classifier.stage_args()?
-    };
-    if let (hybrot_config::Method::Model(m), None) = (&settings.classify.method, live.train_for) {
-        hybrot_sorting::pipeline::check_model(&settings, m)?;
-        eprintln!(
-            "hybrot: classifier {} from {}",
-            m.kind.name(),
-            m.path.display()
-        );
-    }
-    preflight_card(&settings, &config)?;
-    claim_recording(&record, force)?;
-    let mut stages = vec![Stage::Record];
-    // The robot follows control's joints (or the FSM's events): a sink, started
-    // before them; `[robot]` refuses a robot with passthrough, which runs neither.
-    if settings.robot.kind != hybrot_config::RobotKind::None {
-        stages.push(Stage::Robot);
-    }
-    stages.push(Stage::Inject);
-    if !matches!(settings.control.policy, Policy::Passthrough(_)) {
-        stages.extend([Stage::Control, Stage::Fsm, Stage::Classify, Stage::Window]);
-    }
-    stages.push(Stage::Acquire);
-    let duration = duration.map(Duration::from_secs_f64);
-    // A stage is hung when it misses several health reports in a row.
-    let policy = RestartPolicy {
-        hung_after_ns: (5 * settings.pipeline.health_period_ms * 1_000_000)
-            .max(policy.hung_after_ns),
-        ..policy
-    };
-    let failures = run_pipeline(
-        &stages,
-        &config,
-        &record,
-        duration,
-        &extra_args,
-        policy,
-        None,
-    )?;
-    let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
-    let report = latency_report(&rec, budget_ms);
-    println!("{}", hybrot_analysis::render_text(&report));
-    println!("recording: {}", record.display());
-    let refused = live.train_for.is_some() && live_training::summarise(&rec);
-    if failures.is_empty() && refused {
-        return Ok(ExitCode::from(live_training::REFUSED_EXIT));
-    }
-    report_failures(&failures)
-}
-
-fn report_failures(failures: &[String]) -> anyhow::Result<ExitCode> {
-    if failures.is_empty() {
-        Ok(ExitCode::SUCCESS)
-    } else {
-        for f in failures {
-            eprintln!("hybrot: {f}");
-        }
-        Ok(ExitCode::FAILURE)
-    }
-}
-
-fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
-    let reports = files
-        .iter()
-        .map(|f| Ok(latency_report(&read_with_warning(f)?, budget_ms)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let within = reports.iter().all(|r| r.within_budget);
-    match (reports.as_slice(), json) {
-        ([report], true) => println!("{}", serde_json::to_string_pretty(report)?),
-        ([report], false) => println!("{}", hybrot_analysis::render_text(report)),
-        ([a, b], true) => println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({ "a": a, "b": b }))?
-        ),
-        ([a, b], false) => print!(
-            "{}",
-            hybrot_analysis::render_comparison(
-                a,
-                b,
-                &files[0].display().to_string(),
-                &files[1].display().to_string()
-            )
-        ),
-        _ => anyhow::bail!("give one or two recordings"),
-    }
-    Ok(if within {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
-    })
-}
-
-/// Reads a recording tolerantly, warning about damage; a run whose recorder was
-/// restarted is read with all its segments (`run.mcap`, `run.1.mcap`, ...).
-pub(crate) fn read_with_warning(file: &Path) -> anyhow::Result<hybrot_recording::Recording> {
-    read_checked(file, read_run)
-}
-
-/// [`read_with_warning`] without the samples, for analyses that need none: an
-/// hour-long run then costs a few MB, not the decoded samples' hundreds.
-pub(crate) fn read_without_samples(file: &Path) -> anyhow::Result<hybrot_recording::Recording> {
-    read_checked(file, hybrot_recording::read_run_without_samples)
-}
-
-fn read_checked(
-    file: &Path,
-    read: fn(&Path) -> Result<hybrot_recording::Recording, hybrot_recording::RecordingError>,
-) -> anyhow::Result<hybrot_recording::Recording> {
-    let segments = hybrot_recording::segments_of(file);
-    if segments.len() > 1 {
-        eprintln!(
-            "hybrot: {} is a run of {} segments (its recorder was restarted); reading them together",
-            file.display(),
-            segments.len()
-        );
-    }
-    let rec = read(file).with_context(|| format!("reading {}", file.display()))?;
-    if rec.run_info.is_none()
-        && !rec
-            .topics
-            .keys()
-            .any(|t| t.starts_with('/') && rec_knows(t))
-    {
-        return Err(BadInput(format!(
-            "{} is an MCAP file but not a Hybrot recording (no /run/info and none of its \
-             topics: {:?})",
-            file.display(),
-            rec.topics.keys().collect::<Vec<_>>()
-        ))
-        .into());
-    }
-    for (topic, n) in &rec.undecodable {
-        eprintln!(
-            "hybrot: warning: {}: {n} messages on {topic} did not decode and were skipped",
-            file.display()
-        );
-    }
-    if let Some(d) = &rec.damage {
-        eprintln!(
-            "hybrot: warning: {}: {d} (read up to the damage)",
-            file.display()
-        );
-    }
-    Ok(rec)
-}
-
-/// Whether a topic is one of a Hybrot recording's.
-fn rec_knows(topic: &str) -> bool {
-    hybrot_recording::records::RecordKind::from_topic(topic).is_some()
-}
-
-/// Where `hybrot invariants` takes the intervals from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum IntervalSourceChoice {
-    Truth,
-    Events,
-}
-
-fn invariants(
-    file: &Path,
-    source: Option<IntervalSourceChoice>,
-    json: bool,
-) -> anyhow::Result<ExitCode> {
-    use hybrot_analysis::IntervalSource;
-    let wanted = source.map(|s| match s {
-        IntervalSourceChoice::Truth => IntervalSource::Truth,
-        IntervalSourceChoice::Events => IntervalSource::Events,
-    });
-    // The intervals come from events and truth: the samples are not read.
-    let rec = read_without_samples(file)?;
-    let source = wanted.unwrap_or_else(|| IntervalSource::default_for(&rec));
-    let report = hybrot_analysis::invariants_report(&rec, source)
-        .with_context(|| format!("analysing {}", file.display()))?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print!("{}", hybrot_analysis::render_invariants(&report));
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-fn loopback(
-    config: Option<PathBuf>,
-    duration: f64,
-    record: Option<PathBuf>,
-    force: bool,
-    json: bool,
-) -> anyhow::Result<ExitCode> {
-    let config = resolve_config(config, "loopback.toml")?;
-    let settings = hybrot_config::load(&config)?;
-    let Policy::Passthrough(passthrough) = &settings.control.policy else {
-        anyhow::bail!(
-            "{}: the loopback test needs control.policy = \"passthrough\"",
-            config.display()
-        );
-    };
-    let echo_channel = loopback_echo_channel(
-        &settings.acquire.card,
-        passthrough.input_channel,
-        settings.pipeline.channels.len(),
-    )
-    .with_context(|| format!("{}", config.display()))?;
-    preflight_card(&settings, &config)?;
-    // The default is this run's own scratch file: a stale one may be replaced.
-    let force = force || record.is_none();
-    let record = record.unwrap_or_else(|| {
-        std::env::temp_dir().join(format!("hybrot-loopback-{}.mcap", std::process::id()))
-    });
-    claim_recording(&record, force)?;
-    let stages = [Stage::Record, Stage::Inject, Stage::Acquire];
-    let failures = run_pipeline(
-        &stages,
-        &config,
-        &record,
-        Some(Duration::from_secs_f64(duration)),
-        &[],
-        // A restart would cut the square wave the delay is measured on.
-        RestartPolicy {
-            enabled: false,
-            ..RestartPolicy::default()
-        },
-        None,
-    )?;
-    let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
-    let channels = &settings.pipeline.channels;
-    let (Some(input), Some(echo)) = (
-        channels.get(passthrough.input_channel),
-        channels.get(echo_channel),
-    ) else {
-        anyhow::bail!("{}: the loopback channels are not named", config.display());
-    };
-    let report = loopback_report(&rec, input, echo);
-    if json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!("{}", hybrot_analysis::render_loopback_text(&report));
-        println!("recording: {}", record.display());
-    }
-    report_failures(&failures)
-}
-
-/// The input the loopback echo comes back on: the square card's `wired_input`; on a
-/// real board (the cable from the output back to an input), the one channel that is
-/// not the square wave.
-fn loopback_echo_channel(
-    card: &CardSettings,
-    input_channel: usize,
-    channels: usize,
-) -> anyhow::Result<usize> {
-    match card {
-        CardSettings::Square(square) => Ok(square.wired_input),
-        CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) => {
-            anyhow::bail!("the loopback test needs a square card or a board (acquire.card)")
-        }
-        CardSettings::Comedi(_) => {
-            if channels != 2 {
-                anyhow::bail!(
-                    "the loopback test on a board needs two pipeline.channels: the square wave \
-                     and the input the output is wired back to"
-                );
-            }
-            Ok(1 - input_channel.min(1))
-        }
-    }
-}
-
-/// A Comedi board is checked before any stage starts, so a missing library, device,
-/// channel, range or rate is one clear message rather than a stage dying at start-up.
-fn preflight_card(settings: &hybrot_config::Settings, config: &Path) -> anyhow::Result<()> {
-    if let CardSettings::Comedi(c) = &settings.acquire.card {
-        // The run's prefix, fixed now: a board's library may key shared state by it
-        // (the stand-in board does), and the run's clean-up removes what is under it.
-        // Still single-threaded here, so changing the environment is sound.
-        std::env::set_var(hybrot_runtime::ipc::PREFIX_ENV, supervisor::run_prefix());
-        let board = hybrot_cards::comedi::preflight(c, settings)
-            .with_context(|| format!("{}: acquire.card", config.display()))?;
-        eprintln!("hybrot: card {board}");
-    }
-    Ok(())
-}
-
-/// The recorder never overwrites a file (it creates it exclusively): an existing
-/// recording is refused here, before any stage starts, unless `force` removes it.
-/// Makes sure the recorder can write `path` and its segments: refuses an
-/// existing run (any of its segments) unless `force`, which removes them.
-fn claim_recording(path: &Path, force: bool) -> anyhow::Result<()> {
-    let existing = hybrot_recording::segments::existing_segments(path);
-    if let Some(first) = existing.first() {
-        if !force {
-            anyhow::bail!(
-                "{} exists: refusing to overwrite a recording (pass --force, or choose \
-                 another --record)",
-                first.display()
-            );
-        }
-        for p in &existing {
-            std::fs::remove_file(p).with_context(|| format!("removing {}", p.display()))?;
-        }
-    }
-    Ok(())
 }

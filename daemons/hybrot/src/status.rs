@@ -8,6 +8,9 @@ use std::path::Path;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use hybrot_analysis::status::{
+    cpu_percent, cpu_ticks_of_stat, render, HealthView, LatencyView, RecentLatencies, StageStatus,
+};
 use hybrot_ipc_schema::{service, BurstEvent, OutputWrite, Stage, StageHealth, WriteReason};
 use hybrot_runtime::{liveness, Input, Ipc, Rate};
 
@@ -24,55 +27,6 @@ pub struct StatusArgs {
     pub watch: bool,
 }
 
-/// One stage as `hybrot status` reports it.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct StageStatus {
-    pub stage: &'static str,
-    /// Holds its stage lock now.
-    pub alive: bool,
-    pub pid: Option<u32>,
-    /// Its newest health report, if one came while we listened.
-    pub health: Option<HealthView>,
-    /// User + system CPU over the sampling interval, % of one core.
-    pub cpu_percent: Option<f64>,
-    pub resident_mib: Option<f64>,
-}
-
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct HealthView {
-    pub uptime_s: f64,
-    pub messages_in: u64,
-    pub messages_out: u64,
-    /// Messages per second over the sampling interval (needs two reports).
-    pub messages_in_per_s: Option<f64>,
-    pub drops: u64,
-    pub missed_deadlines: u64,
-    pub ring_overflows: u64,
-    pub card_overruns: u64,
-    pub restarts: u64,
-    pub last_sample: u64,
-}
-
-/// The loop's latency as `hybrot latency` defines it, over the recent messages.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct LatencyView {
-    /// Median of t_pub − t_acq of FSM events (sample to event), µs.
-    pub event_processing_us_p50: Option<f64>,
-    pub events: usize,
-    /// Median of t_write − t_acq_onset of outputs caused by an onset, ms.
-    pub reaction_ms_p50: Option<f64>,
-    pub reactions: usize,
-}
-
-/// How many of the newest values the medians are taken over.
-const LATENCY_WINDOW: usize = 256;
-
-/// The nearest-rank median, as `hybrot latency` computes its p50.
-fn median(values: &std::collections::VecDeque<f64>) -> Option<f64> {
-    hybrot_analysis::stats::Distribution::from_values(values.iter().copied().collect())
-        .map(|d| d.p50)
-}
-
 /// Listens to one pipeline: health (from now on, so rates are per process) and
 /// events and outputs (with the services' history, so the medians start from the
 /// newest few hundred at once).
@@ -83,8 +37,7 @@ struct Watcher {
     /// delivery): the latencies are then not shown.
     events: Option<Input<BurstEvent>>,
     outputs: Option<Input<OutputWrite>>,
-    event_us: std::collections::VecDeque<f64>,
-    reaction_ms: std::collections::VecDeque<f64>,
+    latencies: RecentLatencies,
 }
 
 impl Watcher {
@@ -110,26 +63,16 @@ impl Watcher {
             health,
             events,
             outputs,
-            event_us: Default::default(),
-            reaction_ms: Default::default(),
+            latencies: RecentLatencies::default(),
         })
     }
 
     fn take_latencies(&mut self) -> anyhow::Result<()> {
-        fn push(q: &mut std::collections::VecDeque<f64>, v: f64) {
-            if q.len() == LATENCY_WINDOW {
-                q.pop_front();
-            }
-            q.push_back(v);
-        }
         while let Some(e) = match &self.events {
             Some(input) => input.receive()?,
             None => None,
         } {
-            push(
-                &mut self.event_us,
-                e.t_pub_ns.saturating_sub(e.t_acq_ns) as f64 / 1e3,
-            );
+            self.latencies.event(e.t_acq_ns, e.t_pub_ns);
         }
         while let Some(o) = match &self.outputs {
             Some(input) => input.receive()?,
@@ -138,22 +81,14 @@ impl Watcher {
             if o.reason == WriteReason::Command as u8
                 && o.cause_onset_sample != hybrot_ipc_schema::NO_SAMPLE
             {
-                push(
-                    &mut self.reaction_ms,
-                    o.t_write_ns.saturating_sub(o.t_acq_onset_ns) as f64 / 1e6,
-                );
+                self.latencies.reaction(o.t_acq_onset_ns, o.t_write_ns);
             }
         }
         Ok(())
     }
 
     fn latency(&self) -> LatencyView {
-        LatencyView {
-            event_processing_us_p50: median(&self.event_us),
-            events: self.event_us.len(),
-            reaction_ms_p50: median(&self.reaction_ms),
-            reactions: self.reaction_ms.len(),
-        }
+        self.latencies.view()
     }
 }
 
@@ -199,14 +134,7 @@ fn pid_of(prefix: &str, stage: Stage) -> Option<u32> {
 
 /// utime + stime of a process, in clock ticks.
 fn cpu_ticks(pid: u32) -> Option<u64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // Fields after the command name (which may contain spaces) start after ')'.
-    let rest = stat.rsplit_once(')')?.1;
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // utime and stime are fields 14 and 15 of the whole line: 12 and 13 here.
-    let utime: u64 = fields.get(11)?.parse().ok()?;
-    let stime: u64 = fields.get(12)?.parse().ok()?;
-    Some(utime + stime)
+    cpu_ticks_of_stat(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
 }
 
 fn resident_mib(pid: u32) -> Option<f64> {
@@ -261,14 +189,13 @@ fn snapshot(
                 cpu_before.get(s).copied().flatten(),
             ) {
                 (Some(after), Some(before)) if alive => {
-                    Some(after.saturating_sub(before) as f64 / tck / elapsed * 100.0)
+                    Some(cpu_percent(before, after, tck, elapsed))
                 }
                 _ => None,
             };
             let health = last.get(s).map(|h| {
                 let rate = first.get(s).and_then(|f| {
-                    let dt = h.t_ns.saturating_sub(f.t_ns) as f64 / 1e9;
-                    (dt > 0.0).then(|| h.messages_in.saturating_sub(f.messages_in) as f64 / dt)
+                    HealthView::rate_per_s(f.t_ns, f.messages_in, h.t_ns, h.messages_in)
                 });
                 HealthView {
                     uptime_s: h.uptime_ns as f64 / 1e9,
@@ -293,52 +220,6 @@ fn snapshot(
             }
         })
         .collect())
-}
-
-fn render(prefix: &str, stages: &[StageStatus], latency: &LatencyView) -> String {
-    use std::fmt::Write as _;
-    let mut out = format!(
-        "pipeline {prefix}\n{:<9} {:>5} {:>8} {:>9} {:>10} {:>7} {:>7} {:>9} {:>6} {:>8}\n",
-        "stage",
-        "state",
-        "pid",
-        "uptime s",
-        "in/s",
-        "drops",
-        "missed",
-        "restarts",
-        "cpu %",
-        "rss MiB"
-    );
-    for s in stages {
-        let dash = || "-".to_string();
-        let h = s.health.as_ref();
-        let _ = writeln!(
-            out,
-            "{:<9} {:>5} {:>8} {:>9} {:>10} {:>7} {:>7} {:>9} {:>6} {:>8}",
-            s.stage,
-            if s.alive { "alive" } else { "dead" },
-            s.pid.map_or_else(dash, |p| p.to_string()),
-            h.map_or_else(dash, |h| format!("{:.1}", h.uptime_s)),
-            h.and_then(|h| h.messages_in_per_s)
-                .map_or_else(dash, |r| format!("{r:.0}")),
-            h.map_or_else(dash, |h| h.drops.to_string()),
-            h.map_or_else(dash, |h| h.missed_deadlines.to_string()),
-            h.map_or_else(dash, |h| h.restarts.to_string()),
-            s.cpu_percent.map_or_else(dash, |c| format!("{c:.1}")),
-            s.resident_mib.map_or_else(dash, |m| format!("{m:.1}")),
-        );
-    }
-    let p50 = |v: Option<f64>, unit: &str, n: usize| {
-        v.map_or_else(|| "-".to_string(), |v| format!("{v:.3} {unit} (last {n})"))
-    };
-    let _ = writeln!(
-        out,
-        "latency p50: event processing {}, reaction {}",
-        p50(latency.event_processing_us_p50, "us", latency.events),
-        p50(latency.reaction_ms_p50, "ms", latency.reactions)
-    );
-    out
 }
 
 pub fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {

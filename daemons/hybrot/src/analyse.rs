@@ -1,0 +1,119 @@
+//! `hybrot latency`, `hybrot invariants` and `hybrot loopback`: a recording (or
+//! a loopback run's) read, the analysis library's report printed as text or
+//! JSON.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use hybrot_analysis::{latency_report, loopback_report};
+use hybrot_recording::read_run;
+use hybrot_runtime::plan;
+use hybrot_runtime::restart::RestartPolicy;
+
+use crate::read::{read_with_warning, read_without_samples};
+use crate::up::{claim_recording, preflight_card, report_failures, run_pipeline};
+
+pub fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
+    let reports = files
+        .iter()
+        .map(|f| Ok(latency_report(&read_with_warning(f)?, budget_ms)))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let within = reports.iter().all(|r| r.within_budget);
+    match (reports.as_slice(), json) {
+        ([report], true) => println!("{}", serde_json::to_string_pretty(report)?),
+        ([report], false) => println!("{}", hybrot_analysis::render_text(report)),
+        ([a, b], true) => println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({ "a": a, "b": b }))?
+        ),
+        ([a, b], false) => print!(
+            "{}",
+            hybrot_analysis::render_comparison(
+                a,
+                b,
+                &files[0].display().to_string(),
+                &files[1].display().to_string()
+            )
+        ),
+        _ => anyhow::bail!("give one or two recordings"),
+    }
+    Ok(if within {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// Where `hybrot invariants` takes the intervals from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum IntervalSourceChoice {
+    Truth,
+    Events,
+}
+
+pub fn invariants(
+    file: &Path,
+    source: Option<IntervalSourceChoice>,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    use hybrot_analysis::IntervalSource;
+    let wanted = source.map(|s| match s {
+        IntervalSourceChoice::Truth => IntervalSource::Truth,
+        IntervalSourceChoice::Events => IntervalSource::Events,
+    });
+    // The intervals come from events and truth: the samples are not read.
+    let rec = read_without_samples(file)?;
+    let source = wanted.unwrap_or_else(|| IntervalSource::default_for(&rec));
+    let report = hybrot_analysis::invariants_report(&rec, source)
+        .with_context(|| format!("analysing {}", file.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", hybrot_analysis::render_invariants(&report));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn loopback(
+    config: Option<PathBuf>,
+    duration: f64,
+    record: Option<PathBuf>,
+    force: bool,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    let config = crate::resolve_config(config, "loopback.toml")?;
+    let settings = hybrot_config::load(&config)?;
+    let (input, echo) =
+        plan::loopback_channels(&settings).with_context(|| format!("{}", config.display()))?;
+    preflight_card(&settings, &config)?;
+    // The default is this run's own scratch file: a stale one may be replaced.
+    let force = force || record.is_none();
+    let record = record.unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("hybrot-loopback-{}.mcap", std::process::id()))
+    });
+    claim_recording(&record, force)?;
+    let failures = run_pipeline(
+        &plan::LOOPBACK_STAGES,
+        &config,
+        &record,
+        Some(Duration::from_secs_f64(duration)),
+        &[],
+        // A restart would cut the square wave the delay is measured on.
+        RestartPolicy {
+            enabled: false,
+            ..RestartPolicy::default()
+        },
+        None,
+    )?;
+    let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
+    let report = loopback_report(&rec, input, echo);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", hybrot_analysis::render_loopback_text(&report));
+        println!("recording: {}", record.display());
+    }
+    report_failures(&failures)
+}

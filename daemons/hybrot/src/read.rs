@@ -1,0 +1,62 @@
+//! Reading a recording named on the command line: every segment of a run, with
+//! its damage and undecodable messages reported, and a file that is not a
+//! Hybrot recording refused as bad input (exit 2).
+
+use std::path::Path;
+
+use anyhow::Context;
+use hybrot_recording::{read_run, Recording, RecordingError};
+
+/// A file given on the command line that cannot be used as what it was given for.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct BadInput(pub(crate) String);
+
+/// Reads a recording tolerantly, warning about damage; a run whose recorder was
+/// restarted is read with all its segments (`run.mcap`, `run.1.mcap`, ...).
+pub fn read_with_warning(file: &Path) -> anyhow::Result<Recording> {
+    read_checked(file, read_run)
+}
+
+/// [`read_with_warning`] without the samples, for analyses that need none: an
+/// hour-long run then costs a few MB, not the decoded samples' hundreds.
+pub fn read_without_samples(file: &Path) -> anyhow::Result<Recording> {
+    read_checked(file, hybrot_recording::read_run_without_samples)
+}
+
+fn read_checked(
+    file: &Path,
+    read: fn(&Path) -> Result<Recording, RecordingError>,
+) -> anyhow::Result<Recording> {
+    let segments = hybrot_recording::segments_of(file);
+    if segments.len() > 1 {
+        eprintln!(
+            "hybrot: {} is a run of {} segments (its recorder was restarted); reading them together",
+            file.display(),
+            segments.len()
+        );
+    }
+    let rec = read(file).with_context(|| format!("reading {}", file.display()))?;
+    if !rec.is_hybrot() {
+        return Err(BadInput(format!(
+            "{} is an MCAP file but not a Hybrot recording (no /run/info and none of its \
+             topics: {:?})",
+            file.display(),
+            rec.topics.keys().collect::<Vec<_>>()
+        ))
+        .into());
+    }
+    for (topic, n) in &rec.undecodable {
+        eprintln!(
+            "hybrot: warning: {}: {n} messages on {topic} did not decode and were skipped",
+            file.display()
+        );
+    }
+    if let Some(d) = &rec.damage {
+        eprintln!(
+            "hybrot: warning: {}: {d} (read up to the damage)",
+            file.display()
+        );
+    }
+    Ok(rec)
+}

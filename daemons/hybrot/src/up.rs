@@ -1,0 +1,174 @@
+//! `hybrot up` (and the loopback test's run): the configuration and the
+//! classifier override checked before any stage starts, the recording claimed,
+//! the stages [`plan`] names started and supervised with a live status line,
+//! then the latency summary of what was recorded.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use hybrot_analysis::latency_report;
+use hybrot_config::CardSettings;
+use hybrot_ipc_schema::Stage;
+use hybrot_recording::read_run;
+use hybrot_runtime::restart::RestartPolicy;
+use hybrot_runtime::{plan, ClassifierChoice};
+
+use crate::supervisor::{supervise, Pipeline};
+use crate::{live_training, ClassifierArgs};
+
+fn default_recording() -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    PathBuf::from(format!("hybrot-{secs}.mcap"))
+}
+
+fn count(p: &Pipeline, stage: Stage, f: impl Fn(&hybrot_ipc_schema::StageHealth) -> u64) -> u64 {
+    p.health_of(stage).map_or(0, f)
+}
+
+fn status_line(p: &Pipeline, elapsed: f64) -> String {
+    let samples = p.health_of(Stage::Acquire).map_or(0, |h| {
+        if h.messages_in > 0 {
+            h.last_sample + 1
+        } else {
+            0
+        }
+    });
+    let drops: u64 = Stage::ALL.iter().map(|s| count(p, *s, |h| h.drops)).sum();
+    format!(
+        "[{elapsed:6.1} s] samples {samples} | events {} | writes {} | recorded {} | drops {drops} | missed deadlines {} | ring overflows {} | restarts {}",
+        count(p, Stage::Fsm, |h| h.messages_out),
+        count(p, Stage::Inject, |h| h.messages_out),
+        count(p, Stage::Record, |h| h.messages_out),
+        count(p, Stage::Acquire, |h| h.missed_deadlines),
+        count(p, Stage::Acquire, |h| h.ring_overflows),
+        p.restarts(),
+    )
+}
+
+/// Starts `stages` (sinks first), supervises, stops; returns failures.
+pub fn run_pipeline(
+    stages: &[Stage],
+    config: &Path,
+    record: &Path,
+    duration: Option<Duration>,
+    extra_args: &[std::ffi::OsString],
+    policy: RestartPolicy,
+    replay: Option<crate::supervisor::ReplayLaunch>,
+) -> anyhow::Result<Vec<String>> {
+    hybrot_runtime::signals::install()?;
+    let config = std::fs::canonicalize(config)
+        .with_context(|| format!("config file {}", config.display()))?;
+    let mut pipeline = Pipeline::start(stages, &config, record, extra_args, policy, replay)?;
+    eprintln!(
+        "hybrot: {} stages up (ipc prefix {}), recording to {}",
+        stages.len(),
+        pipeline.prefix(),
+        record.display()
+    );
+    let problem = supervise(&mut pipeline, duration, status_line)?;
+    let mut failures = pipeline.stop();
+    if let Some(p) = problem {
+        failures.insert(0, p);
+    }
+    Ok(failures)
+}
+
+// The `up` subcommand's flags, as clap parsed them.
+#[allow(clippy::too_many_arguments)]
+pub fn up(
+    config: Option<PathBuf>,
+    duration: Option<f64>,
+    record: Option<PathBuf>,
+    force: bool,
+    budget_ms: f64,
+    policy: RestartPolicy,
+    classifier: &ClassifierArgs,
+    live: &live_training::LiveTrainingArgs,
+) -> anyhow::Result<ExitCode> {
+    let config = crate::resolve_config(config, "model.toml")?;
+    let mut settings = hybrot_config::load(&config)?;
+    let record = record.unwrap_or_else(default_recording);
+    // Check the override and the model here, so a bad one fails before any
+    // stage starts, with the model's own message.
+    let extra_args = if let Some(secs) = live.train_for {
+        // The model is written by the run, so there is none to check yet.
+        let model = live_training::model_path(classifier, &record);
+        live_training::prepare(live, secs, &model, force, &mut settings)?.1
+    } else {
+        settings.override_classifier(
+            classifier.classifier.map(ClassifierChoice::name),
+            classifier.model.as_deref(),
+        )?;
+        classifier.stage_args()?
+    };
+    if let (hybrot_config::Method::Model(m), None) = (&settings.classify.method, live.train_for) {
+        hybrot_sorting::pipeline::check_model(&settings, m)?;
+        eprintln!(
+            "hybrot: classifier {} from {}",
+            m.kind.name(),
+            m.path.display()
+        );
+    }
+    preflight_card(&settings, &config)?;
+    claim_recording(&record, force)?;
+    let stages = plan::up_stages(&settings);
+    let duration = duration.map(Duration::from_secs_f64);
+    let policy = plan::with_health_period(policy, settings.pipeline.health_period_ms);
+    let failures = run_pipeline(
+        &stages,
+        &config,
+        &record,
+        duration,
+        &extra_args,
+        policy,
+        None,
+    )?;
+    let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
+    let report = latency_report(&rec, budget_ms);
+    println!("{}", hybrot_analysis::render_text(&report));
+    println!("recording: {}", record.display());
+    let refused = live.train_for.is_some() && live_training::summarise(&rec);
+    if failures.is_empty() && refused {
+        return Ok(ExitCode::from(live_training::REFUSED_EXIT));
+    }
+    report_failures(&failures)
+}
+
+pub fn report_failures(failures: &[String]) -> anyhow::Result<ExitCode> {
+    if failures.is_empty() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        for f in failures {
+            eprintln!("hybrot: {f}");
+        }
+        Ok(ExitCode::FAILURE)
+    }
+}
+
+/// A Comedi board is checked before any stage starts, so a missing library, device,
+/// channel, range or rate is one clear message rather than a stage dying at start-up.
+pub fn preflight_card(settings: &hybrot_config::Settings, config: &Path) -> anyhow::Result<()> {
+    if let CardSettings::Comedi(c) = &settings.acquire.card {
+        // The run's prefix, fixed now: a board's library may key shared state by it
+        // (the stand-in board does), and the run's clean-up removes what is under it.
+        // Still single-threaded here, so changing the environment is sound.
+        std::env::set_var(
+            hybrot_runtime::ipc::PREFIX_ENV,
+            crate::supervisor::run_prefix(),
+        );
+        let board = hybrot_cards::comedi::preflight(c, settings)
+            .with_context(|| format!("{}: acquire.card", config.display()))?;
+        eprintln!("hybrot: card {board}");
+    }
+    Ok(())
+}
+
+/// Makes sure the recorder can write `path` and its segments
+/// ([`hybrot_recording::segments::claim`]).
+pub fn claim_recording(path: &Path, force: bool) -> anyhow::Result<()> {
+    Ok(hybrot_recording::segments::claim(path, force)?)
+}
