@@ -1,11 +1,16 @@
 //! What a run starts, decided from its settings: the stage processes of
 //! `hybrot up` and of the loopback test in their start order (sinks first, so
 //! nothing published is lost), the loopback's two channels, and how long a
-//! silent stage may stay before it counts as hung.
+//! silent stage may stay before it counts as hung; what each stage process is
+//! started with, and the order the stages stop in.
+
+use std::ffi::OsString;
+use std::path::PathBuf;
 
 use hybrot_config::{CardSettings, Policy, RobotKind, Settings};
 use hybrot_ipc_schema::Stage;
 
+use crate::replay::SampleClock;
 use crate::restart::RestartPolicy;
 
 /// Health reports a stage may miss in a row before it is hung.
@@ -82,6 +87,78 @@ pub fn with_health_period(policy: RestartPolicy, health_period_ms: u64) -> Resta
     }
 }
 
+/// What makes a pipeline a replay (`hybrot replay`).
+#[derive(Debug, Clone)]
+pub struct ReplayLaunch {
+    /// The recording acquisition feeds instead of the card.
+    pub file: PathBuf,
+    /// `--speed` as given (a factor or `max`).
+    pub speed: String,
+    /// Every stage's sample clock.
+    pub clock: SampleClock,
+}
+
+/// What a pipeline's stage processes are started with (kept for restarts).
+#[derive(Debug, Clone)]
+pub struct Launch {
+    /// Absolute path of the configuration file.
+    pub config: PathBuf,
+    pub record: PathBuf,
+    /// Passed to every stage (e.g. `--classifier mlp --model M`).
+    pub extra_args: Vec<OsString>,
+    pub replay: Option<ReplayLaunch>,
+}
+
+impl Launch {
+    /// The command-line arguments of `stage`'s process after `restarts`
+    /// restarts: every stage gets the configuration and the extra arguments;
+    /// the recorder its output (a restarted one continues into the next
+    /// segment, so the previous recorder's file stays); in a replay,
+    /// acquisition reads the file and the recorder notes what it replays.
+    pub fn arguments(&self, stage: Stage, restarts: u64) -> Vec<OsString> {
+        let mut args: Vec<OsString> = vec!["--config".into(), self.config.clone().into()];
+        args.extend(self.extra_args.iter().cloned());
+        if stage == Stage::Record {
+            args.extend(["--output".into(), self.record.clone().into()]);
+            if restarts > 0 {
+                args.push("--continue".into());
+            }
+        }
+        if let Some(r) = &self.replay {
+            let (file_flag, speed_flag) = match stage {
+                Stage::Acquire => ("--replay", "--speed"),
+                Stage::Record => ("--replay-of", "--replay-speed"),
+                _ => return args,
+            };
+            args.extend([
+                file_flag.into(),
+                r.file.clone().into(),
+                speed_flag.into(),
+                r.speed.clone().into(),
+            ]);
+        }
+        args
+    }
+
+    /// The value of [`crate::replay::REPLAY_ENV`] every stage gets (blocking
+    /// delivery and the sample clock), or `None` for a live run (then unset).
+    pub fn replay_env(&self) -> Option<String> {
+        self.replay.as_ref().map(|r| r.clock.to_env())
+    }
+}
+
+/// The order to stop `started` stages in (indices into it): they were
+/// started sinks first, so they stop source first (nothing new enters), with
+/// the recorder last (it sees what the others sent).
+pub fn stop_order(started: &[Stage]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..started.len()).rev().collect();
+    if let Some(pos) = order.iter().position(|&i| started[i] == Stage::Record) {
+        let rec = order.remove(pos);
+        order.push(rec);
+    }
+    order
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
@@ -129,5 +206,53 @@ mod tests {
         assert_eq!(slow.hung_after_ns, (5 * 10_000 * 1_000_000).max(floor));
         let fast = with_health_period(RestartPolicy::default(), 1);
         assert_eq!(fast.hung_after_ns, floor);
+    }
+
+    #[test]
+    fn stages_stop_source_first_and_the_recorder_last() {
+        let started = up_stages(&settings("model.toml"));
+        let order: Vec<Stage> = stop_order(&started).iter().map(|&i| started[i]).collect();
+        assert_eq!(order.first(), Some(&Stage::Acquire));
+        assert_eq!(order.last(), Some(&Stage::Record));
+        assert_eq!(order.len(), started.len());
+    }
+
+    #[test]
+    fn a_restarted_recorder_continues_and_a_replay_feeds_acquisition() {
+        let mut launch = Launch {
+            config: "/c.toml".into(),
+            record: "/r.mcap".into(),
+            extra_args: vec!["--classifier".into(), "mlp".into()],
+            replay: None,
+        };
+        let text = |args: Vec<OsString>| {
+            args.iter()
+                .map(|a| a.to_string_lossy().into_owned())
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        assert_eq!(
+            text(launch.arguments(Stage::Fsm, 0)),
+            "--config /c.toml --classifier mlp"
+        );
+        assert_eq!(
+            text(launch.arguments(Stage::Record, 2)),
+            "--config /c.toml --classifier mlp --output /r.mcap --continue"
+        );
+        assert_eq!(launch.replay_env(), None);
+        launch.replay = Some(ReplayLaunch {
+            file: "/in.mcap".into(),
+            speed: "max".into(),
+            clock: SampleClock {
+                origin_sample: 0,
+                period_ns: 100_000,
+            },
+        });
+        assert!(
+            text(launch.arguments(Stage::Acquire, 0)).ends_with("--replay /in.mcap --speed max")
+        );
+        assert!(text(launch.arguments(Stage::Record, 0))
+            .ends_with("--output /r.mcap --replay-of /in.mcap --replay-speed max"));
+        assert!(launch.replay_env().is_some());
     }
 }

@@ -39,29 +39,31 @@ mod devices;
 mod evaluate;
 mod evolve;
 mod experiment;
+mod flags;
 mod import;
 mod live_training;
 mod read;
 mod replay;
 mod report;
 mod simulate;
+mod spawn;
 mod status;
 mod supervisor;
 mod train;
 mod up;
 mod zero;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hybrot_runtime::restart::RestartPolicy;
-use hybrot_runtime::ClassifierChoice;
 
 use analyse::{invariants, latency, loopback, IntervalSourceChoice};
+pub(crate) use flags::{positive_finite, resolve_config};
 pub(crate) use read::{read_with_warning, read_without_samples, BadInput};
 use up::up;
+pub use up::ClassifierArgs;
 pub(crate) use up::{claim_recording, report_failures, run_pipeline};
 
 #[derive(Debug, Parser)]
@@ -73,34 +75,6 @@ pub(crate) use up::{claim_recording, report_failures, run_pipeline};
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
-}
-
-/// The classifier override every verb that runs the pipeline takes.
-#[derive(Debug, Clone, Default, clap::Args)]
-pub struct ClassifierArgs {
-    /// Spike sorter [default: classify.method].
-    #[arg(long, value_enum)]
-    pub classifier: Option<ClassifierChoice>,
-    /// Model file for kmeans / mlp (from `hybrot train`) [default: classify.model].
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-}
-
-impl ClassifierArgs {
-    /// The same override for the stage processes (absolute model path, since
-    /// stages may run elsewhere).
-    fn stage_args(&self) -> anyhow::Result<Vec<std::ffi::OsString>> {
-        let mut args = Vec::new();
-        if let Some(c) = self.classifier {
-            args.extend(["--classifier".into(), c.name().into()]);
-        }
-        if let Some(m) = &self.model {
-            let abs =
-                std::fs::canonicalize(m).with_context(|| format!("--model {}", m.display()))?;
-            args.extend(["--model".into(), abs.into_os_string()]);
-        }
-        Ok(args)
-    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -311,41 +285,4 @@ fn exit_code_of(e: &anyhow::Error) -> ExitCode {
     } else {
         ExitCode::FAILURE
     }
-}
-
-/// A number of seconds or milliseconds: finite and > 0 (`nan`, `inf` and negative
-/// values would otherwise reach `Duration::from_secs_f64`, which panics on them).
-fn positive_finite(text: &str) -> Result<f64, String> {
-    let v: f64 = text
-        .trim()
-        .parse()
-        .map_err(|_| format!("expected a number, found {text:?}"))?;
-    if v.is_finite() && v > 0.0 && v <= 1e9 {
-        Ok(v)
-    } else {
-        Err(format!(
-            "expected a finite number > 0 (and at most 1e9), found {text}"
-        ))
-    }
-}
-
-/// The configuration to use: the one given, else `config/<name>` in the
-/// working directory, else the one shipped beside the build.
-fn resolve_config(given: Option<PathBuf>, name: &str) -> anyhow::Result<PathBuf> {
-    if let Some(p) = given {
-        return Ok(p);
-    }
-    let local = Path::new("config").join(name);
-    if local.exists() {
-        return Ok(local);
-    }
-    let exe = std::env::current_exe()?;
-    // target/<profile>/hybrot -> <workspace>/config/<name>
-    if let Some(ws) = exe.parent().and_then(Path::parent).and_then(Path::parent) {
-        let shipped = ws.join("config").join(name);
-        if shipped.exists() {
-            return Ok(shipped);
-        }
-    }
-    anyhow::bail!("config/{name} not found; pass --config FILE")
 }

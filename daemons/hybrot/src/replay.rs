@@ -16,8 +16,8 @@ use hybrot_runtime::replay::ReplaySpeed;
 use hybrot_runtime::restart::RestartPolicy;
 use hybrot_runtime::{ClassifierChoice, SampleClock};
 
-use crate::supervisor::ReplayLaunch;
 use crate::{BadInput, ClassifierArgs};
+use hybrot_runtime::plan::ReplayLaunch;
 
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {

@@ -15,8 +15,36 @@ use hybrot_recording::read_run;
 use hybrot_runtime::restart::RestartPolicy;
 use hybrot_runtime::{plan, ClassifierChoice};
 
+use crate::live_training;
 use crate::supervisor::{supervise, Pipeline};
-use crate::{live_training, ClassifierArgs};
+
+/// The classifier override every verb that runs the pipeline takes.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ClassifierArgs {
+    /// Spike sorter [default: classify.method].
+    #[arg(long, value_enum)]
+    pub classifier: Option<ClassifierChoice>,
+    /// Model file for kmeans / mlp (from `hybrot train`) [default: classify.model].
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+impl ClassifierArgs {
+    /// The same override for the stage processes (absolute model path, since
+    /// stages may run elsewhere).
+    pub fn stage_args(&self) -> anyhow::Result<Vec<std::ffi::OsString>> {
+        let mut args = Vec::new();
+        if let Some(c) = self.classifier {
+            args.extend(["--classifier".into(), c.name().into()]);
+        }
+        if let Some(m) = &self.model {
+            let abs =
+                std::fs::canonicalize(m).with_context(|| format!("--model {}", m.display()))?;
+            args.extend(["--model".into(), abs.into_os_string()]);
+        }
+        Ok(args)
+    }
+}
 
 fn default_recording() -> PathBuf {
     let secs = std::time::SystemTime::now()
@@ -57,7 +85,7 @@ pub fn run_pipeline(
     duration: Option<Duration>,
     extra_args: &[std::ffi::OsString],
     policy: RestartPolicy,
-    replay: Option<crate::supervisor::ReplayLaunch>,
+    replay: Option<hybrot_runtime::plan::ReplayLaunch>,
 ) -> anyhow::Result<Vec<String>> {
     hybrot_runtime::signals::install()?;
     let config = std::fs::canonicalize(config)

@@ -2,38 +2,24 @@
 //! stage that died (or hung) again, and stops them in data-flow order so the
 //! recorder sees everything.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::Child;
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context};
+use anyhow::bail;
 use hybrot_ipc_schema::{service, Stage, StageHealth};
-use hybrot_runtime::ipc::{Ipc, PREFIX_ENV, ROOT_ENV};
+use hybrot_runtime::ipc::{Ipc, PREFIX_ENV};
+use hybrot_runtime::plan::{Launch, ReplayLaunch};
 use hybrot_runtime::restart::{Decision, RestartPolicy, RestartTracker};
-use hybrot_runtime::stage::RESTARTS_ENV;
 use hybrot_runtime::{liveness, monotonic_ns, persist, signals, Input, Rate};
+
+mod run;
+mod stop;
+
+pub use run::supervise;
 
 /// How long a stage may take to publish its first health report.
 const START_TIMEOUT: Duration = Duration::from_secs(15);
-/// How long a stage may take to exit after SIGTERM before it is killed.
-const STOP_TIMEOUT: Duration = Duration::from_secs(5);
-
-/// Where the stage binaries are: beside this executable (cargo puts every
-/// workspace binary in the same target directory).
-pub fn stage_binary(stage: Stage) -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating the hybrot executable")?;
-    let dir = exe
-        .parent()
-        .context("the hybrot executable has no directory")?;
-    let path = dir.join(format!("hybrot-{}", stage.name()));
-    if !path.exists() {
-        bail!(
-            "{} not found: build every stage first (cargo build --release --workspace)",
-            path.display()
-        );
-    }
-    Ok(path)
-}
 
 /// A unique IPC prefix for this run, unless the caller set one.
 pub fn run_prefix() -> String {
@@ -52,25 +38,6 @@ struct Running {
     last_health_ns: Option<u64>,
     /// The current process was killed as hung (once is enough).
     killed: bool,
-}
-
-/// What the pipeline's processes are started with (kept for restarts).
-struct Launch {
-    config: PathBuf,
-    record: PathBuf,
-    extra_args: Vec<std::ffi::OsString>,
-    replay: Option<ReplayLaunch>,
-}
-
-/// What makes a pipeline a replay (`hybrot replay`).
-#[derive(Debug, Clone)]
-pub struct ReplayLaunch {
-    /// The recording acquisition feeds instead of the card.
-    pub file: PathBuf,
-    /// `--speed` as given (a factor or `max`).
-    pub speed: String,
-    /// Every stage's sample clock.
-    pub clock: hybrot_runtime::SampleClock,
 }
 
 /// One running pipeline.
@@ -167,82 +134,7 @@ impl Pipeline {
     }
 
     fn spawn_process(&self, stage: Stage, restarts: u64) -> anyhow::Result<Child> {
-        let binary = stage_binary(stage)?;
-        let mut cmd = Command::new(&binary);
-        cmd.arg("--config")
-            .arg(&self.launch.config)
-            .args(&self.launch.extra_args);
-        if stage == Stage::Record {
-            cmd.arg("--output").arg(&self.launch.record);
-            if restarts > 0 {
-                // The file of the previous recorder stays; this one writes the next segment.
-                cmd.arg("--continue");
-            }
-        }
-        if let Some(r) = &self.launch.replay {
-            // Every stage: blocking delivery and the sample clock.
-            cmd.env(hybrot_runtime::replay::REPLAY_ENV, r.clock.to_env());
-            match stage {
-                Stage::Acquire => {
-                    cmd.arg("--replay")
-                        .arg(&r.file)
-                        .arg("--speed")
-                        .arg(&r.speed);
-                }
-                Stage::Record => {
-                    cmd.arg("--replay-of")
-                        .arg(&r.file)
-                        .arg("--replay-speed")
-                        .arg(&r.speed);
-                }
-                _ => {}
-            }
-        } else {
-            cmd.env_remove(hybrot_runtime::replay::REPLAY_ENV);
-        }
-        // `hybrot up` run as a service is the one process its manager watches: a
-        // stage must not answer for it (READY from a stage is not the pipeline's).
-        cmd.env(PREFIX_ENV, &self.prefix)
-            .env(RESTARTS_ENV, restarts.to_string())
-            .env_remove("NOTIFY_SOCKET")
-            .env_remove("WATCHDOG_USEC")
-            .env_remove("WATCHDOG_PID")
-            .env(ROOT_ENV, hybrot_runtime::ipc::root_from_env())
-            .stdin(Stdio::null())
-            .stdout(Stdio::inherit())
-            .stderr(Stdio::inherit());
-        if std::env::var_os("HYBROT_LOG").is_none() {
-            cmd.env("HYBROT_LOG", "warn");
-        }
-        // Own process group: Ctrl-C reaches the supervisor only, which then
-        // stops the stages in order.
-        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
-        // If the supervisor dies (SIGKILL, a crash), each stage gets SIGTERM and
-        // stops in order (inject writes 0 V): orphans must not go on stimulating.
-        let supervisor = std::process::id() as libc::pid_t;
-        // SAFETY: the closure runs in the child between fork and exec and only makes
-        // async-signal-safe calls (prctl, getppid, kill on itself).
-        unsafe {
-            std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
-                if libc::prctl(
-                    libc::PR_SET_PDEATHSIG,
-                    libc::SIGTERM as libc::c_ulong,
-                    0,
-                    0,
-                    0,
-                ) != 0
-                {
-                    return Err(std::io::Error::last_os_error());
-                }
-                // The supervisor may have died before prctl took effect.
-                if libc::getppid() != supervisor {
-                    libc::kill(libc::getpid(), libc::SIGTERM);
-                }
-                Ok(())
-            });
-        }
-        cmd.spawn()
-            .with_context(|| format!("starting {}", binary.display()))
+        crate::spawn::stage_process(stage, &self.launch, &self.prefix, restarts)
     }
 
     /// The first start of a stage: waits until it reports health (its ports are open).
@@ -391,64 +283,6 @@ impl Pipeline {
         }
         Ok(())
     }
-
-    /// Stops the stages in the order they were started after acquisition:
-    /// the source first (so nothing new enters), the recorder last (so it
-    /// sees what the others sent). Returns the stages that failed.
-    pub fn stop(&mut self) -> Vec<String> {
-        let mut order: Vec<usize> = (0..self.running.len()).collect();
-        // Started as sinks-first; stop as source-first, recorder last.
-        order.reverse();
-        if let Some(pos) = order
-            .iter()
-            .position(|&i| self.running[i].stage == Stage::Record)
-        {
-            let rec = order.remove(pos);
-            order.push(rec);
-        }
-        let mut failures = Vec::new();
-        for (n, i) in order.into_iter().enumerate() {
-            let r = &mut self.running[i];
-            let Some(child) = r.child.as_mut() else {
-                continue;
-            };
-            if let Ok(Some(status)) = child.try_wait() {
-                if !status.success() {
-                    failures.push(format!("hybrot-{} {status}", r.stage.name()));
-                }
-                continue;
-            }
-            // SAFETY: kill() only sends a signal to our own child's pid.
-            unsafe {
-                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
-            }
-            let deadline = Instant::now() + STOP_TIMEOUT;
-            let status = loop {
-                match child.try_wait() {
-                    Ok(Some(status)) => break Some(status),
-                    Ok(None) if Instant::now() < deadline => {
-                        std::thread::sleep(Duration::from_millis(2))
-                    }
-                    _ => {
-                        let _ = child.kill();
-                        break child.wait().ok();
-                    }
-                }
-            };
-            match status {
-                Some(s) if s.success() => {}
-                Some(s) => failures.push(format!("hybrot-{} {s}", r.stage.name())),
-                None => failures.push(format!("hybrot-{} could not be reaped", r.stage.name())),
-            }
-            if n == 0 {
-                // Let the samples already in flight reach the end of the chain.
-                std::thread::sleep(Duration::from_millis(200));
-            }
-        }
-        self.running.clear();
-        hybrot_cards::cleanup(&self.prefix);
-        failures
-    }
 }
 
 impl Drop for Pipeline {
@@ -462,62 +296,4 @@ impl Drop for Pipeline {
         self.ipc = None;
         hybrot_runtime::ipc::remove_prefix_resources(&self.prefix);
     }
-}
-
-/// Runs a started pipeline until `duration` passes, Ctrl-C, or a stage dies
-/// and is not restarted (restarts off, or too many),
-/// printing a one-line status on stderr every second.
-pub fn supervise(
-    pipeline: &mut Pipeline,
-    duration: Option<Duration>,
-    status: impl Fn(&Pipeline, f64) -> String,
-) -> anyhow::Result<Option<String>> {
-    let started = Instant::now();
-    let mut next_status = started;
-    // On a terminal the status line is redrawn in place (indicatif); otherwise
-    // (a log file, a test) one plain line per second.
-    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let line = tty.then(|| {
-        let bar = indicatif::ProgressBar::with_draw_target(
-            None,
-            indicatif::ProgressDrawTarget::stderr_with_hz(4),
-        );
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
-        );
-        bar
-    });
-    let mut problem = None;
-    loop {
-        if signals::termination_requested() {
-            break;
-        }
-        if duration.is_some_and(|d| started.elapsed() >= d) {
-            break;
-        }
-        pipeline.poll_health()?;
-        if let Err(why) = pipeline.watch() {
-            problem = Some(why);
-            break;
-        }
-        if pipeline.source_done() {
-            break;
-        }
-        if Instant::now() >= next_status {
-            let text = status(pipeline, started.elapsed().as_secs_f64());
-            match &line {
-                Some(bar) => bar.set_message(text),
-                None => eprintln!("{text}"),
-            }
-            // After a stall, one line now rather than one per second missed.
-            next_status = (next_status + Duration::from_secs(1)).max(Instant::now());
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    if let Some(bar) = line {
-        // Leave the last status on screen.
-        bar.abandon();
-    }
-    Ok(problem)
 }
