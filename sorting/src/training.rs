@@ -155,6 +155,9 @@ pub struct TrainingRecordingScore {
     pub after_fsm: f64,
 }
 
+/// A trained model, its evidence and its picture (PNG).
+type Trained = (ModelFile, Vec<String>, Option<Vec<u8>>);
+
 fn request_error(reason: impl Into<String>) -> SortError {
     SortError::Request(reason.into())
 }
@@ -295,7 +298,7 @@ impl<'a> TrainingRun<'a> {
         &self,
         kind: SorterKind,
         progress: &mut dyn FnMut(Progress),
-    ) -> Result<(ModelFile, Vec<String>, Option<Vec<u8>>), SortError> {
+    ) -> Result<Trained, SortError> {
         let labels = self.window_labels()?;
         let opts = TrainOptions {
             kind,
@@ -380,7 +383,7 @@ impl<'a> TrainingRun<'a> {
         )
     }
 
-    fn train_spikes(&self) -> Result<(ModelFile, Vec<String>, Option<Vec<u8>>), SortError> {
+    fn train_spikes(&self) -> Result<Trained, SortError> {
         // A person's map goes into the training, so the rhythm maps the other
         // units and learns every unit's phase table with the corrected neurons.
         let from_truth = if self.request.labels == LabelSource::Truth {

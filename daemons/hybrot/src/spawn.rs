@@ -45,7 +45,7 @@ pub fn stage_process(
     };
     // `hybrot up` run as a service is the one process its manager watches: a
     // stage must not answer for it (READY from a stage is not the pipeline's).
-    cmd.env(PREFIX_ENV, &prefix)
+    cmd.env(PREFIX_ENV, prefix)
         .env(RESTARTS_ENV, restarts.to_string())
         .env_remove("NOTIFY_SOCKET")
         .env_remove("WATCHDOG_USEC")
