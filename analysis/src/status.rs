@@ -52,7 +52,7 @@ pub struct LatencyView {
 }
 
 /// How many of the newest values the medians are taken over.
-const LATENCY_WINDOW: usize = 256;
+pub const LATENCY_WINDOW: usize = 256;
 
 impl HealthView {
     /// Messages per second between two health reports of one process (their
