@@ -747,6 +747,34 @@ impl TrainingStatusMsg {
     }
 }
 
+/// A payload that carries the causal trace of what it speaks for.
+pub trait Traced {
+    fn trace(&self) -> &TraceHeader;
+}
+
+macro_rules! traced {
+    ($($t:ty),* $(,)?) => {
+        $(impl Traced for $t {
+            fn trace(&self) -> &TraceHeader {
+                &self.trace
+            }
+        })*
+    };
+}
+
+traced!(
+    SampleBlock,
+    Window,
+    LabelBlock,
+    BurstEvent,
+    CycleIntervals,
+    OscillatorStates,
+    JointTargets,
+    RobotState,
+    InjectionCommand,
+    OutputWrite,
+);
+
 #[cfg(test)]
 #[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {

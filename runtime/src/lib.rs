@@ -16,6 +16,7 @@ pub mod notify;
 pub mod persist;
 pub mod plan;
 pub mod realtime;
+pub mod receive;
 pub mod replay;
 pub mod restart;
 pub mod signals;
@@ -25,6 +26,7 @@ use std::path::PathBuf;
 
 pub use clock::monotonic_ns;
 pub use ipc::{Input, Ipc, Output, Rate};
+pub use receive::{Arrival, StageInput};
 pub use replay::{replay_clock, SampleClock};
 pub use stage::{run_loop, Counters, GapCounter, Next, RepeatFilter, StageRuntime, Waiting};
 

@@ -150,6 +150,14 @@ impl TrainingStatus {
     }
 }
 
+/// Whether `roles` give a live training something to sort: an lvn, or an
+/// electrode that sees one neuron alone (pdn, pyn, PD intracellular).
+pub fn has_sorting_role(roles: &[ElectrodeRole]) -> bool {
+    roles
+        .iter()
+        .any(|r| *r == ElectrodeRole::Lvn || r.sole_neuron().is_some())
+}
+
 /// Whether a trained model is switched to.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Verdict {
@@ -482,6 +490,15 @@ fn train_worker(
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_live_training_needs_an_electrode_it_can_sort() {
+        use ElectrodeRole::*;
+        assert!(has_sorting_role(&[Unused, Lvn]));
+        assert!(has_sorting_role(&[Pdn, Unused]));
+        assert!(!has_sorting_role(&[Unused, Unused]));
+        assert!(!has_sorting_role(&[]));
+    }
     use crate::model::tests::signature;
     use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
     use std::sync::atomic::{AtomicU64, Ordering};

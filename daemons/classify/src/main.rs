@@ -28,7 +28,7 @@ use hybrot_ipc_schema::{
     MAX_CHANNELS,
 };
 use hybrot_runtime::{
-    monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageArgs, StageRuntime,
+    monotonic_ns, run_loop, GapCounter, Next, Rate, StageArgs, StageInput, StageRuntime,
 };
 use hybrot_sorting::offline::calibration_settings;
 use hybrot_sorting::pipeline::{load_sorter, load_spike_sorter};
@@ -65,36 +65,32 @@ fn run_on_sample_blocks(
     granularity: u32,
     mut label: impl FnMut(&SampleBlock, &mut LabelBlock) -> anyhow::Result<usize>,
 ) -> anyhow::Result<()> {
-    let input = rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
+    let input =
+        StageInput::new_only(rt.input::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?);
     let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
     let mut out = LabelBlock {
         granularity,
         ..LabelBlock::default()
     };
     let mut gaps = GapCounter::default();
-    let mut repeats = RepeatFilter::default();
 
-    run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
-        while let Some(step) = input.receive_with(|block| -> anyhow::Result<()> {
-            let recv_ns = monotonic_ns();
-            rt.counters.messages_in += 1;
-            if !repeats.take(block.trace.origin_sample) {
-                return Ok(());
-            }
-            rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
-            out.len = label(block, &mut out)? as u32;
-            out.trace = block.trace;
-            out.trace
-                .push_stamp(Stage::Classify, recv_ns, monotonic_ns());
-            labels_out.send(&out)?;
-            rt.counters.messages_out += 1;
-            rt.counters.last_sample = block.last_sample();
-            Ok(())
-        })? {
-            step?;
-        }
-        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
-    })?;
+    run_loop(
+        settings.classify.wait.into(),
+        &[input.input().listener()],
+        |_| {
+            input.for_each_new(&mut rt.counters, |block, arrival, counters| {
+                counters.drops += gaps.observe(block.first_sample, block.len() as u64);
+                out.len = label(block, &mut out)? as u32;
+                out.trace = block.trace;
+                arrival.stamp(&mut out.trace, Stage::Classify);
+                labels_out.send(&out)?;
+                counters.messages_out += 1;
+                counters.last_sample = block.last_sample();
+                anyhow::Ok(())
+            })?;
+            Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+        },
+    )?;
     rt.publish_health(monotonic_ns())?;
     Ok(())
 }
@@ -188,7 +184,7 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
     let (mut sorter, _) = load_sorter(settings, m)?;
     let mut rt = StageRuntime::start(Stage::Classify, settings)?;
     tracing::info!("{} sorter from {}", m.kind.name(), m.path.display());
-    let input = rt.input::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
+    let input = StageInput::new_only(rt.input::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?);
     let mut labels_out = rt.output::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
     let mut out = LabelBlock {
         granularity: LABELS_PER_WINDOW,
@@ -198,43 +194,38 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
     let hop = settings.window.hop_samples as u64;
     let ns_per_sample = 1e9 / settings.pipeline.sample_rate_hz;
     let mut gaps = GapCounter::default();
-    let mut repeats = RepeatFilter::default();
 
-    run_loop(settings.classify.wait.into(), &[input.listener()], |_| {
-        while let Some(step) = input.receive_with(|window| -> anyhow::Result<()> {
-            let recv_ns = monotonic_ns();
-            rt.counters.messages_in += 1;
-            if !repeats.take(window.trace.origin_sample) {
-                return Ok(());
-            }
-            // Windows start every `hop` samples, so a window's span in the
-            // gap counter is one hop.
-            rt.counters.drops += gaps.observe(window.first_sample, hop) / hop.max(1);
-            let len = (window.len as usize).min(window.values.len());
-            let label = sorter.classify(&window.values[..len])?;
-            out.labels[0] = label.as_u8();
-            out.samples[0] = window.peak_sample;
-            // The peak's acquisition time, from the window's newest sample.
-            let behind = window
-                .trace
-                .origin_sample
-                .saturating_sub(window.peak_sample);
-            out.t_acq_ns[0] = window
-                .trace
-                .t_acq_ns
-                .saturating_sub((behind as f64 * ns_per_sample) as u64);
-            out.trace = window.trace;
-            out.trace
-                .push_stamp(Stage::Classify, recv_ns, monotonic_ns());
-            labels_out.send(&out)?;
-            rt.counters.messages_out += 1;
-            rt.counters.last_sample = window.trace.origin_sample;
-            Ok(())
-        })? {
-            step?;
-        }
-        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
-    })?;
+    run_loop(
+        settings.classify.wait.into(),
+        &[input.input().listener()],
+        |_| {
+            input.for_each_new(&mut rt.counters, |window, arrival, counters| {
+                // Windows start every `hop` samples, so a window's span in the
+                // gap counter is one hop.
+                counters.drops += gaps.observe(window.first_sample, hop) / hop.max(1);
+                let len = (window.len as usize).min(window.values.len());
+                let label = sorter.classify(&window.values[..len])?;
+                out.labels[0] = label.as_u8();
+                out.samples[0] = window.peak_sample;
+                // The peak's acquisition time, from the window's newest sample.
+                let behind = window
+                    .trace
+                    .origin_sample
+                    .saturating_sub(window.peak_sample);
+                out.t_acq_ns[0] = window
+                    .trace
+                    .t_acq_ns
+                    .saturating_sub((behind as f64 * ns_per_sample) as u64);
+                out.trace = window.trace;
+                arrival.stamp(&mut out.trace, Stage::Classify);
+                labels_out.send(&out)?;
+                counters.messages_out += 1;
+                counters.last_sample = window.trace.origin_sample;
+                anyhow::Ok(())
+            })?;
+            Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+        },
+    )?;
     rt.publish_health(monotonic_ns())?;
     Ok(())
 }

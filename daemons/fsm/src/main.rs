@@ -15,7 +15,7 @@ use hybrot_algo::Label;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Progress, Stage, LABELS_PER_SAMPLE};
 use hybrot_runtime::persist::StateFile;
-use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, RepeatFilter, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageInput, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -25,7 +25,8 @@ fn main() -> anyhow::Result<()> {
 fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Fsm, settings)?;
     let mut fsm = SequenceFsm::new(settings.fsm.params);
-    let input = rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?;
+    let input =
+        StageInput::new_only(rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?);
     let mut events_out = rt.output::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let state = StateFile::new(rt.ipc().prefix(), Stage::Fsm, "last_event");
     let last = state.take_over(LastEvent::parse);
@@ -39,7 +40,6 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut seq: u64 = last.map_or(0, |l| l.seq + 1);
     let published_up_to = last.map(|l| l.onset_sample);
     let mut gaps = GapCounter::default();
-    let mut repeats = RepeatFilter::default();
     let replay = hybrot_runtime::replay_clock();
     let mut progress_out = match replay {
         Some(_) => Some(rt.output::<Progress>(service::FSM_PROGRESS, Rate::Sparse)?),
@@ -48,85 +48,84 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut progress: Option<u64> = None;
     let mut progress_sent: Option<u64> = None;
 
-    run_loop(settings.fsm.wait.into(), &[input.listener()], |_| {
-        while let Some(block) = input.receive()? {
-            let recv_ns = monotonic_ns();
-            rt.counters.messages_in += 1;
-            if !repeats.take(block.trace.origin_sample) {
-                continue;
-            }
-            // Labels and their decisions never speak for a sample newer than the
-            // block's origin, and origins grow.
-            progress = Some(block.trace.origin_sample);
-            for i in 0..block.len() {
-                let sample = block.samples[i];
-                // Window labels are a hop apart by design; the classify stage
-                // counts dropped windows itself.
-                if block.granularity == LABELS_PER_SAMPLE {
-                    rt.counters.drops += gaps.observe(sample, 1);
-                } else {
-                    rt.counters.last_sample = sample;
-                }
-                let Some(label) = Label::from_u8(block.labels[i]) else {
-                    continue;
-                };
-                // A window label speaks for its peak, but the window was only
-                // complete at its newest sample, the trace's origin.
-                let (decided, decided_t) = if block.granularity == LABELS_PER_SAMPLE {
-                    (sample, block.t_acq_ns[i])
-                } else {
-                    (block.trace.origin_sample, block.trace.t_acq_ns)
-                };
-                let Some(onset) =
-                    fsm.push_decided(label, sample, block.t_acq_ns[i], decided, decided_t)
-                else {
-                    continue;
-                };
-                if published_up_to.is_some_and(|p| onset.onset_sample <= p) {
-                    continue;
-                }
-                let mut trace = block.trace;
-                trace.origin_sample = onset.decided_sample;
-                trace.t_acq_ns = onset.decided_t_ns;
-                let t_pub_ns = monotonic_ns();
-                trace.push_stamp(Stage::Fsm, recv_ns, t_pub_ns);
-                let event = BurstEvent {
-                    trace,
-                    seq,
-                    neuron: onset.neuron.as_u8(),
-                    _reserved: [0; 7],
-                    onset_sample: onset.onset_sample,
-                    decided_sample: onset.decided_sample,
-                    t_acq_onset_ns: onset.onset_t_ns,
-                    t_acq_ns: onset.decided_t_ns,
-                    t_pub_ns,
-                };
-                events_out.send(&event)?;
-                state.save_or_warn(
-                    &LastEvent {
-                        seq,
-                        onset_sample: onset.onset_sample,
+    run_loop(
+        settings.fsm.wait.into(),
+        &[input.input().listener()],
+        |_| {
+            input.for_each_new(&mut rt.counters, |block, arrival, counters| {
+                // Labels and their decisions never speak for a sample newer than the
+                // block's origin, and origins grow.
+                progress = Some(block.trace.origin_sample);
+                for i in 0..block.len() {
+                    let sample = block.samples[i];
+                    // Window labels are a hop apart by design; the classify stage
+                    // counts dropped windows itself.
+                    if block.granularity == LABELS_PER_SAMPLE {
+                        counters.drops += gaps.observe(sample, 1);
+                    } else {
+                        counters.last_sample = sample;
                     }
-                    .to_text(),
-                );
-                seq += 1;
-                rt.counters.messages_out += 1;
+                    let Some(label) = Label::from_u8(block.labels[i]) else {
+                        continue;
+                    };
+                    // A window label speaks for its peak, but the window was only
+                    // complete at its newest sample, the trace's origin.
+                    let (decided, decided_t) = if block.granularity == LABELS_PER_SAMPLE {
+                        (sample, block.t_acq_ns[i])
+                    } else {
+                        (block.trace.origin_sample, block.trace.t_acq_ns)
+                    };
+                    let Some(onset) =
+                        fsm.push_decided(label, sample, block.t_acq_ns[i], decided, decided_t)
+                    else {
+                        continue;
+                    };
+                    if published_up_to.is_some_and(|p| onset.onset_sample <= p) {
+                        continue;
+                    }
+                    let mut trace = block.trace;
+                    trace.origin_sample = onset.decided_sample;
+                    trace.t_acq_ns = onset.decided_t_ns;
+                    let t_pub_ns = arrival.stamp(&mut trace, Stage::Fsm);
+                    let event = BurstEvent {
+                        trace,
+                        seq,
+                        neuron: onset.neuron.as_u8(),
+                        _reserved: [0; 7],
+                        onset_sample: onset.onset_sample,
+                        decided_sample: onset.decided_sample,
+                        t_acq_onset_ns: onset.onset_t_ns,
+                        t_acq_ns: onset.decided_t_ns,
+                        t_pub_ns,
+                    };
+                    events_out.send(&event)?;
+                    state.save_or_warn(
+                        &LastEvent {
+                            seq,
+                            onset_sample: onset.onset_sample,
+                        }
+                        .to_text(),
+                    );
+                    seq += 1;
+                    counters.messages_out += 1;
+                }
+                if let Some(e) = gaps.expected() {
+                    counters.last_sample = e.saturating_sub(1);
+                }
+                anyhow::Ok(())
+            })?;
+            if let (Some(out), Some(clock), Some(p)) = (&mut progress_out, replay, progress) {
+                if progress_sent != Some(p) {
+                    out.send(&Progress {
+                        sample: p,
+                        t_ns: clock.time_of(p),
+                    })?;
+                    progress_sent = Some(p);
+                }
             }
-            if let Some(e) = gaps.expected() {
-                rt.counters.last_sample = e.saturating_sub(1);
-            }
-        }
-        if let (Some(out), Some(clock), Some(p)) = (&mut progress_out, replay, progress) {
-            if progress_sent != Some(p) {
-                out.send(&Progress {
-                    sample: p,
-                    t_ns: clock.time_of(p),
-                })?;
-                progress_sent = Some(p);
-            }
-        }
-        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
-    })?;
+            Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+        },
+    )?;
     rt.publish_health(monotonic_ns())?;
     Ok(())
 }

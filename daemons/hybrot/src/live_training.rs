@@ -121,11 +121,7 @@ pub fn prepare(
             std::fs::remove_file(p).with_context(|| format!("removing {}", p.display()))?;
         }
     }
-    let roles = &settings.classify.electrode_roles;
-    if roles
-        .iter()
-        .all(|r| *r != hybrot_algo::ElectrodeRole::Lvn && r.sole_neuron().is_none())
-    {
+    if !hybrot_sorting::live_training::has_sorting_role(&settings.classify.electrode_roles) {
         anyhow::bail!(
             "--train-for: no channel has a sorting role (lvn, pdn, pyn, pd-intracellular) in classify.spikes.roles"
         );

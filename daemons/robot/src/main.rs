@@ -33,7 +33,7 @@ use hybrot_ipc_schema::{
     service, BurstEvent, JointTargets, LabelRotation, RobotState, Stage, TraceHeader, NO_SAMPLE,
 };
 use hybrot_robot_link::{codec, robot_index, robots_for, FallCounter, PhysicsClock, PublishClock};
-use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageRuntime, Waiting};
+use hybrot_runtime::{monotonic_ns, run_loop, Next, Rate, StageInput, StageRuntime, Waiting};
 
 /// Longest stall the physics catches up on; beyond it the excess time is dropped.
 const MAX_CATCH_UP_S: f64 = 0.25;
@@ -82,7 +82,9 @@ fn run_sim(rt: &mut StageRuntime, settings: &Settings) -> anyhow::Result<()> {
         },
         settings.robot.seed,
     )?;
-    let joints = rt.input_from_now::<JointTargets>(service::CONTROL_JOINTS, Rate::Recorded)?;
+    let joints = StageInput::every(
+        rt.input_from_now::<JointTargets>(service::CONTROL_JOINTS, Rate::Recorded)?,
+    );
     let mut out = rt.output::<RobotState>(service::ROBOT_STATE, Rate::Recorded)?;
     let start = monotonic_ns();
     let mut physics = PhysicsClock::new(
@@ -99,12 +101,11 @@ fn run_sim(rt: &mut StageRuntime, settings: &Settings) -> anyhow::Result<()> {
         PHYSICS_STEP_S * 1e3,
         settings.robot.publish_hz
     );
-    run_loop(Waiting::Event, &[joints.listener()], |_| {
-        while let Some(j) = joints.receive()? {
-            rt.counters.messages_in += 1;
+    run_loop(Waiting::Event, &[joints.input().listener()], |_| {
+        joints.for_each_new(&mut rt.counters, |j, arrival, counters| {
             let Some(i) = robot_index(j.rotation, comparison) else {
-                rt.counters.drops += 1;
-                continue;
+                counters.drops += 1;
+                return Ok(());
             };
             world.set_targets(
                 i,
@@ -113,10 +114,11 @@ fn run_sim(rt: &mut StageRuntime, settings: &Settings) -> anyhow::Result<()> {
             applied[i] = Some(Applied {
                 trace: j.trace,
                 seq: j.seq,
-                recv_ns: monotonic_ns(),
+                recv_ns: arrival.recv_ns,
             });
-            rt.counters.last_sample = j.trace.origin_sample;
-        }
+            counters.last_sample = j.trace.origin_sample;
+            anyhow::Ok(())
+        })?;
         let now = monotonic_ns();
         let due = physics.due(now);
         if due.dropped > 0 {
@@ -197,7 +199,8 @@ fn run_udp(rt: &mut StageRuntime, settings: &Settings, udp: &RobotUdp) -> anyhow
     socket
         .set_nonblocking(true)
         .context("making the robot's socket non-blocking")?;
-    let events = rt.input_from_now::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
+    let events =
+        StageInput::every(rt.input_from_now::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?);
     let mut out = rt.output::<RobotState>(service::ROBOT_STATE, Rate::Recorded)?;
     let rate = settings.pipeline.sample_rate_hz;
     let mut falls = FallCounter::new(FALL_ANGLE_RAD);
@@ -210,27 +213,27 @@ fn run_udp(rt: &mut StageRuntime, settings: &Settings, udp: &RobotUdp) -> anyhow
         "real robot at {robot}: events out, state datagrams in on UDP port {}",
         udp.listen_port
     );
-    run_loop(Waiting::Event, &[events.listener()], |_| {
-        while let Some(e) = events.receive()? {
-            rt.counters.messages_in += 1;
-            rt.counters.last_sample = e.decided_sample;
-            cause = Some((e.trace, monotonic_ns()));
+    run_loop(Waiting::Event, &[events.input().listener()], |_| {
+        events.for_each_new(&mut rt.counters, |e, arrival, counters| {
+            counters.last_sample = e.decided_sample;
+            cause = Some((e.trace, arrival.recv_ns));
             let Some(bytes) = hybrot_algo::Label::from_u8(e.neuron).and_then(|n| {
                 codec::encode_event(n, codec::detection_time_s(e.decided_sample, rate))
             }) else {
-                continue;
+                return Ok(());
             };
             match socket.send_to(&bytes, robot) {
-                Ok(_) => rt.counters.messages_out += 1,
+                Ok(_) => counters.messages_out += 1,
                 Err(err) => {
-                    rt.counters.drops += 1;
+                    counters.drops += 1;
                     send_errors += 1;
                     if send_errors == 1 {
                         tracing::warn!("sending an event to the robot at {robot}: {err}");
                     }
                 }
             }
-        }
+            anyhow::Ok(())
+        })?;
         loop {
             let len = match socket.recv_from(&mut buf) {
                 Ok((len, _)) => len,

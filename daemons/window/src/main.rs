@@ -13,7 +13,7 @@ use hybrot_algo::frontend::FrontEnd;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, SampleBlock, Stage, Window, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
 use hybrot_runtime::persist::StateFile;
-use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageRuntime};
+use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageInput, StageRuntime};
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -36,7 +36,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         tracing::info!("took over the calibration of the previous window stage");
     }
     let mut calibration_saved = took_over;
-    let input = rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
+    // Acquisition never republishes a block: every one is new.
+    let input = StageInput::every(rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?);
     let mut samples_out = rt.output::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut windows_out = rt.output::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
 
@@ -50,99 +51,89 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut gaps = GapCounter::default();
     let mut calibrated_logged = false;
 
-    run_loop(ws.wait.into(), &[input.listener()], |_| {
-        loop {
-            // The block is read where it lies and the normalised one written
-            // straight into its loaned slot; only the windows, a hop apart, are
-            // cut into a buffer of their own (the windower's) and sent from it.
-            let step = input.receive_with(|block| -> anyhow::Result<()> {
-                let recv_ns = monotonic_ns();
-                rt.counters.messages_in += 1;
-                rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
-                let mut sent = Ok(());
-                let mut emitted = 0usize;
-                samples_out.publish_in_place(|out| {
-                    out.len = 0;
-                    out.channel_count = channels as u32;
-                    for i in 0..block.len() {
-                        for (xc, column) in x.iter_mut().zip(&block.values).take(channels) {
-                            *xc = column[i];
-                        }
-                        let index = block.first_sample + i as u64;
-                        let Some(completed) = front.push_sample(
-                            index,
-                            &x[..channels],
-                            &mut z[..channels],
-                            &mut window.values[..window_len],
-                        ) else {
-                            continue;
-                        };
-                        let k = out.len as usize;
-                        if k == 0 {
-                            out.first_sample = index;
-                        }
-                        for (column, zc) in out.values.iter_mut().zip(&z).take(channels) {
-                            column[k] = *zc;
-                        }
-                        out.t_acq_ns[k] = block.t_acq_ns[i];
-                        out.len += 1;
-                        if let Some(info) = completed {
-                            window.first_sample = info.first_sample;
-                            window.peak_sample = info.peak_sample;
-                            window.shift = info.shift;
-                            window.trace = block.trace;
-                            window.trace.origin_sample = index;
-                            window.trace.t_acq_ns = block.t_acq_ns[i];
-                            window
-                                .trace
-                                .push_stamp(Stage::Window, recv_ns, monotonic_ns());
-                            if sent.is_ok() {
-                                sent = windows_out.send(&window);
-                            }
-                            emitted += 1;
-                        }
+    run_loop(ws.wait.into(), &[input.input().listener()], |_| {
+        // The block is read where it lies and the normalised one written
+        // straight into its loaned slot; only the windows, a hop apart, are
+        // cut into a buffer of their own (the windower's) and sent from it.
+        input.for_each_new(&mut rt.counters, |block, arrival, counters| {
+            counters.drops += gaps.observe(block.first_sample, block.len() as u64);
+            let mut sent = Ok(());
+            let mut emitted = 0usize;
+            samples_out.publish_in_place(|out| {
+                out.len = 0;
+                out.channel_count = channels as u32;
+                for i in 0..block.len() {
+                    for (xc, column) in x.iter_mut().zip(&block.values).take(channels) {
+                        *xc = column[i];
                     }
-                    if out.len == 0 {
-                        return false;
+                    let index = block.first_sample + i as u64;
+                    let Some(completed) = front.push_sample(
+                        index,
+                        &x[..channels],
+                        &mut z[..channels],
+                        &mut window.values[..window_len],
+                    ) else {
+                        continue;
+                    };
+                    let k = out.len as usize;
+                    if k == 0 {
+                        out.first_sample = index;
                     }
-                    out.trace = block.trace;
-                    out.trace.push_stamp(Stage::Window, recv_ns, monotonic_ns());
-                    emitted += 1;
-                    true
-                })?;
-                sent?;
-                rt.counters.messages_out += emitted as u64;
-                // Once, when the calibration completes: save it (unless taken
-                // over) and log it.
-                if let Some(text) = (!calibrated_logged)
-                    .then(|| front.calibration_text())
-                    .flatten()
-                {
-                    calibrated_logged = true;
-                    if !calibration_saved {
-                        calibration_saved = true;
-                        calibration.save_or_warn(&text);
+                    for (column, zc) in out.values.iter_mut().zip(&z).take(channels) {
+                        column[k] = *zc;
                     }
-                    let stats: Vec<String> = (0..channels)
-                        .map(|c| {
-                            let (mean, sd) = front.channel_stats(c);
-                            format!("{mean:.4}±{sd:.4}")
-                        })
-                        .collect();
-                    tracing::info!(
-                        "calibrated by sample {}: {}",
-                        block.last_sample(),
-                        stats.join(", ")
-                    );
+                    out.t_acq_ns[k] = block.t_acq_ns[i];
+                    out.len += 1;
+                    if let Some(info) = completed {
+                        window.first_sample = info.first_sample;
+                        window.peak_sample = info.peak_sample;
+                        window.shift = info.shift;
+                        window.trace = block.trace;
+                        window.trace.origin_sample = index;
+                        window.trace.t_acq_ns = block.t_acq_ns[i];
+                        arrival.stamp(&mut window.trace, Stage::Window);
+                        if sent.is_ok() {
+                            sent = windows_out.send(&window);
+                        }
+                        emitted += 1;
+                    }
                 }
-                rt.counters.last_sample = block.last_sample();
-                Ok(())
+                if out.len == 0 {
+                    return false;
+                }
+                out.trace = block.trace;
+                arrival.stamp(&mut out.trace, Stage::Window);
+                emitted += 1;
+                true
             })?;
-            match step {
-                Some(result) => result?,
-                None => break,
+            sent?;
+            counters.messages_out += emitted as u64;
+            // Once, when the calibration completes: save it (unless taken
+            // over) and log it.
+            if let Some(text) = (!calibrated_logged)
+                .then(|| front.calibration_text())
+                .flatten()
+            {
+                calibrated_logged = true;
+                if !calibration_saved {
+                    calibration_saved = true;
+                    calibration.save_or_warn(&text);
+                }
+                let stats: Vec<String> = (0..channels)
+                    .map(|c| {
+                        let (mean, sd) = front.channel_stats(c);
+                        format!("{mean:.4}±{sd:.4}")
+                    })
+                    .collect();
+                tracing::info!(
+                    "calibrated by sample {}: {}",
+                    block.last_sample(),
+                    stats.join(", ")
+                );
             }
-        }
+            counters.last_sample = block.last_sample();
+            anyhow::Ok(())
+        })?;
         Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
     })?;
     rt.publish_health(monotonic_ns())?;
