@@ -111,13 +111,13 @@ impl FrontEnd {
     }
 
     /// The normaliser's calibration, once complete (saved for a restart).
-    pub fn calibration_text(&self) -> Option<String> {
-        self.normaliser.calibration_text()
+    pub fn calibration(&self) -> Option<crate::normalise::Calibration> {
+        self.normaliser.calibration()
     }
 
-    /// Takes over a calibration [`FrontEnd::calibration_text`] wrote.
-    pub fn restore_calibration(&mut self, text: &str) -> bool {
-        self.normaliser.restore_calibration(text)
+    /// Takes over a calibration [`FrontEnd::calibration`] gave.
+    pub fn restore_calibration(&mut self, calibration: &crate::normalise::Calibration) -> bool {
+        self.normaliser.restore_calibration(calibration)
     }
 
     /// Mean and standard deviation of channel `c` (after calibration).

@@ -160,6 +160,18 @@ impl SequenceFsm {
     }
 }
 
+/// The last event a FSM stage published, saved after each one: a restarted
+/// stage numbers on from `seq` and does not publish an onset again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct LastEvent {
+    pub seq: u64,
+    pub onset_sample: u64,
+}
+
+impl crate::persistent::Persistent for LastEvent {
+    const VERSION: u32 = 1;
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
@@ -282,5 +294,22 @@ mod tests {
         });
         let o = f.push_decided(Label::Lp, 300, 30, 350, 35).unwrap();
         assert_eq!((o.onset_sample, o.decided_sample), (300, 350));
+    }
+
+    #[test]
+    fn the_last_event_is_saved_whole_or_not_taken_over() {
+        let e = LastEvent {
+            seq: 41,
+            onset_sample: 123_456_789,
+        };
+        let text = serde_json::to_string(&e).unwrap();
+        assert_eq!(serde_json::from_str::<LastEvent>(&text).unwrap(), e);
+        for bad in [
+            "{\"seq\":1}",
+            "{\"seq\":\"x\",\"onset_sample\":2}",
+            "{\"seq\":-1,\"onset_sample\":2}",
+        ] {
+            assert!(serde_json::from_str::<LastEvent>(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -45,8 +45,9 @@ fn cycle_quantities(cycle: &Cycle) -> Option<(f64, f64, f64)> {
     Some((1.0 / p, lp_pd * PI / p, py_pd * PI / lp_pd))
 }
 
-/// Running sums over the calibration cycles (no allocation: only the sums are kept).
-#[derive(Debug, Clone, PartialEq)]
+/// Running sums over the calibration cycles (no allocation: only the sums are
+/// kept); what a restarted controller takes over, complete or not.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct InvariantCalibration {
     target: usize,
     count: usize,
@@ -108,6 +109,17 @@ impl InvariantCalibration {
             amplitude2: self.sum_a2 / n,
         })
     }
+
+    /// Sums a calibration could have reached: at least one cycle wanted, no more
+    /// taken than wanted, every sum finite and ≥ 0, and > 0 once a cycle is in
+    /// (each usable cycle adds a positive term).
+    pub fn is_consistent(&self) -> bool {
+        let sums = [self.sum_frequency, self.sum_a1, self.sum_a2];
+        self.target > 0
+            && self.count <= self.target
+            && sums.iter().all(|v| v.is_finite() && *v >= 0.0)
+            && (self.count == 0 || sums.iter().all(|v| *v > 0.0))
+    }
 }
 
 /// The thesis controller: calibrate on the first N usable cycles, then one
@@ -159,45 +171,14 @@ impl InvariantController {
         &self.calibration
     }
 
-    /// The calibration's progress as one line of text (complete or not), for a
-    /// restarted controller to take over.
-    pub fn state_text(&self) -> String {
-        let c = &self.calibration;
-        format!(
-            "calibration {} {} {} {} {}",
-            c.target, c.count, c.sum_frequency, c.sum_a1, c.sum_a2
-        )
-    }
-
-    /// Takes over [`InvariantController::state_text`]. False (nothing changed)
-    /// when it does not parse, is for another number of calibration cycles, or
-    /// holds impossible sums.
-    pub fn restore_state(&mut self, text: &str) -> bool {
-        let f: Vec<&str> = text.split_whitespace().collect();
-        let ["calibration", target, count, sf, sa1, sa2] = f.as_slice() else {
-            return false;
-        };
-        let (Ok(target), Ok(count)) = (target.parse::<usize>(), count.parse::<usize>()) else {
-            return false;
-        };
-        let sums: Vec<f64> = [sf, sa1, sa2]
-            .iter()
-            .filter_map(|v| v.parse::<f64>().ok())
-            .filter(|v| v.is_finite() && *v >= 0.0)
-            .collect();
-        let [sum_frequency, sum_a1, sum_a2] = sums.as_slice() else {
-            return false;
-        };
-        if target != self.calibration.target || count > target {
+    /// Takes over a calibration in progress (or complete) that
+    /// [`InvariantController::calibration`] gave. False (nothing changed) when it
+    /// is for another number of calibration cycles or holds impossible sums.
+    pub fn restore_calibration(&mut self, calibration: &InvariantCalibration) -> bool {
+        if calibration.target != self.calibration.target || !calibration.is_consistent() {
             return false;
         }
-        if count > 0 && !(*sum_frequency > 0.0 && *sum_a1 > 0.0 && *sum_a2 > 0.0) {
-            return false;
-        }
-        self.calibration.count = count;
-        self.calibration.sum_frequency = *sum_frequency;
-        self.calibration.sum_a1 = *sum_a1;
-        self.calibration.sum_a2 = *sum_a2;
+        self.calibration = calibration.clone();
         self.bases = self.calibration.bases();
         true
     }

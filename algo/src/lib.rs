@@ -10,11 +10,15 @@
 //! Modules, in pipeline order:
 //! - [`normalise`]: Welford statistics and the per-channel z-score normaliser.
 //! - [`window`]: 200-sample windows with hop 100, centred on their maximum.
+//! - [`frontend`]: the window stage's algorithm (normaliser + windower), live and
+//!   as a whole-recording replay.
 //! - [`threshold`]: the lab's two-electrode threshold classifier (the "ground truth").
 //! - [`threshold_calibration`]: its thresholds set per preparation from a calibration span.
 //! - [`fsm`]: the sequence rectifier that turns labels into burst onsets.
 //! - [`intervals`]: per-cycle period and the LP-PD / PY-PD invariants, linear fits.
 //! - [`safety`]: the current-injection planner (amplitude, pulse, duty, watchdog limits).
+//! - [`stimulation`]: when the controller sends commands (burst-triggered pulses,
+//!   the heartbeat) and the robot's step clock.
 //! - [`synthetic`]: a deterministic synthetic two-channel pyloric recording with truth.
 //! - [`pyloric_model`]: a conductance-based pyloric network (Prinz et al. 2004) sampled
 //!   as a virtual preparation with truth; with [`synthetic`] one of the two
@@ -29,9 +33,28 @@
 //! - [`oscillators`]: the robot's coupled oscillators (thesis eq. 2.1, explicit Euler).
 //! - [`robot`]: one invariant-driven robot (onsets → cycles → multiples → joints).
 //! - [`rescue`]: `robot-rescue`'s trigger (a pulse when the robot tilts past a threshold).
+//! - [`persistent`]: what a restarted stage takes over (each owner's serde form, versioned).
+//! - [`timeline`]: every deadline a jumping (replay) clock passed, run in time order.
 //!
 //! Percentile statistics live in `hybrot-recording` (`stats`), beside the reports
 //! that use them.
+//!
+//! The first step of the pipeline, a [`Normaliser`] calibrating and then z-scoring:
+//!
+//! ```
+//! use hybrot_algo::Normaliser;
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let mut norm = Normaliser::new(1, 4)?; // one channel, 4 calibration samples
+//! let mut z = [0.0f32];
+//! for x in [1.0, 3.0, 1.0, 3.0] {
+//!     assert!(!norm.push(&[x], &mut z)); // calibration samples are not emitted
+//! }
+//! assert!(norm.is_calibrated());
+//! assert!(norm.push(&[4.0], &mut z)); // (4 - mean 2) / std 1
+//! assert!((z[0] - 2.0).abs() < 1e-6);
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod features;
 pub mod frontend;
@@ -41,6 +64,7 @@ pub mod invariants;
 pub mod jaccard;
 pub mod normalise;
 pub mod oscillators;
+pub mod persistent;
 pub mod pyloric_model;
 pub mod rescue;
 pub mod robot;

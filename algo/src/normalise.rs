@@ -48,6 +48,26 @@ impl Welford {
 /// Maximum number of channels a [`Normaliser`] accepts.
 pub const MAX_CHANNELS: usize = 16;
 
+/// A normaliser's frozen statistics per channel (what a restarted window stage
+/// takes over, so a restart costs no new calibration).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Calibration {
+    pub mean: Vec<f64>,
+    /// Used for scaling: > 0 (a channel's 0 is saved as 1).
+    pub std: Vec<f64>,
+}
+
+impl crate::persistent::Persistent for Calibration {
+    const VERSION: u32 = 1;
+
+    /// One mean and one std per channel, all finite, every std > 0.
+    fn is_usable(&self) -> bool {
+        self.mean.len() == self.std.len()
+            && self.mean.iter().all(|m| m.is_finite())
+            && self.std.iter().all(|s| s.is_finite() && *s > 0.0)
+    }
+}
+
 /// Z-scores multi-channel samples once a calibration period has been observed.
 #[derive(Debug, Clone)]
 pub struct Normaliser {
@@ -173,57 +193,26 @@ impl Normaliser {
         }
     }
 
-    /// The frozen calibration as text (one `channel mean std` line per channel),
-    /// for a restarted stage to take over; `None` while still calibrating.
-    pub fn calibration_text(&self) -> Option<String> {
-        if !self.calibrated {
-            return None;
-        }
-        let mut text = format!("normaliser {} channels\n", self.stats.len());
-        for c in 0..self.stats.len() {
-            // Display of f64 is the shortest text that parses back to the same value.
-            text.push_str(&format!("{c} {} {}\n", self.mean[c], self.std[c]));
-        }
-        Some(text)
+    /// The frozen calibration, for a restarted stage to take over; `None` while
+    /// still calibrating.
+    pub fn calibration(&self) -> Option<Calibration> {
+        self.calibrated.then(|| Calibration {
+            mean: self.mean.clone(),
+            std: self.std.clone(),
+        })
     }
 
-    /// Takes over a calibration saved by [`Normaliser::calibration_text`]: the
-    /// normaliser is calibrated at once, with exactly those statistics. Returns
-    /// false (and changes nothing) when the text does not parse or is for another
-    /// channel count, or a statistic is not finite or its std not > 0.
-    pub fn restore_calibration(&mut self, text: &str) -> bool {
-        let ch = self.stats.len();
-        let mut lines = text.lines();
-        if lines.next() != Some(format!("normaliser {ch} channels").as_str()) {
+    /// Takes over a calibration [`Normaliser::calibration`] gave: the normaliser
+    /// is calibrated at once, with exactly those statistics. Returns false (and
+    /// changes nothing) when it is for another channel count or is not usable.
+    pub fn restore_calibration(&mut self, calibration: &Calibration) -> bool {
+        use crate::persistent::Persistent;
+        if calibration.mean.len() != self.stats.len() || !calibration.is_usable() {
             return false;
         }
-        let mut mean = vec![0.0; ch];
-        let mut std = vec![1.0; ch];
-        for (c, (m, sd)) in mean.iter_mut().zip(std.iter_mut()).enumerate() {
-            let Some(line) = lines.next() else {
-                return false;
-            };
-            let f: Vec<&str> = line.split_whitespace().collect();
-            let parsed = match f.as_slice() {
-                [i, a, b] if i.parse::<usize>().ok() == Some(c) => {
-                    a.parse::<f64>().ok().zip(b.parse::<f64>().ok())
-                }
-                _ => None,
-            };
-            match parsed {
-                Some((a, b)) if a.is_finite() && b.is_finite() && b > 0.0 => {
-                    *m = a;
-                    *sd = b;
-                }
-                _ => return false,
-            }
-        }
-        if lines.any(|l| !l.trim().is_empty()) {
-            return false;
-        }
-        self.inv_std = std.iter().map(|s| 1.0 / s).collect();
-        self.mean = mean;
-        self.std = std;
+        self.inv_std = calibration.std.iter().map(|s| 1.0 / s).collect();
+        self.mean = calibration.mean.clone();
+        self.std = calibration.std.clone();
         self.calibrated = true;
         true
     }
@@ -252,10 +241,10 @@ mod tests {
             let x = [(i as f32 * 0.37).sin() * 3.0 + 1.0, (i % 7) as f32 * 0.01];
             a.push(&x, &mut z);
         }
-        let text = a.calibration_text().unwrap();
+        let saved = serde_json::to_string(&a.calibration().unwrap()).unwrap();
         let mut b = Normaliser::new(2, 100).unwrap();
-        assert!(b.calibration_text().is_none());
-        assert!(b.restore_calibration(&text));
+        assert!(b.calibration().is_none());
+        assert!(b.restore_calibration(&serde_json::from_str(&saved).unwrap()));
         assert!(b.is_calibrated());
         let (mut za, mut zb) = ([0.0f32; 2], [0.0f32; 2]);
         for x in [[0.5f32, 0.02], [-4.0, 0.06], [9.0, -1.0]] {
@@ -268,19 +257,22 @@ mod tests {
     #[test]
     fn a_calibration_that_does_not_fit_is_refused() {
         let mut n = Normaliser::new(2, 10).unwrap();
+        let calibration = |mean: &[f64], std: &[f64]| Calibration {
+            mean: mean.to_vec(),
+            std: std.to_vec(),
+        };
         for bad in [
-            "",
-            "normaliser 1 channels\n0 0 1\n",
-            "normaliser 2 channels\n0 0 1\n",
-            "normaliser 2 channels\n0 0 1\n1 0 0\n",
-            "normaliser 2 channels\n0 0 1\n1 NaN 1\n",
-            "normaliser 2 channels\n0 0 1\n2 0 1\n",
-            "normaliser 2 channels\n0 0 1\n1 0 1\nextra\n",
+            calibration(&[0.0], &[1.0]),
+            calibration(&[0.0, 0.0], &[1.0]),
+            calibration(&[0.0, 0.0], &[1.0, 0.0]),
+            calibration(&[0.0, f64::NAN], &[1.0, 1.0]),
+            calibration(&[0.0, 0.0], &[1.0, f64::INFINITY]),
+            calibration(&[0.0, 0.0, 0.0], &[1.0, 1.0, 1.0]),
         ] {
-            assert!(!n.restore_calibration(bad), "{bad:?}");
+            assert!(!n.restore_calibration(&bad), "{bad:?}");
             assert!(!n.is_calibrated());
         }
-        assert!(n.restore_calibration("normaliser 2 channels\n0 0.5 2\n1 -1 1e-3\n"));
+        assert!(n.restore_calibration(&calibration(&[0.5, -1.0], &[2.0, 1e-3])));
         let mut z = [0.0f32; 2];
         assert!(n.push(&[4.5, -1.0], &mut z));
         assert_eq!(z, [2.0, 0.0]);

@@ -91,56 +91,102 @@ impl RobotDrive {
         self.oscillators.joints()
     }
 
-    /// What a restarted controller takes over, as text: the invariant
-    /// calibration, the cycle count and the multiples in force. The oscillators'
-    /// phases are not kept: they restart from the gait's initial state.
-    pub fn state_text(&self) -> String {
-        let (f, a) = self.oscillators.multiples();
-        format!(
-            "{}\ncycles {}\nmultiples {} {} {} {}\n",
-            self.controller.state_text(),
-            self.cycles,
-            f,
-            a[0],
-            a[1],
-            a[2]
-        )
+    /// What a restarted controller takes over: the invariant calibration, the
+    /// cycle count and the multiples in force. The oscillators' phases are not
+    /// kept: they restart from the gait's initial state.
+    pub fn saved_state(&self) -> DriveState {
+        let (frequency, amplitude) = self.oscillators.multiples();
+        DriveState {
+            calibration: self.controller.calibration().clone(),
+            cycles: self.cycles,
+            frequency_multiple: frequency,
+            amplitude_multiples: amplitude,
+        }
     }
 
-    /// Takes over [`RobotDrive::state_text`]; false (nothing changed) when it
-    /// does not parse or does not fit this drive's calibration length.
-    pub fn restore_state(&mut self, text: &str) -> bool {
-        let mut lines = text.lines();
-        let (Some(calibration), Some(cycles), Some(multiples)) =
-            (lines.next(), lines.next(), lines.next())
-        else {
-            return false;
-        };
-        let cycles = match cycles.split_whitespace().collect::<Vec<_>>().as_slice() {
-            ["cycles", n] => n.parse::<u64>().ok(),
-            _ => None,
-        };
-        let m: Vec<f64> = match multiples.split_whitespace().collect::<Vec<_>>().as_slice() {
-            ["multiples", rest @ ..] if rest.len() == 4 => {
-                rest.iter().filter_map(|v| v.parse().ok()).collect()
-            }
-            _ => Vec::new(),
-        };
-        let (Some(cycles), [f, a0, a1, a2]) = (cycles, m.as_slice()) else {
-            return false;
-        };
+    /// Takes over [`RobotDrive::saved_state`]; false (nothing changed) when it
+    /// does not fit this drive's calibration length or holds impossible values.
+    pub fn restore_state(&mut self, state: &DriveState) -> bool {
         let mut controller = self.controller.clone();
-        if !controller.restore_state(calibration) {
+        if !controller.restore_calibration(&state.calibration) {
             return false;
         }
         let mut oscillators = self.oscillators.clone();
-        if oscillators.set_multiples(*f, [*a0, *a1, *a2]).is_err() {
+        if oscillators
+            .set_multiples(state.frequency_multiple, state.amplitude_multiples)
+            .is_err()
+        {
             return false;
         }
         self.controller = controller;
         self.oscillators = oscillators;
-        self.cycles = cycles;
+        self.cycles = state.cycles;
         true
+    }
+}
+
+/// What a restarted control stage takes over of one robot's drive.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DriveState {
+    pub calibration: crate::invariants::InvariantCalibration,
+    pub cycles: u64,
+    pub frequency_multiple: f64,
+    /// [hip, knee1, knee2].
+    pub amplitude_multiples: [f64; 3],
+}
+
+impl crate::persistent::Persistent for DriveState {
+    const VERSION: u32 = 1;
+
+    /// A calibration the controller could have reached; the multiples are
+    /// checked against the gait when restored.
+    fn is_usable(&self) -> bool {
+        self.calibration.is_consistent()
+            && self.frequency_multiple.is_finite()
+            && self.amplitude_multiples.iter().all(|m| m.is_finite())
+    }
+}
+
+/// What a restarted control stage takes over of all its robots: one
+/// [`DriveState`] per label rotation (the real robot's and the comparison's).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RobotsState {
+    /// (rotation name, as `label_rotation` spells it; the drive's state).
+    pub drives: Vec<(String, DriveState)>,
+}
+
+impl RobotsState {
+    /// Every drive's state.
+    pub fn of(drives: &[RobotDrive]) -> Self {
+        Self {
+            drives: drives
+                .iter()
+                .map(|d| (d.rotation().to_string(), d.saved_state()))
+                .collect(),
+        }
+    }
+
+    /// Gives each drive the state saved for its rotation; true when every one
+    /// found its own and took it (a drive that did not is left as it was).
+    pub fn restore_into(&self, drives: &mut [RobotDrive]) -> bool {
+        let mut all = true;
+        for drive in drives {
+            let name = drive.rotation().to_string();
+            all &= self
+                .drives
+                .iter()
+                .find(|(rotation, _)| *rotation == name)
+                .is_some_and(|(_, state)| drive.restore_state(state));
+        }
+        all
+    }
+}
+
+impl crate::persistent::Persistent for RobotsState {
+    const VERSION: u32 = 1;
+
+    fn is_usable(&self) -> bool {
+        self.drives.iter().all(|(_, d)| d.is_usable())
     }
 }
 
@@ -150,6 +196,13 @@ mod tests {
     use super::*;
 
     const RATE: f64 = 1000.0;
+
+    fn round_trip(s: &DriveState) -> DriveState {
+        use crate::persistent::Persistent;
+        let back: DriveState = serde_json::from_str(&serde_json::to_string(s).unwrap()).unwrap();
+        assert!(back.is_usable());
+        back
+    }
 
     /// Feeds one LP, PY, PD triple starting at `t` (samples) with the given period
     /// (samples) and LP-PD / PY-PD fractions; returns the next LP onset.
@@ -247,7 +300,7 @@ mod tests {
                 t = feed_cycle(&mut original, t, 900 + 40 * k);
             }
             let mut restored = new();
-            assert!(restored.restore_state(&original.state_text()));
+            assert!(restored.restore_state(&round_trip(&original.saved_state())));
             assert_eq!(restored.is_calibrated(), original.is_calibrated());
             assert_eq!(restored.cycles(), original.cycles());
             assert_eq!(restored.multiples(), original.multiples());
@@ -275,17 +328,64 @@ mod tests {
     fn a_state_for_another_calibration_or_garbage_is_refused() {
         let mut d = RobotDrive::new(Gait::kinematic_seed(), 3, LabelRotation::None, RATE).unwrap();
         let other = RobotDrive::new(Gait::kinematic_seed(), 10, LabelRotation::None, RATE).unwrap();
-        assert!(!d.restore_state(&other.state_text()));
+        assert!(!d.restore_state(&other.saved_state()));
+        let good = d.saved_state();
+        let text = serde_json::to_string(&good).unwrap();
         for bad in [
-            "",
-            "calibration 3 1 1 1 1\ncycles x\nmultiples 1 1 1 1\n",
-            "calibration 3 4 1 1 1\ncycles 1\nmultiples 1 1 1 1\n",
-            "calibration 3 1 1 1 1\ncycles 1\nmultiples 1 -1 1 1\n",
-            "calibration 3 1 0 1 1\ncycles 1\nmultiples 1 1 1 1\n",
+            text.replace("\"cycles\":0", "\"cycles\":\"x\""),
+            text.replace("\"count\":0", "\"count\":-1"),
+            text.replace("\"amplitude_multiples\":[1.0,1.0,1.0]", "\"amplitude_multiples\":[1.0,1.0]"),
         ] {
-            assert!(!d.restore_state(bad), "{bad:?}");
+            assert_ne!(bad, text);
+            assert!(serde_json::from_str::<DriveState>(&bad).is_err(), "{bad}");
+        }
+        let with = |f: &dyn Fn(&mut DriveState)| {
+            let mut s = good.clone();
+            f(&mut s);
+            s
+        };
+        let edited = |from: &str, to: &str| {
+            assert!(text.contains(from), "{text}");
+            serde_json::from_str::<DriveState>(&text.replace(from, to)).unwrap()
+        };
+        for bad in [
+            // More cycles taken than the calibration wants.
+            edited("\"count\":0", "\"count\":4"),
+            // A cycle taken but zero sums.
+            edited("\"count\":0", "\"count\":1"),
+            edited("\"sum_a1\":0.0", "\"sum_a1\":-1.0"),
+            with(&|s| s.amplitude_multiples[1] = -1.0),
+            with(&|s| s.frequency_multiple = f64::NAN),
+        ] {
+            assert!(!d.restore_state(&bad), "{bad:?}");
         }
         assert_eq!(d.cycles(), 0);
         assert!(!d.is_calibrated());
+    }
+
+    #[test]
+    fn each_robot_takes_over_its_own_rotations_state() {
+        let new = |rotation| RobotDrive::new(Gait::kinematic_seed(), 3, rotation, RATE).unwrap();
+        let mut before = vec![new(LabelRotation::None), new(LabelRotation::Forward)];
+        let mut t = 1000;
+        for k in 0..6 {
+            for d in &mut before {
+                feed_cycle(d, t, 900 + 40 * k);
+            }
+            t += 900 + 40 * k;
+        }
+        let saved: RobotsState =
+            serde_json::from_str(&serde_json::to_string(&RobotsState::of(&before)).unwrap())
+                .unwrap();
+        // Listed the other way round: each finds its own by name.
+        let mut after = vec![new(LabelRotation::Forward), new(LabelRotation::None)];
+        assert!(saved.restore_into(&mut after));
+        assert_eq!(after[0].multiples(), before[1].multiples());
+        assert_eq!(after[1].multiples(), before[0].multiples());
+        assert_ne!(before[0].multiples(), before[1].multiples());
+        // A rotation nobody saved is not taken over.
+        let mut other = vec![new(LabelRotation::Backward)];
+        assert!(!saved.restore_into(&mut other));
+        assert_eq!(other[0].cycles(), 0);
     }
 }

@@ -202,8 +202,9 @@ impl std::fmt::Display for WriteReason {
     }
 }
 
-/// The on-time of an [`OutputPlanner`], as a restarted injection stage reloads it.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+/// The on-time of an [`OutputPlanner`], as a restarted injection stage reloads it
+/// (times ns, CLOCK_MONOTONIC).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct DutyRecord {
     /// Closed on-intervals `[start, end)`, ns.
     pub closed: Vec<(u64, u64)>,
@@ -211,47 +212,16 @@ pub struct DutyRecord {
     pub open_since: Option<u64>,
 }
 
+impl crate::persistent::Persistent for DutyRecord {
+    const VERSION: u32 = 1;
+
+    /// Every closed interval ends at or after its start.
+    fn is_usable(&self) -> bool {
+        self.closed.iter().all(|(s, e)| e >= s)
+    }
+}
+
 impl DutyRecord {
-    /// The file form: one `on START END` line per closed interval and `open START`
-    /// for an open one (ns, CLOCK_MONOTONIC).
-    pub fn to_text(&self) -> String {
-        use std::fmt::Write as _;
-        let mut out = String::from("# hybrot injection duty record (ns)\n");
-        for (s, e) in &self.closed {
-            let _ = writeln!(out, "on {s} {e}");
-        }
-        if let Some(s) = self.open_since {
-            let _ = writeln!(out, "open {s}");
-        }
-        out
-    }
-
-    /// Parses [`DutyRecord::to_text`]'s form; `None` for anything else (the caller
-    /// must then assume the worst).
-    pub fn from_text(text: &str) -> Option<Self> {
-        let mut record = Self::default();
-        for line in text.lines().map(str::trim) {
-            if line.is_empty() || line.starts_with('#') {
-                continue;
-            }
-            let mut words = line.split_ascii_whitespace();
-            match (words.next(), words.next(), words.next(), words.next()) {
-                (Some("on"), Some(s), Some(e), None) => {
-                    let (s, e) = (s.parse().ok()?, e.parse().ok()?);
-                    if e < s {
-                        return None;
-                    }
-                    record.closed.push((s, e));
-                }
-                (Some("open"), Some(s), None, None) if record.open_since.is_none() => {
-                    record.open_since = Some(s.parse().ok()?);
-                }
-                _ => return None,
-            }
-        }
-        Some(record)
-    }
-
     /// The record to assume when none can be read: on for the whole window before
     /// `now_ns`, so no current flows until a window has passed.
     pub fn worst_case(now_ns: u64, window_ns: u64) -> Self {
@@ -728,7 +698,7 @@ mod tests {
         // 400 ms of a level, then the process dies with it on (at 400 ms).
         let mut p = OutputPlanner::new(lim).unwrap();
         p.request(0, Request::Level { current_na: 1.0 }, 1);
-        let record = DutyRecord::from_text(&p.duty_record().to_text()).unwrap();
+        let record = saved_and_reloaded(&p.duty_record()).unwrap();
         assert_eq!(record.open_since, Some(0));
         // Restarted at 450 ms: 450 ms charged (the dead 50 ms included), so of the
         // 500 ms budget per second only 50 ms are left.
@@ -743,30 +713,41 @@ mod tests {
         assert_eq!(fresh.next_deadline(), Some(950 * MS));
     }
 
+    /// The record as a restarted stage gets it back: serde's form, then the
+    /// owner's check.
+    pub(super) fn saved_and_reloaded(r: &DutyRecord) -> Option<DutyRecord> {
+        use crate::persistent::Persistent;
+        let text = serde_json::to_string(r).ok()?;
+        serde_json::from_str::<DutyRecord>(&text)
+            .ok()
+            .filter(Persistent::is_usable)
+    }
+
     #[test]
-    fn a_duty_record_that_cannot_be_read_is_refused() {
+    fn a_duty_record_that_cannot_be_taken_over_is_refused() {
+        use crate::persistent::Persistent;
+        let backwards = DutyRecord {
+            closed: vec![(1, 2), (9, 3)],
+            open_since: None,
+        };
+        assert!(!backwards.is_usable());
+        assert_eq!(saved_and_reloaded(&backwards), None);
         for bad in [
-            "on 5",
-            "on 9 3",
-            "open x",
-            "open 1\nopen 2",
-            "off 1 2",
-            "on 1 2 3",
+            "{\"closed\":[[5]],\"open_since\":null}",
+            "{\"closed\":[[1,2]],\"open_since\":\"x\"}",
+            "{\"closed\":[[-1,2]],\"open_since\":null}",
         ] {
-            assert_eq!(DutyRecord::from_text(bad), None, "{bad:?}");
+            assert!(serde_json::from_str::<DutyRecord>(bad).is_err(), "{bad}");
         }
-        let r = DutyRecord::from_text("# c\n\non 1 2\nopen 7\n").unwrap();
-        assert_eq!((r.closed, r.open_since), (vec![(1, 2)], Some(7)));
         let w = DutyRecord::worst_case(1_000, 300);
         assert_eq!(w.closed, vec![(700, 1_000)]);
     }
 
     proptest::proptest! {
         #[test]
-        fn duty_record_text_never_panics_and_round_trips(text in ".{0,200}", s in 0u64..u64::MAX / 2, len in 0u64..1_000_000) {
-            let _ = DutyRecord::from_text(&text);
-            let r = DutyRecord { closed: vec![(s, s + len)], open_since: Some(s) };
-            proptest::prop_assert_eq!(DutyRecord::from_text(&r.to_text()), Some(r));
+        fn duty_records_round_trip(s in 0u64..u64::MAX / 2, len in 0u64..1_000_000, open in proptest::option::of(0u64..u64::MAX)) {
+            let r = DutyRecord { closed: vec![(s, s + len)], open_since: open };
+            proptest::prop_assert_eq!(saved_and_reloaded(&r), Some(r));
         }
     }
 
@@ -1113,8 +1094,7 @@ mod proptests {
                     Op::Tick => { p.tick(t); }
                     Op::ForceZero => { p.force_zero_at(t, WriteReason::Shutdown); }
                     Op::Restart => {
-                        let text = p.duty_record().to_text();
-                        let record = DutyRecord::from_text(&text).unwrap();
+                        let record = super::tests::saved_and_reloaded(&p.duty_record()).unwrap();
                         p = OutputPlanner::with_history_capacity(lim, cap).unwrap();
                         p.restore(&record, t);
                         last_request = None;

@@ -5,9 +5,27 @@
 //! subscribers), the stage skeleton ([`stage`]: start-up, health reports,
 //! the wait-then-step loop, SIGINT/SIGTERM), real-time thread setup
 //! ([`realtime`]), monotonic time ([`clock`]), restarts ([`restart`]) and what
-//! a run starts ([`plan`]). Algorithms live in
-//! `hybrot-algo`, the card backends in `hybrot-cards`; a stage's `main` glues
-//! them together in a few dozen lines.
+//! a run starts ([`plan`]), how a stage takes its messages in ([`receive`]) and
+//! what it keeps across a restart ([`persist`]); also one process per stage and
+//! knowing when one has died ([`liveness`]), the shared signal handling
+//! ([`signals`]), systemd notifications ([`notify`]) and replay mode on the
+//! sample clock ([`replay`]). Algorithms live in
+//! `hybrot-algo`, the card backends in `hybrot-cards`; a stage's `main` wires
+//! settings → library objects → loop (at most 300 lines; what a stage decides
+//! lives in the library crates or its own `lib.rs` modules, tested there).
+//!
+//! What `hybrot up` starts for the default settings, and the order it stops them in:
+//!
+//! ```
+//! use hybrot_ipc_schema::Stage;
+//! use hybrot_runtime::plan::{stop_order, up_stages};
+//! let settings = hybrot_config::Settings::default(); // every key at its default
+//! let stages = up_stages(&settings);
+//! assert_eq!(stages, [Stage::Record]); // placeholder
+//! let order: Vec<Stage> = stop_order(&stages).into_iter().map(|i| stages[i]).collect();
+//! assert_eq!(order.first(), Some(&Stage::Acquire)); // the source stops first
+//! assert_eq!(order.last(), Some(&Stage::Record)); // the recorder sees everything
+//! ```
 
 pub mod clock;
 pub mod ipc;

@@ -4,11 +4,15 @@
 //! the state its previous process saved, so that a restart costs no new
 //! calibration: the normaliser's statistics, the FSM's last event, the invariant
 //! controller's bases, acquisition's clock origin, inject's duty history. Each
-//! piece is a small text file in `/dev/shm` named by the pipeline's IPC prefix
+//! piece is a small file in `/dev/shm` named by the pipeline's IPC prefix
 //! (`/dev/shm/<prefix>hybrot_<stage>_<what>.state`), written whole to a temporary
 //! file and renamed over the old one, so a process killed mid-write leaves the
-//! previous version, never half of one. Formats and their parsers belong to the
-//! algorithms that own the state; this module only stores text.
+//! previous version, never half of one.
+//!
+//! One format for every piece: a JSON object with the owner's `version` beside
+//! the state's own fields. What is saved belongs to the type that owns the state
+//! ([`Persistent`]: its serde form, its version, its own consistency check);
+//! this module only stores it, and refuses a file of another version.
 //!
 //! Whoever starts a new run clears the files ([`clear_run_state`]): `hybrot up`
 //! at start, `hybrot reset-state` under systemd. A stage never decides on its own
@@ -16,7 +20,9 @@
 
 use std::path::{Path, PathBuf};
 
+use hybrot_algo::persistent::Persistent;
 use hybrot_ipc_schema::Stage;
+use serde::{Deserialize, Serialize};
 
 /// Where state lives (tmpfs: survives a process, not a reboot).
 const STATE_DIR: &str = "/dev/shm";
@@ -60,35 +66,89 @@ impl StateFile {
         std::fs::rename(&tmp, &self.path)
     }
 
-    /// Loads and parses, logging (not failing) when the file is unreadable or
-    /// does not parse: the stage then starts from scratch, as on a first start.
-    pub fn take_over<T>(&self, parse: impl FnOnce(&str) -> Option<T>) -> Option<T> {
+    /// The saved state: `Ok(None)` when nothing was saved in this run, `Err`
+    /// (why) when a file is there but cannot be taken over (unreadable, of
+    /// another version, does not parse, not usable).
+    pub fn load_state<T: Persistent>(&self) -> Result<Option<T>, String> {
         match self.load() {
-            Ok(None) => None,
-            Ok(Some(text)) => {
-                let parsed = parse(&text);
-                if parsed.is_none() {
-                    tracing::warn!(
-                        "{}: state does not parse; starting from scratch",
-                        self.path.display()
-                    );
-                }
-                parsed
-            }
-            Err(e) => {
-                tracing::warn!("{}: {e}; starting from scratch", self.path.display());
-                None
-            }
+            Ok(None) => Ok(None),
+            Ok(Some(text)) => decode(&text).map(Some),
+            Err(e) => Err(e.to_string()),
         }
+    }
+
+    /// Takes over the saved state, logging (not failing) when it cannot be
+    /// taken over: the stage then starts from scratch, as on a first start.
+    pub fn take_over<T: Persistent>(&self) -> Option<T> {
+        self.load_state().unwrap_or_else(|why| {
+            tracing::warn!("{}: {why}; starting from scratch", self.path.display());
+            None
+        })
     }
 
     /// Saves, logging a failure: losing state costs a recalibration after a
     /// restart, never the running stage.
-    pub fn save_or_warn(&self, text: &str) {
-        if let Err(e) = self.save(text) {
+    pub fn save_or_warn<T: Persistent>(&self, state: &T) {
+        if let Err(e) = self.save_state(state) {
             tracing::warn!("saving {}: {e}", self.path.display());
         }
     }
+
+    /// Replaces the saved state atomically.
+    pub fn save_state<T: Persistent>(&self, state: &T) -> std::io::Result<()> {
+        self.save(&encode(state).map_err(std::io::Error::other)?)
+    }
+}
+
+/// The file's form: the version beside the state's own fields.
+#[derive(Serialize)]
+struct Saving<'a, T> {
+    version: u32,
+    #[serde(flatten)]
+    state: &'a T,
+}
+
+#[derive(Deserialize)]
+struct VersionOnly {
+    version: u32,
+}
+
+#[derive(Deserialize)]
+struct Saved<T> {
+    #[allow(dead_code)]
+    version: u32,
+    #[serde(flatten)]
+    state: T,
+}
+
+/// `state` in the file's form.
+pub fn encode<T: Persistent>(state: &T) -> Result<String, serde_json::Error> {
+    let mut text = serde_json::to_string(&Saving {
+        version: T::VERSION,
+        state,
+    })?;
+    text.push('\n');
+    Ok(text)
+}
+
+/// The state a file holds, or why it cannot be taken over.
+pub fn decode<T: Persistent>(text: &str) -> Result<T, String> {
+    let found = serde_json::from_str::<VersionOnly>(text)
+        .map_err(|e| format!("not a state file ({e})"))?
+        .version;
+    if found != T::VERSION {
+        return Err(format!(
+            "saved in version {found} of its form, this build reads version {}",
+            T::VERSION
+        ));
+    }
+    let state = serde_json::from_str::<Saved<T>>(text)
+        .map_err(|e| format!("does not parse ({e})"))?
+        .state;
+    if !state.is_usable() {
+        return Err("holds values that cannot be taken over".into());
+    }
+    Ok(state)
 }
 
 /// Removes every stage's state under `prefix` (the start of a new run). Returns
@@ -133,12 +193,42 @@ mod tests {
         f.save("one").unwrap();
         f.save("two").unwrap();
         assert_eq!(f.load().unwrap().as_deref(), Some("two"));
-        assert_eq!(f.take_over(|t| t.parse::<u32>().ok()), None);
-        f.save("7").unwrap();
-        assert_eq!(f.take_over(|t| t.parse::<u32>().ok()), Some(7));
+        assert_eq!(f.take_over::<Count>(), None);
+        f.save_or_warn(&Count { n: 7 });
+        assert_eq!(f.take_over::<Count>(), Some(Count { n: 7 }));
         // No temporary file is left behind.
         assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1);
         std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[derive(Debug, PartialEq, Serialize, Deserialize)]
+    struct Count {
+        n: u32,
+    }
+
+    impl Persistent for Count {
+        const VERSION: u32 = 3;
+        fn is_usable(&self) -> bool {
+            self.n < 100
+        }
+    }
+
+    #[test]
+    fn the_form_is_versioned_and_checked_by_its_owner() {
+        let text = encode(&Count { n: 7 }).unwrap();
+        assert_eq!(text, "{\"version\":3,\"n\":7}\n");
+        assert_eq!(decode::<Count>(&text), Ok(Count { n: 7 }));
+        let refused = [
+            ("{\"version\":2,\"n\":7}", "version 2"),
+            ("{\"n\":7}", "not a state file"),
+            ("{\"version\":3,\"n\":\"x\"}", "does not parse"),
+            ("{\"version\":3,\"n\":100}", "cannot be taken over"),
+            ("n 7", "not a state file"),
+        ];
+        for (bad, why) in refused {
+            let e = decode::<Count>(bad).unwrap_err();
+            assert!(e.contains(why), "{bad}: {e}");
+        }
     }
 
     #[test]

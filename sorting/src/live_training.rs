@@ -140,13 +140,14 @@ impl TrainingStatus {
         self.trained_ns.saturating_sub(self.training_started_ns) as f64 * 1e-9
     }
 
-    /// The state file's text.
-    pub fn to_state_text(&self) -> String {
-        serde_json::to_string(self).unwrap_or_default()
-    }
+}
 
-    pub fn from_state_text(text: &str) -> Option<Self> {
-        serde_json::from_str(text).ok()
+impl hybrot_algo::persistent::Persistent for TrainingStatus {
+    const VERSION: u32 = 1;
+
+    /// A training's span runs forwards once collected.
+    fn is_usable(&self) -> bool {
+        self.train_last_sample == 0 || self.train_last_sample >= self.train_first_sample
     }
 }
 
@@ -634,8 +635,8 @@ mod tests {
         let recall = hit as f64 / after.len() as f64;
         assert!(recall > 0.8, "recall after the switch {recall:.3}");
         // A restarted stage takes the switched status over with the loaded sorter.
-        let text = done.to_state_text();
-        let back = TrainingStatus::from_state_text(&text).unwrap();
+        let text = serde_json::to_string(&done).unwrap();
+        let back: TrainingStatus = serde_json::from_str(&text).unwrap();
         assert_eq!(&back, done);
         assert!(LiveTrainer::resume(settings(1, 0.7), back.clone(), None).is_none());
     }

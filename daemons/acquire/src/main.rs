@@ -14,7 +14,7 @@
 //!   was read, so a stalled reader catches up without mis-timing anything. A buffer
 //!   overrun stops acquisition with an error: samples are never renumbered.
 //!
-//! Sample indices follow the run's sample clock ([`SampleGrid`], taken over by a
+//! Sample indices follow the run's sample clock ([`hybrot_acquire::grid::SampleGrid`], taken over by a
 //! restarted acquisition), so they never repeat and a restart leaves a gap of
 //! its true length. Opening the card never writes the output: after a restart
 //! the injection stage, not acquisition, owns what the neuron receives.
@@ -23,54 +23,33 @@
 //! reported on the health topic, never silent.
 //!
 //! With `--replay FILE` (started so by `hybrot replay`) a recording takes the
-//! card's place ([`replay`]): its samples go out with their recorded indices,
+//! card's place ((`replay.rs`)): its samples go out with their recorded indices,
 //! paced by `--speed`, and nothing is lost (delivery blocks in a replay).
 
 mod replay;
 
-use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use anyhow::Context;
-use hybrot_algo::synthetic::TruthRecord;
-use hybrot_cards::{
-    CardError, ComediError, ScanBlock, ScanClock, Source, StreamedSource, TickedSource,
+use hybrot_acquire::blocks::BlockCutter;
+use hybrot_acquire::grid::saved_grid;
+use hybrot_acquire::guard::{
+    publish_guard_writes, publish_truth, spawn_output_guard, sync_counters,
 };
+use hybrot_acquire::sampler::{
+    sample_from_stream, sample_on_deadlines, SamplerContext, SamplerStats, Tick,
+};
+use hybrot_algo::synthetic::TruthRecord;
+use hybrot_cards::Source;
 use hybrot_config::{PublisherWait, Settings};
 use hybrot_ipc_schema::{
-    service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TraceHeader, TruthEvent,
-    TruthKind, WriteReason, MAX_BLOCK_SAMPLES, MAX_CHANNELS, NO_SAMPLE,
+    service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TruthEvent, MAX_BLOCK_SAMPLES,
+    MAX_CHANNELS,
 };
-use hybrot_runtime::clock::{
-    monotonic_ns, sleep_until, spin_until, tighten_timer_slack, PeriodicTimer,
-};
+use hybrot_runtime::clock::{monotonic_ns, tighten_timer_slack};
 use hybrot_runtime::persist::StateFile;
-use hybrot_runtime::{liveness, realtime, signals, Rate, StageRuntime};
-
-/// One tick of every input.
-#[derive(Debug, Clone, Copy)]
-struct Tick {
-    index: u64,
-    t_acq_ns: u64,
-    values: [f32; MAX_CHANNELS],
-}
-
-/// Counters the sampling thread shares with the publisher.
-#[derive(Debug, Default)]
-struct SamplerStats {
-    stop: AtomicBool,
-    missed_deadlines: AtomicU64,
-    ring_overflows: AtomicU64,
-    truth_overflows: AtomicU64,
-    card_overruns: AtomicU64,
-    clock_drift_ppb: AtomicI64,
-    failed: AtomicBool,
-}
-
-/// Longest a hardware-timed read waits before the thread looks at its stop flag.
-const READ_TIMEOUT_MS: i32 = 100;
-/// A hardware-timed stream that delivers nothing for this long has stopped.
-const SILENT_STREAM_NS: u64 = 2_000_000_000;
+use hybrot_runtime::{realtime, signals, Rate, StageRuntime};
 
 /// The stage's command line: every stage's, plus the replay source.
 #[derive(Debug, clap::Parser)]
@@ -92,249 +71,6 @@ fn main() -> anyhow::Result<()> {
         Some(file) => replay::run(&settings, file, args.speed),
         None => run(&settings),
     }
-}
-
-/// The pipeline's sample clock: sample `i` is due at `origin_ns + i * period_ns`.
-/// Saved by the first acquisition process of a run and taken over by a restarted
-/// one, so indices go on growing with the time elapsed: none is reused, and the
-/// samples missed while acquisition was down show as a gap of their true length.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct SampleGrid {
-    origin_ns: u64,
-    period_ns: u64,
-}
-
-impl SampleGrid {
-    fn to_text(self) -> String {
-        format!(
-            "origin_ns {} period_ns {}\n",
-            self.origin_ns, self.period_ns
-        )
-    }
-
-    fn parse(text: &str) -> Option<Self> {
-        let f: Vec<&str> = text.split_whitespace().collect();
-        let ["origin_ns", o, "period_ns", p] = f.as_slice() else {
-            return None;
-        };
-        let grid = Self {
-            origin_ns: o.parse().ok()?,
-            period_ns: p.parse().ok()?,
-        };
-        (grid.period_ns > 0).then_some(grid)
-    }
-
-    /// The first index whose time is at or after `now_ns`.
-    fn first_index_from(self, now_ns: u64) -> u64 {
-        now_ns
-            .saturating_sub(self.origin_ns)
-            .div_ceil(self.period_ns)
-    }
-
-    fn time_of(self, index: u64) -> u64 {
-        self.origin_ns + index * self.period_ns
-    }
-}
-
-/// The saved grid when this is a restart (and the period has not changed);
-/// `None` on a run's first start, whose sampler then anchors a new grid at its
-/// first sample ([`anchor_grid`]).
-fn saved_grid(state: &StateFile, period_ns: u64) -> Option<SampleGrid> {
-    match state.take_over(SampleGrid::parse) {
-        Some(g) if g.period_ns == period_ns => {
-            tracing::info!(
-                "took over the sample clock of the previous acquisition: indices continue from {}",
-                g.first_index_from(monotonic_ns())
-            );
-            Some(g)
-        }
-        Some(_) => {
-            tracing::warn!("the saved sample clock has another period; starting a new one");
-            None
-        }
-        None => None,
-    }
-}
-
-/// The grid and the first index of this process: the saved grid's index of
-/// `first_ns`, or a new grid whose index 0 is at `first_ns` (saved for a restart).
-fn anchor_grid(cx: &SamplerContext, first_ns: u64) -> (SampleGrid, u64) {
-    let (grid, first) = match cx.grid {
-        Some(g) => (g, g.first_index_from(first_ns)),
-        None => {
-            let g = SampleGrid {
-                origin_ns: first_ns,
-                period_ns: cx.period_ns,
-            };
-            cx.grid_state.save_or_warn(&g.to_text());
-            (g, 0)
-        }
-    };
-    cx.first_index.store(first, Ordering::Relaxed);
-    (grid, first)
-}
-
-/// What the sampling thread needs besides the card.
-struct SamplerContext {
-    stats: Arc<SamplerStats>,
-    ring: rtrb::Producer<Tick>,
-    channels: usize,
-    period_ns: u64,
-    spin_ns: u64,
-    /// Ticks per publisher wake-up (software timing).
-    publish_every: u64,
-    park: bool,
-    publisher: std::thread::Thread,
-    /// The run's grid when this process is a restart.
-    grid: Option<SampleGrid>,
-    grid_state: StateFile,
-    /// The index of the first sample this process takes (0 on a run's first
-    /// start); the truth sink adds it to the card's own sample counts.
-    first_index: Arc<AtomicU64>,
-}
-
-impl SamplerContext {
-    fn push(&mut self, tick: Tick) {
-        if self.ring.push(tick).is_err() {
-            self.stats.ring_overflows.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-
-    fn wake_publisher(&self) {
-        if self.park {
-            self.publisher.unpark();
-        }
-    }
-
-    fn fail(&self, e: &CardError) {
-        tracing::error!("card read failed: {e}");
-        if matches!(
-            e,
-            CardError::Comedi(ComediError::Overrun { .. } | ComediError::StreamEnded { .. })
-        ) {
-            self.stats.card_overruns.fetch_add(1, Ordering::Relaxed);
-        }
-        self.stats.failed.store(true, Ordering::Relaxed);
-    }
-}
-
-/// Software timing: one read of every input per deadline.
-fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
-    let (period_ns, spin_ns) = (cx.period_ns, cx.spin_ns);
-    // The first deadline at least 1 ms ahead, on the run's grid.
-    let (grid, first) = anchor_grid(cx, monotonic_ns() + 1_000_000);
-    let start = grid.time_of(first);
-    let timer = match PeriodicTimer::new(start - spin_ns, period_ns) {
-        Ok(t) => Some(t),
-        Err(e) => {
-            tracing::warn!("no periodic timer ({e}); pacing with clock_nanosleep");
-            None
-        }
-    };
-    let mut values = [0.0f32; MAX_CHANNELS];
-    let mut taken: u64 = 0;
-    while !cx.stats.stop.load(Ordering::Relaxed) {
-        let deadline = start + taken * period_ns;
-        let index = first + taken;
-        // Sleep most of the way, spin the rest: the wake-up jitter lands inside the
-        // spin, not on the sample. The timer expires spin_ns before every deadline;
-        // after a stall its backlog is consumed until the current deadline is near.
-        while monotonic_ns() + spin_ns < deadline {
-            match &timer {
-                Some(t) => {
-                    if t.wait().is_err() {
-                        sleep_until(deadline - spin_ns);
-                    }
-                }
-                None => sleep_until(deadline - spin_ns),
-            }
-        }
-        spin_until(deadline);
-        if let Err(e) = card.read_tick(&mut values[..cx.channels]) {
-            cx.fail(&e);
-            break;
-        }
-        let t_acq_ns = monotonic_ns();
-        if t_acq_ns > deadline + period_ns {
-            cx.stats.missed_deadlines.fetch_add(1, Ordering::Relaxed);
-        }
-        cx.push(Tick {
-            index,
-            t_acq_ns,
-            values,
-        });
-        taken += 1;
-        // Each wake-up of the publisher costs a context switch here and one
-        // per stage downstream (the whole chain runs per block): waking every
-        // n-th tick divides that by n, for at most n - 1 periods of delay.
-        if taken.is_multiple_of(cx.publish_every) {
-            cx.wake_publisher();
-        }
-    }
-}
-
-/// Hardware timing: the card's scan clock takes the samples; each scan keeps its
-/// hardware index and the time its scan clock gives.
-fn sample_from_stream(card: &mut dyn StreamedSource, cx: &mut SamplerContext) {
-    // The board counts scans from 0 at its start: they take the run's index of
-    // that moment, so a restarted acquisition continues the numbering.
-    let (_, base) = anchor_grid(cx, monotonic_ns());
-    if let Err(e) = card.start() {
-        cx.fail(&e);
-        return;
-    }
-    let period_ns = card.scan_period_ns();
-    // Re-measure the scan clock's rate every second of scans.
-    let mut clock = ScanClock::new(period_ns, (1_000_000_000 / period_ns.max(1)).max(1));
-    let mut block = ScanBlock::default();
-    let mut last_data_ns = monotonic_ns();
-    while !cx.stats.stop.load(Ordering::Relaxed) {
-        block.clear();
-        let n = match card.read_scans(&mut block, READ_TIMEOUT_MS) {
-            Ok(n) => n,
-            Err(e) => {
-                cx.fail(&e);
-                break;
-            }
-        };
-        let arrival_ns = monotonic_ns();
-        let Some(newest) = block.last_index() else {
-            if arrival_ns.saturating_sub(last_data_ns) > SILENT_STREAM_NS {
-                tracing::error!("the card delivered no scan for 2 s; acquisition stops");
-                cx.stats.failed.store(true, Ordering::Relaxed);
-                break;
-            }
-            continue;
-        };
-        last_data_ns = arrival_ns;
-        clock.observe(newest, n, arrival_ns);
-        for (i, row) in block.values[..block.len].iter().enumerate() {
-            let scan = block.first_index + i as u64;
-            // A scan row has the tick's layout: channels past `cx.channels` are
-            // never read.
-            cx.push(Tick {
-                index: base + scan,
-                t_acq_ns: clock.stamp(scan),
-                values: *row,
-            });
-        }
-        cx.stats
-            .missed_deadlines
-            .store(clock.late_scans(), Ordering::Relaxed);
-        cx.stats.clock_drift_ppb.store(
-            (clock.drift_ppm() * 1000.0).round() as i64,
-            Ordering::Relaxed,
-        );
-        cx.wake_publisher();
-    }
-    card.stop();
-    tracing::info!(
-        "scan clock: drift {:.2} ppm, {} re-anchorings, {} late scans, longest delay {:.1} ms",
-        clock.drift_ppm(),
-        clock.reanchors(),
-        clock.late_scans(),
-        clock.max_delay_ns() as f64 / 1e6
-    );
 }
 
 fn run(settings: &Settings) -> anyhow::Result<()> {
@@ -414,7 +150,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             .context("spawning the sampling thread")?
     };
 
-    let mut next_index: Option<u64> = None;
+    let mut cutter = BlockCutter::default();
     let mut stopping = false;
     let mut next_connect_ns = 0u64;
     loop {
@@ -454,40 +190,11 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         let mut published = (0u64, 0u64);
         // Written where the subscribers read it: no block is built and copied.
         samples_out.publish_in_place(|block| {
-            block.len = 0;
-            block.channel_count = channels as u32;
-            for _ in 0..take {
-                let Some(tick) = ring_rx.peek().ok().copied() else {
-                    break;
-                };
-                // A block holds consecutive samples only; a gap (ring overflow) starts a new one.
-                if block.len > 0 && tick.index != block.first_sample + block.len as u64 {
-                    break;
-                }
-                let _ = ring_rx.pop();
-                if let Some(expected) = next_index {
-                    *drops += tick.index.saturating_sub(expected);
-                }
-                next_index = Some(tick.index + 1);
-                let i = block.len as usize;
-                if i == 0 {
-                    block.first_sample = tick.index;
-                }
-                block.t_acq_ns[i] = tick.t_acq_ns;
-                for c in 0..channels {
-                    block.values[c][i] = tick.values[c];
-                }
-                block.len += 1;
+            let cut = cutter.cut(&mut ring_rx, block, take, channels, recv_ns, drops);
+            if cut {
+                published = (block.len as u64, block.last_sample());
             }
-            let Some(last) = block.len().checked_sub(1) else {
-                return false;
-            };
-            block.trace = TraceHeader::new(block.first_sample + last as u64, block.t_acq_ns[last]);
-            block
-                .trace
-                .push_stamp(Stage::Acquire, recv_ns, monotonic_ns());
-            published = (block.len as u64, block.last_sample());
-            true
+            cut
         })?;
         if published.0 > 0 {
             rt.counters.messages_in += published.0;
@@ -505,7 +212,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let failed = stats.failed.load(Ordering::Relaxed);
     tracing::info!(
         "acquire stopped at sample {} ({} missed deadlines, {} ring overflows)",
-        next_index.unwrap_or(0),
+        cutter.next_index().unwrap_or(0),
         rt.counters.missed_deadlines,
         rt.counters.ring_overflows
     );
@@ -513,151 +220,4 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         anyhow::bail!("the card failed; acquisition stopped");
     }
     Ok(())
-}
-
-/// The output guard: a thread that waits, on the injection stage's lock, for that
-/// stage to die, and then sets the output to 0 V from here (a dead process cannot,
-/// and a DAC holds its last value). Its writes come back as times, which the main
-/// thread publishes on `/inject/output` with reason "guard". In normal operation it
-/// never writes: the supervisor stops acquisition before injection.
-fn spawn_output_guard(
-    settings: &Settings,
-    prefix: &str,
-    replaying: bool,
-) -> anyhow::Result<crossbeam_channel::Receiver<u64>> {
-    let mut output = if replaying {
-        hybrot_cards::open_replay_output(prefix)
-    } else {
-        hybrot_cards::open_output(settings, prefix)
-    }
-    .context("opening the analog output for the guard")?;
-    let channel = settings.inject.output_channel;
-    let (tx, rx) = crossbeam_channel::bounded::<u64>(64);
-    let prefix = prefix.to_string();
-    std::thread::Builder::new()
-        .name("hybrot-guard".into())
-        .spawn(move || {
-            hybrot_cards::guard_output(
-                output.as_mut(),
-                channel,
-                || liveness::is_alive(&prefix, Stage::Inject).unwrap_or(false),
-                || {
-                    if let Err(e) = liveness::wait_for_death(&prefix, Stage::Inject) {
-                        tracing::error!("output guard: {e}");
-                    }
-                },
-                || !signals::termination_requested(),
-                monotonic_ns,
-                |zeroed| match zeroed {
-                    Ok(t) => {
-                        tracing::warn!("hybrot-inject died: the guard set the output to 0 V");
-                        let _ = tx.try_send(t);
-                    }
-                    Err(e) => tracing::error!("hybrot-inject died and the guard failed: {e}"),
-                },
-            )
-        })
-        .context("spawning the output guard")?;
-    Ok(rx)
-}
-
-fn publish_guard_writes(
-    events: &crossbeam_channel::Receiver<u64>,
-    out: &mut hybrot_runtime::Output<OutputWrite>,
-    settings: &Settings,
-) -> anyhow::Result<()> {
-    while let Ok(t_write_ns) = events.try_recv() {
-        out.send(&OutputWrite {
-            trace: TraceHeader::new(NO_SAMPLE, 0),
-            seq: 0,
-            current_na: 0.0,
-            volts: 0.0,
-            t_write_ns,
-            cause_onset_sample: NO_SAMPLE,
-            t_acq_onset_ns: 0,
-            channel: settings.inject.output_channel as u32,
-            clamped: 0,
-            reason: WriteReason::Guard.as_u8(),
-            _reserved: [0; 2],
-        })?;
-    }
-    Ok(())
-}
-
-fn sync_counters(rt: &mut StageRuntime, stats: &SamplerStats) {
-    rt.counters.missed_deadlines = stats.missed_deadlines.load(Ordering::Relaxed);
-    rt.counters.ring_overflows = stats.ring_overflows.load(Ordering::Relaxed)
-        + stats.truth_overflows.load(Ordering::Relaxed);
-    rt.counters.card_overruns = stats.card_overruns.load(Ordering::Relaxed);
-    rt.counters.clock_drift_ppb = stats.clock_drift_ppb.load(Ordering::Relaxed);
-}
-
-fn publish_truth(
-    rx: &mut rtrb::Consumer<TruthRecord>,
-    out: &mut hybrot_runtime::Output<TruthEvent>,
-    rt: &mut StageRuntime,
-    enabled: bool,
-) -> anyhow::Result<()> {
-    while let Ok(t) = rx.pop() {
-        if !enabled {
-            continue;
-        }
-        out.send(&truth_event(t))?;
-        rt.counters.messages_out += 1;
-    }
-    Ok(())
-}
-
-/// The wire form of a ground-truth record.
-fn truth_event(t: TruthRecord) -> TruthEvent {
-    {
-        match t {
-            TruthRecord::Spike { neuron, sample } => TruthEvent {
-                kind: TruthKind::Spike as u8,
-                neuron: neuron.as_u8(),
-                _reserved: [0; 6],
-                sample,
-                offset_sample: sample,
-            },
-            TruthRecord::Burst {
-                neuron,
-                onset_sample,
-                offset_sample,
-            } => TruthEvent {
-                kind: TruthKind::Burst as u8,
-                neuron: neuron.as_u8(),
-                _reserved: [0; 6],
-                sample: onset_sample,
-                offset_sample,
-            },
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_grid_continues_the_numbering_with_the_time_elapsed() {
-        let g = SampleGrid {
-            origin_ns: 1_000_000,
-            period_ns: 100_000,
-        };
-        assert_eq!(SampleGrid::parse(&g.to_text()), Some(g));
-        assert_eq!(g.first_index_from(0), 0);
-        assert_eq!(g.first_index_from(1_000_000), 0);
-        assert_eq!(g.first_index_from(1_000_001), 1);
-        // 2.5 s later: index 25 000, on the grid.
-        assert_eq!(g.first_index_from(2_501_000_000), 25_000);
-        assert_eq!(g.time_of(25_000), 2_501_000_000);
-        for bad in [
-            "",
-            "origin_ns 1 period_ns 0",
-            "origin_ns x period_ns 1",
-            "period_ns 1 origin_ns 1",
-        ] {
-            assert_eq!(SampleGrid::parse(bad), None, "{bad:?}");
-        }
-    }
 }

@@ -46,7 +46,7 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
     let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let mut truth_out = rt.output::<TruthEvent>(service::TRUTH, Rate::Recorded)?;
     let mut card_out = rt.output::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
-    let guard_events = super::spawn_output_guard(settings, &prefix, true)?;
+    let guard_events = hybrot_acquire::guard::spawn_output_guard(settings, &prefix, true)?;
     let mut guard_out = rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
     let description = format!("replay {}", file.display());
     card_out.send(&CardInfo::new(
@@ -87,7 +87,7 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
         rt.counters.messages_out += 1;
         rt.counters.last_sample = last_sample;
         for t in source.truth_until(last_sample) {
-            truth_out.send(&super::truth_event(t))?;
+            truth_out.send(&hybrot_acquire::guard::truth_event(t))?;
             rt.counters.messages_out += 1;
         }
         let now = monotonic_ns();
@@ -96,7 +96,7 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
             card_out.update_connections();
             next_connect_ns = now + 10_000_000;
         }
-        super::publish_guard_writes(&guard_events, &mut guard_out, settings)?;
+        hybrot_acquire::guard::publish_guard_writes(&guard_events, &mut guard_out, settings)?;
         rt.health_tick(now)?;
     }
     rt.publish_health(monotonic_ns())?;

@@ -48,7 +48,7 @@ pub fn run(settings: &Settings, secs: f64, min_confidence: f64) -> anyhow::Resul
         rt.output::<TrainingStatusMsg>(service::CLASSIFY_TRAINING, Rate::Sparse)?;
     let mut taken_over: Option<TrainingStatus> = None;
     let resumed = state
-        .take_over(TrainingStatus::from_state_text)
+        .take_over::<TrainingStatus>()
         .and_then(|status| {
             let sorter = match status.phase {
                 Phase::Switched => match load_spike_sorter(settings, m) {
@@ -93,7 +93,7 @@ pub fn run(settings: &Settings, secs: f64, min_confidence: f64) -> anyhow::Resul
     };
     if let Some(s) = taken_over {
         publish(&mut status_out, &s)?;
-        state.save_or_warn(&s.to_state_text());
+        state.save_or_warn(&s);
     }
     let channels = settings
         .pipeline
@@ -139,7 +139,7 @@ fn changed(
     publish(out, status)?;
     announce(status);
     if matches!(status.phase, Phase::Switched | Phase::Refused) {
-        state.save_or_warn(&status.to_state_text());
+        state.save_or_warn(status);
     }
     Ok(())
 }

@@ -10,7 +10,7 @@
 //! In a replay it also publishes its progress (`/fsm/progress`): the newest
 //! sample for which every event is out, which control's sample clock follows.
 
-use hybrot_algo::fsm::SequenceFsm;
+use hybrot_algo::fsm::{LastEvent, SequenceFsm};
 use hybrot_algo::Label;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{service, BurstEvent, LabelBlock, Progress, Stage, LABELS_PER_SAMPLE};
@@ -29,7 +29,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         StageInput::new_only(rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?);
     let mut events_out = rt.output::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)?;
     let state = StateFile::new(rt.ipc().prefix(), Stage::Fsm, "last_event");
-    let last = state.take_over(LastEvent::parse);
+    let last = state.take_over::<LastEvent>();
     if let Some(l) = last {
         tracing::info!(
             "took over: last event {} (onset at sample {}); resynchronising on the labels' history",
@@ -99,13 +99,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                         t_pub_ns,
                     };
                     events_out.send(&event)?;
-                    state.save_or_warn(
-                        &LastEvent {
-                            seq,
-                            onset_sample: onset.onset_sample,
-                        }
-                        .to_text(),
-                    );
+                    state.save_or_warn(&LastEvent {
+                        seq,
+                        onset_sample: onset.onset_sample,
+                    });
                     seq += 1;
                     counters.messages_out += 1;
                 }
@@ -128,53 +125,4 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     )?;
     rt.publish_health(monotonic_ns())?;
     Ok(())
-}
-
-/// The last event a FSM process published, saved after each one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct LastEvent {
-    seq: u64,
-    onset_sample: u64,
-}
-
-impl LastEvent {
-    fn to_text(self) -> String {
-        format!("seq {} onset_sample {}\n", self.seq, self.onset_sample)
-    }
-
-    fn parse(text: &str) -> Option<Self> {
-        let mut w = text.split_whitespace();
-        let (Some("seq"), Some(seq), Some("onset_sample"), Some(onset), None) =
-            (w.next(), w.next(), w.next(), w.next(), w.next())
-        else {
-            return None;
-        };
-        Some(Self {
-            seq: seq.parse().ok()?,
-            onset_sample: onset.parse().ok()?,
-        })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn last_event_round_trips_and_rejects_anything_else() {
-        let e = LastEvent {
-            seq: 41,
-            onset_sample: 123_456_789,
-        };
-        assert_eq!(LastEvent::parse(&e.to_text()), Some(e));
-        for bad in [
-            "",
-            "seq 1",
-            "seq x onset_sample 2",
-            "seq 1 onset_sample 2 extra",
-            "onset_sample 2 seq 1",
-        ] {
-            assert_eq!(LastEvent::parse(bad), None, "{bad:?}");
-        }
-    }
 }

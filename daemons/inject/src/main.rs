@@ -18,69 +18,21 @@
 //! output register, never a real card (a replay is open loop).
 
 use anyhow::Context;
-use hybrot_algo::safety::{DataFreshness, DutyRecord, OutputChange, OutputPlanner, Request};
-use hybrot_algo::timeline::catch_up;
-use hybrot_cards::AnalogOutput;
+use hybrot_algo::safety::{DataFreshness, OutputPlanner};
 use hybrot_config::{Policy, Settings};
+use hybrot_inject::apply::{apply_command, catch_up_planner, pass_through, tick, Writer};
+use hybrot_inject::duty::DutyFile;
 use hybrot_ipc_schema::{
-    service, CommandKind, InjectionCommand, OutputWrite, Progress, SampleBlock, Stage, TraceHeader,
-    WriteReason, NO_SAMPLE,
+    service, InjectionCommand, OutputWrite, Progress, SampleBlock, Stage, TraceHeader, WriteReason,
+    NO_SAMPLE,
 };
 use hybrot_runtime::{
-    monotonic_ns, run_loop, GapCounter, Input, Next, Output, Rate, SampleClock, StageRuntime,
+    monotonic_ns, run_loop, GapCounter, Input, Next, Rate, SampleClock, StageInput, StageRuntime,
 };
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
     run(&settings)
-}
-
-/// Writes the output and publishes what was written.
-struct Writer {
-    output: Box<dyn AnalogOutput>,
-    channel: usize,
-    na_per_volt: f32,
-    published: Output<OutputWrite>,
-    seq: u64,
-}
-
-impl Writer {
-    /// Writes one change; `trace` is the causal chain of the request
-    /// (with `recv_ns` the time this stage received it).
-    fn apply(
-        &mut self,
-        change: OutputChange,
-        mut trace: TraceHeader,
-        recv_ns: u64,
-        t_acq_onset_ns: u64,
-        passthrough: bool,
-    ) -> anyhow::Result<()> {
-        let volts = change.current_na / self.na_per_volt;
-        self.output.write(self.channel, volts)?;
-        let t_write_ns = monotonic_ns();
-        trace.push_stamp(Stage::Inject, recv_ns, t_write_ns);
-        // The planner's Command is a passthrough policy's copy of the input.
-        let reason = match change.reason {
-            WriteReason::Command if passthrough => WriteReason::Passthrough,
-            r => r,
-        };
-        let caused = reason == WriteReason::Command;
-        self.published.send(&OutputWrite {
-            trace,
-            seq: self.seq,
-            current_na: change.current_na,
-            volts,
-            t_write_ns,
-            cause_onset_sample: if caused { change.cause } else { NO_SAMPLE },
-            t_acq_onset_ns: if caused { t_acq_onset_ns } else { 0 },
-            channel: self.channel as u32,
-            clamped: change.clamped as u8,
-            reason: reason.as_u8(),
-            _reserved: [0; 2],
-        })?;
-        self.seq += 1;
-        Ok(())
-    }
 }
 
 fn run(settings: &Settings) -> anyhow::Result<()> {
@@ -158,19 +110,13 @@ fn timed_step(
     rt: &mut StageRuntime,
     planner: &mut OutputPlanner,
     writer: &mut Writer,
-    watchdog_ms: f64,
 ) -> anyhow::Result<Next> {
     let now = monotonic_ns();
-    if let Some(change) = planner.tick(now) {
-        if change.reason == WriteReason::Watchdog {
-            tracing::warn!("no command for {watchdog_ms} ms: output forced to 0");
-        }
-        writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
-        rt.counters.messages_out += 1;
-    }
+    let next = tick(&mut rt.counters, planner, writer, now)?;
     let health = rt.health_tick(now)?;
-    let wake = planner.next_deadline().map_or(health, |d| d.min(health));
-    Ok(Next::WaitUntil(Some(wake)))
+    Ok(Next::WaitUntil(Some(
+        next.map_or(health, |d| d.min(health)),
+    )))
 }
 
 fn run_commands(
@@ -180,108 +126,46 @@ fn run_commands(
     writer: &mut Writer,
     duty: &mut DutyFile,
 ) -> anyhow::Result<()> {
-    let input = rt.input_from_now::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    let input = StageInput::every(
+        rt.input_from_now::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?,
+    );
     // Read for their times only, and not waited on: the loop wakes by the data's
     // own deadline (below), not per block.
     let samples = rt.input_from_now::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
     let mut freshness = DataFreshness::new(settings.inject.limits.watchdog_ns);
     let mut last_seq: Option<u64> = None;
-    run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
-        while let Some(t) = samples.receive_with(|b| b.trace.t_acq_ns)? {
-            freshness.note(t);
-        }
-        while let Some(cmd) = input.receive()? {
+    run_loop(
+        settings.inject.wait.into(),
+        &[input.input().listener()],
+        |_| {
+            while let Some(t) = samples.receive_with(|b| b.trace.t_acq_ns)? {
+                freshness.note(t);
+            }
+            input.for_each_new(&mut rt.counters, |cmd, arrival, counters| {
+                let now = arrival.recv_ns;
+                apply_command(counters, planner, writer, &mut last_seq, cmd, (now, now))
+            })?;
             let now = monotonic_ns();
-            apply_command(rt, planner, writer, &mut last_seq, &cmd, (now, now))?;
-        }
-        let now = monotonic_ns();
-        if freshness.stale(now) {
-            if let Some(change) = planner.force_zero_at(now, WriteReason::DataStopped) {
-                tracing::warn!(
-                    "no sample for {} ms: the acquisition stopped; output forced to 0",
-                    settings.inject.limits.watchdog_ns as f64 / 1e6
-                );
-                writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
-                rt.counters.messages_out += 1;
+            if freshness.stale(now) {
+                if let Some(change) = planner.force_zero_at(now, WriteReason::DataStopped) {
+                    tracing::warn!(
+                        "no sample for {} ms: the acquisition stopped; output forced to 0",
+                        settings.inject.limits.watchdog_ns as f64 / 1e6
+                    );
+                    writer.apply(change, TraceHeader::new(NO_SAMPLE, 0), now, 0, false)?;
+                    rt.counters.messages_out += 1;
+                }
             }
-        }
-        let next = timed_step(
-            rt,
-            planner,
-            writer,
-            settings.inject.limits.watchdog_ns as f64 / 1e6,
-        )?;
-        duty.save_if_changed(planner, writer.seq);
-        Ok(match (next, freshness.deadline()) {
-            (Next::WaitUntil(Some(wake)), Some(stale_at)) if !freshness.stale(now) => {
-                Next::WaitUntil(Some(wake.min(stale_at + 1)))
-            }
-            (next, _) => next,
-        })
-    })?;
-    Ok(())
-}
-
-/// One command, acted on at `now` (the stage's clock), received at `recv_ns`
-/// (monotonic, for the trace).
-fn apply_command(
-    rt: &mut StageRuntime,
-    planner: &mut OutputPlanner,
-    writer: &mut Writer,
-    last_seq: &mut Option<u64>,
-    cmd: &InjectionCommand,
-    (now, recv_ns): (u64, u64),
-) -> anyhow::Result<()> {
-    rt.counters.messages_in += 1;
-    if let Some(s) = *last_seq {
-        rt.counters.drops += cmd.seq.saturating_sub(s + 1);
-    }
-    *last_seq = Some(cmd.seq);
-    let request = match CommandKind::from_u8(cmd.kind) {
-        Some(CommandKind::Heartbeat) => Request::Heartbeat,
-        Some(CommandKind::Pulse) => Request::Pulse {
-            current_na: cmd.current_na,
-            duration_ns: cmd.duration_ns,
+            let next = timed_step(rt, planner, writer)?;
+            duty.save_if_changed(planner, writer.seq);
+            Ok(match (next, freshness.deadline()) {
+                (Next::WaitUntil(Some(wake)), Some(stale_at)) if !freshness.stale(now) => {
+                    Next::WaitUntil(Some(wake.min(stale_at + 1)))
+                }
+                (next, _) => next,
+            })
         },
-        Some(CommandKind::Level) => Request::Level {
-            current_na: cmd.current_na,
-        },
-        None => {
-            tracing::warn!("unknown command kind {}; ignored", cmd.kind);
-            return Ok(());
-        }
-    };
-    if let Some(change) = planner.request(now, request, cmd.cause_onset_sample) {
-        writer.apply(change, cmd.trace, recv_ns, cmd.t_acq_onset_ns, false)?;
-        rt.counters.messages_out += 1;
-    }
-    if cmd.cause_onset_sample != NO_SAMPLE {
-        rt.counters.last_sample = cmd.cause_onset_sample;
-    }
-    Ok(())
-}
-
-/// Replay: every pulse end, duty limit and watchdog expiry up to `t`, each at
-/// its own sample time.
-fn catch_up_planner(
-    rt: &mut StageRuntime,
-    planner: &mut OutputPlanner,
-    writer: &mut Writer,
-    t: u64,
-) -> anyhow::Result<()> {
-    catch_up(planner, t, OutputPlanner::next_deadline, |p, due| {
-        if let Some(change) = p.tick(due) {
-            writer.apply(
-                change,
-                TraceHeader::new(NO_SAMPLE, 0),
-                monotonic_ns(),
-                0,
-                false,
-            )?;
-            rt.counters.messages_out += 1;
-        }
-        anyhow::Ok(())
-    })?;
+    )?;
     Ok(())
 }
 
@@ -296,28 +180,30 @@ fn run_commands_replay(
     duty: &mut DutyFile,
     _clock: SampleClock,
 ) -> anyhow::Result<()> {
-    let input = rt.input_from_now::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?;
+    let input = StageInput::every(
+        rt.input_from_now::<InjectionCommand>(service::CONTROL_COMMANDS, Rate::Sparse)?,
+    );
     let progress: Input<Progress> =
         rt.input_from_now::<Progress>(service::CONTROL_PROGRESS, Rate::Sparse)?;
     let mut last_seq: Option<u64> = None;
     let mut reached: u64 = 0;
     run_loop(
         settings.inject.wait.into(),
-        &[input.listener(), progress.listener()],
+        &[input.input().listener(), progress.listener()],
         |_| {
             let mut upstream = None;
             while let Some(p) = progress.receive()? {
                 upstream = Some(p.t_ns);
             }
-            while let Some(cmd) = input.receive()? {
+            input.for_each_new(&mut rt.counters, |cmd, arrival, counters| {
                 reached = reached.max(cmd.t_issue_ns);
-                catch_up_planner(rt, planner, writer, reached)?;
-                let recv_ns = monotonic_ns();
-                apply_command(rt, planner, writer, &mut last_seq, &cmd, (reached, recv_ns))?;
-            }
+                catch_up_planner(counters, planner, writer, reached)?;
+                let at = (reached, arrival.recv_ns);
+                apply_command(counters, planner, writer, &mut last_seq, cmd, at)
+            })?;
             if let Some(t) = upstream {
                 reached = reached.max(t);
-                catch_up_planner(rt, planner, writer, reached)?;
+                catch_up_planner(&mut rt.counters, planner, writer, reached)?;
             }
             duty.save_if_changed(planner, writer.seq);
             Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
@@ -335,111 +221,35 @@ fn run_passthrough(
     duty: &mut DutyFile,
     replay: Option<SampleClock>,
 ) -> anyhow::Result<()> {
-    let input = rt.input_from_now::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
+    let input =
+        StageInput::every(rt.input_from_now::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?);
     let na_per_volt = settings.inject.amplifier_na_per_volt;
     let mut gaps = GapCounter::default();
-    run_loop(settings.inject.wait.into(), &[input.listener()], |_| {
-        while let Some(block) = input.receive()? {
-            // Live the write happens now; a replay's at the block's sample time.
-            let recv_ns = monotonic_ns();
-            let now = match replay {
-                Some(clock) => {
-                    let t = clock.time_of(block.last_sample());
-                    catch_up_planner(rt, planner, writer, t)?;
-                    t
-                }
-                None => recv_ns,
-            };
-            rt.counters.messages_in += 1;
-            rt.counters.drops += gaps.observe(block.first_sample, block.len() as u64);
-            for i in 0..block.len() {
-                let sample = block.first_sample + i as u64;
-                let request = Request::Level {
-                    current_na: block.values[channel][i] * na_per_volt,
+    run_loop(
+        settings.inject.wait.into(),
+        &[input.input().listener()],
+        |_| {
+            input.for_each_new(&mut rt.counters, |block, arrival, counters| {
+                // Live the write happens now; a replay's at the block's sample time.
+                let now = match replay {
+                    Some(clock) => {
+                        let t = clock.time_of(block.last_sample());
+                        catch_up_planner(counters, planner, writer, t)?;
+                        t
+                    }
+                    None => arrival.recv_ns,
                 };
-                if let Some(change) = planner.request(now, request, sample) {
-                    // The write's cause is the sample whose value it copies.
-                    let mut trace = block.trace;
-                    trace.origin_sample = sample;
-                    trace.t_acq_ns = block.t_acq_ns[i];
-                    writer.apply(change, trace, recv_ns, 0, true)?;
-                    rt.counters.messages_out += 1;
-                }
-            }
-            rt.counters.last_sample = block.last_sample();
-        }
-        let next = match replay {
-            Some(_) => Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)),
-            None => timed_step(
-                rt,
-                planner,
-                writer,
-                settings.inject.limits.watchdog_ns as f64 / 1e6,
-            )?,
-        };
-        duty.save_if_changed(planner, writer.seq);
-        Ok(next)
-    })?;
+                counters.drops += gaps.observe(block.first_sample, block.len() as u64);
+                let at = (now, arrival.recv_ns);
+                pass_through(counters, planner, writer, block, channel, na_per_volt, at)
+            })?;
+            let next = match replay {
+                Some(_) => Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)),
+                None => timed_step(rt, planner, writer)?,
+            };
+            duty.save_if_changed(planner, writer.seq);
+            Ok(next)
+        },
+    )?;
     Ok(())
-}
-
-/// The duty record of this pipeline's injection stage, in `/dev/shm`: saved after
-/// every change of the output, reloaded by the next process (a restart).
-struct DutyFile {
-    file: hybrot_runtime::persist::StateFile,
-    /// With `max_duty` 1 there is no duty limit to protect: nothing is saved.
-    enabled: bool,
-    saved_seq: Option<u64>,
-}
-
-impl DutyFile {
-    fn new(prefix: &str, enabled: bool) -> Self {
-        Self {
-            file: hybrot_runtime::persist::StateFile::new(prefix, Stage::Inject, "duty"),
-            enabled,
-            saved_seq: None,
-        }
-    }
-
-    fn restore_into(&self, planner: &mut OutputPlanner, now_ns: u64, window_ns: u64) {
-        if !self.enabled {
-            return;
-        }
-        let record = match self.file.load() {
-            Ok(None) => return,
-            Ok(Some(text)) => DutyRecord::from_text(&text),
-            Err(_) => None,
-        };
-        let record = record.unwrap_or_else(|| {
-            tracing::warn!(
-                "{}: unreadable duty record; assuming the output was on for the last window",
-                self.file.path().display()
-            );
-            DutyRecord::worst_case(now_ns, window_ns)
-        });
-        if !record.closed.is_empty() || record.open_since.is_some() {
-            tracing::info!(
-                "took over the duty record of a previous injection stage ({} intervals{})",
-                record.closed.len(),
-                if record.open_since.is_some() {
-                    ", it died with the output on"
-                } else {
-                    ""
-                }
-            );
-        }
-        planner.restore(&record, now_ns);
-    }
-
-    /// Saves the record when the output changed since the last save (the write
-    /// itself is already done: this never delays current reaching the cell).
-    fn save_if_changed(&mut self, planner: &OutputPlanner, writes: u64) {
-        if !self.enabled || self.saved_seq == Some(writes) {
-            return;
-        }
-        match self.file.save(&planner.duty_record().to_text()) {
-            Ok(()) => self.saved_seq = Some(writes),
-            Err(e) => tracing::warn!("saving the duty record {}: {e}", self.file.path().display()),
-        }
-    }
 }

@@ -30,8 +30,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut front = FrontEnd::new(hybrot_sorting::pipeline::front_end_settings(settings))?;
     let calibration = StateFile::new(rt.ipc().prefix(), Stage::Window, "calibration");
     let took_over = calibration
-        .take_over(|text| front.restore_calibration(text).then_some(()))
-        .is_some();
+        .take_over()
+        .is_some_and(|saved| front.restore_calibration(&saved));
     if took_over {
         tracing::info!("took over the calibration of the previous window stage");
     }
@@ -110,14 +110,14 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             counters.messages_out += emitted as u64;
             // Once, when the calibration completes: save it (unless taken
             // over) and log it.
-            if let Some(text) = (!calibrated_logged)
-                .then(|| front.calibration_text())
+            if let Some(saved) = (!calibrated_logged)
+                .then(|| front.calibration())
                 .flatten()
             {
                 calibrated_logged = true;
                 if !calibration_saved {
                     calibration_saved = true;
-                    calibration.save_or_warn(&text);
+                    calibration.save_or_warn(&saved);
                 }
                 let stats: Vec<String> = (0..channels)
                     .map(|c| {
