@@ -19,11 +19,6 @@
 //! - [`safety`]: the current-injection planner (amplitude, pulse, duty, watchdog limits).
 //! - [`stimulation`]: when the controller sends commands (burst-triggered pulses,
 //!   the heartbeat) and the robot's step clock.
-//! - [`synthetic`]: a deterministic synthetic two-channel pyloric recording with truth.
-//! - [`pyloric_model`]: a conductance-based pyloric network (Prinz et al. 2004) sampled
-//!   as a virtual preparation with truth; with [`synthetic`] one of the two
-//!   [`Preparation`]s a simulated card samples.
-//! - [`square`]: a drift-free square wave for pass-through latency tests.
 //! - [`features`]: the thesis's hand features of a window (energy, amplitude,
 //!   FFT-weighted mean frequency) for k-means.
 //! - [`jaccard`]: the thesis's accuracy metric (Jaccard index of detection periods).
@@ -37,7 +32,8 @@
 //! - [`timeline`]: every deadline a jumping (replay) clock passed, run in time order.
 //!
 //! Percentile statistics live in `hybrot-recording` (`stats`), beside the reports
-//! that use them.
+//! that use them; the simulated preparations a card samples (synthetic, the
+//! conductance-based model, the square wave) in `hybrot-preparation`.
 //!
 //! The first step of the pipeline, a [`Normaliser`] calibrating and then z-scoring:
 //!
@@ -65,21 +61,15 @@ pub mod jaccard;
 pub mod normalise;
 pub mod oscillators;
 pub mod persistent;
-pub mod pyloric_model;
 pub mod rescue;
 pub mod robot;
 pub mod safety;
-pub mod square;
 pub mod stimulation;
-pub mod synthetic;
 pub mod threshold;
 pub mod threshold_calibration;
 pub mod timeline;
 pub mod window;
 
-#[cfg(test)]
-#[allow(clippy::unwrap_used, clippy::expect_used)]
-mod pipeline_tests;
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod real_data_tests;
@@ -89,64 +79,8 @@ pub use intervals::{linear_fit, Cycle, CycleTracker, LinearFit};
 pub use invariants::LabelRotation;
 pub use normalise::{Normaliser, Welford};
 pub use safety::{OutputChange, OutputPlanner, Request, SafetyLimits, WriteReason};
-pub use square::SquareWave;
-pub use synthetic::{PyloricGenerator, SyntheticParams, SyntheticRecording, TruthRecord};
 pub use threshold::{ThresholdClassifier, ThresholdParams};
 pub use window::{centre_on_max, WindowInfo, Windower};
-
-/// A simulated preparation a card samples tick by tick: the synthetic
-/// generator ([`PyloricGenerator`]) or the conductance-based network
-/// ([`pyloric_model::VirtualPreparation`]). One card type and the offline simulator
-/// serve both through it.
-pub trait Preparation: Send {
-    /// Produces the next sample given the current (nA) injected at this tick, one
-    /// value per card channel in `out` (V): the synthetic generator's `out[0]` is the
-    /// extracellular nerve, `out[1]` the PD intracellular, further channels 0; the
-    /// virtual preparation's are its `channel_signals`. Calls `truth` for each
-    /// ground-truth record completed at this sample. Allocates nothing.
-    fn next_sample(
-        &mut self,
-        injected_na: f32,
-        out: &mut [f32],
-        truth: &mut dyn FnMut(TruthRecord),
-    );
-    /// Index of the next sample (= samples produced so far).
-    fn sample_index(&self) -> u64;
-}
-
-impl Preparation for PyloricGenerator {
-    fn next_sample(
-        &mut self,
-        injected_na: f32,
-        out: &mut [f32],
-        truth: &mut dyn FnMut(TruthRecord),
-    ) {
-        let mut pair = [0.0f32; 2];
-        PyloricGenerator::next_sample(self, injected_na, &mut pair, truth);
-        for (c, o) in out.iter_mut().enumerate() {
-            *o = pair.get(c).copied().unwrap_or(0.0);
-        }
-    }
-
-    fn sample_index(&self) -> u64 {
-        PyloricGenerator::sample_index(self)
-    }
-}
-
-impl Preparation for pyloric_model::VirtualPreparation {
-    fn next_sample(
-        &mut self,
-        injected_na: f32,
-        out: &mut [f32],
-        truth: &mut dyn FnMut(TruthRecord),
-    ) {
-        pyloric_model::VirtualPreparation::next_sample(self, injected_na, out, truth);
-    }
-
-    fn sample_index(&self) -> u64 {
-        pyloric_model::VirtualPreparation::sample_index(self)
-    }
-}
 
 /// Errors for invalid parameters handed to constructors and validators.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -162,7 +96,8 @@ pub enum AlgoError {
 }
 
 impl AlgoError {
-    pub(crate) fn invalid(name: &'static str, reason: impl Into<String>) -> Self {
+    /// `name` is out of range: `reason` says how, with the offending value.
+    pub fn invalid(name: &'static str, reason: impl Into<String>) -> Self {
         AlgoError::InvalidParameter {
             name,
             reason: reason.into(),

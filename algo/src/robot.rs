@@ -334,7 +334,10 @@ mod tests {
         for bad in [
             text.replace("\"cycles\":0", "\"cycles\":\"x\""),
             text.replace("\"count\":0", "\"count\":-1"),
-            text.replace("\"amplitude_multiples\":[1.0,1.0,1.0]", "\"amplitude_multiples\":[1.0,1.0]"),
+            text.replace(
+                "\"amplitude_multiples\":[1.0,1.0,1.0]",
+                "\"amplitude_multiples\":[1.0,1.0]",
+            ),
         ] {
             assert_ne!(bad, text);
             assert!(serde_json::from_str::<DriveState>(&bad).is_err(), "{bad}");

@@ -8,9 +8,10 @@
 use std::path::PathBuf;
 
 use hybrot_algo::invariants::{cycles_in_order, cycles_of_bursts, interval_r2, BurstSpan};
-use hybrot_algo::pyloric_model::{PreparationParams, VirtualPreparation};
-use hybrot_algo::{Label, TruthRecord};
+use hybrot_algo::Label;
 use hybrot_analysis::report::draw::{render, Draw};
+use hybrot_preparation::pyloric_model::{PreparationParams, VirtualPreparation};
+use hybrot_preparation::TruthRecord;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 

@@ -9,9 +9,10 @@
 //!   value per input at each of its deadlines (software timing: the simulated cards and
 //!   a Comedi board read with `comedi_data_read`, the thesis's method);
 //! - [`Source::Streamed`]: the card's own scan clock takes the samples and the caller
-//!   reads them in blocks, each scan with its hardware index ([`ScanBlock`]); the time of
-//!   a scan comes from the scan clock ([`ScanClock`]), never from when it was read
-//!   (hardware timing: a streaming `comedi_command`).
+//!   reads them in blocks, each scan with its hardware index ([`ScanBlock`]; [`scan`]
+//!   cuts the device's raw bytes into scans); the time of a scan comes from the scan
+//!   clock ([`ScanClock`], in [`clock`]), never from when it was read (hardware
+//!   timing: a streaming `comedi_command`).
 //!
 //! The backends: [`simulated`] (the two simulated preparations, the synthetic
 //! generator and the conductance-based pyloric network, and the square-wave loopback
@@ -19,7 +20,22 @@
 //! (comedilib, loaded at run time through `comedi-sys`). Ground truth of a simulated
 //! preparation goes to a [`TruthSink`] given when it is opened; the card traits know
 //! nothing of it. [`simulate`] runs a simulated preparation offline into a recording
-//! (`hybrot simulate`).
+//! (`hybrot simulate`); [`replay`] is a recording as a card (`hybrot replay`).
+//!
+//! A streamed scan is stamped with when it was sampled, not when a stalled reader
+//! got it:
+//!
+//! ```
+//! use hybrot_cards::ScanClock;
+//! const PERIOD_NS: u64 = 100_000; // 10 kHz
+//! let mut clock = ScanClock::new(PERIOD_NS, 10_000);
+//! let start = 1_000_000_000;
+//! clock.observe(0, 1, start + 3_000); // scan 0 read 3 µs after it was taken
+//! // The reader stalls: scans 1..=2000 arrive 200 ms late, in one read.
+//! clock.observe(2000, 2000, start + 2000 * PERIOD_NS + 200_000_000);
+//! assert_eq!(clock.stamp(1000), start + 3_000 + 1000 * PERIOD_NS);
+//! assert!(clock.late_scans() >= 1999);
+//! ```
 
 pub mod clock;
 pub mod comedi;
@@ -30,8 +46,8 @@ pub mod simulated;
 
 use std::fmt;
 
-use hybrot_algo::synthetic::TruthRecord;
 use hybrot_config::{CardSettings, Settings};
+use hybrot_preparation::synthetic::TruthRecord;
 
 pub use clock::ScanClock;
 pub use comedi::ComediError;

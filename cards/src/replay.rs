@@ -7,8 +7,8 @@
 
 use std::path::Path;
 
-use hybrot_algo::synthetic::TruthRecord;
 use hybrot_algo::Label;
+use hybrot_preparation::synthetic::TruthRecord;
 use hybrot_recording::{Record, RecordingError, RecordingStream, RunSampleStream, SamplesBlock};
 
 use crate::CardError;

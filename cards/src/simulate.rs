@@ -19,9 +19,9 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use hybrot_algo::synthetic::TruthRecord;
 use hybrot_algo::WriteReason;
 use hybrot_config::Settings;
+use hybrot_preparation::synthetic::TruthRecord;
 use hybrot_recording::{
     OutputRecord, Record, RecordingError, RecordingWriter, RunInfoRecord, SamplesRecord,
     TraceRecord, TruthBurstRecord, TruthSpikeRecord, WriterOptions,

@@ -12,11 +12,11 @@ use std::fs::OpenOptions;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
-use hybrot_algo::pyloric_model::VirtualPreparation;
-use hybrot_algo::square::SquareWave;
-use hybrot_algo::synthetic::PyloricGenerator;
-use hybrot_algo::Preparation;
 use hybrot_config::{CardSettings, Settings};
+use hybrot_preparation::pyloric_model::VirtualPreparation;
+use hybrot_preparation::square::SquareWave;
+use hybrot_preparation::synthetic::PyloricGenerator;
+use hybrot_preparation::Preparation;
 
 use crate::{
     AnalogOutput, CardDescription, CardError, OpenedSource, Source, TickedSource, TruthSink,
@@ -271,7 +271,7 @@ pub(crate) fn open_source(
 #[allow(clippy::expect_used, clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use hybrot_algo::synthetic::TruthRecord;
+    use hybrot_preparation::synthetic::TruthRecord;
 
     fn unique_prefix(tag: &str) -> String {
         format!("t{}_{tag}_", std::process::id())

@@ -8,7 +8,7 @@ use comedi_sys::{
     COMEDI_SUBD_AO, COMEDI_SUBD_DIO, SDF_CMD, SDF_CMD_READ, SDF_COMMON, SDF_DIFF, SDF_GROUND,
     SDF_READABLE, SDF_WRITABLE,
 };
-use hybrot_algo::{PyloricGenerator, SyntheticParams};
+use hybrot_preparation::{PyloricGenerator, SyntheticParams};
 
 use crate::settings::Settings;
 use crate::shm::SharedState;

@@ -18,7 +18,7 @@
 //!   with the board epoch; AI1 = the AO0 voltage in effect at the sample's time
 //!   (loopback). Other channels 0 V.
 //! - `pyloric`: AI0 / AI1 = extracellular / PD intracellular trace of
-//!   [`hybrot_algo::PyloricGenerator`] (parameters as `config/sim.toml`), sampled at the
+//!   [`hybrot_preparation::PyloricGenerator`] (parameters as `config/sim.toml`), sampled at the
 //!   stream's scan rate (single reads: `HYBROT_COMEDI_DOUBLE_RATE_HZ`, one generator per
 //!   handle stepped to the current time); the current injected into PD is AO0's
 //!   voltage at each sample's time × `HYBROT_COMEDI_DOUBLE_NA_PER_VOLT`.

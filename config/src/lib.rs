@@ -21,20 +21,38 @@
 //! `[acquire.model]`); `config/loopback.toml` is the square-wave delay test.
 //! `config/lab.toml` and `config/lab-loopback.toml` are the same two runs on
 //! a Comedi board (`[acquire.card] kind = "comedi"`).
+//!
+//! A text with one key set, and one that is out of range:
+//!
+//! ```
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let text = "[window]\ncalibration_s = 2.5\n";
+//! let settings = hybrot_config::parse(text, "short.toml")?;
+//! assert_eq!(settings.window.calibration_samples, 25_000); // at the default 10 kHz
+//! assert_eq!(settings.window.hop_samples, 100); // absent = default
+//! assert_eq!(settings.text, text);
+//!
+//! let bad = hybrot_config::parse("[window]\nwindow_samples = 1000\n", "bad.toml");
+//! let err = bad.err().ok_or("1000-sample windows were accepted")?;
+//! assert_eq!((err.file.as_str(), err.line), ("bad.toml", 2));
+//! assert!(err.message.contains("window.window_samples"), "{err}");
+//! # Ok(())
+//! # }
+//! ```
 
 use std::path::Path;
 
 pub use hybrot_algo::fsm::FsmParams;
 pub use hybrot_algo::oscillators::Gait;
-/// The value types of the settings, defined once in the crates that own them; the
-/// file's text resolves to them through their `name` methods.
-pub use hybrot_algo::pyloric_model::{ChannelSignal, CircuitParameters, PreparationParams};
 pub use hybrot_algo::rescue::RescueParams;
 pub use hybrot_algo::safety::SafetyLimits;
-pub use hybrot_algo::square::SquareParams;
 pub use hybrot_algo::stimulation::BurstTrigger;
-pub use hybrot_algo::synthetic::SyntheticParams;
 pub use hybrot_algo::{Label, LabelRotation};
+/// The value types of the settings, defined once in the crates that own them; the
+/// file's text resolves to them through their `name` methods.
+pub use hybrot_preparation::pyloric_model::{ChannelSignal, CircuitParameters, PreparationParams};
+pub use hybrot_preparation::square::SquareParams;
+pub use hybrot_preparation::synthetic::SyntheticParams;
 pub use hybrot_recording::{Compression, SampleEncoding};
 
 mod library;

@@ -1,7 +1,7 @@
 //! Sections whose keys a library's parameter type defines.
 //!
 //! A key such as `acquire.synthetic.period_cv` is a field of the library's own
-//! parameter struct (`hybrot_algo::synthetic::SyntheticParams`): its meaning is
+//! parameter struct (`hybrot_preparation::synthetic::SyntheticParams`): its meaning is
 //! the field's doc comment, its default the struct's `Default`, its range the
 //! struct's `validate`. This module deserializes the section's text straight into
 //! that struct (so a type error or an unknown key keeps toml's span) and maps a

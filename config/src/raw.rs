@@ -291,7 +291,7 @@ pub struct Realtime {
 }
 
 /// A section whose keys a library's parameter type defines (`[acquire.synthetic]`
-/// is `hybrot_algo::synthetic::SyntheticParams` plus the card's wiring): the raw
+/// is `hybrot_preparation::synthetic::SyntheticParams` plus the card's wiring): the raw
 /// tree only notes that it is a table and where; the resolver deserializes its
 /// text into the library's type (see `library`), so its keys are not listed here.
 #[derive(Debug, Default)]
@@ -375,7 +375,7 @@ pub struct SquareCard {
 
 impl SquareCard {
     /// The square card's own keys in `[acquire.square]`; the rest are
-    /// `hybrot_algo::square::SquareParams`'.
+    /// `hybrot_preparation::square::SquareParams`'.
     pub const KEYS: &'static [&'static str] = &["output_channel", "wired_input"];
 }
 

@@ -24,9 +24,9 @@ use crate::{
     SquareParams, SquareSettings, SyntheticParams, SyntheticSettings, ThresholdLevel,
     ThresholdMethod, Wait, WindowStage,
 };
-use hybrot_algo::pyloric_model::network::MAX_DT_MS;
-use hybrot_algo::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
-use hybrot_algo::pyloric_model::preparation::{
+use hybrot_preparation::pyloric_model::network::MAX_DT_MS;
+use hybrot_preparation::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
+use hybrot_preparation::pyloric_model::preparation::{
     default_channel_signals, ChannelSignal, MAX_CONDUCTION_DELAY_MS, MAX_PY_CONDUCTANCE_SPREAD,
     PY_CELLS_MAX, PY_COPIES_MAX,
 };

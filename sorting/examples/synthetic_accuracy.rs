@@ -6,11 +6,11 @@
 use std::time::Instant;
 
 use hybrot_algo::fsm::FsmParams;
-use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
 use hybrot_algo::threshold::ThresholdParams;
 use hybrot_algo::Label;
 use hybrot_analysis::evaluate::{period_jaccard, switches as label_switches};
 use hybrot_config::Settings;
+use hybrot_preparation::synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
 use hybrot_sorting::frontend::{
     threshold_sample_labels, window_labels_from_samples, window_labels_from_truth, FrontEnd,
     Replayed,

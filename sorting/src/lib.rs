@@ -10,6 +10,8 @@
 //! - [`kmeans`]: k-means (fitted by `linfa-clustering`) on standardised hand features.
 //! - [`mlp`]: a 200 → 32 autoencoder and an MLP on its code → 4 classes, trained with
 //!   `candle`.
+//! - [`spikes`]: the spike-level sorter (detection, units by PCA and a Gaussian
+//!   mixture, units → neurons by the rhythm), live and trained.
 //! - [`mapping`]: cluster → neuron without labels (firing order, silent gaps and
 //!   amplitude), with a confidence; or by majority vote when labels exist.
 //! - [`pipeline`]: a model against the configured pipeline (the classify stage's checks).
@@ -17,6 +19,8 @@
 //!   classify stage runs per window.
 //! - [`train`]: the training drivers (window sorters, the spike sorter) and the
 //!   offline sort.
+//! - [`offline`]: a recording re-sorted with the stages' own code (what `hybrot
+//!   evaluate --classifier` and `hybrot train` score).
 //! - [`training`]: `hybrot train` as a library call (request in; model, evidence,
 //!   picture and the decision whether it may be written out).
 //! - [`class_map`]: a person's `--map` and `--roles`, parsed and applied.
@@ -27,6 +31,23 @@
 //!   then switched to (`hybrot up --train-for`).
 //!
 //! Training allocates freely (it is offline); inference does not allocate.
+//!
+//! A person's `--map` and `--roles`, parsed and checked:
+//!
+//! ```
+//! use hybrot_algo::{ElectrodeRole, Label};
+//! use hybrot_sorting::class_map::{parse_map, parse_roles};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! // A model with classes 0..=5: class 3 is PY, class 5 noise.
+//! assert_eq!(parse_map("3=PY, 5=noise", 6)?, [(3, Label::Py), (5, Label::Noise)]);
+//! assert!(parse_map("6=PD", 6).is_err()); // no class 6
+//! assert!(parse_map("3=PY,3=PD", 6).is_err()); // class 3 twice
+//! // One role per channel, one of them the lvn.
+//! assert_eq!(parse_roles("lvn,pdn", 2)?, [ElectrodeRole::Lvn, ElectrodeRole::Pdn]);
+//! assert!(parse_roles("pdn,unused", 2).is_err());
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod class_map;
 pub mod frontend;

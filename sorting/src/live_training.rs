@@ -139,7 +139,6 @@ impl TrainingStatus {
     pub fn training_s(&self) -> f64 {
         self.trained_ns.saturating_sub(self.training_started_ns) as f64 * 1e-9
     }
-
 }
 
 impl hybrot_algo::persistent::Persistent for TrainingStatus {
@@ -501,7 +500,7 @@ mod tests {
         assert!(!has_sorting_role(&[]));
     }
     use crate::model::tests::signature;
-    use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
+    use hybrot_preparation::synthetic::{PyloricGenerator, SyntheticParams, TruthRecord};
     use std::sync::atomic::{AtomicU64, Ordering};
     use std::sync::{Arc, Mutex};
     use std::time::{Duration, Instant};

@@ -355,7 +355,7 @@ mod tests {
     use crate::frontend::FrontEnd;
     use crate::model::tests::signature;
     use crate::pipeline::front_end_settings;
-    use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
+    use hybrot_preparation::synthetic::{PyloricGenerator, SyntheticParams};
 
     /// 30 s of the synthetic preparation through the front end (thesis settings).
     fn synthetic_windows(seed: u64) -> WindowSet {

@@ -14,8 +14,8 @@ use hybrot_sorting::model::{
 use hybrot_sorting::pipeline::pipeline_signature;
 use hybrot_sorting::Sorter;
 
-use hybrot_algo::pyloric_model::{PreparationParams, VirtualPreparation};
-use hybrot_algo::TruthRecord;
+use hybrot_preparation::pyloric_model::{PreparationParams, VirtualPreparation};
+use hybrot_preparation::TruthRecord;
 
 struct Counting;
 
@@ -146,7 +146,7 @@ fn classify_allocates_nothing() {
 
 #[test]
 fn the_virtual_preparation_allocates_nothing_per_sample() {
-    use hybrot_algo::pyloric_model::ChannelSignal;
+    use hybrot_preparation::pyloric_model::ChannelSignal;
     let copies = PreparationParams {
         py_copies: 4,
         ..PreparationParams::default()
@@ -240,8 +240,8 @@ fn the_calibrated_threshold_classifier_allocates_nothing_per_sample() {
 /// median (every second), projection, the mixture, the masks and the clock.
 #[test]
 fn spike_sorter_push_allocates_nothing() {
-    use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
     use hybrot_algo::ElectrodeRole;
+    use hybrot_preparation::synthetic::{PyloricGenerator, SyntheticParams};
     use hybrot_sorting::spikes::{train_spikes, SpikeSorter, SpikeTrainOptions};
     let record = |seed| {
         PyloricGenerator::new(SyntheticParams {

@@ -5,11 +5,11 @@
 use std::sync::atomic::Ordering;
 
 use anyhow::Context;
-use hybrot_algo::synthetic::TruthRecord;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{
     OutputWrite, Stage, TraceHeader, TruthEvent, TruthKind, WriteReason, NO_SAMPLE,
 };
+use hybrot_preparation::synthetic::TruthRecord;
 use hybrot_runtime::{liveness, monotonic_ns, signals, StageRuntime};
 
 use crate::sampler::SamplerStats;

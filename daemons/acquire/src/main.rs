@@ -40,13 +40,13 @@ use hybrot_acquire::guard::{
 use hybrot_acquire::sampler::{
     sample_from_stream, sample_on_deadlines, SamplerContext, SamplerStats, Tick,
 };
-use hybrot_algo::synthetic::TruthRecord;
 use hybrot_cards::Source;
 use hybrot_config::{PublisherWait, Settings};
 use hybrot_ipc_schema::{
     service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TruthEvent, MAX_BLOCK_SAMPLES,
     MAX_CHANNELS,
 };
+use hybrot_preparation::synthetic::TruthRecord;
 use hybrot_runtime::clock::{monotonic_ns, tighten_timer_slack};
 use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{realtime, signals, Rate, StageRuntime};

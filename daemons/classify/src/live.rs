@@ -47,28 +47,26 @@ pub fn run(settings: &Settings, secs: f64, min_confidence: f64) -> anyhow::Resul
     let mut status_out =
         rt.output::<TrainingStatusMsg>(service::CLASSIFY_TRAINING, Rate::Sparse)?;
     let mut taken_over: Option<TrainingStatus> = None;
-    let resumed = state
-        .take_over::<TrainingStatus>()
-        .and_then(|status| {
-            let sorter = match status.phase {
-                Phase::Switched => match load_spike_sorter(settings, m) {
-                    Ok((s, _)) => Some(s),
-                    Err(e) => {
-                        // The loop must not close on a model this stage cannot
-                        // read: stay open, and say so.
-                        let mut refused = status.clone();
-                        refused.phase = Phase::Refused;
-                        refused.reason =
-                            format!("the trained model could not be loaded after a restart: {e}");
-                        eprintln!("hybrot-classify: {}", refused.reason);
-                        taken_over = Some(refused.clone());
-                        return LiveTrainer::resume(live.clone(), refused, None);
-                    }
-                },
-                _ => None,
-            };
-            LiveTrainer::resume(live.clone(), status, sorter)
-        });
+    let resumed = state.take_over::<TrainingStatus>().and_then(|status| {
+        let sorter = match status.phase {
+            Phase::Switched => match load_spike_sorter(settings, m) {
+                Ok((s, _)) => Some(s),
+                Err(e) => {
+                    // The loop must not close on a model this stage cannot
+                    // read: stay open, and say so.
+                    let mut refused = status.clone();
+                    refused.phase = Phase::Refused;
+                    refused.reason =
+                        format!("the trained model could not be loaded after a restart: {e}");
+                    eprintln!("hybrot-classify: {}", refused.reason);
+                    taken_over = Some(refused.clone());
+                    return LiveTrainer::resume(live.clone(), refused, None);
+                }
+            },
+            _ => None,
+        };
+        LiveTrainer::resume(live.clone(), status, sorter)
+    });
     let mut trainer = match resumed {
         Some(t) => {
             tracing::info!(

@@ -110,10 +110,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             counters.messages_out += emitted as u64;
             // Once, when the calibration completes: save it (unless taken
             // over) and log it.
-            if let Some(saved) = (!calibrated_logged)
-                .then(|| front.calibration())
-                .flatten()
-            {
+            if let Some(saved) = (!calibrated_logged).then(|| front.calibration()).flatten() {
                 calibrated_logged = true;
                 if !calibration_saved {
                     calibration_saved = true;

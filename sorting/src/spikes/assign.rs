@@ -379,134 +379,358 @@ pub fn assign_units_with(
         .collect();
     let mut notes = Vec::new();
     // 1. The reference.
+    let reference = find_reference(electrodes, rate, &mut labels, &mut notes);
+    let r = Rhythm::new(electrodes, rate, reference);
+    if r.cycles.len() < MIN_CYCLES {
+        return r.without_rhythm(labels, notes);
+    }
+    notes.push(format!(
+        "{} reference cycles, median period {:.3} s",
+        r.cycles.len(),
+        r.period_s
+    ));
+    let ref_neuron = r.reference.neuron;
+    // 2. Per unit.
+    let (mut evidence, mut candidates) = measure_units(&r, &mut labels);
+    // 3. Groups.
+    let agreement = match ref_neuron {
+        Some(rn) => {
+            group_after_reference(&r, rn, &mut candidates, &mut labels, &mut notes);
+            1.0
+        }
+        None => group_lvn_alone(&mut candidates, &mut labels, &mut notes),
+    };
+    apply_corrections(fixed, &mut labels, &mut notes);
+    // 3a. The second neuron after the reference, from the rhythm.
+    let rhythm_bursts =
+        ref_neuron.map(|rn| second_neuron_from_rhythm(&r, rn, fixed, &mut labels, &mut notes));
+    // 3b. Phase windows (with a reference).
+    let phase_windows = match ref_neuron {
+        Some(rn) => neuron_phase_windows(&r, rn, &labels, &mut notes),
+        None => Vec::new(),
+    };
+    // 3c. Each lvn unit's neuron per phase bin.
+    let tables = phase_tables(&r, &labels, &phase_windows, rhythm_bursts.as_ref());
+    // 4. Confidence, from the spikes' labels as the live sorter gives them.
+    let neuron_times = live_neuron_times(&r, &labels, &tables, &phase_windows);
+    let fit = confidence(&r, neuron_times, agreement, &mut notes);
+    for ev in evidence.iter_mut() {
+        ev.neuron = labels[ev.electrode][ev.unit].name().to_string();
+    }
+    Assignment {
+        labels,
+        reference_hold_samples: r.reference.hold,
+        reference_max_isi_samples: r.reference.max_isi,
+        reference_period_samples: (r.period_s > 0.0).then_some(r.period_s * r.rate),
+        phase_windows,
+        tables,
+        confidence: fit.per_neuron,
+        reference_onsets: r.onsets,
+        agreement: if ref_neuron.is_some() { 1.0 } else { agreement },
+        order_fraction: fit.order_fraction,
+        cycles: r.cycles.len(),
+        period_s: r.period_s,
+        units: evidence,
+        notes,
+    }
+}
+
+/// The reference neuron's bursts and, with a reference electrode, what the live
+/// sorter masks and clocks by; every later step reads it.
+struct Reference {
+    /// The reference electrode's neuron; `None` with the lvn alone.
+    neuron: Option<Label>,
+    bursts: Vec<Burst>,
+    /// The reference electrode's spikes, merged (empty with the lvn alone).
+    spikes: Vec<u64>,
+    hold: Option<u64>,
+    max_isi: Option<u64>,
+}
+
+impl Reference {
+    /// Inside the reference neuron's bursts (a reference spike less than `hold`
+    /// before) lvn spikes are the reference neuron's or noise: the live sorter
+    /// masks them for every other neuron, and so do the statistics here.
+    fn masked(&self, t: u64) -> bool {
+        let Some(h) = self.hold else { return false };
+        let i = self.spikes.partition_point(|&r| r < t);
+        i > 0 && self.spikes[i - 1] + h >= t
+    }
+
+    fn unmasked(&self, times: &[u64]) -> Vec<u64> {
+        times.iter().copied().filter(|&t| !self.masked(t)).collect()
+    }
+
+    /// Share of `times` the reference's bursts mask.
+    fn in_bursts(&self, times: &[u64]) -> f64 {
+        times.iter().filter(|&&t| self.masked(t)).count() as f64 / times.len().max(1) as f64
+    }
+}
+
+/// Step 1: an electrode that sees one neuron gives the reference directly (and
+/// its units that neuron); with the lvn alone, its most regular unit does.
+fn find_reference(
+    electrodes: &[(ElectrodeRole, Vec<UnitTrain>)],
+    rate: f64,
+    labels: &mut [Vec<Label>],
+    notes: &mut Vec<String>,
+) -> Reference {
     let reference_electrode = electrodes
         .iter()
         .position(|(r, u)| r.sole_neuron().is_some() && !u.is_empty());
-    let mut ref_spikes: Vec<u64> = Vec::new();
-    let mut hold = None;
-    let mut ref_max_isi = None;
-    let (ref_neuron, ref_bursts) = if let Some(e) = reference_electrode {
-        let (role, units) = &electrodes[e];
-        let all: Vec<&UnitTrain> = units.iter().collect();
-        let t = merged(&all);
-        let max_isi = burst_max_isi(&t, rate);
-        ref_max_isi = Some(max_isi);
-        let bursts = isi_bursts(&t, max_isi, 2);
-        let intra: Vec<f64> = t
-            .windows(2)
-            .map(|w| (w[1] - w[0]) as f64)
-            .filter(|&d| d <= max_isi as f64)
-            .collect();
-        hold = Some((1.5 * median(intra)).clamp(MIN_HOLD_S * rate, MAX_HOLD_S * rate) as u64);
-        ref_spikes = t.clone();
-        let neuron = role.sole_neuron().unwrap_or(Label::Pd);
-        for l in labels[e].iter_mut() {
-            *l = neuron;
+    match reference_electrode {
+        Some(e) => reference_electrode_bursts(electrodes, e, rate, &mut labels[e], notes),
+        None => Reference {
+            neuron: None,
+            bursts: most_regular_lvn_bursts(electrodes, rate, notes),
+            spikes: Vec::new(),
+            hold: None,
+            max_isi: None,
+        },
+    }
+}
+
+/// The reference electrode's merged spikes, their bursts, and the hold the live
+/// sorter masks lvn spikes for (1.5 × the median intra-burst interval, as the
+/// reference neuron's lvn spikes trail its own).
+fn reference_electrode_bursts(
+    electrodes: &[(ElectrodeRole, Vec<UnitTrain>)],
+    e: usize,
+    rate: f64,
+    labels: &mut [Label],
+    notes: &mut Vec<String>,
+) -> Reference {
+    let (role, units) = &electrodes[e];
+    let all: Vec<&UnitTrain> = units.iter().collect();
+    let t = merged(&all);
+    let max_isi = burst_max_isi(&t, rate);
+    let bursts = isi_bursts(&t, max_isi, 2);
+    let intra: Vec<f64> = t
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as f64)
+        .filter(|&d| d <= max_isi as f64)
+        .collect();
+    let hold = Some((1.5 * median(intra)).clamp(MIN_HOLD_S * rate, MAX_HOLD_S * rate) as u64);
+    let neuron = role.sole_neuron().unwrap_or(Label::Pd);
+    labels.fill(neuron);
+    notes.push(format!(
+        "reference: electrode {e} ({role}) sees {neuron} only: {} spikes in {} bursts",
+        t.len(),
+        bursts.len()
+    ));
+    Reference {
+        neuron: Some(neuron),
+        bursts,
+        spikes: t,
+        hold,
+        max_isi: Some(max_isi),
+    }
+}
+
+/// With the lvn alone, the bursts of the unit whose bursts recur most regularly:
+/// noise crossings are Poisson-like, a pyloric neuron is not.
+fn most_regular_lvn_bursts(
+    electrodes: &[(ElectrodeRole, Vec<UnitTrain>)],
+    rate: f64,
+    notes: &mut Vec<String>,
+) -> Vec<Burst> {
+    let mut best: Option<(f64, usize, usize, Vec<Burst>)> = None;
+    for (e, (role, units)) in electrodes.iter().enumerate() {
+        if *role != ElectrodeRole::Lvn {
+            continue;
         }
-        notes.push(format!(
-            "reference: electrode {e} ({role}) sees {neuron} only: {} spikes in {} bursts",
-            t.len(),
-            bursts.len()
-        ));
-        (Some(neuron), bursts)
-    } else {
-        // The lvn unit with the most regular bursts.
-        let mut best: Option<(f64, usize, usize, Vec<Burst>)> = None;
-        for (e, (role, units)) in electrodes.iter().enumerate() {
-            if *role != ElectrodeRole::Lvn {
+        for (k, u) in units.iter().enumerate() {
+            let b = isi_bursts(&u.times, burst_max_isi(&u.times, rate), 3);
+            if b.len() < 6 {
                 continue;
             }
-            for (k, u) in units.iter().enumerate() {
-                let b = isi_bursts(&u.times, burst_max_isi(&u.times, rate), 3);
-                if b.len() < 6 {
-                    continue;
-                }
-                let iv: Vec<f64> = b
-                    .windows(2)
-                    .map(|w| (w[1].onset - w[0].onset) as f64)
-                    .collect();
-                let m = iv.iter().sum::<f64>() / iv.len() as f64;
-                let sd =
-                    (iv.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / iv.len() as f64).sqrt();
-                // Poisson-like crossings have a CV near 1, a pyloric neuron 0.05–0.2.
-                let score = b.len() as f64 * (1.0 - 2.0 * sd / m.max(1.0)).max(0.0);
-                if best.as_ref().is_none_or(|x| score > x.0) {
-                    best = Some((score, e, k, b));
-                }
+            let iv: Vec<f64> = b
+                .windows(2)
+                .map(|w| (w[1].onset - w[0].onset) as f64)
+                .collect();
+            let m = iv.iter().sum::<f64>() / iv.len() as f64;
+            let sd = (iv.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / iv.len() as f64).sqrt();
+            // Poisson-like crossings have a CV near 1, a pyloric neuron 0.05–0.2.
+            let score = b.len() as f64 * (1.0 - 2.0 * sd / m.max(1.0)).max(0.0);
+            if best.as_ref().is_none_or(|x| score > x.0) {
+                best = Some((score, e, k, b));
             }
         }
-        match best {
-            Some((_, e, k, b)) => {
-                notes.push(format!(
-                    "reference: electrode {e} unit {k}, the most regular bursts on the lvn ({} bursts)",
-                    b.len()
-                ));
-                (None, b)
-            }
-            None => (None, Vec::new()),
+    }
+    match best {
+        Some((_, e, k, b)) => {
+            notes.push(format!(
+                "reference: electrode {e} unit {k}, the most regular bursts on the lvn ({} bursts)",
+                b.len()
+            ));
+            b
         }
-    };
-    let onsets: Vec<u64> = ref_bursts.iter().map(|b| b.onset).collect();
-    let cycles = cycles_from(&onsets);
-    let period_s = median(cycles.iter().map(|c| (c.1 - c.0) as f64 / rate).collect());
-    if cycles.len() < MIN_CYCLES {
+        None => Vec::new(),
+    }
+}
+
+/// The recording and its reference cycles, which every step after the reference
+/// reads: one value instead of the same half-dozen arguments to each.
+struct Rhythm<'a> {
+    electrodes: &'a [(ElectrodeRole, Vec<UnitTrain>)],
+    rate: f64,
+    reference: Reference,
+    onsets: Vec<u64>,
+    cycles: Vec<(u64, u64)>,
+    /// Median cycle length (s).
+    period_s: f64,
+    /// The cycles with their reference burst's end, as rhythm.rs takes them.
+    spans: Vec<Cycle>,
+    /// (electrode, unit) of every lvn unit.
+    lvn_units: Vec<(usize, usize)>,
+}
+
+impl<'a> Rhythm<'a> {
+    fn new(
+        electrodes: &'a [(ElectrodeRole, Vec<UnitTrain>)],
+        rate: f64,
+        reference: Reference,
+    ) -> Self {
+        let onsets: Vec<u64> = reference.bursts.iter().map(|b| b.onset).collect();
+        let cycles = cycles_from(&onsets);
+        let period_s = median(cycles.iter().map(|c| (c.1 - c.0) as f64 / rate).collect());
+        let spans: Vec<Cycle> = cycles
+            .iter()
+            .map(|&(a, b)| Cycle {
+                onset: a,
+                reference_offset: reference
+                    .bursts
+                    .iter()
+                    .find(|x| x.onset == a)
+                    .map_or(a, |x| x.offset),
+                next_onset: b,
+            })
+            .collect();
+        let lvn_units: Vec<(usize, usize)> = electrodes
+            .iter()
+            .enumerate()
+            .filter(|(_, (r, _))| *r == ElectrodeRole::Lvn)
+            .flat_map(|(e, (_, u))| (0..u.len()).map(move |k| (e, k)))
+            .collect();
+        Self {
+            electrodes,
+            rate,
+            reference,
+            onsets,
+            cycles,
+            period_s,
+            spans,
+            lvn_units,
+        }
+    }
+
+    /// Too few cycles to map units by: only what the reference electrode gave.
+    fn without_rhythm(self, labels: Vec<Vec<Label>>, mut notes: Vec<String>) -> Assignment {
         notes.push(format!(
             "only {} reference cycles: no rhythm to map units by",
-            cycles.len()
+            self.cycles.len()
         ));
-        return Assignment {
+        Assignment {
             labels,
-            reference_hold_samples: hold,
-            reference_max_isi_samples: ref_max_isi,
+            reference_hold_samples: self.reference.hold,
+            reference_max_isi_samples: self.reference.max_isi,
             reference_period_samples: None,
             phase_windows: Vec::new(),
-            tables: electrodes
+            tables: self
+                .electrodes
                 .iter()
                 .map(|(_, u)| vec![None; u.len()])
                 .collect(),
             confidence: [0.0; 3],
-            reference_onsets: onsets,
+            reference_onsets: self.onsets,
             agreement: 1.0,
             order_fraction: 0.0,
-            cycles: cycles.len(),
-            period_s,
+            cycles: self.cycles.len(),
+            period_s: self.period_s,
             units: Vec::new(),
             notes,
+        }
+    }
+
+    /// The lvn units `labels` gives to neuron `n`.
+    fn lvn_units_of(&self, labels: &[Vec<Label>], n: Label) -> Vec<(usize, usize)> {
+        self.lvn_units
+            .iter()
+            .copied()
+            .filter(|&(e, k)| labels[e][k] == n)
+            .collect()
+    }
+
+    /// The merged spikes of a set of units the reference's bursts leave free.
+    fn free_union(&self, set: &[(usize, usize)]) -> Vec<u64> {
+        let trains: Vec<&UnitTrain> = set.iter().map(|&(e, k)| &self.electrodes[e].1[k]).collect();
+        self.reference.unmasked(&merged(&trains))
+    }
+
+    /// The phase of each of `times` (sorted) by the clock the live sorter runs:
+    /// only the reference spikes before a spike are known when it is classified.
+    fn clock_phases(&self, times: &[u64]) -> Vec<Option<f64>> {
+        let (Some(mi), true) = (self.reference.max_isi, self.period_s > 0.0) else {
+            return vec![None; times.len()];
         };
+        let ref_spikes = &self.reference.spikes;
+        let mut clock = CycleClock::new(mi, self.period_s * self.rate);
+        let mut r = 0;
+        times
+            .iter()
+            .map(|&t| {
+                // Reference spikes before t are known when t is classified.
+                while r < ref_spikes.len() && ref_spikes[r] < t {
+                    clock.push_reference(ref_spikes[r]);
+                    r += 1;
+                }
+                clock.phase(t)
+            })
+            .collect()
     }
-    notes.push(format!(
-        "{} reference cycles, median period {:.3} s",
-        cycles.len(),
-        period_s
-    ));
-    // 2. Per unit. Inside the reference neuron's bursts (a reference spike less
-    // than `hold` before) lvn spikes are the reference neuron's or noise: the live
-    // sorter masks them for every other neuron, and so do the statistics here.
-    let masked = |t: u64| -> bool {
-        let Some(h) = hold else { return false };
-        let i = ref_spikes.partition_point(|&r| r < t);
-        i > 0 && ref_spikes[i - 1] + h >= t
-    };
-    let unmasked =
-        |times: &[u64]| -> Vec<u64> { times.iter().copied().filter(|&t| !masked(t)).collect() };
-    let in_bursts = |times: &[u64]| -> f64 {
-        times.iter().filter(|&&t| masked(t)).count() as f64 / times.len().max(1) as f64
-    };
-    struct Cand {
-        e: usize,
-        k: usize,
-        lock: Locking,
-        amplitude: f32,
+
+    /// A neuron's merged spikes on every electrode, the masked ones left out for
+    /// any neuron but the reference's.
+    fn train_of(&self, labels: &[Vec<Label>], neuron: Label) -> Vec<u64> {
+        let mut trains: Vec<&UnitTrain> = Vec::new();
+        for (e, (_, units)) in self.electrodes.iter().enumerate() {
+            for (k, u) in units.iter().enumerate() {
+                if labels[e][k] == neuron {
+                    trains.push(u);
+                }
+            }
+        }
+        let t = merged(&trains);
+        if Some(neuron) == self.reference.neuron {
+            t
+        } else {
+            self.reference.unmasked(&t)
+        }
     }
+}
+
+/// A locked lvn unit outside the reference's bursts, to be grouped by phase.
+struct Candidate {
+    e: usize,
+    k: usize,
+    lock: Locking,
+    amplitude: f32,
+}
+
+/// Step 2: every unit's locking to the reference cycle (the evidence shown to
+/// the user) and the locked lvn units the groups are made of. A unit firing
+/// mostly inside the reference electrode's bursts is its neuron's outright.
+fn measure_units(r: &Rhythm, labels: &mut [Vec<Label>]) -> (Vec<UnitEvidence>, Vec<Candidate>) {
+    let ref_neuron = r.reference.neuron;
     let mut evidence = Vec::new();
-    let mut candidates: Vec<Cand> = Vec::new();
-    for (e, (role, units)) in electrodes.iter().enumerate() {
+    let mut candidates: Vec<Candidate> = Vec::new();
+    for (e, (role, units)) in r.electrodes.iter().enumerate() {
         for (k, u) in units.iter().enumerate() {
-            let inside = ref_neuron.map(|_| in_bursts(&u.times));
+            let inside = ref_neuron.map(|_| r.reference.in_bursts(&u.times));
             let lock = if *role == ElectrodeRole::Lvn && inside.is_some_and(|f| f < 0.5) {
-                locking(&unmasked(&u.times), &cycles)
+                locking(&r.reference.unmasked(&u.times), &r.cycles)
             } else {
-                locking(&u.times, &cycles)
+                locking(&u.times, &r.cycles)
             };
             evidence.push(UnitEvidence {
                 electrode: e,
@@ -536,7 +760,7 @@ pub fn assign_units_with(
                     continue;
                 }
             }
-            candidates.push(Cand {
+            candidates.push(Candidate {
                 e,
                 k,
                 lock,
@@ -544,372 +768,423 @@ pub fn assign_units_with(
             });
         }
     }
-    // 3. Groups.
-    let mut agreement = 1.0;
-    match ref_neuron {
-        Some(rn) => {
-            let first = rn.next_in_sequence();
-            let second = first.next_in_sequence();
-            candidates.sort_by(|a, b| a.lock.phase.total_cmp(&b.lock.phase));
-            let gaps: Vec<f64> = candidates
-                .windows(2)
-                .map(|w| w[1].lock.phase - w[0].lock.phase)
-                .collect();
-            let widest = gaps
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.total_cmp(b.1))
-                .filter(|(_, g)| **g >= MIN_PHASE_GAP);
-            match widest {
-                Some((i, _)) => {
-                    for (j, c) in candidates.iter().enumerate() {
-                        labels[c.e][c.k] = if j <= i { first } else { second };
-                    }
-                }
-                None if !candidates.is_empty() => {
-                    // One group: which of the two it is, from where it fires between
-                    // the reference burst's end and the next onset.
-                    let ref_end = median(
-                        cycles
-                            .iter()
-                            .filter_map(|c| {
-                                ref_bursts
-                                    .iter()
-                                    .find(|b| b.onset == c.0)
-                                    .map(|b| (b.offset - c.0) as f64 / (c.1 - c.0) as f64)
-                            })
-                            .collect(),
-                    );
-                    let mid = 0.5 * (ref_end + 1.0);
-                    let p = median(candidates.iter().map(|c| c.lock.phase).collect());
-                    let n = if p < mid { first } else { second };
-                    for c in &candidates {
-                        labels[c.e][c.k] = n;
-                    }
-                    notes.push(format!(
-                        "the locked lvn units form one group (phase {p:.2}): taken as {n}; the other neuron has no unit"
-                    ));
-                }
-                None => notes.push("no locked unit on the lvn besides the reference".into()),
+    (evidence, candidates)
+}
+
+/// Step 3 with a reference electrode: the candidates split at the widest gap of
+/// their mean phases into the next two neurons after the reference, in order.
+fn group_after_reference(
+    r: &Rhythm,
+    rn: Label,
+    candidates: &mut [Candidate],
+    labels: &mut [Vec<Label>],
+    notes: &mut Vec<String>,
+) {
+    let first = rn.next_in_sequence();
+    let second = first.next_in_sequence();
+    candidates.sort_by(|a, b| a.lock.phase.total_cmp(&b.lock.phase));
+    let gaps: Vec<f64> = candidates
+        .windows(2)
+        .map(|w| w[1].lock.phase - w[0].lock.phase)
+        .collect();
+    let widest = gaps
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .filter(|(_, g)| **g >= MIN_PHASE_GAP);
+    match widest {
+        Some((i, _)) => {
+            for (j, c) in candidates.iter().enumerate() {
+                labels[c.e][c.k] = if j <= i { first } else { second };
             }
         }
-        None => {
-            // Circular groups of mean phases.
-            candidates.sort_by(|a, b| a.lock.phase.total_cmp(&b.lock.phase));
-            let n = candidates.len();
-            if n >= 3 {
-                let mut gaps: Vec<(f64, usize)> = (0..n)
-                    .map(|i| {
-                        let next = (i + 1) % n;
-                        let g = (candidates[next].lock.phase - candidates[i].lock.phase)
-                            .rem_euclid(1.0);
-                        (if n == 1 { 1.0 } else { g }, i)
-                    })
-                    .collect();
-                gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
-                let mut cuts: Vec<usize> = gaps
+        None if !candidates.is_empty() => {
+            // One group: which of the two it is, from where it fires between
+            // the reference burst's end and the next onset.
+            let ref_end = median(
+                r.cycles
                     .iter()
-                    .take(3)
-                    .filter(|g| g.0 >= MIN_PHASE_GAP)
-                    .map(|g| g.1)
-                    .collect();
-                cuts.sort_unstable();
-                if cuts.len() == 3 {
-                    // Groups: units (cuts[i], cuts[i+1]] cyclically; in firing order.
-                    let mut group = vec![0usize; n];
-                    for g in 0..3 {
-                        let mut j = (cuts[g] + 1) % n;
-                        loop {
-                            group[j] = g;
-                            if j == cuts[(g + 1) % 3] {
-                                break;
-                            }
-                            j = (j + 1) % n;
-                        }
-                    }
-                    let loudest = (0..n)
-                        .max_by(|&a, &b| {
-                            candidates[a].amplitude.total_cmp(&candidates[b].amplitude)
-                        })
-                        .map_or(0, |i| group[i]);
-                    let span = |g: usize, f: &dyn Fn(&Locking) -> f64| -> Vec<f64> {
-                        (0..n)
-                            .filter(|&i| group[i] == g)
-                            .map(|i| f(&candidates[i].lock))
-                            .collect()
-                    };
-                    let starts: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.start))).collect();
-                    let ends: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.end))).collect();
-                    // A group that starts before the previous one ends (PY's
-                    // long burst running into PD's) has no silence before it,
-                    // not nearly a whole cycle.
-                    let silence: Vec<f64> = (0..3)
-                        .map(|g| {
-                            let gap = (starts[g] - ends[(g + 2) % 3]).rem_euclid(1.0);
-                            if gap > 0.5 {
-                                0.0
-                            } else {
-                                gap
-                            }
-                        })
-                        .collect();
-                    let quietest = (0..3)
-                        .max_by(|&a, &b| silence[a].total_cmp(&silence[b]))
-                        .unwrap_or(loudest);
-                    if quietest != loudest {
-                        agreement = 0.5;
-                        notes.push(format!(
-                            "the cues disagree: the largest units are in group {loudest}, the longest silence ({:.0} % of the cycle) precedes group {quietest}; the largest units are taken as LP",
-                            100.0 * silence[quietest]
-                        ));
-                    }
-                    let neuron_of = |g: usize| match (g + 3 - loudest) % 3 {
-                        0 => Label::Lp,
-                        1 => Label::Py,
-                        _ => Label::Pd,
-                    };
-                    for (i, c) in candidates.iter().enumerate() {
-                        labels[c.e][c.k] = neuron_of(group[i]);
-                    }
-                } else {
-                    notes.push(format!(
-                        "the {n} locked lvn units do not form three phase groups: no mapping"
-                    ));
-                }
-            } else {
-                notes.push(format!(
-                    "{n} locked lvn units: three neurons cannot be told apart"
-                ));
+                    .filter_map(|c| {
+                        r.reference
+                            .bursts
+                            .iter()
+                            .find(|b| b.onset == c.0)
+                            .map(|b| (b.offset - c.0) as f64 / (c.1 - c.0) as f64)
+                    })
+                    .collect(),
+            );
+            let mid = 0.5 * (ref_end + 1.0);
+            let p = median(candidates.iter().map(|c| c.lock.phase).collect());
+            let n = if p < mid { first } else { second };
+            for c in candidates.iter() {
+                labels[c.e][c.k] = n;
             }
+            notes.push(format!(
+                "the locked lvn units form one group (phase {p:.2}): taken as {n}; the other neuron has no unit"
+            ));
+        }
+        None => notes.push("no locked unit on the lvn besides the reference".into()),
+    }
+}
+
+/// Step 3 with the lvn alone: three phase groups in firing order, LP the one
+/// the cues point to. Returns the cues' agreement (1, or ½ when they differ).
+fn group_lvn_alone(
+    candidates: &mut [Candidate],
+    labels: &mut [Vec<Label>],
+    notes: &mut Vec<String>,
+) -> f64 {
+    // Circular groups of mean phases.
+    candidates.sort_by(|a, b| a.lock.phase.total_cmp(&b.lock.phase));
+    let n = candidates.len();
+    if n < 3 {
+        notes.push(format!(
+            "{n} locked lvn units: three neurons cannot be told apart"
+        ));
+        return 1.0;
+    }
+    let Some(group) = circular_phase_groups(candidates) else {
+        notes.push(format!(
+            "the {n} locked lvn units do not form three phase groups: no mapping"
+        ));
+        return 1.0;
+    };
+    let (loudest, agreement) = lp_group(candidates, &group, notes);
+    let neuron_of = |g: usize| match (g + 3 - loudest) % 3 {
+        0 => Label::Lp,
+        1 => Label::Py,
+        _ => Label::Pd,
+    };
+    for (i, c) in candidates.iter().enumerate() {
+        labels[c.e][c.k] = neuron_of(group[i]);
+    }
+    agreement
+}
+
+/// The group (0 to 2, in firing order) of each candidate, sorted by phase: the
+/// three widest circular gaps of their mean phases separate the neurons.
+/// `None` unless three gaps are wide enough to.
+fn circular_phase_groups(candidates: &[Candidate]) -> Option<Vec<usize>> {
+    let n = candidates.len();
+    let mut gaps: Vec<(f64, usize)> = (0..n)
+        .map(|i| {
+            let next = (i + 1) % n;
+            let g = (candidates[next].lock.phase - candidates[i].lock.phase).rem_euclid(1.0);
+            (if n == 1 { 1.0 } else { g }, i)
+        })
+        .collect();
+    gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut cuts: Vec<usize> = gaps
+        .iter()
+        .take(3)
+        .filter(|g| g.0 >= MIN_PHASE_GAP)
+        .map(|g| g.1)
+        .collect();
+    cuts.sort_unstable();
+    if cuts.len() != 3 {
+        return None;
+    }
+    // Groups: units (cuts[i], cuts[i+1]] cyclically; in firing order.
+    let mut group = vec![0usize; n];
+    for g in 0..3 {
+        let mut j = (cuts[g] + 1) % n;
+        loop {
+            group[j] = g;
+            if j == cuts[(g + 1) % 3] {
+                break;
+            }
+            j = (j + 1) % n;
         }
     }
-    // A person's corrections, before the rhythm decides the rest.
+    Some(group)
+}
+
+/// Which group is LP, and how well the two cues agree on it: LP's units are the
+/// largest on the lvn (the cue taken), and the longest silence of the cycle
+/// precedes LP (½ agreement when it precedes another group).
+fn lp_group(candidates: &[Candidate], group: &[usize], notes: &mut Vec<String>) -> (usize, f64) {
+    let n = candidates.len();
+    let loudest = (0..n)
+        .max_by(|&a, &b| candidates[a].amplitude.total_cmp(&candidates[b].amplitude))
+        .map_or(0, |i| group[i]);
+    let span = |g: usize, f: &dyn Fn(&Locking) -> f64| -> Vec<f64> {
+        (0..n)
+            .filter(|&i| group[i] == g)
+            .map(|i| f(&candidates[i].lock))
+            .collect()
+    };
+    let starts: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.start))).collect();
+    let ends: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.end))).collect();
+    // A group that starts before the previous one ends (PY's
+    // long burst running into PD's) has no silence before it,
+    // not nearly a whole cycle.
+    let silence: Vec<f64> = (0..3)
+        .map(|g| {
+            let gap = (starts[g] - ends[(g + 2) % 3]).rem_euclid(1.0);
+            if gap > 0.5 {
+                0.0
+            } else {
+                gap
+            }
+        })
+        .collect();
+    let quietest = (0..3)
+        .max_by(|&a, &b| silence[a].total_cmp(&silence[b]))
+        .unwrap_or(loudest);
+    let mut agreement = 1.0;
+    if quietest != loudest {
+        agreement = 0.5;
+        notes.push(format!(
+            "the cues disagree: the largest units are in group {loudest}, the longest silence ({:.0} % of the cycle) precedes group {quietest}; the largest units are taken as LP",
+            100.0 * silence[quietest]
+        ));
+    }
+    (loudest, agreement)
+}
+
+/// A person's corrections, before the rhythm decides the rest.
+fn apply_corrections(
+    fixed: &[(usize, usize, Label)],
+    labels: &mut [Vec<Label>],
+    notes: &mut Vec<String>,
+) {
     for &(e, k, n) in fixed {
         if let Some(l) = labels.get_mut(e).and_then(|u| u.get_mut(k)) {
             *l = n;
             notes.push(format!("electrode {e} unit {k} set to {n} by hand"));
         }
     }
+}
+
+/// Step 3a: the second neuron after the reference (PY after PD) from the
+/// rhythm, as its small units are too weakly locked to group by phase: per
+/// cycle, the burst of the union of its candidate units between the first
+/// neuron's burst and the next reference onset; a unit joins when its free
+/// spikes fall inside those bursts far above chance (rhythm.rs). Returns both
+/// neurons' bursts per cycle, which the phase tables learn from.
+fn second_neuron_from_rhythm(
+    r: &Rhythm,
+    rn: Label,
+    fixed: &[(usize, usize, Label)],
+    labels: &mut [Vec<Label>],
+    notes: &mut Vec<String>,
+) -> RhythmBursts {
+    let first = rn.next_in_sequence();
+    let second = first.next_in_sequence();
+    let first_t = r.free_union(&r.lvn_units_of(labels, first));
+    let first_b = burst_per_cycle(
+        &first_t,
+        &r.spans,
+        |_, c| (c.reference_offset, c.next_onset),
+        burst_max_isi(&first_t, r.rate),
+        2,
+    );
+    // The first neuron's burst and the second's overlap on real nerves: the
+    // second may start from the middle of the first's burst.
+    let window = |i: usize, c: &Cycle| {
+        let from = first_b[i].map_or(c.reference_offset, |b| b.onset + (b.offset - b.onset) / 2);
+        (from, c.next_onset)
+    };
+    let seeds = r.lvn_units_of(labels, second);
+    let pool = second_neuron_pool(r, fixed, labels);
+    let members = join_second_neuron(r, &seeds, &pool, window);
+    for &(e, k) in &members {
+        if labels[e][k] == Label::Noise {
+            labels[e][k] = second;
+            notes.push(format!(
+                "electrode {e} unit {k}: its spikes fall inside {second}'s bursts (found on the union of its candidate units): {second}"
+            ));
+        }
+    }
+    let second_t = r.free_union(&members);
+    let second_b = burst_per_cycle(
+        &second_t,
+        &r.spans,
+        window,
+        union_max_isi(&second_t, r.rate),
+        3,
+    );
+    notes.push(format!(
+        "{first}: a burst in {} of {} cycles; {second}: {} units, a burst in {} of {} cycles",
+        first_b.iter().flatten().count(),
+        r.spans.len(),
+        members.len(),
+        second_b.iter().flatten().count(),
+        r.spans.len()
+    ));
+    (first, first_b, second, second_b)
+}
+
+/// The lvn units that may still be the second neuron's: unnamed by the groups,
+/// not set by hand, and firing often enough outside the reference's bursts.
+fn second_neuron_pool(
+    r: &Rhythm,
+    fixed: &[(usize, usize, Label)],
+    labels: &[Vec<Label>],
+) -> Vec<(usize, usize)> {
     let is_fixed = |e: usize, k: usize| fixed.iter().any(|&(fe, fk, _)| fe == e && fk == k);
-    // 3a. The second neuron after the reference (PY after PD) from the rhythm:
-    // per cycle, the burst of the union of its candidate units between the first
-    // neuron's burst and the next reference onset; a unit joins when its free
-    // spikes fall inside those bursts far above chance (rhythm.rs).
-    let mut tables: Vec<Vec<Option<PhaseTable>>> = electrodes
+    let free_per_cycle = |e: usize, k: usize| {
+        r.reference.unmasked(&r.electrodes[e].1[k].times).len() as f64 / r.spans.len().max(1) as f64
+    };
+    r.lvn_units
+        .iter()
+        .copied()
+        .filter(|&(e, k)| {
+            labels[e][k] == Label::Noise
+                && !is_fixed(e, k)
+                && free_per_cycle(e, k) >= MIN_SPIKES_PER_CYCLE
+        })
+        .collect()
+}
+
+/// The second neuron's units: the seeds, and the pool's units whose free spikes
+/// fall inside the union's bursts in `window`. Two passes, as the first
+/// union (seeds and the whole pool) carries the pool's noise units too; the
+/// second reads the bursts of those that joined.
+fn join_second_neuron(
+    r: &Rhythm,
+    seeds: &[(usize, usize)],
+    pool: &[(usize, usize)],
+    window: impl Fn(usize, &Cycle) -> (u64, u64) + Copy,
+) -> Vec<(usize, usize)> {
+    let mut members = seeds.to_vec();
+    for pass in 0..2 {
+        let base: Vec<(usize, usize)> = if pass == 0 {
+            seeds.iter().chain(pool).copied().collect()
+        } else {
+            members.clone()
+        };
+        let t = r.free_union(&base);
+        if t.is_empty() {
+            break;
+        }
+        let b = burst_per_cycle(&t, &r.spans, window, union_max_isi(&t, r.rate), 3);
+        members = seeds.to_vec();
+        for &(e, k) in pool {
+            let en = enrichment(
+                &r.electrodes[e].1[k].times,
+                |t| !r.reference.masked(t),
+                &r.spans,
+                &b,
+            );
+            if en.joins() {
+                members.push((e, k));
+            }
+        }
+    }
+    members
+}
+
+/// Step 3b (with a reference): where each other neuron's spikes fall in the
+/// cycle, by the clock the live sorter runs, which live rejects an lvn spike
+/// outside its neuron's window as noise by.
+fn neuron_phase_windows(
+    r: &Rhythm,
+    rn: Label,
+    labels: &[Vec<Label>],
+    notes: &mut Vec<String>,
+) -> Vec<PhaseWindow> {
+    let mut phase_windows = Vec::new();
+    for neuron in Label::NEURONS.into_iter().filter(|&n| n != rn) {
+        // The window of its bursts (3 spikes or more), not of stray crossings.
+        let all = r.train_of(labels, neuron);
+        let t: Vec<u64> = isi_bursts(&all, burst_max_isi(&all, r.rate), 3)
+            .iter()
+            .flat_map(|b| {
+                let (a, z) = (
+                    all.partition_point(|&x| x < b.onset),
+                    all.partition_point(|&x| x <= b.offset),
+                );
+                all[a..z].to_vec()
+            })
+            .collect();
+        let phases: Vec<f64> = r.clock_phases(&t).into_iter().flatten().collect();
+        if let Some(w) = PhaseWindow::of(neuron, &phases, PHASE_MARGIN) {
+            notes.push(format!(
+                "{neuron} fires at phase {:.2} to {:.2} of the {rn} cycle: its lvn spikes outside that are noise",
+                (w.centre + w.lo).rem_euclid(1.0),
+                (w.centre + w.hi).rem_euclid(1.0)
+            ));
+            phase_windows.push(w);
+        }
+    }
+    phase_windows
+}
+
+/// Step 3c: each lvn unit's neuron per phase bin, from its training spikes'
+/// per-cycle labels: inside the reference's bursts the reference neuron's (or
+/// noise), inside the first neuron's burst of the cycle the first's, inside
+/// the second's the second's, else noise. A unit of the reference neuron may
+/// so carry the second neuron's spikes between the reference's bursts.
+fn phase_tables(
+    r: &Rhythm,
+    labels: &[Vec<Label>],
+    phase_windows: &[PhaseWindow],
+    rhythm_bursts: Option<&RhythmBursts>,
+) -> Vec<Vec<Option<PhaseTable>>> {
+    let mut tables: Vec<Vec<Option<PhaseTable>>> = r
+        .electrodes
         .iter()
         .map(|(_, u)| vec![None; u.len()])
         .collect();
-    let spans: Vec<Cycle> = cycles
-        .iter()
-        .map(|&(a, b)| Cycle {
-            onset: a,
-            reference_offset: ref_bursts
-                .iter()
-                .find(|x| x.onset == a)
-                .map_or(a, |x| x.offset),
-            next_onset: b,
-        })
-        .collect();
-    let lvn_units: Vec<(usize, usize)> = electrodes
-        .iter()
-        .enumerate()
-        .filter(|(_, (r, _))| *r == ElectrodeRole::Lvn)
-        .flat_map(|(e, (_, u))| (0..u.len()).map(move |k| (e, k)))
-        .collect();
-    let free_union = |set: &[(usize, usize)]| -> Vec<u64> {
-        let trains: Vec<&UnitTrain> = set.iter().map(|&(e, k)| &electrodes[e].1[k]).collect();
-        unmasked(&merged(&trains))
+    let (Some(rn), Some((first, first_b, second, second_b))) = (r.reference.neuron, rhythm_bursts)
+    else {
+        return tables;
     };
-    let mut rhythm_bursts: Option<RhythmBursts> = None;
-    if let Some(rn) = ref_neuron {
-        let first = rn.next_in_sequence();
-        let second = first.next_in_sequence();
-        let of = |labels: &Vec<Vec<Label>>, n: Label| -> Vec<(usize, usize)> {
-            lvn_units
-                .iter()
-                .copied()
-                .filter(|&(e, k)| labels[e][k] == n)
-                .collect()
-        };
-        let first_t = free_union(&of(&labels, first));
-        let first_b = burst_per_cycle(
-            &first_t,
-            &spans,
-            |_, c| (c.reference_offset, c.next_onset),
-            burst_max_isi(&first_t, rate),
-            2,
-        );
-        // The first neuron's burst and the second's overlap on real nerves: the
-        // second may start from the middle of the first's burst.
-        let window = |i: usize, c: &Cycle| {
-            let from =
-                first_b[i].map_or(c.reference_offset, |b| b.onset + (b.offset - b.onset) / 2);
-            (from, c.next_onset)
-        };
-        let seeds = of(&labels, second);
-        let free_per_cycle = |e: usize, k: usize| {
-            unmasked(&electrodes[e].1[k].times).len() as f64 / spans.len().max(1) as f64
-        };
-        let pool: Vec<(usize, usize)> = lvn_units
+    let spans = &r.spans;
+    for &(e, k) in &r.lvn_units {
+        let own = labels[e][k];
+        if own == Label::Noise {
+            continue;
+        }
+        let times = &r.electrodes[e].1[k].times;
+        let window = phase_windows.iter().find(|w| w.neuron == own.name());
+        let spikes: Vec<(f64, Label)> = times
             .iter()
-            .copied()
-            .filter(|&(e, k)| {
-                labels[e][k] == Label::Noise
-                    && !is_fixed(e, k)
-                    && free_per_cycle(e, k) >= MIN_SPIKES_PER_CYCLE
-            })
-            .collect();
-        let mut members = seeds.clone();
-        for pass in 0..2 {
-            let base: Vec<(usize, usize)> = if pass == 0 {
-                seeds.iter().chain(&pool).copied().collect()
-            } else {
-                members.clone()
-            };
-            let t = free_union(&base);
-            if t.is_empty() {
-                break;
-            }
-            let b = burst_per_cycle(&t, &spans, window, union_max_isi(&t, rate), 3);
-            members = seeds.clone();
-            for &(e, k) in &pool {
-                let en = enrichment(&electrodes[e].1[k].times, |t| !masked(t), &spans, &b);
-                if en.joins() {
-                    members.push((e, k));
-                }
-            }
-        }
-        for &(e, k) in &members {
-            if labels[e][k] == Label::Noise {
-                labels[e][k] = second;
-                notes.push(format!(
-                    "electrode {e} unit {k}: its spikes fall inside {second}'s bursts (found on the union of its candidate units): {second}"
-                ));
-            }
-        }
-        let second_t = free_union(&members);
-        let second_b =
-            burst_per_cycle(&second_t, &spans, window, union_max_isi(&second_t, rate), 3);
-        notes.push(format!(
-            "{first}: a burst in {} of {} cycles; {second}: {} units, a burst in {} of {} cycles",
-            first_b.iter().flatten().count(),
-            spans.len(),
-            members.len(),
-            second_b.iter().flatten().count(),
-            spans.len()
-        ));
-        rhythm_bursts = Some((first, first_b, second, second_b));
-    }
-    // 3b. Phase windows (with a reference): where each other neuron's spikes fall
-    // in the cycle, by the clock the live sorter runs.
-    let mut phase_windows = Vec::new();
-    let clock_phases = |times: &[u64]| -> Vec<Option<f64>> {
-        let (Some(mi), true) = (ref_max_isi, period_s > 0.0) else {
-            return vec![None; times.len()];
-        };
-        let mut clock = CycleClock::new(mi, period_s * rate);
-        let mut r = 0;
-        times
-            .iter()
-            .map(|&t| {
-                // Reference spikes before t are known when t is classified.
-                while r < ref_spikes.len() && ref_spikes[r] < t {
-                    clock.push_reference(ref_spikes[r]);
-                    r += 1;
-                }
-                clock.phase(t)
-            })
-            .collect()
-    };
-    let train_of = |neuron: Label| -> Vec<u64> {
-        let mut trains: Vec<&UnitTrain> = Vec::new();
-        for (e, (_, units)) in electrodes.iter().enumerate() {
-            for (k, u) in units.iter().enumerate() {
-                if labels[e][k] == neuron {
-                    trains.push(u);
-                }
-            }
-        }
-        let t = merged(&trains);
-        if Some(neuron) == ref_neuron {
-            t
-        } else {
-            unmasked(&t)
-        }
-    };
-    if let Some(rn) = ref_neuron {
-        for neuron in Label::NEURONS.into_iter().filter(|&n| n != rn) {
-            // The window of its bursts (3 spikes or more), not of stray crossings.
-            let all = train_of(neuron);
-            let t: Vec<u64> = isi_bursts(&all, burst_max_isi(&all, rate), 3)
-                .iter()
-                .flat_map(|b| {
-                    let (a, z) = (
-                        all.partition_point(|&x| x < b.onset),
-                        all.partition_point(|&x| x <= b.offset),
-                    );
-                    all[a..z].to_vec()
-                })
-                .collect();
-            let phases: Vec<f64> = clock_phases(&t).into_iter().flatten().collect();
-            if let Some(w) = PhaseWindow::of(neuron, &phases, PHASE_MARGIN) {
-                notes.push(format!(
-                    "{neuron} fires at phase {:.2} to {:.2} of the {rn} cycle: its lvn spikes outside that are noise",
-                    (w.centre + w.lo).rem_euclid(1.0),
-                    (w.centre + w.hi).rem_euclid(1.0)
-                ));
-                phase_windows.push(w);
-            }
-        }
-    }
-    // 3c. Each lvn unit's neuron per phase bin, from its training spikes'
-    // per-cycle labels: inside the reference's bursts the reference neuron's (or
-    // noise), inside the first neuron's burst of the cycle the first's, inside
-    // the second's the second's, else noise. A unit of the reference neuron may
-    // so carry the second neuron's spikes between the reference's bursts.
-    if let (Some(rn), Some((first, first_b, second, second_b))) = (ref_neuron, &rhythm_bursts) {
-        for &(e, k) in &lvn_units {
-            let own = labels[e][k];
-            if own == Label::Noise {
-                continue;
-            }
-            let times = &electrodes[e].1[k].times;
-            let window = phase_windows.iter().find(|w| w.neuron == own.name());
-            let spikes: Vec<(f64, Label)> = times
-                .iter()
-                .zip(clock_phases(times))
-                .filter_map(|(&t, p)| {
-                    let p = p?;
-                    let l = if masked(t) {
-                        if own == rn {
-                            rn
-                        } else {
-                            Label::Noise
-                        }
-                    } else if own == *first
-                        && !in_burst(t, &spans, second_b)
-                        && (in_burst(t, &spans, first_b) || window.is_some_and(|w| w.contains(p)))
-                    {
-                        // The first neuron's burst detection may split a burst:
-                        // inside its phase window a spike of its unit stays its.
-                        // Once the second's burst has begun it is noise: LP's
-                        // last spikes among PY's first would make the FSM go
-                        // LP, PY, LP, PY in one cycle.
-                        *first
-                    } else if (own == *second || own == rn) && in_burst(t, &spans, second_b) {
-                        *second
+            .zip(r.clock_phases(times))
+            .filter_map(|(&t, p)| {
+                let p = p?;
+                let l = if r.reference.masked(t) {
+                    if own == rn {
+                        rn
                     } else {
                         Label::Noise
-                    };
-                    Some((p, l))
-                })
-                .collect();
-            tables[e][k] = PhaseTable::learn(spikes);
-        }
+                    }
+                } else if own == *first
+                    && !in_burst(t, spans, second_b)
+                    && (in_burst(t, spans, first_b) || window.is_some_and(|w| w.contains(p)))
+                {
+                    // The first neuron's burst detection may split a burst:
+                    // inside its phase window a spike of its unit stays its.
+                    // Once the second's burst has begun it is noise: LP's
+                    // last spikes among PY's first would make the FSM go
+                    // LP, PY, LP, PY in one cycle.
+                    *first
+                } else if (own == *second || own == rn) && in_burst(t, spans, second_b) {
+                    *second
+                } else {
+                    Label::Noise
+                };
+                Some((p, l))
+            })
+            .collect();
+        tables[e][k] = PhaseTable::learn(spikes);
     }
-    // 4. Confidence, from the spikes' labels as the live sorter gives them.
+    tables
+}
+
+/// Step 4, first half: each neuron's spikes as the live sorter will label them
+/// (an lvn unit's phase table, else its label inside its neuron's phase window;
+/// masked inside the reference's bursts), so the confidence judges what runs.
+fn live_neuron_times(
+    r: &Rhythm,
+    labels: &[Vec<Label>],
+    tables: &[Vec<Option<PhaseTable>>],
+    phase_windows: &[PhaseWindow],
+) -> [Vec<u64>; 3] {
+    let ref_neuron = r.reference.neuron;
     let mut neuron_times: [Vec<u64>; 3] = Default::default();
-    for (e, (role, units)) in electrodes.iter().enumerate() {
+    for (e, (role, units)) in r.electrodes.iter().enumerate() {
         for (k, u) in units.iter().enumerate() {
             if *role != ElectrodeRole::Lvn {
                 if let Some(slot) = labels[e][k].as_u8().checked_sub(1) {
@@ -917,7 +1192,7 @@ pub fn assign_units_with(
                 }
                 continue;
             }
-            let phases = clock_phases(&u.times);
+            let phases = r.clock_phases(&u.times);
             for (&t, p) in u.times.iter().zip(phases) {
                 let own = labels[e][k];
                 let l = match (&tables[e][k], p) {
@@ -935,7 +1210,7 @@ pub fn assign_units_with(
                         }
                     }
                 };
-                let l = if masked(t) && Some(l) != ref_neuron {
+                let l = if r.reference.masked(t) && Some(l) != ref_neuron {
                     Label::Noise
                 } else {
                     l
@@ -946,6 +1221,28 @@ pub fn assign_units_with(
             }
         }
     }
+    neuron_times
+}
+
+/// What step 4 concludes.
+struct Confidence {
+    /// LP, PY, PD.
+    per_neuron: [f64; 3],
+    /// Share of LP-to-LP cycles in LP → PY → PD order.
+    order_fraction: f64,
+}
+
+/// Step 4: per neuron, the share of cycles in LP → PY → PD order × how close it
+/// comes to one burst per cycle × the cue agreement × how well its burst onsets
+/// keep their phase in the reference cycle.
+fn confidence(
+    r: &Rhythm,
+    mut neuron_times: [Vec<u64>; 3],
+    agreement: f64,
+    notes: &mut Vec<String>,
+) -> Confidence {
+    let ref_neuron = r.reference.neuron;
+    let rate = r.rate;
     let mut neuron_onsets: Vec<(Label, u64)> = Vec::new();
     let mut bursts_of = [0usize; 3];
     let mut onset_locking = [1.0f64; 3];
@@ -959,14 +1256,15 @@ pub fn assign_units_with(
         // to cycle; a wrong unit's bursts start anywhere.
         if Some(neuron) != ref_neuron && !b.is_empty() {
             let o: Vec<u64> = b.iter().map(|b| b.onset).collect();
-            onset_locking[slot] = locking(&o, &cycles).strength;
+            onset_locking[slot] = locking(&o, &r.cycles).strength;
         }
         neuron_onsets.extend(b.iter().map(|b| (neuron, b.onset)));
     }
     let (in_order, spans) = cycles_in_order(&neuron_onsets);
     let order_fraction = in_order as f64 / spans.max(1) as f64;
     // Cycles the recording spans (the reference's, including dropped ones).
-    let span_cycles = match (onsets.first(), onsets.last()) {
+    let period_s = r.period_s;
+    let span_cycles = match (r.onsets.first(), r.onsets.last()) {
         (Some(a), Some(b)) if period_s > 0.0 => ((b - a) as f64 / rate / period_s).max(1.0),
         _ => 1.0,
     };
@@ -985,24 +1283,9 @@ pub fn assign_units_with(
         "{in_order} of {spans} LP-to-LP cycles of the mapped units in LP → PY → PD order ({:.1} %)",
         100.0 * order_fraction
     ));
-    for ev in evidence.iter_mut() {
-        ev.neuron = labels[ev.electrode][ev.unit].name().to_string();
-    }
-    Assignment {
-        labels,
-        reference_hold_samples: hold,
-        reference_max_isi_samples: ref_max_isi,
-        reference_period_samples: (period_s > 0.0).then_some(period_s * rate),
-        phase_windows,
-        tables,
-        confidence,
-        reference_onsets: onsets,
-        agreement: if ref_neuron.is_some() { 1.0 } else { agreement },
+    Confidence {
+        per_neuron: confidence,
         order_fraction,
-        cycles: cycles.len(),
-        period_s,
-        units: evidence,
-        notes,
     }
 }
 
@@ -1323,5 +1606,686 @@ mod tests {
         let m = burst_max_isi(&times, RATE);
         assert!(m > 250 && m < 4000, "{m}");
         assert!(otsu(&[1.0, 1.1, 0.9, 5.0, 5.1, 4.9]).unwrap() > 1.1);
+    }
+
+    // TEMPORARY EQUIVALENCE CHECK
+    #[allow(clippy::all)]
+    fn orig_assign_units_with(
+        electrodes: &[(ElectrodeRole, Vec<UnitTrain>)],
+        rate: f64,
+        fixed: &[(usize, usize, Label)],
+    ) -> Assignment {
+        let mut labels: Vec<Vec<Label>> = electrodes
+            .iter()
+            .map(|(_, u)| vec![Label::Noise; u.len()])
+            .collect();
+        let mut notes = Vec::new();
+        // 1. The reference.
+        let reference_electrode = electrodes
+            .iter()
+            .position(|(r, u)| r.sole_neuron().is_some() && !u.is_empty());
+        let mut ref_spikes: Vec<u64> = Vec::new();
+        let mut hold = None;
+        let mut ref_max_isi = None;
+        let (ref_neuron, ref_bursts) = if let Some(e) = reference_electrode {
+            let (role, units) = &electrodes[e];
+            let all: Vec<&UnitTrain> = units.iter().collect();
+            let t = merged(&all);
+            let max_isi = burst_max_isi(&t, rate);
+            ref_max_isi = Some(max_isi);
+            let bursts = isi_bursts(&t, max_isi, 2);
+            let intra: Vec<f64> = t
+                .windows(2)
+                .map(|w| (w[1] - w[0]) as f64)
+                .filter(|&d| d <= max_isi as f64)
+                .collect();
+            hold = Some((1.5 * median(intra)).clamp(MIN_HOLD_S * rate, MAX_HOLD_S * rate) as u64);
+            ref_spikes = t.clone();
+            let neuron = role.sole_neuron().unwrap_or(Label::Pd);
+            for l in labels[e].iter_mut() {
+                *l = neuron;
+            }
+            notes.push(format!(
+                "reference: electrode {e} ({role}) sees {neuron} only: {} spikes in {} bursts",
+                t.len(),
+                bursts.len()
+            ));
+            (Some(neuron), bursts)
+        } else {
+            // The lvn unit with the most regular bursts.
+            let mut best: Option<(f64, usize, usize, Vec<Burst>)> = None;
+            for (e, (role, units)) in electrodes.iter().enumerate() {
+                if *role != ElectrodeRole::Lvn {
+                    continue;
+                }
+                for (k, u) in units.iter().enumerate() {
+                    let b = isi_bursts(&u.times, burst_max_isi(&u.times, rate), 3);
+                    if b.len() < 6 {
+                        continue;
+                    }
+                    let iv: Vec<f64> = b
+                        .windows(2)
+                        .map(|w| (w[1].onset - w[0].onset) as f64)
+                        .collect();
+                    let m = iv.iter().sum::<f64>() / iv.len() as f64;
+                    let sd =
+                        (iv.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / iv.len() as f64).sqrt();
+                    // Poisson-like crossings have a CV near 1, a pyloric neuron 0.05–0.2.
+                    let score = b.len() as f64 * (1.0 - 2.0 * sd / m.max(1.0)).max(0.0);
+                    if best.as_ref().is_none_or(|x| score > x.0) {
+                        best = Some((score, e, k, b));
+                    }
+                }
+            }
+            match best {
+                Some((_, e, k, b)) => {
+                    notes.push(format!(
+                        "reference: electrode {e} unit {k}, the most regular bursts on the lvn ({} bursts)",
+                        b.len()
+                    ));
+                    (None, b)
+                }
+                None => (None, Vec::new()),
+            }
+        };
+        let onsets: Vec<u64> = ref_bursts.iter().map(|b| b.onset).collect();
+        let cycles = cycles_from(&onsets);
+        let period_s = median(cycles.iter().map(|c| (c.1 - c.0) as f64 / rate).collect());
+        if cycles.len() < MIN_CYCLES {
+            notes.push(format!(
+                "only {} reference cycles: no rhythm to map units by",
+                cycles.len()
+            ));
+            return Assignment {
+                labels,
+                reference_hold_samples: hold,
+                reference_max_isi_samples: ref_max_isi,
+                reference_period_samples: None,
+                phase_windows: Vec::new(),
+                tables: electrodes
+                    .iter()
+                    .map(|(_, u)| vec![None; u.len()])
+                    .collect(),
+                confidence: [0.0; 3],
+                reference_onsets: onsets,
+                agreement: 1.0,
+                order_fraction: 0.0,
+                cycles: cycles.len(),
+                period_s,
+                units: Vec::new(),
+                notes,
+            };
+        }
+        notes.push(format!(
+            "{} reference cycles, median period {:.3} s",
+            cycles.len(),
+            period_s
+        ));
+        // 2. Per unit. Inside the reference neuron's bursts (a reference spike less
+        // than `hold` before) lvn spikes are the reference neuron's or noise: the live
+        // sorter masks them for every other neuron, and so do the statistics here.
+        let masked = |t: u64| -> bool {
+            let Some(h) = hold else { return false };
+            let i = ref_spikes.partition_point(|&r| r < t);
+            i > 0 && ref_spikes[i - 1] + h >= t
+        };
+        let unmasked =
+            |times: &[u64]| -> Vec<u64> { times.iter().copied().filter(|&t| !masked(t)).collect() };
+        let in_bursts = |times: &[u64]| -> f64 {
+            times.iter().filter(|&&t| masked(t)).count() as f64 / times.len().max(1) as f64
+        };
+        struct Cand {
+            e: usize,
+            k: usize,
+            lock: Locking,
+            amplitude: f32,
+        }
+        let mut evidence = Vec::new();
+        let mut candidates: Vec<Cand> = Vec::new();
+        for (e, (role, units)) in electrodes.iter().enumerate() {
+            for (k, u) in units.iter().enumerate() {
+                let inside = ref_neuron.map(|_| in_bursts(&u.times));
+                let lock = if *role == ElectrodeRole::Lvn && inside.is_some_and(|f| f < 0.5) {
+                    locking(&unmasked(&u.times), &cycles)
+                } else {
+                    locking(&u.times, &cycles)
+                };
+                evidence.push(UnitEvidence {
+                    electrode: e,
+                    unit: k,
+                    spikes: u.times.len(),
+                    amplitude_sd: u.amplitude,
+                    spikes_per_cycle: lock.per_cycle,
+                    locking: lock.strength,
+                    phase: lock.phase,
+                    in_reference_bursts: inside,
+                    neuron: String::new(),
+                });
+                if *role != ElectrodeRole::Lvn {
+                    continue;
+                }
+                let (min_locking, min_rate) = if u.amplitude >= LARGE_UNIT_SD {
+                    (MIN_LOCKING_LARGE, MIN_SPIKES_PER_CYCLE_LARGE)
+                } else {
+                    (MIN_LOCKING, MIN_SPIKES_PER_CYCLE)
+                };
+                if lock.strength < min_locking || lock.per_cycle < min_rate {
+                    continue;
+                }
+                if let (Some(n), Some(f)) = (ref_neuron, inside) {
+                    if f >= 0.5 {
+                        labels[e][k] = n;
+                        continue;
+                    }
+                }
+                candidates.push(Cand {
+                    e,
+                    k,
+                    lock,
+                    amplitude: u.amplitude,
+                });
+            }
+        }
+        // 3. Groups.
+        let mut agreement = 1.0;
+        match ref_neuron {
+            Some(rn) => {
+                let first = rn.next_in_sequence();
+                let second = first.next_in_sequence();
+                candidates.sort_by(|a, b| a.lock.phase.total_cmp(&b.lock.phase));
+                let gaps: Vec<f64> = candidates
+                    .windows(2)
+                    .map(|w| w[1].lock.phase - w[0].lock.phase)
+                    .collect();
+                let widest = gaps
+                    .iter()
+                    .enumerate()
+                    .max_by(|a, b| a.1.total_cmp(b.1))
+                    .filter(|(_, g)| **g >= MIN_PHASE_GAP);
+                match widest {
+                    Some((i, _)) => {
+                        for (j, c) in candidates.iter().enumerate() {
+                            labels[c.e][c.k] = if j <= i { first } else { second };
+                        }
+                    }
+                    None if !candidates.is_empty() => {
+                        // One group: which of the two it is, from where it fires between
+                        // the reference burst's end and the next onset.
+                        let ref_end = median(
+                            cycles
+                                .iter()
+                                .filter_map(|c| {
+                                    ref_bursts
+                                        .iter()
+                                        .find(|b| b.onset == c.0)
+                                        .map(|b| (b.offset - c.0) as f64 / (c.1 - c.0) as f64)
+                                })
+                                .collect(),
+                        );
+                        let mid = 0.5 * (ref_end + 1.0);
+                        let p = median(candidates.iter().map(|c| c.lock.phase).collect());
+                        let n = if p < mid { first } else { second };
+                        for c in &candidates {
+                            labels[c.e][c.k] = n;
+                        }
+                        notes.push(format!(
+                            "the locked lvn units form one group (phase {p:.2}): taken as {n}; the other neuron has no unit"
+                        ));
+                    }
+                    None => notes.push("no locked unit on the lvn besides the reference".into()),
+                }
+            }
+            None => {
+                // Circular groups of mean phases.
+                candidates.sort_by(|a, b| a.lock.phase.total_cmp(&b.lock.phase));
+                let n = candidates.len();
+                if n >= 3 {
+                    let mut gaps: Vec<(f64, usize)> = (0..n)
+                        .map(|i| {
+                            let next = (i + 1) % n;
+                            let g = (candidates[next].lock.phase - candidates[i].lock.phase)
+                                .rem_euclid(1.0);
+                            (if n == 1 { 1.0 } else { g }, i)
+                        })
+                        .collect();
+                    gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
+                    let mut cuts: Vec<usize> = gaps
+                        .iter()
+                        .take(3)
+                        .filter(|g| g.0 >= MIN_PHASE_GAP)
+                        .map(|g| g.1)
+                        .collect();
+                    cuts.sort_unstable();
+                    if cuts.len() == 3 {
+                        // Groups: units (cuts[i], cuts[i+1]] cyclically; in firing order.
+                        let mut group = vec![0usize; n];
+                        for g in 0..3 {
+                            let mut j = (cuts[g] + 1) % n;
+                            loop {
+                                group[j] = g;
+                                if j == cuts[(g + 1) % 3] {
+                                    break;
+                                }
+                                j = (j + 1) % n;
+                            }
+                        }
+                        let loudest = (0..n)
+                            .max_by(|&a, &b| {
+                                candidates[a].amplitude.total_cmp(&candidates[b].amplitude)
+                            })
+                            .map_or(0, |i| group[i]);
+                        let span = |g: usize, f: &dyn Fn(&Locking) -> f64| -> Vec<f64> {
+                            (0..n)
+                                .filter(|&i| group[i] == g)
+                                .map(|i| f(&candidates[i].lock))
+                                .collect()
+                        };
+                        let starts: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.start))).collect();
+                        let ends: Vec<f64> = (0..3).map(|g| median(span(g, &|l| l.end))).collect();
+                        // A group that starts before the previous one ends (PY's
+                        // long burst running into PD's) has no silence before it,
+                        // not nearly a whole cycle.
+                        let silence: Vec<f64> = (0..3)
+                            .map(|g| {
+                                let gap = (starts[g] - ends[(g + 2) % 3]).rem_euclid(1.0);
+                                if gap > 0.5 {
+                                    0.0
+                                } else {
+                                    gap
+                                }
+                            })
+                            .collect();
+                        let quietest = (0..3)
+                            .max_by(|&a, &b| silence[a].total_cmp(&silence[b]))
+                            .unwrap_or(loudest);
+                        if quietest != loudest {
+                            agreement = 0.5;
+                            notes.push(format!(
+                                "the cues disagree: the largest units are in group {loudest}, the longest silence ({:.0} % of the cycle) precedes group {quietest}; the largest units are taken as LP",
+                                100.0 * silence[quietest]
+                            ));
+                        }
+                        let neuron_of = |g: usize| match (g + 3 - loudest) % 3 {
+                            0 => Label::Lp,
+                            1 => Label::Py,
+                            _ => Label::Pd,
+                        };
+                        for (i, c) in candidates.iter().enumerate() {
+                            labels[c.e][c.k] = neuron_of(group[i]);
+                        }
+                    } else {
+                        notes.push(format!(
+                            "the {n} locked lvn units do not form three phase groups: no mapping"
+                        ));
+                    }
+                } else {
+                    notes.push(format!(
+                        "{n} locked lvn units: three neurons cannot be told apart"
+                    ));
+                }
+            }
+        }
+        // A person's corrections, before the rhythm decides the rest.
+        for &(e, k, n) in fixed {
+            if let Some(l) = labels.get_mut(e).and_then(|u| u.get_mut(k)) {
+                *l = n;
+                notes.push(format!("electrode {e} unit {k} set to {n} by hand"));
+            }
+        }
+        let is_fixed = |e: usize, k: usize| fixed.iter().any(|&(fe, fk, _)| fe == e && fk == k);
+        // 3a. The second neuron after the reference (PY after PD) from the rhythm:
+        // per cycle, the burst of the union of its candidate units between the first
+        // neuron's burst and the next reference onset; a unit joins when its free
+        // spikes fall inside those bursts far above chance (rhythm.rs).
+        let mut tables: Vec<Vec<Option<PhaseTable>>> = electrodes
+            .iter()
+            .map(|(_, u)| vec![None; u.len()])
+            .collect();
+        let spans: Vec<Cycle> = cycles
+            .iter()
+            .map(|&(a, b)| Cycle {
+                onset: a,
+                reference_offset: ref_bursts
+                    .iter()
+                    .find(|x| x.onset == a)
+                    .map_or(a, |x| x.offset),
+                next_onset: b,
+            })
+            .collect();
+        let lvn_units: Vec<(usize, usize)> = electrodes
+            .iter()
+            .enumerate()
+            .filter(|(_, (r, _))| *r == ElectrodeRole::Lvn)
+            .flat_map(|(e, (_, u))| (0..u.len()).map(move |k| (e, k)))
+            .collect();
+        let free_union = |set: &[(usize, usize)]| -> Vec<u64> {
+            let trains: Vec<&UnitTrain> = set.iter().map(|&(e, k)| &electrodes[e].1[k]).collect();
+            unmasked(&merged(&trains))
+        };
+        let mut rhythm_bursts: Option<RhythmBursts> = None;
+        if let Some(rn) = ref_neuron {
+            let first = rn.next_in_sequence();
+            let second = first.next_in_sequence();
+            let of = |labels: &Vec<Vec<Label>>, n: Label| -> Vec<(usize, usize)> {
+                lvn_units
+                    .iter()
+                    .copied()
+                    .filter(|&(e, k)| labels[e][k] == n)
+                    .collect()
+            };
+            let first_t = free_union(&of(&labels, first));
+            let first_b = burst_per_cycle(
+                &first_t,
+                &spans,
+                |_, c| (c.reference_offset, c.next_onset),
+                burst_max_isi(&first_t, rate),
+                2,
+            );
+            // The first neuron's burst and the second's overlap on real nerves: the
+            // second may start from the middle of the first's burst.
+            let window = |i: usize, c: &Cycle| {
+                let from =
+                    first_b[i].map_or(c.reference_offset, |b| b.onset + (b.offset - b.onset) / 2);
+                (from, c.next_onset)
+            };
+            let seeds = of(&labels, second);
+            let free_per_cycle = |e: usize, k: usize| {
+                unmasked(&electrodes[e].1[k].times).len() as f64 / spans.len().max(1) as f64
+            };
+            let pool: Vec<(usize, usize)> = lvn_units
+                .iter()
+                .copied()
+                .filter(|&(e, k)| {
+                    labels[e][k] == Label::Noise
+                        && !is_fixed(e, k)
+                        && free_per_cycle(e, k) >= MIN_SPIKES_PER_CYCLE
+                })
+                .collect();
+            let mut members = seeds.clone();
+            for pass in 0..2 {
+                let base: Vec<(usize, usize)> = if pass == 0 {
+                    seeds.iter().chain(&pool).copied().collect()
+                } else {
+                    members.clone()
+                };
+                let t = free_union(&base);
+                if t.is_empty() {
+                    break;
+                }
+                let b = burst_per_cycle(&t, &spans, window, union_max_isi(&t, rate), 3);
+                members = seeds.clone();
+                for &(e, k) in &pool {
+                    let en = enrichment(&electrodes[e].1[k].times, |t| !masked(t), &spans, &b);
+                    if en.joins() {
+                        members.push((e, k));
+                    }
+                }
+            }
+            for &(e, k) in &members {
+                if labels[e][k] == Label::Noise {
+                    labels[e][k] = second;
+                    notes.push(format!(
+                        "electrode {e} unit {k}: its spikes fall inside {second}'s bursts (found on the union of its candidate units): {second}"
+                    ));
+                }
+            }
+            let second_t = free_union(&members);
+            let second_b =
+                burst_per_cycle(&second_t, &spans, window, union_max_isi(&second_t, rate), 3);
+            notes.push(format!(
+                "{first}: a burst in {} of {} cycles; {second}: {} units, a burst in {} of {} cycles",
+                first_b.iter().flatten().count(),
+                spans.len(),
+                members.len(),
+                second_b.iter().flatten().count(),
+                spans.len()
+            ));
+            rhythm_bursts = Some((first, first_b, second, second_b));
+        }
+        // 3b. Phase windows (with a reference): where each other neuron's spikes fall
+        // in the cycle, by the clock the live sorter runs.
+        let mut phase_windows = Vec::new();
+        let clock_phases = |times: &[u64]| -> Vec<Option<f64>> {
+            let (Some(mi), true) = (ref_max_isi, period_s > 0.0) else {
+                return vec![None; times.len()];
+            };
+            let mut clock = CycleClock::new(mi, period_s * rate);
+            let mut r = 0;
+            times
+                .iter()
+                .map(|&t| {
+                    // Reference spikes before t are known when t is classified.
+                    while r < ref_spikes.len() && ref_spikes[r] < t {
+                        clock.push_reference(ref_spikes[r]);
+                        r += 1;
+                    }
+                    clock.phase(t)
+                })
+                .collect()
+        };
+        let train_of = |neuron: Label| -> Vec<u64> {
+            let mut trains: Vec<&UnitTrain> = Vec::new();
+            for (e, (_, units)) in electrodes.iter().enumerate() {
+                for (k, u) in units.iter().enumerate() {
+                    if labels[e][k] == neuron {
+                        trains.push(u);
+                    }
+                }
+            }
+            let t = merged(&trains);
+            if Some(neuron) == ref_neuron {
+                t
+            } else {
+                unmasked(&t)
+            }
+        };
+        if let Some(rn) = ref_neuron {
+            for neuron in Label::NEURONS.into_iter().filter(|&n| n != rn) {
+                // The window of its bursts (3 spikes or more), not of stray crossings.
+                let all = train_of(neuron);
+                let t: Vec<u64> = isi_bursts(&all, burst_max_isi(&all, rate), 3)
+                    .iter()
+                    .flat_map(|b| {
+                        let (a, z) = (
+                            all.partition_point(|&x| x < b.onset),
+                            all.partition_point(|&x| x <= b.offset),
+                        );
+                        all[a..z].to_vec()
+                    })
+                    .collect();
+                let phases: Vec<f64> = clock_phases(&t).into_iter().flatten().collect();
+                if let Some(w) = PhaseWindow::of(neuron, &phases, PHASE_MARGIN) {
+                    notes.push(format!(
+                        "{neuron} fires at phase {:.2} to {:.2} of the {rn} cycle: its lvn spikes outside that are noise",
+                        (w.centre + w.lo).rem_euclid(1.0),
+                        (w.centre + w.hi).rem_euclid(1.0)
+                    ));
+                    phase_windows.push(w);
+                }
+            }
+        }
+        // 3c. Each lvn unit's neuron per phase bin, from its training spikes'
+        // per-cycle labels: inside the reference's bursts the reference neuron's (or
+        // noise), inside the first neuron's burst of the cycle the first's, inside
+        // the second's the second's, else noise. A unit of the reference neuron may
+        // so carry the second neuron's spikes between the reference's bursts.
+        if let (Some(rn), Some((first, first_b, second, second_b))) = (ref_neuron, &rhythm_bursts) {
+            for &(e, k) in &lvn_units {
+                let own = labels[e][k];
+                if own == Label::Noise {
+                    continue;
+                }
+                let times = &electrodes[e].1[k].times;
+                let window = phase_windows.iter().find(|w| w.neuron == own.name());
+                let spikes: Vec<(f64, Label)> = times
+                    .iter()
+                    .zip(clock_phases(times))
+                    .filter_map(|(&t, p)| {
+                        let p = p?;
+                        let l = if masked(t) {
+                            if own == rn {
+                                rn
+                            } else {
+                                Label::Noise
+                            }
+                        } else if own == *first
+                            && !in_burst(t, &spans, second_b)
+                            && (in_burst(t, &spans, first_b) || window.is_some_and(|w| w.contains(p)))
+                        {
+                            // The first neuron's burst detection may split a burst:
+                            // inside its phase window a spike of its unit stays its.
+                            // Once the second's burst has begun it is noise: LP's
+                            // last spikes among PY's first would make the FSM go
+                            // LP, PY, LP, PY in one cycle.
+                            *first
+                        } else if (own == *second || own == rn) && in_burst(t, &spans, second_b) {
+                            *second
+                        } else {
+                            Label::Noise
+                        };
+                        Some((p, l))
+                    })
+                    .collect();
+                tables[e][k] = PhaseTable::learn(spikes);
+            }
+        }
+        // 4. Confidence, from the spikes' labels as the live sorter gives them.
+        let mut neuron_times: [Vec<u64>; 3] = Default::default();
+        for (e, (role, units)) in electrodes.iter().enumerate() {
+            for (k, u) in units.iter().enumerate() {
+                if *role != ElectrodeRole::Lvn {
+                    if let Some(slot) = labels[e][k].as_u8().checked_sub(1) {
+                        neuron_times[slot as usize].extend(&u.times);
+                    }
+                    continue;
+                }
+                let phases = clock_phases(&u.times);
+                for (&t, p) in u.times.iter().zip(phases) {
+                    let own = labels[e][k];
+                    let l = match (&tables[e][k], p) {
+                        (Some(tb), Some(p)) => tb.label(p),
+                        _ => {
+                            let outside = phase_windows
+                                .iter()
+                                .find(|w| w.neuron == own.name())
+                                .zip(p)
+                                .is_some_and(|(w, p)| !w.contains(p));
+                            if outside {
+                                Label::Noise
+                            } else {
+                                own
+                            }
+                        }
+                    };
+                    let l = if masked(t) && Some(l) != ref_neuron {
+                        Label::Noise
+                    } else {
+                        l
+                    };
+                    if let Some(slot) = l.as_u8().checked_sub(1) {
+                        neuron_times[slot as usize].push(t);
+                    }
+                }
+            }
+        }
+        let mut neuron_onsets: Vec<(Label, u64)> = Vec::new();
+        let mut bursts_of = [0usize; 3];
+        let mut onset_locking = [1.0f64; 3];
+        for (slot, neuron) in Label::NEURONS.into_iter().enumerate() {
+            let t = &mut neuron_times[slot];
+            t.sort_unstable();
+            t.dedup();
+            let b = isi_bursts(t, burst_max_isi(t, rate), 2);
+            bursts_of[slot] = b.len();
+            // A neuron's onsets keep their phase in the reference cycle from cycle
+            // to cycle; a wrong unit's bursts start anywhere.
+            if Some(neuron) != ref_neuron && !b.is_empty() {
+                let o: Vec<u64> = b.iter().map(|b| b.onset).collect();
+                onset_locking[slot] = locking(&o, &cycles).strength;
+            }
+            neuron_onsets.extend(b.iter().map(|b| (neuron, b.onset)));
+        }
+        let (in_order, spans) = cycles_in_order(&neuron_onsets);
+        let order_fraction = in_order as f64 / spans.max(1) as f64;
+        // Cycles the recording spans (the reference's, including dropped ones).
+        let span_cycles = match (onsets.first(), onsets.last()) {
+            (Some(a), Some(b)) if period_s > 0.0 => ((b - a) as f64 / rate / period_s).max(1.0),
+            _ => 1.0,
+        };
+        let mut confidence = [0.0; 3];
+        for slot in 0..3 {
+            // Fewer bursts than cycles is a neuron missed; more is one split or
+            // made of noise.
+            let per_cycle = bursts_of[slot] as f64 / span_cycles;
+            let presence = per_cycle
+                .min(1.0 / per_cycle.max(f64::MIN_POSITIVE))
+                .min(1.0);
+            let cue = if ref_neuron.is_some() { 1.0 } else { agreement };
+            confidence[slot] = order_fraction * presence * cue * onset_locking[slot];
+        }
+        notes.push(format!(
+            "{in_order} of {spans} LP-to-LP cycles of the mapped units in LP → PY → PD order ({:.1} %)",
+            100.0 * order_fraction
+        ));
+        for ev in evidence.iter_mut() {
+            ev.neuron = labels[ev.electrode][ev.unit].name().to_string();
+        }
+        Assignment {
+            labels,
+            reference_hold_samples: hold,
+            reference_max_isi_samples: ref_max_isi,
+            reference_period_samples: (period_s > 0.0).then_some(period_s * rate),
+            phase_windows,
+            tables,
+            confidence,
+            reference_onsets: onsets,
+            agreement: if ref_neuron.is_some() { 1.0 } else { agreement },
+            order_fraction,
+            cycles: cycles.len(),
+            period_s,
+            units: evidence,
+            notes,
+        }
+    }
+    
+
+    #[test]
+    fn temp_refactor_is_bit_identical() {
+        let mut inputs: Vec<(Vec<(ElectrodeRole, Vec<UnitTrain>)>, Vec<(usize, usize, Label)>)> = Vec::new();
+        for amp in [2.0f32, 12.0, 9.5] {
+            inputs.push((vec![(ElectrodeRole::Lvn, lvn_units(amp))], vec![]));
+            let pdn = vec![train(30, 1000, 0, 300, 30, 6.0)];
+            inputs.push((vec![(ElectrodeRole::Lvn, lvn_units(amp)), (ElectrodeRole::Pdn, pdn.clone())], vec![]));
+            inputs.push((vec![(ElectrodeRole::Lvn, lvn_units(amp)), (ElectrodeRole::Pdn, pdn)], vec![(0, 1, Label::Lp), (0, 2, Label::Py), (5, 5, Label::Pd)]));
+        }
+        inputs.push((vec![(ElectrodeRole::Lvn, vec![train(30, 1000, 400, 200, 25, 9.0), noise_train(300, 3)]), (ElectrodeRole::Pdn, vec![train(30, 1000, 0, 300, 30, 6.0)])], vec![]));
+        inputs.push((vec![(ElectrodeRole::Lvn, vec![train(30, 1000, 400, 200, 25, 9.0), noise_train(300, 3)])], vec![]));
+        inputs.push((vec![(ElectrodeRole::Lvn, vec![train(2, 1000, 400, 200, 25, 9.0)]), (ElectrodeRole::Pdn, vec![train(2, 1000, 0, 300, 30, 6.0)])], vec![]));
+        inputs.push((vec![(ElectrodeRole::Lvn, vec![])], vec![]));
+        inputs.push((vec![], vec![]));
+        for seed in 0..25u64 {
+            let (lvn, pdn, _) = real_like_nerve(seed);
+            inputs.push((vec![(ElectrodeRole::Lvn, lvn.clone()), (ElectrodeRole::Pdn, pdn.clone())], vec![]));
+            inputs.push((vec![(ElectrodeRole::Lvn, lvn.clone()), (ElectrodeRole::Pdn, pdn.clone())], vec![(0, 4, Label::Noise), (0, 2, Label::Py)]));
+            inputs.push((vec![(ElectrodeRole::Lvn, lvn.clone()), (ElectrodeRole::Pdn, pdn.clone())], vec![(0, 1, Label::Py), (0, 5, Label::Lp)]));
+            inputs.push((vec![(ElectrodeRole::Lvn, lvn.clone())], vec![]));
+            inputs.push((vec![(ElectrodeRole::Pdn, pdn.clone()), (ElectrodeRole::Lvn, lvn.clone())], vec![]));
+            let noisy = vec![lvn[0].clone(), noise_train(300, 11 + seed), noise_train(250, 12 + seed)];
+            inputs.push((vec![(ElectrodeRole::Lvn, noisy.clone()), (ElectrodeRole::Pdn, pdn.clone())], vec![]));
+            inputs.push((vec![(ElectrodeRole::Lvn, noisy)], vec![]));
+        }
+        inputs.push((vec![(ElectrodeRole::Lvn, lvn_units(2.0)), (ElectrodeRole::Pyn, vec![train(30, 1000, 652, 300, 22, 7.0)])], vec![]));
+        for seed in 0..6u64 {
+            let (lvn, _, py) = real_like_nerve(seed);
+            inputs.push((vec![(ElectrodeRole::Unused, vec![noise_train(100, seed)]), (ElectrodeRole::Lvn, lvn), (ElectrodeRole::Pyn, vec![UnitTrain { times: py, amplitude: 7.0 }])], vec![]));
+        }
+        let mut n = 0;
+        for (el, fixed) in &inputs {
+            let a = format!("{:?}", assign_units_with(el, RATE, fixed));
+            let b = format!("{:?}", orig_assign_units_with(el, RATE, fixed));
+            assert_eq!(a, b);
+            n += 1;
+        }
+        eprintln!("TEMP EQUIV: {n} inputs identical");
     }
 }

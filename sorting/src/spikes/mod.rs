@@ -740,7 +740,7 @@ pub fn train_spikes_with(
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use hybrot_algo::synthetic::{PyloricGenerator, SyntheticParams};
+    use hybrot_preparation::synthetic::{PyloricGenerator, SyntheticParams};
 
     type Channels = (Vec<Vec<f32>>, Vec<u64>, Vec<(Label, u64)>);
 
@@ -761,7 +761,7 @@ mod tests {
             .truth
             .iter()
             .filter_map(|t| match *t {
-                hybrot_algo::synthetic::TruthRecord::Spike { neuron, sample } => {
+                hybrot_preparation::synthetic::TruthRecord::Spike { neuron, sample } => {
                     Some((neuron, sample))
                 }
                 _ => None,

@@ -25,7 +25,7 @@ use rand::{Rng, SeedableRng};
 use super::network::{Network, MAX_DT_MS};
 use super::parameters::{CircuitParameters, AB_PD, LP, NEURONS, PY};
 use crate::synthetic::{Drift, TruthRecord};
-use crate::{AlgoError, Label};
+use hybrot_algo::{AlgoError, Label};
 
 /// Potential a spike's peak must pass (mV).
 pub const SPIKE_THRESHOLD_MV: f64 = -10.0;

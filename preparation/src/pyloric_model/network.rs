@@ -4,7 +4,7 @@
 
 use super::channels::{Gate, GateTable, GATES};
 use super::parameters::{CircuitParameters, MEMBRANE_AREA_CM2, NEURONS, PY, WIRING};
-use crate::AlgoError;
+use hybrot_algo::AlgoError;
 
 /// Membrane capacitance of each neuron (µF): 1 µF/cm² over the reference's area.
 pub const CAPACITANCE_UF: f64 = 0.6283e-3;

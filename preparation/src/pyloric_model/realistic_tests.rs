@@ -5,7 +5,8 @@ use super::parameters::PY;
 use super::preparation::{
     ChannelSignal, PreparationParams, VirtualPreparation, SPIKE_THRESHOLD_MV,
 };
-use crate::{Label, TruthRecord};
+use crate::TruthRecord;
+use hybrot_algo::Label;
 
 const RATE: f64 = 10_000.0;
 
@@ -142,7 +143,7 @@ fn the_realistic_bed_stays_triphasic_with_long_py_bursts_of_several_cells() {
         for (label, b) in [(Label::Lp, &lp), (Label::Py, &py), (Label::Pd, &pd)] {
             onsets.extend(b.iter().map(|&(a, _)| (label, a)));
         }
-        let (in_order, spans) = crate::invariants::cycles_in_order(&onsets);
+        let (in_order, spans) = hybrot_algo::invariants::cycles_in_order(&onsets);
         let duty = |b: &[(u64, u64)]| {
             b.iter().map(|(a, z)| (z - a) as f64 / RATE).sum::<f64>() / b.len() as f64 / period
         };

@@ -4,8 +4,9 @@
 //! signals a card delivers.
 
 use super::preparation::{PreparationParams, VirtualPreparation};
-use crate::invariants::{cycles_in_order, cycles_of_bursts, interval_r2, BurstSpan};
-use crate::{Label, TruthRecord};
+use crate::TruthRecord;
+use hybrot_algo::invariants::{cycles_in_order, cycles_of_bursts, interval_r2, BurstSpan};
+use hybrot_algo::Label;
 
 const RATE: f64 = 10_000.0;
 

@@ -3,7 +3,7 @@
 //! Deistler, Macke & Gonçalves 2022): mS/cm² for the membrane, natural logs of mS for
 //! the synapses.
 
-use crate::AlgoError;
+use hybrot_algo::AlgoError;
 
 /// Neurons of the model, in the reference's order.
 pub const NEURONS: usize = 3;

@@ -49,7 +49,7 @@
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
-use crate::{AlgoError, Label};
+use hybrot_algo::{AlgoError, Label};
 
 /// Shortest and longest period the model produces, in seconds.
 pub const MIN_PERIOD_S: f64 = 0.4;
@@ -785,8 +785,8 @@ pub struct SyntheticRecording {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 pub(crate) mod tests {
     use super::*;
-    use crate::intervals::linear_fit;
-    use crate::normalise::Normaliser;
+    use hybrot_algo::intervals::linear_fit;
+    use hybrot_algo::normalise::Normaliser;
 
     pub(crate) fn generate(
         params: SyntheticParams,

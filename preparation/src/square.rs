@@ -1,7 +1,7 @@
 //! A square wave defined on sample indices, exact over arbitrarily long runs (used for
 //! the DAQ pass-through latency test: 100 Hz, 50 % duty at 10 kHz).
 
-use crate::AlgoError;
+use hybrot_algo::AlgoError;
 
 /// Rates are held as integer micro-hertz so that the phase of sample `i` is computed
 /// exactly from `i·frequency mod rate` and never accumulates rounding drift.
