@@ -25,15 +25,14 @@
 //! - [`invariants`]: the invariant controller (10-cycle calibration, frequency and
 //!   amplitude multiples), label rotation for the "other intervals" comparison, and
 //!   the R² of each interval against the period.
-//! - [`oscillators`]: the robot's coupled oscillators (thesis eq. 2.1, explicit Euler).
-//! - [`robot`]: one invariant-driven robot (onsets → cycles → multiples → joints).
-//! - [`rescue`]: `robot-rescue`'s trigger (a pulse when the robot tilts past a threshold).
 //! - [`persistent`]: what a restarted stage takes over (each owner's serde form, versioned).
 //! - [`timeline`]: every deadline a jumping (replay) clock passed, run in time order.
 //!
 //! Percentile statistics live in `hybrot-recording` (`stats`), beside the reports
 //! that use them; the simulated preparations a card samples (synthetic, the
-//! conductance-based model, the square wave) in `hybrot-preparation`.
+//! conductance-based model, the square wave) in `hybrot-preparation`; what the
+//! invariants drive (the robot's oscillators, one robot's drive, robot-rescue's
+//! trigger) in `hybrot-robot-control`.
 //!
 //! The first step of the pipeline, a [`Normaliser`] calibrating and then z-scoring:
 //!
@@ -59,10 +58,7 @@ pub mod intervals;
 pub mod invariants;
 pub mod jaccard;
 pub mod normalise;
-pub mod oscillators;
 pub mod persistent;
-pub mod rescue;
-pub mod robot;
 pub mod safety;
 pub mod stimulation;
 pub mod threshold;

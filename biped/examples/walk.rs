@@ -12,8 +12,8 @@
 
 use std::time::Instant;
 
-use hybrot_algo::oscillators::Gait;
 use hybrot_biped::walk::{self, WalkOutcome, CONTROL_HZ};
+use hybrot_robot_control::oscillators::Gait;
 
 fn genome_file(path: &str) -> Result<Gait, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;

@@ -11,9 +11,9 @@
 //! the recording's sample clock, so the experiment runs as fast as the CPU allows.
 
 use hybrot_algo::invariants::LabelRotation;
-use hybrot_algo::oscillators::Gait;
-use hybrot_algo::robot::RobotDrive;
 use hybrot_algo::Label;
+use hybrot_robot_control::oscillators::Gait;
+use hybrot_robot_control::robot::RobotDrive;
 
 use crate::{BipedError, Fall, Respawn, World, WorldSettings, PHYSICS_STEP_S};
 

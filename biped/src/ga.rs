@@ -22,7 +22,7 @@
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use hybrot_algo::oscillators::Gait;
+use hybrot_robot_control::oscillators::Gait;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use thiserror::Error;

@@ -12,6 +12,31 @@
 //!   [`experiment`]: the thesis's two-robot falls experiment, [`falls_table`]:
 //!   its tables (ours beside the thesis's, as text and data); [`model`]: the
 //!   morphology in SI units.
+//!
+//! One robot standing a simulated second, then pushed past the fall angle:
+//!
+//! ```
+//! use hybrot_biped::{Respawn, World, WorldSettings, PHYSICS_STEP_S};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let settings = WorldSettings { robots: 1, respawn: Respawn::Each, pid_rescue: None };
+//! let mut world = World::new(settings, 7)?;
+//! world.set_targets(0, [0.0; 4]); // every servo straight
+//! let mut falls = Vec::new();
+//! for _ in 0..240 {
+//!     world.step(|f| falls.push(f));
+//! }
+//! assert!((world.time_s() - 240.0 * PHYSICS_STEP_S).abs() < 1e-9);
+//! assert!(falls.is_empty() && world.state(0).gyro_rad.abs() < 0.01);
+//!
+//! world.tilt(0, 0.5); // lean back 0.5 rad
+//! for _ in 0..720 {
+//!     world.step(|f| falls.push(f));
+//! }
+//! assert_eq!(falls.len(), 1); // fell once, then respawned upright
+//! assert_eq!((falls[0].robot, world.state(0).falls), (0, 1));
+//! # Ok(())
+//! # }
+//! ```
 
 use thiserror::Error;
 
@@ -209,7 +234,7 @@ impl World {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use hybrot_algo::oscillators::{CoupledOscillators, Gait};
+    use hybrot_robot_control::oscillators::{CoupledOscillators, Gait};
 
     fn world(robots: usize, respawn: Respawn, pid_rescue: Option<PidRescue>) -> World {
         World::new(

@@ -8,7 +8,7 @@
 //! hip_right, knee1, knee2], exactly what the control stage publishes on
 //! `/control/joints`.
 
-use hybrot_algo::oscillators::{CoupledOscillators, Gait, Joints};
+use hybrot_robot_control::oscillators::{CoupledOscillators, Gait, Joints};
 
 use crate::{BipedError, Respawn, World, WorldSettings, PHYSICS_STEP_S};
 

@@ -9,12 +9,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use hybrot_algo::fsm::SequenceFsm;
-use hybrot_algo::rescue::{RescueParams, RescueTrigger};
 use hybrot_algo::safety::{OutputPlanner, SafetyLimits};
 use hybrot_algo::stimulation::{BurstTrigger, CommandScheduler};
 use hybrot_cards::simulated::open_preparation;
 use hybrot_config::{parse, Policy};
 use hybrot_preparation::synthetic::SyntheticParams;
+use hybrot_robot_control::rescue::{RescueParams, RescueTrigger};
 use proptest::prelude::*;
 
 /// A float key's value: mostly around its plausible range, sometimes absurd.

@@ -43,8 +43,6 @@
 use std::path::Path;
 
 pub use hybrot_algo::fsm::FsmParams;
-pub use hybrot_algo::oscillators::Gait;
-pub use hybrot_algo::rescue::RescueParams;
 pub use hybrot_algo::safety::SafetyLimits;
 pub use hybrot_algo::stimulation::BurstTrigger;
 pub use hybrot_algo::{Label, LabelRotation};
@@ -54,6 +52,8 @@ pub use hybrot_preparation::pyloric_model::{ChannelSignal, CircuitParameters, Pr
 pub use hybrot_preparation::square::SquareParams;
 pub use hybrot_preparation::synthetic::SyntheticParams;
 pub use hybrot_recording::{Compression, SampleEncoding};
+pub use hybrot_robot_control::oscillators::Gait;
+pub use hybrot_robot_control::rescue::RescueParams;
 
 mod library;
 pub mod raw;

@@ -40,8 +40,6 @@
 //! ([`hybrot_algo::timeline::catch_up`]). Its own progress goes to inject.
 
 use hybrot_algo::intervals::CycleTracker;
-use hybrot_algo::oscillators::MAX_DT_S;
-use hybrot_algo::rescue::RescueTrigger;
 use hybrot_algo::stimulation::{CommandScheduler, StepClock};
 use hybrot_config::{Policy, Settings};
 use hybrot_control::decide::Control;
@@ -50,6 +48,8 @@ use hybrot_control::robots::{robot_drives, RobotLoop};
 use hybrot_ipc_schema::{
     service, BurstEvent, CycleIntervals, InjectionCommand, Progress, RobotState, Stage,
 };
+use hybrot_robot_control::oscillators::MAX_DT_S;
+use hybrot_robot_control::rescue::RescueTrigger;
 use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{
     monotonic_ns, run_loop, Input, Next, Rate, SampleClock, StageInput, StageRuntime,

@@ -2,9 +2,9 @@
 //! whose pulses are queued at once.
 
 use hybrot_algo::invariants::LabelRotation;
-use hybrot_algo::rescue::RescueTrigger;
 use hybrot_algo::stimulation::CommandScheduler;
 use hybrot_ipc_schema::RobotState;
+use hybrot_robot_control::rescue::RescueTrigger;
 use hybrot_runtime::{Counters, Input};
 
 use crate::decide::Cause;

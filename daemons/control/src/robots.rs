@@ -3,11 +3,11 @@
 //! published as oscillator states and joint targets.
 
 use hybrot_algo::invariants::LabelRotation;
-use hybrot_algo::robot::{RobotDrive, RobotsState};
 use hybrot_algo::stimulation::StepClock;
 use hybrot_algo::Label;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{JointTargets, OscillatorStates, Stage, TraceHeader};
+use hybrot_robot_control::robot::{RobotDrive, RobotsState};
 use hybrot_runtime::{monotonic_ns, Counters, Output};
 
 /// The robots of this run: none, the real one, or the real one and the

@@ -8,9 +8,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use hybrot_algo::oscillators::Gait;
 use hybrot_biped::ga::{self, GaSettings, Genome};
 use hybrot_biped::walk::{distance_before_fall, CONTROL_HZ};
+use hybrot_robot_control::oscillators::Gait;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::BadInput;

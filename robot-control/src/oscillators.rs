@@ -29,7 +29,7 @@
 
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, TAU};
 
-use crate::AlgoError;
+use hybrot_algo::AlgoError;
 
 /// Gain of the amplitude equation (rad/s).
 pub const A_R: f64 = TAU;

@@ -15,7 +15,7 @@
 //! starts (or restarts) beside an already tilted robot waits for it to come back
 //! up first. Pure and allocation-free: time is passed in.
 
-use crate::AlgoError;
+use hybrot_algo::AlgoError;
 
 /// Re-arm level as a fraction of the threshold.
 pub const REARM_FRACTION: f64 = 0.8;

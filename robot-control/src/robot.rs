@@ -9,10 +9,10 @@
 //! caller steps at its control rate and feeds onsets as they arrive. Neither path
 //! allocates.
 
-use crate::intervals::{Cycle, CycleTracker};
-use crate::invariants::{InvariantController, LabelRotation};
 use crate::oscillators::{CoupledOscillators, Gait, Joints, OscillatorState};
-use crate::{AlgoError, Label};
+use hybrot_algo::intervals::{Cycle, CycleTracker};
+use hybrot_algo::invariants::{InvariantController, LabelRotation};
+use hybrot_algo::{AlgoError, Label};
 
 /// One invariant-driven robot: tracker, controller and oscillators.
 #[derive(Debug, Clone)]
@@ -128,14 +128,14 @@ impl RobotDrive {
 /// What a restarted control stage takes over of one robot's drive.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DriveState {
-    pub calibration: crate::invariants::InvariantCalibration,
+    pub calibration: hybrot_algo::invariants::InvariantCalibration,
     pub cycles: u64,
     pub frequency_multiple: f64,
     /// [hip, knee1, knee2].
     pub amplitude_multiples: [f64; 3],
 }
 
-impl crate::persistent::Persistent for DriveState {
+impl hybrot_algo::persistent::Persistent for DriveState {
     const VERSION: u32 = 1;
 
     /// A calibration the controller could have reached; the multiples are
@@ -182,7 +182,7 @@ impl RobotsState {
     }
 }
 
-impl crate::persistent::Persistent for RobotsState {
+impl hybrot_algo::persistent::Persistent for RobotsState {
     const VERSION: u32 = 1;
 
     fn is_usable(&self) -> bool {
@@ -198,7 +198,7 @@ mod tests {
     const RATE: f64 = 1000.0;
 
     fn round_trip(s: &DriveState) -> DriveState {
-        use crate::persistent::Persistent;
+        use hybrot_algo::persistent::Persistent;
         let back: DriveState = serde_json::from_str(&serde_json::to_string(s).unwrap()).unwrap();
         assert!(back.is_usable());
         back
