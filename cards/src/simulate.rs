@@ -275,86 +275,39 @@ pub fn simulate(
     options: &SimulateOptions,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<SimulateSummary, SimulateError> {
+    // 1. Everything the user gave, checked before `out` is created.
     let rate = settings.pipeline.sample_rate_hz;
-    let total = (options.duration_s * rate).round();
-    if !(options.duration_s.is_finite() && (1.0..9.0e15).contains(&total)) {
-        return Err(SimulateError::Invalid(format!(
-            "duration {} s: expected at least one sample (1 / {rate} s) and a finite number",
-            options.duration_s
-        )));
-    }
-    let total = total as u64;
+    let total = sample_count(options.duration_s, rate)?;
     let schedule = Schedule::new(options.injection, rate)?;
     let card = settings.acquire.card.kind();
     let opened = open_preparation(settings)?;
     let mut preparation = opened.preparation;
-    let channel = opened.injection_channel as u32;
-    let na_per_volt = settings.inject.amplifier_na_per_volt;
 
-    let writer_options = WriterOptions {
-        compression: settings.record.compression,
-        sample_encoding: settings.record.sample_encoding,
-        ..WriterOptions::default()
-    };
-    let mut writer = if options.overwrite {
-        RecordingWriter::create(out, writer_options)?
-    } else {
-        RecordingWriter::create_new(out, writer_options).map_err(|e| match e {
-            RecordingError::Io { source, .. }
-                if source.kind() == std::io::ErrorKind::AlreadyExists =>
-            {
-                SimulateError::Exists(out.to_path_buf())
-            }
-            other => SimulateError::Recording(other),
-        })?
-    };
-    writer.write_metadata(
-        "hybrot_simulate",
-        BTreeMap::from([
-            ("duration_s".to_string(), options.duration_s.to_string()),
-            ("samples".to_string(), total.to_string()),
-            (
-                "seed".to_string(),
-                settings
-                    .acquire
-                    .card
-                    .seed()
-                    .map_or_else(String::new, |s| s.to_string()),
-            ),
-            ("injection".to_string(), options.injection.to_string()),
-            ("card".to_string(), card.to_string()),
-        ]),
-    )?;
+    // 2. The file and what it opens with.
+    let mut writer = create_writer(settings, out, options.overwrite)?;
+    write_header(&mut writer, settings, options, total)?;
+
+    // 3. Sample by sample, written a block at a time.
     let channels = &settings.pipeline.channels;
-    writer.write(
-        &Record::RunInfo(RunInfoRecord {
-            hybrot_version: env!("CARGO_PKG_VERSION").to_string(),
-            config_file: settings.file.clone(),
-            config_toml: settings.text.clone(),
-            sample_rate_hz: rate,
-            channels: channels.clone(),
+    let mut blocks = BlockWriter {
+        writer,
+        period_ns: settings.pipeline.sample_period_ns(),
+        channel: opened.injection_channel as u32,
+        na_per_volt: settings.inject.amplifier_na_per_volt,
+        summary: SimulateSummary {
+            samples: total,
+            truth_spikes: 0,
+            truth_bursts: 0,
+            output_writes: 0,
             card: card.to_string(),
-            card_timing: "software".into(),
-            classifier: settings.classify.method.name().to_string(),
-            ..RunInfoRecord::default()
-        }),
-        0,
-        0,
-    )?;
-
-    let period_ns = settings.pipeline.sample_period_ns();
-    let chunk_samples = (settings.record.chunk_duration_ms * 1_000_000 / period_ns.max(1)).max(1);
+        },
+    };
+    let chunk_samples =
+        (settings.record.chunk_duration_ms * 1_000_000 / blocks.period_ns.max(1)).max(1);
     let mut columns: Vec<Vec<f32>> = vec![Vec::with_capacity(BLOCK); channels.len()];
     let mut truth: Vec<TruthRecord> = Vec::with_capacity(1024);
     // (sample, current, reason): changes of the current within the block.
     let mut writes: Vec<(u64, f32, WriteReason)> = Vec::with_capacity(16);
-    let mut summary = SimulateSummary {
-        samples: total,
-        truth_spikes: 0,
-        truth_bursts: 0,
-        output_writes: 0,
-        card: card.to_string(),
-    };
     let mut current = 0.0f32;
     // One value per channel, filled by the preparation each sample.
     let mut frame = vec![0.0f32; channels.len()];
@@ -382,13 +335,124 @@ pub fn simulate(
         if last && current != 0.0 {
             writes.push((total, 0.0, WriteReason::Shutdown));
         }
-        for (sample, na, reason) in writes.drain(..) {
-            let t = sample * period_ns;
+        let t_last = i * blocks.period_ns;
+        blocks.outputs(writes.drain(..))?;
+        blocks.samples(channels, &mut columns, first, t_last)?;
+        blocks.truth(truth.drain(..), t_last)?;
+        first = i + 1;
+        if first - flushed >= chunk_samples {
+            blocks.writer.flush_chunk()?;
+            flushed = first;
+        }
+        if first % PROGRESS_EVERY < BLOCK as u64 || last {
+            progress(first, total);
+        }
+    }
+    blocks.writer.finish()?;
+    Ok(blocks.summary)
+}
+
+/// Samples in `duration_s` at `rate`: at least one, and few enough to count.
+fn sample_count(duration_s: f64, rate: f64) -> Result<u64, SimulateError> {
+    let total = (duration_s * rate).round();
+    if !(duration_s.is_finite() && (1.0..9.0e15).contains(&total)) {
+        return Err(SimulateError::Invalid(format!(
+            "duration {duration_s} s: expected at least one sample (1 / {rate} s) and a finite number"
+        )));
+    }
+    Ok(total as u64)
+}
+
+/// The recording, refusing to replace an existing file unless asked to.
+fn create_writer(
+    settings: &Settings,
+    out: &Path,
+    overwrite: bool,
+) -> Result<RecordingWriter, SimulateError> {
+    let writer_options = WriterOptions {
+        compression: settings.record.compression,
+        sample_encoding: settings.record.sample_encoding,
+        ..WriterOptions::default()
+    };
+    if overwrite {
+        return Ok(RecordingWriter::create(out, writer_options)?);
+    }
+    RecordingWriter::create_new(out, writer_options).map_err(|e| match e {
+        RecordingError::Io { source, .. } if source.kind() == std::io::ErrorKind::AlreadyExists => {
+            SimulateError::Exists(out.to_path_buf())
+        }
+        other => SimulateError::Recording(other),
+    })
+}
+
+/// The `hybrot_simulate` metadata (what was simulated) and `/run/info` (the
+/// pipeline it stands in for), before any sample.
+fn write_header(
+    writer: &mut RecordingWriter,
+    settings: &Settings,
+    options: &SimulateOptions,
+    total: u64,
+) -> Result<(), SimulateError> {
+    let card = settings.acquire.card.kind();
+    writer.write_metadata(
+        "hybrot_simulate",
+        BTreeMap::from([
+            ("duration_s".to_string(), options.duration_s.to_string()),
+            ("samples".to_string(), total.to_string()),
+            (
+                "seed".to_string(),
+                settings
+                    .acquire
+                    .card
+                    .seed()
+                    .map_or_else(String::new, |s| s.to_string()),
+            ),
+            ("injection".to_string(), options.injection.to_string()),
+            ("card".to_string(), card.to_string()),
+        ]),
+    )?;
+    writer.write(
+        &Record::RunInfo(RunInfoRecord {
+            hybrot_version: env!("CARGO_PKG_VERSION").to_string(),
+            config_file: settings.file.clone(),
+            config_toml: settings.text.clone(),
+            sample_rate_hz: settings.pipeline.sample_rate_hz,
+            channels: settings.pipeline.channels.clone(),
+            card: card.to_string(),
+            card_timing: "software".into(),
+            classifier: settings.classify.method.name().to_string(),
+            ..RunInfoRecord::default()
+        }),
+        0,
+        0,
+    )?;
+    Ok(())
+}
+
+/// Writes one block's records, on the sample clock, and counts them.
+struct BlockWriter {
+    writer: RecordingWriter,
+    period_ns: u64,
+    /// The output channel the current is recorded on.
+    channel: u32,
+    na_per_volt: f32,
+    summary: SimulateSummary,
+}
+
+impl BlockWriter {
+    /// The block's changes of the current, as the injection stage records its
+    /// writes.
+    fn outputs(
+        &mut self,
+        writes: impl Iterator<Item = (u64, f32, WriteReason)>,
+    ) -> Result<(), SimulateError> {
+        for (sample, na, reason) in writes {
+            let t = sample * self.period_ns;
             let record = OutputRecord {
-                seq: summary.output_writes,
+                seq: self.summary.output_writes,
                 current_na: na,
-                volts: na / na_per_volt,
-                channel,
+                volts: na / self.na_per_volt,
+                channel: self.channel,
                 t_write_ns: t,
                 cause_onset_sample: None,
                 t_acq_onset_ns: None,
@@ -400,15 +464,26 @@ pub fn simulate(
                     stamps: Vec::new(),
                 },
             };
-            writer.write(&Record::Output(record), t, t)?;
-            summary.output_writes += 1;
+            self.writer.write(&Record::Output(record), t, t)?;
+            self.summary.output_writes += 1;
         }
-        let t_last = i * period_ns;
+        Ok(())
+    }
+
+    /// The block's samples from `first` on, its last one at `t_last`; the
+    /// columns are handed to the record and left empty for the next block.
+    fn samples(
+        &mut self,
+        channels: &[String],
+        columns: &mut [Vec<f32>],
+        first: u64,
+        t_last: u64,
+    ) -> Result<(), SimulateError> {
         let count = columns.first().map_or(0, Vec::len) as u32;
         let record = SamplesRecord {
             first_sample: first,
             count,
-            t_first_ns: first * period_ns,
+            t_first_ns: first * self.period_ns,
             t_acq_ns: t_last,
             channels: channels
                 .iter()
@@ -420,11 +495,21 @@ pub fn simulate(
                 }))
                 .collect(),
         };
-        writer.write(&Record::Samples(record), t_last, t_last)?;
-        for t in truth.drain(..) {
+        self.writer
+            .write(&Record::Samples(record), t_last, t_last)?;
+        Ok(())
+    }
+
+    /// The ground truth completed within the block.
+    fn truth(
+        &mut self,
+        truth: impl Iterator<Item = TruthRecord>,
+        t_last: u64,
+    ) -> Result<(), SimulateError> {
+        for t in truth {
             let record = match t {
                 TruthRecord::Spike { neuron, sample } => {
-                    summary.truth_spikes += 1;
+                    self.summary.truth_spikes += 1;
                     Record::TruthSpike(TruthSpikeRecord {
                         neuron: neuron.name().into(),
                         sample,
@@ -435,7 +520,7 @@ pub fn simulate(
                     onset_sample,
                     offset_sample,
                 } => {
-                    summary.truth_bursts += 1;
+                    self.summary.truth_bursts += 1;
                     Record::TruthBurst(TruthBurstRecord {
                         neuron: neuron.name().into(),
                         onset_sample,
@@ -443,19 +528,10 @@ pub fn simulate(
                     })
                 }
             };
-            writer.write(&record, t_last, t_last)?;
+            self.writer.write(&record, t_last, t_last)?;
         }
-        first = i + 1;
-        if first - flushed >= chunk_samples {
-            writer.flush_chunk()?;
-            flushed = first;
-        }
-        if first % PROGRESS_EVERY < BLOCK as u64 || last {
-            progress(first, total);
-        }
+        Ok(())
     }
-    writer.finish()?;
-    Ok(summary)
 }
 
 #[cfg(test)]

@@ -2,7 +2,8 @@
 //! dies) and what acquisition publishes besides samples: the guard's writes,
 //! the ground truth of a simulated preparation, the sampler's counters.
 
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 use anyhow::Context;
 use hybrot_config::Settings;
@@ -131,4 +132,21 @@ pub fn truth_event(t: TruthRecord) -> TruthEvent {
             },
         }
     }
+}
+
+/// The card's ground truth on its way to the publisher: a sink for the card
+/// (records shifted by this process's first index, so a restart numbers on;
+/// a full ring counts an overflow) and the ring's other end.
+pub fn truth_ring(
+    stats: Arc<SamplerStats>,
+    first_index: Arc<AtomicU64>,
+) -> (hybrot_cards::TruthSink, rtrb::Consumer<TruthRecord>) {
+    let (mut tx, rx) = rtrb::RingBuffer::<TruthRecord>::new(16_384);
+    let sink = Box::new(move |t: TruthRecord| {
+        let base = first_index.load(Ordering::Relaxed);
+        if tx.push(t.shifted(base)).is_err() {
+            stats.truth_overflows.fetch_add(1, Ordering::Relaxed);
+        }
+    });
+    (sink, rx)
 }

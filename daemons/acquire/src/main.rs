@@ -35,21 +35,18 @@ use anyhow::Context;
 use hybrot_acquire::blocks::BlockCutter;
 use hybrot_acquire::grid::saved_grid;
 use hybrot_acquire::guard::{
-    publish_guard_writes, publish_truth, spawn_output_guard, sync_counters,
+    publish_guard_writes, publish_truth, spawn_output_guard, sync_counters, truth_ring,
 };
-use hybrot_acquire::sampler::{
-    sample_from_stream, sample_on_deadlines, SamplerContext, SamplerStats, Tick,
-};
+use hybrot_acquire::sampler::{spawn_sampler, SamplerContext, SamplerStats, Tick};
 use hybrot_cards::Source;
 use hybrot_config::{PublisherWait, Settings};
 use hybrot_ipc_schema::{
     service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TruthEvent, MAX_BLOCK_SAMPLES,
     MAX_CHANNELS,
 };
-use hybrot_preparation::synthetic::TruthRecord;
-use hybrot_runtime::clock::{monotonic_ns, tighten_timer_slack};
+use hybrot_runtime::clock::monotonic_ns;
 use hybrot_runtime::persist::StateFile;
-use hybrot_runtime::{realtime, signals, Rate, StageRuntime};
+use hybrot_runtime::{signals, Rate, StageRuntime};
 
 /// The stage's command line: every stage's, plus the replay source.
 #[derive(Debug, clap::Parser)]
@@ -81,19 +78,9 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         .acquire
         .block_max_samples
         .clamp(1, MAX_BLOCK_SAMPLES);
-    let (mut truth_tx, mut truth_rx) = rtrb::RingBuffer::<TruthRecord>::new(16_384);
     let stats = Arc::new(SamplerStats::default());
     let first_index = Arc::new(AtomicU64::new(0));
-    let truth_sink = {
-        let stats = Arc::clone(&stats);
-        let first_index = Arc::clone(&first_index);
-        Box::new(move |t: TruthRecord| {
-            let base = first_index.load(Ordering::Relaxed);
-            if truth_tx.push(t.shifted(base)).is_err() {
-                stats.truth_overflows.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-    };
+    let (truth_sink, mut truth_rx) = truth_ring(Arc::clone(&stats), Arc::clone(&first_index));
     let opened =
         hybrot_cards::open_source(settings, &prefix, truth_sink).context("opening the card")?;
     let mut samples_out = rt.output::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?;
@@ -117,7 +104,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let publisher_thread = std::thread::current();
 
     let sampler = {
-        let mut cx = SamplerContext {
+        let cx = SamplerContext {
             stats: Arc::clone(&stats),
             ring: ring_tx,
             channels,
@@ -132,21 +119,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             grid_state,
             first_index: Arc::clone(&first_index),
         };
-        let realtime_settings = settings.acquire.realtime;
-        let mut source = opened.source;
-        std::thread::Builder::new()
-            .name("hybrot-sampler".into())
-            .spawn(move || {
-                let granted = realtime::apply_to_current_thread(&realtime_settings, "sampler");
-                tracing::info!("sampler thread: {granted:?}");
-                tighten_timer_slack();
-                match &mut source {
-                    Source::Ticked(card) => sample_on_deadlines(card.as_mut(), &mut cx),
-                    Source::Streamed(card) => sample_from_stream(card.as_mut(), &mut cx),
-                }
-                // The publisher may be parked: let it see that we are done.
-                cx.publisher.unpark();
-            })
+        spawn_sampler(opened.source, cx, settings.acquire.realtime)
             .context("spawning the sampling thread")?
     };
 

@@ -5,10 +5,16 @@
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::Arc;
 
-use hybrot_cards::{CardError, ComediError, ScanBlock, ScanClock, StreamedSource, TickedSource};
+use hybrot_cards::{
+    CardError, ComediError, ScanBlock, ScanClock, Source, StreamedSource, TickedSource,
+};
+use hybrot_config::Realtime;
 use hybrot_ipc_schema::MAX_CHANNELS;
-use hybrot_runtime::clock::{monotonic_ns, sleep_until, spin_until, PeriodicTimer};
+use hybrot_runtime::clock::{
+    monotonic_ns, sleep_until, spin_until, tighten_timer_slack, PeriodicTimer,
+};
 use hybrot_runtime::persist::StateFile;
+use hybrot_runtime::realtime;
 
 use crate::grid::SampleGrid;
 
@@ -216,4 +222,27 @@ pub fn sample_from_stream(card: &mut dyn StreamedSource, cx: &mut SamplerContext
         clock.late_scans(),
         clock.max_delay_ns() as f64 / 1e6
     );
+}
+
+/// Starts the sampling thread on `source` (real-time as `realtime` asks, when
+/// allowed); it runs until `cx.stats.stop` or a card failure, then wakes the
+/// publisher one last time.
+pub fn spawn_sampler(
+    mut source: Source,
+    mut cx: SamplerContext,
+    realtime: Realtime,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("hybrot-sampler".into())
+        .spawn(move || {
+            let granted = realtime::apply_to_current_thread(&realtime, "sampler");
+            tracing::info!("sampler thread: {granted:?}");
+            tighten_timer_slack();
+            match &mut source {
+                Source::Ticked(card) => sample_on_deadlines(card.as_mut(), &mut cx),
+                Source::Streamed(card) => sample_from_stream(card.as_mut(), &mut cx),
+            }
+            // The publisher may be parked: let it see that we are done.
+            cx.publisher.unpark();
+        })
 }
