@@ -4,6 +4,7 @@
 use std::sync::Once;
 
 use hybrot_algo::{Label, LabelRotation};
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -108,6 +109,84 @@ pub(super) fn title_area<DB: DrawingBackend>(
     Ok(rest)
 }
 
+/// How one chart of the report sits in its area and labels its axes. Everything
+/// else about the frame is the same for every chart (see [`framed_chart`]), so a
+/// figure states only what makes its chart differ.
+struct ChartFrame<'t> {
+    /// Caption and its font size. `None` is kept apart from an empty caption:
+    /// plotters still lays out and draws an empty one (an empty SVG text element).
+    caption: Option<(&'t str, u32)>,
+    /// Margins in pixels: top, bottom, left, right.
+    margins: [u32; 4],
+    /// Height of the x labels' area and width of the y labels' area, in pixels.
+    label_areas: (u32, u32),
+    x_desc: &'t str,
+    y_desc: &'t str,
+    /// Font size of the tick labels; the axis descriptions are one point larger.
+    label_size: u32,
+}
+
+/// A chart on x and y axes, as [`framed_chart`] returns it.
+type Chart2d<'a, DB, X, Y> = ChartContext<'a, DB, Cartesian2d<X, Y>>;
+
+/// Builds a chart and draws its mesh the one way the report does it (light grid,
+/// ticks as [`fmt_tick`], the embedded font), so the figures cannot drift apart.
+fn framed_chart<'a, DB, X, Y>(
+    area: &'a DrawingArea<DB, Shift>,
+    frame: &ChartFrame,
+    x: X,
+    y: Y,
+) -> Result<Chart2d<'a, DB, X::CoordDescType, Y::CoordDescType>, String>
+where
+    DB: DrawingBackend,
+    X: AsRangedCoord<Value = f64>,
+    Y: AsRangedCoord<Value = f64>,
+    X::CoordDescType: ValueFormatter<f64>,
+    Y::CoordDescType: ValueFormatter<f64>,
+{
+    let [top, bottom, left, right] = frame.margins;
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .margin_top(top)
+        .margin_bottom(bottom)
+        .margin_left(left)
+        .margin_right(right)
+        .x_label_area_size(frame.label_areas.0)
+        .y_label_area_size(frame.label_areas.1);
+    if let Some((caption, size)) = frame.caption {
+        builder.caption(caption, font(size));
+    }
+    let mut chart = builder.build_cartesian_2d(x, y).map_err(err)?;
+    chart
+        .configure_mesh()
+        .light_line_style(RGBColor(235, 235, 235))
+        .x_desc(frame.x_desc)
+        .y_desc(frame.y_desc)
+        .x_label_formatter(&|v| fmt_tick(*v))
+        .y_label_formatter(&|v| fmt_tick(*v))
+        .label_style(font(frame.label_size))
+        .axis_desc_style(font(frame.label_size + 1))
+        .draw()
+        .map_err(err)?;
+    Ok(chart)
+}
+
+/// Draws the series' legend boxed the same way in every figure: top right, on a
+/// translucent white so the lines under it stay visible.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    font_size: u32,
+) -> DrawResult {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(150, 150, 150))
+        .label_font(font(font_size))
+        .draw()
+        .map_err(err)
+}
+
 /// Figures 3.3 / 3.5: each channel, coloured by the classifier's label, with the
 /// FSM's onsets and the ground-truth bursts.
 pub struct TraceFigure<'a> {
@@ -144,26 +223,15 @@ impl Draw for TraceFigure<'_> {
         let panels = area.split_evenly((d.channels.len().max(1), 1));
         for (i, (panel, ch)) in panels.iter().zip(&d.channels).enumerate() {
             let (y0, y1) = padded_range(ch.range);
-            let mut chart = ChartBuilder::on(panel)
-                .margin_left(10)
-                .margin_right(20)
-                .margin_top(18)
-                .x_label_area_size(36)
-                .y_label_area_size(70)
-                .caption(&ch.name, font(15))
-                .build_cartesian_2d(d.from_s..d.to_s, y0..y1)
-                .map_err(err)?;
-            chart
-                .configure_mesh()
-                .light_line_style(RGBColor(235, 235, 235))
-                .x_desc("time (s of samples)")
-                .y_desc("V")
-                .x_label_formatter(&|v| fmt_tick(*v))
-                .y_label_formatter(&|v| fmt_tick(*v))
-                .label_style(font(12))
-                .axis_desc_style(font(13))
-                .draw()
-                .map_err(err)?;
+            let frame = ChartFrame {
+                caption: Some((&ch.name, 15)),
+                margins: [18, 0, 10, 20],
+                label_areas: (36, 70),
+                x_desc: "time (s of samples)",
+                y_desc: "V",
+                label_size: 12,
+            };
+            let mut chart = framed_chart(panel, &frame, d.from_s..d.to_s, y0..y1)?;
             chart
                 .draw_series(d.truth.iter().map(|b| {
                     Rectangle::new(
@@ -247,40 +315,30 @@ fn fmt_value(v: f64) -> String {
     }
 }
 
-/// Draws one log-binned histogram with vertical marker lines.
-#[allow(clippy::too_many_arguments)]
+/// Draws one log-binned histogram with vertical marker lines; `caption` is the
+/// text and its font size.
 fn log_histogram<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    caption: &str,
+    caption: (&str, u32),
     h: &Histogram,
     unit: &str,
     colour: RGBColor,
     markers: &[(String, f64, RGBColor)],
-    caption_size: u32,
     legend: bool,
 ) -> DrawResult {
     let (Some(&lo), Some(&hi)) = (h.edges.first(), h.edges.last()) else {
         return Ok(());
     };
     let top = (h.max_count().max(1) as f64) * 1.15;
-    let mut chart = ChartBuilder::on(area)
-        .margin(10)
-        .x_label_area_size(34)
-        .y_label_area_size(44)
-        .caption(caption, font(caption_size))
-        .build_cartesian_2d((lo..hi).log_scale(), 0.0..top)
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .light_line_style(RGBColor(235, 235, 235))
-        .x_desc(unit)
-        .y_desc("count")
-        .x_label_formatter(&|v| fmt_tick(*v))
-        .y_label_formatter(&|v| fmt_tick(*v))
-        .label_style(font(11))
-        .axis_desc_style(font(12))
-        .draw()
-        .map_err(err)?;
+    let frame = ChartFrame {
+        caption: Some(caption),
+        margins: [10; 4],
+        label_areas: (34, 44),
+        x_desc: unit,
+        y_desc: "count",
+        label_size: 11,
+    };
+    let mut chart = framed_chart(area, &frame, (lo..hi).log_scale(), 0.0..top)?;
     chart
         .draw_series(
             h.counts
@@ -308,14 +366,7 @@ fn log_histogram<DB: DrawingBackend>(
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
     }
     if legend && !markers.is_empty() {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(150, 150, 150))
-            .label_font(font(11))
-            .draw()
-            .map_err(err)?;
+        draw_legend(&mut chart, 11)?;
     }
     Ok(())
 }
@@ -362,7 +413,7 @@ impl Draw for HopsFigure<'_> {
             );
             log_histogram(
                 panel,
-                &caption,
+                (&caption, 13),
                 &hop.histogram,
                 "µs",
                 RGBColor(70, 110, 180),
@@ -370,7 +421,6 @@ impl Draw for HopsFigure<'_> {
                     (format!("p50 {} µs", fmt_value(hop.p50)), hop.p50, P50),
                     (format!("p99 {} µs", fmt_value(hop.p99)), hop.p99, P99),
                 ],
-                13,
                 false,
             )?;
         }
@@ -403,7 +453,7 @@ impl Draw for ReactionFigure<'_> {
         let area = title_area(root, &self.title, &subtitle)?;
         log_histogram(
             &area,
-            "",
+            ("", 13),
             &r.histogram,
             "reaction time (ms)",
             RGBColor(70, 110, 180),
@@ -416,7 +466,6 @@ impl Draw for ReactionFigure<'_> {
                     BUDGET,
                 ),
             ],
-            13,
             true,
         )
     }
@@ -469,24 +518,15 @@ impl Draw for ScatterFigure<'_> {
             .map_err(err)?;
             let (x0, x1) = x_range(&s.points);
             let (y0, y1) = y_range(&s.points);
-            let mut chart = ChartBuilder::on(&body)
-                .margin(12)
-                .margin_top(4)
-                .x_label_area_size(40)
-                .y_label_area_size(60)
-                .build_cartesian_2d(x0..x1, y0..y1)
-                .map_err(err)?;
-            chart
-                .configure_mesh()
-                .light_line_style(RGBColor(235, 235, 235))
-                .x_desc("period (s)")
-                .y_desc("interval (s)")
-                .x_label_formatter(&|v| fmt_tick(*v))
-                .y_label_formatter(&|v| fmt_tick(*v))
-                .label_style(font(11))
-                .axis_desc_style(font(12))
-                .draw()
-                .map_err(err)?;
+            let frame = ChartFrame {
+                caption: None,
+                margins: [4, 12, 12, 12],
+                label_areas: (40, 60),
+                x_desc: "period (s)",
+                y_desc: "interval (s)",
+                label_size: 11,
+            };
+            let mut chart = framed_chart(&body, &frame, x0..x1, y0..y1)?;
             let colour = if s.invariant {
                 RGBColor(31, 90, 200)
             } else {
@@ -507,6 +547,19 @@ impl Draw for ScatterFigure<'_> {
                 .map_err(err)?;
         }
         Ok(())
+    }
+}
+
+/// The frame of a panel over the run's time (joints, oscillators, the walk): one
+/// look for all of them, so their time axes line up when read side by side.
+fn time_frame<'t>(caption: &'t str, y_desc: &'t str) -> ChartFrame<'t> {
+    ChartFrame {
+        caption: Some((caption, 15)),
+        margins: [10, 0, 10, 20],
+        label_areas: (36, 60),
+        x_desc: "time since sample 0 (s)",
+        y_desc,
+        label_size: 12,
     }
 }
 
@@ -542,26 +595,8 @@ impl Draw for SeriesFigure<'_> {
                 Some(t) => format!("; calibrated from {t:.1} s"),
                 None => "; not calibrated in this recording".to_string(),
             };
-            let mut chart = ChartBuilder::on(cell)
-                .margin_left(10)
-                .margin_right(20)
-                .margin_top(10)
-                .x_label_area_size(36)
-                .y_label_area_size(60)
-                .caption(caption, font(15))
-                .build_cartesian_2d(x0..x1, y0..y1)
-                .map_err(err)?;
-            chart
-                .configure_mesh()
-                .light_line_style(RGBColor(235, 235, 235))
-                .x_desc("time since sample 0 (s)")
-                .y_desc(self.y_desc.as_str())
-                .x_label_formatter(&|v| fmt_tick(*v))
-                .y_label_formatter(&|v| fmt_tick(*v))
-                .label_style(font(12))
-                .axis_desc_style(font(13))
-                .draw()
-                .map_err(err)?;
+            let mut chart =
+                framed_chart(cell, &time_frame(&caption, &self.y_desc), x0..x1, y0..y1)?;
             if let Some(t) = p.calibrated_at_s {
                 chart
                     .draw_series(DashedLineSeries::new(
@@ -603,14 +638,7 @@ impl Draw for SeriesFigure<'_> {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
                 });
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(RGBColor(150, 150, 150))
-                .label_font(font(12))
-                .draw()
-                .map_err(err)?;
+            draw_legend(&mut chart, 12)?;
         }
         Ok(())
     }
@@ -661,26 +689,7 @@ impl Draw for RobotFigure<'_> {
             if is_angle {
                 (y0, y1) = (y0.min(-fall_deg - 5.0), y1.max(fall_deg + 5.0));
             }
-            let mut chart = ChartBuilder::on(cell)
-                .margin_left(10)
-                .margin_right(20)
-                .margin_top(10)
-                .x_label_area_size(36)
-                .y_label_area_size(60)
-                .caption(caption, font(15))
-                .build_cartesian_2d(x0..x1, y0..y1)
-                .map_err(err)?;
-            chart
-                .configure_mesh()
-                .light_line_style(RGBColor(235, 235, 235))
-                .x_desc("time since sample 0 (s)")
-                .y_desc(y_desc)
-                .x_label_formatter(&|v| fmt_tick(*v))
-                .y_label_formatter(&|v| fmt_tick(*v))
-                .label_style(font(12))
-                .axis_desc_style(font(13))
-                .draw()
-                .map_err(err)?;
+            let mut chart = framed_chart(cell, &time_frame(caption, y_desc), x0..x1, y0..y1)?;
             if is_angle {
                 for y in [-fall_deg, fall_deg] {
                     chart
@@ -714,14 +723,7 @@ impl Draw for RobotFigure<'_> {
                         PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
                     });
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(RGBColor(150, 150, 150))
-                .label_font(font(12))
-                .draw()
-                .map_err(err)?;
+            draw_legend(&mut chart, 12)?;
         }
         Ok(())
     }

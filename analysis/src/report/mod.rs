@@ -26,7 +26,9 @@ use std::path::{Path, PathBuf};
 
 use hybrot_recording::Recording;
 
-use crate::invariants::{interval_points, invariants_report, render_invariants, IntervalSource};
+use crate::invariants::{
+    interval_points, invariants_report, render_invariants, IntervalSource, InvariantsReport,
+};
 use crate::latency::{hop_values, latency_report, reaction_values_ms, render_text, sample_rate_hz};
 use data::*;
 use draw::*;
@@ -111,270 +113,34 @@ fn figure(
     })
 }
 
+/// The figures drawn so far and the ones left out with the reason, in the order
+/// the index lists them.
+#[derive(Default)]
+struct Sections {
+    figures: Vec<Figure>,
+    skipped: Vec<(String, String)>,
+}
+
+impl Sections {
+    /// A figure left out is recorded with its reason, so the index explains the
+    /// gap instead of leaving the reader to guess.
+    fn skip(&mut self, what: &str, why: String) {
+        self.skipped.push((what.to_string(), why));
+    }
+}
+
 /// Draws every figure the recording has the data for and builds the index.
 pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, ReportError> {
-    let mut figures = Vec::new();
-    let mut skipped = Vec::new();
-    let name = &opts.name;
+    let mut sections = Sections::default();
+    trace_section(rec, opts, &mut sections)?;
+    latency_section(rec, &opts.name, &mut sections)?;
+    reaction_section(rec, opts, &mut sections)?;
+    let invariants_text = interval_sections(rec, opts, &mut sections)?;
+    joints_section(rec, &opts.name, &mut sections)?;
+    oscillators_section(rec, &opts.name, &mut sections)?;
+    robot_section(rec, &opts.name, &mut sections)?;
 
-    // 1. The trace.
-    let from_s = opts.from_s.unwrap_or_else(|| default_from_s(rec));
-    match trace_data(rec, from_s, opts.span_s, 1300) {
-        Some(d) => {
-            let title = format!(
-                "{name}: raw trace {:.1}–{:.1} s with detections",
-                d.from_s, d.to_s
-            );
-            let mut caption = format!(
-                "Each recorded channel from {:.1} s to {:.1} s (sample time), min/max decimated \
-                 so every spike stays visible. ",
-                d.from_s, d.to_s
-            );
-            caption += if d.has_labels {
-                "The trace is coloured by the classifier's label (/classify/labels; LP blue, \
-                 PY red, PD green, grey noise); "
-            } else {
-                "The recording has no /classify/labels, so the trace is not coloured; "
-            };
-            caption += &format!(
-                "vertical lines are the FSM's burst onsets (/fsm/events, {} in the span); ",
-                d.onsets.len()
-            );
-            caption += if d.has_truth {
-                "light bands are the ground-truth bursts (/truth/bursts). As thesis figures 3.3 and 3.5."
-            } else {
-                "the recording has no /truth/bursts, so no ground truth is shown. As thesis figures 3.3 and 3.5."
-            };
-            figures.push(figure(
-                "trace",
-                title.clone(),
-                caption,
-                &TraceFigure { data: &d, title },
-            )?);
-        }
-        None => skipped.push((
-            "raw trace".to_string(),
-            if rec.samples.is_empty() {
-                "the recording has no /acq/samples".to_string()
-            } else {
-                format!(
-                    "no samples from {from_s:.1} s for {:.1} s (--from / --span)",
-                    opts.span_s
-                )
-            },
-        )),
-    }
-
-    // 2. Latency per hop and the reaction time.
-    let hops: Vec<HopHistogram> = hop_values(rec)
-        .iter()
-        .filter_map(|(n, v)| hop_histogram(n, v))
-        .collect();
-    if hops.is_empty() {
-        skipped.push((
-            "latency per hop".into(),
-            "no traced messages: the recording has no /fsm/events and no /inject/output \
-             commands"
-                .into(),
-        ));
-    } else {
-        let title = format!("{name}: latency per hop");
-        let caption = format!(
-            "The {} hops `hybrot latency` reports (from the stamps of /fsm/events and of the \
-             /inject/output commands), each a histogram on a log axis (µs) with its p50 and p99.",
-            hops.len()
-        );
-        figures.push(figure(
-            "latency",
-            title.clone(),
-            caption,
-            &HopsFigure { hops: &hops, title },
-        )?);
-    }
-    match reaction_histogram(&reaction_values_ms(rec), opts.budget_ms) {
-        Some(r) => {
-            let title = format!(
-                "{name}: reaction time against the {} ms budget",
-                opts.budget_ms
-            );
-            let caption = format!(
-                "Burst onset acquired → current written (/inject/output commands), log axis, with \
-                 the {} ms budget; as thesis figure 3.11. {} of {} over budget.",
-                opts.budget_ms, r.over_budget, r.count
-            );
-            figures.push(figure(
-                "reaction",
-                title.clone(),
-                caption,
-                &ReactionFigure { data: &r, title },
-            )?);
-        }
-        None => skipped.push((
-            "reaction time".into(),
-            "no /inject/output command with a cause (no burst led to a write)".into(),
-        )),
-    }
-
-    // 3. Intervals against the period.
-    let source = opts
-        .source
-        .unwrap_or_else(|| IntervalSource::default_for(rec));
-    let invariants = invariants_report(rec, source);
-    let mut invariants_text = match &invariants {
-        Ok(r) => render_invariants(r),
-        Err(e) => format!("{e}\n"),
-    };
-    match (&invariants, interval_points(rec, source)) {
-        (Ok(report), Ok(points)) if report.cycles >= 2 => {
-            let scatters: Vec<(IntervalScatter, Option<f64>)> = points
-                .iter()
-                .map(|p| {
-                    let r2 = report.interval(&p.key).and_then(|f| f.r2);
-                    (interval_scatter(p), r2)
-                })
-                .collect();
-            let sub = format!(
-                "source {} ({} cycles); the line is the least-squares fit of interval on period",
-                report.source, report.cycles
-            );
-            for (stem, invariant, title, fig) in [
-                (
-                    "invariants",
-                    true,
-                    "dynamical invariants against the period",
-                    "3.8",
-                ),
-                (
-                    "intervals",
-                    false,
-                    "other intervals against the period",
-                    "3.9",
-                ),
-            ] {
-                let panels: Vec<(&IntervalScatter, Option<f64>)> = scatters
-                    .iter()
-                    .filter(|(s, _)| s.invariant == invariant)
-                    .map(|(s, r)| (s, *r))
-                    .collect();
-                let names: Vec<&str> = panels.iter().map(|(s, _)| s.name.as_str()).collect();
-                let title = format!("{name}: {title}");
-                let caption = format!(
-                    "{} against the period, cycle by cycle, with the fitted line and R² (as \
-                     `hybrot invariants`, source {}); as thesis figure {fig}.{}",
-                    names.join(", "),
-                    report.source,
-                    if invariant || source == IntervalSource::Truth {
-                        ""
-                    } else {
-                        " Intervals marked (est.) use burst offsets estimated from the labels."
-                    }
-                );
-                figures.push(figure(
-                    stem,
-                    title.clone(),
-                    caption,
-                    &ScatterFigure {
-                        panels,
-                        title,
-                        subtitle: sub.clone(),
-                    },
-                )?);
-            }
-        }
-        (Ok(report), _) => {
-            let why = format!(
-                "only {} complete cycles (2 needed for a fit)",
-                report.cycles
-            );
-            skipped.push(("dynamical invariants".into(), why.clone()));
-            skipped.push(("other intervals".into(), why));
-        }
-        (Err(e), _) => {
-            skipped.push(("dynamical invariants".into(), e.to_string()));
-            skipped.push(("other intervals".into(), e.to_string()));
-            invariants_text = format!("{e}\n");
-        }
-    }
-
-    // 4. The robot.
-    let joints = joint_series(rec);
-    if joints.is_empty() {
-        skipped.push((
-            "joint angles".into(),
-            "the recording has no /control/joints (robot disabled?)".into(),
-        ));
-    } else {
-        let title = format!("{name}: the robot's joint angles");
-        let rotations: Vec<&str> = joints.iter().map(|j| j.rotation.as_str()).collect();
-        let caption = format!(
-            "The four servo targets of /control/joints (degrees) over time, one panel per \
-             controller (rotation {}); the dashed black line is where the controller's invariant \
-             calibration ended.",
-            rotations.join(", ")
-        );
-        figures.push(figure(
-            "joints",
-            title.clone(),
-            caption,
-            &SeriesFigure {
-                panels: &joints,
-                title,
-                subtitle: "servo targets, degrees".into(),
-                y_desc: "angle (°)".into(),
-            },
-        )?);
-    }
-    let oscillators = oscillator_series(rec);
-    if oscillators.is_empty() {
-        skipped.push((
-            "oscillators".into(),
-            "the recording has no /control/oscillators".into(),
-        ));
-    } else {
-        let title = format!("{name}: the robot's oscillators");
-        let caption = "θ = x + r·sin(φ + phase) of each oscillator (/control/oscillators, \
-                       degrees) over time, one panel per controller."
-            .to_string();
-        figures.push(figure(
-            "oscillators",
-            title.clone(),
-            caption,
-            &SeriesFigure {
-                panels: &oscillators,
-                title,
-                subtitle: "oscillator outputs θ, degrees".into(),
-                y_desc: "θ (°)".into(),
-            },
-        )?);
-    }
-
-    match robot_series(rec) {
-        None => skipped.push((
-            "robot".into(),
-            "the recording has no /robot/state (robot.kind = \"none\"?)".into(),
-        )),
-        Some(robots) => {
-            let title = format!("{name}: the robot's walk");
-            let names: Vec<&str> = robots.hip_angle.iter().map(|s| s.0.as_str()).collect();
-            let caption = format!(
-                "/robot/state over time, one line per robot ({}): the distance walked since \
-                 the last respawn (m) and the hip body's angle to the vertical (degrees; a \
-                 robot has fallen at ±45°).",
-                names.join(", ")
-            );
-            figures.push(figure(
-                "robot",
-                title.clone(),
-                caption,
-                &RobotFigure {
-                    data: &robots,
-                    title,
-                    subtitle: "distance and hip angle".into(),
-                },
-            )?);
-        }
-    }
-
+    let Sections { figures, skipped } = sections;
     let latency_text = render_text(&latency_report(rec, opts.budget_ms));
     let html = index_html(
         rec,
@@ -389,6 +155,344 @@ pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, Rep
         skipped,
         html,
     })
+}
+
+/// The raw trace (thesis figures 3.3, 3.5): the one figure a reader checks the
+/// classifier against, so it says what it cannot show (no labels, no truth).
+fn trace_section(
+    rec: &Recording,
+    opts: &ReportOptions,
+    out: &mut Sections,
+) -> Result<(), ReportError> {
+    let name = &opts.name;
+    let from_s = opts.from_s.unwrap_or_else(|| default_from_s(rec));
+    match trace_data(rec, from_s, opts.span_s, 1300) {
+        Some(d) => {
+            let title = format!(
+                "{name}: raw trace {:.1}–{:.1} s with detections",
+                d.from_s, d.to_s
+            );
+            let caption = trace_caption(&d);
+            out.figures.push(figure(
+                "trace",
+                title.clone(),
+                caption,
+                &TraceFigure { data: &d, title },
+            )?);
+        }
+        None => out.skip(
+            "raw trace",
+            if rec.samples.is_empty() {
+                "the recording has no /acq/samples".to_string()
+            } else {
+                format!(
+                    "no samples from {from_s:.1} s for {:.1} s (--from / --span)",
+                    opts.span_s
+                )
+            },
+        ),
+    }
+    Ok(())
+}
+
+/// The trace's caption names the topics it drew from, and those it lacked, so a
+/// plain grey trace is not mistaken for a classifier that found nothing.
+fn trace_caption(d: &TraceData) -> String {
+    let mut caption = format!(
+        "Each recorded channel from {:.1} s to {:.1} s (sample time), min/max decimated \
+         so every spike stays visible. ",
+        d.from_s, d.to_s
+    );
+    caption += if d.has_labels {
+        "The trace is coloured by the classifier's label (/classify/labels; LP blue, \
+         PY red, PD green, grey noise); "
+    } else {
+        "The recording has no /classify/labels, so the trace is not coloured; "
+    };
+    caption += &format!(
+        "vertical lines are the FSM's burst onsets (/fsm/events, {} in the span); ",
+        d.onsets.len()
+    );
+    caption += if d.has_truth {
+        "light bands are the ground-truth bursts (/truth/bursts). As thesis figures 3.3 and 3.5."
+    } else {
+        "the recording has no /truth/bursts, so no ground truth is shown. As thesis figures 3.3 and 3.5."
+    };
+    caption
+}
+
+/// Latency per hop, from the same values `hybrot latency` summarises, so the
+/// histograms and the index's latency text cannot disagree.
+fn latency_section(rec: &Recording, name: &str, out: &mut Sections) -> Result<(), ReportError> {
+    let hops: Vec<HopHistogram> = hop_values(rec)
+        .iter()
+        .filter_map(|(n, v)| hop_histogram(n, v))
+        .collect();
+    if hops.is_empty() {
+        out.skip(
+            "latency per hop",
+            "no traced messages: the recording has no /fsm/events and no /inject/output \
+             commands"
+                .into(),
+        );
+        return Ok(());
+    }
+    let title = format!("{name}: latency per hop");
+    let caption = format!(
+        "The {} hops `hybrot latency` reports (from the stamps of /fsm/events and of the \
+         /inject/output commands), each a histogram on a log axis (µs) with its p50 and p99.",
+        hops.len()
+    );
+    out.figures.push(figure(
+        "latency",
+        title.clone(),
+        caption,
+        &HopsFigure { hops: &hops, title },
+    )?);
+    Ok(())
+}
+
+/// The reaction time against the budget (thesis figure 3.11): the closed loop's
+/// one end-to-end number, so the caption counts the misses.
+fn reaction_section(
+    rec: &Recording,
+    opts: &ReportOptions,
+    out: &mut Sections,
+) -> Result<(), ReportError> {
+    let name = &opts.name;
+    match reaction_histogram(&reaction_values_ms(rec), opts.budget_ms) {
+        Some(r) => {
+            let title = format!(
+                "{name}: reaction time against the {} ms budget",
+                opts.budget_ms
+            );
+            let caption = format!(
+                "Burst onset acquired → current written (/inject/output commands), log axis, with \
+                 the {} ms budget; as thesis figure 3.11. {} of {} over budget.",
+                opts.budget_ms, r.over_budget, r.count
+            );
+            out.figures.push(figure(
+                "reaction",
+                title.clone(),
+                caption,
+                &ReactionFigure { data: &r, title },
+            )?);
+        }
+        None => out.skip(
+            "reaction time",
+            "no /inject/output command with a cause (no burst led to a write)".into(),
+        ),
+    }
+    Ok(())
+}
+
+/// One of the two interval figures: which intervals it shows and where the
+/// thesis has it.
+struct IntervalFigureSpec {
+    stem: &'static str,
+    invariant: bool,
+    title: &'static str,
+    thesis_figure: &'static str,
+}
+
+/// The invariants apart from the other intervals, as the thesis separates them.
+const INTERVAL_FIGURES: [IntervalFigureSpec; 2] = [
+    IntervalFigureSpec {
+        stem: "invariants",
+        invariant: true,
+        title: "dynamical invariants against the period",
+        thesis_figure: "3.8",
+    },
+    IntervalFigureSpec {
+        stem: "intervals",
+        invariant: false,
+        title: "other intervals against the period",
+        thesis_figure: "3.9",
+    },
+];
+
+/// Intervals against the period (thesis figures 3.8, 3.9). Both figures and the
+/// index's text come from one invariants report, so the R² drawn is the R²
+/// `hybrot invariants` prints; returns that text.
+fn interval_sections(
+    rec: &Recording,
+    opts: &ReportOptions,
+    out: &mut Sections,
+) -> Result<String, ReportError> {
+    let source = opts
+        .source
+        .unwrap_or_else(|| IntervalSource::default_for(rec));
+    let invariants = invariants_report(rec, source);
+    let invariants_text = match &invariants {
+        Ok(r) => render_invariants(r),
+        Err(e) => format!("{e}\n"),
+    };
+    match (&invariants, interval_points(rec, source)) {
+        (Ok(report), Ok(points)) if report.cycles >= 2 => {
+            let scatters: Vec<(IntervalScatter, Option<f64>)> = points
+                .iter()
+                .map(|p| {
+                    let r2 = report.interval(&p.key).and_then(|f| f.r2);
+                    (interval_scatter(p), r2)
+                })
+                .collect();
+            for spec in &INTERVAL_FIGURES {
+                out.figures.push(interval_figure(
+                    &opts.name, spec, &scatters, report, source,
+                )?);
+            }
+        }
+        (Ok(report), _) => {
+            let why = format!(
+                "only {} complete cycles (2 needed for a fit)",
+                report.cycles
+            );
+            out.skip("dynamical invariants", why.clone());
+            out.skip("other intervals", why);
+        }
+        (Err(e), _) => {
+            out.skip("dynamical invariants", e.to_string());
+            out.skip("other intervals", e.to_string());
+        }
+    }
+    Ok(invariants_text)
+}
+
+/// One interval figure, its panels the scatters `spec` selects; the caption warns
+/// when intervals rest on estimated burst offsets rather than measured ones.
+fn interval_figure(
+    name: &str,
+    spec: &IntervalFigureSpec,
+    scatters: &[(IntervalScatter, Option<f64>)],
+    report: &InvariantsReport,
+    source: IntervalSource,
+) -> Result<Figure, ReportError> {
+    let panels: Vec<(&IntervalScatter, Option<f64>)> = scatters
+        .iter()
+        .filter(|(s, _)| s.invariant == spec.invariant)
+        .map(|(s, r)| (s, *r))
+        .collect();
+    let names: Vec<&str> = panels.iter().map(|(s, _)| s.name.as_str()).collect();
+    let title = format!("{name}: {}", spec.title);
+    let caption = format!(
+        "{} against the period, cycle by cycle, with the fitted line and R² (as \
+         `hybrot invariants`, source {}); as thesis figure {}.{}",
+        names.join(", "),
+        report.source,
+        spec.thesis_figure,
+        if spec.invariant || source == IntervalSource::Truth {
+            ""
+        } else {
+            " Intervals marked (est.) use burst offsets estimated from the labels."
+        }
+    );
+    let subtitle = format!(
+        "source {} ({} cycles); the line is the least-squares fit of interval on period",
+        report.source, report.cycles
+    );
+    figure(
+        spec.stem,
+        title.clone(),
+        caption,
+        &ScatterFigure {
+            panels,
+            title,
+            subtitle,
+        },
+    )
+}
+
+/// The servo targets, one panel per controller, so the controller on the real
+/// labels can be set against those on rotated labels.
+fn joints_section(rec: &Recording, name: &str, out: &mut Sections) -> Result<(), ReportError> {
+    let joints = joint_series(rec);
+    if joints.is_empty() {
+        out.skip(
+            "joint angles",
+            "the recording has no /control/joints (robot disabled?)".into(),
+        );
+        return Ok(());
+    }
+    let title = format!("{name}: the robot's joint angles");
+    let rotations: Vec<&str> = joints.iter().map(|j| j.rotation.as_str()).collect();
+    let caption = format!(
+        "The four servo targets of /control/joints (degrees) over time, one panel per \
+         controller (rotation {}); the dashed black line is where the controller's invariant \
+         calibration ended.",
+        rotations.join(", ")
+    );
+    out.figures.push(figure(
+        "joints",
+        title.clone(),
+        caption,
+        &SeriesFigure {
+            panels: &joints,
+            title,
+            subtitle: "servo targets, degrees".into(),
+            y_desc: "angle (°)".into(),
+        },
+    )?);
+    Ok(())
+}
+
+/// The controllers' oscillator outputs, a figure apart from the joints because a
+/// recording may carry either topic without the other.
+fn oscillators_section(rec: &Recording, name: &str, out: &mut Sections) -> Result<(), ReportError> {
+    let oscillators = oscillator_series(rec);
+    if oscillators.is_empty() {
+        out.skip(
+            "oscillators",
+            "the recording has no /control/oscillators".into(),
+        );
+        return Ok(());
+    }
+    let title = format!("{name}: the robot's oscillators");
+    let caption = "θ = x + r·sin(φ + phase) of each oscillator (/control/oscillators, \
+                   degrees) over time, one panel per controller."
+        .to_string();
+    out.figures.push(figure(
+        "oscillators",
+        title.clone(),
+        caption,
+        &SeriesFigure {
+            panels: &oscillators,
+            title,
+            subtitle: "oscillator outputs θ, degrees".into(),
+            y_desc: "θ (°)".into(),
+        },
+    )?);
+    Ok(())
+}
+
+/// The robot's walk (`/robot/state`): the experiment's outcome, distance and
+/// falls per robot, beside the commands that produced it.
+fn robot_section(rec: &Recording, name: &str, out: &mut Sections) -> Result<(), ReportError> {
+    let Some(robots) = robot_series(rec) else {
+        out.skip(
+            "robot",
+            "the recording has no /robot/state (robot.kind = \"none\"?)".into(),
+        );
+        return Ok(());
+    };
+    let title = format!("{name}: the robot's walk");
+    let names: Vec<&str> = robots.hip_angle.iter().map(|s| s.0.as_str()).collect();
+    let caption = format!(
+        "/robot/state over time, one line per robot ({}): the distance walked since \
+         the last respawn (m) and the hip body's angle to the vertical (degrees; a \
+         robot has fallen at ±45°).",
+        names.join(", ")
+    );
+    out.figures.push(figure(
+        "robot",
+        title.clone(),
+        caption,
+        &RobotFigure {
+            data: &robots,
+            title,
+            subtitle: "distance and hip angle".into(),
+        },
+    )?);
+    Ok(())
 }
 
 /// Escapes text for HTML.
