@@ -9,6 +9,22 @@
 //!
 //! Service names live in [`service`]; the settings each service is declared
 //! with live in the runtime crate, the one place that opens services.
+//!
+//! The trace of a message that crossed two stages:
+//!
+//! ```
+//! use hybrot_ipc_schema::{service, Stage, TraceHeader};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let mut trace = TraceHeader::new(42, 1_000); // caused by sample 42, acquired at t = 1 µs
+//! trace.push_stamp(Stage::Acquire, 1_500, 2_000);
+//! trace.push_stamp(Stage::Window, 2_600, 3_000);
+//! assert_eq!(trace.stamps().len(), 2);
+//! let window = trace.stamp_of(Stage::Window).ok_or("no window stamp")?;
+//! assert_eq!(window.recv_ns - trace.stamps()[0].pub_ns, 600); // acquire → window hop
+//! assert_eq!(service::health(Stage::Window.name()), "hybrot/stages/window/health");
+//! # Ok(())
+//! # }
+//! ```
 
 use iceoryx2::prelude::*;
 

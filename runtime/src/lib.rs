@@ -17,14 +17,15 @@
 //! What `hybrot up` starts for the default settings, and the order it stops them in:
 //!
 //! ```
-//! use hybrot_ipc_schema::Stage;
+//! use hybrot_ipc_schema::Stage::{self, *};
 //! use hybrot_runtime::plan::{stop_order, up_stages};
 //! let settings = hybrot_config::Settings::default(); // every key at its default
 //! let stages = up_stages(&settings);
-//! assert_eq!(stages, [Stage::Record]); // placeholder
+//! // Sinks first, acquisition last; no robot by default.
+//! assert_eq!(stages, [Record, Inject, Control, Fsm, Classify, Window, Acquire]);
 //! let order: Vec<Stage> = stop_order(&stages).into_iter().map(|i| stages[i]).collect();
-//! assert_eq!(order.first(), Some(&Stage::Acquire)); // the source stops first
-//! assert_eq!(order.last(), Some(&Stage::Record)); // the recorder sees everything
+//! // The source stops first, the recorder last (it sees what the others sent).
+//! assert_eq!(order, [Acquire, Window, Classify, Fsm, Control, Inject, Record]);
 //! ```
 
 pub mod clock;
