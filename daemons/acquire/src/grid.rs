@@ -37,7 +37,7 @@ impl SampleGrid {
 
 /// The saved grid when this is a restart (and the period has not changed);
 /// `None` on a run's first start, whose sampler then anchors a new grid at its
-/// first sample ([`anchor_grid`]).
+/// first sample ([`crate::sampler::anchor_grid`]).
 pub fn saved_grid(state: &StateFile, period_ns: u64) -> Option<SampleGrid> {
     match state.take_over::<SampleGrid>() {
         Some(g) if g.period_ns == period_ns => {
@@ -56,6 +56,7 @@ pub fn saved_grid(state: &StateFile, period_ns: u64) -> Option<SampleGrid> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -45,7 +45,7 @@ const SILENT_STREAM_NS: u64 = 2_000_000_000;
 
 /// The grid and the first index of this process: the saved grid's index of
 /// `first_ns`, or a new grid whose index 0 is at `first_ns` (saved for a restart).
-fn anchor_grid(cx: &SamplerContext, first_ns: u64) -> (SampleGrid, u64) {
+pub fn anchor_grid(cx: &SamplerContext, first_ns: u64) -> (SampleGrid, u64) {
     let (grid, first) = match cx.grid {
         Some(g) => (g, g.first_index_from(first_ns)),
         None => {

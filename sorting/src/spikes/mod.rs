@@ -532,11 +532,42 @@ pub fn train_spikes_with(
     opts: &SpikeTrainOptions,
     fixed: &[(usize, Label)],
 ) -> Result<SpikeTraining, SortError> {
-    if roles.len() != z.len() {
+    check_roles(roles, z.len())?;
+    let rate = opts.detect.sample_rate_hz;
+    let TrainedElectrodes {
+        mut params,
+        electrodes,
+        trains,
+    } = train_electrodes(z, samples, roles, channel_names, opts)?;
+    let fixed_units = fixed_units(&trains, fixed)?;
+    let mut assignment = assign_units_with(&trains, rate, &fixed_units);
+    set_reference_clock(&mut params, &assignment);
+    let classes: Vec<Label> = assignment.labels.iter().flatten().copied().collect();
+    let phase_tables = phase_tables(&assignment);
+    let params = SpikeSorterParams {
+        detect: opts.detect,
+        electrodes: params,
+        phase_windows: assignment.phase_windows.clone(),
+        phase_tables,
+    };
+    score_on_training(z, samples, &params, &classes, opts, &mut assignment)?;
+    Ok(SpikeTraining {
+        params,
+        classes,
+        assignment,
+        electrodes,
+    })
+}
+
+/// Refuses roles that cannot be sorted before any detection runs: without an
+/// lvn or a one-neuron electrode nothing could be mapped to a neuron, and a
+/// wrong `--roles` should fail at once, not after the detection.
+fn check_roles(roles: &[ElectrodeRole], channels: usize) -> Result<(), SortError> {
+    if roles.len() != channels {
         return Err(SortError::data(format!(
             "{} electrode roles for {} channels",
             roles.len(),
-            z.len()
+            channels
         )));
     }
     if !roles.contains(&ElectrodeRole::Lvn) && roles.iter().all(|r| r.sole_neuron().is_none()) {
@@ -544,7 +575,26 @@ pub fn train_spikes_with(
             "no channel has a sorting role (lvn, pdn, pyn, pd-intracellular)",
         ));
     }
-    let rate = opts.detect.sample_rate_hz;
+    Ok(())
+}
+
+/// Every used electrode's model, spikes and unit trains, in channel order: the
+/// three lists stay index-aligned, which the class numbering relies on.
+struct TrainedElectrodes {
+    params: Vec<ElectrodeParams>,
+    electrodes: Vec<ElectrodeSpikes>,
+    trains: Vec<(ElectrodeRole, Vec<UnitTrain>)>,
+}
+
+/// Detects and clusters each used electrode on its own; the electrodes only
+/// meet later, when the rhythm maps units to neurons.
+fn train_electrodes(
+    z: &[Vec<f32>],
+    samples: &[u64],
+    roles: &[ElectrodeRole],
+    channel_names: &[String],
+    opts: &SpikeTrainOptions,
+) -> Result<TrainedElectrodes, SortError> {
     let mut params = Vec::new();
     let mut electrodes = Vec::new();
     let mut trains = Vec::new();
@@ -552,72 +602,19 @@ pub fn train_spikes_with(
         if role == ElectrodeRole::Unused {
             continue;
         }
-        let threshold_sd = if role.sole_neuron().is_some() {
-            opts.single_neuron_threshold_sd
-        } else {
-            opts.detect.threshold_sd
-        };
-        let detect = DetectSettings {
+        let Detection {
+            spikes,
             threshold_sd,
-            ..opts.detect
-        };
-        let mut spikes = detect_all(samples, &z[channel], detect)?;
-        let mut threshold_sd = threshold_sd;
-        if role.sole_neuron().is_some() {
-            // An electrode with one neuron and little noise (an intracellular
-            // membrane) crosses k σ on every wiggle of the slow wave: its spikes
-            // are the upper class of the peak amplitudes, when there is one.
-            if let Some(t) = spike_class_threshold(&spikes) {
-                if t > threshold_sd {
-                    threshold_sd = t.min(50.0);
-                    spikes = detect_all(
-                        samples,
-                        &z[channel],
-                        DetectSettings {
-                            threshold_sd,
-                            ..detect
-                        },
-                    )?;
-                }
-            }
-        }
-        let sigma = spikes.final_sigma.ok_or_else(|| {
-            SortError::data(format!(
-                "channel {channel}: too short for a noise estimate ({} samples)",
-                samples.len()
-            ))
-        })?;
-        let (projection, units, unit_of, candidates) = if role == ElectrodeRole::Lvn {
-            let p = Projection::fit(&spikes.snippets, spikes.snippet_len, opts.components)?;
-            let mut f = vec![0.0f32; p.dims()];
-            let features: Vec<Vec<f32>> = (0..spikes.len())
-                .map(|i| {
-                    p.project(spikes.snippet(i), &mut f);
-                    f.clone()
-                })
-                .collect();
-            let (u, cands) = fit_units(&features, opts.max_units, opts.max_points)?;
-            let unit_of: Vec<usize> = features.iter().map(|x| u.classify(x).0).collect();
-            (Some(p), Some(u), unit_of, cands)
-        } else {
-            (None, None, vec![0; spikes.len()], Vec::new())
-        };
+            sigma,
+        } = detect_electrode(&z[channel], samples, channel, role, opts)?;
+        let Clustering {
+            projection,
+            units,
+            unit_of,
+            candidates,
+        } = cluster_spikes(&spikes, role, opts)?;
         let n_units = units.as_ref().map_or(1, |u: &UnitModel| u.units.len());
-        let unit_trains: Vec<UnitTrain> = (0..n_units)
-            .map(|k| {
-                let idx: Vec<usize> = (0..spikes.len()).filter(|&i| unit_of[i] == k).collect();
-                let mut amps: Vec<f32> = idx
-                    .iter()
-                    .map(|&i| spikes.peak_values[i].abs() / sigma)
-                    .collect();
-                amps.sort_by(f32::total_cmp);
-                UnitTrain {
-                    times: idx.iter().map(|&i| spikes.peaks[i]).collect(),
-                    amplitude: amps.get(amps.len() / 2).copied().unwrap_or(0.0),
-                }
-            })
-            .collect();
-        trains.push((role, unit_trains));
+        trains.push((role, unit_trains(&spikes, &unit_of, n_units, sigma)));
         params.push(ElectrodeParams {
             hold_samples: None,
             burst_max_isi_samples: None,
@@ -638,7 +635,145 @@ pub fn train_spikes_with(
             candidates,
         });
     }
-    // Classes are the units electrode after electrode.
+    Ok(TrainedElectrodes {
+        params,
+        electrodes,
+        trains,
+    })
+}
+
+/// One electrode's detection: the threshold it ended with goes into the model,
+/// because live detection must cut the same spikes.
+struct Detection {
+    spikes: DetectedSpikes,
+    threshold_sd: f32,
+    sigma: f32,
+}
+
+/// Detects one electrode's spikes, a single-neuron electrode at its own (higher)
+/// threshold, since its spikes are large and a noise crossing would split a burst.
+fn detect_electrode(
+    z: &[f32],
+    samples: &[u64],
+    channel: usize,
+    role: ElectrodeRole,
+    opts: &SpikeTrainOptions,
+) -> Result<Detection, SortError> {
+    let threshold_sd = if role.sole_neuron().is_some() {
+        opts.single_neuron_threshold_sd
+    } else {
+        opts.detect.threshold_sd
+    };
+    let detect = DetectSettings {
+        threshold_sd,
+        ..opts.detect
+    };
+    let mut spikes = detect_all(samples, z, detect)?;
+    let mut threshold_sd = threshold_sd;
+    if role.sole_neuron().is_some() {
+        // An electrode with one neuron and little noise (an intracellular
+        // membrane) crosses k σ on every wiggle of the slow wave: its spikes
+        // are the upper class of the peak amplitudes, when there is one.
+        if let Some(t) = spike_class_threshold(&spikes) {
+            if t > threshold_sd {
+                threshold_sd = t.min(50.0);
+                spikes = detect_all(
+                    samples,
+                    z,
+                    DetectSettings {
+                        threshold_sd,
+                        ..detect
+                    },
+                )?;
+            }
+        }
+    }
+    let sigma = spikes.final_sigma.ok_or_else(|| {
+        SortError::data(format!(
+            "channel {channel}: too short for a noise estimate ({} samples)",
+            samples.len()
+        ))
+    })?;
+    Ok(Detection {
+        spikes,
+        threshold_sd,
+        sigma,
+    })
+}
+
+/// An electrode's units: only an lvn sees several neurons and is clustered;
+/// any other electrode is one unit holding every spike.
+struct Clustering {
+    projection: Option<Projection>,
+    units: Option<UnitModel>,
+    unit_of: Vec<usize>,
+    candidates: Vec<Candidate>,
+}
+
+/// Clusters an lvn's snippets in principal-component space, the space the live
+/// sorter classifies in, so training and the loop agree on each spike's unit.
+fn cluster_spikes(
+    spikes: &DetectedSpikes,
+    role: ElectrodeRole,
+    opts: &SpikeTrainOptions,
+) -> Result<Clustering, SortError> {
+    if role != ElectrodeRole::Lvn {
+        return Ok(Clustering {
+            projection: None,
+            units: None,
+            unit_of: vec![0; spikes.len()],
+            candidates: Vec::new(),
+        });
+    }
+    let p = Projection::fit(&spikes.snippets, spikes.snippet_len, opts.components)?;
+    let mut f = vec![0.0f32; p.dims()];
+    let features: Vec<Vec<f32>> = (0..spikes.len())
+        .map(|i| {
+            p.project(spikes.snippet(i), &mut f);
+            f.clone()
+        })
+        .collect();
+    let (u, cands) = fit_units(&features, opts.max_units, opts.max_points)?;
+    let unit_of: Vec<usize> = features.iter().map(|x| u.classify(x).0).collect();
+    Ok(Clustering {
+        projection: Some(p),
+        units: Some(u),
+        unit_of,
+        candidates: cands,
+    })
+}
+
+/// Each unit's spike times and median amplitude: all the rhythm mapping needs
+/// to tell LP, PY and PD apart.
+fn unit_trains(
+    spikes: &DetectedSpikes,
+    unit_of: &[usize],
+    n_units: usize,
+    sigma: f32,
+) -> Vec<UnitTrain> {
+    (0..n_units)
+        .map(|k| {
+            let idx: Vec<usize> = (0..spikes.len()).filter(|&i| unit_of[i] == k).collect();
+            let mut amps: Vec<f32> = idx
+                .iter()
+                .map(|&i| spikes.peak_values[i].abs() / sigma)
+                .collect();
+            amps.sort_by(f32::total_cmp);
+            UnitTrain {
+                times: idx.iter().map(|&i| spikes.peaks[i]).collect(),
+                amplitude: amps.get(amps.len() / 2).copied().unwrap_or(0.0),
+            }
+        })
+        .collect()
+}
+
+/// A person names classes by one flat index; the mapping works per (electrode,
+/// unit). Classes are the units electrode after electrode (an electrode
+/// without units counts as one).
+fn fixed_units(
+    trains: &[(ElectrodeRole, Vec<UnitTrain>)],
+    fixed: &[(usize, Label)],
+) -> Result<Vec<(usize, usize, Label)>, SortError> {
     let mut fixed_units = Vec::new();
     for &(class, neuron) in fixed {
         let mut first = 0;
@@ -659,8 +794,13 @@ pub fn train_spikes_with(
         })?;
         fixed_units.push((e, k, neuron));
     }
-    let assignment = assign_units_with(&trains, rate, &fixed_units);
-    // The reference electrode is the first that sees one neuron (as in assign_units).
+    Ok(fixed_units)
+}
+
+/// The live cycle clock runs on the reference electrode, so its hold, burst ISI
+/// and starting period are stored there. The reference electrode is the first
+/// that sees one neuron (as in assign_units).
+fn set_reference_clock(params: &mut [ElectrodeParams], assignment: &Assignment) {
     if let Some(p) = params.iter_mut().find(|p| {
         ElectrodeRole::from_name(&p.role)
             .and_then(ElectrodeRole::sole_neuron)
@@ -670,7 +810,11 @@ pub fn train_spikes_with(
         p.burst_max_isi_samples = assignment.reference_max_isi_samples;
         p.period_samples = assignment.reference_period_samples;
     }
-    let classes: Vec<Label> = assignment.labels.iter().flatten().copied().collect();
+}
+
+/// The model keeps only the units whose neuron depends on the cycle's phase,
+/// keyed by their flat class index, which counts every unit.
+fn phase_tables(assignment: &Assignment) -> Vec<UnitPhaseTable> {
     let mut phase_tables = Vec::new();
     let mut class = 0;
     for e in &assignment.tables {
@@ -684,56 +828,56 @@ pub fn train_spikes_with(
             class += 1;
         }
     }
-    let params = SpikeSorterParams {
-        detect: opts.detect,
-        electrodes: params,
-        phase_windows: assignment.phase_windows.clone(),
-        phase_tables,
-    };
-    let mut assignment = assignment;
-    // The confidence is what the loop would see: the trained sorter and the FSM
-    // over the training recording, scored against the reference cycles.
-    if assignment.reference_onsets.len() > MIN_LOOP_CYCLES {
-        let mut sorter = SpikeSorter::new(&params, classes.clone())?;
-        let sorted = crate::train::sort_spike_samples(z, samples, &mut sorter, opts.fsm);
-        let onsets: Vec<(Label, u64)> = sorted
-            .onsets
-            .iter()
-            .map(|o| (o.neuron, o.onset_sample))
-            .collect();
-        let check = rhythm::loop_check(&onsets, &assignment.reference_onsets);
-        let c = check.confidence();
-        let (in_order, spans) = hybrot_algo::invariants::cycles_in_order(&onsets);
-        assignment.order_fraction = in_order as f64 / spans.max(1) as f64;
-        assignment.notes.push(format!(
-            "the trained sorter and the FSM over the training recording, per neuron LP / PY / PD: one event in {:.0} / {:.0} / {:.0} % of {} reference cycles, locking {:.2} / {:.2} / {:.2}; {in_order} of {spans} LP-to-LP cycles in LP → PY → PD order",
-            100.0 * check.one_event[0],
-            100.0 * check.one_event[1],
-            100.0 * check.one_event[2],
-            check.cycles,
-            check.locking[0],
-            check.locking[1],
-            check.locking[2],
-        ));
-        if assignment.agreement < 1.0 {
-            assignment.notes.push(format!(
-                "confidence × {:.1}: the lvn's cues disagree on which group is LP",
-                assignment.agreement
-            ));
-        }
-        // A neuron's events can be one per cycle and locked while the map is
-        // wrong (a group taken for PD that is PY, the real PD lost): the
-        // pyloric order of all three, cycle by cycle, is the joint check.
-        assignment.confidence = c.map(|x| x * assignment.order_fraction * assignment.agreement);
-    } else {
+    phase_tables
+}
+
+/// The confidence is what the loop would see: the trained sorter and the FSM
+/// over the training recording, scored against the reference cycles. Too few
+/// reference cycles give no evidence, hence zero confidence.
+fn score_on_training(
+    z: &[Vec<f32>],
+    samples: &[u64],
+    params: &SpikeSorterParams,
+    classes: &[Label],
+    opts: &SpikeTrainOptions,
+    assignment: &mut Assignment,
+) -> Result<(), SortError> {
+    if assignment.reference_onsets.len() <= MIN_LOOP_CYCLES {
         assignment.confidence = [0.0; 3];
+        return Ok(());
     }
-    Ok(SpikeTraining {
-        params,
-        classes,
-        assignment,
-        electrodes,
-    })
+    let mut sorter = SpikeSorter::new(params, classes.to_vec())?;
+    let sorted = crate::train::sort_spike_samples(z, samples, &mut sorter, opts.fsm);
+    let onsets: Vec<(Label, u64)> = sorted
+        .onsets
+        .iter()
+        .map(|o| (o.neuron, o.onset_sample))
+        .collect();
+    let check = rhythm::loop_check(&onsets, &assignment.reference_onsets);
+    let c = check.confidence();
+    let (in_order, spans) = hybrot_algo::invariants::cycles_in_order(&onsets);
+    assignment.order_fraction = in_order as f64 / spans.max(1) as f64;
+    assignment.notes.push(format!(
+        "the trained sorter and the FSM over the training recording, per neuron LP / PY / PD: one event in {:.0} / {:.0} / {:.0} % of {} reference cycles, locking {:.2} / {:.2} / {:.2}; {in_order} of {spans} LP-to-LP cycles in LP → PY → PD order",
+        100.0 * check.one_event[0],
+        100.0 * check.one_event[1],
+        100.0 * check.one_event[2],
+        check.cycles,
+        check.locking[0],
+        check.locking[1],
+        check.locking[2],
+    ));
+    if assignment.agreement < 1.0 {
+        assignment.notes.push(format!(
+            "confidence × {:.1}: the lvn's cues disagree on which group is LP",
+            assignment.agreement
+        ));
+    }
+    // A neuron's events can be one per cycle and locked while the map is
+    // wrong (a group taken for PD that is PY, the real PD lost): the
+    // pyloric order of all three, cycle by cycle, is the joint check.
+    assignment.confidence = c.map(|x| x * assignment.order_fraction * assignment.agreement);
+    Ok(())
 }
 
 #[cfg(test)]
