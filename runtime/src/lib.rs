@@ -12,7 +12,7 @@
 //! sample clock ([`replay`]). Algorithms live in
 //! `hybrot-algo`, the card backends in `hybrot-cards`; a stage's `main` wires
 //! settings → library objects → loop (at most 300 lines; what a stage decides
-//! lives in the library crates or its own `lib.rs` modules, tested there).
+//! lives in the library crates or its own `lib.rs` modules).
 //!
 //! What `hybrot up` starts for the default settings, and the order it stops them in:
 //!

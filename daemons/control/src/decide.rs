@@ -169,3 +169,58 @@ fn command_of(due: Due<Cause>, last_sample: u64, now: u64) -> InjectionCommand {
         },
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn onset_event() -> BurstEvent {
+        BurstEvent {
+            trace: TraceHeader::new(1_234, 9_000),
+            onset_sample: 1_200,
+            t_acq_onset_ns: 8_000,
+            ..BurstEvent::default()
+        }
+    }
+
+    #[test]
+    fn a_pulse_carries_its_onset_and_a_robot_pulse_none() {
+        let pulse = |context| Due::Pulse {
+            seq: 7,
+            current_na: -2.0,
+            duration_ns: 200_000_000,
+            context,
+        };
+        let c = command_of(pulse(Cause::Onset(onset_event(), 9_500)), 99, 10_000);
+        assert_eq!(c.kind, CommandKind::Pulse as u8);
+        assert_eq!((c.seq, c.current_na, c.duration_ns), (7, -2.0, 200_000_000));
+        assert_eq!((c.cause_onset_sample, c.t_acq_onset_ns), (1_200, 8_000));
+        assert_eq!(c.t_issue_ns, 10_000);
+        // The onset's trace goes on, stamped by control at its arrival.
+        assert_eq!(c.trace.origin_sample, 1_234);
+        let stamp = c.trace.stamp_of(Stage::Control).copied();
+        assert_eq!(stamp.map(|s| s.recv_ns), Some(9_500));
+        // A rescue pulse has no causing onset: inject must not count it as one.
+        let robot = command_of(
+            pulse(Cause::Robot(TraceHeader::new(55, 6_000), 9_700)),
+            99,
+            10_000,
+        );
+        assert_eq!(robot.kind, CommandKind::Pulse as u8);
+        assert_eq!(
+            (robot.cause_onset_sample, robot.t_acq_onset_ns),
+            (NO_SAMPLE, 0)
+        );
+        assert_eq!(robot.trace.origin_sample, 55);
+    }
+
+    #[test]
+    fn a_heartbeat_asks_for_nothing_and_names_the_newest_sample() {
+        let c = command_of(Due::Heartbeat { seq: 3 }, 4_321, 77);
+        assert_eq!(c.kind, CommandKind::Heartbeat as u8);
+        assert_eq!((c.current_na, c.duration_ns), (0.0, 0));
+        assert_eq!(c.cause_onset_sample, NO_SAMPLE);
+        assert_eq!((c.trace.origin_sample, c.seq, c.t_issue_ns), (4_321, 3, 77));
+        assert!(c.trace.stamps().is_empty());
+    }
+}
