@@ -167,6 +167,19 @@ impl Label {
     }
 }
 
+/// Deserializes a neuron from its [`Label::name`] ("LP", "PY" or "PD"): for a
+/// library parameter struct's `#[serde(deserialize_with = ...)]`, so that a
+/// configuration key naming a neuron is read the one way labels are.
+pub fn neuron_by_name<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Label, D::Error> {
+    let name = <std::borrow::Cow<'de, str> as serde::Deserialize>::deserialize(d)?;
+    Label::neuron_from_name(&name).ok_or_else(|| {
+        serde::de::Error::invalid_value(
+            serde::de::Unexpected::Str(&name),
+            &"a neuron: \"LP\", \"PY\" or \"PD\"",
+        )
+    })
+}
+
 impl std::fmt::Display for Label {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())

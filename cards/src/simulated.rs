@@ -171,7 +171,6 @@ impl std::fmt::Debug for OpenedPreparation {
 /// simulate` runs offline. [`CardError::NotAPreparation`] for any other card.
 /// The pyloric model runs its warm-up here (`warm_up_s` of model time).
 pub fn open_preparation(settings: &Settings) -> Result<OpenedPreparation, CardError> {
-    let rate = settings.pipeline.sample_rate_hz;
     let parameters = |e: hybrot_algo::AlgoError| CardError::Parameters(e.to_string());
     match &settings.acquire.card {
         CardSettings::Synthetic(s) => Ok(OpenedPreparation {
@@ -179,9 +178,7 @@ pub fn open_preparation(settings: &Settings) -> Result<OpenedPreparation, CardEr
             injection_channel: s.injection_channel,
         }),
         CardSettings::PyloricModel(m) => Ok(OpenedPreparation {
-            preparation: Box::new(
-                VirtualPreparation::new(m.preparation_params(rate)).map_err(parameters)?,
-            ),
+            preparation: Box::new(VirtualPreparation::new(m.model.clone()).map_err(parameters)?),
             injection_channel: m.injection_channel,
         }),
         card @ (CardSettings::Square(_) | CardSettings::Comedi(_)) => {

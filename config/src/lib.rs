@@ -320,7 +320,7 @@ impl CardSettings {
     pub fn seed(&self) -> Option<u64> {
         match self {
             CardSettings::Synthetic(s) => Some(s.generator.seed),
-            CardSettings::PyloricModel(m) => Some(m.seed),
+            CardSettings::PyloricModel(m) => Some(m.model.seed),
             CardSettings::Square(_) | CardSettings::Comedi(_) => None,
         }
     }
@@ -330,7 +330,7 @@ impl CardSettings {
     pub fn seed_mut(&mut self) -> Option<&mut u64> {
         match self {
             CardSettings::Synthetic(s) => Some(&mut s.generator.seed),
-            CardSettings::PyloricModel(m) => Some(&mut m.seed),
+            CardSettings::PyloricModel(m) => Some(&mut m.model.seed),
             CardSettings::Square(_) | CardSettings::Comedi(_) => None,
         }
     }
@@ -420,82 +420,18 @@ pub struct SyntheticSettings {
 }
 
 /// The conductance-based pyloric network (Prinz et al. 2004) as a virtual
-/// preparation: `[acquire.model]`, card `"pyloric-model"`. The fields are
-/// [`PreparationParams`]' (which documents them) but the sample rate, which is
-/// the pipeline's; [`PyloricModelSettings::preparation_params`] is the one
-/// conversion.
+/// preparation: `[acquire.model]`, card `"pyloric-model"`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PyloricModelSettings {
-    pub seed: u64,
-    /// The 31 conductances, from `parameter_file`/`row`, the
-    /// `[acquire.model.conductances]` table or the embedded default.
-    pub circuit: CircuitParameters,
-    /// Where `circuit` came from.
+    /// The model, at the pipeline's sample rate, valid
+    /// ([`PreparationParams::validate`]); every key of the section but the four
+    /// below and the circuit's (`parameter_file`, `row`, `conductances`).
+    pub model: PreparationParams,
+    /// Where `model.circuit` came from.
     pub circuit_source: CircuitSource,
-    pub noise_na: f64,
-    pub noise_tau_ms: f64,
-    /// Analog output whose current reaches `injection_target`.
+    /// Analog output whose current reaches `model.injection_target`.
     pub injection_channel: usize,
-    /// LP, PY or PD (never [`Label::Noise`]).
-    pub injection_target: Label,
-    pub warm_up_s: f64,
-    /// Nerve volts per V/s of dV/dt: LP, PY, PD.
-    pub nerve_gain: [f64; 3],
-    pub py_copies: usize,
-    pub py_copy_jitter_ms: f64,
-    pub nerve_noise_v: f64,
-    pub intracellular_gain: f64,
-    pub max_dt_ms: f64,
-    /// What each card channel carries (one per pipeline channel when the key is
-    /// given; the nerve and PD's membrane otherwise).
-    pub channel_signals: Vec<ChannelSignal>,
-    pub py_cells: usize,
-    pub py_conductance_spread: f64,
-    /// Conduction delays to the lvn: LP, PY, PD (ms).
-    pub lvn_delay_ms: [f64; 3],
-    pub pdn_delay_ms: f64,
-    pub pdn_gain: f64,
-    pub pdn_noise_v: f64,
-    pub amplitude_drift: f64,
-    pub noise_drift: f64,
-    pub mains_v: f64,
-    pub mains_hz: f64,
     pub publish_truth: bool,
-}
-
-impl PyloricModelSettings {
-    /// The model's parameters at the pipeline's sample rate: the one conversion
-    /// from these settings (resolution checks the result with
-    /// [`PreparationParams::validate`], so it is valid for any settings a file
-    /// resolved to).
-    pub fn preparation_params(&self, sample_rate_hz: f64) -> PreparationParams {
-        PreparationParams {
-            sample_rate_hz,
-            circuit: self.circuit,
-            max_dt_ms: self.max_dt_ms,
-            seed: self.seed,
-            noise_na: self.noise_na,
-            noise_tau_ms: self.noise_tau_ms,
-            injection_target: self.injection_target,
-            warm_up_s: self.warm_up_s,
-            nerve_gain: self.nerve_gain,
-            py_copies: self.py_copies,
-            py_copy_jitter_ms: self.py_copy_jitter_ms,
-            nerve_noise_v: self.nerve_noise_v,
-            intracellular_gain: self.intracellular_gain,
-            channel_signals: self.channel_signals.clone(),
-            py_cells: self.py_cells,
-            py_conductance_spread: self.py_conductance_spread,
-            lvn_delay_ms: self.lvn_delay_ms,
-            pdn_delay_ms: self.pdn_delay_ms,
-            pdn_gain: self.pdn_gain,
-            pdn_noise_v: self.pdn_noise_v,
-            amplitude_drift: self.amplitude_drift,
-            noise_drift: self.noise_drift,
-            mains_v: self.mains_v,
-            mains_hz: self.mains_hz,
-        }
-    }
 }
 
 /// Where a model card's circuit came from.

@@ -206,7 +206,7 @@ pub struct Acquire {
     #[serde(deserialize_with = "spanned_table")]
     pub square: Field<LibrarySection>,
     #[serde(deserialize_with = "spanned_table")]
-    pub model: Field<Model>,
+    pub model: Field<LibrarySection>,
     pub block_max_samples: Field<Int>,
     pub ring_capacity: Field<Int>,
     pub publisher_wait: Field<String>,
@@ -316,43 +316,29 @@ impl SyntheticCard {
     pub const KEYS: &'static [&'static str] = &["injection_channel", "publish_truth"];
 }
 
-/// `[acquire.model]`: the conductance-based pyloric network (card
-/// `"pyloric-model"`).
+/// The pyloric-model card's own keys in `[acquire.model]`: its circuit and its
+/// wiring (the rest are the model's, `PreparationParams`').
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct Model {
-    pub seed: Field<Int>,
+pub struct ModelCard {
     pub parameter_file: Field<String>,
     pub row: Field<Int>,
     #[serde(deserialize_with = "spanned_table")]
     pub conductances: Field<Conductances>,
-    pub noise_na: Field<Num>,
-    pub noise_tau_ms: Field<Num>,
     pub injection_channel: Field<Int>,
-    pub injection_target: Field<String>,
-    pub warm_up_s: Field<Num>,
-    pub lp_nerve_gain: Field<Num>,
-    pub py_nerve_gain: Field<Num>,
-    pub pd_nerve_gain: Field<Num>,
-    pub py_copies: Field<Int>,
-    pub py_copy_jitter_ms: Field<Num>,
-    pub nerve_noise_v: Field<Num>,
-    pub intracellular_gain: Field<Num>,
-    pub max_dt_ms: Field<Num>,
     pub channel_signals: Field<Vec<Spanned<String>>>,
-    pub py_cells: Field<Int>,
-    pub py_conductance_spread: Field<Num>,
-    pub lp_lvn_delay_ms: Field<Num>,
-    pub py_lvn_delay_ms: Field<Num>,
-    pub pd_lvn_delay_ms: Field<Num>,
-    pub pd_pdn_delay_ms: Field<Num>,
-    pub pdn_gain: Field<Num>,
-    pub pdn_noise_v: Field<Num>,
-    pub amplitude_drift: Field<Num>,
-    pub noise_drift: Field<Num>,
-    pub mains_v: Field<Num>,
-    pub mains_hz: Field<Num>,
     pub publish_truth: Option<bool>,
+}
+
+impl ModelCard {
+    pub const KEYS: &'static [&'static str] = &[
+        "parameter_file",
+        "row",
+        "conductances",
+        "injection_channel",
+        "channel_signals",
+        "publish_truth",
+    ];
 }
 
 /// `[acquire.model.conductances]`: one circuit written out. Each list element

@@ -24,12 +24,8 @@ use crate::{
     SquareParams, SquareSettings, SyntheticParams, SyntheticSettings, ThresholdLevel,
     ThresholdMethod, Wait, WindowStage,
 };
-use hybrot_preparation::pyloric_model::network::MAX_DT_MS;
 use hybrot_preparation::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
-use hybrot_preparation::pyloric_model::preparation::{
-    default_channel_signals, ChannelSignal, MAX_CONDUCTION_DELAY_MS, MAX_PY_CONDUCTANCE_SPREAD,
-    PY_CELLS_MAX, PY_COPIES_MAX,
-};
+use hybrot_preparation::pyloric_model::preparation::{default_channel_signals, ChannelSignal};
 
 type Res<T> = Result<T, ConfigError>;
 
@@ -601,11 +597,7 @@ impl Cx<'_> {
         Ok(match kind {
             Kind::Synthetic => CardSettings::Synthetic(self.synthetic(span_of(&a.card), rp, p)?),
             Kind::Model => {
-                let default = raw::Model::default();
-                let m = a.model.as_ref().map_or(&default, |m| m.get_ref());
-                let section = later(&[span_of(&a.model), span_of(&a.card)]);
-                let card = span_of(&a.card);
-                CardSettings::PyloricModel(Box::new(self.model(m, section, card, rp, p)?))
+                CardSettings::PyloricModel(Box::new(self.model(span_of(&a.card), rp, p)?))
             }
             Kind::Square => CardSettings::Square(self.square(rp, p)?),
             Kind::Comedi => CardSettings::Comedi(self.comedi(table, rp, p)?),
@@ -781,222 +773,49 @@ impl Cx<'_> {
         })
     }
 
-    /// `[acquire.model]`. Every range is [`PreparationParams::validate`]'s, checked
-    /// here key by key so that an error points at the key; the settings are then
-    /// converted and validated whole, so nothing the model refuses resolves.
+    /// `[acquire.model]`: the card's circuit and wiring here, every other key
+    /// [`PreparationParams`]' (its defaults and its `validate`).
     fn model(
         &self,
-        m: &raw::Model,
-        section: Option<Range<usize>>,
-        card: Option<Range<usize>>,
+        fallback: Option<Range<usize>>,
         rp: &raw::Pipeline,
         p: &Pipeline,
     ) -> Res<PyloricModelSettings> {
-        let d = PreparationParams::default();
-        let k = |name: &str| format!("acquire.model.{name}");
-        if !(1000.0..=100_000.0).contains(&p.sample_rate_hz) {
-            return Err(self.err(
-                later(&[span_of(&rp.sample_rate_hz), card]),
-                "pipeline.sample_rate_hz",
-                format!(
-                    "expected a sample rate in [1000, 100000] Hz for the pyloric-model card \
-                     (its spikes last about a millisecond), found {}",
-                    show(p.sample_rate_hz)
-                ),
-            ));
-        }
-        let within = |f: &Field<Num>, name: &str, default: f64, hi: f64, unit: &str| {
-            self.num(
-                f,
-                &k(name),
-                default,
-                &format!("a number in [0, {}] ({unit})", show(hi)),
-                |x| (0.0..=hi).contains(&x),
+        let mut section = Section::find(self.text, &["acquire", "model"]);
+        let card: raw::ModelCard = section
+            .split_off(raw::ModelCard::KEYS)
+            .parse()
+            .map_err(|e| self.toml(&e))?;
+        let mut model: PreparationParams = section.parse().map_err(|e| self.toml(&e))?;
+        model.sample_rate_hz = p.sample_rate_hz;
+        let (circuit, circuit_source) = self.circuit(&card)?;
+        model.circuit = circuit;
+        model.channel_signals = self.channel_signals(&card, p)?;
+        model.validate().map_err(|e| {
+            let rate = span_of(&rp.sample_rate_hz);
+            self.refused(
+                &section,
+                e,
+                "the pyloric model",
+                later(&[section.span.clone(), fallback]),
+                &[
+                    Elsewhere::at("sample_rate_hz", "pipeline.sample_rate_hz", rate.clone()),
+                    Elsewhere::at("mains_hz", "pipeline.sample_rate_hz", rate),
+                ],
             )
-        };
-        let (circuit, circuit_source) = self.circuit(m)?;
-        let settings = PyloricModelSettings {
-            seed: self.int(
-                &m.seed,
-                &k("seed"),
-                i128::from(d.seed),
-                0..=i128::from(u64::MAX),
-                "an integer in 0..=18446744073709551615",
-            )? as u64,
-            circuit,
+        })?;
+        Ok(PyloricModelSettings {
+            model,
             circuit_source,
-            noise_na: within(&m.noise_na, "noise_na", d.noise_na, 10.0, "nA")?,
-            noise_tau_ms: self.num(
-                &m.noise_tau_ms,
-                &k("noise_tau_ms"),
-                d.noise_tau_ms,
-                "a number in [0.1, 10000] (milliseconds)",
-                |x| (0.1..=10_000.0).contains(&x),
-            )?,
-            injection_channel: self.output(&m.injection_channel, &k("injection_channel"))?,
-            injection_target: self.named(
-                &m.injection_target,
-                &k("injection_target"),
-                d.injection_target,
-                &Label::NEURONS,
-                Label::name,
-            )?,
-            warm_up_s: within(&m.warm_up_s, "warm_up_s", d.warm_up_s, 600.0, "seconds")?,
-            nerve_gain: [
-                within(
-                    &m.lp_nerve_gain,
-                    "lp_nerve_gain",
-                    d.nerve_gain[0],
-                    1.0,
-                    "nerve volts per V/s of dV/dt",
-                )?,
-                within(
-                    &m.py_nerve_gain,
-                    "py_nerve_gain",
-                    d.nerve_gain[1],
-                    1.0,
-                    "nerve volts per V/s of dV/dt",
-                )?,
-                within(
-                    &m.pd_nerve_gain,
-                    "pd_nerve_gain",
-                    d.nerve_gain[2],
-                    1.0,
-                    "nerve volts per V/s of dV/dt",
-                )?,
-            ],
-            py_copies: self.int(
-                &m.py_copies,
-                &k("py_copies"),
-                d.py_copies as i128,
-                1..=PY_COPIES_MAX as i128,
-                &format!("an integer in 1..={PY_COPIES_MAX} (PY neurons on the nerve)"),
-            )? as usize,
-            py_copy_jitter_ms: within(
-                &m.py_copy_jitter_ms,
-                "py_copy_jitter_ms",
-                d.py_copy_jitter_ms,
-                5.0,
-                "milliseconds",
-            )?,
-            nerve_noise_v: within(
-                &m.nerve_noise_v,
-                "nerve_noise_v",
-                d.nerve_noise_v,
-                10.0,
-                "volts",
-            )?,
-            intracellular_gain: within(
-                &m.intracellular_gain,
-                "intracellular_gain",
-                d.intracellular_gain,
-                1000.0,
-                "volts per volt",
-            )?,
-            max_dt_ms: self.num(
-                &m.max_dt_ms,
-                &k("max_dt_ms"),
-                d.max_dt_ms,
-                &format!(
-                    "a number in (0, {}] (milliseconds; the model's step limit)",
-                    show(MAX_DT_MS)
-                ),
-                |x| x > 0.0 && x <= MAX_DT_MS,
-            )?,
-            channel_signals: self.channel_signals(m, p)?,
-            py_cells: self.int(
-                &m.py_cells,
-                &k("py_cells"),
-                d.py_cells as i128,
-                1..=PY_CELLS_MAX as i128,
-                &format!("an integer in 1..={PY_CELLS_MAX} (PY model cells)"),
-            )? as usize,
-            py_conductance_spread: within(
-                &m.py_conductance_spread,
-                "py_conductance_spread",
-                d.py_conductance_spread,
-                MAX_PY_CONDUCTANCE_SPREAD,
-                "relative spread of each further PY cell's conductances",
-            )?,
-            lvn_delay_ms: [
-                within(
-                    &m.lp_lvn_delay_ms,
-                    "lp_lvn_delay_ms",
-                    d.lvn_delay_ms[0],
-                    MAX_CONDUCTION_DELAY_MS,
-                    "milliseconds",
-                )?,
-                within(
-                    &m.py_lvn_delay_ms,
-                    "py_lvn_delay_ms",
-                    d.lvn_delay_ms[1],
-                    MAX_CONDUCTION_DELAY_MS,
-                    "milliseconds",
-                )?,
-                within(
-                    &m.pd_lvn_delay_ms,
-                    "pd_lvn_delay_ms",
-                    d.lvn_delay_ms[2],
-                    MAX_CONDUCTION_DELAY_MS,
-                    "milliseconds",
-                )?,
-            ],
-            pdn_delay_ms: within(
-                &m.pd_pdn_delay_ms,
-                "pd_pdn_delay_ms",
-                d.pdn_delay_ms,
-                MAX_CONDUCTION_DELAY_MS,
-                "milliseconds",
-            )?,
-            pdn_gain: within(
-                &m.pdn_gain,
-                "pdn_gain",
-                d.pdn_gain,
-                1.0,
-                "pdn volts per V/s of PD's dV/dt",
-            )?,
-            pdn_noise_v: within(&m.pdn_noise_v, "pdn_noise_v", d.pdn_noise_v, 10.0, "volts")?,
-            amplitude_drift: within(
-                &m.amplitude_drift,
-                "amplitude_drift",
-                d.amplitude_drift,
-                0.4,
-                "relative standard deviation",
-            )?,
-            noise_drift: within(
-                &m.noise_drift,
-                "noise_drift",
-                d.noise_drift,
-                0.4,
-                "relative standard deviation",
-            )?,
-            mains_v: within(&m.mains_v, "mains_v", d.mains_v, 1000.0, "volts")?,
-            mains_hz: self.num(
-                &m.mains_hz,
-                &k("mains_hz"),
-                d.mains_hz,
-                &format!(
-                    "a number in [10, 100] (Hz) whose third harmonic is below half the \
-                     sample rate ({} Hz)",
-                    show(p.sample_rate_hz / 2.0)
-                ),
-                |x| (10.0..=100.0).contains(&x) && 3.0 * x < 0.5 * p.sample_rate_hz,
-            )?,
-            publish_truth: m.publish_truth.unwrap_or(true),
-        };
-        if let Err(e) = settings.preparation_params(p.sample_rate_hz).validate() {
-            return Err(self.err(
-                section,
-                "acquire.model",
-                format!("expected parameters the model accepts, found: {e}"),
-            ));
-        }
-        Ok(settings)
+            injection_channel: self
+                .output(&card.injection_channel, "acquire.model.injection_channel")?,
+            publish_truth: card.publish_truth.unwrap_or(true),
+        })
     }
 
     /// `[acquire.model] channel_signals`: what each card channel carries, one per
     /// pipeline channel; absent, the nerve and PD's membrane on the first two.
-    fn channel_signals(&self, m: &raw::Model, p: &Pipeline) -> Res<Vec<ChannelSignal>> {
+    fn channel_signals(&self, m: &raw::ModelCard, p: &Pipeline) -> Res<Vec<ChannelSignal>> {
         let key = "acquire.model.channel_signals";
         let Some(list) = m.channel_signals.as_ref() else {
             return Ok(default_channel_signals());
@@ -1032,7 +851,7 @@ impl Cx<'_> {
 
     /// The model's circuit: from `parameter_file` (and `row`), from the
     /// `[acquire.model.conductances]` table, or the embedded default.
-    fn circuit(&self, m: &raw::Model) -> Res<(CircuitParameters, CircuitSource)> {
+    fn circuit(&self, m: &raw::ModelCard) -> Res<(CircuitParameters, CircuitSource)> {
         if let (Some(f), Some(t)) = (&m.parameter_file, &m.conductances) {
             let (key, span) = if t.span().start > f.span().start {
                 ("acquire.model.conductances", t.span())

@@ -37,7 +37,7 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
     assert_eq!(s.text, MODEL);
     let m = model(&s);
     // Every [acquire.model] key is written at its default.
-    assert_eq!(m.preparation_params(10_000.0), PreparationParams::default());
+    assert_eq!(m.model, PreparationParams::default());
     assert_eq!(m.circuit_source, CircuitSource::Default);
     assert_eq!(m.injection_channel, 0);
     assert!(m.publish_truth);
@@ -82,7 +82,7 @@ fn the_realistic_testbed_is_model_toml_with_the_realistic_options() {
     assert_eq!(s.pipeline.channels, ["lvn", "pdn", "intracellular"]);
     let m = model(&s).clone();
     assert_eq!(
-        m.channel_signals,
+        m.model.channel_signals,
         [
             ChannelSignal::Lvn,
             ChannelSignal::Pdn,
@@ -101,15 +101,17 @@ fn the_realistic_testbed_is_model_toml_with_the_realistic_options() {
     assert_eq!((t.extracellular_channel, t.intracellular_channel), (0, 2));
     let d = PreparationParams::default();
     assert_eq!(
-        m.preparation_params(10_000.0),
+        m.model,
         PreparationParams {
-            channel_signals: m.channel_signals.clone(),
+            channel_signals: m.model.channel_signals.clone(),
             py_copies: 1,
             py_cells: 5,
             py_conductance_spread: 0.25,
-            nerve_gain: [d.nerve_gain[0], d.nerve_gain[1], 0.0015],
-            lvn_delay_ms: [2.0, 3.0, 2.5],
-            pdn_delay_ms: 1.5,
+            pd_nerve_gain: 0.0015,
+            lp_lvn_delay_ms: 2.0,
+            py_lvn_delay_ms: 3.0,
+            pd_lvn_delay_ms: 2.5,
+            pd_pdn_delay_ms: 1.5,
             pdn_gain: 0.002,
             pdn_noise_v: 0.01,
             amplitude_drift: 0.2,
@@ -138,8 +140,8 @@ fn the_selector_alone_gives_the_model_defaults_in_either_form() {
         "[acquire]\ncard = { kind = \"pyloric-model\" }\n",
     ] {
         let m = ok_model(text);
-        assert_eq!(m.preparation_params(10_000.0), PreparationParams::default());
-        assert_eq!(m.circuit, CircuitParameters::default());
+        assert_eq!(m.model, PreparationParams::default());
+        assert_eq!(m.model.circuit, CircuitParameters::default());
         assert_eq!(m.circuit_source, CircuitSource::Default);
         let s = parse(text, "t.toml").unwrap();
         assert_eq!(s.acquire.card.kind(), "pyloric-model");
@@ -152,12 +154,7 @@ fn the_selector_alone_gives_the_model_defaults_in_either_form() {
         "t",
     )
     .unwrap();
-    assert_eq!(
-        model(&s)
-            .preparation_params(s.pipeline.sample_rate_hz)
-            .sample_rate_hz,
-        20_000.0
-    );
+    assert_eq!(model(&s).model.sample_rate_hz, 20_000.0);
 }
 
 #[test]
@@ -176,31 +173,38 @@ fn every_key_reaches_the_settings() {
     assert_eq!(
         m,
         PyloricModelSettings {
-            seed: u64::MAX,
-            circuit: CircuitParameters::default(),
+            model: PreparationParams {
+                sample_rate_hz: 10_000.0,
+                seed: u64::MAX,
+                circuit: CircuitParameters::default(),
+                noise_na: 10.0,
+                noise_tau_ms: 0.1,
+                injection_target: Label::Lp,
+                warm_up_s: 0.0,
+                lp_nerve_gain: 1.0,
+                py_nerve_gain: 0.0,
+                pd_nerve_gain: 0.5,
+                py_copies: 8,
+                py_copy_jitter_ms: 5.0,
+                nerve_noise_v: 0.0,
+                intracellular_gain: 1000.0,
+                max_dt_ms: 0.01,
+                channel_signals: vec![ChannelSignal::Pdn, ChannelSignal::Lvn],
+                py_cells: 8,
+                py_conductance_spread: 0.5,
+                lp_lvn_delay_ms: 1.0,
+                py_lvn_delay_ms: 2.0,
+                pd_lvn_delay_ms: 20.0,
+                pd_pdn_delay_ms: 0.5,
+                pdn_gain: 0.25,
+                pdn_noise_v: 10.0,
+                amplitude_drift: 0.4,
+                noise_drift: 0.1,
+                mains_v: 0.02,
+                mains_hz: 60.0,
+            },
             circuit_source: CircuitSource::Default,
-            noise_na: 10.0,
-            noise_tau_ms: 0.1,
             injection_channel: 3,
-            injection_target: Label::Lp,
-            warm_up_s: 0.0,
-            nerve_gain: [1.0, 0.0, 0.5],
-            py_copies: 8,
-            py_copy_jitter_ms: 5.0,
-            nerve_noise_v: 0.0,
-            intracellular_gain: 1000.0,
-            max_dt_ms: 0.01,
-            channel_signals: vec![ChannelSignal::Pdn, ChannelSignal::Lvn],
-            py_cells: 8,
-            py_conductance_spread: 0.5,
-            lvn_delay_ms: [1.0, 2.0, 20.0],
-            pdn_delay_ms: 0.5,
-            pdn_gain: 0.25,
-            pdn_noise_v: 10.0,
-            amplitude_drift: 0.4,
-            noise_drift: 0.1,
-            mains_v: 0.02,
-            mains_hz: 60.0,
             publish_truth: false,
         }
     );
@@ -208,13 +212,15 @@ fn every_key_reaches_the_settings() {
     // option off.
     let d = ok_model(M);
     assert_eq!(
-        d.channel_signals,
+        d.model.channel_signals,
         vec![ChannelSignal::Lvn, ChannelSignal::PdIntracellular]
     );
-    assert_eq!(d.preparation_params(10_000.0), PreparationParams::default());
-    assert!(m.preparation_params(10_000.0).validate().is_ok());
+    assert_eq!(d.model, PreparationParams::default());
+    assert!(m.model.validate().is_ok());
     assert_eq!(
-        ok_model(&format!("{M}injection_target = \"PY\"\n")).injection_target,
+        ok_model(&format!("{M}injection_target = \"PY\"\n"))
+            .model
+            .injection_target,
         Label::Py
     );
 }
@@ -224,7 +230,7 @@ fn model_card_rules() {
     // Each value sits after `KEY = `: the error is there, names acquire.model.KEY
     // and says what was expected.
     let rules: [(&str, &[&str]); 38] = [
-        ("seed = -1", &["0..=18446744073709551615", "found -1"]),
+        ("seed = -1", &["expected a non-negative integer", "`-1`"]),
         ("noise_na = 11", &["[0, 10] (nA)", "found 11"]),
         ("noise_na = -0.1", &["[0, 10]"]),
         ("noise_na = nan", &["found nan"]),
@@ -233,10 +239,10 @@ fn model_card_rules() {
         ("injection_channel = -1", &["an output index"]),
         (
             "injection_target = \"AB\"",
-            &["one of \"LP\", \"PY\", \"PD\"", "found \"AB\""],
+            &["a neuron: \"LP\", \"PY\" or \"PD\"", "string \"AB\""],
         ),
-        ("injection_target = \"noise\"", &["one of"]),
-        ("injection_target = \"pd\"", &["found \"pd\""]),
+        ("injection_target = \"noise\"", &["a neuron"]),
+        ("injection_target = \"pd\"", &["string \"pd\""]),
         ("warm_up_s = 601", &["[0, 600] (seconds)"]),
         ("warm_up_s = -1", &["[0, 600]"]),
         ("lp_nerve_gain = 1.5", &["[0, 1]", "found 1.5"]),
@@ -245,16 +251,16 @@ fn model_card_rules() {
         ("py_copies = 0", &["1..=8"]),
         ("py_copies = 9", &["1..=8", "found 9"]),
         ("py_copies = 2.5", &["integer"]),
-        ("py_copy_jitter_ms = 6", &["[0, 5]"]),
+        ("py_copy_jitter_ms = 6", &["[0, 5] (ms)"]),
         ("nerve_noise_v = 11", &["[0, 10] (volts)"]),
         ("intracellular_gain = 1001", &["[0, 1000]"]),
         ("max_dt_ms = 0", &["(0, 0.025]", "found 0"]),
         ("max_dt_ms = 0.03", &["(0, 0.025]"]),
         ("publish_truth = 1", &[]),
-        ("py_cells = 0", &["1..=8 (PY model cells)", "found 0"]),
+        ("py_cells = 0", &["1..=8", "found 0"]),
         ("py_cells = 9", &["1..=8", "found 9"]),
         ("py_conductance_spread = 0.6", &["[0, 0.5]", "found 0.6"]),
-        ("lp_lvn_delay_ms = -1", &["[0, 20] (milliseconds)"]),
+        ("lp_lvn_delay_ms = -1", &["[0, 20] (ms)"]),
         ("py_lvn_delay_ms = 21", &["[0, 20]", "found 21"]),
         ("pd_lvn_delay_ms = nan", &["found nan"]),
         ("pd_pdn_delay_ms = 25", &["[0, 20]"]),
@@ -266,7 +272,7 @@ fn model_card_rules() {
         ),
         ("noise_drift = -0.1", &["[0, 0.4]"]),
         ("mains_v = 1001", &["[0, 1000] (volts)"]),
-        ("mains_hz = 5", &["[10, 100] (Hz)", "found 5"]),
+        ("mains_hz = 5", &["[10, 100] Hz", "found 5"]),
         (
             "channel_signals = [\"lvn\"]",
             &["one signal per pipeline.channels entry (2), found 1"],
@@ -301,7 +307,7 @@ fn model_card_rules() {
          channel_signals = [\"lvn\", \"pdn\", \"pd-intracellular\"]\n"
     ));
     assert_eq!(
-        three.channel_signals,
+        three.model.channel_signals,
         vec![
             ChannelSignal::Lvn,
             ChannelSignal::Pdn,
@@ -318,14 +324,15 @@ fn model_card_rules() {
 
 #[test]
 fn the_model_needs_a_sample_rate_of_at_least_1_khz() {
-    // The later of the two keys is pointed at.
+    // The model's refusal, at the rate wherever it is written.
     check(
         "[pipeline]\nsample_rate_hz = 500\n[acquire]\ncard = \"pyloric-model\"\n",
-        4,
-        8,
+        2,
+        18,
         &[
             "pipeline.sample_rate_hz",
-            "[1000, 100000] Hz for the pyloric-model card",
+            "refused by the pyloric model",
+            "[1000, 100000] Hz",
             "found 500",
         ],
     );
@@ -458,7 +465,7 @@ fn load_err(cfg: &std::path::Path, line: usize, column: usize, needles: &[&str])
 fn a_row_of_a_parameter_file_relative_to_the_config_file() {
     let (dir, cfg) = with_file("parameter_file = \"sets/sets.csv\"\nrow = 1\n");
     let m = model(&load(&cfg).unwrap()).clone();
-    assert_eq!(m.circuit, other_circuit());
+    assert_eq!(m.model.circuit, other_circuit());
     assert_eq!(
         m.circuit_source,
         CircuitSource::File {
@@ -469,7 +476,7 @@ fn a_row_of_a_parameter_file_relative_to_the_config_file() {
     // Row 0 by default.
     let (_dir, cfg) = with_file("parameter_file = \"sets/sets.csv\"\n");
     assert_eq!(
-        model(&load(&cfg).unwrap()).circuit,
+        model(&load(&cfg).unwrap()).model.circuit,
         CircuitParameters::default()
     );
     // An absolute path as written.
@@ -478,7 +485,7 @@ fn a_row_of_a_parameter_file_relative_to_the_config_file() {
         "parameter_file = {:?}\nrow = 1\n",
         abs.display().to_string()
     ));
-    assert_eq!(model(&load(&cfg).unwrap()).circuit, other_circuit());
+    assert_eq!(model(&load(&cfg).unwrap()).model.circuit, other_circuit());
 }
 
 #[test]
@@ -508,12 +515,12 @@ fn the_published_file_parses_when_present() {
     };
     write(0);
     assert_eq!(
-        model(&load(&cfg).unwrap()).circuit,
+        model(&load(&cfg).unwrap()).model.circuit,
         CircuitParameters::default()
     );
     write(6829);
     assert_ne!(
-        model(&load(&cfg).unwrap()).circuit,
+        model(&load(&cfg).unwrap()).model.circuit,
         CircuitParameters::default()
     );
     write(6830);
@@ -649,19 +656,19 @@ fn a_conductance_table_replaces_what_it_lists() {
          synapses_ln_ms = [-1, -2, -3, -4, -5, -6, 0]\n"
     ));
     assert_eq!(m.circuit_source, CircuitSource::Table);
-    assert_eq!(m.circuit.conductances[0], default.conductances[0]);
+    assert_eq!(m.model.circuit.conductances[0], default.conductances[0]);
     assert_eq!(
-        m.circuit.conductances[1],
+        m.model.circuit.conductances[1],
         [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
     );
-    assert_eq!(m.circuit.conductances[2], default.conductances[2]);
+    assert_eq!(m.model.circuit.conductances[2], default.conductances[2]);
     assert_eq!(
-        m.circuit.synapses_ln_ms,
+        m.model.circuit.synapses_ln_ms,
         [-1.0, -2.0, -3.0, -4.0, -5.0, -6.0, 0.0]
     );
     // An empty table is the default circuit.
     let m = ok_model(&format!("{M}[acquire.model.conductances]\n"));
-    assert_eq!(m.circuit, default);
+    assert_eq!(m.model.circuit, default);
     // Row 0 written out is the embedded default.
     let row = |n: usize| {
         default.conductances[n]
@@ -682,7 +689,7 @@ fn a_conductance_table_replaces_what_it_lists() {
         row(2),
         syn.join(", ")
     ));
-    assert_eq!(m.circuit, default);
+    assert_eq!(m.model.circuit, default);
 }
 
 #[test]
@@ -781,9 +788,9 @@ const NUMERIC: [(&str, Setter); 23] = [
     ("noise_na", |p, x| p.noise_na = x),
     ("noise_tau_ms", |p, x| p.noise_tau_ms = x),
     ("warm_up_s", |p, x| p.warm_up_s = x),
-    ("lp_nerve_gain", |p, x| p.nerve_gain[0] = x),
-    ("py_nerve_gain", |p, x| p.nerve_gain[1] = x),
-    ("pd_nerve_gain", |p, x| p.nerve_gain[2] = x),
+    ("lp_nerve_gain", |p, x| p.lp_nerve_gain = x),
+    ("py_nerve_gain", |p, x| p.py_nerve_gain = x),
+    ("pd_nerve_gain", |p, x| p.pd_nerve_gain = x),
     ("py_copy_jitter_ms", |p, x| p.py_copy_jitter_ms = x),
     ("nerve_noise_v", |p, x| p.nerve_noise_v = x),
     ("intracellular_gain", |p, x| p.intracellular_gain = x),
@@ -791,10 +798,10 @@ const NUMERIC: [(&str, Setter); 23] = [
     ("py_copies", |p, x| p.py_copies = x as usize),
     ("py_cells", |p, x| p.py_cells = x as usize),
     ("py_conductance_spread", |p, x| p.py_conductance_spread = x),
-    ("lp_lvn_delay_ms", |p, x| p.lvn_delay_ms[0] = x),
-    ("py_lvn_delay_ms", |p, x| p.lvn_delay_ms[1] = x),
-    ("pd_lvn_delay_ms", |p, x| p.lvn_delay_ms[2] = x),
-    ("pd_pdn_delay_ms", |p, x| p.pdn_delay_ms = x),
+    ("lp_lvn_delay_ms", |p, x| p.lp_lvn_delay_ms = x),
+    ("py_lvn_delay_ms", |p, x| p.py_lvn_delay_ms = x),
+    ("pd_lvn_delay_ms", |p, x| p.pd_lvn_delay_ms = x),
+    ("pd_pdn_delay_ms", |p, x| p.pd_pdn_delay_ms = x),
     ("pdn_gain", |p, x| p.pdn_gain = x),
     ("pdn_noise_v", |p, x| p.pdn_noise_v = x),
     ("amplitude_drift", |p, x| p.amplitude_drift = x),
@@ -844,7 +851,7 @@ proptest! {
         match parse(&text, "p.toml") {
             Ok(s) => {
                 prop_assert!(accepted, "resolved what the model refuses: {text}");
-                prop_assert_eq!(model(&s).preparation_params(s.pipeline.sample_rate_hz), expected);
+                prop_assert_eq!(&model(&s).model, &expected);
             }
             Err(e) => {
                 prop_assert!(!accepted, "refused what the model accepts: {text}\n{e}");

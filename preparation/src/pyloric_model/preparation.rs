@@ -5,8 +5,8 @@
 //! - the lvn is a weighted sum of each neuron's dV/dt (biphasic spikes whose shape and
 //!   size are the neuron's own), with extra PY neurons either as jittered copies of
 //!   the model's PY (`py_copies`) or as independent model cells (`py_cells`), each
-//!   neuron delayed by its conduction delay (`lvn_delay_ms`);
-//! - the pdn sees PD alone (its dV/dt, delayed by `pdn_delay_ms`) and its own noise;
+//!   neuron delayed by its conduction delay (`lp_lvn_delay_ms`, ...);
+//! - the pdn sees PD alone (its dV/dt, delayed by `pd_pdn_delay_ms`) and its own noise;
 //! - the intracellular channel is the PD membrane potential through an amplifier gain.
 //!
 //! Optionally each nerve unit's size and each nerve's noise drift slowly
@@ -89,10 +89,21 @@ pub fn default_channel_signals() -> Vec<ChannelSignal> {
     vec![ChannelSignal::Lvn, ChannelSignal::PdIntracellular]
 }
 
-/// Settings of a [`VirtualPreparation`].
-#[derive(Debug, Clone, PartialEq)]
+/// Settings of a [`VirtualPreparation`], and the keys of the configuration's
+/// `[acquire.model]` section: the file is deserialized into this struct (a key
+/// left out takes [`Default`]'s value) and checked by [`Self::validate`], so each
+/// key has its meaning, default and range here only. The sample rate, the
+/// circuit and the channels' signals are the configuration's to set (the
+/// pipeline's rate, a parameter file or table, one per pipeline channel).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PreparationParams {
+    /// The pipeline's rate (`pipeline.sample_rate_hz`), not a key of the section.
+    #[serde(skip)]
     pub sample_rate_hz: f64,
+    /// From `parameter_file`/`row`, the `[acquire.model.conductances]` table or
+    /// the embedded default.
+    #[serde(skip)]
     pub circuit: CircuitParameters,
     /// Longest model step (ms); the step used divides the sample period.
     pub max_dt_ms: f64,
@@ -101,12 +112,17 @@ pub struct PreparationParams {
     pub noise_na: f64,
     /// Correlation time of the noise current (ms).
     pub noise_tau_ms: f64,
-    /// Neuron the card's output current reaches.
+    /// Neuron the card's output current reaches: "LP", "PY" or "PD".
+    #[serde(deserialize_with = "hybrot_algo::neuron_by_name")]
     pub injection_target: Label,
     /// Model time run before the first sample, so the rhythm has settled (s).
     pub warm_up_s: f64,
-    /// Nerve volts per V/s of each neuron's dV/dt: LP, PY, PD.
-    pub nerve_gain: [f64; 3],
+    /// Nerve volts per V/s of LP's dV/dt.
+    pub lp_nerve_gain: f64,
+    /// Nerve volts per V/s of PY's dV/dt (every PY cell's and copy's).
+    pub py_nerve_gain: f64,
+    /// Nerve volts per V/s of PD's dV/dt.
+    pub pd_nerve_gain: f64,
     /// PY neurons on the nerve: the model's PY and `py_copies - 1` delayed copies.
     pub py_copies: usize,
     /// Standard deviation of each copy's wandering delay (ms).
@@ -116,16 +132,21 @@ pub struct PreparationParams {
     /// Intracellular amplifier gain (V out per V of membrane potential).
     pub intracellular_gain: f64,
     /// What card channel `c` carries; channels past the list read 0.
+    #[serde(skip)]
     pub channel_signals: Vec<ChannelSignal>,
     /// PY model cells: the published PY and `py_cells - 1` further independent cells.
     pub py_cells: usize,
     /// Relative spread of each further PY cell's maximal conductances: each is the
     /// published PY's times `exp(spread · z)`, z standard normal, seeded.
     pub py_conductance_spread: f64,
-    /// Conduction delay of LP, PY and PD to the lvn electrode (ms).
-    pub lvn_delay_ms: [f64; 3],
+    /// Conduction delay of LP to the lvn electrode (ms).
+    pub lp_lvn_delay_ms: f64,
+    /// Conduction delay of PY to the lvn electrode (ms).
+    pub py_lvn_delay_ms: f64,
+    /// Conduction delay of PD to the lvn electrode (ms).
+    pub pd_lvn_delay_ms: f64,
     /// Conduction delay of PD to the pdn electrode (ms).
-    pub pdn_delay_ms: f64,
+    pub pd_pdn_delay_ms: f64,
     /// Pdn volts per V/s of PD's dV/dt.
     pub pdn_gain: f64,
     /// White noise on the pdn channel (V, standard deviation).
@@ -151,7 +172,9 @@ impl Default for PreparationParams {
             noise_tau_ms: 200.0,
             injection_target: Label::Pd,
             warm_up_s: 5.0,
-            nerve_gain: [0.004, 0.001, 0.001],
+            lp_nerve_gain: 0.004,
+            py_nerve_gain: 0.001,
+            pd_nerve_gain: 0.001,
             py_copies: 2,
             py_copy_jitter_ms: 0.5,
             nerve_noise_v: 0.01,
@@ -159,8 +182,10 @@ impl Default for PreparationParams {
             channel_signals: default_channel_signals(),
             py_cells: 1,
             py_conductance_spread: 0.1,
-            lvn_delay_ms: [0.0; 3],
-            pdn_delay_ms: 0.0,
+            lp_lvn_delay_ms: 0.0,
+            py_lvn_delay_ms: 0.0,
+            pd_lvn_delay_ms: 0.0,
+            pd_pdn_delay_ms: 0.0,
             pdn_gain: 0.002,
             pdn_noise_v: 0.01,
             amplitude_drift: 0.0,
@@ -191,24 +216,31 @@ impl PreparationParams {
                 format!("{} ms: expected (0, {MAX_DT_MS}]", self.max_dt_ms),
             ));
         }
-        let finite_non_negative = |name: &'static str, x: f64, max: f64| {
+        let finite_non_negative = |name: &'static str, x: f64, max: f64, unit: &str| {
             if x.is_finite() && (0.0..=max).contains(&x) {
                 Ok(())
             } else {
                 Err(AlgoError::invalid(
                     name,
-                    format!("{x}: expected [0, {max}]"),
+                    format!("{x}: expected [0, {max}] ({unit})"),
                 ))
             }
         };
-        finite_non_negative("noise_na", self.noise_na, 10.0)?;
-        finite_non_negative("warm_up_s", self.warm_up_s, 600.0)?;
-        finite_non_negative("py_copy_jitter_ms", self.py_copy_jitter_ms, 5.0)?;
-        finite_non_negative("nerve_noise_v", self.nerve_noise_v, 10.0)?;
-        finite_non_negative("intracellular_gain", self.intracellular_gain, 1000.0)?;
-        for g in self.nerve_gain {
-            finite_non_negative("nerve_gain", g, 1.0)?;
-        }
+        finite_non_negative("noise_na", self.noise_na, 10.0, "nA")?;
+        finite_non_negative("warm_up_s", self.warm_up_s, 600.0, "seconds")?;
+        finite_non_negative("py_copy_jitter_ms", self.py_copy_jitter_ms, 5.0, "ms")?;
+        finite_non_negative("nerve_noise_v", self.nerve_noise_v, 10.0, "volts")?;
+        let amplifier = "volts per volt";
+        finite_non_negative(
+            "intracellular_gain",
+            self.intracellular_gain,
+            1000.0,
+            amplifier,
+        )?;
+        let nerve = "nerve volts per V/s of dV/dt";
+        finite_non_negative("lp_nerve_gain", self.lp_nerve_gain, 1.0, nerve)?;
+        finite_non_negative("py_nerve_gain", self.py_nerve_gain, 1.0, nerve)?;
+        finite_non_negative("pd_nerve_gain", self.pd_nerve_gain, 1.0, nerve)?;
         if !(self.noise_tau_ms.is_finite()
             && self.noise_tau_ms >= 0.1
             && self.noise_tau_ms <= 10_000.0)
@@ -234,16 +266,19 @@ impl PreparationParams {
             "py_conductance_spread",
             self.py_conductance_spread,
             MAX_PY_CONDUCTANCE_SPREAD,
+            "relative spread",
         )?;
-        for d in self.lvn_delay_ms {
-            finite_non_negative("lvn_delay_ms", d, MAX_CONDUCTION_DELAY_MS)?;
-        }
-        finite_non_negative("pdn_delay_ms", self.pdn_delay_ms, MAX_CONDUCTION_DELAY_MS)?;
-        finite_non_negative("pdn_gain", self.pdn_gain, 1.0)?;
-        finite_non_negative("pdn_noise_v", self.pdn_noise_v, 10.0)?;
-        finite_non_negative("amplitude_drift", self.amplitude_drift, 0.4)?;
-        finite_non_negative("noise_drift", self.noise_drift, 0.4)?;
-        finite_non_negative("mains_v", self.mains_v, 1000.0)?;
+        let delay = MAX_CONDUCTION_DELAY_MS;
+        finite_non_negative("lp_lvn_delay_ms", self.lp_lvn_delay_ms, delay, "ms")?;
+        finite_non_negative("py_lvn_delay_ms", self.py_lvn_delay_ms, delay, "ms")?;
+        finite_non_negative("pd_lvn_delay_ms", self.pd_lvn_delay_ms, delay, "ms")?;
+        finite_non_negative("pd_pdn_delay_ms", self.pd_pdn_delay_ms, delay, "ms")?;
+        finite_non_negative("pdn_gain", self.pdn_gain, 1.0, "pdn volts per V/s of dV/dt")?;
+        finite_non_negative("pdn_noise_v", self.pdn_noise_v, 10.0, "volts")?;
+        let relative = "relative standard deviation";
+        finite_non_negative("amplitude_drift", self.amplitude_drift, 0.4, relative)?;
+        finite_non_negative("noise_drift", self.noise_drift, 0.4, relative)?;
+        finite_non_negative("mains_v", self.mains_v, 1000.0, "volts")?;
         if !(self.mains_hz.is_finite()
             && (10.0..=100.0).contains(&self.mains_hz)
             && 3.0 * self.mains_hz < 0.5 * self.sample_rate_hz)
@@ -556,13 +591,10 @@ impl VirtualPreparation {
         let target = model_neuron(params.injection_target).unwrap_or(AB_PD);
         let burst_gap_samples = (BURST_GAP_MS / sample_period_ms).round() as u64;
         let min_burst_samples = (MIN_BURST_MS / sample_period_ms).round() as u64;
-        let lvn_delay_of = |n: usize| {
-            // nerve_gain and lvn_delay_ms are in LP, PY, PD order.
-            match n {
-                LP => params.lvn_delay_ms[0],
-                PY => params.lvn_delay_ms[1],
-                _ => params.lvn_delay_ms[2],
-            }
+        let lvn_delay_of = |n: usize| match n {
+            LP => params.lp_lvn_delay_ms,
+            PY => params.py_lvn_delay_ms,
+            _ => params.pd_lvn_delay_ms,
         };
         let truth_delay = |ms: f64| (ms / sample_period_ms).round() as u64;
         let mut lvn_drift = [Drift::default(); NEURONS];
@@ -613,7 +645,7 @@ impl VirtualPreparation {
             py_cells,
             py_cell_current_ua: vec![0.0; extra_cells],
             lvn_delay: [0, 1, 2].map(|n| DelayLine::new(lvn_delay_of(n), sample_period_ms)),
-            pdn_delay: DelayLine::new(params.pdn_delay_ms, sample_period_ms),
+            pdn_delay: DelayLine::new(params.pd_pdn_delay_ms, sample_period_ms),
             in_flight: [0, 1, 2].map(|n| InFlight::new(truth_delay(lvn_delay_of(n)))),
             lvn_drift,
             pdn_drift,
@@ -738,7 +770,11 @@ impl VirtualPreparation {
         for n in 0..NEURONS {
             on_lvn[n] = self.lvn_delay[n].push(rate[n]);
         }
-        let [lp_gain, py_gain, pd_gain] = self.p.nerve_gain;
+        let (lp_gain, py_gain, pd_gain) = (
+            self.p.lp_nerve_gain,
+            self.p.py_nerve_gain,
+            self.p.pd_nerve_gain,
+        );
         let mut nerve = lp_gain * self.lvn_drift[LP].factor(i) * on_lvn[LP]
             + pd_gain * self.lvn_drift[AB_PD].factor(i) * on_lvn[AB_PD]
             + py_gain * self.lvn_drift[PY].factor(i) * on_lvn[PY];

@@ -21,9 +21,13 @@ pub(super) fn realistic() -> PreparationParams {
         py_copies: 1,
         py_cells: 5,
         py_conductance_spread: 0.25,
-        nerve_gain: [0.004, 0.001, 0.0015],
-        lvn_delay_ms: [2.0, 3.0, 2.5],
-        pdn_delay_ms: 1.5,
+        lp_nerve_gain: 0.004,
+        py_nerve_gain: 0.001,
+        pd_nerve_gain: 0.0015,
+        lp_lvn_delay_ms: 2.0,
+        py_lvn_delay_ms: 3.0,
+        pd_lvn_delay_ms: 2.5,
+        pd_pdn_delay_ms: 1.5,
         pdn_gain: 0.002,
         pdn_noise_v: 0.01,
         amplitude_drift: 0.2,
@@ -336,7 +340,9 @@ fn the_pdn_sees_pd_alone_and_pd_is_on_the_lvn_too() {
     // And the pdn does not depend on what the lvn shows.
     let lvn_silent = run(
         PreparationParams {
-            nerve_gain: [0.0; 3],
+            lp_nerve_gain: 0.0,
+            py_nerve_gain: 0.0,
+            pd_nerve_gain: 0.0,
             ..params
         },
         2.0,
@@ -355,15 +361,19 @@ fn conduction_delays_shift_the_nerve_signal_and_the_truth_by_their_length() {
         ..realistic()
     };
     let base = PreparationParams {
-        lvn_delay_ms: [0.0; 3],
-        pdn_delay_ms: 0.0,
+        lp_lvn_delay_ms: 0.0,
+        py_lvn_delay_ms: 0.0,
+        pd_lvn_delay_ms: 0.0,
+        pd_pdn_delay_ms: 0.0,
         amplitude_drift: 0.0,
         mains_v: 0.0,
         ..base
     };
     let delayed = PreparationParams {
-        lvn_delay_ms: [3.0; 3],
-        pdn_delay_ms: 1.5,
+        lp_lvn_delay_ms: 3.0,
+        py_lvn_delay_ms: 3.0,
+        pd_lvn_delay_ms: 3.0,
+        pd_pdn_delay_ms: 1.5,
         ..base.clone()
     };
     let (a, b) = (run(base, 3.0), run(delayed, 3.0));
@@ -386,7 +396,9 @@ fn conduction_delays_shift_the_nerve_signal_and_the_truth_by_their_length() {
 #[test]
 fn mains_and_drift_as_the_synthetic_card_has_them() {
     let quiet = PreparationParams {
-        nerve_gain: [0.0; 3],
+        lp_nerve_gain: 0.0,
+        py_nerve_gain: 0.0,
+        pd_nerve_gain: 0.0,
         nerve_noise_v: 0.0,
         pdn_gain: 0.0,
         pdn_noise_v: 0.0,
@@ -411,7 +423,9 @@ fn mains_and_drift_as_the_synthetic_card_has_them() {
     let lp_sizes = |amplitude_drift: f64| {
         let r = run(
             PreparationParams {
-                nerve_gain: [0.004, 0.0, 0.0],
+                lp_nerve_gain: 0.004,
+                py_nerve_gain: 0.0,
+                pd_nerve_gain: 0.0,
                 nerve_noise_v: 0.0,
                 mains_v: 0.0,
                 amplitude_drift,
