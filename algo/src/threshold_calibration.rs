@@ -81,6 +81,50 @@ pub struct CalibrationSettings {
     pub sample_rate_hz: f64,
 }
 
+impl CalibrationSettings {
+    /// The ranges of every field, the one place they are written (the
+    /// configuration's `[classify.threshold]` is checked here too). The span
+    /// is checked only when a level is calibrated.
+    pub fn validate(&self) -> Result<(), AlgoError> {
+        if let Level::Fixed(x) = self.threshold_lp {
+            if !(x.is_finite() && x > 0.0) {
+                return Err(AlgoError::invalid(
+                    "threshold_lp",
+                    format!("{x}: expected a level > 0 (z) or auto"),
+                ));
+            }
+        }
+        if let Level::Fixed(x) = self.threshold_pd {
+            if !x.is_finite() {
+                return Err(AlgoError::invalid(
+                    "threshold_pd",
+                    format!("{x}: expected a finite level (z) or auto"),
+                ));
+            }
+        }
+        if self.lp_resistance == 0 {
+            return Err(AlgoError::invalid(
+                "lp_resistance",
+                "0: expected at least 1 sample",
+            ));
+        }
+        let calibrated = self.threshold_lp == Level::Auto || self.threshold_pd == Level::Auto;
+        if calibrated && self.span_samples < 2 {
+            return Err(AlgoError::invalid(
+                "span_samples",
+                format!("must be at least 2, found {}", self.span_samples),
+            ));
+        }
+        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
+            return Err(AlgoError::invalid(
+                "sample_rate_hz",
+                format!("must be finite and > 0, found {}", self.sample_rate_hz),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A split that was accepted.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Split {
@@ -161,6 +205,7 @@ impl ThresholdCalibrator {
     /// Sizes every buffer; hand-set levels are checked here, and with both hand-set
     /// the calibrator is done at once (no span).
     pub fn new(settings: CalibrationSettings) -> Result<Self, AlgoError> {
+        settings.validate()?;
         let fixed = |l: Level| match l {
             Level::Fixed(x) => Some(x),
             Level::Auto => None,
@@ -191,18 +236,6 @@ impl ThresholdCalibrator {
                     lp_noise_sigma: f32::NAN,
                 }),
             });
-        }
-        if settings.span_samples < 2 {
-            return Err(AlgoError::invalid(
-                "span_samples",
-                format!("must be at least 2, found {}", settings.span_samples),
-            ));
-        }
-        if !(settings.sample_rate_hz.is_finite() && settings.sample_rate_hz > 0.0) {
-            return Err(AlgoError::invalid(
-                "sample_rate_hz",
-                format!("must be finite and > 0, found {}", settings.sample_rate_hz),
-            ));
         }
         let n = settings.span_samples;
         Ok(Self {
@@ -608,6 +641,39 @@ mod tests {
             lp_resistance: 400,
             span_samples: span,
             sample_rate_hz: RATE,
+        }
+    }
+
+    #[test]
+    fn validate_names_the_field_out_of_range() {
+        let named = |s: CalibrationSettings| match s.validate() {
+            Err(AlgoError::InvalidParameter { name, .. }) => name,
+            Ok(()) => "accepted",
+        };
+        let fixed = |lp, pd| settings(Level::Fixed(lp), Level::Fixed(pd), 0);
+        assert_eq!(named(fixed(5.0, 2.0)), "accepted");
+        assert_eq!(named(fixed(5.0, -3.0)), "accepted");
+        assert_eq!(named(fixed(0.0, 2.0)), "threshold_lp");
+        assert_eq!(named(fixed(f32::INFINITY, 2.0)), "threshold_lp");
+        assert_eq!(named(fixed(5.0, f32::NAN)), "threshold_pd");
+        let no_resistance = CalibrationSettings {
+            lp_resistance: 0,
+            ..fixed(5.0, 2.0)
+        };
+        assert_eq!(named(no_resistance), "lp_resistance");
+        // The span matters only when a level is calibrated.
+        assert_eq!(
+            named(settings(Level::Auto, Level::Fixed(2.0), 1)),
+            "span_samples"
+        );
+        assert_eq!(named(settings(Level::Auto, Level::Auto, 2)), "accepted");
+        // What validate accepts, the calibrator takes; what it refuses, it refuses.
+        for s in [
+            fixed(5.0, 2.0),
+            fixed(0.0, 2.0),
+            settings(Level::Auto, Level::Auto, 1),
+        ] {
+            assert_eq!(ThresholdCalibrator::new(s).is_ok(), s.validate().is_ok());
         }
     }
 

@@ -45,6 +45,7 @@ use std::path::Path;
 pub use hybrot_algo::fsm::FsmParams;
 pub use hybrot_algo::safety::SafetyLimits;
 pub use hybrot_algo::stimulation::BurstTrigger;
+pub use hybrot_algo::threshold_calibration::{CalibrationSettings, Level};
 pub use hybrot_algo::{Label, LabelRotation};
 /// The value types of the settings, defined once in the crates that own them; the
 /// file's text resolves to them through their `name` methods.
@@ -556,24 +557,14 @@ pub struct ModelMethod {
 /// The lab's two-electrode threshold classifier.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ThresholdMethod {
-    /// Extracellular LP level (z), or calibrated per preparation (the default).
-    pub threshold_lp: ThresholdLevel,
-    pub lp_resistance_samples: u32,
-    /// Intracellular PD level (z), or calibrated per preparation (the default).
-    pub threshold_pd: ThresholdLevel,
-    /// Samples of the calibration span (`calibration_s` × the sample rate), after
-    /// the normaliser's calibration; used only when a level is `Auto`.
-    pub calibration_samples: usize,
+    /// The calibrator's settings ([`CalibrationSettings::validate`]): each
+    /// level hand-set or calibrated per preparation (`"auto"`, the default),
+    /// the LP resistance (`lp_resistance_samples`), and the span
+    /// (`calibration_s` × the pipeline's rate, after the normaliser's
+    /// calibration; used only when a level is [`Level::Auto`]).
+    pub calibration: CalibrationSettings,
     pub extracellular_channel: usize,
     pub intracellular_channel: usize,
-}
-
-/// A threshold of the threshold classifier: `"auto"` (calibrated from the
-/// calibration span, `hybrot_algo::threshold_calibration`) or set by hand.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ThresholdLevel {
-    Auto,
-    Fixed(f32),
 }
 
 /// Sequence FSM (rectifier).

@@ -9,6 +9,7 @@ use std::fmt::Display;
 use std::ops::{Range, RangeInclusive};
 use std::path::{Path, PathBuf};
 
+use hybrot_algo::threshold::ThresholdParams;
 use hybrot_algo::ElectrodeRole;
 use serde_spanned::Spanned;
 
@@ -16,13 +17,13 @@ use crate::library::Section;
 use crate::raw::{self, Field, Int, Num};
 use crate::span::error_at;
 use crate::{
-    Acquire, AnalogReference, BurstTrigger, CardSettings, CircuitParameters, CircuitSource,
-    Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError, Control, Fsm,
-    Gait, Inject, Label, LabelRotation, Method, ModelKind, ModelMethod, Passthrough, Pipeline,
-    Policy, PreparationParams, PublisherWait, PyloricModelSettings, Realtime, Record, RescueParams,
-    Respawn, Robot, RobotKind, RobotSettings, RobotUdp, SafetyLimits, SampleEncoding, Settings,
-    SquareParams, SquareSettings, SyntheticParams, SyntheticSettings, ThresholdLevel,
-    ThresholdMethod, Wait, WindowStage,
+    Acquire, AnalogReference, BurstTrigger, CalibrationSettings, CardSettings, CircuitParameters,
+    CircuitSource, Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError,
+    Control, Fsm, Gait, Inject, Label, LabelRotation, Level, Method, ModelKind, ModelMethod,
+    Passthrough, Pipeline, Policy, PreparationParams, PublisherWait, PyloricModelSettings,
+    Realtime, Record, RescueParams, Respawn, Robot, RobotKind, RobotSettings, RobotUdp,
+    SafetyLimits, SampleEncoding, Settings, SquareParams, SquareSettings, SyntheticParams,
+    SyntheticSettings, ThresholdMethod, Wait, WindowStage,
 };
 use hybrot_preparation::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
 use hybrot_preparation::pyloric_model::preparation::{default_channel_signals, ChannelSignal};
@@ -234,24 +235,18 @@ impl Cx<'_> {
             .map(|x| x as f32)
     }
 
-    /// A threshold: `"auto"` (also when absent) or a number that fits an f32 and
-    /// passes `ok`.
-    fn level(
-        &self,
-        f: &Field<raw::NumOrAuto>,
-        key: &str,
-        expected: &str,
-        ok: impl Fn(f64) -> bool,
-    ) -> Res<ThresholdLevel> {
+    /// A threshold: `"auto"` (also when absent) or a finite number that fits an
+    /// f32 (its range is the library's).
+    fn level(&self, f: &Field<raw::NumOrAuto>, key: &str) -> Res<Level> {
         let Some(v) = f else {
-            return Ok(ThresholdLevel::Auto);
+            return Ok(Level::Auto);
         };
         match v.get_ref() {
-            raw::NumOrAuto::Str(s) if s == "auto" => Ok(ThresholdLevel::Auto),
-            raw::NumOrAuto::Num(x) if x.is_finite() && x.abs() <= f64::from(f32::MAX) && ok(*x) => {
-                Ok(ThresholdLevel::Fixed(*x as f32))
+            raw::NumOrAuto::Str(s) if s == "auto" => Ok(Level::Auto),
+            raw::NumOrAuto::Num(x) if x.is_finite() && x.abs() <= f64::from(f32::MAX) => {
+                Ok(Level::Fixed(*x as f32))
             }
-            _ => Err(self.expected(v, key, expected)),
+            _ => Err(self.expected(v, key, "\"auto\" or a number (z-units)")),
         }
     }
 
@@ -1273,25 +1268,16 @@ impl Cx<'_> {
     ) -> Res<ThresholdMethod> {
         let default = raw::Threshold::default();
         let t = c.threshold.as_ref().map_or(&default, |t| t.get_ref());
-        let threshold_lp = self.level(
-            &t.threshold_lp,
-            "classify.threshold.threshold_lp",
-            "\"auto\" or a number > 0 (z-units)",
-            |x| x > 0.0,
-        )?;
-        let lp_resistance_samples = self.int(
+        let k = |name: &str| format!("classify.threshold.{name}");
+        let threshold_lp = self.level(&t.threshold_lp, &k("threshold_lp"))?;
+        let lp_resistance = self.int(
             &t.lp_resistance_samples,
-            "classify.threshold.lp_resistance_samples",
-            400,
-            1..=U32_MAX,
-            "an integer >= 1 (samples)",
+            &k("lp_resistance_samples"),
+            i128::from(ThresholdParams::default().lp_resistance),
+            0..=U32_MAX,
+            "a whole number of samples",
         )? as u32;
-        let threshold_pd = self.level(
-            &t.threshold_pd,
-            "classify.threshold.threshold_pd",
-            "\"auto\" or a number (z-units)",
-            |_| true,
-        )?;
+        let threshold_pd = self.level(&t.threshold_pd, &k("threshold_pd"))?;
         let calibration_s = self.num(
             &t.calibration_s,
             "classify.threshold.calibration_s",
@@ -1328,11 +1314,40 @@ impl Cx<'_> {
                 ),
             ));
         }
-        Ok(ThresholdMethod {
+        let calibration = CalibrationSettings {
             threshold_lp,
-            lp_resistance_samples,
             threshold_pd,
-            calibration_samples,
+            lp_resistance,
+            span_samples: calibration_samples,
+            sample_rate_hz: rate_hz,
+        };
+        calibration.validate().map_err(|e| {
+            let written = [
+                ("threshold_lp", "threshold_lp", span_of(&t.threshold_lp)),
+                ("threshold_pd", "threshold_pd", span_of(&t.threshold_pd)),
+                (
+                    "lp_resistance",
+                    "lp_resistance_samples",
+                    span_of(&t.lp_resistance_samples),
+                ),
+                ("span_samples", "calibration_s", span_of(&t.calibration_s)),
+            ];
+            let keys: Vec<String> = written.iter().map(|(_, key, _)| k(key)).collect();
+            let elsewhere: Vec<Elsewhere<'_>> = written
+                .iter()
+                .zip(&keys)
+                .map(|((param, _, span), key)| Elsewhere::at(param, key, span.clone()))
+                .collect();
+            self.refused(
+                &Section::absent_named("classify.threshold"),
+                e,
+                "the threshold calibration",
+                span_of(&c.threshold),
+                &elsewhere,
+            )
+        })?;
+        Ok(ThresholdMethod {
+            calibration,
             extracellular_channel,
             intracellular_channel,
         })

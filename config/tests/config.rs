@@ -43,8 +43,12 @@ fn sim_toml_parses_with_thesis_parameters() {
     let t = s.classify.threshold.as_ref().unwrap();
     // Set by hand in sim.toml (the defaults are "auto").
     assert_eq!(
-        (t.threshold_lp, t.lp_resistance_samples, t.threshold_pd),
-        (ThresholdLevel::Fixed(5.0), 400, ThresholdLevel::Fixed(2.0))
+        (
+            t.calibration.threshold_lp,
+            t.calibration.lp_resistance,
+            t.calibration.threshold_pd
+        ),
+        (Level::Fixed(5.0), 400, Level::Fixed(2.0))
     );
     assert_eq!(s.fsm.params, FsmParams::default());
     assert_eq!(
@@ -115,10 +119,11 @@ fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
         d.classify.threshold.as_ref().unwrap(),
     );
     assert_eq!(
-        (t.threshold_lp, t.threshold_pd),
-        (ThresholdLevel::Fixed(5.0), ThresholdLevel::Fixed(2.0))
+        (t.calibration.threshold_lp, t.calibration.threshold_pd),
+        (Level::Fixed(5.0), Level::Fixed(2.0))
     );
-    (t.threshold_lp, t.threshold_pd) = (dt.threshold_lp, dt.threshold_pd);
+    (t.calibration.threshold_lp, t.calibration.threshold_pd) =
+        (dt.calibration.threshold_lp, dt.calibration.threshold_pd);
     s.file = d.file.clone();
     s.text = d.text.clone();
     assert_eq!(s, d);
@@ -198,8 +203,8 @@ fn lab_toml_is_sim_toml_on_a_comedi_board() {
     same.acquire.card = sim.acquire.card.clone();
     let t = same.classify.threshold.as_mut().unwrap();
     assert_eq!(
-        (t.threshold_lp, t.threshold_pd),
-        (ThresholdLevel::Auto, ThresholdLevel::Auto)
+        (t.calibration.threshold_lp, t.calibration.threshold_pd),
+        (Level::Auto, Level::Auto)
     );
     same.classify.threshold = sim.classify.threshold.clone();
     // No robot is connected in the lab by default.
@@ -392,10 +397,13 @@ fn empty_file_gives_the_documented_defaults() {
         Classify {
             method: Method::Threshold,
             threshold: Some(ThresholdMethod {
-                threshold_lp: ThresholdLevel::Auto,
-                lp_resistance_samples: 400,
-                threshold_pd: ThresholdLevel::Auto,
-                calibration_samples: 100_000,
+                calibration: CalibrationSettings {
+                    threshold_lp: Level::Auto,
+                    lp_resistance: 400,
+                    threshold_pd: Level::Auto,
+                    span_samples: 100_000,
+                    sample_rate_hz: 10_000.0,
+                },
                 extracellular_channel: 0,
                 intracellular_channel: 1
             }),
@@ -1716,7 +1724,11 @@ fn classify_rules() {
         &format!("{t}lp_resistance_samples = 0\n"),
         2,
         25,
-        &["classify.threshold.lp_resistance_samples", ">= 1"],
+        &[
+            "classify.threshold.lp_resistance_samples",
+            "at least 1 sample",
+            "found 0",
+        ],
     );
     check(
         &format!("{t}threshold_pd = -inf\n"),
@@ -1730,7 +1742,7 @@ fn classify_rules() {
         16,
         &[
             "classify.threshold.threshold_lp",
-            "\"auto\" or a number > 0",
+            "\"auto\" or a number (z-units)",
             "found \"automatic\"",
         ],
     );
@@ -2574,8 +2586,13 @@ fn model_paths_are_relative_to_the_config_file() {
     assert_eq!(s.classify.method.name(), "mlp");
     // The threshold settings stay resolved for training and evaluation.
     assert_eq!(
-        s.classify.threshold.as_ref().unwrap().threshold_lp,
-        ThresholdLevel::Auto
+        s.classify
+            .threshold
+            .as_ref()
+            .unwrap()
+            .calibration
+            .threshold_lp,
+        Level::Auto
     );
 
     // One electrode and a trained sorter: no threshold classifier, and no error
@@ -2653,17 +2670,21 @@ fn threshold_levels_are_auto_by_default_and_numbers_by_hand() {
     .unwrap();
     let s = load(&cfg).unwrap();
     let t = s.classify.threshold.unwrap();
-    assert_eq!(t.threshold_lp, ThresholdLevel::Fixed(4.0));
-    assert_eq!(t.threshold_pd, ThresholdLevel::Auto);
-    assert_eq!(t.calibration_samples, 25_000);
+    assert_eq!(t.calibration.threshold_lp, Level::Fixed(4.0));
+    assert_eq!(t.calibration.threshold_pd, Level::Auto);
+    assert_eq!(t.calibration.span_samples, 25_000);
     // lab.toml and model.toml calibrate; model.toml over 5 s.
     for (name, samples) in [("lab.toml", 100_000), ("model.toml", 50_000)] {
         let path = format!("{}/../config/{name}", env!("CARGO_MANIFEST_DIR"));
         let s = load_for_analysis(std::path::Path::new(&path)).unwrap();
         let t = s.classify.threshold.unwrap();
         assert_eq!(
-            (t.threshold_lp, t.threshold_pd, t.calibration_samples),
-            (ThresholdLevel::Auto, ThresholdLevel::Auto, samples),
+            (
+                t.calibration.threshold_lp,
+                t.calibration.threshold_pd,
+                t.calibration.span_samples
+            ),
+            (Level::Auto, Level::Auto, samples),
             "{name}"
         );
     }

@@ -54,8 +54,12 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
     // The thresholds are calibrated, over 5 s (PY passes the thesis's 5 z here).
     let t = s.classify.threshold.as_ref().unwrap();
     assert_eq!(
-        (t.threshold_lp, t.threshold_pd, t.calibration_samples),
-        (ThresholdLevel::Auto, ThresholdLevel::Auto, 50_000)
+        (
+            t.calibration.threshold_lp,
+            t.calibration.threshold_pd,
+            t.calibration.span_samples
+        ),
+        (Level::Auto, Level::Auto, 50_000)
     );
     // Everything else is sim.toml's.
     let sim = parse(SIM, "sim.toml").unwrap();

@@ -10,7 +10,7 @@
 use std::path::Path;
 
 use hybrot_analysis::evaluate::{label_of, period_jaccard, truth_reference};
-use hybrot_config::{Settings, ThresholdLevel};
+use hybrot_config::{Level, Settings};
 use hybrot_sorting::offline::{front_end_of, sort_threshold, threshold_labels_calibrated};
 
 fn main() -> anyhow::Result<()> {
@@ -28,22 +28,22 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let first = replayed.samples[0];
     let last = *replayed.samples.last().unwrap_or(&first);
-    let with = |lp: ThresholdLevel, pd: ThresholdLevel| -> anyhow::Result<Settings> {
+    let with = |lp: Level, pd: Level| -> anyhow::Result<Settings> {
         let mut s = base.clone();
         let t = s
             .classify
             .threshold
             .as_mut()
             .ok_or_else(|| anyhow::anyhow!("no threshold classifier in {config}"))?;
-        t.threshold_lp = lp;
-        t.threshold_pd = pd;
+        t.calibration.threshold_lp = lp;
+        t.calibration.threshold_pd = pd;
         Ok(s)
     };
     let span = base
         .classify
         .threshold
         .as_ref()
-        .map_or(0, |t| t.calibration_samples) as u64;
+        .map_or(0, |t| t.calibration.span_samples) as u64;
     println!(
         "{file}: samples {first}..={last}; calibration span {span} samples (ends at {})",
         first + span
@@ -52,14 +52,10 @@ fn main() -> anyhow::Result<()> {
         "thresholds | LP PY PD mean (scored span) | LP PY PD mean (after the calibration span)"
     );
     for (name, lp, pd) in [
-        (
-            "5 / 2 by hand",
-            ThresholdLevel::Fixed(5.0),
-            ThresholdLevel::Fixed(2.0),
-        ),
-        ("auto / 2", ThresholdLevel::Auto, ThresholdLevel::Fixed(2.0)),
-        ("5 / auto", ThresholdLevel::Fixed(5.0), ThresholdLevel::Auto),
-        ("auto / auto", ThresholdLevel::Auto, ThresholdLevel::Auto),
+        ("5 / 2 by hand", Level::Fixed(5.0), Level::Fixed(2.0)),
+        ("auto / 2", Level::Auto, Level::Fixed(2.0)),
+        ("5 / auto", Level::Fixed(5.0), Level::Auto),
+        ("auto / auto", Level::Auto, Level::Auto),
     ] {
         let s = with(lp, pd)?;
         let (_, cal) = threshold_labels_calibrated(&replayed, &s)?;

@@ -7,11 +7,9 @@
 //! checks it against a replay through the stage processes.
 
 use hybrot_algo::fsm::{Onset, SequenceFsm};
-use hybrot_algo::threshold_calibration::{
-    CalibratedThreshold, Calibration, CalibrationSettings, Level,
-};
+use hybrot_algo::threshold_calibration::{CalibratedThreshold, Calibration};
 use hybrot_algo::{ElectrodeRole, Label};
-use hybrot_config::{Method, ModelKind, ModelMethod, Settings, ThresholdLevel, ThresholdMethod};
+use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_recording::Recording;
 
 use crate::frontend::{FrontEnd, Replayed};
@@ -44,21 +42,6 @@ pub fn threshold_labels(replayed: &Replayed, settings: &Settings) -> Result<Vec<
     threshold_labels_calibrated(replayed, settings).map(|(labels, _)| labels)
 }
 
-/// The classify stage's calibration settings for the threshold classifier.
-pub fn calibration_settings(t: &ThresholdMethod, settings: &Settings) -> CalibrationSettings {
-    let level = |l: ThresholdLevel| match l {
-        ThresholdLevel::Auto => Level::Auto,
-        ThresholdLevel::Fixed(x) => Level::Fixed(x),
-    };
-    CalibrationSettings {
-        threshold_lp: level(t.threshold_lp),
-        threshold_pd: level(t.threshold_pd),
-        lp_resistance: t.lp_resistance_samples,
-        span_samples: t.calibration_samples,
-        sample_rate_hz: settings.pipeline.sample_rate_hz,
-    }
-}
-
 /// The threshold classifier's label of every replayed sample, as the classify stage
 /// labels them (the same [`CalibratedThreshold`]: noise over the calibration span when
 /// a threshold is `"auto"`), and the calibration (`None` when the recording ends
@@ -80,7 +63,7 @@ pub fn threshold_labels_calibrated(
             "the threshold classifier needs the extracellular and intracellular channels",
         ));
     };
-    let mut c = CalibratedThreshold::new(calibration_settings(t, settings))?;
+    let mut c = CalibratedThreshold::new(t.calibration)?;
     let labels = e.iter().zip(i).map(|(&e, &i)| c.classify(e, i)).collect();
     Ok((labels, c.calibration().copied()))
 }

@@ -14,7 +14,7 @@ use hybrot_analysis::evaluate::{
     sample_rate_of, switches, truth_reference, CalibrationLengths, EvaluationReport, ExcludedSpan,
     InternalReport, MatchWindow, Reference, Sorting,
 };
-use hybrot_config::{Method, ModelKind, Settings, ThresholdLevel};
+use hybrot_config::{Level, Method, ModelKind, Settings};
 use hybrot_recording::{BurstEventRecord, Recording, TraceRecord};
 
 use crate::frontend::Replayed;
@@ -199,9 +199,9 @@ fn resort(settings: &Settings, replayed: &Replayed) -> Result<Sorted, SortError>
 /// threshold is `"auto"`: it labels noise over that span.
 pub fn threshold_calibration(settings: &Settings) -> Option<u64> {
     let t = settings.classify.threshold.as_ref()?;
-    let auto = matches!(t.threshold_lp, ThresholdLevel::Auto)
-        || matches!(t.threshold_pd, ThresholdLevel::Auto);
-    auto.then_some(t.calibration_samples as u64)
+    let c = &t.calibration;
+    let auto = c.threshold_lp == Level::Auto || c.threshold_pd == Level::Auto;
+    auto.then_some(c.span_samples as u64)
 }
 
 /// The calibration lengths of a pipeline whose sorter is the threshold

@@ -30,7 +30,6 @@ use hybrot_ipc_schema::{
 use hybrot_runtime::{
     monotonic_ns, run_loop, GapCounter, Next, Rate, StageArgs, StageInput, StageRuntime,
 };
-use hybrot_sorting::offline::calibration_settings;
 use hybrot_sorting::pipeline::{load_sorter, load_spike_sorter};
 use hybrot_sorting::spike_report::DEFAULT_MIN_CONFIDENCE;
 use hybrot_sorting::spikes::SortedSpike;
@@ -151,11 +150,11 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
         anyhow::bail!("the threshold classifier needs two electrodes (pipeline.channels has one)");
     };
     // The offline re-sort builds the same classifier from the same settings.
-    let mut classifier = CalibratedThreshold::new(calibration_settings(th, settings))?;
+    let mut classifier = CalibratedThreshold::new(th.calibration)?;
     if classifier.calibration().is_none() {
         tracing::info!(
             "threshold classifier: calibrating over the first {} samples (labelled noise meanwhile)",
-            th.calibration_samples
+            th.calibration.span_samples
         );
     }
     let (extra, intra) = (th.extracellular_channel, th.intracellular_channel);
