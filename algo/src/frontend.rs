@@ -4,18 +4,78 @@
 //! through [`FrontEnd::push_sample`]; offline training and evaluation run whole
 //! recordings through [`FrontEnd::replay`], which is the same call in a loop.
 
+use crate::window::MAX_WINDOW_LEN;
 use crate::{AlgoError, Normaliser, WindowInfo, Windower};
 
-/// What the window stage does, as numbers.
+/// What the window stage does, as numbers: the configuration's `[window]`
+/// resolves to this (its ranges are [`Self::validate`]'s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrontEndSettings {
+    /// The pipeline's rate.
     pub sample_rate_hz: f64,
+    /// The pipeline's channels.
     pub channels: usize,
+    /// Samples the normaliser calibrates over before anything is emitted.
     pub calibration_samples: u64,
     pub window_samples: usize,
+    /// Samples between the starts of consecutive windows.
     pub hop_samples: usize,
     /// Index of the channel that is windowed (the extracellular electrode).
     pub window_channel: usize,
+}
+
+impl FrontEndSettings {
+    /// Every field's range, the one place it is written; a refusal names the
+    /// field (two, `a/b`, for a rule between them).
+    pub fn validate(&self) -> Result<(), AlgoError> {
+        if self.window_channel >= self.channels {
+            return Err(AlgoError::invalid(
+                "window_channel",
+                format!(
+                    "channel {} does not exist ({} channels)",
+                    self.window_channel, self.channels
+                ),
+            ));
+        }
+        if self.calibration_samples == 0 {
+            return Err(AlgoError::invalid(
+                "calibration_samples",
+                "0: expected at least one sample",
+            ));
+        }
+        if self.window_samples < 2 {
+            return Err(AlgoError::invalid(
+                "window_samples",
+                format!("{}: expected at least 2 samples", self.window_samples),
+            ));
+        }
+        if self.window_samples > MAX_WINDOW_LEN {
+            return Err(AlgoError::invalid(
+                "window_samples",
+                format!(
+                    "{}: expected at most {MAX_WINDOW_LEN} samples",
+                    self.window_samples
+                ),
+            ));
+        }
+        if self.hop_samples == 0 {
+            return Err(AlgoError::invalid(
+                "hop_samples",
+                "0: expected at least 1 sample",
+            ));
+        }
+        if self.hop_samples > self.window_samples {
+            return Err(AlgoError::invalid(
+                "hop_samples/window_samples",
+                format!(
+                    "a hop of {} samples: expected at most window_samples = {} (a longer hop \
+                     would skip samples)",
+                    self.hop_samples, self.window_samples
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Windows in arrival order, stored flat.
@@ -69,15 +129,7 @@ pub struct FrontEnd {
 
 impl FrontEnd {
     pub fn new(settings: FrontEndSettings) -> Result<Self, AlgoError> {
-        if settings.window_channel >= settings.channels {
-            return Err(AlgoError::invalid(
-                "window_channel",
-                format!(
-                    "channel {} does not exist ({} channels)",
-                    settings.window_channel, settings.channels
-                ),
-            ));
-        }
+        settings.validate()?;
         Ok(Self {
             settings,
             normaliser: Normaliser::new(settings.channels, settings.calibration_samples)?,
@@ -189,6 +241,72 @@ mod tests {
             window_samples: 20,
             hop_samples: 10,
             window_channel: 0,
+        }
+    }
+
+    #[test]
+    fn validate_names_the_field_out_of_range_and_new_refuses_the_same() {
+        let named = |s: FrontEndSettings| match s.validate() {
+            Err(AlgoError::InvalidParameter { name, .. }) => name,
+            Ok(()) => "accepted",
+        };
+        let d = settings();
+        let cases = [
+            (d, "accepted"),
+            (
+                FrontEndSettings {
+                    window_channel: 2,
+                    ..d
+                },
+                "window_channel",
+            ),
+            (
+                FrontEndSettings {
+                    calibration_samples: 0,
+                    ..d
+                },
+                "calibration_samples",
+            ),
+            (
+                FrontEndSettings {
+                    window_samples: 1,
+                    hop_samples: 1,
+                    ..d
+                },
+                "window_samples",
+            ),
+            (
+                FrontEndSettings {
+                    window_samples: MAX_WINDOW_LEN + 1,
+                    ..d
+                },
+                "window_samples",
+            ),
+            (
+                FrontEndSettings {
+                    hop_samples: 0,
+                    ..d
+                },
+                "hop_samples",
+            ),
+            (
+                FrontEndSettings {
+                    hop_samples: 21,
+                    ..d
+                },
+                "hop_samples/window_samples",
+            ),
+            (
+                FrontEndSettings {
+                    hop_samples: 20,
+                    ..d
+                },
+                "accepted",
+            ),
+        ];
+        for (s, expected) in cases {
+            assert_eq!(named(s), expected, "{s:?}");
+            assert_eq!(FrontEnd::new(s).is_ok(), expected == "accepted", "{s:?}");
         }
     }
 

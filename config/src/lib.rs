@@ -28,8 +28,8 @@
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! let text = "[window]\ncalibration_s = 2.5\n";
 //! let settings = hybrot_config::parse(text, "short.toml")?;
-//! assert_eq!(settings.window.calibration_samples, 25_000); // at the default 10 kHz
-//! assert_eq!(settings.window.hop_samples, 100); // absent = default
+//! assert_eq!(settings.window.front_end.calibration_samples, 25_000); // at the default 10 kHz
+//! assert_eq!(settings.window.front_end.hop_samples, 100); // absent = default
 //! assert_eq!(settings.text, text);
 //!
 //! let bad = hybrot_config::parse("[window]\nwindow_samples = 1000\n", "bad.toml");
@@ -42,6 +42,7 @@
 
 use std::path::Path;
 
+pub use hybrot_algo::frontend::FrontEndSettings;
 pub use hybrot_algo::fsm::FsmParams;
 pub use hybrot_algo::safety::SafetyLimits;
 pub use hybrot_algo::stimulation::BurstTrigger;
@@ -472,12 +473,11 @@ pub enum Wait {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct WindowStage {
-    /// Normaliser calibration length (`calibration_s` in the file).
-    pub calibration_samples: u64,
-    pub window_samples: usize,
-    pub hop_samples: usize,
-    /// Channel that is cut into windows.
-    pub window_channel: usize,
+    /// What the stage computes ([`FrontEndSettings::validate`]): the
+    /// normaliser's calibration (`calibration_s` in the file, in samples), the
+    /// window and hop, the windowed channel, at the pipeline's rate and
+    /// channels.
+    pub front_end: FrontEndSettings,
     pub wait: Wait,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,

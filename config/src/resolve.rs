@@ -10,6 +10,7 @@ use std::ops::{Range, RangeInclusive};
 use std::path::{Path, PathBuf};
 
 use hybrot_algo::threshold::ThresholdParams;
+use hybrot_algo::window::MAX_LIVE_WINDOW_SAMPLES;
 use hybrot_algo::ElectrodeRole;
 use serde_spanned::Spanned;
 
@@ -19,11 +20,11 @@ use crate::span::error_at;
 use crate::{
     Acquire, AnalogReference, BurstTrigger, CalibrationSettings, CardSettings, CircuitParameters,
     CircuitSource, Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError,
-    Control, Fsm, Gait, Inject, Label, LabelRotation, Level, Method, ModelKind, ModelMethod,
-    Passthrough, Pipeline, Policy, PreparationParams, PublisherWait, PyloricModelSettings,
-    Realtime, Record, RescueParams, Respawn, Robot, RobotKind, RobotSettings, RobotUdp,
-    SafetyLimits, SampleEncoding, Settings, SquareParams, SquareSettings, SyntheticParams,
-    SyntheticSettings, ThresholdMethod, Wait, WindowStage,
+    Control, FrontEndSettings, Fsm, Gait, Inject, Label, LabelRotation, Level, Method, ModelKind,
+    ModelMethod, Passthrough, Pipeline, Policy, PreparationParams, PublisherWait,
+    PyloricModelSettings, Realtime, Record, RescueParams, Respawn, Robot, RobotKind, RobotSettings,
+    RobotUdp, SafetyLimits, SampleEncoding, Settings, SquareParams, SquareSettings,
+    SyntheticParams, SyntheticSettings, ThresholdMethod, Wait, WindowStage,
 };
 use hybrot_preparation::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
 use hybrot_preparation::pyloric_model::preparation::{default_channel_signals, ChannelSignal};
@@ -1103,30 +1104,22 @@ impl Cx<'_> {
                 ),
             ));
         }
+        // The window travels in one IPC payload: the live pipeline's limit,
+        // below the algorithm's own.
         let window_samples = self.int(
             &w.window_samples,
             "window.window_samples",
             200,
-            2..=512,
-            "an integer in 2..=512",
+            0..=MAX_LIVE_WINDOW_SAMPLES as i128,
+            &format!("an integer of at most {MAX_LIVE_WINDOW_SAMPLES} (the window payload's size)"),
         )? as usize;
         let hop_samples = self.int(
             &w.hop_samples,
             "window.hop_samples",
             100,
-            1..=U32_MAX,
-            "an integer >= 1",
+            0..=U32_MAX,
+            "a whole number of samples",
         )? as usize;
-        if hop_samples > window_samples {
-            return Err(self.err(
-                later(&[span_of(&w.window_samples), span_of(&w.hop_samples)]),
-                "window.hop_samples",
-                format!(
-                    "expected at most window.window_samples = {window_samples} (a longer hop \
-                     would skip samples), found {hop_samples}"
-                ),
-            ));
-        }
         let window_channel = self.channel(
             &w.window_channel,
             "window.window_channel",
@@ -1134,11 +1127,43 @@ impl Cx<'_> {
             &rp.channels,
             p.channels.len(),
         )?;
-        Ok(WindowStage {
+        let front_end = FrontEndSettings {
+            sample_rate_hz: p.sample_rate_hz,
+            channels: p.channels.len(),
             calibration_samples: samples as u64,
             window_samples,
             hop_samples,
             window_channel,
+        };
+        front_end.validate().map_err(|e| {
+            let elsewhere = [
+                Elsewhere::at(
+                    "window_samples",
+                    "window.window_samples",
+                    span_of(&w.window_samples),
+                ),
+                Elsewhere::at("hop_samples", "window.hop_samples", span_of(&w.hop_samples)),
+                Elsewhere::at(
+                    "calibration_samples",
+                    "window.calibration_s",
+                    span_of(&w.calibration_s),
+                ),
+                Elsewhere::at(
+                    "window_channel",
+                    "window.window_channel",
+                    span_of(&w.window_channel),
+                ),
+            ];
+            self.refused(
+                &Section::absent_named("window"),
+                e,
+                "the window stage",
+                None,
+                &elsewhere,
+            )
+        })?;
+        Ok(WindowStage {
+            front_end,
             wait: self.wait(&w.wait, "window.wait")?,
             cpu: self.cpu(&w.cpu, "window.cpu")?,
         })

@@ -37,8 +37,14 @@ fn sim_toml_parses_with_thesis_parameters() {
             lock_memory: true
         }
     );
-    assert_eq!(s.window.calibration_samples, 50_000);
-    assert_eq!((s.window.window_samples, s.window.hop_samples), (200, 100));
+    assert_eq!(s.window.front_end.calibration_samples, 50_000);
+    assert_eq!(
+        (
+            s.window.front_end.window_samples,
+            s.window.front_end.hop_samples
+        ),
+        (200, 100)
+    );
     assert_eq!(s.classify.method, Method::Threshold);
     let t = s.classify.threshold.as_ref().unwrap();
     // Set by hand in sim.toml (the defaults are "auto").
@@ -384,10 +390,14 @@ fn empty_file_gives_the_documented_defaults() {
     assert_eq!(
         s.window,
         WindowStage {
-            calibration_samples: 50_000,
-            window_samples: 200,
-            hop_samples: 100,
-            window_channel: 0,
+            front_end: FrontEndSettings {
+                sample_rate_hz: 10_000.0,
+                channels: 2,
+                calibration_samples: 50_000,
+                window_samples: 200,
+                hop_samples: 100,
+                window_channel: 0,
+            },
             wait: Wait::Event,
             cpu: None
         }
@@ -521,7 +531,7 @@ fn section_defaults_apply_when_only_the_selector_is_given() {
 fn conversions() {
     let s = ok("[pipeline]\nsample_rate_hz = 20000\n[window]\ncalibration_s = 0.25\n");
     assert_eq!(s.pipeline.sample_period_ns(), 50_000);
-    assert_eq!(s.window.calibration_samples, 5000);
+    assert_eq!(s.window.front_end.calibration_samples, 5000);
     let s = ok("[acquire]\nspin_us = 2.5\n[acquire.realtime]\nfifo_priority = 0\ncpu = 3\n");
     assert_eq!(s.acquire.spin_ns, 2500);
     assert_eq!(s.acquire.realtime.fifo_priority, None);
@@ -1592,6 +1602,7 @@ fn window_rules() {
     assert_eq!(
         ok("[window]\ncalibration_s = 0.00005\n")
             .window
+            .front_end
             .calibration_samples,
         1
     );
@@ -1599,19 +1610,22 @@ fn window_rules() {
         "[window]\nwindow_samples = 1\n",
         2,
         18,
-        &["window.window_samples", "2..=512", "found 1"],
+        &["window.window_samples", "at least 2 samples", "found 1"],
     );
     check(
         "[window]\nwindow_samples = 513\n",
         2,
         18,
-        &["window.window_samples", "2..=512"],
+        &[
+            "window.window_samples",
+            "at most 512 (the window payload's size)",
+        ],
     );
     check(
         "[window]\nhop_samples = 0\n",
         2,
         15,
-        &["window.hop_samples", ">= 1", "found 0"],
+        &["window.hop_samples", "at least 1 sample", "found 0"],
     );
     check(
         "[window]\nwait = \"poll\"\n",
@@ -1643,7 +1657,7 @@ fn hop_longer_than_window_points_at_the_later_key() {
         15,
         &[
             "window.hop_samples",
-            "at most window.window_samples = 100",
+            "at most window_samples = 100",
             "found 101",
         ],
     );
@@ -1651,14 +1665,22 @@ fn hop_longer_than_window_points_at_the_later_key() {
         "[window]\nhop_samples = 101\nwindow_samples = 100\n",
         3,
         18,
-        &["window.hop_samples", "at most window.window_samples = 100"],
+        &[
+            "window.window_samples",
+            "a hop of 101 samples",
+            "at most window_samples = 100",
+        ],
     );
     // Against the default hop (100).
     check(
         "[window]\nwindow_samples = 50\n",
         2,
         18,
-        &["window.hop_samples", "at most window.window_samples = 50"],
+        &[
+            "window.window_samples",
+            "a hop of 100 samples",
+            "at most window_samples = 50",
+        ],
     );
     ok("[window]\nwindow_samples = 100\nhop_samples = 100\n");
 }

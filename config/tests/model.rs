@@ -129,6 +129,7 @@ fn the_realistic_testbed_is_model_toml_with_the_realistic_options() {
     let base = parse(MODEL, "model.toml").unwrap();
     let mut same = s.clone();
     same.pipeline.channels = base.pipeline.channels.clone();
+    same.window.front_end.channels = base.window.front_end.channels;
     same.acquire.card = base.acquire.card.clone();
     same.classify.electrode_roles = base.classify.electrode_roles.clone();
     same.classify.threshold = base.classify.threshold.clone();

@@ -48,8 +48,9 @@ pub const MAX_CHANNELS: usize = 4;
 pub const MAX_BLOCK_SAMPLES: usize = 64;
 /// Most stage stamps one trace header carries.
 pub const MAX_STAMPS: usize = 8;
-/// Longest analysis window a [`Window`] carries.
-pub const MAX_WINDOW_SAMPLES: usize = 512;
+/// Longest analysis window a [`Window`] carries (the configuration refuses a
+/// longer `window.window_samples`).
+pub const MAX_WINDOW_SAMPLES: usize = hybrot_algo::window::MAX_LIVE_WINDOW_SAMPLES;
 /// Marker for "no sample" in `u64` sample-index fields.
 pub const NO_SAMPLE: u64 = u64::MAX;
 

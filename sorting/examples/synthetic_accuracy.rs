@@ -16,7 +16,7 @@ use hybrot_sorting::frontend::{
     Replayed,
 };
 use hybrot_sorting::kmeans::FeatureSet;
-use hybrot_sorting::pipeline::{front_end_settings, pipeline_signature};
+use hybrot_sorting::pipeline::pipeline_signature;
 use hybrot_sorting::train::{sort_windows, train, SorterKind, TrainOptions, TrainingData};
 use hybrot_sorting::Sorter;
 
@@ -46,7 +46,7 @@ fn synthetic(seed: u64, seconds: f64) -> anyhow::Result<Synthetic> {
     spikes.sort_by_key(|s| s.1);
     onsets.sort_by_key(|s| s.1);
     let idx: Vec<u64> = (0..r.extracellular.len() as u64).collect();
-    let replayed = FrontEnd::new(front_end_settings(&Settings::default()))?
+    let replayed = FrontEnd::new(Settings::default().window.front_end)?
         .replay(&idx, &[r.extracellular, r.intracellular])?;
     Ok(Synthetic {
         replayed,

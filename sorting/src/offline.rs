@@ -13,7 +13,7 @@ use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_recording::Recording;
 
 use crate::frontend::{FrontEnd, Replayed};
-use crate::pipeline::{front_end_settings, load_sorter, load_spike_sorter};
+use crate::pipeline::{load_sorter, load_spike_sorter};
 use crate::train::{sort_spike_samples, sort_windows, OfflineSort};
 use crate::{ModelFile, SortError};
 
@@ -27,11 +27,11 @@ pub fn front_end_of(rec: &Recording, settings: &Settings) -> Result<Replayed, So
             "the recording has no /acq/samples to train or evaluate on",
         ));
     }
-    let replayed = FrontEnd::new(front_end_settings(settings))?.replay(&index, &channels)?;
+    let replayed = FrontEnd::new(settings.window.front_end)?.replay(&index, &channels)?;
     if replayed.windows.is_empty() {
         return Err(SortError::data(format!(
             "the recording is too short: no window after the {} s normaliser calibration",
-            settings.window.calibration_samples as f64 / settings.pipeline.sample_rate_hz
+            settings.window.front_end.calibration_samples as f64 / settings.pipeline.sample_rate_hz
         )));
     }
     Ok(replayed)

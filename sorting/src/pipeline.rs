@@ -3,7 +3,6 @@
 
 use hybrot_config::{ModelMethod, Settings};
 
-use crate::frontend::FrontEndSettings;
 use crate::model::{ModelFile, PipelineSignature, CENTRING, NORMALISER};
 use crate::sorter::Sorter;
 use crate::spikes::SpikeSorter;
@@ -11,7 +10,7 @@ use crate::SortError;
 
 /// What the configured window stage does, as a model records it.
 pub fn pipeline_signature(settings: &Settings) -> PipelineSignature {
-    let w = &settings.window;
+    let w = &settings.window.front_end;
     PipelineSignature {
         sample_rate_hz: settings.pipeline.sample_rate_hz,
         window_samples: w.window_samples,
@@ -25,20 +24,6 @@ pub fn pipeline_signature(settings: &Settings) -> PipelineSignature {
             .get(w.window_channel)
             .cloned()
             .unwrap_or_default(),
-    }
-}
-
-/// The configured window stage as [`crate::FrontEnd`] settings, for replaying a
-/// recording exactly as the live stage would have cut it.
-pub fn front_end_settings(settings: &Settings) -> FrontEndSettings {
-    let w = &settings.window;
-    FrontEndSettings {
-        sample_rate_hz: settings.pipeline.sample_rate_hz,
-        channels: settings.pipeline.channels.len(),
-        calibration_samples: w.calibration_samples,
-        window_samples: w.window_samples,
-        hop_samples: w.hop_samples,
-        window_channel: w.window_channel,
     }
 }
 
@@ -153,7 +138,7 @@ mod tests {
         let e = load_sorter(&settings, &mlp).unwrap_err().to_string();
         assert!(e.contains("holds a kmeans model"), "{e}");
         let mut other = settings.clone();
-        other.window.hop_samples = 50;
+        other.window.front_end.hop_samples = 50;
         let e = load_sorter(&other, &kmeans).unwrap_err().to_string();
         assert!(
             e.contains("window hop") && e.contains("window.hop_samples"),

@@ -208,7 +208,7 @@ pub fn threshold_calibration(settings: &Settings) -> Option<u64> {
 /// classifier or not.
 pub fn calibration_lengths(settings: &Settings, threshold_sorts: bool) -> CalibrationLengths {
     CalibrationLengths {
-        normaliser_samples: settings.window.calibration_samples,
+        normaliser_samples: settings.window.front_end.calibration_samples,
         threshold_samples: threshold_sorts
             .then(|| threshold_calibration(settings))
             .flatten(),
@@ -448,7 +448,7 @@ mod tests {
         assert_eq!(lengths.threshold_samples, auto);
         assert_eq!(
             lengths.normaliser_samples,
-            settings.window.calibration_samples
+            settings.window.front_end.calibration_samples
         );
         assert_eq!(
             calibration_lengths(&settings, false).threshold_samples,

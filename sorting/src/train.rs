@@ -354,7 +354,6 @@ mod tests {
     use super::*;
     use crate::frontend::FrontEnd;
     use crate::model::tests::signature;
-    use crate::pipeline::front_end_settings;
     use hybrot_preparation::synthetic::{PyloricGenerator, SyntheticParams};
 
     /// 30 s of the synthetic preparation through the front end (thesis settings).
@@ -366,7 +365,7 @@ mod tests {
         .unwrap()
         .record(300_000);
         let idx: Vec<u64> = (0..r.extracellular.len() as u64).collect();
-        FrontEnd::new(front_end_settings(&hybrot_config::Settings::default()))
+        FrontEnd::new(hybrot_config::Settings::default().window.front_end)
             .unwrap()
             .replay(&idx, &[r.extracellular, r.intracellular])
             .unwrap()

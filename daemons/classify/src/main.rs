@@ -190,7 +190,7 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
         len: 1,
         ..LabelBlock::default()
     };
-    let hop = settings.window.hop_samples as u64;
+    let hop = settings.window.front_end.hop_samples as u64;
     let ns_per_sample = 1e9 / settings.pipeline.sample_rate_hz;
     let mut gaps = GapCounter::default();
 

@@ -22,12 +22,12 @@ fn main() -> anyhow::Result<()> {
 
 fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Window, settings)?;
-    let ws = &settings.window;
+    let ws = &settings.window.front_end;
     let channels = settings.pipeline.channels.len().min(MAX_CHANNELS);
     let window_len = ws.window_samples.min(MAX_WINDOW_SAMPLES);
     // The settings `hybrot train` and `hybrot evaluate` derive too (the
     // configuration caps windows at MAX_WINDOW_SAMPLES).
-    let mut front = FrontEnd::new(hybrot_sorting::pipeline::front_end_settings(settings))?;
+    let mut front = FrontEnd::new(*ws)?;
     let calibration = StateFile::new(rt.ipc().prefix(), Stage::Window, "calibration");
     let took_over = calibration
         .take_over()
@@ -51,88 +51,92 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut gaps = GapCounter::default();
     let mut calibrated_logged = false;
 
-    run_loop(ws.wait.into(), &[input.input().listener()], |_| {
-        // The block is read where it lies and the normalised one written
-        // straight into its loaned slot; only the windows, a hop apart, are
-        // cut into a buffer of their own (the windower's) and sent from it.
-        input.for_each_new(&mut rt.counters, |block, arrival, counters| {
-            counters.drops += gaps.observe(block.first_sample, block.len() as u64);
-            let mut sent = Ok(());
-            let mut emitted = 0usize;
-            samples_out.publish_in_place(|out| {
-                out.len = 0;
-                out.channel_count = channels as u32;
-                for i in 0..block.len() {
-                    for (xc, column) in x.iter_mut().zip(&block.values).take(channels) {
-                        *xc = column[i];
-                    }
-                    let index = block.first_sample + i as u64;
-                    let Some(completed) = front.push_sample(
-                        index,
-                        &x[..channels],
-                        &mut z[..channels],
-                        &mut window.values[..window_len],
-                    ) else {
-                        continue;
-                    };
-                    let k = out.len as usize;
-                    if k == 0 {
-                        out.first_sample = index;
-                    }
-                    for (column, zc) in out.values.iter_mut().zip(&z).take(channels) {
-                        column[k] = *zc;
-                    }
-                    out.t_acq_ns[k] = block.t_acq_ns[i];
-                    out.len += 1;
-                    if let Some(info) = completed {
-                        window.first_sample = info.first_sample;
-                        window.peak_sample = info.peak_sample;
-                        window.shift = info.shift;
-                        window.trace = block.trace;
-                        window.trace.origin_sample = index;
-                        window.trace.t_acq_ns = block.t_acq_ns[i];
-                        arrival.stamp(&mut window.trace, Stage::Window);
-                        if sent.is_ok() {
-                            sent = windows_out.send(&window);
+    run_loop(
+        settings.window.wait.into(),
+        &[input.input().listener()],
+        |_| {
+            // The block is read where it lies and the normalised one written
+            // straight into its loaned slot; only the windows, a hop apart, are
+            // cut into a buffer of their own (the windower's) and sent from it.
+            input.for_each_new(&mut rt.counters, |block, arrival, counters| {
+                counters.drops += gaps.observe(block.first_sample, block.len() as u64);
+                let mut sent = Ok(());
+                let mut emitted = 0usize;
+                samples_out.publish_in_place(|out| {
+                    out.len = 0;
+                    out.channel_count = channels as u32;
+                    for i in 0..block.len() {
+                        for (xc, column) in x.iter_mut().zip(&block.values).take(channels) {
+                            *xc = column[i];
                         }
-                        emitted += 1;
+                        let index = block.first_sample + i as u64;
+                        let Some(completed) = front.push_sample(
+                            index,
+                            &x[..channels],
+                            &mut z[..channels],
+                            &mut window.values[..window_len],
+                        ) else {
+                            continue;
+                        };
+                        let k = out.len as usize;
+                        if k == 0 {
+                            out.first_sample = index;
+                        }
+                        for (column, zc) in out.values.iter_mut().zip(&z).take(channels) {
+                            column[k] = *zc;
+                        }
+                        out.t_acq_ns[k] = block.t_acq_ns[i];
+                        out.len += 1;
+                        if let Some(info) = completed {
+                            window.first_sample = info.first_sample;
+                            window.peak_sample = info.peak_sample;
+                            window.shift = info.shift;
+                            window.trace = block.trace;
+                            window.trace.origin_sample = index;
+                            window.trace.t_acq_ns = block.t_acq_ns[i];
+                            arrival.stamp(&mut window.trace, Stage::Window);
+                            if sent.is_ok() {
+                                sent = windows_out.send(&window);
+                            }
+                            emitted += 1;
+                        }
                     }
+                    if out.len == 0 {
+                        return false;
+                    }
+                    out.trace = block.trace;
+                    arrival.stamp(&mut out.trace, Stage::Window);
+                    emitted += 1;
+                    true
+                })?;
+                sent?;
+                counters.messages_out += emitted as u64;
+                // Once, when the calibration completes: save it (unless taken
+                // over) and log it.
+                if let Some(saved) = (!calibrated_logged).then(|| front.calibration()).flatten() {
+                    calibrated_logged = true;
+                    if !calibration_saved {
+                        calibration_saved = true;
+                        calibration.save_or_warn(&saved);
+                    }
+                    let stats: Vec<String> = (0..channels)
+                        .map(|c| {
+                            let (mean, sd) = front.channel_stats(c);
+                            format!("{mean:.4}±{sd:.4}")
+                        })
+                        .collect();
+                    tracing::info!(
+                        "calibrated by sample {}: {}",
+                        block.last_sample(),
+                        stats.join(", ")
+                    );
                 }
-                if out.len == 0 {
-                    return false;
-                }
-                out.trace = block.trace;
-                arrival.stamp(&mut out.trace, Stage::Window);
-                emitted += 1;
-                true
+                counters.last_sample = block.last_sample();
+                anyhow::Ok(())
             })?;
-            sent?;
-            counters.messages_out += emitted as u64;
-            // Once, when the calibration completes: save it (unless taken
-            // over) and log it.
-            if let Some(saved) = (!calibrated_logged).then(|| front.calibration()).flatten() {
-                calibrated_logged = true;
-                if !calibration_saved {
-                    calibration_saved = true;
-                    calibration.save_or_warn(&saved);
-                }
-                let stats: Vec<String> = (0..channels)
-                    .map(|c| {
-                        let (mean, sd) = front.channel_stats(c);
-                        format!("{mean:.4}±{sd:.4}")
-                    })
-                    .collect();
-                tracing::info!(
-                    "calibrated by sample {}: {}",
-                    block.last_sample(),
-                    stats.join(", ")
-                );
-            }
-            counters.last_sample = block.last_sample();
-            anyhow::Ok(())
-        })?;
-        Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
-    })?;
+            Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
+        },
+    )?;
     rt.publish_health(monotonic_ns())?;
     Ok(())
 }
