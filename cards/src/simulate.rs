@@ -280,7 +280,7 @@ pub fn simulate(
     let total = sample_count(options.duration_s, rate)?;
     let schedule = Schedule::new(options.injection, rate)?;
     let card = settings.acquire.card.kind();
-    let opened = open_preparation(settings)?;
+    let opened = open_preparation(&settings.acquire.card)?;
     let mut preparation = opened.preparation;
 
     // 2. The file and what it opens with.

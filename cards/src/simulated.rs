@@ -170,9 +170,9 @@ impl std::fmt::Debug for OpenedPreparation {
 /// `pyloric-model`), at sample 0: what the card samples, and what `hybrot
 /// simulate` runs offline. [`CardError::NotAPreparation`] for any other card.
 /// The pyloric model runs its warm-up here (`warm_up_s` of model time).
-pub fn open_preparation(settings: &Settings) -> Result<OpenedPreparation, CardError> {
+pub fn open_preparation(card: &CardSettings) -> Result<OpenedPreparation, CardError> {
     let parameters = |e: hybrot_algo::AlgoError| CardError::Parameters(e.to_string());
-    match &settings.acquire.card {
+    match card {
         CardSettings::Synthetic(s) => Ok(OpenedPreparation {
             preparation: Box::new(PyloricGenerator::new(s.generator).map_err(parameters)?),
             injection_channel: s.injection_channel,
@@ -230,7 +230,7 @@ pub(crate) fn open_source(
     };
     let source: Box<dyn TickedSource> = match &settings.acquire.card {
         CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) => {
-            let opened = open_preparation(settings)?;
+            let opened = open_preparation(&settings.acquire.card)?;
             Box::new(PreparationCard {
                 preparation: opened.preparation,
                 outputs,

@@ -14,7 +14,7 @@ use hybrot_analysis::evaluate::{
     sample_rate_of, switches, truth_reference, CalibrationLengths, EvaluationReport, ExcludedSpan,
     InternalReport, MatchWindow, Reference, Sorting,
 };
-use hybrot_config::{Level, Method, ModelKind, Settings};
+use hybrot_config::{Classify, Level, Method, ModelKind, Settings};
 use hybrot_recording::{BurstEventRecord, Recording, TraceRecord};
 
 use crate::frontend::Replayed;
@@ -195,10 +195,10 @@ fn resort(settings: &Settings, replayed: &Replayed) -> Result<Sorted, SortError>
     })
 }
 
-/// The threshold classifier's calibration span under `settings` (samples), when a
-/// threshold is `"auto"`: it labels noise over that span.
-pub fn threshold_calibration(settings: &Settings) -> Option<u64> {
-    let t = settings.classify.threshold.as_ref()?;
+/// The threshold classifier's calibration span (samples), when a threshold is
+/// `"auto"`: it labels noise over that span.
+pub fn threshold_calibration(classify: &Classify) -> Option<u64> {
+    let t = classify.threshold.as_ref()?;
     let c = &t.calibration;
     let auto = c.threshold_lp == Level::Auto || c.threshold_pd == Level::Auto;
     auto.then_some(c.span_samples as u64)
@@ -210,7 +210,7 @@ pub fn calibration_lengths(settings: &Settings, threshold_sorts: bool) -> Calibr
     CalibrationLengths {
         normaliser_samples: settings.window.front_end.calibration_samples,
         threshold_samples: threshold_sorts
-            .then(|| threshold_calibration(settings))
+            .then(|| threshold_calibration(&settings.classify))
             .flatten(),
     }
 }
@@ -303,7 +303,10 @@ pub fn threshold_reference(
     let sw = switches(replayed.samples.iter().copied().zip(labels));
     let last = replayed.samples.last().copied().unwrap_or(0);
     let mut reference = reference_from_switches("threshold", &sw, last);
-    if let (Some(n), Some(&first)) = (threshold_calibration(settings), replayed.samples.first()) {
+    if let (Some(n), Some(&first)) = (
+        threshold_calibration(&settings.classify),
+        replayed.samples.first(),
+    ) {
         reference.excluded = vec![ExcludedSpan::new(
             "the reference's threshold calibration",
             first,
@@ -443,7 +446,7 @@ mod tests {
     #[test]
     fn a_threshold_calibration_counts_only_when_a_threshold_is_auto_and_it_sorts() {
         let settings = Settings::default();
-        let auto = threshold_calibration(&settings);
+        let auto = threshold_calibration(&settings.classify);
         let lengths = calibration_lengths(&settings, true);
         assert_eq!(lengths.threshold_samples, auto);
         assert_eq!(
