@@ -133,7 +133,10 @@ pub fn encode<T: Persistent>(state: &T) -> Result<String, serde_json::Error> {
 
 /// The state a file holds, or why it cannot be taken over.
 pub fn decode<T: Persistent>(text: &str) -> Result<T, String> {
-    let found = serde_json::from_str::<VersionOnly>(text)
+    // Parsed once: the version decides whether the rest is read at all.
+    let value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format!("not a state file ({e})"))?;
+    let found = VersionOnly::deserialize(&value)
         .map_err(|e| format!("not a state file ({e})"))?
         .version;
     if found != T::VERSION {
@@ -142,7 +145,7 @@ pub fn decode<T: Persistent>(text: &str) -> Result<T, String> {
             T::VERSION
         ));
     }
-    let state = serde_json::from_str::<Saved<T>>(text)
+    let state = Saved::<T>::deserialize(value)
         .map_err(|e| format!("does not parse ({e})"))?
         .state;
     if !state.is_usable() {
