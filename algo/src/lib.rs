@@ -27,6 +27,8 @@
 //!   the R² of each interval against the period.
 //! - [`persistent`]: what a restarted stage takes over (each owner's serde form, versioned).
 //! - [`timeline`]: every deadline a jumping (replay) clock passed, run in time order.
+//! - [`payload`]: the live pipeline's message sizes (channels, block, window), which
+//!   the configuration checks at load time and `hybrot-ipc-schema` sizes its messages by.
 //!
 //! Percentile statistics live in `hybrot-recording` (`stats`), beside the reports
 //! that use them; the simulated preparations a card samples (synthetic, the
@@ -58,6 +60,7 @@ pub mod intervals;
 pub mod invariants;
 pub mod jaccard;
 pub mod normalise;
+pub mod payload;
 pub mod persistent;
 pub mod safety;
 pub mod stimulation;

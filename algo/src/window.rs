@@ -64,10 +64,6 @@ pub struct Windower {
 
 /// Largest window [`Windower`] accepts.
 pub const MAX_WINDOW_LEN: usize = 4096;
-/// Longest window the live pipeline carries from the window stage to classify
-/// (the size of its IPC payload, `hybrot_ipc_schema::MAX_WINDOW_SAMPLES`, which
-/// is this); offline replay takes up to [`MAX_WINDOW_LEN`].
-pub const MAX_LIVE_WINDOW_SAMPLES: usize = 512;
 
 impl Windower {
     /// `2 <= len <= 4096`, `1 <= hop <= len`.

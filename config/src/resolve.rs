@@ -9,8 +9,8 @@ use std::fmt::Display;
 use std::ops::{Range, RangeInclusive};
 use std::path::{Path, PathBuf};
 
+use hybrot_algo::payload::{MAX_BLOCK_SAMPLES, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
 use hybrot_algo::threshold::ThresholdParams;
-use hybrot_algo::window::MAX_LIVE_WINDOW_SAMPLES;
 use hybrot_algo::ElectrodeRole;
 use serde_spanned::Spanned;
 
@@ -396,12 +396,12 @@ impl Cx<'_> {
             Some(list) => {
                 let key = "pipeline.channels";
                 let items = list.get_ref();
-                if items.is_empty() || items.len() > 4 {
+                if items.is_empty() || items.len() > MAX_CHANNELS {
                     return Err(self.err(
                         Some(list.span()),
                         key,
                         format!(
-                            "expected a list of 1 to 4 channel names, found {} names",
+                            "expected a list of 1 to {MAX_CHANNELS} channel names, found {} names",
                             items.len()
                         ),
                     ));
@@ -439,9 +439,9 @@ impl Cx<'_> {
         let block_max_samples = self.int(
             &a.block_max_samples,
             "acquire.block_max_samples",
-            64,
-            1..=64,
-            "an integer in 1..=64",
+            MAX_BLOCK_SAMPLES as i128,
+            1..=MAX_BLOCK_SAMPLES as i128,
+            &format!("an integer in 1..={MAX_BLOCK_SAMPLES}"),
         )? as usize;
         let ring_capacity = self.int(
             &a.ring_capacity,
@@ -1110,8 +1110,8 @@ impl Cx<'_> {
             &w.window_samples,
             "window.window_samples",
             200,
-            0..=MAX_LIVE_WINDOW_SAMPLES as i128,
-            &format!("an integer of at most {MAX_LIVE_WINDOW_SAMPLES} (the window payload's size)"),
+            0..=MAX_WINDOW_SAMPLES as i128,
+            &format!("an integer of at most {MAX_WINDOW_SAMPLES} (the window payload's size)"),
         )? as usize;
         let hop_samples = self.int(
             &w.hop_samples,

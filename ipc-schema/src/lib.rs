@@ -42,15 +42,12 @@ pub use hybrot_algo::{Label, LabelRotation, WriteReason};
 /// of those (and of other `PlainData` types).
 pub unsafe trait PlainData: Copy {}
 
-/// Most analog input channels one block carries.
-pub const MAX_CHANNELS: usize = 4;
-/// Most samples one block carries (6.4 ms at 10 kHz).
-pub const MAX_BLOCK_SAMPLES: usize = 64;
+/// Most analog input channels one block carries, most samples one block
+/// carries (6.4 ms at 10 kHz), longest analysis window a [`Window`] carries:
+/// `hybrot_algo::payload`'s, which the configuration checks a file against.
+pub use hybrot_algo::payload::{MAX_BLOCK_SAMPLES, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
 /// Most stage stamps one trace header carries.
 pub const MAX_STAMPS: usize = 8;
-/// Longest analysis window a [`Window`] carries (the configuration refuses a
-/// longer `window.window_samples`).
-pub const MAX_WINDOW_SAMPLES: usize = hybrot_algo::window::MAX_LIVE_WINDOW_SAMPLES;
 /// Marker for "no sample" in `u64` sample-index fields.
 pub const NO_SAMPLE: u64 = u64::MAX;
 

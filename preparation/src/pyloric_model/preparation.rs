@@ -291,10 +291,14 @@ impl PreparationParams {
                 ),
             ));
         }
-        if self.channel_signals.is_empty() || self.channel_signals.len() > 4 {
+        let most = hybrot_algo::payload::MAX_CHANNELS;
+        if self.channel_signals.is_empty() || self.channel_signals.len() > most {
             return Err(AlgoError::invalid(
                 "channel_signals",
-                format!("{} entries: expected 1 to 4", self.channel_signals.len()),
+                format!(
+                    "{} entries: expected 1 to {most}",
+                    self.channel_signals.len()
+                ),
             ));
         }
         if self.injection_target == Label::Noise {
