@@ -58,7 +58,7 @@ fn main() -> anyhow::Result<()> {
         ("auto / auto", Level::Auto, Level::Auto),
     ] {
         let s = with(lp, pd)?;
-        let (_, cal) = threshold_labels_calibrated(&replayed, &s)?;
+        let (_, cal) = threshold_labels_calibrated(&replayed, &s.classify)?;
         let sort = sort_threshold(&replayed, &s)?;
         let onsets: Vec<_> = sort
             .onsets

@@ -9,7 +9,7 @@
 use hybrot_algo::fsm::{Onset, SequenceFsm};
 use hybrot_algo::threshold_calibration::{CalibratedThreshold, Calibration};
 use hybrot_algo::{ElectrodeRole, Label};
-use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
+use hybrot_config::{Classify, Method, ModelKind, ModelMethod, Settings};
 use hybrot_recording::Recording;
 
 use crate::frontend::{FrontEnd, Replayed};
@@ -38,8 +38,8 @@ pub fn front_end_of(rec: &Recording, settings: &Settings) -> Result<Replayed, So
 }
 
 /// The threshold classifier's label of every replayed sample.
-pub fn threshold_labels(replayed: &Replayed, settings: &Settings) -> Result<Vec<Label>, SortError> {
-    threshold_labels_calibrated(replayed, settings).map(|(labels, _)| labels)
+pub fn threshold_labels(replayed: &Replayed, classify: &Classify) -> Result<Vec<Label>, SortError> {
+    threshold_labels_calibrated(replayed, classify).map(|(labels, _)| labels)
 }
 
 /// The threshold classifier's label of every replayed sample, as the classify stage
@@ -48,9 +48,9 @@ pub fn threshold_labels(replayed: &Replayed, settings: &Settings) -> Result<Vec<
 /// inside the span).
 pub fn threshold_labels_calibrated(
     replayed: &Replayed,
-    settings: &Settings,
+    classify: &Classify,
 ) -> Result<(Vec<Label>, Option<Calibration>), SortError> {
-    let Some(t) = &settings.classify.threshold else {
+    let Some(t) = &classify.threshold else {
         return Err(SortError::data(
             "the threshold classifier needs two electrodes, and this pipeline has one channel",
         ));
@@ -71,7 +71,7 @@ pub fn threshold_labels_calibrated(
 /// The threshold classifier and the FSM over the replayed samples: one label
 /// per sample, each deciding at its own sample.
 pub fn sort_threshold(replayed: &Replayed, settings: &Settings) -> Result<OfflineSort, SortError> {
-    let labels = threshold_labels(replayed, settings)?;
+    let labels = threshold_labels(replayed, &settings.classify)?;
     let mut fsm = SequenceFsm::new(settings.fsm.params);
     let mut out = OfflineSort::default();
     for (&sample, &label) in replayed.samples.iter().zip(&labels) {

@@ -299,7 +299,7 @@ pub fn threshold_reference(
     settings: &Settings,
     replayed: &Replayed,
 ) -> Result<Reference, SortError> {
-    let labels = offline::threshold_labels(replayed, settings)?;
+    let labels = offline::threshold_labels(replayed, &settings.classify)?;
     let sw = switches(replayed.samples.iter().copied().zip(labels));
     let last = replayed.samples.last().copied().unwrap_or(0);
     let mut reference = reference_from_switches("threshold", &sw, last);

@@ -284,7 +284,8 @@ impl<'a> TrainingRun<'a> {
                 Some(window_labels_from_truth(windows, &spikes, tol))
             }
             LabelSource::Threshold => {
-                let per_sample = offline::threshold_labels(&self.replayed, self.settings)?;
+                let per_sample =
+                    offline::threshold_labels(&self.replayed, &self.settings.classify)?;
                 Some(window_labels_from_samples(
                     windows,
                     &self.replayed.samples,

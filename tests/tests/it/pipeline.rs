@@ -201,8 +201,9 @@ fn up_runs_the_closed_loop_on_the_pyloric_model() {
     let settings =
         hybrot_config::load_for_analysis(&shipped_config("model.toml")).expect("model.toml");
     let replayed = hybrot_sorting::offline::front_end_of(&rec, &settings).expect("front end");
-    let (offline, cal) = hybrot_sorting::offline::threshold_labels_calibrated(&replayed, &settings)
-        .expect("offline labels");
+    let (offline, cal) =
+        hybrot_sorting::offline::threshold_labels_calibrated(&replayed, &settings.classify)
+            .expect("offline labels");
     let cal = cal.expect("14 s after the normaliser: the 5 s span is complete");
     assert!(
         cal.params.threshold_lp > 5.0,
