@@ -426,8 +426,10 @@ pub struct SyntheticSettings {
 #[derive(Debug, Clone, PartialEq)]
 pub struct PyloricModelSettings {
     /// The model, at the pipeline's sample rate, valid
-    /// ([`PreparationParams::validate`]); every key of the section but the four
-    /// below and the circuit's (`parameter_file`, `row`, `conductances`).
+    /// ([`PreparationParams::validate`]): every key of the section is one of its
+    /// fields but the two below and the circuit's (`parameter_file`, `row`, the
+    /// `conductances` table, which set `model.circuit`); `channel_signals` is
+    /// checked against the pipeline's channels.
     pub model: PreparationParams,
     /// Where `model.circuit` came from.
     pub circuit_source: CircuitSource,
