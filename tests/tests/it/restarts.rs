@@ -89,6 +89,9 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
         let t_kill = monotonic_ns();
         // SAFETY: kills a stage of this test's own pipeline.
         unsafe { libc::kill(old, libc::SIGKILL) };
+        // The stage runs until the signal lands: a stall of this thread between
+        // the two clock reads (this VM stalls for tens of ms) lets it acquire on.
+        let t_signalled = monotonic_ns();
         let new = eventually(Duration::from_secs(30), || {
             holder(&prefix, stage).filter(|&p| p != old)
         })
@@ -107,7 +110,7 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
             ms(&report)
         );
         assert_eq!(report.restarts, 1, "{}", stage.name());
-        kills.push((stage, t_kill, back_ms));
+        kills.push((stage, t_kill, t_signalled, back_ms));
     }
     // Let the loop close again after acquisition's restart: current flows.
     let t_last = monotonic_ns();
@@ -142,7 +145,8 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
         .collect();
     assert_eq!(gaps.len(), 1, "gaps {gaps:?}");
     let (before, after) = gaps[0];
-    let t_acquire_kill = kills.iter().find(|k| k.0 == Stage::Acquire).unwrap().1;
+    let acquire_kill = kills.iter().find(|k| k.0 == Stage::Acquire).unwrap();
+    let (t_acquire_kill, t_acquire_signalled) = (acquire_kill.1, acquire_kill.2);
     let time_of = |sample: u64| {
         rec.samples
             .iter()
@@ -154,7 +158,12 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
             .expect("sample time")
     };
     let (t_before, t_after) = (time_of(before), time_of(after));
-    assert!(t_before <= t_acquire_kill && t_acquire_kill <= t_after);
+    // The last sample before the gap was taken before the kill had landed, the
+    // first after it once acquisition was back.
+    assert!(
+        t_before <= t_acquire_signalled && t_acquire_kill <= t_after,
+        "gap from {t_before} to {t_after} ns, kill sent {t_acquire_kill}..{t_acquire_signalled} ns"
+    );
     // The index follows the time elapsed: the gap's length in samples is its
     // length in time, within a few periods (the clock grid is shared).
     let period_ns = 1e9 / rec.run_info.as_ref().unwrap().sample_rate_hz;
@@ -197,7 +206,7 @@ fn every_stage_killed_in_turn_comes_back_and_the_recording_keeps_every_sample() 
         "inject's death: output at 0 V {:.2} ms after the kill",
         (guard[0].t_write_ns - t_inject_kill) as f64 / 1e6
     );
-    for (stage, _, back_ms) in &kills {
+    for (stage, _, _, back_ms) in &kills {
         // A liveness bound, not a speed test (the VM stalls): backoff or a lost
         // restart would take far longer.
         assert!(
