@@ -13,9 +13,11 @@ use crate::{ModelFile, SortError};
 
 /// Below this class-map confidence a trained model is refused (not written by
 /// `hybrot train`, not switched to by a live training) unless the user lowers
-/// it. Correct maps on the test beds score 0.9 and above; the wrong maps seen on
-/// real recordings scored 0.30–0.51.
-pub const DEFAULT_MIN_CONFIDENCE: f64 = 0.7;
+/// it. It is the floor calibrated in docs/accuracy.md ("Does the confidence mean
+/// what it says?"): of 33 models over 11 test beds, each trained on one seed and
+/// scored on the next, every one whose lowest neuron confidence was 0.74 or more
+/// scored a mean Jaccard of 0.80 or more, and one at 0.73 scored 0.77.
+pub const DEFAULT_MIN_CONFIDENCE: f64 = 0.75;
 
 /// The confidence of each neuron (0 for a neuron no class stands for: a map
 /// without it is wrong whatever its score).

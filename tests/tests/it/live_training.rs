@@ -59,8 +59,8 @@ fn trains_for_30_s_switches_and_the_rest_of_the_run_scores() {
     let mut cmd = command("hybrot", &prefix);
     cmd.args(["up", "--duration", "72", "--record"])
         .arg(&rec_path)
-        // 30 s of this preparation give a confidence at the default floor
-        // (0.70; LP 0.70, PY 0.74 on `hybrot simulate --seed 1 --duration 35`,
+        // 30 s of this preparation give a confidence below the default floor
+        // (0.75; LP 0.70, PY 0.74 on `hybrot simulate --seed 1 --duration 35`,
         // PY 0.67 in a live run): the test is about the switch and what
         // follows it, so its floor is 0.5 (docs/accuracy.md has the calibration).
         .args([

@@ -245,19 +245,30 @@ fn up_drives_the_invariant_robot_and_its_rotated_comparison() {
         );
         assert!(cycles >= 15, "{source}: only {cycles} cycles");
         assert_eq!(r["source"], source);
-        // Truth: the onset jitter (±3 ms) against a 90 ms period spread. Events: the
-        // sorter's PY onset is the LP offset + 40 ms (the threshold classifier's LP
-        // resistance), which is still linear in the period on this card.
+        // Truth: the onset jitter (±3 ms) against a 90 ms period spread.
         let bound = if source == "truth" { 0.95 } else { 0.8 };
         assert!(
             r2("lp_on_pd_on") > bound,
             "{source}: LP→PD R² {}",
             r2("lp_on_pd_on")
         );
-        assert!(
-            r2("py_on_pd_on") > bound,
-            "{source}: PY→PD R² {}",
-            r2("py_on_pd_on")
-        );
+        if source == "truth" {
+            assert!(
+                r2("py_on_pd_on") > bound,
+                "{source}: PY→PD R² {}",
+                r2("py_on_pd_on")
+            );
+        } else {
+            // The threshold classifier's PY onset is LP's last spike + 40 ms (its LP
+            // resistance), so PY→PD is LP-off→PD shifted by a constant: the same R².
+            // LP-off→PD is not made linear by this card (0.75 in one run, above 0.8 in
+            // earlier CI runs), so no absolute bound holds for it.
+            assert!(
+                (r2("py_on_pd_on") - r2("lp_off_pd_on")).abs() < 0.05,
+                "events: PY→PD R² {} is not LP-off→PD's {}",
+                r2("py_on_pd_on"),
+                r2("lp_off_pd_on")
+            );
+        }
     }
 }

@@ -1,0 +1,81 @@
+#!/usr/bin/env bash
+# The project's tests, as the README gives them and CI runs them: every test of the
+# workspace, once, with the ignored ones (`#[ignore = "needs …"]`) included.
+#
+#   scripts/test.sh            build, then run every test
+#   scripts/test.sh --lints    the same, and clippy (-D warnings) and rustdoc
+#                              (-D warnings) beside the integration tests
+#
+# Why two lanes: the integration tests (tests/tests/it) run the real pipelines in real
+# time, and must run one at a time (config/sim.toml and model.toml pin the hot stages
+# to CPU 1, where two pipelines would compete). They keep CPU 1 about half busy and
+# leave CPU 0 nearly idle for the seven minutes they take. Everything else (the unit
+# tests, the other test binaries, the doctests and, with --lints, clippy and rustdoc
+# in a target dir of their own) runs beside them on CPU 0 at the lowest priority
+# (nice 19), so a pipeline's stages, and its recorder on CPU 0, take the CPU whenever
+# they want it. The plain cargo equivalent, one lane, is in the README.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+lints=false
+case "${1:-}" in
+    "") ;;
+    --lints) lints=true ;;
+    *) echo "usage: scripts/test.sh [--lints]" >&2; exit 2 ;;
+esac
+
+step() {
+    local start=$SECONDS
+    "$@"
+    echo "test step: $((SECONDS - start)) s: $*"
+}
+
+# The integration tests run the release binaries, so they are built first. Examples
+# are not built here (clippy --all-targets checks that they compile).
+step cargo build --release --workspace --locked
+step cargo test --release --workspace --locked --no-run --tests
+
+# Every test target but the integration tests' `it`, named from the manifests, so a
+# new test file is never left out.
+other_tests=$(cargo metadata --no-deps --format-version 1 --locked | python3 -c '
+import json, sys
+for p in json.load(sys.stdin)["packages"]:
+    for t in p["targets"]:
+        if "test" in t["kind"] and t["name"] != "it":
+            print("--test", t["name"])
+')
+
+beside_log=$(mktemp)
+beside() {
+    # Lowest priority, CPU 0 only, for this lane and everything it starts.
+    renice -n 19 -p "$BASHPID" >/dev/null
+    taskset -p -c 0 "$BASHPID" >/dev/null
+    # shellcheck disable=SC2086 # other_tests is a list of words
+    step cargo test --release --workspace --locked --lib --bins $other_tests \
+        -- --include-ignored --test-threads=1
+    step cargo test --release --workspace --locked --doc -- --include-ignored
+    if $lints; then
+        step env CARGO_TARGET_DIR=target/lint cargo clippy --workspace --all-targets \
+            --locked -j1 -- -D warnings
+        step env CARGO_TARGET_DIR=target/lint RUSTDOCFLAGS="-D warnings" \
+            cargo doc --workspace --no-deps --locked -j1
+    fi
+}
+(beside) > "$beside_log" 2>&1 &
+beside_pid=$!
+
+it_status=0
+step cargo test --release --workspace --locked --test it \
+    -- --include-ignored --test-threads=1 || it_status=$?
+
+beside_status=0
+wait "$beside_pid" || beside_status=$?
+echo "---- beside the integration tests: unit tests, other test binaries, doctests$($lints && echo ', clippy, rustdoc') ----"
+cat "$beside_log"
+rm -f "$beside_log"
+
+if [ "$it_status" -ne 0 ] || [ "$beside_status" -ne 0 ]; then
+    echo "scripts/test.sh: FAILED (integration tests exit $it_status, the rest exit $beside_status)" >&2
+    exit 1
+fi
+echo "scripts/test.sh: every test passed"
