@@ -6,14 +6,14 @@
 #   scripts/test.sh --lints    the same, and clippy (-D warnings) and rustdoc
 #                              (-D warnings) beside the integration tests
 #
-# Why two lanes: the integration tests (tests/tests/it) run the real pipelines in real
+# Why lanes: the integration tests (tests/tests/it) run the real pipelines in real
 # time, and must run one at a time (config/sim.toml and model.toml pin the hot stages
 # to CPU 1, where two pipelines would compete). They keep CPU 1 about half busy and
-# leave CPU 0 nearly idle for the seven minutes they take. Everything else (the unit
-# tests, the other test binaries, the doctests and, with --lints, clippy and rustdoc
-# in a target dir of their own) runs beside them on CPU 0 at the lowest priority
-# (nice 19), so a pipeline's stages, and its recorder on CPU 0, take the CPU whenever
-# they want it. The plain cargo equivalent, one lane, is in the README.
+# leave CPU 0 nearly idle for the seven minutes they take. Beside them, at the lowest
+# priority (nice 19, so a pipeline's stages take the CPU whenever they want it), run
+# the unit tests, the other test binaries and the doctests, on CPU 0 only, and, with
+# --lints, clippy and rustdoc in a target dir of their own, on whichever CPU has room.
+# The plain cargo equivalent, one lane, is in the README.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -45,37 +45,57 @@ for p in json.load(sys.stdin)["packages"]:
             print("--test", t["name"])
 ')
 
-beside_log=$(mktemp)
-beside() {
-    # Lowest priority, CPU 0 only, for this lane and everything it starts.
+# Beside the integration tests, at the lowest priority: the other tests on CPU 0
+# only (their pipelines' recorders are the only hot-path work there), the lints on
+# whichever CPU has room (they are pure CPU work and take a few minutes).
+lowest_priority() {
     renice -n 19 -p "$BASHPID" >/dev/null
-    taskset -p -c 0 "$BASHPID" >/dev/null
+    if [ -n "${1:-}" ]; then
+        taskset -p -c "$1" "$BASHPID" >/dev/null
+    fi
+}
+units() {
+    lowest_priority 0
     # shellcheck disable=SC2086 # other_tests is a list of words
     step cargo test --release --workspace --locked --lib --bins $other_tests \
         -- --include-ignored --test-threads=1
     step cargo test --release --workspace --locked --doc -- --include-ignored
-    if $lints; then
-        step env CARGO_TARGET_DIR=target/lint cargo clippy --workspace --all-targets \
-            --locked -j1 -- -D warnings
-        step env CARGO_TARGET_DIR=target/lint RUSTDOCFLAGS="-D warnings" \
-            cargo doc --workspace --no-deps --locked -j1
-    fi
 }
-(beside) > "$beside_log" 2>&1 &
-beside_pid=$!
+lints() {
+    lowest_priority
+    step env CARGO_TARGET_DIR=target/lint cargo clippy --workspace --all-targets \
+        --locked -- -D warnings
+    step env CARGO_TARGET_DIR=target/lint RUSTDOCFLAGS="-D warnings" \
+        cargo doc --workspace --no-deps --locked
+}
+units_log=$(mktemp)
+lints_log=$(mktemp)
+(units) > "$units_log" 2>&1 &
+units_pid=$!
+lints_pid=
+if $lints; then
+    (lints) > "$lints_log" 2>&1 &
+    lints_pid=$!
+fi
 
 it_status=0
 step cargo test --release --workspace --locked --test it \
     -- --include-ignored --test-threads=1 || it_status=$?
 
-beside_status=0
-wait "$beside_pid" || beside_status=$?
-echo "---- beside the integration tests: unit tests, other test binaries, doctests$($lints && echo ', clippy, rustdoc') ----"
-cat "$beside_log"
-rm -f "$beside_log"
+units_status=0
+wait "$units_pid" || units_status=$?
+echo "---- beside the integration tests: unit tests, other test binaries, doctests ----"
+cat "$units_log"
+lints_status=0
+if [ -n "$lints_pid" ]; then
+    wait "$lints_pid" || lints_status=$?
+    echo "---- beside the integration tests: clippy, rustdoc ----"
+    cat "$lints_log"
+fi
+rm -f "$units_log" "$lints_log"
 
-if [ "$it_status" -ne 0 ] || [ "$beside_status" -ne 0 ]; then
-    echo "scripts/test.sh: FAILED (integration tests exit $it_status, the rest exit $beside_status)" >&2
+if [ "$it_status" -ne 0 ] || [ "$units_status" -ne 0 ] || [ "$lints_status" -ne 0 ]; then
+    echo "scripts/test.sh: FAILED (exit status: integration tests $it_status, other tests $units_status, lints $lints_status)" >&2
     exit 1
 fi
 echo "scripts/test.sh: every test passed"
