@@ -757,7 +757,12 @@ mod mutations {
     fn apply(mut bytes: Vec<u8>, m: &Mutation) -> Vec<u8> {
         let n = bytes.len().max(1);
         match m {
-            Mutation::Flip { at, bits } => bytes[at % n] ^= bits,
+            // A cut before may have left nothing to flip.
+            Mutation::Flip { at, bits } => {
+                if let Some(b) = bytes.get_mut(at % n) {
+                    *b ^= bits;
+                }
+            }
             Mutation::Huge { at, value } => {
                 let at = at % n.saturating_sub(8).max(1);
                 let end = (at + 8).min(bytes.len());
