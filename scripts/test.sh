@@ -2,9 +2,13 @@
 # The project's tests, as the README gives them and CI runs them: every test of the
 # workspace, once, with the ignored ones (`#[ignore = "needs …"]`) included.
 #
-#   scripts/test.sh            build, then run every test
-#   scripts/test.sh --lints    the same, and clippy (-D warnings) and rustdoc
-#                              (-D warnings) beside the integration tests
+#   scripts/test.sh                  build, then run every test
+#   scripts/test.sh --lints          the same, and clippy (-D warnings) and rustdoc
+#                                    (-D warnings) beside the integration tests
+#   scripts/test.sh --soak SECS      the same, and then scripts/soak.sh --duration SECS
+#                                    (output in $SOAK_OUT, default /tmp/soak) in the
+#                                    integration tests' lane, while the lanes beside
+#                                    them finish (CI's soak, issue 8)
 #
 # Why lanes: the integration tests (tests/tests/it) run the real pipelines in real
 # time, and must run one at a time (config/sim.toml and model.toml pin the hot stages
@@ -13,16 +17,26 @@
 # priority (nice 19, so a pipeline's stages take the CPU whenever they want it), run
 # the unit tests, the other test binaries and the doctests, on CPU 0 only, and, with
 # --lints, clippy and rustdoc in a target dir of their own, on whichever CPU has room.
+# Only the integration tests' binary is built before they start; the lane beside them
+# builds the other test binaries itself (at nice 19, on whichever CPU has room), so
+# that build is not on the path that decides how long the whole takes.
 # The plain cargo equivalent, one lane, is in the README.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+usage() { echo "usage: scripts/test.sh [--lints] [--soak SECONDS]" >&2; exit 2; }
 lints=false
-case "${1:-}" in
-    "") ;;
-    --lints) lints=true ;;
-    *) echo "usage: scripts/test.sh [--lints]" >&2; exit 2 ;;
-esac
+soak_secs=
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --lints) lints=true; shift ;;
+        --soak)
+            soak_secs="${2:-}"
+            case "$soak_secs" in ''|*[!0-9]*) usage ;; esac
+            shift 2 ;;
+        *) usage ;;
+    esac
+done
 
 step() {
     local start=$SECONDS
@@ -33,7 +47,25 @@ step() {
 # The integration tests run the release binaries, so they are built first. Examples
 # are not built here (clippy --all-targets checks that they compile).
 step cargo build --release --workspace --locked
-step cargo test --release --workspace --locked --no-run --tests
+# The integration tests' binary only, run directly below: a `cargo test` here would
+# wait for the build lock that the lane beside holds while it builds.
+it_bin=$(step cargo test --release --workspace --locked --no-run --test it \
+    --message-format=json-render-diagnostics | python3 -c '
+import json, sys
+for line in sys.stdin:
+    try:
+        m = json.loads(line)
+    except ValueError:
+        print(line, end="", file=sys.stderr)
+        continue
+    if m.get("reason") == "compiler-artifact" and m.get("executable") \
+            and m["target"]["name"] == "it" and m["profile"]["test"]:
+        print(m["executable"])
+')
+if [ ! -x "$it_bin" ]; then
+    echo "scripts/test.sh: the integration tests' binary was not built" >&2
+    exit 1
+fi
 
 # Every test target but the integration tests' `it`, named from the manifests, so a
 # new test file is never left out.
@@ -55,8 +87,11 @@ lowest_priority() {
     fi
 }
 units() {
-    lowest_priority 0
+    lowest_priority
     # shellcheck disable=SC2086 # other_tests is a list of words
+    step cargo test --release --workspace --locked --no-run --lib --bins $other_tests
+    taskset -p -c 0 "$BASHPID" >/dev/null
+    # shellcheck disable=SC2086
     step cargo test --release --workspace --locked --lib --bins $other_tests \
         -- --include-ignored --test-threads=1
     step cargo test --release --workspace --locked --doc -- --include-ignored
@@ -78,9 +113,15 @@ if $lints; then
     lints_pid=$!
 fi
 
+# As `cargo test` runs it: from its package's folder.
 it_status=0
-step cargo test --release --workspace --locked --test it \
-    -- --include-ignored --test-threads=1 || it_status=$?
+(cd tests && step "$it_bin" --include-ignored --test-threads=1) || it_status=$?
+
+soak_status=0
+if [ -n "$soak_secs" ]; then
+    step scripts/soak.sh --duration "$soak_secs" --out "${SOAK_OUT:-/tmp/soak}" \
+        || soak_status=$?
+fi
 
 units_status=0
 wait "$units_pid" || units_status=$?
@@ -94,8 +135,9 @@ if [ -n "$lints_pid" ]; then
 fi
 rm -f "$units_log" "$lints_log"
 
-if [ "$it_status" -ne 0 ] || [ "$units_status" -ne 0 ] || [ "$lints_status" -ne 0 ]; then
-    echo "scripts/test.sh: FAILED (exit status: integration tests $it_status, other tests $units_status, lints $lints_status)" >&2
+if [ "$it_status" -ne 0 ] || [ "$units_status" -ne 0 ] || [ "$lints_status" -ne 0 ] \
+        || [ "$soak_status" -ne 0 ]; then
+    echo "scripts/test.sh: FAILED (exit status: integration tests $it_status, other tests $units_status, lints $lints_status, soak $soak_status)" >&2
     exit 1
 fi
 echo "scripts/test.sh: every test passed"
