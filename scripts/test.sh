@@ -68,14 +68,41 @@ if [ ! -x "$it_bin" ]; then
 fi
 
 # Every test target but the integration tests' `it`, named from the manifests, so a
-# new test file is never left out.
+# new test file is never left out; and the binaries whose manifest leaves them
+# tested (the stage binaries say `test = false`, an explicit --bins would build
+# them anyway).
 other_tests=$(cargo metadata --no-deps --format-version 1 --locked | python3 -c '
 import json, sys
 for p in json.load(sys.stdin)["packages"]:
     for t in p["targets"]:
         if "test" in t["kind"] and t["name"] != "it":
             print("--test", t["name"])
+        if "bin" in t["kind"] and t["test"]:
+            print("--bin", t["name"])
 ')
+# A binary left untested must hold no test (it would never run): its main.rs and
+# the modules main.rs declares.
+untested_with_tests=$(cargo metadata --no-deps --format-version 1 --locked | python3 -c '
+import json, os, re, sys
+for p in json.load(sys.stdin)["packages"]:
+    for t in p["targets"]:
+        if "bin" not in t["kind"] or t["test"]:
+            continue
+        main = t["src_path"]
+        files = [main]
+        for m in re.findall(r"^\s*(?:pub\s+)?mod\s+(\w+)\s*;", open(main).read(), re.M):
+            d = os.path.dirname(main)
+            files += [f for f in (os.path.join(d, m + ".rs"), os.path.join(d, m, "mod.rs"))
+                      if os.path.exists(f)]
+        for f in files:
+            if re.search(r"#\[(cfg\()?test\b", open(f).read()):
+                print(f)
+')
+if [ -n "$untested_with_tests" ]; then
+    echo "scripts/test.sh: tests in a binary its manifest leaves untested (test = false):" \
+        "$untested_with_tests" >&2
+    exit 1
+fi
 
 # Beside the integration tests, at the lowest priority: the other tests on CPU 0
 # only (their pipelines' recorders are the only hot-path work there), the lints on
@@ -89,10 +116,10 @@ lowest_priority() {
 units() {
     lowest_priority
     # shellcheck disable=SC2086 # other_tests is a list of words
-    step cargo test --release --workspace --locked --no-run --lib --bins $other_tests
+    step cargo test --release --workspace --locked --no-run --lib $other_tests
     taskset -p -c 0 "$BASHPID" >/dev/null
     # shellcheck disable=SC2086
-    step cargo test --release --workspace --locked --lib --bins $other_tests \
+    step cargo test --release --workspace --locked --lib $other_tests \
         -- --include-ignored --test-threads=1
     step cargo test --release --workspace --locked --doc -- --include-ignored
 }
