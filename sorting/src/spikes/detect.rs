@@ -34,6 +34,12 @@ pub struct DetectSettings {
     pub noise_tracking: f32,
 }
 
+/// Highest detection threshold, in noise σ. An intracellular membrane's spikes
+/// stand thousands of σ above its high-passed noise (the virtual preparation's PD:
+/// about 27,000 σ, its synaptic potentials up to a few hundred), so the threshold
+/// between the two is far above an extracellular electrode's few σ.
+pub const MAX_THRESHOLD_SD: f32 = 100_000.0;
+
 impl DetectSettings {
     /// Defaults for a sample rate: 150 Hz high-pass, 3.5 σ, 0.8 ms before and
     /// 1.6 ms after the peak, a 0.8 ms peak search, 2 ms dead time, a noise
@@ -71,9 +77,10 @@ impl DetectSettings {
                 self.highpass_hz
             ));
         }
-        if !(self.threshold_sd.is_finite() && (1.0..=50.0).contains(&self.threshold_sd)) {
+        if !(self.threshold_sd.is_finite() && (1.0..=MAX_THRESHOLD_SD).contains(&self.threshold_sd))
+        {
             return bad(format!(
-                "threshold {} σ is not in [1, 50]",
+                "threshold {} σ is not in [1, {MAX_THRESHOLD_SD}]",
                 self.threshold_sd
             ));
         }

@@ -115,10 +115,13 @@ impl SpikeSorterParams {
             let Some(role) = ElectrodeRole::from_name(&e.role) else {
                 return Err(format!("electrode {i}: unknown role \"{}\"", e.role));
             };
-            if !(e.threshold_sd.is_finite() && (1.0..=50.0).contains(&e.threshold_sd)) {
+            if !(e.threshold_sd.is_finite()
+                && (1.0..=detect::MAX_THRESHOLD_SD).contains(&e.threshold_sd))
+            {
                 return Err(format!(
-                    "electrode {i}: threshold {} σ is not in [1, 50]",
-                    e.threshold_sd
+                    "electrode {i}: threshold {} σ is not in [1, {}]",
+                    e.threshold_sd,
+                    detect::MAX_THRESHOLD_SD
                 ));
             }
             if !(e.noise_sd.is_finite() && e.noise_sd > 0.0) {
@@ -676,7 +679,7 @@ fn detect_electrode(
         // are the upper class of the peak amplitudes, when there is one.
         if let Some(t) = spike_class_threshold(&spikes) {
             if t > threshold_sd {
-                threshold_sd = t.min(50.0);
+                threshold_sd = t.min(detect::MAX_THRESHOLD_SD);
                 spikes = detect_all(
                     samples,
                     z,
@@ -1008,5 +1011,68 @@ mod tests {
         }
         let acc = accuracy(&out, &truth);
         assert!(acc > 0.8, "{acc}");
+    }
+
+    /// An intracellular membrane: noise of 1e-4, bursts of spikes of 1 (about
+    /// 10,000 σ after the high-pass) and, between them, fast synaptic potentials
+    /// of -0.02 (a few hundred σ), as LP's inhibition gives the virtual
+    /// preparation's PD. The synaptic potentials are not spikes: counted as
+    /// such, they start bursts of their own and split every reference cycle.
+    #[test]
+    fn a_membranes_synaptic_potentials_are_not_its_spikes() {
+        use rand::{Rng, SeedableRng};
+        let rate = 10_000usize;
+        let n = 30 * rate;
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
+        let mut x: Vec<f32> = (0..n)
+            .map(|_| ((0..12).map(|_| rng.random::<f32>()).sum::<f32>() - 6.0) * 1e-4)
+            .collect();
+        let mut spikes = Vec::new();
+        let mut psps = 0;
+        for cycle in 0..(n / 13_000) {
+            let onset = 2_000 + cycle * 13_000;
+            // 40 spikes 7.5 ms apart, each a 1 ms triangle.
+            for k in 0..40 {
+                let at = onset + k * 75;
+                for (j, v) in x[at..at + 10].iter_mut().enumerate() {
+                    *v += 1.0 - (j as f32 - 5.0).abs() / 5.0;
+                }
+                spikes.push((at + 5) as u64);
+            }
+            // Six synaptic potentials 60 ms apart, half-way through the cycle:
+            // a 0.5 ms fall, a 10 ms recovery.
+            for k in 0..6 {
+                let at = onset + 6_500 + k * 600;
+                for j in 0..300 {
+                    let g = if j < 5 {
+                        j as f32 / 5.0
+                    } else {
+                        (-((j - 5) as f32) / 100.0).exp()
+                    };
+                    x[at + j] -= 0.02 * g;
+                }
+                psps += 1;
+            }
+        }
+        let idx: Vec<u64> = (0..n as u64).collect();
+        let opts = SpikeTrainOptions::for_rate(rate as f64);
+        let d = detect_electrode(&x, &idx, 1, ElectrodeRole::PdIntracellular, &opts).unwrap();
+        // Every spike and nothing else, at a threshold between the two.
+        assert_eq!(
+            d.spikes.peaks.len(),
+            spikes.len(),
+            "{psps} synaptic potentials"
+        );
+        for (found, &truth) in d.spikes.peaks.iter().zip(&spikes) {
+            assert!(found.abs_diff(truth) <= 5, "{found} against {truth}");
+        }
+        assert!(d.threshold_sd > 50.0, "threshold {} σ", d.threshold_sd);
+        // The model stores that threshold, and a model with it is valid.
+        DetectSettings {
+            threshold_sd: d.threshold_sd,
+            ..opts.detect
+        }
+        .validate()
+        .unwrap();
     }
 }

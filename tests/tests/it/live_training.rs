@@ -59,19 +59,11 @@ fn trains_for_30_s_switches_and_the_rest_of_the_run_scores() {
     let mut cmd = command("hybrot", &prefix);
     cmd.args(["up", "--duration", "72", "--record"])
         .arg(&rec_path)
-        // 30 s of this preparation give a confidence below the default floor
-        // (0.75; LP 0.70, PY 0.74 on `hybrot simulate --seed 1 --duration 35`,
-        // PY 0.67 in a live run): the test is about the switch and what
-        // follows it, so its floor is 0.5 (docs/accuracy.md has the calibration).
-        .args([
-            "--classifier",
-            "spikes",
-            "--train-for",
-            "30",
-            "--min-confidence",
-            "0.5",
-            "--model",
-        ])
+        // At the default floor (0.75, docs/accuracy.md's calibration): 30 s of
+        // this preparation give LP 1.00, PY 0.99, PD 1.00 on `hybrot simulate
+        // --seed 1 --duration 35` (before the intracellular threshold could
+        // rise above 50 σ: LP 0.70, PY 0.74, and this test asked for 0.5).
+        .args(["--classifier", "spikes", "--train-for", "30", "--model"])
         .arg(&model)
         .stdout(std::fs::File::create(&stdout).unwrap())
         .stderr(std::fs::File::create(&stderr).unwrap());
@@ -130,6 +122,12 @@ fn trains_for_30_s_switches_and_the_rest_of_the_run_scores() {
     );
     assert!(started <= trained && trained <= switched_ns, "{t:?}");
     assert!(t.confidence.iter().all(|&c| c >= t.min_confidence), "{t:?}");
+    // The default floor, `hybrot train`'s and `hybrot up --train-for`'s.
+    assert_eq!(
+        t.min_confidence,
+        hybrot_sorting::spike_report::DEFAULT_MIN_CONFIDENCE,
+        "{t:?}"
+    );
     println!(
         "training took {:.2} s; switched at sample {switch} ({:.2} s after the data ended); confidence {:?}",
         (trained - started) as f64 * 1e-9,
