@@ -23,7 +23,10 @@ import subprocess
 import sys
 import time
 
-STAGES = ["acquire", "window", "classify", "fsm", "control", "inject", "record"]
+# Every stage `hybrot up` may run; a run has those whose stage lock appears by the
+# time acquisition's does (`hybrot up` starts acquisition last), e.g. the robot
+# only with a `[robot]` kind other than "none".
+STAGES = ["acquire", "window", "classify", "fsm", "control", "inject", "record", "robot"]
 GROWTH_LIMIT_KB = 1000  # "growth < 1 MB after warm-up"
 TICKS = os.sysconf("SC_CLK_TCK")
 
@@ -136,9 +139,9 @@ def main():
             time.sleep(min(0.2, next_at - now))
             continue
         next_at += interval
-        if len(pids) < len(STAGES):
+        if "acquire" not in pids:
             pids = stage_pids(prefix)
-            if len(pids) < len(STAGES):
+            if "acquire" not in pids:
                 continue  # still starting
         if t0 is None:
             # `hybrot up` counts its duration from here (every stage up).
@@ -171,7 +174,7 @@ def main():
     if rc != 0:
         failures.append(f"hybrot up exited with {rc} (see hybrot-up.log)")
     total_cpu = 0.0
-    for s in STAGES:
+    for s in [s for s in STAGES if s in pids]:
         mine = [r for r in rows if r["stage"] == s]
         if len(mine) < 2:
             failures.append(f"{s}: fewer than two samples")
