@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The hot path's cost model (issue 22): the closed loop soaked at several sample
-# rates and block sizes, every stage's CPU measured in each run, and each stage's
-# CPU split by least squares into a cost per sample, a cost per block and a fixed
-# part (health, timers, the robot's own rate).
+# rates and block sizes, every stage's CPU measured in each run, and, per rate, each
+# stage's CPU split by least squares into a cost per block and the rest (samples and
+# fixed work: health, timers, the robot's own rate).
 #
 #   scripts/cost_model.sh [OUT_DIR] [SECONDS]
 #       defaults: /tmp/hybrot-cost-model 60
@@ -97,21 +97,28 @@ for r in runs:
         f"{fmt((r['stalled'] or 0) * 100, '.2f')} %, max {fmt(r['max_stall_ms'], '.1f')} ms | "
         f"{fmt(r['missed'], 'd')} | {r['status']} |")
 
-fit = [r for r in runs if r.get("status") == "pass"]
-lines += ["", f"Fit over the {len(fit)} passing runs: CPU fraction = a × samples/s + b × blocks/s + c, per stage"
-          " (least squares; the residual is the largest |measured − fitted| over the runs, in % of one core):", ""]
-lines.append("| stage | a: CPU ns per sample | b: CPU µs per block | c: fixed, % of one core | largest residual, % |")
-lines.append("|---|---|---|---|---|")
-if len(fit) >= 4:
-    x = np.array([[r["rate"], r["rate"] / r["every"], 1.0] for r in fit])
+# Per rate, over its passing block sizes: CPU fraction = alpha + b x blocks/s. b is
+# what one block costs a stage (its wake-up and the per-block work); alpha is what
+# the samples and the fixed work (health, timers, the robot's rate) cost at that
+# rate. A fit across rates would also split alpha into per-sample and fixed parts,
+# but only where no core is saturated: a stage that cannot get more CPU makes the
+# model wrong, so each rate is fitted alone and its largest residual shown.
+lines += ["", "Per rate, over its passing runs: CPU fraction = α + b × blocks/s per stage"
+          " (least squares; residual: the largest |measured − fitted|, % of one core):", ""]
+lines.append("| rate | stage | b: CPU µs per block | α: % of one core at no blocks | largest residual, % | runs |")
+lines.append("|---|---|---|---|---|---|")
+for rate in sorted({r["rate"] for r in runs}):
+    fit = [r for r in runs if r["rate"] == rate and r.get("status") == "pass"]
+    if len({r["every"] for r in fit}) < 2:
+        lines.append(f"| {rate} | (fewer than two passing block sizes: no fit) | | | | {len(fit)} |")
+        continue
+    x = np.array([[1.0, r["rate"] / r["every"]] for r in fit])
     for s in stages + ["total"]:
         y = np.array([(r["total"] if s == "total" else r["cpu"].get(s, 0.0)) / 100.0 for r in fit])
         coef, *_ = np.linalg.lstsq(x, y, rcond=None)
         resid = np.max(np.abs(x @ coef - y)) * 100
         name = "**all**" if s == "total" else s
-        lines.append(f"| {name} | {coef[0] * 1e9:.0f} | {coef[1] * 1e6:.2f} | {coef[2] * 100:.1f} | {resid:.1f} |")
-else:
-    lines.append("| (fewer than four passing runs: no fit) | | | | |")
+        lines.append(f"| {rate} | {name} | {coef[1] * 1e6:.2f} | {coef[0] * 100:.1f} | {resid:.1f} | {len(fit)} |")
 
 text = "\n".join(lines) + "\n"
 open(os.path.join(out, "table.md"), "w").write(text)
