@@ -97,6 +97,18 @@ impl fmt::Display for CardDescription {
 pub trait TickedSource: Send {
     /// Reads every input once, now, into `inputs` (volts).
     fn read_tick(&mut self, inputs: &mut [f32]) -> Result<(), CardError>;
+
+    /// Whether a tick may be read after its deadline and still be that deadline's
+    /// sample. A simulated preparation computes each tick from the ticks before it
+    /// and the current on its output, whenever it is asked, so the sampler may read
+    /// several ticks per wake-up and stamp each with its own deadline (a timer
+    /// wake-up per tick is most of acquisition's CPU: docs/performance.md, "Cost
+    /// model"). A board read in software timing samples when it is read, and the
+    /// square card's echo is the loopback test's measure of when the output was
+    /// read: false.
+    fn computes_ticks(&self) -> bool {
+        false
+    }
 }
 
 /// Inputs sampled by the card's scan clock and read in blocks.

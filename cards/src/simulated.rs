@@ -147,6 +147,13 @@ impl TickedSource for PreparationCard {
             .next_sample(injected_na, inputs, &mut *self.truth);
         Ok(())
     }
+
+    /// A tick read late takes the current on the output when it is read, not at
+    /// its deadline: at most `publish_every - 1` ticks early, a change the
+    /// preparation's millisecond dynamics do not see.
+    fn computes_ticks(&self) -> bool {
+        true
+    }
 }
 
 /// A simulated preparation built from the settings, and the analog output whose

@@ -105,13 +105,41 @@ impl SamplerContext {
     }
 }
 
-/// Software timing: one read of every input per deadline.
+/// Ticks the sampler reads per wake-up: `publish_every` when the card computes
+/// its ticks (a simulated preparation: the ticks of a block are read together at
+/// the block's last deadline, when the publisher would take them anyway), else 1
+/// (a board samples when it is read).
+pub fn ticks_per_wake(computes_ticks: bool, publish_every: u64) -> u64 {
+    if computes_ticks {
+        publish_every.max(1)
+    } else {
+        1
+    }
+}
+
+/// When the tick `j` (of `per_wake`) of a wake-up whose last deadline is
+/// `last_deadline` was taken: a computed tick read before the last is stamped with
+/// its own deadline (it is that deadline's sample); the last, like every tick of a
+/// board, with the time it was read.
+pub fn tick_stamp(j: u64, per_wake: u64, last_deadline: u64, period_ns: u64, read_ns: u64) -> u64 {
+    if j + 1 < per_wake {
+        last_deadline - (per_wake - 1 - j) * period_ns
+    } else {
+        read_ns
+    }
+}
+
+/// Software timing: one read of every input per deadline (several per wake-up
+/// when the card computes its ticks, see [`ticks_per_wake`]).
 pub fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
     let (period_ns, spin_ns) = (cx.period_ns, cx.spin_ns);
+    let per_wake = ticks_per_wake(card.computes_ticks(), cx.publish_every);
     // The first deadline at least 1 ms ahead, on the run's grid.
     let (grid, first) = anchor_grid(cx, monotonic_ns() + 1_000_000);
     let start = grid.time_of(first);
-    let timer = match PeriodicTimer::new(start - spin_ns, period_ns) {
+    let wake_period = period_ns * per_wake;
+    let first_wake = start + (per_wake - 1) * period_ns;
+    let timer = match PeriodicTimer::new(first_wake - spin_ns, wake_period) {
         Ok(t) => Some(t),
         Err(e) => {
             tracing::warn!("no periodic timer ({e}); pacing with clock_nanosleep");
@@ -121,36 +149,38 @@ pub fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext)
     let mut values = [0.0f32; MAX_CHANNELS];
     let mut taken: u64 = 0;
     while !cx.stats.stop.load(Ordering::Relaxed) {
-        let deadline = start + taken * period_ns;
-        let index = first + taken;
+        let last_deadline = start + (taken + per_wake - 1) * period_ns;
         // Sleep most of the way, spin the rest: the wake-up jitter lands inside the
-        // spin, not on the sample. The timer expires spin_ns before every deadline;
-        // after a stall its backlog is consumed until the current deadline is near.
-        while monotonic_ns() + spin_ns < deadline {
+        // spin, not on the sample. The timer expires spin_ns before every wake-up's
+        // last deadline; after a stall its backlog is consumed until the current
+        // deadline is near.
+        while monotonic_ns() + spin_ns < last_deadline {
             match &timer {
                 Some(t) => {
                     if t.wait().is_err() {
-                        sleep_until(deadline - spin_ns);
+                        sleep_until(last_deadline - spin_ns);
                     }
                 }
-                None => sleep_until(deadline - spin_ns),
+                None => sleep_until(last_deadline - spin_ns),
             }
         }
-        spin_until(deadline);
-        if let Err(e) = card.read_tick(&mut values[..cx.channels]) {
-            cx.fail(&e);
-            break;
+        spin_until(last_deadline);
+        for j in 0..per_wake {
+            if let Err(e) = card.read_tick(&mut values[..cx.channels]) {
+                cx.fail(&e);
+                return;
+            }
+            let read_ns = monotonic_ns();
+            if read_ns > last_deadline + period_ns {
+                cx.stats.missed_deadlines.fetch_add(1, Ordering::Relaxed);
+            }
+            cx.push(Tick {
+                index: first + taken,
+                t_acq_ns: tick_stamp(j, per_wake, last_deadline, period_ns, read_ns),
+                values,
+            });
+            taken += 1;
         }
-        let t_acq_ns = monotonic_ns();
-        if t_acq_ns > deadline + period_ns {
-            cx.stats.missed_deadlines.fetch_add(1, Ordering::Relaxed);
-        }
-        cx.push(Tick {
-            index,
-            t_acq_ns,
-            values,
-        });
-        taken += 1;
         // Each wake-up of the publisher costs a context switch here and one
         // per stage downstream (the whole chain runs per block): waking every
         // n-th tick divides that by n, for at most n - 1 periods of delay.
@@ -245,4 +275,132 @@ pub fn spawn_sampler(
             // The publisher may be parked: let it see that we are done.
             cx.publisher.unpark();
         })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_a_card_that_computes_its_ticks_reads_several_per_wake_up() {
+        assert_eq!(ticks_per_wake(true, 2), 2);
+        assert_eq!(ticks_per_wake(true, 0), 1);
+        assert_eq!(ticks_per_wake(false, 2), 1);
+        assert_eq!(ticks_per_wake(false, 4), 1);
+    }
+
+    #[test]
+    fn computed_ticks_before_the_last_keep_their_deadlines() {
+        // Three ticks at 100 ns, the last deadline at 1,000, read at 1,007.
+        let stamps: Vec<u64> = (0..3)
+            .map(|j| tick_stamp(j, 3, 1_000, 100, 1_007))
+            .collect();
+        assert_eq!(stamps, [800, 900, 1_007]);
+        // One tick per wake-up: the time it was read, as before.
+        assert_eq!(tick_stamp(0, 1, 1_000, 100, 1_003), 1_003);
+    }
+
+    /// A card that computes its ticks: each tick's first value is its count.
+    struct Counting {
+        ticks: u64,
+        computes: bool,
+    }
+
+    impl TickedSource for Counting {
+        fn read_tick(&mut self, inputs: &mut [f32]) -> Result<(), CardError> {
+            inputs[0] = self.ticks as f32;
+            self.ticks += 1;
+            Ok(())
+        }
+        fn computes_ticks(&self) -> bool {
+            self.computes
+        }
+    }
+
+    /// Runs the sampler on `card` until `n` ticks are in the ring.
+    fn sample(card: Counting, publish_every: u64, n: usize) -> Vec<Tick> {
+        let (tx, mut rx) = rtrb::RingBuffer::<Tick>::new(4096);
+        let stats = Arc::new(SamplerStats::default());
+        let prefix = format!(
+            "samplertest{}_{publish_every}_{}_",
+            std::process::id(),
+            card.computes
+        );
+        let grid_state = StateFile::new(&prefix, hybrot_ipc_schema::Stage::Acquire, "grid");
+        let mut cx = SamplerContext {
+            stats: Arc::clone(&stats),
+            ring: tx,
+            channels: 1,
+            period_ns: 100_000,
+            spin_ns: 20_000,
+            publish_every,
+            park: false,
+            publisher: std::thread::current(),
+            grid: None,
+            grid_state: grid_state.clone(),
+            first_index: Arc::new(AtomicU64::new(0)),
+        };
+        let worker = std::thread::spawn(move || {
+            let mut card = card;
+            sample_on_deadlines(&mut card, &mut cx);
+        });
+        let mut ticks = Vec::new();
+        while ticks.len() < n {
+            match rx.pop() {
+                Ok(t) => ticks.push(t),
+                Err(_) => std::thread::sleep(std::time::Duration::from_millis(1)),
+            }
+        }
+        stats.stop.store(true, Ordering::Relaxed);
+        worker.join().unwrap();
+        let _ = std::fs::remove_file(grid_state.path());
+        ticks
+    }
+
+    #[test]
+    fn a_computed_block_is_read_at_its_last_deadline_each_tick_stamped_with_its_own() {
+        let ticks = sample(
+            Counting {
+                ticks: 0,
+                computes: true,
+            },
+            2,
+            40,
+        );
+        for (i, t) in ticks.iter().enumerate() {
+            assert_eq!(t.index, i as u64);
+            assert_eq!(t.values[0], i as f32);
+        }
+        // The first tick of each pair is stamped exactly a period before its
+        // block's last deadline; the second was read at or after that deadline.
+        for pair in ticks.chunks(2) {
+            let gap = pair[1].t_acq_ns - pair[0].t_acq_ns;
+            assert!(gap >= 100_000, "{pair:?}");
+        }
+        let origin = ticks[0].t_acq_ns;
+        for (i, t) in ticks.iter().enumerate().step_by(2) {
+            assert_eq!(t.t_acq_ns - origin, i as u64 * 100_000, "tick {i}");
+        }
+    }
+
+    #[test]
+    fn a_board_is_read_at_every_deadline() {
+        let ticks = sample(
+            Counting {
+                ticks: 0,
+                computes: false,
+            },
+            2,
+            20,
+        );
+        for (i, t) in ticks.iter().enumerate() {
+            assert_eq!(t.index, i as u64);
+        }
+        // Every tick read at or after its own deadline: a period apart or more
+        // (later after a stall), never two at once.
+        for w in ticks.windows(2) {
+            assert!(w[1].t_acq_ns > w[0].t_acq_ns, "{w:?}");
+        }
+    }
 }
