@@ -104,9 +104,10 @@ if [ -n "$untested_with_tests" ]; then
     exit 1
 fi
 
-# Beside the integration tests, at the lowest priority: the other tests on CPU 0
-# only (their pipelines' recorders are the only hot-path work there), the lints on
-# whichever CPU has room (they are pure CPU work and take a few minutes).
+# Beside the integration tests, at the lowest priority: the other test binaries
+# built on whichever CPU has room, then run on CPU 0 only (the integration tests'
+# recorders are the only hot-path work there); the lints on whichever CPU has room
+# (they are pure CPU work and take a few minutes).
 lowest_priority() {
     renice -n 19 -p "$BASHPID" >/dev/null
     if [ -n "${1:-}" ]; then
