@@ -27,6 +27,8 @@
 //!   the R² of each interval against the period.
 //! - [`persistent`]: what a restarted stage takes over (each owner's serde form, versioned).
 //! - [`timeline`]: every deadline a jumping (replay) clock passed, run in time order.
+//! - [`wake`]: which acquired samples must go down the pipeline at once (the
+//!   classifier's decision points), so that the others can wait in larger blocks.
 //! - [`payload`]: the live pipeline's message sizes (channels, block, window), which
 //!   the configuration checks at load time and `hybrot-ipc-schema` sizes its messages by.
 //!
@@ -67,6 +69,7 @@ pub mod stimulation;
 pub mod threshold;
 pub mod threshold_calibration;
 pub mod timeline;
+pub mod wake;
 pub mod window;
 
 #[cfg(test)]

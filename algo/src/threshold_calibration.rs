@@ -582,6 +582,12 @@ impl CalibratedThreshold {
         self.calibrator.calibration()
     }
 
+    /// The parameters the classifier runs with, once calibrated (the thesis
+    /// defaults where a calibrated value was unusable).
+    pub fn params(&self) -> Option<ThresholdParams> {
+        self.classifier.as_ref().map(ThresholdClassifier::params)
+    }
+
     /// The calibration the first time it is asked for after it is done (for a log
     /// line), then `None`.
     pub fn take_new_calibration(&mut self) -> Option<Calibration> {

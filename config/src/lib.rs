@@ -263,9 +263,23 @@ pub struct Acquire {
     /// Software timing: ticks the card reader takes before it wakes the
     /// publisher, i.e. samples per published block (1 = every tick).
     pub publish_every: usize,
+    /// When the card reader wakes the publisher (`acquire.publish`).
+    pub publish: PublishMode,
     pub realtime: Realtime,
     /// CPU to pin the publisher thread to.
     pub publisher_cpu: Option<usize>,
+}
+
+/// When acquisition publishes what the card reader took (software timing).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PublishMode {
+    /// Every `publish_every` ticks (`"every-block"`, the default).
+    EveryBlock,
+    /// Each tick the classifier's wake rule marks at once (its decision
+    /// points, `hybrot_algo::wake`), the others in blocks of
+    /// `block_max_samples`; every `publish_every` ticks until a rule arrives
+    /// (`"on-demand"`).
+    OnDemand,
 }
 
 /// How the acquire publisher waits for new samples from the card reader.

@@ -212,6 +212,7 @@ pub struct Acquire {
     pub publisher_wait: Field<String>,
     pub spin_us: Field<Num>,
     pub publish_every: Field<Int>,
+    pub publish: Field<String>,
     #[serde(deserialize_with = "table")]
     pub realtime: Realtime,
     pub publisher_cpu: Field<Int>,

@@ -379,6 +379,7 @@ fn empty_file_gives_the_documented_defaults() {
             publisher_wait: PublisherWait::Park,
             spin_ns: 20_000,
             publish_every: 1,
+            publish: PublishMode::EveryBlock,
             realtime: Realtime {
                 fifo_priority: None,
                 cpu: None,
@@ -872,6 +873,25 @@ fn acquire_rules() {
         2,
         17,
         &["acquire.publisher_cpu", "a CPU index"],
+    );
+}
+
+#[test]
+fn on_demand_publishing_is_a_choice_and_refuses_a_passthrough_loop() {
+    assert_eq!(ok("").acquire.publish, PublishMode::EveryBlock);
+    let s = ok("[acquire]\npublish = \"on-demand\"\n");
+    assert_eq!(s.acquire.publish, PublishMode::OnDemand);
+    check(
+        "[acquire]\npublish = \"sometimes\"\n",
+        2,
+        11,
+        &["acquire.publish", "every-block", "on-demand", "sometimes"],
+    );
+    check(
+        "[acquire]\npublish = \"on-demand\"\n[control]\npolicy = \"passthrough\"\n",
+        4,
+        10,
+        &["acquire.publish", "passthrough", "every sample"],
     );
 }
 

@@ -72,6 +72,12 @@ pub mod service {
     pub const CLASSIFY_TRAINING: &str = "hybrot/classify/training";
     /// What card the acquisition stage opened, sent once it is open.
     pub const ACQ_CARD: &str = "hybrot/acq/card";
+    /// Which samples the classify stage must see at once, in z units (the
+    /// threshold classifier's decision points; `hybrot_algo::wake`).
+    pub const CLASSIFY_WAKE: &str = "hybrot/classify/wake";
+    /// The same rule in the card's units (the window stage converts it with its
+    /// calibration), which acquisition's card reader runs over every tick.
+    pub const WINDOW_WAKE: &str = "hybrot/window/wake";
     /// Replay only: the sample up to which the FSM has published every event.
     pub const FSM_PROGRESS: &str = "hybrot/fsm/progress";
     /// Replay only: the sample time up to which control has sent every command.
@@ -364,6 +370,52 @@ pub struct Progress {
     pub sample: u64,
     /// The same instant on the sample clock (ns from the replay's origin).
     pub t_ns: u64,
+}
+
+/// A [`hybrot_algo::wake::WakeRule`] on the wire: which ticks acquisition sends
+/// down the pipeline at once. Converted in [`WakeRuleMsg::new`] and
+/// [`WakeRuleMsg::rule`] only.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("hybrot::WakeRuleMsg")]
+#[repr(C)]
+pub struct WakeRuleMsg {
+    /// Per channel: a rise above this is a trigger (NaN: none).
+    pub above: [f32; MAX_CHANNELS],
+    /// Per channel: the tick this many after the last one above is a trigger (0: none).
+    pub quiet_ticks: [u32; MAX_CHANNELS],
+    /// Bit `k`: the tick `k` after a trigger goes out at once.
+    pub offsets: u32,
+    pub _reserved: u32,
+}
+
+/// Bit for bit, so that a rule with unused (NaN) levels equals itself.
+impl PartialEq for WakeRuleMsg {
+    fn eq(&self, other: &Self) -> bool {
+        self.above.map(f32::to_bits) == other.above.map(f32::to_bits)
+            && self.quiet_ticks == other.quiet_ticks
+            && self.offsets == other.offsets
+    }
+}
+
+impl WakeRuleMsg {
+    pub fn new(rule: &hybrot_algo::wake::WakeRule) -> Self {
+        Self {
+            above: rule.channels.map(|c| c.above),
+            quiet_ticks: rule.channels.map(|c| c.quiet_ticks),
+            offsets: rule.offsets,
+            _reserved: 0,
+        }
+    }
+
+    pub fn rule(&self) -> hybrot_algo::wake::WakeRule {
+        let mut rule = hybrot_algo::wake::WakeRule::NONE;
+        for (c, trigger) in rule.channels.iter_mut().enumerate() {
+            trigger.above = self.above[c];
+            trigger.quiet_ticks = self.quiet_ticks[c];
+        }
+        rule.offsets = self.offsets;
+        rule
+    }
 }
 
 /// The intervals of one complete LP → PY → PD cycle.
@@ -847,7 +899,32 @@ mod tests {
                 <JointTargets as ZeroCopySend>::type_name(),
                 "hybrot::JointTargets"
             );
+            assert_eq!(
+                <WakeRuleMsg as ZeroCopySend>::type_name(),
+                "hybrot::WakeRuleMsg"
+            );
         }
+    }
+
+    #[test]
+    fn a_wake_rule_survives_the_wire() {
+        use hybrot_algo::wake::WakeRule;
+        let rule = WakeRule::for_threshold(
+            &hybrot_algo::threshold::ThresholdParams::default(),
+            0,
+            1,
+            &hybrot_algo::fsm::FsmParams::default(),
+        );
+        let msg = WakeRuleMsg::new(&rule);
+        assert_eq!(
+            msg, msg,
+            "unused levels are NaN, and a rule still equals itself"
+        );
+        let back = msg.rule();
+        assert_eq!(back.offsets, rule.offsets);
+        assert_eq!(back.channels[0], rule.channels[0]);
+        assert_eq!(back.channels[1].above, rule.channels[1].above);
+        assert!(back.channels[2].above.is_nan());
     }
 
     #[test]

@@ -70,6 +70,15 @@ impl Cx<'_> {
                 ),
             ));
         }
+        let publish = self.choice(
+            &a.publish,
+            "acquire.publish",
+            PublishMode::EveryBlock,
+            &[
+                ("every-block", PublishMode::EveryBlock),
+                ("on-demand", PublishMode::OnDemand),
+            ],
+        )?;
         let fifo_priority = self.int(
             &a.realtime.fifo_priority,
             "acquire.realtime.fifo_priority",
@@ -90,6 +99,7 @@ impl Cx<'_> {
             publisher_wait,
             spin_ns,
             publish_every,
+            publish,
             realtime,
             publisher_cpu,
         })

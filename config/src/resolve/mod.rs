@@ -32,7 +32,7 @@ use crate::{
     Acquire, AnalogReference, BurstTrigger, CalibrationSettings, CardSettings, CircuitParameters,
     CircuitSource, Classify, ComediInput, ComediSettings, ComediTiming, Compression, ConfigError,
     Control, FrontEndSettings, Fsm, Gait, Inject, Label, LabelRotation, Level, Method, ModelKind,
-    ModelMethod, Passthrough, Pipeline, Policy, PreparationParams, PublisherWait,
+    ModelMethod, Passthrough, Pipeline, Policy, PreparationParams, PublishMode, PublisherWait,
     PyloricModelSettings, Realtime, Record, RescueParams, Respawn, Robot, RobotKind, RobotSettings,
     RobotUdp, SafetyLimits, SampleEncoding, Settings, SquareParams, SquareSettings,
     SyntheticParams, SyntheticSettings, ThresholdMethod, Wait, WindowStage,
@@ -79,6 +79,16 @@ pub(crate) fn resolve(
     let fsm = cx.fsm()?;
     let control = cx.control(&raw.control, &raw.pipeline, &pipeline)?;
     let inject = cx.inject(&raw.inject, &raw.control, &control)?;
+    if acquire.publish == PublishMode::OnDemand && matches!(control.policy, Policy::Passthrough(_))
+    {
+        return Err(cx.err(
+            later(&[span_of(&raw.acquire.publish), span_of(&raw.control.policy)]),
+            "acquire.publish",
+            "expected \"every-block\" with control.policy = \"passthrough\" (it copies every \
+             sample to the output as it arrives), found \"on-demand\""
+                .to_string(),
+        ));
+    }
     let record = cx.record(&raw.record)?;
     let robot = cx.robot_stage(&raw.robot, &raw.control, &control)?;
     Ok(Settings {

@@ -14,6 +14,12 @@
 //!   was read, so a stalled reader catches up without mis-timing anything. A buffer
 //!   overrun stops acquisition with an error: samples are never renumbered.
 //!
+//! - On demand (`acquire.publish = "on-demand"`, software timing): every tick is
+//!   read at its deadline, and the publisher is woken at the ticks the
+//!   classifier's wake rule marks (`hybrot/window/wake`, `hybrot_algo::wake`) and
+//!   otherwise every `block_max_samples` ticks, so the stages downstream wake for
+//!   what decides something and seldom else.
+//!
 //! Sample indices follow the run's sample clock ([`hybrot_acquire::grid::SampleGrid`], taken over by a
 //! restarted acquisition), so they never repeat and a restart leaves a gap of
 //! its true length. Opening the card never writes the output: after a restart
@@ -37,12 +43,13 @@ use hybrot_acquire::grid::saved_grid;
 use hybrot_acquire::guard::{
     publish_guard_writes, publish_truth, spawn_output_guard, sync_counters, truth_ring,
 };
-use hybrot_acquire::sampler::{spawn_sampler, SamplerContext, SamplerStats, Tick};
+use hybrot_acquire::sampler::{spawn_sampler, OnDemand, SamplerContext, SamplerStats, Tick};
+use hybrot_algo::wake::WakeRule;
 use hybrot_cards::Source;
-use hybrot_config::{PublisherWait, Settings};
+use hybrot_config::{PublishMode, PublisherWait, Settings};
 use hybrot_ipc_schema::{
-    service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TruthEvent, MAX_BLOCK_SAMPLES,
-    MAX_CHANNELS,
+    service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TruthEvent, WakeRuleMsg,
+    MAX_BLOCK_SAMPLES, MAX_CHANNELS,
 };
 use hybrot_runtime::clock::monotonic_ns;
 use hybrot_runtime::persist::StateFile;
@@ -102,6 +109,20 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let truth_enabled = settings.acquire.card.publishes_truth();
     let park = settings.acquire.publisher_wait == PublisherWait::Park;
     let publisher_thread = std::thread::current();
+    // On demand: the window stage's wake rule (the card's units) goes to the
+    // sampling thread through a ring of its own, checked once per wake-up there.
+    let on_demand = settings.acquire.publish == PublishMode::OnDemand;
+    let (mut rules_tx, rules_rx) = if on_demand {
+        let (tx, rx) = rtrb::RingBuffer::<WakeRule>::new(8);
+        let input = rt.input::<WakeRuleMsg>(service::WINDOW_WAKE, Rate::Sparse)?;
+        (Some((tx, input, None::<WakeRuleMsg>)), Some(rx))
+    } else {
+        (None, None)
+    };
+    // The publisher's backstop wake-up while the sampler has handed nothing
+    // over: on demand, blocks come every block_max_samples ticks or at a
+    // marked tick, so it needs waking far less often than once a tick.
+    let park_timeout = std::time::Duration::from_millis(if on_demand { 10 } else { 1 });
 
     let sampler = {
         let cx = SamplerContext {
@@ -113,6 +134,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             period_ns: settings.pipeline.sample_period_ns().max(1),
             spin_ns: settings.acquire.spin_ns,
             publish_every: settings.acquire.publish_every.max(1) as u64,
+            on_demand: rules_rx.map(|rules| OnDemand {
+                rules,
+                block_max: block_max as u64,
+            }),
             park,
             publisher: publisher_thread.clone(),
             grid,
@@ -147,11 +172,23 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             sync_counters(&mut rt, &stats);
             rt.health_tick(now)?;
             publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
+            if let Some((tx, input, last)) = &mut rules_tx {
+                while let Some(msg) = input.receive()? {
+                    // The window stage sends its rule again every second.
+                    if *last != Some(msg) {
+                        *last = Some(msg);
+                        tracing::info!("wake rule in force: {:?}", msg.rule());
+                        if tx.push(msg.rule()).is_err() {
+                            tracing::warn!("wake rule ring full; the rule waits for the next one");
+                        }
+                    }
+                }
+            }
             if park && !stopping {
-                // The sampler unparks this thread at every tick and when it
-                // ends; the 1 ms timeout is a backstop only (a timed park arms
-                // a kernel timer each time, a cost paid at most once a tick).
-                std::thread::park_timeout(std::time::Duration::from_millis(1));
+                // The sampler unparks this thread when a block is ready and when
+                // it ends; the timeout is a backstop only (a timed park arms a
+                // kernel timer each time).
+                std::thread::park_timeout(park_timeout);
             } else {
                 std::hint::spin_loop();
             }

@@ -5,6 +5,7 @@
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::Arc;
 
+use hybrot_algo::wake::{WakeDetector, WakeRule};
 use hybrot_cards::{
     CardError, ComediError, ScanBlock, ScanClock, Source, StreamedSource, TickedSource,
 };
@@ -70,6 +71,9 @@ pub struct SamplerContext {
     pub spin_ns: u64,
     /// Ticks per publisher wake-up (software timing).
     pub publish_every: u64,
+    /// `acquire.publish = "on-demand"`: the wake rules the publisher receives
+    /// (software timing), and the largest block (`block_max_samples`).
+    pub on_demand: Option<OnDemand>,
     pub park: bool,
     pub publisher: std::thread::Thread,
     /// The run's grid when this process is a restart.
@@ -105,6 +109,79 @@ impl SamplerContext {
     }
 }
 
+/// What on-demand publishing needs in the sampling thread.
+pub struct OnDemand {
+    /// Wake rules in the card's units, newest last (the publisher receives them).
+    pub rules: rtrb::Consumer<WakeRule>,
+    pub block_max: u64,
+}
+
+/// When the sampler wakes the publisher: every `every` ticks, or, once a wake
+/// rule is in force, at each tick the rule marks and whenever `block_max` ticks
+/// are waiting. Decides only when ticks are handed over, never which.
+#[derive(Debug, Clone)]
+pub struct PublishPacer {
+    every: u64,
+    block_max: u64,
+    detector: Option<WakeDetector>,
+    pending: u64,
+}
+
+impl PublishPacer {
+    /// `acquire.publish = "every-block"`.
+    pub fn every_block(every: u64) -> Self {
+        Self {
+            every: every.max(1),
+            block_max: every.max(1),
+            detector: None,
+            pending: 0,
+        }
+    }
+
+    /// `acquire.publish = "on-demand"`: blocks of `every` until a rule arrives.
+    pub fn on_demand(every: u64, block_max: u64) -> Self {
+        Self {
+            every: every.max(1),
+            block_max: block_max.max(1),
+            detector: Some(WakeDetector::new(WakeRule::NONE)),
+            pending: 0,
+        }
+    }
+
+    /// A new rule (on-demand only; an empty one brings back blocks of `every`).
+    pub fn set_rule(&mut self, rule: WakeRule) {
+        if let Some(d) = &mut self.detector {
+            d.set_rule(rule);
+        }
+    }
+
+    /// Whether a rule is in force.
+    pub fn rule_active(&self) -> bool {
+        self.detector.as_ref().is_some_and(|d| !d.rule().is_empty())
+    }
+
+    /// One tick taken; true when the publisher must be woken now.
+    pub fn tick(&mut self, index: u64, values: &[f32]) -> bool {
+        self.pending += 1;
+        let wake = match &mut self.detector {
+            Some(d) if !d.rule().is_empty() => {
+                // Run over every tick, so that edges and quiet spans are seen.
+                let marked = d.push(index, values);
+                marked || self.pending >= self.block_max
+            }
+            Some(d) => {
+                d.push(index, values);
+                self.pending >= self.every
+            }
+            None => self.pending >= self.every,
+        };
+        if wake {
+            self.pending = 0;
+        }
+        wake
+    }
+}
+
 /// Ticks the sampler reads per wake-up: `publish_every` when the card computes
 /// its ticks (a simulated preparation: the ticks of a block are read together at
 /// the block's last deadline, when the publisher would take them anyway), else 1
@@ -133,7 +210,15 @@ pub fn tick_stamp(j: u64, per_wake: u64, last_deadline: u64, period_ns: u64, rea
 /// when the card computes its ticks, see [`ticks_per_wake`]).
 pub fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext) {
     let (period_ns, spin_ns) = (cx.period_ns, cx.spin_ns);
-    let per_wake = ticks_per_wake(card.computes_ticks(), cx.publish_every);
+    // On demand, a marked tick must leave at its deadline: every tick is read then.
+    let per_wake = match cx.on_demand {
+        Some(_) => 1,
+        None => ticks_per_wake(card.computes_ticks(), cx.publish_every),
+    };
+    let mut pacer = match &cx.on_demand {
+        Some(o) => PublishPacer::on_demand(cx.publish_every, o.block_max),
+        None => PublishPacer::every_block(cx.publish_every),
+    };
     // The first deadline at least 1 ms ahead, on the run's grid.
     let (grid, first) = anchor_grid(cx, monotonic_ns() + 1_000_000);
     let start = grid.time_of(first);
@@ -148,6 +233,7 @@ pub fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext)
     };
     let mut values = [0.0f32; MAX_CHANNELS];
     let mut taken: u64 = 0;
+    let mut wake = false;
     while !cx.stats.stop.load(Ordering::Relaxed) {
         let last_deadline = start + (taken + per_wake - 1) * period_ns;
         // Sleep most of the way, spin the rest: the wake-up jitter lands inside the
@@ -179,12 +265,19 @@ pub fn sample_on_deadlines(card: &mut dyn TickedSource, cx: &mut SamplerContext)
                 t_acq_ns: tick_stamp(j, per_wake, last_deadline, period_ns, read_ns),
                 values,
             });
+            // Each wake-up of the publisher costs a context switch here and one
+            // per stage downstream (the whole chain runs per block): waking every
+            // n-th tick divides that by n, for at most n - 1 periods of delay;
+            // on demand, only the ticks that decide something go at once.
+            wake |= pacer.tick(first + taken, &values[..cx.channels]);
             taken += 1;
         }
-        // Each wake-up of the publisher costs a context switch here and one
-        // per stage downstream (the whole chain runs per block): waking every
-        // n-th tick divides that by n, for at most n - 1 periods of delay.
-        if taken.is_multiple_of(cx.publish_every) {
+        if let Some(o) = &mut cx.on_demand {
+            while let Ok(rule) = o.rules.pop() {
+                pacer.set_rule(rule);
+            }
+        }
+        if std::mem::take(&mut wake) {
             cx.wake_publisher();
         }
     }
@@ -335,6 +428,7 @@ mod tests {
             period_ns: 100_000,
             spin_ns: 20_000,
             publish_every,
+            on_demand: None,
             park: false,
             publisher: std::thread::current(),
             grid: None,

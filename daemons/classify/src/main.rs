@@ -19,13 +19,16 @@
 //!   `hybrot/classify/training`).
 //!
 //! All publish on the same service; `LabelBlock::granularity` says which kind of
-//! labels a block holds.
+//! labels a block holds. The threshold classifier also publishes where it and the
+//! FSM decide (`hybrot/classify/wake`, `hybrot_algo::wake`), so that acquisition
+//! can send those samples at once and the others in larger blocks.
 
 use hybrot_algo::threshold_calibration::{CalibratedThreshold, LevelReport};
+use hybrot_algo::wake::WakeRule;
 use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_ipc_schema::{
-    service, Label, LabelBlock, SampleBlock, Stage, Window, LABELS_PER_SAMPLE, LABELS_PER_WINDOW,
-    MAX_CHANNELS,
+    service, Label, LabelBlock, SampleBlock, Stage, WakeRuleMsg, Window, LABELS_PER_SAMPLE,
+    LABELS_PER_WINDOW, MAX_CHANNELS,
 };
 use hybrot_runtime::{
     monotonic_ns, run_loop, GapCounter, Next, Rate, StageArgs, StageInput, StageRuntime,
@@ -158,7 +161,20 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
         );
     }
     let (extra, intra) = (th.extracellular_channel, th.intracellular_channel);
+    // Where this classifier and the FSM after it decide, for acquisition's card
+    // reader (`acquire.publish = "on-demand"`), once the thresholds are known;
+    // sent again every second so that a restarted window stage has it soon.
+    let mut wake_out = rt.output::<WakeRuleMsg>(service::CLASSIFY_WAKE, Rate::Sparse)?;
+    let resend_every = settings.pipeline.sample_rate_hz.max(1.0) as u64;
+    let mut next_wake_send = 0u64;
     run_on_sample_blocks(settings, rt, LABELS_PER_SAMPLE, |block, out| {
+        if block.first_sample >= next_wake_send {
+            if let Some(params) = classifier.params() {
+                let rule = WakeRule::for_threshold(&params, extra, intra, &settings.fsm.params);
+                wake_out.send(&WakeRuleMsg::new(&rule))?;
+                next_wake_send = block.first_sample + resend_every;
+            }
+        }
         let n = block.len();
         for i in 0..n {
             let label = classifier.classify(block.values[extra][i], block.values[intra][i]);

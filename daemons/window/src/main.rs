@@ -5,15 +5,49 @@
 //! `hybrot evaluate` run over recordings; this stage feeds it sample by sample
 //! and writes its output straight into the loaned blocks and windows.
 //!
+//! It also relays the classifier's wake rule (`hybrot/classify/wake`, z units) to
+//! acquisition in the card's units (`hybrot/window/wake`), converted with its
+//! calibration.
+//!
 //! The calibration is saved once complete; a restarted window stage takes it
 //! over (no second calibration) and resumes on the samples' history, so a
 //! restart shorter than the history loses no sample downstream.
 
 use hybrot_algo::frontend::FrontEnd;
 use hybrot_config::Settings;
-use hybrot_ipc_schema::{service, SampleBlock, Stage, Window, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
+use hybrot_ipc_schema::{
+    service, SampleBlock, Stage, WakeRuleMsg, Window, MAX_CHANNELS, MAX_WINDOW_SAMPLES,
+};
 use hybrot_runtime::persist::StateFile;
 use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageInput, StageRuntime};
+
+/// The classifier's newest wake rule and when its conversion is sent next
+/// (at once when it changes, else once a second, for a restarted acquisition).
+#[derive(Default)]
+struct WakeRelay {
+    z_rule: Option<WakeRuleMsg>,
+    sent: Option<WakeRuleMsg>,
+    next_ns: u64,
+}
+
+impl WakeRelay {
+    const RESEND_NS: u64 = 1_000_000_000;
+
+    /// The rule in the card's units, when one is due (the calibration done).
+    fn due(&mut self, now_ns: u64, front: &FrontEnd) -> Option<WakeRuleMsg> {
+        let z = self.z_rule?;
+        if self.sent == Some(z) && now_ns < self.next_ns {
+            return None;
+        }
+        let calibration = front.calibration()?;
+        self.sent = Some(z);
+        self.next_ns = now_ns + Self::RESEND_NS;
+        let rule = z
+            .rule()
+            .to_signal_units(&calibration.mean, &calibration.std);
+        Some(WakeRuleMsg::new(&rule))
+    }
+}
 
 fn main() -> anyhow::Result<()> {
     let settings = hybrot_runtime::stage_settings()?;
@@ -40,6 +74,11 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let input = StageInput::every(rt.input::<SampleBlock>(service::ACQ_SAMPLES, Rate::Samples)?);
     let mut samples_out = rt.output::<SampleBlock>(service::WINDOW_SAMPLES, Rate::Stream)?;
     let mut windows_out = rt.output::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
+    // The classifier's wake rule (z units) goes on to acquisition in the card's
+    // units: this stage's calibration is the one conversion between the two.
+    let wake_in = rt.input::<WakeRuleMsg>(service::CLASSIFY_WAKE, Rate::Sparse)?;
+    let mut wake_out = rt.output::<WakeRuleMsg>(service::WINDOW_WAKE, Rate::Sparse)?;
+    let mut wake_relay = WakeRelay::default();
 
     let mut window = Window {
         channel: ws.window_channel as u32,
@@ -134,6 +173,12 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 counters.last_sample = block.last_sample();
                 anyhow::Ok(())
             })?;
+            while let Some(msg) = wake_in.receive()? {
+                wake_relay.z_rule = Some(msg);
+            }
+            if let Some(rule) = wake_relay.due(monotonic_ns(), &front) {
+                wake_out.send(&rule)?;
+            }
             Ok(Next::WaitUntil(Some(rt.health_tick(monotonic_ns())?)))
         },
     )?;

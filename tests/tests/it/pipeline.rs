@@ -168,6 +168,74 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
     assert_eq!(report.samples.gap_count, 0);
 }
 
+/// config/sim.toml publishes on demand (`acquire.publish`): once the classifier's
+/// wake rule is in force, a block leaves acquisition at each tick where the
+/// classifier and the FSM decide, and otherwise only when `block_max_samples` (64)
+/// ticks are waiting. Seen from outside: acquisition's blocks grow from
+/// `publish_every` (2) samples to tens, and the block holding each event's
+/// deciding sample still leaves at once (an acquisition stamp well within a
+/// millisecond of that sample, where 64-sample blocks would wait 3.2 ms on average).
+#[test]
+fn on_demand_publishing_sends_each_decision_at_once_and_the_rest_in_large_blocks() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("run.mcap");
+    let prefix = TestPrefix::new("ondemand");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg("16")
+        .arg("--record")
+        .arg(&file);
+    let out = run_with_limit(cmd, Duration::from_secs(90));
+    assert!(out.status.success(), "hybrot up failed: {}", stderr(&out));
+    let rec = read_recording(&file).expect("recording");
+    // The rule is in force once the window stage has calibrated (5 s): judge from 8 s.
+    let from_sample = 80_000u64;
+    let health: Vec<_> = rec
+        .health
+        .get("acquire")
+        .map(|h| h.iter().filter(|r| r.last_sample > from_sample).collect())
+        .unwrap_or_default();
+    let (first, last) = (
+        health.first().expect("acquire health after 8 s"),
+        health.last().expect("acquire health after 8 s"),
+    );
+    let blocks = last.messages_out - first.messages_out;
+    let samples = last.messages_in - first.messages_in;
+    assert!(
+        samples >= 20_000,
+        "{samples} samples between the health reports"
+    );
+    let mean_block = samples as f64 / blocks.max(1) as f64;
+    assert!(
+        mean_block >= 16.0,
+        "{samples} samples in {blocks} blocks: {mean_block:.1} per block"
+    );
+    let events: Vec<_> = rec
+        .events
+        .iter()
+        .filter(|e| e.decided_sample > from_sample)
+        .collect();
+    assert!(events.len() >= 12, "only {} events after 8 s", events.len());
+    let at_once = events
+        .iter()
+        .filter(|e| {
+            e.trace
+                .stamps
+                .iter()
+                .find(|s| s.stage == "acquire")
+                .is_some_and(|s| s.recv_ns.saturating_sub(e.t_acq_ns) < 1_000_000)
+        })
+        .count();
+    assert!(
+        at_once * 4 >= events.len() * 3,
+        "only {at_once} of {} events left acquisition within 1 ms of their deciding sample",
+        events.len()
+    );
+}
+
 #[test]
 fn up_runs_the_closed_loop_on_the_pyloric_model() {
     // config/model.toml: the conductance-based network as the card, its truth
