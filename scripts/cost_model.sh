@@ -11,7 +11,9 @@
 #   CONFIG=config/sim.toml      the configuration each variant is cut from
 #
 # Each run is `scripts/soak.sh --duration SECONDS --config VARIANT` where VARIANT is
-# CONFIG with `sample_rate_hz` and `publish_every` replaced (OUT_DIR/R_P.toml); its
+# CONFIG with `sample_rate_hz` and `publish_every` replaced and `acquire.publish` set
+# to "every-block" (on demand, block sizes follow the signal, not publish_every;
+# docs/performance.md, "On demand") (OUT_DIR/R_P.toml); its
 # output is in OUT_DIR/R_P/. A run that loses samples or fails is kept in the table
 # with its status and left out of the fit. Writes OUT_DIR/table.md (also printed)
 # and OUT_DIR/runs.csv. Needs target/release (cargo build --release --workspace),
@@ -38,7 +40,8 @@ for r in $rates; do
     for p in $every; do
         name="${r}_${p}"
         sed -e "s/^sample_rate_hz = .*/sample_rate_hz = $r/" \
-            -e "s/^publish_every = .*/publish_every = $p/" "$config" > "$out/$name.toml"
+            -e "s/^publish_every = .*/publish_every = $p/" \
+            -e 's/^publish = .*/publish = "every-block"/' "$config" > "$out/$name.toml"
         echo "== $r Hz, $p samples per block ($secs s)"
         status=0
         "$here/soak.sh" --duration "$secs" --config "$out/$name.toml" --out "$out/$name" \

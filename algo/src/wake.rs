@@ -72,7 +72,8 @@ impl WakeRule {
     /// extracellular has stayed below it for `lp_resistance` ticks, PD at an
     /// intracellular rise above `threshold_pd`; the FSM accepts the new
     /// neuron `num_checks_normal` (in order) or `num_checks_jump` (out of
-    /// order) labels later, and that label is where the event is decided.
+    /// order) labels later, and that label is where the event is decided. Each
+    /// tick from a trigger to the later decision goes out at once.
     pub fn for_threshold(
         params: &ThresholdParams,
         extracellular: usize,
@@ -89,11 +90,16 @@ impl WakeRule {
         if let Some(c) = rule.channels.get_mut(intracellular) {
             c.above = params.threshold_pd;
         }
-        for k in [fsm.num_checks_normal, fsm.num_checks_jump] {
-            if k <= MAX_WAKE_OFFSET {
-                rule.offsets |= 1 << k;
-            }
-        }
+        // Every tick from the trigger to the later of the two decisions: the
+        // deciding tick is the one that must not wait, and the ones before it
+        // wake the stages a period earlier, so that it finds them warm (a stage
+        // woken after milliseconds asleep takes two to eight times longer per
+        // hop on the CI VM: its caches and TLB are cold; docs/performance.md).
+        let last = fsm
+            .num_checks_normal
+            .max(fsm.num_checks_jump)
+            .min(MAX_WAKE_OFFSET);
+        rule.offsets = u32::MAX >> (MAX_WAKE_OFFSET - last);
         rule
     }
 
@@ -213,9 +219,10 @@ mod tests {
         // An LP spike at 3..=4: rise at 3, the FSM decides at 4 (in order) or 5 (a jump).
         s[3].0 = 9.0;
         s[4].0 = 9.0;
-        // Below for 4 ticks after 4: PY's state at 8, decided at 9 or 10.
+        // Below for 4 ticks after 4: PY's state at 8, decided at 9 or 10. The
+        // trigger ticks themselves go too (they wake the stages first).
         let got = marked(threshold_rule(), &s);
-        assert_eq!(got, vec![4, 5, 9, 10]);
+        assert_eq!(got, vec![3, 4, 5, 8, 9, 10]);
     }
 
     #[test]
@@ -226,7 +233,7 @@ mod tests {
         }
         s[20].1 = 3.0; // a second rise
         let got = marked(threshold_rule(), &s);
-        assert_eq!(got, vec![3, 4, 21, 22]);
+        assert_eq!(got, vec![2, 3, 4, 20, 21, 22]);
     }
 
     #[test]
@@ -235,8 +242,8 @@ mod tests {
         s[0].0 = 9.0;
         s[3].0 = 9.0; // before the 4 quiet ticks are over
         let got = marked(threshold_rule(), &s);
-        // Rises at 0 and 3 (each + 1, + 2); only the last quiet span ends (3 + 4 = 7).
-        assert_eq!(got, vec![1, 2, 4, 5, 8, 9]);
+        // Rises at 0 and 3 (each + 0..=2); only the last quiet span ends (3 + 4 = 7).
+        assert_eq!(got, vec![0, 1, 2, 3, 4, 5, 7, 8, 9]);
     }
 
     #[test]
@@ -308,7 +315,10 @@ mod tests {
         s[1].0 = 9.0;
         assert!(marked(WakeRule::NONE, &s).is_empty());
         let mut d = WakeDetector::new(threshold_rule());
-        assert!(!d.push(10, &[9.0, 0.0]));
+        assert!(
+            d.push(10, &[9.0, 0.0]),
+            "the trigger tick itself goes at once"
+        );
         // Ticks 11 and 12 were due; the next tick is 100.
         assert!(!d.push(100, &[0.0, 0.0]));
         // A NaN never rises.
@@ -317,16 +327,22 @@ mod tests {
     }
 
     #[test]
-    fn offsets_beyond_the_mask_are_left_out() {
-        let rule = WakeRule::for_threshold(
-            &ThresholdParams::default(),
-            0,
-            1,
-            &FsmParams {
-                num_checks_normal: 0,
-                num_checks_jump: 40,
-            },
-        );
-        assert_eq!(rule.offsets, 1);
+    fn the_offsets_run_from_the_trigger_to_the_later_decision_within_the_mask() {
+        let offsets = |num_checks_normal, num_checks_jump| {
+            WakeRule::for_threshold(
+                &ThresholdParams::default(),
+                0,
+                1,
+                &FsmParams {
+                    num_checks_normal,
+                    num_checks_jump,
+                },
+            )
+            .offsets
+        };
+        assert_eq!(offsets(1, 2), 0b111);
+        assert_eq!(offsets(0, 0), 0b1);
+        assert_eq!(offsets(3, 1), 0b1111);
+        assert_eq!(offsets(0, 40), u32::MAX);
     }
 }
