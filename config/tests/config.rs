@@ -27,8 +27,9 @@ fn sim_toml_parses_with_thesis_parameters() {
     assert_eq!(s.pipeline.channels, ["extracellular", "intracellular"]);
     assert!(matches!(s.acquire.card, CardSettings::Synthetic(_)));
     assert_eq!(s.acquire.publisher_wait, PublisherWait::Park);
-    assert_eq!(s.acquire.spin_ns, 20_000);
+    assert_eq!(s.acquire.spin_ns, 5_000);
     assert_eq!(s.acquire.publish_every, 2);
+    assert_eq!(s.acquire.publish, PublishMode::OnDemand);
     assert_eq!(
         s.acquire.realtime,
         Realtime {
@@ -111,9 +112,16 @@ fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
     assert_eq!(s.robot.kind, RobotKind::Sim);
     assert_eq!(s.robot.cpu, Some(0));
     (s.robot.kind, s.robot.cpu) = (d.robot.kind.clone(), None);
-    // Two samples per block halve the pipeline's wake-ups (docs/performance.md).
+    // Two samples per block halve the pipeline's wake-ups (docs/performance.md);
+    // on demand, only the deciding ticks wake them, and a short spin saves the
+    // card reader 12 % of a core ("On demand").
     assert_eq!(s.acquire.publish_every, 2);
     s.acquire.publish_every = d.acquire.publish_every;
+    assert_eq!(
+        (s.acquire.publish, s.acquire.spin_ns),
+        (PublishMode::OnDemand, 5_000)
+    );
+    (s.acquire.publish, s.acquire.spin_ns) = (d.acquire.publish, d.acquire.spin_ns);
     s.acquire.realtime = d.acquire.realtime;
     s.acquire.publisher_cpu = None;
     (s.window.cpu, s.classify.cpu, s.fsm.cpu) = (None, None, None);
@@ -216,6 +224,13 @@ fn lab_toml_is_sim_toml_on_a_comedi_board() {
     // No robot is connected in the lab by default.
     assert_eq!(lab.robot.kind, RobotKind::None);
     same.robot = sim.robot.clone();
+    // The board publishes every block with the default spin: on demand has not
+    // been measured on it (hardware timing, the lab's default, ignores it anyway).
+    assert_eq!(
+        (lab.acquire.publish, lab.acquire.spin_ns),
+        (PublishMode::EveryBlock, 20_000)
+    );
+    (same.acquire.publish, same.acquire.spin_ns) = (sim.acquire.publish, sim.acquire.spin_ns);
     (same.file, same.text) = (sim.file.clone(), sim.text.clone());
     assert_eq!(same, sim);
 }
