@@ -68,9 +68,9 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
     same.control.policy = sim.control.policy.clone();
     same.inject.limits.max_current_na = sim.inject.limits.max_current_na;
     same.classify.threshold = sim.classify.threshold.clone();
-    // The conductance model runs without the simulated robot (its CPU goes to the model).
-    assert_eq!(s.robot.kind, RobotKind::None);
-    same.robot = sim.robot.clone();
+    // The simulated robot walks on the model's invariants too, with sim.toml's
+    // settings (issue 22 soaks both configurations with the robot stage).
+    assert_eq!((s.robot.kind.clone(), s.robot.cpu), (RobotKind::Sim, Some(0)));
     (same.file, same.text) = (sim.file.clone(), sim.text.clone());
     assert_eq!(same, sim);
 }
@@ -133,6 +133,9 @@ fn the_realistic_testbed_is_model_toml_with_the_realistic_options() {
     same.acquire.card = base.acquire.card.clone();
     same.classify.electrode_roles = base.classify.electrode_roles.clone();
     same.classify.threshold = base.classify.threshold.clone();
+    // The test beds measure sorting: no robot stage.
+    assert_eq!(s.robot.kind, RobotKind::None);
+    same.robot = base.robot.clone();
     (same.file, same.text) = (base.file.clone(), base.text.clone());
     assert_eq!(same, base);
 }
