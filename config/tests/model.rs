@@ -70,7 +70,10 @@ fn model_toml_is_sim_toml_on_the_pyloric_model_with_small_currents() {
     same.classify.threshold = sim.classify.threshold.clone();
     // The simulated robot walks on the model's invariants too, with sim.toml's
     // settings (issue 22 soaks both configurations with the robot stage).
-    assert_eq!((s.robot.kind.clone(), s.robot.cpu), (RobotKind::Sim, Some(0)));
+    assert_eq!(
+        (s.robot.kind.clone(), s.robot.cpu),
+        (RobotKind::Sim, Some(0))
+    );
     (same.file, same.text) = (sim.file.clone(), sim.text.clone());
     assert_eq!(same, sim);
 }
