@@ -238,7 +238,21 @@ pub struct Pipeline {
     pub channels: Vec<String>,
     /// How often each stage publishes its health message.
     pub health_period_ms: u64,
+    /// SCHED_FIFO priority of the acquire publisher; window, classify, fsm,
+    /// control and inject each get one more, in that order, so that on a
+    /// shared core a notification hands the CPU straight to its receiver.
+    /// `None` (0 or absent) = normal scheduling. Always below the card
+    /// reader's priority, never with a spinning stage ([`CHAIN_LENGTH`]).
+    pub chain_fifo_priority: Option<u8>,
 }
+
+/// Processes in the prioritised chain: the acquire publisher, window, classify,
+/// fsm, control, inject. The last one runs at `chain_fifo_priority + CHAIN_LENGTH - 1`.
+pub const CHAIN_LENGTH: u8 = 6;
+
+/// Highest priority the chain may reach: 99 is left to the kernel's own
+/// threads (and to nothing of ours).
+pub const CHAIN_FIFO_CEILING: u8 = 98;
 
 impl Pipeline {
     /// Nanoseconds between two samples, rounded to the nearest nanosecond.

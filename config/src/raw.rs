@@ -195,6 +195,7 @@ pub struct Pipeline {
     pub sample_rate_hz: Field<Num>,
     pub channels: Field<Vec<Spanned<String>>>,
     pub health_period_ms: Field<Int>,
+    pub chain_fifo_priority: Field<Int>,
 }
 
 #[derive(Debug, Default, Deserialize)]

@@ -122,6 +122,10 @@ fn sim_toml_sets_every_key_to_its_default_except_the_documented_ones() {
         (PublishMode::OnDemand, 5_000)
     );
     (s.acquire.publish, s.acquire.spin_ns) = (d.acquire.publish, d.acquire.spin_ns);
+    // The hot path runs under ascending SCHED_FIFO priorities below the card
+    // reader's 80 (docs/performance.md, "Priorities along the chain").
+    assert_eq!(s.pipeline.chain_fifo_priority, Some(70));
+    s.pipeline.chain_fifo_priority = d.pipeline.chain_fifo_priority;
     s.acquire.realtime = d.acquire.realtime;
     s.acquire.publisher_cpu = None;
     (s.window.cpu, s.classify.cpu, s.fsm.cpu) = (None, None, None);
@@ -231,6 +235,9 @@ fn lab_toml_is_sim_toml_on_a_comedi_board() {
         (PublishMode::EveryBlock, 20_000)
     );
     (same.acquire.publish, same.acquire.spin_ns) = (sim.acquire.publish, sim.acquire.spin_ns);
+    // Nor have the chain's priorities.
+    assert_eq!(lab.pipeline.chain_fifo_priority, None);
+    same.pipeline.chain_fifo_priority = sim.pipeline.chain_fifo_priority;
     (same.file, same.text) = (sim.file.clone(), sim.text.clone());
     assert_eq!(same, sim);
 }
@@ -356,7 +363,8 @@ fn empty_file_gives_the_documented_defaults() {
         Pipeline {
             sample_rate_hz: 10_000.0,
             channels: vec!["extracellular".into(), "intracellular".into()],
-            health_period_ms: 1000
+            health_period_ms: 1000,
+            chain_fifo_priority: None,
         }
     );
     assert_eq!(
@@ -907,6 +915,83 @@ fn on_demand_publishing_is_a_choice_and_refuses_a_passthrough_loop() {
         4,
         10,
         &["acquire.publish", "passthrough", "every sample"],
+    );
+}
+
+#[test]
+fn chain_priorities_stay_below_the_card_reader_and_refuse_a_spinning_stage() {
+    assert_eq!(ok("").pipeline.chain_fifo_priority, None);
+    let rt = "[acquire.realtime]\nfifo_priority = 80\n";
+    let s = ok(&format!("[pipeline]\nchain_fifo_priority = 74\n{rt}"));
+    assert_eq!(s.pipeline.chain_fifo_priority, Some(74));
+    assert_eq!(
+        ok(&format!("[pipeline]\nchain_fifo_priority = 0\n{rt}"))
+            .pipeline
+            .chain_fifo_priority,
+        None
+    );
+    // 74 + 5 = 79 < 80; 75 + 5 = 80 would tie the card reader.
+    check(
+        &format!("[pipeline]\nchain_fifo_priority = 75\n{rt}"),
+        4,
+        17,
+        &[
+            "pipeline.chain_fifo_priority",
+            "at most 74",
+            "fifo_priority = 80",
+            "found 75",
+        ],
+    );
+    check(
+        "[pipeline]\nchain_fifo_priority = 70\n",
+        2,
+        23,
+        &[
+            "pipeline.chain_fifo_priority",
+            "expected 0",
+            "outrank the card reader",
+            "found 70",
+        ],
+    );
+    check(
+        "[pipeline]\nchain_fifo_priority = 94\n",
+        2,
+        23,
+        &[
+            "pipeline.chain_fifo_priority",
+            "0..=93",
+            "at most 98",
+            "found 94",
+        ],
+    );
+    check(
+        "[pipeline]\nchain_fifo_priority = -1\n",
+        2,
+        23,
+        &["pipeline.chain_fifo_priority", "0..=93", "found -1"],
+    );
+    check(
+        &format!("[pipeline]\nchain_fifo_priority = 70\n{rt}[classify]\nwait = \"spin\"\n"),
+        6,
+        8,
+        &[
+            "pipeline.chain_fifo_priority",
+            "classify.wait = \"spin\"",
+            "starves",
+            "found 70",
+        ],
+    );
+    check(
+        &format!(
+            "[pipeline]\nchain_fifo_priority = 70\n{rt}[acquire]\npublisher_wait = \"spin\"\n"
+        ),
+        6,
+        18,
+        &[
+            "pipeline.chain_fifo_priority",
+            "acquire.publisher_wait",
+            "found 70",
+        ],
     );
 }
 

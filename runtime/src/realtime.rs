@@ -51,8 +51,11 @@ pub fn pin_current_thread(cpu: usize, what: &str) -> Option<usize> {
 /// thread spawned by a pinned stage inherits its one-CPU mask) and niced to
 /// `nice`, so seconds of background work (the classify stage's live training)
 /// take the CPU the pinned stages leave. Failures are logged, not fatal: the
-/// work still gets done, only less politely.
+/// work still gets done, only less politely. A thread spawned by a stage under
+/// SCHED_FIFO inherits that too (and a nice value means nothing to it), so it
+/// goes back to normal scheduling first.
 pub fn background_current_thread(nice: i32, what: &str) {
+    normal_scheduling(what);
     // SAFETY: sysconf only reads a system constant.
     let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
     // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it for
@@ -84,6 +87,24 @@ pub fn background_current_thread(nice: i32, what: &str) {
     }
 }
 
+/// Back to SCHED_OTHER if the thread is under a real-time policy.
+fn normal_scheduling(what: &str) {
+    // SAFETY: sched_getscheduler(0) reads the calling thread's policy.
+    let policy = unsafe { libc::sched_getscheduler(0) };
+    if policy != libc::SCHED_FIFO && policy != libc::SCHED_RR {
+        return;
+    }
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: the pointer is to a live sched_param; pid 0 is the calling thread.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+    if rc != 0 {
+        tracing::warn!(
+            "{what}: could not leave real-time scheduling ({}); it competes with the stage",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 fn lock_memory(what: &str) -> bool {
     // SAFETY: mlockall takes flags only; failure is reported through the return value.
     let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
@@ -96,7 +117,9 @@ fn lock_memory(what: &str) -> bool {
     }
 }
 
-fn set_fifo(priority: u8, what: &str) -> Option<u8> {
+/// Puts the calling thread under SCHED_FIFO at `priority`; warns and returns
+/// `None` where refused.
+pub fn set_fifo(priority: u8, what: &str) -> Option<u8> {
     use thread_priority::{
         RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
     };
@@ -122,5 +145,34 @@ fn set_fifo(priority: u8, what: &str) -> Option<u8> {
             );
             None
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn policy() -> i32 {
+        // SAFETY: reads the calling thread's policy.
+        unsafe { libc::sched_getscheduler(0) }
+    }
+
+    /// A thread a SCHED_FIFO stage spawns inherits the policy; a background
+    /// thread must not keep it, or seconds of its work would preempt the
+    /// whole pinned chain.
+    #[test]
+    fn a_background_thread_leaves_real_time_scheduling() {
+        let (granted, after) = std::thread::spawn(|| {
+            let granted = set_fifo(10, "test");
+            background_current_thread(10, "test");
+            (granted, policy())
+        })
+        .join()
+        .expect("thread");
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } == 0 {
+            assert_eq!(granted, Some(10), "root is granted SCHED_FIFO");
+        }
+        assert_eq!(after, libc::SCHED_OTHER);
     }
 }

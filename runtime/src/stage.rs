@@ -155,6 +155,13 @@ impl StageRuntime {
             // Pinned before any thread is spawned, so they all inherit it.
             crate::realtime::pin_current_thread(cpu, stage.name());
         }
+        if let Some(priority) = stage_fifo_priority(stage, settings) {
+            // Before any thread is spawned too: the acquire sampler sets its
+            // own (higher) priority, a background thread drops back to normal
+            // scheduling (`realtime::background_current_thread`), the rest
+            // inherit this one.
+            crate::realtime::set_fifo(priority, stage.name());
+        }
         let prefix = prefix_from_env();
         // Opening the node validates the prefix, which then names the lock file.
         let ipc = Ipc::open(&format!("hybrot-{}", stage.name()), &prefix)?;
@@ -284,6 +291,27 @@ pub fn stage_cpu(stage: Stage, settings: &hybrot_config::Settings) -> Option<usi
         Stage::Record => settings.record.cpu,
         Stage::Robot => settings.robot.cpu,
     }
+}
+
+/// The SCHED_FIFO priority of a stage's main thread, from
+/// `pipeline.chain_fifo_priority`: one more at each hop of the chain, so a
+/// notification preempts the sender in favour of its receiver when both share
+/// a core, instead of the receiver waiting for the sender to go back to sleep.
+/// The recorder and the robot are not on the event path and keep normal
+/// scheduling.
+pub fn stage_fifo_priority(stage: Stage, settings: &hybrot_config::Settings) -> Option<u8> {
+    let base = settings.pipeline.chain_fifo_priority?;
+    let hop = match stage {
+        Stage::Acquire => 0,
+        Stage::Window => 1,
+        Stage::Classify => 2,
+        Stage::Fsm => 3,
+        Stage::Control => 4,
+        Stage::Inject => 5,
+        Stage::Record | Stage::Robot => return None,
+    };
+    debug_assert!(hop < hybrot_config::CHAIN_LENGTH);
+    Some(base + hop)
 }
 
 /// Runs `step` until it returns [`Next::Stop`] or SIGINT/SIGTERM arrives.

@@ -35,7 +35,8 @@ use crate::{
     ModelMethod, Passthrough, Pipeline, Policy, PreparationParams, PublishMode, PublisherWait,
     PyloricModelSettings, Realtime, Record, RescueParams, Respawn, Robot, RobotKind, RobotSettings,
     RobotUdp, SafetyLimits, SampleEncoding, Settings, SquareParams, SquareSettings,
-    SyntheticParams, SyntheticSettings, ThresholdMethod, Wait, WindowStage,
+    SyntheticParams, SyntheticSettings, ThresholdMethod, Wait, WindowStage, CHAIN_FIFO_CEILING,
+    CHAIN_LENGTH,
 };
 use hybrot_preparation::pyloric_model::parameters::{CURRENTS, NEURON_NAMES, SYNAPSES};
 use hybrot_preparation::pyloric_model::preparation::{default_channel_signals, ChannelSignal};
@@ -89,6 +90,18 @@ pub(crate) fn resolve(
                 .to_string(),
         ));
     }
+    cx.chain_priorities(
+        raw,
+        &pipeline,
+        &acquire,
+        [
+            window.wait,
+            classify.wait,
+            fsm.wait,
+            control.wait,
+            inject.wait,
+        ],
+    )?;
     let record = cx.record(&raw.record)?;
     let robot = cx.robot_stage(&raw.robot, &raw.control, &control)?;
     Ok(Settings {
@@ -152,6 +165,93 @@ struct Cx<'a> {
 }
 
 impl Cx<'_> {
+    /// `pipeline.chain_fifo_priority` against the rest: the card reader must
+    /// outrank every stage of the chain (its deadlines come first), and no
+    /// stage of the chain may spin (a spinning SCHED_FIFO thread keeps its
+    /// core from everything below it, up to the kernel's 95 % throttle).
+    fn chain_priorities(
+        &self,
+        raw: &raw::Config,
+        pipeline: &Pipeline,
+        acquire: &Acquire,
+        downstream_waits: [Wait; 5],
+    ) -> Res<()> {
+        let Some(base) = pipeline.chain_fifo_priority else {
+            return Ok(());
+        };
+        let key = "pipeline.chain_fifo_priority";
+        let top = base + (CHAIN_LENGTH - 1);
+        let at = |other: Option<Range<usize>>| {
+            later(&[span_of(&raw.pipeline.chain_fifo_priority), other])
+        };
+        match acquire.realtime.fifo_priority {
+            Some(reader) if reader > top => {}
+            Some(reader) => {
+                return Err(self.err(
+                    at(span_of(&raw.acquire.realtime.fifo_priority)),
+                    key,
+                    format!(
+                        "expected at most {} so that the card reader \
+                         (acquire.realtime.fifo_priority = {reader}) outranks the chain's last \
+                         stage ({base} + {}), found {base}",
+                        i16::from(reader) - i16::from(CHAIN_LENGTH),
+                        CHAIN_LENGTH - 1
+                    ),
+                ))
+            }
+            None => {
+                return Err(self.err(
+                    at(span_of(&raw.acquire.realtime.fifo_priority)),
+                    key,
+                    format!(
+                        "expected 0 while acquire.realtime.fifo_priority is 0 (the chain would \
+                         outrank the card reader), found {base}"
+                    ),
+                ))
+            }
+        }
+        let spinning = [
+            (
+                "acquire.publisher_wait",
+                acquire.publisher_wait == PublisherWait::Spin,
+                span_of(&raw.acquire.publisher_wait),
+            ),
+            (
+                "window.wait",
+                downstream_waits[0] == Wait::Spin,
+                span_of(&raw.window.wait),
+            ),
+            (
+                "classify.wait",
+                downstream_waits[1] == Wait::Spin,
+                span_of(&raw.classify.wait),
+            ),
+            // [fsm] is read apart (a library section); its spin points at the chain key.
+            ("fsm.wait", downstream_waits[2] == Wait::Spin, None),
+            (
+                "control.wait",
+                downstream_waits[3] == Wait::Spin,
+                span_of(&raw.control.wait),
+            ),
+            (
+                "inject.wait",
+                downstream_waits[4] == Wait::Spin,
+                span_of(&raw.inject.wait),
+            ),
+        ];
+        if let Some((name, _, span)) = spinning.into_iter().find(|(_, spins, _)| *spins) {
+            return Err(self.err(
+                at(span),
+                key,
+                format!(
+                    "expected 0 while {name} = \"spin\" (a spinning SCHED_FIFO stage starves its \
+                     core), found {base}"
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     fn err(&self, span: Option<Range<usize>>, key: &str, message: impl Display) -> ConfigError {
         error_at(
             self.text,
@@ -448,10 +548,23 @@ impl Cx<'_> {
             100..=10_000,
             "an integer in 100..=10000 (milliseconds)",
         )? as u64;
+        let top = i128::from(CHAIN_FIFO_CEILING - (CHAIN_LENGTH - 1));
+        let chain_fifo_priority = self.int(
+            &p.chain_fifo_priority,
+            "pipeline.chain_fifo_priority",
+            0,
+            0..=top,
+            &format!(
+                "an integer in 0..={top} (0 = normal scheduling; the chain's last stage runs \
+                 {} above it, at most {CHAIN_FIFO_CEILING})",
+                CHAIN_LENGTH - 1
+            ),
+        )?;
         Ok(Pipeline {
             sample_rate_hz,
             channels,
             health_period_ms,
+            chain_fifo_priority: (chain_fifo_priority > 0).then_some(chain_fifo_priority as u8),
         })
     }
 }

@@ -236,6 +236,107 @@ fn on_demand_publishing_sends_each_decision_at_once_and_the_rest_in_large_blocks
     );
 }
 
+/// Scheduling of every thread of process `pid`: (thread name, policy, rt priority),
+/// the main thread first. Fields 40 and 41 of /proc/PID/task/TID/stat.
+fn thread_scheduling(pid: u32) -> Vec<(String, i32, u32)> {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return Vec::new();
+    };
+    let mut out: Vec<(u32, String, i32, u32)> = tasks
+        .flatten()
+        .filter_map(|t| {
+            let tid: u32 = t.file_name().to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(t.path().join("stat")).ok()?;
+            let (head, rest) = stat.rsplit_once(')')?;
+            let name = head.split_once('(')?.1.to_string();
+            let fields: Vec<&str> = rest.split_whitespace().collect();
+            // `rest` starts at field 3 (state).
+            Some((
+                tid,
+                name,
+                fields.get(38)?.parse().ok()?,
+                fields.get(37)?.parse().ok()?,
+            ))
+        })
+        .collect();
+    out.sort_by_key(|(tid, ..)| (*tid != pid, *tid));
+    out.into_iter().map(|(_, n, p, r)| (n, p, r)).collect()
+}
+
+/// sim.toml's `pipeline.chain_fifo_priority = 70`: the chain's processes run
+/// SCHED_FIFO 70..=75 in path order (acquire publisher, window, classify, fsm,
+/// control, inject), so each notification preempts its sender on the shared
+/// core; the card reader stays above them at 80, and the recorder and robot
+/// keep normal scheduling. Without the privilege each stage says it was
+/// refused and the loop still runs.
+#[test]
+fn the_chain_runs_under_ascending_fifo_priorities_below_the_card_reader() {
+    const SCHED_FIFO: i32 = 1;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let prefix = TestPrefix::new("chainprio");
+    let up = spawn_up_with(&prefix, &dir.path().join("run.mcap"), &[]);
+    let names = [
+        "hybrot-acquire",
+        "hybrot-window",
+        "hybrot-classify",
+        "hybrot-fsm",
+        "hybrot-control",
+        "hybrot-inject",
+        "hybrot-record",
+        "hybrot-robot",
+    ];
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    // Every stage up, and the sampler thread past its own set-up (until then
+    // it has the publisher's inherited priority).
+    let seen = hybrot_integration_tests::eventually(Duration::from_secs(60), || {
+        let by_name: BTreeMap<String, Vec<(String, i32, u32)>> =
+            hybrot_integration_tests::processes_under_prefix(&prefix)
+                .into_iter()
+                .filter_map(|pid| {
+                    let threads = thread_scheduling(pid);
+                    Some((threads.first()?.0.clone(), threads))
+                })
+                .collect();
+        let sampler_up = by_name.get("hybrot-acquire").is_some_and(|t| {
+            t.iter()
+                .any(|(n, _, p)| n == "hybrot-sampler" && (!root || *p != 70))
+        });
+        (sampler_up && names.iter().all(|n| by_name.contains_key(*n))).then_some(by_name)
+    })
+    .expect("every stage up and the sampler thread set up within 60 s");
+    signal(up.child(), libc::SIGINT);
+    let out = wait_with_limit(up.take(), Duration::from_secs(30));
+    let log = stderr(&out);
+    let main_thread = |name: &str| {
+        let (_, policy, priority) = seen[name][0].clone();
+        (policy, priority)
+    };
+    if root {
+        for (hop, name) in names[..6].iter().enumerate() {
+            assert_eq!(
+                main_thread(name),
+                (SCHED_FIFO, 70 + hop as u32),
+                "{name}: {:?}",
+                seen[*name]
+            );
+        }
+        let sampler = seen["hybrot-acquire"]
+            .iter()
+            .find(|(n, ..)| n == "hybrot-sampler")
+            .expect("sampler");
+        assert_eq!((sampler.1, sampler.2), (SCHED_FIFO, 80));
+    } else {
+        for name in &names[..6] {
+            assert_eq!(main_thread(name).0, 0, "{name} is not privileged");
+        }
+        assert!(log.contains("SCHED_FIFO 70 refused"), "{log}");
+    }
+    for name in &names[6..] {
+        assert_eq!(main_thread(name), (0, 0), "{name}: {:?}", seen[*name]);
+    }
+}
+
 #[test]
 fn up_runs_the_closed_loop_on_the_pyloric_model() {
     // config/model.toml: the conductance-based network as the card, its truth
