@@ -181,6 +181,34 @@ impl WakeDetector {
     }
 }
 
+/// When to send a value again: at once when it differs from the one sent
+/// last, otherwise once `period` has passed since, so that a receiver started
+/// (or restarted) later has it soon. Time counts in whatever clock the caller
+/// passes (sample indices, nanoseconds). Compare bit for bit where a value
+/// holds NaN (`WakeRuleMsg`, not [`WakeRule`]).
+#[derive(Debug, Clone)]
+pub struct ResendPacer<T> {
+    period: u64,
+    sent: Option<(T, u64)>,
+}
+
+impl<T: PartialEq + Copy> ResendPacer<T> {
+    pub fn new(period: u64) -> Self {
+        Self { period, sent: None }
+    }
+
+    /// Whether `value` should be sent at `now`; if so, it counts as sent.
+    pub fn due(&mut self, value: T, now: u64) -> bool {
+        if let Some((last, at)) = self.sent {
+            if last == value && now < at.saturating_add(self.period) {
+                return false;
+            }
+        }
+        self.sent = Some((value, now));
+        true
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -344,5 +372,22 @@ mod tests {
         assert_eq!(offsets(0, 0), 0b1);
         assert_eq!(offsets(3, 1), 0b1111);
         assert_eq!(offsets(0, 40), u32::MAX);
+    }
+
+    #[test]
+    fn a_value_goes_out_at_once_when_new_or_changed_and_again_each_period() {
+        let mut pacer = ResendPacer::new(10);
+        assert!(pacer.due(1u32, 100), "the first value goes out");
+        assert!(!pacer.due(1, 101));
+        assert!(!pacer.due(1, 109), "not again within the period");
+        assert!(pacer.due(1, 110), "again once the period has passed");
+        assert!(!pacer.due(1, 115));
+        assert!(pacer.due(2, 116), "a changed value goes out at once");
+        assert!(!pacer.due(2, 125));
+        assert!(pacer.due(1, 125), "so does changing back");
+        // A clock near its end does not wrap into "always due".
+        let mut late = ResendPacer::new(u64::MAX);
+        assert!(late.due(7u8, 5));
+        assert!(!late.due(7, u64::MAX - 1));
     }
 }

@@ -53,7 +53,7 @@ use hybrot_ipc_schema::{
 };
 use hybrot_runtime::clock::monotonic_ns;
 use hybrot_runtime::persist::StateFile;
-use hybrot_runtime::{signals, Rate, StageRuntime};
+use hybrot_runtime::{signals, Input, Rate, StageRuntime};
 
 /// The stage's command line: every stage's, plus the replay source.
 #[derive(Debug, clap::Parser)]
@@ -66,6 +66,42 @@ struct AcquireArgs {
     /// Replay pace: a factor of real time (1 = as recorded) or `max`.
     #[arg(long, default_value = "1")]
     speed: hybrot_runtime::replay::ReplaySpeed,
+}
+
+/// On demand: the window stage's wake rule, handed to the sampling thread
+/// when it differs from the one in force there.
+struct WakeRuleFeed {
+    input: Input<WakeRuleMsg>,
+    to_sampler: rtrb::Producer<WakeRule>,
+    in_force: Option<WakeRuleMsg>,
+}
+
+impl WakeRuleFeed {
+    fn new(input: Input<WakeRuleMsg>, to_sampler: rtrb::Producer<WakeRule>) -> Self {
+        Self {
+            input,
+            to_sampler,
+            in_force: None,
+        }
+    }
+
+    /// Takes what the window stage sent (its rule again every second).
+    fn forward(&mut self) -> anyhow::Result<()> {
+        while let Some(msg) = self.input.receive()? {
+            if self.in_force == Some(msg) {
+                continue;
+            }
+            // Only a rule handed over is in force: a full ring retries with
+            // the window stage's next send of the same rule.
+            if self.to_sampler.push(msg.rule()).is_ok() {
+                self.in_force = Some(msg);
+                tracing::info!("wake rule in force: {:?}", msg.rule());
+            } else {
+                tracing::warn!("wake rule ring full; the rule is handed over at its next send");
+            }
+        }
+        Ok(())
+    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -112,10 +148,10 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     // On demand: the window stage's wake rule (the card's units) goes to the
     // sampling thread through a ring of its own, checked once per wake-up there.
     let on_demand = settings.acquire.publish == PublishMode::OnDemand;
-    let (mut rules_tx, rules_rx) = if on_demand {
+    let (mut rules_feed, rules_rx) = if on_demand {
         let (tx, rx) = rtrb::RingBuffer::<WakeRule>::new(8);
         let input = rt.input::<WakeRuleMsg>(service::WINDOW_WAKE, Rate::Sparse)?;
-        (Some((tx, input, None::<WakeRuleMsg>)), Some(rx))
+        (Some(WakeRuleFeed::new(input, tx)), Some(rx))
     } else {
         (None, None)
     };
@@ -172,17 +208,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             sync_counters(&mut rt, &stats);
             rt.health_tick(now)?;
             publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
-            if let Some((tx, input, last)) = &mut rules_tx {
-                while let Some(msg) = input.receive()? {
-                    // The window stage sends its rule again every second.
-                    if *last != Some(msg) {
-                        *last = Some(msg);
-                        tracing::info!("wake rule in force: {:?}", msg.rule());
-                        if tx.push(msg.rule()).is_err() {
-                            tracing::warn!("wake rule ring full; the rule waits for the next one");
-                        }
-                    }
-                }
+            if let Some(feed) = &mut rules_feed {
+                feed.forward()?;
             }
             if park && !stopping {
                 // The sampler unparks this thread when a block is ready and when

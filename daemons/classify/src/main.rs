@@ -24,7 +24,7 @@
 //! can send those samples at once and the others in larger blocks.
 
 use hybrot_algo::threshold_calibration::{CalibratedThreshold, LevelReport};
-use hybrot_algo::wake::WakeRule;
+use hybrot_algo::wake::{ResendPacer, WakeRule};
 use hybrot_config::{Method, ModelKind, ModelMethod, Settings};
 use hybrot_ipc_schema::{
     service, Label, LabelBlock, SampleBlock, Stage, WakeRuleMsg, Window, LABELS_PER_SAMPLE,
@@ -165,14 +165,15 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
     // reader (`acquire.publish = "on-demand"`), once the thresholds are known;
     // sent again every second so that a restarted window stage has it soon.
     let mut wake_out = rt.output::<WakeRuleMsg>(service::CLASSIFY_WAKE, Rate::Sparse)?;
-    let resend_every = settings.pipeline.sample_rate_hz.max(1.0) as u64;
-    let mut next_wake_send = 0u64;
+    // Counted in samples: a replay at any speed sends as often per sample.
+    let mut wake_pacer = ResendPacer::new(settings.pipeline.sample_rate_hz.max(1.0) as u64);
     run_on_sample_blocks(settings, rt, LABELS_PER_SAMPLE, |block, out| {
-        if block.first_sample >= next_wake_send {
-            if let Some(params) = classifier.params() {
-                let rule = WakeRule::for_threshold(&params, extra, intra, &settings.fsm.params);
-                wake_out.send(&WakeRuleMsg::new(&rule))?;
-                next_wake_send = block.first_sample + resend_every;
+        if let Some(params) = classifier.params() {
+            let rule = WakeRule::for_threshold(&params, extra, intra, &settings.fsm.params);
+            let msg = WakeRuleMsg::new(&rule);
+            // A new calibration's rule goes out at once.
+            if wake_pacer.due(msg, block.first_sample) {
+                wake_out.send(&msg)?;
             }
         }
         let n = block.len();

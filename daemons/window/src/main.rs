@@ -14,6 +14,7 @@
 //! restart shorter than the history loses no sample downstream.
 
 use hybrot_algo::frontend::FrontEnd;
+use hybrot_algo::wake::ResendPacer;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{
     service, SampleBlock, Stage, WakeRuleMsg, Window, MAX_CHANNELS, MAX_WINDOW_SAMPLES,
@@ -23,25 +24,27 @@ use hybrot_runtime::{monotonic_ns, run_loop, GapCounter, Next, Rate, StageInput,
 
 /// The classifier's newest wake rule and when its conversion is sent next
 /// (at once when it changes, else once a second, for a restarted acquisition).
-#[derive(Default)]
 struct WakeRelay {
     z_rule: Option<WakeRuleMsg>,
-    sent: Option<WakeRuleMsg>,
-    next_ns: u64,
+    pacer: ResendPacer<WakeRuleMsg>,
 }
 
 impl WakeRelay {
-    const RESEND_NS: u64 = 1_000_000_000;
+    fn new() -> Self {
+        Self {
+            z_rule: None,
+            pacer: ResendPacer::new(1_000_000_000),
+        }
+    }
 
-    /// The rule in the card's units, when one is due (the calibration done).
+    /// The rule in the card's units, when one is due (the calibration done):
+    /// at once when the classifier's rule changes, else once a second.
     fn due(&mut self, now_ns: u64, front: &FrontEnd) -> Option<WakeRuleMsg> {
         let z = self.z_rule?;
-        if self.sent == Some(z) && now_ns < self.next_ns {
+        let calibration = front.calibration()?;
+        if !self.pacer.due(z, now_ns) {
             return None;
         }
-        let calibration = front.calibration()?;
-        self.sent = Some(z);
-        self.next_ns = now_ns + Self::RESEND_NS;
         let rule = z
             .rule()
             .to_signal_units(&calibration.mean, &calibration.std);
@@ -78,7 +81,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     // units: this stage's calibration is the one conversion between the two.
     let wake_in = rt.input::<WakeRuleMsg>(service::CLASSIFY_WAKE, Rate::Sparse)?;
     let mut wake_out = rt.output::<WakeRuleMsg>(service::WINDOW_WAKE, Rate::Sparse)?;
-    let mut wake_relay = WakeRelay::default();
+    let mut wake_relay = WakeRelay::new();
 
     let mut window = Window {
         channel: ws.window_channel as u32,
