@@ -149,6 +149,7 @@ pub fn set_fifo(priority: u8, what: &str) -> Option<u8> {
 }
 
 #[cfg(test)]
+#[allow(clippy::expect_used)]
 mod tests {
     use super::*;
 
