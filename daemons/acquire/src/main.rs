@@ -68,6 +68,10 @@ struct AcquireArgs {
     speed: hybrot_runtime::replay::ReplaySpeed,
 }
 
+/// Longest the publisher goes without its chores (health, guard writes, truth,
+/// the wake rule) while the ring never empties.
+const CHORES_NS: u64 = 1_000_000;
+
 /// On demand: the window stage's wake rule, handed to the sampling thread
 /// when it differs from the one in force there.
 struct WakeRuleFeed {
@@ -187,6 +191,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut cutter = BlockCutter::default();
     let mut stopping = false;
     let mut next_connect_ns = 0u64;
+    let mut next_chores_ns = 0u64;
     loop {
         if !stopping && (signals::termination_requested() || stats.failed.load(Ordering::Relaxed)) {
             stats.stop.store(true, Ordering::Relaxed);
@@ -194,49 +199,58 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
             hybrot_runtime::notify::stopping();
         }
         let available = ring_rx.slots();
-        if available == 0 {
-            if stopping && sampler.is_finished() {
-                break;
+        if available > 0 {
+            let recv_ns = monotonic_ns();
+            let take = available.min(block_max);
+            let drops = &mut rt.counters.drops;
+            let mut published = (0u64, 0u64);
+            // Written where the subscribers read it: no block is built and copied.
+            samples_out.publish_in_place(|block| {
+                let cut = cutter.cut(&mut ring_rx, block, take, channels, recv_ns, drops);
+                if cut {
+                    published = (block.len as u64, block.last_sample());
+                }
+                cut
+            })?;
+            if published.0 > 0 {
+                rt.counters.messages_in += published.0;
+                rt.counters.messages_out += 1;
+                rt.counters.last_sample = published.1;
             }
-            let now = monotonic_ns();
-            publish_guard_writes(&guard_events, &mut guard_out, settings)?;
-            if now >= next_connect_ns {
-                guard_out.update_connections();
-                card_out.update_connections();
-                next_connect_ns = now + 10_000_000;
+            // The chores below wait for an empty ring, but not longer than
+            // CHORES_NS: a publisher that falls behind (an overloaded core) must
+            // still report its health, or it is killed as hung while it works,
+            // and still take the wake rule that would relieve it.
+            if recv_ns < next_chores_ns {
+                continue;
             }
-            sync_counters(&mut rt, &stats);
-            rt.health_tick(now)?;
-            publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
-            if let Some(feed) = &mut rules_feed {
-                feed.forward()?;
-            }
-            if park && !stopping {
-                // The sampler unparks this thread when a block is ready and when
-                // it ends; the timeout is a backstop only (a timed park arms a
-                // kernel timer each time).
-                std::thread::park_timeout(park_timeout);
-            } else {
-                std::hint::spin_loop();
-            }
+        } else if stopping && sampler.is_finished() {
+            break;
+        }
+        let now = monotonic_ns();
+        next_chores_ns = now + CHORES_NS;
+        publish_guard_writes(&guard_events, &mut guard_out, settings)?;
+        if now >= next_connect_ns {
+            guard_out.update_connections();
+            card_out.update_connections();
+            next_connect_ns = now + 10_000_000;
+        }
+        sync_counters(&mut rt, &stats);
+        rt.health_tick(now)?;
+        publish_truth(&mut truth_rx, &mut truth_out, &mut rt, truth_enabled)?;
+        if let Some(feed) = &mut rules_feed {
+            feed.forward()?;
+        }
+        if available > 0 {
             continue;
         }
-        let recv_ns = monotonic_ns();
-        let take = available.min(block_max);
-        let drops = &mut rt.counters.drops;
-        let mut published = (0u64, 0u64);
-        // Written where the subscribers read it: no block is built and copied.
-        samples_out.publish_in_place(|block| {
-            let cut = cutter.cut(&mut ring_rx, block, take, channels, recv_ns, drops);
-            if cut {
-                published = (block.len as u64, block.last_sample());
-            }
-            cut
-        })?;
-        if published.0 > 0 {
-            rt.counters.messages_in += published.0;
-            rt.counters.messages_out += 1;
-            rt.counters.last_sample = published.1;
+        if park && !stopping {
+            // The sampler unparks this thread when a block is ready and when
+            // it ends; the timeout is a backstop only (a timed park arms a
+            // kernel timer each time).
+            std::thread::park_timeout(park_timeout);
+        } else {
+            std::hint::spin_loop();
         }
     }
     if sampler.join().is_err() {
