@@ -38,10 +38,13 @@ while [ $# -gt 0 ]; do
     esac
 done
 
+# Returns the command's own status: called as `step ... || status=$?`, bash turns
+# `set -e` off inside, and a plain function would return the echo's 0 instead.
 step() {
-    local start=$SECONDS
-    "$@"
+    local start=$SECONDS status=0
+    "$@" || status=$?
     echo "test step: $((SECONDS - start)) s: $*"
+    return "$status"
 }
 
 # The integration tests run the release binaries, so they are built first. Examples

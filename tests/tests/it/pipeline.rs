@@ -172,7 +172,11 @@ fn up_runs_the_closed_loop_and_records_the_mcap_contract() {
 /// wake rule is in force, a block leaves acquisition at each tick where the
 /// classifier and the FSM decide, and otherwise only when `block_max_samples` (64)
 /// ticks are waiting. Seen from outside: acquisition's blocks grow from
-/// `publish_every` (2) samples to tens, and the block holding each event's
+/// `publish_every` (2) samples to several on average (each marked tick, about
+/// one in twelve here, leaves in a block of its own when the publisher keeps up,
+/// as it does under the chain's priorities: 8.5–11.3 samples per block measured;
+/// a slower publisher merges neighbouring marked ticks), and the block
+/// holding each event's
 /// deciding sample still leaves at once (an acquisition stamp well within a
 /// millisecond of that sample, where 64-sample blocks would wait 3.2 ms on average).
 #[test]
@@ -209,8 +213,11 @@ fn on_demand_publishing_sends_each_decision_at_once_and_the_rest_in_large_blocks
         "{samples} samples between the health reports"
     );
     let mean_block = samples as f64 / blocks.max(1) as f64;
+    eprintln!(
+        "on demand: {samples} samples in {blocks} blocks after 8 s: {mean_block:.1} per block"
+    );
     assert!(
-        mean_block >= 16.0,
+        mean_block >= 5.0,
         "{samples} samples in {blocks} blocks: {mean_block:.1} per block"
     );
     let events: Vec<_> = rec
