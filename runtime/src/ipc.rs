@@ -1,18 +1,17 @@
 //! The iceoryx2 plumbing: one node per process, every service declared with
-//! the same settings by every process, publishers that notify, subscribers
-//! that can be waited on.
+//! the same settings by every process, publishers that ring their service's
+//! doorbell ([`crate::doorbell`]), subscribers that can be waited on.
 //!
 //! iceoryx2 requires two processes to declare a service with compatible
 //! settings, so every service is opened here and nowhere else.
 
 use std::fmt::Debug;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
+use crate::doorbell::Doorbell;
 use crate::RuntimeError;
 
 /// The environment variable that isolates one pipeline's shared memory from
@@ -421,21 +420,6 @@ impl Ipc {
             .map_err(|e| RuntimeError::Ipc(format!("opening service {name}: {e:?}")))
     }
 
-    fn event(
-        &self,
-        name: &str,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError>
-    {
-        self.node
-            .service_builder(&Self::service_name(name)?)
-            .event()
-            .max_notifiers(4)
-            .max_listeners(8)
-            .max_nodes(16)
-            .open_or_create()
-            .map_err(|e| RuntimeError::Ipc(format!("opening event service {name}: {e:?}")))
-    }
-
     /// A publisher on `name` that also wakes the service's waiting subscribers.
     pub fn output<T: ZeroCopySend + Debug + Copy + 'static>(
         &self,
@@ -453,21 +437,16 @@ impl Ipc {
             .backpressure_strategy(backpressure)
             .create()
             .map_err(|e| RuntimeError::Ipc(format!("publisher on {name}: {e:?}")))?;
-        let notifier = self
-            .event(name)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| RuntimeError::Ipc(format!("notifier on {name}: {e:?}")))?;
         Ok(Output {
             name: name.to_string(),
             publisher,
-            notifier,
+            doorbell: Doorbell::open(&self.prefix, name)?,
             sent: 0,
             blocking: self.delivery.of(rate) == Delivery::Block,
         })
     }
 
-    /// A subscriber on `name` with a listener that a stage loop can wait on. It
+    /// A subscriber on `name` with a doorbell that a stage loop can wait on. It
     /// first receives the service's history (what was published before it joined,
     /// up to [`Rate::buffer`] messages), then everything new.
     pub fn input<T: ZeroCopySend + Debug + Copy + 'static>(
@@ -501,25 +480,20 @@ impl Ipc {
             .history_request(history)
             .create()
             .map_err(|e| RuntimeError::Ipc(format!("subscriber on {name}: {e:?}")))?;
-        let listener = self
-            .event(name)?
-            .listener_builder()
-            .create()
-            .map_err(|e| RuntimeError::Ipc(format!("listener on {name}: {e:?}")))?;
         Ok(Input {
             name: name.to_string(),
             subscriber,
-            listener,
+            doorbell: Doorbell::open(&self.prefix, name)?,
             received: std::cell::Cell::new(0),
         })
     }
 }
 
-/// A publisher plus the notifier that wakes its subscribers.
+/// A publisher plus the doorbell that wakes its subscribers.
 pub struct Output<T: ZeroCopySend + Debug + 'static> {
     name: String,
     publisher: Publisher<ipc::Service, T, ()>,
-    notifier: Notifier<ipc::Service>,
+    doorbell: Doorbell,
     sent: u64,
     /// Sends wait for room ([`Delivery::Block`]).
     blocking: bool,
@@ -549,8 +523,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Output<T> {
         drop(deferred);
         sent.map_err(|e| RuntimeError::Ipc(format!("send on {}: {e:?}", self.name)))?;
         self.sent += 1;
-        // A failed wake-up is not a lost message: waiting subscribers also time out and poll.
-        let _ = self.notifier.notify();
+        self.doorbell.ring();
         Ok(())
     }
 }
@@ -602,11 +575,11 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Output<T> {
     }
 }
 
-/// A subscriber plus the listener its publisher notifies.
+/// A subscriber plus the doorbell its publisher rings.
 pub struct Input<T: ZeroCopySend + Debug + 'static> {
     name: String,
     subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    doorbell: Doorbell,
     received: std::cell::Cell<u64>,
 }
 
@@ -649,8 +622,9 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Input<T> {
         }
     }
 
-    pub fn listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+    /// What a stage loop waits on for this input ([`crate::run_loop`]).
+    pub fn doorbell(&self) -> &Doorbell {
+        &self.doorbell
     }
 
     pub fn received(&self) -> u64 {

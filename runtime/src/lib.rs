@@ -29,6 +29,7 @@
 //! ```
 
 pub mod clock;
+pub mod doorbell;
 pub mod ipc;
 pub mod liveness;
 pub mod notify;

@@ -33,7 +33,7 @@ impl Arrival {
 pub struct StageInput<T: ZeroCopySend + Debug + 'static> {
     input: Input<T>,
     /// `None`: every message is new (a source that never repeats). A cell, so
-    /// the stage loop can hold the input's listener while it takes messages.
+    /// the stage loop can hold the input's doorbell while it takes messages.
     repeats: Option<Cell<RepeatFilter>>,
 }
 

@@ -4,10 +4,10 @@
 use std::time::Duration;
 
 use hybrot_ipc_schema::{service, Stage, StageHealth};
-use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 
 use crate::clock::{monotonic_ns, sleep_until, tighten_timer_slack};
+use crate::doorbell::{self, Doorbell};
 use crate::ipc::{prefix_from_env, Input, Ipc, Output, Rate};
 use crate::{signals, RuntimeError};
 
@@ -21,7 +21,7 @@ const MAX_IDLE_NS: u64 = 100_000_000;
 /// How a stage waits for its inputs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Waiting {
-    /// Block in an iceoryx2 WaitSet until a publisher notifies (tens of µs to wake, no CPU while idle).
+    /// Sleep on the inputs' doorbells until a publisher rings (a futex wake-up, no CPU while idle).
     Event,
     /// Poll the inputs in a busy loop (sub-µs hops, one core burnt).
     Spin,
@@ -316,47 +316,44 @@ pub fn stage_fifo_priority(stage: Stage, settings: &hybrot_config::Settings) -> 
 
 /// Runs `step` until it returns [`Next::Stop`] or SIGINT/SIGTERM arrives.
 /// `step` receives the current time, drains its inputs and says how long the
-/// loop may wait; between steps the loop waits on `listeners` as `waiting` says.
+/// loop may wait; between steps the loop waits on `bells` (the inputs'
+/// doorbells) as `waiting` says.
 /// Leaving it, by any way, tells systemd the stage is stopping.
 pub fn run_loop(
     waiting: Waiting,
-    listeners: &[&Listener<ipc::Service>],
+    bells: &[&Doorbell],
     step: impl FnMut(u64) -> anyhow::Result<Next>,
 ) -> anyhow::Result<()> {
-    let result = loop_until_stopped(waiting, listeners, step);
+    let result = loop_until_stopped(waiting, bells, step);
     crate::notify::stopping();
     result
 }
 
 fn loop_until_stopped(
     waiting: Waiting,
-    listeners: &[&Listener<ipc::Service>],
+    bells: &[&Doorbell],
     mut step: impl FnMut(u64) -> anyhow::Result<Next>,
 ) -> anyhow::Result<()> {
-    let waitset = match waiting {
-        Waiting::Event if !listeners.is_empty() => Some(
-            WaitSetBuilder::new()
-                .signal_handling_mode(SignalHandlingMode::Disabled)
-                .create::<ipc::Service>()
-                .map_err(|e| RuntimeError::Ipc(format!("creating wait set: {e:?}")))?,
-        ),
-        _ => None,
-    };
-    let mut guards = Vec::with_capacity(listeners.len());
-    if let Some(ws) = &waitset {
-        for l in listeners {
-            guards.push(
-                ws.attach_notification(*l)
-                    .map_err(|e| RuntimeError::Ipc(format!("attaching listener: {e:?}")))?,
-            );
-        }
+    if bells.len() > doorbell::MAX_BELLS {
+        return Err(RuntimeError::Ipc(format!(
+            "a stage waits on at most {} inputs, not {}",
+            doorbell::MAX_BELLS,
+            bells.len()
+        ))
+        .into());
     }
+    let mut seen = [0u32; doorbell::MAX_BELLS];
     loop {
         // A stop request still gets one more step: the stage handles what is
         // already in its queues before it leaves. The supervisor stops stages
         // source first, so each one's last step sees everything its upstream
         // sent (a replay ends with nothing lost in flight).
         let stopping = signals::termination_requested();
+        // Read before the step drains: a message published during the step
+        // moves a sequence, and the wait below returns at once.
+        for (s, b) in seen.iter_mut().zip(bells) {
+            *s = b.sequence();
+        }
         let now = monotonic_ns();
         let wake_at = match step(now)? {
             Next::Stop => return Ok(()),
@@ -366,23 +363,14 @@ fn loop_until_stopped(
         match waiting {
             Waiting::Spin => std::hint::spin_loop(),
             Waiting::Event => {
-                let now = monotonic_ns();
-                if wake_at <= now {
+                if wake_at <= monotonic_ns() {
                     continue;
                 }
-                match &waitset {
-                    Some(ws) => {
-                        let timeout = Duration::from_nanos(wake_at - now);
-                        // Interrupted or timed out: either way the next step polls.
-                        let _ = ws.wait_and_process_once_with_timeout(
-                            |_| CallbackProgression::Continue,
-                            timeout,
-                        );
-                        for l in listeners {
-                            let _ = l.try_wait(|_| {});
-                        }
-                    }
-                    None => sleep_until(wake_at),
+                if bells.is_empty() {
+                    sleep_until(wake_at);
+                } else {
+                    // Rung, timed out or interrupted: either way the next step polls.
+                    let _ = doorbell::wait_any(bells, &seen[..bells.len()], wake_at);
                 }
             }
             Waiting::Poll(period) => {

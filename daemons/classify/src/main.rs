@@ -78,7 +78,7 @@ fn run_on_sample_blocks(
 
     run_loop(
         settings.classify.wait.into(),
-        &[input.input().listener()],
+        &[input.input().doorbell()],
         |_| {
             input.for_each_new(&mut rt.counters, |block, arrival, counters| {
                 counters.drops += gaps.observe(block.first_sample, block.len() as u64);
@@ -213,7 +213,7 @@ fn run_model(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
 
     run_loop(
         settings.classify.wait.into(),
-        &[input.input().listener()],
+        &[input.input().doorbell()],
         |_| {
             input.for_each_new(&mut rt.counters, |window, arrival, counters| {
                 // Windows start every `hop` samples, so a window's span in the

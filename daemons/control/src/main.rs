@@ -143,9 +143,9 @@ fn run_live(
         Some(r) => (Some(&mut r.trigger), Some(&r.states)),
         None => (None, None),
     };
-    let mut listeners = vec![input.input().listener()];
-    listeners.extend(states.map(Input::listener));
-    run_loop(settings.control.wait.into(), &listeners, |_| {
+    let mut bells = vec![input.input().doorbell()];
+    bells.extend(states.map(Input::doorbell));
+    run_loop(settings.control.wait.into(), &bells, |_| {
         input.for_each_new(&mut rt.counters, |event, arrival, counters| {
             control.on_event(counters, event, arrival.recv_ns, arrival.recv_ns)
         })?;
@@ -182,7 +182,7 @@ fn run_replay(
     let mut sent: Option<u64> = None;
     run_loop(
         settings.control.wait.into(),
-        &[input.input().listener(), fsm_progress.listener()],
+        &[input.input().doorbell(), fsm_progress.doorbell()],
         |_| {
             // Progress first: the events it vouches for are already queued.
             let mut upstream = None;

@@ -50,7 +50,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
 
     run_loop(
         settings.fsm.wait.into(),
-        &[input.input().listener()],
+        &[input.input().doorbell()],
         |_| {
             input.for_each_new(&mut rt.counters, |block, arrival, counters| {
                 // Labels and their decisions never speak for a sample newer than the

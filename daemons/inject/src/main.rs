@@ -136,7 +136,7 @@ fn run_commands(
     let mut last_seq: Option<u64> = None;
     run_loop(
         settings.inject.wait.into(),
-        &[input.input().listener()],
+        &[input.input().doorbell()],
         |_| {
             while let Some(t) = samples.receive_with(|b| b.trace.t_acq_ns)? {
                 freshness.note(t);
@@ -189,7 +189,7 @@ fn run_commands_replay(
     let mut reached: u64 = 0;
     run_loop(
         settings.inject.wait.into(),
-        &[input.input().listener(), progress.listener()],
+        &[input.input().doorbell(), progress.doorbell()],
         |_| {
             let mut upstream = None;
             while let Some(p) = progress.receive()? {
@@ -227,7 +227,7 @@ fn run_passthrough(
     let mut gaps = GapCounter::default();
     run_loop(
         settings.inject.wait.into(),
-        &[input.input().listener()],
+        &[input.input().doorbell()],
         |_| {
             input.for_each_new(&mut rt.counters, |block, arrival, counters| {
                 // Live the write happens now; a replay's at the block's sample time.

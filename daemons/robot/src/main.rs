@@ -101,7 +101,7 @@ fn run_sim(rt: &mut StageRuntime, settings: &Settings) -> anyhow::Result<()> {
         PHYSICS_STEP_S * 1e3,
         settings.robot.publish_hz
     );
-    run_loop(Waiting::Event, &[joints.input().listener()], |_| {
+    run_loop(Waiting::Event, &[joints.input().doorbell()], |_| {
         joints.for_each_new(&mut rt.counters, |j, arrival, counters| {
             let Some(i) = robot_index(j.rotation, comparison) else {
                 counters.drops += 1;
@@ -213,7 +213,7 @@ fn run_udp(rt: &mut StageRuntime, settings: &Settings, udp: &RobotUdp) -> anyhow
         "real robot at {robot}: events out, state datagrams in on UDP port {}",
         udp.listen_port
     );
-    run_loop(Waiting::Event, &[events.input().listener()], |_| {
+    run_loop(Waiting::Event, &[events.input().doorbell()], |_| {
         events.for_each_new(&mut rt.counters, |e, arrival, counters| {
             counters.last_sample = e.decided_sample;
             cause = Some((e.trace, arrival.recv_ns));

@@ -95,7 +95,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
 
     run_loop(
         settings.window.wait.into(),
-        &[input.input().listener()],
+        &[input.input().doorbell()],
         |_| {
             // The block is read where it lies and the normalised one written
             // straight into its loaned slot; only the windows, a hop apart, are
