@@ -350,9 +350,12 @@ fn loop_until_stopped(
         // sent (a replay ends with nothing lost in flight).
         let stopping = signals::termination_requested();
         // Read before the step drains: a message published during the step
-        // moves a sequence, and the wait below returns at once.
-        for (s, b) in seen.iter_mut().zip(bells) {
-            *s = b.sequence();
+        // moves a sequence, and the wait below returns at once. A spinning
+        // stage never sleeps, so it leaves the publishers' cache line alone.
+        if waiting == Waiting::Event {
+            for (s, b) in seen.iter_mut().zip(bells) {
+                *s = b.sequence();
+            }
         }
         let now = monotonic_ns();
         let wake_at = match step(now)? {
