@@ -7,8 +7,10 @@
 #   scripts/sizing.sh [OUT_DIR] [SECONDS]
 #       defaults: /tmp/hybrot-sizing 60
 #   RATES="10000 20000 40000"   sample rates (Hz)
-#   CHANNELS="2 3 4"            channels per sample (2..=4: the threshold classifier
-#                               needs two, a sample block carries at most four)
+#   CHANNELS="2 3 4"            channels per sample (2..=8: the threshold classifier
+#                               needs two, a sample block carries at most eight;
+#                               above four a block holds fewer samples, 32 at eight,
+#                               and block_max_samples is set to that)
 #   CONFIG=config/model.toml    the configuration each variant is cut from; any
 #                               other than the model's (config/sim.toml: the
 #                               synthetic card, two channels, cheap to compute)
@@ -21,7 +23,8 @@
 #
 # Channel k of a variant carries, in order: the lvn (the threshold classifier's
 # extracellular), PD's membrane potential (its intracellular), the pdn, an unused
-# input (reads 0). Each run is `scripts/soak.sh --duration SECONDS --config
+# input (reads 0), then the lvn, the pdn, PD's membrane and the lvn again (copies,
+# so that the recorder compresses noise, not zeros; no stage uses them). Each run is `scripts/soak.sh --duration SECONDS --config
 # OUT_DIR/R_C.toml`, output in OUT_DIR/R_C/. The model's own time constants
 # (bursts, the FSM's counts in samples) are not rescaled with the rate: the
 # figures are the cost of carrying and classifying that many samples, and the
@@ -41,26 +44,29 @@ model=0
 grep -q "^# channel_signals = " "$config" && model=1
 mkdir -p "$out"
 
-names=('"extracellular"' '"intracellular"' '"pdn"' '"spare"')
-signals=('"lvn"' '"pd-intracellular"' '"pdn"' '"unused"')
-roles=('"lvn"' '"pd-intracellular"' '"unused"' '"unused"')
+names=('"extracellular"' '"intracellular"' '"pdn"' '"spare"' '"lvn2"' '"pdn2"' '"intra2"' '"lvn3"')
+signals=('"lvn"' '"pd-intracellular"' '"pdn"' '"unused"' '"lvn"' '"pdn"' '"pd-intracellular"' '"lvn"')
+roles=('"lvn"' '"pd-intracellular"' '"unused"' '"unused"' '"unused"' '"unused"' '"unused"' '"unused"')
 join() { local IFS=,; echo "$*"; }
 
 for r in $rates; do
     for c in $channels; do
-        if [ "$c" -lt 2 ] || [ "$c" -gt 4 ] || { [ "$model" = 0 ] && [ "$c" != 2 ]; }; then
-            echo "sizing: $c channels: the threshold classifier needs 2, a block carries at most 4, and only the model's card has more than 2" >&2
+        if [ "$c" -lt 2 ] || [ "$c" -gt 8 ] || { [ "$model" = 0 ] && [ "$c" != 2 ]; }; then
+            echo "sizing: $c channels: the threshold classifier needs 2, a block carries at most 8, and only the model's card has more than 2" >&2
             exit 2
         fi
         name="${r}_${c}"
         n=$(join "${names[@]:0:$c}")
         s=$(join "${signals[@]:0:$c}")
         o=$(join "${roles[@]:0:$c}")
+        # A block holds 256 values: 64 samples up to four channels, fewer above.
+        block=$(( 256 / c )); [ "$block" -gt 64 ] && block=64
         sed -e "s/^sample_rate_hz = .*/sample_rate_hz = $r/" \
+            -e "s/^block_max_samples = .*/block_max_samples = $block/" \
             -e "s/^channels = .*/channels = [$n]/" \
             -e "s/^# channel_signals = .*/channel_signals = [$s]/" \
             -e "s/^roles = .*/roles = [$o]/" "$config" > "$out/$name.toml"
-        keys=("sample_rate_hz = $r" "channels = \[$n\]" "roles = \[$o\]")
+        keys=("sample_rate_hz = $r" "channels = \[$n\]" "roles = \[$o\]" "block_max_samples = $block")
         [ "$model" = 1 ] && keys+=("channel_signals = \[$s\]")
         for key in "${keys[@]}"; do
             grep -q "^$key" "$out/$name.toml" || { echo "sizing: could not set $key in $out/$name.toml" >&2; exit 2; }

@@ -234,7 +234,7 @@ impl Default for Settings {
 pub struct Pipeline {
     /// Samples per second per channel.
     pub sample_rate_hz: f64,
-    /// Names of the acquired channels, in card order (1 to 4).
+    /// Names of the acquired channels, in card order (1 to 8).
     pub channels: Vec<String>,
     /// How often each stage publishes its health message.
     pub health_period_ms: u64,

@@ -787,13 +787,13 @@ fn pipeline_rules() {
         "[pipeline]\nchannels = []\n",
         2,
         12,
-        &["pipeline.channels", "1 to 4 channel names", "found 0"],
+        &["pipeline.channels", "1 to 8 channel names", "found 0"],
     );
     check(
-        "[pipeline]\nchannels = [\"a\", \"b\", \"c\", \"d\", \"e\"]\n",
+        "[pipeline]\nchannels = [\"a\", \"b\", \"c\", \"d\", \"e\", \"f\", \"g\", \"h\", \"i\"]\n",
         2,
         12,
-        &["pipeline.channels", "1 to 4", "found 5"],
+        &["pipeline.channels", "1 to 8", "found 9"],
     );
     check(
         "[pipeline]\nchannels = [\"a\", \"\"]\n",
@@ -851,6 +851,27 @@ fn acquire_rules() {
         21,
         &["acquire.block_max_samples", "1..=64"],
     );
+    // Eight channels: a block's 256 values hold 32 samples of each.
+    let eight = "[pipeline]\nchannels = [\"a\", \"b\", \"c\", \"d\", \"e\", \"f\", \"g\", \"h\"]\n";
+    check(
+        &format!("{eight}[acquire]\nblock_max_samples = 64\n"),
+        4,
+        21,
+        &[
+            "acquire.block_max_samples",
+            "1..=32",
+            "32 samples of 8 channels",
+            "found 64",
+        ],
+    );
+    let s = hybrot_config::parse(eight, "eight.toml").expect("eight channels");
+    assert_eq!(s.acquire.block_max_samples, 32);
+    let s = hybrot_config::parse(
+        &format!("{eight}[acquire]\nblock_max_samples = 32\n"),
+        "e.toml",
+    )
+    .expect("eight channels, 32 samples");
+    assert_eq!(s.acquire.block_max_samples, 32);
     check(
         "[acquire]\nring_capacity = 1023\n",
         2,

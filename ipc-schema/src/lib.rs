@@ -43,16 +43,19 @@ pub use hybrot_algo::{Label, LabelRotation, WriteReason};
 pub unsafe trait PlainData: Copy {}
 
 /// Most analog input channels one block carries, most samples one block
-/// carries (6.4 ms at 10 kHz), longest analysis window a [`Window`] carries:
-/// `hybrot_algo::payload`'s, which the configuration checks a file against.
-pub use hybrot_algo::payload::{MAX_BLOCK_SAMPLES, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
+/// carries (6.4 ms at 10 kHz), most values (samples × channels) in one block,
+/// longest analysis window a [`Window`] carries: `hybrot_algo::payload`'s,
+/// which the configuration checks a file against.
+pub use hybrot_algo::payload::{
+    block_samples_for, MAX_BLOCK_SAMPLES, MAX_BLOCK_VALUES, MAX_CHANNELS, MAX_WINDOW_SAMPLES,
+};
 /// Most stage stamps one trace header carries.
 pub const MAX_STAMPS: usize = 8;
 /// Marker for "no sample" in `u64` sample-index fields.
 pub const NO_SAMPLE: u64 = u64::MAX;
 
-/// Service names, one per topic. Each pub-sub service has an event service of
-/// the same name whose notifications wake subscribers that wait.
+/// Service names, one per topic. Each pub-sub service has a doorbell of the
+/// same name (`hybrot_runtime::doorbell`) that wakes subscribers that wait.
 pub mod service {
     pub const ACQ_SAMPLES: &str = "hybrot/acq/samples";
     pub const TRUTH: &str = "hybrot/truth";
@@ -203,20 +206,24 @@ impl TraceHeader {
 }
 
 /// A block of consecutive samples of every channel, raw (acquisition) or
-/// normalised (window stage).
+/// normalised (window stage). Its size is fixed whatever the channel count:
+/// `values` holds [`MAX_BLOCK_VALUES`], channel-major, each channel a column
+/// of [`SampleBlock::capacity`] samples (64 up to four channels, 32 at eight).
+/// Set `channel_count` before writing the columns: it fixes where each lies.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("hybrot::SampleBlock")]
 #[repr(C)]
 pub struct SampleBlock {
     pub trace: TraceHeader,
-    /// Index of `values[_][0]`, counted from acquisition start.
+    /// Index of the first sample of each column, counted from acquisition start.
     pub first_sample: u64,
     pub len: u32,
     pub channel_count: u32,
     /// Acquisition time of each sample (CLOCK_MONOTONIC, ns).
     pub t_acq_ns: [u64; MAX_BLOCK_SAMPLES],
-    /// Channel-major samples: `values[channel][i]` (volts raw, z-units normalised).
-    pub values: [[f32; MAX_BLOCK_SAMPLES]; MAX_CHANNELS],
+    /// Channel-major samples: channel `c`'s column starts at
+    /// `c * capacity()` (volts raw, z-units normalised).
+    pub values: [f32; MAX_BLOCK_VALUES],
 }
 
 impl Default for SampleBlock {
@@ -227,14 +234,14 @@ impl Default for SampleBlock {
             len: 0,
             channel_count: 0,
             t_acq_ns: [0; MAX_BLOCK_SAMPLES],
-            values: [[0.0; MAX_BLOCK_SAMPLES]; MAX_CHANNELS],
+            values: [0.0; MAX_BLOCK_VALUES],
         }
     }
 }
 
 impl SampleBlock {
     pub fn len(&self) -> usize {
-        (self.len as usize).min(MAX_BLOCK_SAMPLES)
+        (self.len as usize).min(self.capacity())
     }
 
     pub fn is_empty(&self) -> bool {
@@ -245,9 +252,39 @@ impl SampleBlock {
         (self.channel_count as usize).min(MAX_CHANNELS)
     }
 
-    /// The samples of one channel.
+    /// Most samples the block holds at its channel count.
+    pub fn capacity(&self) -> usize {
+        block_samples_for(self.channels())
+    }
+
+    /// The samples of one channel (empty past the channel count).
     pub fn channel(&self, c: usize) -> &[f32] {
-        &self.values[c][..self.len()]
+        if c >= self.channels() {
+            return &[];
+        }
+        let start = c * self.capacity();
+        &self.values[start..start + self.len()]
+    }
+
+    /// Sample `i` of channel `c` (0 outside the block).
+    #[inline]
+    pub fn value(&self, c: usize, i: usize) -> f32 {
+        if c < self.channels() && i < self.len() {
+            self.values[c * self.capacity() + i]
+        } else {
+            0.0
+        }
+    }
+
+    /// The whole column of one channel, [`Self::capacity`] samples, to write
+    /// into (empty past the channel count).
+    pub fn column_mut(&mut self, c: usize) -> &mut [f32] {
+        if c >= self.channels() {
+            return &mut [];
+        }
+        let capacity = self.capacity();
+        let start = c * capacity;
+        &mut self.values[start..start + capacity]
     }
 
     /// Index of the block's newest sample.
@@ -943,10 +980,38 @@ mod tests {
             channel_count: 2,
             ..SampleBlock::default()
         };
-        b.values[1][2] = 7.0;
+        b.column_mut(1)[2] = 7.0;
         assert_eq!(b.channel(1), &[0.0, 0.0, 7.0]);
         assert_eq!(b.last_sample(), 12);
+        assert!(b.channel(2).is_empty());
+        assert_eq!(b.value(1, 2), 7.0);
+        assert_eq!((b.value(1, 3), b.value(2, 0)), (0.0, 0.0));
         b.len = 1000;
         assert_eq!(b.len(), MAX_BLOCK_SAMPLES);
+    }
+
+    #[test]
+    fn eight_channels_share_the_values_of_four_in_half_the_samples() {
+        let mut b = SampleBlock {
+            len: 32,
+            channel_count: 8,
+            ..SampleBlock::default()
+        };
+        assert_eq!(b.capacity(), 32);
+        for c in 0..8 {
+            for (i, v) in b.column_mut(c).iter_mut().enumerate() {
+                *v = (c * 1000 + i) as f32;
+            }
+        }
+        for c in 0..8 {
+            let column = b.channel(c);
+            assert_eq!(column.len(), 32);
+            assert_eq!(column[0], (c * 1000) as f32);
+            assert_eq!(column[31], (c * 1000 + 31) as f32);
+        }
+        // A length beyond the capacity is clamped, not read past a column.
+        b.len = 64;
+        assert_eq!(b.len(), 32);
+        assert!(b.column_mut(8).is_empty());
     }
 }

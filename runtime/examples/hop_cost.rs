@@ -21,8 +21,8 @@ fn fill(block: &mut SampleBlock, i: u64) {
     block.channel_count = 2;
     for k in 0..MAX_BLOCK_SAMPLES {
         block.t_acq_ns[k] = i + k as u64;
-        block.values[0][k] = k as f32;
-        block.values[1][k] = -(k as f32);
+        block.column_mut(0)[k] = k as f32;
+        block.column_mut(1)[k] = -(k as f32);
     }
     block.trace = TraceHeader::new(block.first_sample, i);
 }
@@ -41,7 +41,7 @@ fn main() -> anyhow::Result<()> {
             fill(&mut block, i);
             out.send(&block)?;
             if let Some(b) = input.receive()? {
-                checksum += f64::from(b.values[1][MAX_BLOCK_SAMPLES - 1]);
+                checksum += f64::from(b.value(1, MAX_BLOCK_SAMPLES - 1));
             }
         }
         let copy_ns = (monotonic_ns() - t0) as f64 / n as f64;
@@ -51,7 +51,7 @@ fn main() -> anyhow::Result<()> {
                 fill(b, i);
                 true
             })?;
-            if let Some(v) = input.receive_with(|b| b.values[1][MAX_BLOCK_SAMPLES - 1])? {
+            if let Some(v) = input.receive_with(|b| b.value(1, MAX_BLOCK_SAMPLES - 1))? {
                 checksum += f64::from(v);
             }
         }

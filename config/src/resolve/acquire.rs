@@ -11,12 +11,23 @@ impl Cx<'_> {
         p: &Pipeline,
     ) -> Res<Acquire> {
         let card = self.card(a, rp, p)?;
+        // A block holds a fixed number of values: wider blocks, fewer samples.
+        let most = block_samples_for(p.channels.len());
+        let expectation = if most < MAX_BLOCK_SAMPLES {
+            format!(
+                "an integer in 1..={most} (a block carries {MAX_BLOCK_VALUES} values, \
+                 {most} samples of {} channels)",
+                p.channels.len()
+            )
+        } else {
+            format!("an integer in 1..={most}")
+        };
         let block_max_samples = self.int(
             &a.block_max_samples,
             "acquire.block_max_samples",
-            MAX_BLOCK_SAMPLES as i128,
-            1..=MAX_BLOCK_SAMPLES as i128,
-            &format!("an integer in 1..={MAX_BLOCK_SAMPLES}"),
+            most as i128,
+            1..=most as i128,
+            &expectation,
         )? as usize;
         let ring_capacity = self.int(
             &a.ring_capacity,

@@ -20,7 +20,9 @@ use std::fmt::Display;
 use std::ops::{Range, RangeInclusive};
 use std::path::{Path, PathBuf};
 
-use hybrot_algo::payload::{MAX_BLOCK_SAMPLES, MAX_CHANNELS, MAX_WINDOW_SAMPLES};
+use hybrot_algo::payload::{
+    block_samples_for, MAX_BLOCK_SAMPLES, MAX_BLOCK_VALUES, MAX_CHANNELS, MAX_WINDOW_SAMPLES,
+};
 use hybrot_algo::threshold::ThresholdParams;
 use hybrot_algo::ElectrodeRole;
 use serde_spanned::Spanned;

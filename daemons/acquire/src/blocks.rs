@@ -34,7 +34,9 @@ impl BlockCutter {
     ) -> bool {
         block.len = 0;
         block.channel_count = channels as u32;
-        for _ in 0..take.min(block.t_acq_ns.len()) {
+        let capacity = block.capacity();
+        let channels = block.channels();
+        for _ in 0..take.min(capacity) {
             let Ok(tick) = ring.peek().copied() else {
                 break;
             };
@@ -51,8 +53,8 @@ impl BlockCutter {
                 block.first_sample = tick.index;
             }
             block.t_acq_ns[i] = tick.t_acq_ns;
-            for (column, value) in block.values.iter_mut().zip(&tick.values).take(channels) {
-                column[i] = *value;
+            for (c, value) in tick.values.iter().enumerate().take(channels) {
+                block.values[c * capacity + i] = *value;
             }
             block.len += 1;
         }
@@ -96,7 +98,7 @@ mod tests {
         // Up to 8 asked for: the gap after 12 ends the first block.
         assert!(cutter.cut(&mut rx, &mut block, 8, 2, 5, &mut drops));
         assert_eq!((block.first_sample, block.len), (10, 3));
-        assert_eq!(block.values[1][..3], [-10.0, -11.0, -12.0]);
+        assert_eq!(block.channel(1), [-10.0, -11.0, -12.0]);
         assert_eq!(block.t_acq_ns[..3], [1000, 1100, 1200]);
         assert_eq!(block.trace.origin_sample, 12);
         assert_eq!(block.trace.t_acq_ns, 1200);
@@ -112,5 +114,30 @@ mod tests {
         // An empty ring publishes nothing.
         assert!(!cutter.cut(&mut rx, &mut block, 8, 2, 5, &mut drops));
         assert_eq!(drops, 2);
+    }
+
+    #[test]
+    fn eight_channels_are_cut_in_blocks_of_at_most_32() {
+        let (mut tx, mut rx) = rtrb::RingBuffer::<Tick>::new(64);
+        for i in 0..40 {
+            let mut t = tick(i);
+            for (c, v) in t.values.iter_mut().enumerate() {
+                *v = (c as u64 * 100 + i) as f32;
+            }
+            tx.push(t).unwrap();
+        }
+        let mut cutter = BlockCutter::default();
+        let mut block = Box::<SampleBlock>::default();
+        let mut drops = 0;
+        assert!(cutter.cut(&mut rx, &mut block, 64, 8, 5, &mut drops));
+        assert_eq!((block.first_sample, block.len), (0, 32));
+        for c in 0..8 {
+            assert_eq!(block.channel(c)[0], (c * 100) as f32);
+            assert_eq!(block.channel(c)[31], (c * 100 + 31) as f32);
+        }
+        assert!(cutter.cut(&mut rx, &mut block, 64, 8, 5, &mut drops));
+        assert_eq!((block.first_sample, block.len), (32, 8));
+        assert_eq!(block.channel(7)[7], 739.0);
+        assert_eq!(drops, 0);
     }
 }

@@ -48,8 +48,8 @@ use hybrot_algo::wake::WakeRule;
 use hybrot_cards::Source;
 use hybrot_config::{PublishMode, PublisherWait, Settings};
 use hybrot_ipc_schema::{
-    service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TruthEvent, WakeRuleMsg,
-    MAX_BLOCK_SAMPLES, MAX_CHANNELS,
+    block_samples_for, service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TruthEvent,
+    WakeRuleMsg, MAX_CHANNELS,
 };
 use hybrot_runtime::clock::monotonic_ns;
 use hybrot_runtime::persist::StateFile;
@@ -124,7 +124,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let block_max = settings
         .acquire
         .block_max_samples
-        .clamp(1, MAX_BLOCK_SAMPLES);
+        .clamp(1, block_samples_for(channels));
     let stats = Arc::new(SamplerStats::default());
     let first_index = Arc::new(AtomicU64::new(0));
     let (truth_sink, mut truth_rx) = truth_ring(Arc::clone(&stats), Arc::clone(&first_index));

@@ -15,8 +15,8 @@ use anyhow::Context;
 use hybrot_cards::replay::ReplaySource;
 use hybrot_config::Settings;
 use hybrot_ipc_schema::{
-    service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TraceHeader, TruthEvent,
-    MAX_BLOCK_SAMPLES, MAX_CHANNELS,
+    block_samples_for, service, CardInfo, CardTiming, OutputWrite, SampleBlock, Stage, TraceHeader,
+    TruthEvent, MAX_CHANNELS,
 };
 use hybrot_runtime::clock::sleep_until;
 use hybrot_runtime::replay::ReplaySpeed;
@@ -33,7 +33,7 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
     let block_max = settings
         .acquire
         .block_max_samples
-        .clamp(1, MAX_BLOCK_SAMPLES);
+        .clamp(1, block_samples_for(channels));
     let mut source = ReplaySource::open(
         file,
         &settings.pipeline.channels[..channels],
@@ -74,8 +74,8 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
             block.len = span.len as u32;
             block.channel_count = channels as u32;
             block.t_acq_ns[..span.len].fill(emitted_ns);
-            for (c, column) in block.values.iter_mut().enumerate().take(channels) {
-                column[..span.len].copy_from_slice(src.values(c));
+            for c in 0..channels {
+                block.column_mut(c)[..span.len].copy_from_slice(src.values(c));
             }
             block.trace = TraceHeader::new(last_sample, emitted_ns);
             block

@@ -112,7 +112,7 @@ pub fn run(settings: &Settings, secs: f64, min_confidence: f64) -> anyhow::Resul
             let mut len = 0usize;
             for i in 0..block.len() {
                 for (c, v) in values.iter_mut().enumerate().take(channels) {
-                    *v = block.values[c][i];
+                    *v = block.value(c, i);
                 }
                 trainer.push(first + i as u64, &values[..channels], |s| {
                     put_spike(&s, block, i, out, &mut len);

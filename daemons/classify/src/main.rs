@@ -112,7 +112,7 @@ fn run_spikes(settings: &Settings, m: &ModelMethod) -> anyhow::Result<()> {
         let mut len = 0usize;
         for i in 0..block.len() {
             for (c, v) in values.iter_mut().enumerate().take(channels) {
-                *v = block.values[c][i];
+                *v = block.value(c, i);
             }
             sorter.push(first + i as u64, &values[..channels], |s| {
                 put_spike(&s, block, i, out, &mut len);
@@ -178,7 +178,7 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
         }
         let n = block.len();
         for i in 0..n {
-            let label = classifier.classify(block.values[extra][i], block.values[intra][i]);
+            let label = classifier.classify(block.value(extra, i), block.value(intra, i));
             out.labels[i] = label.as_u8();
             out.samples[i] = block.first_sample + i as u64;
             out.t_acq_ns[i] = block.t_acq_ns[i];

@@ -165,7 +165,7 @@ pub fn pass_through(
     for i in 0..block.len() {
         let sample = block.first_sample + i as u64;
         let request = Request::Level {
-            current_na: block.values[channel][i] * na_per_volt,
+            current_na: block.value(channel, i) * na_per_volt,
         };
         if let Some(change) = planner.request(now, request, sample) {
             let mut trace = block.trace;

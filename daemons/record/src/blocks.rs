@@ -130,8 +130,8 @@ mod tests {
         for i in 0..n {
             let k = first + i as u64;
             b.t_acq_ns[i] = k * 100;
-            b.values[0][i] = k as f32;
-            b.values[1][i] = -(k as f32);
+            b.column_mut(0)[i] = k as f32;
+            b.column_mut(1)[i] = -(k as f32);
         }
         b
     }

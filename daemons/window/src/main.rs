@@ -104,12 +104,16 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                 counters.drops += gaps.observe(block.first_sample, block.len() as u64);
                 let mut sent = Ok(());
                 let mut emitted = 0usize;
+                // Columns missing from the block (a narrower writer) read 0.
+                let in_capacity = block.capacity();
+                let present = block.channels().min(channels);
                 samples_out.publish_in_place(|out| {
                     out.len = 0;
                     out.channel_count = channels as u32;
+                    let out_capacity = out.capacity();
                     for i in 0..block.len() {
-                        for (xc, column) in x.iter_mut().zip(&block.values).take(channels) {
-                            *xc = column[i];
+                        for (c, xc) in x.iter_mut().enumerate().take(present) {
+                            *xc = block.values[c * in_capacity + i];
                         }
                         let index = block.first_sample + i as u64;
                         let Some(completed) = front.push_sample(
@@ -124,8 +128,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                         if k == 0 {
                             out.first_sample = index;
                         }
-                        for (column, zc) in out.values.iter_mut().zip(&z).take(channels) {
-                            column[k] = *zc;
+                        for (c, zc) in z.iter().enumerate().take(channels) {
+                            out.values[c * out_capacity + k] = *zc;
                         }
                         out.t_acq_ns[k] = block.t_acq_ns[i];
                         out.len += 1;

@@ -416,6 +416,140 @@ fn up_runs_the_closed_loop_on_the_pyloric_model() {
     }
 }
 
+/// config/model.toml widened to eight channels: the lvn, PD's membrane, the
+/// pdn, an unused input, then copies of the lvn, the pdn, the membrane and
+/// the lvn, in blocks of at most 32 samples (a block's 256 values).
+fn eight_channel_model_config(dir: &std::path::Path) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(shipped_config("model.toml")).expect("model.toml");
+    let mut replaced = 0;
+    let lines: Vec<String> = text
+        .lines()
+        .map(|line| {
+            let new = if line.starts_with("channels = ") {
+                "channels = [\"extracellular\", \"intracellular\", \"pdn\", \"spare\", \"lvn2\", \"pdn2\", \"intra2\", \"lvn3\"]"
+            } else if line.starts_with("# channel_signals = ") {
+                "channel_signals = [\"lvn\", \"pd-intracellular\", \"pdn\", \"unused\", \"lvn\", \"pdn\", \"pd-intracellular\", \"lvn\"]"
+            } else if line.starts_with("roles = ") {
+                "roles = [\"lvn\", \"pd-intracellular\", \"unused\", \"unused\", \"unused\", \"unused\", \"unused\", \"unused\"]"
+            } else if line.starts_with("block_max_samples = ") {
+                "block_max_samples = 32"
+            } else {
+                return line.to_owned();
+            };
+            replaced += 1;
+            new.to_owned()
+        })
+        .collect();
+    assert_eq!(replaced, 4, "model.toml's channel keys moved");
+    let file = dir.join("model8.toml");
+    std::fs::write(&file, lines.join("\n")).expect("write config");
+    file
+}
+
+/// Each channel's samples, concatenated in order, and the first sample.
+fn channel_series(rec: &hybrot_recording::Recording, name: &str) -> (u64, Vec<f32>) {
+    let mut first = None;
+    let mut out = Vec::new();
+    for block in &rec.samples {
+        let values = block
+            .channels
+            .get(name)
+            .unwrap_or_else(|| panic!("no {name}"));
+        assert_eq!(values.len(), block.count as usize, "{name}");
+        first.get_or_insert(block.first_sample);
+        out.extend_from_slice(values);
+    }
+    (first.expect("samples"), out)
+}
+
+#[test]
+fn eight_channels_go_through_every_stage_live_and_in_replay() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = eight_channel_model_config(dir.path());
+    let live = dir.path().join("live8.mcap");
+    let prefix = TestPrefix::new("eight");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(&config)
+        .arg("--duration")
+        .arg("8")
+        .arg("--record")
+        .arg(&live);
+    let out = run_with_limit(cmd, Duration::from_secs(90));
+    assert!(out.status.success(), "hybrot up failed: {}", stderr(&out));
+    let rec = read_recording_strict(&live).expect("the 8-channel recording");
+    assert_eq!(
+        rec.run_info.as_ref().expect("run info").channels.len(),
+        8,
+        "run info"
+    );
+    // Every column lands where its name says: a copy equals its source sample
+    // for sample, the unused input reads 0, and distinct signals differ.
+    let (first, lvn) = channel_series(&rec, "extracellular");
+    assert!(lvn.len() > 10_000, "{} samples", lvn.len());
+    for (copy, source) in [
+        ("lvn2", "extracellular"),
+        ("lvn3", "extracellular"),
+        ("pdn2", "pdn"),
+        ("intra2", "intracellular"),
+    ] {
+        let a = channel_series(&rec, copy);
+        let b = channel_series(&rec, source);
+        assert_eq!(a.0, first);
+        assert!(a.1 == b.1, "{copy} differs from {source}");
+    }
+    let (_, spare) = channel_series(&rec, "spare");
+    assert!(spare.iter().all(|&v| v == 0.0), "the unused input is not 0");
+    let (_, intra) = channel_series(&rec, "intracellular");
+    let (_, pdn) = channel_series(&rec, "pdn");
+    assert!(lvn != intra && lvn != pdn && intra != pdn);
+    // Classify read its two channels out of the wide blocks: every sample after
+    // the normaliser's 5 s calibration is labelled (noise while the thresholds
+    // calibrate).
+    let labelled: u64 = rec
+        .labels
+        .iter()
+        .map(|r| r.last_sample - r.first_sample + 1)
+        .sum();
+    assert!(labelled > 10_000, "{labelled} samples labelled");
+
+    // The same recording through the stage processes in place of the card.
+    let replayed = dir.path().join("replay8.mcap");
+    let prefix = TestPrefix::new("eightrp");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("replay")
+        .arg(&live)
+        .arg("--speed")
+        .arg("max")
+        .arg("--config")
+        .arg(&config)
+        .arg("--record")
+        .arg(&replayed);
+    let out = run_with_limit(cmd, Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "hybrot replay failed: {}",
+        stderr(&out)
+    );
+    let again = read_recording_strict(&replayed).expect("the replay's recording");
+    for name in [
+        "extracellular",
+        "intracellular",
+        "pdn",
+        "spare",
+        "lvn2",
+        "pdn2",
+        "intra2",
+        "lvn3",
+    ] {
+        assert!(
+            channel_series(&again, name) == channel_series(&rec, name),
+            "{name} changed in replay"
+        );
+    }
+}
+
 #[test]
 fn loopback_writes_every_edge_back_and_sees_it_one_sample_later() {
     let dir = tempfile::tempdir().expect("tempdir");
