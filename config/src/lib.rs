@@ -684,8 +684,33 @@ pub struct Record {
     pub compression: Compression,
     /// How `/acq/samples` is encoded: ROS 2 CDR (compact) or JSON.
     pub sample_encoding: SampleEncoding,
+    /// When the recorder closes a segment and starts the next.
+    pub segments: SegmentLimits,
     /// CPU to pin this stage's process to; absent = not pinned.
     pub cpu: Option<usize>,
+}
+
+/// `[record] segment_mb` / `segment_minutes`: a segment (`run.mcap`,
+/// `run.1.mcap`, ...) is closed once either is reached, at a chunk boundary;
+/// neither set, one segment per recorder process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SegmentLimits {
+    /// Bytes on disk (checked after each chunk, so a segment ends up to a
+    /// chunk past it).
+    pub max_bytes: Option<u64>,
+    /// Time since the segment was opened (monotonic, ns).
+    pub max_ns: Option<u64>,
+}
+
+impl SegmentLimits {
+    /// Whether a segment of `bytes` on disk, opened at `opened_ns`, is full at
+    /// `now_ns`.
+    pub fn full(&self, bytes: u64, opened_ns: u64, now_ns: u64) -> bool {
+        self.max_bytes.is_some_and(|most| bytes >= most)
+            || self
+                .max_ns
+                .is_some_and(|most| now_ns.saturating_sub(opened_ns) >= most)
+    }
 }
 
 /// The robot stage (`hybrot-robot`): what robot `/robot/state` describes.

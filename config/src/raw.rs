@@ -497,6 +497,8 @@ pub struct Record {
     pub chunk_duration_ms: Field<Int>,
     pub compression: Field<String>,
     pub sample_encoding: Field<String>,
+    pub segment_mb: Field<Num>,
+    pub segment_minutes: Field<Num>,
     pub cpu: Field<Int>,
 }
 

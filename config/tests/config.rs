@@ -501,6 +501,7 @@ fn empty_file_gives_the_documented_defaults() {
             chunk_duration_ms: 500,
             compression: Compression::Zstd,
             sample_encoding: SampleEncoding::Cdr,
+            segments: SegmentLimits::default(),
             cpu: None
         }
     );
@@ -2491,6 +2492,38 @@ fn record_rules() {
             "found \"protobuf\"",
         ],
     );
+    check(
+        "[record]\nsegment_mb = 0.05\n",
+        2,
+        14,
+        &["record.segment_mb", "[0.1, 1000000] (MB", "found 0.05"],
+    );
+    check(
+        "[record]\nsegment_minutes = 1441\n",
+        2,
+        19,
+        &["record.segment_minutes", "[0.05, 1440]", "found 1441"],
+    );
+    check(
+        "[record]\nsegment_minutes = \"1h\"\n",
+        2,
+        19,
+        &["record.segment_minutes", "string \"1h\", expected a number"],
+    );
+    let s = ok("[record]\nsegment_mb = 512\nsegment_minutes = 60\n");
+    assert_eq!(
+        s.record.segments,
+        SegmentLimits {
+            max_bytes: Some(512_000_000),
+            max_ns: Some(3_600_000_000_000),
+        }
+    );
+    // Either limit ends a segment; neither set, none does.
+    let both = s.record.segments;
+    assert!(!both.full(511_999_999, 0, 3_599_999_999_999));
+    assert!(both.full(512_000_000, 0, 1));
+    assert!(both.full(0, 10, 3_600_000_000_010));
+    assert!(!SegmentLimits::default().full(u64::MAX, 0, u64::MAX));
 }
 
 #[test]

@@ -344,6 +344,20 @@ impl Cx<'_> {
         }
     }
 
+    /// A number with no default: absent stays absent.
+    fn optional_num(
+        &self,
+        f: &Field<Num>,
+        key: &str,
+        expected: &str,
+        ok: impl Fn(f64) -> bool,
+    ) -> Res<Option<f64>> {
+        match f {
+            None => Ok(None),
+            Some(_) => self.num(f, key, 0.0, expected, ok).map(Some),
+        }
+    }
+
     /// A number stored as f32: it must also fit (toml floats are f64, and
     /// `as f32` would silently turn 1e300 into infinity).
     fn num32(

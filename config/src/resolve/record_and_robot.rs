@@ -1,6 +1,7 @@
 //! `[record]` and `[robot]`: the recorder and the robot stage.
 
 use super::*;
+use crate::SegmentLimits;
 
 impl Cx<'_> {
     pub(super) fn record(&self, r: &raw::Record) -> Res<Record> {
@@ -26,6 +27,24 @@ impl Cx<'_> {
                 &SampleEncoding::ALL,
                 SampleEncoding::name,
             )?,
+            segments: SegmentLimits {
+                max_bytes: self
+                    .optional_num(
+                        &r.segment_mb,
+                        "record.segment_mb",
+                        "a number in [0.1, 1000000] (MB, 10^6 bytes)",
+                        |x| (0.1..=1e6).contains(&x),
+                    )?
+                    .map(|mb| (mb * 1e6).round() as u64),
+                max_ns: self
+                    .optional_num(
+                        &r.segment_minutes,
+                        "record.segment_minutes",
+                        "a number in [0.05, 1440] (minutes)",
+                        |x| (0.05..=1440.0).contains(&x),
+                    )?
+                    .map(|min| (min * 60e9).round() as u64),
+            },
             cpu: self.cpu(&r.cpu, "record.cpu")?,
         })
     }

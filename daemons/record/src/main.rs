@@ -1,7 +1,8 @@
 //! `hybrot-record`: subscribes to every service and writes one MCAP file per
-//! run (one segment per recorder process: a restarted recorder is started with
-//! `--continue` and writes `run.1.mcap`, ..., beginning with the services'
-//! history, so the segments together hold what was published), off the hot path (it polls every few ms instead of being woken per
+//! run, in segments: a restarted recorder is started with `--continue` and
+//! writes `run.1.mcap`, ..., beginning with the services' history, so the
+//! segments together hold what was published; `[record] segment_mb` /
+//! `segment_minutes` also end a segment at a chunk boundary. Off the hot path (it polls every few ms instead of being woken per
 //! message). Chunks are closed and flushed every `chunk_duration_ms`, so a
 //! recorder killed with -9 loses at most that much.
 
@@ -69,9 +70,9 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
         ..WriterOptions::default()
     };
     let created = if force {
-        RecordingWriter::create(path, options)
+        RecordingWriter::create(path, options.clone())
     } else {
-        RecordingWriter::create_new(path, options)
+        RecordingWriter::create_new(path, options.clone())
     };
     let mut writer = created.with_context(|| {
         if path.exists() && !force {
@@ -138,6 +139,11 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
     let stalls = start_stall_probe();
     let chunk_ns = settings.record.chunk_duration_ms * 1_000_000;
     let mut next_flush = monotonic_ns() + chunk_ns;
+    // Each segment begins with the run's `/run/info`, so that it reads alone.
+    let info_written = std::cell::RefCell::new(None::<RunInfoRecord>);
+    let limits = settings.record.segments;
+    let mut segment = path.to_path_buf();
+    let mut opened_ns = started_ns;
 
     let mut drain = |rt: &mut StageRuntime,
                      writer: &mut RecordingWriter,
@@ -155,7 +161,8 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
         }
         if run_info.is_some() && (final_drain || samples.has_samples()?) {
             if let Some(info) = run_info.take() {
-                writer.write(&Record::RunInfo(info), started_ns, started_ns)?;
+                writer.write(&Record::RunInfo(info.clone()), started_ns, started_ns)?;
+                *info_written.borrow_mut() = Some(info);
             }
         }
         while let Some(()) = samples.receive_with(|b| merger.push(b, &mut sample_records))? {
@@ -190,6 +197,28 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
         if now >= next_flush {
             writer.flush_chunk()?;
             next_flush = now + chunk_ns;
+            // At a chunk boundary: what the merger and the label runs still hold
+            // goes to the next segment, so nothing is lost or written twice.
+            let bytes = std::fs::metadata(&segment).map_or(0, |m| m.len());
+            if limits.full(bytes, opened_ns, now) {
+                let next = hybrot_recording::segments::next_segment(&args.output);
+                let mut fresh = RecordingWriter::create_new(&next, options.clone())
+                    .with_context(|| format!("starting the next segment {}", next.display()))?;
+                if let Some(info) = info_written.borrow().as_ref() {
+                    fresh.write(&Record::RunInfo(info.clone()), started_ns, started_ns)?;
+                }
+                let full = std::mem::replace(&mut writer, fresh);
+                let written = full.messages_written();
+                full.finish()
+                    .with_context(|| format!("finishing the segment {}", segment.display()))?;
+                tracing::info!(
+                    "segment {} closed ({bytes} bytes, {written} messages); next: {}",
+                    segment.display(),
+                    next.display()
+                );
+                segment = next;
+                opened_ns = now;
+            }
         }
         Ok(Next::WaitUntil(Some(rt.health_tick(now)?.min(next_flush))))
     });
@@ -198,7 +227,7 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
     rt.publish_health(monotonic_ns())?;
     let written = writer.messages_written();
     writer.finish().context("finishing the recording")?;
-    tracing::info!("recorded {written} messages to {}", path.display());
+    tracing::info!("recorded {written} messages to {}", segment.display());
     result?;
     drained
 }

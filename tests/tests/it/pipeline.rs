@@ -551,6 +551,66 @@ fn eight_channels_go_through_every_stage_live_and_in_replay() {
 }
 
 #[test]
+fn the_recorder_starts_a_new_segment_by_time_without_losing_or_repeating_a_message() {
+    // config/sim.toml with a segment every 3 s (`segment_minutes = 0.05`).
+    let dir = tempfile::tempdir().expect("tempdir");
+    let text = std::fs::read_to_string(shipped_config("sim.toml")).expect("sim.toml");
+    assert!(
+        text.contains("\n[record]\n"),
+        "sim.toml has no [record] section"
+    );
+    let config = dir.path().join("segments.toml");
+    std::fs::write(
+        &config,
+        text.replace("\n[record]\n", "\n[record]\nsegment_minutes = 0.05\n"),
+    )
+    .expect("write config");
+    let base = dir.path().join("run.mcap");
+    let prefix = TestPrefix::new("segs");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(&config)
+        .arg("--duration")
+        .arg("11")
+        .arg("--record")
+        .arg(&base);
+    let out = run_with_limit(cmd, Duration::from_secs(90));
+    assert!(out.status.success(), "hybrot up failed: {}", stderr(&out));
+    let paths = hybrot_recording::segments_of(&base);
+    assert!(
+        paths.len() >= 3,
+        "{} segments in 11 s: {paths:?}",
+        paths.len()
+    );
+    // Each segment is a complete recording of its own, and the samples run on
+    // from one to the next: no gap, no sample twice.
+    let mut next_sample = None;
+    let mut events = 0;
+    let mut samples = 0u64;
+    for p in &paths {
+        let part = read_recording_strict(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(part.run_info.is_some(), "{} has no /run/info", p.display());
+        assert!(!part.samples.is_empty(), "{} has no samples", p.display());
+        for block in &part.samples {
+            if let Some(expected) = next_sample {
+                assert_eq!(block.first_sample, expected, "{}", p.display());
+            }
+            next_sample = Some(block.first_sample + u64::from(block.count));
+            samples += u64::from(block.count);
+        }
+        events += part.events.len();
+    }
+    // The run read whole: every segment's events, none merged away as a repeat.
+    let run = hybrot_recording::read_run(&base).expect("the run");
+    assert_eq!(run.events.len(), events);
+    assert!(events > 0, "no events in 11 s");
+    let merged: u64 = run.samples.iter().map(|b| u64::from(b.count)).sum();
+    assert_eq!(merged, samples);
+    assert!(samples > 80_000, "{samples} samples");
+}
+
+#[test]
 fn loopback_writes_every_edge_back_and_sees_it_one_sample_later() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("loop.mcap");
