@@ -287,6 +287,7 @@ fn build(rng: &mut Rng) -> Vec<(u64, Record)> {
                     clock_drift_ppm: 0.0,
                     restarts: 0,
                     last_sample: s * 5_000,
+                    unwritten: 0,
                 }),
             ));
         }

@@ -38,6 +38,8 @@ pub struct HealthView {
     pub card_overruns: u64,
     pub restarts: u64,
     pub last_sample: u64,
+    /// The recorder: messages not written since a write failed (a full disk).
+    pub unwritten: u64,
 }
 
 /// The loop's latency as `hybrot latency` defines it, over the recent messages.
@@ -161,6 +163,15 @@ pub fn render(prefix: &str, stages: &[StageStatus], latency: &LatencyView) -> St
             s.resident_mib.map_or_else(dash, |m| format!("{m:.1}")),
         );
     }
+    for s in stages {
+        if let Some(h) = s.health.as_ref().filter(|h| h.unwritten > 0) {
+            let _ = writeln!(
+                out,
+                "{}: RECORDING STOPPED: {} messages not written (a write failed: see its log)",
+                s.stage, h.unwritten
+            );
+        }
+    }
     let p50 = |v: Option<f64>, unit: &str, n: usize| {
         v.map_or_else(|| "-".to_string(), |v| format!("{v:.3} {unit} (last {n})"))
     };
@@ -222,5 +233,38 @@ mod tests {
         let text = render("p", &stages, &RecentLatencies::default().view());
         assert!(text.contains("acquire    dead"), "{text}");
         assert!(text.contains("event processing -, reaction -"), "{text}");
+    }
+
+    #[test]
+    fn a_recorder_that_could_not_write_is_shown_loudly() {
+        let health = |unwritten| HealthView {
+            uptime_s: 10.0,
+            messages_in: 100,
+            messages_out: 50,
+            messages_in_per_s: None,
+            drops: 0,
+            missed_deadlines: 0,
+            ring_overflows: 0,
+            card_overruns: 0,
+            restarts: 0,
+            last_sample: 99,
+            unwritten,
+        };
+        let stage = |unwritten| StageStatus {
+            stage: "record",
+            alive: true,
+            pid: Some(7),
+            health: Some(health(unwritten)),
+            cpu_percent: None,
+            resident_mib: None,
+        };
+        let view = RecentLatencies::default().view();
+        let text = render("p", &[stage(0)], &view);
+        assert!(!text.contains("RECORDING STOPPED"), "{text}");
+        let text = render("p", &[stage(42)], &view);
+        assert!(
+            text.contains("record: RECORDING STOPPED: 42 messages not written"),
+            "{text}"
+        );
     }
 }

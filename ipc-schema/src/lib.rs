@@ -685,6 +685,9 @@ pub struct StageHealth {
     pub restarts: u64,
     /// The newest sample this stage has handled.
     pub last_sample: u64,
+    /// The recorder: messages it received and could not write, since a write
+    /// failed (a full disk); 0 for every other stage.
+    pub unwritten: u64,
 }
 
 /// Longest card description a [`CardInfo`] carries.

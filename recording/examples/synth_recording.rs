@@ -110,6 +110,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 clock_drift_ppm: 0.0,
                 restarts: 0,
                 last_sample: first + 99,
+                unwritten: 0,
             };
             w.write(&Record::Health(h), t, t)?;
         }

@@ -463,6 +463,10 @@ pub struct HealthRecord {
     pub restarts: u64,
     /// Last sample index processed.
     pub last_sample: u64,
+    /// The recorder: messages not written since a write failed; absent in
+    /// older recordings.
+    #[serde(default)]
+    pub unwritten: u64,
 }
 
 /// `/run/stalls`: the stall baseline of the recording machine, once a second.
@@ -908,6 +912,7 @@ mod tests {
                 clock_drift_ppm: 0.0,
                 restarts: 9,
                 last_sample: 10,
+                unwritten: 0,
             }),
         ]
     }

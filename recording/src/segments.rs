@@ -98,6 +98,15 @@ pub fn claim(base: &Path, force: bool) -> Result<(), ClaimError> {
     }
 }
 
+/// An MCAP file's leading magic: a file shorter than it has no header.
+const MCAP_MAGIC_LEN: u64 = 8;
+
+/// Whether `path` is too short to hold an MCAP header (a recorder that could
+/// not write one).
+fn headless(path: &Path) -> bool {
+    std::fs::metadata(path).is_ok_and(|m| m.len() < MCAP_MAGIC_LEN)
+}
+
 /// The first segment of `base` not yet written.
 pub fn next_segment(base: &Path) -> PathBuf {
     (0..)
@@ -127,17 +136,29 @@ fn read_run_with(
         return read_one(base);
     }
     let mut parts = Vec::with_capacity(paths.len());
+    let mut skipped = Vec::new();
     for p in &paths {
+        let name = p
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into());
+        // A segment with no header (a recorder that could not write one: a full
+        // disk) holds nothing: the run is read without it, and says so.
+        if headless(p) {
+            skipped.push(format!("{name}: empty or headless segment skipped"));
+            continue;
+        }
         let mut rec = read_one(p)?;
         if let Some(d) = rec.damage.take() {
-            let name = p
-                .file_name()
-                .map_or_else(String::new, |n| n.to_string_lossy().into());
             rec.damage = Some(format!("{name}: {d}"));
         }
         parts.push(rec);
     }
-    Ok(merge_segments(parts))
+    let mut run = merge_segments(parts);
+    if !skipped.is_empty() {
+        skipped.extend(run.damage.take());
+        run.damage = Some(skipped.join("; "));
+    }
+    Ok(run)
 }
 
 /// Merges the recordings of consecutive segments (in order) into one.
@@ -283,6 +304,11 @@ impl Iterator for RunSampleStream {
                 let name = path
                     .file_name()
                     .map_or_else(String::new, |n| n.to_string_lossy().into());
+                if self.paths.len() > 1 && headless(path) {
+                    self.damage
+                        .push(format!("{name}: empty or headless segment skipped"));
+                    continue;
+                }
                 match SampleStream::open(path) {
                     Ok(s) => self.current = Some((name, s)),
                     Err(e) => {
@@ -463,6 +489,33 @@ mod tests {
         assert_eq!((cut.count, cut.t_first_ns), (30, 250 * 100));
         assert_eq!(stream.damage(), None);
         assert_eq!(streamed.last().map(|b| b.first_sample), Some(280));
+    }
+
+    #[test]
+    fn an_empty_segment_is_skipped_with_a_note() {
+        use crate::{Record, RecordingWriter, WriterOptions};
+        let dir = tempfile::tempdir().unwrap();
+        let base = dir.path().join("run.mcap");
+        let mut w = RecordingWriter::create(&base, WriterOptions::default()).unwrap();
+        w.write(&Record::Samples(block(0, 100)), 0, 0).unwrap();
+        w.finish().unwrap();
+        std::fs::write(segment_path(&base, 1), b"").unwrap();
+        std::fs::write(segment_path(&base, 2), b"\x89MC").unwrap();
+        let run = read_run(&base).expect("the empty segments do not fail the run");
+        assert_eq!(run.samples.iter().map(|b| b.count).sum::<u32>(), 100);
+        let damage = run.damage.expect("a note");
+        assert!(
+            damage.contains("run.1.mcap: empty or headless segment skipped"),
+            "{damage}"
+        );
+        assert!(damage.contains("run.2.mcap"), "{damage}");
+        let mut stream = RunSampleStream::open(&base).unwrap();
+        assert_eq!(stream.by_ref().map(|b| b.unwrap().count).sum::<u32>(), 100);
+        assert!(stream.damage().is_some_and(|d| d.contains("run.1.mcap")));
+        // Alone, an empty run is still an error: there is nothing to read.
+        let lone = dir.path().join("lone.mcap");
+        std::fs::write(&lone, b"").unwrap();
+        assert!(read_run(&lone).is_err());
     }
 
     #[test]

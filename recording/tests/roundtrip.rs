@@ -179,6 +179,7 @@ fn batch(i: u64) -> Vec<Record> {
             clock_drift_ppm: 0.0,
             restarts: 0,
             last_sample: first + 99,
+            unwritten: 0,
         }));
     }
     if i % 4 == 1 {

@@ -58,6 +58,8 @@ pub struct Counters {
     pub card_overruns: u64,
     pub clock_drift_ppb: i64,
     pub last_sample: u64,
+    /// The recorder: messages it could not write after a failed write.
+    pub unwritten: u64,
 }
 
 /// Counts the samples a stream skipped: each block should start where the
@@ -248,6 +250,7 @@ impl StageRuntime {
             clock_drift_ppb: c.clock_drift_ppb,
             restarts: self.restarts,
             last_sample: c.last_sample,
+            unwritten: c.unwritten,
         };
         self.health.send(&report)?;
         self.next_health_ns = now + self.health_period_ns;

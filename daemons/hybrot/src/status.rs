@@ -208,6 +208,7 @@ fn snapshot(
                     card_overruns: h.card_overruns,
                     restarts: h.restarts,
                     last_sample: h.last_sample,
+                    unwritten: h.unwritten,
                 }
             });
             StageStatus {

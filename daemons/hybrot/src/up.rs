@@ -66,6 +66,12 @@ fn status_line(p: &Pipeline, elapsed: f64) -> String {
         }
     });
     let drops: u64 = Stage::ALL.iter().map(|s| count(p, *s, |h| h.drops)).sum();
+    let unwritten = count(p, Stage::Record, |h| h.unwritten);
+    let stopped = if unwritten > 0 {
+        format!(" | RECORDING STOPPED, {unwritten} messages not written")
+    } else {
+        String::new()
+    };
     format!(
         "[{elapsed:6.1} s] samples {samples} | events {} | writes {} | recorded {} | drops {drops} | missed deadlines {} | ring overflows {} | restarts {}",
         count(p, Stage::Fsm, |h| h.messages_out),
@@ -74,7 +80,7 @@ fn status_line(p: &Pipeline, elapsed: f64) -> String {
         count(p, Stage::Acquire, |h| h.missed_deadlines),
         count(p, Stage::Acquire, |h| h.ring_overflows),
         p.restarts(),
-    )
+    ) + &stopped
 }
 
 /// Starts `stages` (sinks first), supervises, stops; returns failures.

@@ -18,6 +18,7 @@ use hybrot_ipc_schema::{
     TrainingStatusMsg, TruthEvent,
 };
 use hybrot_record::blocks::{LabelRuns, SampleMerger};
+use hybrot_record::sink::Sink;
 use hybrot_record::stall_probe::start_stall_probe;
 use hybrot_record::topics::{drain_all, Topic};
 use hybrot_recording::{Record, RecordingWriter, RunInfoRecord, WriterOptions};
@@ -74,16 +75,19 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
     } else {
         RecordingWriter::create_new(path, options.clone())
     };
-    let mut writer = created.with_context(|| {
-        if path.exists() && !force {
-            format!(
-                "{} exists: refusing to overwrite a recording (pass --force)",
-                path.display()
-            )
-        } else {
-            format!("creating {}", path.display())
-        }
-    })?;
+    let mut sink = match created {
+        Ok(writer) => Sink::new(writer, path),
+        Err(_) if path.exists() && !force => anyhow::bail!(
+            "{} exists: refusing to overwrite a recording (pass --force)",
+            path.display()
+        ),
+        // A full or failing disk: the closed loop goes on without a recording,
+        // and says so (a recorder that exited would be restarted into it).
+        Err(e) => Sink::failed(path, monotonic_ns(), &e),
+    };
+    if let Some(f) = sink.failure() {
+        tracing::error!("{f}; the run goes on unrecorded, every message counted as not written");
+    }
     let started_ns = monotonic_ns();
     // `/run/info` names the board, which only the acquisition stage knows once it
     // has opened it: the record waits for its `/acq/card` message (sent before the
@@ -142,92 +146,112 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
     // Each segment begins with the run's `/run/info`, so that it reads alone.
     let info_written = std::cell::RefCell::new(None::<RunInfoRecord>);
     let limits = settings.record.segments;
-    let mut segment = path.to_path_buf();
     let mut opened_ns = started_ns;
+    let mut reported = sink.failure().is_some();
 
-    let mut drain = |rt: &mut StageRuntime,
-                     writer: &mut RecordingWriter,
-                     final_drain: bool|
-     -> anyhow::Result<()> {
-        let now = monotonic_ns();
-        while let Some(c) = card.receive()? {
-            rt.counters.messages_in += 1;
-            if let Some(info) = run_info.as_mut() {
-                info.card = c.description();
-                info.card_timing = CardTiming::from_u8(c.timing)
-                    .map_or("unknown", CardTiming::name)
-                    .to_string();
+    let mut drain =
+        |rt: &mut StageRuntime, sink: &mut Sink, final_drain: bool| -> anyhow::Result<()> {
+            let now = monotonic_ns();
+            while let Some(c) = card.receive()? {
+                rt.counters.messages_in += 1;
+                if let Some(info) = run_info.as_mut() {
+                    info.card = c.description();
+                    info.card_timing = CardTiming::from_u8(c.timing)
+                        .map_or("unknown", CardTiming::name)
+                        .to_string();
+                }
             }
-        }
-        if run_info.is_some() && (final_drain || samples.has_samples()?) {
-            if let Some(info) = run_info.take() {
-                writer.write(&Record::RunInfo(info.clone()), started_ns, started_ns)?;
-                *info_written.borrow_mut() = Some(info);
+            if run_info.is_some() && (final_drain || samples.has_samples()?) {
+                if let Some(info) = run_info.take() {
+                    sink.write(&Record::RunInfo(info.clone()), started_ns, started_ns, now);
+                    *info_written.borrow_mut() = Some(info);
+                }
             }
-        }
-        while let Some(()) = samples.receive_with(|b| merger.push(b, &mut sample_records))? {
-            rt.counters.messages_in += 1;
-        }
-        while let Some(()) = labels.receive_with(|b| runs.push(b, &mut label_records))? {
-            rt.counters.messages_in += 1;
-        }
-        if final_drain {
-            merger.flush(&mut sample_records);
-            runs.flush(&mut label_records);
-        }
-        for r in sample_records.drain(..) {
-            rt.counters.last_sample = r.first_sample + r.count as u64 - 1;
-            let t = r.t_acq_ns;
-            writer.write(&Record::Samples(r), now, t)?;
-        }
-        for r in label_records.drain(..) {
-            writer.write(&Record::Labels(r), now, now)?;
-        }
-        rt.counters.messages_in += drain_all(&table, writer, now)?;
-        while let Ok(r) = stalls.try_recv() {
-            let t = r.t_ns;
-            writer.write(&Record::Stall(r), now, t)?;
-        }
-        rt.counters.messages_out = writer.messages_written();
-        Ok(())
-    };
+            while let Some(()) = samples.receive_with(|b| merger.push(b, &mut sample_records))? {
+                rt.counters.messages_in += 1;
+            }
+            while let Some(()) = labels.receive_with(|b| runs.push(b, &mut label_records))? {
+                rt.counters.messages_in += 1;
+            }
+            if final_drain {
+                merger.flush(&mut sample_records);
+                runs.flush(&mut label_records);
+            }
+            for r in sample_records.drain(..) {
+                rt.counters.last_sample = r.first_sample + r.count as u64 - 1;
+                let t = r.t_acq_ns;
+                sink.write(&Record::Samples(r), now, t, now);
+            }
+            for r in label_records.drain(..) {
+                sink.write(&Record::Labels(r), now, now, now);
+            }
+            rt.counters.messages_in += drain_all(&table, sink, now)?;
+            while let Ok(r) = stalls.try_recv() {
+                let t = r.t_ns;
+                sink.write(&Record::Stall(r), now, t, now);
+            }
+            rt.counters.messages_out = sink.messages_written();
+            rt.counters.unwritten = sink.unwritten();
+            Ok(())
+        };
 
     let result = run_loop(Waiting::Poll(POLL), &[], |now| {
-        drain(&mut rt, &mut writer, false)?;
+        drain(&mut rt, &mut sink, false)?;
         if now >= next_flush {
-            writer.flush_chunk()?;
+            sink.flush_chunk(now);
             next_flush = now + chunk_ns;
             // At a chunk boundary: what the merger and the label runs still hold
             // goes to the next segment, so nothing is lost or written twice.
-            let bytes = std::fs::metadata(&segment).map_or(0, |m| m.len());
-            if limits.full(bytes, opened_ns, now) {
+            let bytes = std::fs::metadata(sink.path()).map_or(0, |m| m.len());
+            if sink.failure().is_none() && limits.full(bytes, opened_ns, now) {
+                let closed = sink.path().to_path_buf();
                 let next = hybrot_recording::segments::next_segment(&args.output);
-                let mut fresh = RecordingWriter::create_new(&next, options.clone())
-                    .with_context(|| format!("starting the next segment {}", next.display()))?;
-                if let Some(info) = info_written.borrow().as_ref() {
-                    fresh.write(&Record::RunInfo(info.clone()), started_ns, started_ns)?;
-                }
-                let full = std::mem::replace(&mut writer, fresh);
-                let written = full.messages_written();
-                full.finish()
-                    .with_context(|| format!("finishing the segment {}", segment.display()))?;
+                let info = info_written.borrow().clone().map(Record::RunInfo);
+                sink.start_segment(
+                    &next,
+                    options.clone(),
+                    info.as_ref().map(|r| (r, started_ns)),
+                    now,
+                );
                 tracing::info!(
-                    "segment {} closed ({bytes} bytes, {written} messages); next: {}",
-                    segment.display(),
+                    "segment {} closed ({bytes} bytes); next: {}",
+                    closed.display(),
                     next.display()
                 );
-                segment = next;
                 opened_ns = now;
+            }
+        }
+        if !reported {
+            if let Some(f) = sink.failure() {
+                tracing::error!(
+                    "{f}; recording stopped after {} messages, the run goes on and every \
+                     message from now on is counted as not written (health: unwritten)",
+                    sink.messages_written()
+                );
+                reported = true;
             }
         }
         Ok(Next::WaitUntil(Some(rt.health_tick(now)?.min(next_flush))))
     });
     // Whatever ended the loop, keep what arrived and close the file properly.
-    let drained = drain(&mut rt, &mut writer, true);
+    let drained = drain(&mut rt, &mut sink, true);
     rt.publish_health(monotonic_ns())?;
-    let written = writer.messages_written();
-    writer.finish().context("finishing the recording")?;
-    tracing::info!("recorded {written} messages to {}", segment.display());
+    let written = sink.messages_written();
+    let unwritten = sink.unwritten();
+    let segment = sink.path().to_path_buf();
+    let failure = sink
+        .finish(monotonic_ns())
+        .context("finishing the recording")?;
     result?;
-    drained
+    drained?;
+    match failure {
+        None => {
+            tracing::info!("recorded {written} messages to {}", segment.display());
+            Ok(())
+        }
+        Some(f) => anyhow::bail!(
+            "{f}: the recording holds {written} messages written before it; \
+             {unwritten} messages were not written"
+        ),
+    }
 }

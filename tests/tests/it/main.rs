@@ -9,6 +9,7 @@ mod comedi;
 mod evaluate;
 mod evolve;
 mod experiment;
+mod full_disk;
 mod independent;
 mod inject;
 mod live_training;

@@ -176,6 +176,7 @@ impl Recordable for StageHealth {
             clock_drift_ppm: self.clock_drift_ppb as f64 / 1000.0,
             restarts: self.restarts,
             last_sample: self.last_sample,
+            unwritten: self.unwritten,
         });
         (record, self.t_ns)
     }
