@@ -501,9 +501,9 @@ mod tests {
         w.finish().unwrap();
         std::fs::write(segment_path(&base, 1), b"").unwrap();
         std::fs::write(segment_path(&base, 2), b"\x89MC").unwrap();
-        let run = read_run(&base).expect("the empty segments do not fail the run");
+        let run = read_run(&base).unwrap();
         assert_eq!(run.samples.iter().map(|b| b.count).sum::<u32>(), 100);
-        let damage = run.damage.expect("a note");
+        let damage = run.damage.unwrap();
         assert!(
             damage.contains("run.1.mcap: empty or headless segment skipped"),
             "{damage}"

@@ -4,6 +4,8 @@
 //! before stays readable (ours and the independent Python reader); no segment
 //! is left empty by restarts.
 
+#![allow(clippy::expect_used, clippy::unwrap_used)] // tests fail loudly by design
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -36,8 +38,8 @@ impl Drop for Tmpfs {
 fn last_status_line(stderr: &str) -> &str {
     stderr
         .lines()
-        .filter(|l| l.starts_with('[') && l.contains(" samples "))
-        .last()
+        .rev()
+        .find(|l| l.starts_with('[') && l.contains(" samples "))
         .expect("no status line")
 }
 
