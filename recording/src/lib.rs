@@ -57,6 +57,7 @@ pub mod import;
 mod reader;
 pub mod records;
 pub mod segments;
+pub mod space;
 mod writer;
 
 pub use cdr::SamplesBlock;

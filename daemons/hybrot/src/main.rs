@@ -100,6 +100,10 @@ enum Cmd {
         /// Stop the run when a stage dies instead of starting it again.
         #[arg(long)]
         no_restart: bool,
+        /// Start even when the recording's filesystem has less free space than
+        /// `--duration` needs at the configuration's estimated rate.
+        #[arg(long)]
+        ignore_disk_space: bool,
         #[command(flatten)]
         classifier: ClassifierArgs,
         #[command(flatten)]
@@ -205,6 +209,7 @@ fn main() -> ExitCode {
             force,
             budget_ms,
             no_restart,
+            ignore_disk_space,
             classifier,
             live,
         } => {
@@ -219,6 +224,7 @@ fn main() -> ExitCode {
                 duration,
                 record,
                 force,
+                ignore_disk_space,
                 budget_ms,
                 RestartPolicy {
                     enabled: !no_restart,

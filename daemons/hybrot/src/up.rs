@@ -118,6 +118,7 @@ pub fn up(
     duration: Option<f64>,
     record: Option<PathBuf>,
     force: bool,
+    ignore_disk_space: bool,
     budget_ms: f64,
     policy: RestartPolicy,
     classifier: &ClassifierArgs,
@@ -148,6 +149,7 @@ pub fn up(
         );
     }
     preflight_card(&settings, &config)?;
+    check_disk_space(&record, &settings, duration, ignore_disk_space)?;
     claim_recording(&record, force)?;
     let stages = plan::up_stages(&settings);
     let duration = duration.map(Duration::from_secs_f64);
@@ -197,6 +199,75 @@ pub fn preflight_card(settings: &hybrot_config::Settings, config: &Path) -> anyh
         let board = hybrot_cards::comedi::preflight(c, settings)
             .with_context(|| format!("{}: acquire.card", config.display()))?;
         eprintln!("hybrot: card {board}");
+    }
+    Ok(())
+}
+
+/// Free bytes for an unprivileged writer on the filesystem holding `dir`.
+fn free_bytes(dir: &Path) -> anyhow::Result<u64> {
+    use std::os::unix::ffi::OsStrExt as _;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes())
+        .with_context(|| format!("{} is not a path statvfs takes", dir.display()))?;
+    // SAFETY: statvfs writes into the zeroed struct we own; `c` is a valid C string.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
+        return Err(std::io::Error::last_os_error())
+            .with_context(|| format!("statvfs {}", dir.display()));
+    }
+    Ok(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+/// Refuses a run of `duration` whose recording would not fit the free space
+/// at the configuration's estimated rate (`hybrot_recording::space`); without
+/// a duration, says how long the space lasts.
+fn check_disk_space(
+    record: &Path,
+    settings: &hybrot_config::Settings,
+    duration: Option<f64>,
+    ignore: bool,
+) -> anyhow::Result<()> {
+    let dir = match record.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let free = free_bytes(&dir)?;
+    let rate = hybrot_recording::space::estimated_bytes_per_second(
+        settings.pipeline.sample_rate_hz,
+        settings.pipeline.channels.len(),
+        settings.record.sample_encoding,
+    );
+    let mb = |b: f64| b / 1e6;
+    let describe = format!(
+        "{} channels at {} Hz, {} samples: about {:.0} kB/s, {:.0} MB/h",
+        settings.pipeline.channels.len(),
+        settings.pipeline.sample_rate_hz,
+        settings.record.sample_encoding.name(),
+        rate / 1e3,
+        mb(rate * 3600.0)
+    );
+    match duration {
+        Some(secs) => {
+            if let Some(needed) = hybrot_recording::space::shortfall(free, rate, secs) {
+                let msg = format!(
+                    "{} has {:.1} MB free; a {secs} s run needs about {:.1} MB ({describe})",
+                    dir.display(),
+                    mb(free as f64),
+                    mb(needed as f64)
+                );
+                if !ignore {
+                    anyhow::bail!(
+                        "{msg}: free space, shorten --duration, or pass --ignore-disk-space"
+                    );
+                }
+                eprintln!("hybrot: {msg}; starting anyway (--ignore-disk-space)");
+            }
+        }
+        None => eprintln!(
+            "hybrot: {:.1} MB free on {}: about {:.1} h of recording ({describe})",
+            mb(free as f64),
+            dir.display(),
+            free as f64 / rate / 3600.0
+        ),
     }
     Ok(())
 }

@@ -70,12 +70,19 @@ fn a_full_disk_stops_the_recording_and_not_the_loop() {
         .arg(shipped_config("sim.toml"))
         .arg("--duration")
         .arg("14")
+        // The up-front check would refuse this run: the test is what happens
+        // when the disk fills anyway.
+        .arg("--ignore-disk-space")
         .arg("--record")
         .arg(&base);
     let out = run_with_limit(cmd, Duration::from_secs(120));
     let err = stderr(&out);
     // hybrot up runs to its end and says the recording stopped.
     assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("starting anyway (--ignore-disk-space)"),
+        "{err}"
+    );
     assert!(err.contains("No space left on device"), "{err}");
     assert!(err.contains("messages were not written"), "{err}");
     let last = last_status_line(&err);
@@ -122,4 +129,45 @@ fn a_full_disk_stops_the_recording_and_not_the_loop() {
     assert_eq!(channel["first_sample"], 0);
     assert_eq!(channel["samples"].as_u64(), Some(next), "{json}");
     assert_eq!(json["samples"]["gap_count"], 0);
+}
+
+#[test]
+fn a_run_that_would_not_fit_the_free_space_is_refused_before_it_starts() {
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    assert!(root, "the disk-space test needs root (it mounts a tmpfs)");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let disk = Tmpfs::mount(&dir.path().join("disk"), "640k");
+    let base = disk.0.join("run.mcap");
+    let prefix = TestPrefix::new("nospace");
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg("60")
+        .arg("--record")
+        .arg(&base);
+    let out = run_with_limit(cmd, Duration::from_secs(60));
+    let err = stderr(&out);
+    assert!(!out.status.success(), "{err}");
+    // 60 s of sim.toml at about 120 kB/s: about 7.2 MB, against 0.6 MB free.
+    assert!(
+        err.contains("MB free; a 60 s run needs about 7.2 MB"),
+        "{err}"
+    );
+    assert!(err.contains("--ignore-disk-space"), "{err}");
+    assert!(!err.contains("stages up"), "a stage started: {err}");
+    assert!(!base.exists());
+    // A run that fits starts.
+    let mut cmd = command("hybrot", &prefix);
+    cmd.arg("up")
+        .arg("--config")
+        .arg(shipped_config("sim.toml"))
+        .arg("--duration")
+        .arg("2")
+        .arg("--record")
+        .arg(&base);
+    let out = run_with_limit(cmd, Duration::from_secs(60));
+    assert!(out.status.success(), "{}", stderr(&out));
 }
