@@ -69,6 +69,11 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
         }
         let emitted_ns = monotonic_ns();
         let src = &source;
+        // A subscriber that joined since the last block gets the card's message
+        // (its history) before this block: the recorder names the card in
+        // `/run/info` once samples arrive, and a replay publishes its first
+        // blocks at once (not a hot path: a replay runs on the sample clock).
+        card_out.update_connections();
         samples_out.publish_in_place(|block| {
             block.first_sample = span.first_sample;
             block.len = span.len as u32;
