@@ -103,7 +103,8 @@ impl Drop for PeriodicTimer {
     }
 }
 
-fn timespec(ns: u64) -> libc::timespec {
+/// CLOCK_MONOTONIC nanoseconds as the kernel's `timespec`.
+pub(crate) fn timespec(ns: u64) -> libc::timespec {
     libc::timespec {
         tv_sec: (ns / 1_000_000_000) as libc::time_t,
         tv_nsec: (ns % 1_000_000_000) as libc::c_long,

@@ -215,10 +215,7 @@ fn futex_waitv(bells: &[&Doorbell], seen: &[u32], deadline_ns: u64) -> Woken {
             reserved: 0,
         };
     }
-    let timeout = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000).min(i64::MAX as u64) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
+    let timeout = crate::clock::timespec(deadline_ns);
     // SAFETY: `waiters` holds `bells.len()` initialised entries pointing at
     // aligned u32 words that outlive the call; `timeout` is a valid timespec.
     let rc = unsafe {
@@ -251,10 +248,7 @@ fn futex_waitv(bells: &[&Doorbell], seen: &[u32], deadline_ns: u64) -> Woken {
 
 fn futex_wait_one(bell: &Doorbell, seen: u32, deadline_ns: u64) -> Woken {
     let deadline_ns = deadline_ns.min(crate::monotonic_ns() + 1_000_000);
-    let timeout = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
+    let timeout = crate::clock::timespec(deadline_ns);
     // SAFETY: FUTEX_WAIT_BITSET on a valid aligned u32 with an absolute
     // CLOCK_MONOTONIC timeout (no FUTEX_CLOCK_REALTIME) and a full bit set.
     let rc = unsafe {

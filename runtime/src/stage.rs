@@ -372,12 +372,9 @@ fn loop_until_stopped(
                 if wake_at <= monotonic_ns() {
                     continue;
                 }
-                if bells.is_empty() {
-                    sleep_until(wake_at);
-                } else {
-                    // Rung, timed out or interrupted: either way the next step polls.
-                    let _ = doorbell::wait_any(bells, &seen[..bells.len()], wake_at);
-                }
+                // Rung, timed out or interrupted: either way the next step polls
+                // (no bells: a sleep until the deadline).
+                let _ = doorbell::wait_any(bells, &seen[..bells.len()], wake_at);
             }
             Waiting::Poll(period) => {
                 let at = (now + period.as_nanos() as u64).min(wake_at);

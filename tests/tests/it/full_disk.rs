@@ -34,6 +34,12 @@ impl Drop for Tmpfs {
     }
 }
 
+fn require_root(test: &str) {
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    assert!(root, "{test} needs root (it mounts a tmpfs)");
+}
+
 /// The last `[ 12.0 s] samples N | ...` status line of `hybrot up`.
 fn last_status_line(stderr: &str) -> &str {
     stderr
@@ -57,9 +63,7 @@ fn field(line: &str, name: &str) -> u64 {
 
 #[test]
 fn a_full_disk_stops_the_recording_and_not_the_loop() {
-    // SAFETY: geteuid has no preconditions.
-    let root = unsafe { libc::geteuid() } == 0;
-    assert!(root, "the full-disk test needs root (it mounts a tmpfs)");
+    require_root("the full-disk test");
     let dir = tempfile::tempdir().expect("tempdir");
     let disk = Tmpfs::mount(&dir.path().join("disk"), "640k");
     let base = disk.0.join("run.mcap");
@@ -133,9 +137,7 @@ fn a_full_disk_stops_the_recording_and_not_the_loop() {
 
 #[test]
 fn a_run_that_would_not_fit_the_free_space_is_refused_before_it_starts() {
-    // SAFETY: geteuid has no preconditions.
-    let root = unsafe { libc::geteuid() } == 0;
-    assert!(root, "the disk-space test needs root (it mounts a tmpfs)");
+    require_root("the disk-space test");
     let dir = tempfile::tempdir().expect("tempdir");
     let disk = Tmpfs::mount(&dir.path().join("disk"), "640k");
     let base = disk.0.join("run.mcap");
