@@ -8,6 +8,7 @@
 //! parameters are reported as [`AlgoError`] by constructors instead of panicking.
 //!
 //! Modules, in pipeline order:
+//! - [`codes`]: a converter's codes and the volts they stand for (Comedi's polynomial).
 //! - [`normalise`]: Welford statistics and the per-channel z-score normaliser.
 //! - [`window`]: 200-sample windows with hop 100, centred on their maximum.
 //! - [`frontend`]: the window stage's algorithm (normaliser + windower), live and
@@ -55,6 +56,7 @@
 //! # }
 //! ```
 
+pub mod codes;
 pub mod features;
 pub mod frontend;
 pub mod fsm;

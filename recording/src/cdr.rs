@@ -41,34 +41,34 @@ float32[] values
 ";
 
 /// Encapsulation header: representation CDR_LE (0x0001), options 0.
-const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+pub(crate) const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
 /// Little-endian CDR writer (alignment counted from after the header).
-struct Writer<'a> {
-    out: &'a mut Vec<u8>,
-    base: usize,
+pub(crate) struct Writer<'a> {
+    pub(crate) out: &'a mut Vec<u8>,
+    pub(crate) base: usize,
 }
 
 impl Writer<'_> {
-    fn align(&mut self, n: usize) {
+    pub(crate) fn align(&mut self, n: usize) {
         let pos = self.out.len() - self.base;
         let pad = (n - pos % n) % n;
         self.out.extend(std::iter::repeat_n(0u8, pad));
     }
-    fn u32(&mut self, v: u32) {
+    pub(crate) fn u32(&mut self, v: u32) {
         self.align(4);
         self.out.extend_from_slice(&v.to_le_bytes());
     }
-    fn u64(&mut self, v: u64) {
+    pub(crate) fn u64(&mut self, v: u64) {
         self.align(8);
         self.out.extend_from_slice(&v.to_le_bytes());
     }
-    fn len(&mut self, n: usize) -> Result<(), String> {
+    pub(crate) fn len(&mut self, n: usize) -> Result<(), String> {
         let n = u32::try_from(n).map_err(|_| format!("{n} elements do not fit a CDR sequence"))?;
         self.u32(n);
         Ok(())
     }
-    fn string(&mut self, s: &str) -> Result<(), String> {
+    pub(crate) fn string(&mut self, s: &str) -> Result<(), String> {
         if s.as_bytes().contains(&0) {
             return Err(format!("{s:?} contains a NUL byte"));
         }
@@ -77,11 +77,32 @@ impl Writer<'_> {
         self.out.push(0);
         Ok(())
     }
-    fn f32s(&mut self, values: &[f32]) -> Result<(), String> {
+    pub(crate) fn f32s(&mut self, values: &[f32]) -> Result<(), String> {
         self.len(values.len())?;
         self.out.reserve(values.len() * 4);
         for v in values {
             self.out.extend_from_slice(&v.to_le_bytes());
+        }
+        Ok(())
+    }
+    pub(crate) fn f64(&mut self, v: f64) {
+        self.align(8);
+        self.out.extend_from_slice(&v.to_le_bytes());
+    }
+    /// A sequence whose elements are written by `each` (after the count and
+    /// the alignment to `align`).
+    pub(crate) fn seq<T>(
+        &mut self,
+        items: impl ExactSizeIterator<Item = T>,
+        align: usize,
+        mut each: impl FnMut(&mut Vec<u8>, T),
+    ) -> Result<(), String> {
+        self.len(items.len())?;
+        if items.len() > 0 {
+            self.align(align);
+        }
+        for item in items {
+            each(self.out, item);
         }
         Ok(())
     }
@@ -108,20 +129,20 @@ pub fn encode_samples(r: &SamplesRecord, out: &mut Vec<u8>) -> Result<(), String
 }
 
 /// Little-endian CDR reader over one message body (after the header).
-struct Reader<'a> {
-    buf: &'a [u8],
-    pos: usize,
+pub(crate) struct Reader<'a> {
+    pub(crate) buf: &'a [u8],
+    pub(crate) pos: usize,
 }
 
 impl<'a> Reader<'a> {
-    fn align(&mut self, n: usize) -> Result<(), String> {
+    pub(crate) fn align(&mut self, n: usize) -> Result<(), String> {
         let pad = (n - self.pos % n) % n;
         self.take(pad).map(|_| ())
     }
-    fn remaining(&self) -> usize {
+    pub(crate) fn remaining(&self) -> usize {
         self.buf.len() - self.pos
     }
-    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
+    pub(crate) fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
         if n > self.remaining() {
             return Err(format!(
                 "needs {n} bytes at offset {}, {} remain",
@@ -133,13 +154,13 @@ impl<'a> Reader<'a> {
         self.pos += n;
         Ok(s)
     }
-    fn u32(&mut self) -> Result<u32, String> {
+    pub(crate) fn u32(&mut self) -> Result<u32, String> {
         self.align(4)?;
         let mut b = [0u8; 4];
         b.copy_from_slice(self.take(4)?);
         Ok(u32::from_le_bytes(b))
     }
-    fn u64(&mut self) -> Result<u64, String> {
+    pub(crate) fn u64(&mut self) -> Result<u64, String> {
         self.align(8)?;
         let mut b = [0u8; 8];
         b.copy_from_slice(self.take(8)?);
@@ -147,7 +168,7 @@ impl<'a> Reader<'a> {
     }
     /// A sequence count whose elements take at least `min_size` bytes each,
     /// checked against what remains.
-    fn count(&mut self, min_size: usize) -> Result<usize, String> {
+    pub(crate) fn count(&mut self, min_size: usize) -> Result<usize, String> {
         let n = self.u32()? as usize;
         if n.saturating_mul(min_size) > self.remaining() {
             return Err(format!(
@@ -159,7 +180,7 @@ impl<'a> Reader<'a> {
         Ok(n)
     }
     /// A string's bytes without its NUL terminator.
-    fn str_bytes(&mut self) -> Result<&'a [u8], String> {
+    pub(crate) fn str_bytes(&mut self) -> Result<&'a [u8], String> {
         let n = self.count(1)?;
         let bytes = self.take(n)?;
         match bytes.split_last() {
@@ -170,13 +191,35 @@ impl<'a> Reader<'a> {
         }
     }
     /// A float32 sequence, borrowed (the caller copies it where it wants it).
-    fn f32_bytes(&mut self) -> Result<&'a [u8], String> {
+    pub(crate) fn f32_bytes(&mut self) -> Result<&'a [u8], String> {
         let n = self.count(4)?;
         self.take(n * 4)
     }
+    pub(crate) fn f64(&mut self) -> Result<f64, String> {
+        self.align(8)?;
+        let mut b = [0u8; 8];
+        b.copy_from_slice(self.take(8)?);
+        Ok(f64::from_le_bytes(b))
+    }
+    /// A sequence of `size`-byte primitives, borrowed (aligned to `size` when
+    /// it has elements, as CDR aligns its first element).
+    pub(crate) fn prim_bytes(&mut self, size: usize) -> Result<&'a [u8], String> {
+        let n = self.count(size)?;
+        if n > 0 {
+            self.align(size)?;
+        }
+        if n.saturating_mul(size) > self.remaining() {
+            return Err(format!(
+                "a sequence of {n} elements at offset {} is longer than the {} bytes left",
+                self.pos,
+                self.remaining()
+            ));
+        }
+        self.take(n * size)
+    }
 }
 
-fn push_f32s(out: &mut Vec<f32>, bytes: &[u8]) {
+pub(crate) fn push_f32s(out: &mut Vec<f32>, bytes: &[u8]) {
     out.reserve(bytes.len() / 4);
     out.extend(
         bytes
@@ -231,7 +274,7 @@ fn parse(data: &[u8]) -> Result<Parsed<'_>, String> {
     })
 }
 
-fn name_str(bytes: &[u8]) -> Result<&str, String> {
+pub(crate) fn name_str(bytes: &[u8]) -> Result<&str, String> {
     std::str::from_utf8(bytes).map_err(|e| format!("a channel name is not UTF-8: {e}"))
 }
 

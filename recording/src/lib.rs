@@ -4,7 +4,9 @@
 //! topic per record type (see [`records`]), JSON-encoded with a JSON Schema per
 //! topic (derived from the types) so that Foxglove and the Python `mcap` reader
 //! can decode it without this crate; `/acq/samples` is by default a ROS 2
-//! message in CDR instead (see [`cdr`]), JSON with [`SampleEncoding::Json`]. The crate is deliberately independent of the IPC layer: the
+//! message in CDR of the converter's codes instead (see [`codes`]), of f32 volts
+//! with [`SampleEncoding::Cdr`] ([`cdr`]), JSON with [`SampleEncoding::Json`].
+//! The crate is deliberately independent of the IPC layer: the
 //! recorder daemon converts IPC payloads into the plain structs here.
 //!
 //! * [`RecordingWriter`]: buffered, chunked writer; [`RecordingWriter::flush_chunk`]
@@ -45,13 +47,14 @@
 //!
 //! let rec = read_recording(&path)?;
 //! assert_eq!(rec.damage, None);
-//! assert_eq!(rec.samples, vec![samples]); // CDR by default, bit for bit
+//! assert_eq!(rec.samples, vec![samples]); // bit for bit (no conversion set: as volts)
 //! assert_eq!(rec.labels, vec![labels]); // JSON
 //! # Ok(())
 //! # }
 //! ```
 
 pub mod cdr;
+pub mod codes;
 mod error;
 pub mod import;
 mod reader;

@@ -29,6 +29,7 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::MAGIC;
 
 use crate::cdr::{decode_samples, decode_samples_block, SamplesBlock};
+use crate::codes::{decode_sample_codes, decode_sample_codes_block, SAMPLE_CODES_SCHEMA_NAME};
 use crate::error::RecordingError;
 use crate::records::*;
 
@@ -369,6 +370,8 @@ enum Decoded {
 struct ChannelInfo {
     topic: String,
     encoding: String,
+    /// The `codes` sample encoding (told from the f32 one by its schema).
+    codes: bool,
 }
 
 /// Why a scan stopped early.
@@ -385,6 +388,8 @@ struct State {
     strict: bool,
     select: Select,
     channels: HashMap<u16, ChannelInfo>,
+    /// Schema id -> name, for the channels that follow.
+    schemas: HashMap<u16, String>,
     messages: u64,
     topics: BTreeMap<String, u64>,
     undecodable: BTreeMap<String, u64>,
@@ -393,12 +398,21 @@ struct State {
 }
 
 impl State {
+    fn schema(&mut self, header: &mcap::records::SchemaHeader) {
+        self.schemas.insert(header.id, header.name.clone());
+    }
+
     fn channel(&mut self, channel: mcap::records::Channel) {
+        let codes = self
+            .schemas
+            .get(&channel.schema_id)
+            .is_some_and(|name| name == SAMPLE_CODES_SCHEMA_NAME);
         self.channels.insert(
             channel.id,
             ChannelInfo {
                 topic: channel.topic,
                 encoding: channel.message_encoding,
+                codes,
             },
         );
     }
@@ -414,6 +428,7 @@ impl State {
             .or_insert_with(|| ChannelInfo {
                 topic: format!("(undefined channel {})", header.channel_id),
                 encoding: String::new(),
+                codes: false,
             });
         // get_mut first: cloning the topic for every message would cost an
         // allocation per message on big recordings.
@@ -442,6 +457,18 @@ impl State {
         }
         let topic = || channel.topic.clone();
         let decoded = match (channel.encoding.as_str(), kind) {
+            ("cdr", RecordKind::Samples) if channel.codes => {
+                let r = if self.select == Select::Samples {
+                    decode_sample_codes_block(data, self.names.as_ref()).map(Decoded::Block)
+                } else {
+                    decode_sample_codes(data).map(|r| Decoded::Record(Record::Samples(r)))
+                };
+                r.map_err(|reason| RecordingError::DecodeCdr {
+                    topic: topic(),
+                    index,
+                    reason,
+                })
+            }
             ("cdr", RecordKind::Samples) => {
                 let r = if self.select == Select::Samples {
                     decode_samples_block(data, self.names.as_ref()).map(Decoded::Block)
@@ -551,6 +578,7 @@ impl Core {
                 strict,
                 select,
                 channels: HashMap::new(),
+                schemas: HashMap::new(),
                 messages: 0,
                 topics: BTreeMap::new(),
                 undecodable: BTreeMap::new(),
@@ -602,14 +630,15 @@ impl Core {
                 })?;
                 match record {
                     McapRecord::Channel(channel) => self.state.channel(channel),
+                    McapRecord::Schema { header, .. } => self.state.schema(&header),
                     McapRecord::Message { header, data } => {
                         if let Some(d) = self.state.message(&header, &data)? {
                             return Ok(Some(d));
                         }
                     }
-                    // Schemas are not needed to decode (the topic says what a
-                    // message is); other records inside chunks are not allowed
-                    // by the spec and carry nothing we use.
+                    // The topic says what a message is, the samples' schema
+                    // which encoding; other records inside chunks are not
+                    // allowed by the spec and carry nothing we use.
                     _ => {}
                 }
             }
@@ -654,6 +683,7 @@ impl Core {
                     })?;
                     match parsed {
                         McapRecord::Header(_) => self.seen_header = true,
+                        McapRecord::Schema { header, .. } => self.state.schema(&header),
                         McapRecord::Channel(channel) => self.state.channel(channel),
                         McapRecord::Message { header, data } => {
                             if let Some(d) = self.state.message(&header, &data)? {

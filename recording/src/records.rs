@@ -104,6 +104,11 @@ pub struct RunInfoRecord {
     /// feeds recorded samples, which no injection changes.
     #[serde(default)]
     pub open_loop: bool,
+    /// Each channel's conversion from the converter's codes to volts, as the
+    /// card declared it (absent for a card without one, and in recordings made
+    /// before codes were recorded).
+    #[serde(default)]
+    pub conversions: BTreeMap<String, hybrot_algo::codes::CodeConversion>,
 }
 
 /// `/acq/samples`: one block of acquired samples.
@@ -766,6 +771,11 @@ mod tests {
                 replay_of: "live.mcap".into(),
                 replay_speed: "max".into(),
                 open_loop: true,
+                conversions: BTreeMap::from([(
+                    "extracellular".to_string(),
+                    hybrot_algo::codes::CodeConversion::new(65535, 32768.0, &[0.0, 3e-4, 1e-12])
+                        .expect("a valid conversion"),
+                )]),
             }),
             Record::Samples(SamplesRecord {
                 first_sample: 0,

@@ -25,6 +25,7 @@ pub fn estimated_bytes_per_second(
     encoding: SampleEncoding,
 ) -> f64 {
     let per_value = match encoding {
+        SampleEncoding::Codes => 2.0,
         SampleEncoding::Cdr => 4.0,
         SampleEncoding::Json => 5.0,
     };

@@ -16,8 +16,10 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 
 use crate::cdr::{encode_samples, SAMPLES_MSG_DEFINITION, SAMPLES_SCHEMA_NAME};
+use crate::codes::{encode_sample_codes, SAMPLE_CODES_MSG_DEFINITION, SAMPLE_CODES_SCHEMA_NAME};
 use crate::error::RecordingError;
 use crate::records::{health_topic_stage, Record};
+use hybrot_algo::codes::CodeConversion;
 
 /// Chunk compression: the one type, which the configuration's
 /// `record.compression` resolves to by [`Compression::name`].
@@ -48,8 +50,13 @@ impl Compression {
 /// How `/acq/samples` messages are encoded (every other topic is JSON).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SampleEncoding {
-    /// ROS 2 message (`ros2msg` schema) in little-endian CDR: 4 bytes a value.
+    /// The converter's codes and each channel's conversion to volts, a ROS 2
+    /// message in little-endian CDR ([`crate::codes`]): 2 bytes a value for a
+    /// converter of up to 16 bits, volts where a value is not a code's.
     #[default]
+    Codes,
+    /// ROS 2 message (`ros2msg` schema) in little-endian CDR of the volts as
+    /// f32: 4 bytes a value.
     Cdr,
     /// JSON with a JSON Schema, like the other topics (the format before CDR).
     Json,
@@ -57,13 +64,27 @@ pub enum SampleEncoding {
 
 impl SampleEncoding {
     /// Every encoding.
-    pub const ALL: [SampleEncoding; 2] = [SampleEncoding::Cdr, SampleEncoding::Json];
+    pub const ALL: [SampleEncoding; 3] = [
+        SampleEncoding::Codes,
+        SampleEncoding::Cdr,
+        SampleEncoding::Json,
+    ];
 
-    /// "cdr" or "json": the MCAP message encoding of the samples channel, and the
-    /// name in configuration files (`record.sample_encoding`).
+    /// "codes", "cdr" or "json": the name in configuration files
+    /// (`record.sample_encoding`) and in the `hybrot` metadata record.
     pub fn name(self) -> &'static str {
         match self {
+            Self::Codes => "codes",
             Self::Cdr => "cdr",
+            Self::Json => "json",
+        }
+    }
+
+    /// The MCAP message encoding of the samples channel ("cdr" for both CDR
+    /// encodings; the schema tells them apart).
+    pub fn message_encoding(self) -> &'static str {
+        match self {
+            Self::Codes | Self::Cdr => "cdr",
             Self::Json => "json",
         }
     }
@@ -110,6 +131,11 @@ pub struct RecordingWriter {
     buf: Vec<u8>,
     messages: u64,
     sample_encoding: SampleEncoding,
+    /// Each channel's conversion from codes to volts (the `codes` encoding).
+    conversions: BTreeMap<String, CodeConversion>,
+    scratch: Vec<u32>,
+    /// Sample channels of blocks written as volts instead of codes.
+    channels_as_values: u64,
 }
 
 impl std::fmt::Debug for RecordingWriter {
@@ -190,6 +216,9 @@ impl RecordingWriter {
             buf: Vec::with_capacity(4096),
             messages: 0,
             sample_encoding: options.sample_encoding,
+            conversions: BTreeMap::new(),
+            scratch: Vec::new(),
+            channels_as_values: 0,
         })
     }
 
@@ -206,13 +235,21 @@ impl RecordingWriter {
     ) -> Result<(), RecordingError> {
         let topic = record.topic_cow();
         self.buf.clear();
+        let encode_error = |reason| RecordingError::Encode {
+            topic: topic.to_string(),
+            reason,
+        };
         let cdr = match record {
             Record::Samples(r) if self.sample_encoding == SampleEncoding::Cdr => {
-                encode_samples(r, &mut self.buf).map_err(|reason| RecordingError::Encode {
-                    topic: topic.to_string(),
-                    reason,
-                })?;
-                true
+                encode_samples(r, &mut self.buf).map_err(encode_error)?;
+                Some((SAMPLES_SCHEMA_NAME, SAMPLES_MSG_DEFINITION))
+            }
+            Record::Samples(r) if self.sample_encoding == SampleEncoding::Codes => {
+                let written =
+                    encode_sample_codes(r, &self.conversions, &mut self.scratch, &mut self.buf)
+                        .map_err(encode_error)?;
+                self.channels_as_values += written.as_values as u64;
+                Some((SAMPLE_CODES_SCHEMA_NAME, SAMPLE_CODES_MSG_DEFINITION))
             }
             _ => {
                 record
@@ -221,7 +258,7 @@ impl RecordingWriter {
                         topic: topic.to_string(),
                         source,
                     })?;
-                false
+                None
             }
         };
         let channel = match self.channels.get_mut(topic.as_ref()) {
@@ -237,13 +274,11 @@ impl RecordingWriter {
                     }
                 }
                 let kind = record.kind();
-                let (schema_id, encoding) = if cdr {
-                    let id = self.writer.add_schema(
-                        SAMPLES_SCHEMA_NAME,
-                        "ros2msg",
-                        SAMPLES_MSG_DEFINITION.as_bytes(),
-                    )?;
-                    (id, SampleEncoding::Cdr.name())
+                let (schema_id, encoding) = if let Some((name, definition)) = cdr {
+                    let id = self
+                        .writer
+                        .add_schema(name, "ros2msg", definition.as_bytes())?;
+                    (id, "cdr")
                 } else {
                     let schema = serde_json::to_vec(&kind.json_schema()).map_err(|source| {
                         RecordingError::Serialize {
@@ -256,7 +291,7 @@ impl RecordingWriter {
                     let id = self
                         .writer
                         .add_schema(kind.schema_name(), "jsonschema", &schema)?;
-                    (id, SampleEncoding::Json.name())
+                    (id, "json")
                 };
                 let id = self
                     .writer
@@ -323,6 +358,18 @@ impl RecordingWriter {
     pub fn messages_written(&self) -> u64 {
         self.messages
     }
+
+    /// Sets the conversion of each channel's codes to volts, for the `codes`
+    /// sample encoding (the card's, from `/run/info`). A channel without one,
+    /// or a block with a value no code of it gives, is written as volts.
+    pub fn set_sample_conversions(&mut self, conversions: BTreeMap<String, CodeConversion>) {
+        self.conversions = conversions;
+    }
+
+    /// Channels of sample blocks written as volts instead of codes, so far.
+    pub fn sample_channels_as_values(&self) -> u64 {
+        self.channels_as_values
+    }
 }
 
 #[cfg(test)]
@@ -359,8 +406,8 @@ mod tests {
             &SampleEncoding::ALL,
             SampleEncoding::name,
             SampleEncoding::from_name,
-            &["cdr", "json"],
-            &["", "CDR", "ros2msg", "protobuf", "json "],
+            &["codes", "cdr", "json"],
+            &["", "CDR", "ros2msg", "protobuf", "json ", "code"],
         );
     }
 }

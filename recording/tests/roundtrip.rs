@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use hybrot_algo::codes::CodeConversion;
 use hybrot_recording::*;
 
 fn trace(origin: u64, stages: &[&str]) -> TraceRecord {
@@ -270,7 +271,22 @@ fn write_batches(path: &Path, compression: Compression, batches: u64) -> Vec<Vec
 }
 
 fn write_batches_with(path: &Path, options: WriterOptions, batches: u64) -> Vec<Vec<Record>> {
+    let codes = options.sample_encoding == SampleEncoding::Codes;
     let mut w = RecordingWriter::create(path, options).expect("create");
+    if codes {
+        // The intracellular values (i / 2) are the codes i of this conversion;
+        // the extracellular sine is no converter's, and goes as volts.
+        w.set_sample_conversions(BTreeMap::from([
+            (
+                "intracellular".to_string(),
+                CodeConversion::new(65535, 0.0, &[0.0, 0.5]).expect("conversion"),
+            ),
+            (
+                "extracellular".to_string(),
+                CodeConversion::linear_bits(16, -10.0, 10.0).expect("conversion"),
+            ),
+        ]));
+    }
     let mut all = Vec::new();
     for i in 0..batches {
         let mut records = batch(i);
@@ -286,6 +302,14 @@ fn write_batches_with(path: &Path, options: WriterOptions, batches: u64) -> Vec<
     }
     let total: usize = all.iter().map(Vec::len).sum();
     assert_eq!(w.messages_written(), total as u64);
+    if codes {
+        let blocks = all
+            .iter()
+            .flatten()
+            .filter(|r| matches!(r, Record::Samples(_)))
+            .count();
+        assert_eq!(w.sample_channels_as_values(), blocks as u64);
+    }
     w.finish().expect("finish");
     all
 }
@@ -294,6 +318,8 @@ fn write_batches_with(path: &Path, options: WriterOptions, batches: u64) -> Vec<
 fn round_trip_both_compressions_and_sample_encodings() {
     let dir = tempfile::tempdir().expect("tempdir");
     for (compression, sample_encoding) in [
+        (Compression::Zstd, SampleEncoding::Codes),
+        (Compression::None, SampleEncoding::Codes),
         (Compression::Zstd, SampleEncoding::Cdr),
         (Compression::None, SampleEncoding::Cdr),
         (Compression::Zstd, SampleEncoding::Json),
@@ -350,17 +376,18 @@ fn round_trip_both_compressions_and_sample_encodings() {
         // Consecutive blocks share one allocation of the names.
         assert!(std::sync::Arc::ptr_eq(&blocks[0].names, &blocks[5].names));
         assert_eq!(samples.topics(), &strict.topics);
-        let encoding = match sample_encoding {
-            SampleEncoding::Cdr => "cdr",
-            SampleEncoding::Json => "json",
+        let (encoding, schema) = match sample_encoding {
+            SampleEncoding::Codes => ("cdr", hybrot_recording::codes::SAMPLE_CODES_SCHEMA_NAME),
+            SampleEncoding::Cdr => ("cdr", hybrot_recording::cdr::SAMPLES_SCHEMA_NAME),
+            SampleEncoding::Json => ("json", ""),
         };
-        assert_eq!(channel_encoding(&path, TOPIC_SAMPLES), encoding);
-        assert_eq!(channel_encoding(&path, TOPIC_EVENTS), "json");
+        assert_eq!(channel_encoding(&path, TOPIC_SAMPLES, schema), encoding);
+        assert_eq!(channel_encoding(&path, TOPIC_EVENTS, ""), "json");
     }
 }
 
 /// The message encoding of `topic`'s channel, read with the mcap crate.
-fn channel_encoding(path: &Path, topic: &str) -> String {
+fn channel_encoding(path: &Path, topic: &str, samples_schema: &str) -> String {
     let bytes = std::fs::read(path).expect("read");
     let summary = mcap::Summary::read(&bytes)
         .expect("summary")
@@ -373,7 +400,7 @@ fn channel_encoding(path: &Path, topic: &str) -> String {
     if topic == TOPIC_SAMPLES && channel.message_encoding == "cdr" {
         let schema = channel.schema.as_ref().expect("schema");
         assert_eq!(schema.encoding, "ros2msg");
-        assert_eq!(schema.name, hybrot_recording::cdr::SAMPLES_SCHEMA_NAME);
+        assert_eq!(schema.name, samples_schema);
     }
     channel.message_encoding.clone()
 }
