@@ -2,7 +2,8 @@
 """Independent checker for Hybrot MCAP recordings.
 
 Reads a recording with the `mcap` PyPI packages only (pip install mcap
-mcap-ros2-support; the second decodes the CDR-encoded /acq/samples), NOT
+mcap-ros2-support; the second decodes the CDR-encoded /acq/samples, f32 volts
+or the converter's codes, which it converts to volts itself), NOT
 through the Rust code, recomputes the key statistics with the definitions of
 docs/recording.md, and prints them as JSON. With --compare REPORT.json it loads
 a `hybrot latency --json` (LatencyReport) or loopback JSON report and exits
@@ -14,6 +15,7 @@ is the ceil(q*n/100)-th smallest (1-based), computed with integers.
 
 Usage:
   check_recording.py REC.mcap [--loopback IN_CHANNEL ECHO_CHANNEL] [--compare REPORT.json]
+                              [--dump-samples DIR]
 """
 
 import argparse
@@ -75,6 +77,57 @@ def samples_dict(msg):
     }
 
 
+_CODE_TABLES = {}
+# Channels of /acq/samples blocks seen as codes and as volts (codes encoding).
+SAMPLE_CHANNELS = {"coded": 0, "as_values": 0}
+
+
+def code_volts(max_code, origin, coefficients, codes):
+    """The volts of `codes` under a Comedi-style polynomial, as docs/recording.md
+    defines them: sum of coefficients[i] * (code - origin)**i in float64, in the
+    order i = 0, 1, ..., then rounded once to float32 (and widened back)."""
+
+    def volts(code):
+        x = float(code) - origin
+        value, term = 0.0, 1.0
+        for c in coefficients:
+            value += c * term
+            term *= x
+        return value
+
+    if max_code <= 0xFFFF:
+        key = (max_code, origin, tuple(coefficients))
+        table = _CODE_TABLES.get(key)
+        if table is None:
+            table = array.array("f", [volts(c) for c in range(0x10000)]).tolist()
+            _CODE_TABLES[key] = table
+        return [table[c] for c in codes]
+    return array.array("f", [volts(c) for c in codes]).tolist()
+
+
+def sample_codes_dict(msg):
+    """A /acq/samples message in the codes encoding (hybrot/msg/SampleCodes) as
+    the JSON record: each channel's codes converted to volts, or its values."""
+    channels = {}
+    for c in msg.channels:
+        codes = list(c.codes) or list(c.wide_codes)
+        if codes:
+            SAMPLE_CHANNELS["coded"] += 1
+            channels[c.name] = code_volts(
+                c.max_code, c.expansion_origin, list(c.coefficients), codes
+            )
+        else:
+            SAMPLE_CHANNELS["as_values"] += 1
+            channels[c.name] = list(c.values)
+    return {
+        "first_sample": msg.first_sample,
+        "count": msg.count,
+        "t_first_ns": msg.t_first_ns,
+        "t_acq_ns": msg.t_acq_ns,
+        "channels": channels,
+    }
+
+
 def decoder_for(schema, channel):
     """A function from message bytes to the record (a dict), by the channel's
     message encoding: json, or cdr with a ros2msg schema (mcap-ros2-support)."""
@@ -86,6 +139,8 @@ def decoder_for(schema, channel):
         decode = DecoderFactory().decoder_for("cdr", schema)
         if decode is None:
             raise ValueError(f"no CDR decoder for schema {schema.name}")
+        if channel.topic == "/acq/samples" and schema.name == "hybrot/msg/SampleCodes":
+            return lambda data: sample_codes_dict(decode(data))
         if channel.topic == "/acq/samples":
             return lambda data: samples_dict(decode(data))
         return decode
@@ -304,7 +359,25 @@ def loopback(samples, outputs, sample_rate, input_channel, echo_channel):
     return report
 
 
-def analyse(path, loop_channels):
+def dump_samples(samples, directory):
+    """Each channel's volts in block order as little-endian float32, to
+    DIRECTORY/<channel>.f32: what a test compares bit for bit with its own."""
+    import os
+
+    os.makedirs(directory, exist_ok=True)
+    columns = {}
+    for b in samples:
+        for name, values in b["channels"].items():
+            columns.setdefault(name, array.array("f")).extend(
+                math.nan if v is None else v for v in values)
+    for name, column in columns.items():
+        if sys.byteorder != "little":
+            column.byteswap()
+        with open(os.path.join(directory, name + ".f32"), "wb") as f:
+            column.tofile(f)
+
+
+def analyse(path, loop_channels, dump_dir=None):
     by_topic, damage = read(path)
     run_info = decode(by_topic, "/run/info")
     rate = DEFAULT_SAMPLE_RATE_HZ
@@ -333,7 +406,10 @@ def analyse(path, loop_channels):
         "events_by_neuron": dict(sorted(by_neuron.items())),
         "complete_cycles": complete_cycles(events),
         "outputs": len(outputs),
+        "sample_channels": dict(SAMPLE_CHANNELS),
     }
+    if dump_dir:
+        dump_samples(samples, dump_dir)
     if loop_channels:
         result["loopback"] = loopback(samples, outputs, rate, *loop_channels)
     return result
@@ -416,6 +492,8 @@ def main():
     ap.add_argument("recording")
     ap.add_argument("--loopback", nargs=2, metavar=("IN_CHANNEL", "ECHO_CHANNEL"))
     ap.add_argument("--compare", metavar="REPORT.json")
+    ap.add_argument("--dump-samples", metavar="DIR",
+                    help="write each channel's volts to DIR/<channel>.f32 (float32 LE)")
     args = ap.parse_args()
 
     report = None
@@ -426,7 +504,7 @@ def main():
         if "edges" in report and not loop_channels:
             loop_channels = (report["input_channel"], report["echo_channel"])
 
-    ours = analyse(args.recording, loop_channels)
+    ours = analyse(args.recording, loop_channels, args.dump_samples)
     print(json.dumps(ours, indent=2, ensure_ascii=False))
     if report is None:
         return 0

@@ -46,6 +46,7 @@ pub mod simulated;
 
 use std::fmt;
 
+use hybrot_algo::codes::CodeConversion;
 use hybrot_config::{CardSettings, Settings};
 use hybrot_preparation::synthetic::TruthRecord;
 
@@ -75,12 +76,16 @@ pub enum CardError {
 
 /// Which backend a card is and which board it drives, as recorded in `/run/info.card`
 /// (e.g. `comedi ni_pcimio pci-6251`).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct CardDescription {
     /// `synthetic`, `pyloric-model`, `square` or `comedi`.
     pub backend: &'static str,
     /// Driver and board name for a Comedi board; empty for a simulated card.
     pub board: String,
+    /// Each input's conversion from its converter's codes to the volts the card
+    /// delivers, in input order (`None` where a card has none): what the
+    /// recorder stores codes by.
+    pub conversions: Vec<Option<CodeConversion>>,
 }
 
 impl fmt::Display for CardDescription {

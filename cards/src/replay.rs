@@ -31,6 +31,8 @@ pub struct ReplaySource {
     truth_pos: usize,
     /// Each damaged segment: what is wrong and how many sample blocks precede it.
     damage: Vec<String>,
+    /// The recorded card's conversions by channel name (its first `/run/info`).
+    conversions: std::collections::BTreeMap<String, hybrot_algo::codes::CodeConversion>,
 }
 
 impl std::fmt::Debug for ReplaySource {
@@ -90,6 +92,7 @@ impl ReplaySource {
     /// samples, or lacking a channel (as far as its first block shows).
     pub fn open(path: &Path, channels: &[String], sample_rate_hz: f64) -> Result<Self, CardError> {
         let mut rate = None;
+        let mut conversions = None;
         let mut truth = Vec::new();
         let mut damage = Vec::new();
         for segment in hybrot_recording::segments_of(path) {
@@ -99,6 +102,7 @@ impl ReplaySource {
                 let record = record.map_err(replay_error)?;
                 if let Record::RunInfo(info) = &record {
                     rate.get_or_insert(info.sample_rate_hz);
+                    conversions.get_or_insert_with(|| info.conversions.clone());
                 }
                 truth.extend(truth_of(&record));
             }
@@ -125,12 +129,23 @@ impl ReplaySource {
         let blocks = RunSampleStream::open(path).map_err(replay_error)?;
         let mut source = Self::from_blocks(Box::new(blocks), channels, truth)?;
         source.damage = damage;
+        source.conversions = conversions.unwrap_or_default();
         Ok(source)
     }
 
     /// One line per damaged segment of the recording (empty when none is).
     pub fn damage(&self) -> &[String] {
         &self.damage
+    }
+
+    /// The recorded card's conversion of each pipeline channel, in pipeline
+    /// order (`None` where the recording declares none): the replay hands them
+    /// on as its card's, so that its own recording stores the same codes.
+    pub fn conversions(&self) -> Vec<Option<hybrot_algo::codes::CodeConversion>> {
+        self.channels
+            .iter()
+            .map(|name| self.conversions.get(name).copied())
+            .collect()
     }
 
     /// A source over `blocks` (in sample order) with `truth` (any order).
@@ -151,6 +166,7 @@ impl ReplaySource {
             truth,
             truth_pos: 0,
             damage: Vec::new(),
+            conversions: Default::default(),
         };
         if !source.advance()? {
             return Err(CardError::Parameters(

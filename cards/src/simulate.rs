@@ -29,9 +29,8 @@ use hybrot_recording::{
 
 use crate::simulated::open_preparation;
 use crate::CardError;
+use hybrot_algo::codes::CodeConversion;
 
-/// Samples per `/acq/samples` block (the largest block acquisition publishes).
-pub const BLOCK: usize = 64;
 /// Samples between two progress reports.
 const PROGRESS_EVERY: u64 = 10_000;
 
@@ -280,12 +279,19 @@ pub fn simulate(
     let total = sample_count(options.duration_s, rate)?;
     let schedule = Schedule::new(options.injection, rate)?;
     let card = settings.acquire.card.kind();
-    let opened = open_preparation(&settings.acquire.card)?;
+    let opened = open_preparation(&settings.acquire.card, settings.acquire.virtual_converter)?;
     let mut preparation = opened.preparation;
 
     // 2. The file and what it opens with.
+    let conversions: BTreeMap<String, CodeConversion> = settings
+        .pipeline
+        .channels
+        .iter()
+        .map(|name| (name.clone(), opened.conversion))
+        .collect();
     let mut writer = create_writer(settings, out, options.overwrite)?;
-    write_header(&mut writer, settings, options, total)?;
+    // The `/run/info` written first sets the writer's conversions.
+    write_header(&mut writer, settings, options, total, conversions)?;
 
     // 3. Sample by sample, written a block at a time.
     let channels = &settings.pipeline.channels;
@@ -304,7 +310,8 @@ pub fn simulate(
     };
     let chunk_samples =
         (settings.record.chunk_duration_ms * 1_000_000 / blocks.period_ns.max(1)).max(1);
-    let mut columns: Vec<Vec<f32>> = vec![Vec::with_capacity(BLOCK); channels.len()];
+    let per_record = hybrot_recording::samples_per_record(rate);
+    let mut columns: Vec<Vec<f32>> = vec![Vec::with_capacity(per_record); channels.len()];
     let mut truth: Vec<TruthRecord> = Vec::with_capacity(1024);
     // (sample, current, reason): changes of the current within the block.
     let mut writes: Vec<(u64, f32, WriteReason)> = Vec::with_capacity(16);
@@ -329,7 +336,7 @@ pub fn simulate(
             column.push(v);
         }
         let last = i + 1 == total;
-        if columns.first().map_or(0, Vec::len) < BLOCK && !last {
+        if columns.first().map_or(0, Vec::len) < per_record && !last {
             continue;
         }
         if last && current != 0.0 {
@@ -344,7 +351,7 @@ pub fn simulate(
             blocks.writer.flush_chunk()?;
             flushed = first;
         }
-        if first % PROGRESS_EVERY < BLOCK as u64 || last {
+        if first % PROGRESS_EVERY < per_record as u64 || last {
             progress(first, total);
         }
     }
@@ -392,6 +399,7 @@ fn write_header(
     settings: &Settings,
     options: &SimulateOptions,
     total: u64,
+    conversions: BTreeMap<String, CodeConversion>,
 ) -> Result<(), SimulateError> {
     let card = settings.acquire.card.kind();
     writer.write_metadata(
@@ -421,6 +429,7 @@ fn write_header(
             card: card.to_string(),
             card_timing: "software".into(),
             classifier: settings.classify.method.name().to_string(),
+            conversions,
             ..RunInfoRecord::default()
         }),
         0,
@@ -489,7 +498,7 @@ impl BlockWriter {
                 .iter()
                 .cloned()
                 .zip(columns.iter_mut().map(|c| {
-                    let mut block = Vec::with_capacity(BLOCK);
+                    let mut block = Vec::with_capacity(c.capacity());
                     std::mem::swap(c, &mut block);
                     block
                 }))
@@ -655,7 +664,14 @@ mod tests {
         let (index, columns) = rec.channel_arrays(&info.channels).unwrap();
         assert_eq!(index, (0..20_000).collect::<Vec<u64>>());
         assert_eq!(columns.len(), 2);
-        assert!(rec.samples.iter().all(|b| b.count as usize <= BLOCK));
+        // Records of 50 ms, as the live recorder writes them.
+        assert!(rec.samples.iter().all(|b| b.count as usize <= 500));
+        assert!(rec.samples.iter().filter(|b| b.count == 500).count() >= 39);
+        // Every sample went as a code of the ±10 V 16-bit virtual converter.
+        assert_eq!(
+            info.conversions["extracellular"],
+            hybrot_algo::codes::CodeConversion::linear_bits(16, -10.0, 10.0).unwrap()
+        );
         // Pulses at 0.5, 0.9, 1.3, 1.7 s, 100 ms each.
         let writes = writes(&rec);
         let mut expected = Vec::new();

@@ -12,10 +12,12 @@ use std::fs::OpenOptions;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
+use hybrot_algo::codes::CodeConversion;
 use hybrot_config::{CardSettings, Settings};
 use hybrot_preparation::pyloric_model::VirtualPreparation;
 use hybrot_preparation::square::SquareWave;
 use hybrot_preparation::synthetic::PyloricGenerator;
+use hybrot_preparation::synthetic::TruthRecord;
 use hybrot_preparation::Preparation;
 
 use crate::{
@@ -159,9 +161,45 @@ impl TickedSource for PreparationCard {
 /// A simulated preparation built from the settings, and the analog output whose
 /// current it receives.
 pub struct OpenedPreparation {
+    /// The preparation as the card reads it: every value through the virtual
+    /// converter ([`ThroughConverter`]).
     pub preparation: Box<dyn Preparation>,
     /// The card's analog output that reaches the preparation (`injection_channel`).
     pub injection_channel: usize,
+    /// The virtual converter's codes to volts (every input's).
+    pub conversion: CodeConversion,
+}
+
+/// A preparation read through a converter, as a board reads an amplifier: each
+/// value becomes the volts of the code nearest to it (clipped at the ends of the
+/// range). The live card and `hybrot simulate` both read through it.
+pub struct ThroughConverter {
+    inner: Box<dyn Preparation>,
+    conversion: CodeConversion,
+}
+
+impl ThroughConverter {
+    pub fn new(inner: Box<dyn Preparation>, conversion: CodeConversion) -> Self {
+        Self { inner, conversion }
+    }
+}
+
+impl Preparation for ThroughConverter {
+    fn next_sample(
+        &mut self,
+        injected_na: f32,
+        out: &mut [f32],
+        truth: &mut dyn FnMut(TruthRecord),
+    ) {
+        self.inner.next_sample(injected_na, out, truth);
+        for v in out.iter_mut() {
+            *v = self.conversion.quantise(*v);
+        }
+    }
+
+    fn sample_index(&self) -> u64 {
+        self.inner.sample_index()
+    }
 }
 
 impl std::fmt::Debug for OpenedPreparation {
@@ -177,21 +215,29 @@ impl std::fmt::Debug for OpenedPreparation {
 /// `pyloric-model`), at sample 0: what the card samples, and what `hybrot
 /// simulate` runs offline. [`CardError::NotAPreparation`] for any other card.
 /// The pyloric model runs its warm-up here (`warm_up_s` of model time).
-pub fn open_preparation(card: &CardSettings) -> Result<OpenedPreparation, CardError> {
+pub fn open_preparation(
+    card: &CardSettings,
+    conversion: CodeConversion,
+) -> Result<OpenedPreparation, CardError> {
     let parameters = |e: hybrot_algo::AlgoError| CardError::Parameters(e.to_string());
-    match card {
-        CardSettings::Synthetic(s) => Ok(OpenedPreparation {
-            preparation: Box::new(PyloricGenerator::new(s.generator).map_err(parameters)?),
-            injection_channel: s.injection_channel,
-        }),
-        CardSettings::PyloricModel(m) => Ok(OpenedPreparation {
-            preparation: Box::new(VirtualPreparation::new(m.model.clone()).map_err(parameters)?),
-            injection_channel: m.injection_channel,
-        }),
+    let (preparation, injection_channel): (Box<dyn Preparation>, usize) = match card {
+        CardSettings::Synthetic(s) => (
+            Box::new(PyloricGenerator::new(s.generator).map_err(parameters)?),
+            s.injection_channel,
+        ),
+        CardSettings::PyloricModel(m) => (
+            Box::new(VirtualPreparation::new(m.model.clone()).map_err(parameters)?),
+            m.injection_channel,
+        ),
         card @ (CardSettings::Square(_) | CardSettings::Comedi(_)) => {
-            Err(CardError::NotAPreparation(card.kind()))
+            return Err(CardError::NotAPreparation(card.kind()))
         }
-    }
+    };
+    Ok(OpenedPreparation {
+        preparation: Box::new(ThroughConverter::new(preparation, conversion)),
+        injection_channel,
+        conversion,
+    })
 }
 
 /// A square wave on input 0, analog output `output_channel` wired back to
@@ -202,6 +248,8 @@ pub struct SquareCard {
     output_channel: usize,
     wired_input: usize,
     tick: u64,
+    /// The virtual converter every input is read through.
+    conversion: CodeConversion,
 }
 
 impl TickedSource for SquareCard {
@@ -209,13 +257,14 @@ impl TickedSource for SquareCard {
         let square = self.wave.value(self.tick);
         let echo = self.outputs.volts(self.output_channel);
         for (i, v) in inputs.iter_mut().enumerate() {
-            *v = if i == 0 {
+            let input = if i == 0 {
                 square
             } else if i == self.wired_input {
                 echo
             } else {
                 0.0
             };
+            *v = self.conversion.quantise(input);
         }
         self.tick += 1;
         Ok(())
@@ -231,13 +280,15 @@ pub(crate) fn open_source(
     truth: TruthSink,
 ) -> Result<OpenedSource, CardError> {
     let outputs = OutputRegister::open(prefix)?;
+    let conversion = settings.acquire.virtual_converter;
     let description = CardDescription {
         backend: settings.acquire.card.kind(),
         board: String::new(),
+        conversions: vec![Some(conversion); settings.pipeline.channels.len()],
     };
     let source: Box<dyn TickedSource> = match &settings.acquire.card {
         CardSettings::Synthetic(_) | CardSettings::PyloricModel(_) => {
-            let opened = open_preparation(&settings.acquire.card)?;
+            let opened = open_preparation(&settings.acquire.card, conversion)?;
             Box::new(PreparationCard {
                 preparation: opened.preparation,
                 outputs,
@@ -257,6 +308,7 @@ pub(crate) fn open_source(
                 output_channel: s.output_channel,
                 wired_input: s.wired_input,
                 tick: 0,
+                conversion,
             })
         }
         CardSettings::Comedi(_) => {
@@ -306,16 +358,22 @@ mod tests {
         });
         let opened = open_source(&settings, &prefix, Box::new(|_| {})).expect("card");
         assert_eq!(opened.description.to_string(), "square");
+        let conversions = opened.description.conversions.clone();
         let Source::Ticked(mut card) = opened.source else {
             panic!("a simulated card is software-timed");
         };
+        // Every input is read through the ±10 V 16-bit converter.
+        let c = settings.acquire.virtual_converter;
+        assert_eq!(conversions, vec![Some(c); 2]);
         let mut out = OutputRegister::open(&prefix).expect("register");
         let mut v = [0.0f32; 2];
         card.read_tick(&mut v).expect("read");
-        assert_eq!(v, [1.0, 0.0]);
+        assert_eq!(v, [c.quantise(1.0), 0.0]);
+        assert!((v[0] - 1.0).abs() < 20.0 / 65536.0);
         out.write(0, 0.7).expect("write");
         card.read_tick(&mut v).expect("read");
-        assert_eq!(v[1], 0.7);
+        assert_eq!(v[1], c.quantise(0.7));
+        assert!(c.code_of(v[1]).is_some());
         OutputRegister::remove(&prefix);
     }
 

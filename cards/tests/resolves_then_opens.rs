@@ -305,7 +305,7 @@ proptest! {
         match parse(&text, "t.toml") {
             Ok(s) => {
                 prop_assert!(library_accepts, "resolved, yet a library refuses:\n{text}");
-                let opened = open_preparation(&s.acquire.card);
+                let opened = open_preparation(&s.acquire.card, s.acquire.virtual_converter);
                 prop_assert!(opened.is_ok(), "resolved, then the card refused: {:?}\n{text}", opened.err());
                 prop_assert!(OutputPlanner::new(s.inject.limits).is_ok(), "{text}");
                 prop_assert_eq!(s.inject.limits, d.limits());

@@ -282,6 +282,11 @@ pub struct Acquire {
     pub realtime: Realtime,
     /// CPU to pin the publisher thread to.
     pub publisher_cpu: Option<usize>,
+    /// The converter the simulated cards (synthetic, pyloric model, square)
+    /// read their inputs through, as a board would (`acquire.converter_bits`,
+    /// default 16, and `acquire.converter_range_v`, default ±10 V). A Comedi
+    /// board's comes from its own range and calibration.
+    pub virtual_converter: hybrot_algo::codes::CodeConversion,
 }
 
 /// When acquisition publishes what the card reader took (software timing).

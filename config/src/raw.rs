@@ -217,6 +217,8 @@ pub struct Acquire {
     #[serde(deserialize_with = "table")]
     pub realtime: Realtime,
     pub publisher_cpu: Field<Int>,
+    pub converter_bits: Field<Int>,
+    pub converter_range_v: Field<Num>,
 }
 
 /// `acquire.card`: either a card name (`card = "square"`, every card setting

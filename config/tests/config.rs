@@ -409,6 +409,8 @@ fn empty_file_gives_the_documented_defaults() {
                 lock_memory: false
             },
             publisher_cpu: None,
+            virtual_converter: hybrot_algo::codes::CodeConversion::linear_bits(16, -10.0, 10.0)
+                .expect("the default converter"),
         }
     );
     assert_eq!(
@@ -500,7 +502,7 @@ fn empty_file_gives_the_documented_defaults() {
         Record {
             chunk_duration_ms: 500,
             compression: Compression::Zstd,
-            sample_encoding: SampleEncoding::Cdr,
+            sample_encoding: SampleEncoding::Codes,
             segments: SegmentLimits::default(),
             cpu: None
         }
@@ -593,6 +595,12 @@ fn conversions() {
     assert_eq!(s.record.compression, Compression::None);
     let s = ok("[record]\nsample_encoding = \"json\"\n");
     assert_eq!(s.record.sample_encoding, SampleEncoding::Json);
+    let s = ok("[record]\nsample_encoding = \"cdr\"\n");
+    assert_eq!(s.record.sample_encoding, SampleEncoding::Cdr);
+    let s = ok("[acquire]\nconverter_bits = 12\nconverter_range_v = 5\n");
+    assert_eq!(s.acquire.virtual_converter.max_code, 4095);
+    assert_eq!(s.acquire.virtual_converter.volts(0), -5.0);
+    assert_eq!(s.acquire.virtual_converter.volts(2048), 0.0);
     let s = ok("window.cpu = 1\nclassify.cpu = 1\nfsm.cpu = 0\ncontrol.cpu = 1\ninject.cpu = 1\nrecord.cpu = 0\n");
     assert_eq!(
         [
@@ -2483,12 +2491,24 @@ fn record_rules() {
         ],
     );
     check(
+        "[acquire]\nconverter_bits = 30\n",
+        2,
+        18,
+        &["acquire.converter_bits", "8..=24"],
+    );
+    check(
+        "[acquire]\nconverter_range_v = -1\n",
+        2,
+        21,
+        &["acquire.converter_range_v", "(0, 1000]"],
+    );
+    check(
         "[record]\nsample_encoding = \"protobuf\"\n",
         2,
         19,
         &[
             "record.sample_encoding",
-            "one of \"cdr\", \"json\"",
+            "one of \"codes\", \"cdr\", \"json\"",
             "found \"protobuf\"",
         ],
     );

@@ -26,6 +26,7 @@
 //! # }
 //! ```
 
+use hybrot_algo::codes::{CodeConversion, MAX_COEFFICIENTS};
 use iceoryx2::prelude::*;
 
 /// The types whose wire values (`as_u8` / `from_u8`) the payloads' `u8` fields
@@ -695,7 +696,7 @@ pub const MAX_CARD_TEXT: usize = 120;
 
 /// The card the acquisition stage opened: backend and board
 /// (`comedi ni_pcimio pci-6251`), and how its samples are timed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("hybrot::CardInfo")]
 #[repr(C)]
 pub struct CardInfo {
@@ -707,6 +708,52 @@ pub struct CardInfo {
     pub _reserved: [u8; 3],
     /// Sample (scan) period in use, ns.
     pub period_ns: u64,
+    /// Each input's conversion from codes to volts, in input order.
+    pub conversions: [ChannelConversion; MAX_CHANNELS],
+}
+
+/// One input's [`CodeConversion`] as plain data (`present` 0: none).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("hybrot::ChannelConversion")]
+#[repr(C)]
+pub struct ChannelConversion {
+    pub max_code: u32,
+    pub order: u8,
+    pub present: u8,
+    pub _reserved: [u8; 2],
+    pub expansion_origin: f64,
+    pub coefficients: [f64; MAX_COEFFICIENTS],
+}
+
+impl From<Option<CodeConversion>> for ChannelConversion {
+    fn from(c: Option<CodeConversion>) -> Self {
+        match c {
+            None => Self::default(),
+            Some(c) => Self {
+                max_code: c.max_code,
+                order: c.order,
+                present: 1,
+                _reserved: [0; 2],
+                expansion_origin: c.expansion_origin,
+                coefficients: c.coefficients,
+            },
+        }
+    }
+}
+
+impl ChannelConversion {
+    /// The conversion, checked (`None` when absent or not a valid one).
+    pub fn conversion(&self) -> Option<CodeConversion> {
+        (self.present != 0).then_some(())?;
+        CodeConversion {
+            max_code: self.max_code,
+            expansion_origin: self.expansion_origin,
+            coefficients: self.coefficients,
+            order: self.order,
+        }
+        .validated()
+        .ok()
+    }
 }
 
 impl Default for CardInfo {
@@ -717,13 +764,20 @@ impl Default for CardInfo {
             timing: CardTiming::Software as u8,
             _reserved: [0; 3],
             period_ns: 0,
+            conversions: [ChannelConversion::default(); MAX_CHANNELS],
         }
     }
 }
 
 impl CardInfo {
-    /// `description` is cut (at a character boundary) to [`MAX_CARD_TEXT`] bytes.
-    pub fn new(description: &str, timing: CardTiming, period_ns: u64) -> Self {
+    /// `description` is cut (at a character boundary) to [`MAX_CARD_TEXT`] bytes;
+    /// `conversions` past [`MAX_CHANNELS`] are dropped.
+    pub fn new(
+        description: &str,
+        timing: CardTiming,
+        period_ns: u64,
+        conversions: &[Option<CodeConversion>],
+    ) -> Self {
         let mut end = description.len().min(MAX_CARD_TEXT);
         while !description.is_char_boundary(end) {
             end -= 1;
@@ -735,12 +789,24 @@ impl CardInfo {
             ..Self::default()
         };
         info.text[..end].copy_from_slice(&description.as_bytes()[..end]);
+        for (slot, c) in info.conversions.iter_mut().zip(conversions) {
+            *slot = ChannelConversion::from(*c);
+        }
         info
     }
 
     pub fn description(&self) -> String {
         let n = (self.text_len as usize).min(MAX_CARD_TEXT);
         String::from_utf8_lossy(&self.text[..n]).into_owned()
+    }
+
+    /// The conversions of the first `channels` inputs.
+    pub fn conversions(&self, channels: usize) -> Vec<Option<CodeConversion>> {
+        self.conversions
+            .iter()
+            .take(channels)
+            .map(ChannelConversion::conversion)
+            .collect()
     }
 }
 
@@ -886,14 +952,21 @@ traced!(
 mod tests {
     #[test]
     fn card_info_keeps_its_text_and_cuts_it_at_a_character_boundary() {
+        let c = hybrot_algo::codes::CodeConversion::new(4095, 2048.0, &[0.0, 0.005, 1e-9])
+            .expect("conversion");
         let info = super::CardInfo::new(
             "comedi ni_pcimio pci-6251",
             super::CardTiming::Hardware,
             100_000,
+            &[Some(c), None],
         );
         assert_eq!(info.description(), "comedi ni_pcimio pci-6251");
+        assert_eq!(info.conversions(3), vec![Some(c), None, None]);
+        let mut bad = info;
+        bad.conversions[0].order = 9;
+        assert_eq!(bad.conversions(1), vec![None]);
         let long = "é".repeat(super::MAX_CARD_TEXT);
-        let cut = super::CardInfo::new(&long, super::CardTiming::Software, 1);
+        let cut = super::CardInfo::new(&long, super::CardTiming::Software, 1, &[]);
         assert!(cut.description().len() <= super::MAX_CARD_TEXT);
         assert!(cut.description().chars().all(|c| c == 'é'));
     }

@@ -449,7 +449,9 @@ mod tests {
         }
         let mut huge = out.clone();
         huge[36..40].copy_from_slice(&u32::MAX.to_le_bytes());
-        assert!(decode_sample_codes(&huge).unwrap_err().contains("longer than"));
+        assert!(decode_sample_codes(&huge)
+            .unwrap_err()
+            .contains("longer than"));
         // Flipping any byte never panics.
         for i in 0..out.len() {
             let mut bad = out.clone();

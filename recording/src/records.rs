@@ -111,6 +111,27 @@ pub struct RunInfoRecord {
     pub conversions: BTreeMap<String, hybrot_algo::codes::CodeConversion>,
 }
 
+/// How long one `/acq/samples` record spans: 50 ms. Every record repeats its
+/// header, times and each channel's conversion, about 90 bytes after
+/// compression plus 16 in the chunk's index, so at 10 kHz records of 64 samples
+/// cost 0.4 bytes a sample, and records of 500 0.05 (measured: a 60 s
+/// `hybrot simulate` of config/model.toml, 1.83 MB with 64-sample records,
+/// 1.44 MB with 1000). Times inside a record are interpolated between its
+/// first and last, so a record is not made longer than this.
+pub const SAMPLE_RECORD_SPAN_S: f64 = 0.05;
+
+/// Samples in one `/acq/samples` record at `sample_rate_hz` (what the recorder
+/// merges acquisition's blocks into, and `hybrot simulate` writes): 500 at
+/// 10 kHz, at least 1, at most 65536.
+pub fn samples_per_record(sample_rate_hz: f64) -> usize {
+    let n = (sample_rate_hz * SAMPLE_RECORD_SPAN_S).round();
+    if n.is_finite() {
+        (n as usize).clamp(1, 65_536)
+    } else {
+        1
+    }
+}
+
 /// `/acq/samples`: one block of acquired samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SamplesRecord {

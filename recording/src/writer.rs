@@ -233,6 +233,10 @@ impl RecordingWriter {
         log_time_ns: u64,
         publish_time_ns: u64,
     ) -> Result<(), RecordingError> {
+        if let Record::RunInfo(info) = record {
+            // The codes that follow are those of the card this record names.
+            self.conversions.clone_from(&info.conversions);
+        }
         let topic = record.topic_cow();
         self.buf.clear();
         let encode_error = |reason| RecordingError::Encode {
@@ -360,8 +364,10 @@ impl RecordingWriter {
     }
 
     /// Sets the conversion of each channel's codes to volts, for the `codes`
-    /// sample encoding (the card's, from `/run/info`). A channel without one,
-    /// or a block with a value no code of it gives, is written as volts.
+    /// sample encoding. Writing a `/run/info` record sets them too (to its
+    /// `conversions`), so a file's codes are those of the card it names. A
+    /// channel without one, or a block with a value no code of it gives, is
+    /// written as volts.
     pub fn set_sample_conversions(&mut self, conversions: BTreeMap<String, CodeConversion>) {
         self.conversions = conversions;
     }

@@ -2,6 +2,7 @@
 //! subdevices, ranges and conversions. Every failed call becomes a
 //! [`ComediError::Call`] with the call's name and `comedi_strerror`'s text.
 
+use hybrot_algo::codes::CodeConversion;
 use std::ffi::{CStr, CString};
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
@@ -287,6 +288,27 @@ impl Converter {
 
     pub fn soft_calibrated(&self) -> bool {
         self.to_physical.is_some()
+    }
+
+    /// The conversion of this input's codes to volts, as Hybrot applies it and
+    /// records it: the soft calibration's polynomial where there is one, else
+    /// `comedi_to_phys`'s linear map of the range (out-of-range codes as numbers,
+    /// the behaviour Hybrot sets for comedilib).
+    pub fn conversion(&self, device: &str) -> Result<CodeConversion, ComediError> {
+        let bad = |e: hybrot_algo::AlgoError| ComediError::Unsupported {
+            device: device.to_string(),
+            what: format!("the input's conversion to physical units: {e}"),
+        };
+        match &self.to_physical {
+            Some(p) => {
+                let n = (p.order as usize + 1).min(p.coefficients.len());
+                CodeConversion::new(self.maxdata, p.expansion_origin, &p.coefficients[..n])
+                    .map_err(bad)
+            }
+            None => {
+                CodeConversion::range(self.range.min, self.range.max, self.maxdata).map_err(bad)
+            }
+        }
     }
 }
 

@@ -13,6 +13,7 @@
 
 mod device;
 
+use hybrot_algo::codes::CodeConversion;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -35,6 +36,7 @@ fn describe(device: &Device) -> Result<CardDescription, ComediError> {
     Ok(CardDescription {
         backend: "comedi",
         board: format!("{} {}", device.driver_name()?, device.board_name()?),
+        conversions: Vec::new(),
     })
 }
 
@@ -45,6 +47,8 @@ struct Input {
     range: u32,
     aref: AnalogReference,
     converter: Converter,
+    /// The converter's codes to volts, as every sample is converted and recorded.
+    conversion: CodeConversion,
 }
 
 fn open_inputs(
@@ -63,11 +67,13 @@ fn open_inputs(
             input.aref,
             &format!("acquire.card.inputs[{i}]"),
         )?;
+        let converter = device.converter(subdevice, input.channel, input.range)?;
         inputs.push(Input {
             channel: input.channel,
             range: input.range,
             aref: input.aref,
-            converter: device.converter(subdevice, input.channel, input.range)?,
+            conversion: converter.conversion(device.path())?,
+            converter,
         });
     }
     Ok((device, subdevice, inputs))
@@ -81,7 +87,10 @@ pub(crate) fn open_source(
 ) -> Result<OpenedSource, CardError> {
     let channels = pipeline.pipeline.channels.len();
     let (device, subdevice, inputs) = open_inputs(settings, channels)?;
-    let description = describe(&device)?;
+    let description = CardDescription {
+        conversions: inputs.iter().map(|i| Some(i.conversion)).collect(),
+        ..describe(&device)?
+    };
     for (name, input) in pipeline.pipeline.channels.iter().zip(&inputs) {
         let r = input.converter.range();
         tracing::info!(
@@ -163,7 +172,7 @@ impl TickedSource for ComediTicked {
                 input.range,
                 aref_value(input.aref),
             )?;
-            *slot = self.device.to_physical(&input.converter, raw) as f32;
+            *slot = input.conversion.volts(raw);
         }
         Ok(())
     }
@@ -390,12 +399,11 @@ impl StreamedSource for ComediStream {
         }
         let before = block.len;
         let inputs = &self.inputs;
-        let device = &self.device;
         let bytes = &self.buffer[..n as usize];
         let mut values = [0.0f32; MAX_CHANNELS];
         self.assembler.feed(bytes, |index, raw| {
             for ((slot, input), r) in values.iter_mut().zip(inputs).zip(raw) {
-                *slot = device.to_physical(&input.converter, *r) as f32;
+                *slot = input.conversion.volts(*r);
             }
             // Cannot fail: at most `room` scans were read and they are consecutive.
             let _ = block.push(index, &values[..raw.len()]);

@@ -2,6 +2,7 @@
 //! acquisition process's own keys.
 
 use super::*;
+use hybrot_algo::codes::CodeConversion;
 
 impl Cx<'_> {
     pub(super) fn acquire(
@@ -103,6 +104,29 @@ impl Cx<'_> {
             lock_memory: a.realtime.lock_memory.unwrap_or(false),
         };
         let publisher_cpu = self.cpu(&a.publisher_cpu, "acquire.publisher_cpu")?;
+        let converter_bits = self.int(
+            &a.converter_bits,
+            "acquire.converter_bits",
+            16,
+            8..=24,
+            "an integer in 8..=24 (bits of the simulated cards' converter)",
+        )? as u32;
+        let converter_range_v = self.num(
+            &a.converter_range_v,
+            "acquire.converter_range_v",
+            10.0,
+            "a number in (0, 1000] (volts: the converter reads -range..+range)",
+            |x| x > 0.0 && x <= 1000.0,
+        )?;
+        let virtual_converter =
+            CodeConversion::linear_bits(converter_bits, -converter_range_v, converter_range_v)
+                .map_err(|e| {
+                    self.err(
+                        later(&[span_of(&a.converter_bits), span_of(&a.converter_range_v)]),
+                        "acquire.converter_range_v",
+                        e.to_string(),
+                    )
+                })?;
         Ok(Acquire {
             card,
             block_max_samples,
@@ -113,6 +137,7 @@ impl Cx<'_> {
             publish,
             realtime,
             publisher_cpu,
+            virtual_converter,
         })
     }
 

@@ -23,7 +23,7 @@ impl Cx<'_> {
             sample_encoding: self.named(
                 &r.sample_encoding,
                 "record.sample_encoding",
-                SampleEncoding::Cdr,
+                SampleEncoding::Codes,
                 &SampleEncoding::ALL,
                 SampleEncoding::name,
             )?,

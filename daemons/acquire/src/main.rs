@@ -141,7 +141,12 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut guard_out = rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?;
     let description = opened.description.to_string();
     tracing::info!("card: {description}, {} timing", timing.name());
-    card_out.send(&CardInfo::new(&description, timing, period_ns))?;
+    card_out.send(&CardInfo::new(
+        &description,
+        timing,
+        period_ns,
+        &opened.description.conversions,
+    ))?;
 
     let grid_state = StateFile::new(&prefix, Stage::Acquire, "sample_clock");
     let grid = saved_grid(&grid_state, settings.pipeline.sample_period_ns().max(1));

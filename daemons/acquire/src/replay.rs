@@ -53,6 +53,7 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
         &description,
         CardTiming::Software,
         clock.period_ns,
+        &source.conversions(),
     ))?;
     tracing::info!("replaying {} at speed {speed}", file.display());
 

@@ -1,5 +1,6 @@
 //! The recorder's two pieces of logic that are more than a copy: merging
-//! consecutive sample blocks into records of about 10 ms, and turning labels
+//! consecutive sample blocks into records of about 50 ms
+//! ([`hybrot_recording::samples_per_record`]), and turning labels
 //! into runs of one label (dropping the blocks a restarted classifier repeats).
 
 use std::collections::BTreeMap;
@@ -8,25 +9,25 @@ use hybrot_ipc_schema::{Label, LabelBlock, SampleBlock, LABELS_PER_WINDOW};
 use hybrot_recording::{LabelRunRecord, SamplesRecord};
 use hybrot_runtime::RepeatFilter;
 
-/// Samples merged into one `/acq/samples` record (10 ms at 10 kHz).
-pub const SAMPLES_PER_RECORD: usize = 100;
-
 /// The name a neuron code is recorded under ("unknown" for no label).
 pub fn neuron_name(v: u8) -> String {
     Label::from_u8(v).map_or("unknown", Label::name).to_string()
 }
 
-/// Accumulates consecutive sample blocks into records of about 10 ms.
+/// Accumulates consecutive sample blocks into records of at most `per_record` samples.
 pub struct SampleMerger {
     names: Vec<String>,
+    per_record: usize,
     pending: Option<SamplesRecord>,
 }
 
 impl SampleMerger {
-    /// Records with one column per channel name, in this order.
-    pub fn new(names: Vec<String>) -> Self {
+    /// Records with one column per channel name, in this order, of at most
+    /// `per_record` samples (at least 1).
+    pub fn new(names: Vec<String>, per_record: usize) -> Self {
         Self {
             names,
+            per_record: per_record.max(1),
             pending: None,
         }
     }
@@ -39,11 +40,12 @@ impl SampleMerger {
         }
         if let Some(p) = &self.pending {
             let contiguous = p.first_sample + p.count as u64 == block.first_sample;
-            if !contiguous || p.count as usize + n > SAMPLES_PER_RECORD {
+            if !contiguous || p.count as usize + n > self.per_record {
                 out.extend(self.pending.take());
             }
         }
         let names = &self.names;
+        let per_record = self.per_record;
         let p = self.pending.get_or_insert_with(|| SamplesRecord {
             first_sample: block.first_sample,
             count: 0,
@@ -51,7 +53,7 @@ impl SampleMerger {
             t_acq_ns: 0,
             channels: names
                 .iter()
-                .map(|name| (name.clone(), Vec::with_capacity(SAMPLES_PER_RECORD)))
+                .map(|name| (name.clone(), Vec::with_capacity(per_record)))
                 .collect::<BTreeMap<_, _>>(),
         });
         for (c, name) in names.iter().enumerate().take(block.channels()) {
@@ -153,7 +155,7 @@ mod tests {
 
     #[test]
     fn contiguous_blocks_become_records_of_at_most_100_samples_and_a_gap_cuts_one() {
-        let mut m = SampleMerger::new(vec!["a".into(), "b".into()]);
+        let mut m = SampleMerger::new(vec!["a".into(), "b".into()], 100);
         let mut out = Vec::new();
         for k in 0..30 {
             m.push(&samples(k * 4, 4), &mut out);

@@ -113,6 +113,7 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
             .map_or_else(String::new, |p| p.display().to_string()),
         replay_speed: args.replay_speed.clone().unwrap_or_default(),
         open_loop: args.replay_of.is_some(),
+        conversions: Default::default(),
     });
     let card = rt.input::<CardInfo>(service::ACQ_CARD, Rate::Sparse)?;
 
@@ -136,7 +137,10 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
         ));
     }
 
-    let mut merger = SampleMerger::new(settings.pipeline.channels.clone());
+    let mut merger = SampleMerger::new(
+        settings.pipeline.channels.clone(),
+        hybrot_recording::samples_per_record(settings.pipeline.sample_rate_hz),
+    );
     let mut runs = LabelRuns::default();
     let mut sample_records = Vec::new();
     let mut label_records = Vec::new();
@@ -156,6 +160,13 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
                 rt.counters.messages_in += 1;
                 if let Some(info) = run_info.as_mut() {
                     info.card = c.description();
+                    // Keyed by name, as the writer stores each channel's codes.
+                    info.conversions = info
+                        .channels
+                        .iter()
+                        .zip(c.conversions(info.channels.len()))
+                        .filter_map(|(name, conv)| conv.map(|conv| (name.clone(), conv)))
+                        .collect();
                     info.card_timing = CardTiming::from_u8(c.timing)
                         .map_or("unknown", CardTiming::name)
                         .to_string();

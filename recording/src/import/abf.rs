@@ -20,6 +20,7 @@
 //! before it is used; the only allocations sized from the file are the sample
 //! arrays, after the data section has been found to lie inside the file.
 
+use hybrot_algo::codes::CodeConversion;
 use std::collections::BTreeMap;
 
 use super::{Channel, ImportError, Imported, SourceFormat, Sweep};
@@ -595,6 +596,17 @@ fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
             len: sweep_len,
         })
         .collect();
+    // int16 samples: code = raw + 32768 under a polynomial around 32768, so that
+    // the value is offset + gain × raw in f64 as before, and the recording can
+    // store the file's own integers.
+    let conversions: Vec<Option<CodeConversion>> = (0..n)
+        .map(|c| {
+            let s = h.scales.get(c)?;
+            (h.data_format != 1)
+                .then(|| CodeConversion::new(65535, 32768.0, &[s.offset, s.gain]).ok())
+                .flatten()
+        })
+        .collect();
     let mut data: Vec<Vec<f32>> = (0..n).map(|_| Vec::with_capacity(used)).collect();
     let stride_bytes = n * point_size as usize;
     for frame in raw.chunks_exact(stride_bytes).take(used) {
@@ -608,8 +620,17 @@ fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
                     frame[at + 3],
                 ]))
             } else {
-                let s = h.scales[c];
-                f64::from(i16::from_le_bytes([frame[at], frame[at + 1]])) * s.gain + s.offset
+                let raw = i16::from_le_bytes([frame[at], frame[at + 1]]);
+                match conversions[c] {
+                    Some(conversion) => {
+                        out.push(conversion.volts((i32::from(raw) + 32768) as u32));
+                        continue;
+                    }
+                    None => {
+                        let s = h.scales[c];
+                        f64::from(raw) * s.gain + s.offset
+                    }
+                }
             };
             out.push(v as f32);
         }
@@ -644,6 +665,7 @@ fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
             name,
             unit: unit.clone(),
             source_index: i,
+            conversion: conversions.get(i).copied().flatten(),
         });
     }
     Ok(Imported {

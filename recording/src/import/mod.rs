@@ -106,6 +106,9 @@ pub struct Channel {
     pub unit: String,
     /// Column (text) or ADC channel (ABF) in the source, 0-based.
     pub source_index: usize,
+    /// How the source's integer codes became these values (an ABF file's int16
+    /// samples with the channel's gain and offset); `None` for float data.
+    pub conversion: Option<hybrot_algo::codes::CodeConversion>,
 }
 
 /// One sweep (episode): a stretch of contiguous samples. Gap-free and text files
@@ -341,6 +344,11 @@ impl Imported {
             started_ns: 0,
             classifier: String::new(),
             model_file: String::new(),
+            conversions: self
+                .channels
+                .iter()
+                .filter_map(|c| c.conversion.map(|conv| (c.name.clone(), conv)))
+                .collect(),
             ..RunInfoRecord::default()
         }
     }
@@ -489,11 +497,13 @@ mod tests {
                     name: "a".into(),
                     unit: "mV".into(),
                     source_index: 0,
+                    conversion: None,
                 },
                 Channel {
                     name: "b".into(),
                     unit: "pA".into(),
                     source_index: 1,
+                    conversion: None,
                 },
             ],
             data: vec![(0..25).map(|v| v as f32).collect(), vec![0.5; 25]],

@@ -381,6 +381,7 @@ impl TextTable {
                 name,
                 unit: unit.clone(),
                 source_index: i,
+                conversion: None,
             });
             data.push(column);
         }
