@@ -10,6 +10,11 @@
 //! amplifier noise as f32 does not compress below about 3 bytes, so the
 //! estimate takes 4 bytes a value (5 in JSON: 445 against 370 MB/h measured)
 //! and 40 kB/s for every other topic (events, robot, oscillators, health).
+//!
+//! The converter's codes (the default encoding) take at most 2 bytes a value
+//! for a converter of up to 16 bits before compression, which the estimate
+//! takes. Measured the same way with codes: config/model.toml 59 kB/s, config/sim.toml
+//! 68 kB/s (2 channels), against the estimate's 80.
 
 use crate::SampleEncoding;
 
@@ -60,6 +65,9 @@ mod tests {
         assert!(two <= 117_000.0 * 1.05, "{two}");
         let json = estimated_bytes_per_second(10_000.0, 2, SampleEncoding::Json);
         assert!(json > two && json >= 445e6 / 3600.0, "{json}");
+        // Codes: at least the measured 59 and 68 kB/s, below the f32 estimate.
+        let codes = estimated_bytes_per_second(10_000.0, 2, SampleEncoding::Codes);
+        assert!(codes >= 68_000.0 && codes < two, "{codes}");
     }
 
     #[test]

@@ -224,6 +224,19 @@ fn run_info() -> Record {
         started_ns: 1,
         classifier: "threshold".into(),
         model_file: String::new(),
+        // The intracellular values (i / 2) are the codes i of this conversion;
+        // the extracellular sine is no converter's, and goes as volts. The
+        // writer takes them from this record.
+        conversions: BTreeMap::from([
+            (
+                "intracellular".to_string(),
+                CodeConversion::new(65535, 0.0, &[0.0, 0.5]).expect("conversion"),
+            ),
+            (
+                "extracellular".to_string(),
+                CodeConversion::linear_bits(16, -10.0, 10.0).expect("conversion"),
+            ),
+        ]),
         ..RunInfoRecord::default()
     })
 }
@@ -273,20 +286,6 @@ fn write_batches(path: &Path, compression: Compression, batches: u64) -> Vec<Vec
 fn write_batches_with(path: &Path, options: WriterOptions, batches: u64) -> Vec<Vec<Record>> {
     let codes = options.sample_encoding == SampleEncoding::Codes;
     let mut w = RecordingWriter::create(path, options).expect("create");
-    if codes {
-        // The intracellular values (i / 2) are the codes i of this conversion;
-        // the extracellular sine is no converter's, and goes as volts.
-        w.set_sample_conversions(BTreeMap::from([
-            (
-                "intracellular".to_string(),
-                CodeConversion::new(65535, 0.0, &[0.0, 0.5]).expect("conversion"),
-            ),
-            (
-                "extracellular".to_string(),
-                CodeConversion::linear_bits(16, -10.0, 10.0).expect("conversion"),
-            ),
-        ]));
-    }
     let mut all = Vec::new();
     for i in 0..batches {
         let mut records = batch(i);

@@ -65,7 +65,9 @@ fn field(line: &str, name: &str) -> u64 {
 fn a_full_disk_stops_the_recording_and_not_the_loop() {
     require_root("the full-disk test");
     let dir = tempfile::tempdir().expect("tempdir");
-    let disk = Tmpfs::mount(&dir.path().join("disk"), "640k");
+    // 320 kB: at sim.toml's 68 kB/s (codes) the disk is full after about 5 s
+    // of the 14.
+    let disk = Tmpfs::mount(&dir.path().join("disk"), "320k");
     let base = disk.0.join("run.mcap");
     let prefix = TestPrefix::new("fulldisk");
     let mut cmd = command("hybrot", &prefix);
@@ -153,9 +155,9 @@ fn a_run_that_would_not_fit_the_free_space_is_refused_before_it_starts() {
     let out = run_with_limit(cmd, Duration::from_secs(60));
     let err = stderr(&out);
     assert!(!out.status.success(), "{err}");
-    // 60 s of sim.toml at about 120 kB/s: about 7.2 MB, against 0.6 MB free.
+    // 60 s of sim.toml at the estimated 80 kB/s (codes): 4.8 MB, against 0.6 MB free.
     assert!(
-        err.contains("MB free; a 60 s run needs about 7.2 MB"),
+        err.contains("MB free; a 60 s run needs about 4.8 MB"),
         "{err}"
     );
     assert!(err.contains("--ignore-disk-space"), "{err}");

@@ -5,6 +5,7 @@
 //! still runs the real stage binaries as separate processes under its own
 //! iceoryx2 prefix.
 
+mod codes;
 mod comedi;
 mod evaluate;
 mod evolve;

@@ -243,7 +243,7 @@ impl Pipeline {
             }
             match r.tracker.on_death(now) {
                 Decision::RestartAt(at) => {
-                    eprintln!(
+                    say_whole_line(&format!(
                         "hybrot: hybrot-{} exited ({status}); restarting it{}",
                         stage.name(),
                         if at > now {
@@ -251,7 +251,7 @@ impl Pipeline {
                         } else {
                             String::new()
                         }
-                    );
+                    ));
                     r.restart_at = Some(at);
                 }
                 Decision::GiveUp(why) => {
@@ -296,4 +296,16 @@ impl Drop for Pipeline {
         self.ipc = None;
         hybrot_runtime::ipc::remove_prefix_resources(&self.prefix);
     }
+}
+
+/// Writes `line` and its newline to stderr in one write: `eprintln!` writes its
+/// pieces one by one on the unbuffered stderr, and a stage sharing the log can
+/// land in the middle of the line (seen: the injection guard's warning inside a
+/// restart line, which a test and a person grepping the log look for whole).
+fn say_whole_line(line: &str) {
+    use std::io::Write as _;
+    let mut bytes = Vec::with_capacity(line.len() + 1);
+    bytes.extend_from_slice(line.as_bytes());
+    bytes.push(b'\n');
+    let _ = std::io::stderr().write_all(&bytes);
 }
