@@ -8,7 +8,9 @@ through the Rust code, recomputes the key statistics with the definitions of
 docs/recording.md, and prints them as JSON. With --compare REPORT.json it loads
 a `hybrot latency --json` (LatencyReport) or loopback JSON report and exits
 with status 1, listing the differences, if any count differs or any statistic
-differs by more than 1e-6 relative.
+differs by more than 1e-6 relative; a latency report's HDR percentiles
+(`percentile_precision` > 0) must lie between the exact value and that
+precision above it.
 
 Percentiles are nearest-rank on exact values: the q-th percentile of n values
 is the ceil(q*n/100)-th smallest (1-based), computed with integers.
@@ -426,14 +428,26 @@ def close(a, b):
     return abs(a - b) <= REL_TOL * max(abs(a), abs(b)) or a == b
 
 
-def compare_dist(diffs, name, ours, theirs):
+def compare_dist(diffs, name, ours, theirs, precision=0.0, one_ns=0.0):
+    """Exact fields within REL_TOL; with `precision` > 0 (an HDR summary: the
+    report's percentile_precision) each percentile of the report must be at
+    least the checker's exact nearest-rank value and at most `precision`
+    (relative) plus one nanosecond (`one_ns` in the distribution's unit) above it."""
     if ours is None or theirs is None:
         if ours is not theirs and not (ours is None and theirs is None):
             diffs.append(f"{name}: checker {ours} vs report {theirs}")
         return
     for key in ("count", "mean", "min", "p50", "p90", "p99", "max"):
-        if not close(ours.get(key), theirs.get(key)):
-            diffs.append(f"{name}.{key}: checker {ours.get(key)} vs report {theirs.get(key)}")
+        a, b = ours.get(key), theirs.get(key)
+        if precision > 0 and key in ("p50", "p90", "p99") \
+                and isinstance(a, (int, float)) and isinstance(b, (int, float)):
+            lo = a - REL_TOL * abs(a) - one_ns * 1e-3
+            hi = a + precision * abs(a) + one_ns * (1 + 1e-3)
+            if not lo <= b <= hi:
+                diffs.append(f"{name}.{key}: checker {a} (exact) vs report {b}, "
+                             f"outside the HDR precision {precision}")
+        elif not close(a, b):
+            diffs.append(f"{name}.{key}: checker {a} vs report {b}")
 
 
 def compare_value(diffs, name, ours, theirs):
@@ -450,9 +464,11 @@ def compare_latency(ours, rep):
     for name in sorted(set(s["channels"]) | set(rch)):
         compare_value(diffs, f"samples.channels.{name}", s["channels"].get(name), rch.get(name))
     compare_value(diffs, "sample_rate_hz", ours["sample_rate_hz"], rep.get("sample_rate_hz"))
+    precision = rep.get("percentile_precision") or 0.0
     compare_dist(diffs, "event_processing_us", ours["event_processing_us"],
-                 rep.get("event_processing_us"))
-    compare_dist(diffs, "reaction_ms", ours["reaction_ms"], rep.get("reaction_ms"))
+                 rep.get("event_processing_us"), precision, 1e-3)
+    compare_dist(diffs, "reaction_ms", ours["reaction_ms"], rep.get("reaction_ms"),
+                 precision, 1e-6)
     compare_value(diffs, "events_by_neuron", ours["events_by_neuron"], rep.get("events_by_neuron"))
     compare_value(diffs, "complete_cycles", ours["complete_cycles"], rep.get("complete_cycles"))
     compare_value(diffs, "outputs", ours["outputs"], rep.get("outputs"))
@@ -462,7 +478,8 @@ def compare_latency(ours, rep):
     rep_by_name = {h.get("name"): h for h in rep.get("hops", [])}
     for h in ours["hops"]:
         if h["name"] in rep_by_name:
-            compare_dist(diffs, f"hop {h['name']}", h["dist"], rep_by_name[h["name"]].get("dist"))
+            compare_dist(diffs, f"hop {h['name']}", h["dist"], rep_by_name[h["name"]].get("dist"),
+                         precision, 1e-3)
     budget = rep.get("budget_ms")
     if isinstance(budget, (int, float)):
         within = ours["reaction_ms"] is None or ours["reaction_ms"]["p99"] <= budget

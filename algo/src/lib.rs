@@ -22,6 +22,7 @@
 //!   the heartbeat) and the robot's step clock.
 //! - [`features`]: the thesis's hand features of a window (energy, amplitude,
 //!   FFT-weighted mean frequency) for k-means.
+//! - [`latency_histogram`]: latency percentiles in bounded memory (an HDR histogram).
 //! - [`jaccard`]: the thesis's accuracy metric (Jaccard index of detection periods).
 //! - [`invariants`]: the invariant controller (10-cycle calibration, frequency and
 //!   amplitude multiples), label rotation for the "other intervals" comparison, and
@@ -63,6 +64,7 @@ pub mod fsm;
 pub mod intervals;
 pub mod invariants;
 pub mod jaccard;
+pub mod latency_histogram;
 pub mod normalise;
 pub mod payload;
 pub mod persistent;

@@ -288,6 +288,10 @@ fn build(rng: &mut Rng) -> Vec<(u64, Record)> {
                     restarts: 0,
                     last_sample: s * 5_000,
                     unwritten: 0,
+                    latency_count: 0,
+                    latency_p50_ns: 0,
+                    latency_p99_ns: 0,
+                    latency_max_ns: 0,
                 }),
             ));
         }

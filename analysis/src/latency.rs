@@ -15,6 +15,7 @@
 //! * Differences of u64 nanoseconds are taken exactly (i128), then converted
 //!   to f64 and divided by 1e3 (µs) or 1e6 (ms).
 
+use hybrot_algo::latency_histogram::LatencyHistogram;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 
@@ -83,6 +84,9 @@ pub struct LatencyReport {
     pub samples: SampleStats,
     /// In pipeline order.
     pub hops: Vec<HopStats>,
+    /// Sample to event (`t_pub − t_acq`), µs. This, `reaction_ms` and each hop
+    /// are HDR summaries: their percentiles are at most
+    /// `percentile_precision` (relative) above the exact nearest-rank values.
     pub event_processing_us: Option<Distribution>,
     /// Per neuron: decided_sample − matched truth onset_sample.
     pub detection_delay_samples: BTreeMap<String, Distribution>,
@@ -105,6 +109,11 @@ pub struct LatencyReport {
     /// Coverage and timing of the samples (absent in reports made before it existed).
     #[serde(default)]
     pub sample_clock: Option<crate::sample_clock::SampleClockStats>,
+    /// How far (relative) the latency percentiles may lie above the exact
+    /// values: `hybrot_algo::latency_histogram::RELATIVE_PRECISION`; 0 in
+    /// reports made before HDR histograms (exact).
+    #[serde(default)]
+    pub percentile_precision: f64,
 }
 
 /// The `/run/stalls` records of a run, summed.
@@ -332,11 +341,22 @@ pub fn reaction_values_ms(rec: &Recording) -> Vec<f64> {
         .collect()
 }
 
+/// The latencies (µs, as f64) summarised in an HDR histogram of ns.
+fn latencies_us(values: impl IntoIterator<Item = f64>, unit_ns: f64) -> Option<Distribution> {
+    let mut h = LatencyHistogram::new();
+    for v in values {
+        if !v.is_nan() {
+            h.record((v * unit_ns).round() as i64);
+        }
+    }
+    Distribution::from_latencies(&h, unit_ns)
+}
+
 fn hop_stats(rec: &Recording) -> Vec<HopStats> {
     hop_values(rec)
         .into_iter()
         .filter_map(|(name, values)| {
-            Distribution::from_values(values).map(|dist| HopStats {
+            latencies_us(values, 1e3).map(|dist| HopStats {
                 name,
                 unit: "us".into(),
                 dist,
@@ -429,13 +449,13 @@ pub(crate) fn match_truth(
 /// Computes the latency report of a recording against a reaction budget (ms).
 pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
     let rate = sample_rate_hz(rec);
-    let event_processing_us = Distribution::from_values(
+    let event_processing_us = latencies_us(
         rec.events
             .iter()
-            .map(|e| diff_ns(e.t_pub_ns, e.t_acq_ns) / 1e3)
-            .collect(),
+            .map(|e| diff_ns(e.t_pub_ns, e.t_acq_ns) / 1e3),
+        1e3,
     );
-    let reaction_ms = Distribution::from_values(reaction_values_ms(rec));
+    let reaction_ms = latencies_us(reaction_values_ms(rec), 1e6);
     let within_budget = reaction_ms.as_ref().is_none_or(|d| d.p99 <= budget_ms);
     let mut events_by_neuron = BTreeMap::new();
     for e in &rec.events {
@@ -478,6 +498,7 @@ pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
         stall_baseline: stall_summary(rec),
         missed_deadlines: missed_deadlines(rec),
         sample_clock: crate::sample_clock::sample_clock_stats(rec),
+        percentile_precision: hybrot_algo::latency_histogram::RELATIVE_PRECISION,
     }
 }
 

@@ -4,7 +4,10 @@
 //! percentile of n values is the ceil(q·n/100)-th smallest (1-based). The rank
 //! is computed in integer arithmetic so that an independent reader (see
 //! `scripts/check_recording.py`) gets bit-identical percentiles; no histogram
-//! bucketing is involved.
+//! bucketing is involved. Latencies, which a run produces without end, are
+//! summarised in an HDR histogram instead ([`Distribution::from_latencies`]):
+//! the same fields, the percentiles to `hybrot_algo::latency_histogram`'s
+//! stated precision.
 
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +32,28 @@ pub fn nearest_rank(percent: u64, n: usize) -> usize {
 }
 
 impl Distribution {
+    /// The distribution of latencies recorded in `histogram` (ns), in units of
+    /// `unit_ns` ns (1e3: µs, 1e6: ms); `None` when it is empty. Count, mean,
+    /// min and max are exact; p50, p90 and p99 are at least the exact
+    /// nearest-rank values and at most
+    /// [`hybrot_algo::latency_histogram::RELATIVE_PRECISION`] above them.
+    pub fn from_latencies(
+        histogram: &hybrot_algo::latency_histogram::LatencyHistogram,
+        unit_ns: f64,
+    ) -> Option<Self> {
+        let s = histogram.summary()?;
+        let u = |ns: i64| ns as f64 / unit_ns;
+        Some(Self {
+            count: s.count as usize,
+            mean: s.mean_ns / unit_ns,
+            min: u(s.min_ns),
+            p50: u(s.p50_ns),
+            p90: u(s.p90_ns),
+            p99: u(s.p99_ns),
+            max: u(s.max_ns),
+        })
+    }
+
     /// Builds the distribution; `None` for no values. NaNs are dropped
     /// (they have no rank), so `count` is the number of finite-or-infinite
     /// values used.

@@ -1,15 +1,13 @@
 //! What `hybrot status` shows of a running pipeline, as data: each stage's
-//! state, counters, message rate, CPU and memory; the loop's recent latency
-//! medians (defined as `hybrot latency` defines them); and the table. The CLI
+//! state, counters, message rate, CPU and memory; the loop's latency over the
+//! whole run (defined as `hybrot latency` defines it, kept by the FSM and the
+//! injection stage in HDR histograms and sent in their health); and the table. The CLI
 //! gathers the raw readings (stage locks, health topics, /proc); the rules
 //! that turn them into figures live here.
 
-use std::collections::VecDeque;
 use std::fmt::Write as _;
 
 use serde::Serialize;
-
-use crate::stats::Distribution;
 
 /// One stage as `hybrot status` reports it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -40,21 +38,61 @@ pub struct HealthView {
     pub last_sample: u64,
     /// The recorder: messages not written since a write failed (a full disk).
     pub unwritten: u64,
+    /// The stage's own latency since it started (FSM: sample to event;
+    /// inject: onset to current), from its health report; `None` for a stage
+    /// that measures none or has measured nothing yet.
+    pub latency: Option<StageLatency>,
 }
 
-/// The loop's latency as `hybrot latency` defines it, over the recent messages.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// A stage's latency over its whole life as its health reports it (an HDR
+/// histogram in the stage: percentiles at most 2^-10 above the exact values).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StageLatency {
+    pub count: u64,
+    pub p50_ns: u64,
+    pub p99_ns: u64,
+    pub max_ns: u64,
+}
+
+impl StageLatency {
+    /// From a health report's fields; `None` when it counted nothing.
+    pub fn from_health(count: u64, p50_ns: u64, p99_ns: u64, max_ns: u64) -> Option<Self> {
+        (count > 0).then_some(Self {
+            count,
+            p50_ns,
+            p99_ns,
+            max_ns,
+        })
+    }
+}
+
+/// The loop's latency as `hybrot latency` defines it, over the whole run so
+/// far: the FSM's and the injection stage's own histograms (since each last
+/// started: a restarted stage starts its histogram again).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LatencyView {
-    /// Median of t_pub − t_acq of FSM events (sample to event), µs.
-    pub event_processing_us_p50: Option<f64>,
-    pub events: usize,
-    /// Median of t_write − t_acq_onset of outputs caused by an onset, ms.
-    pub reaction_ms_p50: Option<f64>,
-    pub reactions: usize,
+    /// t_pub − t_acq of FSM events (sample to event).
+    pub event_processing: Option<StageLatency>,
+    /// t_write − t_acq_onset of outputs caused by an onset.
+    pub reaction: Option<StageLatency>,
 }
 
-/// How many of the newest values the medians are taken over.
-pub const LATENCY_WINDOW: usize = 256;
+impl LatencyView {
+    /// The FSM's and the injection stage's figures among `stages`.
+    pub fn of(stages: &[StageStatus]) -> Self {
+        let of = |name: &str| {
+            stages
+                .iter()
+                .find(|s| s.stage == name)
+                .and_then(|s| s.health.as_ref())
+                .and_then(|h| h.latency)
+        };
+        Self {
+            event_processing: of("fsm"),
+            reaction: of("inject"),
+        }
+    }
+}
 
 impl HealthView {
     /// Messages per second between two health reports of one process (their
@@ -81,53 +119,6 @@ pub fn cpu_ticks_of_stat(stat: &str) -> Option<u64> {
     let utime: u64 = fields.get(11)?.parse().ok()?;
     let stime: u64 = fields.get(12)?.parse().ok()?;
     Some(utime + stime)
-}
-
-/// The newest latencies of a running loop: FSM events' t_pub − t_acq (µs) and
-/// command outputs' t_write − t_acq_onset (ms), each over the last
-/// [`LATENCY_WINDOW`] values.
-#[derive(Debug, Clone, Default)]
-pub struct RecentLatencies {
-    event_us: VecDeque<f64>,
-    reaction_ms: VecDeque<f64>,
-}
-
-fn push(q: &mut VecDeque<f64>, v: f64) {
-    if q.len() == LATENCY_WINDOW {
-        q.pop_front();
-    }
-    q.push_back(v);
-}
-
-/// The nearest-rank median, as `hybrot latency` computes its p50.
-fn median(values: &VecDeque<f64>) -> Option<f64> {
-    Distribution::from_values(values.iter().copied().collect()).map(|d| d.p50)
-}
-
-impl RecentLatencies {
-    pub fn event(&mut self, t_acq_ns: u64, t_pub_ns: u64) {
-        push(
-            &mut self.event_us,
-            t_pub_ns.saturating_sub(t_acq_ns) as f64 / 1e3,
-        );
-    }
-
-    /// An output a burst onset caused (a command, not a fail-safe write).
-    pub fn reaction(&mut self, t_acq_onset_ns: u64, t_write_ns: u64) {
-        push(
-            &mut self.reaction_ms,
-            t_write_ns.saturating_sub(t_acq_onset_ns) as f64 / 1e6,
-        );
-    }
-
-    pub fn view(&self) -> LatencyView {
-        LatencyView {
-            event_processing_us_p50: median(&self.event_us),
-            events: self.event_us.len(),
-            reaction_ms_p50: median(&self.reaction_ms),
-            reactions: self.reaction_ms.len(),
-        }
-    }
 }
 
 pub fn render(prefix: &str, stages: &[StageStatus], latency: &LatencyView) -> String {
@@ -172,14 +163,26 @@ pub fn render(prefix: &str, stages: &[StageStatus], latency: &LatencyView) -> St
             );
         }
     }
-    let p50 = |v: Option<f64>, unit: &str, n: usize| {
-        v.map_or_else(|| "-".to_string(), |v| format!("{v:.3} {unit} (last {n})"))
+    let figures = |l: Option<StageLatency>, unit_ns: f64, unit: &str| {
+        l.map_or_else(
+            || "-".to_string(),
+            |l| {
+                let u = |ns: u64| ns as f64 / unit_ns;
+                format!(
+                    "p50 {:.3} {unit}, p99 {:.3} {unit}, max {:.3} {unit} ({} since the stage started)",
+                    u(l.p50_ns),
+                    u(l.p99_ns),
+                    u(l.max_ns),
+                    l.count
+                )
+            },
+        )
     };
     let _ = writeln!(
         out,
-        "latency p50: event processing {}, reaction {}",
-        p50(latency.event_processing_us_p50, "us", latency.events),
-        p50(latency.reaction_ms_p50, "ms", latency.reactions)
+        "latency (whole run): event processing {}\n                     reaction {}",
+        figures(latency.event_processing, 1e3, "us"),
+        figures(latency.reaction, 1e6, "ms")
     );
     out
 }
@@ -199,25 +202,66 @@ mod tests {
     }
 
     #[test]
-    fn latency_medians_cover_only_the_newest_window() {
-        let mut l = RecentLatencies::default();
-        assert_eq!(l.view().event_processing_us_p50, None);
-        for _ in 0..LATENCY_WINDOW {
-            l.event(0, 1_000_000);
-        }
-        for _ in 0..LATENCY_WINDOW / 2 + 1 {
-            l.event(0, 2_000);
-        }
-        let v = l.view();
-        assert_eq!(v.events, LATENCY_WINDOW);
-        assert_eq!(v.event_processing_us_p50, Some(2.0));
-        l.reaction(1_000_000, 251_000_000);
-        assert_eq!(l.view().reaction_ms_p50, Some(250.0));
+    fn the_latency_line_is_the_fsm_and_inject_stages_whole_run_figures() {
         assert_eq!(
             HealthView::rate_per_s(0, 0, 2_000_000_000, 20_000),
             Some(10_000.0)
         );
         assert_eq!(HealthView::rate_per_s(5, 0, 5, 10), None);
+        assert_eq!(StageLatency::from_health(0, 5, 5, 5), None);
+        let stage = |name, latency| StageStatus {
+            stage: name,
+            alive: true,
+            pid: Some(1),
+            health: Some(HealthView {
+                latency,
+                ..health(0)
+            }),
+            cpu_percent: None,
+            resident_mib: None,
+        };
+        let stages = [
+            stage(
+                "fsm",
+                StageLatency::from_health(1000, 21_500, 80_000, 900_000),
+            ),
+            stage(
+                "inject",
+                StageLatency::from_health(40, 250_000, 410_000, 2_000_000),
+            ),
+            stage("window", None),
+        ];
+        let view = LatencyView::of(&stages);
+        assert_eq!(view.event_processing.map(|l| l.count), Some(1000));
+        assert_eq!(view.reaction.map(|l| l.p50_ns), Some(250_000));
+        let text = render("p", &stages, &view);
+        assert!(
+            text.contains(
+                "event processing p50 21.500 us, p99 80.000 us, max 900.000 us (1000 since"
+            ),
+            "{text}"
+        );
+        assert!(
+            text.contains("reaction p50 0.250 ms, p99 0.410 ms"),
+            "{text}"
+        );
+    }
+
+    fn health(unwritten: u64) -> HealthView {
+        HealthView {
+            uptime_s: 10.0,
+            messages_in: 100,
+            messages_out: 50,
+            messages_in_per_s: None,
+            drops: 0,
+            missed_deadlines: 0,
+            ring_overflows: 0,
+            card_overruns: 0,
+            restarts: 0,
+            last_sample: 99,
+            unwritten,
+            latency: None,
+        }
     }
 
     #[test]
@@ -230,26 +274,14 @@ mod tests {
             cpu_percent: None,
             resident_mib: None,
         }];
-        let text = render("p", &stages, &RecentLatencies::default().view());
+        let text = render("p", &stages, &LatencyView::of(&stages));
         assert!(text.contains("acquire    dead"), "{text}");
-        assert!(text.contains("event processing -, reaction -"), "{text}");
+        assert!(text.contains("event processing -"), "{text}");
+        assert!(text.contains("reaction -"), "{text}");
     }
 
     #[test]
     fn a_recorder_that_could_not_write_is_shown_loudly() {
-        let health = |unwritten| HealthView {
-            uptime_s: 10.0,
-            messages_in: 100,
-            messages_out: 50,
-            messages_in_per_s: None,
-            drops: 0,
-            missed_deadlines: 0,
-            ring_overflows: 0,
-            card_overruns: 0,
-            restarts: 0,
-            last_sample: 99,
-            unwritten,
-        };
         let stage = |unwritten| StageStatus {
             stage: "record",
             alive: true,
@@ -258,7 +290,7 @@ mod tests {
             cpu_percent: None,
             resident_mib: None,
         };
-        let view = RecentLatencies::default().view();
+        let view = LatencyView::of(&[]);
         let text = render("p", &[stage(0)], &view);
         assert!(!text.contains("RECORDING STOPPED"), "{text}");
         let text = render("p", &[stage(42)], &view);

@@ -689,6 +689,14 @@ pub struct StageHealth {
     /// The recorder: messages it received and could not write, since a write
     /// failed (a full disk); 0 for every other stage.
     pub unwritten: u64,
+    /// The stage's own latency since it started, from an HDR histogram
+    /// (`hybrot_algo::latency_histogram`): the FSM's sample to event
+    /// (t_pub − t_acq), the injection stage's onset to current (t_write −
+    /// t_acq_onset); count 0 for the other stages. Nanoseconds.
+    pub latency_count: u64,
+    pub latency_p50_ns: u64,
+    pub latency_p99_ns: u64,
+    pub latency_max_ns: u64,
 }
 
 /// Longest card description a [`CardInfo`] carries.

@@ -111,6 +111,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 restarts: 0,
                 last_sample: first + 99,
                 unwritten: 0,
+                latency_count: 0,
+                latency_p50_ns: 0,
+                latency_p99_ns: 0,
+                latency_max_ns: 0,
             };
             w.write(&Record::Health(h), t, t)?;
         }

@@ -493,6 +493,18 @@ pub struct HealthRecord {
     /// older recordings.
     #[serde(default)]
     pub unwritten: u64,
+    /// The stage's own latency since it started (the FSM's sample to event,
+    /// the injection stage's onset to current; HDR histogram, percentiles at
+    /// most 2^-10 above the exact ones), ns; count 0 for the other stages and
+    /// absent in older recordings.
+    #[serde(default)]
+    pub latency_count: u64,
+    #[serde(default)]
+    pub latency_p50_ns: u64,
+    #[serde(default)]
+    pub latency_p99_ns: u64,
+    #[serde(default)]
+    pub latency_max_ns: u64,
 }
 
 /// `/run/stalls`: the stall baseline of the recording machine, once a second.
@@ -944,6 +956,10 @@ mod tests {
                 restarts: 9,
                 last_sample: 10,
                 unwritten: 0,
+                latency_count: 0,
+                latency_p50_ns: 0,
+                latency_p99_ns: 0,
+                latency_max_ns: 0,
             }),
         ]
     }

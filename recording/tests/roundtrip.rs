@@ -181,6 +181,10 @@ fn batch(i: u64) -> Vec<Record> {
             restarts: 0,
             last_sample: first + 99,
             unwritten: 0,
+            latency_count: 0,
+            latency_p50_ns: 0,
+            latency_p99_ns: 0,
+            latency_max_ns: 0,
         }));
     }
     if i % 4 == 1 {

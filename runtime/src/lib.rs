@@ -48,7 +48,9 @@ pub use clock::monotonic_ns;
 pub use ipc::{Input, Ipc, Output, Rate};
 pub use receive::{Arrival, StageInput};
 pub use replay::{replay_clock, SampleClock};
-pub use stage::{run_loop, Counters, GapCounter, Next, RepeatFilter, StageRuntime, Waiting};
+pub use stage::{
+    run_loop, Counters, GapCounter, LatencyTracker, Next, RepeatFilter, StageRuntime, Waiting,
+};
 
 /// Errors of the runtime.
 #[derive(Debug, thiserror::Error)]

@@ -1,6 +1,10 @@
 //! What every stage process shares: start-up (logging, signals, node), the
 //! health report, and the wait-then-step loop.
 
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use hybrot_algo::latency_histogram::LatencyHistogram;
 use std::time::Duration;
 
 use hybrot_ipc_schema::{service, Stage, StageHealth};
@@ -62,6 +66,18 @@ pub struct Counters {
     pub unwritten: u64,
 }
 
+/// Where a stage records its own latency (ns) for its health reports
+/// ([`StageRuntime::track_latency`]); clones share one histogram.
+#[derive(Debug, Clone)]
+pub struct LatencyTracker(Rc<RefCell<LatencyHistogram>>);
+
+impl LatencyTracker {
+    /// Adds one latency, in ns (allocates nothing).
+    pub fn record(&self, ns: i64) {
+        self.0.borrow_mut().record(ns);
+    }
+}
+
 /// Counts the samples a stream skipped: each block should start where the
 /// previous one ended; anything in between was lost upstream.
 #[derive(Debug, Clone, Copy, Default)]
@@ -117,6 +133,8 @@ pub struct StageRuntime {
     restarts: u64,
     /// systemd's READY / watchdog notifications (inert without `NOTIFY_SOCKET`).
     notifier: crate::notify::Notifier,
+    /// The stage's own latency since it started ([`StageRuntime::track_latency`]).
+    latency: Option<LatencyTracker>,
     /// Held for the stage's life: one copy per stage and prefix, and others can
     /// see when this one dies (`liveness`).
     _lock: crate::liveness::StageLock,
@@ -184,6 +202,7 @@ impl StageRuntime {
             next_health_ns: now,
             restarts,
             notifier: crate::notify::Notifier::from_env(now),
+            latency: None,
             _lock: lock,
         };
         tracing::info!(
@@ -232,9 +251,23 @@ impl StageRuntime {
         self.restarts
     }
 
+    /// Keeps a histogram of this stage's latency, reported in every health
+    /// message: allocated here, once, so that recording on the hot path
+    /// allocates nothing. The tracker records into it from wherever the stage
+    /// measures (its loop, its output writer).
+    pub fn track_latency(&mut self) -> LatencyTracker {
+        self.latency
+            .get_or_insert_with(|| LatencyTracker(Rc::new(RefCell::new(LatencyHistogram::new()))))
+            .clone()
+    }
+
     /// Publishes a health report now.
     pub fn publish_health(&mut self, now: u64) -> Result<(), RuntimeError> {
         let c = self.counters;
+        let latency = self.latency.as_ref().and_then(|t| t.0.borrow().summary());
+        let ns = |f: fn(&hybrot_algo::latency_histogram::LatencySummary) -> i64| {
+            latency.as_ref().map_or(0, |s| f(s).max(0) as u64)
+        };
         let report = StageHealth {
             stage: self.stage as u8,
             _reserved: [0; 3],
@@ -251,6 +284,10 @@ impl StageRuntime {
             restarts: self.restarts,
             last_sample: c.last_sample,
             unwritten: c.unwritten,
+            latency_count: latency.as_ref().map_or(0, |s| s.count),
+            latency_p50_ns: ns(|s| s.p50_ns),
+            latency_p99_ns: ns(|s| s.p99_ns),
+            latency_max_ns: ns(|s| s.max_ns),
         };
         self.health.send(&report)?;
         self.next_health_ns = now + self.health_period_ns;

@@ -24,6 +24,8 @@ fn main() -> anyhow::Result<()> {
 
 fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut rt = StageRuntime::start(Stage::Fsm, settings)?;
+    // Sample to event over the stage's life, in its health (`hybrot status`).
+    let latency = rt.track_latency();
     let mut fsm = SequenceFsm::new(settings.fsm.params);
     let input =
         StageInput::new_only(rt.input::<LabelBlock>(service::CLASSIFY_LABELS, Rate::Recorded)?);
@@ -99,6 +101,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
                         t_pub_ns,
                     };
                     events_out.send(&event)?;
+                    latency.record(t_pub_ns as i64 - onset.decided_t_ns as i64);
                     state.save_or_warn(&LastEvent {
                         seq,
                         onset_sample: onset.onset_sample,

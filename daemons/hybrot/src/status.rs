@@ -1,7 +1,8 @@
 //! `hybrot status`: every stage of a running pipeline — alive or dead (its stage
 //! lock), its counters and restarts (its health topic), its CPU use and resident
-//! memory (/proc) — and the loop's latency medians (the newest FSM events and
-//! outputs), beside `hybrot up` or a pipeline started any other way (systemd).
+//! memory (/proc) — and the loop's latency over the whole run (the FSM's and
+//! the injection stage's HDR histograms, sent in their health), beside `hybrot
+//! up` or a pipeline started any other way (systemd).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -9,9 +10,9 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use hybrot_analysis::status::{
-    cpu_percent, cpu_ticks_of_stat, render, HealthView, LatencyView, RecentLatencies, StageStatus,
+    cpu_percent, cpu_ticks_of_stat, render, HealthView, LatencyView, StageLatency, StageStatus,
 };
-use hybrot_ipc_schema::{service, BurstEvent, OutputWrite, Stage, StageHealth, WriteReason};
+use hybrot_ipc_schema::{service, Stage, StageHealth};
 use hybrot_runtime::{liveness, Input, Ipc, Rate};
 
 #[derive(Debug, clap::Args)]
@@ -27,17 +28,10 @@ pub struct StatusArgs {
     pub watch: bool,
 }
 
-/// Listens to one pipeline: health (from now on, so rates are per process) and
-/// events and outputs (with the services' history, so the medians start from the
-/// newest few hundred at once).
+/// Listens to one pipeline's health (from now on, so rates are per process).
 struct Watcher {
     _ipc: Ipc,
     health: Vec<(Stage, Input<StageHealth>)>,
-    /// `None` when the services were declared otherwise (a replay's blocking
-    /// delivery): the latencies are then not shown.
-    events: Option<Input<BurstEvent>>,
-    outputs: Option<Input<OutputWrite>>,
-    latencies: RecentLatencies,
 }
 
 impl Watcher {
@@ -52,43 +46,7 @@ impl Watcher {
                 ))
             })
             .collect::<anyhow::Result<_>>()?;
-        let events = ipc
-            .input::<BurstEvent>(service::FSM_EVENTS, Rate::Sparse)
-            .ok();
-        let outputs = ipc
-            .input::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)
-            .ok();
-        Ok(Self {
-            _ipc: ipc,
-            health,
-            events,
-            outputs,
-            latencies: RecentLatencies::default(),
-        })
-    }
-
-    fn take_latencies(&mut self) -> anyhow::Result<()> {
-        while let Some(e) = match &self.events {
-            Some(input) => input.receive()?,
-            None => None,
-        } {
-            self.latencies.event(e.t_acq_ns, e.t_pub_ns);
-        }
-        while let Some(o) = match &self.outputs {
-            Some(input) => input.receive()?,
-            None => None,
-        } {
-            if o.reason == WriteReason::Command as u8
-                && o.cause_onset_sample != hybrot_ipc_schema::NO_SAMPLE
-            {
-                self.latencies.reaction(o.t_acq_onset_ns, o.t_write_ns);
-            }
-        }
-        Ok(())
-    }
-
-    fn latency(&self) -> LatencyView {
-        self.latencies.view()
+        Ok(Self { _ipc: ipc, health })
     }
 }
 
@@ -168,7 +126,6 @@ fn snapshot(
     let mut first: BTreeMap<Stage, StageHealth> = BTreeMap::new();
     let mut last: BTreeMap<Stage, StageHealth> = BTreeMap::new();
     while started.elapsed() < interval {
-        watcher.take_latencies()?;
         for (stage, input) in &watcher.health {
             while let Some(h) = input.receive()? {
                 first.entry(*stage).or_insert(h);
@@ -209,6 +166,12 @@ fn snapshot(
                     restarts: h.restarts,
                     last_sample: h.last_sample,
                     unwritten: h.unwritten,
+                    latency: StageLatency::from_health(
+                        h.latency_count,
+                        h.latency_p50_ns,
+                        h.latency_p99_ns,
+                        h.latency_max_ns,
+                    ),
                 }
             });
             StageStatus {
@@ -265,7 +228,7 @@ pub fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
     let mut watcher = Watcher::open(&prefix)?;
     loop {
         let stages = snapshot(&mut watcher, &prefix, interval)?;
-        let latency = watcher.latency();
+        let latency = LatencyView::of(&stages);
         if args.json {
             println!(
                 "{}",

@@ -20,6 +20,9 @@ pub struct Writer {
     pub published: Output<OutputWrite>,
     /// Writes published so far (the next one's `seq`).
     pub seq: u64,
+    /// Onset to current of each write a burst onset caused, for the stage's
+    /// health (`hybrot status`); `None` records nothing.
+    pub reactions: Option<hybrot_runtime::LatencyTracker>,
 }
 
 impl Writer {
@@ -43,6 +46,11 @@ impl Writer {
             r => r,
         };
         let caused = reason == WriteReason::Command;
+        if caused && t_acq_onset_ns > 0 {
+            if let Some(l) = &self.reactions {
+                l.record(t_write_ns as i64 - t_acq_onset_ns as i64);
+            }
+        }
         self.published.send(&OutputWrite {
             trace,
             seq: self.seq,

@@ -62,6 +62,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
         na_per_volt: inj.amplifier_na_per_volt,
         published: rt.output::<OutputWrite>(service::INJECT_OUTPUT, Rate::Sparse)?,
         seq: 0,
+        // Onset to current over the stage's life, in its health (`hybrot status`).
+        reactions: Some(rt.track_latency()),
     };
     // Start from a known state, whatever a previous run left on the card.
     writer.output.write(inj.output_channel, 0.0)?;

@@ -959,7 +959,7 @@ fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("status.mcap");
     let prefix = TestPrefix::new("stat");
-    // Once current flows, events and reactions exist for the latency medians.
+    // Once current flows, events and reactions exist for the latency figures.
     let (supervisor, _register) = up_until_current_flows(&prefix, &file);
     let mut status = command("hybrot", &prefix);
     status.args(["status", "--json", "--prefix"]).arg(&*prefix);
@@ -984,22 +984,30 @@ fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
         .unwrap_or(0.0);
     // 10 kHz, measured over about a second of health reports.
     assert!(rate > 1000.0, "acquire: {acquire}");
+    // The FSM's and the injection stage's own figures since they started.
     let latency = &json["latency"];
-    assert!(
-        latency["events"].as_u64().is_some_and(|n| n > 0),
-        "{latency}"
-    );
-    assert!(
-        latency["reactions"].as_u64().is_some_and(|n| n > 0),
-        "{latency}"
-    );
-    // Sample to event and onset to current: positive and shorter than the run so
-    // far (a number that is not a latency, a clock or a sample index, fails);
-    // how fast is docs/performance.md's, not a test's, since this VM stalls.
-    let event_us = latency["event_processing_us_p50"].as_f64().expect("p50");
-    assert!(event_us > 0.0 && event_us < 60e6, "{latency}");
-    let reaction_ms = latency["reaction_ms_p50"].as_f64().expect("p50");
-    assert!(reaction_ms > 0.0 && reaction_ms < 60e3, "{latency}");
+    for (name, what) in [
+        ("event_processing", "sample to event"),
+        ("reaction", "onset to current"),
+    ] {
+        let l = &latency[name];
+        assert!(
+            l["count"].as_u64().is_some_and(|n| n > 0),
+            "{what}: {latency}"
+        );
+        // Positive, ordered and shorter than the run so far (a number that is
+        // not a latency, a clock or a sample index, fails); how fast is
+        // docs/performance.md's, not a test's, since this VM stalls.
+        let ns = |k: &str| {
+            l[k].as_u64()
+                .unwrap_or_else(|| panic!("{what} {k}: {latency}"))
+        };
+        let (p50, p99, max) = (ns("p50_ns"), ns("p99_ns"), ns("max_ns"));
+        assert!(
+            p50 > 0 && p50 <= p99 && p99 <= max && max < 60_000_000_000,
+            "{what}: {latency}"
+        );
+    }
 
     signal(supervisor.child(), libc::SIGINT);
     let _ = wait_with_limit(supervisor.take(), Duration::from_secs(30));

@@ -177,6 +177,10 @@ impl Recordable for StageHealth {
             restarts: self.restarts,
             last_sample: self.last_sample,
             unwritten: self.unwritten,
+            latency_count: self.latency_count,
+            latency_p50_ns: self.latency_p50_ns,
+            latency_p99_ns: self.latency_p99_ns,
+            latency_max_ns: self.latency_max_ns,
         });
         (record, self.t_ns)
     }
