@@ -493,16 +493,18 @@ pub struct HealthRecord {
     /// older recordings.
     #[serde(default)]
     pub unwritten: u64,
-    /// The stage's own latency since it started (the FSM's sample to event,
-    /// the injection stage's onset to current; HDR histogram, percentiles at
-    /// most 2^-10 above the exact ones), ns; count 0 for the other stages and
-    /// absent in older recordings.
+    /// How many latencies the stage measured since it started (the FSM's
+    /// sample to event, the injection stage's onset to current); 0 for the
+    /// other stages and absent in older recordings.
     #[serde(default)]
     pub latency_count: u64,
+    /// Their median, ns (HDR histogram: at most 2^-10 above the exact value).
     #[serde(default)]
     pub latency_p50_ns: u64,
+    /// Their 99th percentile, ns (HDR, as the median).
     #[serde(default)]
     pub latency_p99_ns: u64,
+    /// The largest, ns (exact).
     #[serde(default)]
     pub latency_max_ns: u64,
 }
