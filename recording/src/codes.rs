@@ -267,6 +267,21 @@ fn parse(data: &[u8]) -> Result<Parsed<'_>, String> {
     })
 }
 
+/// How many channels of a `codes` message carry codes and how many volts
+/// (what a test asks of a file: did the writer find every value's code?).
+pub fn coded_channels(data: &[u8]) -> Result<CodesWritten, String> {
+    let p = parse(data)?;
+    let coded = p
+        .channels
+        .iter()
+        .filter(|c| !c.codes.is_empty() || !c.wide_codes.is_empty())
+        .count();
+    Ok(CodesWritten {
+        coded,
+        as_values: p.channels.len() - coded,
+    })
+}
+
 /// Decodes a `codes` `/acq/samples` message into the record the other encodings give.
 pub fn decode_sample_codes(data: &[u8]) -> Result<SamplesRecord, String> {
     let p = parse(data)?;

@@ -512,6 +512,19 @@ fn cli_imports_abf_files() {
         let (_, channels) = rec.channel_arrays(&info.channels).unwrap();
         let ours = parse_abf(&std::fs::read(&abf).unwrap(), name).unwrap();
         assert_eq!(channels, ours.data, "{name}");
+        // int16 data: recorded as the file's own integers, every block.
+        assert_eq!(info.conversions.len(), info.channels.len(), "{name}");
+        let bytes = std::fs::read(&out).unwrap();
+        let mut blocks = 0;
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            if m.channel.topic == hybrot_recording::TOPIC_SAMPLES {
+                let c = hybrot_recording::codes::coded_channels(&m.data).unwrap();
+                assert_eq!(c.as_values, 0, "{name}");
+                blocks += 1;
+            }
+        }
+        assert_eq!(blocks, rec.samples.len(), "{name}");
         let meta = import_metadata(&out);
         assert_eq!(meta["sweep_count"], sweeps.to_string(), "{name}");
         assert_eq!(meta["source_format"], "abf");
