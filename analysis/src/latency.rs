@@ -198,44 +198,11 @@ pub(crate) fn diff_ns(a: u64, b: u64) -> f64 {
 }
 
 pub fn sample_stats(rec: &Recording) -> SampleStats {
-    let mut stats = SampleStats {
-        blocks: rec.samples.len(),
-        ..Default::default()
-    };
-    let mut expected: Option<u64> = None;
-    for block in &rec.samples {
-        if let Some(expected) = expected {
-            if block.first_sample != expected {
-                stats.gap_count += 1;
-                if stats.gaps.len() < MAX_GAPS_LISTED {
-                    stats.gaps.push(Gap {
-                        expected,
-                        got: block.first_sample,
-                    });
-                }
-                stats.missing_samples += block.first_sample.saturating_sub(expected);
-            }
-        }
-        expected = Some(block.first_sample.saturating_add(u64::from(block.count)));
-        for (name, values) in &block.channels {
-            let entry = stats.channels.entry(name.clone()).or_insert(ChannelStats {
-                samples: 0,
-                first_sample: None,
-                last_sample: None,
-            });
-            entry.samples += values.len() as u64;
-            if !values.is_empty() {
-                let last = block.first_sample.saturating_add(values.len() as u64 - 1);
-                entry.first_sample = Some(
-                    entry
-                        .first_sample
-                        .map_or(block.first_sample, |f| f.min(block.first_sample)),
-                );
-                entry.last_sample = Some(entry.last_sample.map_or(last, |l| l.max(last)));
-            }
-        }
+    let mut acc = crate::sample_clock::SampleAccumulator::new(sample_rate_hz(rec));
+    for b in &rec.samples {
+        acc.push_record(b);
     }
-    stats
+    acc.finish(false).0
 }
 
 /// A hop value with what it takes to order and filter it.
@@ -448,6 +415,26 @@ pub(crate) fn match_truth(
 
 /// Computes the latency report of a recording against a reaction budget (ms).
 pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
+    let replay = rec
+        .run_info
+        .as_ref()
+        .is_some_and(|i| !i.replay_of.is_empty());
+    let mut samples = crate::sample_clock::SampleAccumulator::new(sample_rate_hz(rec));
+    for b in &rec.samples {
+        samples.push_record(b);
+    }
+    latency_report_with_samples(rec, budget_ms, samples.finish(replay))
+}
+
+/// [`latency_report`] of a recording read without its samples (`rec.samples`
+/// is not looked at) and the sample statistics of its blocks, accumulated
+/// while streaming them ([`crate::sample_clock::SampleAccumulator`]): the
+/// same report in memory bounded by the run's events, not its samples.
+pub fn latency_report_with_samples(
+    rec: &Recording,
+    budget_ms: f64,
+    (samples, sample_clock): (SampleStats, Option<crate::sample_clock::SampleClockStats>),
+) -> LatencyReport {
     let rate = sample_rate_hz(rec);
     let event_processing_us = latencies_us(
         rec.events
@@ -478,7 +465,7 @@ pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
     };
     LatencyReport {
         sample_rate_hz: rate,
-        samples: sample_stats(rec),
+        samples,
         hops: hop_stats(rec),
         event_processing_us,
         detection_delay_samples: matching
@@ -497,7 +484,7 @@ pub fn latency_report(rec: &Recording, budget_ms: f64) -> LatencyReport {
         damage: rec.damage.clone(),
         stall_baseline: stall_summary(rec),
         missed_deadlines: missed_deadlines(rec),
-        sample_clock: crate::sample_clock::sample_clock_stats(rec),
+        sample_clock,
         percentile_precision: hybrot_algo::latency_histogram::RELATIVE_PRECISION,
     }
 }

@@ -64,9 +64,9 @@ pub use invariants::{
     InvariantsError, InvariantsReport,
 };
 pub use latency::{
-    hop_values, latency_report, reaction_values_ms, render_comparison, render_text, HopStats,
-    LatencyReport, SampleStats,
+    hop_values, latency_report, latency_report_with_samples, reaction_values_ms, render_comparison,
+    render_text, HopStats, LatencyReport, SampleStats,
 };
 pub use loopback::{loopback_report, render_loopback_text, LoopbackReport};
-pub use sample_clock::{sample_clock_stats, SampleClockStats};
+pub use sample_clock::{sample_clock_stats, SampleAccumulator, SampleClockStats};
 pub use stats::Distribution;

@@ -34,62 +34,207 @@ pub struct SampleClockStats {
 
 /// `None` when the recording has no samples.
 pub fn sample_clock_stats(rec: &Recording) -> Option<SampleClockStats> {
-    let first = rec.samples.iter().map(|b| b.first_sample).min()?;
-    let last = rec
-        .samples
-        .iter()
-        .filter(|b| b.count > 0)
-        .map(|b| b.first_sample + u64::from(b.count) - 1)
-        .max()?;
-    let span = usize::try_from(last - first + 1).ok()?;
-    let mut seen = vec![0u64; span.div_ceil(64)];
-    let mut duplicates = 0u64;
-    let mut distinct = 0u64;
-    let period_ns = 1e9 / sample_rate_hz(rec);
-    let mut ends: Vec<(u64, u64)> = Vec::with_capacity(rec.samples.len() * 2);
-    for b in rec.samples.iter().filter(|b| b.count > 0) {
-        for i in b.first_sample..b.first_sample + u64::from(b.count) {
-            let k = (i - first) as usize;
-            let (word, bit) = (k / 64, 1u64 << (k % 64));
-            if seen[word] & bit != 0 {
-                duplicates += 1;
-            } else {
-                seen[word] |= bit;
-                distinct += 1;
-            }
-        }
-        ends.push((b.first_sample, b.t_first_ns));
-        ends.push((b.first_sample + u64::from(b.count) - 1, b.t_acq_ns));
-    }
-    let raw: Vec<f64> = ends
-        .iter()
-        .map(|&(i, t)| t as f64 - (i - first) as f64 * period_ns)
-        .collect();
-    let floor = raw.iter().copied().fold(f64::INFINITY, f64::min);
-    let offsets: Vec<f64> = raw.iter().map(|r| (r - floor) / 1e3).collect();
-    let late = offsets.iter().filter(|o| **o * 1e3 > period_ns).count() as u64;
-    // A replay's block times are when it emitted them, not a sample clock:
-    // only the coverage means something there.
     let replay = rec
         .run_info
         .as_ref()
         .is_some_and(|i| !i.replay_of.is_empty());
-    Some(SampleClockStats {
-        samples: distinct,
-        first_sample: first,
-        last_sample: last,
-        duplicates,
-        missing: (span as u64) - distinct,
-        offset_us: if replay {
-            None
-        } else {
-            Distribution::from_values(offsets)
-        },
-        late: if replay { 0 } else { late },
-    })
+    let mut acc = SampleAccumulator::new(sample_rate_hz(rec));
+    for b in &rec.samples {
+        acc.push_record(b);
+    }
+    acc.finish(replay).1
 }
 
-/// One text line for the reports.
+/// Which sample indices were seen, as a bitset that grows either way: bounded
+/// by the span of the run (a bit a sample: 54 MB for 12 hours at 10 kHz), not
+/// by what the samples hold.
+#[derive(Debug, Default)]
+struct SeenSamples {
+    /// Index of bit 0 of `words[0]` (a multiple of 64).
+    base: u64,
+    words: Vec<u64>,
+}
+
+impl SeenSamples {
+    /// Marks `i`; false when it was already marked.
+    fn insert(&mut self, i: u64) -> bool {
+        if self.words.is_empty() {
+            self.base = i - i % 64;
+        }
+        if i < self.base {
+            let new_base = i - i % 64;
+            let extra = ((self.base - new_base) / 64) as usize;
+            self.words.splice(0..0, std::iter::repeat_n(0, extra));
+            self.base = new_base;
+        }
+        let k = i - self.base;
+        let word = (k / 64) as usize;
+        if word >= self.words.len() {
+            self.words.resize(word + 1, 0);
+        }
+        let bit = 1u64 << (k % 64);
+        let fresh = self.words[word] & bit == 0;
+        self.words[word] |= bit;
+        fresh
+    }
+}
+
+/// `hybrot latency`'s sample statistics ([`crate::SampleStats`]) and sample
+/// clock ([`SampleClockStats`]) of a run, fed one block at a time: what a
+/// streaming reader needs, in memory bounded by the run's span (a bit a
+/// sample) and its block count (two stamps a block), never by its samples.
+#[derive(Debug)]
+pub struct SampleAccumulator {
+    period_ns: f64,
+    stats: crate::SampleStats,
+    expected: Option<u64>,
+    seen: SeenSamples,
+    duplicates: u64,
+    distinct: u64,
+    first: Option<u64>,
+    last: Option<u64>,
+    /// (sample, stamp) of each block's first and last sample.
+    ends: Vec<(u64, u64)>,
+}
+
+impl SampleAccumulator {
+    pub fn new(sample_rate_hz: f64) -> Self {
+        Self {
+            period_ns: 1e9 / sample_rate_hz,
+            stats: crate::SampleStats::default(),
+            expected: None,
+            seen: SeenSamples::default(),
+            duplicates: 0,
+            distinct: 0,
+            first: None,
+            last: None,
+            ends: Vec::new(),
+        }
+    }
+
+    /// A block as the in-memory reader gives it.
+    pub fn push_record(&mut self, b: &hybrot_recording::SamplesRecord) {
+        self.push(
+            b.first_sample,
+            b.count,
+            b.t_first_ns,
+            b.t_acq_ns,
+            b.channels.iter().map(|(n, v)| (n.as_str(), v.len())),
+        );
+    }
+
+    /// A block as the streaming reader gives it.
+    pub fn push_block(&mut self, b: &hybrot_recording::SamplesBlock) {
+        self.push(
+            b.first_sample,
+            b.count,
+            b.t_first_ns,
+            b.t_acq_ns,
+            b.names
+                .iter()
+                .enumerate()
+                .map(|(i, n)| (n.as_str(), b.channel(i).map_or(0, <[f32]>::len))),
+        );
+    }
+
+    /// One block: its first sample, count, first and last stamps, and each
+    /// channel's name and number of values.
+    pub fn push<'a>(
+        &mut self,
+        first_sample: u64,
+        count: u32,
+        t_first_ns: u64,
+        t_acq_ns: u64,
+        channels: impl Iterator<Item = (&'a str, usize)>,
+    ) {
+        let stats = &mut self.stats;
+        stats.blocks += 1;
+        if let Some(expected) = self.expected {
+            if first_sample != expected {
+                stats.gap_count += 1;
+                if stats.gaps.len() < crate::latency::MAX_GAPS_LISTED {
+                    stats.gaps.push(crate::latency::Gap {
+                        expected,
+                        got: first_sample,
+                    });
+                }
+                stats.missing_samples += first_sample.saturating_sub(expected);
+            }
+        }
+        self.expected = Some(first_sample.saturating_add(u64::from(count)));
+        for (name, len) in channels {
+            let entry =
+                match stats.channels.get_mut(name) {
+                    Some(e) => e,
+                    None => stats.channels.entry(name.to_string()).or_insert(
+                        crate::latency::ChannelStats {
+                            samples: 0,
+                            first_sample: None,
+                            last_sample: None,
+                        },
+                    ),
+                };
+            entry.samples += len as u64;
+            if len > 0 {
+                let last = first_sample.saturating_add(len as u64 - 1);
+                entry.first_sample = Some(
+                    entry
+                        .first_sample
+                        .map_or(first_sample, |f| f.min(first_sample)),
+                );
+                entry.last_sample = Some(entry.last_sample.map_or(last, |l| l.max(last)));
+            }
+        }
+        self.first = Some(self.first.map_or(first_sample, |f| f.min(first_sample)));
+        if count == 0 {
+            return;
+        }
+        let last = first_sample + u64::from(count) - 1;
+        self.last = Some(self.last.map_or(last, |l| l.max(last)));
+        for i in first_sample..=last {
+            if self.seen.insert(i) {
+                self.distinct += 1;
+            } else {
+                self.duplicates += 1;
+            }
+        }
+        self.ends.push((first_sample, t_first_ns));
+        self.ends.push((last, t_acq_ns));
+    }
+
+    /// The sample statistics, and the sample clock (`None` without a sample;
+    /// no offsets for a replay, which stamps when it emitted each block).
+    pub fn finish(self, replay: bool) -> (crate::SampleStats, Option<SampleClockStats>) {
+        let (Some(first), Some(last)) = (self.first, self.last) else {
+            return (self.stats, None);
+        };
+        let span = last - first + 1;
+        let period_ns = self.period_ns;
+        let raw: Vec<f64> = self
+            .ends
+            .iter()
+            .map(|&(i, t)| t as f64 - (i - first) as f64 * period_ns)
+            .collect();
+        let floor = raw.iter().copied().fold(f64::INFINITY, f64::min);
+        let offsets: Vec<f64> = raw.iter().map(|r| (r - floor) / 1e3).collect();
+        let late = offsets.iter().filter(|o| **o * 1e3 > period_ns).count() as u64;
+        let clock = SampleClockStats {
+            samples: self.distinct,
+            first_sample: first,
+            last_sample: last,
+            duplicates: self.duplicates,
+            missing: span - self.distinct,
+            offset_us: if replay {
+                None
+            } else {
+                Distribution::from_values(offsets)
+            },
+            late: if replay { 0 } else { late },
+        };
+        (self.stats, Some(clock))
+    }
+}
+
 pub fn render_sample_clock(out: &mut String, s: Option<&SampleClockStats>) {
     use std::fmt::Write as _;
     let Some(s) = s else {

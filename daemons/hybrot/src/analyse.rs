@@ -7,18 +7,18 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::Context;
-use hybrot_analysis::{latency_report, loopback_report};
+use hybrot_analysis::loopback_report;
 use hybrot_recording::read_run;
 use hybrot_runtime::plan;
 use hybrot_runtime::restart::RestartPolicy;
 
-use crate::read::{read_with_warning, read_without_samples};
+use crate::read::read_without_samples;
 use crate::up::{claim_recording, preflight_card, report_failures, run_pipeline};
 
 pub fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
     let reports = files
         .iter()
-        .map(|f| Ok(latency_report(&read_with_warning(f)?, budget_ms)))
+        .map(|f| streamed_latency_report(f, budget_ms))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let within = reports.iter().all(|r| r.within_budget);
     match (reports.as_slice(), json) {
@@ -44,6 +44,42 @@ pub fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<
     } else {
         ExitCode::from(1)
     })
+}
+
+/// The latency report of a run read in bounded memory: every topic but the
+/// samples in memory (events, outputs, health: a few MB an hour), the samples
+/// streamed block by block into the sample statistics.
+fn streamed_latency_report(
+    file: &Path,
+    budget_ms: f64,
+) -> anyhow::Result<hybrot_analysis::LatencyReport> {
+    let rec = crate::read::read_without_samples(file)?;
+    let replay = rec
+        .run_info
+        .as_ref()
+        .is_some_and(|i| !i.replay_of.is_empty());
+    let mut samples = hybrot_analysis::SampleAccumulator::new(
+        rec.run_info
+            .as_ref()
+            .map(|i| i.sample_rate_hz)
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .unwrap_or(hybrot_analysis::latency::DEFAULT_SAMPLE_RATE_HZ),
+    );
+    let mut stream = hybrot_recording::RunSampleStream::open(file)
+        .with_context(|| format!("reading {}", file.display()))?;
+    for block in stream.by_ref() {
+        match block {
+            Ok(b) => samples.push_block(&b),
+            // The samples up to a damage count, as the whole-file reader's do;
+            // the damage itself was reported reading the other topics.
+            Err(e) => return Err(e).with_context(|| format!("reading {}", file.display())),
+        }
+    }
+    Ok(hybrot_analysis::latency_report_with_samples(
+        &rec,
+        budget_ms,
+        samples.finish(replay),
+    ))
 }
 
 /// Where `hybrot invariants` takes the intervals from.
