@@ -292,6 +292,8 @@ fn build(rng: &mut Rng) -> Vec<(u64, Record)> {
                     latency_p50_ns: 0,
                     latency_p99_ns: 0,
                     latency_max_ns: 0,
+                    recorded_bytes: 0,
+                    disk_free_bytes: 0,
                 }),
             ));
         }

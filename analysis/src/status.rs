@@ -42,6 +42,39 @@ pub struct HealthView {
     /// inject: onset to current), from its health report; `None` for a stage
     /// that measures none or has measured nothing yet.
     pub latency: Option<StageLatency>,
+    /// The recorder: what the run's recording holds and the disk it is on.
+    pub disk: Option<DiskView>,
+}
+
+/// The recorder's disk as `hybrot status` shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DiskView {
+    pub recorded_bytes: u64,
+    pub free_bytes: u64,
+    /// Recording growth between the first and the last health report heard.
+    pub bytes_per_s: Option<f64>,
+    /// How long the free space lasts at that rate.
+    pub time_left_s: Option<f64>,
+}
+
+impl DiskView {
+    /// From the first and last health reports of the recorder (their stamps
+    /// and byte counts); `None` before the recorder reported its disk.
+    pub fn from_reports(first: (u64, u64), last: (u64, u64), free_bytes: u64) -> Option<Self> {
+        let ((t0, b0), (t1, b1)) = (first, last);
+        if b1 == 0 && free_bytes == 0 {
+            return None;
+        }
+        let dt = t1.saturating_sub(t0) as f64 / 1e9;
+        let bytes_per_s = (dt > 0.0).then(|| b1.saturating_sub(b0) as f64 / dt);
+        Some(Self {
+            recorded_bytes: b1,
+            free_bytes,
+            bytes_per_s,
+            time_left_s: bytes_per_s
+                .and_then(|r| hybrot_recording::space::time_left_s(free_bytes, r)),
+        })
+    }
 }
 
 /// A stage's latency over its whole life as its health reports it (an HDR
@@ -155,6 +188,21 @@ pub fn render(prefix: &str, stages: &[StageStatus], latency: &LatencyView) -> St
         );
     }
     for s in stages {
+        if let Some(d) = s.health.as_ref().and_then(|h| h.disk) {
+            let _ = writeln!(
+                out,
+                "recording: {:.1} MB written, {:.1} GB free{}",
+                d.recorded_bytes as f64 / 1e6,
+                d.free_bytes as f64 / 1e9,
+                match (d.bytes_per_s, d.time_left_s) {
+                    (Some(r), Some(t)) =>
+                        format!(", {:.0} kB/s: about {:.1} h left", r / 1e3, t / 3600.0),
+                    _ => String::new(),
+                }
+            );
+        }
+    }
+    for s in stages {
         if let Some(h) = s.health.as_ref().filter(|h| h.unwritten > 0) {
             let _ = writeln!(
                 out,
@@ -261,7 +309,34 @@ mod tests {
             last_sample: 99,
             unwritten,
             latency: None,
+            disk: None,
         }
+    }
+
+    #[test]
+    fn the_recorder_line_says_how_long_the_disk_lasts() {
+        assert_eq!(DiskView::from_reports((0, 0), (1, 0), 0), None);
+        // 100 kB in 2 s: 50 kB/s; 180 MB free last an hour.
+        let d = DiskView::from_reports((0, 1_000_000), (2_000_000_000, 1_100_000), 180_000_000)
+            .unwrap();
+        assert_eq!(d.bytes_per_s, Some(50_000.0));
+        assert_eq!(d.time_left_s, Some(3600.0));
+        let stage = StageStatus {
+            stage: "record",
+            alive: true,
+            pid: Some(3),
+            health: Some(HealthView {
+                disk: Some(d),
+                ..health(0)
+            }),
+            cpu_percent: None,
+            resident_mib: None,
+        };
+        let text = render("p", &[stage], &LatencyView::of(&[]));
+        assert!(
+            text.contains("recording: 1.1 MB written, 0.2 GB free, 50 kB/s: about 1.0 h left"),
+            "{text}"
+        );
     }
 
     #[test]

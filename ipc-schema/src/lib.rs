@@ -697,6 +697,10 @@ pub struct StageHealth {
     pub latency_p50_ns: u64,
     pub latency_p99_ns: u64,
     pub latency_max_ns: u64,
+    /// The recorder: bytes its run's segments hold on disk, and the bytes free
+    /// on their filesystem (statvfs), read at the last chunk; 0 elsewhere.
+    pub recorded_bytes: u64,
+    pub disk_free_bytes: u64,
 }
 
 /// Longest card description a [`CardInfo`] carries.

@@ -115,6 +115,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 latency_p50_ns: 0,
                 latency_p99_ns: 0,
                 latency_max_ns: 0,
+                recorded_bytes: 0,
+                disk_free_bytes: 0,
             };
             w.write(&Record::Health(h), t, t)?;
         }

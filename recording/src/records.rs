@@ -507,6 +507,13 @@ pub struct HealthRecord {
     /// The largest, ns (exact).
     #[serde(default)]
     pub latency_max_ns: u64,
+    /// The recorder: bytes its run's segments hold on disk at its last chunk;
+    /// 0 for the other stages and absent in older recordings.
+    #[serde(default)]
+    pub recorded_bytes: u64,
+    /// The recorder: bytes free on the recording's filesystem then.
+    #[serde(default)]
+    pub disk_free_bytes: u64,
 }
 
 /// `/run/stalls`: the stall baseline of the recording machine, once a second.
@@ -962,6 +969,8 @@ mod tests {
                 latency_p50_ns: 0,
                 latency_p99_ns: 0,
                 latency_max_ns: 0,
+                recorded_bytes: 0,
+                disk_free_bytes: 0,
             }),
         ]
     }

@@ -37,6 +37,26 @@ pub fn estimated_bytes_per_second(
     sample_rate_hz.max(0.0) * channels as f64 * per_value + OTHER_TOPICS_BYTES_PER_S
 }
 
+/// Free bytes for an unprivileged writer on the filesystem holding `dir`
+/// (statvfs: available blocks × fragment size).
+pub fn free_bytes(dir: &std::path::Path) -> std::io::Result<u64> {
+    use std::os::unix::ffi::OsStrExt as _;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes())
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
+    // SAFETY: statvfs writes into the zeroed struct we own; `c` is a valid C string.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+/// How long `free_bytes` last at `bytes_per_s` (s); `None` when nothing is
+/// being written.
+pub fn time_left_s(free_bytes: u64, bytes_per_s: f64) -> Option<f64> {
+    (bytes_per_s > 0.0 && bytes_per_s.is_finite()).then(|| free_bytes as f64 / bytes_per_s)
+}
+
 /// Whether `free_bytes` hold a run of `duration_s` at `bytes_per_s`: the bytes
 /// it needs when they do not.
 pub fn shortfall(free_bytes: u64, bytes_per_s: f64, duration_s: f64) -> Option<u64> {
@@ -68,6 +88,15 @@ mod tests {
         // Codes: at least the measured 59 and 68 kB/s, below the f32 estimate.
         let codes = estimated_bytes_per_second(10_000.0, 2, SampleEncoding::Codes);
         assert!(codes >= 68_000.0 && codes < two, "{codes}");
+    }
+
+    #[test]
+    fn free_space_is_read_and_lasts_free_over_rate() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        assert!(free_bytes(dir.path()).expect("statvfs") > 0);
+        assert!(free_bytes(&dir.path().join("missing")).is_err());
+        assert_eq!(time_left_s(3_600_000, 1000.0), Some(3600.0));
+        assert_eq!(time_left_s(5, 0.0), None);
     }
 
     #[test]

@@ -185,6 +185,8 @@ fn batch(i: u64) -> Vec<Record> {
             latency_p50_ns: 0,
             latency_p99_ns: 0,
             latency_max_ns: 0,
+            recorded_bytes: 0,
+            disk_free_bytes: 0,
         }));
     }
     if i % 4 == 1 {

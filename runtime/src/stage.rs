@@ -64,6 +64,9 @@ pub struct Counters {
     pub last_sample: u64,
     /// The recorder: messages it could not write after a failed write.
     pub unwritten: u64,
+    /// The recorder: bytes its segments hold, and bytes free on their filesystem.
+    pub recorded_bytes: u64,
+    pub disk_free_bytes: u64,
 }
 
 /// Where a stage records its own latency (ns) for its health reports
@@ -288,6 +291,8 @@ impl StageRuntime {
             latency_p50_ns: ns(|s| s.p50_ns),
             latency_p99_ns: ns(|s| s.p99_ns),
             latency_max_ns: ns(|s| s.max_ns),
+            recorded_bytes: c.recorded_bytes,
+            disk_free_bytes: c.disk_free_bytes,
         };
         self.health.send(&report)?;
         self.next_health_ns = now + self.health_period_ns;

@@ -10,7 +10,8 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use hybrot_analysis::status::{
-    cpu_percent, cpu_ticks_of_stat, render, HealthView, LatencyView, StageLatency, StageStatus,
+    cpu_percent, cpu_ticks_of_stat, render, DiskView, HealthView, LatencyView, StageLatency,
+    StageStatus,
 };
 use hybrot_ipc_schema::{service, Stage, StageHealth};
 use hybrot_runtime::{liveness, Input, Ipc, Rate};
@@ -171,6 +172,13 @@ fn snapshot(
                         h.latency_p50_ns,
                         h.latency_p99_ns,
                         h.latency_max_ns,
+                    ),
+                    disk: DiskView::from_reports(
+                        first
+                            .get(s)
+                            .map_or((h.t_ns, h.recorded_bytes), |f| (f.t_ns, f.recorded_bytes)),
+                        (h.t_ns, h.recorded_bytes),
+                        h.disk_free_bytes,
                     ),
                 }
             });

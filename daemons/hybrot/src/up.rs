@@ -203,20 +203,6 @@ pub fn preflight_card(settings: &hybrot_config::Settings, config: &Path) -> anyh
     Ok(())
 }
 
-/// Free bytes for an unprivileged writer on the filesystem holding `dir`.
-fn free_bytes(dir: &Path) -> anyhow::Result<u64> {
-    use std::os::unix::ffi::OsStrExt as _;
-    let c = std::ffi::CString::new(dir.as_os_str().as_bytes())
-        .with_context(|| format!("{} is not a path statvfs takes", dir.display()))?;
-    // SAFETY: statvfs writes into the zeroed struct we own; `c` is a valid C string.
-    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
-    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
-        return Err(std::io::Error::last_os_error())
-            .with_context(|| format!("statvfs {}", dir.display()));
-    }
-    Ok(st.f_bavail as u64 * st.f_frsize as u64)
-}
-
 /// Refuses a run of `duration` whose recording would not fit the free space
 /// at the configuration's estimated rate (`hybrot_recording::space`); without
 /// a duration, says how long the space lasts.
@@ -230,7 +216,8 @@ fn check_disk_space(
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let free = free_bytes(&dir)?;
+    let free = hybrot_recording::space::free_bytes(&dir)
+        .with_context(|| format!("statvfs {}", dir.display()))?;
     let rate = hybrot_recording::space::estimated_bytes_per_second(
         settings.pipeline.sample_rate_hz,
         settings.pipeline.channels.len(),

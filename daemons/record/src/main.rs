@@ -214,6 +214,20 @@ fn run(settings: &Settings, path: &std::path::Path, args: &Args) -> anyhow::Resu
             // At a chunk boundary: what the merger and the label runs still hold
             // goes to the next segment, so nothing is lost or written twice.
             let bytes = std::fs::metadata(sink.path()).map_or(0, |m| m.len());
+            // For `hybrot status`: what the run holds and how long the disk lasts.
+            rt.counters.recorded_bytes = hybrot_recording::segments_of(&args.output)
+                .iter()
+                .filter_map(|p| std::fs::metadata(p).ok())
+                .map(|m| m.len())
+                .sum();
+            if let Some(dir) = sink.path().parent() {
+                let dir = if dir.as_os_str().is_empty() {
+                    std::path::Path::new(".")
+                } else {
+                    dir
+                };
+                rt.counters.disk_free_bytes = hybrot_recording::space::free_bytes(dir).unwrap_or(0);
+            }
             if sink.failure().is_none() && limits.full(bytes, opened_ns, now) {
                 let closed = sink.path().to_path_buf();
                 let next = hybrot_recording::segments::next_segment(&args.output);

@@ -984,6 +984,29 @@ fn hybrot_status_reports_every_stage_of_a_running_pipeline() {
         .unwrap_or(0.0);
     // 10 kHz, measured over about a second of health reports.
     assert!(rate > 1000.0, "acquire: {acquire}");
+    // The recorder's disk: what the recording holds, the space left and how
+    // long it lasts at the rate it grew while status listened.
+    let record = stages
+        .iter()
+        .find(|s| s["stage"] == "record")
+        .expect("record");
+    let disk = &record["health"]["disk"];
+    assert!(
+        disk["recorded_bytes"].as_u64().is_some_and(|b| b > 0),
+        "{record}"
+    );
+    assert!(
+        disk["free_bytes"].as_u64().is_some_and(|b| b > 0),
+        "{record}"
+    );
+    assert!(
+        disk["bytes_per_s"].as_f64().is_some_and(|r| r > 0.0),
+        "{record}"
+    );
+    assert!(
+        disk["time_left_s"].as_f64().is_some_and(|t| t > 0.0),
+        "{record}"
+    );
     // The FSM's and the injection stage's own figures since they started.
     let latency = &json["latency"];
     for (name, what) in [

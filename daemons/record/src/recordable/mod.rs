@@ -181,6 +181,8 @@ impl Recordable for StageHealth {
             latency_p50_ns: self.latency_p50_ns,
             latency_p99_ns: self.latency_p99_ns,
             latency_max_ns: self.latency_max_ns,
+            recorded_bytes: self.recorded_bytes,
+            disk_free_bytes: self.disk_free_bytes,
         });
         (record, self.t_ns)
     }
