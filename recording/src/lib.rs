@@ -67,8 +67,11 @@ pub use cdr::SamplesBlock;
 pub use error::RecordingError;
 pub use reader::{
     count_messages, read_recording, read_recording_strict, read_recording_without_samples,
-    Recording, RecordingStream, SampleStream,
+    read_recording_without_samples_or_spikes, Recording, RecordingStream, SampleStream,
 };
 pub use records::*;
-pub use segments::{read_run, read_run_without_samples, segments_of, RunSampleStream};
+pub use segments::{
+    read_run, read_run_without_samples, read_run_without_samples_or_spikes, segments_of,
+    RunSampleStream,
+};
 pub use writer::{Compression, RecordingWriter, SampleEncoding, WriterOptions};

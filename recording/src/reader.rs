@@ -191,15 +191,35 @@ pub fn read_recording_without_samples(path: &Path) -> Result<Recording, Recordin
     read(RecordingStream::open_without_samples(path)?)
 }
 
+/// [`read_recording_without_samples`] that also drops the ground-truth spikes
+/// (decoded and counted, not kept): what `hybrot latency` needs (it matches
+/// events to truth bursts, never to spikes), whose 12-hour simulated run holds
+/// two million of them.
+pub fn read_recording_without_samples_or_spikes(path: &Path) -> Result<Recording, RecordingError> {
+    read_keeping(RecordingStream::open_without_samples(path)?, |r| {
+        !matches!(r, Record::TruthSpike(_))
+    })
+}
+
 /// Like [`read_recording`] but any damage is an error.
 pub fn read_recording_strict(path: &Path) -> Result<Recording, RecordingError> {
     read(RecordingStream::open_strict(path)?)
 }
 
-fn read(mut stream: RecordingStream) -> Result<Recording, RecordingError> {
+fn read(stream: RecordingStream) -> Result<Recording, RecordingError> {
+    read_keeping(stream, |_| true)
+}
+
+fn read_keeping(
+    mut stream: RecordingStream,
+    keep: impl Fn(&Record) -> bool,
+) -> Result<Recording, RecordingError> {
     let mut rec = Recording::default();
     for record in stream.by_ref() {
-        rec.add(record?);
+        let record = record?;
+        if keep(&record) {
+            rec.add(record);
+        }
     }
     let core = stream.core;
     rec.topics = core.state.topics;

@@ -127,6 +127,12 @@ pub fn read_run_without_samples(base: &Path) -> Result<Recording, RecordingError
     read_run_with(base, crate::read_recording_without_samples)
 }
 
+/// [`read_run`] without the samples or the ground-truth spikes
+/// ([`crate::read_recording_without_samples_or_spikes`]).
+pub fn read_run_without_samples_or_spikes(base: &Path) -> Result<Recording, RecordingError> {
+    read_run_with(base, crate::read_recording_without_samples_or_spikes)
+}
+
 fn read_run_with(
     base: &Path,
     read_one: fn(&Path) -> Result<Recording, RecordingError>,

@@ -47,13 +47,14 @@ pub fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<
 }
 
 /// The latency report of a run read in bounded memory: every topic but the
-/// samples in memory (events, outputs, health: a few MB an hour), the samples
-/// streamed block by block into the sample statistics.
+/// samples and the truth spikes in memory (events, outputs, truth bursts,
+/// health: a few MB an hour), the samples streamed block by block into the
+/// sample statistics.
 fn streamed_latency_report(
     file: &Path,
     budget_ms: f64,
 ) -> anyhow::Result<hybrot_analysis::LatencyReport> {
-    let rec = crate::read::read_without_samples(file)?;
+    let rec = crate::read::read_without_samples_or_spikes(file)?;
     let replay = rec
         .run_info
         .as_ref()

@@ -24,6 +24,12 @@ pub fn read_without_samples(file: &Path) -> anyhow::Result<Recording> {
     read_checked(file, hybrot_recording::read_run_without_samples)
 }
 
+/// [`read_without_samples`] without the ground-truth spikes too (`hybrot
+/// latency` matches events to truth bursts only).
+pub fn read_without_samples_or_spikes(file: &Path) -> anyhow::Result<Recording> {
+    read_checked(file, hybrot_recording::read_run_without_samples_or_spikes)
+}
+
 fn read_checked(
     file: &Path,
     read: fn(&Path) -> Result<Recording, RecordingError>,
