@@ -65,6 +65,7 @@ pub fn shortfall(free_bytes: u64, bytes_per_s: f64, duration_s: f64) -> Option<u
 }
 
 #[cfg(test)]
+#[allow(clippy::expect_used)]
 mod tests {
     use super::*;
 
