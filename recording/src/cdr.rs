@@ -208,13 +208,7 @@ impl<'a> Reader<'a> {
         if n > 0 {
             self.align(size)?;
         }
-        if n.saturating_mul(size) > self.remaining() {
-            return Err(format!(
-                "a sequence of {n} elements at offset {} is longer than the {} bytes left",
-                self.pos,
-                self.remaining()
-            ));
-        }
+        // `count` bounded n before the padding; `take` checks it after.
         self.take(n * size)
     }
 }
@@ -238,7 +232,17 @@ struct Parsed<'a> {
     channels: Vec<(&'a [u8], &'a [u8])>,
 }
 
-fn parse(data: &[u8]) -> Result<Parsed<'_>, String> {
+/// The fields every samples message (f32 or codes) opens with.
+pub(crate) struct BlockHeader {
+    pub(crate) first_sample: u64,
+    pub(crate) count: u32,
+    pub(crate) t_first_ns: u64,
+    pub(crate) t_acq_ns: u64,
+}
+
+/// Checks the encapsulation and reads the header; the reader is left at the
+/// channel list.
+pub(crate) fn parse_header(data: &[u8]) -> Result<(BlockHeader, Reader<'_>), String> {
     let (Some(header), Some(body)) = (data.get(..4), data.get(4..)) else {
         return Err(format!("{} bytes, shorter than the CDR header", data.len()));
     };
@@ -249,10 +253,49 @@ fn parse(data: &[u8]) -> Result<Parsed<'_>, String> {
         ));
     }
     let mut r = Reader { buf: body, pos: 0 };
-    let first_sample = r.u64()?;
-    let count = r.u32()?;
-    let t_first_ns = r.u64()?;
-    let t_acq_ns = r.u64()?;
+    let h = BlockHeader {
+        first_sample: r.u64()?,
+        count: r.u32()?,
+        t_first_ns: r.u64()?,
+        t_acq_ns: r.u64()?,
+    };
+    Ok((h, r))
+}
+
+/// A block's channel names, `previous`'s allocation when they are the same
+/// (no per-block string allocation); a name given twice is an error, as the
+/// JSON encoding's map cannot hold one.
+pub(crate) fn block_names(
+    previous: Option<&Arc<[String]>>,
+    names: &[&[u8]],
+) -> Result<Arc<[String]>, String> {
+    let same = previous.filter(|prev| {
+        prev.len() == names.len() && prev.iter().zip(names).all(|(a, b)| a.as_bytes() == *b)
+    });
+    let names: Arc<[String]> = match same {
+        Some(prev) => Arc::clone(prev),
+        None => names
+            .iter()
+            .map(|n| name_str(n).map(str::to_string))
+            .collect::<Result<Vec<_>, _>>()?
+            .into(),
+    };
+    let mut sorted: Vec<&String> = names.iter().collect();
+    sorted.sort();
+    if sorted.windows(2).any(|w| w[0] == w[1]) {
+        return Err("a channel name appears twice".into());
+    }
+    Ok(names)
+}
+
+fn parse(data: &[u8]) -> Result<Parsed<'_>, String> {
+    let (h, mut r) = parse_header(data)?;
+    let BlockHeader {
+        first_sample,
+        count,
+        t_first_ns,
+        t_acq_ns,
+    } = h;
     // A channel takes at least 8 bytes: the name's count and the values' count.
     let n = r.count(8)?;
     let mut channels = Vec::with_capacity(n);
@@ -410,28 +453,8 @@ pub fn decode_samples_block(
     previous: Option<&Arc<[String]>>,
 ) -> Result<SamplesBlock, String> {
     let p = parse(data)?;
-    let same = previous.filter(|prev| {
-        prev.len() == p.channels.len()
-            && prev
-                .iter()
-                .zip(&p.channels)
-                .all(|(a, (b, _))| a.as_bytes() == *b)
-    });
-    let names: Arc<[String]> = match same {
-        Some(prev) => Arc::clone(prev),
-        None => p
-            .channels
-            .iter()
-            .map(|(n, _)| name_str(n).map(str::to_string))
-            .collect::<Result<Vec<_>, _>>()?
-            .into(),
-    };
-    // The JSON encoding is a map, so a name appears once; so must it here.
-    let mut sorted: Vec<&String> = names.iter().collect();
-    sorted.sort();
-    if sorted.windows(2).any(|w| w[0] == w[1]) {
-        return Err("a channel name appears twice".into());
-    }
+    let channel_names: Vec<&[u8]> = p.channels.iter().map(|(n, _)| *n).collect();
+    let names = block_names(previous, &channel_names)?;
     let total: usize = p.channels.iter().map(|(_, v)| v.len() / 4).sum();
     let mut values = Vec::with_capacity(total);
     let mut ends = Vec::with_capacity(p.channels.len());

@@ -16,7 +16,9 @@ use std::sync::Arc;
 
 use hybrot_algo::codes::{CodeConversion, MAX_COEFFICIENTS};
 
-use crate::cdr::{name_str, push_f32s, Reader, SamplesBlock, Writer, CDR_LE};
+use crate::cdr::{
+    block_names, name_str, parse_header, push_f32s, BlockHeader, SamplesBlock, Writer, CDR_LE,
+};
 use crate::records::SamplesRecord;
 
 /// The MCAP schema name of the code-encoded samples.
@@ -204,20 +206,13 @@ struct Parsed<'a> {
 }
 
 fn parse(data: &[u8]) -> Result<Parsed<'_>, String> {
-    let (Some(header), Some(body)) = (data.get(..4), data.get(4..)) else {
-        return Err(format!("{} bytes, shorter than the CDR header", data.len()));
-    };
-    if header[..2] != CDR_LE[..2] {
-        return Err(format!(
-            "encapsulation {:02x}{:02x} is not little-endian CDR (0001)",
-            header[0], header[1]
-        ));
-    }
-    let mut r = Reader { buf: body, pos: 0 };
-    let first_sample = r.u64()?;
-    let count = r.u32()?;
-    let t_first_ns = r.u64()?;
-    let t_acq_ns = r.u64()?;
+    let (h, mut r) = parse_header(data)?;
+    let BlockHeader {
+        first_sample,
+        count,
+        t_first_ns,
+        t_acq_ns,
+    } = h;
     // A channel takes at least 40 bytes: name, max code, origin, four counts.
     let n = r.count(40)?;
     let mut channels = Vec::with_capacity(n);
@@ -312,27 +307,8 @@ pub fn decode_sample_codes_block(
     previous: Option<&Arc<[String]>>,
 ) -> Result<SamplesBlock, String> {
     let p = parse(data)?;
-    let same = previous.filter(|prev| {
-        prev.len() == p.channels.len()
-            && prev
-                .iter()
-                .zip(&p.channels)
-                .all(|(a, c)| a.as_bytes() == c.name)
-    });
-    let names: Arc<[String]> = match same {
-        Some(prev) => Arc::clone(prev),
-        None => p
-            .channels
-            .iter()
-            .map(|c| name_str(c.name).map(str::to_string))
-            .collect::<Result<Vec<_>, _>>()?
-            .into(),
-    };
-    let mut sorted: Vec<&String> = names.iter().collect();
-    sorted.sort();
-    if sorted.windows(2).any(|w| w[0] == w[1]) {
-        return Err("a channel name appears twice".into());
-    }
+    let channel_names: Vec<&[u8]> = p.channels.iter().map(|c| c.name).collect();
+    let names = block_names(previous, &channel_names)?;
     // Sized from the bytes present, never from the (untrusted) count field.
     let total: usize = p
         .channels
