@@ -8,7 +8,7 @@
 //! rank in integers as in the exact statistics) rounded up to the top of its
 //! histogram bucket: never below the exact nearest-rank value and at most
 //! [`RELATIVE_PRECISION`] above it (and never above the exact maximum). The
-//! histogram is allocated once (about 360 kB); recording allocates nothing, so
+//! histogram is allocated once (33,792 u64 counters, 270 kB, by its bucket layout); recording allocates nothing, so
 //! a stage keeps one on its hot path.
 
 use hdrhistogram::Histogram;

@@ -9,7 +9,8 @@
 //! reader gets back the volts [`CodeConversion::volts`] gives, bit for bit the
 //! values the stages saw: the writer stores a code only when it gives exactly the
 //! value it replaces. Each message decodes alone; the conversion repeated in every
-//! block costs a few bytes after compression.
+//! block is part of the per-record overhead, which 50 ms records keep small
+//! (docs/performance.md, "Long experiments").
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
