@@ -148,7 +148,7 @@ fn main() -> anyhow::Result<()> {
         )?;
         let train_s = t0.elapsed().as_secs_f64();
         let mut sorter = Sorter::from_model(&model)?;
-        let sorted = sort_windows(tw, &mut sorter, FsmParams::default())?;
+        let sorted = sort_windows(tw, Sorter::from_model(&model)?, FsmParams::default())?;
         // Inference alone, one timed call per window, beside the cost of the
         // timing itself (two clock reads) measured the same way.
         let (mut took, mut baseline) = (Vec::new(), Vec::new());

@@ -7,20 +7,17 @@
 
 use std::path::{Path, PathBuf};
 
+use hybrot_algo::fsm::Onset;
 use hybrot_algo::Label;
-use hybrot_analysis::cluster::{unit_silhouette, ClusterQuality};
 use hybrot_analysis::evaluate::{
     calibration_spans, evaluate_with, internal_report, recorded_sorting, reference_from_switches,
-    sample_rate_of, switches, truth_reference, CalibrationLengths, EvaluationReport, ExcludedSpan,
+    sample_rate_of, truth_reference, CalibrationLengths, EvaluationReport, ExcludedSpan,
     InternalReport, MatchWindow, Reference, Sorting,
 };
-use hybrot_config::{Classify, Level, Method, ModelKind, Settings};
-use hybrot_recording::{BurstEventRecord, Recording, TraceRecord};
+use hybrot_config::{Classify, Level, Method, Settings};
+use hybrot_recording::{BurstEventRecord, Recording, RecordingError, SamplesBlock, TraceRecord};
 
-use crate::frontend::Replayed;
-use crate::kmeans::{window_features, FeatureSet};
 use crate::offline;
-use crate::train::OfflineSort;
 use crate::SortError;
 
 /// What a sorting is scored against.
@@ -30,10 +27,6 @@ pub enum Against {
     Truth,
     Threshold,
 }
-
-/// What the features of the silhouette are.
-const WINDOW_FEATURES: &str = "windows: ln energy, ln peak amplitude";
-const SPIKE_FEATURES: &str = "lvn spikes: the spike sorter's principal components";
 
 /// What to score and how.
 #[derive(Debug, Clone, Default)]
@@ -120,79 +113,27 @@ fn event(seq: usize, neuron: Label, onset: u64, decided: u64) -> BurstEventRecor
     }
 }
 
-/// An offline sort as the evaluation's events.
-pub fn sorting_of(name: String, sort: &OfflineSort, replayed: &Replayed) -> Sorting {
+/// An offline sort as the evaluation's events: its label switches and onsets
+/// over its normalised span (first, last sample).
+pub fn sorting_of(
+    name: String,
+    switches: Vec<(Label, u64)>,
+    onsets: &[Onset],
+    (first_sample, last_sample): (u64, u64),
+) -> Sorting {
     Sorting {
         name,
-        switches: switches(sort.labels.iter().copied()),
-        events: sort
-            .onsets
+        switches,
+        events: onsets
             .iter()
             .enumerate()
             .map(|(i, o)| event(i, o.neuron, o.onset_sample, o.decided_sample))
             .collect(),
-        first_sample: replayed.samples.first().copied().unwrap_or(0),
-        last_sample: replayed.samples.last().copied().unwrap_or(0),
+        first_sample,
+        last_sample,
         excluded: Vec::new(),
         notes: Vec::new(),
     }
-}
-
-/// Cluster quality of a window sorter: its windows' (ln energy, ln peak
-/// amplitude), labelled as it labelled them.
-fn window_cluster_quality(
-    replayed: &Replayed,
-    sort: &OfflineSort,
-) -> Result<Option<ClusterQuality>, SortError> {
-    let features: Vec<[f32; 2]> = window_features(&replayed.windows, FeatureSet::Log)?
-        .into_iter()
-        .map(|f| [f[0], f[1]])
-        .collect();
-    let labels: Vec<Label> = sort.labels.iter().map(|&(_, l)| l).collect();
-    if features.len() != labels.len() {
-        return Err(SortError::data(format!(
-            "{} windows but {} window labels",
-            features.len(),
-            labels.len()
-        )));
-    }
-    Ok(unit_silhouette(WINDOW_FEATURES, &features, &labels))
-}
-
-/// The sorting, its cluster quality, and why there is none.
-type Sorted = (Sorting, Option<ClusterQuality>, String);
-
-/// The configured pipeline's sorter re-run over the replayed samples.
-fn resort(settings: &Settings, replayed: &Replayed) -> Result<Sorted, SortError> {
-    Ok(match &settings.classify.method {
-        Method::Threshold => (
-            sorting_of(
-                "threshold (offline)".into(),
-                &offline::sort_threshold(replayed, settings)?,
-                replayed,
-            ),
-            None,
-            "the threshold classifier labels samples, not windows: no feature space".into(),
-        ),
-        Method::Model(m) => {
-            let sort = offline::sort_model(replayed, settings, m)?;
-            let quality = if m.kind == ModelKind::Spikes {
-                let (features, labels) = offline::spike_features(replayed, settings, m)?;
-                unit_silhouette(SPIKE_FEATURES, &features, &labels)
-            } else {
-                window_cluster_quality(replayed, &sort)?
-            };
-            (
-                sorting_of(
-                    format!("{} {} (offline)", m.kind.name(), m.path.display()),
-                    &sort,
-                    replayed,
-                ),
-                quality,
-                "fewer than two units labelled".into(),
-            )
-        }
-    })
 }
 
 /// The threshold classifier's calibration span (samples), when a threshold is
@@ -293,32 +234,35 @@ calibration is placed just before the classifier's first label"
     sorting.excluded.extend(training_spans(rec));
 }
 
-/// The threshold classifier run over the replayed samples as a reference; it
-/// labels noise over its own calibration span, which is excluded.
+/// The threshold classifier run over the samples as a reference (its label
+/// switches, over the normalised span); it labels noise over its own calibration
+/// span, which is excluded.
 pub fn threshold_reference(
     settings: &Settings,
-    replayed: &Replayed,
-) -> Result<Reference, SortError> {
-    let labels = offline::threshold_labels(replayed, &settings.classify)?;
-    let sw = switches(replayed.samples.iter().copied().zip(labels));
-    let last = replayed.samples.last().copied().unwrap_or(0);
-    let mut reference = reference_from_switches("threshold", &sw, last);
-    if let (Some(n), Some(&first)) = (
-        threshold_calibration(&settings.classify),
-        replayed.samples.first(),
-    ) {
+    switches: &[(Label, u64)],
+    (first, last): (u64, u64),
+) -> Reference {
+    let mut reference = reference_from_switches("threshold", switches, last);
+    if let Some(n) = threshold_calibration(&settings.classify) {
         reference.excluded = vec![ExcludedSpan::new(
             "the reference's threshold calibration",
             first,
             first.saturating_add(n),
         )];
     }
-    Ok(reference)
+    reference
 }
 
-/// Scores a recording as `request` asks. `rec` must hold its samples when
-/// [`EvaluateRequest::needs_samples`].
-pub fn evaluate(rec: &Recording, request: &EvaluateRequest) -> Result<Evaluation, SortError> {
+/// Scores a recording as `request` asks. `rec` need not hold its samples:
+/// when [`EvaluateRequest::needs_samples`], they are read from `blocks` (in
+/// sample order: a file's [`hybrot_recording::RunSampleStream`], or
+/// [`offline::recorded_blocks`] of a recording in memory) in one pass, in
+/// bounded memory; otherwise `blocks` is not touched.
+pub fn evaluate(
+    rec: &Recording,
+    blocks: &mut dyn Iterator<Item = Result<SamplesBlock, RecordingError>>,
+    request: &EvaluateRequest,
+) -> Result<Evaluation, SortError> {
     let name = request.recording_name.as_str();
     let mut notices = Vec::new();
     let internal = request.internal || (request.against.is_none() && rec.truth_bursts.is_empty());
@@ -330,7 +274,8 @@ pub fn evaluate(rec: &Recording, request: &EvaluateRequest) -> Result<Evaluation
     if request.model.is_some() && request.classifier.is_none() {
         return Err(SortError::Request("--model goes with --classifier".into()));
     }
-    // The configuration and the replayed samples, when something is re-run offline.
+    let against = request.against.unwrap_or(Against::Truth);
+    // The configuration and one pass over the samples, when something is re-run offline.
     let offline = if request.needs_samples() {
         let mut settings = recorded_settings(rec, name, request.config.as_deref())?;
         if request.classifier.is_some() {
@@ -338,17 +283,35 @@ pub fn evaluate(rec: &Recording, request: &EvaluateRequest) -> Result<Evaluation
                 .override_classifier(request.classifier.as_deref(), request.model.as_deref())
                 .map_err(|e| SortError::Request(e.0))?;
         }
-        let replayed = offline::front_end_of(rec, &settings)?;
-        Some((settings, replayed))
+        let resort = request.classifier.is_some();
+        let reference = !internal && against == Against::Threshold;
+        let pass = offline::run_pass(blocks, &settings, resort, resort, reference)?;
+        Some((settings, pass))
     } else {
         None
     };
-    let resorted = match (&request.classifier, &offline) {
-        (Some(_), Some((s, r))) => Some((s, r)),
-        _ => None,
-    };
+    let resorted = offline
+        .as_ref()
+        .and_then(|(s, pass)| Some((s, pass, pass.sorter.as_ref()?)));
     let (mut sorting, quality, why_none) = match resorted {
-        Some((s, r)) => resort(s, r)?,
+        Some((s, pass, sorter)) => {
+            let trace = sorter.trace();
+            let (label, why_none) = match &s.classify.method {
+                Method::Threshold => (
+                    "threshold (offline)".to_string(),
+                    "the threshold classifier labels samples, not windows: no feature space",
+                ),
+                Method::Model(m) => (
+                    format!("{} {} (offline)", m.kind.name(), m.path.display()),
+                    "fewer than two units labelled",
+                ),
+            };
+            (
+                sorting_of(label, trace.switches.clone(), &trace.onsets, pass.span),
+                sorter.quality(),
+                why_none.to_string(),
+            )
+        }
         None => (
             recorded_sorting(rec)?,
             None,
@@ -361,12 +324,13 @@ pub fn evaluate(rec: &Recording, request: &EvaluateRequest) -> Result<Evaluation
     // sample, its threshold classifier from the normaliser's end), the recorded
     // sorting's those of the run that recorded it.
     match resorted {
-        Some((s, r)) => {
+        Some((s, pass, _)) => {
             let threshold_sorts = s.classify.method == Method::Threshold;
-            let first = r.samples.first().copied().unwrap_or(sorting.first_sample);
-            let start = run_start(rec).unwrap_or(0);
-            sorting.excluded =
-                calibration_spans(start, first, calibration_lengths(s, threshold_sorts));
+            sorting.excluded = calibration_spans(
+                pass.first_raw_sample,
+                pass.span.0,
+                calibration_lengths(s, threshold_sorts),
+            );
         }
         None => recorded_spans(rec, name, &mut sorting),
     }
@@ -380,10 +344,17 @@ pub fn evaluate(rec: &Recording, request: &EvaluateRequest) -> Result<Evaluation
             notices,
         });
     }
-    let reference = match (request.against.unwrap_or(Against::Truth), &offline) {
+    let reference = match (against, &offline) {
         (Against::Truth, _) => truth_reference(rec)?,
-        (Against::Threshold, Some((s, r))) => threshold_reference(s, r)?,
-        // needs_samples() is true for --against threshold, so the replay exists.
+        (Against::Threshold, Some((s, pass))) => match &pass.reference {
+            Some(t) => threshold_reference(s, &t.trace.switches, pass.span),
+            None => {
+                return Err(SortError::Request(
+                    "--against threshold: the reference did not run".into(),
+                ))
+            }
+        },
+        // needs_samples() is true for --against threshold, so the pass ran.
         (Against::Threshold, None) => {
             return Err(SortError::Request(
                 "--against threshold: nothing replayed".into(),
@@ -465,7 +436,7 @@ mod tests {
             model: Some("m.json".into()),
             ..EvaluateRequest::default()
         };
-        let err = evaluate(&Recording::default(), &request).unwrap_err();
+        let err = evaluate(&Recording::default(), &mut std::iter::empty(), &request).unwrap_err();
         assert!(
             err.to_string().contains("--model goes with --classifier"),
             "{err}"

@@ -1,7 +1,7 @@
 //! The training driver behind `hybrot train`, and the offline sorter run that
 //! `hybrot evaluate --classifier` and the accuracy table use.
 
-use hybrot_algo::fsm::{FsmParams, Onset, SequenceFsm};
+use hybrot_algo::fsm::{FsmParams, Onset};
 use hybrot_algo::Label;
 
 use crate::frontend::WindowSet;
@@ -9,6 +9,7 @@ use crate::kmeans::{self, FeatureSet};
 use crate::mapping::{map_by_vote, map_unsupervised, Mapping};
 use crate::mlp::{self, EpochReport, MlpOptions};
 use crate::model::{ModelFile, PipelineSignature, SorterParams, TrainingInfo, FORMAT, VERSION};
+use crate::offline::{SpikeSort, WindowSort};
 use crate::sorter::Sorter;
 use crate::SortError;
 
@@ -227,24 +228,22 @@ pub struct OfflineSort {
     pub onsets: Vec<Onset>,
 }
 
-/// Runs `sorter` and the FSM over the windows.
+/// Runs `sorter` and the FSM over the windows (the same [`WindowSort`] a
+/// streamed pass runs).
 pub fn sort_windows(
     windows: &WindowSet,
-    sorter: &mut Sorter,
+    sorter: Sorter,
     fsm: FsmParams,
 ) -> Result<OfflineSort, SortError> {
-    let mut machine = SequenceFsm::new(fsm);
-    let mut out = OfflineSort::default();
+    let mut sort = WindowSort::new(sorter, fsm, windows.window_len, false, true)?;
     for i in 0..windows.len() {
-        let label = sorter.classify(windows.window(i))?;
-        let sample = windows.peak_samples[i];
-        out.labels.push((sample, label));
-        // As live: a window's label is decided once the window is complete.
-        if let Some(onset) = machine.push_decided(label, sample, 0, windows.end_samples[i], 0) {
-            out.onsets.push(onset);
-        }
+        sort.push(
+            windows.window(i),
+            windows.peak_samples[i],
+            windows.end_samples[i],
+        )?;
     }
-    Ok(out)
+    Ok(sort.trace.into_offline_sort())
 }
 
 /// Trains the spike sorter on replayed samples and wraps it in a model file.
@@ -314,38 +313,26 @@ pub fn train_spike_model_with(
     Ok((model, t))
 }
 
-/// Runs the live spike sorter and the FSM over normalised samples: each spike's
-/// label speaks for its peak and is decided when its snippet completes, as live;
-/// noise spikes give no label.
+/// Runs the live spike sorter and the FSM over normalised samples (the same
+/// [`SpikeSort`] a streamed pass runs): each spike's label speaks for its peak
+/// and is decided when its snippet completes, as live; noise spikes give no
+/// label.
 pub fn sort_spike_samples(
     z: &[Vec<f32>],
     samples: &[u64],
-    sorter: &mut crate::spikes::SpikeSorter,
+    sorter: crate::spikes::SpikeSorter,
     fsm: FsmParams,
 ) -> OfflineSort {
-    let mut machine = SequenceFsm::new(fsm);
-    let mut out = OfflineSort::default();
+    let mut sort = SpikeSort::new(sorter, fsm, false, true);
     let mut values = [0.0f32; 8];
     let n = z.len().min(values.len());
     for (i, &sample) in samples.iter().enumerate() {
         for (v, zc) in values.iter_mut().zip(z) {
             *v = zc[i];
         }
-        sorter.push(sample, &values[..n], |s| {
-            // As live: a noise spike is no label (it would break the FSM's wait
-            // for a neuron's second spike).
-            if s.label == Label::Noise {
-                return;
-            }
-            out.labels.push((s.peak_sample, s.label));
-            if let Some(onset) =
-                machine.push_decided(s.label, s.peak_sample, 0, s.decided_sample, 0)
-            {
-                out.onsets.push(onset);
-            }
-        });
+        sort.push(sample, &values[..n]);
     }
-    out
+    sort.trace.into_offline_sort()
 }
 
 #[cfg(test)]
@@ -403,8 +390,8 @@ mod tests {
         // On another seed the FSM's onsets come in LP → PY → PD order, each
         // decided at the newest sample of its confirming window.
         let other = synthetic_windows(2);
-        let mut sorter = Sorter::from_model(&model).unwrap();
-        let sorted = sort_windows(&other, &mut sorter, FsmParams::default()).unwrap();
+        let sorter = Sorter::from_model(&model).unwrap();
+        let sorted = sort_windows(&other, sorter, FsmParams::default()).unwrap();
         assert_eq!(sorted.labels.len(), other.len());
         assert!(sorted.onsets.len() >= 60, "{} onsets", sorted.onsets.len());
         let in_order = sorted

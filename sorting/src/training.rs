@@ -7,9 +7,10 @@
 use std::path::Path;
 
 use hybrot_algo::{ElectrodeRole, Label};
+use hybrot_analysis::evaluate::switches;
 use hybrot_analysis::evaluate::{evaluate as score, label_of, sample_rate_of, truth_reference};
 use hybrot_config::{ModelKind, ModelMethod, Settings};
-use hybrot_recording::Recording;
+use hybrot_recording::{Recording, RecordingError, SamplesBlock};
 
 use crate::class_map::apply_map;
 use crate::frontend::{window_labels_from_samples, window_labels_from_truth, Replayed};
@@ -87,6 +88,9 @@ pub struct TrainRequest {
     /// Lowest confidence per neuron accepted without `accept_low_confidence`.
     pub min_confidence: f64,
     pub accept_low_confidence: bool,
+    /// Train on at most this many seconds after the normaliser's calibration
+    /// (the rest of the recording is not read); `None`: all of it.
+    pub max_seconds: Option<f64>,
 }
 
 /// Whether the model may be written, and why.
@@ -163,9 +167,12 @@ fn request_error(reason: impl Into<String>) -> SortError {
 }
 
 impl<'a> TrainingRun<'a> {
-    /// Checks the request against the recording and replays its front end.
+    /// Checks the request against the recording and replays its front end over
+    /// `blocks` (the recording's samples in sample order; `recording` need not
+    /// hold them), up to [`TrainRequest::max_seconds`].
     pub fn prepare(
         recording: &'a Recording,
+        blocks: &mut dyn Iterator<Item = Result<SamplesBlock, RecordingError>>,
         settings: &'a Settings,
         request: TrainRequest,
     ) -> Result<Self, SortError> {
@@ -202,7 +209,22 @@ impl<'a> TrainingRun<'a> {
                 )));
             }
         }
-        let replayed = offline::front_end_of(recording, settings)?;
+        let limit = match request.max_seconds {
+            Some(s) if s.is_finite() && s > 0.0 => {
+                Some((s * settings.pipeline.sample_rate_hz).ceil() as u64)
+            }
+            Some(s) => {
+                return Err(request_error(format!(
+                    "the training span must be a positive number of seconds, found {s}"
+                )))
+            }
+            None => None,
+        };
+        let keep = offline::Keep {
+            z: request.sorter == SorterChoice::Spikes || request.labels == LabelSource::Threshold,
+            windows: request.sorter != SorterChoice::Spikes,
+        };
+        let replayed = offline::front_end_of_blocks(blocks, settings, limit, keep)?;
         Ok(Self {
             recording,
             settings,
@@ -447,14 +469,19 @@ impl<'a> TrainingRun<'a> {
             kind: self.request.sorter.model_kind(),
             path: model_path.to_path_buf(),
         };
+        let sort = offline::sort_model(&self.replayed, self.settings, &method)?;
         let sorting = sorting_of(
             format!(
                 "{} {} (training recording)",
                 method.kind.name(),
                 method.path.display()
             ),
-            &offline::sort_model(&self.replayed, self.settings, &method)?,
-            &self.replayed,
+            switches(sort.labels.iter().copied()),
+            &sort.onsets,
+            (
+                self.replayed.samples.first().copied().unwrap_or(0),
+                self.replayed.samples.last().copied().unwrap_or(0),
+            ),
         );
         let Ok(reference) = truth_reference(self.recording) else {
             return Ok(None);

@@ -87,12 +87,12 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
             after_ms: args.match_after_ms,
         },
     };
-    let rec = if request.needs_samples() {
-        crate::read_with_warning(&args.file)?
-    } else {
-        crate::read_without_samples(&args.file)?
-    };
-    let evaluation = hybrot_sorting::scoring::evaluate(&rec, &request)
+    // Every topic but the samples in memory; the samples, when a re-sort or the
+    // threshold reference needs them, streamed once through the offline pass.
+    let rec = crate::read_without_samples(&args.file)?;
+    let mut blocks = hybrot_recording::RunSampleStream::open(&args.file)
+        .with_context(|| format!("reading {}", args.file.display()))?;
+    let evaluation = hybrot_sorting::scoring::evaluate(&rec, &mut blocks, &request)
         .with_context(|| format!("evaluating {}", args.file.display()))?;
     for notice in &evaluation.notices {
         eprintln!("hybrot: {notice}");

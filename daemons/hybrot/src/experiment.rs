@@ -91,15 +91,32 @@ fn recorded_robots(rec: &Recording) -> Option<LiveRun> {
 }
 
 fn falls(args: &FallsArgs) -> anyhow::Result<ExitCode> {
-    let rec = crate::read_with_warning(&args.file)?;
+    // Every topic but the samples in memory; the samples streamed, for the
+    // offline re-sort and for the span they cover.
+    let rec = crate::read_without_samples(&args.file)?;
     let name = args.file.display().to_string();
     let settings = recorded_settings(&rec, &name, args.config.as_deref())?;
     let rate = sample_rate_of(&rec);
-    let (onsets, source) = burst_onsets(&rec, &settings, args.resort)
+    let mut sample_span: Option<(u64, u64)> = None;
+    let mut blocks = hybrot_recording::RunSampleStream::open(&args.file)
+        .with_context(|| format!("reading {name}"))?
+        .inspect(|b| {
+            if let Ok(b) = b {
+                let (first, end) = (b.first_sample, b.first_sample + u64::from(b.count));
+                sample_span =
+                    Some(sample_span.map_or((first, end), |(a, z)| (a.min(first), z.max(end))));
+            }
+        });
+    let (onsets, source) = burst_onsets(&rec, &mut blocks, &settings, args.resort)
         .with_context(|| format!("no burst onsets from {name}"))?;
+    // The recorded events need no samples, but the span does: the rest of them.
+    for block in blocks.by_ref() {
+        block.with_context(|| format!("reading the samples of {name}"))?;
+    }
+    drop(blocks);
     let onsets: Vec<TimedOnset> = onsets.iter().map(TimedOnset::from).collect();
     let (start_sample, duration_s, span_s) =
-        experiment_span(rec.sample_span(), &onsets, rate, args.minutes * 60.0)
+        experiment_span(sample_span, &onsets, rate, args.minutes * 60.0)
             .with_context(|| format!("{name} has no samples and no events"))?;
     if duration_s < args.minutes * 60.0 {
         eprintln!(

@@ -76,7 +76,16 @@ pub struct TrainArgs {
     /// [default: the configuration's [classify.spikes] roles].
     #[arg(long, value_name = "ROLE,...")]
     roles: Option<String>,
+    /// Train on at most this many seconds after the normaliser's calibration;
+    /// the rest of the recording is not read. Memory grows with it: about
+    /// 0.25 MB per second of 4 channels (samples, z-scores and windows).
+    #[arg(long, default_value_t = DEFAULT_TRAIN_SECONDS, value_parser = crate::positive_finite)]
+    train_seconds: f64,
 }
+
+/// The default training span, s: ten minutes, far more than any of the
+/// shipped figures trained on, and a bounded memory for any recording.
+const DEFAULT_TRAIN_SECONDS: f64 = 600.0;
 
 fn bar_style() -> ProgressStyle {
     ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} epochs {msg}")
@@ -128,7 +137,9 @@ fn announce(outcome: &TrainOutcome, args: &TrainArgs) -> Option<ExitCode> {
 }
 
 pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
-    let rec = crate::read_with_warning(&args.from)?;
+    let rec = crate::read_without_samples(&args.from)?;
+    let mut blocks = hybrot_recording::RunSampleStream::open(&args.from)
+        .with_context(|| format!("reading {}", args.from.display()))?;
     let name = args.from.display().to_string();
     let settings = recorded_settings(&rec, &name, args.config.as_deref())?;
     let request = TrainRequest {
@@ -154,8 +165,9 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         },
         min_confidence: args.min_confidence,
         accept_low_confidence: args.accept_low_confidence,
+        max_seconds: Some(args.train_seconds),
     };
-    let run = TrainingRun::prepare(&rec, &settings, request)?;
+    let run = TrainingRun::prepare(&rec, &mut blocks, &settings, request)?;
     eprintln!("hybrot: {}", run.summary());
     let mut bar: Option<ProgressBar> = None;
     let mut progress = |p: Progress| match p {

@@ -849,8 +849,8 @@ fn score_on_training(
         assignment.confidence = [0.0; 3];
         return Ok(());
     }
-    let mut sorter = SpikeSorter::new(params, classes.to_vec())?;
-    let sorted = crate::train::sort_spike_samples(z, samples, &mut sorter, opts.fsm);
+    let sorter = SpikeSorter::new(params, classes.to_vec())?;
+    let sorted = crate::train::sort_spike_samples(z, samples, sorter, opts.fsm);
     let onsets: Vec<(Label, u64)> = sorted
         .onsets
         .iter()
