@@ -178,22 +178,19 @@ pub struct TraceData {
 
 /// The span the classifier saw starts at its first label (the normaliser's
 /// calibration precedes it), else at the first event, else at the first sample.
-pub fn default_from_s(rec: &Recording) -> f64 {
-    let rate = sample_rate_hz(rec);
-    let first_sample = rec
-        .samples
-        .iter()
-        .map(|b| b.first_sample)
-        .min()
-        .unwrap_or(0);
-    let start = rec
-        .labels
+pub fn default_from_s(rec: &Recording, samples: &SampleSummary) -> f64 {
+    let first_sample = samples.first_sample().unwrap_or(0);
+    let start = classifier_start(rec).unwrap_or(first_sample);
+    start.max(first_sample) as f64 / sample_rate_hz(rec)
+}
+
+/// The classifier's first label, else the FSM's first onset (sample index).
+pub fn classifier_start(rec: &Recording) -> Option<u64> {
+    rec.labels
         .iter()
         .map(|l| l.first_sample)
         .min()
         .or_else(|| rec.events.iter().map(|e| e.onset_sample).min())
-        .unwrap_or(first_sample);
-    start.max(first_sample) as f64 / rate
 }
 
 /// The classifier's label (not noise) of each sample of a sorted list of runs.
@@ -224,8 +221,7 @@ pub fn trace_data(rec: &Recording, from_s: f64, span_s: f64, width: usize) -> Op
         return None;
     }
     let (index, values) = rec.channel_arrays(&names).ok()?;
-    let lo = (from_s.max(0.0) * rate).floor() as u64;
-    let hi = ((from_s.max(0.0) + span_s) * rate).ceil() as u64;
+    let (lo, hi) = super::trace_span_samples(rec, from_s, span_s);
     let a = index.partition_point(|&s| s < lo);
     let b = index.partition_point(|&s| s < hi);
     if a >= b {
@@ -390,18 +386,107 @@ pub struct JointSeries {
     pub calibrated_at_s: Option<f64>,
 }
 
-/// The time origin of the run, ns: the acquisition time of sample 0 (from the
-/// first sample block), else `/run/info`'s start.
+/// What the report needs of every sample block: the summary rows, the time
+/// origin, the trace's default start and the latency text's sample statistics.
+/// Gathered block by block, so a run of any length is summarised in memory
+/// bounded by its block count (the sample clock keeps two stamps a block, as
+/// `hybrot latency` does), and only the trace's span needs its blocks in
+/// [`Recording::samples`].
+#[derive(Debug)]
+pub struct SampleSummary {
+    rate: f64,
+    /// Samples per channel over all blocks.
+    pub samples: u64,
+    pub blocks: u64,
+    /// The lowest first sample and that block's first stamp (ns).
+    pub first: Option<(u64, u64)>,
+    /// One past the highest sample.
+    pub end: Option<u64>,
+    /// Earliest first stamp and latest last stamp of any block (ns).
+    pub acquired_ns: Option<(u64, u64)>,
+    clock: crate::sample_clock::SampleAccumulator,
+}
+
+impl SampleSummary {
+    /// An empty summary of a run sampled at `sample_rate_hz`.
+    pub fn new(sample_rate_hz: f64) -> Self {
+        Self {
+            rate: sample_rate_hz,
+            samples: 0,
+            blocks: 0,
+            first: None,
+            end: None,
+            acquired_ns: None,
+            clock: crate::sample_clock::SampleAccumulator::new(sample_rate_hz),
+        }
+    }
+
+    /// The summary of the blocks a recording holds in memory.
+    pub fn of(rec: &Recording) -> Self {
+        let mut summary = Self::new(sample_rate_hz(rec));
+        for b in &rec.samples {
+            summary.push_record(b);
+        }
+        summary
+    }
+
+    /// A block as the in-memory reader gives it.
+    pub fn push_record(&mut self, b: &hybrot_recording::SamplesRecord) {
+        self.clock.push_record(b);
+        self.note(b.first_sample, b.count, b.t_first_ns, b.t_acq_ns);
+    }
+
+    /// A block as the streaming reader gives it.
+    pub fn push_block(&mut self, b: &hybrot_recording::SamplesBlock) {
+        self.clock.push_block(b);
+        self.note(b.first_sample, b.count, b.t_first_ns, b.t_acq_ns);
+    }
+
+    fn note(&mut self, first_sample: u64, count: u32, t_first_ns: u64, t_acq_ns: u64) {
+        self.samples += u64::from(count);
+        self.blocks += 1;
+        if self.first.is_none_or(|(f, _)| first_sample < f) {
+            self.first = Some((first_sample, t_first_ns));
+        }
+        let end = first_sample + u64::from(count);
+        self.end = Some(self.end.map_or(end, |e| e.max(end)));
+        self.acquired_ns = Some(match self.acquired_ns {
+            None => (t_first_ns, t_acq_ns),
+            Some((a, b)) => (a.min(t_first_ns), b.max(t_acq_ns)),
+        });
+    }
+
+    /// The lowest sample index of any block.
+    pub fn first_sample(&self) -> Option<u64> {
+        self.first.map(|(f, _)| f)
+    }
+
+    /// The time origin of the run, ns: the acquisition time of sample 0 (from
+    /// the block with the lowest first sample), else `/run/info`'s start.
+    pub fn time_origin_ns(&self, rec: &Recording) -> Option<u64> {
+        self.first
+            .map(|(first_sample, t_first_ns)| {
+                let back = (first_sample as f64 * 1e9 / self.rate) as u64;
+                t_first_ns.saturating_sub(back)
+            })
+            .or_else(|| rec.run_info.as_ref().map(|r| r.started_ns))
+    }
+
+    /// The sample statistics and sample clock `hybrot latency` reports.
+    pub fn sample_stats(
+        self,
+        replay: bool,
+    ) -> (
+        crate::SampleStats,
+        Option<crate::sample_clock::SampleClockStats>,
+    ) {
+        self.clock.finish(replay)
+    }
+}
+
+/// [`SampleSummary::time_origin_ns`] of the blocks a recording holds.
 pub fn time_origin_ns(rec: &Recording) -> Option<u64> {
-    let rate = sample_rate_hz(rec);
-    rec.samples
-        .iter()
-        .min_by_key(|b| b.first_sample)
-        .map(|b| {
-            let back = (b.first_sample as f64 * 1e9 / rate) as u64;
-            b.t_first_ns.saturating_sub(back)
-        })
-        .or_else(|| rec.run_info.as_ref().map(|r| r.started_ns))
+    SampleSummary::of(rec).time_origin_ns(rec)
 }
 
 fn seconds_since(origin: u64, t_ns: u64) -> f64 {
@@ -420,9 +505,9 @@ fn thin(points: Vec<(f64, f64)>, width: usize) -> Vec<(f64, f64)> {
 /// Line width of the time-series figures, in points (min/max pairs).
 const SERIES_WIDTH: usize = 1300;
 
-/// `/control/joints` per rotation ("none" first), in degrees against run time.
-pub fn joint_series(rec: &Recording) -> Vec<JointSeries> {
-    let origin = time_origin_ns(rec).unwrap_or(0);
+/// `/control/joints` per rotation ("none" first), in degrees against run time
+/// (s since `origin`, ns: [`SampleSummary::time_origin_ns`]).
+pub fn joint_series(rec: &Recording, origin: u64) -> Vec<JointSeries> {
     let mut rotations: Vec<&str> = rec.joints.iter().map(|j| j.rotation.as_str()).collect();
     rotations.sort_by_key(|r| (*r != LabelRotation::None.name(), *r));
     rotations.dedup();
@@ -458,9 +543,9 @@ pub fn joint_series(rec: &Recording) -> Vec<JointSeries> {
         .collect()
 }
 
-/// `/control/oscillators` per rotation: each oscillator's θ (degrees) over time.
-pub fn oscillator_series(rec: &Recording) -> Vec<JointSeries> {
-    let origin = time_origin_ns(rec).unwrap_or(0);
+/// `/control/oscillators` per rotation: each oscillator's θ (degrees) over run
+/// time (s since `origin`, ns).
+pub fn oscillator_series(rec: &Recording, origin: u64) -> Vec<JointSeries> {
     let mut rotations: Vec<&str> = rec
         .oscillators
         .iter()
@@ -515,14 +600,13 @@ pub struct RobotSeries {
     pub falls: Vec<(String, u64)>,
 }
 
-/// The robots of `/robot/state` ("none", the real labels' robot, first); `None`
-/// when the recording has no robot state.
-pub fn robot_series(rec: &Recording) -> Option<RobotSeries> {
+/// The robots of `/robot/state` ("none", the real labels' robot, first) over run
+/// time (s since `origin`, ns); `None` when the recording has no robot state.
+pub fn robot_series(rec: &Recording, origin: u64) -> Option<RobotSeries> {
     let robots = rec.robot_states();
     if robots.is_empty() {
         return None;
     }
-    let origin = time_origin_ns(rec).unwrap_or(0);
     let name = |rotation: &str, source: &str| match (rotation, source) {
         (_, "udp") => "the real robot".to_string(),
         ("none", _) => "real labels".to_string(),

@@ -29,7 +29,9 @@ use hybrot_recording::Recording;
 use crate::invariants::{
     interval_points, invariants_report, render_invariants, IntervalSource, InvariantsReport,
 };
-use crate::latency::{hop_values, latency_report, reaction_values_ms, render_text, sample_rate_hz};
+use crate::latency::{
+    hop_values, latency_report_with_samples, reaction_values_ms, render_text, sample_rate_hz,
+};
 use data::*;
 use draw::*;
 
@@ -130,20 +132,39 @@ impl Sections {
 }
 
 /// Draws every figure the recording has the data for and builds the index.
-pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, ReportError> {
+/// `samples` summarises every sample block of the run ([`SampleSummary::of`] a
+/// whole recording; `hybrot report` streams them), while `rec.samples` need
+/// hold only the blocks of the trace's span.
+pub fn build_report(
+    rec: &Recording,
+    samples: SampleSummary,
+    opts: &ReportOptions,
+) -> Result<Report, ReportError> {
+    let origin = samples.time_origin_ns(rec).unwrap_or(0);
+    let from_s = opts.from_s.unwrap_or_else(|| default_from_s(rec, &samples));
+    let rows = summary_rows(rec, &samples);
     let mut sections = Sections::default();
-    trace_section(rec, opts, &mut sections)?;
+    trace_section(rec, from_s, samples.blocks > 0, opts, &mut sections)?;
     latency_section(rec, &opts.name, &mut sections)?;
     reaction_section(rec, opts, &mut sections)?;
     let invariants_text = interval_sections(rec, opts, &mut sections)?;
-    joints_section(rec, &opts.name, &mut sections)?;
-    oscillators_section(rec, &opts.name, &mut sections)?;
-    robot_section(rec, &opts.name, &mut sections)?;
+    joints_section(rec, origin, &opts.name, &mut sections)?;
+    oscillators_section(rec, origin, &opts.name, &mut sections)?;
+    robot_section(rec, origin, &opts.name, &mut sections)?;
 
     let Sections { figures, skipped } = sections;
-    let latency_text = render_text(&latency_report(rec, opts.budget_ms));
+    let replay = rec
+        .run_info
+        .as_ref()
+        .is_some_and(|i| !i.replay_of.is_empty());
+    let latency_text = render_text(&latency_report_with_samples(
+        rec,
+        opts.budget_ms,
+        samples.sample_stats(replay),
+    ));
     let html = index_html(
         rec,
+        &rows,
         opts,
         &figures,
         &skipped,
@@ -157,15 +178,79 @@ pub fn build_report(rec: &Recording, opts: &ReportOptions) -> Result<Report, Rep
     })
 }
 
+/// The trace's span, samples `[lo, hi)` at the recording's rate, for a reader
+/// that keeps only those blocks.
+pub fn trace_span_samples(rec: &Recording, from_s: f64, span_s: f64) -> (u64, u64) {
+    let rate = sample_rate_hz(rec);
+    (
+        (from_s.max(0.0) * rate).floor() as u64,
+        ((from_s.max(0.0) + span_s) * rate).ceil() as u64,
+    )
+}
+
+/// Reads a run's sample blocks for the report in bounded memory: every block
+/// into the returned [`SampleSummary`], and only those that overlap the trace's
+/// span into `rec.samples` (read without its samples). Returns the summary and
+/// the trace's start (s), which goes into [`ReportOptions::from_s`].
+///
+/// `open` starts a stream of the run's blocks. The span is known before the
+/// samples when `opts.from_s` is given or the classifier's first label or event
+/// fixes it (one pass); when it starts at the first sample, or the samples begin
+/// after the classifier's first label, a second pass fetches its blocks.
+pub fn gather_samples<I>(
+    rec: &mut Recording,
+    opts: &ReportOptions,
+    mut open: impl FnMut() -> Result<I, hybrot_recording::RecordingError>,
+) -> Result<(SampleSummary, f64), hybrot_recording::RecordingError>
+where
+    I: Iterator<Item = Result<hybrot_recording::SamplesBlock, hybrot_recording::RecordingError>>,
+{
+    rec.samples.clear();
+    let rate = sample_rate_hz(rec);
+    let guess = opts
+        .from_s
+        .or_else(|| classifier_start(rec).map(|s| s as f64 / rate));
+    let mut summary = SampleSummary::new(rate);
+    let mut kept = Vec::new();
+    let guessed_span = guess.map(|from| trace_span_samples(rec, from, opts.span_s));
+    for block in open()? {
+        let block = block?;
+        summary.push_block(&block);
+        if let Some(span) = guessed_span {
+            if overlaps(&block, span) {
+                kept.push(block.to_record());
+            }
+        }
+    }
+    let from_s = opts.from_s.unwrap_or_else(|| default_from_s(rec, &summary));
+    if guess != Some(from_s) {
+        kept.clear();
+        let span = trace_span_samples(rec, from_s, opts.span_s);
+        for block in open()? {
+            let block = block?;
+            if overlaps(&block, span) {
+                kept.push(block.to_record());
+            }
+        }
+    }
+    rec.samples = kept;
+    Ok((summary, from_s))
+}
+
+fn overlaps(block: &hybrot_recording::SamplesBlock, (lo, hi): (u64, u64)) -> bool {
+    block.first_sample < hi && block.first_sample + u64::from(block.count) > lo
+}
+
 /// The raw trace (thesis figures 3.3, 3.5): the one figure a reader checks the
 /// classifier against, so it says what it cannot show (no labels, no truth).
 fn trace_section(
     rec: &Recording,
+    from_s: f64,
+    has_samples: bool,
     opts: &ReportOptions,
     out: &mut Sections,
 ) -> Result<(), ReportError> {
     let name = &opts.name;
-    let from_s = opts.from_s.unwrap_or_else(|| default_from_s(rec));
     match trace_data(rec, from_s, opts.span_s, 1300) {
         Some(d) => {
             let title = format!(
@@ -182,7 +267,7 @@ fn trace_section(
         }
         None => out.skip(
             "raw trace",
-            if rec.samples.is_empty() {
+            if !has_samples {
                 "the recording has no /acq/samples".to_string()
             } else {
                 format!(
@@ -404,8 +489,13 @@ fn interval_figure(
 
 /// The servo targets, one panel per controller, so the controller on the real
 /// labels can be set against those on rotated labels.
-fn joints_section(rec: &Recording, name: &str, out: &mut Sections) -> Result<(), ReportError> {
-    let joints = joint_series(rec);
+fn joints_section(
+    rec: &Recording,
+    origin: u64,
+    name: &str,
+    out: &mut Sections,
+) -> Result<(), ReportError> {
+    let joints = joint_series(rec, origin);
     if joints.is_empty() {
         out.skip(
             "joint angles",
@@ -437,8 +527,13 @@ fn joints_section(rec: &Recording, name: &str, out: &mut Sections) -> Result<(),
 
 /// The controllers' oscillator outputs, a figure apart from the joints because a
 /// recording may carry either topic without the other.
-fn oscillators_section(rec: &Recording, name: &str, out: &mut Sections) -> Result<(), ReportError> {
-    let oscillators = oscillator_series(rec);
+fn oscillators_section(
+    rec: &Recording,
+    origin: u64,
+    name: &str,
+    out: &mut Sections,
+) -> Result<(), ReportError> {
+    let oscillators = oscillator_series(rec, origin);
     if oscillators.is_empty() {
         out.skip(
             "oscillators",
@@ -466,8 +561,13 @@ fn oscillators_section(rec: &Recording, name: &str, out: &mut Sections) -> Resul
 
 /// The robot's walk (`/robot/state`): the experiment's outcome, distance and
 /// falls per robot, beside the commands that produced it.
-fn robot_section(rec: &Recording, name: &str, out: &mut Sections) -> Result<(), ReportError> {
-    let Some(robots) = robot_series(rec) else {
+fn robot_section(
+    rec: &Recording,
+    origin: u64,
+    name: &str,
+    out: &mut Sections,
+) -> Result<(), ReportError> {
+    let Some(robots) = robot_series(rec, origin) else {
         out.skip(
             "robot",
             "the recording has no /robot/state (robot.kind = \"none\"?)".into(),
@@ -511,7 +611,7 @@ pub fn escape(text: &str) -> String {
 }
 
 /// The run's summary rows: (what, value).
-pub fn summary_rows(rec: &Recording) -> Vec<(String, String)> {
+pub fn summary_rows(rec: &Recording, samples: &SampleSummary) -> Vec<(String, String)> {
     let mut rows = Vec::new();
     let rate = sample_rate_hz(rec);
     match &rec.run_info {
@@ -543,28 +643,19 @@ pub fn summary_rows(rec: &Recording) -> Vec<(String, String)> {
         }
         None => rows.push(("run info".into(), "none (/run/info missing)".into())),
     }
-    let samples = rec.samples.iter().map(|b| u64::from(b.count)).sum::<u64>();
-    if let (Some(first), Some(last)) = (
-        rec.samples.iter().map(|b| b.first_sample).min(),
-        rec.samples
-            .iter()
-            .map(|b| b.first_sample + u64::from(b.count))
-            .max(),
-    ) {
+    if let (Some(first), Some(last)) = (samples.first_sample(), samples.end) {
         rows.push((
             "samples".into(),
             format!(
-                "{samples} in {} blocks, samples {first}..={} = {:.2} s of sample time",
-                rec.samples.len(),
+                "{} in {} blocks, samples {first}..={} = {:.2} s of sample time",
+                samples.samples,
+                samples.blocks,
                 last.saturating_sub(1),
                 (last - first) as f64 / rate
             ),
         ));
     }
-    if let (Some(a), Some(b)) = (
-        rec.samples.iter().map(|b| b.t_first_ns).min(),
-        rec.samples.iter().map(|b| b.t_acq_ns).max(),
-    ) {
+    if let Some((a, b)) = samples.acquired_ns {
         rows.push((
             "acquisition wall time".into(),
             format!("{:.2} s", crate::latency::diff_ns(b, a) / 1e9),
@@ -581,6 +672,7 @@ pub fn summary_rows(rec: &Recording) -> Vec<(String, String)> {
 
 fn index_html(
     rec: &Recording,
+    rows: &[(String, String)],
     opts: &ReportOptions,
     figures: &[Figure],
     skipped: &[(String, String)],
@@ -603,8 +695,8 @@ fn index_html(
         escape(&title)
     );
     h += "<h2>Run</h2>\n<table>\n";
-    for (k, v) in summary_rows(rec) {
-        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", escape(&k), escape(&v));
+    for (k, v) in rows {
+        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", escape(k), escape(v));
     }
     h += "</table>\n<h3>Messages per topic</h3>\n<table>\n";
     for (topic, n) in &rec.topics {
@@ -857,7 +949,7 @@ mod tests {
     #[test]
     fn hop_values_are_what_the_latency_report_summarises() {
         let rec = recording(false);
-        let report = latency_report(&rec, 250.0);
+        let report = crate::latency::latency_report(&rec, 250.0);
         let values = hop_values(&rec);
         assert_eq!(values.len(), report.hops.len());
         for ((name, v), hop) in values.iter().zip(&report.hops) {
@@ -872,7 +964,8 @@ mod tests {
     #[test]
     fn a_report_draws_what_the_recording_has_and_says_what_it_lacks() {
         let rec = recording(true);
-        let report = build_report(&rec, &ReportOptions::default()).unwrap();
+        let report =
+            build_report(&rec, SampleSummary::of(&rec), &ReportOptions::default()).unwrap();
         let stems: Vec<&str> = report.figures.iter().map(|f| f.stem.as_str()).collect();
         assert_eq!(
             stems,
@@ -905,7 +998,7 @@ mod tests {
         assert!(report.html.contains("/control/oscillators"));
         assert!(report.html.contains("Not drawn"));
         // Without the robot: the joints and the walk are skipped too.
-        let report = build_report(&recording(false), &ReportOptions::default()).unwrap();
+        let report = report_of(&recording(false));
         assert!(report.skipped.iter().any(|s| s.0 == "joint angles"));
         assert!(report.skipped.iter().any(|s| s.0 == "robot"));
     }
@@ -913,7 +1006,7 @@ mod tests {
     #[test]
     fn the_walk_has_one_line_per_robot_real_labels_first() {
         let rec = recording(true);
-        let r = robot_series(&rec).unwrap();
+        let r = robot_series(&rec, time_origin_ns(&rec).unwrap()).unwrap();
         let names: Vec<&str> = r.distance.iter().map(|s| s.0.as_str()).collect();
         assert_eq!(names, ["real labels", "labels rotated forward"]);
         assert_eq!(
@@ -929,7 +1022,7 @@ mod tests {
         assert!((d - 5.99).abs() < 1e-9, "{d}");
         let peak = r.hip_angle[0].1.iter().map(|p| p.1).fold(0.0, f64::max);
         assert!((peak - 0.5f64.to_degrees()).abs() < 0.1, "{peak}");
-        assert!(robot_series(&recording(false)).is_none());
+        assert!(robot_series(&recording(false), 0).is_none());
     }
 
     #[test]
@@ -937,7 +1030,10 @@ mod tests {
         let mut rec = recording(false);
         rec.labels.retain(|l| l.first_sample >= 2000);
         assert!(
-            (data::default_from_s(&rec) - rec.labels[0].first_sample as f64 / 1000.0).abs() < 1e-12
+            (data::default_from_s(&rec, &SampleSummary::of(&rec))
+                - rec.labels[0].first_sample as f64 / 1000.0)
+                .abs()
+                < 1e-12
         );
         let d = trace_data(&rec, 2.0, 5.0, 200).unwrap();
         assert_eq!((d.from_s, d.to_s), (2.0, 7.0));
@@ -958,7 +1054,7 @@ mod tests {
     fn writing_refuses_an_existing_report_unless_forced() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("r");
-        let report = build_report(&recording(false), &ReportOptions::default()).unwrap();
+        let report = report_of(&recording(false));
         let written = write_report(&report, &out, false).unwrap();
         assert_eq!(written.len(), 2 * report.figures.len() + 1);
         assert!(matches!(
@@ -966,6 +1062,99 @@ mod tests {
             Err(ReportError::Exists(_))
         ));
         write_report(&report, &out, true).unwrap();
+    }
+
+    fn report_of(rec: &Recording) -> Report {
+        build_report(rec, SampleSummary::of(rec), &ReportOptions::default()).unwrap()
+    }
+
+    /// The report of `rec` with its samples gathered as `hybrot report` streams
+    /// them, and how many passes over the blocks it took.
+    fn gathered_report(rec: &Recording, opts: &ReportOptions) -> (Report, Recording, usize) {
+        let mut without = rec.clone();
+        without.samples.clear();
+        let mut passes = 0;
+        let (summary, from_s) = gather_samples(&mut without, opts, || {
+            passes += 1;
+            let mut names = None;
+            Ok(rec
+                .samples
+                .iter()
+                .map(|b| {
+                    let block = SamplesBlock::from_record(b.clone(), names.as_ref());
+                    names = Some(block.names.clone());
+                    Ok(block)
+                })
+                .collect::<Vec<_>>()
+                .into_iter())
+        })
+        .unwrap();
+        let opts = ReportOptions {
+            from_s: Some(from_s),
+            ..opts.clone()
+        };
+        (
+            build_report(&without, summary, &opts).unwrap(),
+            without,
+            passes,
+        )
+    }
+
+    fn assert_same_report(a: &Report, b: &Report) {
+        assert_eq!(a.html, b.html);
+        assert_eq!(a.figures.len(), b.figures.len());
+        for (x, y) in a.figures.iter().zip(&b.figures) {
+            assert_eq!(x.stem, y.stem);
+            assert!(x.rendered.svg == y.rendered.svg, "{} differs", x.stem);
+        }
+    }
+
+    #[test]
+    fn gathered_samples_keep_the_traces_span_and_give_the_whole_recordings_report() {
+        let rec = recording(true);
+        let whole = report_of(&rec);
+        let (gathered, kept, passes) = gathered_report(&rec, &ReportOptions::default());
+        assert_same_report(&whole, &gathered);
+        // The classifier's first label fixes the span: one pass, and only the
+        // blocks of the 10 s trace (of 20 s) kept.
+        assert_eq!(passes, 1);
+        let span = trace_span_samples(&rec, default_from_s(&rec, &SampleSummary::of(&rec)), 10.0);
+        assert!(!kept.samples.is_empty());
+        assert!(
+            kept.samples.len() < rec.samples.len() * 6 / 10,
+            "{}",
+            kept.samples.len()
+        );
+        assert!(kept
+            .samples
+            .iter()
+            .all(|b| b.first_sample < span.1 && b.first_sample + u64::from(b.count) > span.0));
+
+        // Without labels or events the trace starts at the first sample, which
+        // only the blocks tell: a second pass.
+        let mut unlabelled = rec.clone();
+        unlabelled.labels.clear();
+        unlabelled.events.clear();
+        let (gathered, _, passes) = gathered_report(&unlabelled, &ReportOptions::default());
+        assert_same_report(&report_of(&unlabelled), &gathered);
+        assert_eq!(passes, 2);
+
+        // Samples that begin after the first label: the start moves to them.
+        let mut late = rec.clone();
+        late.samples.retain(|b| b.first_sample >= 5000);
+        let (gathered, kept, passes) = gathered_report(&late, &ReportOptions::default());
+        assert_same_report(&report_of(&late), &gathered);
+        assert_eq!((passes, kept.samples[0].first_sample), (2, 5000));
+
+        // An explicit --from: one pass.
+        let opts = ReportOptions {
+            from_s: Some(3.0),
+            ..ReportOptions::default()
+        };
+        let (gathered, _, passes) = gathered_report(&unlabelled, &opts);
+        let whole = build_report(&unlabelled, SampleSummary::of(&unlabelled), &opts).unwrap();
+        assert_same_report(&whole, &gathered);
+        assert_eq!(passes, 1);
     }
 
     #[test]

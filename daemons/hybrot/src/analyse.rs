@@ -46,41 +46,65 @@ pub fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<
     })
 }
 
+/// A run's latency report read in bounded memory, with the run it was read from
+/// (every topic but the samples and the truth spikes) and a tally of its samples.
+pub(crate) struct StreamedLatency {
+    pub rec: hybrot_recording::Recording,
+    pub report: hybrot_analysis::LatencyReport,
+    /// Samples per channel over all blocks.
+    pub samples: u64,
+    /// The first block's first stamp and the last block's last stamp (file
+    /// order), ns.
+    pub acquired_ns: Option<(u64, u64)>,
+}
+
 /// The latency report of a run read in bounded memory: every topic but the
 /// samples and the truth spikes in memory (events, outputs, truth bursts,
 /// health: a few MB an hour), the samples streamed block by block into the
 /// sample statistics.
-fn streamed_latency_report(
-    file: &Path,
-    budget_ms: f64,
-) -> anyhow::Result<hybrot_analysis::LatencyReport> {
+pub(crate) fn streamed_latency(file: &Path, budget_ms: f64) -> anyhow::Result<StreamedLatency> {
     let rec = crate::read::read_without_samples_or_spikes(file)?;
     let replay = rec
         .run_info
         .as_ref()
         .is_some_and(|i| !i.replay_of.is_empty());
-    let mut samples = hybrot_analysis::SampleAccumulator::new(
+    let mut accumulator = hybrot_analysis::SampleAccumulator::new(
         rec.run_info
             .as_ref()
             .map(|i| i.sample_rate_hz)
             .filter(|r| r.is_finite() && *r > 0.0)
             .unwrap_or(hybrot_analysis::latency::DEFAULT_SAMPLE_RATE_HZ),
     );
+    let (mut samples, mut acquired_ns) = (0u64, None::<(u64, u64)>);
     let mut stream = hybrot_recording::RunSampleStream::open(file)
         .with_context(|| format!("reading {}", file.display()))?;
     for block in stream.by_ref() {
         match block {
-            Ok(b) => samples.push_block(&b),
+            Ok(b) => {
+                accumulator.push_block(&b);
+                samples += u64::from(b.count);
+                acquired_ns = Some((acquired_ns.map_or(b.t_first_ns, |a| a.0), b.t_acq_ns));
+            }
             // The samples up to a damage count, as the whole-file reader's do;
             // the damage itself was reported reading the other topics.
             Err(e) => return Err(e).with_context(|| format!("reading {}", file.display())),
         }
     }
-    Ok(hybrot_analysis::latency_report_with_samples(
-        &rec,
-        budget_ms,
-        samples.finish(replay),
-    ))
+    let report =
+        hybrot_analysis::latency_report_with_samples(&rec, budget_ms, accumulator.finish(replay));
+    Ok(StreamedLatency {
+        rec,
+        report,
+        samples,
+        acquired_ns,
+    })
+}
+
+fn streamed_latency_report(
+    file: &Path,
+    budget_ms: f64,
+) -> anyhow::Result<hybrot_analysis::LatencyReport> {
+    Ok(streamed_latency(file, budget_ms)?.report)
 }
 
 /// Where `hybrot invariants` takes the intervals from.

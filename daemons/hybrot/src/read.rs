@@ -5,21 +5,17 @@
 use std::path::Path;
 
 use anyhow::Context;
-use hybrot_recording::{read_run, Recording, RecordingError};
+use hybrot_recording::{Recording, RecordingError};
 
 /// A file given on the command line that cannot be used as what it was given for.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub(crate) struct BadInput(pub(crate) String);
 
-/// Reads a recording tolerantly, warning about damage; a run whose recorder was
-/// restarted is read with all its segments (`run.mcap`, `run.1.mcap`, ...).
-pub fn read_with_warning(file: &Path) -> anyhow::Result<Recording> {
-    read_checked(file, read_run)
-}
-
-/// [`read_with_warning`] without the samples, for analyses that need none: an
-/// hour-long run then costs a few MB, not the decoded samples' hundreds.
+/// Reads a recording tolerantly without its samples, warning about damage; a
+/// run whose recorder was restarted is read with all its segments (`run.mcap`,
+/// `run.1.mcap`, ...). An hour-long run then costs a few MB, not the decoded
+/// samples' hundreds; analyses stream the samples ([`hybrot_recording::RunSampleStream`]).
 pub fn read_without_samples(file: &Path) -> anyhow::Result<Recording> {
     read_checked(file, hybrot_recording::read_run_without_samples)
 }

@@ -125,15 +125,15 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         Some(replay),
     )?;
     let wall_s = started.elapsed().as_secs_f64();
-    let rec = hybrot_recording::read_run(&record)
+    let crate::analyse::StreamedLatency {
+        report,
+        samples,
+        acquired_ns,
+        ..
+    } = crate::analyse::streamed_latency(&record, args.budget_ms)
         .with_context(|| format!("reading back {}", record.display()))?;
-    let report = hybrot_analysis::latency_report(&rec, args.budget_ms);
     println!("{}", hybrot_analysis::render_text(&report));
-    let samples: u64 = rec.samples.iter().map(|b| u64::from(b.count)).sum();
-    let span_s = match (rec.samples.first(), rec.samples.last()) {
-        (Some(a), Some(b)) => b.t_acq_ns.saturating_sub(a.t_first_ns) as f64 / 1e9,
-        _ => 0.0,
-    };
+    let span_s = acquired_ns.map_or(0.0, |(a, b)| b.saturating_sub(a) as f64 / 1e9);
     let recorded_s = samples as f64 / settings.pipeline.sample_rate_hz;
     println!(
         "replay: {samples} samples ({recorded_s:.1} s of recording) through the pipeline in \

@@ -6,10 +6,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use hybrot_analysis::report::{build_report, write_report, ReportOptions};
+use hybrot_analysis::report::{build_report, gather_samples, write_report, ReportOptions};
 use hybrot_analysis::IntervalSource;
 
-use crate::{positive_finite, read_with_warning, IntervalSourceChoice};
+use crate::{positive_finite, IntervalSourceChoice};
 
 #[derive(Debug, clap::Args)]
 pub struct ReportArgs {
@@ -44,12 +44,14 @@ fn non_negative_finite(text: &str) -> Result<f64, String> {
 }
 
 pub fn report(args: &ReportArgs) -> anyhow::Result<ExitCode> {
-    let rec = read_with_warning(&args.file)?;
+    // Every topic but the samples and the truth spikes in memory; the samples
+    // streamed, keeping only the trace's span.
+    let mut rec = crate::read::read_without_samples_or_spikes(&args.file)?;
     let name = args.file.file_name().map_or_else(
         || args.file.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    let opts = ReportOptions {
+    let mut opts = ReportOptions {
         from_s: args.from,
         span_s: args.span,
         budget_ms: args.budget_ms,
@@ -59,7 +61,12 @@ pub fn report(args: &ReportArgs) -> anyhow::Result<ExitCode> {
         }),
         name,
     };
-    let report = build_report(&rec, &opts)
+    let (samples, from_s) = gather_samples(&mut rec, &opts, || {
+        hybrot_recording::RunSampleStream::open(&args.file)
+    })
+    .with_context(|| format!("reading {}", args.file.display()))?;
+    opts.from_s = Some(from_s);
+    let report = build_report(&rec, samples, &opts)
         .with_context(|| format!("drawing the report of {}", args.file.display()))?;
     let written = write_report(&report, &args.out, args.force)?;
     for (what, why) in &report.skipped {

@@ -8,10 +8,8 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::Context;
-use hybrot_analysis::latency_report;
 use hybrot_config::CardSettings;
 use hybrot_ipc_schema::Stage;
-use hybrot_recording::read_run;
 use hybrot_runtime::restart::RestartPolicy;
 use hybrot_runtime::{plan, ClassifierChoice};
 
@@ -163,8 +161,10 @@ pub fn up(
         policy,
         None,
     )?;
-    let rec = read_run(&record).with_context(|| format!("reading back {}", record.display()))?;
-    let report = latency_report(&rec, budget_ms);
+    // Read back in bounded memory: a 12-hour run's samples are streamed.
+    let crate::analyse::StreamedLatency { rec, report, .. } =
+        crate::analyse::streamed_latency(&record, budget_ms)
+            .with_context(|| format!("reading back {}", record.display()))?;
     println!("{}", hybrot_analysis::render_text(&report));
     println!("recording: {}", record.display());
     let refused = live.train_for.is_some() && live_training::summarise(&rec);
