@@ -71,7 +71,7 @@ pub use reader::{
 };
 pub use records::*;
 pub use segments::{
-    read_run, read_run_without_samples, read_run_without_samples_or_spikes, segments_of,
-    RunSampleStream,
+    read_run, read_run_truth_spikes, read_run_without_samples, read_run_without_samples_or_spikes,
+    segments_of, RunSampleStream,
 };
 pub use writer::{Compression, RecordingWriter, SampleEncoding, WriterOptions};

@@ -133,6 +133,33 @@ pub fn read_run_without_samples_or_spikes(base: &Path) -> Result<Recording, Reco
     read_run_with(base, crate::read_recording_without_samples_or_spikes)
 }
 
+/// The ground-truth spikes of the run `base` before sample `below`, every
+/// segment streamed without its samples and nothing else kept: what `hybrot
+/// train --labels truth` needs of a long run (a 12-hour simulation holds two
+/// million spikes) when it trains on its first minutes. Sorted by sample; a
+/// spike recorded twice (a restarted recorder's overlap) is kept once.
+pub fn read_run_truth_spikes(
+    base: &Path,
+    below: u64,
+) -> Result<Vec<crate::TruthSpikeRecord>, RecordingError> {
+    let mut spikes = Vec::new();
+    for p in segments_of(base) {
+        if headless(&p) {
+            continue;
+        }
+        for record in crate::RecordingStream::open_without_samples(&p)? {
+            if let crate::Record::TruthSpike(s) = record? {
+                if s.sample < below {
+                    spikes.push(s);
+                }
+            }
+        }
+    }
+    spikes.sort_by(|a, b| (a.sample, &a.neuron).cmp(&(b.sample, &b.neuron)));
+    spikes.dedup();
+    Ok(spikes)
+}
+
 fn read_run_with(
     base: &Path,
     read_one: fn(&Path) -> Result<Recording, RecordingError>,

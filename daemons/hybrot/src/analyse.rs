@@ -12,7 +12,6 @@ use hybrot_recording::read_run;
 use hybrot_runtime::plan;
 use hybrot_runtime::restart::RestartPolicy;
 
-use crate::read::read_without_samples;
 use crate::up::{claim_recording, preflight_card, report_failures, run_pipeline};
 
 pub fn latency(files: &[PathBuf], json: bool, budget_ms: f64) -> anyhow::Result<ExitCode> {
@@ -124,8 +123,9 @@ pub fn invariants(
         IntervalSourceChoice::Truth => IntervalSource::Truth,
         IntervalSourceChoice::Events => IntervalSource::Events,
     });
-    // The intervals come from events and truth: the samples are not read.
-    let rec = read_without_samples(file)?;
+    // The intervals come from events and truth bursts: neither the samples nor
+    // the truth spikes are kept.
+    let rec = crate::read::read_without_samples_or_spikes(file)?;
     let source = wanted.unwrap_or_else(|| IntervalSource::default_for(&rec));
     let report = hybrot_analysis::invariants_report(&rec, source)
         .with_context(|| format!("analysing {}", file.display()))?;

@@ -87,9 +87,9 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
             after_ms: args.match_after_ms,
         },
     };
-    // Every topic but the samples in memory; the samples, when a re-sort or the
+    // Every topic but the samples and truth spikes in memory; the samples, when a re-sort or the
     // threshold reference needs them, streamed once through the offline pass.
-    let rec = crate::read_without_samples(&args.file)?;
+    let rec = crate::read::read_without_samples_or_spikes(&args.file)?;
     let mut blocks = hybrot_recording::RunSampleStream::open(&args.file)
         .with_context(|| format!("reading {}", args.file.display()))?;
     let evaluation = hybrot_sorting::scoring::evaluate(&rec, &mut blocks, &request)

@@ -93,7 +93,7 @@ fn recorded_robots(rec: &Recording) -> Option<LiveRun> {
 fn falls(args: &FallsArgs) -> anyhow::Result<ExitCode> {
     // Every topic but the samples in memory; the samples streamed, for the
     // offline re-sort and for the span they cover.
-    let rec = crate::read_without_samples(&args.file)?;
+    let rec = crate::read::read_without_samples_or_spikes(&args.file)?;
     let name = args.file.display().to_string();
     let settings = recorded_settings(&rec, &name, args.config.as_deref())?;
     let rate = sample_rate_of(&rec);

@@ -61,7 +61,7 @@ use hybrot_runtime::restart::RestartPolicy;
 
 use analyse::{invariants, latency, loopback, IntervalSourceChoice};
 pub(crate) use flags::{positive_finite, resolve_config};
-pub(crate) use read::{read_without_samples, BadInput};
+pub(crate) use read::BadInput;
 use up::up;
 pub use up::ClassifierArgs;
 pub(crate) use up::{claim_recording, report_failures, run_pipeline};

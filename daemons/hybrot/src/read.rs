@@ -12,16 +12,14 @@ use hybrot_recording::{Recording, RecordingError};
 #[error("{0}")]
 pub(crate) struct BadInput(pub(crate) String);
 
-/// Reads a recording tolerantly without its samples, warning about damage; a
-/// run whose recorder was restarted is read with all its segments (`run.mcap`,
-/// `run.1.mcap`, ...). An hour-long run then costs a few MB, not the decoded
-/// samples' hundreds; analyses stream the samples ([`hybrot_recording::RunSampleStream`]).
-pub fn read_without_samples(file: &Path) -> anyhow::Result<Recording> {
-    read_checked(file, hybrot_recording::read_run_without_samples)
-}
-
-/// [`read_without_samples`] without the ground-truth spikes too (`hybrot
-/// latency` matches events to truth bursts only).
+/// Reads a recording tolerantly without its samples or its ground-truth spikes
+/// (counted, not kept), warning about damage; a run whose recorder was
+/// restarted is read with all its segments (`run.mcap`, `run.1.mcap`, ...).
+/// Every analysis starts here and streams the samples
+/// ([`hybrot_recording::RunSampleStream`]): a 12-hour four-channel run's other
+/// topics fit in tens of MB, where its samples decode to 7 GB and its two million
+/// truth spikes to over 100 MB. `hybrot train --labels truth` reads the spikes
+/// of its span alone ([`hybrot_recording::read_run_truth_spikes`]).
 pub fn read_without_samples_or_spikes(file: &Path) -> anyhow::Result<Recording> {
     read_checked(file, hybrot_recording::read_run_without_samples_or_spikes)
 }

@@ -137,11 +137,28 @@ fn announce(outcome: &TrainOutcome, args: &TrainArgs) -> Option<ExitCode> {
 }
 
 pub fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
-    let rec = crate::read_without_samples(&args.from)?;
+    // Every topic but the samples and the truth spikes in memory; the samples
+    // streamed up to the training span's end, and with --labels truth only the
+    // spikes before it (a 12-hour simulation holds two million).
+    let mut rec = crate::read::read_without_samples_or_spikes(&args.from)?;
     let mut blocks = hybrot_recording::RunSampleStream::open(&args.from)
-        .with_context(|| format!("reading {}", args.from.display()))?;
+        .with_context(|| format!("reading {}", args.from.display()))?
+        .peekable();
     let name = args.from.display().to_string();
     let settings = recorded_settings(&rec, &name, args.config.as_deref())?;
+    if args.labels == LabelSource::Truth {
+        let first_sample = match blocks.peek() {
+            Some(Ok(b)) => b.first_sample,
+            _ => 0,
+        };
+        // The span trained on, and a second beyond it for the windows and the
+        // truth's matching tolerance at its end.
+        let span = settings.window.front_end.calibration_samples as f64
+            + (args.train_seconds + 1.0) * settings.pipeline.sample_rate_hz;
+        let below = first_sample.saturating_add(span.ceil() as u64);
+        rec.truth_spikes = hybrot_recording::read_run_truth_spikes(&args.from, below)
+            .with_context(|| format!("reading {}", args.from.display()))?;
+    }
     let request = TrainRequest {
         recording_name: name,
         sorter: args.classifier,
