@@ -525,6 +525,45 @@ mod tests {
     }
 
     #[test]
+    fn the_truth_spikes_before_a_sample_come_from_every_segment_once() {
+        use crate::{Record, RecordingWriter, TruthSpikeRecord, WriterOptions};
+        let dir = tempfile::tempdir().unwrap();
+        let base = dir.path().join("run.mcap");
+        let spike = |neuron: &str, sample: u64| TruthSpikeRecord {
+            neuron: neuron.into(),
+            sample,
+        };
+        // Segment 1 repeats segment 0's last spike, as a restarted recorder's
+        // history does.
+        let segments = [
+            vec![spike("PD", 10), spike("LP", 500), spike("PY", 900)],
+            vec![spike("PY", 900), spike("LP", 1200), spike("PD", 3000)],
+        ];
+        for (n, spikes) in segments.iter().enumerate() {
+            let mut w =
+                RecordingWriter::create(&segment_path(&base, n), WriterOptions::default()).unwrap();
+            w.write(&Record::Samples(block(n as u64 * 1000, 100)), 0, 0)
+                .unwrap();
+            for s in spikes {
+                w.write(&Record::TruthSpike(s.clone()), 0, 0).unwrap();
+            }
+            w.finish().unwrap();
+        }
+        std::fs::write(segment_path(&base, 2), b"").unwrap();
+        assert_eq!(
+            read_run_truth_spikes(&base, 1300).unwrap(),
+            [
+                spike("PD", 10),
+                spike("LP", 500),
+                spike("PY", 900),
+                spike("LP", 1200)
+            ]
+        );
+        assert_eq!(read_run_truth_spikes(&base, u64::MAX).unwrap().len(), 5);
+        assert!(read_run_truth_spikes(&base, 0).unwrap().is_empty());
+    }
+
+    #[test]
     fn an_empty_segment_is_skipped_with_a_note() {
         use crate::{Record, RecordingWriter, WriterOptions};
         let dir = tempfile::tempdir().unwrap();

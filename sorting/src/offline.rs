@@ -307,7 +307,7 @@ impl QualityPoints {
         if !features.iter().all(|v| v.is_finite()) {
             return;
         }
-        if self.seen % self.stride == 0 {
+        if self.seen.is_multiple_of(self.stride) {
             self.values.extend_from_slice(features);
             self.units.push(usize::from(label.as_u8()));
         }
@@ -503,12 +503,13 @@ impl SpikeSort {
     }
 }
 
-/// The configured pipeline's sorter, whichever it is.
+/// The configured pipeline's sorter, whichever it is (boxed: one per pass, and
+/// the sorters differ in size by hundreds of bytes).
 #[derive(Debug)]
 pub enum OfflineSorter {
-    Threshold(ThresholdSort),
-    Windows(WindowSort),
-    Spikes(SpikeSort),
+    Threshold(Box<ThresholdSort>),
+    Windows(Box<WindowSort>),
+    Spikes(Box<SpikeSort>),
 }
 
 impl OfflineSorter {
@@ -521,26 +522,28 @@ impl OfflineSorter {
         keep_labels: bool,
     ) -> Result<Self, SortError> {
         Ok(match &settings.classify.method {
-            Method::Threshold => Self::Threshold(ThresholdSort::new(settings, keep_labels)?),
+            Method::Threshold => {
+                Self::Threshold(Box::new(ThresholdSort::new(settings, keep_labels)?))
+            }
             Method::Model(m) if m.kind == ModelKind::Spikes => {
                 let settings = &with_model_roles(settings, m)?;
                 let (sorter, _) = load_spike_sorter(settings, m)?;
-                Self::Spikes(SpikeSort::new(
+                Self::Spikes(Box::new(SpikeSort::new(
                     sorter,
                     settings.fsm.params,
                     quality,
                     keep_labels,
-                ))
+                )))
             }
             Method::Model(m) => {
                 let (sorter, _) = load_sorter(settings, m)?;
-                Self::Windows(WindowSort::new(
+                Self::Windows(Box::new(WindowSort::new(
                     sorter,
                     settings.fsm.params,
                     settings.window.front_end.window_samples,
                     quality,
                     keep_labels,
-                )?)
+                )?))
             }
         })
     }
