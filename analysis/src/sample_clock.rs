@@ -45,44 +45,43 @@ pub fn sample_clock_stats(rec: &Recording) -> Option<SampleClockStats> {
     acc.finish(replay).1
 }
 
-/// Which sample indices were seen, as a bitset that grows either way: bounded
-/// by the span of the run (a bit a sample: 54 MB for 12 hours at 10 kHz), not
-/// by what the samples hold.
+/// Which sample indices were seen, as sorted disjoint ranges: a run's blocks
+/// arrive in order, so each extends the last range and memory follows the
+/// run's gaps and reorderings, not its length (a bitset was a bit a sample:
+/// 54 MB for 12 hours at 10 kHz).
 #[derive(Debug, Default)]
 struct SeenSamples {
-    /// Index of bit 0 of `words[0]` (a multiple of 64).
-    base: u64,
-    words: Vec<u64>,
+    /// `[start, end)`, sorted, disjoint and not touching.
+    ranges: Vec<(u64, u64)>,
 }
 
 impl SeenSamples {
-    /// Marks `i`; false when it was already marked.
-    fn insert(&mut self, i: u64) -> bool {
-        if self.words.is_empty() {
-            self.base = i - i % 64;
+    /// Marks `start..end`; returns how many of them were not marked before.
+    fn insert(&mut self, start: u64, end: u64) -> u64 {
+        if start >= end {
+            return 0;
         }
-        if i < self.base {
-            let new_base = i - i % 64;
-            let extra = ((self.base - new_base) / 64) as usize;
-            self.words.splice(0..0, std::iter::repeat_n(0, extra));
-            self.base = new_base;
+        // The ranges that overlap or touch [start, end) form one run of the
+        // list, from the first whose end reaches start to the last whose start
+        // does not pass end.
+        let from = self.ranges.partition_point(|r| r.1 < start);
+        let to = self.ranges.partition_point(|r| r.0 <= end);
+        let mut covered = 0;
+        let (mut lo, mut hi) = (start, end);
+        for &(a, b) in &self.ranges[from..to] {
+            covered += b.min(end).saturating_sub(a.max(start));
+            lo = lo.min(a);
+            hi = hi.max(b);
         }
-        let k = i - self.base;
-        let word = (k / 64) as usize;
-        if word >= self.words.len() {
-            self.words.resize(word + 1, 0);
-        }
-        let bit = 1u64 << (k % 64);
-        let fresh = self.words[word] & bit == 0;
-        self.words[word] |= bit;
-        fresh
+        self.ranges.splice(from..to, std::iter::once((lo, hi)));
+        (end - start) - covered
     }
 }
 
 /// `hybrot latency`'s sample statistics ([`crate::SampleStats`]) and sample
 /// clock ([`SampleClockStats`]) of a run, fed one block at a time: what a
-/// streaming reader needs, in memory bounded by the run's span (a bit a
-/// sample) and its block count (two stamps a block), never by its samples.
+/// streaming reader needs, in memory bounded by its block count (two stamps
+/// a block) and its gaps, never by its samples.
 #[derive(Debug)]
 pub struct SampleAccumulator {
     period_ns: f64,
@@ -191,13 +190,9 @@ impl SampleAccumulator {
         }
         let last = first_sample + u64::from(count) - 1;
         self.last = Some(self.last.map_or(last, |l| l.max(last)));
-        for i in first_sample..=last {
-            if self.seen.insert(i) {
-                self.distinct += 1;
-            } else {
-                self.duplicates += 1;
-            }
-        }
+        let fresh = self.seen.insert(first_sample, last + 1);
+        self.distinct += fresh;
+        self.duplicates += u64::from(count) - fresh;
         self.ends.push((first_sample, t_first_ns));
         self.ends.push((last, t_acq_ns));
     }
@@ -290,6 +285,34 @@ mod tests {
         assert_eq!(d.min, 0.0);
         assert_eq!(d.max, 5_000.0);
         assert_eq!(s.late, 2, "both ends of the late block");
+    }
+
+    #[test]
+    fn seen_ranges_count_what_a_set_of_indices_counts() {
+        // Blocks in order, repeated, overlapping, out of order and far apart,
+        // from a fixed pseudo-random sequence, against a plain set.
+        let mut seen = SeenSamples::default();
+        let mut set = std::collections::BTreeSet::new();
+        let mut x = 12_345u64;
+        for _ in 0..5_000 {
+            x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            let start = (x >> 33) % 3_000;
+            let len = (x >> 20) % 40;
+            let fresh = (start..start + len).filter(|&i| set.insert(i)).count() as u64;
+            assert_eq!(seen.insert(start, start + len), fresh, "{start}+{len}");
+            assert!(seen
+                .ranges
+                .windows(2)
+                .all(|w| w[0].0 < w[0].1 && w[0].1 < w[1].0));
+        }
+        let covered: u64 = seen.ranges.iter().map(|r| r.1 - r.0).sum();
+        assert_eq!(covered, set.len() as u64);
+        // In-order blocks keep one range.
+        let mut in_order = SeenSamples::default();
+        for k in 0..1_000 {
+            in_order.insert(k * 64, (k + 1) * 64);
+        }
+        assert_eq!(in_order.ranges, [(0, 64_000)]);
     }
 
     #[test]
