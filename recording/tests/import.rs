@@ -14,7 +14,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use hybrot_recording::import::{abf::parse_abf, import, ImportError, ImportOptions, SourceFormat};
+use hybrot_recording::import::{
+    abf::{data_section_start, parse_abf},
+    import, import_abf_header, ImportError, ImportOptions, SourceFormat, DEFAULT_BLOCK,
+};
 use hybrot_recording::read_recording_strict;
 
 const ABF_FILES: [&str; 3] = [
@@ -151,6 +154,81 @@ fn pyabf_agrees_on_the_shared_abf_files() {
             ours.sweeps.len(),
             py["pyabf_version"]
         );
+    }
+}
+
+/// An ABF file imported from its header alone, its blocks read from `bytes`
+/// as `hybrot import` streams them from the file.
+fn streamed_abf(
+    bytes: &[u8],
+    options: &ImportOptions,
+) -> Result<
+    (
+        hybrot_recording::import::Imported,
+        Vec<hybrot_recording::SamplesRecord>,
+    ),
+    ImportError,
+> {
+    let start = data_section_start(&bytes[..bytes.len().min(512)]).unwrap_or(0);
+    let head = &bytes[..(start as usize).min(bytes.len())];
+    let (imported, layout) = import_abf_header(head, bytes.len() as u64, "s.abf", options)?;
+    let blocks = imported
+        .abf_blocks(
+            std::io::Cursor::new(bytes.to_vec()),
+            layout,
+            DEFAULT_BLOCK,
+            "s.abf",
+        )
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((imported, blocks))
+}
+
+#[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
+fn streamed_abf_blocks_are_the_whole_files_blocks() {
+    for name in ABF_FILES {
+        let path = shared(&format!("abf/{name}"));
+        let bytes = std::fs::read(&path).unwrap();
+        let two = parse_abf(&bytes, name).unwrap().channels.len() > 1;
+        let options = [
+            ImportOptions::default(),
+            ImportOptions {
+                // Reordered and renamed channels, and a rate over the header's.
+                channels: Some(if two {
+                    vec![("b".into(), 1), ("a".into(), 0)]
+                } else {
+                    vec![("a".into(), 0)]
+                }),
+                rate_hz: Some(5000.0),
+                ..ImportOptions::default()
+            },
+        ];
+        for options in &options {
+            let whole = import(&bytes, "s.abf", options).unwrap();
+            let expected: Vec<_> = whole.sample_blocks(DEFAULT_BLOCK).collect();
+            let (header, blocks) = streamed_abf(&bytes, options).unwrap();
+            assert!(
+                header.data.is_empty(),
+                "{name}: no samples decoded up front"
+            );
+            assert_eq!(blocks.len(), expected.len(), "{name}");
+            assert!(blocks == expected, "{name}: {options:?}");
+            assert_eq!(header.sweeps, whole.sweeps, "{name}");
+            assert_eq!(header.metadata, whole.metadata, "{name}");
+            assert_eq!(header.run_info(name), whole.run_info(name), "{name}");
+            assert_eq!(
+                header.import_metadata(name),
+                whole.import_metadata(name),
+                "{name}"
+            );
+        }
+        // A file cut inside its data section is refused from its header.
+        let start = data_section_start(&bytes).unwrap() as usize;
+        let cut = &bytes[..start + 10];
+        assert!(matches!(
+            streamed_abf(cut, &ImportOptions::default()),
+            Err(ImportError::Abf { .. })
+        ));
     }
 }
 
@@ -358,6 +436,13 @@ mod mutations {
                 format: Some(SourceFormat::Abf),
                 ..ImportOptions::default()
             }));
+            // The streamed import of the same bytes: an error or blocks, never a
+            // panic, and the whole file's blocks when both succeed.
+            let streamed = streamed_abf(&bytes, &ImportOptions::default());
+            if let (Ok((_, blocks)), Ok(whole)) = (&streamed, parse_abf(&bytes, "m.abf")) {
+                let expected: Vec<_> = whole.sample_blocks(DEFAULT_BLOCK).collect();
+                prop_assert!(blocks == &expected);
+            }
         }
     }
 }

@@ -8,9 +8,10 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use hybrot_recording::import::{
-    import, parse_channel_map, parse_truth_csv, ImportOptions, SourceFormat, DEFAULT_BLOCK,
+    abf, import, import_abf_header, parse_channel_map, parse_truth_csv, ImportError, ImportOptions,
+    Imported, SourceFormat, DEFAULT_BLOCK,
 };
-use hybrot_recording::{Record, RecordingWriter, WriterOptions};
+use hybrot_recording::{Record, RecordingWriter, SamplesRecord, WriterOptions};
 
 use crate::BadInput;
 
@@ -70,6 +71,43 @@ fn file_name(p: &Path) -> String {
         .unwrap_or_else(|| p.display().to_string())
 }
 
+/// An ABF file's header parsed from the bytes before its data section, with
+/// the file to read its samples from; `None` for a file that is not ABF (by
+/// `--format` or its magic) or whose header does not lie before its data.
+fn open_abf_header(
+    path: &Path,
+    source: &str,
+    options: &ImportOptions,
+) -> anyhow::Result<Option<(Imported, abf::AbfLayout, std::fs::File)>> {
+    use std::io::{Read, Seek};
+    let reading = || format!("reading {}", path.display());
+    let mut file = std::fs::File::open(path).with_context(reading)?;
+    let len = file.metadata().with_context(reading)?.len();
+    let mut head = Vec::new();
+    (&mut file)
+        .take(512)
+        .read_to_end(&mut head)
+        .with_context(reading)?;
+    let format = options
+        .format
+        .unwrap_or_else(|| SourceFormat::guess(source, &head));
+    let start = match abf::data_section_start(&head) {
+        Some(start) if format == SourceFormat::Abf && start > 0 && start <= len => start,
+        _ => return Ok(None),
+    };
+    let mut head = Vec::new();
+    file.rewind().with_context(reading)?;
+    (&mut file)
+        .take(start)
+        .read_to_end(&mut head)
+        .with_context(reading)?;
+    match import_abf_header(&head, len, source, options) {
+        Ok((imported, layout)) => Ok(Some((imported, layout, file))),
+        Err(ImportError::AbfHeaderAfterData { .. }) => Ok(None),
+        Err(e) => Err(BadInput(e.to_string()).into()),
+    }
+}
+
 pub fn run(args: &ImportArgs) -> anyhow::Result<ExitCode> {
     let channels = args
         .channels
@@ -77,8 +115,6 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<ExitCode> {
         .map(parse_channel_map)
         .transpose()
         .map_err(|e| BadInput(format!("--channels: {e}")))?;
-    let bytes =
-        std::fs::read(&args.file).with_context(|| format!("reading {}", args.file.display()))?;
     let source = file_name(&args.file);
     let options = ImportOptions {
         format: args.format.map(SourceFormat::from),
@@ -86,7 +122,20 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<ExitCode> {
         rate_hz: args.rate,
     };
     // Everything is parsed before --out is touched: bad input leaves no file.
-    let imported = import(&bytes, &source, &options).map_err(|e| BadInput(e.to_string()))?;
+    // An ABF file's header is parsed from the bytes before its data section and
+    // its samples are read block by block while writing, so memory does not
+    // grow with the file; a text file (or an ABF file whose header sections
+    // follow its data) is read whole.
+    let (imported, abf) = match open_abf_header(&args.file, &source, &options)? {
+        Some((imported, layout, file)) => (imported, Some((layout, file))),
+        None => {
+            let bytes = std::fs::read(&args.file)
+                .with_context(|| format!("reading {}", args.file.display()))?;
+            let imported =
+                import(&bytes, &source, &options).map_err(|e| BadInput(e.to_string()))?;
+            (imported, None)
+        }
+    };
     let truth = match &args.truth {
         Some(t) => {
             let text = std::fs::read(t).with_context(|| format!("reading {}", t.display()))?;
@@ -114,9 +163,27 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<ExitCode> {
     }
     writer.write_metadata("import", metadata)?;
     writer.write(&Record::RunInfo(imported.run_info(&source)), 0, 0)?;
+    let records: Box<dyn Iterator<Item = Result<SamplesRecord, ImportError>>> = match abf {
+        Some((layout, file)) => Box::new(imported.abf_blocks(
+            std::io::BufReader::new(file),
+            layout,
+            DEFAULT_BLOCK,
+            &source,
+        )),
+        None => Box::new(imported.sample_blocks(DEFAULT_BLOCK).map(Ok)),
+    };
     let mut blocks = 0u64;
     let mut samples = 0u64;
-    for block in imported.sample_blocks(DEFAULT_BLOCK) {
+    for block in records {
+        let block = match block {
+            Ok(block) => block,
+            Err(e) => {
+                // A file that cannot be read to its end leaves no recording.
+                drop(writer);
+                let _ = std::fs::remove_file(&args.out);
+                return Err(BadInput(e.to_string()).into());
+            }
+        };
         let t = block.t_acq_ns;
         blocks += 1;
         samples += u64::from(block.count);

@@ -19,6 +19,9 @@
 //! Every offset and length read from the file is checked against the file's size
 //! before it is used; the only allocations sized from the file are the sample
 //! arrays, after the data section has been found to lie inside the file.
+//! [`parse_abf_header`] reads the header alone (the bytes before the data
+//! section) and gives the data's [`AbfLayout`], so that a long file's samples can
+//! be decoded block by block ([`super::Imported::abf_blocks`]) instead of at once.
 
 use hybrot_algo::codes::CodeConversion;
 use std::collections::BTreeMap;
@@ -30,9 +33,13 @@ const BLOCK: u64 = 512;
 const MAX_CHANNELS: usize = 16;
 
 /// Bounds-checked little-endian reads that name the offset in their error.
+/// `data` is the file's first bytes (all of them, or its header before the data
+/// section when the samples are streamed); ranges are checked against the
+/// file's length `len`.
 struct Bytes<'a> {
     data: &'a [u8],
     file: &'a str,
+    len: u64,
 }
 
 impl<'a> Bytes<'a> {
@@ -44,21 +51,30 @@ impl<'a> Bytes<'a> {
         }
     }
 
-    fn slice(&self, offset: u64, len: u64, what: &str) -> Result<&'a [u8], ImportError> {
-        let end = offset.checked_add(len);
-        match end {
-            Some(end) if end <= self.data.len() as u64 => {
-                Ok(&self.data[offset as usize..end as usize])
-            }
+    /// That `len` bytes at `offset` lie inside the file.
+    fn check(&self, offset: u64, len: u64, what: &str) -> Result<u64, ImportError> {
+        match offset.checked_add(len) {
+            Some(end) if end <= self.len => Ok(end),
             _ => Err(self.err(
                 offset,
                 format!(
                     "{what}: {len} bytes at byte {offset} go past the end of the file \
                      ({} bytes)",
-                    self.data.len()
+                    self.len
                 ),
             )),
         }
+    }
+
+    fn slice(&self, offset: u64, len: u64, what: &str) -> Result<&'a [u8], ImportError> {
+        let end = self.check(offset, len, what)?;
+        if end > self.data.len() as u64 {
+            return Err(ImportError::AbfHeaderAfterData {
+                file: self.file.to_string(),
+                offset,
+            });
+        }
+        Ok(&self.data[offset as usize..end as usize])
     }
 
     fn array<const N: usize>(&self, offset: u64, what: &str) -> Result<[u8; N], ImportError> {
@@ -135,24 +151,122 @@ struct Header {
     metadata: BTreeMap<String, String>,
 }
 
-/// Reads an ABF 1.x or 2.x file (see the module docs).
+/// Reads an ABF 1.x or 2.x file (see the module docs), every sample decoded.
 pub fn parse_abf(data: &[u8], file: &str) -> Result<Imported, ImportError> {
-    let b = Bytes { data, file };
-    let magic = b.array::<4>(0, "file signature")?;
-    let header = match &magic {
-        b"ABF2" => header_v2(&b)?,
-        b"ABF " => header_v1(&b)?,
-        _ => {
-            return Err(b.err(
-                0,
-                format!(
-                    "not an ABF file (signature {:?})",
-                    String::from_utf8_lossy(&magic)
-                ),
-            ))
-        }
+    let b = Bytes {
+        data,
+        file,
+        len: data.len() as u64,
     };
-    build(&b, header)
+    let (mut imported, layout) = build(&b, header(&b)?)?;
+    let raw = b.slice(layout.data_start, layout.bytes(), "data section")?;
+    imported.data = (0..layout.decode.len())
+        .map(|_| Vec::with_capacity(layout.frames))
+        .collect();
+    layout.decode_frames(raw, &mut imported.data);
+    Ok(imported)
+}
+
+/// Where the data section of an ABF file starts, from its first bytes (`None`
+/// when they are too short or not ABF): the header lies before it.
+pub fn data_section_start(head: &[u8]) -> Option<u64> {
+    let at = |o: usize| head.get(o..o + 4).and_then(|b| b.try_into().ok());
+    match head.get(..4)? {
+        b"ABF2" => Some(u64::from(u32::from_le_bytes(at(76 + 16 * 10)?)) * BLOCK),
+        b"ABF " => Some(u64::try_from(i32::from_le_bytes(at(40)?)).ok()? * BLOCK),
+        _ => None,
+    }
+}
+
+/// An ABF file's header parsed from `head` (its first bytes, up to the data
+/// section at least) and the file's length: the recording with no samples in
+/// `data`, and where the samples are. [`ImportError::AbfHeaderAfterData`] when
+/// a header field lies past `head` (a file whose sections follow its data).
+pub fn parse_abf_header(
+    head: &[u8],
+    file_len: u64,
+    file: &str,
+) -> Result<(Imported, AbfLayout), ImportError> {
+    let b = Bytes {
+        data: head,
+        file,
+        len: file_len,
+    };
+    build(&b, header(&b)?)
+}
+
+fn header(b: &Bytes<'_>) -> Result<Header, ImportError> {
+    let magic = b.array::<4>(0, "file signature")?;
+    match &magic {
+        b"ABF2" => header_v2(b),
+        b"ABF " => header_v1(b),
+        _ => Err(b.err(
+            0,
+            format!(
+                "not an ABF file (signature {:?})",
+                String::from_utf8_lossy(&magic)
+            ),
+        )),
+    }
+}
+
+/// How a channel's points become values.
+#[derive(Debug, Clone, Copy)]
+enum Decode {
+    Float,
+    Code(CodeConversion),
+    Scaled(Scale),
+}
+
+/// Where an ABF file's samples lie and how each becomes a value: what
+/// [`parse_abf`] decodes at once and a streaming import frame by frame.
+#[derive(Debug, Clone)]
+pub struct AbfLayout {
+    /// Byte offset of the first frame.
+    pub data_start: u64,
+    /// Frames (one point per channel) that make whole sweeps.
+    pub frames: usize,
+    point_size: usize,
+    decode: Vec<Decode>,
+}
+
+impl AbfLayout {
+    /// Bytes of one frame.
+    pub fn frame_bytes(&self) -> usize {
+        self.point_size * self.decode.len()
+    }
+
+    /// Bytes of the frames used.
+    pub fn bytes(&self) -> u64 {
+        self.frames as u64 * self.frame_bytes() as u64
+    }
+
+    /// Channel `c`'s value in `frame` (one frame's bytes).
+    pub fn value(&self, frame: &[u8], c: usize) -> f32 {
+        let at = c * self.point_size;
+        match self.decode[c] {
+            Decode::Float => {
+                f32::from_le_bytes([frame[at], frame[at + 1], frame[at + 2], frame[at + 3]])
+            }
+            Decode::Code(conversion) => {
+                let raw = i16::from_le_bytes([frame[at], frame[at + 1]]);
+                conversion.volts((i32::from(raw) + 32768) as u32)
+            }
+            Decode::Scaled(s) => {
+                let raw = i16::from_le_bytes([frame[at], frame[at + 1]]);
+                (f64::from(raw) * s.gain + s.offset) as f32
+            }
+        }
+    }
+
+    /// Appends every whole frame of `raw` to the channels' arrays (one per channel).
+    fn decode_frames(&self, raw: &[u8], out: &mut [Vec<f32>]) {
+        for frame in raw.chunks_exact(self.frame_bytes()).take(self.frames) {
+            for (c, column) in out.iter_mut().enumerate() {
+                column.push(self.value(frame, c));
+            }
+        }
+    }
 }
 
 fn unsupported(b: &Bytes<'_>, reason: String) -> ImportError {
@@ -380,7 +494,7 @@ fn section(b: &Bytes<'_>, at: u64, name: &str) -> Result<(u64, u64, u64), Import
             format!("{name}: {count} entries of {size} bytes overflow"),
         )
     })?;
-    b.slice(start, total, name)?;
+    b.check(start, total, name)?;
     Ok((start, size, count))
 }
 
@@ -543,7 +657,7 @@ fn indexed_strings(b: &Bytes<'_>) -> Result<Vec<String>, ImportError> {
         .collect())
 }
 
-fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
+fn build(b: &Bytes<'_>, h: Header) -> Result<(Imported, AbfLayout), ImportError> {
     let n = h.names.len();
     if !(h.rate_hz.is_finite() && h.rate_hz > 0.0 && h.rate_hz <= super::MAX_RATE_HZ) {
         return Err(b.err(0, format!("sample rate {} Hz", h.rate_hz)));
@@ -562,7 +676,7 @@ fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
         .points
         .checked_mul(point_size)
         .ok_or_else(|| b.err(0, format!("{} data points overflow", h.points)))?;
-    let raw = b.slice(h.data_start, bytes_len, "data section")?;
+    b.check(h.data_start, bytes_len, "data section")?;
     if !h.points.is_multiple_of(n as u64) {
         return Err(b.err(
             h.data_start,
@@ -607,34 +721,25 @@ fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
                 .flatten()
         })
         .collect();
-    let mut data: Vec<Vec<f32>> = (0..n).map(|_| Vec::with_capacity(used)).collect();
-    let stride_bytes = n * point_size as usize;
-    for frame in raw.chunks_exact(stride_bytes).take(used) {
-        for (c, out) in data.iter_mut().enumerate() {
-            let at = c * point_size as usize;
-            let v = if h.data_format == 1 {
-                f64::from(f32::from_le_bytes([
-                    frame[at],
-                    frame[at + 1],
-                    frame[at + 2],
-                    frame[at + 3],
-                ]))
-            } else {
-                let raw = i16::from_le_bytes([frame[at], frame[at + 1]]);
-                match conversions[c] {
-                    Some(conversion) => {
-                        out.push(conversion.volts((i32::from(raw) + 32768) as u32));
-                        continue;
-                    }
-                    None => {
-                        let s = h.scales[c];
-                        f64::from(raw) * s.gain + s.offset
-                    }
-                }
-            };
-            out.push(v as f32);
-        }
-    }
+    let decode = (0..n)
+        .map(
+            |c| match (h.data_format, conversions.get(c).copied().flatten()) {
+                (1, _) => Ok(Decode::Float),
+                (_, Some(conversion)) => Ok(Decode::Code(conversion)),
+                (_, None) => h
+                    .scales
+                    .get(c)
+                    .map(|s| Decode::Scaled(*s))
+                    .ok_or_else(|| b.err(0, format!("channel {c} has no scaling"))),
+            },
+        )
+        .collect::<Result<Vec<Decode>, ImportError>>()?;
+    let layout = AbfLayout {
+        data_start: h.data_start,
+        frames: used,
+        point_size: point_size as usize,
+        decode,
+    };
     let mut metadata = h.metadata;
     metadata.insert("abf_version".into(), h.version.clone());
     metadata.insert("abf_operation_mode".into(), h.operation_mode.to_string());
@@ -668,14 +773,17 @@ fn build(b: &Bytes<'_>, h: Header) -> Result<Imported, ImportError> {
             conversion: conversions.get(i).copied().flatten(),
         });
     }
-    Ok(Imported {
-        format: SourceFormat::Abf,
-        sample_rate_hz: h.rate_hz,
-        channels,
-        data,
-        sweeps,
-        metadata,
-    })
+    Ok((
+        Imported {
+            format: SourceFormat::Abf,
+            sample_rate_hz: h.rate_hz,
+            channels,
+            data: Vec::new(),
+            sweeps,
+            metadata,
+        },
+        layout,
+    ))
 }
 
 #[cfg(test)]

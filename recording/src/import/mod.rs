@@ -45,6 +45,10 @@ pub enum ImportError {
         offset: u64,
         reason: String,
     },
+    /// A header field of an ABF file lies past the bytes read as its header
+    /// (before the data section): the file must be read whole.
+    #[error("{file}: byte {offset}: a header field lies after the data section")]
+    AbfHeaderAfterData { file: String, offset: u64 },
     /// A valid ABF file of a kind this reader does not handle.
     #[error("{file}: unsupported ABF file: {reason}")]
     AbfUnsupported { file: String, reason: String },
@@ -158,17 +162,7 @@ pub fn import(bytes: &[u8], file: &str, options: &ImportOptions) -> Result<Impor
         .format
         .unwrap_or_else(|| SourceFormat::guess(file, bytes));
     let imported = match format {
-        SourceFormat::Abf => {
-            let mut imported = abf::parse_abf(bytes, file)?;
-            if let Some(rate) = options.rate_hz {
-                imported.metadata.insert(
-                    "abf_sample_rate_hz".into(),
-                    imported.sample_rate_hz.to_string(),
-                );
-                imported.sample_rate_hz = rate;
-            }
-            imported
-        }
+        SourceFormat::Abf => with_abf_rate(abf::parse_abf(bytes, file)?, options),
         SourceFormat::Csv | SourceFormat::Dat => {
             let text_options = text::TextOptions {
                 delimiter: if format == SourceFormat::Dat {
@@ -192,6 +186,45 @@ pub fn import(bytes: &[u8], file: &str, options: &ImportOptions) -> Result<Impor
     }
 }
 
+/// `--rate` over an ABF header's rate (the header's kept in the metadata).
+fn with_abf_rate(mut imported: Imported, options: &ImportOptions) -> Imported {
+    if let Some(rate) = options.rate_hz {
+        imported.metadata.insert(
+            "abf_sample_rate_hz".into(),
+            imported.sample_rate_hz.to_string(),
+        );
+        imported.sample_rate_hz = rate;
+    }
+    imported
+}
+
+/// [`import`] of an ABF file from its header alone: `head` is the file's first
+/// bytes, up to its data section at least ([`abf::data_section_start`]),
+/// `file_len` its length. The samples are then read with
+/// [`Imported::abf_blocks`]. [`ImportError::AbfHeaderAfterData`] when the
+/// header does not lie before the data (read the file whole then).
+pub fn import_abf_header(
+    head: &[u8],
+    file_len: u64,
+    file: &str,
+    options: &ImportOptions,
+) -> Result<(Imported, abf::AbfLayout), ImportError> {
+    if let Some(rate) = options.rate_hz {
+        check_rate(rate).map_err(|reason| ImportError::Option {
+            file: file.to_string(),
+            option: "--rate".into(),
+            reason,
+        })?;
+    }
+    let (imported, layout) = abf::parse_abf_header(head, file_len, file)?;
+    let imported = with_abf_rate(imported, options);
+    let imported = match &options.channels {
+        Some(map) => imported.select_channels(map, file)?,
+        None => imported,
+    };
+    Ok((imported, layout))
+}
+
 fn check_rate(rate: f64) -> Result<(), String> {
     if rate.is_finite() && rate > 0.0 && rate <= MAX_RATE_HZ {
         Ok(())
@@ -199,6 +232,91 @@ fn check_rate(rate: f64) -> Result<(), String> {
         Err(format!(
             "a sample rate must be finite, > 0 and at most {MAX_RATE_HZ} Hz, found {rate}"
         ))
+    }
+}
+
+fn sample_time_ns(rate_hz: f64, sample: u64) -> u64 {
+    let t = (sample as f64 / rate_hz * 1e9).round();
+    if t.is_finite() && t >= 0.0 {
+        t as u64
+    } else {
+        0
+    }
+}
+
+/// An ABF file's `/acq/samples` records read block by block
+/// ([`Imported::abf_blocks`]).
+pub struct AbfBlocks<R> {
+    reader: R,
+    layout: abf::AbfLayout,
+    /// Each kept channel's position in the file's frames, and its name.
+    columns: Vec<(usize, String)>,
+    sweeps: Vec<Sweep>,
+    rate: f64,
+    block: usize,
+    sweep: usize,
+    /// Samples of the current sweep already given.
+    at: usize,
+    started: bool,
+    buf: Vec<u8>,
+    file: String,
+}
+
+impl<R: std::io::Read + std::io::Seek> Iterator for AbfBlocks<R> {
+    type Item = Result<SamplesRecord, ImportError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let read_error = |e: std::io::Error, file: &str| ImportError::Invalid {
+            file: file.to_string(),
+            reason: format!("reading the data section: {e}"),
+        };
+        if !self.started {
+            self.started = true;
+            if let Err(e) = self
+                .reader
+                .seek(std::io::SeekFrom::Start(self.layout.data_start))
+            {
+                self.sweep = self.sweeps.len();
+                return Some(Err(read_error(e, &self.file)));
+            }
+        }
+        // The sweeps' frames follow each other in the data section.
+        let sweep = loop {
+            let sweep = *self.sweeps.get(self.sweep)?;
+            if self.at < sweep.len {
+                break sweep;
+            }
+            self.sweep += 1;
+            self.at = 0;
+        };
+        let n = self.block.min(sweep.len - self.at);
+        let frame_bytes = self.layout.frame_bytes();
+        self.buf.resize(n * frame_bytes, 0);
+        if let Err(e) = self.reader.read_exact(&mut self.buf) {
+            self.sweep = self.sweeps.len();
+            return Some(Err(read_error(e, &self.file)));
+        }
+        let first = sweep.first_sample + self.at as u64;
+        self.at += n;
+        let channels = self
+            .columns
+            .iter()
+            .map(|(position, name)| {
+                let values = self
+                    .buf
+                    .chunks_exact(frame_bytes)
+                    .map(|frame| self.layout.value(frame, *position))
+                    .collect();
+                (name.clone(), values)
+            })
+            .collect();
+        Some(Ok(SamplesRecord {
+            first_sample: first,
+            count: u32::try_from(n).unwrap_or(u32::MAX),
+            t_first_ns: sample_time_ns(self.rate, first),
+            t_acq_ns: sample_time_ns(self.rate, first + n as u64 - 1),
+            channels,
+        }))
     }
 }
 
@@ -248,9 +366,12 @@ fn unique_name(name: &str, index: usize, taken: &[Channel]) -> String {
 }
 
 impl Imported {
-    /// Samples per channel, all sweeps together.
+    /// Samples per channel, all sweeps together (from the sweeps when the
+    /// samples are not in `data`: an ABF header read for streaming).
     pub fn samples_per_channel(&self) -> usize {
-        self.data.first().map_or(0, Vec::len)
+        self.data
+            .first()
+            .map_or_else(|| self.sweeps.iter().map(|s| s.len).sum(), Vec::len)
     }
 
     /// Keeps only the channels of `map` (name → source index), in its order, renamed.
@@ -277,7 +398,9 @@ impl Imported {
                     ),
                 });
             };
-            data.push(self.data[pos].clone());
+            if let Some(values) = self.data.get(pos) {
+                data.push(values.clone());
+            }
             let mut channel = self.channels[pos].clone();
             self.metadata
                 .insert(format!("channel.{name}.source_name"), channel.name.clone());
@@ -291,11 +414,36 @@ impl Imported {
 
     /// Acquisition time of a sample (ns from the first sample, at the sample rate).
     pub fn sample_time_ns(&self, sample: u64) -> u64 {
-        let t = (sample as f64 / self.sample_rate_hz * 1e9).round();
-        if t.is_finite() && t >= 0.0 {
-            t as u64
-        } else {
-            0
+        sample_time_ns(self.sample_rate_hz, sample)
+    }
+
+    /// [`Imported::sample_blocks`] of an ABF file whose header gave `self` and
+    /// `layout` ([`abf::parse_abf_header`]; `self.data` is empty), read from
+    /// `reader` (the file) one block at a time: the same records, in memory
+    /// for one block whatever the file's length.
+    pub fn abf_blocks<R: std::io::Read + std::io::Seek>(
+        &self,
+        reader: R,
+        layout: abf::AbfLayout,
+        block: usize,
+        file: &str,
+    ) -> AbfBlocks<R> {
+        AbfBlocks {
+            reader,
+            columns: self
+                .channels
+                .iter()
+                .map(|c| (c.source_index, c.name.clone()))
+                .collect(),
+            layout,
+            sweeps: self.sweeps.clone(),
+            rate: self.sample_rate_hz,
+            block: block.max(1),
+            sweep: 0,
+            at: 0,
+            started: false,
+            buf: Vec::new(),
+            file: file.to_string(),
         }
     }
 
