@@ -151,13 +151,7 @@ pub struct ImportOptions {
 
 /// Reads `bytes` (the whole file, named `file` in errors) as `options` say.
 pub fn import(bytes: &[u8], file: &str, options: &ImportOptions) -> Result<Imported, ImportError> {
-    if let Some(rate) = options.rate_hz {
-        check_rate(rate).map_err(|reason| ImportError::Option {
-            file: file.to_string(),
-            option: "--rate".into(),
-            reason,
-        })?;
-    }
+    check_rate_option(options, file)?;
     let format = options
         .format
         .unwrap_or_else(|| SourceFormat::guess(file, bytes));
@@ -180,10 +174,7 @@ pub fn import(bytes: &[u8], file: &str, options: &ImportOptions) -> Result<Impor
             table.into_imported(file, format, options.rate_hz)?
         }
     };
-    match &options.channels {
-        Some(map) => imported.select_channels(map, file),
-        None => Ok(imported),
-    }
+    selected(imported, options, file)
 }
 
 /// `--rate` over an ABF header's rate (the header's kept in the metadata).
@@ -209,20 +200,34 @@ pub fn import_abf_header(
     file: &str,
     options: &ImportOptions,
 ) -> Result<(Imported, abf::AbfLayout), ImportError> {
-    if let Some(rate) = options.rate_hz {
-        check_rate(rate).map_err(|reason| ImportError::Option {
+    check_rate_option(options, file)?;
+    let (imported, layout) = abf::parse_abf_header(head, file_len, file)?;
+    let imported = selected(with_abf_rate(imported, options), options, file)?;
+    Ok((imported, layout))
+}
+
+/// `--rate`, when given, is a rate a recording can have.
+fn check_rate_option(options: &ImportOptions, file: &str) -> Result<(), ImportError> {
+    match options.rate_hz {
+        Some(rate) => check_rate(rate).map_err(|reason| ImportError::Option {
             file: file.to_string(),
             option: "--rate".into(),
             reason,
-        })?;
+        }),
+        None => Ok(()),
     }
-    let (imported, layout) = abf::parse_abf_header(head, file_len, file)?;
-    let imported = with_abf_rate(imported, options);
-    let imported = match &options.channels {
-        Some(map) => imported.select_channels(map, file)?,
-        None => imported,
-    };
-    Ok((imported, layout))
+}
+
+/// The channels `--channels` keeps, when given.
+fn selected(
+    imported: Imported,
+    options: &ImportOptions,
+    file: &str,
+) -> Result<Imported, ImportError> {
+    match &options.channels {
+        Some(map) => imported.select_channels(map, file),
+        None => Ok(imported),
+    }
 }
 
 fn check_rate(rate: f64) -> Result<(), String> {
