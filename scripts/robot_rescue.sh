@@ -58,6 +58,20 @@ done
 python3 - "$out" "$secs" <<'PY'
 import json, sys
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+cdr = DecoderFactory()
+decoders = {}
+
+def decode(schema, channel, data):
+    # /robot/state is CDR (ros2msg schema), /inject/output JSON; older files
+    # hold /robot/state as JSON too.
+    if channel.message_encoding == "json":
+        return json.loads(data)
+    if channel.id not in decoders:
+        decoders[channel.id] = cdr.decoder_for("cdr", schema)
+    m = decoders[channel.id](data)
+    return {k: getattr(m, k) for k in m.__slots__}
 out, secs = sys.argv[1], float(sys.argv[2])
 print(f"{secs:.0f} s per run; falls = increments of /robot/state's `falls` counter")
 print("| policy | robot (rotation) | states | falls | falls per minute | longest walk (m) | largest tilt (deg) | rescue pulses |")
@@ -66,10 +80,10 @@ for policy in ["none", "robot-rescue"]:
     path = f"{out}/{policy}.mcap"
     robots, pulses = {}, 0
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(
+        for schema, channel, message in make_reader(f).iter_messages(
             topics=["/robot/state", "/inject/output"]
         ):
-            m = json.loads(message.data)
+            m = decode(schema, channel, message.data)
             if channel.topic == "/inject/output":
                 if m.get("reason") == "command" and m.get("current_na"):
                     pulses += 1

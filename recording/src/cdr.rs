@@ -55,6 +55,9 @@ impl Writer<'_> {
         let pad = (n - pos % n) % n;
         self.out.extend(std::iter::repeat_n(0u8, pad));
     }
+    pub(crate) fn bool(&mut self, v: bool) {
+        self.out.push(u8::from(v));
+    }
     pub(crate) fn u32(&mut self, v: u32) {
         self.align(4);
         self.out.extend_from_slice(&v.to_le_bytes());
@@ -153,6 +156,15 @@ impl<'a> Reader<'a> {
         let s = &self.buf[self.pos..self.pos + n];
         self.pos += n;
         Ok(s)
+    }
+    /// A bool: one byte, 0 or 1 (anything else is damage).
+    pub(crate) fn bool(&mut self) -> Result<bool, String> {
+        match self.take(1)? {
+            [0] => Ok(false),
+            [1] => Ok(true),
+            [b] => Err(format!("{b} at offset {} is not a bool", self.pos - 1)),
+            _ => Err("a bool takes one byte".into()),
+        }
     }
     pub(crate) fn u32(&mut self) -> Result<u32, String> {
         self.align(4)?;

@@ -59,6 +59,7 @@ mod error;
 pub mod import;
 mod reader;
 pub mod records;
+pub mod robot_cdr;
 pub mod segments;
 pub mod space;
 mod writer;

@@ -32,6 +32,7 @@ use crate::cdr::{decode_samples, decode_samples_block, SamplesBlock};
 use crate::codes::{decode_sample_codes, decode_sample_codes_block, SAMPLE_CODES_SCHEMA_NAME};
 use crate::error::RecordingError;
 use crate::records::*;
+use crate::robot_cdr;
 
 /// Everything decoded from one recording.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -500,6 +501,21 @@ impl State {
                     index,
                     reason,
                 })
+            }
+            ("cdr", RecordKind::Oscillators | RecordKind::Joints | RecordKind::RobotState) => {
+                let r = match kind {
+                    RecordKind::Oscillators => {
+                        robot_cdr::decode_oscillators(data).map(Record::Oscillators)
+                    }
+                    RecordKind::Joints => robot_cdr::decode_joints(data).map(Record::Joints),
+                    _ => robot_cdr::decode_robot_state(data).map(Record::RobotState),
+                };
+                r.map(Decoded::Record)
+                    .map_err(|reason| RecordingError::DecodeCdr {
+                        topic: topic(),
+                        index,
+                        reason,
+                    })
             }
             ("json", _) => Record::from_json(kind, data)
                 .map(|r| match r {

@@ -19,7 +19,15 @@ use crate::cdr::{encode_samples, SAMPLES_MSG_DEFINITION, SAMPLES_SCHEMA_NAME};
 use crate::codes::{encode_sample_codes, SAMPLE_CODES_MSG_DEFINITION, SAMPLE_CODES_SCHEMA_NAME};
 use crate::error::RecordingError;
 use crate::records::{health_topic_stage, Record};
+use crate::robot_cdr;
 use hybrot_algo::codes::CodeConversion;
+
+/// The zstd level of every chunk. Level 1 against zstd's default 3, measured
+/// on 2026-12-25 (docs/performance.md, "Replay speed"): the recorder's CPU in a
+/// 10-minute replay at `max` 0.74 s against 1.44 s, the file 7.5 % larger
+/// (synthetic noise); a live config/model.toml minute 1.3 % larger. The
+/// samples' codes are mostly noise, which no level compresses much.
+pub const ZSTD_LEVEL: u32 = 1;
 
 /// Chunk compression: the one type, which the configuration's
 /// `record.compression` resolves to by [`Compression::name`].
@@ -191,7 +199,8 @@ impl RecordingWriter {
             .disable_seeking(true)
             // zstd would otherwise start one worker thread per physical core,
             // which would compete with the pinned real-time stages.
-            .compression_threads(0);
+            .compression_threads(0)
+            .compression_level(ZSTD_LEVEL);
         let mut writer = Writer::with_options(BufWriter::new(file), write_options)?;
         writer.write_metadata(&Metadata {
             name: "hybrot".into(),
@@ -243,17 +252,43 @@ impl RecordingWriter {
             topic: topic.to_string(),
             reason,
         };
-        let cdr = match record {
+        // The schema's name and how to build its definition (built only when
+        // the channel is new).
+        let cdr: Option<(&str, fn() -> String)> = match record {
             Record::Samples(r) if self.sample_encoding == SampleEncoding::Cdr => {
                 encode_samples(r, &mut self.buf).map_err(encode_error)?;
-                Some((SAMPLES_SCHEMA_NAME, SAMPLES_MSG_DEFINITION))
+                Some((SAMPLES_SCHEMA_NAME, || SAMPLES_MSG_DEFINITION.to_string()))
             }
             Record::Samples(r) if self.sample_encoding == SampleEncoding::Codes => {
                 let written =
                     encode_sample_codes(r, &self.conversions, &mut self.scratch, &mut self.buf)
                         .map_err(encode_error)?;
                 self.channels_as_values += written.as_values as u64;
-                Some((SAMPLE_CODES_SCHEMA_NAME, SAMPLE_CODES_MSG_DEFINITION))
+                Some((SAMPLE_CODES_SCHEMA_NAME, || {
+                    SAMPLE_CODES_MSG_DEFINITION.to_string()
+                }))
+            }
+            // The robot's topics come at the control rate: CDR, not JSON.
+            Record::Oscillators(r) => {
+                robot_cdr::encode_oscillators(r, &mut self.buf).map_err(encode_error)?;
+                Some((
+                    robot_cdr::OSCILLATORS_SCHEMA_NAME,
+                    robot_cdr::oscillators_msg_definition,
+                ))
+            }
+            Record::Joints(r) => {
+                robot_cdr::encode_joints(r, &mut self.buf).map_err(encode_error)?;
+                Some((
+                    robot_cdr::JOINTS_SCHEMA_NAME,
+                    robot_cdr::joints_msg_definition,
+                ))
+            }
+            Record::RobotState(r) => {
+                robot_cdr::encode_robot_state(r, &mut self.buf).map_err(encode_error)?;
+                Some((
+                    robot_cdr::ROBOT_STATE_SCHEMA_NAME,
+                    robot_cdr::robot_state_msg_definition,
+                ))
             }
             _ => {
                 record
@@ -281,7 +316,7 @@ impl RecordingWriter {
                 let (schema_id, encoding) = if let Some((name, definition)) = cdr {
                     let id = self
                         .writer
-                        .add_schema(name, "ros2msg", definition.as_bytes())?;
+                        .add_schema(name, "ros2msg", definition().as_bytes())?;
                     (id, "cdr")
                 } else {
                     let schema = serde_json::to_vec(&kind.json_schema()).map_err(|source| {

@@ -388,11 +388,28 @@ fn round_trip_both_compressions_and_sample_encodings() {
         };
         assert_eq!(channel_encoding(&path, TOPIC_SAMPLES, schema), encoding);
         assert_eq!(channel_encoding(&path, TOPIC_EVENTS, ""), "json");
+        // The robot's topics are CDR whatever the sample encoding.
+        for (topic, schema) in [
+            (
+                TOPIC_OSCILLATORS,
+                hybrot_recording::robot_cdr::OSCILLATORS_SCHEMA_NAME,
+            ),
+            (
+                TOPIC_JOINTS,
+                hybrot_recording::robot_cdr::JOINTS_SCHEMA_NAME,
+            ),
+            (
+                TOPIC_ROBOT_STATE,
+                hybrot_recording::robot_cdr::ROBOT_STATE_SCHEMA_NAME,
+            ),
+        ] {
+            assert_eq!(channel_encoding(&path, topic, schema), "cdr", "{topic}");
+        }
     }
 }
 
 /// The message encoding of `topic`'s channel, read with the mcap crate.
-fn channel_encoding(path: &Path, topic: &str, samples_schema: &str) -> String {
+fn channel_encoding(path: &Path, topic: &str, cdr_schema: &str) -> String {
     let bytes = std::fs::read(path).expect("read");
     let summary = mcap::Summary::read(&bytes)
         .expect("summary")
@@ -402,10 +419,10 @@ fn channel_encoding(path: &Path, topic: &str, samples_schema: &str) -> String {
         .values()
         .find(|c| c.topic == topic)
         .expect("channel");
-    if topic == TOPIC_SAMPLES && channel.message_encoding == "cdr" {
+    if channel.message_encoding == "cdr" {
         let schema = channel.schema.as_ref().expect("schema");
         assert_eq!(schema.encoding, "ros2msg");
-        assert_eq!(schema.name, samples_schema);
+        assert_eq!(schema.name, cdr_schema);
     }
     channel.message_encoding.clone()
 }

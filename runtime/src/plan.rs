@@ -145,6 +145,13 @@ impl Launch {
     pub fn replay_env(&self) -> Option<String> {
         self.replay.as_ref().map(|r| r.clock.to_env())
     }
+
+    /// The value of [`crate::replay::REPLAY_POLL_ENV`]: the stages' poll
+    /// period in µs in a replay at `max`, else `None` (then unset).
+    pub fn replay_poll_env(&self) -> Option<String> {
+        let speed: crate::replay::ReplaySpeed = self.replay.as_ref()?.speed.parse().ok()?;
+        speed.poll().map(|p| p.as_micros().to_string())
+    }
 }
 
 /// The order to stop `started` stages in (indices into it): they were
@@ -240,6 +247,7 @@ mod tests {
             "--config /c.toml --classifier mlp --output /r.mcap --continue"
         );
         assert_eq!(launch.replay_env(), None);
+        assert_eq!(launch.replay_poll_env(), None);
         launch.replay = Some(ReplayLaunch {
             file: "/in.mcap".into(),
             speed: "max".into(),
@@ -254,5 +262,14 @@ mod tests {
         assert!(text(launch.arguments(Stage::Record, 0))
             .ends_with("--output /r.mcap --replay-of /in.mcap --replay-speed max"));
         assert!(launch.replay_env().is_some());
+        assert_eq!(launch.replay_poll_env().as_deref(), Some("1000"));
+        if let Some(r) = &mut launch.replay {
+            r.speed = "1".into();
+        }
+        assert_eq!(
+            launch.replay_poll_env(),
+            None,
+            "a paced replay is woken per message"
+        );
     }
 }

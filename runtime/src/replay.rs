@@ -12,9 +12,22 @@
 //!   simulated card's output register (replay is open loop).
 
 use std::sync::OnceLock;
+use std::time::Duration;
 
 /// `<origin_sample>:<period_ns>` in every stage of a replay; absent live.
 pub const REPLAY_ENV: &str = "HYBROT_REPLAY";
+
+/// Microseconds between polls of a stage's inputs in a replay at `max`
+/// ([`ReplaySpeed::poll`]); absent otherwise.
+pub const REPLAY_POLL_ENV: &str = "HYBROT_REPLAY_POLL_US";
+
+/// How often the stages of a replay at `max` look at their inputs. Woken per
+/// message, every stage slept and woke once per 64-sample block: 94,000 futex
+/// round trips per stage for 10 minutes at 10 kHz, two thirds of the replay's
+/// CPU in the kernel (docs/performance.md, "Replay speed"). Polling lets a
+/// stage take what piled up at once: at 1 ms a stage drains about 150 blocks a
+/// look at 1,000x, well inside the 4,096-block buffers.
+pub const MAX_SPEED_POLL: Duration = Duration::from_millis(1);
 
 /// Sample time: sample `i` is at `(i - origin_sample) * period_ns`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,6 +80,23 @@ pub fn replay_clock() -> Option<SampleClock> {
     })
 }
 
+/// The poll period of this process's stages: `Some` only in a replay at `max`
+/// ([`REPLAY_POLL_ENV`] set by the supervisor). Read once.
+pub fn replay_poll() -> Option<Duration> {
+    static POLL: OnceLock<Option<Duration>> = OnceLock::new();
+    *POLL.get_or_init(|| {
+        replay_clock()?;
+        let text = std::env::var(REPLAY_POLL_ENV).ok()?;
+        match text.trim().parse::<u64>() {
+            Ok(us) if us > 0 => Some(Duration::from_micros(us)),
+            _ => {
+                tracing::warn!("{REPLAY_POLL_ENV}={text:?} is not a number of µs > 0; ignored");
+                None
+            }
+        }
+    })
+}
+
 /// How fast a replay feeds its samples: at the recording's pace times a
 /// factor, or as fast as the pipeline takes them (`max`, back-pressure only).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -82,6 +112,19 @@ impl ReplaySpeed {
         match self {
             ReplaySpeed::Max => None,
             ReplaySpeed::Times(f) => Some(start_ns.saturating_add((t_ns as f64 / f) as u64)),
+        }
+    }
+}
+
+impl ReplaySpeed {
+    /// How often the stages poll their inputs at this speed: at `max` every
+    /// [`MAX_SPEED_POLL`] (throughput counts, latency is queueing anyway);
+    /// at a paced speed they are woken per message, as live, so the replay's
+    /// latencies are the pipeline's.
+    pub fn poll(self) -> Option<Duration> {
+        match self {
+            ReplaySpeed::Max => Some(MAX_SPEED_POLL),
+            ReplaySpeed::Times(_) => None,
         }
     }
 }
@@ -126,6 +169,8 @@ mod tests {
         assert_eq!(ReplaySpeed::Max.due_ns(5, 1_000), None);
         assert_eq!(ReplaySpeed::Times(1.0).due_ns(5, 1_000), Some(1_005));
         assert_eq!(ReplaySpeed::Times(10.0).due_ns(5, 1_000), Some(105));
+        assert_eq!(ReplaySpeed::Max.poll(), Some(MAX_SPEED_POLL));
+        assert_eq!(ReplaySpeed::Times(1e6).poll(), None);
     }
 
     #[test]

@@ -369,9 +369,20 @@ pub fn run_loop(
     bells: &[&Doorbell],
     step: impl FnMut(u64) -> anyhow::Result<Next>,
 ) -> anyhow::Result<()> {
-    let result = loop_until_stopped(waiting, bells, step);
+    let result = loop_until_stopped(batched(waiting, crate::replay::replay_poll()), bells, step);
     crate::notify::stopping();
     result
+}
+
+/// How a stage waits, given the replay's poll period (`Some` only in a replay
+/// at `max`): there every stage polls at that period instead of being woken
+/// (or spinning) per message; a stage that polls more slowly keeps its period.
+fn batched(waiting: Waiting, replay_poll: Option<Duration>) -> Waiting {
+    match (waiting, replay_poll) {
+        (Waiting::Poll(own), Some(p)) => Waiting::Poll(own.max(p)),
+        (_, Some(p)) => Waiting::Poll(p),
+        (w, None) => w,
+    }
 }
 
 fn loop_until_stopped(
@@ -429,6 +440,21 @@ fn loop_until_stopped(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_replay_at_max_polls_and_every_other_run_waits_as_configured() {
+        let ms = Duration::from_millis;
+        for w in [Waiting::Event, Waiting::Spin, Waiting::Poll(ms(5))] {
+            assert_eq!(batched(w, None), w);
+        }
+        assert_eq!(batched(Waiting::Event, Some(ms(1))), Waiting::Poll(ms(1)));
+        assert_eq!(batched(Waiting::Spin, Some(ms(1))), Waiting::Poll(ms(1)));
+        // The recorder's own 5 ms stays.
+        assert_eq!(
+            batched(Waiting::Poll(ms(5)), Some(ms(1))),
+            Waiting::Poll(ms(5))
+        );
+    }
 
     #[test]
     fn repeat_filter_takes_each_origin_once_in_order() {

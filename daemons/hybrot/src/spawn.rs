@@ -9,7 +9,7 @@ use anyhow::{bail, Context};
 use hybrot_ipc_schema::Stage;
 use hybrot_runtime::ipc::{PREFIX_ENV, ROOT_ENV};
 use hybrot_runtime::plan::Launch;
-use hybrot_runtime::replay::REPLAY_ENV;
+use hybrot_runtime::replay::{REPLAY_ENV, REPLAY_POLL_ENV};
 use hybrot_runtime::stage::RESTARTS_ENV;
 
 /// Where the stage binaries are: beside this executable (cargo puts every
@@ -42,6 +42,11 @@ pub fn stage_process(
         // Every stage of a replay: blocking delivery and the sample clock.
         Some(clock) => cmd.env(REPLAY_ENV, clock),
         None => cmd.env_remove(REPLAY_ENV),
+    };
+    match launch.replay_poll_env() {
+        // At `max` the stages poll instead of being woken per message.
+        Some(us) => cmd.env(REPLAY_POLL_ENV, us),
+        None => cmd.env_remove(REPLAY_POLL_ENV),
     };
     // `hybrot up` run as a service is the one process its manager watches: a
     // stage must not answer for it (READY from a stage is not the pipeline's).
