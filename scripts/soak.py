@@ -66,8 +66,20 @@ def stage_pids(prefix):
     return pids
 
 
+def newest_segment(base):
+    """The run's last segment: run.mcap, then run.1.mcap, run.2.mcap, ... (a recorder
+    restarted, or `[record] segment_mb` / `segment_minutes`, starts the next)."""
+    stem, ext = os.path.splitext(base)
+    newest, n = base, 1
+    while os.path.exists(f"{stem}.{n}{ext}"):
+        newest, n = f"{stem}.{n}{ext}", n + 1
+    return newest
+
+
 def last_health(mcap_path):
-    """The last health report of each stage in the recording."""
+    """The last health report of each stage in the run (its newest segment: the
+    health counters count from each stage's start)."""
+    mcap_path = newest_segment(mcap_path)
     try:
         from mcap.reader import make_reader
     except ImportError:

@@ -22,6 +22,9 @@ use crate::records::{health_topic_stage, Record};
 use crate::robot_cdr;
 use hybrot_algo::codes::CodeConversion;
 
+/// A CDR topic's schema: its name, and how to build its `ros2msg` definition.
+type CdrSchema = (&'static str, fn() -> String);
+
 /// The zstd level of every chunk. Level 1 against zstd's default 3, measured
 /// on 2026-12-25 (docs/performance.md, "Replay speed"): the recorder's CPU in a
 /// 10-minute replay at `max` 0.74 s against 1.44 s, the file 7.5 % larger
@@ -254,7 +257,7 @@ impl RecordingWriter {
         };
         // The schema's name and how to build its definition (built only when
         // the channel is new).
-        let cdr: Option<(&str, fn() -> String)> = match record {
+        let cdr: Option<CdrSchema> = match record {
             Record::Samples(r) if self.sample_encoding == SampleEncoding::Cdr => {
                 encode_samples(r, &mut self.buf).map_err(encode_error)?;
                 Some((SAMPLES_SCHEMA_NAME, || SAMPLES_MSG_DEFINITION.to_string()))
