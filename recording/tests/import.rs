@@ -16,7 +16,8 @@ use std::process::Command;
 
 use hybrot_recording::import::{
     abf::{data_section_start, parse_abf},
-    import, import_abf_header, ImportError, ImportOptions, SourceFormat, DEFAULT_BLOCK,
+    import, import_abf_header, import_text_header, ImportError, ImportOptions, SourceFormat,
+    DEFAULT_BLOCK,
 };
 use hybrot_recording::read_recording_strict;
 
@@ -229,6 +230,170 @@ fn streamed_abf_blocks_are_the_whole_files_blocks() {
             streamed_abf(cut, &ImportOptions::default()),
             Err(ImportError::Abf { .. })
         ));
+    }
+}
+
+/// A text import read the streamed way: a first pass (two when column 0 may
+/// be time) for the header and row count, then the blocks, from `bytes`
+/// opened afresh each time as a file would be.
+fn streamed_text(
+    bytes: &[u8],
+    format: SourceFormat,
+    options: &ImportOptions,
+    block: usize,
+) -> Result<
+    (
+        hybrot_recording::import::Imported,
+        Vec<hybrot_recording::SamplesRecord>,
+        usize,
+    ),
+    ImportError,
+> {
+    let mut opened = 0;
+    let (imported, layout) = import_text_header(
+        || {
+            opened += 1;
+            Ok(std::io::BufReader::with_capacity(
+                64,
+                std::io::Cursor::new(bytes),
+            ))
+        },
+        format,
+        "t.csv",
+        options,
+    )?;
+    let blocks = imported
+        .text_blocks(std::io::Cursor::new(bytes), &layout, block, "t.csv")
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((imported, blocks, opened))
+}
+
+/// The streamed import of `bytes` is the whole-file import: the same
+/// recording, the same blocks, or the same error.
+fn assert_streamed_text_is_whole(bytes: &[u8], format: SourceFormat, options: &ImportOptions) {
+    let whole_options = ImportOptions {
+        format: Some(format),
+        ..options.clone()
+    };
+    let whole = import(bytes, "t.csv", &whole_options);
+    for block in [1, 7, DEFAULT_BLOCK] {
+        let streamed = streamed_text(bytes, format, options, block);
+        match (&whole, streamed) {
+            (Ok(whole), Ok((header, blocks, opened))) => {
+                assert!(header.data.is_empty(), "no samples kept up front");
+                assert!(opened <= 2, "{opened} passes");
+                let expected: Vec<_> = whole.sample_blocks(block).collect();
+                assert_eq!(blocks.len(), expected.len());
+                assert!(blocks == expected, "{options:?}, block {block}");
+                assert_eq!(header.channels, whole.channels);
+                assert_eq!(header.sweeps, whole.sweeps);
+                assert_eq!(header.metadata, whole.metadata);
+                assert_eq!(header.sample_rate_hz, whole.sample_rate_hz);
+                assert_eq!(header.run_info("t.csv"), whole.run_info("t.csv"));
+                assert_eq!(
+                    header.import_metadata("t.csv"),
+                    whole.import_metadata("t.csv")
+                );
+            }
+            (Err(w), Err(s)) => assert_eq!(w.to_string(), s.to_string()),
+            (w, s) => panic!(
+                "whole {:?} but streamed {:?}",
+                w.as_ref().map(|_| "ok"),
+                s.map(|_| "ok")
+            ),
+        }
+    }
+}
+
+#[test]
+fn streamed_text_is_the_whole_files_import_and_errors() {
+    let rate = ImportOptions {
+        rate_hz: Some(10_000.0),
+        ..ImportOptions::default()
+    };
+    let cases: &[(&[u8], SourceFormat, &ImportOptions)] = &[
+        // Header with units, a named time column in ms, CRLF, comments, blanks.
+        (
+            b"# exported\r\ntime_ms,Vm (mV),I [pA]\r\n0,1.5,2\r\n\r\n0.1,-1,3\r\n% note\r\n0.2,4e-3,\"5\"\r\n",
+            SourceFormat::Csv,
+            &ImportOptions::default(),
+        ),
+        // No header, a uniform first column from one step: time.
+        (b"0.001 1\n0.002 2\n0.003 3\n0.004 4\n", SourceFormat::Csv, &ImportOptions::default()),
+        // No header, not uniform: every column is data, so the rate is needed.
+        (b"0 1\n0.5 2\n0.6 3\n", SourceFormat::Csv, &rate),
+        (b"0 1\n0.5 2\n0.6 3\n", SourceFormat::Csv, &ImportOptions::default()),
+        // .dat: whitespace, never a header; a BOM; no newline at the end.
+        ("\u{feff}1 2 3\n4 5 6".as_bytes(), SourceFormat::Dat, &rate),
+        // Semicolons with decimal commas; --channels reordered and renamed.
+        (
+            b"a;b;c\n1,5;2;3\n4;5,25;6\n",
+            SourceFormat::Csv,
+            &ImportOptions {
+                channels: Some(vec![("z".into(), 2), ("x".into(), 0)]),
+                rate_hz: Some(2000.0),
+                ..ImportOptions::default()
+            },
+        ),
+        // Errors, at the same line and column either way.
+        (b"t,v\n0,1\n0.1,2\n0.5,3\n", SourceFormat::Csv, &ImportOptions::default()),
+        (b"t,v\n0,1\n", SourceFormat::Csv, &ImportOptions::default()),
+        (b"t,v\n0,1\n0,2\n", SourceFormat::Csv, &ImportOptions::default()),
+        (b"a,b\n1,2\n3\n", SourceFormat::Csv, &rate),
+        (b"a,b\n1,2\n3,x\n", SourceFormat::Csv, &rate),
+        (b"a,b\n1,2\n3,\n", SourceFormat::Csv, &rate),
+        (b"a,b\n1,\xff\n", SourceFormat::Csv, &rate),
+        (b"\xef\xbb\xbfa,\xc3\n", SourceFormat::Csv, &rate),
+        (b"a,b\n", SourceFormat::Csv, &rate),
+        (b"# only\n\n", SourceFormat::Csv, &rate),
+        (b"", SourceFormat::Csv, &rate),
+        (b"time,v\n0,1\n1,2\n", SourceFormat::Csv, &ImportOptions { rate_hz: Some(-1.0), ..ImportOptions::default() }),
+        (b"time\n0\n1\n", SourceFormat::Csv, &ImportOptions::default()),
+        (
+            b"a,b\n1,2\n",
+            SourceFormat::Csv,
+            &ImportOptions {
+                channels: Some(vec![("z".into(), 5)]),
+                rate_hz: Some(100.0),
+                ..ImportOptions::default()
+            },
+        ),
+    ];
+    for (bytes, format, options) in cases {
+        assert_streamed_text_is_whole(bytes, *format, options);
+    }
+}
+
+#[test]
+#[ignore = "needs ../shared/data (beside the checkout): cargo test -- --include-ignored"]
+fn streamed_text_is_the_whole_import_of_every_shared_text_file() {
+    let rate = ImportOptions {
+        rate_hz: Some(10_000.0),
+        ..ImportOptions::default()
+    };
+    for (name, format) in [
+        (GNB_CSV, SourceFormat::Csv),
+        ("gnb-interplay/example_sync_exp1.csv", SourceFormat::Csv),
+        (
+            "gnb-burst-reset/intervals_two_cycles.csv",
+            SourceFormat::Dat,
+        ),
+        (
+            "gnb-burst-reset/intervals_two_cycles.csv",
+            SourceFormat::Csv,
+        ),
+        (
+            "gnb-burst-reset/derived_sim_noIext_cycles.csv",
+            SourceFormat::Csv,
+        ),
+    ] {
+        let bytes = std::fs::read(shared(name)).unwrap();
+        assert_streamed_text_is_whole(&bytes, format, &rate);
+        // The real file imports (not only agrees on an error).
+        assert!(
+            streamed_text(&bytes, format, &rate, DEFAULT_BLOCK).is_ok(),
+            "{name} as {format:?}"
+        );
     }
 }
 

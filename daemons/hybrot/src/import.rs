@@ -8,8 +8,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use hybrot_recording::import::{
-    abf, import, import_abf_header, parse_channel_map, parse_truth_csv, ImportError, ImportOptions,
-    Imported, SourceFormat, DEFAULT_BLOCK,
+    abf, import, import_abf_header, import_text_header, parse_channel_map, parse_truth_csv, text,
+    ImportError, ImportOptions, Imported, SourceFormat, DEFAULT_BLOCK,
 };
 use hybrot_recording::{Record, RecordingWriter, SamplesRecord, WriterOptions};
 
@@ -108,6 +108,44 @@ fn open_abf_header(
     }
 }
 
+/// How the samples of the file being imported are read while writing.
+enum Streamed {
+    /// From the ABF file, block by block after its header.
+    Abf(abf::AbfLayout, std::fs::File),
+    /// From the text file, row by row after its first pass.
+    Text(text::TextLayout),
+    /// From the whole file, read before.
+    No,
+}
+
+fn open_text(path: &Path) -> std::io::Result<std::io::BufReader<std::fs::File>> {
+    Ok(std::io::BufReader::with_capacity(
+        1 << 16,
+        std::fs::File::open(path)?,
+    ))
+}
+
+/// The file's format when it is text (CSV or `.dat`, by `--format` or its name
+/// and first bytes), else `None`.
+fn text_format(
+    path: &Path,
+    source: &str,
+    options: &ImportOptions,
+) -> anyhow::Result<Option<SourceFormat>> {
+    use std::io::Read;
+    let format = match options.format {
+        Some(f) => f,
+        None => {
+            let mut head = Vec::new();
+            std::fs::File::open(path)
+                .and_then(|f| f.take(512).read_to_end(&mut head))
+                .with_context(|| format!("reading {}", path.display()))?;
+            SourceFormat::guess(source, &head)
+        }
+    };
+    Ok(matches!(format, SourceFormat::Csv | SourceFormat::Dat).then_some(format))
+}
+
 pub fn run(args: &ImportArgs) -> anyhow::Result<ExitCode> {
     let channels = args
         .channels
@@ -122,19 +160,28 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<ExitCode> {
         rate_hz: args.rate,
     };
     // Everything is parsed before --out is touched: bad input leaves no file.
-    // An ABF file's header is parsed from the bytes before its data section and
-    // its samples are read block by block while writing, so memory does not
-    // grow with the file; a text file (or an ABF file whose header sections
-    // follow its data) is read whole.
-    let (imported, abf) = match open_abf_header(&args.file, &source, &options)? {
-        Some((imported, layout, file)) => (imported, Some((layout, file))),
-        None => {
-            let bytes = std::fs::read(&args.file)
-                .with_context(|| format!("reading {}", args.file.display()))?;
-            let imported =
-                import(&bytes, &source, &options).map_err(|e| BadInput(e.to_string()))?;
-            (imported, None)
-        }
+    // An ABF file's header is parsed from the bytes before its data section, a
+    // text file is read through once (twice when column 0 may be time) without
+    // keeping its rows; then the samples are read block by block while writing,
+    // so memory does not grow with the file. Only an ABF file whose header
+    // sections follow its data is read whole.
+    let (imported, streamed) = match open_abf_header(&args.file, &source, &options)? {
+        Some((imported, layout, file)) => (imported, Streamed::Abf(layout, file)),
+        None => match text_format(&args.file, &source, &options)? {
+            Some(format) => {
+                let (imported, layout) =
+                    import_text_header(|| open_text(&args.file), format, &source, &options)
+                        .map_err(|e| BadInput(e.to_string()))?;
+                (imported, Streamed::Text(layout))
+            }
+            None => {
+                let bytes = std::fs::read(&args.file)
+                    .with_context(|| format!("reading {}", args.file.display()))?;
+                let imported =
+                    import(&bytes, &source, &options).map_err(|e| BadInput(e.to_string()))?;
+                (imported, Streamed::No)
+            }
+        },
     };
     let truth = match &args.truth {
         Some(t) => {
@@ -163,14 +210,20 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<ExitCode> {
     }
     writer.write_metadata("import", metadata)?;
     writer.write(&Record::RunInfo(imported.run_info(&source)), 0, 0)?;
-    let records: Box<dyn Iterator<Item = Result<SamplesRecord, ImportError>>> = match abf {
-        Some((layout, file)) => Box::new(imported.abf_blocks(
+    let records: Box<dyn Iterator<Item = Result<SamplesRecord, ImportError>>> = match streamed {
+        Streamed::Abf(layout, file) => Box::new(imported.abf_blocks(
             std::io::BufReader::new(file),
             layout,
             DEFAULT_BLOCK,
             &source,
         )),
-        None => Box::new(imported.sample_blocks(DEFAULT_BLOCK).map(Ok)),
+        Streamed::Text(layout) => Box::new(imported.text_blocks(
+            open_text(&args.file).with_context(|| format!("reading {}", args.file.display()))?,
+            &layout,
+            DEFAULT_BLOCK,
+            &source,
+        )),
+        Streamed::No => Box::new(imported.sample_blocks(DEFAULT_BLOCK).map(Ok)),
     };
     let mut blocks = 0u64;
     let mut samples = 0u64;

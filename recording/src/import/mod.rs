@@ -158,19 +158,7 @@ pub fn import(bytes: &[u8], file: &str, options: &ImportOptions) -> Result<Impor
     let imported = match format {
         SourceFormat::Abf => with_abf_rate(abf::parse_abf(bytes, file)?, options),
         SourceFormat::Csv | SourceFormat::Dat => {
-            let text_options = text::TextOptions {
-                delimiter: if format == SourceFormat::Dat {
-                    Some(text::Delimiter::Whitespace)
-                } else {
-                    None
-                },
-                header: if format == SourceFormat::Dat {
-                    text::HeaderMode::Never
-                } else {
-                    text::HeaderMode::Auto
-                },
-            };
-            let table = text::parse_text(bytes, file, &text_options)?;
+            let table = text::parse_text(bytes, file, &text_options(format))?;
             table.into_imported(file, format, options.rate_hz)?
         }
     };
@@ -204,6 +192,36 @@ pub fn import_abf_header(
     let (imported, layout) = abf::parse_abf_header(head, file_len, file)?;
     let imported = selected(with_abf_rate(imported, options), options, file)?;
     Ok((imported, layout))
+}
+
+/// How a text file of `format` (CSV or `.dat`) is read.
+fn text_options(format: SourceFormat) -> text::TextOptions {
+    let dat = format == SourceFormat::Dat;
+    text::TextOptions {
+        delimiter: dat.then_some(text::Delimiter::Whitespace),
+        header: if dat {
+            text::HeaderMode::Never
+        } else {
+            text::HeaderMode::Auto
+        },
+    }
+}
+
+/// [`import`] of a text file (CSV or `.dat`, by `format`) read through without
+/// keeping its rows: `open` opens it from its start (once, or twice when column 0
+/// may be time, [`text::scan_text`]). The samples are then read with
+/// [`Imported::text_blocks`]; memory does not grow with the file. The same
+/// recording and the same errors as [`import`] of the whole file.
+pub fn import_text_header<R: std::io::BufRead>(
+    open: impl FnMut() -> std::io::Result<R>,
+    format: SourceFormat,
+    file: &str,
+    options: &ImportOptions,
+) -> Result<(Imported, text::TextLayout), ImportError> {
+    check_rate_option(options, file)?;
+    let layout = text::scan_text(open, file, &text_options(format))?;
+    let imported = layout.header_only(file, format, options.rate_hz)?;
+    Ok((selected(imported, options, file)?, layout))
 }
 
 /// `--rate`, when given, is a rate a recording can have.
@@ -450,6 +468,30 @@ impl Imported {
             buf: Vec::new(),
             file: file.to_string(),
         }
+    }
+
+    /// [`Imported::sample_blocks`] of a text file whose first pass gave `self`
+    /// and `layout` ([`import_text_header`]; `self.data` is empty), read from
+    /// `reader` (the file, from its start) one block at a time: the same
+    /// records, in memory for one block whatever the file's length.
+    pub fn text_blocks<R: std::io::BufRead>(
+        &self,
+        reader: R,
+        layout: &text::TextLayout,
+        block: usize,
+        file: &str,
+    ) -> text::TextBlocks<R> {
+        text::TextBlocks::new(
+            reader,
+            layout,
+            self.channels
+                .iter()
+                .map(|c| (c.source_index, c.name.clone()))
+                .collect(),
+            self.sample_rate_hz,
+            block,
+            file,
+        )
     }
 
     /// The `/acq/samples` records: blocks of at most `block` samples (≥ 1), no block

@@ -16,7 +16,10 @@
 //!   value within a quarter step of `t0 + i·dt`) from 0 or one step. The rate is then 1/dt; a named time column that
 //!   is not uniform is an error. Without a time column the rate must be given.
 
+use std::io::BufRead;
+
 use super::{check_rate, Channel, ImportError, Imported, SourceFormat, Sweep};
+use crate::records::SamplesRecord;
 
 /// Field separator.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -167,92 +170,184 @@ fn time_scale(name: &str, unit: &str) -> f64 {
     }
 }
 
-/// Column 0's uniform step (s), or the 1-based index of the first sample that is
-/// off the grid (more than a quarter step from `t0 + i·dt`).
-fn uniform_step(time: &[f64]) -> Result<f64, usize> {
-    let n = time.len();
-    if n < 2 {
-        return Err(1);
-    }
-    let dt = (time[n - 1] - time[0]) / (n - 1) as f64;
-    if !(dt.is_finite() && dt > 0.0) {
-        return Err(2);
-    }
-    for (i, &t) in time.iter().enumerate() {
-        let expected = time[0] + i as f64 * dt;
-        let off = (t - expected).abs();
-        if off.is_nan() || off > 0.25 * dt {
-            return Err(i + 1);
-        }
-    }
-    Ok(dt)
+/// The lines of a text source one at a time, numbered from 1 as in the file,
+/// each checked as UTF-8 (the same error [`utf8`] gives for the whole file).
+struct Lines<R> {
+    reader: R,
+    file: String,
+    line: usize,
+    /// Bytes read before the current line.
+    offset: usize,
+    buf: Vec<u8>,
 }
 
-/// Parses a whole text file (see the module docs).
-pub fn parse_text(
-    bytes: &[u8],
-    file: &str,
-    options: &TextOptions,
-) -> Result<TextTable, ImportError> {
-    let text = utf8(bytes, file)?;
-    let err = |line: usize, column: usize, reason: String| ImportError::Text {
-        file: file.to_string(),
-        line,
-        column,
-        reason,
-    };
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l))
-        .filter(|(_, l)| {
-            let t = l.trim();
-            !t.is_empty() && !t.starts_with('#') && !t.starts_with('%')
-        })
-        .peekable();
-    let Some(&(_, first)) = lines.peek() else {
-        return Err(ImportError::Invalid {
+impl<R: BufRead> Lines<R> {
+    fn new(reader: R, file: &str) -> Self {
+        Self {
+            reader,
             file: file.to_string(),
-            reason: "no data (the file is empty or has only comments)".into(),
-        });
-    };
-    let delimiter = options
-        .delimiter
-        .unwrap_or_else(|| Delimiter::detect(first));
-    let first_fields = delimiter.split(first);
-    let width = first_fields.len();
-    let has_header = options.header == HeaderMode::Auto
-        && first_fields
-            .iter()
-            .any(|f| parse_value(f, delimiter).is_none() && !unquote(f).is_empty());
-    let (mut names, mut units): (Vec<String>, Vec<String>) = if has_header {
-        lines.next();
-        first_fields.iter().map(|f| split_unit(f)).unzip()
-    } else {
-        (
-            (0..width).map(|i| format!("ch{i}")).collect(),
-            vec![String::new(); width],
-        )
-    };
-    for (i, n) in names.iter_mut().enumerate() {
-        if n.is_empty() {
-            *n = format!("ch{i}");
+            line: 0,
+            offset: 0,
+            buf: Vec::new(),
         }
     }
-    // Units of a time column are about time, not the values.
-    let time_named = has_header && width >= 2 && is_time_name(&names[0], &units[0]);
-    // Capacity from the text's size (each row takes at least `width` bytes), never
-    // from a field of the file.
-    let estimate = (text.len() / (2 * width.max(1))).min(1 << 24);
-    let mut columns: Vec<Vec<f32>> = (0..width).map(|_| Vec::with_capacity(estimate)).collect();
-    let mut time: Vec<f64> = Vec::new();
-    // The line of each data row, kept only to name a bad row of a named time column.
-    let mut time_lines: Vec<usize> = Vec::new();
-    for (line, l) in lines {
+
+    /// The next line that holds data or a header (not blank, not a `#` or `%`
+    /// comment), with its line number, without its line ending (`\n` or `\r\n`,
+    /// as [`str::lines`] takes them).
+    fn next_content(&mut self) -> Result<Option<(usize, &str)>, ImportError> {
+        let (from, to) = loop {
+            let start = self.offset;
+            self.buf.clear();
+            let n =
+                self.reader
+                    .read_until(b'\n', &mut self.buf)
+                    .map_err(|e| ImportError::Invalid {
+                        file: self.file.clone(),
+                        reason: format!("reading line {}: {e}", self.line + 1),
+                    })?;
+            if n == 0 {
+                return Ok(None);
+            }
+            self.offset += n;
+            self.line += 1;
+            let mut to = self.buf.len();
+            if self.buf[..to].ends_with(b"\n") {
+                to -= 1;
+                if self.buf[..to].ends_with(b"\r") {
+                    to -= 1;
+                }
+            }
+            let from = if start == 0 && self.buf[..to].starts_with("\u{feff}".as_bytes()) {
+                3
+            } else {
+                0
+            };
+            match std::str::from_utf8(&self.buf[from..to]) {
+                Ok(text) => {
+                    let t = text.trim();
+                    if !t.is_empty() && !t.starts_with('#') && !t.starts_with('%') {
+                        break (from, to);
+                    }
+                }
+                Err(e) => {
+                    return Err(ImportError::Text {
+                        file: self.file.clone(),
+                        line: self.line,
+                        column: from + e.valid_up_to() + 1,
+                        reason: format!("not UTF-8 text (byte {})", start + from + e.valid_up_to()),
+                    })
+                }
+            }
+        };
+        // Checked as UTF-8 above.
+        let text = std::str::from_utf8(&self.buf[from..to]).unwrap_or_default();
+        Ok(Some((self.line, text)))
+    }
+}
+
+/// What a text file's first line says: how its rows split, its columns' names
+/// and units, whether column 0 is named as time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TextHeader {
+    pub delimiter: Delimiter,
+    pub has_header: bool,
+    pub names: Vec<String>,
+    pub units: Vec<String>,
+    time_named: bool,
+}
+
+impl TextHeader {
+    fn width(&self) -> usize {
+        self.names.len()
+    }
+}
+
+/// The data rows of a text source one at a time, each checked (its number of
+/// values, each a number) as the module docs say.
+struct Rows<R> {
+    lines: Lines<R>,
+    header: TextHeader,
+    /// The first content line when it is data (no header), not yet handed out.
+    pending: Option<(usize, String)>,
+    /// The values of the current row.
+    values: Vec<f64>,
+    file: String,
+}
+
+impl<R: BufRead> Rows<R> {
+    /// Reads the first content line of `reader` and decides the header from it.
+    fn open(reader: R, file: &str, options: &TextOptions) -> Result<Self, ImportError> {
+        let mut lines = Lines::new(reader, file);
+        let Some((first_line, first)) = lines.next_content()? else {
+            return Err(ImportError::Invalid {
+                file: file.to_string(),
+                reason: "no data (the file is empty or has only comments)".into(),
+            });
+        };
+        let delimiter = options
+            .delimiter
+            .unwrap_or_else(|| Delimiter::detect(first));
+        let first_fields = delimiter.split(first);
+        let width = first_fields.len();
+        let has_header = options.header == HeaderMode::Auto
+            && first_fields
+                .iter()
+                .any(|f| parse_value(f, delimiter).is_none() && !unquote(f).is_empty());
+        let (mut names, units): (Vec<String>, Vec<String>) = if has_header {
+            first_fields.iter().map(|f| split_unit(f)).unzip()
+        } else {
+            (
+                (0..width).map(|i| format!("ch{i}")).collect(),
+                vec![String::new(); width],
+            )
+        };
+        for (i, n) in names.iter_mut().enumerate() {
+            if n.is_empty() {
+                *n = format!("ch{i}");
+            }
+        }
+        // Units of a time column are about time, not the values.
+        let time_named = has_header && width >= 2 && is_time_name(&names[0], &units[0]);
+        let pending = (!has_header).then(|| (first_line, first.to_string()));
+        Ok(Self {
+            lines,
+            header: TextHeader {
+                delimiter,
+                has_header,
+                names,
+                units,
+                time_named,
+            },
+            pending,
+            values: Vec::with_capacity(width),
+            file: file.to_string(),
+        })
+    }
+
+    /// Reads the next data row into `self.values`; its line number, or `None`
+    /// at the end.
+    fn next_row(&mut self) -> Result<Option<usize>, ImportError> {
+        let pending = self.pending.take();
+        let (line, l) = match &pending {
+            Some((line, l)) => (*line, l.as_str()),
+            None => match self.lines.next_content()? {
+                Some(x) => x,
+                None => return Ok(None),
+            },
+        };
+        let file = &self.file;
+        let err = |column: usize, reason: String| ImportError::Text {
+            file: file.clone(),
+            line,
+            column,
+            reason,
+        };
+        let delimiter = self.header.delimiter;
+        let width = self.header.names.len();
         let fields = delimiter.split(l);
         if fields.len() != width {
             return Err(err(
-                line,
                 fields.len().min(width) + 1,
                 format!(
                     "expected {width} values ({} delimiter), found {}",
@@ -261,11 +356,11 @@ pub fn parse_text(
                 ),
             ));
         }
+        self.values.clear();
         for (c, f) in fields.iter().enumerate() {
             let Some(v) = parse_value(f, delimiter) else {
                 let shown: String = f.chars().take(40).collect();
                 return Err(err(
-                    line,
                     c + 1,
                     if f.is_empty() {
                         "empty value".to_string()
@@ -274,60 +369,267 @@ pub fn parse_text(
                     },
                 ));
             };
-            if c == 0 && width >= 2 {
-                time.push(v);
-                if time_named {
-                    time_lines.push(line);
-                }
-            }
-            columns[c].push(v as f32);
+            self.values.push(v);
         }
+        Ok(Some(line))
     }
-    if columns.first().is_none_or(Vec::is_empty) {
+}
+
+/// A text source read through once: its header, how many rows it has and
+/// whether column 0 is a time column (then its rate). The samples are then
+/// read with [`crate::import::Imported::text_blocks`], one block at a time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TextLayout {
+    pub header: TextHeader,
+    pub options: TextOptions,
+    pub rows: usize,
+    pub time_rate_hz: Option<f64>,
+}
+
+/// Reads the text source that `open` opens (from its start, each time) once to
+/// check every row and count them, and a second time, only when column 0 may be
+/// time, to check that it is uniform: memory does not grow with the file.
+/// The errors are [`parse_text`]'s, at the same line and column.
+pub fn scan_text<R: BufRead>(
+    mut open: impl FnMut() -> std::io::Result<R>,
+    file: &str,
+    options: &TextOptions,
+) -> Result<TextLayout, ImportError> {
+    let reopen = |open: &mut dyn FnMut() -> std::io::Result<R>| {
+        let reader = open().map_err(|e| ImportError::Invalid {
+            file: file.to_string(),
+            reason: format!("opening: {e}"),
+        })?;
+        Rows::open(reader, file, options)
+    };
+    let mut rows = reopen(&mut open)?;
+    let header = rows.header.clone();
+    let width = header.width();
+    let mut count = 0usize;
+    // Column 0's first and last values, and the lines of the first two rows
+    // (where an error about a too-short or falling time column points).
+    let (mut t0, mut t_last) = (0.0f64, 0.0f64);
+    let mut first_lines = [0usize; 2];
+    while let Some(line) = rows.next_row()? {
+        if count < 2 {
+            first_lines[count] = line;
+        }
+        if width >= 2 {
+            if count == 0 {
+                t0 = rows.values[0];
+            }
+            t_last = rows.values[0];
+        }
+        count += 1;
+    }
+    if count == 0 {
         return Err(ImportError::Invalid {
             file: file.to_string(),
             reason: "no data rows (only a header)".into(),
         });
     }
-    let time_rate_hz = if time_named {
-        let scale = time_scale(&names[0], &units[0]);
-        match uniform_step(&time) {
-            Ok(dt) => Some(1.0 / (dt * scale)),
-            Err(row) => {
-                return Err(ImportError::Text {
-                    file: file.to_string(),
-                    line: time_lines.get(row.saturating_sub(1)).copied().unwrap_or(0),
-                    column: 1,
-                    reason: format!(
-                        "the time column {:?} is not uniformly sampled here (more than a \
-                         quarter step off t0 + i*dt)",
-                        names[0]
-                    ),
-                })
+    let headerless_auto = !header.has_header && width >= 2 && options.header == HeaderMode::Auto;
+    let mut time_rate_hz = None;
+    if header.time_named || headerless_auto {
+        // Uniform: every value within a quarter step of t0 + i·dt; the row
+        // (1-based) of the first that is not.
+        let uniform: Result<f64, (usize, usize)> = if count < 2 {
+            Err((1, first_lines[0]))
+        } else {
+            let dt = (t_last - t0) / (count - 1) as f64;
+            if !(dt.is_finite() && dt > 0.0) {
+                Err((2, first_lines[1]))
+            } else {
+                let mut rows = reopen(&mut open)?;
+                let mut i = 0usize;
+                let mut off_grid = None;
+                while let Some(line) = rows.next_row()? {
+                    let off = (rows.values[0] - (t0 + i as f64 * dt)).abs();
+                    if off.is_nan() || off > 0.25 * dt {
+                        off_grid = Some((i + 1, line));
+                        break;
+                    }
+                    i += 1;
+                }
+                off_grid.map_or(Ok(dt), Err)
             }
+        };
+        if header.time_named {
+            match uniform {
+                Ok(dt) => {
+                    time_rate_hz = Some(1.0 / (dt * time_scale(&header.names[0], &header.units[0])))
+                }
+                Err((_, line)) => {
+                    return Err(ImportError::Text {
+                        file: file.to_string(),
+                        line,
+                        column: 1,
+                        reason: format!(
+                            "the time column {:?} is not uniformly sampled here (more than a \
+                             quarter step off t0 + i*dt)",
+                            header.names[0]
+                        ),
+                    })
+                }
+            }
+        } else {
+            // A headerless first column is time only when it looks like one: at
+            // least three rows, uniform, starting at 0 or one step.
+            time_rate_hz = uniform
+                .ok()
+                .filter(|&dt| count >= 3 && t0 >= 0.0 && t0 < 1.5 * dt)
+                .map(|dt| 1.0 / dt);
         }
-    } else if !has_header && width >= 2 && options.header == HeaderMode::Auto {
-        // A headerless first column is time only when it looks like one: at least
-        // three rows, uniform, starting at 0 or one step.
-        uniform_step(&time)
-            .ok()
-            .filter(|&dt| time.len() >= 3 && time[0] >= 0.0 && time[0] < 1.5 * dt)
-            .map(|dt| 1.0 / dt)
-    } else {
-        None
-    };
-    if time_rate_hz.is_some() && !has_header {
-        names[0] = "time".into();
-        units[0] = "s".into();
     }
+    let mut header = header;
+    if time_rate_hz.is_some() && !header.has_header {
+        header.names[0] = "time".into();
+        header.units[0] = "s".into();
+    }
+    Ok(TextLayout {
+        header,
+        options: *options,
+        rows: count,
+        time_rate_hz,
+    })
+}
+
+/// Parses a whole text file (see the module docs): [`scan_text`] over the
+/// bytes, then every column collected.
+pub fn parse_text(
+    bytes: &[u8],
+    file: &str,
+    options: &TextOptions,
+) -> Result<TextTable, ImportError> {
+    // The whole file's first non-UTF-8 byte is the error, wherever it lies.
+    utf8(bytes, file)?;
+    let layout = scan_text(|| Ok(std::io::Cursor::new(bytes)), file, options)?;
+    let mut rows = Rows::open(std::io::Cursor::new(bytes), file, options)?;
+    let mut columns: Vec<Vec<f32>> = (0..layout.header.width())
+        .map(|_| Vec::with_capacity(layout.rows))
+        .collect();
+    while rows.next_row()?.is_some() {
+        for (column, &v) in columns.iter_mut().zip(&rows.values) {
+            column.push(v as f32);
+        }
+    }
+    let TextHeader {
+        delimiter,
+        has_header,
+        names,
+        units,
+        ..
+    } = layout.header;
     Ok(TextTable {
         delimiter,
         has_header,
         names,
         units,
         columns,
-        time_rate_hz,
+        time_rate_hz: layout.time_rate_hz,
     })
+}
+
+/// The rows of a text source that [`scan_text`] read, in blocks of the kept
+/// columns ([`crate::import::Imported::text_blocks`]).
+pub struct TextBlocks<R> {
+    rows: Option<Rows<R>>,
+    /// (source column, channel name) of each kept channel.
+    columns: Vec<(usize, String)>,
+    rate_hz: f64,
+    block: usize,
+    next_sample: u64,
+    left: usize,
+    file: String,
+    failed: bool,
+    open_error: Option<ImportError>,
+}
+
+impl<R: BufRead> TextBlocks<R> {
+    pub(crate) fn new(
+        reader: R,
+        layout: &TextLayout,
+        columns: Vec<(usize, String)>,
+        rate_hz: f64,
+        block: usize,
+        file: &str,
+    ) -> Self {
+        let (rows, open_error) = match Rows::open(reader, file, &layout.options) {
+            Ok(rows) => (Some(rows), None),
+            Err(e) => (None, Some(e)),
+        };
+        Self {
+            rows,
+            columns,
+            rate_hz,
+            block: block.max(1),
+            next_sample: 0,
+            left: layout.rows,
+            file: file.to_string(),
+            failed: false,
+            open_error,
+        }
+    }
+}
+
+impl<R: BufRead> Iterator for TextBlocks<R> {
+    type Item = Result<SamplesRecord, ImportError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        if let Some(e) = self.open_error.take() {
+            self.failed = true;
+            return Some(Err(e));
+        }
+        if self.left == 0 {
+            return None;
+        }
+        let rows = self.rows.as_mut()?;
+        let n = self.block.min(self.left);
+        let mut values: Vec<Vec<f32>> =
+            self.columns.iter().map(|_| Vec::with_capacity(n)).collect();
+        for _ in 0..n {
+            match rows.next_row() {
+                Ok(Some(_)) => {
+                    for ((source, _), column) in self.columns.iter().zip(&mut values) {
+                        column.push(rows.values.get(*source).copied().unwrap_or(f64::NAN) as f32);
+                    }
+                }
+                // The file changed since it was scanned.
+                Ok(None) => {
+                    self.failed = true;
+                    return Some(Err(ImportError::Invalid {
+                        file: self.file.clone(),
+                        reason: format!(
+                            "the file ended {} rows early (changed since it was read?)",
+                            self.left
+                        ),
+                    }));
+                }
+                Err(e) => {
+                    self.failed = true;
+                    return Some(Err(e));
+                }
+            }
+            self.left -= 1;
+        }
+        let first = self.next_sample;
+        self.next_sample += n as u64;
+        Some(Ok(SamplesRecord {
+            first_sample: first,
+            count: u32::try_from(n).unwrap_or(u32::MAX),
+            t_first_ns: super::sample_time_ns(self.rate_hz, first),
+            t_acq_ns: super::sample_time_ns(self.rate_hz, first + n as u64 - 1),
+            channels: self
+                .columns
+                .iter()
+                .map(|(_, name)| name.clone())
+                .zip(values)
+                .collect(),
+        }))
+    }
 }
 
 impl TextTable {
@@ -339,70 +641,127 @@ impl TextTable {
         format: SourceFormat,
         rate_hz: Option<f64>,
     ) -> Result<Imported, ImportError> {
-        let rate = match (rate_hz, self.time_rate_hz) {
-            (Some(r), _) => r,
-            (None, Some(r)) => r,
-            (None, None) => {
-                return Err(ImportError::Option {
-                    file: file.to_string(),
-                    option: "--rate".into(),
-                    reason: "the file has no time column: give the sample rate (--rate HZ)".into(),
-                })
-            }
-        };
-        check_rate(rate).map_err(|reason| ImportError::Invalid {
-            file: file.to_string(),
-            reason: format!("the time column gives a bad rate: {reason}"),
-        })?;
-        let mut metadata = std::collections::BTreeMap::new();
-        metadata.insert("text_delimiter".into(), self.delimiter.name().into());
-        metadata.insert("text_header".into(), self.has_header.to_string());
-        metadata.insert("text_columns".into(), self.names.join(","));
-        if let Some(r) = self.time_rate_hz {
-            metadata.insert("text_time_column".into(), self.names[0].clone());
-            metadata.insert("text_time_column_rate_hz".into(), r.to_string());
-        }
-        let skip = usize::from(self.time_rate_hz.is_some());
         let len = self.columns.first().map_or(0, Vec::len);
-        let mut channels: Vec<Channel> = Vec::new();
-        let mut data = Vec::new();
-        for (i, ((name, unit), column)) in self
-            .names
-            .iter()
-            .zip(&self.units)
-            .zip(self.columns)
-            .enumerate()
-        {
-            if i < skip {
-                continue;
-            }
-            let name = super::unique_name(name, i, &channels);
-            channels.push(Channel {
-                name,
-                unit: unit.clone(),
-                source_index: i,
-                conversion: None,
-            });
-            data.push(column);
-        }
-        if channels.is_empty() {
-            return Err(ImportError::Invalid {
-                file: file.to_string(),
-                reason: "no data column (only a time column)".into(),
-            });
-        }
-        Ok(Imported {
+        imported(
+            Described {
+                delimiter: self.delimiter,
+                has_header: self.has_header,
+                names: &self.names,
+                units: &self.units,
+                time_rate_hz: self.time_rate_hz,
+                rows: len,
+            },
+            Some(self.columns),
+            file,
             format,
-            sample_rate_hz: rate,
-            channels,
-            data,
-            sweeps: vec![Sweep {
-                first_sample: 0,
-                len,
-            }],
-            metadata,
-        })
+            rate_hz,
+        )
     }
+}
+
+impl TextLayout {
+    /// The recording [`TextTable::into_imported`] gives, without its samples
+    /// (`data` empty): they are read with [`Imported::text_blocks`].
+    pub fn header_only(
+        &self,
+        file: &str,
+        format: SourceFormat,
+        rate_hz: Option<f64>,
+    ) -> Result<Imported, ImportError> {
+        imported(
+            Described {
+                delimiter: self.header.delimiter,
+                has_header: self.header.has_header,
+                names: &self.header.names,
+                units: &self.header.units,
+                time_rate_hz: self.time_rate_hz,
+                rows: self.rows,
+            },
+            None,
+            file,
+            format,
+            rate_hz,
+        )
+    }
+}
+
+/// What a text file's recording is made from, whole or streamed.
+struct Described<'a> {
+    delimiter: Delimiter,
+    has_header: bool,
+    names: &'a [String],
+    units: &'a [String],
+    time_rate_hz: Option<f64>,
+    rows: usize,
+}
+
+/// The recording of a text table: every column but a time column (`columns`,
+/// when given, the values; `None`: the header alone).
+fn imported(
+    d: Described<'_>,
+    columns: Option<Vec<Vec<f32>>>,
+    file: &str,
+    format: SourceFormat,
+    rate_hz: Option<f64>,
+) -> Result<Imported, ImportError> {
+    let rate = match (rate_hz, d.time_rate_hz) {
+        (Some(r), _) => r,
+        (None, Some(r)) => r,
+        (None, None) => {
+            return Err(ImportError::Option {
+                file: file.to_string(),
+                option: "--rate".into(),
+                reason: "the file has no time column: give the sample rate (--rate HZ)".into(),
+            })
+        }
+    };
+    check_rate(rate).map_err(|reason| ImportError::Invalid {
+        file: file.to_string(),
+        reason: format!("the time column gives a bad rate: {reason}"),
+    })?;
+    let mut metadata = std::collections::BTreeMap::new();
+    metadata.insert("text_delimiter".into(), d.delimiter.name().into());
+    metadata.insert("text_header".into(), d.has_header.to_string());
+    metadata.insert("text_columns".into(), d.names.join(","));
+    if let Some(r) = d.time_rate_hz {
+        metadata.insert("text_time_column".into(), d.names[0].clone());
+        metadata.insert("text_time_column_rate_hz".into(), r.to_string());
+    }
+    let skip = usize::from(d.time_rate_hz.is_some());
+    let mut channels: Vec<Channel> = Vec::new();
+    let mut data = Vec::new();
+    let mut columns = columns.map(Vec::into_iter);
+    for (i, (name, unit)) in d.names.iter().zip(d.units).enumerate() {
+        let column = columns.as_mut().and_then(Iterator::next);
+        if i < skip {
+            continue;
+        }
+        let name = super::unique_name(name, i, &channels);
+        channels.push(Channel {
+            name,
+            unit: unit.clone(),
+            source_index: i,
+            conversion: None,
+        });
+        data.extend(column);
+    }
+    if channels.is_empty() {
+        return Err(ImportError::Invalid {
+            file: file.to_string(),
+            reason: "no data column (only a time column)".into(),
+        });
+    }
+    Ok(Imported {
+        format,
+        sample_rate_hz: rate,
+        channels,
+        data,
+        sweeps: vec![Sweep {
+            first_sample: 0,
+            len: d.rows,
+        }],
+        metadata,
+    })
 }
 
 #[cfg(test)]
