@@ -92,8 +92,12 @@ pub struct SampleAccumulator {
     distinct: u64,
     first: Option<u64>,
     last: Option<u64>,
-    /// (sample, stamp) of each block's first and last sample.
-    ends: Vec<(u64, u64)>,
+    /// Each block end's `t − (index − origin) × period` (ns), `origin` the
+    /// first block's first sample: the offset from the grid up to a constant,
+    /// which the floor in [`Self::finish`] removes (8 bytes an end, where the
+    /// (index, stamp) pair took 16).
+    ends: Vec<f64>,
+    origin: Option<u64>,
 }
 
 impl SampleAccumulator {
@@ -108,6 +112,7 @@ impl SampleAccumulator {
             first: None,
             last: None,
             ends: Vec::new(),
+            origin: None,
         }
     }
 
@@ -193,8 +198,11 @@ impl SampleAccumulator {
         let fresh = self.seen.insert(first_sample, last + 1);
         self.distinct += fresh;
         self.duplicates += u64::from(count) - fresh;
-        self.ends.push((first_sample, t_first_ns));
-        self.ends.push((last, t_acq_ns));
+        let origin = *self.origin.get_or_insert(first_sample);
+        let period_ns = self.period_ns;
+        let off = |i: u64, t: u64| t as f64 - (i as f64 - origin as f64) * period_ns;
+        self.ends.push(off(first_sample, t_first_ns));
+        self.ends.push(off(last, t_acq_ns));
     }
 
     /// The sample statistics, and the sample clock (`None` without a sample;
@@ -205,13 +213,12 @@ impl SampleAccumulator {
         };
         let span = last - first + 1;
         let period_ns = self.period_ns;
-        let raw: Vec<f64> = self
-            .ends
-            .iter()
-            .map(|&(i, t)| t as f64 - (i - first) as f64 * period_ns)
-            .collect();
-        let floor = raw.iter().copied().fold(f64::INFINITY, f64::min);
-        let offsets: Vec<f64> = raw.iter().map(|r| (r - floor) / 1e3).collect();
+        let floor = self.ends.iter().copied().fold(f64::INFINITY, f64::min);
+        // In place: the ends are the run's largest array.
+        let mut offsets = self.ends;
+        for r in &mut offsets {
+            *r = (*r - floor) / 1e3;
+        }
         let late = offsets.iter().filter(|o| **o * 1e3 > period_ns).count() as u64;
         let clock = SampleClockStats {
             samples: self.distinct,

@@ -74,7 +74,9 @@ impl SampleMerger {
 /// Turns per-sample labels into runs of one label.
 #[derive(Default)]
 pub struct LabelRuns {
-    current: Option<LabelRunRecord>,
+    /// The run in progress and its label's code (compared per label, so a
+    /// name is built only when a run starts: labels come per sample).
+    current: Option<(u8, LabelRunRecord)>,
     /// A restarted classifier labels its history again: those blocks are repeats.
     repeats: RepeatFilter,
 }
@@ -86,7 +88,8 @@ impl LabelRuns {
             return;
         }
         for i in 0..block.len() {
-            let name = neuron_name(block.labels[i]);
+            // Codes that are no label all record as "unknown": one run.
+            let code = Label::from_u8(block.labels[i]).map_or(u8::MAX, |l| l as u8);
             let sample = block.samples[i];
             // Per-sample labels must be contiguous to extend a run; window labels
             // are a hop apart, so a run of them is the same label in a row.
@@ -95,16 +98,19 @@ impl LabelRuns {
                 _ => run.last_sample + 1 == sample,
             };
             match &mut self.current {
-                Some(run) if run.neuron == name && follows(run) => {
+                Some((c, run)) if *c == code && follows(run) => {
                     run.last_sample = sample;
                 }
                 _ => {
-                    out.extend(self.current.take());
-                    self.current = Some(LabelRunRecord {
-                        neuron: name,
-                        first_sample: sample,
-                        last_sample: sample,
-                    });
+                    out.extend(self.current.take().map(|(_, run)| run));
+                    self.current = Some((
+                        code,
+                        LabelRunRecord {
+                            neuron: neuron_name(block.labels[i]),
+                            first_sample: sample,
+                            last_sample: sample,
+                        },
+                    ));
                 }
             }
         }
@@ -112,7 +118,7 @@ impl LabelRuns {
 
     /// Hands over the run in progress.
     pub fn flush(&mut self, out: &mut Vec<LabelRunRecord>) {
-        out.extend(self.current.take());
+        out.extend(self.current.take().map(|(_, run)| run));
     }
 }
 
