@@ -370,23 +370,29 @@ pub fn label_of(name: &str) -> Label {
 }
 
 /// Cuts segments to `first..=last`, dropping what falls outside.
-fn clip(segments: Vec<Segment>, first: u64, last: u64) -> Vec<Segment> {
+/// In place: a long run's segments are the evaluation's largest array.
+fn clip(mut segments: Vec<Segment>, first: u64, last: u64) -> Vec<Segment> {
+    segments.retain(|s| s.last_sample >= first && s.first_sample <= last);
+    for s in &mut segments {
+        s.first_sample = s.first_sample.max(first);
+        s.last_sample = s.last_sample.min(last);
+    }
     segments
-        .into_iter()
-        .filter(|s| s.last_sample >= first && s.first_sample <= last)
-        .map(|s| Segment {
-            first_sample: s.first_sample.max(first),
-            last_sample: s.last_sample.min(last),
-            ..s
-        })
-        .collect()
 }
 
 /// Switch-to-switch detection periods of a list of onsets, within `first..=last`.
-fn periods(mut onsets: Vec<(Label, u64)>, first: u64, last: u64) -> Vec<Segment> {
-    onsets.sort_by_key(|&(_, s)| s);
+/// Onsets already in order (a sorter's switches) are not copied.
+fn periods(onsets: &[(Label, u64)], first: u64, last: u64) -> Vec<Segment> {
+    let sorted: std::borrow::Cow<'_, [(Label, u64)]> =
+        if onsets.windows(2).all(|w| w[0].1 <= w[1].1) {
+            onsets.into()
+        } else {
+            let mut owned = onsets.to_vec();
+            owned.sort_by_key(|&(_, s)| s);
+            owned.into()
+        };
     clip(
-        onsets_to_segments(&onsets, last.saturating_add(1)),
+        onsets_to_segments(&sorted, last.saturating_add(1)),
         first,
         last,
     )
@@ -437,8 +443,8 @@ pub fn switches(labelled: impl IntoIterator<Item = (u64, Label)>) -> Vec<(Label,
 /// `sorter` against those of `reference` (both (label, onset) lists), over
 /// `first..=last`.
 pub fn period_jaccard(
-    sorter: Vec<(Label, u64)>,
-    reference: Vec<(Label, u64)>,
+    sorter: &[(Label, u64)],
+    reference: &[(Label, u64)],
     first: u64,
     last: u64,
 ) -> Result<JaccardSummary, EvaluationError> {
@@ -698,8 +704,9 @@ pub fn evaluate_with(
         .events
         .iter()
         .map(|e| (label_of(&e.neuron), e.onset_sample));
-    let before_fsm = period_jaccard(sorting.switches.clone(), truth.clone(), first, last)?;
-    let after_fsm = period_jaccard(event_onsets.collect(), truth, first, last)?;
+    let before_fsm = period_jaccard(&sorting.switches, &truth, first, last)?;
+    let event_onsets: Vec<(Label, u64)> = event_onsets.collect();
+    let after_fsm = period_jaccard(&event_onsets, &truth, first, last)?;
     let inside = |s: u64| (first..=last).contains(&s);
     let mut neurons = BTreeMap::new();
     let mut detection_delay_samples = BTreeMap::new();

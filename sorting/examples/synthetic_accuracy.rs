@@ -62,7 +62,7 @@ fn mean_jaccard(
     first: u64,
     last: u64,
 ) -> anyhow::Result<[f64; 4]> {
-    let r = period_jaccard(switches.to_vec(), truth.to_vec(), first, last)?;
+    let r = period_jaccard(switches, truth, first, last)?;
     Ok([r.lp, r.py, r.pd, r.mean].map(|x| x.unwrap_or(f64::NAN)))
 }
 

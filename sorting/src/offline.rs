@@ -570,6 +570,17 @@ impl OfflineSorter {
         }
     }
 
+    /// Hands over the label switches, leaving none: the evaluation scores
+    /// them without a second copy (a long run's largest array).
+    pub fn take_switches(&mut self) -> Vec<(Label, u64)> {
+        let trace = match self {
+            Self::Threshold(s) => &mut s.trace,
+            Self::Windows(s) => &mut s.trace,
+            Self::Spikes(s) => &mut s.trace,
+        };
+        std::mem::take(&mut trace.switches)
+    }
+
     pub fn into_trace(self) -> SortTrace {
         match self {
             Self::Threshold(s) => s.trace,

@@ -276,7 +276,7 @@ pub fn evaluate(
     }
     let against = request.against.unwrap_or(Against::Truth);
     // The configuration and one pass over the samples, when something is re-run offline.
-    let offline = if request.needs_samples() {
+    let mut offline = if request.needs_samples() {
         let mut settings = recorded_settings(rec, name, request.config.as_deref())?;
         if request.classifier.is_some() {
             settings
@@ -290,6 +290,11 @@ pub fn evaluate(
     } else {
         None
     };
+    let switches = offline
+        .as_mut()
+        .and_then(|(_, pass)| pass.sorter.as_mut())
+        .map(offline::OfflineSorter::take_switches)
+        .unwrap_or_default();
     let resorted = offline
         .as_ref()
         .and_then(|(s, pass)| Some((s, pass, pass.sorter.as_ref()?)));
@@ -307,7 +312,7 @@ pub fn evaluate(
                 ),
             };
             (
-                sorting_of(label, trace.switches.clone(), &trace.onsets, pass.span),
+                sorting_of(label, switches, &trace.onsets, pass.span),
                 sorter.quality(),
                 why_none.to_string(),
             )
