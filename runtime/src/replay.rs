@@ -23,8 +23,8 @@ pub const REPLAY_POLL_ENV: &str = "HYBROT_REPLAY_POLL_US";
 
 /// How often the stages of a replay at `max` look at their inputs. Woken per
 /// message, every stage slept and woke once per 64-sample block: 94,000 futex
-/// round trips per stage for 10 minutes at 10 kHz, two thirds of the replay's
-/// CPU in the kernel (docs/performance.md, "Replay speed"). Polling lets a
+/// round trips per stage for 10 minutes at 10 kHz, 5.2 of the replay's 12.0
+/// CPU-seconds in the kernel (docs/performance.md, "Replay speed"). Polling lets a
 /// stage take what piled up at once: at 1 ms a stage drains about 150 blocks a
 /// look at 1,000x, well inside the 4,096-block buffers.
 pub const MAX_SPEED_POLL: Duration = Duration::from_millis(1);
