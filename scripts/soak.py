@@ -8,7 +8,8 @@ RssFile, RssShmem) every few seconds into samples.csv, then reads the
 recording (`hybrot latency --json`, the stages' last health reports) and
 writes summary.json and summary.txt. Exit status 1 when a sample was lost
 (gaps, missing samples, drops or ring overflows) or a stage's private resident
-memory (RssAnon + RssFile) grew by 1 MB or more after warm-up; 2 when the run
+memory (RssAnon + RssFile) grew by 1 MB or more after warm-up (the recorder:
+after its first segment closed, when one did); 2 when the run
 itself failed. Shared memory (RssShmem) is reported beside it, not judged: it is
 pages of fixed-size iceoryx2 segments, resident up to the deepest backlog so far.
 """
@@ -144,6 +145,9 @@ def main():
     rows = []
     pids = {}
     t0 = None
+    # When the recorder first closed a segment (soak.1.mcap appeared), run time.
+    segment_closed_s = None
+    next_segment = os.path.join(args.out, "soak.1.mcap")
     next_at = time.monotonic()
     while up.poll() is None:
         now = time.monotonic()
@@ -162,6 +166,8 @@ def main():
             # The stop sequence has begun or is due: disconnecting ports touches
             # shared pages that the run itself never did (a step at the very end).
             continue
+        if segment_closed_s is None and os.path.exists(next_segment):
+            segment_closed_s = round(now - t0, 3)
         for s, pid in pids.items():
             got = proc_sample(pid)
             if got is None:
@@ -181,6 +187,7 @@ def main():
 
     summary = {"duration_s": args.duration, "load": args.load, "config": args.config,
                "interval_s": interval, "warmup_s": warmup_s, "hybrot_up_rc": rc,
+               "first_segment_closed_s": segment_closed_s,
                "euid": os.geteuid(), "stages": {}}
     failures = []
     if rc != 0:
@@ -194,7 +201,14 @@ def main():
         first, last = mine[0], mine[-1]
         span = last["t_s"] - first["t_s"]
         cpu_pct = 100.0 * (last["cpu_s"] - first["cpu_s"]) / span if span > 0 else None
-        after = [r for r in mine if r["t_s"] >= warmup_s] or [last]
+        # The recorder's MCAP writer holds every chunk's index until its segment
+        # ends ([record] segment_minutes / segment_mb): it grows through its first
+        # segment by design and is judged after that segment closed, when one did,
+        # so what is judged is whether the next segments stay at that plateau.
+        from_s = warmup_s
+        if s == "record" and segment_closed_s is not None:
+            from_s = max(warmup_s, segment_closed_s + interval)
+        after = [r for r in mine if r["t_s"] >= from_s] or [last]
         warm = after[0]
         entry = {
             "cpu_percent": round(cpu_pct, 2) if cpu_pct is not None else None,
@@ -206,6 +220,7 @@ def main():
             # memory (RssShmem) is pages of fixed-size iceoryx2 segments, touched up
             # to the deepest backlog so far (a stalled recorder): bounded by the
             # segments' size, reported but not judged (docs/performance.md).
+            "judged_from_s": from_s,
             "growth_kb_after_warmup": private(last) - private(warm),
             "rss_growth_kb_after_warmup": (last["VmRSS"] or 0) - (warm["VmRSS"] or 0),
             "anon_kb_warm": warm["RssAnon"], "anon_kb_end": last["RssAnon"],
@@ -273,7 +288,10 @@ def main():
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
     lines = [f"soak: {args.duration:.0f} s, {args.load} busy loop(s), {args.config}, "
-             f"euid {os.geteuid()}, samples every {interval:.1f} s, warm-up {warmup_s:.0f} s",
+             f"euid {os.geteuid()}, samples every {interval:.1f} s, warm-up {warmup_s:.0f} s"
+             + (f", first segment closed at {segment_closed_s:.0f} s (the recorder judged "
+                f"from {summary['stages'].get('record', {}).get('judged_from_s', 0):.0f} s)"
+                if segment_closed_s is not None else ""),
              f"{'stage':<9} {'cpu %':>7} {'rss MiB warm':>13} {'end':>7} {'rss growth kB':>14} "
              f"{'private growth kB':>18} {'anon kB warm→end':>18} {'shmem kB warm→end':>19}"]
     for s, e in summary["stages"].items():

@@ -13,7 +13,9 @@
 # Exit status: 0 pass; 1 a sample lost (gaps, drops, ring overflows) or a
 # stage's private resident memory (RssAnon + RssFile; shared memory is
 # reported, not judged) grew >= 1 MB after warm-up (20 % of the run or 60 s,
-# whichever is shorter); 2 the run itself failed. Needs python3; the
+# whichever is shorter; the recorder after its first segment closed, when one
+# did: its MCAP writer holds each chunk's index until the segment ends, so it
+# grows through the first segment by design); 2 the run itself failed. Needs python3; the
 # drop counters come from the recording through python's `mcap` package
 # (without it, from hybrot up's last status line).
 # Binaries: target/release (override with HYBROT_BIN_DIR), built beforehand.

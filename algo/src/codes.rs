@@ -211,7 +211,7 @@ impl CodeConversion {
 
     /// The (real) code whose exact value is `volts`: the linear solution,
     /// refined by Newton's method for a curved polynomial.
-    fn solve(&self, volts: f64) -> f64 {
+    pub(crate) fn solve(&self, volts: f64) -> f64 {
         let slope = |x: f64| {
             let mut d = 0.0;
             let mut term = 1.0;
@@ -245,6 +245,68 @@ impl CodeConversion {
             }
         }
         x + self.expansion_origin
+    }
+}
+
+/// Most codes [`CodeFinder`] keeps a table for (16 bits: 256 kB of `f32`).
+const TABLE_CODES: u32 = 1 << 16;
+
+/// [`CodeConversion::code_of`] for every value of a recording: the same code
+/// for every value (the same guess, the same neighbours tried in the same
+/// order), checked against a table of each code's volts instead of evaluating
+/// the polynomial per candidate. The recorder turns every sample back into its
+/// code, so this is its largest per-sample cost (docs/performance.md, "Replay
+/// speed"). Converters wider than 16 bits fall back to the conversion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CodeFinder {
+    conversion: CodeConversion,
+    /// `volts(code)` for every code, when there are at most [`TABLE_CODES`].
+    volts: Vec<f32>,
+}
+
+impl CodeFinder {
+    pub fn new(conversion: CodeConversion) -> Self {
+        let volts = if conversion.max_code < TABLE_CODES {
+            (0..=conversion.max_code)
+                .map(|c| conversion.volts(c))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self { conversion, volts }
+    }
+
+    pub fn conversion(&self) -> &CodeConversion {
+        &self.conversion
+    }
+
+    /// Exactly [`CodeConversion::code_of`].
+    #[inline]
+    pub fn code_of(&self, value: f32) -> Option<u32> {
+        if self.volts.is_empty() {
+            return self.conversion.code_of(value);
+        }
+        if !value.is_finite() {
+            return None;
+        }
+        let guess = self.conversion.solve(f64::from(value));
+        if !guess.is_finite() {
+            return None;
+        }
+        // `code_of` rounds half away from zero and then clamps; clamped first,
+        // the guess is >= 0, where adding 0.5 and truncating is that rounding
+        // (and a guess outside the range lands on the same end code).
+        let top = f64::from(self.conversion.max_code);
+        let c = (guess.clamp(0.0, top) + 0.5) as i64;
+        let bits = value.to_bits();
+        for d in [0i64, -1, 1, -2, 2] {
+            if let Some(&v) = usize::try_from(c + d).ok().and_then(|i| self.volts.get(i)) {
+                if v.to_bits() == bits {
+                    return Some((c + d) as u32);
+                }
+            }
+        }
+        None
     }
 }
 
@@ -306,6 +368,26 @@ mod tests {
         assert!(c.validated().is_err());
     }
 
+    /// A `bits` converter over `lo..lo + width`, and one with a calibration's
+    /// curvature (up to 1 % of the range across it, `bow`) expanded around `origin`.
+    fn linear_and_curved(
+        bits: u32,
+        lo: f64,
+        width: f64,
+        bow: f64,
+        origin: f64,
+    ) -> (CodeConversion, CodeConversion) {
+        let linear = CodeConversion::linear_bits(bits, lo, lo + width).unwrap();
+        let top = f64::from(linear.max_code);
+        let curved = CodeConversion::new(
+            linear.max_code,
+            origin,
+            &[lo, width / top, bow * width / (top * top)],
+        )
+        .unwrap();
+        (linear, curved)
+    }
+
     proptest! {
         /// Every code of a converter comes back from its value, and the code
         /// found gives exactly that value (a curved calibration included).
@@ -318,15 +400,7 @@ mod tests {
             origin in 0.0f64..1000.0,
             frac in 0.0f64..1.0,
         ) {
-            let linear = CodeConversion::linear_bits(bits, lo, lo + width).unwrap();
-            // A calibration's curvature: up to 1 % of the range across it.
-            let top = f64::from(linear.max_code);
-            let curved = CodeConversion::new(
-                linear.max_code,
-                origin,
-                &[lo, width / top, bow * width / (top * top)],
-            )
-            .unwrap();
+            let (linear, curved) = linear_and_curved(bits, lo, width, bow, origin);
             let code = (frac * f64::from(linear.max_code)).round() as u32;
             for c in [linear, curved] {
                 for code in [0, code, c.max_code] {
@@ -334,6 +408,38 @@ mod tests {
                     let back = c.code_of(v);
                     prop_assert!(back.is_some(), "code {code} value {v} not found for {c:?}");
                     prop_assert_eq!(c.volts(back.unwrap_or(0)).to_bits(), v.to_bits());
+                }
+            }
+        }
+
+        /// The table finds the code `code_of` finds, for values of codes (where a
+        /// converter finer than f32 gives one value to several codes, the same one
+        /// of them), values between codes, outside the range and not finite.
+        #[test]
+        fn the_finder_finds_what_code_of_finds(
+            bits in 4u32..=17,
+            lo in -20.0f64..0.0,
+            width in 1e-6f64..40.0,
+            bow in -0.01f64..0.01,
+            origin in 0.0f64..1000.0,
+            codes in proptest::collection::vec(0.0f64..1.0, 1..40),
+            nudges in proptest::collection::vec(-3i32..=3, 1..40),
+            other in proptest::num::f32::ANY,
+        ) {
+            let (linear, curved) = linear_and_curved(bits, lo, width, bow, origin);
+            let top = f64::from(linear.max_code);
+            for c in [linear, curved] {
+                let finder = CodeFinder::new(c);
+                let mut values = vec![other, f32::NAN, f32::INFINITY, f32::NEG_INFINITY,
+                                      (lo - 1.0) as f32, (lo + width + 1.0) as f32];
+                for (&f, &n) in codes.iter().zip(nudges.iter().cycle()) {
+                    let v = c.volts((f * top).round() as u32);
+                    values.push(v);
+                    // Neighbouring f32 values: most are no code's value.
+                    values.push(f32::from_bits(v.to_bits().wrapping_add_signed(n)));
+                }
+                for v in values {
+                    prop_assert_eq!(finder.code_of(v), c.code_of(v), "value {} under {:?}", v, c);
                 }
             }
         }

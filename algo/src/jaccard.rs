@@ -9,7 +9,8 @@
 //! samples covered by no segment count for nobody.
 //!
 //! [`jaccard`] is a single linear merge of the two sorted segment lists, so it is
-//! O(|a| + |b|) and does not allocate.
+//! O(|a| + |b|) and does not allocate; [`jaccard_of`] is the same merge over lazily
+//! produced lists, so a long run's periods need never be held at once.
 
 use crate::{AlgoError, Label};
 
@@ -58,36 +59,58 @@ fn neuron_slot(label: Label) -> Option<usize> {
     }
 }
 
-/// Checks that every segment is non-empty (`first <= last`) and that the list is sorted
-/// and non-overlapping (each segment starts after the previous one ends). Gaps between
-/// segments are allowed.
-fn validate(name: &'static str, segments: &[Segment]) -> Result<(), AlgoError> {
-    let mut prev_last: Option<u64> = None;
-    for (i, s) in segments.iter().enumerate() {
+/// Checks one list as [`jaccard`] requires, a segment at a time: every segment
+/// non-empty (`first <= last`), the list sorted and non-overlapping (each segment
+/// starts after the previous one ends). Gaps between segments are allowed. Keeps the
+/// first violation, so a list is judged whole even when it is read lazily.
+struct Checked {
+    name: &'static str,
+    index: usize,
+    prev_last: Option<u64>,
+    error: Option<AlgoError>,
+}
+
+impl Checked {
+    fn new(name: &'static str) -> Self {
+        Self {
+            name,
+            index: 0,
+            prev_last: None,
+            error: None,
+        }
+    }
+
+    fn see(&mut self, s: &Segment) {
+        let i = self.index;
+        self.index += 1;
+        if self.error.is_some() {
+            return;
+        }
         if s.first_sample > s.last_sample {
-            return Err(AlgoError::invalid(
-                name,
+            self.error = Some(AlgoError::invalid(
+                self.name,
                 format!(
                     "segment {i} has first_sample {} > last_sample {}",
                     s.first_sample, s.last_sample
                 ),
             ));
+            return;
         }
-        if let Some(p) = prev_last {
+        if let Some(p) = self.prev_last {
             if s.first_sample <= p {
-                return Err(AlgoError::invalid(
-                    name,
+                self.error = Some(AlgoError::invalid(
+                    self.name,
                     format!(
                         "segment {i} starts at {} but the previous one ends at {p} \
                          (segments must be sorted and non-overlapping)",
                         s.first_sample
                     ),
                 ));
+                return;
             }
         }
-        prev_last = Some(s.last_sample);
+        self.prev_last = Some(s.last_sample);
     }
-    Ok(())
 }
 
 /// Per-neuron Jaccard index of `a`'s detection periods against `b`'s.
@@ -96,35 +119,56 @@ fn validate(name: &'static str, segments: &[Segment]) -> Result<(), AlgoError> {
 /// (else [`AlgoError::InvalidParameter`] naming `a` or `b`). The index is symmetric in
 /// `a` and `b`.
 pub fn jaccard(a: &[Segment], b: &[Segment]) -> Result<JaccardReport, AlgoError> {
-    validate("a", a)?;
-    validate("b", b)?;
+    jaccard_of(a.iter().copied(), b.iter().copied())
+}
 
+/// [`jaccard`] of two lazily produced lists (e.g. [`onset_segments`] of a long run's
+/// label switches), in one pass and constant memory: the same checks (the first
+/// violation in `a`, else the first in `b`) and the same figures.
+pub fn jaccard_of(
+    a: impl IntoIterator<Item = Segment>,
+    b: impl IntoIterator<Item = Segment>,
+) -> Result<JaccardReport, AlgoError> {
+    let (mut a, mut b) = (a.into_iter(), b.into_iter());
+    let (mut check_a, mut check_b) = (Checked::new("a"), Checked::new("b"));
     let mut covered = [0u128; 3];
-    for s in a.iter().chain(b) {
+    let mut pull = |it: &mut dyn Iterator<Item = Segment>, check: &mut Checked| {
+        let s = it.next()?;
+        check.see(&s);
         if let Some(n) = neuron_slot(s.label) {
-            covered[n] += s.len();
+            if s.first_sample <= s.last_sample {
+                covered[n] += s.len();
+            }
         }
-    }
+        Some(s)
+    };
 
     // Both lists are sorted and non-overlapping, so every overlapping pair is visited
     // by advancing whichever current segment ends first.
     let mut inter = [0u128; 3];
-    let (mut i, mut j) = (0usize, 0usize);
-    while let (Some(sa), Some(sb)) = (a.get(i), b.get(j)) {
-        if sa.label == sb.label {
-            if let Some(n) = neuron_slot(sa.label) {
-                let lo = sa.first_sample.max(sb.first_sample);
-                let hi = sa.last_sample.min(sb.last_sample);
+    let mut sa = pull(&mut a, &mut check_a);
+    let mut sb = pull(&mut b, &mut check_b);
+    while let (Some(x), Some(y)) = (sa, sb) {
+        if x.label == y.label {
+            if let Some(n) = neuron_slot(x.label) {
+                let lo = x.first_sample.max(y.first_sample);
+                let hi = x.last_sample.min(y.last_sample);
                 if lo <= hi {
                     inter[n] += u128::from(hi - lo) + 1;
                 }
             }
         }
-        if sa.last_sample <= sb.last_sample {
-            i += 1;
+        if x.last_sample <= y.last_sample {
+            sa = pull(&mut a, &mut check_a);
         } else {
-            j += 1;
+            sb = pull(&mut b, &mut check_b);
         }
+    }
+    // What is left of either list overlaps nothing, but counts as covered.
+    while pull(&mut a, &mut check_a).is_some() {}
+    while pull(&mut b, &mut check_b).is_some() {}
+    if let Some(e) = check_a.error.or(check_b.error) {
+        return Err(e);
     }
 
     let mut per_neuron = [None; 3];
@@ -177,19 +221,28 @@ pub fn segments_from_labels(first_sample: u64, labels: &[Label]) -> Vec<Segment>
 /// `end_sample`) are dropped. If `onsets` are not in increasing sample order the result
 /// may overlap, which [`jaccard`] then rejects rather than silently miscounting.
 pub fn onsets_to_segments(onsets: &[(Label, u64)], end_sample: u64) -> Vec<Segment> {
-    let mut out = Vec::with_capacity(onsets.len());
-    for (i, &(label, start)) in onsets.iter().enumerate() {
-        let next = onsets.get(i + 1).map_or(end_sample, |&(_, s)| s);
+    onset_segments(onsets.iter().copied(), end_sample).collect()
+}
+
+/// [`onsets_to_segments`] one period at a time, without the list (the onsets
+/// may be a [`crate::switch_log::SwitchLog`]'s).
+pub fn onset_segments(
+    onsets: impl IntoIterator<Item = (Label, u64)>,
+    end_sample: u64,
+) -> impl Iterator<Item = Segment> {
+    let mut onsets = onsets.into_iter().peekable();
+    std::iter::from_fn(move || loop {
+        let (label, start) = onsets.next()?;
+        let next = onsets.peek().map_or(end_sample, |&(_, s)| s);
         let stop = next.min(end_sample);
         if start < stop {
-            out.push(Segment {
+            return Some(Segment {
                 label,
                 first_sample: start,
                 last_sample: stop - 1,
             });
         }
-    }
-    out
+    })
 }
 
 #[cfg(test)]
@@ -325,6 +378,43 @@ mod tests {
         }
         // Gaps are fine.
         assert!(jaccard(&[seg(Label::Lp, 0, 9), seg(Label::Py, 20, 29)], &ok).is_ok());
+    }
+
+    #[test]
+    fn a_fault_late_in_a_lazy_list_is_still_found_and_named_before_b() {
+        // The merge stops comparing when `b` runs out; `a`'s fault lies beyond that
+        // point and `b`'s at its start, and `a` is still the list named, as when
+        // both lists were checked whole before counting.
+        let a = (0..1000u64)
+            .map(|i| seg(Label::Lp, i * 10, i * 10 + 9))
+            .chain([seg(Label::Py, 5, 6)]);
+        let b = [seg(Label::Lp, 5, 4)];
+        let e = jaccard_of(a, b).unwrap_err();
+        assert!(
+            matches!(e, AlgoError::InvalidParameter { name: "a", .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains("segment 1000 starts at 5"), "{e}");
+        // Lazily produced periods score as their collected list does.
+        let onsets = [
+            (Label::Lp, 0),
+            (Label::Py, 7),
+            (Label::Pd, 7),
+            (Label::Lp, 30),
+        ];
+        let truth = [(Label::Lp, 2), (Label::Pd, 9), (Label::Py, 25)];
+        assert_eq!(
+            jaccard_of(
+                onset_segments(onsets.iter().copied(), 40),
+                onset_segments(truth.iter().copied(), 40)
+            )
+            .unwrap(),
+            jaccard(
+                &onsets_to_segments(&onsets, 40),
+                &onsets_to_segments(&truth, 40)
+            )
+            .unwrap()
+        );
     }
 
     #[test]

@@ -70,6 +70,7 @@ pub mod payload;
 pub mod persistent;
 pub mod safety;
 pub mod stimulation;
+pub mod switch_log;
 pub mod threshold;
 pub mod threshold_calibration;
 pub mod timeline;
@@ -144,8 +145,15 @@ impl Label {
     }
 
     /// The label for a wire value, `None` for values other than 0..=3.
+    #[inline]
     pub fn from_u8(value: u8) -> Option<Label> {
-        Label::ALL.into_iter().find(|l| l.as_u8() == value)
+        match value {
+            0 => Some(Label::Noise),
+            1 => Some(Label::Lp),
+            2 => Some(Label::Py),
+            3 => Some(Label::Pd),
+            _ => None,
+        }
     }
 
     /// The wire value.

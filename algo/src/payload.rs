@@ -17,6 +17,7 @@ pub const MAX_BLOCK_VALUES: usize = 256;
 
 /// Most samples a block of `channels` channels carries: 64 up to four
 /// channels, 32 at eight.
+#[inline]
 pub const fn block_samples_for(channels: usize) -> usize {
     let channels = if channels == 0 { 1 } else { channels };
     let fit = MAX_BLOCK_VALUES / channels;

@@ -23,7 +23,8 @@
 use std::collections::BTreeMap;
 
 use hybrot_algo::invariants::cycles_in_order;
-use hybrot_algo::jaccard::{jaccard, onsets_to_segments, JaccardReport, Segment};
+use hybrot_algo::jaccard::{jaccard_of, onset_segments, JaccardReport, Segment};
+use hybrot_algo::switch_log::SwitchLog;
 use hybrot_algo::Label;
 use serde::{Deserialize, Serialize};
 
@@ -369,33 +370,56 @@ pub fn label_of(name: &str) -> Label {
     Label::from_name(name).unwrap_or(Label::Noise)
 }
 
-/// Cuts segments to `first..=last`, dropping what falls outside.
-/// In place: a long run's segments are the evaluation's largest array.
-fn clip(mut segments: Vec<Segment>, first: u64, last: u64) -> Vec<Segment> {
-    segments.retain(|s| s.last_sample >= first && s.first_sample <= last);
-    for s in &mut segments {
-        s.first_sample = s.first_sample.max(first);
-        s.last_sample = s.last_sample.min(last);
-    }
-    segments
+/// Onsets in sample order: a sorter's switches already are and are read where
+/// they lie; others (events from several neurons) are copied and sorted.
+#[derive(Clone)]
+enum InOrder<I> {
+    AsGiven(I),
+    Sorted(std::vec::IntoIter<(Label, u64)>),
 }
 
-/// Switch-to-switch detection periods of a list of onsets, within `first..=last`.
-/// Onsets already in order (a sorter's switches) are not copied.
-fn periods(onsets: &[(Label, u64)], first: u64, last: u64) -> Vec<Segment> {
-    let sorted: std::borrow::Cow<'_, [(Label, u64)]> =
-        if onsets.windows(2).all(|w| w[0].1 <= w[1].1) {
-            onsets.into()
+impl<I: Iterator<Item = (Label, u64)> + Clone> InOrder<I> {
+    fn of(onsets: I) -> Self {
+        let mut prev = 0u64;
+        let sorted = onsets.clone().all(|(_, s)| {
+            let ok = s >= prev;
+            prev = s;
+            ok
+        });
+        if sorted {
+            Self::AsGiven(onsets)
         } else {
-            let mut owned = onsets.to_vec();
+            let mut owned: Vec<(Label, u64)> = onsets.collect();
             owned.sort_by_key(|&(_, s)| s);
-            owned.into()
-        };
-    clip(
-        onsets_to_segments(&sorted, last.saturating_add(1)),
-        first,
-        last,
-    )
+            Self::Sorted(owned.into_iter())
+        }
+    }
+}
+
+impl<I: Iterator<Item = (Label, u64)>> Iterator for InOrder<I> {
+    type Item = (Label, u64);
+    fn next(&mut self) -> Option<(Label, u64)> {
+        match self {
+            Self::AsGiven(i) => i.next(),
+            Self::Sorted(i) => i.next(),
+        }
+    }
+}
+
+/// Switch-to-switch detection periods of onsets in sample order, cut to
+/// `first..=last`, one at a time: a long run's periods are never a list.
+fn periods(
+    sorted: impl Iterator<Item = (Label, u64)>,
+    first: u64,
+    last: u64,
+) -> impl Iterator<Item = Segment> {
+    onset_segments(sorted, last.saturating_add(1))
+        .filter(move |s| s.last_sample >= first && s.first_sample <= last)
+        .map(move |mut s| {
+            s.first_sample = s.first_sample.max(first);
+            s.last_sample = s.last_sample.min(last);
+            s
+        })
 }
 
 /// One sorting of a recording: where the classifier switched label (before the
@@ -405,7 +429,7 @@ pub struct Sorting {
     /// Who sorted ("recorded", or the offline sorter's name).
     pub name: String,
     /// (label, sample) at every change of the classifier's label, in order.
-    pub switches: Vec<(Label, u64)>,
+    pub switches: SwitchLog,
     /// The FSM's onsets as the recorder writes them (onset and decision samples).
     pub events: Vec<BurstEventRecord>,
     /// The span the classifier saw.
@@ -429,30 +453,33 @@ pub struct Reference {
 }
 
 /// (label, sample) at each change of label in a time-ordered (sample, label) stream.
-pub fn switches(labelled: impl IntoIterator<Item = (u64, Label)>) -> Vec<(Label, u64)> {
-    let mut out: Vec<(Label, u64)> = Vec::new();
-    for (sample, label) in labelled {
-        if out.last().is_none_or(|&(prev, _)| prev != label) {
-            out.push((label, sample));
-        }
-    }
-    out
+pub fn switches(labelled: impl IntoIterator<Item = (u64, Label)>) -> SwitchLog {
+    SwitchLog::from_labelled(labelled)
 }
 
 /// The thesis's Jaccard index of the switch-to-switch detection periods of
 /// `sorter` against those of `reference` (both (label, onset) lists), over
 /// `first..=last`.
-pub fn period_jaccard(
-    sorter: &[(Label, u64)],
-    reference: &[(Label, u64)],
+pub fn period_jaccard<A, B>(
+    sorter: A,
+    reference: B,
     first: u64,
     last: u64,
-) -> Result<JaccardSummary, EvaluationError> {
-    let a = periods(sorter, first, last);
-    let b = periods(reference, first, last);
-    jaccard(&a, &b)
-        .map(JaccardSummary::from)
-        .map_err(|e| EvaluationError::Segments(e.to_string()))
+) -> Result<JaccardSummary, EvaluationError>
+where
+    A: IntoIterator<Item = (Label, u64)>,
+    A::IntoIter: Clone,
+    B: IntoIterator<Item = (Label, u64)>,
+    B::IntoIter: Clone,
+{
+    let sorter = InOrder::of(sorter.into_iter());
+    let reference = InOrder::of(reference.into_iter());
+    jaccard_of(
+        periods(sorter, first, last),
+        periods(reference, first, last),
+    )
+    .map(JaccardSummary::from)
+    .map_err(|e| EvaluationError::Segments(e.to_string()))
 }
 
 /// The recording's own sorting: the recorded label runs and FSM events.
@@ -488,24 +515,34 @@ pub fn truth_reference(rec: &Recording) -> Result<Reference, EvaluationError> {
     })
 }
 
+/// [`truth_reference`], moving the bursts out of `rec` rather than copying them.
+pub fn take_truth_reference(rec: &mut Recording) -> Result<Reference, EvaluationError> {
+    if rec.truth_bursts.is_empty() {
+        return Err(EvaluationError::NoTruth);
+    }
+    Ok(Reference {
+        name: "truth".into(),
+        bursts: std::mem::take(&mut rec.truth_bursts),
+        excluded: Vec::new(),
+    })
+}
+
 /// A reference from a classifier's label switches (e.g. the threshold classifier's
 /// per-sample states): each non-noise switch opens a burst that ends before the next
 /// switch; the last ends at `last_sample`.
-pub fn reference_from_switches(
-    name: &str,
-    switches: &[(Label, u64)],
-    last_sample: u64,
-) -> Reference {
+pub fn reference_from_switches(name: &str, switches: &SwitchLog, last_sample: u64) -> Reference {
+    let mut next = switches.iter().skip(1).map(|(_, s)| s);
     let bursts = switches
         .iter()
-        .enumerate()
-        .filter(|(_, (l, _))| *l != Label::Noise)
-        .map(|(i, &(l, on))| TruthBurstRecord {
-            neuron: l.name().into(),
-            onset_sample: on,
-            offset_sample: switches
-                .get(i + 1)
-                .map_or(last_sample, |&(_, next)| next.saturating_sub(1).max(on)),
+        .filter_map(|(l, on)| {
+            let offset = next
+                .next()
+                .map_or(last_sample, |next| next.saturating_sub(1).max(on));
+            (l != Label::Noise).then(|| TruthBurstRecord {
+                neuron: l.name().into(),
+                onset_sample: on,
+                offset_sample: offset,
+            })
         })
         .collect();
     Reference {
@@ -567,45 +604,76 @@ pub fn match_onsets(truth: &[u64], events: &[u64], before: u64, after: u64) -> V
     let ev: Vec<u64> = e_order.iter().map(|&i| events[i]).collect();
     let zero: Score = (0, std::cmp::Reverse(0));
     // Row 0: no burst yet. Events are numbered 1..=m; j = 0 is "none".
-    let mut rows = vec![Row {
+    let base = || Row {
         start: 0,
         end: 0,
         score: vec![zero],
         step: vec![Step::Up],
-    }];
-    for &ti in &t_order {
+    };
+    // The table is kept for one block of bursts at a time, so a long run's
+    // matching needs memory for its longest block, not for all its bursts. A burst
+    // whose window starts past every event the bursts before it could reach
+    // (start >= the previous row's end) reads that row only at its end, i.e. the
+    // best score so far, a constant: the bursts before it and those from it on
+    // are then matched independently, and as the score is a sum, the best of the
+    // whole is the best of each (with the same choice among ties: the traceback
+    // of the whole table enters that row at its end as well).
+    let mut rows = vec![base()];
+    let mut first_of_block = 0usize;
+    let mut pairs = Vec::new();
+    for (k, &ti) in t_order.iter().enumerate() {
         let on = truth[ti];
         // Events lo..=hi (1-based) lie in the window; lo and hi never decrease
         // from one burst to the next, nor does start = lo − 1.
         let lo = ev.partition_point(|&x| x < on.saturating_sub(before)) + 1;
         let hi = ev.partition_point(|&x| x <= on.saturating_add(after));
         let start = lo - 1;
-        let prev = &rows[rows.len() - 1];
-        let mut row = Row {
-            start,
-            end: hi.max(start),
-            score: vec![prev.at(start)],
-            step: vec![Step::Up],
-        };
-        for j in lo..=hi {
-            let up = prev.at(j);
-            let left = row.score[j - 1 - start];
-            let (pairs, std::cmp::Reverse(cost)) = prev.at(j - 1);
-            let pair = (pairs + 1, std::cmp::Reverse(cost + on.abs_diff(ev[j - 1])));
-            let (best, step) = if pair > up && pair > left {
-                (pair, Step::Pair)
-            } else if left > up {
-                (left, Step::Left)
-            } else {
-                (up, Step::Up)
-            };
-            row.score.push(best);
-            row.step.push(step);
+        if rows.len() > 1 && start >= rows[rows.len() - 1].end {
+            trace_back(&rows, &t_order[first_of_block..], &e_order, &mut pairs);
+            rows.clear();
+            rows.push(base());
+            first_of_block = k;
         }
+        let row = next_row(&rows[rows.len() - 1], on, lo, hi, &ev);
         rows.push(row);
     }
-    let mut pairs = Vec::new();
-    let (mut r, mut j) = (rows.len() - 1, ev.len());
+    trace_back(&rows, &t_order[first_of_block..], &e_order, &mut pairs);
+    pairs
+}
+
+/// [`match_onsets`]'s row for the burst at `on` whose window holds events
+/// `lo..=hi` (1-based, of the sorted `ev`), after the row `prev`.
+fn next_row(prev: &Row, on: u64, lo: usize, hi: usize, ev: &[u64]) -> Row {
+    let start = lo - 1;
+    let mut row = Row {
+        start,
+        end: hi.max(start),
+        score: vec![prev.at(start)],
+        step: vec![Step::Up],
+    };
+    for j in lo..=hi {
+        let up = prev.at(j);
+        let left = row.score[j - 1 - start];
+        let (pairs, std::cmp::Reverse(cost)) = prev.at(j - 1);
+        let pair = (pairs + 1, std::cmp::Reverse(cost + on.abs_diff(ev[j - 1])));
+        let (best, step) = if pair > up && pair > left {
+            (pair, Step::Pair)
+        } else if left > up {
+            (left, Step::Left)
+        } else {
+            (up, Step::Up)
+        };
+        row.score.push(best);
+        row.step.push(step);
+    }
+    row
+}
+
+/// Appends the pairs of one block of [`match_onsets`]'s table (rows 1.. for the
+/// bursts `t_order[0..]`), in time order, entering its last row at its end.
+fn trace_back(rows: &[Row], t_order: &[usize], e_order: &[usize], pairs: &mut Vec<(usize, usize)>) {
+    let from = pairs.len();
+    let (mut r, mut j) = (rows.len() - 1, e_order.len());
     while r > 0 {
         let row = &rows[r];
         j = j.min(row.end);
@@ -619,8 +687,7 @@ pub fn match_onsets(truth: &[u64], events: &[u64], before: u64, after: u64) -> V
             }
         }
     }
-    pairs.reverse();
-    pairs
+    pairs[from..].reverse();
 }
 
 /// One neuron's events against its true bursts; also the matched decision delays
@@ -704,9 +771,14 @@ pub fn evaluate_with(
         .events
         .iter()
         .map(|e| (label_of(&e.neuron), e.onset_sample));
-    let before_fsm = period_jaccard(&sorting.switches, &truth, first, last)?;
+    let before_fsm = period_jaccard(&sorting.switches, truth.iter().copied(), first, last)?;
     let event_onsets: Vec<(Label, u64)> = event_onsets.collect();
-    let after_fsm = period_jaccard(&event_onsets, &truth, first, last)?;
+    let after_fsm = period_jaccard(
+        event_onsets.iter().copied(),
+        truth.iter().copied(),
+        first,
+        last,
+    )?;
     let inside = |s: u64| (first..=last).contains(&s);
     let mut neurons = BTreeMap::new();
     let mut detection_delay_samples = BTreeMap::new();
@@ -1155,7 +1227,7 @@ mod tests {
             (Pd, 300),
             (Lp, 400),
         ];
-        let r = reference_from_switches("threshold", &switches, 499);
+        let r = reference_from_switches("threshold", &SwitchLog::from(switches), 499);
         let got: Vec<(&str, u64, u64)> = r
             .bursts
             .iter()
@@ -1175,7 +1247,7 @@ mod tests {
         // A sorting that finds LP and PD but not PY, and one PD too many.
         let sorting = Sorting {
             name: "test".into(),
-            switches: vec![(Pd, 0), (Lp, 100), (Pd, 300), (Lp, 400)],
+            switches: [(Pd, 0), (Lp, 100), (Pd, 300), (Lp, 400)].into(),
             events: vec![
                 event("LP", 100),
                 event("PD", 300),
@@ -1262,15 +1334,19 @@ mod tests {
         (p, c)
     }
 
-    #[test]
-    fn matching_is_one_to_one_inside_the_window_and_as_good_as_exhaustive_search() {
-        let mut state = 11u64;
-        let mut next = |m: u64| {
+    /// A seeded generator of `0..m`, for the matching's random cases.
+    fn lcg(mut state: u64) -> impl FnMut(u64) -> u64 {
+        move |m| {
             state = state
                 .wrapping_mul(6_364_136_223_846_793_005)
                 .wrapping_add(1_442_695_040_888_963_407);
             (state >> 33) % m
-        };
+        }
+    }
+
+    #[test]
+    fn matching_is_one_to_one_inside_the_window_and_as_good_as_exhaustive_search() {
+        let mut next = lcg(11);
         for case in 0..3000 {
             let truth: Vec<u64> = (0..next(6)).map(|_| next(60)).collect();
             let events: Vec<u64> = (0..next(7)).map(|_| next(60)).collect();
@@ -1292,6 +1368,51 @@ mod tests {
             assert_eq!(
                 (pairs.len(), cost),
                 brute_force(&truth, &events, before, after),
+                "case {case}: truth {truth:?} events {events:?} window -{before} +{after}"
+            );
+        }
+    }
+
+    /// [`match_onsets`] before it cut its table into blocks: one table for all
+    /// bursts, traced back once.
+    fn whole_table(truth: &[u64], events: &[u64], before: u64, after: u64) -> Vec<(usize, usize)> {
+        let mut t_order: Vec<usize> = (0..truth.len()).collect();
+        t_order.sort_by_key(|&i| (truth[i], i));
+        let mut e_order: Vec<usize> = (0..events.len()).collect();
+        e_order.sort_by_key(|&i| (events[i], i));
+        let ev: Vec<u64> = e_order.iter().map(|&i| events[i]).collect();
+        let mut rows = vec![Row {
+            start: 0,
+            end: 0,
+            score: vec![(0, std::cmp::Reverse(0))],
+            step: vec![Step::Up],
+        }];
+        for &ti in &t_order {
+            let on = truth[ti];
+            let lo = ev.partition_point(|&x| x < on.saturating_sub(before)) + 1;
+            let hi = ev.partition_point(|&x| x <= on.saturating_add(after));
+            let row = next_row(&rows[rows.len() - 1], on, lo, hi, &ev);
+            rows.push(row);
+        }
+        let mut pairs = Vec::new();
+        trace_back(&rows, &t_order, &e_order, &mut pairs);
+        pairs
+    }
+
+    #[test]
+    fn matching_block_by_block_picks_the_pairs_of_the_whole_table() {
+        // Long spans with gaps (so the table is cut into blocks), repeated onsets
+        // and equidistant candidates (ties): the same pairs, in the same order.
+        let mut next = lcg(5);
+        for case in 0..3000 {
+            let span = 40 + next(400);
+            let truth: Vec<u64> = (0..next(40)).map(|_| next(span) / 2 * 2).collect();
+            let events: Vec<u64> = (0..next(45)).map(|_| next(span)).collect();
+            let (before, after) = (next(12), next(20));
+            let whole = whole_table(&truth, &events, before, after);
+            let blocks = match_onsets(&truth, &events, before, after);
+            assert_eq!(
+                blocks, whole,
                 "case {case}: truth {truth:?} events {events:?} window -{before} +{after}"
             );
         }
@@ -1428,7 +1549,7 @@ mod tests {
     fn bursts_and_events_outside_the_compared_span_are_not_counted() {
         let sorting = Sorting {
             name: "test".into(),
-            switches: vec![(Label::Lp, 1000)],
+            switches: [(Label::Lp, 1000)].into(),
             events: vec![event("LP", 500), event("LP", 1000), event("LP", 3000)],
             first_sample: 1000,
             last_sample: 2000,
@@ -1469,7 +1590,7 @@ mod tests {
         events.push(event("LP", lp_on));
         let sorting = Sorting {
             name: "test".into(),
-            switches: vec![],
+            switches: SwitchLog::new(),
             events,
             first_sample: 0,
             last_sample: lp_on + 10_000,
@@ -1621,7 +1742,7 @@ calibration (0.0–5.0 s) and the threshold calibration (5.0–10.0 s)\n"
         }
         let mut sorting = Sorting {
             name: "test".into(),
-            switches,
+            switches: switches.into(),
             events,
             first_sample: 0,
             last_sample: 2999,

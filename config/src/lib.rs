@@ -695,9 +695,20 @@ pub struct Record {
     pub cpu: Option<usize>,
 }
 
+/// `segment_minutes` when the file does not set it: an hour.
+///
+/// An MCAP writer keeps one chunk index per chunk until it writes the
+/// summary at the segment's end, so the recorder's memory grows with its
+/// segment, not with the run: measured on config/model.toml, 6.1 MB an hour
+/// (0.85 kB a chunk at the default `chunk_duration_ms`), so a day in one
+/// file would hold ~150 MB (docs/performance.md, "Long experiments").
+pub const DEFAULT_SEGMENT_NS: u64 = 3_600_000_000_000;
+
 /// `[record] segment_mb` / `segment_minutes`: a segment (`run.mcap`,
-/// `run.1.mcap`, ...) is closed once either is reached, at a chunk boundary;
-/// neither set, one segment per recorder process.
+/// `run.1.mcap`, ...) is closed once either is reached, at a chunk boundary.
+/// `segment_minutes` defaults to [`DEFAULT_SEGMENT_NS`]; [`Self::default`]
+/// (no limit, one segment per recorder process) is for writers outside the
+/// configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct SegmentLimits {
     /// Bytes on disk (checked after each chunk, so a segment ends up to a

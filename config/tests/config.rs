@@ -503,7 +503,10 @@ fn empty_file_gives_the_documented_defaults() {
             chunk_duration_ms: 500,
             compression: Compression::Zstd,
             sample_encoding: SampleEncoding::Codes,
-            segments: SegmentLimits::default(),
+            segments: SegmentLimits {
+                max_bytes: None,
+                max_ns: Some(hybrot_config::DEFAULT_SEGMENT_NS),
+            },
             cpu: None
         }
     );

@@ -241,24 +241,29 @@ impl Default for SampleBlock {
 }
 
 impl SampleBlock {
+    #[inline]
     pub fn len(&self) -> usize {
         (self.len as usize).min(self.capacity())
     }
 
+    #[inline]
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
+    #[inline]
     pub fn channels(&self) -> usize {
         (self.channel_count as usize).min(MAX_CHANNELS)
     }
 
     /// Most samples the block holds at its channel count.
+    #[inline]
     pub fn capacity(&self) -> usize {
         block_samples_for(self.channels())
     }
 
     /// The samples of one channel (empty past the channel count).
+    #[inline]
     pub fn channel(&self, c: usize) -> &[f32] {
         if c >= self.channels() {
             return &[];
@@ -279,6 +284,7 @@ impl SampleBlock {
 
     /// The whole column of one channel, [`Self::capacity`] samples, to write
     /// into (empty past the channel count).
+    #[inline]
     pub fn column_mut(&mut self, c: usize) -> &mut [f32] {
         if c >= self.channels() {
             return &mut [];
@@ -289,6 +295,7 @@ impl SampleBlock {
     }
 
     /// Index of the block's newest sample.
+    #[inline]
     pub fn last_sample(&self) -> u64 {
         self.first_sample + (self.len() as u64).saturating_sub(1)
     }

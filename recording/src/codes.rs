@@ -15,7 +15,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use hybrot_algo::codes::{CodeConversion, MAX_COEFFICIENTS};
+use hybrot_algo::codes::{CodeConversion, CodeFinder, MAX_COEFFICIENTS};
 
 use crate::cdr::{
     block_names, name_str, parse_header, push_f32s, BlockHeader, SamplesBlock, Writer, CDR_LE,
@@ -67,11 +67,11 @@ pub struct CodesWritten {
 
 /// The codes of `values` under `conversion`, or `None` when one of them is not
 /// a code's value.
-fn codes_of(conversion: &CodeConversion, values: &[f32], codes: &mut Vec<u32>) -> bool {
+fn codes_of(finder: &CodeFinder, values: &[f32], codes: &mut Vec<u32>) -> bool {
     codes.clear();
     codes.reserve(values.len());
     for &v in values {
-        match conversion.code_of(v) {
+        match finder.code_of(v) {
             Some(c) => codes.push(c),
             None => return false,
         }
@@ -85,7 +85,7 @@ fn codes_of(conversion: &CodeConversion, values: &[f32], codes: &mut Vec<u32>) -
 /// byte or more than 4 Gi elements.
 pub fn encode_sample_codes(
     r: &SamplesRecord,
-    conversions: &BTreeMap<String, CodeConversion>,
+    conversions: &BTreeMap<String, CodeFinder>,
     scratch: &mut Vec<u32>,
     out: &mut Vec<u8>,
 ) -> Result<CodesWritten, String> {
@@ -104,7 +104,8 @@ pub fn encode_sample_codes(
         w.string(name)?;
         let coded = conversions
             .get(name)
-            .filter(|c| codes_of(c, values, scratch));
+            .filter(|f| codes_of(f, values, scratch))
+            .map(CodeFinder::conversion);
         match coded {
             Some(c) => {
                 written.coded += 1;
@@ -338,6 +339,12 @@ pub fn decode_sample_codes_block(
 mod tests {
     use super::*;
 
+    fn finders(c: &BTreeMap<String, CodeConversion>) -> BTreeMap<String, CodeFinder> {
+        c.iter()
+            .map(|(k, &v)| (k.clone(), CodeFinder::new(v)))
+            .collect()
+    }
+
     fn conversion() -> CodeConversion {
         CodeConversion::linear_bits(16, -10.0, 10.0).unwrap()
     }
@@ -375,7 +382,8 @@ mod tests {
         let r = record(&c);
         let conversions = BTreeMap::from([("coded".to_string(), c), ("free".to_string(), c)]);
         let mut out = Vec::new();
-        let written = encode_sample_codes(&r, &conversions, &mut Vec::new(), &mut out).unwrap();
+        let written =
+            encode_sample_codes(&r, &finders(&conversions), &mut Vec::new(), &mut out).unwrap();
         // "free" holds values no code gives: written as volts.
         assert_eq!(
             written,
@@ -403,7 +411,7 @@ mod tests {
         r.count = 1000;
         let mut out = Vec::new();
         let conversions = BTreeMap::from([("coded".to_string(), c)]);
-        encode_sample_codes(&r, &conversions, &mut Vec::new(), &mut out).unwrap();
+        encode_sample_codes(&r, &finders(&conversions), &mut Vec::new(), &mut out).unwrap();
         assert!(out.len() < 2000 + 120, "{} bytes", out.len());
         assert_eq!(bits(&decode_sample_codes(&out).unwrap()), bits(&r));
     }
@@ -425,7 +433,8 @@ mod tests {
         };
         let conversions = BTreeMap::from([("a".to_string(), wide), ("b".to_string(), curved)]);
         let mut out = Vec::new();
-        let written = encode_sample_codes(&r, &conversions, &mut Vec::new(), &mut out).unwrap();
+        let written =
+            encode_sample_codes(&r, &finders(&conversions), &mut Vec::new(), &mut out).unwrap();
         assert_eq!(written.coded, 2);
         assert_eq!(bits(&decode_sample_codes(&out).unwrap()), bits(&r));
     }
@@ -435,7 +444,13 @@ mod tests {
         let c = conversion();
         let conversions = BTreeMap::from([("coded".to_string(), c)]);
         let mut out = Vec::new();
-        encode_sample_codes(&record(&c), &conversions, &mut Vec::new(), &mut out).unwrap();
+        encode_sample_codes(
+            &record(&c),
+            &finders(&conversions),
+            &mut Vec::new(),
+            &mut out,
+        )
+        .unwrap();
         for n in 0..out.len() {
             assert!(decode_sample_codes(&out[..n]).is_err(), "cut at {n}");
         }

@@ -802,6 +802,26 @@ fn describe(seen_data_end: bool, chunks: u64, messages: u64, what: &str) -> Stri
 /// (an allocation of that size aborts the process instead of failing).
 const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
 
+thread_local! {
+    /// One zstd decompression context per thread, reused for every chunk: making
+    /// one per chunk (`zstd::bulk::decompress`) allocated and initialised ~100 kB
+    /// two to three times a second of recording, a few per cent of a replay's
+    /// source and of every analysis command.
+    static ZSTD_DCTX: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+fn decompress_zstd(data: &[u8], size: usize) -> std::io::Result<Vec<u8>> {
+    ZSTD_DCTX.with(|cell| {
+        let mut slot = cell.borrow_mut();
+        let d = match &mut *slot {
+            Some(d) => d,
+            empty => empty.insert(zstd::bulk::Decompressor::new()?),
+        };
+        d.decompress(data, size)
+    })
+}
+
 /// A chunk's records, decompressed and checked against its CRC, with every size
 /// field checked against what is there before anything is allocated for it.
 fn decode_chunk(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<u8>, String> {
@@ -823,7 +843,7 @@ fn decode_chunk(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<
             data.to_vec()
         }
         "zstd" => {
-            let out = zstd::bulk::decompress(data, size).map_err(|e| format!("zstd: {e}"))?;
+            let out = decompress_zstd(data, size).map_err(|e| format!("zstd: {e}"))?;
             if out.len() != size {
                 return Err(format!(
                     "it decompresses to {} bytes, not the {size} it claims",

@@ -20,7 +20,7 @@ use crate::codes::{encode_sample_codes, SAMPLE_CODES_MSG_DEFINITION, SAMPLE_CODE
 use crate::error::RecordingError;
 use crate::records::{health_topic_stage, Record};
 use crate::robot_cdr;
-use hybrot_algo::codes::CodeConversion;
+use hybrot_algo::codes::{CodeConversion, CodeFinder};
 
 /// A CDR topic's schema: its name, and how to build its `ros2msg` definition.
 type CdrSchema = (&'static str, fn() -> String);
@@ -143,7 +143,8 @@ pub struct RecordingWriter {
     messages: u64,
     sample_encoding: SampleEncoding,
     /// Each channel's conversion from codes to volts (the `codes` encoding).
-    conversions: BTreeMap<String, CodeConversion>,
+    /// Each channel's conversion, with its table of codes' values.
+    conversions: BTreeMap<String, CodeFinder>,
     scratch: Vec<u32>,
     /// Sample channels of blocks written as volts instead of codes.
     channels_as_values: u64,
@@ -247,7 +248,7 @@ impl RecordingWriter {
     ) -> Result<(), RecordingError> {
         if let Record::RunInfo(info) = record {
             // The codes that follow are those of the card this record names.
-            self.conversions.clone_from(&info.conversions);
+            self.set_sample_conversions(info.conversions.clone());
         }
         let topic = record.topic_cow();
         self.buf.clear();
@@ -407,7 +408,18 @@ impl RecordingWriter {
     /// channel without one, or a block with a value no code of it gives, is
     /// written as volts.
     pub fn set_sample_conversions(&mut self, conversions: BTreeMap<String, CodeConversion>) {
-        self.conversions = conversions;
+        // The same conversions again (every segment's /run/info): keep the tables.
+        let same = conversions.len() == self.conversions.len()
+            && conversions
+                .iter()
+                .zip(&self.conversions)
+                .all(|((n, c), (m, f))| n == m && c == f.conversion());
+        if !same {
+            self.conversions = conversions
+                .into_iter()
+                .map(|(n, c)| (n, CodeFinder::new(c)))
+                .collect();
+        }
     }
 
     /// Channels of sample blocks written as volts instead of codes, so far.

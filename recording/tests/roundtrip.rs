@@ -152,7 +152,7 @@ fn batch(i: u64) -> Vec<Record> {
         rotation: rotation.into(),
         source: "sim".into(),
         t_ns: first * 100_000 + 1,
-        joint_seq: (i > 0).then_some(i - 1),
+        joint_seq: i.checked_sub(1),
         fallen: i % 2 == 1,
         falls: i / 2,
         gyro_rad: -0.375,

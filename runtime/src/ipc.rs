@@ -46,6 +46,14 @@ pub enum Rate {
     /// Health reports: like [`Rate::Sparse`], but never back-pressured (a slow
     /// reader of health reports must not stall a stage, even in a replay).
     Health,
+    /// Values that replace the last one and are sent again every second (the
+    /// wake rules for acquisition's on-demand blocks): like [`Rate::Sparse`], but
+    /// never back-pressured. They flow against the data (classify → window →
+    /// acquisition), so a blocking send there closes a cycle: in a replay at
+    /// `max` on two unpinned cores, classify waited for room in window's wake
+    /// queue while window, never out of sample blocks, waited for room in
+    /// classify's (docs/architecture.md, "Replay").
+    Latest,
 }
 
 impl Rate {
@@ -59,7 +67,7 @@ impl Rate {
             Rate::Samples => 4096,
             // >= 0.4 s at 10 kHz.
             Rate::Recorded | Rate::Stream => 4096,
-            Rate::Sparse | Rate::Health => 256,
+            Rate::Sparse | Rate::Health | Rate::Latest => 256,
         }
     }
 
@@ -320,9 +328,10 @@ impl Delivery {
         }
     }
 
-    /// The delivery of a service of this rate ([`Rate::Health`] always overwrites).
+    /// The delivery of a service of this rate ([`Rate::Health`] and
+    /// [`Rate::Latest`] always overwrite).
     fn of(self, rate: Rate) -> Self {
-        if rate == Rate::Health {
+        if matches!(rate, Rate::Health | Rate::Latest) {
             Delivery::Overwrite
         } else {
             self

@@ -174,11 +174,17 @@ impl StageRuntime {
         init_logging(stage.name());
         signals::install().map_err(RuntimeError::Signals)?;
         tighten_timer_slack();
-        if let Some(cpu) = stage_cpu(stage, settings) {
+        // A replay at `max` is throughput, not latency: the live placement (the
+        // hot path's six stages on one core, SCHED_FIFO up the chain) would leave
+        // them sharing one core while the recorder had the other mostly idle
+        // (measured: docs/performance.md, "Replay speed"). The scheduler spreads
+        // them instead. A paced replay keeps the live placement and its latencies.
+        let placed = live_placement(crate::replay::replay_poll());
+        if let Some(cpu) = stage_cpu(stage, settings).filter(|_| placed) {
             // Pinned before any thread is spawned, so they all inherit it.
             crate::realtime::pin_current_thread(cpu, stage.name());
         }
-        if let Some(priority) = stage_fifo_priority(stage, settings) {
+        if let Some(priority) = stage_fifo_priority(stage, settings).filter(|_| placed) {
             // Before any thread is spawned too: the acquire sampler sets its
             // own (higher) priority, a background thread drops back to normal
             // scheduling (`realtime::background_current_thread`), the rest
@@ -369,9 +375,16 @@ pub fn run_loop(
     bells: &[&Doorbell],
     step: impl FnMut(u64) -> anyhow::Result<Next>,
 ) -> anyhow::Result<()> {
-    let result = loop_until_stopped(batched(waiting, crate::replay::replay_poll()), bells, step);
+    let poll = crate::replay::replay_poll();
+    let result = loop_until_stopped(batched(waiting, poll), poll.is_some(), bells, step);
     crate::notify::stopping();
     result
+}
+
+/// Whether a stage takes its configured CPU and SCHED_FIFO priority: not in a
+/// replay at `max` (`replay_poll` is `Some` only there).
+fn live_placement(replay_poll: Option<Duration>) -> bool {
+    replay_poll.is_none()
 }
 
 /// How a stage waits, given the replay's poll period (`Some` only in a replay
@@ -385,8 +398,11 @@ fn batched(waiting: Waiting, replay_poll: Option<Duration>) -> Waiting {
     }
 }
 
+/// `hold_signals`: each step runs inside one [`signals::Deferred`] (a replay at
+/// `max`, whose blocking sends would otherwise mask and unmask per message).
 fn loop_until_stopped(
     waiting: Waiting,
+    hold_signals: bool,
     bells: &[&Doorbell],
     mut step: impl FnMut(u64) -> anyhow::Result<Next>,
 ) -> anyhow::Result<()> {
@@ -414,7 +430,10 @@ fn loop_until_stopped(
             }
         }
         let now = monotonic_ns();
-        let wake_at = match step(now)? {
+        let held = hold_signals.then(signals::Deferred::new);
+        let next = step(now)?;
+        drop(held);
+        let wake_at = match next {
             Next::Stop => return Ok(()),
             Next::WaitUntil(_) if stopping => return Ok(()),
             Next::WaitUntil(at) => at.unwrap_or(u64::MAX).min(now + MAX_IDLE_NS),
@@ -454,6 +473,9 @@ mod tests {
             batched(Waiting::Poll(ms(5)), Some(ms(1))),
             Waiting::Poll(ms(5))
         );
+        // And only there the stages leave their CPUs and priorities to the scheduler.
+        assert!(live_placement(None));
+        assert!(!live_placement(Some(ms(1))));
     }
 
     #[test]

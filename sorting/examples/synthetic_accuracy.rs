@@ -57,12 +57,12 @@ fn synthetic(seed: u64, seconds: f64) -> anyhow::Result<Synthetic> {
 
 /// [LP, PY, PD, mean] Jaccard of `switches` against the true onsets.
 fn mean_jaccard(
-    switches: &[(Label, u64)],
+    switches: impl IntoIterator<Item = (Label, u64), IntoIter: Clone>,
     truth: &[(Label, u64)],
     first: u64,
     last: u64,
 ) -> anyhow::Result<[f64; 4]> {
-    let r = period_jaccard(switches, truth, first, last)?;
+    let r = period_jaccard(switches, truth.iter().copied(), first, last)?;
     Ok([r.lp, r.py, r.pd, r.mean].map(|x| x.unwrap_or(f64::NAN)))
 }
 
@@ -179,7 +179,7 @@ fn main() -> anyhow::Result<()> {
             .iter()
             .map(|o| (o.neuron, o.onset_sample))
             .collect();
-        let after = mean_jaccard(&onsets, &test_rec.onsets, first, last)?;
+        let after = mean_jaccard(onsets.iter().copied(), &test_rec.onsets, first, last)?;
         println!(
             "{kind:?}/{features:?}/{source}: before {:.1} % after {:.1} % (LP {:.1} PY {:.1} PD {:.1}); map {:?} conf {:.2}; train {train_s:.1} s; {timing}",
             100.0 * before[3],

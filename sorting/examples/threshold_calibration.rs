@@ -65,8 +65,9 @@ fn main() -> anyhow::Result<()> {
             .iter()
             .map(|o| (o.neuron, o.onset_sample))
             .collect();
-        let all = period_jaccard(&onsets, &truth, first, last)?;
-        let after = period_jaccard(&onsets, &truth, first + span, last)?;
+        let (o, t) = (onsets.iter().copied(), truth.iter().copied());
+        let all = period_jaccard(o.clone(), t.clone(), first, last)?;
+        let after = period_jaccard(o, t, first + span, last)?;
         let pct = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.2}", 100.0 * v));
         println!(
             "{name:14} | {} {} {} {} | {} {} {} {}",

@@ -18,6 +18,7 @@ use std::sync::Arc;
 
 use hybrot_algo::features::FeatureExtractor;
 use hybrot_algo::fsm::{FsmParams, Onset, SequenceFsm};
+use hybrot_algo::switch_log::SwitchLog;
 use hybrot_algo::threshold_calibration::{CalibratedThreshold, Calibration};
 use hybrot_algo::{ElectrodeRole, Label};
 use hybrot_analysis::cluster::{silhouette, subsample, ClusterQuality, SILHOUETTE_MAX_POINTS};
@@ -234,7 +235,7 @@ pub fn recorded_blocks(
 /// every label only when asked for (training, tests).
 #[derive(Debug, Clone, Default)]
 pub struct SortTrace {
-    pub switches: Vec<(Label, u64)>,
+    pub switches: SwitchLog,
     pub onsets: Vec<Onset>,
     /// Labels given.
     pub labels: u64,
@@ -251,9 +252,7 @@ impl SortTrace {
 
     fn label(&mut self, sample: u64, label: Label) {
         self.labels += 1;
-        if self.switches.last().is_none_or(|&(l, _)| l != label) {
-            self.switches.push((label, sample));
-        }
+        self.switches.push_change(label, sample);
         if let Some(all) = &mut self.every_label {
             all.push((sample, label));
         }
@@ -572,13 +571,23 @@ impl OfflineSorter {
 
     /// Hands over the label switches, leaving none: the evaluation scores
     /// them without a second copy (a long run's largest array).
-    pub fn take_switches(&mut self) -> Vec<(Label, u64)> {
+    pub fn take_switches(&mut self) -> SwitchLog {
         let trace = match self {
             Self::Threshold(s) => &mut s.trace,
             Self::Windows(s) => &mut s.trace,
             Self::Spikes(s) => &mut s.trace,
         };
         std::mem::take(&mut trace.switches)
+    }
+
+    /// Hands over the FSM's onsets, leaving none (as [`Self::take_switches`]).
+    pub fn take_onsets(&mut self) -> Vec<Onset> {
+        let trace = match self {
+            Self::Threshold(s) => &mut s.trace,
+            Self::Windows(s) => &mut s.trace,
+            Self::Spikes(s) => &mut s.trace,
+        };
+        std::mem::take(&mut trace.onsets)
     }
 
     pub fn into_trace(self) -> SortTrace {

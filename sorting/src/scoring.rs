@@ -8,10 +8,11 @@
 use std::path::{Path, PathBuf};
 
 use hybrot_algo::fsm::Onset;
+use hybrot_algo::switch_log::SwitchLog;
 use hybrot_algo::Label;
 use hybrot_analysis::evaluate::{
     calibration_spans, evaluate_with, internal_report, recorded_sorting, reference_from_switches,
-    sample_rate_of, truth_reference, CalibrationLengths, EvaluationReport, ExcludedSpan,
+    sample_rate_of, take_truth_reference, CalibrationLengths, EvaluationReport, ExcludedSpan,
     InternalReport, MatchWindow, Reference, Sorting,
 };
 use hybrot_config::{Classify, Level, Method, Settings};
@@ -117,7 +118,7 @@ fn event(seq: usize, neuron: Label, onset: u64, decided: u64) -> BurstEventRecor
 /// over its normalised span (first, last sample).
 pub fn sorting_of(
     name: String,
-    switches: Vec<(Label, u64)>,
+    switches: SwitchLog,
     onsets: &[Onset],
     (first_sample, last_sample): (u64, u64),
 ) -> Sorting {
@@ -239,7 +240,7 @@ calibration is placed just before the classifier's first label"
 /// span, which is excluded.
 pub fn threshold_reference(
     settings: &Settings,
-    switches: &[(Label, u64)],
+    switches: &SwitchLog,
     (first, last): (u64, u64),
 ) -> Reference {
     let mut reference = reference_from_switches("threshold", switches, last);
@@ -259,7 +260,7 @@ pub fn threshold_reference(
 /// [`offline::recorded_blocks`] of a recording in memory) in one pass, in
 /// bounded memory; otherwise `blocks` is not touched.
 pub fn evaluate(
-    rec: &Recording,
+    mut rec: Recording,
     blocks: &mut dyn Iterator<Item = Result<SamplesBlock, RecordingError>>,
     request: &EvaluateRequest,
 ) -> Result<Evaluation, SortError> {
@@ -277,7 +278,7 @@ pub fn evaluate(
     let against = request.against.unwrap_or(Against::Truth);
     // The configuration and one pass over the samples, when something is re-run offline.
     let mut offline = if request.needs_samples() {
-        let mut settings = recorded_settings(rec, name, request.config.as_deref())?;
+        let mut settings = recorded_settings(&rec, name, request.config.as_deref())?;
         if request.classifier.is_some() {
             settings
                 .override_classifier(request.classifier.as_deref(), request.model.as_deref())
@@ -290,17 +291,17 @@ pub fn evaluate(
     } else {
         None
     };
-    let switches = offline
+    // Handed over, not copied: on a long run they are the evaluation's largest arrays.
+    let (switches, onsets) = offline
         .as_mut()
         .and_then(|(_, pass)| pass.sorter.as_mut())
-        .map(offline::OfflineSorter::take_switches)
+        .map(|s| (s.take_switches(), s.take_onsets()))
         .unwrap_or_default();
     let resorted = offline
         .as_ref()
         .and_then(|(s, pass)| Some((s, pass, pass.sorter.as_ref()?)));
     let (mut sorting, quality, why_none) = match resorted {
         Some((s, pass, sorter)) => {
-            let trace = sorter.trace();
             let (label, why_none) = match &s.classify.method {
                 Method::Threshold => (
                     "threshold (offline)".to_string(),
@@ -312,13 +313,13 @@ pub fn evaluate(
                 ),
             };
             (
-                sorting_of(label, switches, &trace.onsets, pass.span),
+                sorting_of(label, switches, &onsets, pass.span),
                 sorter.quality(),
                 why_none.to_string(),
             )
         }
         None => (
-            recorded_sorting(rec)?,
+            recorded_sorting(&rec)?,
             None,
             "re-sort with --classifier kmeans|mlp|spikes --model M for the units' silhouette"
                 .into(),
@@ -337,9 +338,9 @@ pub fn evaluate(
                 calibration_lengths(s, threshold_sorts),
             );
         }
-        None => recorded_spans(rec, name, &mut sorting),
+        None => recorded_spans(&rec, name, &mut sorting),
     }
-    let rate = sample_rate_of(rec);
+    let rate = sample_rate_of(&rec);
     if internal {
         let note = quality.is_none().then_some(why_none);
         let report = internal_report(&sorting, rate, quality, note);
@@ -350,7 +351,7 @@ pub fn evaluate(
         });
     }
     let reference = match (against, &offline) {
-        (Against::Truth, _) => truth_reference(rec)?,
+        (Against::Truth, _) => take_truth_reference(&mut rec)?,
         (Against::Threshold, Some((s, pass))) => match &pass.reference {
             Some(t) => threshold_reference(s, &t.trace.switches, pass.span),
             None => {
@@ -441,7 +442,7 @@ mod tests {
             model: Some("m.json".into()),
             ..EvaluateRequest::default()
         };
-        let err = evaluate(&Recording::default(), &mut std::iter::empty(), &request).unwrap_err();
+        let err = evaluate(Recording::default(), &mut std::iter::empty(), &request).unwrap_err();
         assert!(
             err.to_string().contains("--model goes with --classifier"),
             "{err}"

@@ -1,7 +1,7 @@
 //! `[record]` and `[robot]`: the recorder and the robot stage.
 
 use super::*;
-use crate::SegmentLimits;
+use crate::{SegmentLimits, DEFAULT_SEGMENT_NS};
 
 impl Cx<'_> {
     pub(super) fn record(&self, r: &raw::Record) -> Res<Record> {
@@ -43,7 +43,8 @@ impl Cx<'_> {
                         "a number in [0.05, 1440] (minutes)",
                         |x| (0.05..=1440.0).contains(&x),
                     )?
-                    .map(|min| (min * 60e9).round() as u64),
+                    .map(|min| (min * 60e9).round() as u64)
+                    .or(Some(DEFAULT_SEGMENT_NS)),
             },
             cpu: self.cpu(&r.cpu, "record.cpu")?,
         })

@@ -159,7 +159,7 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let on_demand = settings.acquire.publish == PublishMode::OnDemand;
     let (mut rules_feed, rules_rx) = if on_demand {
         let (tx, rx) = rtrb::RingBuffer::<WakeRule>::new(8);
-        let input = rt.input::<WakeRuleMsg>(service::WINDOW_WAKE, Rate::Sparse)?;
+        let input = rt.input::<WakeRuleMsg>(service::WINDOW_WAKE, Rate::Latest)?;
         (Some(WakeRuleFeed::new(input, tx)), Some(rx))
     } else {
         (None, None)

@@ -59,7 +59,21 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
 
     let start_ns = monotonic_ns();
     let mut next_connect_ns = 0u64;
+    // At `max` the blocking sends hold the stop signals back for a millisecond of
+    // blocks at a time (one mask change each way), not per block: a signal that
+    // arrives meanwhile is taken when the guard is renewed, before the next block.
+    let batch_signals = matches!(speed, ReplaySpeed::Max);
+    let mut held: Option<signals::Deferred> = None;
+    let mut held_until_ns = 0u64;
     while let Some(span) = source.next_block(block_max)? {
+        if batch_signals {
+            let now = monotonic_ns();
+            if now >= held_until_ns {
+                drop(held.take());
+                held = Some(signals::Deferred::new());
+                held_until_ns = now + 1_000_000;
+            }
+        }
         if signals::termination_requested() {
             tracing::warn!("replay stopped after {} samples", source.emitted());
             break;
@@ -105,6 +119,7 @@ pub fn run(settings: &Settings, file: &Path, speed: ReplaySpeed) -> anyhow::Resu
         hybrot_acquire::guard::publish_guard_writes(&guard_events, &mut guard_out, settings)?;
         rt.health_tick(now)?;
     }
+    drop(held);
     rt.publish_health(monotonic_ns())?;
     tracing::info!(
         "replay done: {} samples in {:.3} s",

@@ -164,7 +164,7 @@ fn run_threshold(settings: &Settings) -> anyhow::Result<()> {
     // Where this classifier and the FSM after it decide, for acquisition's card
     // reader (`acquire.publish = "on-demand"`), once the thresholds are known;
     // sent again every second so that a restarted window stage has it soon.
-    let mut wake_out = rt.output::<WakeRuleMsg>(service::CLASSIFY_WAKE, Rate::Sparse)?;
+    let mut wake_out = rt.output::<WakeRuleMsg>(service::CLASSIFY_WAKE, Rate::Latest)?;
     // Counted in samples: a replay at any speed sends as often per sample.
     let mut wake_pacer = ResendPacer::new(settings.pipeline.sample_rate_hz.max(1.0) as u64);
     run_on_sample_blocks(settings, rt, LABELS_PER_SAMPLE, |block, out| {

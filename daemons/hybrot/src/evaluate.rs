@@ -92,7 +92,7 @@ pub fn evaluate(args: &EvaluateArgs) -> anyhow::Result<ExitCode> {
     let rec = crate::read::read_without_samples_or_spikes(&args.file)?;
     let mut blocks = hybrot_recording::RunSampleStream::open(&args.file)
         .with_context(|| format!("reading {}", args.file.display()))?;
-    let evaluation = hybrot_sorting::scoring::evaluate(&rec, &mut blocks, &request)
+    let evaluation = hybrot_sorting::scoring::evaluate(rec, &mut blocks, &request)
         .with_context(|| format!("evaluating {}", args.file.display()))?;
     for notice in &evaluation.notices {
         eprintln!("hybrot: {notice}");

@@ -79,8 +79,8 @@ fn run(settings: &Settings) -> anyhow::Result<()> {
     let mut windows_out = rt.output::<Window>(service::WINDOW_WINDOWS, Rate::Stream)?;
     // The classifier's wake rule (z units) goes on to acquisition in the card's
     // units: this stage's calibration is the one conversion between the two.
-    let wake_in = rt.input::<WakeRuleMsg>(service::CLASSIFY_WAKE, Rate::Sparse)?;
-    let mut wake_out = rt.output::<WakeRuleMsg>(service::WINDOW_WAKE, Rate::Sparse)?;
+    let wake_in = rt.input::<WakeRuleMsg>(service::CLASSIFY_WAKE, Rate::Latest)?;
+    let mut wake_out = rt.output::<WakeRuleMsg>(service::WINDOW_WAKE, Rate::Latest)?;
     let mut wake_relay = WakeRelay::new();
 
     let mut window = Window {
