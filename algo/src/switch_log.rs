@@ -80,10 +80,6 @@ impl SwitchLog {
         self.last
     }
 
-    pub fn first(&self) -> Option<(Label, u64)> {
-        self.iter().next()
-    }
-
     /// Bytes the switches take.
     pub fn encoded_bytes(&self) -> usize {
         self.bytes.len()

@@ -142,8 +142,8 @@ pub struct RecordingWriter {
     buf: Vec<u8>,
     messages: u64,
     sample_encoding: SampleEncoding,
-    /// Each channel's conversion from codes to volts (the `codes` encoding).
-    /// Each channel's conversion, with its table of codes' values.
+    /// Each channel's conversion from codes to volts, with its table of the
+    /// codes' values (the `codes` encoding).
     conversions: BTreeMap<String, CodeFinder>,
     scratch: Vec<u32>,
     /// Sample channels of blocks written as volts instead of codes.
@@ -248,7 +248,7 @@ impl RecordingWriter {
     ) -> Result<(), RecordingError> {
         if let Record::RunInfo(info) = record {
             // The codes that follow are those of the card this record names.
-            self.set_sample_conversions(info.conversions.clone());
+            self.use_conversions(&info.conversions);
         }
         let topic = record.topic_cow();
         self.buf.clear();
@@ -408,18 +408,14 @@ impl RecordingWriter {
     /// channel without one, or a block with a value no code of it gives, is
     /// written as volts.
     pub fn set_sample_conversions(&mut self, conversions: BTreeMap<String, CodeConversion>) {
-        // The same conversions again (every segment's /run/info): keep the tables.
-        let same = conversions.len() == self.conversions.len()
-            && conversions
-                .iter()
-                .zip(&self.conversions)
-                .all(|((n, c), (m, f))| n == m && c == f.conversion());
-        if !same {
-            self.conversions = conversions
-                .into_iter()
-                .map(|(n, c)| (n, CodeFinder::new(c)))
-                .collect();
-        }
+        self.use_conversions(&conversions);
+    }
+
+    fn use_conversions(&mut self, conversions: &BTreeMap<String, CodeConversion>) {
+        self.conversions = conversions
+            .iter()
+            .map(|(n, &c)| (n.clone(), CodeFinder::new(c)))
+            .collect();
     }
 
     /// Channels of sample blocks written as volts instead of codes, so far.

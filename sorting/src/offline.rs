@@ -569,25 +569,23 @@ impl OfflineSorter {
         }
     }
 
-    /// Hands over the label switches, leaving none: the evaluation scores
-    /// them without a second copy (a long run's largest array).
-    pub fn take_switches(&mut self) -> SwitchLog {
-        let trace = match self {
+    fn trace_mut(&mut self) -> &mut SortTrace {
+        match self {
             Self::Threshold(s) => &mut s.trace,
             Self::Windows(s) => &mut s.trace,
             Self::Spikes(s) => &mut s.trace,
-        };
-        std::mem::take(&mut trace.switches)
+        }
+    }
+
+    /// Hands over the label switches, leaving none: the evaluation scores
+    /// them without a second copy (a long run's largest array).
+    pub fn take_switches(&mut self) -> SwitchLog {
+        std::mem::take(&mut self.trace_mut().switches)
     }
 
     /// Hands over the FSM's onsets, leaving none (as [`Self::take_switches`]).
     pub fn take_onsets(&mut self) -> Vec<Onset> {
-        let trace = match self {
-            Self::Threshold(s) => &mut s.trace,
-            Self::Windows(s) => &mut s.trace,
-            Self::Spikes(s) => &mut s.trace,
-        };
-        std::mem::take(&mut trace.onsets)
+        std::mem::take(&mut self.trace_mut().onsets)
     }
 
     pub fn into_trace(self) -> SortTrace {
